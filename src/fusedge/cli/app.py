@@ -1,0 +1,50 @@
+"""Entry point of the ``fusedge`` command.
+
+Exit codes: 0 done, 1 measured but out of tolerance, 2 bad input, 3 nothing measurable found.
+User errors print one line ``fusedge: error: <file>: <problem>`` on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from fusedge.cli._apps import app
+from fusedge.errors import InputError, NothingFoundError
+
+# Command modules register themselves on the apps when imported.
+from fusedge.cli import cmd_fit_transform  # noqa: F401,E402
+
+__all__ = ["app", "main", "run"]
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the CLI with ``argv`` (without the program name) and return the exit code."""
+    try:
+        app(args=argv, prog_name="fusedge")  # standalone: usage errors exit 2 by themselves
+    except SystemExit as e:
+        code = e.code
+        if code is None:
+            return 0
+        if isinstance(code, int):
+            return code
+        sys.stderr.write(f"{code}\n")
+        return 1
+    except InputError as e:
+        sys.stderr.write(f"fusedge: error: {e}\n")
+        return 2
+    except NothingFoundError as e:
+        sys.stderr.write(f"fusedge: nothing measurable: {e}\n")
+        return 3
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+        name = getattr(e, "filename", None) or ""
+        sys.stderr.write(f"fusedge: error: {name}: {e.strerror or e}\n")
+        return 2
+    return 0
+
+
+def main() -> None:
+    sys.exit(run(sys.argv[1:]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""edges2d stage."""

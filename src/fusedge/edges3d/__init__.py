@@ -1,0 +1,1 @@
+"""edges3d stage."""
