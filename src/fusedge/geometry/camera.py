@@ -1,0 +1,235 @@
+"""Pinhole camera with OpenCV's distortion model.
+
+``X_cam = R @ X_cloud + t`` (mm); normalised ``x = X_cam[:2] / Z``; distorted
+``x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + [2 p1 x y + p2 (r^2 + 2 x^2), p1 (r^2 + 2 y^2) + 2 p2 x y]``;
+pixels ``uv = K @ [x_d, 1]``. Pixel centres are at integer coordinates (OpenCV).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusedge.errors import ShapeError
+from fusedge.types import Plane
+
+
+def _as_points(a, name: str, dim: int) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 1 and a.shape[0] == dim:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != dim:
+        raise ShapeError(f"`{name}` must have shape (N, {dim}), got {a.shape}")
+    return a
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A calibrated camera.
+
+    Attributes
+    ----------
+    K : ndarray (3, 3)
+        Intrinsics (fx, fy, cx, cy in px; skew allowed).
+    dist : ndarray (5,)
+        OpenCV distortion ``k1, k2, p1, p2, k3`` (shorter inputs are zero-padded).
+    R : ndarray (3, 3), t : ndarray (3,)
+        Extrinsics ``X_cam = R @ X_cloud + t`` in mm.
+    image_size : (W, H) or None
+        Image width and height in px, if known.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    image_size: tuple[int, int] | None = None
+
+    @classmethod
+    def create(cls, K, dist=(), R=None, t=None, image_size=None) -> "Camera":
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ShapeError(f"`K` must have shape (3, 3), got {K.shape}")
+        d = np.zeros(5)
+        dist = np.asarray(dist, dtype=np.float64).ravel()
+        if dist.size > 5:
+            raise ShapeError(f"`dist` must have 0-5 coefficients (k1, k2, p1, p2, k3), got {dist.size}")
+        d[: dist.size] = dist
+        R = np.eye(3) if R is None else np.asarray(R, dtype=np.float64)
+        t = np.zeros(3) if t is None else np.asarray(t, dtype=np.float64).ravel()
+        if R.shape != (3, 3):
+            raise ShapeError(f"`R` must have shape (3, 3), got {R.shape}")
+        if t.shape != (3,):
+            raise ShapeError(f"`t` must have 3 elements, got {t.shape}")
+        size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        return cls(K=K, dist=d, R=R, t=t, image_size=size)
+
+    @classmethod
+    def from_projection_matrix(cls, P, image_size=None) -> "Camera":
+        """Decompose a 3x4 projection matrix ``P ~ K [R | t]`` (no distortion)."""
+        import cv2
+
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (3, 4):
+            raise ShapeError(f"`P` must have shape (3, 4), got {P.shape}")
+        M = P[:, :3]
+        if abs(np.linalg.det(M)) < 1e-12 * max(1.0, np.abs(M).max() ** 3):
+            raise ShapeError("`P` is singular: its left 3x3 block has no inverse")
+        K, R, C_h = cv2.decomposeProjectionMatrix(P)[:3]
+        C = (C_h[:3] / C_h[3]).ravel()
+        K = K / K[2, 2]
+        # OpenCV may return K with negative diagonal entries; fold signs into R.
+        S = np.diag(np.sign(np.diag(K)))
+        K, R = K @ S, S @ R
+        if np.linalg.det(R) < 0:  # P was given with a negative scale
+            R = -R
+        t = -R @ C
+        return cls.create(K, (), R, t, image_size)
+
+    # --- properties ---------------------------------------------------------------------
+    @property
+    def center_mm(self) -> np.ndarray:
+        """Camera centre in the cloud frame, mm."""
+        return -self.R.T @ self.t
+
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection matrix ``K [R | t]`` (ignores distortion)."""
+        return self.K @ np.c_[self.R, self.t]
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist != 0))
+
+    # --- projection ---------------------------------------------------------------------
+    def to_camera(self, points_mm) -> np.ndarray:
+        """(N, 3) cloud-frame points -> (N, 3) camera-frame points, mm."""
+        X = _as_points(points_mm, "points_mm", 3)
+        return X @ self.R.T + self.t
+
+    def distort_normalized(self, xy) -> np.ndarray:
+        """Apply the distortion model to (N, 2) ideal normalised coordinates."""
+        xy = _as_points(xy, "xy", 2)
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.column_stack([xd, yd])
+
+    def normalized_to_pixels(self, xy_d) -> np.ndarray:
+        K = self.K
+        x, y = xy_d[:, 0], xy_d[:, 1]
+        return np.column_stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]])
+
+    def pixels_to_normalized(self, uv_px) -> np.ndarray:
+        """Distorted pixels -> distorted normalised coordinates (inverse of K only)."""
+        uv = _as_points(uv_px, "uv_px", 2)
+        K = self.K
+        y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        return np.column_stack([x, y])
+
+    def project(self, points_mm, *, return_depth: bool = False):
+        """Project (N, 3) cloud-frame points to (N, 2) distorted pixel coordinates (x, y).
+
+        With ``return_depth`` also returns the (N,) camera-frame depth Z in mm (points with
+        Z <= 0 are behind the camera; their pixels are NaN).
+        """
+        Xc = self.to_camera(points_mm)
+        z = Xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = Xc[:, :2] / z[:, None]
+        xy[z <= 0] = np.nan
+        uv = self.normalized_to_pixels(self.distort_normalized(xy))
+        return (uv, z) if return_depth else uv
+
+    def undistort_normalized(self, xy_d, *, iterations: int = 20) -> np.ndarray:
+        """Invert the distortion model: (N, 2) distorted -> ideal normalised coordinates.
+
+        Newton's method with the analytic Jacobian; converges to ~1e-15 for any lens that
+        OpenCV's model describes monotonically over the image.
+        """
+        xy_d = _as_points(xy_d, "xy_d", 2)
+        if not self.has_distortion:
+            return xy_d.copy()
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xy_d[:, 0].copy(), xy_d[:, 1].copy()
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+            fx = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xy_d[:, 0]
+            fy = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - xy_d[:, 1]
+            j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+            j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            j21 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+            det = j11 * j22 - j12 * j21
+            dx = (j22 * fx - j12 * fy) / det
+            dy = (-j21 * fx + j11 * fy) / det
+            x -= dx
+            y -= dy
+            if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-15:
+                break
+        return np.column_stack([x, y])
+
+    def undistort_pixels(self, uv_px) -> np.ndarray:
+        """Distorted pixels -> ideal (undistorted) pixels with the same K."""
+        xy = self.undistort_normalized(self.pixels_to_normalized(uv_px))
+        return self.normalized_to_pixels(xy)
+
+    def pixel_rays(self, uv_px) -> tuple[np.ndarray, np.ndarray]:
+        """Back-project (N, 2) distorted pixels to rays in the cloud frame.
+
+        Returns
+        -------
+        origin_mm : ndarray (3,)
+            The camera centre in the cloud frame.
+        dirs : ndarray (N, 3)
+            Unit ray directions in the cloud frame.
+        """
+        xy = self.undistort_normalized(self.pixels_to_normalized(uv_px))
+        d_cam = np.column_stack([xy, np.ones(len(xy))])
+        d = d_cam @ self.R  # R^T d_cam for each row
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return self.center_mm, d
+
+    def intersect_plane(self, uv_px, plane: Plane) -> np.ndarray:
+        """Intersect the rays of (N, 2) distorted pixels with ``plane``: (N, 3) points, mm.
+
+        Rays parallel to the plane (or hitting it behind the camera) give NaN.
+        """
+        o, d = self.pixel_rays(uv_px)
+        return intersect_rays_plane(o, d, plane)
+
+    def in_image(self, uv_px, margin_px: float = 0.0) -> np.ndarray:
+        """(N,) bool: pixel inside the image (needs ``image_size``)."""
+        if self.image_size is None:
+            raise ValueError("camera has no image_size")
+        w, h = self.image_size
+        u, v = uv_px[:, 0], uv_px[:, 1]
+        return (u >= -0.5 + margin_px) & (u <= w - 0.5 - margin_px) & (v >= -0.5 + margin_px) & (
+            v <= h - 0.5 - margin_px
+        )
+
+    def to_dict(self) -> dict:
+        out = {"K": self.K.tolist(), "dist": self.dist.tolist(), "R": self.R.tolist(), "t": self.t.tolist()}
+        if self.image_size is not None:
+            out = {"image_size": list(self.image_size), **out}
+        return out
+
+
+def intersect_rays_plane(origin_mm, dirs, plane: Plane) -> np.ndarray:
+    """Intersect rays ``origin + s * dirs`` (s > 0) with ``plane``; (N, 3) points or NaN."""
+    o = np.asarray(origin_mm, dtype=np.float64).reshape(-1, 3)
+    d = _as_points(dirs, "dirs", 3)
+    n = np.asarray(plane.normal, dtype=np.float64)
+    denom = d @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (plane.d_mm - o @ n) / denom
+    bad = ~np.isfinite(s) | (s <= 0) | (np.abs(denom) < 1e-12)
+    s = np.where(bad, np.nan, s)
+    return o + s[:, None] * d

@@ -1,0 +1,54 @@
+import cv2
+import numpy as np
+import pytest
+
+from fusedge.errors import EstimationError
+from fusedge.geometry.dlt import estimate_projection_dlt, project_with_P
+from fusedge.geometry.plane import fit_plane
+
+
+def test_fit_plane_ransac_with_outliers(rng):
+    n_true = np.array([0.01, 0.015, -1.0])
+    n_true /= np.linalg.norm(n_true)
+    xy = rng.uniform(-10, 10, (5000, 2))
+    z = (150.0 * -1 - n_true[0] * xy[:, 0] - n_true[1] * xy[:, 1]) / n_true[2]
+    P = np.column_stack([xy, z]) + rng.normal(0, 0.01, (5000, 3)) * [0, 0, 1]
+    P[:1000, 2] += rng.uniform(1, 5, 1000)  # 20 % gross outliers (a table below)
+    pl = fit_plane(P, method="ransac", threshold_mm=0.05, rng=0)
+    # Normal to 1e-4 rad and offset to 2 um with 4000 inliers of 10 um noise.
+    assert np.degrees(np.arccos(abs(pl.normal @ n_true))) < 0.01
+    assert abs(pl.d_mm - (-150.0)) < 0.002  # the points satisfy n_true . X = -150
+    assert pl.normal[2] < 0  # oriented toward a sensor looking along +z
+    assert 3900 < pl.n_inliers <= 4000
+    assert abs(pl.rms_mm - 0.01) < 0.001
+    lsq = fit_plane(P)
+    assert np.degrees(np.arccos(abs(lsq.normal @ n_true))) > 0.01  # the plain fit is pulled
+
+
+def test_fit_plane_degenerate():
+    with pytest.raises(EstimationError):
+        fit_plane(np.zeros((2, 3)))
+
+
+def test_dlt_recovers_projection(rng):
+    K = np.array([[1500.0, 0, 640], [0, 1500, 480], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.1, -0.2, 0.05]))[0]
+    t = np.array([10.0, -5, 400])
+    P_true = K @ np.c_[R, t]
+    X = rng.uniform(-50, 50, (12, 3))
+    uv = project_with_P(P_true, X)
+    res = estimate_projection_dlt(X, uv)
+    # Noise-free: exact to round-off (normalised DLT).
+    assert res.rms_px < 1e-8
+    np.testing.assert_allclose(res.P / res.P[2, 3], P_true / P_true[2, 3], rtol=1e-8, atol=1e-10)
+    noisy = estimate_projection_dlt(X, uv + rng.normal(0, 0.5, uv.shape))
+    # With 0.5 px noise, the residual RMS stays below the noise (12 points, 11 dof absorbed).
+    assert 0.1 < noisy.rms_px < 0.5
+
+
+def test_dlt_needs_six_non_coplanar(rng):
+    with pytest.raises(EstimationError, match=">= 6"):
+        estimate_projection_dlt(np.zeros((5, 3)), np.zeros((5, 2)))
+    X = np.c_[rng.uniform(0, 1, (8, 2)), np.zeros(8)]
+    with pytest.raises(EstimationError, match="degenerate"):
+        estimate_projection_dlt(X, X[:, :2])
