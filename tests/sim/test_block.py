@@ -48,3 +48,54 @@ def test_bad_parameters():
         make_block(colour=3)
     with pytest.raises(InputError):
         make_block(pocket_depth_mm=50)
+
+
+def test_render_truth_is_consistent():
+    from fusedge.sim.block import render_block_scene
+
+    s = render_block_scene(seed=5)
+    g = s.geometry
+    A, P = s.affine_range_to_intensity, s.range_px_to_mm
+    lin = np.linalg.svd(A[:2, :2], compute_uv=False)
+    assert 1.3 * 0.95 <= lin.min() and lin.max() <= 1.8 * 1.05  # scale 1.3-1.8, shear <= 0.05
+    Pinv = np.linalg.inv(P)
+    for f in g.features[:3]:
+        c_mm = f.polygon_mm.mean(axis=0)
+        c_r = Pinv[:2, :2] @ c_mm + Pinv[:2, 2]
+        col, row = np.rint(c_r).astype(int)
+        # range noise is 0.05 mm, so 0.3 mm is 6 sigma
+        assert abs(s.range_mm[row, col] - (500.0 - (g.height_mm - f.depth_mm))) < 0.3
+        c_i = A[:2, :2] @ c_r + A[:2, 2]
+        col, row = np.rint(c_i).astype(int)
+        assert s.intensity[row, col] < 40  # black paint (albedo 0.07 -> ~16 counts)
+    # truth corners: range px and intensity px related by the affine exactly
+    assert np.allclose(s.corners_range_px @ A[:2, :2].T + A[:2, 2], s.corners_intensity_px)
+    assert len(s.corners_mm) == 8 + 3 + 4
+    assert np.array_equal(render_block_scene(seed=5).intensity, s.intensity)  # deterministic
+
+
+def test_notch_shadow_is_dark(tmp_path):
+    from fusedge.sim.block import render_block_scene
+
+    s = render_block_scene(seed=11)
+    g = s.geometry
+    notch = g.features[3].polygon_mm
+    # middle of the notch floor, just inside the back wall: shadowed for any light azimuth used
+    p_mm = np.array([notch[:, 0].mean(), notch[:, 1].max() - 3.0])
+    Pinv = np.linalg.inv(s.range_px_to_mm)
+    p_i = s.affine_range_to_intensity[:2, :2] @ (Pinv[:2, :2] @ p_mm + Pinv[:2, 2]) + s.affine_range_to_intensity[:2, 2]
+    col, row = np.rint(p_i).astype(int)
+    assert s.intensity[row, col] < 0.30 * 235 * 0.35 + 12  # shadowed platform ~25 counts
+
+
+def test_cli_sim_block(cli, tmp_path):
+    import json
+
+    code, out, err = cli("sim", "block", "--seed", "3", "--out", tmp_path, "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    t = json.loads((tmp_path / "truth.json").read_text())
+    assert t["schema_version"] == 1 and len(t["corners"]) == r["n_corners"] == 15
+    assert (tmp_path / "range.tiff").stat().st_size > 0 and (tmp_path / "intensity.png").is_file()
+    code, out, err = cli("sim", "block", "--seed", "3", "--out", tmp_path, "--range-px-mm", "0")
+    assert code == 2 and "error" in err

@@ -216,3 +216,232 @@ def make_block(seed=None, **overrides) -> BlockGeometry:
         BlockFeature("notch", notch, H, False),
     )
     return BlockGeometry(L, W, H, feats)
+
+
+# ----------------------------------------------------------------------------------------------
+# Rendering: a range image on its own pixel grid and an intensity image related to it by a random
+# affine, with wood grain, black paint, cast shadows, blur and noise.
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BlockScene:
+    """A rendered block scene with its truth.
+
+    Attributes
+    ----------
+    range_mm : ndarray (H_r, W_r) float32
+        Depth from the sensor (mm, smaller = nearer): ``standoff_mm - height``.
+    intensity : ndarray (H_i, W_i) uint8
+        Grey-level image.
+    affine_range_to_intensity : ndarray (3, 3)
+        Maps homogeneous range pixels (x=col, y=row, 1) to intensity pixels.
+    range_px_to_mm : ndarray (3, 3)
+        Maps homogeneous range pixels to block-frame mm (x, y, 1).
+    corners_mm, corners_range_px, corners_intensity_px : ndarray (M, 2)
+        Truth corners (outline incl. notch, triangle, rectangle) in the block frame and both images.
+    corner_labels : list of str
+    shadow_direction : ndarray (2,)
+        Unit direction (block frame) in which the shadows fall; ``shadow_length_mm`` their length
+        for the full block height.
+    geometry : BlockGeometry
+    """
+
+    range_mm: np.ndarray
+    intensity: np.ndarray
+    affine_range_to_intensity: np.ndarray
+    range_px_to_mm: np.ndarray
+    corners_mm: np.ndarray
+    corners_range_px: np.ndarray
+    corners_intensity_px: np.ndarray
+    corner_labels: list
+    shadow_direction: np.ndarray
+    shadow_length_mm: float
+    geometry: BlockGeometry
+    seed: int | None = None
+
+    def truth_dict(self) -> dict:
+        return {
+            "schema_version": 1,
+            "seed": self.seed,
+            "affine_range_to_intensity": self.affine_range_to_intensity.tolist(),
+            "range_px_to_mm": self.range_px_to_mm.tolist(),
+            "block_mm": {"length_mm": self.geometry.length_mm, "width_mm": self.geometry.width_mm,
+                         "height_mm": self.geometry.height_mm},
+            "shadow_direction": self.shadow_direction.tolist(),
+            "shadow_length_mm": self.shadow_length_mm,
+            "range_shape": list(self.range_mm.shape),
+            "intensity_shape": list(self.intensity.shape),
+            "corners": [
+                {"kind": k, "block_mm": m.tolist(), "range_px": r.tolist(), "intensity_px": i.tolist()}
+                for k, m, r, i in zip(self.corner_labels, self.corners_mm, self.corners_range_px,
+                                      self.corners_intensity_px)
+            ],
+        }
+
+
+def random_affine(rng: np.random.Generator) -> np.ndarray:
+    """Random 2x2 linear part: anisotropic scale 1.3-1.8, rotation +-10 deg, shear +-0.05."""
+    sx, sy = rng.uniform(1.3, 1.8, size=2)
+    th = np.deg2rad(rng.uniform(-10.0, 10.0))
+    sh = rng.uniform(-0.05, 0.05)
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    S = np.array([[1.0, sh], [0.0, 1.0]])
+    return R @ S @ np.diag([sx, sy])
+
+
+def _segments_hit_polygon(q: np.ndarray, v: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) bool: segment q -> q + v (v (2,)) intersects the polygon's boundary or ends inside it."""
+    hit = _in_polygon_chunked(q + v, poly)
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    for p0, p1 in zip(a, b):
+        e = p1 - p0
+        den = v[0] * e[1] - v[1] * e[0]
+        if abs(den) < 1e-12:
+            continue
+        w = p0 - q
+        t = (w[:, 0] * e[1] - w[:, 1] * e[0]) / den
+        s = (w[:, 0] * v[1] - w[:, 1] * v[0]) / den
+        hit |= (t > 1e-9) & (t <= 1) & (s >= 0) & (s <= 1)
+    return hit
+
+
+def _albedo(g: BlockGeometry, xy: np.ndarray, phase: float, grain_amp: float) -> np.ndarray:
+    """Reflectance in [0, 1] at block-frame points: platform, wood grain, black paint."""
+    h = g.height_at(xy)
+    on_block = h > 0
+    x, y = xy[:, 0], xy[:, 1]
+    wood = 0.66 + grain_amp * np.sin(2 * np.pi * (y + 2.5 * np.sin(2 * np.pi * x / 47.0 + phase)) / 3.1)
+    wood += 0.5 * grain_amp * np.sin(2 * np.pi * (y + 1.7 * np.sin(2 * np.pi * x / 19.0)) / 1.3 + phase)
+    a = np.where(on_block, wood, 0.30)
+    a[g.painted_at(xy)] = 0.07
+    return a
+
+
+def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | None = 0,
+                       range_px_mm: float = 1.0, margin_mm: float = 12.0, standoff_mm: float = 500.0,
+                       range_noise_mm: float = 0.05, intensity_noise: float = 1.5,
+                       grain_amp: float = 0.035, supersample: int = 3,
+                       affine: np.ndarray | None = None) -> BlockScene:
+    """Render a block scene (range image + intensity image related by a random affine).
+
+    Parameters
+    ----------
+    geometry : BlockGeometry, optional
+        Default ``make_block(seed)``.
+    seed : int or None
+        Drives the block jitter, the affine, the light and the noise (deterministic).
+    range_px_mm : float
+        Size of a range pixel on the platform (mm).
+    affine : ndarray (3, 3), optional
+        Use this range-to-intensity affine instead of a random one.
+    """
+    if range_px_mm <= 0 or supersample < 1:
+        raise InputError("range_px_mm must be > 0 and supersample >= 1")
+    rng = np.random.default_rng(seed)
+    g = geometry if geometry is not None else make_block(seed)
+    s = float(range_px_mm)
+    m = float(margin_mm)
+    w_r = int(np.ceil((g.length_mm + 2 * m) / s)) + 1
+    h_r = int(np.ceil((g.width_mm + 2 * m) / s)) + 1
+    # range pixel (c, r) -> block (x, y): x = -m + c s, y = W + m - r s  (image rows go down)
+    px2mm = np.array([[s, 0, -m], [0, -s, g.width_mm + m], [0, 0, 1.0]])
+    mm2px = np.linalg.inv(px2mm)
+
+    # --- range image: area-averaged height over each pixel (supersampled), depth = standoff - h
+    k = supersample
+    off = (np.arange(k) + 0.5) / k - 0.5
+    cc, rr = np.meshgrid(np.arange(w_r), np.arange(h_r))
+    sub = np.stack(np.meshgrid(off, off), -1).reshape(-1, 2)
+    pts = (np.stack([cc, rr], -1).reshape(-1, 1, 2) + sub[None]).reshape(-1, 2)
+    xy = pts @ px2mm[:2, :2].T + px2mm[:2, 2]
+    hgt = g.height_at(xy).reshape(h_r * w_r, -1).mean(axis=1).reshape(h_r, w_r)
+    depth = standoff_mm - hgt + rng.normal(0.0, range_noise_mm, size=hgt.shape)
+
+    # --- the affine between the maps
+    if affine is None:
+        lin = random_affine(rng)
+        frame = np.array([[0, 0], [w_r - 1, 0], [w_r - 1, h_r - 1], [0, h_r - 1]], dtype=float) @ lin.T
+        shift = -frame.min(axis=0) + rng.uniform(6.0, 20.0, size=2)
+        A = np.eye(3)
+        A[:2, :2], A[:2, 2] = lin, shift
+        size = np.ceil(frame.max(axis=0) + shift + rng.uniform(6.0, 20.0, size=2)).astype(int)
+    else:
+        A = np.asarray(affine, dtype=np.float64)
+        frame = np.array([[0, 0, 1], [w_r - 1, 0, 1], [w_r - 1, h_r - 1, 1], [0, h_r - 1, 1]]) @ A.T
+        size = np.ceil(frame[:, :2].max(axis=0) + 10).astype(int)
+    w_i, h_i = int(size[0]), int(size[1])
+
+    # --- light: shadows fall roughly towards -y (over the notch), elevation 52-62 deg
+    az = np.deg2rad(rng.uniform(-35.0, 35.0))
+    shadow_dir = np.array([np.sin(az), -np.cos(az)])
+    elev = np.deg2rad(rng.uniform(52.0, 62.0))
+    shadow_len = g.height_mm / np.tan(elev)
+
+    # --- intensity image, supersampled: intensity pixel -> range pixel -> block mm
+    cc, rr = np.meshgrid(np.arange(w_i), np.arange(h_i))
+    pts = (np.stack([cc, rr], -1).reshape(-1, 1, 2) + sub[None]).reshape(-1, 2)
+    M = px2mm @ np.linalg.inv(A)
+    xy = pts @ M[:2, :2].T + M[:2, 2]
+    alb = _albedo(g, xy, phase=float(rng.uniform(0, 2 * np.pi)), grain_amp=grain_amp)
+    on_ground = g.height_at(xy) <= 0
+    shade = np.ones(len(xy))
+    gi = np.flatnonzero(on_ground)
+    # a ground point is in shadow if the segment towards the light crosses the block's footprint
+    towards_light = -shadow_dir * shadow_len
+    near = gi[(xy[gi, 0] > -shadow_len - 1) & (xy[gi, 0] < g.length_mm + shadow_len + 1)
+              & (xy[gi, 1] > -shadow_len - 1) & (xy[gi, 1] < g.width_mm + shadow_len + 1)]
+    shadowed = near[_segments_hit_polygon(xy[near], towards_light, g.outline_mm())]
+    shade[shadowed] = 0.35
+    img = (alb * shade * 235.0).reshape(h_i * w_i, -1).mean(axis=1).reshape(h_i, w_i)
+    import cv2  # library blur (optics PSF)
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
+    img = img + rng.normal(0.0, intensity_noise, size=img.shape)
+    intensity = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    corners_mm = g.corners_mm()
+    c_r = corners_mm @ mm2px[:2, :2].T + mm2px[:2, 2]
+    c_i = c_r @ A[:2, :2].T + A[:2, 2]
+    return BlockScene(depth.astype(np.float32), intensity, A, px2mm, corners_mm, c_r, c_i,
+                      g.corner_labels(), shadow_dir, float(shadow_len), g, seed)
+
+
+def _atomic_write(path, write) -> None:
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_block_scene(scene: BlockScene, out_dir) -> dict:
+    """Write ``range.tiff`` (float32 depth mm), ``intensity.png``, ``truth.json``; returns the paths."""
+    import json
+    from pathlib import Path
+
+    import cv2
+    import tifffile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"range": out / "range.tiff", "intensity": out / "intensity.png", "truth": out / "truth.json"}
+    _atomic_write(paths["range"], lambda p: tifffile.imwrite(p, scene.range_mm))
+
+    def _png(p):
+        if not cv2.imwrite(str(p), scene.intensity):
+            raise InputError("could not write PNG", p)
+
+    _atomic_write(paths["intensity"], _png)
+    text = json.dumps(scene.truth_dict(), indent=2) + "\n"
+    _atomic_write(paths["truth"], lambda p: Path(p).write_text(text))
+    return {k: str(v) for k, v in paths.items()}
