@@ -102,6 +102,20 @@ class Camera:
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist != 0))
 
+    @property
+    def max_radius_normalized(self) -> float:
+        """Largest ideal normalised radius where the radial distortion is still monotonic.
+
+        Beyond it OpenCV's polynomial folds back (points far outside the view land inside the image);
+        :meth:`project` returns NaN there.
+        """
+        k1, k2, _, _, k3 = self.dist
+        r = np.linspace(0.0, 4.0, 40001)
+        r2 = r * r
+        deriv = 1 + 3 * k1 * r2 + 5 * k2 * r2 * r2 + 7 * k3 * r2 * r2 * r2
+        bad = np.flatnonzero(deriv <= 0)
+        return float(r[bad[0]]) if len(bad) else np.inf
+
     # --- projection ---------------------------------------------------------------------
     def to_camera(self, points_mm) -> np.ndarray:
         """(N, 3) cloud-frame points -> (N, 3) camera-frame points, mm."""
@@ -143,6 +157,10 @@ class Camera:
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = Xc[:, :2] / z[:, None]
         xy[z <= 0] = np.nan
+        if self.has_distortion:
+            rmax = self.max_radius_normalized
+            if np.isfinite(rmax):
+                xy[(xy**2).sum(axis=1) > rmax * rmax] = np.nan
         uv = self.normalized_to_pixels(self.distort_normalized(xy))
         return (uv, z) if return_depth else uv
 

@@ -88,3 +88,37 @@ def fit_plane(
     res = P[mask] @ n - d
     return Plane(normal=n, d_mm=d, rms_mm=float(np.sqrt(np.mean(res**2))), n_inliers=int(mask.sum()),
                  inlier_mask=mask)
+
+
+class PlaneFrame:
+    """2-D coordinates (mm) in a plane: ``X = origin + a * u + b * v``.
+
+    ``u`` is the reference axis (default the cloud's x axis) projected onto the plane, ``v = n x u``.
+    """
+
+    def __init__(self, plane: Plane, origin_hint_mm=None, ref_axis=(1.0, 0.0, 0.0)):
+        n = np.asarray(plane.normal, float)
+        n = n / np.linalg.norm(n)
+        hint = np.zeros(3) if origin_hint_mm is None else np.asarray(origin_hint_mm, float)
+        self.normal = n
+        self.origin = hint - (hint @ n - plane.d_mm) * n
+        u = np.asarray(ref_axis, float)
+        u = u - (u @ n) * n
+        if np.linalg.norm(u) < 1e-6:
+            u = np.array([0.0, 1.0, 0.0]) - n[1] * n
+        self.u = u / np.linalg.norm(u)
+        self.v = np.cross(n, self.u)
+        self.plane = plane
+
+    def to_2d(self, points_mm) -> np.ndarray:
+        q = np.asarray(points_mm, float) - self.origin
+        return np.column_stack([q @ self.u, q @ self.v])
+
+    def to_3d(self, ab_mm) -> np.ndarray:
+        ab = np.asarray(ab_mm, float).reshape(-1, 2)
+        return self.origin + ab[:, :1] * self.u + ab[:, 1:2] * self.v
+
+    def direction_to_3d(self, dir_ab) -> np.ndarray:
+        d = np.asarray(dir_ab, float).reshape(-1, 2)
+        out = d[:, :1] * self.u + d[:, 1:2] * self.v
+        return out / np.linalg.norm(out, axis=1, keepdims=True)

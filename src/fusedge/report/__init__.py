@@ -1,1 +1,1 @@
-"""report stage."""
+"""Report stage: overlays, plots and (later) HTML reports of measurement results."""

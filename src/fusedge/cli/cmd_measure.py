@@ -1,0 +1,31 @@
+"""`fusedge measure`: critical dimensions by 3-D-guided 2-D edge fusion."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fusedge.cli._apps import app
+from fusedge.cli._common import emit
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.run import run_measure, summary_text
+
+
+@app.command("measure")
+def measure_cmd(
+    image: Path = typer.Option(..., "--image", help="2-D image (PNG/TIFF/BMP/JPEG, 8/16-bit)."),
+    cloud: Path = typer.Option(..., "--cloud", help="Point cloud in the 3-D sensor frame, mm (PLY/PCD/XYZ/NPY/TIFF)."),
+    calib: Path = typer.Option(..., "--calib", help="Calibration JSON (image_size, K, dist, R, t: X_cam = R X_cloud + t)."),
+    out: Path = typer.Option(..., "--out", help="Output folder for result.json and overlay.png."),
+    mode: str = typer.Option("fused", "--mode", help="fused (3-D-guided 2-D), 2d (Canny + Hough on the whole image) or 3d."),
+    edges3d: str = typer.Option("step", "--edges3d", help="3-D edge detector: step (Algorithm 1) or laplacian."),
+    recipe: Path = typer.Option(None, "--recipe", help="TOML recipe with expected features and tolerances (exit 1 on FAIL)."),
+    as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
+) -> None:
+    """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
+    cfg = MeasureConfig(mode=mode, edges3d=edges3d)
+    result = run_measure(image, cloud, calib, out, config=cfg, recipe_path=recipe)
+    emit(result, as_json, lambda r: summary_text(r, out))
+    if "recipe" in result and not result["recipe"]["pass"]:
+        raise typer.Exit(1)

@@ -1,0 +1,127 @@
+"""Canny edges refined to sub-pixel positions (gradient-maximum interpolation, Devernay 1995).
+
+For every Canny edge pixel the gradient magnitude is interpolated at ``p - g`` and ``p + g`` (``g``
+the unit gradient direction) and a parabola through the three values gives the offset of the
+maximum along ``g``. For a symmetric blur the gradient maximum of a step lies on the step whatever the
+grey levels on either side, so the position does not depend on the local contrast (unlike an iso-level
+contour).
+
+Reference: F. Devernay, "A non-maxima suppression method for edge detection with sub-pixel accuracy",
+INRIA RR-2724, 1995.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SubpixelEdges:
+    """Sub-pixel edge points.
+
+    uv_px : (N, 2) float64 (x, y) = (col, row), full-image coordinates
+    normal : (N, 2) unit gradient direction, pointing toward the brighter side
+    magnitude : (N,) gradient magnitude (grey levels per px, after the pre-smoothing)
+    """
+
+    uv_px: np.ndarray
+    normal: np.ndarray
+    magnitude: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.uv_px)
+
+    def select(self, keep: np.ndarray) -> "SubpixelEdges":
+        return SubpixelEdges(self.uv_px[keep], self.normal[keep], self.magnitude[keep])
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    h, w = img.shape
+    x = np.clip(x, 0, w - 1.000001)
+    y = np.clip(y, 0, h - 1.000001)
+    x0 = np.floor(x).astype(np.int64)
+    y0 = np.floor(y).astype(np.int64)
+    fx, fy = x - x0, y - y0
+    a = img[y0, x0]
+    b = img[y0, x0 + 1]
+    c = img[y0 + 1, x0]
+    d = img[y0 + 1, x0 + 1]
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+
+def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian pre-smoothing then Sobel; float32 (gx, gy) in grey levels per px."""
+    f = image.astype(np.float32)
+    if sigma_px > 0:
+        f = cv2.GaussianBlur(f, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT)
+    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+    gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+    return gx, gy
+
+
+def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, sigma_px: float = 1.0,
+                   high: float | None = None, low: float | None = None,
+                   high_quantile: float = 0.9) -> SubpixelEdges:
+    """Canny edge pixels (the paper's 2-D detector) refined to sub-pixel positions.
+
+    Parameters
+    ----------
+    image : (H, W) grey image, any dtype (not rescaled: thresholds are in its grey levels per px)
+    mask : (h, w) bool, optional
+        Region of interest within ``bbox`` (or the whole image); only its pixels are edges.
+    bbox : (x0, y0, x1, y1), optional
+        Work on ``image[y0:y1, x0:x1]`` (exclusive ends); outputs are in full-image coordinates.
+    sigma_px : float
+        Gaussian pre-smoothing before the Sobel gradient.
+    high, low : float, optional
+        Canny hysteresis thresholds on the gradient magnitude. Default: ``high`` is the
+        ``high_quantile`` of the magnitude in the ROI (at least 4x its median), ``low = high / 2.5``.
+    """
+    H, W = image.shape[:2]
+    x0, y0, x1, y1 = (0, 0, W, H) if bbox is None else [int(v) for v in bbox]
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    if x1 - x0 < 5 or y1 - y0 < 5:
+        return empty
+    # Pad the crop so that the smoothing and the +-1 px interpolation see real data.
+    pad = int(np.ceil(3 * sigma_px)) + 3
+    px0, py0, px1, py1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, W), min(y1 + pad, H)
+    crop = image[py0:py1, px0:px1]
+    gx, gy = gradients(crop, sigma_px=sigma_px)
+    mag = np.hypot(gx, gy)
+    roi = np.zeros(mag.shape, bool)
+    sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
+    sub[...] = True if mask is None else mask.astype(bool)
+    if not roi.any():
+        return empty
+    if high is None:
+        vals = mag[roi]
+        high = float(max(np.quantile(vals, high_quantile), 4 * np.median(vals), 1e-6))
+    if low is None:
+        low = high / 2.5
+    # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough).
+    scale = 16000.0 / max(float(mag.max()), 1e-9)
+    dx = np.clip(gx * scale, -32767, 32767).astype(np.int16)
+    dy = np.clip(gy * scale, -32767, 32767).astype(np.int16)
+    edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True) > 0
+    edges &= roi
+    ys, xs = np.nonzero(edges)
+    if len(xs) == 0:
+        return empty
+    g = np.column_stack([gx[ys, xs], gy[ys, xs]]).astype(np.float64)
+    m0 = mag[ys, xs].astype(np.float64)
+    n = g / np.maximum(m0, 1e-12)[:, None]
+    mp = _bilinear(mag, xs + n[:, 0], ys + n[:, 1]).astype(np.float64)
+    mm = _bilinear(mag, xs - n[:, 0], ys - n[:, 1]).astype(np.float64)
+    den = mm - 2 * m0 + mp
+    ok = (den < 0) & (m0 >= mp) & (m0 >= mm)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = 0.5 * (mm - mp) / den
+    ok &= np.abs(off) <= 0.5
+    off = np.where(ok, off, 0.0)
+    uv = np.column_stack([xs + off * n[:, 0] + px0, ys + off * n[:, 1] + py0])
+    peak = m0 - 0.25 * (mm - mp) * off
+    return SubpixelEdges(uv[ok], n[ok], peak[ok])

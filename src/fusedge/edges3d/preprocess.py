@@ -1,0 +1,246 @@
+"""Point-cloud pre-processing on the orthographic grid (the 2018 paper's Step 2 and Algorithm 1 step 1-2).
+
+A structured-light probe's cloud is sampled on a lateral grid: projecting it orthographically onto a
+plane perpendicular to the sensor axis (z) and binning at the lateral resolution gives an image-like
+grid in which neighbours are array neighbours. Everything here exploits that: outlier removal, down
+-sampling and segmentation are array operations instead of generic k-NN searches.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from fusedge.errors import EstimationError, InputError
+from fusedge.geometry.plane import fit_plane
+from fusedge.types import Plane
+
+
+@dataclass(frozen=True)
+class OrthoGrid:
+    """A cloud binned on a lateral (x, y) grid (orthographic projection along the sensor's z axis).
+
+    Attributes
+    ----------
+    xyz_mm : ndarray (H, W, 3)
+        Mean point of each cell, NaN where the cell is empty.
+    count : ndarray (H, W) int
+        Points in each cell.
+    origin_mm : ndarray (2,)
+        (x, y) of the centre of cell [0, 0].
+    pitch_mm : float
+        Cell size.
+    """
+
+    xyz_mm: np.ndarray
+    count: np.ndarray
+    origin_mm: np.ndarray
+    pitch_mm: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.count.shape
+
+    @property
+    def occupied(self) -> np.ndarray:
+        return self.count > 0
+
+    @property
+    def z_mm(self) -> np.ndarray:
+        return self.xyz_mm[..., 2]
+
+    def points(self, mask=None) -> np.ndarray:
+        """(N, 3) mean points of the occupied cells (within ``mask``)."""
+        m = self.occupied if mask is None else (mask & self.occupied)
+        return self.xyz_mm[m]
+
+
+def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 4000, rng=0) -> float:
+    """Median lateral nearest-neighbour distance (the probe's grid pitch) from a subsample."""
+    P = np.asarray(points_mm, float)
+    if len(P) < 10:
+        raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {len(P)}")
+    tree = cKDTree(P[:, :2])
+    rng = np.random.default_rng(rng)
+    q = P[rng.choice(len(P), min(sample, len(P)), replace=False), :2]
+    d, _ = tree.query(q, k=2)
+    d = d[:, 1]
+    d = d[d > 0]
+    if len(d) == 0:
+        raise EstimationError("all points share the same (x, y): not a lateral grid")
+    return float(np.median(d))
+
+
+def build_ortho_grid(points_mm, *, pitch_mm: float | None = None) -> OrthoGrid:
+    """Bin (N, 3) points on a lateral grid of ``pitch_mm`` (default: the cloud's own pitch).
+
+    A pitch larger than the cloud's is the paper's down-sampling "with certain lateral resolution":
+    each cell holds the mean of its points.
+    """
+    P = np.asarray(points_mm, float)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
+        raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
+    p = estimate_pitch_mm(P) if pitch_mm is None else float(pitch_mm)
+    lo = P[:, :2].min(axis=0)
+    ij = np.rint((P[:, :2] - lo) / p).astype(np.int64)
+    w, h = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
+    if h * w > 60_000_000:
+        raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
+    flat = ij[:, 1] * w + ij[:, 0]
+    count = np.bincount(flat, minlength=h * w)
+    sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xyz = sums / count[:, None]
+    return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p)
+
+
+_NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+
+
+def _shifted(a: np.ndarray, dy: int, dx: int, fill=np.nan) -> np.ndarray:
+    out = np.full_like(a, fill)
+    h, w = a.shape[:2]
+    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
+    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
+def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
+    """(H, W, 8) 3-D distance from each cell's point to its 8 grid neighbours' points (NaN if absent)."""
+    xyz = grid.xyz_mm
+    out = np.empty(grid.shape + (8,))
+    for k, (dy, dx) in enumerate(_NEIGHBOURS):
+        nb = _shifted(xyz, dy, dx)
+        out[..., k] = np.sqrt(((nb - xyz) ** 2).sum(axis=2))
+    return out
+
+
+def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 3.0) -> tuple[OrthoGrid, np.ndarray]:
+    """Statistical outlier removal on the grid (the paper's Step 2, structured).
+
+    For every cell, the *median* 3-D distance to its 8 grid neighbours (the grid's k-NN with k = 8);
+    cells above ``median + std_ratio * 1.4826 * MAD`` of that distribution, or with no neighbour at
+    all, are removed. The median (rather than the paper's mean) keeps points beside a depth step,
+    where 3 of 8 neighbours lie across the step, while an outlier has all 8 neighbours far away.
+
+    Returns the cleaned grid and the (H, W) bool mask of removed cells.
+    """
+    d = neighbour_distances_mm(grid)
+    occ = grid.occupied
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(d, axis=2)
+    vals = med[occ & np.isfinite(med)]
+    if len(vals) == 0:
+        raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
+    m = np.median(vals)
+    mad = 1.4826 * np.median(np.abs(vals - m))
+    thr = m + std_ratio * max(mad, 0.05 * m)
+    removed = occ & (~np.isfinite(med) | (med > thr))
+    xyz = grid.xyz_mm.copy()
+    xyz[removed] = np.nan
+    count = np.where(removed, 0, grid.count)
+    return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm), removed
+
+
+def remove_outliers_knn(points_mm, *, k: int = 8, std_ratio: float = 1.0, workers: int = -1) -> np.ndarray:
+    """The paper's statistical outlier removal on an unstructured cloud (PCL semantics).
+
+    Mean distance of each point to its ``k`` nearest neighbours; points beyond
+    ``mean + std_ratio * std`` of that distribution are outliers. Returns the (N,) bool keep-mask.
+    """
+    P = np.asarray(points_mm, float)
+    if len(P) <= k:
+        raise EstimationError(f"outlier removal needs more than k={k} points, got {len(P)}")
+    d, _ = cKDTree(P).query(P, k=k + 1, workers=workers)
+    md = d[:, 1:].mean(axis=1)
+    return md <= md.mean() + std_ratio * md.std()
+
+
+def voxel_downsample(points_mm, *, voxel_mm: float) -> np.ndarray:
+    """Voxel-grid down-sampling (small_gicp): one averaged point per occupied voxel."""
+    import small_gicp
+
+    P = np.ascontiguousarray(points_mm, dtype=np.float64)
+    return np.asarray(small_gicp.voxelgrid_sampling(P, voxel_mm).points())[:, :3].copy()
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    plane: Plane            # the part's top surface
+    top_mask: np.ndarray    # (H, W) bool cells of the part's top surface (largest connected component)
+    support_mask: np.ndarray  # (H, W) bool: inside the sensor's field of view (convex hull of the data)
+    other_planes: tuple = ()
+
+
+def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, min_fraction: float = 0.05,
+                        rng=0) -> Segmentation:
+    """Dominant planes by RANSAC; the part's top = the supported plane nearest the sensor.
+
+    Up to three planes are extracted in turn (plate top, table, ...); among those holding at least
+    ``min_fraction`` of the cells the one with the smallest mean depth is the part's top surface.
+    Its cells are then reduced to the largest 8-connected component (object segmentation).
+    """
+    occ = grid.occupied
+    pts = grid.xyz_mm[occ]
+    if len(pts) < 100:
+        raise EstimationError(f"only {len(pts)} valid cells: too few for plane segmentation")
+    if threshold_mm is None:
+        threshold_mm = max(0.05, 8 * _local_noise_mm(grid))
+    remaining = np.ones(len(pts), bool)
+    planes = []
+    for _ in range(3):
+        if remaining.sum() < min_fraction * len(pts):
+            break
+        sub = pts[remaining]
+        pl = fit_plane(sub, method="ransac", threshold_mm=threshold_mm, max_iterations=300, rng=rng)
+        inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
+        if inl[remaining].sum() < min_fraction * len(pts):
+            break
+        planes.append((pl, inl))
+        remaining &= ~inl
+    if not planes:
+        raise EstimationError("no dominant plane found in the cloud")
+    depth = [np.median(pts[inl][:, 2]) for _, inl in planes]
+    top_i = int(np.argmin(depth))
+    plane, inl = planes[top_i]
+    top = np.zeros(grid.shape, bool)
+    top[occ] = inl
+    lab, n = ndimage.label(top, structure=np.ones((3, 3)))
+    if n > 1:
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        top = lab == int(np.argmax(sizes))
+    # Refit the plane on the segmented top surface (least squares on inliers).
+    plane = fit_plane(grid.xyz_mm[top], method="lsq")
+    support = _convex_support(occ)
+    others = tuple(p for i, (p, _) in enumerate(planes) if i != top_i)
+    return Segmentation(plane=plane, top_mask=top, support_mask=support, other_planes=others)
+
+
+def _local_noise_mm(grid: OrthoGrid) -> float:
+    """Robust depth noise from horizontal neighbour differences (sigma of one point)."""
+    z = grid.z_mm
+    dz = (z[:, 1:] - z[:, :-1]).ravel()
+    dz = dz[np.isfinite(dz)]
+    if len(dz) == 0:
+        return 0.01
+    return float(1.4826 * np.median(np.abs(dz - np.median(dz))) / np.sqrt(2))
+
+
+def _convex_support(occ: np.ndarray) -> np.ndarray:
+    import cv2
+
+    ys, xs = np.nonzero(occ)
+    pts = np.column_stack([xs, ys]).astype(np.int32)
+    hull = cv2.convexHull(pts)
+    m = np.zeros(occ.shape, np.uint8)
+    cv2.fillConvexPoly(m, hull, 1)
+    return m.astype(bool)

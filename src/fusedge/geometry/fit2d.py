@@ -1,0 +1,196 @@
+"""Robust geometric fits of circles and lines to 2-D points (mm or px).
+
+Geometric (orthogonal-distance) fits, which are unbiased on arcs unlike the algebraic Kasa fit
+(see ../shared/notes/limits.md D.2), made robust by iteratively re-weighted least squares with
+Tukey's biweight and a MAD scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusedge.errors import EstimationError
+
+
+@dataclass(frozen=True)
+class CircleFit:
+    center: np.ndarray      # (2,)
+    radius: float
+    rms: float              # RMS residual of the inliers
+    n_points: int           # inliers
+    inliers: np.ndarray     # (N,) bool over the input points
+    residuals: np.ndarray   # (N,) signed radial residuals
+    sigma_center: float     # 1-sigma centre uncertainty per axis (KCR, full circle 2 s^2/N)
+    sigma_radius: float
+    coverage_deg: float     # angular span covered by the inliers
+
+
+@dataclass(frozen=True)
+class LineFit:
+    point: np.ndarray       # (2,) centroid of the inliers
+    direction: np.ndarray   # (2,) unit
+    rms: float
+    n_points: int
+    inliers: np.ndarray
+    residuals: np.ndarray   # (N,) signed distances along the normal (-dir_y, dir_x)
+    sigma_offset: float
+    sigma_angle_rad: float
+    length: float           # extent of the inliers along the line
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.array([-self.direction[1], self.direction[0]])
+
+    def distance(self, p) -> float:
+        return float(abs((np.asarray(p, float) - self.point) @ self.normal))
+
+
+def circle_kasa(points) -> tuple[np.ndarray, float]:
+    """Algebraic (Kasa) circle fit; a starting point for the geometric fit."""
+    P = np.asarray(points, float)
+    if len(P) < 3:
+        raise EstimationError(f"circle fit needs >= 3 points, got {len(P)}")
+    c0 = P.mean(0)
+    Q = P - c0
+    A = np.c_[2 * Q, np.ones(len(Q))]
+    b = (Q**2).sum(1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:2]
+    r2 = sol[2] + c @ c
+    if not np.isfinite(r2) or r2 <= 0:
+        raise EstimationError("circle fit: degenerate (collinear) points")
+    return c + c0, float(np.sqrt(r2))
+
+
+def _tukey(r, c):
+    u = r / c
+    w = (1 - u**2) ** 2
+    w[np.abs(u) >= 1] = 0
+    return w
+
+
+def _coverage_deg(P, c) -> float:
+    ang = np.sort(np.arctan2(P[:, 1] - c[1], P[:, 0] - c[0]))
+    if len(ang) < 2:
+        return 0.0
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    return float(np.degrees(2 * np.pi - gaps.max()))
+
+
+def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
+               max_iterations: int = 30) -> CircleFit:
+    """Geometric circle fit, optionally robust (Tukey IRLS).
+
+    Parameters
+    ----------
+    points : (N, 2)
+    init : (center (2,), radius) or None (Kasa)
+    scale_floor : float
+        Lower bound of the robust residual scale (same units as the points), so that nearly
+        noise-free data does not reject good points.
+    """
+    P = np.asarray(points, float)
+    if len(P) < 3:
+        raise EstimationError(f"circle fit needs >= 3 points, got {len(P)}")
+    c, r = (np.asarray(init[0], float), float(init[1])) if init is not None else circle_kasa(P)
+    w = np.ones(len(P))
+    for it in range(max_iterations):
+        d = P - c
+        dist = np.hypot(d[:, 0], d[:, 1])
+        res = dist - r
+        if robust and it > 0:
+            act = w > 0
+            s = 1.4826 * np.median(np.abs(res[act] - np.median(res[act]))) if act.sum() > 3 else 0.0
+            s = max(s, scale_floor, 1e-12)
+            w = _tukey(res, tukey_c * s)
+        if (w > 0).sum() < 3:
+            raise EstimationError("robust circle fit: fewer than 3 points kept")
+        # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            J = np.column_stack([-d[:, 0] / dist, -d[:, 1] / dist, -np.ones(len(P))])
+        J[~np.isfinite(J)] = 0
+        sw = np.sqrt(w)
+        step, *_ = np.linalg.lstsq(J * sw[:, None], -res * sw, rcond=None)
+        c = c + step[:2]
+        r = r + step[2]
+        if np.abs(step).max() < 1e-12 * max(1.0, abs(r)) and it > 2:
+            break
+    d = P - c
+    res = np.hypot(d[:, 0], d[:, 1]) - r
+    inl = w > 0 if robust else np.ones(len(P), bool)
+    n = int(inl.sum())
+    rms = float(np.sqrt(np.mean(res[inl] ** 2)))
+    sig = rms / np.sqrt(max(n, 1))
+    return CircleFit(center=c, radius=float(r), rms=rms, n_points=n, inliers=inl, residuals=res,
+                     sigma_center=float(np.sqrt(2) * sig), sigma_radius=float(sig),
+                     coverage_deg=_coverage_deg(P[inl], c))
+
+
+def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
+             max_iterations: int = 30) -> LineFit:
+    """Total-least-squares line, optionally robust (Tukey IRLS)."""
+    P = np.asarray(points, float)
+    if len(P) < 2:
+        raise EstimationError(f"line fit needs >= 2 points, got {len(P)}")
+    w = np.ones(len(P))
+    if init is not None:
+        p0, d0 = np.asarray(init[0], float), np.asarray(init[1], float)
+        nrm = np.array([-d0[1], d0[0]]) / np.linalg.norm(d0)
+        res = (P - p0) @ nrm
+        s = max(1.4826 * np.median(np.abs(res - np.median(res))), scale_floor, 1e-12)
+        w = _tukey(res - np.median(res), tukey_c * s) if robust else w
+    for it in range(max_iterations):
+        if (w > 0).sum() < 2:
+            raise EstimationError("robust line fit: fewer than 2 points kept")
+        ww = w / w.sum()
+        c = ww @ P
+        Q = (P - c) * np.sqrt(ww)[:, None]
+        _, _, vt = np.linalg.svd(Q, full_matrices=False)
+        d = vt[0]
+        nrm = np.array([-d[1], d[0]])
+        res = (P - c) @ nrm
+        if not robust:
+            break
+        act = w > 0
+        s = max(1.4826 * np.median(np.abs(res[act])), scale_floor, 1e-12)
+        w_new = _tukey(res, tukey_c * s)
+        if np.allclose(w_new, w, atol=1e-10):
+            break
+        w = w_new
+    inl = w > 0 if robust else np.ones(len(P), bool)
+    n = int(inl.sum())
+    if d[0] < 0 or (d[0] == 0 and d[1] < 0):
+        d = -d
+    nrm = np.array([-d[1], d[0]])
+    c = P[inl].mean(0)
+    res = (P - c) @ nrm
+    rms = float(np.sqrt(np.mean(res[inl] ** 2)))
+    t = (P[inl] - c) @ d
+    length = float(t.max() - t.min()) if n else 0.0
+    sig_off = rms / np.sqrt(max(n, 1))
+    sig_ang = float(np.sqrt(12.0) * rms / (np.sqrt(max(n, 1)) * max(length, 1e-12)))
+    return LineFit(point=c, direction=d, rms=rms, n_points=n, inliers=inl, residuals=res,
+                   sigma_offset=float(sig_off), sigma_angle_rad=sig_ang, length=length)
+
+
+def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np.ndarray:
+    """Inlier mask of the best 2-point line hypothesis (for grouping coarse 3-D edges)."""
+    P = np.asarray(points, float)
+    if len(P) < 2:
+        return np.zeros(len(P), bool)
+    rng = np.random.default_rng(rng)
+    i = rng.integers(0, len(P), iterations)
+    j = rng.integers(0, len(P), iterations)
+    d = P[j] - P[i]
+    L = np.linalg.norm(d, axis=1)
+    ok = L > 1e-9
+    if not ok.any():
+        return np.zeros(len(P), bool)
+    nrm = np.column_stack([-d[ok, 1], d[ok, 0]]) / L[ok, None]
+    off = np.einsum("ij,ij->i", nrm, P[i[ok]])
+    sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
+    counts = (np.abs(sub @ nrm.T - off) < threshold).sum(0)
+    b = int(np.argmax(counts))
+    return np.abs(P @ nrm[b] - off[b]) < threshold

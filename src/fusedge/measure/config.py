@@ -1,0 +1,38 @@
+"""Measurement settings (all unit-suffixed), loadable from a recipe's ``[settings]`` table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from fusedge.errors import InputError
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    mode: str = "fused"                 # fused | 2d | 3d
+    edges3d: str = "step"               # step (Algorithm 1) | laplacian (eq. (1)-(4))
+    lateral_resolution_mm: float | None = None  # down-sampling pitch; None = the cloud's own pitch
+    outlier_std_ratio: float = 3.0
+    step_radius_cells: int = 3
+    laplacian_threshold_mm: float = 0.5
+    roi_inner_mm: float = 0.6           # ROI reaches this far into the hole / off the part from the 3-D edge
+    roi_outer_mm: float = 0.3           # and this far onto the part
+    smoothing_sigma_px: float = 1.0     # Gaussian pre-smoothing of the 2-D gradient
+    max_normal_angle_deg: float = 30.0  # edge normal vs expected feature normal
+    min_hole_diameter_mm: float = 0.8
+    max_hole_diameter_mm: float = 20.0
+    min_line_length_mm: float = 3.0
+    max_holes_2d: int = 6               # --mode 2d: Hough candidates kept
+
+    def __post_init__(self):
+        if self.mode not in ("fused", "2d", "3d"):
+            raise InputError(f"mode must be fused, 2d or 3d, got {self.mode!r}")
+        if self.edges3d not in ("step", "laplacian"):
+            raise InputError(f"edges3d must be step or laplacian, got {self.edges3d!r}")
+
+    def with_updates(self, **kw) -> "MeasureConfig":
+        names = {f.name for f in fields(self)}
+        bad = [k for k in kw if k not in names]
+        if bad:
+            raise InputError(f"unknown setting(s): {', '.join(bad)} (known: {', '.join(sorted(names))})")
+        return replace(self, **kw)

@@ -1,0 +1,279 @@
+"""Critical-dimension measurement by 3-D-guided 2-D edge fusion (Chen et al. 2018), and its two foils.
+
+``mode="fused"`` (the paper's method, then beyond it): cloud pre-processing on the orthographic grid,
+3-D edges (Algorithm 1 or the Laplacian), coarse holes/boundaries from them, regions of interest in the
+image, sub-pixel Canny edges, a seeded Hough vote and robust fits in the part's top plane (mm).
+``mode="2d"``: the conventional method the paper argues against — Canny + Hough on the whole image — with
+the same sub-pixel refinement and metric conversion. ``mode="3d"``: the coarse 3-D features alone.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from fusedge.edges3d.detectors import Edges3D, laplacian_edges, step_edges
+from fusedge.edges3d.features import CoarseHole, CoarseLine, group_edges
+from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
+from fusedge.errors import EstimationError, InputError
+from fusedge.geometry.camera import Camera
+from fusedge.geometry.plane import PlaneFrame
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.refine import refine_hole, refine_line
+
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Hole:
+    center_mm: np.ndarray
+    diameter_mm: float
+    center_px: np.ndarray
+    fit_rms_mm: float
+    n_edge_points: int
+    roundness_mm: float
+    sigma_center_mm: float
+    sigma_diameter_mm: float
+    coverage_deg: float
+    source: str                      # fused | 2d | 3d
+    edge_uv_px: np.ndarray = field(repr=False)
+    roi_px: list = field(repr=False, default_factory=list)
+    center_ab_mm: np.ndarray = field(repr=False, default=None)
+
+
+@dataclass(frozen=True)
+class Line:
+    point_mm: np.ndarray
+    direction: np.ndarray
+    fit_rms_mm: float
+    n_edge_points: int
+    sigma_offset_mm: float
+    sigma_angle_rad: float
+    length_mm: float
+    source: str
+    edge_uv_px: np.ndarray = field(repr=False)
+    roi_px: list = field(repr=False, default_factory=list)
+    point_ab_mm: np.ndarray = field(repr=False, default=None)
+    direction_ab: np.ndarray = field(repr=False, default=None)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    mode: str
+    holes: list
+    lines: list
+    critical_dimensions: list        # dicts: hole, line, distance_mm, sigma_mm
+    plane: dict
+    cloud: dict
+    timing_ms: dict
+    edges3d_uv_px: np.ndarray = field(repr=False)
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        holes = [{
+            "center_mm": h.center_mm, "diameter_mm": h.diameter_mm, "center_px": h.center_px,
+            "fit_rms_mm": h.fit_rms_mm, "n_edge_points": h.n_edge_points, "roundness_mm": h.roundness_mm,
+            "sigma_center_mm": h.sigma_center_mm, "sigma_diameter_mm": h.sigma_diameter_mm,
+            "coverage_deg": h.coverage_deg,
+        } for h in self.holes]
+        lines = [{
+            "point_mm": ln.point_mm, "direction": ln.direction, "fit_rms_mm": ln.fit_rms_mm,
+            "n_edge_points": ln.n_edge_points, "sigma_offset_mm": ln.sigma_offset_mm,
+            "sigma_angle_rad": ln.sigma_angle_rad, "length_mm": ln.length_mm,
+        } for ln in self.lines]
+        return {"schema_version": SCHEMA_VERSION, "units": "mm", "mode": self.mode, "holes": holes,
+                "lines": lines, "critical_dimensions": self.critical_dimensions, "plane": self.plane,
+                "cloud": self.cloud, "timing_ms": self.timing_ms, "notes": self.notes}
+
+
+def _hole_from_fit(ref, cam, frame, source) -> Hole:
+    f = ref.fit
+    c3 = frame.to_3d(f.center)[0]
+    res = f.residuals[f.inliers]
+    return Hole(center_mm=c3, diameter_mm=2 * f.radius, center_px=cam.project(c3[None])[0],
+                fit_rms_mm=f.rms, n_edge_points=f.n_points, roundness_mm=float(res.max() - res.min()),
+                sigma_center_mm=f.sigma_center, sigma_diameter_mm=2 * f.sigma_radius, coverage_deg=f.coverage_deg,
+                source=source, edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, center_ab_mm=f.center)
+
+
+def _line_from_fit(ref, frame, source) -> Line:
+    f = ref.fit
+    return Line(point_mm=frame.to_3d(f.point)[0], direction=frame.direction_to_3d(f.direction)[0],
+                fit_rms_mm=f.rms, n_edge_points=f.n_points, sigma_offset_mm=f.sigma_offset,
+                sigma_angle_rad=f.sigma_angle_rad, length_mm=f.length, source=source,
+                edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, point_ab_mm=f.point, direction_ab=f.direction)
+
+
+def _same_line(a: Line, b: Line, *, angle_deg: float = 1.0, offset_mm: float = 0.1) -> bool:
+    cosang = abs(float(a.direction_ab @ b.direction_ab))
+    nrm = np.array([-a.direction_ab[1], a.direction_ab[0]])
+    return cosang > np.cos(np.radians(angle_deg)) and abs((b.point_ab_mm - a.point_ab_mm) @ nrm) < offset_mm
+
+
+def _critical_dimensions(holes, lines) -> list:
+    out = []
+    for i, h in enumerate(holes):
+        for j, ln in enumerate(lines):
+            nrm = np.array([-ln.direction_ab[1], ln.direction_ab[0]])
+            rel = h.center_ab_mm - ln.point_ab_mm
+            dist = float(abs(rel @ nrm))
+            along = float(rel @ ln.direction_ab)
+            # D.3 of the limits note: centre variance along the normal + line offset + angle lever arm.
+            sig = np.sqrt(h.sigma_center_mm**2 + ln.sigma_offset_mm**2 + (along * ln.sigma_angle_rad) ** 2)
+            out.append({"hole": i, "line": j, "distance_mm": dist, "sigma_mm": float(sig)})
+    return out
+
+
+def _mm_per_px_at_center(cam: Camera, frame: PlaneFrame, image_shape) -> float:
+    h, w = image_shape[:2]
+    uv = np.array([[w / 2, h / 2], [w / 2 + 10, h / 2]], float)
+    X = cam.intersect_plane(uv, frame.plane)
+    return float(np.linalg.norm(X[1] - X[0]) / 10)
+
+
+def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
+    """The conventional method: Canny + Hough circles and lines on the whole image."""
+    scale = _mm_per_px_at_center(cam, frame, image.shape)
+    img8 = image if image.dtype == np.uint8 else cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    blur = cv2.GaussianBlur(img8, (0, 0), 1.5)
+    edges = cv2.Canny(blur, 40, 100)
+    rmin = max(int(cfg.min_hole_diameter_mm / 2 / scale), 3)
+    rmax = int(cfg.max_hole_diameter_mm / 2 / scale)
+    circles = cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT, dp=1.5, minDist=2 * rmin, param1=100, param2=40,
+                               minRadius=rmin, maxRadius=rmax)
+    seeds_h = []
+    if circles is not None:
+        for x, y, r in circles[0][: cfg.max_holes_2d]:
+            X = cam.intersect_plane(np.array([[x, y], [x + r, y]]), frame.plane)
+            if np.all(np.isfinite(X)):
+                ab = frame.to_2d(X)
+                seeds_h.append((ab[0], float(np.linalg.norm(ab[1] - ab[0]))))
+    seeds_l = []
+    lines = cv2.HoughLines(edges, 1, np.pi / 360, threshold=max(100, min(image.shape) // 4))
+    if lines is not None:
+        rho, theta = lines[0][0]
+        p = np.array([np.cos(theta) * rho, np.sin(theta) * rho])
+        d = np.array([-np.sin(theta), np.cos(theta)])
+        X = cam.intersect_plane(np.array([p - 50 * d, p + 50 * d]), frame.plane)
+        if np.all(np.isfinite(X)):
+            ab = frame.to_2d(X)
+            dd = ab[1] - ab[0]
+            seeds_l.append(((ab[0] + ab[1]) / 2, dd / np.linalg.norm(dd)))
+    return seeds_h, seeds_l
+
+
+def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
+                 config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
+    """Measure holes, straight boundaries and hole-to-boundary critical dimensions.
+
+    Parameters
+    ----------
+    image : (H, W) grey image (not rescaled), same viewpoint as the cloud's sensor
+    points_mm : (N, 3) cloud in the sensor frame (mm), z along the sensor axis
+    camera : calibrated camera, ``X_cam = R X_cloud + t``
+    config : settings (mode, detectors, ROI widths, ...)
+    timing_ms : extra timings to report (e.g. loading), merged into the result
+
+    Raises
+    ------
+    InputError for inconsistent inputs; EstimationError when no part surface is found.
+    """
+    cfg = config or MeasureConfig()
+    T = dict(timing_ms or {})
+    t0 = time.perf_counter()
+    if image.ndim != 2 or image.size == 0:
+        raise InputError(f"image must be a non-empty (H, W) grey array, got shape {image.shape}")
+    P = np.asarray(points_mm, float)
+    notes = []
+    tic = time.perf_counter()
+    grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm)
+    grid, removed = remove_outliers_grid(grid, std_ratio=cfg.outlier_std_ratio)
+    seg = segment_top_surface(grid)
+    top_pts = grid.xyz_mm[seg.top_mask]
+    frame = PlaneFrame(seg.plane, origin_hint_mm=top_pts.mean(0))
+    T["preprocess"] = 1e3 * (time.perf_counter() - tic)
+
+    tic = time.perf_counter()
+    if cfg.edges3d == "step":
+        e3 = step_edges(grid, seg.top_mask, radius_cells=cfg.step_radius_cells, support_mask=seg.support_mask)
+    else:
+        e3 = laplacian_edges(grid, seg.top_mask, threshold_mm=cfg.laplacian_threshold_mm,
+                             support_mask=seg.support_mask)
+    coarse_h, coarse_l = group_edges(e3, frame, top_pts, grid.pitch_mm,
+                                     min_hole_radius_mm=cfg.min_hole_diameter_mm / 2,
+                                     max_hole_radius_mm=cfg.max_hole_diameter_mm / 2,
+                                     min_line_length_mm=cfg.min_line_length_mm)
+    T["edges3d"] = 1e3 * (time.perf_counter() - tic)
+    e3_uv = camera.project(e3.points_mm) if len(e3.points_mm) else np.zeros((0, 2))
+
+    holes, lines = [], []
+    tic = time.perf_counter()
+    if cfg.mode == "3d":
+        for ch in coarse_h:
+            c3 = frame.to_3d(ch.center_ab_mm)[0]
+            holes.append(Hole(center_mm=c3, diameter_mm=2 * ch.radius_mm, center_px=camera.project(c3[None])[0],
+                              fit_rms_mm=ch.rms_mm, n_edge_points=ch.n_points, roundness_mm=float("nan"),
+                              sigma_center_mm=ch.rms_mm * np.sqrt(2 / max(ch.n_points, 1)),
+                              sigma_diameter_mm=2 * ch.rms_mm / np.sqrt(max(ch.n_points, 1)),
+                              coverage_deg=ch.coverage_deg, source="3d", edge_uv_px=np.zeros((0, 2)),
+                              center_ab_mm=ch.center_ab_mm))
+        for cl in coarse_l:
+            lines.append(Line(point_mm=frame.to_3d(cl.point_ab_mm)[0],
+                              direction=frame.direction_to_3d(cl.direction_ab)[0], fit_rms_mm=cl.rms_mm,
+                              n_edge_points=cl.n_points, sigma_offset_mm=cl.rms_mm / np.sqrt(max(cl.n_points, 1)),
+                              sigma_angle_rad=float("nan"), length_mm=cl.length_mm, source="3d",
+                              edge_uv_px=np.zeros((0, 2)), point_ab_mm=cl.point_ab_mm,
+                              direction_ab=cl.direction_ab))
+    else:
+        if cfg.mode == "fused":
+            seeds_h = [(ch.center_ab_mm, ch.radius_mm) for ch in coarse_h]
+            seeds_l = [(cl.point_ab_mm, cl.direction_ab, cl.object_side) for cl in coarse_l]
+            inner, outer = cfg.roi_inner_mm, cfg.roi_outer_mm
+        else:
+            sh, sl = _detect_2d_seeds(image, camera, frame, cfg)
+            seeds_h = sh
+            seeds_l = [(p, d, None) for p, d in sl]
+            inner = outer = 0.25
+        T["seeds2d"] = 1e3 * (time.perf_counter() - tic)
+        tic = time.perf_counter()
+        for c_ab, r in seeds_h:
+            try:
+                ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
+                                  sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg)
+            except EstimationError as err:
+                notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
+                continue
+            if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
+                continue
+            if any(np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius for h in holes):
+                continue  # duplicate detection (2d mode)
+            holes.append(_hole_from_fit(ref, camera, frame, cfg.mode))
+        for p_ab, d_ab, side in seeds_l:
+            try:
+                ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
+                                  outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
+                                  max_angle_deg=cfg.max_normal_angle_deg)
+            except EstimationError as err:
+                notes.append(f"boundary seed not confirmed in 2-D: {err}")
+                continue
+            new = _line_from_fit(ref, frame, cfg.mode)
+            dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
+            if dup:
+                if lines[dup[0]].n_edge_points < new.n_edge_points:
+                    lines[dup[0]] = new
+                continue
+            lines.append(new)
+    T["edges2d_fit"] = 1e3 * (time.perf_counter() - tic)
+    cds = _critical_dimensions(holes, lines)
+    T["total"] = T.get("load", 0.0) + 1e3 * (time.perf_counter() - t0)
+    plane = {"normal": seg.plane.normal, "d_mm": seg.plane.d_mm, "rms_mm": seg.plane.rms_mm,
+             "n_cells": int(seg.top_mask.sum())}
+    cloud = {"n_points": int(len(P)), "pitch_mm": grid.pitch_mm, "n_outlier_cells_removed": int(removed.sum()),
+             "edges3d_method": e3.method, "n_edge_points_3d": int(len(e3.points_mm)),
+             "coarse_holes": len(coarse_h), "coarse_lines": len(coarse_l),
+             "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape)}
+    return Measurement(mode=cfg.mode, holes=holes, lines=lines, critical_dimensions=cds, plane=plane, cloud=cloud,
+                       timing_ms=T, edges3d_uv_px=e3_uv, notes=notes)

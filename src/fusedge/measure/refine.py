@@ -1,0 +1,215 @@
+"""3-D-guided 2-D refinement of one hole or one boundary line (the 2018 method's steps 3-5, then beyond).
+
+A coarse feature (from the 3-D edges, or from a 2-D Hough detection) gives a region of interest in the
+image. Inside it: Canny edges refined to sub-pixel positions, filtered by the direction of their normal,
+back-projected through the calibrated (distorted) camera onto the part's top plane, a Hough vote in the
+plane seeded by the coarse geometry (radius about the coarse centre for a hole, offset along the normal
+for a line, counted as angular/length coverage so that a fibre segment cannot outvote a whole rim), and
+finally a robust geometric fit in millimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fusedge.edges2d.subpixel import SubpixelEdges, canny_subpixel
+from fusedge.errors import EstimationError
+from fusedge.geometry.camera import Camera
+from fusedge.geometry.fit2d import CircleFit, LineFit, fit_circle, fit_line
+from fusedge.geometry.plane import PlaneFrame
+
+
+@dataclass(frozen=True)
+class RefinedHole:
+    fit: CircleFit
+    edges: SubpixelEdges          # accepted edge points (image)
+    roi_px: list                  # polygons (K, 2) outlining the ROI
+    mm_per_px: float
+    polarity: int                 # +1: brighter outside the hole
+
+
+@dataclass(frozen=True)
+class RefinedLine:
+    fit: LineFit
+    edges: SubpixelEdges
+    roi_px: list
+    mm_per_px: float
+    polarity: int
+
+
+def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
+    return cam.project(frame.to_3d(ab))
+
+
+def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray, tuple]:
+    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box."""
+    H, W = image_shape[:2]
+    allp = np.vstack([p for p in polys_in if len(p)])
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    if len(allp) == 0:
+        return np.zeros((0, 0), bool), (0, 0, 0, 0)
+    x0, y0 = np.floor(allp.min(0)).astype(int) - 2
+    x1, y1 = np.ceil(allp.max(0)).astype(int) + 3
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x1 - x0 < 5 or y1 - y0 < 5:
+        return np.zeros((0, 0), bool), (0, 0, 0, 0)
+    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    shift = np.array([x0, y0], float)
+    def pts(p):
+        q = p[np.all(np.isfinite(p), axis=1)] - shift
+        return [np.round(q * 16).astype(np.int32)]
+    for p in polys_in:
+        cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
+    for p in polys_out:
+        cv2.fillPoly(m, pts(p), 0, lineType=cv2.LINE_8, shift=4)
+    return m.astype(bool), (x0, y0, x1, y1)
+
+
+def _backproject(cam, frame, e: SubpixelEdges):
+    X = cam.intersect_plane(e.uv_px, frame.plane)
+    ok = np.all(np.isfinite(X), axis=1)
+    return frame.to_2d(X[ok]), ok
+
+
+def _image_direction(cam, frame, ab, dir_ab, uv):
+    """Unit image direction of the plane direction ``dir_ab`` at plane points ``ab`` (pixels ``uv``)."""
+    step_mm = 0.01
+    uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
+    d = uv2 - uv
+    L = np.linalg.norm(d, axis=1)
+    return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
+
+
+def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
+    """For each value bin in [lo, hi): how many sectors hold a value within +-halfwidth bins."""
+    nb = max(int(np.ceil((hi - lo) / bin_w)), 1)
+    b = np.floor((values - lo) / bin_w).astype(int)
+    ok = (b >= 0) & (b < nb)
+    occ = np.zeros((nb, n_sectors), bool)
+    occ[b[ok], sectors[ok]] = True
+    # dilate along the value axis
+    k = halfwidth_bins
+    dil = occ.copy()
+    for s in range(1, k + 1):
+        dil[s:] |= occ[:-s]
+        dil[:-s] |= occ[s:]
+    cov = dil.sum(1)
+    return cov, lo + (np.arange(nb) + 0.5) * bin_w
+
+
+def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
+                sigma_px=1.0, max_angle_deg=30.0) -> RefinedHole:
+    """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
+
+    Raises EstimationError when no rim is found in the ROI.
+    """
+    c0 = np.asarray(center_ab, float)
+    r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
+    r_out = radius_mm + outer_mm
+    th = np.linspace(0, 2 * np.pi, 721)
+    circ = np.column_stack([np.cos(th), np.sin(th)])
+    poly_out = _project_ab(cam, frame, c0 + r_out * circ)
+    poly_in = _project_ab(cam, frame, c0 + r_in * circ)
+    mask, bbox = _roi_mask([poly_out], [poly_in], image.shape)
+    if mask.size == 0:
+        raise EstimationError("hole ROI falls outside the image")
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
+    if len(e) < 12:
+        raise EstimationError("no 2-D edges in the hole's region of interest")
+    ab, ok = _backproject(cam, frame, e)
+    e = e.select(ok)
+    rel = ab - c0
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    radial = rel / np.maximum(dist, 1e-12)[:, None]
+    duv, mm_per_px = _image_direction(cam, frame, ab, radial, e.uv_px)
+    scale = float(np.median(mm_per_px))
+    cosang = np.einsum("ij,ij->i", e.normal, duv)
+    cmin = np.cos(np.radians(max_angle_deg))
+    n_sec = 90
+    sectors = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
+    best = None
+    for pol in (1, -1):
+        keep = pol * cosang > cmin
+        if keep.sum() < 12:
+            continue
+        cov, centers = _coverage_vote(dist[keep], sectors[keep], n_sec, r_in, r_out, 0.5 * scale)
+        i = int(np.argmax(cov))
+        if best is None or cov[i] > best[0]:
+            best = (int(cov[i]), pol, float(centers[i]), keep)
+    if best is None or best[0] < 0.4 * n_sec:
+        raise EstimationError("no closed rim found in the hole's region of interest")
+    _, pol, r0, keep = best
+    sel = keep & (np.abs(dist - r0) < 4 * scale)
+    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale)
+    for win in (3.0, 2.0):
+        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
+        sel = keep & (np.abs(d2) < max(win * 4 * fit.rms, win * 0.5 * scale))
+        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale)
+    idx = np.flatnonzero(sel)[fit.inliers]
+    return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol)
+
+
+def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
+                inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0) -> RefinedLine:
+    """Measure one straight boundary in the image, seeded by a coarse line in the plane.
+
+    ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
+    (``outer_mm`` onto the part, ``inner_mm`` off it); None for a symmetric ROI of ``inner_mm``.
+    """
+    p0 = np.asarray(point_ab, float)
+    d = np.asarray(direction_ab, float)
+    d = d / np.linalg.norm(d)
+    nrm = np.array([-d[1], d[0]])
+    s = 1.0 if object_side is None else float(np.sign(object_side) or 1.0)
+    lo, hi = (-inner_mm, outer_mm) if object_side is not None else (-inner_mm, inner_mm)
+    # Extent along the line that projects into the image.
+    t = np.linspace(-200, 200, 4001)
+    uv = _project_ab(cam, frame, p0 + t[:, None] * d)
+    H, W = image.shape[:2]
+    inside = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+    if inside.sum() < 2:
+        raise EstimationError("line ROI falls outside the image")
+    t = np.linspace(t[inside].min(), t[inside].max(), 200)
+    side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
+    side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
+    poly = np.vstack([side_a, side_b[::-1]])
+    mask, bbox = _roi_mask([poly], [], image.shape)
+    if mask.size == 0:
+        raise EstimationError("line ROI falls outside the image")
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
+    if len(e) < 12:
+        raise EstimationError("no 2-D edges in the boundary's region of interest")
+    ab, ok = _backproject(cam, frame, e)
+    e = e.select(ok)
+    off = (ab - p0) @ (s * nrm)
+    along = (ab - p0) @ d
+    duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
+    scale = float(np.median(mm_per_px))
+    cosang = np.einsum("ij,ij->i", e.normal, duv)
+    cmin = np.cos(np.radians(max_angle_deg))
+    L = max(float(t.max() - t.min()), 1e-6)
+    n_sec = int(np.clip(L / 0.25, 8, 400))
+    sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
+    best = None
+    for pol in (1, -1):
+        keep = pol * cosang > cmin
+        if keep.sum() < 12:
+            continue
+        cov, centers = _coverage_vote(off[keep], sectors[keep], n_sec, lo, hi, 0.5 * scale)
+        i = int(np.argmax(cov))
+        if best is None or cov[i] > best[0]:
+            best = (int(cov[i]), pol, float(centers[i]), keep)
+    if best is None or best[0] < 0.3 * n_sec:
+        raise EstimationError("no straight boundary found in its region of interest")
+    _, pol, o0, keep = best
+    sel = keep & (np.abs(off - o0) < 4 * scale)
+    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
+    for win in (3.0, 2.0):
+        r = (ab - fit.point) @ fit.normal
+        sel = keep & (np.abs(r) < max(win * 4 * fit.rms, win * 0.5 * scale))
+        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
+    idx = np.flatnonzero(sel)[fit.inliers]
+    return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol)

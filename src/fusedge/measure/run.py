@@ -1,0 +1,106 @@
+"""File-level measurement job shared by `fusedge measure`, `fusedge repeat` and `fusedge demo`.
+
+Loads and validates the three inputs, measures, evaluates a recipe, and writes ``result.json`` and
+``overlay.png`` atomically (nothing is written when the inputs are bad or nothing is found).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import cv2
+
+from fusedge.errors import InputError, NothingFoundError
+from fusedge.io import atomic_path, read_cloud, read_image, write_json_atomic
+from fusedge.io.calibration import check_cloud_projects, check_image_fits, read_calibration
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.pipeline import measure_part
+from fusedge.measure.recipe import evaluate_recipe, read_recipe
+
+
+def load_inputs(image_path, cloud_path, calib_path):
+    """Read and cross-check image, cloud and calibration; returns (image, points_mm, camera, load_ms)."""
+    tic = time.perf_counter()
+    image = read_image(image_path)
+    cloud = read_cloud(cloud_path)
+    camera = read_calibration(calib_path)
+    check_image_fits(camera, image.shape, calib_path)
+    check_cloud_projects(camera, cloud.points_mm, calib_path)
+    return image, cloud.points_mm, camera, 1e3 * (time.perf_counter() - tic)
+
+
+def run_measure(image_path, cloud_path, calib_path, out_dir=None, *, config: MeasureConfig | None = None,
+                recipe_path=None, write_overlay: bool = True) -> dict:
+    """Measure one capture; returns the result dict (as written to ``result.json``).
+
+    Raises InputError (bad inputs) or NothingFoundError (no hole found).
+    """
+    recipe = read_recipe(recipe_path) if recipe_path else None
+    cfg = config or MeasureConfig()
+    if recipe and recipe.settings:
+        cfg = cfg.with_updates(**recipe.settings)
+    image, points, camera, load_ms = load_inputs(image_path, cloud_path, calib_path)
+    try:
+        m = measure_part(image, points, camera, config=cfg, timing_ms={"load": load_ms})
+    except InputError as e:
+        raise InputError(str(e), cloud_path) from None
+    except Exception as e:  # EstimationError: e.g. no plane in the cloud
+        from fusedge.errors import EstimationError
+
+        if isinstance(e, EstimationError):
+            raise NothingFoundError(f"{cloud_path}: {e}") from None
+        raise
+    if not m.holes:
+        why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
+        raise NothingFoundError(f"{image_path}: no hole found ({m.mode} mode; {why})")
+    result = m.to_dict()
+    result["inputs"] = {"image": str(image_path), "cloud": str(cloud_path), "calib": str(calib_path)}
+    if recipe is not None:
+        result["recipe"] = {"path": recipe.path, **evaluate_recipe(recipe, result)}
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if write_overlay:
+            from fusedge.report.overlay import draw_overlay
+
+            tic = time.perf_counter()
+            ov = draw_overlay(image, m, camera, m.plane["normal"], m.plane["d_mm"])
+            with atomic_path(out / "overlay.png") as tmp:
+                if not cv2.imwrite(str(tmp), ov):
+                    raise InputError("could not write overlay", out / "overlay.png")
+            result["timing_ms"]["overlay"] = 1e3 * (time.perf_counter() - tic)
+        write_json_atomic(out / "result.json", result)
+    return result
+
+
+def summary_text(result: dict, out_dir=None) -> str:
+    t = result["timing_ms"]
+    lines = [f"fusedge measure: {len(result['holes'])} hole(s), {len(result['lines'])} boundary line(s) "
+             f"({result['mode']} mode, {t['total']:.0f} ms)"]
+    for i, h in enumerate(result["holes"]):
+        c = h["center_mm"]
+        lines.append(f"  H{i}  D = {h['diameter_mm']:.4f} mm (+-{1e3 * h['sigma_diameter_mm']:.2f} um)  centre "
+                     f"({c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}) mm  rms {1e3 * h['fit_rms_mm']:.2f} um  "
+                     f"n = {h['n_edge_points']}")
+    for j, ln in enumerate(result["lines"]):
+        lines.append(f"  L{j}  boundary, rms {1e3 * ln['fit_rms_mm']:.2f} um, n = {ln['n_edge_points']}, "
+                     f"length {ln['length_mm']:.1f} mm")
+    for k, cd in enumerate(result["critical_dimensions"]):
+        lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
+                     f"(+-{1e3 * cd['sigma_mm']:.2f} um)")
+    if "recipe" in result:
+        r = result["recipe"]
+        for h in r["holes"]:
+            m = "not found" if h["diameter_mm_measured"] is None else f"{h['diameter_mm_measured']:.4f} mm"
+            lines.append(f"  recipe {h['name']}: D {h['diameter_mm']} +- {h['tolerance_mm']} mm -> {m} "
+                         f"{'PASS' if h['pass'] else 'FAIL'}")
+        for c in r["critical_dimensions"]:
+            m = "not found" if c["distance_mm_measured"] is None else f"{c['distance_mm_measured']:.4f} mm"
+            lines.append(f"  recipe {c['name']}: {c['distance_mm']} +- {c['tolerance_mm']} mm -> {m} "
+                         f"{'PASS' if c['pass'] else 'FAIL'}")
+        lines.append(f"  recipe: {'PASS' if r['pass'] else 'FAIL'}")
+    if out_dir is not None:
+        lines.append(f"wrote {Path(out_dir) / 'result.json'} and {Path(out_dir) / 'overlay.png'}")
+    return "\n".join(lines)

@@ -1,0 +1,81 @@
+"""Overlay image of a measurement: ROIs, accepted edge points, fitted circles and lines, labels in mm."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fusedge.geometry.camera import Camera
+from fusedge.geometry.plane import PlaneFrame
+
+
+def _to_bgr(image: np.ndarray) -> np.ndarray:
+    img = image
+    if img.dtype != np.uint8:
+        lo, hi = np.nanpercentile(img, [0.5, 99.5])
+        img = np.clip((img.astype(np.float64) - lo) / max(hi - lo, 1e-12) * 255, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+
+
+def _poly(img, pts, color, thickness=1, closed=True):
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) < 2:
+        return
+    cv2.polylines(img, [np.round(pts * 16).astype(np.int32)], closed, color, thickness, cv2.LINE_AA, shift=4)
+
+
+def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, plane_d_mm) -> np.ndarray:
+    """Return a BGR uint8 overlay of ``measurement`` (a :class:`fusedge.measure.pipeline.Measurement`)."""
+    from fusedge.types import Plane
+
+    out = _to_bgr(image)
+    frame = PlaneFrame(Plane(np.asarray(plane_normal, float), float(plane_d_mm)))
+    H, W = image.shape[:2]
+    fs = max(0.5, W / 1600)
+    th = max(1, int(round(W / 800)))
+    for uv in measurement.edges3d_uv_px[:: max(1, len(measurement.edges3d_uv_px) // 20000)]:
+        if np.all(np.isfinite(uv)):
+            out[int(np.clip(round(uv[1]), 0, H - 1)), int(np.clip(round(uv[0]), 0, W - 1))] = (255, 0, 255)
+    for feat in list(measurement.holes) + list(measurement.lines):
+        for poly in feat.roi_px:
+            _poly(out, poly, (0, 200, 255), 1)
+        for uv in feat.edge_uv_px:
+            x, y = int(round(uv[0])), int(round(uv[1]))
+            if 0 <= x < W and 0 <= y < H:
+                out[y, x] = (0, 255, 0)
+    t = np.linspace(0, 2 * np.pi, 721)
+    for i, h in enumerate(measurement.holes):
+        c_ab = frame.to_2d(h.center_mm[None])[0]
+        r = h.diameter_mm / 2
+        circ = camera.project(frame.to_3d(c_ab + r * np.column_stack([np.cos(t), np.sin(t)])))
+        _poly(out, circ, (0, 0, 255), th)
+        cx, cy = h.center_px
+        cv2.drawMarker(out, (int(cx), int(cy)), (0, 0, 255), cv2.MARKER_CROSS, int(20 * fs), th)
+        cv2.putText(out, f"H{i}: D {h.diameter_mm:.4f} mm", (int(cx + 10 * fs), int(cy - 10 * fs)),
+                    cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 255), th, cv2.LINE_AA)
+    for j, ln in enumerate(measurement.lines):
+        p_ab = frame.to_2d(ln.point_mm[None])[0]
+        d3 = ln.direction
+        d_ab = np.array([d3 @ frame.u, d3 @ frame.v])
+        s = np.linspace(-300, 300, 3001)
+        uv = camera.project(frame.to_3d(p_ab + s[:, None] * d_ab))
+        ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > -50) & (uv[:, 0] < W + 50) & (uv[:, 1] > -50) & (uv[:, 1] < H + 50)
+        _poly(out, uv[ok], (255, 120, 0), th, closed=False)
+        if ok.any():
+            q = uv[ok][len(uv[ok]) // 2]
+            cv2.putText(out, f"L{j}", (int(q[0] + 8), int(q[1] - 8)), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 120, 0), th,
+                        cv2.LINE_AA)
+    for k, cd in enumerate(measurement.critical_dimensions):
+        h = measurement.holes[cd["hole"]]
+        ln = measurement.lines[cd["line"]]
+        c_ab = frame.to_2d(h.center_mm[None])[0]
+        p_ab = frame.to_2d(ln.point_mm[None])[0]
+        d_ab = np.array([ln.direction @ frame.u, ln.direction @ frame.v])
+        foot = p_ab + ((c_ab - p_ab) @ d_ab) * d_ab
+        seg = camera.project(frame.to_3d(np.vstack([c_ab, foot])))
+        _poly(out, seg, (255, 255, 0), th, closed=False)
+        mid = seg.mean(0)
+        if np.all(np.isfinite(mid)):
+            cv2.putText(out, f"CD{k}: {cd['distance_mm']:.4f} mm", (int(mid[0] + 8), int(mid[1] + 20 * fs)),
+                        cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 0), th, cv2.LINE_AA)
+    return out
