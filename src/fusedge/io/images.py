@@ -1,0 +1,180 @@
+"""Intensity images: reading (PNG, TIFF, BMP, JPEG) to a 2-D array, and atomic writing.
+
+Pixel values are never rescaled: an 8-bit image comes back as uint8, a 16-bit one as uint16 with
+its stored values, a float32 TIFF as float32. Colour is converted to grey explicitly with
+``cv2.cvtColor`` (``*2GRAY``, weights 0.299 R + 0.587 G + 0.114 B) in the native dtype; an alpha
+channel is dropped. TIFF is decoded with tifffile (first page; stored channel order RGB), falling
+back to OpenCV for codecs tifffile cannot decode without ``imagecodecs`` (e.g. LZW, the OpenCV
+default). Other formats are decoded by OpenCV (``IMREAD_UNCHANGED``: no EXIF rotation).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tifffile
+
+from fusedge.errors import InputError, ShapeError
+from fusedge.io._atomic import atomic_path, write_bytes_atomic
+from fusedge.io._registry import read_input_bytes, suffix_of
+
+__all__ = ["read_image", "write_image", "IMAGE_SUFFIXES", "IMAGE_WRITE_SUFFIXES", "decode_raster"]
+
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
+IMAGE_WRITE_SUFFIXES = (".png", ".tif", ".tiff")
+TIFF_SUFFIXES = (".tif", ".tiff")
+#: Largest image accepted, in samples (OpenCV's default CV_IO_MAX_IMAGE_PIXELS): a corrupt
+#: header must not make us allocate gigabytes.
+MAX_SAMPLES = 1 << 30
+
+_CVT_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32))
+_GREY_WEIGHTS_RGB = np.array([0.299, 0.587, 0.114])
+
+
+def _decode_tiff(data: bytes, path: Path) -> tuple[np.ndarray, bool]:
+    err: Exception | None = None
+    try:
+        with tifffile.TiffFile(io.BytesIO(data)) as tif:
+            if len(tif.pages) == 0:
+                raise InputError("cannot decode TIFF: no image page in the file", path)
+            page = tif.pages[0]
+            shape = tuple(int(s) for s in page.shape)
+            if int(np.prod(shape, dtype=np.int64)) > MAX_SAMPLES:
+                raise InputError(f"image too large ({shape}, more than {MAX_SAMPLES} samples)", path)
+            if page.photometric == tifffile.PHOTOMETRIC.PALETTE:
+                raise InputError("palette (indexed-colour) TIFF is not supported", path)
+            arr = page.asarray()
+            axes = page.axes
+        if arr.ndim == 3 and axes == "SYX":  # planar configuration: channels first
+            arr = np.moveaxis(arr, 0, -1)
+        elif arr.ndim >= 3 and axes != "YXS":
+            raise InputError(f"unsupported TIFF layout (axes {axes}, shape {arr.shape})", path)
+        return arr, False
+    except InputError:
+        raise
+    except Exception as e:  # tifffile raises many types on bad data; OpenCV gets a second try
+        err = e
+    arr = _cv2_decode(data)
+    if arr is None:
+        raise InputError(f"cannot decode TIFF: {err}", path)
+    return arr, arr.ndim == 3
+
+
+def _cv2_decode(data: bytes) -> np.ndarray | None:
+    try:
+        return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        return None
+
+
+def decode_raster(data: bytes, path: str | os.PathLike) -> tuple[np.ndarray, bool]:
+    """Decode image bytes as stored; return ``(array, bgr)``.
+
+    ``array`` is (H, W) or (H, W, C) in the file's dtype; ``bgr`` says whether the channels are
+    in OpenCV's BGR(A) order (True) or in stored RGB(A) order (False). Zero-size images and
+    undecodable data raise :class:`InputError`.
+    """
+    p = Path(path)
+    if suffix_of(p) in TIFF_SUFFIXES:
+        arr, bgr = _decode_tiff(data, p)
+    else:
+        arr = _cv2_decode(data)
+        if arr is None:
+            kind = suffix_of(p).lstrip(".").upper() or "image"
+            raise InputError(f"cannot decode as {kind} (corrupt or not an image)", p)
+        bgr = arr.ndim == 3
+    if arr.size == 0 or arr.ndim < 2:
+        raise InputError(f"zero-size image (shape {arr.shape})", p)
+    return arr, bgr
+
+
+def _to_grey(arr: np.ndarray, bgr: bool, path: Path) -> np.ndarray:
+    if arr.dtype == np.bool_:
+        arr = arr.astype(np.uint8)  # bilevel TIFF: values 0/1, not rescaled
+    if arr.dtype.kind not in "iuf":
+        raise InputError(f"unsupported pixel type {arr.dtype}", path)
+    if arr.ndim == 2:
+        return arr
+    if arr.ndim == 3 and arr.shape[2] in (1, 2):  # grey, grey + alpha
+        return np.ascontiguousarray(arr[:, :, 0])
+    if arr.ndim == 3 and arr.shape[2] in (3, 4):
+        if arr.dtype in _CVT_DTYPES:
+            if arr.shape[2] == 3:
+                code = cv2.COLOR_BGR2GRAY if bgr else cv2.COLOR_RGB2GRAY
+            else:
+                code = cv2.COLOR_BGRA2GRAY if bgr else cv2.COLOR_RGBA2GRAY
+            return cv2.cvtColor(np.ascontiguousarray(arr), code)
+        if arr.dtype == np.float64:
+            w = _GREY_WEIGHTS_RGB[::-1] if bgr else _GREY_WEIGHTS_RGB
+            return arr[:, :, :3] @ w
+        raise InputError(f"colour image of type {arr.dtype}: grey conversion needs uint8, uint16, float32 or float64", path)
+    raise InputError(f"unsupported image layout (shape {arr.shape})", path)
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an intensity image as a 2-D array in its stored dtype.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.png .tif .tiff .bmp .jpg .jpeg``. 8/16-bit grey or colour, float32/float64 TIFF.
+
+    Returns
+    -------
+    ndarray of shape (H, W)
+        uint8, uint16 or float as stored (never rescaled); colour converted to grey with
+        ``cv2.cvtColor`` in the same dtype (alpha dropped). A 1-bit TIFF gives uint8 0/1.
+
+    Raises
+    ------
+    InputError
+        Missing, empty, undecodable or zero-size file, unsupported suffix or pixel type.
+    """
+    p = Path(path)
+    if suffix_of(p) not in IMAGE_SUFFIXES:
+        raise InputError(f"unsupported image format '{suffix_of(p)}'; supported: {' '.join(IMAGE_SUFFIXES)}", p)
+    data = read_input_bytes(p)
+    arr, bgr = decode_raster(data, p)
+    return _to_grey(arr, bgr, p)
+
+
+def write_image(path: str | os.PathLike, image: np.ndarray) -> Path:
+    """Write an image atomically: PNG (uint8/uint16) or TIFF (uint8/uint16/float32/float64).
+
+    Parameters
+    ----------
+    path : path-like
+        ``.png``, ``.tif`` or ``.tiff``.
+    image : ndarray of shape (H, W), or (H, W, 3) RGB / (H, W, 4) RGBA
+        Values are written as they are (no rescaling). TIFF is zlib-compressed.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    p = Path(path)
+    sfx = suffix_of(p)
+    if sfx not in IMAGE_WRITE_SUFFIXES:
+        raise InputError(f"cannot write image format '{sfx}'; supported: {' '.join(IMAGE_WRITE_SUFFIXES)}", p)
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)) or img.size == 0:
+        raise ShapeError(f"must be (H, W), (H, W, 3) or (H, W, 4) and non-empty, got {img.shape}", "image")
+    if sfx == ".png":
+        if img.dtype not in (np.uint8, np.uint16):
+            raise ShapeError(f"PNG holds uint8 or uint16, got {img.dtype} (write float images as .tif)", "image")
+        if img.ndim == 3:
+            img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR if img.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
+        if not ok:
+            raise InputError("OpenCV could not encode the image as PNG", p)
+        return write_bytes_atomic(p, buf.tobytes())
+    if img.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise ShapeError(f"TIFF output holds uint8, uint16, float32 or float64, got {img.dtype}", "image")
+    with atomic_path(p) as tmp:
+        tifffile.imwrite(tmp, img, photometric="rgb" if img.ndim == 3 else "minisblack", compression="zlib")
+    return p
