@@ -1,0 +1,273 @@
+"""Fringe frames -> projector coordinate -> cloud, depth, texture, quality, calibration.
+
+``decode_fringes`` turns the frame stacks into an absolute projector coordinate per camera pixel
+with a quality mask; ``reconstruct_fringe`` adds the geometry (triangulation or reference plane);
+``write_fringe_outputs`` writes ``cloud.ply``, ``depth.tiff``, ``texture.png``, ``quality.png``
+and ``calib.json`` atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fusedge.errors import InputError, NothingFoundError
+from fusedge.io._atomic import atomic_path, write_json_atomic
+from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
+from fusedge.reconstruct.fringe.phase import quality_mask, temporal_unwrap, wrapped_phase
+from fusedge.reconstruct.fringe.triangulation import (camera_rays, depth_from_reference, triangulate)
+
+
+@dataclass(frozen=True)
+class DecodedFringes:
+    """Per-pixel decoding of a multi-period phase-shift set (all arrays (H, W)).
+
+    Attributes
+    ----------
+    coordinate_px : float64, absolute projector coordinate along the coded axis (NaN outside mask)
+    modulation : float32, fringe amplitude B of the finest period (grey levels)
+    texture : float32, mean intensity A of the finest period's frames (the 2-D image)
+    mask : bool, trustworthy pixels
+    order_residual : float64, temporal-unwrapping consistency (fringe orders)
+    saturated, discontinuity : bool
+    method : str, unwrapping method
+    """
+
+    coordinate_px: np.ndarray
+    modulation: np.ndarray
+    texture: np.ndarray
+    mask: np.ndarray
+    order_residual: np.ndarray
+    saturated: np.ndarray
+    discontinuity: np.ndarray
+    method: str
+
+
+@dataclass(frozen=True)
+class FringeReconstruction:
+    """Result of :func:`reconstruct_fringe`.
+
+    Attributes
+    ----------
+    points_mm : ndarray (H, W, 3) float64
+        Camera-frame points (mm), NaN where masked.
+    depth_mm : ndarray (H, W) float32
+        Camera-frame depth Z (mm), NaN where masked.
+    decoded : DecodedFringes
+    stats : dict
+        Counts and timings (s).
+    """
+
+    points_mm: np.ndarray
+    depth_mm: np.ndarray
+    decoded: DecodedFringes
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return np.isfinite(self.depth_mm)
+
+
+def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float, edge_px: int) -> np.ndarray:
+    """Pixels within ``edge_px`` of a jump of the coordinate or of a masked pixel (mixed 'flying'
+    pixels at depth steps and shadow edges)."""
+    c = np.where(valid, coord, np.nan)
+    g = np.zeros(c.shape)
+    for axis in (0, 1):
+        d = np.abs(np.diff(c, axis=axis))
+        d = np.nan_to_num(d, nan=0.0)
+        if axis == 0:
+            g[1:] = np.maximum(g[1:], d)
+            g[:-1] = np.maximum(g[:-1], d)
+        else:
+            g[:, 1:] = np.maximum(g[:, 1:], d)
+            g[:, :-1] = np.maximum(g[:, :-1], d)
+    typical = np.median(g[valid]) if valid.any() else 0.0
+    # a jump, or a masked neighbour (the other side of a step is often shadowed or inconsistent)
+    jump = (g > jump_factor * max(typical, 0.05)) | ~valid
+    k = 2 * edge_px + 1
+    jump = cv2.dilate(jump.astype(np.uint8), np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                      borderValue=0) > 0
+    return jump & valid
+
+
+def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
+                   saturation_level: float | None = None, min_modulation: float = 6.0,
+                   max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
+                   edge_px: int = 1) -> DecodedFringes:
+    """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
+
+    Parameters
+    ----------
+    stacks : dict
+        Per period, the N frames in shift order (k = 0..N-1).
+    coordinate_range_px : float
+        Projector resolution along the coded axis.
+    gamma : float or None
+        Projector gamma, compensated in the wrapped phase (LUT inversion).
+    saturation_level : float or None
+        Grey level at which a frame counts as saturated (masked).
+    min_modulation : float
+        Minimum fringe amplitude (grey levels) over all periods (shadows, dark or specular spots).
+    max_order_residual : float
+        Temporal-unwrapping consistency limit (fringe orders).
+    jump_factor, edge_px : float, int
+        A coordinate jump larger than ``jump_factor`` x the median 4-neighbour difference marks a
+        depth step; pixels within ``edge_px`` (chessboard distance) of a step or of a masked pixel
+        are masked too, which removes the mixed pixels whose blur footprint straddles the step
+        (0 disables).
+    """
+    if not stacks:
+        raise InputError("no fringe frames")
+    shapes = {np.asarray(s).shape[1:] for s in stacks.values()}
+    if len(shapes) != 1:
+        raise InputError(f"fringe frames differ in size: {sorted(shapes)}")
+    phases, mods = {}, []
+    sat = None
+    finest = min(stacks)
+    for p, st in stacks.items():
+        w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
+        phases[p] = w.phase
+        mods.append(w.modulation)
+        sat = w.saturated if sat is None else sat | w.saturated
+        if p == finest:
+            mod, tex = w.modulation, w.mean
+    un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    min_mod = np.minimum.reduce(mods) if len(mods) > 1 else mods[0]
+    mask = quality_mask(min_mod, order_residual=un.order_residual, saturated=sat, min_modulation=min_modulation,
+                        max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
+                        coordinate_range_px=coordinate_range_px)
+    if edge_px > 0:
+        disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px)
+        mask &= ~disc
+    else:
+        disc = np.zeros_like(mask)
+    coord = np.where(mask, un.coordinate_px, np.nan)
+    return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
+                          order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method)
+
+
+def _read_frame(path: Path) -> np.ndarray:
+    if not path.exists():
+        raise InputError("fringe frame not found", path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError("not a readable image", path)
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[:, :, :3]
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        raise InputError(f"unsupported pixel type {img.dtype}", path)
+    return img
+
+
+def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -> tuple[dict, float | None]:
+    """Read the frames of a calibration into ``{period: (N, H, W)}``; returns (stacks, saturation level)."""
+    d = Path(frames_dir)
+    if not d.is_dir():
+        raise InputError("frames folder not found", d)
+    groups: dict[float, list] = {}
+    for f in frames:
+        groups.setdefault(f.period_px, []).append(f)
+    stacks, dtype = {}, None
+    for p, fs in groups.items():
+        imgs = []
+        for f in sorted(fs, key=lambda f: f.shift_index):
+            img = _read_frame(d / f.file)
+            if image_size is not None and (img.shape[1], img.shape[0]) != tuple(image_size):
+                raise InputError(f"frame is {img.shape[1]} x {img.shape[0]}, the calibration's camera is "
+                                 f"{image_size[0]} x {image_size[1]}", d / f.file)
+            if dtype is not None and img.dtype != dtype:
+                raise InputError(f"frame is {img.dtype}, the others are {dtype}", d / f.file)
+            dtype = img.dtype
+            imgs.append(img)
+        stacks[p] = np.stack(imgs)
+    sat = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(np.dtype(dtype))
+    return stacks, sat
+
+
+def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
+                       saturation_level: float | None = None, min_modulation: float = 6.0,
+                       max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1) -> FringeReconstruction:
+    """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
+
+    ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
+    Raises NothingFoundError when no pixel survives the quality mask.
+    """
+    t0 = time.perf_counter()
+    kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
+              min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
+    dec = decode_fringes(stacks, edge_px=edge_px, **kw)
+    t1 = time.perf_counter()
+    h, w = dec.mask.shape
+    rr, cc = np.nonzero(dec.mask)
+    uv = np.column_stack([cc, rr]).astype(np.float64)
+    if calib.kind == "triangulation":
+        pts = triangulate(uv, dec.coordinate_px[rr, cc], camera=calib.camera, projector=calib.projector,
+                          axis=calib.axis)
+    else:
+        if reference_stacks is None:
+            raise InputError("the reference_plane calibration needs the reference frames")
+        ref = decode_fringes(reference_stacks, edge_px=0, **kw)
+        ref_c = ref.coordinate_px[rr, cc]
+        ref_model = calib.reference
+        z = depth_from_reference(dec.coordinate_px[rr, cc], ref_c, distance_mm=ref_model.distance_mm,
+                                 baseline_mm=ref_model.baseline_mm,
+                                 projector_px_per_mm=ref_model.projector_px_per_mm)
+        pts = z[:, None] * camera_rays(calib.camera, uv)
+    t2 = time.perf_counter()
+    good = np.all(np.isfinite(pts), axis=1)
+    points = np.full((h, w, 3), np.nan)
+    points[rr[good], cc[good]] = pts[good]
+    depth = points[:, :, 2].astype(np.float32)
+    n = int(good.sum())
+    if n == 0:
+        raise NothingFoundError("no pixel has usable fringes (all masked: low modulation, saturation or "
+                                "inconsistent phase)")
+    stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
+             "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
+             "decode_s": t1 - t0, "geometry_s": t2 - t1}
+    return FringeReconstruction(points_mm=points, depth_mm=depth, decoded=dec, stats=stats)
+
+
+def _to_image(a: np.ndarray, dtype) -> np.ndarray:
+    top = 65535 if dtype == np.uint16 else 255
+    return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
+
+
+def _ply_bytes(points: np.ndarray) -> bytes:
+    head = ("ply\nformat binary_little_endian 1.0\ncomment fusedge reconstruct fringe, camera frame, mm\n"
+            f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+    return head.encode("ascii") + np.ascontiguousarray(points, dtype="<f8").tobytes()
+
+
+def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
+    """Write cloud.ply, depth.tiff, texture.png, quality.png and calib.json into ``out_dir`` atomically."""
+    import tifffile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    pts = rec.points_mm.reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    with atomic_path(out / "cloud.ply") as tmp:
+        tmp.write_bytes(_ply_bytes(pts))
+    paths["cloud"] = out / "cloud.ply"
+    with atomic_path(out / "depth.tiff") as tmp:
+        tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
+    paths["depth"] = out / "depth.tiff"
+    for name, img in (("texture", rec.decoded.texture), ("quality", rec.decoded.modulation)):
+        with atomic_path(out / f"{name}.png") as tmp:
+            if not cv2.imwrite(str(tmp), _to_image(img, dtype)):
+                raise InputError("could not write image", out / f"{name}.png")
+        paths[name] = out / f"{name}.png"
+    cam = calib.camera
+    write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K, "dist": cam.dist,
+                                           "R": np.eye(3), "t": np.zeros(3)})
+    paths["calib"] = out / "calib.json"
+    return paths

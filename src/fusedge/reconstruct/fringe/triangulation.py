@@ -1,0 +1,141 @@
+"""Phase (projector coordinate) to 3-D points.
+
+Camera-projector triangulation (the projector as an inverse camera)
+-------------------------------------------------------------------
+A camera pixel's ray is ``X = Z d`` in the camera frame, ``d = (x, y, 1)`` with ``(x, y)`` the
+undistorted normalised coordinates, so the ray parameter is the depth ``Z`` (mm). The decoded
+phase gives the projector pixel coordinate ``u_p`` along the coded axis; the point lies on the
+projector's surface of constant ``u_p``. Without projector distortion that surface is the plane
+through the projector centre, and ``Z`` has a closed form; with distortion it is curved, so the
+closed form only starts a Newton iteration on
+
+    f(Z) = u_proj(R (Z d) + t) - u_p = 0,
+
+with the analytic derivative of the projector's OpenCV projection (distortion included). Three
+to four iterations reach 1e-10 px on realistic lenses.
+
+Reference-plane phase-to-height model
+-------------------------------------
+Camera axis perpendicular to a flat reference plane at distance ``L``; projector pupil at the same
+distance from the plane, displaced by ``D`` along the coded axis (``+x`` of the camera for
+``axis = "x"``), its axis parallel to the camera's; ``s`` projector px per mm on the reference
+plane. For the same camera pixel, ``du = u_object - u_reference`` gives (exactly, for that geometry)
+
+    h = L du / (du - s D),   Z = L - h,   i.e. 1/Z = 1/L - du / (s D L),
+
+which is Takeda's ``h = L dphi / (dphi - 2 pi f0 D)`` with ``dphi = 2 pi du / p``, ``f0 = s / p``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fusedge.errors import ShapeError
+from fusedge.geometry.camera import Camera
+
+
+def camera_rays(camera: Camera, uv_px) -> np.ndarray:
+    """(N, 2) distorted camera pixels -> (N, 3) rays ``(x, y, 1)`` (camera frame, Z = 1)."""
+    xy = camera.undistort_normalized(camera.pixels_to_normalized(uv_px))
+    return np.column_stack([xy, np.ones(len(xy))])
+
+
+def _project_axis(projector: Camera, Xp: np.ndarray, axis: int):
+    """Projector pixel coordinate along ``axis`` of projector-frame points and d/dXp (N, 3)."""
+    K = projector.K
+    k1, k2, p1, p2, k3 = projector.dist
+    z = Xp[:, 2]
+    x, y = Xp[:, 0] / z, Xp[:, 1] / z
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    j11 = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
+    j12 = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
+    j22 = radial + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
+    if axis == 0:
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        du_dx = K[0, 0] * j11 + K[0, 1] * j12
+        du_dy = K[0, 0] * j12 + K[0, 1] * j22
+    else:
+        u = K[1, 1] * yd + K[1, 2]
+        du_dx = K[1, 1] * j12
+        du_dy = K[1, 1] * j22
+    return u, du_dx, du_dy, x, y, z
+
+
+def triangulate(uv_px, coordinate_px, *, camera: Camera, projector: Camera, axis: str = "x",
+                iterations: int = 5) -> np.ndarray:
+    """Intersect camera rays with the projector's surfaces of constant coordinate.
+
+    Parameters
+    ----------
+    uv_px : ndarray (N, 2)
+        Distorted camera pixel positions (x, y).
+    coordinate_px : ndarray (N,)
+        Decoded projector coordinate along ``axis`` (px, pixel centres at integers).
+    camera : Camera
+        Camera intrinsics/distortion; its R, t are ignored (output is in the camera frame).
+    projector : Camera
+        Projector as an inverse camera: ``X_proj = projector.R @ X_cam + projector.t`` (mm).
+    axis : "x" or "y"
+    iterations : int
+        Newton iterations for the projector distortion (none are run without distortion).
+
+    Returns
+    -------
+    ndarray (N, 3)
+        Points in the camera frame, mm; NaN where the ray misses (behind a centre, parallel).
+    """
+    uv = np.asarray(uv_px, dtype=np.float64)
+    c = np.asarray(coordinate_px, dtype=np.float64).ravel()
+    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) != len(c):
+        raise ShapeError(f"`uv_px` must be (N, 2) and `coordinate_px` (N,), got {uv.shape} and {c.shape}")
+    ax = 0 if axis == "x" else 1
+    d = camera_rays(camera, uv)
+    a = d @ projector.R.T  # X_proj = Z a + b
+    b = projector.t
+    K = projector.K
+    # closed form for the undistorted projector (skew ignored in the start value only)
+    if ax == 0:
+        xt = (c - K[0, 2]) / K[0, 0]
+        num, den = xt * b[2] - b[0], a[:, 0] - xt * a[:, 2]
+    else:
+        yt = (c - K[1, 2]) / K[1, 1]
+        num, den = yt * b[2] - b[1], a[:, 1] - yt * a[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Z = num / den
+        if projector.has_distortion or (ax == 0 and K[0, 1] != 0):
+            for _ in range(iterations):
+                Xp = Z[:, None] * a + b
+                u, du_dx, du_dy, x, y, zp = _project_axis(projector, Xp, ax)
+                # d x / d Z = (a_x zp - Xp_x a_z) / zp^2, same for y
+                dx = (a[:, 0] * zp - Xp[:, 0] * a[:, 2]) / (zp * zp)
+                dy = (a[:, 1] * zp - Xp[:, 1] * a[:, 2]) / (zp * zp)
+                step = (u - c) / (du_dx * dx + du_dy * dy)
+                Z = Z - step
+                if np.nanmax(np.abs(step), initial=0.0) < 1e-9:
+                    break
+        zp = Z * a[:, 2] + b[2]
+    bad = ~np.isfinite(Z) | (Z <= 0) | ~(zp > 0)
+    Z = np.where(bad, np.nan, Z)
+    return Z[:, None] * d
+
+
+def depth_from_reference(coordinate_px, reference_px, *, distance_mm: float, baseline_mm: float,
+                         projector_px_per_mm: float) -> np.ndarray:
+    """Reference-plane model: depth Z (mm) from object and reference projector coordinates.
+
+    ``1/Z = 1/L - (u_obj - u_ref) / (s D L)``; see the module docstring. Same-shape arrays.
+    """
+    du = np.asarray(coordinate_px, np.float64) - np.asarray(reference_px, np.float64)
+    L, D, s = float(distance_mm), float(baseline_mm), float(projector_px_per_mm)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Z = 1.0 / (1.0 / L - du / (s * D * L))
+    return np.where(Z > 0, Z, np.nan)
+
+
+def points_from_depth(camera: Camera, uv_px, depth_mm) -> np.ndarray:
+    """(N, 3) camera-frame points ``Z (x, y, 1)`` for distorted pixels with depth Z (mm)."""
+    return np.asarray(depth_mm, np.float64).ravel()[:, None] * camera_rays(camera, uv_px)
