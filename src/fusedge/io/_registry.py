@@ -9,6 +9,7 @@ up by suffix in :data:`READERS`, then scales, drops non-finite points and builds
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,8 +96,20 @@ def load_npy(data: bytes, path: str | os.PathLike) -> np.ndarray:
     """Decode ``.npy`` bytes (no pickles) into a real-valued numeric array; InputError otherwise."""
     import io
 
+    from numpy.lib import format as npformat
+
     try:
+        f = io.BytesIO(data)
+        version = npformat.read_magic(f)
+        if version in ((1, 0), (2, 0)):  # a corrupt header must not make np.load allocate GBs
+            read = npformat.read_array_header_1_0 if version == (1, 0) else npformat.read_array_header_2_0
+            shape, _, dtype = read(f)
+            need = math.prod(shape) * dtype.itemsize
+            if need > len(data) - f.tell():
+                raise InputError(f"truncated .npy: header says shape {shape} ({need} bytes), file holds {len(data) - f.tell()}", path)
         arr = np.load(io.BytesIO(data), allow_pickle=False)
+    except InputError:
+        raise
     except Exception as e:  # numpy raises ValueError, EOFError, OSError, ... on bad files
         raise InputError(f"cannot read .npy: {e}", path) from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "iuf":

@@ -11,6 +11,7 @@ default). Other formats are decoded by OpenCV (``IMREAD_UNCHANGED``: no EXIF rot
 from __future__ import annotations
 
 import io
+import math
 import os
 from pathlib import Path
 
@@ -43,7 +44,7 @@ def _decode_tiff(data: bytes, path: Path) -> tuple[np.ndarray, bool]:
                 raise InputError("cannot decode TIFF: no image page in the file", path)
             page = tif.pages[0]
             shape = tuple(int(s) for s in page.shape)
-            if int(np.prod(shape, dtype=np.int64)) > MAX_SAMPLES:
+            if math.prod(shape) > MAX_SAMPLES:
                 raise InputError(f"image too large ({shape}, more than {MAX_SAMPLES} samples)", path)
             if page.photometric == tifffile.PHOTOMETRIC.PALETTE:
                 raise InputError("palette (indexed-colour) TIFF is not supported", path)
