@@ -78,12 +78,14 @@ def step_edges(grid: OrthoGrid, object_mask: np.ndarray, *, radius_cells: int = 
         The sensor's field of view; object cells whose disc leaves it are not edges (the end of the
         data is not an edge of the part).
     """
-    obj = object_mask & grid.occupied
+    # The mask may include filled drop-out cells (see segment_top_surface); edges are reported only
+    # at cells that hold a point.
+    obj = object_mask.astype(bool)
     s = neighbour_vector_sum(obj, radius_cells=radius_cells)
     mag = np.hypot(s[..., 0], s[..., 1])
     kx, _ = _disc_offsets(radius_cells)
     s_half = float(np.clip(kx, 0, None).sum())
-    edge = obj & (mag > min_sum_fraction * s_half)
+    edge = obj & grid.occupied & (mag > min_sum_fraction * s_half)
     if support_mask is not None:
         inner = ndimage.binary_erosion(support_mask, iterations=radius_cells + 1, border_value=0)
         edge &= inner

@@ -1,7 +1,10 @@
-"""Group 3-D edge points into coarse features: hole rims (closed circles) and straight boundaries.
+"""Group 3-D edge points into coarse features: hole rims and straight boundaries.
 
-Works in 2-D coordinates of the part's top plane (:class:`fusedge.geometry.plane.PlaneFrame`).
+Holes are found topologically: connected regions of the field of view that are not the part's top
+surface and do not reach the edge of the data are holes in the part; the 3-D edge points around each
+give its coarse rim circle. The remaining edge points give straight boundaries by sequential RANSAC.
 These coarse features only place the 2-D regions of interest; the final geometry comes from the image.
+Works in 2-D coordinates of the part's top plane (:class:`fusedge.geometry.plane.PlaneFrame`).
 """
 
 from __future__ import annotations
@@ -12,9 +15,10 @@ import numpy as np
 from scipy import ndimage
 
 from fusedge.edges3d.detectors import Edges3D
+from fusedge.edges3d.preprocess import OrthoGrid, Segmentation
 from fusedge.errors import EstimationError
-from fusedge.geometry.plane import PlaneFrame
 from fusedge.geometry.fit2d import fit_circle, fit_line, ransac_line
+from fusedge.geometry.plane import PlaneFrame
 
 
 @dataclass(frozen=True)
@@ -36,51 +40,63 @@ class CoarseLine:
     length_mm: float
 
 
-def group_edges(edges: Edges3D, frame: PlaneFrame, top_points_mm: np.ndarray, grid_pitch_mm: float, *,
-                min_hole_radius_mm: float = 0.4, max_hole_radius_mm: float = 12.0,
-                min_line_length_mm: float = 3.0) -> tuple[list[CoarseHole], list[CoarseLine]]:
-    """Split 3-D edge points into hole rims and straight boundaries.
+def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: float) -> list[np.ndarray]:
+    """Masks of the regions enclosed by the top surface (holes), at least ``min_radius_mm`` in size."""
+    inner = ndimage.binary_erosion(seg.support_mask, iterations=2, border_value=0)
+    not_top = seg.support_mask & ~seg.top_mask
+    lab, n = ndimage.label(not_top, structure=np.ones((3, 3)))
+    if n == 0:
+        return []
+    touching = np.unique(lab[not_top & ~inner])
+    min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    out = []
+    for k in range(1, n + 1):
+        if k in touching or sizes[k] < min_area:
+            continue
+        out.append(lab == k)
+    return out
 
-    Connected groups of edge cells (8-connected after a 2-cell dilation that bridges drop-outs) that a
-    circle fits (rms < 15 % of r, >= 300 degrees covered) are holes; the remaining groups give up to
-    four straight lines each by sequential RANSAC (>= ``min_line_length_mm`` long).
-    """
+
+def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segmentation, *,
+                radius_cells: int = 3, min_hole_radius_mm: float = 0.4, max_hole_radius_mm: float = 12.0,
+                min_line_length_mm: float = 3.0) -> tuple[list[CoarseHole], list[CoarseLine]]:
+    """Split 3-D edge points into hole rims (around enclosed regions) and straight boundaries."""
     if len(edges.points_mm) == 0:
         return [], []
-    lab, n = ndimage.label(ndimage.binary_dilation(edges.mask, iterations=2), structure=np.ones((3, 3)))
-    comp = lab[edges.cells[:, 0], edges.cells[:, 1]]
+    p = grid.pitch_mm
     ab = frame.to_2d(edges.points_mm)
-    holes, lines = [], []
-    top_ab = frame.to_2d(top_points_mm[:: max(1, len(top_points_mm) // 20000)])
-    for k in range(1, n + 1):
-        sel = comp == k
-        pts = ab[sel]
-        if len(pts) < 12:
-            continue
-        ext = np.ptp(pts, axis=0).max()
-        if ext < 2 * min_hole_radius_mm:
+    used = np.zeros(len(ab), bool)
+    holes = []
+    for region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm):
+        zone = ndimage.binary_dilation(region, iterations=radius_cells + 3)
+        sel = zone[edges.cells[:, 0], edges.cells[:, 1]] & ~used
+        if sel.sum() < 12:
             continue
         try:
-            cf = fit_circle(pts, robust=True, scale_floor=grid_pitch_mm)
+            cf = fit_circle(ab[sel], robust=True, scale_floor=p)
         except EstimationError:
-            cf = None
-        if (cf is not None and min_hole_radius_mm <= cf.radius <= max_hole_radius_mm
-                and cf.rms < 0.15 * cf.radius and cf.coverage_deg >= 300 and cf.n_points >= 0.7 * len(pts)):
-            holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg))
             continue
-        rest = pts
-        for _ in range(4):
-            if len(rest) < 12:
-                break
-            inl = ransac_line(rest, threshold=2.5 * grid_pitch_mm, rng=k)
-            if inl.sum() < 12:
-                break
-            lf = fit_line(rest[inl], robust=True, scale_floor=grid_pitch_mm)
-            if lf.length < min_line_length_mm:
-                break
-            side = _object_side(lf, top_ab)
-            lines.append(CoarseLine(lf.point, lf.direction, side, lf.rms, lf.n_points, lf.length))
-            rest = rest[~inl]
+        if not (min_hole_radius_mm <= cf.radius <= max_hole_radius_mm) or cf.coverage_deg < 270:
+            continue
+        used |= sel
+        holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg))
+    lines = []
+    top_xyz = grid.xyz_mm[seg.top_mask & grid.occupied]
+    top_ab = frame.to_2d(top_xyz[:: max(1, len(top_xyz) // 20000)])
+    rest_idx = np.flatnonzero(~used)
+    for k in range(4):
+        if len(rest_idx) < 12:
+            break
+        inl = ransac_line(ab[rest_idx], threshold=2.5 * p, rng=k)
+        if inl.sum() < 12:
+            break
+        lf = fit_line(ab[rest_idx[inl]], robust=True, scale_floor=p)
+        # A boundary is long and dense (about one edge point per cell along it).
+        if lf.length < min_line_length_mm or lf.n_points < 0.3 * lf.length / p:
+            break
+        lines.append(CoarseLine(lf.point, lf.direction, _object_side(lf, top_ab), lf.rms, lf.n_points, lf.length))
+        rest_idx = rest_idx[~inl]
     return holes, lines
 
 

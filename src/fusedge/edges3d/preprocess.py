@@ -63,9 +63,19 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 4000, rng=0) -> fl
     P = np.asarray(points_mm, float)
     if len(P) < 10:
         raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {len(P)}")
-    tree = cKDTree(P[:, :2])
     rng = np.random.default_rng(rng)
-    q = P[rng.choice(len(P), min(sample, len(P)), replace=False), :2]
+    xy = P[:, :2]
+    if len(P) > 20 * sample:
+        # A window around the median point holding ~20 samples' worth of points: the local pitch
+        # without building a tree over the whole cloud.
+        c = np.median(xy[:: max(1, len(P) // 10000)], axis=0)
+        span = np.ptp(xy[:: max(1, len(P) // 10000)], axis=0)
+        half = span * np.sqrt(20 * sample / len(P)) / 2
+        win = np.all(np.abs(xy - c) <= half, axis=1)
+        if win.sum() >= 2 * sample:
+            xy = xy[win]
+    tree = cKDTree(xy)
+    q = xy[rng.choice(len(xy), min(sample, len(xy)), replace=False)]
     d, _ = tree.query(q, k=2)
     d = d[:, 1]
     d = d[d > 0]
@@ -119,30 +129,39 @@ def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
     return out
 
 
-def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 3.0) -> tuple[OrthoGrid, np.ndarray]:
+def _nanmedian_last_axis(d: np.ndarray) -> np.ndarray:
+    """Median over the last (short) axis ignoring NaN; NaN where all are NaN. Faster than np.nanmedian."""
+    n = np.isfinite(d).sum(axis=-1)
+    s = np.sort(np.where(np.isfinite(d), d, np.inf), axis=-1)
+    lo = np.take_along_axis(s, np.clip((n - 1) // 2, 0, None)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(s, np.clip(n // 2, 0, d.shape[-1] - 1)[..., None], axis=-1)[..., 0]
+    with np.errstate(invalid="ignore"):
+        out = 0.5 * (lo + hi)
+    out[n == 0] = np.nan
+    return out
+
+
+def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[OrthoGrid, np.ndarray]:
     """Statistical outlier removal on the grid (the paper's Step 2, structured).
 
     For every cell, the *median* 3-D distance to its 8 grid neighbours (the grid's k-NN with k = 8);
-    cells above ``median + std_ratio * 1.4826 * MAD`` of that distribution, or with no neighbour at
-    all, are removed. The median (rather than the paper's mean) keeps points beside a depth step,
+    cells above ``median + max(std_ratio * 1.4826 * MAD, median / 2)`` of that distribution, or with no
+    neighbour at all, are removed. The median (rather than the paper's mean) keeps points beside a depth step,
     where 3 of 8 neighbours lie across the step, while an outlier has all 8 neighbours far away.
 
     Returns the cleaned grid and the (H, W) bool mask of removed cells.
     """
     d = neighbour_distances_mm(grid)
     occ = grid.occupied
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(d, axis=2)
+    med = _nanmedian_last_axis(d)
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
     m = np.median(vals)
     mad = 1.4826 * np.median(np.abs(vals - m))
-    thr = m + std_ratio * max(mad, 0.05 * m)
+    # A floor of half the typical distance keeps noisy-but-valid cells; a displaced point (an
+    # outlier 0.2 mm or more off the surface) is far above it at any probe pitch.
+    thr = m + max(std_ratio * mad, 0.5 * m)
     removed = occ & (~np.isfinite(med) | (med > thr))
     xyz = grid.xyz_mm.copy()
     xyz[removed] = np.nan
@@ -181,7 +200,7 @@ class Segmentation:
 
 
 def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, min_fraction: float = 0.05,
-                        rng=0) -> Segmentation:
+                        fill_gaps_mm: float = 0.5, rng=0) -> Segmentation:
     """Dominant planes by RANSAC; the part's top = the supported plane nearest the sensor.
 
     Up to three planes are extracted in turn (plate top, table, ...); among those holding at least
@@ -200,7 +219,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         if remaining.sum() < min_fraction * len(pts):
             break
         sub = pts[remaining]
-        pl = fit_plane(sub, method="ransac", threshold_mm=threshold_mm, max_iterations=300, rng=rng)
+        pl = fit_plane(sub, method="ransac", threshold_mm=threshold_mm, max_iterations=200, rng=rng)
         inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
         if inl[remaining].sum() < min_fraction * len(pts):
             break
@@ -220,6 +239,13 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         top = lab == int(np.argmax(sizes))
     # Refit the plane on the segmented top surface (least squares on inliers).
     plane = fit_plane(grid.xyz_mm[top], method="lsq")
+    if fill_gaps_mm > 0:
+        # Sensor drop-outs inside the surface (speculars, removed outliers) are not features: fill the
+        # holes of the mask smaller than a disc of diameter fill_gaps_mm.
+        from skimage.morphology import remove_small_holes
+
+        area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
+        top = remove_small_holes(top, max_size=max(area, 1))
     support = _convex_support(occ)
     others = tuple(p for i, (p, _) in enumerate(planes) if i != top_i)
     return Segmentation(plane=plane, top_mask=top, support_mask=support, other_planes=others)
@@ -238,8 +264,14 @@ def _local_noise_mm(grid: OrthoGrid) -> float:
 def _convex_support(occ: np.ndarray) -> np.ndarray:
     import cv2
 
-    ys, xs = np.nonzero(occ)
-    pts = np.column_stack([xs, ys]).astype(np.int32)
+    # The hull of each row's first and last occupied cell is the hull of all of them.
+    rows = np.flatnonzero(occ.any(axis=1))
+    if len(rows) == 0:
+        return np.zeros(occ.shape, bool)
+    sub = occ[rows]
+    first = np.argmax(sub, axis=1)
+    last = occ.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
+    pts = np.concatenate([np.column_stack([first, rows]), np.column_stack([last, rows])]).astype(np.int32)
     hull = cv2.convexHull(pts)
     m = np.zeros(occ.shape, np.uint8)
     cv2.fillConvexPoly(m, hull, 1)

@@ -9,16 +9,12 @@ from fusedge.types import Plane
 from fusedge.geometry.camera import _as_points
 
 
-def _tls_plane(points: np.ndarray, weights=None) -> tuple[np.ndarray, float]:
-    if weights is None:
-        c = points.mean(axis=0)
-        q = points - c
-    else:
-        w = weights / weights.sum()
-        c = w @ points
-        q = (points - c) * np.sqrt(w)[:, None]
-    _, _, vt = np.linalg.svd(q, full_matrices=False)
-    n = vt[2]
+def _tls_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Total least squares: the normal is the covariance's eigenvector of least eigenvalue."""
+    c = points.mean(axis=0)
+    q = points - c
+    _, v = np.linalg.eigh(q.T @ q)
+    n = v[:, 0]
     return n, float(n @ c)
 
 
@@ -68,15 +64,17 @@ def fit_plane(
         normals, a = normals[ok] / norm[ok, None], a[ok]
         ds = np.einsum("ij,ij->i", normals, a)
         # Score hypotheses on a subsample for speed, then refine the best one on all points.
-        sub = P if len(P) <= 20000 else P[rng.choice(len(P), 20000, replace=False)]
+        sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
         counts = (np.abs(sub @ normals.T - ds) < threshold_mm).sum(axis=0)
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
+        # Refine on a subsample (as good for the estimate, much cheaper), then label all points.
+        ref = P if len(P) <= 100000 else P[rng.choice(len(P), 100000, replace=False)]
         for _ in range(3):
-            mask = np.abs(P @ n - d) < threshold_mm
+            mask = np.abs(ref @ n - d) < threshold_mm
             if mask.sum() < 3:
                 raise EstimationError("plane RANSAC: fewer than 3 inliers")
-            n, d = _tls_plane(P[mask])
+            n, d = _tls_plane(ref[mask])
         mask = np.abs(P @ n - d) < threshold_mm
     else:
         raise ValueError(f"method must be 'lsq' or 'ransac', got {method!r}")

@@ -192,7 +192,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm)
     grid, removed = remove_outliers_grid(grid, std_ratio=cfg.outlier_std_ratio)
     seg = segment_top_surface(grid)
-    top_pts = grid.xyz_mm[seg.top_mask]
+    top_pts = grid.xyz_mm[seg.top_mask & grid.occupied]
     frame = PlaneFrame(seg.plane, origin_hint_mm=top_pts.mean(0))
     T["preprocess"] = 1e3 * (time.perf_counter() - tic)
 
@@ -202,7 +202,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     else:
         e3 = laplacian_edges(grid, seg.top_mask, threshold_mm=cfg.laplacian_threshold_mm,
                              support_mask=seg.support_mask)
-    coarse_h, coarse_l = group_edges(e3, frame, top_pts, grid.pitch_mm,
+    coarse_h, coarse_l = group_edges(e3, frame, grid, seg, radius_cells=cfg.step_radius_cells,
                                      min_hole_radius_mm=cfg.min_hole_diameter_mm / 2,
                                      max_hole_radius_mm=cfg.max_hole_diameter_mm / 2,
                                      min_line_length_mm=cfg.min_line_length_mm)
