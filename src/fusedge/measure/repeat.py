@@ -1,0 +1,203 @@
+"""Repeatability studies (the 2018 paper's 30-repeat test, Fig. 9): N captures of one part.
+
+Captures come from a manifest (folders holding image/cloud/calib, or a CSV ``image,cloud,calib``) or
+from the plate simulator (one geometry, fresh noise per run). Per feature: mean, standard deviation,
+repeatability (std in % of the mean) and, for simulated captures, the bias against the truth and the
+ratio of the std to the Cramer-Rao bound of ../shared/notes/limits.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusedge.errors import InputError, NothingFoundError
+from fusedge.measure.bounds import cd_crb_mm, diameter_crb_mm, edge_position_crb_px
+
+_CALIB_NAMES = ("calib.json",)
+_IMAGE_NAMES = ("image.png", "image.tif", "image.tiff", "image.bmp", "texture.png")
+_CLOUD_NAMES = ("cloud.ply", "cloud.pcd", "cloud.npy", "cloud.xyz")
+
+
+def read_manifest(path: str | os.PathLike) -> list[tuple[Path, Path, Path]]:
+    """Captures listed by a folder of capture folders, or a CSV with header image,cloud,calib."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError("manifest not found", p)
+    caps = []
+    if p.is_dir():
+        for sub in sorted(q for q in p.iterdir() if q.is_dir()):
+            img = next((sub / n for n in _IMAGE_NAMES if (sub / n).exists()), None)
+            cld = next((sub / n for n in _CLOUD_NAMES if (sub / n).exists()), None)
+            cal = next((sub / n for n in _CALIB_NAMES if (sub / n).exists()), None)
+            if img and cld and cal:
+                caps.append((img, cld, cal))
+        if not caps:
+            raise InputError("no capture folders (each with image.png, cloud.ply, calib.json) found", p)
+        return caps
+    rows = list(csv.reader(p.read_text(encoding="utf-8").splitlines()))
+    if not rows or [h.strip() for h in rows[0]] != ["image", "cloud", "calib"]:
+        raise InputError("manifest CSV must start with the header image,cloud,calib", p)
+    for i, r in enumerate(rows[1:], start=2):
+        if not r:
+            continue
+        if len(r) != 3:
+            raise InputError(f"line {i}: expected 3 paths, got {len(r)}", p)
+        caps.append(tuple((p.parent / v.strip()) for v in r))
+    if not caps:
+        raise InputError("manifest lists no captures", p)
+    return caps
+
+
+@dataclass(frozen=True)
+class FeatureStats:
+    name: str
+    values: np.ndarray
+    truth: float | None
+    crb_mm: float | None
+
+    def to_dict(self) -> dict:
+        v = self.values
+        mean = float(v.mean())
+        std = float(v.std(ddof=1)) if len(v) > 1 else 0.0
+        out = {"name": self.name, "n_runs": int(len(v)), "mean_mm": mean, "std_mm": std,
+               "repeatability_pct": 100 * std / mean if mean else None,
+               "range_mm": float(np.ptp(v)), "values_mm": v.tolist()}
+        if self.truth is not None:
+            out["truth_mm"] = self.truth
+            out["bias_mm"] = mean - self.truth
+        if self.crb_mm:
+            out["crb_mm"] = self.crb_mm
+            out["std_over_crb"] = std / self.crb_mm
+        return out
+
+
+def _match(ref_centers: np.ndarray, holes: list, tol_mm: float = 0.5) -> list:
+    """Index of the measured hole nearest each reference centre (None when none within tol)."""
+    out = []
+    for c in ref_centers:
+        d = [np.linalg.norm(np.asarray(h["center_mm"]) - c) for h in holes]
+        k = int(np.argmin(d)) if d else None
+        out.append(k if k is not None and d[k] < tol_mm else None)
+    return out
+
+
+def repeat_stats(results: list[dict], *, truth: dict | None = None, crb: dict | None = None) -> dict:
+    """Per-feature statistics over runs. Holes are matched to the truth's (or the first run's) centres."""
+    if not results:
+        raise NothingFoundError("no run measured anything")
+    if truth is not None:
+        ref = np.array([np.asarray(h["center_mm"], float) for h in truth["holes"]])
+        true_d = [float(h["diameter_mm"]) for h in truth["holes"]]
+        true_cd = {(c["hole"], c["line"]): float(c["distance_mm"]) for c in truth["critical_dimensions"]}
+    else:
+        ref = np.array([np.asarray(h["center_mm"], float) for h in results[0]["holes"]])
+        true_d, true_cd = [None] * len(ref), {}
+    crb = crb or {}
+    feats, missed = [], 0
+    diam = [[] for _ in ref]
+    cds = [[] for _ in ref]
+    for r in results:
+        m = _match(ref, r["holes"])
+        for i, k in enumerate(m):
+            if k is None:
+                missed += 1
+                continue
+            diam[i].append(r["holes"][k]["diameter_mm"])
+            cd = [c["distance_mm"] for c in r["critical_dimensions"] if c["hole"] == k and c["line"] == 0]
+            if cd:
+                cds[i].append(cd[0])
+    for i in range(len(ref)):
+        if diam[i]:
+            feats.append(FeatureStats(f"H{i} diameter", np.array(diam[i]), true_d[i], crb.get(("D", i))))
+        if cds[i]:
+            feats.append(FeatureStats(f"CD H{i}-L0", np.array(cds[i]), true_cd.get((i, 0)), crb.get(("CD", i))))
+    return {"schema_version": 1, "units": "mm", "n_runs": len(results), "missed_detections": missed,
+            "features": [f.to_dict() for f in feats]}
+
+
+def sim_crb(truth: dict, result: dict) -> dict:
+    """CRB per feature for a simulated capture, from the simulator's noise, blur and contrast."""
+    try:
+        img = truth["params"]["image"]
+        contrast = img["exposure_gl"] * (img["albedo_top"] - max(img["albedo_wall"], img["albedo_table"]))
+        sigma_b = float(np.hypot(img["blur_sigma_px"], 1 / np.sqrt(12)))
+        s_px = edge_position_crb_px(img["noise_sigma_gl"], contrast, sigma_b)
+        mpp = float(truth["mm_per_px"])
+    except (KeyError, TypeError, ZeroDivisionError):
+        return {}
+    out = {}
+    line = result["lines"][0] if result["lines"] else None
+    for i, h in enumerate(truth["holes"]):
+        n = int(np.pi * h["diameter_mm"] / mpp)  # one independent sample per pixel of rim
+        out[("D", i)] = diameter_crb_mm(s_px, n, mpp)
+        if line is not None:
+            m = int(line["length_mm"] / mpp)
+            c = np.asarray(h["center_mm"], float)
+            along = abs((c - np.asarray(line["point_mm"])) @ np.asarray(line["direction"]))
+            out[("CD", i)] = cd_crb_mm(s_px, n, m, line["length_mm"], along, mpp)
+    return out
+
+
+def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, progress=None):
+    """Measure ``runs`` simulated captures of one geometry (noise_seed = 0..runs-1)."""
+    from fusedge.geometry.camera import Camera
+    from fusedge.io.calibration import camera_from_dict
+    from fusedge.measure.pipeline import measure_part
+    from fusedge.sim.plate import simulate_plate
+
+    results, truth = [], None
+    for k in range(runs):
+        scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k)
+        truth = truth or scene.truth
+        cam: Camera = camera_from_dict(_plain(scene.calib))
+        m = measure_part(scene.image, scene.cloud_mm, cam, config=config)
+        results.append(_plain(m.to_dict()))
+        if progress:
+            progress(k)
+    return results, _plain(truth)
+
+
+def _plain(obj):
+    """numpy -> plain Python, recursively."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def plot_repeat(stats: dict, path) -> None:
+    """Fig. 9 of the paper: each feature's value per run, with mean and +-1 std (and the truth)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fusedge.io import atomic_path
+
+    feats = stats["features"]
+    fig, axes = plt.subplots(len(feats), 1, figsize=(7, 2.2 * len(feats) + 0.5), squeeze=False)
+    for ax, f in zip(axes[:, 0], feats):
+        v = np.array(f["values_mm"])
+        ax.plot(np.arange(1, len(v) + 1), v, "o-", ms=3, lw=0.8, label="measured")
+        ax.axhline(f["mean_mm"], color="k", lw=0.8, label=f"mean {f['mean_mm']:.4f} mm")
+        ax.axhspan(f["mean_mm"] - f["std_mm"], f["mean_mm"] + f["std_mm"], color="0.85", label=f"+-1 std {1e3 * f['std_mm']:.2f} um")
+        if "truth_mm" in f:
+            ax.axhline(f["truth_mm"], color="r", ls="--", lw=0.8, label=f"truth {f['truth_mm']:.4f} mm")
+        ax.set_ylabel(f"{f['name']} (mm)")
+        ax.legend(fontsize=7, loc="best")
+        ax.ticklabel_format(useOffset=False)
+    axes[-1, 0].set_xlabel("run")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
