@@ -218,8 +218,13 @@ def read_pcd_xyz(data: bytes, path: Path) -> RawCloud:
         if dt.itemsize == 0 or avail < npts * dt.itemsize:
             held = avail // dt.itemsize if dt.itemsize else 0
             raise InputError(f"truncated: header says {npts} points, file holds {held}", path)
-        rows = np.frombuffer(data, dtype=dt, count=npts, offset=off)
-        xyz = np.stack([rows[f"f{i}"].astype(np.float64) for i in idx], axis=1) if npts else np.empty((0, 3))
+        if len(set(codes)) == 1 and set(counts) == {1}:  # one scalar type: a plain (N, k) array
+            flat = np.frombuffer(data, dtype="<" + codes[0], count=npts * nf, offset=off).reshape(npts, nf)
+            cols = slice(idx[0], idx[0] + 3) if idx == list(range(idx[0], idx[0] + 3)) else idx
+            xyz = flat[:, cols].astype(np.float64)
+        else:
+            rows = np.frombuffer(data, dtype=dt, count=npts, offset=off)
+            xyz = np.stack([rows[f"f{i}"].astype(np.float64) for i in idx], axis=1) if npts else np.empty((0, 3))
     else:
         field_bytes = [s * n for s, n in zip(sizes, counts)]
         need = npts * sum(field_bytes)
