@@ -495,3 +495,18 @@ def test_writers_validate_input(tmp_path):
     c = read_cloud(write_cloud_ply(tmp_path / "pc.ply", ok))
     write_cloud_ply(tmp_path / "pc2.ply", c)  # a PointCloud is accepted too
     np.testing.assert_array_equal(read_cloud(tmp_path / "pc2.ply").points_mm, ok)
+
+
+def test_xyz_properties_out_of_order_and_interleaved(tmp_path):
+    rng = np.random.default_rng(8)
+    xyz = rng.normal(size=(30, 3))
+    other = rng.normal(size=30)
+    # all double (homogeneous fast path) but columns in the order y, w, z, x
+    table = np.stack([xyz[:, 1], other, xyz[:, 2], xyz[:, 0]], axis=1)
+    ply_head = b"ply\nformat binary_big_endian 1.0\nelement vertex 30\nproperty double y\nproperty double w\nproperty double z\nproperty double x\nend_header\n"
+    (tmp_path / "o.ply").write_bytes(ply_head + table.astype(">f8").tobytes())
+    pcd_head = b"VERSION 0.7\nFIELDS y w z x\nSIZE 8 8 8 8\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 30\nHEIGHT 1\nPOINTS 30\nDATA binary\n"
+    (tmp_path / "o.pcd").write_bytes(pcd_head + table.astype("<f8").tobytes())
+    for name in ("o.ply", "o.pcd"):
+        np.testing.assert_array_equal(read_cloud(tmp_path / name).points_mm, xyz, err_msg=name)  # exact doubles
+    np.testing.assert_array_equal(np.asarray(trimesh.load(tmp_path / "o.ply", process=False).vertices), xyz)
