@@ -320,9 +320,9 @@ def _albedo(g: BlockGeometry, xy: np.ndarray, phase: float, grain_amp: float) ->
 
 
 def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | None = 0,
-                       range_px_mm: float = 1.0, margin_mm: float = 12.0, standoff_mm: float = 500.0,
+                       range_px_mm: float = 1.0, margin_mm: float = 20.0, standoff_mm: float = 500.0,
                        range_noise_mm: float = 0.05, intensity_noise: float = 1.5,
-                       grain_amp: float = 0.035, supersample: int = 3,
+                       grain_amp: float = 0.02, supersample: int = 3, range_supersample: int = 6,
                        affine: np.ndarray | None = None) -> BlockScene:
     """Render a block scene (range image + intensity image related by a random affine).
 
@@ -336,8 +336,10 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
         Size of a range pixel on the platform (mm).
     affine : ndarray (3, 3), optional
         Use this range-to-intensity affine instead of a random one.
+    supersample, range_supersample : int
+        Samples per pixel side (area averaging) of the intensity and range images.
     """
-    if range_px_mm <= 0 or supersample < 1:
+    if range_px_mm <= 0 or supersample < 1 or range_supersample < 1:
         raise InputError("range_px_mm must be > 0 and supersample >= 1")
     rng = np.random.default_rng(seed)
     g = geometry if geometry is not None else make_block(seed)
@@ -350,7 +352,7 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
     mm2px = np.linalg.inv(px2mm)
 
     # --- range image: area-averaged height over each pixel (supersampled), depth = standoff - h
-    k = supersample
+    k = int(range_supersample)
     off = (np.arange(k) + 0.5) / k - 0.5
     cc, rr = np.meshgrid(np.arange(w_r), np.arange(h_r))
     sub = np.stack(np.meshgrid(off, off), -1).reshape(-1, 2)
@@ -373,13 +375,16 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
         size = np.ceil(frame[:, :2].max(axis=0) + 10).astype(int)
     w_i, h_i = int(size[0]), int(size[1])
 
-    # --- light: shadows fall roughly towards -y (over the notch), elevation 52-62 deg
+    # --- light: shadows fall roughly towards -y (over the notch), elevation 60-70 deg
     az = np.deg2rad(rng.uniform(-35.0, 35.0))
     shadow_dir = np.array([np.sin(az), -np.cos(az)])
-    elev = np.deg2rad(rng.uniform(52.0, 62.0))
+    elev = np.deg2rad(rng.uniform(60.0, 70.0))
     shadow_len = g.height_mm / np.tan(elev)
 
     # --- intensity image, supersampled: intensity pixel -> range pixel -> block mm
+    k = int(supersample)
+    off = (np.arange(k) + 0.5) / k - 0.5
+    sub = np.stack(np.meshgrid(off, off), -1).reshape(-1, 2)
     cc, rr = np.meshgrid(np.arange(w_i), np.arange(h_i))
     pts = (np.stack([cc, rr], -1).reshape(-1, 1, 2) + sub[None]).reshape(-1, 2)
     M = px2mm @ np.linalg.inv(A)
