@@ -1,0 +1,53 @@
+"""`fusedge sim plate`: simulate a drilled plate (camera image, point cloud, calibration, truth)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fusedge.cli._apps import sim_app
+from fusedge.cli._common import JSON_OPTION, emit
+
+
+def _human(r: dict) -> str:
+    lines = [f"plate scene, seed {r['seed']} (noise seed {r['noise_seed']}), texture {r['texture']}, "
+             f"{r['image_size'][0]} x {r['image_size'][1]} px at {r['mm_per_px']:.5f} mm/px, "
+             f"{r['n_points']} cloud points"]
+    for h, cd in zip(r["holes"], r["critical_dimensions"]):
+        lines.append(f"  hole {h['index']}: diameter {h['diameter_mm']:.4f} mm at ({h['center_px'][0]:.2f}, "
+                     f"{h['center_px'][1]:.2f}) px, CD to the boundary {cd['distance_mm']:.4f} mm")
+    lines += [f"  wrote {p}" for p in r["files"].values()]
+    return "\n".join(lines)
+
+
+@sim_app.command("plate")
+def sim_plate_cmd(
+    seed: int = typer.Option(0, "--seed", help="Draws the part, the camera and the noise levels."),
+    texture: str = typer.Option("fibre", "--texture", help="Plate-top texture: fibre, plain or shiny."),
+    out: Path = typer.Option(..., "--out", help="Output folder (image.png, cloud.ply, calib.json, truth.json)."),
+    image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="Image width and height, px."),
+    noise_seed: int = typer.Option(None, "--noise-seed", help="Draws the noise only (default: the seed): "
+                                   "the same part captured again."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Simulate a machined plate with drilled holes seen by a 3-D sensor and a tilted camera."""
+    from fusedge.sim.plate import simulate_plate, write_plate_scene
+
+    scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed)
+    files = write_plate_scene(scene, out)
+    t = scene.truth
+    result = {
+        "schema_version": 1,
+        "seed": seed,
+        "noise_seed": t["capture"]["noise_seed"],
+        "texture": texture,
+        "image_size": list(scene.calib["image_size"]),
+        "mm_per_px": t["mm_per_px"],
+        "n_points": int(scene.cloud_mm.shape[0]),
+        "holes": [{"index": h["index"], "diameter_mm": h["diameter_mm"], "center_px": h["center_px"]}
+                  for h in t["holes"]],
+        "critical_dimensions": t["critical_dimensions"],
+        "files": {k: str(p) for k, p in files.items()},
+    }
+    emit(result, as_json, _human)

@@ -1,0 +1,57 @@
+"""The simulator's own file output: atomic writes and a minimal binary PLY writer.
+
+Independent of :mod:`fusedge.io` on purpose (the simulator must not share code with what it tests).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to a temporary file next to ``path``, then rename it onto ``path``.
+
+    A crash never leaves a half-written file under the final name.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+    try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.fchmod(fd, 0o666 & ~mask)  # mkstemp makes 0600; give the file ordinary permissions
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def ply_bytes(points_mm: np.ndarray, *, comment: str = "") -> bytes:
+    """Binary little-endian PLY with one ``vertex`` element of ``double x, y, z``.
+
+    Parameters
+    ----------
+    points_mm : ndarray (N, 3)
+        Points, written as float64 in row order.
+    comment : str
+        Optional one-line header comment.
+    """
+    pts = np.ascontiguousarray(np.asarray(points_mm, dtype="<f8").reshape(-1, 3))
+    lines = ["ply", "format binary_little_endian 1.0"]
+    if comment:
+        lines.append("comment " + " ".join(comment.split()))
+    lines += [f"element vertex {pts.shape[0]}", "property double x", "property double y",
+              "property double z", "end_header"]
+    return ("\n".join(lines) + "\n").encode("ascii") + pts.tobytes()
+
+
+def write_ply_xyz(path: str | os.PathLike, points_mm: np.ndarray, *, comment: str = "") -> Path:
+    """Write an (N, 3) point cloud as binary little-endian PLY (double x y z), atomically."""
+    return write_bytes_atomic(path, ply_bytes(points_mm, comment=comment))
