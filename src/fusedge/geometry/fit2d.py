@@ -102,9 +102,11 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         res = dist - r
         if robust and it > 0:
             act = w > 0
-            s = 1.4826 * np.median(np.abs(res[act] - np.median(res[act]))) if act.sum() > 3 else 0.0
+            med = np.median(res[act]) if act.sum() > 3 else 0.0
+            s = 1.4826 * np.median(np.abs(res[act] - med)) if act.sum() > 3 else 0.0
             s = max(s, scale_floor, 1e-12)
-            w = _tukey(res, tukey_c * s)
+            # Centred residuals: a biased start (radius off) must not reject every point.
+            w = _tukey(res - med, tukey_c * s)
         if (w > 0).sum() < 3:
             raise EstimationError("robust circle fit: fewer than 3 points kept")
         # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r.

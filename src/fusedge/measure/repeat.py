@@ -120,11 +120,36 @@ def repeat_stats(results: list[dict], *, truth: dict | None = None, crb: dict | 
             "features": [f.to_dict() for f in feats]}
 
 
+def rim_contrast_gl(image: np.ndarray, camera, truth: dict) -> float:
+    """Median grey-level step across the truth rims, sampled 5 px outside and inside each rim."""
+    from fusedge.geometry.plane import PlaneFrame
+    from fusedge.types import Plane
+
+    tp = truth["top_plane"]
+    frame = PlaneFrame(Plane(np.asarray(tp["normal"], float), float(tp["d_mm"])))
+    mpp = float(truth["mm_per_px"])
+    th = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    u = np.column_stack([np.cos(th), np.sin(th)])
+    steps = []
+    for h in truth["holes"]:
+        c = frame.to_2d(np.asarray(h["center_mm"], float)[None])[0]
+        r = h["diameter_mm"] / 2
+        vals = []
+        for rr in (r + 5 * mpp, r - 5 * mpp):
+            uv = camera.project(frame.to_3d(c + rr * u))
+            x = np.clip(np.round(uv[:, 0]).astype(int), 0, image.shape[1] - 1)
+            y = np.clip(np.round(uv[:, 1]).astype(int), 0, image.shape[0] - 1)
+            vals.append(image[y, x].astype(float))
+        steps.append(np.median(vals[0] - vals[1]))
+    return float(np.median(np.abs(steps))) if steps else float("nan")
+
+
 def sim_crb(truth: dict, result: dict) -> dict:
-    """CRB per feature for a simulated capture, from the simulator's noise, blur and contrast."""
+    """CRB per feature for a simulated capture: the simulator's noise and blur, the contrast measured
+    across the truth rims in the image (``truth["rim_contrast_gl"]``)."""
     try:
         img = truth["params"]["image"]
-        contrast = img["exposure_gl"] * (img["albedo_top"] - max(img["albedo_wall"], img["albedo_table"]))
+        contrast = float(truth["rim_contrast_gl"])
         sigma_b = float(np.hypot(img["blur_sigma_px"], 1 / np.sqrt(12)))
         s_px = edge_position_crb_px(img["noise_sigma_gl"], contrast, sigma_b)
         mpp = float(truth["mm_per_px"])
@@ -153,13 +178,15 @@ def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, pr
     results, truth = [], None
     for k in range(runs):
         scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k)
-        truth = truth or scene.truth
         cam: Camera = camera_from_dict(_plain(scene.calib))
+        if truth is None:
+            truth = _plain(scene.truth)
+            truth["rim_contrast_gl"] = rim_contrast_gl(scene.image, cam, truth)
         m = measure_part(scene.image, scene.cloud_mm, cam, config=config)
         results.append(_plain(m.to_dict()))
         if progress:
             progress(k)
-    return results, _plain(truth)
+    return results, truth
 
 
 def _plain(obj):

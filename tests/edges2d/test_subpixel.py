@@ -1,0 +1,65 @@
+"""Sub-pixel Canny against exactly rendered edges (area-integrated, Gaussian-blurred)."""
+
+import cv2
+import numpy as np
+from scipy.special import erf
+
+from fusedge.edges2d.subpixel import canny_subpixel
+from fusedge.geometry.fit2d import fit_circle, fit_line
+
+
+def _render_line(x0, angle_deg, sigma=1.0, lo=40.0, hi=200.0, size=(120, 160), noise=0.0, rng=None):
+    h, w = size
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    a = np.radians(angle_deg)
+    n = np.array([np.cos(a), np.sin(a)])
+    # Signed distance to the line through (x0, h/2) with normal n; pixel box (1/12) + PSF blur.
+    d = (xx - x0) * n[0] + (yy - h / 2) * n[1]
+    s = np.hypot(sigma, np.sqrt(1 / 12))
+    img = lo + (hi - lo) * 0.5 * (1 + erf(d / (np.sqrt(2) * s)))
+    if noise:
+        img = img + rng.normal(0, noise, img.shape)
+    return img, n
+
+
+def test_straight_edge_subpixel_accuracy(rng):
+    for x0 in (70.0, 70.25, 70.5, 70.8):
+        for ang in (0.0, 17.0, 40.0):
+            img, n = _render_line(x0, ang)
+            e = canny_subpixel(img, sigma_px=1.0)
+            keep = (e.uv_px[:, 1] > 10) & (e.uv_px[:, 1] < 110)
+            d = (e.uv_px[keep, 0] - x0) * n[0] + (e.uv_px[keep, 1] - 60) * n[1]
+            # Noise-free: the log-parabola along the pixel axis is exact for a Gaussian-blurred step
+            # up to the Sobel/pixel-box deviation from a Gaussian profile (measured 2e-4 px; a plain
+            # parabola gives 0.019 px, interpolating along the gradient up to 0.1 px). Bound 2e-3 px.
+            keep &= (e.uv_px[:, 0] > 10) & (e.uv_px[:, 0] < 150)
+            d = (e.uv_px[keep, 0] - x0) * n[0] + (e.uv_px[keep, 1] - 60) * n[1]
+            assert np.abs(d).max() < 2e-3, (x0, ang, np.abs(d).max())
+            # Normals point to the bright side.
+            assert np.all(e.normal[keep] @ n > 0.99)
+
+
+def test_noisy_circle_diameter_near_crb(rng):
+    h, w, r, c = 200, 200, 60.3, (100.4, 99.7)
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    dist = np.hypot(xx - c[0], yy - c[1]) - r
+    s = np.hypot(1.0, np.sqrt(1 / 12))
+    img = 50 + 150 * 0.5 * (1 + erf(dist / (np.sqrt(2) * s))) + rng.normal(0, 2.0, (h, w))
+    e = canny_subpixel(img.astype(np.float32), sigma_px=1.0)
+    f = fit_circle(e.uv_px, robust=True)
+    # D.1 bound per sample: 1.88 * (2/150) * sqrt(1.04) ~ 0.026 px; D.2: sigma_R ~ 0.026/sqrt(380).
+    # Curvature bias ~ -(sigma^2)/(2R) ~ -0.01 px; allow 0.03 px on R and 0.02 px on the centre.
+    assert abs(f.radius - r) < 0.03
+    assert np.hypot(*(f.center - c)) < 0.02
+    # The same image as 8-bit gives the same answer within quantisation (dtype invariance).
+    e8 = canny_subpixel(np.clip(np.round(img), 0, 255).astype(np.uint8), sigma_px=1.0)
+    assert abs(fit_circle(e8.uv_px).radius - r) < 0.04
+
+
+def test_roi_mask_limits_edges():
+    img, _ = _render_line(70.0, 0.0)
+    mask = np.zeros((40, 40), bool)
+    mask[:, :] = True
+    e = canny_subpixel(img, mask=mask, bbox=(50, 40, 90, 80))
+    assert len(e) > 0 and np.all((e.uv_px[:, 0] >= 49.5) & (e.uv_px[:, 0] <= 90))
+    assert np.all((e.uv_px[:, 1] >= 40) & (e.uv_px[:, 1] < 80))

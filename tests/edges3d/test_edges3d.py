@@ -1,0 +1,91 @@
+"""3-D pre-processing and edge detectors on synthetic grid clouds with exact geometry."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from fusedge.edges3d.detectors import laplacian_edges, step_edges
+from fusedge.edges3d.preprocess import (
+    build_ortho_grid, estimate_pitch_mm, remove_outliers_grid, remove_outliers_knn, segment_top_surface,
+    voxel_downsample,
+)
+
+PITCH = 0.05
+
+
+def _plate_cloud(rng, n_out=300, hole_r=1.5, noise=0.005):
+    """Plate top at z=100 with a through-hole (table at z=102 seen through it), on a 0.05 mm grid."""
+    x, y = np.meshgrid(np.arange(-5, 5, PITCH), np.arange(-4, 4, PITCH))
+    x, y = x.ravel(), y.ravel()
+    inside = x**2 + y**2 < hole_r**2
+    z = np.where(inside, 102.0, 100.0) + rng.normal(0, noise, x.size)
+    P = np.column_stack([x, y, z])
+    idx = rng.choice(len(P), n_out, replace=False)
+    P[idx, 2] += rng.choice([-1, 1], n_out) * rng.uniform(0.3, 3.0, n_out)
+    out = np.zeros(len(P), bool)
+    out[idx] = True
+    perm = rng.permutation(len(P))
+    return P[perm], out[perm], inside[perm]
+
+
+def test_pitch_and_grid(rng):
+    P, _, _ = _plate_cloud(rng)
+    assert abs(estimate_pitch_mm(P) - PITCH) < 1e-9
+    g = build_ortho_grid(P)
+    assert g.shape == (160, 200) and g.count.max() == 1 and g.occupied.sum() == len(P)
+    coarse = build_ortho_grid(P, pitch_mm=2 * PITCH)  # the paper's down-sampling
+    assert coarse.occupied.sum() < 0.3 * len(P)
+
+
+@pytest.mark.parametrize("method", ["grid", "knn"])
+def test_outlier_removal(rng, method):
+    P, out, _ = _plate_cloud(rng)
+    if method == "grid":
+        g = build_ortho_grid(P)
+        _, removed = remove_outliers_grid(g)
+        # Map removed cells back to points.
+        ij = np.rint((P[:, :2] - g.origin_mm) / g.pitch_mm).astype(int)
+        rem_pts = removed[ij[:, 1], ij[:, 0]]
+    else:
+        rem_pts = ~remove_outliers_knn(P, std_ratio=1.0)
+    # >= 98 % of the injected outliers go; the grid method keeps >= 99.5 % of the good points (the
+    # median neighbour distance keeps points beside the 2 mm step); the paper's mean-distance k-NN
+    # rule with PCL's 1-sigma default also removes points beside the step (> 95 % kept).
+    assert rem_pts[out].mean() >= 0.98
+    keep = 0.995 if method == "grid" else 0.95
+    assert (~rem_pts[~out]).mean() >= keep
+
+
+def test_voxel_downsample_matches_numpy_oracle(rng):
+    P, _, _ = _plate_cloud(rng, n_out=0)
+    v = voxel_downsample(P, voxel_mm=0.2)
+    keys = np.unique(np.floor(P / 0.2).astype(np.int64), axis=0)
+    assert len(v) == len(keys)
+    # Each output point is the mean of its voxel: its nearest input lies within the voxel.
+    d, _ = cKDTree(P).query(v)
+    assert d.max() < 0.2 * np.sqrt(3)
+
+
+def test_segment_and_step_edges_ring(rng):
+    P, _, _ = _plate_cloud(rng)
+    g, _ = remove_outliers_grid(build_ortho_grid(P))
+    seg = segment_top_surface(g)
+    assert abs(seg.plane.normal[2]) > 0.9999 and abs(-seg.plane.d_mm - 100.0) < 0.002
+    e = step_edges(g, seg.top_mask, radius_cells=3, support_mask=seg.support_mask)
+    r = np.hypot(e.points_mm[:, 0], e.points_mm[:, 1])
+    # Algorithm 1 marks the plate-top cells bordering the hole: within the 3-cell disc of the rim.
+    assert len(r) > 150
+    assert np.all((r > 1.5 - 0.02) & (r < 1.5 + 3 * PITCH + 0.02))
+    # The end of the data (field-of-view border) is not an edge.
+    assert np.all(np.abs(e.points_mm[:, 0]) < 4.5)
+
+
+def test_laplacian_edges_ring(rng):
+    P, _, _ = _plate_cloud(rng)
+    g, _ = remove_outliers_grid(build_ortho_grid(P))
+    seg = segment_top_surface(g)
+    e = laplacian_edges(g, seg.top_mask, threshold_mm=0.5, support_mask=seg.support_mask)
+    r = np.hypot(e.points_mm[:, 0], e.points_mm[:, 1])
+    # eq. (4): the near-side cell of a 2 mm step has lap ~ +2 mm; ring one cell wide outside the rim.
+    assert len(r) > 100
+    assert np.all((r > 1.5 - 0.02) & (r < 1.5 + 2 * PITCH + 0.02))

@@ -1,0 +1,69 @@
+"""The 2018 pipeline against the plate simulator's truth, on small (800 x 600) scenes."""
+
+import numpy as np
+import pytest
+
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.pipeline import measure_part
+
+from conftest import plate_scene, truth_errors  # noqa: E402
+
+# Three textures, one seed each (see benchmarks/measure.py for 30+ scenes).
+CASES = [(3, "plain"), (5, "fibre"), (7, "shiny")]
+
+
+@pytest.mark.parametrize("seed, texture", CASES)
+def test_fused_mode_meets_accuracy_targets(seed, texture, scene_camera):
+    s = plate_scene(seed, texture)
+    m = measure_part(s.image, s.cloud_mm, scene_camera(s))
+    d_err, c_err, cd_err, found = truth_errors(s, m)
+    assert found == len(s.truth["holes"])  # every hole found (target: 100 %)
+    assert len(m.lines) >= 1
+    # The issue's targets are median |dD| <= 2 um, 90th pct <= 6 um, median |dCD| <= 4 um over many
+    # scenes; per scene we allow the 90th-percentile budget: 6 um (~0.3-0.5 px) and 6 um for CDs.
+    assert np.all(np.abs(d_err) < 0.006), d_err
+    assert np.all(np.abs(cd_err) < 0.006), cd_err
+    assert np.all(c_err < 0.006)
+    # Reported uncertainties are consistent with the fit residuals (KCR).
+    for h in m.holes:
+        assert 0 < h.sigma_diameter_mm < 0.002 and h.fit_rms_mm < 0.01
+
+
+def test_fused_beats_3d_only(scene_camera):
+    s = plate_scene(3, "plain")
+    cam = scene_camera(s)
+    fused = truth_errors(s, measure_part(s.image, s.cloud_mm, cam))[0]
+    only3d = truth_errors(s, measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="3d")))[0]
+    assert len(only3d) >= 1
+    # 3-D edges are biased by the simulated diffraction band (edge_band_mm, 0.1-0.4 mm): the
+    # 3-D-only diameter is off by tens of um, the fused one by about a micrometre.
+    band = s.truth["params"]["cloud"]["edge_band_mm"]
+    assert np.max(np.abs(only3d)) > 0.02
+    assert np.max(np.abs(only3d)) < 2 * band + 0.1
+    assert np.max(np.abs(fused)) < 0.1 * np.max(np.abs(only3d))
+
+
+def test_laplacian_detector_also_guides(scene_camera):
+    s = plate_scene(3, "plain")
+    m = measure_part(s.image, s.cloud_mm, scene_camera(s), config=MeasureConfig(edges3d="laplacian"))
+    d_err, _, cd_err, found = truth_errors(s, m)
+    assert found == len(s.truth["holes"])
+    assert np.all(np.abs(d_err) < 0.006) and np.all(np.abs(cd_err) < 0.006)
+
+
+def test_2d_mode_runs_with_same_metric_conversion(scene_camera):
+    s = plate_scene(3, "plain")
+    m = measure_part(s.image, s.cloud_mm, scene_camera(s), config=MeasureConfig(mode="2d"))
+    d_err, _, _, found = truth_errors(s, m)
+    # On a plain plate the conventional method finds the hole too, and with the same sub-pixel
+    # refinement it is as accurate; its failures are on fibre/shiny scenes (benchmark).
+    assert found == 1 and abs(d_err[0]) < 0.006
+
+
+def test_deterministic(scene_camera):
+    s = plate_scene(3, "plain")
+    cam = scene_camera(s)
+    a = measure_part(s.image, s.cloud_mm, cam).to_dict()
+    b = measure_part(s.image, s.cloud_mm, cam).to_dict()
+    assert a["holes"][0]["diameter_mm"] == b["holes"][0]["diameter_mm"]
+    assert a["critical_dimensions"] == b["critical_dimensions"]
