@@ -6,17 +6,15 @@ import pytest
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.pipeline import measure_part
 
-from conftest import plate_scene, truth_errors  # noqa: E402
-
 # Three textures, one seed each (see benchmarks/measure.py for 30+ scenes).
 CASES = [(3, "plain"), (5, "fibre"), (7, "shiny")]
 
 
 @pytest.mark.parametrize("seed, texture", CASES)
-def test_fused_mode_meets_accuracy_targets(seed, texture, scene_camera):
-    s = plate_scene(seed, texture)
+def test_fused_mode_meets_accuracy_targets(seed, texture, scene_camera, plate, errors_vs_truth):
+    s = plate(seed, texture)
     m = measure_part(s.image, s.cloud_mm, scene_camera(s))
-    d_err, c_err, cd_err, found = truth_errors(s, m)
+    d_err, c_err, cd_err, found = errors_vs_truth(s, m)
     assert found == len(s.truth["holes"])  # every hole found (target: 100 %)
     assert len(m.lines) >= 1
     # The targets are median |dD| <= 2 um, 90th pct <= 6 um, median |dCD| <= 4 um over many
@@ -29,11 +27,11 @@ def test_fused_mode_meets_accuracy_targets(seed, texture, scene_camera):
         assert 0 < h.sigma_diameter_mm < 0.002 and h.fit_rms_mm < 0.01
 
 
-def test_fused_beats_3d_only(scene_camera):
-    s = plate_scene(3, "plain")
+def test_fused_beats_3d_only(scene_camera, plate, errors_vs_truth):
+    s = plate(3, "plain")
     cam = scene_camera(s)
-    fused = truth_errors(s, measure_part(s.image, s.cloud_mm, cam))[0]
-    only3d = truth_errors(s, measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="3d")))[0]
+    fused = errors_vs_truth(s, measure_part(s.image, s.cloud_mm, cam))[0]
+    only3d = errors_vs_truth(s, measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="3d")))[0]
     assert len(only3d) >= 1
     # 3-D edges are biased by the simulated diffraction band (edge_band_mm, 0.1-0.4 mm): the
     # 3-D-only diameter is off by tens of um, the fused one by about a micrometre.
@@ -43,25 +41,25 @@ def test_fused_beats_3d_only(scene_camera):
     assert np.max(np.abs(fused)) < 0.1 * np.max(np.abs(only3d))
 
 
-def test_laplacian_detector_also_guides(scene_camera):
-    s = plate_scene(3, "plain")
+def test_laplacian_detector_also_guides(scene_camera, plate, errors_vs_truth):
+    s = plate(3, "plain")
     m = measure_part(s.image, s.cloud_mm, scene_camera(s), config=MeasureConfig(edges3d="laplacian"))
-    d_err, _, cd_err, found = truth_errors(s, m)
+    d_err, _, cd_err, found = errors_vs_truth(s, m)
     assert found == len(s.truth["holes"])
     assert np.all(np.abs(d_err) < 0.006) and np.all(np.abs(cd_err) < 0.006)
 
 
-def test_2d_mode_runs_with_same_metric_conversion(scene_camera):
-    s = plate_scene(3, "plain")
+def test_2d_mode_runs_with_same_metric_conversion(scene_camera, plate, errors_vs_truth):
+    s = plate(3, "plain")
     m = measure_part(s.image, s.cloud_mm, scene_camera(s), config=MeasureConfig(mode="2d"))
-    d_err, _, _, found = truth_errors(s, m)
+    d_err, _, _, found = errors_vs_truth(s, m)
     # On a plain plate the conventional method finds the hole too, and with the same sub-pixel
     # refinement it is as accurate; its failures are on fibre/shiny scenes (benchmark).
     assert found == 1 and abs(d_err[0]) < 0.006
 
 
-def test_deterministic(scene_camera):
-    s = plate_scene(3, "plain")
+def test_deterministic(scene_camera, plate, errors_vs_truth):
+    s = plate(3, "plain")
     cam = scene_camera(s)
     a = measure_part(s.image, s.cloud_mm, cam).to_dict()
     b = measure_part(s.image, s.cloud_mm, cam).to_dict()
