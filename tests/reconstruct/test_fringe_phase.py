@@ -71,7 +71,8 @@ def test_hierarchical_unwrap_recovers_coordinate_and_matches_np_unwrap(rng):
     # oracle: np.unwrap of the finest phase along the profile, anchored at the first sample
     ref = np.unwrap(phases[16][0]) * 16 / (2 * np.pi)
     ref += np.round((u[0, 0] - ref[0]) / 16) * 16
-    assert np.max(np.abs(res.coordinate_px[0] - ref)) < 1e-9
+    # the coordinate is float32 (resolution 6e-5 px at 1000 px); np.unwrap works in float64
+    assert np.max(np.abs(res.coordinate_px[0] - ref)) < 2e-4
 
 
 def test_heterodyne_unwrap_three_frequencies(rng):
@@ -97,7 +98,7 @@ def test_order_residual_flags_inconsistent_pixels(rng):
     phases[128][10, 10] += 2.5  # a corrupted coarse phase (e.g. a mixed pixel)
     res = temporal_unwrap(phases, coordinate_range_px=1024)
     assert res.order_residual[10, 10] > 0.25
-    assert np.sort(res.order_residual.ravel())[-2] < 1e-6
+    assert np.sort(res.order_residual.ravel())[-2] < 1e-4  # float32 round-off of a clean phase
     mask = quality_mask(np.full(u.shape, 50.0), order_residual=res.order_residual)
     assert not mask[10, 10] and mask.sum() == u.size - 1
 

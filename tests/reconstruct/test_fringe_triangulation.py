@@ -17,11 +17,12 @@ def _rodrigues(v):
     return cv2.Rodrigues(np.asarray(v, float))[0]
 
 
-def _setup(cam_dist, proj_dist, skew=0.0):
+def _setup(cam_dist, proj_dist, skew=0.0, baseline="x"):
     K = np.array([[4000.0, 0, 330.0], [0, 4000.0, 238.0], [0, 0, 1]])
     Kp = np.array([[2600.0, skew, 512.0], [0, 2610.0, 384.0], [0, 0, 1]])
-    R = _rodrigues([0.01, -0.35, 0.02])
-    C = np.array([70.0, -5.0, 2.0])  # projector centre in the camera frame, mm
+    # projector centre in the camera frame (mm), displaced along x (or y), turned toward the scene
+    R = _rodrigues([0.01, -0.35, 0.02] if baseline == "x" else [0.35, 0.01, 0.02])
+    C = np.array([70.0, -5.0, 2.0] if baseline == "x" else [-5.0, 70.0, 2.0])
     t = -R @ C
     cam = Camera.create(K, cam_dist, image_size=(660, 480))
     proj = Camera.create(Kp, proj_dist, R, t, image_size=(1024, 768))
@@ -117,3 +118,26 @@ def test_calibration_file_errors(tmp_path):
         read_fringe_calibration(tmp_path / "bad.json")
     with pytest.raises(InputError):
         fringe_calibration_from_dict([1, 2])
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_fast_float32_path_matches_float64_triangulation(rng, axis):
+    from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, triangulate_fast
+
+    cam, proj = _setup((-0.15, 0.08, 0.001, -0.0008, 0.01), (0.06, -0.02, 0.0005, 0.0003, 0), skew=0.5,
+                       baseline=axis)  # the baseline along the coded axis (else float32 is ill-conditioned)
+    grid = camera_ray_grid(cam)
+    rr, cc = rng.integers(0, 480, 2000), rng.integers(0, 660, 2000)
+    uv = np.column_stack([cc, rr]).astype(float)
+    exact = cam.undistort_normalized(cam.pixels_to_normalized(uv))
+    # bicubic (OpenCV, second-order kernel) interpolation of the undistortion from an 8-px grid on a
+    # strong lens: measured 0.0019 px at the corners; 0.003 px is < 0.1 um on the part
+    assert np.max(np.abs(grid[:, rr, cc].T - exact)) * 4000 < 3e-3
+    X = np.column_stack([exact * rng.uniform(190, 215, 2000)[:, None], np.zeros(2000)])
+    X[:, 2] = X[:, 0] / exact[:, 0]
+    up = proj.project(X)[:, 0 if axis == "x" else 1]
+    z64 = triangulate(uv, up, camera=cam, projector=proj, axis=axis)[:, 2]
+    z32 = triangulate_fast(exact[:, 0], exact[:, 1], up, projector=proj, axis=axis)
+    # float32: ~6e-8 relative per operation on Z ~ 200 mm and u_p ~ 1000 px -> ~1e-4 mm worst case
+    assert np.max(np.abs(z32 - z64)) < 3e-4
+    assert np.max(np.abs(z64 - X[:, 2])) < 1e-6

@@ -13,6 +13,8 @@ from fusedge.errors import InputError, NothingFoundError
 
 # Command modules register themselves on the apps when imported.
 from fusedge.cli import cmd_fit_transform  # noqa: F401,E402
+from fusedge.cli import cmd_reconstruct_fringe  # noqa: F401,E402
+from fusedge.cli import cmd_sim_fringe  # noqa: F401,E402
 from fusedge.cli import cmd_measure  # noqa: F401,E402
 from fusedge.cli import cmd_repeat  # noqa: F401,E402
 from fusedge.cli import cmd_demo  # noqa: F401,E402

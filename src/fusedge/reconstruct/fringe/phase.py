@@ -60,7 +60,8 @@ def _stack(frames) -> np.ndarray:
     return st
 
 
-def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float | None = None) -> WrappedPhase:
+def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float | None = None,
+                  modulation: bool = True) -> WrappedPhase:
     """N-step phase shifting of ``frames`` (N, H, W) with shifts ``2 pi k / N``, k = 0..N-1.
 
     Parameters
@@ -71,28 +72,42 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
         Pixels where any frame is >= this value are flagged in ``saturated`` (e.g. 255 for 8-bit).
     gamma : float, optional
         Projector gamma; when given the phase is compensated with :func:`compensate_gamma`.
+    modulation : bool
+        Compute the modulation (False: ``modulation`` is None; saves time for coarse periods).
     """
     st = _stack(frames)
     n = st.shape[0]
     delta = TWO_PI * np.arange(n) / n
-    s = np.zeros(st.shape[1:], np.float32)
-    c = np.zeros(st.shape[1:], np.float32)
-    total = np.zeros(st.shape[1:], np.float32)
-    for k in range(n):  # loop over N (3..12), vectorised over pixels; avoids an (N, H, W) float copy
-        fk = st[k].astype(np.float32, copy=False)
-        s += np.float32(np.sin(delta[k])) * fk
-        c += np.float32(np.cos(delta[k])) * fk
-        total += fk
+    shape = st.shape[1:]
+    integer = np.issubdtype(st.dtype, np.integer) and st.dtype.itemsize <= 2
+    if n == 4 and integer:
+        # weights are 0 and +-1: exact integer arithmetic, S = I1 - I3, C = I0 - I2
+        i16 = np.int32 if st.dtype.itemsize == 2 else np.int16
+        s = np.subtract(st[1], st[3], dtype=i16).astype(np.float32)
+        c = np.subtract(st[0], st[2], dtype=i16).astype(np.float32)
+        total = (np.add(st[0], st[1], dtype=np.int32) + st[2] + st[3]).astype(np.float32)
+    else:
+        s = np.zeros(shape, np.float32)
+        c = np.zeros(shape, np.float32)
+        total = np.zeros(shape, np.float32)
+        for k in range(n):  # loop over N (3..12), vectorised over pixels; avoids an (N, H, W) float copy
+            fk = st[k].astype(np.float32, copy=False)
+            ws, wc = np.sin(delta[k]), np.cos(delta[k])
+            if abs(ws) > 1e-12:
+                s += np.float32(ws) * fk
+            if abs(wc) > 1e-12:
+                c += np.float32(wc) * fk
+            total += fk
     phase = np.arctan2(s, c)
-    modulation = np.float32(2.0 / n) * np.hypot(s, c)
+    mod = np.float32(2.0 / n) * np.hypot(s, c) if modulation else None
     if gamma is not None and gamma != 1.0:
         phase = compensate_gamma(phase, gamma=gamma, steps=n)
     if saturation_level is None:
-        saturated = np.zeros(st.shape[1:], bool)
+        saturated = np.zeros(shape, bool)
     else:
-        saturated = np.any(st >= saturation_level, axis=0)
-    return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=modulation,
-                        mean=total / np.float32(n), saturated=saturated)
+        saturated = st.max(axis=0) >= saturation_level
+    return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
+                        mean=total * np.float32(1.0 / n), saturated=saturated)
 
 
 @lru_cache(maxsize=32)
@@ -114,13 +129,46 @@ def gamma_phase_lut(gamma: float, steps: int, n: int = 4096) -> tuple[np.ndarray
     return meas, true
 
 
-def compensate_gamma(phase, *, gamma: float, steps: int) -> np.ndarray:
-    """Undo the phase error of a projector gamma: ``true = g^{-1}(measured)`` (same shape)."""
+_LUT_BITS = 14
+
+
+@lru_cache(maxsize=32)
+def _inverse_lut(gamma: float, steps: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """``g^{-1} - id`` at the 2^14 uniform nodes of the measured phase, and its per-cell slope."""
+    n = 1 << _LUT_BITS
+    meas, true = gamma_phase_lut(gamma, steps)
+    grid = meas[0] + TWO_PI * np.arange(n + 1) / n
+    corr = np.interp(grid, meas, true) - grid  # true - measured, periodic, |.| < ~0.4 rad
+    corr[-1] = corr[0]
+    return float(meas[0]), corr[:-1].astype(np.float32), np.diff(corr).astype(np.float32)
+
+
+def gamma_phase_error(gamma: float, steps: int) -> float:
+    """Largest phase error (rad) that an uncompensated projector gamma causes with N steps."""
+    if gamma is None or gamma == 1.0:
+        return 0.0
     meas, true = gamma_phase_lut(float(gamma), int(steps))
-    p = np.asarray(phase, dtype=np.float64)
-    # bring the wrapped phase into the LUT's domain [meas[0], meas[0] + 2 pi)
-    x = meas[0] + np.mod(p - meas[0], TWO_PI)
-    return np.interp(x, meas, true).astype(np.float32)
+    return float(np.max(np.abs(meas - true)))
+
+
+def compensate_gamma(phase, *, gamma: float, steps: int) -> np.ndarray:
+    """Undo the phase error of a projector gamma: ``true = g^{-1}(measured)`` (same shape, float32).
+
+    ``g^{-1}`` is tabulated once per (gamma, N) on 2^14 uniform cells of the measured phase and
+    interpolated linearly (node value + slope): error < 1e-6 rad even for N = 3 (tested against
+    the exact inverse), float32 and two table look-ups per pixel.
+    """
+    start, corr, slope = _inverse_lut(float(gamma), int(steps))
+    n = corr.size
+    p = np.asarray(phase, dtype=np.float32)
+    x = (p - np.float32(start)) * np.float32(n / TWO_PI)
+    fl = np.floor(x)
+    frac = x - fl
+    idx = fl.astype(np.int32)
+    np.bitwise_and(idx, n - 1, out=idx)  # periodic: n is a power of two
+    out = p + corr[idx] + frac * slope[idx]
+    out = np.where(out > np.pi, out - np.float32(TWO_PI), out)
+    return np.where(out <= -np.pi, out + np.float32(TWO_PI), out).astype(np.float32, copy=False)
 
 
 def wrap(phase) -> np.ndarray:
@@ -135,9 +183,9 @@ class UnwrapResult:
 
     Attributes
     ----------
-    coordinate_px : ndarray (H, W) float64
+    coordinate_px : ndarray (H, W) float32
         Absolute projector coordinate ``u_p`` (px, pixel centres at integers) from the finest period.
-    order_residual : ndarray (H, W) float64
+    order_residual : ndarray (H, W) float32
         Worst ``|k_float - round(k_float)|`` over the hierarchy levels (fringe orders): the phase
         consistency measure; ~0 for clean data, > ~0.3 means the order is doubtful.
     method : str
@@ -178,7 +226,8 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
     if len(phases) < 1:
         raise InputError("temporal unwrapping needs at least one period")
     periods = sorted(float(p) for p in phases)
-    arr = {float(p): np.asarray(v, dtype=np.float64) for p, v in phases.items()}
+    # float32 throughout: a coordinate of ~1000 px keeps a resolution of ~1e-4 px
+    arr = {float(p): np.asarray(v, dtype=np.float32) for p, v in phases.items()}
     if method == "auto":
         method = "hierarchical" if periods[-1] >= coordinate_range_px else "heterodyne"
     if method == "hierarchical":
@@ -209,16 +258,17 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
     else:
         raise InputError(f"unknown unwrapping method {method!r} (auto, hierarchical, heterodyne)")
 
+    f32 = np.float32
     p0, f0 = chain[0]
-    margin = (p0 - coordinate_range_px) / 2.0 + 0.5
-    u = np.mod(f0 * (p0 / TWO_PI) + margin, p0) - margin  # absolute coordinate of the coarsest period
+    margin = f32((p0 - coordinate_range_px) / 2.0 + 0.5)
+    u = np.mod(f0 * f32(p0 / TWO_PI) + margin, f32(p0)) - margin  # absolute coordinate, coarsest period
     resid = np.zeros_like(u)
     for p, f in chain[1:]:
-        frac = f * (p / TWO_PI)  # coordinate modulo p, in (-p/2, p/2]
-        kf = (u - frac) / p
+        frac = f * f32(p / TWO_PI)  # coordinate modulo p, in (-p/2, p/2]
+        kf = (u - frac) * f32(1.0 / p)
         k = np.round(kf)
-        resid = np.maximum(resid, np.abs(kf - k))
-        u = frac + k * p
+        np.maximum(resid, np.abs(kf - k), out=resid)
+        u = frac + k * f32(p)
     return UnwrapResult(coordinate_px=u, order_residual=resid, method=method,
                         chain_periods_px=tuple(float(c[0]) for c in chain))
 

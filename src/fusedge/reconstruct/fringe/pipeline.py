@@ -18,8 +18,8 @@ import numpy as np
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
-from fusedge.reconstruct.fringe.phase import quality_mask, temporal_unwrap, wrapped_phase
-from fusedge.reconstruct.fringe.triangulation import (camera_rays, depth_from_reference, triangulate)
+from fusedge.reconstruct.fringe.phase import gamma_phase_error, quality_mask, temporal_unwrap, wrapped_phase
+from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
 @dataclass(frozen=True)
@@ -28,11 +28,11 @@ class DecodedFringes:
 
     Attributes
     ----------
-    coordinate_px : float64, absolute projector coordinate along the coded axis (NaN outside mask)
+    coordinate_px : float32, absolute projector coordinate along the coded axis (NaN outside mask)
     modulation : float32, fringe amplitude B of the finest period (grey levels)
     texture : float32, mean intensity A of the finest period's frames (the 2-D image)
     mask : bool, trustworthy pixels
-    order_residual : float64, temporal-unwrapping consistency (fringe orders)
+    order_residual : float32, temporal-unwrapping consistency (fringe orders)
     saturated, discontinuity : bool
     method : str, unwrapping method
     """
@@ -53,17 +53,17 @@ class FringeReconstruction:
 
     Attributes
     ----------
-    points_mm : ndarray (H, W, 3) float64
-        Camera-frame points (mm), NaN where masked.
     depth_mm : ndarray (H, W) float32
         Camera-frame depth Z (mm), NaN where masked.
+    rays : ndarray (2, H, W) float32
+        Undistorted normalised coordinates (x, y) of each pixel: the point is ``Z (x, y, 1)``.
     decoded : DecodedFringes
     stats : dict
         Counts and timings (s).
     """
 
-    points_mm: np.ndarray
     depth_mm: np.ndarray
+    rays: np.ndarray
     decoded: DecodedFringes
     stats: dict = field(default_factory=dict)
 
@@ -71,12 +71,25 @@ class FringeReconstruction:
     def mask(self) -> np.ndarray:
         return np.isfinite(self.depth_mm)
 
+    @property
+    def points_mm(self) -> np.ndarray:
+        """(H, W, 3) float64 camera-frame points (mm), NaN where masked."""
+        z = self.depth_mm.astype(np.float64)
+        return np.stack([self.rays[0] * z, self.rays[1] * z, z], axis=-1)
+
+    def cloud_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """Valid points only: ((N, 3) float64 mm in row-major pixel order, (N,) flat pixel index)."""
+        idx = np.flatnonzero(self.mask)
+        z = self.depth_mm.ravel()[idx].astype(np.float64)
+        pts = np.column_stack([self.rays[0].ravel()[idx] * z, self.rays[1].ravel()[idx] * z, z])
+        return pts, idx
+
 
 def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float, edge_px: int) -> np.ndarray:
     """Pixels within ``edge_px`` of a jump of the coordinate or of a masked pixel (mixed 'flying'
     pixels at depth steps and shadow edges)."""
-    c = np.where(valid, coord, np.nan)
-    g = np.zeros(c.shape)
+    c = np.where(valid, coord, np.float32(np.nan))
+    g = np.zeros(c.shape, np.float32)
     for axis in (0, 1):
         d = np.abs(np.diff(c, axis=axis))
         d = np.nan_to_num(d, nan=0.0)
@@ -112,7 +125,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     saturation_level : float or None
         Grey level at which a frame counts as saturated (masked).
     min_modulation : float
-        Minimum fringe amplitude (grey levels) over all periods (shadows, dark or specular spots).
+        Minimum fringe amplitude (grey levels) of the finest period (shadows, dark spots).
     max_order_residual : float
         Temporal-unwrapping consistency limit (fringe orders).
     jump_factor, edge_px : float, int
@@ -126,19 +139,22 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     shapes = {np.asarray(s).shape[1:] for s in stacks.values()}
     if len(shapes) != 1:
         raise InputError(f"fringe frames differ in size: {sorted(shapes)}")
-    phases, mods = {}, []
+    phases = {}
     sat = None
     finest = min(stacks)
     for p, st in stacks.items():
-        w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
+        # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
+        # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
+        # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
+        fine = p == finest
+        g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
+        w = wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
         phases[p] = w.phase
-        mods.append(w.modulation)
         sat = w.saturated if sat is None else sat | w.saturated
-        if p == finest:
+        if fine:
             mod, tex = w.modulation, w.mean
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
-    min_mod = np.minimum.reduce(mods) if len(mods) > 1 else mods[0]
-    mask = quality_mask(min_mod, order_residual=un.order_residual, saturated=sat, min_modulation=min_modulation,
+    mask = quality_mask(mod, order_residual=un.order_residual, saturated=sat, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
     if edge_px > 0:
@@ -146,7 +162,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
-    coord = np.where(mask, un.coordinate_px, np.nan)
+    coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method)
 
@@ -205,26 +221,19 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     dec = decode_fringes(stacks, edge_px=edge_px, **kw)
     t1 = time.perf_counter()
     h, w = dec.mask.shape
-    rr, cc = np.nonzero(dec.mask)
-    uv = np.column_stack([cc, rr]).astype(np.float64)
+    rays = camera_ray_grid(calib.camera)
     if calib.kind == "triangulation":
-        pts = triangulate(uv, dec.coordinate_px[rr, cc], camera=calib.camera, projector=calib.projector,
-                          axis=calib.axis)
+        depth = triangulate_fast(rays[0], rays[1], dec.coordinate_px, projector=calib.projector, axis=calib.axis)
     else:
         if reference_stacks is None:
             raise InputError("the reference_plane calibration needs the reference frames")
         ref = decode_fringes(reference_stacks, edge_px=0, **kw)
-        ref_c = ref.coordinate_px[rr, cc]
-        ref_model = calib.reference
-        z = depth_from_reference(dec.coordinate_px[rr, cc], ref_c, distance_mm=ref_model.distance_mm,
-                                 baseline_mm=ref_model.baseline_mm,
-                                 projector_px_per_mm=ref_model.projector_px_per_mm)
-        pts = z[:, None] * camera_rays(calib.camera, uv)
+        m = calib.reference
+        depth = depth_from_reference(dec.coordinate_px, ref.coordinate_px, distance_mm=m.distance_mm,
+                                     baseline_mm=m.baseline_mm,
+                                     projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
     t2 = time.perf_counter()
-    good = np.all(np.isfinite(pts), axis=1)
-    points = np.full((h, w, 3), np.nan)
-    points[rr[good], cc[good]] = pts[good]
-    depth = points[:, :, 2].astype(np.float32)
+    good = np.isfinite(depth)
     n = int(good.sum())
     if n == 0:
         raise NothingFoundError("no pixel has usable fringes (all masked: low modulation, saturation or "
@@ -232,7 +241,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
-    return FringeReconstruction(points_mm=points, depth_mm=depth, decoded=dec, stats=stats)
+    return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats)
 
 
 def _to_image(a: np.ndarray, dtype) -> np.ndarray:
@@ -253,8 +262,7 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    pts = rec.points_mm.reshape(-1, 3)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts, _ = rec.cloud_mm()
     with atomic_path(out / "cloud.ply") as tmp:
         tmp.write_bytes(_ply_bytes(pts))
     paths["cloud"] = out / "cloud.ply"

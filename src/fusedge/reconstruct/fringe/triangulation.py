@@ -28,6 +28,8 @@ which is Takeda's ``h = L dphi / (dphi - 2 pi f0 D)`` with ``dphi = 2 pi du / p`
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from fusedge.errors import ShapeError
@@ -121,6 +123,132 @@ def triangulate(uv_px, coordinate_px, *, camera: Camera, projector: Camera, axis
     bad = ~np.isfinite(Z) | (Z <= 0) | ~(zp > 0)
     Z = np.where(bad, np.nan, Z)
     return Z[:, None] * d
+
+
+@lru_cache(maxsize=8)
+def _ray_grid_cached(key: tuple, step: int) -> np.ndarray:
+    K, dist, size = np.array(key[0]).reshape(3, 3), np.array(key[1]), key[2]
+    grid = _ray_grid(Camera.create(K, dist, image_size=size), step)
+    grid.setflags(write=False)  # shared between calls
+    return grid
+
+
+def camera_ray_grid(camera: Camera, *, step: int = 8) -> np.ndarray:
+    """Undistorted normalised coordinates of every pixel: (2, H, W) float32 (x plane, y plane).
+
+    Cached per camera (K, dist, image size): repeated captures with one calibration reuse it.
+    """
+    key = (tuple(camera.K.ravel()), tuple(camera.dist), tuple(camera.image_size))
+    return _ray_grid_cached(key, step)
+
+
+def _ray_grid(camera: Camera, step: int) -> np.ndarray:
+    """Undistorted normalised coordinates ``(x, y)`` of every pixel: (2, H, W) float32.
+
+    The exact (Newton) undistortion is evaluated on a grid every ``step`` px (plus the last row and
+    column) and interpolated bicubically in between: the distortion field is a smooth polynomial,
+    so the interpolation error is small: <= 0.002 px at the corners for a strong lens
+    (k1 = -0.15, k2 = 0.08) at step 8 (OpenCV's cubic kernel, a = -0.75, is second-order), i.e.
+    < 0.1 um on the part at 0.04 mm/px (tested against the exact inverse).
+    """
+    import cv2
+
+    w, h = camera.image_size
+    if not camera.has_distortion:
+        x = (np.arange(w) - camera.K[0, 2]) / camera.K[0, 0]
+        y = (np.arange(h) - camera.K[1, 2]) / camera.K[1, 1]
+        yy, xx = np.meshgrid(y, x, indexing="ij")
+        xx = xx - camera.K[0, 1] * yy / camera.K[0, 0]
+        return np.stack([xx, yy]).astype(np.float32)
+    # a uniform grid from -step to beyond the last pixel (bicubic needs one extra node each side)
+    nx, ny = int(np.ceil((w - 1) / step)) + 1, int(np.ceil((h - 1) / step)) + 1
+    gx = step * np.arange(nx + 3, dtype=np.float64) - step
+    gy = step * np.arange(ny + 3, dtype=np.float64) - step
+    GX, GY = np.meshgrid(gx, gy)
+    xy = camera.undistort_normalized(camera.pixels_to_normalized(np.column_stack([GX.ravel(), GY.ravel()])))
+    # interpolate the correction (ideal - distorted normalised), which is small and smooth
+    dist_n = camera.pixels_to_normalized(np.column_stack([GX.ravel(), GY.ravel()]))
+    corr = (xy - dist_n).reshape(len(gy), len(gx), 2).astype(np.float32)
+    mx, my = np.meshgrid((np.arange(w) + step) / step, (np.arange(h) + step) / step)
+    cx = cv2.remap(corr[:, :, 0], mx.astype(np.float32), my.astype(np.float32), cv2.INTER_CUBIC)
+    cy = cv2.remap(corr[:, :, 1], mx.astype(np.float32), my.astype(np.float32), cv2.INTER_CUBIC)
+    K = camera.K
+    y = (np.arange(h) - K[1, 2]) / K[1, 1]
+    x = (np.arange(w) - K[0, 2]) / K[0, 0]
+    yy, xx = np.meshgrid(y, x, indexing="ij")
+    xx = xx - K[0, 1] * yy / K[0, 0]
+    return np.stack([xx + cx, yy + cy]).astype(np.float32)
+
+
+def triangulate_fast(x, y, coordinate_px, *, projector: Camera, axis: str = "x", iterations: int = 3) -> np.ndarray:
+    """Float32 version of :func:`triangulate` for whole images: depth Z from rays ``(x, y, 1)``.
+
+    Parameters
+    ----------
+    x, y : ndarray float32, any shape (e.g. (H, W) planes of :func:`camera_ray_grid`)
+        Undistorted normalised camera coordinates.
+    coordinate_px : ndarray, same shape
+        Projector coordinate along ``axis`` (NaN gives NaN).
+
+    Returns
+    -------
+    ndarray float32, same shape
+        Depth Z (mm); NaN where the ray misses. Float32 round-off is ~1e-4 mm at 200 mm in the
+        worst case; three Newton steps from the distortion-free closed form reach that floor for
+        projector distortion up to |k1| ~ 0.1 (tested against the float64 :func:`triangulate`).
+    """
+    f32 = np.float32
+    x = np.asarray(x, f32)
+    y = np.asarray(y, f32)
+    c = np.asarray(coordinate_px, f32)
+    R = projector.R.astype(f32)
+    b = projector.t.astype(f32)
+    K = projector.K
+    ax = 0 if axis == "x" else 1
+    a0 = R[0, 0] * x + R[0, 1] * y + R[0, 2]
+    a1 = R[1, 0] * x + R[1, 1] * y + R[1, 2]
+    a2 = R[2, 0] * x + R[2, 1] * y + R[2, 2]
+    if ax == 0:
+        xt = (c - f32(K[0, 2])) * f32(1 / K[0, 0])
+        Z = (xt * b[2] - b[0]) / (a0 - xt * a2)
+    else:
+        yt = (c - f32(K[1, 2])) * f32(1 / K[1, 1])
+        Z = (yt * b[2] - b[1]) / (a1 - yt * a2)
+    if projector.has_distortion or K[0, 1] != 0:
+        k1, k2, p1, p2, k3 = (f32(v) for v in projector.dist)
+        fx, s, cx, fy, cy = (f32(K[0, 0]), f32(K[0, 1]), f32(K[0, 2]), f32(K[1, 1]), f32(K[1, 2]))
+        for _ in range(iterations):
+            zp = Z * a2 + b[2]
+            iz = f32(1) / zp
+            xn = (Z * a0 + b[0]) * iz
+            yn = (Z * a1 + b[1]) * iz
+            # d xn / dZ = (a0 - xn a2) / zp, same for yn
+            dx = (a0 - xn * a2) * iz
+            dy = (a1 - yn * a2) * iz
+            r2 = xn * xn + yn * yn
+            radial = f32(1) + r2 * (k1 + r2 * (k2 + r2 * k3))
+            drad = k1 + r2 * (f32(2) * k2 + f32(3) * k3 * r2)
+            j12 = f32(2) * xn * yn * drad + f32(2) * p1 * xn + f32(2) * p2 * yn
+            if ax == 0:
+                xd = xn * radial + f32(2) * p1 * xn * yn + p2 * (r2 + f32(2) * xn * xn)
+                j11 = radial + f32(2) * xn * xn * drad + f32(2) * p1 * yn + f32(6) * p2 * xn
+                u = fx * xd + cx
+                du = fx * (j11 * dx + j12 * dy)
+                if s != 0:
+                    yd = yn * radial + p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
+                    j22 = radial + f32(2) * yn * yn * drad + f32(6) * p1 * yn + f32(2) * p2 * xn
+                    u = u + s * yd
+                    du = du + s * (j12 * dx + j22 * dy)
+            else:
+                yd = yn * radial + p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
+                j22 = radial + f32(2) * yn * yn * drad + f32(6) * p1 * yn + f32(2) * p2 * xn
+                u = fy * yd + cy
+                du = fy * (j12 * dx + j22 * dy)
+            Z = Z - (u - c) / du
+    with np.errstate(invalid="ignore"):
+        bad = ~(Z > 0) | ~(Z * a2 + b[2] > 0)
+    Z[bad] = np.nan
+    return Z
 
 
 def depth_from_reference(coordinate_px, reference_px, *, distance_mm: float, baseline_mm: float,

@@ -1,0 +1,72 @@
+"""`fusedge sim fringe`: the plate scene under phase-shifted fringes (frames, FRINGE.json, truth)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fusedge.cli._apps import sim_app
+from fusedge.cli._common import JSON_OPTION, emit
+from fusedge.errors import InputError
+
+
+def _human(r: dict) -> str:
+    t = r["truth"]
+    lines = [f"fringe scene (seed {r['seed']}, {r['kind']}): {r['n_frames']} frames "
+             f"{r['image_size'][0]} x {r['image_size'][1]} px, periods {', '.join(f'{p:g}' for p in r['periods_px'])} px,"
+             f" {r['steps']} steps",
+             f"plate top modulation {t['top_modulation_gl']:.1f} GL, phase noise {t['phase_noise_rad']:.4f} rad"
+             f" = {t['phase_noise_equiv_mm']:.4f} mm depth"]
+    lines += [f"hole {i}: diameter {h['diameter_mm']:.4f} mm, CD {cd['distance_mm']:.4f} mm"
+              for i, (h, cd) in enumerate(zip(t["holes"], t["critical_dimensions"]))]
+    lines.append(f"wrote {r['n_files']} files into {r['out']}")
+    return "\n".join(lines)
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        v = [float(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise InputError(f"{name} must be numbers separated by commas, got {text!r}") from None
+    if not v or min(v) <= 0:
+        raise InputError(f"{name} must be positive numbers, got {text!r}")
+    return v
+
+
+@sim_app.command("fringe")
+def sim_fringe_cmd(
+    out: Path = typer.Option(..., "--out", help="Output folder (frames, FRINGE.json, truth_depth.tiff, truth.json)."),
+    seed: int = typer.Option(0, "--seed", help="Geometry seed (plate, holes, texture)."),
+    noise_seed: int = typer.Option(None, "--noise-seed", help="Camera-noise seed (default: derived from --seed)."),
+    image_size: tuple[int, int] = typer.Option((640, 480), "--image-size", help="Camera image W H (px)."),
+    mm_per_px: float = typer.Option(0.05, "--mm-per-px", help="Camera pixel footprint on the plate (mm)."),
+    periods: str = typer.Option("16,128,1200", "--periods", help="Fringe periods in projector px, comma separated."),
+    steps: int = typer.Option(4, "--steps", help="Phase steps per period (>= 3)."),
+    gamma: str = typer.Option("2.2", "--gamma", help="Projector gamma, or 'none'."),
+    texture: str = typer.Option("plain", "--texture", help="Plate texture: plain, fibre or shiny."),
+    noise_gl: float = typer.Option(1.0, "--noise-gl", help="Camera noise per frame (grey levels)."),
+    phase_noise_mm: float = typer.Option(None, "--phase-noise-mm", help="Set the noise so that the phase noise equals this depth (mm) on the plate top."),
+    blur: float = typer.Option(0.6, "--blur", help="Camera PSF sigma (px)."),
+    reference_plane: bool = typer.Option(False, "--reference-plane", help="Parallel-axis set-up with reference-plane frames and a reference_plane calibration."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Render the plate scene under projected fringes at the calibration's periods and shifts."""
+    from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
+
+    g = None if gamma.strip().lower() in ("none", "null", "1") else _floats(gamma, "--gamma")[0]
+    if not (0.005 <= mm_per_px <= 1.0):
+        raise InputError(f"--mm-per-px must be in [0.005, 1], got {mm_per_px}")
+    if noise_gl < 0 or blur < 0:
+        raise InputError("--noise-gl and --blur must be >= 0")
+    sim = simulate_fringe(seed, image_size=image_size, mm_per_px=mm_per_px, periods_px=_floats(periods, "--periods"),
+                          steps=steps, gamma=g, texture=texture, noise_gl=noise_gl, phase_noise_mm=phase_noise_mm,
+                          blur_sigma_px=blur, reference_plane=reference_plane, noise_seed=noise_seed)
+    files = write_fringe_simulation(sim, out)
+    result = {"schema_version": 1, "seed": seed, "kind": sim.calibration["kind"], "image_size": list(image_size),
+              "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}), "steps": steps,
+              "n_frames": len(sim.calibration["frames"]), "n_files": len(files), "out": str(out),
+              "truth": {k: sim.truth[k] for k in ("holes", "critical_dimensions", "top_modulation_gl",
+                                                   "phase_noise_rad", "phase_noise_equiv_mm", "thickness_mm")},
+              "files": {k: str(v) for k, v in files.items()}}
+    emit(result, as_json, _human)

@@ -1,0 +1,152 @@
+"""Fringe reconstruction end to end on simulated plates (truth depth from the simulator), and the CLI."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import tifffile
+
+from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe
+from fusedge.sim.fringe import simulate_fringe
+from fusedge.sim.plate import TOP
+
+SCENE = dict(image_size=(320, 240), mm_per_px=0.1, phase_noise_mm=0.005)
+
+
+def _run(seed=0, **kw):
+    sim = simulate_fringe(seed, **{**SCENE, **kw})
+    cal = fringe_calibration_from_dict(sim.calibration)
+
+    def stacks(prefix=""):
+        return {p: np.stack([sim.frames[prefix + f.file] for f in fs]) for p, fs in cal.periods().items()}
+
+    ref = stacks("ref_") if cal.kind == "reference_plane" else None
+    rec = reconstruct_fringe(stacks(), cal, reference_stacks=ref, saturation_level=255)
+    return sim, rec, rec.depth_mm - sim.depth_mm
+
+
+def _half_order_mm(sim):
+    """Depth change that moves the finest fringe by half a period: an order error is >= 2x this."""
+    return 0.5 * min(sim.truth["params"]["periods_px"]) / sim.truth["sensitivity_px_per_mm"]
+
+
+@pytest.mark.parametrize("texture", ["plain", "fibre"])
+def test_plate_top_depth_error_meets_target(texture):
+    sim, rec, err = _run(0, texture=texture)
+    top = (sim.label == TOP) & rec.mask
+    rms = np.sqrt(np.mean(err[top] ** 2))
+    equiv = sim.truth["phase_noise_equiv_mm"]  # 0.0051 mm: the requested 0.005 + 8-bit rounding
+    # target of issue 6: <= 0.01 mm rms with 0.005 mm-equivalent phase noise. Measured 0.0059 (plain)
+    # and 0.0087 (fibre: the PSF mixes phases across albedo edges; 2-D blur is physics, not a bug)
+    assert rms <= 0.01
+    assert rms >= 0.9 * equiv  # the error is the phase noise, not a smoothing that hides it
+    # no systematic error: 60 000 pixels average the noise to ~3e-5 mm
+    assert abs(np.mean(err[top])) < 2e-4
+    # no unwrapping (fringe-order) errors anywhere in the mask
+    assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
+
+
+def test_noise_free_reconstruction_is_exact_to_quantisation():
+    sim, rec, err = _run(1, phase_noise_mm=None, noise_gl=0.0, blur_sigma_px=0.0)
+    top = (sim.label == TOP) & rec.mask
+    # only 8-bit rounding remains: its phase-noise equivalent is 0.0009 mm
+    assert np.sqrt(np.mean(err[top] ** 2)) < 1.2 * sim.truth["phase_noise_equiv_mm"]
+    assert np.max(np.abs(err[rec.mask])) < 0.01
+
+
+def test_shadows_and_saturation_are_masked():
+    sim, rec, err = _run(2, texture="shiny")
+    assert rec.stats["n_saturated"] > 0 and not np.any(rec.mask & rec.decoded.saturated)
+    hit = sim.label >= 0
+    assert (hit & ~sim.lit).sum() > 100  # the scene has shadows
+    assert (rec.mask & ~sim.lit).sum() <= 2  # ... and they are masked (pixel centre vs area: edge px)
+    assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
+    assert np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask] ** 2)) <= 0.01
+
+
+def test_reference_plane_model_on_a_parallel_axis_setup():
+    sim, rec, err = _run(0, reference_plane=True)
+    top = (sim.label == TOP) & rec.mask
+    rms = np.sqrt(np.mean(err[top] ** 2))
+    # the reference capture's own phase noise adds in quadrature: sqrt(2) x 0.0051 = 0.0072 expected,
+    # 0.0082 measured (plus the blur/gamma residual as in the triangulation case)
+    assert rms <= 0.01
+    assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
+
+
+def test_heterodyne_periods_and_y_axis():
+    sim, rec, err = _run(0, periods_px=(16, 18, 21), projector_resolution=(1000, 750))
+    assert rec.decoded.method == "heterodyne"
+    assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
+    assert np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask] ** 2)) <= 0.01
+    sim, rec, err = _run(0, axis="y", periods_px=(16, 128, 800))
+    assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
+    assert np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask] ** 2)) <= 0.01
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory):
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    d = tmp_path_factory.mktemp("fringe")
+    sim = simulate_fringe(3, **SCENE)
+    write_fringe_simulation(sim, d / "sim")
+    return d, sim
+
+
+def test_cli_outputs_are_consistent_and_pixel_aligned(cli, scene_dir):
+    from fusedge.io.calibration import read_calibration
+    from fusedge.io.clouds import read_cloud
+
+    d, sim = scene_dir
+    code, out, err = cli("reconstruct", "fringe", d / "sim", "--calib", d / "sim" / "FRINGE.json",
+                         "--out", d / "rec", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    depth = tifffile.imread(d / "rec" / "depth.tiff")
+    assert depth.dtype == np.float32 and depth.shape == (240, 320)
+    cloud = read_cloud(d / "rec" / "cloud.ply").points_mm
+    assert len(cloud) == np.isfinite(depth).sum() == r["stats"]["n_points"]
+    cam = read_calibration(d / "rec" / "calib.json")
+    np.testing.assert_allclose(cam.R, np.eye(3))
+    np.testing.assert_allclose(cam.t, 0)
+    # every point projects back onto the centre of its own pixel: the cloud is pixel-aligned with
+    # texture.png (float32 depth and rays: ~1e-5 px)
+    rr, cc = np.nonzero(np.isfinite(depth))
+    uv = cam.project(cloud)
+    assert np.max(np.abs(uv - np.column_stack([cc, rr]))) < 1e-3
+    np.testing.assert_allclose(cloud[:, 2], depth[rr, cc], rtol=1e-6)
+    tex = cv2.imread(str(d / "rec" / "texture.png"), cv2.IMREAD_UNCHANGED)
+    q = cv2.imread(str(d / "rec" / "quality.png"), cv2.IMREAD_UNCHANGED)
+    assert tex.shape == q.shape == (240, 320) and tex.dtype == np.uint8
+    # the texture is the mean of the finest period's frames
+    names = [f["file"] for f in sim.calibration["frames"] if f["period_px"] == 16]
+    mean = np.mean([sim.frames[n].astype(float) for n in names], axis=0)
+    assert np.max(np.abs(tex - mean)) <= 0.5 + 1e-6
+
+
+def test_cli_bad_inputs_exit_2_with_one_line(cli, scene_dir, tmp_path):
+    d, sim = scene_dir
+    cal = json.loads((d / "sim" / "FRINGE.json").read_text())
+    cal["frames"][0]["file"] = "nope.png"
+    (tmp_path / "FRINGE.json").write_text(json.dumps(cal))
+    code, out, err = cli("reconstruct", "fringe", d / "sim", "--calib", tmp_path / "FRINGE.json", "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "nope.png" in err
+    cal = json.loads((d / "sim" / "FRINGE.json").read_text())
+    cal["camera"]["image_size"] = [640, 480]
+    (tmp_path / "FRINGE.json").write_text(json.dumps(cal))
+    code, out, err = cli("reconstruct", "fringe", d / "sim", "--calib", tmp_path / "FRINGE.json", "--out", tmp_path / "o")
+    assert code == 2 and "640 x 480" in err
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "missing", "--calib", d / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1
+
+
+def test_cli_all_dark_frames_exit_3(cli, scene_dir, tmp_path):
+    d, sim = scene_dir
+    for f in sim.calibration["frames"]:
+        cv2.imwrite(str(tmp_path / f["file"]), np.full((240, 320), 7, np.uint8))
+    code, out, err = cli("reconstruct", "fringe", tmp_path, "--calib", d / "sim" / "FRINGE.json", "--out", tmp_path / "o")
+    assert code == 3 and "fringes" in err
