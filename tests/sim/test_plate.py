@@ -179,6 +179,48 @@ def test_rim_labels_match_truth_circle(clean_plain):
         assert np.count_nonzero((mask > 0) & (sc.label == WALL)) > 20
 
 
+def _region(calib, pts_mm):
+    """Filled polygon of projected points (OpenCV's projection), (H, W) uint8."""
+    w, h = calib["image_size"]
+    mask = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(mask, [np.round(_cv_project(calib, pts_mm) * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+    return mask
+
+
+def _shrink(mask, px=2):
+    return cv2.erode(mask, np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def test_surface_labels_match_projected_truth():
+    """Independent of the ray caster: through a hole, pixels inside both projected rims (top and
+    bottom) see the table, inside the top rim only the wall; between the projected top and bottom
+    edges of the boundary the side face (when the camera is on the side of it). 2 px margins keep
+    away from the anti-aliased edge pixels and the polygons' chord error."""
+    for seed in range(8, 40):
+        sc = simulate_plate(seed, image_size=(480, 360), mm_per_px=0.03, texture="plain", diameters_mm=[3.0], **CLEAN)
+        g = sc.geometry
+        if g.to_uv(sc.camera.centre_mm[None])[0] @ g.edge_normal_uv > g.edge_offset_mm:
+            break
+    else:
+        raise AssertionError("no seed with a visible side face")
+    lab, th = sc.label, g.thickness_mm
+    ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    ring = g.hole_centres_uv_mm[0] + g.hole_radii_mm[0] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    top_rim, bottom_rim = _region(sc.calib, g.to_mm(ring)), _region(sc.calib, g.to_mm(ring, th))
+    table_in = _shrink(top_rim & bottom_rim)
+    wall_in = _shrink(top_rim & (1 - bottom_rim))
+    assert table_in.sum() > 1000 and wall_in.sum() > 50
+    assert np.all(lab[table_in] == TABLE) and np.all(lab[wall_in] == WALL)
+    assert not np.any(lab[_shrink(1 - top_rim)] == WALL)
+    p, d = g.boundary_line()
+    s = np.linspace(-60, 60, 2001)[:, None]
+    quad = np.concatenate([p + s * d, (p - th * g.normal + s * d)[::-1]])
+    side = _region(sc.calib, quad)
+    assert _shrink(side).sum() > 200
+    assert np.all(lab[_shrink(side)] == SIDE)
+    assert not np.any(lab[_shrink(1 - side)] == SIDE)
+
+
 @pytest.mark.parametrize("texture", ["plain", "fibre", "shiny"])
 def test_every_texture_renders(texture):
     sc = simulate_plate(11, texture=texture, image_size=(320, 240), mm_per_px=0.04, diameters_mm=[2.0],
@@ -189,7 +231,8 @@ def test_every_texture_renders(texture):
     hole = np.zeros(lab.shape, np.uint8)
     g = sc.geometry
     ang = np.linspace(0, 2 * np.pi, 180, endpoint=False)
-    rim = sc.camera.project(g.to_mm(g.hole_centres_uv_mm[0] + g.hole_radii_mm[0] * np.stack([np.cos(ang), np.sin(ang)], 1)))
+    ring = g.hole_centres_uv_mm[0] + g.hole_radii_mm[0] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    rim = sc.camera.project(g.to_mm(ring))
     cv2.fillPoly(hole, [np.round(rim).astype(np.int32)], 1)
     hole = cv2.erode(hole, np.ones((5, 5), np.uint8)) > 0  # well inside the hole
     top_in = cv2.erode(top.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0

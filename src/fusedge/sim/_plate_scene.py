@@ -8,10 +8,6 @@ import numpy as np
 from fusedge.errors import InputError
 from fusedge.sim.render import back_project_to_plane, rowdot
 
-# ------------------------------------------------------------------------------------------------
-# Scene drawing
-# ------------------------------------------------------------------------------------------------
-
 _OVERRIDES = {  # name: (low, high) accepted for an override (inclusive)
     "n_holes": (1, 3), "mm_per_px": (0.002, 0.2), "camera_tilt_deg": (0.0, 30.0),
     "blur_sigma_px": (0.0, 5.0), "noise_sigma_gl": (0.0, 20.0), "shot_gain_gl": (0.0, 1.0),
@@ -24,6 +20,7 @@ _LIST_OVERRIDES = ("diameters_mm", "dist")
 
 
 def rng_for(seed: int, stream: int) -> np.random.Generator:
+    """An independent random stream per part of the scene: ``default_rng([seed, stream])``."""
     return np.random.default_rng([int(seed), stream])
 
 
@@ -33,6 +30,7 @@ def unit(v):
 
 
 def check_overrides(ov: dict) -> dict:
+    """Validate keyword overrides (names and ranges); returns them with numbers as float / int."""
     out = {}
     for k, v in ov.items():
         if v is None:
@@ -70,8 +68,9 @@ def pick(ov, key, drawn):
 def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n):
     """Boundary line and hole centres in plate coordinates, by rejection sampling.
 
-    Constraints: the line crosses the image, with the image centre on the plate side; every rim projects inside the
-    image with a 5 % border; hole edges >= 1 mm from the boundary and from each other; CD in
+    Constraints: the line crosses the image, with the image centre on the plate side; every rim
+    projects inside the image with a 5 % border; hole edges >= 1 mm from the boundary and from
+    each other; CD in
     [max(3, r + 1), 15] mm (after 30 failed lines, [r + 1, 15]: small fields of view). Drawn
     diameters shrink (x 0.75, at most 4 times) when they do not fit. Returns (m (2,), c,
     centres (k, 2), radii (k,)).

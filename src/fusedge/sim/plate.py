@@ -323,8 +323,8 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
         w, h = (int(v) for v in image_size)
     except (TypeError, ValueError):
         raise InputError(f"image_size must be (W, H), got {image_size!r}", path="--image-size") from None
-    if not (64 <= w <= 8192 and 64 <= h <= 8192):
-        raise InputError(f"image size {w} x {h} is outside 64 - 8192 px", path="--image-size")
+    if not (64 <= w <= 4096 and 64 <= h <= 4096):
+        raise InputError(f"image size {w} x {h} is outside 64 - 4096 px", path="--image-size")
     ov = P.check_overrides(overrides)
 
     # plate
@@ -352,12 +352,16 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
     dist = np.array([rc.uniform(-0.15, 0.15), rc.uniform(-0.05, 0.05), *rc.uniform(-3e-4, 3e-4, 2), 0.0])
     dist = ov.get("dist", dist)
     centre_px = np.array([(w - 1) / 2, (h - 1) / 2])
+    corners_px = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
     f = focal
     for _ in range(4):  # refine fx so that the top plane's scale at the image centre is exactly mpp
         camera = look_at_camera(origin, distance_mm=mpp * focal, tilt_deg=cam_tilt, azimuth_deg=cam_az,
                                 roll_deg=roll, focal_px=f, image_size=(w, h), principal_offset_px=pp_off,
                                 aspect=aspect, dist=dist)
         f *= plane_scale_mm_per_px(camera, centre_px, n, frame.d_mm, frame.basis)[0] / mpp
+    xy_d = camera.pixel_to_normalised(corners_px)
+    if np.max(np.abs(camera.distort(camera.undistort(xy_d)) - xy_d)) * f > 1e-9:
+        raise InputError(f"distortion {list(dist)} cannot be inverted over the image", path="dist")
 
     # layout: boundary line and holes
     rl = P.rng_for(seed, 3)
@@ -379,7 +383,10 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
         "albedo_top": rv.uniform(0.85, 1.0), "albedo_wall": rv.uniform(0.9, 1.3),
         "albedo_side": rv.uniform(0.8, 1.2), "albedo_table": rv.uniform(0.12, 0.25),
         "blur_sigma_px": rv.uniform(0.6, 1.2), "noise_sigma_gl": rv.uniform(0.5, 2.0),
-        "shot_gain_gl": rv.uniform(0.0, 0.01), "cloud_pitch_mm": rv.uniform(0.03, 0.08),
+        "shot_gain_gl": rv.uniform(0.0, 0.01),
+        # pitch in [0.03, 0.08] mm and 1.6 - 3.2 camera pixels: 0.2 - 0.7 M points at 1600 x 1200
+        "cloud_pitch_mm": float(np.interp(rv.random(), [0, 1],
+                                          [max(0.03, 1.6 * mpp), min(0.08, max(0.03, 3.2 * mpp))])),
         "depth_noise_mm": rv.uniform(0.005, 0.03), "outlier_fraction": rv.uniform(0.001, 0.01),
         "edge_band_mm": rv.uniform(0.1, 0.4), "edge_dropout": rv.uniform(0.3, 0.7),
         "edge_mix_fraction": rv.uniform(0.3, 0.7), "supersample": 16, "max_cloud_points": 1_000_000,
@@ -415,8 +422,8 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
                    shot_gain_gl=prm["shot_gain_gl"], rng=P.rng_for(noise_seed, 101))
 
     # cloud over the camera's field of view (both the top and the table levels)
-    border = np.concatenate([np.stack([np.linspace(-0.5, w - 0.5, 17), np.full(17, yy)], 1) for yy in (-0.5, h - 0.5)]
-                            + [np.stack([np.full(13, xx), np.linspace(-0.5, h - 0.5, 13)], 1) for xx in (-0.5, w - 0.5)])
+    bx, by = np.meshgrid(np.linspace(-0.5, w - 0.5, 17), np.linspace(-0.5, h - 0.5, 13))
+    border = np.stack([bx.ravel(), by.ravel()], 1)  # a grid over the image, its border included
     fov = np.concatenate([back_project_to_plane(camera, border, n, frame.d_mm - dd) for dd in (0.0, thickness)])
     box = np.concatenate([fov[:, :2].min(0) - 0.2, fov[:, :2].max(0) + 0.2])
     n_grid = (box[2] - box[0]) * (box[3] - box[1]) / prm["cloud_pitch_mm"] ** 2
@@ -425,12 +432,12 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
         prm["cloud_pitch_mm"] *= np.sqrt(n_grid / prm["max_cloud_points"]) * 1.001
     cloud, facts = P.make_cloud(geom, box, prm, P.rng_for(noise_seed, 102))
 
-    truth = P.truth_record(geom, camera, prm, mpp_scale=plane_scale_mm_per_px(camera, centre_px, n, frame.d_mm, geom.basis),
-                   seed=seed, noise_seed=noise_seed, texture=texture, drawn={
-                       "top_depth_mm": top_depth, "plate_tilt_deg": float(np.rad2deg(tilt)), "mm_per_px": mpp,
-                       "focal_px_drawn": focal, "camera_tilt_deg": cam_tilt, "camera_azimuth_deg": cam_az,
-                       "camera_roll_deg": roll, "working_distance_mm": mpp * focal},
-                   cloud_facts=facts, n_edge_px=n_edge)
+    drawn = {"top_depth_mm": top_depth, "plate_tilt_deg": float(np.rad2deg(tilt)), "mm_per_px": mpp,
+             "focal_px_drawn": focal, "camera_tilt_deg": cam_tilt, "camera_azimuth_deg": cam_az,
+             "camera_roll_deg": roll, "working_distance_mm": mpp * focal}
+    scale = plane_scale_mm_per_px(camera, centre_px, n, frame.d_mm, geom.basis)
+    truth = P.truth_record(geom, camera, prm, mpp_scale=scale, seed=seed, noise_seed=noise_seed, texture=texture,
+                           drawn=drawn, cloud_facts=facts, n_edge_px=n_edge)
     return PlateScene(image=image, cloud_mm=cloud, calib=camera.to_calib_dict(), truth=truth, geometry=geom,
                       camera=camera, label=label, radiance=radiance)
 

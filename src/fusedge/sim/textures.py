@@ -67,6 +67,8 @@ class TextureRaster:
         n = uv.shape[0]
         if n == 0:
             return np.zeros(0)
+        if self.raw.size <= 4:  # a constant raster ("plain"): only the analytic waves
+            return self._waves(uv, np.ones(n))
         shift = 0.5 if filtered else 0.0
         col = (uv[:, 0] - self.origin_uv_mm[0]) / self.texel_mm + shift
         row = (uv[:, 1] - self.origin_uv_mm[1]) / self.texel_mm + shift
@@ -79,9 +81,11 @@ class TextureRaster:
         for s in range(0, mx.shape[0], 2048):  # keep cv2.remap's destination height moderate
             out[s:s + 2048] = cv2.remap(src, mx[s:s + 2048], my[s:s + 2048], cv2.INTER_LINEAR,
                                         borderMode=cv2.BORDER_REPLICATE)
-        alb = out.ravel()[:n].astype(np.float64)
+        return self._waves(uv, out.ravel()[:n].astype(np.float64))
+
+    def _waves(self, uv: np.ndarray, alb: np.ndarray) -> np.ndarray:
         if self.waves:
-            var = np.zeros(n)
+            var = np.zeros(uv.shape[0])
             for ku, kv, ph, a in self.waves:
                 var += a * np.cos(ku * uv[:, 0] + kv * uv[:, 1] + ph)
             alb *= 1 + var
@@ -290,7 +294,7 @@ def make_texture(kind: str, rng: np.random.Generator, *, uv_min_mm, uv_max_mm, t
         np.multiply(bright, np.float32(0.9 / 255), out=layer, dtype=np.float32)
         raw += layer  # bright fibres reflect
     else:
-        raw = np.ones((ht, wt), np.float32)
+        raw = np.ones((ht, wt) if kind == "shiny" else (2, 2), np.float32)  # plain: waves only
         if kind == "shiny":  # fine brushing marks, one direction, then specular lobes
             ang = rng.uniform(0, np.pi)
             brush = tuple((np.hypot(ku, kv) * np.cos(ang), np.hypot(ku, kv) * np.sin(ang), ph, a)
