@@ -121,7 +121,8 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
         steps = np.abs(np.diff(raw, axis=1))[both]
         z2 = (raw[:, 1:][both]) ** 2
         nz = steps > 1e-6
-        rel = float(np.percentile(steps[nz] / z2[nz], 25)) if nz.sum() > 100 else 0.0
+        # (only when most neighbours differ: noise-free data has non-zero steps at its edges only)
+        rel = float(np.percentile(steps[nz] / z2[nz], 25)) if nz.mean() > 0.08 else 0.0
         step_map = np.maximum(float(min_step_mm), 4.0 * rel * d ** 2)
     else:
         step_map = np.full(d.shape, float(min_step_mm))

@@ -18,7 +18,7 @@ from fusedge.geometry.camera import Camera
 
 
 def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
-                           support_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+                           support_px: float = 2.0, reduce: str = "mean") -> tuple[np.ndarray, np.ndarray]:
     """Project a cloud to a depth map on the camera's pixel grid.
 
     Parameters
@@ -31,11 +31,18 @@ def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
         (then pixel (0, 0) is the camera's pixel (0, 0): the projections must be non-negative).
     support_px : float
         Pixels farther than this from every projected point are invalid (NaN).
+    reduce : {"mean", "min"}
+        Depth of a pixel from the points that fall in it: their mean (default: a mixed pixel at a
+        depth step gets the area-weighted depth, so the LoG edge is unbiased; right for a
+        single-view cloud or a height map) or the nearest (z-buffer: hides back surfaces of a
+        multi-view model, but moves depth edges up to half a pixel towards the background).
 
     Returns
     -------
     (range_mm (H, W) float64 with NaN where invalid, valid (H, W) bool)
     """
+    if reduce not in ("mean", "min"):
+        raise InputError(f"reduce must be 'mean' or 'min', got {reduce!r}")
     p = np.asarray(points_mm, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
         raise InputError(f"cloud must be (N >= 1, 3), got shape {p.shape}")
@@ -58,8 +65,14 @@ def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
         raise InputError(f"only {int(np.count_nonzero(inside))} cloud points project into the {w}x{h} image")
     col, row, depth = col[inside], row[inside], depth[inside]
     flat = row * w + col
-    zbuf = np.full(h * w, np.inf)
-    np.minimum.at(zbuf, flat, depth)
+    if reduce == "min":
+        zbuf = np.full(h * w, np.inf)
+        np.minimum.at(zbuf, flat, depth)
+    else:
+        cnt = np.bincount(flat, minlength=h * w).astype(np.float64)
+        sm = np.bincount(flat, weights=depth, minlength=h * w)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zbuf = np.where(cnt > 0, sm / cnt, np.inf)
     zbuf = zbuf.reshape(h, w)
     hit = np.isfinite(zbuf)
     dist, idx = ndimage.distance_transform_edt(~hit, return_indices=True)

@@ -1,0 +1,115 @@
+"""The whole chain on small simulated block scenes: the known affine is recovered automatically."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fusedge.fuse.affine import map_points
+from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps, result_dict
+from fusedge.sim.block import make_block, render_block_scene
+
+
+def _errors(res, scene):
+    fine = np.linalg.norm(map_points(res.affine, scene.corners_range_px) - scene.corners_intensity_px, axis=1)
+    coarse = np.linalg.norm(map_points(res.affine_coarse, scene.corners_range_px) - scene.corners_intensity_px, axis=1)
+    return fine, coarse
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return {s: render_block_scene(seed=s) for s in (21, 22)}
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_chain_recovers_known_affine(scenes, seed):
+    s = scenes[seed]
+    res = fuse_edge_maps(s.range_mm, s.intensity)
+    fine, coarse = _errors(res, s)
+    assert res.path == "corners"
+    # the issue's targets: mapped-corner error median <= 0.5 px, max <= 1.5 px; coarse median <= 3 px
+    assert np.median(fine) <= 0.5 and fine.max() <= 1.5
+    assert np.median(coarse) <= 3.0
+    assert len(res.control_range_px) >= 4
+    c = res.counts()
+    # shadows (incl. the notch's) are intensity-only edges; depth edges are seen by both maps
+    assert c["intensity_only"] > 100 and c["both"] > 0.9 * res.range_edges.n_points
+
+
+def test_shadow_edges_are_intensity_only(scenes):
+    s = scenes[21]
+    res = fuse_edge_maps(s.range_mm, s.intensity)
+    g = s.geometry
+    # truth: the shadow's outer boundary = the outline shifted by the shadow vector; intensity-only
+    # points must lie off the block (in block mm, outside the footprint)
+    M = s.range_px_to_mm @ np.linalg.inv(s.affine_range_to_intensity)
+    io = res.fused_points_px[res.fused_labels == 1]
+    mm = io @ M[:2, :2].T + M[:2, 2]
+    assert np.mean(g.height_at(mm) == 0) > 0.9
+
+
+def test_paper_correspondence_on_small_rotation():
+    # the paper's own steps assume nearly aligned maps: give it a near-similarity affine
+    A = np.array([[1.5, 0.0, 20.0], [0.0, 1.5, 15.0], [0, 0, 1.0]])
+    s = render_block_scene(make_block(5), seed=5, affine=A)
+    res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(correspondence="paper"))
+    fine, coarse = _errors(res, s)
+    assert np.median(fine) <= 0.5 and fine.max() <= 1.5
+
+
+def test_forced_fallback_and_rigid_icp(scenes):
+    s = scenes[22]
+    res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(force_fallback=True))
+    assert res.path == "fallback"
+    fine, _ = _errors(res, s)
+    # the fallback searches +-10 deg, +-10 % scale around the frame-to-frame map, which covers this
+    # scene's affine: solved to the corner path's targets
+    assert np.median(fine) <= 0.5 and fine.max() <= 1.5
+    d = result_dict(res)
+    assert d["path"] == "fallback" and d["control_points"] == []
+    json.dumps(d)
+
+
+def test_similarity_icp_option(scenes):
+    s = scenes[21]
+    res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(icp_model="similarity"))
+    # anisotropic truth: a similarity cannot fit it, the coarse affine's anisotropy is kept only
+    # if ICP composes onto it -> the result must still be within the coarse error budget
+    fine, coarse = _errors(res, s)
+    assert np.median(fine) <= 3.0
+
+
+def test_cloud_with_projection_matrix(tmp_path, cli):
+    from fusedge.geometry.camera import Camera
+
+    g = make_block(7)
+    s = render_block_scene(g, seed=7)
+    # cloud: the visible surfaces on a 0.5 mm grid in the block frame (height map)
+    xs = np.arange(-20, 145, 0.5)
+    ys = np.arange(-20, 148, 0.5)
+    X, Y = np.meshgrid(xs, ys)
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    pts = np.column_stack([xy, g.height_at(xy)])
+    # a camera 10 m above the block looking down, 1 px ~ 1 mm on the top face: the walls project
+    # to < 0.25 px, so the depth edges sit at the top-face rim
+    f = 10000.0 - g.height_mm
+    K = np.array([[f, 0, 90.0], [0, f, 90.0], [0, 0, 1]])
+    R = np.diag([1.0, -1.0, -1.0])
+    t = -R @ np.array([61.0, 62.0, 10000.0])
+    cam = Camera.create(K, [], R, t, (190, 190))
+    P = cam.P
+    np.save(tmp_path / "cloud.npy", pts)
+    (tmp_path / "P.json").write_text(json.dumps({"P": P.tolist(), "image_size": [190, 190]}))
+    from fusedge.io import write_image
+
+    write_image(tmp_path / "int.png", s.intensity)
+    code, out, err = cli("fuse", "--cloud", tmp_path / "cloud.npy", "--calib", tmp_path / "P.json",
+                         "--intensity", tmp_path / "int.png", "--out", tmp_path / "o", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    A = np.array(r["affine_range_to_intensity"])
+    top = np.column_stack([s.corners_mm, np.full(len(s.corners_mm), g.height_mm)])
+    p_px = cam.project(top)
+    e = np.linalg.norm(map_points(A, p_px) - s.corners_intensity_px, axis=1)
+    # same targets as the range-image path (median 0.5 px, max 1.5 px)
+    assert np.median(e) <= 0.5 and e.max() <= 1.5
