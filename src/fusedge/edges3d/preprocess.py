@@ -120,12 +120,17 @@ def _shifted(a: np.ndarray, dy: int, dx: int, fill=np.nan) -> np.ndarray:
 
 
 def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
-    """(H, W, 8) 3-D distance from each cell's point to its 8 grid neighbours' points (NaN if absent)."""
-    xyz = grid.xyz_mm
-    out = np.empty(grid.shape + (8,))
+    """(H, W, 8) float32 3-D distance from each cell's point to its 8 grid neighbours' (NaN if absent)."""
+    # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
+    ref = np.nanmedian(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3), axis=0)
+    xyz = (grid.xyz_mm - ref).astype(np.float32)
+    h, w = grid.shape
+    out = np.full((h, w, 8), np.nan, np.float32)
     for k, (dy, dx) in enumerate(_NEIGHBOURS):
-        nb = _shifted(xyz, dy, dx)
-        out[..., k] = np.sqrt(((nb - xyz) ** 2).sum(axis=2))
+        ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
+        xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
+        diff = xyz[ys, xs] - xyz[yd, xd]
+        out[yd, xd, k] = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     return out
 
 
@@ -208,30 +213,32 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     Its cells are then reduced to the largest 8-connected component (object segmentation).
     """
     occ = grid.occupied
-    pts = grid.xyz_mm[occ]
-    if len(pts) < 100:
-        raise EstimationError(f"only {len(pts)} valid cells: too few for plane segmentation")
+    n_occ = int(occ.sum())
+    if n_occ < 100:
+        raise EstimationError(f"only {n_occ} valid cells: too few for plane segmentation")
     if threshold_mm is None:
         threshold_mm = max(0.05, 8 * _local_noise_mm(grid))
+    # Plane hypotheses on a decimated set of cells (~50 k): as good for choosing planes, 10x cheaper.
+    step = max(1, int(np.sqrt(n_occ / 50000)))
+    pts = grid.xyz_mm[::step, ::step][occ[::step, ::step]]
     remaining = np.ones(len(pts), bool)
     planes = []
     for _ in range(3):
         if remaining.sum() < min_fraction * len(pts):
             break
-        sub = pts[remaining]
-        pl = fit_plane(sub, method="ransac", threshold_mm=threshold_mm, max_iterations=200, rng=rng)
+        pl = fit_plane(pts[remaining], method="ransac", threshold_mm=threshold_mm, max_iterations=200, rng=rng)
         inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
         if inl[remaining].sum() < min_fraction * len(pts):
             break
-        planes.append((pl, inl))
+        planes.append((pl, float(np.median(pts[inl][:, 2]))))
         remaining &= ~inl
     if not planes:
         raise EstimationError("no dominant plane found in the cloud")
-    depth = [np.median(pts[inl][:, 2]) for _, inl in planes]
-    top_i = int(np.argmin(depth))
-    plane, inl = planes[top_i]
-    top = np.zeros(grid.shape, bool)
-    top[occ] = inl
+    top_i = int(np.argmin([dep for _, dep in planes]))
+    plane = planes[top_i][0]
+    with np.errstate(invalid="ignore"):
+        top = occ & (np.abs(grid.xyz_mm @ plane.normal - plane.d_mm) < threshold_mm)
+    planes = [(p, None) for p, _ in planes]
     lab, n = ndimage.label(top, structure=np.ones((3, 3)))
     if n > 1:
         sizes = np.bincount(lab.ravel())
