@@ -190,11 +190,16 @@ def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -
     groups: dict[float, list] = {}
     for f in frames:
         groups.setdefault(f.period_px, []).append(f)
+    # PNG/TIFF decoding releases the GIL: read the frames in parallel
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=4) as ex:
+        decoded = dict(zip([f.file for f in frames], ex.map(lambda f: _read_frame(d / f.file), frames)))
     stacks, dtype = {}, None
     for p, fs in groups.items():
         imgs = []
         for f in sorted(fs, key=lambda f: f.shift_index):
-            img = _read_frame(d / f.file)
+            img = decoded[f.file]
             if image_size is not None and (img.shape[1], img.shape[0]) != tuple(image_size):
                 raise InputError(f"frame is {img.shape[1]} x {img.shape[0]}, the calibration's camera is "
                                  f"{image_size[0]} x {image_size[1]}", d / f.file)

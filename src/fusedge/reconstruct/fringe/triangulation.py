@@ -215,34 +215,40 @@ def triangulate_fast(x, y, coordinate_px, *, projector: Camera, axis: str = "x",
         yt = (c - f32(K[1, 2])) * f32(1 / K[1, 1])
         Z = (yt * b[2] - b[1]) / (a1 - yt * a2)
     if projector.has_distortion or K[0, 1] != 0:
+        # Newton on f(Z) = u_proj(Z) - u_measured with the analytic derivative (distortion
+        # included), from the distortion-free closed form; ~50 operations per pixel per step.
         k1, k2, p1, p2, k3 = (f32(v) for v in projector.dist)
-        fx, s, cx, fy, cy = (f32(K[0, 0]), f32(K[0, 1]), f32(K[0, 2]), f32(K[1, 1]), f32(K[1, 2]))
+        fx, s_, cx, fy, cy = (f32(K[0, 0]), f32(K[0, 1]), f32(K[0, 2]), f32(K[1, 1]), f32(K[1, 2]))
+        tangential = p1 != 0 or p2 != 0
         for _ in range(iterations):
-            zp = Z * a2 + b[2]
-            iz = f32(1) / zp
+            iz = f32(1) / (Z * a2 + b[2])
             xn = (Z * a0 + b[0]) * iz
             yn = (Z * a1 + b[1]) * iz
-            # d xn / dZ = (a0 - xn a2) / zp, same for yn
-            dx = (a0 - xn * a2) * iz
-            dy = (a1 - yn * a2) * iz
             r2 = xn * xn + yn * yn
             radial = f32(1) + r2 * (k1 + r2 * (k2 + r2 * k3))
+            if ax == 0 or s_ != 0:
+                xd = xn * radial
+                yd = yn * radial
+                if tangential:
+                    xd += f32(2) * p1 * xn * yn + p2 * (r2 + f32(2) * xn * xn)
+                    yd += p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
+            else:
+                yd = yn * radial
+                if tangential:
+                    yd += p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
+            u = (fx * xd + s_ * yd + cx) if ax == 0 else (fy * yd + cy)
+            dx = (a0 - xn * a2) * iz  # d xn / dZ
+            dy = (a1 - yn * a2) * iz
             drad = k1 + r2 * (f32(2) * k2 + f32(3) * k3 * r2)
             j12 = f32(2) * xn * yn * drad + f32(2) * p1 * xn + f32(2) * p2 * yn
             if ax == 0:
-                xd = xn * radial + f32(2) * p1 * xn * yn + p2 * (r2 + f32(2) * xn * xn)
                 j11 = radial + f32(2) * xn * xn * drad + f32(2) * p1 * yn + f32(6) * p2 * xn
-                u = fx * xd + cx
                 du = fx * (j11 * dx + j12 * dy)
-                if s != 0:
-                    yd = yn * radial + p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
+                if s_ != 0:
                     j22 = radial + f32(2) * yn * yn * drad + f32(6) * p1 * yn + f32(2) * p2 * xn
-                    u = u + s * yd
-                    du = du + s * (j12 * dx + j22 * dy)
+                    du = du + s_ * (j12 * dx + j22 * dy)
             else:
-                yd = yn * radial + p1 * (r2 + f32(2) * yn * yn) + f32(2) * p2 * xn * yn
                 j22 = radial + f32(2) * yn * yn * drad + f32(6) * p1 * yn + f32(2) * p2 * xn
-                u = fy * yd + cy
                 du = fy * (j12 * dx + j22 * dy)
             Z = Z - (u - c) / du
     with np.errstate(invalid="ignore"):
