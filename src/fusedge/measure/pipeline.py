@@ -145,16 +145,18 @@ def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
     circles = cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT, dp=1.5, minDist=2 * rmin, param1=100, param2=40,
                                minRadius=rmin, maxRadius=rmax)
     seeds_h = []
+    circles = None if circles is None else np.asarray(circles).reshape(-1, np.asarray(circles).shape[-1])
     if circles is not None:
-        for x, y, r in circles[0][: cfg.max_holes_2d]:
+        for x, y, r in circles[: cfg.max_holes_2d, :3]:
             X = cam.intersect_plane(np.array([[x, y], [x + r, y]]), frame.plane)
             if np.all(np.isfinite(X)):
                 ab = frame.to_2d(X)
                 seeds_h.append((ab[0], float(np.linalg.norm(ab[1] - ab[0]))))
     seeds_l = []
     lines = cv2.HoughLines(edges, 1, np.pi / 360, threshold=max(100, min(image.shape) // 4))
-    if lines is not None:
-        rho, theta = lines[0][0]
+    lines = None if lines is None else np.asarray(lines).reshape(-1, np.asarray(lines).shape[-1])
+    if lines is not None and len(lines):
+        rho, theta = lines[0][:2]
         p = np.array([np.cos(theta) * rho, np.sin(theta) * rho])
         d = np.array([-np.sin(theta), np.cos(theta)])
         X = cam.intersect_plane(np.array([p - 50 * d, p + 50 * d]), frame.plane)

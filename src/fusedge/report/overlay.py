@@ -33,16 +33,18 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
     H, W = image.shape[:2]
     fs = max(0.5, W / 1600)
     th = max(1, int(round(W / 800)))
-    for uv in measurement.edges3d_uv_px[:: max(1, len(measurement.edges3d_uv_px) // 20000)]:
-        if np.all(np.isfinite(uv)):
-            out[int(np.clip(round(uv[1]), 0, H - 1)), int(np.clip(round(uv[0]), 0, W - 1))] = (255, 0, 255)
+    def dots(uv, color):
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        uv = uv[np.all(np.isfinite(uv), axis=1)]
+        x, y = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
+        out[y[ok], x[ok]] = color
+
+    dots(measurement.edges3d_uv_px, (255, 0, 255))           # 3-D edge points (magenta)
     for feat in list(measurement.holes) + list(measurement.lines):
         for poly in feat.roi_px:
-            _poly(out, poly, (0, 200, 255), 1)
-        for uv in feat.edge_uv_px:
-            x, y = int(round(uv[0])), int(round(uv[1]))
-            if 0 <= x < W and 0 <= y < H:
-                out[y, x] = (0, 255, 0)
+            _poly(out, poly, (0, 200, 255), 1)                # regions of interest (orange)
+        dots(feat.edge_uv_px, (0, 255, 0))                    # accepted sub-pixel edge points (green)
     t = np.linspace(0, 2 * np.pi, 721)
     for i, h in enumerate(measurement.holes):
         c_ab = frame.to_2d(h.center_mm[None])[0]
