@@ -113,26 +113,40 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
     ci = np.array([(wi - 1) / 2, (hi - 1) / 2])
     span = shift_frac * max(hi, wi)
     shifts = np.arange(-span, span + 1e-9, shift_step_px)
+    def grid_scores(a, s, tx, ty):
+        L = _rot(a) @ base[:2, :2] * s
+        p0 = (sub - cr) @ L.T + ci
+        x = np.rint(p0[None, :, 0] + tx[:, None]).astype(np.int32)
+        y = np.rint(p0[None, :, 1] + ty[:, None]).astype(np.int32)
+        inside = (x >= 0) & (x < wi) & (y >= 0) & (y < hi)
+        np.clip(x, 0, wi - 1, out=x)
+        np.clip(y, 0, hi - 1, out=y)
+        if oriented:
+            n_map = sub_n @ np.linalg.inv(L)      # normals map with the inverse transpose
+            look = dts[_orientation_bin(n_map, nb)[None, :], y, x]
+        else:
+            look = dt[y, x]
+        return np.where(inside, np.minimum(look, 10.0), 10.0).mean(axis=1)
+
+    # coarse grid of translations (2 x the step), then a fine grid around the best coarse cells
     cands = []
-    tx, ty = np.meshgrid(shifts, shifts)
+    tx, ty = np.meshgrid(shifts[::2], shifts[::2])
     tx, ty = tx.ravel(), ty.ravel()
     for a in rotations_deg:
         for s in scales:
-            L = _rot(a) @ base[:2, :2] * s
-            p0 = (sub - cr) @ L.T + ci
-            x = np.rint(p0[None, :, 0] + tx[:, None]).astype(int)
-            y = np.rint(p0[None, :, 1] + ty[:, None]).astype(int)
-            inside = (x >= 0) & (x < wi) & (y >= 0) & (y < hi)
-            xc, yc = np.clip(x, 0, wi - 1), np.clip(y, 0, hi - 1)
-            if oriented:
-                n_map = sub_n @ np.linalg.inv(L)      # normals map with the inverse transpose
-                bins = _orientation_bin(n_map, nb)
-                look = dts[bins[None, :], yc, xc]
-            else:
-                look = dt[yc, xc]
-            v = np.where(inside, np.minimum(look, 10.0), 10.0)
-            sc = v.mean(axis=1)
-            cands += [(float(c), a, s, float(u), float(w)) for c, u, w in zip(sc, tx, ty)]
+            sc = grid_scores(a, s, tx, ty)
+            for k in np.argsort(sc)[:3]:
+                cands.append((float(sc[k]), a, s, float(tx[k]), float(ty[k])))
+    cands.sort(key=lambda c: c[0])
+    fine = np.arange(-2 * shift_step_px, 2 * shift_step_px + 1e-9, shift_step_px / 2)
+    fx, fy = np.meshgrid(fine, fine)
+    refined = []
+    for _, a, s, x0, y0 in cands[:6]:
+        sc = grid_scores(a, s, x0 + fx.ravel(), y0 + fy.ravel())
+        k = int(np.argmin(sc))
+        refined.append((float(sc[k]), a, s, float(x0 + fx.ravel()[k]), float(y0 + fy.ravel()[k])))
+    n_starts = len(tx) * len(rotations_deg) * len(scales) + len(refined) * fx.size
+    cands = refined
     cands.sort(key=lambda c: c[0])
     tree = cKDTree(ip)
     best = None
@@ -164,4 +178,4 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
         raise EstimationError("no start of the multi-start alignment converged")
     icp = best[2]
     chamfer = chamfer_score(dt, rp @ icp.matrix[:2, :2].T + icp.matrix[:2, 2])
-    return FallbackResult(best[1], icp, chamfer, len(cands), best[3])
+    return FallbackResult(best[1], icp, chamfer, n_starts, best[3])

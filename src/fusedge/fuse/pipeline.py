@@ -126,12 +126,13 @@ def region_corners(regions: list[Region], edge_points_px=None) -> tuple[list[Sha
     points (P, 2), kind (P,)) where kind 0 = corner, 1 = region centroid.
     """
     sigs, pts, kind = [], [], []
+    tree = None if edge_points_px is None or not len(regions) else cKDTree(edge_points_px)
     for r in regions:
         if r.n_boundary < 8:
             continue
         s = shape_signature(r.boundary_px, r.centroid_px)
         sigs.append(s)
-        c = s.corners_px if edge_points_px is None else snap_corners(s.corners_px, s.centroid_px, edge_points_px)
+        c = s.corners_px if tree is None else snap_corners(s.corners_px, s.centroid_px, edge_points_px, tree=tree)
         pts.append(c)
         kind += [0] * len(c)
         pts.append(r.centroid_px[None])

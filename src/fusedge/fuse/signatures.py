@@ -177,7 +177,7 @@ def plot_signature(sig: ShapeSignature, path, *, title: str = "") -> None:
     plt.close(fig)
 
 
-def snap_corners(corners_px, centroid_px, edge_points_px, *, radius_px: float = 3.0) -> np.ndarray:
+def snap_corners(corners_px, centroid_px, edge_points_px, *, radius_px: float = 3.0, tree=None) -> np.ndarray:
     """Move each corner to the edge point farthest from the centroid within ``radius_px``.
 
     The region boundary is traced inside the closed edge curve, which rounds off acute vertices by
@@ -189,7 +189,7 @@ def snap_corners(corners_px, centroid_px, edge_points_px, *, radius_px: float = 
     e = np.asarray(edge_points_px, dtype=np.float64).reshape(-1, 2)
     if len(c) == 0 or len(e) == 0:
         return c.copy()
-    tree = cKDTree(e)
+    tree = cKDTree(e) if tree is None else tree
     out = c.copy()
     cen = np.asarray(centroid_px, dtype=np.float64)
     for k, idx in enumerate(tree.query_ball_point(c, radius_px)):

@@ -1,0 +1,86 @@
+"""`fusedge fuse` on the real range/intensity pairs in ../shared/data (cluttered scenes).
+
+None of them is a block with four painted shapes, so the fusion must complete automatically by
+itself (corner path or the edge-based fallback). All three pairs are documented as pixel-registered
+(identity affine); Middlebury's depth is its ground-truth disparity, so its depth discontinuities
+are exact ground truth for precision / recall of the edges labelled ``both``.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from fusedge.fuse.affine import map_points
+from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
+
+
+def _corners_shift(A, w, h):
+    box = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
+    return np.linalg.norm(map_points(A, box) - box, axis=1).max()
+
+
+def _both_on_intensity(res, tol=2.0):
+    both = res.fused_points_px[res.fused_labels == 2]
+    d, _ = cKDTree(res.intensity_edges.points_px).query(both)
+    return both, float(np.mean(d <= tol))
+
+
+def test_middlebury_precision_recall(shared_data):
+    d = shared_data / "middlebury_motorcycle_quarter"
+    disp = np.load(d / "motorcycle_disp.npz")["arr_0"].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        depth = np.where(np.isfinite(disp), 193.001 * 994.978 / (disp + 31.086), np.nan)  # SOURCE.md
+    from fusedge.io import read_image
+
+    img = read_image(d / "motorcycle_left.png")
+    # depth discontinuities of >= 40 mm: the LoG threshold and the truth use the same step
+    res = fuse_edge_maps(depth, img, options=FusionOptions(min_step_mm=40.0))
+    # the disparity is the left view's: the true affine is the identity
+    assert _corners_shift(res.affine, img.shape[1], img.shape[0]) < 2.0
+    gt = np.zeros(depth.shape, bool)
+    with np.errstate(invalid="ignore"):
+        gt[:, 1:-1] |= np.nan_to_num(np.abs(depth[:, 2:] - depth[:, :-2])) >= 40.0
+        gt[1:-1, :] |= np.nan_to_num(np.abs(depth[2:, :] - depth[:-2, :])) >= 40.0
+    gp = np.column_stack(np.nonzero(gt)[::-1]).astype(float)
+    both, on_int = _both_on_intensity(res)
+    precision = float(np.mean(cKDTree(gp).query(both)[0] <= 2.0))
+    recall = float(np.mean(cKDTree(both).query(gp)[0] <= 2.0))
+    print(f"middlebury: path {res.path}, both {len(both)}, precision {precision:.3f}, recall {recall:.3f}")
+    # measured 0.89 / 0.89 (docs/fuse.md); floors leave room for platform differences only
+    assert precision >= 0.8 and recall >= 0.8
+    assert on_int == 1.0   # 'both' means an intensity edge within 2 px, by construction
+
+
+@pytest.mark.parametrize("frame", ["frame_20121214T142255.814212"])
+def test_pcl_kinect_completes(shared_data, cli, tmp_path, frame):
+    d = shared_data / "pcl_kinect_rgbd"
+    code, out, err = cli("fuse", "--range", d / f"{frame}_depth.tiff", "--depth-scale", "1",
+                         "--intensity", d / f"{frame}_rgb.tiff", "--out", tmp_path, "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["path"] in ("corners", "fallback")
+    A = np.array(r["affine_range_to_intensity"])
+    # documented as registered, but the Kinect depth edges sit ~13 px left of the RGB edges here
+    # (see docs/fuse.md): the found map must be a near-identity (within 20 px at the corners)
+    assert _corners_shift(A, 640, 480) < 20.0
+    e = r["edges"]
+    assert e["both"] > 0.3 * (e["both"] + e["range_only"])
+    assert (tmp_path / "fused.png").is_file() and (tmp_path / "fused_edges.npz").is_file()
+
+
+def test_tum_completes(shared_data):
+    d = shared_data / "tum_rgbd_open3d"
+    from fusedge.io import read_image, read_range_image
+
+    depth = read_range_image(d / "TUM_depth.png", depth_scale_mm_per_count=0.2)   # 5000 / m
+    img = read_image(d / "TUM_color.png")
+    res = fuse_edge_maps(depth, img)
+    # pre-registered by the OpenNI driver (SOURCE.md) with the factory calibration, which is a
+    # reference, not ground truth: the fusion finds a 0.4 % smaller scale (3.3 px at the far image
+    # corner, ~0.5 px at the centre); accept a near-identity within 5 px at the image corners
+    assert _corners_shift(res.affine, 640, 480) < 5.0
+    both, on_int = _both_on_intensity(res)
+    c = res.counts()
+    assert on_int == 1.0 and c["both"] > 0.5 * (c["both"] + c["range_only"])
