@@ -1,0 +1,218 @@
+"""Integration of registered views (the paper's section II.D) and the edges of the model.
+
+Platform removal, detection and merging of overlapping points (no duplicated surface), surface
+fitting on a regular grid by cubic interpolation on a Delaunay triangulation (SciPy's ``griddata``
+"cubic" = Clough-Tocher, the same as MATLAB's ``griddata`` of the paper), a 5 x 5 median filter,
+a triangle mesh from the height map, and the LoG edge map of the model's depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.interpolate import CloughTocher2DInterpolator
+from scipy.spatial import cKDTree
+
+from fusedge.errors import EstimationError, ShapeError
+
+
+def remove_platform(points_mm, *, threshold_mm: float = 1.0) -> np.ndarray:
+    """(N,) bool mask of the object points: height above the platform (z) > ``threshold_mm``."""
+    P = np.asarray(points_mm, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ShapeError(f"`points_mm` must have shape (N, 3), got {P.shape}")
+    return P[:, 2] > threshold_mm
+
+
+@dataclass(frozen=True)
+class MergeResult:
+    """Merged cloud.
+
+    Attributes
+    ----------
+    points_mm : ndarray (M, 3)
+    view_index : ndarray (M,) of int
+        The first view that saw each merged point.
+    n_overlap : int
+        Points of later views that fell on an earlier view's surface and were merged into it.
+    """
+
+    points_mm: np.ndarray
+    view_index: np.ndarray
+    n_overlap: int
+
+
+def merge_views(views_mm: list[np.ndarray], *, radius_mm: float = 0.25) -> MergeResult:
+    """Merge registered views: a point of view k closer than ``radius_mm`` to a point already in the
+    model is an overlap -- the pair is replaced by its mean (running average); other points are added.
+    """
+    acc = None
+    cnt = None
+    vidx = None
+    n_overlap = 0
+    for k, V in enumerate(views_mm):
+        V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+        if acc is None:
+            acc, cnt, vidx = V.copy(), np.ones(len(V)), np.full(len(V), k)
+            continue
+        if len(V) == 0:
+            continue
+        tree = cKDTree(acc)
+        d, nn = tree.query(V, distance_upper_bound=radius_mm)
+        hit = np.isfinite(d)
+        # Several new points may hit the same old one: average them all into it.
+        tgt = nn[hit]
+        add = np.zeros_like(acc)
+        np.add.at(add, tgt, V[hit])
+        c_add = np.bincount(tgt, minlength=len(acc)).astype(np.float64)
+        acc = (acc * cnt[:, None] + add) / (cnt + c_add)[:, None]
+        cnt = cnt + c_add
+        n_overlap += int(hit.sum())
+        acc = np.vstack([acc, V[~hit]])
+        cnt = np.r_[cnt, np.ones(int((~hit).sum()))]
+        vidx = np.r_[vidx, np.full(int((~hit).sum()), k)]
+    if acc is None:
+        raise EstimationError("no views to merge")
+    return MergeResult(acc, vidx.astype(int), n_overlap)
+
+
+@dataclass(frozen=True)
+class HeightMap:
+    """A height map on a regular grid of the platform frame.
+
+    Attributes
+    ----------
+    height_mm : ndarray (H, W) float64
+        Height above the platform, NaN where there is no data; cell (r, c) holds the height at
+        ``origin_xy_mm + (c, r) * pitch_mm``.
+    origin_xy_mm : ndarray (2,)
+    pitch_mm : float
+    """
+
+    height_mm: np.ndarray
+    origin_xy_mm: np.ndarray
+    pitch_mm: float
+
+    def cell_centres_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W) x and y coordinates of the cells."""
+        h, w = self.height_mm.shape
+        return np.meshgrid(self.origin_xy_mm[0] + self.pitch_mm * np.arange(w),
+                           self.origin_xy_mm[1] + self.pitch_mm * np.arange(h))
+
+
+def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0, median_size: int = 5,
+                    margin_mm: float = 2.0, origin_xy_mm=None, shape=None, grad_maxiter: int = 400,
+                    grad_tol: float = 1e-6) -> HeightMap:
+    """Surface fitting on a grid.
+
+    The points are first binned into the grid's cells (the point of median height of each cell is
+    the cell's one sample for the interpolation, which keeps the Delaunay triangulation small), interpolated with
+    ``scipy.interpolate.griddata(..., method="cubic")`` (Clough-Tocher on the Delaunay
+    triangulation; ``grad_maxiter``/``grad_tol`` bound its gradient estimation), masked to cells within ``support_mm`` of an
+    occupied cell (no extrapolation across gaps wider than that), then filtered by a
+    ``median_size`` x ``median_size`` median.
+    """
+    P = np.asarray(points_mm, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 4:
+        raise EstimationError(f"too few points for a height map ({len(P)})")
+    if pitch_mm <= 0:
+        raise ShapeError("pitch_mm must be > 0")
+    if origin_xy_mm is None:
+        lo = np.floor((P[:, :2].min(0) - margin_mm) / pitch_mm) * pitch_mm
+        hi = P[:, :2].max(0) + margin_mm
+        w = int(np.ceil((hi[0] - lo[0]) / pitch_mm)) + 1
+        h = int(np.ceil((hi[1] - lo[1]) / pitch_mm)) + 1
+    else:
+        lo = np.asarray(origin_xy_mm, dtype=np.float64)
+        h, w = shape
+    c = np.rint((P[:, 0] - lo[0]) / pitch_mm).astype(np.int64)
+    r = np.rint((P[:, 1] - lo[1]) / pitch_mm).astype(np.int64)
+    ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+    c, r, Pk = c[ok], r[ok], P[ok]
+    flat = r * w + c
+    order = np.lexsort((Pk[:, 2], flat))
+    flat_s = flat[order]
+    cells, start, counts = np.unique(flat_s, return_index=True, return_counts=True)
+    # One sample per cell: the point of median height (its own xy: cell centres would form a
+    # regular, co-circular grid that makes the Delaunay triangulation degenerate and slow).
+    pick = order[start + (counts - 1) // 2]
+    med = Pk[pick, 2]
+    xy_cells = Pk[pick, :2]
+    cr, cc = np.divmod(cells, w)
+    gx, gy = np.meshgrid(lo[0] + pitch_mm * np.arange(w), lo[1] + pitch_mm * np.arange(h))
+    occupied = np.zeros((h, w), dtype=bool)
+    occupied[cr, cc] = True
+    support = ndimage.distance_transform_edt(~occupied) * pitch_mm <= support_mm
+    hgt = np.full((h, w), np.nan)
+    if len(cells) >= 4:
+        q = np.column_stack([gx[support], gy[support]])
+        # = griddata(..., method="cubic") with scipy's defaults for the gradient estimation.
+        interp = CloughTocher2DInterpolator(xy_cells, med, maxiter=grad_maxiter, tol=grad_tol)
+        hgt[support] = interp(q)
+    if median_size > 1:
+        finite = np.isfinite(hgt)
+        if finite.any():
+            # Fill the holes with the nearest value so the median does not eat the borders.
+            idx = ndimage.distance_transform_edt(~finite, return_distances=False, return_indices=True)
+            filled = hgt[tuple(idx)]
+            hgt = np.where(finite, ndimage.median_filter(filled, size=median_size, mode="nearest"), np.nan)
+    return HeightMap(hgt, lo, float(pitch_mm))
+
+
+def mesh_from_height_map(hm: HeightMap):
+    """Triangle mesh (``trimesh.Trimesh``) of the height map: two triangles per grid quad whose four
+    corners all have a height."""
+    import trimesh
+
+    H = hm.height_mm
+    h, w = H.shape
+    gx, gy = hm.cell_centres_mm()
+    finite = np.isfinite(H)
+    vid = -np.ones((h, w), dtype=np.int64)
+    vid[finite] = np.arange(int(finite.sum()))
+    verts = np.column_stack([gx[finite], gy[finite], H[finite]])
+    a, b = vid[:-1, :-1], vid[:-1, 1:]
+    c, d = vid[1:, :-1], vid[1:, 1:]
+    quad = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
+    f1 = np.column_stack([a[quad], b[quad], d[quad]])
+    f2 = np.column_stack([a[quad], d[quad], c[quad]])
+    faces = np.vstack([f1, f2])
+    return trimesh.Trimesh(vertices=verts, faces=faces, process=False)
+
+
+def log_edge_map(hm: HeightMap, *, sigma_mm: float = 1.0, min_step_mm: float = 1.0) -> np.ndarray:
+    """Edges of the model's depth: zero crossings of the Laplacian of Gaussian of the height map.
+
+    A zero crossing counts where the LoG changes sign between 4-neighbours and the LoG swing across
+    it corresponds to a step of at least ``min_step_mm`` (a step of height s blurred by sigma gives an
+    LoG extremum of about ``s / (sigma^2 sqrt(2 pi e))``).
+
+    Returns
+    -------
+    ndarray (H, W) of bool
+    """
+    H = hm.height_mm
+    finite = np.isfinite(H)
+    if not finite.any():
+        return np.zeros(H.shape, dtype=bool)
+    filled = np.where(finite, H, 0.0)
+    # Holes (off the model) are at platform height: the object's outline is an edge too.
+    s = sigma_mm / hm.pitch_mm
+    L = ndimage.gaussian_laplace(filled, s) / hm.pitch_mm**2
+    thr = min_step_mm / (sigma_mm**2 * np.sqrt(2 * np.pi * np.e))
+    e = np.zeros(H.shape, dtype=bool)
+    for ax in (0, 1):
+        a = L
+        b = np.roll(L, -1, axis=ax)
+        zc = (np.sign(a) != np.sign(b)) & (np.abs(a - b) > thr)
+        if ax == 0:
+            zc[-1] = False
+        else:
+            zc[:, -1] = False
+        # Mark the side closer to zero.
+        pick_a = np.abs(a) <= np.abs(b)
+        e |= zc & pick_a
+        e |= np.roll(zc & ~pick_a, 1, axis=ax)
+    return e

@@ -1,0 +1,254 @@
+"""``fusedge reconstruct laser``: frames -> stripes -> points -> registered views -> integrated model.
+
+Output frame: the platform frame of the first view (see
+:func:`fusedge.reconstruct.laser.calib.platform_frame`); for the paper's eq. (2) calibration kind,
+its own (X = col * xcoeff, Y = frame * scan_step, Z = height) frame.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fusedge.errors import EstimationError, InputError, NothingFoundError
+from fusedge.geometry.transforms import apply_transform
+from fusedge.io._atomic import atomic_path, write_json_atomic
+from fusedge.reconstruct.laser.calib import LaserCalibration, platform_frame, read_laser_calibration
+from fusedge.reconstruct.laser.integration import (
+    HeightMap,
+    grid_height_map,
+    log_edge_map,
+    merge_views,
+    mesh_from_height_map,
+    remove_platform,
+)
+from fusedge.reconstruct.laser.registration import REFINE_METHODS, register_views
+from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
+from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
+
+
+@dataclass(frozen=True)
+class LaserReconstruction:
+    """Everything ``reconstruct_laser`` computed.
+
+    Attributes
+    ----------
+    views_mm : list of ndarray (N_k, 3)
+        Each view's object points (platform removed), registered into view 0's platform frame.
+    cloud_mm : ndarray (M, 3)
+        The integrated (merged) object cloud.
+    height_map : HeightMap
+    edges : ndarray (H, W) bool
+        LoG edge map of the height map (same grid).
+    result : dict
+        The content of ``result.json``.
+    """
+
+    views_mm: list
+    cloud_mm: np.ndarray
+    height_map: HeightMap
+    edges: np.ndarray
+    result: dict = field(default_factory=dict)
+
+
+def _read_grey(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError("cannot read image (missing, truncated or not an image)", path)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    return img
+
+
+def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method: str = "gaussian",
+                     workers: int = 2) -> tuple[np.ndarray, int]:
+    """Extract and triangulate every frame of one view.
+
+    Returns (points (N, 3) in the platform frame, number of stripe centres)."""
+    view = calib.views[view_index]
+    T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
+    size = calib.camera.image_size if calib.camera is not None else None
+
+    def one(frame):
+        img = _read_grey(frame.path)
+        if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+            raise InputError(f"image is {img.shape[1]}x{img.shape[0]} px but LASER.json says "
+                             f"{size[0]}x{size[1]}", frame.path)
+        st = extract_stripe(img, method=stripe_method)
+        if st.n_points == 0:
+            return np.zeros((0, 3))
+        if calib.kind == "sheet":
+            X = triangulate_sheet(st.uv_px, calib.camera, frame.laser_plane_cam, T_pc)
+        else:
+            try:
+                X = triangulate_paper(st.uv_px, frame.index, calib.paper)
+            except EstimationError:
+                return np.zeros((0, 3))
+        return X[np.isfinite(X).all(axis=1)]
+
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            parts = list(ex.map(one, view.frames))
+    else:
+        parts = [one(f) for f in view.frames]
+    n = sum(len(p) for p in parts)
+    return (np.vstack(parts) if parts else np.zeros((0, 3))), n
+
+
+def _write_ply(path: Path, points: np.ndarray) -> None:
+    P = np.ascontiguousarray(points, dtype="<f4")
+    head = ("ply\nformat binary_little_endian 1.0\n"
+            f"element vertex {len(P)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(head.encode("ascii"))
+            f.write(P.tobytes())
+
+
+def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str = "gaussian",
+                      icp_method: str = "none", pitch_mm: float = 0.5,
+                      platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
+                      voxel_mm: float = 0.5, workers: int | None = None) -> LaserReconstruction:
+    """Reconstruct the object of a laser-stripe scan and (if ``out_dir``) write the outputs.
+
+    Parameters
+    ----------
+    scan_dir : path
+        Folder holding the view folders named in LASER.json.
+    calib_path : path
+        LASER.json.
+    out_dir : path, optional
+        Writes ``cloud.ply``, ``views/viewK.ply``, ``height.tiff``, ``mesh.ply``, ``mesh.stl``,
+        ``edges.png`` and ``result.json``.
+    stripe_method : {"gaussian", "centroid", "skeleton"}
+    icp_method : {"none", "point_to_point", "point_to_plane"}
+        Final ICP after the nominal rotation, the corner alignment and the height-image alignment.
+        Off by default: on simulated scans it moved the views away from the truth (see docs/laser.md).
+    pitch_mm : float
+        Height-map grid pitch.
+    platform_threshold_mm : float
+        Points lower than this above the platform are platform and removed.
+    """
+    if stripe_method not in METHODS:
+        raise InputError(f"unknown --stripe {stripe_method!r}; choose one of {', '.join(METHODS)}")
+    if icp_method not in REFINE_METHODS:
+        raise InputError(f"unknown --icp {icp_method!r}; choose one of {', '.join(REFINE_METHODS)}")
+    if pitch_mm <= 0:
+        raise InputError(f"--pitch must be > 0, got {pitch_mm}")
+    scan_dir = Path(scan_dir)
+    if not scan_dir.is_dir():
+        raise InputError("scan folder not found", scan_dir)
+    workers = min(4, os.cpu_count() or 1) if workers is None else int(workers)
+    timing = {}
+    t0 = time.perf_counter()
+    calib = read_laser_calibration(calib_path, scan_dir)
+
+    # 1-2. stripes and triangulation
+    t = time.perf_counter()
+    raw, n_centres = [], []
+    for k in range(len(calib.views)):
+        P, n = triangulate_view(calib, k, stripe_method=stripe_method, workers=workers)
+        raw.append(P)
+        n_centres.append(n)
+    timing["stripes_triangulation_s"] = time.perf_counter() - t
+
+    # 3. platform removal and registration
+    t = time.perf_counter()
+    obj = [P[remove_platform(P, threshold_mm=platform_threshold_mm)] for P in raw]
+    for k, O in enumerate(obj):
+        if len(O) < 50:
+            raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
+                                    f"(threshold {platform_threshold_mm} mm): is an object on it?")
+    regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm)
+    reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
+    timing["registration_s"] = time.perf_counter() - t
+
+    # 4. integration
+    t = time.perf_counter()
+    merged = merge_views(reg_views, radius_mm=merge_radius_mm)
+    hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm)
+    timing["integration_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    edges = log_edge_map(hm)
+    timing["edges_s"] = time.perf_counter() - t
+    timing["total_s"] = time.perf_counter() - t0
+
+    views_info = []
+    for k, (v, r) in enumerate(zip(calib.views, regs)):
+        T = r.T_view0_from_view
+        views_info.append({
+            "folder": v.folder,
+            "nominal_rotation_deg": v.nominal_rotation_deg,
+            "n_frames": len(v.frames),
+            "n_stripe_points": int(n_centres[k]),
+            "n_points": int(len(raw[k])),
+            "n_object_points": int(len(obj[k])),
+            "T_view0_from_view": T,
+            "rotation_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))),
+            "T_coarse": r.T_coarse,
+            "corner_mm": r.corner_mm,
+            "registration_rms_mm": None if r.icp is None else r.icp.rms_mm,
+            "icp_iterations": None if r.icp is None else r.icp.n_iter,
+            "icp_converged": None if r.icp is None else r.icp.converged,
+            "overlap_fraction": None if r.icp is None else r.icp.overlap,
+        })
+    finite = np.isfinite(hm.height_mm)
+    result = {
+        "schema_version": 1,
+        "kind": calib.kind,
+        "frame": ("platform frame of view 0: origin where the optical axis meets the platform, z = platform "
+                  "normal toward the camera (height), x = camera x projected on the platform, y = z x x")
+        if calib.kind == "sheet" else "paper2009: X = col * xcoeff, Y = frame * scan_step, Z = height (eq. 2)",
+        "stripe_method": stripe_method,
+        "icp_method": icp_method,
+        "platform_threshold_mm": platform_threshold_mm,
+        "views": views_info,
+        "cloud": {"n_points": int(len(merged.points_mm)), "n_overlap_merged": int(merged.n_overlap),
+                  "merge_radius_mm": merge_radius_mm},
+        "height_map": {"file": "height.tiff", "origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
+                       "shape": list(hm.height_mm.shape), "n_valid": int(finite.sum()),
+                       "max_height_mm": float(np.nanmax(hm.height_mm)) if finite.any() else None,
+                       "cell": "value at (row r, col c) is the height at origin_xy_mm + (c, r) * pitch_mm; NaN = no data"},
+        "edges": {"file": "edges.png", "method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
+        "timing_s": timing,
+    }
+    rec = LaserReconstruction(reg_views, merged.points_mm, hm, edges, result)
+    if out_dir is not None:
+        write_outputs(rec, out_dir, [v.folder or f"view{k}" for k, v in enumerate(calib.views)])
+    return rec
+
+
+def write_outputs(rec: LaserReconstruction, out_dir, names: list[str]) -> dict:
+    """Write the reconstruction's files into ``out_dir`` (atomic); returns name -> path."""
+    import cv2
+    import tifffile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    files = {"cloud": out / "cloud.ply", "height": out / "height.tiff", "mesh_ply": out / "mesh.ply",
+             "mesh_stl": out / "mesh.stl", "edges": out / "edges.png", "result": out / "result.json"}
+    _write_ply(files["cloud"], rec.cloud_mm)
+    for name, V in zip(names, rec.views_mm):
+        _write_ply(out / "views" / f"{Path(name).name or 'view'}.ply", V)
+    with atomic_path(files["height"]) as tmp:
+        tifffile.imwrite(tmp, rec.height_map.height_mm.astype(np.float32))
+    mesh = mesh_from_height_map(rec.height_map)
+    for key, ext in (("mesh_ply", "ply"), ("mesh_stl", "stl")):
+        with atomic_path(files[key]) as tmp:
+            mesh.export(str(tmp), file_type=ext)
+    with atomic_path(files["edges"]) as tmp:
+        if not cv2.imwrite(str(tmp), (rec.edges * 255).astype(np.uint8)):
+            raise InputError("could not write PNG", files["edges"])
+    rec.result["mesh"] = {"files": ["mesh.ply", "mesh.stl"], "n_vertices": int(len(mesh.vertices)),
+                          "n_faces": int(len(mesh.faces))}
+    rec.result["timing_s"]["write_s"] = time.perf_counter() - t
+    write_json_atomic(files["result"], rec.result)
+    return {k: str(v) for k, v in files.items()}

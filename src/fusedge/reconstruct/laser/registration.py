@@ -1,0 +1,440 @@
+"""Registration of laser-scan views into the first view's platform frame (the paper's section II.C).
+
+1. :func:`rotate_nominal` -- rotate a view clockwise about the platform normal by the angle the
+   object was turned (the paper's eq. (3); no translation).
+2. :func:`left_bottom_corner` -- the paper's 3-step rule for the left-bottom corner on the object's
+   surface; the coarse alignment translates the view so that its corner meets view 0's.
+3. :func:`icp` -- fine registration, point-to-point with Horn's unit-quaternion closed form
+   (:func:`fusedge.geometry.transforms.horn_quaternion`, as Besl and McKay) or point-to-plane
+   (linearised, small-angle least squares); trimmed so that parts seen in one view only do not pull.
+
+All points are (N, 3) mm in a platform frame (z = height above the platform).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fusedge.errors import EstimationError, ShapeError
+from fusedge.geometry.transforms import apply_transform, horn_quaternion
+
+ICP_METHODS = ("point_to_point", "point_to_plane")
+REFINE_METHODS = ("none",) + ICP_METHODS
+
+
+def _pts(a, name="points_mm") -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ShapeError(f"`{name}` must have shape (N, 3), got {a.shape}")
+    return a
+
+
+def rotation_z(angle_deg: float) -> np.ndarray:
+    """4x4 anticlockwise rotation about the platform normal (z) by ``angle_deg``."""
+    c, s = np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def rotate_nominal(points_mm, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's eq. (3): rotate a view *clockwise* by the angle the object was turned.
+
+    Returns (rotated points (N, 3), the 4x4 transform used, ``R_theta`` with t = 0)."""
+    P = _pts(points_mm)
+    T = rotation_z(-angle_deg)
+    return apply_transform(T, P) if len(P) else P.copy(), T
+
+
+def left_bottom_corner(points_mm, *, z_threshold_mm: float, order: str = "diagonal") -> np.ndarray:
+    """The paper's 3-step rule.
+
+    Step 1: the first point with z above the threshold is the corner; step 2: a later point above the
+    threshold replaces it if both its x and y are <= the corner's; step 3: repeat to the end.
+
+    The rule's result depends on the order the points are visited in: on a rectangle turned by a
+    few degrees every point of its lower or left edge is "left-bottom" by step 2, so visiting in scan
+    order (``order="scan"``, the points as given) may stop anywhere on that edge.  The default
+    ``order="diagonal"`` visits the points by increasing ``x + y``, which makes the rule return the
+    corner of a rectangle turned by less than 45 degrees (the first point visited can then never
+    be replaced).
+
+    Returns
+    -------
+    ndarray (3,)
+    """
+    P = _pts(points_mm)
+    idx = np.flatnonzero(P[:, 2] > z_threshold_mm)
+    if idx.size == 0:
+        raise EstimationError(f"no point above the corner threshold {z_threshold_mm:g} mm")
+    Q = P[idx]
+    if order == "diagonal":
+        Q = Q[np.argsort(Q[:, 0] + Q[:, 1], kind="stable")]
+    elif order != "scan":
+        raise ShapeError(f"unknown corner order {order!r}; choose diagonal or scan")
+    i = 0
+    # Each pass jumps to the next point that satisfies step 2 (vectorised search).
+    while True:
+        cand = np.flatnonzero((Q[i + 1:, 0] <= Q[i, 0]) & (Q[i + 1:, 1] <= Q[i, 1]))
+        if cand.size == 0:
+            return Q[i].copy()
+        i = i + 1 + int(cand[0])
+
+
+@dataclass(frozen=True)
+class ICPResult:
+    """Result of :func:`icp`.
+
+    Attributes
+    ----------
+    T : ndarray (4, 4)
+        Transform mapping the source onto the target (includes the initial guess).
+    rms_mm : float
+        RMS distance of the kept (trimmed) pairs at the end.
+    n_pairs : int
+    n_iter : int
+    converged : bool
+    overlap : float
+        Fraction of source points that were kept as pairs.
+    """
+
+    T: np.ndarray
+    rms_mm: float
+    n_pairs: int
+    n_iter: int
+    converged: bool
+    overlap: float
+
+
+def voxel_downsample(points_mm, voxel_mm: float) -> np.ndarray:
+    """Centroid of the points in each cubic voxel of side ``voxel_mm``: (M, 3)."""
+    P = _pts(points_mm)
+    if voxel_mm <= 0 or len(P) == 0:
+        return P.copy()
+    key = np.floor(P / voxel_mm).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out = np.zeros((len(cnt), 3))
+    np.add.at(out, inv, P)
+    return out / cnt[:, None]
+
+
+def surface_samples(points_mm, *, pitch_mm: float = 0.7, support_mm: float = 3.0) -> np.ndarray:
+    """Resample a view's 2.5-D surface on a regular xy grid: (M, 3).
+
+    A laser scan samples the surface densely along each stripe but only every scan step across
+    the stripes, and the stripes of two views turned by 90 degrees cross each other: nearest
+    neighbours between such line sets are biased by the stripe spacing.  Resampling both views on
+    a grid (median height per cell, linear interpolation on a Delaunay triangulation, no further than
+    ``support_mm`` from data) gives ICP surfaces sampled alike in every direction.
+    """
+    from scipy import ndimage
+    from scipy.interpolate import griddata
+
+    P = _pts(points_mm)
+    if len(P) < 10:
+        return P.copy()
+    lo = np.floor(P[:, :2].min(0) / pitch_mm) * pitch_mm
+    ij = np.rint((P[:, :2] - lo) / pitch_mm).astype(np.int64)
+    w, h = ij.max(0) + 1
+    flat = ij[:, 1] * w + ij[:, 0]
+    order = np.lexsort((P[:, 2], flat))
+    fs, zs = flat[order], P[order, 2]
+    cells, start, counts = np.unique(fs, return_index=True, return_counts=True)
+    med = zs[start + (counts - 1) // 2]
+    r, c = np.divmod(cells, w)
+    occ = np.zeros((h, w), dtype=bool)
+    occ[r, c] = True
+    near = ndimage.distance_transform_edt(~occ) * pitch_mm <= support_mm
+    rr, cc = np.nonzero(near)
+    xy = lo + np.column_stack([cc, rr]) * pitch_mm
+    z = griddata(lo + np.column_stack([c, r]) * pitch_mm, med, xy, method="linear")
+    ok = np.isfinite(z)
+    return np.column_stack([xy[ok], z[ok]])
+
+
+def estimate_normals(points_mm, *, k: int = 12, tree: cKDTree | None = None) -> np.ndarray:
+    """Unit normals (N, 3) by PCA of the k nearest neighbours, oriented toward +z."""
+    P = _pts(points_mm)
+    tree = cKDTree(P) if tree is None else tree
+    k = min(k, len(P))
+    _, nn = tree.query(P, k=k)
+    Q = P[nn] - P[nn].mean(axis=1, keepdims=True)
+    C = np.einsum("nki,nkj->nij", Q, Q)
+    _, v = np.linalg.eigh(C)
+    n = v[:, :, 0]
+    n[n[:, 2] < 0] *= -1
+    return n
+
+
+def _point_to_plane_step(s: np.ndarray, d: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Linearised point-to-plane update (small rotation): 4x4 that moves s toward d's planes."""
+    A = np.column_stack([np.cross(s, n), n])  # (N, 6): [rx ry rz tx ty tz]
+    b = ((d - s) * n).sum(axis=1)
+    x, *_ = np.linalg.lstsq(A, b, rcond=None)
+    w, t = x[:3], x[3:]
+    th = np.linalg.norm(w)
+    if th > 1e-15:
+        k = w / th
+        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        R = np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
+    else:
+        R = np.eye(3)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "point_to_point",
+        max_iter: int = 150, max_dist_mm: float = 5.0, trim_fraction: float = 0.85,
+        min_dist_mm: float = 1.0, tol_rot_deg: float = 1e-4, tol_trans_mm: float = 1e-4,
+        target_normals: np.ndarray | None = None) -> ICPResult:
+    """Trimmed ICP of ``source_mm`` onto ``target_mm``.
+
+    Every iteration pairs each transformed source point with its nearest target point (cKDTree),
+    keeps the pairs closer than a distance gate and, of those, the ``trim_fraction`` closest (overlap
+    trimming: parts seen by one view only find no close partner and are dropped), then solves for the
+    increment -- Horn's quaternions (point-to-point) or the linearised point-to-plane system.
+    The gate starts at ``max_dist_mm`` and is halved each time ICP has converged at the current gate,
+    down to ``min_dist_mm`` (a gate that followed the median pair distance would collapse on the
+    flat faces, which fit at once, and drop the rims that fix the sliding directions).
+
+    Parameters
+    ----------
+    source_mm, target_mm : ndarray (N, 3), (M, 3)
+    init : ndarray (4, 4), optional
+        Initial source-to-target transform.
+    method : {"point_to_point", "point_to_plane"}
+    target_normals : ndarray (M, 3), optional
+        For point-to-plane; estimated by PCA if absent.
+
+    Returns
+    -------
+    ICPResult
+    """
+    if method not in ICP_METHODS:
+        raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(ICP_METHODS)}")
+    S = _pts(source_mm, "source_mm")
+    D = _pts(target_mm, "target_mm")
+    if len(S) < 6 or len(D) < 6:
+        raise EstimationError(f"ICP needs at least 6 points in each cloud (got {len(S)} and {len(D)})")
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    tree = cKDTree(D)
+    normals = None
+    if method == "point_to_plane":
+        normals = estimate_normals(D, tree=tree) if target_normals is None else np.asarray(target_normals)
+    gate = float(max_dist_mm)
+    converged = False
+    rms, n_pairs, it = np.inf, 0, 0
+    for it in range(1, max_iter + 1):
+        Sx = apply_transform(T, S)
+        dist, nn = tree.query(Sx, distance_upper_bound=gate)
+        ok = np.isfinite(dist)
+        if ok.sum() < 6:
+            raise EstimationError(f"ICP lost the overlap: only {int(ok.sum())} pairs within {gate:.3g} mm")
+        sel = np.flatnonzero(ok)
+        if trim_fraction < 1.0:
+            m = max(6, int(np.ceil(trim_fraction * sel.size)))
+            sel = sel[np.argpartition(dist[sel], m - 1)[:m]]
+        s, d = Sx[sel], D[nn[sel]]
+        if method == "point_to_point":
+            R, t = horn_quaternion(s, d)
+            dT = np.eye(4)
+            dT[:3, :3], dT[:3, 3] = R, t
+        else:
+            c = s.mean(axis=0)  # linearise about the centroid for conditioning
+            dT0 = _point_to_plane_step(s - c, d - c, normals[nn[sel]])
+            C1, C2 = np.eye(4), np.eye(4)
+            C1[:3, 3], C2[:3, 3] = -c, c
+            dT = C2 @ dT0 @ C1
+        T = dT @ T
+        rms = float(np.sqrt(np.mean(dist[sel] ** 2)))
+        n_pairs = int(sel.size)
+        ang = np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1)))
+        if ang < tol_rot_deg and np.linalg.norm(dT[:3, 3]) < tol_trans_mm:
+            if gate <= min_dist_mm:
+                converged = True
+                break
+            gate = max(min_dist_mm, 0.5 * gate)
+    Sx = apply_transform(T, S)
+    dist, _ = tree.query(Sx, distance_upper_bound=gate)
+    ok = np.isfinite(dist)
+    return ICPResult(T=T, rms_mm=rms, n_pairs=n_pairs, n_iter=it, converged=converged,
+                     overlap=float(ok.mean()))
+
+
+def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape: tuple[int, int],
+                  fill_mm: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Height image (float32) of object points on a grid and its validity mask (uint8).
+
+    Cell maximum of the heights; gaps narrower than ``fill_mm`` (between stripes) are closed with
+    the nearest measured height (a morphological closing, which does not grow the outline); off
+    the object the platform (0) is known; holes enclosed by the object (laser or camera shadows in
+    pockets) are unknown and masked out."""
+    from scipy import ndimage
+
+    h, w = shape
+    ij = np.rint((points_mm[:, :2] - origin) / pitch).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    img = np.full(h * w, -np.inf)
+    np.maximum.at(img, ij[ok, 1] * w + ij[ok, 0], points_mm[ok, 2])
+    img = img.reshape(h, w)
+    occ = np.isfinite(img)
+    if not occ.any():
+        return np.zeros((h, w), dtype=np.float32), np.ones((h, w), dtype=np.uint8)
+    r = max(1, int(np.ceil(fill_mm / pitch / 2)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    disk = xx * xx + yy * yy <= r * r
+    closed = ndimage.binary_closing(occ, structure=disk, border_value=0)
+    holes = ndimage.binary_fill_holes(closed) & ~closed
+    _, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
+    out = np.where(closed, img[tuple(idx)], 0.0)
+    return out.astype(np.float32), (~holes).astype(np.uint8)
+
+
+def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
+                        margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
+                        top_band_mm: float | None = 1.5) -> np.ndarray:
+    """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
+    correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
+
+    The height image of a view on the platform is the same whatever the view (up to occlusions):
+    the object's outline (a step of its full height) and its pockets fix the in-plane pose far more
+    firmly than nearest-neighbour pairs between sparse stripes do.
+
+    Returns
+    -------
+    ndarray (4, 4)
+        Source-to-target transform (``init`` followed by the planar correction).
+    """
+    import cv2
+
+    S = _pts(source_mm, "source_mm")
+    D = _pts(target_mm, "target_mm")
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    Sx = apply_transform(T, S)
+    if top_band_mm is not None:
+        # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
+        # part's outline and its pockets' rims) is the same in every view, unlike walls and floors.
+        def top(P):
+            zt = float(np.percentile(P[:, 2], 99.0))
+            Q = P[P[:, 2] > zt - top_band_mm].copy()
+            Q[:, 2] = 1.0
+            return Q
+        Sx, D = top(Sx), top(D)
+    lo = np.minimum(Sx[:, :2].min(0), D[:, :2].min(0)) - margin_mm
+    hi = np.maximum(Sx[:, :2].max(0), D[:, :2].max(0)) + margin_mm
+    W = np.eye(3, dtype=np.float32)  # ECC warp in mm (source coarse <- target), about ``lo``
+    for pitch in levels:
+        pitch = max(pitch, pitch_mm)
+        shape = (int(np.ceil((hi[1] - lo[1]) / pitch)) + 1, int(np.ceil((hi[0] - lo[0]) / pitch)) + 1)
+        tmpl, m_t = _height_image(D, lo, pitch, shape)
+        inp, m_i = _height_image(Sx, lo, pitch, shape)
+        Wpx = W[:2].copy()
+        Wpx[:, 2] /= pitch
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-7)
+        try:
+            _, Wpx = cv2.findTransformECCWithMask(tmpl, inp, m_t, m_i, Wpx.astype(np.float32),
+                                                  cv2.MOTION_EUCLIDEAN, crit, 3)
+        except cv2.error as e:
+            raise EstimationError(f"planar pre-alignment of the height images failed: {e}") from None
+        W = np.eye(3, dtype=np.float32)
+        W[:2] = Wpx
+        W[:2, 2] *= pitch
+    # W maps target (view 0) grid mm -> source (coarse) grid mm, both about ``lo``.
+    Wm = np.eye(3)
+    Wm[:2, :2] = W[:2, :2]
+    Wm[:2, 2] = W[:2, 2] + lo - W[:2, :2] @ lo
+    Ainv = np.linalg.inv(Wm)  # source coarse -> target
+    C = np.eye(4)
+    C[:2, :2], C[:2, 3] = Ainv[:2, :2], Ainv[:2, 2]
+    # Re-orthonormalise (ECC's Euclidean warp is a rotation already, up to float32 rounding).
+    U, _, Vt = np.linalg.svd(C[:3, :3])
+    C[:3, :3] = U @ Vt
+    return C @ T
+
+
+@dataclass(frozen=True)
+class ViewRegistration:
+    """Registration of one view onto view 0.
+
+    Attributes
+    ----------
+    T_view0_from_view : ndarray (4, 4)
+    T_coarse : ndarray (4, 4)
+        After the nominal rotation and the corner alignment only.
+    corner_mm : ndarray (3,)
+        The view's left-bottom corner after the nominal rotation.
+    icp : ICPResult or None (None for view 0 and without ICP)
+    """
+
+    T_view0_from_view: np.ndarray
+    T_coarse: np.ndarray
+    corner_mm: np.ndarray
+    icp: ICPResult | None
+
+
+def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, method: str = "none",
+                   voxel_mm: float = 0.5, corner_threshold_mm: float | None = None,
+                   max_dist_mm: float = 8.0, trim_fraction: float = 1.0, resample_mm: float | None = None,
+                   support_mm: float = 3.0, planar_prealign: bool = True,
+                   icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5) -> list[ViewRegistration]:
+    """Register every view's object points (platform removed) onto view 0's.
+
+    Parameters
+    ----------
+    views_mm : list of ndarray (N_k, 3)
+        Each view's object points in its own (the common) platform frame.
+    nominal_deg : list of float
+        The angle the object was turned (anticlockwise seen from the camera) for each view.
+    method : {"none", "point_to_point", "point_to_plane"}
+        Final ICP refinement: none (stop after the planar pre-alignment), Horn's point-to-point, or
+        point-to-plane.
+    corner_threshold_mm : float, optional
+        The paper's corner threshold; default half the 99th percentile height of view 0.
+    resample_mm : float or None
+        ICP runs on each view's surface resampled on a grid of this pitch (:func:`surface_samples`);
+        None: on the voxel-downsampled raw points.
+    planar_prealign : bool
+        Between the corner alignment and ICP, align the views' height images
+        (:func:`align_height_images`); ICP then starts with the gate ``icp_max_dist_mm``.
+    """
+    if len(views_mm) != len(nominal_deg) or not views_mm:
+        raise ShapeError("need one nominal angle per view")
+    V = [_pts(v, f"views_mm[{i}]") for i, v in enumerate(views_mm)]
+    if corner_threshold_mm is None:
+        corner_threshold_mm = 0.5 * float(np.percentile(V[0][:, 2], 99)) if len(V[0]) else 0.0
+    c0 = left_bottom_corner(V[0], z_threshold_mm=corner_threshold_mm)
+    def prep(v):
+        if resample_mm:
+            return surface_samples(v, pitch_mm=resample_mm, support_mm=support_mm)
+        return voxel_downsample(v, voxel_mm)
+
+    target = prep(V[0]) if method != "none" else V[0]
+    if method not in REFINE_METHODS:
+        raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
+    if method == "none" and not planar_prealign:
+        raise ShapeError("method='none' needs planar_prealign=True")
+    normals = estimate_normals(target) if method == "point_to_plane" else None
+    out = [ViewRegistration(np.eye(4), np.eye(4), c0, None)]
+    for k in range(1, len(V)):
+        rot, Tr = rotate_nominal(V[k], nominal_deg[k] - nominal_deg[0])
+        ck = left_bottom_corner(rot, z_threshold_mm=corner_threshold_mm)
+        Tc = np.eye(4)
+        Tc[:3, 3] = c0 - ck
+        Tc[2, 3] = 0.0  # both corners are on the top face: only the platform translation is coarse
+        T_coarse = Tc @ Tr
+        init, gate = T_coarse, max_dist_mm
+        if planar_prealign:
+            init = align_height_images(V[k], V[0], init=T_coarse)
+            gate = icp_max_dist_mm
+        if method == "none":
+            out.append(ViewRegistration(init, T_coarse, ck, None))
+            continue
+        res = icp(prep(V[k]), target, init=init, method=method, max_dist_mm=gate,
+                  min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
+        out.append(ViewRegistration(res.T, T_coarse, ck, res))
+    return out

@@ -1,0 +1,262 @@
+"""Laser-stripe extraction from one camera frame.
+
+Two families:
+
+* the 2009 paper's pipeline (section II.B): RGB -> grey -> binary -> thinning (skeleton), giving
+  integer pixel positions of a one-pixel-wide line (:func:`skeleton_stripe`);
+* a sub-pixel centre per image column (the default, :func:`extract_stripe`): in every column the
+  brightest peak is located, a window around it is fitted by a Gaussian (least squares on the
+  logarithm of the intensities) or by an intensity-weighted centroid.  Saturated samples are left
+  out of the Gaussian fit (a clipped flat top carries no position information beyond its centre),
+  and a second, weaker reflection in the same column is rejected because only the strongest peak's
+  connected run above threshold is used; a column whose runner-up peak is almost as bright as the
+  strongest one (ambiguous) is dropped.
+
+The stripe is assumed to run across the columns (one centre per column).  For stripes running
+along the columns transpose the image first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fusedge.errors import InputError
+
+METHODS = ("gaussian", "centroid", "skeleton")
+
+
+@dataclass(frozen=True)
+class Stripe:
+    """Stripe centres of one frame.
+
+    Attributes
+    ----------
+    uv_px : ndarray (N, 2)
+        Sub-pixel stripe centres (x, y) = (col, row), one per column where the stripe is.
+    peak : ndarray (N,)
+        Background-subtracted peak intensity of each centre (grey levels).
+    saturated : ndarray (N,) of bool
+        The column's peak hit the saturation level.
+    n_rejected_ambiguous : int
+        Columns dropped because a second peak was nearly as bright as the first.
+    """
+
+    uv_px: np.ndarray
+    peak: np.ndarray
+    saturated: np.ndarray
+    n_rejected_ambiguous: int = 0
+
+    @property
+    def n_points(self) -> int:
+        return int(self.uv_px.shape[0])
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) or (H, W, 3|4) image -> (H, W) float64 grey (ITU-R 601 luma for colour; OpenCV BGR order
+    is not assumed: a laser-only frame is grey in all channels or dominated by one, so the mean of the
+    luma weights is what matters)."""
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        a = a[..., :3].astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+    elif a.ndim != 2:
+        raise InputError(f"expected an (H, W) or (H, W, 3) image, got shape {a.shape}")
+    return a.astype(np.float64, copy=False)
+
+
+def _saturation_level(image: np.ndarray) -> float:
+    if image.dtype == np.uint8:
+        return 255.0
+    if image.dtype == np.uint16:
+        return 65535.0
+    return np.inf
+
+
+def skeleton_stripe(image: np.ndarray, *, threshold: float | None = None) -> np.ndarray:
+    """The paper's pre-processing: grey -> binary (Otsu or ``threshold``) -> skeleton.
+
+    Returns
+    -------
+    uv_px : ndarray (N, 2)
+        Integer-valued (x, y) of the skeleton pixels (several per column where the thinned line
+        branches; use :func:`extract_stripe` for one centre per column).
+    """
+    from skimage.filters import threshold_otsu
+    from skimage.morphology import skeletonize
+
+    g = to_grey(image)
+    if threshold is None:
+        threshold = float(threshold_otsu(g)) if np.ptp(g) > 0 else np.inf
+    binary = g > threshold
+    sk = skeletonize(binary)
+    rows, cols = np.nonzero(sk)
+    return np.column_stack([cols, rows]).astype(np.float64)
+
+
+def extract_stripe(
+    image: np.ndarray,
+    *,
+    method: str = "gaussian",
+    min_peak: float | None = None,
+    half_window_px: int = 4,
+    saturation: float | None = None,
+    ambiguity_ratio: float = 0.8,
+) -> Stripe:
+    """Sub-pixel stripe centre per column.
+
+    Parameters
+    ----------
+    image : ndarray (H, W) or (H, W, 3)
+        One laser frame (uint8/uint16/float).
+    method : {"gaussian", "centroid", "skeleton"}
+        Gaussian fit (default), intensity-weighted centroid, or the paper's skeleton (then the
+        centre of a column's skeleton pixels nearest the peak).
+    min_peak : float, optional
+        Minimum background-subtracted peak height (grey levels) for a column to count as having a
+        stripe; default ``max(8 * noise, 0.1 * max peak in the frame)`` with noise from the median
+        absolute deviation of the column backgrounds.
+    half_window_px : int
+        Half-width of the fitting window around the peak (px); about 2-3 sigma of the stripe.
+    saturation : float, optional
+        Saturation level; default the dtype maximum (255 for uint8).
+    ambiguity_ratio : float
+        A column whose second run of bright rows (separated from the main one by darker rows)
+        peaks at this fraction of the brightest one is dropped as ambiguous (stripe and its reflection equally bright).
+
+    Returns
+    -------
+    Stripe
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown stripe method {method!r}; choose one of {', '.join(METHODS)}")
+    raw = np.asarray(image)
+    sat = _saturation_level(raw) if saturation is None else float(saturation)
+    g = to_grey(raw)
+    h, w = g.shape
+    if h < 3 or w < 1:
+        raise InputError(f"image too small for stripe extraction: {g.shape}")
+    # Background per column: the median of a subsample of the column's rows (the stripe covers a
+    # few rows only), and the noise from their median absolute deviation.
+    sub = g[:: max(1, h // 64)]
+    bg = np.median(sub, axis=0)
+    s = g - bg[None, :]
+    cols = np.arange(w)
+    r0 = np.argmax(s, axis=0)
+    peak = s[r0, cols]
+    noise = 1.4826 * float(np.median(np.abs(sub - bg[None, :]))) + 1e-9
+    if min_peak is None:
+        min_peak = max(8.0 * noise, 0.1 * float(peak.max(initial=0.0)), 1e-6)
+    has = peak >= min_peak
+
+    # Runs of rows above a low threshold, per column; the main run holds the peak.  A second run
+    # (a reflection) whose maximum reaches ``ambiguity_ratio`` of the peak makes the column ambiguous.
+    thr = 0.5 * min_peak
+    above = s > thr
+    starts = above.copy()
+    starts[1:] &= ~above[:-1]
+    run_id = np.cumsum(starts, axis=0, dtype=np.int32)
+    main = run_id[r0, cols]
+    in_main = above & (run_id == main[None, :])
+    second = np.where(above & ~in_main, s, -np.inf).max(axis=0)
+    ambiguous = has & (second >= ambiguity_ratio * peak)
+    has &= ~ambiguous
+    run_lo = np.argmax(in_main, axis=0)
+    run_hi = h - 1 - np.argmax(in_main[::-1], axis=0)
+    # Centre the window on the main run (a saturated plateau can be wider than the window), and
+    # widen it so that the flanks of the widest run are inside.
+    rc = np.where(has, (run_lo + run_hi) // 2, r0)
+    k = int(half_window_px)
+    if has.any():
+        k = int(min(max(k, np.ceil(np.max(run_hi[has] - run_lo[has]) / 2) + 2), 40))
+    r0 = rc
+    offs = np.arange(-k, k + 1)
+    rr = r0[None, :] + offs[:, None]  # (2k+1, W)
+    valid = (rr >= 0) & (rr < h)
+    rr_c = np.clip(rr, 0, h - 1)
+    win = np.where(valid, s[rr_c, cols[None, :]], 0.0)
+    raw_win = np.where(valid, g[rr_c, cols[None, :]], 0.0)
+    # Keep only the main run (rejects a neighbouring reflection inside the window).
+    run = valid & in_main[rr_c, cols[None, :]]
+    is_sat = raw_win >= sat - 0.5
+    col_sat = (is_sat & run).any(axis=0)
+
+    if method == "centroid":
+        wts = np.where(run, win - thr, 0.0)
+        sw = wts.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            centre = r0 + (wts * offs[:, None]).sum(axis=0) / sw
+    elif method == "gaussian":
+        centre = _gaussian_centres(win, run & ~is_sat, offs, r0)
+        # Fully saturated (or too few unsaturated samples): use the plateau's centre.
+        bad = ~np.isfinite(centre) | (np.abs(centre - r0) > k)
+        if bad.any():
+            plateau = run & is_sat
+            cnt = plateau.sum(axis=0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pc = r0 + (plateau * offs[:, None]).sum(axis=0) / cnt
+            wts = np.where(run, win - thr, 0.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cc = r0 + (wts * offs[:, None]).sum(axis=0) / wts.sum(axis=0)
+            centre = np.where(bad, np.where(cnt > 0, pc, cc), centre)
+    else:  # skeleton
+        sk = skeleton_stripe(raw, threshold=float(np.median(bg)) + thr)
+        centre = np.full(w, np.nan)
+        if len(sk):
+            c = sk[:, 0].astype(int)
+            r = sk[:, 1]
+            d = np.abs(r - r0[c])
+            ok = d <= k
+            # Mean of the skeleton pixels of each column that lie near the peak.
+            sums = np.bincount(c[ok], weights=r[ok], minlength=w)
+            cnts = np.bincount(c[ok], minlength=w)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                centre = sums / cnts
+    keep = has & np.isfinite(centre)
+    uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
+    return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()))
+
+
+def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
+    """Per column, least-squares fit of ``ln I = a + b r + c r^2`` over the ``use`` samples
+    (weights I^2, the usual fix for the log transform's noise amplification); centre ``-b / 2c``."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L = np.where(use, np.log(np.maximum(win, 1e-12)), 0.0)
+    wgt = np.where(use, win * win, 0.0)
+    r = offs[:, None].astype(np.float64)
+    # Normal equations, 3x3 per column.
+    S = [np.sum(wgt * r**p, axis=0) for p in range(5)]
+    T = [np.sum(wgt * L * r**p, axis=0) for p in range(3)]
+    A = np.stack([
+        np.stack([S[0], S[1], S[2]], -1),
+        np.stack([S[1], S[2], S[3]], -1),
+        np.stack([S[2], S[3], S[4]], -1),
+    ], -2)  # (W, 3, 3)
+    bvec = np.stack(T, -1)[..., None]
+    n_use = use.sum(axis=0)
+    out = np.full(win.shape[1], np.nan)
+    ok = n_use >= 3
+    if ok.any():
+        det = np.linalg.det(A[ok])
+        good = np.abs(det) > 1e-12 * np.maximum(1.0, np.abs(A[ok]).max(axis=(1, 2)) ** 3)
+        idx = np.flatnonzero(ok)[good]
+        if idx.size:
+            coef = np.linalg.solve(A[idx], bvec[idx])[..., 0]
+            c, b = coef[:, 2], coef[:, 1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = np.where(c < 0, -b / (2 * c), np.nan)
+            out[idx] = r0[idx] + x
+    return out
+
+
+def stripe_continuity(uv_px: np.ndarray, *, max_jump_px: float = 2.0) -> dict:
+    """Summary of a per-column stripe: number of columns, number of contiguous runs (a jump larger
+    than ``max_jump_px`` in row, or a missing column, starts a new run) and the longest run."""
+    if len(uv_px) == 0:
+        return {"n_columns": 0, "n_runs": 0, "longest_run": 0}
+    c = uv_px[:, 0]
+    r = uv_px[:, 1]
+    brk = (np.diff(c) != 1) | (np.abs(np.diff(r)) > max_jump_px)
+    starts = np.r_[0, np.flatnonzero(brk) + 1, len(c)]
+    lengths = np.diff(starts)
+    return {"n_columns": int(len(c)), "n_runs": int(len(lengths)), "longest_run": int(lengths.max())}

@@ -1,0 +1,358 @@
+"""Simulated laser-stripe scans of the paper's block (``fusedge sim laser``).
+
+Scene (all mm): the platform frame W has z up and the platform at z = 0.  A static camera, tilted by
+``tilt_deg`` about W's x axis and with OpenCV distortion, looks at W's origin, so that W is exactly
+the issue's "platform frame": the optical axis meets the platform at W's origin and the camera's x
+axis is W's x axis.  A collimated laser sheet containing W's x direction, inclined ``laser_elev_deg``
+to the platform and coming from the +y side, is translated along y, one frame per position.  The
+block (``fusedge.sim.block``) is placed by hand for every view: nominally rotated by 0, 90, 180,
+270 degrees anticlockwise about the platform normal, with a random error of up to ``place_deg``
+and ``place_mm``.
+
+Rendering of one frame: for each of a dense set of positions x along the sheet, the sheet's ray
+(collimated: one ray per x) is followed down to its first hit on the scene's height field (laser-side
+occlusion: shadowed parts are never lit), the hit is refined by bisection to < 1 um; it is dropped
+if the segment towards the camera passes below the height field (camera-side occlusion).  The hits
+are projected with the simulator's own pinhole + distortion code and splatted as a line with a
+Gaussian cross profile (sigma ``stripe_sigma_px``), brighter on bare wood than on black paint or
+on the platform, clipped at 255 (saturation), modulated by speckle, plus a weak second reflection
+``ghost_offset_px`` rows below, ambient light and noise.
+
+This module imports nothing from fusedge but ``errors``/``types`` and ``fusedge.sim.block``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusedge.errors import InputError
+from fusedge.sim.block import BlockGeometry, make_block
+
+
+@dataclass(frozen=True)
+class LaserRig:
+    """Camera and laser of the simulated scanner.
+
+    Attributes
+    ----------
+    K : (3, 3); dist : (5,); image_size : (W, H)
+    R_cam_from_world : (3, 3); t_cam_from_world : (3,)
+        ``X_cam = R X_world + t``.
+    laser_elev_deg : float
+        Inclination of the laser sheet to the platform.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    image_size: tuple[int, int]
+    R_cam_from_world: np.ndarray
+    t_cam_from_world: np.ndarray
+    laser_elev_deg: float
+
+    @property
+    def center_world(self) -> np.ndarray:
+        return -self.R_cam_from_world.T @ self.t_cam_from_world
+
+    def project(self, X_world: np.ndarray) -> np.ndarray:
+        """(N, 3) world points -> (N, 2) distorted pixels (own implementation)."""
+        Xc = X_world @ self.R_cam_from_world.T + self.t_cam_from_world
+        x = Xc[:, 0] / Xc[:, 2]
+        y = Xc[:, 1] / Xc[:, 2]
+        k1, k2, p1, p2, k3 = self.dist
+        r2 = x * x + y * y
+        rad = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        K = self.K
+        return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+
+    def laser_plane_world(self, y0_mm: float) -> tuple[np.ndarray, float]:
+        """Sheet through the line (y = y0, z = 0) along x, inclined ``laser_elev_deg``: (n, d)."""
+        th = np.radians(self.laser_elev_deg)
+        n = np.array([0.0, -np.sin(th), np.cos(th)])
+        return n, float(n[1] * y0_mm)
+
+    def plane_to_cam(self, n_w: np.ndarray, d_w: float) -> list[float]:
+        n_c = self.R_cam_from_world @ n_w
+        d_c = d_w + float(n_c @ self.t_cam_from_world)
+        return [float(n_c[0]), float(n_c[1]), float(n_c[2]), d_c]
+
+
+def make_rig(*, image_size=(640, 480), tilt_deg: float = 22.0, distance_mm: float = 520.0,
+             field_mm: float = 230.0, laser_elev_deg: float = 55.0,
+             dist=(-0.06, 0.015, 0.0004, -0.0003, 0.0)) -> LaserRig:
+    """A rig whose camera, ``distance_mm`` from W's origin and tilted ``tilt_deg`` toward +y, sees
+    about ``field_mm`` of platform across the image width."""
+    w, h = int(image_size[0]), int(image_size[1])
+    if w < 64 or h < 48:
+        raise InputError(f"image_size too small: {image_size}")
+    a = np.radians(tilt_deg)
+    C = np.array([0.0, -distance_mm * np.sin(a), distance_mm * np.cos(a)])
+    xc = np.array([1.0, 0.0, 0.0])
+    zc = -C / np.linalg.norm(C)
+    yc = np.cross(zc, xc)
+    R = np.vstack([xc, yc, zc])
+    t = -R @ C
+    f = w * distance_mm / field_mm
+    K = np.array([[f, 0.0, (w - 1) / 2 + 3.2], [0.0, f * 1.0005, (h - 1) / 2 - 2.7], [0, 0, 1.0]])
+    return LaserRig(K, np.asarray(dist, dtype=np.float64), (w, h), R, t, float(laser_elev_deg))
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def view_poses(block: BlockGeometry, nominal_deg=(0, 90, 180, 270), *, place_deg: float = 3.0,
+               place_mm: float = 5.0, rng: np.random.Generator | None = None) -> list[np.ndarray]:
+    """4x4 ``T_world_from_block`` of each view: the block's centre near W's origin, rotated by the
+    nominal angle (anticlockwise seen from above) plus a uniform error within +-place_deg / +-place_mm."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    c = np.array([block.length_mm / 2, block.width_mm / 2, 0.0])
+    out = []
+    for nom in nominal_deg:
+        ang = float(nom) + float(rng.uniform(-place_deg, place_deg))
+        shift = np.r_[rng.uniform(-place_mm, place_mm, size=2), 0.0]
+        T = np.eye(4)
+        T[:3, :3] = _rot_z(ang)
+        T[:3, 3] = shift - _rot_z(ang) @ c
+        out.append(T)
+    return out
+
+
+class _Scene:
+    """Height field of the block placed with ``T_world_from_block``."""
+
+    def __init__(self, block: BlockGeometry, T_world_from_block: np.ndarray):
+        self.block = block
+        self.T_bw = np.linalg.inv(T_world_from_block)
+        self.hmax = float(block.height_mm)
+        corners = np.array([[0, 0], [block.length_mm, 0], [block.length_mm, block.width_mm], [0, block.width_mm]])
+        T = T_world_from_block
+        cw = corners @ T[:2, :2].T + T[:2, 3]
+        self.bbox = (cw.min(0) - 1.0, cw.max(0) + 1.0)
+
+    def to_block(self, xy_w: np.ndarray) -> np.ndarray:
+        return xy_w @ self.T_bw[:2, :2].T + self.T_bw[:2, 3]
+
+    def height(self, xy_w: np.ndarray) -> np.ndarray:
+        return self.block.height_at(self.to_block(xy_w))
+
+    def albedo(self, xy_w: np.ndarray) -> np.ndarray:
+        b = self.to_block(xy_w)
+        h = self.block.height_at(b)
+        a = np.where(h > 0, 1.0, 0.55)
+        a[self.block.painted_at(b)] = 0.4
+        return a
+
+
+def _hits(scene: _Scene, rig: LaserRig, y0: float, xs: np.ndarray) -> np.ndarray:
+    """First hit of the sheet ray at every x (laser-side occlusion included): (N, 3) world points."""
+    th = np.radians(rig.laser_elev_deg)
+    cot = np.cos(th) / np.sin(th)
+    (bx0, by0), (bx1, by1) = scene.bbox
+    z = np.zeros(len(xs))
+    # Off the block's bounding box the sheet meets the bare platform.
+    near = (xs >= bx0) & (xs <= bx1)
+    idx = np.flatnonzero(near)
+    if idx.size:
+        x = xs[idx]
+        step = 2.0
+        zs = np.arange(scene.hmax + step, -1e-9, -step)  # march down in z
+        above_prev = np.ones(len(x), dtype=bool)
+        z_hi = np.full(len(x), np.nan)
+        for zk in zs:
+            pts = np.column_stack([x, np.full_like(x, y0 + zk * cot)])
+            below = zk <= scene.height(pts) + 1e-12
+            newly = below & above_prev & np.isnan(z_hi)
+            z_hi[newly] = zk + step
+            above_prev &= ~below
+        hit_found = ~np.isnan(z_hi)
+        lo = np.where(hit_found, z_hi - step, 0.0)
+        hi = np.where(hit_found, z_hi, 0.0)
+        # Bisection on "above the surface": hi above, lo below.
+        for _ in range(18):
+            mid = 0.5 * (lo + hi)
+            pts = np.column_stack([x, y0 + mid * cot])
+            below = mid <= scene.height(pts) + 1e-12
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        zz = np.where(hit_found, lo, 0.0)
+        # A hit on a horizontal face: snap to the face height (bisection converges onto it anyway).
+        z[idx] = zz
+    return np.column_stack([xs, y0 + z * cot, z])
+
+
+def _visible(scene: _Scene, rig: LaserRig, P: np.ndarray) -> np.ndarray:
+    """(N,) bool: the segment from P toward the camera stays above the height field."""
+    C = rig.center_world
+    ok = np.ones(len(P), dtype=bool)
+    low = np.flatnonzero(P[:, 2] < scene.hmax - 1e-6)
+    if low.size == 0:
+        return ok
+    Q = P[low]
+    D = C - Q
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    s_max = (scene.hmax - Q[:, 2]) / D[:, 2]
+    alive = np.arange(len(Q))
+    s = np.full(len(Q), 0.02)
+    blocked = np.zeros(len(Q), dtype=bool)
+    step = 0.2
+    while alive.size:
+        R = Q[alive] + s[alive, None] * D[alive]
+        under = R[:, 2] < scene.height(R[:, :2]) - 1e-9
+        blocked[alive[under]] = True
+        s[alive] += step
+        alive = alive[~under & (s[alive] <= s_max[alive] + step)]
+    ok[low[blocked]] = False
+    return ok
+
+
+def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generator, *,
+                 sample_mm: float = 0.1, stripe_sigma_px: float = 1.3, peak: float = 300.0,
+                 speckle: float = 0.15, ghost: float = 0.18, ghost_offset_px: int = 14,
+                 ambient: float = 12.0, noise: float = 2.0) -> tuple[np.ndarray, int]:
+    """One uint8 frame for the sheet at ``y0``; returns (image, number of lit visible samples)."""
+    w, h = rig.image_size
+    xs = np.arange(-180.0, 180.0, sample_mm)
+    P = _hits(scene, rig, y0, xs)
+    vis = _visible(scene, rig, P)
+    uv = rig.project(P)
+    inside = (uv[:, 0] > -3) & (uv[:, 0] < w + 2) & (uv[:, 1] > -3) & (uv[:, 1] < h + 2)
+    seg = np.r_[np.linalg.norm(np.diff(uv, axis=0), axis=1), 0.0]
+    if len(seg) > 2:  # a jump (wall, occlusion) is not a lit line: cap the splat weight
+        seg = np.minimum(seg, 2.5 * float(np.median(seg[np.isfinite(seg)])))
+    keep = vis & inside & np.isfinite(uv).all(1)
+    uv, P, seg = uv[keep], P[keep], seg[keep]
+    amp = peak * scene.albedo(P[:, :2]) if len(P) else np.zeros(0)
+    r = int(np.ceil(3.5 * stripe_sigma_px))
+    pad = r + 4
+    img = np.zeros((h + 2 * pad, w + 2 * pad))
+    if len(uv):
+        cu = np.rint(uv[:, 0]).astype(int)
+        cv = np.rint(uv[:, 1]).astype(int)
+        norm = 1.0 / (np.sqrt(2 * np.pi) * stripe_sigma_px)
+        for dr in range(-r, r + 1):
+            for dc in range(-r, r + 1):
+                pc, pr = cu + dc, cv + dr
+                g = np.exp(-((pc - uv[:, 0]) ** 2 + (pr - uv[:, 1]) ** 2) / (2 * stripe_sigma_px**2))
+                np.add.at(img, (pr + pad, pc + pad), amp * seg * norm * g)
+    img = img[pad:-pad, pad:-pad]
+    if speckle > 0:
+        import cv2
+        sp = cv2.GaussianBlur(rng.normal(0.0, 1.0, size=img.shape).astype(np.float32), (0, 0), 0.7)
+        sp = sp / (sp.std() + 1e-12)
+        img = img * np.clip(1.0 + speckle * sp, 0.2, None)
+    if ghost > 0 and ghost_offset_px > 0:
+        gh = np.zeros_like(img)
+        gh[ghost_offset_px:] = img[:-ghost_offset_px]
+        img = img + ghost * gh
+    img = img + ambient + rng.normal(0.0, noise, size=img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), int(len(uv))
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_png(path, image: np.ndarray) -> None:
+    import cv2
+
+    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise InputError("could not write PNG", path)
+
+
+def truth_height_map(block: BlockGeometry, T_world_from_block: np.ndarray, *, pitch_mm: float = 0.5,
+                     margin_mm: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
+    """Truth height (H, W) float32 on a grid in W: cell (r, c) centre at origin + (c, r) * pitch.
+
+    Returns (height, origin_xy_mm)."""
+    corners = np.array([[0, 0], [block.length_mm, 0], [block.length_mm, block.width_mm], [0, block.width_mm]])
+    cw = corners @ T_world_from_block[:2, :2].T + T_world_from_block[:2, 3]
+    lo = np.floor((cw.min(0) - margin_mm) / pitch_mm) * pitch_mm
+    hi = np.ceil((cw.max(0) + margin_mm) / pitch_mm) * pitch_mm
+    nx = int(round((hi[0] - lo[0]) / pitch_mm)) + 1
+    ny = int(round((hi[1] - lo[1]) / pitch_mm)) + 1
+    gx, gy = np.meshgrid(lo[0] + pitch_mm * np.arange(nx), lo[1] + pitch_mm * np.arange(ny))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    Tbw = np.linalg.inv(T_world_from_block)
+    hb = block.height_at(xy @ Tbw[:2, :2].T + Tbw[:2, 3]).reshape(ny, nx)
+    return hb.astype(np.float32), lo
+
+
+def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: int = 250,
+                        image_size=(640, 480), place_deg: float = 3.0, place_mm: float = 5.0,
+                        y_range_mm=(-105.0, 95.0), block: BlockGeometry | None = None,
+                        **render_kw) -> dict:
+    """Write a simulated scan: ``viewK/frame_NNN.png``, ``laser.json``, ``truth.json``,
+    ``truth_height.tiff`` (view 0's platform frame).  Returns the truth mapping."""
+    import tifffile
+
+    if not 1 <= n_views <= 4:
+        raise InputError(f"n_views must be 1-4, got {n_views}")
+    if n_frames < 2:
+        raise InputError(f"n_frames must be >= 2, got {n_frames}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    block = make_block(seed) if block is None else block
+    rig = make_rig(image_size=image_size)
+    nominal = [0, 90, 180, 270][:n_views]
+    poses = view_poses(block, nominal, place_deg=place_deg, place_mm=place_mm, rng=rng)
+    ys = np.linspace(y_range_mm[0], y_range_mm[1], n_frames)
+    views = []
+    for k, (nom, T) in enumerate(zip(nominal, poses)):
+        scene = _Scene(block, T)
+        folder = f"view{k}"
+        frames = []
+        for j, y0 in enumerate(ys):
+            img, _ = render_frame(scene, rig, float(y0), rng, **render_kw)
+            name = f"frame_{j:03d}.png"
+            _atomic(out / folder / name, lambda p, im=img: _write_png(p, im))
+            n_w, d_w = rig.laser_plane_world(float(y0))
+            frames.append({"file": name, "laser_plane_cam": rig.plane_to_cam(n_w, d_w)})
+        views.append({"folder": folder, "nominal_rotation_deg": float(nom), "frames": frames})
+    n_p = rig.R_cam_from_world @ np.array([0.0, 0.0, 1.0])
+    laser = {"image_size": list(rig.image_size), "K": rig.K.tolist(), "dist": rig.dist.tolist(),
+             "platform_plane_cam": [*n_p.tolist(), float(n_p @ rig.t_cam_from_world)], "views": views}
+    _atomic(out / "laser.json", lambda p: Path(p).write_text(json.dumps(laser, indent=1) + "\n"))
+    T0inv = np.linalg.inv(poses[0])
+    hmap, origin = truth_height_map(block, poses[0])
+    _atomic(out / "truth_height.tiff", lambda p: tifffile.imwrite(p, hmap))
+    truth = {
+        "schema_version": 1,
+        "seed": seed,
+        "block_mm": {"length_mm": block.length_mm, "width_mm": block.width_mm, "height_mm": block.height_mm},
+        "features": [{"kind": f.kind, "polygon_mm": f.polygon_mm.tolist(), "depth_mm": f.depth_mm,
+                      "painted": f.painted, "center_mm": None if f.center_mm is None else f.center_mm.tolist(),
+                      "radius_mm": f.radius_mm} for f in block.features],
+        "frame": "platform frame = W (optical axis meets the platform at the origin, x = camera x)",
+        "views": [{"folder": v["folder"], "nominal_rotation_deg": v["nominal_rotation_deg"],
+                   "T_world_from_block": T.tolist(),
+                   "T_view0_from_view": (poses[0] @ np.linalg.inv(T)).tolist(),
+                   "rotation_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))}
+                  for v, T in zip(views, poses)],
+        "T_block_from_view0": T0inv.tolist(),
+        "truth_height": {"file": "truth_height.tiff", "origin_xy_mm": origin.tolist(), "pitch_mm": 0.5,
+                         "cell": "value at cell (row r, col c) is the height at origin + (c, r) * pitch"},
+        "camera": {"K": rig.K.tolist(), "dist": rig.dist.tolist(), "R": rig.R_cam_from_world.tolist(),
+                   "t": rig.t_cam_from_world.tolist(), "image_size": list(rig.image_size)},
+        "laser_elev_deg": rig.laser_elev_deg,
+        "n_frames": n_frames,
+    }
+    _atomic(out / "truth.json", lambda p: Path(p).write_text(json.dumps(truth, indent=1) + "\n"))
+    return truth

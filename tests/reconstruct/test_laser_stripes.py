@@ -1,0 +1,119 @@
+"""Stripe extraction: synthetic stripes with a known centre, saturation, a second reflection, and the
+real LaserMat frames (../shared/data/lasermat_laser_triangulation)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from fusedge.errors import InputError
+from fusedge.reconstruct.laser.stripes import extract_stripe, skeleton_stripe, stripe_continuity
+
+
+def _stripe_image(rng, *, w=200, h=120, sigma=1.4, amp=180.0, noise=1.5, sat=None, ghost=0.0, ghost_dy=15):
+    """A tilted/curved Gaussian stripe row(c) = 50 + 0.07 c + 6 sin(c / 25); exact centres returned."""
+    cols = np.arange(w)
+    centre = 50.0 + 0.07 * cols + 6 * np.sin(cols / 25.0)
+    rows = np.arange(h)[:, None]
+    img = amp * np.exp(-((rows - centre[None, :]) ** 2) / (2 * sigma**2))
+    if ghost:
+        img += ghost * amp * np.exp(-((rows - centre[None, :] - ghost_dy) ** 2) / (2 * sigma**2))
+    img = img + 10 + rng.normal(0, noise, size=img.shape)
+    if sat is not None:
+        img = np.minimum(img, sat)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), centre
+
+
+@pytest.mark.parametrize("method, tol", [("gaussian", 0.05), ("centroid", 0.08)])
+def test_subpixel_centre_against_truth(rng, method, tol):
+    img, centre = _stripe_image(rng)
+    st = extract_stripe(img, method=method)
+    assert st.n_points == img.shape[1]  # one centre in every column
+    err = st.uv_px[:, 1] - centre[st.uv_px[:, 0].astype(int)]
+    # Noise 1.5 GL on a 180 GL Gaussian of sigma 1.4 px: the CRB (limits.md D.1 style) is ~0.01 px;
+    # 8-bit rounding and the window truncation add a few hundredths; the centroid is biased by the
+    # threshold cut, hence its looser tolerance.
+    assert np.sqrt(np.mean(err**2)) < tol
+    assert stripe_continuity(st.uv_px)["n_runs"] == 1
+
+
+def test_saturated_stripe_centre(rng):
+    # A stripe at 3x the sensor range: 5-7 px wide flat top at 255.
+    img, centre = _stripe_image(rng, amp=700.0, sat=255.0)
+    st = extract_stripe(img)
+    assert st.saturated.mean() > 0.9
+    err = st.uv_px[:, 1] - centre[st.uv_px[:, 0].astype(int)]
+    # The unsaturated flanks fix the Gaussian: errors stay well below a pixel (0.1 px), whereas
+    # argmax on the plateau would be off by up to ~3 px.
+    assert np.sqrt(np.mean(err**2)) < 0.1
+
+
+def test_second_reflection_rejected(rng):
+    img, centre = _stripe_image(rng, ghost=0.4, ghost_dy=12)
+    st = extract_stripe(img)
+    err = st.uv_px[:, 1] - centre[st.uv_px[:, 0].astype(int)]
+    assert st.n_points == img.shape[1]
+    assert np.abs(err).max() < 0.3  # never the reflection, 12 px away
+    # An equally bright reflection is ambiguous: those columns are dropped, not guessed.
+    img2, _ = _stripe_image(rng, ghost=1.0, ghost_dy=12)
+    st2 = extract_stripe(img2)
+    assert st2.n_rejected_ambiguous > 0.5 * img2.shape[1]
+
+
+def test_no_stripe_no_points(rng):
+    img = np.clip(rng.normal(20, 2, size=(80, 100)), 0, 255).astype(np.uint8)
+    img[:, 40:60] = 0  # nothing bright anywhere
+    st = extract_stripe(img, min_peak=30)
+    assert st.n_points == 0
+
+
+def test_skeleton_is_the_papers_thin_line(rng):
+    img, centre = _stripe_image(rng, sigma=2.0)
+    sk = skeleton_stripe(img)
+    # Skeleton pixels lie on the stripe (integer positions: within 1 px of the true centre).
+    d = np.abs(sk[:, 1] - centre[sk[:, 0].astype(int)])
+    assert np.median(d) <= 0.5 and d.max() <= 1.5
+    st = extract_stripe(img, method="skeleton")
+    assert st.n_points > 0.9 * img.shape[1]
+
+
+def test_bad_method():
+    with pytest.raises(InputError):
+        extract_stripe(np.zeros((10, 10), np.uint8), method="nope")
+
+
+LASERMAT = "lasermat_laser_triangulation"
+
+
+def test_real_railway_wheel_profile(shared_data):
+    """The 4096 x 3072 wheel frame: one continuous stripe (measured: columns 798-3611, 2814 centres,
+    2 runs -- a single jump > 2 px where the profile is steep -- and no centre elsewhere)."""
+    img = cv2.imread(str(shared_data / LASERMAT / "C0_p240_SD.png"), cv2.IMREAD_GRAYSCALE)
+    st = extract_stripe(img)
+    c = st.uv_px[:, 0]
+    info = stripe_continuity(st.uv_px)
+    span = c.max() - c.min() + 1
+    assert st.n_points == span  # every column of the stripe's extent has exactly one centre
+    assert 2700 <= st.n_points <= 2900
+    assert info["n_runs"] <= 3
+    assert c.min() > 700 and c.max() < 3700  # nothing in the dark margins
+    # Sub-pixel: the fractional parts of the centres are spread evenly (integer positions would
+    # pile up in one bin); each quarter holds 25 % +- 10 %.
+    frac = np.mod(st.uv_px[:, 1], 1.0)
+    share = np.histogram(frac, bins=4, range=(0, 1))[0] / len(frac)
+    assert np.all(np.abs(share - 0.25) < 0.10)
+    # Smooth: the per-centre noise from second differences (median |d2| = 0.674 * sqrt(6) sigma for
+    # white noise) is measured at 0.12 px (speckle); a pixel-locked or jumping extractor gives > 0.3.
+    sigma = np.median(np.abs(np.diff(st.uv_px[:, 1], 2))) / (0.674 * np.sqrt(6))
+    assert sigma < 0.2
+
+
+def test_real_exp3_lines(shared_data):
+    """Set-up 3 frames: a horizontal line broken into 9 dashes by the target (measured: 364, 417,
+    418 centres), all within a few rows of one straight line."""
+    for name in ("exp3_250.jpg", "exp3_380.jpg", "exp3_510.jpg"):
+        img = cv2.imread(str(shared_data / LASERMAT / name), cv2.IMREAD_GRAYSCALE)
+        st = extract_stripe(img)
+        assert 300 <= st.n_points <= 480, name
+        ab = np.polyfit(st.uv_px[:, 0], st.uv_px[:, 1], 1)
+        res = st.uv_px[:, 1] - np.polyval(ab, st.uv_px[:, 0])
+        assert np.median(np.abs(res)) < 2.0, name

@@ -1,0 +1,124 @@
+"""LASER.json validation, the platform frame, ray/laser-plane triangulation and the paper's eq. (2)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fusedge.errors import EstimationError, InputError
+from fusedge.geometry.camera import Camera
+from fusedge.geometry.transforms import apply_transform
+from fusedge.reconstruct.laser.calib import platform_frame, read_laser_calibration
+from fusedge.reconstruct.laser.triangulation import (
+    fit_base_line,
+    paper_height_mm,
+    triangulate_paper,
+    triangulate_sheet,
+)
+from fusedge.types import Plane
+
+K = [[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]]
+
+
+def _write(tmp_path, obj, frames=("f0.png",)):
+    (tmp_path / "view0").mkdir(exist_ok=True)
+    for f in frames:
+        (tmp_path / "view0" / f).write_bytes(b"x")
+    p = tmp_path / "laser.json"
+    p.write_text(json.dumps(obj))
+    return p
+
+
+def _good():
+    return {"image_size": [640, 480], "K": K, "dist": [0, 0, 0, 0, 0],
+            "platform_plane_cam": [0, -0.3746066, -0.9271839, -480.0],
+            "views": [{"folder": "view0", "nominal_rotation_deg": 0,
+                       "frames": [{"file": "f0.png", "laser_plane_cam": [0, 0.8, 0.6, 300.0]}]}]}
+
+
+def test_read_good_and_bad(tmp_path):
+    cal = read_laser_calibration(_write(tmp_path, _good()))
+    assert cal.kind == "sheet" and len(cal.views[0].frames) == 1
+    bad_cases = [
+        ("platform_plane_cam", [0, 0, 1.0, 480.0], "toward the camera"),
+        ("platform_plane_cam", [0, 0, 2.0, -480.0], "unit"),
+        ("views", [], "non-empty"),
+        ("K", [[1, 0], [0, 1]], "shape"),
+    ]
+    for key, val, msg in bad_cases:
+        obj = _good()
+        obj[key] = val
+        with pytest.raises(InputError, match=msg):
+            read_laser_calibration(_write(tmp_path, obj))
+    obj = _good()
+    obj["views"][0]["frames"][0]["file"] = "missing.png"
+    with pytest.raises(InputError, match="not found"):
+        read_laser_calibration(_write(tmp_path, obj))
+    obj = _good()
+    del obj["views"][0]["frames"][0]["laser_plane_cam"]
+    with pytest.raises(InputError, match="laser_plane_cam"):
+        read_laser_calibration(_write(tmp_path, obj))
+    (tmp_path / "bad.json").write_text("{nope")
+    with pytest.raises(InputError, match="JSON"):
+        read_laser_calibration(tmp_path / "bad.json")
+
+
+def test_platform_frame_definition(rng):
+    # A general camera pose above a platform: build the truth frame by hand.
+    from scipy.spatial.transform import Rotation
+
+    R_cw = Rotation.from_euler("xyz", [200, 8, 25], degrees=True).as_matrix()  # looks down
+    C = np.array([30.0, -120.0, 450.0])
+    t = -R_cw @ C
+    n_c = R_cw @ np.array([0, 0, 1.0])
+    plane = Plane(n_c, float(n_c @ t))
+    T = platform_frame(plane)
+    # The optical axis hits the platform at the origin.
+    axis_hit = np.array([0, 0, plane.d_mm / plane.normal[2]])
+    np.testing.assert_allclose(apply_transform(T, axis_hit[None])[0], 0, atol=1e-9)
+    # z = height: the camera centre is at +|distance to the platform|.
+    cam_p = apply_transform(T, np.zeros((1, 3)))[0]
+    assert cam_p[2] == pytest.approx(450.0, abs=1e-9)
+    # x is the camera x axis projected on the platform (no y component in the platform frame).
+    ex = T[:3, :3] @ np.array([1.0, 0, 0])
+    assert abs(ex[1]) < 1e-12 and ex[0] > 0
+    # Right-handed rotation.
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+
+
+def test_triangulate_sheet_against_known_points(rng):
+    cam = Camera.create(K, [-0.08, 0.02, 0.001, -0.0005, 0.0], image_size=(640, 480))
+    plane = Plane(np.array([0, 0.8, 0.6]), 300.0)
+    # Points on the plane in front of the camera.
+    xy = rng.uniform(-60, 60, size=(200, 2))
+    z = (300.0 - 0.8 * xy[:, 1]) / 0.6
+    X = np.column_stack([xy[:, 0], xy[:, 1], z])
+    uv = cam.project(X)
+    Xr = triangulate_sheet(uv, cam, plane)
+    # Exact geometry, exact model: only the Newton undistortion's round-off remains (1e-9 mm).
+    np.testing.assert_allclose(Xr, X, atol=1e-7)
+
+
+def test_paper_eq2_against_geometry(rng):
+    # Fig. 3 geometry: laser at elevation theta, camera at elevation beta on the other side; a point at
+    # height h appears displaced on the platform by y = h (1/tan theta + 1/tan beta).
+    th, be = 40.0, 65.0
+    h = rng.uniform(0, 40, size=50)
+    y = h * (1 / np.tan(np.radians(th)) + 1 / np.tan(np.radians(be)))
+    np.testing.assert_allclose(paper_height_mm(y, th, be), h, rtol=1e-12)
+
+
+def test_triangulate_paper_frame(rng):
+    paper = {"theta_deg": 45.0, "beta_deg": 60.0, "xcoeff_mm_per_px": 0.25, "ycoeff_mm_per_px": 0.3,
+             "scan_step_mm": 0.8, "height_sign": -1.0}
+    cols = np.arange(0, 400, dtype=float)
+    base = 200 + 0.02 * cols
+    h_true = np.where((cols > 100) & (cols < 300), 12.0, 0.0)
+    k = np.tan(np.radians(45)) * np.tan(np.radians(60)) / (np.tan(np.radians(45)) + np.tan(np.radians(60)))
+    rows = base - h_true / k / 0.3  # raised points move to smaller rows (height_sign -1)
+    X = triangulate_paper(np.column_stack([cols, rows]), 7, paper)
+    np.testing.assert_allclose(X[:, 2], h_true, atol=1e-9)
+    np.testing.assert_allclose(X[:, 0], cols * 0.25)
+    np.testing.assert_allclose(X[:, 1], 7 * 0.8)
+    with pytest.raises(EstimationError):
+        fit_base_line(np.zeros((2, 2)))
