@@ -90,22 +90,26 @@ class SimCamera:
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return np.stack([xd, yd], axis=1)
 
-    def undistort(self, xy_d: np.ndarray, *, max_iter: int = 30, tol: float = 1e-15,
+    def undistort(self, xy_d: np.ndarray, *, max_iter: int = 30, tol: float = 1e-9,
                   init: np.ndarray | None = None) -> np.ndarray:
         """Invert :meth:`distort` by Newton's method with the analytic 2x2 Jacobian.
+
+        Newton converges quadratically: after a step of size ``delta`` the remaining error is about
+        ``K delta^2`` with ``K`` ~ |d2 distort / dx2| / |d distort / dx| (< 1 for realistic lenses),
+        so iterating until every step is below ``tol = 1e-9`` leaves errors at the rounding level
+        (~1e-16 normalised, ~1e-12 px).
 
         Parameters
         ----------
         xy_d : ndarray (N, 2)
             Distorted normalised coordinates.
         init : ndarray (N, 2), optional
-            Starting point (default ``xy_d``), e.g. a nearby solution.
+            Starting point, e.g. a nearby solution (default: ``xy_d`` divided by its radial factor).
 
         Returns
         -------
         ndarray (N, 2)
-            Ideal normalised coordinates ``xy`` with ``distort(xy) == xy_d`` to ``tol``
-            (about 1e-12 px after multiplying by the focal length).
+            Ideal normalised coordinates ``xy`` with ``distort(xy) == xy_d``.
         """
         k1, k2, p1, p2, k3 = self.dist
         xy_d = np.asarray(xy_d, dtype=np.float64)

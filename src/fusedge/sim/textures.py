@@ -129,20 +129,22 @@ def _tow_profile(x_mm, p, fam: int):
 def _weave(shape, lo, texel, p):
     """Woven tows on the uv raster (shape (Ht, Wt), texel [0, 0] at uv ``lo``) -> float32.
 
-    Rendered on an axis-aligned raster in the tows' own frame (s along family-A tows,
-    t along family-B tows), where the pattern is an outer "where" of two 1-D profiles, then
-    rotated onto the uv raster with bilinear interpolation.
+    Rendered on an axis-aligned raster in the tows' own frame (s along family-A tows, t along
+    family-B tows) with texels twice as large (the finest weave detail, 0.04 mm striations, still
+    spans >= 3 of them), where the pattern is an outer "where" of two 1-D profiles; then rotated
+    and magnified onto the uv raster with bilinear interpolation.
     """
     ht, wt = shape
+    tw = 2 * texel
     ca, sa = np.cos(p["angle"]), np.sin(p["angle"])
     corners = lo + texel * np.array([[0, 0], [wt - 1, 0], [0, ht - 1], [wt - 1, ht - 1]], float)
     s_c = corners[:, 0] * ca + corners[:, 1] * sa
     t_c = -corners[:, 0] * sa + corners[:, 1] * ca
-    s0, t0 = s_c.min() - 2 * texel, t_c.min() - 2 * texel
-    ns = int(np.ceil((s_c.max() - s0) / texel)) + 3
-    nt = int(np.ceil((t_c.max() - t0) / texel)) + 3
-    s = s0 + texel * np.arange(ns)
-    t = t0 + texel * np.arange(nt)
+    s0, t0 = s_c.min() - 2 * tw, t_c.min() - 2 * tw
+    ns = int(np.ceil((s_c.max() - s0) / tw)) + 3
+    nt = int(np.ceil((t_c.max() - t0) / tw)) + 3
+    s = s0 + tw * np.arange(ns)
+    t = t0 + tw * np.arange(nt)
     prof_a, ia = _tow_profile(t, p, 0)  # family-A tows run along s: their profile is across t
     prof_b, ib = _tow_profile(s, p, 1)
     if p["twill"]:  # 2/2 twill: family A on top where (ia + ib) mod 4 < 2
@@ -151,9 +153,10 @@ def _weave(shape, lo, texel, p):
     else:  # plain weave: A on top where ia + ib is even
         a_top = (ia % 2).astype(np.int8)[:, None] == (ib % 2).astype(np.int8)[None, :]
     st_img = np.where(a_top, prof_a.astype(np.float32)[:, None], prof_b.astype(np.float32)[None, :])
-    # dst texel (j, i) at uv = lo + texel (j, i)  ->  src col (s - s0)/texel, row (t - t0)/texel
-    M = np.array([[ca, sa, (lo[0] * ca + lo[1] * sa - s0) / texel],
-                  [-sa, ca, (-lo[0] * sa + lo[1] * ca - t0) / texel]])
+    # dst texel (j, i) at uv = lo + texel (j, i)  ->  src col (s - s0) / tw, row (t - t0) / tw
+    k = texel / tw
+    M = np.array([[ca * k, sa * k, (lo[0] * ca + lo[1] * sa - s0) / tw],
+                  [-sa * k, ca * k, (-lo[0] * sa + lo[1] * ca - t0) / tw]])
     return cv2.warpAffine(st_img, M, (wt, ht), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_REPLICATE)
 
