@@ -19,6 +19,7 @@ from fusedge.cli import cmd_measure  # noqa: F401,E402
 from fusedge.cli import cmd_repeat  # noqa: F401,E402
 from fusedge.cli import cmd_demo  # noqa: F401,E402
 from fusedge.cli import cmd_sim_block  # noqa: F401,E402
+from fusedge.cli import cmd_sim_plate  # noqa: F401,E402
 from fusedge.cli import cmd_fuse  # noqa: F401,E402
 from fusedge.cli import cmd_reconstruct_laser  # noqa: F401,E402
 from fusedge.cli import cmd_sim_laser  # noqa: F401,E402
