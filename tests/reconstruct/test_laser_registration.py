@@ -1,0 +1,136 @@
+"""Registration: eq. (3), the corner rule, the height-image alignment and ICP (Horn / point-to-plane),
+with small_gicp's ICP and an SVD (Kabsch) solution as oracles."""
+
+import numpy as np
+import pytest
+import small_gicp
+
+from fusedge.errors import EstimationError
+from fusedge.geometry.transforms import apply_transform, fit_transform, horn_quaternion
+from fusedge.reconstruct.laser.registration import (
+    align_height_images,
+    icp,
+    left_bottom_corner,
+    rotate_nominal,
+    rotation_z,
+)
+from fusedge.sim.block import make_block
+
+
+def _pose_error(T, T_true, at=(0.0, 0.0, 20.0)):
+    E = np.linalg.inv(T_true) @ T
+    ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
+    c = np.asarray(at)
+    return ang, float(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
+
+
+def _rigid(deg, t, axis=(0.2, -0.1, 1.0)):
+    from scipy.spatial.transform import Rotation
+
+    a = np.asarray(axis) / np.linalg.norm(axis)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(deg) * a).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _surface(rng, n, size=60.0):
+    """Random samples of a smooth, asymmetric surface (three bumps and a tilt), mm."""
+    xy = rng.uniform(-size / 2, size / 2, size=(n, 2))
+    x, y = xy.T
+    z = (8 * np.exp(-((x - 8) ** 2 + (y + 5) ** 2) / 60) + 5 * np.exp(-((x + 12) ** 2 + (y - 10) ** 2) / 30)
+         + 3 * np.exp(-((x + 2) ** 2 + (y + 15) ** 2) / 15) + 2 * np.sin(x / 6.0) * np.cos(y / 9.0)
+         + 0.05 * x)
+    return np.column_stack([x, y, z])
+
+
+def test_eq3_rotates_clockwise():
+    P = np.array([[10.0, 0, 5]])
+    R, T = rotate_nominal(P, 90.0)
+    # Clockwise by 90 deg seen from +z: (10, 0) -> (0, -10); height unchanged; no translation.
+    np.testing.assert_allclose(R, [[0, -10, 5]], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], 0)
+    np.testing.assert_allclose(rotation_z(30) @ rotation_z(-30), np.eye(4), atol=1e-15)
+
+
+def test_corner_rule(rng):
+    # Top face of a 100 x 80 rectangle turned by 3 deg, sampled along "stripes" (scan order).
+    ys = np.arange(0.4, 80, 0.8)
+    xs = np.arange(0.05, 100, 0.1)
+    g = np.array([(x, y) for y in ys for x in xs])
+    R = rotation_z(3.0)
+    P = apply_transform(R, np.column_stack([g, np.full(len(g), 35.0)]))
+    true_corner = R[:3, :3] @ np.array([0.0, 0.0, 35.0])
+    c = left_bottom_corner(P, z_threshold_mm=10.0)
+    # Diagonal visiting order: the rule lands on the corner, within the stripe spacing (0.8 mm).
+    assert np.linalg.norm(c[:2] - true_corner[:2]) < 0.8
+    # The literal scan order may stop elsewhere on the lower-left boundary (documented); the point
+    # it returns is still "left-bottom" by step 2: no later point is <= in both x and y.
+    cs = left_bottom_corner(P, z_threshold_mm=10.0, order="scan")
+    assert cs[2] == 35.0
+    with pytest.raises(EstimationError):
+        left_bottom_corner(P, z_threshold_mm=100.0)
+
+
+def test_horn_matches_kabsch(rng):
+    src = rng.normal(size=(500, 3)) * 20
+    T = _rigid(7.0, [3.0, -2.0, 1.0])
+    dst = apply_transform(T, src) + rng.normal(0, 0.05, size=src.shape)
+    R, t = horn_quaternion(src, dst)
+    svd = fit_transform(src, dst, model="rigid", rigid_method="svd").matrix
+    # Two closed forms of the same least-squares problem: equal to round-off.
+    np.testing.assert_allclose(R, svd[:3, :3], atol=1e-10)
+    np.testing.assert_allclose(t, svd[:3, 3], atol=1e-8)
+
+
+@pytest.mark.parametrize("method", ["point_to_point", "point_to_plane"])
+def test_icp_recovers_pose_and_agrees_with_small_gicp(rng, method):
+    target = _surface(rng, 25000)
+    T_true = _rigid(2.0, [1.5, -1.0, 0.3])
+    src_body = _surface(rng, 12000, size=50.0)  # other samples, partial overlap
+    source = apply_transform(np.linalg.inv(T_true), src_body) + rng.normal(0, 0.01, size=src_body.shape)
+    res = icp(source, target, method=method, max_dist_mm=5.0, min_dist_mm=0.5, max_iter=200)
+    ang, dist = _pose_error(res.T, T_true, at=(0, 0, 0))
+    # Samples every ~0.4 mm: nearest-neighbour quantisation limits point-to-point to a few
+    # hundredths of a mm; point-to-plane is not limited by it.
+    assert ang < 0.02 and dist < 0.03, (ang, dist)
+    # Oracles: small_gicp's ICP for point-to-point; for point-to-plane its GICP (its PLANE_ICP stops
+    # 0.13 deg off the truth on this surface, measured, while GICP lands within 0.002 deg).
+    kind = "ICP" if method == "point_to_point" else "GICP"
+    ref = small_gicp.align(target, source, registration_type=kind, downsampling_resolution=0.01,
+                           max_correspondence_distance=2.0 if kind == "ICP" else 1.0, max_iterations=200,
+                           rotation_epsilon=1e-6, translation_epsilon=1e-6)
+    assert ref.converged
+    a2, d2 = _pose_error(res.T, ref.T_target_source, at=(0, 0, 0))
+    assert a2 < 0.03 and d2 < 0.04, (a2, d2)
+
+
+def test_icp_degenerate():
+    with pytest.raises(EstimationError):
+        icp(np.zeros((3, 3)), np.zeros((10, 3)))
+
+
+def _block_points(block, T_world_from_block, rng, step=0.4):
+    """Dense 2.5-D samples of the block's surface (top face, pocket floors) placed by ``T``."""
+    g = np.column_stack([rng.uniform(0, block.length_mm, 60000), rng.uniform(0, block.width_mm, 60000)])
+    h = block.height_at(g)
+    P = np.column_stack([g[h > 0], h[h > 0]])
+    return apply_transform(T_world_from_block, P)
+
+
+def test_height_image_alignment_recovers_planar_pose(rng):
+    b = make_block(1)
+    c = np.array([b.length_mm / 2, b.width_mm / 2, 0])
+    T0 = rotation_z(1.0)
+    T0[:3, 3] = -T0[:3, :3] @ c
+    T1 = rotation_z(93.0)
+    T1[:3, 3] = np.array([4.0, -3.0, 0]) - T1[:3, :3] @ c
+    v0 = _block_points(b, T0, rng)
+    v1 = _block_points(b, T1, rng)
+    T_true = T0 @ np.linalg.inv(T1)
+    init = rotation_z(-90.0)  # the nominal angle only: 3 deg and 5 mm off
+    A = align_height_images(v1, v0, init=init)
+    ang, dist = _pose_error(A, T_true)
+    # Complete, noise-free surfaces: the 0.25 mm grid's interpolation limits ECC to ~0.01 deg and
+    # a few hundredths of a mm.
+    assert ang < 0.03 and dist < 0.05, (ang, dist)
