@@ -119,9 +119,10 @@ def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n):
                 break
         if len(centres) == n_holes or (not fixed_n and centres and attempt >= 20):
             return m, c, np.array(centres), np.array(radii)
-    raise InputError(f"cannot place {n_holes} hole(s) of diameter(s) {list(np.round(diam_mm[:n_holes], 3))} mm "
+    diams = ", ".join(f"{v:.3g}" for v in diam_mm[:n_holes])
+    raise InputError(f"cannot place {n_holes} hole(s) of diameter(s) {diams} mm "
                      f"with their margins in a {w} x {h} image; use a larger image or mm_per_px",
-                     path="simulate_plate")
+                     path="--image-size")
 
 
 def make_cloud(geom, box_xy, prm: dict, rng: np.random.Generator):
