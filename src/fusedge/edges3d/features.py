@@ -41,20 +41,23 @@ class CoarseLine:
 
 
 def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: float) -> list[np.ndarray]:
-    """Masks of the regions enclosed by the top surface (holes), at least ``min_radius_mm`` in size."""
+    """Regions enclosed by the top surface (holes), at least ``min_radius_mm`` in size.
+
+    Returns ``(slices, mask)`` pairs: the region's bounding box in the grid and its mask there.
+    """
     inner = ndimage.binary_erosion(seg.support_mask, iterations=2, border_value=0)
     not_top = seg.support_mask & ~seg.top_mask
     lab, n = ndimage.label(not_top, structure=np.ones((3, 3)))
     if n == 0:
         return []
-    touching = np.unique(lab[not_top & ~inner])
+    touching = set(np.unique(lab[not_top & ~inner]).tolist())
     min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     out = []
-    for k in range(1, n + 1):
-        if k in touching or sizes[k] < min_area:
+    for k, sl in enumerate(ndimage.find_objects(lab), start=1):
+        if sl is None or k in touching or sizes[k] < min_area:
             continue
-        out.append(lab == k)
+        out.append((sl, lab[sl] == k))
     return out
 
 
@@ -68,9 +71,19 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
     ab = frame.to_2d(edges.points_mm)
     used = np.zeros(len(ab), bool)
     holes = []
-    for region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm):
-        zone = ndimage.binary_dilation(region, iterations=radius_cells + 3)
-        sel = zone[edges.cells[:, 0], edges.cells[:, 1]] & ~used
+    H, W = grid.shape
+    pad = radius_cells + 3
+    for sl, region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm):
+        y0, x0 = max(sl[0].start - pad, 0), max(sl[1].start - pad, 0)
+        y1, x1 = min(sl[0].stop + pad, H), min(sl[1].stop + pad, W)
+        big = np.zeros((y1 - y0, x1 - x0), bool)
+        big[sl[0].start - y0 : sl[0].stop - y0, sl[1].start - x0 : sl[1].stop - x0] = region
+        zone = ndimage.binary_dilation(big, iterations=pad)
+        r, c = edges.cells[:, 0] - y0, edges.cells[:, 1] - x0
+        inside = (r >= 0) & (r < zone.shape[0]) & (c >= 0) & (c < zone.shape[1])
+        sel = np.zeros(len(ab), bool)
+        sel[inside] = zone[r[inside], c[inside]]
+        sel &= ~used
         if sel.sum() < 12:
             continue
         try:

@@ -58,7 +58,7 @@ class OrthoGrid:
         return self.xyz_mm[m]
 
 
-def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 4000, rng=0) -> float:
+def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 2000, rng=0) -> float:
     """Median lateral nearest-neighbour distance (the probe's grid pitch) from a subsample."""
     P = np.asarray(points_mm, float)
     if len(P) < 10:
@@ -84,16 +84,22 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 4000, rng=0) -> fl
     return float(np.median(d))
 
 
-def build_ortho_grid(points_mm, *, pitch_mm: float | None = None) -> OrthoGrid:
+def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int | None = None,
+                     reduce: str = "mean") -> OrthoGrid:
     """Bin (N, 3) points on a lateral grid of ``pitch_mm`` (default: the cloud's own pitch).
 
-    A pitch larger than the cloud's is the paper's down-sampling "with certain lateral resolution":
-    each cell holds the mean of its points.
+    A pitch larger than the cloud's is the paper's down-sampling "with certain lateral resolution".
+    With ``max_cells`` and no ``pitch_mm``, the pitch is the cloud's own times the smallest integer that
+    keeps the grid's occupied cells below ``max_cells``. Each cell holds the mean of its points
+    (``reduce="mean"``) or one of them (``reduce="pick"``, a down-sampling by selection: cheaper, and
+    an outlier survives in a cell only if it is the one picked).
     """
     P = np.asarray(points_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
         raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
     p = estimate_pitch_mm(P) if pitch_mm is None else float(pitch_mm)
+    if pitch_mm is None and max_cells:
+        p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
     lo = P[:, :2].min(axis=0)
     ij = np.rint((P[:, :2] - lo) / p).astype(np.int64)
     w, h = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
@@ -101,9 +107,16 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None) -> OrthoGrid:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
     flat = ij[:, 1] * w + ij[:, 0]
     count = np.bincount(flat, minlength=h * w)
-    sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        xyz = sums / count[:, None]
+    if count.max() == 1 or reduce == "pick":
+        # One point per cell (the cloud's own pitch), or down-sampling by selection: a scatter.
+        xyz = np.full((h * w, 3), np.nan)
+        xyz[flat] = P
+        if reduce == "pick":
+            count = np.minimum(count, 1)
+    else:
+        sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xyz = sums / count[:, None]
     return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p)
 
 

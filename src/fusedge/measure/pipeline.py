@@ -191,7 +191,9 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     P = np.asarray(points_mm, float)
     notes = []
     tic = time.perf_counter()
-    grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm)
+    # The 3-D stages only place regions of interest: a grid of ~150 k cells is plenty, and the
+    # down-sampling (the paper's, by selection of one point per cell) makes them 4-9x cheaper.
+    grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm, max_cells=cfg.max_grid_cells, reduce="pick")
     grid, removed = remove_outliers_grid(grid, std_ratio=cfg.outlier_std_ratio)
     seg = segment_top_surface(grid)
     top_pts = grid.xyz_mm[seg.top_mask & grid.occupied]
