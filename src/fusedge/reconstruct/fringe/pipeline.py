@@ -154,7 +154,9 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if fine:
             mod, tex = w.modulation, w.mean
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
-    mask = quality_mask(mod, order_residual=un.order_residual, saturated=sat, min_modulation=min_modulation,
+    # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
+    # fibre) is not a depth step, so its neighbours are kept
+    mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
     if edge_px > 0:
@@ -162,6 +164,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
+    mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method)
