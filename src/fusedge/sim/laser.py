@@ -193,7 +193,10 @@ def _visible(scene: _Scene, rig: LaserRig, P: np.ndarray) -> np.ndarray:
     """(N,) bool: the segment from P toward the camera stays above the height field."""
     C = rig.center_world
     ok = np.ones(len(P), dtype=bool)
-    low = np.flatnonzero(P[:, 2] < scene.hmax - 1e-6)
+    (bx0, by0), (bx1, by1) = scene.bbox
+    reach = 1.5 * scene.hmax  # a ray toward the camera (elevation > 34 deg) leaves z <= hmax within this
+    low = np.flatnonzero((P[:, 2] < scene.hmax - 1e-6) & (P[:, 0] > bx0 - reach) & (P[:, 0] < bx1 + reach)
+                         & (P[:, 1] > by0 - reach) & (P[:, 1] < by1 + reach))
     if low.size == 0:
         return ok
     Q = P[low]
@@ -203,7 +206,7 @@ def _visible(scene: _Scene, rig: LaserRig, P: np.ndarray) -> np.ndarray:
     alive = np.arange(len(Q))
     s = np.full(len(Q), 0.02)
     blocked = np.zeros(len(Q), dtype=bool)
-    step = 0.2
+    step = 0.5
     while alive.size:
         R = Q[alive] + s[alive, None] * D[alive]
         under = R[:, 2] < scene.height(R[:, :2]) - 1e-9
@@ -220,7 +223,8 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
                  ambient: float = 12.0, noise: float = 2.0) -> tuple[np.ndarray, int]:
     """One uint8 frame for the sheet at ``y0``; returns (image, number of lit visible samples)."""
     w, h = rig.image_size
-    xs = np.arange(-180.0, 180.0, sample_mm)
+    half = 0.5 * w * rig.t_cam_from_world[2] / rig.K[0, 0] * 1.3  # the field of view at the platform, with margin
+    xs = np.arange(-half, half, sample_mm)
     P = _hits(scene, rig, y0, xs)
     vis = _visible(scene, rig, P)
     uv = rig.project(P)
@@ -238,11 +242,13 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
         cu = np.rint(uv[:, 0]).astype(int)
         cv = np.rint(uv[:, 1]).astype(int)
         norm = 1.0 / (np.sqrt(2 * np.pi) * stripe_sigma_px)
-        for dr in range(-r, r + 1):
-            for dc in range(-r, r + 1):
-                pc, pr = cu + dc, cv + dr
-                g = np.exp(-((pc - uv[:, 0]) ** 2 + (pr - uv[:, 1]) ** 2) / (2 * stripe_sigma_px**2))
-                np.add.at(img, (pr + pad, pc + pad), amp * seg * norm * g)
+        d = np.arange(-r, r + 1)
+        gu = np.exp(-((cu[:, None] + d[None, :] - uv[:, :1]) ** 2) / (2 * stripe_sigma_px**2))  # (N, 2r+1)
+        gv = np.exp(-((cv[:, None] + d[None, :] - uv[:, 1:]) ** 2) / (2 * stripe_sigma_px**2))
+        val = (amp * seg * norm)[:, None, None] * gv[:, :, None] * gu[:, None, :]  # (N, rows, cols)
+        W2 = w + 2 * pad
+        flat = ((cv[:, None, None] + d[None, :, None] + pad) * W2 + (cu[:, None, None] + d[None, None, :] + pad))
+        img = np.bincount(flat.ravel(), weights=val.ravel(), minlength=img.size)[: img.size].reshape(img.shape)
     img = img[pad:-pad, pad:-pad]
     if speckle > 0:
         import cv2
@@ -297,7 +303,7 @@ def truth_height_map(block: BlockGeometry, T_world_from_block: np.ndarray, *, pi
 def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: int = 250,
                         image_size=(640, 480), place_deg: float = 3.0, place_mm: float = 5.0,
                         y_range_mm=(-105.0, 95.0), block: BlockGeometry | None = None,
-                        **render_kw) -> dict:
+                        field_mm: float = 230.0, **render_kw) -> dict:
     """Write a simulated scan: ``viewK/frame_NNN.png``, ``laser.json``, ``truth.json``,
     ``truth_height.tiff`` (view 0's platform frame).  Returns the truth mapping."""
     import tifffile
@@ -310,7 +316,7 @@ def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: i
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     block = make_block(seed) if block is None else block
-    rig = make_rig(image_size=image_size)
+    rig = make_rig(image_size=image_size, field_mm=field_mm)
     nominal = [0, 90, 180, 270][:n_views]
     poses = view_poses(block, nominal, place_deg=place_deg, place_mm=place_mm, rng=rng)
     ys = np.linspace(y_range_mm[0], y_range_mm[1], n_frames)

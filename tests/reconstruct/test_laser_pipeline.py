@@ -1,0 +1,128 @@
+"""End to end on a small simulated scan: ``fusedge sim laser`` truth -> ``fusedge reconstruct laser``.
+
+Small scene to stay fast: a 70 x 70 x 20 mm block (the paper's features, scaled), two views (0 and
+90 deg, hand-placed within +-3 deg / +-5 mm), 60 frames of 320 x 240 px, i.e. a stripe every
+1.8 mm and 0.36 mm per pixel.  The issue's targets (0.1 deg, 0.2 mm, 0.1 mm height RMS) are for
+~250-frame scans and are measured by benchmarks/laser.py; here the bounds follow from the coarser
+sampling and are stated at each assertion.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import tifffile
+from scipy import ndimage
+
+from fusedge.reconstruct.laser.pipeline import reconstruct_laser
+from fusedge.sim.block import make_block
+from fusedge.sim.laser import simulate_laser_scan
+
+BLOCK = dict(length_mm=70, width_mm=70, height_mm=20, pocket_depth_mm=5, notch_width_mm=14, notch_depth_mm=10)
+
+
+@pytest.fixture(scope="module")
+def scan(tmp_path_factory):
+    d = tmp_path_factory.mktemp("laser_scan")
+    b = make_block(1, **BLOCK)
+    truth = simulate_laser_scan(d, seed=1, n_views=2, n_frames=60, image_size=(320, 240),
+                                y_range_mm=(-55, 50), block=b, field_mm=125)
+    return d, b, truth
+
+
+@pytest.fixture(scope="module")
+def recon(scan):
+    d, _, _ = scan
+    return reconstruct_laser(d, d / "laser.json", d / "out", workers=2)
+
+
+def _pose_error(T, T_true, at):
+    E = np.linalg.inv(T_true) @ T
+    ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
+    c = np.asarray(at, dtype=float)
+    return ang, float(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
+
+
+def test_registration_against_true_pose(scan, recon):
+    _, b, truth = scan
+    for v, tv in zip(recon.result["views"][1:], truth["views"][1:]):
+        ang, dist = _pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
+                                at=(0, 0, b.height_mm / 2))
+        coarse = _pose_error(np.asarray(v["T_coarse"]), np.asarray(tv["T_view0_from_view"]), at=(0, 0, 10))
+        # The nominal rotation + corner leave degrees and millimetres; the height-image alignment
+        # must take that to the sampling limit: the top face's outline across the stripes is known
+        # to half a stripe step (0.9 mm) at each end of a 70 mm edge, i.e. about 0.3 deg / 0.3 mm.
+        assert coarse[0] > 1.0 or coarse[1] > 1.0  # the coarse step did leave something to do
+        assert ang < 0.3 and dist < 0.3, (ang, dist)
+
+
+def test_height_map_against_truth(scan, recon):
+    d, b, truth = scan
+    hm = recon.height_map
+    gx, gy = hm.cell_centres_mm()
+    Tb = np.asarray(truth["T_block_from_view0"])
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    ht = b.height_at(xy @ Tb[:2, :2].T + Tb[:2, 3]).reshape(gx.shape)
+    # Away from steps (the grid interpolation and the 5 x 5 median smear every step over ~1.5 mm;
+    # leave 2 mm out):
+    k = int(round(2.0 / hm.pitch_mm)) * 2 + 1
+    flat = (ndimage.maximum_filter(ht, size=k) == ndimage.minimum_filter(ht, size=k)) & (ht > 0)
+    H = hm.height_mm
+    top = ht == b.height_mm
+    # Coverage: the union of two views covers the top face (shadows of one view seen by the other).
+    assert np.isfinite(H[top]).mean() > 0.98
+    e = (H - ht)[flat & np.isfinite(H)]
+    # Per-point noise is ~0.04 mm (sub-pixel stripe centres, 0.36 mm px, triangulation angle ~50 deg);
+    # the registration error above (<= 0.3 mm laterally) adds up to that near remaining slopes.
+    assert np.sqrt(np.mean(e**2)) < 0.15
+    assert np.median(np.abs(e)) < 0.05
+    # The block's height from the map: median over the top face.
+    assert np.nanmedian(H[flat & top]) == pytest.approx(b.height_mm, abs=0.05)
+
+
+def test_outputs_written(scan, recon):
+    d, _, _ = scan
+    out = d / "out"
+    for name in ("cloud.ply", "height.tiff", "mesh.ply", "mesh.stl", "edges.png", "result.json",
+                 "views/view0.ply", "views/view1.ply"):
+        assert (out / name).is_file(), name
+    r = json.loads((out / "result.json").read_text())
+    assert r["schema_version"] == 1 and len(r["views"]) == 2
+    hmap = tifffile.imread(out / "height.tiff")
+    assert hmap.dtype == np.float32 and list(hmap.shape) == r["height_map"]["shape"]
+    # The merged cloud has no duplicated surface: fewer points than the views together.
+    assert r["cloud"]["n_points"] + r["cloud"]["n_overlap_merged"] == sum(v["n_object_points"] for v in r["views"])
+    import trimesh
+
+    m = trimesh.load(out / "mesh.stl")
+    assert len(m.faces) == r["mesh"]["n_faces"]
+
+
+def test_edges_follow_the_outline(scan, recon):
+    _, b, truth = scan
+    hm = recon.height_map
+    gx, gy = hm.cell_centres_mm()
+    Tb = np.asarray(truth["T_block_from_view0"])
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    ht = b.height_at(xy @ Tb[:2, :2].T + Tb[:2, 3]).reshape(gx.shape)
+    step = ndimage.maximum_filter(ht, size=3) != ndimage.minimum_filter(ht, size=3)
+    near_step = ndimage.distance_transform_edt(~step) * hm.pitch_mm <= 1.5
+    e = recon.edges
+    assert e.sum() > 100
+    # LoG zero crossings of the model lie on the true steps (outline, pockets, notch) within 1.5 mm.
+    assert near_step[e].mean() > 0.9
+
+
+def test_cli_round_trip(tmp_path, cli):
+    code, out, err = cli("sim", "laser", "--out", tmp_path / "s", "--views", 1, "--frames", 3,
+                         "--width", 160, "--height", 120, "--json")
+    assert code == 0, err
+    t = json.loads(out)
+    assert len(t["views"]) == 1 and (tmp_path / "s" / "view0" / "frame_002.png").is_file()
+    # Bad input: clean one-line error, exit 2.
+    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "nope.json",
+                         "--out", tmp_path / "o")
+    assert code == 2 and err.startswith("fusedge: error:") and "Traceback" not in err
+    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
+                         "--out", tmp_path / "o", "--icp", "bogus")
+    assert code == 2 and "--icp" in err
