@@ -1,0 +1,150 @@
+"""Benchmark of `fusedge reconstruct laser` on simulated scans (issue 5 targets).
+
+    .venv/bin/python benchmarks/laser.py [--seeds 3 4] [--frames 250] [--views 4]
+                                         [--place-deg 3] [--place-mm 5] [--icp none] [--out DIR]
+
+For every seed: `fusedge sim laser` (the paper's block, four hand-placed views within +-place-deg
+and +-place-mm, 640 x 480 frames), then the reconstruction, compared with the simulator's truth:
+
+* each view's registration (rotation error in degrees, translation error in mm at mid-height of the
+  block's centre) against the true ``T_view0_from_view``;
+* the height map against the truth height, RMS over the top face and pocket floors 1 mm and more
+  away from any step, and the fraction of the top face covered;
+* block length / width from vertical planes fitted to the side-wall points (each side is seen as
+  a wall by one view), height from the median of the top face;
+* wall-clock time of the reconstruction (library call, frames read from disk).
+
+Targets: height RMS <= 0.1 mm; length/width/height within 0.2 mm; registration within 0.1 deg
+and 0.2 mm; >= 98 % of the top face covered; four views of ~250 frames in <= 20 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from fusedge.reconstruct.laser.pipeline import reconstruct_laser
+from fusedge.sim.block import make_block
+from fusedge.sim.laser import simulate_laser_scan
+
+
+def pose_error(T, T_true, at):
+    E = np.linalg.inv(T_true) @ T
+    ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
+    c = np.asarray(at, dtype=float)
+    return float(ang), float(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
+
+
+def block_dimensions(cloud_mm: np.ndarray, height_guess: float) -> tuple[float, float, float]:
+    """Length, width (vertical side planes) and height (top face) of a box-like part, mm."""
+    import cv2
+
+    top = cloud_mm[cloud_mm[:, 2] > height_guess - 1.0]
+    h = float(np.median(top[:, 2]))
+    rect = cv2.minAreaRect(top[:, :2].astype(np.float32))
+    ang = np.radians(rect[2])
+    R = np.array([[np.cos(ang), np.sin(ang)], [-np.sin(ang), np.cos(ang)]])  # into the rect frame
+    c = np.asarray(rect[0])
+    walls = cloud_mm[(cloud_mm[:, 2] > 2.0) & (cloud_mm[:, 2] < h - 8.0)]
+    q_top = (top[:, :2] - c) @ R.T
+    q = (walls[:, :2] - c) @ R.T
+    dims = []
+    for ax in (0, 1):
+        lo_e, hi_e = q_top[:, ax].min(), q_top[:, ax].max()
+        sides = []
+        for e in (lo_e, hi_e):
+            sel = np.abs(q[:, ax] - e) < 3.0
+            other = 1 - ax
+            mid = np.abs(q[:, other] - np.median(q_top[:, other])) < 0.4 * np.ptp(q_top[:, other])
+            pos = q[sel & mid, ax]
+            if len(pos) < 20:
+                sides.append(e)  # no wall seen: the top face's extreme
+                continue
+            m = np.median(pos)
+            sides.append(float(np.median(pos[np.abs(pos - m) < 1.0])))
+        dims.append(sides[1] - sides[0])
+    return float(dims[0]), float(dims[1]), h
+
+
+def run_seed(seed, args, root: Path) -> dict:
+    d = root / f"seed{seed}"
+    t = time.perf_counter()
+    truth = simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames,
+                                place_deg=args.place_deg, place_mm=args.place_mm)
+    t_sim = time.perf_counter() - t
+    b = make_block(seed)
+    t = time.perf_counter()
+    rec = reconstruct_laser(d, d / "laser.json", d / "out", icp_method=args.icp, workers=args.workers)
+    t_rec = time.perf_counter() - t
+    regs = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
+                       at=(0, 0, b.height_mm / 2))
+            for v, tv in zip(rec.result["views"][1:], truth["views"][1:])]
+    hm = rec.height_map
+    gx, gy = hm.cell_centres_mm()
+    Tb = np.asarray(truth["T_block_from_view0"])
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    ht = b.height_at(xy @ Tb[:2, :2].T + Tb[:2, 3]).reshape(gx.shape)
+    k = int(round(1.0 / hm.pitch_mm)) * 2 + 1
+    flat = (ndimage.maximum_filter(ht, size=k) == ndimage.minimum_filter(ht, size=k)) & (ht > 0)
+    H = hm.height_mm
+    e = (H - ht)[flat & np.isfinite(H)]
+    cover = float(np.isfinite(H[ht == b.height_mm]).mean())
+    # Dimensions in the block's own frame orientation: compare as sorted pairs.
+    L, W, Hh = block_dimensions(rec.cloud_mm, b.height_mm)
+    dims = sorted([L, W])
+    true_dims = sorted([b.length_mm, b.width_mm])
+    return {
+        "seed": seed, "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": rec.result["timing_s"],
+        "reg": regs, "height_rms_mm": float(np.sqrt(np.mean(e**2))), "height_p99_mm": float(np.percentile(np.abs(e), 99)),
+        "coverage": cover, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
+        "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],
+        "n_points": rec.result["cloud"]["n_points"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4])
+    ap.add_argument("--frames", type=int, default=250)
+    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--place-deg", type=float, default=3.0)
+    ap.add_argument("--place-mm", type=float, default=5.0)
+    ap.add_argument("--icp", default="none")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
+    rows = [run_seed(s, args, root) for s in args.seeds]
+    print(f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, "
+          f"load avg {os.getloadavg()[0]:.1f}; python {platform.python_version()}")
+    print(f"scan: {args.views} views x {args.frames} frames of 640 x 480 px, hand placement +-{args.place_deg} deg "
+          f"/ +-{args.place_mm} mm per view; --icp {args.icp}\n")
+    print("| seed | max reg. error deg | max reg. error mm | height RMS mm | height p99 mm | top covered | "
+          "length err mm | width err mm | height err mm | reconstruction s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        a = max(x[0] for x in r["reg"])
+        m = max(x[1] for x in r["reg"])
+        de = r["dims_err_mm"]
+        print(f"| {r['seed']} | {a:.3f} | {m:.3f} | {r['height_rms_mm']:.3f} | {r['height_p99_mm']:.3f} | "
+              f"{100 * r['coverage']:.1f} % | {de[0]:+.3f} | {de[1]:+.3f} | {de[2]:+.3f} | {r['t_rec_s']:.1f} |")
+    print("\nper view (rotation deg / translation mm):")
+    for r in rows:
+        print(f"  seed {r['seed']}: " + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" for i, (a, m) in enumerate(r["reg"])))
+        print(f"    timing: " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items()))
+    print("\ntargets: reg <= 0.1 deg / 0.2 mm, height RMS <= 0.1 mm, dims within 0.2 mm, >= 98 % covered, <= 20 s")
+    (root / "benchmark.json").write_text(json.dumps(rows, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
