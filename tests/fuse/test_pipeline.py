@@ -49,12 +49,20 @@ def test_shadow_edges_are_intensity_only(scenes):
 
 
 def test_paper_correspondence_on_small_rotation():
-    # the paper's own steps assume nearly aligned maps: give it a near-similarity affine
-    A = np.array([[1.5, 0.0, 20.0], [0.0, 1.5, 15.0], [0, 0, 1.0]])
+    # the paper's own steps compare lengths and angles directly, so they assume maps of nearly the
+    # same scale and orientation (its range map is first projected by P): 3 % scale, 2 deg rotation
+    t = np.radians(2.0)
+    A = np.array([[1.03 * np.cos(t), -1.03 * np.sin(t), 20.0], [1.03 * np.sin(t), 1.03 * np.cos(t), 15.0], [0, 0, 1.0]])
     s = render_block_scene(make_block(5), seed=5, affine=A)
     res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(correspondence="paper"))
+    assert res.path == "corners"
     fine, coarse = _errors(res, s)
     assert np.median(fine) <= 0.5 and fine.max() <= 1.5
+    # the paper's pairing alone is poor (the shadow regions add corners that move the corners'
+    # centroid, so angles and lengths about it disagree; measured 6 px): it only has to land ICP
+    # in its basin (trim distance 6 px -> coarse median within 10 px). The 3 px coarse target is
+    # met by the invariant correspondence (test_chain_recovers_known_affine, benchmarks/fuse.py).
+    assert np.median(coarse) <= 10.0
 
 
 def test_forced_fallback_and_rigid_icp(scenes):

@@ -5,7 +5,7 @@ affine by the mean (truncated) distance of the mapped range edge points to the n
 edge of similar orientation (oriented chamfer: one distance transform per 30-degree orientation
 bin, when normals are given). A grid of starts (rotation, scale, translation, around the frame-to-frame map) is scored,
 and the best few starts are refined by ICP (similarity by SVD, then affine: multi-start ICP); the
-candidate that puts the most range edges within 2 px of an intensity edge wins.
+candidate that puts the most range edges within 1 px of an intensity edge wins.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class FallbackResult:
         Mean truncated distance (px) of the mapped range edges after ICP.
     n_starts : int
     inlier_fraction : float
-        Fraction of range edge points within 2 px of an intensity edge after the alignment.
+        Fraction of range edge points within 1 px of an intensity edge after the alignment.
     """
 
     start: np.ndarray
@@ -155,10 +155,10 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
         T = np.eye(3)
         T[:2, :2] = _rot(a) @ base[:2, :2] * s
         T[:2, 2] = ci - T[:2, :2] @ cr + [tx, ty]
-        # candidates: the start itself, similarity ICP (SVD), then affine ICP from it; the one that
-        # puts most range edges within 2 px of an intensity edge wins (affine ICP can slide along
-        # the long straight edges of a cluttered scene, so it must earn its extra freedom)
-        options = [ICPResult(T, 0, float("nan"), 0, False, np.zeros(len(rp), bool))]
+        # candidates: similarity ICP (SVD), then affine ICP from it; the one that puts most range
+        # edges within 1 px of an intensity edge wins (affine ICP can shrink or slide along the
+        # long straight edges of a cluttered scene, so it must earn its extra freedom)
+        options = []
         try:
             sim = icp_2d(rp, ip, init=T, model="similarity", src_normals=range_normals,
                          dst_normals=intensity_normals, trim_px=5.0, min_trim_px=1.5, tree=tree)
@@ -168,10 +168,12 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
                                   trim_px=3.0, min_trim_px=1.5, tree=tree))
         except EstimationError:
             pass
+        if not options:      # ICP lost its matches: the start itself is the candidate
+            options = [ICPResult(T, 0, float("nan"), 0, False, np.zeros(len(rp), bool))]
         for k, res in enumerate(options):
-            d, _ = tree.query(rp @ res.matrix[:2, :2].T + res.matrix[:2, 2], distance_upper_bound=2.0)
+            d, _ = tree.query(rp @ res.matrix[:2, :2].T + res.matrix[:2, 2], distance_upper_bound=1.0)
             frac = float(np.mean(np.isfinite(d)))
-            key = frac - 0.002 * k      # ties go to the simpler model
+            key = frac - (0.0, 0.01)[k]   # the affine's extra freedom must earn 1 point of agreement
             if best is None or key > best[0]:
                 best = (key, T, res, frac)
     if best is None:
