@@ -100,6 +100,21 @@ def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
     return cov, lo + (np.arange(nb) + 0.5) * bin_w
 
 
+def _vote_both_polarities(cosang, cmin, values, sectors, n_sec, lo, hi, bin_w):
+    """Coverage vote for edges whose normal agrees with +expected (bright outside / on the part) and
+    with -expected; returns the better ``(coverage, polarity, value, keep_mask)`` or None."""
+    best = None
+    for pol in (1, -1):
+        keep = pol * cosang > cmin
+        if keep.sum() < 12:
+            continue
+        cov, centers = _coverage_vote(values[keep], sectors[keep], n_sec, lo, hi, bin_w)
+        i = int(np.argmax(cov))
+        if best is None or cov[i] > best[0]:
+            best = (int(cov[i]), pol, float(centers[i]), keep)
+    return best
+
+
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
@@ -130,15 +145,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
     sectors = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-    best = None
-    for pol in (1, -1):
-        keep = pol * cosang > cmin
-        if keep.sum() < 12:
-            continue
-        cov, centers = _coverage_vote(dist[keep], sectors[keep], n_sec, r_in, r_out, 0.5 * scale)
-        i = int(np.argmax(cov))
-        if best is None or cov[i] > best[0]:
-            best = (int(cov[i]), pol, float(centers[i]), keep)
+    best = _vote_both_polarities(cosang, cmin, dist, sectors, n_sec, r_in, r_out, 0.5 * scale)
     if best is None or best[0] < 0.4 * n_sec:
         raise EstimationError("no closed rim found in the hole's region of interest")
     _, pol, r0, keep = best
@@ -193,15 +200,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     L = max(float(t.max() - t.min()), 1e-6)
     n_sec = int(np.clip(L / 0.25, 8, 400))
     sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
-    best = None
-    for pol in (1, -1):
-        keep = pol * cosang > cmin
-        if keep.sum() < 12:
-            continue
-        cov, centers = _coverage_vote(off[keep], sectors[keep], n_sec, lo, hi, 0.5 * scale)
-        i = int(np.argmax(cov))
-        if best is None or cov[i] > best[0]:
-            best = (int(cov[i]), pol, float(centers[i]), keep)
+    best = _vote_both_polarities(cosang, cmin, off, sectors, n_sec, lo, hi, 0.5 * scale)
     if best is None or best[0] < 0.3 * n_sec:
         raise EstimationError("no straight boundary found in its region of interest")
     _, pol, o0, keep = best
