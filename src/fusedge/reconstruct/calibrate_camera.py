@@ -73,8 +73,11 @@ def find_board_corners(image: np.ndarray, pattern: tuple[int, int], *, square_mm
         raise InputError(f"square size must be > 0, got {square_mm}")
     g = _grey(image)
     det = g if scale == 1.0 else cv2.resize(g, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    ok, corners, meta = cv2.findChessboardCornersSBWithMeta(
-        det, tuple(int(v) for v in pattern), cv2.CALIB_CB_LARGER | cv2.CALIB_CB_EXHAUSTIVE)
+    ok = False
+    for flags in (cv2.CALIB_CB_LARGER, cv2.CALIB_CB_LARGER | cv2.CALIB_CB_EXHAUSTIVE):
+        ok, corners, meta = cv2.findChessboardCornersSBWithMeta(det, tuple(int(v) for v in pattern), flags)
+        if ok:
+            break
     if ok:
         rows, cols = meta.shape
         uv = corners.reshape(-1, 2).astype(np.float64) / scale
