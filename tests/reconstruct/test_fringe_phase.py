@@ -108,3 +108,22 @@ def test_bad_stacks_raise_input_error():
         wrapped_phase(np.zeros((2, 4, 4)))
     with pytest.raises(InputError):
         wrapped_phase(np.zeros((4, 4)))
+
+
+@pytest.mark.parametrize("gamma", [None, 2.2])
+def test_partly_saturated_pixels_are_recovered_from_the_other_frames(rng, gamma):
+    n = 4
+    phi = rng.uniform(-np.pi, np.pi, (60, 60))
+    A, B = np.full(phi.shape, 152.0), np.full(phi.shape, 150.0)  # range 2..302: 1 or 2 frames clip
+    frames = np.clip(np.rint(_frames(A, B, phi, n, gamma)), 0, 255)  # bright: the peaks clip at 255
+    sat = (frames >= 255).sum(0)
+    assert np.any(sat == 1) and np.any(sat >= 2)
+    w = wrapped_phase(frames.astype(np.uint8), saturation_level=255, gamma=gamma)
+    plain = wrapped_phase(frames.astype(np.uint8), gamma=gamma)
+    one = (sat == 1)
+    assert np.array_equal(w.recovered, (sat >= 1) & (sat <= 1)) and np.array_equal(w.saturated, sat >= 2)
+    err = np.abs(wrap(w.phase - phi))
+    # 3 clean frames of 8-bit data: rounding (0.29 GL / 150 GL) gives ~2e-3 rad; clipped ones 0.1+ rad
+    assert err[one].max() < 0.01
+    assert np.abs(wrap(plain.phase - phi))[one].max() > 0.05
+    assert np.all(sat >= 1)  # at this contrast every pixel clips at least one of the 4 frames

@@ -56,14 +56,29 @@ def test_noise_free_reconstruction_is_exact_to_quantisation():
     assert np.max(np.abs(err[rec.mask])) < 0.01
 
 
-def test_shadows_and_saturation_are_masked():
+def test_shadows_and_saturation_are_masked_or_recovered():
     sim, rec, err = _run(2, texture="shiny")
     assert rec.stats["n_saturated"] > 0 and not np.any(rec.mask & rec.decoded.saturated)
+    # partly saturated pixels (>= 3 of 4 frames below 255) are decoded from their clean frames
+    assert rec.stats["n_recovered"] > 100
     hit = sim.label >= 0
     assert (hit & ~sim.lit).sum() > 100  # the scene has shadows
     assert (rec.mask & ~sim.lit).sum() <= 2  # ... and they are masked (pixel centre vs area: edge px)
     assert np.max(np.abs(err[rec.mask])) < _half_order_mm(sim)
     assert np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask] ** 2)) <= 0.01
+
+
+def test_recovered_saturated_pixels_are_accurate():
+    # without a camera PSF: a 3-of-4 subset is sensitive to the 2nd harmonic of the gamma fringe,
+    # which the PSF attenuates at 6 px per fringe and the subset LUT cannot know (see docs/fringe.md)
+    sim, rec, err = _run(2, texture="shiny", blur_sigma_px=0.0)
+    rc = rec.decoded.recovered & (sim.label == TOP)
+    assert rc.sum() > 100
+    rms_rc = np.sqrt(np.mean(err[rc] ** 2))
+    rms = np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask & ~rec.decoded.recovered] ** 2))
+    # measured: 0.0066 mm (recovered, 3 frames: more noise) vs 0.0051 mm (all four frames); with the
+    # 0.6 px PSF the recovered pixels reach 0.020 mm (the limitation above) while the rest stay 0.0059
+    assert rms_rc < 0.01 and rms < 0.01
 
 
 def test_reference_plane_model_on_a_parallel_axis_setup():

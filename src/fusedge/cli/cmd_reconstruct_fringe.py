@@ -20,7 +20,8 @@ def _human(r: dict) -> str:
              f"{', '.join(f'{p:g}' for p in r['periods_px'])} px): {s['n_points']} points "
              f"({100 * s['valid_fraction']:.1f} % of {r['image_size'][0]} x {r['image_size'][1]} px), "
              f"depth {r['depth_min_mm']:.3f} .. {r['depth_max_mm']:.3f} mm",
-             f"masked: {s['n_saturated']} saturated, {s['n_discontinuity']} at depth steps; "
+             f"saturated: {s['n_recovered']} recovered from their unsaturated frames, {s['n_saturated']} masked; "
+             f"{s['n_discontinuity']} masked at depth steps; "
              f"time {r['time_s']:.2f} s (decode {s['decode_s']:.2f} s, geometry {s['geometry_s']:.2f} s)"]
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)

@@ -42,13 +42,16 @@ class WrappedPhase:
     mean : ndarray (H, W) float32
         Mean intensity ``A`` (the texture image), grey levels.
     saturated : ndarray (H, W) bool
-        Some frame reached the saturation level at this pixel.
+        Too many frames reached the saturation level here: fewer than 3 usable frames remain.
+    recovered : ndarray (H, W) bool or None
+        Some frames saturated but >= 3 did not: the phase is the least-squares fit to those.
     """
 
     phase: np.ndarray
     modulation: np.ndarray
     mean: np.ndarray
     saturated: np.ndarray
+    recovered: np.ndarray | None = None
 
 
 def _stack(frames) -> np.ndarray:
@@ -69,7 +72,10 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
     frames : array (N, H, W)
         The N phase-shifted frames in shift order (any numeric dtype).
     saturation_level : float, optional
-        Pixels where any frame is >= this value are flagged in ``saturated`` (e.g. 255 for 8-bit).
+        Frame values >= this are saturated (e.g. 255 for 8-bit). A pixel with saturated frames but
+        at least 3 unsaturated ones gets the least-squares phase of those (``recovered``; the fit
+        ``I = a + c cos d_k + s sin d_k`` over the kept shifts, gamma-compensated for that subset);
+        with fewer it is flagged ``saturated``.
     gamma : float, optional
         Projector gamma; when given the phase is compensated with :func:`compensate_gamma`.
     modulation : bool
@@ -102,27 +108,69 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
     mod = np.float32(2.0 / n) * np.hypot(s, c) if modulation else None
     if gamma is not None and gamma != 1.0:
         phase = compensate_gamma(phase, gamma=gamma, steps=n)
-    if saturation_level is None:
-        saturated = np.zeros(shape, bool)
-    else:
-        saturated = st.max(axis=0) >= saturation_level
+    saturated = np.zeros(shape, bool)
+    recovered = np.zeros(shape, bool)
+    if saturation_level is not None and st.max() >= saturation_level:
+        phase = phase.astype(np.float32, copy=True)
+        _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered)
     return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
-                        mean=total * np.float32(1.0 / n), saturated=saturated)
+                        mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered)
 
 
-@lru_cache(maxsize=32)
-def gamma_phase_lut(gamma: float, steps: int, n: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=256)
+def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
+    """(3, m) pseudo-inverse of the design ``[1, cos d_k, sin d_k]`` over the kept shifts."""
+    d = TWO_PI * np.asarray(keep, float) / steps
+    return np.linalg.pinv(np.column_stack([np.ones(len(keep)), np.cos(d), np.sin(d)]))
+
+
+def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
+    """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
+    n = st.shape[0]
+    code = np.zeros(st.shape[1:], np.uint32)
+    for k in range(n):
+        code |= (st[k] >= level).astype(np.uint32) << np.uint32(k)
+    flat = code.ravel()
+    nz = np.flatnonzero(flat)
+    order = nz[np.argsort(flat[nz], kind="stable")]
+    codes = flat[order]
+    starts = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    ph, md, sa, rc = phase.reshape(-1), None if mod is None else mod.reshape(-1), saturated.reshape(-1), recovered.reshape(-1)
+    frames = st.reshape(n, -1)
+    for a, b in zip(starts, ends):
+        c = int(codes[a])
+        pix = order[a:b]
+        keep = tuple(k for k in range(n) if not (c >> k) & 1)
+        if len(keep) < 3:
+            sa[pix] = True
+            continue
+        coef = _ls_pinv(n, keep) @ frames[list(keep)][:, pix].astype(np.float64)
+        p = np.arctan2(coef[2], coef[1])
+        if gamma is not None and gamma != 1.0:
+            p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
+        ph[pix] = p
+        if md is not None:
+            md[pix] = np.hypot(coef[1], coef[2])
+        rc[pix] = True
+
+
+@lru_cache(maxsize=64)
+def gamma_phase_lut(gamma: float, steps: int, n: int = 4096, keep: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Tabulate the N-step phase estimate ``g(phi)`` of a gamma-distorted fringe.
 
-    Returns ``(measured, true)``: (n + 1,) float64 arrays, ``measured`` increasing from
-    ``g(-pi)`` to ``g(-pi) + 2 pi`` (unwrapped), ``true`` from -pi to pi.
+    ``keep``: the shift indices used (least-squares estimate over a subset, for partly saturated
+    pixels); default all. Returns ``(measured, true)``: (n + 1,) float64 arrays, ``measured``
+    increasing from ``g(-pi)`` to ``g(-pi) + 2 pi`` (unwrapped), ``true`` from -pi to pi.
     """
     if not (gamma > 0 and np.isfinite(gamma)):
         raise InputError(f"gamma must be a positive number, got {gamma!r}")
     true = np.linspace(-np.pi, np.pi, n + 1)
-    delta = TWO_PI * np.arange(steps) / steps
+    keep = tuple(range(steps)) if keep is None else tuple(keep)
+    delta = TWO_PI * np.asarray(keep, float) / steps
     v = ((1.0 + np.cos(true[:, None] - delta[None, :])) / 2.0) ** gamma
-    meas = np.arctan2(v @ np.sin(delta), v @ np.cos(delta))
+    coef = v @ _ls_pinv(steps, keep).T
+    meas = np.arctan2(coef[:, 2], coef[:, 1])
     meas = true + np.angle(np.exp(1j * (meas - true)))  # continuous around the true phase
     if np.any(np.diff(meas) <= 0):
         raise InputError(f"gamma {gamma} with {steps} steps gives a non-invertible phase response")
@@ -132,11 +180,11 @@ def gamma_phase_lut(gamma: float, steps: int, n: int = 4096) -> tuple[np.ndarray
 _LUT_BITS = 14
 
 
-@lru_cache(maxsize=32)
-def _inverse_lut(gamma: float, steps: int) -> tuple[float, np.ndarray, np.ndarray]:
+@lru_cache(maxsize=64)
+def _inverse_lut(gamma: float, steps: int, keep: tuple | None = None) -> tuple[float, np.ndarray, np.ndarray]:
     """``g^{-1} - id`` at the 2^14 uniform nodes of the measured phase, and its per-cell slope."""
     n = 1 << _LUT_BITS
-    meas, true = gamma_phase_lut(gamma, steps)
+    meas, true = gamma_phase_lut(gamma, steps, keep=keep)
     grid = meas[0] + TWO_PI * np.arange(n + 1) / n
     corr = np.interp(grid, meas, true) - grid  # true - measured, periodic, |.| < ~0.4 rad
     corr[-1] = corr[0]
@@ -151,14 +199,14 @@ def gamma_phase_error(gamma: float, steps: int) -> float:
     return float(np.max(np.abs(meas - true)))
 
 
-def compensate_gamma(phase, *, gamma: float, steps: int) -> np.ndarray:
+def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = None) -> np.ndarray:
     """Undo the phase error of a projector gamma: ``true = g^{-1}(measured)`` (same shape, float32).
 
     ``g^{-1}`` is tabulated once per (gamma, N) on 2^14 uniform cells of the measured phase and
     interpolated linearly (node value + slope): error < 1e-6 rad even for N = 3 (tested against
     the exact inverse), float32 and two table look-ups per pixel.
     """
-    start, corr, slope = _inverse_lut(float(gamma), int(steps))
+    start, corr, slope = _inverse_lut(float(gamma), int(steps), None if keep is None else tuple(keep))
     n = corr.size
     p = np.asarray(phase, dtype=np.float32)
     x = (p - np.float32(start)) * np.float32(n / TWO_PI)

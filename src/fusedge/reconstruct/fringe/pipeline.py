@@ -35,6 +35,7 @@ class DecodedFringes:
     order_residual : float32, temporal-unwrapping consistency (fringe orders)
     saturated, discontinuity : bool
     method : str, unwrapping method
+    recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
     """
 
     coordinate_px: np.ndarray
@@ -45,6 +46,7 @@ class DecodedFringes:
     saturated: np.ndarray
     discontinuity: np.ndarray
     method: str
+    recovered: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -85,10 +87,13 @@ class FringeReconstruction:
         return pts, idx
 
 
-def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float, edge_px: int) -> np.ndarray:
+def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float, edge_px: int,
+                     ignore: np.ndarray | None = None) -> np.ndarray:
     """Pixels within ``edge_px`` of a jump of the coordinate or of a masked pixel (mixed 'flying'
     pixels at depth steps and shadow edges)."""
-    c = np.where(valid, coord, np.float32(np.nan))
+    # ``ignore`` (saturated pixels): neither compared with their neighbours nor eroded around
+    use = valid if ignore is None else valid & ~ignore
+    c = np.where(use, coord, np.float32(np.nan))
     g = np.zeros(c.shape, np.float32)
     for axis in (0, 1):
         d = np.abs(np.diff(c, axis=axis))
@@ -99,13 +104,13 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
         else:
             g[:, 1:] = np.maximum(g[:, 1:], d)
             g[:, :-1] = np.maximum(g[:, :-1], d)
-    typical = np.median(g[valid]) if valid.any() else 0.0
+    typical = np.median(g[use]) if use.any() else 0.0
     # a jump, or a masked neighbour (the other side of a step is often shadowed or inconsistent)
     jump = (g > jump_factor * max(typical, 0.05)) | ~valid
     k = 2 * edge_px + 1
     jump = cv2.dilate(jump.astype(np.uint8), np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT,
                       borderValue=0) > 0
-    return jump & valid
+    return jump & use
 
 
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
@@ -151,6 +156,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         w = wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
         phases[p] = w.phase
         sat = w.saturated if sat is None else sat | w.saturated
+        recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
             mod, tex = w.modulation, w.mean
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
@@ -160,14 +166,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
     if edge_px > 0:
-        disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px)
+        disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
-                          order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method)
+                          order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
+                          recovered=recov & mask)
 
 
 def _read_frame(path: Path) -> np.ndarray:
@@ -247,6 +254,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
         raise NothingFoundError("no pixel has usable fringes (all masked: low modulation, saturation or "
                                 "inconsistent phase)")
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
+             "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats)
