@@ -62,12 +62,26 @@ def test_pcl_kinect_completes(shared_data, cli, tmp_path, frame):
     r = json.loads(out)
     assert r["path"] in ("corners", "fallback")
     A = np.array(r["affine_range_to_intensity"])
-    # documented as registered, but the Kinect depth edges sit ~13 px left of the RGB edges here
-    # (see docs/fuse.md): the found map must be a near-identity (within 20 px at the corners)
+    # documented as registered, but the fusion finds scale ~0.98 and a ~9 px shift here (see
+    # docs/fuse.md: the scene's few depth edges pin it down to several px): a near-identity,
+    # within 20 px at the image corners
     assert _corners_shift(A, 640, 480) < 20.0
     e = r["edges"]
     assert e["both"] > 0.3 * (e["both"] + e["range_only"])
     assert (tmp_path / "fused.png").is_file() and (tmp_path / "fused_edges.npz").is_file()
+    # the cloud + 3x4 P path on the same frame: the PCD is the back-projected depth TIFF (fx = fy =
+    # 525, cx = 320, cy = 240, SOURCE.md), so projecting it with P = K [I | 0] must give the same
+    # range map and the same fusion (within 1 px at the image corners; pixel rounding of the
+    # projection differs)
+    (tmp_path / "P.json").write_text(json.dumps({"P": [[525, 0, 320, 0], [0, 525, 240, 0], [0, 0, 1, 0]],
+                                                 "image_size": [640, 480]}))
+    code, out, err = cli("fuse", "--cloud", d / f"{frame}.pcd", "--cloud-scale", "1000", "--calib",
+                         tmp_path / "P.json", "--intensity", d / f"{frame}_rgb.tiff", "--out",
+                         tmp_path / "c", "--json")
+    assert code == 0, err
+    Ac = np.array(json.loads(out)["affine_range_to_intensity"])
+    box = np.array([[0, 0], [639, 0], [639, 479], [0, 479]], float)
+    assert np.abs(map_points(Ac, box) - map_points(A, box)).max() < 1.0
 
 
 def test_tum_completes(shared_data):
