@@ -82,3 +82,34 @@ def test_cli_writes_frames_calibration_and_truth(cli, tmp_path):
         assert (tmp_path / name).exists()
     code, out, err = cli("sim", "fringe", "--out", tmp_path, "--texture", "wood")
     assert code == 2 and err.count("\n") == 1 and "wood" in err
+
+
+def test_render_with_a_given_calibration(tmp_path, cli):
+    base = simulate_fringe(0, **SMALL).calibration
+    cal = json.loads(json.dumps(base))
+    cal["pattern"]["gamma"] = 1.8
+    cal["frames"] = ([{"file": f"fine_{k}.png", "period_px": 20, "steps": 5, "shift_index": k} for k in range(5)]
+                     + [{"file": f"coarse_{k}.png", "period_px": 1300, "steps": 3, "shift_index": k} for k in range(3)]
+                     + [{"file": f"mid_{k}.png", "period_px": 150, "steps": 4, "shift_index": k} for k in range(4)])
+    s = simulate_fringe(5, calibration=cal, phase_noise_mm=0.005)
+    assert sorted(s.frames) == sorted(f["file"] for f in cal["frames"])
+    assert s.calibration["frames"] == cal["frames"] and s.calibration["camera"] == cal["camera"]
+    assert s.calibration["pattern"]["gamma"] == 1.8
+    # the frames decode with that calibration: depth error on the plate top at the noise level
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+    from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe
+
+    c = fringe_calibration_from_dict(s.calibration)
+    rec = reconstruct_fringe({p: np.stack([s.frames[f.file] for f in fs]) for p, fs in c.periods().items()}, c,
+                             saturation_level=255)
+    top = rec.mask & (s.label == TOP)
+    assert np.sqrt(np.mean((rec.depth_mm - s.depth_mm)[top] ** 2)) < 2 * s.truth["phase_noise_equiv_mm"]
+    path = tmp_path / "FRINGE.json"
+    path.write_text(json.dumps(cal))
+    code, out, err = cli("sim", "fringe", "--calib", path, "--out", tmp_path / "o", "--json")
+    assert code == 0, err
+    assert (tmp_path / "o" / "mid_3.png").exists()
+    cal.pop("projector")
+    path.write_text(json.dumps(cal))
+    code, out, err = cli("sim", "fringe", "--calib", path, "--out", tmp_path / "o")
+    assert code == 2 and str(path) in err and err.count("\n") == 1

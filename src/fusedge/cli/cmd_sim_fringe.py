@@ -49,6 +49,7 @@ def sim_fringe_cmd(
     phase_noise_mm: float = typer.Option(None, "--phase-noise-mm", help="Set the noise so that the phase noise equals this depth (mm) on the plate top."),
     blur: float = typer.Option(0.6, "--blur", help="Camera PSF sigma (px)."),
     reference_plane: bool = typer.Option(False, "--reference-plane", help="Parallel-axis set-up with reference-plane frames and a reference_plane calibration."),
+    calib: Path = typer.Option(None, "--calib", help="Render with this triangulation FRINGE.json (camera, projector, pattern, frames) instead of drawing one."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Render the plate scene under projected fringes at the calibration's periods and shifts."""
@@ -59,12 +60,30 @@ def sim_fringe_cmd(
         raise InputError(f"--mm-per-px must be in [0.005, 1], got {mm_per_px}")
     if noise_gl < 0 or blur < 0:
         raise InputError("--noise-gl and --blur must be >= 0")
-    sim = simulate_fringe(seed, image_size=image_size, mm_per_px=mm_per_px, periods_px=_floats(periods, "--periods"),
-                          steps=steps, gamma=g, texture=texture, noise_gl=noise_gl, phase_noise_mm=phase_noise_mm,
-                          blur_sigma_px=blur, reference_plane=reference_plane, noise_seed=noise_seed)
+    calibration = None
+    if calib is not None:
+        import json
+
+        if not calib.is_file():
+            raise InputError("fringe calibration file not found", calib)
+        try:
+            calibration = json.loads(calib.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise InputError(f"not valid JSON ({e})", calib) from None
+    try:
+        sim = simulate_fringe(seed, image_size=image_size, mm_per_px=mm_per_px,
+                              periods_px=_floats(periods, "--periods"), steps=steps, gamma=g, texture=texture,
+                              noise_gl=noise_gl, phase_noise_mm=phase_noise_mm, blur_sigma_px=blur,
+                              reference_plane=reference_plane, noise_seed=noise_seed, calibration=calibration)
+    except InputError as e:
+        if calib is not None and e.path == "calibration":
+            raise InputError(str(e).split(": ", 1)[-1], calib) from None
+        raise
     files = write_fringe_simulation(sim, out)
-    result = {"schema_version": 1, "seed": seed, "kind": sim.calibration["kind"], "image_size": list(image_size),
-              "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}), "steps": steps,
+    result = {"schema_version": 1, "seed": seed, "kind": sim.calibration["kind"],
+              "image_size": list(sim.calibration["camera"]["image_size"]),
+              "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}),
+              "steps": sorted({f["steps"] for f in sim.calibration["frames"]})[0],
               "n_frames": len(sim.calibration["frames"]), "n_files": len(files), "out": str(out),
               "truth": {k: sim.truth[k] for k in ("holes", "critical_dimensions", "top_modulation_gl",
                                                    "phase_noise_rad", "phase_noise_equiv_mm", "thickness_mm")},

@@ -120,6 +120,28 @@ def _make_plate(rng, *, fov_half_mm, distance_mm, tilt_deg, thickness_mm, n_hole
                          albedo_levels=dict(ALBEDO), texture=tex)
 
 
+def _parse_calibration(c) -> dict:
+    """The simulator's own minimal reading of a triangulation FRINGE.json (InputError on problems)."""
+    try:
+        cam, pr, pat = c["camera"], c["projector"], c.get("pattern", {})
+        out = {"image_size": (int(cam["image_size"][0]), int(cam["image_size"][1])),
+               "K": np.asarray(cam["K"], float).reshape(3, 3),
+               "dist": np.pad(np.asarray(cam.get("dist") or [], float).ravel(), (0, 5))[:5],
+               "resolution": (int(pr["resolution"][0]), int(pr["resolution"][1])),
+               "Kp": np.asarray(pr["K"], float).reshape(3, 3),
+               "distp": np.pad(np.asarray(pr.get("dist") or [], float).ravel(), (0, 5))[:5],
+               "R": np.asarray(pr["R"], float).reshape(3, 3), "t": np.asarray(pr["t"], float).reshape(3),
+               "axis": pat.get("axis", "x"), "gamma": pat.get("gamma"),
+               "frames": [(str(f["file"]), float(f["period_px"]), int(f["steps"]), int(f["shift_index"]))
+                          for f in c["frames"]]}
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise InputError(f"not a usable triangulation fringe calibration ({type(e).__name__}: {e})",
+                         path="calibration") from None
+    if c.get("kind", "triangulation") != "triangulation" or not out["frames"]:
+        raise InputError("the simulator renders triangulation calibrations with at least one frame", path="calibration")
+    return out
+
+
 def _flat(distance_mm: float) -> PlateGeometry:
     """A bare flat plane Z = distance (the reference plane): a 'plate' that covers nothing."""
     thick = 1.0
@@ -204,7 +226,8 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
                     thickness_mm: float | None = None, tilt_deg: float | None = None,
                     noise_gl: float = 1.0, phase_noise_mm: float | None = None, blur_sigma_px: float = 0.6,
                     ambient: float = 0.08, gain: float = 0.9, supersample: int = 4,
-                    reference_plane: bool = False, noise_seed: int | None = None) -> FringeSimulation:
+                    reference_plane: bool = False, noise_seed: int | None = None,
+                    calibration: dict | None = None) -> FringeSimulation:
     """Render the plate scene under phase-shifted fringes.
 
     Parameters
@@ -235,7 +258,19 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         table's depth, and a ``reference_plane`` calibration (Takeda's model is exact for it).
     noise_seed : int, optional
         Seed of the camera noise (default derived from ``seed``).
+    calibration : dict, optional
+        A triangulation FRINGE.json: render with its camera (image size, K, dist), projector
+        (resolution, K, dist, R, t), pattern (axis, gamma) and exactly the frames it names (periods,
+        steps, shift indices, file names). ``mm_per_px`` is then ``distance_mm / fx``.
     """
+    cal = _parse_calibration(calibration) if calibration is not None else None
+    if cal is not None:
+        if reference_plane:
+            raise InputError("a given calibration is rendered as triangulation, not reference_plane", path="calibration")
+        image_size, axis, gamma = cal["image_size"], cal["axis"], cal["gamma"]
+        mm_per_px = distance_mm / cal["K"][0, 0]
+        periods_px = sorted({f[1] for f in cal["frames"]})
+        steps = next(f[2] for f in cal["frames"] if f[1] == periods_px[0])  # the finest period's N (noise)
     if texture not in TEXTURES:
         raise InputError(f"unknown texture {texture!r} (choose {', '.join(TEXTURES)})", path="--texture")
     if axis not in ("x", "y"):
@@ -254,6 +289,8 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     f = distance_mm / mm_per_px
     K = np.array([[f, 0.0, (w - 1) / 2 + 3.3], [0.0, f, (h - 1) / 2 - 2.1], [0.0, 0.0, 1.0]])
     cam_dist = np.zeros(5) if reference_plane else np.asarray(camera_dist, float)
+    if cal is not None:
+        K, cam_dist = cal["K"], cal["dist"]
     camera = SimCamera(K=K, dist=cam_dist, R=np.eye(3), t=np.zeros(3), image_size=(w, h))
     geom = _make_plate(rng, fov_half_mm=(w * mm_per_px / 2, h * mm_per_px / 2), distance_mm=distance_mm,
                        tilt_deg=tilt, thickness_mm=thick, n_holes=n_holes, diameters_mm=diameters_mm,
@@ -277,9 +314,14 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         fp = min(wp, hp) * np.linalg.norm(centre - [0, 0, distance_mm]) / fov
         Kp = np.array([[fp, 0, (wp - 1) / 2], [0, fp, (hp - 1) / 2], [0, 0, 1.0]])
         pdist = np.asarray(projector_dist, float)
+    if cal is not None:
+        Kp, pdist, Rp, tp, (wp, hp) = cal["Kp"], cal["distp"], cal["R"], cal["t"], cal["resolution"]
     projector = SimCamera(K=Kp, dist=pdist, R=Rp, t=tp, image_size=(wp, hp))
     patterns = [(p, k, steps) for p in periods for k in range(steps)]
     names = [f"p{int(p):04d}_s{k}.png" if float(p).is_integer() else f"p{p:g}_s{k}.png" for p, k, _ in patterns]
+    if cal is not None:
+        patterns = [(p, k, n) for _, p, n, k in cal["frames"]]
+        names = [f[0] for f in cal["frames"]]
     # render with a margin so that the PSF sees real scene beyond the image border, then crop
     mg = int(np.ceil(4 * blur_sigma_px)) + 1 if blur_sigma_px > 0 else 0
     Km = K.copy()
@@ -313,7 +355,7 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     nrng = np.random.default_rng(np.random.SeedSequence([seed, 7919]) if noise_seed is None else noise_seed)
     frames = {n: expose(r, blur_sigma_px=blur_sigma_px, noise_sigma_gl=noise_gl, shot_gain_gl=0.0, rng=nrng)[crop]
               for n, r in zip(names, rad)}
-    fr_list = [{"file": n, "period_px": p, "steps": steps, "shift_index": k} for n, (p, k, _) in zip(names, patterns)]
+    fr_list = [{"file": n, "period_px": p, "steps": ns, "shift_index": k} for n, (p, k, ns) in zip(names, patterns)]
     calib = {
         "kind": "reference_plane" if reference_plane else "triangulation",
         "camera": {"image_size": [w, h], "K": K.tolist(), "dist": cam_dist.tolist()},
