@@ -126,3 +126,32 @@ def test_cli_round_trip(tmp_path, cli):
     code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
                          "--out", tmp_path / "o", "--icp", "bogus")
     assert code == 2 and "--icp" in err
+
+
+def test_paper2009_calibration_kind(scan, tmp_path):
+    """The same frames with the paper's simplified calibration (eq. (2)): angles, Xcoeff/Ycoeff and the
+    scan step derived from the simulated rig.  The paper's model is orthographic, the rig's camera
+    is not (520 mm away, +-60 mm field): heights come out within a few per cent."""
+    d, b, truth = scan
+    laser = json.loads((d / "laser.json").read_text())
+    cam = truth["camera"]
+    f = cam["K"][0][0]
+    dist_mm = float(np.linalg.norm(cam["t"]))
+    tilt = np.degrees(np.arccos(-np.asarray(cam["R"])[2][2]))  # camera axis from the vertical
+    n = truth["n_frames"]
+    paper = {"kind": "paper2009", "theta_deg": truth["laser_elev_deg"], "beta_deg": 90.0 - tilt,
+             "xcoeff_mm_per_px": dist_mm / f, "ycoeff_mm_per_px": dist_mm / (f * np.cos(np.radians(tilt))),
+             "scan_step_mm": 105.0 / (n - 1), "height_sign": -1,
+             "views": [{"folder": v["folder"], "nominal_rotation_deg": v["nominal_rotation_deg"],
+                        "frames": [{"file": fr["file"]} for fr in v["frames"]]} for v in laser["views"]]}
+    (d / "paper.json").write_text(json.dumps(paper))
+    rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2)
+    assert rec.result["kind"] == "paper2009"
+    H = rec.height_map.height_mm
+    # Height of the top face: the mode of the height map (the top is its largest flat part).
+    top = np.nanmedian(H[H > 0.75 * b.height_mm])
+    assert top == pytest.approx(b.height_mm, rel=0.04)
+    # (Registration is not asserted here: the paper's orthographic X = col * xcoeff stretches the top
+    # face by D / (D - h) = 4 % against the platform-scaled Y = frame * step, so the views differ by
+    # more than a rigid motion -- measured 3.2 deg off after alignment.  Use the sheet kind for a
+    # perspective camera.)
