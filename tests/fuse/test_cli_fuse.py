@@ -86,3 +86,11 @@ def test_fuse_flat_scene_is_nothing_found(cli, block_dir, tmp_path):
     code, out, err = cli("fuse", "--range", tmp_path / "flat.npy", "--intensity",
                          block_dir / "intensity.png", "--out", tmp_path / "o")
     assert code == 3 and "no alignment" in err
+
+
+def test_fuse_out_is_a_file(cli, block_dir, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, out, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity",
+                         block_dir / "intensity.png", "--out", f)
+    assert code == 2 and "folder" in err

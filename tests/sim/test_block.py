@@ -99,3 +99,24 @@ def test_cli_sim_block(cli, tmp_path):
     assert (tmp_path / "range.tiff").stat().st_size > 0 and (tmp_path / "intensity.png").is_file()
     code, out, err = cli("sim", "block", "--seed", "3", "--out", tmp_path, "--range-px-mm", "0")
     assert code == 2 and "error" in err
+
+
+def test_simulator_shares_no_code_with_what_it_tests():
+    import ast
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "src" / "fusedge" / "sim" / "block.py"
+    mods = set()
+    for node in ast.walk(ast.parse(src.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            mods.add(node.module)
+        elif isinstance(node, ast.Import):
+            mods.update(a.name for a in node.names)
+    assert {m for m in mods if m.startswith("fusedge")} <= {"fusedge.errors", "fusedge.types"}
+
+
+def test_cli_out_is_a_file(cli, tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, out, err = cli("sim", "block", "--out", f)
+    assert code == 2 and "folder" in err

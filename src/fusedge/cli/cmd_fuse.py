@@ -50,6 +50,8 @@ def fuse_cmd(
     from fusedge.io import read_image, read_range_image, write_image, write_json_atomic
     from fusedge.io._atomic import atomic_path
 
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder, this is a file", out)
     if (range_path is None) == (cloud is None):
         raise InputError("give exactly one of --range or --cloud (with --calib)")
     if cloud is not None and calib is None:

@@ -31,6 +31,8 @@ def sim_block_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Render the block: range image (float32 TIFF, depth mm) and intensity image related by a random affine."""
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder, this is a file", out)
     if not (0.05 <= range_px_mm <= 10):
         raise InputError(f"--range-px-mm must be in [0.05, 10], got {range_px_mm}")
     from fusedge.sim.block import make_block
