@@ -84,29 +84,34 @@ def accuracy(args, root: Path) -> list[dict]:
                "valid": float(m.mean()), "lit": float(sim.lit.mean()), "sim_s": t_sim}
         if args.measure:
             from fusedge.errors import NothingFoundError
+            from fusedge.measure.config import MeasureConfig
             from fusedge.measure.run import run_measure
 
-            try:
-                res = run_measure(d / "rec" / "texture.png", d / "rec" / "cloud.ply", d / "rec" / "calib.json",
-                                  d / "meas")
-            except NothingFoundError as e:
-                res = {"holes": [], "critical_dimensions": [], "error": str(e)}
-            dd, dc = [], []
-            for k, h in enumerate(sim.truth["holes"]):
-                found = [j for j, x in enumerate(res["holes"])
-                         if np.linalg.norm(np.subtract(x["center_mm"], h["centre_mm"])) < 0.5]
-                if found:
-                    j = found[0]
-                    dd.append(1000 * (res["holes"][j]["diameter_mm"] - h["diameter_mm"]))
-                    cds = [c for c in res["critical_dimensions"] if c["hole"] == j]
-                    if cds:
-                        dc.append(1000 * (cds[0]["distance_mm"] - sim.truth["critical_dimensions"][k]["distance_mm"]))
-            row.update(n_holes=len(sim.truth["holes"]), found=len(dd), d_err_um=dd, cd_err_um=dc)
+            for mode in ("fused", "2d"):
+                try:
+                    res = run_measure(d / "rec" / "texture.png", d / "rec" / "cloud.ply", d / "rec" / "calib.json",
+                                      d / f"meas_{mode}", config=MeasureConfig(mode=mode))
+                except NothingFoundError as e:
+                    res = {"holes": [], "critical_dimensions": [], "error": str(e)}
+                dd, dc = [], []
+                for k, h in enumerate(sim.truth["holes"]):
+                    found = [j for j, x in enumerate(res["holes"])
+                             if np.linalg.norm(np.subtract(x["center_mm"], h["centre_mm"])) < 0.5]
+                    if found:
+                        j = found[0]
+                        dd.append(1000 * (res["holes"][j]["diameter_mm"] - h["diameter_mm"]))
+                        cds = [c for c in res["critical_dimensions"] if c["hole"] == j]
+                        if cds:
+                            dc.append(1000 * (cds[0]["distance_mm"]
+                                              - sim.truth["critical_dimensions"][k]["distance_mm"]))
+                sfx = "" if mode == "fused" else "_2d"
+                row.update({"n_holes": len(sim.truth["holes"]), "found" + sfx: len(dd), "d_err_um" + sfx: dd,
+                            "cd_err_um" + sfx: dc})
         rows.append(row)
         print(f"scene {i} ({tex}): rms {row['rms_top_mm']:.4f} mm, unwrap errors {row['unwrap_errors']}, "
               f"mixed {row['mixed_outliers']}"
-              + (f", D err {np.round(row['d_err_um'], 2)} um, CD err {np.round(row['cd_err_um'], 2)} um"
-                 if args.measure else ""), file=sys.stderr)
+              + (f", D err {np.round(row['d_err_um'], 2)} um, CD err {np.round(row['cd_err_um'], 2)} um, "
+                 f"2d found {row['found_2d']}" if args.measure else ""), file=sys.stderr)
     return rows
 
 
@@ -167,8 +172,8 @@ def main() -> None:
                 "| unwrap errors | mixed edge px > 0.05 mm | valid px |")
         sep = "|---|---|---|---|---|---|---|---|---|"
         if args.measure:
-            head += " holes found | D err (um) | CD err (um) |"
-            sep += "---|---|---|"
+            head += " holes found fused / 2d | D err fused (um) | CD err fused (um) | D err 2d (um) |"
+            sep += "---|---|---|---|"
         print(head)
         print(sep)
         for r in rows:
@@ -176,8 +181,10 @@ def main() -> None:
                     f"{1000 * r['bias_top_mm']:+.2f} | {r['p99_top_mm']:.4f} | {r['unwrap_errors']} | "
                     f"{r['mixed_outliers']} | {100 * r['valid']:.1f} % |")
             if args.measure:
-                line += (f" {r['found']}/{r['n_holes']} | {', '.join(f'{v:+.2f}' for v in r['d_err_um'])} | "
-                         f"{', '.join(f'{v:+.2f}' for v in r['cd_err_um'])} |")
+                line += (f" {r['found']}/{r['n_holes']} / {r['found_2d']}/{r['n_holes']} | "
+                         f"{', '.join(f'{v:+.2f}' for v in r['d_err_um'])} | "
+                         f"{', '.join(f'{v:+.2f}' for v in r['cd_err_um'])} | "
+                         f"{', '.join(f'{v:+.2f}' for v in r['d_err_um_2d'])} |")
             print(line)
         rms = [r["rms_top_mm"] for r in rows]
         print()
@@ -190,7 +197,8 @@ def main() -> None:
             found = sum(r["found"] for r in rows)
             total = sum(r["n_holes"] for r in rows)
             if dd.size:
-                print(f"fusedge measure on the reconstruction: holes found {found}/{total}; |diameter error| median "
+                print(f"fusedge measure (fused) on the reconstruction: holes found {found}/{total} (2d mode: "
+                      f"{sum(r['found_2d'] for r in rows)}/{total}); |diameter error| median "
                       f"{np.median(dd):.2f} um, p90 {np.percentile(dd, 90):.2f} um (targets 2 / 6); |CD error| median "
                       f"{np.median(dc):.2f} um (target 4)")
         print()
