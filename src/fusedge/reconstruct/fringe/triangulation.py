@@ -250,7 +250,12 @@ def triangulate_fast(x, y, coordinate_px, *, projector: Camera, axis: str = "x",
             else:
                 j22 = radial + f32(2) * yn * yn * drad + f32(6) * p1 * yn + f32(2) * p2 * xn
                 du = fy * (j12 * dx + j22 * dy)
-            Z = Z - (u - c) / du
+            step = (u - c) / du
+            Z = Z - step
+            # quadratic convergence: the error left after a step of size e is ~ e^2 / (2 Z) < 1e-8 mm
+            # once e < 1e-3 mm, so further steps cannot change anything
+            if np.nanmax(np.abs(step), initial=0.0) < 1e-3:
+                break
     with np.errstate(invalid="ignore"):
         bad = ~(Z > 0) | ~(Z * a2 + b[2] > 0)
     Z[bad] = np.nan
