@@ -10,8 +10,8 @@ and +-place-mm, 640 x 480 frames), then the reconstruction, compared with the si
   block's centre) against the true ``T_view0_from_view``;
 * the height map against the truth height, RMS over the top face and pocket floors 1 mm and more
   away from any step, and the fraction of the top face covered;
-* block length / width from vertical planes fitted to the side-wall points (each side is seen as
-  a wall by one view), height from the median of the top face;
+* block length / width from the top face's outline (per 2 mm strip the outermost point, median
+  per side), height from the median of the top face;
 * wall-clock time of the reconstruction (library call, frames read from disk).
 
 Targets: height RMS <= 0.1 mm; length/width/height within 0.2 mm; registration within 0.1 deg
@@ -45,7 +45,9 @@ def pose_error(T, T_true, at):
 
 
 def block_dimensions(cloud_mm: np.ndarray, height_guess: float) -> tuple[float, float, float]:
-    """Length, width (vertical side planes) and height (top face) of a box-like part, mm."""
+    """Length and width of a box-like part from its top face's outline (per-strip extremes, median
+    per side), height from the median of the top face, mm.  (The camera sees no lit side wall: the
+    laser lights the walls facing it, the camera sees those facing the other way.)"""
     import cv2
 
     top = cloud_mm[cloud_mm[:, 2] > height_guess - 1.0]
@@ -54,23 +56,24 @@ def block_dimensions(cloud_mm: np.ndarray, height_guess: float) -> tuple[float, 
     ang = np.radians(rect[2])
     R = np.array([[np.cos(ang), np.sin(ang)], [-np.sin(ang), np.cos(ang)]])  # into the rect frame
     c = np.asarray(rect[0])
-    walls = cloud_mm[(cloud_mm[:, 2] > 2.0) & (cloud_mm[:, 2] < h - 8.0)]
     q_top = (top[:, :2] - c) @ R.T
-    q = (walls[:, :2] - c) @ R.T
     dims = []
     for ax in (0, 1):
-        lo_e, hi_e = q_top[:, ax].min(), q_top[:, ax].max()
+        other = 1 - ax
+        lo_o, hi_o = np.percentile(q_top[:, other], [10, 90])
         sides = []
-        for e in (lo_e, hi_e):
-            sel = np.abs(q[:, ax] - e) < 3.0
-            other = 1 - ax
-            mid = np.abs(q[:, other] - np.median(q_top[:, other])) < 0.4 * np.ptp(q_top[:, other])
-            pos = q[sel & mid, ax]
-            if len(pos) < 20:
-                sides.append(e)  # no wall seen: the top face's extreme
-                continue
-            m = np.median(pos)
-            sides.append(float(np.median(pos[np.abs(pos - m) < 1.0])))
+        for sign in (-1.0, 1.0):
+            # The side's edge: per 2 mm strip along the side, the outermost top-face point; the
+            # median over the strips (robust to the notch and to single stray points).
+            v = sign * q_top[:, ax]
+            strip = np.floor(q_top[:, other] / 2.0).astype(int)
+            sel = (q_top[:, other] > lo_o) & (q_top[:, other] < hi_o)
+            ext = {}
+            for sidx, val in zip(strip[sel], v[sel]):
+                if val > ext.get(sidx, -np.inf):
+                    ext[sidx] = val
+            e = np.median(list(ext.values()))
+            sides.append(sign * e)
         dims.append(sides[1] - sides[0])
     return float(dims[0]), float(dims[1]), h
 
@@ -78,8 +81,11 @@ def block_dimensions(cloud_mm: np.ndarray, height_guess: float) -> tuple[float, 
 def run_seed(seed, args, root: Path) -> dict:
     d = root / f"seed{seed}"
     t = time.perf_counter()
-    truth = simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames,
-                                place_deg=args.place_deg, place_mm=args.place_mm)
+    if args.reuse and (d / "truth.json").is_file():
+        truth = json.loads((d / "truth.json").read_text())
+    else:
+        truth = simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames,
+                                    place_deg=args.place_deg, place_mm=args.place_mm)
     t_sim = time.perf_counter() - t
     b = make_block(seed)
     t = time.perf_counter()
@@ -121,6 +127,7 @@ def main() -> None:
     ap.add_argument("--icp", default="none")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--reuse", action="store_true", help="Reuse scans already simulated in --out.")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
     rows = [run_seed(s, args, root) for s in args.seeds]

@@ -1,8 +1,8 @@
 """End to end on a small simulated scan: ``fusedge sim laser`` truth -> ``fusedge reconstruct laser``.
 
 Small scene to stay fast: a 70 x 70 x 20 mm block (the paper's features, scaled), two views (0 and
-90 deg, hand-placed within +-3 deg / +-5 mm), 60 frames of 320 x 240 px, i.e. a stripe every
-1.8 mm and 0.36 mm per pixel.  The issue's targets (0.1 deg, 0.2 mm, 0.1 mm height RMS) are for
+90 deg, hand-placed within +-3 deg / +-5 mm), 80 frames of 320 x 240 px, i.e. a stripe every
+1.33 mm and 0.36 mm per pixel.  The issue's targets (0.1 deg, 0.2 mm, 0.1 mm height RMS) are for
 ~250-frame scans and are measured by benchmarks/laser.py; here the bounds follow from the coarser
 sampling and are stated at each assertion.
 """
@@ -25,7 +25,7 @@ BLOCK = dict(length_mm=70, width_mm=70, height_mm=20, pocket_depth_mm=5, notch_w
 def scan(tmp_path_factory):
     d = tmp_path_factory.mktemp("laser_scan")
     b = make_block(1, **BLOCK)
-    truth = simulate_laser_scan(d, seed=1, n_views=2, n_frames=60, image_size=(320, 240),
+    truth = simulate_laser_scan(d, seed=1, n_views=2, n_frames=80, image_size=(320, 240),
                                 y_range_mm=(-55, 50), block=b, field_mm=125)
     return d, b, truth
 
@@ -50,10 +50,11 @@ def test_registration_against_true_pose(scan, recon):
                                 at=(0, 0, b.height_mm / 2))
         coarse = _pose_error(np.asarray(v["T_coarse"]), np.asarray(tv["T_view0_from_view"]), at=(0, 0, 10))
         # The nominal rotation + corner leave degrees and millimetres; the height-image alignment
-        # must take that to the sampling limit: the top face's outline across the stripes is known
-        # to half a stripe step (0.9 mm) at each end of a 70 mm edge, i.e. about 0.3 deg / 0.3 mm.
+        # must take that to the sampling limit.  The outline across the stripes is only sampled
+        # every stripe step, so the error scales with it: the issue's 0.1 deg / 0.2 mm for 0.8 mm
+        # steps become 0.17 deg / 0.33 mm for this scan's 1.33 mm steps.
         assert coarse[0] > 1.0 or coarse[1] > 1.0  # the coarse step did leave something to do
-        assert ang < 0.3 and dist < 0.3, (ang, dist)
+        assert ang < 0.17 and dist < 0.33, (ang, dist)
 
 
 def test_height_map_against_truth(scan, recon):

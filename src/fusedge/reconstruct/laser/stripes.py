@@ -102,6 +102,7 @@ def extract_stripe(
     half_window_px: int = 4,
     saturation: float | None = None,
     ambiguity_ratio: float = 0.8,
+    trim_ends: float | None = 0.5,
 ) -> Stripe:
     """Sub-pixel stripe centre per column.
 
@@ -123,6 +124,11 @@ def extract_stripe(
     ambiguity_ratio : float
         A column whose second run of bright rows (separated from the main one by darker rows)
         peaks at this fraction of the brightest one is dropped as ambiguous (stripe and its reflection equally bright).
+    trim_ends : float or None
+        Where a stripe segment ends (the edge of a face, a step), the optics' blur carries its light
+        a few columns beyond the true end; those columns are dropped while their peak is below
+        ``trim_ends`` times the segment's peak a few columns further in (the true end of a blurred
+        line is where its brightness falls to half).  None keeps them.
 
     Returns
     -------
@@ -187,7 +193,9 @@ def extract_stripe(
         with np.errstate(invalid="ignore", divide="ignore"):
             centre = r0 + (wts * offs[:, None]).sum(axis=0) / sw
     elif method == "gaussian":
-        centre = _gaussian_centres(win, run & ~is_sat, offs, r0)
+        centre, amp = _gaussian_centres(win, run & ~is_sat, offs, r0)
+        # The fitted (unclipped) amplitude is the right brightness for the end trimming.
+        level = np.where(np.isfinite(amp) & (amp > 0), amp, peak)
         # Fully saturated (or too few unsaturated samples): use the plateau's centre.
         bad = ~np.isfinite(centre) | (np.abs(centre - r0) > k)
         if bad.any():
@@ -213,13 +221,38 @@ def extract_stripe(
             with np.errstate(invalid="ignore", divide="ignore"):
                 centre = sums / cnts
     keep = has & np.isfinite(centre)
+    if trim_ends is not None and keep.any():
+        keep = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends))
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()))
 
 
+def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
+                       *, max_jump_px: float = 2.0, look_px: int = 6) -> np.ndarray:
+    """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe)."""
+    keep = keep.copy()
+    idx = np.flatnonzero(keep)
+    brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    ends = np.r_[starts[1:], len(idx)]
+    for a, b in zip(starts, ends):
+        seg = idx[a:b]
+        if len(seg) < 2 * look_px:
+            continue
+        for order in (seg, seg[::-1]):
+            ref = np.median(peak[order[look_px:2 * look_px]])
+            for c in order[:look_px]:
+                if peak[c] < ratio * ref:
+                    keep[c] = False
+                else:
+                    break
+    return keep
+
+
 def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
     """Per column, least-squares fit of ``ln I = a + b r + c r^2`` over the ``use`` samples
-    (weights I^2, the usual fix for the log transform's noise amplification); centre ``-b / 2c``."""
+    (weights I^2, the usual fix for the log transform's noise amplification); returns the centres
+    ``-b / 2c`` and the amplitudes ``exp(a - b^2 / 4c)`` (W,) each."""
     with np.errstate(divide="ignore", invalid="ignore"):
         L = np.where(use, np.log(np.maximum(win, 1e-12)), 0.0)
     wgt = np.where(use, win * win, 0.0)
@@ -235,6 +268,7 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
     bvec = np.stack(T, -1)[..., None]
     n_use = use.sum(axis=0)
     out = np.full(win.shape[1], np.nan)
+    amp = np.full(win.shape[1], np.nan)
     ok = n_use >= 3
     if ok.any():
         det = np.linalg.det(A[ok])
@@ -242,11 +276,12 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
         idx = np.flatnonzero(ok)[good]
         if idx.size:
             coef = np.linalg.solve(A[idx], bvec[idx])[..., 0]
-            c, b = coef[:, 2], coef[:, 1]
-            with np.errstate(divide="ignore", invalid="ignore"):
+            c, b, a = coef[:, 2], coef[:, 1], coef[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 x = np.where(c < 0, -b / (2 * c), np.nan)
+                amp[idx] = np.exp(np.clip(a - b * b / (4 * c), -50, 50))
             out[idx] = r0[idx] + x
-    return out
+    return out, amp
 
 
 def stripe_continuity(uv_px: np.ndarray, *, max_jump_px: float = 2.0) -> dict:
