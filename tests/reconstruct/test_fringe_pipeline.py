@@ -165,3 +165,19 @@ def test_cli_all_dark_frames_exit_3(cli, scene_dir, tmp_path):
         cv2.imwrite(str(tmp_path / f["file"]), np.full((240, 320), 7, np.uint8))
     code, out, err = cli("reconstruct", "fringe", tmp_path, "--calib", d / "sim" / "FRINGE.json", "--out", tmp_path / "o")
     assert code == 3 and "fringes" in err
+
+
+def test_cli_16_bit_frames_give_the_same_depth(cli, scene_dir, tmp_path):
+    d, sim = scene_dir
+    for f in sim.calibration["frames"]:
+        cv2.imwrite(str(tmp_path / f["file"]), sim.frames[f["file"]].astype(np.uint16) * 257)
+    code, out, err = cli("reconstruct", "fringe", tmp_path, "--calib", d / "sim" / "FRINGE.json", "--out", tmp_path / "o")
+    assert code == 0, err
+    code, out, err = cli("reconstruct", "fringe", d / "sim", "--calib", d / "sim" / "FRINGE.json", "--out", tmp_path / "o8")
+    assert code == 0, err
+    z16 = tifffile.imread(tmp_path / "o" / "depth.tiff")
+    z8 = tifffile.imread(tmp_path / "o8" / "depth.tiff")
+    # x257 scales S and C alike: same phase, same mask (thresholds scale with the bit depth)
+    assert np.array_equal(np.isfinite(z16), np.isfinite(z8))
+    assert np.nanmax(np.abs(z16 - z8)) < 1e-4
+    assert cv2.imread(str(tmp_path / "o" / "texture.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
