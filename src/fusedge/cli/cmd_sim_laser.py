@@ -17,7 +17,7 @@ def _human(r: dict) -> str:
     lines = [f"simulated laser scan in {r['out_dir']}: block {b['length_mm']:.3f} x {b['width_mm']:.3f} x "
              f"{b['height_mm']:.3f} mm, {len(r['views'])} views x {r['n_frames']} frames"]
     for v in r["views"]:
-        lines.append(f"  {v['folder']}: nominal {v['nominal_rotation_deg']:g} deg, true {v['rotation_deg']:+.3f} deg")
+        lines.append(f"  {v['folder']}: nominal {v['nominal_rotation_deg']:g} deg, true {v['rotation_deg'] % 360:.3f} deg")
     lines.append("  files: viewK/frame_NNN.png, laser.json, truth.json, truth_height.tiff")
     return "\n".join(lines)
 

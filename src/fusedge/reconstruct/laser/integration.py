@@ -26,6 +26,34 @@ def remove_platform(points_mm, *, threshold_mm: float = 1.0) -> np.ndarray:
     return P[:, 2] > threshold_mm
 
 
+def drop_small_clusters(points_mm, *, cell_mm: float = 1.0, min_fraction: float = 0.05,
+                        bridge_mm: float = 8.0) -> np.ndarray:
+    """(N,) bool mask keeping the points of the large connected parts of a view.
+
+    The points are binned on an xy grid of ``cell_mm`` cells; 8-connected groups of occupied cells
+    with fewer points than ``min_fraction`` of the largest group are stray (a reflection taken for
+    the stripe where the stripe itself is shadowed, a few speckle columns) and dropped.  Gaps up to
+    ``bridge_mm`` (several stripe steps: a stripe missing at an edge) do not separate groups.
+    """
+    P = np.asarray(points_mm, dtype=np.float64)
+    if len(P) == 0:
+        return np.zeros(0, dtype=bool)
+    ij = np.floor((P[:, :2] - P[:, :2].min(0)) / cell_mm).astype(np.int64)
+    h, w = ij[:, 1].max() + 1, ij[:, 0].max() + 1
+    occ = np.zeros((h, w), dtype=bool)
+    occ[ij[:, 1], ij[:, 0]] = True
+    # Dilate across the gaps between stripes so that one face is one group.
+    r = max(1, int(np.ceil(bridge_mm / cell_mm / 2)))
+    closed = ndimage.binary_dilation(occ, structure=np.ones((2 * r + 1, 2 * r + 1), bool))
+    lab, n = ndimage.label(closed, structure=np.ones((3, 3), bool))
+    if n <= 1:
+        return np.ones(len(P), dtype=bool)
+    pl = lab[ij[:, 1], ij[:, 0]]
+    counts = np.bincount(pl, minlength=n + 1)
+    counts[0] = 0
+    return counts[pl] >= min_fraction * counts.max()
+
+
 @dataclass(frozen=True)
 class MergeResult:
     """Merged cloud.
@@ -103,15 +131,16 @@ class HeightMap:
 
 
 def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0, median_size: int = 5,
-                    margin_mm: float = 2.0, origin_xy_mm=None, shape=None, grad_maxiter: int = 400,
-                    grad_tol: float = 1e-6) -> HeightMap:
+                    margin_mm: float = 2.0, origin_xy_mm=None, shape=None, grad_maxiter: int = 100,
+                    grad_tol: float = 1e-4) -> HeightMap:
     """Surface fitting on a grid.
 
     The points are first binned into the grid's cells (the point of median height of each cell is
     the cell's one sample for the interpolation, which keeps the Delaunay triangulation small), interpolated with
     ``scipy.interpolate.griddata(..., method="cubic")`` (Clough-Tocher on the Delaunay
     triangulation; ``grad_maxiter``/``grad_tol`` bound its gradient estimation), masked to cells within ``support_mm`` of an
-    occupied cell (no extrapolation across gaps wider than that), then filtered by a
+    occupied cell (no extrapolation across gaps wider than that), clipped to the range of the
+    measured cells within ``support_mm`` (no cubic overshoot), then filtered by a
     ``median_size`` x ``median_size`` median.
     """
     P = np.asarray(points_mm, dtype=np.float64)
@@ -148,9 +177,21 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     hgt = np.full((h, w), np.nan)
     if len(cells) >= 4:
         q = np.column_stack([gx[support], gy[support]])
-        # = griddata(..., method="cubic") with scipy's defaults for the gradient estimation.
+        # = griddata(..., method="cubic"), its global gradient estimation capped at 100 iterations /
+        # 1e-4 (scipy's 400 / 1e-6 took 3x longer on a benchmark scan; the height maps
+        # differ by < 1e-5 mm there).
         interp = CloughTocher2DInterpolator(xy_cells, med, maxiter=grad_maxiter, tol=grad_tol)
         hgt[support] = interp(q)
+        # Cubic interpolation overshoots at steps and in long boundary triangles; no fitted value may
+        # leave the range of the measured cells around it (within ``support_mm``).
+        r = max(1, int(np.ceil(support_mm / pitch_mm)))
+        lo_g = np.full((h, w), np.inf)
+        hi_g = np.full((h, w), -np.inf)
+        lo_g[cr, cc] = med
+        hi_g[cr, cc] = med
+        lo_g = ndimage.minimum_filter(lo_g, size=2 * r + 1, mode="nearest")
+        hi_g = ndimage.maximum_filter(hi_g, size=2 * r + 1, mode="nearest")
+        hgt = np.clip(hgt, lo_g, hi_g)
     if median_size > 1:
         finite = np.isfinite(hgt)
         if finite.any():

@@ -21,6 +21,7 @@ from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.laser.calib import LaserCalibration, platform_frame, read_laser_calibration
 from fusedge.reconstruct.laser.integration import (
     HeightMap,
+    drop_small_clusters,
     grid_height_map,
     log_edge_map,
     merge_views,
@@ -162,6 +163,11 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     # 3. platform removal and registration
     t = time.perf_counter()
     obj = [P[remove_platform(P, threshold_mm=platform_threshold_mm)] for P in raw]
+    n_stray = []
+    for k, O in enumerate(obj):
+        keep = drop_small_clusters(O)
+        n_stray.append(int((~keep).sum()))
+        obj[k] = O[keep]
     for k, O in enumerate(obj):
         if len(O) < 50:
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
@@ -190,6 +196,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
             "n_stripe_points": int(n_centres[k]),
             "n_points": int(len(raw[k])),
             "n_object_points": int(len(obj[k])),
+            "n_stray_points_dropped": n_stray[k],
             "T_view0_from_view": T,
             "rotation_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))),
             "T_coarse": r.T_coarse,
