@@ -65,3 +65,24 @@ def test_deterministic(scene_camera, plate, errors_vs_truth):
     b = measure_part(s.image, s.cloud_mm, cam).to_dict()
     assert a["holes"][0]["diameter_mm"] == b["holes"][0]["diameter_mm"]
     assert a["critical_dimensions"] == b["critical_dimensions"]
+
+
+def test_data_gaps_are_not_holes(scene_camera, plate, errors_vs_truth, rng):
+    """Specular drop-outs (elongated regions without points, one touching a rim, as in the fringe
+    probe's shiny scenes) must neither become holes nor hide the real ones."""
+    s = plate(3, "plain")
+    P = s.cloud_mm.copy()
+    h = s.truth["holes"][0]
+    c = np.asarray(h["center_mm"], float)
+    r = h["diameter_mm"] / 2
+    keep = np.ones(len(P), bool)
+    # Two 2.5 x 0.5 mm gaps on the top surface and one running from the rim outwards.
+    for centre, ang in ((c[:2] + [-2.5, 1.8], 0.3), (c[:2] + [2.0, -2.2], 1.2), (c[:2] + [r + 1.0, 0.0], 0.0)):
+        d = P[:, :2] - centre
+        u = np.array([np.cos(ang), np.sin(ang)])
+        along, across = d @ u, d @ np.array([-u[1], u[0]])
+        keep &= ~((np.abs(along) < 1.25) & (np.abs(across) < 0.25))
+    m = measure_part(s.image, P[keep], scene_camera(s))
+    d_err, _, cd_err, found = errors_vs_truth(s, m)
+    assert found == len(s.truth["holes"]) and len(m.holes) == len(s.truth["holes"])
+    assert np.all(np.abs(d_err) < 0.006) and np.all(np.abs(cd_err) < 0.006)

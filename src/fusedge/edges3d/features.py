@@ -40,7 +40,8 @@ class CoarseLine:
     length_mm: float
 
 
-def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: float) -> list[np.ndarray]:
+def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: float,
+                      occupied: np.ndarray | None = None) -> list:
     """Regions enclosed by the top surface (holes), at least ``min_radius_mm`` in size.
 
     Returns ``(slices, mask)`` pairs: the region's bounding box in the grid and its mask there.
@@ -57,7 +58,12 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
     for k, sl in enumerate(ndimage.find_objects(lab), start=1):
         if sl is None or k in touching or sizes[k] < min_area:
             continue
-        out.append((sl, lab[sl] == k))
+        region = lab[sl] == k
+        # A through-hole shows another surface (the table) inside; a region without points is a
+        # gap in the data, not a hole.
+        if occupied is not None and occupied[sl][region].mean() < 0.05:
+            continue
+        out.append((sl, region))
     return out
 
 
@@ -73,7 +79,7 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
     holes = []
     H, W = grid.shape
     pad = radius_cells + 3
-    for sl, region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm):
+    for sl, region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm, occupied=grid.occupied):
         y0, x0 = max(sl[0].start - pad, 0), max(sl[1].start - pad, 0)
         y1, x1 = min(sl[0].stop + pad, H), min(sl[1].stop + pad, W)
         big = np.zeros((y1 - y0, x1 - x0), bool)
@@ -90,7 +96,8 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
             cf = fit_circle(ab[sel], robust=True, scale_floor=p)
         except EstimationError:
             continue
-        if not (min_hole_radius_mm <= cf.radius <= max_hole_radius_mm) or cf.coverage_deg < 270:
+        # Generous: shadows and drop-outs cut arcs out of 3-D rims; the 2-D stage confirms or rejects.
+        if not (min_hole_radius_mm <= cf.radius <= max_hole_radius_mm) or cf.coverage_deg < 200:
             continue
         used |= sel
         holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg))

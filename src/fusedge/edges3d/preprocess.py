@@ -258,10 +258,15 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         sizes[0] = 0
         top = lab == int(np.argmax(sizes))
     # Refit the plane on the segmented top surface (least squares on inliers).
-    plane = fit_plane(grid.xyz_mm[top], method="lsq")
+    plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
     if fill_gaps_mm > 0:
-        # Sensor drop-outs inside the surface (speculars, removed outliers) are not features: fill the
-        # holes of the mask smaller than a disc of diameter fill_gaps_mm.
+        # Missing data is not a feature: cells without any point (speculars, shadows, removed outliers)
+        # farther than fill_gaps_mm from every point of another surface are taken as the top surface.
+        # Near real steps (the table seen through a hole or past the boundary) drop-outs stay open.
+        other = occ & ~top
+        far = ndimage.distance_transform_edt(~other) * grid.pitch_mm > fill_gaps_mm
+        top = top | (~occ & far)
+        # Small gaps anywhere (isolated drop-outs beside the step) are filled too.
         from skimage.morphology import remove_small_holes
 
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)

@@ -136,18 +136,48 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         raise EstimationError("no 2-D edges in the hole's region of interest")
     ab, ok = _backproject(cam, frame, e)
     e = e.select(ok)
-    rel = ab - c0
-    dist = np.hypot(rel[:, 0], rel[:, 1])
-    radial = rel / np.maximum(dist, 1e-12)[:, None]
-    duv, mm_per_px = _image_direction(cam, frame, ab, radial, e.uv_px)
-    scale = float(np.median(mm_per_px))
-    cosang = np.einsum("ij,ij->i", e.normal, duv)
+    # Local linear map from plane directions to image directions at every edge point.
+    n_pts = len(ab)
+    Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
+    Jv, mm_v = _image_direction(cam, frame, ab, np.tile([0.0, 1.0], (n_pts, 1)), e.uv_px)
+    Ju, Jv = Ju / mm_u[:, None], Jv / mm_v[:, None]  # px per mm
+    scale = float(np.median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
-    sectors = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-    best = _vote_both_polarities(cosang, cmin, dist, sectors, n_sec, r_in, r_out, 0.5 * scale)
+
+    def expected_cos(c):
+        rel_c = ab - c
+        d_c = np.hypot(rel_c[:, 0], rel_c[:, 1])
+        rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
+        img = Ju * rad[:, :1] + Jv * rad[:, 1:]
+        img /= np.maximum(np.linalg.norm(img, axis=1), 1e-12)[:, None]
+        sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
+        return np.einsum("ij,ij->i", e.normal, img), d_c, sec
+
+    # Hough vote seeded by the 3-D circle: centre on a grid around the coarse centre (the 3-D
+    # centre can be off by a few tenths of a mm where drop-outs or shadows cut into the rim), radius
+    # within the ROI; each candidate scores the angular coverage of its best radius bin.
+    search = min(0.35, 0.5 * radius_mm)
+    step1 = max(2.0 * scale, search / 6)
+    cosang, dist_c, sec_c = expected_cos(c0)
+    best = _vote_both_polarities(cosang, cmin, dist_c, sec_c, n_sec, r_in, r_out, 0.5 * scale)
+    best_c = c0
+    # The grid search only where the coarse centre does not already see most of a rim.
+    passes = () if best is not None and best[0] >= 0.75 * n_sec else ((search, step1), (step1, step1 / 4))
+    for span, step in passes:
+        offs = np.arange(-span, span + 1e-12, step)
+        centre0 = best_c
+        for dx in offs:
+            for dy in offs:
+                c = centre0 + (dx, dy)
+                cosang, dist_c, sec_c = expected_cos(c)
+                cand = _vote_both_polarities(cosang, cmin, dist_c, sec_c, n_sec, r_in, r_out, 0.5 * scale)
+                if cand is not None and (best is None or cand[0] > best[0]):
+                    best, best_c = cand, c
     if best is None or best[0] < 0.4 * n_sec:
         raise EstimationError("no closed rim found in the hole's region of interest")
+    c0 = best_c
+    _, dist, _ = expected_cos(c0)
     _, pol, r0, keep = best
     sel = keep & (np.abs(dist - r0) < 4 * scale)
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale)
