@@ -142,15 +142,17 @@ def extract_stripe(
     h, w = g.shape
     if h < 3 or w < 1:
         raise InputError(f"image too small for stripe extraction: {g.shape}")
+    # All per-column work runs on the transposed image (columns contiguous in memory), in float32.
+    gt = np.ascontiguousarray(g.T, dtype=np.float32)  # (W, H)
     # Background per column: the median of a subsample of the column's rows (the stripe covers a
     # few rows only), and the noise from their median absolute deviation.
-    sub = g[:: max(1, h // 64)]
-    bg = np.median(sub, axis=0)
-    s = g - bg[None, :]
+    sub = gt[:, :: max(1, h // 64)]
+    bg = np.median(sub, axis=1)
+    st = gt - bg[:, None]
     cols = np.arange(w)
-    r0 = np.argmax(s, axis=0)
-    peak = s[r0, cols]
-    noise = 1.4826 * float(np.median(np.abs(sub - bg[None, :]))) + 1e-9
+    r0 = np.argmax(st, axis=1)
+    peak = st[cols, r0].astype(np.float64)
+    noise = 1.4826 * float(np.median(np.abs(sub - bg[:, None]))) + 1e-9
     if min_peak is None:
         min_peak = max(8.0 * noise, 0.1 * float(peak.max(initial=0.0)), 1e-6)
     has = peak >= min_peak
@@ -158,17 +160,17 @@ def extract_stripe(
     # Runs of rows above a low threshold, per column; the main run holds the peak.  A second run
     # (a reflection) whose maximum reaches ``ambiguity_ratio`` of the peak makes the column ambiguous.
     thr = 0.5 * min_peak
-    above = s > thr
+    above = st > thr
     starts = above.copy()
-    starts[1:] &= ~above[:-1]
-    run_id = np.cumsum(starts, axis=0, dtype=np.int32)
-    main = run_id[r0, cols]
-    in_main = above & (run_id == main[None, :])
-    second = np.where(above & ~in_main, s, -np.inf).max(axis=0)
+    starts[:, 1:] &= ~above[:, :-1]
+    run_id = np.cumsum(starts, axis=1, dtype=np.int32)
+    main = run_id[cols, r0]
+    in_main = above & (run_id == main[:, None])
+    second = np.where(above & ~in_main, st, -np.inf).max(axis=1)
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
-    run_lo = np.argmax(in_main, axis=0)
-    run_hi = h - 1 - np.argmax(in_main[::-1], axis=0)
+    run_lo = np.argmax(in_main, axis=1)
+    run_hi = h - 1 - np.argmax(in_main[:, ::-1], axis=1)
     # Centre the window on the main run (a saturated plateau can be wider than the window), and
     # widen it so that the flanks of the widest run are inside.
     rc = np.where(has, (run_lo + run_hi) // 2, r0)
@@ -180,10 +182,10 @@ def extract_stripe(
     rr = r0[None, :] + offs[:, None]  # (2k+1, W)
     valid = (rr >= 0) & (rr < h)
     rr_c = np.clip(rr, 0, h - 1)
-    win = np.where(valid, s[rr_c, cols[None, :]], 0.0)
-    raw_win = np.where(valid, g[rr_c, cols[None, :]], 0.0)
+    win = np.where(valid, st[cols[None, :], rr_c], 0.0).astype(np.float64)
+    raw_win = np.where(valid, gt[cols[None, :], rr_c], 0.0)
     # Keep only the main run (rejects a neighbouring reflection inside the window).
-    run = valid & in_main[rr_c, cols[None, :]]
+    run = valid & in_main[cols[None, :], rr_c]
     is_sat = raw_win >= sat - 0.5
     col_sat = (is_sat & run).any(axis=0)
 
