@@ -147,6 +147,10 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     if not scan_dir.is_dir():
         raise InputError("scan folder not found", scan_dir)
     workers = min(4, os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if platform_threshold_mm < 0 or merge_radius_mm < 0:
+        raise InputError("--platform-threshold and the merge radius must be >= 0")
     timing = {}
     t0 = time.perf_counter()
     calib = read_laser_calibration(calib_path, scan_dir)
