@@ -13,7 +13,7 @@ class MeasureConfig:
     edges3d: str = "step"               # step (Algorithm 1) | laplacian (eq. (1)-(4))
     lateral_resolution_mm: float | None = None  # down-sampling pitch; None = automatic (max_grid_cells)
     max_grid_cells: int = 150_000       # automatic down-sampling: an integer multiple of the cloud's pitch
-    outlier_std_ratio: float = 3.0
+    outlier_std_ratio: float = 4.0
     step_radius_cells: int = 3
     laplacian_threshold_mm: float = 0.5
     roi_inner_mm: float = 0.6           # ROI reaches this far into the hole / off the part from the 3-D edge

@@ -252,9 +252,15 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 continue
             if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
                 continue
-            if any(np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius for h in holes):
-                continue  # duplicate detection (2d mode)
-            holes.append(_hole_from_fit(ref, camera, frame, cfg.mode))
+            new = _hole_from_fit(ref, camera, frame, cfg.mode)
+            dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
+            if dup:
+                # Two seeds led to one hole (a 3-D candidate beside a real hole, or repeated Hough
+                # circles): keep the better fit.
+                if new.fit_rms_mm < holes[dup[0]].fit_rms_mm:
+                    holes[dup[0]] = new
+                continue
+            holes.append(new)
         for p_ab, d_ab, side in seeds_l:
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,

@@ -100,6 +100,24 @@ def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
     return cov, lo + (np.arange(nb) + 0.5) * bin_w
 
 
+def _inliers_of(fit, sel: np.ndarray) -> np.ndarray:
+    """The fit's inlier flags spread back onto the full point set (False outside ``sel``)."""
+    out = np.zeros(len(sel), bool)
+    out[np.flatnonzero(sel)[fit.inliers]] = True
+    return out
+
+
+def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
+    """Re-selection half-width: 4 robust sigmas of the inliers' residuals, within 0.5-3 px.
+
+    From the robust scale (MAD), never the RMS, so that outliers cannot widen their own window.
+    """
+    if len(residuals) < 3:
+        return 3 * scale_mm_per_px
+    sig = 1.4826 * np.median(np.abs(residuals - np.median(residuals)))
+    return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
+
+
 def _vote_both_polarities(cosang, cmin, values, sectors, n_sec, lo, hi, bin_w):
     """Coverage vote for edges whose normal agrees with +expected (bright outside / on the part) and
     with -expected; returns the better ``(coverage, polarity, value, keep_mask)`` or None."""
@@ -112,6 +130,45 @@ def _vote_both_polarities(cosang, cmin, values, sectors, n_sec, lo, hi, bin_w):
         i = int(np.argmax(cov))
         if best is None or cov[i] > best[0]:
             best = (int(cov[i]), pol, float(centers[i]), keep)
+    return best
+
+
+def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp: int = 600, rng=0):
+    """Best circle (coverage, centre, radius) through 3 of ``pts``, centre within ``search`` of ``c0``."""
+    n = len(pts)
+    if n < 12:
+        return None
+    rng = np.random.default_rng(rng)
+    idx = rng.integers(0, n, size=(n_hyp, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    # Circumcentre of each triple.
+    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    ok = np.abs(d) > 1e-12
+    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
+        uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
+    cen = np.column_stack([ux, uy])
+    rad = np.hypot(*(a - cen).T)
+    ok &= (rad >= r_in) & (rad <= r_out) & (np.hypot(*(cen - c0).T) <= search)
+    cen, rad = cen[ok], rad[ok]
+    if len(cen) == 0:
+        return None
+    tol = 1.0 * scale
+    best = None
+    for k in range(0, len(cen), 100):
+        cc, rr = cen[k : k + 100], rad[k : k + 100]
+        rel = pts[None, :, :] - cc[:, None, :]
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+        inl = np.abs(dist - rr[:, None]) < tol
+        sec = (np.floor((np.arctan2(rel[..., 1], rel[..., 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+        occ = np.zeros((len(cc), n_sec), bool)
+        h_idx = np.broadcast_to(np.arange(len(cc))[:, None], inl.shape)
+        occ[h_idx[inl], sec[inl]] = True
+        cov = occ.sum(1)
+        j = int(np.argmax(cov))
+        if best is None or cov[j] > best[0]:
+            best = (int(cov[j]), cc[j].copy(), float(rr[j]))
     return best
 
 
@@ -154,36 +211,38 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
         return np.einsum("ij,ij->i", e.normal, img), d_c, sec
 
-    # Hough vote seeded by the 3-D circle: centre on a grid around the coarse centre (the 3-D
-    # centre can be off by a few tenths of a mm where drop-outs or shadows cut into the rim), radius
-    # within the ROI; each candidate scores the angular coverage of its best radius bin.
+    # Hough vote seeded by the 3-D circle: radius about the coarse centre, within the ROI, scored by
+    # the angular coverage of each radius bin (a fibre segment cannot outvote a whole rim).
     search = min(0.35, 0.5 * radius_mm)
-    step1 = max(2.0 * scale, search / 6)
     cosang, dist_c, sec_c = expected_cos(c0)
     best = _vote_both_polarities(cosang, cmin, dist_c, sec_c, n_sec, r_in, r_out, 0.5 * scale)
     best_c = c0
-    # The grid search only where the coarse centre does not already see most of a rim.
-    passes = () if best is not None and best[0] >= 0.75 * n_sec else ((search, step1), (step1, step1 / 4))
-    for span, step in passes:
-        offs = np.arange(-span, span + 1e-12, step)
-        centre0 = best_c
-        for dx in offs:
-            for dy in offs:
-                c = centre0 + (dx, dy)
-                cosang, dist_c, sec_c = expected_cos(c)
-                cand = _vote_both_polarities(cosang, cmin, dist_c, sec_c, n_sec, r_in, r_out, 0.5 * scale)
-                if cand is not None and (best is None or cand[0] > best[0]):
-                    best, best_c = cand, c
+    if best is None or best[0] < 0.75 * n_sec:
+        # The coarse centre does not see most of a rim (drop-outs or shadows cut into the 3-D rim):
+        # RANSAC circles through three edge points of either polarity, scored by the angular
+        # coverage of their points within 1 px; the rim (a full circle) outscores the wall/bottom-rim
+        # edge (half a circle), highlights and fibres.
+        for pol in (1, -1):
+            keep = pol * cosang > cmin
+            cand = _ransac_rim(ab[keep], c0, r_in, r_out, search, scale, n_sec)
+            if cand is None:
+                continue
+            cov, c, r = cand
+            if best is None or cov > best[0]:
+                best, best_c = (cov, pol, r, keep), c
+        if best is not None:
+            cosang, _, _ = expected_cos(best_c)
+            best = (best[0], best[1], best[2], best[1] * cosang > cmin)
     if best is None or best[0] < 0.4 * n_sec:
         raise EstimationError("no closed rim found in the hole's region of interest")
     c0 = best_c
     _, dist, _ = expected_cos(c0)
     _, pol, r0, keep = best
-    sel = keep & (np.abs(dist - r0) < 4 * scale)
+    sel = keep & (np.abs(dist - r0) < 3 * scale)
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale)
-    for win in (3.0, 2.0):
+    for _ in range(2):
         d2 = np.hypot(*(ab - fit.center).T) - fit.radius
-        sel = keep & (np.abs(d2) < max(win * 4 * fit.rms, win * 0.5 * scale))
+        sel = keep & (np.abs(d2) < _window(d2[sel & _inliers_of(fit, sel)], scale))
         fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol)
@@ -234,11 +293,11 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     if best is None or best[0] < 0.3 * n_sec:
         raise EstimationError("no straight boundary found in its region of interest")
     _, pol, o0, keep = best
-    sel = keep & (np.abs(off - o0) < 4 * scale)
+    sel = keep & (np.abs(off - o0) < 3 * scale)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
-    for win in (3.0, 2.0):
+    for _ in range(2):
         r = (ab - fit.point) @ fit.normal
-        sel = keep & (np.abs(r) < max(win * 4 * fit.rms, win * 0.5 * scale))
+        sel = keep & (np.abs(r) < _window(r[sel & _inliers_of(fit, sel)], scale))
         fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol)
