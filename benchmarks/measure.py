@@ -67,6 +67,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat-runs", type=int, default=30)
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure.md"))
+    ap.add_argument("--speed-only", action="store_true", help="only the speed table (fused vs 2d), wall and CPU time")
     a = ap.parse_args(argv)
     lines = [f"# fusedge measure benchmark", "", f"machine: {machine()}", "",
              f"{a.per_texture} scenes per texture, {a.size[0]} x {a.size[1]} px, seeds 100.., truth from `fusedge sim plate`.", ""]
@@ -74,6 +75,9 @@ def main(argv=None) -> int:
     acc = {m: {"found": 0, "n": 0, "dD": [], "dCD": []} for m in modes}
     per_tex = {}
     times = {m: [] for m in modes}
+    cpu = {m: [] for m in modes}
+    if a.speed_only:
+        modes = ("fused", "2d")
     stages = []
     npts = []
     for tex in ("plain", "fibre", "shiny"):
@@ -84,9 +88,10 @@ def main(argv=None) -> int:
             cam = camera_from_dict(s.calib)
             npts.append(len(s.cloud_mm))
             for mode in modes:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 m = measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode=mode))
                 times[mode].append(time.perf_counter() - t0)
+                cpu[mode].append(time.process_time() - c0)
                 if mode == "fused":
                     stages.append(m.timing_ms)
                 e = errors(s, m)
@@ -100,6 +105,17 @@ def main(argv=None) -> int:
                     per_tex[tex]["dD"] += e["dD"]
                     per_tex[tex]["dCD"] += e["dCD"]
             print(f"{tex} seed {seed} done", file=sys.stderr)
+    if a.speed_only:
+        lines += ["| mode | median wall ms | median CPU ms | wall ratio to 2d |", "|---|---|---|---|"]
+        for mode in modes:
+            lines.append(f"| {mode} | {1e3 * np.median(times[mode]):.0f} | {1e3 * np.median(cpu[mode]):.0f} | "
+                         f"{np.median(times[mode]) / np.median(times['2d']):.2f} |")
+        st = {k: np.median([t[k] for t in stages if k in t]) for k in stages[0]}
+        lines += ["", f"fused stages (median ms, {len(stages)} scenes, cloud median {int(np.median(npts))} points, "
+                  f"max {max(npts)}): " + ", ".join(f"{k} {v:.0f}" for k, v in st.items())]
+        text = "\n".join(lines) + "\n"
+        print(text)
+        return 0
     lines += ["## Accuracy against truth (um)", "",
               "| mode | holes found | median abs dD | 90th pct abs dD | max abs dD | median abs dCD | 90th pct abs dCD |",
               "|---|---|---|---|---|---|---|"]
@@ -119,8 +135,10 @@ def main(argv=None) -> int:
               "| fused stage | ms |", "|---|---|"]
     lines += [f"| {k} | {v:.0f} |" for k, v in st.items()]
     tf, t2, t3 = (np.median(times[m]) * 1e3 for m in modes)
-    lines += ["", "| mode | median ms per scene | ratio to 2d |", "|---|---|---|",
-              f"| fused | {tf:.0f} | {tf / t2:.2f} |", f"| 2d | {t2:.0f} | 1.00 |", f"| 3d | {t3:.0f} | {t3 / t2:.2f} |"]
+    cf, c2, c3 = (np.median(cpu[m]) * 1e3 for m in modes)
+    lines += ["", "| mode | median wall ms per scene | median CPU ms | wall ratio to 2d |", "|---|---|---|---|",
+              f"| fused | {tf:.0f} | {cf:.0f} | {tf / t2:.2f} |", f"| 2d | {t2:.0f} | {c2:.0f} | 1.00 |",
+              f"| 3d | {t3:.0f} | {c3:.0f} | {t3 / t2:.2f} |"]
     if a.repeat_runs >= 2:
         seed, tex = 2, "fibre"
         results, truth = simulated_runs(seed, a.repeat_runs, texture=tex, image_size=a.size, config=MeasureConfig())
