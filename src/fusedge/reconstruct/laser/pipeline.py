@@ -103,6 +103,33 @@ def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method:
     return (np.vstack(parts) if parts else np.zeros((0, 3))), n
 
 
+def scan_step(calib: LaserCalibration, view_index: int):
+    """(direction_xy, step_mm): how far, and which way, the stripe advances per frame on a horizontal
+    face of the platform frame (median over the view's frames); None if it cannot be told."""
+    view = calib.views[view_index]
+    if calib.kind == "paper2009":
+        return np.array([0.0, 1.0]), float(calib.paper["scan_step_mm"])
+    if len(view.frames) < 2:
+        return None
+    T = platform_frame(calib.platform_plane_cam)
+    R, t = T[:3, :3], T[:3, 3]
+    ns, ds = [], []
+    for f in view.frames:
+        n = R @ f.laser_plane_cam.normal
+        ns.append(n)
+        ds.append(f.laser_plane_cam.d_mm + n @ t)  # n . X_p = d + n . t
+    ns, ds = np.asarray(ns), np.asarray(ds)
+    h = ns[:, :2]
+    hn = np.linalg.norm(h, axis=1)
+    if np.any(hn < 1e-6):
+        return None
+    # On z = const, the stripe is h . xy = d - n_z z: it moves by delta d / |h| along h / |h|.
+    pos = ds / hn
+    steps = np.abs(np.diff(pos))
+    direction = np.median(h / hn[:, None], axis=0)
+    return direction / np.linalg.norm(direction), float(np.median(steps))
+
+
 def _write_ply(path: Path, points: np.ndarray) -> None:
     P = np.ascontiguousarray(points, dtype="<f4")
     head = ("ply\nformat binary_little_endian 1.0\n"
@@ -176,7 +203,9 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         if len(O) < 50:
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
                                     f"(threshold {platform_threshold_mm} mm): is an object on it?")
-    regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm)
+    steps = [scan_step(calib, k) for k in range(len(calib.views))]
+    regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm,
+                          scan_steps=steps)
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     timing["registration_s"] = time.perf_counter() - t
 

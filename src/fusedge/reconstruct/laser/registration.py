@@ -295,9 +295,24 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     return out.astype(np.float32), (~holes).astype(np.uint8)
 
 
+def _spread(P: np.ndarray, scan_step, pitch_mm: float) -> np.ndarray:
+    """Copies of the points spread over one scan step: ``scan_step = (direction_xy (2,), step_mm)``."""
+    if scan_step is None:
+        return P
+    direction, step = scan_step
+    step = float(step)
+    if not np.isfinite(step) or step <= pitch_mm:
+        return P
+    n = int(np.ceil(step / pitch_mm))
+    offs = ((np.arange(n) + 0.5) / n - 0.5) * step
+    d = np.r_[np.asarray(direction, dtype=np.float64)[:2], 0.0]
+    return (P[None, :, :] + offs[:, None, None] * d[None, None, :]).reshape(-1, 3)
+
+
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
-                        top_band_mm: float | None = 1.5) -> np.ndarray:
+                        top_band_mm: float | None = 1.5, source_scan_step=None,
+                        target_scan_step=None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
 
@@ -315,6 +330,11 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     S = _pts(source_mm, "source_mm")
     D = _pts(target_mm, "target_mm")
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    # Each stripe stands for the surface half-way to its neighbours: spread every point over one
+    # scan step along the scan direction (in its own view), so that an edge running along the
+    # stripes sits, on average, where it is instead of at the last stripe that hit it.
+    S = _spread(S, source_scan_step, pitch_mm)
+    D = _spread(D, target_scan_step, pitch_mm)
     Sx = apply_transform(T, S)
     if top_band_mm is not None:
         # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
@@ -381,7 +401,8 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                    voxel_mm: float = 0.5, corner_threshold_mm: float | None = None,
                    max_dist_mm: float = 8.0, trim_fraction: float = 1.0, resample_mm: float | None = None,
                    support_mm: float = 3.0, planar_prealign: bool = True,
-                   icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5) -> list[ViewRegistration]:
+                   icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5,
+                   scan_steps: list | None = None) -> list[ViewRegistration]:
     """Register every view's object points (platform removed) onto view 0's.
 
     Parameters
@@ -401,6 +422,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     planar_prealign : bool
         Between the corner alignment and ICP, align the views' height images
         (:func:`align_height_images`); ICP then starts with the gate ``icp_max_dist_mm``.
+    scan_steps : list of (direction_xy, step_mm) or None
+        Per view, the direction in which the stripes advance on a horizontal face and the advance
+        per frame (see :func:`align_height_images`).
     """
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
@@ -429,7 +453,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         T_coarse = Tc @ Tr
         init, gate = T_coarse, max_dist_mm
         if planar_prealign:
-            init = align_height_images(V[k], V[0], init=T_coarse)
+            ss = scan_steps or [None] * len(V)
+            init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
+                                       target_scan_step=ss[0])
             gate = icp_max_dist_mm
         if method == "none":
             out.append(ViewRegistration(init, T_coarse, ck, None))
