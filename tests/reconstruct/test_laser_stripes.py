@@ -117,3 +117,23 @@ def test_real_exp3_lines(shared_data):
         ab = np.polyfit(st.uv_px[:, 0], st.uv_px[:, 1], 1)
         res = st.uv_px[:, 1] - np.polyval(ab, st.uv_px[:, 0])
         assert np.median(np.abs(res)) < 2.0, name
+
+
+def test_real_gage_profile_transposed(shared_data):
+    """laser_profile_over-gage.jpg: a vertical zig-zag stripe (13 teeth of the sawtooth gage) inside
+    a 5-row white figure border.  Cropped and transposed (the extractor wants stripes across the
+    columns) -- measured: 555 of 796 rows with a centre, in 45 runs (teeth and gaps), 5 ambiguous."""
+    img = cv2.imread(str(shared_data / LASERMAT / "laser_profile_over-gage.jpg"), cv2.IMREAD_GRAYSCALE)
+    crop = img[6:802, 6:786]
+    st = extract_stripe(crop.T)
+    assert 500 <= st.n_points <= 620
+    # Every centre is on the stripe: the bright pixels of its row, within the teeth's span.
+    x = st.uv_px[:, 1]  # column in the crop
+    assert x.min() > 140 and x.max() < 290
+    rows = st.uv_px[:, 0].astype(int)
+    from scipy import ndimage
+
+    near = ndimage.maximum_filter(crop, size=3)  # within a pixel of a bright stripe pixel
+    # Measured: 540 of 555; the other 15 are on faint glow beside the teeth (peaks 26-60 GL, just
+    # above the default 10 %-of-maximum threshold) and one off-centre fit in a saturated column.
+    assert np.mean(near[rows, np.rint(x).astype(int)] > 100) > 0.95
