@@ -88,22 +88,30 @@ def test_scene_without_hole_exits_3(cli, scene_dir, tmp_path):
     d, f, s = scene_dir
     import cv2
 
-    # The same plate with the hole filled: a flat top in the cloud and the top's grey level in the image.
+    # The same plate with its hole filled: in the cloud, the points around the hole are replaced by
+    # top-surface points on the probe's grid (with the probe's depth noise); in the image, the hole is
+    # inpainted from the surrounding plate top.
     P = read_cloud(f["cloud"]).points_mm
     n = np.asarray(s.truth["top_plane"]["normal"], float)
     dd = float(s.truth["top_plane"]["d_mm"])
     c = np.asarray(s.truth["holes"][0]["center_mm"], float)
-    r = s.truth["holes"][0]["diameter_mm"] / 2 + 0.5
-    lat = P[:, :2] - c[:2]
-    inside = (lat**2).sum(1) < r**2
-    P[inside, 2] = (dd - P[inside, :2] @ n[:2]) / n[2]
-    write_cloud_ply(tmp_path / "flat.ply", P)
+    r = s.truth["holes"][0]["diameter_mm"] / 2 + 0.6
+    pitch = s.truth["params"]["cloud"]["cloud_pitch_mm"]
+    noise = s.truth["params"]["cloud"]["depth_noise_mm"]
+    P = P[((P[:, :2] - c[:2]) ** 2).sum(1) >= r**2]
+    lo = P[:, :2].min(0)
+    gx, gy = np.meshgrid(np.arange(c[0] - r, c[0] + r, pitch), np.arange(c[1] - r, c[1] + r, pitch))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    xy = lo + np.round((xy - lo) / pitch) * pitch
+    xy = xy[((xy - c[:2]) ** 2).sum(1) < r**2]
+    z = (dd - xy @ n[:2]) / n[2] + np.random.default_rng(0).normal(0, noise, len(xy))
+    write_cloud_ply(tmp_path / "flat.ply", np.vstack([P, np.column_stack([xy, z])]))
     img = cv2.imread(str(f["image"]), cv2.IMREAD_GRAYSCALE)
     cx, cy = s.truth["holes"][0]["center_px"]
-    rp = (s.truth["holes"][0]["diameter_mm"] / 2) / s.truth["mm_per_px"] + 40
-    yy, xx = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
-    img[(xx - cx) ** 2 + (yy - cy) ** 2 < rp**2] = int(np.median(img))
-    cv2.imwrite(str(tmp_path / "flat.png"), img)
+    rp = (s.truth["holes"][0]["diameter_mm"] / 2) / s.truth["mm_per_px"] + 25
+    mask = np.zeros(img.shape, np.uint8)
+    cv2.circle(mask, (int(round(cx)), int(round(cy))), int(rp), 255, -1)
+    cv2.imwrite(str(tmp_path / "flat.png"), cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA))
     code, _, err = cli("measure", "--image", tmp_path / "flat.png", "--cloud", tmp_path / "flat.ply",
                        "--calib", f["calib"], "--out", tmp_path / "o")
     _assert_clean_error(code, err, "flat.png", expect=3)

@@ -17,7 +17,7 @@ from scipy import ndimage
 from fusedge.edges3d.detectors import Edges3D
 from fusedge.edges3d.preprocess import OrthoGrid, Segmentation
 from fusedge.errors import EstimationError
-from fusedge.geometry.fit2d import fit_circle, fit_line, ransac_line
+from fusedge.geometry.fit2d import fit_circle, fit_line, ransac_circle, ransac_line
 from fusedge.geometry.plane import PlaneFrame
 
 
@@ -92,10 +92,18 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         sel &= ~used
         if sel.sum() < 12:
             continue
+        # A hole merged with a sensor gap (a specular streak touching the rim) has an appendage:
+        # RANSAC finds the rim's arc first, then a robust fit on its points.
+        pts = ab[sel]
+        arc = ransac_circle(pts, threshold=2.0 * p, r_min=min_hole_radius_mm, r_max=max_hole_radius_mm)
+        if arc.sum() < 12:
+            continue
         try:
-            cf = fit_circle(ab[sel], robust=True, scale_floor=p)
+            cf = fit_circle(pts[arc], robust=True, scale_floor=p)
         except EstimationError:
             continue
+        sel = sel.copy()
+        sel[np.flatnonzero(sel)[~arc]] = False
         # Generous: shadows and drop-outs cut arcs out of 3-D rims; the 2-D stage confirms or rejects.
         if not (min_hole_radius_mm <= cf.radius <= max_hole_radius_mm) or cf.coverage_deg < 200:
             continue

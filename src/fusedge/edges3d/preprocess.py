@@ -260,13 +260,19 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     # Refit the plane on the segmented top surface (least squares on inliers).
     plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
     if fill_gaps_mm > 0:
-        # Missing data is not a feature: cells without any point (speculars, shadows, removed outliers)
-        # farther than fill_gaps_mm from every point of another surface are taken as the top surface.
-        # Near real steps (the table seen through a hole or past the boundary) drop-outs stay open.
+        # Missing data is not a feature. A gap (connected cells without any point: speculars,
+        # shadows, removed outliers) that touches no point of another surface lies inside the top
+        # surface and is filled, whatever its size; gaps touching another surface (drop-outs at
+        # steps, shadows inside holes) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
-        far = ndimage.distance_transform_edt(~other) * grid.pitch_mm > fill_gaps_mm
-        top = top | (~occ & far)
-        # Small gaps anywhere (isolated drop-outs beside the step) are filled too.
+        gaps = ~occ & ~top
+        lab_g, n_g = ndimage.label(gaps, structure=np.ones((3, 3)))
+        if n_g:
+            touch = np.unique(lab_g[ndimage.binary_dilation(other, structure=np.ones((3, 3))) & gaps])
+            fill = np.ones(n_g + 1, bool)
+            fill[0] = False
+            fill[touch] = False
+            top = top | fill[lab_g]
         from skimage.morphology import remove_small_holes
 
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)

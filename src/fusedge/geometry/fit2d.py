@@ -196,3 +196,34 @@ def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np
     counts = (np.abs(sub @ nrm.T - off) < threshold).sum(0)
     b = int(np.argmax(counts))
     return np.abs(P @ nrm[b] - off[b]) < threshold
+
+
+def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: float = 0.0,
+                  r_max: float = np.inf, rng=0) -> np.ndarray:
+    """Inlier mask of the 3-point circle hypothesis with most points within ``threshold``."""
+    P = np.asarray(points, float)
+    n = len(P)
+    if n < 3:
+        return np.zeros(n, bool)
+    rng = np.random.default_rng(rng)
+    idx = rng.integers(0, n, size=(iterations, 3))
+    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
+    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
+        uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
+    cen = np.column_stack([ux, uy])
+    rad = np.hypot(*(a - cen).T)
+    ok = np.isfinite(rad) & (np.abs(d) > 1e-12) & (rad >= r_min) & (rad <= r_max)
+    cen, rad = cen[ok], rad[ok]
+    if len(cen) == 0:
+        return np.zeros(n, bool)
+    best, best_n = None, -1
+    for k in range(0, len(cen), 100):
+        dist = np.hypot(P[None, :, 0] - cen[k : k + 100, None, 0], P[None, :, 1] - cen[k : k + 100, None, 1])
+        cnt = (np.abs(dist - rad[k : k + 100, None]) < threshold).sum(1)
+        j = int(np.argmax(cnt))
+        if cnt[j] > best_n:
+            best_n, best = int(cnt[j]), (cen[k + j], rad[k + j])
+    return np.abs(np.hypot(*(P - best[0]).T) - best[1]) < threshold
