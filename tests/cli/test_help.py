@@ -1,0 +1,24 @@
+"""Every command answers --help (exit 0) and is named in the README."""
+
+from pathlib import Path
+
+import pytest
+
+COMMANDS = [
+    ["measure"], ["repeat"], ["fit-transform"], ["demo"], ["fuse"],
+    ["sim", "plate"], ["sim", "block"], ["sim", "laser"], ["sim", "fringe"],
+    ["reconstruct", "laser"], ["reconstruct", "fringe"], ["calibrate", "camera"],
+]
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))
+def test_help_and_readme(cli, cmd):
+    code, out, _ = cli(*cmd, "--help")
+    assert code == 0 and "Usage" in out
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    assert f"fusedge {' '.join(cmd)}" in readme
+
+
+def test_unknown_command_exits_2(cli):
+    code, _, err = cli("frobnicate")
+    assert code == 2
