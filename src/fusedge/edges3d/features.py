@@ -28,6 +28,7 @@ class CoarseHole:
     rms_mm: float
     n_points: int
     coverage_deg: float
+    empty: bool = False       # no point inside (a hole whose floor the sensor did not see, or a gap)
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,8 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
                       occupied: np.ndarray | None = None) -> list:
     """Regions enclosed by the top surface (holes), at least ``min_radius_mm`` in size.
 
-    Returns ``(slices, mask)`` pairs: the region's bounding box in the grid and its mask there.
+    Returns ``(slices, mask, empty)``: the region's bounding box in the grid, its mask there and
+    whether it holds (almost) no point.
     """
     inner = ndimage.binary_erosion(seg.support_mask, iterations=2, border_value=0)
     not_top = seg.support_mask & ~seg.top_mask
@@ -59,12 +61,24 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
         if sl is None or k in touching or sizes[k] < min_area:
             continue
         region = lab[sl] == k
-        # A through-hole shows another surface (the table) inside; a region without points is a
-        # gap in the data, not a hole.
-        if occupied is not None and occupied[sl][region].mean() < 0.05:
+        # A through-hole usually shows another surface (the table) inside. A region without points
+        # is either a hole whose floor the sensor did not see or a gap in the data (a specular
+        # streak): kept only when it is round (second moments), and flagged "empty" so that the
+        # 2-D stage confirms it more strictly.
+        empty = occupied is not None and occupied[sl][region].mean() < 0.05
+        if empty and not _is_round(region):
             continue
-        out.append((sl, region))
+        out.append((sl, region, bool(empty)))
     return out
+
+
+def _is_round(region: np.ndarray, min_axis_ratio: float = 0.6) -> bool:
+    """Second-moment axis ratio of a region >= ``min_axis_ratio`` (a disc: 1, a streak: << 1)."""
+    ys, xs = np.nonzero(region)
+    if len(xs) < 5:
+        return False
+    ev = np.linalg.eigvalsh(np.cov(np.vstack([xs, ys]).astype(float)))
+    return bool(ev[0] > 0 and np.sqrt(ev[0] / ev[1]) >= min_axis_ratio)
 
 
 def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segmentation, *,
@@ -79,7 +93,7 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
     holes = []
     H, W = grid.shape
     pad = radius_cells + 3
-    for sl, region in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm, occupied=grid.occupied):
+    for sl, region, empty in find_hole_regions(seg, p, min_radius_mm=min_hole_radius_mm, occupied=grid.occupied):
         y0, x0 = max(sl[0].start - pad, 0), max(sl[1].start - pad, 0)
         y1, x1 = min(sl[0].stop + pad, H), min(sl[1].stop + pad, W)
         big = np.zeros((y1 - y0, x1 - x0), bool)
@@ -108,7 +122,7 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         if not (min_hole_radius_mm <= cf.radius <= max_hole_radius_mm) or cf.coverage_deg < 200:
             continue
         used |= sel
-        holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg))
+        holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg, empty))
     lines = []
     top_xyz = grid.xyz_mm[seg.top_mask & grid.occupied]
     top_ab = frame.to_2d(top_xyz[:: max(1, len(top_xyz) // 20000)])

@@ -233,20 +233,23 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                               direction_ab=cl.direction_ab))
     else:
         if cfg.mode == "fused":
-            seeds_h = [(ch.center_ab_mm, ch.radius_mm) for ch in coarse_h]
+            seeds_h = [(ch.center_ab_mm, ch.radius_mm, ch.empty) for ch in coarse_h]
             seeds_l = [(cl.point_ab_mm, cl.direction_ab, cl.object_side) for cl in coarse_l]
             inner, outer = cfg.roi_inner_mm, cfg.roi_outer_mm
         else:
             sh, sl = _detect_2d_seeds(image, camera, frame, cfg)
-            seeds_h = sh
+            seeds_h = [(c, r, False) for c, r in sh]
             seeds_l = [(p, d, None) for p, d in sl]
             inner = outer = 0.25
         T["seeds2d"] = 1e3 * (time.perf_counter() - tic)
         tic = time.perf_counter()
-        for c_ab, r in seeds_h:
+        for c_ab, r, empty in seeds_h:
             try:
+                # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
+                # dark, nearly closed rim in the image.
                 ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
-                                  sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg)
+                                  sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg,
+                                  polarity=1 if empty else None, min_coverage=0.7 if empty else 0.4)
             except EstimationError as err:
                 notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
                 continue

@@ -173,9 +173,12 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
-                sigma_px=1.0, max_angle_deg=30.0) -> RefinedHole:
+                sigma_px=1.0, max_angle_deg=30.0, polarity: int | None = None,
+                min_coverage: float = 0.4) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
+    ``polarity`` +1 requires the part to be brighter than the hole (-1 darker; None: either), and
+    ``min_coverage`` is the fraction of the rim's angular sectors that must hold edge points.
     Raises EstimationError when no rim is found in the ROI.
     """
     c0 = np.asarray(center_ab, float)
@@ -233,7 +236,9 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         if best is not None:
             cosang, _, _ = expected_cos(best_c)
             best = (best[0], best[1], best[2], best[1] * cosang > cmin)
-    if best is None or best[0] < 0.4 * n_sec:
+    if best is not None and polarity is not None and best[1] != polarity:
+        raise EstimationError("the closed edge in the region of interest is brighter inside (a highlight)")
+    if best is None or best[0] < min_coverage * n_sec:
         raise EstimationError("no closed rim found in the hole's region of interest")
     c0 = best_c
     _, dist, _ = expected_cos(c0)
