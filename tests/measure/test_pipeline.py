@@ -86,3 +86,22 @@ def test_data_gaps_are_not_holes(scene_camera, plate, errors_vs_truth, rng):
     d_err, _, cd_err, found = errors_vs_truth(s, m)
     assert found == len(s.truth["holes"]) and len(m.holes) == len(s.truth["holes"])
     assert np.all(np.abs(d_err) < 0.006) and np.all(np.abs(cd_err) < 0.006)
+
+
+def test_hole_without_floor_points_and_round_gap(scene_camera, plate, errors_vs_truth):
+    """A hole whose floor the sensor did not see (no point inside) is still measured; a round gap in
+    the cloud over plain plate top (no dark rim in the image) is not a hole."""
+    s = plate(3, "plain")
+    P = s.cloud_mm
+    h = s.truth["holes"][0]
+    c = np.asarray(h["center_mm"], float)
+    r = h["diameter_mm"] / 2
+    lat = np.hypot(P[:, 0] - c[0], P[:, 1] - c[1])
+    # The gap: 0.9 mm radius, 2.5 mm from the rim, on the side away from the boundary.
+    nrm = np.asarray(s.truth["lines"][0]["outward_normal"], float)[:2]
+    g = c[:2] - (r + 2.5) * nrm / np.linalg.norm(nrm)
+    keep = (lat > r) & (np.hypot(P[:, 0] - g[0], P[:, 1] - g[1]) > 0.9)
+    m = measure_part(s.image, P[keep], scene_camera(s))
+    d_err, _, cd_err, found = errors_vs_truth(s, m)
+    assert found == 1 and len(m.holes) == 1
+    assert abs(d_err[0]) < 0.006 and abs(cd_err[0]) < 0.006
