@@ -48,7 +48,7 @@ def test_middlebury_precision_recall(shared_data):
     precision = float(np.mean(cKDTree(gp).query(both)[0] <= 2.0))
     recall = float(np.mean(cKDTree(both).query(gp)[0] <= 2.0))
     print(f"middlebury: path {res.path}, both {len(both)}, precision {precision:.3f}, recall {recall:.3f}")
-    # measured 0.89 / 0.89 (docs/fuse.md); floors leave room for platform differences only
+    # measured 0.89 / 0.89 (README, stage reference: fuse); floors leave room for platform differences only
     assert precision >= 0.8 and recall >= 0.8
     assert on_int == 1.0   # 'both' means an intensity edge within 2 px, by construction
 
@@ -63,7 +63,7 @@ def test_pcl_kinect_completes(shared_data, cli, tmp_path, frame):
     assert r["path"] in ("corners", "fallback")
     A = np.array(r["affine_range_to_intensity"])
     # documented as registered, but the fusion finds scale ~0.98 and a ~9 px shift here (see
-    # docs/fuse.md: the scene's few depth edges pin it down to several px): a near-identity,
+    # README, stage reference, fuse: the scene's few depth edges pin it down to several px): a near-identity,
     # within 20 px at the image corners
     assert _corners_shift(A, 640, 480) < 20.0
     e = r["edges"]

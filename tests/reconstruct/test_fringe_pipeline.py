@@ -70,7 +70,7 @@ def test_shadows_and_saturation_are_masked_or_recovered():
 
 def test_recovered_saturated_pixels_are_accurate():
     # without a camera PSF: a 3-of-4 subset is sensitive to the 2nd harmonic of the gamma fringe,
-    # which the PSF attenuates at 6 px per fringe and the subset LUT cannot know (see docs/fringe.md)
+    # which the PSF attenuates at 6 px per fringe and the subset LUT cannot know (see the README, stage reference: fringe)
     sim, rec, err = _run(2, texture="shiny", blur_sigma_px=0.0)
     rc = rec.decoded.recovered & (sim.label == TOP)
     assert rc.sum() > 100

@@ -173,7 +173,7 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
         for k, res in enumerate(options):
             d, _ = tree.query(rp @ res.matrix[:2, :2].T + res.matrix[:2, 2], distance_upper_bound=1.0)
             frac = float(np.mean(np.isfinite(d)))
-            key = frac - (0.0, 0.10)[k]   # the affine must earn 10 points of agreement (see docs/fuse.md)
+            key = frac - (0.0, 0.10)[k]   # the affine must earn 10 points of agreement (see the README, stage reference: fuse)
             if best is None or key > best[0]:
                 best = (key, T, res, frac)
     if best is None:

@@ -258,7 +258,7 @@ class PlateScene:
     calib : dict
         Camera calibration (``image_size``, ``K``, ``dist``, ``R``, ``t``; ``X_cam = R X + t``).
     truth : dict
-        Ground truth and every drawn parameter (see ``docs/sim_plate.md``).
+        Ground truth and every drawn parameter (see the README, stage reference: simulated plate).
     geometry : PlateGeometry
     camera : SimCamera
     label : ndarray (H, W) int8

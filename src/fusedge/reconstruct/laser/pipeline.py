@@ -158,7 +158,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     stripe_method : {"gaussian", "centroid", "skeleton"}
     icp_method : {"none", "point_to_point", "point_to_plane"}
         Final ICP after the nominal rotation, the corner alignment and the height-image alignment.
-        Off by default: on simulated scans it moved the views away from the truth (see docs/laser.md).
+        Off by default: on simulated scans it moved the views away from the truth (see the README, stage reference: laser).
     pitch_mm : float
         Height-map grid pitch.
     platform_threshold_mm : float
