@@ -69,19 +69,24 @@ def camera_from_dict(obj, path=None) -> Camera:
     return Camera.create(K, dist, R, t, size)
 
 
-def read_calibration(path: str | os.PathLike) -> Camera:
-    """Read and validate a calibration JSON file."""
+def read_json_file(path: str | os.PathLike, what: str = "calibration") -> tuple[object, Path]:
+    """Parse a JSON file; InputError naming the file when it is missing, a folder, not text or bad JSON."""
     p = Path(path)
     if not p.exists():
-        raise InputError("calibration file not found", p)
+        raise InputError(f"{what} file not found", p)
     if p.is_dir():
-        raise InputError("is a directory, expected a calibration JSON file", p)
+        raise InputError(f"is a directory, expected a {what} JSON file", p)
     try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
+        return json.loads(p.read_text(encoding="utf-8")), p
     except UnicodeDecodeError:
         raise InputError("not a text (JSON) file", p) from None
     except json.JSONDecodeError as e:
         raise InputError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", p) from None
+
+
+def read_calibration(path: str | os.PathLike) -> Camera:
+    """Read and validate a calibration JSON file."""
+    obj, p = read_json_file(path, "calibration")
     return camera_from_dict(obj, p)
 
 

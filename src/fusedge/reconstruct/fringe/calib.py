@@ -23,7 +23,6 @@ axis, ``s`` projector px per mm on the reference plane; see :mod:`.triangulation
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -201,15 +200,7 @@ def fringe_calibration_from_dict(obj, path=None) -> FringeCalibration:
 
 def read_fringe_calibration(path: str | os.PathLike) -> FringeCalibration:
     """Read and validate FRINGE.json."""
-    p = Path(path)
-    if not p.exists():
-        raise InputError("fringe calibration file not found", p)
-    if p.is_dir():
-        raise InputError("is a directory, expected a FRINGE.json file", p)
-    try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise InputError("not a text (JSON) file", p) from None
-    except json.JSONDecodeError as e:
-        raise InputError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", p) from None
+    from fusedge.io.calibration import read_json_file
+
+    obj, p = read_json_file(path, "fringe calibration")
     return fringe_calibration_from_dict(obj, p)

@@ -21,7 +21,6 @@ point moves toward smaller rows (-1, the default) or larger rows (+1).
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,15 +180,9 @@ def laser_calibration_from_dict(obj, scan_dir: str | os.PathLike, path=None, *, 
 def read_laser_calibration(path: str | os.PathLike, scan_dir: str | os.PathLike | None = None, *,
                            check_files: bool = True) -> LaserCalibration:
     """Read and validate LASER.json (frames resolved against ``scan_dir``, default its folder)."""
-    p = Path(path)
-    if not p.exists():
-        raise InputError("laser calibration file not found", p)
-    if p.is_dir():
-        raise InputError("is a directory, expected a LASER.json file", p)
-    try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"not valid JSON ({e})", p) from None
+    from fusedge.io.calibration import read_json_file
+
+    obj, p = read_json_file(path, "laser calibration")
     return laser_calibration_from_dict(obj, p.parent if scan_dir is None else scan_dir, p, check_files=check_files)
 
 
