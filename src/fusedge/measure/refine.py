@@ -74,6 +74,18 @@ def _backproject(cam, frame, e: SubpixelEdges):
     return frame.to_2d(X[ok]), ok
 
 
+def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what):
+    """Sub-pixel Canny edges inside the ROI and their plane coordinates (mm)."""
+    mask, bbox = _roi_mask(polys_in, polys_out, image.shape)
+    if mask.size == 0:
+        raise EstimationError(f"{what} ROI falls outside the image")
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
+    if len(e) < 12:
+        raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
+    ab, ok = _backproject(cam, frame, e)
+    return e.select(ok), ab
+
+
 def _image_direction(cam, frame, ab, dir_ab, uv):
     """Unit image direction of the plane direction ``dir_ab`` at plane points ``ab`` (pixels ``uv``)."""
     step_mm = 0.01
@@ -188,14 +200,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = np.column_stack([np.cos(th), np.sin(th)])
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    mask, bbox = _roi_mask([poly_out], [poly_in], image.shape)
-    if mask.size == 0:
-        raise EstimationError("hole ROI falls outside the image")
-    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
-    if len(e) < 12:
-        raise EstimationError("no 2-D edges in the hole's region of interest")
-    ab, ok = _backproject(cam, frame, e)
-    e = e.select(ok)
+    e, ab = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole")
     # Local linear map from plane directions to image directions at every edge point.
     n_pts = len(ab)
     Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
@@ -277,14 +282,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
-    mask, bbox = _roi_mask([poly], [], image.shape)
-    if mask.size == 0:
-        raise EstimationError("line ROI falls outside the image")
-    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
-    if len(e) < 12:
-        raise EstimationError("no 2-D edges in the boundary's region of interest")
-    ab, ok = _backproject(cam, frame, e)
-    e = e.select(ok)
+    e, ab = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary")
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
     duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
