@@ -31,6 +31,27 @@ def _normaliser(pts: np.ndarray) -> np.ndarray:
     return T
 
 
+def solve_dlt(src, dst_xy, what: str) -> np.ndarray:
+    """Normalised DLT: the matrix M with ``dst ~ M [src, 1]`` for (N, k) ``src`` and (N, 2) ``dst``.
+
+    Returns the 3 x (k + 1) matrix (3x4 projection for k = 3, 3x3 homography for k = 2) in the
+    original (denormalised) coordinates, up to scale. Raises EstimationError when degenerate.
+    """
+    Ts, Td = _normaliser(src), _normaliser(dst_xy)
+    sn = np.c_[src, np.ones(len(src))] @ Ts.T
+    dn = (np.c_[dst_xy, np.ones(len(dst_xy))] @ Td.T)[:, :2]
+    m = sn.shape[1]
+    A = np.zeros((2 * len(src), 3 * m))
+    A[0::2, 0:m] = sn
+    A[0::2, 2 * m :] = -dn[:, :1] * sn
+    A[1::2, m : 2 * m] = sn
+    A[1::2, 2 * m :] = -dn[:, 1:2] * sn
+    _, sv, vt = np.linalg.svd(A)
+    if sv[-2] < 1e-10 * sv[0]:
+        raise EstimationError(f"{what}: points are degenerate (coplanar or collinear)")
+    return np.linalg.inv(Td) @ vt[-1].reshape(3, m) @ Ts
+
+
 def project_with_P(P, points_mm) -> np.ndarray:
     """(N, 3) -> (N, 2) with a 3x4 projection matrix (eq. (4)-(5))."""
     X = _as_points(points_mm, "points_mm", 3)
@@ -52,20 +73,8 @@ def estimate_projection_dlt(points_mm, uv_px) -> DLTResult:
         raise EstimationError(f"DLT: {len(X)} scene points but {len(u)} image points")
     if len(X) < 6:
         raise EstimationError(f"DLT needs >= 6 control point pairs, got {len(X)}")
-    T3, T2 = _normaliser(X), _normaliser(u)
-    Xn = (np.c_[X, np.ones(len(X))] @ T3.T)
-    un = (np.c_[u, np.ones(len(u))] @ T2.T)[:, :2]
     n = len(X)
-    A = np.zeros((2 * n, 12))
-    A[0::2, 0:4] = Xn
-    A[0::2, 8:12] = -un[:, :1] * Xn
-    A[1::2, 4:8] = Xn
-    A[1::2, 8:12] = -un[:, 1:2] * Xn
-    _, sv, vt = np.linalg.svd(A)
-    if sv[-2] < 1e-10 * sv[0]:
-        raise EstimationError("DLT: control points are degenerate (coplanar or collinear)")
-    Pn = vt[-1].reshape(3, 4)
-    P = np.linalg.inv(T2) @ Pn @ T3
+    P = solve_dlt(X, u, "DLT: control points")
     P /= np.linalg.norm(P[2, :3])
     h = np.c_[X, np.ones(n)] @ P.T
     if np.median(h[:, 2]) < 0:

@@ -146,21 +146,9 @@ def _fit_affine_lsq(s, d):
 def _fit_projective_lsq(s, d):
     if s.shape[1] != 2:
         raise ShapeError("projective fit is 2-D only (a homography)")
-    from fusedge.geometry.dlt import _normaliser
+    from fusedge.geometry.dlt import solve_dlt
 
-    Ts, Td = _normaliser(s), _normaliser(d)
-    sn = np.c_[s, np.ones(len(s))] @ Ts.T
-    dn = np.c_[d, np.ones(len(d))] @ Td.T
-    n = len(s)
-    A = np.zeros((2 * n, 9))
-    A[0::2, 0:3] = sn
-    A[0::2, 6:9] = -dn[:, :1] * sn
-    A[1::2, 3:6] = sn
-    A[1::2, 6:9] = -dn[:, 1:2] * sn
-    _, sv, vt = np.linalg.svd(A)
-    if sv[-2] < 1e-10 * sv[0]:
-        raise EstimationError("projective fit: points are degenerate")
-    H = np.linalg.inv(Td) @ vt[-1].reshape(3, 3) @ Ts
+    H = solve_dlt(s, d, "projective fit")
     return H / H[2, 2]
 
 
