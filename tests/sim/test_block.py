@@ -112,7 +112,10 @@ def test_simulator_shares_no_code_with_what_it_tests():
             mods.add(node.module)
         elif isinstance(node, ast.Import):
             mods.update(a.name for a in node.names)
-    assert {m for m in mods if m.startswith("fusedge")} <= {"fusedge.errors", "fusedge.types"}
+    # Within the sim stage modules may share (the file helpers of sim._ply); nothing outside it
+    # but errors and types.
+    outside = {m for m in mods if m.startswith("fusedge") and not m.startswith("fusedge.sim.")}
+    assert outside <= {"fusedge.errors", "fusedge.types"}
 
 
 def test_cli_out_is_a_file(cli, tmp_path):

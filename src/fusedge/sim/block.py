@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusedge.sim._ply import atomic_write
 from fusedge.errors import InputError
 
 FEATURE_KINDS = ("triangle", "rectangle", "circle", "notch")
@@ -412,23 +413,6 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
                       g.corner_labels(), shadow_dir, float(shadow_len), g, seed)
 
 
-def _atomic_write(path, write) -> None:
-    import os
-    import tempfile
-    from pathlib import Path
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_block_scene(scene: BlockScene, out_dir) -> dict:
     """Write ``range.tiff`` (float32 depth mm), ``intensity.png``, ``truth.json``; returns the paths."""
     import json
@@ -440,13 +424,13 @@ def write_block_scene(scene: BlockScene, out_dir) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"range": out / "range.tiff", "intensity": out / "intensity.png", "truth": out / "truth.json"}
-    _atomic_write(paths["range"], lambda p: tifffile.imwrite(p, scene.range_mm))
+    atomic_write(paths["range"], lambda p: tifffile.imwrite(p, scene.range_mm))
 
     def _png(p):
         if not cv2.imwrite(str(p), scene.intensity):
             raise InputError("could not write PNG", p)
 
-    _atomic_write(paths["intensity"], _png)
+    atomic_write(paths["intensity"], _png)
     text = json.dumps(scene.truth_dict(), indent=2) + "\n"
-    _atomic_write(paths["truth"], lambda p: Path(p).write_text(text))
+    atomic_write(paths["truth"], lambda p: Path(p).write_text(text))
     return {k: str(v) for k, v in paths.items()}

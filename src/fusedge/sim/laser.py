@@ -24,13 +24,12 @@ This module imports nothing from fusedge but ``errors``/``types`` and ``fusedge.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from fusedge.sim._ply import atomic_write
 from fusedge.errors import InputError
 from fusedge.sim.block import BlockGeometry, make_block
 
@@ -263,18 +262,6 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
     return np.clip(np.rint(img), 0, 255).astype(np.uint8), int(len(uv))
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _write_png(path, image: np.ndarray) -> None:
     import cv2
 
@@ -328,17 +315,17 @@ def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: i
         for j, y0 in enumerate(ys):
             img, _ = render_frame(scene, rig, float(y0), rng, **render_kw)
             name = f"frame_{j:03d}.png"
-            _atomic(out / folder / name, lambda p, im=img: _write_png(p, im))
+            atomic_write(out / folder / name, lambda p, im=img: _write_png(p, im))
             n_w, d_w = rig.laser_plane_world(float(y0))
             frames.append({"file": name, "laser_plane_cam": rig.plane_to_cam(n_w, d_w)})
         views.append({"folder": folder, "nominal_rotation_deg": float(nom), "frames": frames})
     n_p = rig.R_cam_from_world @ np.array([0.0, 0.0, 1.0])
     laser = {"image_size": list(rig.image_size), "K": rig.K.tolist(), "dist": rig.dist.tolist(),
              "platform_plane_cam": [*n_p.tolist(), float(n_p @ rig.t_cam_from_world)], "views": views}
-    _atomic(out / "laser.json", lambda p: Path(p).write_text(json.dumps(laser, indent=1) + "\n"))
+    atomic_write(out / "laser.json", lambda p: Path(p).write_text(json.dumps(laser, indent=1) + "\n"))
     T0inv = np.linalg.inv(poses[0])
     hmap, origin = truth_height_map(block, poses[0])
-    _atomic(out / "truth_height.tiff", lambda p: tifffile.imwrite(p, hmap))
+    atomic_write(out / "truth_height.tiff", lambda p: tifffile.imwrite(p, hmap))
     truth = {
         "schema_version": 1,
         "seed": seed,
@@ -360,5 +347,5 @@ def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: i
         "laser_elev_deg": rig.laser_elev_deg,
         "n_frames": n_frames,
     }
-    _atomic(out / "truth.json", lambda p: Path(p).write_text(json.dumps(truth, indent=1) + "\n"))
+    atomic_write(out / "truth.json", lambda p: Path(p).write_text(json.dumps(truth, indent=1) + "\n"))
     return truth
