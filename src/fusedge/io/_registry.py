@@ -149,3 +149,14 @@ def check_suffix(path: str | os.PathLike, suffix: str) -> None:
     """Writers: the output name must carry the format's suffix (readers dispatch on it)."""
     if suffix_of(path) != suffix:
         raise InputError(f"output file must end in {suffix}", path)
+
+
+def positive_scale(value, name: str, unit: str = "") -> float:
+    """``value`` as a finite float > 0, else InputError naming the argument ``name``."""
+    try:
+        scale = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"must be a number, got {value!r}", name) from None
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"must be finite and > 0{unit}, got {scale}", name)
+    return scale

@@ -17,7 +17,6 @@ point sat. ``scale_to_mm`` converts the file's unit (e.g. 1000 for metres).
 from __future__ import annotations
 
 import io
-import math
 import os
 import warnings
 from pathlib import Path
@@ -28,7 +27,9 @@ from fusedge.errors import InputError
 from fusedge.io import pcd as _pcd  # noqa: F401  (registers .pcd)
 from fusedge.io import ply as _ply  # noqa: F401  (registers .ply)
 from fusedge.io._atomic import atomic_path
-from fusedge.io._registry import RawCloud, check_suffix, check_points, load_npy, read_input_bytes, reader_for, register
+from fusedge.io._registry import (
+    RawCloud, check_points, check_suffix, load_npy, positive_scale, read_input_bytes, reader_for, register,
+)
 from fusedge.io.images import decode_raster
 from fusedge.types import PointCloud
 
@@ -146,12 +147,7 @@ def read_cloud(path: str | os.PathLike, *, scale_to_mm: float = 1.0) -> PointClo
         bad ``scale_to_mm``, "no valid points" when nothing finite is left.
     """
     p = Path(path)
-    try:
-        scale = float(scale_to_mm)
-    except (TypeError, ValueError):
-        raise InputError(f"must be a number, got {scale_to_mm!r}", "scale_to_mm") from None
-    if not (math.isfinite(scale) and scale > 0):
-        raise InputError(f"must be finite and > 0, got {scale}", "scale_to_mm")
+    scale = positive_scale(scale_to_mm, "scale_to_mm")
     reader = reader_for(p)
     raw = reader(read_input_bytes(p), p)
     xyz = np.asarray(raw.xyz, dtype=np.float64).reshape(-1, 3)

@@ -10,14 +10,13 @@ A stored 0 or NaN (and inf) means "no measurement" and becomes NaN.
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from fusedge.errors import InputError
-from fusedge.io._registry import load_npy, read_input_bytes, suffix_of
+from fusedge.io._registry import load_npy, positive_scale, read_input_bytes, suffix_of
 from fusedge.io.images import decode_raster
 
 __all__ = ["read_range_image", "RANGE_IMAGE_SUFFIXES"]
@@ -53,12 +52,7 @@ def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float
         raise InputError(f"unsupported range-image format '{sfx}'; supported: {' '.join(RANGE_IMAGE_SUFFIXES)}", p)
     scale = depth_scale_mm_per_count
     if scale is not None:
-        try:
-            scale = float(scale)
-        except (TypeError, ValueError):
-            raise InputError(f"must be a number, got {scale!r}", "depth_scale_mm_per_count") from None
-        if not (math.isfinite(scale) and scale > 0):
-            raise InputError(f"must be finite and > 0 (mm per count), got {scale}", "depth_scale_mm_per_count")
+        scale = positive_scale(scale, "depth_scale_mm_per_count", " (mm per count)")
     data = read_input_bytes(p)
     if sfx == ".npy":
         arr = load_npy(data, p)
