@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -35,19 +33,12 @@ from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe,
 from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
 from fusedge.sim.plate import TOP
 
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
+
 TEXTURES = ("plain", "fibre", "shiny")
 
 
-def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+machine = machine_line
 
 
 def accuracy(args, root: Path) -> list[dict]:

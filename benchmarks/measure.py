@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -26,15 +24,10 @@ from fusedge.measure.pipeline import measure_part
 from fusedge.measure.repeat import repeat_stats, sim_crb, simulated_runs
 from fusedge.sim.plate import simulate_plate
 
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
-def machine() -> str:
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = float("nan")
-    return (f"{platform.node()} | {platform.processor() or platform.machine()} | {os.cpu_count()} cores | "
-            f"Python {platform.python_version()} | numpy {np.__version__} | load avg {load:.1f} | "
-            f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M UTC}")
+
+machine = machine_line
 
 
 def errors(scene, m):

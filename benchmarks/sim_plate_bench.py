@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -27,17 +25,10 @@ import numpy as np
 
 from fusedge.sim.plate import simulate_plate, write_plate_scene
 
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+_machine = machine_line
 
 
 def _edge_errors(sc) -> np.ndarray:
