@@ -241,8 +241,8 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             seeds_h = [(c, r, False) for c, r in sh]
             seeds_l = [(p, d, None) for p, d in sl]
             inner = outer = 0.25
-        T["seeds2d"] = 1e3 * (time.perf_counter() - tic)
-        tic = time.perf_counter()
+            T["seeds2d"] = 1e3 * (time.perf_counter() - tic)  # whole-image Canny + Hough
+            tic = time.perf_counter()
         for c_ab, r, empty in seeds_h:
             try:
                 # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a

@@ -6,13 +6,12 @@ Loads and validates the three inputs, measures, evaluates a recipe, and writes `
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
 import cv2
 
-from fusedge.errors import InputError, NothingFoundError
+from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.io import atomic_path, read_cloud, read_image, write_json_atomic
 from fusedge.io.calibration import check_cloud_projects, check_image_fits, read_calibration
 from fusedge.measure.config import MeasureConfig
@@ -46,12 +45,8 @@ def run_measure(image_path, cloud_path, calib_path, out_dir=None, *, config: Mea
         m = measure_part(image, points, camera, config=cfg, timing_ms={"load": load_ms})
     except InputError as e:
         raise InputError(str(e), cloud_path) from None
-    except Exception as e:  # EstimationError: e.g. no plane in the cloud
-        from fusedge.errors import EstimationError
-
-        if isinstance(e, EstimationError):
-            raise NothingFoundError(f"{cloud_path}: {e}") from None
-        raise
+    except EstimationError as e:  # e.g. no plane in the cloud
+        raise NothingFoundError(f"{cloud_path}: {e}") from None
     if not m.holes:
         why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
         raise NothingFoundError(f"{image_path}: no hole found ({m.mode} mode; {why})")
