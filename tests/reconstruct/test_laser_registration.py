@@ -134,3 +134,52 @@ def test_height_image_alignment_recovers_planar_pose(rng):
     # Complete, noise-free surfaces: the 0.25 mm grid's interpolation limits ECC to ~0.01 deg and
     # a few hundredths of a mm.
     assert ang < 0.03 and dist < 0.05, (ang, dist)
+
+
+def _stripe_scan(b, T_platform_from_block, *, step=0.8, du=0.3, noise=0.0, rng=None):
+    """The top face of block ``b`` placed by ``T_platform_from_block``, sampled as a laser scan does:
+    stripes along x every ``du`` mm, one per frame every ``step`` mm in y.  Returns (points, frames)."""
+    Tinv = np.linalg.inv(T_platform_from_block)
+    ys = np.arange(-120.0, 120.0, step)
+    xs = np.arange(-120.0, 120.0, du)
+    X, Y = np.meshgrid(xs, ys)
+    F = np.broadcast_to(np.arange(len(ys))[:, None], X.shape)
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    hb = b.height_at(xy @ Tinv[:2, :2].T + Tinv[:2, 3])
+    on = hb >= b.height_mm - 1e-9
+    P = np.column_stack([xy[on], np.full(on.sum(), b.height_mm)])
+    if noise:
+        P[:, 2] += rng.normal(0, noise, len(P))
+    return P, F.ravel()[on]
+
+
+@pytest.mark.parametrize("deg0, deg1, spread_biased",
+                         [(0.25, 90.3, False), (0.23, 89.25, True), (2.66, 270.26, True), (1.0, 181.0, False)])
+def test_outline_model_removes_the_stripe_parallel_bias(deg0, deg1, spread_biased):
+    # Views whose outline edges run within a few tenths of a degree of the stripes (the case that
+    # left two simulated views 0.13-0.14 deg off): with the frames known, the outline model
+    # (fusedge.reconstruct.laser.outline) registers noise-free scans within 0.05 deg (measured
+    # 0.003-0.038 deg); spreading each stripe over one step alone leaves 0.087-0.092 deg in two of
+    # these cases.  Where an edge meets no stripe end at all its place across the stripes is known
+    # only to the gap: the translation is then good to half a scan step (0.4 mm; measured up to
+    # 0.21 mm in the first two cases, where both views have such edges), else to 0.1 mm.
+    b = make_block(4)
+    c = np.array([b.length_mm / 2, b.width_mm / 2, 0])
+    poses = []
+    for deg, t in ((deg0, (0.0, 0.0)), (deg1, (3.0, -2.0))):
+        T = rotation_z(deg)
+        T[:3, 3] = np.r_[t, 0.0] - T[:3, :3] @ c
+        poses.append(T)
+    (P0, f0), (P1, f1) = (_stripe_scan(b, T) for T in poses)
+    T_true = poses[0] @ np.linalg.inv(poses[1])
+    init = rotation_z(-round(deg1 / 90) * 90.0)
+    step = (np.array([0.0, 1.0]), 0.8)
+    A = align_height_images(P1, P0, init=init, source_scan_step=step, target_scan_step=step,
+                            source_frames=f1, target_frames=f0)
+    B = align_height_images(P1, P0, init=init, source_scan_step=step, target_scan_step=step)
+    ang_model, dist_model = _pose_error(A, T_true, at=(0, 0, 0))
+    ang_spread, _ = _pose_error(B, T_true, at=(0, 0, 0))
+    both_parallel = abs(deg0 - round(deg0 / 90) * 90) < 0.4 and abs(deg1 - round(deg1 / 90) * 90) < 0.8
+    assert ang_model < 0.05 and dist_model < (0.4 if both_parallel else 0.1), (ang_model, dist_model, ang_spread)
+    if spread_biased:
+        assert ang_spread > 0.08, ang_spread

@@ -137,3 +137,41 @@ def test_real_gage_profile_transposed(shared_data):
     # Measured: 540 of 555; the other 15 are on faint glow beside the teeth (peaks 26-60 GL, just
     # above the default 10 %-of-maximum threshold) and one off-centre fit in a saturated column.
     assert np.mean(near[rows, np.rint(x).astype(int)] > 100) > 0.95
+
+
+def _segment_image(rng, c0, c1, *, w=160, h=60, row=30.3, slope=0.02, sigma=1.3, amp=150.0, noise=1.5):
+    """A Gaussian line from column c0 to column c1 (fractional), blurred along it as across it (the
+    sum of a dense row of isotropic Gaussian dots, as a lens images a line that stops at an edge)."""
+    from scipy.special import erf
+
+    cols = np.arange(w)[None, :]
+    rows = np.arange(h)[:, None]
+    centre = row + slope * (cols - c0)
+    along = 0.5 * (erf((cols - c0) / (np.sqrt(2) * sigma)) - erf((cols - c1) / (np.sqrt(2) * sigma)))
+    img = amp * along * np.exp(-((rows - centre) ** 2) / (2 * sigma**2)) + 10
+    img = img + rng.normal(0, noise, size=img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_subpixel_segment_ends(rng):
+    # Where a stripe stops at the edge of a face the kept columns end at a whole column, up to one
+    # column inside the true end whatever the edge's position in the pixel grid; the sub-pixel ends
+    # (where the brightness falls to half) follow it.  Truth: the segment's ends c0, c1.
+    errs, whole = [], []
+    for k in range(20):
+        c0, c1 = 30.0 + k * 0.05 + 0.013, 120.0 + k * 0.07 + 0.031
+        st = extract_stripe(_segment_image(rng, c0, c1))
+        ends = st.end_uv_px
+        assert ends.shape == (2, 2)
+        e = np.sort(ends[:, 0])
+        errs += [e[0] - c0, e[1] - c1]
+        whole += [st.uv_px[0, 0] - c0, st.uv_px[-1, 0] - c1]
+        # the end's row lies on the line (slope 0.02 px per column)
+        row_true = 30.3 + 0.02 * (ends[:, 0] - c0)
+        assert np.max(np.abs(ends[:, 1] - row_true)) < 0.1
+    errs, whole = np.asarray(errs), np.asarray(whole)
+    # Linear interpolation of the erf between two columns (sigma 1.3 px) and the 1.5 GL noise: a
+    # few hundredths of a column; the whole-column ends scatter over [-0.5, +0.5) plus that bias.
+    assert np.max(np.abs(errs)) < 0.1, errs
+    assert np.ptp(whole) > 0.5
+    assert np.all(np.isfinite(st.all_uv_px)) and len(st.all_uv_px) == st.n_points + 2

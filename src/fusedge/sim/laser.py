@@ -228,9 +228,20 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
     vis = _visible(scene, rig, P)
     uv = rig.project(P)
     inside = (uv[:, 0] > -3) & (uv[:, 0] < w + 2) & (uv[:, 1] > -3) & (uv[:, 1] < h + 2)
-    seg = np.r_[np.linalg.norm(np.diff(uv, axis=0), axis=1), 0.0]
-    if len(seg) > 2:  # a jump (wall, occlusion) is not a lit line: cap the splat weight
-        seg = np.minimum(seg, 2.5 * float(np.median(seg[np.isfinite(seg)])))
+    # Each sample stands for 0.1 mm of the lit line; its light is spread over the image length of
+    # that piece: the mean of its distances to the previous and the next sample, leaving out a
+    # jump (a wall, an occlusion, the edge of a face), which is no lit line.  (A one-sided length
+    # capped at a jump made the last sample before every jump up to 2.5x too bright: a bright dot
+    # at one end of every stripe segment, which moved that end outward by ~0.15 mm.)
+    gap = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+    if len(gap) >= 2 and np.isfinite(gap).any():
+        med = float(np.median(gap[np.isfinite(gap)]))
+        gap = np.where(np.isfinite(gap) & (gap <= 2.5 * med), gap, np.nan)
+        both = np.column_stack([np.r_[np.nan, gap], np.r_[gap, np.nan]])
+        n_ok = np.isfinite(both).sum(axis=1)
+        seg = np.where(n_ok > 0, np.nansum(both, axis=1) / np.maximum(n_ok, 1), med)
+    else:
+        seg = np.ones(len(uv))
     keep = vis & inside & np.isfinite(uv).all(1)
     uv, P, seg = uv[keep], P[keep], seg[keep]
     amp = peak * scene.albedo(P[:, :2]) if len(P) else np.zeros(0)

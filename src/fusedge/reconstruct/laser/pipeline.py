@@ -69,10 +69,11 @@ def _read_grey(path: Path) -> np.ndarray:
 
 
 def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method: str = "gaussian",
-                     workers: int = 2) -> tuple[np.ndarray, int]:
+                     workers: int = 2) -> tuple[np.ndarray, int, np.ndarray]:
     """Extract and triangulate every frame of one view.
 
-    Returns (points (N, 3) in the platform frame, number of stripe centres)."""
+    Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
+    of every point)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
@@ -86,10 +87,10 @@ def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method:
         if st.n_points == 0:
             return np.zeros((0, 3))
         if calib.kind == "sheet":
-            X = triangulate_sheet(st.uv_px, calib.camera, frame.laser_plane_cam, T_pc)
+            X = triangulate_sheet(st.all_uv_px, calib.camera, frame.laser_plane_cam, T_pc)
         else:
             try:
-                X = triangulate_paper(st.uv_px, frame.index, calib.paper)
+                X = triangulate_paper(st.all_uv_px, frame.index, calib.paper)
             except EstimationError:
                 return np.zeros((0, 3))
         return X[np.isfinite(X).all(axis=1)]
@@ -100,7 +101,8 @@ def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method:
     else:
         parts = [one(f) for f in view.frames]
     n = sum(len(p) for p in parts)
-    return (np.vstack(parts) if parts else np.zeros((0, 3))), n
+    frames = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+    return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames
 
 
 def scan_step(calib: LaserCalibration, view_index: int):
@@ -184,28 +186,32 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
 
     # 1-2. stripes and triangulation
     t = time.perf_counter()
-    raw, n_centres = [], []
+    raw, n_centres, raw_frames = [], [], []
     for k in range(len(calib.views)):
-        P, n = triangulate_view(calib, k, stripe_method=stripe_method, workers=workers)
+        P, n, fr = triangulate_view(calib, k, stripe_method=stripe_method, workers=workers)
         raw.append(P)
         n_centres.append(n)
+        raw_frames.append(fr)
     timing["stripes_triangulation_s"] = time.perf_counter() - t
 
     # 3. platform removal and registration
     t = time.perf_counter()
-    obj = [P[remove_platform(P, threshold_mm=platform_threshold_mm)] for P in raw]
+    above = [remove_platform(P, threshold_mm=platform_threshold_mm) for P in raw]
+    obj = [P[m] for P, m in zip(raw, above)]
+    obj_frames = [fr[m] for fr, m in zip(raw_frames, above)]
     n_stray = []
     for k, O in enumerate(obj):
         keep = drop_small_clusters(O)
         n_stray.append(int((~keep).sum()))
         obj[k] = O[keep]
+        obj_frames[k] = obj_frames[k][keep]
     for k, O in enumerate(obj):
         if len(O) < 50:
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
                                     f"(threshold {platform_threshold_mm} mm): is an object on it?")
     steps = [scan_step(calib, k) for k in range(len(calib.views))]
     regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm,
-                          scan_steps=steps)
+                          scan_steps=steps, frame_ids=obj_frames)
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     timing["registration_s"] = time.perf_counter() - t
 

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
+from fusedge.reconstruct.laser.outline import top_face_samples
 
 ICP_METHODS = ("point_to_point", "point_to_plane")
 REFINE_METHODS = ("none",) + ICP_METHODS
@@ -312,7 +313,7 @@ def _spread(P: np.ndarray, scan_step, pitch_mm: float) -> np.ndarray:
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
                         top_band_mm: float | None = 1.5, source_scan_step=None,
-                        target_scan_step=None) -> np.ndarray:
+                        target_scan_step=None, source_frames=None, target_frames=None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
 
@@ -330,21 +331,38 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     S = _pts(source_mm, "source_mm")
     D = _pts(target_mm, "target_mm")
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+
     # Each stripe stands for the surface half-way to its neighbours: spread every point over one
     # scan step along the scan direction (in its own view), so that an edge running along the
-    # stripes sits, on average, where it is instead of at the last stripe that hit it.
-    S = _spread(S, source_scan_step, pitch_mm)
-    D = _spread(D, target_scan_step, pitch_mm)
-    Sx = apply_transform(T, S)
-    if top_band_mm is not None:
+    # stripes sits, on average, where it is instead of at the last stripe that hit it -- or, with
+    # the frame of every point known, model the top face's outline between the stripes
+    # (:func:`fusedge.reconstruct.laser.outline.top_face_samples`).
+    def top(P, frames, step, Tv):
+        none = np.zeros((0, 2))
+        if top_band_mm is None:
+            return apply_transform(Tv, _spread(P, step, pitch_mm)), none, none
+        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        if frames is not None and step is not None:
+            xy, unknown, guessed, _ = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
+            Q = np.column_stack([xy, np.zeros(len(xy))])
+            unknown = unknown @ Tv[:2, :2].T + Tv[:2, 3]
+            guessed = guessed @ Tv[:2, :2].T + Tv[:2, 3]
+        else:
+            Q, unknown, guessed = _spread(P[m], step, pitch_mm), none, none
+        Q = apply_transform(Tv, Q)
         # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
         # part's outline and its pockets' rims) is the same in every view, unlike walls and floors.
-        def top(P):
-            zt = float(np.percentile(P[:, 2], 99.0))
-            Q = P[P[:, 2] > zt - top_band_mm].copy()
-            Q[:, 2] = 1.0
-            return Q
-        Sx, D = top(Sx), top(D)
+        Q[:, 2] = 1.0
+        return Q, unknown, guessed
+
+    Sx, unk_s, gue_s = top(S, source_frames, source_scan_step, T)
+    D, unk_d, gue_d = top(D, target_frames, target_scan_step, np.eye(4))
+
+    def mask_out(m, g, lo, pitch, shape):
+        if len(g):
+            ij = np.rint((g - lo) / pitch).astype(np.int64)
+            ok = (ij[:, 0] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[0])
+            m[ij[ok, 1], ij[ok, 0]] = 0
     lo = np.minimum(Sx[:, :2].min(0), D[:, :2].min(0)) - margin_mm
     hi = np.maximum(Sx[:, :2].max(0), D[:, :2].max(0)) + margin_mm
     W = np.eye(3, dtype=np.float32)  # ECC warp in mm (source coarse <- target), about ``lo``
@@ -353,6 +371,8 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         shape = (int(np.ceil((hi[1] - lo[1]) / pitch)) + 1, int(np.ceil((hi[0] - lo[0]) / pitch)) + 1)
         tmpl, m_t = _height_image(D, lo, pitch, shape)
         inp, m_i = _height_image(Sx, lo, pitch, shape)
+        for g, m in ((unk_s, m_i), (unk_d, m_t), (gue_s, m_i), (gue_d, m_t)):  # where the outline is unknown
+            mask_out(m, g, lo, pitch, shape)
         Wpx = W[:2].copy()
         Wpx[:, 2] /= pitch
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-7)
@@ -364,6 +384,28 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         W = np.eye(3, dtype=np.float32)
         W[:2] = Wpx
         W[:2, 2] *= pitch
+    if len(gue_s) or len(gue_d):
+        # The rotation found without the guessed gaps, the translation once more with them (at the
+        # finest level): where both views of a pair have edges along their stripes, those guesses
+        # are the only hold across the stripes.
+        tmpl, m_t = _height_image(D, lo, pitch, shape)
+        inp, m_i = _height_image(Sx, lo, pitch, shape)
+        mask_out(m_i, unk_s, lo, pitch, shape)
+        mask_out(m_t, unk_d, lo, pitch, shape)
+        Wt = np.eye(2, 3, dtype=np.float32)
+        Wt[:, 2] = W[:2, 2] / pitch
+        # rotation held: warp the input by W's rotation first (about the grid origin)
+        R2 = np.eye(2, 3, dtype=np.float32)
+        R2[:, :2] = W[:2, :2]
+        inp_r = cv2.warpAffine(inp, R2, (shape[1], shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        m_ir = cv2.warpAffine(m_i, R2, (shape[1], shape[0]), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        try:
+            Rinv = np.linalg.inv(W[:2, :2].astype(np.float64))
+            Wt[:, 2] = (Rinv @ W[:2, 2].astype(np.float64)) / pitch
+            _, Wt = cv2.findTransformECCWithMask(tmpl, inp_r, m_t, m_ir, Wt, cv2.MOTION_TRANSLATION, crit, 3)
+            W[:2, 2] = (W[:2, :2].astype(np.float64) @ (Wt[:, 2].astype(np.float64) * pitch)).astype(np.float32)
+        except (cv2.error, np.linalg.LinAlgError):
+            pass  # keep the translation found with the rotation
     # W maps target (view 0) grid mm -> source (coarse) grid mm, both about ``lo``.
     Wm = np.eye(3)
     Wm[:2, :2] = W[:2, :2]
@@ -402,7 +444,7 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                    max_dist_mm: float = 8.0, trim_fraction: float = 1.0, resample_mm: float | None = None,
                    support_mm: float = 3.0, planar_prealign: bool = True,
                    icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5,
-                   scan_steps: list | None = None) -> list[ViewRegistration]:
+                   scan_steps: list | None = None, frame_ids: list | None = None) -> list[ViewRegistration]:
     """Register every view's object points (platform removed) onto view 0's.
 
     Parameters
@@ -425,6 +467,10 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     scan_steps : list of (direction_xy, step_mm) or None
         Per view, the direction in which the stripes advance on a horizontal face and the advance
         per frame (see :func:`align_height_images`).
+    frame_ids : list of ndarray (N_k,) int or None
+        Per view, the frame each point came from; with ``scan_steps`` the alignment models where the
+        top face's outline lies between the stripes
+        (:func:`fusedge.reconstruct.laser.outline.top_face_samples`).
     """
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
@@ -454,8 +500,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         init, gate = T_coarse, max_dist_mm
         if planar_prealign:
             ss = scan_steps or [None] * len(V)
+            fi = frame_ids or [None] * len(V)
             init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
-                                       target_scan_step=ss[0])
+                                       target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0])
             gate = icp_max_dist_mm
         if method == "none":
             out.append(ViewRegistration(init, T_coarse, ck, None))

@@ -47,10 +47,19 @@ class Stripe:
     peak: np.ndarray
     saturated: np.ndarray
     n_rejected_ambiguous: int = 0
+    end_uv_px: np.ndarray | None = None
+    ambiguous_uv_px: np.ndarray | None = None
 
     @property
     def n_points(self) -> int:
         return int(self.uv_px.shape[0])
+
+    @property
+    def all_uv_px(self) -> np.ndarray:
+        """Every stripe point: the per-column centres, the sub-pixel segment ends (``end_uv_px``) and
+        both centres of the ambiguous columns (``ambiguous_uv_px``), (N + M + 2A, 2)."""
+        extra = [a for a in (self.end_uv_px, self.ambiguous_uv_px) if a is not None and len(a)]
+        return np.vstack([self.uv_px, *extra]) if extra else self.uv_px
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -133,6 +142,12 @@ def extract_stripe(
     Returns
     -------
     Stripe
+        With ``end_uv_px``: where each trimmed segment ends to a fraction of a column (the
+        column at which its brightness, interpolated between the last column kept and the first
+        one beyond, falls to ``trim_ends`` of the segment's; the row extrapolated along the
+        segment).  A whole-column end moves with the edge's position in the pixel grid by up to
+        a column: along an edge nearly parallel to the columns that is a slope error of up to
+        one column over the edge (measured, simulated block: 0.1-0.2 deg per edge).
     """
     if method not in METHODS:
         raise InputError(f"unknown stripe method {method!r}; choose one of {', '.join(METHODS)}")
@@ -169,6 +184,21 @@ def extract_stripe(
     second = np.where(above & ~in_main, st, -np.inf).max(axis=1)
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
+    # An ambiguous column may hold two real stripes (where a step's upper face and the surface
+    # below it are seen in the same columns): both runs' centroids, apart from the per-column centres.
+    amb_uv = np.zeros((0, 2))
+    if ambiguous.any():
+        ca = np.flatnonzero(ambiguous)
+        sa, aa, ra, ma = st[ca], above[ca], run_id[ca], in_main[ca]
+        sec_row = np.argmax(np.where(aa & ~ma, sa, -np.inf), axis=1)
+        sec_id = ra[np.arange(len(ca)), sec_row]
+        rows_h = np.arange(h)[None, :]
+        for sel in (ma, aa & (ra == sec_id[:, None])):
+            wts = np.where(sel, sa - thr, 0.0).astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cen = (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
+            ok = np.isfinite(cen)
+            amb_uv = np.vstack([amb_uv, np.column_stack([ca[ok].astype(np.float64), cen[ok]])])
     run_lo = np.argmax(in_main, axis=1)
     run_hi = h - 1 - np.argmax(in_main[:, ::-1], axis=1)
     # Centre the window on the main run (a saturated plateau can be wider than the window), and
@@ -223,32 +253,62 @@ def extract_stripe(
             with np.errstate(invalid="ignore", divide="ignore"):
                 centre = sums / cnts
     keep = has & np.isfinite(centre)
+    ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
-        keep = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends))
+        keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
+                                        st)
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
-    return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()))
+    return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
+                  end_uv_px=ends, ambiguous_uv_px=amb_uv)
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
-                       *, max_jump_px: float = 2.0, look_px: int = 6) -> np.ndarray:
-    """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe)."""
+                       st: np.ndarray, *, max_jump_px: float = 2.0,
+                       look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
+    return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
+    keep0 = keep.copy()
     keep = keep.copy()
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
     starts = np.r_[0, np.flatnonzero(brk) + 1]
-    ends = np.r_[starts[1:], len(idx)]
-    for a, b in zip(starts, ends):
+    stops = np.r_[starts[1:], len(idx)]
+    w, h = st.shape
+    out = []
+    for a, b in zip(starts, stops):
         seg = idx[a:b]
         if len(seg) < 2 * look_px:
             continue
-        for order in (seg, seg[::-1]):
+        for order, out_dir in ((seg, -1), (seg[::-1], 1)):
             ref = np.median(peak[order[look_px:2 * look_px]])
+            last = None
             for c in order[:look_px]:
                 if peak[c] < ratio * ref:
                     keep[c] = False
                 else:
+                    last = c
                     break
-    return keep
+            if last is None:
+                continue
+            # Brightness one column further out: the segment's trimmed tail, or (past the
+            # segment) the image at the segment's row; the end is where it crosses ratio * ref.
+            nxt = last + out_dir
+            if nxt < 0 or nxt >= w:
+                continue
+            if keep0[nxt] and seg.min() <= nxt <= seg.max():
+                p_out = float(peak[nxt])
+            else:
+                r = int(round(centre[last]))
+                p_out = float(st[nxt, max(0, r - 1):min(h, r + 2)].max()) if 0 <= r < h else 0.0
+            p_in, level = float(peak[last]), ratio * ref
+            if not (np.isfinite(p_out) and p_out < level <= p_in):
+                continue  # not a blurred end (bright beyond it): no sub-pixel end
+            frac = (p_in - level) / (p_in - p_out)
+            prev = last - out_dir  # one column inward, for the segment's local slope
+            slope = (centre[last] - centre[prev]) * out_dir if keep[prev] else 0.0
+            out.append((last + out_dir * frac, centre[last] + slope * frac))
+    ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
+    return keep, ends
 
 
 def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
