@@ -10,8 +10,9 @@ and +-place-mm, 640 x 480 frames), then the reconstruction, compared with the si
   block's centre) against the true ``T_view0_from_view``;
 * the height map against the truth height, RMS over the top face and pocket floors 1 mm and more
   away from any step, and the fraction of the top face covered;
-* block length / width from the top face's outline (per 2 mm strip the outermost point, median
-  per side), height from the median of the top face;
+* block length / width from the ends of the stripes on the top face (per stripe its outermost
+  point on each side it crosses, median per side over stripes and views:
+  ``block_dimensions_from_ends``), height from the median of the top face;
 * wall-clock time of the reconstruction (library call, frames read from disk).
 
 Targets: height RMS <= 0.1 mm; length/width/height within 0.2 mm; registration within 0.1 deg
@@ -32,7 +33,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from fusedge.reconstruct.laser.pipeline import reconstruct_laser
+from fusedge.reconstruct.laser.calib import read_laser_calibration
+from fusedge.reconstruct.laser.pipeline import reconstruct_laser, scan_step
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
 
@@ -44,38 +46,47 @@ def pose_error(T, T_true, at):
     return float(ang), float(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
 
 
-def block_dimensions(cloud_mm: np.ndarray, height_guess: float) -> tuple[float, float, float]:
-    """Length and width of a box-like part from its top face's outline (per-strip extremes, median
-    per side), height from the median of the top face, mm.  (The camera sees no lit side wall: the
-    laser lights the walls facing it, the camera sees those facing the other way.)"""
+def block_dimensions_from_ends(views_mm: list, regs: list, steps: list, height_guess: float,
+                               near_mm: float = 3.0) -> tuple[float, float]:
+    """Length and width of a box-like part from the ends of the stripes on its top face, mm.
+
+    A stripe ends on the two sides it crosses; the end is an unbiased sample of the side's place
+    (sub-pixel), while the outermost point of a merged cloud is biased outward by the ends' noise
+    (~0.17 mm each, measured) and inward on the sides parallel to the stripes (the last stripe
+    on the face lies up to one scan step inside).  So: per view, the top-face points grouped by
+    stripe (their position along the scan direction); per stripe, its outermost point along
+    each side's normal for the sides it crosses; per side, the median over stripes and views."""
     import cv2
 
-    top = cloud_mm[cloud_mm[:, 2] > height_guess - 1.0]
-    h = float(np.median(top[:, 2]))
-    rect = cv2.minAreaRect(top[:, :2].astype(np.float32))
+    tops = [V[V[:, 2] > height_guess - 1.0] for V in views_mm]
+    allt = np.vstack(tops)
+    rect = cv2.minAreaRect(allt[:, :2].astype(np.float32))
     ang = np.radians(rect[2])
-    R = np.array([[np.cos(ang), np.sin(ang)], [-np.sin(ang), np.cos(ang)]])  # into the rect frame
+    axes = np.array([[np.cos(ang), np.sin(ang)], [-np.sin(ang), np.cos(ang)]])  # rows: the sides' normals
     c = np.asarray(rect[0])
-    q_top = (top[:, :2] - c) @ R.T
+    side_samples = {(ax, sgn): [] for ax in (0, 1) for sgn in (-1, 1)}
+    for top, T, st in zip(tops, regs, steps):
+        d = np.asarray(T)[:2, :2] @ np.asarray(st[0])[:2]  # the scan direction, registered
+        v = top[:, :2] @ d
+        o = np.argsort(v)
+        cut = np.flatnonzero(np.diff(v[o]) > 0.5 * st[1]) + 1
+        q = (top[:, :2] - c) @ axes.T
+        for ax in (0, 1):
+            if abs(axes[ax] @ d) > 0.5:  # this side's normal is along the scan: parallel to the stripes
+                continue
+            ext = q[:, ax].max() - q[:, ax].min()
+            for grp in np.split(o, cut):
+                if len(grp) < 10:
+                    continue
+                for sgn in (-1, 1):
+                    val = sgn * q[grp, ax]
+                    e = val.max()
+                    if e > 0.5 * ext - near_mm:  # this stripe reaches the outer side (not the notch)
+                        side_samples[(ax, sgn)].append(sgn * e)
     dims = []
     for ax in (0, 1):
-        other = 1 - ax
-        lo_o, hi_o = np.percentile(q_top[:, other], [10, 90])
-        sides = []
-        for sign in (-1.0, 1.0):
-            # The side's edge: per 2 mm strip along the side, the outermost top-face point; the
-            # median over the strips (robust to the notch and to single stray points).
-            v = sign * q_top[:, ax]
-            strip = np.floor(q_top[:, other] / 2.0).astype(int)
-            sel = (q_top[:, other] > lo_o) & (q_top[:, other] < hi_o)
-            ext = {}
-            for sidx, val in zip(strip[sel], v[sel]):
-                if val > ext.get(sidx, -np.inf):
-                    ext[sidx] = val
-            e = np.median(list(ext.values()))
-            sides.append(sign * e)
-        dims.append(sides[1] - sides[0])
-    return float(dims[0]), float(dims[1]), h
+        dims.append(float(np.median(side_samples[(ax, 1)]) - np.median(side_samples[(ax, -1)])))
+    return dims[0], dims[1]
 
 
 def run_seed(seed, args, root: Path) -> dict:
@@ -105,7 +116,11 @@ def run_seed(seed, args, root: Path) -> dict:
     e = (H - ht)[flat & np.isfinite(H)]
     cover = float(np.isfinite(H[ht == b.height_mm]).mean())
     # Dimensions in the block's own frame orientation: compare as sorted pairs.
-    L, W, Hh = block_dimensions(rec.cloud_mm, b.height_mm)
+    Hh = float(np.median(rec.cloud_mm[rec.cloud_mm[:, 2] > b.height_mm - 1.0, 2]))
+    calib = read_laser_calibration(d / "laser.json", d)
+    steps = [scan_step(calib, k) for k in range(len(calib.views))]
+    L, W = block_dimensions_from_ends(rec.views_mm, [v["T_view0_from_view"] for v in rec.result["views"]],
+                                      steps, b.height_mm)
     dims = sorted([L, W])
     true_dims = sorted([b.length_mm, b.width_mm])
     return {

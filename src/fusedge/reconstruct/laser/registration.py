@@ -321,6 +321,24 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     the object's outline (a step of its full height) and its pockets fix the in-plane pose far more
     firmly than nearest-neighbour pairs between sparse stripes do.
 
+    Parameters
+    ----------
+    source_mm, target_mm : ndarray (N, 3), (M, 3)
+        The two views' object points, each in its own platform frame.
+    init : ndarray (4, 4), optional
+        Source-to-target starting transform (the nominal rotation and the corner).
+    top_band_mm : float or None
+        Use only the top face (points within this of the 99th percentile height); None: the whole
+        height image.
+    source_scan_step, target_scan_step : (direction_xy, step_mm) or None
+        How the stripes advance per frame on a horizontal face (see ``pipeline.scan_step``).
+    source_frames, target_frames : ndarray (N,) int, optional
+        The frame of every point.  With them (and the scan steps) the top face's outline between
+        the stripes is modelled (:func:`fusedge.reconstruct.laser.outline.top_face_samples`); the
+        cells the model cannot tell are left out, and the gaps it can only guess are left out of
+        the rotation and used for a last translation-only step.  Without them each stripe is
+        spread over one scan step.
+
     Returns
     -------
     ndarray (4, 4)
@@ -363,6 +381,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             ij = np.rint((g - lo) / pitch).astype(np.int64)
             ok = (ij[:, 0] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] >= 0) & (ij[:, 1] < shape[0])
             m[ij[ok, 1], ij[ok, 0]] = 0
+
     lo = np.minimum(Sx[:, :2].min(0), D[:, :2].min(0)) - margin_mm
     hi = np.maximum(Sx[:, :2].max(0), D[:, :2].max(0)) + margin_mm
     W = np.eye(3, dtype=np.float32)  # ECC warp in mm (source coarse <- target), about ``lo``
@@ -393,7 +412,6 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         mask_out(m_i, unk_s, lo, pitch, shape)
         mask_out(m_t, unk_d, lo, pitch, shape)
         Wt = np.eye(2, 3, dtype=np.float32)
-        Wt[:, 2] = W[:2, 2] / pitch
         # rotation held: warp the input by W's rotation first (about the grid origin)
         R2 = np.eye(2, 3, dtype=np.float32)
         R2[:, :2] = W[:2, :2]
