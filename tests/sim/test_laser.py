@@ -101,3 +101,42 @@ def test_scan_files_and_determinism(tmp_path):
     np.testing.assert_allclose(np.asarray(t1["views"][1]["T_view0_from_view"]) @ T1, T0, atol=1e-12)
     with pytest.raises(InputError):
         simulate_laser_scan(tmp_path / "c", n_views=5, n_frames=3)
+
+
+def test_stripe_segment_ends_are_half_bright_at_the_true_end(rng):
+    # A lit line that stops at the edge of a face must look like a line seen through the lens: its
+    # brightness along the line falls to half at the true end, with no bright dot before it (the
+    # one-sided sample length used to make the last sample before a jump up to 2.5x too bright,
+    # which moved the ends of every segment by ~0.15 mm).  Truth: the projected first and last
+    # top-face hit of the sheet.
+    from fusedge.sim.laser import _hits, _visible
+
+    b = make_block(2)
+    rig = make_rig(image_size=(640, 480), field_mm=230)
+    T = view_poses(b, (0,), rng=np.random.default_rng(0))[0]
+    sc = _Scene(b, T)
+    y0 = -60.0  # the sheet crosses the top face away from the pockets and the notch
+    img, _ = render_frame(sc, rig, y0, rng, peak=150.0, speckle=0.0, ghost=0.0, noise=0.0, ambient=0.0)
+    P = _hits(sc, rig, y0, np.arange(-120, 120, 0.1))
+    P = P[_visible(sc, rig, P) & (P[:, 2] > b.height_mm - 1e-3)]
+    uv = rig.project(P)
+    # the longest run of top-face hits (the face between its two outer sides)
+    brk = np.flatnonzero(np.diff(uv[:, 0]) > 1.0) + 1
+    run = max(np.split(np.arange(len(uv)), brk), key=len)
+    u_a, u_b = uv[run[0], 0], uv[run[-1], 0]
+    row = int(round(np.median(uv[run, 1])))
+    prof = img[row - 4:row + 5].astype(float).max(axis=0)  # peak per column near the stripe's row
+    mid = prof[int(u_a) + 10:int(u_b) - 10]
+    ref = np.median(mid)
+    assert prof[int(u_a):int(u_b) + 1].max() <= 1.1 * ref  # no bright dot at either end
+    for u_end, out in ((u_a, -1), (u_b, 1)):
+        c = int(round(u_end))
+        cols = np.arange(c - 4, c + 5)
+        vals = prof[cols]
+        # where the profile crosses half of the interior brightness, moving outward
+        seq = cols if out > 0 else cols[::-1]
+        v = vals if out > 0 else vals[::-1]
+        k = int(np.flatnonzero(v < 0.5 * ref)[0])
+        x = seq[k - 1] + (v[k - 1] - 0.5 * ref) / (v[k - 1] - v[k]) * (seq[k] - seq[k - 1])
+        # 8-bit rounding, the sampling of the splat (0.1 mm, 0.3 px) and the peak-of-rows profile: 0.2 px
+        assert abs(x - u_end) < 0.2, (x, u_end)
