@@ -55,6 +55,8 @@ def test_registration_against_true_pose(scan, recon):
         # steps become 0.17 deg / 0.33 mm for this scan's 1.33 mm steps.
         assert coarse[0] > 1.0 or coarse[1] > 1.0  # the coarse step did leave something to do
         assert ang < 0.17 and dist < 0.33, (ang, dist)
+        # the view lies on view 0 to the triangulation noise (simulated: ~0.03-0.05 mm point to plane)
+        assert v["registration_rms_mm"] < 0.1 and v["overlap_fraction"] > 0.8, v
 
 
 def test_height_map_against_truth(scan, recon):

@@ -183,3 +183,19 @@ def test_outline_model_removes_the_stripe_parallel_bias(deg0, deg1, spread_biase
     assert ang_model < 0.05 and dist_model < (0.4 if both_parallel else 0.1), (ang_model, dist_model, ang_spread)
     if spread_biased:
         assert ang_spread > 0.08, ang_spread
+
+
+def test_registration_rms_measures_the_misfit_not_the_sampling(rng):
+    # Two independent samplings of one surface, noise 0.02 mm each: point-to-plane RMS ~ sqrt(2) *
+    # 0.02 mm whatever the sampling; lifted by 0.2 mm it must read ~ sqrt(0.2^2 + 2 * 0.02^2).
+    from fusedge.reconstruct.laser.registration import registration_rms
+
+    A, B = _surface(rng, 40000), _surface(rng, 40000)
+    A[:, 2] += rng.normal(0, 0.02, len(A))
+    B[:, 2] += rng.normal(0, 0.02, len(B))
+    rms0, ov0 = registration_rms(A, B)
+    rms1, ov1 = registration_rms(A + [0, 0, 0.2], B)
+    # the 0.5 mm voxel averaging lowers the noise (several samples per voxel), the PCA normals of
+    # the curved surface add a little: 0.01-0.04 mm
+    assert 0.005 < rms0 < 0.04 and ov0 > 0.9, (rms0, ov0)
+    assert abs(rms1 - np.hypot(0.2, rms0)) < 0.02, rms1

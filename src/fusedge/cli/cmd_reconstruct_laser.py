@@ -16,9 +16,10 @@ from fusedge.reconstruct.laser.stripes import METHODS
 def _human(r: dict) -> str:
     lines = [f"laser reconstruction ({r['kind']}, stripes: {r['stripe_method']}, ICP: {r['icp_method']})"]
     for v in r["views"]:
-        rms = "-" if v["registration_rms_mm"] is None else f"{v['registration_rms_mm']:.3f} mm"
+        rms = "-" if v["registration_rms_mm"] is None else (
+            f"{v['registration_rms_mm']:.3f} mm over {100 * v['overlap_fraction']:.0f} %")
         lines.append(f"  {v['folder']:>8}: {v['n_frames']} frames, {v['n_object_points']} object points, "
-                     f"rotation {v['rotation_deg']:+.3f} deg, ICP rms {rms}")
+                     f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}")
     hm = r["height_map"]
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "

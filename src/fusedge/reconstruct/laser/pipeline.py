@@ -28,7 +28,7 @@ from fusedge.reconstruct.laser.integration import (
     mesh_from_height_map,
     remove_platform,
 )
-from fusedge.reconstruct.laser.registration import REFINE_METHODS, register_views
+from fusedge.reconstruct.laser.registration import REFINE_METHODS, register_views, registration_rms
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
 
@@ -213,6 +213,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm,
                           scan_steps=steps, frame_ids=obj_frames)
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
+    fit = [(None, None)] + [registration_rms(V, reg_views[0]) for V in reg_views[1:]]
     timing["registration_s"] = time.perf_counter() - t
 
     # 4. integration
@@ -240,10 +241,12 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
             "rotation_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))),
             "T_coarse": r.T_coarse,
             "corner_mm": r.corner_mm,
-            "registration_rms_mm": None if r.icp is None else r.icp.rms_mm,
+            "registration_rms_mm": fit[k][0],
+            "overlap_fraction": fit[k][1],
+            "icp_rms_mm": None if r.icp is None else r.icp.rms_mm,
             "icp_iterations": None if r.icp is None else r.icp.n_iter,
             "icp_converged": None if r.icp is None else r.icp.converged,
-            "overlap_fraction": None if r.icp is None else r.icp.overlap,
+            "icp_overlap_fraction": None if r.icp is None else r.icp.overlap,
         })
     finite = np.isfinite(hm.height_mm)
     result = {

@@ -267,6 +267,33 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
                      overlap=float(ok.mean()))
 
 
+def registration_rms(source_mm, target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5,
+                     k: int = 12) -> tuple[float, float]:
+    """How well a registered view lies on another: point-to-plane RMS over the overlap.
+
+    Both views voxel-downsampled (``voxel_mm``); every source point paired with its nearest
+    target point within ``max_dist_mm`` (farther: not in the overlap); the distance is along the
+    target's local normal (PCA of its ``k`` neighbours), so the stripe spacing (point-to-point
+    distances of ~0.4 mm between two stripe sets that cross) does not count, a misfit does.
+
+    Returns
+    -------
+    (rms_mm, overlap_fraction)
+    """
+    S = voxel_downsample(_pts(source_mm, "source_mm"), voxel_mm)
+    D = voxel_downsample(_pts(target_mm, "target_mm"), voxel_mm)
+    if len(S) == 0 or len(D) < k:
+        return float("nan"), 0.0
+    tree = cKDTree(D)
+    dist, nn = tree.query(S, distance_upper_bound=max_dist_mm)
+    ok = np.isfinite(dist)
+    if not ok.any():
+        return float("nan"), 0.0
+    n = estimate_normals(D, k=k, tree=tree)
+    r = np.einsum("ij,ij->i", S[ok] - D[nn[ok]], n[nn[ok]])
+    return float(np.sqrt(np.mean(r * r))), float(ok.mean())
+
+
 def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape: tuple[int, int],
                   fill_mm: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Height image (float32) of object points on a grid and its validity mask (uint8).
