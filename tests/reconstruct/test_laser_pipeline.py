@@ -158,3 +158,19 @@ def test_paper2009_calibration_kind(scan, tmp_path):
     # face by D / (D - h) = 4 % against the platform-scaled Y = frame * step, so the views differ by
     # more than a rigid motion -- measured 3.2 deg off after alignment.  Use the sheet kind for a
     # perspective camera.)
+
+
+def test_registration_at_the_far_end_of_hand_placement(tmp_path):
+    # The issue: +-3 deg / +-5 mm per view, up to ~6 deg between two views.  Seed 126 of this small
+    # scan turns view 1 5.84 deg away from its nominal angle relative to view 0 (the largest of
+    # 200 seeds); the registration must still reach the sampling-limited bounds above.
+    b = make_block(126, **BLOCK)
+    truth = simulate_laser_scan(tmp_path, seed=126, n_views=2, n_frames=80, image_size=(320, 240),
+                                y_range_mm=(-55, 50), block=b, field_mm=125)
+    T_true = np.asarray(truth["views"][1]["T_view0_from_view"])
+    off = abs(np.degrees(np.arctan2(T_true[1, 0], T_true[0, 0])) + 90.0)
+    assert off > 5.5
+    rec = reconstruct_laser(tmp_path, tmp_path / "laser.json", None, workers=2)
+    ang, dist = _pose_error(np.asarray(rec.result["views"][1]["T_view0_from_view"]), T_true,
+                            at=(0, 0, b.height_mm / 2))
+    assert ang < 0.17 and dist < 0.33, (ang, dist)  # measured 0.051 deg / 0.034 mm
