@@ -13,6 +13,8 @@ and +-place-mm, 640 x 480 frames), then the reconstruction, compared with the si
 * block length / width from the ends of the stripes on the top face (per stripe its outermost
   point on each side it crosses, median per side over stripes and views:
   ``block_dimensions_from_ends``), height from the median of the top face;
+* the height map's outline against the truth's: per side, the area between the two within 3 mm
+  of the side over its length (how far the side lies outside);
 * wall-clock time of the reconstruction (library call, frames read from disk).
 
 Targets: height RMS <= 0.1 mm; length/width/height within 0.2 mm; registration within 0.1 deg
@@ -115,6 +117,15 @@ def run_seed(seed, args, root: Path) -> dict:
     H = hm.height_mm
     e = (H - ht)[flat & np.isfinite(H)]
     cover = float(np.isfinite(H[ht == b.height_mm]).mean())
+    # Outline of the height map (cells above half the height) against the truth's, per side of the
+    # block: the area between them along the side / its length = how far the side lies outside.
+    Xb = np.stack([gx, gy], -1) @ Tb[:2, :2].T + Tb[:2, 3]
+    on_r, on_t = np.nan_to_num(H) > b.height_mm / 2, ht > b.height_mm / 2
+    outline = []
+    for ax, val in ((0, 0.0), (0, b.length_mm), (1, 0.0), (1, b.width_mm)):
+        lim = b.width_mm if ax == 0 else b.length_mm
+        near = (np.abs(Xb[..., ax] - val) < 3.0) & (Xb[..., 1 - ax] > 5.0) & (Xb[..., 1 - ax] < lim - 5.0)
+        outline.append(float(((on_r & near).sum() - (on_t & near).sum()) * hm.pitch_mm**2 / (lim - 10.0)))
     # Dimensions in the block's own frame orientation: compare as sorted pairs.
     Hh = float(np.median(rec.cloud_mm[rec.cloud_mm[:, 2] > b.height_mm - 1.0, 2]))
     calib = read_laser_calibration(d / "laser.json", d)
@@ -126,7 +137,7 @@ def run_seed(seed, args, root: Path) -> dict:
     return {
         "seed": seed, "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": rec.result["timing_s"],
         "reg": regs, "height_rms_mm": float(np.sqrt(np.mean(e**2))), "height_p99_mm": float(np.percentile(np.abs(e), 99)),
-        "coverage": cover, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
+        "coverage": cover, "outline_out_mm": outline, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
         "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],
         "n_points": rec.result["cloud"]["n_points"],
     }
@@ -152,14 +163,15 @@ def main() -> None:
     print(f"scan: {args.views} views x {args.frames} frames of 640 x 480 px, hand placement +-{args.place_deg} deg "
           f"/ +-{args.place_mm} mm per view; --icp {args.icp}\n")
     print("| seed | max reg. error deg | max reg. error mm | height RMS mm | height p99 mm | top covered | "
-          "length err mm | width err mm | height err mm | reconstruction s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "outline out mm (min / max side) | length err mm | width err mm | height err mm | reconstruction s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         a = max(x[0] for x in r["reg"])
         m = max(x[1] for x in r["reg"])
         de = r["dims_err_mm"]
         print(f"| {r['seed']} | {a:.3f} | {m:.3f} | {r['height_rms_mm']:.3f} | {r['height_p99_mm']:.3f} | "
-              f"{100 * r['coverage']:.1f} % | {de[0]:+.3f} | {de[1]:+.3f} | {de[2]:+.3f} | {r['t_rec_s']:.1f} |")
+              f"{100 * r['coverage']:.1f} % | {min(r['outline_out_mm']):+.3f} / {max(r['outline_out_mm']):+.3f} | "
+              f"{de[0]:+.3f} | {de[1]:+.3f} | {de[2]:+.3f} | {r['t_rec_s']:.1f} |")
     print("\nper view (rotation deg / translation mm):")
     for r in rows:
         print(f"  seed {r['seed']}: " + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" for i, (a, m) in enumerate(r["reg"])))

@@ -72,3 +72,18 @@ def test_intensity_edges_bad_input():
         intensity_edges(np.full((20, 20), 7, np.uint8))
     with pytest.raises(InputError):
         intensity_edges(np.zeros((4, 4, 2)))
+
+def test_range_edges_of_a_height_map():
+    # A height map (reconstruct laser's height.tiff): a 10 mm block on the platform at 0.  As a
+    # height map the platform is valid and the outline is a step, located at the true step (the
+    # pixel boundary 19.5 / 60.5) to the sub-pixel; as a depth map 0 means no return and the
+    # block alone has no edge.
+    H = np.zeros((60, 80))
+    H[15:45, 20:61] = 10.0
+    e = range_edges(H, sigma_px=1.5, height=True)
+    p = e.points_px
+    mid = (p[:, 1] > 20) & (p[:, 1] < 40)
+    left, right = p[mid & (np.abs(p[:, 0] - 19.5) < 2), 0], p[mid & (np.abs(p[:, 0] - 60.5) < 2), 0]
+    assert len(left) >= 19 and len(right) >= 19
+    assert np.max(np.abs(left - 19.5)) < 0.05 and np.max(np.abs(right - 60.5)) < 0.05
+    assert range_edges(H, sigma_px=1.5).n_points == 0

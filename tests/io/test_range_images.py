@@ -106,3 +106,15 @@ def test_real_pcl_depth_tiffs():
         hi.append(np.nanmax(z))
     # SOURCE.md: "range 0.67-1.73 m" over the three frames (stated to 10 mm)
     assert abs(min(lo) - 670.0) <= 5.0 and abs(max(hi) - 1730.0) <= 5.0
+
+
+def test_height_map_keeps_zero(tmp_path):
+    # A height map (reconstruct laser's height.tiff): 0 is the platform, only NaN/inf are missing.
+    h = np.array([[0.0, 35.0, np.nan], [0.0, 29.0, np.inf]], dtype=np.float32)
+    tifffile.imwrite(tmp_path / "h.tiff", h)
+    z = read_range_image(tmp_path / "h.tiff", zero_is_valid=True)
+    np.testing.assert_array_equal(z, [[0.0, 35.0, np.nan], [0.0, 29.0, np.nan]])
+    assert np.isnan(read_range_image(tmp_path / "h.tiff")[0, 0])  # as a depth map: no return
+    tifffile.imwrite(tmp_path / "n.tiff", np.full((2, 2), np.nan, dtype=np.float32))
+    with pytest.raises(InputError, match="all 4 pixels are NaN"):
+        read_range_image(tmp_path / "n.tiff", zero_is_valid=True)

@@ -81,6 +81,24 @@ def test_height_map_against_truth(scan, recon):
     assert np.median(np.abs(e)) < 0.05
     # The block's height from the map: median over the top face.
     assert np.nanmedian(H[flat & top]) == pytest.approx(b.height_mm, abs=0.05)
+    # The platform around the part is in the map at 0 (its shadows included), so the outline is a
+    # step; north-up: row 0 is the largest y, and px_to_mm maps (col, row) to the cell centres.
+    plat = (ndimage.maximum_filter(ht, size=k) == 0)
+    assert np.isfinite(H[plat]).mean() > 0.98 and np.nanmax(np.abs(H[plat])) < 0.2
+    assert gy[0, 0] > gy[-1, 0] and gx[0, 0] < gx[0, -1]
+    r, c = 7, 11
+    np.testing.assert_allclose(hm.px_to_mm @ [c, r, 1.0], [gx[r, c], gy[r, c], 1.0], atol=1e-9)
+    # The outline (cells above half the height) against the truth's, per side: on this coarse scan
+    # (1.33 mm steps, 0.39 mm px) measured 0.36-0.58 mm outside -- the stripe ends' noise (~0.2 mm)
+    # and half a cell; without the step rule of grid_height_map 0.64-0.93 mm (a ramp across the
+    # strip hidden at the foot of each wall).  benchmarks/laser.py: <= 0.18 mm at 0.8 mm steps.
+    Xb = np.stack([gx, gy], -1) @ Tb[:2, :2].T + Tb[:2, 3]
+    on_r, on_t = np.nan_to_num(H) > b.height_mm / 2, ht > b.height_mm / 2
+    for ax, val in ((0, 0.0), (0, b.length_mm), (1, 0.0), (1, b.width_mm)):
+        lim = b.width_mm if ax == 0 else b.length_mm
+        near = (np.abs(Xb[..., ax] - val) < 3.0) & (Xb[..., 1 - ax] > 5.0) & (Xb[..., 1 - ax] < lim - 5.0)
+        out = ((on_r & near).sum() - (on_t & near).sum()) * hm.pitch_mm**2 / (lim - 10.0)
+        assert -0.2 < out < 0.65, (ax, val, out)
 
 
 def test_outputs_written(scan, recon):
@@ -174,3 +192,32 @@ def test_registration_at_the_far_end_of_hand_placement(tmp_path):
     ang, dist = _pose_error(np.asarray(rec.result["views"][1]["T_view0_from_view"]), T_true,
                             at=(0, 0, b.height_mm / 2))
     assert ang < 0.17 and dist < 0.33, (ang, dist)  # measured 0.051 deg / 0.034 mm
+
+
+def test_model_height_map_fuses_with_a_photo(scan, recon, tmp_path, cli):
+    # Step 5 of the issue: the model's depth edges ready for `fusedge fuse`.  A top-down photo of
+    # the same block (the block simulator's intensity image: its own affine, grain, paint, shadows)
+    # against the reconstruction's height.tiff (`--height`: 0 is the platform): the fused affine must
+    # map the block's 15 true corners from the height map onto the photo.  Truth: height-map px ->
+    # view-0 mm (px_to_mm) -> block mm (the laser truth) -> the photo (the block truth).
+    import cv2
+
+    from fusedge.sim.block import render_block_scene
+
+    d, b, truth = scan
+    photo = render_block_scene(geometry=b, seed=1)
+    cv2.imwrite(str(tmp_path / "photo.png"), photo.intensity)
+    code, out, err = cli("fuse", "--range", d / "out" / "height.tiff", "--height", "--intensity",
+                         tmp_path / "photo.png", "--out", tmp_path / "f", "--json")
+    assert code == 0, err
+    A = np.asarray(json.loads((tmp_path / "f" / "result.json").read_text())["affine_range_to_intensity"])
+    Tb = np.asarray(truth["T_block_from_view0"])
+    B = np.array([[Tb[0, 0], Tb[0, 1], Tb[0, 3]], [Tb[1, 0], Tb[1, 1], Tb[1, 3]], [0, 0, 1.0]])
+    hm = recon.height_map
+    A_true = photo.affine_range_to_intensity @ np.linalg.inv(photo.range_px_to_mm) @ B @ hm.px_to_mm
+    ci = photo.corners_intensity_px
+    c_hm = np.linalg.inv(A_true) @ np.c_[ci, np.ones(len(ci))].T
+    err_px = np.linalg.norm((A @ c_hm)[:2].T - ci, axis=1)
+    # The outline lies 0.36-0.58 mm outside on this coarse scan (above), ~1.5 photo px per mm:
+    # measured median 0.56 / max 1.01 px.  (The 250-frame benchmark scan: 0.07 / 0.11 px.)
+    assert np.median(err_px) < 1.0 and err_px.max() < 1.5, err_px

@@ -33,6 +33,7 @@ def fuse_cmd(
     intensity_path: Path = typer.Option(..., "--intensity", help="Intensity image (PNG, TIFF, JPEG, BMP; colour is converted to grey)."),
     out: Path = typer.Option(..., "--out", help="Output folder: result.json, fused.png, fused_edges.npz (and plots/)."),
     depth_scale: float = typer.Option(None, "--depth-scale", help="mm per count of an integer range image (0.2 for TUM, 1 for Kinect mm)."),
+    height: bool = typer.Option(False, "--height", help="--range is a height map (reconstruct laser's height.tiff): 0 is the platform, NaN no data."),
     cloud: Path = typer.Option(None, "--cloud", help="3-D model/cloud instead of --range (PLY, PCD, XYZ, NPY), with --calib."),
     calib: Path = typer.Option(None, "--calib", help="Calibration JSON ({\"P\": 3x4} or K/dist/R/t) projecting --cloud to 2-D."),
     cloud_scale: float = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit (1000 for a cloud in metres)."),
@@ -57,7 +58,8 @@ def fuse_cmd(
     if cloud is not None and calib is None:
         raise InputError("--cloud needs --calib (a 3x4 P or K/R/t calibration JSON)", cloud)
     options = FusionOptions(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
-                            icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback)
+                            icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
+                            range_is_height=height)
     intensity = read_image(intensity_path)
     valid = None
     if cloud is not None:
@@ -71,7 +73,7 @@ def fuse_cmd(
         rng_mm, valid = project_cloud_to_range(pc.points_mm, cam, image_size=size)
         src = cloud
     else:
-        rng_mm = read_range_image(range_path, depth_scale_mm_per_count=depth_scale)
+        rng_mm = read_range_image(range_path, depth_scale_mm_per_count=depth_scale, zero_is_valid=height)
         src = range_path
     try:
         res = fuse_edge_maps(rng_mm, intensity, range_valid=valid, options=options)

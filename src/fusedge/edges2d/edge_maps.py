@@ -86,7 +86,7 @@ def _log_step_jump(sigma_px: float, step: float) -> float:
 
 
 def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: float | None = None,
-                valid: np.ndarray | None = None, min_length_px: int = 8) -> EdgeMap:
+                valid: np.ndarray | None = None, min_length_px: int = 8, height: bool = False) -> EdgeMap:
     """LoG zero-crossing edges of a depth map.
 
     Parameters
@@ -104,11 +104,19 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
         Pixels that carry a measurement (default: finite and > 0).
     min_length_px : int
         Edge fragments (8-connected) shorter than this are dropped (sensor speckle).
+    height : bool
+        The map is a height map (``fusedge reconstruct laser``'s ``height.tiff``): 0 is a valid
+        height (the platform), only NaN/inf is invalid, and there is no depth quantum.
     """
     if sigma_px <= 0:
         raise InputError(f"sigma_px must be > 0, got {sigma_px}")
     raw = np.asarray(depth_mm, dtype=np.float64)
-    ok = np.isfinite(raw) & (raw > 0) if valid is None else np.asarray(valid, bool)
+    if valid is not None:
+        ok = np.asarray(valid, bool)
+    else:
+        ok = np.isfinite(raw) if height else np.isfinite(raw) & (raw > 0)
+    if height:
+        raw = -raw  # as a depth: the higher pixel is the nearer one, which owns the edge
     d = fill_depth_holes(raw, ok)
     if min_step_mm is None:
         # noise from the second difference of the depth (robust, MAD)
@@ -120,9 +128,9 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
         both = ok[:, 1:] & ok[:, :-1]
         steps = np.abs(np.diff(raw, axis=1))[both]
         z2 = (raw[:, 1:][both]) ** 2
-        nz = steps > 1e-6
+        nz = (steps > 1e-6) & (z2 > 0)
         # (only when most neighbours differ: noise-free data has non-zero steps at its edges only)
-        rel = float(np.percentile(steps[nz] / z2[nz], 25)) if nz.mean() > 0.08 else 0.0
+        rel = float(np.percentile(steps[nz] / z2[nz], 25)) if nz.mean() > 0.08 and not height else 0.0
         step_map = np.maximum(float(min_step_mm), 4.0 * rel * d ** 2)
     else:
         step_map = np.full(d.shape, float(min_step_mm))

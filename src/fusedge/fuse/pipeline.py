@@ -57,6 +57,7 @@ class FusionOptions:
     force_fallback: bool = False
     min_agreement: float = 0.6            # below: the corner path result is checked against the fallback
     max_icp_points: int = 6000
+    range_is_height: bool = False         # a height map (0 = the platform, valid; NaN = no data)
 
     def __post_init__(self):
         if self.correspondence not in ("invariant", "paper"):
@@ -212,7 +213,8 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
     o = options or FusionOptions()
     t0 = time.perf_counter()
     tm = {}
-    er = range_edges(range_mm, sigma_px=o.range_sigma_px, min_step_mm=o.min_step_mm, valid=range_valid)
+    er = range_edges(range_mm, sigma_px=o.range_sigma_px, min_step_mm=o.min_step_mm, valid=range_valid,
+                     height=o.range_is_height)
     grey = to_grey(intensity)
     ei = intensity_edges(intensity, sigma_px=o.canny_sigma_px, low=o.canny_low, high=o.canny_high)
     tm["edges"] = time.perf_counter() - t0

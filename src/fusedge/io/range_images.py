@@ -24,7 +24,8 @@ __all__ = ["read_range_image", "RANGE_IMAGE_SUFFIXES"]
 RANGE_IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 
 
-def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float | None = None) -> np.ndarray:
+def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float | None = None,
+                     zero_is_valid: bool = False) -> np.ndarray:
     """Read a range image as z in mm.
 
     Parameters
@@ -34,11 +35,14 @@ def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float
     depth_scale_mm_per_count : float > 0, optional
         mm per stored count. Required for integer images; for float images a factor applied to
         the stored values (which are taken as mm when it is None).
+    zero_is_valid : bool
+        A height map (0 = the platform): only NaN/inf are missing.  Default: a depth map, where
+        0 means no return.
 
     Returns
     -------
     ndarray of shape (H, W), float64
-        z in mm, NaN where the file holds 0, NaN or inf.
+        z in mm, NaN where the file holds 0 (unless ``zero_is_valid``), NaN or inf.
 
     Raises
     ------
@@ -72,10 +76,10 @@ def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float
                 "(mm per count, e.g. 0.2 for 5000 counts/m, 1.0 for counts in mm)",
                 p,
             )
-        missing = arr == 0
+        missing = (arr == 0) & (not zero_is_valid)
         z = arr.astype(np.float64) * scale
     elif kind == "f":
-        missing = (arr == 0) | ~np.isfinite(arr)
+        missing = ((arr == 0) & (not zero_is_valid)) | ~np.isfinite(arr)
         z = arr.astype(np.float64)
         if scale is not None:
             with np.errstate(over="ignore"):
@@ -85,5 +89,5 @@ def read_range_image(path: str | os.PathLike, *, depth_scale_mm_per_count: float
     missing |= ~np.isfinite(z)
     z[missing] = np.nan
     if missing.all():
-        raise InputError(f"no valid depth (all {arr.size} pixels are 0 or NaN)", p)
+        raise InputError(f"no valid depth (all {arr.size} pixels are {'NaN' if zero_is_valid else '0 or NaN'})", p)
     return z

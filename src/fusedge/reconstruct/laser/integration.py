@@ -108,14 +108,19 @@ def merge_views(views_mm: list[np.ndarray], *, radius_mm: float = 0.25) -> Merge
 
 @dataclass(frozen=True)
 class HeightMap:
-    """A height map on a regular grid of the platform frame.
+    """A height map on a regular grid of the platform frame, north-up.
+
+    Row 0 is the largest y: the raster looks like the platform seen from above (from the camera),
+    x to the right and y up, so that an image of the part maps onto it by a proper affine (the
+    other row order would be its mirror image, which no rotation undoes).
 
     Attributes
     ----------
     height_mm : ndarray (H, W) float64
-        Height above the platform, NaN where there is no data; cell (r, c) holds the height at
-        ``origin_xy_mm + (c, r) * pitch_mm``.
+        Height above the platform (0 on the platform where it was measured), NaN where there is
+        no data; cell (r, c) holds the height at ``(x0 + c * pitch_mm, y0 - r * pitch_mm)``.
     origin_xy_mm : ndarray (2,)
+        ``(x0, y0)``: the centre of cell (0, 0), the top-left one.
     pitch_mm : float
     """
 
@@ -123,39 +128,65 @@ class HeightMap:
     origin_xy_mm: np.ndarray
     pitch_mm: float
 
+    @property
+    def px_to_mm(self) -> np.ndarray:
+        """3x3: homogeneous cell (x = col, y = row, 1) -> platform (x, y, 1) mm."""
+        x0, y0 = self.origin_xy_mm
+        p = self.pitch_mm
+        return np.array([[p, 0.0, x0], [0.0, -p, y0], [0.0, 0.0, 1.0]])
+
     def cell_centres_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """(H, W) x and y coordinates of the cells."""
         h, w = self.height_mm.shape
         return np.meshgrid(self.origin_xy_mm[0] + self.pitch_mm * np.arange(w),
-                           self.origin_xy_mm[1] + self.pitch_mm * np.arange(h))
+                           self.origin_xy_mm[1] - self.pitch_mm * np.arange(h))
 
 
 def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0, median_size: int = 5,
-                    margin_mm: float = 2.0, origin_xy_mm=None, shape=None, grad_maxiter: int = 100,
-                    grad_tol: float = 1e-4) -> HeightMap:
+                    margin_mm: float = 5.0, platform_mm=None, platform_level_mm: float = 1.0,
+                    max_edge_mm: float = 3.0, step_mm: float = 1.0, upper_reach_mm: float = 0.5,
+                    face_mm=None,
+                    grad_maxiter: int = 100, grad_tol: float = 1e-4) -> HeightMap:
     """Surface fitting on a grid.
 
     The points are first binned into the grid's cells (the point of median height of each cell is
     the cell's one sample for the interpolation, which keeps the Delaunay triangulation small), interpolated with
     ``scipy.interpolate.griddata(..., method="cubic")`` (Clough-Tocher on the Delaunay
     triangulation; ``grad_maxiter``/``grad_tol`` bound its gradient estimation), masked to cells within ``support_mm`` of an
-    occupied cell (no extrapolation across gaps wider than that), clipped to the range of the
+    occupied cell and to triangles with no side longer than ``max_edge_mm`` (no bridging of
+    shadows), clipped to the range of the
     measured cells within ``support_mm`` (no cubic overshoot), then filtered by a
     ``median_size`` x ``median_size`` median.
+
+    The grid spans the object points plus ``margin_mm``; ``platform_mm`` (measured platform points,
+    z ~ 0) take part in the interpolation within that margin, so that the map holds the platform
+    around the part and its outline is a step (for LoG edges and ``fusedge fuse --height``); gaps
+    that touch the platform (cells below ``platform_level_mm``: the part's shadows on it) are set to
+    the platform's 0.
+    Returned north-up (see :class:`HeightMap`).
+
+    At a step (the local range of the data over ``step_mm``) the upper face's samples reach its
+    edge (nothing hides the top of a wall) while the lower face is hidden near the wall's foot, so a
+    cell there belongs to the upper face only if it holds one of its samples: of ``face_mm`` when
+    given (each view's points spread over one scan step along its scan direction, i.e. the face
+    as the stripes stand for it: unbiased across the stripes, exact along them), else within
+    ``upper_reach_mm`` of an upper-face sample.  Without this rule the interpolation ramps across
+    the hidden strip and puts the outline half of it outside (0.7-0.9 mm on the test scan).
     """
     P = np.asarray(points_mm, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) < 4:
         raise EstimationError(f"too few points for a height map ({len(P)})")
     if pitch_mm <= 0:
         raise ShapeError("pitch_mm must be > 0")
-    if origin_xy_mm is None:
-        lo = np.floor((P[:, :2].min(0) - margin_mm) / pitch_mm) * pitch_mm
-        hi = P[:, :2].max(0) + margin_mm
-        w = int(np.ceil((hi[0] - lo[0]) / pitch_mm)) + 1
-        h = int(np.ceil((hi[1] - lo[1]) / pitch_mm)) + 1
-    else:
-        lo = np.asarray(origin_xy_mm, dtype=np.float64)
-        h, w = shape
+    lo = np.floor((P[:, :2].min(0) - margin_mm) / pitch_mm) * pitch_mm
+    hi = P[:, :2].max(0) + margin_mm
+    w = int(np.ceil((hi[0] - lo[0]) / pitch_mm)) + 1
+    h = int(np.ceil((hi[1] - lo[1]) / pitch_mm)) + 1
+    if platform_mm is not None and len(platform_mm):
+        Q = np.asarray(platform_mm, dtype=np.float64).reshape(-1, 3)
+        inside = np.all((Q[:, :2] >= lo - 0.5 * pitch_mm) & (Q[:, :2] <= lo + (np.array([w, h]) - 0.5) * pitch_mm),
+                        axis=1)
+        P = np.vstack([P, Q[inside]])
     c = np.rint((P[:, 0] - lo[0]) / pitch_mm).astype(np.int64)
     r = np.rint((P[:, 1] - lo[1]) / pitch_mm).astype(np.int64)
     ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
@@ -181,7 +212,15 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
         # 1e-4 (scipy's 400 / 1e-6 took 3x longer on a benchmark scan; the height maps
         # differ by < 1e-5 mm there).
         interp = CloughTocher2DInterpolator(xy_cells, med, maxiter=grad_maxiter, tol=grad_tol)
-        hgt[support] = interp(q)
+        vals = interp(q)
+        # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
+        # (no data: without this the clip below would extend a face into it by ``support_mm``).
+        tri = interp.tri
+        simp = tri.find_simplex(q)
+        V = tri.points[tri.simplices]  # (S, 3, 2)
+        side = np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
+        vals[(simp < 0) | (side[np.maximum(simp, 0)] > max_edge_mm)] = np.nan
+        hgt[support] = vals
         # Cubic interpolation overshoots at steps and in long boundary triangles; no fitted value may
         # leave the range of the measured cells around it (within ``support_mm``).
         r = max(1, int(np.ceil(support_mm / pitch_mm)))
@@ -192,6 +231,32 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
         lo_g = ndimage.minimum_filter(lo_g, size=2 * r + 1, mode="nearest")
         hi_g = ndimage.maximum_filter(hi_g, size=2 * r + 1, mode="nearest")
         hgt = np.clip(hgt, lo_g, hi_g)
+        # At a step: the upper face where its samples are, else the lower face (see above).
+        step = np.isfinite(hgt) & (hi_g - lo_g > step_mm)
+        if face_mm is not None and len(face_mm):
+            # the faces as each stripe stands for them (see the parameter): cells holding one
+            F = np.asarray(face_mm, dtype=np.float64).reshape(-1, 3)
+            fc = np.rint((F[:, 0] - lo[0]) / pitch_mm).astype(np.int64)
+            fr = np.rint((F[:, 1] - lo[1]) / pitch_mm).astype(np.int64)
+            okf = (fc >= 0) & (fc < w) & (fr >= 0) & (fr < h)
+            fc, fr, fz = fc[okf], fr[okf], F[okf, 2]
+            top = fz >= hi_g[fr, fc] - step_mm
+            near_up = np.zeros((h, w), dtype=bool)
+            near_up[fr[top], fc[top]] = True
+        else:
+            upper = np.zeros((h, w), dtype=bool)
+            upper[cr, cc] = med >= hi_g[cr, cc] - step_mm
+            near_up = ndimage.distance_transform_edt(~upper) * pitch_mm <= upper_reach_mm
+        lower = step & ~near_up & ~(occupied & (hgt >= hi_g - step_mm))
+        if lower.any():
+            # the height of the nearest sample of the lower face (the local minimum itself would
+            # be biased low by the noise)
+            low_data = np.zeros((h, w), dtype=bool)
+            low_data[cr, cc] = (med <= lo_g[cr, cc] + step_mm) & (hi_g[cr, cc] - lo_g[cr, cc] > step_mm)
+            med_grid = np.full((h, w), np.nan)
+            med_grid[cr, cc] = med
+            idx = ndimage.distance_transform_edt(~low_data, return_distances=False, return_indices=True)
+            hgt[lower] = med_grid[tuple(i[lower] for i in idx)]
     if median_size > 1:
         finite = np.isfinite(hgt)
         if finite.any():
@@ -199,7 +264,17 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             idx = ndimage.distance_transform_edt(~finite, return_distances=False, return_indices=True)
             filled = hgt[tuple(idx)]
             hgt = np.where(finite, ndimage.median_filter(filled, size=median_size, mode="nearest"), np.nan)
-    return HeightMap(hgt, lo, float(pitch_mm))
+    if platform_mm is not None and len(platform_mm):
+        # Gaps that touch the platform (or the map's border) are platform the laser or the camera
+        # did not reach (the shadows cast by the part): height 0.  Gaps enclosed by the part (in a
+        # pocket) stay NaN.
+        gaps, _ = ndimage.label(~np.isfinite(hgt))
+        low = np.isfinite(hgt) & (hgt < platform_level_mm)
+        touch = ndimage.binary_dilation(low) & (gaps > 0)
+        ids = np.unique(np.r_[gaps[touch], gaps[0], gaps[-1], gaps[:, 0], gaps[:, -1]])
+        hgt[np.isin(gaps, ids[ids > 0])] = 0.0
+    # north-up: row 0 is the largest y
+    return HeightMap(hgt[::-1].copy(), np.array([lo[0], lo[1] + (h - 1) * pitch_mm]), float(pitch_mm))
 
 
 def mesh_from_height_map(hm: HeightMap):

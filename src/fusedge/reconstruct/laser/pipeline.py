@@ -219,7 +219,21 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     # 4. integration
     t = time.perf_counter()
     merged = merge_views(reg_views, radius_mm=merge_radius_mm)
-    hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm)
+    # the platform around the part, from every view (registered with it), for the height map only
+    platform = np.vstack([apply_transform(r.T_view0_from_view, P[~m]) for r, P, m in zip(regs, raw, above)])
+    # each view's points spread over one scan step along its (registered) scan direction: the
+    # faces as the stripes stand for them, which decide where a step's upper face ends
+    faces = []
+    for r, V, st in zip(regs, reg_views, steps):
+        if st is None:
+            faces.append(V)
+            continue
+        d = r.T_view0_from_view[:2, :2] @ np.asarray(st[0])[:2]
+        n = max(1, int(np.ceil(st[1] / (0.5 * pitch_mm))))
+        offs = ((np.arange(n) + 0.5) / n - 0.5) * st[1]
+        faces.append((V[None, :, :] + offs[:, None, None] * np.r_[d, 0.0][None, None, :]).reshape(-1, 3))
+    hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
+                         platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))
     timing["integration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     edges = log_edge_map(hm)
@@ -264,7 +278,9 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         "height_map": {"file": "height.tiff", "origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
                        "shape": list(hm.height_mm.shape), "n_valid": int(finite.sum()),
                        "max_height_mm": float(np.nanmax(hm.height_mm)) if finite.any() else None,
-                       "cell": "value at (row r, col c) is the height at origin_xy_mm + (c, r) * pitch_mm; NaN = no data"},
+                       "px_to_mm": hm.px_to_mm,
+                       "cell": ("north-up: value at (row r, col c) is the height at (x0 + c * pitch_mm, "
+                                "y0 - r * pitch_mm), (x0, y0) = origin_xy_mm; 0 = the platform; NaN = no data")},
         "edges": {"file": "edges.png", "method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
         "timing_s": timing,
     }
