@@ -88,6 +88,15 @@ def test_height_map_against_truth(scan, recon):
     assert gy[0, 0] > gy[-1, 0] and gx[0, 0] < gx[0, -1]
     r, c = 7, 11
     np.testing.assert_allclose(hm.px_to_mm @ [c, r, 1.0], [gx[r, c], gy[r, c], 1.0], atol=1e-9)
+    # The simulator's truth_height.tiff is on the same kind of grid (north-up, 0.5 mm): cell by cell
+    # it agrees with the map away from steps.
+    th = tifffile.imread(d / "truth_height.tiff")
+    tx0, ty0 = truth["truth_height"]["origin_xy_mm"]
+    tc = np.rint((gx - tx0) / hm.pitch_mm).astype(int)
+    tr = np.rint((ty0 - gy) / hm.pitch_mm).astype(int)
+    inside = (tc >= 0) & (tc < th.shape[1]) & (tr >= 0) & (tr < th.shape[0]) & flat & np.isfinite(H)
+    np.testing.assert_allclose(th[tr[inside], tc[inside]], ht[inside], atol=1e-6)  # the same truth
+    assert np.median(np.abs(H[inside] - th[tr[inside], tc[inside]])) < 0.05
     # The outline (cells above half the height) against the truth's, per side: on this coarse scan
     # (1.33 mm steps, 0.39 mm px) measured 0.36-0.58 mm outside -- the stripe ends' noise (~0.2 mm)
     # and half a cell; without the step rule of grid_height_map 0.64-0.93 mm (a ramp across the

@@ -282,7 +282,8 @@ def _write_png(path, image: np.ndarray) -> None:
 
 def truth_height_map(block: BlockGeometry, T_world_from_block: np.ndarray, *, pitch_mm: float = 0.5,
                      margin_mm: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
-    """Truth height (H, W) float32 on a grid in W: cell (r, c) centre at origin + (c, r) * pitch.
+    """Truth height (H, W) float32 on a grid in W, north-up: cell (r, c) centre at
+    (origin_x + c * pitch, origin_y - r * pitch).
 
     Returns (height, origin_xy_mm)."""
     corners = np.array([[0, 0], [block.length_mm, 0], [block.length_mm, block.width_mm], [0, block.width_mm]])
@@ -291,11 +292,12 @@ def truth_height_map(block: BlockGeometry, T_world_from_block: np.ndarray, *, pi
     hi = np.ceil((cw.max(0) + margin_mm) / pitch_mm) * pitch_mm
     nx = int(round((hi[0] - lo[0]) / pitch_mm)) + 1
     ny = int(round((hi[1] - lo[1]) / pitch_mm)) + 1
-    gx, gy = np.meshgrid(lo[0] + pitch_mm * np.arange(nx), lo[1] + pitch_mm * np.arange(ny))
+    top = lo[1] + pitch_mm * (ny - 1)  # north-up, as the reconstruction's height.tiff: row 0 = largest y
+    gx, gy = np.meshgrid(lo[0] + pitch_mm * np.arange(nx), top - pitch_mm * np.arange(ny))
     xy = np.column_stack([gx.ravel(), gy.ravel()])
     Tbw = np.linalg.inv(T_world_from_block)
     hb = block.height_at(xy @ Tbw[:2, :2].T + Tbw[:2, 3]).reshape(ny, nx)
-    return hb.astype(np.float32), lo
+    return hb.astype(np.float32), np.array([lo[0], top])
 
 
 def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: int = 250,
@@ -352,7 +354,8 @@ def simulate_laser_scan(out_dir, *, seed: int = 0, n_views: int = 4, n_frames: i
                   for v, T in zip(views, poses)],
         "T_block_from_view0": T0inv.tolist(),
         "truth_height": {"file": "truth_height.tiff", "origin_xy_mm": origin.tolist(), "pitch_mm": 0.5,
-                         "cell": "value at cell (row r, col c) is the height at origin + (c, r) * pitch"},
+                         "cell": "north-up: value at cell (row r, col c) is the height at "
+                                 "(origin_x + c * pitch, origin_y - r * pitch)"},
         "camera": {"K": rig.K.tolist(), "dist": rig.dist.tolist(), "R": rig.R_cam_from_world.tolist(),
                    "t": rig.t_cam_from_world.tolist(), "image_size": list(rig.image_size)},
         "laser_elev_deg": rig.laser_elev_deg,
