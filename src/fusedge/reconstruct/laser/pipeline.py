@@ -28,7 +28,7 @@ from fusedge.reconstruct.laser.integration import (
     mesh_from_height_map,
     remove_platform,
 )
-from fusedge.reconstruct.laser.registration import REFINE_METHODS, register_views, registration_rms
+from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
 
@@ -213,7 +213,8 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm,
                           scan_steps=steps, frame_ids=obj_frames)
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
-    fit = [(None, None)] + [registration_rms(V, reg_views[0]) for V in reg_views[1:]]
+    on_view0 = fit_to(reg_views[0])
+    fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
     timing["registration_s"] = time.perf_counter() - t
 
     # 4. integration

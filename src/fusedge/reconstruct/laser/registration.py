@@ -275,23 +275,33 @@ def registration_rms(source_mm, target_mm, *, max_dist_mm: float = 1.0, voxel_mm
     target point within ``max_dist_mm`` (farther: not in the overlap); the distance is along the
     target's local normal (PCA of its ``k`` neighbours), so the stripe spacing (point-to-point
     distances of ~0.4 mm between two stripe sets that cross) does not count, a misfit does.
+    (:func:`fit_to` prepares the target once for several views.)
 
     Returns
     -------
     (rms_mm, overlap_fraction)
     """
-    S = voxel_downsample(_pts(source_mm, "source_mm"), voxel_mm)
+    return fit_to(target_mm, max_dist_mm=max_dist_mm, voxel_mm=voxel_mm, k=k)(source_mm)
+
+
+def fit_to(target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5, k: int = 12):
+    """``source_mm -> (rms_mm, overlap_fraction)`` against one target (see :func:`registration_rms`)."""
     D = voxel_downsample(_pts(target_mm, "target_mm"), voxel_mm)
-    if len(S) == 0 or len(D) < k:
-        return float("nan"), 0.0
-    tree = cKDTree(D)
-    dist, nn = tree.query(S, distance_upper_bound=max_dist_mm)
-    ok = np.isfinite(dist)
-    if not ok.any():
-        return float("nan"), 0.0
-    n = estimate_normals(D, k=k, tree=tree)
-    r = np.einsum("ij,ij->i", S[ok] - D[nn[ok]], n[nn[ok]])
-    return float(np.sqrt(np.mean(r * r))), float(ok.mean())
+    tree = cKDTree(D) if len(D) >= k else None
+    n = estimate_normals(D, k=k, tree=tree) if tree is not None else None
+
+    def fit(source_mm) -> tuple[float, float]:
+        S = voxel_downsample(_pts(source_mm, "source_mm"), voxel_mm)
+        if len(S) == 0 or tree is None:
+            return float("nan"), 0.0
+        dist, nn = tree.query(S, distance_upper_bound=max_dist_mm)
+        ok = np.isfinite(dist)
+        if not ok.any():
+            return float("nan"), 0.0
+        r = np.einsum("ij,ij->i", S[ok] - D[nn[ok]], n[nn[ok]])
+        return float(np.sqrt(np.mean(r * r))), float(ok.mean())
+
+    return fit
 
 
 def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape: tuple[int, int],
