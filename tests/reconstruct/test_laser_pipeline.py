@@ -230,3 +230,18 @@ def test_model_height_map_fuses_with_a_photo(scan, recon, tmp_path, cli):
     # The outline lies 0.36-0.58 mm outside on this coarse scan (above), ~1.5 photo px per mm:
     # measured median 0.56 / max 1.01 px.  (The 250-frame benchmark scan: 0.07 / 0.11 px.)
     assert np.median(err_px) < 1.0 and err_px.max() < 1.5, err_px
+
+
+def test_reflection_as_bright_as_the_stripe(tmp_path, cli):
+    # Every column holds the stripe and a reflection 14 rows below at 0.9 of its brightness: no
+    # column can be told (ambiguous), and the reflection continues no stripe, so no false surface is
+    # built -- the views have nothing to register: exit 3, one line naming the scan, no traceback,
+    # no output folder.
+    b = make_block(1, **BLOCK)
+    simulate_laser_scan(tmp_path / "s", seed=1, n_views=2, n_frames=40, image_size=(320, 240),
+                        y_range_mm=(-55, 50), block=b, field_mm=125, ghost=0.9)
+    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
+                         "--out", tmp_path / "o")
+    assert code == 3, err
+    assert err.count("\n") == 1 and "Traceback" not in err and str(tmp_path / "s") in err
+    assert not (tmp_path / "o").exists()

@@ -180,18 +180,26 @@ def test_subpixel_segment_ends(rng):
 def test_ambiguous_columns_keep_both_stripes(rng):
     # Where a step's upper face and the surface below it are seen in the same columns, each column
     # holds two equally bright stripes: no per-column centre (ambiguous), but both centres are kept
-    # apart (``ambiguous_uv_px``) for triangulation.  Truth: rows 30.4 and 80.7 in columns 60-69.
+    # apart (``ambiguous_uv_px``) for triangulation -- each where it continues the stripe of a nearby
+    # unambiguous column.  Truth: rows 30.4 (columns >= 60) and 80.7 (columns < 66).  A reflection
+    # as bright as the stripe (columns 100-139, 14 rows below it) continues nothing there: dropped.
     h, w = 120, 160
     rows = np.arange(h)[:, None]
     cols = np.arange(w)[None, :]
     img = 150 * np.exp(-((rows - 30.4) ** 2) / (2 * 1.3**2)) * (cols >= 60)
-    img = img + 150 * np.exp(-((rows - 80.7) ** 2) / (2 * 1.3**2)) * (cols < 70)
+    img = img + 150 * np.exp(-((rows - 80.7) ** 2) / (2 * 1.3**2)) * (cols < 66)
+    img = img + 140 * np.exp(-((rows - 44.4) ** 2) / (2 * 1.3**2)) * (cols >= 100) * (cols < 140)
     img = np.clip(np.rint(img + 10 + rng.normal(0, 1.5, img.shape)), 0, 255).astype(np.uint8)
     st = extract_stripe(img)
-    assert st.n_rejected_ambiguous == 10
-    assert not np.any((st.uv_px[:, 0] >= 60) & (st.uv_px[:, 0] < 70))
+    assert st.n_rejected_ambiguous == 6 + 40
+    assert not np.any((st.uv_px[:, 0] >= 60) & (st.uv_px[:, 0] < 66))
     amb = st.ambiguous_uv_px
-    assert len(amb) == 20 and set(np.unique(amb[:, 0]).astype(int)) == set(range(60, 70))
-    upper, lower = amb[amb[:, 1] < 55, 1], amb[amb[:, 1] >= 55, 1]
+    step = amb[amb[:, 0] < 70]
+    assert len(step) == 12 and set(np.unique(step[:, 0]).astype(int)) == set(range(60, 66))
+    upper, lower = step[step[:, 1] < 55, 1], step[step[:, 1] >= 55, 1]
     # intensity-weighted centroids of a symmetric profile: unbiased, noise ~0.02 px
     assert np.max(np.abs(upper - 30.4)) < 0.1 and np.max(np.abs(lower - 80.7)) < 0.1
+    # in the reflection's columns only the stripe itself, next to where it is unambiguous (8 columns)
+    refl = amb[amb[:, 0] >= 100]
+    assert np.max(np.abs(refl[:, 1] - 30.4)) < 0.1
+    assert set(refl[:, 0].astype(int)) == set(range(100, 108)) | set(range(132, 140))

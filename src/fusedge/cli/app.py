@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 
 from fusedge.cli._apps import app
-from fusedge.errors import InputError, NothingFoundError
+from fusedge.errors import EstimationError, InputError, NothingFoundError
 
 # Command modules register themselves on the apps when imported.
 from fusedge.cli import cmd_fit_transform  # noqa: F401,E402
@@ -43,7 +43,9 @@ def run(argv: list[str] | None = None) -> int:
     except InputError as e:
         sys.stderr.write(f"fusedge: error: {e}\n")
         return 2
-    except NothingFoundError as e:
+    except (NothingFoundError, EstimationError) as e:
+        # (an estimation that found nothing and was not turned into a NothingFoundError with its
+        # file by the command itself: still exit 3, one line, no traceback)
         sys.stderr.write(f"fusedge: nothing measurable: {e}\n")
         return 3
     except (FileNotFoundError, IsADirectoryError, PermissionError) as e:

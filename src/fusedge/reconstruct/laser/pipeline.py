@@ -210,8 +210,11 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
                                     f"(threshold {platform_threshold_mm} mm): is an object on it?")
     steps = [scan_step(calib, k) for k in range(len(calib.views))]
-    regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method, voxel_mm=voxel_mm,
-                          scan_steps=steps, frame_ids=obj_frames)
+    try:
+        regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
+                              voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
+    except EstimationError as e:
+        raise NothingFoundError(f"{scan_dir}: the views could not be registered ({e})") from None
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
@@ -233,8 +236,11 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         n = max(1, int(np.ceil(st[1] / (0.5 * pitch_mm))))
         offs = ((np.arange(n) + 0.5) / n - 0.5) * st[1]
         faces.append((V[None, :, :] + offs[:, None, None] * np.r_[d, 0.0][None, None, :]).reshape(-1, 3))
-    hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
-                         platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))
+    try:
+        hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
+                             platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))
+    except EstimationError as e:
+        raise NothingFoundError(f"{scan_dir}: no height map ({e})") from None
     timing["integration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     edges = log_edge_map(hm)

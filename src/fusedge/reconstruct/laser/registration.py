@@ -436,7 +436,8 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             _, Wpx = cv2.findTransformECCWithMask(tmpl, inp, m_t, m_i, Wpx.astype(np.float32),
                                                   cv2.MOTION_EUCLIDEAN, crit, 3)
         except cv2.error as e:
-            raise EstimationError(f"planar pre-alignment of the height images failed: {e}") from None
+            why = " ".join((getattr(e, "err", None) or str(e)).split())  # one line
+            raise EstimationError(f"planar pre-alignment of the height images failed at {pitch:g} mm: {why}") from None
         W = np.eye(3, dtype=np.float32)
         W[:2] = Wpx
         W[:2, 2] *= pitch

@@ -185,7 +185,9 @@ def extract_stripe(
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
     # An ambiguous column may hold two real stripes (where a step's upper face and the surface
-    # below it are seen in the same columns): both runs' centroids, apart from the per-column centres.
+    # below it are seen in the same columns): both runs' centroids, apart from the per-column
+    # centres -- each kept only where it continues the stripe of a nearby unambiguous column (a
+    # reflection as bright as the stripe continues none, see _continuing).
     amb_uv = np.zeros((0, 2))
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
@@ -253,6 +255,8 @@ def extract_stripe(
             with np.errstate(invalid="ignore", divide="ignore"):
                 centre = sums / cnts
     keep = has & np.isfinite(centre)
+    if len(amb_uv):
+        amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
@@ -309,6 +313,22 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
             out.append((last + out_dir * frac, centre[last] + slope * frac))
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
+
+
+def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
+                max_jump_px: float = 2.0) -> np.ndarray:
+    """(M,) bool: the point (col, row) continues the stripe of the nearest kept column on its left
+    or its right (within ``max_gap_px`` columns, ``max_jump_px`` rows)."""
+    if len(cols) == 0:
+        return np.zeros(len(uv), dtype=bool)
+    c = uv[:, 0]
+    ok = np.zeros(len(uv), dtype=bool)
+    i = np.searchsorted(cols, c)
+    for j in (i - 1, i):  # the nearest kept column on the left, on the right
+        jj = np.clip(j, 0, len(cols) - 1)
+        near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
+        ok |= near & (np.abs(rows[jj] - uv[:, 1]) <= max_jump_px)
+    return ok
 
 
 def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
