@@ -108,8 +108,8 @@ def test_real_railway_wheel_profile(shared_data):
 
 
 def test_real_exp3_lines(shared_data):
-    """Set-up 3 frames: a horizontal line broken into 9 dashes by the target (measured: 364, 417,
-    418 centres), all within a few rows of one straight line."""
+    """Set-up 3 frames: a horizontal line broken into 9 dashes by the target (measured: 346, 396,
+    396 centres once the blurred segment ends are trimmed), all within a few rows of one straight line."""
     for name in ("exp3_250.jpg", "exp3_380.jpg", "exp3_510.jpg"):
         img = cv2.imread(str(shared_data / LASERMAT / name), cv2.IMREAD_GRAYSCALE)
         st = extract_stripe(img)
