@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
-import platform
 import time
 
 import numpy as np
@@ -23,6 +21,8 @@ import numpy as np
 from fusedge.fuse.affine import map_points
 from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
 from fusedge.sim.block import render_block_scene
+
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
 
 def main() -> None:
@@ -57,8 +57,7 @@ def main() -> None:
     f = np.concatenate(fine_all) if fine_all else np.array([np.nan])
     per_scene_med = [np.median(x) for x in fine_all]
     print()
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} "
-          f"({os.cpu_count()} cores, shared); python {platform.python_version()}; "
+    print(f"machine: {machine_line()} (shared); "
           f"date {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M UTC}")
     print(f"correspondence {a.correspondence}, ICP {a.icp_model}; {a.scenes} scenes, seeds "
           f"{a.first_seed}-{a.first_seed + a.scenes - 1}, range 1 mm/px, intensity scale 1.3-1.8")

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import os
-import platform
 import statistics
 import tempfile
 import time
@@ -22,6 +20,8 @@ import numpy as np
 import trimesh
 
 from fusedge.io import read_cloud, write_cloud_pcd, write_cloud_ply
+
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
 REAL_PCD = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pcl_kinect_rgbd" / "milk_cartoon_all_small_clorox.pcd"
 
@@ -34,16 +34,6 @@ def _time(fn, repeats: int) -> tuple[float, float]:
         fn()
         ts.append(time.perf_counter() - t)
     return min(ts), statistics.median(ts)
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -71,8 +61,8 @@ def main() -> None:
         ours = _time(lambda: read_cloud(REAL_PCD), 3)
         rows.append(("PCD binary_compressed (LZF), real 640x480 PCL file", ours, None))
 
-    print(f"machine: {platform.node()} | {_cpu()} | {os.cpu_count()} logical CPUs | {platform.system()} {platform.release()}")
-    print(f"date: {_dt.datetime.now().isoformat(timespec='seconds')} | python {platform.python_version()} | numpy {np.__version__} | trimesh {trimesh.__version__}")
+    print(f"machine: {machine_line()}")
+    print(f"date: {_dt.datetime.now().isoformat(timespec='seconds')} | trimesh {trimesh.__version__}")
     print()
     print("| file | fusedge read_cloud best / median (ms) | trimesh.load best / median (ms) | ratio trimesh / fusedge (best) |")
     print("|---|---|---|---|")

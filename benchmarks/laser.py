@@ -26,8 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -39,6 +37,8 @@ from fusedge.reconstruct.laser.calib import read_laser_calibration
 from fusedge.reconstruct.laser.pipeline import reconstruct_laser, scan_step
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
+
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
 
 def pose_error(T, T_true, at):
@@ -158,8 +158,7 @@ def main() -> None:
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
     rows = [run_seed(s, args, root) for s in args.seeds]
     print(f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, "
-          f"load avg {os.getloadavg()[0]:.1f}; python {platform.python_version()}")
+    print(f"machine: {machine_line()}")
     print(f"scan: {args.views} views x {args.frames} frames of 640 x 480 px, hand placement +-{args.place_deg} deg "
           f"/ +-{args.place_mm} mm per view; --icp {args.icp}\n")
     print("| seed | max reg. error deg | max reg. error mm | height RMS mm | height p99 mm | top covered | "
