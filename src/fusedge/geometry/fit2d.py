@@ -198,6 +198,19 @@ def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np
     return np.abs(P @ nrm[b] - off[b]) < threshold
 
 
+def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circles through point triples, vectorised: ``a, b, c`` (N, 2) -> (centres (N, 2), radii (N,),
+    ok (N,) bool); ``ok`` is False for (nearly) collinear triples, whose centre is not finite."""
+    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
+        uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
+    cen = np.column_stack([ux, uy])
+    rad = np.hypot(*(a - cen).T)
+    return cen, rad, np.isfinite(rad) & (np.abs(d) > 1e-12)
+
+
 def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: float = 0.0,
                   r_max: float = np.inf, rng=0) -> np.ndarray:
     """Inlier mask of the 3-point circle hypothesis with most points within ``threshold``."""
@@ -207,15 +220,8 @@ def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: flo
         return np.zeros(n, bool)
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(iterations, 3))
-    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
-    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
-    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
-        uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
-    cen = np.column_stack([ux, uy])
-    rad = np.hypot(*(a - cen).T)
-    ok = np.isfinite(rad) & (np.abs(d) > 1e-12) & (rad >= r_min) & (rad <= r_max)
+    cen, rad, ok = circumcircles(P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]])
+    ok &= (rad >= r_min) & (rad <= r_max)
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
         return np.zeros(n, bool)

@@ -18,7 +18,7 @@ import numpy as np
 from fusedge.edges2d.subpixel import SubpixelEdges, canny_subpixel
 from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
-from fusedge.geometry.fit2d import CircleFit, LineFit, fit_circle, fit_line
+from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
 
 
@@ -152,16 +152,7 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
         return None
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
-    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
-    # Circumcentre of each triple.
-    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
-    ok = np.abs(d) > 1e-12
-    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
-        uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
-    cen = np.column_stack([ux, uy])
-    rad = np.hypot(*(a - cen).T)
+    cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
     ok &= (rad >= r_in) & (rad <= r_out) & (np.hypot(*(cen - c0).T) <= search)
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
