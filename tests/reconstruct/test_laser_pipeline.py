@@ -59,13 +59,19 @@ def test_registration_against_true_pose(scan, recon):
         assert v["registration_rms_mm"] < 0.1 and v["overlap_fraction"] > 0.8, v
 
 
+def _truth_on_grid(hm, b, truth):
+    """The height map's cell centres (gx, gy), the same in the block frame (H, W, 2) and the true
+    height there."""
+    gx, gy = hm.cell_centres_mm()
+    Tb = np.asarray(truth["T_block_from_view0"])
+    Xb = np.stack([gx, gy], -1) @ Tb[:2, :2].T + Tb[:2, 3]
+    return gx, gy, Xb, b.height_at(Xb.reshape(-1, 2)).reshape(gx.shape)
+
+
 def test_height_map_against_truth(scan, recon):
     d, b, truth = scan
     hm = recon.height_map
-    gx, gy = hm.cell_centres_mm()
-    Tb = np.asarray(truth["T_block_from_view0"])
-    xy = np.column_stack([gx.ravel(), gy.ravel()])
-    ht = b.height_at(xy @ Tb[:2, :2].T + Tb[:2, 3]).reshape(gx.shape)
+    gx, gy, Xb, ht = _truth_on_grid(hm, b, truth)
     # Away from steps (the grid interpolation and the 5 x 5 median smear every step over ~1.5 mm;
     # leave 2 mm out):
     k = int(round(2.0 / hm.pitch_mm)) * 2 + 1
@@ -101,7 +107,6 @@ def test_height_map_against_truth(scan, recon):
     # (1.33 mm steps, 0.39 mm px) measured 0.36-0.58 mm outside -- the stripe ends' noise (~0.2 mm)
     # and half a cell; without the step rule of grid_height_map 0.64-0.93 mm (a ramp across the
     # strip hidden at the foot of each wall).  benchmarks/laser.py: <= 0.18 mm at 0.8 mm steps.
-    Xb = np.stack([gx, gy], -1) @ Tb[:2, :2].T + Tb[:2, 3]
     on_r, on_t = np.nan_to_num(H) > b.height_mm / 2, ht > b.height_mm / 2
     for ax, val in ((0, 0.0), (0, b.length_mm), (1, 0.0), (1, b.width_mm)):
         lim = b.width_mm if ax == 0 else b.length_mm
@@ -131,10 +136,7 @@ def test_outputs_written(scan, recon):
 def test_edges_follow_the_outline(scan, recon):
     _, b, truth = scan
     hm = recon.height_map
-    gx, gy = hm.cell_centres_mm()
-    Tb = np.asarray(truth["T_block_from_view0"])
-    xy = np.column_stack([gx.ravel(), gy.ravel()])
-    ht = b.height_at(xy @ Tb[:2, :2].T + Tb[:2, 3]).reshape(gx.shape)
+    _, _, _, ht = _truth_on_grid(hm, b, truth)
     step = ndimage.maximum_filter(ht, size=3) != ndimage.minimum_filter(ht, size=3)
     near_step = ndimage.distance_transform_edt(~step) * hm.pitch_mm <= 1.5
     e = recon.edges
