@@ -28,6 +28,22 @@ from scipy import ndimage
 from fusedge.errors import ShapeError
 
 
+def spread_over_scan_step(points_mm: np.ndarray, scan_step, spacing_mm: float) -> np.ndarray:
+    """Copies of the points spread over one scan step, every ``spacing_mm`` or closer:
+    ``scan_step = (direction_xy (2,), step_mm)`` (None, or a step not above the spacing: the points)."""
+    P = np.asarray(points_mm, dtype=np.float64)
+    if scan_step is None:
+        return P
+    direction, step = scan_step
+    step = float(step)
+    if not np.isfinite(step) or step <= spacing_mm:
+        return P
+    n = int(np.ceil(step / spacing_mm))
+    offs = ((np.arange(n) + 0.5) / n - 0.5) * step
+    d = np.r_[np.asarray(direction, dtype=np.float64)[:2], 0.0]
+    return (P[None, :, :] + offs[:, None, None] * d[None, None, :]).reshape(-1, 3)
+
+
 def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25, u_bin_mm: float = 1.0,
                      min_chain_mm: float = 4.0, min_crossing_spacing_mm: float = 4.0):
     """Samples of a view's top face, filled between stripes by the outline model above.

@@ -28,6 +28,7 @@ from fusedge.reconstruct.laser.integration import (
     mesh_from_height_map,
     remove_platform,
 )
+from fusedge.reconstruct.laser.outline import spread_over_scan_step
 from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
@@ -227,15 +228,8 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     platform = np.vstack([apply_transform(r.T_view0_from_view, P[~m]) for r, P, m in zip(regs, raw, above)])
     # each view's points spread over one scan step along its (registered) scan direction: the
     # faces as the stripes stand for them, which decide where a step's upper face ends
-    faces = []
-    for r, V, st in zip(regs, reg_views, steps):
-        if st is None:
-            faces.append(V)
-            continue
-        d = r.T_view0_from_view[:2, :2] @ np.asarray(st[0])[:2]
-        n = max(1, int(np.ceil(st[1] / (0.5 * pitch_mm))))
-        offs = ((np.arange(n) + 0.5) / n - 0.5) * st[1]
-        faces.append((V[None, :, :] + offs[:, None, None] * np.r_[d, 0.0][None, None, :]).reshape(-1, 3))
+    faces = [spread_over_scan_step(V, None if st is None else (r.T_view0_from_view[:2, :2] @ st[0][:2], st[1]),
+                                   0.5 * pitch_mm) for r, V, st in zip(regs, reg_views, steps)]
     try:
         hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
                              platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))

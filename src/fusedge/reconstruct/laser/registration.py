@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
-from fusedge.reconstruct.laser.outline import top_face_samples
+from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
 
 ICP_METHODS = ("point_to_point", "point_to_plane")
 REFINE_METHODS = ("none",) + ICP_METHODS
@@ -333,20 +333,6 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     return out.astype(np.float32), (~holes).astype(np.uint8)
 
 
-def _spread(P: np.ndarray, scan_step, pitch_mm: float) -> np.ndarray:
-    """Copies of the points spread over one scan step: ``scan_step = (direction_xy (2,), step_mm)``."""
-    if scan_step is None:
-        return P
-    direction, step = scan_step
-    step = float(step)
-    if not np.isfinite(step) or step <= pitch_mm:
-        return P
-    n = int(np.ceil(step / pitch_mm))
-    offs = ((np.arange(n) + 0.5) / n - 0.5) * step
-    d = np.r_[np.asarray(direction, dtype=np.float64)[:2], 0.0]
-    return (P[None, :, :] + offs[:, None, None] * d[None, None, :]).reshape(-1, 3)
-
-
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
                         top_band_mm: float | None = 1.5, source_scan_step=None,
@@ -395,7 +381,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     def top(P, frames, step, Tv):
         none = np.zeros((0, 2))
         if top_band_mm is None:
-            return apply_transform(Tv, _spread(P, step, pitch_mm)), none, none
+            return apply_transform(Tv, spread_over_scan_step(P, step, pitch_mm)), none, none
         m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
         if frames is not None and step is not None:
             xy, unknown, guessed, _ = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
@@ -403,7 +389,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             unknown = unknown @ Tv[:2, :2].T + Tv[:2, 3]
             guessed = guessed @ Tv[:2, :2].T + Tv[:2, 3]
         else:
-            Q, unknown, guessed = _spread(P[m], step, pitch_mm), none, none
+            Q, unknown, guessed = spread_over_scan_step(P[m], step, pitch_mm), none, none
         Q = apply_transform(Tv, Q)
         # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
         # part's outline and its pockets' rims) is the same in every view, unlike walls and floors.
