@@ -125,12 +125,15 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
         min_step_mm = max(1.0, 10.0 * noise)
         # depth quantisation of structured-light sensors grows as z^2 (uniform in disparity):
         # estimate the quantum / z^2 from the smallest non-zero steps between neighbours
-        both = ok[:, 1:] & ok[:, :-1]
-        steps = np.abs(np.diff(raw, axis=1))[both]
-        z2 = (raw[:, 1:][both]) ** 2
-        nz = (steps > 1e-6) & (z2 > 0)
-        # (only when most neighbours differ: noise-free data has non-zero steps at its edges only)
-        rel = float(np.percentile(steps[nz] / z2[nz], 25)) if nz.mean() > 0.08 and not height else 0.0
+        rel = 0.0  # a height map has no depth quantum
+        if not height:
+            both = ok[:, 1:] & ok[:, :-1]
+            steps = np.abs(np.diff(raw, axis=1))[both]
+            z2 = (raw[:, 1:][both]) ** 2
+            nz = steps > 1e-6
+            # (only when most neighbours differ: noise-free data has non-zero steps at its edges only)
+            if nz.mean() > 0.08:
+                rel = float(np.percentile(steps[nz] / z2[nz], 25))
         step_map = np.maximum(float(min_step_mm), 4.0 * rel * d ** 2)
     else:
         step_map = np.full(d.shape, float(min_step_mm))

@@ -74,8 +74,6 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
         wedge about the crossing, as wide as the slopes allowed.
     guessed_xy : ndarray (G, 2)
         Samples of the gaps with no crossing, which ``samples_xy`` fills to their middle.
-    info : dict
-        Counts: chains of gaps, modelled chains, crossings, modelled gap cells.
     """
     P = np.asarray(top_mm, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3:
@@ -83,7 +81,6 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
     f = np.asarray(frame_ids, dtype=np.int64)
     if f.shape != (len(P),):
         raise ShapeError(f"`frame_ids` must have shape ({len(P)},), got {f.shape}")
-    info = {"n_chains": 0, "n_modelled": 0, "n_crossings": 0}
     d = np.asarray(direction_xy, dtype=np.float64)[:2]
     d = d / np.linalg.norm(d)
     e = np.array([-d[1], d[0]])
@@ -91,7 +88,7 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
     uniq = np.unique(f)
     h = 0.5 * pitch_mm
     if len(uniq) < 3:
-        return P[:, :2].copy(), np.zeros((0, 2)), np.zeros((0, 2)), info
+        return P[:, :2].copy(), np.zeros((0, 2)), np.zeros((0, 2))
     # Each frame's stripe position on the face (median v), as a function of its row.
     j0 = int(uniq[0]) - 1  # one empty row before the first frame on the face and after the last
     nj = int(uniq[-1]) - j0 + 2
@@ -106,7 +103,7 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
     vj[0], vj[-1] = v_med[0] - step, v_med[-1] + step
     inc = np.all(np.diff(vj) > 0)
     if not (inc or np.all(np.diff(vj) < 0)):
-        return P[:, :2].copy(), np.zeros((0, 2)), np.zeros((0, 2)), info
+        return P[:, :2].copy(), np.zeros((0, 2)), np.zeros((0, 2))
 
     def v_to_w(vv):
         return np.interp(vv, vj, rows) if inc else np.interp(-vv, -vj, rows)
@@ -121,10 +118,8 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
     occ[f - j0, ub] = True
     band = occ[:-1] ^ occ[1:]  # (nj - 1, nu): the outline lies between rows r and r + 1
     lab, n = ndimage.label(band, structure=np.ones((3, 3), dtype=bool))
-    info["n_chains"] = int(n)
     modelled = np.zeros_like(band)
     fill_u, fill_w, unk_u, unk_w, gue_u, gue_w = [], [], [], [], [], []
-    step_u = h
     dw = h / abs(step)
     for sl, k in zip(ndimage.find_objects(lab), range(1, n + 1)):
         rr, bb = np.nonzero(lab[sl] == k)
@@ -169,18 +164,15 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
             # but it reads the edge as parallel to the stripes: the samples are returned as
             # guessed, for the alignment to leave out while it finds the rotation.
             def line(x, w1=rr[0] + 0.5):
-                return np.full_like(x, w1), np.full_like(x, -0.5)
-        info["n_modelled"] += 1
-        info["n_crossings"] += int(len(jumps))
+                return np.full_like(x, w1), np.full_like(x, 0.5)
+        guessed = len(jumps) == 0  # the whole gap, filled to its middle
         modelled[rr, bb] = True
         # fill each gap from the stripe on the face up to the modelled edge; what the model cannot
         # tell is returned as unknown
-        nus = max(1, int(round(u_bin_mm / step_u)))
+        nus = max(1, int(round(u_bin_mm / h)))
         for r, b in zip(rr, bb):
             us = u0 + (b + (np.arange(nus) + 0.5) / nus) * u_bin_mm
             wl, hw = line(us)
-            guessed = bool(hw[0] < 0)  # no crossing: the whole gap, filled to its middle
-            hw = np.abs(hw) if guessed else hw
             lo, hi = np.clip(wl - hw, r, r + 1), np.clip(wl + hw, r, r + 1)
             lo_side = occ[r, b]  # the face is on row r's side: from w = r up to the edge
             for x, wx, a_, b_ in zip(us, wl, lo, hi):
@@ -194,7 +186,6 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
                     wu = np.arange(a_, b_ + 1e-12, dw)
                     (gue_u if guessed else unk_u).append(np.full(len(wu), x))
                     (gue_w if guessed else unk_w).append(wu)
-    info["n_modelled_cells"] = int(modelled.sum())
     # every stripe point spread over one scan step, except into the modelled gaps
     n_sp = max(2, int(np.ceil(abs(step) / h)))
     offs = ((np.arange(n_sp) + 0.5) / n_sp - 0.5) * step
@@ -214,4 +205,4 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
         Uu, Vu = np.concatenate(us), w_to_v(np.concatenate(ws))
         return Uu[:, None] * e[None, :] + Vu[:, None] * d[None, :]
 
-    return out, xy(unk_u, unk_w), xy(gue_u, gue_w), info
+    return out, xy(unk_u, unk_w), xy(gue_u, gue_w)

@@ -384,7 +384,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             return apply_transform(Tv, spread_over_scan_step(P, step, pitch_mm)), none, none
         m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
         if frames is not None and step is not None:
-            xy, unknown, guessed, _ = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
+            xy, unknown, guessed = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
             Q = np.column_stack([xy, np.zeros(len(xy))])
             unknown = unknown @ Tv[:2, :2].T + Tv[:2, 3]
             guessed = guessed @ Tv[:2, :2].T + Tv[:2, 3]

@@ -41,6 +41,10 @@ class Stripe:
         The column's peak hit the saturation level.
     n_rejected_ambiguous : int
         Columns dropped because a second peak was nearly as bright as the first.
+    end_uv_px : ndarray (M, 2) or None
+        Sub-pixel ends of the stripe segments (see :func:`extract_stripe`).
+    ambiguous_uv_px : ndarray (A, 2) or None
+        Centroids of the runs of ambiguous columns that continue a nearby unambiguous stripe.
     """
 
     uv_px: np.ndarray
@@ -57,7 +61,7 @@ class Stripe:
     @property
     def all_uv_px(self) -> np.ndarray:
         """Every stripe point: the per-column centres, the sub-pixel segment ends (``end_uv_px``) and
-        both centres of the ambiguous columns (``ambiguous_uv_px``), (N + M + 2A, 2)."""
+        the kept runs of the ambiguous columns (``ambiguous_uv_px``), (N + M + A, 2)."""
         extra = [a for a in (self.end_uv_px, self.ambiguous_uv_px) if a is not None and len(a)]
         return np.vstack([self.uv_px, *extra]) if extra else self.uv_px
 
@@ -271,8 +275,7 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
                        look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
     return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
-    keep0 = keep.copy()
-    keep = keep.copy()
+    keep0, keep = keep, keep.copy()  # keep0: before the trimming
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
     starts = np.r_[0, np.flatnonzero(brk) + 1]
