@@ -1,29 +1,39 @@
-"""Inspection recipes (TOML): expected features with nominal sizes and tolerances, and settings.
+"""Inspection recipes (TOML): the part, its characteristics with nominal sizes and tolerances, settings.
 
 ```toml
-[settings]                 # optional: any MeasureConfig field, e.g.
-mode = "fused"
-edges3d = "step"
+part_number = "PLATE-A"          # optional: written to the report, results.csv and the .dfq
+part_name = "drilled plate"      # optional
 
-[[holes]]                  # matched to measured holes by nearest nominal diameter (one-to-one)
-name = "H1"
+[settings]                       # optional: any MeasureConfig field, e.g.
+mode = "fused"
+
+[[holes]]                        # matched to measured holes by nearest nominal diameter (one-to-one)
+id = "H1"                        # characteristic id (default: `name`, else H0, H1, ...)
+name = "hole 1 diameter"         # shown in the report (default: the id)
 diameter_mm = 2.5
-tolerance_mm = 0.02        # |measured - nominal| <= tolerance -> pass
+tolerance_mm = 0.02              # symmetric: pass when |measured - nominal| <= 0.02
+reference_mm = 2.5012            # optional: calibrated value of the reference part (gauge study)
 
 [[critical_dimensions]]
-name = "CD1"
-hole = "H1"                # a hole name (or a 0-based measured-hole index)
-line = 0                   # a measured-line index (default 0)
+id = "CD1"
+hole = "H1"                      # a hole id or name (or a 0-based measured-hole index)
+line = 0                         # a measured-line index (default 0)
 distance_mm = 12.6
-tolerance_mm = 0.05
+lower_tol_mm = -0.03             # asymmetric: pass when nominal - 0.03 <= measured <= nominal + 0.05
+upper_tol_mm = 0.05
 ```
+
+Tolerances are signed deviations from the nominal: the limits are ``nominal + lower_tol_mm`` and
+``nominal + upper_tol_mm`` (``lower_tol_mm < upper_tol_mm``; both may have the same sign, as in ISO fits).
+Unknown keys are refused with their name, so a misspelt tolerance never passes silently.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,83 +41,253 @@ from scipy.optimize import linear_sum_assignment
 
 from fusedge.errors import InputError
 
+_TOP_KEYS = {"part_number", "part_name", "settings", "holes", "critical_dimensions"}
+_TOL_KEYS = {"tolerance_mm", "lower_tol_mm", "upper_tol_mm", "reference_mm", "id", "name"}
+_HOLE_KEYS = _TOL_KEYS | {"diameter_mm"}
+_CD_KEYS = _TOL_KEYS | {"distance_mm", "hole", "line"}
+
+
+@dataclass(frozen=True)
+class Characteristic:
+    """One toleranced characteristic of a recipe (lengths in mm)."""
+
+    id: str
+    name: str
+    char_type: str                 # diameter | distance
+    nominal_mm: float
+    lower_tol_mm: float            # signed: LSL = nominal + lower_tol_mm
+    upper_tol_mm: float            # signed: USL = nominal + upper_tol_mm
+    reference_mm: float | None = None
+    hole: str | int | None = None  # distance: the hole (id, name or measured index)
+    line: int = 0                  # distance: the measured-line index
+
+    @property
+    def lsl_mm(self) -> float:
+        return self.nominal_mm + self.lower_tol_mm
+
+    @property
+    def usl_mm(self) -> float:
+        return self.nominal_mm + self.upper_tol_mm
+
+    @property
+    def tolerance_mm(self) -> float:
+        """The width of the tolerance zone, ``T = USL - LSL``."""
+        return self.upper_tol_mm - self.lower_tol_mm
+
+    def to_dict(self) -> dict:
+        d = {"id": self.id, "name": self.name, "char_type": self.char_type, "nominal_mm": self.nominal_mm,
+             "lower_tol_mm": self.lower_tol_mm, "upper_tol_mm": self.upper_tol_mm, "lsl_mm": self.lsl_mm,
+             "usl_mm": self.usl_mm, "reference_mm": self.reference_mm}
+        if self.char_type == "distance":
+            d.update(hole=self.hole, line=self.line)
+        return d
+
 
 @dataclass(frozen=True)
 class Recipe:
-    holes: tuple          # dicts: name, diameter_mm, tolerance_mm
-    cds: tuple            # dicts: name, hole, line, distance_mm, tolerance_mm
+    holes: tuple                   # Characteristic (diameter)
+    cds: tuple                     # Characteristic (distance)
     settings: dict
     path: str = ""
+    part_number: str = ""
+    part_name: str = ""
+    sha256: str = ""
+
+    @property
+    def characteristics(self) -> tuple:
+        return self.holes + self.cds
 
 
-def _num(d, key, where, path):
+def _num(d, key, where, path, *, required=True):
+    if key not in d and not required:
+        return None
     v = d.get(key)
     if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
         raise InputError(f"{where}: `{key}` must be a number, got {v!r}", path)
     return float(v)
 
 
-def read_recipe(path: str | os.PathLike) -> Recipe:
-    p = Path(path)
-    if not p.exists():
-        raise InputError("recipe not found", p)
+def _tolerances(d, where, path):
+    """(lower_tol_mm, upper_tol_mm) from the symmetric or the asymmetric form."""
+    sym = "tolerance_mm" in d
+    lo, hi = "lower_tol_mm" in d, "upper_tol_mm" in d
+    if sym and (lo or hi):
+        raise InputError(f"{where}: give `tolerance_mm` or `lower_tol_mm`/`upper_tol_mm`, not both", path)
+    if sym:
+        t = _num(d, "tolerance_mm", where, path)
+        if t <= 0:
+            raise InputError(f"{where}: `tolerance_mm` must be > 0, got {t}", path)
+        return -t, t
+    if lo != hi:
+        missing = "upper_tol_mm" if lo else "lower_tol_mm"
+        raise InputError(f"{where}: `{missing}` is required with `{'lower_tol_mm' if lo else 'upper_tol_mm'}`", path)
+    if not lo:
+        raise InputError(f"{where}: `tolerance_mm` (or `lower_tol_mm` and `upper_tol_mm`) is required", path)
+    a, b = _num(d, "lower_tol_mm", where, path), _num(d, "upper_tol_mm", where, path)
+    if not a < b:
+        raise InputError(f"{where}: `lower_tol_mm` ({a}) must be < `upper_tol_mm` ({b})", path)
+    return a, b
+
+
+def _check_keys(d, allowed, where, path):
+    if not isinstance(d, dict):
+        raise InputError(f"{where} must be a table", path)
+    unknown = sorted(set(d) - allowed)
+    if "reference" in unknown:
+        raise InputError(f"{where}: `reference` is spelt `reference_mm` (a length in mm)", path)
+    if unknown:
+        raise InputError(f"{where}: unknown key `{unknown[0]}` (allowed: {', '.join(sorted(allowed))})", path)
+
+
+def _ident(d, default, where, path):
+    for k in ("id", "name"):
+        if k in d and not (isinstance(d[k], str) and d[k].strip()):
+            raise InputError(f"{where}: `{k}` must be a non-empty string, got {d[k]!r}", path)
+    cid = d.get("id", d.get("name", default))
+    return cid, d.get("name", cid)
+
+
+def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
+    """Parse and validate recipe TOML ``text`` (``path`` names it in errors)."""
+    p = path or None
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
         raise InputError(f"invalid TOML: {e}", p) from None
+    _check_keys(data, _TOP_KEYS, "recipe", p)
+    part = {}
+    for k in ("part_number", "part_name"):
+        v = data.get(k, "")
+        if not isinstance(v, (str, int)) or isinstance(v, bool):
+            raise InputError(f"`{k}` must be a string, got {v!r}", p)
+        part[k] = str(v)
+    for k in ("holes", "critical_dimensions"):
+        if not isinstance(data.get(k, []), list):
+            raise InputError(f"`{k}` must be an array of tables ([[{k}]])", p)
     holes = []
     for i, h in enumerate(data.get("holes", [])):
         where = f"holes[{i}]"
-        holes.append({"name": str(h.get("name", f"H{i}")), "diameter_mm": _num(h, "diameter_mm", where, p),
-                      "tolerance_mm": _num(h, "tolerance_mm", where, p)})
+        _check_keys(h, _HOLE_KEYS, where, p)
+        cid, name = _ident(h, f"H{i}", where, p)
+        lo, hi = _tolerances(h, where, p)
+        holes.append(Characteristic(cid, name, "diameter", _num(h, "diameter_mm", where, p), lo, hi,
+                                    _num(h, "reference_mm", where, p, required=False)))
     cds = []
     for i, c in enumerate(data.get("critical_dimensions", [])):
         where = f"critical_dimensions[{i}]"
+        _check_keys(c, _CD_KEYS, where, p)
         if "hole" not in c:
             raise InputError(f"{where}: `hole` is required", p)
-        cds.append({"name": str(c.get("name", f"CD{i}")), "hole": c["hole"], "line": int(c.get("line", 0)),
-                    "distance_mm": _num(c, "distance_mm", where, p), "tolerance_mm": _num(c, "tolerance_mm", where, p)})
-    names = [h["name"] for h in holes]
-    for c in cds:
-        if isinstance(c["hole"], str) and c["hole"] not in names:
-            raise InputError(f"critical dimension {c['name']!r} names unknown hole {c['hole']!r}", p)
+        if not isinstance(c["hole"], (str, int)) or isinstance(c["hole"], bool):
+            raise InputError(f"{where}: `hole` must be a hole id or a measured-hole index, got {c['hole']!r}", p)
+        line = c.get("line", 0)
+        if not isinstance(line, int) or isinstance(line, bool) or line < 0:
+            raise InputError(f"{where}: `line` must be an integer >= 0, got {line!r}", p)
+        cid, name = _ident(c, f"CD{i}", where, p)
+        lo, hi = _tolerances(c, where, p)
+        cds.append(Characteristic(cid, name, "distance", _num(c, "distance_mm", where, p), lo, hi,
+                                  _num(c, "reference_mm", where, p, required=False), c["hole"], line))
+    ids = [x.id for x in holes + cds]
+    dup = sorted({x for x in ids if ids.count(x) > 1})
+    if dup:
+        raise InputError(f"characteristic id {dup[0]!r} is used twice (`id` must be unique)", p)
+    names = {h.id: h.id for h in holes} | {h.name: h.id for h in holes}
+    for i, c in enumerate(cds):
+        if isinstance(c.hole, str):
+            if c.hole not in names:
+                raise InputError(f"critical_dimensions[{i}]: `hole` names unknown hole {c.hole!r}", p)
+            cds[i] = replace(c, hole=names[c.hole])
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise InputError("[settings] must be a table", p)
     if not holes and not cds:
         raise InputError("recipe names no [[holes]] and no [[critical_dimensions]]", p)
-    return Recipe(tuple(holes), tuple(cds), dict(settings), str(p))
+    return Recipe(tuple(holes), tuple(cds), dict(settings), str(path), part["part_number"], part["part_name"],
+                  hashlib.sha256(text.encode("utf-8")).hexdigest())
+
+
+def read_recipe(path: str | os.PathLike) -> Recipe:
+    """Read and validate a recipe file (errors name the file and the key)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("recipe not found", p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not UTF-8 text: {e}", p) from None
+    return parse_recipe(text, p)
+
+
+def quality_verdict(*features) -> str | None:
+    """The worst ``quality.verdict`` of the features that have one (ok < doubtful < failed)."""
+    order = {"ok": 0, "doubtful": 1, "failed": 2}
+    vs = [f["quality"]["verdict"] for f in features if isinstance(f, dict) and isinstance(f.get("quality"), dict)
+          and "verdict" in f["quality"]]
+    return max(vs, key=lambda v: order.get(v, 1)) if vs else None
+
+
+def judge(ch: Characteristic, measured_mm: float | None, *, uncertainty_mm=None, quality=None, reason=None) -> dict:
+    """One characteristic's row: the value against its limits, the status and the share of tolerance used.
+
+    ``status`` is pass, fail, doubtful (a quality verdict other than ok: counted as a failure) or error
+    (not measured; ``reason`` says why). ``side`` is above/below when outside the limits.
+    ``tol_used_pct`` is ``100 (measured - mid) / (T / 2)`` with ``mid`` the centre of the tolerance zone:
+    0 at the centre, -100 and +100 at the limits.
+    """
+    row = {**ch.to_dict(), "measured_mm": measured_mm, "deviation_mm": None, "tol_used_pct": None,
+           "side": None, "uncertainty_mm": uncertainty_mm, "quality": quality, "status": "error",
+           "pass": False, "reason": reason}
+    if measured_mm is None:
+        row["reason"] = reason or "not found"
+        return row
+    mid = (ch.lsl_mm + ch.usl_mm) / 2
+    row["deviation_mm"] = measured_mm - ch.nominal_mm
+    row["tol_used_pct"] = 100.0 * (measured_mm - mid) / (ch.tolerance_mm / 2)
+    inside = ch.lsl_mm <= measured_mm <= ch.usl_mm
+    row["side"] = None if inside else ("above" if measured_mm > ch.usl_mm else "below")
+    if quality not in (None, "ok"):
+        row["status"] = "doubtful"
+        row["reason"] = reason or f"quality verdict {quality}"
+    else:
+        row["status"] = "pass" if inside else "fail"
+    row["pass"] = row["status"] == "pass"
+    return row
 
 
 def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
-    """Add pass/fail per expected feature. Returns ``{"holes": [...], "critical_dimensions": [...], "pass": bool}``."""
+    """Judge each characteristic of ``recipe`` on a measure result (or on a simulator's truth).
+
+    Returns ``{"part_number", "part_name", "sha256", "holes": [rows], "critical_dimensions": [rows],
+    "pass": bool}``; each row as :func:`judge` returns it, holes with ``measured_hole``.
+    """
     measured = result["holes"]
     assign = {}
     if recipe.holes and measured:
-        cost = np.array([[abs(m["diameter_mm"] - h["diameter_mm"]) for m in measured] for h in recipe.holes])
+        cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
         ri, mi = linear_sum_assignment(cost)
         assign = {int(a): int(b) for a, b in zip(ri, mi)}
     out_h = []
     for k, h in enumerate(recipe.holes):
         m = assign.get(k)
         if m is None:
-            out_h.append({**h, "measured_hole": None, "diameter_mm_measured": None, "error_mm": None, "pass": False,
-                          "reason": "not found"})
+            out_h.append({**judge(h, None), "measured_hole": None})
             continue
-        d = measured[m]["diameter_mm"]
-        err = d - h["diameter_mm"]
-        out_h.append({**h, "measured_hole": m, "diameter_mm_measured": d, "error_mm": err,
-                      "pass": bool(abs(err) <= h["tolerance_mm"])})
-    name_to_measured = {h["name"]: assign.get(k) for k, h in enumerate(recipe.holes)}
+        mh = measured[m]
+        out_h.append({**judge(h, float(mh["diameter_mm"]), uncertainty_mm=mh.get("sigma_diameter_mm"),
+                              quality=quality_verdict(mh)), "measured_hole": m})
+    id_to_measured = {h.id: assign.get(k) for k, h in enumerate(recipe.holes)}
+    lines = result.get("lines", [])
     out_c = []
     for c in recipe.cds:
-        hi = name_to_measured.get(c["hole"]) if isinstance(c["hole"], str) else int(c["hole"])
-        match = [cd for cd in result["critical_dimensions"] if cd["hole"] == hi and cd["line"] == c["line"]]
+        hi = id_to_measured.get(c.hole) if isinstance(c.hole, str) else int(c.hole)
+        match = [cd for cd in result["critical_dimensions"] if cd["hole"] == hi and cd["line"] == c.line]
         if hi is None or not match:
-            out_c.append({**c, "distance_mm_measured": None, "error_mm": None, "pass": False, "reason": "not found"})
+            why = f"hole {c.hole!r} not found" if hi is None else f"no distance from hole {hi} to line {c.line}"
+            out_c.append(judge(c, None, reason=why))
             continue
-        v = match[0]["distance_mm"]
-        err = v - c["distance_mm"]
-        out_c.append({**c, "distance_mm_measured": v, "error_mm": err, "pass": bool(abs(err) <= c["tolerance_mm"])})
+        cd = match[0]
+        feats = [cd, measured[hi] if hi < len(measured) else None, lines[c.line] if c.line < len(lines) else None]
+        out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=cd.get("sigma_mm"), quality=quality_verdict(*feats)))
     ok = all(x["pass"] for x in out_h) and all(x["pass"] for x in out_c)
-    return {"holes": out_h, "critical_dimensions": out_c, "pass": ok}
+    return {"part_number": recipe.part_number, "part_name": recipe.part_name, "sha256": recipe.sha256,
+            "holes": out_h, "critical_dimensions": out_c, "pass": ok}

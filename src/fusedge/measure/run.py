@@ -66,6 +66,9 @@ def run_measure(image_path, cloud_path, calib_path, out_dir=None, *, config: Mea
                 if not cv2.imwrite(str(tmp), ov):
                     raise InputError("could not write overlay", out / "overlay.png")
             result["timing_ms"]["overlay"] = 1e3 * (time.perf_counter() - tic)
+        from fusedge.report.exports import write_measure_exports
+
+        write_measure_exports(out, result, part_id=Path(image_path).parent.name)
         write_json_atomic(out / "result.json", result)
     return result
 
@@ -86,16 +89,9 @@ def summary_text(result: dict, out_dir=None) -> str:
         lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
                      f"(+-{1e3 * cd['sigma_mm']:.2f} um)")
     if "recipe" in result:
-        r = result["recipe"]
-        for h in r["holes"]:
-            m = "not found" if h["diameter_mm_measured"] is None else f"{h['diameter_mm_measured']:.4f} mm"
-            lines.append(f"  recipe {h['name']}: D {h['diameter_mm']} +- {h['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if h['pass'] else 'FAIL'}")
-        for c in r["critical_dimensions"]:
-            m = "not found" if c["distance_mm_measured"] is None else f"{c['distance_mm_measured']:.4f} mm"
-            lines.append(f"  recipe {c['name']}: {c['distance_mm']} +- {c['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if c['pass'] else 'FAIL'}")
-        lines.append(f"  recipe: {'PASS' if r['pass'] else 'FAIL'}")
+        from fusedge.report.exports import recipe_lines
+
+        lines += recipe_lines(result["recipe"])
     if out_dir is not None:
         lines.append(f"wrote {Path(out_dir) / 'result.json'} and {Path(out_dir) / 'overlay.png'}")
     return "\n".join(lines)

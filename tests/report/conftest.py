@@ -1,0 +1,6 @@
+"""The report tests import their shared samples from this folder."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
