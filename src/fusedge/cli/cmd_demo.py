@@ -28,6 +28,9 @@ def demo_cmd(
     typer.echo(f"simulated a fibre plate (seed {seed}) in {t_sim:.1f} s: {out / 'scene'}")
     result = run_measure(files["image"], files["cloud"], files["calib"], out)
     typer.echo(summary_text(result, out))
+    from fusedge.report.html import write_report
+
+    typer.echo(f"wrote {write_report(out, result)}")
     truth = json.loads(Path(files["truth"]).read_text())
     typer.echo("against the simulator's truth:")
     import numpy as np

@@ -44,6 +44,7 @@ def fuse_cmd(
     min_step_mm: float = typer.Option(None, "--min-step-mm", help="Smallest depth step taken as a range edge (default from the noise)."),
     label_tol_px: float = typer.Option(2.0, "--label-tol-px", help="Distance within which a range and an intensity edge are 'both'."),
     fallback: bool = typer.Option(False, "--fallback", help="Skip the corner path; use chamfer / multi-start ICP directly."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Find the affine between a range map and an intensity image automatically, fuse and label their edges."""
@@ -101,5 +102,9 @@ def fuse_cmd(
                                                  f"{len(s.prominent_index)} prominent")
                 files.append(str(path))
     write_json_atomic(out / "result.json", result)
+    if report:
+        from fusedge.report.html import write_report
+
+        files.append(str(write_report(out, result)))
     result["files"] = files
     emit(result, as_json, _human)

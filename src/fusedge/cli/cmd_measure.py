@@ -21,11 +21,16 @@ def measure_cmd(
     mode: str = typer.Option("fused", "--mode", help="fused (3-D-guided 2-D), 2d (Canny + Hough on the whole image) or 3d."),
     edges3d: str = typer.Option("step", "--edges3d", help="3-D edge detector: step (Algorithm 1) or laplacian."),
     recipe: Path = typer.Option(None, "--recipe", help="TOML recipe with expected features and tolerances (exit 1 on FAIL)."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
     cfg = MeasureConfig(mode=mode, edges3d=edges3d)
     result = run_measure(image, cloud, calib, out, config=cfg, recipe_path=recipe)
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out, result)
     emit(result, as_json, lambda r: summary_text(r, out))
     if "recipe" in result and not result["recipe"]["pass"]:
         raise typer.Exit(1)

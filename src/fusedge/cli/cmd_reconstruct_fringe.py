@@ -36,6 +36,7 @@ def reconstruct_fringe_cmd(
     max_order_residual: float = typer.Option(0.25, "--max-order-residual", help="Temporal-unwrapping consistency limit, fringe orders (0-0.5)."),
     edge_px: int = typer.Option(1, "--edge-px", help="Mask pixels within this distance of a depth step or a masked pixel (0: off)."),
     unwrap: str = typer.Option("auto", "--unwrap", help="auto, hierarchical or heterodyne."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct a phase-shift structured-light capture into a camera-frame cloud and a pixel-aligned 2-D image."""
@@ -67,4 +68,8 @@ def reconstruct_fringe_cmd(
               "periods_px": sorted(cal.periods()), "stats": rec.stats,
               "depth_min_mm": float(d.min()), "depth_max_mm": float(d.max()),
               "time_s": time.perf_counter() - t0, "files": {k: str(v) for k, v in files.items()}}
+    if report:
+        from fusedge.report.html import write_report
+
+        result["files"]["report"] = str(write_report(out, result))
     emit(result, as_json, _human)

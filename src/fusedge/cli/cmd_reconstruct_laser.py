@@ -38,11 +38,16 @@ def reconstruct_laser_cmd(
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct the object of a laser-stripe scan into the platform frame of the first view."""
     rec = reconstruct_laser(scan_dir, calib, out, stripe_method=stripe, icp_method=icp, pitch_mm=pitch,
                             platform_threshold_mm=platform_threshold, workers=workers)
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out, rec.result)
     r = dict(rec.result)
     r["out_dir"] = str(out)
     emit(r, as_json, _human)

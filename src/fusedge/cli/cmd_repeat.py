@@ -12,7 +12,10 @@ from fusedge.errors import InputError, NothingFoundError
 from fusedge.io import write_json_atomic
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.repeat import plot_repeat, read_manifest, repeat_stats, sim_crb, simulated_runs
+from fusedge.measure.recipe import gauge_study, read_recipe
 from fusedge.measure.run import run_measure
+from fusedge.report.exports import write_repeat_exports
+from fusedge.report.html import write_report
 
 
 def _human(s: dict) -> str:
@@ -25,7 +28,9 @@ def _human(s: dict) -> str:
             extra += f"  std/CRB {f['std_over_crb']:.2f}"
         lines.append(f"  {f['name']:<14} mean {f['mean_mm']:.4f} mm  std {1e3 * f['std_mm']:.2f} um  "
                      f"repeatability {f['repeatability_pct']:.4f} %{extra}")
-    return "\n".join(lines)
+    from fusedge.report.exports import gauge_lines
+
+    return "\n".join(lines + gauge_lines(s.get("gauge_study")))
 
 
 @app.command("repeat")
@@ -37,6 +42,8 @@ def repeat_cmd(
     texture: str = typer.Option("fibre", "--texture", help="With --sim: plain, fibre or shiny."),
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="With --sim: W H."),
     mode: str = typer.Option("fused", "--mode", help="fused, 2d or 3d."),
+    recipe: Path = typer.Option(None, "--recipe", help="TOML recipe: tolerances (and reference_mm) for a type-1 gauge study (Cg/Cgk)."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (run charts, histograms, gauge study)."),
     as_json: bool = typer.Option(False, "--json", help="Print repeat.json."),
 ) -> None:
     """Measure N captures of one part; mean, std and repeatability per feature, plus a plot (Fig. 9)."""
@@ -46,7 +53,10 @@ def repeat_cmd(
         raise InputError(f"--runs must be >= 2, got {runs}")
     if texture not in ("plain", "fibre", "shiny"):
         raise InputError(f"--texture must be plain, fibre or shiny, got {texture!r}")
+    rcp = read_recipe(recipe) if recipe else None
     cfg = MeasureConfig(mode=mode)
+    if rcp is not None and rcp.settings:
+        cfg = cfg.with_updates(**rcp.settings)
     crb = {}
     if sim is not None:
         results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
@@ -64,7 +74,14 @@ def repeat_cmd(
     stats = repeat_stats(results, truth=truth, crb=crb)
     stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
                        "manifest": str(manifest) if manifest else None, "mode": mode}
+    if rcp is not None:
+        stats["recipe"] = {"path": rcp.path, "part_number": rcp.part_number, "part_name": rcp.part_name,
+                           "sha256": rcp.sha256}
+        stats["gauge_study"] = gauge_study(rcp, results, truth=truth)
     out.mkdir(parents=True, exist_ok=True)
     plot_repeat(stats, out / "repeat.png")
+    write_repeat_exports(out, results, recipe=rcp, part_id=f"sim{sim}" if sim is not None else Path(manifest).name)
     write_json_atomic(out / "repeat.json", stats)
+    if report:
+        write_report(out, stats)
     emit(stats, as_json, lambda s: _human(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}")

@@ -291,3 +291,50 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     ok = all(x["pass"] for x in out_h) and all(x["pass"] for x in out_c)
     return {"part_number": recipe.part_number, "part_name": recipe.part_name, "sha256": recipe.sha256,
             "holes": out_h, "critical_dimensions": out_c, "pass": ok}
+
+
+def gauge_study(recipe: Recipe, results: list[dict], *, truth: dict | None = None, k_pct: float = 20.0,
+                l_sigma: float = 6.0, alpha: float = 0.05, min_repeats: int = 25) -> dict:
+    """Type-1 gauge study of each recipe characteristic over repeated measure results of one part.
+
+    The reference value is the simulator's truth (``truth``: judged with the same recipe, so holes match
+    by nominal as the measurements do) or else the recipe's ``reference_mm``; the tolerance is the
+    recipe's ``T = USL - LSL``. A characteristic without a reference, or with fewer than ``min_repeats``
+    values, is refused with the reason (``cg``/``cgk`` None).
+    """
+    from fusedge.spc import type1_gauge_study
+
+    values = {c.id: [] for c in recipe.characteristics}
+    for r in results:
+        ev = evaluate_recipe(recipe, r)
+        for row in ev["holes"] + ev["critical_dimensions"]:
+            if row["measured_mm"] is not None:
+                values[row["id"]].append(row["measured_mm"])
+    true = {}
+    if truth is not None:
+        ev = evaluate_recipe(recipe, truth)
+        true = {row["id"]: row["measured_mm"] for row in ev["holes"] + ev["critical_dimensions"]}
+    out = []
+    for c in recipe.characteristics:
+        v = np.asarray(values[c.id], float)
+        if true.get(c.id) is not None:
+            ref, src = float(true[c.id]), "simulator truth"
+        elif c.reference_mm is not None:
+            ref, src = c.reference_mm, "recipe reference_mm"
+        else:
+            ref, src = None, None
+        row = {"id": c.id, "name": c.name, "char_type": c.char_type, "n": int(v.size),
+               "n_missing": len(results) - int(v.size), "values_mm": v.tolist(), "lsl_mm": c.lsl_mm,
+               "usl_mm": c.usl_mm, "tolerance_mm": c.tolerance_mm, "reference_mm": ref, "reference_source": src,
+               "mean_mm": float(v.mean()) if v.size else None,
+               "std_mm": float(v.std(ddof=1)) if v.size > 1 else None, "k_pct": k_pct, "l_sigma": l_sigma}
+        if ref is None:
+            row.update(bias_mm=None, cg=None, cgk=None, t_statistic=None, p_value=None, bias_significant=None,
+                       capable=None, refused="no reference value: give reference_mm in the recipe (or use --sim)")
+        else:
+            g = type1_gauge_study(v, reference=ref, tolerance=c.tolerance_mm, k_pct=k_pct, l_sigma=l_sigma,
+                                  alpha=alpha, min_repeats=min_repeats)
+            row.update(bias_mm=g.bias if v.size else None, cg=g.cg, cgk=g.cgk, t_statistic=g.t_statistic,
+                       p_value=g.p_value, bias_significant=g.bias_significant, capable=g.capable, refused=g.refused)
+        out.append(row)
+    return {"k_pct": k_pct, "l_sigma": l_sigma, "alpha": alpha, "min_repeats": min_repeats, "characteristics": out}

@@ -174,6 +174,37 @@ def write_measure_exports(out_dir, result: dict, *, part_id: str, timestamp_utc:
     return write_exports(out_dir, rows, part_name=result.get("recipe", {}).get("part_name", ""))
 
 
+def write_repeat_exports(out_dir, results: list[dict], *, recipe=None, part_id: str,
+                         timestamp_utc: str | None = None) -> list[Path]:
+    """``results.csv`` and ``results.dfq`` of repeated measure results of one part (repeat_index = run)."""
+    from fusedge.measure.recipe import evaluate_recipe
+
+    ts = timestamp_utc or utc_now()
+    rows = []
+    for k, r in enumerate(results):
+        if recipe is not None:
+            r = {**r, "recipe": evaluate_recipe(recipe, r)}
+        rows += csv_rows(r, part_id=part_id, timestamp_utc=ts, repeat_index=k)
+    return write_exports(out_dir, rows, part_name=recipe.part_name if recipe is not None else "")
+
+
+def gauge_lines(gauge: dict | None) -> list[str]:
+    """Summary-text lines of a type-1 gauge study (``repeat.json["gauge_study"]``)."""
+    if not gauge:
+        return []
+    lines = [f"type-1 gauge study (K = {gauge['k_pct']:g} %, L = {gauge['l_sigma']:g} s; capable: Cg and Cgk >= 1.33):"]
+    for g in gauge["characteristics"]:
+        if g["cg"] is None:
+            lines.append(f"  {g['id']:<10} Cg -  Cgk -  refused: {g['refused']}")
+            continue
+        sig = "significant" if g["bias_significant"] else "not significant"
+        lines.append(f"  {g['id']:<10} Cg {g['cg']:.2f}  Cgk {g['cgk']:.2f}  "
+                     f"{'CAPABLE' if g['capable'] else 'NOT CAPABLE'}  (T {1e3 * g['tolerance_mm']:.1f} um, "
+                     f"s {1e3 * g['std_mm']:.3f} um, bias {1e3 * g['bias_mm']:+.3f} um vs {g['reference_source']}, "
+                     f"p = {g['p_value']:.3f}: {sig}; n = {g['n']})")
+    return lines
+
+
 def recipe_lines(block: dict) -> list[str]:
     """Summary-text lines of a recipe evaluation (``result["recipe"]``)."""
     lines = []
