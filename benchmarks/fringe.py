@@ -76,7 +76,7 @@ def accuracy(args, root: Path) -> list[dict]:
         if args.measure:
             from fusedge.errors import NothingFoundError
             from fusedge.measure.config import MeasureConfig
-            from fusedge.measure.run import run_measure
+            from fusedge.jobs.measure import measure_files as run_measure
 
             for mode in ("fused", "2d"):
                 try:

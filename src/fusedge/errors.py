@@ -12,11 +12,14 @@ class FusedgeError(Exception):
 class InputError(FusedgeError, ValueError):
     """Bad input: missing, truncated or malformed file, wrong shape, NaNs, inconsistent calibration.
 
-    The message is one line and names the file (or the argument) and the problem.
+    The message is one line and names the file (or the argument) and the problem: ``path`` is the
+    file, or the name of the Python argument (``"cloud_scale"``); the CLI shows an argument's name
+    as its option (``--cloud-scale``). ``problem`` is the message without the name.
     """
 
     def __init__(self, message: str, path=None):
         self.path = None if path is None else str(path)
+        self.problem = message
         super().__init__(f"{self.path}: {message}" if self.path else message)
 
 

@@ -1,21 +1,44 @@
-"""Shared CLI helpers: output rendering and error conventions."""
+"""Shared CLI helpers: output rendering and error conventions.
+
+Imports nothing heavy at module level (``fusedge --help`` must answer fast): numpy and the jobs are
+imported inside the command bodies.
+"""
 
 from __future__ import annotations
 
 import json
 import sys
-from typing import Any, Callable
+from typing import Callable
 
 import typer
 
-from fusedge.io._atomic import _jsonable as to_jsonable
-
 JSON_OPTION = typer.Option(False, "--json", help="Print the result as JSON instead of human text.")
+CLOUD_SCALE_OPTION = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit (1000 for a cloud in metres).")
+
+#: Python argument name -> the option that sets it, so that the library's errors (which name the
+#: argument: ``cloud_scale: must be > 0``) read as the option a CLI user typed.
+FLAGS: dict[str, str] = {
+    "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "runs": "--runs", "texture": "--texture",
+    "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d",
+}
+
+
+def option_words(message: str, path: str | None) -> str:
+    """``message`` of an InputError whose ``path`` may be an argument name, in the CLI's words."""
+    import re
+
+    for name, flag in FLAGS.items():
+        message = re.sub(rf"(?<![\w-]){name}=", f"{flag} ", message)
+    if path in FLAGS:
+        return f"{FLAGS[path]}: {message}"
+    return f"{path}: {message}" if path else message
 
 
 def emit(result: dict, as_json: bool, human: Callable[[dict], str] | None = None) -> None:
     """Print ``result`` as JSON (``--json``) or as the human text ``human(result)``."""
     if as_json or human is None:
+        from fusedge.io._atomic import _jsonable as to_jsonable
+
         sys.stdout.write(json.dumps(to_jsonable(result), indent=2) + "\n")
     else:
         sys.stdout.write(human(result).rstrip("\n") + "\n")

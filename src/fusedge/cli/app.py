@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 
 from fusedge.cli._apps import app
+from fusedge.cli._common import option_words
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
 # Command modules register themselves on the apps when imported.
@@ -41,7 +42,7 @@ def run(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"{code}\n")
         return 1
     except InputError as e:
-        sys.stderr.write(f"fusedge: error: {e}\n")
+        sys.stderr.write(f"fusedge: error: {option_words(e.problem, e.path)}\n")
         return 2
     except (NothingFoundError, EstimationError) as e:
         # (an estimation that found nothing and was not turned into a NothingFoundError with its

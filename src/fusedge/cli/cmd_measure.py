@@ -7,9 +7,7 @@ from pathlib import Path
 import typer
 
 from fusedge.cli._apps import app
-from fusedge.cli._common import emit
-from fusedge.measure.config import MeasureConfig
-from fusedge.measure.run import run_measure, summary_text
+from fusedge.cli._common import CLOUD_SCALE_OPTION, emit
 
 
 @app.command("measure")
@@ -21,11 +19,16 @@ def measure_cmd(
     mode: str = typer.Option("fused", "--mode", help="fused (3-D-guided 2-D), 2d (Canny + Hough on the whole image) or 3d."),
     edges3d: str = typer.Option("step", "--edges3d", help="3-D edge detector: step (Algorithm 1) or laplacian."),
     recipe: Path = typer.Option(None, "--recipe", help="TOML recipe with expected features and tolerances (exit 1 on FAIL)."),
+    cloud_scale: float = CLOUD_SCALE_OPTION,
     as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
-    cfg = MeasureConfig(mode=mode, edges3d=edges3d)
-    result = run_measure(image, cloud, calib, out, config=cfg, recipe_path=recipe)
+    from fusedge.jobs.measure import measure_files
+    from fusedge.measure.config import MeasureConfig
+    from fusedge.report.measure import summary_text
+
+    result = measure_files(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
+                           recipe=recipe, cloud_scale=cloud_scale)
     emit(result, as_json, lambda r: summary_text(r, out))
     if "recipe" in result and not result["recipe"]["pass"]:
         raise typer.Exit(1)

@@ -1,56 +1,19 @@
 """Repeatability studies (the 2018 paper's 30-repeat test, Fig. 9): N captures of one part.
 
-Captures come from a manifest (folders holding image/cloud/calib, or a CSV ``image,cloud,calib``) or
-from the plate simulator (one geometry, fresh noise per run). Per feature: mean, standard deviation,
+Captures come from a manifest (read by :func:`fusedge.io.capture.read_manifest`, measured by the
+repeat job) or from the plate simulator (one geometry, fresh noise per run). Per feature: mean, standard deviation,
 repeatability (std in % of the mean) and, for simulated captures, the bias against the truth and the
 ratio of the std to the Cramer-Rao bound of ../shared/notes/limits.md.
 """
 
 from __future__ import annotations
 
-import csv
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from fusedge.errors import InputError, NothingFoundError
+from fusedge.errors import NothingFoundError
 from fusedge.measure.bounds import cd_crb_mm, diameter_crb_mm, edge_position_crb_px
-
-_CALIB_NAMES = ("calib.json",)
-_IMAGE_NAMES = ("image.png", "image.tif", "image.tiff", "image.bmp", "texture.png")
-_CLOUD_NAMES = ("cloud.ply", "cloud.pcd", "cloud.npy", "cloud.xyz")
-
-
-def read_manifest(path: str | os.PathLike) -> list[tuple[Path, Path, Path]]:
-    """Captures listed by a folder of capture folders, or a CSV with header image,cloud,calib."""
-    p = Path(path)
-    if not p.exists():
-        raise InputError("manifest not found", p)
-    caps = []
-    if p.is_dir():
-        for sub in sorted(q for q in p.iterdir() if q.is_dir()):
-            img = next((sub / n for n in _IMAGE_NAMES if (sub / n).exists()), None)
-            cld = next((sub / n for n in _CLOUD_NAMES if (sub / n).exists()), None)
-            cal = next((sub / n for n in _CALIB_NAMES if (sub / n).exists()), None)
-            if img and cld and cal:
-                caps.append((img, cld, cal))
-        if not caps:
-            raise InputError("no capture folders (each with image.png, cloud.ply, calib.json) found", p)
-        return caps
-    rows = list(csv.reader(p.read_text(encoding="utf-8").splitlines()))
-    if not rows or [h.strip() for h in rows[0]] != ["image", "cloud", "calib"]:
-        raise InputError("manifest CSV must start with the header image,cloud,calib", p)
-    for i, r in enumerate(rows[1:], start=2):
-        if not r:
-            continue
-        if len(r) != 3:
-            raise InputError(f"line {i}: expected 3 paths, got {len(r)}", p)
-        caps.append(tuple((p.parent / v.strip()) for v in r))
-    if not caps:
-        raise InputError("manifest lists no captures", p)
-    return caps
 
 
 @dataclass(frozen=True)
@@ -200,31 +163,3 @@ def _plain(obj):
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
-
-
-def plot_repeat(stats: dict, path) -> None:
-    """Fig. 9 of the paper: each feature's value per run, with mean and +-1 std (and the truth)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from fusedge.io import atomic_path
-
-    feats = stats["features"]
-    fig, axes = plt.subplots(len(feats), 1, figsize=(7, 2.2 * len(feats) + 0.5), squeeze=False)
-    for ax, f in zip(axes[:, 0], feats):
-        v = np.array(f["values_mm"])
-        ax.plot(np.arange(1, len(v) + 1), v, "o-", ms=3, lw=0.8, label="measured")
-        ax.axhline(f["mean_mm"], color="k", lw=0.8, label=f"mean {f['mean_mm']:.4f} mm")
-        ax.axhspan(f["mean_mm"] - f["std_mm"], f["mean_mm"] + f["std_mm"], color="0.85", label=f"+-1 std {1e3 * f['std_mm']:.2f} um")
-        if "truth_mm" in f:
-            ax.axhline(f["truth_mm"], color="r", ls="--", lw=0.8, label=f"truth {f['truth_mm']:.4f} mm")
-        ax.set_ylabel(f"{f['name']} (mm)")
-        ax.legend(fontsize=7, loc="best")
-        ax.ticklabel_format(useOffset=False)
-    axes[-1, 0].set_xlabel("run")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)

@@ -1,0 +1,74 @@
+"""The measure job, shared by `fusedge measure`, `fusedge repeat`, `fusedge demo`, batch and the API.
+
+Reads and cross-checks the capture, measures, evaluates a recipe, and writes ``result.json`` and
+``overlay.png`` atomically (nothing is written when the inputs are bad or nothing is found).
+"""
+
+from __future__ import annotations
+
+import os
+
+from fusedge.errors import EstimationError, InputError, NothingFoundError
+from fusedge.io.capture import read_capture
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.pipeline import measure_part
+from fusedge.measure.recipe import evaluate_recipe, read_recipe
+from fusedge.report.measure import measure_result, write_measure_outputs
+
+__all__ = ["measure_files"]
+
+
+def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None, *,
+                  config: MeasureConfig | None = None, recipe=None, cloud_scale: float = 1.0,
+                  write_overlay: bool = True) -> dict:
+    """Measure one capture from its files; returns the result dict (as written to ``result.json``).
+
+    Parameters
+    ----------
+    image, cloud, calib : path-like
+        The 2-D image, the point cloud (sensor frame) and the calibration JSON.
+    out_dir : path-like, optional
+        Writes ``result.json`` and (``write_overlay``) ``overlay.png`` there.
+    config : MeasureConfig, optional
+        Settings; a recipe's ``[settings]`` are applied on top.
+    recipe : path-like, optional
+        A TOML recipe: its evaluation is added as ``result["recipe"]`` (``pass`` True/False).
+    cloud_scale : float
+        mm per cloud unit (1000 for a cloud in metres).
+
+    Raises
+    ------
+    InputError
+        Bad inputs (names the file).
+    NothingFoundError
+        No part surface or no hole found (names the file and says why).
+
+    Examples
+    --------
+    >>> import tempfile, fusedge
+    >>> folder = tempfile.mkdtemp()
+    >>> files = fusedge.sim.write_plate(fusedge.sim.plate(3, texture="plain", image_size=(800, 600)), folder)
+    >>> r = fusedge.measure_files(files["image"], files["cloud"], files["calib"])
+    >>> truth = fusedge.sim.plate(3, texture="plain", image_size=(800, 600)).truth
+    >>> abs(r["holes"][0]["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.002
+    True
+    """
+    rec = read_recipe(recipe) if recipe else None
+    cfg = config or MeasureConfig()
+    if rec and rec.settings:
+        cfg = cfg.with_updates(**rec.settings)
+    cap = read_capture(image=image, cloud=cloud, calib=calib, cloud_scale=cloud_scale)
+    try:
+        m = measure_part(cap.image, cap.cloud.points_mm, cap.camera, config=cfg, timing_ms={"load": cap.load_ms})
+    except InputError as e:
+        raise InputError(str(e), cloud) from None
+    except EstimationError as e:  # e.g. no plane in the cloud
+        raise NothingFoundError(f"{cloud}: {e}") from None
+    if not m.holes:
+        why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
+        raise NothingFoundError(f"{image}: no hole found ({m.mode} mode; {why})")
+    result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict()) if rec is not None else None,
+                            recipe_path=rec.path if rec is not None else None)
+    if out_dir is not None:
+        write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
+    return result

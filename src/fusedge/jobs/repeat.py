@@ -1,0 +1,66 @@
+"""The repeat job: N captures of one part (from a manifest or the simulator) -> repeatability statistics."""
+
+from __future__ import annotations
+
+import os
+
+from fusedge.errors import InputError, NothingFoundError
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.repeat import repeat_stats, sim_crb, simulated_runs
+
+__all__ = ["repeat_files"]
+
+TEXTURES = ("plain", "fibre", "shiny")
+
+
+def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = None, manifest=None,
+                 runs: int = 30, texture: str = "fibre", image_size=(1600, 1200), mode: str = "fused",
+                 cloud_scale: float = 1.0) -> dict:
+    """Measure N captures of one part; returns ``repeat.json``'s content (and writes it with the plot).
+
+    Parameters
+    ----------
+    out_dir : path-like, optional
+        Writes ``repeat.json`` and ``repeat.png`` there.
+    sim : int, optional
+        Simulate one plate geometry (this seed) with fresh noise per run; or
+    manifest : path-like, optional
+        A folder of capture folders, or a CSV ``image,cloud,calib`` (at most ``runs`` are measured).
+    runs : int
+        Number of captures (>= 2).
+    texture, image_size : with ``sim``: the plate texture (plain, fibre, shiny) and the image (W, H).
+    mode : fused, 2d or 3d.
+    cloud_scale : with ``manifest``: mm per cloud unit.
+    """
+    from fusedge.io.capture import read_manifest
+    from fusedge.jobs.measure import measure_files
+
+    if (sim is None) == (manifest is None):
+        raise InputError("give exactly one of sim=SEED or manifest=PATH")
+    if runs < 2:
+        raise InputError(f"must be >= 2, got {runs}", "runs")
+    if texture not in TEXTURES:
+        raise InputError(f"must be {', '.join(TEXTURES[:-1])} or {TEXTURES[-1]}, got {texture!r}", "texture")
+    cfg = MeasureConfig(mode=mode)
+    crb = {}
+    if sim is not None:
+        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
+        results = [r for r in results if r["holes"]]
+        if results:
+            crb = sim_crb(truth, results[0])
+    else:
+        truth = None
+        results = []
+        for img, cld, cal in read_manifest(manifest)[:runs]:
+            try:
+                results.append(measure_files(img, cld, cal, None, config=cfg, cloud_scale=cloud_scale))
+            except NothingFoundError:
+                continue
+    stats = repeat_stats(results, truth=truth, crb=crb)
+    stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
+                       "manifest": str(manifest) if manifest else None, "mode": mode}
+    if out_dir is not None:
+        from fusedge.report.repeat import write_repeat_outputs
+
+        write_repeat_outputs(out_dir, stats)
+    return stats
