@@ -38,7 +38,7 @@ def test_read_capture_folder_and_files(capture_dir):
 def test_cloud_in_another_unit_names_the_unit(capture_dir, tmp_path, mm_per_unit, unit, hint):
     d, s = capture_dir
     write_cloud_ply(tmp_path / "cloud.ply", s.cloud_mm / mm_per_unit)
-    with pytest.raises(InputError, match=rf"{unit}\? use cloud_scale={hint}\b") as e:
+    with pytest.raises(InputError, match=rf"{unit}\? use `cloud_scale={hint}`") as e:
         read_capture(image=d / "image.png", cloud=tmp_path / "cloud.ply", calib=d / "calib.json")
     assert e.value.path == str(tmp_path / "cloud.ply")
     # with the scale, the same cloud reads as the simulator's (float rounding of the division only)
@@ -49,7 +49,7 @@ def test_cloud_in_another_unit_names_the_unit(capture_dir, tmp_path, mm_per_unit
 
 def test_wrong_scale_given_for_a_mm_cloud_says_millimetres(capture_dir):
     d, _ = capture_dir
-    with pytest.raises(InputError, match=r"millimetres\? use cloud_scale=1\b"):
+    with pytest.raises(InputError, match=r"millimetres\? use `cloud_scale=1`"):
         read_capture(d, cloud_scale=1000)
 
 

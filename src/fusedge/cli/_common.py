@@ -15,20 +15,27 @@ import typer
 JSON_OPTION = typer.Option(False, "--json", help="Print the result as JSON instead of human text.")
 CLOUD_SCALE_OPTION = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit (1000 for a cloud in metres).")
 
-#: Python argument name -> the option that sets it, so that the library's errors (which name the
-#: argument: ``cloud_scale: must be > 0``) read as the option a CLI user typed.
+#: Python argument name -> the option that sets it. The library names an argument in backticks
+#: (``cloud_scale` must be > 0``, ``use `cloud_scale=1000```) or as the ``path`` of an InputError;
+#: :func:`option_words` shows it as the option a CLI user typed.
 FLAGS: dict[str, str] = {
     "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "runs": "--runs", "texture": "--texture",
-    "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d",
+    "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d", "out_dir": "--out",
+    "range_image": "--range", "cloud": "--cloud", "calib": "--calib", "intensity": "--intensity",
+    "depth_scale": "--depth-scale",
 }
 
 
 def option_words(message: str, path: str | None) -> str:
-    """``message`` of an InputError whose ``path`` may be an argument name, in the CLI's words."""
+    """``message`` of an InputError (``path``: a file or an argument name) in the CLI's words."""
     import re
 
-    for name, flag in FLAGS.items():
-        message = re.sub(rf"(?<![\w-]){name}=", f"{flag} ", message)
+    def sub(m):
+        name, value = m.group(1), m.group(3)
+        flag = FLAGS.get(name, name)
+        return flag if value is None else f"{flag} {value}"
+
+    message = re.sub(r"`([A-Za-z_][A-Za-z0-9_]*)(=([^`]*))?`", sub, message)
     if path in FLAGS:
         return f"{FLAGS[path]}: {message}"
     return f"{path}: {message}" if path else message

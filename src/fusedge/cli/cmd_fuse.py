@@ -4,27 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from fusedge.cli._apps import app
-from fusedge.cli._common import JSON_OPTION, emit
-from fusedge.errors import EstimationError, InputError, NothingFoundError
-
-
-def _human(r: dict) -> str:
-    e = r["edges"]
-    lines = [f"fusion path: {r['path']}  ({r['regions']['range']} range / {r['regions']['intensity']} "
-             f"intensity closed regions, {len(r['control_points'])} control points)",
-             "affine range -> intensity (after ICP):"]
-    lines += ["  " + "  ".join(f"{v:11.5f}" for v in row) for row in r["affine_range_to_intensity"]]
-    lines.append(f"ICP: {r['icp']['iterations']} iterations, rms {r['icp']['rms_px']:.3f} px, "
-                 f"{r['icp']['n_matched']} pairs")
-    lines.append(f"edges: both {e['both']}, range only {e['range_only']}, intensity only {e['intensity_only']}")
-    if r.get("note"):
-        lines.append(f"note: {r['note']}")
-    lines.append(f"time {r['time_s']:.2f} s; wrote {', '.join(r['files'])}")
-    return "\n".join(lines)
+from fusedge.cli._common import CLOUD_SCALE_OPTION, JSON_OPTION, emit
 
 
 @app.command("fuse")
@@ -36,7 +19,7 @@ def fuse_cmd(
     height: bool = typer.Option(False, "--height", help="--range is a height map (reconstruct laser's height.tiff): 0 is the platform, NaN no data."),
     cloud: Path = typer.Option(None, "--cloud", help="3-D model/cloud instead of --range (PLY, PCD, XYZ, NPY), with --calib."),
     calib: Path = typer.Option(None, "--calib", help="Calibration JSON ({\"P\": 3x4} or K/dist/R/t) projecting --cloud to 2-D."),
-    cloud_scale: float = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit (1000 for a cloud in metres)."),
+    cloud_scale: float = CLOUD_SCALE_OPTION,
     plots: bool = typer.Option(False, "--plots", help="Write shape-signature plots (Fig. 8 style) into DIR/plots/."),
     correspondence: str = typer.Option("invariant", "--correspondence", help="invariant (moment-normalised, rotation search) or paper (steps 1-5 only)."),
     icp_model: str = typer.Option("affine", "--icp-model", help="ICP transform: affine, similarity or rigid (SVD)."),
@@ -47,59 +30,13 @@ def fuse_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Find the affine between a range map and an intensity image automatically, fuse and label their edges."""
-    from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps, fused_image, result_dict
-    from fusedge.io import read_image, read_range_image, write_image, write_json_atomic
-    from fusedge.io._atomic import atomic_path
+    from fusedge.fuse.pipeline import FusionOptions
+    from fusedge.jobs.fuse import fuse_files
+    from fusedge.report.fuse import fuse_summary
 
-    if out.exists() and not out.is_dir():
-        raise InputError("--out must be a folder, this is a file", out)
-    if (range_path is None) == (cloud is None):
-        raise InputError("give exactly one of --range or --cloud (with --calib)")
-    if cloud is not None and calib is None:
-        raise InputError("--cloud needs --calib (a 3x4 P or K/R/t calibration JSON)", cloud)
     options = FusionOptions(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
                             icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
                             range_is_height=height)
-    intensity = read_image(intensity_path)
-    valid = None
-    if cloud is not None:
-        from fusedge.fuse.projection import project_cloud_to_range
-        from fusedge.io import read_cloud
-        from fusedge.io.calibration import read_calibration
-
-        cam = read_calibration(calib)
-        pc = read_cloud(cloud, scale_to_mm=cloud_scale)
-        size = cam.image_size
-        rng_mm, valid = project_cloud_to_range(pc.points_mm, cam, image_size=size)
-        src = cloud
-    else:
-        rng_mm = read_range_image(range_path, depth_scale_mm_per_count=depth_scale, zero_is_valid=height)
-        src = range_path
-    try:
-        res = fuse_edge_maps(rng_mm, intensity, range_valid=valid, options=options)
-    except EstimationError as e:
-        raise NothingFoundError(f"{src}: no alignment found: {e}") from None
-    out.mkdir(parents=True, exist_ok=True)
-    result = result_dict(res)
-    files = [str(out / "result.json"), str(out / "fused.png"), str(out / "fused_edges.npz")]
-    write_image(out / "fused.png", fused_image(res, intensity))
-    with atomic_path(out / "fused_edges.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, points_px=res.fused_points_px, labels=res.fused_labels,
-                                label_names=np.array(["range_only", "intensity_only", "both"]),
-                                range_px=res.fused_range_px, affine_range_to_intensity=res.affine)
-    if plots:
-        from fusedge.fuse.signatures import plot_signature
-
-        pdir = out / "plots"
-        pdir.mkdir(exist_ok=True)
-        for name, sigs in (("range", res.range_signatures), ("intensity", res.intensity_signatures)):
-            for k, s in enumerate(sigs):
-                path = pdir / f"signature_{name}_{k:02d}.png"
-                with atomic_path(path) as tmp:
-                    plot_signature(s, tmp, title=f"{name} region {k}: {len(s.peak_index)} peaks, "
-                                                 f"{len(s.prominent_index)} prominent")
-                files.append(str(path))
-    write_json_atomic(out / "result.json", result)
-    result["files"] = files
-    emit(result, as_json, _human)
+    result = fuse_files(intensity_path, out, range_image=range_path, cloud=cloud, calib=calib,
+                        depth_scale=depth_scale, cloud_scale=cloud_scale, options=options, plots=plots)
+    emit(result, as_json, fuse_summary)

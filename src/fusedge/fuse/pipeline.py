@@ -119,6 +119,10 @@ class FusionResult:
     def counts(self) -> dict:
         return {name: int(np.count_nonzero(self.fused_labels == k)) for k, name in enumerate(LABELS)}
 
+    def to_dict(self) -> dict:
+        """The ``result.json`` content (:func:`result_dict`)."""
+        return result_dict(self)
+
 
 def region_corners(regions: list[Region], edge_points_px=None) -> tuple[list[ShapeSignature], np.ndarray, np.ndarray]:
     """Signatures of the regions, and the stacked candidate points with their kind.

@@ -89,7 +89,7 @@ def check_cloud_units(camera, points_mm: np.ndarray, cloud_scale: float = 1.0, p
     Raises
     ------
     InputError
-        "the cloud spans 0.03 units ...: metres? use cloud_scale=1000" (naming ``path``).
+        "the cloud spans 0.03 units ...: metres? use `cloud_scale=1000`" (naming ``path``).
     """
     if camera.image_size is None or len(points_mm) < 3:
         return
@@ -113,7 +113,7 @@ def check_cloud_units(camera, points_mm: np.ndarray, cloud_scale: float = 1.0, p
     span = float(np.max(np.diff(np.percentile(P, [2, 98], axis=0), axis=0)))
     raise InputError(
         f"the cloud spans {span / cloud_scale:.3g} units, which does not fit the calibration (in mm): "
-        f"{best[2]}? use cloud_scale={best[1]:g}", path)
+        f"{best[2]}? use `cloud_scale={best[1]:g}`", path)
 
 
 def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=None, calib=None,
@@ -167,7 +167,7 @@ def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=N
             if p is None:
                 raise InputError(f"no {what} in the capture folder (looked for {', '.join(names)})", d)
     if image is None or cloud is None or calib is None:
-        raise InputError("give a capture folder or all of image, cloud and calib")
+        raise InputError("give a capture folder or all of `image`, `cloud` and `calib`")
     tic = time.perf_counter()
     img = read_image(image)
     pc = read_cloud(cloud, scale_to_mm=cloud_scale)

@@ -36,7 +36,7 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     from fusedge.jobs.measure import measure_files
 
     if (sim is None) == (manifest is None):
-        raise InputError("give exactly one of sim=SEED or manifest=PATH")
+        raise InputError("give exactly one of `sim=SEED` or `manifest=PATH`")
     if runs < 2:
         raise InputError(f"must be >= 2, got {runs}", "runs")
     if texture not in TEXTURES:

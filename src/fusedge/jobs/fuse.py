@@ -1,0 +1,66 @@
+"""The fuse job: a range image (or a cloud with its calibration) and an intensity image -> fused edge maps."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from fusedge.errors import EstimationError, InputError, NothingFoundError
+
+__all__ = ["fuse_files"]
+
+
+def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_image=None, cloud=None, calib=None,
+               depth_scale: float | None = None, cloud_scale: float = 1.0, options=None,
+               plots: bool = False) -> dict:
+    """Fuse the edge maps of a range image (``range_image``) or a projected cloud (``cloud`` + ``calib``)
+    with an intensity image; returns the result dict (``result.json``'s content, plus ``files``).
+
+    Parameters
+    ----------
+    intensity : path-like
+        Intensity image (colour is converted to grey).
+    out_dir : path-like, optional
+        Writes ``result.json``, ``fused.png``, ``fused_edges.npz`` (and ``plots/`` with ``plots``).
+    range_image : path-like
+        16-bit PNG/TIFF (with ``depth_scale`` mm per count), float TIFF or ``.npy`` (mm); or
+    cloud, calib : path-like
+        A 3-D model/cloud and the calibration JSON that projects it to 2-D.
+    cloud_scale : float
+        mm per cloud unit.
+    options : FusionOptions, optional
+        ``range_is_height`` reads the range image as a height map (0 = the platform).
+    """
+    from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
+    from fusedge.io import read_image, read_range_image
+
+    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise InputError("`out_dir` must be a folder, this is a file", out_dir)
+    if (range_image is None) == (cloud is None):
+        raise InputError("give exactly one of `range_image` or `cloud` (with `calib`)")
+    if cloud is not None and calib is None:
+        raise InputError("`cloud` needs `calib` (a 3x4 P or K/R/t calibration JSON)", cloud)
+    options = options or FusionOptions()
+    image = read_image(intensity)
+    try:
+        if cloud is not None:
+            from fusedge.fuse.cloud import fuse_cloud_edge_maps
+            from fusedge.io import read_cloud
+            from fusedge.io.calibration import read_calibration
+            from fusedge.io.capture import check_cloud_units
+
+            cam = read_calibration(calib)
+            pc = read_cloud(cloud, scale_to_mm=cloud_scale)
+            check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
+            res = fuse_cloud_edge_maps(pc.points_mm, cam, image, options=options)
+        else:
+            rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale,
+                                      zero_is_valid=options.range_is_height)
+            res = fuse_edge_maps(rng_mm, image, options=options)
+    except EstimationError as e:
+        raise NothingFoundError(f"{cloud if cloud is not None else range_image}: no alignment found: {e}") from None
+    if out_dir is None:
+        return res.to_dict()
+    from fusedge.report.fuse import write_fuse_outputs
+
+    return write_fuse_outputs(out_dir, res, image, plots=plots)
