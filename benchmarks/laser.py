@@ -34,7 +34,8 @@ import numpy as np
 from scipy import ndimage
 
 from fusedge.reconstruct.laser.calib import read_laser_calibration
-from fusedge.reconstruct.laser.pipeline import reconstruct_laser, scan_step
+from fusedge.jobs.laser import reconstruct_laser_files as reconstruct_laser
+from fusedge.reconstruct.laser.pipeline import scan_step
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
 

@@ -135,7 +135,7 @@ def _cases(d: Path, root: Path) -> dict:
         "reconstruct_laser": (["reconstruct", "laser", d / "laser", "--calib", d / "laser" / "laser.json",
                                "--out", root / "reconstruct_laser", "--json"], ["result.json"]),
         "reconstruct_fringe": (["reconstruct", "fringe", d / "fringe", "--calib", d / "fringe" / "FRINGE.json",
-                                "--out", root / "reconstruct_fringe", "--json"], []),
+                                "--out", root / "reconstruct_fringe", "--json"], ["result.json"]),
         "fit_transform": (["fit-transform", d / "pairs.csv", "--robust"], []),
     }
 

@@ -14,7 +14,7 @@ import pytest
 import tifffile
 from scipy import ndimage
 
-from fusedge.reconstruct.laser.pipeline import reconstruct_laser
+from fusedge.jobs.laser import reconstruct_laser_files as reconstruct_laser
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
 

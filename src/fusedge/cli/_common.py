@@ -22,7 +22,10 @@ FLAGS: dict[str, str] = {
     "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "runs": "--runs", "texture": "--texture",
     "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d", "out_dir": "--out",
     "range_image": "--range", "cloud": "--cloud", "calib": "--calib", "intensity": "--intensity",
-    "depth_scale": "--depth-scale",
+    "depth_scale": "--depth-scale", "unwrap": "--unwrap", "max_order_residual": "--max-order-residual",
+    "min_modulation": "--min-modulation", "edge_px": "--edge-px", "stripe_method": "--stripe",
+    "icp_method": "--icp", "pitch_mm": "--pitch", "platform_threshold_mm": "--platform-threshold",
+    "workers": "--workers",
 }
 
 
@@ -32,8 +35,9 @@ def option_words(message: str, path: str | None) -> str:
 
     def sub(m):
         name, value = m.group(1), m.group(3)
-        flag = FLAGS.get(name, name)
-        return flag if value is None else f"{flag} {value}"
+        if name not in FLAGS:  # a file's key (`diameter_mm`), not an argument
+            return m.group(0)
+        return FLAGS[name] if value is None else f"{FLAGS[name]} {value}"
 
     message = re.sub(r"`([A-Za-z_][A-Za-z0-9_]*)(=([^`]*))?`", sub, message)
     if path in FLAGS:

@@ -302,7 +302,8 @@ def read_ply_xyz(data: bytes, path: Path) -> RawCloud:
     return RawCloud(xyz)
 
 
-def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: bool = True) -> Path:
+def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: bool = True, dtype=np.float64,
+                    comment: str = "written by fusedge; units: mm") -> Path:
     """Write points as a PLY vertex list, atomically.
 
     Parameters
@@ -314,6 +315,10 @@ def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: b
     binary : bool
         True: ``binary_little_endian`` with ``double x, y, z`` (exact). False: ``ascii`` with 17
         significant digits (also exact on reading back).
+    dtype : numpy.float64 or numpy.float32
+        Binary only: ``double`` (exact) or ``float`` (half the size; ~0.1 um at 1 m).
+    comment : str
+        The header's comment line.
 
     Returns
     -------
@@ -322,19 +327,23 @@ def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: b
     """
     check_suffix(path, ".ply")
     pts = check_points(points_mm, "points_mm")
+    dt = np.dtype(dtype)
+    if dt not in (np.dtype(np.float64), np.dtype(np.float32)):
+        raise InputError(f"dtype must be float64 or float32, got {dt}", "dtype")
+    kind = "double" if dt == np.float64 or not binary else "float"
     header = (
         "ply\n"
         f"format {'binary_little_endian' if binary else 'ascii'} 1.0\n"
-        "comment written by fusedge; units: mm\n"
+        f"comment {comment}\n"
         f"element vertex {pts.shape[0]}\n"
-        "property double x\nproperty double y\nproperty double z\n"
+        f"property {kind} x\nproperty {kind} y\nproperty {kind} z\n"
         "end_header\n"
     ).encode("ascii")
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(header)
             if binary:
-                f.write(np.ascontiguousarray(pts, dtype="<f8").tobytes())
+                f.write(np.ascontiguousarray(pts, dtype=dt.newbyteorder("<")).tobytes())
             else:
                 np.savetxt(f, pts, fmt="%.17g")
     return Path(path)

@@ -11,21 +11,18 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.geometry.transforms import apply_transform
-from fusedge.io._atomic import atomic_path, write_json_atomic
-from fusedge.reconstruct.laser.calib import LaserCalibration, platform_frame, read_laser_calibration
+from fusedge.reconstruct.laser.calib import LaserCalibration, platform_frame
 from fusedge.reconstruct.laser.integration import (
     HeightMap,
     drop_small_clusters,
     grid_height_map,
     log_edge_map,
     merge_views,
-    mesh_from_height_map,
     remove_platform,
 )
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
@@ -48,7 +45,7 @@ class LaserReconstruction:
     edges : ndarray (H, W) bool
         LoG edge map of the height map (same grid).
     result : dict
-        The content of ``result.json``.
+        The result dict (``result.json`` less the output files, which the report adds).
     """
 
     views_mm: list
@@ -58,32 +55,29 @@ class LaserReconstruction:
     result: dict = field(default_factory=dict)
 
 
-def _read_grey(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError("cannot read image (missing, truncated or not an image)", path)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return img
-
-
-def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method: str = "gaussian",
+def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe_method: str = "gaussian",
                      workers: int = 2) -> tuple[np.ndarray, int, np.ndarray]:
     """Extract and triangulate every frame of one view.
+
+    ``images`` is the view's sequence of (H, W) frames, in the calibration's frame order (a list
+    of arrays, or :class:`fusedge.io.frames.FrameFiles`, read here in the worker threads).
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
+    if len(images) != len(view.frames):
+        raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
 
-    def one(frame):
-        img = _read_grey(frame.path)
+    def one(j):
+        frame = view.frames[j]
+        img = np.asarray(images[j])
+        if img.ndim != 2:
+            raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
         if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-            raise InputError(f"image is {img.shape[1]}x{img.shape[0]} px but LASER.json says "
-                             f"{size[0]}x{size[1]}", frame.path)
+            raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
+                             f"the calibration says {size[0]}x{size[1]}")
         st = extract_stripe(img, method=stripe_method)
         if st.n_points == 0:
             return np.zeros((0, 3))
@@ -98,9 +92,9 @@ def triangulate_view(calib: LaserCalibration, view_index: int, *, stripe_method:
 
     if workers > 1:
         with ThreadPoolExecutor(max_workers=workers) as ex:
-            parts = list(ex.map(one, view.frames))
+            parts = list(ex.map(one, range(len(view.frames))))
     else:
-        parts = [one(f) for f in view.frames]
+        parts = [one(j) for j in range(len(view.frames))]
     n = sum(len(p) for p in parts)
     frames = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
     return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames
@@ -133,31 +127,19 @@ def scan_step(calib: LaserCalibration, view_index: int):
     return direction / np.linalg.norm(direction), float(np.median(steps))
 
 
-def _write_ply(path: Path, points: np.ndarray) -> None:
-    P = np.ascontiguousarray(points, dtype="<f4")
-    head = ("ply\nformat binary_little_endian 1.0\n"
-            f"element vertex {len(P)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(head.encode("ascii"))
-            f.write(P.tobytes())
-
-
-def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str = "gaussian",
+def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "gaussian",
                       icp_method: str = "none", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                       voxel_mm: float = 0.5, workers: int | None = None) -> LaserReconstruction:
-    """Reconstruct the object of a laser-stripe scan and (if ``out_dir``) write the outputs.
+    """Reconstruct the object of a laser-stripe scan.
 
     Parameters
     ----------
-    scan_dir : path
-        Folder holding the view folders named in LASER.json.
-    calib_path : path
-        LASER.json.
-    out_dir : path, optional
-        Writes ``cloud.ply``, ``views/viewK.ply``, ``height.tiff``, ``mesh.ply``, ``mesh.stl``,
-        ``edges.png`` and ``result.json``.
+    frames : sequence of sequences of (H, W) arrays
+        Per view of ``calib``, its frames in the calibration's order: lists of arrays, or
+        :class:`fusedge.io.frames.FrameFiles` (read in the worker threads).
+    calib : LaserCalibration
+        The scan's calibration (:func:`fusedge.reconstruct.laser.calib.read_laser_calibration`).
     stripe_method : {"gaussian", "centroid", "skeleton"}
     icp_method : {"none", "point_to_point", "point_to_plane"}
         Final ICP after the nominal rotation, the corner alignment and the height-image alignment.
@@ -166,30 +148,33 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         Height-map grid pitch.
     platform_threshold_mm : float
         Points lower than this above the platform are platform and removed.
+
+    Returns
+    -------
+    LaserReconstruction
+        Its ``result`` is the result dict without the output files (the job's report adds them).
     """
     if stripe_method not in METHODS:
-        raise InputError(f"unknown --stripe {stripe_method!r}; choose one of {', '.join(METHODS)}")
+        raise InputError(f"unknown `stripe_method` {stripe_method!r}; choose one of {', '.join(METHODS)}")
     if icp_method not in REFINE_METHODS:
-        raise InputError(f"unknown --icp {icp_method!r}; choose one of {', '.join(REFINE_METHODS)}")
+        raise InputError(f"unknown `icp_method` {icp_method!r}; choose one of {', '.join(REFINE_METHODS)}")
     if pitch_mm <= 0:
-        raise InputError(f"--pitch must be > 0, got {pitch_mm}")
-    scan_dir = Path(scan_dir)
-    if not scan_dir.is_dir():
-        raise InputError("scan folder not found", scan_dir)
+        raise InputError(f"`pitch_mm` must be > 0, got {pitch_mm}")
     workers = min(4, os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
-        raise InputError(f"--workers must be >= 1, got {workers}")
+        raise InputError(f"`workers` must be >= 1, got {workers}")
     if platform_threshold_mm < 0 or merge_radius_mm < 0:
-        raise InputError("--platform-threshold and the merge radius must be >= 0")
+        raise InputError("`platform_threshold_mm` and `merge_radius_mm` must be >= 0")
+    if len(frames) != len(calib.views):
+        raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     timing = {}
     t0 = time.perf_counter()
-    calib = read_laser_calibration(calib_path, scan_dir)
 
     # 1-2. stripes and triangulation
     t = time.perf_counter()
     raw, n_centres, raw_frames = [], [], []
     for k in range(len(calib.views)):
-        P, n, fr = triangulate_view(calib, k, stripe_method=stripe_method, workers=workers)
+        P, n, fr = triangulate_view(calib, k, frames[k], stripe_method=stripe_method, workers=workers)
         raw.append(P)
         n_centres.append(n)
         raw_frames.append(fr)
@@ -215,7 +200,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
                               voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
     except EstimationError as e:
-        raise NothingFoundError(f"{scan_dir}: the views could not be registered ({e})") from None
+        raise NothingFoundError(f"the views could not be registered ({e})") from None
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
@@ -234,7 +219,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
                              platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))
     except EstimationError as e:
-        raise NothingFoundError(f"{scan_dir}: no height map ({e})") from None
+        raise NothingFoundError(f"no height map ({e})") from None
     timing["integration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     edges = log_edge_map(hm)
@@ -276,45 +261,13 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         "views": views_info,
         "cloud": {"n_points": int(len(merged.points_mm)), "n_overlap_merged": int(merged.n_overlap),
                   "merge_radius_mm": merge_radius_mm},
-        "height_map": {"file": "height.tiff", "origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
+        "height_map": {"origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
                        "shape": list(hm.height_mm.shape), "n_valid": int(finite.sum()),
                        "max_height_mm": float(np.nanmax(hm.height_mm)) if finite.any() else None,
                        "px_to_mm": hm.px_to_mm,
                        "cell": ("north-up: value at (row r, col c) is the height at (x0 + c * pitch_mm, "
                                 "y0 - r * pitch_mm), (x0, y0) = origin_xy_mm; 0 = the platform; NaN = no data")},
-        "edges": {"file": "edges.png", "method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
+        "edges": {"method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
         "timing_s": timing,
     }
-    rec = LaserReconstruction(reg_views, merged.points_mm, hm, edges, result)
-    if out_dir is not None:
-        write_outputs(rec, out_dir, [v.folder or f"view{k}" for k, v in enumerate(calib.views)])
-    return rec
-
-
-def write_outputs(rec: LaserReconstruction, out_dir, names: list[str]) -> dict:
-    """Write the reconstruction's files into ``out_dir`` (atomic); returns name -> path."""
-    import cv2
-    import tifffile
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t = time.perf_counter()
-    files = {"cloud": out / "cloud.ply", "height": out / "height.tiff", "mesh_ply": out / "mesh.ply",
-             "mesh_stl": out / "mesh.stl", "edges": out / "edges.png", "result": out / "result.json"}
-    _write_ply(files["cloud"], rec.cloud_mm)
-    for name, V in zip(names, rec.views_mm):
-        _write_ply(out / "views" / f"{Path(name).name or 'view'}.ply", V)
-    with atomic_path(files["height"]) as tmp:
-        tifffile.imwrite(tmp, rec.height_map.height_mm.astype(np.float32))
-    mesh = mesh_from_height_map(rec.height_map)
-    for key, ext in (("mesh_ply", "ply"), ("mesh_stl", "stl")):
-        with atomic_path(files[key]) as tmp:
-            mesh.export(str(tmp), file_type=ext)
-    with atomic_path(files["edges"]) as tmp:
-        if not cv2.imwrite(str(tmp), (rec.edges * 255).astype(np.uint8)):
-            raise InputError("could not write PNG", files["edges"])
-    rec.result["mesh"] = {"files": ["mesh.ply", "mesh.stl"], "n_vertices": int(len(mesh.vertices)),
-                          "n_faces": int(len(mesh.faces))}
-    rec.result["timing_s"]["write_s"] = time.perf_counter() - t
-    write_json_atomic(files["result"], rec.result)
-    return {k: str(v) for k, v in files.items()}
+    return LaserReconstruction(reg_views, merged.points_mm, hm, edges, result)

@@ -1,0 +1,69 @@
+"""The fringe job: phase-shifted fringe frames + FRINGE.json -> cloud, depth, texture, quality, calib, result.json."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from fusedge.errors import InputError
+
+__all__ = ["reconstruct_fringe_files", "UNWRAP_METHODS"]
+
+UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne")
+
+
+def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
+                             min_modulation: float = 6.0, max_order_residual: float = 0.25, edge_px: int = 1,
+                             unwrap: str = "auto") -> dict:
+    """Reconstruct a phase-shift capture into a camera-frame cloud and a pixel-aligned 2-D image.
+
+    Parameters
+    ----------
+    frames_dir : path-like
+        Folder holding the frames named in the calibration.
+    calib : path-like
+        FRINGE.json (camera, projector, pattern, frames).
+    out_dir : path-like, optional
+        Writes ``cloud.ply``, ``depth.tiff``, ``texture.png``, ``quality.png``, ``calib.json`` (the
+        camera, for ``fusedge measure``) and ``result.json``.
+    min_modulation : float
+        Minimum fringe amplitude in grey levels of the 8-bit scale (x257 for 16-bit frames).
+    max_order_residual : float
+        Temporal-unwrapping consistency limit, fringe orders (0-0.5].
+    edge_px : int
+        Mask pixels within this distance of a depth step or a masked pixel (0: off).
+    unwrap : {"auto", "hierarchical", "heterodyne"}
+
+    Returns
+    -------
+    dict
+        ``result.json``'s content (with ``files``: name -> path).
+    """
+    from fusedge.reconstruct.fringe.calib import read_fringe_calibration
+    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
+    from fusedge.report.fringe import fringe_result
+
+    if unwrap not in UNWRAP_METHODS:
+        raise InputError(f"`unwrap` must be {', '.join(UNWRAP_METHODS[:-1])} or {UNWRAP_METHODS[-1]}, got {unwrap!r}")
+    if not 0 < max_order_residual <= 0.5:
+        raise InputError(f"`max_order_residual` must be in (0, 0.5], got {max_order_residual}")
+    if min_modulation < 0 or edge_px < 0:
+        raise InputError("`min_modulation` and `edge_px` must be >= 0")
+    t0 = time.perf_counter()
+    cal = read_fringe_calibration(calib)
+    stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
+    ref = None
+    if cal.kind == "reference_plane":
+        ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
+    dtype = next(iter(stacks.values())).dtype
+    scale = 257.0 if dtype.itemsize == 2 else 1.0
+    try:
+        rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
+                                 min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
+                                 method=unwrap, edge_px=edge_px)
+    except InputError as e:
+        raise InputError(str(e), calib) from None
+    files = {}
+    if out_dir is not None:
+        files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
+    return fringe_result(rec, cal, files, out_dir, time_s=time.perf_counter() - t0)
