@@ -7,30 +7,7 @@ from pathlib import Path
 import typer
 
 from fusedge.cli._apps import app
-from fusedge.cli._common import emit
-from fusedge.errors import InputError, NothingFoundError
-from fusedge.io import write_json_atomic
-from fusedge.measure.config import MeasureConfig
-from fusedge.measure.repeat import plot_repeat, read_manifest, repeat_stats, sim_crb, simulated_runs
-from fusedge.measure.recipe import gauge_study, read_recipe
-from fusedge.measure.run import run_measure
-from fusedge.report.exports import write_repeat_exports
-from fusedge.report.html import write_report
-
-
-def _human(s: dict) -> str:
-    lines = [f"fusedge repeat: {s['n_runs']} runs, {s['missed_detections']} missed detections"]
-    for f in s["features"]:
-        extra = ""
-        if "truth_mm" in f:
-            extra += f"  bias {1e3 * f['bias_mm']:+.2f} um"
-        if "std_over_crb" in f:
-            extra += f"  std/CRB {f['std_over_crb']:.2f}"
-        lines.append(f"  {f['name']:<14} mean {f['mean_mm']:.4f} mm  std {1e3 * f['std_mm']:.2f} um  "
-                     f"repeatability {f['repeatability_pct']:.4f} %{extra}")
-    from fusedge.report.exports import gauge_lines
-
-    return "\n".join(lines + gauge_lines(s.get("gauge_study")))
+from fusedge.cli._common import CLOUD_SCALE_OPTION, emit
 
 
 @app.command("repeat")
@@ -42,46 +19,19 @@ def repeat_cmd(
     texture: str = typer.Option("fibre", "--texture", help="With --sim: plain, fibre or shiny."),
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="With --sim: W H."),
     mode: str = typer.Option("fused", "--mode", help="fused, 2d or 3d."),
+    cloud_scale: float = CLOUD_SCALE_OPTION,
     recipe: Path = typer.Option(None, "--recipe", help="TOML recipe: tolerances (and reference_mm) for a type-1 gauge study (Cg/Cgk)."),
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (run charts, histograms, gauge study)."),
     as_json: bool = typer.Option(False, "--json", help="Print repeat.json."),
 ) -> None:
     """Measure N captures of one part; mean, std and repeatability per feature, plus a plot (Fig. 9)."""
-    if (sim is None) == (manifest is None):
-        raise InputError("give exactly one of --sim SEED or --manifest PATH")
-    if runs < 2:
-        raise InputError(f"--runs must be >= 2, got {runs}")
-    if texture not in ("plain", "fibre", "shiny"):
-        raise InputError(f"--texture must be plain, fibre or shiny, got {texture!r}")
-    rcp = read_recipe(recipe) if recipe else None
-    cfg = MeasureConfig(mode=mode)
-    if rcp is not None and rcp.settings:
-        cfg = cfg.with_updates(**rcp.settings)
-    crb = {}
-    if sim is not None:
-        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
-        results = [r for r in results if r["holes"]]
-        if results:
-            crb = sim_crb(truth, results[0])
-    else:
-        truth = None
-        results = []
-        for img, cld, cal in read_manifest(manifest)[:runs]:
-            try:
-                results.append(run_measure(img, cld, cal, None, config=cfg))
-            except NothingFoundError:
-                continue
-    stats = repeat_stats(results, truth=truth, crb=crb)
-    stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
-                       "manifest": str(manifest) if manifest else None, "mode": mode}
-    if rcp is not None:
-        stats["recipe"] = {"path": rcp.path, "part_number": rcp.part_number, "part_name": rcp.part_name,
-                           "sha256": rcp.sha256}
-        stats["gauge_study"] = gauge_study(rcp, results, truth=truth)
-    out.mkdir(parents=True, exist_ok=True)
-    plot_repeat(stats, out / "repeat.png")
-    write_repeat_exports(out, results, recipe=rcp, part_id=f"sim{sim}" if sim is not None else Path(manifest).name)
-    write_json_atomic(out / "repeat.json", stats)
+    from fusedge.jobs.repeat import repeat_files
+    from fusedge.report.repeat import repeat_summary
+
+    stats = repeat_files(out, sim=sim, manifest=manifest, runs=runs, texture=texture, image_size=image_size,
+                         mode=mode, cloud_scale=cloud_scale, recipe=recipe)
     if report:
-        write_report(out, stats)
-    emit(stats, as_json, lambda s: _human(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}")
+        from fusedge.report.html import write_report
+
+        write_report(out)
+    emit(stats, as_json, lambda s: repeat_summary(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}")
