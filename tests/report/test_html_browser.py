@@ -171,3 +171,38 @@ def test_measure_report_end_to_end_in_browser(cli, plate, tmp_path):
     assert rows == [["D1", h["status"], repr(h["measured_mm"])]]
     # The simulator's truth: the measured diameter within 2 um of the truth, so in tolerance.
     assert abs(h["measured_mm"] - D) < 0.002 and h["status"] == "pass"
+
+
+def test_repeat_report_in_browser(tmp_path):
+    """A repeat report with a gauge study: the gauge rows equal repeat.json, each has its two plots."""
+    sp = _browser()
+    from fusedge.measure.recipe import gauge_study
+    from fusedge.measure.repeat import repeat_stats
+
+    rng = np.random.default_rng(5)
+    runs = [{"holes": [{"center_mm": [0.0, 0.0, 100.0], "diameter_mm": 2.5003 + rng.normal(0, 3e-4)}],
+             "lines": [{}], "critical_dimensions": [{"hole": 0, "line": 0, "distance_mm": 12.6 + rng.normal(0, 2e-3)}]}
+            for _ in range(30)]
+    recipe = parse_recipe('[[holes]]\nid = "D1"\ndiameter_mm = 2.5\ntolerance_mm = 0.01\nreference_mm = 2.5\n'
+                          '[[critical_dimensions]]\nid = "L1"\nhole = "D1"\ndistance_mm = 12.6\ntolerance_mm = 0.01\n'
+                          'reference_mm = 12.6\n')
+    stats = repeat_stats(runs)
+    stats["gauge_study"] = gauge_study(recipe, runs)
+    (tmp_path / "repeat.json").write_text(json.dumps(stats))
+    path = write_report(tmp_path)
+
+    def look(page):
+        rows = page.eval_on_selector_all("#gauge tr.gauge", """rs => rs.map(r => ({id: r.dataset.charId,
+            cg: r.dataset.cg, cells: Array.from(r.querySelectorAll('td')).map(td => td.innerText.trim())}))""")
+        n_svg = page.eval_on_selector_all("#gauge .plots svg", "s => s.length")
+        return rows, n_svg, page.inner_text("#verdict")
+
+    (rows, n_svg, verdict), errors, refused = _open(sp, path, look)
+    assert errors == [] and refused == []
+    g = stats["gauge_study"]["characteristics"]
+    assert [r["id"] for r in rows] == ["D1", "L1"] and n_svg == 4
+    for r, x in zip(rows, g):
+        assert float(r["cg"]) == x["cg"] and r["cells"][9] == f"{x['cg']:.2f}" and r["cells"][10] == f"{x['cgk']:.2f}"
+        assert r["cells"][-1].startswith("CAPABLE" if x["capable"] else "NOT CAPABLE")
+    # D1: s = 0.3 um against T = 10 um -> capable; L1: s = 2 um -> Cg about 0.17, not capable.
+    assert g[0]["capable"] is True and g[1]["capable"] is False and verdict.startswith("GAUGE NOT CAPABLE")

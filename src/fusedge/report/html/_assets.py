@@ -30,6 +30,15 @@ def png_data_uri(image: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
 
 
+def shrink(image: np.ndarray, max_width: int = 1280) -> np.ndarray:
+    """``image`` reduced (area averaging) to at most ``max_width`` columns, for the page-wide overview;
+    the crops keep the full resolution."""
+    h, w = image.shape[:2]
+    if w <= max_width:
+        return image
+    return cv2.resize(image, (max_width, int(round(h * max_width / w))), interpolation=cv2.INTER_AREA)
+
+
 def to_display(image: np.ndarray) -> np.ndarray:
     """uint8 view of an image for display: integer and float images stretched between the 0.5 and 99.5 %
     percentiles of their finite values (NaN black); uint8 unchanged."""

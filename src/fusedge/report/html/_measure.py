@@ -8,7 +8,7 @@ import numpy as np
 
 from fusedge.report.exports import characteristics
 from fusedge.report.html._assets import (COLOURS, crop, figure, file_sha256, png_data_uri, read_display_image,
-                                         status_key, svg_of)
+                                         shrink, status_key, svg_of)
 
 _ORDER = {"above": 0, "below": 0, "doubtful": 1, "error": 2, "pass": 3, "measured": 3}
 
@@ -126,7 +126,7 @@ def measure_context(result: dict, out_dir: Path) -> dict:
     return {"kind": "measure", "title": "Inspection report", "rows": table, "verdict": _verdict(rows, has_recipe),
             "has_recipe": has_recipe, "part_number": rec.get("part_number", ""), "part_name": rec.get("part_name", ""),
             "recipe_path": rec.get("path", ""), "recipe_sha256": rec.get("sha256", ""), "inputs": _inputs(result),
-            "overview": None if overlay is None else {"src": png_data_uri(overlay), "w": W, "h": H},
+            "overview": None if overlay is None else {"src": png_data_uri(shrink(overlay)), "w": W, "h": H},
             "callouts": callouts, "crops": crops, "mode": result.get("mode", ""),
             "notes": result.get("notes", []), "timing_ms": result.get("timing_ms", {}).get("total")}
 

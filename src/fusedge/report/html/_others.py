@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from fusedge.report.html._assets import (COLOURS, cloud_views, figure, heat_map, png_data_uri, read_display_image,
-                                         svg_of)
+                                         shrink, svg_of)
 
 _VERDICT_KEYS = {"ok": "pass", "doubtful": "doubtful", "failed": "above"}
 
@@ -70,7 +70,7 @@ def fuse_context(result: dict, out_dir: Path) -> dict:
     sig_imgs = [{"title": p.stem, "src": png_data_uri(read_display_image(p))} for p in sigs[:24]]
     q = result.get("quality")
     return {"kind": "fuse", "title": "Edge-map fusion report", "verdict": _quality_verdict(q, "FUSED"),
-            "overview": None if fused is None else {"src": png_data_uri(fused), "w": W, "h": H},
+            "overview": None if fused is None else {"src": png_data_uri(shrink(fused)), "w": W, "h": H},
             "callouts": callouts, "maps": maps, "control_points": ctrl, "signatures": sig_imgs,
             "quality_rows": _flat(q) if isinstance(q, dict) else [],
             "facts": [("path", result.get("path")), ("ICP iterations", result.get("icp", {}).get("iterations")),
