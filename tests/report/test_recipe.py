@@ -59,6 +59,8 @@ def test_unmatched_hole_is_an_error_row():
     ('[[critical_dimensions]]\ndistance_mm=2\ntolerance_mm=0.1\n', "`hole`"),
     ('partnumber = "x"\n[[holes]]\ndiameter_mm=2\ntolerance_mm=0.1\n', "partnumber"),
     ('[settings]\nmode="fused"\n', "no [[holes]]"),
+    ('[gauge]\nK=20\n[[holes]]\ndiameter_mm=2\ntolerance_mm=0.1\n', "`K`"),
+    ('[gauge]\nl_sigma=0\n[[holes]]\ndiameter_mm=2\ntolerance_mm=0.1\n', "l_sigma"),
 ])
 def test_validation_names_the_key(tmp_path, text, key):
     p = tmp_path / "bad.toml"

@@ -139,6 +139,13 @@ def test_gauge_study_references_and_refusals():
     assert gs["B"]["cg"] is None and "reference_mm" in gs["B"]["refused"]
     short = gauge_study(r, runs[:10])["characteristics"][0]
     assert short["cg"] is None and "10 repeats" in short["refused"]
+    # K and L from the recipe's [gauge] table (the older 15 % / 4 s variant).
+    r4 = parse_recipe('[gauge]\nk_pct = 15\nl_sigma = 4\n[[holes]]\nid = "A"\ndiameter_mm = 2.5\n'
+                      'tolerance_mm = 0.01\nreference_mm = 2.5004\n')
+    a4 = gauge_study(r4, runs)["characteristics"][0]
+    ref4 = type1_gauge_study([x["holes"][0]["diameter_mm"] for x in runs], reference=2.5004, tolerance=0.02,
+                             k_pct=15, l_sigma=4)
+    assert (a4["k_pct"], a4["l_sigma"], a4["cg"], a4["cgk"]) == (15.0, 4.0, ref4.cg, ref4.cgk)
 
 
 def test_repeat_without_enough_runs_says_why(cli, tmp_path):

@@ -95,3 +95,13 @@ def test_capability_one_sided_and_ci_coverage_form():
     assert sigma_within([1.0, 2.0, 1.0, 2.0]) == pytest.approx(1 / 1.128)
     with pytest.raises(InputError, match="lsl"):
         process_capability(v, lsl=5.5, usl=4.5)
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    from fusedge.spc import capability, gauge
+
+    for mod in (gauge, capability):
+        res = doctest.testmod(mod)
+        assert res.attempted > 0 and res.failed == 0, mod.__name__

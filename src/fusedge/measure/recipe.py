@@ -7,6 +7,10 @@ part_name = "drilled plate"      # optional
 [settings]                       # optional: any MeasureConfig field, e.g.
 mode = "fused"
 
+[gauge]                          # optional: the type-1 gauge study of `fusedge repeat --recipe`
+k_pct = 20                       # share of the tolerance (%), default 20
+l_sigma = 6                      # spread in standard deviations, default 6 (older variants: 4)
+
 [[holes]]                        # matched to measured holes by nearest nominal diameter (one-to-one)
 id = "H1"                        # characteristic id (default: `name`, else H0, H1, ...)
 name = "hole 1 diameter"         # shown in the report (default: the id)
@@ -33,7 +37,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +45,8 @@ from scipy.optimize import linear_sum_assignment
 
 from fusedge.errors import InputError
 
-_TOP_KEYS = {"part_number", "part_name", "settings", "holes", "critical_dimensions"}
+_TOP_KEYS = {"part_number", "part_name", "settings", "gauge", "holes", "critical_dimensions"}
+_GAUGE_KEYS = {"k_pct", "l_sigma"}
 _TOL_KEYS = {"tolerance_mm", "lower_tol_mm", "upper_tol_mm", "reference_mm", "id", "name"}
 _HOLE_KEYS = _TOL_KEYS | {"diameter_mm"}
 _CD_KEYS = _TOL_KEYS | {"distance_mm", "hole", "line"}
@@ -92,6 +97,7 @@ class Recipe:
     part_number: str = ""
     part_name: str = ""
     sha256: str = ""
+    gauge: dict = field(default_factory=dict)   # k_pct, l_sigma of the gauge study
 
     @property
     def characteristics(self) -> tuple:
@@ -200,10 +206,16 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise InputError("[settings] must be a table", p)
+    gauge = data.get("gauge", {})
+    _check_keys(gauge, _GAUGE_KEYS, "[gauge]", p)
+    gauge = {k: _num(gauge, k, "[gauge]", p) for k in gauge}
+    for k, v in gauge.items():
+        if v <= 0:
+            raise InputError(f"[gauge]: `{k}` must be > 0, got {v}", p)
     if not holes and not cds:
         raise InputError("recipe names no [[holes]] and no [[critical_dimensions]]", p)
     return Recipe(tuple(holes), tuple(cds), dict(settings), str(path), part["part_number"], part["part_name"],
-                  hashlib.sha256(text.encode("utf-8")).hexdigest())
+                  hashlib.sha256(text.encode("utf-8")).hexdigest(), gauge)
 
 
 def read_recipe(path: str | os.PathLike) -> Recipe:
@@ -293,16 +305,20 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
             "holes": out_h, "critical_dimensions": out_c, "pass": ok}
 
 
-def gauge_study(recipe: Recipe, results: list[dict], *, truth: dict | None = None, k_pct: float = 20.0,
-                l_sigma: float = 6.0, alpha: float = 0.05, min_repeats: int = 25) -> dict:
+def gauge_study(recipe: Recipe, results: list[dict], *, truth: dict | None = None, k_pct: float | None = None,
+                l_sigma: float | None = None, alpha: float = 0.05, min_repeats: int = 25) -> dict:
     """Type-1 gauge study of each recipe characteristic over repeated measure results of one part.
 
     The reference value is the simulator's truth (``truth``: judged with the same recipe, so holes match
     by nominal as the measurements do) or else the recipe's ``reference_mm``; the tolerance is the
     recipe's ``T = USL - LSL``. A characteristic without a reference, or with fewer than ``min_repeats``
-    values, is refused with the reason (``cg``/``cgk`` None).
+    values, is refused with the reason (``cg``/``cgk`` None). ``k_pct``/``l_sigma`` default to the
+    recipe's ``[gauge]`` table, else 20 and 6.
     """
     from fusedge.spc import type1_gauge_study
+
+    k_pct = float(k_pct if k_pct is not None else recipe.gauge.get("k_pct", 20.0))
+    l_sigma = float(l_sigma if l_sigma is not None else recipe.gauge.get("l_sigma", 6.0))
 
     values = {c.id: [] for c in recipe.characteristics}
     for r in results:
