@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 DEMO_OUT ?= demo_out
 
-.PHONY: install install-test demo test bench clean
+.PHONY: install install-test demo test bench docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,8 +30,17 @@ demo: install
 test: install-test
 	$(BIN)/python -m pytest -n 2 tests
 
+# The documentation site (MkDocs Material): figures made by the code, then a strict build into site/.
+$(VENV)/.docs-installed: $(BIN)/fusedge
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	@touch $@
+
+docs: $(VENV)/.docs-installed
+	$(BIN)/python docs/figures/make_figures.py
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 bench: install
 	$(BIN)/python benchmarks/measure.py
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) $(DEMO_OUT) site docs/img/generated build *.egg-info src/*.egg-info
