@@ -55,7 +55,10 @@ class Block:
 
     @property
     def where(self) -> str:
-        return f"{self.path.relative_to(REPO)}:{self.line}"
+        try:
+            return f"{self.path.relative_to(REPO)}:{self.line}"
+        except ValueError:
+            return f"{self.path}:{self.line}"
 
 
 def blocks(path: Path) -> list[Block]:
