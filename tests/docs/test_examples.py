@@ -69,3 +69,13 @@ def test_runner_elision_titles_and_python(tmp_path, monkeypatch):
     assert ex.check_page(_page(tmp_path, text)) == []
     (problem,) = ex.check_page(_page(tmp_path, "```python\nraise ValueError('boom')\n```\n"))
     assert "ValueError: boom" in problem
+
+
+def test_readme_demo_output_is_the_one_getting_started_runs():
+    def demo_block(path):
+        (b,) = [b for b in ex.blocks(path) if b.lang == "console" and b.lines[0].startswith("$ fusedge demo")]
+        return b
+
+    readme, guide = demo_block(ex.REPO / "README.md"), demo_block(ex.REPO / "docs/getting-started.md")
+    assert readme.not_run and guide.not_run is None
+    assert readme.lines == guide.lines, "README.md's demo output differs from docs/getting-started.md's: copy it over"
