@@ -23,4 +23,4 @@ def demo_cmd(
     typer.echo(truth_comparison_text(d["truth_comparison"]))
     from fusedge.report.html import write_report
 
-    typer.echo(f"wrote {write_report(out)}")
+    write_report(out)  # OUT/report.html beside result.json

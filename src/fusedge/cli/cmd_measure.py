@@ -34,6 +34,6 @@ def measure_cmd(
         from fusedge.report.html import write_report
 
         write_report(out)
-    emit(result, as_json, lambda r: summary_text(r, out))
+    emit(result, as_json, lambda r: summary_text(r, out) + (f"\nwrote {out / 'report.html'}" if report else ""))
     if "recipe" in result and not result["recipe"]["pass"]:
         raise typer.Exit(1)

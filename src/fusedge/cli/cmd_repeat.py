@@ -34,4 +34,5 @@ def repeat_cmd(
         from fusedge.report.html import write_report
 
         write_report(out)
-    emit(stats, as_json, lambda s: repeat_summary(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}")
+    emit(stats, as_json, lambda s: repeat_summary(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}"
+         + (f"\nwrote {out / 'report.html'}" if report else ""))

@@ -266,11 +266,22 @@ def judge(ch: Characteristic, measured_mm: float | None, *, uncertainty_mm=None,
     return row
 
 
+def _legacy_keys(row: dict, key: str) -> None:
+    """The keys of result.json schema 1's first recipe rows, kept beside the new ones: ``diameter_mm`` /
+    ``distance_mm`` (nominal), ``tolerance_mm`` (None when asymmetric), ``*_measured``, ``error_mm``."""
+    lo, hi = row["lower_tol_mm"], row["upper_tol_mm"]
+    row[key] = row["nominal_mm"]
+    row["tolerance_mm"] = hi if lo == -hi else None
+    row[f"{key}_measured"] = row["measured_mm"]
+    row["error_mm"] = row["deviation_mm"]
+
+
 def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     """Judge each characteristic of ``recipe`` on a measure result (or on a simulator's truth).
 
     Returns ``{"part_number", "part_name", "sha256", "holes": [rows], "critical_dimensions": [rows],
-    "pass": bool}``; each row as :func:`judge` returns it, holes with ``measured_hole``.
+    "pass": bool}``; each row as :func:`judge` returns it, holes with ``measured_hole``, and the first
+    schema's keys (``diameter_mm``/``distance_mm``, ``tolerance_mm``, ``*_mm_measured``, ``error_mm``).
     """
     measured = result["holes"]
     assign = {}
@@ -300,6 +311,10 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
         cd = match[0]
         feats = [cd, measured[hi] if hi < len(measured) else None, lines[c.line] if c.line < len(lines) else None]
         out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=cd.get("sigma_mm"), quality=quality_verdict(*feats)))
+    for x in out_h:
+        _legacy_keys(x, "diameter_mm")
+    for x in out_c:
+        _legacy_keys(x, "distance_mm")
     ok = all(x["pass"] for x in out_h) and all(x["pass"] for x in out_c)
     return {"part_number": recipe.part_number, "part_name": recipe.part_name, "sha256": recipe.sha256,
             "holes": out_h, "critical_dimensions": out_c, "pass": ok}

@@ -210,8 +210,9 @@ def recipe_lines(block: dict) -> list[str]:
     lines = []
     for c in list(block["holes"]) + list(block["critical_dimensions"]):
         lo, hi = c["lower_tol_mm"], c["upper_tol_mm"]
-        tol = f"+- {hi:g}" if lo == -hi else f"{hi:+g}/{lo:+g}"
+        tol = f"+- {hi}" if lo == -hi else f"{hi:+}/{lo:+}"
         m = c["reason"] if c["measured_mm"] is None else f"{c['measured_mm']:.4f} mm"
-        lines.append(f"  recipe {c['id']}: {c['nominal_mm']:g} {tol} mm -> {m} {c['status'].upper()}")
+        d = "D " if c["char_type"] == "diameter" else ""
+        lines.append(f"  recipe {c['id']}: {d}{c['nominal_mm']} {tol} mm -> {m} {c['status'].upper()}")
     lines.append(f"  recipe: {'PASS' if block['pass'] else 'FAIL'}")
     return lines
