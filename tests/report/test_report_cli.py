@@ -168,3 +168,13 @@ def test_fuse_report(cli, tmp_path):
     page = _page(out / "report.html")
     assert page.external == [] and json.loads(page.blob) == res
     assert [r["data-char-id"] for r in page.rows] == [f"P{k + 1}" for k in range(len(res["control_points"]))]
+
+
+def test_embedded_json_survives_markup_in_strings(tmp_path):
+    from fusedge.report.html import write_report
+
+    res = {"schema_version": 1, "units": "mm", "mode": "fused", "holes": [], "lines": [], "critical_dimensions": [],
+           "notes": ['a note with </script><!-- <b>markup</b> & "quotes"'], "timing_ms": {}}
+    (tmp_path / "result.json").write_text(json.dumps(res))
+    page = _page(write_report(tmp_path))
+    assert json.loads(page.blob) == res and page.external == []

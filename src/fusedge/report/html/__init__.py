@@ -83,7 +83,8 @@ def render_report(out_dir, result: dict | None = None, *, generated_utc: str | N
     env.filters["um"] = lambda v, nd=2: "–" if v is None else f"{1e3 * v:+.{nd}f}"
     env.filters["umabs"] = lambda v, nd=2: "–" if v is None else f"{1e3 * v:.{nd}f}"
     env.filters["num"] = lambda v, nd=3: "–" if v is None else f"{v:.{nd}f}"
-    blob = json.dumps(_jsonable(result), indent=1, allow_nan=False).replace("</", "<\\/")
+    # "<" as \u003c: no "</script>" or "<!--" from a user's string can end or bend the script element.
+    blob = json.dumps(_jsonable(result), indent=1, allow_nan=False).replace("<", "\\u003c")
     return env.get_template("report.html.j2").render(
         **ctx, version=__version__, measured_utc=_result_time(d) or generated_utc or utc_now(), generated_utc=generated_utc or utc_now(),
         folder=str(d), result_json=blob)
