@@ -13,6 +13,14 @@ from fusedge.report.html._assets import (COLOURS, crop, figure, file_sha256, png
 _ORDER = {"above": 0, "below": 0, "doubtful": 1, "error": 2, "pass": 3, "measured": 3}
 
 
+def _quality_items(q) -> list[str]:
+    """``key value`` texts of a feature's quality block (nested blocks and lists left out)."""
+    if not isinstance(q, dict):
+        return []
+    return [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in q.items()
+            if not isinstance(v, (dict, list))]
+
+
 def _inputs(result: dict) -> list[dict]:
     out = []
     for role, path in (result.get("inputs") or {}).items():
@@ -120,7 +128,8 @@ def measure_context(result: dict, out_dir: Path) -> dict:
             img, _ = crop(overlay, ax, ay, half)
             crops.append({"n": r["callout"], "id": r["id"], "name": r["name"], "src": png_data_uri(img),
                           "measured": r["measured_mm"], "status": r["status"], "fg": r["fg"], "bg": r["bg"],
-                          "n_points": holes[hi].get("n_edge_points"), "rms_um": 1e3 * holes[hi]["fit_rms_mm"]})
+                          "n_points": holes[hi].get("n_edge_points"), "rms_um": 1e3 * holes[hi]["fit_rms_mm"],
+                          "quality": _quality_items(holes[hi].get("quality"))})
     table = sorted(rows, key=lambda r: (_ORDER[r["key"]], r["callout"]))
     rec = result.get("recipe") or {}
     return {"kind": "measure", "title": "Inspection report", "rows": table, "verdict": _verdict(rows, has_recipe),
