@@ -1,4 +1,4 @@
-"""Every command answers --help (exit 0) and is named in the README."""
+"""Every command answers --help (exit 0) and has its page in docs/commands/."""
 
 from pathlib import Path
 
@@ -12,11 +12,11 @@ COMMANDS = [
 
 
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c))
-def test_help_and_readme(cli, cmd):
+def test_help_and_docs_page(cli, cmd):
     code, out, _ = cli(*cmd, "--help")
     assert code == 0 and "Usage" in out
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert f"fusedge {' '.join(cmd)}" in readme
+    page = Path(__file__).resolve().parents[2] / "docs" / "commands" / f"{'-'.join(cmd)}.md"
+    assert f"fusedge {' '.join(cmd)}" in page.read_text()
 
 
 def test_unknown_command_exits_2(cli):
