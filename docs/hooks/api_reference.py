@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from _nav import expand_nav  # docs/hooks/ is on sys.path while MkDocs loads a hook
+
 INDEX = "api/index.md"
 SKIP = {"cli"}  # the commands have their own generated reference
 
@@ -40,23 +42,8 @@ def content(name: str) -> str:
 
 def on_config(config, **kwargs):
     names = modules(config)
-
-    def expand(items):
-        out = []
-        for item in items:
-            if isinstance(item, dict):
-                (title, value), = item.items()
-                if value == INDEX:
-                    value = [{"Overview": INDEX}] + [{f"fusedge.{n}": page(n)} for n in names]
-                elif isinstance(value, list):
-                    value = expand(value)
-                out.append({title: value})
-            else:
-                out.append(item)
-        return out
-
     if config.get("nav"):
-        config["nav"] = expand(config["nav"])
+        config["nav"] = expand_nav(config["nav"], INDEX, [{f"fusedge.{n}": page(n)} for n in names])
     return config
 
 

@@ -19,6 +19,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from _nav import expand_nav  # docs/hooks/ is on sys.path while MkDocs loads a hook
+
 log = logging.getLogger("mkdocs.hooks.cli_reference")
 
 OPTIONS_MARKER = "<!-- cli-options -->"
@@ -158,23 +160,8 @@ def on_config(config, **kwargs):
     """Expand the nav entry that points at commands/index.md into one entry per command."""
     _CACHE.clear()
     cmds = _cmds()
-
-    def expand(items):
-        out = []
-        for item in items:
-            if isinstance(item, dict):
-                (title, value), = item.items()
-                if value == INDEX:
-                    value = [{"Overview": INDEX}] + [{c.name: c.page} for c in cmds]
-                elif isinstance(value, list):
-                    value = expand(value)
-                out.append({title: value})
-            else:
-                out.append(item)
-        return out
-
     if config.get("nav"):
-        config["nav"] = expand(config["nav"])
+        config["nav"] = expand_nav(config["nav"], INDEX, [{c.name: c.page} for c in cmds])
     return config
 
 

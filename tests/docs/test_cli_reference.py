@@ -19,6 +19,8 @@ DOCS = REPO / "docs"
 
 
 def _hook(name):
+    if str(DOCS / "hooks") not in sys.path:  # as MkDocs does while it loads a hook
+        sys.path.insert(0, str(DOCS / "hooks"))
     spec = importlib.util.spec_from_file_location(f"docs_hook_{name}", DOCS / "hooks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
