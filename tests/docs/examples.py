@@ -295,7 +295,11 @@ if __name__ == "__main__":
     bad = 0
     for f in files:
         if args[0] == "--update":
-            print(f"{f.relative_to(REPO)}: {update_page(f)} console block(s) rewritten")
+            try:
+                print(f"{f.relative_to(REPO)}: {update_page(f)} console block(s) rewritten")
+            except SystemExit as e:  # a command failed: say so, leave the page as it is, go on
+                bad += 1
+                print(f"{f.relative_to(REPO)}: not rewritten: {e}")
         else:
             probs = check_page(f)
             bad += len(probs)
