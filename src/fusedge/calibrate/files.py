@@ -107,3 +107,124 @@ def calibrate_camera_files(images, board: Board, *, out=None, report_dir=None, s
         write_json_atomic(out, r)
         r["out"], r["report_dir"] = str(out), str(rep)
     return r
+
+
+def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200) -> dict:
+    """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write."""
+    from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
+    from fusedge.calibrate.pictures import holes_overlay
+    from fusedge.io.calibration import check_image_fits, read_calibration
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    cam = read_calibration(camera_path)
+    if cam.image_size is None:
+        raise InputError("the camera calibration has no image_size", camera_path)
+    intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+    dirs = [Path(d) for d in view_dirs]
+    if len(dirs) < 2:
+        raise InputError(f"{len(dirs)} view folder(s) given: extrinsics need >= 2 views of the plate")
+    pairs, images = [], []
+    for d in dirs:
+        if not d.is_dir():
+            raise InputError("view folder not found", d)
+        img = read_image(d / "image.png")
+        check_image_fits(intr, img.shape, d / "image.png")
+        cloud = read_cloud(d / "cloud.ply")
+        ch = find_cloud_holes(cloud.points_mm, view=str(d))
+        ih = find_image_holes(img, view=str(d))
+        pairs.append(match_view(ch, ih, intr, str(d)))
+        images.append(img)
+    cal = calibrate_extrinsics(pairs, intr, n_bootstrap=n_bootstrap)
+    r = {**cal.camera.to_dict(), "schema_version": 1, "rms_px": cal.rms_px, "residual_mm": cal.residual_mm,
+         "std": cal.std, "per_view": cal.per_view, "n_pairs": cal.n_pairs,
+         "max_ellipse_bias_px": cal.max_ellipse_bias_px, "warnings": cal.warnings,
+         "camera_calibration": str(camera_path), "views": [str(d) for d in dirs],
+         "frame": "X_cam = R X_cloud + t, mm (the 3-D sensor's frame)"}
+    if out is not None:
+        out = Path(out)
+        rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
+        pics = {f"view_{i:02d}_{d.name}.png": holes_overlay(img, p, cal.camera, label=f"{d.name}: {v['matched']} holes, "
+                                                           f"rms {v['rms_px']:.3f} px")
+                for i, (img, p, d, v) in enumerate(zip(images, pairs, dirs, cal.per_view))}
+        write_picture_dir(rep, pics)
+        write_json_atomic(out, r)
+        r["out"], r["report_dir"] = str(out), str(rep)
+    return r
+
+
+def scan_layout(scan_dir) -> list[tuple[str, list[str]]]:
+    """The view folders of a scan (sub-folders holding ``frame_*.png``, sorted) and their frames."""
+    scan_dir = Path(scan_dir)
+    if not scan_dir.is_dir():
+        raise InputError("scan folder not found", scan_dir)
+    views = [(d.name, sorted(p.name for p in d.glob("frame_*.png"))) for d in sorted(scan_dir.iterdir()) if d.is_dir()]
+    views = [v for v in views if v[1]]
+    if not views:
+        raise InputError("no view folder with frame_*.png files", scan_dir)
+    return views
+
+
+def calibrate_laser_files(pose_dirs, camera_path, board: Board, *, scan_dir=None, n_frames=None, out=None,
+                          report_dir=None, rotations=None, board_thickness_mm: float = 0.0) -> dict:
+    """``fusedge calibrate laser``: board planes, stripe points, one moving sheet, LASER.json."""
+    from fusedge.calibrate.laser import board_plane, calibrate_sheet, stripe_centres
+    from fusedge.calibrate.pictures import features_overlay
+    from fusedge.io.calibration import check_image_fits, read_calibration, read_json_file
+    from fusedge.io.images import read_image
+
+    cam = read_calibration(camera_path)
+    if cam.image_size is None:
+        raise InputError("the camera calibration has no image_size", camera_path)
+    intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+    dirs = [Path(d) for d in pose_dirs]
+    if len(dirs) < 2:
+        raise InputError(f"{len(dirs)} pose folder(s) given: the laser sheet needs >= 2 board poses")
+    obs, platform, pics, poses = [], None, {}, []
+    for j, d in enumerate(dirs):
+        meta, mp = read_json_file(d / "scan.json", "stripe frame list")
+        frames = meta.get("frames") if isinstance(meta, dict) else None
+        if not isinstance(frames, list) or not frames or not all(
+                isinstance(f, dict) and isinstance(f.get("file"), str) and isinstance(f.get("index"), int)
+                and not isinstance(f.get("index"), bool) and f["index"] >= 0 for f in frames):
+            raise InputError("`frames` must list {\"file\", \"index\" >= 0} objects", mp)
+        bimg = read_image(d / meta.get("board_image", "board.png"))
+        check_image_fits(intr, bimg.shape, d / "board.png")
+        corners = detect_board(bimg, board, view=str(d))
+        plane, hull, rms = board_plane(corners, intr, offset_mm=board_thickness_mm if j == 0 else 0.0)
+        if j == 0:
+            platform = plane
+        face = plane if j else board_plane(corners, intr)[0]
+        pose_pts = []
+        for f in frames:
+            img = read_image(d / f["file"])
+            check_image_fits(intr, img.shape, d / f["file"])
+            uv = stripe_centres(img, mask_hull=hull)
+            X = intr.intersect_plane(uv, face) if len(uv) else np.zeros((0, 3))
+            X = X[np.all(np.isfinite(X), axis=1)]
+            obs.append({"pose": str(d), "index": int(f["index"]), "points_mm": X})
+            pose_pts.append(uv)
+        poses.append({"pose": str(d), "board_rms_px": rms, "board_plane_cam": [*map(float, face.normal), face.d_mm],
+                      "n_corners": int(len(corners.uv_px))})
+        pics[f"pose_{j:02d}_{d.name}.png"] = features_overlay(
+            bimg, corners.uv_px, reprojected_px=np.vstack(pose_pts) if pose_pts else None,
+            label=f"{d.name}: {len(corners.uv_px)} corners, stripes green")
+    sheet = calibrate_sheet(obs, platform)
+    views = scan_layout(scan_dir) if scan_dir is not None else [("view0", [f"frame_{k:03d}.png" for k in range(n_frames or 1)])]
+    rots = rotations or [0.0, 90.0, 180.0, 270.0]
+    laser = {"kind": "sheet", "image_size": list(intr.image_size), "K": intr.K.tolist(), "dist": intr.dist.tolist(),
+             "platform_plane_cam": [*map(float, platform.normal), float(platform.d_mm)],
+             "views": [{"folder": name, "nominal_rotation_deg": float(rots[i % len(rots)]) if i < len(rots) else 0.0,
+                        "frames": [{"file": fn, "laser_plane_cam": sheet.plane(k)} for k, fn in enumerate(frs)]}
+                       for i, (name, frs) in enumerate(views)]}
+    r = {"schema_version": 1, "sheet_normal_cam": sheet.normal, "d0_mm": sheet.d0_mm, "step_mm": sheet.step_mm,
+         "rms_mm": sheet.rms_mm, "std": sheet.std, "per_frame": sheet.per_frame, "poses": poses,
+         "warnings": sheet.warnings, "n_views": len(views), "n_frames": [len(v[1]) for v in views]}
+    if out is not None:
+        out = Path(out)
+        write_picture_dir(Path(report_dir) if report_dir is not None else default_report_dir(out), pics)
+        write_json_atomic(out, {**laser, "calibration": r})
+        r["out"] = str(out)
+        r["report_dir"] = str(Path(report_dir) if report_dir is not None else default_report_dir(out))
+    r["laser_json"] = laser if out is None else None
+    return r

@@ -63,3 +63,24 @@ def coverage_picture(uv_list, image_size, counts: np.ndarray, *, max_side: int =
         for x, y in np.asarray(uv, float).reshape(-1, 2):
             cv2.circle(img, (int(round((x + 0.5) * s - 0.5)), int(round((y + 0.5) * s - 0.5))), 2, c, -1)
     return img
+
+
+def holes_overlay(image: np.ndarray, pairs, camera, *, label: str = "", max_side: int = 1600) -> np.ndarray:
+    """A view of the drilled plate: the image's ellipse centres (orange rings) and the cloud's hole
+    rims and centres projected with the calibration (green)."""
+    img, s = _shrink(cv2.cvtColor(grey_u8(image), cv2.COLOR_GRAY2BGR), max_side)
+    r = max(3, int(round(6 * max(img.shape[:2]) / 1000)))
+    n = np.asarray(pairs.plane.normal, float)
+    u = np.array([1.0, 0, 0]) - n[0] * n
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    a = np.linspace(0, 2 * np.pi, 120)
+    for c, rad in zip(pairs.centres_mm, pairs.radii_mm):
+        rim = camera.project(c + rad * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v))
+        pts = np.round((rim + 0.5) * s * 16 - 8).astype(np.int32)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], True, (0, 220, 0), 1, cv2.LINE_AA, shift=4)
+    _dots(img, camera.project(pairs.centres_mm), s, (0, 220, 0), 1)
+    _dots(img, pairs.uv_px, s, (0, 140, 255), r)
+    if label:
+        cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 255), 1, cv2.LINE_AA)
+    return img

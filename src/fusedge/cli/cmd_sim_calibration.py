@@ -34,3 +34,33 @@ def sim_calibration_camera_cmd(
 
     emit(sim_camera_files(out, seed=seed, n_views=views, board=board, image_size=image_size, parallel=parallel),
          as_json, _files_text)
+
+
+@calibration_app.command("extrinsics")
+def sim_calibration_extrinsics_cmd(
+    out: Path = typer.Option(..., "--out", help="Output folder (view_NN/, part_NN/, cam.json, truth.json)."),
+    seed: int = typer.Option(0, "--seed", help="Draws the rig, the plates and the noise."),
+    views: int = typer.Option(10, "--views", help="Drilled calibration plates (image.png + cloud.ply each)."),
+    parts: int = typer.Option(0, "--parts", help="Plates to measure, seen by the same rig."),
+    image_size: tuple[int, int] = typer.Option((1200, 900), "--image-size", help="Image width and height, px."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Drilled plates seen by one fixed rig of a 2-D camera and a 3-D probe."""
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    emit(sim_extrinsics_files(out, seed=seed, n_views=views, n_parts=parts, image_size=image_size), as_json,
+         _files_text)
+
+
+@calibration_app.command("laser")
+def sim_calibration_laser_cmd(
+    out: Path = typer.Option(..., "--out", help="Output folder (pose_NN/, board.toml, cam.json, truth.json)."),
+    seed: int = typer.Option(0, "--seed", help="Draws the board poses and the noise."),
+    poses: int = typer.Option(3, "--poses", help="Board poses (the first on the platform); 1 is degenerate."),
+    frames: int = typer.Option(250, "--frames", help="Frames of the scan (the rig of `fusedge sim laser`)."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """A flat board under the laser scanner of `fusedge sim laser`, with stripe frames."""
+    from fusedge.sim.calibration import sim_laser_calibration_files
+
+    emit(sim_laser_calibration_files(out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)

@@ -324,3 +324,308 @@ def sim_camera_files(out, *, seed=0, n_views=20, board="checkerboard", image_siz
             "camera": cap.truth["camera"], "files": [str(p) for p in files.values()],
             "summary": f"{len(cap.images)} views of a {board} ({cap.board.size[0]} x {cap.board.size[1]}), "
                        f"{w} x {h} px, true fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px"}
+
+
+# --- extrinsics: a fixed rig of a 2-D camera and an orthographic 3-D probe, drilled plates -----------
+
+@dataclass(frozen=True)
+class RigView:
+    """One capture of a plate by the rig: image, cloud (sensor frame, mm) and the plate's truth."""
+
+    image: np.ndarray
+    cloud_mm: np.ndarray
+    truth: dict = field(repr=False)
+
+
+def draw_rig(seed: int, image_size=(1200, 900)) -> tuple[SimCamera, dict]:
+    """The rig: a camera looking down at the probe's working distance, drawn as in
+    ``fusedge sim plate`` (f 6000-12000 px, 0.012-0.025 mm/px, tilt 3-12 deg, distortion), with
+    ``X_cam = R X_sensor + t``; returns (camera, drawn parameters)."""
+    from fusedge.sim.render import look_at_camera
+
+    rc = rng_for(seed, 11)
+    w, h = image_size
+    mpp = rc.uniform(0.012, 0.025)
+    focal = rc.uniform(6000.0, 12000.0)
+    tilt, az, roll = rc.uniform(3.0, 12.0), rc.uniform(0, 360.0), rc.uniform(-8.0, 8.0)
+    pp = rc.uniform(-0.015, 0.015, 2) * np.array([w, h])
+    aspect = 1 + rc.uniform(-5e-4, 5e-4)
+    dist = np.array([rc.uniform(-0.15, 0.15), rc.uniform(-0.05, 0.05), *rc.uniform(-3e-4, 3e-4, 2), 0.0])
+    depth = rc.uniform(150.0, 250.0)
+    cam = look_at_camera(np.array([0.0, 0.0, depth]), distance_mm=mpp * focal, tilt_deg=tilt, azimuth_deg=az,
+                         roll_deg=roll, focal_px=focal, image_size=(w, h), principal_offset_px=pp, aspect=aspect,
+                         dist=dist)
+    return cam, {"mm_per_px": mpp, "focal_px": focal, "camera_tilt_deg": tilt, "working_depth_mm": depth}
+
+
+def _plate_frame(rng, depth_mm, tilt_deg):
+    from fusedge.sim.plate import PlateGeometry
+
+    tilt, az = np.deg2rad(tilt_deg), rng.uniform(0, 2 * np.pi)
+    n = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+    origin = np.array([*rng.uniform(-1.0, 1.0, 2), depth_mm])
+    e_u = np.array([1.0, 0, 0]) - n[0] * n
+    e_u /= np.linalg.norm(e_u)
+    return PlateGeometry(normal=n, d_mm=float(n @ origin), thickness_mm=float(rng.uniform(1.5, 4.0)), origin_mm=origin,
+                         e_u=e_u, e_v=np.cross(e_u, n), edge_normal_uv=np.array([1.0, 0]), edge_offset_mm=np.inf,
+                         hole_centres_uv_mm=np.zeros((0, 2)), hole_radii_mm=np.zeros(0), albedo_levels={})
+
+
+def _target_layout(rng, camera, frame, n_holes, mpp):
+    """Holes of a calibration plate on a jittered grid over the image (10 % border), no boundary."""
+    from fusedge.sim.render import back_project_to_plane
+
+    w, h = camera.image_size
+    gx, gy = {3: (3, 1), 4: (2, 2), 5: (3, 2), 6: (3, 2)}.get(n_holes, (3, 3))
+    cells = [(i, j) for j in range(gy) for i in range(gx)]
+    rng.shuffle(cells)
+    px, radii = [], []
+    for i, j in cells[:n_holes]:
+        r = rng.uniform(0.035, 0.06) * min(w, h) * mpp
+        cx = (0.1 + 0.8 * (i + 0.5 + rng.uniform(-0.2, 0.2)) / gx) * w
+        cy = (0.1 + 0.8 * (j + 0.5 + rng.uniform(-0.2, 0.2)) / gy) * h
+        px.append((cx, cy))
+        radii.append(r)
+    centres = frame.to_uv(back_project_to_plane(camera, np.array(px), frame.normal, frame.d_mm))
+    return centres, np.array(radii)
+
+
+def render_plate(camera: SimCamera, geom, prm: dict, rng_noise) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Image and probe cloud of a plate (the plate simulator's shading, PSF, noise and probe)."""
+    from fusedge.sim import _plate_scene as P
+    from fusedge.sim.render import back_project_to_plane, render_radiance
+
+    def cast(o, dirs, filtered):
+        hit = geom.intersect(o, dirs)
+        pts = o + np.where(np.isfinite(hit.t_mm), hit.t_mm, 0)[:, None] * dirs
+        alb = geom.albedo(hit.label, hit.plate_uv_mm, pts, filtered=filtered)
+        nrm = np.nan_to_num(hit.normal)
+        cosv = np.abs(nrm[:, 0] * dirs[:, 0] + nrm[:, 1] * dirs[:, 1] + nrm[:, 2] * dirs[:, 2])
+        rad = prm["exposure_gl"] * alb * (prm["ambient"] + (1 - prm["ambient"]) * cosv)
+        return np.where(hit.label >= 0, rad, 0.0), hit.label
+
+    radiance, _, _ = render_radiance(cast, camera, supersample=int(prm["supersample"]))
+    image = expose(radiance, blur_sigma_px=prm["blur_sigma_px"], noise_sigma_gl=prm["noise_sigma_gl"],
+                   shot_gain_gl=prm["shot_gain_gl"], rng=rng_noise)
+    w, h = camera.image_size
+    bx, by = np.meshgrid(np.linspace(-0.5, w - 0.5, 17), np.linspace(-0.5, h - 0.5, 13))
+    border = np.stack([bx.ravel(), by.ravel()], 1)
+    fov = np.concatenate([back_project_to_plane(camera, border, geom.normal, geom.d_mm - dd)
+                          for dd in (0.0, geom.thickness_mm)])
+    box = np.concatenate([fov[:, :2].min(0) - 0.2, fov[:, :2].max(0) + 0.2])
+    cloud, facts = P.make_cloud(geom, box, prm, rng_noise)
+    return image, cloud, facts
+
+
+def _levels(rng, mpp) -> dict:
+    return {"exposure_gl": rng.uniform(190.0, 215.0), "ambient": 0.3, "blur_sigma_px": rng.uniform(0.6, 1.2),
+            "noise_sigma_gl": rng.uniform(0.5, 2.0), "shot_gain_gl": rng.uniform(0.0, 0.01),
+            "cloud_pitch_mm": float(np.clip(rng.uniform(1.6, 3.2) * mpp, 0.03, 0.08)),
+            "depth_noise_mm": rng.uniform(0.005, 0.03), "outlier_fraction": rng.uniform(0.001, 0.01),
+            "edge_band_mm": rng.uniform(0.1, 0.4), "edge_dropout": rng.uniform(0.3, 0.7),
+            "edge_mix_fraction": rng.uniform(0.3, 0.7), "supersample": 16}
+
+
+def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool, texture: str = "plain",
+                       rig: dict | None = None) -> RigView:
+    """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary)
+    or a part to measure (1-3 holes near a straight boundary, as ``fusedge sim plate`` lays out)."""
+    from fusedge.sim import _plate_scene as P
+    from fusedge.sim.plate import LABELS, PlateGeometry
+    from fusedge.sim.textures import SUPER, make_texture
+    from fusedge.sim.render import back_project_to_plane
+
+    rg = rng_for(seed, 1000 + 2 * index + (0 if target else 1))
+    depth = (rig or {}).get("working_depth_mm", 200.0) + rg.uniform(-6.0, 6.0)
+    frame = _plate_frame(rg, depth + (rg.uniform(-4.0, 4.0) if target else 0.0), rg.uniform(0.2, 2.0) if target else rg.uniform(0.1, 0.9))
+    mpp = (rig or {}).get("mm_per_px", 0.02)
+    if target:
+        centres, radii = _target_layout(rg, camera, frame, int(rg.integers(7, 10)), mpp)
+        m, c = np.array([1.0, 0.0]), 1e6
+    else:
+        diam = np.sort(rg.uniform(1.5, 6.0, 3))[::-1]
+        m, c, centres, radii = P.layout(rg, camera, frame, diam, int(rg.integers(1, 4)), False, False)
+    w, h = camera.image_size
+    gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, 33), np.linspace(-0.5, h - 0.5, 25))
+    fov_uv = frame.to_uv(back_project_to_plane(camera, np.stack([gx.ravel(), gy.ravel()], 1), frame.normal, frame.d_mm))
+    fov_uv -= np.maximum(0.0, fov_uv @ m - c)[:, None] * m
+    prm = _levels(rg, mpp)
+    alb = {"top": rg.uniform(0.85, 1.0), "wall": rg.uniform(0.9, 1.3), "side": rg.uniform(0.8, 1.2),
+           "table": rg.uniform(0.12, 0.25)}
+    tex = make_texture(texture, rg, uv_min_mm=fov_uv.min(0), uv_max_mm=fov_uv.max(0), texel_mm=mpp / SUPER,
+                       rims_uv=[(*cc, r) for cc, r in zip(centres, radii)], line_uv=(m, min(c, 1e3)))
+    geom = PlateGeometry(normal=frame.normal, d_mm=frame.d_mm, thickness_mm=frame.thickness_mm,
+                         origin_mm=frame.origin_mm, e_u=frame.e_u, e_v=frame.e_v, edge_normal_uv=m, edge_offset_mm=c,
+                         hole_centres_uv_mm=centres, hole_radii_mm=radii, albedo_levels={k: alb[k] for k in LABELS},
+                         texture=tex)
+    prm.update({"albedo_" + k: v for k, v in alb.items()}, cloud_pitch_drawn_mm=prm["cloud_pitch_mm"],
+               max_cloud_points=2_000_000)
+    image, cloud, facts = render_plate(camera, geom, prm, rng_for(seed, 5000 + 2 * index + (0 if target else 1)))
+    truth = P.truth_record(geom, camera, prm, mpp_scale=np.array([mpp, mpp, mpp]), seed=seed, noise_seed=seed,
+                           texture=texture, drawn={"view": index, "target": target}, cloud_facts=facts, n_edge_px=0)
+    if target:
+        truth["lines"], truth["critical_dimensions"] = [], []
+    truth["generator"] = "fusedge.sim.calibration extrinsics"
+    return RigView(image=image, cloud_mm=cloud, truth=truth)
+
+
+def write_rig_view(view: RigView, camera: SimCamera, out_dir) -> dict:
+    """``image.png``, ``cloud.ply``, ``calib.json`` (the true rig calibration) and ``truth.json``."""
+    from fusedge.sim._ply import ply_bytes
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError("output path exists and is not a folder", path=out)
+    ok, png = cv2.imencode(".png", view.image)
+    files = {"image": write_bytes_atomic(out / "image.png", png.tobytes()),
+             "cloud": write_bytes_atomic(out / "cloud.ply", ply_bytes(view.cloud_mm, comment="fusedge sim calibration, sensor frame, mm"))}
+    for key, obj in (("calib", camera.to_calib_dict()), ("truth", view.truth)):
+        files[key] = write_bytes_atomic(out / f"{key}.json", (json.dumps(jsonable(obj), indent=2) + "\n").encode())
+    return files
+
+
+def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200, 900)) -> dict:
+    """``fusedge sim calibration extrinsics``: ``view_NN/`` drilled calibration plates and ``part_NN/``
+    plates to measure, all seen by one rig; ``cam.json`` (the true intrinsics), ``truth.json`` (the
+    true camera-to-sensor pose)."""
+    if not 1 <= int(n_views) <= 60 or not 0 <= int(n_parts) <= 60:
+        raise InputError(f"views must be 1-60 and parts 0-60, got {n_views} and {n_parts}", path="--views")
+    w, h = (int(v) for v in image_size)
+    if not (320 <= w <= 4096 and 240 <= h <= 4096):
+        raise InputError(f"image size {w} x {h} is outside 320 x 240 - 4096 px", path="--image-size")
+    cam, rig = draw_rig(seed, (w, h))
+    out = Path(out)
+    files = []
+    for i in range(int(n_views)):
+        files += list(write_rig_view(simulate_rig_plate(cam, seed, i, target=True, rig=rig), cam, out / f"view_{i:02d}").values())
+    for i in range(int(n_parts)):
+        part = simulate_rig_plate(cam, seed, i, target=False, rig=rig, texture=("fibre", "plain", "shiny")[i % 3])
+        files += list(write_rig_view(part, cam, out / f"part_{i:02d}").values())
+    intr = {"image_size": [w, h], "K": cam.K, "dist": cam.dist}
+    files.append(write_bytes_atomic(out / "cam.json", (json.dumps(jsonable(intr), indent=2) + "\n").encode()))
+    truth = {"schema_version": 1, "generator": "fusedge.sim.calibration extrinsics", "seed": int(seed),
+             "calibration": cam.to_calib_dict(), "rig": rig, "frame": "X_cam = R X_sensor + t, mm"}
+    files.append(write_bytes_atomic(out / "truth.json", (json.dumps(jsonable(truth), indent=2) + "\n").encode()))
+    return {"schema_version": 1, "seed": seed, "n_views": int(n_views), "n_parts": int(n_parts),
+            "calibration": truth["calibration"], "files": [str(p) for p in files],
+            "summary": f"rig seed {seed}: {n_views} calibration plate view(s), {n_parts} part(s), {w} x {h} px, "
+                       f"{rig['mm_per_px'] * 1000:.1f} um/px, camera tilt {rig['camera_tilt_deg']:.1f} deg"}
+
+
+# --- laser: the sheet-of-light scanner of `fusedge sim laser`, a flat board at several poses ------------
+
+LASER_BOARD = BoardSpec("checkerboard", (13, 9), 10.0)
+
+
+def _stripe_on_plane(rig, n_board_w, d_board_w, y0, board_w_from, albedo_fn, rng, *, sigma_px=1.3, peak=300.0,
+                     ambient=12.0, noise=2.0, speckle=0.15):
+    """A stripe frame of the sheet at ``y0`` on the plane ``n . X = d`` (world), lit only on the board."""
+    import cv2 as _cv2
+
+    w, h = rig.image_size
+    n_l, d_l = rig.laser_plane_world(y0)
+    # the line where the sheet meets the board plane: direction n_l x n_b through a point of both
+    u = np.cross(n_l, n_board_w)
+    u /= np.linalg.norm(u)
+    A = np.stack([n_l, n_board_w, u])
+    p0 = np.linalg.solve(A, np.array([d_l, d_board_w, 0.0]))
+    s = np.arange(-200.0, 200.0, 0.05)
+    P = p0 + s[:, None] * u
+    xy_b = board_w_from(P)  # board-frame coordinates of the lit points
+    alb = albedo_fn(xy_b)
+    on = alb != BACKGROUND
+    P, alb = P[on], alb[on]
+    img = np.zeros((h, w))
+    if len(P):
+        uv = rig.project(P)
+        ok = (uv[:, 0] > -3) & (uv[:, 0] < w + 2) & (uv[:, 1] > -3) & (uv[:, 1] < h + 2)
+        uv, alb = uv[ok], alb[ok]
+        seg = np.r_[np.linalg.norm(np.diff(uv, axis=0), axis=1), 0.0] if len(uv) > 1 else np.ones(len(uv))
+        seg[-1] = seg[-2] if len(seg) > 1 else 1.0
+        r = int(np.ceil(3.5 * sigma_px))
+        d = np.arange(-r, r + 1)
+        cu, cv = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+        gu = np.exp(-((cu[:, None] + d - uv[:, :1]) ** 2) / (2 * sigma_px ** 2))
+        gv = np.exp(-((cv[:, None] + d - uv[:, 1:]) ** 2) / (2 * sigma_px ** 2))
+        val = (peak * alb * seg / (np.sqrt(2 * np.pi) * sigma_px))[:, None, None] * gv[:, :, None] * gu[:, None, :]
+        rr = cv[:, None, None] + d[None, :, None]
+        cc = cu[:, None, None] + d[None, None, :]
+        rr, cc = np.broadcast_to(rr, val.shape), np.broadcast_to(cc, val.shape)
+        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        img = np.bincount((rr * w + cc)[inside], weights=val[inside], minlength=w * h).reshape(h, w)
+    if speckle > 0:
+        sp = _cv2.GaussianBlur(rng.normal(0.0, 1.0, size=img.shape).astype(np.float32), (0, 0), 0.7)
+        img = img * np.clip(1.0 + speckle * sp / (sp.std() + 1e-12), 0.2, None)
+    img = img + ambient + rng.normal(0.0, noise, size=img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def laser_board_poses(rng, n_poses: int) -> list:
+    """World-from-board poses (R, t) of the flat board: first lying on the platform, then raised
+    15-45 mm and tilted 6-15 deg about a random horizontal axis (all parallel with n_poses = 1)."""
+    x0, y0, x1, y1 = LASER_BOARD.extent_mm()
+    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+    out = []
+    for k in range(n_poses):
+        yaw = _rot([0, 0, 1.0], np.radians(rng.uniform(-10, 10)))
+        if k == 0:
+            R, z = yaw, 0.0
+        else:
+            a = rng.uniform(0, 2 * np.pi)
+            R = _rot([np.cos(a), np.sin(a), 0.0], np.radians(rng.uniform(6, 15))) @ yaw
+            z = rng.uniform(15.0, 45.0)
+        t = np.array([*rng.uniform(-8, 8, 2), z]) - R @ c
+        out.append((R, t))
+    return out
+
+
+def sim_laser_calibration_files(out, *, seed=0, n_poses=3, n_frames=250, frame_indices=(95, 110, 125, 140),
+                                y_range_mm=(-105.0, 95.0), image_size=(640, 480), field_mm=230.0) -> dict:
+    """``fusedge sim calibration laser``: ``pose_NN/`` folders (``board.png`` under ambient light,
+    stripe frames ``frame_KKK.png`` of the sheet at scan positions ``frame_indices`` of a
+    ``n_frames`` scan, ``scan.json``), ``board.toml``, ``cam.json`` (the true intrinsics) and
+    ``truth.json`` (the rig's true laser planes), for the rig of ``fusedge sim laser``."""
+    from fusedge.sim.laser import make_rig
+
+    if not 1 <= int(n_poses) <= 12:
+        raise InputError(f"poses must be 1-12, got {n_poses}", path="--poses")
+    if not all(0 <= int(k) < n_frames for k in frame_indices) or len(set(frame_indices)) < 1:
+        raise InputError(f"frame indices must lie in 0..{n_frames - 1}", path="--frame-indices")
+    rig = make_rig(image_size=image_size, field_mm=field_mm)
+    ys = np.linspace(y_range_mm[0], y_range_mm[1], n_frames)
+    cam = SimCamera(K=rig.K, dist=rig.dist, R=np.eye(3), t=np.zeros(3), image_size=rig.image_size)
+    rng = rng_for(seed, 21)
+    poses = laser_board_poses(rng, int(n_poses))
+    out = Path(out)
+    files = []
+    for j, (Rwb, twb) in enumerate(poses):
+        Rcb = rig.R_cam_from_world @ Rwb
+        tcb = rig.R_cam_from_world @ twb + rig.t_cam_from_world
+        img = render_board(cam, LASER_BOARD, Rcb, tcb, exposure_gl=200.0, blur_sigma_px=0.8, noise_sigma_gl=1.5,
+                           rng=rng_for(seed, 100 + j))
+        d = out / f"pose_{j:02d}"
+        ok, png = cv2.imencode(".png", img)
+        files.append(write_bytes_atomic(d / "board.png", png.tobytes()))
+        n_b = Rwb[:, 2]
+        frames = []
+        for k in frame_indices:
+            fr = _stripe_on_plane(rig, n_b, float(n_b @ twb), float(ys[k]), lambda P: ((P - twb) @ Rwb)[:, :2],
+                                  LASER_BOARD.albedo, rng_for(seed, 1000 + 100 * j + int(k)))
+            ok, png = cv2.imencode(".png", fr)
+            files.append(write_bytes_atomic(d / f"frame_{int(k):03d}.png", png.tobytes()))
+            frames.append({"file": f"frame_{int(k):03d}.png", "index": int(k)})
+        scan = {"schema_version": 1, "board_image": "board.png", "frames": frames}
+        files.append(write_bytes_atomic(d / "scan.json", (json.dumps(scan, indent=1) + "\n").encode()))
+    files.append(write_bytes_atomic(out / "board.toml", LASER_BOARD.toml().encode()))
+    intr = {"image_size": list(rig.image_size), "K": rig.K, "dist": rig.dist}
+    files.append(write_bytes_atomic(out / "cam.json", (json.dumps(jsonable(intr), indent=2) + "\n").encode()))
+    n_p = rig.R_cam_from_world @ np.array([0.0, 0.0, 1.0])
+    planes = [rig.plane_to_cam(*rig.laser_plane_world(float(y))) for y in ys]
+    truth = {"schema_version": 1, "generator": "fusedge.sim.calibration laser", "seed": int(seed),
+             "n_frames": int(n_frames), "platform_plane_cam": [*n_p.tolist(), float(n_p @ rig.t_cam_from_world)],
+             "laser_plane_cam": planes, "board_poses_world": [{"R": R, "t": t} for R, t in poses],
+             "frame": "planes n . X_cam = d, mm; board pose X_world = R X_board + t"}
+    files.append(write_bytes_atomic(out / "truth.json", (json.dumps(jsonable(truth), indent=1) + "\n").encode()))
+    return {"schema_version": 1, "seed": seed, "n_poses": len(poses), "files": [str(p) for p in files],
+            "summary": f"laser rig of `fusedge sim laser`: {len(poses)} board pose(s), stripe frames "
+                       f"{', '.join(str(k) for k in frame_indices)} of {n_frames}"}

@@ -1,0 +1,245 @@
+"""Benchmark of `fusedge calibrate`: simulated captures against their truth, the LaserMat boards.
+
+camera: N runs (default 40) of `fusedge sim calibration camera` (25 views of a 15 x 11 checkerboard,
+960 x 720 px, a new camera per seed) -> `calibrate camera`; errors of f and the principal point,
+and how often they fall inside 3 reported sigma.  Real boards: the LaserMat photos.
+extrinsics: rigs of `fusedge sim calibration extrinsics` (drilled plates) -> `calibrate extrinsics`;
+rotation / translation errors, and `measure` on parts of the same rig with the estimated against
+the true calib.json.
+
+Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 2] [--views 10] [--parts 5]
+Writes benchmarks/results/calibrate.md (and .json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _machine import machine_line  # noqa: E402
+
+
+def camera_runs(n: int) -> dict:
+    from fusedge.calibrate.boards import Board
+    from fusedge.calibrate.camera import calibrate_camera
+    from fusedge.calibrate.boards import detect_board
+    from fusedge.errors import FusedgeError
+    from fusedge.sim.calibration import simulate_camera_views
+
+    rows = []
+    for seed in range(n):
+        t0 = time.perf_counter()
+        cap = simulate_camera_views(1000 + seed)
+        b = Board.checkerboard(cap.board.size, cap.board.square_mm)
+        t1 = time.perf_counter()
+        try:
+            views = [detect_board(im, b) for im in cap.images]
+            cal = calibrate_camera(views, cap.camera.image_size)
+        except FusedgeError as e:
+            rows.append({"seed": 1000 + seed, "refused": str(e)})
+            continue
+        t2 = time.perf_counter()
+        K, Kt = cal.camera.K, cap.camera.K
+        err = {"fx_rel": K[0, 0] / Kt[0, 0] - 1, "fy_rel": K[1, 1] / Kt[1, 1] - 1,
+               "cx_px": K[0, 2] - Kt[0, 2], "cy_px": K[1, 2] - Kt[1, 2]}
+        z = {"fx": (K[0, 0] - Kt[0, 0]) / cal.std["fx"], "fy": (K[1, 1] - Kt[1, 1]) / cal.std["fy"],
+             "cx": err["cx_px"] / cal.std["cx"], "cy": err["cy_px"] / cal.std["cy"]}
+        rows.append({"seed": 1000 + seed, **err, "z": z, "rms_px": cal.rms_px, "noise_px": cal.noise_px,
+                     "std_fx_px": cal.std["fx"], "std_cx_px": cal.std["cx"], "warnings": cal.warnings,
+                     "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1})
+        print(f"camera seed {1000 + seed}: f {1e2 * err['fx_rel']:+.4f} % pp {err['cx_px']:+.3f} {err['cy_px']:+.3f} px "
+              f"z {max(abs(v) for v in z.values()):.2f}", flush=True)
+    return {"rows": rows}
+
+
+def real_boards() -> list:
+    import cv2
+
+    from fusedge.calibrate.boards import find_board_corners
+    from fusedge.calibrate.camera import calibrate_camera
+
+    d = HERE.parent / ".." / "shared" / "data" / "lasermat_laser_triangulation"
+    if not d.is_dir():
+        d = Path("/work/shared/data/lasermat_laser_triangulation")
+    out = []
+    for name, pat, sq in (("checker29.jpg", (5, 6), 29.0), ("checker09.jpg", (10, 20), 9.0)):
+        p = d / name
+        if not p.is_file():
+            continue
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        t0 = time.perf_counter()
+        b = find_board_corners(img, pat, square_mm=sq)
+        cal = calibrate_camera([b], (img.shape[1], img.shape[0]))
+        out.append({"image": name, "grid": list(b.grid_shape), "scale": b.scale, "rms_px": cal.rms_px,
+                    "noise_px": cal.noise_px, "f_px": cal.camera.K[0, 0], "std_f_px": cal.std["fx"],
+                    "k1": cal.camera.dist[0], "rejected": list(b.notes), "t_s": time.perf_counter() - t0})
+    return out
+
+
+def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
+    import cv2
+
+    from fusedge.cli.app import run
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    rows, parts = [], []
+    for k in range(n_rigs):
+        seed = 2000 + k
+        d = work / f"rig{seed}"
+        t0 = time.perf_counter()
+        sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts)
+        t1 = time.perf_counter()
+        truth = json.loads((d / "truth.json").read_text())["calibration"]
+        code = run(["calibrate", "extrinsics", *[str(p) for p in sorted(d.glob("view_*"))], "--camera",
+                    str(d / "cam.json"), "--out", str(d / "calib.json"), "--bootstrap", "50"])
+        t2 = time.perf_counter()
+        if code != 0:
+            rows.append({"seed": seed, "exit": code})
+            continue
+        est = json.loads((d / "calib.json").read_text())
+        R, Rt = np.array(est["R"]), np.array(truth["R"])
+        t, tt = np.array(est["t"]), np.array(truth["t"])
+        ang = float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0])))
+        X = np.array([json.loads((p / "truth.json").read_text())["holes"][0]["center_mm"] for p in sorted(d.glob("view_*"))])
+        Xm = X.mean(0)
+        at_data = (R @ Xm + t) - (Rt @ Xm + tt)
+        rows.append({"seed": seed, "rotation_err_deg": ang, "t_err_mm": (t - tt).tolist(),
+                     "err_at_data_um": (1e3 * at_data).tolist(), "rms_px": est["rms_px"], "std": est["std"],
+                     "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1})
+        print(f"rig {seed}: rotation {ang:.4f} deg, at data {np.round(1e3 * at_data, 1)} um", flush=True)
+        for pdir in sorted(d.glob("part_*")):
+            res = {}
+            for which, cal in (("true", pdir / "calib.json"), ("est", d / "calib.json")):
+                o = pdir / f"m_{which}"
+                code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"),
+                            "--calib", str(cal), "--out", str(o)])
+                res[which] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+            tr = json.loads((pdir / "truth.json").read_text())
+            parts.append(_compare_parts(seed, pdir.name, res, tr))
+    return {"rows": rows, "parts": parts}
+
+
+def _compare_parts(seed, name, res, truth):
+    if res["true"] is None or res["est"] is None:
+        return {"seed": seed, "part": name, "measured": False}
+    d_t = [h["diameter_mm"] for h in res["true"]["holes"]]
+    d_e = [h["diameter_mm"] for h in res["est"]["holes"]]
+    cd_t = [c["distance_mm"] for c in res["true"]["critical_dimensions"]]
+    cd_e = [c["distance_mm"] for c in res["est"]["critical_dimensions"]]
+    ok = len(d_t) == len(d_e) and len(cd_t) == len(cd_e)
+    dd = [1e3 * (a - b) for a, b in zip(sorted(d_e), sorted(d_t))] if ok else []
+    dcd = [1e3 * (a - b) for a, b in zip(sorted(cd_e), sorted(cd_t))] if ok else []
+    return {"seed": seed, "part": name, "measured": True, "same_features": ok, "d_diff_um": dd, "cd_diff_um": dcd}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--camera-runs", type=int, default=40)
+    ap.add_argument("--rigs", type=int, default=2)
+    ap.add_argument("--views", type=int, default=10)
+    ap.add_argument("--parts", type=int, default=5)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/fusedge_bench_calibrate"))
+    ap.add_argument("--keep", action="store_true", help="Keep the sections of results/calibrate.json not re-run "
+                    "(--camera-runs 0 or --rigs 0 skip a section).")
+    a = ap.parse_args()
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    res = json.loads((out / "calibrate.json").read_text()) if a.keep and (out / "calibrate.json").is_file() else {}
+    stamp = f"{machine_line()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+    if a.camera_runs:
+        res["camera"] = camera_runs(a.camera_runs)
+        res["camera_machine"] = stamp
+        res["real_boards"] = real_boards()
+    if a.rigs:
+        res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
+        res["extrinsics_machine"] = stamp
+        res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    (out / "calibrate.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
+    (out / "calibrate.md").write_text(report(res, a))
+    print((out / "calibrate.md").read_text())
+
+
+def report(res, a) -> str:
+    L = ["# `fusedge calibrate` benchmark", "", "Written by `benchmarks/calibrate.py`.", ""]
+    cam = res.get("camera", {"rows": []})
+    rows = [r for r in cam["rows"] if "z" in r]
+    refused = [r for r in cam["rows"] if "refused" in r]
+    if rows:
+        f = np.array([[r["fx_rel"], r["fy_rel"]] for r in rows]) * 100
+        pp = np.array([[r["cx_px"], r["cy_px"]] for r in rows])
+        z = np.array([[r["z"][k] for k in ("fx", "fy", "cx", "cy")] for r in rows])
+        inside = np.all(np.abs(z) <= 3, axis=1)
+        f_ok = np.all(np.abs(f) <= 0.05, axis=1)
+        pp_ok = np.all(np.abs(pp) <= 0.3, axis=1)
+        silently_wrong = int(np.sum(~(f_ok & pp_ok) & ~inside))
+        L += ["## camera (simulated)", "", f"machine: {res['camera_machine']}", "",
+              f"{len(rows)} runs ({len(refused)} refused), 25 views of a 15 x 11 checkerboard of 8 mm squares, "
+              "960 x 720 px, camera, poses and noise drawn per seed (seeds 1000..); targets: f within 0.05 %, "
+              "principal point within 0.3 px, truth inside 3 reported sigma in >= 95 % of the runs.", "",
+              "| figure | value |", "|---|---|",
+              f"| max abs f error (fx, fy) | {np.abs(f).max():.4f} % |",
+              f"| 95th percentile abs f error | {np.percentile(np.abs(f), 95):.4f} % |",
+              f"| runs with f within 0.05 % | {f_ok.sum()} / {len(rows)} |",
+              f"| max abs principal point error | {np.abs(pp).max():.3f} px |",
+              f"| 95th percentile abs principal point error | {np.percentile(np.abs(pp), 95):.3f} px |",
+              f"| runs with the principal point within 0.3 px | {pp_ok.sum()} / {len(rows)} |",
+              f"| runs with all four inside 3 sigma | {inside.sum()} / {len(rows)} ({100 * inside.mean():.0f} %) |",
+              f"| single parameters inside 3 sigma | {(np.abs(z) <= 3).sum()} / {z.size} |",
+              f"| median reported std fx / cx | {np.median([r['std_fx_px'] for r in rows]):.3f} / "
+              f"{np.median([r['std_cx_px'] for r in rows]):.3f} px |",
+              f"| median rms / grid corner noise | {np.median([r['rms_px'] for r in rows]):.4f} / "
+              f"{np.median([r['noise_px'] for r in rows]):.4f} px |",
+              f"| silently wrong (outside a target and outside 3 sigma, no refusal) | {silently_wrong} |",
+              f"| median time: simulate / detect + calibrate | {np.median([r['t_sim_s'] for r in rows]):.1f} / "
+              f"{np.median([r['t_calibrate_s'] for r in rows]):.1f} s |", ""]
+    if res.get("real_boards"):
+        L += ["## camera (real: LaserMat boards, one photo each: principal point held at the centre, k1 only)", "",
+              "| photo | grid found | detect scale | rms px | corner noise px | f px | std f px | k1 | rejected |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for r in res["real_boards"]:
+            L.append(f"| {r['image']} | {r['grid'][0]} x {r['grid'][1]} | {r['scale']:g} | {r['rms_px']:.3f} | "
+                     f"{r['noise_px']:.3f} | {r['f_px']:.1f} | {r['std_f_px']:.1f} | {r['k1']:.4f} | "
+                     f"{'; '.join(r['rejected']) or '-'} |")
+        L.append("")
+    ex = res.get("extrinsics")
+    if ex:
+        cfg = res["extrinsics_config"]
+        L += ["## extrinsics (simulated rigs, drilled calibration plates)", "", f"machine: {res['extrinsics_machine']}", "",
+              f"{cfg['views']} plate views per rig (7-9 holes each, plate tilt 0.2-2 deg, depth +-10 mm), true intrinsics; "
+              "targets: rotation within 0.005 deg, translation within 5 um (here: the pose's error at the centre of "
+              "the calibration data, and the raw t); `measure` with the estimated calib.json within 1 um of "
+              "`measure` with the true one.", "",
+              "| rig | rotation error deg | error at data um (x, y, z) | t error um | rms px | bootstrap std rot deg (x, y, z) |",
+              "|---|---|---|---|---|---|"]
+        for r in ex["rows"]:
+            if "rotation_err_deg" not in r:
+                L.append(f"| {r['seed']} | exit {r['exit']} | | | | |")
+                continue
+            s = r["std"]
+            L.append(f"| {r['seed']} | {r['rotation_err_deg']:.4f} | {', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | "
+                     f"{', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | {r['rms_px']:.3f} | "
+                     f"{s['rx_deg']:.4f}, {s['ry_deg']:.4f}, {s['rz_deg']:.4f} |")
+        pr = [p for p in ex["parts"] if p.get("same_features")]
+        if pr:
+            dd = np.concatenate([p["d_diff_um"] for p in pr])
+            dc = np.concatenate([p["cd_diff_um"] for p in pr]) if any(p["cd_diff_um"] for p in pr) else np.zeros(0)
+            L += ["", f"`measure` on {len(pr)} parts of the same rigs ({len(ex['parts']) - len(pr)} with a different "
+                  "feature set or not measured), estimated minus true calib.json:", "",
+                  "| figure | max abs | median abs | within 1 um |", "|---|---|---|---|",
+                  f"| diameter | {np.abs(dd).max():.2f} um | {np.median(np.abs(dd)):.2f} um | {np.sum(np.abs(dd) <= 1)} / {dd.size} |"]
+            if dc.size:
+                L.append(f"| CD | {np.abs(dc).max():.2f} um | {np.median(np.abs(dc)):.2f} um | {np.sum(np.abs(dc) <= 1)} / {dc.size} |")
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,427 @@
+"""The 2-D camera to the 3-D sensor of a fixed rig (``fusedge calibrate extrinsics``).
+
+From views where both see a drilled plate (>= 3 through-holes anywhere): the holes' top-rim
+centres are found in the cloud with the project's 3-D stage (top-plane segmentation, Algorithm 1
+step edges, hole regions, a rim circle in the plane, refined on the boundary of the top-surface
+points) and in the image (dark regions, sub-pixel Canny edges on their outline, a direct ellipse
+fit).  The camera intrinsics come from ``cam.json``.  Correspondences are made per view (hole
+layout in the sensor's x-y against the image by a similarity fit and the radii, over all
+permutations), then one pose over all views: ``cv2.solvePnP`` (SQPnP) on every pair, refined by
+least squares (``scipy.optimize.least_squares``) with the perspective bias of an ellipse's
+centre removed (a circle's image is an ellipse whose centre is not the image of the circle's
+centre: it is predicted from the current pose, the rim circle and the plane, and subtracted).
+The uncertainty of the six pose parameters is a bootstrap over the views.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fusedge.errors import EstimationError, InputError, NothingFoundError
+from fusedge.geometry.camera import Camera
+from fusedge.types import Plane
+
+
+@dataclass(frozen=True)
+class CloudHoles:
+    """Holes of a plate found in its cloud (sensor frame, mm)."""
+
+    plane: Plane
+    centres_mm: np.ndarray  # (k, 3) on the top plane
+    radii_mm: np.ndarray  # (k,)
+    frame_u: np.ndarray
+    frame_v: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImageHoles:
+    """Dark elliptical regions of an image: ellipse centres, semi-axes (a >= b) and angles."""
+
+    centres_px: np.ndarray  # (m, 2)
+    axes_px: np.ndarray  # (m, 2)
+    angle_deg: np.ndarray  # (m,)
+    rms_px: np.ndarray  # (m,) edge-point residual of the ellipse fit
+    n_points: np.ndarray  # (m,)
+
+
+def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_radius_mm: float = 12.0,
+                     view: str = "") -> CloudHoles:
+    """Through-holes of a plate in its cloud: centres on the top plane and radii."""
+    from fusedge.edges3d.detectors import step_edges
+    from fusedge.edges3d.features import group_edges
+    from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
+    from fusedge.geometry.fit2d import fit_circle
+    from fusedge.geometry.plane import PlaneFrame
+
+    where = f"{view}: " if view else ""
+    try:
+        grid = build_ortho_grid(points_mm, reduce="pick")
+        grid, _ = remove_outliers_grid(grid)
+        seg = segment_top_surface(grid)
+    except EstimationError as e:
+        raise NothingFoundError(f"{where}no plate top found in the cloud ({e})") from None
+    top = grid.xyz_mm[seg.top_mask & grid.occupied]
+    frame = PlaneFrame(seg.plane, origin_hint_mm=top.mean(0))
+    e3 = step_edges(grid, seg.top_mask, radius_cells=3, support_mask=seg.support_mask)
+    coarse, _ = group_edges(e3, frame, grid, seg, radius_cells=3, min_hole_radius_mm=min_radius_mm,
+                            max_hole_radius_mm=max_radius_mm)
+    if not coarse:
+        raise NothingFoundError(f"{where}no hole found in the cloud")
+    # Refine each rim on the top surface's own points: whether a point lies on the top plane is a
+    # step across the rim (drop-outs and mixed points blur it over a band, symmetric about the
+    # rim), so a logistic model P(on top) = sigmoid((|ab - c| - R) / s) fitted to every point near
+    # the rim gives an unbiased centre c from thousands of points (R sits inside the band and is
+    # not used for the pose).
+    p = grid.pitch_mm
+    pts = np.asarray(points_mm, float)
+    d = pts @ seg.plane.normal - seg.plane.d_mm
+    on_top = np.abs(d) < max(4 * seg.plane.rms_mm, 2 * p / 3, 0.02)
+    ab_all = frame.to_2d(pts)
+    centres, radii = [], []
+    for h in coarse:
+        fit = _rim_logistic(ab_all, on_top, h.center_ab_mm, h.radius_mm, p)
+        if fit is None:
+            continue
+        centres.append(fit[0])
+        radii.append(fit[1])
+    if not centres:
+        raise NothingFoundError(f"{where}no hole rim could be refined in the cloud")
+    c3 = frame.to_3d(np.array(centres))
+    return CloudHoles(seg.plane, c3, np.array(radii), frame.u, frame.v)
+
+
+def _rim_logistic(ab, on_top, c0, r0, pitch):
+    """(centre (2,), radius) of the top surface's inner boundary around a coarse rim, or None.
+
+    On the top side of a rim the probe's points are on the top plane only in part (drop-outs and
+    mixed depths over a band whose outer end is ragged), inside the hole never: the step from
+    none to some is the rim.  Model: P(on top) = A sigmoid((|ab - c| - R) / s) over an annulus
+    from inside the hole to just past the step, fitted by maximum likelihood to every point.
+    """
+    from scipy.optimize import minimize
+
+    rel = ab - c0
+    r = np.hypot(rel[:, 0], rel[:, 1])
+    near = (r > max(0.3 * r0, r0 - 1.0)) & (r < r0 + 1.0)
+    if near.sum() < 200:
+        return None
+    # first pass: the innermost on-top radius in 10-degree sectors (its median: the step)
+    q0, y0 = rel[near], on_top[near]
+    a = np.floor((np.degrees(np.arctan2(q0[y0, 1], q0[y0, 0])) + 180) / 10).astype(int)
+    if np.unique(a).size < 27:  # the rim must be seen over >= 270 deg
+        return None
+    rin = np.array([np.sort(r[near][y0][a == k])[:2].mean() for k in np.unique(a)])
+    r_step = float(np.median(rin))
+    sel = (r > r_step - 0.25) & (r < r_step + 0.12)
+    q, y = ab[sel], on_top[sel].astype(float)
+
+    width = 0.3 * pitch  # the step's width in the model: a grid samples it at the pitch
+
+    def nll(x):
+        rr = np.hypot(q[:, 0] - x[0], q[:, 1] - x[1])
+        amp = 0.02 + 0.96 / (1 + np.exp(-x[3]))
+        pr = 0.01 + amp / (1 + np.exp(np.clip(-(rr - x[2]) / width, -50, 50)))
+        return -float(np.sum(y * np.log(pr) + (1 - y) * np.log1p(-pr)))
+
+    x0 = np.r_[c0, r_step - pitch / 2, 0.0]
+    res = minimize(nll, x0, method="Nelder-Mead",
+                   options={"xatol": 1e-7, "fatol": 1e-7, "maxiter": 6000, "maxfev": 6000})
+    x = res.x
+    if np.hypot(*(x[:2] - c0)) > 0.5 * r0 or not np.all(np.isfinite(x)):
+        return None
+    return x[:2], float(x[2])
+
+
+def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str = "") -> ImageHoles:
+    """Dark, closed, elliptical regions (holes seen on a bright plate top) with sub-pixel outlines."""
+    import cv2
+
+    from fusedge.edges2d.subpixel import canny_subpixel
+
+    g = np.asarray(image)
+    g8 = g if g.dtype == np.uint8 else cv2.normalize(g.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    blur = cv2.GaussianBlur(g8, (0, 0), 2.0)
+    _, dark = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
+    H, W = g.shape[:2]
+    out = []
+    for k in range(1, n):
+        x, y, w, h, area = stats[k]
+        if area < np.pi * min_radius_px ** 2 or x <= 1 or y <= 1 or x + w >= W - 1 or y + h >= H - 1:
+            continue
+        if area > 0.25 * H * W:
+            continue
+        cnts, _ = cv2.findContours((lab[y:y + h, x:x + w] == k).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+        cnt = max(cnts, key=len).reshape(-1, 2).astype(np.float64) + [x, y]
+        if len(cnt) < 20:
+            continue
+        (cx, cy), (A, B), ang = cv2.fitEllipse(cnt.astype(np.float32))
+        if min(A, B) / max(A, B) < 0.6 or area < 0.85 * np.pi * A * B / 4:
+            continue
+        # sub-pixel edges in a band around the outline, gradient pointing outward (to the bright top)
+        band = np.zeros((h + 12, w + 12), np.uint8)
+        cv2.polylines(band, [np.round(cnt - [x - 6, y - 6]).astype(np.int32).reshape(-1, 1, 2)], True, 1, 7)
+        sub = g8[max(y - 6, 0):y + h + 6, max(x - 6, 0):x + w + 6]
+        inner = lab[max(y - 6, 0):y + h + 6, max(x - 6, 0):x + w + 6] == k
+        contrast = float(np.median(sub[~inner]) - np.median(sub[inner]))
+        if contrast < 10:
+            continue
+        peak = contrast / (np.sqrt(2 * np.pi) * 1.6)  # a blurred step's gradient peak (blur ~1.6 px in all)
+        e = canny_subpixel(g8, mask=band.astype(bool), bbox=(x - 6, y - 6, x + w + 6, y + h + 6), sigma_px=1.0,
+                           high=0.4 * peak, low=0.15 * peak)
+        if len(e) < 20:
+            continue
+        radial = e.uv_px - [cx, cy]
+        outward = np.sum(radial * e.normal, axis=1) > 0.5 * np.linalg.norm(radial, axis=1)
+        pts = e.uv_px[outward]
+        fit = _ellipse_fit(pts)
+        if fit is None:
+            continue
+        out.append(fit)
+    if not out:
+        raise NothingFoundError(f"{view + ': ' if view else ''}no hole (dark elliptical region) found in the image")
+    c, ax, an, rms, npts = (np.array(v) for v in zip(*out))
+    return ImageHoles(c, ax, an, rms, npts)
+
+
+def _ellipse_fit(pts: np.ndarray):
+    """Direct ellipse fit with two rounds of outlier rejection (3 x the robust residual)."""
+    import cv2
+
+    keep = np.ones(len(pts), bool)
+    for _ in range(3):
+        if keep.sum() < 20:
+            return None
+        (cx, cy), (A, B), ang = cv2.fitEllipseDirect(pts[keep].astype(np.float32))
+        res = _ellipse_residual(pts, (cx, cy), (A / 2, B / 2), ang)
+        s = 1.4826 * np.median(np.abs(res[keep])) + 1e-3
+        keep = np.abs(res) < 3 * s
+    a, b = max(A, B) / 2, min(A, B) / 2
+    if A < B:
+        ang += 90.0
+    return np.array([cx, cy]), np.array([a, b]), float(ang % 180), float(np.sqrt(np.mean(res[keep] ** 2))), int(keep.sum())
+
+
+def _ellipse_residual(pts, c, ax, ang_deg):
+    """Approximate geometric distance of points to an ellipse (radial, in px)."""
+    t = np.radians(ang_deg)
+    q = pts - c
+    x = q[:, 0] * np.cos(t) + q[:, 1] * np.sin(t)
+    y = -q[:, 0] * np.sin(t) + q[:, 1] * np.cos(t)
+    rho = np.hypot(x, y)
+    phi = np.arctan2(y, x)
+    r_e = ax[0] * ax[1] / np.hypot(ax[1] * np.cos(phi), ax[0] * np.sin(phi))
+    return rho - r_e
+
+
+@dataclass(frozen=True)
+class ViewPairs:
+    """Matched hole centres of one view."""
+
+    name: str
+    centres_mm: np.ndarray  # (k, 3) sensor frame
+    radii_mm: np.ndarray
+    uv_px: np.ndarray  # (k, 2) ellipse centres
+    plane: Plane
+    n_cloud: int
+    n_image: int
+
+
+def _similarity_residual(src, dst):
+    """RMS residual of the best 2-D similarity src -> dst, relative to dst's spread."""
+    cs, cd = src.mean(0), dst.mean(0)
+    a, b = src - cs, dst - cd
+    za, zb = a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]
+    s = np.vdot(za, zb) / max(np.vdot(za, za).real, 1e-300)
+    r = zb - s * za
+    return float(np.sqrt(np.mean(np.abs(r) ** 2)) / max(np.sqrt(np.mean(np.abs(zb) ** 2)), 1e-12)), s
+
+
+def match_view(cloud: CloudHoles, img: ImageHoles, camera: Camera, name: str = "") -> ViewPairs:
+    """Pair the cloud's holes with the image's: over all injective assignments, the one whose
+    hole layout maps onto the image by the best similarity and whose radii scale consistently."""
+    k, m = len(cloud.centres_mm), len(img.centres_px)
+    where = f"{name}: " if name else ""
+    if k < 3:
+        raise NothingFoundError(f"{where}{k} hole(s) found in the cloud: a view needs >= 3")
+    if m < 3:
+        raise NothingFoundError(f"{where}{m} hole(s) found in the image: a view needs >= 3")
+    # undistorted, normalised image positions: the similarity holds for them, not for the pixels
+    xy = camera.undistort_normalized(camera.pixels_to_normalized(img.centres_px))
+    src = cloud.centres_mm[:, :2]
+    best = None
+    n_use = min(k, m)
+    for ci in itertools.combinations(range(k), n_use):
+        for perm in itertools.permutations(range(m), n_use):
+            res, s = _similarity_residual(src[list(ci)], xy[list(perm)])
+            rr = (img.axes_px[list(perm), 0] / camera.K[0, 0]) / (cloud.radii_mm[list(ci)] * abs(s))
+            cost = res + 0.5 * float(np.std(np.log(rr)))
+            if best is None or cost < best[0]:
+                best = (cost, list(ci), list(perm), res)
+    cost, ci, perm, res = best
+    if res > 0.05:
+        raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
+                              f"{100 * res:.1f} % of its size)")
+    return ViewPairs(name, cloud.centres_mm[ci], cloud.radii_mm[ci], img.centres_px[perm], cloud.plane, k, m)
+
+
+def _ellipse_centre_bias(camera: Camera, centres_mm, radii_mm, plane: Plane, u, n=96) -> np.ndarray:
+    """(k, 2) px: centre of the ellipse through each projected rim minus the projected centre."""
+    import cv2
+
+    nrm = np.asarray(plane.normal, float)
+    u = np.asarray(u, float) - (np.asarray(u, float) @ nrm) * nrm
+    u /= np.linalg.norm(u)
+    v = np.cross(nrm, u)
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    out = []
+    for c, r in zip(centres_mm, radii_mm):
+        rim = c + r * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+        uv = camera.project(rim)
+        (ex, ey), _, _ = cv2.fitEllipseDirect(uv.astype(np.float32))
+        out.append(np.array([ex, ey]) - camera.project(c[None])[0])
+    return np.array(out)
+
+
+def _rvec(R):
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(R, float))[0].ravel()
+
+
+def _R(rvec):
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(rvec, float))[0]
+
+
+def solve_pose(pairs: list[ViewPairs], intrinsics: Camera, *, bias_rounds: int = 2, init=None, bias=None):
+    """One pose (R, t) over all views' pairs; returns (R, t, residual (N, 2) px, bias (N, 2) px).
+
+    ``bias``: fixed ellipse-centre corrections (N, 2) px instead of ``bias_rounds`` of estimating them."""
+    import cv2
+    from scipy.optimize import least_squares
+
+    X = np.vstack([p.centres_mm for p in pairs])
+    uv = np.vstack([p.uv_px for p in pairs])
+    K, dist = intrinsics.K, intrinsics.dist
+    if init is None:
+        ok, rv, tv = cv2.solvePnP(X, uv, K, dist, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            raise EstimationError("PnP failed on the hole centres")
+        rv, tv = rv.ravel(), tv.ravel()
+    else:
+        rv, tv = _rvec(init[0]), np.asarray(init[1], float)
+    if bias is not None:
+        bias_rounds = 0
+    bias = np.zeros_like(uv) if bias is None else np.asarray(bias, float)
+    for rnd in range(bias_rounds + 1):
+        obs = uv - bias
+
+        def f(x):
+            return (cv2.projectPoints(X, x[:3], x[3:], K, dist)[0].reshape(-1, 2) - obs).ravel()
+
+        # Huber: a hole whose cloud rim was poorly seen (a 3-D centre tens of um off) weighs less
+        sol = least_squares(f, np.r_[rv, tv], method="trf", x_scale="jac", loss="huber", f_scale=0.5)
+        rv, tv = sol.x[:3], sol.x[3:]
+        if rnd < bias_rounds:
+            cam = Camera.create(K, dist, _R(rv), tv, intrinsics.image_size)
+            bias = np.vstack([_ellipse_centre_bias(cam, p.centres_mm, p.radii_mm, p.plane, [1.0, 0, 0])
+                              for p in pairs])
+    resid = f(sol.x).reshape(-1, 2)
+    return _R(rv), tv, resid, bias
+
+
+@dataclass(frozen=True)
+class ExtrinsicsCalibration:
+    """Result of :func:`calibrate_extrinsics`.
+
+    camera : Camera (the intrinsics with R, t: X_cam = R X_sensor + t)
+    rms_px : reprojection rms over all hole centres
+    residual_mm : rms 3-D distance between each cloud hole centre and its camera ray
+    std : bootstrap std of the six pose parameters (rx, ry, rz deg about the camera axes; tx, ty, tz mm)
+    per_view : list of dicts (view, holes in cloud / image / matched, rms_px, residual_mm)
+    """
+
+    camera: Camera
+    rms_px: float
+    residual_mm: float
+    std: dict
+    per_view: list
+    max_ellipse_bias_px: float
+    n_pairs: int
+    warnings: list = field(default_factory=list)
+
+
+def _ray_distance_mm(cam: Camera, X, uv):
+    o, d = cam.pixel_rays(uv)
+    q = X - o
+    return np.linalg.norm(q - (q * d).sum(1, keepdims=True) * d, axis=1)
+
+
+def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootstrap: int = 200,
+                         seed: int = 0) -> ExtrinsicsCalibration:
+    """The camera's pose in the 3-D sensor frame from matched hole centres of several views."""
+    if len(pairs) < 2:
+        raise InputError(f"{len(pairs)} view(s): extrinsics need >= 2 views of the plate in different positions")
+    X = np.vstack([p.centres_mm for p in pairs])
+    if len(X) < 6:
+        raise EstimationError(f"only {len(X)} matched holes over all views: need >= 6")
+    # degenerate geometry: every centre on one plane (all views parallel and at the same depth)
+    Xc = X - X.mean(0)
+    sv = np.linalg.svd(Xc, compute_uv=False)
+    normals = np.array([p.plane.normal for p in pairs])
+    tilt_spread = float(np.degrees(np.arccos(np.clip(np.abs(normals @ normals[0]), 0, 1))).max())
+    depth_spread = float(sv[2] / np.sqrt(len(X)))
+    R, t, resid, bias = solve_pose(pairs, intrinsics)
+    cam = Camera.create(intrinsics.K, intrinsics.dist, R, t, intrinsics.image_size)
+    warnings = []
+    if tilt_spread < 0.5 and depth_spread < 0.5:
+        warnings.append(f"the plate barely changed tilt ({tilt_spread:.2f} deg) or depth ({depth_spread:.2f} mm) "
+                        f"between views: the pose along the optical axis rests on the lens model alone")
+    # bootstrap over views
+    rng = np.random.default_rng(seed)
+    samples = []
+    starts = np.cumsum([0] + [len(p.centres_mm) for p in pairs])
+    for _ in range(n_bootstrap):
+        pick = rng.integers(0, len(pairs), len(pairs))
+        if len(set(pick.tolist())) < 2:
+            continue
+        try:
+            bb = np.vstack([bias[starts[i]:starts[i + 1]] for i in pick])
+            Rb, tb, _, _ = solve_pose([pairs[i] for i in pick], intrinsics, init=(R, t), bias=bb)
+        except EstimationError:
+            continue
+        dR = Rb @ R.T  # small rotation in the camera frame
+        samples.append(np.r_[np.degrees(_rvec(dR)), tb - t])
+    samples = np.array(samples)
+    std_v = samples.std(axis=0, ddof=1) if len(samples) > 2 else np.full(6, np.nan)
+    std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
+    rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
+    res3 = _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias)
+    per_view, i0 = [], 0
+    for p in pairs:
+        k = len(p.centres_mm)
+        r = resid[i0:i0 + k]
+        per_view.append({"view": p.name, "holes_cloud": p.n_cloud, "holes_image": p.n_image, "matched": k,
+                         "rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))),
+                         "residual_mm": float(np.sqrt(np.mean(res3[i0:i0 + k] ** 2)))})
+        i0 += k
+    med = np.median([v["rms_px"] for v in per_view])
+    for v in per_view:
+        if v["rms_px"] > 4 * med and v["rms_px"] > 0.2:
+            warnings.append(f"{v['view']}: rms {v['rms_px']:.2f} px is {v['rms_px'] / med:.1f}x the median view's")
+    res3_rms = float(np.sqrt(np.mean(res3 ** 2)))
+    if res3_rms > 0.1:
+        raise EstimationError(f"the cloud's hole centres lie {1000 * res3_rms:.0f} um (rms) from their camera rays "
+                              f"(worst view {max(per_view, key=lambda v: v['residual_mm'])['view']}): the pairs or "
+                              f"the intrinsics are wrong")
+    if res3_rms > 0.03:
+        warnings.append(f"the cloud's hole centres lie {1000 * res3_rms:.0f} um (rms) from their camera rays: "
+                        f"a coarse probe or poorly seen rims; use more views")
+    return ExtrinsicsCalibration(cam, rms, res3_rms, std, per_view,
+                                 float(np.abs(bias).max()), len(X), warnings)

@@ -1,0 +1,44 @@
+"""`fusedge calibrate extrinsics`: the 2-D camera to the 3-D sensor of a fixed rig, from drilled-plate views."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fusedge.cli._apps import calibrate_app
+from fusedge.cli._common import JSON_OPTION, emit
+
+
+def _human(r: dict) -> str:
+    s = r["std"]
+    lines = [f"camera-to-sensor pose from {len(r['views'])} views, {r['n_pairs']} hole centres: "
+             f"rms {r['rms_px']:.3f} px, 3-D residual {1000 * r['residual_mm']:.1f} um",
+             f"  std (bootstrap): rotation {s['rx_deg']:.4f} {s['ry_deg']:.4f} {s['rz_deg']:.4f} deg, "
+             f"translation {1000 * s['tx_mm']:.1f} {1000 * s['ty_mm']:.1f} {1000 * s['tz_mm']:.1f} um",
+             "  view                          holes cloud/image/used   rms px   residual um"]
+    lines += [f"  {v['view'][-28:]:28s}  {v['holes_cloud']:3d} / {v['holes_image']:3d} / {v['matched']:3d}"
+              f"          {v['rms_px']:.3f}    {1000 * v['residual_mm']:.1f}" for v in r["per_view"]]
+    lines += [f"  warning: {w}" for w in r["warnings"]]
+    if r.get("out"):
+        lines.append(f"  written: {r['out']} (pictures: {r['report_dir']})")
+    return "\n".join(lines)
+
+
+@calibrate_app.command("extrinsics")
+def calibrate_extrinsics_cmd(
+    views: list[Path] = typer.Argument(..., help="View folders (image.png + cloud.ply of a drilled plate, >= 3 holes)."),
+    camera: Path = typer.Option(..., "--camera", help="Camera intrinsics (calibration JSON, e.g. from `calibrate camera`)."),
+    out: Path = typer.Option(None, "--out", help="Write the rig's calibration JSON here (what `measure` reads)."),
+    report_dir: Path = typer.Option(None, "--report-dir", help="Folder for the per-view overlays (default OUT_STEM_views/)."),
+    bootstrap: int = typer.Option(200, "--bootstrap", help="Bootstrap resamples of the views for the pose's std."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """Calibrate the camera's pose in the 3-D sensor's frame; writes calib.json (exit 3 if not trustworthy)."""
+    from fusedge.calibrate.files import calibrate_extrinsics_files
+    from fusedge.errors import InputError
+
+    if not 10 <= bootstrap <= 5000:
+        raise InputError(f"--bootstrap must be 10-5000, got {bootstrap}")
+    emit(calibrate_extrinsics_files(views, camera, out=out, report_dir=report_dir, n_bootstrap=bootstrap),
+         as_json, _human)
