@@ -1,0 +1,89 @@
+"""`fusedge calibrate extrinsics`: drilled plates seen by one simulated rig (`fusedge sim calibration
+extrinsics`), the pose against the rig's truth and `measure` with the estimated calib.json; bad captures."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    d = tmp_path_factory.mktemp("rig")
+    sim_extrinsics_files(d, seed=1, n_views=4, n_parts=1, image_size=(800, 600))
+    return d
+
+
+def test_features_against_truth(rig):
+    """Hole centres: image ellipse centres within 0.2 px of the true projections (measured <= 0.1),
+    cloud rim centres within 60 um (measured 4-40 um: a 30-80 um probe pitch with drop-outs and mixed
+    depths over a 0.1-0.4 mm band at the rims)."""
+    from fusedge.calibrate.extrinsics import find_cloud_holes, find_image_holes
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    v = rig / "view_00"
+    truth = json.loads((v / "truth.json").read_text())
+    c_true = np.array([h["center_mm"] for h in truth["holes"]])
+    p_true = np.array([h["center_px"] for h in truth["holes"]])
+    ih = find_image_holes(read_image(v / "image.png"))
+    ch = find_cloud_holes(read_cloud(v / "cloud.ply").points_mm)
+    assert len(ih.centres_px) == len(p_true) == len(ch.centres_mm)
+    assert max(np.min(np.linalg.norm(p_true - c, axis=1)) for c in ih.centres_px) < 0.2
+    assert max(np.min(np.linalg.norm(c_true - c, axis=1)) for c in ch.centres_mm) < 0.06
+
+
+def test_pose_and_measure(rig, tmp_path, cli):
+    """Four views: the pose reprojects the true hole centres within 1 px where the data were
+    (measured ~0.6 px = 8 um at 12.7 um/px), rotation within 0.3 deg (measured 0.1: the cloud's rim
+    centres limit it, see the benchmark); the bootstrap std covers the error (3 sigma); `measure`
+    on a part of the same rig: the same features, diameters within 5 um of those with the true
+    calibration (measured 1-2 um)."""
+    out = tmp_path / "calib.json"
+    code, stdout, err = cli("calibrate", "extrinsics", *sorted(rig.glob("view_*")), "--camera", rig / "cam.json",
+                            "--out", out, "--bootstrap", 20, "--json")
+    assert code == 0, err
+    est, true = json.loads(out.read_text()), json.loads((rig / "truth.json").read_text())["calibration"]
+    R, Rt = np.array(est["R"]), np.array(true["R"])
+    ang = np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))
+    assert ang < 0.3
+    rv = cv2.Rodrigues(R @ Rt.T)[0].ravel()
+    s = est["std"]
+    assert np.all(np.abs(np.degrees(rv)) <= 3 * np.array([s["rx_deg"], s["ry_deg"], s["rz_deg"]]) + 1e-4)
+    from fusedge.io.calibration import read_calibration
+
+    cam_e, cam_t = read_calibration(out), read_calibration(rig / "view_00" / "calib.json")
+    X = np.array([h["center_mm"] for v in sorted(rig.glob("view_*"))
+                  for h in json.loads((v / "truth.json").read_text())["holes"]])
+    assert np.abs(cam_e.project(X) - cam_t.project(X)).max() < 1.0
+    assert len(list((tmp_path / "calib_views").glob("view_*.png"))) == 4
+    part = rig / "part_00"
+    res = {}
+    for which, cal in (("true", part / "calib.json"), ("est", out)):
+        code, _, err = cli("measure", "--image", part / "image.png", "--cloud", part / "cloud.ply", "--calib", cal,
+                           "--out", tmp_path / which)
+        assert code in (0, 1), err
+        res[which] = json.loads((tmp_path / which / "result.json").read_text())
+    d_t = sorted(h["diameter_mm"] for h in res["true"]["holes"])
+    d_e = sorted(h["diameter_mm"] for h in res["est"]["holes"])
+    assert len(d_t) == len(d_e) and np.abs(np.subtract(d_e, d_t)).max() < 0.005
+
+
+def test_bad_captures(rig, tmp_path, cli):
+    out = tmp_path / "calib.json"
+    code, _, err = cli("calibrate", "extrinsics", rig / "view_00", "--camera", rig / "cam.json", "--out", out)
+    assert code == 2 and ">= 2 views" in err
+    blank = tmp_path / "blank"
+    blank.mkdir()
+    img = cv2.imread(str(rig / "view_00" / "image.png"), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(blank / "image.png"), np.full_like(img, 160))
+    (blank / "cloud.ply").write_bytes((rig / "view_00" / "cloud.ply").read_bytes())
+    code, _, err = cli("calibrate", "extrinsics", rig / "view_00", blank, "--camera", rig / "cam.json", "--out", out)
+    assert code == 3 and "blank" in err and "no hole" in err
+    code, _, err = cli("calibrate", "extrinsics", rig / "view_00", tmp_path / "missing", "--camera", rig / "cam.json",
+                       "--out", out)
+    assert code == 2 and "missing" in err
+    assert not out.exists() and not (tmp_path / "calib_views").exists()
