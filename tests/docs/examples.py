@@ -20,7 +20,8 @@ line ``<!-- not run: REASON -->`` right before its fence. Blocks in other langua
 csv, ...) are data, not code.
 
 ``python tests/docs/examples.py --update FILE...`` reruns the pages and writes the real output into
-their console blocks.
+their console blocks (and copies the demo's output from docs/getting-started.md into README.md,
+where it is not run twice).
 """
 
 from __future__ import annotations
@@ -110,6 +111,14 @@ def session(block: Block) -> list[Command]:
     if not cmds:
         raise ValueError(f"{block.where}: console block with no '$ ' command")
     return cmds
+
+
+TIMING = re.compile(NUMBER.pattern + r"(?=\s?(?:ms|s)\b)")
+
+
+def same_but_timings(a: list[str], b: list[str]) -> bool:
+    """Equal line by line, except for numbers followed by a time unit (s, ms)."""
+    return [TIMING.sub("#", x.rstrip()) for x in a] == [TIMING.sub("#", x.rstrip()) for x in b]
 
 
 def skeleton(line: str) -> str:
@@ -287,6 +296,21 @@ def update_page(path: Path) -> int:
     return len(edits)
 
 
+def demo_block(path: Path) -> Block:
+    """The block that runs `fusedge demo` (README.md shows the one docs/getting-started.md runs)."""
+    (b,) = [b for b in blocks(path) if b.lang == "console" and b.lines and b.lines[0].startswith("$ fusedge demo")]
+    return b
+
+
+def sync_readme_demo() -> None:
+    """Copy docs/getting-started.md's demo block (which runs) into README.md (where it does not)."""
+    readme, guide = REPO / "README.md", REPO / "docs" / "getting-started.md"
+    r, g = demo_block(readme), demo_block(guide)
+    lines = readme.read_text(encoding="utf-8").splitlines()
+    lines[r.line:r.line + len(r.lines)] = g.lines
+    readme.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
     if not args or args[0] not in ("--update", "--check"):
@@ -304,4 +328,6 @@ if __name__ == "__main__":
             probs = check_page(f)
             bad += len(probs)
             print(f"{f.relative_to(REPO)}: " + ("ok" if not probs else "\n".join(probs)))
+    if args[0] == "--update":
+        sync_readme_demo()
     sys.exit(1 if bad else 0)

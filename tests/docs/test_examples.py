@@ -72,10 +72,9 @@ def test_runner_elision_titles_and_python(tmp_path, monkeypatch):
 
 
 def test_readme_demo_output_is_the_one_getting_started_runs():
-    def demo_block(path):
-        (b,) = [b for b in ex.blocks(path) if b.lang == "console" and b.lines[0].startswith("$ fusedge demo")]
-        return b
-
-    readme, guide = demo_block(ex.REPO / "README.md"), demo_block(ex.REPO / "docs/getting-started.md")
+    readme, guide = ex.demo_block(ex.REPO / "README.md"), ex.demo_block(ex.REPO / "docs/getting-started.md")
     assert readme.not_run and guide.not_run is None
-    assert readme.lines == guide.lines, "README.md's demo output differs from docs/getting-started.md's: copy it over"
+    assert ex.same_but_timings(readme.lines, guide.lines), \
+        "README.md's demo output differs from docs/getting-started.md's: run tests/docs/examples.py --update"
+    assert not ex.same_but_timings(["took 1.5 s, D = 3.5 mm"], ["took 2.5 s, D = 3.6 mm"])
+    assert ex.same_but_timings(["took 1.5 s, 450 ms"], ["took 2.5 s, 1665 ms"])
