@@ -141,12 +141,13 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
 
     from fusedge.edges2d.subpixel import canny_subpixel
 
-    g = np.asarray(image)
-    g8 = g if g.dtype == np.uint8 else cv2.normalize(g.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    from fusedge.calibrate.boards import grey_u8
+
+    g8 = grey_u8(image)
     blur = cv2.GaussianBlur(g8, (0, 0), 2.0)
     _, dark = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
-    H, W = g.shape[:2]
+    H, W = g8.shape[:2]
     out = []
     for k in range(1, n):
         x, y, w, h, area = stats[k]
