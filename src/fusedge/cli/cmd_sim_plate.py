@@ -11,9 +11,12 @@ from fusedge.cli._common import JSON_OPTION, emit
 
 
 def _human(r: dict) -> str:
+    strip = r["side_face_strip_px"]
+    face = f"side face seen as a {strip:.1f} px strip" if strip > 0 else "side face hidden"
     lines = [f"plate scene, seed {r['seed']} (noise seed {r['noise_seed']}), texture {r['texture']}, "
              f"{r['image_size'][0]} x {r['image_size'][1]} px at {r['mm_per_px']:.5f} mm/px, "
-             f"{r['n_points']} cloud points"]
+             f"{r['n_points']} cloud points",
+             f"  background {r['background']}{' (back-lit)' if r['backlight'] else ''}, {face}"]
     for h, cd in zip(r["holes"], r["critical_dimensions"]):
         lines.append(f"  hole {h['index']}: diameter {h['diameter_mm']:.4f} mm at ({h['center_px'][0]:.2f}, "
                      f"{h['center_px'][1]:.2f}) px, CD to the boundary {cd['distance_mm']:.4f} mm")
@@ -29,12 +32,21 @@ def sim_plate_cmd(
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="Image width and height, px."),
     noise_seed: int = typer.Option(None, "--noise-seed", help="Draws the noise only (default: the seed): "
                                    "the same part captured again."),
+    background: str = typer.Option("table", "--background", help="table (the plate rests on a table that "
+                                   "returns 3-D points) or void (nothing behind the part: no 3-D point off it)."),
+    backlight: bool = typer.Option(False, "--backlight", help="Bright background (back-light or white table): "
+                                   "holes brighter than the plate."),
+    background_level: float = typer.Option(None, "--background-level", help="Background albedo / level relative "
+                                           "to the exposure, 0 - 1.6 (default: drawn; dark, or bright with --backlight)."),
+    side_face: str = typer.Option("auto", "--side-face", help="visible (the camera sees the side face as a strip "
+                                  "beyond the boundary), hidden, or auto (as drawn)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a machined plate with drilled holes seen by a 3-D sensor and a tilted camera."""
     from fusedge.sim.plate import simulate_plate, write_plate_scene
 
-    scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed)
+    scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed, background=background,
+                           backlight=backlight, side_face=side_face, background_level=background_level)
     files = write_plate_scene(scene, out)
     t = scene.truth
     result = {
@@ -42,6 +54,9 @@ def sim_plate_cmd(
         "seed": seed,
         "noise_seed": t["capture"]["noise_seed"],
         "texture": texture,
+        "background": background,
+        "backlight": bool(backlight),
+        "side_face_strip_px": t["params"]["image"]["side_face_strip_mm"] / t["mm_per_px"],
         "image_size": list(scene.calib["image_size"]),
         "mm_per_px": t["mm_per_px"],
         "n_points": int(scene.cloud_mm.shape[0]),

@@ -15,6 +15,7 @@ _OVERRIDES = {  # name: (low, high) accepted for an override (inclusive)
     "edge_band_mm": (0.0, 2.0), "edge_dropout": (0.0, 1.0), "edge_mix_fraction": (0.0, 1.0),
     "thickness_mm": (0.2, 20.0), "plate_tilt_deg": (0.0, 5.0), "top_depth_mm": (20.0, 2000.0),
     "focal_px": (500.0, 100000.0), "supersample": (1, 32), "max_cloud_points": (1000, 20_000_000),
+    "background_level": (0.0, 1.6), "albedo_side": (0.0, 5.0),
 }
 _LIST_OVERRIDES = ("diameters_mm", "dist")
 
@@ -65,7 +66,19 @@ def pick(ov, key, drawn):
     return ov[key] if key in ov else drawn
 
 
-def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n):
+def face_strip_mm(camera, frame, m, c, thickness_mm) -> float:
+    """Width (mm, in the top plane, along the outward normal ``m``) of the side face as the camera
+    sees it beyond the top edge: the bottom edge of the face back-projected through the camera onto
+    the top plane. Negative when the camera looks at the face from behind (face hidden)."""
+    n, d = frame.normal, frame.d_mm
+    C = camera.centre_mm
+    x_top = frame.to_mm((c * np.asarray(m, float))[None])[0]
+    m3 = frame.basis @ np.asarray(m, float)
+    s = thickness_mm / (C @ n - d + thickness_mm)
+    return float(s * (C - x_top) @ m3)
+
+
+def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n, face_ok=None):
     """Boundary line and hole centres in plate coordinates, by rejection sampling.
 
     Constraints: the line crosses the image, with the image centre on the plate side; every rim
@@ -74,6 +87,8 @@ def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n):
     [max(3, r + 1), 15] mm (after 30 failed lines, [r + 1, 15]: small fields of view). Drawn
     diameters shrink (x 0.75, at most 4 times) when they do not fit. Returns (m (2,), c,
     centres (k, 2), radii (k,)).
+    ``face_ok(m, c)``, optional: the boundary is redrawn (up to 200 times) until it accepts it (the
+    side face visible or hidden as asked).
     """
     n, d, to_uv = frame.normal, frame.d_mm, frame.to_uv
     w, h = camera.image_size
@@ -88,10 +103,16 @@ def layout(rng, camera, frame, diam_mm, n_holes, fixed_diam, fixed_n):
                                                              [w - 0.5, h - 0.5]]), n, d))
     c0 = corners.mean(axis=0)
     for attempt in range(60):
-        phi = rng.uniform(0, 2 * np.pi)
-        m = np.array([np.cos(phi), np.sin(phi)])
-        reach = float(np.max((corners - c0) @ m))  # the plate side holds the image centre
-        c = float(m @ c0 + rng.uniform(0.15, 0.65) * reach)
+        for _ in range(200 if face_ok is not None else 1):
+            phi = rng.uniform(0, 2 * np.pi)
+            m = np.array([np.cos(phi), np.sin(phi)])
+            reach = float(np.max((corners - c0) @ m))  # the plate side holds the image centre
+            c = float(m @ c0 + rng.uniform(0.15, 0.65) * reach)
+            if face_ok is None or face_ok(m, c):
+                break
+        else:
+            raise InputError("no boundary direction gives the requested side-face visibility for this camera",
+                             path="--side-face")
         cd = c - rowdot(cand, m)
         centres, radii = [], []
         for k in range(n_holes):
@@ -137,6 +158,8 @@ def make_cloud(geom, box_xy, prm: dict, rng: np.random.Generator):
     dirs = np.broadcast_to(np.array([0.0, 0.0, 1.0]), origins.shape)
     hit = geom.intersect(origins, dirs)
     keep = hit.label >= 0
+    if prm.get("background") == "void":  # nothing behind the part returns a point
+        keep &= hit.label != 3
     xy, z = xy[keep], hit.t_mm[keep]
     z_top, z_tab = geom.top_depth_mm(xy), geom.table_depth_mm(xy)
     uv_top = geom.to_uv(np.concatenate([xy, z_top[:, None]], axis=1))
@@ -177,6 +200,7 @@ def truth_record(geom, camera, prm: dict, *, mpp_scale, seed, noise_seed, textur
     cloud_keys = ("cloud_pitch_mm", "cloud_pitch_drawn_mm", "depth_noise_mm", "outlier_fraction", "edge_band_mm",
                   "edge_dropout", "edge_mix_fraction", "max_cloud_points")
     image_keys = ("exposure_gl", "ambient", "albedo_top", "albedo_wall", "albedo_side", "albedo_table",
+                  "background", "backlight", "background_level", "side_face", "side_face_strip_mm",
                   "blur_sigma_px", "noise_sigma_gl", "shot_gain_gl", "supersample")
     return {
         "schema_version": 1,

@@ -277,7 +277,12 @@ class PlateScene:
     radiance: np.ndarray
 
 
+BACKGROUNDS = ("table", "void")
+SIDE_FACES = ("auto", "visible", "hidden")
+
+
 def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200), noise_seed: int | None = None,
+                   background: str = "table", backlight: bool = False, side_face: str = "auto",
                    **overrides) -> PlateScene:
     """Simulate one capture of a drilled plate: camera image, point cloud, calibration, truth.
 
@@ -292,13 +297,25 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
     noise_seed : int >= 0, optional
         Draws every noise *realisation* (image noise, cloud noise, edge dropout/mixing, outliers,
         point order); default ``seed``. Same ``seed``, other ``noise_seed``: same part, new capture.
+    background : {"table", "void"}
+        What lies behind the plate: a table it rests on (seen through the holes, returns 3-D points)
+        or nothing (a fixture over a void or an absorbing mat: no 3-D point off the part, no floor in
+        the through-holes; the camera sees a uniform background level there).
+    backlight : bool
+        A bright background (a back-light panel, or a white table): through-holes and the region
+        beyond the boundary are brighter than the plate top.
+    side_face : {"auto", "visible", "hidden"}
+        Whether the camera sees the plate's side face beyond the boundary as a strip ("visible": at
+        least 2 px wide, its brightness drawn from darker than the table to brighter than the top),
+        cannot see it ("hidden"), or as the drawn boundary direction falls ("auto").
     **overrides
         Fixed values instead of drawn ones: ``diameters_mm`` (1-3 values), ``n_holes``, ``mm_per_px``,
         ``focal_px``, ``camera_tilt_deg``, ``dist`` (k1, k2, p1, p2, k3), ``thickness_mm``,
         ``plate_tilt_deg``, ``top_depth_mm``, ``blur_sigma_px``, ``noise_sigma_gl``, ``shot_gain_gl``,
         ``cloud_pitch_mm``, ``depth_noise_mm``, ``outlier_fraction``, ``edge_band_mm``,
         ``edge_dropout``, ``edge_mix_fraction``, ``supersample`` (edge pixels get s x s rays; 16),
-        ``max_cloud_points`` (the pitch grows to stay below it; 1e6).
+        ``max_cloud_points`` (the pitch grows to stay below it; 1e6), ``background_level`` (the table's
+        albedo, or the void's level, relative to the exposure), ``albedo_side``.
 
     Returns
     -------
@@ -315,6 +332,11 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
 
     if texture not in TEXTURES:
         raise InputError(f"unknown texture {texture!r} (choose {', '.join(TEXTURES)})", path="--texture")
+    if background not in BACKGROUNDS:
+        raise InputError(f"unknown background {background!r} (choose {', '.join(BACKGROUNDS)})", path="--background")
+    if side_face not in SIDE_FACES:
+        raise InputError(f"unknown side-face choice {side_face!r} (choose {', '.join(SIDE_FACES)})",
+                         path="--side-face")
     for name, v in (("seed", seed), ("noise_seed", seed if noise_seed is None else noise_seed)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
             raise InputError(f"{name} must be an integer >= 0, got {v!r}", path=f"--{name.replace('_', '-')}")
@@ -374,7 +396,13 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
             raise InputError("n_holes disagrees with diameters_mm", path="n_holes")
     n_holes = diam.size if fixed_d else P.pick(ov, "n_holes", n_drawn)
     diam = np.sort(diam[:n_holes])[::-1] if not fixed_d else diam
-    m, c, centres, radii = P.layout(rl, camera, frame, diam, n_holes, fixed_d, fixed_d or "n_holes" in ov)
+    face_ok = None
+    if side_face != "auto":
+        def face_ok(m_uv, c_uv):
+            strip = P.face_strip_mm(camera, frame, m_uv, c_uv, thickness)
+            return strip >= 2.0 * mpp if side_face == "visible" else strip < 0
+    m, c, centres, radii = P.layout(rl, camera, frame, diam, n_holes, fixed_d, fixed_d or "n_holes" in ov,
+                                    face_ok=face_ok)
 
     # levels and noise parameters
     rv = P.rng_for(seed, 5)
@@ -394,7 +422,21 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
     table_waves = tuple((k * np.cos(a), k * np.sin(a), ph, amp) for k, a, ph, amp in zip(
         2 * np.pi / rv.uniform(5.0, 30.0, 2), rv.uniform(0, np.pi, 2), rv.uniform(0, 2 * np.pi, 2),
         rv.uniform(0.02, 0.05, 2)))
+    # What lies behind the part and how the side face looks: a stream of its own, so that the
+    # default scene (a dark table, side face as drawn) keeps its draws.
+    rb = P.rng_for(seed, 6)
+    bg_dark, bg_bright, side_vis = rb.uniform(0.0, 0.08), rb.uniform(1.12, 1.22), rb.uniform(0.3, 3.5)
+    if backlight:
+        prm["albedo_table"] = bg_bright
+    elif background == "void":
+        prm["albedo_table"] = bg_dark
+    if side_face == "visible":
+        prm["albedo_side"] = side_vis
+    if "background_level" in ov:
+        prm["albedo_table"] = ov["background_level"]
     prm.update({k: v for k, v in ov.items() if k in prm})
+    prm.update(background=background, backlight=bool(backlight), background_level=prm["albedo_table"],
+               side_face=side_face, side_face_strip_mm=P.face_strip_mm(camera, frame, m, c, thickness))
 
     # texture over the visible plate top (raster 4x finer than a pixel's footprint)
     gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, 33), np.linspace(-0.5, h - 0.5, 25))
@@ -408,6 +450,8 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
         albedo_levels={k: prm["albedo_" + k] for k in LABELS}, texture=tex, table_waves=table_waves)
 
     # image
+    emitted_background = background == "void"
+
     def cast(o, dirs, filtered):
         hit = geom.intersect(o, dirs)
         pts = o + np.where(np.isfinite(hit.t_mm), hit.t_mm, 0)[:, None] * dirs
@@ -415,6 +459,8 @@ def simulate_plate(seed: int, *, texture: str = "fibre", image_size=(1600, 1200)
         nrm = np.nan_to_num(hit.normal)
         cosv = np.abs(nrm[:, 0] * dirs[:, 0] + nrm[:, 1] * dirs[:, 1] + nrm[:, 2] * dirs[:, 2])
         rad = prm["exposure_gl"] * alb * (prm["ambient"] + (1 - prm["ambient"]) * cosv)
+        if emitted_background:  # a void's level or a back-light panel: uniform, not shaded
+            rad = np.where(hit.label == TABLE, prm["exposure_gl"] * prm["albedo_table"], rad)
         return np.where(hit.label >= 0, rad, 0.0), hit.label
 
     radiance, label, n_edge = render_radiance(cast, camera, supersample=int(prm["supersample"]))
