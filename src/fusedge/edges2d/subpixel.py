@@ -67,7 +67,7 @@ def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, 
 
 def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, sigma_px: float = 1.0,
                    high: float | None = None, low: float | None = None,
-                   high_quantile: float = 0.9) -> SubpixelEdges:
+                   high_quantile: float = 0.9, high_fraction_of_peak: float | None = None) -> SubpixelEdges:
     """Canny edge pixels (the paper's 2-D detector) refined to sub-pixel positions.
 
     Parameters
@@ -82,6 +82,10 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     high, low : float, optional
         Canny hysteresis thresholds on the gradient magnitude. Default: ``high`` is the
         ``high_quantile`` of the magnitude in the ROI (at least 4x its median), ``low = high / 2.5``.
+    high_fraction_of_peak : float, optional
+        Instead of the quantile: ``high`` is this fraction of the ROI's strongest gradient (its
+        99.5th percentile), at least 4x the median. For ROIs that hold a strong edge and a weaker
+        parallel one (a side-face strip): the quantile would rise above the weaker edge's peak.
     """
     H, W = image.shape[:2]
     x0, y0, x1, y1 = (0, 0, W, H) if bbox is None else [int(v) for v in bbox]
@@ -102,7 +106,9 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         return empty
     if high is None:
         vals = mag[roi]
-        high = float(max(np.quantile(vals, high_quantile), 4 * np.median(vals), 1e-6))
+        ref = (np.quantile(vals, high_quantile) if high_fraction_of_peak is None
+               else high_fraction_of_peak * np.quantile(vals, 0.995))
+        high = float(max(ref, 4 * np.median(vals), 1e-6))
     if low is None:
         low = high / 2.5
     # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough).

@@ -24,6 +24,12 @@ class MeasureConfig:
     max_hole_diameter_mm: float = 20.0
     min_line_length_mm: float = 3.0
     max_holes_2d: int = 6               # --mode 2d: Hough candidates kept
+    # Self-assessment: a feature is "doubtful" when any of these fails (see docs/measure.md).
+    min_ok_coverage_deg: float = 300.0  # hole rim seen over at least this angle
+    min_ok_line_coverage: float = 0.6   # boundary edge points over at least this fraction of its length
+    max_rms_over_expected: float = 8.0  # fit rms / expected edge noise (D.1) ...
+    rms_floor_px: float = 0.25          # ... unless the rms is below this anyway
+    min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
 
     def __post_init__(self):
         if self.mode not in ("fused", "2d", "3d"):

@@ -10,7 +10,7 @@ the same sub-pixel refinement and metric conversion. ``mode="3d"``: the coarse 3
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -42,6 +42,8 @@ class Hole:
     edge_uv_px: np.ndarray = field(repr=False)
     roi_px: list = field(repr=False, default_factory=list)
     center_ab_mm: np.ndarray = field(repr=False, default=None)
+    quality: dict = field(default_factory=dict)
+    verdict: str = "ok"              # ok | doubtful (quality["doubtful_because"] says why)
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,8 @@ class Line:
     roi_px: list = field(repr=False, default_factory=list)
     point_ab_mm: np.ndarray = field(repr=False, default=None)
     direction_ab: np.ndarray = field(repr=False, default=None)
+    quality: dict = field(default_factory=dict)
+    verdict: str = "ok"
 
 
 @dataclass(frozen=True)
@@ -77,34 +81,82 @@ class Measurement:
             "center_mm": h.center_mm, "diameter_mm": h.diameter_mm, "center_px": h.center_px,
             "fit_rms_mm": h.fit_rms_mm, "n_edge_points": h.n_edge_points, "roundness_mm": h.roundness_mm,
             "sigma_center_mm": h.sigma_center_mm, "sigma_diameter_mm": h.sigma_diameter_mm,
-            "coverage_deg": h.coverage_deg,
+            "coverage_deg": h.coverage_deg, "verdict": h.verdict, "quality": h.quality,
         } for h in self.holes]
         lines = [{
             "point_mm": ln.point_mm, "direction": ln.direction, "fit_rms_mm": ln.fit_rms_mm,
             "n_edge_points": ln.n_edge_points, "sigma_offset_mm": ln.sigma_offset_mm,
-            "sigma_angle_rad": ln.sigma_angle_rad, "length_mm": ln.length_mm,
+            "sigma_angle_rad": ln.sigma_angle_rad, "length_mm": ln.length_mm, "verdict": ln.verdict,
+            "quality": ln.quality,
         } for ln in self.lines]
         return {"schema_version": SCHEMA_VERSION, "units": "mm", "mode": self.mode, "holes": holes,
                 "lines": lines, "critical_dimensions": self.critical_dimensions, "plane": self.plane,
                 "cloud": self.cloud, "timing_ms": self.timing_ms, "notes": self.notes}
 
 
-def _hole_from_fit(ref, cam, frame, source) -> Hole:
+def _verdict(reasons: list) -> str:
+    return "doubtful" if reasons else "ok"
+
+
+def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) -> tuple[dict, list]:
+    """Quality entries shared by holes and lines, and the reasons for a doubtful verdict."""
+    exp_px = st["expected_edge_noise_px"]
+    rms_px = st["fit_rms_px"]
+    ratio = rms_px / exp_px if exp_px and np.isfinite(exp_px) else float("nan")
+    near = [abs(c["offset_px"]) for c in choice["competing_edges"]]
+    q = {"fit_rms_px": rms_px, "expected_edge_noise_px": exp_px, "fit_rms_over_expected": ratio,
+         "image_noise_gl": st["noise_gl"], "edge_contrast_gl": st["contrast_gl"],
+         "competing_edges": len(near), "nearest_competing_edge_px": min(near) if near else None,
+         "edge_choice": choice}
+    why = []
+    if np.isfinite(ratio) and ratio > cfg.max_rms_over_expected and rms_px > cfg.rms_floor_px:
+        why.append(f"fit rms {rms_px:.2f} px is {ratio:.1f}x the expected edge noise ({exp_px:.3f} px)")
+    if near and min(near) < cfg.min_competing_edge_gap_px:
+        why.append(f"another edge {min(near):.1f} px away blurs into the chosen one (they bias each other)")
+    return q, why
+
+
+def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig) -> Hole:
     f = ref.fit
     c3 = frame.to_3d(f.center)[0]
     res = f.residuals[f.inliers]
+    st = ref.stats
+    q, why = _common_quality(st, ref.choice, cfg, ref.mm_per_px)
+    d_c = float(np.linalg.norm(f.center - st["seed_center_ab_mm"]))
+    d_r = float(f.radius - st["seed_radius_mm"])
+    q = {"coverage_deg": f.coverage_deg, **q, "seed_center_offset_mm": d_c, "seed_radius_offset_mm": d_r}
+    if f.coverage_deg < cfg.min_ok_coverage_deg:
+        why.append(f"the rim is seen over {f.coverage_deg:.0f} deg only")
+    r_in, r_out = st["roi_radii_mm"]
+    if min(f.radius - r_in, r_out - f.radius) < ref.mm_per_px:
+        why.append("the rim lies at the border of the region of interest placed by the 3-D seed")
+    q["doubtful_because"] = why
     return Hole(center_mm=c3, diameter_mm=2 * f.radius, center_px=cam.project(c3[None])[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, roundness_mm=float(res.max() - res.min()),
                 sigma_center_mm=f.sigma_center, sigma_diameter_mm=2 * f.sigma_radius, coverage_deg=f.coverage_deg,
-                source=source, edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, center_ab_mm=f.center)
+                source=source, edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, center_ab_mm=f.center,
+                quality=q, verdict=_verdict(why))
 
 
-def _line_from_fit(ref, frame, source) -> Line:
+def _line_from_fit(ref, frame, source, cfg: MeasureConfig) -> Line:
     f = ref.fit
+    st = ref.stats
+    q, why = _common_quality(st, ref.choice, cfg, ref.mm_per_px)
+    q = {"coverage": st["coverage"], **q, "seed_offset_mm": st["seed_offset_mm"]}
+    if st["coverage"] < cfg.min_ok_line_coverage:
+        why.append(f"edge points cover {100 * st['coverage']:.0f} % of the boundary's length only")
+    lo, hi = st["roi_offsets_mm"]
+    if min(st["seed_offset_mm"] - lo, hi - st["seed_offset_mm"]) < ref.mm_per_px:
+        why.append("the edge lies at the border of the region of interest placed by the 3-D seed")
+    strip = ref.choice.get("side_face_strip_px")
+    if ref.choice.get("side_face_visible") and strip is not None and strip < cfg.min_competing_edge_gap_px:
+        why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
+    q["doubtful_because"] = why
     return Line(point_mm=frame.to_3d(f.point)[0], direction=frame.direction_to_3d(f.direction)[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, sigma_offset_mm=f.sigma_offset,
                 sigma_angle_rad=f.sigma_angle_rad, length_mm=f.length, source=source,
-                edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, point_ab_mm=f.point, direction_ab=f.direction)
+                edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, point_ab_mm=f.point, direction_ab=f.direction,
+                quality=q, verdict=_verdict(why))
 
 
 def _same_line(a: Line, b: Line, *, angle_deg: float = 1.0, offset_mm: float = 0.1) -> bool:
@@ -123,7 +175,9 @@ def _critical_dimensions(holes, lines) -> list:
             along = float(rel @ ln.direction_ab)
             # D.3 of the limits note: centre variance along the normal + line offset + angle lever arm.
             sig = np.sqrt(h.sigma_center_mm**2 + ln.sigma_offset_mm**2 + (along * ln.sigma_angle_rad) ** 2)
-            out.append({"hole": i, "line": j, "distance_mm": dist, "sigma_mm": float(sig)})
+            bad = [f"H{i} doubtful"] * (h.verdict != "ok") + [f"L{j} doubtful"] * (ln.verdict != "ok")
+            out.append({"hole": i, "line": j, "distance_mm": dist, "sigma_mm": float(sig),
+                        "verdict": _verdict(bad), "doubtful_because": bad})
     return out
 
 
@@ -132,6 +186,36 @@ def _mm_per_px_at_center(cam: Camera, frame: PlaneFrame, image_shape) -> float:
     uv = np.array([[w / 2, h / 2], [w / 2 + 10, h / 2]], float)
     X = cam.intersect_plane(uv, frame.plane)
     return float(np.linalg.norm(X[1] - X[0]) / 10)
+
+
+def _camera_footprint(cam: Camera, plane, grid, image_shape) -> np.ndarray:
+    """(H, W) grid cells whose top-plane point the camera sees (the image border back-projected)."""
+    h, w = image_shape[:2]
+    t = np.linspace(0, 1, 33)[:-1]
+    border = np.concatenate([np.column_stack([t * w, 0 * t]), np.column_stack([w + 0 * t, t * h]),
+                             np.column_stack([w - t * w, h + 0 * t]), np.column_stack([0 * t, h - t * h])]) - 0.5
+    X = cam.intersect_plane(border, plane)
+    X = X[np.all(np.isfinite(X), axis=1)]
+    m = np.zeros(grid.shape, np.uint8)
+    if len(X) >= 3:
+        cells = (X[:, :2] - grid.origin_mm) / grid.pitch_mm
+        cv2.fillPoly(m, [np.round(cells * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return m.astype(bool)
+
+
+def _thickness_mm(seg) -> float | None:
+    """Distance from the top plane to a parallel plane behind it (the table the part rests on), or
+    None when the cloud holds none (a void behind the part)."""
+    n, d = seg.plane.normal, seg.plane.d_mm
+    best = None
+    for pl in seg.other_planes:
+        c = float(pl.normal @ n)
+        if abs(c) < np.cos(np.radians(2.0)):
+            continue
+        gap = abs(float(np.sign(c) * pl.d_mm - d))
+        if 0.05 < gap < 100 and (best is None or gap < best):
+            best = gap
+    return best
 
 
 def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
@@ -198,6 +282,11 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     seg = segment_top_surface(grid)
     top_pts = grid.xyz_mm[seg.top_mask & grid.occupied]
     frame = PlaneFrame(seg.plane, origin_hint_mm=top_pts.mean(0))
+    # The field of view is what the camera sees of the top plane as well as the data's hull: where
+    # nothing lies behind the part (a void, a dark table the sensor does not return), the data end
+    # at the part's boundary, and that boundary is inside the camera's view.
+    seg = replace(seg, support_mask=seg.support_mask | _camera_footprint(camera, seg.plane, grid, image.shape))
+    thickness = _thickness_mm(seg)
     T["preprocess"] = 1e3 * (time.perf_counter() - tic)
 
     tic = time.perf_counter()
@@ -246,16 +335,16 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
         for c_ab, r, empty in seeds_h:
             try:
                 # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
-                # dark, nearly closed rim in the image.
+                # nearly closed rim in the image, dark or bright: a specular gap shows none.
                 ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
                                   sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg,
-                                  polarity=1 if empty else None, min_coverage=0.7 if empty else 0.4)
+                                  min_coverage=0.7 if empty else 0.4)
             except EstimationError as err:
                 notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
                 continue
             if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
                 continue
-            new = _hole_from_fit(ref, camera, frame, cfg.mode)
+            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg)
             dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
             if dup:
                 # Two seeds led to one hole (a 3-D candidate beside a real hole, or repeated Hough
@@ -268,11 +357,11 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
                                   outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
-                                  max_angle_deg=cfg.max_normal_angle_deg)
+                                  max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness)
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
                 continue
-            new = _line_from_fit(ref, frame, cfg.mode)
+            new = _line_from_fit(ref, frame, cfg.mode, cfg)
             dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
             if dup:
                 if lines[dup[0]].n_edge_points < new.n_edge_points:
@@ -287,6 +376,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     cloud = {"n_points": int(len(P)), "pitch_mm": grid.pitch_mm, "n_outlier_cells_removed": int(removed.sum()),
              "edges3d_method": e3.method, "n_edge_points_3d": int(len(e3.points_mm)),
              "coarse_holes": len(coarse_h), "coarse_lines": len(coarse_l),
-             "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape)}
+             "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape),
+             "thickness_mm": thickness, "background": "surface" if thickness is not None else "no data"}
     return Measurement(mode=cfg.mode, holes=holes, lines=lines, critical_dimensions=cds, plane=plane, cloud=cloud,
                        timing_ms=T, edges3d_uv_px=e3_uv, notes=notes)

@@ -28,7 +28,9 @@ class RefinedHole:
     edges: SubpixelEdges          # accepted edge points (image)
     roi_px: list                  # polygons (K, 2) outlining the ROI
     mm_per_px: float
-    polarity: int                 # +1: brighter outside the hole
+    polarity: int                 # +1: brighter outside the hole, -1 darker, 0 mixed around the rim
+    choice: dict = None           # which edge was taken and why, the competing edges
+    stats: dict = None            # noise, contrast, expected edge noise, seed (for the quality block)
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,8 @@ class RefinedLine:
     roi_px: list
     mm_per_px: float
     polarity: int
+    choice: dict = None
+    stats: dict = None
 
 
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
@@ -75,15 +79,15 @@ def _backproject(cam, frame, e: SubpixelEdges):
 
 
 def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what):
-    """Sub-pixel Canny edges inside the ROI and their plane coordinates (mm)."""
+    """Sub-pixel Canny edges inside the ROI, their plane coordinates (mm) and the ROI's image noise."""
     mask, bbox = _roi_mask(polys_in, polys_out, image.shape)
     if mask.size == 0:
         raise EstimationError(f"{what} ROI falls outside the image")
-    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px)
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px, high_fraction_of_peak=0.25)
     if len(e) < 12:
         raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
     ab, ok = _backproject(cam, frame, e)
-    return e.select(ok), ab
+    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox)
 
 
 def _image_direction(cam, frame, ab, dir_ab, uv):
@@ -130,19 +134,51 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
 
 
-def _vote_both_polarities(cosang, cmin, values, sectors, n_sec, lo, hi, bin_w):
-    """Coverage vote for edges whose normal agrees with +expected (bright outside / on the part) and
-    with -expected; returns the better ``(coverage, polarity, value, keep_mask)`` or None."""
-    best = None
-    for pol in (1, -1):
-        keep = pol * cosang > cmin
-        if keep.sum() < 12:
-            continue
-        cov, centers = _coverage_vote(values[keep], sectors[keep], n_sec, lo, hi, bin_w)
-        i = int(np.argmax(cov))
-        if best is None or cov[i] > best[0]:
-            best = (int(cov[i]), pol, float(centers[i]), keep)
-    return best
+def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5, min_per_sector=1):
+    """Long edges in a coverage vote: contiguous runs of value bins whose sector coverage is at least
+    ``max(min_cov, rel * best)``; one candidate per run, ``(value, coverage_sectors)``, at the
+    coverage-weighted centre of the run. A sector counts when it holds ``min_per_sector`` edge points
+    within +-1 bin (an edge crossing a sector of L px gives about L points there; texture clutter
+    scatters fewer into any one bin). Bins are dilated by one bin only, so that two parallel edges
+    2 px apart stay two candidates."""
+    nb = max(int(np.ceil((hi - lo) / bin_w)), 1)
+    b = np.floor((values - lo) / bin_w).astype(int)
+    ok = (b >= 0) & (b < nb)
+    cnt = np.zeros((nb + 2, n_sec), np.int32)
+    np.add.at(cnt, (b[ok] + 1, sectors[ok]), 1)
+    win = cnt[:-2] + cnt[1:-1] + cnt[2:]
+    cov = (win >= min_per_sector).sum(1)
+    centres = lo + (np.arange(nb) + 0.5) * bin_w
+    if cov.size == 0 or cov.max() < min_cov:
+        return []
+    thr = max(min_cov, rel * cov.max())
+    above = np.r_[False, cov >= thr, False]
+    starts = np.flatnonzero(~above[:-1] & above[1:])
+    stops = np.flatnonzero(above[:-1] & ~above[1:])
+    out = []
+    for a, b_ in zip(starts, stops):
+        w = cov[a:b_].astype(float)
+        out.append((float(np.sum(w * centres[a:b_]) / w.sum()), int(cov[a:b_].max())))
+    return out
+
+
+def _polarity(cos_sel: np.ndarray) -> tuple[int, float]:
+    """Learnt polarity of a feature's edge points: (+1 all brighter outside / on the part, -1 all
+    darker, 0 mixed), and the fraction of points with a positive sign."""
+    if len(cos_sel) == 0:
+        return 0, float("nan")
+    f = float(np.mean(cos_sel > 0))
+    return (1 if f >= 0.9 else -1 if f <= 0.1 else 0), f
+
+
+def _window_between(cands, chosen, scale):
+    """Half-width (mm) of the point selection about the chosen edge: 3 px, or less than half the way
+    to the nearest competing edge, so that a side-face strip's far edge never enters the fit."""
+    others = [abs(v - chosen) for v, _ in cands if abs(v - chosen) > 1e-9]
+    w = 3 * scale
+    if others:
+        w = min(w, max(0.45 * min(others), 0.5 * scale))
+    return w
 
 
 def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp: int = 600, rng=0):
@@ -175,14 +211,43 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     return best
 
 
+def _roi_noise_gl(image, mask, bbox) -> float:
+    """Robust image noise (grey levels) in a region of interest: MAD of horizontal neighbour
+    differences over its flatter half (smallest differences), / sqrt(2). Texture inflates it, so
+    the expected edge noise derived from it errs on the generous side."""
+    x0, y0, x1, y1 = bbox
+    f = image[y0:y1, x0:x1].astype(np.float32)
+    d = np.abs(f[:, 1:] - f[:, :-1])[mask[:, 1:] & mask[:, :-1]]
+    if d.size < 20:
+        return float("nan")
+    d = np.sort(d)[: max(d.size // 2, 10)]
+    # For Gaussian noise the lower half of |diff| has median = the 25th percentile of |N(0, 2 s^2)|.
+    return float(np.median(d) / (0.3186 * np.sqrt(2)))
+
+
+def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float]:
+    """D.1 of the limits note for one edge point: sigma = 1.88 (noise / contrast) sqrt(sigma_b), with
+    the contrast from the edge points' gradient peak (a step of height h blurred by sigma_b has
+    peak gradient h / (sqrt(2 pi) sigma_b)) and sigma_b = sqrt(1 + smoothing^2) px (a lens and pixel
+    blur of about 1 px assumed). Returns (sigma_px, contrast_gl)."""
+    sb = float(np.hypot(1.0, sigma_px))
+    h = float(np.median(magnitude)) * np.sqrt(2 * np.pi) * sb if len(magnitude) else float("nan")
+    if not (np.isfinite(noise_gl) and h > 0):
+        return float("nan"), h
+    return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
+
+
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
-                sigma_px=1.0, max_angle_deg=30.0, polarity: int | None = None,
-                min_coverage: float = 0.4) -> RefinedHole:
+                sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
-    ``polarity`` +1 requires the part to be brighter than the hole (-1 darker; None: either), and
-    ``min_coverage`` is the fraction of the rim's angular sectors that must hold edge points.
-    Raises EstimationError when no rim is found in the ROI.
+    The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
+    or mixed around the rim where a back-light is seen on one side and the lit wall on the other):
+    edges of either sign vote. Among the closed edges the top rim is the one with the largest
+    angular coverage, and the outermost of those within 85 % of it: everything else inside a
+    through-hole (the far rim of the visible wall, the see-through aperture) lies inside the top
+    rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
+    sectors that must hold edge points. Raises EstimationError when no rim is found in the ROI.
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -191,7 +256,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = np.column_stack([np.cos(th), np.sin(th)])
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole")
+    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole")
     # Local linear map from plane directions to image directions at every edge point.
     n_pts = len(ab)
     Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
@@ -210,51 +275,91 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
         return np.einsum("ij,ij->i", e.normal, img), d_c, sec
 
+    def vote(c):
+        cosang, dist, sec = expected_cos(c)
+        keep = np.abs(cosang) > cmin
+        cands = _edge_candidates(dist[keep], sec[keep], n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
+                                 min_per_sector=per_sector) if keep.sum() >= 12 else []
+        return cosang, dist, keep, cands
+
     # Hough vote seeded by the 3-D circle: radius about the coarse centre, within the ROI, scored by
     # the angular coverage of each radius bin (a fibre segment cannot outvote a whole rim).
     search = min(0.35, 0.5 * radius_mm)
-    cosang, dist_c, sec_c = expected_cos(c0)
-    best = _vote_both_polarities(cosang, cmin, dist_c, sec_c, n_sec, r_in, r_out, 0.5 * scale)
-    best_c = c0
-    if best is None or best[0] < 0.75 * n_sec:
+    per_sector = max(1, int(0.3 * 2 * np.pi * radius_mm / n_sec / scale))
+    cosang, dist, keep, cands = vote(c0)
+    best_cov = max((cv for _, cv in cands), default=0)
+    if best_cov < 0.75 * n_sec:
         # The coarse centre does not see most of a rim (drop-outs or shadows cut into the 3-D rim):
-        # RANSAC circles through three edge points of either polarity, scored by the angular
-        # coverage of their points within 1 px; the rim (a full circle) outscores the wall/bottom-rim
-        # edge (half a circle), highlights and fibres.
-        for pol in (1, -1):
-            keep = pol * cosang > cmin
-            cand = _ransac_rim(ab[keep], c0, r_in, r_out, search, scale, n_sec)
-            if cand is None:
-                continue
-            cov, c, r = cand
-            if best is None or cov > best[0]:
-                best, best_c = (cov, pol, r, keep), c
-        if best is not None:
-            cosang, _, _ = expected_cos(best_c)
-            best = (best[0], best[1], best[2], best[1] * cosang > cmin)
-    if best is not None and polarity is not None and best[1] != polarity:
-        raise EstimationError("the closed edge in the region of interest is brighter inside (a highlight)")
-    if best is None or best[0] < min_coverage * n_sec:
+        # RANSAC circles through three edge points, scored by the angular coverage of their points
+        # within 1 px; the rim (a full circle) outscores the wall's far rim (part of a circle),
+        # highlights and fibres.
+        cand = _ransac_rim(ab[keep], c0, r_in, r_out, search, scale, n_sec)
+        if cand is not None and cand[0] > best_cov:
+            c0 = cand[1]
+            cosang, dist, keep, cands = vote(c0)
+            best_cov = max((cv for _, cv in cands), default=0)
+    if best_cov < min_coverage * n_sec:
         raise EstimationError("no closed rim found in the hole's region of interest")
-    c0 = best_c
-    _, dist, _ = expected_cos(c0)
-    _, pol, r0, keep = best
-    sel = keep & (np.abs(dist - r0) < 3 * scale)
+    strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
+    r0 = max(v for v, _ in strong)
+    win = _window_between(cands, r0, scale)
+    sel = keep & (np.abs(dist - r0) < win)
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale)
     for _ in range(2):
         d2 = np.hypot(*(ab - fit.center).T) - fit.radius
-        sel = keep & (np.abs(d2) < _window(d2[sel & _inliers_of(fit, sel)], scale))
+        sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
-    return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol)
+    pol, frac = _polarity(cosang[idx])
+    others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
+               "role": ("inside the top rim: far rim of the visible wall or the see-through aperture"
+                        if v < fit.radius else "outside the top rim: texture on the top surface")}
+              for v, cv in cands if abs(v - r0) > 1e-9]
+    why = ("the closed edge with the largest angular coverage" if len(strong) == 1 else
+           f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
+    sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
+    choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
+              "competing_edges": others}
+    stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
+             "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
+             "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out)}
+    return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
+                       choice=choice, stats=stats)
+
+
+def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, thickness_mm: float | None):
+    """Where the camera sees the side face below a straight top edge.
+
+    The face is the plane through the edge perpendicular to the top. The camera sees it when its
+    centre lies on the face's outer side; the face's bottom edge (``thickness_mm`` below the top)
+    then back-projects onto the top plane ``strip`` mm beyond the top edge (along ``outward_ab``).
+    Returns ``(visible, strip_mm or None)``.
+    """
+    n, d = frame.plane.normal, frame.plane.d_mm
+    C = np.asarray(cam.center_mm, float)
+    x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
+    m3 = frame.direction_to_3d(np.asarray(outward_ab, float)[None])[0]
+    if C @ n < d:  # keep the normal toward the camera
+        n, d = -n, -d
+    lever = float((C - x_top) @ m3)
+    if thickness_mm is None or not np.isfinite(thickness_mm):
+        return lever > 0, None
+    s_ = thickness_mm / (C @ n - d + thickness_mm)
+    return lever > 0, float(s_ * lever)
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
-                inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0) -> RefinedLine:
+                inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None) -> RefinedLine:
     """Measure one straight boundary in the image, seeded by a coarse line in the plane.
 
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
     (``outer_mm`` onto the part, ``inner_mm`` off it); None for a symmetric ROI of ``inner_mm``.
+
+    Edge choice: the long straight edges in the ROI (coverage of the line's length >= 30 % and >= 60 %
+    of the best) are the top edge and whatever lies beyond it: the side face as a strip when the
+    camera sees it (its far edge), a shadow, the background. The top surface ends at the first of
+    them seen from the part, so the innermost is the top edge. With the plate thickness (the table
+    plane of the cloud) the camera pose predicts the strip's width, which names the far edge.
     """
     p0 = np.asarray(point_ab, float)
     d = np.asarray(direction_ab, float)
@@ -273,7 +378,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
-    e, ab = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary")
+    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary")
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
     duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
@@ -283,15 +388,55 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     L = max(float(t.max() - t.min()), 1e-6)
     n_sec = int(np.clip(L / 0.25, 8, 400))
     sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
-    best = _vote_both_polarities(cosang, cmin, off, sectors, n_sec, lo, hi, 0.5 * scale)
-    if best is None or best[0] < 0.3 * n_sec:
+    keep = np.abs(cosang) > cmin  # polarity learnt below: either sign, or mixed along a textured edge
+    per_sector = max(1, int(0.3 * L / n_sec / scale))
+    cands = _edge_candidates(off[keep], sectors[keep], n_sec, lo, hi, 0.5 * scale, min_cov=0.3 * n_sec, rel=0.3,
+                             min_per_sector=per_sector) if keep.sum() >= 12 else []
+    if not cands:
         raise EstimationError("no straight boundary found in its region of interest")
-    _, pol, o0, keep = best
-    sel = keep & (np.abs(off - o0) < 3 * scale)
+    best_cov = max(cv for _, cv in cands)
+    strong = [(v, cv) for v, cv in cands if cv >= 0.6 * best_cov]
+    o0 = max(v for v, _ in strong)  # innermost (toward the part)
+    win = _window_between(cands, o0, scale)
+    sel = keep & (np.abs(off - o0) < win)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
     for _ in range(2):
         r = (ab - fit.point) @ fit.normal
-        sel = keep & (np.abs(r) < _window(r[sel & _inliers_of(fit, sel)], scale))
+        sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
-    return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol)
+    pol, frac = _polarity(cosang[idx])
+    # The side face as the camera pose predicts it, at the middle of the measured edge.
+    mid = fit.point
+    visible, strip = face_strip_prediction(cam, frame, mid, -s * nrm, thickness_mm)
+    o_fit = float((fit.point - p0) @ (s * nrm))
+    others = []
+    for v, cv in cands:
+        if abs(v - o0) <= 1e-9:
+            continue
+        gap_px = (o_fit - v) / scale  # > 0: beyond the top edge (off the part)
+        if gap_px < 0:
+            role = "on the top surface: texture"
+        elif strip is not None and visible and abs(gap_px * scale - strip) < max(2 * scale, 0.3 * strip):
+            role = "far edge of the side face"
+        else:
+            role = "beyond the top edge: side face, shadow or background"
+        others.append({"offset_mm": -gap_px * scale, "offset_px": -gap_px, "coverage": cv / n_sec,
+                       "long": bool(cv >= 0.6 * best_cov), "role": role})
+    n_beyond = sum(1 for o in others if o["long"] and o["offset_px"] < 0)
+    face = ("the camera sees the side face" + (f" (predicted strip {strip / scale:.1f} px)" if strip is not None else "")
+            if visible else "the camera cannot see the side face")
+    why = (f"the only long straight edge; {face}" if n_beyond == 0 else
+           f"the innermost of {n_beyond + 1} long parallel edges: the top surface ends at the first of them "
+           f"seen from the part, the others lie beyond it; {face}")
+    sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
+    occ = np.zeros(n_sec, bool)
+    occ[sectors[idx]] = True
+    choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
+              "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
+              "competing_edges": others}
+    stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
+             "fit_rms_px": fit.rms / scale, "coverage": float(occ.mean()), "seed_offset_mm": o_fit,
+             "roi_offsets_mm": (lo, hi)}
+    return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
+                       choice=choice, stats=stats)
