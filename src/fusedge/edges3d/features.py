@@ -137,9 +137,34 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         # A boundary is long and dense (about one edge point per cell along it).
         if lf.length < min_line_length_mm or lf.n_points < 0.3 * lf.length / p:
             break
-        lines.append(CoarseLine(lf.point, lf.direction, _object_side(lf, top_ab), lf.rms, lf.n_points, lf.length))
+        side = _object_side(lf, top_ab)
+        lf_point = _outer_envelope(lf, side, ab[rest_idx], reach_mm=max(0.6, 6 * p))
+        lines.append(CoarseLine(lf_point, lf.direction, side, lf.rms, lf.n_points, lf.length))
         rest_idx = rest_idx[~inl]
     return holes, lines
+
+
+def _outer_envelope(lf, side: float, pts_ab: np.ndarray, *, reach_mm: float, bin_mm: float = 1.0) -> np.ndarray:
+    """The line moved out to where the top surface ends: the median over 1 mm stretches of the
+    outermost edge point within ``reach_mm`` of the fitted line. Drop-outs and mixed points in the
+    sensor's diffraction band eat into the border of the top surface, so the fit through all border
+    cells lies inside the edge; the outermost surviving cells of each stretch lie within about a
+    cell of it."""
+    out_dir = -float(side) * lf.normal
+    rel = pts_ab - lf.point
+    off = rel @ out_dir
+    along = rel @ lf.direction
+    near = np.abs(off) < reach_mm
+    if near.sum() < 12:
+        return lf.point
+    b = np.floor((along[near] - along[near].min()) / bin_mm).astype(int)
+    o = off[near]
+    order = np.lexsort((o, b))
+    last = np.r_[b[order][1:] != b[order][:-1], True]
+    maxima = o[order][last]
+    if len(maxima) < 3:
+        return lf.point
+    return lf.point + float(np.median(maxima)) * out_dir
 
 
 def _object_side(lf, top_ab: np.ndarray) -> float:

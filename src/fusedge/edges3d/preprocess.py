@@ -261,17 +261,25 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
     if fill_gaps_mm > 0:
         # Missing data is not a feature. A gap (connected cells without any point: speculars,
-        # shadows, removed outliers) that touches no point of another surface lies inside the top
-        # surface and is filled, whatever its size; gaps touching another surface (drop-outs at
-        # steps, shadows inside holes) stay open. Small gaps anywhere are filled too.
+        # shadows, removed outliers) that touches no point of another surface and not the end of
+        # the data lies inside the top surface and is filled, whatever its size; gaps touching
+        # another surface (drop-outs at steps, shadows inside holes) or the end of the data (the
+        # outside of a part with nothing behind it) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
         gaps = ~occ & ~top
         lab_g, n_g = ndimage.label(gaps, structure=np.ones((3, 3)))
         if n_g:
             touch = np.unique(lab_g[ndimage.binary_dilation(other, structure=np.ones((3, 3))) & gaps])
+            # A gap that reaches the end of the data is the outside of the part (nothing behind it
+            # returns points: a void, a dark table), not a hole in its surface.
+            edge = np.zeros(gaps.shape, bool)
+            edge[[0, -1], :] = True
+            edge[:, [0, -1]] = True
+            outside = np.unique(lab_g[edge & gaps])
             fill = np.ones(n_g + 1, bool)
             fill[0] = False
             fill[touch] = False
+            fill[outside] = False
             top = top | fill[lab_g]
         from skimage.morphology import remove_small_holes
 

@@ -124,7 +124,8 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig) -> Hole:
     q, why = _common_quality(st, ref.choice, cfg, ref.mm_per_px)
     d_c = float(np.linalg.norm(f.center - st["seed_center_ab_mm"]))
     d_r = float(f.radius - st["seed_radius_mm"])
-    q = {"coverage_deg": f.coverage_deg, **q, "seed_center_offset_mm": d_c, "seed_radius_offset_mm": d_r}
+    q = {"coverage_deg": f.coverage_deg, **q, "seed_center_offset_mm": d_c, "seed_radius_offset_mm": d_r,
+         "wall_rim": st["wall_rim"]}
     if f.coverage_deg < cfg.min_ok_coverage_deg:
         why.append(f"the rim is seen over {f.coverage_deg:.0f} deg only")
     r_in, r_out = st["roi_radii_mm"]
@@ -148,9 +149,16 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig) -> Line:
     lo, hi = st["roi_offsets_mm"]
     if min(st["seed_offset_mm"] - lo, hi - st["seed_offset_mm"]) < ref.mm_per_px:
         why.append("the edge lies at the border of the region of interest placed by the 3-D seed")
-    strip = ref.choice.get("side_face_strip_px")
-    if ref.choice.get("side_face_visible") and strip is not None and strip < cfg.min_competing_edge_gap_px:
-        why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
+    ch = ref.choice
+    strip = ch.get("side_face_strip_px")
+    if ch.get("side_face_visible"):
+        longs = [c for c in ch["competing_edges"] if c["long"]]
+        if strip is not None and strip < cfg.min_competing_edge_gap_px:
+            why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
+        elif not longs and not ch.get("paired"):
+            why.append("the camera sees the side face, but only one long edge shows: it may be the face's far "
+                       "edge (a face as bright as the top hides the top edge)"
+                       + ("" if strip is not None else "; the plate thickness is unknown"))
     q["doubtful_because"] = why
     return Line(point_mm=frame.to_3d(f.point)[0], direction=frame.direction_to_3d(f.direction)[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, sigma_offset_mm=f.sigma_offset,
@@ -287,6 +295,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     # at the part's boundary, and that boundary is inside the camera's view.
     seg = replace(seg, support_mask=seg.support_mask | _camera_footprint(camera, seg.plane, grid, image.shape))
     thickness = _thickness_mm(seg)
+    thickness_source = "table plane in the cloud" if thickness is not None else None
     T["preprocess"] = 1e3 * (time.perf_counter() - tic)
 
     tic = time.perf_counter()
@@ -353,6 +362,13 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                     holes[dup[0]] = new
                 continue
             holes.append(new)
+        if thickness is None:
+            # Nothing behind the part in the cloud: the plate thickness from the far rims of the
+            # holes' visible walls in the image, when they show.
+            walls = [h.quality.get("wall_rim") for h in holes if h.quality.get("wall_rim")]
+            if walls:
+                thickness = float(np.median([w["thickness_mm"] for w in walls]))
+                thickness_source = "far rim of the holes' visible walls (image)"
         for p_ab, d_ab, side in seeds_l:
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
@@ -377,6 +393,6 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
              "edges3d_method": e3.method, "n_edge_points_3d": int(len(e3.points_mm)),
              "coarse_holes": len(coarse_h), "coarse_lines": len(coarse_l),
              "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape),
-             "thickness_mm": thickness, "background": "surface" if thickness is not None else "no data"}
+             "plate_thickness_mm": thickness, "plate_thickness_source": thickness_source}
     return Measurement(mode=cfg.mode, holes=holes, lines=lines, critical_dimensions=cds, plane=plane, cloud=cloud,
                        timing_ms=T, edges3d_uv_px=e3_uv, notes=notes)

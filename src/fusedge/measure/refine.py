@@ -318,13 +318,60 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     why = ("the closed edge with the largest angular coverage" if len(strong) == 1 else
            f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
+    wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
-             "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out)}
+             "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall}
     return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats)
+
+
+def _plane_towards(cam: Camera, frame: PlaneFrame):
+    """The top plane's (normal, d) with the normal toward the camera, and the camera's height above it."""
+    n, d = frame.plane.normal, frame.plane.d_mm
+    C = np.asarray(cam.center_mm, float)
+    if C @ n < d:
+        n, d = -n, -d
+    return n, d, float(C @ n - d)
+
+
+def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: float, n_sec: int = 90):
+    """Plate thickness from the far rim of a through-hole's visible wall.
+
+    The hole's bottom rim, ``T`` below the top, back-projects through the camera onto the top plane as
+    the rim circle scaled by ``1 - s`` about the camera's foot ``C_ab`` (``s = T / (h + T)``, ``h``
+    the camera's height above the plate): centre ``c + s (C_ab - c)``, radius ``r (1 - s)``. The
+    part of it the camera sees (the far side) is an edge inside the top rim. ``T`` is searched on a
+    geometric grid (0.2 - 30 mm) for the circle that the most angular sectors of those inner edge
+    points support (within 1 px). Returns ``{"thickness_mm", "coverage"}`` or None (no such rim:
+    the wall looks like what lies behind it, or the camera looks straight down the hole).
+    """
+    rel = ab - fit.center
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
+    if inner.sum() < 12:
+        return None
+    _, _, h = _plane_towards(cam, frame)
+    c_ab = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
+    T = np.geomspace(0.2, 30.0, 160)
+    sf = T / (h + T)
+    cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
+    rad = fit.radius * (1 - sf)
+    P = ab[inner]
+    dx = P[None, :, 0] - cen[:, :1]
+    dy = P[None, :, 1] - cen[:, 1:]
+    hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
+    sec = (np.floor((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+    occ = np.zeros((len(T), n_sec), bool)
+    rows = np.broadcast_to(np.arange(len(T))[:, None], hit.shape)
+    occ[rows[hit], sec[hit]] = True
+    cov = occ.sum(1)
+    k = int(np.argmax(cov))
+    if cov[k] < 0.2 * n_sec:
+        return None
+    return {"thickness_mm": float(T[k]), "coverage": float(cov[k] / n_sec)}
 
 
 def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, thickness_mm: float | None):
@@ -335,16 +382,14 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     then back-projects onto the top plane ``strip`` mm beyond the top edge (along ``outward_ab``).
     Returns ``(visible, strip_mm or None)``.
     """
-    n, d = frame.plane.normal, frame.plane.d_mm
     C = np.asarray(cam.center_mm, float)
     x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
     m3 = frame.direction_to_3d(np.asarray(outward_ab, float)[None])[0]
-    if C @ n < d:  # keep the normal toward the camera
-        n, d = -n, -d
+    _, _, h = _plane_towards(cam, frame)
     lever = float((C - x_top) @ m3)
     if thickness_mm is None or not np.isfinite(thickness_mm):
         return lever > 0, None
-    s_ = thickness_mm / (C @ n - d + thickness_mm)
+    s_ = thickness_mm / (h + thickness_mm)
     return lever > 0, float(s_ * lever)
 
 
@@ -397,6 +442,16 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     best_cov = max(cv for _, cv in cands)
     strong = [(v, cv) for v, cv in cands if cv >= 0.6 * best_cov]
     o0 = max(v for v, _ in strong)  # innermost (toward the part)
+    # With the plate thickness, the camera pose predicts the strip: a weaker edge the strip's width
+    # inside the innermost long edge is the top edge (that one was the face's far edge).
+    visible, strip = face_strip_prediction(cam, frame, p0 + o0 * s * nrm, -s * nrm, thickness_mm)
+    paired = None
+    if visible and strip is not None and strip > scale:
+        tol = max(1.5 * scale, 0.25 * strip)
+        inner = [(v, cv) for v, cv in cands if abs(v - o0 - strip) < tol]
+        if inner:
+            paired = max(inner, key=lambda c: c[1])[0]
+            o0 = paired
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
@@ -407,8 +462,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     # The side face as the camera pose predicts it, at the middle of the measured edge.
-    mid = fit.point
-    visible, strip = face_strip_prediction(cam, frame, mid, -s * nrm, thickness_mm)
+    visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
     o_fit = float((fit.point - p0) @ (s * nrm))
     others = []
     for v, cv in cands:
@@ -426,14 +480,19 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     n_beyond = sum(1 for o in others if o["long"] and o["offset_px"] < 0)
     face = ("the camera sees the side face" + (f" (predicted strip {strip / scale:.1f} px)" if strip is not None else "")
             if visible else "the camera cannot see the side face")
-    why = (f"the only long straight edge; {face}" if n_beyond == 0 else
-           f"the innermost of {n_beyond + 1} long parallel edges: the top surface ends at the first of them "
-           f"seen from the part, the others lie beyond it; {face}")
+    if paired is not None:
+        why = (f"the side face's far edge was the strongest edge; the top edge lies the predicted strip width "
+               f"inside it (plate thickness {thickness_mm:.2f} mm from the cloud); {face}")
+    elif n_beyond == 0:
+        why = f"the only long straight edge; {face}"
+    else:
+        why = (f"the innermost of {n_beyond + 1} long parallel edges: the top surface ends at the first of them "
+               f"seen from the part, the others lie beyond it; {face}")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     occ = np.zeros(n_sec, bool)
     occ[sectors[idx]] = True
     choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
-              "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
+              "paired": paired is not None, "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "coverage": float(occ.mean()), "seed_offset_mm": o_fit,
