@@ -411,3 +411,80 @@ def test_cli_bad_texture_exits_2(cli, tmp_path):
     assert code == 2
     assert err.strip().count("\n") == 0 and err.startswith("fusedge: error: --texture: unknown texture 'wood'")
     assert not (tmp_path / "x").exists()
+
+
+# -- set-ups: background, back-light, side face -----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def void_scene():
+    """A plain plate over a void, side face visible (600 x 450)."""
+    return simulate_plate(4, texture="plain", image_size=(600, 450), background="void", side_face="visible", **CLEAN)
+
+
+def test_void_has_no_points_off_the_part(void_scene):
+    sc, g = void_scene, void_scene.geometry
+    P = sc.cloud_mm
+    # Ray-cast the probe's own rays again: every point that is no outlier lies on the plate
+    # (within the noise and the edge band's mixing); none on the table plane, none in a hole.
+    uv = g.to_uv(np.column_stack([P[:, :2], g.top_depth_mm(P[:, :2])]))
+    on_plate = uv @ g.edge_normal_uv <= g.edge_offset_mm + 1e-9
+    for c, r in zip(g.hole_centres_uv_mm, g.hole_radii_mm):
+        on_plate &= np.hypot(*(uv - c).T) >= r
+    n_out = sc.truth["capture"]["n_outliers"]
+    assert (~on_plate).sum() <= n_out  # only outliers (which land anywhere in the box)
+    # The image sees the background level through the holes and beyond the boundary.
+    lv = sc.truth["params"]["image"]["background_level"] * sc.truth["params"]["image"]["exposure_gl"]
+    assert np.median(sc.radiance[sc.label == TABLE]) == pytest.approx(lv, rel=1e-9)
+    assert sc.truth["params"]["image"]["background"] == "void"
+
+
+def test_side_face_visible_and_hidden_strip():
+    vis = simulate_plate(4, texture="plain", image_size=(600, 450), side_face="visible", **CLEAN)
+    hid = simulate_plate(4, texture="plain", image_size=(600, 450), side_face="hidden", **CLEAN)
+    for sc, want in ((vis, True), (hid, False)):
+        strip_px = sc.truth["params"]["image"]["side_face_strip_mm"] / sc.truth["mm_per_px"]
+        n_side = int((sc.label == SIDE).sum())
+        if want:
+            assert strip_px >= 2.0
+            # The labelled face pixels: about the strip width times the boundary's length in px.
+            p, d = sc.geometry.boundary_line()
+            px = sc.camera.project(p + np.linspace(-60, 60, 20001)[:, None] * d)
+            w, h = sc.camera.image_size
+            inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+            length_px = np.sum(np.linalg.norm(np.diff(px, axis=0), axis=1)[inside[1:] & inside[:-1]])
+            assert n_side == pytest.approx(strip_px * length_px, rel=0.1)
+        else:
+            assert strip_px < 0 and n_side == 0
+
+
+def test_backlight_makes_holes_brighter_than_the_top():
+    sc = simulate_plate(4, texture="plain", image_size=(600, 450), backlight=True, **CLEAN)
+    img = sc.image.astype(float)
+    assert np.median(img[sc.label == TABLE]) > np.median(img[sc.label == TOP]) + 20
+    lvl = sc.truth["params"]["image"]["background_level"]
+    assert 1.1 <= lvl <= 1.25 and sc.truth["params"]["image"]["backlight"] is True
+    # Table behind: the cloud still holds table points (the table returns light).
+    g = sc.geometry
+    below = sc.cloud_mm[:, 2] > g.top_depth_mm(sc.cloud_mm[:, :2]) + 0.5 * g.thickness_mm
+    assert below.sum() > 1000
+
+
+def test_default_scene_unchanged_by_new_options():
+    a = simulate_plate(6, texture="fibre", image_size=(320, 240))
+    b = simulate_plate(6, texture="fibre", image_size=(320, 240), background="table", backlight=False,
+                       side_face="auto")
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.cloud_mm, b.cloud_mm)
+
+
+def test_cli_setup_options(cli, tmp_path):
+    code, out, err = cli("sim", "plate", "--seed", 3, "--out", tmp_path / "v", "--image-size", 480, 360,
+                         "--background", "void", "--backlight", "--side-face", "visible")
+    assert code == 0, err
+    assert "background void (back-lit), side face seen as a" in out
+    truth = json.loads((tmp_path / "v" / "truth.json").read_text())
+    assert truth["params"]["image"]["background"] == "void" and truth["params"]["image"]["side_face"] == "visible"
+    code, out, err = cli("sim", "plate", "--out", tmp_path / "x", "--background", "floor")
+    assert code == 2 and err.startswith("fusedge: error: --background: unknown background 'floor'")
+    assert not (tmp_path / "x").exists()
+    code, out, err = cli("sim", "plate", "--out", tmp_path / "y", "--side-face", "maybe")
+    assert code == 2 and "--side-face" in err and not (tmp_path / "y").exists()

@@ -30,6 +30,7 @@ class MeasureConfig:
     max_rms_over_expected: float = 8.0  # fit rms / expected edge noise (D.1) ...
     rms_floor_px: float = 0.25          # ... unless the rms is below this anyway
     min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
+    max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
 
     def __post_init__(self):
         if self.mode not in ("fused", "2d", "3d"):

@@ -109,6 +109,11 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
          "competing_edges": len(near), "nearest_competing_edge_px": min(near) if near else None,
          "edge_choice": choice}
     why = []
+    sat = st["saturated_fraction"]
+    q["saturated_fraction"] = sat
+    if sat > cfg.max_saturated_fraction:
+        why.append(f"{100 * sat:.0f} % of the edge points have a saturated bright side (the clipped step "
+                   "pulls the edge toward the dark side)")
     if np.isfinite(ratio) and ratio > cfg.max_rms_over_expected and rms_px > cfg.rms_floor_px:
         why.append(f"fit rms {rms_px:.2f} px is {ratio:.1f}x the expected edge noise ({exp_px:.3f} px)")
     if near and min(near) < cfg.min_competing_edge_gap_px:
@@ -155,7 +160,7 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig) -> Line:
         longs = [c for c in ch["competing_edges"] if c["long"]]
         if strip is not None and strip < cfg.min_competing_edge_gap_px:
             why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
-        elif not longs and not ch.get("paired"):
+        elif not longs and not ch.get("paired") and not ch.get("far_edge_reading_excluded"):
             why.append("the camera sees the side face, but only one long edge shows: it may be the face's far "
                        "edge (a face as bright as the top hides the top edge)"
                        + ("" if strip is not None else "; the plate thickness is unknown"))
@@ -373,7 +378,8 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
                                   outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
-                                  max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness)
+                                  max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
+                                  max_inward_mm=2 * grid.pitch_mm if cfg.mode == "fused" else None)
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
                 continue

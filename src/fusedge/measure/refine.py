@@ -212,17 +212,46 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
 
 
 def _roi_noise_gl(image, mask, bbox) -> float:
-    """Robust image noise (grey levels) in a region of interest: MAD of horizontal neighbour
-    differences over its flatter half (smallest differences), / sqrt(2). Texture inflates it, so
-    the expected edge noise derived from it errs on the generous side."""
+    """Image noise (grey levels) in a region of interest: RMS of horizontal neighbour differences
+    / sqrt(2), over the ROI's flattest third (lowest local activity, a 5 x 5 mean of |difference|),
+    trimmed at 4 sigma. The RMS (not a median) is not fooled by 8-bit quantisation of low noise;
+    texture left in the flat third errs on the generous side."""
     x0, y0, x1, y1 = bbox
     f = image[y0:y1, x0:x1].astype(np.float32)
-    d = np.abs(f[:, 1:] - f[:, :-1])[mask[:, 1:] & mask[:, :-1]]
-    if d.size < 20:
+    if f.shape[1] < 8 or f.shape[0] < 8:
         return float("nan")
-    d = np.sort(d)[: max(d.size // 2, 10)]
-    # For Gaussian noise the lower half of |diff| has median = the 25th percentile of |N(0, 2 s^2)|.
-    return float(np.median(d) / (0.3186 * np.sqrt(2)))
+    d = f[:, 1:] - f[:, :-1]
+    act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
+    ok = mask[:, 1:] & mask[:, :-1]
+    if ok.sum() < 30:
+        return float("nan")
+    flat = ok & (act <= np.quantile(act[ok], 1 / 3))
+    v = d[flat].astype(np.float64)
+    if v.size < 20:
+        return float("nan")
+    s0 = np.sqrt(np.mean(v * v))
+    v = v[np.abs(v) <= 4 * max(s0, 0.5)]
+    return float(np.sqrt(np.mean(v * v) / 2))
+
+
+def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float:
+    """Fraction of the edge points whose brighter side, within ``reach_px`` along the gradient,
+    touches the image's saturation level (255 for 8-bit, 65535 for 16-bit, else its maximum). The
+    smoothing before the gradient then sees a clipped step and pulls the edge toward the dark side."""
+    if len(e) == 0:
+        return 0.0
+    top = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(image.dtype, None)
+    if top is None:
+        return 0.0
+    H, W = image.shape[:2]
+    sat = np.zeros(len(e), bool)
+    for k in np.arange(1.0, reach_px + 0.5):
+        p = np.rint(e.uv_px + k * e.normal).astype(int)
+        ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
+        v = np.zeros(len(e), bool)
+        v[ok] = image[p[ok, 1], p[ok, 0]] >= top
+        sat |= v
+    return float(sat.mean())
 
 
 def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float]:
@@ -323,7 +352,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
-             "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall}
+             "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
+             "saturated_fraction": _saturated_fraction(image, e.select(idx))}
     return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats)
 
@@ -394,11 +424,14 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
-                inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None) -> RefinedLine:
+                inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
+                max_inward_mm: float | None = None) -> RefinedLine:
     """Measure one straight boundary in the image, seeded by a coarse line in the plane.
 
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
     (``outer_mm`` onto the part, ``inner_mm`` off it); None for a symmetric ROI of ``inner_mm``.
+    ``max_inward_mm``: the top edge lies at most this far inside the seed (the 3-D data see the top
+    surface out to the seed); ``thickness_mm``: the plate's, for the side-face prediction.
 
     Edge choice: the long straight edges in the ROI (coverage of the line's length >= 30 % and >= 60 %
     of the best) are the top edge and whatever lies beyond it: the side face as a strip when the
@@ -439,18 +472,23 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                              min_per_sector=per_sector) if keep.sum() >= 12 else []
     if not cands:
         raise EstimationError("no straight boundary found in its region of interest")
-    best_cov = max(cv for _, cv in cands)
-    strong = [(v, cv) for v, cv in cands if cv >= 0.6 * best_cov]
+    # The 3-D side: the cloud holds top-surface points out to the seed (its outer envelope), so the
+    # top edge is not further inside than that; edges there are texture on the top.
+    allowed = [(v, cv) for v, cv in cands if max_inward_mm is None or v <= max_inward_mm]
+    if not allowed:
+        raise EstimationError("the only long edges lie on the top surface the cloud sees (texture)")
+    best_cov = max(cv for _, cv in allowed)
+    strong = [(v, cv) for v, cv in allowed if cv >= 0.6 * best_cov]
     o0 = max(v for v, _ in strong)  # innermost (toward the part)
-    # With the plate thickness, the camera pose predicts the strip: a weaker edge the strip's width
-    # inside the innermost long edge is the top edge (that one was the face's far edge).
+    # With the plate thickness, the camera pose predicts the strip: a pair of edges the strip's
+    # width apart is the top edge (inner) and the face's far edge (outer).
     visible, strip = face_strip_prediction(cam, frame, p0 + o0 * s * nrm, -s * nrm, thickness_mm)
     paired = None
     if visible and strip is not None and strip > scale:
         tol = max(1.5 * scale, 0.25 * strip)
-        inner = [(v, cv) for v, cv in cands if abs(v - o0 - strip) < tol]
-        if inner:
-            paired = max(inner, key=lambda c: c[1])[0]
+        pairs = [(a, ca + cb) for a, ca in allowed for b, cb in cands if abs(a - b - strip) < tol]
+        if pairs:
+            paired = max(pairs, key=lambda c: (c[1], c[0]))[0]
             o0 = paired
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
@@ -478,11 +516,15 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         others.append({"offset_mm": -gap_px * scale, "offset_px": -gap_px, "coverage": cv / n_sec,
                        "long": bool(cv >= 0.6 * best_cov), "role": role})
     n_beyond = sum(1 for o in others if o["long"] and o["offset_px"] < 0)
+    # Were the taken edge the face's far edge, the top edge would lie one strip width inside it:
+    # impossible where the cloud sees the top surface go on there.
+    far_excluded = bool(visible and strip is not None and max_inward_mm is not None
+                        and o_fit + strip > max_inward_mm)
     face = ("the camera sees the side face" + (f" (predicted strip {strip / scale:.1f} px)" if strip is not None else "")
             if visible else "the camera cannot see the side face")
     if paired is not None:
-        why = (f"the side face's far edge was the strongest edge; the top edge lies the predicted strip width "
-               f"inside it (plate thickness {thickness_mm:.2f} mm from the cloud); {face}")
+        why = (f"the inner edge of the pair of long edges the predicted strip width apart (the top edge and the "
+               f"face's far edge; plate thickness {thickness_mm:.2f} mm); {face}")
     elif n_beyond == 0:
         why = f"the only long straight edge; {face}"
     else:
@@ -492,10 +534,12 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     occ = np.zeros(n_sec, bool)
     occ[sectors[idx]] = True
     choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
-              "paired": paired is not None, "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
+              "paired": paired is not None, "far_edge_reading_excluded": far_excluded, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
+              "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "coverage": float(occ.mean()), "seed_offset_mm": o_fit,
+             "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats)

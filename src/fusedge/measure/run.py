@@ -53,7 +53,7 @@ def run_measure(image_path, cloud_path, calib_path, out_dir=None, *, config: Mea
     result = m.to_dict()
     result["inputs"] = {"image": str(image_path), "cloud": str(cloud_path), "calib": str(calib_path)}
     if recipe is not None:
-        result["recipe"] = {"path": recipe.path, **evaluate_recipe(recipe, result)}
+        result["recipe"] = {"path": recipe.path, **_doubtful_fails(evaluate_recipe(recipe, result), result)}
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -70,6 +70,27 @@ def run_measure(image_path, cloud_path, calib_path, out_dir=None, *, config: Mea
     return result
 
 
+def _doubtful_fails(rec: dict, result: dict) -> dict:
+    """Under a recipe a doubtful feature counts as a failure (its value is not trusted)."""
+    for h in rec["holes"]:
+        k = h.get("measured_hole")
+        if k is not None and result["holes"][k].get("verdict") == "doubtful":
+            h["pass"], h["reason"] = False, "doubtful: " + "; ".join(result["holes"][k]["quality"]["doubtful_because"])
+    for c in rec["critical_dimensions"]:
+        match = [cd for cd in result["critical_dimensions"] if c.get("distance_mm_measured") == cd["distance_mm"]]
+        if match and match[0].get("verdict") == "doubtful":
+            c["pass"], c["reason"] = False, "doubtful: " + "; ".join(match[0]["doubtful_because"])
+    rec["pass"] = all(x["pass"] for x in rec["holes"]) and all(x["pass"] for x in rec["critical_dimensions"])
+    return rec
+
+
+def _flag(feature: dict) -> str:
+    if feature.get("verdict") != "doubtful":
+        return ""
+    why = feature.get("quality", {}).get("doubtful_because") or feature.get("doubtful_because") or []
+    return "  DOUBTFUL: " + "; ".join(why)
+
+
 def summary_text(result: dict, out_dir=None) -> str:
     t = result["timing_ms"]
     lines = [f"fusedge measure: {len(result['holes'])} hole(s), {len(result['lines'])} boundary line(s) "
@@ -78,23 +99,26 @@ def summary_text(result: dict, out_dir=None) -> str:
         c = h["center_mm"]
         lines.append(f"  H{i}  D = {h['diameter_mm']:.4f} mm (+-{1e3 * h['sigma_diameter_mm']:.2f} um)  centre "
                      f"({c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}) mm  rms {1e3 * h['fit_rms_mm']:.2f} um  "
-                     f"n = {h['n_edge_points']}")
+                     f"n = {h['n_edge_points']}{_flag(h)}")
     for j, ln in enumerate(result["lines"]):
         lines.append(f"  L{j}  boundary, rms {1e3 * ln['fit_rms_mm']:.2f} um, n = {ln['n_edge_points']}, "
-                     f"length {ln['length_mm']:.1f} mm")
+                     f"length {ln['length_mm']:.1f} mm{_flag(ln)}")
     for k, cd in enumerate(result["critical_dimensions"]):
         lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
-                     f"(+-{1e3 * cd['sigma_mm']:.2f} um)")
+                     f"(+-{1e3 * cd['sigma_mm']:.2f} um){_flag(cd)}")
+    n_doubt = sum(f.get("verdict") == "doubtful" for f in result["holes"] + result["lines"])
+    if n_doubt:
+        lines.append(f"  {n_doubt} feature(s) DOUBTFUL: their values are not trustworthy (see quality in result.json)")
     if "recipe" in result:
         r = result["recipe"]
         for h in r["holes"]:
             m = "not found" if h["diameter_mm_measured"] is None else f"{h['diameter_mm_measured']:.4f} mm"
             lines.append(f"  recipe {h['name']}: D {h['diameter_mm']} +- {h['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if h['pass'] else 'FAIL'}")
+                         f"{'PASS' if h['pass'] else 'FAIL'}{' (doubtful)' if str(h.get('reason', '')).startswith('doubtful') else ''}")
         for c in r["critical_dimensions"]:
             m = "not found" if c["distance_mm_measured"] is None else f"{c['distance_mm_measured']:.4f} mm"
             lines.append(f"  recipe {c['name']}: {c['distance_mm']} +- {c['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if c['pass'] else 'FAIL'}")
+                         f"{'PASS' if c['pass'] else 'FAIL'}{' (doubtful)' if str(c.get('reason', '')).startswith('doubtful') else ''}")
         lines.append(f"  recipe: {'PASS' if r['pass'] else 'FAIL'}")
     if out_dir is not None:
         lines.append(f"wrote {Path(out_dir) / 'result.json'} and {Path(out_dir) / 'overlay.png'}")

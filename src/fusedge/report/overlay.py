@@ -53,7 +53,8 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         _poly(out, circ, (0, 0, 255), th)
         cx, cy = h.center_px
         cv2.drawMarker(out, (int(cx), int(cy)), (0, 0, 255), cv2.MARKER_CROSS, int(20 * fs), th)
-        cv2.putText(out, f"H{i}: D {h.diameter_mm:.4f} mm", (int(cx + 10 * fs), int(cy - 10 * fs)),
+        cv2.putText(out, f"H{i}: D {h.diameter_mm:.4f} mm" + (" doubtful" if h.verdict == "doubtful" else ""),
+                    (int(cx + 10 * fs), int(cy - 10 * fs)),
                     cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 255), th, cv2.LINE_AA)
     for j, ln in enumerate(measurement.lines):
         p_ab = frame.to_2d(ln.point_mm[None])[0]
@@ -63,9 +64,21 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         uv = camera.project(frame.to_3d(p_ab + s[:, None] * d_ab))
         ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > -50) & (uv[:, 0] < W + 50) & (uv[:, 1] > -50) & (uv[:, 1] < H + 50)
         _poly(out, uv[ok], (255, 120, 0), th, closed=False)
+        # The other long parallel edges the 2-D stage saw (side-face strip, shadow, ...): thin grey.
+        choice = (ln.quality or {}).get("edge_choice") or {}
+        toward = np.asarray(choice.get("toward_part", np.zeros(3)), float)
+        for c in choice.get("competing_edges", []):
+            if not c.get("long"):
+                continue
+            q_ab = frame.to_2d((ln.point_mm + c["offset_mm"] * toward)[None])[0]
+            uvc = camera.project(frame.to_3d(q_ab + s[:, None] * d_ab))
+            okc = np.all(np.isfinite(uvc), axis=1) & (uvc[:, 0] > -50) & (uvc[:, 0] < W + 50) & (uvc[:, 1] > -50) \
+                & (uvc[:, 1] < H + 50)
+            _poly(out, uvc[okc], (160, 160, 160), 1, closed=False)
         if ok.any():
             q = uv[ok][len(uv[ok]) // 2]
-            cv2.putText(out, f"L{j}", (int(q[0] + 8), int(q[1] - 8)), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 120, 0), th,
+            label = f"L{j}" + (" doubtful" if ln.verdict == "doubtful" else "")
+            cv2.putText(out, label, (int(q[0] + 8), int(q[1] - 8)), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 120, 0), th,
                         cv2.LINE_AA)
     for k, cd in enumerate(measurement.critical_dimensions):
         h = measurement.holes[cd["hole"]]

@@ -1,0 +1,131 @@
+"""`measure` on the set-ups real lines use (issue 10): nothing behind the part, back-lit holes,
+visible side faces. Right (against the simulator's truth) or doubtful, never silently wrong.
+Small (800 x 600) scenes; benchmarks/measure.py runs 60 scenes at full size."""
+
+import functools
+import json
+
+import numpy as np
+import pytest
+
+from fusedge.io.calibration import camera_from_dict
+from fusedge.measure.pipeline import measure_part
+from fusedge.sim.plate import simulate_plate
+
+
+@functools.lru_cache(maxsize=None)
+def scene(seed, texture, background="table", backlight=False, side_face="auto", **kw):
+    return simulate_plate(seed, texture=texture, image_size=(800, 600), background=background, backlight=backlight,
+                          side_face=side_face, **kw)
+
+
+@functools.lru_cache(maxsize=None)
+def measured(*args, **kw):
+    s = scene(*args, **kw)
+    return s, measure_part(s.image, s.cloud_mm, camera_from_dict(s.calib))
+
+
+def _check_right(s, m, errors_vs_truth, tol_mm=0.003):
+    d_err, _, cd_err, found = errors_vs_truth(s, m)
+    assert found == len(s.truth["holes"]) and len(m.lines) == 1
+    assert len(cd_err) == found
+    assert np.all(np.abs(d_err) < tol_mm), d_err
+    assert np.all(np.abs(cd_err) < tol_mm), cd_err
+    return d_err, cd_err
+
+
+@pytest.mark.parametrize("seed, texture, face", [(404, "fibre", "hidden"), (402, "shiny", "visible")])
+def test_void_background_holes_without_floor_and_boundary_at_no_data(seed, texture, face, errors_vs_truth):
+    s, m = measured(seed, texture, "void", False, face)
+    g = s.geometry
+    # No floor in the through-holes: beyond the diffraction band at the rim, the cloud holds no
+    # point inside a hole but outliers.
+    P = s.cloud_mm
+    uv = g.to_uv(np.column_stack([P[:, :2], g.top_depth_mm(P[:, :2])]))
+    band = s.truth["params"]["cloud"]["edge_band_mm"]
+    for c, r in zip(g.hole_centres_uv_mm, g.hole_radii_mm):
+        assert np.sum(np.hypot(*(uv - c).T) < r - band) <= s.truth["capture"]["n_outliers"] * 0.05
+    _check_right(s, m, errors_vs_truth)
+    assert all(h.verdict == "ok" for h in m.holes) and m.lines[0].verdict == "ok"
+    # No table in the cloud: the thickness comes from the holes' visible wall rims (within 10 %).
+    assert m.cloud["plate_thickness_source"].startswith("far rim")
+    assert m.cloud["plate_thickness_mm"] == pytest.approx(g.thickness_mm, rel=0.1)
+
+
+@pytest.mark.parametrize("seed, texture, background, face", [(503, "plain", "void", "hidden"),
+                                                              (504, "fibre", "table", "hidden")])
+def test_backlit_holes_are_bright_and_measured(seed, texture, background, face, errors_vs_truth):
+    s, m = measured(seed, texture, background, True, face)
+    _check_right(s, m, errors_vs_truth)
+    for h in m.holes:
+        # Polarity learnt: through-holes brighter than the plate (-1), or mixed where the lit wall
+        # shows on the far side (0); never assumed dark.
+        assert h.quality["edge_choice"]["polarity"] in (-1, 0)
+        assert h.verdict == "ok"
+
+
+def test_visible_side_face_strip_takes_the_top_edge(errors_vs_truth):
+    """A 5 px side-face strip beyond the boundary: two long parallel edges; the top edge is taken
+    (the far edge of the strip would make every CD one strip width too long)."""
+    s, m = measured(300, "plain", "table", False, "visible")
+    strip_px = s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"]
+    assert 4 < strip_px < 7
+    _, cd_err = _check_right(s, m, errors_vs_truth)
+    assert np.all(np.abs(cd_err) < 0.1 * strip_px * s.truth["mm_per_px"])
+    ln = m.lines[0]
+    ch = ln.quality["edge_choice"]
+    assert ch["side_face_visible"] and ch["side_face_strip_px"] == pytest.approx(strip_px, rel=0.05)
+    far = [c for c in ch["competing_edges"] if c["long"]]
+    assert len(far) == 1 and far[0]["role"] == "far edge of the side face"
+    assert far[0]["offset_px"] == pytest.approx(-strip_px, abs=1.0)
+    assert ln.verdict == "ok" and ln.quality["competing_edges"] >= 1
+
+
+def test_hidden_top_edge_is_doubtful_not_silently_wrong(errors_vs_truth):
+    """A face as bright as the top (albedo drawn so) over a void: the top edge does not show in the
+    image, only the face's far edge does. The CDs are wrong by the strip width, and say so."""
+    s, m = measured(400, "plain", "void", False, "visible")
+    _, _, cd_err, found = errors_vs_truth(s, m)
+    assert found == 2
+    strip = s.truth["params"]["image"]["side_face_strip_mm"]
+    assert np.all(np.abs(np.abs(cd_err) - strip) < 0.01)  # the far edge was all there was
+    assert m.lines[0].verdict == "doubtful"
+    assert all(cd["verdict"] == "doubtful" for cd in m.critical_dimensions)
+    assert "only one long edge" in m.lines[0].quality["doubtful_because"][0]
+
+
+def test_quality_block_in_result_json(errors_vs_truth):
+    s, m = measured(300, "plain", "table", False, "visible")
+    r = m.to_dict()
+    h = r["holes"][0]
+    assert h["verdict"] == "ok"
+    q = h["quality"]
+    for key in ("coverage_deg", "fit_rms_px", "expected_edge_noise_px", "fit_rms_over_expected", "competing_edges",
+                "seed_center_offset_mm", "seed_radius_offset_mm", "edge_choice", "doubtful_because"):
+        assert key in q
+    assert q["coverage_deg"] > 300 and q["fit_rms_over_expected"] < 8
+    # Expected edge noise from D.1 with the simulator's own noise and contrast (within a factor 2).
+    img = s.truth["params"]["image"]
+    sb = np.hypot(img["blur_sigma_px"], 1 / np.sqrt(12))
+    crb = 1.88 * img["noise_sigma_gl"] / q["edge_contrast_gl"] * np.sqrt(sb)
+    assert 0.5 * crb < q["expected_edge_noise_px"] < 2 * crb
+    # The 3-D seed agrees with the 2-D rim within the 3-D stage's pitch-level accuracy.
+    assert q["seed_center_offset_mm"] < 3 * m.cloud["pitch_mm"]
+    assert json.loads(json.dumps(r, default=lambda o: o.tolist()))["lines"][0]["quality"]["edge_choice"]["edge"] == "top edge"
+
+
+def test_specular_gap_in_a_void_scene_is_not_a_hole(errors_vs_truth):
+    """Over a void, a round gap in the top surface's data (a specular spot) has no rim in the image:
+    not a hole; the real hole (no floor either) is."""
+    s = scene(404, "fibre", "void", False, "hidden")
+    P = s.cloud_mm
+    h = s.truth["holes"][0]
+    c = np.asarray(h["center_mm"], float)
+    r = h["diameter_mm"] / 2
+    nrm = np.asarray(s.truth["lines"][0]["outward_normal"], float)[:2]
+    g = c[:2] - (r + 2.0) * nrm / np.linalg.norm(nrm)
+    keep = np.hypot(P[:, 0] - g[0], P[:, 1] - g[1]) > 0.8
+    m = measure_part(s.image, P[keep], camera_from_dict(s.calib))
+    d_err, _, cd_err, found = errors_vs_truth(s, m)
+    assert found == 1 and len(m.holes) == 1
+    assert abs(d_err[0]) < 0.003 and abs(cd_err[0]) < 0.003
