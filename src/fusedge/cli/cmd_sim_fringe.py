@@ -49,6 +49,7 @@ def sim_fringe_cmd(
     phase_noise_mm: float = typer.Option(None, "--phase-noise-mm", help="Set the noise so that the phase noise equals this depth (mm) on the plate top."),
     blur: float = typer.Option(0.6, "--blur", help="Camera PSF sigma (px)."),
     reference_plane: bool = typer.Option(False, "--reference-plane", help="Parallel-axis set-up with reference-plane frames and a reference_plane calibration."),
+    table_albedo: float = typer.Option(None, "--table-albedo", help="Albedo of the table behind the plate (default 0.4; about 0.03: a dark table the decoder masks)."),
     calib: Path = typer.Option(None, "--calib", help="Render with this triangulation FRINGE.json (camera, projector, pattern, frames) instead of drawing one."),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -74,7 +75,8 @@ def sim_fringe_cmd(
         sim = simulate_fringe(seed, image_size=image_size, mm_per_px=mm_per_px,
                               periods_px=_floats(periods, "--periods"), steps=steps, gamma=g, texture=texture,
                               noise_gl=noise_gl, phase_noise_mm=phase_noise_mm, blur_sigma_px=blur,
-                              reference_plane=reference_plane, noise_seed=noise_seed, calibration=calibration)
+                              reference_plane=reference_plane, noise_seed=noise_seed, calibration=calibration,
+                              table_albedo=table_albedo)
     except InputError as e:
         if calib is not None and e.path == "calibration":
             raise InputError(str(e).split(": ", 1)[-1], calib) from None

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import ndimage
 
 from fusedge.edges3d.detectors import Edges3D
-from fusedge.edges3d.preprocess import OrthoGrid, Segmentation
+from fusedge.edges3d.preprocess import OrthoGrid, Segmentation, is_round
 from fusedge.errors import EstimationError
 from fusedge.geometry.fit2d import fit_circle, fit_line, ransac_circle, ransac_line
 from fusedge.geometry.plane import PlaneFrame
@@ -66,19 +66,10 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
         # streak): kept only when it is round (second moments), and flagged "empty" so that the
         # 2-D stage confirms it more strictly.
         empty = occupied is not None and occupied[sl][region].mean() < 0.05
-        if empty and not _is_round(region):
+        if empty and not is_round(region):
             continue
         out.append((sl, region, bool(empty)))
     return out
-
-
-def _is_round(region: np.ndarray, min_axis_ratio: float = 0.6) -> bool:
-    """Second-moment axis ratio of a region >= ``min_axis_ratio`` (a disc: 1, a streak: << 1)."""
-    ys, xs = np.nonzero(region)
-    if len(xs) < 5:
-        return False
-    ev = np.linalg.eigvalsh(np.cov(np.vstack([xs, ys]).astype(float)))
-    return bool(ev[0] > 0 and np.sqrt(ev[0] / ev[1]) >= min_axis_ratio)
 
 
 def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segmentation, *,

@@ -217,13 +217,24 @@ class Segmentation:
     other_planes: tuple = ()
 
 
+def is_round(region: np.ndarray, min_axis_ratio: float = 0.6) -> bool:
+    """Second-moment axis ratio of a region >= ``min_axis_ratio`` (a disc: 1, a streak: << 1)."""
+    ys, xs = np.nonzero(region)
+    if len(xs) < 5:
+        return False
+    ev = np.linalg.eigvalsh(np.cov(np.vstack([xs, ys]).astype(float)))
+    return bool(ev[0] > 0 and np.sqrt(ev[0] / ev[1]) >= min_axis_ratio)
+
+
 def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, min_fraction: float = 0.05,
-                        fill_gaps_mm: float = 0.5, rng=0) -> Segmentation:
+                        fill_gaps_mm: float = 0.5, keep_round_gaps_mm: float | None = 0.4, rng=0) -> Segmentation:
     """Dominant planes by RANSAC; the part's top = the supported plane nearest the sensor.
 
     Up to three planes are extracted in turn (plate top, table, ...); among those holding at least
     ``min_fraction`` of the cells the one with the smallest mean depth is the part's top surface.
-    Its cells are then reduced to the largest 8-connected component (object segmentation).
+    Its cells are then reduced to the largest 8-connected component (object segmentation). Gaps in
+    the data inside it are filled, except round ones of at least ``keep_round_gaps_mm`` radius
+    (possible through-holes without a floor in the data).
     """
     occ = grid.occupied
     n_occ = int(occ.sum())
@@ -280,6 +291,14 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
             fill[0] = False
             fill[touch] = False
             fill[outside] = False
+            if keep_round_gaps_mm:
+                # A round gap as large as a hole may be a through-hole with no floor in the data
+                # (nothing behind it returns points): left open, the 2-D image judges it.
+                min_area = np.pi * (keep_round_gaps_mm / grid.pitch_mm) ** 2 * 0.5
+                sizes = np.bincount(lab_g.ravel(), minlength=n_g + 1)
+                for k, sl in enumerate(ndimage.find_objects(lab_g), start=1):
+                    if fill[k] and sl is not None and sizes[k] >= min_area and is_round(lab_g[sl] == k):
+                        fill[k] = False
             top = top | fill[lab_g]
         from skimage.morphology import remove_small_holes
 

@@ -20,7 +20,7 @@ the reconstruction code it tests.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -227,7 +227,7 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
                     noise_gl: float = 1.0, phase_noise_mm: float | None = None, blur_sigma_px: float = 0.6,
                     ambient: float = 0.08, gain: float = 0.9, supersample: int = 4,
                     reference_plane: bool = False, noise_seed: int | None = None,
-                    calibration: dict | None = None) -> FringeSimulation:
+                    calibration: dict | None = None, table_albedo: float | None = None) -> FringeSimulation:
     """Render the plate scene under phase-shifted fringes.
 
     Parameters
@@ -258,6 +258,9 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         table's depth, and a ``reference_plane`` calibration (Takeda's model is exact for it).
     noise_seed : int, optional
         Seed of the camera noise (default derived from ``seed``).
+    table_albedo : float, optional
+        Albedo of the table behind the plate (default 0.4). A dark table (about 0.03) gives fringes
+        too faint to decode there: the cloud then holds the part only.
     calibration : dict, optional
         A triangulation FRINGE.json: render with its camera (image size, K, dist), projector
         (resolution, K, dist, R, t), pattern (axis, gamma) and exactly the frames it names (periods,
@@ -295,6 +298,10 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     geom = _make_plate(rng, fov_half_mm=(w * mm_per_px / 2, h * mm_per_px / 2), distance_mm=distance_mm,
                        tilt_deg=tilt, thickness_mm=thick, n_holes=n_holes, diameters_mm=diameters_mm,
                        texture=texture, mm_per_px=mm_per_px)
+    if table_albedo is not None:
+        if not 0.0 <= float(table_albedo) <= 2.0:
+            raise InputError(f"table albedo must be in [0, 2], got {table_albedo}", path="--table-albedo")
+        geom = replace(geom, albedo_levels={**geom.albedo_levels, "table": float(table_albedo)})
     wp, hp = int(projector_resolution[0]), int(projector_resolution[1])
     table_z = distance_mm + thick
     base = distance_mm * np.tan(np.deg2rad(triangulation_deg))
@@ -393,7 +400,7 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         "params": {"seed": seed, "noise_seed": noise_seed, "texture": texture, "tilt_deg": tilt,
                    "noise_gl": noise_gl, "blur_sigma_px": blur_sigma_px, "gamma": gamma, "steps": steps,
                    "periods_px": periods, "triangulation_deg": triangulation_deg, "supersample": supersample,
-                   "ambient": ambient, "gain": gain},
+                   "ambient": ambient, "gain": gain, "table_albedo": geom.albedo_levels["table"]},
         "sensitivity_px_per_mm": sens,
         "top_modulation_gl": b_top,
         "phase_noise_rad": float(sigma_phi),
