@@ -1,9 +1,15 @@
-"""Benchmark of `fusedge measure` against the plate simulator's truth (issue: CD measurement).
+"""Benchmark of `fusedge measure` against the simulators' truth (issue 10: the set-ups real lines use).
 
-Accuracy over N scenes per texture in fused / 2d / 3d mode, a 30-run repeatability study of one
-geometry, and speed per stage (fused vs 2d on the same scenes, in the same process).
+Three groups of plate scenes, each cycling the textures (plain, fibre, shiny) and alternating the side
+face (visible, hidden): a table behind the plate, a void behind it, and back-lit (a bright background,
+table and void alternating). Per group: holes and boundaries found, |diameter| and |CD| errors (all
+found features, and those with verdict ok), doubtful features, and the silently wrong count (exit 0,
+verdict ok, error > 10 um). Then a 30-capture repeatability study of one fibre plate with a visible
+side face (std and bias against the truth), the fringe chain (`sim fringe` -> `reconstruct fringe` ->
+`measure`, dark and bright table) and speed per stage (fused against 2d on the table scenes, in the
+same process).
 
-    .venv/bin/python benchmarks/measure.py [--per-texture 10] [--repeat-runs 30] [--size 1600 1200]
+    .venv/bin/python benchmarks/measure.py [--per-group 20] [--repeat-runs 30] [--size 1600 1200]
 
 Prints markdown tables (machine and date first) and writes them to benchmarks/results/measure.md.
 """
@@ -11,8 +17,8 @@ Prints markdown tables (machine and date first) and writes them to benchmarks/re
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,123 +32,234 @@ from fusedge.sim.plate import simulate_plate
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
+TEXTURES = ("plain", "fibre", "shiny")
+GROUPS = {"table": (100, {"background": "table"}), "void": (300, {"background": "void"}),
+          "back-lit": (500, {"backlight": True})}
+WRONG_MM = 0.010  # "silently wrong": exit 0, verdict ok, error beyond this
 
-machine = machine_line
+
+def scene_setup(group: str, k: int) -> tuple[int, dict]:
+    base, kw = GROUPS[group]
+    kw = dict(kw, texture=TEXTURES[k % 3], side_face=("visible", "hidden")[(k // 3) % 2])
+    if group == "back-lit":
+        kw["background"] = ("table", "void")[k % 2]
+    return base + k, kw
 
 
-def errors(scene, m):
+def line_found(truth_line, lines, frame_tol_mm=0.5, angle_tol_deg=2.0):
+    """Index of the measured line near the truth line (angle and offset; errors are judged on the CDs), or None."""
+    p = np.asarray(truth_line["point_mm"], float)
+    d = np.asarray(truth_line["direction"], float)
+    for j, ln in enumerate(lines):
+        cosang = abs(float(np.asarray(ln.direction) @ d))
+        rel = p - np.asarray(ln.point_mm)
+        off = np.linalg.norm(rel - (rel @ ln.direction) * np.asarray(ln.direction))
+        if cosang > np.cos(np.radians(angle_tol_deg)) and off < frame_tol_mm:
+            return j
+    return None
+
+
+def score(scene, m) -> dict:
+    """Features of one scene against the truth: found flags, errors (mm) and verdicts."""
     tr = scene.truth
-    out = {"found": 0, "n": len(tr["holes"]), "dD": [], "dCD": []}
+    exit0 = bool(m.holes)  # run_measure exits 3 when no hole is found
+    out = {"holes": 0, "n_holes": len(tr["holes"]), "line": False, "D": [], "CD": [], "wrong": 0,
+           "flagged_wrong": 0, "doubtful": 0, "n_features": 0}
+    j = line_found(tr["lines"][0], m.lines)
+    out["line"] = j is not None
     for i, h in enumerate(tr["holes"]):
         c = np.asarray(h["center_mm"], float)
         dist = [np.linalg.norm(np.asarray(x.center_mm) - c) for x in m.holes]
-        # Found: a measured hole centred within 0.3 mm (or a quarter radius) of the true centre.
         if not dist or min(dist) > max(0.3, 0.25 * h["diameter_mm"] / 2):
             continue
         k = int(np.argmin(dist))
-        out["found"] += 1
-        out["dD"].append(m.holes[k].diameter_mm - h["diameter_mm"])
-        for cd in tr["critical_dimensions"]:
-            if cd["hole"] == i:
-                mc = [x for x in m.critical_dimensions if x["hole"] == k]
-                if mc:
-                    out["dCD"].append(min(abs(x["distance_mm"] - cd["distance_mm"]) for x in mc))
+        out["holes"] += 1
+        hk = m.holes[k]
+        out["D"].append((hk.diameter_mm - h["diameter_mm"], hk.verdict))
+        tcd = [cd for cd in tr["critical_dimensions"] if cd["hole"] == i][0]
+        mcd = [x for x in m.critical_dimensions if x["hole"] == k and x["line"] == j] if j is not None else []
+        if mcd:
+            out["CD"].append((mcd[0]["distance_mm"] - tcd["distance_mm"], mcd[0]["verdict"]))
+    for err, verdict in out["D"] + out["CD"]:
+        out["n_features"] += 1
+        out["doubtful"] += verdict != "ok"
+        if abs(err) > WRONG_MM:
+            if exit0 and verdict == "ok":
+                out["wrong"] += 1
+            else:
+                out["flagged_wrong"] += 1
     return out
 
 
-def pct(a, q):
-    return float(np.percentile(np.abs(a), q)) if len(a) else float("nan")
+def pct(vals, q):
+    a = np.abs(np.asarray([v for v in vals], float))
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def run_groups(per_group: int, size, lines: list) -> tuple[dict, list]:
+    acc, timings = {}, []
+    for group in GROUPS:
+        rows = []
+        for k in range(per_group):
+            seed, kw = scene_setup(group, k)
+            s = simulate_plate(seed, image_size=tuple(size), **kw)
+            cam = camera_from_dict(s.calib)
+            t0, c0 = time.perf_counter(), time.process_time()
+            m = measure_part(s.image, s.cloud_mm, cam)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            r = score(s, m)
+            r.update(seed=seed, **kw, strip_px=s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"],
+                     n_points=len(s.cloud_mm), wall=wall, cpu=cpu, stages=m.timing_ms)
+            if group == "table":  # the conventional method on the same scenes: the speed baseline
+                t0, c0 = time.perf_counter(), time.process_time()
+                measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="2d"))
+                r.update(wall_2d=time.perf_counter() - t0, cpu_2d=time.process_time() - c0)
+            rows.append(r)
+            print(f"{group} seed {seed} {kw['texture']} {kw['side_face']} {kw.get('background')}: holes {r['holes']}/"
+                  f"{r['n_holes']} line {r['line']} dD {[round(1e3 * e, 1) for e, _ in r['D']]} "
+                  f"dCD {[round(1e3 * e, 1) for e, _ in r['CD']]} doubtful {r['doubtful']} wrong {r['wrong']}",
+                  file=sys.stderr)
+        acc[group] = rows
+        timings += rows
+    lines += ["## Accuracy against truth, by set-up (um)", "",
+              f"{per_group} scenes per group, textures plain / fibre / shiny in turn, side face visible / hidden in "
+              "turn (back-lit: table and void in turn). Errors over every found feature; 'ok only': features whose "
+              "verdict is ok. Silently wrong: exit 0, verdict ok, |error| > 10 um.", "",
+              "| group | holes found | boundaries found | median abs dD | p90 abs dD | median abs dCD | p90 abs dCD | "
+              "ok only: p90 dD / dCD | doubtful features | wrong but doubtful | silently wrong |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for group, rows in list(acc.items()) + [("all", [r for rr in acc.values() for r in rr])]:
+        nh = sum(r["n_holes"] for r in rows)
+        fh = sum(r["holes"] for r in rows)
+        fl = sum(r["line"] for r in rows)
+        D = [e for r in rows for e, _ in r["D"]]
+        CD = [e for r in rows for e, _ in r["CD"]]
+        Dok = [e for r in rows for e, v in r["D"] if v == "ok"]
+        CDok = [e for r in rows for e, v in r["CD"] if v == "ok"]
+        nf = sum(r["n_features"] for r in rows)
+        lines.append(f"| {group} | {fh}/{nh} ({100 * fh / max(nh, 1):.0f} %) | {fl}/{len(rows)} "
+                     f"({100 * fl / max(len(rows), 1):.0f} %) | {1e3 * pct(D, 50):.2f} | {1e3 * pct(D, 90):.2f} | "
+                     f"{1e3 * pct(CD, 50):.2f} | {1e3 * pct(CD, 90):.2f} | {1e3 * pct(Dok, 90):.2f} / "
+                     f"{1e3 * pct(CDok, 90):.2f} | {sum(r['doubtful'] for r in rows)}/{nf} | "
+                     f"{sum(r['flagged_wrong'] for r in rows)} | {sum(r['wrong'] for r in rows)} |")
+    allrows = [r for rr in acc.values() for r in rr]
+    lines += ["", "By side face (all groups):", "",
+              "| side face | scenes | strip px (median, range) | p90 abs dD | p90 abs dCD | doubtful features | "
+              "silently wrong |", "|---|---|---|---|---|---|---|"]
+    for face in ("visible", "hidden"):
+        rows = [r for r in allrows if r["side_face"] == face]
+        st = [r["strip_px"] for r in rows]
+        if not rows:
+            continue
+        lines.append(f"| {face} | {len(rows)} | {np.median(st):.1f} ({min(st):.1f} .. {max(st):.1f}) | "
+                     f"{1e3 * pct([e for r in rows for e, _ in r['D']], 90):.2f} | "
+                     f"{1e3 * pct([e for r in rows for e, _ in r['CD']], 90):.2f} | "
+                     f"{sum(r['doubtful'] for r in rows)}/{sum(r['n_features'] for r in rows)} | "
+                     f"{sum(r['wrong'] for r in rows)} |")
+    lines += ["", "By texture (all groups):", "", "| texture | holes found | p90 abs dD | p90 abs dCD | doubtful features |",
+              "|---|---|---|---|---|"]
+    for tex in TEXTURES:
+        rows = [r for r in allrows if r["texture"] == tex]
+        lines.append(f"| {tex} | {sum(r['holes'] for r in rows)}/{sum(r['n_holes'] for r in rows)} | "
+                     f"{1e3 * pct([e for r in rows for e, _ in r['D']], 90):.2f} | "
+                     f"{1e3 * pct([e for r in rows for e, _ in r['CD']], 90):.2f} | "
+                     f"{sum(r['doubtful'] for r in rows)}/{sum(r['n_features'] for r in rows)} |")
+    return acc, timings
+
+
+def speed_table(rows, lines):
+    table = [r for r in rows if "wall_2d" in r]
+    st = {k: np.median([r["stages"][k] for r in rows if k in r["stages"]]) for k in rows[0]["stages"]}
+    lines += ["", f"## Speed (median over {len(rows)} scenes, cloud {int(np.median([r['n_points'] for r in rows]))} "
+              f"points median, max {max(r['n_points'] for r in rows)})", "", "| fused stage | ms |", "|---|---|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in st.items()]
+    tf = 1e3 * np.median([r["wall"] for r in table])
+    t2 = 1e3 * np.median([r["wall_2d"] for r in table])
+    lines += ["", f"On the {len(table)} table scenes, same process:", "",
+              "| mode | median wall ms per scene | median CPU ms | wall ratio to 2d |", "|---|---|---|---|",
+              f"| fused | {tf:.0f} | {1e3 * np.median([r['cpu'] for r in table]):.0f} | {tf / t2:.2f} |",
+              f"| 2d | {t2:.0f} | {1e3 * np.median([r['cpu_2d'] for r in table]):.0f} | 1.00 |"]
+
+
+def repeat_section(runs, size, lines):
+    # One fibre plate whose side face the camera sees as a strip 4 - 8 px wide (the first such seed).
+    for seed in range(2, 200):
+        s = simulate_plate(seed, texture="fibre", image_size=tuple(size), side_face="visible")
+        strip = s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"]
+        if 4.0 <= strip <= 8.0:
+            break
+    results, truth = simulated_runs(seed, runs, texture="fibre", image_size=size, config=MeasureConfig(),
+                                    side_face="visible")
+    kept = [r for r in results if r["holes"]]
+    stats = repeat_stats(kept, truth=truth, crb=sim_crb(truth, kept[0]))
+    n_doubt = sum(f.get("verdict") == "doubtful" for r in kept for f in r["holes"] + r["critical_dimensions"])
+    lines += ["", f"## Repeatability: {runs} captures of one fibre plate (seed {seed}), side face visible as a "
+              f"{strip:.1f} px strip, fresh noise", "",
+              "| feature | mean mm | std um | repeatability % | bias (mean - truth) um | CRB um | std / CRB |",
+              "|---|---|---|---|---|---|---|"]
+    for f in stats["features"]:
+        lines.append(f"| {f['name']} | {f['mean_mm']:.5f} | {1e3 * f['std_mm']:.3f} | {f['repeatability_pct']:.4f} | "
+                     f"{1e3 * f.get('bias_mm', float('nan')):+.2f} | {1e3 * f.get('crb_mm', float('nan')):.3f} | "
+                     f"{f.get('std_over_crb', float('nan')):.2f} |")
+    lines.append(f"\nmissed detections: {stats['missed_detections']}; doubtful features over the runs: {n_doubt} "
+                 f"(paper: std 18 um on D, 137 um on CD)")
+
+
+def fringe_section(lines, seeds=(1, 2)):
+    """`sim fringe` -> `reconstruct fringe` -> `measure`, dark table (masked by the decoder) and bright."""
+    from fusedge.cli.app import run
+    import json
+
+    lines += ["", "## Fringe chain: sim fringe -> reconstruct fringe -> measure (1280 x 960 px, 0.025 mm/px)", "",
+              "| seed | table | cloud points | holes found | dD um | dCD um | verdicts | exit |", "|---|---|---|---|---|---|---|---|"]
+    for seed in seeds:
+        for name, alb in (("dark (0.03)", 0.03), ("bright (0.4)", 0.4)):
+            with tempfile.TemporaryDirectory() as tmp:
+                t = Path(tmp)
+                run(["sim", "fringe", "--seed", str(seed), "--out", str(t / "s"), "--table-albedo", str(alb),
+                     "--image-size", "1280", "960", "--mm-per-px", "0.025"])
+                run(["reconstruct", "fringe", str(t / "s"), "--calib", str(t / "s" / "FRINGE.json"), "--out", str(t / "r")])
+                code = run(["measure", "--image", str(t / "r" / "texture.png"), "--cloud", str(t / "r" / "cloud.ply"),
+                            "--calib", str(t / "r" / "calib.json"), "--out", str(t / "m")])
+                truth = json.loads((t / "s" / "truth.json").read_text())
+                res = json.loads((t / "m" / "result.json").read_text()) if (t / "m" / "result.json").exists() else None
+                dD, dCD, verd = [], [], []
+                for i, h in enumerate(truth["holes"]):
+                    c = np.asarray(h["centre_mm"], float)
+                    cand = [(np.linalg.norm(np.asarray(x["center_mm"]) - c), k) for k, x in enumerate(res["holes"])] if res else []
+                    if not cand or min(cand)[0] > 0.3:
+                        continue
+                    k = min(cand)[1]
+                    dD.append(1e3 * (res["holes"][k]["diameter_mm"] - h["diameter_mm"]))
+                    verd.append(res["holes"][k]["verdict"])
+                    cd = [x for x in res["critical_dimensions"] if x["hole"] == k]
+                    if cd:
+                        dCD.append(1e3 * (cd[0]["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]))
+                npts = res["cloud"]["n_points"] if res else 0
+                lines.append(f"| {seed} | {name} | {npts} | {len(dD)}/{len(truth['holes'])} | "
+                             f"{', '.join(f'{v:+.2f}' for v in dD)} | {', '.join(f'{v:+.2f}' for v in dCD)} | "
+                             f"{', '.join(verd)} | {code} |")
+            print(f"fringe seed {seed} {name} done", file=sys.stderr)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--per-texture", type=int, default=10)
+    ap.add_argument("--per-group", type=int, default=20)
     ap.add_argument("--repeat-runs", type=int, default=30)
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
+    ap.add_argument("--no-fringe", action="store_true")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure.md"))
-    ap.add_argument("--speed-only", action="store_true", help="only the speed table (fused vs 2d), wall and CPU time")
     a = ap.parse_args(argv)
-    lines = [f"# fusedge measure benchmark", "", f"machine: {machine()}", "",
-             f"{a.per_texture} scenes per texture, {a.size[0]} x {a.size[1]} px, seeds 100.., truth from `fusedge sim plate`.", ""]
-    modes = ("fused", "2d", "3d")
-    acc = {m: {"found": 0, "n": 0, "dD": [], "dCD": []} for m in modes}
-    per_tex = {}
-    times = {m: [] for m in modes}
-    cpu = {m: [] for m in modes}
-    if a.speed_only:
-        modes = ("fused", "2d")
-    stages = []
-    npts = []
-    for tex in ("plain", "fibre", "shiny"):
-        per_tex[tex] = {"found": 0, "n": 0, "dD": [], "dCD": []}
-        for k in range(a.per_texture):
-            seed = 100 + k + {"plain": 0, "fibre": 1000, "shiny": 2000}[tex]
-            s = simulate_plate(seed, texture=tex, image_size=tuple(a.size))
-            cam = camera_from_dict(s.calib)
-            npts.append(len(s.cloud_mm))
-            for mode in modes:
-                t0, c0 = time.perf_counter(), time.process_time()
-                m = measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode=mode))
-                times[mode].append(time.perf_counter() - t0)
-                cpu[mode].append(time.process_time() - c0)
-                if mode == "fused":
-                    stages.append(m.timing_ms)
-                e = errors(s, m)
-                for key in ("found", "n"):
-                    acc[mode][key] += e[key]
-                acc[mode]["dD"] += e["dD"]
-                acc[mode]["dCD"] += e["dCD"]
-                if mode == "fused":
-                    for key in ("found", "n"):
-                        per_tex[tex][key] += e[key]
-                    per_tex[tex]["dD"] += e["dD"]
-                    per_tex[tex]["dCD"] += e["dCD"]
-            print(f"{tex} seed {seed} done", file=sys.stderr)
-    if a.speed_only:
-        lines += ["| mode | median wall ms | median CPU ms | wall ratio to 2d |", "|---|---|---|---|"]
-        for mode in modes:
-            lines.append(f"| {mode} | {1e3 * np.median(times[mode]):.0f} | {1e3 * np.median(cpu[mode]):.0f} | "
-                         f"{np.median(times[mode]) / np.median(times['2d']):.2f} |")
-        st = {k: np.median([t[k] for t in stages if k in t]) for k in stages[0]}
-        lines += ["", f"fused stages (median ms, {len(stages)} scenes, cloud median {int(np.median(npts))} points, "
-                  f"max {max(npts)}): " + ", ".join(f"{k} {v:.0f}" for k, v in st.items())]
-        text = "\n".join(lines) + "\n"
-        print(text)
-        return 0
-    lines += ["## Accuracy against truth (um)", "",
-              "| mode | holes found | median abs dD | 90th pct abs dD | max abs dD | median abs dCD | 90th pct abs dCD |",
-              "|---|---|---|---|---|---|---|"]
-    for mode in modes:
-        r = acc[mode]
-        lines.append(f"| {mode} | {r['found']}/{r['n']} ({100 * r['found'] / max(r['n'], 1):.0f} %) | "
-                     f"{1e3 * pct(r['dD'], 50):.2f} | {1e3 * pct(r['dD'], 90):.2f} | {1e3 * pct(r['dD'], 100):.2f} | "
-                     f"{1e3 * pct(r['dCD'], 50):.2f} | {1e3 * pct(r['dCD'], 90):.2f} |")
-    lines += ["", "fused mode by texture:", "", "| texture | holes found | median abs dD | 90th pct abs dD | median abs dCD |",
-              "|---|---|---|---|---|"]
-    for tex, r in per_tex.items():
-        lines.append(f"| {tex} | {r['found']}/{r['n']} | {1e3 * pct(r['dD'], 50):.2f} | {1e3 * pct(r['dD'], 90):.2f} | "
-                     f"{1e3 * pct(r['dCD'], 50):.2f} |")
-    st = {k: np.median([t[k] for t in stages if k in t]) for k in stages[0]}
-    lines += ["", f"## Speed (median over {len(stages)} scenes, cloud {int(np.median(npts))} points median, "
-              f"max {max(npts)})", "",
-              "| fused stage | ms |", "|---|---|"]
-    lines += [f"| {k} | {v:.0f} |" for k, v in st.items()]
-    tf, t2, t3 = (np.median(times[m]) * 1e3 for m in modes)
-    cf, c2, c3 = (np.median(cpu[m]) * 1e3 for m in modes)
-    lines += ["", "| mode | median wall ms per scene | median CPU ms | wall ratio to 2d |", "|---|---|---|---|",
-              f"| fused | {tf:.0f} | {cf:.0f} | {tf / t2:.2f} |", f"| 2d | {t2:.0f} | {c2:.0f} | 1.00 |",
-              f"| 3d | {t3:.0f} | {c3:.0f} | {t3 / t2:.2f} |"]
+    t0 = time.perf_counter()
+    lines = ["# fusedge measure benchmark", "", f"machine: {machine_line()}", "",
+             f"{3 * a.per_group} plate scenes, {a.size[0]} x {a.size[1]} px, truth from `fusedge sim plate`.", ""]
+    _, rows = run_groups(a.per_group, a.size, lines)
     if a.repeat_runs >= 2:
-        seed, tex = 2, "fibre"
-        results, truth = simulated_runs(seed, a.repeat_runs, texture=tex, image_size=a.size, config=MeasureConfig())
-        stats = repeat_stats([r for r in results if r["holes"]], truth=truth, crb=sim_crb(truth, results[0]))
-        lines += ["", f"## Repeatability: {a.repeat_runs} captures of one {tex} plate (seed {seed}), fresh noise", "",
-                  "| feature | mean mm | std um | repeatability % | bias um | CRB um | std / CRB |", "|---|---|---|---|---|---|---|"]
-        for f in stats["features"]:
-            lines.append(f"| {f['name']} | {f['mean_mm']:.5f} | {1e3 * f['std_mm']:.3f} | {f['repeatability_pct']:.4f} | "
-                         f"{1e3 * f.get('bias_mm', float('nan')):+.2f} | {1e3 * f.get('crb_mm', float('nan')):.3f} | "
-                         f"{f.get('std_over_crb', float('nan')):.2f} |")
-        lines.append(f"\nmissed detections: {stats['missed_detections']} (paper: std 18 um on D, 137 um on CD)")
+        repeat_section(a.repeat_runs, a.size, lines)
+    if not a.no_fringe:
+        fringe_section(lines)
+    speed_table(rows, lines)
+    lines += ["", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
     text = "\n".join(lines) + "\n"
     print(text)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

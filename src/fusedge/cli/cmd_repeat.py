@@ -36,6 +36,9 @@ def repeat_cmd(
     manifest: Path = typer.Option(None, "--manifest", help="Folder of capture folders, or CSV image,cloud,calib."),
     texture: str = typer.Option("fibre", "--texture", help="With --sim: plain, fibre or shiny."),
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="With --sim: W H."),
+    background: str = typer.Option("table", "--background", help="With --sim: table or void."),
+    backlight: bool = typer.Option(False, "--backlight", help="With --sim: bright background."),
+    side_face: str = typer.Option("auto", "--side-face", help="With --sim: visible, hidden or auto."),
     mode: str = typer.Option("fused", "--mode", help="fused, 2d or 3d."),
     as_json: bool = typer.Option(False, "--json", help="Print repeat.json."),
 ) -> None:
@@ -49,7 +52,8 @@ def repeat_cmd(
     cfg = MeasureConfig(mode=mode)
     crb = {}
     if sim is not None:
-        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
+        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg,
+                                        background=background, backlight=backlight, side_face=side_face)
         results = [r for r in results if r["holes"]]
         if results:
             crb = sim_crb(truth, results[0])
@@ -63,6 +67,7 @@ def repeat_cmd(
                 continue
     stats = repeat_stats(results, truth=truth, crb=crb)
     stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
+                       **({"background": background, "backlight": backlight, "side_face": side_face} if sim is not None else {}),
                        "manifest": str(manifest) if manifest else None, "mode": mode}
     out.mkdir(parents=True, exist_ok=True)
     plot_repeat(stats, out / "repeat.png")

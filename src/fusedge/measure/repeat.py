@@ -168,8 +168,9 @@ def sim_crb(truth: dict, result: dict) -> dict:
     return out
 
 
-def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, progress=None):
-    """Measure ``runs`` simulated captures of one geometry (noise_seed = 0..runs-1)."""
+def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, progress=None, **scene_kw):
+    """Measure ``runs`` simulated captures of one geometry (noise_seed = 1000..1000 + runs - 1);
+    ``scene_kw`` (background, backlight, side_face, overrides) go to the simulator."""
     from fusedge.geometry.camera import Camera
     from fusedge.io.calibration import camera_from_dict
     from fusedge.measure.pipeline import measure_part
@@ -177,7 +178,7 @@ def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, pr
 
     results, truth = [], None
     for k in range(runs):
-        scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k)
+        scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k, **scene_kw)
         cam: Camera = camera_from_dict(_plain(scene.calib))
         if truth is None:
             truth = _plain(scene.truth)
