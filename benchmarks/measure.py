@@ -62,7 +62,7 @@ def line_found(truth_line, lines, frame_tol_mm=0.5, angle_tol_deg=2.0):
 def score(scene, m) -> dict:
     """Features of one scene against the truth: found flags, errors (mm) and verdicts."""
     tr = scene.truth
-    exit0 = bool(m.holes)  # run_measure exits 3 when no hole is found
+    exit0 = bool(m.holes)  # `fusedge measure` exits 3 when no hole is found
     out = {"holes": 0, "n_holes": len(tr["holes"]), "line": False, "D": [], "CD": [], "wrong": 0,
            "flagged_wrong": 0, "doubtful": 0, "n_features": 0}
     j = line_found(tr["lines"][0], m.lines)
