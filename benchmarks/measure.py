@@ -80,6 +80,16 @@ def score(scene, m) -> dict:
         mcd = [x for x in m.critical_dimensions if x["hole"] == k and x["line"] == j] if j is not None else []
         if mcd:
             out["CD"].append((mcd[0]["distance_mm"] - tcd["distance_mm"], mcd[0]["verdict"]))
+    out["features"] = [{"kind": "hole", "err_mm": float(hk.diameter_mm - tr["holes"][i]["diameter_mm"]),
+                        "verdict": hk.verdict, "quality": {k: v for k, v in hk.quality.items() if k != "edge_choice"}}
+                       for i, h in enumerate(tr["holes"]) for hk in m.holes
+                       if np.linalg.norm(np.asarray(hk.center_mm) - np.asarray(h["center_mm"])) < 0.3]
+    if j is not None:
+        q = m.lines[j].quality
+        cds = [e for e, _ in out["CD"]]
+        out["features"].append({"kind": "line", "err_mm": float(max(cds, key=abs)) if cds else None,
+                                "verdict": m.lines[j].verdict,
+                                "quality": {k: v for k, v in q.items() if k != "edge_choice"}})
     for err, verdict in out["D"] + out["CD"]:
         out["n_features"] += 1
         out["doubtful"] += verdict != "ok"
@@ -248,12 +258,19 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat-runs", type=int, default=30)
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
     ap.add_argument("--no-fringe", action="store_true")
+    ap.add_argument("--dump", help="also write every feature's error, verdict and quality block to this JSON file")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure.md"))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     lines = ["# fusedge measure benchmark", "", f"machine: {machine_line()}", "",
              f"{3 * a.per_group} plate scenes, {a.size[0]} x {a.size[1]} px, truth from `fusedge sim plate`.", ""]
     _, rows = run_groups(a.per_group, a.size, lines)
+    if a.dump:
+        import json
+
+        Path(a.dump).write_text(json.dumps([{k: r[k] for k in ("seed", "texture", "side_face", "background",
+                                                                "strip_px", "features")} for r in rows],
+                                           default=lambda o: np.asarray(o).tolist()))
     if a.repeat_runs >= 2:
         repeat_section(a.repeat_runs, a.size, lines)
     if not a.no_fringe:

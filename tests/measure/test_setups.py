@@ -129,3 +129,26 @@ def test_specular_gap_in_a_void_scene_is_not_a_hole(errors_vs_truth):
     d_err, _, cd_err, found = errors_vs_truth(s, m)
     assert found == 1 and len(m.holes) == 1
     assert abs(d_err[0]) < 0.003 and abs(cd_err[0]) < 0.003
+
+
+def test_cli_reports_doubtful_and_a_recipe_fails_it(cli, tmp_path):
+    """`fusedge measure` on the hidden-top-edge scene: exit 0 without a recipe but every doubtful
+    feature named in the summary; under a recipe whose tolerances the (wrong) values would meet, the
+    doubtful CD fails and the command exits 1."""
+    from fusedge.sim.plate import write_plate_scene
+
+    s = scene(400, "plain", "void", False, "visible")
+    f = write_plate_scene(s, tmp_path / "scene")
+    args = ["measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", tmp_path / "o"]
+    code, out, err = cli(*args)
+    assert code == 0, err
+    assert "L0  boundary" in out and "DOUBTFUL: the camera sees the side face" in out
+    assert "CD0" in out and "DOUBTFUL: L0 doubtful" in out and "feature(s) DOUBTFUL" in out
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    cd = r["critical_dimensions"][0]
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(f'[[critical_dimensions]]\nname = "CD1"\nhole = 0\ndistance_mm = {cd["distance_mm"]:.6f}\n'
+                      'tolerance_mm = 0.5\n')
+    code, out, err = cli(*args, "--recipe", recipe)
+    assert code == 1, err
+    assert "recipe CD1:" in out and "FAIL (doubtful)" in out

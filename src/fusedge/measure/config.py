@@ -28,7 +28,7 @@ class MeasureConfig:
     min_ok_coverage_deg: float = 300.0  # hole rim seen over at least this angle
     min_ok_line_coverage: float = 0.6   # boundary edge points over at least this fraction of its length
     max_rms_over_expected: float = 8.0  # fit rms / expected edge noise (D.1) ...
-    rms_floor_px: float = 0.25          # ... unless the rms is below this anyway
+    rms_floor_px: float = 0.5           # ... unless the rms is below this anyway (fibre texture: up to ~0.3 px)
     min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
     max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
 

@@ -319,6 +319,10 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     holes, lines = [], []
     tic = time.perf_counter()
     if cfg.mode == "3d":
+        # The 3-D edges alone: located to the point spacing and biased by the sensor's diffraction
+        # band (tens of um); every feature says so.
+        why3d = ["3-D edges only (--mode 3d): located to the point spacing and the sensor's edge band"]
+        q3d = {"doubtful_because": why3d}
         for ch in coarse_h:
             c3 = frame.to_3d(ch.center_ab_mm)[0]
             holes.append(Hole(center_mm=c3, diameter_mm=2 * ch.radius_mm, center_px=camera.project(c3[None])[0],
@@ -326,14 +330,14 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                               sigma_center_mm=ch.rms_mm * np.sqrt(2 / max(ch.n_points, 1)),
                               sigma_diameter_mm=2 * ch.rms_mm / np.sqrt(max(ch.n_points, 1)),
                               coverage_deg=ch.coverage_deg, source="3d", edge_uv_px=np.zeros((0, 2)),
-                              center_ab_mm=ch.center_ab_mm))
+                              center_ab_mm=ch.center_ab_mm, quality=q3d, verdict="doubtful"))
         for cl in coarse_l:
             lines.append(Line(point_mm=frame.to_3d(cl.point_ab_mm)[0],
                               direction=frame.direction_to_3d(cl.direction_ab)[0], fit_rms_mm=cl.rms_mm,
                               n_edge_points=cl.n_points, sigma_offset_mm=cl.rms_mm / np.sqrt(max(cl.n_points, 1)),
                               sigma_angle_rad=float("nan"), length_mm=cl.length_mm, source="3d",
                               edge_uv_px=np.zeros((0, 2)), point_ab_mm=cl.point_ab_mm,
-                              direction_ab=cl.direction_ab))
+                              direction_ab=cl.direction_ab, quality=q3d, verdict="doubtful"))
     else:
         if cfg.mode == "fused":
             seeds_h = [(ch.center_ab_mm, ch.radius_mm, ch.empty) for ch in coarse_h]
