@@ -63,3 +63,25 @@ def test_roi_mask_limits_edges():
     e = canny_subpixel(img, mask=mask, bbox=(50, 40, 90, 80))
     assert len(e) > 0 and np.all((e.uv_px[:, 0] >= 49.5) & (e.uv_px[:, 0] <= 90))
     assert np.all((e.uv_px[:, 1] >= 40) & (e.uv_px[:, 1] < 80))
+
+
+def test_weaker_parallel_edge_found_with_threshold_from_peak():
+    """A side-face strip: a strong step and, 8 px beyond, a weak one (a third of its height). The
+    default threshold (the 90th percentile of the ROI's gradient) rises above the weak edge's peak;
+    ``high_fraction_of_peak`` keeps it. Both are located to 0.01 px (they are 8 px apart: > 5 sigma)."""
+    h, w = 80, 120
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    s = np.hypot(1.0, np.sqrt(1 / 12))
+    step = lambda x0: 0.5 * (1 + erf((xx - x0) / (np.sqrt(2) * s)))  # noqa: E731
+    img = 40 + 40 * step(50.3) + 125 * step(58.3)  # weak step at 50.3, strong at 58.3
+    mask = np.zeros((h, w), bool)
+    mask[:, 40:70] = True
+    default = canny_subpixel(img, mask=mask, sigma_px=1.0)
+    peak = canny_subpixel(img, mask=mask, sigma_px=1.0, high_fraction_of_peak=0.25)
+    rows = lambda e: (e.uv_px[:, 1] > 5) & (e.uv_px[:, 1] < 75)  # noqa: E731
+    xd = default.uv_px[rows(default), 0]
+    xp = peak.uv_px[rows(peak), 0]
+    assert np.all(np.abs(xd - 58.3) < 0.01)  # the weak edge is lost
+    weak, strong = xp[xp < 54], xp[xp >= 54]
+    assert len(weak) > 60 and len(strong) > 60
+    assert np.abs(weak - 50.3).max() < 0.01 and np.abs(strong - 58.3).max() < 0.01

@@ -89,3 +89,55 @@ def test_laplacian_edges_ring(rng):
     # eq. (4): the near-side cell of a 2 mm step has lap ~ +2 mm; ring one cell wide outside the rim.
     assert len(r) > 100
     assert np.all((r > 1.5 - 0.02) & (r < 1.5 + 2 * PITCH + 0.02))
+
+
+def _void_plate_cloud(rng, hole_r=1.2, gap=(2.5, -2.0, 0.6)):
+    """Plate top at z=100 over a void: no points beyond the boundary x > 3 nor in a round through-hole
+    at the origin; a small round gap (a specular spot, radius ``gap[2]``) elsewhere on the top."""
+    x, y = np.meshgrid(np.arange(-5, 5, PITCH), np.arange(-4, 4, PITCH))
+    x, y = x.ravel(), y.ravel()
+    keep = (x <= 3.0) & (x**2 + y**2 >= hole_r**2) & ((x - gap[0]) ** 2 + (y - gap[1]) ** 2 >= 0.1**2)
+    P = np.column_stack([x, y, 100.0 + rng.normal(0, 0.005, x.size)])[keep]
+    return P
+
+
+def test_void_segmentation_keeps_holes_and_outside_open(rng):
+    """Nothing behind the part: the outside (reaching the end of the data) and the round floorless
+    hole stay open; a small gap on the top is filled."""
+    P = _void_plate_cloud(rng)
+    g = build_ortho_grid(P)  # spans the data only: it ends at the boundary x = 3
+    seg = segment_top_surface(g)
+    xy = g.origin_mm + np.stack(np.meshgrid(np.arange(g.shape[1]), np.arange(g.shape[0])), -1) * g.pitch_mm
+    r = np.hypot(xy[..., 0], xy[..., 1])
+    assert not seg.top_mask[r < 1.0].any()  # the hole stays open (round, 1.2 mm radius)
+    gx, gy = 2.5, -2.0
+    small = np.hypot(xy[..., 0] - gx, xy[..., 1] - gy) < 0.08
+    assert seg.top_mask[small].all()  # the 0.1 mm specular spot is filled
+    # Step edges ring the hole; the boundary is the end of the data's hull here (the measure stage
+    # adds the camera's footprint to the field of view to make it an edge).
+    e = step_edges(g, seg.top_mask, support_mask=seg.support_mask)
+    d = np.hypot(e.points_mm[:, 0], e.points_mm[:, 1])
+    assert np.all(np.abs(d - 1.2) < 4 * PITCH)
+
+
+def test_outer_envelope_moves_the_line_to_the_edge(rng):
+    """Border cells of a top surface whose edge band (0.3 mm) lost 70 % of its points: the fit through
+    them lies inside the edge; the envelope is within two cells of it."""
+    from fusedge.edges3d.features import _outer_envelope
+    from fusedge.geometry.fit2d import fit_line
+
+    x = np.arange(0, 20, PITCH)
+    pts = []
+    for xi in x:
+        depth = 0.0
+        while True:  # cells from the edge (y = 0) inward; each survives with probability 0.3 in the band
+            if depth > 0.3 or rng.random() < 0.3:
+                pts.append((xi, -depth))
+                break
+            depth += PITCH
+    pts = np.array(pts)
+    lf = fit_line(pts, robust=False)
+    assert abs(lf.point[1]) > 2 * PITCH  # the plain fit is biased inside (toward -y)
+    side = 1.0 if lf.normal[1] < 0 else -1.0  # the part lies toward -y
+    p = _outer_envelope(lf, side, pts, reach_mm=0.6)
+    assert abs(p[1]) < 2 * PITCH
