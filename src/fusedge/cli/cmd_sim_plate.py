@@ -15,8 +15,9 @@ def _human(r: dict) -> str:
     face = f"side face seen as a {strip:.1f} px strip" if strip > 0 else "side face hidden"
     lines = [f"plate scene, seed {r['seed']} (noise seed {r['noise_seed']}), texture {r['texture']}, "
              f"{r['image_size'][0]} x {r['image_size'][1]} px at {r['mm_per_px']:.5f} mm/px, "
-             f"{r['n_points']} cloud points",
-             f"  background {r['background']}{' (back-lit)' if r['backlight'] else ''}, {face}"]
+             f"{r['n_points']} cloud points"]
+    if r["setup_options"]:  # the set-up line when a set-up option was given
+        lines.append(f"  background {r['background']}{' (back-lit)' if r['backlight'] else ''}, {face}")
     for h, cd in zip(r["holes"], r["critical_dimensions"]):
         lines.append(f"  hole {h['index']}: diameter {h['diameter_mm']:.4f} mm at ({h['center_px'][0]:.2f}, "
                      f"{h['center_px'][1]:.2f}) px, CD to the boundary {cd['distance_mm']:.4f} mm")
@@ -65,4 +66,5 @@ def sim_plate_cmd(
         "critical_dimensions": t["critical_dimensions"],
         "files": {k: str(p) for k, p in files.items()},
     }
-    emit(result, as_json, _human)
+    setup = (background != "table" or backlight or side_face != "auto" or background_level is not None)
+    emit(result, as_json, lambda r: _human({**r, "setup_options": setup}))

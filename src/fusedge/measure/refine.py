@@ -445,6 +445,12 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     nrm = np.array([-d[1], d[0]])
     s = 1.0 if object_side is None else float(np.sign(object_side) or 1.0)
     lo, hi = (-inner_mm, outer_mm) if object_side is not None else (-inner_mm, inner_mm)
+    if object_side is not None:
+        # Where the camera sees the side face, the ROI reaches one predicted strip further off the
+        # part, so that the strip's far edge is seen too (it names the top edge).
+        vis0, strip0 = face_strip_prediction(cam, frame, p0, -s * nrm, thickness_mm)
+        if vis0 and strip0 is not None and strip0 > 0:
+            lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
     t = np.linspace(-200, 200, 4001)
     uv = _project_ab(cam, frame, p0 + t[:, None] * d)
