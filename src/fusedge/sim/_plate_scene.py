@@ -199,6 +199,8 @@ def truth_record(geom, camera, prm: dict, *, mpp_scale, seed, noise_seed, textur
     cds = [{"hole": i, "line": 0, "distance_mm": float(c - geom.hole_centres_uv_mm[i] @ m)} for i in range(len(holes))]
     cloud_keys = ("cloud_pitch_mm", "cloud_pitch_drawn_mm", "depth_noise_mm", "outlier_fraction", "edge_band_mm",
                   "edge_dropout", "edge_mix_fraction", "max_cloud_points")
+    # The set-up keys (background ... side_face_strip_mm) are there for plate scenes; other scenes
+    # that reuse this record may not draw them.
     image_keys = ("exposure_gl", "ambient", "albedo_top", "albedo_wall", "albedo_side", "albedo_table",
                   "background", "backlight", "background_level", "side_face", "side_face_strip_mm",
                   "blur_sigma_px", "noise_sigma_gl", "shot_gain_gl", "supersample")
@@ -219,7 +221,7 @@ def truth_record(geom, camera, prm: dict, *, mpp_scale, seed, noise_seed, textur
                         "edge_normal_uv": m, "edge_offset_mm": c},
         "params": {"seed": int(seed), "texture": texture, **drawn, "thickness_mm": geom.thickness_mm,
                    "image_size": list(camera.image_size), "dist": camera.dist,
-                   "image": {k: prm[k] for k in image_keys}, "cloud": {k: prm[k] for k in cloud_keys}},
+                   "image": {k: prm[k] for k in image_keys if k in prm}, "cloud": {k: prm[k] for k in cloud_keys}},
         "capture": {"noise_seed": int(noise_seed), "n_supersampled_px": int(n_edge_px), **cloud_facts},
     }
 
