@@ -18,6 +18,9 @@ def repeat_cmd(
     manifest: Path = typer.Option(None, "--manifest", help="Folder of capture folders, or CSV image,cloud,calib."),
     texture: str = typer.Option("fibre", "--texture", help="With --sim: plain, fibre or shiny."),
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="With --sim: W H."),
+    background: str = typer.Option("table", "--background", help="With --sim: table or void (nothing behind the part)."),
+    backlight: bool = typer.Option(False, "--backlight", help="With --sim: bright background (back-light)."),
+    side_face: str = typer.Option("auto", "--side-face", help="With --sim: visible, hidden or auto."),
     mode: str = typer.Option("fused", "--mode", help="fused, 2d or 3d."),
     cloud_scale: float = CLOUD_SCALE_OPTION,
     recipe: Path = typer.Option(None, "--recipe", help="TOML recipe: tolerances (and reference_mm) for a type-1 gauge study (Cg/Cgk)."),
@@ -29,7 +32,8 @@ def repeat_cmd(
     from fusedge.report.repeat import repeat_summary
 
     stats = repeat_files(out, sim=sim, manifest=manifest, runs=runs, texture=texture, image_size=image_size,
-                         mode=mode, cloud_scale=cloud_scale, recipe=recipe)
+                         mode=mode, cloud_scale=cloud_scale, recipe=recipe, background=background,
+                         backlight=backlight, side_face=side_face)
     if report:
         from fusedge.report.html import write_report
 

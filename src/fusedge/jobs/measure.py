@@ -15,6 +15,7 @@ from fusedge.measure.pipeline import measure_part
 from fusedge.measure.recipe import evaluate_recipe, read_recipe
 from fusedge.report.measure import measure_result, write_measure_outputs
 
+
 __all__ = ["measure_files"]
 
 
@@ -67,8 +68,8 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     if not m.holes:
         why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
         raise NothingFoundError(f"{image}: no hole found ({m.mode} mode; {why})")
-    result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict()) if rec is not None else None,
-                            recipe_path=rec.path if rec is not None else None)
+    result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict())
+                            if rec is not None else None, recipe_path=rec.path if rec is not None else None)
     if out_dir is not None:
         write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
     return result
