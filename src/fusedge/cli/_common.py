@@ -25,7 +25,9 @@ FLAGS: dict[str, str] = {
     "depth_scale": "--depth-scale", "unwrap": "--unwrap", "max_order_residual": "--max-order-residual",
     "min_modulation": "--min-modulation", "edge_px": "--edge-px", "stripe_method": "--stripe",
     "icp_method": "--icp", "pitch_mm": "--pitch", "platform_threshold_mm": "--platform-threshold",
-    "workers": "--workers",
+    "workers": "--workers", "model": "--model", "method": "--method", "rigid_method": "--rigid-method",
+    "range_px_mm": "--range-px-mm", "mm_per_px": "--mm-per-px", "noise_gl": "--noise-gl",
+    "blur_sigma_px": "--blur", "place_deg": "--place-deg", "place_mm": "--place-mm",
 }
 
 

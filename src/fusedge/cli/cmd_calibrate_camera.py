@@ -9,8 +9,6 @@ import typer
 from fusedge.cli._apps import calibrate_app
 from fusedge.cli._common import JSON_OPTION, emit
 from fusedge.errors import InputError
-from fusedge.io._atomic import write_json_atomic
-from fusedge.reconstruct.calibrate_camera import calibrate_camera, calibration_dict, find_board_corners
 
 
 def _parse_pattern(text: str) -> tuple[int, int]:
@@ -46,6 +44,9 @@ def calibrate_camera_cmd(
 ) -> None:
     """Calibrate a camera from checkerboard photos; writes fusedge's calibration JSON."""
     import cv2
+
+    from fusedge.io._atomic import write_json_atomic
+    from fusedge.reconstruct.calibrate_camera import calibrate_camera, calibration_dict, find_board_corners
 
     if square <= 0:
         raise InputError(f"--square-mm must be > 0, got {square}")

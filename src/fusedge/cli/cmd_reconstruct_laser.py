@@ -8,8 +8,11 @@ import typer
 
 from fusedge.cli._apps import reconstruct_app
 from fusedge.cli._common import JSON_OPTION, emit
-from fusedge.reconstruct.laser.registration import REFINE_METHODS
-from fusedge.reconstruct.laser.stripes import METHODS
+
+# the stage's reconstruct.laser.stripes.METHODS and registration.REFINE_METHODS (a test keeps them equal):
+# named here so that `fusedge --help` does not import the stage
+STRIPE_METHODS_HELP = "gaussian, centroid, skeleton"
+ICP_METHODS_HELP = "none, point_to_point, point_to_plane"
 
 
 @reconstruct_app.command("laser")
@@ -17,8 +20,8 @@ def reconstruct_laser_cmd(
     scan_dir: Path = typer.Argument(..., help="Folder with the view folders named in LASER.json."),
     calib: Path = typer.Option(..., "--calib", help="LASER.json (sheet-of-light or paper2009 kind)."),
     out: Path = typer.Option(..., "--out", help="Output folder (cloud.ply, views/, height.tiff, mesh.*, result.json)."),
-    stripe: str = typer.Option("gaussian", "--stripe", help=f"Stripe centre: {', '.join(METHODS)}."),
-    icp: str = typer.Option("none", "--icp", help=f"Final ICP after the height-image alignment: {', '.join(REFINE_METHODS)}."),
+    stripe: str = typer.Option("gaussian", "--stripe", help=f"Stripe centre: {STRIPE_METHODS_HELP}."),
+    icp: str = typer.Option("none", "--icp", help=f"Final ICP after the height-image alignment: {ICP_METHODS_HELP}."),
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),

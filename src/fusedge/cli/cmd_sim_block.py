@@ -8,8 +8,6 @@ import typer
 
 from fusedge.cli._apps import sim_app
 from fusedge.cli._common import JSON_OPTION, emit
-from fusedge.errors import InputError
-from fusedge.sim.block import render_block_scene, write_block_scene
 
 
 def _human(r: dict) -> str:
@@ -31,16 +29,6 @@ def sim_block_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Render the block: range image (float32 TIFF, depth mm) and intensity image related by a random affine."""
-    if out.exists() and not out.is_dir():
-        raise InputError("--out must be a folder, this is a file", out)
-    if not (0.05 <= range_px_mm <= 10):
-        raise InputError(f"--range-px-mm must be in [0.05, 10], got {range_px_mm}")
-    from fusedge.sim.block import make_block
+    from fusedge.jobs.sim import sim_block_files
 
-    scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
-    files = write_block_scene(scene, out)
-    t = scene.truth_dict()
-    result = {"schema_version": 1, "seed": seed, "range_shape": t["range_shape"],
-              "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
-              "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
-    emit(result, as_json, _human)
+    emit(sim_block_files(out, seed=seed, range_px_mm=range_px_mm, nominal=nominal), as_json, _human)

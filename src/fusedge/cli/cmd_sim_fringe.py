@@ -53,39 +53,11 @@ def sim_fringe_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Render the plate scene under projected fringes at the calibration's periods and shifts."""
-    from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
+    from fusedge.jobs.sim import sim_fringe_files
 
     g = None if gamma.strip().lower() in ("none", "null", "1") else _floats(gamma, "--gamma")[0]
-    if not (0.005 <= mm_per_px <= 1.0):
-        raise InputError(f"--mm-per-px must be in [0.005, 1], got {mm_per_px}")
-    if noise_gl < 0 or blur < 0:
-        raise InputError("--noise-gl and --blur must be >= 0")
-    calibration = None
-    if calib is not None:
-        import json
-
-        if not calib.is_file():
-            raise InputError("fringe calibration file not found", calib)
-        try:
-            calibration = json.loads(calib.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise InputError(f"not valid JSON ({e})", calib) from None
-    try:
-        sim = simulate_fringe(seed, image_size=image_size, mm_per_px=mm_per_px,
+    result = sim_fringe_files(out, seed=seed, calibration=calib, image_size=image_size, mm_per_px=mm_per_px,
                               periods_px=_floats(periods, "--periods"), steps=steps, gamma=g, texture=texture,
                               noise_gl=noise_gl, phase_noise_mm=phase_noise_mm, blur_sigma_px=blur,
-                              reference_plane=reference_plane, noise_seed=noise_seed, calibration=calibration)
-    except InputError as e:
-        if calib is not None and e.path == "calibration":
-            raise InputError(str(e).split(": ", 1)[-1], calib) from None
-        raise
-    files = write_fringe_simulation(sim, out)
-    result = {"schema_version": 1, "seed": seed, "kind": sim.calibration["kind"],
-              "image_size": list(sim.calibration["camera"]["image_size"]),
-              "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}),
-              "steps": sorted({f["steps"] for f in sim.calibration["frames"]})[0],
-              "n_frames": len(sim.calibration["frames"]), "n_files": len(files), "out": str(out),
-              "truth": {k: sim.truth[k] for k in ("holes", "critical_dimensions", "top_modulation_gl",
-                                                   "phase_noise_rad", "phase_noise_equiv_mm", "thickness_mm")},
-              "files": {k: str(v) for k, v in files.items()}}
+                              reference_plane=reference_plane, noise_seed=noise_seed)
     emit(result, as_json, _human)

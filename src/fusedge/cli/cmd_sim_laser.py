@@ -8,8 +8,6 @@ import typer
 
 from fusedge.cli._apps import sim_app
 from fusedge.cli._common import JSON_OPTION, emit
-from fusedge.errors import InputError
-from fusedge.sim.laser import simulate_laser_scan
 
 
 def _human(r: dict) -> str:
@@ -35,8 +33,8 @@ def sim_laser_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Render the frames of a laser sheet swept across the block, for each hand-placed view."""
-    if place_deg < 0 or place_mm < 0:
-        raise InputError("--place-deg and --place-mm must be >= 0")
-    truth = simulate_laser_scan(out, seed=seed, n_views=views, n_frames=frames, image_size=(width, height),
-                                place_deg=place_deg, place_mm=place_mm)
-    emit({**truth, "out_dir": str(out)}, as_json, _human)
+    from fusedge.jobs.sim import sim_laser_files
+
+    result = sim_laser_files(out, seed=seed, n_views=views, n_frames=frames, image_size=(width, height),
+                             place_deg=place_deg, place_mm=place_mm)
+    emit(result, as_json, _human)

@@ -32,22 +32,7 @@ def sim_plate_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Simulate a machined plate with drilled holes seen by a 3-D sensor and a tilted camera."""
-    from fusedge.sim.plate import simulate_plate, write_plate_scene
+    from fusedge.jobs.sim import sim_plate_files
 
-    scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed)
-    files = write_plate_scene(scene, out)
-    t = scene.truth
-    result = {
-        "schema_version": 1,
-        "seed": seed,
-        "noise_seed": t["capture"]["noise_seed"],
-        "texture": texture,
-        "image_size": list(scene.calib["image_size"]),
-        "mm_per_px": t["mm_per_px"],
-        "n_points": int(scene.cloud_mm.shape[0]),
-        "holes": [{"index": h["index"], "diameter_mm": h["diameter_mm"], "center_px": h["center_px"]}
-                  for h in t["holes"]],
-        "critical_dimensions": t["critical_dimensions"],
-        "files": {k: str(p) for k, p in files.items()},
-    }
+    result = sim_plate_files(out, seed=seed, texture=texture, image_size=image_size, noise_seed=noise_seed)
     emit(result, as_json, _human)

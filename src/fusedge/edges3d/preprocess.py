@@ -273,13 +273,25 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
             fill[0] = False
             fill[touch] = False
             top = top | fill[lab_g]
-        from skimage.morphology import remove_small_holes
-
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
-        top = remove_small_holes(top, max_size=max(area, 1))
+        top = fill_small_holes(top, max_size=max(area, 1))
     support = _convex_support(occ)
     others = tuple(p for i, (p, _) in enumerate(planes) if i != top_i)
     return Segmentation(plane=plane, top_mask=top, support_mask=support, other_planes=others)
+
+
+def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
+    """``mask`` with its holes (4-connected components of ``~mask``) of <= ``max_size`` cells filled.
+
+    What ``skimage.morphology.remove_small_holes(mask, max_size=max_size)`` does (tested against
+    it), without importing scikit-image on the measuring path.
+    """
+    lab, n = ndimage.label(~mask, structure=ndimage.generate_binary_structure(2, 1))
+    if n == 0:
+        return mask.copy()
+    small = np.bincount(lab.ravel()) <= max_size
+    small[0] = False
+    return mask | small[lab]
 
 
 def _local_noise_mm(grid: OrthoGrid) -> float:

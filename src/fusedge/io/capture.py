@@ -19,7 +19,7 @@ import numpy as np
 from fusedge.errors import InputError
 from fusedge.types import PointCloud
 
-__all__ = ["Capture", "read_capture", "find_capture_files", "read_manifest", "check_cloud_units",
+__all__ = ["Capture", "read_capture", "check_capture", "find_capture_files", "read_manifest", "check_cloud_units",
            "CAPTURE_IMAGE_NAMES", "CAPTURE_CLOUD_NAMES", "CAPTURE_CALIB_NAMES"]
 
 CAPTURE_CALIB_NAMES = ("calib.json",)
@@ -116,6 +116,21 @@ def check_cloud_units(camera, points_mm: np.ndarray, cloud_scale: float = 1.0, p
         f"{best[2]}? use `cloud_scale={best[1]:g}`", path)
 
 
+def check_capture(image: np.ndarray, points_mm: np.ndarray, camera, *, cloud_scale: float = 1.0,
+                  image_path=None, cloud_path=None, calib_path=None) -> None:
+    """Cross-check an image, a cloud (mm) and a camera: the image size, the cloud's unit
+    (:func:`check_cloud_units`) and that the cloud projects into the image. Errors name the file
+    (``*_path``) or, for arrays, the argument."""
+    from fusedge.errors import ShapeError
+    from fusedge.io.calibration import check_cloud_projects, check_image_fits
+
+    if np.ndim(image) != 2 or np.size(image) == 0:
+        raise ShapeError(f"must be a non-empty (H, W) grey image, got shape {np.shape(image)}", image_path or "image")
+    check_image_fits(camera, np.shape(image), calib_path or "camera")
+    check_cloud_units(camera, points_mm, cloud_scale, cloud_path or "cloud")
+    check_cloud_projects(camera, points_mm, calib_path or "camera")
+
+
 def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=None, calib=None,
                  cloud_scale: float = 1.0) -> Capture:
     """Read and cross-check one capture: a capture folder, or the three files by name.
@@ -149,7 +164,7 @@ def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=N
     >>> cap.image.shape, cap.cloud.n_points > 10000
     ((300, 400), True)
     """
-    from fusedge.io.calibration import check_cloud_projects, check_image_fits, read_calibration
+    from fusedge.io.calibration import read_calibration
     from fusedge.io.clouds import read_cloud
     from fusedge.io.images import read_image
 
@@ -172,9 +187,8 @@ def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=N
     img = read_image(image)
     pc = read_cloud(cloud, scale_to_mm=cloud_scale)
     camera = read_calibration(calib)
-    check_image_fits(camera, img.shape, calib)
-    check_cloud_units(camera, pc.points_mm, cloud_scale, cloud)
-    check_cloud_projects(camera, pc.points_mm, calib)
+    check_capture(img, pc.points_mm, camera, cloud_scale=cloud_scale, image_path=image, cloud_path=cloud,
+                  calib_path=calib)
     return Capture(img, pc, camera, {"image": str(image), "cloud": str(cloud), "calib": str(calib)},
                    1e3 * (time.perf_counter() - tic))
 

@@ -12,7 +12,6 @@ from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.io.capture import read_capture
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.pipeline import measure_part
-from fusedge.measure.recipe import evaluate_recipe, read_recipe
 from fusedge.report.measure import measure_result, write_measure_outputs
 
 __all__ = ["measure_files"]
@@ -53,7 +52,11 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     >>> abs(r["holes"][0]["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.002
     True
     """
-    rec = read_recipe(recipe) if recipe else None
+    rec = None
+    if recipe:
+        from fusedge.measure.recipe import evaluate_recipe, read_recipe  # (scipy.optimize: only with a recipe)
+
+        rec = read_recipe(recipe)
     cfg = config or MeasureConfig()
     if rec and rec.settings:
         cfg = cfg.with_updates(**rec.settings)

@@ -4,21 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["fringe_result", "fringe_summary"]
 
 
 def fringe_result(rec, cal, files: dict, out_dir=None, *, time_s: float) -> dict:
     """The result dict of a :class:`~fusedge.reconstruct.fringe.pipeline.FringeReconstruction`;
     with ``out_dir``, also written there as ``result.json`` (listed in ``files``)."""
-    d = rec.depth_mm[np.isfinite(rec.depth_mm)]
+    body = rec.to_dict()
     files = dict(files)
     if out_dir is not None:
         files["result"] = Path(out_dir) / "result.json"
     result = {"schema_version": 1, "kind": cal.kind, "image_size": list(cal.camera.image_size),
-              "periods_px": sorted(cal.periods()), "stats": rec.stats,
-              "depth_min_mm": float(d.min()), "depth_max_mm": float(d.max()),
+              "periods_px": sorted(cal.periods()), **body,
               "time_s": time_s, "files": {k: str(v) for k, v in files.items()}}
     if out_dir is not None:
         from fusedge.io import write_json_atomic

@@ -79,6 +79,11 @@ class FringeReconstruction:
         z = self.depth_mm.astype(np.float64)
         return np.stack([self.rays[0] * z, self.rays[1] * z, z], axis=-1)
 
+    def to_dict(self) -> dict:
+        """The counts and timings (``stats``) and the depth range of the valid pixels (mm)."""
+        d = self.depth_mm[np.isfinite(self.depth_mm)]
+        return {"stats": dict(self.stats), "depth_min_mm": float(d.min()), "depth_max_mm": float(d.max())}
+
     def cloud_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Valid points only: ((N, 3) float64 mm in row-major pixel order, (N,) flat pixel index)."""
         idx = np.flatnonzero(self.mask)

@@ -54,6 +54,10 @@ class LaserReconstruction:
     edges: np.ndarray
     result: dict = field(default_factory=dict)
 
+    def to_dict(self) -> dict:
+        """The result dict (:attr:`result`, a copy)."""
+        return dict(self.result)
+
 
 def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe_method: str = "gaussian",
                      workers: int = 2) -> tuple[np.ndarray, int, np.ndarray]:

@@ -1,0 +1,307 @@
+"""The public Python API: one function per pipeline, arrays or typed objects in, frozen results out.
+
+``import fusedge`` loads none of this (nor numpy): each name is imported when first used.
+
+=============================  ====================================================================
+``fusedge.measure``            image + cloud + camera -> :class:`~fusedge.measure.pipeline.Measurement`
+``fusedge.measure_files``      the measure job on files (what ``fusedge measure`` runs) -> result dict
+``fusedge.fuse``               range image (or cloud + camera) + intensity image -> ``FusionResult``
+``fusedge.reconstruct_laser``  laser-stripe frames + LASER.json -> ``LaserReconstruction``
+``fusedge.reconstruct_fringe`` fringe frame stacks + FRINGE.json -> ``FringeReconstruction``
+``fusedge.read_capture``       a capture folder (or its three files) -> :class:`~fusedge.io.capture.Capture`
+``fusedge.sim.plate``          a simulated drilled plate with its exact truth -> ``PlateScene``
+=============================  ====================================================================
+
+Every result object has ``.to_dict()`` (the result dict; the jobs add the inputs and files).
+Errors: :class:`~fusedge.errors.InputError` (bad input, the message names the argument or the
+file) and :class:`~fusedge.errors.NothingFoundError` (valid input, nothing measurable, with why).
+
+Examples
+--------
+>>> import fusedge
+>>> scene = fusedge.sim.plate(3, texture="plain", image_size=(800, 600))
+>>> m = fusedge.measure(scene.image, scene.cloud_mm, scene.calib)
+>>> d_true = scene.truth["holes"][0]["diameter_mm"]
+>>> abs(m.holes[0].diameter_mm - d_true) < 0.002       # within 2 um of the simulator's truth
+True
+>>> sorted(m.to_dict())[:4]
+['cloud', 'critical_dimensions', 'holes', 'lines']
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from fusedge.errors import EstimationError, InputError, NothingFoundError
+
+__all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "read_capture"]
+
+
+def _camera(camera, name: str = "camera"):
+    """A Camera from a Camera, a calibration dict or a calibration JSON path."""
+    from fusedge.geometry.camera import Camera
+    from fusedge.io.calibration import camera_from_dict, read_calibration
+
+    if isinstance(camera, Camera):
+        return camera
+    if isinstance(camera, dict):
+        return camera_from_dict(camera, name)
+    if isinstance(camera, (str, os.PathLike)):
+        return read_calibration(camera)
+    raise InputError(f"must be a Camera, a calibration dict or a calibration JSON path, got {type(camera).__name__}",
+                     name)
+
+
+def _points(cloud, name: str = "cloud") -> np.ndarray:
+    from fusedge.io._registry import check_points
+    from fusedge.types import PointCloud
+
+    if isinstance(cloud, PointCloud):
+        return cloud.points_mm
+    return check_points(cloud, name)
+
+
+def measure(image, cloud, camera, *, config=None, recipe=None, **settings):
+    """Measure holes, straight boundaries and hole-to-boundary distances (mm, in the part's top plane).
+
+    Parameters
+    ----------
+    image : ndarray (H, W)
+        Grey image as captured (not rescaled), same scene as the cloud.
+    cloud : ndarray (N, 3) or PointCloud
+        The 3-D sensor's points, mm, in the frame the calibration maps: ``X_cam = R @ X + t``.
+    camera : Camera, dict or path
+        The calibration (a :class:`~fusedge.geometry.camera.Camera`, a calibration dict such as a
+        simulated scene's ``calib``, or a calibration JSON path).
+    config : MeasureConfig, optional
+    recipe : path, optional
+        A TOML recipe whose ``[settings]`` are applied (the pass/fail evaluation against its
+        tolerances is :func:`measure_files`'s).
+    **settings
+        :class:`~fusedge.measure.config.MeasureConfig` fields (``mode="2d"``, ``edges3d="laplacian"``).
+
+    Returns
+    -------
+    Measurement
+        Frozen: ``holes`` (``diameter_mm``, ``center_mm``, ``sigma_diameter_mm``, ...), ``lines``,
+        ``critical_dimensions``, ``plane``, ``cloud`` (diagnostics), ``timing_ms``, ``notes``;
+        ``.to_dict()``.
+
+    Raises
+    ------
+    InputError
+        The image, cloud and camera do not fit together (size, unit, projection).
+    NothingFoundError
+        No part surface, or no hole found (the reason is in the message).
+
+    Examples
+    --------
+    >>> import fusedge
+    >>> scene = fusedge.sim.plate(3, texture="plain", image_size=(800, 600))
+    >>> m = fusedge.measure(scene.image, scene.cloud_mm, scene.calib, mode="3d")
+    >>> m.mode, len(m.holes)
+    ('3d', 1)
+    """
+    from fusedge.io.capture import check_capture
+    from fusedge.measure.config import MeasureConfig
+    from fusedge.measure.pipeline import measure_part
+
+    cfg = config or MeasureConfig()
+    if recipe is not None:
+        from fusedge.measure.recipe import read_recipe
+
+        r = read_recipe(recipe)
+        if r.settings:
+            cfg = cfg.with_updates(**r.settings)
+    if settings:
+        cfg = cfg.with_updates(**settings)
+    cam = _camera(camera)
+    pts = _points(cloud)
+    image = np.asarray(image)
+    check_capture(image, pts, cam)
+    try:
+        m = measure_part(image, pts, cam, config=cfg)
+    except EstimationError as e:
+        raise NothingFoundError(str(e)) from None
+    if not m.holes:
+        why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
+        raise NothingFoundError(f"no hole found ({m.mode} mode; {why})")
+    return m
+
+
+def measure_files(image, cloud, calib, out_dir=None, **kw) -> dict:
+    """The measure job on files: see :func:`fusedge.jobs.measure.measure_files`."""
+    from fusedge.jobs.measure import measure_files as job
+
+    return job(image, cloud, calib, out_dir, **kw)
+
+
+def fuse(range_mm, intensity, *, camera=None, range_valid=None, options=None, **option_fields):
+    """Find the affine between a range map and an intensity image automatically; fuse and label their edges.
+
+    Parameters
+    ----------
+    range_mm : ndarray (H, W), or (N, 3) / PointCloud with ``camera``
+        Depth (or, with ``range_is_height=True``, height) in mm, NaN = no data; or a 3-D cloud that
+        ``camera`` projects onto its pixel grid (the 2009 paper's model projection).
+    intensity : ndarray (H', W') or (H', W', 3)
+        The intensity image (colour is converted to grey).
+    camera : Camera, dict or path, optional
+        Projects a cloud ``range_mm`` (a ``{"P": 3x4}`` or K/dist/R/t calibration).
+    range_valid : ndarray (H, W) bool, optional
+        Valid pixels of ``range_mm`` (default: finite).
+    options : FusionOptions, optional
+    **option_fields
+        :class:`~fusedge.fuse.pipeline.FusionOptions` fields (``icp_model="similarity"``, ...).
+
+    Returns
+    -------
+    FusionResult
+        ``affine`` (3x3, range px -> intensity px), ``path``, control points, ICP diagnostics,
+        fused edge points with labels; ``.to_dict()``.
+
+    Raises
+    ------
+    NothingFoundError
+        No alignment found (the reason is in the message).
+
+    Examples
+    --------
+    >>> import numpy as np, fusedge
+    >>> from fusedge.sim.block import render_block_scene
+    >>> s = render_block_scene(seed=31)
+    >>> res = fusedge.fuse(s.range_mm, s.intensity)
+    >>> corners = np.c_[s.corners_range_px, np.ones(len(s.corners_range_px))] @ np.asarray(res.affine).T
+    >>> float(np.median(np.linalg.norm(corners[:, :2] - s.corners_intensity_px, axis=1))) < 0.5
+    True
+    """
+    from dataclasses import replace
+
+    from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
+
+    opts = options or FusionOptions()
+    if option_fields:
+        opts = replace(opts, **option_fields)
+    try:
+        if camera is not None:
+            from fusedge.fuse.cloud import fuse_cloud_edge_maps
+
+            return fuse_cloud_edge_maps(_points(range_mm, "range_mm"), _camera(camera), np.asarray(intensity),
+                                        options=opts)
+        return fuse_edge_maps(np.asarray(range_mm, dtype=np.float64), np.asarray(intensity), range_valid=range_valid,
+                              options=opts)
+    except EstimationError as e:
+        raise NothingFoundError(f"no alignment found: {e}") from None
+
+
+def reconstruct_laser(frames, calib, *, scan_dir=None, **options):
+    """Reconstruct the object of a laser-stripe scan (the 2009 paper's section II).
+
+    Parameters
+    ----------
+    frames : sequence of sequences of (H, W) arrays, or None
+        Per view of the calibration, its frames in order. None: read the files LASER.json names.
+    calib : LaserCalibration, dict or path
+        LASER.json (a path, its dict, or :func:`~fusedge.reconstruct.laser.calib.read_laser_calibration`'s
+        result); frame files resolve against ``scan_dir`` (default: the JSON's folder).
+    **options
+        ``stripe_method``, ``icp_method``, ``pitch_mm``, ``platform_threshold_mm``, ``workers``, ...
+        (see :func:`fusedge.reconstruct.laser.pipeline.reconstruct_laser`).
+
+    Returns
+    -------
+    LaserReconstruction
+        ``views_mm``, ``cloud_mm``, ``height_map``, ``edges``; ``.to_dict()``.
+
+    Examples
+    --------
+    >>> import tempfile, fusedge
+    >>> from fusedge.sim.laser import simulate_laser_scan
+    >>> d = tempfile.mkdtemp()
+    >>> truth = simulate_laser_scan(d, seed=1, n_views=2, n_frames=40, image_size=(320, 240))
+    >>> rec = fusedge.reconstruct_laser(None, d + "/laser.json")
+    >>> len(rec.views_mm), rec.to_dict()["kind"]
+    (2, 'sheet')
+    """
+    from fusedge.io.frames import FrameFiles
+    from fusedge.reconstruct.laser.calib import LaserCalibration, laser_calibration_from_dict, read_laser_calibration
+    from fusedge.reconstruct.laser.pipeline import reconstruct_laser as stage
+
+    if isinstance(calib, dict):
+        if scan_dir is None:
+            raise InputError("`scan_dir` is needed with a calibration dict (its frames' folder)")
+        cal = laser_calibration_from_dict(calib, scan_dir, "calib", check_files=frames is None)
+    elif isinstance(calib, LaserCalibration):
+        cal = calib
+    else:
+        cal = read_laser_calibration(calib, scan_dir)
+    if frames is None:
+        size = cal.camera.image_size if cal.camera is not None else None
+        frames = [FrameFiles([f.path for f in v.frames], image_size=size, what="LASER.json") for v in cal.views]
+    return stage(frames, cal, **options)
+
+
+def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None, **options):
+    """Reconstruct a phase-shift structured-light capture into camera-frame depth and points.
+
+    Parameters
+    ----------
+    stacks : dict {period_px: ndarray (N, H, W)}, or None
+        The frames of each period in shift order. None: read the files FRINGE.json names from
+        ``frames_dir``.
+    calib : FringeCalibration, dict or path
+        FRINGE.json (camera, projector, pattern, frames).
+    reference_stacks : dict, optional
+        The reference plane's frames (``reference_plane`` calibrations; read when None).
+    **options
+        ``min_modulation``, ``max_order_residual``, ``method``, ``edge_px``, ``saturation_level``
+        (see :func:`fusedge.reconstruct.fringe.pipeline.reconstruct_fringe`).
+
+    Returns
+    -------
+    FringeReconstruction
+        ``depth_mm`` (H, W), ``points_mm``, ``cloud_mm()``, ``decoded`` (texture, modulation, mask);
+        ``.to_dict()``.
+
+    Examples
+    --------
+    >>> import numpy as np, fusedge
+    >>> from fusedge.sim.fringe import simulate_fringe
+    >>> sim = simulate_fringe(2, image_size=(160, 120), mm_per_px=0.2)
+    >>> stacks = {}
+    >>> for f in sim.calibration["frames"]:
+    ...     stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
+    >>> rec = fusedge.reconstruct_fringe({p: np.stack(v) for p, v in stacks.items()}, sim.calibration,
+    ...                                  saturation_level=255)
+    >>> ok = np.isfinite(rec.depth_mm) & np.isfinite(sim.depth_mm)
+    >>> float(np.median(np.abs(rec.depth_mm[ok] - sim.depth_mm[ok]))) < 0.05      # mm
+    True
+    """
+    from fusedge.reconstruct.fringe.calib import FringeCalibration, fringe_calibration_from_dict, read_fringe_calibration
+    from fusedge.reconstruct.fringe.pipeline import load_stacks
+    from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe as stage
+
+    if isinstance(calib, FringeCalibration):
+        cal = calib
+    elif isinstance(calib, dict):
+        cal = fringe_calibration_from_dict(calib, "calib")
+    else:
+        cal = read_fringe_calibration(calib)
+    if stacks is None:
+        if frames_dir is None:
+            raise InputError("give `stacks` or `frames_dir`")
+        stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
+        options.setdefault("saturation_level", sat)
+    if cal.kind == "reference_plane" and reference_stacks is None:
+        reference_stacks, _ = load_stacks(cal.reference.base_dir, cal.reference.frames,
+                                          image_size=cal.camera.image_size)
+    return stage(stacks, cal, reference_stacks=reference_stacks, **options)
+
+
+def read_capture(folder=None, **kw):
+    """One capture (image, cloud, camera) read and cross-checked: see :func:`fusedge.io.capture.read_capture`."""
+    from fusedge.io.capture import read_capture as reader
+
+    return reader(folder, **kw)
