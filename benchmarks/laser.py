@@ -136,7 +136,7 @@ def run_seed(seed, args, root: Path) -> dict:
     dims = sorted([L, W])
     true_dims = sorted([b.length_mm, b.width_mm])
     return {
-        "seed": seed, "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": rec.result["timing_s"],
+        "seed": seed, "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()},
         "reg": regs, "height_rms_mm": float(np.sqrt(np.mean(e**2))), "height_p99_mm": float(np.percentile(np.abs(e), 99)),
         "coverage": cover, "outline_out_mm": outline, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
         "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],

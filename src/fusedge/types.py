@@ -10,6 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: Version of every result dict's schema (``result.json``, ``repeat.json``, the ``--json`` outputs).
+SCHEMA_VERSION = 1
+
 
 def rc_to_uv(rc_px: np.ndarray) -> np.ndarray:
     """(N, 2) (row, col) -> (N, 2) (x, y) = (col, row)."""

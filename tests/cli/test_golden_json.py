@@ -21,7 +21,7 @@ import pytest
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 REGEN = os.environ.get("FUSEDGE_GOLDEN") == "regen"
-TIMING_KEYS = {"timing_ms", "timing_s", "time_s", "decode_s", "geometry_s", "write_s", "total_s"}
+TIMING_KEYS = {"timing_ms"}
 
 
 def _mask_timing(obj):

@@ -32,6 +32,7 @@ from fusedge.fuse.fallback import multistart_alignment
 from fusedge.fuse.icp2d import ICP_MODELS, ICPResult, icp_2d
 from fusedge.fuse.regions import Region, segment_regions
 from fusedge.fuse.signatures import ShapeSignature, shape_signature, snap_corners
+from fusedge.types import SCHEMA_VERSION
 
 LABELS = ("range_only", "intensity_only", "both")
 
@@ -305,7 +306,7 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
 def result_dict(res: FusionResult) -> dict:
     """The ``result.json`` content (schema_version 1) of the issue."""
     return {
-        "schema_version": 1,
+        "schema_version": SCHEMA_VERSION,
         "path": res.path,
         "affine_range_to_intensity": np.asarray(res.affine).tolist(),
         "affine_coarse": np.asarray(res.affine_coarse).tolist(),

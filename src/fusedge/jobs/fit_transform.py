@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fusedge.errors import EstimationError, InputError
+from fusedge.types import SCHEMA_VERSION
 
 __all__ = ["fit_transform_file", "ROBUST_METHODS", "RIGID_METHODS"]
 
@@ -32,7 +33,7 @@ def fit_transform_file(pairs_csv, *, model: str = "affine", robust: bool = False
     except EstimationError as e:
         raise InputError(str(e), pairs_csv) from None
     return {
-        "schema_version": 1,
+        "schema_version": SCHEMA_VERSION,
         "model": model,
         "method": fit.method,
         "n_pairs": int(len(src)),

@@ -42,6 +42,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     from fusedge.reconstruct.fringe.calib import read_fringe_calibration
     from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
     from fusedge.report.fringe import fringe_result
+    from fusedge.report.schema import Timer
 
     if unwrap not in UNWRAP_METHODS:
         raise InputError(f"`unwrap` must be {', '.join(UNWRAP_METHODS[:-1])} or {UNWRAP_METHODS[-1]}, got {unwrap!r}")
@@ -49,12 +50,13 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         raise InputError(f"`max_order_residual` must be in (0, 0.5], got {max_order_residual}")
     if min_modulation < 0 or edge_px < 0:
         raise InputError("`min_modulation` and `edge_px` must be >= 0")
-    t0 = time.perf_counter()
-    cal = read_fringe_calibration(calib)
-    stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
-    ref = None
-    if cal.kind == "reference_plane":
-        ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
+    timer = Timer()
+    with timer.stage("read"):
+        cal = read_fringe_calibration(calib)
+        stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
+        ref = None
+        if cal.kind == "reference_plane":
+            ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
     dtype = next(iter(stacks.values())).dtype
     scale = 257.0 if dtype.itemsize == 2 else 1.0
     try:
@@ -63,7 +65,11 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
                                  method=unwrap, edge_px=edge_px)
     except InputError as e:
         raise InputError(str(e), calib) from None
+    timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
+    timing = timer.ms()
     files = {}
     if out_dir is not None:
+        tic = time.perf_counter()
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
-    return fringe_result(rec, cal, files, out_dir, time_s=time.perf_counter() - t0)
+        timing["write"] = 1e3 * (time.perf_counter() - tic)
+    return fringe_result(rec, cal, files, out_dir, timing=timing)

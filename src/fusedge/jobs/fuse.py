@@ -33,6 +33,7 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
     """
     from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
     from fusedge.io import read_image, read_range_image
+    from fusedge.report.schema import Timer
 
     if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise InputError("`out_dir` must be a folder, this is a file", out_dir)
@@ -41,7 +42,7 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
     if cloud is not None and calib is None:
         raise InputError("`cloud` needs `calib` (a 3x4 P or K/R/t calibration JSON)", cloud)
     options = options or FusionOptions()
-    image = read_image(intensity)
+    timer = Timer()
     try:
         if cloud is not None:
             from fusedge.fuse.cloud import fuse_cloud_edge_maps
@@ -49,18 +50,22 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
             from fusedge.io.calibration import read_calibration
             from fusedge.io.capture import check_cloud_units
 
-            cam = read_calibration(calib)
-            pc = read_cloud(cloud, scale_to_mm=cloud_scale)
-            check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
+            with timer.stage("read"):
+                image = read_image(intensity)
+                cam = read_calibration(calib)
+                pc = read_cloud(cloud, scale_to_mm=cloud_scale)
+                check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
             res = fuse_cloud_edge_maps(pc.points_mm, cam, image, options=options)
         else:
-            rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale,
-                                      zero_is_valid=options.range_is_height)
+            with timer.stage("read"):
+                image = read_image(intensity)
+                rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale,
+                                          zero_is_valid=options.range_is_height)
             res = fuse_edge_maps(rng_mm, image, options=options)
     except EstimationError as e:
         raise NothingFoundError(f"{cloud if cloud is not None else range_image}: no alignment found: {e}") from None
-    if out_dir is None:
-        return res.to_dict()
-    from fusedge.report.fuse import write_fuse_outputs
+    from fusedge.report.fuse import fuse_result, write_fuse_outputs
 
-    return write_fuse_outputs(out_dir, res, image, plots=plots)
+    if out_dir is None:
+        return fuse_result(res, timer.ms())
+    return write_fuse_outputs(out_dir, res, image, timer.ms(), plots=plots)

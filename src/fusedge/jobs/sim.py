@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 from fusedge.errors import InputError
+from fusedge.types import SCHEMA_VERSION
 
 __all__ = ["sim_plate_files", "sim_block_files", "sim_fringe_files", "sim_laser_files"]
 
@@ -24,7 +25,7 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
     files = write_plate_scene(scene, out_dir)
     t = scene.truth
     return {
-        "schema_version": 1,
+        "schema_version": SCHEMA_VERSION,
         "seed": seed,
         "noise_seed": t["capture"]["noise_seed"],
         "texture": texture,
@@ -51,7 +52,7 @@ def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: f
     scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
     files = write_block_scene(scene, out)
     t = scene.truth_dict()
-    return {"schema_version": 1, "seed": seed, "range_shape": t["range_shape"],
+    return {"schema_version": SCHEMA_VERSION, "seed": seed, "range_shape": t["range_shape"],
             "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
             "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
 
@@ -82,7 +83,7 @@ def sim_fringe_files(out_dir: str | os.PathLike, *, seed: int = 0, calibration=N
             raise InputError(str(e).split(": ", 1)[-1], calibration) from None
         raise
     files = write_fringe_simulation(sim, out_dir)
-    return {"schema_version": 1, "seed": seed, "kind": sim.calibration["kind"],
+    return {"schema_version": SCHEMA_VERSION, "seed": seed, "kind": sim.calibration["kind"],
             "image_size": list(sim.calibration["camera"]["image_size"]),
             "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}),
             "steps": sorted({f["steps"] for f in sim.calibration["frames"]})[0],

@@ -23,8 +23,7 @@ from fusedge.geometry.camera import Camera
 from fusedge.geometry.plane import PlaneFrame
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
-
-SCHEMA_VERSION = 1
+from fusedge.types import SCHEMA_VERSION
 
 
 @dataclass(frozen=True)

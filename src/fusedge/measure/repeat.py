@@ -14,6 +14,7 @@ import numpy as np
 
 from fusedge.errors import NothingFoundError
 from fusedge.measure.bounds import cd_crb_mm, diameter_crb_mm, edge_position_crb_px
+from fusedge.types import SCHEMA_VERSION
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def repeat_stats(results: list[dict], *, truth: dict | None = None, crb: dict | 
             feats.append(FeatureStats(f"H{i} diameter", np.array(diam[i]), true_d[i], crb.get(("D", i))))
         if cds[i]:
             feats.append(FeatureStats(f"CD H{i}-L0", np.array(cds[i]), true_cd.get((i, 0)), crb.get(("CD", i))))
-    return {"schema_version": 1, "units": "mm", "n_runs": len(results), "missed_detections": missed,
+    return {"schema_version": SCHEMA_VERSION, "units": "mm", "n_runs": len(results), "missed_detections": missed,
             "features": [f.to_dict() for f in feats]}
 
 

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["fuse_summary", "write_fuse_outputs"]
+from fusedge.report.schema import timing_ms
+
+__all__ = ["fuse_result", "fuse_summary", "write_fuse_outputs"]
 
 
 def fuse_summary(r: dict) -> str:
@@ -23,21 +25,33 @@ def fuse_summary(r: dict) -> str:
     lines.append(f"edges: both {e['both']}, range only {e['range_only']}, intensity only {e['intensity_only']}")
     if r.get("note"):
         lines.append(f"note: {r['note']}")
-    lines.append(f"time {r['time_s']:.2f} s; wrote {', '.join(r['files'])}")
+    lines.append(f"time {r['timing_ms']['total'] / 1e3:.2f} s; wrote {', '.join(r['files'])}")
     return "\n".join(lines)
 
 
-def write_fuse_outputs(out_dir: str | os.PathLike, res, intensity: np.ndarray, *, plots: bool = False) -> dict:
+def fuse_result(res, timing: dict) -> dict:
+    """The result dict of a :class:`~fusedge.fuse.pipeline.FusionResult` with ``timing_ms`` (``timing``:
+    the job's stages in ms; the stage's own are inserted before ``total``)."""
+    result = res.to_dict()
+    result.pop("time_s", None)
+    stages = {k: v for k, v in timing_ms(res.timings_s).items() if k != "total"}
+    result["timing_ms"] = {**{k: v for k, v in timing.items() if k != "total"}, **stages, "total": timing["total"]}
+    return result
+
+
+def write_fuse_outputs(out_dir: str | os.PathLike, res, intensity: np.ndarray, timing: dict, *,
+                       plots: bool = False) -> dict:
     """Write fused.png, fused_edges.npz, (``plots``) the signature plots and, last, result.json.
 
-    Returns the result dict with ``files`` (the paths written) added after ``result.json`` was written.
+    Returns the result dict (:func:`fuse_result`) with ``files`` (the paths written) added after
+    ``result.json`` was written.
     """
     from fusedge.fuse.pipeline import LABELS, fused_image
     from fusedge.io import atomic_path, write_image, write_json_atomic
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    result = res.to_dict()
+    result = fuse_result(res, timing)
     files = [str(out / "result.json"), str(out / "fused.png"), str(out / "fused_edges.npz")]
     write_image(out / "fused.png", fused_image(res, intensity))
     with atomic_path(out / "fused_edges.npz") as tmp:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fusedge.report.schema import timing_ms
+
 __all__ = ["laser_result", "laser_summary", "write_laser_outputs"]
 
 
@@ -18,13 +20,13 @@ def laser_result(rec) -> dict:
     r = dict(rec.result)
     r["height_map"] = {"file": "height.tiff", **r["height_map"]}
     r["edges"] = {"file": "edges.png", **r["edges"]}
-    r["timing_s"] = dict(r["timing_s"])
+    r["timing_ms"] = timing_ms(r.pop("timing_s"))
     return r
 
 
 def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> dict:
     """Write the reconstruction's files into ``out_dir`` (atomic); returns the result dict written
-    (:func:`laser_result` with ``mesh`` and ``timing_s["write_s"]``)."""
+    (:func:`laser_result` with ``mesh`` and ``timing_ms["write"]``)."""
     import tifffile
 
     from fusedge.io import atomic_path, write_cloud_ply, write_image, write_json_atomic
@@ -48,7 +50,7 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     write_image(files["edges"], (rec.edges * 255).astype(np.uint8))
     result["mesh"] = {"files": ["mesh.ply", "mesh.stl"], "n_vertices": int(len(mesh.vertices)),
                       "n_faces": int(len(mesh.faces))}
-    result["timing_s"]["write_s"] = time.perf_counter() - t
+    result["timing_ms"]["write"] = 1e3 * (time.perf_counter() - t)
     write_json_atomic(files["result"], result)
     return result
 
@@ -65,5 +67,5 @@ def laser_summary(r: dict) -> str:
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "
                  f"max height {hm['max_height_mm']:.3f} mm")
-    lines.append(f"  time: {r['timing_s']['total_s']:.2f} s; files in {r.get('out_dir', '')}")
+    lines.append(f"  time: {r['timing_ms']['total'] / 1e3:.2f} s; files in {r.get('out_dir', '')}")
     return "\n".join(lines)

@@ -1,8 +1,9 @@
 """The one shape of every result dict: ``schema_version`` first, unit-suffixed keys, one timing convention.
 
-Timing convention: ``timing_ms`` is a flat dict ``{stage: milliseconds, ..., "total": ms}`` with
+Timing convention: ``timing_ms`` is a flat dict ``{stage: milliseconds, ..., "total": ms}`` of
 wall-clock times (``time.perf_counter``) of the stages in the order they ran; ``total`` covers the
-whole job (reading the inputs included) and is the last key.
+job from reading its inputs to the result; the writing of files after it (``overlay``, ``write``)
+follows ``total``.
 """
 
 from __future__ import annotations
@@ -10,20 +11,18 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
-SCHEMA_VERSION = 1
+from fusedge.types import SCHEMA_VERSION
+
+__all__ = ["SCHEMA_VERSION", "Timer", "timing_ms"]
 
 
-def result_dict(body: dict, *, timing_ms: dict | None = None) -> dict:
-    """``{"schema_version": 1, **body}`` (``body``'s own ``schema_version`` wins), with ``timing_ms`` last."""
-    out = {"schema_version": body.get("schema_version", SCHEMA_VERSION)}
-    out.update((k, v) for k, v in body.items() if k != "schema_version")
-    if timing_ms is not None:
-        out["timing_ms"] = dict(timing_ms)
-    return out
+def timing_ms(stages_s: dict) -> dict:
+    """``{stage: ms}`` from stage times in seconds (a ``_s`` suffix on a key is dropped), order kept."""
+    return {k.removesuffix("_s"): 1e3 * float(v) for k, v in stages_s.items()}
 
 
 class Timer:
-    """Stage timings in the one convention: ``with t.stage("read"): ...``, then ``t.ms()``."""
+    """Stage timings in the one convention: ``with t.stage("read"): ...``; ``t.ms()`` adds ``total``."""
 
     def __init__(self):
         self._t0 = time.perf_counter()
@@ -37,8 +36,9 @@ class Timer:
         finally:
             self._ms[name] = self._ms.get(name, 0.0) + 1e3 * (time.perf_counter() - tic)
 
-    def add(self, name: str, ms: float) -> None:
-        self._ms[name] = self._ms.get(name, 0.0) + float(ms)
+    def add_ms(self, stages_ms: dict) -> None:
+        for k, v in stages_ms.items():
+            self._ms[k] = self._ms.get(k, 0.0) + float(v)
 
     def ms(self) -> dict:
         """The stages so far and ``total`` (since the timer was made)."""

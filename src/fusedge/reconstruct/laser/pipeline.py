@@ -29,6 +29,7 @@ from fusedge.reconstruct.laser.outline import spread_over_scan_step
 from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
+from fusedge.types import SCHEMA_VERSION
 
 
 @dataclass(frozen=True)
@@ -254,7 +255,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         })
     finite = np.isfinite(hm.height_mm)
     result = {
-        "schema_version": 1,
+        "schema_version": SCHEMA_VERSION,
         "kind": calib.kind,
         "frame": ("platform frame of view 0: origin where the optical axis meets the platform, z = platform "
                   "normal toward the camera (height), x = camera x projected on the platform, y = z x x")
