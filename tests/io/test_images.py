@@ -150,3 +150,21 @@ def test_write_errors(tmp_path):
     with pytest.raises(InputError, match="TIFF output holds"):
         write_image(tmp_path / "a.tif", np.zeros((4, 4), np.int64))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_to_grey_is_the_one_colour_to_grey():
+    """io.images.to_grey (arrays, RGB or BGR order) against the ITU-R 601 weights; the stages use it."""
+    from fusedge.edges2d.edge_maps import to_grey as fuse_grey
+    from fusedge.io.images import to_grey
+    from fusedge.reconstruct.laser.stripes import to_grey as laser_grey
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (7, 9, 3)).astype(np.uint8)
+    want = rgb.astype(float) @ [0.299, 0.587, 0.114]
+    assert np.abs(to_grey(rgb).astype(float) - want).max() <= 0.5 + 1e-9           # cvtColor, rounded to uint8
+    assert np.abs(to_grey(rgb[..., ::-1], bgr=True).astype(float) - want).max() <= 0.5 + 1e-9
+    assert np.allclose(to_grey(rgb.astype(np.float64)), want)
+    for stage_grey in (fuse_grey, laser_grey):
+        g = stage_grey(rgb)
+        assert g.dtype == np.float64 and np.allclose(g, want)                       # float, not rounded
+    assert to_grey(rgb[..., 0]) is not None and np.array_equal(to_grey(rgb[..., 0]), rgb[..., 0])

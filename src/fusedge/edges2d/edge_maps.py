@@ -179,10 +179,12 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) or (H, W, 3|4) image -> (H, W) float64 grey (BGR/RGB order irrelevant: luma-ish mean)."""
+    """(H, W) or (H, W, 3|4) RGB(A) image -> (H, W) float64 grey (:func:`fusedge.io.images.to_grey`)."""
+    from fusedge.io.images import to_grey as luma
+
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] in (3, 4):
-        img = img[..., :3].astype(np.float64).mean(axis=2)
+        img = luma(img.astype(np.float64), name="intensity")  # float: no rounding to the input dtype
     if img.ndim != 2:
         raise InputError(f"intensity image must be (H, W) or (H, W, 3), got shape {img.shape}")
     img = img.astype(np.float64)

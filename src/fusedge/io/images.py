@@ -23,7 +23,7 @@ from fusedge.errors import InputError, ShapeError
 from fusedge.io._atomic import atomic_path, write_bytes_atomic
 from fusedge.io._registry import read_input_bytes, suffix_of
 
-__all__ = ["read_image", "write_image", "IMAGE_SUFFIXES", "IMAGE_WRITE_SUFFIXES", "decode_raster"]
+__all__ = ["read_image", "write_image", "to_grey", "IMAGE_SUFFIXES", "IMAGE_WRITE_SUFFIXES", "decode_raster"]
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
 IMAGE_WRITE_SUFFIXES = (".png", ".tif", ".tiff")
@@ -93,7 +93,16 @@ def decode_raster(data: bytes, path: str | os.PathLike) -> tuple[np.ndarray, boo
     return arr, bgr
 
 
-def _to_grey(arr: np.ndarray, bgr: bool, path: Path) -> np.ndarray:
+def to_grey(image: np.ndarray, *, bgr: bool = False, name="image") -> np.ndarray:
+    """The one colour-to-grey of fusedge: (H, W) as it is, (H, W, 3|4) to (H, W) grey in its own dtype.
+
+    Colour uses ITU-R 601 luma, 0.299 R + 0.587 G + 0.114 B (``cv2.cvtColor`` for uint8, uint16 and
+    float32; the same weights for float64); alpha is dropped; (H, W, 1|2) keeps channel 0.
+    ``bgr`` says the channels are in OpenCV's BGR(A) order (an array decoded by OpenCV); arrays
+    from elsewhere are RGB(A). Errors name ``name`` (a file or an argument).
+    """
+    arr = np.asarray(image)
+    path = name
     if arr.dtype == np.bool_:
         arr = arr.astype(np.uint8)  # bilevel TIFF: values 0/1, not rescaled
     if arr.dtype.kind not in "iuf":
@@ -140,7 +149,7 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"unsupported image format '{suffix_of(p)}'; supported: {' '.join(IMAGE_SUFFIXES)}", p)
     data = read_input_bytes(p)
     arr, bgr = decode_raster(data, p)
-    return _to_grey(arr, bgr, p)
+    return to_grey(arr, bgr=bgr, name=p)
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray) -> Path:

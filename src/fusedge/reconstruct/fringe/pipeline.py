@@ -183,15 +183,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
 
 
 def _read_frame(path: Path) -> np.ndarray:
+    from fusedge.io.images import read_image
+
     if not path.exists():
         raise InputError("fringe frame not found", path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError("not a readable image", path)
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[:, :, :3]
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    img = read_image(path)
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         raise InputError(f"unsupported pixel type {img.dtype}", path)
     return img
@@ -270,23 +266,17 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
     return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
 
 
-def _ply_bytes(points: np.ndarray) -> bytes:
-    head = ("ply\nformat binary_little_endian 1.0\ncomment fusedge reconstruct fringe, camera frame, mm\n"
-            f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
-    return head.encode("ascii") + np.ascontiguousarray(points, dtype="<f8").tobytes()
-
-
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
     """Write cloud.ply, depth.tiff, texture.png, quality.png and calib.json into ``out_dir`` atomically."""
     import tifffile
+
+    from fusedge.io import write_cloud_ply
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     pts, _ = rec.cloud_mm()
-    with atomic_path(out / "cloud.ply") as tmp:
-        tmp.write_bytes(_ply_bytes(pts))
-    paths["cloud"] = out / "cloud.ply"
+    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm")
     with atomic_path(out / "depth.tiff") as tmp:
         tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
     paths["depth"] = out / "depth.tiff"

@@ -67,12 +67,14 @@ class Stripe:
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) or (H, W, 3|4) image -> (H, W) float64 grey (ITU-R 601 luma for colour; OpenCV BGR order
-    is not assumed: a laser-only frame is grey in all channels or dominated by one, so the mean of the
-    luma weights is what matters)."""
+    """(H, W) or (H, W, 3|4) image -> (H, W) float64 grey (ITU-R 601 luma for colour,
+    :func:`fusedge.io.images.to_grey`; RGB order assumed: a laser-only frame is grey in all channels or
+    dominated by one, so the mean of the luma weights is what matters)."""
+    from fusedge.io.images import to_grey as luma
+
     a = np.asarray(image)
     if a.ndim == 3 and a.shape[2] in (3, 4):
-        a = a[..., :3].astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+        a = luma(a.astype(np.float64), name="image")  # float: no rounding to the input dtype
     elif a.ndim != 2:
         raise InputError(f"expected an (H, W) or (H, W, 3) image, got shape {a.shape}")
     return a.astype(np.float64, copy=False)
