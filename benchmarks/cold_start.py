@@ -1,0 +1,112 @@
+"""Cold start of the command line (issue 16): `fusedge --help` <= 0.3 s, `fusedge measure` end to end <= 0.6 s.
+
+Each command runs as a fresh process, ``--repeats`` times interleaved with two baselines measured in
+the same run: a bare interpreter (``python -c pass``) and ``python -c "import numpy, cv2"`` (the least
+any measuring command must import). The table gives the median wall time of each, the ratio of each
+command to the interpreter baseline, and the import time of the measuring path alone (``-X importtime``
+of the measure job). The machine line gives the load: on a shared machine the absolute times scale with it.
+
+    .venv/bin/python benchmarks/cold_start.py [--repeats 7] [--out benchmarks/results/cold_start.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine_line  # noqa: E402
+
+PY = sys.executable
+FUSEDGE = str(Path(PY).with_name("fusedge"))
+
+
+def wall(cmd: list[str]) -> float:
+    tic = time.perf_counter()
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+    return time.perf_counter() - tic
+
+
+def import_ms(module: str) -> tuple[float, list[tuple[str, float]]]:
+    """Cumulative import time of ``module`` (ms) and its five costliest direct dependencies."""
+    err = subprocess.run([PY, "-X", "importtime", "-c", f"import {module}"], capture_output=True, text=True,
+                         check=True).stderr
+    rows = []
+    for line in err.splitlines():
+        m = re.match(r"import time:\s+(\d+) \|\s+(\d+) \|(\s+)(\S+)", line)
+        if m:
+            rows.append((m.group(4), int(m.group(2)) / 1e3, len(m.group(3))))
+    total = next(c for name, c, _ in reversed(rows) if name == module)
+    top = sorted(((n, c) for n, c, depth in rows if depth == 3), key=lambda r: -r[1])[:5]
+    return total, top
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "cold_start.md")
+    args = ap.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scenes = {}
+        for name, size in (("800 x 600", (800, 600)), ("1600 x 1200", (1600, 1200))):
+            d = Path(tmp) / name.replace(" ", "")
+            subprocess.run([FUSEDGE, "sim", "plate", "--seed", "0", "--image-size", *map(str, size), "--out",
+                            str(d)], stdout=subprocess.DEVNULL, check=True)
+            scenes[name] = d
+        cases = {"python -c pass (baseline)": [PY, "-c", "pass"],
+                 "python -c 'import numpy, cv2' (baseline)": [PY, "-c", "import numpy, cv2"],
+                 "fusedge --help": [FUSEDGE, "--help"],
+                 "fusedge measure --help": [FUSEDGE, "measure", "--help"]}
+        for name, d in scenes.items():
+            cases[f"fusedge measure, {name}"] = [FUSEDGE, "measure", "--image", str(d / "image.png"), "--cloud",
+                                                 str(d / "cloud.ply"), "--calib", str(d / "calib.json"), "--out",
+                                                 str(d / "out")]
+        for cmd in cases.values():  # warm the file cache
+            wall(cmd)
+        times = {k: [] for k in cases}
+        for _ in range(args.repeats):
+            for k, cmd in cases.items():
+                times[k].append(wall(cmd))
+        in_process = {}
+        for name, d in scenes.items():
+            out = subprocess.run([PY, "-c", (
+                "import json, sys; from fusedge.jobs.measure import measure_files; "
+                f"r = measure_files(r'{d / 'image.png'}', r'{d / 'cloud.ply'}', r'{d / 'calib.json'}', r'{d / 'out2'}');"
+                "print(json.dumps(r['timing_ms']))")], capture_output=True, text=True, check=True).stdout
+            in_process[name] = __import__("json").loads(out)
+    imp_job, top_job = import_ms("fusedge.jobs.measure")
+    imp_cli, _ = import_ms("fusedge.cli.app")
+
+    base = statistics.median(times["python -c pass (baseline)"])
+    targets = {"fusedge --help": 0.3, "fusedge measure, 800 x 600": 0.6, "fusedge measure, 1600 x 1200": 0.6}
+    lines = [f"# Cold start of the command line", "",
+             f"{datetime.date.today().isoformat()}; {machine_line()}; {args.repeats} runs each, interleaved.", "",
+             "| command (fresh process) | median s | min s | / python -c pass | target s |",
+             "|---|---:|---:|---:|---:|"]
+    for k, v in times.items():
+        t = targets.get(k)
+        lines.append(f"| {k} | {statistics.median(v):.3f} | {min(v):.3f} | {statistics.median(v) / base:.1f} | "
+                     f"{'' if t is None else f'{t:.1f}'} |")
+    lines += ["", f"Import time (`-X importtime`, one run): `fusedge.cli.app` {imp_cli:.0f} ms; the measure job "
+              f"`fusedge.jobs.measure` {imp_job:.0f} ms, of which "
+              + ", ".join(f"`{n}` {c:.0f} ms" for n, c in top_job) + ".", "",
+              "Inside `fusedge measure` (the job's own `timing_ms`, one in-process run, ms): "
+              + "; ".join(f"{name}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for name, t in in_process.items())
+              + ".", ""]
+    text = "\n".join(lines)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
