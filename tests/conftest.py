@@ -77,6 +77,29 @@ def errors_vs_truth():
     return truth_errors
 
 
+def block_cloud_scene(seed: int = 7):
+    """The block as a height-map cloud (0.5 mm grid) seen by a camera 10 m above it (1 px ~ 1 mm on the
+    top face), and the block scene's intensity image: (geometry, scene, cloud (N, 3) mm, Camera)."""
+    from fusedge.geometry.camera import Camera
+    from fusedge.sim.block import make_block, render_block_scene
+
+    g = make_block(seed)
+    s = render_block_scene(g, seed=seed)
+    X, Y = np.meshgrid(np.arange(-20, 145, 0.5), np.arange(-20, 148, 0.5))
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    f = 10000.0 - g.height_mm
+    R = np.diag([1.0, -1.0, -1.0])
+    cam = Camera.create(np.array([[f, 0, 90.0], [0, f, 90.0], [0, 0, 1]]), [], R,
+                        -R @ np.array([61.0, 62.0, 10000.0]), (190, 190))
+    return g, s, np.column_stack([xy, g.height_at(xy)]), cam
+
+
+@pytest.fixture(scope="session")
+def block_cloud():
+    """``block_cloud(seed=7)`` -> :func:`block_cloud_scene`."""
+    return block_cloud_scene
+
+
 @pytest.fixture
 def scene_camera():
     from fusedge.io.calibration import camera_from_dict

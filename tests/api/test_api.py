@@ -103,21 +103,10 @@ def test_api_measure_refuses_with_reasons(capture):
         fusedge.measure(scene.image, flat, scene.calib)
 
 
-def test_api_fuse_cloud_and_camera():
+def test_api_fuse_cloud_and_camera(block_cloud):
     """fusedge.fuse with a cloud and a projection: the block's corners land within the issue's 1.5 px."""
-    from fusedge.geometry.camera import Camera
-    from fusedge.sim.block import make_block, render_block_scene
-
-    g = make_block(7)
-    s = render_block_scene(g, seed=7)
-    X, Y = np.meshgrid(np.arange(-20, 145, 0.5), np.arange(-20, 148, 0.5))
-    xy = np.column_stack([X.ravel(), Y.ravel()])
-    f = 10000.0 - g.height_mm
-    R = np.diag([1.0, -1.0, -1.0])
-    cam = Camera.create(np.array([[f, 0, 90.0], [0, f, 90.0], [0, 0, 1]]), [], R,
-                        -R @ np.array([61.0, 62.0, 10000.0]), (190, 190))
-    res = fusedge.fuse(np.column_stack([xy, g.height_at(xy)]), s.intensity, camera={"P": cam.P.tolist(),
-                                                                                   "image_size": [190, 190]})
+    g, s, cloud, cam = block_cloud(7)
+    res = fusedge.fuse(cloud, s.intensity, camera={"P": cam.P.tolist(), "image_size": [190, 190]})
     top = np.column_stack([s.corners_mm, np.full(len(s.corners_mm), g.height_mm)])
     p = np.c_[cam.project(top), np.ones(len(top))] @ np.asarray(res.affine).T
     e = np.linalg.norm(p[:, :2] - s.corners_intensity_px, axis=1)

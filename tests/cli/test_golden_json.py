@@ -70,7 +70,7 @@ def run_cli():
 
 
 @pytest.fixture(scope="module")
-def inputs(root, run_cli):
+def inputs(root, run_cli, block_cloud):
     """Simulated inputs shared by the cases (written by the ``sim`` commands, whose JSON is a case too)."""
     d = root / "in"
     out = {"sim_plate": run_cli("sim", "plate", "--seed", 3, "--texture", "plain", "--image-size", 800, 600,
@@ -89,20 +89,11 @@ def inputs(root, run_cli):
     out["sim_fringe"] = run_cli("sim", "fringe", "--seed", 2, "--image-size", 160, 120, "--mm-per-px", 0.2,
                                 "--out", d / "fringe", "--json")
     # a block height map as a cloud with a projection matrix (fuse --cloud)
-    from fusedge.geometry.camera import Camera
-    from fusedge.sim.block import make_block, render_block_scene
     from fusedge.io import write_image
 
-    g = make_block(7)
-    s = render_block_scene(g, seed=7)
-    X, Y = np.meshgrid(np.arange(-20, 145, 0.5), np.arange(-20, 148, 0.5))
-    xy = np.column_stack([X.ravel(), Y.ravel()])
-    f = 10000.0 - g.height_mm
-    R = np.diag([1.0, -1.0, -1.0])
-    cam = Camera.create(np.array([[f, 0, 90.0], [0, f, 90.0], [0, 0, 1]]), [], R,
-                        -R @ np.array([61.0, 62.0, 10000.0]), (190, 190))
+    g, s, cloud, cam = block_cloud(7)
     (d / "blockcloud").mkdir()
-    np.save(d / "blockcloud" / "cloud.npy", np.column_stack([xy, g.height_at(xy)]))
+    np.save(d / "blockcloud" / "cloud.npy", cloud)
     (d / "blockcloud" / "P.json").write_text(json.dumps({"P": cam.P.tolist(), "image_size": [190, 190]}))
     write_image(d / "blockcloud" / "intensity.png", s.intensity)
     rng = np.random.default_rng(5)

@@ -6,7 +6,6 @@ scene's files into ``out_dir`` and returns the dict the command prints with ``--
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -69,13 +68,9 @@ def sim_fringe_files(out_dir: str | os.PathLike, *, seed: int = 0, calibration=N
         raise InputError("`noise_gl` and `blur_sigma_px` must be >= 0")
     cal = None
     if calibration is not None:
-        calibration = Path(calibration)
-        if not calibration.is_file():
-            raise InputError("fringe calibration file not found", calibration)
-        try:
-            cal = json.loads(calibration.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise InputError(f"not valid JSON ({e})", calibration) from None
+        from fusedge.io.calibration import read_json_file
+
+        cal, calibration = read_json_file(calibration, "fringe calibration")
     try:
         sim = simulate_fringe(seed, calibration=cal, **options)
     except InputError as e:
