@@ -1,6 +1,7 @@
 """Shared fixtures."""
 
 import functools
+import os
 
 from pathlib import Path
 
@@ -8,7 +9,10 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+#: The real captured data: ../shared/data beside the repository, or $FUSEDGE_SHARED_DIR/data (a git
+#: worktree elsewhere). Tests that need it take the ``shared_data`` fixture and skip, saying so, without it.
+SHARED_DATA = (Path(os.environ["FUSEDGE_SHARED_DIR"]) / "data" if os.environ.get("FUSEDGE_SHARED_DIR")
+               else REPO / ".." / "shared" / "data").resolve()
 
 
 @pytest.fixture
@@ -19,7 +23,8 @@ def rng():
 @pytest.fixture
 def shared_data():
     if not SHARED_DATA.is_dir():
-        pytest.skip("../shared/data is not present")
+        pytest.skip(f"real data not found at {SHARED_DATA} (../shared/data beside the repository; "
+                    "or set FUSEDGE_SHARED_DIR to the folder holding data/)")
     return SHARED_DATA
 
 

@@ -8,7 +8,6 @@ from (back-projection with the intrinsics stated in SOURCE.md).
 from __future__ import annotations
 
 import struct
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,8 +19,6 @@ from fusedge.errors import InputError
 from fusedge.io import read_cloud, write_cloud_npy, write_cloud_pcd, write_cloud_ply
 from fusedge.io.pcd import lzf_compress, lzf_decompress
 
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-PCL = DATA / "pcl_kinect_rgbd"
 FRAME = "frame_20121214T142255.814212"
 
 # PLY type name -> (numpy code, value range used for test coordinates)
@@ -323,8 +320,8 @@ def test_pcd_header_errors(tmp_path):
         assert str(p) in str(ei.value)
 
 
-@pytest.mark.skipif(not (PCL / f"{FRAME}.pcd").exists(), reason="shared PCL data absent")
-def test_real_pcl_frame_matches_depth_tiff_back_projection():
+def test_real_pcl_frame_matches_depth_tiff_back_projection(shared_data):
+    PCL = shared_data / "pcl_kinect_rgbd"
     c = read_cloud(PCL / f"{FRAME}.pcd", scale_to_mm=1000.0)
     depth = cv2.imread(str(PCL / f"{FRAME}_depth.tiff"), cv2.IMREAD_UNCHANGED).astype(np.float64)
     assert c.grid_shape == depth.shape == (480, 640)
@@ -338,8 +335,8 @@ def test_real_pcl_frame_matches_depth_tiff_back_projection():
     assert np.abs(c.points_mm - pred).max() < 2.5e-4
 
 
-@pytest.mark.skipif(not (PCL / "milk_cartoon_all_small_clorox.pcd").exists(), reason="shared PCL data absent")
-def test_real_pcl_milk_carton_numbers_from_source_md():
+def test_real_pcl_milk_carton_numbers_from_source_md(shared_data):
+    PCL = shared_data / "pcl_kinect_rgbd"
     c = read_cloud(PCL / "milk_cartoon_all_small_clorox.pcd", scale_to_mm=1000.0)
     assert c.grid_shape == (480, 640)
     # SOURCE.md: 78.6 % valid (rounded to 0.1 %), z 0.50-2.06 m (rounded to 10 mm)

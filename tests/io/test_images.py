@@ -6,7 +6,6 @@ own reader for the real files.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -16,7 +15,6 @@ import tifffile
 from fusedge.errors import InputError
 from fusedge.io import read_image, write_image
 
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
 def _grey_formula(rgb: np.ndarray) -> np.ndarray:
@@ -103,8 +101,8 @@ def test_bmp_jpeg_and_grey_alpha(tmp_path, rng):
     np.testing.assert_array_equal(read_image(tmp_path / "ga.tif"), g)
 
 
-@pytest.mark.skipif(not (DATA / "pcl_kinect_rgbd").exists(), reason="shared data absent")
-def test_real_files_match_opencv():
+def test_real_files_match_opencv(shared_data):
+    DATA = shared_data
     for p in sorted((DATA / "pcl_kinect_rgbd").glob("*_rgb.tiff"))[:1] + sorted((DATA / "fpp_lens_4step").glob("*.jpg"))[:1]:
         ref = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if ref.ndim == 3:

@@ -6,7 +6,6 @@ numbers stated in the data folders' SOURCE.md.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -16,9 +15,6 @@ import tifffile
 from fusedge.errors import InputError
 from fusedge.io import read_range_image, write_image
 
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-TUM = DATA / "tum_rgbd_open3d" / "TUM_depth.png"
-PCL = DATA / "pcl_kinect_rgbd"
 
 
 def test_uint16_png_needs_scale_and_maps_zero_to_nan(tmp_path):
@@ -78,8 +74,8 @@ def test_errors(tmp_path):
         read_range_image(tmp_path / "missing.png", depth_scale_mm_per_count=1.0)
 
 
-@pytest.mark.skipif(not TUM.exists(), reason="shared TUM data absent")
-def test_real_tum_depth_png():
+def test_real_tum_depth_png(shared_data):
+    TUM = shared_data / "tum_rgbd_open3d" / "TUM_depth.png"
     z = read_range_image(TUM, depth_scale_mm_per_count=0.2)  # 5000 counts per metre
     raw = cv2.imread(str(TUM), cv2.IMREAD_UNCHANGED)
     valid = np.isfinite(z)
@@ -90,8 +86,8 @@ def test_real_tum_depth_png():
     assert abs(np.median(z[valid]) - 2420.0) <= 5.0
 
 
-@pytest.mark.skipif(not PCL.exists(), reason="shared PCL data absent")
-def test_real_pcl_depth_tiffs():
+def test_real_pcl_depth_tiffs(shared_data):
+    PCL = shared_data / "pcl_kinect_rgbd"
     files = sorted(PCL.glob("*_depth.tiff"))
     assert len(files) == 3
     lo, hi = [], []
