@@ -15,7 +15,7 @@ TEXTURES = ("plain", "fibre", "shiny")
 
 def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = None, manifest=None,
                  runs: int = 30, texture: str = "fibre", image_size=(1600, 1200), mode: str = "fused",
-                 cloud_scale: float = 1.0) -> dict:
+                 cloud_scale: float = 1.0, recipe=None) -> dict:
     """Measure N captures of one part; returns ``repeat.json``'s content (and writes it with the plot).
 
     Parameters
@@ -31,6 +31,10 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     texture, image_size : with ``sim``: the plate texture (plain, fibre, shiny) and the image (W, H).
     mode : fused, 2d or 3d.
     cloud_scale : with ``manifest``: mm per cloud unit.
+    recipe : path-like, optional
+        A TOML recipe: a type-1 gauge study (Cg, Cgk) per characteristic is added as ``gauge_study``
+        (reference: the simulator's truth with ``sim``, else the recipe's ``reference_mm``), and
+        ``results.csv`` / ``results.dfq`` list the recipe's characteristics.
     """
     from fusedge.io.capture import read_manifest
     from fusedge.jobs.measure import measure_files
@@ -41,7 +45,12 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
         raise InputError(f"must be >= 2, got {runs}", "runs")
     if texture not in TEXTURES:
         raise InputError(f"must be {', '.join(TEXTURES[:-1])} or {TEXTURES[-1]}, got {texture!r}", "texture")
+    from fusedge.measure.recipe import gauge_study, read_recipe
+
+    rcp = read_recipe(recipe) if recipe else None
     cfg = MeasureConfig(mode=mode)
+    if rcp is not None and rcp.settings:
+        cfg = cfg.with_updates(**rcp.settings)
     crb = {}
     if sim is not None:
         results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
@@ -59,8 +68,17 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     stats = repeat_stats(results, truth=truth, crb=crb)
     stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
                        "manifest": str(manifest) if manifest else None, "mode": mode}
+    if rcp is not None:
+        stats["recipe"] = {"path": rcp.path, "part_number": rcp.part_number, "part_name": rcp.part_name,
+                           "sha256": rcp.sha256}
+        stats["gauge_study"] = gauge_study(rcp, results, truth=truth)
     if out_dir is not None:
+        from pathlib import Path
+
+        from fusedge.report.exports import write_repeat_exports
         from fusedge.report.repeat import write_repeat_outputs
 
+        write_repeat_exports(out_dir, results, recipe=rcp,
+                             part_id=f"sim{sim}" if sim is not None else Path(manifest).name)
         write_repeat_outputs(out_dir, stats)
     return stats
