@@ -1,6 +1,7 @@
 """Shared fixtures."""
 
 import functools
+import os
 
 from pathlib import Path
 
@@ -8,7 +9,10 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+#: The real captured data: ../shared/data beside the repository, or $FUSEDGE_SHARED_DIR/data (a git
+#: worktree elsewhere). Tests that need it take the ``shared_data`` fixture and skip, saying so, without it.
+SHARED_DATA = (Path(os.environ["FUSEDGE_SHARED_DIR"]) / "data" if os.environ.get("FUSEDGE_SHARED_DIR")
+               else REPO / ".." / "shared" / "data").resolve()
 
 
 @pytest.fixture
@@ -19,7 +23,8 @@ def rng():
 @pytest.fixture
 def shared_data():
     if not SHARED_DATA.is_dir():
-        pytest.skip("../shared/data is not present")
+        pytest.skip(f"real data not found at {SHARED_DATA} (../shared/data beside the repository; "
+                    "or set FUSEDGE_SHARED_DIR to the folder holding data/)")
     return SHARED_DATA
 
 
@@ -75,6 +80,29 @@ def plate(request):
 @pytest.fixture
 def errors_vs_truth():
     return truth_errors
+
+
+def block_cloud_scene(seed: int = 7):
+    """The block as a height-map cloud (0.5 mm grid) seen by a camera 10 m above it (1 px ~ 1 mm on the
+    top face), and the block scene's intensity image: (geometry, scene, cloud (N, 3) mm, Camera)."""
+    from fusedge.geometry.camera import Camera
+    from fusedge.sim.block import make_block, render_block_scene
+
+    g = make_block(seed)
+    s = render_block_scene(g, seed=seed)
+    X, Y = np.meshgrid(np.arange(-20, 145, 0.5), np.arange(-20, 148, 0.5))
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    f = 10000.0 - g.height_mm
+    R = np.diag([1.0, -1.0, -1.0])
+    cam = Camera.create(np.array([[f, 0, 90.0], [0, f, 90.0], [0, 0, 1]]), [], R,
+                        -R @ np.array([61.0, 62.0, 10000.0]), (190, 190))
+    return g, s, np.column_stack([xy, g.height_at(xy)]), cam
+
+
+@pytest.fixture(scope="session")
+def block_cloud():
+    """``block_cloud(seed=7)`` -> :func:`block_cloud_scene`."""
+    return block_cloud_scene
 
 
 @pytest.fixture
