@@ -55,14 +55,14 @@ def test_paper_correspondence_on_small_rotation():
     A = np.array([[1.03 * np.cos(t), -1.03 * np.sin(t), 20.0], [1.03 * np.sin(t), 1.03 * np.cos(t), 15.0], [0, 0, 1.0]])
     s = render_block_scene(make_block(5), seed=5, affine=A)
     res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(correspondence="paper"))
-    assert res.path == "corners"
     fine, coarse = _errors(res, s)
-    assert np.median(fine) <= 0.5 and fine.max() <= 1.5
-    # the paper's pairing alone is poor (the shadow regions add corners that move the corners'
-    # centroid, so angles and lengths about it disagree; measured 6 px): it only has to land ICP
-    # in its basin (trim distance 6 px -> coarse median within 10 px). The 3 px coarse target is
-    # met by the invariant correspondence (test_chain_recovers_known_affine, benchmarks/fuse.py).
-    assert np.median(coarse) <= 10.0
+    assert res.verdict == "ok" and np.median(fine) <= 0.5 and fine.max() <= 1.5
+    # the paper's pairing alone is poor here (the shadow regions, pocket-floor shadows included,
+    # add corners that move the corners' centroid, so angles and lengths about it disagree): its
+    # hypothesis was tried, scored below the ok threshold and lost to the edge-based fallback
+    corner = [h for h in res.hypotheses if h.name == "corners"]
+    assert len(corner) == 1 and corner[0].score < 0.7 < res.quality.within_1px
+    assert res.path == "fallback"
 
 
 def test_forced_fallback_and_rigid_icp(scenes):

@@ -86,7 +86,8 @@ def _log_step_jump(sigma_px: float, step: float) -> float:
 
 
 def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: float | None = None,
-                valid: np.ndarray | None = None, min_length_px: int = 8, height: bool = False) -> EdgeMap:
+                valid: np.ndarray | None = None, min_length_px: int = 8, height: bool = False,
+                nodata: str = "fill") -> EdgeMap:
     """LoG zero-crossing edges of a depth map.
 
     Parameters
@@ -107,9 +108,17 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
     height : bool
         The map is a height map (``fusedge reconstruct laser``'s ``height.tiff``): 0 is a valid
         height (the platform), only NaN/inf is invalid, and there is no depth quantum.
+    nodata : {"fill", "background"}
+        "fill": invalid pixels take the value of the nearest valid one (the paper's interpolated
+        depth: no edge at a data/no-data border). "background": they are a constant background
+        behind all the data -- for a height map with no negative height the platform at 0, for a
+        depth map a plane well behind the farthest point -- so every data/no-data border is a
+        depth edge (a height map whose platform 0 was read as "no data").
     """
     if sigma_px <= 0:
         raise InputError(f"sigma_px must be > 0, got {sigma_px}")
+    if nodata not in ("fill", "background"):
+        raise InputError(f"nodata must be 'fill' or 'background', got {nodata!r}")
     raw = np.asarray(depth_mm, dtype=np.float64)
     if valid is not None:
         ok = np.asarray(valid, bool)
@@ -137,6 +146,15 @@ def range_edges(depth_mm: np.ndarray, *, sigma_px: float = 1.5, min_step_mm: flo
         step_map = np.maximum(float(min_step_mm), 4.0 * rel * d ** 2)
     else:
         step_map = np.full(d.shape, float(min_step_mm))
+    if nodata == "background" and not ok.all():
+        # the no-data area as a constant background behind all the data: for a height map the
+        # platform at 0 (when no height is negative; the mixed pixels at the border then locate the
+        # edge to a fraction of a pixel), for a depth map a plane well behind the farthest point
+        lo, hi = np.percentile(d[ok], [1, 99])
+        far = float(d[ok].max()) + max(20.0 * float(np.max(step_map)), 0.2 * float(hi - lo))
+        if height and float(d[ok].max()) <= 0:
+            far = 0.0
+        d = np.where(ok, d, far)
     thr_map = _log_step_jump(sigma_px, 1.0) * 0.5 * step_map
     L = ndimage.gaussian_laplace(d, sigma_px, mode="nearest", truncate=6.0)
     h, w = L.shape

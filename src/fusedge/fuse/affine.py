@@ -2,7 +2,7 @@
 
 :func:`affine_from_control_points` is the paper's least-squares estimate of the six parameters
 (eq. (8), via :func:`fusedge.geometry.transforms.fit_transform`), optionally made robust with
-RANSAC: the paper's own Table 1 contains mismatched pairs (pairs 1 and 5 share one intensity
+RANSAC (OpenCV's ``estimateAffine2D``, then eq. (8) over its consensus set): the paper's own Table 1 contains mismatched pairs (pairs 1 and 5 share one intensity
 point), which pull a plain least-squares fit by several pixels.
 """
 
@@ -60,10 +60,25 @@ def affine_from_control_points(range_px, intensity_px, *, robust: bool = True,
     lsq: TransformFit = fit_transform(s, d, model="affine")
     if not robust or len(s) < 4:
         return AffineEstimate(lsq.matrix, lsq.matrix, lsq.inliers, lsq.rms, "lsq")
-    rob = fit_transform(s, d, model="affine", robust="ransac", threshold=threshold_px, max_iterations=500)
-    if rob.n_inliers < min(min_inliers, len(s)):
-        raise EstimationError(f"only {rob.n_inliers} of {len(s)} control points agree on one affine")
-    return AffineEstimate(rob.matrix, lsq.matrix, rob.inliers, rob.rms, "ransac")
+    # RANSAC by OpenCV (a minimal-sample consensus over 3-point affines), then the paper's
+    # least squares (eq. (8)) over the consensus set
+    import cv2
+
+    _, inl = cv2.estimateAffine2D(s.astype(np.float32), d.astype(np.float32), method=cv2.RANSAC,
+                                  ransacReprojThreshold=float(threshold_px), maxIters=2000,
+                                  confidence=0.999, refineIters=0)
+    inliers = np.zeros(len(s), bool) if inl is None else inl.ravel().astype(bool)
+    if inliers.sum() < max(3, min(min_inliers, len(s))):
+        raise EstimationError(f"only {int(inliers.sum())} of {len(s)} control points agree on one affine")
+    rob = fit_transform(s[inliers], d[inliers], model="affine")
+    # the refit can admit or drop borderline pairs: the consensus set of the refitted affine
+    r = np.linalg.norm(apply_transform(rob.matrix, s) - d, axis=1)
+    inliers = r < threshold_px
+    if inliers.sum() < max(3, min(min_inliers, len(s))):
+        raise EstimationError(f"only {int(inliers.sum())} of {len(s)} control points agree on one affine")
+    rob = fit_transform(s[inliers], d[inliers], model="affine")
+    rms = float(np.sqrt(np.mean(np.sum((apply_transform(rob.matrix, s[inliers]) - d[inliers]) ** 2, axis=1))))
+    return AffineEstimate(rob.matrix, lsq.matrix, inliers, rms, "ransac")
 
 
 def affine_is_plausible(A, *, min_scale: float = 0.2, max_scale: float = 5.0,

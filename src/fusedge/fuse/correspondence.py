@@ -163,18 +163,20 @@ def invariant_correspondence(range_pts, intensity_pts, *, range_frame, intensity
     qn_t = qn + kq[:, None] * 1000.0
     tree = cKDTree(qn_t)
 
-    def score(deg):
-        R = _rot(deg)
-        p = (rn @ R.T) + kr[:, None] * 1000.0
-        d, _ = tree.query(p, distance_upper_bound=3 * tolerance)
-        d = np.minimum(d, 3 * tolerance)
-        return float(np.sum(np.exp(-0.5 * (d / tolerance) ** 2)))
+    def scores(degs):
+        """Soft count of points near a point of the other map, for each rotation (one KD query)."""
+        t = np.radians(np.asarray(degs, dtype=np.float64))
+        c, s_ = np.cos(t)[:, None], np.sin(t)[:, None]
+        p = np.stack([c * rn[None, :, 0] - s_ * rn[None, :, 1],
+                      s_ * rn[None, :, 0] + c * rn[None, :, 1]], axis=-1) + (kr[:, None] * 1000.0)[None]
+        d, _ = tree.query(p.reshape(-1, 2), distance_upper_bound=3 * tolerance)
+        d = np.minimum(d, 3 * tolerance).reshape(len(t), -1)
+        return np.sum(np.exp(-0.5 * (d / tolerance) ** 2), axis=1)
 
     grid = np.arange(-180.0, 180.0, step_deg)
-    s = np.array([score(a) for a in grid])
-    best = float(grid[int(np.argmax(s))])
+    best = float(grid[int(np.argmax(scores(grid)))])
     fine = np.arange(best - step_deg, best + step_deg + 1e-9, 0.05)
-    best = float(fine[int(np.argmax([score(a) for a in fine]))])
+    best = float(fine[int(np.argmax(scores(fine)))])
     R = _rot(best)
     rr = rn @ R.T
     # the paper's steps in the normalised, de-rotated frame, about the common origin (0, 0)

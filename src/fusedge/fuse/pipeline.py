@@ -12,8 +12,22 @@
    rigid/similarity by SVD) -> the final affine;
 7. every edge labelled by provenance: range only, intensity only, both.
 
-When too few closed regions give corners, or the coarse affine fails its checks, the edge-based
-fallback (chamfer-scored multi-start ICP) is used instead of steps 2-5; ``path`` says which.
+Beyond the paper, every alignment found is a *hypothesis* scored by its trust score
+(:mod:`fusedge.fuse.quality`: the fraction of all range edges within 1 px of an intensity edge of
+the same orientation), and the alternatives a user would try by hand are tried before giving up:
+
+* the edge-based fallback (chamfer-scored multi-start ICP) when the corner path fails or does not
+  reach the ``ok`` score;
+* a second reading of the range map when it has no-data pixels: no data as a background far
+  behind the data, so that data/no-data borders are depth edges (a height map whose platform was
+  stored as 0 = "no data" and read as a depth map);
+* the identity (refined by a similarity ICP) when both images have the same size (registered
+  RGB-D sensors; ``model="identity-near"`` tries nothing else);
+* the best alignment rotated by 180 degrees about the range edges' centroid, refined by ICP.
+
+The hypothesis with the best score is kept; the runner-up and a null hypothesis (the same map
+scored against the intensity edges rotated by 180 degrees and shifted by half the image) are
+reported with it, and :func:`fusedge.fuse.quality.verdict` says ``ok``, ``doubtful`` or ``failed``.
 """
 
 from __future__ import annotations
@@ -30,10 +44,13 @@ from fusedge.fuse.affine import affine_from_control_points, affine_is_plausible,
 from fusedge.fuse.correspondence import Correspondence, invariant_correspondence, paper_correspondence
 from fusedge.fuse.fallback import multistart_alignment
 from fusedge.fuse.icp2d import ICP_MODELS, ICPResult, icp_2d
+from fusedge.fuse.quality import (FAILED_NULL_RATIO, FAILED_WITHIN_1PX, OK_NULL_RATIO, OK_WITHIN_1PX,
+                                  EdgeAgreement, edge_agreement, null_edges, verdict)
 from fusedge.fuse.regions import Region, segment_regions
 from fusedge.fuse.signatures import ShapeSignature, shape_signature, snap_corners
 
 LABELS = ("range_only", "intensity_only", "both")
+MODEL_PRIORS = ("affine", "similarity", "identity-near")
 
 
 @dataclass(frozen=True)
@@ -55,9 +72,14 @@ class FusionOptions:
     min_regions: int = 2
     min_control_points: int = 4
     force_fallback: bool = False
-    min_agreement: float = 0.6            # below: the corner path result is checked against the fallback
     max_icp_points: int = 6000
     range_is_height: bool = False         # a height map (0 = the platform, valid; NaN = no data)
+    model: str = "affine"                 # prior on the map: affine | similarity | identity-near
+    nodata: str = "auto"                  # fill | background | auto (try both when there is no data)
+    try_alternatives: bool = True         # the 180-degree start, the other no-data reading, the fallback
+    identity_max_scale: float = 0.05      # identity-near: |scale - 1|, rotation and shift bounds
+    identity_max_rotation_deg: float = 3.0
+    identity_max_shift_frac: float = 0.05
 
     def __post_init__(self):
         if self.correspondence not in ("invariant", "paper"):
@@ -68,6 +90,56 @@ class FusionOptions:
             raise InputError(f"icp metric must be 'line' or 'point', got {self.icp_metric!r}")
         if self.label_tol_px <= 0:
             raise InputError("label tolerance must be > 0")
+        if self.model not in MODEL_PRIORS:
+            raise InputError(f"model must be one of {', '.join(MODEL_PRIORS)}, got {self.model!r}")
+        if self.nodata not in ("auto", "fill", "background"):
+            raise InputError(f"nodata must be 'auto', 'fill' or 'background', got {self.nodata!r}")
+
+    @property
+    def final_model(self) -> str:
+        """The transform class of the result: ``icp_model`` restricted by the ``model`` prior."""
+        order = {"rigid": 0, "similarity": 1, "affine": 2}
+        cap = "affine" if self.model == "affine" else "similarity"
+        return min(self.icp_model, cap, key=order.get)
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One candidate alignment and its trust score.
+
+    Attributes
+    ----------
+    name : str
+        How it was found: "corners", "fallback", "identity", "rotated-180".
+    reading : str
+        How the range map was read: "depth" or "height", "+ no data as background" when
+        data/no-data borders were taken as depth edges.
+    affine, affine_coarse : ndarray (3, 3)
+        Final (after ICP) and start.
+    agreement : EdgeAgreement
+        Trust score over all range edges of ``reading``.
+    """
+
+    name: str
+    reading: str
+    affine: np.ndarray
+    affine_coarse: np.ndarray
+    icp: ICPResult
+    agreement: EdgeAgreement
+    range_edges: EdgeMap
+    control_range_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    control_intensity_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    range_regions: list = field(default_factory=list)
+    range_signatures: list = field(default_factory=list)
+    note: str = ""
+
+    @property
+    def score(self) -> float:
+        return self.agreement.score
+
+    @property
+    def label(self) -> str:
+        return f"{self.reading}/{self.name}"
 
 
 @dataclass(frozen=True)
@@ -77,14 +149,17 @@ class FusionResult:
     Attributes
     ----------
     affine : ndarray (3, 3)
-        Final range px -> intensity px (after ICP).
+        Final range px -> intensity px (after ICP) of the best hypothesis.
     affine_coarse : ndarray (3, 3)
-        From the control points (or the best chamfer start on the fallback path).
+        Its start: from the control points, the best chamfer start on the fallback path, the
+        identity, or the 180-degree turn of another hypothesis.
     path : str
-        "corners" or "fallback".
+        How the best hypothesis was found: "corners", "fallback", "identity" or "rotated-180".
     control_range_px, control_intensity_px : ndarray (M, 2)
-        Control points used by the coarse affine (inliers).
+        Control points used by the coarse affine (inliers; empty off the corner path).
     icp : ICPResult
+        The refinement of the best hypothesis (its ``rms_px`` is over the trimmed pairs only; the
+        alignment quality is ``quality``).
     range_edges, intensity_edges : EdgeMap
     range_regions, intensity_regions : list of Region
     range_signatures, intensity_signatures : list of ShapeSignature (one per region)
@@ -94,6 +169,14 @@ class FusionResult:
         Index into ``LABELS``.
     fused_range_px : ndarray (K, 2)
         The range-map position of range-derived points (NaN for intensity-only ones).
+    quality : EdgeAgreement
+        Trust score of the best hypothesis over all its range edges.
+    verdict, verdict_reason : str
+        "ok" | "doubtful" | "failed" and why (:func:`fusedge.fuse.quality.verdict`).
+    hypotheses : tuple of Hypothesis
+        Every hypothesis tried, the best first.
+    null_score : float, null_kind : str
+        ``within_1px`` of the null hypothesis ("rotated" or "shifted", the higher).
     timings_s : dict
     """
 
@@ -115,9 +198,35 @@ class FusionResult:
     intensity_shape: tuple
     timings_s: dict = field(default_factory=dict)
     note: str = ""
+    quality: EdgeAgreement | None = None
+    verdict: str = "ok"
+    verdict_reason: str = ""
+    hypotheses: tuple = ()
+    null_score: float = 0.0
+    null_kind: str = ""
+    range_reading: str = "depth"
 
     def counts(self) -> dict:
         return {name: int(np.count_nonzero(self.fused_labels == k)) for k, name in enumerate(LABELS)}
+
+    @property
+    def runner_up(self) -> Hypothesis | None:
+        """The best hypothesis whose map differs from the chosen one by more than 3 px somewhere
+        on the range edges (hypotheses that converged to the same map are not competitors)."""
+        best = self.hypotheses[0] if self.hypotheses else None
+        for h in self.hypotheses[1:]:
+            if _map_distance_px(best.affine, h.affine, self.range_edges.points_px) > 3.0:
+                return h
+        return None
+
+
+def _map_distance_px(A, B, pts) -> float:
+    """Largest distance between two maps over the bounding box of ``pts``."""
+    if not len(pts):
+        return 0.0
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    return float(np.linalg.norm(map_points(A, box) - map_points(B, box), axis=1).max())
 
 
 def region_corners(regions: list[Region], edge_points_px=None) -> tuple[list[ShapeSignature], np.ndarray, np.ndarray]:
@@ -141,28 +250,6 @@ def region_corners(regions: list[Region], edge_points_px=None) -> tuple[list[Sha
     if not pts:
         return sigs, np.zeros((0, 2)), np.zeros(0, int)
     return sigs, np.vstack(pts), np.asarray(kind, int)
-
-
-def _coverage(A, rp, tree_i, tol) -> float:
-    d, _ = tree_i.query(map_points(A, rp), distance_upper_bound=tol)
-    return float(np.mean(np.isfinite(d)))
-
-
-def oriented_agreement(A, range_px, range_normals, intensity_px, intensity_normals, tree=None,
-                       *, tol_px: float = 2.0, min_cos: float = 0.8) -> float:
-    """Fraction of mapped range edge points with an intensity edge within ``tol_px`` whose normal
-    agrees (|cos| >= min_cos): the consistency score used to choose between alignments."""
-    A = np.asarray(A, dtype=np.float64)
-    tree = cKDTree(intensity_px) if tree is None else tree
-    d, j = tree.query(map_points(A, range_px), distance_upper_bound=tol_px)
-    ok = np.isfinite(d)
-    if not ok.any():
-        return 0.0
-    m = np.asarray(range_normals) @ np.linalg.inv(A[:2, :2])
-    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-12)
-    jj = np.where(ok, j, 0)
-    ok &= np.abs(np.sum(m * np.asarray(intensity_normals)[jj], axis=1)) >= min_cos
-    return float(ok.mean())
 
 
 def label_edges(range_edge_px, intensity_edge_px, A, *, tol_px: float = 2.0):
@@ -193,6 +280,195 @@ def label_edges(range_edge_px, intensity_edge_px, A, *, tol_px: float = 2.0):
     return pts, lab, rpx
 
 
+def _project_to_model(A, model: str, center) -> np.ndarray:
+    """The nearest ``model`` ("rigid", "similarity", "affine") to affine ``A``, mapping ``center``
+    where ``A`` does (polar decomposition of the linear part)."""
+    A = np.asarray(A, dtype=np.float64)
+    if model == "affine":
+        return A.copy()
+    U, S, Vt = np.linalg.svd(A[:2, :2])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    L = R if model == "rigid" else R * float(np.mean(S))
+    c = np.asarray(center, dtype=np.float64)
+    T = np.eye(3)
+    T[:2, :2] = L
+    T[:2, 2] = map_points(A, c[None])[0] - L @ c
+    return T
+
+
+class _Aligner:
+    """The intensity side (edges, regions, KD tree) and the refinement shared by all hypotheses."""
+
+    def __init__(self, intensity, o: FusionOptions):
+        self.o = o
+        self.grey = to_grey(intensity)
+        self.ei = intensity_edges(intensity, sigma_px=o.canny_sigma_px, low=o.canny_low, high=o.canny_high)
+        self.tree = cKDTree(self.ei.points_px) if self.ei.n_points else None
+        self._regions = None
+        self.nulls = {}
+
+    def regions(self):
+        if self._regions is None:
+            reg = segment_regions(self.ei.mask)
+            sig, pts, kind = region_corners(reg, self.ei.points_px)
+            self._regions = (reg, sig, pts, kind)
+        return self._regions
+
+    def subset(self, er: EdgeMap, n: int):
+        """A deterministic subset of at most ``n`` range edge points (and normals) for ICP."""
+        sel = np.arange(er.n_points)
+        if er.n_points > n:
+            sel = np.sort(np.random.default_rng(0).choice(er.n_points, n, replace=False))
+        return er.points_px[sel], er.normals[sel]
+
+    def refine(self, er: EdgeMap, init, *, dst=None, n_max=None, trim_px=None) -> ICPResult:
+        """ICP from ``init`` in the final model (a non-affine start is first projected to it)."""
+        o = self.o
+        rp, rn = self.subset(er, n_max or o.max_icp_points)
+        ip, inn, tree = (self.ei.points_px, self.ei.normals, self.tree) if dst is None else dst
+        model = o.final_model
+        T = _project_to_model(init, model, rp.mean(axis=0))
+        trim = max(4.0, 2 * o.ransac_threshold_px) if trim_px is None else trim_px
+        return icp_2d(rp, ip, init=T, model=model, metric=o.icp_metric, src_normals=rn, dst_normals=inn,
+                      tree=tree, trim_px=trim)
+
+    def score(self, er: EdgeMap, A, dst=None) -> EdgeAgreement:
+        ip, inn, tree = (self.ei.points_px, self.ei.normals, self.tree) if dst is None else dst
+        return edge_agreement(A, er.points_px, er.normals, ip, inn, tree, label_tol_px=self.o.label_tol_px)
+
+    def null(self, h: Hypothesis) -> tuple[float, str]:
+        """``within_1px`` of the hypothesis' map against the null intensity edges (the image rotated
+        by 180 degrees, and shifted by half its size), the higher of the two: the agreement that
+        chance alone gives with edges as dense and as oriented as these."""
+        key = id(h)
+        if key not in self.nulls:
+            best = (0.0, "rotated")
+            for kind in ("rotated", "shifted"):
+                p, n = null_edges(self.ei.points_px, self.ei.normals, self.grey.shape, kind)
+                best = max(best, (self.score(h.range_edges, h.affine, dst=(p, n, cKDTree(p))).within_1px, kind))
+            self.nulls[key] = best
+        return self.nulls[key]
+
+    def is_ok(self, h: Hypothesis | None) -> bool:
+        if h is None or h.score < OK_WITHIN_1PX:
+            return False
+        return verdict(h.score, self.null(h)[0])[0] == "ok"
+
+    def hypothesis(self, name, reading, er, start, icp, **kw) -> Hypothesis | None:
+        A = icp.matrix
+        if not affine_is_plausible(A):
+            return None
+        return Hypothesis(name, reading, A, np.asarray(start, dtype=np.float64), icp, self.score(er, A), er, **kw)
+
+    # -- the hypotheses -----------------------------------------------------------------------
+    def identity(self, er: EdgeMap, reading: str) -> Hypothesis | None:
+        """The identity refined by ICP, kept only if it stays near the identity (else the identity)."""
+        o = self.o
+        I = np.eye(3)
+        note = ""
+        try:
+            icp = self.refine(er, I, trim_px=6.0)
+            A = icp.matrix
+            h, w = self.grey.shape
+            box = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
+            sv = np.linalg.svd(A[:2, :2], compute_uv=False)
+            rot = abs(np.degrees(np.arctan2(A[1, 0] - A[0, 1], A[0, 0] + A[1, 1])))
+            shift = float(np.linalg.norm(map_points(A, box) - box, axis=1).max())
+            if (np.abs(sv - 1).max() > o.identity_max_scale or rot > o.identity_max_rotation_deg
+                    or shift > o.identity_max_shift_frac * max(h, w)):
+                note = (f"the refinement left the identity (scale {sv.min():.3f}-{sv.max():.3f}, rotation "
+                        f"{rot:.1f} deg, {shift:.1f} px at the image corners): the identity kept")
+                icp = ICPResult(I, 0, float("nan"), 0, False, np.zeros(0, bool))
+        except EstimationError as e:
+            note = f"identity refinement failed: {e}"
+            icp = ICPResult(I, 0, float("nan"), 0, False, np.zeros(0, bool))
+        return self.hypothesis("identity", reading, er, I, icp, note=note)
+
+    def corners(self, er: EdgeMap, reading: str, reg_r, sig_r, pr, kr) -> tuple[Hypothesis | None, str]:
+        o = self.o
+        reg_i, sig_i, pi, ki = self.regions()
+        if len(reg_r) < o.min_regions or len(reg_i) < o.min_regions:
+            return None, f"too few closed regions ({len(reg_r)} range, {len(reg_i)} intensity)"
+        try:
+            if o.correspondence == "invariant":
+                corr: Correspondence = invariant_correspondence(
+                    pr, pi, range_frame=(reg_r[0].centroid_px, reg_r[0].cov_px2),
+                    intensity_frame=(reg_i[0].centroid_px, reg_i[0].cov_px2),
+                    range_kind=kr, intensity_kind=ki, angle_threshold_deg=o.angle_threshold_deg)
+            else:
+                corr = paper_correspondence(pr[kr == 0], pi[ki == 0], angle_threshold_deg=o.angle_threshold_deg)
+            if corr.n_pairs < o.min_control_points:
+                raise EstimationError(f"only {corr.n_pairs} control points matched")
+            est = affine_from_control_points(corr.range_px, corr.intensity_px, robust=o.robust,
+                                             threshold_px=o.ransac_threshold_px,
+                                             min_inliers=o.min_control_points)
+            if not affine_is_plausible(est.matrix):
+                raise EstimationError("coarse affine is implausible (fold or extreme scale)")
+            icp = self.refine(er, est.matrix)
+        except EstimationError as e:
+            return None, f"corner path failed: {e}"
+        h = self.hypothesis("corners", reading, er, est.matrix, icp,
+                            control_range_px=corr.range_px[est.inliers],
+                            control_intensity_px=corr.intensity_px[est.inliers],
+                            range_regions=reg_r, range_signatures=sig_r)
+        return h, ("" if h is not None else "corner path ICP ended on an implausible affine")
+
+    def fallback(self, er: EdgeMap, reading: str) -> Hypothesis | None:
+        o = self.o
+        rp, rn = self.subset(er, o.max_icp_points)
+        fb = multistart_alignment(rp, self.ei.points_px, range_shape=er.mask.shape,
+                                  intensity_shape=self.grey.shape, intensity_mask=self.ei.mask,
+                                  range_normals=rn, intensity_normals=self.ei.normals)
+        icp = fb.icp
+        if o.final_model != "affine":
+            icp = self.refine(er, icp.matrix, trim_px=3.0)
+        return self.hypothesis("fallback", reading, er, fb.start, icp)
+
+    def rotated(self, h: Hypothesis) -> Hypothesis | None:
+        """``h`` turned by 180 degrees about the centroid of its range edges, refined by ICP."""
+        c = h.range_edges.points_px.mean(axis=0)
+        F = np.array([[-1.0, 0.0, 2 * c[0]], [0.0, -1.0, 2 * c[1]], [0.0, 0.0, 1.0]])
+        start = h.affine @ F
+        try:
+            icp = self.refine(h.range_edges, start)
+        except EstimationError:
+            return None
+        return self.hypothesis("rotated-180", h.reading, h.range_edges, start, icp)
+
+
+def _readings(range_mm, range_valid, o: FusionOptions) -> list[tuple[str, bool, str]]:
+    """(name, as height, nodata mode) of the range readings to try, in order.
+
+    With no-data pixels (>= 0.5 %), besides the map as given (no data filled from its neighbours),
+    no data is read as a background behind the data, in the given convention and in the other one
+    (depth: a far plane; height: the platform at 0) -- what a user would try by hand with and
+    without ``--height``.
+    """
+    h = bool(o.range_is_height)
+    name = {False: "depth", True: "height"}
+    z = np.asarray(range_mm, dtype=np.float64)
+    ok = (np.asarray(range_valid, bool) if range_valid is not None else
+          (np.isfinite(z) if h else np.isfinite(z) & (z > 0)))
+    missing = 1.0 - float(ok.mean()) if ok.size else 0.0
+    bg = [(f"{name[h]}, no data as background", h, "background"),
+          (f"{name[not h]}, no data as background", not h, "background")]
+    if o.nodata == "fill" or (o.nodata == "auto" and missing < 0.005):
+        return [(name[h], h, "fill")]
+    if o.nodata == "background":
+        return bg
+    return [(name[h], h, "fill")] + (bg if o.try_alternatives else [])
+
+
+def _rank(al: "_Aligner", h: Hypothesis):
+    """Sort key (descending): an ``ok`` hypothesis first, and among those the one that puts the most
+    range edges (a count: readings differ in their edges) within 1 px; else the best fraction."""
+    ok = al.is_ok(h)
+    return (ok, h.score * h.agreement.n_range if ok else h.score)
+
+
 def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOptions | None = None) -> FusionResult:
     """Fuse a range map and an intensity image: find their affine automatically and label edges.
 
@@ -206,109 +482,130 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
         Pixels that carry a measurement.
     options : FusionOptions
 
+    Returns
+    -------
+    FusionResult with ``verdict`` "ok", "doubtful" or "failed" (a failed alignment is returned,
+    not raised, so that its diagnostic picture can be drawn).
+
     Raises
     ------
-    InputError for unusable images; EstimationError when no alignment is found.
+    InputError for unusable images; EstimationError when there are too few edges to align.
     """
     o = options or FusionOptions()
     t0 = time.perf_counter()
     tm = {}
-    er = range_edges(range_mm, sigma_px=o.range_sigma_px, min_step_mm=o.min_step_mm, valid=range_valid,
-                     height=o.range_is_height)
-    grey = to_grey(intensity)
-    ei = intensity_edges(intensity, sigma_px=o.canny_sigma_px, low=o.canny_low, high=o.canny_high)
+    al = _Aligner(intensity, o)
+    ei = al.ei
     tm["edges"] = time.perf_counter() - t0
-    if er.n_points < 20 or ei.n_points < 20:
-        raise EstimationError(f"too few edges to fuse ({er.n_points} range, {ei.n_points} intensity)")
-    t1 = time.perf_counter()
-    reg_r = segment_regions(er.mask)
-    reg_i = segment_regions(ei.mask)
-    sig_r, pr, kr = region_corners(reg_r, er.points_px)
-    sig_i, pi, ki = region_corners(reg_i, ei.points_px)
-    tm["regions"] = time.perf_counter() - t1
-    tree_i = cKDTree(ei.points_px)
-    coarse, path, note = None, "corners", ""
-    ctrl_r = ctrl_i = np.zeros((0, 2))
-    t2 = time.perf_counter()
-    if not o.force_fallback and len(reg_r) >= o.min_regions and len(reg_i) >= o.min_regions:
-        try:
-            if o.correspondence == "invariant":
-                corr: Correspondence = invariant_correspondence(
-                    pr, pi, range_frame=(reg_r[0].centroid_px, reg_r[0].cov_px2),
-                    intensity_frame=(reg_i[0].centroid_px, reg_i[0].cov_px2),
-                    range_kind=kr, intensity_kind=ki, angle_threshold_deg=o.angle_threshold_deg)
-            else:
-                c0 = kr == 0
-                c1 = ki == 0
-                corr = paper_correspondence(pr[c0], pi[c1], angle_threshold_deg=o.angle_threshold_deg)
-            if corr.n_pairs < o.min_control_points:
-                raise EstimationError(f"only {corr.n_pairs} control points matched")
-            est = affine_from_control_points(corr.range_px, corr.intensity_px, robust=o.robust,
-                                             threshold_px=o.ransac_threshold_px,
-                                             min_inliers=o.min_control_points)
-            if not affine_is_plausible(est.matrix):
-                raise EstimationError("coarse affine is implausible (fold or extreme scale)")
-            cov = _coverage(est.matrix, er.points_px, tree_i, 3.0)
-            if cov < 0.3:
-                raise EstimationError(f"coarse affine puts only {cov:.0%} of range edges near intensity edges")
-            coarse = est.matrix
-            ctrl_r, ctrl_i = corr.range_px[est.inliers], corr.intensity_px[est.inliers]
-        except EstimationError as e:
-            note = f"corner path failed: {e}"
-    else:
-        note = (f"fallback forced" if o.force_fallback else
-                f"too few closed regions ({len(reg_r)} range, {len(reg_i)} intensity)")
-    tm["correspondence"] = time.perf_counter() - t2
+    if ei.n_points < 20:
+        raise EstimationError(f"too few edges to fuse ({ei.n_points} intensity)")
+    same_size = tuple(np.shape(range_mm)[:2]) == tuple(al.grey.shape)
+    hyps: list[Hypothesis] = []
+    notes = []
+    n_range = 0
+    edges = []
+    # 1. per reading of the range map: the identity (same-size images), then the corner path
+    for reading, as_height, nodata in _readings(range_mm, range_valid, o):
+        t1 = time.perf_counter()
+        er = range_edges(range_mm, sigma_px=o.range_sigma_px, min_step_mm=o.min_step_mm, valid=range_valid,
+                         height=as_height, nodata=nodata)
+        n_range = max(n_range, er.n_points)
+        if er.n_points < 20:
+            notes.append(f"{reading}: only {er.n_points} range edges")
+            continue
+        edges.append((reading, er))
+        h = None
+        if o.model == "identity-near" or same_size:
+            h = al.identity(er, reading)
+            if h is not None:
+                hyps.append(h)
+                if h.note:
+                    notes.append(h.note)
+        if o.model != "identity-near" and not o.force_fallback and not al.is_ok(h):
+            reg_r = segment_regions(er.mask)
+            sig_r, pr, kr = region_corners(reg_r, er.points_px)
+            h, why = al.corners(er, reading, reg_r, sig_r, pr, kr)
+            if h is not None:
+                hyps.append(h)
+            if why:
+                notes.append(f"{reading}: {why}" if len(edges) > 1 else why)
+        tm[f"align {reading}"] = time.perf_counter() - t1
+    if o.force_fallback:
+        notes.append("fallback forced")
+    # 2. nothing ok: the edge-based fallback, reading by reading, until one is ok
+    if o.model != "identity-near" and not any(al.is_ok(h) for h in hyps):
+        t2 = time.perf_counter()
+        for reading, er in edges:
+            try:
+                hf = al.fallback(er, reading)
+            except EstimationError as e:
+                notes.append(f"fallback failed: {e}")
+                continue
+            if hf is not None:
+                hyps.append(hf)
+                if al.is_ok(hf) or not o.try_alternatives:
+                    break
+        tm["fallback"] = time.perf_counter() - t2
+    hyps.sort(key=lambda x: _rank(al, x), reverse=True)
+    best = hyps[0] if hyps else None
+    if best is None:
+        raise EstimationError(f"no alignment found ({'; '.join(notes) or f'{n_range} range edges'})")
     t3 = time.perf_counter()
-    # ICP works on at most max_icp_points range edge points (a deterministic subset)
-    sel = np.arange(er.n_points)
-    if er.n_points > o.max_icp_points:
-        sel = np.sort(np.random.default_rng(0).choice(er.n_points, o.max_icp_points, replace=False))
-    rp, rn = er.points_px[sel], er.normals[sel]
-    icp = None
-    if coarse is not None:
-        try:
-            icp = icp_2d(rp, ei.points_px, init=coarse, model=o.icp_model, metric=o.icp_metric,
-                         src_normals=rn, dst_normals=ei.normals, tree=tree_i,
-                         trim_px=max(4.0, 2 * o.ransac_threshold_px))
-            agree = oriented_agreement(icp.matrix, rp, rn, ei.points_px, ei.normals, tree_i)
-            if agree < o.min_agreement:
-                note = f"corner path agreement only {agree:.0%}; compared with the fallback"
-        except EstimationError as e:
-            note, icp = f"corner path ICP failed: {e}", None
-    if icp is None or note.startswith("corner path agreement"):
-        fb = multistart_alignment(rp, ei.points_px, range_shape=er.mask.shape,
-                                  intensity_shape=grey.shape, intensity_mask=ei.mask,
-                                  range_normals=rn, intensity_normals=ei.normals)
-        fb_icp = fb.icp
-        if o.icp_model != "affine":
-            fb_icp = icp_2d(rp, ei.points_px, init=fb_icp.matrix, model=o.icp_model,
-                            src_normals=rn, dst_normals=ei.normals, tree=tree_i, trim_px=3.0)
-        if icp is None or (oriented_agreement(fb_icp.matrix, rp, rn, ei.points_px, ei.normals, tree_i)
-                           > oriented_agreement(icp.matrix, rp, rn, ei.points_px, ei.normals, tree_i)):
-            path, coarse, icp = "fallback", fb.start, fb_icp
-            ctrl_r = ctrl_i = np.zeros((0, 2))
-    tm["icp"] = time.perf_counter() - t3
-    A = icp.matrix
-    if not affine_is_plausible(A):
-        raise EstimationError("ICP ended on an implausible affine")
-    pts, lab, rpx = label_edges(er.points_px, ei.points_px, A, tol_px=o.label_tol_px)
+    if o.try_alternatives and o.model != "identity-near":
+        hr = al.rotated(best)
+        if hr is not None:
+            hyps.append(hr)
+            hyps.sort(key=lambda x: _rank(al, x), reverse=True)
+            best = hyps[0]
+    null_score, null_kind = al.null(best)
+    v, why = verdict(best.score, null_score)
+    tm["alternatives"] = time.perf_counter() - t3
+    er = best.range_edges
+    pts, lab, rpx = label_edges(er.points_px, ei.points_px, best.affine, tol_px=o.label_tol_px)
     tm["total"] = time.perf_counter() - t0
-    return FusionResult(A, coarse, path, ctrl_r, ctrl_i, icp, er, ei, reg_r, reg_i, sig_r, sig_i,
-                        pts, lab, rpx, grey.shape, tm, note)
+    reg_i, sig_i, _, _ = al.regions() if al._regions is not None else ([], [], None, None)
+    return FusionResult(best.affine, best.affine_coarse, best.name, best.control_range_px,
+                        best.control_intensity_px, best.icp, er, ei, best.range_regions, reg_i,
+                        best.range_signatures, sig_i, pts, lab, rpx, al.grey.shape, tm, "; ".join(notes),
+                        best.agreement, v, why, tuple(hyps), null_score, null_kind, best.reading)
+
+
+def quality_dict(res: FusionResult) -> dict:
+    """The ``quality`` block of ``result.json``: the trust score, the verdict and what it beat."""
+    q = res.quality.to_dict() if res.quality is not None else {}
+    ru = res.runner_up
+    best = res.hypotheses[0] if res.hypotheses else None
+    return {
+        "verdict": res.verdict,
+        "reason": res.verdict_reason,
+        **q,
+        "path": res.path,
+        "range_reading": res.range_reading,
+        "null_hypothesis": {"kind": res.null_kind, "within_1px": round(res.null_score, 4),
+                            "ratio": round(res.quality.within_1px / max(res.null_score, 0.01), 3)
+                            if res.quality is not None else None},
+        "runner_up": None if ru is None else {
+            "hypothesis": ru.label, "within_1px": round(ru.score, 4),
+            "max_distance_px": round(_map_distance_px(best.affine, ru.affine, res.range_edges.points_px), 2)},
+        "hypotheses": [{"hypothesis": h.label, "within_1px": round(h.score, 4)} for h in res.hypotheses],
+        "thresholds": {"ok_within_1px": OK_WITHIN_1PX, "ok_null_ratio": OK_NULL_RATIO,
+                       "failed_within_1px": FAILED_WITHIN_1PX, "failed_null_ratio": FAILED_NULL_RATIO},
+    }
 
 
 def result_dict(res: FusionResult) -> dict:
-    """The ``result.json`` content (schema_version 1) of the issue."""
+    """The ``result.json`` content (schema_version 1)."""
     return {
         "schema_version": 1,
         "path": res.path,
+        "verdict": res.verdict,
         "affine_range_to_intensity": np.asarray(res.affine).tolist(),
         "affine_coarse": np.asarray(res.affine_coarse).tolist(),
         "control_points": [{"range_px": r.tolist(), "intensity_px": i.tolist()}
                            for r, i in zip(res.control_range_px, res.control_intensity_px)],
         "icp": {"iterations": int(res.icp.iterations), "rms_px": float(res.icp.rms_px),
                 "n_matched": int(res.icp.n_matched), "converged": bool(res.icp.converged)},
+        "quality": quality_dict(res),
         "edges": res.counts(),
         "regions": {"range": len(res.range_regions), "intensity": len(res.intensity_regions)},
         "time_s": round(float(res.timings_s.get("total", 0.0)), 4),

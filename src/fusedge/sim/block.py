@@ -232,7 +232,9 @@ class BlockScene:
     Attributes
     ----------
     range_mm : ndarray (H_r, W_r) float32
-        Depth from the sensor (mm, smaller = nearer): ``standoff_mm - height``.
+        ``range_format`` "depth": depth from the sensor (mm, smaller = nearer), ``standoff_mm -
+        height``; "height": height above the platform (mm, larger = nearer), exactly 0 on the
+        platform (noise on the block only, as a height map referenced to its platform).
     intensity : ndarray (H_i, W_i) uint8
         Grey-level image.
     affine_range_to_intensity : ndarray (3, 3)
@@ -246,6 +248,10 @@ class BlockScene:
         Unit direction (block frame) in which the shadows fall; ``shadow_length_mm`` their length
         for the full block height.
     geometry : BlockGeometry
+    range_format : str
+        "depth" or "height" (see ``range_mm``).
+    look : dict
+        The scene's drawn variety (pitch, light, pockets, grain), for the truth file.
     """
 
     range_mm: np.ndarray
@@ -260,11 +266,15 @@ class BlockScene:
     shadow_length_mm: float
     geometry: BlockGeometry
     seed: int | None = None
+    range_format: str = "depth"
+    look: dict = field(default_factory=dict)
 
     def truth_dict(self) -> dict:
         return {
             "schema_version": 1,
             "seed": self.seed,
+            "range_format": self.range_format,
+            "look": self.look,
             "affine_range_to_intensity": self.affine_range_to_intensity.tolist(),
             "range_px_to_mm": self.range_px_to_mm.tolist(),
             "block_mm": {"length_mm": self.geometry.length_mm, "width_mm": self.geometry.width_mm,
@@ -281,11 +291,13 @@ class BlockScene:
         }
 
 
-def random_affine(rng: np.random.Generator) -> np.ndarray:
-    """Random 2x2 linear part: anisotropic scale 1.3-1.8, rotation +-10 deg, shear +-0.05."""
-    sx, sy = rng.uniform(1.3, 1.8, size=2)
-    th = np.deg2rad(rng.uniform(-10.0, 10.0))
-    sh = rng.uniform(-0.05, 0.05)
+def random_affine(rng: np.random.Generator, *, scale=(1.3, 1.8), max_rotation_deg: float = 10.0,
+                  max_shear: float = 0.05) -> np.ndarray:
+    """Random 2x2 linear part: anisotropic scale in ``scale`` per axis (default 1.3-1.8), rotation
+    +-``max_rotation_deg``, shear +-``max_shear``."""
+    sx, sy = rng.uniform(scale[0], scale[1], size=2)
+    th = np.deg2rad(rng.uniform(-max_rotation_deg, max_rotation_deg))
+    sh = rng.uniform(-max_shear, max_shear)
     R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     S = np.array([[1.0, sh], [0.0, 1.0]])
     return R @ S @ np.diag([sx, sy])
@@ -324,7 +336,10 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
                        range_px_mm: float = 1.0, margin_mm: float = 20.0, standoff_mm: float = 500.0,
                        range_noise_mm: float = 0.05, intensity_noise: float = 1.5,
                        grain_amp: float = 0.02, supersample: int = 3, range_supersample: int = 6,
-                       affine: np.ndarray | None = None) -> BlockScene:
+                       affine: np.ndarray | None = None, range_format: str = "depth",
+                       scale_range=(1.3, 1.8), max_rotation_deg: float = 10.0, max_shear: float = 0.05,
+                       light_azimuth_deg: float | None = None,
+                       light_elevation_deg: float | None = None) -> BlockScene:
     """Render a block scene (range image + intensity image related by a random affine).
 
     Parameters
@@ -339,9 +354,23 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
         Use this range-to-intensity affine instead of a random one.
     supersample, range_supersample : int
         Samples per pixel side (area averaging) of the intensity and range images.
+    range_format : {"depth", "height"}
+        Depth from the sensor (``standoff_mm - height``) or height above the platform (exactly 0
+        on the platform).
+    scale_range, max_rotation_deg, max_shear :
+        Ranges of the random affine (per-axis scale, rotation, shear).
+    light_azimuth_deg : float, optional
+        Direction in which the shadows fall, degrees from the block's -y axis towards +x (default:
+        drawn in +-35 deg, over the notch side).
+    light_elevation_deg : float, optional
+        Elevation of the light (default drawn in 60-70 deg).
     """
     if range_px_mm <= 0 or supersample < 1 or range_supersample < 1:
         raise InputError("range_px_mm must be > 0 and supersample >= 1")
+    if range_format not in ("depth", "height"):
+        raise InputError(f"range format must be 'depth' or 'height', got {range_format!r}")
+    if light_elevation_deg is not None and not 10.0 <= light_elevation_deg <= 90.0:
+        raise InputError(f"light elevation must be in [10, 90] deg, got {light_elevation_deg}")
     rng = np.random.default_rng(seed)
     g = geometry if geometry is not None else make_block(seed)
     s = float(range_px_mm)
@@ -360,11 +389,15 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
     pts = (np.stack([cc, rr], -1).reshape(-1, 1, 2) + sub[None]).reshape(-1, 2)
     xy = pts @ px2mm[:2, :2].T + px2mm[:2, 2]
     hgt = g.height_at(xy).reshape(h_r * w_r, -1).mean(axis=1).reshape(h_r, w_r)
-    depth = standoff_mm - hgt + rng.normal(0.0, range_noise_mm, size=hgt.shape)
+    noise = rng.normal(0.0, range_noise_mm, size=hgt.shape)
+    if range_format == "depth":
+        rng_img = standoff_mm - hgt + noise
+    else:   # a height map referenced to its platform: 0 there, noise on the block only
+        rng_img = np.where(hgt > 0, np.maximum(hgt + noise, 0.0), 0.0)
 
     # --- the affine between the maps
     if affine is None:
-        lin = random_affine(rng)
+        lin = random_affine(rng, scale=scale_range, max_rotation_deg=max_rotation_deg, max_shear=max_shear)
         frame = np.array([[0, 0], [w_r - 1, 0], [w_r - 1, h_r - 1], [0, h_r - 1]], dtype=float) @ lin.T
         shift = -frame.min(axis=0) + rng.uniform(6.0, 20.0, size=2)
         A = np.eye(3)
@@ -376,10 +409,11 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
         size = np.ceil(frame[:, :2].max(axis=0) + 10).astype(int)
     w_i, h_i = int(size[0]), int(size[1])
 
-    # --- light: shadows fall roughly towards -y (over the notch), elevation 60-70 deg
-    az = np.deg2rad(rng.uniform(-35.0, 35.0))
+    # --- light: by default shadows fall roughly towards -y (over the notch), elevation 60-70 deg
+    az = np.deg2rad(rng.uniform(-35.0, 35.0) if light_azimuth_deg is None else light_azimuth_deg)
+    elev = rng.uniform(60.0, 70.0)
+    elev = np.deg2rad(elev if light_elevation_deg is None else light_elevation_deg)
     shadow_dir = np.array([np.sin(az), -np.cos(az)])
-    elev = np.deg2rad(rng.uniform(60.0, 70.0))
     shadow_len = g.height_mm / np.tan(elev)
 
     # --- intensity image, supersampled: intensity pixel -> range pixel -> block mm
@@ -400,6 +434,15 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
               & (xy[gi, 1] > -shadow_len - 1) & (xy[gi, 1] < g.width_mm + shadow_len + 1)]
     shadowed = near[_segments_hit_polygon(xy[near], towards_light, g.outline_mm())]
     shade[shadowed] = 0.35
+    # pocket walls shadow the pocket floor (the pockets are convex: a floor point is in shadow when
+    # the point the light ray leaves the top face at is outside the pocket)
+    on_block = np.flatnonzero(~on_ground)
+    for f in g.features:
+        if f.kind == "notch" or f.depth_mm <= 0:
+            continue
+        cand = on_block[f.contains(xy[on_block])]
+        back = xy[cand] - shadow_dir * shadow_len * f.depth_mm / g.height_mm
+        shade[cand[~f.contains(back)]] = 0.35
     img = (alb * shade * 235.0).reshape(h_i * w_i, -1).mean(axis=1).reshape(h_i, w_i)
     import cv2  # library blur (optics PSF)
     img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
@@ -409,28 +452,98 @@ def render_block_scene(geometry: BlockGeometry | None = None, *, seed: int | Non
     corners_mm = g.corners_mm()
     c_r = corners_mm @ mm2px[:2, :2].T + mm2px[:2, 2]
     c_i = c_r @ A[:2, :2].T + A[:2, 2]
-    return BlockScene(depth.astype(np.float32), intensity, A, px2mm, corners_mm, c_r, c_i,
-                      g.corner_labels(), shadow_dir, float(shadow_len), g, seed)
+    look = {"range_px_mm": s, "light_azimuth_deg": float(np.rad2deg(az)),
+            "light_elevation_deg": float(np.rad2deg(elev)), "grain_amp": float(grain_amp),
+            "pockets": {f.kind: pocket_style(f) for f in g.features if f.kind != "notch"}}
+    return BlockScene(rng_img.astype(np.float32), intensity, A, px2mm, corners_mm, c_r, c_i,
+                      g.corner_labels(), shadow_dir, float(shadow_len), g, seed, range_format, look)
 
 
-def write_block_scene(scene: BlockScene, out_dir) -> dict:
-    """Write ``range.tiff`` (float32 depth mm), ``intensity.png``, ``truth.json``; returns the paths."""
+POCKET_STYLES = ("cut+painted", "cut", "painted")
+
+
+def pocket_style(f: BlockFeature) -> str:
+    """"cut+painted" (the paper's pockets), "cut" (bare wood) or "painted" (flat, paint only)."""
+    if f.depth_mm <= 0:
+        return "painted"
+    return "cut+painted" if f.painted else "cut"
+
+
+def with_pocket_styles(g: BlockGeometry, styles: dict) -> BlockGeometry:
+    """The block with each pocket (triangle/rectangle/circle) cut and painted as ``styles`` says."""
+    from dataclasses import replace
+
+    depth = next(f.depth_mm for f in g.features if f.kind != "notch" and f.depth_mm > 0)
+    feats = []
+    for f in g.features:
+        st = styles.get(f.kind)
+        if f.kind == "notch" or st is None:
+            feats.append(f)
+            continue
+        if st not in POCKET_STYLES:
+            raise InputError(f"pocket style must be one of {', '.join(POCKET_STYLES)}, got {st!r}")
+        feats.append(replace(f, depth_mm=0.0 if st == "painted" else depth, painted=st != "cut"))
+    return replace(g, features=tuple(feats))
+
+
+def block_variety(seed: int) -> tuple[BlockGeometry, dict]:
+    """A jittered block and the rendering keywords of a scene with the variety real captures have.
+
+    Drawn from ``seed`` (independently of the rendering's own draws): range pitch 0.5-1 mm,
+    per-axis scale 1.2-2.0, rotation +-15 deg, shear +-0.05, light from any side at 45-70 deg
+    elevation, each pocket cut and painted (1/2), cut only (1/4) or painted only (1/4), wood grain
+    amplitude 0.01-0.06. Returns ``(geometry, kwargs for render_block_scene)``.
+    """
+    r = np.random.default_rng([int(seed), 7])
+    styles = {k: POCKET_STYLES[int(r.choice(3, p=[0.5, 0.25, 0.25]))] for k in ("triangle", "rectangle", "circle")}
+    g = with_pocket_styles(make_block(seed), styles)
+    kw = dict(range_px_mm=float(r.uniform(0.5, 1.0)), scale_range=(1.2, 2.0), max_rotation_deg=15.0,
+              max_shear=0.05, light_azimuth_deg=float(r.uniform(0.0, 360.0)),
+              light_elevation_deg=float(r.uniform(45.0, 70.0)), grain_amp=float(r.uniform(0.01, 0.06)))
+    return g, kw
+
+
+def write_block_scene(scene: BlockScene, out_dir, *, range_file: str = "tiff",
+                      scale_mm_per_count: float = 0.01) -> dict:
+    """Write the range image, ``intensity.png`` and ``truth.json``; returns the paths.
+
+    ``range_file`` "tiff": ``range.tiff``, float32 mm; "png": ``range.png``, 16-bit counts of
+    ``scale_mm_per_count`` mm (the scale is in ``truth.json``; a depth of 500 mm at 0.01 mm per
+    count is 50000 counts).
+    """
     import json
     from pathlib import Path
 
     import cv2
     import tifffile
 
+    if range_file not in ("tiff", "png"):
+        raise InputError(f"range file must be 'tiff' or 'png', got {range_file!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"range": out / "range.tiff", "intensity": out / "intensity.png", "truth": out / "truth.json"}
-    atomic_write(paths["range"], lambda p: tifffile.imwrite(p, scene.range_mm))
+    name = "range.tiff" if range_file == "tiff" else "range.png"
+    paths = {"range": out / name, "intensity": out / "intensity.png", "truth": out / "truth.json"}
 
-    def _png(p):
-        if not cv2.imwrite(str(p), scene.intensity):
-            raise InputError("could not write PNG", p)
+    def _png(img):
+        def write(p):
+            if not cv2.imwrite(str(p), img):
+                raise InputError("could not write PNG", p)
+        return write
 
-    atomic_write(paths["intensity"], _png)
-    text = json.dumps(scene.truth_dict(), indent=2) + "\n"
+    if range_file == "tiff":
+        atomic_write(paths["range"], lambda p: tifffile.imwrite(p, scene.range_mm))
+    else:
+        if not scale_mm_per_count > 0:
+            raise InputError(f"scale must be > 0 mm per count, got {scale_mm_per_count}")
+        counts = np.rint(np.asarray(scene.range_mm, dtype=np.float64) / scale_mm_per_count)
+        if counts.max() > 65535 or counts.min() < 0:
+            raise InputError(f"range {float(np.min(scene.range_mm)):.1f}..{float(np.max(scene.range_mm)):.1f} mm "
+                             f"does not fit 16 bits at {scale_mm_per_count} mm per count")
+        atomic_write(paths["range"], _png(counts.astype(np.uint16)))
+    atomic_write(paths["intensity"], _png(scene.intensity))
+    truth = scene.truth_dict()
+    truth["range_file"] = {"name": name, "format": scene.range_format,
+                           "scale_mm_per_count": None if range_file == "tiff" else float(scale_mm_per_count)}
+    text = json.dumps(truth, indent=2) + "\n"
     atomic_write(paths["truth"], lambda p: Path(p).write_text(text))
     return {k: str(v) for k, v in paths.items()}
