@@ -53,7 +53,7 @@ def test_fuse_human_output_and_depth_scale(cli, block_dir, tmp_path):
     code, out, err = cli("fuse", "--range", tmp_path / "r16.png", "--depth-scale", "0.1",
                          "--intensity", block_dir / "intensity.png", "--out", tmp_path / "o")
     assert code == 0, err
-    assert "fusion path: corners" in out and "ICP:" in out
+    assert "fusion path: corners" in out and "alignment (ok)" in out and "rms" not in out.split("\n")[0]
 
 
 @pytest.mark.parametrize("args, msg", [

@@ -14,12 +14,21 @@ from fusedge.errors import EstimationError, InputError, NothingFoundError
 
 def _human(r: dict) -> str:
     e = r["edges"]
-    lines = [f"fusion path: {r['path']}  ({r['regions']['range']} range / {r['regions']['intensity']} "
-             f"intensity closed regions, {len(r['control_points'])} control points)",
-             "affine range -> intensity (after ICP):"]
+    q = r["quality"]
+    lines = []
+    if q["verdict"] != "ok":
+        lines.append(f"{q['verdict'].upper()}: {q['reason']}")
+    lines += [f"fusion path: {r['path']} ({q['range_reading']}; {r['regions']['range']} range / "
+              f"{r['regions']['intensity']} intensity closed regions, {len(r['control_points'])} control points)",
+              "affine range -> intensity (after ICP):"]
     lines += ["  " + "  ".join(f"{v:11.5f}" for v in row) for row in r["affine_range_to_intensity"]]
-    lines.append(f"ICP: {r['icp']['iterations']} iterations, rms {r['icp']['rms_px']:.3f} px, "
-                 f"{r['icp']['n_matched']} pairs")
+    lines.append(f"alignment ({q['verdict']}): {q['within_1px']:.1%} of all {q['n_range_edges']} range edges within "
+                 f"1 px of an intensity edge of the same orientation, {q['within_3px']:.1%} within 3 px; "
+                 f"residual over all range edges rms {q['residual_rms_px']:.2f} px (capped at 3 px)")
+    nh, ru = q["null_hypothesis"], q["runner_up"]
+    lines.append(f"null hypothesis ({nh['kind']} image): {nh['within_1px']:.1%} within 1 px (ratio {nh['ratio']:.1f}); "
+                 + ("no distinct runner-up" if ru is None else
+                    f"runner-up {ru['hypothesis']}: {ru['within_1px']:.1%} ({ru['max_distance_px']:.0f} px away)"))
     lines.append(f"edges: both {e['both']}, range only {e['range_only']}, intensity only {e['intensity_only']}")
     if r.get("note"):
         lines.append(f"note: {r['note']}")
@@ -44,9 +53,14 @@ def fuse_cmd(
     min_step_mm: float = typer.Option(None, "--min-step-mm", help="Smallest depth step taken as a range edge (default from the noise)."),
     label_tol_px: float = typer.Option(2.0, "--label-tol-px", help="Distance within which a range and an intensity edge are 'both'."),
     fallback: bool = typer.Option(False, "--fallback", help="Skip the corner path; use chamfer / multi-start ICP directly."),
+    model: str = typer.Option("affine", "--model", help="Prior on the map: affine (any), similarity, or identity-near (a registered RGB-D pair: only starts at the identity, stays near it)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
-    """Find the affine between a range map and an intensity image automatically, fuse and label their edges."""
+    """Find the affine between a range map and an intensity image automatically, fuse and label their edges.
+
+    Exit 0 with verdict ok or doubtful (doubtful says so on the first line), 3 when the alignment
+    failed (result.json and the diagnostic fused.png are still written), 2 on bad input.
+    """
     from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps, fused_image, result_dict
     from fusedge.io import read_image, read_range_image, write_image, write_json_atomic
     from fusedge.io._atomic import atomic_path
@@ -59,7 +73,7 @@ def fuse_cmd(
         raise InputError("--cloud needs --calib (a 3x4 P or K/R/t calibration JSON)", cloud)
     options = FusionOptions(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
                             icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
-                            range_is_height=height)
+                            range_is_height=height, model=model)
     intensity = read_image(intensity_path)
     valid = None
     if cloud is not None:
@@ -103,3 +117,6 @@ def fuse_cmd(
     write_json_atomic(out / "result.json", result)
     result["files"] = files
     emit(result, as_json, _human)
+    if res.verdict == "failed":
+        raise NothingFoundError(f"{src}: alignment failed: {res.verdict_reason} (diagnostic picture "
+                                f"{out / 'fused.png'})")

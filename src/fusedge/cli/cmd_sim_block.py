@@ -16,6 +16,9 @@ def _human(r: dict) -> str:
     A = r["affine_range_to_intensity"]
     lines = [f"block scene (seed {r['seed']}): range {r['range_shape'][1]}x{r['range_shape'][0]} px, "
              f"intensity {r['intensity_shape'][1]}x{r['intensity_shape'][0]} px, {r['n_corners']} truth corners",
+             f"range format {r['range_format']}, {r['look']['range_px_mm']:.3f} mm/px; light azimuth "
+             f"{r['look']['light_azimuth_deg']:.0f} deg, elevation {r['look']['light_elevation_deg']:.0f} deg; pockets "
+             + ", ".join(f"{k} {v}" for k, v in r["look"]["pockets"].items()),
              "affine range -> intensity:"]
     lines += ["  " + "  ".join(f"{v:10.4f}" for v in row) for row in A]
     lines += [f"wrote {p}" for p in r["files"].values()]
@@ -24,23 +27,39 @@ def _human(r: dict) -> str:
 
 @sim_app.command("block")
 def sim_block_cmd(
-    out: Path = typer.Option(..., "--out", help="Output folder (range.tiff, intensity.png, truth.json)."),
+    out: Path = typer.Option(..., "--out", help="Output folder (range.tiff or range.png, intensity.png, truth.json)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (block jitter, affine, light, noise)."),
-    range_px_mm: float = typer.Option(1.0, "--range-px-mm", help="Range pixel size on the platform (mm)."),
+    range_px_mm: float = typer.Option(None, "--range-px-mm", help="Range pixel size on the platform (mm); default 1, or drawn in 0.5-1 with --variety."),
     nominal: bool = typer.Option(False, "--nominal", help="The paper's nominal block (no jitter of dimensions)."),
+    range_format: str = typer.Option("depth", "--range-format", help="depth (sensor stand-off minus height, smaller is nearer) or height (above the platform, 0 on the platform)."),
+    range_file: str = typer.Option("tiff", "--range-file", help="tiff (float32 mm) or png (16-bit counts of --range-scale mm)."),
+    range_scale: float = typer.Option(0.01, "--range-scale", help="mm per count of a --range-file png."),
+    variety: bool = typer.Option(False, "--variety", help="Draw the variety of real captures from the seed: pitch 0.5-1 mm, scale 1.2-2.0 per axis, rotation +-15 deg, shear +-0.05, light from any side, pockets painted and/or cut, grain."),
     as_json: bool = JSON_OPTION,
 ) -> None:
-    """Render the block: range image (float32 TIFF, depth mm) and intensity image related by a random affine."""
+    """Render the block: a range image and an intensity image related by a random affine."""
     if out.exists() and not out.is_dir():
         raise InputError("--out must be a folder, this is a file", out)
-    if not (0.05 <= range_px_mm <= 10):
+    if range_px_mm is not None and not (0.05 <= range_px_mm <= 10):
         raise InputError(f"--range-px-mm must be in [0.05, 10], got {range_px_mm}")
-    from fusedge.sim.block import make_block
+    if range_format not in ("depth", "height"):
+        raise InputError(f"--range-format must be depth or height, got {range_format!r}")
+    if range_file not in ("tiff", "png"):
+        raise InputError(f"--range-file must be tiff or png, got {range_file!r}")
+    if not range_scale > 0:
+        raise InputError(f"--range-scale must be > 0 mm per count, got {range_scale}")
+    from fusedge.sim.block import block_variety, make_block
 
-    scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
-    files = write_block_scene(scene, out)
+    geometry, kw = block_variety(seed) if variety else (make_block(None if nominal else seed), {})
+    if nominal and variety:
+        geometry = make_block(None)
+    if range_px_mm is not None:
+        kw["range_px_mm"] = range_px_mm
+    scene = render_block_scene(geometry, seed=seed, range_format=range_format, **kw)
+    files = write_block_scene(scene, out, range_file=range_file, scale_mm_per_count=range_scale)
     t = scene.truth_dict()
     result = {"schema_version": 1, "seed": seed, "range_shape": t["range_shape"],
               "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
+              "range_format": range_format, "look": t["look"],
               "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
     emit(result, as_json, _human)

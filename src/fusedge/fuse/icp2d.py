@@ -56,16 +56,25 @@ def _apply(T, p):
 
 
 def _affine_point_to_line(s, d, n, w=None) -> np.ndarray:
-    """Affine minimising sum (n . (A s + t - d))^2; s, d, n (N, 2)."""
-    x, y = s[:, 0], s[:, 1]
+    """Affine minimising sum (n . (A s + t - d))^2; s, d, n (N, 2).
+
+    Normal equations of the 6 parameters on centred source coordinates (well conditioned; a
+    LAPACK least-squares call costs 100x more for this 6-column system).
+    """
+    c = s.mean(axis=0)
+    x, y = s[:, 0] - c[0], s[:, 1] - c[1]
     nx, ny = n[:, 0], n[:, 1]
     J = np.column_stack([nx * x, nx * y, nx, ny * x, ny * y, ny])
     b = nx * d[:, 0] + ny * d[:, 1]
     if w is not None:
         J, b = J * w[:, None], b * w
-    sol, *_ = np.linalg.lstsq(J, b, rcond=None)
+    try:
+        sol = np.linalg.solve(J.T @ J, J.T @ b)
+    except np.linalg.LinAlgError:
+        sol, *_ = np.linalg.lstsq(J, b, rcond=None)
     T = np.eye(3)
     T[0], T[1] = sol[:3], sol[3:]
+    T[:2, 2] -= T[:2, :2] @ c
     return T
 
 

@@ -427,6 +427,16 @@ class _Aligner:
             icp = self.refine(er, icp.matrix, trim_px=3.0)
         return self.hypothesis("fallback", reading, er, fb.start, icp)
 
+    def carry(self, h: Hypothesis, er: EdgeMap, reading: str) -> Hypothesis | None:
+        """``h`` refined on the range edges of another reading of the range map."""
+        try:
+            icp = self.refine(er, h.affine, trim_px=3.0)
+        except EstimationError:
+            return None
+        return self.hypothesis(h.name, reading, er, h.affine_coarse, icp, control_range_px=h.control_range_px,
+                               control_intensity_px=h.control_intensity_px, range_regions=h.range_regions,
+                               range_signatures=h.range_signatures, note=h.note)
+
     def rotated(self, h: Hypothesis) -> Hypothesis | None:
         """``h`` turned by 180 degrees about the centroid of its range edges, refined by ICP."""
         c = h.range_edges.points_px.mean(axis=0)
@@ -515,6 +525,14 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
             continue
         edges.append((reading, er))
         h = None
+        ok_so_far = [x for x in hyps if al.is_ok(x)]
+        if ok_so_far:
+            # an ok alignment exists: refine it on this reading's edges rather than search again
+            h = al.carry(max(ok_so_far, key=lambda x: _rank(al, x)), er, reading)
+            if h is not None:
+                hyps.append(h)
+            tm[f"align {reading}"] = time.perf_counter() - t1
+            continue
         if o.model == "identity-near" or same_size:
             h = al.identity(er, reading)
             if h is not None:
@@ -532,10 +550,15 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
         tm[f"align {reading}"] = time.perf_counter() - t1
     if o.force_fallback:
         notes.append("fallback forced")
-    # 2. nothing ok: the edge-based fallback, reading by reading, until one is ok
+    # 2. nothing ok: the edge-based fallback on the most promising reading (the best score so far;
+    #    the map as given first on a tie), then on the map as given, until one is ok
     if o.model != "identity-near" and not any(al.is_ok(h) for h in hyps):
         t2 = time.perf_counter()
-        for reading, er in edges:
+        top = {r: max([h.score for h in hyps if h.reading == r], default=-1.0) for r, _ in edges}
+        order = sorted(range(len(edges)), key=lambda k: (-top[edges[k][0]], k))[:1]
+        if edges and 0 not in order:
+            order.append(0)
+        for reading, er in (edges[k] for k in order):
             try:
                 hf = al.fallback(er, reading)
             except EstimationError as e:

@@ -69,7 +69,7 @@ def _mapped_normals(A, normals):
 
 
 def oriented_distance(A, range_px, range_normals, intensity_px, intensity_normals, tree=None, *,
-                      cap_px: float = 3.0, min_cos: float = 0.8, k: int = 8) -> np.ndarray:
+                      cap_px: float = 3.0, min_cos: float = 0.8, k: int = 6) -> np.ndarray:
     """(N,) point-to-line distance of each mapped range edge point to the nearest intensity edge
     point of the same orientation within ``cap_px`` (inf where there is none)."""
     rp = np.asarray(range_px, dtype=np.float64).reshape(-1, 2)
