@@ -94,3 +94,52 @@ def test_fuse_out_is_a_file(cli, block_dir, tmp_path):
     code, out, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity",
                          block_dir / "intensity.png", "--out", f)
     assert code == 2 and "folder" in err
+
+
+def test_fuse_failed_exits_3_and_still_writes_the_picture(cli, block_dir, tmp_path):
+    # a rigid map cannot explain the scene's anisotropic scale: verdict failed, exit 3, one line
+    out = tmp_path / "o"
+    code, stdout, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity",
+                            block_dir / "intensity.png", "--out", out, "--icp-model", "rigid")
+    assert code == 3 and "alignment failed" in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+    assert stdout.splitlines()[0].startswith("FAILED: ")
+    r = json.loads((out / "result.json").read_text())
+    assert r["verdict"] == r["quality"]["verdict"] == "failed"
+    assert (out / "fused.png").is_file() and (out / "fused_edges.npz").is_file()
+
+
+def test_fuse_doubtful_says_so_on_the_first_line(cli, block_dir, tmp_path):
+    from fusedge.io import read_image, write_image
+
+    img = read_image(block_dir / "intensity.png").copy()
+    img[:, int(img.shape[1] * 0.55):] = 120          # 45 % of the view blank
+    write_image(tmp_path / "half.png", img)
+    code, stdout, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity", tmp_path / "half.png",
+                            "--out", tmp_path / "o")
+    assert code == 0, err
+    first = stdout.splitlines()[0]
+    assert first.startswith("DOUBTFUL: ") and "ok needs" in first
+
+
+def test_fuse_model_option(cli, block_dir, tmp_path):
+    code, out, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity", block_dir / "intensity.png",
+                         "--out", tmp_path / "o", "--model", "bogus")
+    assert code == 2 and "model must be one of" in err
+
+
+def test_sim_block_png_height_round_trip_through_fuse(cli, tmp_path):
+    code, out, err = cli("sim", "block", "--seed", "1003", "--variety", "--range-format", "height",
+                         "--range-file", "png", "--out", tmp_path / "s", "--json")
+    assert code == 0, err
+    t = json.loads((tmp_path / "s" / "truth.json").read_text())
+    assert t["range_file"] == {"name": "range.png", "format": "height", "scale_mm_per_count": 0.01}
+    # read as a naive user would (no --height: 0 = no data)
+    code, out, err = cli("fuse", "--range", tmp_path / "s" / "range.png", "--depth-scale", "0.01",
+                         "--intensity", tmp_path / "s" / "intensity.png", "--out", tmp_path / "o", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    rp = np.array([c["range_px"] for c in t["corners"]])
+    ip = np.array([c["intensity_px"] for c in t["corners"]])
+    e = np.linalg.norm(map_points(np.array(r["affine_range_to_intensity"]), rp) - ip, axis=1)
+    assert r["verdict"] == "ok" and e.max() <= 1.5

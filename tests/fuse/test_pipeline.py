@@ -121,3 +121,81 @@ def test_cloud_with_projection_matrix(tmp_path, cli):
     e = np.linalg.norm(map_points(A, p_px) - s.corners_intensity_px, axis=1)
     # same targets as the range-image path (median 0.5 px, max 1.5 px)
     assert np.median(e) <= 0.5 and e.max() <= 1.5
+
+
+# --- trust score, verdicts and the alternatives (issue 11) ------------------------------------------
+def _variety(seed, fmt):
+    from fusedge.sim.block import block_variety
+
+    g, kw = block_variety(seed)
+    return render_block_scene(g, seed=seed, range_format=fmt, **kw)
+
+
+def test_height_map_read_as_depth_is_solved_by_the_no_data_reading():
+    # a height map whose platform is exactly 0, read as a user who forgets --height does: 0 = no
+    # data. The block's outline is then a data/no-data border; the reading "no data as background"
+    # (height: the platform at 0) makes it a depth edge again.
+    s = _variety(1003, "height")
+    z = np.where(s.range_mm > 0, s.range_mm, np.nan)
+    res = fuse_edge_maps(z, s.intensity)
+    fine, _ = _errors(res, s)
+    assert res.verdict == "ok" and fine.max() <= 1.5 and np.median(fine) <= 0.3
+    assert res.range_reading == "height, no data as background"
+
+
+def test_height_map_with_flag_and_result_quality_block():
+    s = _variety(1001, "height")
+    res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(range_is_height=True))
+    fine, _ = _errors(res, s)
+    assert res.verdict == "ok" and fine.max() <= 1.5
+    q = result_dict(res)["quality"]
+    assert q["verdict"] == "ok" and q["within_1px"] >= 0.7 and q["within_3px"] >= q["within_1px"]
+    assert q["null_hypothesis"]["within_1px"] < q["within_1px"] / 2
+    assert q["hypotheses"][0]["hypothesis"] == f"{res.range_reading}/{res.path}"
+    # the runner-up is a different map (the 180-degree turn at least), clearly worse
+    assert q["runner_up"] is not None and q["runner_up"]["max_distance_px"] > 3
+    assert q["runner_up"]["within_1px"] < q["within_1px"]
+    json.dumps(result_dict(res))
+
+
+def test_rigid_icp_is_rigid_and_fails_an_anisotropic_scene(scenes):
+    s = scenes[21]
+    res = fuse_edge_maps(s.range_mm, s.intensity, options=FusionOptions(icp_model="rigid"))
+    for h in res.hypotheses:
+        assert np.allclose(np.linalg.svd(h.affine[:2, :2], compute_uv=False), 1.0, atol=1e-9)
+    # the truth has per-axis scales 1.3-1.8: no rigid map explains it, and the verdict says so
+    assert res.verdict == "failed"
+
+
+def test_texture_is_not_an_alignment(scenes):
+    import cv2
+
+    s = scenes[21]
+    h, w = s.intensity.shape
+    tex = cv2.GaussianBlur(np.random.default_rng(0).uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2.0)
+    res = fuse_edge_maps(s.range_mm, tex)
+    # dense texture puts half the range edges near some intensity edge by chance; the null
+    # hypothesis (the same map against the rotated / shifted texture) does almost as well
+    assert res.verdict == "failed" and "null" in res.verdict_reason
+
+
+def test_part_outside_the_image_is_doubtful(scenes):
+    s = scenes[22]
+    img = s.intensity.copy()
+    img[:, int(img.shape[1] * 0.55):] = 120          # 45 % of the view blank
+    res = fuse_edge_maps(s.range_mm, img)
+    assert res.verdict == "doubtful" and "ok needs" in res.verdict_reason
+
+
+def test_identity_near_prior_on_a_registered_pair():
+    # a registered pair: the intensity image on the range grid itself (identity + 1.5 px shift)
+    A = np.array([[1.0, 0.0, 1.5], [0.0, 1.0, -1.0], [0.0, 0.0, 1.0]])
+    s = render_block_scene(make_block(9), seed=9, affine=A)
+    z = s.range_mm[: s.intensity.shape[0], : s.intensity.shape[1]]
+    h, w = z.shape
+    img = s.intensity[:h, :w]
+    for model in ("identity-near", "affine"):
+        res = fuse_edge_maps(z, img, options=FusionOptions(model=model))
+        fine, _ = _errors(res, s)
+        assert res.verdict == "ok" and fine.max() <= 0.5, model
+        assert res.path == "identity"     # the same-size pair starts (and, being ok, ends) at the identity

@@ -123,3 +123,88 @@ def test_cli_out_is_a_file(cli, tmp_path):
     f.write_text("x")
     code, out, err = cli("sim", "block", "--out", f)
     assert code == 2 and "folder" in err
+
+
+# --- the variety of real captures (issue 11) ---------------------------------------------------------
+def test_height_format_is_zero_on_the_platform():
+    from fusedge.sim.block import render_block_scene
+
+    s = render_block_scene(seed=5, range_format="height")
+    d = render_block_scene(seed=5)
+    assert s.range_format == "height" and d.range_format == "depth"
+    P = np.linalg.inv(s.range_px_to_mm)
+    g = s.geometry
+    top = np.array([5.0, g.width_mm - 5.0])                 # a top-face point away from the features
+    c, r = np.rint(P[:2, :2] @ top + P[:2, 2]).astype(int)
+    assert abs(s.range_mm[r, c] - g.height_mm) < 0.3          # 6 sigma of the 0.05 mm noise
+    assert s.range_mm[2, 2] == 0.0 and s.range_mm[-3, -3] == 0.0   # the platform, exactly
+    # the same scene in the two conventions (one noise draw, added to each): on the block
+    # height + depth = stand-off + 2 x noise (sigma 0.1 mm)
+    on = s.range_mm > 1.0
+    dev = (s.range_mm + d.range_mm)[on] - 500.0
+    assert abs(dev.mean()) < 0.01 and 0.08 < dev.std() < 0.12
+    assert np.array_equal(s.intensity, d.intensity)
+
+
+def test_variety_draws_in_the_issue_ranges():
+    from fusedge.sim.block import POCKET_STYLES, block_variety, render_block_scene
+
+    seen = set()
+    for seed in range(40):
+        g, kw = block_variety(seed)
+        assert 0.5 <= kw["range_px_mm"] <= 1.0 and kw["scale_range"] == (1.2, 2.0)
+        assert kw["max_rotation_deg"] == 15.0 and kw["max_shear"] == 0.05
+        assert 0 <= kw["light_azimuth_deg"] < 360 and 45 <= kw["light_elevation_deg"] <= 70
+        assert 0.01 <= kw["grain_amp"] <= 0.06
+        seen |= {(f.kind, f.depth_mm > 0, f.painted) for f in g.features if f.kind != "notch"}
+    assert {(k, True, True) for k in ("triangle", "rectangle", "circle")} <= seen
+    assert any(not cut for _, cut, _ in seen) and any(not painted for _, _, painted in seen)
+    g, kw = block_variety(3)
+    s = render_block_scene(g, seed=3, **kw)
+    lin = np.linalg.svd(s.affine_range_to_intensity[:2, :2], compute_uv=False)
+    assert 1.2 * 0.95 <= lin.min() and lin.max() <= 2.0 * 1.05
+    assert set(s.look["pockets"].values()) <= set(POCKET_STYLES)
+    assert s.look["light_azimuth_deg"] == kw["light_azimuth_deg"]
+
+
+def test_pocket_styles_cut_and_painted():
+    from fusedge.sim.block import render_block_scene, with_pocket_styles
+
+    g = with_pocket_styles(make_block(), {"triangle": "painted", "rectangle": "cut", "circle": "cut+painted"})
+    tri, rect, circ = g.features[:3]
+    h = g.height_at(np.array([tri.polygon_mm.mean(axis=0), rect.polygon_mm.mean(axis=0), circ.center_mm]))
+    assert np.allclose(h, [35.0, 29.0, 29.0])                   # painted only: no pocket
+    assert g.painted_at(np.array([tri.polygon_mm.mean(axis=0), rect.polygon_mm.mean(axis=0)])).tolist() == [True, False]
+    # light straight down the shadow direction -y, 45 deg: the rectangle's floor is shadowed within
+    # its depth (6 mm) of the wall the light comes over (+y side) and lit beyond
+    s = render_block_scene(g, seed=2, light_azimuth_deg=0.0, light_elevation_deg=45.0, range_format="height")
+    A, P = s.affine_range_to_intensity, np.linalg.inv(s.range_px_to_mm)
+    c = rect.polygon_mm.mean(axis=0)
+    y1 = rect.polygon_mm[:, 1].max()
+
+    def grey(p_mm):
+        r = P[:2, :2] @ p_mm + P[:2, 2]
+        i = A[:2, :2] @ r + A[:2, 2]
+        col, row = np.rint(i).astype(int)
+        return float(s.intensity[row, col])
+
+    shadowed, lit = grey(np.array([c[0], y1 - 3.0])), grey(np.array([c[0], y1 - 9.0]))
+    assert lit > 120 and shadowed < 0.5 * lit                    # bare wood 0.66 x 235, shadow x 0.35
+    assert s.range_mm[tuple(np.rint(P[:2, :2] @ c + P[:2, 2]).astype(int)[::-1])] == pytest.approx(29.0, abs=0.3)
+
+
+def test_write_png_range_with_scale(tmp_path):
+    import cv2
+    import json
+
+    from fusedge.sim.block import render_block_scene, write_block_scene
+
+    s = render_block_scene(seed=4, range_format="height")
+    files = write_block_scene(s, tmp_path, range_file="png", scale_mm_per_count=0.01)
+    counts = cv2.imread(files["range"], cv2.IMREAD_UNCHANGED)
+    assert counts.dtype == np.uint16 and counts.shape == s.range_mm.shape
+    assert np.abs(counts * 0.01 - s.range_mm).max() <= 0.005 + 1e-6     # half a count
+    t = json.loads((tmp_path / "truth.json").read_text())
+    assert t["range_format"] == "height" and t["range_file"]["scale_mm_per_count"] == 0.01
+    with pytest.raises(InputError):
+        write_block_scene(render_block_scene(seed=4), tmp_path / "x", range_file="png", scale_mm_per_count=0.001)

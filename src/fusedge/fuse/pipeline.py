@@ -324,7 +324,7 @@ class _Aligner:
             sel = np.sort(np.random.default_rng(0).choice(er.n_points, n, replace=False))
         return er.points_px[sel], er.normals[sel]
 
-    def refine(self, er: EdgeMap, init, *, dst=None, n_max=None, trim_px=None) -> ICPResult:
+    def refine(self, er: EdgeMap, init, *, dst=None, n_max=None, trim_px=None, max_iterations: int = 60) -> ICPResult:
         """ICP from ``init`` in the final model (a non-affine start is first projected to it)."""
         o = self.o
         rp, rn = self.subset(er, n_max or o.max_icp_points)
@@ -333,7 +333,7 @@ class _Aligner:
         T = _project_to_model(init, model, rp.mean(axis=0))
         trim = max(4.0, 2 * o.ransac_threshold_px) if trim_px is None else trim_px
         return icp_2d(rp, ip, init=T, model=model, metric=o.icp_metric, src_normals=rn, dst_normals=inn,
-                      tree=tree, trim_px=trim)
+                      tree=tree, trim_px=trim, tol_px=1e-3, max_iterations=max_iterations)
 
     def score(self, er: EdgeMap, A, dst=None) -> EdgeAgreement:
         ip, inn, tree = (self.ei.points_px, self.ei.normals, self.tree) if dst is None else dst
@@ -428,7 +428,11 @@ class _Aligner:
         return self.hypothesis("fallback", reading, er, fb.start, icp)
 
     def carry(self, h: Hypothesis, er: EdgeMap, reading: str) -> Hypothesis | None:
-        """``h`` refined on the range edges of another reading of the range map."""
+        """``h`` refined on the range edges of another reading of the range map (only when its map
+        already puts most of them, 80 % of its own score, on intensity edges: a reading that adds
+        edges the intensity image does not have cannot win)."""
+        if self.score(er, h.affine).within_1px < 0.8 * h.score:
+            return None
         try:
             icp = self.refine(er, h.affine, trim_px=3.0)
         except EstimationError:
@@ -443,19 +447,22 @@ class _Aligner:
         F = np.array([[-1.0, 0.0, 2 * c[0]], [0.0, -1.0, 2 * c[1]], [0.0, 0.0, 1.0]])
         start = h.affine @ F
         try:
-            icp = self.refine(h.range_edges, start)
+            icp = self.refine(h.range_edges, start, n_max=2000, max_iterations=30)
+            if self.score(h.range_edges, icp.matrix).within_1px > h.score:   # a contender: in full
+                icp = self.refine(h.range_edges, icp.matrix)
         except EstimationError:
             return None
         return self.hypothesis("rotated-180", h.reading, h.range_edges, start, icp)
 
 
-def _readings(range_mm, range_valid, o: FusionOptions) -> list[tuple[str, bool, str]]:
-    """(name, as height, nodata mode) of the range readings to try, in order.
+def _readings(range_mm, range_valid, o: FusionOptions) -> tuple[list[tuple[str, bool, str]], float]:
+    """(name, as height, nodata mode) of the range readings to try, in order, and the no-data fraction.
 
     With no-data pixels (>= 0.5 %), besides the map as given (no data filled from its neighbours),
     no data is read as a background behind the data, in the given convention and in the other one
     (depth: a far plane; height: the platform at 0) -- what a user would try by hand with and
-    without ``--height``.
+    without ``--height``. :func:`fuse_edge_maps` tries them when the map as given is not ``ok``, or
+    when the no-data area is large (>= 20 %: likely a platform or background stored as 0).
     """
     h = bool(o.range_is_height)
     name = {False: "depth", True: "height"}
@@ -466,10 +473,10 @@ def _readings(range_mm, range_valid, o: FusionOptions) -> list[tuple[str, bool, 
     bg = [(f"{name[h]}, no data as background", h, "background"),
           (f"{name[not h]}, no data as background", not h, "background")]
     if o.nodata == "fill" or (o.nodata == "auto" and missing < 0.005):
-        return [(name[h], h, "fill")]
+        return [(name[h], h, "fill")], missing
     if o.nodata == "background":
-        return bg
-    return [(name[h], h, "fill")] + (bg if o.try_alternatives else [])
+        return bg, missing
+    return [(name[h], h, "fill")] + (bg if o.try_alternatives else []), missing
 
 
 def _rank(al: "_Aligner", h: Hypothesis):
@@ -515,7 +522,10 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
     n_range = 0
     edges = []
     # 1. per reading of the range map: the identity (same-size images), then the corner path
-    for reading, as_height, nodata in _readings(range_mm, range_valid, o):
+    readings, missing = _readings(range_mm, range_valid, o)
+    for k, (reading, as_height, nodata) in enumerate(readings):
+        if k and nodata == "background" and missing < 0.2 and any(al.is_ok(x) for x in hyps):
+            break   # ok as given, and the no-data area is small (sensor holes, not a platform stored as 0)
         t1 = time.perf_counter()
         er = range_edges(range_mm, sigma_px=o.range_sigma_px, min_step_mm=o.min_step_mm, valid=range_valid,
                          height=as_height, nodata=nodata)
