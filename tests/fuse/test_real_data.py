@@ -37,8 +37,9 @@ def test_middlebury_precision_recall(shared_data):
     img = read_image(d / "motorcycle_left.png")
     # depth discontinuities of >= 40 mm: the LoG threshold and the truth use the same step
     res = fuse_edge_maps(depth, img, options=FusionOptions(min_step_mm=40.0))
-    # the disparity is the left view's: the true affine is the identity
+    # the disparity is the left view's: the true affine is the identity, and it is trusted
     assert _corners_shift(res.affine, img.shape[1], img.shape[0]) < 2.0
+    assert res.verdict == "ok"
     gt = np.zeros(depth.shape, bool)
     with np.errstate(invalid="ignore"):
         gt[:, 1:-1] |= np.nan_to_num(np.abs(depth[:, 2:] - depth[:, :-2])) >= 40.0
@@ -48,8 +49,8 @@ def test_middlebury_precision_recall(shared_data):
     precision = float(np.mean(cKDTree(gp).query(both)[0] <= 2.0))
     recall = float(np.mean(cKDTree(both).query(gp)[0] <= 2.0))
     print(f"middlebury: path {res.path}, both {len(both)}, precision {precision:.3f}, recall {recall:.3f}")
-    # measured 0.89 / 0.89 (README, stage reference: fuse); floors leave room for platform differences only
-    assert precision >= 0.8 and recall >= 0.8
+    # measured 0.889 / 0.886 (docs/fuse.md; 0.887 / 0.878 before the trust score), deterministic
+    assert precision >= 0.88 and recall >= 0.88
     assert on_int == 1.0   # 'both' means an intensity edge within 2 px, by construction
 
 
@@ -60,11 +61,14 @@ def test_pcl_kinect_completes(shared_data, cli, tmp_path, frame):
                          "--intensity", d / f"{frame}_rgb.tiff", "--out", tmp_path, "--json")
     assert code == 0, err
     r = json.loads(out)
-    assert r["path"] in ("corners", "fallback")
     A = np.array(r["affine_range_to_intensity"])
-    # documented as registered, but the fusion finds scale ~0.98 and a ~9 px shift here (see
-    # README, stage reference, fuse: the scene's few depth edges pin it down to several px): a near-identity,
-    # within 20 px at the image corners
+    # documented as registered; the fusion finds scale ~0.98 and a shift of several px (the scene's
+    # few depth edges, fattened by the structured-light sensor, pin it down only that well), and
+    # says so: every test point (centre, four points inset 15 %) within 4 px of the identity, or a
+    # verdict that is not ok (issue 11)
+    P = np.array([[319.5, 239.5], [95.85, 71.85], [543.15, 71.85], [543.15, 407.15], [95.85, 407.15]])
+    moved = np.linalg.norm(map_points(A, P) - P, axis=1).max()
+    assert r["verdict"] != "ok" or moved <= 4.0
     assert _corners_shift(A, 640, 480) < 20.0
     e = r["edges"]
     assert e["both"] > 0.3 * (e["both"] + e["range_only"])
@@ -95,6 +99,18 @@ def test_tum_completes(shared_data):
     # reference, not ground truth: the fusion finds a 0.4 % smaller scale (3.3 px at the far image
     # corner, ~0.5 px at the centre); accept a near-identity within 5 px at the image corners
     assert _corners_shift(res.affine, 640, 480) < 5.0
+    P = np.array([[319.5, 239.5], [95.85, 71.85], [543.15, 71.85], [543.15, 407.15], [95.85, 407.15]])
+    assert res.verdict != "ok" or np.linalg.norm(map_points(res.affine, P) - P, axis=1).max() <= 4.0
     both, on_int = _both_on_intensity(res)
     c = res.counts()
     assert on_int == 1.0 and c["both"] > 0.5 * (c["both"] + c["range_only"])
+
+
+def test_unrelated_pair_is_not_ok(shared_data):
+    # the TUM depth map against the coins photo: any map found is chance agreement (issue 11: it
+    # used to exit 0 with a confident scale-0.6, 9-degree map)
+    from fusedge.io import read_image, read_range_image
+
+    depth = read_range_image(shared_data / "tum_rgbd_open3d" / "TUM_depth.png", depth_scale_mm_per_count=0.2)
+    res = fuse_edge_maps(depth, read_image(shared_data / "skimage_coins" / "coins.png"))
+    assert res.verdict != "ok"
