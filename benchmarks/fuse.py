@@ -174,6 +174,54 @@ def real_rows():
     return out, mid
 
 
+def load_baseline(src: Path, tmp: Path):
+    """Another fusedge source tree (e.g. main's ``src``) as package ``fusedge_baseline``, importable
+    next to this one: its ``fuse_edge_maps`` is the speed baseline timed in the same process."""
+    import re
+    import shutil
+    import sys
+
+    dst = tmp / "baseline" / "fusedge_baseline"
+    shutil.copytree(src / "fusedge", dst)
+    for f in dst.rglob("*.py"):
+        t = f.read_text()
+        t = re.sub(r"\bfusedge\.", "fusedge_baseline.", t)
+        t = re.sub(r"\bfrom fusedge import\b", "from fusedge_baseline import", t)
+        t = re.sub(r"^import fusedge$", "import fusedge_baseline", t, flags=re.M)
+        f.write_text(t)
+    sys.path.insert(0, str(dst.parent))
+    from fusedge_baseline.fuse.pipeline import fuse_edge_maps as base
+
+    return base
+
+
+def baseline_rows(base, seeds, mid_inputs):
+    """Alternating timings, this tree vs the baseline, on default ``sim block`` scenes (which both
+    solve) and on Middlebury: (block ratios, middlebury (t_new, t_base))."""
+    ratios = []
+    for sd in seeds:
+        s = render_block_scene(seed=sd)
+        tt = {}
+        for name, f in (("new", fuse_edge_maps), ("base", base), ("base", base), ("new", fuse_edge_maps)):
+            t0 = time.perf_counter()
+            f(s.range_mm, s.intensity)
+            tt.setdefault(name, []).append(time.perf_counter() - t0)
+        ratios.append((min(tt["new"]), min(tt["base"])))
+        print(f"baseline seed {sd}: new {ratios[-1][0]:.3f} s, baseline {ratios[-1][1]:.3f} s", flush=True)
+    mid = None
+    if mid_inputs is not None:
+        depth, img = mid_inputs
+        from fusedge_baseline.fuse.pipeline import FusionOptions as BaseOptions
+
+        t0 = time.perf_counter()
+        fuse_edge_maps(depth, img, options=FusionOptions(min_step_mm=40.0))
+        t1 = time.perf_counter()
+        base(depth, img, options=BaseOptions(min_step_mm=40.0))
+        t2 = time.perf_counter()
+        mid = (t1 - t0, t2 - t1)
+    return ratios, mid
+
+
 def calibration_table(hyps) -> list[str]:
     """Max corner error of every hypothesis by trust score bin (all hypotheses of all scenes)."""
     edges = [0.0, 0.25, 0.5, 0.6, 0.7, 0.8, 0.9, 1.01]
@@ -195,12 +243,26 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--no-real", action="store_true", help="skip the real pairs and Middlebury")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "fuse.md")
+    ap.add_argument("--baseline-src", type=Path, default=None,
+                    help="a fusedge source tree (e.g. ../main/src) timed against this one in the same process")
     a = ap.parse_args()
     started = datetime.datetime.now(datetime.timezone.utc)
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         rows, hyps = block_rows(a.scenes, a.first_seed, Path(tmp))
     real, mid = ([], None) if a.no_real else real_rows()
+    base_blocks = base_mid = None
+    if a.baseline_src is not None:
+        with tempfile.TemporaryDirectory() as tmp:
+            base = load_baseline(a.baseline_src.resolve(), Path(tmp))
+            mid_in = None
+            if DATA is not None and not a.no_real:
+                d = DATA / "middlebury_motorcycle_quarter"
+                disp = np.load(d / "motorcycle_disp.npz")["arr_0"].astype(np.float64)
+                with np.errstate(invalid="ignore"):
+                    mid_in = (np.where(np.isfinite(disp), 193.001 * 994.978 / (disp + 31.086), np.nan),
+                              read_image(d / "motorcycle_left.png"))
+            base_blocks, base_mid = baseline_rows(base, range(100, 112), mid_in)
     n = len(rows)
     ok = [r for r in rows if r["verdict"] == "ok"]
     solved = [r for r in ok if r["err_max"] <= 1.5]
@@ -257,6 +319,16 @@ def main() -> None:
               f"| precision / recall of the 'both' edges vs the >= 40 mm depth steps | >= 0.89 | "
               f"{mid['precision']:.3f} / {mid['recall']:.3f} |",
               f"| time, median of 3 | <= 2 s | {mid['t']:.2f} s ({mid['ratio']:.0f}x OpenCV Canny on the image) |"]
+    if base_blocks:
+        r = np.array([n / b for n, b in base_blocks])
+        L += ["", f"## Speed against a baseline in the same process (`--baseline-src {a.baseline_src}`)", "",
+              "Default `sim block` scenes (seeds 100-111, 1 mm pitch, which the baseline solves too), best of "
+              "two alternating runs each:", "",
+              "| | this tree | baseline | ratio this / baseline |", "|---|---|---|---|",
+              f"| block scene, median | {np.median([n for n, _ in base_blocks]):.3f} s | "
+              f"{np.median([b for _, b in base_blocks]):.3f} s | {np.median(r):.2f} (range {r.min():.2f}-{r.max():.2f}) |"]
+        if base_mid:
+            L.append(f"| Middlebury motorcycle | {base_mid[0]:.2f} s | {base_mid[1]:.2f} s | {base_mid[0] / base_mid[1]:.2f} |")
     L += ["", "## Scenes", "", "| seed | range | file | flag | verdict | hypothesis | within_1px | null | "
           "max corner err px | median px | time s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -110,3 +110,17 @@ def test_null_edges():
 def test_verdict_thresholds(score, null, want):
     v, why = verdict(score, null)
     assert v == want and why
+
+
+def test_support_extent_flags_a_map_resting_on_one_corner():
+    A = _A()
+    p, nrm = _line_set(400)
+    q, qn = _mapped(A, p, nrm)
+    keep = (p[:, 0] <= 60) & (p[:, 1] <= 60)                   # the intensity edges of one corner only
+    a = edge_agreement(A, p, nrm, q[keep], qn[keep], data_bbox=(20.0, 20.0, 120.0, 120.0))
+    lo, hi = np.percentile(p[keep], [2, 98], axis=0)
+    assert a.support_extent == pytest.approx(min((hi - lo) / 100.0), abs=1e-12)
+    assert a.support_extent < 0.45
+    v, why = verdict(0.95, 0.01, a.support_extent)
+    assert v == "doubtful" and "extrapolation" in why
+    assert verdict(0.95, 0.01, 0.9)[0] == "ok"

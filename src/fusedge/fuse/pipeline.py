@@ -44,8 +44,8 @@ from fusedge.fuse.affine import affine_from_control_points, affine_is_plausible,
 from fusedge.fuse.correspondence import Correspondence, invariant_correspondence, paper_correspondence
 from fusedge.fuse.fallback import multistart_alignment
 from fusedge.fuse.icp2d import ICP_MODELS, ICPResult, icp_2d
-from fusedge.fuse.quality import (FAILED_NULL_RATIO, FAILED_WITHIN_1PX, OK_NULL_RATIO, OK_WITHIN_1PX,
-                                  EdgeAgreement, edge_agreement, null_edges, verdict)
+from fusedge.fuse.quality import (FAILED_NULL_RATIO, FAILED_WITHIN_1PX, OK_NULL_RATIO, OK_SUPPORT_EXTENT,
+                                  OK_WITHIN_1PX, EdgeAgreement, edge_agreement, null_edges, verdict)
 from fusedge.fuse.regions import Region, segment_regions
 from fusedge.fuse.signatures import ShapeSignature, shape_signature, snap_corners
 
@@ -309,6 +309,7 @@ class _Aligner:
         self.tree = cKDTree(self.ei.points_px) if self.ei.n_points else None
         self._regions = None
         self.nulls = {}
+        self.data_bbox = None   # (x0, y0, x1, y1) of the range map's data
 
     def regions(self):
         if self._regions is None:
@@ -337,7 +338,8 @@ class _Aligner:
 
     def score(self, er: EdgeMap, A, dst=None) -> EdgeAgreement:
         ip, inn, tree = (self.ei.points_px, self.ei.normals, self.tree) if dst is None else dst
-        return edge_agreement(A, er.points_px, er.normals, ip, inn, tree, label_tol_px=self.o.label_tol_px)
+        return edge_agreement(A, er.points_px, er.normals, ip, inn, tree, label_tol_px=self.o.label_tol_px,
+                              data_bbox=self.data_bbox)
 
     def null(self, h: Hypothesis) -> tuple[float, str]:
         """``within_1px`` of the hypothesis' map against the null intensity edges (the image rotated
@@ -355,7 +357,7 @@ class _Aligner:
     def is_ok(self, h: Hypothesis | None) -> bool:
         if h is None or h.score < OK_WITHIN_1PX:
             return False
-        return verdict(h.score, self.null(h)[0])[0] == "ok"
+        return verdict(h.score, self.null(h)[0], h.agreement.support_extent)[0] == "ok"
 
     def hypothesis(self, name, reading, er, start, icp, **kw) -> Hypothesis | None:
         A = icp.matrix
@@ -429,9 +431,9 @@ class _Aligner:
 
     def carry(self, h: Hypothesis, er: EdgeMap, reading: str) -> Hypothesis | None:
         """``h`` refined on the range edges of another reading of the range map (only when its map
-        already puts most of them, 80 % of its own score, on intensity edges: a reading that adds
-        edges the intensity image does not have cannot win)."""
-        if self.score(er, h.affine).within_1px < 0.8 * h.score:
+        already puts most of them, 80 % of its own ``within_3px``, near intensity edges: a reading
+        that adds edges the intensity image does not have cannot win)."""
+        if self.score(er, h.affine).within_3px < 0.8 * h.agreement.within_3px:
             return None
         try:
             icp = self.refine(er, h.affine, trim_px=3.0)
@@ -479,6 +481,16 @@ def _readings(range_mm, range_valid, o: FusionOptions) -> tuple[list[tuple[str, 
     return [(name[h], h, "fill")] + (bg if o.try_alternatives else []), missing
 
 
+def _data_bbox(range_mm, range_valid, as_height: bool):
+    z = np.asarray(range_mm, dtype=np.float64)
+    ok = (np.asarray(range_valid, bool) if range_valid is not None else
+          (np.isfinite(z) if as_height else np.isfinite(z) & (z > 0)))
+    rows, cols = np.nonzero(ok)
+    if not len(rows):
+        return None
+    return float(cols.min()), float(rows.min()), float(cols.max()), float(rows.max())
+
+
 def _rank(al: "_Aligner", h: Hypothesis):
     """Sort key (descending): an ``ok`` hypothesis first, and among those the one that puts the most
     range edges (a count: readings differ in their edges) within 1 px; else the best fraction."""
@@ -517,6 +529,7 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
     if ei.n_points < 20:
         raise EstimationError(f"too few edges to fuse ({ei.n_points} intensity)")
     same_size = tuple(np.shape(range_mm)[:2]) == tuple(al.grey.shape)
+    al.data_bbox = _data_bbox(range_mm, range_valid, o.range_is_height)
     hyps: list[Hypothesis] = []
     notes = []
     n_range = 0
@@ -591,7 +604,7 @@ def fuse_edge_maps(range_mm, intensity, *, range_valid=None, options: FusionOpti
             hyps.sort(key=lambda x: _rank(al, x), reverse=True)
             best = hyps[0]
     null_score, null_kind = al.null(best)
-    v, why = verdict(best.score, null_score)
+    v, why = verdict(best.score, null_score, best.agreement.support_extent)
     tm["alternatives"] = time.perf_counter() - t3
     er = best.range_edges
     pts, lab, rpx = label_edges(er.points_px, ei.points_px, best.affine, tol_px=o.label_tol_px)
@@ -622,6 +635,7 @@ def quality_dict(res: FusionResult) -> dict:
             "max_distance_px": round(_map_distance_px(best.affine, ru.affine, res.range_edges.points_px), 2)},
         "hypotheses": [{"hypothesis": h.label, "within_1px": round(h.score, 4)} for h in res.hypotheses],
         "thresholds": {"ok_within_1px": OK_WITHIN_1PX, "ok_null_ratio": OK_NULL_RATIO,
+                       "ok_support_extent": OK_SUPPORT_EXTENT,
                        "failed_within_1px": FAILED_WITHIN_1PX, "failed_null_ratio": FAILED_NULL_RATIO},
     }
 

@@ -9,7 +9,10 @@ An alignment is judged by what it does to **all** range edges (not to the pairs 
 * ``intensity_explained``: the fraction of intensity edge points with a mapped range edge point
   within ``label_tol_px`` (the rest are shadows, paint, texture -- or a wrong alignment);
 * ``residual_rms_px`` / ``residual_median_px``: RMS and median of that point-to-line distance over
-  all range edge points, an unmatched point counting as ``cap_px``.
+  all range edge points, an unmatched point counting as ``cap_px``;
+* ``support_extent``: how far the range edges within 1 px spread over the range map's data (the
+  smaller of their x and y spans, 2nd-98th percentile, over the data's bounding box): a map that
+  rests on the edges of one small pocket is an extrapolation everywhere else.
 
 The verdict compares ``within_1px`` with thresholds and with the same score of a *null hypothesis*
 (the same map scored against the intensity edges rotated by 180 degrees about the image centre, and
@@ -34,6 +37,7 @@ VERDICTS = ("ok", "doubtful", "failed")
 # corner within 1.5 px.
 OK_WITHIN_1PX = 0.70
 OK_NULL_RATIO = 2.0
+OK_SUPPORT_EXTENT = 0.5
 FAILED_WITHIN_1PX = 0.25
 FAILED_NULL_RATIO = 1.3
 
@@ -49,6 +53,7 @@ class EdgeAgreement:
     residual_median_px: float
     n_range: int
     n_intensity: int
+    support_extent: float = 1.0
 
     @property
     def score(self) -> float:
@@ -60,6 +65,7 @@ class EdgeAgreement:
                 "intensity_explained": round(self.intensity_explained, 4),
                 "residual_rms_px": round(self.residual_rms_px, 4),
                 "residual_median_px": round(self.residual_median_px, 4),
+                "support_extent": round(self.support_extent, 4),
                 "n_range_edges": self.n_range, "n_intensity_edges": self.n_intensity}
 
 
@@ -95,8 +101,13 @@ def oriented_distance(A, range_px, range_normals, intensity_px, intensity_normal
 
 
 def edge_agreement(A, range_px, range_normals, intensity_px, intensity_normals, tree=None, *,
-                   cap_px: float = 3.0, min_cos: float = 0.8, label_tol_px: float = 2.0) -> EdgeAgreement:
-    """The trust score of affine ``A`` (range px -> intensity px) over all edge points."""
+                   cap_px: float = 3.0, min_cos: float = 0.8, label_tol_px: float = 2.0,
+                   data_bbox=None) -> EdgeAgreement:
+    """The trust score of affine ``A`` (range px -> intensity px) over all edge points.
+
+    ``data_bbox`` (x0, y0, x1, y1): the range map's data (default: the range edges' own bounding
+    box), the reference of ``support_extent``.
+    """
     rp = np.asarray(range_px, dtype=np.float64).reshape(-1, 2)
     ip = np.asarray(intensity_px, dtype=np.float64).reshape(-1, 2)
     if not len(rp) or not len(ip) or not np.all(np.isfinite(A)):
@@ -104,8 +115,16 @@ def edge_agreement(A, range_px, range_normals, intensity_px, intensity_normals, 
     d = oriented_distance(A, rp, range_normals, ip, intensity_normals, tree, cap_px=cap_px, min_cos=min_cos)
     dc = np.minimum(d, cap_px)
     dm, _ = cKDTree(map_points(A, rp)).query(ip, distance_upper_bound=label_tol_px)
+    x0, y0, x1, y1 = (*rp.min(axis=0), *rp.max(axis=0)) if data_bbox is None else data_bbox
+    on = rp[d <= 1.0]
+    if len(on) >= 2:
+        lo, hi = np.percentile(on, [2, 98], axis=0)
+        extent = float(min((hi[0] - lo[0]) / max(x1 - x0, 1.0), (hi[1] - lo[1]) / max(y1 - y0, 1.0)))
+    else:
+        extent = 0.0
     return EdgeAgreement(float(np.mean(d <= 1.0)), float(np.mean(d <= 3.0)), float(np.mean(np.isfinite(dm))),
-                         float(np.sqrt(np.mean(dc ** 2))), float(np.median(dc)), len(rp), len(ip))
+                         float(np.sqrt(np.mean(dc ** 2))), float(np.median(dc)), len(rp), len(ip),
+                         min(extent, 1.0))
 
 
 def null_edges(intensity_px, intensity_normals, shape, kind: str):
@@ -120,10 +139,11 @@ def null_edges(intensity_px, intensity_normals, shape, kind: str):
     raise ValueError(f"null kind must be 'rotated' or 'shifted', got {kind!r}")
 
 
-def verdict(score: float, null_score: float, *, ok_within_1px: float = OK_WITHIN_1PX,
-            ok_null_ratio: float = OK_NULL_RATIO, failed_within_1px: float = FAILED_WITHIN_1PX,
+def verdict(score: float, null_score: float, support_extent: float = 1.0, *,
+            ok_within_1px: float = OK_WITHIN_1PX, ok_null_ratio: float = OK_NULL_RATIO,
+            ok_support_extent: float = OK_SUPPORT_EXTENT, failed_within_1px: float = FAILED_WITHIN_1PX,
             failed_null_ratio: float = FAILED_NULL_RATIO) -> tuple[str, str]:
-    """(verdict, reason) from the best hypothesis' ``within_1px`` and its null's."""
+    """(verdict, reason) from the best hypothesis' ``within_1px``, its null's and its support."""
     ratio = score / max(null_score, 0.01)
     if score < failed_within_1px:
         return "failed", (f"only {score:.0%} of the range edges lie within 1 px of an intensity edge of "
@@ -138,4 +158,7 @@ def verdict(score: float, null_score: float, *, ok_within_1px: float = OK_WITHIN
     if ratio < ok_null_ratio:
         return "doubtful", (f"the alignment beats its null hypothesis only by {ratio:.2f}x ({score:.0%} "
                             f"against {null_score:.0%}; ok needs {ok_null_ratio}x)")
+    if support_extent < ok_support_extent:
+        return "doubtful", (f"the map rests on range edges spanning only {support_extent:.0%} of the range "
+                            f"data (ok needs {ok_support_extent:.0%}): elsewhere it is an extrapolation")
     return "ok", f"{score:.0%} of the range edges within 1 px ({ratio:.1f}x the null hypothesis)"
