@@ -118,7 +118,11 @@ def test_support_extent_flags_a_map_resting_on_one_corner():
     q, qn = _mapped(A, p, nrm)
     keep = (p[:, 0] <= 60) & (p[:, 1] <= 60)                   # the intensity edges of one corner only
     a = edge_agreement(A, p, nrm, q[keep], qn[keep], data_bbox=(20.0, 20.0, 120.0, 120.0))
-    lo, hi = np.percentile(p[keep], [2, 98], axis=0)
+    # the matched points (oriented_distance is checked against brute force above): the kept corner
+    # and the points within 3 px beyond it on the same lines (point-to-line distance 0)
+    on = p[oriented_distance(A, p, nrm, q[keep], qn[keep]) <= 1.0]
+    assert len(on) >= keep.sum()
+    lo, hi = np.percentile(on, [2, 98], axis=0)
     assert a.support_extent == pytest.approx(min((hi - lo) / 100.0), abs=1e-12)
     assert a.support_extent < 0.45
     v, why = verdict(0.95, 0.01, a.support_extent)
