@@ -209,6 +209,10 @@ class FusionResult:
     def counts(self) -> dict:
         return {name: int(np.count_nonzero(self.fused_labels == k)) for k, name in enumerate(LABELS)}
 
+    def to_dict(self) -> dict:
+        """The ``result.json`` content (:func:`result_dict`)."""
+        return result_dict(self)
+
     @property
     def runner_up(self) -> Hypothesis | None:
         """The best hypothesis whose map differs from the chosen one by more than 3 px somewhere
