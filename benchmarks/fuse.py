@@ -34,7 +34,7 @@ import numpy as np
 
 from fusedge.fuse.affine import map_points
 from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
-from fusedge.fuse.quality import OK_NULL_RATIO, OK_WITHIN_1PX, edge_agreement, null_edges
+from fusedge.fuse.quality import NULL_SHIFTS, OK_NULL_RATIO, OK_WITHIN_1PX, edge_agreement, null_edges
 from fusedge.io import read_image, read_range_image
 from fusedge.sim.block import block_variety, render_block_scene, write_block_scene
 
@@ -61,7 +61,7 @@ def null_score(h, res) -> float:
     """Null score of any hypothesis (the pipeline computes it only where the verdict needs it)."""
     ei = res.intensity_edges
     best = 0.0
-    for kind in ("rotated", "shifted"):
+    for kind in NULL_SHIFTS:
         p, n = null_edges(ei.points_px, ei.normals, res.intensity_shape, kind)
         best = max(best, edge_agreement(h.affine, h.range_edges.points_px, h.range_edges.normals, p, n).within_1px)
     return best

@@ -15,11 +15,13 @@ from fusedge.sim.block import render_block_scene, write_block_scene
 def _human(r: dict) -> str:
     A = r["affine_range_to_intensity"]
     lines = [f"block scene (seed {r['seed']}): range {r['range_shape'][1]}x{r['range_shape'][0]} px, "
-             f"intensity {r['intensity_shape'][1]}x{r['intensity_shape'][0]} px, {r['n_corners']} truth corners",
-             f"range format {r['range_format']}, {r['look']['range_px_mm']:.3f} mm/px; light azimuth "
-             f"{r['look']['light_azimuth_deg']:.0f} deg, elevation {r['look']['light_elevation_deg']:.0f} deg; pockets "
-             + ", ".join(f"{k} {v}" for k, v in r["look"]["pockets"].items()),
-             "affine range -> intensity:"]
+             f"intensity {r['intensity_shape'][1]}x{r['intensity_shape'][0]} px, {r['n_corners']} truth corners"]
+    if r.get("variety") or r["range_format"] != "depth":
+        lk = r["look"]
+        lines.append(f"range format {r['range_format']}, {lk['range_px_mm']:.3f} mm/px; light azimuth "
+                     f"{lk['light_azimuth_deg']:.0f} deg, elevation {lk['light_elevation_deg']:.0f} deg; pockets "
+                     + ", ".join(f"{k} {v}" for k, v in lk["pockets"].items()))
+    lines += ["affine range -> intensity:"]
     lines += ["  " + "  ".join(f"{v:10.4f}" for v in row) for row in A]
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)
@@ -60,6 +62,6 @@ def sim_block_cmd(
     t = scene.truth_dict()
     result = {"schema_version": 1, "seed": seed, "range_shape": t["range_shape"],
               "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
-              "range_format": range_format, "look": t["look"],
+              "range_format": range_format, "variety": variety, "look": t["look"],
               "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
     emit(result, as_json, _human)

@@ -26,7 +26,7 @@ the same orientation), and the alternatives a user would try by hand are tried b
 * the best alignment rotated by 180 degrees about the range edges' centroid, refined by ICP.
 
 The hypothesis with the best score is kept; the runner-up and a null hypothesis (the same map
-scored against the intensity edges rotated by 180 degrees and shifted by half the image) are
+scored against the intensity edges shifted cyclically by half and by a third of the image) are
 reported with it, and :func:`fusedge.fuse.quality.verdict` says ``ok``, ``doubtful`` or ``failed``.
 """
 
@@ -45,7 +45,7 @@ from fusedge.fuse.correspondence import Correspondence, invariant_correspondence
 from fusedge.fuse.fallback import multistart_alignment
 from fusedge.fuse.icp2d import ICP_MODELS, ICPResult, icp_2d
 from fusedge.fuse.quality import (FAILED_NULL_RATIO, FAILED_WITHIN_1PX, OK_NULL_RATIO, OK_SUPPORT_EXTENT,
-                                  OK_WITHIN_1PX, EdgeAgreement, edge_agreement, null_edges, verdict)
+                                  OK_WITHIN_1PX, NULL_SHIFTS, EdgeAgreement, edge_agreement, null_edges, verdict)
 from fusedge.fuse.regions import Region, segment_regions
 from fusedge.fuse.signatures import ShapeSignature, shape_signature, snap_corners
 
@@ -176,7 +176,7 @@ class FusionResult:
     hypotheses : tuple of Hypothesis
         Every hypothesis tried, the best first.
     null_score : float, null_kind : str
-        ``within_1px`` of the null hypothesis ("rotated" or "shifted", the higher).
+        ``within_1px`` of the null hypothesis ("shifted" or "shifted-third", the higher).
     timings_s : dict
     """
 
@@ -346,13 +346,13 @@ class _Aligner:
                               data_bbox=self.data_bbox)
 
     def null(self, h: Hypothesis) -> tuple[float, str]:
-        """``within_1px`` of the hypothesis' map against the null intensity edges (the image rotated
-        by 180 degrees, and shifted by half its size), the higher of the two: the agreement that
-        chance alone gives with edges as dense and as oriented as these."""
+        """``within_1px`` of the hypothesis' map against the null intensity edges (the image shifted
+        cyclically by half its size, and by a third / two thirds), the higher of the two: the
+        agreement that chance alone gives with edges as dense and as oriented as these."""
         key = id(h)
         if key not in self.nulls:
-            best = (0.0, "rotated")
-            for kind in ("rotated", "shifted"):
+            best = (0.0, "shifted")
+            for kind in NULL_SHIFTS:
                 p, n = null_edges(self.ei.points_px, self.ei.normals, self.grey.shape, kind)
                 best = max(best, (self.score(h.range_edges, h.affine, dst=(p, n, cKDTree(p))).within_1px, kind))
             self.nulls[key] = best

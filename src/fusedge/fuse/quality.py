@@ -15,9 +15,9 @@ An alignment is judged by what it does to **all** range edges (not to the pairs 
   rests on the edges of one small pocket is an extrapolation everywhere else.
 
 The verdict compares ``within_1px`` with thresholds and with the same score of a *null hypothesis*
-(the same map scored against the intensity edges rotated by 180 degrees about the image centre, and
-shifted cyclically by half the image; the higher of the two): an alignment that does not clearly
-beat the agreement chance gives with edges as dense and as oriented as these is not an alignment. The thresholds are calibrated on the benchmark (``benchmarks/fuse.py``, table in
+(the same map scored against the intensity edges shifted cyclically by half the image, and by a
+third / two thirds; the higher of the two): an alignment that does not clearly beat the agreement
+chance gives with edges as dense and as oriented as these is not an alignment. The thresholds are calibrated on the benchmark (``benchmarks/fuse.py``, table in
 ``docs/fuse.md``).
 """
 
@@ -127,16 +127,26 @@ def edge_agreement(A, range_px, range_normals, intensity_px, intensity_normals, 
                          min(extent, 1.0))
 
 
+NULL_SHIFTS = {"shifted": (1 / 2, 1 / 2), "shifted-third": (1 / 3, 2 / 3)}
+
+
 def null_edges(intensity_px, intensity_normals, shape, kind: str):
-    """The intensity edges of a null hypothesis: ``kind`` "rotated" (the image rotated by 180 deg
-    about its centre) or "shifted" (by half the image, cyclically). Returns (points, normals)."""
+    """The intensity edges of a null hypothesis, returns (points, normals).
+
+    ``kind`` "shifted": moved cyclically by half the image in x and y; "shifted-third": by a third
+    in x and two thirds in y; "rotated": the image rotated by 180 degrees about its centre (not used
+    by the verdict: a centred, nearly symmetric part rotated by 180 degrees coincides with itself,
+    which is the part's symmetry, not chance agreement).
+    """
     h, w = shape
     p = np.asarray(intensity_px, dtype=np.float64)
     if kind == "rotated":
         return np.column_stack([w - 1 - p[:, 0], h - 1 - p[:, 1]]), -np.asarray(intensity_normals)
-    if kind == "shifted":
-        return np.column_stack([np.mod(p[:, 0] + w / 2, w), np.mod(p[:, 1] + h / 2, h)]), np.asarray(intensity_normals)
-    raise ValueError(f"null kind must be 'rotated' or 'shifted', got {kind!r}")
+    if kind in NULL_SHIFTS:
+        fx, fy = NULL_SHIFTS[kind]
+        return (np.column_stack([np.mod(p[:, 0] + fx * w, w), np.mod(p[:, 1] + fy * h, h)]),
+                np.asarray(intensity_normals))
+    raise ValueError(f"null kind must be 'rotated', 'shifted' or 'shifted-third', got {kind!r}")
 
 
 def verdict(score: float, null_score: float, support_extent: float = 1.0, *,
@@ -150,8 +160,8 @@ def verdict(score: float, null_score: float, support_extent: float = 1.0, *,
                           f"the same orientation (failed below {failed_within_1px:.0%})")
     if ratio < failed_null_ratio:
         return "failed", (f"the alignment does not beat its null hypothesis: {score:.0%} of the range "
-                          f"edges within 1 px against {null_score:.0%} for the intensity image rotated/"
-                          f"shifted (ratio {ratio:.2f} < {failed_null_ratio})")
+                          f"edges within 1 px against {null_score:.0%} for the intensity image shifted "
+                          f"(ratio {ratio:.2f} < {failed_null_ratio})")
     if score < ok_within_1px:
         return "doubtful", (f"{score:.0%} of the range edges within 1 px of an intensity edge of the same "
                             f"orientation (ok needs {ok_within_1px:.0%})")
