@@ -34,7 +34,7 @@ import numpy as np
 
 from fusedge.fuse.affine import map_points
 from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
-from fusedge.fuse.quality import NULL_SHIFTS, OK_NULL_RATIO, OK_WITHIN_1PX, edge_agreement, null_edges
+from fusedge.fuse.quality import NULL_SHIFTS, OK_NULL_RATIO, OK_SUPPORT_EXTENT, OK_WITHIN_1PX, edge_agreement, null_edges
 from fusedge.io import read_image, read_range_image
 from fusedge.sim.block import block_variety, render_block_scene, write_block_scene
 
@@ -99,7 +99,8 @@ def block_rows(n_scenes: int, first_seed: int, tmp: Path):
                          ratio=dt / base, pitch=s.look["range_px_mm"], n_hyp=len(r.hypotheses)))
         for h in r.hypotheses:
             e = np.linalg.norm(map_points(h.affine, s.corners_range_px) - s.corners_intensity_px, axis=1)
-            hyps.append(dict(s1=h.score, null=null_score(h, r), err_max=float(e.max()), chosen=h is r.hypotheses[0]))
+            hyps.append(dict(s1=h.score, null=null_score(h, r), extent=h.agreement.support_extent,
+                             err_max=float(e.max()), chosen=h is r.hypotheses[0]))
         print(f"{seed:>5} {fmt:>6} {ff:>4} {'--height' if flag else '':>8} {rows[-1]['verdict']:>8} {r.path:>11} "
               f"{q.within_1px:5.3f} {r.null_score:5.3f} {err.max():8.3f} {np.median(err):7.3f} {dt:6.2f} s", flush=True)
     return rows, hyps
@@ -224,16 +225,21 @@ def baseline_rows(base, seeds, mid_inputs):
 
 def calibration_table(hyps) -> list[str]:
     """Max corner error of every hypothesis by trust score bin (all hypotheses of all scenes)."""
+    from fusedge.fuse.quality import verdict
+
     edges = [0.0, 0.25, 0.5, 0.6, 0.7, 0.8, 0.9, 1.01]
-    lines = ["| within_1px | hypotheses | of them max corner error <= 1.5 px | 1.5-3 px | > 3 px | "
-             "worst max corner error with null ratio >= " + f"{OK_NULL_RATIO} |", "|---|---|---|---|---|---|"]
+    lines = ["| within_1px | hypotheses | max corner error <= 1.5 px | 1.5-3 px | > 3 px | "
+             f"with null ratio >= {OK_NULL_RATIO}: n, worst error | ok by the verdict rule: n, worst error |",
+             "|---|---|---|---|---|---|---|"]
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = [h for h in hyps if lo <= h["s1"] < hi]
         e = np.array([h["err_max"] for h in sel])
         okr = [h["err_max"] for h in sel if h["s1"] >= OK_NULL_RATIO * max(h["null"], 0.01)]
+        okv = [h["err_max"] for h in sel if verdict(h["s1"], h["null"], h["extent"])[0] == "ok"]
         lines.append(f"| {lo:.2f}-{min(hi, 1.0):.2f} | {len(sel)} | {int(np.sum(e <= 1.5))} | "
                      f"{int(np.sum((e > 1.5) & (e <= 3)))} | {int(np.sum(e > 3))} | "
-                     f"{(f'{max(okr):.2f} px' if okr else '-')} |")
+                     f"{len(okr)}, {(f'{max(okr):.2f} px' if okr else '-')} | "
+                     f"{len(okv)}, {(f'{max(okv):.2f} px' if okv else '-')} |")
     return lines
 
 
@@ -273,7 +279,9 @@ def main() -> None:
     t = np.array([r["t"] for r in rows])
     ratio = np.array([r["ratio"] for r in rows])
     L = ["# benchmarks/fuse.py output", "",
-         f"`.venv/bin/python benchmarks/fuse.py --scenes {a.scenes} --first-seed {a.first_seed}`", "",
+         f"`.venv/bin/python benchmarks/fuse.py --scenes {a.scenes} --first-seed {a.first_seed}"
+         f"{' --no-real' if a.no_real else ''}"
+         f"{f' --baseline-src {a.baseline_src}' if a.baseline_src else ''}`", "",
          f"machine: {machine_line()} (shared; load avg at start {load0:.1f}); "
          f"date {started:%Y-%m-%d %H:%M} UTC", "",
          f"## Block scenes ({n}, seeds {a.first_seed}-{a.first_seed + n - 1}, `block_variety`, five range files)", "",
@@ -300,8 +308,8 @@ def main() -> None:
     L += ["", "### Verdict calibration: every hypothesis tried on every scene", "",
           f"{len(hyps)} hypotheses (the chosen one and every alternative: corner path, fallback, identity, "
           f"the 180-degree turn, each reading of the range map), each with its own max corner error. "
-          f"Thresholds in use: ok needs within_1px >= {OK_WITHIN_1PX} and >= {OK_NULL_RATIO} x the null "
-          f"hypothesis.", ""] + calibration_table(hyps)
+          f"Thresholds in use: ok needs within_1px >= {OK_WITHIN_1PX}, >= {OK_NULL_RATIO} x the null "
+          f"hypothesis and a support extent >= {OK_SUPPORT_EXTENT}.", ""] + calibration_table(hyps)
     if real:
         L += ["", "## Real and unrelated pairs (`../shared/data`)", "",
               "Registered pairs pass when every test point (centre and four points inset 15 %) is within "
