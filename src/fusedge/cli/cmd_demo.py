@@ -21,3 +21,6 @@ def demo_cmd(
     d = demo(out, seed=seed, progress=typer.echo)
     typer.echo(summary_text(d["result"], out))
     typer.echo(truth_comparison_text(d["truth_comparison"]))
+    from fusedge.report.html import write_report
+
+    write_report(out)  # OUT/report.html beside result.json

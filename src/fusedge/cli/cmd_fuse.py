@@ -28,6 +28,7 @@ def fuse_cmd(
     label_tol_px: float = typer.Option(2.0, "--label-tol-px", help="Distance within which a range and an intensity edge are 'both'."),
     fallback: bool = typer.Option(False, "--fallback", help="Skip the corner path; use chamfer / multi-start ICP directly."),
     model: str = typer.Option("affine", "--model", help="Prior on the map: affine (any), similarity, or identity-near (a registered RGB-D pair: only starts at the identity, stays near it)."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Find the affine between a range map and an intensity image automatically, fuse and label their edges.
@@ -44,6 +45,10 @@ def fuse_cmd(
                             range_is_height=height, model=model)
     result = fuse_files(intensity_path, out, range_image=range_path, cloud=cloud, calib=calib,
                         depth_scale=depth_scale, cloud_scale=cloud_scale, options=options, plots=plots)
+    if report:
+        from fusedge.report.html import write_report
+
+        result["files"].append(str(write_report(out)))
     emit(result, as_json, fuse_summary)
     if result["verdict"] == "failed":
         from fusedge.errors import NothingFoundError

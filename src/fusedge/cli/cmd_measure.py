@@ -20,6 +20,7 @@ def measure_cmd(
     edges3d: str = typer.Option("step", "--edges3d", help="3-D edge detector: step (Algorithm 1) or laplacian."),
     recipe: Path = typer.Option(None, "--recipe", help="TOML recipe with expected features and tolerances (exit 1 on FAIL)."),
     cloud_scale: float = CLOUD_SCALE_OPTION,
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
@@ -29,6 +30,10 @@ def measure_cmd(
 
     result = measure_files(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
                            recipe=recipe, cloud_scale=cloud_scale)
-    emit(result, as_json, lambda r: summary_text(r, out))
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out)
+    emit(result, as_json, lambda r: summary_text(r, out) + (f"\nwrote {out / 'report.html'}" if report else ""))
     if "recipe" in result and not result["recipe"]["pass"]:
         raise typer.Exit(1)

@@ -22,6 +22,7 @@ def reconstruct_laser_cmd(
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct the object of a laser-stripe scan into the platform frame of the first view."""
@@ -30,4 +31,8 @@ def reconstruct_laser_cmd(
 
     rec = reconstruct_laser_files(scan_dir, calib, out, stripe_method=stripe, icp_method=icp, pitch_mm=pitch,
                                   platform_threshold_mm=platform_threshold, workers=workers)
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out)
     emit({**rec.result, "out_dir": str(out)}, as_json, laser_summary)

@@ -23,7 +23,8 @@ def measure_result(m, inputs: dict, recipe_eval: dict | None = None, *, recipe_p
 
 
 def write_measure_outputs(out_dir: str | os.PathLike, result: dict, m, image, camera, *, overlay: bool = True) -> dict:
-    """Write ``overlay.png`` (timed as ``timing_ms["overlay"]``) and ``result.json`` atomically."""
+    """Write ``overlay.png`` (timed as ``timing_ms["overlay"]``), ``results.csv``, ``results.dfq`` and
+    ``result.json`` atomically."""
     from fusedge.io import write_json_atomic
 
     out = Path(out_dir)
@@ -37,6 +38,9 @@ def write_measure_outputs(out_dir: str | os.PathLike, result: dict, m, image, ca
         ov = draw_overlay(image, m, camera, m.plane["normal"], m.plane["d_mm"])
         files["overlay"] = write_image(out / "overlay.png", ov[:, :, ::-1])  # BGR -> RGB
         result["timing_ms"]["overlay"] = 1e3 * (time.perf_counter() - tic)
+    from fusedge.report.exports import write_measure_exports
+
+    files["csv"], files["dfq"] = write_measure_exports(out, result, part_id=Path(result["inputs"]["image"]).parent.name)
     files["result"] = write_json_atomic(out / "result.json", result)
     return files
 
@@ -58,16 +62,9 @@ def summary_text(result: dict, out_dir=None) -> str:
         lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
                      f"(+-{1e3 * cd['sigma_mm']:.2f} um)")
     if "recipe" in result:
-        r = result["recipe"]
-        for h in r["holes"]:
-            m = "not found" if h["diameter_mm_measured"] is None else f"{h['diameter_mm_measured']:.4f} mm"
-            lines.append(f"  recipe {h['name']}: D {h['diameter_mm']} +- {h['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if h['pass'] else 'FAIL'}")
-        for c in r["critical_dimensions"]:
-            m = "not found" if c["distance_mm_measured"] is None else f"{c['distance_mm_measured']:.4f} mm"
-            lines.append(f"  recipe {c['name']}: {c['distance_mm']} +- {c['tolerance_mm']} mm -> {m} "
-                         f"{'PASS' if c['pass'] else 'FAIL'}")
-        lines.append(f"  recipe: {'PASS' if r['pass'] else 'FAIL'}")
+        from fusedge.report.exports import recipe_lines
+
+        lines += recipe_lines(result["recipe"])
     if out_dir is not None:
         lines.append(f"wrote {Path(out_dir) / 'result.json'} and {Path(out_dir) / 'overlay.png'}")
     return "\n".join(lines)
