@@ -28,6 +28,7 @@ FLAGS: dict[str, str] = {
     "workers": "--workers", "model": "--model", "method": "--method", "rigid_method": "--rigid-method",
     "range_px_mm": "--range-px-mm", "mm_per_px": "--mm-per-px", "noise_gl": "--noise-gl",
     "blur_sigma_px": "--blur", "place_deg": "--place-deg", "place_mm": "--place-mm",
+    "range_format": "--range-format", "range_file": "--range-file", "range_scale": "--range-scale",
 }
 
 
