@@ -25,6 +25,7 @@ from fusedge.cli import cmd_fuse  # noqa: F401,E402
 from fusedge.cli import cmd_reconstruct_laser  # noqa: F401,E402
 from fusedge.cli import cmd_sim_laser  # noqa: F401,E402
 from fusedge.cli import cmd_calibrate_camera  # noqa: F401,E402
+from fusedge.cli import cmd_batch  # noqa: F401,E402
 
 __all__ = ["app", "main", "run"]
 
