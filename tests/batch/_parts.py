@@ -38,7 +38,7 @@ def _blank_plate(scene, folder: Path) -> None:
     (folder / "calib.json").write_text(json.dumps(scene.calib))
 
 
-def make_parts(root: Path, n_good: int = 4) -> dict:
+def make_parts(root: Path, n_good: int = 2) -> dict:
     """Writes ``root/parts/<id>/`` captures, ``root/manifest.csv`` and ``root/recipe.toml``.
 
     Returns ``{"manifest", "recipe", "expected": {part_id: status}, "error_kind": {part_id: kind}, "truth_cd_mm"}``.
@@ -74,3 +74,14 @@ def make_parts(root: Path, n_good: int = 4) -> dict:
         f'[[critical_dimensions]]\nname = "CD1"\nhole = "H1"\nline = 0\ndistance_mm = {cd:.6f}\ntolerance_mm = 0.05\n')
     return {"manifest": root / "manifest.csv", "recipe": root / "recipe.toml", "expected": expected,
             "error_kind": kinds, "truth_cd_mm": cd, "truth_d_mm": NOMINAL_MM}
+
+
+def write_repeat_manifest(root: Path, n: int, name: str = "many.csv") -> Path:
+    """A manifest of ``n`` good parts (the two good captures listed again under new part ids)."""
+    lines = ["part_id,image,cloud,calib"]
+    for k in range(n):
+        src = f"parts/G{k % 2:02d}"
+        lines.append(f"M{k:03d},{src}/image.png,{src}/cloud.ply,{src}/calib.json")
+    path = root / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
