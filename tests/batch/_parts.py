@@ -76,12 +76,13 @@ def make_parts(root: Path, n_good: int = 2) -> dict:
             "error_kind": kinds, "truth_cd_mm": cd, "truth_d_mm": NOMINAL_MM}
 
 
-def write_repeat_manifest(root: Path, n: int, name: str = "many.csv") -> Path:
-    """A manifest of ``n`` good parts (the two good captures listed again under new part ids)."""
+def write_repeat_manifest(folder: Path, n: int, *, parts_root: Path, name: str = "many.csv") -> Path:
+    """A manifest of ``n`` good parts in ``folder`` (the two good captures of ``parts_root`` listed
+    again under new part ids)."""
     lines = ["part_id,image,cloud,calib"]
     for k in range(n):
-        src = f"parts/G{k % 2:02d}"
+        src = parts_root / "parts" / f"G{k % 2:02d}"
         lines.append(f"M{k:03d},{src}/image.png,{src}/cloud.ply,{src}/calib.json")
-    path = root / name
+    path = folder / name
     path.write_text("\n".join(lines) + "\n")
     return path

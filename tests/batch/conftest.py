@@ -1,7 +1,10 @@
-"""The batch tests: tiny simulated parts made once per test process, and one reference batch run."""
+"""The batch tests: tiny simulated parts and one reference batch run, made once per test session
+(shared by the pytest-xdist workers under a file lock)."""
 
-import shutil
+import fcntl
+import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -11,26 +14,52 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _parts import make_parts  # noqa: E402
 
 
+@contextmanager
+def _locked(path: Path):
+    with open(path, "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+
+
 @pytest.fixture(scope="session")
-def parts(tmp_path_factory):
+def _shared(tmp_path_factory, worker_id):
+    """(parts, reference run) made by the first test process that asks; the others wait and read them."""
+    base = tmp_path_factory.getbasetemp()
+    root = (base if worker_id == "master" else base.parent) / "batch_shared"
+    root.mkdir(exist_ok=True)
+    with _locked(root / ".lock"):
+        info_file = root / "info.json"
+        if not info_file.exists():
+            from fusedge.cli.app import run
+
+            info = make_parts(root / "captures")
+            out = root / "reference"
+            code = run(["batch", str(info["manifest"]), "--out", str(out), "--recipe", str(info["recipe"]),
+                        "--workers", "2"])
+            info_file.write_text(json.dumps({**{k: str(v) if isinstance(v, Path) else v for k, v in info.items()},
+                                             "reference": [code, str(out)]}))
+        info = json.loads(info_file.read_text())
+    code, out = info.pop("reference")
+    for k in ("manifest", "recipe"):
+        info[k] = Path(info[k])
+    return info, (code, Path(out))
+
+
+@pytest.fixture(scope="session")
+def parts(_shared):
     """The captures, ``manifest.csv`` and ``recipe.toml`` (see :func:`_parts.make_parts`)."""
-    return make_parts(tmp_path_factory.mktemp("batch_parts"))
+    return _shared[0]
 
 
 @pytest.fixture(scope="session")
-def reference_run(parts, tmp_path_factory):
+def reference_run(_shared):
     """The parts run once by the CLI on the default LocalCluster with 2 workers: (exit code, out dir)."""
-    from fusedge.cli.app import run
-
-    out = tmp_path_factory.mktemp("batch_ref") / "out"
-    code = run(["batch", str(parts["manifest"]), "--out", str(out), "--recipe", str(parts["recipe"]),
-                "--workers", "2"])
-    return code, out
+    return _shared[1]
 
 
 @pytest.fixture
 def thread_client():
-    """An in-process Dask cluster (threads): fast to start, for the resume tests."""
+    """An in-process Dask cluster (one worker thread): fast to start."""
     from distributed import Client, LocalCluster
 
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
@@ -38,8 +67,3 @@ def thread_client():
     yield client
     client.close()
     cluster.close()
-
-
-def copy_out(src: Path, dst: Path) -> Path:
-    shutil.copytree(src, dst)
-    return dst

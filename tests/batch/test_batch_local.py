@@ -51,7 +51,7 @@ def test_local_cluster_gives_the_expected_rows_and_exit_code(parts, reference_ru
         assert (out / "parts" / pid / "overlay.png").exists() == (status != "error")
     assert not [d for d in (out / "parts").iterdir() if d.name.startswith(".")]
     html = (out / "report.html").read_text()
-    assert 'href="parts/OOT/overlay.png"' in html and "yield 40.0 %" in html and html.count("<svg") == 4
+    assert 'href="parts/OOT/overlay.png"' in html and "yield 40.0 %" in html and html.count("<svg") == 2
 
 
 def test_parquet_holds_the_csv_table(reference_run):
@@ -89,8 +89,8 @@ def test_summary_statistics_are_those_of_the_table(reference_run):
     assert s["characteristics"][0]["n_out_of_tolerance"] == 1
 
 
-def test_one_and_two_workers_give_identical_results_csv(parts, reference_run, tmp_path):
-    s = run(parts["manifest"], parts["recipe"], tmp_path / "one", workers=1)
+def test_one_and_two_workers_give_identical_results_csv(parts, reference_run, tmp_path, thread_client):
+    s = run(parts["manifest"], parts["recipe"], tmp_path / "one", client=thread_client)
     assert s["run"]["workers"] == 1 and s["exit_code"] == 4
     one = (tmp_path / "one" / "results.csv").read_text().splitlines()
     two = (reference_run[1] / "results.csv").read_text().splitlines()

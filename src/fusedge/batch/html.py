@@ -18,7 +18,7 @@ _TEMPLATE = """<!doctype html>
 body{font-family:system-ui,sans-serif;margin:2em;max-width:70em;color:#222}
 table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}.fail{color:#b00020;font-weight:600}.pass{color:#176f2c}
-.big{font-size:1.6em;font-weight:600}.plots{display:flex;flex-wrap:wrap;gap:1em}.plots svg{width:30em;height:auto}
+.big{font-size:1.6em;font-weight:600}.plots{display:flex;flex-wrap:wrap;gap:1em}.plots svg{width:60em;max-width:100%;height:auto}
 </style></head><body>
 <h1>fusedge batch</h1>
 <p>{{ s.parts.total }} parts from <code>{{ s.manifest }}</code>{% if s.recipe %}, recipe <code>{{ s.recipe }}</code>{% else %}, no recipe (every hole, boundary and CD found, no pass/fail){% endif %}.</p>
@@ -36,7 +36,7 @@ th{background:#f3f3f3}td.l,th.l{text-align:left}.fail{color:#b00020;font-weight:
 <td>{{ num(c.mean) }}</td><td>{{ num(c.std, 6) }}</td>{% for i in ("cp", "cpk", "pp", "ppk") %}<td>{{ idx(k.get(i), k.get(i ~ "_ci")) }}</td>{% endfor %}</tr>
 {% endfor %}</table>
 <p>Cp/Cpk: within sigma from the moving range of consecutive parts; Pp/Ppk: overall sigma; [95 % confidence interval].</p>
-{% for c, hist, run in plots %}<h3>{{ c.char_id }} {{ c.char_name }} ({{ c.unit }})</h3><div class="plots">{{ hist|safe }}{{ run|safe }}</div>
+{% for c, svg in plots %}<h3>{{ c.char_id }} {{ c.char_name }} ({{ c.unit }})</h3><div class="plots">{{ svg|safe }}</div>
 {% endfor %}
 {% if s.worst_parts %}<h2>Worst parts</h2>
 <table><tr><th class="l">part</th><th class="l">characteristic</th><th>measured</th><th>deviation</th><th>tolerance used</th><th class="l">status</th><th class="l">files</th></tr>
@@ -60,42 +60,34 @@ def _idx(v, ci) -> str:
 
 def _svg(fig) -> str:
     buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
+    fig.savefig(buf, format="svg")
     text = buf.getvalue()
     return text[text.index("<svg"):]  # drop the XML prolog and DOCTYPE
 
 
-def _plots(c: dict, rows: list[dict]) -> tuple[str, str]:
+def _plot(c: dict, rows: list[dict]) -> str:
+    """One SVG: the histogram with the limits, and the run chart in part order with the limits."""
     from matplotlib.figure import Figure
 
     pts = [(k, r["measured"], r["status"]) for k, r in enumerate(rows) if r["measured"] is not None]
     vals = [v for _, v, _ in pts]
-    limits = [(c["lsl"], "LSL"), (c["nominal"], "nominal"), (c["usl"], "USL")]
-    hist = Figure(figsize=(5, 3))
-    ax = hist.add_subplot()
+    limits = [(v, name) for v, name in ((c["lsl"], "LSL"), (c["nominal"], "nominal"), (c["usl"], "USL")) if v is not None]
+    style = {"LSL": ("#b00020", "--"), "USL": ("#b00020", "--"), "nominal": ("#555", ":")}
+    fig = Figure(figsize=(10, 3), layout="constrained")
+    hist, chart = fig.subplots(1, 2)
     if vals:
-        ax.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="#4a78b5")
+        hist.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="#4a78b5")
+        chart.plot([k for k, _, _ in pts], vals, "-", color="#9ab", lw=0.8)
+    for st, col in (("pass", "#176f2c"), ("measured", "#4a78b5"), ("fail", "#b00020")):
+        sel = [(k, v) for k, v, s in pts if s == st]
+        if sel:
+            chart.plot(*zip(*sel), "o", ms=3, color=col, label=st)
     for v, name in limits:
-        if v is not None:
-            ax.axvline(v, color="#b00020" if name != "nominal" else "#555", ls="--" if name != "nominal" else ":")
-    ax.set_xlabel(f"{c['char_id']} ({c['unit']})")
-    ax.set_ylabel("parts")
-    ax.set_title("histogram")
-    chart = Figure(figsize=(5, 3))
-    ax = chart.add_subplot()
-    if pts:
-        ax.plot([k for k, _, _ in pts], vals, "-", color="#9ab", lw=0.8)
-        for st, col in (("pass", "#176f2c"), ("measured", "#4a78b5"), ("fail", "#b00020")):
-            sel = [(k, v) for k, v, s in pts if s == st]
-            if sel:
-                ax.plot(*zip(*sel), "o", ms=3, color=col, label=st)
-    for v, name in limits:
-        if v is not None:
-            ax.axhline(v, color="#b00020" if name != "nominal" else "#555", ls="--" if name != "nominal" else ":")
-    ax.set_xlabel("part (manifest order)")
-    ax.set_ylabel(c["unit"])
-    ax.set_title("run chart")
-    return _svg(hist), _svg(chart)
+        hist.axvline(v, color=style[name][0], ls=style[name][1])
+        chart.axhline(v, color=style[name][0], ls=style[name][1])
+    hist.set(xlabel=f"{c['char_id']} ({c['unit']})", ylabel="parts", title="histogram")
+    chart.set(xlabel="part (manifest order)", ylabel=c["unit"], title="run chart")
+    return _svg(fig)
 
 
 def render_report(summary: dict, rows: list[dict], out_dir: Path) -> str:
@@ -109,7 +101,7 @@ def render_report(summary: dict, rows: list[dict], out_dir: Path) -> str:
     by_char: dict[str, list[dict]] = {}
     for r in rows:
         by_char.setdefault(r["char_id"], []).append(r)
-    plots = [(c, *_plots(c, by_char.get(c["char_id"], []))) for c in summary["characteristics"]]
+    plots = [(c, _plot(c, by_char.get(c["char_id"], []))) for c in summary["characteristics"]]
     env = Environment(autoescape=True)
     return env.from_string(_TEMPLATE).render(s=summary, plots=plots, num=_num, idx=_idx, links=links)
 
