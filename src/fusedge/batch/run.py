@@ -24,7 +24,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from fusedge.batch.manifest import Part, read_batch_manifest
-from fusedge.batch.task import batch_record, fingerprints, part_key, read_record, run_part, write_part_record
+from fusedge.batch.task import (batch_record, fingerprints, part_key, read_record, run_part, warm_worker,
+                                write_part_record)
 from fusedge.errors import InputError
 
 __all__ = ["run", "plan", "default_workers"]
@@ -141,18 +142,35 @@ def _client(client, scheduler, workers, memory_limit):
         return
     import importlib.util
 
+    import dask
     from distributed import LocalCluster
 
     n = workers or default_workers()
     dashboard = ":0" if importlib.util.find_spec("bokeh") else None
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, memory_limit=memory_limit,
-                           dashboard_address=dashboard, silence_logs=logging.ERROR)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": _worker_environ()}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, memory_limit=memory_limit,
+                               dashboard_address=dashboard, silence_logs=logging.CRITICAL)
     c = Client(cluster)
     try:
         yield c
     finally:
         c.close()
         cluster.close()
+
+
+def _worker_environ() -> dict:
+    """Dask's pre-spawn environment of the workers (one thread for OpenMP/MKL/OpenBLAS) without
+    ``MALLOC_TRIM_THRESHOLD_``: setting it switches off glibc's dynamic mmap threshold, and every
+    large array then costs fresh pages: a part measures about 1.6 x slower in such a worker."""
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+    default = env.get("MALLOC_TRIM_THRESHOLD_")
+    env["MALLOC_TRIM_THRESHOLD_"] = None  # None: not set (distributed.nanny._get_env_variables)
+    if default is not None and os.environ.get("MALLOC_TRIM_THRESHOLD_") == str(default):
+        # a Nanny started earlier in this process copied its environment into ours (Nanny.start)
+        del os.environ["MALLOC_TRIM_THRESHOLD_"]
+    return env
 
 
 def _dashboard(client) -> str | None:
@@ -249,6 +267,7 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
                     dashboard = _dashboard(c)
                     if dashboard:
                         progress.message(f"batch: Dask dashboard {dashboard}")
+                    c.run(warm_worker)  # the imports of every worker, in parallel, before the clock starts
                     t_run = time.perf_counter()
                     _compute(c, todo, out, recipe_copy, recipe_sha, progress)
                     run_s = time.perf_counter() - t_run
@@ -259,7 +278,7 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
                 "recipe": None if recipe is None else str(Path(recipe).resolve()),
                 "run": {"computed": len(todo), "skipped": len(done), "retry_failed": retry_failed,
                         "workers": n_workers, "scheduler": scheduler or ("caller's client" if client else "local"),
-                        "dashboard": dashboard, "compute_s": run_s,
+                        "dashboard": dashboard, "compute_s": run_s,  # the parts, workers started and warm
                         "parts_per_minute": 60.0 * len(todo) / run_s if run_s > 0 else None,
                         "wall_s": time.perf_counter() - tic}})
 

@@ -168,6 +168,14 @@ def _one_thread() -> None:
         _threads_set = True
 
 
+def warm_worker() -> None:
+    """Import the jobs and set the thread pool (run once on every worker before the parts)."""
+    import fusedge.jobs.fuse  # noqa: F401
+    import fusedge.jobs.measure  # noqa: F401
+
+    _one_thread()
+
+
 def batch_record(part: Part, key: str, inputs: dict, recipe_sha256, status: str, error=None, *,
                  elapsed_ms=None, worker=None) -> dict:
     from fusedge import __version__
