@@ -101,6 +101,30 @@ def overhead_ms(summary: dict, recs: list[dict]) -> float:
     return 1e3 * (r["compute_s"] * r["workers"] - busy_s) / len(recs)
 
 
+def _measure_parts(jobs: list[tuple]) -> float:
+    """One plain process of the ceiling baseline: measure its share of the parts, return its wall time."""
+    from fusedge.jobs.measure import measure_files
+
+    tic = time.perf_counter()
+    for image, cloud, calib, out, recipe in jobs:
+        measure_files(image, cloud, calib, out, recipe=recipe)
+    return time.perf_counter() - tic
+
+
+def two_processes(parts, root: Path, recipe: Path) -> float:
+    """The machine's parallel ceiling now: 2 plain processes (no Dask), each measuring half the parts."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(str(p["folder"] / "image.png"), str(p["folder"] / "cloud.ply"), str(p["folder"] / "calib.json"),
+             str(root / "two" / p["part_id"]), str(recipe)) for p in parts]
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
+        list(ex.map(_measure_parts, [jobs[:1], jobs[1:2]]))  # start and warm both processes
+        tic = time.perf_counter()
+        list(ex.map(_measure_parts, [jobs[0::2], jobs[1::2]]))
+        return time.perf_counter() - tic
+
+
 def throughput(root: Path, n_parts: int, size) -> dict:
     from fusedge.batch import run
     from fusedge.jobs.measure import measure_files
@@ -119,6 +143,7 @@ def throughput(root: Path, n_parts: int, size) -> dict:
         r = measure_files(f / "image.png", f / "cloud.ply", f / "calib.json", root / "seq" / p["part_id"], recipe=recipe)
         seq_status[p["part_id"]] = "pass" if r["recipe"]["pass"] else "fail"
     seq_s = time.perf_counter() - tic
+    two_s = two_processes(parts, root, recipe)
     tic = time.perf_counter()
     s = run(manifest, recipe, root / "batch", workers=2)
     batch_s = time.perf_counter() - tic
@@ -126,7 +151,7 @@ def throughput(root: Path, n_parts: int, size) -> dict:
     wrong, worst = silently_wrong(root / "batch", parts, NOMINAL_MM)
     recs = records(root / "batch", [p["part_id"] for p in parts])
     same = all(seq_status[b["part_id"]] == b["status"] for b in recs)
-    return {"n": n_parts, "size": size, "seq_s": seq_s, "batch_s": batch_s, "compute_s": s["run"]["compute_s"],
+    return {"n": n_parts, "size": size, "seq_s": seq_s, "two_s": two_s, "batch_s": batch_s, "compute_s": s["run"]["compute_s"],
             "load": (load0, load1), "wrong": wrong, "worst_um": worst, "same_verdicts": same,
             "overhead_ms": overhead_ms(s, recs), "passed": s["parts"]["passed"], "failed": s["parts"]["failed"],
             "errored": s["parts"]["errored"]}
@@ -238,25 +263,29 @@ def main(argv=None) -> int:
             lines.append(ln)
 
     t = throughput(work / "throughput", a.parts, a.size)
-    seq_ppm, b_ppm, c_ppm = (60 * t["n"] / t[k] for k in ("seq_s", "batch_s", "compute_s"))
+    seq_ppm, two_ppm, b_ppm, c_ppm = (60 * t["n"] / t[k] for k in ("seq_s", "two_s", "batch_s", "compute_s"))
     emit("## Throughput (target: batch with 2 workers >= 1.8 x the sequential API loop)", "",
          f"{t['n']} parts, {t['size'][0]} x {t['size'][1]} px (8 captures, each listed {t['n'] // 8} times), "
          f"recipe D {NOMINAL_MM} +- {TOL_MM} mm; load avg {t['load'][0]:.1f} before, {t['load'][1]:.1f} after.", "",
          "| run | wall s | parts/min | vs sequential |", "|---|---|---|---|",
          f"| sequential API loop (1 process) | {t['seq_s']:.1f} | {seq_ppm:.1f} | 1.00 x |",
+         f"| ceiling: 2 plain processes, half the parts each (no Dask) | {t['two_s']:.1f} | {two_ppm:.1f} | "
+         f"{two_ppm / seq_ppm:.2f} x |",
          f"| batch, 2 workers, with the cluster's start | {t['batch_s']:.1f} | {b_ppm:.1f} | {b_ppm / seq_ppm:.2f} x |",
          f"| batch, 2 workers, parts only | {t['compute_s']:.1f} | {c_ppm:.1f} | {c_ppm / seq_ppm:.2f} x |", "",
          f"verdicts: {t['passed']} pass, {t['failed']} fail, {t['errored']} errored; same as the sequential loop: "
          f"{t['same_verdicts']}; silently wrong {t['wrong']}; max |dD| vs truth {t['worst_um']:.2f} um.", "",
-         f"Scheduler overhead per part (this run, includes the idle tail of the last parts): {t['overhead_ms']:.1f} ms.",
+         f"batch / ceiling: {c_ppm / two_ppm:.2f} (parts only). Scheduler overhead per part (this run, includes "
+         f"the idle tail of the last parts): {t['overhead_ms']:.1f} ms.",
          "")
-    m = memory(work / "memory", a.big)
-    emit("## Memory per worker (target <= 1.5 GiB)", "",
-         f"{m['n']} parts of 1600 x 1200 px, clouds of {', '.join(str(n) for n in m['points'])} points; "
-         "peak RSS of each worker process (getrusage):", "",
-         "| worker | peak RSS MiB |", "|---|---|",
-         *[f"| {w} | {v:.0f} |" for w, v in sorted(m["peak_mib"].items())], "",
-         f"errored {m['errored']}; silently wrong {m['wrong']}; max |dD| vs truth {m['worst_um']:.2f} um.", "")
+    if a.big:
+        m = memory(work / "memory", a.big)
+        emit("## Memory per worker (target <= 1.5 GiB)", "",
+             f"{m['n']} parts of 1600 x 1200 px, clouds of {', '.join(str(n) for n in m['points'])} points; "
+             "peak RSS of each worker process (getrusage):", "",
+             "| worker | peak RSS MiB |", "|---|---|",
+             *[f"| {w} | {v:.0f} |" for w, v in sorted(m["peak_mib"].items())], "",
+             f"errored {m['errored']}; silently wrong {m['wrong']}; max |dD| vs truth {m['worst_um']:.2f} um.", "")
     if a.many:
         r = many(work / "many", a.many)
         emit(f"## {r['n']} parts: kill, resume, summary against a sequential run", "",

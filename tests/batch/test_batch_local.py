@@ -211,3 +211,19 @@ def test_capability_refuses_with_a_reason():
 
     assert capability([2.0], 1.9, 2.1)["refused"].startswith("1 value(s)")
     assert capability([2.0, 2.0, 2.0], 1.9, 2.1)["refused"] == "the values do not vary"
+
+
+def test_a_crash_in_one_part_is_an_error_record_with_its_traceback(parts, tmp_path, monkeypatch):
+    from fusedge.batch import task
+
+    def boom(part, out_dir, recipe):
+        raise ZeroDivisionError("division by zero in the job")
+
+    part = read_batch_manifest(parts["manifest"])[0]
+    monkeypatch.setitem(task.JOBS, "measure", boom)
+    b = task.run_part(part, str(tmp_path), None, None)
+    assert b["status"] == "error" and b["error"]["kind"] == "crash"
+    assert b["error"]["message"] == "ZeroDivisionError: division by zero in the job"
+    rec = json.loads((tmp_path / "parts" / part.part_id / "result.json").read_text())
+    assert "ZeroDivisionError" in rec["batch"]["error"]["traceback"] and list(rec) == ["schema_version", "batch"]
+    assert [d.name for d in (tmp_path / "parts").iterdir()] == [part.part_id]  # no staging folder left

@@ -6,6 +6,6 @@ run stopped, and writes ``results.csv``, ``results.parquet``, ``summary.json`` a
 """
 
 from fusedge.batch.manifest import KINDS, Part, read_batch_manifest
-from fusedge.batch.run import run
+from fusedge.batch.runner import run
 
 __all__ = ["KINDS", "Part", "read_batch_manifest", "run"]

@@ -20,6 +20,7 @@ import os
 import shutil
 import time
 import uuid
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -147,7 +148,9 @@ def _client(client, scheduler, workers, memory_limit):
 
     n = workers or default_workers()
     dashboard = ":0" if importlib.util.find_spec("bokeh") else None
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": _worker_environ()}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": _worker_environ()}), warnings.catch_warnings():
+        # its HTTP servers take another port when 8787 is taken (another cluster): not the user's concern
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, memory_limit=memory_limit,
                                dashboard_address=dashboard, silence_logs=logging.CRITICAL)
     c = Client(cluster)
