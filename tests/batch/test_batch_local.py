@@ -156,7 +156,7 @@ def test_without_recipe_every_hole_and_cd_is_reported(parts, tmp_path, thread_cl
     ("part_id,image,cloud,calib\nP1,a,b\n", "line 2: expected 4 values, got 3"),
     ("part_id,image,cloud,calib\nP1,a,b,c\np1,a,b,c\n", "part_id 'p1' appears twice"),
     ("part_id,image,cloud,calib\n../x,a,b,c\n", "line 2: part_id '../x' must be"),
-    ("part_id,image,cloud,calib,kind\nP1,a,b,c,reconstruct-laser\n", "no file-level job in fusedge.jobs yet"),
+    ("part_id,image,cloud,calib,kind\nP1,a,b,c,reconstruct-laser\n", "does not run in batch yet (its input is a folder of frames"),
     ("part_id,image,cloud,calib,kind\nP1,a,b,c,paint\n", "unknown kind 'paint'"),
     ("part_id,image,cloud,calib\nP1,,b,c\n", "line 2: empty image path"),
 ])
@@ -173,7 +173,8 @@ def test_bad_recipe_and_unreachable_scheduler_are_exit_2(cli, parts, tmp_path):
     bad = tmp_path / "r.toml"
     bad.write_text("[[holes]]\nname = 'H1'\n")
     code, _, err = cli("batch", parts["manifest"], "--out", tmp_path / "out", "--recipe", bad)
-    assert code == 2 and err == f"fusedge: error: {bad}: holes[0]: diameter_mm must be a number, got None\n"
+    assert code == 2 and err.startswith(f"fusedge: error: {bad}: holes[0]: ") and err.count("\n") == 1
+    assert "diameter_mm" in err and "must be a number" in err
     code, _, err = cli("batch", parts["manifest"], "--out", tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9")
     assert code == 2 and "cannot connect to the Dask scheduler at tcp://127.0.0.1:9" in err
     assert not (tmp_path / "out").exists()

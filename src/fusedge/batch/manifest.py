@@ -9,8 +9,8 @@ Two forms:
 
 Kinds: ``measure`` (:func:`fusedge.jobs.measure.measure_files`: image, cloud, calib) and ``fuse``
 (:func:`fusedge.jobs.fuse.fuse_files`: the image as the intensity image, the cloud projected with the
-calibration). ``reconstruct-fringe`` and ``reconstruct-laser`` are refused until their file-level jobs
-exist in :mod:`fusedge.jobs`.
+calibration). ``reconstruct-fringe`` and ``reconstruct-laser`` are refused: their inputs are folders of
+frames, which the batch does not fingerprint yet.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ __all__ = ["Part", "KINDS", "read_batch_manifest"]
 #: Kinds a batch can run, each the file-level job of one command.
 KINDS = ("measure", "fuse")
 #: Kinds of the issue that have no file-level job yet (refused with this reason).
-PENDING_KINDS = {k: f"kind {k!r} has no file-level job in fusedge.jobs yet (only {', '.join(KINDS)} run in batch)"
-                 for k in ("reconstruct-fringe", "reconstruct-laser")}
+PENDING_KINDS = {k: f"kind {k!r} does not run in batch yet (its input is a folder of frames; "
+                    f"only {', '.join(KINDS)} run in batch)" for k in ("reconstruct-fringe", "reconstruct-laser")}
 
 _PART_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 _COLUMNS = ("part_id", "image", "cloud", "calib")

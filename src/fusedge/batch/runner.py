@@ -43,20 +43,17 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-@contextmanager
 def _lock(out: Path):
-    """One batch at a time writes into ``out``."""
+    """One batch at a time writes into ``out``: returns the open lock file (closing it unlocks)."""
     import fcntl
 
     fh = open(out / ".batch.lock", "a+")
     try:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise InputError("another fusedge batch is writing into this folder", out) from None
-        yield
-    finally:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
         fh.close()
+        raise InputError("another fusedge batch is writing into this folder", out) from None
+    return fh
 
 
 def _clean_staging(parts_dir: Path) -> None:
@@ -255,14 +252,15 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
         raise InputError("`out_dir` must be a folder, this is a file", out)
     rec, recipe_sha = _read_recipe(recipe)
     todo, done = plan(parts, out, recipe_sha, retry_failed=retry_failed)
-    progress = progress or Progress(len(todo), skipped=len(done))
     n_workers, dashboard, run_s = 0, None, 0.0
     # the cluster first: a scheduler that cannot be reached leaves nothing written
     with _client(client if todo else False, scheduler, workers, memory_limit) as c:
         (out / "parts").mkdir(parents=True, exist_ok=True)
-        with _lock(out):
+        lock = _lock(out)
+        try:
             recipe_copy = _copy_recipe(recipe, out)
             _clean_staging(out / "parts")
+            progress = progress or Progress(len(todo), skipped=len(done))
             try:
                 progress.message(f"batch: {len(parts)} parts, {len(done)} done before, {len(todo)} to run")
                 if c is not None:
@@ -276,14 +274,20 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
                     run_s = time.perf_counter() - t_run
             finally:
                 progress.close()
-            return _finish(parts, out, rec, recipe_sha, summary_extra={
-                "manifest": str(Path(manifest).resolve()), "out": str(out.resolve()),
-                "recipe": None if recipe is None else str(Path(recipe).resolve()),
-                "run": {"computed": len(todo), "skipped": len(done), "retry_failed": retry_failed,
-                        "workers": n_workers, "scheduler": scheduler or ("caller's client" if client else "local"),
-                        "dashboard": dashboard, "compute_s": run_s,  # the parts, workers started and warm
-                        "parts_per_minute": 60.0 * len(todo) / run_s if run_s > 0 else None,
-                        "wall_s": time.perf_counter() - tic}})
+        except BaseException:
+            lock.close()
+            raise
+    try:  # the cluster is closed; the tables are written under the lock
+        return _finish(parts, out, rec, recipe_sha, summary_extra={
+            "manifest": str(Path(manifest).resolve()), "out": str(out.resolve()),
+            "recipe": None if recipe is None else str(Path(recipe).resolve()),
+            "run": {"computed": len(todo), "skipped": len(done), "retry_failed": retry_failed,
+                    "workers": n_workers, "scheduler": scheduler or ("caller's client" if client else "local"),
+                    "dashboard": dashboard, "compute_s": run_s,  # the parts, workers started and warm
+                    "parts_per_minute": 60.0 * len(todo) / run_s if run_s > 0 else None,
+                    "wall_s": time.perf_counter() - tic}})
+    finally:
+        lock.close()
 
 
 def _finish(parts: list[Part], out: Path, rec, recipe_sha, summary_extra: dict) -> dict:
