@@ -10,7 +10,7 @@ from fusedge.cli._apps import app
 from fusedge.cli._common import JSON_OPTION, emit
 
 
-def _human(s: dict) -> str:
+def _human(s: dict, out: Path) -> str:
     p, r = s["parts"], s["run"]
     head = f"yield {100 * s['yield']:.1f} %, " if s["yield"] is not None else ""
     lines = [f"fusedge batch: {head}{p['total']} parts: {p['passed']} passed, {p['failed']} out of tolerance, "
@@ -22,7 +22,6 @@ def _human(s: dict) -> str:
         mean = "-" if c["mean"] is None else f"{c['mean']:.4f}"
         std = "" if c["std"] is None else f" std {1e3 * c['std']:.2f} um" if c["unit"] == "mm" else f" std {c['std']:.3g}"
         lines.append(f"  {c['char_id']:<8} n {c['n']:<5} mean {mean} {c['unit']}{std}{cap}")
-    out = Path(s["out"])
     lines.append(f"wrote {out / 'results.csv'}, results.parquet, summary.json, report.html and parts/")
     return "\n".join(lines)
 
@@ -55,5 +54,5 @@ def batch_cmd(
     except KeyboardInterrupt:
         sys.stderr.write("fusedge batch: interrupted; finished parts are kept, run again to resume\n")
         raise typer.Exit(130) from None
-    emit(summary, as_json, _human)
+    emit(summary, as_json, lambda s: _human(s, out))
     raise typer.Exit(summary["exit_code"])
