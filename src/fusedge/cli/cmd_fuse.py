@@ -27,6 +27,7 @@ def fuse_cmd(
     min_step_mm: float = typer.Option(None, "--min-step-mm", help="Smallest depth step taken as a range edge (default from the noise)."),
     label_tol_px: float = typer.Option(2.0, "--label-tol-px", help="Distance within which a range and an intensity edge are 'both'."),
     fallback: bool = typer.Option(False, "--fallback", help="Skip the corner path; use chamfer / multi-start ICP directly."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Find the affine between a range map and an intensity image automatically, fuse and label their edges."""
@@ -39,4 +40,8 @@ def fuse_cmd(
                             range_is_height=height)
     result = fuse_files(intensity_path, out, range_image=range_path, cloud=cloud, calib=calib,
                         depth_scale=depth_scale, cloud_scale=cloud_scale, options=options, plots=plots)
+    if report:
+        from fusedge.report.html import write_report
+
+        result["files"].append(str(write_report(out)))
     emit(result, as_json, fuse_summary)

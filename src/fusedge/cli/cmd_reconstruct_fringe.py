@@ -19,6 +19,7 @@ def reconstruct_fringe_cmd(
     max_order_residual: float = typer.Option(0.25, "--max-order-residual", help="Temporal-unwrapping consistency limit, fringe orders (0-0.5)."),
     edge_px: int = typer.Option(1, "--edge-px", help="Mask pixels within this distance of a depth step or a masked pixel (0: off)."),
     unwrap: str = typer.Option("auto", "--unwrap", help="auto, hierarchical or heterodyne."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct a phase-shift structured-light capture into a camera-frame cloud and a pixel-aligned 2-D image."""
@@ -27,4 +28,8 @@ def reconstruct_fringe_cmd(
 
     result = reconstruct_fringe_files(frames_dir, calib, out, min_modulation=min_modulation,
                                       max_order_residual=max_order_residual, edge_px=edge_px, unwrap=unwrap)
+    if report:
+        from fusedge.report.html import write_report
+
+        result["files"]["report"] = str(write_report(out))
     emit(result, as_json, fringe_summary)

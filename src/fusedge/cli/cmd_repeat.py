@@ -20,6 +20,8 @@ def repeat_cmd(
     image_size: tuple[int, int] = typer.Option((1600, 1200), "--image-size", help="With --sim: W H."),
     mode: str = typer.Option("fused", "--mode", help="fused, 2d or 3d."),
     cloud_scale: float = CLOUD_SCALE_OPTION,
+    recipe: Path = typer.Option(None, "--recipe", help="TOML recipe: tolerances (and reference_mm) for a type-1 gauge study (Cg/Cgk)."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (run charts, histograms, gauge study)."),
     as_json: bool = typer.Option(False, "--json", help="Print repeat.json."),
 ) -> None:
     """Measure N captures of one part; mean, std and repeatability per feature, plus a plot (Fig. 9)."""
@@ -27,5 +29,10 @@ def repeat_cmd(
     from fusedge.report.repeat import repeat_summary
 
     stats = repeat_files(out, sim=sim, manifest=manifest, runs=runs, texture=texture, image_size=image_size,
-                         mode=mode, cloud_scale=cloud_scale)
-    emit(stats, as_json, lambda s: repeat_summary(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}")
+                         mode=mode, cloud_scale=cloud_scale, recipe=recipe)
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out)
+    emit(stats, as_json, lambda s: repeat_summary(s) + f"\nwrote {out / 'repeat.json'} and {out / 'repeat.png'}"
+         + (f"\nwrote {out / 'report.html'}" if report else ""))

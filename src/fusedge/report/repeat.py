@@ -21,7 +21,9 @@ def repeat_summary(s: dict) -> str:
             extra += f"  std/CRB {f['std_over_crb']:.2f}"
         lines.append(f"  {f['name']:<14} mean {f['mean_mm']:.4f} mm  std {1e3 * f['std_mm']:.2f} um  "
                      f"repeatability {f['repeatability_pct']:.4f} %{extra}")
-    return "\n".join(lines)
+    from fusedge.report.exports import gauge_lines
+
+    return "\n".join(lines + gauge_lines(s.get("gauge_study")))
 
 
 def write_repeat_outputs(out_dir: str | os.PathLike, stats: dict) -> dict:
