@@ -1,66 +1,25 @@
-"""The line's statistics of a batch: yield, and per characteristic mean, std, Cp, Cpk, Pp, Ppk.
-
-Process capability as in Montgomery, *Introduction to Statistical Quality Control* (ch. 8), for
-individual measurements in production (manifest) order:
-
-- ``σw = MR̄ / d2(2)`` (mean moving range of 2 consecutive parts, ``d2(2) = 1.128``), ``σ`` the
-  overall sample standard deviation (ddof = 1);
-- ``Cp = (USL - LSL) / (6 σw)``, ``Cpk = min(USL - μ, μ - LSL) / (3 σw)``; ``Pp``, ``Ppk`` the same
-  with ``σ``;
-- two-sided confidence intervals: Cp and Pp from the chi-square distribution (eq. 8.19), Cpk and
-  Ppk by the normal approximation ``Ĉ [1 ± z sqrt(1 / (9 n Ĉ²) + 1 / (2 (n - 1)))]`` (eq. 8.21).
-"""
+"""The line's statistics of a batch: per characteristic n, mean, std, min, max, out of tolerance,
+and with limits the process capability (:func:`fusedge.spc.process_capability`: Cp, Cpk, Pp, Ppk with
+confidence intervals, individuals in manifest order, the within sigma from the moving range)."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+
+from fusedge.errors import InputError
 
 __all__ = ["capability", "characteristic_stats"]
 
-D2_2 = 1.128
-
-
-def _ci_cp(c: float, n: int, alpha: float) -> list[float]:
-    return [float(c * np.sqrt(stats.chi2.ppf(q, n - 1) / (n - 1))) for q in (alpha / 2, 1 - alpha / 2)]
-
-
-def _ci_cpk(c: float, n: int, alpha: float) -> list[float]:
-    h = stats.norm.ppf(1 - alpha / 2) * np.sqrt(1 / (9 * n * c**2) + 1 / (2 * (n - 1)))
-    return sorted([float(c * (1 - h)), float(c * (1 + h))])
-
 
 def capability(values, lsl: float, usl: float, *, confidence: float = 0.95) -> dict:
-    """Cp, Cpk, Pp, Ppk of individual ``values`` (in production order) against ``[lsl, usl]``.
+    """:func:`fusedge.spc.process_capability` as a dict; ``{"refused": why}`` where it is undefined
+    (fewer than 2 values, values that do not vary)."""
+    from fusedge.spc import process_capability
 
-    Returns ``{"cp", "cpk", "pp", "ppk", "cp_ci", ..., "sigma_within", "sigma_overall", "confidence"}``;
-    the indices are None (with ``"refused"`` saying why) for fewer than 2 values or values that do not vary.
-
-    Examples
-    --------
-    >>> c = capability([9.9, 10.1, 10.0, 9.8, 10.2, 10.0, 9.9, 10.1], 9.0, 11.0)
-    >>> round(c["pp"], 3), round(c["ppk"], 3)
-    (2.546, 2.546)
-    """
-    v = np.asarray(values, dtype=np.float64).ravel()
-    out = {k: None for k in ("cp", "cpk", "pp", "ppk", "cp_ci", "cpk_ci", "pp_ci", "ppk_ci",
-                             "sigma_within", "sigma_overall")}
-    out["confidence"] = confidence
-    if v.size < 2:
-        return {**out, "refused": f"{v.size} value(s): capability needs >= 2"}
-    s_w = float(np.mean(np.abs(np.diff(v))) / D2_2)
-    s_o = float(v.std(ddof=1))
-    out.update(sigma_within=s_w, sigma_overall=s_o)
-    if not (s_w > 0 and s_o > 0):
-        return {**out, "refused": "the values do not vary"}
-    mu, n, alpha = float(v.mean()), int(v.size), 1 - confidence
-    for name, s in (("cp", s_w), ("pp", s_o)):
-        c = (usl - lsl) / (6 * s)
-        ck = min(usl - mu, mu - lsl) / (3 * s)
-        kname = name + "k"
-        out.update({name: float(c), kname: float(ck), f"{name}_ci": _ci_cp(c, n, alpha),
-                    f"{kname}_ci": _ci_cpk(ck, n, alpha) if ck != 0 else None})
-    return out
+    try:
+        return process_capability(values, lsl=lsl, usl=usl, confidence=confidence).to_dict()
+    except InputError as e:
+        return {"refused": e.problem}
 
 
 def characteristic_stats(rows: list[dict], *, confidence: float = 0.95) -> list[dict]:
