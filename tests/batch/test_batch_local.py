@@ -51,6 +51,7 @@ def test_local_cluster_gives_the_expected_rows_and_exit_code(parts, reference_ru
         assert (out / "parts" / pid / "overlay.png").exists() == (status != "error")
     assert not [d for d in (out / "parts").iterdir() if d.name.startswith(".")]
     html = (out / "report.html").read_text()
+    assert (reference_run[1] / "parts" / "OOT" / "report.html").exists() and "href=\"parts/OOT/report.html\"" in html
     assert 'href="parts/OOT/overlay.png"' in html and "yield 40.0 %" in html and html.count("<svg") == 2
 
 

@@ -1,13 +1,13 @@
 """``report.html`` of a batch: yield, failures, per characteristic a histogram with the tolerance
 limits and a run chart in part order, and the worst parts linked to their own files.
 
-One self-contained file (inline SVG plots made with matplotlib, a Jinja2 template, autoescaped);
+One self-contained file (inline SVG plots made with the report package's matplotlib style, a Jinja2
+template, autoescaped); the worst parts' own reports are :mod:`fusedge.report.html`'s;
 the links are relative (``parts/<part_id>/...``), so the batch folder can be moved as a whole.
 """
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 __all__ = ["write_report", "render_report"]
@@ -58,23 +58,15 @@ def _idx(v, ci) -> str:
     return f"{v:.2f}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
 
 
-def _svg(fig) -> str:
-    buf = io.StringIO()
-    fig.savefig(buf, format="svg")
-    text = buf.getvalue()
-    return text[text.index("<svg"):]  # drop the XML prolog and DOCTYPE
-
-
 def _plot(c: dict, rows: list[dict]) -> str:
     """One SVG: the histogram with the limits, and the run chart in part order with the limits."""
-    from matplotlib.figure import Figure
+    from fusedge.report.html._assets import figure, svg_of
 
     pts = [(k, r["measured"], r["status"]) for k, r in enumerate(rows) if r["measured"] is not None]
     vals = [v for _, v, _ in pts]
     limits = [(v, name) for v, name in ((c["lsl"], "LSL"), (c["nominal"], "nominal"), (c["usl"], "USL")) if v is not None]
     style = {"LSL": ("#b00020", "--"), "USL": ("#b00020", "--"), "nominal": ("#555", ":")}
-    fig = Figure(figsize=(10, 3), layout="constrained")
-    hist, chart = fig.subplots(1, 2)
+    fig, (hist, chart) = figure(10.0, 3.0, ncols=2)
     if vals:
         hist.hist(vals, bins=min(30, max(5, len(vals) // 4)), color="#4a78b5")
         chart.plot([k for k, _, _ in pts], vals, "-", color="#9ab", lw=0.8)
@@ -87,7 +79,7 @@ def _plot(c: dict, rows: list[dict]) -> str:
         chart.axhline(v, color=style[name][0], ls=style[name][1])
     hist.set(xlabel=f"{c['char_id']} ({c['unit']})", ylabel="parts", title="histogram")
     chart.set(xlabel="part (manifest order)", ylabel=c["unit"], title="run chart")
-    return _svg(fig)
+    return svg_of(fig)
 
 
 def render_report(summary: dict, rows: list[dict], out_dir: Path) -> str:

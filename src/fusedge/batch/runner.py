@@ -290,6 +290,21 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
         lock.close()
 
 
+def _part_reports(out: Path, worst: list[dict]) -> None:
+    """The worst parts' own reports (``parts/<id>/report.html``, :mod:`fusedge.report.html`), which
+    the summary report links to; a part folder is replaced whole when recomputed, so one that has a
+    report has the current one."""
+    from fusedge.report.html import write_report
+
+    for w in worst:
+        d = out / "parts" / w["part_id"]
+        if not (d / "report.html").exists():
+            try:
+                write_report(d)
+            except InputError:  # a result the report does not know: the summary links result.json
+                pass
+
+
 def _finish(parts: list[Part], out: Path, rec, recipe_sha, summary_extra: dict) -> dict:
     """Derive the tables, the summary and the report from the parts' files; returns the summary."""
     from fusedge.batch.html import write_report
@@ -305,6 +320,7 @@ def _finish(parts: list[Part], out: Path, rec, recipe_sha, summary_extra: dict) 
         records.append(r)
         rows += part_rows(r, rec)
     summary = {**build_summary(records, rows, recipe_sha256=recipe_sha), **summary_extra}
+    _part_reports(out, summary["worst_parts"])
     write_tables(out, rows)
     write_json_atomic(out / "summary.json", summary)
     write_report(out / "report.html", summary, rows)
