@@ -217,13 +217,24 @@ class Segmentation:
     other_planes: tuple = ()
 
 
+def is_round(region: np.ndarray, min_axis_ratio: float = 0.6) -> bool:
+    """Second-moment axis ratio of a region >= ``min_axis_ratio`` (a disc: 1, a streak: << 1)."""
+    ys, xs = np.nonzero(region)
+    if len(xs) < 5:
+        return False
+    ev = np.linalg.eigvalsh(np.cov(np.vstack([xs, ys]).astype(float)))
+    return bool(ev[0] > 0 and np.sqrt(ev[0] / ev[1]) >= min_axis_ratio)
+
+
 def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, min_fraction: float = 0.05,
-                        fill_gaps_mm: float = 0.5, rng=0) -> Segmentation:
+                        fill_gaps_mm: float = 0.5, keep_round_gaps_mm: float | None = 0.4, rng=0) -> Segmentation:
     """Dominant planes by RANSAC; the part's top = the supported plane nearest the sensor.
 
     Up to three planes are extracted in turn (plate top, table, ...); among those holding at least
     ``min_fraction`` of the cells the one with the smallest mean depth is the part's top surface.
-    Its cells are then reduced to the largest 8-connected component (object segmentation).
+    Its cells are then reduced to the largest 8-connected component (object segmentation). Gaps in
+    the data inside it are filled, except round ones of at least ``keep_round_gaps_mm`` radius
+    (possible through-holes without a floor in the data).
     """
     occ = grid.occupied
     n_occ = int(occ.sum())
@@ -261,25 +272,53 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
     if fill_gaps_mm > 0:
         # Missing data is not a feature. A gap (connected cells without any point: speculars,
-        # shadows, removed outliers) that touches no point of another surface lies inside the top
-        # surface and is filled, whatever its size; gaps touching another surface (drop-outs at
-        # steps, shadows inside holes) stay open. Small gaps anywhere are filled too.
+        # shadows, removed outliers) that touches no point of another surface and not the end of
+        # the data lies inside the top surface and is filled, whatever its size; gaps touching
+        # another surface (drop-outs at steps, shadows inside holes) or the end of the data (the
+        # outside of a part with nothing behind it) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
         gaps = ~occ & ~top
         lab_g, n_g = ndimage.label(gaps, structure=np.ones((3, 3)))
         if n_g:
             touch = np.unique(lab_g[ndimage.binary_dilation(other, structure=np.ones((3, 3))) & gaps])
+            # A gap that reaches the end of the data is the outside of the part (nothing behind it
+            # returns points: a void, a dark table), not a hole in its surface.
+            edge = np.zeros(gaps.shape, bool)
+            edge[[0, -1], :] = True
+            edge[:, [0, -1]] = True
+            outside = np.unique(lab_g[edge & gaps])
             fill = np.ones(n_g + 1, bool)
             fill[0] = False
             fill[touch] = False
+            fill[outside] = False
+            if keep_round_gaps_mm:
+                # A round gap as large as a hole may be a through-hole with no floor in the data
+                # (nothing behind it returns points): left open, the 2-D image judges it.
+                min_area = np.pi * (keep_round_gaps_mm / grid.pitch_mm) ** 2 * 0.5
+                sizes = np.bincount(lab_g.ravel(), minlength=n_g + 1)
+                for k, sl in enumerate(ndimage.find_objects(lab_g), start=1):
+                    if fill[k] and sl is not None and sizes[k] >= min_area and is_round(lab_g[sl] == k):
+                        fill[k] = False
             top = top | fill[lab_g]
-        from skimage.morphology import remove_small_holes
-
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
-        top = remove_small_holes(top, max_size=max(area, 1))
+        top = fill_small_holes(top, max_size=max(area, 1))
     support = _convex_support(occ)
     others = tuple(p for i, (p, _) in enumerate(planes) if i != top_i)
     return Segmentation(plane=plane, top_mask=top, support_mask=support, other_planes=others)
+
+
+def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
+    """``mask`` with its holes (4-connected components of ``~mask``) of <= ``max_size`` cells filled.
+
+    What ``skimage.morphology.remove_small_holes(mask, max_size=max_size)`` does (tested against
+    it), without importing scikit-image on the measuring path.
+    """
+    lab, n = ndimage.label(~mask, structure=ndimage.generate_binary_structure(2, 1))
+    if n == 0:
+        return mask.copy()
+    small = np.bincount(lab.ravel()) <= max_size
+    small[0] = False
+    return mask | small[lab]
 
 
 def _local_noise_mm(grid: OrthoGrid) -> float:

@@ -12,8 +12,8 @@ from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.io.capture import read_capture
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.pipeline import measure_part
-from fusedge.measure.recipe import evaluate_recipe, read_recipe
 from fusedge.report.measure import measure_result, write_measure_outputs
+
 
 __all__ = ["measure_files"]
 
@@ -53,7 +53,11 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     >>> abs(r["holes"][0]["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.002
     True
     """
-    rec = read_recipe(recipe) if recipe else None
+    rec = None
+    if recipe:
+        from fusedge.measure.recipe import evaluate_recipe, read_recipe  # (scipy.optimize: only with a recipe)
+
+        rec = read_recipe(recipe)
     cfg = config or MeasureConfig()
     if rec and rec.settings:
         cfg = cfg.with_updates(**rec.settings)
@@ -67,8 +71,8 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     if not m.holes:
         why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
         raise NothingFoundError(f"{image}: no hole found ({m.mode} mode; {why})")
-    result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict()) if rec is not None else None,
-                            recipe_path=rec.path if rec is not None else None)
+    result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict())
+                            if rec is not None else None, recipe_path=rec.path if rec is not None else None)
     if out_dir is not None:
         write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
     return result
