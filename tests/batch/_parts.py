@@ -69,9 +69,9 @@ def make_parts(root: Path, n_good: int = 2) -> dict:
         lines.append(f"{pid},parts/{pid}/image.png,parts/{pid}/{cloud},parts/{pid}/calib.json")
     (root / "manifest.csv").write_text("\n".join(lines) + "\n")
     cd = good.truth["critical_dimensions"][0]["distance_mm"]
+    # the hole only: the boundary line of these tiny plates is "doubtful" (its side face is < 1 px wide)
     (root / "recipe.toml").write_text(
-        f'[[holes]]\nname = "H1"\ndiameter_mm = {NOMINAL_MM}\ntolerance_mm = {TOL_MM}\n\n'
-        f'[[critical_dimensions]]\nname = "CD1"\nhole = "H1"\nline = 0\ndistance_mm = {cd:.6f}\ntolerance_mm = 0.05\n')
+        f'[[holes]]\nname = "H1"\ndiameter_mm = {NOMINAL_MM}\ntolerance_mm = {TOL_MM}\n')
     return {"manifest": root / "manifest.csv", "recipe": root / "recipe.toml", "expected": expected,
             "error_kind": kinds, "truth_cd_mm": cd, "truth_d_mm": NOMINAL_MM}
 

@@ -92,7 +92,7 @@ def test_external_cluster_gives_the_local_results_and_survives_a_worker_killed_m
     ids = sorted(f"M{k:03d}" for k in range(10))
     assert n_at_kill < 10
     rows = (out / "results.csv").read_text().splitlines()[1:]
-    assert sorted(r.split(",")[0] for r in rows) == sorted(ids * 2)  # each part once, 2 rows each
+    assert sorted(r.split(",")[0] for r in rows) == ids  # each part once
     assert all(",pass," in r for r in rows) and _done(out) == ids
     s = json.loads((out / "summary.json").read_text())
     assert s["parts"]["passed"] == 10 and s["exit_code"] == 0

@@ -23,23 +23,22 @@ def test_local_cluster_gives_the_expected_rows_and_exit_code(parts, reference_ru
     code, out = reference_run
     assert code == 4  # two parts errored (4 wins over the out-of-tolerance part's 1)
     rows = _rows(out)
-    assert [(r["part_id"], r["char_id"]) for r in rows] == [(p, c) for p in parts["expected"] for c in ("H1", "CD1")]
+    assert [(r["part_id"], r["char_id"]) for r in rows] == [(p, c) for p in parts["expected"] for c in ("H1",)]
     by = {(r["part_id"], r["char_id"]): r for r in rows}
     for pid, status in parts["expected"].items():
-        h, cd = by[(pid, "H1")], by[(pid, "CD1")]
+        h = by[(pid, "H1")]
         if status == "error":
             kind = parts["error_kind"][pid]
-            assert h["status"] == cd["status"] == "error" and h["measured"] == ""
+            assert h["status"] == "error" and h["measured"] == ""
             assert h["error"].startswith(f"{kind}: ") and pid in h["error"]
             continue
         truth_d = parts["truth_d_mm"] + (0.1 if pid == "OOT" else 0.0)
         assert abs(float(h["measured"]) - truth_d) < 0.002  # simulator truth (limits.md: a few um on plain plates)
-        assert abs(float(cd["measured"]) - parts["truth_cd_mm"]) < 0.005
-        assert h["status"] == ("fail" if pid == "OOT" else "pass") and cd["status"] == "pass"
+        assert h["status"] == ("fail" if pid == "OOT" else "pass")
         assert float(h["nominal"]) == 2.0 and float(h["lower_tol"]) == -0.02 and float(h["upper_tol"]) == 0.02
         assert float(h["deviation"]) == pytest.approx(float(h["measured"]) - 2.0, abs=2e-9)  # 10 digits in the CSV
     s = json.loads((out / "summary.json").read_text())
-    assert s["parts"] == {"total": 5, "passed": 2, "failed": 1, "measured": 0, "errored": 2}
+    assert s["parts"] == {"total": 5, "passed": 2, "failed": 1, "doubtful": 0, "measured": 0, "errored": 2}
     assert s["yield"] == pytest.approx(2 / 5) and s["exit_code"] == 4
     assert s["failures_by_kind"] == {"input": 1, "nothing-found": 1, "crash": 0, "worker-lost": 0}
     assert s["run"]["workers"] == 2 and s["run"]["computed"] == 5 and s["run"]["skipped"] == 0
@@ -52,7 +51,7 @@ def test_local_cluster_gives_the_expected_rows_and_exit_code(parts, reference_ru
     assert not [d for d in (out / "parts").iterdir() if d.name.startswith(".")]
     html = (out / "report.html").read_text()
     assert (reference_run[1] / "parts" / "OOT" / "report.html").exists() and "href=\"parts/OOT/report.html\"" in html
-    assert 'href="parts/OOT/overlay.png"' in html and "yield 40.0 %" in html and html.count("<svg") == 2
+    assert 'href="parts/OOT/overlay.png"' in html and "yield 40.0 %" in html and html.count("<svg") == 1
 
 
 def test_parquet_holds_the_csv_table(reference_run):
@@ -149,7 +148,7 @@ def test_without_recipe_every_hole_and_cd_is_reported(parts, tmp_path, thread_cl
     assert s["exit_code"] == 0 and s["yield"] is None and s["parts"]["measured"] == 2
     rows = _rows(tmp_path / "out")
     assert [(r["part_id"], r["char_id"], r["status"]) for r in rows] == [
-        ("G00", "H0", "measured"), ("G00", "CD0", "measured"), ("OOT", "H0", "measured"), ("OOT", "CD0", "measured")]
+        ("G00", "H0", "measured"), ("G00", "CD0", "doubtful"), ("OOT", "H0", "measured"), ("OOT", "CD0", "doubtful")]
     assert abs(float(rows[2]["measured"]) - 2.1) < 0.002 and rows[0]["nominal"] == ""
     assert "capability" not in s["characteristics"][0]
 

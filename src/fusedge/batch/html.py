@@ -23,8 +23,8 @@ th{background:#f3f3f3}td.l,th.l{text-align:left}.fail{color:#b00020;font-weight:
 <h1>fusedge batch</h1>
 <p>{{ s.parts.total }} parts from <code>{{ s.manifest }}</code>{% if s.recipe %}, recipe <code>{{ s.recipe }}</code>{% else %}, no recipe (every hole, boundary and CD found, no pass/fail){% endif %}.</p>
 <p class="big">{% if s.yield is not none %}yield {{ "%.1f"|format(100 * s.yield) }} %{% else %}{{ s.parts.measured }} measured{% endif %}</p>
-<table><tr><th class="l">parts</th><th>total</th><th>passed</th><th>out of tolerance</th><th>measured</th><th>errored</th></tr>
-<tr><td class="l">count</td><td>{{ s.parts.total }}</td><td>{{ s.parts.passed }}</td><td>{{ s.parts.failed }}</td><td>{{ s.parts.measured }}</td><td>{{ s.parts.errored }}</td></tr></table>
+<table><tr><th class="l">parts</th><th>total</th><th>passed</th><th>out of tolerance</th><th>doubtful</th><th>measured</th><th>errored</th></tr>
+<tr><td class="l">count</td><td>{{ s.parts.total }}</td><td>{{ s.parts.passed }}</td><td>{{ s.parts.failed }}</td><td>{{ s.parts.doubtful }}</td><td>{{ s.parts.measured }}</td><td>{{ s.parts.errored }}</td></tr></table>
 {% if s.failures %}<h2>Errored parts</h2>
 <table><tr><th class="l">part</th><th class="l">kind</th><th class="l">message</th></tr>
 {% for f in s.failures %}<tr><td class="l"><a href="parts/{{ f.part_id }}/result.json">{{ f.part_id }}</a></td><td class="l">{{ f.kind }}</td><td class="l">{{ f.message }}</td></tr>

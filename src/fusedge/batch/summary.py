@@ -8,14 +8,15 @@ from fusedge.batch.task import ERROR_KINDS
 __all__ = ["build_summary", "exit_code", "EXIT_CODES"]
 
 #: Batch exit codes: 0 every part ran and passed (or was measured, without a recipe),
-#: 1 a part is out of tolerance, 4 a part errored (4 wins over 1).
+#: 1 a part is out of tolerance or doubtful (not judged: a feature's quality verdict), 4 a part
+#: errored (4 wins over 1).
 EXIT_CODES = {"ok": 0, "out_of_tolerance": 1, "errored": 4}
 
 
 def exit_code(counts: dict) -> int:
     if counts["errored"]:
         return EXIT_CODES["errored"]
-    return EXIT_CODES["out_of_tolerance"] if counts["failed"] else EXIT_CODES["ok"]
+    return EXIT_CODES["out_of_tolerance"] if counts["failed"] or counts["doubtful"] else EXIT_CODES["ok"]
 
 
 def _worst(rows: list[dict], n: int) -> list[dict]:
@@ -40,6 +41,7 @@ def build_summary(records: list[dict], rows: list[dict], *, recipe_sha256=None, 
     """
     status = [r["batch"]["status"] for r in records]
     counts = {"total": len(records), "passed": status.count("pass"), "failed": status.count("fail"),
+              "doubtful": status.count("doubtful"),
               "measured": status.count("measured"), "errored": status.count("error")}
     by_kind = {k: 0 for k in ERROR_KINDS}
     failures = []
@@ -48,7 +50,7 @@ def build_summary(records: list[dict], rows: list[dict], *, recipe_sha256=None, 
         if b["status"] == "error":
             by_kind[b["error"]["kind"]] = by_kind.get(b["error"]["kind"], 0) + 1
             failures.append({"part_id": b["part_id"], "kind": b["error"]["kind"], "message": b["error"]["message"]})
-    judged = counts["passed"] + counts["failed"]
+    judged = counts["passed"] + counts["failed"] + counts["doubtful"]
     return {
         "schema_version": 1,
         "recipe_sha256": recipe_sha256,

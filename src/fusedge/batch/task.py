@@ -8,7 +8,7 @@ one, or none (the part is then recomputed), never a half-written one.
 
 ``result.json``'s ``batch`` record::
 
-    {"part_id", "kind", "key", "status": "pass" | "fail" | "measured" | "error",
+    {"part_id", "kind", "key", "status": "pass" | "fail" | "doubtful" | "measured" | "error",
      "error": null | {"kind": "input" | "nothing-found" | "crash" | "worker-lost", "message"},
      "inputs": {"image": {"path", "size", "mtime_ns", "sha256"}, "cloud": ..., "calib": ...},
      "recipe_sha256", "captured_utc", "elapsed_ms", "peak_rss_mib", "worker", "software_version"}
@@ -218,7 +218,9 @@ def run_part(part: Part, out_root: str, recipe: str | None = None, recipe_sha256
         result = JOBS[part.kind](part, staging, recipe)
         body = {k: v for k, v in result.items() if k != "files"}
         if part.kind == "measure" and "recipe" in result:
-            status = "pass" if result["recipe"]["pass"] else "fail"
+            rows = list(result["recipe"]["holes"]) + list(result["recipe"]["critical_dimensions"])
+            doubtful = any(r.get("status") == "doubtful" for r in rows) and not any(r.get("status") == "fail" for r in rows)
+            status = "pass" if result["recipe"]["pass"] else "doubtful" if doubtful else "fail"
         else:
             status = "measured"
     except InputError as e:

@@ -14,7 +14,7 @@ def _human(s: dict, out: Path) -> str:
     p, r = s["parts"], s["run"]
     head = f"yield {100 * s['yield']:.1f} %, " if s["yield"] is not None else ""
     lines = [f"fusedge batch: {head}{p['total']} parts: {p['passed']} passed, {p['failed']} out of tolerance, "
-             f"{p['measured']} measured, {p['errored']} errored ({r['computed']} run, {r['skipped']} done before)"]
+             f"{p['doubtful']} doubtful, {p['measured']} measured, {p['errored']} errored ({r['computed']} run, {r['skipped']} done before)"]
     lines += [f"  error {f['part_id']}: {f['kind']}: {f['message']}" for f in s["failures"]]
     for c in s["characteristics"]:
         k = c.get("capability") or {}
@@ -42,7 +42,7 @@ def batch_cmd(
 ) -> None:
     """Inspect many parts: resumable, a failed part is an error row, the line's statistics.
 
-    Exit codes: 0 every part ran and passed, 1 a part is out of tolerance, 4 a part errored.
+    Exit codes: 0 every part ran and passed, 1 a part is out of tolerance or doubtful, 4 a part errored.
     """
     import sys
 
