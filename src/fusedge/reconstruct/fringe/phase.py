@@ -340,3 +340,242 @@ def quality_mask(modulation, *, order_residual=None, saturated=None, min_modulat
         c = np.asarray(coordinate_px)
         m &= (c >= -0.5) & (c <= coordinate_range_px - 0.5)
     return m
+
+
+def phase_curvature(phase) -> np.ndarray:
+    """(H, W) float32: the larger of the wrapped second differences of ``phase`` along x and y (rad).
+
+    This is the reliability measure of quality-guided unwrapping (Herraez et al., Appl. Opt. 41(35),
+    2002; inverse reliability): ~noise on a smooth phase, ~pi where the phase breaks (a depth step,
+    a shadow's noise, a mixed pixel). Border pixels take the value of their inner neighbour.
+    """
+    p = np.asarray(phase, dtype=np.float32)
+    out = np.zeros(p.shape, np.float32)
+    for axis in (0, 1):
+        d = wrap(np.diff(p, axis=axis))
+        d2 = np.abs(wrap(np.diff(d, axis=axis)))
+        if axis == 0:
+            np.maximum(out[1:-1], d2, out=out[1:-1])
+        else:
+            np.maximum(out[:, 1:-1], d2, out=out[:, 1:-1])
+    out[0], out[-1] = out[1], out[-2]
+    out[:, 0], out[:, -1] = out[:, 1], out[:, -2]
+    return out
+
+
+@dataclass(frozen=True)
+class SpatialUnwrap:
+    """Result of :func:`spatial_unwrap`.
+
+    Attributes
+    ----------
+    phase : ndarray (H, W) float32
+        Unwrapped phase (rad), NaN outside the regions; each region has its own unknown offset of
+        a multiple of 2 pi (a spatial unwrapper cannot know the fringe order across a break).
+    labels : ndarray (H, W) int32
+        Region of each pixel (1..n, 0 = not unwrapped), largest region first.
+    jumps : int
+        Pixels whose unwrapped second difference along x or y exceeds pi inside a region (an
+        unwrapping error leaves a 2 pi step: it shows here); 0 on a smooth unwrap.
+    """
+
+    phase: np.ndarray
+    labels: np.ndarray
+    jumps: int
+
+
+def unwrap_jumps(unwrapped, labels) -> int:
+    """Pixels with |second difference| > pi along x or y between three pixels of one region."""
+    u = np.asarray(unwrapped, dtype=np.float64)
+    lab = np.asarray(labels)
+    n = 0
+    for axis in (0, 1):
+        d2 = np.nan_to_num(np.abs(np.diff(u, 2, axis=axis)))
+        a, b, c = (np.take(lab, range(k, lab.shape[axis] - 2 + k), axis=axis) for k in range(3))
+        same = (a > 0) & (a == b) & (b == c)
+        n += int(np.sum(same & (d2 > np.pi)))
+    return n
+
+
+def spatial_unwrap(phase, mask, *, min_region_px: int = 64) -> SpatialUnwrap:
+    """Quality-guided spatial unwrapping of one wrapped phase map over ``mask``.
+
+    Uses ``skimage.restoration.unwrap_phase`` (Herraez et al. 2002: edges between pixels are
+    unwrapped in order of reliability, the inverse of the sum of the two pixels' second
+    differences), separately on every 4-connected region of ``mask`` with at least
+    ``min_region_px`` pixels (smaller islands are left out). Pixels whose phase breaks should be
+    removed from ``mask`` beforehand (see :func:`phase_curvature`).
+    """
+    import cv2
+    from skimage.restoration import unwrap_phase
+
+    p = np.asarray(phase, dtype=np.float64)
+    m = np.asarray(mask, bool)
+    n, lab = cv2.connectedComponents(m.astype(np.uint8), connectivity=4)
+    sizes = np.bincount(lab.ravel(), minlength=n)
+    sizes[0] = 0
+    order = [i for i in np.argsort(-sizes) if sizes[i] >= min_region_px]
+    labels = np.zeros(p.shape, np.int32)
+    out = np.full(p.shape, np.nan, np.float32)
+    for new, old in enumerate(order, start=1):
+        region = lab == old
+        rows, cols = np.nonzero(region)
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        sub = region[r0:r1, c0:c1]
+        u = unwrap_phase(np.ma.masked_array(p[r0:r1, c0:c1], ~sub))
+        u = np.ma.filled(u, np.nan)
+        # the unwrapper's offset is arbitrary: put the region's median phase into (-pi, pi]
+        u -= TWO_PI * np.round(np.median(u[sub]) / TWO_PI)
+        out[r0:r1, c0:c1][sub] = u[sub]
+        labels[r0:r1, c0:c1][sub] = new
+    return SpatialUnwrap(phase=out, labels=labels, jumps=unwrap_jumps(out, labels))
+
+
+@dataclass(frozen=True)
+class FringeHarmonics:
+    """What the N frames of one period say beyond the phase: see :func:`fringe_harmonics`.
+
+    Attributes
+    ----------
+    second_harmonic_ratio : float or None
+        ``b2 / b1`` of the fringe profile the camera saw (a projector gamma gives
+        ``(gamma - 1) / (gamma + 2)``); None with N = 3 (the 2nd harmonic aliases onto the fringe).
+    noise_gl : ndarray (H, W) float32 or None
+        Camera noise per frame (grey levels) from the residual of the N-step fit, averaged over a
+        window of good pixels; None when N leaves no residual (N = 3, 5).
+    """
+
+    second_harmonic_ratio: float | None
+    noise_gl: np.ndarray | None
+
+
+def gamma_from_harmonic_ratio(ratio: float) -> float:
+    """Projector gamma whose fringe ``((1 + cos) / 2) ** gamma`` has ``b2 / b1 = ratio``."""
+    if not -0.5 < ratio < 1.0:
+        raise InputError(f"a second-harmonic ratio of {ratio:.3f} belongs to no projector gamma")
+    return (1.0 + 2.0 * ratio) / (1.0 - ratio)
+
+
+def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> FringeHarmonics:
+    """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
+
+    For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
+    the fringe's 2nd harmonic ``b2 cos 2 phi`` plus noise of variance ``sigma^2 / 4``: ``b2 / b1`` is
+    fitted over ``mask`` by least squares and removed, and ``sigma^2 = 4 R^2`` is averaged over a
+    ``window_px`` box of mask pixels. For N >= 6 the bins 0, 1, 2 are removed per pixel and the
+    residual has N - 5 degrees of freedom per pixel; bin 2 gives ``b2 / b1`` (N >= 5).
+    """
+    import cv2
+
+    st = _stack(frames)
+    n = st.shape[0]
+    ph = np.asarray(phase, np.float32)
+    b = np.asarray(modulation, np.float32)
+    m = np.asarray(mask, bool) & np.isfinite(ph) & (b > 0)
+    if m.sum() < 16:
+        return FringeHarmonics(None, None)
+    ratio, energy, dof = None, None, 0
+    if n == 4:
+        f = st.astype(np.float32)
+        r = 0.25 * (f[0] - f[1] + f[2] - f[3])
+        x = b * np.cos(2.0 * ph)
+        ratio = float(np.sum(r[m] * x[m]) / np.sum(x[m] ** 2))
+        # the phase's own noise enters through cos 2 phi: E[4 Rc^2] = sigma^2 (1 + 8 ratio^2 sin^2 2 phi)
+        infl = 1.0 + 8.0 * ratio ** 2 * np.sin(2.0 * ph) ** 2
+        energy, dof = (r - np.float32(ratio) * x) ** 2 * np.float32(4.0) / infl, 1
+    elif n >= 5:
+        k = np.arange(n)
+        f = st.astype(np.float32)
+        c2 = np.tensordot(np.exp(4j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
+        z = np.exp(2j * ph)
+        proj = np.real(c2 * np.conj(z))
+        ratio = float(np.sum(proj[m] * b[m]) / np.sum(b[m] ** 2))
+        if n >= 6:
+            c1 = np.tensordot(np.exp(2j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
+            a = f.mean(axis=0)
+            energy = np.zeros(ph.shape, np.float32)
+            for kk in range(n):
+                e1 = np.exp(-2j * np.pi * kk / n)
+                res = f[kk] - a - np.real(c1 * e1) - np.real(c2 * e1 * e1)
+                energy += res * res
+            dof = n - 5
+            # the 3rd harmonic of a gamma fringe stays in the residual: remove its expected energy
+            if -0.5 < ratio < 1.0:
+                g = gamma_from_harmonic_ratio(ratio)
+                rho3 = (g - 1.0) * (g - 2.0) / ((g + 2.0) * (g + 3.0))
+                e3 = (b * np.float32(rho3)) ** 2
+                energy -= e3 * (np.float32(n) * np.cos(3.0 * ph) ** 2 if n == 6 else np.float32(n / 2.0))
+                np.maximum(energy, 0, out=energy)
+    noise = None
+    if energy is not None:
+        w = m.astype(np.float32)
+        num = cv2.boxFilter(np.where(m, energy, 0).astype(np.float32), -1, (window_px, window_px), normalize=False)
+        den = cv2.boxFilter(w, -1, (window_px, window_px), normalize=False)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            var = num / (den * dof)
+        # pixels with no good neighbour take the median noise of the image
+        var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
+        noise = np.sqrt(var).astype(np.float32)
+    return FringeHarmonics(ratio, noise)
+
+
+def texture_phase_correction(phase, mean, mask, *, sigma_px: float = 3.0, min_t: float = 5.0,
+                             max_s_px2: float = 4.0) -> tuple[np.ndarray, float]:
+    """Remove the phase error that albedo edges cause through the camera PSF.
+
+    A pixel integrates its neighbours through the PSF ``g``: with a locally linear phase of
+    gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
+    ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2) -- a fibre or a
+    print on the surface moves the phase where its contrast changes. ``grad(a)/a`` is taken from the
+    mean image ``A`` (the same PSF blurs it), ``k`` from the wrapped phase, and ``s2`` is fitted:
+    the high-pass part of the phase (its difference from a masked Gaussian smoothing of
+    ``exp(i phi)`` over ``sigma_px``) regressed on the high-pass part of ``k . grad(A) / A`` over
+    ``mask``. The correction is applied only when the fit is significant (t > ``min_t``) and
+    ``0 < s2 <= max_s_px2``, and only at pixels whose 3 x 3 neighbourhood lies in ``mask`` (a
+    clipped or dark neighbour gives no albedo gradient). Returns (corrected phase wrapped to
+    (-pi, pi], float32; s2 or 0).
+    """
+    import cv2
+
+    ph = np.asarray(phase, np.float32)
+    a = np.asarray(mean, np.float32)
+    m = np.asarray(mask, bool) & np.isfinite(ph)
+    if m.sum() < 1000:
+        return ph, 0.0
+    c, s = np.cos(ph), np.sin(ph)
+
+    def central(x, axis):
+        d = np.zeros_like(x)
+        if axis == 1:
+            d[:, 1:-1] = x[:, 2:] - x[:, :-2]
+        else:
+            d[1:-1] = x[2:] - x[:-2]
+        return d
+
+    # k = grad(phi) without unwrapping: (c ds - s dc) / 2 for central differences
+    kx = 0.5 * (c * central(s, 1) - s * central(c, 1))
+    ky = 0.5 * (c * central(s, 0) - s * central(c, 0))
+    gx, gy = 0.5 * central(a, 1), 0.5 * central(a, 0)
+    q = (kx * gx + ky * gy) / np.maximum(a, np.float32(1.0))
+    w = m.astype(np.float32)
+    den = cv2.GaussianBlur(w, (0, 0), sigma_px)
+    inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
+    cs = cv2.GaussianBlur(c * w, (0, 0), sigma_px)
+    ss = cv2.GaussianBlur(s * w, (0, 0), sigma_px)
+    r = np.arctan2(s * cs - c * ss, c * cs + s * ss)  # phi - phase of the smoothed exp(i phi)
+    qh = q - cv2.GaussianBlur(q * w, (0, 0), sigma_px) * inv
+    use = m & (den > 0.5) & (np.abs(r) < 1.0)
+    x, y = qh[use].astype(np.float64), r[use].astype(np.float64)
+    sxx = float(np.dot(x, x))
+    if sxx <= 0:
+        return ph, 0.0
+    s2 = float(np.dot(x, y) / sxx)
+    res = y - s2 * x
+    se = np.sqrt(max(float(np.dot(res, res)) / max(len(x) - 1, 1), 1e-30) / sxx)
+    if not (0.0 < s2 <= max_s_px2) or s2 / se < min_t:
+        return ph, 0.0
+    # only where the mean image is trustworthy over the difference stencil (no clipped neighbour)
+    ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    out = np.where(ok, ph - np.float32(s2) * q, ph)
+    out = np.where(out > np.pi, out - np.float32(TWO_PI), out)
+    return np.where(out <= -np.pi, out + np.float32(TWO_PI), out).astype(np.float32), s2

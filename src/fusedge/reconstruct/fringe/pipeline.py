@@ -18,7 +18,9 @@ import numpy as np
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
-from fusedge.reconstruct.fringe.phase import gamma_phase_error, quality_mask, temporal_unwrap, wrapped_phase
+from fusedge.reconstruct.fringe.phase import (fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
+                                             phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
+                                             texture_phase_correction, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -36,6 +38,12 @@ class DecodedFringes:
     saturated, discontinuity : bool
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
+    phase_sigma : float32, estimated phase noise of the finest period (rad):
+        ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
+    gamma : float or None, projector gamma compensated (given or estimated)
+    gamma_estimated : bool, gamma estimated from the captures' 2nd harmonic (none in the calibration)
+    noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
+    psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     """
 
     coordinate_px: np.ndarray
@@ -47,6 +55,11 @@ class DecodedFringes:
     discontinuity: np.ndarray
     method: str
     recovered: np.ndarray | None = None
+    phase_sigma: np.ndarray | None = None
+    gamma: float | None = None
+    gamma_estimated: bool = False
+    noise_gl: float = float("nan")
+    psf_variance_px2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -62,12 +75,16 @@ class FringeReconstruction:
     decoded : DecodedFringes
     stats : dict
         Counts and timings (s).
+    depth_sigma_mm : ndarray (H, W) float32 or None
+        Estimated depth noise of each pixel (mm): the phase noise ``decoded.phase_sigma`` through
+        the finest period and the triangulation (``|dZ/du_p|``), NaN where masked.
     """
 
     depth_mm: np.ndarray
     rays: np.ndarray
     decoded: DecodedFringes
     stats: dict = field(default_factory=dict)
+    depth_sigma_mm: np.ndarray | None = None
 
     @property
     def mask(self) -> np.ndarray:
@@ -116,7 +133,7 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
-                   edge_px: int = 1) -> DecodedFringes:
+                   edge_px: int = 1, texture_correction: bool = True) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -138,6 +155,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         depth step; pixels within ``edge_px`` (chessboard distance) of a step or of a masked pixel
         are masked too, which removes the mixed pixels whose blur footprint straddles the step
         (0 disables).
+    texture_correction : bool
+        Remove the phase error of albedo edges seen through the camera PSF from the finest period
+        (:func:`~fusedge.reconstruct.fringe.phase.texture_phase_correction`; the PSF's variance is
+        fitted from the capture).
+    gamma : None
+        Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -147,6 +170,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     phases = {}
     sat = None
     finest = min(stacks)
+    psf_s2 = 0.0
+    est = None
+    if gamma is None:
+        est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
+        gamma = est[0]
     for p, st in stacks.items():
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
@@ -158,7 +186,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
-            mod, tex = w.modulation, w.mean
+            mod, tex, ph_fine = w.modulation, w.mean, w.phase
+            if texture_correction:
+                good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
+                phases[p], psf_s2 = texture_phase_correction(w.phase, w.mean, good)
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
     # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
     # fibre) is not a depth step, so its neighbours are kept
@@ -172,9 +203,56 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         disc = np.zeros_like(mask)
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
+    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~recov,
+                                None if est is None else est[1])
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask)
+                          recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          noise_gl=noise, psf_variance_px2=psf_s2)
+
+
+def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
+    """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
+    the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
+    N >= 4. Also returns that period's camera-noise map (or None)."""
+    usable = [p for p, st in stacks.items() if st.shape[0] >= 4]
+    if not usable:
+        return None, None
+    p = max(usable)
+    w = wrapped_phase(stacks[p], saturation_level=saturation_level)
+    m = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
+    h = fringe_harmonics(stacks[p], w.phase, w.modulation, m)
+    if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
+        return None, h.noise_gl
+    g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
+    return (None if abs(g - 1.0) < 0.02 else round(g, 3)), h.noise_gl
+
+
+def _phase_sigma(stack, phase, modulation, mask, other_noise=None) -> tuple[np.ndarray, float]:
+    """Per-pixel phase noise ``sqrt(2/N) sigma_I / B`` of one period and the median camera noise.
+
+    ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`), pooled with
+    ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or 5 (no
+    residual) from Immerkaer's fast noise estimate on the first frame (one number).
+    """
+    n = stack.shape[0]
+    noise = fringe_harmonics(stack, phase, modulation, mask).noise_gl
+    if noise is not None and other_noise is not None:
+        noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
+    elif noise is None:
+        noise = other_noise
+    if noise is None:
+        # Immerkaer, CVIU 64(2) 1996: the mask [[1,-2,1],[-2,4,-2],[1,-2,1]] cancels planes (and
+        # nearly cancels fringes a few pixels wide), noise sigma = sqrt(pi/2) mean|response| / 6
+        f = stack[0].astype(np.float32)
+        k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+        resp = cv2.filter2D(f, -1, k)[1:-1, 1:-1]
+        noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
+            else np.float32(np.nan)
+    med = float(np.median(noise[mask])) if np.ndim(noise) and mask.any() else float(noise)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = (np.float32(np.sqrt(2.0 / n)) * noise / modulation).astype(np.float32)
+    return np.where(mask, sigma, np.float32(np.nan)), med
 
 
 def _read_frame(path: Path) -> np.ndarray:
@@ -230,6 +308,13 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
     Raises NothingFoundError when no pixel survives the quality mask.
     """
+    periods = sorted(stacks)
+    if method == "auto" and len(periods) == 1 and periods[0] < calib.coordinate_range_px:
+        raise NothingFoundError(
+            f"one fringe period ({periods[0]:g} px) shorter than the projector's {calib.coordinate_range_px} px "
+            f"fixes the projector coordinate only up to whole periods, so no metric depth: a metric cloud needs "
+            f"absolute phase, i.e. frames of a period >= {calib.coordinate_range_px} px or of a second period "
+            f"(heterodyne). Without --calib the capture gives a relative phase and height map")
     t0 = time.perf_counter()
     kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
               min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
@@ -238,15 +323,23 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     h, w = dec.mask.shape
     rays = camera_ray_grid(calib.camera)
     if calib.kind == "triangulation":
-        depth = triangulate_fast(rays[0], rays[1], dec.coordinate_px, projector=calib.projector, axis=calib.axis)
+        def depth_at(coord, sl=(slice(None), slice(None))):
+            return triangulate_fast(rays[0][sl], rays[1][sl], coord, projector=calib.projector, axis=calib.axis)
+
+        depth = depth_at(dec.coordinate_px)
     else:
         if reference_stacks is None:
             raise InputError("the reference_plane calibration needs the reference frames")
         ref = decode_fringes(reference_stacks, edge_px=0, **kw)
         m = calib.reference
-        depth = depth_from_reference(dec.coordinate_px, ref.coordinate_px, distance_mm=m.distance_mm,
-                                     baseline_mm=m.baseline_mm,
-                                     projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
+
+        def depth_at(coord, sl=(slice(None), slice(None))):
+            return depth_from_reference(coord, ref.coordinate_px[sl], distance_mm=m.distance_mm,
+                                        baseline_mm=m.baseline_mm,
+                                        projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
+
+        depth = depth_at(dec.coordinate_px)
+    sigma_mm = _depth_sigma(depth, dec, min(periods), depth_at)
     t2 = time.perf_counter()
     good = np.isfinite(depth)
     n = int(good.sum())
@@ -256,8 +349,28 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
              "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
+             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
+             "psf_variance_px2": dec.psf_variance_px2,
+             "depth_sigma_median_mm": float(np.nanmedian(sigma_mm)) if n else float("nan"),
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
-    return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats)
+    return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
+
+
+def _depth_sigma(depth, dec: DecodedFringes, period_px: float, depth_at, step: int = 4):
+    """Depth noise per pixel: phase noise -> projector coordinate (``period / 2 pi``) -> depth
+    (``|dZ/du_p|`` by a finite difference of the geometry, ``depth_at(coordinate, slices)``, on every
+    ``step``-th pixel -- it varies slowly -- bilinearly resized to the image)."""
+    sl = (slice(None, None, step), slice(None, None, step))
+    d2 = depth_at(dec.coordinate_px[sl] + np.float32(0.5), sl)
+    dzdu = np.abs(d2 - depth[sl]) * np.float32(2.0)
+    ok = np.isfinite(dzdu)
+    if not ok.any():
+        return np.full(depth.shape, np.nan, np.float32)
+    dzdu = np.where(ok, dzdu, np.float32(np.median(dzdu[ok])))
+    h, w = depth.shape
+    dzdu = cv2.resize(dzdu, (w, h), interpolation=cv2.INTER_LINEAR) if dzdu.shape != (h, w) else dzdu
+    sig = dec.phase_sigma * np.float32(period_px / (2 * np.pi)) * dzdu
+    return np.where(np.isfinite(depth), sig, np.float32(np.nan)).astype(np.float32)
 
 
 def _to_image(a: np.ndarray, dtype) -> np.ndarray:
@@ -272,7 +385,8 @@ def _ply_bytes(points: np.ndarray) -> bytes:
 
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
-    """Write cloud.ply, depth.tiff, texture.png, quality.png and calib.json into ``out_dir`` atomically."""
+    """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
+    atomically."""
     import tifffile
 
     out = Path(out_dir)
@@ -285,6 +399,10 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     with atomic_path(out / "depth.tiff") as tmp:
         tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
     paths["depth"] = out / "depth.tiff"
+    if rec.depth_sigma_mm is not None:
+        with atomic_path(out / "depth_sigma.tiff") as tmp:
+            tifffile.imwrite(tmp, rec.depth_sigma_mm.astype(np.float32))
+        paths["depth_sigma"] = out / "depth_sigma.tiff"
     for name, img in (("texture", rec.decoded.texture), ("quality", rec.decoded.modulation)):
         with atomic_path(out / f"{name}.png") as tmp:
             if not cv2.imwrite(str(tmp), _to_image(img, dtype)):
