@@ -9,6 +9,18 @@ from skimage.restoration import unwrap_phase
 from fusedge.reconstruct.fringe.phase import wrap, wrapped_phase
 
 
+@pytest.fixture
+def shared_data():
+    """../shared/data beside the repository, or $FUSEDGE_SHARED_DATA (for a worktree elsewhere)."""
+    import os
+    from pathlib import Path
+
+    for d in (os.environ.get("FUSEDGE_SHARED_DATA"), Path(__file__).resolve().parents[2] / ".." / "shared" / "data"):
+        if d and Path(d).is_dir():
+            return Path(d).resolve()
+    pytest.skip("../shared/data is not present")
+
+
 def _load(shared_data, kind):
     d = shared_data / "fpp_lens_4step"
     if not d.is_dir():
@@ -101,3 +113,88 @@ def test_crop_and_full_frame_agree_where_they_overlap(shared_data):
     assert np.sqrt(np.mean(dp[ok] ** 2)) < 0.06
     assert np.percentile(np.abs(dp[ok]), 99) < 0.2
     assert np.allclose(np.median(c.modulation), np.median(o.modulation[y:y + h, x:x + w]), rtol=0.02)
+
+
+# ---- one period, no calibration: spatial unwrapping and the relative height map ----
+
+def _relative(shared_data, kind):
+    from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
+
+    d = shared_data / "fpp_lens_4step"
+    if not d.is_dir():
+        pytest.skip("fpp_lens_4step not present")
+    frames = np.stack([cv2.imread(str(d / f"lens_{kind}_{a:03d}.jpg"), cv2.IMREAD_GRAYSCALE) for a in (0, 90, 180, 270)])
+    return reconstruct_fringe_relative(frames, saturation_level=255)
+
+
+def _lens_interior(rel, erode_px=11):
+    """The lens: the raised part of the relative height (Otsu over the largest region), eroded."""
+    from skimage.filters import threshold_otsu
+
+    ok = rel.labels == 1
+    raised = ok & (rel.relative > threshold_otsu(rel.relative[ok]))
+    n, lab = cv2.connectedComponents(raised.astype(np.uint8), connectivity=4)
+    big = 1 + np.argmax(np.bincount(lab.ravel())[1:])
+    return cv2.erode((lab == big).astype(np.uint8), np.ones((erode_px, erode_px), np.uint8)) > 0
+
+
+@pytest.mark.parametrize("kind", ["crop", "orig"])
+def test_lens_unwraps_to_a_smooth_dome(shared_data, kind):
+    rel = _relative(shared_data, kind)
+    lens = _lens_interior(rel)
+    assert lens.sum() > 100_000  # measured 117 359 (crop) / 140 723 (orig) px
+    u = rel.unwrapped.astype(np.float64)
+    for axis in (0, 1):
+        d2 = np.abs(np.diff(u, 2, axis=axis))
+        inside = (np.take(lens, range(0, lens.shape[axis] - 2), axis=axis)
+                  & np.take(lens, range(1, lens.shape[axis] - 1), axis=axis)
+                  & np.take(lens, range(2, lens.shape[axis]), axis=axis))
+        # an unwrapping error leaves a 2 pi step (second difference >= pi); measured max 0.55 rad
+        assert np.all(d2[inside] < 1.0)
+    # a dome: the relative height rises ~19 rad from rim to top (measured 18.5 / 19.3 rad), and a
+    # 4th-degree surface leaves 0.24 / 0.25 rad rms (the JPEG noise floor is ~0.04 rad)
+    yy, xx = np.nonzero(lens)
+    v = rel.relative[lens]
+    assert 15 < np.ptp(v) < 25
+    A = np.column_stack([(xx / 100.0) ** i * (yy / 100.0) ** j for i in range(5) for j in range(5 - i)])
+    c, *_ = np.linalg.lstsq(A, v, rcond=None)
+    assert np.std(v - A @ c) < 0.35
+    # jumps left inside the region are on the lens' left rim (a depth step in front of the board),
+    # none inside the lens: measured 2 (crop) / 0 (orig)
+    assert rel.stats["unwrap_jumps"] <= 4
+
+
+def test_crop_and_full_frame_unwrap_to_the_same_phase(shared_data):
+    c, o = _relative(shared_data, "crop"), _relative(shared_data, "orig")
+    x, y = 75, 200  # the crop's offset in the full frame (test above)
+    h, w = c.unwrapped.shape
+    lens = _lens_interior(c) & (o.labels[y:y + h, x:x + w] > 0)
+    d = (c.unwrapped - o.unwrapped[y:y + h, x:x + w])[lens].astype(np.float64)
+    k = np.median(d) / (2 * np.pi)
+    # the same fringe orders everywhere: one constant multiple of 2 pi, plus the JPEG difference
+    # of the two files (measured rms 0.038 rad on the wrapped phase)
+    assert abs(k - round(k)) < 0.01
+    assert np.sqrt(np.mean((d - np.median(d)) ** 2)) < 0.06
+
+
+def test_cli_relative_result_and_what_a_metric_one_needs(shared_data, cli, tmp_path):
+    d = shared_data / "fpp_lens_4step"
+    if not d.is_dir():
+        pytest.skip("fpp_lens_4step not present")
+    code, out, err = cli("reconstruct", "fringe", d, "--frames", "lens_crop_*.jpg", "--out", tmp_path / "r")
+    assert code == 0, err
+    assert "relative result only: a metric cloud needs a FRINGE.json" in out
+    import tifffile
+
+    for name in ("phase_wrapped", "phase_unwrapped", "relative_height", "phase_sigma"):
+        a = tifffile.imread(tmp_path / "r" / f"{name}.tiff")
+        assert a.shape == (512, 658) and a.dtype == np.float32
+    wr = tifffile.imread(tmp_path / "r" / "phase_wrapped.tiff")
+    assert np.nanmax(np.abs(wr)) <= np.pi + 1e-6
+    sig = tifffile.imread(tmp_path / "r" / "phase_sigma.tiff")
+    # sqrt(2/4) sigma_I / B: measured median 0.023 rad (sigma_I ~1.1 GL from the fit residual, B ~35 GL)
+    assert 0.01 < np.nanmedian(sig) < 0.04
+    # neither --calib nor --frames: one line, exit 2, no traceback
+    code, out, err = cli("reconstruct", "fringe", d, "--out", tmp_path / "r2")
+    assert code == 2 and "--calib FRINGE.json" in err and "--frames" in err and "Traceback" not in err
+    assert not (tmp_path / "r2").exists()

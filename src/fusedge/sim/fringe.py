@@ -186,7 +186,21 @@ def _shade(geom: PlateGeometry, camera: SimCamera, projector: SimCamera, uv_px, 
     return c0, c1, np.nan_to_num(coord), X[:, 2], hit.label, lit
 
 
-def _render_frames(geom, camera, projector, patterns, *, axis, gamma, ambient, gain, supersample):
+def _emitted_profile(gamma: float, period_px: float, defocus_px: float, n: int = 4096) -> np.ndarray | None:
+    """One period of the emitted fringe ``((1 + cos t) / 2) ** gamma`` seen through a Gaussian
+    projector defocus of ``defocus_px`` projector pixels, tabulated at ``t = 2 pi j / n`` (each
+    harmonic h attenuated by ``exp(-2 pi^2 s^2 h^2 / p^2)``); None when there is no defocus."""
+    if defocus_px <= 0:
+        return None
+    t = 2 * np.pi * np.arange(n) / n
+    spec = np.fft.rfft(((1.0 + np.cos(t)) / 2.0) ** gamma)
+    h = np.arange(spec.size)
+    spec *= np.exp(-2 * np.pi ** 2 * defocus_px ** 2 * h ** 2 / period_px ** 2)
+    return np.fft.irfft(spec, n)
+
+
+def _render_frames(geom, camera, projector, patterns, *, axis, gamma, ambient, gain, supersample,
+                   defocus_px: float = 0.0):
     """Anti-aliased noise-free radiance of every pattern; returns (radiance list, depth, label, lit, c1)."""
     w, h = camera.image_size
     cols, rows = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -194,10 +208,17 @@ def _render_frames(geom, camera, projector, patterns, *, axis, gamma, ambient, g
     c0, c1, coord, depth, label, lit = _shade(geom, camera, projector, uv, axis=axis, filtered=True,
                                               ambient=ambient, gain=gain)
     g = 1.0 if gamma is None else gamma
+    profiles = {p: _emitted_profile(g, p, defocus_px) for p in {pp for pp, _, _ in patterns}}
 
     def intensity(c0, c1, coord, period, k, n):
-        v = 0.5 * (1.0 + np.cos(2 * np.pi * coord / period - 2 * np.pi * k / n))
-        return c0 + c1 * v ** g
+        t = 2 * np.pi * coord / period - 2 * np.pi * k / n
+        prof = profiles[period]
+        if prof is None:
+            return c0 + c1 * (0.5 * (1.0 + np.cos(t))) ** g
+        x = np.mod(t, 2 * np.pi) * (prof.size / (2 * np.pi))
+        i0 = np.floor(x).astype(np.int64)
+        f = x - i0
+        return c0 + c1 * ((1 - f) * prof[i0 % prof.size] + f * prof[(i0 + 1) % prof.size])
 
     rad = [intensity(c0, c1, coord, p, k, n).reshape(h, w) for p, k, n in patterns]
     code = ((label.astype(np.int16) + 1) * 2 + lit).reshape(h, w)
@@ -227,7 +248,8 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
                     noise_gl: float = 1.0, phase_noise_mm: float | None = None, blur_sigma_px: float = 0.6,
                     ambient: float = 0.08, gain: float = 0.9, supersample: int = 4,
                     reference_plane: bool = False, noise_seed: int | None = None,
-                    calibration: dict | None = None) -> FringeSimulation:
+                    calibration: dict | None = None, projector_defocus_px: float = 0.0,
+                    shot_gain_gl: float = 0.0, exposure: float = 1.0) -> FringeSimulation:
     """Render the plate scene under phase-shifted fringes.
 
     Parameters
@@ -258,6 +280,13 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         table's depth, and a ``reference_plane`` calibration (Takeda's model is exact for it).
     noise_seed : int, optional
         Seed of the camera noise (default derived from ``seed``).
+    projector_defocus_px : float
+        Gaussian blur of the projected patterns (projector px): attenuates the fringe and, more,
+        its gamma harmonics (fine periods most).
+    shot_gain_gl : float
+        Shot noise: variance ``noise_gl^2 + shot_gain_gl * signal`` (grey levels).
+    exposure : float
+        Scales the whole image before clipping at 255 (> 1 saturates bright parts).
     calibration : dict, optional
         A triangulation FRINGE.json: render with its camera (image size, K, dist), projector
         (resolution, K, dist, R, t), pattern (axis, gamma) and exactly the frames it names (periods,
@@ -329,12 +358,16 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     Km[1, 2] += mg
     rcam = SimCamera(K=Km, dist=cam_dist, R=np.eye(3), t=np.zeros(3), image_size=(w + 2 * mg, h + 2 * mg))
     crop = (slice(mg, mg + h), slice(mg, mg + w))
+    if projector_defocus_px < 0 or shot_gain_gl < 0 or not exposure > 0:
+        raise InputError("projector defocus and shot gain must be >= 0, exposure > 0", path="options")
     rad, depth, label, lit, c1, _ = _render_frames(geom, rcam, projector, patterns, axis=axis, gamma=gamma,
-                                                   ambient=ambient, gain=gain, supersample=supersample)
+                                                   ambient=ambient * exposure, gain=gain * exposure,
+                                                   supersample=supersample, defocus_px=projector_defocus_px)
     depth, label, lit, c1 = depth[crop], label[crop], lit[crop], c1[crop]
     # phase-noise <-> depth sensitivity on the plate top (median): du_p/dZ along the camera rays
     top = (label == TOP) & lit
     b1 = _first_harmonic(1.0 if gamma is None else gamma)
+    b1 *= np.exp(-2 * np.pi ** 2 * projector_defocus_px ** 2 / min(periods) ** 2)
     z = depth[top].astype(float)
     rr, cc = np.nonzero(top)
     rays = camera.pixel_rays(np.stack([cc, rr], axis=1).astype(float))
@@ -353,8 +386,8 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     sigma_phi = np.sqrt(2.0 / steps) * np.hypot(noise_gl, 1 / np.sqrt(12)) / b_top
     equiv_mm = sigma_phi * pmin / (2 * np.pi) / sens
     nrng = np.random.default_rng(np.random.SeedSequence([seed, 7919]) if noise_seed is None else noise_seed)
-    frames = {n: expose(r, blur_sigma_px=blur_sigma_px, noise_sigma_gl=noise_gl, shot_gain_gl=0.0, rng=nrng)[crop]
-              for n, r in zip(names, rad)}
+    frames = {n: expose(r, blur_sigma_px=blur_sigma_px, noise_sigma_gl=noise_gl, shot_gain_gl=shot_gain_gl,
+                        rng=nrng)[crop] for n, r in zip(names, rad)}
     fr_list = [{"file": n, "period_px": p, "steps": ns, "shift_index": k} for n, (p, k, ns) in zip(names, patterns)]
     calib = {
         "kind": "reference_plane" if reference_plane else "triangulation",
@@ -366,8 +399,9 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
     }
     if reference_plane:
         ref_geom = _flat(table_z)
-        rrad, *_ = _render_frames(ref_geom, rcam, projector, patterns, axis=axis, gamma=gamma, ambient=ambient,
-                                  gain=gain, supersample=1)
+        rrad, *_ = _render_frames(ref_geom, rcam, projector, patterns, axis=axis, gamma=gamma,
+                                  ambient=ambient * exposure, gain=gain * exposure, supersample=1,
+                                  defocus_px=projector_defocus_px)
         for n, r in zip(names, rrad):
             frames["ref_" + n] = expose(r, blur_sigma_px=blur_sigma_px, noise_sigma_gl=noise_gl, shot_gain_gl=0.0,
                                         rng=nrng)[crop]
@@ -393,7 +427,8 @@ def simulate_fringe(seed: int = 0, *, image_size=(640, 480), mm_per_px: float = 
         "params": {"seed": seed, "noise_seed": noise_seed, "texture": texture, "tilt_deg": tilt,
                    "noise_gl": noise_gl, "blur_sigma_px": blur_sigma_px, "gamma": gamma, "steps": steps,
                    "periods_px": periods, "triangulation_deg": triangulation_deg, "supersample": supersample,
-                   "ambient": ambient, "gain": gain},
+                   "ambient": ambient, "gain": gain, "projector_defocus_px": projector_defocus_px,
+                   "shot_gain_gl": shot_gain_gl, "exposure": exposure},
         "sensitivity_px_per_mm": sens,
         "top_modulation_gl": b_top,
         "phase_noise_rad": float(sigma_phi),

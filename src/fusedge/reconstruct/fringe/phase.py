@@ -282,11 +282,13 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
         if periods[-1] < coordinate_range_px:
             raise InputError(
                 f"hierarchical unwrapping needs a period >= the projector range {coordinate_range_px:g} px; "
-                f"the largest is {periods[-1]:g} px (use heterodyne or add a coarse period)")
+                f"the largest is {periods[-1]:g} px: add frames of such a period"
+                + (" or unwrap by heterodyne" if len(periods) > 1 else ""))
         chain = [(p, arr[p]) for p in reversed(periods)]
     elif method == "heterodyne":
         if len(periods) < 2:
-            raise InputError("heterodyne unwrapping needs at least two periods")
+            raise InputError(f"heterodyne unwrapping needs at least two periods, the capture has one "
+                             f"({periods[0]:g} px)")
         levels = [[(p, arr[p]) for p in periods]]
         while levels[-1][-1][0] < coordinate_range_px and len(levels[-1]) > 1:
             prev = levels[-1]
@@ -478,11 +480,16 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> 
     if n == 4:
         f = st.astype(np.float32)
         r = 0.25 * (f[0] - f[1] + f[2] - f[3])
+        # the 3rd harmonic aliases onto the fringe and modulates the measured B by ~cos 4 phi: the
+        # second regressor takes it out (R = ratio b1 cos 2 phi with b1 ~ B (1 - rho3 cos 4 phi))
         x = b * np.cos(2.0 * ph)
-        ratio = float(np.sum(r[m] * x[m]) / np.sum(x[m] ** 2))
+        x2 = x * np.cos(4.0 * ph)
+        X = np.column_stack([x[m], x2[m]]).astype(np.float64)
+        coef, *_ = np.linalg.lstsq(X, r[m].astype(np.float64), rcond=None)
+        ratio = float(coef[0])
         # the phase's own noise enters through cos 2 phi: E[4 Rc^2] = sigma^2 (1 + 8 ratio^2 sin^2 2 phi)
         infl = 1.0 + 8.0 * ratio ** 2 * np.sin(2.0 * ph) ** 2
-        energy, dof = (r - np.float32(ratio) * x) ** 2 * np.float32(4.0) / infl, 1
+        energy, dof = (r - np.float32(coef[0]) * x - np.float32(coef[1]) * x2) ** 2 * np.float32(4.0) / infl, 1
     elif n >= 5:
         k = np.arange(n)
         f = st.astype(np.float32)
@@ -504,78 +511,76 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> 
                 g = gamma_from_harmonic_ratio(ratio)
                 rho3 = (g - 1.0) * (g - 2.0) / ((g + 2.0) * (g + 3.0))
                 e3 = (b * np.float32(rho3)) ** 2
+                # (per pixel this can go negative; only the window average below is clipped)
                 energy -= e3 * (np.float32(n) * np.cos(3.0 * ph) ** 2 if n == 6 else np.float32(n / 2.0))
-                np.maximum(energy, 0, out=energy)
     noise = None
     if energy is not None:
         w = m.astype(np.float32)
         num = cv2.boxFilter(np.where(m, energy, 0).astype(np.float32), -1, (window_px, window_px), normalize=False)
         den = cv2.boxFilter(w, -1, (window_px, window_px), normalize=False)
         with np.errstate(invalid="ignore", divide="ignore"):
-            var = num / (den * dof)
+            var = np.maximum(num / (den * dof), 0)
         # pixels with no good neighbour take the median noise of the image
         var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
         noise = np.sqrt(var).astype(np.float32)
     return FringeHarmonics(ratio, noise)
 
 
-def texture_phase_correction(phase, mean, mask, *, sigma_px: float = 3.0, min_t: float = 5.0,
-                             max_s_px2: float = 4.0) -> tuple[np.ndarray, float]:
-    """Remove the phase error that albedo edges cause through the camera PSF.
+def texture_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, sigma_px: float = 3.0,
+                             min_t: float = 5.0, max_s_px2: float = 4.0) -> tuple[np.ndarray | None, float]:
+    """The error that albedo edges seen through the camera PSF put into the projector coordinate.
 
     A pixel integrates its neighbours through the PSF ``g``: with a locally linear phase of
     gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
     ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2) -- a fibre or a
     print on the surface moves the phase where its contrast changes. ``grad(a)/a`` is taken from the
-    mean image ``A`` (the same PSF blurs it), ``k`` from the wrapped phase, and ``s2`` is fitted:
-    the high-pass part of the phase (its difference from a masked Gaussian smoothing of
-    ``exp(i phi)`` over ``sigma_px``) regressed on the high-pass part of ``k . grad(A) / A`` over
-    ``mask``. The correction is applied only when the fit is significant (t > ``min_t``) and
-    ``0 < s2 <= max_s_px2``, and only at pixels whose 3 x 3 neighbourhood lies in ``mask`` (a
-    clipped or dark neighbour gives no albedo gradient). Returns (corrected phase wrapped to
-    (-pi, pi], float32; s2 or 0).
+    mean image ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase`` of the period, and
+    ``s2`` is fitted: the high-pass part of the unwrapped ``coordinate_px`` (its difference from a
+    masked Gaussian smoothing over ``sigma_px``) regressed on the high-pass part of
+    ``k . grad(A) / A * period / 2 pi`` over ``mask``. Returns (error map in projector px to subtract,
+    or None when the fit is not significant (t < ``min_t``) or ``s2`` not in (0, ``max_s_px2``];
+    ``s2`` or 0). The map is 0 where the 3 x 3 neighbourhood leaves ``mask`` (a clipped or dark
+    neighbour gives no albedo gradient).
     """
     import cv2
 
     ph = np.asarray(phase, np.float32)
     a = np.asarray(mean, np.float32)
-    m = np.asarray(mask, bool) & np.isfinite(ph)
+    u = np.asarray(coordinate_px, np.float32)
+    m = np.asarray(mask, bool) & np.isfinite(ph) & np.isfinite(u)
     if m.sum() < 1000:
-        return ph, 0.0
-    c, s = np.cos(ph), np.sin(ph)
-
-    def central(x, axis):
-        d = np.zeros_like(x)
-        if axis == 1:
-            d[:, 1:-1] = x[:, 2:] - x[:, :-2]
-        else:
-            d[1:-1] = x[2:] - x[:-2]
-        return d
-
-    # k = grad(phi) without unwrapping: (c ds - s dc) / 2 for central differences
-    kx = 0.5 * (c * central(s, 1) - s * central(c, 1))
-    ky = 0.5 * (c * central(s, 0) - s * central(c, 0))
-    gx, gy = 0.5 * central(a, 1), 0.5 * central(a, 0)
-    q = (kx * gx + ky * gy) / np.maximum(a, np.float32(1.0))
+        return None, 0.0
+    z = np.exp(1j * ph.astype(np.float32)).astype(np.complex64)
+    # k = grad(phi) without unwrapping, from the angle between the two neighbours (exact for any k < pi/2)
+    kx = np.zeros(ph.shape, np.float32)
+    ky = np.zeros(ph.shape, np.float32)
+    kx[:, 1:-1] = 0.5 * np.angle(z[:, 2:] * np.conj(z[:, :-2]))
+    ky[1:-1] = 0.5 * np.angle(z[2:] * np.conj(z[:-2]))
+    gx = np.zeros_like(a)
+    gy = np.zeros_like(a)
+    gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
+    gy[1:-1] = 0.5 * (a[2:] - a[:-2])
+    q = (kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * np.float32(period_px / TWO_PI)
     w = m.astype(np.float32)
     den = cv2.GaussianBlur(w, (0, 0), sigma_px)
     inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
-    cs = cv2.GaussianBlur(c * w, (0, 0), sigma_px)
-    ss = cv2.GaussianBlur(s * w, (0, 0), sigma_px)
-    r = np.arctan2(s * cs - c * ss, c * cs + s * ss)  # phi - phase of the smoothed exp(i phi)
-    qh = q - cv2.GaussianBlur(q * w, (0, 0), sigma_px) * inv
-    use = m & (den > 0.5) & (np.abs(r) < 1.0)
+    u0 = np.where(m, u, 0).astype(np.float32)
+    q0 = np.where(m, q, 0).astype(np.float32)
+    r = u - cv2.GaussianBlur(u0, (0, 0), sigma_px) * inv
+    qh = q - cv2.GaussianBlur(q0, (0, 0), sigma_px) * inv
+    ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    use = ok & (den > 0.5) & np.isfinite(r) & np.isfinite(qh)
     x, y = qh[use].astype(np.float64), r[use].astype(np.float64)
+    # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
+    mad = np.median(np.abs(y - np.median(y))) + 1e-12
+    keep = np.abs(y - np.median(y)) < 5 * 1.4826 * mad
+    x, y = x[keep], y[keep]
     sxx = float(np.dot(x, x))
     if sxx <= 0:
-        return ph, 0.0
+        return None, 0.0
     s2 = float(np.dot(x, y) / sxx)
     res = y - s2 * x
     se = np.sqrt(max(float(np.dot(res, res)) / max(len(x) - 1, 1), 1e-30) / sxx)
     if not (0.0 < s2 <= max_s_px2) or s2 / se < min_t:
-        return ph, 0.0
-    # only where the mean image is trustworthy over the difference stencil (no clipped neighbour)
-    ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-    out = np.where(ok, ph - np.float32(s2) * q, ph)
-    out = np.where(out > np.pi, out - np.float32(TWO_PI), out)
-    return np.where(out <= -np.pi, out + np.float32(TWO_PI), out).astype(np.float32), s2
+        return None, 0.0
+    return np.where(ok, np.float32(s2) * q, np.float32(0)).astype(np.float32), s2

@@ -8,6 +8,7 @@ and ``calib.json`` atomically.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +21,7 @@ from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
-                                             texture_phase_correction, wrapped_phase)
+                                             texture_coordinate_error, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -133,7 +134,8 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
-                   edge_px: int = 1, texture_correction: bool = True) -> DecodedFringes:
+                   edge_px: int = 1, texture_correction: bool = True,
+                   max_curvature_sigma: float = 6.0) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -155,9 +157,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         depth step; pixels within ``edge_px`` (chessboard distance) of a step or of a masked pixel
         are masked too, which removes the mixed pixels whose blur footprint straddles the step
         (0 disables).
+    max_curvature_sigma : float
+        Mixed pixels: a coordinate whose second difference exceeds this many of its own noise
+        standard deviations (``sqrt(6) sigma_u``) is masked with its ``edge_px`` neighbours (0: off).
     texture_correction : bool
         Remove the phase error of albedo edges seen through the camera PSF from the finest period
-        (:func:`~fusedge.reconstruct.fringe.phase.texture_phase_correction`; the PSF's variance is
+        (:func:`~fusedge.reconstruct.fringe.phase.texture_coordinate_error`; the PSF's variance is
         fitted from the capture).
     gamma : None
         Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
@@ -187,28 +192,52 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
             mod, tex, ph_fine = w.modulation, w.mean, w.phase
-            if texture_correction:
-                good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
-                phases[p], psf_s2 = texture_phase_correction(w.phase, w.mean, good)
+            tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    if texture_correction:
+        # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
+        good = tex_good & (un.order_residual <= max_order_residual)
+        err, psf_s2 = texture_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest)
+        if err is not None:
+            un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
     # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
     # fibre) is not a depth step, so its neighbours are kept
     mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
+    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
+                                None if est is None else est[1])
     if edge_px > 0:
         disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
+        if max_curvature_sigma > 0:
+            disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
+                           max_curvature_sigma, edge_px)
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
-    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~recov,
-                                None if est is None else est[1])
+    sigma = np.where(mask, sigma, np.float32(np.nan))
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
                           recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2)
+
+
+def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
+    """Pixels whose coordinate bends more than ``factor`` x its noise allows (second difference
+    along x or y beyond ``factor sqrt(6) sigma_u``), and their ``edge_px`` neighbours: mixed pixels
+    at a hole's rim or a wall, whose blur footprint takes in a sliver of a surface at another depth
+    but whose coordinate jump is too small for the jump test."""
+    c = np.where(valid, coord, np.float32(np.nan))
+    d2 = np.zeros(c.shape, np.float32)
+    d2[:, 1:-1] = np.abs(c[:, 2:] - 2 * c[:, 1:-1] + c[:, :-2])
+    d2[1:-1] = np.maximum(d2[1:-1], np.abs(c[2:] - 2 * c[1:-1] + c[:-2]))
+    lim = np.float32(factor * np.sqrt(6.0)) * np.where(np.isfinite(sigma_u), sigma_u, np.float32(np.inf))
+    bad = np.nan_to_num(d2, nan=0.0) > lim
+    k = 2 * edge_px + 1
+    bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return bad & valid
 
 
 def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
@@ -300,9 +329,29 @@ def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -
     return stacks, sat
 
 
+def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | None, list[str]]:
+    """The files of ``frames_dir`` matching ``pattern``, sorted by name, as one (N, H, W) stack:
+    shifts ``2 pi k / N`` of one period. Returns (stack, saturation level, file names)."""
+    d = Path(frames_dir)
+    if not d.is_dir():
+        raise InputError("frames folder not found", d)
+    files = sorted(p for p in d.glob(pattern) if p.is_file())
+    if len(files) < 3:
+        raise InputError(f"--frames {pattern!r} matches {len(files)} file(s); phase shifting needs N >= 3 "
+                         f"frames of one period", d)
+    imgs = [_read_frame(p) for p in files]
+    for p, img in zip(files, imgs):
+        if img.shape != imgs[0].shape or img.dtype != imgs[0].dtype:
+            raise InputError(f"frame is {img.shape[1]} x {img.shape[0]} {img.dtype}, {files[0].name} is "
+                             f"{imgs[0].shape[1]} x {imgs[0].shape[0]} {imgs[0].dtype}", p)
+    sat = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(imgs[0].dtype)
+    return np.stack(imgs), sat, [p.name for p in files]
+
+
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
-                       max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1) -> FringeReconstruction:
+                       max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
+                       texture_correction: bool = True) -> FringeReconstruction:
     """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
 
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
@@ -314,11 +363,11 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
             f"one fringe period ({periods[0]:g} px) shorter than the projector's {calib.coordinate_range_px} px "
             f"fixes the projector coordinate only up to whole periods, so no metric depth: a metric cloud needs "
             f"absolute phase, i.e. frames of a period >= {calib.coordinate_range_px} px or of a second period "
-            f"(heterodyne). Without --calib the capture gives a relative phase and height map")
+            f"(heterodyne). --unwrap spatial gives a relative phase and height map of this capture")
     t0 = time.perf_counter()
     kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
               min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
-    dec = decode_fringes(stacks, edge_px=edge_px, **kw)
+    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, **kw)
     t1 = time.perf_counter()
     h, w = dec.mask.shape
     rays = camera_ray_grid(calib.camera)
@@ -412,4 +461,115 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K, "dist": cam.dist,
                                            "R": np.eye(3), "t": np.zeros(3)})
     paths["calib"] = out / "calib.json"
+    return paths
+
+
+@dataclass(frozen=True)
+class RelativeFringe:
+    """Result of :func:`reconstruct_fringe_relative`: one period, spatially unwrapped, no metric model.
+
+    Attributes (all (H, W))
+    ----------
+    wrapped : float32, wrapped phase (rad), gamma-compensated when a gamma is given or estimated
+    unwrapped : float32, spatially unwrapped phase (rad), NaN outside ``mask``; each region has its
+        own offset (a multiple of 2 pi: a spatial unwrapper cannot count fringes across a break)
+    relative : float32, ``unwrapped`` minus the plane fitted to it (rad): proportional to height for
+        small heights under the reference-plane model, sign and scale unknown without a calibration
+    modulation, texture : float32, fringe amplitude B and mean intensity A (grey levels)
+    phase_sigma : float32, estimated phase noise (rad), NaN outside ``mask``
+    mask : bool, pixels unwrapped (modulation and phase curvature within limits)
+    labels : int32, region of each pixel (1 = largest, 0 = none)
+    stats : dict
+    """
+
+    wrapped: np.ndarray
+    unwrapped: np.ndarray
+    relative: np.ndarray
+    modulation: np.ndarray
+    texture: np.ndarray
+    phase_sigma: np.ndarray
+    mask: np.ndarray
+    labels: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturation_level: float | None = None,
+                                min_modulation: float = 6.0, max_curvature_rad: float = 1.0, edge_px: int = 1,
+                                min_region_px: int = 64) -> RelativeFringe:
+    """One N-step period (N, H, W) -> wrapped and spatially unwrapped phase and a relative height map.
+
+    Pixels are unwrapped where the modulation is >= ``min_modulation`` (no shadow), no frame is
+    saturated beyond recovery and the phase curvature (wrapped second difference,
+    :func:`~fusedge.reconstruct.fringe.phase.phase_curvature`) is <= ``max_curvature_rad``: the
+    phase breaks at depth steps and mixed pixels, and a break left in would let the unwrapper carry
+    a wrong fringe order into a region. Pixels within ``edge_px`` of a break or a masked pixel are
+    left out too. Quality-guided unwrapping per 4-connected region
+    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4).
+    Raises NothingFoundError when no region is left.
+    """
+    t0 = time.perf_counter()
+    st = np.asarray(frames)
+    est = None
+    if gamma is None:
+        est = _estimate_gamma({0.0: st}, saturation_level=saturation_level, min_modulation=min_modulation)
+        gamma = est[0]
+    w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
+    curv = phase_curvature(w.phase)
+    good = (w.modulation >= min_modulation) & ~w.saturated
+    smooth = good & (curv <= max_curvature_rad)
+    if edge_px > 0:
+        k = 2 * edge_px + 1
+        smooth = cv2.erode(smooth.astype(np.uint8), np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                           borderValue=1) > 0
+    sp = spatial_unwrap(w.phase, smooth, min_region_px=min_region_px)
+    mask = sp.labels > 0
+    if not mask.any():
+        raise NothingFoundError("no region of the image has usable fringes (modulation below "
+                                f"{min_modulation:g} GL or phase breaking everywhere)")
+    sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1])
+    rows, cols = np.nonzero(mask)
+    u = sp.phase[mask].astype(np.float64)
+    A = np.column_stack([np.ones(u.size), cols, rows]).astype(np.float64)
+    coef, *_ = np.linalg.lstsq(A, u, rcond=None)
+    rel = np.full(mask.shape, np.nan, np.float32)
+    rel[mask] = u - A @ coef
+    stats = {"n_pixels": int(mask.sum()), "valid_fraction": float(mask.mean()), "n_regions": int(sp.labels.max()),
+             "largest_region_px": int((sp.labels == 1).sum()), "unwrap_jumps": sp.jumps,
+             "n_phase_breaks": int((good & (curv > max_curvature_rad)).sum()),
+             "n_saturated": int(w.saturated.sum()), "n_recovered": int(w.recovered.sum()), "gamma": gamma,
+             "gamma_estimated": est is not None, "noise_gl": noise,
+             "phase_sigma_median_rad": float(np.nanmedian(sigma)), "carrier_plane_rad_per_px": [float(coef[1]),
+                                                                                               float(coef[2])],
+             "time_s": time.perf_counter() - t0}
+    return RelativeFringe(wrapped=w.phase, unwrapped=sp.phase, relative=rel, modulation=w.modulation, texture=w.mean,
+                          phase_sigma=sigma, mask=mask, labels=sp.labels, stats=stats)
+
+
+def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> dict:
+    """Write phase_wrapped.tiff/.png, phase_unwrapped.tiff, relative_height.tiff/.png, phase_sigma.tiff,
+    texture.png and quality.png (modulation) into ``out_dir`` atomically (float32 TIFFs, rad)."""
+    import tifffile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, arr in (("phase_wrapped", rel.wrapped), ("phase_unwrapped", rel.unwrapped),
+                      ("relative_height", rel.relative), ("phase_sigma", rel.phase_sigma)):
+        with atomic_path(out / f"{name}.tiff") as tmp:
+            tifffile.imwrite(tmp, arr.astype(np.float32))
+        paths[name] = out / f"{name}.tiff"
+
+    def stretch(a):
+        ok = np.isfinite(a)
+        lo, hi = (np.percentile(a[ok], [0.5, 99.5]) if ok.any() else (0.0, 1.0))
+        return np.where(ok, np.clip((a - lo) / max(hi - lo, 1e-12) * 254 + 1, 1, 255), 0).astype(np.uint8)
+
+    previews = (("phase_wrapped_preview", ((rel.wrapped + np.pi) / (2 * np.pi) * 255).clip(0, 255).astype(np.uint8)),
+                ("relative_height_preview", stretch(rel.relative)),
+                ("texture", _to_image(rel.texture, dtype)), ("quality", _to_image(rel.modulation, dtype)))
+    for name, img in previews:
+        with atomic_path(out / f"{name}.png") as tmp:
+            if not cv2.imwrite(str(tmp), img):
+                raise InputError("could not write image", out / f"{name}.png")
+        paths[name] = out / f"{name}.png"
     return paths

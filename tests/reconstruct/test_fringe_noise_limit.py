@@ -1,0 +1,163 @@
+"""Fringe reconstruction to the phase-noise limit: gamma from the captures, per-pixel noise estimate,
+PSF texture correction, one-period (spatial) unwrapping. Truth from the simulator; the noise bound
+is sqrt(2/N) sigma_I / B per pixel (sigma_I the simulator's noise and 8-bit rounding) through the
+finest period and the triangulation."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+from fusedge.reconstruct.fringe.phase import fringe_harmonics, gamma_from_harmonic_ratio, wrapped_phase
+from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe, reconstruct_fringe_relative
+from fusedge.reconstruct.fringe.triangulation import triangulate_fast
+from fusedge.sim.fringe import simulate_fringe
+from fusedge.sim.plate import TOP
+
+SCENE = dict(image_size=(320, 240), mm_per_px=0.1, noise_gl=1.0)
+
+
+def _stacks(sim, cal):
+    return {p: np.stack([sim.frames[f.file] for f in fs]) for p, fs in cal.periods().items()}
+
+
+def _calib(sim, gamma="keep"):
+    c = json.loads(json.dumps(sim.calibration))
+    if gamma != "keep":
+        c["pattern"]["gamma"] = gamma
+    return fringe_calibration_from_dict(c)
+
+
+def _bound_mm(sim, rec, cal):
+    """Per-pixel noise limit of the depth (mm) from the simulator's noise and the measured B."""
+    n = sim.truth["params"]["steps"]
+    p = min(sim.truth["params"]["periods_px"])
+    sig_i = np.hypot(sim.truth["params"]["noise_gl"], 1 / np.sqrt(12))
+    d2 = triangulate_fast(rec.rays[0], rec.rays[1], rec.decoded.coordinate_px + 0.5, projector=cal.projector,
+                          axis=cal.axis)
+    dzdu = np.abs(d2 - rec.depth_mm) / 0.5
+    return np.sqrt(2 / n) * sig_i / rec.decoded.modulation * p / (2 * np.pi) * dzdu
+
+
+@pytest.mark.parametrize("n", [4, 6, 8])
+@pytest.mark.parametrize("gamma", [1.0, 1.8, 2.2, 2.6])
+def test_harmonic_ratio_gives_gamma_and_residual_gives_noise(n, gamma):
+    rng = np.random.default_rng(n)
+    h, w = 120, 240
+    phi = np.broadcast_to(2 * np.pi * np.arange(w) / 37.0, (h, w))
+    frames = np.stack([20 + 180 * ((1 + np.cos(phi - 2 * np.pi * k / n)) / 2) ** gamma + rng.normal(0, 1.5, (h, w))
+                       for k in range(n)]).astype(np.float32)
+    wp = wrapped_phase(frames, gamma=gamma)
+    res = fringe_harmonics(frames, wp.phase, wp.modulation, np.ones((h, w), bool))
+    # b2/b1 = (g - 1)/(g + 2) for ((1 + cos)/2)^g: measured within 0.002 of the true gamma
+    assert gamma_from_harmonic_ratio(res.second_harmonic_ratio) == pytest.approx(gamma, abs=0.03)
+    # noise 1.5 GL: measured 1.46-1.53
+    # Nyquist bin is removed only on average)
+    assert np.median(res.noise_gl) == pytest.approx(1.5, rel=0.05)
+
+
+def test_gamma_is_estimated_when_the_calibration_gives_none():
+    sim = simulate_fringe(0, **SCENE)  # projector gamma 2.2
+    known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)
+    est = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim, None), saturation_level=255)
+    assert not known.stats["gamma_estimated"] and est.stats["gamma_estimated"]
+    # from the 1200 px period's 2nd harmonic: measured 2.174 (the 0.6 px PSF and the 8-bit rounding)
+    assert est.stats["gamma"] == pytest.approx(2.2, abs=0.06)
+    top = (sim.label == TOP) & known.mask & est.mask
+    rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (known, est)]
+    assert rms[1] < 1.05 * rms[0]
+    # a linear projector is found linear
+    lin = simulate_fringe(0, **{**SCENE, "gamma": None})
+    r = reconstruct_fringe(_stacks(lin, _calib(lin)), _calib(lin, None), saturation_level=255)
+    assert r.stats["gamma"] is None or abs(r.stats["gamma"] - 1) < 0.03
+
+
+@pytest.mark.parametrize("texture", ["plain", "fibre"])
+def test_depth_sigma_map_predicts_the_error_and_the_error_is_at_the_limit(texture):
+    sim = simulate_fringe(1, **{**SCENE, "texture": texture})
+    cal = _calib(sim, None)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    top = (sim.label == TOP) & sim.lit & rec.mask
+    err = (rec.depth_mm - sim.depth_mm)[top]
+    rms = np.sqrt(np.mean(err ** 2))
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, rec, cal)[top] ** 2))
+    est = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))
+    # the captures' own noise estimate is within 10 % of the truth bound (measured +4 %)
+    assert est == pytest.approx(bound, rel=0.10)
+    # issue 17: within 1.3 x the phase-noise limit (measured 1.01 plain, 1.08 fibre), never below it
+    assert 0.95 * bound < rms < 1.3 * bound
+    # normalised errors are unit normal; beyond 5 sigma remain mixed pixels at a hole's rim or the
+    # boundary step (the blur takes in a sliver of wall: 0.02-0.06 mm) and, on fibre, a few
+    # pixels where the first-order texture correction is not enough (measured 6 of 57 000)
+    z = (rec.depth_mm - sim.depth_mm) / rec.depth_sigma_mm
+    assert np.std(z[top]) == pytest.approx(1.0, abs=0.15)
+    out = top & (np.abs(np.nan_to_num(z)) > 5)
+    assert out.sum() < 5e-4 * top.sum()
+    import cv2
+
+    near_edge = cv2.dilate((~rec.mask).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    if texture == "plain":
+        assert np.all(near_edge[out])
+
+
+def test_texture_correction_removes_the_psf_albedo_error():
+    sim = simulate_fringe(0, **{**SCENE, "texture": "fibre"})
+    cal = _calib(sim)
+    top = (sim.label == TOP) & sim.lit
+    off = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255, texture_correction=False)
+    on = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    m = top & off.mask & on.mask
+    rms_off, rms_on = (np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[m] ** 2)) for r in (off, on))
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, on, cal)[m] ** 2))
+    # the fitted PSF variance is the simulator's (0.6 px)^2 = 0.36 px^2 (measured 0.35-0.38)
+    assert on.stats["psf_variance_px2"] == pytest.approx(0.36, abs=0.08)
+    assert rms_on < 0.9 * rms_off and rms_on < 1.15 * bound
+    # a plain plate has no albedo gradients: the correction changes nothing measurable
+    p = simulate_fringe(0, **SCENE)
+    a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
+    b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
+    t = (p.label == TOP) & a.mask & b.mask
+    assert np.sqrt(np.mean((a.depth_mm - b.depth_mm)[t] ** 2)) < 2e-4
+
+
+def test_single_period_spatial_unwrap_matches_temporal_unwrapping():
+    sim = simulate_fringe(2, **SCENE)
+    cal = _calib(sim)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    p = min(cal.periods())
+    rel = reconstruct_fringe_relative(_stacks(sim, cal)[p], gamma=cal.gamma, saturation_level=255)
+    # oracle: the temporally unwrapped (absolute) phase of the same period, 2 pi u_p / p
+    absolute = 2 * np.pi * rec.decoded.coordinate_px / p
+    top = (sim.label == TOP) & rec.mask & (rel.labels == 1)
+    assert top.sum() > 0.8 * ((sim.label == TOP) & rec.mask).sum()
+    d = (rel.unwrapped - absolute)[top].astype(np.float64)
+    k = (d - np.median(d)) / (2 * np.pi)
+    # one constant order offset over the whole plate top: no unwrapping error
+    assert np.max(np.abs(k)) < 0.1
+    assert rel.stats["unwrap_jumps"] == 0
+
+
+def test_single_period_with_a_calibration_is_refused_with_what_a_metric_result_needs(cli, tmp_path):
+    from fusedge.errors import NothingFoundError
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(0, **{**SCENE, "periods_px": (16,)})
+    cal = _calib(sim)
+    with pytest.raises(NothingFoundError, match="absolute phase.*period >= 1024 px.*second period"):
+        reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 3 and err.count("\n") == 1 and "--unwrap spatial" in err and not (tmp_path / "o").exists()
+    # the two temporal methods say what they need without sending the user to each other
+    for method, need in (("heterodyne", "at least two periods"), ("hierarchical", "add frames of such a period")):
+        code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                             "--out", tmp_path / "o", "--unwrap", method)
+        assert code == 2 and need in err and "heterodyne" not in err.replace("heterodyne unwrapping", "")
+    # --unwrap spatial: the relative result, with the calibration's frames
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o", "--unwrap", "spatial", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["kind"] == "relative" and r["stats"]["unwrap_jumps"] == 0 and (tmp_path / "o" / "phase_unwrapped.tiff").exists()
