@@ -1,25 +1,39 @@
-"""Benchmark of `fusedge reconstruct fringe` on simulated plates (issue 6 targets).
+"""Benchmark of `fusedge reconstruct fringe`: accuracy against the phase-noise limit, and speed.
 
-    .venv/bin/python benchmarks/fringe.py [--scenes 6] [--size 1600 1200] [--mm-per-px 0.02]
-                                          [--speed-runs 5] [--no-measure] [--out DIR]
+    .venv/bin/python benchmarks/fringe.py [--scenes N] [--speed-runs 5] [--measure] [--out DIR]
+                                          [--write benchmarks/results/fringe.md]
 
-For each scene (seeds 0.., textures plain/fibre/shiny in turn): `fusedge sim fringe` with a phase
-noise equivalent to 0.005 mm on the plate top, reconstruction, and (unless --no-measure)
-`fusedge measure` on the reconstructed texture.png / cloud.ply / calib.json against the simulator's
-truth. Then the speed of a 1600 x 1200 four-step three-frequency set (warm library calls, median of
---speed-runs; and the cold CLI). Prints markdown tables with the machine and the date.
+Accuracy: simulated plates (`fusedge.sim.fringe`, 640 x 480 px at 0.05 mm/px unless a scene says
+otherwise) that vary texture, projector gamma (given, or left out of the calibration so that it is
+estimated from the captures), projector defocus, camera noise (read and shot), saturation and the
+number of steps. Per scene, on the lit plate top:
 
-Targets: depth rms <= 0.01 mm on the plate top; no unwrapping errors outside masked pixels;
-<= 1.5 s for the 1600 x 1200 set; measure meets issue 3's accuracy (|diameter error| median <= 2 um,
-|CD error| median <= 4 um).
+* measured depth rms against the simulator's truth depth;
+* the **noise limit**: per pixel ``sigma_Z = sqrt(2/N) sigma_I / B * p / (2 pi) * |dZ/du_p|`` with
+  ``sigma_I`` the simulator's camera noise (read noise, 8-bit rounding 1/sqrt(12) and shot noise at
+  the pixel's mean level), ``B`` the fringe modulation, ``p`` the finest period and ``dZ/du_p``
+  the triangulation's sensitivity; its rms over the same pixels. Target: rms <= 1.3 x the limit;
+* the reconstruction's own noise estimate (``depth_sigma.tiff``, from the fit residuals);
+* coverage of the lit plate top (target >= 97 %), unwrapping errors (pixels whose 3 x 3
+  neighbourhood sees one lit surface and whose error exceeds half a fine fringe; target 0), mixed
+  edge pixels (|err| > 0.05 mm where the neighbourhood straddles a step or a shadow edge);
+* a plain NumPy decoder (arctan2 per period, a gamma look-up table with the *true* gamma, the same
+  hierarchical unwrapping, modulation mask, the same triangulation) on the same captures.
+
+"Silently wrong": the reconstruction returned a cloud (exit 0) but its plate-top rms exceeds
+1.3 x the limit or it has an unwrapping error.
+
+Speed: 1280 x 1024 (1.3 MP), 14 PNG frames (period 16 px x 6 steps, 128 and 1200 px x 4 steps):
+read + reconstruct + write all outputs, median of --speed-runs warm runs in this process, beside
+the plain decoder (read + decode + triangulate + write cloud.ply) as the baseline.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,184 +42,260 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fusedge.reconstruct.fringe.calib import read_fringe_calibration
+from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict, read_fringe_calibration
 from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
+from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, triangulate_fast
 from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
 from fusedge.sim.plate import TOP
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
 
-TEXTURES = ("plain", "fibre", "shiny")
+# (label, simulate_fringe keywords, calibration gamma: "given" or "estimated")
+SCENES = [
+    ("defaults", dict(seed=0), "given"),
+    ("defaults", dict(seed=1), "given"),
+    ("defaults", dict(seed=2), "given"),
+    ("fibre", dict(seed=3, texture="fibre"), "given"),
+    ("shiny", dict(seed=4, texture="shiny"), "given"),
+    ("fibre", dict(seed=5, texture="fibre", phase_noise_mm=0.005), "given"),
+    ("gamma 2.2 estimated", dict(seed=6), "estimated"),
+    ("gamma 1.8 est., fibre", dict(seed=7, gamma=1.8, texture="fibre"), "estimated"),
+    ("gamma 2.6 estimated", dict(seed=8, gamma=2.6), "estimated"),
+    ("linear est., shiny", dict(seed=9, gamma=None, texture="shiny"), "estimated"),
+    ("defocus 1 px", dict(seed=10, projector_defocus_px=1.0), "given"),
+    ("defocus 2 px, fibre", dict(seed=11, projector_defocus_px=2.0, texture="fibre"), "estimated"),
+    ("defocus 3 px", dict(seed=12, projector_defocus_px=3.0), "estimated"),
+    ("noise 0.003 mm", dict(seed=13, phase_noise_mm=0.003), "given"),
+    ("noise 0.008 mm, fibre", dict(seed=14, phase_noise_mm=0.008, texture="fibre"), "given"),
+    ("read noise 3 GL", dict(seed=15, noise_gl=3.0), "estimated"),
+    ("shot noise", dict(seed=16, noise_gl=0.5, shot_gain_gl=0.05), "estimated"),
+    ("exposure 1.3 (saturation)", dict(seed=17, exposure=1.3), "given"),
+    ("shiny, exposure 1.1", dict(seed=18, texture="shiny", exposure=1.1), "estimated"),
+    ("fibre, gamma 2.4 est., defocus 1.5, noise 2", dict(seed=19, texture="fibre", gamma=2.4,
+                                                       projector_defocus_px=1.5, noise_gl=2.0), "estimated"),
+    ("shiny, defocus 2, gamma est.", dict(seed=20, texture="shiny", projector_defocus_px=2.0), "estimated"),
+    ("6 steps, fibre", dict(seed=21, steps=6, texture="fibre"), "estimated"),
+    ("3 steps", dict(seed=22, steps=3), "given"),
+    ("1600 x 1200 at 0.02 mm/px, fibre", dict(seed=23, image_size=(1600, 1200), mm_per_px=0.02, texture="fibre",
+                                              phase_noise_mm=0.005), "estimated"),
+]
 
 
-machine = machine_line
+def _stacks(sim, cal):
+    return {p: np.stack([sim.frames[f.file] for f in fs]) for p, fs in cal.periods().items()}
 
 
-def accuracy(args, root: Path) -> list[dict]:
+def _calibration(sim, gamma_mode):
+    c = json.loads(json.dumps(sim.calibration))
+    if gamma_mode == "estimated":
+        c["pattern"].pop("gamma", None)
+    return c
+
+
+def plain_decoder(stacks, cal, true_gamma, rays, *, min_modulation=6.0):
+    """Baseline: arctan2 per period, gamma LUT by np.interp (true gamma), hierarchical unwrapping,
+    modulation mask, the same float32 triangulation. Returns depth (H, W) float32."""
+    phases, mod = {}, None
+    for p, st in stacks.items():
+        n = st.shape[0]
+        d = 2 * np.pi * np.arange(n) / n
+        f = st.astype(np.float32)
+        s = np.tensordot(np.sin(d).astype(np.float32), f, axes=1)
+        c = np.tensordot(np.cos(d).astype(np.float32), f, axes=1)
+        ph = np.arctan2(s, c)
+        if true_gamma not in (None, 1.0):
+            t = np.linspace(-np.pi, np.pi, 4097)
+            v = ((1 + np.cos(t[:, None] - d[None])) / 2) ** true_gamma
+            meas = np.arctan2(v @ np.sin(d), v @ np.cos(d))
+            meas = t + np.angle(np.exp(1j * (meas - t)))
+            ph = np.interp(ph, meas, t, period=2 * np.pi).astype(np.float32)
+        phases[p] = ph
+        if p == min(stacks):
+            mod = 2.0 / n * np.hypot(s, c)
+    ps = sorted(phases, reverse=True)
+    u = np.mod(phases[ps[0]] * ps[0] / (2 * np.pi), ps[0])
+    for p in ps[1:]:
+        frac = phases[p] * p / (2 * np.pi)
+        u = frac + np.round((u - frac) / p) * p
+    u = np.where(mod >= min_modulation, u, np.nan).astype(np.float32)
+    return triangulate_fast(rays[0], rays[1], u, projector=cal.projector, axis=cal.axis)
+
+
+def _bound(sim, rec, cal):
+    tr = sim.truth["params"]
+    n = cal.periods()[min(cal.periods())][0].steps
+    p = min(cal.periods())
+    var_i = tr["noise_gl"] ** 2 + 1 / 12 + tr.get("shot_gain_gl", 0.0) * rec.decoded.texture
+    d2 = triangulate_fast(rec.rays[0], rec.rays[1], rec.decoded.coordinate_px + np.float32(0.5),
+                          projector=cal.projector, axis=cal.axis)
+    dzdu = np.abs(d2 - rec.depth_mm) / 0.5
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sqrt(2 / n) * np.sqrt(var_i) / rec.decoded.modulation * p / (2 * np.pi) * dzdu
+
+
+def accuracy(scenes) -> list[dict]:
     rows = []
-    for i in range(args.scenes):
-        tex = TEXTURES[i % 3]
-        d = root / f"scene{i}"
+    for label, kw, gmode in scenes:
+        kw = dict(kw)
+        seed = kw.pop("seed")
         t0 = time.perf_counter()
-        sim = simulate_fringe(i, image_size=tuple(args.size), mm_per_px=args.mm_per_px, texture=tex,
-                              phase_noise_mm=0.005)
-        write_fringe_simulation(sim, d / "sim")
+        sim = simulate_fringe(seed, **kw)
         t_sim = time.perf_counter() - t0
-        cal = read_fringe_calibration(d / "sim" / "FRINGE.json")
-        stacks, sat = load_stacks(d / "sim", cal.frames, image_size=cal.camera.image_size)
-        rec = reconstruct_fringe(stacks, cal, saturation_level=sat)
-        write_fringe_outputs(rec, cal, d / "rec")
+        cal = fringe_calibration_from_dict(_calibration(sim, gmode))
+        st = _stacks(sim, cal)
+        t0 = time.perf_counter()
+        rec = reconstruct_fringe(st, cal, saturation_level=255.0)
+        t_rec = time.perf_counter() - t0
         err = rec.depth_mm.astype(np.float64) - sim.depth_mm
-        m = rec.mask
-        top = m & (sim.label == TOP)
-        half_order = 0.5 * min(sim.truth["params"]["periods_px"]) / sim.truth["sensitivity_px_per_mm"]
-        # an unwrapping (fringe-order) error is >= one period of the finest fringe; count it at pixels
-        # that see one lit surface over their 3 x 3 neighbourhood. Pixels straddling a depth step or a
-        # shadow edge ("mixed") legitimately carry the depth of their lit part, not of their centre:
-        # they are counted separately (|err| > 0.05 mm)
+        lit_top = (sim.label == TOP) & sim.lit
+        top = lit_top & rec.mask
+        bound = _bound(sim, rec, cal)
+        half_order = 0.5 * min(cal.periods()) / sim.truth["sensitivity_px_per_mm"]
         code = ((sim.label.astype(np.int16) + 1) * 2 + sim.lit).astype(np.uint8)
         k = np.ones((3, 3), np.uint8)
         uniform = cv2.dilate(code, k) == cv2.erode(code, k)
-        big = np.abs(err) > half_order
-        row = {"seed": i, "texture": tex, "equiv_mm": sim.truth["phase_noise_equiv_mm"],
-               "rms_top_mm": float(np.sqrt(np.mean(err[top] ** 2))), "bias_top_mm": float(np.mean(err[top])),
-               "p99_top_mm": float(np.percentile(np.abs(err[top]), 99)),
-               "unwrap_errors": int(np.sum(big & m & uniform)),
-               "mixed_outliers": int(np.sum((np.abs(err) > 0.05) & m & ~uniform)),
-               "valid": float(m.mean()), "lit": float(sim.lit.mean()), "sim_s": t_sim}
-        if args.measure:
-            from fusedge.errors import NothingFoundError
-            from fusedge.measure.config import MeasureConfig
-            from fusedge.measure.run import run_measure
-
-            for mode in ("fused", "2d"):
-                try:
-                    res = run_measure(d / "rec" / "texture.png", d / "rec" / "cloud.ply", d / "rec" / "calib.json",
-                                      d / f"meas_{mode}", config=MeasureConfig(mode=mode))
-                except NothingFoundError as e:
-                    res = {"holes": [], "critical_dimensions": [], "error": str(e)}
-                dd, dc = [], []
-                for k, h in enumerate(sim.truth["holes"]):
-                    found = [j for j, x in enumerate(res["holes"])
-                             if np.linalg.norm(np.subtract(x["center_mm"], h["centre_mm"])) < 0.5]
-                    if found:
-                        j = found[0]
-                        dd.append(1000 * (res["holes"][j]["diameter_mm"] - h["diameter_mm"]))
-                        cds = [c for c in res["critical_dimensions"] if c["hole"] == j]
-                        if cds:
-                            dc.append(1000 * (cds[0]["distance_mm"]
-                                              - sim.truth["critical_dimensions"][k]["distance_mm"]))
-                sfx = "" if mode == "fused" else "_2d"
-                row.update({"n_holes": len(sim.truth["holes"]), "found" + sfx: len(dd), "d_err_um" + sfx: dd,
-                            "cd_err_um" + sfx: dc})
+        plain = plain_decoder(st, cal, sim.truth["params"]["gamma"], rec.rays)
+        ptop = lit_top & np.isfinite(plain)
+        perr = plain.astype(np.float64) - sim.depth_mm
+        rms = float(np.sqrt(np.mean(err[top] ** 2)))
+        lim = float(np.sqrt(np.nanmean(bound[top] ** 2)))
+        row = {"label": label, "seed": seed, "texture": kw.get("texture", "plain"),
+               "gamma_true": sim.truth["params"]["gamma"], "gamma_mode": gmode, "gamma_used": rec.stats["gamma"],
+               "rms_um": 1000 * rms, "bound_um": 1000 * lim, "ratio": rms / lim,
+               "est_um": 1000 * float(np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))),
+               "bias_um": 1000 * float(np.mean(err[top])), "p99_um": 1000 * float(np.percentile(np.abs(err[top]), 99)),
+               "coverage": float(top.sum() / max(lit_top.sum(), 1)),
+               "unwrap_errors": int(np.sum((np.abs(err) > half_order) & rec.mask & uniform)),
+               "mixed": int(np.sum((np.abs(err) > 0.05) & rec.mask & ~uniform)),
+               "plain_rms_um": 1000 * float(np.sqrt(np.mean(perr[ptop] ** 2))),
+               "plain_coverage": float(ptop.sum() / max(lit_top.sum(), 1)),
+               "plain_unwrap_errors": int(np.sum((np.abs(perr) > half_order) & np.isfinite(plain) & uniform)),
+               "psf_s2": rec.stats["psf_variance_px2"], "sim_s": t_sim, "rec_s": t_rec}
+        row["silently_wrong"] = int(row["ratio"] > 1.3 or row["unwrap_errors"] > 0)
         rows.append(row)
-        print(f"scene {i} ({tex}): rms {row['rms_top_mm']:.4f} mm, unwrap errors {row['unwrap_errors']}, "
-              f"mixed {row['mixed_outliers']}"
-              + (f", D err {np.round(row['d_err_um'], 2)} um, CD err {np.round(row['cd_err_um'], 2)} um, "
-                 f"2d found {row['found_2d']}" if args.measure else ""), file=sys.stderr)
+        print(f"{label} (seed {seed}): rms {row['rms_um']:.2f} um, limit {row['bound_um']:.2f} um "
+              f"(x{row['ratio']:.2f}), covered {100 * row['coverage']:.1f} %, plain {row['plain_rms_um']:.2f} um",
+              file=sys.stderr)
     return rows
 
 
-def speed(args, root: Path) -> dict:
+def _speed_capture(root: Path) -> Path:
+    """1280 x 1024, periods 16 (6 steps), 128 and 1200 (4 steps): 14 frames."""
+    base = simulate_fringe(100, image_size=(1280, 1024), mm_per_px=0.025, texture="fibre", supersample=1)
+    c = json.loads(json.dumps(base.calibration))
+    fr = []
+    for p, n in ((16, 6), (128, 4), (1200, 4)):
+        fr += [{"file": f"p{p:04d}_s{k}.png", "period_px": p, "steps": n, "shift_index": k} for k in range(n)]
+    c["frames"] = fr
+    sim = simulate_fringe(100, calibration=c, texture="fibre", phase_noise_mm=0.005)
     d = root / "speed"
-    sim = simulate_fringe(100, image_size=(1600, 1200), mm_per_px=0.02, texture="fibre", phase_noise_mm=0.005)
-    write_fringe_simulation(sim, d / "sim")
-    cal = read_fringe_calibration(d / "sim" / "FRINGE.json")
-    t_load, t_dec, t_geo, t_tot, t_write = [], [], [], [], []
-    for _ in range(args.speed_runs):
+    write_fringe_simulation(sim, d)
+    return d
+
+
+def speed(root: Path, runs: int) -> dict:
+    d = _speed_capture(root)
+    cal = read_fringe_calibration(d / "FRINGE.json")
+    rays = camera_ray_grid(cal.camera)
+    t = {k: [] for k in ("read", "decode", "geometry", "write", "total", "plain", "plain_read")}
+    for _ in range(runs):
         t0 = time.perf_counter()
-        stacks, sat = load_stacks(d / "sim", cal.frames, image_size=cal.camera.image_size)
+        stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
         t1 = time.perf_counter()
         rec = reconstruct_fringe(stacks, cal, saturation_level=sat)
         t2 = time.perf_counter()
-        write_fringe_outputs(rec, cal, d / "rec")
+        write_fringe_outputs(rec, cal, root / "speed_out")
         t3 = time.perf_counter()
-        t_load.append(t1 - t0)
-        t_dec.append(rec.stats["decode_s"])
-        t_geo.append(rec.stats["geometry_s"])
-        t_tot.append(t2 - t0)
-        t_write.append(t3 - t2)
-    exe = Path(sys.executable).with_name("fusedge")
-    t0 = time.perf_counter()
-    subprocess.run([str(exe), "reconstruct", "fringe", str(d / "sim"), "--calib", str(d / "sim" / "FRINGE.json"),
-                    "--out", str(d / "cli")], check=True, capture_output=True)
-    t_cli = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import fusedge.cli.app"], check=True)
-    t_import = time.perf_counter() - t0
-    med = statistics.median
-    return {"load": med(t_load), "decode": med(t_dec), "geometry": med(t_geo), "total": med(t_tot),
-            "min_total": min(t_tot), "write": med(t_write), "cli": t_cli, "import": t_import,
-            "n_points": rec.stats["n_points"]}
+        t["read"].append(t1 - t0)
+        t["decode"].append(rec.stats["decode_s"])
+        t["geometry"].append(rec.stats["geometry_s"])
+        t["write"].append(t3 - t2)
+        t["total"].append(t3 - t0)
+        # baseline: read, plain decode, triangulate, write the cloud only
+        t0 = time.perf_counter()
+        stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
+        t1 = time.perf_counter()
+        z = plain_decoder(stacks, cal, cal.gamma, rays)
+        ok = np.isfinite(z)
+        pts = np.column_stack([rays[0][ok] * z[ok], rays[1][ok] * z[ok], z[ok]]).astype("<f8")
+        head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\nproperty double x\n"
+                "property double y\nproperty double z\nend_header\n").encode()
+        (root / "plain.ply").write_bytes(head + pts.tobytes())
+        t["plain"].append(time.perf_counter() - t0)
+        t["plain_read"].append(t1 - t0)
+    out = {k: statistics.median(v) for k, v in t.items()}
+    out["min_total"] = min(t["total"])
+    out["n_points"] = rec.stats["n_points"]
+    out["runs"] = runs
+    return out
+
+
+def report(rows, sp) -> str:
+    L = [f"# fusedge reconstruct fringe benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+         "", f"machine: {machine_line()}", ""]
+    if rows:
+        L += [f"Accuracy: {len(rows)} simulated plates (640 x 480 px at 0.05 mm/px, 4 steps, periods 16/128/1200 px, "
+              "PSF 0.6 px, noise 1 GL unless the scene says otherwise). Depth errors on the lit plate top against the "
+              "simulator's truth; the limit is the per-pixel phase-noise bound sqrt(2/N) sigma_I / B through the "
+              "finest period and the triangulation (rms over the same pixels).", "",
+              "| scene | seed | gamma true / used | rms um | noise limit um | rms / limit | own estimate um | bias um "
+              "| p99 um | top covered | unwrap errors | mixed edge px | plain decoder rms um (covered) | silently wrong |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            gt = "linear" if r["gamma_true"] is None else f"{r['gamma_true']:g}"
+            gu = "linear" if r["gamma_used"] is None else f"{r['gamma_used']:g}"
+            gu += " (est.)" if r["gamma_mode"] == "estimated" else ""
+            L.append(f"| {r['label']} | {r['seed']} | {gt} / {gu} | {r['rms_um']:.2f} | {r['bound_um']:.2f} | "
+                     f"{r['ratio']:.2f} | {r['est_um']:.2f} | {r['bias_um']:+.2f} | {r['p99_um']:.1f} | "
+                     f"{100 * r['coverage']:.1f} % | {r['unwrap_errors']} | {r['mixed']} | "
+                     f"{r['plain_rms_um']:.2f} ({100 * r['plain_coverage']:.1f} %) | {r['silently_wrong']} |")
+        d = [r for r in rows if r["label"] == "defaults"]
+        L += ["", "| target | bound | measured | met |", "|---|---|---|---|",
+              f"| plate-top rms within 1.3 x the noise limit | 1.30 | worst {max(r['ratio'] for r in rows):.2f} "
+              f"(median {statistics.median(r['ratio'] for r in rows):.2f}) | "
+              f"{'yes' if all(r['ratio'] <= 1.3 for r in rows) else 'no'} |",
+              f"| rms on the simulator's defaults | 7 um | {max(r['rms_um'] for r in d):.2f} um | "
+              f"{'yes' if max(r['rms_um'] for r in d) <= 7 else 'no'} |",
+              f"| lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in rows):.1f} % | "
+              f"{'yes' if min(r['coverage'] for r in rows) >= 0.97 else 'no'} |",
+              f"| unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in rows)} | "
+              f"{'yes' if sum(r['unwrap_errors'] for r in rows) == 0 else 'no'} |",
+              f"| gamma estimated from the captures | - | "
+              + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
+                          f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
+                          for r in rows if r["gamma_mode"] == "estimated") + " | - |",
+              f"| silently wrong scenes | 0 | {sum(r['silently_wrong'] for r in rows)} of {len(rows)} | "
+              f"{'yes' if sum(r['silently_wrong'] for r in rows) == 0 else 'no'} |", ""]
+    if sp:
+        L += [f"Speed: 1280 x 1024 px, 14 PNG frames (16 px x 6 steps, 128 and 1200 px x 4 steps), "
+              f"{sp['n_points']} points; median of {sp['runs']} warm runs in this process.", "",
+              "| stage | s |", "|---|---|",
+              f"| read 14 PNG frames (threads) | {sp['read']:.3f} |",
+              f"| decode: phase, gamma, unwrapping, texture correction, noise, mask | {sp['decode']:.3f} |",
+              f"| geometry: triangulation and depth noise | {sp['geometry']:.3f} |",
+              f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality.png, calib.json | {sp['write']:.3f} |",
+              f"| **total, read to files written** (target 0.5 s) | **{sp['total']:.3f}** (fastest {sp['min_total']:.3f}) |",
+              f"| baseline: read + plain decoder + triangulation + write cloud.ply | {sp['plain']:.3f} |",
+              f"| ratio total / baseline | {sp['total'] / sp['plain']:.2f} |", ""]
+    return "\n".join(L)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=6)
-    ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
-    ap.add_argument("--mm-per-px", type=float, default=0.02)
+    ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of the list")
     ap.add_argument("--speed-runs", type=int, default=5)
-    ap.add_argument("--no-measure", dest="measure", action="store_false")
-    ap.add_argument("--out", type=Path, default=None, help="keep the scenes here (default: a temp folder)")
+    ap.add_argument("--out", type=Path, default=None, help="keep the speed capture here (default: a temp folder)")
+    ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
-        rows = accuracy(args, root) if args.scenes > 0 else []
-        sp = speed(args, root) if args.speed_runs > 0 else None
-    print(f"fusedge benchmarks/fringe.py — {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC — {machine()}")
-    print()
-    if rows:
-        w, h = args.size
-        print(f"Accuracy: {len(rows)} simulated plates, {w} x {h} px at {args.mm_per_px} mm/px, 4 steps, periods "
-              f"16/128/1200 px, gamma 2.2, PSF 0.6 px, noise set to 0.005 mm-equivalent phase noise.")
-        print()
-        head = ("| seed | texture | phase noise equiv (mm) | depth rms top (mm) | bias (um) | p99 |err| (mm) "
-                "| unwrap errors | mixed edge px > 0.05 mm | valid px |")
-        sep = "|---|---|---|---|---|---|---|---|---|"
-        if args.measure:
-            head += " holes found fused / 2d | D err fused (um) | CD err fused (um) | D err 2d (um) |"
-            sep += "---|---|---|---|"
-        print(head)
-        print(sep)
-        for r in rows:
-            line = (f"| {r['seed']} | {r['texture']} | {r['equiv_mm']:.4f} | {r['rms_top_mm']:.4f} | "
-                    f"{1000 * r['bias_top_mm']:+.2f} | {r['p99_top_mm']:.4f} | {r['unwrap_errors']} | "
-                    f"{r['mixed_outliers']} | {100 * r['valid']:.1f} % |")
-            if args.measure:
-                line += (f" {r['found']}/{r['n_holes']} / {r['found_2d']}/{r['n_holes']} | "
-                         f"{', '.join(f'{v:+.2f}' for v in r['d_err_um'])} | "
-                         f"{', '.join(f'{v:+.2f}' for v in r['cd_err_um'])} | "
-                         f"{', '.join(f'{v:+.2f}' for v in r['d_err_um_2d'])} |")
-            print(line)
-        rms = [r["rms_top_mm"] for r in rows]
-        print()
-        print(f"depth rms on the plate top: max {max(rms):.4f} mm (target <= 0.01); unwrapping errors: "
-              f"{sum(r['unwrap_errors'] for r in rows)} (target 0); mixed edge pixels with |err| > 0.05 mm: "
-              f"{sum(r['mixed_outliers'] for r in rows)} of {sum(int(r['valid'] * args.size[0] * args.size[1]) for r in rows)}")
-        if args.measure:
-            dd = np.abs([v for r in rows for v in r["d_err_um"]])
-            dc = np.abs([v for r in rows for v in r["cd_err_um"]])
-            found = sum(r["found"] for r in rows)
-            total = sum(r["n_holes"] for r in rows)
-            if dd.size:
-                print(f"fusedge measure (fused) on the reconstruction: holes found {found}/{total} (2d mode: "
-                      f"{sum(r['found_2d'] for r in rows)}/{total}); |diameter error| median "
-                      f"{np.median(dd):.2f} um, p90 {np.percentile(dd, 90):.2f} um (targets 2 / 6); |CD error| median "
-                      f"{np.median(dc):.2f} um (target 4)")
-        print()
-    if sp:
-        print(f"Speed: 1600 x 1200, 4 steps x 3 periods (12 PNG frames), {sp['n_points']} points; median of "
-              f"{args.speed_runs} warm runs.")
-        print()
-        print("| stage | time (s) |")
-        print("|---|---|")
-        for k, label in (("load", "read 12 PNG frames (4 threads)"), ("decode", "phase, gamma, unwrapping, mask"),
-                         ("geometry", "triangulation (float32, cached ray grid)"),
-                         ("total", "**reconstructed (read + decode + geometry)**"), ("min_total", "fastest run"),
-                         ("write", "write cloud.ply, depth.tiff, texture/quality.png, calib.json"),
-                         ("cli", "cold CLI command, everything incl. Python start-up"),
-                         ("import", "of which Python start-up + imports")):
-            print(f"| {label} | {sp[k]:.3f} |")
+        rows = accuracy(SCENES[: args.scenes]) if args.scenes > 0 else []
+        sp = speed(root, args.speed_runs) if args.speed_runs > 0 else None
+    text = report(rows, sp)
+    print(text)
+    if args.write:
+        args.write.parent.mkdir(parents=True, exist_ok=True)
+        args.write.write_text(text + "\n")
 
 
 if __name__ == "__main__":

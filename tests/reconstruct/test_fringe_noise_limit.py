@@ -110,15 +110,20 @@ def test_texture_correction_removes_the_psf_albedo_error():
     m = top & off.mask & on.mask
     rms_off, rms_on = (np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[m] ** 2)) for r in (off, on))
     bound = np.sqrt(np.nanmean(_bound_mm(sim, on, cal)[m] ** 2))
-    # the fitted PSF variance is the simulator's (0.6 px)^2 = 0.36 px^2 (measured 0.35-0.38)
-    assert on.stats["psf_variance_px2"] == pytest.approx(0.36, abs=0.08)
+    # the fitted PSF variance: the simulator's (0.6 px)^2 = 0.36 px^2, plus the texture's own 4x4 texel
+    # filtering (measured 0.40-0.43)
+    assert on.stats["psf_variance_px2"] == pytest.approx(0.40, abs=0.08)
     assert rms_on < 0.9 * rms_off and rms_on < 1.15 * bound
-    # a plain plate has no albedo gradients: the correction changes nothing measurable
+    # a plain plate has no albedo gradients, but at 6 px per fringe the PSF attenuates the gamma
+    # fringe's harmonics, so the exact-gamma look-up table over-corrects (periodic in 4 phi): the
+    # fitted periodic term takes that out (measured 1.4 um rms of change, the error falls)
     p = simulate_fringe(0, **SCENE)
     a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
     b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
-    t = (p.label == TOP) & a.mask & b.mask
-    assert np.sqrt(np.mean((a.depth_mm - b.depth_mm)[t] ** 2)) < 2e-4
+    t = (p.label == TOP) & p.lit & a.mask & b.mask
+    ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
+    assert b.stats["profile_error_px"] > 0 and rb < ra
+    assert rb < 1.1 * np.sqrt(np.nanmean(_bound_mm(p, b, _calib(p))[t] ** 2))
 
 
 def test_single_period_spatial_unwrap_matches_temporal_unwrapping():

@@ -526,21 +526,30 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> 
     return FringeHarmonics(ratio, noise)
 
 
-def texture_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, sigma_px: float = 3.0,
-                             min_t: float = 5.0, max_s_px2: float = 4.0) -> tuple[np.ndarray | None, float]:
-    """The error that albedo edges seen through the camera PSF put into the projector coordinate.
+def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
+                                sigma_px: float = 3.0, min_t: float = 5.0,
+                                max_s_px2: float = 4.0) -> tuple[np.ndarray | None, dict]:
+    """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
 
-    A pixel integrates its neighbours through the PSF ``g``: with a locally linear phase of
-    gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
-    ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2) -- a fibre or a
-    print on the surface moves the phase where its contrast changes. ``grad(a)/a`` is taken from the
-    mean image ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase`` of the period, and
-    ``s2`` is fitted: the high-pass part of the unwrapped ``coordinate_px`` (its difference from a
-    masked Gaussian smoothing over ``sigma_px``) regressed on the high-pass part of
-    ``k . grad(A) / A * period / 2 pi`` over ``mask``. Returns (error map in projector px to subtract,
-    or None when the fit is not significant (t < ``min_t``) or ``s2`` not in (0, ``max_s_px2``];
-    ``s2`` or 0). The map is 0 where the 3 x 3 neighbourhood leaves ``mask`` (a clipped or dark
-    neighbour gives no albedo gradient).
+    Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
+    difference from a masked Gaussian smoothing over ``sigma_px``; every regressor is high-passed
+    by the same filter, so the fit is not biased by the smoothing):
+
+    * **texture**: a pixel integrates its neighbours through the PSF; with a locally linear phase
+      of gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
+      ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2): a fibre or a
+      print moves the phase where its contrast changes. ``grad(a)/a`` comes from the mean image
+      ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase``; regressor
+      ``k . grad(A) / A * period / 2 pi``, coefficient ``s2``.
+    * **fringe-profile residual**: a non-sinusoidal fringe (a gamma the look-up table does not
+      match exactly because the camera PSF or projector defocus attenuated its harmonics, or none
+      given) leaves an N-step phase error periodic in ``N phi``; regressors ``cos / sin`` of
+      ``N phi`` and ``2 N phi``.
+
+    Each effect is kept only when significant (t > ``min_t``; the texture also needs
+    ``0 < s2 <= max_s_px2``). Returns (the error map in projector px to subtract, or None when
+    neither is kept; {"psf_variance_px2": s2 or 0, "profile_error_px": rms of the periodic term or
+    0}). The map is 0 where the 3 x 3 neighbourhood leaves ``mask``.
     """
     import cv2
 
@@ -548,10 +557,11 @@ def texture_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: flo
     a = np.asarray(mean, np.float32)
     u = np.asarray(coordinate_px, np.float32)
     m = np.asarray(mask, bool) & np.isfinite(ph) & np.isfinite(u)
+    info = {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
     if m.sum() < 1000:
-        return None, 0.0
+        return None, info
     z = np.exp(1j * ph.astype(np.float32)).astype(np.complex64)
-    # k = grad(phi) without unwrapping, from the angle between the two neighbours (exact for any k < pi/2)
+    # k = grad(phi) without unwrapping, from the angle between the two neighbours (exact for k < pi/2)
     kx = np.zeros(ph.shape, np.float32)
     ky = np.zeros(ph.shape, np.float32)
     kx[:, 1:-1] = 0.5 * np.angle(z[:, 2:] * np.conj(z[:, :-2]))
@@ -560,27 +570,50 @@ def texture_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: flo
     gy = np.zeros_like(a)
     gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
     gy[1:-1] = 0.5 * (a[2:] - a[:-2])
-    q = (kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * np.float32(period_px / TWO_PI)
+    scale = np.float32(period_px / TWO_PI)
+    regs = [(kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * scale]
+    for mult in (steps, 2 * steps):
+        regs += [np.cos(mult * ph) * scale, np.sin(mult * ph) * scale]
     w = m.astype(np.float32)
     den = cv2.GaussianBlur(w, (0, 0), sigma_px)
     inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
-    u0 = np.where(m, u, 0).astype(np.float32)
-    q0 = np.where(m, q, 0).astype(np.float32)
-    r = u - cv2.GaussianBlur(u0, (0, 0), sigma_px) * inv
-    qh = q - cv2.GaussianBlur(q0, (0, 0), sigma_px) * inv
+
+    def highpass(x):
+        return x - cv2.GaussianBlur(np.where(m, x, 0).astype(np.float32), (0, 0), sigma_px) * inv
+
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-    use = ok & (den > 0.5) & np.isfinite(r) & np.isfinite(qh)
-    x, y = qh[use].astype(np.float64), r[use].astype(np.float64)
+    r = highpass(u)
+    use = ok & (den > 0.5) & np.isfinite(r)
+    y = r[use].astype(np.float64)
+    X = np.column_stack([highpass(g)[use] for g in regs]).astype(np.float64)
     # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
-    mad = np.median(np.abs(y - np.median(y))) + 1e-12
-    keep = np.abs(y - np.median(y)) < 5 * 1.4826 * mad
-    x, y = x[keep], y[keep]
-    sxx = float(np.dot(x, x))
-    if sxx <= 0:
-        return None, 0.0
-    s2 = float(np.dot(x, y) / sxx)
-    res = y - s2 * x
-    se = np.sqrt(max(float(np.dot(res, res)) / max(len(x) - 1, 1), 1e-30) / sxx)
-    if not (0.0 < s2 <= max_s_px2) or s2 / se < min_t:
-        return None, 0.0
-    return np.where(ok, np.float32(s2) * q, np.float32(0)).astype(np.float32), s2
+    med = np.median(y)
+    keep = np.abs(y - med) < 5 * 1.4826 * (np.median(np.abs(y - med)) + 1e-12)
+    X, y = X[keep], y[keep]
+    if len(y) < 100:
+        return None, info
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    res = y - X @ coef
+    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    try:
+        cov = np.linalg.inv(X.T @ X) * s2res
+    except np.linalg.LinAlgError:
+        return None, info
+    se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
+    out = np.zeros(ph.shape, np.float32)
+    used = False
+    if 0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t:
+        out += np.float32(coef[0]) * regs[0]
+        info["psf_variance_px2"] = float(coef[0])
+        used = True
+    c = coef[1:]
+    # joint significance of the periodic term (Wald statistic, 4 d.o.f.), as a t-like number
+    wald = float(c @ np.linalg.solve(cov[1:, 1:], c))
+    if np.sqrt(max(wald / 4.0, 0.0)) > min_t:
+        per = sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
+        out += per
+        info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
+        used = True
+    if not used:
+        return None, info
+    return np.where(ok, out, np.float32(0)).astype(np.float32), info

@@ -19,9 +19,9 @@ import numpy as np
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
-from fusedge.reconstruct.fringe.phase import (fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
+from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
-                                             texture_coordinate_error, wrapped_phase)
+                                             systematic_coordinate_error, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -45,6 +45,7 @@ class DecodedFringes:
     gamma_estimated : bool, gamma estimated from the captures' 2nd harmonic (none in the calibration)
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
+    profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
     """
 
     coordinate_px: np.ndarray
@@ -61,6 +62,7 @@ class DecodedFringes:
     gamma_estimated: bool = False
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
+    profile_error_px: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -162,8 +164,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         standard deviations (``sqrt(6) sigma_u``) is masked with its ``edge_px`` neighbours (0: off).
     texture_correction : bool
         Remove the phase error of albedo edges seen through the camera PSF from the finest period
-        (:func:`~fusedge.reconstruct.fringe.phase.texture_coordinate_error`; the PSF's variance is
-        fitted from the capture).
+        and the residual periodic error of a non-sinusoidal fringe
+        (:func:`~fusedge.reconstruct.fringe.phase.systematic_coordinate_error`, fitted from the capture).
     gamma : None
         Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
     """
@@ -175,7 +177,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     phases = {}
     sat = None
     finest = min(stacks)
-    psf_s2 = 0.0
+    psf_s2 = profile_px = 0.0
     est = None
     if gamma is None:
         est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
@@ -197,7 +199,9 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
         good = tex_good & (un.order_residual <= max_order_residual)
-        err, psf_s2 = texture_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest)
+        err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
+                                                steps=stacks[finest].shape[0])
+        psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
         if err is not None:
             un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
     # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
@@ -221,7 +225,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
                           recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
-                          noise_gl=noise, psf_variance_px2=psf_s2)
+                          noise_gl=noise, psf_variance_px2=psf_s2,
+                          profile_error_px=profile_px)
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -250,11 +255,18 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
     p = max(usable)
     w = wrapped_phase(stacks[p], saturation_level=saturation_level)
     m = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
-    h = fringe_harmonics(stacks[p], w.phase, w.modulation, m)
-    if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
-        return None, h.noise_gl
-    g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
-    return (None if abs(g - 1.0) < 0.02 else round(g, 3)), h.noise_gl
+    phase, g = w.phase, 1.0
+    # the gamma error of the raw phase biases cos 2 phi (2.6 reads as 2.43): re-estimate on the
+    # phase compensated with the previous estimate (converges in two steps: 2.6 -> 2.597 -> 2.600)
+    for _ in range(3):
+        h = fringe_harmonics(stacks[p], phase, w.modulation, m)
+        if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
+            return None, h.noise_gl
+        g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
+        if abs(g - 1.0) < 0.02:
+            return None, h.noise_gl
+        phase = compensate_gamma(w.phase, gamma=g, steps=stacks[p].shape[0])
+    return round(g, 3), h.noise_gl
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None) -> tuple[np.ndarray, float]:
@@ -400,6 +412,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
              "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
              "psf_variance_px2": dec.psf_variance_px2,
+             "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm)) if n else float("nan"),
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
