@@ -1,24 +1,28 @@
-"""Benchmark of `fusedge reconstruct laser` on simulated scans (issue 5 targets).
+"""Benchmark of `fusedge reconstruct laser` on simulated scans (issues 5, 16 and 17 targets).
 
-    .venv/bin/python benchmarks/laser.py [--seeds 3 4] [--frames 250] [--views 4]
-                                         [--place-deg 3] [--place-mm 5] [--icp none] [--out DIR]
+    .venv/bin/python benchmarks/laser.py [--scenes 12] [--frames 250] [--views 4] [--icp none]
+                                         [--compare-icp point_to_plane] [--out DIR] [--reuse]
+                                         [--write benchmarks/results/laser.md]
 
-For every seed: `fusedge sim laser` (the paper's block, four hand-placed views within +-place-deg
-and +-place-mm, 640 x 480 frames), then the reconstruction, compared with the simulator's truth:
+Scenes (``SCENES``): the paper's block, four hand-placed views within +-3 deg / +-5 mm, 640 x 480
+frames, each scene with its own seed and render settings: speckle 5-20 %, a second reflection
+from 0.18 up to as bright as the stripe, stripe defocus (sigma 1.0-2.2 px), peak brightness up to
+2x the sensor's top (saturated stripe cores), camera noise 2-4 GL. Each is reconstructed and
+compared with the simulator's truth:
 
 * each view's registration (rotation error in degrees, translation error in mm at mid-height of the
-  block's centre) against the true ``T_view0_from_view``;
+  block's centre) against the true ``T_view0_from_view``, and its registration residual (point to
+  plane RMS against view 0 over their overlap, ``registration_rms_mm``);
 * the height map against the truth height, RMS over the top face and pocket floors 1 mm and more
   away from any step, and the fraction of the top face covered;
-* block length / width from the ends of the stripes on the top face (per stripe its outermost
-  point on each side it crosses, median per side over stripes and views:
-  ``block_dimensions_from_ends``), height from the median of the top face;
-* the height map's outline against the truth's: per side, the area between the two within 3 mm
-  of the side over its length (how far the side lies outside);
-* wall-clock time of the reconstruction (library call, frames read from disk).
+* block length / width from the ends of the stripes on the top face (``block_dimensions_from_ends``),
+  height from the median of the top face; the height map's outline against the truth's;
+* wall-clock time of the reconstruction (library call, frames read from disk), beside the time to
+  read the same frames alone in the same process (the I/O floor).
 
-Targets: height RMS <= 0.1 mm; length/width/height within 0.2 mm; registration within 0.1 deg
-and 0.2 mm; >= 98 % of the top face covered; four views of ~250 frames in <= 20 s.
+"Silently wrong": a scene that exits 0 with a view beyond 0.05 deg / 0.1 mm, a surface RMS above
+0.05 mm or a top face covered < 99 %. A refusal (exit 3 with its reason) is counted apart.
+``--compare-icp`` reconstructs the same scans again with that final ICP and prints both tables.
 """
 
 from __future__ import annotations
@@ -91,19 +95,55 @@ def block_dimensions_from_ends(views_mm: list, regs: list, steps: list, height_g
     return dims[0], dims[1]
 
 
-def run_seed(seed, args, root: Path) -> dict:
+# (label, seed, render keywords of fusedge.sim.laser.render_frame)
+SCENES = [
+    ("defaults (speckle 15 %, reflection 0.18)", 3, {}),
+    ("defaults", 4, {}),
+    ("speckle 5 %", 5, dict(speckle=0.05)),
+    ("speckle 20 %", 6, dict(speckle=0.20)),
+    ("speckle 20 %, noise 4 GL", 7, dict(speckle=0.20, noise=4.0)),
+    ("reflection 0.5", 8, dict(ghost=0.5)),
+    ("reflection as bright as the stripe", 9, dict(ghost=1.0)),
+    ("defocus sigma 2.2 px", 10, dict(stripe_sigma_px=2.2)),
+    ("sharp stripe sigma 1.0 px", 11, dict(stripe_sigma_px=1.0)),
+    ("saturated cores (peak 600)", 12, dict(peak=600.0)),
+    ("dim stripe (peak 120), noise 3 GL", 13, dict(peak=120.0, noise=3.0)),
+    ("defocus 1.8, speckle 20 %, reflection 0.5, peak 450", 14, dict(stripe_sigma_px=1.8, speckle=0.2, ghost=0.5,
+                                                                     peak=450.0)),
+]
+
+
+def read_floor(d: Path, calib, workers: int) -> float:
+    """Seconds to read every frame of the scan (cv2.imread, ``workers`` threads): the I/O floor."""
+    import cv2
+    from concurrent.futures import ThreadPoolExecutor
+
+    paths = [str(f.path) for v in calib.views for f in v.frames]
+    t = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        list(ex.map(lambda p: cv2.imread(p, cv2.IMREAD_UNCHANGED).shape, paths))
+    return time.perf_counter() - t
+
+
+def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict:
+    from fusedge.errors import NothingFoundError
+
     d = root / f"seed{seed}"
     t = time.perf_counter()
-    if args.reuse and (d / "truth.json").is_file():
+    if (args.reuse or icp is not None) and (d / "truth.json").is_file():
         truth = json.loads((d / "truth.json").read_text())
     else:
         truth = simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames,
-                                    place_deg=args.place_deg, place_mm=args.place_mm)
+                                    place_deg=args.place_deg, place_mm=args.place_mm, **(render_kw or {}))
     t_sim = time.perf_counter() - t
     b = make_block(seed)
     t = time.perf_counter()
-    rec = reconstruct_laser(d, d / "laser.json", d / "out", icp_method=args.icp, workers=args.workers)
+    try:
+        rec = reconstruct_laser(d, d / "laser.json", d / "out", icp_method=icp or args.icp, workers=args.workers)
+    except NothingFoundError as e:
+        return {"seed": seed, "label": label, "refused": str(e), "t_sim_s": t_sim}
     t_rec = time.perf_counter() - t
+    t_read = read_floor(d, read_laser_calibration(d / "laser.json", d), args.workers)
     regs = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
                        at=(0, 0, b.height_mm / 2))
             for v, tv in zip(rec.result["views"][1:], truth["views"][1:])]
@@ -135,7 +175,9 @@ def run_seed(seed, args, root: Path) -> dict:
     dims = sorted([L, W])
     true_dims = sorted([b.length_mm, b.width_mm])
     return {
-        "seed": seed, "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": rec.result["timing_s"],
+        "seed": seed, "label": label, "refused": None, "t_read_s": t_read,
+        "reg_rms_mm": [v["registration_rms_mm"] for v in rec.result["views"][1:]],
+        "t_sim_s": t_sim, "t_rec_s": t_rec, "timing": rec.result["timing_s"],
         "reg": regs, "height_rms_mm": float(np.sqrt(np.mean(e**2))), "height_p99_mm": float(np.percentile(np.abs(e), 99)),
         "coverage": cover, "outline_out_mm": outline, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
         "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],
@@ -143,40 +185,90 @@ def run_seed(seed, args, root: Path) -> dict:
     }
 
 
+def silently_wrong(r) -> bool:
+    return r["refused"] is None and (max(x[0] for x in r["reg"]) > 0.05 or max(x[1] for x in r["reg"]) > 0.1
+                                     or r["height_rms_mm"] > 0.05 or r["coverage"] < 0.99)
+
+
+def table(rows, args, icp) -> list[str]:
+    L = [f"scan: {args.views} views x {args.frames} frames of 640 x 480 px, hand placement +-{args.place_deg} deg "
+         f"/ +-{args.place_mm} mm per view; --icp {icp}", "",
+         "| scene | seed | max reg. error deg | max reg. error mm | registration residual mm (views 1-3) | height RMS mm "
+         "| height p99 mm | top covered | outline out mm (min / max side) | length / width / height err mm "
+         "| reconstruction s | frames read alone s | silently wrong |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["refused"] is not None:
+            L.append(f"| {r['label']} | {r['seed']} | refused (exit 3): {r['refused']} | | | | | | | | | | 0 |")
+            continue
+        a = max(x[0] for x in r["reg"])
+        m = max(x[1] for x in r["reg"])
+        de = r["dims_err_mm"]
+        L.append(f"| {r['label']} | {r['seed']} | {a:.3f} | {m:.3f} | "
+                 + " / ".join(f"{x:.3f}" for x in r["reg_rms_mm"])
+                 + f" | {r['height_rms_mm']:.3f} | {r['height_p99_mm']:.3f} | {100 * r['coverage']:.1f} % | "
+                 f"{min(r['outline_out_mm']):+.3f} / {max(r['outline_out_mm']):+.3f} | "
+                 f"{de[0]:+.3f} / {de[1]:+.3f} / {de[2]:+.3f} | {r['t_rec_s']:.1f} | {r['t_read_s']:.1f} | "
+                 f"{int(silently_wrong(r))} |")
+    ok = [r for r in rows if r["refused"] is None]
+    if ok:
+        views = [x for r in ok for x in r["reg"]]
+        L += ["", "per view (rotation deg / translation mm):"]
+        for r in ok:
+            L.append(f"  {r['label']} (seed {r['seed']}): "
+                     + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" for i, (a, m) in enumerate(r["reg"]))
+                     + "; timing " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items()))
+        n_rot = sum(a <= 0.05 for a, _ in views)
+        n_tr = sum(m <= 0.1 for _, m in views)
+        t_med = float(np.median([r["t_rec_s"] for r in ok]))
+        f_med = float(np.median([r["t_read_s"] for r in ok]))
+        L += ["", "| target | bound | measured | met |", "|---|---|---|---|",
+              f"| every view's rotation | 0.05 deg | {n_rot} of {len(views)} views within, worst "
+              f"{max(a for a, _ in views):.3f} deg | {'yes' if n_rot == len(views) else 'no'} |",
+              f"| every view's translation | 0.1 mm | {n_tr} of {len(views)} views within, worst "
+              f"{max(m for _, m in views):.3f} mm | {'yes' if n_tr == len(views) else 'no'} |",
+              f"| surface (height) RMS | 0.05 mm | worst {max(r['height_rms_mm'] for r in ok):.3f} mm | "
+              f"{'yes' if max(r['height_rms_mm'] for r in ok) <= 0.05 else 'no'} |",
+              f"| top face covered | 99 % | worst {100 * min(r['coverage'] for r in ok):.1f} % | "
+              f"{'yes' if min(r['coverage'] for r in ok) >= 0.99 else 'no'} |",
+              f"| 4 x 250 frames reconstructed | 6 s | median {t_med:.1f} s (reading the frames alone: {f_med:.1f} s, "
+              f"ratio {t_med / f_med:.1f}) | {'yes' if t_med <= 6 else 'no'} |",
+              f"| silently wrong scenes | 0 | {sum(silently_wrong(r) for r in rows)} of {len(rows)} "
+              f"({sum(r['refused'] is not None for r in rows)} refused with a reason) | "
+              f"{'yes' if not any(silently_wrong(r) for r in rows) else 'no'} |"]
+    return L
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4])
+    ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of SCENES")
     ap.add_argument("--frames", type=int, default=250)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--place-deg", type=float, default=3.0)
     ap.add_argument("--place-mm", type=float, default=5.0)
     ap.add_argument("--icp", default="none")
+    ap.add_argument("--compare-icp", default=None, help="also reconstruct every scan with this final ICP")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--reuse", action="store_true", help="Reuse scans already simulated in --out.")
+    ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
-    rows = [run_seed(s, args, root) for s in args.seeds]
-    print(f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
-    print(f"machine: {machine_line()}")
-    print(f"scan: {args.views} views x {args.frames} frames of 640 x 480 px, hand placement +-{args.place_deg} deg "
-          f"/ +-{args.place_mm} mm per view; --icp {args.icp}\n")
-    print("| seed | max reg. error deg | max reg. error mm | height RMS mm | height p99 mm | top covered | "
-          "outline out mm (min / max side) | length err mm | width err mm | height err mm | reconstruction s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        a = max(x[0] for x in r["reg"])
-        m = max(x[1] for x in r["reg"])
-        de = r["dims_err_mm"]
-        print(f"| {r['seed']} | {a:.3f} | {m:.3f} | {r['height_rms_mm']:.3f} | {r['height_p99_mm']:.3f} | "
-              f"{100 * r['coverage']:.1f} % | {min(r['outline_out_mm']):+.3f} / {max(r['outline_out_mm']):+.3f} | "
-              f"{de[0]:+.3f} | {de[1]:+.3f} | {de[2]:+.3f} | {r['t_rec_s']:.1f} |")
-    print("\nper view (rotation deg / translation mm):")
-    for r in rows:
-        print(f"  seed {r['seed']}: " + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" for i, (a, m) in enumerate(r["reg"])))
-        print(f"    timing: " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items()))
-    print("\ntargets: reg <= 0.1 deg / 0.2 mm, height RMS <= 0.1 mm, dims within 0.2 mm, >= 98 % covered, <= 20 s")
+    scenes = SCENES[: args.scenes]
+    rows = [run_seed(seed, args, root, kw, label) for label, seed, kw in scenes]
+    L = [f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+         "", f"machine: {machine_line()}", ""] + table(rows, args, args.icp)
+    if args.compare_icp:
+        rows2 = [run_seed(seed, args, root, kw, label, icp=args.compare_icp) for label, seed, kw in scenes]
+        L += ["", f"## The same scans with the final ICP ({args.compare_icp}, trimmed)", ""]
+        L += table(rows2, args, args.compare_icp)
+        (root / "benchmark_icp.json").write_text(json.dumps(rows2, indent=1, default=float))
+    text = "\n".join(L)
+    print(text)
     (root / "benchmark.json").write_text(json.dumps(rows, indent=1, default=float))
+    if args.write:
+        args.write.parent.mkdir(parents=True, exist_ok=True)
+        args.write.write_text(text + "\n")
 
 
 if __name__ == "__main__":

@@ -458,7 +458,7 @@ def gamma_from_harmonic_ratio(ratio: float) -> float:
     return (1.0 + 2.0 * ratio) / (1.0 - ratio)
 
 
-def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> FringeHarmonics:
+def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1) -> FringeHarmonics:
     """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
 
     For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
@@ -466,9 +466,20 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> 
     fitted over ``mask`` by least squares and removed, and ``sigma^2 = 4 R^2`` is averaged over a
     ``window_px`` box of mask pixels. For N >= 6 the bins 0, 1, 2 are removed per pixel and the
     residual has N - 5 degrees of freedom per pixel; bin 2 gives ``b2 / b1`` (N >= 5).
+    ``step`` > 1 works on every step-th pixel of every step-th row (the window then spans
+    ``window_px`` of those) and resizes the noise map back (the noise varies slowly).
     """
     import cv2
 
+    if step > 1:
+        full = np.asarray(phase).shape
+        sl = (slice(None, None, step), slice(None, None, step))
+        sub = fringe_harmonics(np.asarray(frames)[(slice(None),) + sl], np.asarray(phase)[sl],
+                               np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px)
+        noise = sub.noise_gl
+        if noise is not None:
+            noise = cv2.resize(noise, (full[1], full[0]), interpolation=cv2.INTER_LINEAR)
+        return FringeHarmonics(sub.second_harmonic_ratio, noise)
     st = _stack(frames)
     n = st.shape[0]
     ph = np.asarray(phase, np.float32)
@@ -527,8 +538,8 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9) -> 
 
 
 def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
-                                sigma_px: float = 3.0, min_t: float = 5.0,
-                                max_s_px2: float = 4.0) -> tuple[np.ndarray | None, dict]:
+                                sigma_px: float = 3.0, min_t: float = 5.0, max_s_px2: float = 4.0,
+                                max_fit_px: int = 200_000) -> tuple[np.ndarray | None, dict]:
     """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
 
     Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
@@ -547,7 +558,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
       ``N phi`` and ``2 N phi``.
 
     Each effect is kept only when significant (t > ``min_t``; the texture also needs
-    ``0 < s2 <= max_s_px2``). Returns (the error map in projector px to subtract, or None when
+    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample). Returns (the error map in projector px to subtract, or None when
     neither is kept; {"psf_variance_px2": s2 or 0, "profile_error_px": rms of the periodic term or
     0}). The map is 0 where the 3 x 3 neighbourhood leaves ``mask``.
     """
@@ -560,12 +571,11 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     info = {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
     if m.sum() < 1000:
         return None, info
-    z = np.exp(1j * ph.astype(np.float32)).astype(np.complex64)
-    # k = grad(phi) without unwrapping, from the angle between the two neighbours (exact for k < pi/2)
+    # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact for k < pi/2)
     kx = np.zeros(ph.shape, np.float32)
     ky = np.zeros(ph.shape, np.float32)
-    kx[:, 1:-1] = 0.5 * np.angle(z[:, 2:] * np.conj(z[:, :-2]))
-    ky[1:-1] = 0.5 * np.angle(z[2:] * np.conj(z[:-2]))
+    kx[:, 1:-1] = 0.5 * wrap(ph[:, 2:] - ph[:, :-2])
+    ky[1:-1] = 0.5 * wrap(ph[2:] - ph[:-2])
     gx = np.zeros_like(a)
     gy = np.zeros_like(a)
     gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
@@ -574,18 +584,34 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     regs = [(kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * scale]
     for mult in (steps, 2 * steps):
         regs += [np.cos(mult * ph) * scale, np.sin(mult * ph) * scale]
-    w = m.astype(np.float32)
-    den = cv2.GaussianBlur(w, (0, 0), sigma_px)
-    inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
-
-    def highpass(x):
-        return x - cv2.GaussianBlur(np.where(m, x, 0).astype(np.float32), (0, 0), sigma_px) * inv
-
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-    r = highpass(u)
-    use = ok & (den > 0.5) & np.isfinite(r)
-    y = r[use].astype(np.float64)
-    X = np.column_stack([highpass(g)[use] for g in regs]).astype(np.float64)
+    # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
+    # with a margin of 4 sigma) until max_fit_px pixels are reached
+    h = ph.shape[0]
+    margin = int(np.ceil(4 * sigma_px))
+    band = 48
+    n_bands = max(1, min(int(np.ceil(max_fit_px / (band * ph.shape[1]))), h // (band + 2 * margin)))
+    starts = np.linspace(margin, max(h - band - margin, margin), n_bands).astype(int) if h > band + 2 * margin else [0]
+    ys, Xs = [], []
+    for r0 in starts:
+        a0, a1 = max(r0 - margin, 0), min(r0 + band + margin, h)
+        sl = slice(a0, a1)
+        mb = m[sl]
+        wb = mb.astype(np.float32)
+        den = cv2.GaussianBlur(wb, (0, 0), sigma_px)
+        inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
+
+        def highpass(x):
+            return x - cv2.GaussianBlur(np.where(mb, x, 0).astype(np.float32), (0, 0), sigma_px) * inv
+
+        r = highpass(u[sl])
+        use = ok[sl] & (den > 0.5) & np.isfinite(r)
+        use[: r0 - a0] = False
+        use[r0 - a0 + band:] = False
+        ys.append(r[use])
+        Xs.append(np.column_stack([highpass(g[sl])[use] for g in regs]))
+    y = np.concatenate(ys).astype(np.float64)
+    X = np.concatenate(Xs).astype(np.float64)
     # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
     med = np.median(y)
     keep = np.abs(y - med) < 5 * 1.4826 * (np.median(np.abs(y - med)) + 1e-12)

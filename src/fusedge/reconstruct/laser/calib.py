@@ -155,6 +155,11 @@ def laser_calibration_from_dict(obj, scan_dir: str | os.PathLike, path=None, *, 
         frames_raw = v.get("frames")
         if not isinstance(frames_raw, list) or not frames_raw:
             raise InputError(f"{where}.frames must be a non-empty list", path)
+        if len(frames_raw) < 2:
+            # one stripe is one profile, not a surface: the scan step, the surface between stripes
+            # and the view's registration all need consecutive frames
+            raise InputError(f"{where} ({folder or 'no folder'}) has 1 frame; a view needs at least 2 frames "
+                             f"of the sweeping stripe", path)
         frames = []
         for jf, f in enumerate(frames_raw):
             fw = f"{where}.frames[{jf}]"
