@@ -96,20 +96,20 @@ def block_dimensions_from_ends(views_mm: list, regs: list, steps: list, height_g
 
 
 # (label, seed, render keywords of fusedge.sim.laser.render_frame)
-SCENES = [
+SCENES = [  # the robustness cases first: a long run reported early (--report-only) covers them
     ("defaults (speckle 15 %, reflection 0.18)", 3, {}),
+    ("reflection as bright as the stripe", 9, dict(ghost=1.0)),
+    ("speckle 20 %, noise 4 GL", 7, dict(speckle=0.20, noise=4.0)),
+    ("saturated cores (peak 600)", 12, dict(peak=600.0)),
+    ("defocus sigma 2.2 px", 10, dict(stripe_sigma_px=2.2)),
+    ("defocus 1.8, speckle 20 %, reflection 0.5, peak 450", 14, dict(stripe_sigma_px=1.8, speckle=0.2, ghost=0.5,
+                                                                     peak=450.0)),
     ("defaults", 4, {}),
     ("speckle 5 %", 5, dict(speckle=0.05)),
     ("speckle 20 %", 6, dict(speckle=0.20)),
-    ("speckle 20 %, noise 4 GL", 7, dict(speckle=0.20, noise=4.0)),
     ("reflection 0.5", 8, dict(ghost=0.5)),
-    ("reflection as bright as the stripe", 9, dict(ghost=1.0)),
-    ("defocus sigma 2.2 px", 10, dict(stripe_sigma_px=2.2)),
     ("sharp stripe sigma 1.0 px", 11, dict(stripe_sigma_px=1.0)),
-    ("saturated cores (peak 600)", 12, dict(peak=600.0)),
     ("dim stripe (peak 120), noise 3 GL", 13, dict(peak=120.0, noise=3.0)),
-    ("defocus 1.8, speckle 20 %, reflection 0.5, peak 450", 14, dict(stripe_sigma_px=1.8, speckle=0.2, ghost=0.5,
-                                                                     peak=450.0)),
 ]
 
 
@@ -252,13 +252,27 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--reuse", action="store_true", help="Reuse scans already simulated in --out.")
     ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
     scenes = SCENES[: args.scenes]
-    rows = [run_seed(seed, args, root, kw, label) for label, seed, kw in scenes]
+    rows = []
+    done = {}
+    log = root / "rows.jsonl"
+    if args.report_only and log.is_file():
+        done = {r["seed"]: r for r in map(json.loads, log.read_text().splitlines())}
+    for label, seed, kw in scenes:
+        if args.report_only:
+            if seed in done:
+                rows.append(done[seed])
+            continue
+        rows.append(run_seed(seed, args, root, kw, label))
+        with open(log, "a") as f:  # one line per scene as it finishes (a long run can be reported early)
+            f.write(json.dumps(rows[-1], default=float) + "\n")
     L = [f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
          "", f"machine: {machine_line()}", ""] + table(rows, args, args.icp)
-    if args.compare_icp:
+    if args.compare_icp and not args.report_only:
         rows2 = [run_seed(seed, args, root, kw, label, icp=args.compare_icp) for label, seed, kw in scenes]
         L += ["", f"## The same scans with the final ICP ({args.compare_icp}, trimmed)", ""]
         L += table(rows2, args, args.compare_icp)

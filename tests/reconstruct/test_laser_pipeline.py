@@ -177,7 +177,13 @@ def test_paper2009_calibration_kind(scan, tmp_path):
              "views": [{"folder": v["folder"], "nominal_rotation_deg": v["nominal_rotation_deg"],
                         "frames": [{"file": fr["file"]} for fr in v["frames"]]} for v in laser["views"]]}
     (d / "paper.json").write_text(json.dumps(paper))
-    rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2)
+    # the orthographic model cannot register perspective views (below): the views then do not lie
+    # on view 0 (measured 0.29 mm point-to-plane RMS) and the scan is refused by default
+    from fusedge.errors import NothingFoundError
+
+    with pytest.raises(NothingFoundError, match="do not lie on view 0"):
+        reconstruct_laser(d, d / "paper.json", tmp_path / "p0", workers=2)
+    rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2, max_registration_rms_mm=0)
     assert rec.result["kind"] == "paper2009"
     H = rec.height_map.height_mm
     # Height of the top face: the mode of the height map (the top is its largest flat part).
@@ -247,3 +253,70 @@ def test_reflection_as_bright_as_the_stripe(tmp_path, cli):
     assert code == 3, err
     assert err.count("\n") == 1 and "Traceback" not in err and str(tmp_path / "s") in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_view_of_one_frame_is_a_one_line_input_error(scan, tmp_path, cli):
+    d, _, _ = scan
+    c = json.loads((d / "laser.json").read_text())
+    c["views"][1]["frames"] = c["views"][1]["frames"][40:41]
+    (tmp_path / "one.json").write_text(json.dumps(c))
+    code, out, err = cli("reconstruct", "laser", d, "--calib", tmp_path / "one.json", "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "views[1]" in err and "1 frame" in err and not (tmp_path / "o").exists()
+
+
+def test_cloud_carries_a_per_point_residual(scan, recon):
+    from scipy.interpolate import RegularGridInterpolator
+
+    d, b, _ = scan
+    raw = (d / "out" / "cloud.ply").read_bytes()
+    head, body = raw.split(b"end_header\n", 1)
+    assert b"property float residual_mm" in head
+    P = np.frombuffer(body, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("residual_mm", "<f4")])
+    assert len(P) == len(recon.cloud_mm)
+    # oracle: SciPy's linear grid interpolation of the height map at the points
+    hm = recon.height_map
+    h, w = hm.height_mm.shape
+    rows = hm.origin_xy_mm[1] - hm.pitch_mm * np.arange(h)  # decreasing y
+    cols = hm.origin_xy_mm[0] + hm.pitch_mm * np.arange(w)
+    f = RegularGridInterpolator((rows[::-1], cols), hm.height_mm[::-1], bounds_error=False, fill_value=np.nan)
+    ref = P["z"] - f(np.column_stack([P["y"], P["x"]]))
+    both = np.isfinite(ref) & np.isfinite(P["residual_mm"])
+    assert both.mean() > 0.9
+    np.testing.assert_allclose(P["residual_mm"][both], ref[both], atol=1e-4)
+    # on the top face the residual is the stripe noise (measured median |r| 0.01 mm); larger values
+    # sit on walls' edges, where the height map's cell mixes two heights
+    top = both & (P["z"] > b.height_mm - 1)
+    assert np.median(np.abs(P["residual_mm"][top])) < 0.03
+    r = recon.result["cloud"]["residual_mm"]
+    assert r["median_abs"] < 0.05 and r["n_unknown"] == int(np.isnan(P["residual_mm"]).sum())
+
+
+def test_views_that_do_not_agree_are_refused(scan, tmp_path):
+    from fusedge.errors import NothingFoundError
+
+    d, _, _ = scan
+    # the well-registered views of this scan leave 0.03-0.05 mm; a limit below that refuses them,
+    # naming the view and its residual
+    with pytest.raises(NothingFoundError, match=r"view1 0\.0\d\d mm > 0\.01 mm"):
+        reconstruct_laser(d, d / "laser.json", tmp_path / "o", workers=2, max_registration_rms_mm=0.01)
+    assert not (tmp_path / "o").exists()
+
+
+def test_too_coarse_a_scan_is_refused_not_silently_wrong(tmp_path, cli):
+    # a stripe every 5 mm: the top-face alignment cannot reach the truth (measured 0.8-1.7 deg and
+    # 0.6-2.1 mm off on the benchmark's block with 40 frames); the views then leave 0.4-0.5 mm of
+    # residual against view 0, so the scan is refused with that reason instead of a wrong model
+    b = make_block(1, **BLOCK)
+    truth = simulate_laser_scan(tmp_path / "s", seed=1, n_views=2, n_frames=21, image_size=(320, 240),
+                                y_range_mm=(-55, 50), block=b, field_mm=125)
+    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
+                         "--out", tmp_path / "o", "--json")
+    if code == 0:  # if it is accepted, it must be right to the coarse sampling's bound
+        v = json.loads(out)["views"][1]
+        ang, dist = _pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(truth["views"][1]["T_view0_from_view"]),
+                                at=(0, 0, b.height_mm / 2))
+        assert ang < 0.5 and dist < 1.0 and v["registration_rms_mm"] <= 0.15
+    else:
+        assert code == 3 and "do not lie on view 0" in err and err.count("\n") == 1
+        assert not (tmp_path / "o").exists()

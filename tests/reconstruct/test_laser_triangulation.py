@@ -20,7 +20,7 @@ from fusedge.types import Plane
 K = [[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]]
 
 
-def _write(tmp_path, obj, frames=("f0.png",)):
+def _write(tmp_path, obj, frames=("f0.png", "f1.png")):
     (tmp_path / "view0").mkdir(exist_ok=True)
     for f in frames:
         (tmp_path / "view0" / f).write_bytes(b"x")
@@ -33,16 +33,19 @@ def _good():
     return {"image_size": [640, 480], "K": K, "dist": [0, 0, 0, 0, 0],
             "platform_plane_cam": [0, -0.3746066, -0.9271839, -480.0],
             "views": [{"folder": "view0", "nominal_rotation_deg": 0,
-                       "frames": [{"file": "f0.png", "laser_plane_cam": [0, 0.8, 0.6, 300.0]}]}]}
+                       "frames": [{"file": "f0.png", "laser_plane_cam": [0, 0.8, 0.6, 300.0]},
+                                  {"file": "f1.png", "laser_plane_cam": [0, 0.8, 0.6, 301.0]}]}]}
 
 
 def test_read_good_and_bad(tmp_path):
     cal = read_laser_calibration(_write(tmp_path, _good()))
-    assert cal.kind == "sheet" and len(cal.views[0].frames) == 1
+    assert cal.kind == "sheet" and len(cal.views[0].frames) == 2
     bad_cases = [
         ("platform_plane_cam", [0, 0, 1.0, 480.0], "toward the camera"),
         ("platform_plane_cam", [0, 0, 2.0, -480.0], "unit"),
         ("views", [], "non-empty"),
+        ("views", [{"folder": "view0", "frames": [{"file": "f0.png", "laser_plane_cam": [0, 0.8, 0.6, 300.0]}]}],
+         "has 1 frame; a view needs at least 2 frames"),
         ("K", [[1, 0], [0, 1]], "shape"),
     ]
     for key, val, msg in bad_cases:

@@ -38,11 +38,13 @@ def reconstruct_laser_cmd(
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
+    max_registration_rms: float = typer.Option(0.15, "--max-registration-rms", help="Refuse (exit 3) when a registered view lies farther than this RMS (mm) from view 0 (0: off)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct the object of a laser-stripe scan into the platform frame of the first view."""
     rec = reconstruct_laser(scan_dir, calib, out, stripe_method=stripe, icp_method=icp, pitch_mm=pitch,
-                            platform_threshold_mm=platform_threshold, workers=workers)
+                            platform_threshold_mm=platform_threshold, workers=workers,
+                            max_registration_rms_mm=max_registration_rms)
     r = dict(rec.result)
     r["out_dir"] = str(out)
     emit(r, as_json, _human)

@@ -277,6 +277,20 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     return HeightMap(hgt[::-1].copy(), np.array([lo[0], lo[1] + (h - 1) * pitch_mm]), float(pitch_mm))
 
 
+def point_residuals(points_mm, hm: HeightMap) -> np.ndarray:
+    """(N,) float: each point's height minus the height map's (bilinear) at its (x, y), mm; NaN where
+    the map has no data around it. The per-point quality of the integrated cloud: ~the stripe noise
+    on a face, large on a wall's edge or on a stray point the integration outvoted."""
+    from scipy.ndimage import map_coordinates
+
+    P = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
+    x0, y0 = hm.origin_xy_mm
+    col = (P[:, 0] - x0) / hm.pitch_mm
+    row = (y0 - P[:, 1]) / hm.pitch_mm
+    h = map_coordinates(hm.height_mm, [row, col], order=1, mode="constant", cval=np.nan)
+    return P[:, 2] - h
+
+
 def mesh_from_height_map(hm: HeightMap):
     """Triangle mesh (``trimesh.Trimesh``) of the height map: two triangles per grid quad whose four
     corners all have a height."""

@@ -26,6 +26,7 @@ from fusedge.reconstruct.laser.integration import (
     log_edge_map,
     merge_views,
     mesh_from_height_map,
+    point_residuals,
     remove_platform,
 )
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
@@ -44,6 +45,9 @@ class LaserReconstruction:
         Each view's object points (platform removed), registered into view 0's platform frame.
     cloud_mm : ndarray (M, 3)
         The integrated (merged) object cloud.
+    residual_mm : ndarray (M,)
+        Per point of ``cloud_mm``: its height minus the height map's there (mm, NaN where the map
+        has none); written as the ``residual_mm`` property of ``cloud.ply``.
     height_map : HeightMap
     edges : ndarray (H, W) bool
         LoG edge map of the height map (same grid).
@@ -56,6 +60,7 @@ class LaserReconstruction:
     height_map: HeightMap
     edges: np.ndarray
     result: dict = field(default_factory=dict)
+    residual_mm: np.ndarray | None = None
 
 
 def _read_grey(path: Path) -> np.ndarray:
@@ -133,20 +138,31 @@ def scan_step(calib: LaserCalibration, view_index: int):
     return direction / np.linalg.norm(direction), float(np.median(steps))
 
 
-def _write_ply(path: Path, points: np.ndarray) -> None:
-    P = np.ascontiguousarray(points, dtype="<f4")
-    head = ("ply\nformat binary_little_endian 1.0\n"
-            f"element vertex {len(P)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+def _write_ply(path: Path, points: np.ndarray, residual_mm: np.ndarray | None = None) -> None:
+    names = ["x", "y", "z"] + ([] if residual_mm is None else ["residual_mm"])
+    P = np.zeros(len(points), dtype=[(n, "<f4") for n in names])
+    for i, n in enumerate(names[:3]):
+        P[n] = np.asarray(points)[:, i]
+    if residual_mm is not None:
+        P["residual_mm"] = residual_mm
+    head = ("ply\nformat binary_little_endian 1.0\n" f"element vertex {len(P)}\n"
+            + "".join(f"property float {n}\n" for n in names) + "end_header\n")
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(head.encode("ascii"))
             f.write(P.tobytes())
 
 
+def _nan_stat(f, a) -> float | None:
+    a = a[np.isfinite(a)]
+    return float(f(a)) if a.size else None
+
+
 def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str = "gaussian",
                       icp_method: str = "none", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
-                      voxel_mm: float = 0.5, workers: int | None = None) -> LaserReconstruction:
+                      voxel_mm: float = 0.5, workers: int | None = None,
+                      max_registration_rms_mm: float = 0.15) -> LaserReconstruction:
     """Reconstruct the object of a laser-stripe scan and (if ``out_dir``) write the outputs.
 
     Parameters
@@ -166,6 +182,10 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         Height-map grid pitch.
     platform_threshold_mm : float
         Points lower than this above the platform are platform and removed.
+    max_registration_rms_mm : float
+        A view whose registration residual (point-to-plane RMS against view 0 over their overlap)
+        exceeds this is not trusted: NothingFoundError naming the views (0 disables). Well
+        registered views of 250 frames leave ~0.05 mm (the stripe noise).
     """
     if stripe_method not in METHODS:
         raise InputError(f"unknown --stripe {stripe_method!r}; choose one of {', '.join(METHODS)}")
@@ -219,6 +239,12 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
+    bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
+           if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]
+    if bad:
+        raise NothingFoundError(f"{scan_dir}: the registered views do not lie on view 0 (residual "
+                                f"{', '.join(bad)} > {max_registration_rms_mm:g} mm): not trustworthy; too "
+                                f"few frames per view, or the part moved?")
     timing["registration_s"] = time.perf_counter() - t
 
     # 4. integration
@@ -239,6 +265,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
     t = time.perf_counter()
     edges = log_edge_map(hm)
     timing["edges_s"] = time.perf_counter() - t
+    residual = point_residuals(merged.points_mm, hm)
     timing["total_s"] = time.perf_counter() - t0
 
     views_info = []
@@ -275,7 +302,11 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         "platform_threshold_mm": platform_threshold_mm,
         "views": views_info,
         "cloud": {"n_points": int(len(merged.points_mm)), "n_overlap_merged": int(merged.n_overlap),
-                  "merge_radius_mm": merge_radius_mm},
+                  "merge_radius_mm": merge_radius_mm,
+                  "residual_mm": {"property": "residual_mm of cloud.ply: height minus the height map's",
+                                  "median_abs": _nan_stat(np.median, np.abs(residual)),
+                                  "p95_abs": _nan_stat(lambda a: np.percentile(a, 95), np.abs(residual)),
+                                  "n_unknown": int(np.isnan(residual).sum())}},
         "height_map": {"file": "height.tiff", "origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
                        "shape": list(hm.height_mm.shape), "n_valid": int(finite.sum()),
                        "max_height_mm": float(np.nanmax(hm.height_mm)) if finite.any() else None,
@@ -285,7 +316,7 @@ def reconstruct_laser(scan_dir, calib_path, out_dir=None, *, stripe_method: str 
         "edges": {"file": "edges.png", "method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
         "timing_s": timing,
     }
-    rec = LaserReconstruction(reg_views, merged.points_mm, hm, edges, result)
+    rec = LaserReconstruction(reg_views, merged.points_mm, hm, edges, result, residual)
     if out_dir is not None:
         write_outputs(rec, out_dir, [v.folder or f"view{k}" for k, v in enumerate(calib.views)])
     return rec
@@ -301,7 +332,7 @@ def write_outputs(rec: LaserReconstruction, out_dir, names: list[str]) -> dict:
     t = time.perf_counter()
     files = {"cloud": out / "cloud.ply", "height": out / "height.tiff", "mesh_ply": out / "mesh.ply",
              "mesh_stl": out / "mesh.stl", "edges": out / "edges.png", "result": out / "result.json"}
-    _write_ply(files["cloud"], rec.cloud_mm)
+    _write_ply(files["cloud"], rec.cloud_mm, rec.residual_mm)
     for name, V in zip(names, rec.views_mm):
         _write_ply(out / "views" / f"{Path(name).name or 'view'}.ply", V)
     with atomic_path(files["height"]) as tmp:
