@@ -166,3 +166,29 @@ def test_single_period_with_a_calibration_is_refused_with_what_a_metric_result_n
     assert code == 0, err
     r = json.loads(out)
     assert r["kind"] == "relative" and r["stats"]["unwrap_jumps"] == 0 and (tmp_path / "o" / "phase_unwrapped.tiff").exists()
+
+
+def test_cloud_ply_carries_the_depth_noise_of_each_point(cli, tmp_path):
+    import tifffile
+
+    from fusedge.io.clouds import read_cloud
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(3, **SCENE)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 0, err
+    raw = (tmp_path / "o" / "cloud.ply").read_bytes()
+    head, body = raw.split(b"end_header\n", 1)
+    assert b"property float sigma_mm" in head
+    P = np.frombuffer(body, dtype=[("xyz", "<f8", 3), ("s", "<f4")])
+    depth = tifffile.imread(tmp_path / "o" / "depth.tiff")
+    sigma = tifffile.imread(tmp_path / "o" / "depth_sigma.tiff")
+    ok = np.isfinite(depth)
+    # row-major valid pixels: the same order as depth.tiff, sigma_mm equal to depth_sigma.tiff there
+    np.testing.assert_array_equal(P["xyz"][:, 2], depth[ok].astype(np.float64))
+    np.testing.assert_array_equal(P["s"], sigma[ok])
+    assert np.all(np.isfinite(P["s"])) and np.all(P["s"] > 0)
+    # the project's cloud reader still reads the points (extra vertex properties are ignored)
+    np.testing.assert_allclose(read_cloud(tmp_path / "o" / "cloud.ply").points_mm, P["xyz"])

@@ -440,10 +440,17 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
     return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
 
 
-def _ply_bytes(points: np.ndarray) -> bytes:
+def _ply_bytes(points: np.ndarray, sigma_mm: np.ndarray | None = None) -> bytes:
+    """Binary PLY: double x y z (camera frame, mm) and, when given, float sigma_mm (depth noise)."""
     head = ("ply\nformat binary_little_endian 1.0\ncomment fusedge reconstruct fringe, camera frame, mm\n"
-            f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
-    return head.encode("ascii") + np.ascontiguousarray(points, dtype="<f8").tobytes()
+            f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
+            + ("property float sigma_mm\n" if sigma_mm is not None else "") + "end_header\n")
+    if sigma_mm is None:
+        return head.encode("ascii") + np.ascontiguousarray(points, dtype="<f8").tobytes()
+    rec = np.empty(len(points), dtype=[("xyz", "<f8", 3), ("s", "<f4")])
+    rec["xyz"] = points
+    rec["s"] = sigma_mm
+    return head.encode("ascii") + rec.tobytes()
 
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
@@ -454,9 +461,10 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    pts, _ = rec.cloud_mm()
+    pts, idx = rec.cloud_mm()
+    sig = None if rec.depth_sigma_mm is None else rec.depth_sigma_mm.ravel()[idx]
     with atomic_path(out / "cloud.ply") as tmp:
-        tmp.write_bytes(_ply_bytes(pts))
+        tmp.write_bytes(_ply_bytes(pts, sig))
     paths["cloud"] = out / "cloud.ply"
     with atomic_path(out / "depth.tiff") as tmp:
         tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
