@@ -37,7 +37,8 @@ def _bound_mm(sim, rec, cal):
     d2 = triangulate_fast(rec.rays[0], rec.rays[1], rec.decoded.coordinate_px + 0.5, projector=cal.projector,
                           axis=cal.axis)
     dzdu = np.abs(d2 - rec.depth_mm) / 0.5
-    return np.sqrt(2 / n) * sig_i / rec.decoded.modulation * p / (2 * np.pi) * dzdu
+    with np.errstate(divide="ignore", invalid="ignore"):  # B = 0 in shadows: no bound there
+        return np.sqrt(2 / n) * sig_i / rec.decoded.modulation * p / (2 * np.pi) * dzdu
 
 
 @pytest.mark.parametrize("n", [4, 6, 8])
