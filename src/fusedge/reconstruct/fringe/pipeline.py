@@ -210,7 +210,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
     sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                                None if est is None else est[1])
+                                None if est is None else est[1], saturation_level=saturation_level,
+                                keep=mask & ~sat)
     if edge_px > 0:
         disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         if max_curvature_sigma > 0:
@@ -269,14 +270,18 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
     return round(g, 3), h.noise_gl
 
 
-def _phase_sigma(stack, phase, modulation, mask, other_noise=None) -> tuple[np.ndarray, float]:
-    """Per-pixel phase noise ``sqrt(2/N) sigma_I / B`` of one period and the median camera noise.
+def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
+                 keep=None) -> tuple[np.ndarray, float]:
+    """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
-    ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`), pooled with
-    ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or 5 (no
-    residual) from Immerkaer's fast noise estimate on the first frame (one number).
+    ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
+    pooled with ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or
+    5 (no residual) from Immerkaer's fast noise estimate on the first frame (one number). ``K`` is
+    the number of frames the pixel's phase was fitted to: N, or its unsaturated frames where some
+    reached ``saturation_level``. The map covers ``keep`` (default ``mask``), NaN elsewhere.
     """
     n = stack.shape[0]
+    keep = mask if keep is None else keep
     noise = fringe_harmonics(stack, phase, modulation, mask, step=2, window_px=5).noise_gl
     if noise is not None and other_noise is not None:
         noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
@@ -291,9 +296,10 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None) -> tuple[np.n
         noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
             else np.float32(np.nan)
     med = float(np.median(noise[mask][::7])) if np.ndim(noise) and mask.any() else float(noise)
+    k = np.float32(n) if saturation_level is None else np.maximum((stack < saturation_level).sum(axis=0), 3).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sigma = (np.float32(np.sqrt(2.0 / n)) * noise / modulation).astype(np.float32)
-    return np.where(mask, sigma, np.float32(np.nan)), med
+        sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
+    return np.where(keep, sigma, np.float32(np.nan)), med
 
 
 def _read_frame(path: Path) -> np.ndarray:
@@ -413,7 +419,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
-             "depth_sigma_median_mm": float(np.median(sigma_mm[good][::7])) if n else float("nan"),
+             "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
 
@@ -547,7 +553,8 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
     if not mask.any():
         raise NothingFoundError("no region of the image has usable fringes (modulation below "
                                 f"{min_modulation:g} GL or phase breaking everywhere)")
-    sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1])
+    sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1],
+                                saturation_level=saturation_level, keep=mask)
     rows, cols = np.nonzero(mask)
     u = sp.phase[mask].astype(np.float64)
     A = np.column_stack([np.ones(u.size), cols, rows]).astype(np.float64)
