@@ -272,7 +272,11 @@ def main() -> None:
         with open(log, "a") as f:  # one line per scene as it finishes (a long run can be reported early)
             f.write(json.dumps(rows[-1], default=float) + "\n")
     L = [f"# fusedge reconstruct laser benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
-         "", f"machine: {machine_line()}", ""] + table(rows, args, args.icp)
+         "", f"machine: {machine_line()}", ""]
+    if len(rows) < len(scenes):
+        L += [f"**{len(rows)} of the {len(scenes)} scenes** (the rest had not finished when this report was written: "
+              f"--report-only)", ""]
+    L += table(rows, args, args.icp)
     if args.compare_icp and not args.report_only:
         rows2 = [run_seed(seed, args, root, kw, label, icp=args.compare_icp) for label, seed, kw in scenes]
         L += ["", f"## The same scans with the final ICP ({args.compare_icp}, trimmed)", ""]
