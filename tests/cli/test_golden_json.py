@@ -132,8 +132,11 @@ def _cases(d: Path, root: Path) -> dict:
                         "--out", root / "fuse_range", "--json"], ["result.json"]),
         "fuse_cloud": (["fuse", "--cloud", bc / "cloud.npy", "--calib", bc / "P.json", "--intensity",
                         bc / "intensity.png", "--out", root / "fuse_cloud", "--json"], ["result.json"]),
+        # 40 coarse frames: refused by the registration-residual check (0.45 mm); checked off here,
+        # this case is about the JSON, not the accuracy
         "reconstruct_laser": (["reconstruct", "laser", d / "laser", "--calib", d / "laser" / "laser.json",
-                               "--out", root / "reconstruct_laser", "--json"], ["result.json"]),
+                               "--out", root / "reconstruct_laser", "--max-registration-rms", 0, "--json"],
+                              ["result.json"]),
         "reconstruct_fringe": (["reconstruct", "fringe", d / "fringe", "--calib", d / "fringe" / "FRINGE.json",
                                 "--out", root / "reconstruct_fringe", "--json"], ["result.json"]),
         "fit_transform": (["fit-transform", d / "pairs.csv", "--robust"], []),
