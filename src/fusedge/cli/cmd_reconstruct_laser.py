@@ -23,6 +23,7 @@ def reconstruct_laser_cmd(
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
     max_registration_rms: float = typer.Option(0.15, "--max-registration-rms", help="Refuse (exit 3) when a registered view lies farther than this RMS (mm) from view 0 (0: off)."),
+    report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Reconstruct the object of a laser-stripe scan into the platform frame of the first view."""
@@ -32,4 +33,8 @@ def reconstruct_laser_cmd(
     rec = reconstruct_laser_files(scan_dir, calib, out, stripe_method=stripe, icp_method=icp, pitch_mm=pitch,
                                   platform_threshold_mm=platform_threshold, workers=workers,
                                   max_registration_rms_mm=max_registration_rms)
+    if report:
+        from fusedge.report.html import write_report
+
+        write_report(out)
     emit({**rec.result, "out_dir": str(out)}, as_json, laser_summary)
