@@ -44,6 +44,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     from fusedge.reconstruct.fringe.calib import read_fringe_calibration
     from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
     from fusedge.report.fringe import fringe_result
+    from fusedge.report.schema import Timer
 
     if unwrap not in UNWRAP_METHODS:
         raise InputError(f"`unwrap` must be {', '.join(UNWRAP_METHODS[:-1])} or {UNWRAP_METHODS[-1]}, got {unwrap!r}")
@@ -51,34 +52,37 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         raise InputError(f"`max_order_residual` must be in (0, 0.5], got {max_order_residual}")
     if min_modulation < 0 or edge_px < 0:
         raise InputError("`min_modulation` and `edge_px` must be >= 0")
-    t0 = time.perf_counter()
-    cal = read_fringe_calibration(calib)
-    stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
-    ref = None
-    if cal.kind == "reference_plane":
-        ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
+    timer = Timer()
+    with timer.stage("read"):
+        cal = read_fringe_calibration(calib)
+        stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
+        ref = None
+        if cal.kind == "reference_plane":
+            ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
     dtype = next(iter(stacks.values())).dtype
     scale = 257.0 if dtype.itemsize == 2 else 1.0
     if unwrap == "spatial":
-        from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative, write_relative_outputs
-        from fusedge.report.fringe import relative_result
+        from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
 
         fine = min(stacks)
-        rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
-                                          min_modulation=min_modulation * scale, edge_px=edge_px)
-        files = {} if out_dir is None else write_relative_outputs(rel, out_dir, dtype=dtype)
-        return relative_result(rel, [f.file for f in cal.periods()[fine]], files, out_dir,
-                               time_s=time.perf_counter() - t0)
+        with timer.stage("unwrap"):
+            rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
+                                              min_modulation=min_modulation * scale, edge_px=edge_px)
+        return _relative_outputs(rel, [f.file for f in cal.periods()[fine]], out_dir, dtype, timer)
     try:
         rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
                                  min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
                                  method=unwrap, edge_px=edge_px)
     except InputError as e:
         raise InputError(str(e), calib) from None
+    timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
+    timing = timer.ms()
     files = {}
     if out_dir is not None:
+        tic = time.perf_counter()
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
-    return fringe_result(rec, cal, files, out_dir, time_s=time.perf_counter() - t0)
+        timing["write"] = 1e3 * (time.perf_counter() - tic)
+    return fringe_result(rec, cal, files, out_dir, timing=timing)
 
 
 def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike | None = None, *,
@@ -100,18 +104,32 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         Projector gamma; default estimated from the frames (N >= 4).
     min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
     """
-    from fusedge.reconstruct.fringe.pipeline import (load_relative_frames, reconstruct_fringe_relative,
-                                                    write_relative_outputs)
-    from fusedge.report.fringe import relative_result
+    from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
+    from fusedge.report.schema import Timer
 
     if gamma is not None and not gamma > 0:
         raise InputError(f"`gamma` must be a positive number, got {gamma}")
     if min_modulation < 0 or edge_px < 0:
         raise InputError("`min_modulation` and `edge_px` must be >= 0")
-    t0 = time.perf_counter()
-    st, sat, names = load_relative_frames(frames_dir, pattern)
+    timer = Timer()
+    with timer.stage("read"):
+        st, sat, names = load_relative_frames(frames_dir, pattern)
     scale = 257.0 if st.dtype.itemsize == 2 else 1.0
-    rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat, min_modulation=min_modulation * scale,
-                                      edge_px=edge_px)
-    files = {} if out_dir is None else write_relative_outputs(rel, out_dir, dtype=st.dtype)
-    return relative_result(rel, names, files, out_dir, time_s=time.perf_counter() - t0)
+    with timer.stage("unwrap"):
+        rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
+                                          min_modulation=min_modulation * scale, edge_px=edge_px)
+    return _relative_outputs(rel, names, out_dir, st.dtype, timer)
+
+
+def _relative_outputs(rel, frames: list[str], out_dir, dtype, timer) -> dict:
+    """The relative result's files (with ``out_dir``) and result dict, timed in the one convention."""
+    from fusedge.reconstruct.fringe.pipeline import write_relative_outputs
+    from fusedge.report.fringe import relative_result
+
+    timing = timer.ms()
+    files = {}
+    if out_dir is not None:
+        tic = time.perf_counter()
+        files = write_relative_outputs(rel, out_dir, dtype=dtype)
+        timing["write"] = 1e3 * (time.perf_counter() - tic)
+    return relative_result(rel, frames, files, out_dir, timing=timing)

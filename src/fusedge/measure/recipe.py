@@ -230,12 +230,29 @@ def read_recipe(path: str | os.PathLike) -> Recipe:
     return parse_recipe(text, p)
 
 
+def _verdict_of(f) -> str | None:
+    """A feature's verdict: its own ``verdict`` (measure) or its ``quality.verdict`` (fuse)."""
+    if not isinstance(f, dict):
+        return None
+    q = f.get("quality")
+    return f.get("verdict") or (q.get("verdict") if isinstance(q, dict) else None)
+
+
 def quality_verdict(*features) -> str | None:
-    """The worst ``quality.verdict`` of the features that have one (ok < doubtful < failed)."""
+    """The worst verdict of the features that have one (ok < doubtful < failed)."""
     order = {"ok": 0, "doubtful": 1, "failed": 2}
-    vs = [f["quality"]["verdict"] for f in features if isinstance(f, dict) and isinstance(f.get("quality"), dict)
-          and "verdict" in f["quality"]]
+    vs = [v for v in map(_verdict_of, features) if v is not None]
     return max(vs, key=lambda v: order.get(v, 1)) if vs else None
+
+
+def doubt_reason(*features) -> str | None:
+    """Why the features are not trusted (their ``doubtful_because`` lists), or None."""
+    why = []
+    for f in features:
+        if isinstance(f, dict) and _verdict_of(f) not in (None, "ok"):
+            q = f.get("quality") if isinstance(f.get("quality"), dict) else {}
+            why += list(f.get("doubtful_because") or q.get("doubtful_because") or [])
+    return ("doubtful: " + "; ".join(dict.fromkeys(why))) if why else None
 
 
 def judge(ch: Characteristic, measured_mm: float | None, *, uncertainty_mm=None, quality=None, reason=None) -> dict:
@@ -297,7 +314,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
             continue
         mh = measured[m]
         out_h.append({**judge(h, float(mh["diameter_mm"]), uncertainty_mm=mh.get("sigma_diameter_mm"),
-                              quality=quality_verdict(mh)), "measured_hole": m})
+                              quality=quality_verdict(mh), reason=doubt_reason(mh)),
+                      "measured_hole": m})
     id_to_measured = {h.id: assign.get(k) for k, h in enumerate(recipe.holes)}
     lines = result.get("lines", [])
     out_c = []
@@ -310,7 +328,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
             continue
         cd = match[0]
         feats = [cd, measured[hi] if hi < len(measured) else None, lines[c.line] if c.line < len(lines) else None]
-        out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=cd.get("sigma_mm"), quality=quality_verdict(*feats)))
+        out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=cd.get("sigma_mm"), quality=quality_verdict(*feats),
+                           reason=doubt_reason(*feats)))
     for x in out_h:
         _legacy_keys(x, "diameter_mm")
     for x in out_c:

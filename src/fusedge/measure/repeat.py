@@ -14,6 +14,7 @@ import numpy as np
 
 from fusedge.errors import NothingFoundError
 from fusedge.measure.bounds import cd_crb_mm, diameter_crb_mm, edge_position_crb_px
+from fusedge.types import SCHEMA_VERSION
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def repeat_stats(results: list[dict], *, truth: dict | None = None, crb: dict | 
             feats.append(FeatureStats(f"H{i} diameter", np.array(diam[i]), true_d[i], crb.get(("D", i))))
         if cds[i]:
             feats.append(FeatureStats(f"CD H{i}-L0", np.array(cds[i]), true_cd.get((i, 0)), crb.get(("CD", i))))
-    return {"schema_version": 1, "units": "mm", "n_runs": len(results), "missed_detections": missed,
+    return {"schema_version": SCHEMA_VERSION, "units": "mm", "n_runs": len(results), "missed_detections": missed,
             "features": [f.to_dict() for f in feats]}
 
 
@@ -131,8 +132,9 @@ def sim_crb(truth: dict, result: dict) -> dict:
     return out
 
 
-def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, progress=None):
-    """Measure ``runs`` simulated captures of one geometry (noise_seed = 0..runs-1)."""
+def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, progress=None, **scene_kw):
+    """Measure ``runs`` simulated captures of one geometry (noise_seed = 1000..1000 + runs - 1);
+    ``scene_kw`` (background, backlight, side_face, overrides) go to the simulator."""
     from fusedge.geometry.camera import Camera
     from fusedge.io.calibration import camera_from_dict
     from fusedge.measure.pipeline import measure_part
@@ -140,7 +142,7 @@ def simulated_runs(seed: int, runs: int, *, texture: str, image_size, config, pr
 
     results, truth = [], None
     for k in range(runs):
-        scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k)
+        scene = simulate_plate(seed, texture=texture, image_size=tuple(image_size), noise_seed=1000 + k, **scene_kw)
         cam: Camera = camera_from_dict(_plain(scene.calib))
         if truth is None:
             truth = _plain(scene.truth)

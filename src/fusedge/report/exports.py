@@ -213,6 +213,7 @@ def recipe_lines(block: dict) -> list[str]:
         tol = f"+- {hi}" if lo == -hi else f"{hi:+}/{lo:+}"
         m = c["reason"] if c["measured_mm"] is None else f"{c['measured_mm']:.4f} mm"
         d = "D " if c["char_type"] == "diameter" else ""
-        lines.append(f"  recipe {c['id']}: {d}{c['nominal_mm']} {tol} mm -> {m} {c['status'].upper()}")
+        word = "FAIL (doubtful)" if c["status"] == "doubtful" else c["status"].upper()
+        lines.append(f"  recipe {c['id']}: {d}{c['nominal_mm']} {tol} mm -> {m} {word}")
     lines.append(f"  recipe: {'PASS' if block['pass'] else 'FAIL'}")
     return lines

@@ -45,6 +45,14 @@ def write_measure_outputs(out_dir: str | os.PathLike, result: dict, m, image, ca
     return files
 
 
+def _flag(feature: dict) -> str:
+    """`  DOUBTFUL: reasons` for a feature whose verdict is doubtful, else nothing."""
+    if feature.get("verdict") != "doubtful":
+        return ""
+    why = feature.get("quality", {}).get("doubtful_because") or feature.get("doubtful_because") or []
+    return "  DOUBTFUL: " + "; ".join(why)
+
+
 def summary_text(result: dict, out_dir=None) -> str:
     """The human summary `fusedge measure` prints."""
     t = result["timing_ms"]
@@ -54,13 +62,16 @@ def summary_text(result: dict, out_dir=None) -> str:
         c = h["center_mm"]
         lines.append(f"  H{i}  D = {h['diameter_mm']:.4f} mm (+-{1e3 * h['sigma_diameter_mm']:.2f} um)  centre "
                      f"({c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}) mm  rms {1e3 * h['fit_rms_mm']:.2f} um  "
-                     f"n = {h['n_edge_points']}")
+                     f"n = {h['n_edge_points']}{_flag(h)}")
     for j, ln in enumerate(result["lines"]):
         lines.append(f"  L{j}  boundary, rms {1e3 * ln['fit_rms_mm']:.2f} um, n = {ln['n_edge_points']}, "
-                     f"length {ln['length_mm']:.1f} mm")
+                     f"length {ln['length_mm']:.1f} mm{_flag(ln)}")
     for k, cd in enumerate(result["critical_dimensions"]):
         lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
-                     f"(+-{1e3 * cd['sigma_mm']:.2f} um)")
+                     f"(+-{1e3 * cd['sigma_mm']:.2f} um){_flag(cd)}")
+    n_doubt = sum(f.get("verdict") == "doubtful" for f in result["holes"] + result["lines"])
+    if n_doubt:
+        lines.append(f"  {n_doubt} feature(s) DOUBTFUL: their values are not trustworthy (quality in result.json)")
     if "recipe" in result:
         from fusedge.report.exports import recipe_lines
 

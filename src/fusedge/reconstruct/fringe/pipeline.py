@@ -99,6 +99,11 @@ class FringeReconstruction:
         z = self.depth_mm.astype(np.float64)
         return np.stack([self.rays[0] * z, self.rays[1] * z, z], axis=-1)
 
+    def to_dict(self) -> dict:
+        """The counts and timings (``stats``) and the depth range of the valid pixels (mm)."""
+        d = self.depth_mm[np.isfinite(self.depth_mm)]
+        return {"stats": dict(self.stats), "depth_min_mm": float(d.min()), "depth_max_mm": float(d.max())}
+
     def cloud_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Valid points only: ((N, 3) float64 mm in row-major pixel order, (N,) flat pixel index)."""
         idx = np.flatnonzero(self.mask)
@@ -303,15 +308,11 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
 
 
 def _read_frame(path: Path) -> np.ndarray:
+    from fusedge.io.images import read_image
+
     if not path.exists():
         raise InputError("fringe frame not found", path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError("not a readable image", path)
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[:, :, :3]
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    img = read_image(path)
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         raise InputError(f"unsupported pixel type {img.dtype}", path)
     return img
@@ -446,32 +447,20 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
     return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
 
 
-def _ply_bytes(points: np.ndarray, sigma_mm: np.ndarray | None = None) -> bytes:
-    """Binary PLY: double x y z (camera frame, mm) and, when given, float sigma_mm (depth noise)."""
-    head = ("ply\nformat binary_little_endian 1.0\ncomment fusedge reconstruct fringe, camera frame, mm\n"
-            f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
-            + ("property float sigma_mm\n" if sigma_mm is not None else "") + "end_header\n")
-    if sigma_mm is None:
-        return head.encode("ascii") + np.ascontiguousarray(points, dtype="<f8").tobytes()
-    rec = np.empty(len(points), dtype=[("xyz", "<f8", 3), ("s", "<f4")])
-    rec["xyz"] = points
-    rec["s"] = sigma_mm
-    return head.encode("ascii") + rec.tobytes()
-
-
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
     """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
     atomically."""
     import tifffile
 
+    from fusedge.io import write_cloud_ply
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     pts, idx = rec.cloud_mm()
-    sig = None if rec.depth_sigma_mm is None else rec.depth_sigma_mm.ravel()[idx]
-    with atomic_path(out / "cloud.ply") as tmp:
-        tmp.write_bytes(_ply_bytes(pts, sig))
-    paths["cloud"] = out / "cloud.ply"
+    scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
+    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
+                                     scalars=scalars)
     with atomic_path(out / "depth.tiff") as tmp:
         tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
     paths["depth"] = out / "depth.tiff"
@@ -534,7 +523,6 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
     (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4).
     Raises NothingFoundError when no region is left.
     """
-    t0 = time.perf_counter()
     st = np.asarray(frames)
     est = None
     if gamma is None:
@@ -567,8 +555,7 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
              "n_saturated": int(w.saturated.sum()), "n_recovered": int(w.recovered.sum()), "gamma": gamma,
              "gamma_estimated": est is not None, "noise_gl": noise,
              "phase_sigma_median_rad": float(np.nanmedian(sigma)), "carrier_plane_rad_per_px": [float(coef[1]),
-                                                                                               float(coef[2])],
-             "time_s": time.perf_counter() - t0}
+                                                                                               float(coef[2])]}
     return RelativeFringe(wrapped=w.phase, unwrapped=sp.phase, relative=rel, modulation=w.modulation, texture=w.mean,
                           phase_sigma=sigma, mask=mask, labels=sp.labels, stats=stats)
 
