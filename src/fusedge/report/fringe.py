@@ -6,7 +6,10 @@ from pathlib import Path
 
 from fusedge.types import SCHEMA_VERSION
 
-__all__ = ["fringe_result", "fringe_summary"]
+__all__ = ["fringe_result", "fringe_summary", "relative_result", "relative_summary", "METRIC_NEEDS"]
+
+METRIC_NEEDS = ("a metric cloud needs a FRINGE.json (--calib: camera and projector calibration, frames) and "
+                "absolute phase: a period >= the projector's range, or two or more periods")
 
 
 def fringe_result(rec, cal, files: dict, out_dir=None, *, timing: dict) -> dict:
@@ -37,5 +40,45 @@ def fringe_summary(r: dict) -> str:
              f"saturated: {s['n_recovered']} recovered from their unsaturated frames, {s['n_saturated']} masked; "
              f"{s['n_discontinuity']} masked at depth steps; "
              f"time {t['total'] / 1e3:.2f} s (decode {t['decode'] / 1e3:.2f} s, geometry {t['geometry'] / 1e3:.2f} s)"]
+    if "noise_gl" in s:
+        g = s.get("gamma")
+        lines.append(f"gamma {'linear' if g is None else f'{g:g}'}"
+                     f"{' (estimated from the captures)' if s.get('gamma_estimated') else ''}; camera noise "
+                     f"{s['noise_gl']:.2f} GL; depth noise median {1000 * s['depth_sigma_median_mm']:.2f} um "
+                     f"(depth_sigma.tiff)")
+    lines += [f"wrote {p}" for p in r["files"].values()]
+    return "\n".join(lines)
+
+
+def relative_result(rel, frames: list[str], files: dict, out_dir=None, *, timing: dict) -> dict:
+    """The result dict of a :class:`~fusedge.reconstruct.fringe.pipeline.RelativeFringe`; with
+    ``out_dir``, also written there as ``result.json`` (listed in ``files``)."""
+    v = rel.relative[rel.mask]
+    files = dict(files)
+    if out_dir is not None:
+        files["result"] = Path(out_dir) / "result.json"
+    h, w = rel.mask.shape
+    result = {"schema_version": SCHEMA_VERSION, "kind": "relative", "steps": len(frames), "frames": list(frames),
+              "image_size": [int(w), int(h)], "stats": rel.stats, "relative_min_rad": float(v.min()),
+              "relative_max_rad": float(v.max()), "metric_needs": METRIC_NEEDS,
+              "files": {k: str(p) for k, p in files.items()}, "timing_ms": dict(timing)}
+    if out_dir is not None:
+        from fusedge.io import write_json_atomic
+
+        write_json_atomic(files["result"], result)
+    return result
+
+
+def relative_summary(r: dict) -> str:
+    """The human summary of a relative (one uncalibrated period) fringe result."""
+    s = r["stats"]
+    g = s.get("gamma")
+    lines = [f"fringe phase, one period, {r['steps']} steps, spatially unwrapped (relative, no metric model): "
+             f"{s['n_pixels']} px ({100 * s['valid_fraction']:.1f} % of {r['image_size'][0]} x {r['image_size'][1]}) "
+             f"in {s['n_regions']} region(s), {s['unwrap_jumps']} 2-pi jump(s) left inside regions",
+             f"relative height {r['relative_min_rad']:.2f} .. {r['relative_max_rad']:.2f} rad (phase minus its best "
+             f"plane; scale and sign need a calibration); gamma {'linear' if g is None else f'{g:g}'}"
+             f"{' (estimated)' if s['gamma_estimated'] else ''}; phase noise median {s['phase_sigma_median_rad']:.4f} rad",
+             f"relative result only: {r['metric_needs']}"]
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)

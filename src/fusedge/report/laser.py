@@ -38,7 +38,8 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     result = laser_result(rec)
     files = {"cloud": out / "cloud.ply", "height": out / "height.tiff", "mesh_ply": out / "mesh.ply",
              "mesh_stl": out / "mesh.stl", "edges": out / "edges.png", "result": out / "result.json"}
-    write_cloud_ply(files["cloud"], rec.cloud_mm, dtype=np.float32)
+    write_cloud_ply(files["cloud"], rec.cloud_mm, dtype=np.float32,
+                    scalars=None if rec.residual_mm is None else {"residual_mm": rec.residual_mm})
     for name, V in zip(names, rec.views_mm):
         write_cloud_ply(out / "views" / f"{Path(name).name or 'view'}.ply", V, dtype=np.float32)
     with atomic_path(files["height"]) as tmp:

@@ -8,6 +8,7 @@ and ``calib.json`` atomically.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +19,9 @@ import numpy as np
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import atomic_path, write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
-from fusedge.reconstruct.fringe.phase import gamma_phase_error, quality_mask, temporal_unwrap, wrapped_phase
+from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
+                                             phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
+                                             systematic_coordinate_error, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -36,6 +39,13 @@ class DecodedFringes:
     saturated, discontinuity : bool
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
+    phase_sigma : float32, estimated phase noise of the finest period (rad):
+        ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
+    gamma : float or None, projector gamma compensated (given or estimated)
+    gamma_estimated : bool, gamma estimated from the captures' 2nd harmonic (none in the calibration)
+    noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
+    psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
+    profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
     """
 
     coordinate_px: np.ndarray
@@ -47,6 +57,12 @@ class DecodedFringes:
     discontinuity: np.ndarray
     method: str
     recovered: np.ndarray | None = None
+    phase_sigma: np.ndarray | None = None
+    gamma: float | None = None
+    gamma_estimated: bool = False
+    noise_gl: float = float("nan")
+    psf_variance_px2: float = 0.0
+    profile_error_px: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -62,12 +78,16 @@ class FringeReconstruction:
     decoded : DecodedFringes
     stats : dict
         Counts and timings (s).
+    depth_sigma_mm : ndarray (H, W) float32 or None
+        Estimated depth noise of each pixel (mm): the phase noise ``decoded.phase_sigma`` through
+        the finest period and the triangulation (``|dZ/du_p|``), NaN where masked.
     """
 
     depth_mm: np.ndarray
     rays: np.ndarray
     decoded: DecodedFringes
     stats: dict = field(default_factory=dict)
+    depth_sigma_mm: np.ndarray | None = None
 
     @property
     def mask(self) -> np.ndarray:
@@ -109,7 +129,7 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
         else:
             g[:, 1:] = np.maximum(g[:, 1:], d)
             g[:, :-1] = np.maximum(g[:, :-1], d)
-    typical = np.median(g[use]) if use.any() else 0.0
+    typical = np.median(g[use][::7]) if use.any() else 0.0  # a subsample gives the median to < 1 %
     # a jump, or a masked neighbour (the other side of a step is often shadowed or inconsistent)
     jump = (g > jump_factor * max(typical, 0.05)) | ~valid
     k = 2 * edge_px + 1
@@ -121,7 +141,8 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
-                   edge_px: int = 1) -> DecodedFringes:
+                   edge_px: int = 1, texture_correction: bool = True,
+                   max_curvature_sigma: float = 6.0) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -143,6 +164,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         depth step; pixels within ``edge_px`` (chessboard distance) of a step or of a masked pixel
         are masked too, which removes the mixed pixels whose blur footprint straddles the step
         (0 disables).
+    max_curvature_sigma : float
+        Mixed pixels: a coordinate whose second difference exceeds this many of its own noise
+        standard deviations (``sqrt(6) sigma_u``) is masked with its ``edge_px`` neighbours (0: off).
+    texture_correction : bool
+        Remove the phase error of albedo edges seen through the camera PSF from the finest period
+        and the residual periodic error of a non-sinusoidal fringe
+        (:func:`~fusedge.reconstruct.fringe.phase.systematic_coordinate_error`, fitted from the capture).
+    gamma : None
+        Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -152,6 +182,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     phases = {}
     sat = None
     finest = min(stacks)
+    psf_s2 = profile_px = 0.0
+    est = None
+    if gamma is None:
+        est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
+        gamma = est[0]
     for p, st in stacks.items():
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
@@ -163,23 +198,113 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
-            mod, tex = w.modulation, w.mean
+            mod, tex, ph_fine = w.modulation, w.mean, w.phase
+            tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    if texture_correction:
+        # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
+        good = tex_good & (un.order_residual <= max_order_residual)
+        err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
+                                                steps=stacks[finest].shape[0])
+        psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
+        if err is not None:
+            un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
     # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
     # fibre) is not a depth step, so its neighbours are kept
     mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
+    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
+                                None if est is None else est[1], saturation_level=saturation_level,
+                                keep=mask & ~sat)
     if edge_px > 0:
         disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
+        if max_curvature_sigma > 0:
+            disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
+                           max_curvature_sigma, edge_px)
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
+    sigma = np.where(mask, sigma, np.float32(np.nan))
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask)
+                          recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          noise_gl=noise, psf_variance_px2=psf_s2,
+                          profile_error_px=profile_px)
+
+
+def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
+    """Pixels whose coordinate bends more than ``factor`` x its noise allows (second difference
+    along x or y beyond ``factor sqrt(6) sigma_u``), and their ``edge_px`` neighbours: mixed pixels
+    at a hole's rim or a wall, whose blur footprint takes in a sliver of a surface at another depth
+    but whose coordinate jump is too small for the jump test."""
+    c = np.where(valid, coord, np.float32(np.nan))
+    d2 = np.zeros(c.shape, np.float32)
+    d2[:, 1:-1] = np.abs(c[:, 2:] - 2 * c[:, 1:-1] + c[:, :-2])
+    d2[1:-1] = np.maximum(d2[1:-1], np.abs(c[2:] - 2 * c[1:-1] + c[:-2]))
+    lim = np.float32(factor * np.sqrt(6.0)) * np.where(np.isfinite(sigma_u), sigma_u, np.float32(np.inf))
+    bad = np.nan_to_num(d2, nan=0.0) > lim
+    k = 2 * edge_px + 1
+    bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return bad & valid
+
+
+def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
+    """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
+    the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
+    N >= 4. Also returns that period's camera-noise map (or None)."""
+    usable = [p for p, st in stacks.items() if st.shape[0] >= 4]
+    if not usable:
+        return None, None
+    p = max(usable)
+    w = wrapped_phase(stacks[p], saturation_level=saturation_level)
+    m = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
+    phase, g = w.phase, 1.0
+    # the gamma error of the raw phase biases cos 2 phi (2.6 reads as 2.43): re-estimate on the
+    # phase compensated with the previous estimate (converges in two steps: 2.6 -> 2.597 -> 2.600)
+    for _ in range(3):
+        h = fringe_harmonics(stacks[p], phase, w.modulation, m, step=2, window_px=5)
+        if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
+            return None, h.noise_gl
+        g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
+        if abs(g - 1.0) < 0.02:
+            return None, h.noise_gl
+        phase = compensate_gamma(w.phase, gamma=g, steps=stacks[p].shape[0])
+    return round(g, 3), h.noise_gl
+
+
+def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
+                 keep=None) -> tuple[np.ndarray, float]:
+    """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
+
+    ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
+    pooled with ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or
+    5 (no residual) from Immerkaer's fast noise estimate on the first frame (one number). ``K`` is
+    the number of frames the pixel's phase was fitted to: N, or its unsaturated frames where some
+    reached ``saturation_level``. The map covers ``keep`` (default ``mask``), NaN elsewhere.
+    """
+    n = stack.shape[0]
+    keep = mask if keep is None else keep
+    noise = fringe_harmonics(stack, phase, modulation, mask, step=2, window_px=5).noise_gl
+    if noise is not None and other_noise is not None:
+        noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
+    elif noise is None:
+        noise = other_noise
+    if noise is None:
+        # Immerkaer, CVIU 64(2) 1996: the mask [[1,-2,1],[-2,4,-2],[1,-2,1]] cancels planes (and
+        # nearly cancels fringes a few pixels wide), noise sigma = sqrt(pi/2) mean|response| / 6
+        f = stack[0].astype(np.float32)
+        k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+        resp = cv2.filter2D(f, -1, k)[1:-1, 1:-1]
+        noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
+            else np.float32(np.nan)
+    med = float(np.median(noise[mask][::7])) if np.ndim(noise) and mask.any() else float(noise)
+    k = np.float32(n) if saturation_level is None else np.maximum((stack < saturation_level).sum(axis=0), 3).astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
+    return np.where(keep, sigma, np.float32(np.nan)), med
 
 
 def _read_frame(path: Path) -> np.ndarray:
@@ -223,31 +348,66 @@ def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -
     return stacks, sat
 
 
+def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | None, list[str]]:
+    """The files of ``frames_dir`` matching ``pattern``, sorted by name, as one (N, H, W) stack:
+    shifts ``2 pi k / N`` of one period. Returns (stack, saturation level, file names)."""
+    d = Path(frames_dir)
+    if not d.is_dir():
+        raise InputError("frames folder not found", d)
+    files = sorted(p for p in d.glob(pattern) if p.is_file())
+    if len(files) < 3:
+        raise InputError(f"--frames {pattern!r} matches {len(files)} file(s); phase shifting needs N >= 3 "
+                         f"frames of one period", d)
+    imgs = [_read_frame(p) for p in files]
+    for p, img in zip(files, imgs):
+        if img.shape != imgs[0].shape or img.dtype != imgs[0].dtype:
+            raise InputError(f"frame is {img.shape[1]} x {img.shape[0]} {img.dtype}, {files[0].name} is "
+                             f"{imgs[0].shape[1]} x {imgs[0].shape[0]} {imgs[0].dtype}", p)
+    sat = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(imgs[0].dtype)
+    return np.stack(imgs), sat, [p.name for p in files]
+
+
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
-                       max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1) -> FringeReconstruction:
+                       max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
+                       texture_correction: bool = True) -> FringeReconstruction:
     """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
 
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
     Raises NothingFoundError when no pixel survives the quality mask.
     """
+    periods = sorted(stacks)
+    if method == "auto" and len(periods) == 1 and periods[0] < calib.coordinate_range_px:
+        raise NothingFoundError(
+            f"one fringe period ({periods[0]:g} px) shorter than the projector's {calib.coordinate_range_px} px "
+            f"fixes the projector coordinate only up to whole periods, so no metric depth: a metric cloud needs "
+            f"absolute phase, i.e. frames of a period >= {calib.coordinate_range_px} px or of a second period "
+            f"(heterodyne). --unwrap spatial gives a relative phase and height map of this capture")
     t0 = time.perf_counter()
     kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
               min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
-    dec = decode_fringes(stacks, edge_px=edge_px, **kw)
+    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, **kw)
     t1 = time.perf_counter()
     h, w = dec.mask.shape
     rays = camera_ray_grid(calib.camera)
     if calib.kind == "triangulation":
-        depth = triangulate_fast(rays[0], rays[1], dec.coordinate_px, projector=calib.projector, axis=calib.axis)
+        def depth_at(coord, sl=(slice(None), slice(None))):
+            return triangulate_fast(rays[0][sl], rays[1][sl], coord, projector=calib.projector, axis=calib.axis)
+
+        depth = depth_at(dec.coordinate_px)
     else:
         if reference_stacks is None:
             raise InputError("the reference_plane calibration needs the reference frames")
         ref = decode_fringes(reference_stacks, edge_px=0, **kw)
         m = calib.reference
-        depth = depth_from_reference(dec.coordinate_px, ref.coordinate_px, distance_mm=m.distance_mm,
-                                     baseline_mm=m.baseline_mm,
-                                     projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
+
+        def depth_at(coord, sl=(slice(None), slice(None))):
+            return depth_from_reference(coord, ref.coordinate_px[sl], distance_mm=m.distance_mm,
+                                        baseline_mm=m.baseline_mm,
+                                        projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
+
+        depth = depth_at(dec.coordinate_px)
+    sigma_mm = _depth_sigma(depth, dec, min(periods), depth_at)
     t2 = time.perf_counter()
     good = np.isfinite(depth)
     n = int(good.sum())
@@ -257,8 +417,29 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
              "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
+             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
+             "psf_variance_px2": dec.psf_variance_px2,
+             "profile_error_px": dec.profile_error_px,
+             "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
              "decode_s": t1 - t0, "geometry_s": t2 - t1}
-    return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats)
+    return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
+
+
+def _depth_sigma(depth, dec: DecodedFringes, period_px: float, depth_at, step: int = 4):
+    """Depth noise per pixel: phase noise -> projector coordinate (``period / 2 pi``) -> depth
+    (``|dZ/du_p|`` by a finite difference of the geometry, ``depth_at(coordinate, slices)``, on every
+    ``step``-th pixel -- it varies slowly -- bilinearly resized to the image)."""
+    sl = (slice(None, None, step), slice(None, None, step))
+    d2 = depth_at(dec.coordinate_px[sl] + np.float32(0.5), sl)
+    dzdu = np.abs(d2 - depth[sl]) * np.float32(2.0)
+    ok = np.isfinite(dzdu)
+    if not ok.any():
+        return np.full(depth.shape, np.nan, np.float32)
+    dzdu = np.where(ok, dzdu, np.float32(np.median(dzdu[ok])))
+    h, w = depth.shape
+    dzdu = cv2.resize(dzdu, (w, h), interpolation=cv2.INTER_LINEAR) if dzdu.shape != (h, w) else dzdu
+    sig = dec.phase_sigma * np.float32(period_px / (2 * np.pi)) * dzdu
+    return np.where(np.isfinite(depth), sig, np.float32(np.nan)).astype(np.float32)
 
 
 def _to_image(a: np.ndarray, dtype) -> np.ndarray:
@@ -267,7 +448,8 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
 
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
-    """Write cloud.ply, depth.tiff, texture.png, quality.png and calib.json into ``out_dir`` atomically."""
+    """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
+    atomically."""
     import tifffile
 
     from fusedge.io import write_cloud_ply
@@ -275,11 +457,17 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    pts, _ = rec.cloud_mm()
-    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm")
+    pts, idx = rec.cloud_mm()
+    scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
+    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
+                                     scalars=scalars)
     with atomic_path(out / "depth.tiff") as tmp:
         tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
     paths["depth"] = out / "depth.tiff"
+    if rec.depth_sigma_mm is not None:
+        with atomic_path(out / "depth_sigma.tiff") as tmp:
+            tifffile.imwrite(tmp, rec.depth_sigma_mm.astype(np.float32))
+        paths["depth_sigma"] = out / "depth_sigma.tiff"
     for name, img in (("texture", rec.decoded.texture), ("quality", rec.decoded.modulation)):
         with atomic_path(out / f"{name}.png") as tmp:
             if not cv2.imwrite(str(tmp), _to_image(img, dtype)):
@@ -289,4 +477,114 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K, "dist": cam.dist,
                                            "R": np.eye(3), "t": np.zeros(3)})
     paths["calib"] = out / "calib.json"
+    return paths
+
+
+@dataclass(frozen=True)
+class RelativeFringe:
+    """Result of :func:`reconstruct_fringe_relative`: one period, spatially unwrapped, no metric model.
+
+    Attributes (all (H, W))
+    ----------
+    wrapped : float32, wrapped phase (rad), gamma-compensated when a gamma is given or estimated
+    unwrapped : float32, spatially unwrapped phase (rad), NaN outside ``mask``; each region has its
+        own offset (a multiple of 2 pi: a spatial unwrapper cannot count fringes across a break)
+    relative : float32, ``unwrapped`` minus the plane fitted to it (rad): proportional to height for
+        small heights under the reference-plane model, sign and scale unknown without a calibration
+    modulation, texture : float32, fringe amplitude B and mean intensity A (grey levels)
+    phase_sigma : float32, estimated phase noise (rad), NaN outside ``mask``
+    mask : bool, pixels unwrapped (modulation and phase curvature within limits)
+    labels : int32, region of each pixel (1 = largest, 0 = none)
+    stats : dict
+    """
+
+    wrapped: np.ndarray
+    unwrapped: np.ndarray
+    relative: np.ndarray
+    modulation: np.ndarray
+    texture: np.ndarray
+    phase_sigma: np.ndarray
+    mask: np.ndarray
+    labels: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturation_level: float | None = None,
+                                min_modulation: float = 6.0, max_curvature_rad: float = 1.0, edge_px: int = 1,
+                                min_region_px: int = 64) -> RelativeFringe:
+    """One N-step period (N, H, W) -> wrapped and spatially unwrapped phase and a relative height map.
+
+    Pixels are unwrapped where the modulation is >= ``min_modulation`` (no shadow), no frame is
+    saturated beyond recovery and the phase curvature (wrapped second difference,
+    :func:`~fusedge.reconstruct.fringe.phase.phase_curvature`) is <= ``max_curvature_rad``: the
+    phase breaks at depth steps and mixed pixels, and a break left in would let the unwrapper carry
+    a wrong fringe order into a region. Pixels within ``edge_px`` of a break or a masked pixel are
+    left out too. Quality-guided unwrapping per 4-connected region
+    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4).
+    Raises NothingFoundError when no region is left.
+    """
+    st = np.asarray(frames)
+    est = None
+    if gamma is None:
+        est = _estimate_gamma({0.0: st}, saturation_level=saturation_level, min_modulation=min_modulation)
+        gamma = est[0]
+    w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
+    curv = phase_curvature(w.phase)
+    good = (w.modulation >= min_modulation) & ~w.saturated
+    smooth = good & (curv <= max_curvature_rad)
+    if edge_px > 0:
+        k = 2 * edge_px + 1
+        smooth = cv2.erode(smooth.astype(np.uint8), np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                           borderValue=1) > 0
+    sp = spatial_unwrap(w.phase, smooth, min_region_px=min_region_px)
+    mask = sp.labels > 0
+    if not mask.any():
+        raise NothingFoundError("no region of the image has usable fringes (modulation below "
+                                f"{min_modulation:g} GL or phase breaking everywhere)")
+    sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1],
+                                saturation_level=saturation_level, keep=mask)
+    rows, cols = np.nonzero(mask)
+    u = sp.phase[mask].astype(np.float64)
+    A = np.column_stack([np.ones(u.size), cols, rows]).astype(np.float64)
+    coef, *_ = np.linalg.lstsq(A, u, rcond=None)
+    rel = np.full(mask.shape, np.nan, np.float32)
+    rel[mask] = u - A @ coef
+    stats = {"n_pixels": int(mask.sum()), "valid_fraction": float(mask.mean()), "n_regions": int(sp.labels.max()),
+             "largest_region_px": int((sp.labels == 1).sum()), "unwrap_jumps": sp.jumps,
+             "n_phase_breaks": int((good & (curv > max_curvature_rad)).sum()),
+             "n_saturated": int(w.saturated.sum()), "n_recovered": int(w.recovered.sum()), "gamma": gamma,
+             "gamma_estimated": est is not None, "noise_gl": noise,
+             "phase_sigma_median_rad": float(np.nanmedian(sigma)), "carrier_plane_rad_per_px": [float(coef[1]),
+                                                                                               float(coef[2])]}
+    return RelativeFringe(wrapped=w.phase, unwrapped=sp.phase, relative=rel, modulation=w.modulation, texture=w.mean,
+                          phase_sigma=sigma, mask=mask, labels=sp.labels, stats=stats)
+
+
+def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> dict:
+    """Write phase_wrapped.tiff/.png, phase_unwrapped.tiff, relative_height.tiff/.png, phase_sigma.tiff,
+    texture.png and quality.png (modulation) into ``out_dir`` atomically (float32 TIFFs, rad)."""
+    import tifffile
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, arr in (("phase_wrapped", rel.wrapped), ("phase_unwrapped", rel.unwrapped),
+                      ("relative_height", rel.relative), ("phase_sigma", rel.phase_sigma)):
+        with atomic_path(out / f"{name}.tiff") as tmp:
+            tifffile.imwrite(tmp, arr.astype(np.float32))
+        paths[name] = out / f"{name}.tiff"
+
+    def stretch(a):
+        ok = np.isfinite(a)
+        lo, hi = (np.percentile(a[ok], [0.5, 99.5]) if ok.any() else (0.0, 1.0))
+        return np.where(ok, np.clip((a - lo) / max(hi - lo, 1e-12) * 254 + 1, 1, 255), 0).astype(np.uint8)
+
+    previews = (("phase_wrapped_preview", ((rel.wrapped + np.pi) / (2 * np.pi) * 255).clip(0, 255).astype(np.uint8)),
+                ("relative_height_preview", stretch(rel.relative)),
+                ("texture", _to_image(rel.texture, dtype)), ("quality", _to_image(rel.modulation, dtype)))
+    for name, img in previews:
+        with atomic_path(out / f"{name}.png") as tmp:
+            if not cv2.imwrite(str(tmp), img):
+                raise InputError("could not write image", out / f"{name}.png")
+        paths[name] = out / f"{name}.png"
     return paths

@@ -23,6 +23,7 @@ from fusedge.reconstruct.laser.integration import (
     grid_height_map,
     log_edge_map,
     merge_views,
+    point_residuals,
     remove_platform,
 )
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
@@ -42,6 +43,9 @@ class LaserReconstruction:
         Each view's object points (platform removed), registered into view 0's platform frame.
     cloud_mm : ndarray (M, 3)
         The integrated (merged) object cloud.
+    residual_mm : ndarray (M,)
+        Per point of ``cloud_mm``: its height minus the height map's there (mm, NaN where the map
+        has none); written as the ``residual_mm`` property of ``cloud.ply``.
     height_map : HeightMap
     edges : ndarray (H, W) bool
         LoG edge map of the height map (same grid).
@@ -54,6 +58,7 @@ class LaserReconstruction:
     height_map: HeightMap
     edges: np.ndarray
     result: dict = field(default_factory=dict)
+    residual_mm: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         """The result dict (:attr:`result`, a copy)."""
@@ -135,7 +140,8 @@ def scan_step(calib: LaserCalibration, view_index: int):
 def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "gaussian",
                       icp_method: str = "none", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
-                      voxel_mm: float = 0.5, workers: int | None = None) -> LaserReconstruction:
+                      voxel_mm: float = 0.5, workers: int | None = None,
+                      max_registration_rms_mm: float = 0.15) -> LaserReconstruction:
     """Reconstruct the object of a laser-stripe scan.
 
     Parameters
@@ -153,6 +159,10 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         Height-map grid pitch.
     platform_threshold_mm : float
         Points lower than this above the platform are platform and removed.
+    max_registration_rms_mm : float
+        A view whose registration residual (point-to-plane RMS against view 0 over their overlap)
+        exceeds this is not trusted: NothingFoundError naming the views (0 disables). Well
+        registered views of 250 frames leave ~0.05 mm (the stripe noise).
 
     Returns
     -------
@@ -209,6 +219,12 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
+    bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
+           if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]
+    if bad:
+        raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
+                                f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
+                                f"the part moved?")
     timing["registration_s"] = time.perf_counter() - t
 
     # 4. integration
@@ -229,6 +245,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     t = time.perf_counter()
     edges = log_edge_map(hm)
     timing["edges_s"] = time.perf_counter() - t
+    residual = point_residuals(merged.points_mm, hm)
     timing["total_s"] = time.perf_counter() - t0
 
     views_info = []
@@ -265,7 +282,11 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         "platform_threshold_mm": platform_threshold_mm,
         "views": views_info,
         "cloud": {"n_points": int(len(merged.points_mm)), "n_overlap_merged": int(merged.n_overlap),
-                  "merge_radius_mm": merge_radius_mm},
+                  "merge_radius_mm": merge_radius_mm,
+                  "residual_mm": {"property": "residual_mm of cloud.ply: height minus the height map's",
+                                  "median_abs": _nan_stat(np.median, np.abs(residual)),
+                                  "p95_abs": _nan_stat(lambda a: np.percentile(a, 95), np.abs(residual)),
+                                  "n_unknown": int(np.isnan(residual).sum())}},
         "height_map": {"origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
                        "shape": list(hm.height_mm.shape), "n_valid": int(finite.sum()),
                        "max_height_mm": float(np.nanmax(hm.height_mm)) if finite.any() else None,
@@ -275,4 +296,9 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         "edges": {"method": "LoG zero crossings, sigma 1 mm", "n_edge_cells": int(edges.sum())},
         "timing_s": timing,
     }
-    return LaserReconstruction(reg_views, merged.points_mm, hm, edges, result)
+    return LaserReconstruction(reg_views, merged.points_mm, hm, edges, result, residual)
+
+
+def _nan_stat(f, a) -> float | None:
+    a = a[np.isfinite(a)]
+    return float(f(a)) if a.size else None
