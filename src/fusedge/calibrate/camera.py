@@ -184,14 +184,14 @@ def calibrate_camera(boards: list[BoardCorners], image_size: tuple[int, int], *,
             raise InputError(f"only {len(b.uv_px)} board features found (need >= 6)", b.view or None)
     flags, names, fix_pp, n_radial, tangential = _model_flags(n, fix_principal_point, n_radial, tangential)
     w, h = int(image_size[0]), int(image_size[1])
-    # Initial guess: a 50 deg field of view, principal point at the centre.
+    # Initial guess: a 50 deg field of view, principal point at the centre, unless the homographies say better.
     f0 = 0.5 * w / np.tan(np.radians(25.0))
     K0 = np.array([[f0, 0, (w - 1) / 2], [0, f0, (h - 1) / 2], [0, 0, 1.0]])
-    if fix_pp:
-        # Planes fix the focal length with a known principal point (Zhang's constraints per view).
-        fs = [f for f in (_focal_from_homography(b, K0) for b in boards) if f is not None]
-        if fs:
-            K0[0, 0] = K0[1, 1] = float(np.median(fs))
+    # Planes fix the focal length with a known principal point (Zhang's constraints per view): the
+    # start value (a long lens seen from a 50 deg guess ends in a false minimum)
+    fs = [f for f in (_focal_from_homography(b, K0) for b in boards) if f is not None]
+    if fs:
+        K0[0, 0] = K0[1, 1] = float(np.median(fs))
     obj = [b.board_mm.astype(np.float32) for b in boards]
     img = [b.uv_px.astype(np.float64) for b in boards]
     circles = board is not None and board.kind == "circles"

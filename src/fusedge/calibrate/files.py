@@ -228,3 +228,187 @@ def calibrate_laser_files(pose_dirs, camera_path, board: Board, *, scan_dir=None
         r["report_dir"] = str(Path(report_dir) if report_dir is not None else default_report_dir(out))
     r["laser_json"] = laser if out is None else None
     return r
+
+
+def read_fringe_capture(view_dir) -> dict:
+    """A fringe calibration view's ``capture.json``: board image, projector resolution, the frames of both
+    axes (FrameSpec lists, validated as FRINGE.json's) and an optional grey ramp."""
+    from fusedge.io.calibration import read_json_file
+    from fusedge.reconstruct.fringe.calib import _frames, _size
+
+    d = Path(view_dir)
+    if not d.is_dir():
+        raise InputError("view folder not found", d)
+    obj, p = read_json_file(d / "capture.json", "fringe calibration capture")
+    if not isinstance(obj, dict):
+        raise InputError("must be a JSON object", p)
+    res = _size(obj.get("projector_resolution"), "projector_resolution", p)
+    frames = obj.get("frames")
+    if not isinstance(frames, list) or not all(isinstance(f, dict) for f in frames):
+        raise InputError("`frames` must be a list of objects", p)
+    axes = {}
+    for ax in ("x", "y"):
+        lst = [f for f in frames if f.get("axis", "x") == ax]
+        if not lst:
+            raise InputError(f"no frames of projector axis {ax!r}: the projector needs the fringes of both axes", p)
+        axes[ax] = _frames(lst, p, where=f"{ax}-axis ")
+    bad = sorted({str(f.get("axis")) for f in frames} - {"x", "y"})
+    if bad:
+        raise InputError(f"frame `axis` must be \"x\" or \"y\", got {', '.join(bad)}", p)
+    ramp = obj.get("ramp", [])
+    if not isinstance(ramp, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("file"), str) and isinstance(r.get("level"), (int, float))
+            and not isinstance(r.get("level"), bool) and 0 <= r["level"] <= 1 for r in ramp):
+        raise InputError("`ramp` must list {\"file\", \"level\" in [0, 1]} objects", p)
+    if ramp and len({r["level"] for r in ramp}) < 3:
+        raise InputError("`ramp` needs >= 3 distinct levels", p)
+    board = obj.get("board_image", "board.png")
+    if not isinstance(board, str) or not board:
+        raise InputError("`board_image` must be a file name", p)
+    return {"dir": d, "board_image": d / board, "projector_resolution": res, "frames": axes,
+            "frame_dicts": {ax: [f for f in frames if f.get("axis", "x") == ax] for ax in ("x", "y")},
+            "ramp": ramp, "path": p}
+
+
+def _gamma_samples(cap, coords, masks, mod, *, ramp: bool, rng, n_max: int = 4000):
+    """(intensity, pattern value) samples of well-lit, unsaturated pixels for :func:`estimate_gamma`."""
+    from fusedge.calibrate.fringe import pattern_values
+    from fusedge.io.images import read_image
+
+    ok = masks["x"] & masks["y"] & (mod > 20.0)
+    idx = np.flatnonzero(ok.ravel())
+    if idx.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    idx = rng.choice(idx, min(n_max, idx.size), replace=False)
+    I, V = [], []
+    if ramp:
+        for r in cap["ramp"]:
+            I.append(read_image(cap["dir"] / r["file"]).ravel()[idx].astype(np.float64))
+            V.append(np.full(idx.size, float(r["level"])))
+    else:
+        for ax in ("x", "y"):
+            u = coords[ax].ravel()[idx]
+            specs = cap["frames"][ax]
+            finest = min(f.period_px for f in specs)
+            for f in specs:
+                if f.period_px == finest and len({g.period_px for g in specs}) > 1:
+                    continue  # the blur bends the finest profile; the coarse ones are exact
+                I.append(read_image(cap["dir"] / f.file).ravel()[idx].astype(np.float64))
+                V.append(pattern_values(u, f.period_px, f.shift_index, f.steps))
+    I, V = np.array(I).T, np.array(V).T
+    keep = (I.max(axis=1) < 250) & (I.min(axis=1) > 0)
+    return I[keep], V[keep]
+
+
+def _decode_fringe_view(cap, gamma):
+    from fusedge.reconstruct.fringe.pipeline import decode_fringes, load_stacks
+
+    coords, masks, mods = {}, {}, {}
+    for k, ax in enumerate(("x", "y")):
+        stacks, sat = load_stacks(cap["dir"], cap["frames"][ax])
+        dec = decode_fringes(stacks, coordinate_range_px=cap["projector_resolution"][k], gamma=gamma,
+                             saturation_level=sat)
+        coords[ax], masks[ax], mods[ax] = dec.coordinate_px, dec.mask, dec.modulation
+    return coords, masks, mods
+
+
+def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None, axis: str = "x", gamma="auto",
+                           n_radial: int = 1, tangential: bool = False, n_bootstrap: int = 30) -> dict:
+    """``fusedge calibrate fringe``: board corners, projector gamma, both axes' phases, stereo calibration,
+    FRINGE.json.  ``gamma``: "auto" (from the ramp when every view has one, else from the fringes),
+    None (linear) or a number."""
+    from fusedge.calibrate.fringe import FringeView, calibrate_fringe, estimate_gamma, projector_corners
+    from fusedge.calibrate.pictures import coverage_picture, features_overlay
+    from fusedge.calibrate.camera import coverage_fraction
+    from fusedge.errors import EstimationError, NothingFoundError
+    from fusedge.io.images import read_image
+
+    if axis not in ("x", "y"):
+        raise InputError(f"the coded axis must be x or y, got {axis!r}", "axis")
+    dirs = [Path(d) for d in view_dirs]
+    if len(dirs) < 3:
+        raise InputError(f"{len(dirs)} view folder(s) given: the camera and the projector need >= 3 board poses")
+    caps = [read_fringe_capture(d) for d in dirs]
+    for c in caps[1:]:
+        if c["projector_resolution"] != caps[0]["projector_resolution"]:
+            raise InputError(f"projector_resolution {list(c['projector_resolution'])} differs from the first view's "
+                             f"{list(caps[0]['projector_resolution'])}", c["path"])
+        if [f.file for f in c["frames"][axis]] != [f.file for f in caps[0]["frames"][axis]]:
+            raise InputError(f"the {axis}-axis frames differ from the first view's", c["path"])
+    res = caps[0]["projector_resolution"]
+    images, corners, size = [], [], None
+    for c in caps:
+        img = read_image(c["board_image"])
+        s = (img.shape[1], img.shape[0])
+        if size is not None and s != size:
+            raise InputError(f"image is {s[0]}x{s[1]} px, the first view's {size[0]}x{size[1]}", c["board_image"])
+        size = s
+        images.append(img)
+        corners.append(detect_board(img, board, view=str(c["dir"])))
+    rng = np.random.default_rng(0)
+    gamma_fit = None
+    use_ramp = gamma == "auto" and all(c["ramp"] for c in caps)
+    if gamma == "auto":
+        I, V = [], []
+        for c in caps:
+            coords, masks, mods = _decode_fringe_view(c, None)
+            i, v = _gamma_samples(c, coords, masks, mods["x"], ramp=use_ramp, rng=rng)
+            I.append(i)
+            V.append(v)
+        I, V = np.vstack(I), np.vstack(V)
+        if len(I) < 100:
+            raise NothingFoundError("fewer than 100 well-lit, unsaturated board pixels carry decoded fringes in all "
+                                    "views together: gamma cannot be estimated (expose the fringes brighter, or give "
+                                    "--gamma)")
+        gamma_fit = estimate_gamma(I, V)
+        gamma_fit["source"] = "ramp" if use_ramp else "fringes"
+        g = gamma_fit["gamma"]
+        if not 0.5 <= g <= 4.0:
+            raise EstimationError(f"projector gamma {g:.3f} from the {gamma_fit['source']} is implausible (0.5-4): "
+                                  f"the camera saturates or the projector's black level is not uniform")
+        gamma_value = g
+    else:
+        gamma_value = None if gamma is None else float(gamma)
+    fviews = []
+    for c, cr in zip(caps, corners):
+        coords, masks, mods = _decode_fringe_view(c, gamma_value)
+        nx, ny = cr.grid_shape
+        grid = cr.uv_px.reshape(ny, nx, 2)
+        spacing = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2)))
+        P, valid = projector_corners(coords["x"], coords["y"], mods["x"], mods["y"], cr.uv_px, 0.5 * spacing)
+        fviews.append(FringeView(str(c["dir"]), cr, P, valid))
+    cal = calibrate_fringe(fviews, size, res, axis=axis, n_radial=n_radial, tangential=tangential,
+                           n_bootstrap=n_bootstrap)
+    r = {"schema_version": 1, "kind": "triangulation",
+         "camera": {"image_size": list(size), "K": cal.camera.K.tolist(), "dist": cal.camera.dist.tolist()},
+         "projector": {"resolution": list(res), "K": cal.projector.K.tolist(), "dist": cal.projector.dist.tolist(),
+                       "R": cal.projector.R.tolist(), "t": cal.projector.t.tolist()},
+         "pattern": {"axis": axis, "gamma": gamma_value},
+         "frames": [{k: f[k] for k in ("file", "period_px", "steps", "shift_index")} for f in caps[0]["frame_dicts"][axis]],
+         "calibration": {"rms_px": cal.rms_px, "std": cal.std, "per_view": cal.per_view,
+                         "corner_distance_um": cal.corner_distance_um, "triangulation_deg": cal.triangulation_deg,
+                         "baseline_mm": float(np.linalg.norm(cal.projector.center_mm)), "gamma": gamma_fit,
+                         "model": {"radial": n_radial, "tangential": tangential}, "board": board.to_dict(),
+                         "views": [str(d) for d in dirs], "warnings": cal.warnings,
+                         "frame": "camera frame, mm; X_proj = R X_cam + t"}}
+    if out is not None:
+        import cv2
+
+        out = Path(out)
+        rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
+        pics = {}
+        for i, (img, v, d, pv) in enumerate(zip(images, fviews, dirs, cal.per_view)):
+            m = v.valid
+            ok, rv, tv = cv2.solvePnP(v.camera.board_mm[m], v.camera.uv_px[m], cal.camera.K, cal.camera.dist)
+            proj = board_view_camera(cal.camera, rv, tv).project(v.camera.board_mm[m]) if ok else None
+            pics[f"view_{i:02d}_{d.name}.png"] = features_overlay(
+                img, v.camera.uv_px[m], reprojected_px=proj,
+                label=f"{d.name}: {pv['corners']} corners, rms camera {pv['camera_rms_px']:.3f} / projector "
+                      f"{pv['projector_rms_px']:.3f} px")
+        for name, uv, sz in (("coverage.png", [v.camera.uv_px[v.valid] for v in fviews], size),
+                             ("projector_coverage.png", [v.projector_uv_px[v.valid] for v in fviews], res)):
+            pics[name] = coverage_picture(uv, sz, coverage_fraction(uv, sz)[1])
+        write_picture_dir(rep, pics)
+        write_json_atomic(out, r)
+        r = {**r, "out": str(out), "report_dir": str(rep)}
+    return r

@@ -28,6 +28,7 @@ from fusedge.cli import cmd_calibrate_camera  # noqa: F401,E402
 from fusedge.cli import cmd_sim_calibration  # noqa: F401,E402
 from fusedge.cli import cmd_calibrate_extrinsics  # noqa: F401,E402
 from fusedge.cli import cmd_calibrate_laser  # noqa: F401,E402
+from fusedge.cli import cmd_calibrate_fringe  # noqa: F401,E402
 from fusedge.cli import cmd_report  # noqa: F401,E402
 
 __all__ = ["app", "main", "run"]

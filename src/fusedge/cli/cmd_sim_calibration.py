@@ -64,3 +64,25 @@ def sim_calibration_laser_cmd(
     from fusedge.sim.calibration import sim_laser_calibration_files
 
     emit(sim_laser_calibration_files(out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)
+
+
+@calibration_app.command("fringe")
+def sim_calibration_fringe_cmd(
+    out: Path = typer.Option(..., "--out", help="Output folder (view_NN/, part_NN/, board.toml, truth.json)."),
+    seed: int = typer.Option(0, "--seed", help="Draws the head, the board poses and the noise."),
+    views: int = typer.Option(10, "--views", help="Board poses (board.png, both axes' fringe frames, capture.json each)."),
+    parts: int = typer.Option(0, "--parts", help="Plates of `fusedge sim fringe` captured by the same head."),
+    image_size: tuple[int, int] = typer.Option((640, 480), "--image-size", help="Camera image width and height, px."),
+    mm_per_px: float = typer.Option(0.05, "--mm-per-px", help="Camera pixel footprint at the working distance (mm)."),
+    ramp: int = typer.Option(0, "--ramp", help="Also capture a grey ramp of this many projector levels (0: none)."),
+    parallel: bool = typer.Option(False, "--parallel", help="All boards in parallel planes (a degenerate capture)."),
+    as_json: bool = JSON_OPTION,
+) -> None:
+    """A board under a camera-projector head's fringes (both projector axes), and plates seen by the same head."""
+    from fusedge.errors import InputError
+    from fusedge.sim.calibration import sim_fringe_calibration_files
+
+    if not 0.005 <= mm_per_px <= 1.0:
+        raise InputError(f"--mm-per-px must be in [0.005, 1], got {mm_per_px}")
+    emit(sim_fringe_calibration_files(out, seed=seed, n_views=views, n_parts=parts, image_size=image_size,
+                                      mm_per_px=mm_per_px, ramp_levels=ramp, parallel=parallel), as_json, _files_text)

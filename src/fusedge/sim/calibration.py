@@ -629,3 +629,241 @@ def sim_laser_calibration_files(out, *, seed=0, n_poses=3, n_frames=250, frame_i
     return {"schema_version": 1, "seed": seed, "n_poses": len(poses), "files": [str(p) for p in files],
             "summary": f"laser rig of `fusedge sim laser`: {len(poses)} board pose(s), stripe frames "
                        f"{', '.join(str(k) for k in frame_indices)} of {n_frames}"}
+
+
+# --- fringe: a camera-projector head (the rig of `fusedge sim fringe`), a board under both axes' fringes ---
+
+FRINGE_PERIODS_PX = (16.0, 128.0, 1200.0)
+
+
+def draw_fringe_rig(seed: int, image_size=(640, 480), *, mm_per_px: float = 0.05, distance_mm: float = 200.0,
+                    projector_resolution=(1024, 768), triangulation_deg: float = 20.0) -> tuple:
+    """The head of ``fusedge sim fringe`` with drawn lens and projector parameters.
+
+    The camera sits at the origin looking along +z, ``f = distance / mm_per_px``, the principal point
+    within 1 % of the image centre, k1 in +-0.08, k2 in +-0.03, p1, p2 in +-2e-4; the projector's
+    centre is displaced by ``distance tan(triangulation)`` along x (and a tenth of that along -y), it
+    looks at the camera's axis at ``distance`` and lights 1.25 x the camera's field (as
+    ``fusedge sim fringe`` places it), its k1 in +-0.04; the projector's gamma in 1.8-2.6.
+    Returns (camera SimCamera, projector SimCamera with ``X_proj = R X_cam + t``, drawn parameters).
+    """
+    from fusedge.sim.fringe import _look_at
+
+    rc = rng_for(seed, 31)
+    w, h = (int(v) for v in image_size)
+    f = distance_mm / mm_per_px
+    pp = np.array([(w - 1) / 2, (h - 1) / 2]) + rc.uniform(-0.01, 0.01, 2) * np.array([w, h])
+    K = np.array([[f, 0, pp[0]], [0, f * (1 + rc.uniform(-3e-4, 3e-4)), pp[1]], [0, 0, 1.0]])
+    dist = np.array([rc.uniform(-0.08, 0.08), rc.uniform(-0.03, 0.03), *rc.uniform(-2e-4, 2e-4, 2), 0.0])
+    camera = SimCamera(K=K, dist=dist, R=np.eye(3), t=np.zeros(3), image_size=(w, h))
+    wp, hp = (int(v) for v in projector_resolution)
+    base = distance_mm * np.tan(np.deg2rad(triangulation_deg))
+    centre = np.array([base, -0.1 * base, 0.0])
+    Rp, tp = _look_at(centre, np.array([0.0, 0.0, distance_mm]))
+    fov = 1.25 * max(w, h) * mm_per_px
+    fp = min(wp, hp) * np.linalg.norm(centre - [0, 0, distance_mm]) / fov
+    Kp = np.array([[fp, 0, (wp - 1) / 2 + rc.uniform(-8, 8)], [0, fp, (hp - 1) / 2 + rc.uniform(-8, 8)], [0, 0, 1.0]])
+    pdist = np.array([rc.uniform(-0.04, 0.04), 0.0, 0.0, 0.0, 0.0])
+    projector = SimCamera(K=Kp, dist=pdist, R=Rp, t=tp, image_size=(wp, hp))
+    prm = {"mm_per_px": mm_per_px, "distance_mm": distance_mm, "triangulation_deg": triangulation_deg,
+           "gamma": float(rc.uniform(1.8, 2.6))}
+    return camera, projector, prm
+
+
+def fringe_frame_list(axis: str, periods=FRINGE_PERIODS_PX, steps: int = 4, prefix: str = "") -> list[dict]:
+    """The frames of one coded axis: ``{file, axis, period_px, steps, shift_index}`` (FRINGE.json schema)."""
+    return [{"file": f"{prefix}p{int(p):04d}_s{k}.png", "axis": axis, "period_px": float(p), "steps": int(steps),
+             "shift_index": k} for p in periods for k in range(steps)]
+
+
+def fringe_board_poses(rng, camera: SimCamera, projector: SimCamera, board: BoardSpec, n_views: int, *,
+                       distance_mm: float, depth_mm: float = 8.0, tilt_deg=(10.0, 35.0), parallel: bool = False) -> list:
+    """Board poses around the working distance (+-``depth_mm``), tilted ``tilt_deg`` about a random
+    in-plane axis (all the same with ``parallel``), rolled at random, every corner inside the camera's
+    and the projector's images (3 % margin) and the board facing both."""
+    w, h = camera.image_size
+    x0, y0, x1, y1 = board.extent_mm()
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+    feats = board.features_mm()
+    fixed = rng.uniform(0, 2 * np.pi)
+    poses, tries = [], 0
+    pc_centre = projector.centre_mm
+    while len(poses) < n_views:
+        tries += 1
+        if tries > 500 * n_views:
+            raise InputError(f"cannot place {n_views} board views seen by camera and projector", path="--views")
+        az = fixed if parallel else rng.uniform(0, 2 * np.pi)
+        tilt = np.deg2rad(np.mean(tilt_deg) if parallel else rng.uniform(*tilt_deg))
+        R = _rot([np.cos(az), np.sin(az), 0.0], tilt) @ _rot([0, 0, 1.0], 0.0 if parallel else rng.uniform(-np.pi, np.pi))
+        z = distance_mm + (0.0 if parallel else rng.uniform(-depth_mm, depth_mm))
+        target = np.array([rng.uniform(0.35, 0.65) * w, rng.uniform(0.35, 0.65) * h])
+        ray = np.array([(target[0] - camera.K[0, 2]) / camera.K[0, 0], (target[1] - camera.K[1, 2]) / camera.K[1, 1], 1.0])
+        t = ray * z - R @ centre
+        n = R[:, 2]
+        if (n @ (-t)) * (n @ (pc_centre - t)) <= 0:  # camera and projector on the same side of the board
+            continue
+        X = feats @ R.T + t
+        ok = True
+        for cam in (camera, projector):
+            uv = cam.project(X)
+            cw, ch = cam.image_size
+            m = 0.03 * cw
+            ok &= bool(np.all((uv[:, 0] > m) & (uv[:, 0] < cw - m) & (uv[:, 1] > m) & (uv[:, 1] < ch - m)))
+        if ok:
+            poses.append((R, t))
+    return poses
+
+
+def _fringe_board_terms(camera: SimCamera, projector: SimCamera, board: BoardSpec, R, t, *, ss: int, ambient: float,
+                        gain: float):
+    """Per pixel centre and per sub-sample of the pixels at an albedo or shadow edge: ``c0, c1`` (the
+    intensity is ``c0 + c1 v ** gamma``, as in :mod:`fusedge.sim.fringe`) and the projector pixel
+    ``(u_p, v_p)`` of the board point seen. Returns (centre terms (H W, 4), edge pixel indices,
+    sub-sample terms (n_edge, ss^2, 4))."""
+    w, h = camera.image_size
+    xy, J = _camera_rays(np.ascontiguousarray(camera.K).tobytes(), np.ascontiguousarray(camera.dist).tobytes(), w, h)
+    R = np.asarray(R, float)
+    t = np.asarray(t, float)
+    o = -R.T @ t
+    n_cam = R[:, 2] if R[:, 2] @ t < 0 else -R[:, 2]  # board normal toward the camera
+    pc = projector.centre_mm
+    wp, hp = projector.image_size
+
+    def terms(xy_n):
+        x, y = xy_n[:, 0], xy_n[:, 1]
+        dz = R[0, 2] * x + R[1, 2] * y + R[2, 2]
+        s = -o[2] / dz
+        hit = np.stack([o[0] + s * (R[0, 0] * x + R[1, 0] * y + R[2, 0]),
+                        o[1] + s * (R[0, 1] * x + R[1, 1] * y + R[2, 1])], axis=1)
+        front = s > 0
+        alb = np.where(front, board.albedo(hit), 0.0)
+        X = np.stack([x, y, np.ones_like(x)], axis=1) * np.where(front, s, 1.0)[:, None]
+        to_p = pc - X
+        cosi = (to_p @ n_cam) / np.linalg.norm(to_p, axis=1)
+        Xp = X @ projector.R.T + projector.t
+        inside = Xp[:, 2] > 0
+        uvp = projector.normalised_to_pixel(projector.distort(Xp[:, :2] / np.where(inside, Xp[:, 2], 1.0)[:, None]))
+        inside &= (uvp[:, 0] >= -0.5) & (uvp[:, 0] <= wp - 0.5) & (uvp[:, 1] >= -0.5) & (uvp[:, 1] <= hp - 0.5)
+        lit = front & inside & (cosi > 0)
+        c0 = 255.0 * alb * ambient
+        c1 = np.where(lit, 255.0 * alb * gain * np.maximum(cosi, 0.0), 0.0)
+        return np.stack([c0, c1, np.where(lit, uvp[:, 0], 0.0), np.where(lit, uvp[:, 1], 0.0)], axis=1)
+
+    centre = terms(xy)
+    code = (centre[:, 0] * 1000 + (centre[:, 1] > 0)).reshape(h, w).astype(np.float32)
+    edge = (cv2.dilate(code, np.ones((3, 3))) != cv2.erode(code, np.ones((3, 3)))).ravel()
+    idx = np.flatnonzero(edge)
+    offs = subpixel_offsets(ss)
+    Js = J[idx]
+    sub = np.stack([xy[idx, None, 0] + Js[:, None, 0, 0] * offs[:, 0] + Js[:, None, 0, 1] * offs[:, 1],
+                    xy[idx, None, 1] + Js[:, None, 1, 0] * offs[:, 0] + Js[:, None, 1, 1] * offs[:, 1]], axis=2)
+    return centre, idx, terms(sub.reshape(-1, 2)).reshape(idx.size, ss * ss, 4)
+
+
+def render_fringe_board(camera: SimCamera, projector: SimCamera, board: BoardSpec, R, t, patterns, *, gamma: float,
+                        rng: np.random.Generator, ss: int = 4, ambient: float = 0.08, gain: float = 0.9,
+                        blur_sigma_px: float = 0.6, noise_sigma_gl: float = 1.0) -> list:
+    """Images of the board at pose (R, t) under ``patterns``: ``("white",)`` (the projector fully on),
+    ``("level", v)`` (a uniform grey level v in [0, 1]) or ``(axis, period_px, shift_index, steps)``
+    (frame ``k`` shows ``v = (1 + cos(2 pi u / p - 2 pi k / N)) / 2`` along projector axis ``u``); the
+    projector emits ``v ** gamma``; the fringe simulator's camera PSF, noise and 8-bit quantisation."""
+    w, h = camera.image_size
+    centre, idx, sub = _fringe_board_terms(camera, projector, board, R, t, ss=ss, ambient=ambient, gain=gain)
+
+    def radiance(T, pat):
+        if pat[0] == "white":
+            v = np.ones(len(T))
+        elif pat[0] == "level":
+            v = np.full(len(T), float(pat[1]))
+        else:
+            axis, p, k, n = pat
+            u = T[:, 2] if axis == "x" else T[:, 3]
+            v = 0.5 * (1.0 + np.cos(2 * np.pi * u / p - 2 * np.pi * k / n))
+        return T[:, 0] + T[:, 1] * v ** gamma
+
+    out = []
+    for pat in patterns:
+        img = radiance(centre, pat)
+        img[idx] = radiance(sub.reshape(-1, 4), pat).reshape(idx.size, -1).mean(axis=1)
+        out.append(expose(img.reshape(h, w), blur_sigma_px=blur_sigma_px, noise_sigma_gl=noise_sigma_gl,
+                          shot_gain_gl=0.0, rng=rng))
+    return out
+
+
+def fringe_rig_calibration(camera: SimCamera, projector: SimCamera, gamma, frames) -> dict:
+    """The rig's true FRINGE.json (triangulation kind) for ``frames`` (one axis's frame list)."""
+    axis = frames[0]["axis"]
+    return {"kind": "triangulation",
+            "camera": {"image_size": list(camera.image_size), "K": camera.K.tolist(), "dist": camera.dist.tolist()},
+            "projector": {"resolution": list(projector.image_size), "K": projector.K.tolist(),
+                          "dist": projector.dist.tolist(), "R": projector.R.tolist(), "t": projector.t.tolist()},
+            "pattern": {"axis": axis, "gamma": gamma},
+            "frames": [{k: f[k] for k in ("file", "period_px", "steps", "shift_index")} for f in frames]}
+
+
+def fringe_board_for(camera: SimCamera, distance_mm: float) -> BoardSpec:
+    """An 11 x 8 inner-corner checkerboard whose corners span about 65 % of the camera's field width at
+    the working distance (squares to 0.25 mm)."""
+    fov_mm = camera.image_size[0] * distance_mm / camera.K[0, 0]
+    return BoardSpec("checkerboard", (11, 8), float(max(0.5, round(0.65 * fov_mm / 10 * 4) / 4)))
+
+
+def sim_fringe_calibration_files(out, *, seed=0, n_views=8, n_parts=0, image_size=(640, 480), mm_per_px=0.05,
+                                 steps=4, periods=FRINGE_PERIODS_PX, ramp_levels=0, parallel=False,
+                                 noise_sigma_gl=1.0, phase_noise_mm=None) -> dict:
+    """``fusedge sim calibration fringe``: ``view_NN/`` folders, each a board pose of one camera-projector
+    head with ``board.png`` (projector white), the fringe frames of both projector axes
+    (``x_pPPPP_sK.png``, ``y_pPPPP_sK.png``), optionally a grey ramp (``ramp_LL.png``) and
+    ``capture.json``; ``part_NN/`` plates of ``fusedge sim fringe`` rendered with the same head (and
+    their true FRINGE.json); ``board.toml``; ``truth.json`` (the head's true FRINGE.json, board poses)."""
+    if not 1 <= int(n_views) <= 40 or not 0 <= int(n_parts) <= 40:
+        raise InputError(f"views must be 1-40 and parts 0-40, got {n_views} and {n_parts}", path="--views")
+    w, h = (int(v) for v in image_size)
+    if not (160 <= w <= 4096 and 120 <= h <= 4096):
+        raise InputError(f"image size {w} x {h} is outside 160 x 120 - 4096 px", path="--image-size")
+    if not 0 <= int(ramp_levels) <= 64 or int(ramp_levels) == 1:
+        raise InputError(f"ramp levels must be 0 (none) or 2-64, got {ramp_levels}", path="--ramp")
+    camera, projector, rig = draw_fringe_rig(seed, (w, h), mm_per_px=mm_per_px)
+    gamma = rig["gamma"]
+    board = fringe_board_for(camera, rig["distance_mm"])
+    poses = fringe_board_poses(rng_for(seed, 32), camera, projector, board, int(n_views),
+                               distance_mm=rig["distance_mm"], parallel=parallel)
+    frames = fringe_frame_list("x", periods, steps, "x_") + fringe_frame_list("y", periods, steps, "y_")
+    levels = np.linspace(0.0, 1.0, int(ramp_levels)) if ramp_levels else []
+    ramp = [{"file": f"ramp_{i:02d}.png", "level": float(v)} for i, v in enumerate(levels)]
+    patterns = [("white",)] + [(f["axis"], f["period_px"], f["shift_index"], f["steps"]) for f in frames] + \
+        [("level", r["level"]) for r in ramp]
+    names = ["board.png"] + [f["file"] for f in frames] + [r["file"] for r in ramp]
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("output path exists and is not a folder", path=out)
+    files = []
+    for j, (R, t) in enumerate(poses):
+        imgs = render_fringe_board(camera, projector, board, R, t, patterns, gamma=gamma, rng=rng_for(seed, 3300 + j),
+                                   noise_sigma_gl=noise_sigma_gl)
+        d = out / f"view_{j:02d}"
+        for name, img in zip(names, imgs):
+            ok, png = cv2.imencode(".png", img)
+            files.append(write_bytes_atomic(d / name, png.tobytes()))
+        cap = {"schema_version": 1, "board_image": "board.png", "projector_resolution": list(projector.image_size),
+               "frames": frames, **({"ramp": ramp} if ramp else {})}
+        files.append(write_bytes_atomic(d / "capture.json", (json.dumps(cap, indent=1) + "\n").encode()))
+    true_cal = fringe_rig_calibration(camera, projector, gamma, fringe_frame_list("x", periods, steps))
+    for i in range(int(n_parts)):
+        from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
+
+        sim = simulate_fringe(seed * 100 + i, texture=("plain", "fibre", "shiny")[i % 3], calibration=true_cal,
+                              distance_mm=rig["distance_mm"], noise_gl=noise_sigma_gl, phase_noise_mm=phase_noise_mm)
+        files += list(write_fringe_simulation(sim, out / f"part_{i:02d}").values())
+    files.append(write_bytes_atomic(out / "board.toml", board.toml().encode()))
+    truth = {"schema_version": 1, "generator": "fusedge.sim.calibration fringe", "seed": int(seed),
+             "calibration": true_cal, "rig": rig, "board": {"size": list(board.size), "square_mm": board.square_mm},
+             "views": [{"folder": f"view_{j:02d}", "R": R, "t": t} for j, (R, t) in enumerate(poses)],
+             "frame": "camera frame, mm; X_proj = R X_cam + t; board pose X_cam = R X_board + t"}
+    files.append(write_bytes_atomic(out / "truth.json", (json.dumps(jsonable(truth), indent=1) + "\n").encode()))
+    base = np.linalg.norm(projector.centre_mm)
+    return {"schema_version": 1, "seed": seed, "n_views": len(poses), "n_parts": int(n_parts),
+            "calibration": true_cal, "files": [str(p) for p in files],
+            "summary": f"fringe head seed {seed}: {len(poses)} board view(s) ({board.size[0]} x {board.size[1]} corners, "
+                       f"{board.square_mm:g} mm), {n_parts} part(s), {w} x {h} px camera, projector "
+                       f"{projector.image_size[0]} x {projector.image_size[1]}, baseline {base:.1f} mm, gamma {gamma:.3f}"}
