@@ -412,3 +412,27 @@ def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None
         write_json_atomic(out, r)
         r = {**r, "out": str(out), "report_dir": str(rep)}
     return r
+
+
+def fringe_corner_check(view_dirs, board: Board, calibration: dict) -> list[dict]:
+    """Board corners of further views triangulated with a FRINGE.json (as ``reconstruct fringe`` does:
+    camera ray and the decoded coordinate of the coded axis) against the board's own distances.
+
+    Returns per view ``{"view", "corners", "distance_err_mm": (n_pairs,) array}``.
+    """
+    from fusedge.calibrate.fringe import FringeView, corner_distance_errors, projector_corners
+    from fusedge.io.images import read_image
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+
+    cal = fringe_calibration_from_dict(calibration)
+    out = []
+    for d in view_dirs:
+        cap = read_fringe_capture(d)
+        cr = detect_board(read_image(cap["board_image"]), board, view=str(d))
+        coords, _, mods = _decode_fringe_view(cap, cal.gamma)
+        nx, ny = cr.grid_shape
+        spacing = float(np.median(np.linalg.norm(np.diff(cr.uv_px.reshape(ny, nx, 2), axis=1), axis=2)))
+        P, valid = projector_corners(coords["x"], coords["y"], mods["x"], mods["y"], cr.uv_px, 0.5 * spacing)
+        err = corner_distance_errors([FringeView(str(d), cr, P, valid)], cal.camera, cal.projector, cal.axis)[0]
+        out.append({"view": str(d), "corners": int(valid.sum()), "distance_err_mm": err})
+    return out

@@ -205,6 +205,44 @@ def corner_distance_errors(views: list[FringeView], camera: Camera, projector: C
     return out
 
 
+def _blame_view(views, cam_boards, proj_boards, cam_cal, resolution, n_radial, tangential) -> None:
+    """After the projector alone failed its checks: a view whose fringe frames belong to another pose
+    still maps the board to the projector by a homography, so only the fixed camera-projector pose
+    shows it.  Stereo-calibrate every leave-one-out subset (camera held at its calibration) and
+    raise EstimationError naming the view without which the others fit (and which does not fit them)."""
+    import cv2
+
+    from fusedge.calibrate.camera import _model_flags
+
+    n = len(views)
+    if n < 4:
+        return
+    flags, *_ = _model_flags(n - 1, None, n_radial, tangential)
+    obj = [b.board_mm.astype(np.float32) for b in cam_boards]
+    ic = [b.uv_px.astype(np.float32).reshape(-1, 1, 2) for b in cam_boards]
+    ip = [b.uv_px.astype(np.float32).reshape(-1, 1, 2) for b in proj_boards]
+    cam = Camera.create(cam_cal.camera.K, cam_cal.camera.dist, image_size=cam_cal.camera.image_size)
+    rms = []
+    for i in range(n):
+        keep = [j for j in range(n) if j != i]
+        try:
+            _, Kp, dp, _, _ = cv2.calibrateCamera([obj[j] for j in keep], [ip[j] for j in keep], resolution, None, None,
+                                                  flags=flags)
+            proj = Camera.create(Kp, dp.ravel()[:5], image_size=resolution)
+            r, *_ = _stereo([obj[j] for j in keep], [ic[j] for j in keep], [ip[j] for j in keep], cam, proj,
+                            flags | cv2.CALIB_FIX_INTRINSIC)
+            rms.append(r)
+        except cv2.error:
+            rms.append(np.inf)
+    rms = np.array(rms)
+    best = int(np.argmin(rms))
+    others = np.delete(rms, best)
+    if np.isfinite(rms[best]) and rms[best] < 0.2 * np.median(others):
+        raise EstimationError(f"{views[best].name}: without this view the others fit one camera-projector pair "
+                              f"({rms[best]:.3f} px rms, {np.median(others):.2f} px with it): its fringe frames do "
+                              f"not belong to its board image (or the board moved during the capture)")
+
+
 def calibrate_fringe(views: list[FringeView], image_size, projector_resolution, *, axis: str = "x",
                      n_radial: int = 1, tangential: bool = False, n_bootstrap: int = 30, max_rms_px: float = 1.0,
                      seed: int = 0) -> FringeCalibrationResult:
@@ -239,6 +277,7 @@ def calibrate_fringe(views: list[FringeView], image_size, projector_resolution, 
     try:
         pc = calibrate_camera(proj_boards, tuple(projector_resolution), max_rms_px=max(max_rms_px, 2.0), **model)
     except EstimationError as e:
+        _blame_view(used, cam_boards, proj_boards, cc, tuple(projector_resolution), n_radial, tangential)
         raise EstimationError(f"projector: {e}") from None
     flags, names, *_ = _model_flags(len(used), None, n_radial, tangential)
     obj = [b.board_mm.astype(np.float32) for b in cam_boards]

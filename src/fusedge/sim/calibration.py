@@ -848,7 +848,7 @@ def sim_fringe_calibration_files(out, *, seed=0, n_views=8, n_parts=0, image_siz
         cap = {"schema_version": 1, "board_image": "board.png", "projector_resolution": list(projector.image_size),
                "frames": frames, **({"ramp": ramp} if ramp else {})}
         files.append(write_bytes_atomic(d / "capture.json", (json.dumps(cap, indent=1) + "\n").encode()))
-    true_cal = fringe_rig_calibration(camera, projector, gamma, fringe_frame_list("x", periods, steps))
+    true_cal = fringe_rig_calibration(camera, projector, gamma, fringe_frame_list("x", periods, steps, "x_"))
     for i in range(int(n_parts)):
         from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
 

@@ -1,0 +1,192 @@
+"""`fusedge calibrate fringe`: a board under one simulated camera-projector head (`fusedge sim calibration
+fringe`, small images), the calibration against the head's truth, `reconstruct fringe` on a plate of the same
+head with the estimated FRINGE.json, and bad captures."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+SIZE = ("--image-size", 320, 240, "--mm-per-px", 0.1)
+
+
+@pytest.fixture(scope="module")
+def head(tmp_path_factory):
+    from fusedge.sim.calibration import sim_fringe_calibration_files
+
+    d = tmp_path_factory.mktemp("fringe_head")
+    sim_fringe_calibration_files(d, seed=3, n_views=6, n_parts=1, image_size=(320, 240), mm_per_px=0.1, ramp_levels=5)
+    return d
+
+
+@pytest.fixture(scope="module")
+def estimated(head, tmp_path_factory):
+    """Calibrated from views 0-4 (view 5 is held out), gamma from the fringes themselves."""
+    from fusedge.cli.app import run
+
+    out = tmp_path_factory.mktemp("fringe_cal") / "FRINGE.json"
+    views = [str(head / f"view_{i:02d}") for i in range(5)]
+    code = run(["calibrate", "fringe", *views, "--board", str(head / "board.toml"), "--out", str(out),
+                "--gamma", "auto", "--bootstrap", "20"])
+    assert code == 0
+    return out
+
+
+def _capture_without_ramp(head, tmp_path):
+    d = tmp_path / "noramp"
+    for i in range(5):
+        src = head / f"view_{i:02d}"
+        shutil.copytree(src, d / src.name, ignore=shutil.ignore_patterns("ramp_*"))
+        cap = json.loads((src / "capture.json").read_text())
+        cap.pop("ramp")
+        (d / src.name / "capture.json").write_text(json.dumps(cap))
+    return d
+
+
+def test_gamma_from_fringes_and_ramp(head, tmp_path):
+    """gamma from the ramp and from the coarse fringe frames alone: within 0.005 of the projector's
+    (measured 0.0006 and 0.001 on 640 x 480 views)."""
+    from fusedge.calibrate.boards import read_board
+    from fusedge.calibrate.files import calibrate_fringe_files
+
+    true_g = json.loads((head / "truth.json").read_text())["rig"]["gamma"]
+    board = read_board(head / "board.toml")
+    ramp = calibrate_fringe_files([head / f"view_{i:02d}" for i in range(5)], board, n_bootstrap=0)
+    assert ramp["calibration"]["gamma"]["source"] == "ramp"
+    assert abs(ramp["pattern"]["gamma"] - true_g) < 0.005
+    d = _capture_without_ramp(head, tmp_path)
+    fr = calibrate_fringe_files(sorted(d.glob("view_*")), board, n_bootstrap=0)
+    assert fr["calibration"]["gamma"]["source"] == "fringes"
+    assert abs(fr["pattern"]["gamma"] - true_g) < 0.005
+
+
+def test_head_against_truth(head, estimated):
+    """Five views, 320 x 240 px: focal lengths within 0.5 % (measured -0.03 % camera, -0.15 % projector)
+    and within 3 bootstrap sigma plus 0.1 %, the projector centre within 0.5 mm (measured 0.2 mm),
+    the triangulation angle within 0.1 deg; the file is what `reconstruct fringe` reads."""
+    from fusedge.reconstruct.fringe.calib import read_fringe_calibration
+
+    est = read_fringe_calibration(estimated)
+    t = json.loads((head / "truth.json").read_text())["calibration"]
+    cal = json.loads(estimated.read_text())["calibration"]
+    s = cal["std"]
+    for K, Kt, sd in ((est.camera.K, t["camera"]["K"], s["camera_f_px"]),
+                      (est.projector.K, t["projector"]["K"], s["projector_f_px"])):
+        err = K[0, 0] - Kt[0][0]
+        assert abs(err) < 5e-3 * Kt[0][0] and abs(err) < 3 * sd + 1e-3 * Kt[0][0]
+    Rt, tt = np.array(t["projector"]["R"]), np.array(t["projector"]["t"])
+    assert np.linalg.norm(est.projector.center_mm - (-Rt.T @ tt)) < 0.5
+    ang_t = np.degrees(np.arccos(Rt[2, 2]))
+    assert abs(cal["triangulation_deg"] - ang_t) < 0.1
+    assert est.axis == "x" and len(est.frames) == 12 and est.frames[0].file == "x_p0016_s0.png"
+    assert (estimated.parent / "FRINGE_views" / "projector_coverage.png").is_file()
+
+
+def test_held_out_corner_distances(head, estimated):
+    """The held-out view's 88 corners triangulated as `reconstruct fringe` does: the distance errors with
+    the estimated head within 1.3x (+1 um) of those with the true head (measured 5.8 vs 5.8 um rms:
+    the corner localisation at 0.1 mm/px sets that floor) and below 10 um rms."""
+    from fusedge.calibrate.boards import read_board
+    from fusedge.calibrate.files import fringe_corner_check
+
+    board = read_board(head / "board.toml")
+    truth = json.loads((head / "truth.json").read_text())["calibration"]
+    rms = {}
+    for name, c in (("est", json.loads(estimated.read_text())), ("true", truth)):
+        r = fringe_corner_check([head / "view_05"], board, c)[0]
+        assert r["corners"] == 88
+        rms[name] = 1e3 * np.sqrt(np.mean(r["distance_err_mm"] ** 2))
+    assert rms["est"] < 1.3 * rms["true"] + 1.0 and rms["est"] < 10.0
+
+
+def test_reconstruct_plate_with_estimate(head, estimated, tmp_path, cli):
+    """`reconstruct fringe` on a plate of the same head: the top's depth error about its mean within 3.5x
+    of the true head's (measured 2.7x with these five 320 x 240 views; 1.2-1.4x with eight 640 x 480
+    views), and its mean offset explained by the focal length: Z scales with f, the offset is within
+    20 um of Z (f_est / f_true - 1) (measured -56 um offset)."""
+    import cv2
+    import tifffile
+
+    from fusedge.sim.plate import TOP
+
+    part = head / "part_00"
+    depth_t = tifffile.imread(part / "truth_depth.tiff").astype(float)
+    lab = cv2.imread(str(part / "truth_label.png"), cv2.IMREAD_UNCHANGED).astype(int) - 1
+    f_true = json.loads((head / "truth.json").read_text())["calibration"]["camera"]["K"][0][0]
+    f_est = json.loads(estimated.read_text())["camera"]["K"][0][0]
+    res = {}
+    for name, cal in (("true", part / "FRINGE.json"), ("est", estimated)):
+        code, _, err = cli("reconstruct", "fringe", part, "--calib", cal, "--out", tmp_path / name)
+        assert code == 0, err
+        d = tifffile.imread(tmp_path / name / "depth.tiff").astype(float)
+        e = (d - depth_t)[np.isfinite(d) & (lab == TOP)]
+        res[name] = (np.std(e), np.mean(e))
+    assert res["est"][0] < 3.5 * res["true"][0]
+    z = np.median(depth_t[lab == TOP])
+    assert abs(res["est"][1] - z * (f_est / f_true - 1)) < 0.02
+
+
+def test_thickness_against_truth_planes(head, estimated):
+    """Top and table planes fitted to the reconstruction with the estimated head: their distance within
+    3 um of the true thickness (measured 1.0 um)."""
+    import cv2
+
+    from fusedge.reconstruct.fringe.calib import read_fringe_calibration
+    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe
+    from fusedge.sim.plate import LABELS, TOP
+
+    part = head / "part_00"
+    cal = read_fringe_calibration(estimated)
+    st, sat = load_stacks(part, cal.frames)
+    rec = reconstruct_fringe(st, cal, saturation_level=sat)
+    lab = cv2.imread(str(part / "truth_label.png"), cv2.IMREAD_UNCHANGED).astype(int) - 1
+    P = rec.points_mm
+    top, tab = rec.mask & (lab == TOP), rec.mask & (lab == LABELS.index("table"))
+    c = P[top].mean(0)
+    n = np.linalg.svd(P[top] - c, full_matrices=False)[2][2]
+    thick = abs(np.median((P[tab] - c) @ n))
+    assert abs(thick - json.loads((part / "truth.json").read_text())["thickness_mm"]) < 0.003
+
+
+def test_bad_captures(head, tmp_path, cli):
+    out = tmp_path / "FRINGE.json"
+    views = [head / f"view_{i:02d}" for i in range(5)]
+    args = ("--board", head / "board.toml", "--out", out)
+    code, _, err = cli("calibrate", "fringe", *views[:2], *args)
+    assert code == 2 and ">= 3 board poses" in err
+    # a view without the board in its white image
+    import cv2
+
+    blank = tmp_path / "blank"
+    shutil.copytree(views[1], blank)
+    img = cv2.imread(str(blank / "board.png"), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(blank / "board.png"), np.full_like(img, 120))
+    code, _, err = cli("calibrate", "fringe", views[0], blank, *views[2:], *args)
+    assert code == 3 and "blank" in err and len(err.strip().splitlines()) == 1
+    # a view whose fringe frames are another pose's
+    mixed = tmp_path / "mixed"
+    shutil.copytree(views[1], mixed)
+    for f in views[2].glob("[xy]_p*.png"):
+        shutil.copy(f, mixed / f.name)
+    code, _, err = cli("calibrate", "fringe", views[0], mixed, *views[2:], *args)
+    assert code == 3 and "mixed" in err and "do not belong" in err
+    # a missing frame
+    gone = tmp_path / "gone"
+    shutil.copytree(views[1], gone)
+    (gone / "y_p0128_s2.png").unlink()
+    code, _, err = cli("calibrate", "fringe", views[0], gone, *views[2:], *args)
+    assert code == 2 and "y_p0128_s2.png" in err
+    assert not out.exists() and not (tmp_path / "FRINGE_views").exists()
+
+
+def test_parallel_boards_refused(tmp_path, cli):
+    from fusedge.sim.calibration import sim_fringe_calibration_files
+
+    sim_fringe_calibration_files(tmp_path / "par", seed=1, n_views=3, image_size=(320, 240), mm_per_px=0.1,
+                                 parallel=True)
+    out = tmp_path / "FRINGE.json"
+    code, _, err = cli("calibrate", "fringe", *sorted((tmp_path / "par").glob("view_*")), "--board",
+                       tmp_path / "par" / "board.toml", "--out", out, "--gamma", "2.2")
+    assert code == 3 and "parallel" in err
+    assert not out.exists()
