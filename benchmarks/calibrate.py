@@ -6,8 +6,13 @@ and how often they fall inside 3 reported sigma.  Real boards: the LaserMat phot
 extrinsics: rigs of `fusedge sim calibration extrinsics` (drilled plates) -> `calibrate extrinsics`;
 rotation / translation errors, and `measure` on parts of the same rig with the estimated against
 the true calib.json.
+fringe: heads of `fusedge sim calibration fringe` (640 x 480 camera, 0.05 mm/px, 1024 x 768 projector)
+-> `calibrate fringe` (gamma from the fringes); the head against its truth, the corners of held-out
+board views triangulated, and `reconstruct fringe` on plates of the same head with the estimated
+against the true FRINGE.json.
 
 Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 2] [--views 10] [--parts 5]
+                                      [--fringe-heads 3] [--fringe-views 10] [--fringe-parts 3]
 Writes benchmarks/results/calibrate.md (and .json).
 """
 
@@ -140,12 +145,106 @@ def _compare_parts(seed, name, res, truth):
     return {"seed": seed, "part": name, "measured": True, "same_features": ok, "d_diff_um": dd, "cd_diff_um": dcd}
 
 
+def _plane_thickness(points, top, table):
+    c = points[top].mean(0)
+    n = np.linalg.svd(points[top] - c, full_matrices=False)[2][2]
+    return float(abs(np.median((points[table] - c) @ n)))
+
+
+def fringe_runs(n_heads: int, n_views: int, n_check: int, n_parts: int, work: Path) -> dict:
+    import cv2
+    import tifffile
+
+    from fusedge.calibrate.boards import read_board
+    from fusedge.calibrate.files import fringe_corner_check
+    from fusedge.cli.app import run
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
+    from fusedge.sim.calibration import sim_fringe_calibration_files
+    from fusedge.sim.plate import LABELS, TOP
+
+    rows = []
+    for k in range(n_heads):
+        seed = 3000 + k
+        d = work / f"head{seed}"
+        t0 = time.perf_counter()
+        sim_fringe_calibration_files(d, seed=seed, n_views=n_views + n_check, n_parts=n_parts)
+        t1 = time.perf_counter()
+        views = [str(d / f"view_{i:02d}") for i in range(n_views)]
+        out = d / "FRINGE.json"
+        code = run(["calibrate", "fringe", *views, "--board", str(d / "board.toml"), "--out", str(out),
+                    "--bootstrap", "30"])
+        t2 = time.perf_counter()
+        truth = json.loads((d / "truth.json").read_text())
+        if code != 0:
+            rows.append({"seed": seed, "exit": code})
+            continue
+        est = json.loads(out.read_text())
+        tc, c = truth["calibration"], est["calibration"]
+        Rt, tt = np.array(tc["projector"]["R"]), np.array(tc["projector"]["t"])
+        R, t = np.array(est["projector"]["R"]), np.array(est["projector"]["t"])
+        row = {"seed": seed, "exit": 0, "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1, "rms_px": c["rms_px"],
+               "warnings": c["warnings"], "std": c["std"],
+               "camera_f_err_rel": est["camera"]["K"][0][0] / tc["camera"]["K"][0][0] - 1,
+               "projector_f_err_rel": est["projector"]["K"][0][0] / tc["projector"]["K"][0][0] - 1,
+               "camera_f_z": (est["camera"]["K"][0][0] - tc["camera"]["K"][0][0]) / c["std"]["camera_f_px"],
+               "projector_f_z": (est["projector"]["K"][0][0] - tc["projector"]["K"][0][0]) / c["std"]["projector_f_px"],
+               "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
+               "centre_err_mm": float(np.linalg.norm(-R.T @ t + Rt.T @ tt)),
+               "gamma_err": est["pattern"]["gamma"] - truth["rig"]["gamma"],
+               "in_sample_corner_um": c["corner_distance_um"]}
+        board = read_board(d / "board.toml")
+        checks = [d / f"view_{i:02d}" for i in range(n_views, n_views + n_check)]
+        for name, cal in (("est", est), ("true", tc)):
+            e = np.concatenate([r["distance_err_mm"] for r in fringe_corner_check(checks, board, cal)]) * 1e3
+            row[f"held_out_{name}_um"] = {"rms": float(np.sqrt(np.mean(e ** 2))), "max": float(np.abs(e).max()),
+                                          "pairs": int(e.size)}
+        parts = []
+        for pdir in sorted(d.glob("part_*")):
+            depth_t = tifffile.imread(pdir / "truth_depth.tiff").astype(np.float64)
+            lab = cv2.imread(str(pdir / "truth_label.png"), cv2.IMREAD_UNCHANGED).astype(int) - 1
+            thick_t = json.loads((pdir / "truth.json").read_text())["thickness_mm"]
+            pr = {"part": pdir.name}
+            meas = {}
+            for name, cal in (("true", tc), ("est", est)):
+                fc = fringe_calibration_from_dict(cal)
+                st, sat = load_stacks(pdir, fc.frames)
+                rec = reconstruct_fringe(st, fc, saturation_level=sat)
+                top = rec.mask & (lab == TOP)
+                err = rec.depth_mm.astype(np.float64)[top] - depth_t[top]
+                rr, cc = np.nonzero(top)
+                A = np.column_stack([np.ones(rr.size), rr, cc]).astype(np.float64)
+                shape = err - A @ np.linalg.lstsq(A, err, rcond=None)[0]  # the error about its best plane
+                pr[name] = {"rms_um": float(1e3 * np.sqrt(np.mean(err ** 2))), "bias_um": float(1e3 * np.mean(err)),
+                            "std_um": float(1e3 * np.std(err)), "shape_rms_um": float(1e3 * np.sqrt(np.mean(shape ** 2))),
+                            "thickness_err_um": 1e3 * (_plane_thickness(rec.points_mm, top, rec.mask & (lab == LABELS.index("table"))) - thick_t)}
+                write_fringe_outputs(rec, fc, pdir / f"rec_{name}")
+                o = pdir / f"m_{name}"
+                code = run(["measure", "--image", str(pdir / f"rec_{name}" / "texture.png"), "--cloud",
+                            str(pdir / f"rec_{name}" / "cloud.ply"), "--calib", str(pdir / f"rec_{name}" / "calib.json"),
+                            "--out", str(o)])
+                meas[name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+            pr["bias_from_f_um"] = float(1e3 * np.median(depth_t[lab == TOP]) * row["camera_f_err_rel"])
+            pr["measure"] = _compare_parts(seed, pdir.name, meas, None)
+            parts.append(pr)
+        row["parts"] = parts
+        rows.append(row)
+        print(f"fringe head {seed}: f err {1e2 * row['camera_f_err_rel']:+.4f} % (z {row['camera_f_z']:+.1f}), held-out "
+              f"corners est {row['held_out_est_um']['rms']:.1f} / true {row['held_out_true_um']['rms']:.1f} um rms, "
+              f"parts std ratio {[round(p['est']['std_um'] / p['true']['std_um'], 2) for p in parts]}", flush=True)
+    return {"rows": rows}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--camera-runs", type=int, default=40)
     ap.add_argument("--rigs", type=int, default=2)
     ap.add_argument("--views", type=int, default=10)
     ap.add_argument("--parts", type=int, default=5)
+    ap.add_argument("--fringe-heads", type=int, default=3)
+    ap.add_argument("--fringe-views", type=int, default=10)
+    ap.add_argument("--fringe-check-views", type=int, default=3)
+    ap.add_argument("--fringe-parts", type=int, default=3)
     ap.add_argument("--work", type=Path, default=Path("/tmp/fusedge_bench_calibrate"))
     ap.add_argument("--keep", action="store_true", help="Keep the sections of results/calibrate.json not re-run "
                     "(--camera-runs 0 or --rigs 0 skip a section).")
@@ -162,6 +261,10 @@ def main():
         res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
         res["extrinsics_machine"] = stamp
         res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    if a.fringe_heads:
+        res["fringe"] = fringe_runs(a.fringe_heads, a.fringe_views, a.fringe_check_views, a.fringe_parts, a.work)
+        res["fringe_machine"] = stamp
+        res["fringe_config"] = {"views": a.fringe_views, "check_views": a.fringe_check_views, "parts": a.fringe_parts}
     (out / "calibrate.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
     (out / "calibrate.md").write_text(report(res, a))
     print((out / "calibrate.md").read_text())
@@ -238,6 +341,64 @@ def report(res, a) -> str:
             if dc.size:
                 L.append(f"| CD | {np.abs(dc).max():.2f} um | {np.median(np.abs(dc)):.2f} um | {np.sum(np.abs(dc) <= 1)} / {dc.size} |")
         L.append("")
+    fr = res.get("fringe")
+    if fr:
+        cfg = res["fringe_config"]
+        ok = [r for r in fr["rows"] if r.get("exit") == 0]
+        L += ["## fringe (simulated camera-projector heads)", "", f"machine: {res['fringe_machine']}", "",
+              f"{len(fr['rows'])} heads of `fusedge sim calibration fringe` (640 x 480 camera at 0.05 mm/px, 1024 x 768 "
+              f"projector, 20 deg triangulation, gamma 1.8-2.6), {cfg['views']} board views each (11 x 8 corners, "
+              f"tilt 10-35 deg), gamma from the fringes; {cfg['check_views']} held-out board views per head; "
+              f"{cfg['parts']} plates of `fusedge sim fringe` per head reconstructed with the true and the estimated "
+              "FRINGE.json. Targets: plate-top depth rms within 1.3x of the true head's; 3-D distances between board "
+              "corners within 10 um.", "",
+              "| head | exit | f err camera / projector | z (bootstrap) | rotation err deg | centre err um | gamma err "
+              "| held-out corner distances est / true: rms, max um | warnings |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in fr["rows"]:
+            if r.get("exit") != 0:
+                L.append(f"| {r['seed']} | {r['exit']} | | | | | | | |")
+                continue
+            he, ht = r["held_out_est_um"], r["held_out_true_um"]
+            L.append(f"| {r['seed']} | 0 | {1e2 * r['camera_f_err_rel']:+.4f} % / {1e2 * r['projector_f_err_rel']:+.4f} % | "
+                     f"{r['camera_f_z']:+.1f} / {r['projector_f_z']:+.1f} | {r['rotation_err_deg']:.4f} | "
+                     f"{1e3 * r['centre_err_mm']:.0f} | {r['gamma_err']:+.4f} | {he['rms']:.1f}, {he['max']:.1f} / "
+                     f"{ht['rms']:.1f}, {ht['max']:.1f} | {len(r['warnings'])} |")
+        parts = [(r["seed"], p) for r in ok for p in r["parts"]]
+        if parts:
+            L += ["", "Plates reconstructed with the true / the estimated FRINGE.json (plate top, against the "
+                  "simulator's depth):", "",
+                  "| head | part | depth rms true / est um | ratio | bias est um (Z x f err) | std about the mean true / est um "
+                  "| rms about the best plane true / est um | ratio | thickness err true / est um |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+            for seed, p in parts:
+                t, e = p["true"], p["est"]
+                L.append(f"| {seed} | {p['part']} | {t['rms_um']:.2f} / {e['rms_um']:.2f} | {e['rms_um'] / t['rms_um']:.2f} | "
+                         f"{e['bias_um']:+.1f} ({p['bias_from_f_um']:+.1f}) | {t['std_um']:.2f} / {e['std_um']:.2f} | "
+                         f"{t['shape_rms_um']:.2f} / {e['shape_rms_um']:.2f} | {e['shape_rms_um'] / t['shape_rms_um']:.2f} | "
+                         f"{t['thickness_err_um']:+.2f} / {e['thickness_err_um']:+.2f} |")
+            he = [r["held_out_est_um"]["max"] for r in ok]
+            sw = sum(1 for r in ok if not r["warnings"] and (r["held_out_est_um"]["rms"] > 10 or any(
+                abs(p["est"]["thickness_err_um"]) > 10 for p in r["parts"])))
+            ratio = [p["est"]["rms_um"] / p["true"]["rms_um"] for _, p in parts]
+            sratio = [p["est"]["shape_rms_um"] / p["true"]["shape_rms_um"] for _, p in parts]
+            pm = [p["measure"] for _, p in parts if p["measure"].get("same_features")]
+            dd = np.concatenate([m["d_diff_um"] for m in pm] + [np.zeros(0)])
+            dc = np.concatenate([m["cd_diff_um"] for m in pm] + [np.zeros(0)])
+            L += ["", "| figure | value |", "|---|---|",
+                  f"| heads calibrated / refused | {len(ok)} / {len(fr['rows']) - len(ok)} |",
+                  f"| plates with depth rms within 1.3x of the true head's | {sum(x <= 1.3 for x in ratio)} / {len(ratio)} "
+                  f"(median ratio {np.median(ratio):.2f}) |",
+                  f"| plates with the depth rms about the best plane within 1.3x | {sum(x <= 1.3 for x in sratio)} / "
+                  f"{len(sratio)} (median ratio {np.median(sratio):.2f}) |",
+                  f"| `measure` on the reconstructions, estimated minus true head: diameters | "
+                  f"{f'max {np.abs(dd).max():.2f} um, {np.sum(np.abs(dd) <= 1)} / {dd.size} within 1 um' if dd.size else '-'} "
+                  f"({len(parts) - len(pm)} plates with another feature set or not measured) |",
+                  f"| ... CDs | {f'max {np.abs(dc).max():.2f} um, {np.sum(np.abs(dc) <= 1)} / {dc.size} within 1 um' if dc.size else '-'} |",
+                  f"| max abs thickness error with the estimate | {max(abs(p['est']['thickness_err_um']) for _, p in parts):.2f} um |",
+                  f"| held-out corner distances, max abs error (est) | {max(he):.1f} um |",
+                  f"| silently wrong (exit 0, no warning, held-out corner rms > 10 um or a thickness > 10 um off) | {sw} |",
+                  f"| median time: simulate / calibrate | {np.median([r['t_sim_s'] for r in ok]):.0f} / "
+                  f"{np.median([r['t_calibrate_s'] for r in ok]):.0f} s |", ""]
     return "\n".join(L) + "\n"
 
 

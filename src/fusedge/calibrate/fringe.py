@@ -92,7 +92,7 @@ def pattern_values(coordinate_px: np.ndarray, period_px: float, shift_index: int
 
 
 def projector_corners(coord_x: np.ndarray, coord_y: np.ndarray, mod_x: np.ndarray, mod_y: np.ndarray,
-                      uv_px: np.ndarray, half_window_px: float, *, min_valid: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+                      uv_px: np.ndarray, half_window_px: float, *, min_valid: float = 0.45) -> tuple[np.ndarray, np.ndarray]:
     """Projector pixel of each camera corner from the decoded coordinate maps.
 
     Parameters
