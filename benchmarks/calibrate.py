@@ -192,7 +192,8 @@ def fringe_runs(n_heads: int, n_views: int, n_check: int, n_parts: int, work: Pa
                "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
                "centre_err_mm": float(np.linalg.norm(-R.T @ t + Rt.T @ tt)),
                "gamma_err": est["pattern"]["gamma"] - truth["rig"]["gamma"],
-               "in_sample_corner_um": c["corner_distance_um"]}
+               "in_sample_corner_um": c["corner_distance_um"],
+               "depth_std_um": c["std"]["depth_at_working_distance_um"]}
         board = read_board(d / "board.toml")
         checks = [d / f"view_{i:02d}" for i in range(n_views, n_views + n_check)]
         for name, cal in (("est", est), ("true", tc)):
@@ -235,6 +236,59 @@ def fringe_runs(n_heads: int, n_views: int, n_check: int, n_parts: int, work: Pa
     return {"rows": rows}
 
 
+def laser_runs(n_seeds: int, n_views: int, work: Path) -> dict:
+    """`fusedge sim laser` scans and `fusedge sim calibration laser` boards of the same rig: the heights of
+    `reconstruct laser` with the estimated against the true LASER.json, cell by cell."""
+    import tifffile
+
+    from fusedge.cli.app import run
+
+    rows = []
+    for k in range(n_seeds):
+        seed = 4000 + k
+        d = work / f"laser{seed}"
+        t0 = time.perf_counter()
+        run(["sim", "laser", "--out", str(d / "scan"), "--seed", str(seed), "--views", str(n_views)])
+        run(["sim", "calibration", "laser", "--out", str(d / "cal"), "--seed", str(seed)])
+        t1 = time.perf_counter()
+        code = run(["calibrate", "laser", *[str(p) for p in sorted((d / "cal").glob("pose_*"))], "--camera",
+                    str(d / "cal" / "cam.json"), "--board", str(d / "cal" / "board.toml"), "--scan", str(d / "scan"),
+                    "--out", str(d / "LASER.json")])
+        t2 = time.perf_counter()
+        if code != 0:
+            rows.append({"seed": seed, "exit": code})
+            continue
+        H = {}
+        for name, cal in (("true", d / "scan" / "laser.json"), ("est", d / "LASER.json")):
+            run(["reconstruct", "laser", str(d / "scan"), "--calib", str(cal), "--out", str(d / f"rec_{name}")])
+            H[name] = tifffile.imread(d / f"rec_{name}" / "height.tiff").astype(np.float64)
+        t3 = time.perf_counter()
+        truth = tifffile.imread(d / "scan" / "truth_height.tiff").astype(np.float64)
+        both = np.isfinite(H["true"]) & np.isfinite(H["est"])
+        diff = np.abs(H["est"] - H["true"])[both]
+        # cells away from a height step: the true map spans < 1 mm over their 3 x 3 neighbourhood (a cell on a
+        # wall mixes the top and the floor, and 2 um of sheet shift moves which one it gets)
+        import cv2
+
+        hz = np.nan_to_num(H["true"], nan=-1e3).astype(np.float32)
+        flat = (cv2.dilate(hz, np.ones((3, 3))) - cv2.erode(hz, np.ones((3, 3))) < 1.0)[both]
+        row = {"seed": seed, "exit": 0, "views": n_views, "cells": int(both.sum()),
+               "only_one": int(np.sum(np.isfinite(H["true"]) != np.isfinite(H["est"]))),
+               "median_um": float(1e3 * np.median(diff)), "p99_um": float(1e3 * np.percentile(diff, 99)),
+               "max_um": float(1e3 * diff.max()), "within_50um": float(np.mean(diff <= 0.05)),
+               "flat_cells": int(flat.sum()), "flat_max_um": float(1e3 * diff[flat].max()),
+               "flat_within_50um": float(np.mean(diff[flat] <= 0.05)),
+               "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1, "t_reconstruct_s": (t3 - t2) / 2}
+        if truth.shape == H["true"].shape:
+            for name in ("true", "est"):
+                m = np.isfinite(H[name]) & np.isfinite(truth)
+                row[f"vs_truth_rms_{name}_um"] = float(1e3 * np.sqrt(np.mean((H[name] - truth)[m] ** 2)))
+        rows.append(row)
+        print(f"laser seed {seed}: est vs true heights median {row['median_um']:.1f} um, p99 {row['p99_um']:.1f} um, "
+              f"{100 * row['within_50um']:.2f} % within 0.05 mm", flush=True)
+    return {"rows": rows}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--camera-runs", type=int, default=40)
@@ -245,6 +299,8 @@ def main():
     ap.add_argument("--fringe-views", type=int, default=10)
     ap.add_argument("--fringe-check-views", type=int, default=3)
     ap.add_argument("--fringe-parts", type=int, default=3)
+    ap.add_argument("--laser-seeds", type=int, default=1)
+    ap.add_argument("--laser-views", type=int, default=2)
     ap.add_argument("--work", type=Path, default=Path("/tmp/fusedge_bench_calibrate"))
     ap.add_argument("--keep", action="store_true", help="Keep the sections of results/calibrate.json not re-run "
                     "(--camera-runs 0 or --rigs 0 skip a section).")
@@ -265,6 +321,9 @@ def main():
         res["fringe"] = fringe_runs(a.fringe_heads, a.fringe_views, a.fringe_check_views, a.fringe_parts, a.work)
         res["fringe_machine"] = stamp
         res["fringe_config"] = {"views": a.fringe_views, "check_views": a.fringe_check_views, "parts": a.fringe_parts}
+    if a.laser_seeds:
+        res["laser"] = laser_runs(a.laser_seeds, a.laser_views, a.work)
+        res["laser_machine"] = stamp
     (out / "calibrate.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
     (out / "calibrate.md").write_text(report(res, a))
     print((out / "calibrate.md").read_text())
@@ -364,16 +423,17 @@ def report(res, a) -> str:
                      f"{1e3 * r['centre_err_mm']:.0f} | {r['gamma_err']:+.4f} | {he['rms']:.1f}, {he['max']:.1f} / "
                      f"{ht['rms']:.1f}, {ht['max']:.1f} | {len(r['warnings'])} |")
         parts = [(r["seed"], p) for r in ok for p in r["parts"]]
+        dstd = {r["seed"]: r["depth_std_um"] for r in ok}
         if parts:
             L += ["", "Plates reconstructed with the true / the estimated FRINGE.json (plate top, against the "
                   "simulator's depth):", "",
-                  "| head | part | depth rms true / est um | ratio | bias est um (Z x f err) | std about the mean true / est um "
+                  "| head | part | depth rms true / est um | ratio | bias est um (Z x f err; reported std) | std about the mean true / est um "
                   "| rms about the best plane true / est um | ratio | thickness err true / est um |",
                   "|---|---|---|---|---|---|---|---|---|"]
             for seed, p in parts:
                 t, e = p["true"], p["est"]
                 L.append(f"| {seed} | {p['part']} | {t['rms_um']:.2f} / {e['rms_um']:.2f} | {e['rms_um'] / t['rms_um']:.2f} | "
-                         f"{e['bias_um']:+.1f} ({p['bias_from_f_um']:+.1f}) | {t['std_um']:.2f} / {e['std_um']:.2f} | "
+                         f"{e['bias_um']:+.1f} ({p['bias_from_f_um']:+.1f}; {dstd[seed]:.0f}) | {t['std_um']:.2f} / {e['std_um']:.2f} | "
                          f"{t['shape_rms_um']:.2f} / {e['shape_rms_um']:.2f} | {e['shape_rms_um'] / t['shape_rms_um']:.2f} | "
                          f"{t['thickness_err_um']:+.2f} / {e['thickness_err_um']:+.2f} |")
             he = [r["held_out_est_um"]["max"] for r in ok]
@@ -388,6 +448,8 @@ def report(res, a) -> str:
                   f"| heads calibrated / refused | {len(ok)} / {len(fr['rows']) - len(ok)} |",
                   f"| plates with depth rms within 1.3x of the true head's | {sum(x <= 1.3 for x in ratio)} / {len(ratio)} "
                   f"(median ratio {np.median(ratio):.2f}) |",
+                  f"| plates whose depth offset lies within 3 reported sigma (the focal length's std x Z) | "
+                  f"{sum(abs(p['est']['bias_um']) <= 3 * dstd[sd] for sd, p in parts)} / {len(parts)} |",
                   f"| plates with the depth rms about the best plane within 1.3x | {sum(x <= 1.3 for x in sratio)} / "
                   f"{len(sratio)} (median ratio {np.median(sratio):.2f}) |",
                   f"| `measure` on the reconstructions, estimated minus true head: diameters | "
@@ -399,6 +461,25 @@ def report(res, a) -> str:
                   f"| silently wrong (exit 0, no warning, held-out corner rms > 10 um or a thickness > 10 um off) | {sw} |",
                   f"| median time: simulate / calibrate | {np.median([r['t_sim_s'] for r in ok]):.0f} / "
                   f"{np.median([r['t_calibrate_s'] for r in ok]):.0f} s |", ""]
+    la = res.get("laser")
+    if la:
+        L += ["## laser (the scanner of `fusedge sim laser`)", "", f"machine: {res['laser_machine']}", "",
+              "`fusedge sim calibration laser` (3 board poses, stripe frames 95-140 of 250) -> `calibrate laser "
+              "--scan` -> LASER.json; a block scan of `fusedge sim laser` of the same rig reconstructed with the "
+              "estimated and with the true LASER.json; the height maps (0.5 mm cells) compared cell by cell. "
+              "Target: heights within 0.05 mm of those with the true LASER.json.", "",
+              "| seed | views | cells (in one map only) | median abs diff um | p99 um | max um | within 0.05 mm | "
+              "cells away from steps: max um, within 0.05 mm | height rms vs truth true / est um |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for r in la["rows"]:
+            if r.get("exit") != 0:
+                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | |")
+                continue
+            vt = (f"{r['vs_truth_rms_true_um']:.0f} / {r['vs_truth_rms_est_um']:.0f}" if "vs_truth_rms_true_um" in r else "-")
+            L.append(f"| {r['seed']} | {r['views']} | {r['cells']} ({r['only_one']}) | {r['median_um']:.1f} | {r['p99_um']:.1f} | "
+                     f"{r['max_um']:.0f} | {100 * r['within_50um']:.2f} % | {r['flat_max_um']:.0f}, "
+                     f"{100 * r['flat_within_50um']:.2f} % of {r['flat_cells']} | {vt} |")
+        L.append("")
     return "\n".join(L) + "\n"
 
 

@@ -313,10 +313,11 @@ def _decode_fringe_view(cap, gamma):
 
 
 def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None, axis: str = "x", gamma="auto",
-                           n_radial: int = 1, tangential: bool = False, n_bootstrap: int = 30) -> dict:
+                           n_radial: int = 1, tangential: bool = False, n_bootstrap: int = 30, check_dirs=()) -> dict:
     """``fusedge calibrate fringe``: board corners, projector gamma, both axes' phases, stereo calibration,
     FRINGE.json.  ``gamma``: "auto" (from the ramp when every view has one, else from the fringes),
-    None (linear) or a number."""
+    None (linear) or a number.  ``check_dirs``: further views (same layout, not used for the
+    calibration) whose corners are triangulated with the result (:func:`fringe_corner_check`)."""
     from fusedge.calibrate.fringe import FringeView, calibrate_fringe, estimate_gamma, projector_corners
     from fusedge.calibrate.pictures import coverage_picture, features_overlay
     from fusedge.calibrate.camera import coverage_fraction
@@ -391,6 +392,13 @@ def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None
                          "model": {"radial": n_radial, "tangential": tangential}, "board": board.to_dict(),
                          "views": [str(d) for d in dirs], "warnings": cal.warnings,
                          "frame": "camera frame, mm; X_proj = R X_cam + t"}}
+    if check_dirs:
+        r["calibration"]["check"] = []
+        for c in fringe_corner_check(check_dirs, board, r):
+            e = 1e3 * c["distance_err_mm"]
+            r["calibration"]["check"].append({"view": c["view"], "corners": c["corners"],
+                                              "corner_distance_rms_um": float(np.sqrt(np.mean(e ** 2))),
+                                              "corner_distance_max_um": float(np.abs(e).max())})
     if out is not None:
         import cv2
 

@@ -340,5 +340,9 @@ def calibrate_fringe(views: list[FringeView], image_size, projector_resolution, 
         std = {k: float("nan") for k in keys}
         warnings.append("too few views for a bootstrap of the uncertainty")
     std["n_bootstrap"] = len(samples)
+    # the focal length sets the scale of depth: Z moves by Z std(f) / f (lengths and heights by std(f) / f)
+    z_board = float(np.median(cc.board_distance_mm))
+    std["depth_at_working_distance_um"] = float(1e3 * z_board * std["camera_f_px"] / camera.K[0, 0])
+    std["working_distance_mm"] = z_board
     return FringeCalibrationResult(camera=camera, projector=projector, rms_px=rms, per_view=per, std=std,
                                    corner_distance_um=cd, triangulation_deg=ang, warnings=warnings)

@@ -28,6 +28,10 @@ def _human(r: dict) -> str:
              "  view                          corners  camera px  projector px  corner distances um"]
     lines += [f"  {v['view'][-28:]:28s}  {v['corners']:5d}    {v['camera_rms_px']:.3f}      {v['projector_rms_px']:.3f}"
               f"         {v['corner_distance_rms_um']:.1f}" for v in c["per_view"]]
+    lines.append(f"  the focal length's std moves absolute depths by {s['depth_at_working_distance_um']:.0f} um at "
+                 f"{s['working_distance_mm']:.0f} mm, lengths and heights by {1e6 * s['camera_f_px'] / K[0][0]:.0f} ppm")
+    lines += [f"  check {v['view'][-28:]:28s} {v['corners']:5d} corners: distances {v['corner_distance_rms_um']:.1f} um "
+              f"rms, {v['corner_distance_max_um']:.1f} max" for v in c.get("check", [])]
     lines += [f"  warning: {w}" for w in c["warnings"]]
     if r.get("out"):
         lines.append(f"  written: {r['out']} (coded axis {r['pattern']['axis']}, {len(r['frames'])} frames; "
@@ -46,6 +50,7 @@ def calibrate_fringe_cmd(
     tangential: bool = typer.Option(False, "--tangential", help="Also fit p1, p2."),
     bootstrap: int = typer.Option(30, "--bootstrap", help="Bootstrap resamples of the views for the standard deviations."),
     report_dir: Path = typer.Option(None, "--report-dir", help="Folder for the per-view overlays (default OUT_STEM_views/)."),
+    check: list[Path] = typer.Option([], "--check", help="A further view (same layout, not used to calibrate) whose corners are triangulated with the result; repeatable."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Calibrate a camera-projector head; writes FRINGE.json (exit 3 if not trustworthy)."""
@@ -71,4 +76,4 @@ def calibrate_fringe_cmd(
     if not 0 <= bootstrap <= 1000:
         raise InputError(f"--bootstrap must be 0-1000, got {bootstrap}")
     emit(calibrate_fringe_files(views, read_board(board), out=out, report_dir=report_dir, axis=axis, gamma=gval,
-                                n_radial=radial, tangential=tangential, n_bootstrap=bootstrap), as_json, _human)
+                                n_radial=radial, tangential=tangential, n_bootstrap=bootstrap, check_dirs=check), as_json, _human)
