@@ -227,11 +227,7 @@ def draw_board_poses(rng, camera: SimCamera, board: BoardSpec, n_views: int, *, 
         tries += 1
         if tries > 200 * n_views:
             raise InputError(f"cannot place {n_views} board views in a {w} x {h} image", path="--views")
-        az = fixed_axis if parallel else rng.uniform(0, 2 * np.pi)
-        tilt = np.deg2rad(np.mean(tilt_deg) if parallel else rng.uniform(*tilt_deg))
-        Rt = _rot([np.cos(az), np.sin(az), 0.0], tilt)
-        Rr = _rot([0, 0, 1.0], 0.0 if parallel else rng.uniform(-np.pi, np.pi))
-        R = Rt @ Rr
+        R = _tilted_rotation(rng, fixed_axis, parallel, tilt_deg)
         z = f * span / (rng.uniform(*fill) * w)
         target = np.array([rng.uniform(0.3, 0.7) * w, rng.uniform(0.3, 0.7) * h])
         ray = np.array([(target[0] - camera.K[0, 2]) / f, (target[1] - camera.K[1, 2]) / camera.K[1, 1], 1.0])
@@ -239,12 +235,27 @@ def draw_board_poses(rng, camera: SimCamera, board: BoardSpec, n_views: int, *, 
         pc = feats @ R.T + t
         if np.any(pc[:, 2] <= 0.2 * z):
             continue
-        cam_v = SimCamera(K=camera.K, dist=camera.dist, R=R, t=t, image_size=camera.image_size)
-        uv = cam_v.project(feats)
-        margin = 0.03 * w
-        if np.all((uv[:, 0] > margin) & (uv[:, 0] < w - margin) & (uv[:, 1] > margin) & (uv[:, 1] < h - margin)):
+        if _inside_image(camera, feats @ R.T + t, 0.03):
             poses.append((R, t))
     return poses
+
+
+def _tilted_rotation(rng, fixed_axis: float, parallel: bool, tilt_deg) -> np.ndarray:
+    """A board rotation: tilted ``tilt_deg`` about a random in-plane axis (``fixed_axis`` and the mean tilt
+    with ``parallel``), rolled at random (not with ``parallel``)."""
+    az = fixed_axis if parallel else rng.uniform(0, 2 * np.pi)
+    tilt = np.deg2rad(np.mean(tilt_deg) if parallel else rng.uniform(*tilt_deg))
+    Rt = _rot([np.cos(az), np.sin(az), 0.0], tilt)
+    Rr = _rot([0, 0, 1.0], 0.0 if parallel else rng.uniform(-np.pi, np.pi))
+    return Rt @ Rr
+
+
+def _inside_image(camera: SimCamera, X_cam: np.ndarray, margin_frac: float) -> bool:
+    """Every camera-frame point projects inside ``camera``'s image (a margin of ``margin_frac`` of its width)."""
+    uv = camera.project(X_cam)
+    w, h = camera.image_size
+    m = margin_frac * w
+    return bool(np.all((uv[:, 0] > m) & (uv[:, 0] < w - m) & (uv[:, 1] > m) & (uv[:, 1] < h - m)))
 
 
 def simulate_camera_views(seed: int, *, board: BoardSpec | None = None, n_views: int = 25,
@@ -692,9 +703,7 @@ def fringe_board_poses(rng, camera: SimCamera, projector: SimCamera, board: Boar
         tries += 1
         if tries > 500 * n_views:
             raise InputError(f"cannot place {n_views} board views seen by camera and projector", path="--views")
-        az = fixed if parallel else rng.uniform(0, 2 * np.pi)
-        tilt = np.deg2rad(np.mean(tilt_deg) if parallel else rng.uniform(*tilt_deg))
-        R = _rot([np.cos(az), np.sin(az), 0.0], tilt) @ _rot([0, 0, 1.0], 0.0 if parallel else rng.uniform(-np.pi, np.pi))
+        R = _tilted_rotation(rng, fixed, parallel, tilt_deg)
         z = distance_mm + (0.0 if parallel else rng.uniform(-depth_mm, depth_mm))
         target = np.array([rng.uniform(0.35, 0.65) * w, rng.uniform(0.35, 0.65) * h])
         ray = np.array([(target[0] - camera.K[0, 2]) / camera.K[0, 0], (target[1] - camera.K[1, 2]) / camera.K[1, 1], 1.0])
@@ -703,13 +712,7 @@ def fringe_board_poses(rng, camera: SimCamera, projector: SimCamera, board: Boar
         if (n @ (-t)) * (n @ (pc_centre - t)) <= 0:  # camera and projector on the same side of the board
             continue
         X = feats @ R.T + t
-        ok = True
-        for cam in (camera, projector):
-            uv = cam.project(X)
-            cw, ch = cam.image_size
-            m = 0.03 * cw
-            ok &= bool(np.all((uv[:, 0] > m) & (uv[:, 0] < cw - m) & (uv[:, 1] > m) & (uv[:, 1] < ch - m)))
-        if ok:
+        if _inside_image(camera, X, 0.03) and _inside_image(projector, X, 0.03):
             poses.append((R, t))
     return poses
 
