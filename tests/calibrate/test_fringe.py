@@ -171,6 +171,13 @@ def test_bad_captures(head, tmp_path, cli):
         shutil.copy(f, mixed / f.name)
     code, _, err = cli("calibrate", "fringe", views[0], mixed, *views[2:], *args)
     assert code == 3 and "mixed" in err and "do not belong" in err
+    # a view where the projector showed no fringes (every frame flat)
+    dark = tmp_path / "dark"
+    shutil.copytree(views[1], dark)
+    for f in dark.glob("[xy]_p*.png"):
+        cv2.imwrite(str(f), np.full_like(img, 40))
+    code, _, err = cli("calibrate", "fringe", views[0], dark, *views[2:], *args, "--gamma", "2")
+    assert code == 3 and "dark" in err and "decoded fringes" in err
     # a missing frame
     gone = tmp_path / "gone"
     shutil.copytree(views[1], gone)
