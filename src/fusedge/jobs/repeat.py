@@ -15,7 +15,8 @@ TEXTURES = ("plain", "fibre", "shiny")
 
 def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = None, manifest=None,
                  runs: int = 30, texture: str = "fibre", image_size=(1600, 1200), mode: str = "fused",
-                 cloud_scale: float = 1.0, recipe=None) -> dict:
+                 cloud_scale: float = 1.0, recipe=None, background: str = "table", backlight: bool = False,
+                 side_face: str = "auto") -> dict:
     """Measure N captures of one part; returns ``repeat.json``'s content (and writes it with the plot).
 
     Parameters
@@ -29,6 +30,7 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     runs : int
         Number of captures (>= 2).
     texture, image_size : with ``sim``: the plate texture (plain, fibre, shiny) and the image (W, H).
+    background, backlight, side_face : with ``sim``: the set-up (see :func:`fusedge.sim.plate.simulate_plate`).
     mode : fused, 2d or 3d.
     cloud_scale : with ``manifest``: mm per cloud unit.
     recipe : path-like, optional
@@ -53,7 +55,8 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
         cfg = cfg.with_updates(**rcp.settings)
     crb = {}
     if sim is not None:
-        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg)
+        results, truth = simulated_runs(sim, runs, texture=texture, image_size=image_size, config=cfg,
+                                        background=background, backlight=backlight, side_face=side_face)
         results = [r for r in results if r["holes"]]
         if results:
             crb = sim_crb(truth, results[0])
@@ -67,6 +70,8 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
                 continue
     stats = repeat_stats(results, truth=truth, crb=crb)
     stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
+                       **({"background": background, "backlight": backlight, "side_face": side_face}
+                          if sim is not None else {}),
                        "manifest": str(manifest) if manifest else None, "mode": mode}
     if rcp is not None:
         stats["recipe"] = {"path": rcp.path, "part_number": rcp.part_number, "part_name": rcp.part_name,
