@@ -146,7 +146,6 @@ class FringeView:
     camera: BoardCorners
     projector_uv_px: np.ndarray
     valid: np.ndarray
-    coded_coordinate_px: np.ndarray | None = None  # projector coordinate along the coded axis at the corners
 
 
 @dataclass(frozen=True)
@@ -279,7 +278,7 @@ def calibrate_fringe(views: list[FringeView], image_size, projector_resolution, 
     except EstimationError as e:
         _blame_view(used, cam_boards, proj_boards, cc, tuple(projector_resolution), n_radial, tangential)
         raise EstimationError(f"projector: {e}") from None
-    flags, names, *_ = _model_flags(len(used), None, n_radial, tangential)
+    flags, *_ = _model_flags(len(used), None, n_radial, tangential)
     obj = [b.board_mm.astype(np.float32) for b in cam_boards]
     ic = [b.uv_px.astype(np.float32).reshape(-1, 1, 2) for b in cam_boards]
     ip = [b.uv_px.astype(np.float32).reshape(-1, 1, 2) for b in proj_boards]
