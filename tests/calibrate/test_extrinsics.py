@@ -87,3 +87,46 @@ def test_bad_captures(rig, tmp_path, cli):
                        "--out", out)
     assert code == 2 and "missing" in err
     assert not out.exists() and not (tmp_path / "calib_views").exists()
+
+
+def test_hole_pairing_against_exhaustive_search():
+    """The candidate pairings of `match_view` give the pairing that an exhaustive search over all
+    injective assignments gives (the same cost), and it is the true one: synthetic layouts (6-7 cloud
+    holes, 7 image holes, one of them spurious or one cloud hole unseen), a tilted plate, 0.05 px
+    noise."""
+    import itertools
+
+    from fusedge.calibrate.extrinsics import CloudHoles, ImageHoles, _pairing_cost, match_view
+    from fusedge.geometry.camera import Camera
+    from fusedge.types import Plane
+
+    cam = Camera.create([[2500.0, 0, 600], [0, 2500.0, 450], [0, 0, 1]], [0.02, 0, 0, 0, 0], image_size=(1200, 900))
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        k = 6 + seed % 2
+        C = np.column_stack([rng.uniform(-18, 18, (k, 2)), np.zeros(k)])
+        r_mm = rng.uniform(1.0, 2.5, k)
+        R = cv2.Rodrigues(np.radians([1.5, -1.0, rng.uniform(-180, 180)]))[0]
+        t = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 200.0])
+        uv = cam.project(C @ R.T + t) + rng.normal(0, 0.05, (k, 2))
+        axes = np.column_stack([r_mm, r_mm]) * 2500.0 / 200.0
+        order = rng.permutation(k)
+        uv, axes = uv[order], axes[order]
+        if seed % 2:  # one cloud hole unseen in the image
+            uv, axes, order = uv[1:], axes[1:], order[1:]
+        else:  # a spurious dark blob in the image
+            uv, axes = np.vstack([uv, [[100.0, 80.0]]]), np.vstack([axes, [[20.0, 20.0]]])
+        m = len(uv)
+        cloud = CloudHoles(Plane(np.array([0, 0, 1.0]), 0.0), C, r_mm, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+        img = ImageHoles(uv, axes, np.zeros(m), np.zeros(m), np.full(m, 100))
+        got = match_view(cloud, img, cam)
+        xy = cam.undistort_normalized(cam.pixels_to_normalized(uv))
+        radii_n = axes[:, 0] / 2500.0
+        n = min(k, m)
+        best = min(_pairing_cost(C[:, :2], xy, r_mm, radii_n, list(ci), list(p))[0]
+                   for ci in itertools.combinations(range(k), n) for p in itertools.permutations(range(m), n))
+        ci = [int(np.nonzero(np.all(C == c, axis=1))[0][0]) for c in got.centres_mm]
+        pi = [int(np.nonzero(np.all(uv == u, axis=1))[0][0]) for u in got.uv_px]
+        assert _pairing_cost(C[:, :2], xy, r_mm, radii_n, ci, pi)[0] == pytest.approx(best, abs=1e-12)
+        truth = {int(o): j for j, o in enumerate(order)}  # cloud hole -> image index
+        assert all(truth.get(c) == p for c, p in zip(ci, pi)) and len(ci) == min(k, len(order))

@@ -5,8 +5,8 @@ centres are found in the cloud with the project's 3-D stage (top-plane segmentat
 step edges, hole regions, a rim circle in the plane, refined on the boundary of the top-surface
 points) and in the image (dark regions, sub-pixel Canny edges on their outline, a direct ellipse
 fit).  The camera intrinsics come from ``cam.json``.  Correspondences are made per view (hole
-layout in the sensor's x-y against the image by a similarity fit and the radii, over all
-permutations), then one pose over all views: ``cv2.solvePnP`` (SQPnP) on every pair, refined by
+layout in the sensor's x-y against the image by a similarity fit and the radii, over the
+pairings that two holes' similarity proposes), then one pose over all views: ``cv2.solvePnP`` (SQPnP) on every pair, refined by
 least squares (``scipy.optimize.least_squares``) with the perspective bias of an ellipse's
 centre removed (a circle's image is an ellipse whose centre is not the image of the circle's
 centre: it is predicted from the current pose, the rim circle and the plane, and subtracted).
@@ -242,9 +242,39 @@ def _similarity_residual(src, dst):
     return float(np.sqrt(np.mean(np.abs(r) ** 2)) / max(np.sqrt(np.mean(np.abs(zb) ** 2)), 1e-12)), s
 
 
+def _candidate_assignments(src: np.ndarray, dst: np.ndarray):
+    """Pairings of the 2-D points ``src`` (k) with ``dst`` (m), min(k, m) pairs each: every pair of
+    ``src`` points sent onto every ordered pair of ``dst`` points fixes a similarity, and the mapped
+    ``src`` points are paired with ``dst`` by the optimal assignment
+    (``scipy.optimize.linear_sum_assignment``) on their distances.  The true pairing is among them
+    whenever the layout maps by a similarity to within a fraction of the holes' spacing; there are
+    k (k - 1) m (m - 1) / 2 hypotheses, not every injective assignment (8! for 8 holes)."""
+    from scipy.optimize import linear_sum_assignment
+
+    zs, zd = src[:, 0] + 1j * src[:, 1], dst[:, 0] + 1j * dst[:, 1]
+    seen = set()
+    for i, j in itertools.combinations(range(len(zs)), 2):
+        for p, q in itertools.permutations(range(len(zd)), 2):
+            s = (zd[q] - zd[p]) / (zs[j] - zs[i])
+            mapped = zd[p] + s * (zs - zs[i])
+            r, c = linear_sum_assignment(np.abs(mapped[:, None] - zd[None, :]))
+            key = (tuple(r.tolist()), tuple(c.tolist()))
+            if key not in seen:
+                seen.add(key)
+                yield list(r), list(c)
+
+
+def _pairing_cost(src, xy, cloud_radii_mm, image_radii, ci, perm):
+    """Layout residual of the best similarity and the spread of the radii's log scale."""
+    res, s = _similarity_residual(src[ci], xy[perm])
+    rr = image_radii[perm] / (cloud_radii_mm[ci] * abs(s))
+    return res + 0.5 * float(np.std(np.log(rr))), res
+
+
 def match_view(cloud: CloudHoles, img: ImageHoles, camera: Camera, name: str = "") -> ViewPairs:
-    """Pair the cloud's holes with the image's: over all injective assignments, the one whose
-    hole layout maps onto the image by the best similarity and whose radii scale consistently."""
+    """Pair the cloud's holes with the image's: of the candidate pairings
+    (:func:`_candidate_assignments`), the one whose hole layout maps onto the image by the best
+    similarity and whose radii scale consistently."""
     k, m = len(cloud.centres_mm), len(img.centres_px)
     where = f"{name}: " if name else ""
     if k < 3:
@@ -254,15 +284,12 @@ def match_view(cloud: CloudHoles, img: ImageHoles, camera: Camera, name: str = "
     # undistorted, normalised image positions: the similarity holds for them, not for the pixels
     xy = camera.undistort_normalized(camera.pixels_to_normalized(img.centres_px))
     src = cloud.centres_mm[:, :2]
+    radii_n = img.axes_px[:, 0] / camera.K[0, 0]
     best = None
-    n_use = min(k, m)
-    for ci in itertools.combinations(range(k), n_use):
-        for perm in itertools.permutations(range(m), n_use):
-            res, s = _similarity_residual(src[list(ci)], xy[list(perm)])
-            rr = (img.axes_px[list(perm), 0] / camera.K[0, 0]) / (cloud.radii_mm[list(ci)] * abs(s))
-            cost = res + 0.5 * float(np.std(np.log(rr)))
-            if best is None or cost < best[0]:
-                best = (cost, list(ci), list(perm), res)
+    for ci, perm in _candidate_assignments(src, xy):
+        cost, res = _pairing_cost(src, xy, cloud.radii_mm, radii_n, ci, perm)
+        if best is None or cost < best[0]:
+            best = (cost, ci, perm, res)
     cost, ci, perm, res = best
     if res > 0.05:
         raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
