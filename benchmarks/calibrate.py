@@ -236,6 +236,37 @@ def fringe_runs(n_heads: int, n_views: int, n_check: int, n_parts: int, work: Pa
     return {"rows": rows}
 
 
+def _compare_height_maps(h_true, h_est, truth) -> dict:
+    """Cell by cell: the height map with the estimated LASER.json against the one with the true, and
+    both against the simulator's map (the maps share origin and pitch; the simulator's may be a row
+    or column short)."""
+    import cv2
+
+    both = np.isfinite(h_true) & np.isfinite(h_est)
+    diff = np.abs(h_est - h_true)[both]
+    # cells away from a height step: the simulator's map spans < 1 mm over their 7 x 7 neighbourhood
+    # (1.5 mm each side).  A cell on or beside a wall mixes the top, the wall and the floor, and a sheet
+    # shifted by a few um moves which one it gets (the points on a vertical wall land on either side).
+    h, w = min(truth.shape[0], h_true.shape[0]), min(truth.shape[1], h_true.shape[1])
+    tz = np.full(h_true.shape, -1e3, np.float32)
+    tz[:h, :w] = np.nan_to_num(truth[:h, :w], nan=-1e3)
+    k7 = np.ones((7, 7))
+    flat_map = cv2.dilate(tz, k7) - cv2.erode(tz, k7) < 1.0
+    flat = flat_map[both]
+    row = {"cells": int(both.sum()), "only_one": int(np.sum(np.isfinite(h_true) != np.isfinite(h_est))),
+           "median_um": float(1e3 * np.median(diff)), "p99_um": float(1e3 * np.percentile(diff, 99)),
+           "max_um": float(1e3 * diff.max()), "within_50um": float(np.mean(diff <= 0.05)),
+           "flat_cells": int(flat.sum()), "flat_max_um": float(1e3 * diff[flat].max()),
+           "flat_p99_um": float(1e3 * np.percentile(diff[flat], 99)),
+           "flat_within_50um": float(np.mean(diff[flat] <= 0.05))}
+    for name, hm in (("true", h_true), ("est", h_est)):
+        m = np.isfinite(hm[:h, :w]) & np.isfinite(truth[:h, :w]) & flat_map[:h, :w]
+        e = np.abs(hm[:h, :w] - truth[:h, :w])[m]
+        row[f"vs_truth_median_{name}_um"] = float(1e3 * np.median(e))
+        row[f"vs_truth_within_50um_{name}"] = float(np.mean(e <= 0.05))
+    return row
+
+
 def laser_runs(n_seeds: int, n_views: int, work: Path) -> dict:
     """`fusedge sim laser` scans and `fusedge sim calibration laser` boards of the same rig: the heights of
     `reconstruct laser` with the estimated against the true LASER.json, cell by cell."""
@@ -264,25 +295,8 @@ def laser_runs(n_seeds: int, n_views: int, work: Path) -> dict:
             H[name] = tifffile.imread(d / f"rec_{name}" / "height.tiff").astype(np.float64)
         t3 = time.perf_counter()
         truth = tifffile.imread(d / "scan" / "truth_height.tiff").astype(np.float64)
-        both = np.isfinite(H["true"]) & np.isfinite(H["est"])
-        diff = np.abs(H["est"] - H["true"])[both]
-        # cells away from a height step: the true map spans < 1 mm over their 3 x 3 neighbourhood (a cell on a
-        # wall mixes the top and the floor, and 2 um of sheet shift moves which one it gets)
-        import cv2
-
-        hz = np.nan_to_num(H["true"], nan=-1e3).astype(np.float32)
-        flat = (cv2.dilate(hz, np.ones((3, 3))) - cv2.erode(hz, np.ones((3, 3))) < 1.0)[both]
-        row = {"seed": seed, "exit": 0, "views": n_views, "cells": int(both.sum()),
-               "only_one": int(np.sum(np.isfinite(H["true"]) != np.isfinite(H["est"]))),
-               "median_um": float(1e3 * np.median(diff)), "p99_um": float(1e3 * np.percentile(diff, 99)),
-               "max_um": float(1e3 * diff.max()), "within_50um": float(np.mean(diff <= 0.05)),
-               "flat_cells": int(flat.sum()), "flat_max_um": float(1e3 * diff[flat].max()),
-               "flat_within_50um": float(np.mean(diff[flat] <= 0.05)),
+        row = {"seed": seed, "exit": 0, "views": n_views, **_compare_height_maps(H["true"], H["est"], truth),
                "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1, "t_reconstruct_s": (t3 - t2) / 2}
-        if truth.shape == H["true"].shape:
-            for name in ("true", "est"):
-                m = np.isfinite(H[name]) & np.isfinite(truth)
-                row[f"vs_truth_rms_{name}_um"] = float(1e3 * np.sqrt(np.mean((H[name] - truth)[m] ** 2)))
         rows.append(row)
         print(f"laser seed {seed}: est vs true heights median {row['median_um']:.1f} um, p99 {row['p99_um']:.1f} um, "
               f"{100 * row['within_50um']:.2f} % within 0.05 mm", flush=True)
@@ -469,17 +483,23 @@ def report(res, a) -> str:
               "estimated and with the true LASER.json; the height maps (0.5 mm cells) compared cell by cell. "
               "Target: heights within 0.05 mm of those with the true LASER.json.", "",
               "| seed | views | cells (in one map only) | median abs diff um | p99 um | max um | within 0.05 mm | "
-              "cells away from steps: max um, within 0.05 mm | height rms vs truth true / est um |",
+              "cells away from steps: p99 um, max um, within 0.05 mm | against the simulator's map, away from steps: "
+              "median abs um, within 0.05 mm (true / est LASER.json) |",
               "|---|---|---|---|---|---|---|---|---|"]
         for r in la["rows"]:
             if r.get("exit") != 0:
                 L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | |")
                 continue
-            vt = (f"{r['vs_truth_rms_true_um']:.0f} / {r['vs_truth_rms_est_um']:.0f}" if "vs_truth_rms_true_um" in r else "-")
+            vt = (f"{r['vs_truth_median_true_um']:.1f} / {r['vs_truth_median_est_um']:.1f}, "
+                  f"{100 * r['vs_truth_within_50um_true']:.2f} / {100 * r['vs_truth_within_50um_est']:.2f} %"
+                  if "vs_truth_median_true_um" in r else "-")
             L.append(f"| {r['seed']} | {r['views']} | {r['cells']} ({r['only_one']}) | {r['median_um']:.1f} | {r['p99_um']:.1f} | "
-                     f"{r['max_um']:.0f} | {100 * r['within_50um']:.2f} % | {r['flat_max_um']:.0f}, "
-                     f"{100 * r['flat_within_50um']:.2f} % of {r['flat_cells']} | {vt} |")
-        L.append("")
+                     f"{r['max_um']:.0f} | {100 * r['within_50um']:.2f} % | {r.get('flat_p99_um', float('nan')):.1f}, "
+                     f"{r['flat_max_um']:.0f}, {100 * r['flat_within_50um']:.2f} % of {r['flat_cells']} | {vt} |")
+        L += ["", "Cells away from steps: the simulator's map spans < 1 mm within 1.5 mm of them. The largest "
+              "differences are cells beside a wall or a pocket where the two reconstructions take a different "
+              "surface (a wall's points land on either side of it); against the simulator's map both reconstructions "
+              "have such cells, with the true LASER.json too.", ""]
     return "\n".join(L) + "\n"
 
 

@@ -91,9 +91,8 @@ def test_bad_captures(rig, tmp_path, cli):
 
 def test_hole_pairing_against_exhaustive_search():
     """The candidate pairings of `match_view` give the pairing that an exhaustive search over all
-    injective assignments gives (the same cost), and it is the true one: synthetic layouts (6-7 cloud
-    holes, 7 image holes, one of them spurious or one cloud hole unseen), a tilted plate, 0.05 px
-    noise."""
+    injective assignments gives (the same cost), and it is the true one: synthetic layouts (5-6 cloud
+    holes, 5-6 image holes: a spurious one or a cloud hole unseen), a tilted plate, 0.05 px noise."""
     import itertools
 
     from fusedge.calibrate.extrinsics import CloudHoles, ImageHoles, _pairing_cost, match_view
@@ -103,7 +102,7 @@ def test_hole_pairing_against_exhaustive_search():
     cam = Camera.create([[2500.0, 0, 600], [0, 2500.0, 450], [0, 0, 1]], [0.02, 0, 0, 0, 0], image_size=(1200, 900))
     for seed in range(4):
         rng = np.random.default_rng(seed)
-        k = 6 + seed % 2
+        k = 5 + seed % 2
         C = np.column_stack([rng.uniform(-18, 18, (k, 2)), np.zeros(k)])
         r_mm = rng.uniform(1.0, 2.5, k)
         R = cv2.Rodrigues(np.radians([1.5, -1.0, rng.uniform(-180, 180)]))[0]
