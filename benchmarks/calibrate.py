@@ -413,6 +413,13 @@ def report(res, a) -> str:
                   f"| diameter | {np.abs(dd).max():.2f} um | {np.median(np.abs(dd)):.2f} um | {np.sum(np.abs(dd) <= 1)} / {dd.size} |"]
             if dc.size:
                 L.append(f"| CD | {np.abs(dc).max():.2f} um | {np.median(np.abs(dc)):.2f} um | {np.sum(np.abs(dc) <= 1)} / {dc.size} |")
+            # a rig is honest when its rotation error lies within 3x the norm of its bootstrap std
+            covered = {r["seed"]: r["rotation_err_deg"] <= 3 * np.linalg.norm([r["std"][k] for k in ("rx_deg", "ry_deg", "rz_deg")])
+                       for r in ex["rows"] if "rotation_err_deg" in r}
+            sw = sum(1 for p in pr if not covered.get(p["seed"], True)
+                     and max(np.abs(p["d_diff_um"] + p["cd_diff_um"]), default=0) > 1)
+            L += ["", f"Silently wrong (a part off by more than 1 um on a rig whose rotation error lies outside 3x its "
+                  f"reported std): {sw}"]
         L.append("")
     fr = res.get("fringe")
     if fr:
@@ -496,6 +503,8 @@ def report(res, a) -> str:
             L.append(f"| {r['seed']} | {r['views']} | {r['cells']} ({r['only_one']}) | {r['median_um']:.1f} | {r['p99_um']:.1f} | "
                      f"{r['max_um']:.0f} | {100 * r['within_50um']:.2f} % | {r.get('flat_p99_um', float('nan')):.1f}, "
                      f"{r['flat_max_um']:.0f}, {100 * r['flat_within_50um']:.2f} % of {r['flat_cells']} | {vt} |")
+        sw = sum(1 for r in la["rows"] if r.get("exit") == 0 and r["flat_within_50um"] < 0.99)
+        L += ["", f"Silently wrong (exit 0 and more than 1 % of the cells away from steps beyond 0.05 mm): {sw}"]
         L += ["", "Cells away from steps: the simulator's map spans < 1 mm within 1.5 mm of them. The largest "
               "differences are cells beside a wall or a pocket where the two reconstructions take a different "
               "surface (a wall's points land on either side of it); against the simulator's map both reconstructions "
