@@ -459,7 +459,8 @@ def report(res, a) -> str:
                          f"{t['thickness_err_um']:+.2f} / {e['thickness_err_um']:+.2f} |")
             he = [r["held_out_est_um"]["max"] for r in ok]
             sw = sum(1 for r in ok if not r["warnings"] and (r["held_out_est_um"]["rms"] > 10 or any(
-                abs(p["est"]["thickness_err_um"]) > 10 for p in r["parts"])))
+                abs(p["est"]["thickness_err_um"]) > 10 or abs(p["est"]["bias_um"]) > 3 * r["depth_std_um"]
+                for p in r["parts"])))
             ratio = [p["est"]["rms_um"] / p["true"]["rms_um"] for _, p in parts]
             sratio = [p["est"]["shape_rms_um"] / p["true"]["shape_rms_um"] for _, p in parts]
             pm = [p["measure"] for _, p in parts if p["measure"].get("same_features")]
@@ -479,7 +480,7 @@ def report(res, a) -> str:
                   f"| ... CDs | {f'max {np.abs(dc).max():.2f} um, {np.sum(np.abs(dc) <= 1)} / {dc.size} within 1 um' if dc.size else '-'} |",
                   f"| max abs thickness error with the estimate | {max(abs(p['est']['thickness_err_um']) for _, p in parts):.2f} um |",
                   f"| held-out corner distances, max abs error (est) | {max(he):.1f} um |",
-                  f"| silently wrong (exit 0, no warning, held-out corner rms > 10 um or a thickness > 10 um off) | {sw} |",
+                  f"| silently wrong (exit 0, no warning, held-out corner rms > 10 um, a thickness > 10 um off or a depth offset outside 3 reported sigma) | {sw} |",
                   f"| median time: simulate / calibrate | {np.median([r['t_sim_s'] for r in ok]):.0f} / "
                   f"{np.median([r['t_calibrate_s'] for r in ok]):.0f} s |", ""]
     la = res.get("laser")
