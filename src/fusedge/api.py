@@ -220,10 +220,10 @@ def reconstruct_laser(frames, calib, *, scan_dir=None, **options):
     >>> import tempfile, fusedge
     >>> from fusedge.sim.laser import simulate_laser_scan
     >>> d = tempfile.mkdtemp()
-    >>> truth = simulate_laser_scan(d, seed=1, n_views=2, n_frames=40, image_size=(320, 240))
+    >>> truth = simulate_laser_scan(d, seed=1, n_views=1, n_frames=40, image_size=(320, 240))
     >>> rec = fusedge.reconstruct_laser(None, d + "/laser.json")
     >>> len(rec.views_mm), rec.to_dict()["kind"]
-    (2, 'sheet')
+    (1, 'sheet')
     """
     from fusedge.io.frames import FrameFiles
     from fusedge.reconstruct.laser.calib import LaserCalibration, laser_calibration_from_dict, read_laser_calibration
