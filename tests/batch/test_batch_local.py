@@ -158,7 +158,7 @@ def test_without_recipe_every_hole_and_cd_is_reported(parts, tmp_path, thread_cl
     ("part_id,image,cloud,calib\nP1,a,b\n", "line 2: expected 4 values, got 3"),
     ("part_id,image,cloud,calib\nP1,a,b,c\np1,a,b,c\n", "part_id 'p1' appears twice"),
     ("part_id,image,cloud,calib\n../x,a,b,c\n", "line 2: part_id '../x' must be"),
-    ("part_id,image,cloud,calib,kind\nP1,a,b,c,reconstruct-laser\n", "does not run in batch yet (its input is a folder of frames"),
+    ("part_id,image,cloud,calib,kind\nP1,a,b,c,reconstruct-laser\n", "line 2: kind reconstruct-laser reads no cloud"),
     ("part_id,image,cloud,calib,kind\nP1,a,b,c,paint\n", "unknown kind 'paint'"),
     ("part_id,image,cloud,calib\nP1,,b,c\n", "line 2: empty image path"),
 ])

@@ -7,10 +7,12 @@ Two forms:
 - a folder of part folders: each sub-folder holding a capture (``image.png``, ``cloud.ply``,
   ``calib.json``, see :mod:`fusedge.io.capture`) is one ``measure`` part named after the folder.
 
-Kinds: ``measure`` (:func:`fusedge.jobs.measure.measure_files`: image, cloud, calib) and ``fuse``
+Kinds: ``measure`` (:func:`fusedge.jobs.measure.measure_files`: image, cloud, calib), ``fuse``
 (:func:`fusedge.jobs.fuse.fuse_files`: the image as the intensity image, the cloud projected with the
-calibration). ``reconstruct-fringe`` and ``reconstruct-laser`` are refused: their inputs are folders of
-frames, which the batch does not fingerprint yet.
+calibration), ``reconstruct-fringe`` and ``reconstruct-laser``
+(:func:`fusedge.jobs.fringe.reconstruct_fringe_files`, :func:`fusedge.jobs.laser.reconstruct_laser_files`):
+the ``image`` column names the folder of frames, ``cloud`` is empty and ``calib`` names FRINGE.json or
+LASER.json.
 """
 
 from __future__ import annotations
@@ -24,13 +26,12 @@ from pathlib import Path
 from fusedge.errors import InputError
 from fusedge.io.capture import find_capture_files
 
-__all__ = ["Part", "KINDS", "read_batch_manifest"]
+__all__ = ["Part", "KINDS", "FRAME_KINDS", "read_batch_manifest"]
 
 #: Kinds a batch can run, each the file-level job of one command.
-KINDS = ("measure", "fuse")
-#: Kinds of the issue that have no file-level job yet (refused with this reason).
-PENDING_KINDS = {k: f"kind {k!r} does not run in batch yet (its input is a folder of frames; "
-                    f"only {', '.join(KINDS)} run in batch)" for k in ("reconstruct-fringe", "reconstruct-laser")}
+KINDS = ("measure", "fuse", "reconstruct-fringe", "reconstruct-laser")
+#: Kinds whose ``image`` column is a folder of frames and that take no cloud.
+FRAME_KINDS = ("reconstruct-fringe", "reconstruct-laser")
 
 _PART_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 _COLUMNS = ("part_id", "image", "cloud", "calib")
@@ -47,6 +48,9 @@ class Part:
     calib: str
 
     def inputs(self) -> dict:
+        """``{"image"|"cloud"|"calib": path}`` of the inputs the kind reads (a frames kind has no cloud)."""
+        if self.kind in FRAME_KINDS:
+            return {"image": self.image, "calib": self.calib}
         return {"image": self.image, "cloud": self.cloud, "calib": self.calib}
 
 
@@ -59,8 +63,6 @@ def _check_id(part_id: str, where: str, path) -> str:
 
 def _check_kind(kind: str, where: str, path) -> str:
     kind = kind or "measure"
-    if kind in PENDING_KINDS:
-        raise InputError(f"{where}: {PENDING_KINDS[kind]}", path)
     if kind not in KINDS:
         raise InputError(f"{where}: unknown kind {kind!r} (choose {', '.join(KINDS)})", path)
     return kind
@@ -83,12 +85,19 @@ def _from_csv(p: Path) -> list[Part]:
             raise InputError(f"line {i}: expected {len(header)} values, got {len(r)}", p)
         v = [x.strip() for x in r]
         where = f"line {i}"
+        kind = _check_kind(v[4] if len(v) > 4 else "", where, p)
         files = []
         for what, rel in zip(("image", "cloud", "calib"), v[1:4]):
+            if what == "cloud" and kind in FRAME_KINDS:
+                if rel:
+                    raise InputError(f"{where}: kind {kind} reads no cloud (leave the cloud column empty; "
+                                     "the image column names the folder of frames)", p)
+                files.append("")
+                continue
             if not rel:
                 raise InputError(f"{where}: empty {what} path", p)
             files.append(str((p.parent / rel).resolve()))
-        parts.append(Part(_check_id(v[0], where, p), _check_kind(v[4] if len(v) > 4 else "", where, p), *files))
+        parts.append(Part(_check_id(v[0], where, p), kind, *files))
     return parts
 
 

@@ -7,6 +7,8 @@ parts' ``result.json`` records in manifest order:
   judged pass / fail / doubtful / error; without one, each hole's diameter and each hole-to-line
   distance, status ``measured``);
 - a fuse part: its ICP residual (``icp_rms``, px), status ``measured``;
+- a reconstruct part: its coverage and noise (fringe: ``valid_fraction``, ``depth_sigma_median`` mm;
+  laser: ``max_height`` mm and, with several views, the worst ``registration_rms`` mm), status ``measured``;
 - a part that errored: :func:`~fusedge.report.exports.error_rows`, one row per recipe characteristic
   (one ``*`` row without a recipe), ``error`` = "<kind>: <message>".
 
@@ -33,11 +35,30 @@ def part_rows(rec: dict, recipe=None) -> list[dict]:
         return error_rows(f"{b['error']['kind']}: {b['error']['message']}", part_id=b["part_id"], timestamp_utc=ts,
                           recipe=recipe)
     if b["kind"] == "fuse":
-        (row,) = error_rows("", part_id=b["part_id"], timestamp_utc=ts)  # the columns, then the values
-        row.update(char_id="icp_rms", char_name="ICP residual", char_type="alignment", unit="px",
-                   measured=rec["icp"]["rms_px"], status="measured", mode=rec.get("path", ""))
-        return [row]
+        return [_row(b["part_id"], ts, "icp_rms", "ICP residual", "alignment", "px", rec["icp"]["rms_px"],
+                     rec.get("path", ""))]
+    if b["kind"] == "reconstruct-fringe":
+        st = rec["stats"]
+        return [_row(b["part_id"], ts, "valid_fraction", "pixels with a depth", "coverage", "1",
+                     st["valid_fraction"], "fringe"),
+                _row(b["part_id"], ts, "depth_sigma_median", "median depth noise", "noise", "mm",
+                     st.get("depth_sigma_median_mm"), "fringe")]
+    if b["kind"] == "reconstruct-laser":
+        rows = [_row(b["part_id"], ts, "max_height", "highest point above the platform", "height", "mm",
+                     rec["height_map"]["max_height_mm"], "laser")]
+        rms = [v["registration_rms_mm"] for v in rec["views"] if v.get("registration_rms_mm") is not None]
+        if rms:
+            rows.append(_row(b["part_id"], ts, "registration_rms", "worst view's registration residual",
+                             "registration", "mm", max(rms), "laser"))
+        return rows
     return csv_rows({k: v for k, v in rec.items() if k != "batch"}, part_id=b["part_id"], timestamp_utc=ts)
+
+
+def _row(part_id, ts, char_id, name, char_type, unit, measured, mode) -> dict:
+    (row,) = error_rows("", part_id=part_id, timestamp_utc=ts)  # the columns, then the values
+    row.update(char_id=char_id, char_name=name, char_type=char_type, unit=unit, status="measured",
+               measured=None if measured is None else float(measured), mode=mode)
+    return row
 
 
 def write_tables(out_dir, rows: list[dict]) -> list[Path]:

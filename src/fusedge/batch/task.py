@@ -13,8 +13,10 @@ one, or none (the part is then recomputed), never a half-written one.
      "inputs": {"image": {"path", "size", "mtime_ns", "sha256"}, "cloud": ..., "calib": ...},
      "recipe_sha256", "captured_utc", "elapsed_ms", "peak_rss_mib", "worker", "software_version"}
 
-``key`` hashes the kind, the three inputs' contents and the recipe's: a part is done when its
-``result.json`` holds the key its inputs give now.
+``key`` hashes the kind, the inputs' contents and the recipe's: a part is done when its
+``result.json`` holds the key its inputs give now. A folder input (the frames of a reconstruct kind)
+is fingerprinted as a whole: ``size`` and ``mtime_ns`` are the sum and the newest of its files',
+``n_files`` their count and ``sha256`` the hash of every file's relative path and contents.
 """
 
 from __future__ import annotations
@@ -48,21 +50,52 @@ def sha256_file(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+def _folder_files(root: Path) -> list[tuple[str, os.stat_result]]:
+    """(relative POSIX path, stat) of every regular file under ``root`` (hidden ones too), sorted."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames.sort()
+        for name in filenames:
+            p = Path(dirpath) / name
+            st = p.stat()
+            if p.is_file():
+                out.append((p.relative_to(root).as_posix(), st))
+    return sorted(out)
+
+
+def _fingerprint_folder(path: str, old: dict) -> dict:
+    files = _folder_files(Path(path))
+    size = sum(st.st_size for _, st in files)
+    mtime = max((st.st_mtime_ns for _, st in files), default=0)
+    same = (old.get("path") == path and old.get("size") == size and old.get("mtime_ns") == mtime
+            and old.get("n_files") == len(files) and old.get("sha256"))
+    if same:
+        return dict(old)
+    h = hashlib.sha256()
+    for rel, _ in files:
+        h.update(rel.encode() + b"\0" + sha256_file(Path(path) / rel).encode() + b"\0")
+    return {"path": path, "size": size, "mtime_ns": mtime, "n_files": len(files), "sha256": h.hexdigest()}
+
+
 def fingerprints(part: Part, stored: dict | None = None) -> dict:
     """``{"image"|"cloud"|"calib": {"path", "size", "mtime_ns", "sha256"}}`` of a part's inputs.
 
     A file whose path, size and modification time match ``stored`` (a previous record's
     ``inputs``) keeps the stored hash without being read again; any other file is hashed.
+    A folder (see the module docstring) likewise, by its files' total size, newest time and count.
     A missing file has ``sha256`` None.
     """
     out = {}
     for what, path in part.inputs().items():
+        old = (stored or {}).get(what) or {}
         try:
             st = os.stat(path)
+            if os.path.isdir(path):
+                out[what] = _fingerprint_folder(path, old)
+                continue
         except OSError:
             out[what] = {"path": path, "size": None, "mtime_ns": None, "sha256": None}
             continue
-        old = (stored or {}).get(what) or {}
         same = old.get("path") == path and old.get("size") == st.st_size and old.get("mtime_ns") == st.st_mtime_ns
         try:
             sha = old["sha256"] if same and old.get("sha256") else sha256_file(path)
@@ -74,7 +107,8 @@ def fingerprints(part: Part, stored: dict | None = None) -> dict:
 
 def part_key(kind: str, inputs: dict, recipe_sha256: str | None) -> str:
     """The hash that says a part's result is current: kind, input contents and recipe."""
-    text = json.dumps([kind, [inputs[k]["sha256"] for k in ("image", "cloud", "calib")], recipe_sha256])
+    text = json.dumps([kind, [inputs[k]["sha256"] for k in ("image", "cloud", "calib") if k in inputs],
+                       recipe_sha256])
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -153,7 +187,19 @@ def _fuse(part: Part, out_dir: Path, recipe):
     return fuse_files(part.image, out_dir, cloud=part.cloud, calib=part.calib)
 
 
-JOBS = {"measure": _measure, "fuse": _fuse}
+def _fringe(part: Part, out_dir: Path, recipe):
+    from fusedge.jobs.fringe import reconstruct_fringe_files
+
+    return reconstruct_fringe_files(part.image, part.calib, out_dir)
+
+
+def _laser(part: Part, out_dir: Path, recipe):
+    from fusedge.jobs.laser import reconstruct_laser_files
+
+    return reconstruct_laser_files(part.image, part.calib, out_dir).result
+
+
+JOBS = {"measure": _measure, "fuse": _fuse, "reconstruct-fringe": _fringe, "reconstruct-laser": _laser}
 
 _threads_set = False
 
@@ -170,7 +216,9 @@ def _one_thread() -> None:
 
 def warm_worker() -> None:
     """Import the jobs and set the thread pool (run once on every worker before the parts)."""
+    import fusedge.jobs.fringe  # noqa: F401
     import fusedge.jobs.fuse  # noqa: F401
+    import fusedge.jobs.laser  # noqa: F401
     import fusedge.jobs.measure  # noqa: F401
 
     _one_thread()

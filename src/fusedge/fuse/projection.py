@@ -4,8 +4,11 @@ The paper projects the 3-D edge points of the model onto a 2-D plane with a pers
 before fusing them with the intensity edges. Here the whole cloud is projected (so that the range
 edges can be detected on the projected depth): every point goes through the camera
 (``fusedge.geometry.camera.Camera``, built from ``{"P": 3x4}`` or K/dist/R/t), and a z-buffer keeps
-the nearest depth per pixel. Pixels with no point within ``support_px`` stay invalid; the others
-are filled from the nearest projected point (the interpolated depth the LoG runs on).
+the nearest depth per pixel. Pixels with no point within the support distance stay invalid; the
+others are filled from the nearest projected point (the interpolated depth the LoG runs on). The
+support distance grows with the cloud's own spacing in the image: a cloud sparser than the pixels
+(a probe pitch of 3 px, say) leaves no false no-data holes between its points, which would
+otherwise each become a ring of range edges.
 """
 
 from __future__ import annotations
@@ -17,8 +20,54 @@ from fusedge.errors import InputError
 from fusedge.geometry.camera import Camera
 
 
+def projected_spacing_px(hit: np.ndarray, max_points: int = 20000) -> float:
+    """Median distance (px) from a pixel holding a point to the nearest other such pixel.
+
+    1 for a cloud at least as dense as the pixels; the probe pitch in px for a sparser one. Up to
+    ``max_points`` pixels (a regular subsample) are queried against all of them.
+    """
+    from scipy.spatial import cKDTree
+
+    rr, cc = np.nonzero(hit)
+    if len(rr) < 2:
+        return 1.0
+    pts = np.column_stack([cc, rr]).astype(np.float64)
+    q = pts[:: max(1, len(pts) // max_points)]
+    d, _ = cKDTree(pts).query(q, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _isolated_spikes(zbuf: np.ndarray, hit: np.ndarray, n_mads: float, k: int = 8) -> np.ndarray:
+    """Hit pixels that are isolated outliers among their ``k`` nearest hit pixels (see ``spike_mads``)."""
+    from scipy.spatial import cKDTree
+
+    rr, cc = np.nonzero(hit)
+    if len(rr) <= k:
+        return np.zeros_like(hit)
+    xy = np.column_stack([cc, rr]).astype(np.float64)
+    z = zbuf[rr, cc]
+    dist, nb = cKDTree(xy).query(xy, k=k + 1)
+    res = z - np.median(z[nb[:, 1:]], axis=1)
+    mad = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    if not mad > 0:
+        return np.zeros_like(hit)
+    out = np.abs(res) > n_mads * mad
+    if not out.any():
+        return np.zeros_like(hit)
+    flagged = np.zeros_like(hit)
+    flagged[rr[out], cc[out]] = True
+    # patches of the spacing's size: flagged neighbouring points (a line along a step) touch
+    size = max(1, int(np.ceil(np.median(dist[:, 1])))) + 1
+    lab, n = ndimage.label(ndimage.binary_dilation(flagged, np.ones((size, size), bool)), np.ones((3, 3), int))
+    area = np.bincount(lab.ravel(), minlength=n + 1)
+    small = area <= 2 * size * size  # one or two points; a depth step's mixed pixels make long lines
+    small[0] = False
+    return flagged & small[lab]
+
+
 def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
-                           support_px: float = 2.0, reduce: str = "mean") -> tuple[np.ndarray, np.ndarray]:
+                           support_px: float = 2.0, reduce: str = "mean",
+                           spike_mads: float | None = 6.0) -> tuple[np.ndarray, np.ndarray]:
     """Project a cloud to a depth map on the camera's pixel grid.
 
     Parameters
@@ -30,12 +79,18 @@ def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
         Grid size; default the camera's ``image_size``, else the bounding box of the projections
         (then pixel (0, 0) is the camera's pixel (0, 0): the projections must be non-negative).
     support_px : float
-        Pixels farther than this from every projected point are invalid (NaN).
+        Pixels farther than this from every projected point are invalid (NaN); at least the
+        cloud's median nearest-neighbour spacing in the image + 1 px.
     reduce : {"mean", "min"}
         Depth of a pixel from the points that fall in it: their mean (default: a mixed pixel at a
         depth step gets the area-weighted depth, so the LoG edge is unbiased; right for a
         single-view cloud or a height map) or the nearest (z-buffer: hides back surfaces of a
         multi-view model, but moves depth edges up to half a pixel towards the background).
+    spike_mads : float or None
+        Drop isolated outlier points first: pixels whose depth differs from the median of their 8
+        nearest pixels with a point by more than this many robust standard deviations (MAD) of
+        those differences, alone or in pairs (a depth step's mixed pixels form long lines and are
+        kept). None keeps every point.
 
     Returns
     -------
@@ -77,6 +132,13 @@ def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
     hit = np.isfinite(zbuf)
     dist, idx = ndimage.distance_transform_edt(~hit, return_indices=True)
     filled = zbuf[tuple(idx)]
-    valid = dist <= support_px
+    if spike_mads is not None:
+        spikes = _isolated_spikes(zbuf, hit, spike_mads)
+        if spikes.any():
+            hit &= ~spikes
+            zbuf[spikes] = np.inf
+            dist, idx = ndimage.distance_transform_edt(~hit, return_indices=True)
+            filled = zbuf[tuple(idx)]
+    valid = dist <= max(float(support_px), projected_spacing_px(hit) + 1.0)
     out = np.where(valid, filled, np.nan)
     return out, valid
