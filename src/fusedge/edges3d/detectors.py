@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
+from fusedge.edges3d._morph import erode
 from fusedge.edges3d.preprocess import OrthoGrid
 
 
@@ -87,8 +87,7 @@ def step_edges(grid: OrthoGrid, object_mask: np.ndarray, *, radius_cells: int = 
     s_half = float(np.clip(kx, 0, None).sum())
     edge = obj & grid.occupied & (mag > min_sum_fraction * s_half)
     if support_mask is not None:
-        inner = ndimage.binary_erosion(support_mask, iterations=radius_cells + 1, border_value=0)
-        edge &= inner
+        edge &= erode(support_mask, radius_cells + 1)
     return _result(grid, edge, "step")
 
 
@@ -101,6 +100,8 @@ def laplacian_edges(grid: OrthoGrid, object_mask: np.ndarray | None = None, *, t
     (its neighbours are deeper), so edge cells are those with ``lap > threshold_mm`` that belong to
     ``object_mask`` (all occupied cells if None).
     """
+    from scipy import ndimage  # (the nearest-valid fill; the default "step" detector does without)
+
     z = grid.z_mm.copy()
     valid = np.isfinite(z)
     if not valid.any():
@@ -117,7 +118,7 @@ def laplacian_edges(grid: OrthoGrid, object_mask: np.ndarray | None = None, *, t
     obj_f = obj[tuple(idx)]
     edge = obj_f & (lap > threshold_mm)
     if support_mask is not None:
-        edge &= ndimage.binary_erosion(support_mask, iterations=2, border_value=0)
+        edge &= erode(support_mask, 2)
     rc = np.argwhere(edge)
     xy = grid.origin_mm + rc[:, ::-1] * grid.pitch_mm
     pts = np.column_stack([xy, zf[edge].astype(np.float64)])

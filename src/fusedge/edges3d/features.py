@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
+from fusedge.edges3d._morph import dilate, erode, label
 from fusedge.edges3d.detectors import Edges3D
 from fusedge.edges3d.preprocess import OrthoGrid, Segmentation, is_round
 from fusedge.errors import EstimationError
@@ -48,17 +48,18 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
     Returns ``(slices, mask, empty)``: the region's bounding box in the grid, its mask there and
     whether it holds (almost) no point.
     """
-    inner = ndimage.binary_erosion(seg.support_mask, iterations=2, border_value=0)
+    inner = erode(seg.support_mask, 2)
     not_top = seg.support_mask & ~seg.top_mask
-    lab, n = ndimage.label(not_top, structure=np.ones((3, 3)))
+    comp = label(not_top, connectivity=8)
+    lab, n = comp.lab, comp.n
     if n == 0:
         return []
     touching = set(np.unique(lab[not_top & ~inner]).tolist())
     min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    sizes = comp.area
     out = []
-    for k, sl in enumerate(ndimage.find_objects(lab), start=1):
-        if sl is None or k in touching or sizes[k] < min_area:
+    for k, sl in enumerate(comp.slices, start=1):
+        if k in touching or sizes[k] < min_area:
             continue
         region = lab[sl] == k
         # A through-hole usually shows another surface (the table) inside. A region without points
@@ -89,7 +90,7 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         y1, x1 = min(sl[0].stop + pad, H), min(sl[1].stop + pad, W)
         big = np.zeros((y1 - y0, x1 - x0), bool)
         big[sl[0].start - y0 : sl[0].stop - y0, sl[1].start - x0 : sl[1].stop - x0] = region
-        zone = ndimage.binary_dilation(big, iterations=pad)
+        zone = dilate(big, pad)
         r, c = edges.cells[:, 0] - y0, edges.cells[:, 1] - x0
         inside = (r >= 0) & (r < zone.shape[0]) & (c >= 0) & (c < zone.shape[1])
         sel = np.zeros(len(ab), bool)

@@ -11,9 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
-from scipy.spatial import cKDTree
-
+from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
@@ -58,30 +56,68 @@ class OrthoGrid:
         return self.xyz_mm[m]
 
 
-def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 2000, rng=0) -> float:
-    """Median lateral nearest-neighbour distance (the probe's grid pitch) from a subsample."""
+def _nn_distances(xy: np.ndarray) -> np.ndarray:
+    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force)."""
+    x, y = xy[:, 0], xy[:, 1]
+    d2 = np.subtract.outer(x, x)
+    d2 *= d2
+    dy = np.subtract.outer(y, y)
+    dy *= dy
+    d2 += dy
+    np.fill_diagonal(d2, np.inf)
+    return np.sqrt(d2.min(axis=1))
+
+
+def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
+    """Median lateral nearest-neighbour distance (the probe's grid pitch).
+
+    Over the ``sample`` points nearest (Chebyshev) to a data point near the median: a square window
+    of the cloud, in which every point's nearest neighbour is found by brute force (no tree over the
+    whole cloud, no scipy.spatial on the measuring path).
+    """
     P = np.asarray(points_mm, float)
-    if len(P) < 10:
-        raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {len(P)}")
-    rng = np.random.default_rng(rng)
-    xy = P[:, :2]
-    if len(P) > 20 * sample:
-        # A window around the median point holding ~20 samples' worth of points: the local pitch
-        # without building a tree over the whole cloud.
-        c = np.median(xy[:: max(1, len(P) // 10000)], axis=0)
-        span = np.ptp(xy[:: max(1, len(P) // 10000)], axis=0)
-        half = span * np.sqrt(20 * sample / len(P)) / 2
-        win = np.all(np.abs(xy - c) <= half, axis=1)
-        if win.sum() >= 2 * sample:
-            xy = xy[win]
-    tree = cKDTree(xy)
-    q = xy[rng.choice(len(xy), min(sample, len(xy)), replace=False)]
-    d, _ = tree.query(q, k=2)
-    d = d[:, 1]
+    n = len(P)
+    if n < 10:
+        raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {n}")
+    x, y = P[:, 0], P[:, 1]  # strided views: 1-D operations on them are fast, axis reductions are not
+    if n > sample:
+        st = max(1, n // 10000)
+        xs, ys = x[::st], y[::st]
+        ok = np.isfinite(xs) & np.isfinite(ys)
+        xs, ys = xs[ok], ys[ok]
+        if len(xs) == 0:
+            raise EstimationError("no finite point to estimate the lateral pitch")
+        k = int(np.argmin((xs - np.median(xs)) ** 2 + (ys - np.median(ys)) ** 2))
+        cx, cy = xs[k], ys[k]
+        area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
+        half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
+        for _ in range(60):
+            win = np.flatnonzero((x >= cx - half) & (x <= cx + half) & (y >= cy - half) & (y <= cy + half))
+            if len(win) >= sample:
+                break
+            half *= 1.5
+        xy = np.column_stack([x[win], y[win]])
+        if len(xy) > sample:
+            cheb = np.maximum(np.abs(xy[:, 0] - cx), np.abs(xy[:, 1] - cy))
+            xy = xy[np.argpartition(cheb, sample - 1)[:sample]]
+    else:
+        xy = np.column_stack([x, y])
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    if len(xy) < 2:
+        raise EstimationError("too few finite points to estimate the lateral pitch")
+    d = _nn_distances(xy)
     d = d[d > 0]
     if len(d) == 0:
         raise EstimationError("all points share the same (x, y): not a lateral grid")
     return float(np.median(d))
+
+
+def _cell_index(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
+    """``rint((c - origin) / pitch)`` as integers, in place on one temporary."""
+    t = c - origin
+    t /= pitch
+    np.rint(t, out=t)
+    return t.astype(np.intp)
 
 
 def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int | None = None,
@@ -92,7 +128,7 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     With ``max_cells`` and no ``pitch_mm``, the pitch is the cloud's own times the smallest integer that
     keeps the grid's occupied cells below ``max_cells``. Each cell holds the mean of its points
     (``reduce="mean"``) or one of them (``reduce="pick"``, a down-sampling by selection: cheaper, and
-    an outlier survives in a cell only if it is the one picked).
+    an outlier survives in a cell only if it is the one picked: the last of the cell's points).
     """
     P = np.asarray(points_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
@@ -100,19 +136,24 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     p = estimate_pitch_mm(P) if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
-    lo = P[:, :2].min(axis=0)
-    ij = np.rint((P[:, :2] - lo) / p).astype(np.int64)
-    w, h = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
+    # Column by column: on an (N, 3) array, reductions and arithmetic along the short axis are slow.
+    x, y = P[:, 0], P[:, 1]
+    lo = np.array([x.min(), y.min()])
+    ix, iy = (_cell_index(c, o, p) for c, o in ((x, lo[0]), (y, lo[1])))
+    w, h = int(ix.max()) + 1, int(iy.max()) + 1
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
-    flat = ij[:, 1] * w + ij[:, 0]
+    flat = iy * w + ix
     count = np.bincount(flat, minlength=h * w)
     if count.max() == 1 or reduce == "pick":
-        # One point per cell (the cloud's own pitch), or down-sampling by selection: a scatter.
-        xyz = np.full((h * w, 3), np.nan)
-        xyz[flat] = P
+        # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of
+        # each cell's last point, then one gather of the picked rows.
+        pick = np.full(h * w, -1, np.intp)
+        pick[flat] = np.arange(len(P))
+        xyz = P.take(np.maximum(pick, 0), axis=0)
+        xyz[pick < 0] = np.nan
         if reduce == "pick":
-            count = np.minimum(count, 1)
+            count = (pick >= 0).astype(count.dtype)
     else:
         sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -121,38 +162,57 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
 
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+# Batcher's odd-even merge sort of 8 values: 19 compare-exchanges, each one vectorised over all cells.
+_SORT8 = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2), (5, 6),
+          (0, 4), (1, 5), (2, 6), (3, 7), (2, 4), (3, 5), (1, 2), (3, 4), (5, 6)]
 
 
-def _shifted(a: np.ndarray, dy: int, dx: int, fill=np.nan) -> np.ndarray:
-    out = np.full_like(a, fill)
-    h, w = a.shape[:2]
-    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-    out[yd, xd] = a[ys, xs]
-    return out
+def _neighbour_distance_planes(grid: OrthoGrid) -> list:
+    """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (NaN where absent)."""
+    # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
+    ref = np.nanmedian(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3), axis=0)
+    X, Y, Z = ((grid.xyz_mm[..., k] - ref[k]).astype(np.float32) for k in range(3))
+    h, w = grid.shape
+    planes = [None] * 8
+    for k, (dy, dx) in enumerate(_NEIGHBOURS):
+        if planes[k] is not None:
+            continue
+        ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
+        xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
+        d = X[ys, xs] - X[yd, xd]
+        d *= d
+        for A in (Y, Z):
+            e = A[ys, xs] - A[yd, xd]
+            e *= e
+            d += e
+        np.sqrt(d, out=d)
+        # The distance to the neighbour at (dy, dx) is that neighbour's distance at (-dy, -dx).
+        fwd = np.full((h, w), np.nan, np.float32)
+        fwd[yd, xd] = d
+        back = np.full((h, w), np.nan, np.float32)
+        back[ys, xs] = d
+        planes[k] = fwd
+        planes[_NEIGHBOURS.index((-dy, -dx))] = back
+    return planes
 
 
 def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
     """(H, W, 8) float32 3-D distance from each cell's point to its 8 grid neighbours' (NaN if absent)."""
-    # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
-    ref = np.nanmedian(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3), axis=0)
-    xyz = (grid.xyz_mm - ref).astype(np.float32)
-    h, w = grid.shape
-    out = np.full((h, w, 8), np.nan, np.float32)
-    for k, (dy, dx) in enumerate(_NEIGHBOURS):
-        ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-        xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-        diff = xyz[ys, xs] - xyz[yd, xd]
-        out[yd, xd, k] = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    return out
+    return np.stack(_neighbour_distance_planes(grid), axis=-1)
 
 
-def _nanmedian_last_axis(d: np.ndarray) -> np.ndarray:
-    """Median over the last (short) axis ignoring NaN; NaN where all are NaN. Faster than np.nanmedian."""
-    n = np.isfinite(d).sum(axis=-1)
-    s = np.sort(np.where(np.isfinite(d), d, np.inf), axis=-1)
-    lo = np.take_along_axis(s, np.clip((n - 1) // 2, 0, None)[..., None], axis=-1)[..., 0]
-    hi = np.take_along_axis(s, np.clip(n // 2, 0, d.shape[-1] - 1)[..., None], axis=-1)[..., 0]
+def _nanmedian_planes(planes: list) -> np.ndarray:
+    """Cell-wise median of 8 (H, W) planes ignoring NaN; NaN where all are NaN (a sorting network:
+    much faster than sorting 8 values per cell)."""
+    n = sum(np.isfinite(p).astype(np.int8) for p in planes)
+    s = [np.where(np.isfinite(p), p, np.inf) for p in planes]
+    for i, j in _SORT8:
+        lo = np.minimum(s[i], s[j])
+        s[j] = np.maximum(s[i], s[j])
+        s[i] = lo
+    st = np.stack(s)
+    lo = np.take_along_axis(st, np.clip((n - 1) // 2, 0, None)[None].astype(np.intp), axis=0)[0]
+    hi = np.take_along_axis(st, np.clip(n // 2, 0, 7)[None].astype(np.intp), axis=0)[0]
     with np.errstate(invalid="ignore"):
         out = 0.5 * (lo + hi)
     out[n == 0] = np.nan
@@ -169,9 +229,8 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
 
     Returns the cleaned grid and the (H, W) bool mask of removed cells.
     """
-    d = neighbour_distances_mm(grid)
     occ = grid.occupied
-    med = _nanmedian_last_axis(d)
+    med = _nanmedian_planes(_neighbour_distance_planes(grid))
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
@@ -193,6 +252,8 @@ def remove_outliers_knn(points_mm, *, k: int = 8, std_ratio: float = 1.0, worker
     Mean distance of each point to its ``k`` nearest neighbours; points beyond
     ``mean + std_ratio * std`` of that distribution are outliers. Returns the (N,) bool keep-mask.
     """
+    from scipy.spatial import cKDTree  # (not on the measuring path)
+
     P = np.asarray(points_mm, float)
     if len(P) <= k:
         raise EstimationError(f"outlier removal needs more than k={k} points, got {len(P)}")
@@ -254,7 +315,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
         if inl[remaining].sum() < min_fraction * len(pts):
             break
-        planes.append((pl, float(np.median(pts[inl][:, 2]))))
+        planes.append((pl, float(np.median(pts[:, 2][inl]))))
         remaining &= ~inl
     if not planes:
         raise EstimationError("no dominant plane found in the cloud")
@@ -263,11 +324,11 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     with np.errstate(invalid="ignore"):
         top = occ & (np.abs(grid.xyz_mm @ plane.normal - plane.d_mm) < threshold_mm)
     planes = [(p, None) for p, _ in planes]
-    lab, n = ndimage.label(top, structure=np.ones((3, 3)))
-    if n > 1:
-        sizes = np.bincount(lab.ravel())
+    comp = label(top, connectivity=8)
+    if comp.n > 1:
+        sizes = comp.area.copy()
         sizes[0] = 0
-        top = lab == int(np.argmax(sizes))
+        top = comp.lab == int(np.argmax(sizes))
     # Refit the plane on the segmented top surface (least squares on inliers).
     plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
     if fill_gaps_mm > 0:
@@ -278,9 +339,10 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         # outside of a part with nothing behind it) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
         gaps = ~occ & ~top
-        lab_g, n_g = ndimage.label(gaps, structure=np.ones((3, 3)))
+        comp_g = label(gaps, connectivity=8)
+        lab_g, n_g = comp_g.lab, comp_g.n
         if n_g:
-            touch = np.unique(lab_g[ndimage.binary_dilation(other, structure=np.ones((3, 3))) & gaps])
+            touch = np.unique(lab_g[dilate(other, square=True) & gaps])
             # A gap that reaches the end of the data is the outside of the part (nothing behind it
             # returns points: a void, a dark table), not a hole in its surface.
             edge = np.zeros(gaps.shape, bool)
@@ -295,9 +357,9 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
                 # A round gap as large as a hole may be a through-hole with no floor in the data
                 # (nothing behind it returns points): left open, the 2-D image judges it.
                 min_area = np.pi * (keep_round_gaps_mm / grid.pitch_mm) ** 2 * 0.5
-                sizes = np.bincount(lab_g.ravel(), minlength=n_g + 1)
-                for k, sl in enumerate(ndimage.find_objects(lab_g), start=1):
-                    if fill[k] and sl is not None and sizes[k] >= min_area and is_round(lab_g[sl] == k):
+                sizes = comp_g.area
+                for k, sl in enumerate(comp_g.slices, start=1):
+                    if fill[k] and sizes[k] >= min_area and is_round(lab_g[sl] == k):
                         fill[k] = False
             top = top | fill[lab_g]
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
@@ -313,12 +375,12 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
     What ``skimage.morphology.remove_small_holes(mask, max_size=max_size)`` does (tested against
     it), without importing scikit-image on the measuring path.
     """
-    lab, n = ndimage.label(~mask, structure=ndimage.generate_binary_structure(2, 1))
-    if n == 0:
+    comp = label(~mask, connectivity=4)
+    if comp.n == 0:
         return mask.copy()
-    small = np.bincount(lab.ravel()) <= max_size
+    small = comp.area <= max_size
     small[0] = False
-    return mask | small[lab]
+    return mask | small[comp.lab]
 
 
 def _local_noise_mm(grid: OrthoGrid) -> float:

@@ -71,6 +71,31 @@ def _tukey(r, c):
     return w
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (same value), without its overhead (called per IRLS iteration)."""
+    n = a.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float((p[k - 1] + p[k]) / 2)
+
+
+def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a symmetric 3 x 3 system (a Gauss-Newton step): by cofactors when well conditioned (a
+    numpy.linalg call costs more than the rest of an IRLS iteration), else the least-norm solution."""
+    (a11, a12, a13), (_, a22, a23), (_, _, a33) = A.tolist()
+    c11, c12, c13 = a22 * a33 - a23 * a23, a13 * a23 - a12 * a33, a12 * a23 - a13 * a22
+    det = a11 * c11 + a12 * c12 + a13 * c13
+    scale = max(abs(a11), abs(a22), abs(a33))
+    if not (abs(det) > 1e-10 * scale**3):
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
+    b1, b2, b3 = b.tolist()
+    return np.array([c11 * b1 + c12 * b2 + c13 * b3, c12 * b1 + c22 * b2 + c23 * b3,
+                     c13 * b1 + c23 * b2 + c33 * b3]) / det
+
+
 def _coverage_deg(P, c) -> float:
     ang = np.sort(np.arctan2(P[:, 1] - c[1], P[:, 0] - c[0]))
     if len(ang) < 2:
@@ -95,32 +120,39 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     if len(P) < 3:
         raise EstimationError(f"circle fit needs >= 3 points, got {len(P)}")
     c, r = (np.asarray(init[0], float), float(init[1])) if init is not None else circle_kasa(P)
-    w = np.ones(len(P))
+    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    n_pts = len(P)
+    w = np.ones(n_pts)
+    U = np.empty((3, n_pts))  # rows: the unit radial vector (x, y) and 1 (minus the Jacobian)
+    U[2] = 1.0
     for it in range(max_iterations):
-        d = P - c
-        dist = np.hypot(d[:, 0], d[:, 1])
+        dx, dy = x - c[0], y - c[1]
+        dist = np.hypot(dx, dy)
         res = dist - r
         if robust and it > 0:
             act = w > 0
-            med = np.median(res[act]) if act.sum() > 3 else 0.0
-            s = 1.4826 * np.median(np.abs(res[act] - med)) if act.sum() > 3 else 0.0
+            n_act = int(np.count_nonzero(act))
+            ra = res[act]
+            med = _median(ra) if n_act > 3 else 0.0
+            s = 1.4826 * _median(np.abs(ra - med)) if n_act > 3 else 0.0
             s = max(s, scale_floor, 1e-12)
             # Centred residuals: a biased start (radius off) must not reject every point.
             w = _tukey(res - med, tukey_c * s)
-        if (w > 0).sum() < 3:
+        if np.count_nonzero(w) < 3:
             raise EstimationError("robust circle fit: fewer than 3 points kept")
-        # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r.
-        with np.errstate(invalid="ignore", divide="ignore"):
-            J = np.column_stack([-d[:, 0] / dist, -d[:, 1] / dist, -np.ones(len(P))])
-        J[~np.isfinite(J)] = 0
-        sw = np.sqrt(w)
-        step, *_ = np.linalg.lstsq(J * sw[:, None], -res * sw, rcond=None)
+        # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r, Jacobian -U^T; the weighted
+        # normal equations (U W U^T) step = U W res.
+        ok = dist > 0  # (a point at the centre has no radial direction)
+        U[:2] = 0.0
+        np.divide(dx, dist, out=U[0], where=ok)
+        np.divide(dy, dist, out=U[1], where=ok)
+        Uw = U * w
+        step = _solve_spd3(Uw @ U.T, Uw @ res)
         c = c + step[:2]
         r = r + step[2]
         if np.abs(step).max() < 1e-12 * max(1.0, abs(r)) and it > 2:
             break
-    d = P - c
-    res = np.hypot(d[:, 0], d[:, 1]) - r
+    res = np.hypot(x - c[0], y - c[1]) - r
     inl = w > 0 if robust else np.ones(len(P), bool)
     n = int(inl.sum())
     rms = float(np.sqrt(np.mean(res[inl] ** 2)))
@@ -130,33 +162,41 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
                      coverage_deg=_coverage_deg(P[inl], c))
 
 
+def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:
+    """Unit eigenvector of the largest eigenvalue of [[sxx, sxy], [sxy, syy]] (the TLS direction)."""
+    _, v = np.linalg.eigh(np.array([[sxx, sxy], [sxy, syy]]))
+    return v[:, 1]
+
+
 def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
              max_iterations: int = 30) -> LineFit:
     """Total-least-squares line, optionally robust (Tukey IRLS)."""
     P = np.asarray(points, float)
     if len(P) < 2:
         raise EstimationError(f"line fit needs >= 2 points, got {len(P)}")
+    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     w = np.ones(len(P))
     if init is not None:
         p0, d0 = np.asarray(init[0], float), np.asarray(init[1], float)
         nrm = np.array([-d0[1], d0[0]]) / np.linalg.norm(d0)
-        res = (P - p0) @ nrm
-        s = max(1.4826 * np.median(np.abs(res - np.median(res))), scale_floor, 1e-12)
-        w = _tukey(res - np.median(res), tukey_c * s) if robust else w
+        res = (x - p0[0]) * nrm[0] + (y - p0[1]) * nrm[1]
+        med = _median(res)
+        s = max(1.4826 * _median(np.abs(res - med)), scale_floor, 1e-12)
+        w = _tukey(res - med, tukey_c * s) if robust else w
     for it in range(max_iterations):
-        if (w > 0).sum() < 2:
+        if np.count_nonzero(w) < 2:
             raise EstimationError("robust line fit: fewer than 2 points kept")
         ww = w / w.sum()
-        c = ww @ P
-        Q = (P - c) * np.sqrt(ww)[:, None]
-        _, _, vt = np.linalg.svd(Q, full_matrices=False)
-        d = vt[0]
+        c = np.array([ww @ x, ww @ y])
+        qx, qy = x - c[0], y - c[1]
+        wqx, wqy = ww * qx, ww * qy
+        d = _principal_direction(wqx @ qx, wqx @ qy, wqy @ qy)
         nrm = np.array([-d[1], d[0]])
-        res = (P - c) @ nrm
+        res = qx * nrm[0] + qy * nrm[1]
         if not robust:
             break
         act = w > 0
-        s = max(1.4826 * np.median(np.abs(res[act])), scale_floor, 1e-12)
+        s = max(1.4826 * _median(np.abs(res[act])), scale_floor, 1e-12)
         w_new = _tukey(res, tukey_c * s)
         if np.allclose(w_new, w, atol=1e-10):
             break

@@ -11,7 +11,7 @@ from fusedge.geometry.camera import _as_points
 
 def _tls_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Total least squares: the normal is the covariance's eigenvector of least eigenvalue."""
-    c = points.mean(axis=0)
+    c = np.ones(len(points)) @ points / len(points)  # (an axis-0 mean of an (N, 3) array is slow)
     q = points - c
     _, v = np.linalg.eigh(q.T @ q)
     n = v[:, 0]
@@ -45,7 +45,9 @@ def fit_plane(
     Plane with ``rms_mm`` over the inliers, ``n_inliers`` and ``inlier_mask``.
     """
     P = _as_points(points_mm, "points_mm", 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
+    finite = np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
+    if not finite.all():
+        P = P[finite]
     if len(P) < 3:
         raise EstimationError(f"plane fit needs >= 3 finite points, got {len(P)}")
     if method == "lsq":
@@ -65,11 +67,14 @@ def fit_plane(
         ds = np.einsum("ij,ij->i", normals, a)
         # Score hypotheses on a subsample for speed, then refine the best one on all points.
         sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
-        counts = (np.abs(sub @ normals.T - ds) < threshold_mm).sum(axis=0)
+        dist = normals @ sub.T  # (hypotheses, points): faster than the transposed product
+        dist -= ds[:, None]
+        np.abs(dist, out=dist)
+        counts = np.count_nonzero(dist < threshold_mm, axis=1)
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
-        # Refine on a subsample (as good for the estimate, much cheaper), then label all points.
-        ref = P if len(P) <= 100000 else P[rng.choice(len(P), 100000, replace=False)]
+        # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
+        ref = P if len(P) <= 20000 else P[rng.choice(len(P), 20000, replace=False)]
         for _ in range(3):
             mask = np.abs(ref @ n - d) < threshold_mm
             if mask.sum() < 3:
@@ -83,7 +88,7 @@ def fit_plane(
             n, d = -n, -d
     elif n[2] > 0:
         n, d = -n, -d
-    res = P[mask] @ n - d
+    res = (P @ n - d)[mask]
     return Plane(normal=n, d_mm=d, rms_mm=float(np.sqrt(np.mean(res**2))), n_inliers=int(mask.sum()),
                  inlier_mask=mask)
 

@@ -1,0 +1,40 @@
+"""edges3d._morph (OpenCV) against scipy.ndimage (test-only oracle) on random masks."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from fusedge.edges3d import _morph
+
+
+def _masks(seed):
+    rng = np.random.default_rng(seed)
+    for shape, p in (((57, 83), 0.5), ((120, 90), 0.3), ((64, 64), 0.7), ((1, 40), 0.5), ((33, 1), 0.5)):
+        m = rng.random(shape) < p
+        yield ndimage.binary_opening(m) if seed % 2 else m
+    yield np.zeros((20, 30), bool)
+    yield np.ones((20, 30), bool)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_label_matches_ndimage(seed, connectivity):
+    for m in _masks(seed):
+        st = np.ones((3, 3)) if connectivity == 8 else ndimage.generate_binary_structure(2, 1)
+        ref, n = ndimage.label(m, structure=st)
+        got = _morph.label(m, connectivity=connectivity)
+        assert got.n == n
+        assert np.array_equal(got.lab, ref)  # same numbering (raster order of the first cell)
+        assert np.array_equal(got.area, np.bincount(ref.ravel(), minlength=n + 1))
+        assert got.slices == ndimage.find_objects(ref)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("iterations", [1, 2, 4])
+def test_erode_dilate_match_ndimage(seed, iterations):
+    for m in _masks(seed):
+        assert np.array_equal(_morph.erode(m, iterations),
+                              ndimage.binary_erosion(m, iterations=iterations, border_value=0))
+        assert np.array_equal(_morph.dilate(m, iterations), ndimage.binary_dilation(m, iterations=iterations))
+        assert np.array_equal(_morph.dilate(m, iterations, square=True),
+                              ndimage.binary_dilation(m, structure=np.ones((3, 3)), iterations=iterations))
