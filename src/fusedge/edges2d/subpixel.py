@@ -65,61 +65,26 @@ def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, 
     return gx, gy
 
 
-def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, sigma_px: float = 1.0,
-                   high: float | None = None, low: float | None = None,
-                   high_quantile: float = 0.9, high_fraction_of_peak: float | None = None) -> SubpixelEdges:
-    """Canny edge pixels (the paper's 2-D detector) refined to sub-pixel positions.
-
-    Parameters
-    ----------
-    image : (H, W) grey image, any dtype (not rescaled: thresholds are in its grey levels per px)
-    mask : (h, w) bool, optional
-        Region of interest within ``bbox`` (or the whole image); only its pixels are edges.
-    bbox : (x0, y0, x1, y1), optional
-        Work on ``image[y0:y1, x0:x1]`` (exclusive ends); outputs are in full-image coordinates.
-    sigma_px : float
-        Gaussian pre-smoothing before the Sobel gradient.
-    high, low : float, optional
-        Canny hysteresis thresholds on the gradient magnitude. Default: ``high`` is the
-        ``high_quantile`` of the magnitude in the ROI (at least 4x its median), ``low = high / 2.5``.
-    high_fraction_of_peak : float, optional
-        Instead of the quantile: ``high`` is this fraction of the ROI's strongest gradient (its
-        99.5th percentile), at least 4x the median. For ROIs that hold a strong edge and a weaker
-        parallel one (a side-face strip): the quantile would rise above the weaker edge's peak.
-    """
+def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
+    """Gradients of one region of interest on its padded crop: (px0, py0, gx, gy, mag, roi) or None."""
     H, W = image.shape[:2]
     x0, y0, x1, y1 = (0, 0, W, H) if bbox is None else [int(v) for v in bbox]
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
-    empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
-    if x1 - x0 < 5 or y1 - y0 < 5:
-        return empty
+    if x1 - x0 < min_size or y1 - y0 < min_size:
+        return None
     # Pad the crop so that the smoothing and the +-1 px interpolation see real data.
     pad = int(np.ceil(3 * sigma_px)) + 3
     px0, py0, px1, py1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, W), min(y1 + pad, H)
-    crop = image[py0:py1, px0:px1]
-    gx, gy = gradients(crop, sigma_px=sigma_px)
+    gx, gy = gradients(image[py0:py1, px0:px1], sigma_px=sigma_px)
     mag = np.hypot(gx, gy)
     roi = np.zeros(mag.shape, bool)
     sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
     sub[...] = True if mask is None else mask.astype(bool)
-    if not roi.any():
-        return empty
-    if high is None:
-        vals = mag[roi]
-        ref = (np.quantile(vals, high_quantile) if high_fraction_of_peak is None
-               else high_fraction_of_peak * np.quantile(vals, 0.995))
-        high = float(max(ref, 4 * np.median(vals), 1e-6))
-    if low is None:
-        low = high / 2.5
-    # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough).
-    scale = 16000.0 / max(float(mag.max()), 1e-9)
-    dx = np.clip(gx * scale, -32767, 32767).astype(np.int16)
-    dy = np.clip(gy * scale, -32767, 32767).astype(np.int16)
-    edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True) > 0
-    edges &= roi
-    ys, xs = np.nonzero(edges)
-    if len(xs) == 0:
-        return empty
+    return px0, py0, gx, gy, mag, roi
+
+
+def _subpixel_points(xs, ys, gx, gy, mag):
+    """Sub-pixel positions (crop coordinates), unit normals and peak magnitudes of edge pixels."""
     g = np.column_stack([gx[ys, xs], gy[ys, xs]]).astype(np.float64)
     m0 = mag[ys, xs].astype(np.float64)
     n = g / np.maximum(m0, 1e-12)[:, None]
@@ -159,5 +124,65 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
                 uv[idx] = np.column_stack([x[ok], y[ok] + off[ok]])
             peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * off[ok]
     ok = np.isfinite(uv[:, 0])
-    uv = uv + np.array([px0, py0], float)
-    return SubpixelEdges(uv[ok], n[ok], peak[ok])
+    return uv[ok], n[ok], peak[ok], ys[ok], xs[ok]
+
+
+def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, tiles=None,
+                   sigma_px: float = 1.0, high: float | None = None, low: float | None = None,
+                   high_quantile: float = 0.9, high_fraction_of_peak: float | None = None) -> SubpixelEdges:
+    """Canny edge pixels (the paper's 2-D detector) refined to sub-pixel positions.
+
+    Parameters
+    ----------
+    image : (H, W) grey image, any dtype (not rescaled: thresholds are in its grey levels per px)
+    mask : (h, w) bool, optional
+        Region of interest within ``bbox`` (or the whole image); only its pixels are edges.
+    bbox : (x0, y0, x1, y1), optional
+        Work on ``image[y0:y1, x0:x1]`` (exclusive ends); outputs are in full-image coordinates.
+    tiles : list of (mask, bbox), optional
+        Instead of ``mask`` and ``bbox``: a region of interest given as disjoint pieces (a long
+        oblique band cut into short pieces has a far smaller area than its bounding box). The
+        thresholds are those of the whole region; points come in raster order, as for one piece.
+    sigma_px : float
+        Gaussian pre-smoothing before the Sobel gradient.
+    high, low : float, optional
+        Canny hysteresis thresholds on the gradient magnitude. Default: ``high`` is the
+        ``high_quantile`` of the magnitude in the ROI (at least 4x its median), ``low = high / 2.5``.
+    high_fraction_of_peak : float, optional
+        Instead of the quantile: ``high`` is this fraction of the ROI's strongest gradient (its
+        99.5th percentile), at least 4x the median. For ROIs that hold a strong edge and a weaker
+        parallel one (a side-face strip): the quantile would rise above the weaker edge's peak.
+    """
+    empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    parts = ([_tile_gradients(image, mask, bbox, sigma_px)] if tiles is None else
+             [_tile_gradients(image, m, b, sigma_px, min_size=1) for m, b in tiles])
+    parts = [t for t in parts if t is not None and t[5].any()]
+    if not parts:
+        return empty
+    if high is None:
+        vals = np.concatenate([mag[roi] for _, _, _, _, mag, roi in parts])
+        ref = (np.quantile(vals, high_quantile) if high_fraction_of_peak is None
+               else high_fraction_of_peak * np.quantile(vals, 0.995))
+        high = float(max(ref, 4 * np.median(vals), 1e-6))
+    if low is None:
+        low = high / 2.5
+    # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough;
+    # |g| <= magnitude, so the scaled values fit without clipping).
+    scale = 16000.0 / max(max(float(t[4].max()) for t in parts), 1e-9)
+    out = []
+    for px0, py0, gx, gy, mag, roi in parts:
+        dx = (gx * scale).astype(np.int16)
+        dy = (gy * scale).astype(np.int16)
+        edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
+        edges[~roi] = 0
+        ys, xs = np.nonzero(edges)
+        if len(xs):
+            uv, n, peak, rows, cols = _subpixel_points(xs, ys, gx, gy, mag)
+            out.append((uv + np.array([px0, py0], float), n, peak, rows + py0, cols + px0))
+    if not out:
+        return empty
+    if len(out) == 1:
+        return SubpixelEdges(*out[0][:3])
+    uv, n, peak, rows, cols = (np.concatenate([o[k] for o in out]) for k in range(5))
+    order = np.lexsort((cols, rows))  # raster order of the edge pixels, as from one piece
+    return SubpixelEdges(uv[order], n[order], peak[order])

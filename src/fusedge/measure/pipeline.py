@@ -74,6 +74,9 @@ class Measurement:
     timing_ms: dict
     edges3d_uv_px: np.ndarray = field(repr=False)
     notes: list = field(default_factory=list)
+    # Finer wall-clock split of the stages (ms), in run order, for benchmarks: "stage.step" keys
+    # summing to the stage's timing_ms entry (not written to result.json).
+    profile_ms: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         holes = [{
@@ -91,6 +94,22 @@ class Measurement:
         return {"schema_version": SCHEMA_VERSION, "units": "mm", "mode": self.mode, "holes": holes,
                 "lines": lines, "critical_dimensions": self.critical_dimensions, "plane": self.plane,
                 "cloud": self.cloud, "timing_ms": self.timing_ms, "notes": self.notes}
+
+
+class _Laps:
+    """Wall-clock laps: ``lap("stage.step")`` adds the time since the previous lap to that key."""
+
+    def __init__(self):
+        self.ms: dict = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.ms[name] = self.ms.get(name, 0.0) + 1e3 * (now - self._t)
+        self._t = now
+
+    def stage(self, prefix: str) -> float:
+        return sum(v for k, v in self.ms.items() if k.split(".")[0] == prefix)
 
 
 def _verdict(reasons: list) -> str:
@@ -286,37 +305,42 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
         raise InputError(f"image must be a non-empty (H, W) grey array, got shape {image.shape}")
     P = np.asarray(points_mm, float)
     notes = []
-    tic = time.perf_counter()
+    laps = _Laps()
     # The 3-D stages only place regions of interest: a grid of ~150 k cells is plenty, and the
     # down-sampling (the paper's, by selection of one point per cell) makes them 4-9x cheaper.
     grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm, max_cells=cfg.max_grid_cells, reduce="pick")
+    laps.lap("preprocess.grid")
     grid, removed = remove_outliers_grid(grid, std_ratio=cfg.outlier_std_ratio)
+    laps.lap("preprocess.outliers")
     seg = segment_top_surface(grid)
+    laps.lap("preprocess.segment")
     top_pts = grid.xyz_mm[seg.top_mask & grid.occupied]
-    frame = PlaneFrame(seg.plane, origin_hint_mm=top_pts.mean(0))
+    frame = PlaneFrame(seg.plane, origin_hint_mm=np.ones(len(top_pts)) @ top_pts / max(len(top_pts), 1))
     # The field of view is what the camera sees of the top plane as well as the data's hull: where
     # nothing lies behind the part (a void, a dark table the sensor does not return), the data end
     # at the part's boundary, and that boundary is inside the camera's view.
     seg = replace(seg, support_mask=seg.support_mask | _camera_footprint(camera, seg.plane, grid, image.shape))
     thickness = _thickness_mm(seg)
     thickness_source = "table plane in the cloud" if thickness is not None else None
-    T["preprocess"] = 1e3 * (time.perf_counter() - tic)
+    laps.lap("preprocess.frame")
+    T["preprocess"] = laps.stage("preprocess")
 
-    tic = time.perf_counter()
     if cfg.edges3d == "step":
         e3 = step_edges(grid, seg.top_mask, radius_cells=cfg.step_radius_cells, support_mask=seg.support_mask)
     else:
         e3 = laplacian_edges(grid, seg.top_mask, threshold_mm=cfg.laplacian_threshold_mm,
                              support_mask=seg.support_mask)
+    laps.lap("edges3d.detect")
     coarse_h, coarse_l = group_edges(e3, frame, grid, seg, radius_cells=cfg.step_radius_cells,
                                      min_hole_radius_mm=cfg.min_hole_diameter_mm / 2,
                                      max_hole_radius_mm=cfg.max_hole_diameter_mm / 2,
                                      min_line_length_mm=cfg.min_line_length_mm)
-    T["edges3d"] = 1e3 * (time.perf_counter() - tic)
+    laps.lap("edges3d.group")
     e3_uv = camera.project(e3.points_mm) if len(e3.points_mm) else np.zeros((0, 2))
+    laps.lap("edges3d.project")
+    T["edges3d"] = laps.stage("edges3d")
 
     holes, lines = [], []
-    tic = time.perf_counter()
     if cfg.mode == "3d":
         # The 3-D edges alone: located to the point spacing and biased by the sensor's diffraction
         # band (tens of um); every feature says so.
@@ -337,6 +361,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                               sigma_angle_rad=float("nan"), length_mm=cl.length_mm, source="3d",
                               edge_uv_px=np.zeros((0, 2)), point_ab_mm=cl.point_ab_mm,
                               direction_ab=cl.direction_ab, quality=q3d, verdict="doubtful"))
+        laps.lap("edges2d_fit.3d")
     else:
         if cfg.mode == "fused":
             seeds_h = [(ch.center_ab_mm, ch.radius_mm, ch.empty) for ch in coarse_h]
@@ -347,8 +372,8 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             seeds_h = [(c, r, False) for c, r in sh]
             seeds_l = [(p, d, None) for p, d in sl]
             inner = outer = 0.25
-            T["seeds2d"] = 1e3 * (time.perf_counter() - tic)  # whole-image Canny + Hough
-            tic = time.perf_counter()
+            laps.lap("seeds2d.hough")
+            T["seeds2d"] = laps.stage("seeds2d")  # whole-image Canny + Hough
         for c_ab, r, empty in seeds_h:
             try:
                 # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
@@ -370,6 +395,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                     holes[dup[0]] = new
                 continue
             holes.append(new)
+        laps.lap("edges2d_fit.holes")
         if thickness is None:
             # Nothing behind the part in the cloud: the plate thickness from the far rims of the
             # holes' visible walls in the image, when they show.
@@ -393,7 +419,8 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                     lines[dup[0]] = new
                 continue
             lines.append(new)
-    T["edges2d_fit"] = 1e3 * (time.perf_counter() - tic)
+        laps.lap("edges2d_fit.lines")
+    T["edges2d_fit"] = laps.stage("edges2d_fit")
     cds = _critical_dimensions(holes, lines)
     T["total"] = T.get("load", 0.0) + 1e3 * (time.perf_counter() - t0)
     plane = {"normal": seg.plane.normal, "d_mm": seg.plane.d_mm, "rms_mm": seg.plane.rms_mm,
@@ -404,4 +431,4 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
              "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape),
              "plate_thickness_mm": thickness, "plate_thickness_source": thickness_source}
     return Measurement(mode=cfg.mode, holes=holes, lines=lines, critical_dimensions=cds, plane=plane, cloud=cloud,
-                       timing_ms=T, edges3d_uv_px=e3_uv, notes=notes)
+                       timing_ms=T, edges3d_uv_px=e3_uv, notes=notes, profile_ms=laps.ms)

@@ -72,22 +72,45 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     return m.astype(bool), (x0, y0, x1, y1)
 
 
+def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
+    """A region of interest cut into strips ``width`` px wide across its longer side, each cropped to
+    its own pixels: ``[(mask, bbox), ...]``, disjoint, together the whole region. A long oblique band
+    (a boundary's ROI) covers a small part of its bounding box; its pieces cover little more."""
+    h, w = mask.shape
+    if h * w <= 4 * width * width:
+        return [(mask, bbox)]
+    x0, y0 = bbox[:2]
+    across = 1 if w >= h else 0
+    out = []
+    for a in range(0, mask.shape[across], width):
+        piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
+        rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+        if len(rows) == 0:
+            continue
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        bx, by = x0 + c0 + a * across, y0 + r0 + a * (1 - across)
+        out.append((piece[r0:r1, c0:c1], (bx, by, bx + c1 - c0, by + r1 - r0)))
+    return out
+
+
 def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
     ok = np.all(np.isfinite(X), axis=1)
     return frame.to_2d(X[ok]), ok
 
 
-def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what):
-    """Sub-pixel Canny edges inside the ROI, their plane coordinates (mm) and the ROI's image noise."""
+def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False):
+    """Sub-pixel Canny edges inside the ROI, their plane coordinates (mm) and the ROI's image noise.
+    With ``tile`` (a long band), the edges are found on the band's pieces (:func:`_tiles`)."""
     mask, bbox = _roi_mask(polys_in, polys_out, image.shape)
     if mask.size == 0:
         raise EstimationError(f"{what} ROI falls outside the image")
-    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px, high_fraction_of_peak=0.25)
+    tiles = _tiles(mask, bbox) if tile else [(mask, bbox)]
+    e = canny_subpixel(image, tiles=tiles, sigma_px=sigma_px, high_fraction_of_peak=0.25)
     if len(e) < 12:
         raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
     ab, ok = _backproject(cam, frame, e)
-    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox)
+    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox, tiles)
 
 
 def _image_direction(cam, frame, ab, dir_ab, uv):
@@ -211,21 +234,37 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     return best
 
 
-def _roi_noise_gl(image, mask, bbox) -> float:
+def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     """Image noise (grey levels) in a region of interest: RMS of horizontal neighbour differences
     / sqrt(2), over the ROI's flattest third (lowest local activity, a 5 x 5 mean of |difference|),
     trimmed at 4 sigma. The RMS (not a median) is not fooled by 8-bit quantisation of low noise;
-    texture left in the flat third errs on the generous side."""
+    texture left in the flat third errs on the generous side. With ``tiles`` (pieces of the ROI,
+    :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area."""
     x0, y0, x1, y1 = bbox
-    f = image[y0:y1, x0:x1].astype(np.float32)
-    if f.shape[1] < 8 or f.shape[0] < 8:
+    if x1 - x0 < 8 or y1 - y0 < 8:
         return float("nan")
-    d = f[:, 1:] - f[:, :-1]
-    act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
-    ok = mask[:, 1:] & mask[:, :-1]
-    if ok.sum() < 30:
+    ds, acts = [], []
+    for _, (tx0, ty0, tx1, ty1) in (tiles or [(mask, bbox)]):
+        # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
+        # activity there is what it is on the whole box; pairs are counted by their left pixel.
+        cx0, cy0, cx1, cy1 = max(tx0 - 3, x0), max(ty0 - 3, y0), min(tx1 + 3, x1), min(ty1 + 3, y1)
+        f = image[cy0:cy1, cx0:cx1].astype(np.float32)
+        if f.shape[1] < 2:
+            continue
+        d = f[:, 1:] - f[:, :-1]
+        act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
+        m = mask[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+        ok = m[:, 1:] & m[:, :-1]
+        own = np.zeros(ok.shape, bool)
+        own[ty0 - cy0 : ty1 - cy0, tx0 - cx0 : tx1 - cx0] = True
+        ok &= own
+        ds.append(d[ok])
+        acts.append(act[ok])
+    d = np.concatenate(ds)
+    act = np.concatenate(acts)
+    if len(d) < 30:
         return float("nan")
-    flat = ok & (act <= np.quantile(act[ok], 1 / 3))
+    flat = act <= np.quantile(act, 1 / 3)
     v = d[flat].astype(np.float64)
     if v.size < 20:
         return float("nan")
@@ -462,7 +501,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary")
+    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
     duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
