@@ -27,17 +27,22 @@ def fuse_cmd(
     min_step_mm: float = typer.Option(None, "--min-step-mm", help="Smallest depth step taken as a range edge (default from the noise)."),
     label_tol_px: float = typer.Option(2.0, "--label-tol-px", help="Distance within which a range and an intensity edge are 'both'."),
     fallback: bool = typer.Option(False, "--fallback", help="Skip the corner path; use chamfer / multi-start ICP directly."),
+    model: str = typer.Option("affine", "--model", help="Prior on the map: affine (any), similarity, or identity-near (a registered RGB-D pair: only starts at the identity, stays near it)."),
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
-    """Find the affine between a range map and an intensity image automatically, fuse and label their edges."""
+    """Find the affine between a range map and an intensity image automatically, fuse and label their edges.
+
+    Exit 0 with verdict ok or doubtful (doubtful says so on the first line), 3 when the alignment
+    failed (result.json and the diagnostic fused.png are still written), 2 on bad input.
+    """
     from fusedge.fuse.pipeline import FusionOptions
     from fusedge.jobs.fuse import fuse_files
     from fusedge.report.fuse import fuse_summary
 
     options = FusionOptions(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
                             icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
-                            range_is_height=height)
+                            range_is_height=height, model=model)
     result = fuse_files(intensity_path, out, range_image=range_path, cloud=cloud, calib=calib,
                         depth_scale=depth_scale, cloud_scale=cloud_scale, options=options, plots=plots)
     if report:
@@ -45,3 +50,9 @@ def fuse_cmd(
 
         result["files"].append(str(write_report(out)))
     emit(result, as_json, fuse_summary)
+    if result["verdict"] == "failed":
+        from fusedge.errors import NothingFoundError
+
+        where = range_path if range_path is not None else cloud
+        raise NothingFoundError(f"{where}: alignment failed: {result['quality']['reason']} "
+                                f"(diagnostic picture {out / 'fused.png'})")

@@ -303,7 +303,7 @@ def read_ply_xyz(data: bytes, path: Path) -> RawCloud:
 
 
 def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: bool = True, dtype=np.float64,
-                    comment: str = "written by fusedge; units: mm") -> Path:
+                    comment: str = "written by fusedge; units: mm", scalars: dict | None = None) -> Path:
     """Write points as a PLY vertex list, atomically.
 
     Parameters
@@ -319,6 +319,9 @@ def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: b
         Binary only: ``double`` (exact) or ``float`` (half the size; ~0.1 um at 1 m).
     comment : str
         The header's comment line.
+    scalars : dict {name: (N,) array}, optional
+        Binary only: extra ``float`` vertex properties after x, y, z (e.g. a per-point quality);
+        readers that know only x, y, z skip them.
 
     Returns
     -------
@@ -337,12 +340,26 @@ def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: b
         f"comment {comment}\n"
         f"element vertex {pts.shape[0]}\n"
         f"property {kind} x\nproperty {kind} y\nproperty {kind} z\n"
-        "end_header\n"
+        + "".join(f"property float {name}\n" for name in (scalars or {}))
+        + "end_header\n"
     ).encode("ascii")
+    if scalars:
+        if not binary:
+            raise InputError("extra vertex properties are written in binary PLY only", "scalars")
+        for name, v in scalars.items():
+            if not str(name).isidentifier() or np.shape(v) != (pts.shape[0],):
+                raise InputError(f"scalar {name!r} must be a name and one value per point", "scalars")
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(header)
-            if binary:
+            if binary and scalars:
+                rec = np.empty(pts.shape[0], dtype=[("xyz", dt.newbyteorder("<"), 3)]
+                               + [(str(n), "<f4") for n in scalars])
+                rec["xyz"] = pts
+                for name, v in scalars.items():
+                    rec[str(name)] = v
+                f.write(rec.tobytes())
+            elif binary:
                 f.write(np.ascontiguousarray(pts, dtype=dt.newbyteorder("<")).tobytes())
             else:
                 np.savetxt(f, pts, fmt="%.17g")

@@ -7,9 +7,9 @@ import time
 
 from fusedge.errors import InputError
 
-__all__ = ["reconstruct_fringe_files", "UNWRAP_METHODS"]
+__all__ = ["reconstruct_fringe_files", "relative_fringe_files", "UNWRAP_METHODS"]
 
-UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne")
+UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
 
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
@@ -32,7 +32,9 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         Temporal-unwrapping consistency limit, fringe orders (0-0.5].
     edge_px : int
         Mask pixels within this distance of a depth step or a masked pixel (0: off).
-    unwrap : {"auto", "hierarchical", "heterodyne"}
+    unwrap : {"auto", "hierarchical", "heterodyne", "spatial"}
+        ``spatial``: the finest period alone, spatially unwrapped: the relative result of
+        :func:`relative_fringe_files` (no cloud).
 
     Returns
     -------
@@ -59,6 +61,14 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
             ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
     dtype = next(iter(stacks.values())).dtype
     scale = 257.0 if dtype.itemsize == 2 else 1.0
+    if unwrap == "spatial":
+        from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
+
+        fine = min(stacks)
+        with timer.stage("unwrap"):
+            rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
+                                              min_modulation=min_modulation * scale, edge_px=edge_px)
+        return _relative_outputs(rel, [f.file for f in cal.periods()[fine]], out_dir, dtype, timer)
     try:
         rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
                                  min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
@@ -73,3 +83,53 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
     return fringe_result(rec, cal, files, out_dir, timing=timing)
+
+
+def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike | None = None, *,
+                          gamma: float | None = None, min_modulation: float = 6.0, edge_px: int = 1) -> dict:
+    """One uncalibrated fringe period -> wrapped and unwrapped phase, relative height, phase noise.
+
+    Parameters
+    ----------
+    frames_dir : path-like
+        Folder of the frames.
+    pattern : str
+        Glob pattern of the frames in ``frames_dir``; sorted by name they are the shifts
+        ``2 pi k / N``, k = 0..N-1.
+    out_dir : path-like, optional
+        Writes ``phase_wrapped.tiff``, ``phase_unwrapped.tiff``, ``relative_height.tiff``,
+        ``phase_sigma.tiff`` (float32 rad), their previews, ``texture.png``, ``quality.png`` and
+        ``result.json``.
+    gamma : float, optional
+        Projector gamma; default estimated from the frames (N >= 4).
+    min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
+    """
+    from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
+    from fusedge.report.schema import Timer
+
+    if gamma is not None and not gamma > 0:
+        raise InputError(f"`gamma` must be a positive number, got {gamma}")
+    if min_modulation < 0 or edge_px < 0:
+        raise InputError("`min_modulation` and `edge_px` must be >= 0")
+    timer = Timer()
+    with timer.stage("read"):
+        st, sat, names = load_relative_frames(frames_dir, pattern)
+    scale = 257.0 if st.dtype.itemsize == 2 else 1.0
+    with timer.stage("unwrap"):
+        rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
+                                          min_modulation=min_modulation * scale, edge_px=edge_px)
+    return _relative_outputs(rel, names, out_dir, st.dtype, timer)
+
+
+def _relative_outputs(rel, frames: list[str], out_dir, dtype, timer) -> dict:
+    """The relative result's files (with ``out_dir``) and result dict, timed in the one convention."""
+    from fusedge.reconstruct.fringe.pipeline import write_relative_outputs
+    from fusedge.report.fringe import relative_result
+
+    timing = timer.ms()
+    files = {}
+    if out_dir is not None:
+        tic = time.perf_counter()
+        files = write_relative_outputs(rel, out_dir, dtype=dtype)
+        timing["write"] = 1e3 * (time.perf_counter() - tic)
+    return relative_result(rel, frames, files, out_dir, timing=timing)

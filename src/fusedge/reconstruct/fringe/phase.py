@@ -282,11 +282,13 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
         if periods[-1] < coordinate_range_px:
             raise InputError(
                 f"hierarchical unwrapping needs a period >= the projector range {coordinate_range_px:g} px; "
-                f"the largest is {periods[-1]:g} px (use heterodyne or add a coarse period)")
+                f"the largest is {periods[-1]:g} px: add frames of such a period"
+                + (" or unwrap by heterodyne" if len(periods) > 1 else ""))
         chain = [(p, arr[p]) for p in reversed(periods)]
     elif method == "heterodyne":
         if len(periods) < 2:
-            raise InputError("heterodyne unwrapping needs at least two periods")
+            raise InputError(f"heterodyne unwrapping needs at least two periods, the capture has one "
+                             f"({periods[0]:g} px)")
         levels = [[(p, arr[p]) for p in periods]]
         while levels[-1][-1][0] < coordinate_range_px and len(levels[-1]) > 1:
             prev = levels[-1]
@@ -340,3 +342,304 @@ def quality_mask(modulation, *, order_residual=None, saturated=None, min_modulat
         c = np.asarray(coordinate_px)
         m &= (c >= -0.5) & (c <= coordinate_range_px - 0.5)
     return m
+
+
+def phase_curvature(phase) -> np.ndarray:
+    """(H, W) float32: the larger of the wrapped second differences of ``phase`` along x and y (rad).
+
+    This is the reliability measure of quality-guided unwrapping (Herraez et al., Appl. Opt. 41(35),
+    2002; inverse reliability): ~noise on a smooth phase, ~pi where the phase breaks (a depth step,
+    a shadow's noise, a mixed pixel). Border pixels take the value of their inner neighbour.
+    """
+    p = np.asarray(phase, dtype=np.float32)
+    out = np.zeros(p.shape, np.float32)
+    for axis in (0, 1):
+        d = wrap(np.diff(p, axis=axis))
+        d2 = np.abs(wrap(np.diff(d, axis=axis)))
+        if axis == 0:
+            np.maximum(out[1:-1], d2, out=out[1:-1])
+        else:
+            np.maximum(out[:, 1:-1], d2, out=out[:, 1:-1])
+    out[0], out[-1] = out[1], out[-2]
+    out[:, 0], out[:, -1] = out[:, 1], out[:, -2]
+    return out
+
+
+@dataclass(frozen=True)
+class SpatialUnwrap:
+    """Result of :func:`spatial_unwrap`.
+
+    Attributes
+    ----------
+    phase : ndarray (H, W) float32
+        Unwrapped phase (rad), NaN outside the regions; each region has its own unknown offset of
+        a multiple of 2 pi (a spatial unwrapper cannot know the fringe order across a break).
+    labels : ndarray (H, W) int32
+        Region of each pixel (1..n, 0 = not unwrapped), largest region first.
+    jumps : int
+        Pixels whose unwrapped second difference along x or y exceeds pi inside a region (an
+        unwrapping error leaves a 2 pi step: it shows here); 0 on a smooth unwrap.
+    """
+
+    phase: np.ndarray
+    labels: np.ndarray
+    jumps: int
+
+
+def unwrap_jumps(unwrapped, labels) -> int:
+    """Pixels with |second difference| > pi along x or y between three pixels of one region."""
+    u = np.asarray(unwrapped, dtype=np.float64)
+    lab = np.asarray(labels)
+    n = 0
+    for axis in (0, 1):
+        d2 = np.nan_to_num(np.abs(np.diff(u, 2, axis=axis)))
+        a, b, c = (np.take(lab, range(k, lab.shape[axis] - 2 + k), axis=axis) for k in range(3))
+        same = (a > 0) & (a == b) & (b == c)
+        n += int(np.sum(same & (d2 > np.pi)))
+    return n
+
+
+def spatial_unwrap(phase, mask, *, min_region_px: int = 64) -> SpatialUnwrap:
+    """Quality-guided spatial unwrapping of one wrapped phase map over ``mask``.
+
+    Uses ``skimage.restoration.unwrap_phase`` (Herraez et al. 2002: edges between pixels are
+    unwrapped in order of reliability, the inverse of the sum of the two pixels' second
+    differences), separately on every 4-connected region of ``mask`` with at least
+    ``min_region_px`` pixels (smaller islands are left out). Pixels whose phase breaks should be
+    removed from ``mask`` beforehand (see :func:`phase_curvature`).
+    """
+    import cv2
+    from skimage.restoration import unwrap_phase
+
+    p = np.asarray(phase, dtype=np.float64)
+    m = np.asarray(mask, bool)
+    n, lab = cv2.connectedComponents(m.astype(np.uint8), connectivity=4)
+    sizes = np.bincount(lab.ravel(), minlength=n)
+    sizes[0] = 0
+    order = [i for i in np.argsort(-sizes) if sizes[i] >= min_region_px]
+    labels = np.zeros(p.shape, np.int32)
+    out = np.full(p.shape, np.nan, np.float32)
+    for new, old in enumerate(order, start=1):
+        region = lab == old
+        rows, cols = np.nonzero(region)
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        sub = region[r0:r1, c0:c1]
+        u = unwrap_phase(np.ma.masked_array(p[r0:r1, c0:c1], ~sub))
+        u = np.ma.filled(u, np.nan)
+        # the unwrapper's offset is arbitrary: put the region's median phase into (-pi, pi]
+        u -= TWO_PI * np.round(np.median(u[sub]) / TWO_PI)
+        out[r0:r1, c0:c1][sub] = u[sub]
+        labels[r0:r1, c0:c1][sub] = new
+    return SpatialUnwrap(phase=out, labels=labels, jumps=unwrap_jumps(out, labels))
+
+
+@dataclass(frozen=True)
+class FringeHarmonics:
+    """What the N frames of one period say beyond the phase: see :func:`fringe_harmonics`.
+
+    Attributes
+    ----------
+    second_harmonic_ratio : float or None
+        ``b2 / b1`` of the fringe profile the camera saw (a projector gamma gives
+        ``(gamma - 1) / (gamma + 2)``); None with N = 3 (the 2nd harmonic aliases onto the fringe).
+    noise_gl : ndarray (H, W) float32 or None
+        Camera noise per frame (grey levels) from the residual of the N-step fit, averaged over a
+        window of good pixels; None when N leaves no residual (N = 3, 5).
+    """
+
+    second_harmonic_ratio: float | None
+    noise_gl: np.ndarray | None
+
+
+def gamma_from_harmonic_ratio(ratio: float) -> float:
+    """Projector gamma whose fringe ``((1 + cos) / 2) ** gamma`` has ``b2 / b1 = ratio``."""
+    if not -0.5 < ratio < 1.0:
+        raise InputError(f"a second-harmonic ratio of {ratio:.3f} belongs to no projector gamma")
+    return (1.0 + 2.0 * ratio) / (1.0 - ratio)
+
+
+def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1) -> FringeHarmonics:
+    """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
+
+    For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
+    the fringe's 2nd harmonic ``b2 cos 2 phi`` plus noise of variance ``sigma^2 / 4``: ``b2 / b1`` is
+    fitted over ``mask`` by least squares and removed, and ``sigma^2 = 4 R^2`` is averaged over a
+    ``window_px`` box of mask pixels. For N >= 6 the bins 0, 1, 2 are removed per pixel and the
+    residual has N - 5 degrees of freedom per pixel; bin 2 gives ``b2 / b1`` (N >= 5).
+    ``step`` > 1 works on every step-th pixel of every step-th row (the window then spans
+    ``window_px`` of those) and resizes the noise map back (the noise varies slowly).
+    """
+    import cv2
+
+    if step > 1:
+        full = np.asarray(phase).shape
+        sl = (slice(None, None, step), slice(None, None, step))
+        sub = fringe_harmonics(np.asarray(frames)[(slice(None),) + sl], np.asarray(phase)[sl],
+                               np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px)
+        noise = sub.noise_gl
+        if noise is not None:
+            noise = cv2.resize(noise, (full[1], full[0]), interpolation=cv2.INTER_LINEAR)
+        return FringeHarmonics(sub.second_harmonic_ratio, noise)
+    st = _stack(frames)
+    n = st.shape[0]
+    ph = np.asarray(phase, np.float32)
+    b = np.asarray(modulation, np.float32)
+    m = np.asarray(mask, bool) & np.isfinite(ph) & (b > 0)
+    if m.sum() < 16:
+        return FringeHarmonics(None, None)
+    ratio, energy, dof = None, None, 0
+    if n == 4:
+        f = st.astype(np.float32)
+        r = 0.25 * (f[0] - f[1] + f[2] - f[3])
+        # the 3rd harmonic aliases onto the fringe and modulates the measured B by ~cos 4 phi: the
+        # second regressor takes it out (R = ratio b1 cos 2 phi with b1 ~ B (1 - rho3 cos 4 phi))
+        x = b * np.cos(2.0 * ph)
+        x2 = x * np.cos(4.0 * ph)
+        X = np.column_stack([x[m], x2[m]]).astype(np.float64)
+        coef, *_ = np.linalg.lstsq(X, r[m].astype(np.float64), rcond=None)
+        ratio = float(coef[0])
+        # the phase's own noise enters through cos 2 phi: E[4 Rc^2] = sigma^2 (1 + 8 ratio^2 sin^2 2 phi)
+        infl = 1.0 + 8.0 * ratio ** 2 * np.sin(2.0 * ph) ** 2
+        energy, dof = (r - np.float32(coef[0]) * x - np.float32(coef[1]) * x2) ** 2 * np.float32(4.0) / infl, 1
+    elif n >= 5:
+        k = np.arange(n)
+        f = st.astype(np.float32)
+        c2 = np.tensordot(np.exp(4j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
+        z = np.exp(2j * ph)
+        proj = np.real(c2 * np.conj(z))
+        ratio = float(np.sum(proj[m] * b[m]) / np.sum(b[m] ** 2))
+        if n >= 6:
+            c1 = np.tensordot(np.exp(2j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
+            a = f.mean(axis=0)
+            energy = np.zeros(ph.shape, np.float32)
+            for kk in range(n):
+                e1 = np.exp(-2j * np.pi * kk / n)
+                res = f[kk] - a - np.real(c1 * e1) - np.real(c2 * e1 * e1)
+                energy += res * res
+            dof = n - 5
+            # the 3rd harmonic of a gamma fringe stays in the residual: remove its expected energy
+            if -0.5 < ratio < 1.0:
+                g = gamma_from_harmonic_ratio(ratio)
+                rho3 = (g - 1.0) * (g - 2.0) / ((g + 2.0) * (g + 3.0))
+                e3 = (b * np.float32(rho3)) ** 2
+                # (per pixel this can go negative; only the window average below is clipped)
+                energy -= e3 * (np.float32(n) * np.cos(3.0 * ph) ** 2 if n == 6 else np.float32(n / 2.0))
+    noise = None
+    if energy is not None:
+        w = m.astype(np.float32)
+        num = cv2.boxFilter(np.where(m, energy, 0).astype(np.float32), -1, (window_px, window_px), normalize=False)
+        den = cv2.boxFilter(w, -1, (window_px, window_px), normalize=False)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            var = np.maximum(num / (den * dof), 0)
+        # pixels with no good neighbour take the median noise of the image
+        var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
+        noise = np.sqrt(var).astype(np.float32)
+    return FringeHarmonics(ratio, noise)
+
+
+def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
+                                sigma_px: float = 3.0, min_t: float = 5.0, max_s_px2: float = 4.0,
+                                max_fit_px: int = 200_000) -> tuple[np.ndarray | None, dict]:
+    """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
+
+    Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
+    difference from a masked Gaussian smoothing over ``sigma_px``; every regressor is high-passed
+    by the same filter, so the fit is not biased by the smoothing):
+
+    * **texture**: a pixel integrates its neighbours through the PSF; with a locally linear phase
+      of gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
+      ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2): a fibre or a
+      print moves the phase where its contrast changes. ``grad(a)/a`` comes from the mean image
+      ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase``; regressor
+      ``k . grad(A) / A * period / 2 pi``, coefficient ``s2``.
+    * **fringe-profile residual**: a non-sinusoidal fringe (a gamma the look-up table does not
+      match exactly because the camera PSF or projector defocus attenuated its harmonics, or none
+      given) leaves an N-step phase error periodic in ``N phi``; regressors ``cos / sin`` of
+      ``N phi`` and ``2 N phi``.
+
+    Each effect is kept only when significant (t > ``min_t``; the texture also needs
+    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample). Returns (the error map in projector px to subtract, or None when
+    neither is kept; {"psf_variance_px2": s2 or 0, "profile_error_px": rms of the periodic term or
+    0}). The map is 0 where the 3 x 3 neighbourhood leaves ``mask``.
+    """
+    import cv2
+
+    ph = np.asarray(phase, np.float32)
+    a = np.asarray(mean, np.float32)
+    u = np.asarray(coordinate_px, np.float32)
+    m = np.asarray(mask, bool) & np.isfinite(ph) & np.isfinite(u)
+    info = {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
+    if m.sum() < 1000:
+        return None, info
+    # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact for k < pi/2)
+    kx = np.zeros(ph.shape, np.float32)
+    ky = np.zeros(ph.shape, np.float32)
+    kx[:, 1:-1] = 0.5 * wrap(ph[:, 2:] - ph[:, :-2])
+    ky[1:-1] = 0.5 * wrap(ph[2:] - ph[:-2])
+    gx = np.zeros_like(a)
+    gy = np.zeros_like(a)
+    gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
+    gy[1:-1] = 0.5 * (a[2:] - a[:-2])
+    scale = np.float32(period_px / TWO_PI)
+    regs = [(kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * scale]
+    for mult in (steps, 2 * steps):
+        regs += [np.cos(mult * ph) * scale, np.sin(mult * ph) * scale]
+    ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
+    # with a margin of 4 sigma) until max_fit_px pixels are reached
+    h = ph.shape[0]
+    margin = int(np.ceil(4 * sigma_px))
+    band = 48
+    n_bands = max(1, min(int(np.ceil(max_fit_px / (band * ph.shape[1]))), h // (band + 2 * margin)))
+    starts = np.linspace(margin, max(h - band - margin, margin), n_bands).astype(int) if h > band + 2 * margin else [0]
+    ys, Xs = [], []
+    for r0 in starts:
+        a0, a1 = max(r0 - margin, 0), min(r0 + band + margin, h)
+        sl = slice(a0, a1)
+        mb = m[sl]
+        wb = mb.astype(np.float32)
+        den = cv2.GaussianBlur(wb, (0, 0), sigma_px)
+        inv = np.where(den > 1e-3, 1.0 / np.maximum(den, 1e-3), 0).astype(np.float32)
+
+        def highpass(x):
+            return x - cv2.GaussianBlur(np.where(mb, x, 0).astype(np.float32), (0, 0), sigma_px) * inv
+
+        r = highpass(u[sl])
+        use = ok[sl] & (den > 0.5) & np.isfinite(r)
+        use[: r0 - a0] = False
+        use[r0 - a0 + band:] = False
+        ys.append(r[use])
+        Xs.append(np.column_stack([highpass(g[sl])[use] for g in regs]))
+    y = np.concatenate(ys).astype(np.float64)
+    X = np.concatenate(Xs).astype(np.float64)
+    # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
+    med = np.median(y)
+    keep = np.abs(y - med) < 5 * 1.4826 * (np.median(np.abs(y - med)) + 1e-12)
+    X, y = X[keep], y[keep]
+    if len(y) < 100:
+        return None, info
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    res = y - X @ coef
+    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    try:
+        cov = np.linalg.inv(X.T @ X) * s2res
+    except np.linalg.LinAlgError:
+        return None, info
+    se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
+    out = np.zeros(ph.shape, np.float32)
+    used = False
+    if 0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t:
+        out += np.float32(coef[0]) * regs[0]
+        info["psf_variance_px2"] = float(coef[0])
+        used = True
+    c = coef[1:]
+    # joint significance of the periodic term (Wald statistic, 4 d.o.f.), as a t-like number
+    wald = float(c @ np.linalg.solve(cov[1:, 1:], c))
+    if np.sqrt(max(wald / 4.0, 0.0)) > min_t:
+        per = sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
+        out += per
+        info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
+        used = True
+    if not used:
+        return None, info
+    return np.where(ok, out, np.float32(0)).astype(np.float32), info
