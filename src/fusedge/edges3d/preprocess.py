@@ -303,9 +303,10 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         raise EstimationError(f"only {n_occ} valid cells: too few for plane segmentation")
     if threshold_mm is None:
         threshold_mm = max(0.05, 8 * _local_noise_mm(grid))
-    # Plane hypotheses on a decimated set of cells (~50 k): as good for choosing planes, 10x cheaper.
-    step = max(1, int(np.sqrt(n_occ / 50000)))
-    pts = grid.xyz_mm[::step, ::step][occ[::step, ::step]]
+    # Plane hypotheses on a decimated set of cells (every k-th occupied cell in raster order, ~20 k):
+    # as good for choosing the planes, and the top plane is refitted on all its cells below.
+    cells = np.flatnonzero(occ)
+    pts = grid.xyz_mm.reshape(-1, 3).take(cells[:: max(1, len(cells) // 20000)], axis=0)
     remaining = np.ones(len(pts), bool)
     planes = []
     for _ in range(3):

@@ -218,19 +218,27 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
         return None
     tol = 1.0 * scale
     best = None
+    # float32 about the seed centre: ~1e-7 mm on ROI-sized offsets, for a 1 px inlier band.
+    px, py = (np.ascontiguousarray(pts[:, k] - c0[k], dtype=np.float32) for k in range(2))
+    cen = cen - np.asarray(c0, float)
     for k in range(0, len(cen), 100):
         cc, rr = cen[k : k + 100], rad[k : k + 100]
-        rel = pts[None, :, :] - cc[:, None, :]
-        dist = np.hypot(rel[..., 0], rel[..., 1])
-        inl = np.abs(dist - rr[:, None]) < tol
-        sec = (np.floor((np.arctan2(rel[..., 1], rel[..., 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+        dx = px[None, :] - cc[:, :1].astype(np.float32)
+        dy = py[None, :] - cc[:, 1:].astype(np.float32)
+        # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
+        d2 = dx * dx
+        d2 += dy * dy
+        lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
+        h_idx, p_idx = np.nonzero((d2 > lo[:, None]) & (d2 < hi[:, None]))
+        # The sector of each inlier only (the angle of every point is the costly part).
+        sec = (np.floor((np.arctan2(dy[h_idx, p_idx], dx[h_idx, p_idx]) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(int) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
-        h_idx = np.broadcast_to(np.arange(len(cc))[:, None], inl.shape)
-        occ[h_idx[inl], sec[inl]] = True
+        occ[h_idx, sec] = True
         cov = occ.sum(1)
         j = int(np.argmax(cov))
         if best is None or cov[j] > best[0]:
-            best = (int(cov[j]), cc[j].copy(), float(rr[j]))
+            best = (int(cov[j]), cc[j] + c0, float(rr[j]))
     return best
 
 

@@ -1,0 +1,243 @@
+"""Line speed of `fusedge measure` (issue 16): the API call in fused mode, against a baseline in the same run.
+
+Scenes: `sim plate` at 1600 x 1200 px with a 0.5 - 0.7 M-point cloud (the cloud pitch set for ~0.6 M
+points), the set-ups of benchmarks/measure.py (table, void, back-lit). Per scene, interleaved
+``--repeats`` times in this process: ``measure_part`` (fused mode, no process start, no file I/O) and
+the baseline, OpenCV ``HoughCircles(HOUGH_GRADIENT_ALT)`` on the same image (Gaussian sigma 1.5 px,
+the radius range of the measure config's hole diameters, as the 2d mode's whole-image search needs).
+Reported: median wall time and its ratio to the baseline, the per-stage and per-step profile (so a
+regression names its stage), the overlay (drawing and PNG writing, separately), the silently-wrong count
+against the truth, and the scaling of the time with the cloud size (0.1, 0.5, 1, 2 M points) and the
+image size (1, 2, 5 MP, same field of view) as a table and a plot.
+
+    .venv/bin/python benchmarks/measure_speed.py [--scenes 6] [--repeats 5] [--no-scaling]
+    .venv/bin/python benchmarks/measure_speed.py --smoke     # CI: one small scene, prints the profile
+
+Writes benchmarks/results/measure_speed.md and measure_speed.png (not with --smoke, which writes
+nothing and asserts nothing about time: the machine it runs on is unknown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fusedge.io.calibration import camera_from_dict
+from fusedge.measure.config import MeasureConfig
+from fusedge.measure.pipeline import measure_part
+from fusedge.sim.plate import simulate_plate
+
+from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
+from measure import WRONG_MM, scene_setup, score  # the measure benchmark's set-ups and scoring
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TARGET_MS, TARGET_RATIO, STAGE_MS, OVERLAY_MS = 120.0, 1.0, 40.0, 30.0
+STAGES = ("preprocess", "edges3d", "edges2d_fit")
+
+
+def sim_scene(seed: int, kw: dict, size=(1600, 1200), n_points: float | None = 0.6e6, mm_per_px=None):
+    """A plate scene whose cloud has about ``n_points`` points (None: the simulator's own pitch)."""
+    extra = {} if mm_per_px is None else {"mm_per_px": mm_per_px}
+    s = simulate_plate(seed, image_size=tuple(size), **kw, **extra)
+    if n_points is None:
+        return s
+    pitch = s.truth["params"]["cloud"]["cloud_pitch_mm"] * np.sqrt(len(s.cloud_mm) / n_points)
+    return simulate_plate(seed, image_size=tuple(size), **kw, **extra, cloud_pitch_mm=pitch,
+                          max_cloud_points=int(4 * n_points))
+
+
+def hough_baseline(image: np.ndarray, mm_per_px: float, cfg: MeasureConfig):
+    """The conventional whole-image circle search the measurement is compared with."""
+    blur = cv2.GaussianBlur(image, (0, 0), 1.5)
+    rmin = max(int(cfg.min_hole_diameter_mm / 2 / mm_per_px), 3)
+    rmax = int(cfg.max_hole_diameter_mm / 2 / mm_per_px)
+    return cv2.HoughCircles(blur, cv2.HOUGH_GRADIENT_ALT, dp=1.5, minDist=2 * rmin, param1=300, param2=0.9,
+                            minRadius=rmin, maxRadius=rmax)
+
+
+def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True) -> dict:
+    """Interleaved timings of one scene (ms): measurement wall/CPU, baseline, profile, overlay."""
+    from fusedge.io import write_image
+    from fusedge.report.overlay import draw_overlay
+
+    cam = camera_from_dict(s.calib)
+    cfg = MeasureConfig()
+    image = s.image
+    measure_part(image, s.cloud_mm, cam)  # warm caches and lazy imports
+    if baseline:
+        hough_baseline(image, s.truth["mm_per_px"], cfg)
+    out = {"wall": [], "cpu": [], "hough": [], "profile": [], "stages": [], "draw": [], "png": []}
+    m = None
+    for _ in range(repeats):
+        if baseline:
+            t0 = time.perf_counter()
+            hough_baseline(image, s.truth["mm_per_px"], cfg)
+            out["hough"].append(1e3 * (time.perf_counter() - t0))
+        t0, c0 = time.perf_counter(), time.process_time()
+        m = measure_part(image, s.cloud_mm, cam)
+        out["wall"].append(1e3 * (time.perf_counter() - t0))
+        out["cpu"].append(1e3 * (time.process_time() - c0))
+        out["profile"].append(m.profile_ms)
+        out["stages"].append({k: m.timing_ms.get(k, 0.0) for k in STAGES})
+    if overlay:
+        with tempfile.TemporaryDirectory() as tmp:
+            for _ in range(max(1, repeats // 2)):
+                t0 = time.perf_counter()
+                ov = draw_overlay(image, m, cam, m.plane["normal"], m.plane["d_mm"])
+                t1 = time.perf_counter()
+                write_image(Path(tmp) / "overlay.png", ov[:, :, ::-1])
+                out["draw"].append(1e3 * (t1 - t0))
+                out["png"].append(1e3 * (time.perf_counter() - t1))
+    out["score"] = score(s, m)
+    out["n_points"] = len(s.cloud_mm)
+    return out
+
+
+def med(v) -> float:
+    return float(np.median(v)) if len(v) else float("nan")
+
+
+def profile_lines(runs: list) -> list:
+    """Per-step profile: median and max over scenes of each scene's median (ms)."""
+    keys = list(dict.fromkeys(k for r in runs for p in r["profile"] for k in p))
+    lines = ["| stage.step | median ms | max ms |", "|---|---:|---:|"]
+    for k in keys:
+        per = [med([p.get(k, 0.0) for p in r["profile"]]) for r in runs]
+        lines.append(f"| {k} | {med(per):.1f} | {max(per):.1f} |")
+    for k in STAGES:
+        per = [med([st[k] for st in r["stages"]]) for r in runs]
+        lines.append(f"| **{k}** (stage) | {med(per):.1f} | {max(per):.1f} |")
+    return lines
+
+
+def scaling(lines: list, repeats: int, plot: Path | None) -> None:
+    seed, kw = scene_setup("table", 1)
+    cloud_rows, image_rows = [], []
+    for n in (0.1e6, 0.5e6, 1e6, 2e6):
+        r = time_scene(sim_scene(seed, kw, n_points=n), repeats, overlay=False)
+        cloud_rows.append((r["n_points"], r))
+        print(f"scaling cloud {r['n_points']}: {med(r['wall']):.0f} ms", file=sys.stderr, flush=True)
+    mpp0 = simulate_plate(seed, image_size=(1600, 1200), **kw).truth["mm_per_px"]
+    for W, H in ((1152, 864), (1632, 1224), (2592, 1944)):
+        # The same field of view and cloud, seen by a camera of more pixels.
+        r = time_scene(sim_scene(seed, kw, size=(W, H), n_points=0.5e6, mm_per_px=mpp0 * 1600 / W), repeats,
+                       overlay=False)
+        image_rows.append((W * H, r))
+        print(f"scaling image {W} x {H}: {med(r['wall']):.0f} ms", file=sys.stderr, flush=True)
+
+    def table(rows, what, unit, scale):
+        x0, t0 = rows[0][0], med(rows[0][1]["wall"])
+        out = [f"| {what} | median ms | CPU ms | HoughCircles ms | ratio to HoughCircles | time / time at "
+               f"smallest | size / smallest |", "|---:|---:|---:|---:|---:|---:|---:|"]
+        for x, r in rows:
+            out.append(f"| {x / scale:.2f} {unit} | {med(r['wall']):.0f} | {med(r['cpu']):.0f} | {med(r['hough']):.0f} | "
+                       f"{med(r['wall']) / med(r['hough']):.2f} | {med(r['wall']) / t0:.2f} | {x / x0:.1f} |")
+        return out
+
+    lines += ["", "## Scaling", "", f"Plate seed {seed} ({kw['texture']}, side face {kw['side_face']}), "
+              f"{repeats} runs each. Cloud size at 1600 x 1200 px:", ""]
+    lines += table(cloud_rows, "cloud points", "M", 1e6)
+    lines += ["", "Image size, same field of view and a 0.5 M-point cloud:", ""]
+    lines += table(image_rows, "image", "MP", 1e6)
+    if plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
+        for a, rows, xl in ((ax[0], cloud_rows, "cloud points (M)"), (ax[1], image_rows, "image size (MP)")):
+            x = np.array([r[0] for r in rows]) / 1e6
+            t = np.array([med(r[1]["wall"]) for r in rows])
+            a.plot(x, t, "o-", label="measure (fused)")
+            a.plot(x, [med(r[1]["hough"]) for r in rows], "s--", label="HoughCircles ALT")
+            a.plot(x, t[0] * x / x[0], ":", color="grey", label="linear from smallest")
+            a.set_xlabel(xl)
+            a.set_ylabel("median wall ms")
+            a.grid(alpha=0.3)
+        ax[0].legend(fontsize=8)
+        fig.suptitle(f"fusedge measure, API call; {machine_line().split(', Linux')[0]}", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(plot, dpi=110)
+        lines += ["", f"![time against cloud and image size]({plot.name})"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=6)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-scaling", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="one 800 x 600 scene, one run: print the profile, write nothing")
+    ap.add_argument("--out", type=Path, default=RESULTS / "measure_speed.md")
+    a = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    if a.smoke:
+        seed, kw = scene_setup("table", 1)
+        r = time_scene(sim_scene(seed, kw, size=(800, 600), n_points=0.15e6), 1)
+        print(f"measure_speed smoke ({machine_line()}): {r['n_points']} points, 800 x 600 px, "
+              f"{med(r['wall']):.0f} ms, HoughCircles {med(r['hough']):.0f} ms, overlay draw "
+              f"{med(r['draw']):.0f} ms + PNG {med(r['png']):.0f} ms, silently wrong {r['score']['wrong']}")
+        print("\n".join(profile_lines([r])))
+        return 0
+    lines = ["# fusedge measure: line speed", "",
+             f"{datetime.date.today().isoformat()}; {machine_line()}; OpenCV {cv2.__version__}, "
+             f"{cv2.getNumThreads()} threads.", ""]
+    groups = ("table", "void", "back-lit")
+    runs = []
+    for i in range(a.scenes):
+        seed, kw = scene_setup(groups[i % 3], i // 3)
+        r = time_scene(sim_scene(seed, kw), a.repeats)
+        r.update(seed=seed, kw=kw)
+        runs.append(r)
+        print(f"seed {seed} {kw}: {r['n_points']} points, {med(r['wall']):.0f} ms, Hough {med(r['hough']):.0f} ms, "
+              f"wrong {r['score']['wrong']}", file=sys.stderr, flush=True)
+    walls = [med(r["wall"]) for r in runs]
+    ratios = [med(r["wall"]) / med(r["hough"]) for r in runs]
+    stage_max = max(med([st[k] for st in r["stages"]]) for r in runs for k in STAGES)
+    ov = [med(r["draw"]) + med(r["png"]) for r in runs]
+    wrong = sum(r["score"]["wrong"] for r in runs)
+    lines += [f"{len(runs)} scenes, 1600 x 1200 px, clouds of {min(r['n_points'] for r in runs)} - "
+              f"{max(r['n_points'] for r in runs)} points; {a.repeats} interleaved runs per scene; times are wall "
+              "clock medians of the API call `measure_part` (fused mode, no process start, no file I/O).", "",
+              "| scene | points | measure ms | CPU ms | HoughCircles ALT ms | ratio | holes found | silently wrong |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        k = r["kw"]
+        lines.append(f"| {r['seed']} {k.get('background', 'table')}{' back-lit' if k.get('backlight') else ''} "
+                     f"{k['texture']} {k['side_face']} | {r['n_points']} | {med(r['wall']):.0f} | {med(r['cpu']):.0f} "
+                     f"| {med(r['hough']):.0f} | {med(r['wall']) / med(r['hough']):.2f} | "
+                     f"{r['score']['holes']}/{r['score']['n_holes']} | {r['score']['wrong']} |")
+    lines += ["", "| target | measured | met |", "|---|---|---|",
+              f"| median <= {TARGET_MS:.0f} ms | {med(walls):.0f} ms (scenes {min(walls):.0f} - {max(walls):.0f}) | "
+              f"{'yes' if med(walls) <= TARGET_MS else 'no'} |",
+              f"| <= {TARGET_RATIO:.1f} x HoughCircles ALT, same image, same run | {med(ratios):.2f} x (scenes "
+              f"{min(ratios):.2f} - {max(ratios):.2f}) | {'yes' if med(ratios) <= TARGET_RATIO else 'no'} |",
+              f"| no stage > {STAGE_MS:.0f} ms | largest stage median {stage_max:.0f} ms | "
+              f"{'yes' if stage_max <= STAGE_MS else 'no'} |",
+              f"| overlay <= {OVERLAY_MS:.0f} ms | {med(ov):.0f} ms (drawing {med([med(r['draw']) for r in runs]):.0f} "
+              f"+ PNG {med([med(r['png']) for r in runs]):.0f}) | {'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
+              f"| silently wrong (verdict ok, error > {1e3 * WRONG_MM:.0f} um) = 0 | {wrong} | "
+              f"{'yes' if wrong == 0 else 'no'} |",
+              "", "## Profile per stage and step (median and max over the scenes of each scene's median)", ""]
+    lines += profile_lines(runs)
+    if not a.no_scaling:
+        scaling(lines, max(2, a.repeats - 2), a.out.with_suffix(".png"))
+    lines += ["", f"benchmark wall time {time.perf_counter() - t_start:.0f} s"]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = a.out.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
