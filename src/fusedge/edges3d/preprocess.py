@@ -306,7 +306,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     # Plane hypotheses on a decimated set of cells (every k-th occupied cell in raster order, ~20 k):
     # as good for choosing the planes, and the top plane is refitted on all its cells below.
     cells = np.flatnonzero(occ)
-    pts = grid.xyz_mm.reshape(-1, 3).take(cells[:: max(1, len(cells) // 20000)], axis=0)
+    pts = grid.xyz_mm.reshape(-1, 3).take(cells[:: -(-len(cells) // 20000)], axis=0)
     remaining = np.ones(len(pts), bool)
     planes = []
     for _ in range(3):

@@ -67,8 +67,16 @@ def fit_plane(
         ds = np.einsum("ij,ij->i", normals, a)
         # Score hypotheses on a subsample for speed, then refine the best one on all points.
         sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
-        dist = normals @ sub.T  # (hypotheses, points): faster than the transposed product
-        dist -= ds[:, None]
+        # (hypotheses, points), column by column: a (M, 3) x (3, K) matrix product goes to a threaded
+        # BLAS kernel that costs 10-40x more than this on a loaded 2-core machine.
+        # float32 about the sample's first point: ~1e-5 mm on part-sized offsets, for choosing a hypothesis.
+        o = sub[0]
+        sx, sy, sz = (np.ascontiguousarray(sub[:, k] - o[k], dtype=np.float32) for k in range(3))
+        n32 = normals.astype(np.float32)
+        dist = n32[:, :1] * sx
+        dist += n32[:, 1:2] * sy
+        dist += n32[:, 2:3] * sz
+        dist -= (ds - normals @ o).astype(np.float32)[:, None]
         np.abs(dist, out=dist)
         counts = np.count_nonzero(dist < threshold_mm, axis=1)
         best = int(np.argmax(counts))
