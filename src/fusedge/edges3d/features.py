@@ -116,8 +116,8 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         used |= sel
         holes.append(CoarseHole(cf.center, cf.radius, cf.rms, cf.n_points, cf.coverage_deg, empty))
     lines = []
-    top_xyz = grid.xyz_mm[seg.top_mask & grid.occupied]
-    top_ab = frame.to_2d(top_xyz[:: max(1, len(top_xyz) // 20000)])
+    top_cells = np.flatnonzero(seg.top_mask & grid.occupied)
+    top_ab = frame.to_2d(grid.xyz_mm.reshape(-1, 3).take(top_cells[:: max(1, len(top_cells) // 20000)], axis=0))
     rest_idx = np.flatnonzero(~used)
     for k in range(4):
         if len(rest_idx) < 12:

@@ -96,7 +96,9 @@ def fit_plane(
             n, d = -n, -d
     elif n[2] > 0:
         n, d = -n, -d
-    res = (P @ n - d)[mask]
+    res = P @ n - d
+    if method != "lsq":
+        res = res[mask]
     return Plane(normal=n, d_mm=d, rms_mm=float(np.sqrt(np.mean(res**2))), n_inliers=int(mask.sum()),
                  inlier_mask=mask)
 
