@@ -166,7 +166,8 @@ def scaling(lines: list, repeats: int, plot: Path | None) -> None:
         fig.suptitle(f"fusedge measure, API call; {machine_line().split(', Linux')[0]}", fontsize=8)
         fig.tight_layout()
         fig.savefig(plot, dpi=110)
-        lines += ["", f"![time against cloud and image size]({plot.name})"]
+        lines += ["", f"Plot: `benchmarks/results/{plot.name}` (median wall time against cloud and image size, "
+                  "with HoughCircles and a line through the smallest size)."]
 
 
 def main(argv=None) -> int:
