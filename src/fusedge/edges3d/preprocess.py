@@ -144,16 +144,17 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
     flat = iy * w + ix
-    count = np.bincount(flat, minlength=h * w)
-    if count.max() == 1 or reduce == "pick":
+    count = None if reduce == "pick" else np.bincount(flat, minlength=h * w)
+    if reduce == "pick" or count.max() == 1:
         # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of
         # each cell's last point, then one gather of the picked rows.
         pick = np.full(h * w, -1, np.intp)
         pick[flat] = np.arange(len(P))
         xyz = P.take(np.maximum(pick, 0), axis=0)
-        xyz[pick < 0] = np.nan
+        empty = pick < 0
+        xyz[empty] = np.nan
         if reduce == "pick":
-            count = (pick >= 0).astype(count.dtype)
+            count = (~empty).astype(np.intp)
     else:
         sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -198,7 +198,7 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         act = w > 0
         s = max(1.4826 * _median(np.abs(res[act])), scale_floor, 1e-12)
         w_new = _tukey(res, tukey_c * s)
-        if np.allclose(w_new, w, atol=1e-10):
+        if np.all(np.abs(w_new - w) <= 1e-10 + 1e-5 * np.abs(w)):  # np.allclose(w_new, w, atol=1e-10)
             break
         w = w_new
     inl = w > 0 if robust else np.ones(len(P), bool)
@@ -233,7 +233,12 @@ def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np
     nrm = np.column_stack([-d[ok, 1], d[ok, 0]]) / L[ok, None]
     off = np.einsum("ij,ij->i", nrm, P[i[ok]])
     sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
-    counts = (np.abs(sub @ nrm.T - off) < threshold).sum(0)
+    # Column by column (a (K, 2) x (2, M) product goes to a threaded BLAS kernel, slow on a loaded machine).
+    sx, sy = np.ascontiguousarray(sub[:, 0]), np.ascontiguousarray(sub[:, 1])
+    dist = nrm[:, :1] * sx
+    dist += nrm[:, 1:] * sy
+    dist -= off[:, None]
+    counts = np.count_nonzero(np.abs(dist, out=dist) < threshold, axis=1)
     b = int(np.argmax(counts))
     return np.abs(P @ nrm[b] - off[b]) < threshold
 
@@ -266,9 +271,16 @@ def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: flo
     if len(cen) == 0:
         return np.zeros(n, bool)
     best, best_n = None, -1
+    # |distance - radius| < threshold on squared distances: no square root per point and hypothesis.
+    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    lo2 = np.where(rad > threshold, (rad - threshold) ** 2, -1.0)
+    hi2 = (rad + threshold) ** 2
     for k in range(0, len(cen), 100):
-        dist = np.hypot(P[None, :, 0] - cen[k : k + 100, None, 0], P[None, :, 1] - cen[k : k + 100, None, 1])
-        cnt = (np.abs(dist - rad[k : k + 100, None]) < threshold).sum(1)
+        dx = x[None, :] - cen[k : k + 100, :1]
+        dy = y[None, :] - cen[k : k + 100, 1:]
+        d2 = dx * dx
+        d2 += dy * dy
+        cnt = np.count_nonzero((d2 > lo2[k : k + 100, None]) & (d2 < hi2[k : k + 100, None]), axis=1)
         j = int(np.argmax(cnt))
         if cnt[j] > best_n:
             best_n, best = int(cnt[j]), (cen[k + j], rad[k + j])
