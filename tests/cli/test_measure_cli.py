@@ -40,6 +40,13 @@ def test_measure_writes_result_and_overlay(cli, scene_dir, tmp_path):
     assert abs(r["critical_dimensions"][0]["distance_mm"] - s.truth["critical_dimensions"][0]["distance_mm"]) < 0.004
     code, text, _ = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", out)
     assert code == 0 and "H0  D =" in text and "CD0" in text
+    # --no-overlay: the same measurement, no overlay.png, and the summary does not claim one.
+    out2 = tmp_path / "out2"
+    code, text, _ = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", out2,
+                        "--no-overlay")
+    r2 = json.loads((out2 / "result.json").read_text())
+    assert code == 0 and not (out2 / "overlay.png").exists() and "overlay.png" not in text
+    assert r2["holes"][0]["diameter_mm"] == r["holes"][0]["diameter_mm"] and "overlay" not in r2["timing_ms"]
 
 
 def _assert_clean_error(code, err, name, expect=2):

@@ -22,6 +22,7 @@ def measure_cmd(
     cloud_scale: float = CLOUD_SCALE_OPTION,
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
+    no_overlay: bool = typer.Option(False, "--no-overlay", help="Do not draw OUT/overlay.png (saves its drawing and PNG encoding on a line)."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
     from fusedge.jobs.measure import measure_files
@@ -29,7 +30,7 @@ def measure_cmd(
     from fusedge.report.measure import summary_text
 
     result = measure_files(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
-                           recipe=recipe, cloud_scale=cloud_scale)
+                           recipe=recipe, cloud_scale=cloud_scale, write_overlay=not no_overlay)
     if report:
         from fusedge.report.html import write_report
 

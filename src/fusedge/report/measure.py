@@ -77,7 +77,8 @@ def summary_text(result: dict, out_dir=None) -> str:
 
         lines += recipe_lines(result["recipe"])
     if out_dir is not None:
-        lines.append(f"wrote {Path(out_dir) / 'result.json'} and {Path(out_dir) / 'overlay.png'}")
+        drawn = "overlay" in result.get("timing_ms", {})  # (not drawn with --no-overlay)
+        lines.append(f"wrote {Path(out_dir) / 'result.json'}" + (f" and {Path(out_dir) / 'overlay.png'}" if drawn else ""))
     return "\n".join(lines)
 
 
