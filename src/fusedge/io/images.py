@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import tifffile
 
 from fusedge.errors import InputError, ShapeError
 from fusedge.io._atomic import atomic_path, write_bytes_atomic
@@ -37,6 +36,8 @@ _GREY_WEIGHTS_RGB = np.array([0.299, 0.587, 0.114])
 
 
 def _decode_tiff(data: bytes, path: Path) -> tuple[np.ndarray, bool]:
+    import tifffile  # (imported when a TIFF is read: its import costs more than a PNG capture's reading)
+
     err: Exception | None = None
     try:
         with tifffile.TiffFile(io.BytesIO(data)) as tif:
@@ -185,6 +186,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray) -> Path:
         return write_bytes_atomic(p, buf.tobytes())
     if img.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
         raise ShapeError(f"TIFF output holds uint8, uint16, float32 or float64, got {img.dtype}", "image")
+    import tifffile
+
     with atomic_path(p) as tmp:
         tifffile.imwrite(tmp, img, photometric="rgb" if img.ndim == 3 else "minisblack", compression="zlib")
     return p
