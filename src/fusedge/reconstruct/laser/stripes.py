@@ -159,21 +159,22 @@ def extract_stripe(
         raise InputError(f"unknown stripe method {method!r}; choose one of {', '.join(METHODS)}")
     raw = np.asarray(image)
     sat = _saturation_level(raw) if saturation is None else float(saturation)
-    g = to_grey(raw)
+    g = raw if raw.ndim == 2 else to_grey(raw)
     h, w = g.shape
     if h < 3 or w < 1:
         raise InputError(f"image too small for stripe extraction: {g.shape}")
     # All per-column work runs on the transposed image (columns contiguous in memory), in float32.
-    gt = np.ascontiguousarray(g.T, dtype=np.float32)  # (W, H)
+    gt = np.ascontiguousarray(g.T).astype(np.float32)  # (W, H)
     # Background per column: the median of a subsample of the column's rows (the stripe covers a
-    # few rows only), and the noise from their median absolute deviation.
+    # few rows only; the upper median of an even count), and the noise from their median absolute
+    # deviation (over every 8th column: one number for the frame).
     sub = gt[:, :: max(1, h // 64)]
-    bg = np.median(sub, axis=1)
+    bg = np.partition(sub, sub.shape[1] // 2, axis=1)[:, sub.shape[1] // 2]
     st = gt - bg[:, None]
     cols = np.arange(w)
     r0 = np.argmax(st, axis=1)
     peak = st[cols, r0].astype(np.float64)
-    noise = 1.4826 * float(np.median(np.abs(sub - bg[:, None]))) + 1e-9
+    noise = 1.4826 * float(np.median(np.abs(sub[::8] - bg[::8, None]))) + 1e-9
     if min_peak is None:
         min_peak = max(8.0 * noise, 0.1 * float(peak.max(initial=0.0)), 1e-6)
     has = peak >= min_peak
@@ -181,13 +182,22 @@ def extract_stripe(
     # Runs of rows above a low threshold, per column; the main run holds the peak.  A second run
     # (a reflection) whose maximum reaches ``ambiguity_ratio`` of the peak makes the column ambiguous.
     thr = 0.5 * min_peak
-    above = st > thr
-    starts = above.copy()
-    starts[:, 1:] &= ~above[:, :-1]
-    run_id = np.cumsum(starts, axis=1, dtype=np.int32)
-    main = run_id[cols, r0]
-    in_main = above & (run_id == main[:, None])
-    second = np.where(above & ~in_main, st, -np.inf).max(axis=1)
+    # The main run: the contiguous rows above ``thr`` around the peak (searched within +-K rows).
+    K = min(h, 96)
+    so = np.arange(-K, K + 1)
+    sr = r0[:, None] + so[None, :]  # (W, 2K + 1)
+    sv = (sr >= 0) & (sr < h)
+    sr_c = np.clip(sr, 0, h - 1)
+    aw = sv & (st[cols[:, None], sr_c] > thr)
+    lo_off = np.minimum(np.where(~aw & (so < 0), so, -K - 1).max(axis=1) + 1, 0)
+    hi_off = np.maximum(np.where(~aw & (so > 0), so, K + 1).min(axis=1) - 1, 0)
+    run_lo, run_hi = r0 + lo_off, r0 + hi_off
+    # Any other row above ``thr`` belongs to another run: the brightest of them is the second run's peak.
+    inrun = sv & (so[None, :] >= lo_off[:, None]) & (so[None, :] <= hi_off[:, None])
+    st_out = st.copy()
+    st_out[np.broadcast_to(cols[:, None], sr.shape)[inrun], sr[inrun]] = -np.inf
+    second = st_out.max(axis=1)
+    second = np.where(second > thr, second, -np.inf)
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
     # An ambiguous column may hold two real stripes (where a step's upper face and the surface
@@ -197,7 +207,12 @@ def extract_stripe(
     amb_uv = np.zeros((0, 2))
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
-        sa, aa, ra, ma = st[ca], above[ca], run_id[ca], in_main[ca]
+        sa = st[ca]
+        aa = sa > thr
+        starts = aa.copy()
+        starts[:, 1:] &= ~aa[:, :-1]
+        ra = np.cumsum(starts, axis=1, dtype=np.int32)
+        ma = aa & (ra == ra[np.arange(len(ca)), r0[ca]][:, None])
         sec_row = np.argmax(np.where(aa & ~ma, sa, -np.inf), axis=1)
         sec_id = ra[np.arange(len(ca)), sec_row]
         rows_h = np.arange(h)[None, :]
@@ -207,8 +222,6 @@ def extract_stripe(
                 cen = (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
             ok = np.isfinite(cen)
             amb_uv = np.vstack([amb_uv, np.column_stack([ca[ok].astype(np.float64), cen[ok]])])
-    run_lo = np.argmax(in_main, axis=1)
-    run_hi = h - 1 - np.argmax(in_main[:, ::-1], axis=1)
     # Centre the window on the main run (a saturated plateau can be wider than the window), and
     # widen it so that the flanks of the widest run are inside.
     rc = np.where(has, (run_lo + run_hi) // 2, r0)
@@ -223,7 +236,7 @@ def extract_stripe(
     win = np.where(valid, st[cols[None, :], rr_c], 0.0).astype(np.float64)
     raw_win = np.where(valid, gt[cols[None, :], rr_c], 0.0)
     # Keep only the main run (rejects a neighbouring reflection inside the window).
-    run = valid & in_main[cols[None, :], rr_c]
+    run = valid & (rr >= run_lo[None, :]) & (rr <= run_hi[None, :])
     is_sat = raw_win >= sat - 0.5
     col_sat = (is_sat & run).any(axis=0)
 
@@ -289,7 +302,7 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
         if len(seg) < 2 * look_px:
             continue
         for order, out_dir in ((seg, -1), (seg[::-1], 1)):
-            ref = np.median(peak[order[look_px:2 * look_px]])
+            ref = _median(peak[order[look_px:2 * look_px]])
             last = None
             for c in order[:look_px]:
                 if peak[c] < ratio * ref:
@@ -320,6 +333,13 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
     return keep, ends
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a few values without its per-call overhead."""
+    v = sorted(a.tolist())
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
                 max_jump_px: float = 2.0) -> np.ndarray:
     """(M,) bool: the point (col, row) continues the stripe of the nearest kept column on its left
@@ -344,30 +364,29 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
         L = np.where(use, np.log(np.maximum(win, 1e-12)), 0.0)
     wgt = np.where(use, win * win, 0.0)
     r = offs[:, None].astype(np.float64)
-    # Normal equations, 3x3 per column.
+    # Normal equations, 3x3 per column (symmetric, Hankel), solved by Cramer's rule elementwise.
     S = [np.sum(wgt * r**p, axis=0) for p in range(5)]
     T = [np.sum(wgt * L * r**p, axis=0) for p in range(3)]
-    A = np.stack([
-        np.stack([S[0], S[1], S[2]], -1),
-        np.stack([S[1], S[2], S[3]], -1),
-        np.stack([S[2], S[3], S[4]], -1),
-    ], -2)  # (W, 3, 3)
-    bvec = np.stack(T, -1)[..., None]
+    S0, S1, S2, S3, S4 = S
+    # cofactors of [[S0, S1, S2], [S1, S2, S3], [S2, S3, S4]]
+    c00, c01, c02 = S2 * S4 - S3 * S3, S2 * S3 - S1 * S4, S1 * S3 - S2 * S2
+    c11, c12, c22 = S0 * S4 - S2 * S2, S1 * S2 - S0 * S3, S0 * S2 - S1 * S1
+    det = S0 * c00 + S1 * c01 + S2 * c02
     n_use = use.sum(axis=0)
     out = np.full(win.shape[1], np.nan)
     amp = np.full(win.shape[1], np.nan)
-    ok = n_use >= 3
+    scale = np.maximum(1.0, np.max(np.abs(np.stack(S)), axis=0)) ** 3
+    ok = (n_use >= 3) & (np.abs(det) > 1e-12 * scale)
     if ok.any():
-        det = np.linalg.det(A[ok])
-        good = np.abs(det) > 1e-12 * np.maximum(1.0, np.abs(A[ok]).max(axis=(1, 2)) ** 3)
-        idx = np.flatnonzero(ok)[good]
-        if idx.size:
-            coef = np.linalg.solve(A[idx], bvec[idx])[..., 0]
-            c, b, a = coef[:, 2], coef[:, 1], coef[:, 0]
-            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                x = np.where(c < 0, -b / (2 * c), np.nan)
-                amp[idx] = np.exp(np.clip(a - b * b / (4 * c), -50, 50))
-            out[idx] = r0[idx] + x
+        T0, T1, T2 = (t[ok] for t in T)
+        d = det[ok]
+        a = (c00[ok] * T0 + c01[ok] * T1 + c02[ok] * T2) / d
+        b = (c01[ok] * T0 + c11[ok] * T1 + c12[ok] * T2) / d
+        c = (c02[ok] * T0 + c12[ok] * T1 + c22[ok] * T2) / d
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            x = np.where(c < 0, -b / (2 * c), np.nan)
+            amp[ok] = np.exp(np.clip(a - b * b / (4 * c), -50, 50))
+        out[ok] = r0[ok] + x
     return out, amp
 
 
