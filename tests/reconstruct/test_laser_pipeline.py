@@ -183,7 +183,15 @@ def test_paper2009_calibration_kind(scan, tmp_path):
 
     with pytest.raises(NothingFoundError, match="do not lie on view 0"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p0", workers=2)
-    rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2, max_registration_rms_mm=0)
+    # with the residual check off, the rims the stripes end on still show the registration off
+    # (measured: view 1's circular rim 1.47 mm off view 0's) and refuse it
+    with pytest.raises(NothingFoundError, match="by the rims the stripes end on: view1: its circular rim is"):
+        reconstruct_laser(d, d / "paper.json", tmp_path / "p1", workers=2, max_registration_rms_mm=0)
+    assert not (tmp_path / "p1").exists()
+    rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2, max_registration_rms_mm=0,
+                            max_rotation_error_deg=0, max_translation_error_mm=0)
+    # the checks off, the rims still say so: the view is doubtful, not ok
+    assert rec.result["verdict"] == "doubtful" and rec.result["views"][1]["verdict"] == "doubtful"
     assert rec.result["kind"] == "paper2009"
     H = rec.height_map.height_mm
     # Height of the top face: the mode of the height map (the top is its largest flat part).

@@ -26,6 +26,8 @@ def reconstruct_laser_cmd(
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
     max_registration_rms: float = typer.Option(0.15, "--max-registration-rms", help="Refuse (exit 3) when a registered view lies farther than this RMS (mm) from view 0 (0: off)."),
+    max_rotation_error: float = typer.Option(0.05, "--max-rotation-error", help="Rotation (deg) each view's registration must be verified to by the rims its stripes end on; a view shown off by more is refused (exit 3), one not verified is doubtful (0: no refusal)."),
+    max_translation_error: float = typer.Option(0.1, "--max-translation-error", help="The same for the translation (mm, at the centre of view 0's top face)."),
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -35,7 +37,8 @@ def reconstruct_laser_cmd(
 
     rec = reconstruct_laser_files(scan_dir, calib, out, stripe_method=stripe, icp_method=icp, pitch_mm=pitch,
                                   platform_threshold_mm=platform_threshold, workers=workers,
-                                  max_registration_rms_mm=max_registration_rms)
+                                  max_registration_rms_mm=max_registration_rms, max_rotation_error_deg=max_rotation_error,
+                                  max_translation_error_mm=max_translation_error)
     if report:
         from fusedge.report.html import write_report
 

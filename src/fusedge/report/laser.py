@@ -58,12 +58,18 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
 
 def laser_summary(r: dict) -> str:
     """The human summary `fusedge reconstruct laser` prints."""
-    lines = [f"laser reconstruction ({r['kind']}, stripes: {r['stripe_method']}, ICP: {r['icp_method']})"]
+    lines = []
+    if r.get("verdict") == "doubtful":
+        tol = r["registration_tolerance"]
+        lines.append(f"DOUBTFUL: the registration is not verified to {tol['rotation_deg']:g} deg / "
+                     f"{tol['translation_mm']:g} mm: " + "; ".join(r["doubtful"]))
+    lines.append(f"laser reconstruction ({r['kind']}, stripes: {r['stripe_method']}, ICP: {r['icp_method']})")
     for v in r["views"]:
         rms = "-" if v["registration_rms_mm"] is None else (
             f"{v['registration_rms_mm']:.3f} mm over {100 * v['overlap_fraction']:.0f} %")
         lines.append(f"  {v['folder']:>8}: {v['n_frames']} frames, {v['n_object_points']} object points, "
-                     f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}")
+                     f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}"
+                     + (f", {v['verdict']}" if "verdict" in v else ""))
     hm = r["height_map"]
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "

@@ -141,7 +141,8 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                       icp_method: str = "none", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                       voxel_mm: float = 0.5, workers: int | None = None,
-                      max_registration_rms_mm: float = 0.15) -> LaserReconstruction:
+                      max_registration_rms_mm: float = 0.15, max_rotation_error_deg: float = 0.05,
+                      max_translation_error_mm: float = 0.1) -> LaserReconstruction:
     """Reconstruct the object of a laser-stripe scan.
 
     Parameters
@@ -163,6 +164,14 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         A view whose registration residual (point-to-plane RMS against view 0 over their overlap)
         exceeds this is not trusted: NothingFoundError naming the views (0 disables). Well
         registered views of 250 frames leave ~0.05 mm (the stripe noise).
+    max_rotation_error_deg, max_translation_error_mm : float
+        The registration each view must be verified to (rotation; translation at the centre of view
+        0's top face) by the rim features its stripes end on
+        (:func:`fusedge.reconstruct.laser.features.registration_check`): a view verified within both
+        is ``ok``; one the features cannot confirm is ``doubtful`` (the result's ``verdict`` is then
+        ``doubtful``, with the reasons in ``doubtful``); one the features show off by more than the
+        tolerance (beyond two standard deviations) is refused: NothingFoundError. 0 turns the
+        refusal off (the verdicts stay).
 
     Returns
     -------
@@ -182,18 +191,37 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         raise InputError("`platform_threshold_mm` and `merge_radius_mm` must be >= 0")
     if len(frames) != len(calib.views):
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
-    timing = {}
     t0 = time.perf_counter()
-
     # 1-2. stripes and triangulation
-    t = time.perf_counter()
     raw, n_centres, raw_frames = [], [], []
     for k in range(len(calib.views)):
         P, n, fr = triangulate_view(calib, k, frames[k], stripe_method=stripe_method, workers=workers)
         raw.append(P)
         n_centres.append(n)
         raw_frames.append(fr)
-    timing["stripes_triangulation_s"] = time.perf_counter() - t
+    timing = {"stripes_triangulation_s": time.perf_counter() - t0}
+    return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
+                                   icp_method=icp_method, pitch_mm=pitch_mm,
+                                   platform_threshold_mm=platform_threshold_mm, merge_radius_mm=merge_radius_mm,
+                                   voxel_mm=voxel_mm, max_registration_rms_mm=max_registration_rms_mm,
+                                   max_rotation_error_deg=max_rotation_error_deg, max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0)
+
+
+def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
+                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
+                            platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
+                            voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
+                            max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
+                            timing: dict | None = None, t0: float | None = None) -> LaserReconstruction:
+    """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
+
+    ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
+    ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
+    (default N_k). Other parameters as :func:`reconstruct_laser`.
+    """
+    timing = {} if timing is None else dict(timing)
+    t0 = time.perf_counter() if t0 is None else t0
+    n_centres = [len(P) for P in raw] if n_centres is None else n_centres
 
     # 3. platform removal and registration
     t = time.perf_counter()
@@ -226,6 +254,16 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                 f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
                                 f"the part moved?")
     timing["registration_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
+                                max_rotation_error_deg=max_rotation_error_deg,
+                                max_translation_error_mm=max_translation_error_mm)
+    wrong = [f"{calib.views[k].folder or k}: {c['reason']}" for k, c in enumerate(checks) if c["refuse"]]
+    if wrong:
+        raise NothingFoundError("the registration is off by more than the tolerance "
+                                f"({max_rotation_error_deg:g} deg, {max_translation_error_mm:g} mm) by the rims the stripes end on: "
+                                + "; ".join(wrong))
+    timing["registration_check_s"] = time.perf_counter() - t
 
     # 4. integration
     t = time.perf_counter()
@@ -269,11 +307,18 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
             "icp_iterations": None if r.icp is None else r.icp.n_iter,
             "icp_converged": None if r.icp is None else r.icp.converged,
             "icp_overlap_fraction": None if r.icp is None else r.icp.overlap,
+            "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 != "refuse"},
+            "verdict": checks[k]["verdict"],
         })
     finite = np.isfinite(hm.height_mm)
+    doubtful = [f"{v['folder'] or k}: {v['registration_check']['reason']}" for k, v in enumerate(views_info)
+                if v["verdict"] != "ok"]
     result = {
         "schema_version": SCHEMA_VERSION,
         "kind": calib.kind,
+        "verdict": "doubtful" if doubtful else "ok",
+        "doubtful": doubtful,
+        "registration_tolerance": {"rotation_deg": max_rotation_error_deg, "translation_mm": max_translation_error_mm},
         "frame": ("platform frame of view 0: origin where the optical axis meets the platform, z = platform "
                   "normal toward the camera (height), x = camera x projected on the platform, y = z x x")
         if calib.kind == "sheet" else "paper2009: X = col * xcoeff, Y = frame * scan_step, Z = height (eq. 2)",
@@ -297,6 +342,60 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         "timing_s": timing,
     }
     return LaserReconstruction(reg_views, merged.points_mm, hm, edges, result, residual)
+
+
+def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
+                       max_translation_error_mm: float = 0.1, top_band_mm: float = 1.5) -> list[dict]:
+    """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
+    (:mod:`fusedge.reconstruct.laser.features`): the check's numbers, ``verdict`` ok | doubtful,
+    ``reason`` and ``refuse`` (the features show the view off by more than the tolerance)."""
+    from fusedge.reconstruct.laser.features import registration_check, rim_features
+
+    feats = []
+    for P, fr, st in zip(obj, frames, steps):
+        if st is None or len(P) < 50:
+            feats.append(None)
+            continue
+        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        feats.append(rim_features(P[m], fr[m], st[0]))
+    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
+    centre = top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2)
+    out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
+    for k in range(1, len(obj)):
+        if feats[0] is None or feats[k] is None:
+            out.append({"verdict": "doubtful", "reason": "no scan direction: the rims cannot be checked",
+                        "refuse": False})
+            continue
+        c = registration_check(feats[0], feats[k], T[k], centre_xy=centre)
+        off = None if c["circle_offset_mm"] is None else float(np.linalg.norm(c["circle_offset_mm"]))
+        info = {"n_rim_lines": c["n_lines"], "n_rim_circles": c["n_circles"],
+                "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
+                "circle_offset_mm": off, "circle_sigma_mm": c["circle_sigma_mm"],
+                "bound_deg": c["bound_deg"], "bound_mm": c["bound_mm"]}
+        why, refuse = [], False
+        # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
+        # turns that refusal off; the view is then doubtful)
+        if c["rotation_deg"] is not None and abs(c["rotation_deg"]) - 2 * c["rotation_sigma_deg"] > max_rotation_error_deg:
+            why.append(f"its straight rims are turned {c['rotation_deg']:+.3f} deg "
+                       f"(+-{c['rotation_sigma_deg']:.3f}) from view 0's")
+            refuse |= max_rotation_error_deg > 0
+        if off is not None and off - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
+            why.append(f"its circular rim is {off:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
+            refuse |= max_translation_error_mm > 0
+        if not why:
+            if c["bound_deg"] is None:
+                why.append("rotation not verified (fewer than 2 long straight rims crossed by the stripes of "
+                           "both views)")
+            elif c["bound_deg"] > max_rotation_error_deg:
+                why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
+            if off is None:
+                why.append("translation not verified (no circular rim seen in both views)")
+            elif c["bound_mm"] is not None and c["bound_mm"] > max_translation_error_mm:
+                why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+        ok = not why
+        out.append({**info, "verdict": "ok" if ok else "doubtful",
+                    "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
+    return out
 
 
 def _nan_stat(f, a) -> float | None:

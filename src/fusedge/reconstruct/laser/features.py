@@ -1,0 +1,271 @@
+"""Rim features of a view's top face from the ends of its stripes, and what they say about a registration.
+
+A stripe on the top face ends where the face does: at the part's outline and at the rims of its
+pockets.  Where a rim crosses the stripes the end of every stripe is a sample of the rim to a
+fraction of a pixel along the stripe, and exact across it (the stripe's place is the laser
+sheet's); the outline and rims between the stripes -- all the height-image alignment of
+:func:`fusedge.reconstruct.laser.registration.align_height_images` has where a rim runs along the
+stripes -- are only known to a fraction of the scan step.  So the ends give an independent check of
+a registration:
+
+* :func:`stripe_ends` -- the ends of the top-face segments of every stripe;
+* :func:`rim_features` -- circles (bores, round pockets: least-squares circle,
+  ``skimage.measure.CircleModel``) and straight rims (RANSAC lines, ``skimage.measure.ransac``)
+  fitted to the ends;
+* :func:`registration_check` -- the features of a registered view matched with view 0's: the
+  angle between matched straight rims and the offset between matched circle centres, with their
+  standard deviations from the fits: how far the data confirm the registration.
+
+All coordinates are xy mm of a platform frame (z = height); a feature is fitted in its own view's
+frame and compared after the view's transform.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RimFeatures:
+    """Circles and straight rims of one view's top face (xy mm, the view's own frame).
+
+    Attributes
+    ----------
+    circles : list of dict
+        ``centre_xy_mm`` (2,), ``radius_mm``, ``rms_mm``, ``n``.
+    lines : list of dict
+        ``point_xy_mm`` (2,) (the middle of the inliers), ``direction_xy`` (2,) unit, ``length_mm``
+        (extent of the inliers), ``rms_mm``, ``n``, ``ends_xy_mm`` (2, 2).
+    n_ends : int
+        Stripe ends found on the top face.
+    """
+
+    circles: list = field(default_factory=list)
+    lines: list = field(default_factory=list)
+    n_ends: int = 0
+
+
+def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
+                min_points: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """The ends of every stripe's top-face segments: ((M, 2) xy, (M, 2) outward unit direction).
+
+    Per frame, the top-face points are ordered along the stripe (perpendicular to the scan
+    ``direction_xy``); a gap wider than ``gap_mm`` separates two segments; each segment of at
+    least ``min_points`` points gives its two outermost points, each with the direction along the
+    stripe pointing away from its segment."""
+    P = np.asarray(top_mm, dtype=np.float64)
+    f = np.asarray(frame_ids, dtype=np.int64)
+    if len(P) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    d = np.asarray(direction_xy, dtype=np.float64)[:2]
+    d = d / np.linalg.norm(d)
+    e = np.array([-d[1], d[0]])
+    u = P[:, :2] @ e
+    order = np.lexsort((u, f))
+    fs, us = f[order], u[order]
+    brk = (np.diff(fs) != 0) | (np.diff(us) > gap_mm)
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    stops = np.r_[starts[1:], len(fs)]
+    ok = stops - starts >= min_points
+    idx = np.r_[order[starts[ok]], order[stops[ok] - 1]]
+    out = np.r_[np.tile(-e, (int(ok.sum()), 1)), np.tile(e, (int(ok.sum()), 1))].reshape(-1, 2)
+    return P[idx, :2], out
+
+
+def _fit_circle(xy: np.ndarray):
+    from skimage.measure import CircleModel
+
+    m = CircleModel.from_estimate(xy)
+    if not m:
+        return None
+    (xc, yc), r = (float(v) for v in m.center), float(m.radius)
+    res = np.abs(np.hypot(xy[:, 0] - xc, xy[:, 1] - yc) - r)
+    return np.array([xc, yc]), r, res
+
+
+def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pitch_mm: float = 0.5,
+                 fill_mm: float = 3.0, max_circle_rms_mm: float = 0.3, min_radius_mm: float = 2.0,
+                 line_tol_mm: float = 0.12, min_line_mm: float = 20.0, min_line_points: int = 8,
+                 max_lines: int = 10, seed: int = 0) -> RimFeatures:
+    """Circles and straight rims of a view's top face from its stripe ends (see the module).
+
+    Circles: every pocket (a hole in the top face's occupancy, stripe gaps closed over ``fill_mm``)
+    whose nearby ends fit a circle to ``max_circle_rms_mm``. Lines: sequential RANSAC over the
+    remaining ends (inlier band ``line_tol_mm``), kept when at least ``min_line_points`` ends span
+    ``min_line_mm``; deterministic (``seed``).
+    """
+    from scipy import ndimage
+    from skimage.measure import LineModelND, ransac
+
+    P = np.asarray(top_mm, dtype=np.float64)
+    if len(P) < 10:
+        return RimFeatures()
+    ends, outward = stripe_ends(P, frame_ids, direction_xy)
+    lo = P[:, :2].min(0) - 2 * fill_mm
+    ij = np.floor((P[:, :2] - lo) / pitch_mm).astype(np.int64)
+    w, h = ij.max(0) + 1 + int(np.ceil(2 * fill_mm / pitch_mm))
+    occ = np.zeros((h, w), dtype=bool)
+    occ[ij[:, 1], ij[:, 0]] = True
+    r = max(1, int(np.ceil(fill_mm / pitch_mm / 2)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    closed = ndimage.binary_closing(occ, structure=xx * xx + yy * yy <= r * r, border_value=0)
+    # a rim end has no face beyond it (a gap inside the face, which the closing fills, is no rim)
+    beyond = np.floor((ends + 0.6 * fill_mm * outward - lo) / pitch_mm).astype(np.int64)
+    inside = (beyond[:, 0] >= 0) & (beyond[:, 0] < w) & (beyond[:, 1] >= 0) & (beyond[:, 1] < h)
+    rim = np.ones(len(ends), dtype=bool)
+    rim[inside] = ~closed[beyond[inside, 1], beyond[inside, 0]]
+    ends = ends[rim]
+    out = RimFeatures(n_ends=int(len(ends)))
+    if len(ends) < 10:
+        return out
+    holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)
+    used = np.zeros(len(ends), dtype=bool)
+    if n_holes:
+        # distance of every end to each pocket: ends within 2 cells of a pocket are its rim's
+        eij = np.floor((ends - lo) / pitch_mm).astype(np.int64)
+        eij = np.clip(eij, 0, [w - 1, h - 1])
+        dist, (ir, ic) = ndimage.distance_transform_edt(holes == 0, return_indices=True)
+        near = dist[eij[:, 1], eij[:, 0]] <= 2.0
+        owner = holes[ir[eij[:, 1], eij[:, 0]], ic[eij[:, 1], eij[:, 0]]]
+        for k in range(1, n_holes + 1):
+            sel = np.flatnonzero(near & (owner == k))
+            if len(sel) < 12:
+                continue
+            fit = _fit_circle(ends[sel])
+            for _ in range(3):  # drop outliers (3.5 robust sigma; the ends of stripes that graze the rim)
+                if fit is None:
+                    break
+                keep = fit[2] <= max(3.5 * 1.4826 * float(np.median(fit[2])), 0.05)
+                if keep.all() or keep.sum() < 12:
+                    break
+                sel = sel[keep]
+                fit = _fit_circle(ends[sel])
+            if fit is None:
+                continue
+            c, rad, res = fit
+            rms = float(np.sqrt(np.mean(res ** 2)))
+            if rms <= max_circle_rms_mm and rad >= min_radius_mm:
+                out.circles.append({"centre_xy_mm": c, "radius_mm": rad, "rms_mm": rms, "n": int(len(sel))})
+                used[sel] = True
+    rest = ends[~used]
+    rng = np.random.default_rng(seed)
+    for _ in range(max_lines):
+        if len(rest) < min_line_points:
+            break
+        model, inl = ransac(rest, LineModelND, min_samples=2, residual_threshold=line_tol_mm, max_trials=150,
+                            rng=rng)
+        if model is None or inl is None or inl.sum() < min_line_points:
+            break
+        Q = rest[inl]
+        c = Q.mean(0)
+        _, _, vt = np.linalg.svd(Q - c)
+        dirn = vt[0]
+        t = (Q - c) @ dirn
+        # the longest run of inliers without a gap over 10 mm (collinear rims apart are two lines)
+        o = np.argsort(t)
+        cut = np.flatnonzero(np.diff(t[o]) > 10.0) + 1
+        runs = np.split(o, cut)
+        best = max(runs, key=len)
+        Qb = Q[best]
+        rest = np.vstack([rest[~inl], np.delete(Q, best, axis=0)])
+        if len(Qb) < min_line_points:
+            continue
+        c = Qb.mean(0)
+        _, _, vt = np.linalg.svd(Qb - c)
+        dirn = vt[0]
+        t = (Qb - c) @ dirn
+        if t.max() - t.min() < min_line_mm:
+            continue
+        res = (Qb - c) @ np.array([-dirn[1], dirn[0]])
+        out.lines.append({"point_xy_mm": c, "direction_xy": dirn, "length_mm": float(t.max() - t.min()),
+                          "rms_mm": float(np.sqrt(np.mean(res ** 2))), "n": int(len(Qb)),
+                          "ends_xy_mm": np.array([c + t.min() * dirn, c + t.max() * dirn])})
+    return out
+
+
+def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
+    R, t = np.asarray(T)[:2, :2], np.asarray(T)[:2, 3]
+    circles = [{**c, "centre_xy_mm": R @ c["centre_xy_mm"] + t} for c in F.circles]
+    lines = [{**ln, "point_xy_mm": R @ ln["point_xy_mm"] + t, "direction_xy": R @ ln["direction_xy"],
+              "ends_xy_mm": ln["ends_xy_mm"] @ R.T + t} for ln in F.lines]
+    return RimFeatures(circles, lines, F.n_ends)
+
+
+def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
+                       max_angle_deg: float = 1.5, max_offset_mm: float = 1.0, min_overlap_mm: float = 15.0,
+                       min_line_mm: float = 40.0, max_centre_mm: float = 1.5, min_lines: int = 2) -> dict:
+    """What view 0's rim features say about the registration ``T_k`` of view k (into view 0's frame).
+
+    Rotation: the angle between the matched straight rims (within ``max_angle_deg`` and
+    ``max_offset_mm`` of each other, overlapping by ``min_overlap_mm``, both at least
+    ``min_line_mm`` long), weighted by each pair's direction variance (``rms^2 12 / (n L^2)`` per
+    line); its standard deviation the larger of that and the matches' scatter; at least
+    ``min_lines`` matches, else not verified. Translation: the offset between the matched circle
+    centres (within ``max_centre_mm``, radii within 1 mm) with the standard deviation of the two
+    centres (``rms / sqrt(n / 2)`` each), moved to ``centre_xy`` with the rotation's bound.
+
+    Returns
+    -------
+    dict
+        ``n_lines``, ``n_circles`` (matched); ``rotation_deg`` (view 0's rims minus view k's,
+        registered) and ``rotation_sigma_deg`` or None; ``circle_offset_mm`` (2,) and
+        ``circle_sigma_mm`` or None; ``bound_deg`` = |rotation| + 2 sigma and ``bound_mm`` = the
+        circle offset + 2 sigma + the rotation bound times the lever from the circle to
+        ``centre_xy`` (None when not verified).
+    """
+    G = _moved(Fk, T_k)
+    c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
+    angles, var = [], []
+    for a in F0.lines:
+        if a["length_mm"] < min_line_mm:
+            continue
+        na = np.array([-a["direction_xy"][1], a["direction_xy"][0]])
+        best = None
+        for b in G.lines:
+            if b["length_mm"] < min_line_mm:
+                continue
+            cosang = float(a["direction_xy"] @ b["direction_xy"])
+            bd = b["direction_xy"] if cosang > 0 else -b["direction_xy"]
+            ang = float(np.arctan2(na @ bd, a["direction_xy"] @ bd))  # a's direction minus b's, rad
+            ang = -ang
+            if abs(np.degrees(ang)) > max_angle_deg:
+                continue
+            ta = (a["ends_xy_mm"] - a["point_xy_mm"]) @ a["direction_xy"]
+            tb = (b["ends_xy_mm"] - a["point_xy_mm"]) @ a["direction_xy"]
+            if min(ta.max(), tb.max()) - max(ta.min(), tb.min()) < min_overlap_mm:
+                continue
+            if abs(float((b["point_xy_mm"] - a["point_xy_mm"]) @ na)) > max_offset_mm:
+                continue
+            v = 12.0 * (a["rms_mm"] ** 2 / (a["n"] * a["length_mm"] ** 2) + b["rms_mm"] ** 2 / (b["n"] * b["length_mm"] ** 2))
+            if best is None or v < best[1]:
+                best = (ang, v)
+        if best is not None:
+            angles.append(best[0])
+            var.append(best[1])
+    out = {"n_lines": len(angles), "n_circles": 0, "rotation_deg": None, "rotation_sigma_deg": None,
+           "circle_offset_mm": None, "circle_sigma_mm": None, "bound_deg": None, "bound_mm": None}
+    if len(angles) >= min_lines:
+        w = 1.0 / np.asarray(var)
+        th = float(np.sum(w * np.asarray(angles)) / w.sum())
+        internal = float(np.sqrt(1.0 / w.sum()))
+        external = float(np.sqrt(np.sum(w * (np.asarray(angles) - th) ** 2) / ((len(angles) - 1) * w.sum())))
+        sd = max(internal, external)
+        out.update(rotation_deg=float(np.degrees(th)), rotation_sigma_deg=float(np.degrees(sd)),
+                   bound_deg=float(np.degrees(abs(th) + 2 * sd)))
+    best = None
+    for a in F0.circles:
+        for b in G.circles:
+            dd = float(np.linalg.norm(a["centre_xy_mm"] - b["centre_xy_mm"]))
+            if dd <= max_centre_mm and abs(a["radius_mm"] - b["radius_mm"]) <= 1.0 and (best is None or dd < best[0]):
+                best = (dd, a, b)
+    if best is not None:
+        _, a, b = best
+        out["n_circles"] = 1
+        sc = float(np.hypot(a["rms_mm"] / np.sqrt(a["n"] / 2), b["rms_mm"] / np.sqrt(b["n"] / 2)))
+        out.update(circle_offset_mm=a["centre_xy_mm"] - b["centre_xy_mm"], circle_sigma_mm=sc)
+        if out["bound_deg"] is not None:
+            lever = float(np.linalg.norm(c0 - a["centre_xy_mm"]))
+            out["bound_mm"] = float(best[0] + 2 * sc + np.radians(out["bound_deg"]) * lever)
+    return out

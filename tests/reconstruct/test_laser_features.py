@@ -1,0 +1,107 @@
+"""Rim features from stripe ends and the registration check they give, on synthetic stripes whose
+ends are known from the geometry (a rectangular top face with a round pocket)."""
+
+import numpy as np
+import pytest
+
+from fusedge.reconstruct.laser.features import registration_check, rim_features, stripe_ends
+
+L_MM, W_MM = 70.0, 50.0          # top face, corner at the origin
+CENTRE, RADIUS = np.array([45.0, 22.0]), 8.0  # round pocket
+
+
+def _on_top(xy):
+    x, y = xy[:, 0], xy[:, 1]
+    inside = (x >= 0) & (x <= L_MM) & (y >= 0) & (y <= W_MM)
+    return inside & (np.hypot(x - CENTRE[0], y - CENTRE[1]) > RADIUS)
+
+
+def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0):
+    """Stripes along the view's x, one every ``step_mm`` along its y (the scan direction): the
+    top-face points of the part moved by ``T_view_from_part`` (3x3 planar), in the view's frame,
+    with their frame ids; each sample jittered along the stripe (sub-sample end positions)."""
+    rng = np.random.default_rng(seed)
+    Tinv = np.linalg.inv(T_view_from_part)
+    pts, fr = [], []
+    for k, y in enumerate(np.arange(-60.0, 60.0, step_mm)):
+        x = np.arange(-60.0, 80.0, along_mm) + rng.uniform(0, along_mm)
+        v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
+        part = v @ Tinv.T
+        m = _on_top(part[:, :2])
+        pts.append(np.column_stack([v[m, :2], np.full(m.sum(), 20.0)]))
+        fr.append(np.full(m.sum(), k))
+    return np.vstack(pts), np.concatenate(fr)
+
+
+def _planar(deg, t):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), t[0]], [np.sin(a), np.cos(a), t[1]], [0, 0, 1.0]])
+
+
+def _as4(T3):
+    T = np.eye(4)
+    T[:2, :2], T[:2, 3] = T3[:2, :2], T3[:2, 2]
+    return T
+
+
+def test_stripe_ends_are_the_segments_outermost_points():
+    # two frames: one segment [0, 10] mm, one split by a 3 mm gap into [0, 4] and [7, 10]
+    x1 = np.arange(0.0, 10.01, 0.5)
+    x2 = np.r_[np.arange(0.0, 4.01, 0.5), np.arange(7.0, 10.01, 0.5)]
+    P = np.vstack([np.column_stack([x1, np.zeros_like(x1), np.ones_like(x1)]),
+                   np.column_stack([x2, np.ones_like(x2), np.ones_like(x2)])])
+    f = np.r_[np.zeros(len(x1), int), np.ones(len(x2), int)]
+    ends, out = stripe_ends(P, f, (0.0, 1.0))
+    got = sorted(zip(ends[:, 1], ends[:, 0], out[:, 0]))
+    assert got == [(0.0, 0.0, -1.0), (0.0, 10.0, 1.0), (1.0, 0.0, -1.0), (1.0, 4.0, 1.0),
+                   (1.0, 7.0, -1.0), (1.0, 10.0, 1.0)]
+
+
+def test_rim_features_recover_the_pocket_and_the_outline():
+    T = _planar(31.0, (-20.0, -15.0))
+    P, f = _scan(T)
+    F = rim_features(P, f, (0.0, 1.0))
+    assert len(F.circles) == 1
+    c = F.circles[0]
+    # the pocket's centre in the view's frame; ends are sampled every 0.15 mm along the stripe,
+    # so the fit is exact to a few hundredths
+    assert np.linalg.norm(c["centre_xy_mm"] - (T[:2, :2] @ CENTRE + T[:2, 2])) < 0.03
+    # the ends are the face's last samples: outside the pocket by up to one sample spacing (0.15 mm)
+    assert RADIUS < c["radius_mm"] < RADIUS + 0.15
+    # the four sides (turned 31 deg from the stripes: every stripe crosses them)
+    dirs = sorted({round(float(np.degrees(np.arctan2(ln["direction_xy"][1], ln["direction_xy"][0]))) % 180)
+                   for ln in F.lines if ln["length_mm"] > 40})
+    assert dirs == [31, 121]
+
+
+@pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.3, (0.4, -0.2), False)])
+def test_registration_check_measures_a_known_error(deg_err, t_err, verified):
+    # view 0 and view 1 see the part placed differently; T is view 1 -> view 0, perturbed by a known
+    # error: the check must measure that error (the truth) within its own stated sigma
+    T0, T1 = _planar(28.0, (-25.0, -20.0)), _planar(28.0 + 87.0, (30.0, -35.0))
+    F0 = rim_features(*_scan(T0, seed=1), (0.0, 1.0))
+    F1 = rim_features(*_scan(T1, seed=2), (0.0, 1.0))
+    T_true = T0 @ np.linalg.inv(T1)
+    E = _planar(deg_err, t_err)
+    T = E @ T_true
+    centre = T0[:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + T0[:2, 2]
+    c = registration_check(F0, F1, _as4(T), centre_xy=centre)
+    assert c["n_lines"] >= 2 and c["n_circles"] == 1
+    # view 0's rims minus the registered view's: the error's rotation with the opposite sign
+    assert c["rotation_deg"] == pytest.approx(-deg_err, abs=max(3 * c["rotation_sigma_deg"], 0.01))
+    pocket0 = T0[:2, :2] @ CENTRE + T0[:2, 2]
+    true_off = pocket0 - (E[:2, :2] @ pocket0 + E[:2, 2])
+    assert np.linalg.norm(c["circle_offset_mm"] - true_off) < max(3 * c["circle_sigma_mm"], 0.03)
+    assert c["rotation_sigma_deg"] < 0.02 and c["circle_sigma_mm"] < 0.02
+    assert (c["bound_deg"] <= 0.05 and c["bound_mm"] <= 0.1) == verified
+
+
+def test_too_few_rims_are_not_verified():
+    # view 1 sees only a sliver of the face with no pocket: no circle, the rotation from one rim or none
+    T0 = _planar(28.0, (-25.0, -20.0))
+    F0 = rim_features(*_scan(T0), (0.0, 1.0))
+    P, f = _scan(_planar(28.0, (-25.0, -20.0)))
+    keep = P[:, 1] < P[:, 1].min() + 6.0
+    F1 = rim_features(P[keep], f[keep], (0.0, 1.0))
+    c = registration_check(F0, F1, np.eye(4))
+    assert c["n_circles"] == 0 and c["bound_mm"] is None
