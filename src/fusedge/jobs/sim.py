@@ -44,21 +44,39 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
     }
 
 
-def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: float = 1.0,
-                    nominal: bool = False) -> dict:
-    """The 2009 paper's block: range.tiff, intensity.png, truth.json (see :mod:`fusedge.sim.block`)."""
-    from fusedge.sim.block import make_block, render_block_scene, write_block_scene
+def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: float | None = None,
+                    nominal: bool = False, range_format: str = "depth", range_file: str = "tiff",
+                    range_scale: float = 0.01, variety: bool = False) -> dict:
+    """The 2009 paper's block: range.tiff (or range.png), intensity.png, truth.json (see :mod:`fusedge.sim.block`).
+
+    ``range_format`` depth or height, ``range_file`` tiff (float32 mm) or png (16-bit counts of
+    ``range_scale`` mm), ``variety`` draws the variety of real captures from the seed; ``range_px_mm``
+    (default 1, or drawn with ``variety``) the range pixel size on the platform.
+    """
+    from fusedge.sim.block import block_variety, make_block, render_block_scene, write_block_scene
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError("`out_dir` must be a folder, this is a file", out)
-    if not (0.05 <= range_px_mm <= 10):
+    if range_px_mm is not None and not (0.05 <= range_px_mm <= 10):
         raise InputError(f"`range_px_mm` must be in [0.05, 10], got {range_px_mm}")
-    scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
-    files = write_block_scene(scene, out)
+    if range_format not in ("depth", "height"):
+        raise InputError(f"`range_format` must be depth or height, got {range_format!r}")
+    if range_file not in ("tiff", "png"):
+        raise InputError(f"`range_file` must be tiff or png, got {range_file!r}")
+    if not range_scale > 0:
+        raise InputError(f"`range_scale` must be > 0 mm per count, got {range_scale}")
+    geometry, kw = block_variety(seed) if variety else (make_block(None if nominal else seed), {})
+    if nominal and variety:
+        geometry = make_block(None)
+    if range_px_mm is not None:
+        kw["range_px_mm"] = range_px_mm
+    scene = render_block_scene(geometry, seed=seed, range_format=range_format, **kw)
+    files = write_block_scene(scene, out, range_file=range_file, scale_mm_per_count=range_scale)
     t = scene.truth_dict()
     return {"schema_version": SCHEMA_VERSION, "seed": seed, "range_shape": t["range_shape"],
             "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
+            "range_format": range_format, "variety": variety, "look": t["look"],
             "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
 
 

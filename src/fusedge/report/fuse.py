@@ -14,14 +14,22 @@ __all__ = ["fuse_result", "fuse_summary", "write_fuse_outputs"]
 
 
 def fuse_summary(r: dict) -> str:
-    """The human summary `fusedge fuse` prints."""
+    """The human summary `fusedge fuse` prints: a verdict other than ok on the first line, and the
+    alignment by its trust score over all range edges (never the ICP's trimmed-pair rms)."""
     e = r["edges"]
-    lines = [f"fusion path: {r['path']}  ({r['regions']['range']} range / {r['regions']['intensity']} "
-             f"intensity closed regions, {len(r['control_points'])} control points)",
-             "affine range -> intensity (after ICP):"]
+    q = r["quality"]
+    lines = [f"{q['verdict'].upper()}: {q['reason']}"] if q["verdict"] != "ok" else []
+    lines += [f"fusion path: {r['path']} ({q['range_reading']}; {r['regions']['range']} range / "
+              f"{r['regions']['intensity']} intensity closed regions, {len(r['control_points'])} control points)",
+              "affine range -> intensity (after ICP):"]
     lines += ["  " + "  ".join(f"{v:11.5f}" for v in row) for row in r["affine_range_to_intensity"]]
-    lines.append(f"ICP: {r['icp']['iterations']} iterations, rms {r['icp']['rms_px']:.3f} px, "
-                 f"{r['icp']['n_matched']} pairs")
+    lines.append(f"alignment ({q['verdict']}): {q['within_1px']:.1%} of all {q['n_range_edges']} range edges within "
+                 f"1 px of an intensity edge of the same orientation, {q['within_3px']:.1%} within 3 px; "
+                 f"residual over all range edges rms {q['residual_rms_px']:.2f} px (capped at 3 px)")
+    nh, ru = q["null_hypothesis"], q["runner_up"]
+    lines.append(f"null hypothesis ({nh['kind']} image): {nh['within_1px']:.1%} within 1 px (ratio {nh['ratio']:.1f}); "
+                 + ("no distinct runner-up" if ru is None else
+                    f"runner-up {ru['hypothesis']}: {ru['within_1px']:.1%} ({ru['max_distance_px']:.0f} px away)"))
     lines.append(f"edges: both {e['both']}, range only {e['range_only']}, intensity only {e['intensity_only']}")
     if r.get("note"):
         lines.append(f"note: {r['note']}")
