@@ -20,8 +20,11 @@ compared with the simulator's truth:
 * wall-clock time of the reconstruction (library call, frames read from disk), beside the time to
   read the same frames alone in the same process (the I/O floor).
 
-"Silently wrong": a scene that exits 0 with a view beyond 0.05 deg / 0.1 mm, a surface RMS above
-0.05 mm or a top face covered < 99 %. A refusal (exit 3 with its reason) is counted apart.
+"Silently wrong": a scene that exits 0 with the verdict ok and a view beyond 0.05 deg / 0.1 mm, a
+surface RMS above 0.05 mm or a top face covered < 99 %. A refusal (exit 3 with its reason) and a
+doubtful verdict (exit 0, the summary's first line says why) are counted apart: "caught" when the
+scene is wrong, "false alarm" when it is within every bound. Per view the same with the view's own
+verdict (``views[k].verdict``, from the rims its stripes end on).
 ``--compare-icp`` reconstructs the same scans again with that final ICP and prints both tables.
 """
 
@@ -142,7 +145,14 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
     try:
         rec = reconstruct_laser(d, d / "laser.json", d / "out", icp_method=icp or args.icp, workers=args.workers)
     except NothingFoundError as e:
-        return {"seed": seed, "label": label, "refused": str(e), "t_sim_s": t_sim}
+        out = {"seed": seed, "label": label, "refused": str(e), "t_sim_s": t_sim, "refused_reg": None}
+        if "by the rims" in str(e):  # refused by the rim check: how far off the views really were
+            rec = reconstruct_laser(d, d / "laser.json", None, icp_method=icp or args.icp, workers=args.workers,
+                                    max_rotation_error_deg=0, max_translation_error_mm=0)
+            out["refused_reg"] = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
+                                             at=(0, 0, b.height_mm / 2))
+                                  for v, tv in zip(rec.result["views"][1:], truth["views"][1:])]
+        return out
     t_rec = time.perf_counter() - t
     t_read = read_floor(d, read_laser_calibration(d / "laser.json", d), args.workers)
     regs = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
@@ -183,12 +193,43 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
         "coverage": cover, "outline_out_mm": outline, "dims_err_mm": [dims[1] - true_dims[1], dims[0] - true_dims[0], Hh - b.height_mm],
         "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],
         "n_points": rec.result["cloud"]["n_points"],
+        "verdict": rec.result["verdict"], "view_verdicts": [v["verdict"] for v in rec.result["views"][1:]],
+        "doubtful": rec.result["doubtful"],
     }
 
 
+def wrong(r) -> bool:
+    """Beyond a bound (an accepted scene)."""
+    return (max(x[0] for x in r["reg"]) > 0.05 or max(x[1] for x in r["reg"]) > 0.1
+            or r["height_rms_mm"] > 0.05 or r["coverage"] < 0.99)
+
+
 def silently_wrong(r) -> bool:
-    return r["refused"] is None and (max(x[0] for x in r["reg"]) > 0.05 or max(x[1] for x in r["reg"]) > 0.1
-                                     or r["height_rms_mm"] > 0.05 or r["coverage"] < 0.99)
+    return r["refused"] is None and r.get("verdict", "ok") == "ok" and wrong(r)
+
+
+def refused_falsely(r) -> bool:
+    """Refused by the rim check although every view was within 0.05 deg / 0.1 mm."""
+    rr = r.get("refused_reg")
+    return bool(rr) and max(x[0] for x in rr) <= 0.05 and max(x[1] for x in rr) <= 0.1
+
+
+def verdict_counts(rows) -> dict:
+    """Scenes and views: silently wrong / caught (doubtful or refused, and wrong) / false alarm
+    (doubtful, and within every bound) / ok and right."""
+    sc = {"silent": 0, "caught": 0, "false_alarm": 0, "right": 0, "refused": 0, "false_refusal": 0}
+    vw = {"silent": 0, "caught": 0, "false_alarm": 0, "right": 0}
+    for r in rows:
+        if r["refused"] is not None:
+            sc["refused"] += 1
+            sc["false_refusal"] += refused_falsely(r)
+            continue
+        bad, ok = wrong(r), r.get("verdict", "ok") == "ok"
+        sc["silent" if bad and ok else "caught" if bad else "right" if ok else "false_alarm"] += 1
+        for (a, m), v in zip(r["reg"], r.get("view_verdicts", ["ok"] * len(r["reg"]))):
+            b = a > 0.05 or m > 0.1
+            vw["silent" if b and v == "ok" else "caught" if b else "right" if v == "ok" else "false_alarm"] += 1
+    return {"scenes": sc, "views": vw}
 
 
 def table(rows, args, icp) -> list[str]:
@@ -196,11 +237,15 @@ def table(rows, args, icp) -> list[str]:
          f"/ +-{args.place_mm} mm per view; --icp {icp}", "",
          "| scene | seed | max reg. error deg | max reg. error mm | registration residual mm (views 1-3) | height RMS mm "
          "| height p99 mm | top covered | outline out mm (min / max side) | length / width / height err mm "
-         "| reconstruction s | frames read alone s | silently wrong |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "| reconstruction s | frames read alone s | verdict (views 1-3) | silently wrong |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["refused"] is not None:
-            L.append(f"| {r['label']} | {r['seed']} | refused (exit 3): {r['refused']} | | | | | | | | | | 0 |")
+            rr = r.get("refused_reg")
+            truth = "" if not rr else (f" (truly off: worst {max(x[0] for x in rr):.3f} deg / "
+                                       f"{max(x[1] for x in rr):.3f} mm: "
+                                       f"{'a false refusal' if refused_falsely(r) else 'rightly refused'})")
+            L.append(f"| {r['label']} | {r['seed']} | refused (exit 3): {r['refused']}{truth} | | | | | | | | | | | 0 |")
             continue
         a = max(x[0] for x in r["reg"])
         m = max(x[1] for x in r["reg"])
@@ -210,7 +255,7 @@ def table(rows, args, icp) -> list[str]:
                  + f" | {r['height_rms_mm']:.3f} | {r['height_p99_mm']:.3f} | {100 * r['coverage']:.1f} % | "
                  f"{min(r['outline_out_mm']):+.3f} / {max(r['outline_out_mm']):+.3f} | "
                  f"{de[0]:+.3f} / {de[1]:+.3f} / {de[2]:+.3f} | {r['t_rec_s']:.1f} | {r['t_read_s']:.1f} | "
-                 f"{int(silently_wrong(r))} |")
+                 f"{r.get('verdict', '-')} ({' / '.join(r.get('view_verdicts', []))}) | {int(silently_wrong(r))} |")
     ok = [r for r in rows if r["refused"] is None]
     if ok:
         views = [x for r in ok for x in r["reg"]]
@@ -237,6 +282,17 @@ def table(rows, args, icp) -> list[str]:
               f"| silently wrong scenes | 0 | {sum(silently_wrong(r) for r in rows)} of {len(rows)} "
               f"({sum(r['refused'] is not None for r in rows)} refused with a reason) | "
               f"{'yes' if not any(silently_wrong(r) for r in rows) else 'no'} |"]
+        c = verdict_counts(rows)
+        sc, vw = c["scenes"], c["views"]
+        L += [f"| silently wrong views (verdict ok, beyond 0.05 deg / 0.1 mm) | 0 | {vw['silent']} of "
+              f"{sum(vw.values())} | {'yes' if not vw['silent'] else 'no'} |",
+              "", f"verdicts: scenes {sc['right']} ok and right, {sc['caught']} wrong and flagged doubtful, "
+              f"{sc['false_alarm']} doubtful but within every bound (false alarm), {sc['silent']} silently wrong, "
+              f"{sc['refused']} refused ({sc['false_refusal']} of them within every bound); views 1-3: {vw['right']} ok and right, {vw['caught']} wrong and doubtful, "
+              f"{vw['false_alarm']} doubtful but right, {vw['silent']} ok but wrong"]
+        for r in ok:
+            if r.get("doubtful"):
+                L.append(f"  doubtful, {r['label']} (seed {r['seed']}): " + "; ".join(r["doubtful"]))
     return L
 
 

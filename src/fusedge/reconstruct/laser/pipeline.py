@@ -13,6 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.geometry.transforms import apply_transform
@@ -137,6 +138,11 @@ def scan_step(calib: LaserCalibration, view_index: int):
     return direction / np.linalg.norm(direction), float(np.median(steps))
 
 
+# One BLAS thread while reconstructing: the many tiny LAPACK calls (the Delaunay triangulation's
+# barycentric transforms in the height map's interpolation, small solves) gain nothing from more,
+# and OpenBLAS's spinning threads contend with the frame workers (measured on the loaded 2-core
+# benchmark machine: the height map of a 4 x 250-frame scan 43 s with 2 BLAS threads, 6.5 s with 1).
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "gaussian",
                       icp_method: str = "none", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
@@ -207,6 +213,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                    max_rotation_error_deg=max_rotation_error_deg, max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0)
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
                             stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
                             platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
