@@ -59,6 +59,30 @@ def test_registration_against_true_pose(scan, recon):
         assert v["registration_rms_mm"] < 0.1 and v["overlap_fraction"] > 0.8, v
 
 
+def test_a_view_beyond_the_tolerance_is_not_ok(scan, recon):
+    # The rim check must not call a view ok that the truth puts beyond the issue's 0.05 deg /
+    # 0.1 mm (this scan's coarse 1.33 mm steps leave view 1 0.13 deg / 0.13 mm off: measured); a view
+    # within it may still be doubtful (the rims cannot always verify it), never refused here.
+    _, b, truth = scan
+    r = recon.result
+    assert r["views"][0]["verdict"] == "ok"
+    for v, tv in zip(r["views"][1:], truth["views"][1:]):
+        ang, dist = _pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
+                                at=(0, 0, b.height_mm / 2))
+        c = v["registration_check"]
+        if ang > 0.05 or dist > 0.1:
+            assert v["verdict"] == "doubtful", (ang, dist, c)
+        # the pocket's circle offset measures the translation there: within its sigma's 3 and the
+        # rotation error's lever arm (< 40 mm from the block's centre) of the truth's error
+        assert c["circle_offset_mm"] <= dist + 3 * c["circle_sigma_mm"] + np.radians(ang) * 40.0, (dist, c)
+    assert r["verdict"] == ("ok" if all(v["verdict"] == "ok" for v in r["views"]) else "doubtful")
+    assert len(r["doubtful"]) == sum(v["verdict"] != "ok" for v in r["views"])
+    from fusedge.report.laser import laser_summary
+
+    first = laser_summary(r).splitlines()[0]
+    assert first.startswith("DOUBTFUL:") == (r["verdict"] == "doubtful")
+
+
 def _truth_on_grid(hm, b, truth):
     """The height map's cell centres (gx, gy), the same in the block frame (H, W, 2) and the true
     height there."""
