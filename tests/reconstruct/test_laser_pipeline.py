@@ -352,3 +352,34 @@ def test_too_coarse_a_scan_is_refused_not_silently_wrong(tmp_path, cli):
     else:
         assert code == 3 and "do not lie on view 0" in err and err.count("\n") == 1
         assert not (tmp_path / "o").exists()
+
+
+def test_one_view_coarse_scan_keeps_the_top_face(tmp_path):
+    # 40 frames over 200 mm: a stripe every 5 mm, farther apart than the 3 mm a shadow may span;
+    # the interpolation must bridge one scan step (else the gaps between the stripes, which touch
+    # the platform, became platform: a height map at 0 mm under a cloud at 35 mm, exit 0)
+    truth = simulate_laser_scan(tmp_path / "s", seed=1, n_views=1, n_frames=40, image_size=(320, 240))
+    rec = reconstruct_laser(tmp_path / "s", tmp_path / "s" / "laser.json", tmp_path / "o", workers=2)
+    height = tifffile.imread(tmp_path / "o" / "height.tiff")
+    top = height[height > 30.0]
+    # the top face is 122 x 127 mm, 0.5 mm cells: ~62 000 cells (the stripes' ends and the rim's
+    # interpolation take some); its height within 0.05 mm of the truth's 35 mm
+    assert top.size > 40000 and abs(np.median(top) - truth["block_mm"]["height_mm"]) < 0.05
+    assert rec.result["cloud"]["residual_mm"]["median_abs"] < 0.1
+
+
+def test_a_height_map_that_does_not_follow_the_cloud_is_refused(tmp_path, monkeypatch):
+    from fusedge.errors import NothingFoundError
+    from fusedge.reconstruct.laser import pipeline
+
+    simulate_laser_scan(tmp_path / "s", seed=1, n_views=1, n_frames=40, image_size=(320, 240))
+    real = pipeline.grid_height_map
+
+    def flat(*a, **kw):  # a height map that lost the top face (the defect the check is for)
+        hm = real(*a, **kw)
+        return type(hm)(np.where(np.isfinite(hm.height_mm), 0.0, np.nan), hm.origin_xy_mm, hm.pitch_mm)
+
+    monkeypatch.setattr(pipeline, "grid_height_map", flat)
+    with pytest.raises(NothingFoundError, match=r"the height map does not follow the cloud \(median \|height - map\| 3\d\.\d+ mm"):
+        reconstruct_laser(tmp_path / "s", tmp_path / "s" / "laser.json", tmp_path / "o", workers=2)
+    assert not (tmp_path / "o").exists()

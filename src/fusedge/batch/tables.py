@@ -6,9 +6,10 @@ parts' ``result.json`` records in manifest order:
 - a measured part: :func:`~fusedge.report.exports.csv_rows` (with a recipe, its characteristics
   judged pass / fail / doubtful / error; without one, each hole's diameter and each hole-to-line
   distance, status ``measured``);
-- a fuse part: its ICP residual (``icp_rms``, px), status ``measured``;
+- a fuse part: its ICP residual (``icp_rms``, px), status ``measured`` (``doubtful`` with that verdict);
 - a reconstruct part: its coverage and noise (fringe: ``valid_fraction``, ``depth_sigma_median`` mm;
-  laser: ``max_height`` mm and, with several views, the worst ``registration_rms`` mm), status ``measured``;
+  laser: ``max_height`` mm and, with several views, the worst ``registration_rms`` mm), status ``measured``
+  (a laser part with verdict doubtful: ``doubtful``);
 - a part that errored: :func:`~fusedge.report.exports.error_rows`, one row per recipe characteristic
   (one ``*`` row without a recipe), ``error`` = "<kind>: <message>".
 
@@ -36,7 +37,7 @@ def part_rows(rec: dict, recipe=None) -> list[dict]:
                           recipe=recipe)
     if b["kind"] == "fuse":
         return [_row(b["part_id"], ts, "icp_rms", "ICP residual", "alignment", "px", rec["icp"]["rms_px"],
-                     rec.get("path", ""))]
+                     rec.get("path", ""), b["status"])]
     if b["kind"] == "reconstruct-fringe":
         st = rec["stats"]
         return [_row(b["part_id"], ts, "valid_fraction", "pixels with a depth", "coverage", "1",
@@ -45,18 +46,18 @@ def part_rows(rec: dict, recipe=None) -> list[dict]:
                      st.get("depth_sigma_median_mm"), "fringe")]
     if b["kind"] == "reconstruct-laser":
         rows = [_row(b["part_id"], ts, "max_height", "highest point above the platform", "height", "mm",
-                     rec["height_map"]["max_height_mm"], "laser")]
+                     rec["height_map"]["max_height_mm"], "laser", b["status"])]
         rms = [v["registration_rms_mm"] for v in rec["views"] if v.get("registration_rms_mm") is not None]
         if rms:
             rows.append(_row(b["part_id"], ts, "registration_rms", "worst view's registration residual",
-                             "registration", "mm", max(rms), "laser"))
+                             "registration", "mm", max(rms), "laser", b["status"]))
         return rows
     return csv_rows({k: v for k, v in rec.items() if k != "batch"}, part_id=b["part_id"], timestamp_utc=ts)
 
 
-def _row(part_id, ts, char_id, name, char_type, unit, measured, mode) -> dict:
+def _row(part_id, ts, char_id, name, char_type, unit, measured, mode, status="measured") -> dict:
     (row,) = error_rows("", part_id=part_id, timestamp_utc=ts)  # the columns, then the values
-    row.update(char_id=char_id, char_name=name, char_type=char_type, unit=unit, status="measured",
+    row.update(char_id=char_id, char_name=name, char_type=char_type, unit=unit, status=status,
                measured=None if measured is None else float(measured), mode=mode)
     return row
 

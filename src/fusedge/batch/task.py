@@ -175,6 +175,12 @@ def write_part_record(out_root, part: Part, body: dict, batch: dict, staging: Pa
     return record
 
 
+def result_verdict(result: dict) -> str | None:
+    """The verdict a fuse (``quality.verdict``) or reconstruct-laser (``verdict``) result carries."""
+    q = result.get("quality")
+    return q.get("verdict") if isinstance(q, dict) and "verdict" in q else result.get("verdict")
+
+
 def _measure(part: Part, out_dir: Path, recipe):
     from fusedge.jobs.measure import measure_files
 
@@ -269,8 +275,8 @@ def run_part(part: Part, out_root: str, recipe: str | None = None, recipe_sha256
             rows = list(result["recipe"]["holes"]) + list(result["recipe"]["critical_dimensions"])
             doubtful = any(r.get("status") == "doubtful" for r in rows) and not any(r.get("status") == "fail" for r in rows)
             status = "pass" if result["recipe"]["pass"] else "doubtful" if doubtful else "fail"
-        else:
-            status = "measured"
+        else:  # no tolerances: measured, or doubtful when the job's own verdict says so
+            status = "doubtful" if result_verdict(result) == "doubtful" else "measured"
     except InputError as e:
         error = {"kind": "input", "message": str(e)}
     except (NothingFoundError, EstimationError) as e:

@@ -111,6 +111,10 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
     return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames
 
 
+#: A height map whose median distance to the cloud's points exceeds this does not represent them.
+MAX_MEDIAN_RESIDUAL_MM = 0.5
+
+
 def scan_step(calib: LaserCalibration, view_index: int):
     """(direction_xy, step_mm): how far, and which way, the stripe advances per frame on a horizontal
     face of the platform frame (median over the view's frames); None if it cannot be told."""
@@ -281,9 +285,13 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     # faces as the stripes stand for them, which decide where a step's upper face ends
     faces = [spread_over_scan_step(V, None if st is None else (r.T_view0_from_view[:2, :2] @ st[0][:2], st[1]),
                                    0.5 * pitch_mm) for r, V, st in zip(regs, reg_views, steps)]
+    # gaps the interpolation may bridge: at least one scan step between neighbouring stripes (a
+    # coarse scan's stripes lie farther apart than the 3 mm that bounds a shadow otherwise)
+    step_max = max([st[1] for st in steps if st is not None], default=0.0)
+    bridge = {"max_edge_mm": max(3.0, 1.5 * step_max), "support_mm": max(2.0, step_max)}
     try:
         hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
-                             platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces))
+                             platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces), **bridge)
     except EstimationError as e:
         raise NothingFoundError(f"no height map ({e})") from None
     timing["integration_s"] = time.perf_counter() - t
@@ -291,6 +299,10 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     edges = log_edge_map(hm)
     timing["edges_s"] = time.perf_counter() - t
     residual = point_residuals(merged.points_mm, hm)
+    med_res = _nan_stat(np.median, np.abs(residual))
+    if med_res is not None and med_res > MAX_MEDIAN_RESIDUAL_MM:
+        raise NothingFoundError(f"the height map does not follow the cloud (median |height - map| "
+                                f"{med_res:.3f} mm > {MAX_MEDIAN_RESIDUAL_MM} mm): not trustworthy")
     timing["total_s"] = time.perf_counter() - t0
 
     views_info = []
