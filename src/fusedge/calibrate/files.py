@@ -80,6 +80,9 @@ def calibrate_camera_files(images, board: Board, *, out=None, report_dir=None, s
 
     Returns the result dict (the calibration JSON's content plus ``out`` / ``report_dir``).
     """
+    from fusedge.validate import out_paths
+
+    out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.camera import calibrate_camera, calibration_dict, coverage_fraction
     from fusedge.calibrate.pictures import coverage_picture, features_overlay
 
@@ -111,6 +114,9 @@ def calibrate_camera_files(images, board: Board, *, out=None, report_dir=None, s
 
 def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200) -> dict:
     """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write."""
+    from fusedge.validate import out_paths
+
+    out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
     from fusedge.calibrate.pictures import holes_overlay
     from fusedge.io.calibration import check_image_fits, read_calibration
@@ -168,6 +174,9 @@ def scan_layout(scan_dir) -> list[tuple[str, list[str]]]:
 def calibrate_laser_files(pose_dirs, camera_path, board: Board, *, scan_dir=None, n_frames=None, out=None,
                           report_dir=None, rotations=None, board_thickness_mm: float = 0.0) -> dict:
     """``fusedge calibrate laser``: board planes, stripe points, one moving sheet, LASER.json."""
+    from fusedge.validate import out_paths
+
+    out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.laser import board_plane, calibrate_sheet, stripe_centres
     from fusedge.calibrate.pictures import features_overlay
     from fusedge.io.calibration import check_image_fits, read_calibration, read_json_file

@@ -28,22 +28,49 @@ FLAGS: dict[str, str] = {
     "workers": "--workers", "model": "--model", "method": "--method", "rigid_method": "--rigid-method",
     "range_px_mm": "--range-px-mm", "mm_per_px": "--mm-per-px", "noise_gl": "--noise-gl",
     "blur_sigma_px": "--blur", "place_deg": "--place-deg", "place_mm": "--place-mm",
+    "seed": "--seed", "noise_seed": "--noise-seed", "image_size": "--image-size", "background_level":
+    "--background-level", "phase_noise_mm": "--phase-noise-mm", "table_albedo": "--table-albedo",
+    "gamma": "--gamma", "steps": "--steps", "periods_px": "--periods", "n_views": "--views",
+    "n_frames": "--frames", "n_parts": "--parts", "n_poses": "--poses", "threshold": "--threshold", "min_step_mm": "--min-step-mm",
+    "label_tol_px": "--label-tol-px", "icp_model": "--icp-model", "icp_metric": "--icp-metric",
+    "correspondence": "--correspondence", "force_fallback": "--fallback", "range_is_height": "--height",
+    "out": "--out", "report_dir": "--report-dir", "background": "--background", "side_face": "--side-face",
 }
+#: Where a command sets an argument with another option than FLAGS says.
+COMMAND_FLAGS: dict[tuple, dict[str, str]] = {
+    ("sim", "laser"): {"image_size": "--width/--height"},
+}
+_GROUPS = ("sim", "reconstruct", "calibrate", "calibration")
 
 
-def option_words(message: str, path: str | None) -> str:
-    """``message`` of an InputError (``path``: a file or an argument name) in the CLI's words."""
+def command_of(argv) -> tuple:
+    """The command words of ``argv`` (``("sim", "laser")``)."""
+    words: list[str] = []
+    for a in argv or ():
+        if a.startswith("-"):
+            break
+        words.append(a)
+        if a not in _GROUPS:
+            break
+    return tuple(words)
+
+
+def option_words(message: str, path: str | None, command: tuple = ()) -> str:
+    """``message`` of an InputError (``path``: a file or an argument name) in the CLI's words
+    (``command``: the command words, for the options it names its own way)."""
     import re
+
+    flags = {**FLAGS, **COMMAND_FLAGS.get(tuple(command), {})}
 
     def sub(m):
         name, value = m.group(1), m.group(3)
-        if name not in FLAGS:  # a file's key (`diameter_mm`), not an argument
+        if name not in flags:  # a file's key (`diameter_mm`), not an argument
             return m.group(0)
-        return FLAGS[name] if value is None else f"{FLAGS[name]} {value}"
+        return flags[name] if value is None else f"{flags[name]} {value}"
 
     message = re.sub(r"`([A-Za-z_][A-Za-z0-9_]*)(=([^`]*))?`", sub, message)
-    if path in FLAGS:
-        return f"{FLAGS[path]}: {message}"
+    if path in flags:
+        return f"{flags[path]}: {message}"
     return f"{path}: {message}" if path else message
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 
 from fusedge.cli._apps import app
-from fusedge.cli._common import option_words
+from fusedge.cli._common import command_of, option_words
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
 # Command modules register themselves on the apps when imported.
@@ -34,30 +34,58 @@ __all__ = ["app", "main", "run"]
 
 
 def run(argv: list[str] | None = None) -> int:
-    """Run the CLI with ``argv`` (without the program name) and return the exit code."""
+    """Run the CLI with ``argv`` (without the program name) and return the exit code.
+
+    Every failure the user can cause ends in one line on stderr (``docs/troubleshooting-errors.md``):
+    a usage error (missing or unknown option, a value of the wrong type) and an :class:`InputError`
+    exit 2, nothing measurable 3; a write that failed (full disk, no permission) and an exhausted
+    memory exit 2 with the file and the system's reason.
+    """
+    import typer
+
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        app(args=argv, prog_name="fusedge")  # standalone: usage errors exit 2 by themselves
-    except SystemExit as e:
-        code = e.code
-        if code is None:
-            return 0
-        if isinstance(code, int):
-            return code
-        sys.stderr.write(f"{code}\n")
-        return 1
+        code = app(args=argv, prog_name="fusedge", standalone_mode=False)
+        return code if isinstance(code, int) else 0
+    except typer.TyperException as e:  # typer's usage errors (click's UsageError), one line
+        return _usage_error(e)
     except InputError as e:
-        sys.stderr.write(f"fusedge: error: {option_words(e.problem, e.path)}\n")
+        sys.stderr.write(f"fusedge: error: {option_words(e.problem, e.path, command_of(argv))}\n")
         return 2
     except (NothingFoundError, EstimationError) as e:
         # (an estimation that found nothing and was not turned into a NothingFoundError with its
         # file by the command itself: still exit 3, one line, no traceback)
         sys.stderr.write(f"fusedge: nothing measurable: {e}\n")
         return 3
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+    except OSError as e:  # a file the system refused: missing, not readable, disk full, ...
         name = getattr(e, "filename", None) or ""
-        sys.stderr.write(f"fusedge: error: {name}: {e.strerror or e}\n")
+        why = e.strerror or str(e)
+        sys.stderr.write(f"fusedge: error: {name + ': ' if name else ''}{why}\n")
         return 2
-    return 0
+    except MemoryError:
+        sys.stderr.write("fusedge: error: out of memory: the inputs or the options ask for more memory than "
+                         "this machine has (see docs/troubleshooting-errors.md)\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("fusedge: interrupted; nothing was written\n")
+        return 130
+
+
+def _usage_error(e) -> int:
+    """Typer's usage error on one line, ``fusedge: error: <what> (see fusedge CMD --help)``; the
+    help of a group called without a command is shown as it is."""
+    ctx = getattr(e, "ctx", None)
+    if type(e).__name__ == "NoArgsIsHelpError":  # `fusedge sim`: the group's help
+        e.show()
+        return int(getattr(e, "exit_code", 2))
+    msg = " ".join(e.format_message().split()) if hasattr(e, "format_message") else str(e)
+    msg = msg.replace("'", "") if msg.startswith(("Missing option", "Missing argument", "No such option")) else msg
+    msg = msg.rstrip(".")
+    if msg.startswith("Missing argument "):  # the argument as --help shows it (SCAN_DIR)
+        msg = "Missing argument " + msg[len("Missing argument "):].upper()
+    hint = f" (see {ctx.command_path} --help)" if ctx is not None else ""
+    sys.stderr.write(f"fusedge: error: {msg[:1].lower() + msg[1:]}{hint}\n")
+    return int(getattr(e, "exit_code", 2)) or 2
 
 
 def main() -> None:

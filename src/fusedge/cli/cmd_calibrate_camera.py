@@ -62,8 +62,8 @@ def calibrate_camera_cmd(
     else:
         if square is None or pattern is None:
             raise InputError("give --board B.toml, or --square-mm and --pattern for a checkerboard")
-        if square <= 0:
-            raise InputError(f"--square-mm must be > 0, got {square}")
+        if not 0 < square < float("inf"):
+            raise InputError(f"--square-mm must be a number > 0 (mm), got {square}")
         b = Board.checkerboard(_parse_pattern(pattern), square)
     if scale is not None and not 0 < scale <= 1:
         raise InputError(f"--detect-scale must be in (0, 1], got {scale}")

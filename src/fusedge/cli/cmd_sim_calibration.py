@@ -30,10 +30,10 @@ def sim_calibration_camera_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Views of a calibration board by one camera (pinhole + distortion, blur, noise)."""
-    from fusedge.sim.calibration import sim_camera_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_camera_files(out, seed=seed, n_views=views, board=board, image_size=image_size, parallel=parallel),
-         as_json, _files_text)
+    emit(sim_calibration_files("camera", out, seed=seed, n_views=views, board=board, image_size=image_size,
+                               parallel=parallel), as_json, _files_text)
 
 
 @calibration_app.command("extrinsics")
@@ -46,10 +46,10 @@ def sim_calibration_extrinsics_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Drilled plates seen by one fixed rig of a 2-D camera and a 3-D probe."""
-    from fusedge.sim.calibration import sim_extrinsics_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_extrinsics_files(out, seed=seed, n_views=views, n_parts=parts, image_size=image_size), as_json,
-         _files_text)
+    emit(sim_calibration_files("extrinsics", out, seed=seed, n_views=views, n_parts=parts, image_size=image_size),
+         as_json, _files_text)
 
 
 @calibration_app.command("laser")
@@ -61,6 +61,6 @@ def sim_calibration_laser_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """A flat board under the laser scanner of `fusedge sim laser`, with stripe frames."""
-    from fusedge.sim.calibration import sim_laser_calibration_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_laser_calibration_files(out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)
+    emit(sim_calibration_files("laser", out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)

@@ -19,7 +19,7 @@ fallback (chamfer-scored multi-start ICP) is used instead of steps 2-5; ``path``
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -61,14 +61,10 @@ class FusionOptions:
     range_is_height: bool = False         # a height map (0 = the platform, valid; NaN = no data)
 
     def __post_init__(self):
-        if self.correspondence not in ("invariant", "paper"):
-            raise InputError(f"correspondence must be 'invariant' or 'paper', got {self.correspondence!r}")
-        if self.icp_model not in ICP_MODELS:
-            raise InputError(f"icp model must be one of {', '.join(ICP_MODELS)}, got {self.icp_model!r}")
-        if self.icp_metric not in ("line", "point"):
-            raise InputError(f"icp metric must be 'line' or 'point', got {self.icp_metric!r}")
-        if self.label_tol_px <= 0:
-            raise InputError("label tolerance must be > 0")
+        from fusedge.validate import FUSION_OPTIONS, check_settings  # types, ranges, units
+
+        check_settings({f.name: getattr(self, f.name) for f in fields(self)}, schema=FUSION_OPTIONS,
+                       known=(f.name for f in fields(self)))
 
 
 @dataclass(frozen=True)

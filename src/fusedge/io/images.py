@@ -59,17 +59,22 @@ def _decode_tiff(data: bytes, path: Path) -> tuple[np.ndarray, bool]:
         raise
     except Exception as e:  # tifffile raises many types on bad data; OpenCV gets a second try
         err = e
-    arr = _cv2_decode(data)
+    arr, noise = _cv2_decode(data)
     if arr is None:
-        raise InputError(f"cannot decode TIFF: {err}", path)
+        raise InputError(f"cannot decode TIFF: {err}{f' ({noise})' if noise else ''}", path)
     return arr, arr.ndim == 3
 
 
-def _cv2_decode(data: bytes) -> np.ndarray | None:
-    try:
-        return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error:
-        return None
+def _cv2_decode(data: bytes) -> tuple[np.ndarray | None, str]:
+    """OpenCV's decoding and what its codecs (libpng, libjpeg) printed on stderr meanwhile, on one line."""
+    from fusedge.validate import library_stderr
+
+    with library_stderr() as noise:
+        try:
+            arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            arr = None
+    return arr, noise.line()
 
 
 def decode_raster(data: bytes, path: str | os.PathLike) -> tuple[np.ndarray, bool]:
@@ -83,10 +88,10 @@ def decode_raster(data: bytes, path: str | os.PathLike) -> tuple[np.ndarray, boo
     if suffix_of(p) in TIFF_SUFFIXES:
         arr, bgr = _decode_tiff(data, p)
     else:
-        arr = _cv2_decode(data)
+        arr, noise = _cv2_decode(data)
         if arr is None:
             kind = suffix_of(p).lstrip(".").upper() or "image"
-            raise InputError(f"cannot decode as {kind} (corrupt or not an image)", p)
+            raise InputError(f"cannot decode as {kind} (corrupt or not an image{f': {noise}' if noise else ''})", p)
         bgr = arr.ndim == 3
     if arr.size == 0 or arr.ndim < 2:
         raise InputError(f"zero-size image (shape {arr.shape})", p)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -48,13 +49,24 @@ def demo(out_dir: str | os.PathLike = "demo_out", *, seed: int = 0, progress=Non
     from fusedge.jobs.measure import measure_files
     from fusedge.sim.plate import simulate_plate, write_plate_scene
 
-    out = Path(out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import number, out_folder
+
+    number(seed, "seed", integer=True, ge=0)
+    out = out_folder(out_dir)
+    existed = out.exists()
     tic = time.perf_counter()
     scene = simulate_plate(seed, texture="fibre")
-    files = write_plate_scene(scene, out / "scene")
-    sim_s = time.perf_counter() - tic
-    if progress:
-        progress(f"simulated a fibre plate (seed {seed}) in {sim_s:.1f} s: {out / 'scene'}")
-    result = measure_files(files["image"], files["cloud"], files["calib"], out)
+    try:
+        with atomic_folder(out / "scene"):  # the scene appears whole: the measure job reads it
+            files = write_plate_scene(scene, out / "scene")
+        sim_s = time.perf_counter() - tic
+        if progress:
+            progress(f"simulated a fibre plate (seed {seed}) in {sim_s:.1f} s: {out / 'scene'}")
+        result = measure_files(files["image"], files["cloud"], files["calib"], out)
+    except BaseException:
+        if not existed:  # a failed demo leaves nothing
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     truth = json.loads(Path(files["truth"]).read_text())
     return {"scene": files, "sim_s": sim_s, "result": result, "truth_comparison": truth_comparison(result, truth)}

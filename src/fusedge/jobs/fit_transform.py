@@ -7,10 +7,12 @@ import numpy as np
 from fusedge.errors import EstimationError, InputError
 from fusedge.types import SCHEMA_VERSION
 
-__all__ = ["fit_transform_file", "ROBUST_METHODS", "RIGID_METHODS"]
+__all__ = ["fit_transform_file", "ROBUST_METHODS", "RIGID_METHODS", "MAX_ABS_COORD"]
 
 ROBUST_METHODS = ("ransac", "lmeds")
 RIGID_METHODS = ("svd", "horn")
+#: The largest coordinate magnitude fitted (float64 keeps 1e-4 of a unit at 1e12).
+MAX_ABS_COORD = 1e12
 
 
 def fit_transform_file(pairs_csv, *, model: str = "affine", robust: bool = False, method: str = "lmeds",
@@ -27,6 +29,13 @@ def fit_transform_file(pairs_csv, *, model: str = "affine", robust: bool = False
     if rigid_method not in RIGID_METHODS:
         raise InputError(f"`rigid_method` must be svd or horn, got {rigid_method!r}")
     src, dst = read_point_pairs(pairs_csv)
+    from fusedge.validate import number
+
+    number(threshold, "threshold", gt=0, le=1e6, optional=True)
+    big = max(float(np.abs(src).max()), float(np.abs(dst).max()))
+    if big > MAX_ABS_COORD:  # squares and products of such values overflow: not a geometry question
+        raise InputError(f"coordinates reach {big:.3g}: beyond +-{MAX_ABS_COORD:.0e} the fit's sums of squares "
+                         "lose every digit or overflow; rescale the points", pairs_csv)
     try:
         fit = fit_transform(src, dst, model=model, robust=method if robust else None, threshold=threshold,
                             rigid_method=rigid_method)

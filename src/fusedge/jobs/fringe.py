@@ -44,15 +44,25 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     from fusedge.report.fringe import fringe_result
     from fusedge.report.schema import Timer
 
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import check_disk, check_memory, number, out_folder
+
     if unwrap not in UNWRAP_METHODS:
         raise InputError(f"`unwrap` must be {', '.join(UNWRAP_METHODS[:-1])} or {UNWRAP_METHODS[-1]}, got {unwrap!r}")
-    if not 0 < max_order_residual <= 0.5:
-        raise InputError(f"`max_order_residual` must be in (0, 0.5], got {max_order_residual}")
-    if min_modulation < 0 or edge_px < 0:
-        raise InputError("`min_modulation` and `edge_px` must be >= 0")
+    number(max_order_residual, "max_order_residual", gt=0, le=0.5, unit="fringe orders")
+    number(min_modulation, "min_modulation", ge=0, le=255, unit="grey levels")
+    number(edge_px, "edge_px", integer=True, ge=0, le=100, unit="px")
+    if out_dir is not None:
+        out_folder(out_dir)
     timer = Timer()
     with timer.stage("read"):
         cal = read_fringe_calibration(calib)
+        w, h = cal.camera.image_size
+        n = len(cal.frames) + (len(cal.reference.frames) if cal.kind == "reference_plane" else 0)
+        # the frames as float64 stacks, the phase maps and the cloud: about 8 (n + 24) bytes a pixel
+        check_memory(8.0 * w * h * (n + 24), f"decoding {n} frames of {w} x {h} px", calib)
+        if out_dir is not None:  # cloud.ply (3 float64), depth.tiff (float32), texture, quality, calib
+            check_disk(out_dir, w * h * (24 + 4 + 2 + 1) + 1e5, "the reconstruction's files")
         stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
         ref = None
         if cal.kind == "reference_plane":
@@ -67,9 +77,10 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         raise InputError(str(e), calib) from None
     timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
     timing = timer.ms()
-    files = {}
-    if out_dir is not None:
-        tic = time.perf_counter()
+    if out_dir is None:
+        return fringe_result(rec, cal, {}, None, timing=timing)
+    tic = time.perf_counter()
+    with atomic_folder(out_dir):  # the folder appears whole, result.json with it
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
-    return fringe_result(rec, cal, files, out_dir, timing=timing)
+        return fringe_result(rec, cal, files, out_dir, timing=timing)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
@@ -32,11 +31,15 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
         ``range_is_height`` reads the range image as a height map (0 = the platform).
     """
     from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
-    from fusedge.io import read_image, read_range_image
+    from fusedge.io import read_range_image
     from fusedge.report.schema import Timer
 
-    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
-        raise InputError("`out_dir` must be a folder, this is a file", out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import number, out_folder
+
+    if out_dir is not None:
+        out_folder(out_dir)
+    number(depth_scale, "depth_scale", gt=0, le=1e6, unit="mm per count", optional=True)
     if (range_image is None) == (cloud is None):
         raise InputError("give exactly one of `range_image` or `cloud` (with `calib`)")
     if cloud is not None and calib is None:
@@ -51,14 +54,14 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
             from fusedge.io.capture import check_cloud_units
 
             with timer.stage("read"):
-                image = read_image(intensity)
+                image = _intensity(intensity)
                 cam = read_calibration(calib)
                 pc = read_cloud(cloud, scale_to_mm=cloud_scale)
                 check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
             res = fuse_cloud_edge_maps(pc.points_mm, cam, image, options=options)
         else:
             with timer.stage("read"):
-                image = read_image(intensity)
+                image = _intensity(intensity)
                 rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale,
                                           zero_is_valid=options.range_is_height)
             res = fuse_edge_maps(rng_mm, image, options=options)
@@ -68,4 +71,19 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
 
     if out_dir is None:
         return fuse_result(res, timer.ms())
-    return write_fuse_outputs(out_dir, res, image, timer.ms(), plots=plots)
+    with atomic_folder(out_dir):
+        return write_fuse_outputs(out_dir, res, image, timer.ms(), plots=plots)
+
+
+def _intensity(path):
+    """The intensity image; a uniform one (all black, all white) has no edge: nothing to align (exit 3)."""
+    import numpy as np
+
+    from fusedge.io import read_image
+
+    image = read_image(path)
+    finite = image[np.isfinite(image)] if image.dtype.kind == "f" else image
+    if finite.size == 0 or finite.min() == finite.max():
+        level = "no finite value" if finite.size == 0 else f"every pixel {finite.flat[0]}"
+        raise NothingFoundError(f"{path}: the intensity image is uniform ({level}): no edge, nothing to align")
+    return image

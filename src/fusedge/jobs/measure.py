@@ -53,6 +53,11 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     >>> abs(r["holes"][0]["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.002
     True
     """
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import out_folder
+
+    if out_dir is not None:
+        out_folder(out_dir)
     rec = None
     if recipe:
         from fusedge.measure.recipe import evaluate_recipe, read_recipe  # (scipy.optimize: only with a recipe)
@@ -74,5 +79,6 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict())
                             if rec is not None else None, recipe_path=rec.path if rec is not None else None)
     if out_dir is not None:
-        write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
+        with atomic_folder(out_dir):
+            write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
     return result

@@ -11,6 +11,8 @@ from fusedge.measure.repeat import repeat_stats, sim_crb, simulated_runs
 __all__ = ["repeat_files"]
 
 TEXTURES = ("plain", "fibre", "shiny")
+#: The most captures one repeat study measures (the 2018 paper uses 30; a type-1 gauge study 25-50).
+MAX_RUNS = 10_000
 
 
 def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = None, manifest=None,
@@ -41,12 +43,19 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     from fusedge.io.capture import read_manifest
     from fusedge.jobs.measure import measure_files
 
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import image_size as check_image_size, number, out_folder
+
     if (sim is None) == (manifest is None):
         raise InputError("give exactly one of `sim=SEED` or `manifest=PATH`")
-    if runs < 2:
-        raise InputError(f"must be >= 2, got {runs}", "runs")
+    runs = number(runs, "runs", integer=True, ge=2, le=MAX_RUNS)
     if texture not in TEXTURES:
         raise InputError(f"must be {', '.join(TEXTURES[:-1])} or {TEXTURES[-1]}, got {texture!r}", "texture")
+    if sim is not None:
+        number(sim, "sim", integer=True, ge=0)
+        image_size = check_image_size(image_size)
+    if out_dir is not None:
+        out_folder(out_dir)
     from fusedge.measure.recipe import gauge_study, read_recipe
 
     rcp = read_recipe(recipe) if recipe else None
@@ -63,11 +72,18 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
     else:
         truth = None
         results = []
-        for img, cld, cal in read_manifest(manifest)[:runs]:
+        captures = read_manifest(manifest)[:runs]
+        if len(captures) < 2:
+            raise InputError(f"lists {len(captures)} capture(s); repeatability needs at least 2", manifest)
+        for img, cld, cal in captures:
             try:
                 results.append(measure_files(img, cld, cal, None, config=cfg, cloud_scale=cloud_scale))
             except NothingFoundError:
                 continue
+    n_tried = runs if sim is not None else len(captures)
+    if len(results) < 2:
+        raise NothingFoundError(f"{len(results)} of {n_tried} capture(s) measured a hole: repeatability needs "
+                                "at least 2")
     stats = repeat_stats(results, truth=truth, crb=crb)
     stats["source"] = {"sim_seed": sim, "texture": texture if sim is not None else None,
                        **({"background": background, "backlight": backlight, "side_face": side_face}
@@ -83,7 +99,8 @@ def repeat_files(out_dir: str | os.PathLike | None = None, *, sim: int | None = 
         from fusedge.report.exports import write_repeat_exports
         from fusedge.report.repeat import write_repeat_outputs
 
-        write_repeat_exports(out_dir, results, recipe=rcp,
-                             part_id=f"sim{sim}" if sim is not None else Path(manifest).name)
-        write_repeat_outputs(out_dir, stats)
+        with atomic_folder(out_dir):
+            write_repeat_exports(out_dir, results, recipe=rcp,
+                                 part_id=f"sim{sim}" if sim is not None else Path(manifest).name)
+            write_repeat_outputs(out_dir, stats)
     return stats

@@ -7,12 +7,16 @@ scene's files into ``out_dir`` and returns the dict the command prints with ``--
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 from fusedge.errors import InputError
+from fusedge.io._atomic import atomic_folder
 from fusedge.types import SCHEMA_VERSION
+from fusedge.validate import check_disk, check_memory, choice, image_size as check_image_size, number, out_folder
 
-__all__ = ["sim_plate_files", "sim_block_files", "sim_fringe_files", "sim_laser_files"]
+__all__ = ["sim_plate_files", "sim_block_files", "sim_fringe_files", "sim_laser_files", "MAX_LASER_FRAMES"]
+
+#: The most stripe frames a simulated view has (frame_000.png .. frame_999.png).
+MAX_LASER_FRAMES = 1000
 
 
 def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str = "fibre", image_size=(1600, 1200),
@@ -20,11 +24,21 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
                     side_face: str = "auto", background_level: float | None = None) -> dict:
     """A drilled plate (image.png, cloud.ply, calib.json, truth.json); see :func:`fusedge.sim.plate.simulate_plate`
     (``background``, ``backlight``, ``side_face``, ``background_level``: the set-up)."""
-    from fusedge.sim.plate import simulate_plate, write_plate_scene
+    from fusedge.sim.plate import BACKGROUNDS, SIDE_FACES, simulate_plate, write_plate_scene
+    from fusedge.sim.textures import TEXTURES
 
+    _seeds(seed=seed, noise_seed=noise_seed)
+    choice(texture, "texture", TEXTURES)
+    choice(background, "background", BACKGROUNDS)
+    choice(side_face, "side_face", SIDE_FACES)
+    w, h = image_size = check_image_size(image_size, min_px=64)
+    number(background_level, "background_level", ge=0, le=1.6, optional=True)
+    out_folder(out_dir)
+    check_disk(out_dir, w * h * (1 + 24) + 1e6, "the scene's files")  # image.png, cloud.ply (<= 1 point / px)
     scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed, background=background,
                            backlight=backlight, side_face=side_face, background_level=background_level)
-    files = write_plate_scene(scene, out_dir)
+    with atomic_folder(out_dir):
+        files = write_plate_scene(scene, out_dir)
     t = scene.truth
     return {
         "schema_version": SCHEMA_VERSION,
@@ -49,13 +63,12 @@ def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: f
     """The 2009 paper's block: range.tiff, intensity.png, truth.json (see :mod:`fusedge.sim.block`)."""
     from fusedge.sim.block import make_block, render_block_scene, write_block_scene
 
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError("`out_dir` must be a folder, this is a file", out)
-    if not (0.05 <= range_px_mm <= 10):
-        raise InputError(f"`range_px_mm` must be in [0.05, 10], got {range_px_mm}")
+    _seeds(seed=seed)
+    number(range_px_mm, "range_px_mm", ge=0.05, le=10, unit="mm")
+    out = out_folder(out_dir)
     scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
-    files = write_block_scene(scene, out)
+    with atomic_folder(out):
+        files = write_block_scene(scene, out)
     t = scene.truth_dict()
     return {"schema_version": SCHEMA_VERSION, "seed": seed, "range_shape": t["range_shape"],
             "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
@@ -67,23 +80,37 @@ def sim_fringe_files(out_dir: str | os.PathLike, *, seed: int = 0, calibration=N
     path to render with. ``options`` go to :func:`fusedge.sim.fringe.simulate_fringe`."""
     from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
 
-    mm_per_px = options.get("mm_per_px", 0.05)
-    if not (0.005 <= mm_per_px <= 1.0):
-        raise InputError(f"`mm_per_px` must be in [0.005, 1], got {mm_per_px}")
-    if options.get("noise_gl", 1.0) < 0 or options.get("blur_sigma_px", 0.6) < 0:
-        raise InputError("`noise_gl` and `blur_sigma_px` must be >= 0")
+    _seeds(seed=seed, noise_seed=options.get("noise_seed"))
+    number(options.get("mm_per_px", 0.05), "mm_per_px", ge=0.005, le=1.0, unit="mm")
+    number(options.get("noise_gl", 1.0), "noise_gl", ge=0, le=255, unit="grey levels")
+    number(options.get("blur_sigma_px", 0.6), "blur_sigma_px", ge=0, le=20, unit="px")
+    number(options.get("phase_noise_mm"), "phase_noise_mm", gt=0, le=10, unit="mm", optional=True)
+    number(options.get("table_albedo"), "table_albedo", ge=0, le=2, optional=True)
+    number(options.get("gamma", 2.2), "gamma", gt=0, le=10, optional=True)
+    steps = number(options.get("steps", 4), "steps", integer=True, ge=3, le=64)
+    periods = options.get("periods_px", (16, 128, 1200))
+    for p in periods:
+        number(p, "periods_px", gt=0, le=1e6, unit="px")
     cal = None
     if calibration is not None:
         from fusedge.io.calibration import read_json_file
 
         cal, calibration = read_json_file(calibration, "fringe calibration")
+    else:
+        w, h = check_image_size(options.get("image_size", (640, 480)))
+        n = len(periods) * steps * (2 if options.get("reference_plane") else 1)
+        # the supersampled render: about 16 x 8 bytes a pixel per frame being drawn, plus the frames kept
+        check_memory(w * h * (8.0 * 16 * 4 + n), f"rendering {n} frames of {w} x {h} px", "image_size")
+        check_disk(out_dir, w * h * (n + 8) + 1e6, f"{n} frames of {w} x {h} px")
+    out_folder(out_dir)
     try:
         sim = simulate_fringe(seed, calibration=cal, **options)
     except InputError as e:
         if calibration is not None and e.path == "calibration":
             raise InputError(str(e).split(": ", 1)[-1], calibration) from None
         raise
-    files = write_fringe_simulation(sim, out_dir)
+    with atomic_folder(out_dir):
+        files = write_fringe_simulation(sim, out_dir)
     return {"schema_version": SCHEMA_VERSION, "seed": seed, "kind": sim.calibration["kind"],
             "image_size": list(sim.calibration["camera"]["image_size"]),
             "periods_px": sorted({f["period_px"] for f in sim.calibration["frames"]}),
@@ -100,7 +127,43 @@ def sim_laser_files(out_dir: str | os.PathLike, *, seed: int = 0, place_deg: flo
     ``options`` go to :func:`fusedge.sim.laser.simulate_laser_scan`."""
     from fusedge.sim.laser import simulate_laser_scan
 
-    if place_deg < 0 or place_mm < 0:
-        raise InputError("`place_deg` and `place_mm` must be >= 0")
-    truth = simulate_laser_scan(out_dir, seed=seed, place_deg=place_deg, place_mm=place_mm, **options)
+    _seeds(seed=seed)
+    number(place_deg, "place_deg", ge=0, le=45, unit="deg")
+    number(place_mm, "place_mm", ge=0, le=50, unit="mm")
+    n_views = number(options.get("n_views", 4), "n_views", integer=True, ge=1, le=4)
+    n_frames = number(options.get("n_frames", 250), "n_frames", integer=True, ge=2, le=MAX_LASER_FRAMES)
+    w, h = check_image_size(options.get("image_size", (640, 480)), min_px=64)
+    check_memory(80.0 * w * h, f"rendering frames of {w} x {h} px", "image_size")  # ~10 float64 maps a frame
+    out_folder(out_dir)
+    check_disk(out_dir, n_views * n_frames * (w * h + 1000) + 1e6, f"{n_views} x {n_frames} frames of {w} x {h} px")
+    with atomic_folder(out_dir):
+        truth = simulate_laser_scan(out_dir, seed=seed, place_deg=place_deg, place_mm=place_mm, **options)
     return {**truth, "out_dir": str(out_dir)}
+
+
+def _seeds(**seeds) -> None:
+    for name, v in seeds.items():
+        number(v, name, integer=True, ge=0, optional=name != "seed")
+
+
+def sim_calibration_files(target: str, out_dir: str | os.PathLike, *, seed: int = 0, **options) -> dict:
+    """Captures of a calibration target for one fixed rig (``target``: camera, extrinsics or laser),
+    written whole into ``out_dir``; ``options`` go to :mod:`fusedge.sim.calibration`'s writer
+    (``n_views``, ``board``, ``image_size``, ``parallel`` / ``n_views``, ``n_parts``, ``image_size`` /
+    ``n_poses``, ``n_frames``)."""
+    from fusedge.sim import calibration as simcal
+
+    writers = {"camera": simcal.sim_camera_files, "extrinsics": simcal.sim_extrinsics_files,
+               "laser": simcal.sim_laser_calibration_files}
+    if target not in writers:
+        raise InputError(f"`target` must be one of {', '.join(writers)}, got {target!r}")
+    _seeds(seed=seed)
+    for name, lo, hi in (("n_views", 1, 100), ("n_parts", 0, 60), ("n_poses", 1, 12), ("n_frames", 2, MAX_LASER_FRAMES)):
+        if name in options:
+            number(options[name], name, integer=True, ge=lo, le=hi)
+    if "image_size" in options:
+        w, h = check_image_size(options["image_size"], min_px=64)
+        check_memory(80.0 * w * h, f"rendering views of {w} x {h} px", "image_size")
+    out_folder(out_dir)
+    with atomic_folder(out_dir):
+        return writers[target](out_dir, seed=seed, **options)

@@ -33,10 +33,9 @@ class MeasureConfig:
     max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
 
     def __post_init__(self):
-        if self.mode not in ("fused", "2d", "3d"):
-            raise InputError(f"mode must be fused, 2d or 3d, got {self.mode!r}")
-        if self.edges3d not in ("step", "laplacian"):
-            raise InputError(f"edges3d must be step or laplacian, got {self.edges3d!r}")
+        from fusedge.validate import check_settings  # types, ranges, units (validate.MEASURE_SETTINGS)
+
+        check_settings({f.name: getattr(self, f.name) for f in fields(self)}, known=(f.name for f in fields(self)))
 
     def with_updates(self, **kw) -> "MeasureConfig":
         names = {f.name for f in fields(self)}

@@ -176,6 +176,8 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
         _check_keys(h, _HOLE_KEYS, where, p)
         cid, name = _ident(h, f"H{i}", where, p)
         lo, hi = _tolerances(h, where, p)
+        if _num(h, "diameter_mm", where, p) <= 0:
+            raise InputError(f"{where}: `diameter_mm` must be > 0, got {h['diameter_mm']}", p)
         holes.append(Characteristic(cid, name, "diameter", _num(h, "diameter_mm", where, p), lo, hi,
                                     _num(h, "reference_mm", where, p, required=False)))
     cds = []
@@ -191,6 +193,8 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
             raise InputError(f"{where}: `line` must be an integer >= 0, got {line!r}", p)
         cid, name = _ident(c, f"CD{i}", where, p)
         lo, hi = _tolerances(c, where, p)
+        if _num(c, "distance_mm", where, p) < 0:
+            raise InputError(f"{where}: `distance_mm` must be >= 0, got {c['distance_mm']}", p)
         cds.append(Characteristic(cid, name, "distance", _num(c, "distance_mm", where, p), lo, hi,
                                   _num(c, "reference_mm", where, p, required=False), c["hole"], line))
     ids = [x.id for x in holes + cds]
@@ -206,6 +210,12 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise InputError("[settings] must be a table", p)
+    from dataclasses import fields
+
+    from fusedge.measure.config import MeasureConfig
+    from fusedge.validate import check_settings  # unknown keys, types, ranges (validate.MEASURE_SETTINGS)
+
+    check_settings(settings, where="[settings]", path=p, known=(f.name for f in fields(MeasureConfig)))
     gauge = data.get("gauge", {})
     _check_keys(gauge, _GAUGE_KEYS, "[gauge]", p)
     gauge = {k: _num(gauge, k, "[gauge]", p) for k in gauge}

@@ -1,6 +1,8 @@
 """The simulator's own file output: atomic writes and a minimal binary PLY writer.
 
-Independent of :mod:`fusedge.io` on purpose (the simulator must not share code with what it tests).
+Independent of :mod:`fusedge.io`'s readers and writers on purpose (the simulator must not share code
+with what it tests); only :func:`fusedge.io._atomic.staged_path` is shared, so that a scene written
+inside an output folder being staged (``atomic_folder``) appears whole or not at all.
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ def atomic_write(path: str | os.PathLike, write) -> Path:
 
     A crash never leaves a half-written file under the final name.
     """
-    path = Path(path)
+    from fusedge.io._atomic import staged_path
+
+    final = Path(path)
+    path = staged_path(final)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     try:
@@ -31,7 +36,7 @@ def atomic_write(path: str | os.PathLike, write) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+    return final
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:

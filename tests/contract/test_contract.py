@@ -1,0 +1,259 @@
+"""The contract of every command on bad and edge-case inputs (tests/contract/battery.py lists them).
+
+Each case runs the CLI in-process with the stages replaced by a tripwire (a refusal must come before
+the work starts) and checks: the exit code, one line on stderr naming the file or the option, no
+traceback, nothing written (the output absent, no file changed, no temporary file left).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import resource
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from battery import CASES, make_inputs, snapshot, violations  # noqa: E402
+
+#: The stage functions: a case refused before the work must not reach any of them.
+STAGES = [
+    "fusedge.jobs.measure.measure_part", "fusedge.jobs.repeat.simulated_runs", "fusedge.fuse.pipeline.fuse_edge_maps",
+    "fusedge.fuse.cloud.fuse_cloud_edge_maps", "fusedge.reconstruct.laser.pipeline.reconstruct_laser",
+    "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe", "fusedge.sim.plate.simulate_plate",
+    "fusedge.sim.block.render_block_scene", "fusedge.sim.fringe.simulate_fringe", "fusedge.sim.laser.simulate_laser_scan",
+    "fusedge.sim.calibration.simulate_camera_views", "fusedge.sim.calibration.sim_laser_calibration_files",
+    "fusedge.geometry.transforms.fit_transform", "fusedge.calibrate.files.detect_board",
+]
+
+
+class WorkStarted(BaseException):
+    """A stage was called: the refusal came after the work started."""
+
+
+def run_cli(argv):
+    """(exit code, stderr) of the CLI run in-process; stdout dropped."""
+    from fusedge.cli.app import run
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = run([str(a) for a in argv])
+    return code, err.getvalue()
+
+
+@pytest.fixture(scope="session")
+def inputs(tmp_path_factory):
+    return make_inputs(tmp_path_factory.mktemp("contract") / "in", lambda argv: run_cli(argv)[0])
+
+
+@pytest.fixture
+def tripwire(monkeypatch):
+    def stage(*a, **k):
+        raise WorkStarted("the work started before the refusal")
+
+    for target in STAGES:
+        monkeypatch.setattr(target, stage)
+
+
+def check(case, inputs, tmp):
+    before = snapshot(inputs, tmp)
+    try:
+        code, err = run_cli(case.argv(inputs, tmp))
+    except WorkStarted:
+        return ["the work started before the refusal"]
+    return violations(case, code, err, case.out_path(inputs, tmp), before, snapshot(inputs, tmp))
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if not c.heavy], ids=lambda c: c.id)
+def test_bad_input_keeps_the_contract(case, inputs, tmp_path, tripwire):
+    assert check(case, inputs, tmp_path) == []
+
+
+def test_every_command_is_in_the_battery():
+    """Every command of the CLI has at least one bad-input case."""
+    from fusedge.cli.app import app
+    from typer.main import get_command
+
+    def walk(cmd, words):
+        subs = getattr(cmd, "commands", None)
+        if not subs:
+            yield " ".join(words)
+            return
+        for name, sub in subs.items():
+            yield from walk(sub, words + [name])
+
+    commands = set(walk(get_command(app), []))
+    covered = {" ".join(w for w in c.args[:3] if not w.startswith(("-", "{"))) for c in CASES}
+    missing = [cmd for cmd in commands if not any(cv == cmd or cv.startswith(cmd + " ") for cv in covered)]
+    allowed = {"calibrate extrinsics", "calibrate laser", "sim calibration extrinsics"}  # see test_calibrate_outputs
+    assert sorted(set(missing) - allowed) == []
+
+
+# --- numbers by property: any value out of an option's range is refused, naming the option --------------
+
+NUMERIC = [  # (command line without the option, option, low, high, low allowed, high allowed)
+    (("sim", "block"), "--range-px-mm", 0.05, 10, True, True),
+    (("sim", "fringe"), "--blur", 0, 20, True, True),
+    (("sim", "fringe"), "--noise-gl", 0, 255, True, True),
+    (("sim", "laser"), "--place-mm", 0, 50, True, True),
+    (("sim", "plate"), "--background-level", 0, 1.6, True, True),
+    (("reconstruct", "laser", "{in}/laser", "--calib", "{in}/laser/laser.json"), "--pitch", 0.001, 100, True, True),
+    (("reconstruct", "fringe", "{in}/fringe", "--calib", "{in}/fringe/FRINGE.json"), "--max-order-residual", 0, 0.5,
+     False, True),
+    (("fuse", "--range", "{in}/block/range.tiff", "--intensity", "{in}/block/intensity.png"), "--label-tol-px", 0,
+     100, False, True),
+]
+
+
+def _outside(lo, hi, lo_ok, hi_ok):
+    below = st.floats(max_value=lo, exclude_max=lo_ok, allow_nan=False, allow_infinity=True)
+    above = st.floats(min_value=hi, exclude_min=hi_ok, allow_nan=False, allow_infinity=True)
+    return st.one_of(below, above, st.just(math.nan))
+
+
+@pytest.mark.parametrize("base, opt, lo, hi, lo_ok, hi_ok", NUMERIC, ids=[n[1] + " " + n[0][1] for n in NUMERIC])
+def test_out_of_range_numbers_are_refused(base, opt, lo, hi, lo_ok, hi_ok, inputs, tmp_path_factory, monkeypatch):
+    from battery import Case
+
+    def stage(*a, **k):
+        raise WorkStarted
+
+    for target in STAGES:
+        monkeypatch.setattr(target, stage)
+
+    @settings(max_examples=12, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(_outside(lo, hi, lo_ok, hi_ok))
+    def prop(v):
+        tmp = tmp_path_factory.mktemp("num")
+        case = Case(f"{opt}={v!r}", (*base, "--out", "{tmp}/out", opt, repr(v) if math.isfinite(v) else str(v)),
+                    names=opt)
+        assert check(case, inputs, tmp) == []
+
+    prop()
+
+
+# --- a full disk (a file-size limit: "File too large"), a previous result left untouched ----------------
+
+
+@contextlib.contextmanager
+def file_size_limit(n_bytes):
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (n_bytes, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+
+
+@pytest.mark.parametrize("argv", [
+    ("sim", "plate", "--image-size", 400, 300),
+    ("sim", "fringe", "--image-size", 160, 120),
+    ("sim", "laser", "--views", 1, "--frames", 3, "--width", 160, "--height", 120),
+    ("sim", "block"),
+], ids=lambda a: " ".join(map(str, a[:2])))
+def test_full_disk_leaves_nothing(argv, tmp_path):
+    out = tmp_path / "out"
+    with file_size_limit(20_000):
+        code, err = run_cli([*argv, "--out", out])
+    assert code == 2 and ("File too large" in err or "short write" in err) and len(err.splitlines()) == 1
+    assert str(out) in err
+    assert os.listdir(tmp_path) == []  # no output folder, no staging folder
+
+
+def test_full_disk_leaves_the_previous_result_untouched(inputs, tmp_path):
+    out = tmp_path / "out"
+    argv = ["measure", "--image", inputs / "plate/image.png", "--cloud", inputs / "plate/cloud.ply",
+            "--calib", inputs / "plate/calib.json", "--out", out]
+    assert run_cli(argv)[0] == 0
+    before = snapshot(tmp_path)
+    old = (out / "result.json").read_bytes()
+    with file_size_limit(1000):  # result.json is larger: its write fails after overlay.png's
+        code, err = run_cli(argv)
+    assert code == 2 and "File too large" in err and len(err.splitlines()) == 1
+    assert snapshot(tmp_path) == before and (out / "result.json").read_bytes() == old
+
+
+def test_a_rerun_replaces_the_result_whole(inputs, tmp_path):
+    """A second run into the same folder: the new files replace the old ones, other files stay."""
+    out = tmp_path / "out"
+    argv = ["sim", "plate", "--image-size", 400, 300, "--out", out]
+    assert run_cli([*argv, "--seed", 1])[0] == 0
+    (out / "notes.txt").write_text("mine")
+    first = (out / "truth.json").read_text()
+    assert run_cli([*argv, "--seed", 2])[0] == 0
+    assert (out / "truth.json").read_text() != first and (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left
+
+
+def test_calibrate_outputs_are_checked_before_the_work(inputs, tmp_path, tripwire):
+    """calibrate extrinsics / laser and sim calibration extrinsics: the output checked first."""
+    from battery import Case
+
+    for args in [("calibrate", "extrinsics", "{in}/plate", "--camera", "{in}/plate/calib.json", "--out", "{in}/plate"),
+                 ("calibrate", "laser", "{in}/plate", "--camera", "{in}/plate/calib.json", "--board", "{in}/board.toml",
+                  "--frames", "3", "--out", "{in}/afile/x.json"),
+                 ("sim", "calibration", "extrinsics", "--views", "0", "--out", "{tmp}/out")]:
+        case = Case(" ".join(args[:2]), args, names="--out" if args[-1] == "{in}/plate" else
+                    ("afile" if "afile/x" in args[-1] else "--views"), out=None)
+        assert check(case, inputs, tmp_path) == [], args
+
+
+# --- the layer itself -------------------------------------------------------------------------------
+
+
+def test_settings_schema_covers_every_measure_setting():
+    from dataclasses import fields
+
+    from fusedge.fuse.icp2d import ICP_MODELS
+    from fusedge.fuse.pipeline import FusionOptions
+    from fusedge.measure.config import MeasureConfig
+    from fusedge.validate import FUSION_OPTIONS, MEASURE_SETTINGS
+
+    assert set(MEASURE_SETTINGS) == {f.name for f in fields(MeasureConfig)}
+    assert set(FUSION_OPTIONS) == {f.name for f in fields(FusionOptions)}
+    assert FUSION_OPTIONS["icp_model"].choices == ICP_MODELS
+
+
+def test_api_gets_the_same_checks(inputs, tmp_path):
+    """The file-level jobs refuse what the CLI refuses, naming the argument."""
+    import fusedge
+    from fusedge.errors import InputError
+    from fusedge.jobs.sim import sim_laser_files
+    from fusedge.measure.config import MeasureConfig
+
+    with pytest.raises(InputError, match="`image_size`"):
+        sim_laser_files(tmp_path / "l", image_size=(20000, 20000))
+    with pytest.raises(InputError, match="`max_grid_cells`"):
+        MeasureConfig(max_grid_cells=0)
+    with pytest.raises(InputError, match="must be a folder"):
+        fusedge.measure_files(inputs / "plate/image.png", inputs / "plate/cloud.ply", inputs / "plate/calib.json",
+                              inputs / "afile")
+    assert os.listdir(tmp_path) == []
+
+
+def test_number_rule():
+    from fusedge.errors import InputError
+    from fusedge.validate import number
+
+    assert number(3, "n", integer=True, ge=1) == 3 and number(2.0, "n", integer=True) == 2
+    assert number(0.5, "x", gt=0, le=0.5) == 0.5 and number(None, "x", optional=True) is None
+    for bad, kw in [(math.nan, {}), (math.inf, {}), (True, {}), ("1", {}), (2.5, {"integer": True}), (0, {"gt": 0}),
+                    (0.6, {"le": 0.5})]:
+        with pytest.raises(InputError, match="`x` must be"):
+            number(bad, "x", **kw)
+
+
+def test_library_noise_is_folded_into_the_one_line(inputs, capfd):
+    """libpng's own message on stderr ends up in fusedge's one line, not before it."""
+    from fusedge.cli.app import run
+
+    code = run(["fuse", "--range", str(inputs / "block/range.tiff"), "--intensity", str(inputs / "badcrc.png"),
+                "--out", str(inputs / "nowhere")])
+    err = capfd.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and err.startswith("fusedge: error:") and "libpng" in err
