@@ -7,6 +7,7 @@ User errors print one line ``fusedge: error: <file>: <problem>`` on stderr, neve
 from __future__ import annotations
 
 import sys
+import warnings
 
 from fusedge.cli._apps import app
 from fusedge.cli._common import command_of, option_words
@@ -45,7 +46,9 @@ def run(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        code = app(args=argv, prog_name="fusedge", standalone_mode=False)
+        with warnings.catch_warnings():  # numpy's RuntimeWarnings and the like: not the user's business
+            warnings.simplefilter("ignore")
+            code = app(args=argv, prog_name="fusedge", standalone_mode=False)
         return code if isinstance(code, int) else 0
     except typer.TyperException as e:  # typer's usage errors (click's UsageError), one line
         return _usage_error(e)

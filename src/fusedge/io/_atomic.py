@@ -132,7 +132,7 @@ def atomic_folder(out_dir: str | os.PathLike) -> Iterator[Path]:
     this one joins it. Yields ``out_dir`` as a Path.
     """
     from fusedge.errors import InputError
-    from fusedge.validate import out_folder
+    from fusedge.validate import library_stderr, out_folder
 
     out = out_folder(out_dir)
     final = _abs(out)
@@ -151,7 +151,8 @@ def atomic_folder(out_dir: str | os.PathLike) -> Iterator[Path]:
     token = _ACTIVE.set(_ACTIVE.get() + (st,))
     try:
         try:
-            yield out
+            with library_stderr() as noise:  # libpng's "Write Error" of a failed cv2.imwrite, ...
+                yield out
         finally:
             _ACTIVE.reset(token)
         _commit(st, existed)
@@ -161,9 +162,13 @@ def atomic_folder(out_dir: str | os.PathLike) -> Iterator[Path]:
             shutil.rmtree(first_missing, ignore_errors=True)
         else:
             _remove_new_empty_dirs(final, before)
+        lib = f"; {noise.line()}" if noise.line() else ""
         if isinstance(e, OSError) and (e.errno in NO_ROOM or e.errno is None and "written" in str(e)):
             why = e.strerror if e.errno is not None else f"{e}: a short write, the disk is full or a file-size limit was hit"
-            raise InputError(f"cannot write the output ({why}); nothing was written", out) from None
+            raise InputError(f"cannot write the output ({why}{lib}); nothing was written", out) from None
+        if isinstance(e, InputError) and e.path and _abs(e.path).is_relative_to(staging):
+            # a writer's own error on its temporary file: name the output folder, not the temporary file
+            raise InputError(f"cannot write the output ({e.problem}{lib}); nothing was written", out) from None
         raise
 
 
