@@ -326,10 +326,11 @@ FUSION_OPTIONS: dict[str, Rule] = {
 
 
 def check_settings(values: dict, *, where: str | None = None, path=None, schema: dict | None = None,
-                   known=None) -> dict:
+                   known=None, defaults: dict | None = None) -> dict:
     """Check settings against a schema (default :data:`MEASURE_SETTINGS`): unknown keys (not in
     ``known``, default the schema's), types, ranges, and the relations between them; returns the
-    values converted (ints stay ints). A known key without a rule passes unchecked.
+    values converted (ints stay ints). A known key without a rule passes unchecked; ``defaults``
+    complete the values for the relations (``min_hole_diameter_mm < max_hole_diameter_mm``).
 
     ``where`` (``"[settings]"``) and ``path`` (the recipe) name them as the user wrote them; without
     them a setting is named as the argument (in backticks).
@@ -356,7 +357,8 @@ def check_settings(values: dict, *, where: str | None = None, path=None, schema:
         else:
             out[key] = number(v, key, ge=r.ge, gt=r.gt, le=r.le, lt=r.lt, unit=r.unit(key), integer=r.kind == "int",
                               optional=r.optional, where=where, path=path)
-    lo, hi = out.get("min_hole_diameter_mm"), out.get("max_hole_diameter_mm")
+    full = {**(defaults or {}), **out}  # (a relation between a given value and a default one)
+    lo, hi = full.get("min_hole_diameter_mm"), full.get("max_hole_diameter_mm")
     if lo is not None and hi is not None and not lo < hi:
         pre = f"{where} " if where is not None else ""
         raise InputError(f"{pre}min_hole_diameter_mm ({lo:g}) must be < max_hole_diameter_mm ({hi:g})", path)

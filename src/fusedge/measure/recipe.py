@@ -215,7 +215,8 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
     from fusedge.measure.config import MeasureConfig
     from fusedge.validate import check_settings  # unknown keys, types, ranges (validate.MEASURE_SETTINGS)
 
-    check_settings(settings, where="[settings]", path=p, known=(f.name for f in fields(MeasureConfig)))
+    check_settings(settings, where="[settings]", path=p, known=(f.name for f in fields(MeasureConfig)),
+                   defaults={f.name: f.default for f in fields(MeasureConfig)})
     gauge = data.get("gauge", {})
     _check_keys(gauge, _GAUGE_KEYS, "[gauge]", p)
     gauge = {k: _num(gauge, k, "[gauge]", p) for k in gauge}
