@@ -132,7 +132,9 @@ def _cases() -> list[Case]:
                             ("repeat", _cli("repeat", "--sim", 3, "--runs", 2), "--texture"),
                             ("reconstruct-laser", _cli(*LASER), "--stripe"), ("reconstruct-laser", _cli(*LASER), "--icp"),
                             ("reconstruct-fringe", _cli(*FRINGE), "--unwrap")]:
-        add(Case(f"{name}{opt}=bogus", (*args, "--out", "{tmp}/out", opt, "bogus"), names=opt, tags=("choice",)))
+        # (sim plate's choices are checked by the first lines of the simulator itself: no tripwire there)
+        add(Case(f"{name}{opt}=bogus", (*args, "--out", "{tmp}/out", opt, "bogus"), names=opt, tags=("choice",),
+                 before_work=name != "sim-plate"))
     # --- memory bounds ------------------------------------------------------------------------------------
     add(Case("sim-laser-huge-image", _cli("sim", "laser", "--out", "{tmp}/out", "--width", 20000, "--height", 20000),
              names="--width/--height"))

@@ -51,13 +51,17 @@ def inputs(tmp_path_factory):
     return make_inputs(tmp_path_factory.mktemp("contract") / "in", lambda argv: run_cli(argv)[0])
 
 
-@pytest.fixture
-def tripwire(monkeypatch):
+def _tripwire(monkeypatch):
     def stage(*a, **k):
         raise WorkStarted("the work started before the refusal")
 
     for target in STAGES:
         monkeypatch.setattr(target, stage)
+
+
+@pytest.fixture
+def tripwire(monkeypatch):
+    _tripwire(monkeypatch)
 
 
 def check(case, inputs, tmp):
@@ -70,7 +74,9 @@ def check(case, inputs, tmp):
 
 
 @pytest.mark.parametrize("case", [c for c in CASES if not c.heavy], ids=lambda c: c.id)
-def test_bad_input_keeps_the_contract(case, inputs, tmp_path, tripwire):
+def test_bad_input_keeps_the_contract(case, inputs, tmp_path, monkeypatch):
+    if case.before_work:
+        _tripwire(monkeypatch)
     assert check(case, inputs, tmp_path) == []
 
 
@@ -120,11 +126,7 @@ def _outside(lo, hi, lo_ok, hi_ok):
 def test_out_of_range_numbers_are_refused(base, opt, lo, hi, lo_ok, hi_ok, inputs, tmp_path_factory, monkeypatch):
     from battery import Case
 
-    def stage(*a, **k):
-        raise WorkStarted
-
-    for target in STAGES:
-        monkeypatch.setattr(target, stage)
+    _tripwire(monkeypatch)
 
     @settings(max_examples=12, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -11,7 +11,7 @@ import os
 from fusedge.errors import InputError
 from fusedge.io._atomic import atomic_folder
 from fusedge.types import SCHEMA_VERSION
-from fusedge.validate import check_disk, check_memory, choice, image_size as check_image_size, number, out_folder
+from fusedge.validate import check_disk, check_memory, image_size as check_image_size, number, out_folder
 
 __all__ = ["sim_plate_files", "sim_block_files", "sim_fringe_files", "sim_laser_files", "MAX_LASER_FRAMES"]
 
@@ -24,13 +24,9 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
                     side_face: str = "auto", background_level: float | None = None) -> dict:
     """A drilled plate (image.png, cloud.ply, calib.json, truth.json); see :func:`fusedge.sim.plate.simulate_plate`
     (``background``, ``backlight``, ``side_face``, ``background_level``: the set-up)."""
-    from fusedge.sim.plate import BACKGROUNDS, SIDE_FACES, simulate_plate, write_plate_scene
-    from fusedge.sim.textures import TEXTURES
+    from fusedge.sim.plate import simulate_plate, write_plate_scene
 
-    _seeds(seed=seed, noise_seed=noise_seed)
-    choice(texture, "texture", TEXTURES)
-    choice(background, "background", BACKGROUNDS)
-    choice(side_face, "side_face", SIDE_FACES)
+    _seeds(seed=seed, noise_seed=noise_seed)  # (texture, background, side_face: simulate_plate's first lines)
     w, h = image_size = check_image_size(image_size, min_px=64)
     number(background_level, "background_level", ge=0, le=1.6, optional=True)
     out_folder(out_dir)
