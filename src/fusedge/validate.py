@@ -34,7 +34,7 @@ from fusedge.errors import InputError
 
 __all__ = [
     "MEMORY_LIMIT_ENV", "MAX_IMAGE_SIDE_PX", "MAX_IMAGE_PIXELS", "MEASURE_SETTINGS", "FUSION_OPTIONS", "Rule",
-    "memory_limit_bytes", "check_memory", "check_disk", "number", "choice", "image_size",
+    "memory_limit_bytes", "check_memory", "check_disk", "memory_size", "number", "choice", "image_size",
     "out_folder", "out_file", "out_paths", "in_file", "in_folder", "check_settings", "library_stderr", "human_bytes",
 ]
 
@@ -172,6 +172,22 @@ def image_size(value, name: str = "image_size", *, min_px: int = 16) -> tuple[in
         raise InputError(f"`{name}` {w} x {h} is {w * h / 1e6:.0f} MP, more than the {MAX_IMAGE_PIXELS / 1e6:.0f} MP "
                          "a simulated image may have")
     return w, h
+
+
+def memory_size(value, name: str, *, min_bytes: int = 100 * 10**6) -> int:
+    """A memory size as a user writes it (``2GiB``, ``500 MB``, ``4e9``) in bytes, read as Dask reads it
+    (:func:`dask.utils.parse_bytes`, imported only here), at least ``min_bytes``, else an InputError
+    naming ``name``."""
+    from dask.utils import parse_bytes
+
+    try:
+        n = parse_bytes(value)
+    except (ValueError, TypeError):
+        n = 0
+    if not n >= min_bytes:
+        raise InputError(f"{name} must be a size of at least {human_bytes(min_bytes)} such as 2GiB or 500MB, "
+                         f"got {value!r}")
+    return int(n)
 
 
 # --- paths -----------------------------------------------------------------------------------------
@@ -319,9 +335,14 @@ FUSION_OPTIONS: dict[str, Rule] = {
     "min_regions": Rule("int", ge=1, le=1000),
     "min_control_points": Rule("int", ge=3, le=100_000),
     "force_fallback": Rule("bool"),
-    "min_agreement": Rule("float", ge=0, le=1),
     "max_icp_points": Rule("int", ge=10, le=10_000_000),
     "range_is_height": Rule("bool"),
+    "model": Rule("choice", choices=("affine", "similarity", "identity-near")),
+    "nodata": Rule("choice", choices=("auto", "fill", "background")),
+    "try_alternatives": Rule("bool"),
+    "identity_max_scale": Rule("float", gt=0, le=1),
+    "identity_max_rotation_deg": Rule("float", gt=0, le=180),
+    "identity_max_shift_frac": Rule("float", gt=0, le=1),
 }
 
 

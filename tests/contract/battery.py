@@ -72,6 +72,8 @@ def _cases() -> list[Case]:
         "reconstruct-laser": _cli(*LASER),
         "reconstruct-fringe": _cli(*FRINGE),
         "demo": _cli("demo"),
+        "sim-calibration-fringe": _cli("sim", "calibration", "fringe", "--views", 3),
+        "batch": _cli("batch", "{in}/one"),
     }
     for name, args in outs.items():
         add(Case(f"{name}-out-is-a-file", (*args, "--out", "{in}/afile"), names="afile", out=None))
@@ -82,6 +84,19 @@ def _cases() -> list[Case]:
     add(Case("calibrate-camera-out-under-a-file", _cli("calibrate", "camera", "{in}/plate/image.png", "--square-mm", 5,
                                                        "--pattern", "9x6", "--out", "{in}/afile/cam.json"),
              names="afile", out=None))
+    CAL_FRINGE = ("calibrate", "fringe", "{in}/plate", "{in}/plate", "{in}/plate", "--board", "{in}/board.toml")
+    add(Case("calibrate-fringe-out-is-a-folder", _cli(*CAL_FRINGE, "--out", "{in}/plate"), names="--out", out=None))
+    add(Case("calibrate-fringe-out-under-a-file", _cli(*CAL_FRINGE, "--out", "{in}/afile/FRINGE.json"), names="afile",
+             out=None))
+    add(Case("calibrate-fringe-report-dir-is-a-file", _cli(*CAL_FRINGE, "--report-dir", "{in}/afile"),
+             names="afile", out=None))
+    add(Case("calibrate-fringe-missing-view", _cli("calibrate", "fringe", "{tmp}/nothere", "{in}/plate", "{in}/plate",
+                                                   "--board", "{in}/board.toml", "--out", "{tmp}/out"), names="nothere"))
+    for opt, v in (("--radial", 9), ("--bootstrap", -1), ("--gamma", 9), ("--gamma", "lots"), ("--axis", "z")):
+        add(Case(f"calibrate-fringe{opt}={v}", _cli(*CAL_FRINGE, "--out", "{tmp}/out", opt, v), names=opt))
+    add(Case("batch-missing-manifest", _cli("batch", "{tmp}/nothere.csv", "--out", "{tmp}/out"), names="nothere.csv"))
+    for opt, v in (("--workers", 0), ("--memory-limit", "lots"), ("--memory-limit", "0")):
+        add(Case(f"batch{opt}={v}", _cli("batch", "{in}/one", "--out", "{tmp}/out", opt, v), names=opt))
     # --- numbers: type, finite, range, unit ---------------------------------------------------------------
     num = [
         ("measure", _cli("measure", *PLATE), "--cloud-scale", (0, -1, NAN, INF)),
@@ -108,9 +123,16 @@ def _cases() -> list[Case]:
         ("sim-laser", _cli("sim", "laser"), "--place-mm", (-1, NAN)),
         ("sim-calibration-camera", _cli("sim", "calibration", "camera"), "--views", (0, -1, 10**6)),
         ("sim-calibration-laser", _cli("sim", "calibration", "laser"), "--frames", (1, 10**6)),
+        ("sim-calibration-fringe", _cli("sim", "calibration", "fringe"), "--views", (0, -1)),
+        ("sim-calibration-fringe", _cli("sim", "calibration", "fringe"), "--mm-per-px", (0, NAN, 5)),
+        ("sim-calibration-fringe", _cli("sim", "calibration", "fringe"), "--ramp", (1, -1, 1000)),
+        ("sim-block", _cli("sim", "block"), "--range-scale", (0, -1, NAN)),
         ("reconstruct-laser", _cli(*LASER), "--pitch", (0, -0.5, 0.0001, NAN, INF)),
         ("reconstruct-laser", _cli(*LASER), "--platform-threshold", (-1, NAN)),
         ("reconstruct-laser", _cli(*LASER), "--workers", (0, -2)),
+        ("reconstruct-laser", _cli(*LASER), "--max-registration-rms", (-1, NAN, INF)),
+        ("reconstruct-fringe-relative", _cli("reconstruct", "fringe", "{in}/fringe", "--frames", "*.png"), "--gamma",
+         (0, -1, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--min-modulation", (-1, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--max-order-residual", (0, 0.9, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--edge-px", (-1,)),
@@ -131,7 +153,9 @@ def _cases() -> list[Case]:
                             ("sim-plate", _cli("sim", "plate"), "--texture"), ("sim-plate", _cli("sim", "plate"), "--background"),
                             ("repeat", _cli("repeat", "--sim", 3, "--runs", 2), "--texture"),
                             ("reconstruct-laser", _cli(*LASER), "--stripe"), ("reconstruct-laser", _cli(*LASER), "--icp"),
-                            ("reconstruct-fringe", _cli(*FRINGE), "--unwrap")]:
+                            ("reconstruct-fringe", _cli(*FRINGE), "--unwrap"), ("fuse", _cli("fuse", *FUSE_RANGE), "--model"),
+                            ("sim-block", _cli("sim", "block"), "--range-format"),
+                            ("sim-block", _cli("sim", "block"), "--range-file")]:
         # (sim plate's choices are checked by the first lines of the simulator itself: no tripwire there)
         add(Case(f"{name}{opt}=bogus", (*args, "--out", "{tmp}/out", opt, "bogus"), names=opt, tags=("choice",),
                  before_work=name != "sim-plate"))

@@ -29,6 +29,8 @@ STAGES = [
     "fusedge.sim.block.render_block_scene", "fusedge.sim.fringe.simulate_fringe", "fusedge.sim.laser.simulate_laser_scan",
     "fusedge.sim.calibration.simulate_camera_views", "fusedge.sim.calibration.sim_laser_calibration_files",
     "fusedge.geometry.transforms.fit_transform", "fusedge.calibrate.files.detect_board",
+    "fusedge.sim.calibration.sim_fringe_calibration_files", "fusedge.batch.runner._client",
+    "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe_relative",
 ]
 
 
@@ -49,6 +51,20 @@ def run_cli(argv):
 @pytest.fixture(scope="session")
 def inputs(tmp_path_factory):
     return make_inputs(tmp_path_factory.mktemp("contract") / "in", lambda argv: run_cli(argv)[0])
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _all_imported():
+    """Every fusedge module imported before a tripwire is set: a module that binds a stage by name
+    (``from fusedge.fuse.pipeline import fuse_edge_maps``) on its first import must bind the real
+    one, or the tripwire would outlive the test in it."""
+    import importlib
+    import pkgutil
+
+    import fusedge
+
+    for m in pkgutil.walk_packages(fusedge.__path__, "fusedge."):
+        importlib.import_module(m.name)
 
 
 def _tripwire(monkeypatch):
@@ -213,13 +229,14 @@ def test_settings_schema_covers_every_measure_setting():
     from dataclasses import fields
 
     from fusedge.fuse.icp2d import ICP_MODELS
-    from fusedge.fuse.pipeline import FusionOptions
+    from fusedge.fuse.pipeline import MODEL_PRIORS, FusionOptions
     from fusedge.measure.config import MeasureConfig
     from fusedge.validate import FUSION_OPTIONS, MEASURE_SETTINGS
 
     assert set(MEASURE_SETTINGS) == {f.name for f in fields(MeasureConfig)}
     assert set(FUSION_OPTIONS) == {f.name for f in fields(FusionOptions)}
     assert FUSION_OPTIONS["icp_model"].choices == ICP_MODELS
+    assert FUSION_OPTIONS["model"].choices == MODEL_PRIORS
 
 
 def test_api_gets_the_same_checks(inputs, tmp_path):

@@ -35,6 +35,9 @@ FLAGS: dict[str, str] = {
     "label_tol_px": "--label-tol-px", "icp_model": "--icp-model", "icp_metric": "--icp-metric",
     "correspondence": "--correspondence", "force_fallback": "--fallback", "range_is_height": "--height",
     "out": "--out", "report_dir": "--report-dir", "background": "--background", "side_face": "--side-face",
+    "range_format": "--range-format", "range_file": "--range-file", "range_scale": "--range-scale",
+    "ramp_levels": "--ramp", "max_registration_rms_mm": "--max-registration-rms", "n_radial": "--radial",
+    "n_bootstrap": "--bootstrap", "memory_limit": "--memory-limit",
 }
 #: Where a command sets an argument with another option than FLAGS says.
 COMMAND_FLAGS: dict[tuple, dict[str, str]] = {

@@ -7,9 +7,9 @@ import time
 
 from fusedge.errors import InputError
 
-__all__ = ["reconstruct_fringe_files", "UNWRAP_METHODS"]
+__all__ = ["reconstruct_fringe_files", "relative_fringe_files", "UNWRAP_METHODS"]
 
-UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne")
+UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
 
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
@@ -32,7 +32,9 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         Temporal-unwrapping consistency limit, fringe orders (0-0.5].
     edge_px : int
         Mask pixels within this distance of a depth step or a masked pixel (0: off).
-    unwrap : {"auto", "hierarchical", "heterodyne"}
+    unwrap : {"auto", "hierarchical", "heterodyne", "spatial"}
+        ``spatial``: the finest period alone, spatially unwrapped: the relative result of
+        :func:`relative_fringe_files` (no cloud).
 
     Returns
     -------
@@ -69,6 +71,14 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
             ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
     dtype = next(iter(stacks.values())).dtype
     scale = 257.0 if dtype.itemsize == 2 else 1.0
+    if unwrap == "spatial":
+        from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
+
+        fine = min(stacks)
+        with timer.stage("unwrap"):
+            rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
+                                              min_modulation=min_modulation * scale, edge_px=edge_px)
+        return _relative_outputs(rel, [f.file for f in cal.periods()[fine]], out_dir, dtype, timer)
     try:
         rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
                                  min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
@@ -84,3 +94,62 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
         return fringe_result(rec, cal, files, out_dir, timing=timing)
+
+
+def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike | None = None, *,
+                          gamma: float | None = None, min_modulation: float = 6.0, edge_px: int = 1) -> dict:
+    """One uncalibrated fringe period -> wrapped and unwrapped phase, relative height, phase noise.
+
+    Parameters
+    ----------
+    frames_dir : path-like
+        Folder of the frames.
+    pattern : str
+        Glob pattern of the frames in ``frames_dir``; sorted by name they are the shifts
+        ``2 pi k / N``, k = 0..N-1.
+    out_dir : path-like, optional
+        Writes ``phase_wrapped.tiff``, ``phase_unwrapped.tiff``, ``relative_height.tiff``,
+        ``phase_sigma.tiff`` (float32 rad), their previews, ``texture.png``, ``quality.png`` and
+        ``result.json``.
+    gamma : float, optional
+        Projector gamma; default estimated from the frames (N >= 4).
+    min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
+    """
+    from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
+    from fusedge.report.schema import Timer
+
+    from fusedge.validate import check_memory, in_folder, number, out_folder
+
+    number(gamma, "gamma", gt=0, le=10, optional=True)
+    number(min_modulation, "min_modulation", ge=0, le=255, unit="grey levels")
+    number(edge_px, "edge_px", integer=True, ge=0, le=100, unit="px")
+    in_folder(frames_dir, "frames folder")
+    if out_dir is not None:
+        out_folder(out_dir)
+    timer = Timer()
+    with timer.stage("read"):
+        st, sat, names = load_relative_frames(frames_dir, pattern)
+        check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
+                     frames_dir)
+    scale = 257.0 if st.dtype.itemsize == 2 else 1.0
+    with timer.stage("unwrap"):
+        rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
+                                          min_modulation=min_modulation * scale, edge_px=edge_px)
+    return _relative_outputs(rel, names, out_dir, st.dtype, timer)
+
+
+def _relative_outputs(rel, frames: list[str], out_dir, dtype, timer) -> dict:
+    """The relative result's files (with ``out_dir``) and result dict, timed in the one convention."""
+    from fusedge.reconstruct.fringe.pipeline import write_relative_outputs
+    from fusedge.report.fringe import relative_result
+
+    from fusedge.io._atomic import atomic_folder
+
+    timing = timer.ms()
+    if out_dir is None:
+        return relative_result(rel, frames, {}, out_dir, timing=timing)
+    tic = time.perf_counter()
+    with atomic_folder(out_dir):  # the folder appears whole, result.json with it
+        files = write_relative_outputs(rel, out_dir, dtype=dtype)
+        timing["write"] = 1e3 * (time.perf_counter() - tic)
+        return relative_result(rel, frames, files, out_dir, timing=timing)

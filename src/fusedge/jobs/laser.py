@@ -46,7 +46,8 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
 
     choice(options.get("stripe_method", "gaussian"), "stripe_method", METHODS)
     choice(options.get("icp_method", "none"), "icp_method", REFINE_METHODS)
-    for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0)):
+    for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0),
+                         ("max_registration_rms_mm", 0.0, 100.0)):
         if name in options:
             number(options[name], name, ge=lo, le=hi, unit="mm")
     if options.get("workers") is not None:

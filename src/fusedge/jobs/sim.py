@@ -11,7 +11,7 @@ import os
 from fusedge.errors import InputError
 from fusedge.io._atomic import atomic_folder
 from fusedge.types import SCHEMA_VERSION
-from fusedge.validate import check_disk, check_memory, image_size as check_image_size, number, out_folder
+from fusedge.validate import check_disk, check_memory, choice, image_size as check_image_size, number, out_folder
 
 __all__ = ["sim_plate_files", "sim_block_files", "sim_fringe_files", "sim_laser_files", "MAX_LASER_FRAMES"]
 
@@ -54,20 +54,35 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
     }
 
 
-def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: float = 1.0,
-                    nominal: bool = False) -> dict:
-    """The 2009 paper's block: range.tiff, intensity.png, truth.json (see :mod:`fusedge.sim.block`)."""
-    from fusedge.sim.block import make_block, render_block_scene, write_block_scene
+def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: float | None = None,
+                    nominal: bool = False, range_format: str = "depth", range_file: str = "tiff",
+                    range_scale: float = 0.01, variety: bool = False) -> dict:
+    """The 2009 paper's block: range.tiff (or range.png), intensity.png, truth.json (see :mod:`fusedge.sim.block`).
+
+    ``range_format`` depth or height, ``range_file`` tiff (float32 mm) or png (16-bit counts of
+    ``range_scale`` mm), ``variety`` draws the variety of real captures from the seed; ``range_px_mm``
+    (default 1, or drawn with ``variety``) the range pixel size on the platform.
+    """
+    from fusedge.sim.block import block_variety, make_block, render_block_scene, write_block_scene
 
     _seeds(seed=seed)
-    number(range_px_mm, "range_px_mm", ge=0.05, le=10, unit="mm")
+    number(range_px_mm, "range_px_mm", ge=0.05, le=10, unit="mm", optional=True)
+    choice(range_format, "range_format", ("depth", "height"))
+    choice(range_file, "range_file", ("tiff", "png"))
+    number(range_scale, "range_scale", gt=0, le=1000, unit="mm per count")
     out = out_folder(out_dir)
-    scene = render_block_scene(make_block(None if nominal else seed), seed=seed, range_px_mm=range_px_mm)
+    geometry, kw = block_variety(seed) if variety else (make_block(None if nominal else seed), {})
+    if nominal and variety:
+        geometry = make_block(None)
+    if range_px_mm is not None:
+        kw["range_px_mm"] = range_px_mm
+    scene = render_block_scene(geometry, seed=seed, range_format=range_format, **kw)
     with atomic_folder(out):
-        files = write_block_scene(scene, out)
+        files = write_block_scene(scene, out, range_file=range_file, scale_mm_per_count=range_scale)
     t = scene.truth_dict()
     return {"schema_version": SCHEMA_VERSION, "seed": seed, "range_shape": t["range_shape"],
             "intensity_shape": t["intensity_shape"], "n_corners": len(t["corners"]),
+            "range_format": range_format, "variety": variety, "look": t["look"],
             "affine_range_to_intensity": t["affine_range_to_intensity"], "files": files}
 
 
@@ -143,20 +158,26 @@ def _seeds(**seeds) -> None:
 
 
 def sim_calibration_files(target: str, out_dir: str | os.PathLike, *, seed: int = 0, **options) -> dict:
-    """Captures of a calibration target for one fixed rig (``target``: camera, extrinsics or laser),
+    """Captures of a calibration target for one fixed rig (``target``: camera, extrinsics, laser or fringe),
     written whole into ``out_dir``; ``options`` go to :mod:`fusedge.sim.calibration`'s writer
     (``n_views``, ``board``, ``image_size``, ``parallel`` / ``n_views``, ``n_parts``, ``image_size`` /
-    ``n_poses``, ``n_frames``)."""
+    ``n_poses``, ``n_frames`` / ``n_views``, ``n_parts``, ``image_size``, ``mm_per_px``, ``ramp_levels``,
+    ``parallel``)."""
     from fusedge.sim import calibration as simcal
 
     writers = {"camera": simcal.sim_camera_files, "extrinsics": simcal.sim_extrinsics_files,
-               "laser": simcal.sim_laser_calibration_files}
+               "laser": simcal.sim_laser_calibration_files, "fringe": simcal.sim_fringe_calibration_files}
     if target not in writers:
         raise InputError(f"`target` must be one of {', '.join(writers)}, got {target!r}")
     _seeds(seed=seed)
     for name, lo, hi in (("n_views", 1, 100), ("n_parts", 0, 60), ("n_poses", 1, 12), ("n_frames", 2, MAX_LASER_FRAMES)):
         if name in options:
             number(options[name], name, integer=True, ge=lo, le=hi)
+    if "mm_per_px" in options:
+        number(options["mm_per_px"], "mm_per_px", ge=0.005, le=1, unit="mm")
+    if "ramp_levels" in options:
+        if number(options["ramp_levels"], "ramp_levels", integer=True, ge=0, le=64) == 1:
+            raise InputError("`ramp_levels` must be 0 (none) or 2-64, got 1")
     if "image_size" in options:
         w, h = check_image_size(options["image_size"], min_px=64)
         check_memory(80.0 * w * h, f"rendering views of {w} x {h} px", "image_size")
