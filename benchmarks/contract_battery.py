@@ -40,12 +40,14 @@ WRITERS = {
     "sim fringe": ["sim", "fringe", "--image-size", "160", "120"],
     "sim laser": ["sim", "laser", "--views", "1", "--frames", "4", "--width", "160", "--height", "120"],
     "sim calibration camera": ["sim", "calibration", "camera", "--views", "3"],
+    "sim calibration fringe": ["sim", "calibration", "fringe", "--views", "3", "--image-size", "320", "240"],
     "measure": ["measure", "--image", "{in}/plate/image.png", "--cloud", "{in}/plate/cloud.ply", "--calib",
                 "{in}/plate/calib.json"],
     "fuse": ["fuse", "--range", "{in}/block/range.tiff", "--intensity", "{in}/block/intensity.png"],
     "repeat": ["repeat", "--manifest", "{in}/two"],
     "reconstruct laser": ["reconstruct", "laser", "{in}/laser", "--calib", "{in}/laser/laser.json"],
     "reconstruct fringe": ["reconstruct", "fringe", "{in}/fringe", "--calib", "{in}/fringe/FRINGE.json"],
+    "reconstruct fringe --frames": ["reconstruct", "fringe", "{in}/fringe", "--frames", "p0016_s*.png"],
     "demo": ["demo"],
 }
 LIMITS = (1_000, 20_000, 200_000, 2_000_000)

@@ -131,7 +131,7 @@ def _cases() -> list[Case]:
         ("reconstruct-laser", _cli(*LASER), "--platform-threshold", (-1, NAN)),
         ("reconstruct-laser", _cli(*LASER), "--workers", (0, -2)),
         ("reconstruct-laser", _cli(*LASER), "--max-registration-rms", (-1, NAN, INF)),
-        ("reconstruct-fringe-relative", _cli("reconstruct", "fringe", "{in}/fringe", "--frames", "*.png"), "--gamma",
+        ("reconstruct-fringe-relative", _cli("reconstruct", "fringe", "{in}/fringe", "--frames", "p0016_s*.png"), "--gamma",
          (0, -1, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--min-modulation", (-1, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--max-order-residual", (0, 0.9, NAN)),

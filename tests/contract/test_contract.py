@@ -276,3 +276,16 @@ def test_library_noise_is_folded_into_the_one_line(inputs, capfd):
                 "--out", str(inputs / "nowhere")])
     err = capfd.readouterr().err
     assert code == 2 and err.count("\n") == 1 and err.startswith("fusedge: error:") and "libpng" in err
+
+
+def test_memory_size_reads_sizes_as_dask_does():
+    from dask.utils import parse_bytes
+
+    from fusedge.errors import InputError
+    from fusedge.validate import memory_size
+
+    for v in ("2GiB", "500MB", "4e9", "1.5 GB"):
+        assert memory_size(v, "--memory-limit") == parse_bytes(v)
+    for bad in ("lots", "0", "-1GB", "", "50MB"):
+        with pytest.raises(InputError, match="--memory-limit must be a size of at least 100.0 MB"):
+            memory_size(bad, "--memory-limit")
