@@ -64,7 +64,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=HERE / "results" / "contract.md")
     ap.add_argument("--only", default="", help="Run only the cases whose id contains this.")
+    ap.add_argument("--budget-s", type=float, default=None,
+                    help="Start no further case after this many seconds (the table then says how many ran).")
     args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+
+    def over(share: float = 1.0) -> bool:  # the bad-input cases get 60 % of a budget, the full disk the rest
+        return args.budget_s is not None and time.perf_counter() - t0 > share * args.budget_s
 
     from fusedge.cli.app import run as run_in_process
 
@@ -85,9 +91,12 @@ def main(argv=None) -> int:
         rows, bad_cases = [], []
         stats = {k: 0 for k in ("cases", "kept", "tracebacks", "partial", "slow", "other")}
         worst = (0.0, "")
-        for case in CASES:
-            if args.only and args.only not in case.id:
-                continue
+        todo = [c for c in CASES if not args.only or args.only in c.id]
+        if args.budget_s is not None:  # every kind of case early on: a stride through the list
+            todo = [todo[i] for s in range(5) for i in range(s, len(todo), 5)]
+        for case in todo:
+            if over(0.6):
+                break
             tmp = root / "t" / case.id.replace("/", "_")
             tmp.mkdir(parents=True)
             before = snapshot(inputs, tmp)
@@ -103,12 +112,14 @@ def main(argv=None) -> int:
             if bad:
                 bad_cases.append((case.id, bad, err.strip().splitlines()[-1:] or [""]))
         disk = {k: 0 for k in ("runs", "kept", "tracebacks", "partial", "other")}
-        for name, cmd in WRITERS.items():
-            if args.only and args.only not in name:
-                continue
+        writers = {k: v for k, v in WRITERS.items() if not args.only or args.only in k}
+        n_disk = len(writers) * len(LIMITS) * 2
+        for name, cmd in writers.items():
             cmd = [a.replace("{in}", str(inputs)) for a in cmd]
             for fsize in LIMITS:
                 for previous in (False, True):
+                    if over():
+                        break
                     tmp = root / "disk" / f"{name.replace(' ', '_')}-{fsize}-{int(previous)}"
                     tmp.mkdir(parents=True)
                     out = tmp / "out"
@@ -135,7 +146,8 @@ def main(argv=None) -> int:
                     if bad:
                         bad_cases.append((f"full disk {fsize} B: {name}{' (over a previous result)' if previous else ''}",
                                           bad, err.strip().splitlines()[-1:] or [""]))
-        _write(args.out, stats, disk, rows, bad_cases, base, worst)
+        ran = (stats["cases"], len(todo), disk["runs"], n_disk)
+        _write(args.out, stats, disk, rows, bad_cases, base, worst, ran)
         print(args.out.read_text())
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -158,7 +170,7 @@ def _count(stats, bad):
     stats["other"] += any(not (b == "traceback" or b.startswith(("partial", "slow"))) for b in bad)
 
 
-def _write(path: Path, stats, disk, rows, bad_cases, base, worst):
+def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran):
     nets = sorted(r[2] for r in rows)
     lines = [
         "# The contract battery: bad input never crashes, never half-writes, fails in seconds",
@@ -169,6 +181,8 @@ def _write(path: Path, stats, disk, rows, bad_cases, base, worst):
         "Every case is a fresh `fusedge` process (`benchmarks/contract_battery.py`; the cases: "
         "`tests/contract/battery.py`).",
         "",
+        *([f"Partial run (time budget): {ran[0]} of {ran[1]} bad-input cases, {ran[2]} of {ran[3]} full-disk runs.", ""]
+          if ran[0] < ran[1] or ran[2] < ran[3] else []),
         "| bad-input cases | kept the contract | tracebacks | partial outputs | slow failures (> 3 s) | other |",
         "|---:|---:|---:|---:|---:|---:|",
         f"| {stats['cases']} | {stats['kept']} | {stats['tracebacks']} | {stats['partial']} | {stats['slow']} | "
