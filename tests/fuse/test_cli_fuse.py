@@ -78,7 +78,7 @@ def test_fuse_bad_files(cli, block_dir, tmp_path):
     assert code == 2 and "--depth-scale" in err
     code, out, err = cli("fuse", "--range", block_dir / "range.tiff", "--intensity",
                          block_dir / "intensity.png", "--out", tmp_path / "o", "--icp-model", "bogus")
-    assert code == 2 and "icp model" in err
+    assert code == 2 and "--icp-model" in err  # the option as the user typed it
 
 
 def test_fuse_flat_scene_is_nothing_found(cli, block_dir, tmp_path):
