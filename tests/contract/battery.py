@@ -131,6 +131,8 @@ def _cases() -> list[Case]:
         ("reconstruct-laser", _cli(*LASER), "--platform-threshold", (-1, NAN)),
         ("reconstruct-laser", _cli(*LASER), "--workers", (0, -2)),
         ("reconstruct-laser", _cli(*LASER), "--max-registration-rms", (-1, NAN, INF)),
+        ("reconstruct-laser", _cli(*LASER), "--max-rotation-error", (-1, NAN)),
+        ("reconstruct-laser", _cli(*LASER), "--max-translation-error", (-1, INF)),
         ("reconstruct-fringe-relative", _cli("reconstruct", "fringe", "{in}/fringe", "--frames", "p0016_s*.png"), "--gamma",
          (0, -1, NAN)),
         ("reconstruct-fringe", _cli(*FRINGE), "--min-modulation", (-1, NAN)),

@@ -36,7 +36,8 @@ FLAGS: dict[str, str] = {
     "correspondence": "--correspondence", "force_fallback": "--fallback", "range_is_height": "--height",
     "out": "--out", "report_dir": "--report-dir", "background": "--background", "side_face": "--side-face",
     "range_format": "--range-format", "range_file": "--range-file", "range_scale": "--range-scale",
-    "ramp_levels": "--ramp", "max_registration_rms_mm": "--max-registration-rms", "n_radial": "--radial",
+    "ramp_levels": "--ramp", "max_registration_rms_mm": "--max-registration-rms",
+    "max_rotation_error_deg": "--max-rotation-error", "max_translation_error_mm": "--max-translation-error", "n_radial": "--radial",
     "n_bootstrap": "--bootstrap", "memory_limit": "--memory-limit",
 }
 #: Where a command sets an argument with another option than FLAGS says.

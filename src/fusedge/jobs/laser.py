@@ -47,9 +47,10 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
     choice(options.get("stripe_method", "gaussian"), "stripe_method", METHODS)
     choice(options.get("icp_method", "none"), "icp_method", REFINE_METHODS)
     for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0),
-                         ("max_registration_rms_mm", 0.0, 100.0)):
+                         ("max_registration_rms_mm", 0.0, 100.0), ("max_translation_error_mm", 0.0, 100.0),
+                         ("max_rotation_error_deg", 0.0, 180.0)):
         if name in options:
-            number(options[name], name, ge=lo, le=hi, unit="mm")
+            number(options[name], name, ge=lo, le=hi, unit="deg" if name.endswith("_deg") else "mm")
     if options.get("workers") is not None:
         number(options["workers"], "workers", integer=True, ge=1, le=256)
     if out_dir is not None:
