@@ -30,10 +30,10 @@ def sim_calibration_camera_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Views of a calibration board by one camera (pinhole + distortion, blur, noise)."""
-    from fusedge.sim.calibration import sim_camera_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_camera_files(out, seed=seed, n_views=views, board=board, image_size=image_size, parallel=parallel),
-         as_json, _files_text)
+    emit(sim_calibration_files("camera", out, seed=seed, n_views=views, board=board, image_size=image_size,
+                               parallel=parallel), as_json, _files_text)
 
 
 @calibration_app.command("extrinsics")
@@ -46,10 +46,10 @@ def sim_calibration_extrinsics_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Drilled plates seen by one fixed rig of a 2-D camera and a 3-D probe."""
-    from fusedge.sim.calibration import sim_extrinsics_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_extrinsics_files(out, seed=seed, n_views=views, n_parts=parts, image_size=image_size), as_json,
-         _files_text)
+    emit(sim_calibration_files("extrinsics", out, seed=seed, n_views=views, n_parts=parts, image_size=image_size),
+         as_json, _files_text)
 
 
 @calibration_app.command("laser")
@@ -61,9 +61,9 @@ def sim_calibration_laser_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """A flat board under the laser scanner of `fusedge sim laser`, with stripe frames."""
-    from fusedge.sim.calibration import sim_laser_calibration_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_laser_calibration_files(out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)
+    emit(sim_calibration_files("laser", out, seed=seed, n_poses=poses, n_frames=frames), as_json, _files_text)
 
 
 @calibration_app.command("fringe")
@@ -79,10 +79,7 @@ def sim_calibration_fringe_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """A board under a camera-projector head's fringes (both projector axes), and plates seen by the same head."""
-    from fusedge.errors import InputError
-    from fusedge.sim.calibration import sim_fringe_calibration_files
+    from fusedge.jobs.sim import sim_calibration_files
 
-    if not 0.005 <= mm_per_px <= 1.0:
-        raise InputError(f"--mm-per-px must be in [0.005, 1], got {mm_per_px}")
-    emit(sim_fringe_calibration_files(out, seed=seed, n_views=views, n_parts=parts, image_size=image_size,
-                                      mm_per_px=mm_per_px, ramp_levels=ramp, parallel=parallel), as_json, _files_text)
+    emit(sim_calibration_files("fringe", out, seed=seed, n_views=views, n_parts=parts, image_size=image_size,
+                               mm_per_px=mm_per_px, ramp_levels=ramp, parallel=parallel), as_json, _files_text)

@@ -35,7 +35,7 @@ from __future__ import annotations
 import re
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -85,18 +85,10 @@ class FusionOptions:
     identity_max_shift_frac: float = 0.05
 
     def __post_init__(self):
-        if self.correspondence not in ("invariant", "paper"):
-            raise InputError(f"correspondence must be 'invariant' or 'paper', got {self.correspondence!r}")
-        if self.icp_model not in ICP_MODELS:
-            raise InputError(f"icp model must be one of {', '.join(ICP_MODELS)}, got {self.icp_model!r}")
-        if self.icp_metric not in ("line", "point"):
-            raise InputError(f"icp metric must be 'line' or 'point', got {self.icp_metric!r}")
-        if self.label_tol_px <= 0:
-            raise InputError("label tolerance must be > 0")
-        if self.model not in MODEL_PRIORS:
-            raise InputError(f"model must be one of {', '.join(MODEL_PRIORS)}, got {self.model!r}")
-        if self.nodata not in ("auto", "fill", "background"):
-            raise InputError(f"nodata must be 'auto', 'fill' or 'background', got {self.nodata!r}")
+        from fusedge.validate import FUSION_OPTIONS, check_settings  # types, ranges, units
+
+        check_settings({f.name: getattr(self, f.name) for f in fields(self)}, schema=FUSION_OPTIONS,
+                       known=(f.name for f in fields(self)))
 
     @property
     def final_model(self) -> str:

@@ -46,15 +46,25 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     from fusedge.report.fringe import fringe_result
     from fusedge.report.schema import Timer
 
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.validate import check_disk, check_memory, number, out_folder
+
     if unwrap not in UNWRAP_METHODS:
         raise InputError(f"`unwrap` must be {', '.join(UNWRAP_METHODS[:-1])} or {UNWRAP_METHODS[-1]}, got {unwrap!r}")
-    if not 0 < max_order_residual <= 0.5:
-        raise InputError(f"`max_order_residual` must be in (0, 0.5], got {max_order_residual}")
-    if min_modulation < 0 or edge_px < 0:
-        raise InputError("`min_modulation` and `edge_px` must be >= 0")
+    number(max_order_residual, "max_order_residual", gt=0, le=0.5, unit="fringe orders")
+    number(min_modulation, "min_modulation", ge=0, le=255, unit="grey levels")
+    number(edge_px, "edge_px", integer=True, ge=0, le=100, unit="px")
+    if out_dir is not None:
+        out_folder(out_dir)
     timer = Timer()
     with timer.stage("read"):
         cal = read_fringe_calibration(calib)
+        w, h = cal.camera.image_size
+        n = len(cal.frames) + (len(cal.reference.frames) if cal.kind == "reference_plane" else 0)
+        # the frames as float64 stacks, the phase maps and the cloud: about 8 (n + 24) bytes a pixel
+        check_memory(8.0 * w * h * (n + 24), f"decoding {n} frames of {w} x {h} px", calib)
+        if out_dir is not None:  # cloud.ply (3 float64), depth.tiff (float32), texture, quality, calib
+            check_disk(out_dir, w * h * (24 + 4 + 2 + 1) + 1e5, "the reconstruction's files")
         stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
         ref = None
         if cal.kind == "reference_plane":
@@ -77,12 +87,13 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         raise InputError(str(e), calib) from None
     timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
     timing = timer.ms()
-    files = {}
-    if out_dir is not None:
-        tic = time.perf_counter()
+    if out_dir is None:
+        return fringe_result(rec, cal, {}, None, timing=timing)
+    tic = time.perf_counter()
+    with atomic_folder(out_dir):  # the folder appears whole, result.json with it
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
-    return fringe_result(rec, cal, files, out_dir, timing=timing)
+        return fringe_result(rec, cal, files, out_dir, timing=timing)
 
 
 def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike | None = None, *,
@@ -107,13 +118,19 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
     from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
     from fusedge.report.schema import Timer
 
-    if gamma is not None and not gamma > 0:
-        raise InputError(f"`gamma` must be a positive number, got {gamma}")
-    if min_modulation < 0 or edge_px < 0:
-        raise InputError("`min_modulation` and `edge_px` must be >= 0")
+    from fusedge.validate import check_memory, in_folder, number, out_folder
+
+    number(gamma, "gamma", gt=0, le=10, optional=True)
+    number(min_modulation, "min_modulation", ge=0, le=255, unit="grey levels")
+    number(edge_px, "edge_px", integer=True, ge=0, le=100, unit="px")
+    in_folder(frames_dir, "frames folder")
+    if out_dir is not None:
+        out_folder(out_dir)
     timer = Timer()
     with timer.stage("read"):
         st, sat, names = load_relative_frames(frames_dir, pattern)
+        check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
+                     frames_dir)
     scale = 257.0 if st.dtype.itemsize == 2 else 1.0
     with timer.stage("unwrap"):
         rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
@@ -126,10 +143,13 @@ def _relative_outputs(rel, frames: list[str], out_dir, dtype, timer) -> dict:
     from fusedge.reconstruct.fringe.pipeline import write_relative_outputs
     from fusedge.report.fringe import relative_result
 
+    from fusedge.io._atomic import atomic_folder
+
     timing = timer.ms()
-    files = {}
-    if out_dir is not None:
-        tic = time.perf_counter()
+    if out_dir is None:
+        return relative_result(rel, frames, {}, out_dir, timing=timing)
+    tic = time.perf_counter()
+    with atomic_folder(out_dir):  # the folder appears whole, result.json with it
         files = write_relative_outputs(rel, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
-    return relative_result(rel, frames, files, out_dir, timing=timing)
+        return relative_result(rel, frames, files, out_dir, timing=timing)
