@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from fusedge.batch import read_batch_manifest, run
+from fusedge.errors import InputError
 from fusedge.batch.tables import CSV_COLUMNS
 
 
@@ -208,3 +209,9 @@ def test_a_crash_in_one_part_is_an_error_record_with_its_traceback(parts, tmp_pa
     rec = json.loads((tmp_path / "parts" / part.part_id / "result.json").read_text())
     assert "ZeroDivisionError" in rec["batch"]["error"]["traceback"] and list(rec) == ["schema_version", "batch"]
     assert [d.name for d in (tmp_path / "parts").iterdir()] == [part.part_id]  # no staging folder left
+
+
+def test_api_refuses_a_bad_memory_limit_before_the_cluster_starts(parts, tmp_path):
+    with pytest.raises(InputError, match="memory_limit"):
+        run(parts["manifest"], None, tmp_path / "out", memory_limit="lots")
+    assert not (tmp_path / "out").exists()

@@ -246,6 +246,10 @@ def run(manifest, recipe, out, client=None, *, workers: int | None = None, sched
     tic = time.perf_counter()
     if workers is not None and workers < 1:
         raise InputError(f"`workers` must be >= 1, got {workers}")
+    if memory_limit != "auto" and not isinstance(memory_limit, int):
+        from fusedge.validate import memory_size
+
+        memory_size(memory_limit, "memory_limit")  # as Dask reads it, before the cluster starts
     parts = read_batch_manifest(manifest)
     out = Path(out)
     if out.exists() and not out.is_dir():
