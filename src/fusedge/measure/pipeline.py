@@ -23,6 +23,7 @@ from fusedge.geometry.camera import Camera
 from fusedge.geometry.plane import PlaneFrame
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
+from fusedge.measure import uncertainty as unc
 from fusedge.types import SCHEMA_VERSION
 
 
@@ -43,6 +44,9 @@ class Hole:
     center_ab_mm: np.ndarray = field(repr=False, default=None)
     quality: dict = field(default_factory=dict)
     verdict: str = "ok"              # ok | doubtful (quality["doubtful_because"] says why)
+    u_diameter_mm: float | None = None   # combined standard uncertainty (measure/uncertainty.py)
+    u_center_mm: float | None = None
+    uncertainty: dict | None = None      # the budgets: terms, basis, dominant term
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,9 @@ class Line:
     direction_ab: np.ndarray = field(repr=False, default=None)
     quality: dict = field(default_factory=dict)
     verdict: str = "ok"
+    u_offset_mm: float | None = None
+    u_angle_rad: float | None = None
+    uncertainty: dict | None = field(repr=False, default=None)
 
 
 @dataclass(frozen=True)
@@ -81,16 +88,22 @@ class Measurement:
             "fit_rms_mm": h.fit_rms_mm, "n_edge_points": h.n_edge_points, "roundness_mm": h.roundness_mm,
             "sigma_center_mm": h.sigma_center_mm, "sigma_diameter_mm": h.sigma_diameter_mm,
             "coverage_deg": h.coverage_deg, "verdict": h.verdict, "quality": h.quality,
+            "u_diameter_mm": h.u_diameter_mm, "u_center_mm": h.u_center_mm, "uncertainty": _public_budget(h.uncertainty),
         } for h in self.holes]
         lines = [{
             "point_mm": ln.point_mm, "direction": ln.direction, "fit_rms_mm": ln.fit_rms_mm,
             "n_edge_points": ln.n_edge_points, "sigma_offset_mm": ln.sigma_offset_mm,
             "sigma_angle_rad": ln.sigma_angle_rad, "length_mm": ln.length_mm, "verdict": ln.verdict,
-            "quality": ln.quality,
+            "quality": ln.quality, "u_offset_mm": ln.u_offset_mm, "u_angle_rad": ln.u_angle_rad,
+            "uncertainty": _public_budget(ln.uncertainty),
         } for ln in self.lines]
         return {"schema_version": SCHEMA_VERSION, "units": "mm", "mode": self.mode, "holes": holes,
                 "lines": lines, "critical_dimensions": self.critical_dimensions, "plane": self.plane,
                 "cloud": self.cloud, "timing_ms": self.timing_ms, "notes": self.notes}
+
+
+def _public_budget(b):
+    return None if b is None else {k: v for k, v in b.items() if not k.startswith("_")}
 
 
 def _verdict(reasons: list) -> str:
@@ -120,7 +133,7 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
     return q, why
 
 
-def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig) -> Hole:
+def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plane=None) -> Hole:
     f = ref.fit
     c3 = frame.to_3d(f.center)[0]
     res = f.residuals[f.inliers]
@@ -135,15 +148,24 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig) -> Hole:
     r_in, r_out = st["roi_radii_mm"]
     if min(f.radius - r_in, r_out - f.radius) < ref.mm_per_px:
         why.append("the rim lies at the border of the region of interest placed by the 3-D seed")
+    ub = None
+    if image is not None:
+        ub = unc.hole_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
+                             smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
+                             plane=plane, camera_height_mm=_camera_height(cam, frame),
+                             calibration_px=unc._calibration_px(cam))
+        why += unc.doubt_from_budget(ub["diameter"], "diameter")
     q["doubtful_because"] = why
-    return Hole(center_mm=c3, diameter_mm=2 * f.radius, center_px=cam.project(c3[None])[0],
+    return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
+                u_center_mm=None if ub is None else ub["center"]["u_mm"], uncertainty=ub,
+                center_mm=c3, diameter_mm=2 * f.radius, center_px=cam.project(c3[None])[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, roundness_mm=float(res.max() - res.min()),
                 sigma_center_mm=f.sigma_center, sigma_diameter_mm=2 * f.sigma_radius, coverage_deg=f.coverage_deg,
                 source=source, edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, center_ab_mm=f.center,
                 quality=q, verdict=_verdict(why))
 
 
-def _line_from_fit(ref, frame, source, cfg: MeasureConfig) -> Line:
+def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None, plane=None) -> Line:
     f = ref.fit
     st = ref.stats
     q, why = _common_quality(st, ref.choice, cfg, ref.mm_per_px)
@@ -163,12 +185,29 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig) -> Line:
             why.append("the camera sees the side face, but only one long edge shows: it may be the face's far "
                        "edge (a face as bright as the top hides the top edge)"
                        + ("" if strip is not None else "; the plate thickness is unknown"))
+    ub = None
+    if image is not None:
+        ub = unc.line_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
+                             smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
+                             plane=plane, camera_height_mm=_camera_height(cam, frame),
+                             calibration_px=unc._calibration_px(cam))
+        why += unc.doubt_from_budget(ub["offset"], "boundary")
     q["doubtful_because"] = why
-    return Line(point_mm=frame.to_3d(f.point)[0], direction=frame.direction_to_3d(f.direction)[0],
+    return Line(u_offset_mm=None if ub is None else ub["offset"]["u_mm"],
+                u_angle_rad=None if ub is None else ub["u_angle_rad"], uncertainty=ub,
+                point_mm=frame.to_3d(f.point)[0], direction=frame.direction_to_3d(f.direction)[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, sigma_offset_mm=f.sigma_offset,
                 sigma_angle_rad=f.sigma_angle_rad, length_mm=f.length, source=source,
                 edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, point_ab_mm=f.point, direction_ab=f.direction,
                 quality=q, verdict=_verdict(why))
+
+
+def _edges_ab(cam, frame, edges):
+    return frame.to_2d(cam.intersect_plane(edges.uv_px, frame.plane))
+
+
+def _camera_height(cam, frame) -> float:
+    return float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
 
 
 def _same_line(a: Line, b: Line, *, angle_deg: float = 1.0, offset_mm: float = 0.1) -> bool:
@@ -188,7 +227,10 @@ def _critical_dimensions(holes, lines) -> list:
             # D.3 of the limits note: centre variance along the normal + line offset + angle lever arm.
             sig = np.sqrt(h.sigma_center_mm**2 + ln.sigma_offset_mm**2 + (along * ln.sigma_angle_rad) ** 2)
             bad = [f"H{i} doubtful"] * (h.verdict != "ok") + [f"L{j} doubtful"] * (ln.verdict != "ok")
+            ub = (unc.cd_budget(h.uncertainty, ln.uncertainty, dist, along)
+                  if h.uncertainty is not None and ln.uncertainty is not None else None)
             out.append({"hole": i, "line": j, "distance_mm": dist, "sigma_mm": float(sig),
+                        "u_mm": None if ub is None else ub["u_mm"], "uncertainty": ub,
                         "verdict": _verdict(bad), "doubtful_because": bad})
     return out
 
@@ -316,6 +358,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     e3_uv = camera.project(e3.points_mm) if len(e3.points_mm) else np.zeros((0, 2))
 
     holes, lines = [], []
+    plane_q = {"rms_mm": seg.plane.rms_mm, "n_cells": int(seg.top_mask.sum())}
     tic = time.perf_counter()
     if cfg.mode == "3d":
         # The 3-D edges alone: located to the point spacing and biased by the sensor's diffraction
@@ -361,7 +404,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 continue
             if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
                 continue
-            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg)
+            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q)
             dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
             if dup:
                 # Two seeds led to one hole (a 3-D candidate beside a real hole, or repeated Hough
@@ -386,7 +429,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
                 continue
-            new = _line_from_fit(ref, frame, cfg.mode, cfg)
+            new = _line_from_fit(ref, frame, cfg.mode, cfg, image=image, cam=camera, plane=plane_q)
             dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
             if dup:
                 if lines[dup[0]].n_edge_points < new.n_edge_points:
