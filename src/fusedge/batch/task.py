@@ -219,7 +219,9 @@ def run_part(part: Part, out_root: str, recipe: str | None = None, recipe_sha256
         body = {k: v for k, v in result.items() if k != "files"}
         if part.kind == "measure" and "recipe" in result:
             rows = list(result["recipe"]["holes"]) + list(result["recipe"]["critical_dimensions"])
-            doubtful = any(r.get("status") == "doubtful" for r in rows) and not any(r.get("status") == "fail" for r in rows)
+            # not passed and not proven out of tolerance: a doubtful or an indeterminate (within U of a limit) row
+            doubtful = (any(r.get("status") in ("doubtful", "indeterminate") for r in rows)
+                        and not any(r.get("status") == "fail" for r in rows))
             status = "pass" if result["recipe"]["pass"] else "doubtful" if doubtful else "fail"
         else:
             status = "measured"

@@ -7,6 +7,10 @@ part_name = "drilled plate"      # optional
 [settings]                       # optional: any MeasureConfig field, e.g.
 mode = "fused"
 
+[decision]                       # optional: the decision rule (ISO 14253-1 guard bands)
+k = 2                            # coverage factor: U = k u, default 2
+max_u_fraction = 0.125           # u above this share of the tolerance zone T: doubtful (default 1/8: U <= T/4)
+
 [gauge]                          # optional: the type-1 gauge study of `fusedge repeat --recipe`
 k_pct = 20                       # share of the tolerance (%), default 20
 l_sigma = 6                      # spread in standard deviations, default 6 (older variants: 4)
@@ -30,6 +34,12 @@ upper_tol_mm = 0.05
 Tolerances are signed deviations from the nominal: the limits are ``nominal + lower_tol_mm`` and
 ``nominal + upper_tol_mm`` (``lower_tol_mm < upper_tol_mm``; both may have the same sign, as in ISO fits).
 Unknown keys are refused with their name, so a misspelt tolerance never passes silently.
+
+Decisions (ISO 14253-1): with the measured value's standard uncertainty ``u`` (``u_diameter_mm``, the CD's
+``u_mm``) and ``U = k u``, a characteristic passes only when ``LSL + U <= measured <= USL - U``, fails only
+when ``measured < LSL - U`` or ``measured > USL + U``, and is ``indeterminate`` in between (not passed,
+with the reason). It is ``doubtful`` (not passed) when its feature's quality verdict is not ok, or when
+``u > max_u_fraction * T``: the measurement cannot tell conformance at that tolerance.
 """
 
 from __future__ import annotations
@@ -45,8 +55,10 @@ from scipy.optimize import linear_sum_assignment
 
 from fusedge.errors import InputError
 
-_TOP_KEYS = {"part_number", "part_name", "settings", "gauge", "holes", "critical_dimensions"}
+_TOP_KEYS = {"part_number", "part_name", "settings", "gauge", "decision", "holes", "critical_dimensions"}
 _GAUGE_KEYS = {"k_pct", "l_sigma"}
+_DECISION_KEYS = {"k", "max_u_fraction"}
+DEFAULT_DECISION = {"k": 2.0, "max_u_fraction": 0.125}
 _TOL_KEYS = {"tolerance_mm", "lower_tol_mm", "upper_tol_mm", "reference_mm", "id", "name"}
 _HOLE_KEYS = _TOL_KEYS | {"diameter_mm"}
 _CD_KEYS = _TOL_KEYS | {"distance_mm", "hole", "line"}
@@ -98,6 +110,7 @@ class Recipe:
     part_name: str = ""
     sha256: str = ""
     gauge: dict = field(default_factory=dict)   # k_pct, l_sigma of the gauge study
+    decision: dict = field(default_factory=lambda: dict(DEFAULT_DECISION))  # k, max_u_fraction
 
     @property
     def characteristics(self) -> tuple:
@@ -212,10 +225,17 @@ def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
     for k, v in gauge.items():
         if v <= 0:
             raise InputError(f"[gauge]: `{k}` must be > 0, got {v}", p)
+    decision = data.get("decision", {})
+    _check_keys(decision, _DECISION_KEYS, "[decision]", p)
+    decision = {**DEFAULT_DECISION, **{k: _num(decision, k, "[decision]", p) for k in decision}}
+    if decision["k"] < 0:
+        raise InputError(f"[decision]: `k` must be >= 0, got {decision['k']}", p)
+    if decision["max_u_fraction"] <= 0:
+        raise InputError(f"[decision]: `max_u_fraction` must be > 0, got {decision['max_u_fraction']}", p)
     if not holes and not cds:
         raise InputError("recipe names no [[holes]] and no [[critical_dimensions]]", p)
     return Recipe(tuple(holes), tuple(cds), dict(settings), str(path), part["part_number"], part["part_name"],
-                  hashlib.sha256(text.encode("utf-8")).hexdigest(), gauge)
+                  hashlib.sha256(text.encode("utf-8")).hexdigest(), gauge, decision)
 
 
 def read_recipe(path: str | os.PathLike) -> Recipe:
@@ -255,30 +275,49 @@ def doubt_reason(*features) -> str | None:
     return ("doubtful: " + "; ".join(dict.fromkeys(why))) if why else None
 
 
-def judge(ch: Characteristic, measured_mm: float | None, *, uncertainty_mm=None, quality=None, reason=None) -> dict:
-    """One characteristic's row: the value against its limits, the status and the share of tolerance used.
+def judge(ch: Characteristic, measured_mm: float | None, *, uncertainty_mm=None, quality=None, reason=None,
+          k: float = DEFAULT_DECISION["k"], max_u_fraction: float | None = DEFAULT_DECISION["max_u_fraction"]) -> dict:
+    """One characteristic's row: the value and its uncertainty against the limits (ISO 14253-1).
 
-    ``status`` is pass, fail, doubtful (a quality verdict other than ok: counted as a failure) or error
-    (not measured; ``reason`` says why). ``side`` is above/below when outside the limits.
+    ``uncertainty_mm`` is the standard uncertainty ``u`` (None: no guard band, e.g. a simulator's truth);
+    ``U = k u``. ``status`` is pass (``LSL + U <= measured <= USL - U``), fail (``measured < LSL - U`` or
+    ``> USL + U``), indeterminate (within ``U`` of a limit: not passed, ``reason`` says which), doubtful
+    (a quality verdict other than ok, or ``u > max_u_fraction * T``: not passed) or error (not measured;
+    ``reason`` says why). ``side`` is above/below when the value is outside the limits.
     ``tol_used_pct`` is ``100 (measured - mid) / (T / 2)`` with ``mid`` the centre of the tolerance zone:
     0 at the centre, -100 and +100 at the limits.
     """
+    u = None if uncertainty_mm is None or not np.isfinite(uncertainty_mm) else float(uncertainty_mm)
+    U = 0.0 if u is None else k * u
     row = {**ch.to_dict(), "measured_mm": measured_mm, "deviation_mm": None, "tol_used_pct": None,
-           "side": None, "uncertainty_mm": uncertainty_mm, "quality": quality, "status": "error",
-           "pass": False, "reason": reason}
+           "side": None, "uncertainty_mm": u, "k": k, "expanded_uncertainty_mm": None if u is None else U,
+           "acceptance_mm": None, "quality": quality, "status": "error", "pass": False, "reason": reason}
     if measured_mm is None:
         row["reason"] = reason or "not found"
         return row
     mid = (ch.lsl_mm + ch.usl_mm) / 2
     row["deviation_mm"] = measured_mm - ch.nominal_mm
     row["tol_used_pct"] = 100.0 * (measured_mm - mid) / (ch.tolerance_mm / 2)
+    row["acceptance_mm"] = [ch.lsl_mm + U, ch.usl_mm - U]
     inside = ch.lsl_mm <= measured_mm <= ch.usl_mm
     row["side"] = None if inside else ("above" if measured_mm > ch.usl_mm else "below")
     if quality not in (None, "ok"):
         row["status"] = "doubtful"
         row["reason"] = reason or f"quality verdict {quality}"
+    elif u is not None and max_u_fraction is not None and u > max_u_fraction * ch.tolerance_mm:
+        row["status"] = "doubtful"
+        row["reason"] = (f"uncertainty u = {1e3 * u:.2f} um is {100 * u / ch.tolerance_mm:.0f} % of the tolerance "
+                         f"zone T = {1e3 * ch.tolerance_mm:.1f} um (more than {100 * max_u_fraction:.1f} %): "
+                         "the measurement cannot decide at this tolerance")
+    elif ch.lsl_mm + U <= measured_mm <= ch.usl_mm - U:
+        row["status"] = "pass"
+    elif measured_mm < ch.lsl_mm - U or measured_mm > ch.usl_mm + U:
+        row["status"] = "fail"
     else:
-        row["status"] = "pass" if inside else "fail"
+        lim, name = min(((ch.lsl_mm, "lower"), (ch.usl_mm, "upper")), key=lambda x: abs(measured_mm - x[0]))
+        row["status"] = "indeterminate"
+        row["reason"] = (f"indeterminate: {1e3 * (measured_mm - lim):+.2f} um from the {name} limit, within the "
+                         f"expanded uncertainty U = {k:g} u = {1e3 * U:.2f} um (not passed)")
     row["pass"] = row["status"] == "pass"
     return row
 
@@ -293,6 +332,13 @@ def _legacy_keys(row: dict, key: str) -> None:
     row["error_mm"] = row["deviation_mm"]
 
 
+def _u_of(feature: dict, key: str, legacy: str):
+    """A feature's standard uncertainty: the combined ``u_*`` key; results without one (fuse, older
+    result files) give their statistical sigma."""
+    v = feature.get(key)
+    return feature.get(legacy) if v is None else v
+
+
 def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     """Judge each characteristic of ``recipe`` on a measure result (or on a simulator's truth).
 
@@ -301,6 +347,7 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     schema's keys (``diameter_mm``/``distance_mm``, ``tolerance_mm``, ``*_mm_measured``, ``error_mm``).
     """
     measured = result["holes"]
+    rule = {**DEFAULT_DECISION, **recipe.decision}
     assign = {}
     if recipe.holes and measured:
         cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
@@ -313,8 +360,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
             out_h.append({**judge(h, None), "measured_hole": None})
             continue
         mh = measured[m]
-        out_h.append({**judge(h, float(mh["diameter_mm"]), uncertainty_mm=mh.get("sigma_diameter_mm"),
-                              quality=quality_verdict(mh), reason=doubt_reason(mh)),
+        out_h.append({**judge(h, float(mh["diameter_mm"]), uncertainty_mm=_u_of(mh, "u_diameter_mm", "sigma_diameter_mm"),
+                              quality=quality_verdict(mh), reason=doubt_reason(mh), **rule),
                       "measured_hole": m})
     id_to_measured = {h.id: assign.get(k) for k, h in enumerate(recipe.holes)}
     lines = result.get("lines", [])
@@ -328,15 +375,16 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
             continue
         cd = match[0]
         feats = [cd, measured[hi] if hi < len(measured) else None, lines[c.line] if c.line < len(lines) else None]
-        out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=cd.get("sigma_mm"), quality=quality_verdict(*feats),
-                           reason=doubt_reason(*feats)))
+        out_c.append(judge(c, float(cd["distance_mm"]), uncertainty_mm=_u_of(cd, "u_mm", "sigma_mm"),
+                           quality=quality_verdict(*feats), reason=doubt_reason(*feats), **rule))
     for x in out_h:
         _legacy_keys(x, "diameter_mm")
     for x in out_c:
         _legacy_keys(x, "distance_mm")
     ok = all(x["pass"] for x in out_h) and all(x["pass"] for x in out_c)
     return {"part_number": recipe.part_number, "part_name": recipe.part_name, "sha256": recipe.sha256,
-            "holes": out_h, "critical_dimensions": out_c, "pass": ok}
+            "decision_rule": {"standard": "ISO 14253-1", **rule}, "holes": out_h, "critical_dimensions": out_c,
+            "pass": ok}
 
 
 def gauge_study(recipe: Recipe, results: list[dict], *, truth: dict | None = None, k_pct: float | None = None,

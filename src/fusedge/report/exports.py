@@ -54,14 +54,21 @@ def characteristics(result: dict) -> list[dict]:
 
     holes, lines = result.get("holes", []), result.get("lines", [])
     for i, h in enumerate(holes):
-        row(f"H{i}", f"H{i} diameter", "diameter", h["diameter_mm"], h.get("sigma_diameter_mm"), quality_verdict(h),
+        row(f"H{i}", f"H{i} diameter", "diameter", h["diameter_mm"], _u(h, "u_diameter_mm", "sigma_diameter_mm"),
+            quality_verdict(h),
             measured_hole=i)
     for k, cd in enumerate(result.get("critical_dimensions", [])):
         feats = [cd, holes[cd["hole"]] if cd["hole"] < len(holes) else None,
                  lines[cd["line"]] if cd["line"] < len(lines) else None]
-        row(f"CD{k}", f"CD H{cd['hole']}-L{cd['line']}", "distance", cd["distance_mm"], cd.get("sigma_mm"),
+        row(f"CD{k}", f"CD H{cd['hole']}-L{cd['line']}", "distance", cd["distance_mm"], _u(cd, "u_mm", "sigma_mm"),
             quality_verdict(*feats), hole=cd["hole"], line=cd["line"])
     return rows
+
+
+def _u(feature: dict, key: str, legacy: str):
+    """The combined standard uncertainty ``u_*``, else (older results, fuse) the fit's sigma."""
+    v = feature.get(key)
+    return feature.get(legacy) if v is None else v
 
 
 def csv_rows(result: dict, *, part_id: str, timestamp_utc: str, repeat_index: int = 0) -> list[dict]:
@@ -213,7 +220,15 @@ def recipe_lines(block: dict) -> list[str]:
         tol = f"+- {hi}" if lo == -hi else f"{hi:+}/{lo:+}"
         m = c["reason"] if c["measured_mm"] is None else f"{c['measured_mm']:.4f} mm"
         d = "D " if c["char_type"] == "diameter" else ""
-        word = "FAIL (doubtful)" if c["status"] == "doubtful" else c["status"].upper()
-        lines.append(f"  recipe {c['id']}: {d}{c['nominal_mm']} {tol} mm -> {m} {word}")
-    lines.append(f"  recipe: {'PASS' if block['pass'] else 'FAIL'}")
+        u = c.get("expanded_uncertainty_mm")
+        if u is not None and c["measured_mm"] is not None:
+            m += f" (U = {1e3 * u:.2f} um, k = {c.get('k', 2):g})"
+        word = {"doubtful": "FAIL (doubtful)", "indeterminate": "INDETERMINATE (not passed)"}.get(c["status"],
+                                                                                                 c["status"].upper())
+        why = f": {c['reason']}" if c["status"] in ("doubtful", "indeterminate") and c.get("reason") else ""
+        lines.append(f"  recipe {c['id']}: {d}{c['nominal_mm']} {tol} mm -> {m} {word}{why}")
+    rows = list(block["holes"]) + list(block["critical_dimensions"])
+    n_ind = sum(c["status"] == "indeterminate" for c in rows)
+    tail = f" ({n_ind} indeterminate: within the expanded uncertainty of a limit)" if n_ind and not block["pass"] else ""
+    lines.append(f"  recipe: {'PASS' if block['pass'] else 'FAIL'}{tail}")
     return lines

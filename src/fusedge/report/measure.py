@@ -53,6 +53,13 @@ def _flag(feature: dict) -> str:
     return "  DOUBTFUL: " + "; ".join(why)
 
 
+def _u_text(u, sigma) -> str:
+    """`u 1.20 um (fit 0.05 um)`: the combined standard uncertainty and the fit's statistical sigma."""
+    if u is None:
+        return f"fit sigma {1e3 * sigma:.2f} um"
+    return f"u {1e3 * u:.2f} um, fit sigma {1e3 * sigma:.2f} um"
+
+
 def summary_text(result: dict, out_dir=None) -> str:
     """The human summary `fusedge measure` prints."""
     t = result["timing_ms"]
@@ -60,7 +67,7 @@ def summary_text(result: dict, out_dir=None) -> str:
              f"({result['mode']} mode, {t['total']:.0f} ms)"]
     for i, h in enumerate(result["holes"]):
         c = h["center_mm"]
-        lines.append(f"  H{i}  D = {h['diameter_mm']:.4f} mm (+-{1e3 * h['sigma_diameter_mm']:.2f} um)  centre "
+        lines.append(f"  H{i}  D = {h['diameter_mm']:.4f} mm ({_u_text(h.get('u_diameter_mm'), h['sigma_diameter_mm'])})  centre "
                      f"({c[0]:.4f}, {c[1]:.4f}, {c[2]:.4f}) mm  rms {1e3 * h['fit_rms_mm']:.2f} um  "
                      f"n = {h['n_edge_points']}{_flag(h)}")
     for j, ln in enumerate(result["lines"]):
@@ -68,7 +75,7 @@ def summary_text(result: dict, out_dir=None) -> str:
                      f"length {ln['length_mm']:.1f} mm{_flag(ln)}")
     for k, cd in enumerate(result["critical_dimensions"]):
         lines.append(f"  CD{k} H{cd['hole']} -> L{cd['line']} = {cd['distance_mm']:.4f} mm "
-                     f"(+-{1e3 * cd['sigma_mm']:.2f} um){_flag(cd)}")
+                     f"({_u_text(cd.get('u_mm'), cd['sigma_mm'])}){_flag(cd)}")
     n_doubt = sum(f.get("verdict") == "doubtful" for f in result["holes"] + result["lines"])
     if n_doubt:
         lines.append(f"  {n_doubt} feature(s) DOUBTFUL: their values are not trustworthy (quality in result.json)")

@@ -12,11 +12,11 @@ import numpy as np
 
 # Status colours of the report (text, background): in tolerance green, above red, below blue.
 COLOURS = {"pass": ("#116329", "#dafbe1"), "above": ("#a40e26", "#ffebe9"), "below": ("#0a3069", "#ddf4ff"),
-           "doubtful": ("#7d4e00", "#fff8c5"), "error": ("#57606a", "#eaeef2"), "measured": ("#24292f", "#f6f8fa")}
+           "doubtful": ("#7d4e00", "#fff8c5"), "indeterminate": ("#6639ba", "#fbefff"), "error": ("#57606a", "#eaeef2"), "measured": ("#24292f", "#f6f8fa")}
 
 
 def status_key(row: dict) -> str:
-    """The colour key of a judged row: pass, above, below, doubtful, error or measured."""
+    """The colour key of a judged row: pass, above, below, indeterminate, doubtful, error or measured."""
     if row["status"] == "fail":
         return row["side"] or "above"
     return row["status"] if row["status"] in COLOURS else "measured"

@@ -10,7 +10,7 @@ from fusedge.report.exports import characteristics
 from fusedge.report.html._assets import (COLOURS, crop, figure, file_sha256, png_data_uri, read_display_image,
                                          shrink, status_key, svg_of)
 
-_ORDER = {"above": 0, "below": 0, "doubtful": 1, "error": 2, "pass": 3, "measured": 3}
+_ORDER = {"above": 0, "below": 0, "indeterminate": 1, "doubtful": 1, "error": 2, "pass": 3, "measured": 3}
 
 
 def _quality_items(q) -> list[str]:
@@ -31,11 +31,13 @@ def _inputs(result: dict) -> list[dict]:
 def _verdict(rows: list[dict], has_recipe: bool) -> dict:
     keys = [status_key(r) for r in rows]
     n_out = sum(k in ("above", "below") for k in keys)
-    n_doubt, n_err = keys.count("doubtful"), keys.count("error")
+    n_doubt, n_err, n_ind = keys.count("doubtful"), keys.count("error"), keys.count("indeterminate")
     parts = []
     if n_out:
         parts.append(f"{n_out} of {len(rows)} out of tolerance ({keys.count('above')} above, "
                      f"{keys.count('below')} below)")
+    if n_ind:
+        parts.append(f"{n_ind} indeterminate (within the expanded uncertainty of a limit: not passed)")
     if n_doubt:
         parts.append(f"{n_doubt} doubtful")
     if n_err:
@@ -47,6 +49,8 @@ def _verdict(rows: list[dict], has_recipe: bool) -> dict:
         word, key = "FAIL", "above"
     elif n_doubt or n_err:
         word, key = "NOT TRUSTED", "doubtful"
+    elif n_ind:
+        word, key = "INDETERMINATE", "indeterminate"
     else:
         word, key = "PASS", "pass"
         parts.append(f"all {len(rows)} characteristics in tolerance")
