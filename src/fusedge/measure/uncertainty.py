@@ -32,6 +32,7 @@ coefficients were calibrated on benchmarks/measure_uncertainty.py (simulated cap
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import erfinv
 
 K_COVERAGE = 2.0
 EDGE_BIAS_PX = 0.02          # residual per-edge bias of the sub-pixel detector (calibrated)
@@ -60,8 +61,8 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
                  smoothing_px: float, *, reach_px: float = 4.0, max_points: int = 400) -> float | None:
     """Total blur ``S`` (px, lens + pixel + pre-smoothing) of an edge from its profile.
 
-    A step of height ``h`` blurred by ``S`` has a peak gradient ``h / (sqrt(2 pi) S)``: ``h`` from the grey
-    levels ``reach_px`` each side along the normal, the peak from the edge points' gradient magnitude.
+    A step of height ``h`` blurred by ``S`` has a peak gradient of about ``h / (sqrt(2 pi) S)``: ``h`` from the
+    grey levels ``reach_px`` each side along the normal, the peak from the edge points' gradient magnitude.
     Median over the points; None when fewer than 12 points give a step. Never below the pre-smoothing.
     """
     n = len(uv_px)
@@ -77,7 +78,12 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     ok = (h > 0) & (g > 0)
     if ok.sum() < 12:
         return None
-    S = float(np.median(h[ok] / (np.sqrt(2 * np.pi) * g[ok])))
+    # The detector's derivative is a central difference (Sobel / 8): on a step blurred by S its peak is
+    # h erf(1 / (S sqrt 2)) / 2 (-> h / (sqrt(2 pi) S) for a wide blur).
+    r = np.median(g[ok] / h[ok])
+    if not 0 < 2 * r < 1:
+        return None
+    S = float(1.0 / (np.sqrt(2.0) * erfinv(2 * r)))
     return float(max(S, smoothing_px)) if np.isfinite(S) else None
 
 
