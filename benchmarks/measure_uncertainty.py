@@ -67,6 +67,8 @@ def features(scene, m) -> list[dict]:
                     "terms_mm": h.uncertainty["diameter"]["terms_mm"] if h.uncertainty else {},
                     "blur_px": h.uncertainty["blur_px"] if h.uncertainty else None,
                     "radius_px": h.diameter_mm / 2 / h.uncertainty["mm_per_px"] if h.uncertainty else None,
+                    "blur_source": h.uncertainty["blur_source"] if h.uncertainty else None,
+                    "fit_rms_px": h.quality.get("fit_rms_px"), "why": h.quality.get("doubtful_because"),
                     "true_blur_px": tr["params"]["image"].get("blur_sigma_px")})
         tcd = [x for x in tr["critical_dimensions"] if x["hole"] == i]
         for cd in m.critical_dimensions:
@@ -77,6 +79,9 @@ def features(scene, m) -> list[dict]:
                 continue
             out.append({"kind": "cd", "err_mm": err, "u_mm": cd["u_mm"], "sigma_mm": cd["sigma_mm"],
                         "verdict": cd["verdict"], "dominant": cd["uncertainty"]["dominant"],
+                        "why": m.lines[cd["line"]].quality.get("doubtful_because"),
+                        "fit_rms_px": m.lines[cd["line"]].quality.get("fit_rms_px"),
+                        "blur_source": m.lines[cd["line"]].uncertainty["blur_source"],
                         "terms_mm": cd["uncertainty"]["terms_mm"]})
     return out
 
@@ -119,7 +124,7 @@ def run_decisions(n_parts: int) -> dict:
     rec = parse_recipe(recipe_text(NOMINAL_MM, TOL_MM), "bench.toml")
     rng = np.random.default_rng(11)
     counts = {"pass": 0, "fail": 0, "indeterminate": 0, "doubtful": 0, "error": 0}
-    wrong, wrong_plain, near, max_err = [], [], 0, 0.0
+    wrong, wrong_plain, near, max_err, feats = [], [], 0, 0.0, []
     for k in range(n_parts):
         d_true = NOMINAL_MM + float(rng.uniform(-1.6, 1.6)) * TOL_MM
         s = simulate_plate(20000 + k, texture="fibre", image_size=(320, 240), mm_per_px=0.02, diameters_mm=[d_true])
@@ -128,6 +133,11 @@ def run_decisions(n_parts: int) -> dict:
         inside = abs(d_true - NOMINAL_MM) <= TOL_MM
         near += abs(abs(d_true - NOMINAL_MM) - TOL_MM) < 0.005
         row = evaluate_recipe(rec, m.to_dict())["holes"][0]
+        if m.holes:
+            h = m.holes[0]
+            feats.append({"kind": "diameter", "err_mm": h.diameter_mm - d_true, "u_mm": h.u_diameter_mm,
+                          "sigma_mm": h.sigma_diameter_mm, "verdict": h.verdict,
+                          "terms_mm": h.uncertainty["diameter"]["terms_mm"], "fit_rms_px": h.quality["fit_rms_px"]})
         counts[row["status"]] = counts.get(row["status"], 0) + 1
         if row["measured_mm"] is not None:
             max_err = max(max_err, abs(row["measured_mm"] - d_true))
@@ -140,7 +150,7 @@ def run_decisions(n_parts: int) -> dict:
         print(f"part {k}: true {d_true:.4f} {'in' if inside else 'out'} -> {row['status']} "
               f"(m {row['measured_mm']}, u {row['uncertainty_mm']})", file=sys.stderr)
     return {"n": n_parts, "counts": counts, "wrong": wrong, "wrong_plain": len(wrong_plain), "near": near,
-            "max_err_um": 1e3 * max_err}
+            "max_err_um": 1e3 * max_err, "features": feats}
 
 
 def table(rows, group_key, lines):
@@ -194,6 +204,9 @@ def main(argv=None) -> int:
                   f"| {cnt.get('pass', 0)} | {cnt.get('fail', 0)} | {cnt.get('indeterminate', 0)} | "
                   f"{cnt.get('doubtful', 0)} | {cnt.get('error', 0)} | {len(dec['wrong'])} | {dec['wrong_plain']} | "
                   f"{dec['max_err_um']:.2f} |", ""]
+        cd_, nd_ = coverage(dec["features"])
+        lines += [f"Diameters of these parts within 2 u: {cd_}/{nd_} ({100 * cd_ / max(nd_, 1):.1f} %); with the KCR sigma "
+                  f"alone {100 * coverage(dec['features'], 'sigma_mm')[0] / max(nd_, 1):.1f} %.", ""]
         for w in dec["wrong"]:
             lines.append(f"- wrong: part {w['part']} true {w['true_mm']:.4f} measured {w['measured_mm']:.4f} "
                          f"u {1e3 * w['u_mm']:.2f} um -> {w['status']}")

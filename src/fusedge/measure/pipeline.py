@@ -153,7 +153,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
         ub = unc.hole_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
                              smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
                              plane=plane, camera_height_mm=_camera_height(cam, frame),
-                             calibration_px=unc._calibration_px(cam))
+                             calibration_px=unc._calibration_px(cam), expected_noise_px=st["expected_edge_noise_px"])
         why += unc.doubt_from_budget(ub["diameter"], "diameter")
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
@@ -190,8 +190,8 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
         ub = unc.line_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
                              smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
                              plane=plane, camera_height_mm=_camera_height(cam, frame),
-                             calibration_px=unc._calibration_px(cam))
-        why += unc.doubt_from_budget(ub["offset"], "boundary")
+                             calibration_px=unc._calibration_px(cam), expected_noise_px=st["expected_edge_noise_px"])
+        why += unc.doubt_from_budget(ub["offset"], "boundary") + unc.edge_choice_doubts(ref.choice)
     q["doubtful_because"] = why
     return Line(u_offset_mm=None if ub is None else ub["offset"]["u_mm"],
                 u_angle_rad=None if ub is None else ub["u_angle_rad"], uncertainty=ub,

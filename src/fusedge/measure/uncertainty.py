@@ -8,6 +8,10 @@ each from what the capture shows, and combines them in quadrature (GUM, uncorrel
     max(KCR sigma, sector sigma): the residuals averaged per angular sector (hole) or per length sector
     (line), the spread of those means over sqrt(number of sectors). Texture along an edge (fibres, a
     scratch) moves neighbouring points together; the sector means see it, the KCR sigma does not.
+``texture``
+    texture on the top surface next to an edge (fibres, grain) shifts the gradient maximum of whole
+    stretches of it the same way: ``TEXTURE_FACTOR`` times the fit rms in excess of the image noise's
+    share (D.1 of the limits note), per edge, not divided by the number of points.
 ``edge_location``
     the sub-pixel detector's residual bias on a blurred step, ``EDGE_BIAS_PX`` times the pixel footprint
     in mm (``mm_per_px`` at the feature), per edge; a diameter has two.
@@ -37,6 +41,7 @@ from scipy.special import erfinv
 K_COVERAGE = 2.0
 EDGE_BIAS_PX = 0.02          # residual per-edge bias of the sub-pixel detector (calibrated)
 CURVATURE_FACTOR = 1.0       # multiplier of S^2 / (2 R) (calibrated)
+TEXTURE_FACTOR = 0.5         # per-edge shift per px of excess fit rms (calibrated)
 SECTORS_HOLE = 16
 SECTOR_LEN_PX = 12.0         # length sector of a line, in px along it
 FALLBACK_BLUR_PX = 1.2       # lens blur assumed when the edge profile cannot be read
@@ -108,6 +113,12 @@ def _competing_px(competing: list, blur_px: float, max_gap_px: float = 12.0) -> 
     return float(tot)
 
 
+def _texture_px(fit_rms_px: float, expected_px: float | None) -> float:
+    """Fit rms (px) beyond what the image noise explains, times ``TEXTURE_FACTOR``."""
+    e = expected_px if expected_px is not None and np.isfinite(expected_px) else 0.0
+    return float(TEXTURE_FACTOR * np.sqrt(max(fit_rms_px * fit_rms_px - e * e, 0.0)))
+
+
 def _combine(terms: dict, basis: dict) -> dict:
     """Root-sum-square of the terms, the dominant one and the share of assumed terms (variance)."""
     var = {k: float(v) ** 2 for k, v in terms.items() if v is not None and np.isfinite(v)}
@@ -135,7 +146,7 @@ def _plane_rel(plane: dict | None, camera_height_mm: float | None) -> float:
 
 def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothing_px: float,
                 ab_mm: np.ndarray, plane: dict | None = None, camera_height_mm: float | None = None,
-                calibration_px: float | None = None) -> dict:
+                calibration_px: float | None = None, expected_noise_px: float | None = None) -> dict:
     """Uncertainty budgets of a hole's diameter and centre.
 
     ``fit``: the CircleFit (plane mm), ``edges``: its inlier SubpixelEdges, ``ab_mm``: those points in the
@@ -160,9 +171,12 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     cal = (calibration_px or 0.0) * mm_per_px
     p_rel = _plane_rel(plane, camera_height_mm)
     blur_basis = "capture" if src == "edge profile" else "assumed"
-    basis = {"statistical": "fit", "edge_location": "model", "curvature": blur_basis, "competing_edge": blur_basis,
-             "plane": "fit", "calibration": "capture" if calibration_px is not None else "model"}
-    d_terms = {"statistical": 2 * s_r, "edge_location": 2 * EDGE_BIAS_PX * mm_per_px, "curvature": 2 * curv,
+    tex = _texture_px(fit.rms / mm_per_px, expected_noise_px) * mm_per_px
+    basis = {"statistical": "fit", "texture": "fit", "edge_location": "model", "curvature": blur_basis,
+             "competing_edge": blur_basis, "plane": "fit",
+             "calibration": "capture" if calibration_px is not None else "model"}
+    d_terms = {"statistical": 2 * s_r, "texture": 2 * tex, "edge_location": 2 * EDGE_BIAS_PX * mm_per_px,
+               "curvature": 2 * curv,
                "competing_edge": 2 * comp, "plane": 2 * fit.radius * p_rel, "calibration": 2 * cal}
     c_terms = {"statistical": s_c, "competing_edge": comp, "calibration": cal}
     return {"diameter": _combine(d_terms, basis), "center": _combine(c_terms, basis), "blur_px": S,
@@ -172,7 +186,7 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
 
 def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothing_px: float, ab_mm: np.ndarray,
                 plane: dict | None = None, camera_height_mm: float | None = None,
-                calibration_px: float | None = None) -> dict:
+                calibration_px: float | None = None, expected_noise_px: float | None = None) -> dict:
     """Uncertainty budgets of a boundary line: ``offset`` (mm, along its normal) and ``angle`` (rad)."""
     S = edge_blur_px(image, edges.uv_px, edges.normal, edges.magnitude, smoothing_px)
     src = "edge profile"
@@ -192,10 +206,11 @@ def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     comp = _competing_px(competing, S) * mm_per_px
     cal = (calibration_px or 0.0) * mm_per_px
     blur_basis = "capture" if src == "edge profile" else "assumed"
-    basis = {"statistical": "fit", "edge_location": "model", "competing_edge": blur_basis, "plane": "fit",
-             "calibration": "capture" if calibration_px is not None else "model"}
-    o_terms = {"statistical": s_off, "edge_location": EDGE_BIAS_PX * mm_per_px, "competing_edge": comp,
-               "calibration": cal}
+    tex = _texture_px(fit.rms / mm_per_px, expected_noise_px) * mm_per_px
+    basis = {"statistical": "fit", "texture": "fit", "edge_location": "model", "competing_edge": blur_basis,
+             "plane": "fit", "calibration": "capture" if calibration_px is not None else "model"}
+    o_terms = {"statistical": s_off, "texture": tex, "edge_location": EDGE_BIAS_PX * mm_per_px,
+               "competing_edge": comp, "calibration": cal}
     return {"offset": _combine(o_terms, basis), "u_angle_rad": s_ang, "blur_px": S, "blur_source": src,
             "mm_per_px": float(mm_per_px), "plane_rel": _plane_rel(plane, camera_height_mm),
             "calibration": "included" if calibration_px is not None else "not included (no rms_px in the calibration)"}
@@ -212,6 +227,20 @@ def cd_budget(hole: dict, line: dict, distance_mm: float, along_mm: float) -> di
     terms["plane"] = float(abs(distance_mm) * line.get("plane_rel", 0.0))
     basis = {**lo["basis"], **hc["basis"], "angle_lever": "fit", "plane": "fit"}
     return _combine(terms, basis)
+
+
+def edge_choice_doubts(choice: dict) -> list:
+    """Reasons to doubt a boundary's edge choice that its budget cannot bound: where the camera cannot see
+    the side face, nothing beyond the top edge should run as a long straight edge along it; one that does
+    means the taken edge may be texture on the top and the real top edge the one beyond."""
+    if choice.get("side_face_visible"):
+        return []
+    beyond = [c for c in choice.get("competing_edges", []) if c.get("long") and c.get("offset_px", 0) < 0]
+    if not beyond:
+        return []
+    g = min(abs(c["offset_px"]) for c in beyond)
+    return [f"a long straight edge {g:.1f} px beyond the chosen top edge, where the camera cannot see the side "
+            "face: the chosen edge may be texture on the top surface"]
 
 
 def doubt_from_budget(budget: dict, what: str) -> list:
