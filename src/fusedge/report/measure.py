@@ -54,10 +54,8 @@ def _flag(feature: dict) -> str:
 
 
 def _u_text(u, sigma) -> str:
-    """`u 1.20 um (fit 0.05 um)`: the combined standard uncertainty and the fit's statistical sigma."""
-    if u is None:
-        return f"fit sigma {1e3 * sigma:.2f} um"
-    return f"u {1e3 * u:.2f} um, fit sigma {1e3 * sigma:.2f} um"
+    """`+-1.20 um`: the combined standard uncertainty u (the fit's sigma where a result has no u)."""
+    return f"+-{1e3 * (sigma if u is None else u):.2f} um"
 
 
 def summary_text(result: dict, out_dir=None) -> str:
