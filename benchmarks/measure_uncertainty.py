@@ -178,7 +178,11 @@ def main(argv=None) -> int:
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
     head = machine_line()
     t0 = time.perf_counter()
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    raw = out.with_suffix(".json")
     rows = run_coverage(sizes, a.per_cell)
+    raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": None}, indent=1, default=float))
     dec = run_decisions(a.parts) if a.parts else None
     lines = ["# Uncertainty of measured features: coverage and decisions", "", head, "",
              f"Run time {time.perf_counter() - t0:.0f} s.", "",
@@ -212,10 +216,8 @@ def main(argv=None) -> int:
                          f"u {1e3 * w['u_mm']:.2f} um -> {w['status']}")
     text = "\n".join(lines) + "\n"
     print(text)
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"machine": head, "features": rows, "decisions": dec}, indent=1,
+    raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": dec}, indent=1,
                                                    default=float))
     return 0
 
