@@ -154,18 +154,27 @@ def run_decisions(n_parts: int) -> dict:
 
 
 def table(rows, group_key, lines):
-    lines += [f"| {group_key} | features | |error| <= 2 u | with the KCR sigma alone | median u um | "
-              "p95 |error| um | most dominant term |", "|---|---|---|---|---|---|---|"]
-    for g in sorted({str(r[group_key]) for r in rows}):
-        rr = [r for r in rows if str(r[group_key]) == g]
+    lines += [f"| {group_key} | ok features | ok: abs error <= 2 u | ok: with the KCR sigma alone | ok: median u um | "
+              "ok: p95 abs error um | doubtful | all verdicts: abs error <= 2 u | silently wrong | most dominant term |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for g in sorted({str(r[group_key]) for r in rows}, key=lambda v: (len(v), v)):
+        ra = [r for r in rows if str(r[group_key]) == g]
+        rr = [r for r in ra if r["verdict"] == "ok"]
         c, n = coverage(rr)
         cs, ns = coverage(rr, "sigma_mm")
+        ca, na = coverage(ra)
         doms = [r["dominant"] for r in rr if r["dominant"]]
         dom = max(set(doms), key=doms.count) if doms else "-"
-        lines.append(f"| {g} | {n} | {c}/{n} ({100 * c / max(n, 1):.1f} %) | {100 * cs / max(ns, 1):.1f} % | "
-                     f"{1e3 * np.median([r['u_mm'] for r in rr]):.2f} | "
-                     f"{1e3 * np.percentile(np.abs([r['err_mm'] for r in rr]), 95):.2f} | {dom} |")
+        med = f"{1e3 * np.median([r['u_mm'] for r in rr]):.2f}" if rr else "-"
+        p95 = f"{1e3 * np.percentile(np.abs([r['err_mm'] for r in rr]), 95):.2f}" if rr else "-"
+        lines.append(f"| {g} | {n} | {c}/{n} ({100 * c / max(n, 1):.1f} %) | {100 * cs / max(ns, 1):.1f} % | {med} | "
+                     f"{p95} | {na - n} | {ca}/{na} ({100 * ca / max(na, 1):.1f} %) | {silently_wrong(ra)} | {dom} |")
     lines.append("")
+
+
+def silently_wrong(rows) -> int:
+    """Features with verdict ok and |error| > 10 um (the measure benchmark's definition)."""
+    return sum(r["verdict"] == "ok" and abs(r["err_mm"]) > 0.010 for r in rows)
 
 
 def main(argv=None) -> int:
@@ -174,26 +183,41 @@ def main(argv=None) -> int:
     ap.add_argument("--parts", type=int, default=200, help="parts of the decision check (0: skip)")
     ap.add_argument("--sizes", default=",".join(f"{w}x{h}" for w, h in SIZES))
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "measure_uncertainty.md"))
+    ap.add_argument("--tables-only", action="store_true",
+                    help="rewrite the tables from the raw features of the last run (the .json beside --out)")
     a = ap.parse_args(argv)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
-    head = machine_line()
-    t0 = time.perf_counter()
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     raw = out.with_suffix(".json")
-    rows = run_coverage(sizes, a.per_cell)
-    raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": None}, indent=1, default=float))
-    dec = run_decisions(a.parts) if a.parts else None
+    if a.tables_only:
+        d = json.loads(raw.read_text())
+        head, rows, dec, run_s = d["machine"], d["features"], d["decisions"], d.get("run_s")
+        a.per_cell = d.get("per_cell", a.per_cell)
+    else:
+        head = machine_line()
+        t0 = time.perf_counter()
+        rows = run_coverage(sizes, a.per_cell)
+        raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": None}, indent=1, default=float))
+        dec = run_decisions(a.parts) if a.parts else None
+        run_s = time.perf_counter() - t0
     lines = ["# Uncertainty of measured features: coverage and decisions", "", head, "",
-             f"Run time {time.perf_counter() - t0:.0f} s.", "",
+             f"Run time {run_s:.0f} s." if run_s else "", "",
              "## Coverage: |error| <= 2 u (target >= 95 % of the features)", "",
              f"{a.per_cell} scenes per image size x set-up (table, void, back-lit), textures plain / fibre / shiny and "
-             "side faces visible / hidden in turn; every found hole diameter and hole-to-boundary CD, whatever its "
-             "verdict. 'KCR sigma alone': the same check with the fit's statistical sigma (the `sigma_*` keys).", ""]
-    c, n = coverage(rows)
-    cs, _ = coverage(rows, "sigma_mm")
-    lines += [f"All: {c}/{n} features ({100 * c / max(n, 1):.1f} %) within 2 u; with the KCR sigma alone "
-              f"{100 * cs / max(n, 1):.1f} %.", ""]
+             "side faces visible / hidden in turn; every found hole diameter and hole-to-boundary CD. The target "
+             "concerns the features the tool vouches for (verdict ok); a doubtful feature states that its value is "
+             "not trustworthy, and its coverage is shown for reference. 'KCR sigma alone': the same check with the "
+             "fit's statistical sigma (the `sigma_*` keys). Silently wrong: verdict ok, |error| > 10 um.", ""]
+    ok = [r for r in rows if r["verdict"] == "ok"]
+    c, n = coverage(ok)
+    cs, _ = coverage(ok, "sigma_mm")
+    ca, na = coverage(rows)
+    ratio = np.abs([r["err_mm"] / r["u_mm"] for r in ok]) if ok else np.zeros(1)
+    lines += [f"Verdict ok: {c}/{n} features ({100 * c / max(n, 1):.1f} %) within 2 u (with the KCR sigma alone "
+              f"{100 * cs / max(n, 1):.1f} %); |error| / u median {np.median(ratio):.2f}, p95 "
+              f"{np.percentile(ratio, 95):.2f}, max {ratio.max():.2f}. All verdicts: {ca}/{na} "
+              f"({100 * ca / max(na, 1):.1f} %); {na - n} doubtful. Silently wrong: {silently_wrong(rows)}.", ""]
     for key in ("size", "setup", "texture", "kind", "side_face"):
         table(rows, key, lines)
     if dec:
@@ -217,7 +241,8 @@ def main(argv=None) -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     out.write_text(text)
-    raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": dec}, indent=1,
+    raw.write_text(json.dumps({"machine": head, "features": rows, "decisions": dec, "run_s": run_s,
+                               "per_cell": a.per_cell}, indent=1,
                                                    default=float))
     return 0
 
