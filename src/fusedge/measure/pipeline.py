@@ -150,10 +150,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
         why.append("the rim lies at the border of the region of interest placed by the 3-D seed")
     ub = None
     if image is not None:
-        ub = unc.hole_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
-                             smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
-                             plane=plane, camera_height_mm=_camera_height(cam, frame),
-                             calibration_px=unc._calibration_px(cam), expected_noise_px=st["expected_edge_noise_px"])
+        ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane)
         why += unc.doubt_from_budget(ub["diameter"], "diameter")
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
@@ -187,10 +184,7 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
                        + ("" if strip is not None else "; the plate thickness is unknown"))
     ub = None
     if image is not None:
-        ub = unc.line_budget(image, f, ref.edges, ref.mm_per_px, ref.choice["competing_edges"],
-                             smoothing_px=cfg.smoothing_sigma_px, ab_mm=_edges_ab(cam, frame, ref.edges),
-                             plane=plane, camera_height_mm=_camera_height(cam, frame),
-                             calibration_px=unc._calibration_px(cam), expected_noise_px=st["expected_edge_noise_px"])
+        ub = unc.refined_budget(unc.line_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane)
         why += unc.doubt_from_budget(ub["offset"], "boundary") + unc.edge_choice_doubts(ref.choice)
     q["doubtful_because"] = why
     return Line(u_offset_mm=None if ub is None else ub["offset"]["u_mm"],
@@ -200,14 +194,6 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
                 sigma_angle_rad=f.sigma_angle_rad, length_mm=f.length, source=source,
                 edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, point_ab_mm=f.point, direction_ab=f.direction,
                 quality=q, verdict=_verdict(why))
-
-
-def _edges_ab(cam, frame, edges):
-    return frame.to_2d(cam.intersect_plane(edges.uv_px, frame.plane))
-
-
-def _camera_height(cam, frame) -> float:
-    return float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
 
 
 def _same_line(a: Line, b: Line, *, angle_deg: float = 1.0, offset_mm: float = 0.1) -> bool:

@@ -216,12 +216,22 @@ def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
             "calibration": "included" if calibration_px is not None else "not included (no rms_px in the calibration)"}
 
 
+def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane: dict | None) -> dict:
+    """``budget_fn`` (:func:`hole_budget` or :func:`line_budget`) of a refined feature (RefinedHole or
+    RefinedLine): its inlier edges back-projected onto the top plane, the camera's height above it."""
+    ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
+    height = float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
+    return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, ref.choice["competing_edges"], smoothing_px=smoothing_px,
+                     ab_mm=ab, plane=plane, camera_height_mm=height, calibration_px=_calibration_px(cam),
+                     expected_noise_px=ref.stats["expected_edge_noise_px"])
+
+
 def cd_budget(hole: dict, line: dict, distance_mm: float, along_mm: float) -> dict:
     """Budget of a hole-centre-to-line distance: the centre's and the line offset's terms (independent
     features, added in quadrature per term), the angle's lever arm and the plane's scale."""
     hc, lo = hole["center"], line["offset"]
     terms = {}
-    for k in set(hc["terms_mm"]) | set(lo["terms_mm"]):
+    for k in dict.fromkeys([*hc["terms_mm"], *lo["terms_mm"]]):  # ordered: the same JSON in every run
         terms[k] = float(np.hypot(hc["terms_mm"].get(k, 0.0), lo["terms_mm"].get(k, 0.0)))
     terms["angle_lever"] = float(abs(along_mm) * line["u_angle_rad"]) if np.isfinite(line["u_angle_rad"]) else 0.0
     terms["plane"] = float(abs(distance_mm) * line.get("plane_rel", 0.0))
