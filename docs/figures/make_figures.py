@@ -114,7 +114,8 @@ def fringe_figure(tmp: Path, out: Path) -> None:
 def laser_figure(tmp: Path, out: Path) -> None:
     import tifffile
 
-    fusedge("sim", "laser", "--out", tmp / "scan", "--views", 4, "--frames", 60, "--seed", 3)
+    # one view: a coarse multi-view scan is refused by the registration check (docs/reconstruct.md)
+    fusedge("sim", "laser", "--out", tmp / "scan", "--views", 1, "--frames", 100, "--seed", 3)
     fusedge("reconstruct", "laser", tmp / "scan", "--calib", tmp / "scan/laser.json", "--out", tmp / "lrec")
     height = tifffile.imread(tmp / "lrec/height.tiff")
     edges = cv2.imread(str(tmp / "lrec/edges.png"), cv2.IMREAD_GRAYSCALE)
