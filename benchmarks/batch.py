@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
+from fusedge.batch.task import part_status
 
 NOMINAL_MM, TOL_MM = 3.0, 0.02
 SMALL_NOMINAL_MM = 2.0
@@ -141,7 +142,7 @@ def throughput(root: Path, n_parts: int, size) -> dict:
     for p in parts:
         f = p["folder"]
         r = measure_files(f / "image.png", f / "cloud.ply", f / "calib.json", root / "seq" / p["part_id"], recipe=recipe)
-        seq_status[p["part_id"]] = "pass" if r["recipe"]["pass"] else "fail"
+        seq_status[p["part_id"]] = part_status(r)  # the batch's own rule (pass / fail / doubtful)
     seq_s = time.perf_counter() - tic
     two_s = two_processes(parts, root, recipe)
     tic = time.perf_counter()
@@ -218,7 +219,7 @@ def many(root: Path, n_parts: int) -> dict:
         f = q["folder"]
         res = measure_files(f / "image.png", f / "cloud.ply", f / "calib.json", recipe=recipe)
         values.append(res["recipe"]["holes"][0]["diameter_mm_measured"])
-        status.append("pass" if res["recipe"]["pass"] else "fail")
+        status.append(part_status(res))
     seq_s = time.perf_counter() - tic
     c = s["characteristics"][0]
     v = np.array(values)

@@ -175,6 +175,18 @@ def write_part_record(out_root, part: Part, body: dict, batch: dict, staging: Pa
     return record
 
 
+def part_status(result: dict) -> str:
+    """A finished job's part status: ``pass`` / ``fail`` / ``doubtful`` under a recipe (doubtful: not
+    passed and not proven out of tolerance, i.e. a doubtful or an indeterminate row and no failed
+    one), else ``measured``, or ``doubtful`` when the job's own verdict says so."""
+    if "recipe" in result:
+        rows = list(result["recipe"]["holes"]) + list(result["recipe"]["critical_dimensions"])
+        doubtful = (any(r.get("status") in ("doubtful", "indeterminate") for r in rows)
+                    and not any(r.get("status") == "fail" for r in rows))
+        return "pass" if result["recipe"]["pass"] else "doubtful" if doubtful else "fail"
+    return "doubtful" if result_verdict(result) == "doubtful" else "measured"
+
+
 def result_verdict(result: dict) -> str | None:
     """The verdict a fuse (``quality.verdict``) or reconstruct-laser (``verdict``) result carries."""
     q = result.get("quality")
@@ -271,14 +283,7 @@ def run_part(part: Part, out_root: str, recipe: str | None = None, recipe_sha256
     try:
         result = JOBS[part.kind](part, staging, recipe)
         body = {k: v for k, v in result.items() if k != "files"}
-        if part.kind == "measure" and "recipe" in result:
-            rows = list(result["recipe"]["holes"]) + list(result["recipe"]["critical_dimensions"])
-            # not passed and not proven out of tolerance: a doubtful or an indeterminate (within U of a limit) row
-            doubtful = (any(r.get("status") in ("doubtful", "indeterminate") for r in rows)
-                        and not any(r.get("status") == "fail" for r in rows))
-            status = "pass" if result["recipe"]["pass"] else "doubtful" if doubtful else "fail"
-        else:  # no tolerances: measured, or doubtful when the job's own verdict says so
-            status = "doubtful" if result_verdict(result) == "doubtful" else "measured"
+        status = part_status(result)
     except InputError as e:
         error = {"kind": "input", "message": str(e)}
     except (NothingFoundError, EstimationError) as e:
