@@ -46,6 +46,16 @@ def scene_setup(group: str, k: int) -> tuple[int, dict]:
     return base + k, kw
 
 
+def hole_found(truth_hole, holes):
+    """Index of the measured hole whose centre lies near the truth hole's (within a quarter of its
+    radius, at least 0.3 mm), or None."""
+    c = np.asarray(truth_hole["center_mm"], float)
+    dist = [np.linalg.norm(np.asarray(x.center_mm) - c) for x in holes]
+    if not dist or min(dist) > max(0.3, 0.25 * truth_hole["diameter_mm"] / 2):
+        return None
+    return int(np.argmin(dist))
+
+
 def line_found(truth_line, lines, frame_tol_mm=0.5, angle_tol_deg=2.0):
     """Index of the measured line near the truth line (angle and offset; errors are judged on the CDs), or None."""
     p = np.asarray(truth_line["point_mm"], float)
@@ -68,11 +78,9 @@ def score(scene, m) -> dict:
     j = line_found(tr["lines"][0], m.lines)
     out["line"] = j is not None
     for i, h in enumerate(tr["holes"]):
-        c = np.asarray(h["center_mm"], float)
-        dist = [np.linalg.norm(np.asarray(x.center_mm) - c) for x in m.holes]
-        if not dist or min(dist) > max(0.3, 0.25 * h["diameter_mm"] / 2):
+        k = hole_found(h, m.holes)
+        if k is None:
             continue
-        k = int(np.argmin(dist))
         out["holes"] += 1
         hk = m.holes[k]
         out["D"].append((hk.diameter_mm - h["diameter_mm"], hk.verdict))

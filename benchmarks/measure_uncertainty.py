@@ -33,6 +33,7 @@ from fusedge.measure.recipe import evaluate_recipe, parse_recipe
 from fusedge.sim.plate import simulate_plate
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
+from measure import hole_found  # benchmarks/measure.py: the same truth-to-found matching
 
 TEXTURES = ("plain", "fibre", "shiny")
 SETUPS = {"table": {"background": "table"}, "void": {"background": "void"}, "back-lit": {"backlight": True}}
@@ -55,11 +56,9 @@ def features(scene, m) -> list[dict]:
     tr = scene.truth
     out = []
     for i, th in enumerate(tr["holes"]):
-        c = np.asarray(th["center_mm"], float)
-        d = [np.linalg.norm(np.asarray(h.center_mm) - c) for h in m.holes]
-        if not d or min(d) > max(0.3, 0.25 * th["diameter_mm"] / 2):
+        k = hole_found(th, m.holes)
+        if k is None:
             continue
-        k = int(np.argmin(d))
         h = m.holes[k]
         out.append({"kind": "diameter", "err_mm": h.diameter_mm - th["diameter_mm"], "u_mm": h.u_diameter_mm,
                     "sigma_mm": h.sigma_diameter_mm, "verdict": h.verdict,

@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import socket
+import stat
 import time
 import traceback
 import uuid
@@ -58,7 +59,7 @@ def _folder_files(root: Path) -> list[tuple[str, os.stat_result]]:
         for name in filenames:
             p = Path(dirpath) / name
             st = p.stat()
-            if p.is_file():
+            if stat.S_ISREG(st.st_mode):
                 out.append((p.relative_to(root).as_posix(), st))
     return sorted(out)
 
@@ -90,7 +91,7 @@ def fingerprints(part: Part, stored: dict | None = None) -> dict:
         old = (stored or {}).get(what) or {}
         try:
             st = os.stat(path)
-            if os.path.isdir(path):
+            if stat.S_ISDIR(st.st_mode):
                 out[what] = _fingerprint_folder(path, old)
                 continue
         except OSError:

@@ -37,32 +37,33 @@ def projected_spacing_px(hit: np.ndarray, max_points: int = 20000) -> float:
     return float(np.median(d[:, 1]))
 
 
-def _isolated_spikes(zbuf: np.ndarray, hit: np.ndarray, n_mads: float, k: int = 8) -> np.ndarray:
-    """Hit pixels that are isolated outliers among their ``k`` nearest hit pixels (see ``spike_mads``)."""
+def _isolated_spikes(zbuf: np.ndarray, hit: np.ndarray, n_mads: float, k: int = 8) -> tuple[np.ndarray, float]:
+    """(hit pixels that are isolated outliers among their ``k`` nearest hit pixels (see ``spike_mads``),
+    the spacing of the hit pixels as :func:`projected_spacing_px` gives it, from the same neighbours)."""
     from scipy.spatial import cKDTree
 
+    none = np.zeros_like(hit)
     rr, cc = np.nonzero(hit)
     if len(rr) <= k:
-        return np.zeros_like(hit)
+        return none, projected_spacing_px(hit)
     xy = np.column_stack([cc, rr]).astype(np.float64)
     z = zbuf[rr, cc]
     dist, nb = cKDTree(xy).query(xy, k=k + 1)
+    spacing = float(np.median(dist[:, 1]))
     res = z - np.median(z[nb[:, 1:]], axis=1)
     mad = 1.4826 * float(np.median(np.abs(res - np.median(res))))
-    if not mad > 0:
-        return np.zeros_like(hit)
-    out = np.abs(res) > n_mads * mad
+    out = np.abs(res) > n_mads * mad if mad > 0 else np.zeros(len(res), bool)
     if not out.any():
-        return np.zeros_like(hit)
-    flagged = np.zeros_like(hit)
+        return none, spacing
+    flagged = none.copy()
     flagged[rr[out], cc[out]] = True
     # patches of the spacing's size: flagged neighbouring points (a line along a step) touch
-    size = max(1, int(np.ceil(np.median(dist[:, 1])))) + 1
+    size = max(1, int(np.ceil(spacing))) + 1
     lab, n = ndimage.label(ndimage.binary_dilation(flagged, np.ones((size, size), bool)), np.ones((3, 3), int))
     area = np.bincount(lab.ravel(), minlength=n + 1)
     small = area <= 2 * size * size  # one or two points; a depth step's mixed pixels make long lines
     small[0] = False
-    return flagged & small[lab]
+    return flagged & small[lab], spacing
 
 
 def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
@@ -130,15 +131,14 @@ def project_cloud_to_range(points_mm, camera: Camera, *, image_size=None,
             zbuf = np.where(cnt > 0, sm / cnt, np.inf)
     zbuf = zbuf.reshape(h, w)
     hit = np.isfinite(zbuf)
+    if spike_mads is not None:
+        spikes, spacing_px = _isolated_spikes(zbuf, hit, spike_mads)
+        hit &= ~spikes
+        zbuf[spikes] = np.inf
+    else:
+        spacing_px = projected_spacing_px(hit)
     dist, idx = ndimage.distance_transform_edt(~hit, return_indices=True)
     filled = zbuf[tuple(idx)]
-    if spike_mads is not None:
-        spikes = _isolated_spikes(zbuf, hit, spike_mads)
-        if spikes.any():
-            hit &= ~spikes
-            zbuf[spikes] = np.inf
-            dist, idx = ndimage.distance_transform_edt(~hit, return_indices=True)
-            filled = zbuf[tuple(idx)]
-    valid = dist <= max(float(support_px), projected_spacing_px(hit) + 1.0)
+    valid = dist <= max(float(support_px), spacing_px + 1.0)
     out = np.where(valid, filled, np.nan)
     return out, valid

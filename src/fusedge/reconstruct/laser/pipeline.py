@@ -348,7 +348,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
         "cloud": {"n_points": int(len(merged.points_mm)), "n_overlap_merged": int(merged.n_overlap),
                   "merge_radius_mm": merge_radius_mm,
                   "residual_mm": {"property": "residual_mm of cloud.ply: height minus the height map's",
-                                  "median_abs": _nan_stat(np.median, np.abs(residual)),
+                                  "median_abs": med_res,
                                   "p95_abs": _nan_stat(lambda a: np.percentile(a, 95), np.abs(residual)),
                                   "n_unknown": int(np.isnan(residual).sum())}},
         "height_map": {"origin_xy_mm": hm.origin_xy_mm, "pitch_mm": hm.pitch_mm,
