@@ -31,7 +31,8 @@ def test_import_fusedge_is_cheap():
 
 
 def test_measuring_path_keeps_plotting_and_meshing_libraries_out(tmp_path):
-    """`fusedge measure` (the CLI's measure job, overlay included) imports no matplotlib, scikit-image, trimesh."""
+    """`fusedge measure` (the CLI's measure job, overlay and exports included, no recipe) imports no
+    matplotlib, scikit-image, trimesh or SciPy (each costs more than the measurement)."""
     from fusedge.sim.plate import simulate_plate, write_plate_scene
 
     write_plate_scene(simulate_plate(3, texture="plain", image_size=(400, 300)), tmp_path / "s")
@@ -39,7 +40,7 @@ def test_measuring_path_keeps_plotting_and_meshing_libraries_out(tmp_path):
     code = ("import sys; from fusedge.cli.app import run; "
             f"rc = run(['measure', '--image', r'{s / 'image.png'}', '--cloud', r'{s / 'cloud.ply'}', "
             f"'--calib', r'{s / 'calib.json'}', '--out', r'{tmp_path / 'o'}']); "
-            "print(rc, ','.join(m for m in ('matplotlib', 'skimage', 'trimesh') if m in sys.modules))")
+            "print(rc, ','.join(m for m in ('matplotlib', 'skimage', 'trimesh', 'scipy') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "0", out
 

@@ -62,6 +62,15 @@ def test_colour_png_to_grey_in_native_dtype(tmp_path, rng, dtype, channels):
         assert grey.max() > 255  # really 16-bit values, not rescaled to 8 bit
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_fast_png_is_lossless(tmp_path, rng, dtype):
+    """``fast_png`` (the overlay's zlib level 1, up filter) keeps every value of an RGB image (OpenCV's reader)."""
+    rgb = rng.integers(0, np.iinfo(dtype).max, size=(31, 40, 3), endpoint=True).astype(dtype)
+    rgb[5:20, 3:30] = rgb[5, 3]  # flat areas, where the filter and the run-length coding act
+    write_image(tmp_path / "f.png", rgb, fast_png=True)
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)[..., ::-1], rgb)
+
+
 def test_rgb_tiff_channel_order_agrees_with_png(tmp_path, rng):
     rgb = rng.integers(0, 255, size=(9, 11, 3), endpoint=True).astype(np.uint8)
     rgb[..., 0] = 255  # strongly red: a swapped R/B would move grey by ~0.185 * 255

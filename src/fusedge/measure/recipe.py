@@ -51,7 +51,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from fusedge.errors import InputError
 
@@ -361,6 +360,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     rule = {**DEFAULT_DECISION, **recipe.decision}
     assign = {}
     if recipe.holes and measured:
+        from scipy.optimize import linear_sum_assignment  # (imported only with a recipe: 0.3 s)
+
         cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
         ri, mi = linear_sum_assignment(cost)
         assign = {int(a): int(b) for a, b in zip(ri, mi)}

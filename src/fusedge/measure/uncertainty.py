@@ -35,8 +35,9 @@ coefficients were calibrated on benchmarks/measure_uncertainty.py (simulated cap
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import numpy as np
-from scipy.special import erfinv
 
 K_COVERAGE = 2.0
 EDGE_BIAS_PX = 0.02          # residual per-edge bias of the sub-pixel detector (calibrated)
@@ -88,7 +89,7 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     r = np.median(g[ok] / h[ok])
     if not 0 < 2 * r < 1:
         return None
-    S = float(1.0 / (np.sqrt(2.0) * erfinv(2 * r)))
+    S = 1.0 / NormalDist().inv_cdf(0.5 + float(r))  # 1 / (sqrt 2 erfinv(2 r)), without SciPy's import
     return float(max(S, smoothing_px)) if np.isfinite(S) else None
 
 

@@ -36,7 +36,7 @@ def write_measure_outputs(out_dir: str | os.PathLike, result: dict, m, image, ca
 
         tic = time.perf_counter()
         ov = draw_overlay(image, m, camera, m.plane["normal"], m.plane["d_mm"])
-        files["overlay"] = write_image(out / "overlay.png", ov[:, :, ::-1])  # BGR -> RGB
+        files["overlay"] = write_image(out / "overlay.png", ov[:, :, ::-1], fast_png=True)  # BGR -> RGB
         result["timing_ms"]["overlay"] = 1e3 * (time.perf_counter() - tic)
     from fusedge.report.exports import write_measure_exports
 
