@@ -42,9 +42,9 @@ def label(mask: np.ndarray, *, connectivity: int = 8) -> Labels:
         # Renumber by the raster position of each component's first cell (OpenCV's numbering depends
         # on its algorithm and threads).
         flat = lab.ravel()
-        fg = np.flatnonzero(flat)
+        fg = np.flatnonzero(flat)[::-1]
         first = np.full(n1, flat.size, np.intp)
-        np.minimum.at(first, flat[fg], fg)
+        first[flat[fg]] = fg  # repeated labels: the last assignment (the first cell in raster order) stays
         order = np.argsort(first[1:], kind="stable") + 1  # old labels in raster order
         if np.any(order != np.arange(1, n1)):
             new = np.empty(n1, np.int32)
@@ -53,8 +53,7 @@ def label(mask: np.ndarray, *, connectivity: int = 8) -> Labels:
             lab = new[lab]
             stats = stats[np.r_[0, order]]
     area = stats[:, cv2.CC_STAT_AREA].astype(np.intp)
-    slices = [(slice(int(t), int(t + h)), slice(int(le), int(le + w)))
-              for le, t, w, h in stats[1:, :4]]
+    slices = [(slice(t, t + h), slice(le, le + w)) for le, t, w, h in stats[1:, :4].tolist()]
     return Labels(lab=lab, n=n, area=area, slices=slices)
 
 

@@ -92,7 +92,12 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
         area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
         half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
         for _ in range(60):
-            win = np.flatnonzero((x >= cx - half) & (x <= cx + half) & (y >= cy - half) & (y <= cy + half))
+            # The x band first (a few % of the cloud), then y on the band only: the same window.
+            band = x >= cx - half
+            band &= x <= cx + half
+            win = np.flatnonzero(band)
+            yw = y[win]
+            win = win[(yw >= cy - half) & (yw <= cy + half)]
             if len(win) >= sample:
                 break
             half *= 1.5
