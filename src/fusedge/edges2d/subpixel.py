@@ -85,44 +85,44 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
 
 def _subpixel_points(xs, ys, gx, gy, mag):
     """Sub-pixel positions (crop coordinates), unit normals and peak magnitudes of edge pixels."""
-    g = np.column_stack([gx[ys, xs], gy[ys, xs]]).astype(np.float64)
-    m0 = mag[ys, xs].astype(np.float64)
-    n = g / np.maximum(m0, 1e-12)[:, None]
     h, w = mag.shape
     inside = (xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1)
-    xs, ys, n, m0 = xs[inside], ys[inside], n[inside], m0[inside]
+    xs, ys = xs[inside], ys[inside]
+    m0 = mag[ys, xs].astype(np.float64)
+    n = np.column_stack([gx[ys, xs], gy[ys, xs]]).astype(np.float64)
+    n /= np.maximum(m0, 1e-12)[:, None]
     uv = np.full((len(xs), 2), np.nan)
     peak = m0.copy()
     # Along the pixel axis closer to the gradient (then the other one): a parabola through the
     # magnitude of the pixel and its two axis neighbours. Along any line crossing a straight blurred
     # step the magnitude peaks exactly on the step, and no interpolation between pixels is needed.
-    horizontal_first = np.abs(n[:, 0]) >= np.abs(n[:, 1])
-    for axis_first in (True, False):
-        for use_x in (True, False):
-            todo = np.isnan(uv[:, 0]) & (horizontal_first == (use_x if axis_first else not use_x))
-            if not todo.any():
-                continue
-            x, y = xs[todo], ys[todo]
-            if use_x:
-                mm, mp = mag[y, x - 1].astype(np.float64), mag[y, x + 1].astype(np.float64)
-            else:
-                mm, mp = mag[y - 1, x].astype(np.float64), mag[y + 1, x].astype(np.float64)
-            c = m0[todo]
-            ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
-            # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
-            # step (no phase bias), where a parabola on the magnitude itself is off by up to 0.02 px.
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lm, l0, lp = np.log(mm), np.log(c), np.log(mp)
-                den = lm - 2 * l0 + lp
-                off = 0.5 * (lm - lp) / den
-            ok &= den < 0
-            ok &= np.abs(off) <= 0.5
-            idx = np.flatnonzero(todo)[ok]
-            if use_x:
-                uv[idx] = np.column_stack([x[ok] + off[ok], y[ok]])
-            else:
-                uv[idx] = np.column_stack([x[ok], y[ok] + off[ok]])
-            peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * off[ok]
+    along_x = np.abs(n[:, 0]) >= np.abs(n[:, 1])
+    todo = np.arange(len(xs))
+    for attempt in range(2):
+        if len(todo) == 0:
+            break
+        x, y, ax = xs[todo], ys[todo], along_x[todo]
+        if attempt:
+            ax = ~ax  # the points the first axis could not place: the other axis
+        sx, sy = ax.astype(np.intp), (~ax).astype(np.intp)
+        mm = mag[y - sy, x - sx].astype(np.float64)
+        mp = mag[y + sy, x + sx].astype(np.float64)
+        c = m0[todo]
+        ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
+        # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
+        # step (no phase bias), where a parabola on the magnitude itself is off by up to 0.02 px.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lm, l0, lp = np.log(mm), np.log(c), np.log(mp)
+            den = lm - 2 * l0 + lp
+            off = 0.5 * (lm - lp) / den
+        ok &= den < 0
+        ok &= np.abs(off) <= 0.5
+        idx = todo[ok]
+        o, axo = off[ok], ax[ok]
+        uv[idx, 0] = np.where(axo, x[ok] + o, x[ok])
+        uv[idx, 1] = np.where(axo, y[ok], y[ok] + o)
+        peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
+        todo = todo[~ok]
     ok = np.isfinite(uv[:, 0])
     return uv[ok], n[ok], peak[ok], ys[ok], xs[ok]
 

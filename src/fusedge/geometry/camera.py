@@ -8,6 +8,7 @@ pixels ``uv = K @ [x_d, 1]``. Pixel centres are at integer coordinates (OpenCV).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -102,12 +103,13 @@ class Camera:
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist != 0))
 
-    @property
+    @cached_property
     def max_radius_normalized(self) -> float:
         """Largest ideal normalised radius where the radial distortion is still monotonic.
 
         Beyond it OpenCV's polynomial folds back (points far outside the view land inside the image);
-        :meth:`project` returns NaN there.
+        :meth:`project` returns NaN there. Computed once per camera (a 40 k-sample scan: every
+        projection asks for it).
         """
         k1, k2, _, _, k3 = self.dist
         r = np.linspace(0.0, 4.0, 40001)

@@ -440,10 +440,11 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     dx = P[None, :, 0] - cen[:, :1]
     dy = P[None, :, 1] - cen[:, 1:]
     hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    sec = (np.floor((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+    rows, cols = np.nonzero(hit)
+    # The sector of the hits only (the angle of every point and thickness is the costly part).
+    sec = (np.floor((np.arctan2(dy[rows, cols], dx[rows, cols]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
     occ = np.zeros((len(T), n_sec), bool)
-    rows = np.broadcast_to(np.arange(len(T))[:, None], hit.shape)
-    occ[rows[hit], sec[hit]] = True
+    occ[rows, sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
