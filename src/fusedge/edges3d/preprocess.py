@@ -76,10 +76,15 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
     whole cloud, no scipy.spatial on the measuring path).
     """
     P = np.asarray(points_mm, float)
-    n = len(P)
+    return _pitch_of_xy(P[:, 0], P[:, 1], sample=sample)
+
+
+def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
+    """:func:`estimate_pitch_mm` of the points' (N,) x and y (contiguous copies are several times
+    faster to compare than the columns of an (N, 3) array)."""
+    n = len(x)
     if n < 10:
         raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {n}")
-    x, y = P[:, 0], P[:, 1]  # strided views: 1-D operations on them are fast, axis reductions are not
     if n > sample:
         st = max(1, n // 10000)
         xs, ys = x[::st], y[::st]
@@ -138,11 +143,13 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     P = np.asarray(points_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
         raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
-    p = estimate_pitch_mm(P) if pitch_mm is None else float(pitch_mm)
+    # Column by column, on contiguous copies: on an (N, 3) array, reductions, comparisons and
+    # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
+    # indices each read the columns.
+    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    p = _pitch_of_xy(x, y) if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
-    # Column by column: on an (N, 3) array, reductions and arithmetic along the short axis are slow.
-    x, y = P[:, 0], P[:, 1]
     lo = np.array([x.min(), y.min()])
     ix, iy = (_cell_index(c, o, p) for c, o in ((x, lo[0]), (y, lo[1])))
     w, h = int(ix.max()) + 1, int(iy.max()) + 1
