@@ -356,17 +356,13 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         comp_g = label(gaps, connectivity=8)
         lab_g, n_g = comp_g.lab, comp_g.n
         if n_g:
-            touch = np.unique(lab_g[dilate(other, square=True) & gaps])
-            # A gap that reaches the end of the data is the outside of the part (nothing behind it
-            # returns points: a void, a dark table), not a hole in its surface.
-            edge = np.zeros(gaps.shape, bool)
-            edge[[0, -1], :] = True
-            edge[:, [0, -1]] = True
-            outside = np.unique(lab_g[edge & gaps])
             fill = np.ones(n_g + 1, bool)
             fill[0] = False
-            fill[touch] = False
-            fill[outside] = False
+            fill[lab_g[dilate(other, square=True) & gaps]] = False  # (marks: no sort as np.unique)
+            # A gap that reaches the end of the data is the outside of the part (nothing behind it
+            # returns points: a void, a dark table), not a hole in its surface.
+            for border in (lab_g[0], lab_g[-1], lab_g[:, 0], lab_g[:, -1]):
+                fill[border] = False
             if keep_round_gaps_mm:
                 # A round gap as large as a hole may be a through-hole with no floor in the data
                 # (nothing behind it returns points): left open, the 2-D image judges it.
