@@ -85,7 +85,8 @@ def test_registration_check_measures_a_known_error(deg_err, t_err, verified):
     E = _planar(deg_err, t_err)
     T = E @ T_true
     centre = T0[:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + T0[:2, 2]
-    c = registration_check(F0, F1, _as4(T), centre_xy=centre)
+    # the synthetic ends have no systematic error: the statistical part alone
+    c = registration_check(F0, F1, _as4(T), centre_xy=centre, systematic_mm=0.0)
     assert c["n_lines"] >= 2 and c["n_circles"] == 1
     # view 0's rims minus the registered view's: the error's rotation with the opposite sign
     assert c["rotation_deg"] == pytest.approx(-deg_err, abs=max(3 * c["rotation_sigma_deg"], 0.01))
@@ -105,3 +106,25 @@ def test_too_few_rims_are_not_verified():
     F1 = rim_features(P[keep], f[keep], (0.0, 1.0))
     c = registration_check(F0, F1, np.eye(4))
     assert c["n_circles"] == 0 and c["bound_mm"] is None
+
+
+def test_the_systematic_term_widens_the_rotation_sigma_as_stated():
+    # per matched pair of rims, (2 s / L)^2 for each rim joins the fit's variance: with s = 0.05 mm
+    # on these 50-70 mm rims the rotation's sigma must grow to the value that formula gives
+    T0, T1 = _planar(28.0, (-25.0, -20.0)), _planar(28.0 + 87.0, (30.0, -35.0))
+    F0 = rim_features(*_scan(T0, seed=1), (0.0, 1.0))
+    F1 = rim_features(*_scan(T1, seed=2), (0.0, 1.0))
+    T = _as4(T0 @ np.linalg.inv(T1))
+    c0 = registration_check(F0, F1, T, systematic_mm=0.0)
+    c1 = registration_check(F0, F1, T, systematic_mm=0.05)
+    assert c1["rotation_deg"] == pytest.approx(c0["rotation_deg"], abs=0.01)
+    long0 = [ln["length_mm"] for ln in F0.lines if ln["length_mm"] >= 40]
+    long1 = [ln["length_mm"] for ln in F1.lines if ln["length_mm"] >= 40]
+    # the systematic variances of one pair lie between these; with n pairs the internal sigma
+    # lies between sqrt(v_min / n) and sqrt(v_stat + v_max / n), v_stat bounded by c0's sigma
+    v_min = (0.1 / max(long0)) ** 2 + (0.1 / max(long1)) ** 2
+    v_max = (0.1 / min(long0)) ** 2 + (0.1 / min(long1)) ** 2
+    n = c1["n_lines"]
+    sd0, sd1 = np.radians(c0["rotation_sigma_deg"]), np.radians(c1["rotation_sigma_deg"])
+    assert n >= 2
+    assert np.sqrt(v_min / n) <= sd1 <= np.sqrt(sd0 ** 2 + v_max / n)

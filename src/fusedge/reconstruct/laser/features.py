@@ -195,13 +195,17 @@ def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
 
 def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
                        max_angle_deg: float = 1.5, max_offset_mm: float = 1.0, min_overlap_mm: float = 15.0,
-                       min_line_mm: float = 40.0, max_centre_mm: float = 1.5, min_lines: int = 2) -> dict:
+                       min_line_mm: float = 40.0, max_centre_mm: float = 1.5, min_lines: int = 2,
+                       systematic_mm: float = 0.03) -> dict:
     """What view 0's rim features say about the registration ``T_k`` of view k (into view 0's frame).
 
     Rotation: the angle between the matched straight rims (within ``max_angle_deg`` and
     ``max_offset_mm`` of each other, overlapping by ``min_overlap_mm``, both at least
-    ``min_line_mm`` long), weighted by each pair's direction variance (``rms^2 12 / (n L^2)`` per
-    line); its standard deviation the larger of that and the matches' scatter; at least
+    ``min_line_mm`` long), weighted by each pair's direction variance: per line its fit's
+    ``rms^2 12 / (n L^2)`` plus a systematic ``(2 systematic_mm / L)^2`` -- the ends of one rim
+    share errors that do not average out over its ends (the stripe's width, blur, saturation,
+    the sub-pixel peak's bias all move the ends of a rim together, by different amounts along it);
+    its standard deviation the larger of that and the matches' scatter; at least
     ``min_lines`` matches, else not verified. Translation: the offset between the matched circle
     centres (within ``max_centre_mm``, radii within 1 mm) with the standard deviation of the two
     centres (``rms / sqrt(n / 2)`` each), moved to ``centre_xy`` with the rotation's bound.
@@ -239,6 +243,7 @@ def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, cen
             if abs(float((b["point_xy_mm"] - a["point_xy_mm"]) @ na)) > max_offset_mm:
                 continue
             v = 12.0 * (a["rms_mm"] ** 2 / (a["n"] * a["length_mm"] ** 2) + b["rms_mm"] ** 2 / (b["n"] * b["length_mm"] ** 2))
+            v += (2 * systematic_mm / a["length_mm"]) ** 2 + (2 * systematic_mm / b["length_mm"]) ** 2
             if best is None or v < best[1]:
                 best = (ang, v)
         if best is not None:

@@ -23,6 +23,10 @@ from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
 
 ICP_METHODS = ("point_to_point", "point_to_plane")
+#: Iterations of one ECC level: the warp settles in a few; on some views the finest level creeps by
+#: less than 1e-4 px per iteration up to any cap (measured: capped at 30, the poses of 7 benchmark
+#: scans agree with 200 to 1e-4 deg / 1e-4 mm, and one view took 8.8 s of 9.4 s at 200).
+ECC_MAX_ITER = 30
 REFINE_METHODS = ("none",) + ICP_METHODS
 
 
@@ -312,7 +316,7 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     the nearest measured height (a morphological closing, which does not grow the outline); off
     the object the platform (0) is known; holes enclosed by the object (laser or camera shadows in
     pockets) are unknown and masked out."""
-    from scipy import ndimage
+    import cv2
 
     h, w = shape
     ij = np.rint((points_mm[:, :2] - origin) / pitch).astype(np.int64)
@@ -325,18 +329,31 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
         return np.zeros((h, w), dtype=np.float32), np.ones((h, w), dtype=np.uint8)
     r = max(1, int(np.ceil(fill_mm / pitch / 2)))
     yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-    disk = xx * xx + yy * yy <= r * r
-    closed = ndimage.binary_closing(occ, structure=disk, border_value=0)
-    holes = ndimage.binary_fill_holes(closed) & ~closed
-    _, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
-    out = np.where(closed, img[tuple(idx)], 0.0)
+    disk = (xx * xx + yy * yy <= r * r).astype(np.uint8)
+    # closing (OpenCV: the same result as scipy.ndimage.binary_closing with border 0, ~20x faster)
+    closed = cv2.morphologyEx(occ.astype(np.uint8), cv2.MORPH_CLOSE, disk, borderType=cv2.BORDER_CONSTANT,
+                              borderValue=0)
+    # holes: what a flood from the border does not reach
+    reach = np.pad(closed, 1)
+    cv2.floodFill(reach, None, (0, 0), 2)
+    holes = reach[1:-1, 1:-1] == 0
+    closed = closed.astype(bool)
+    z = img[occ]
+    if z.min() == z.max():  # one height (the top face): the nearest measured height is that one
+        out = np.where(closed, z[0], 0.0)
+    else:
+        from scipy import ndimage
+
+        _, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
+        out = np.where(closed, img[tuple(idx)], 0.0)
     return out.astype(np.float32), (~holes).astype(np.uint8)
 
 
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
                         top_band_mm: float | None = 1.5, source_scan_step=None,
-                        target_scan_step=None, source_frames=None, target_frames=None) -> np.ndarray:
+                        target_scan_step=None, source_frames=None, target_frames=None,
+                        target_cache: dict | None = None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
 
@@ -361,6 +378,8 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         cells the model cannot tell are left out, and the gaps it can only guess are left out of
         the rotation and used for a last translation-only step.  Without them each stripe is
         spread over one scan step.
+    target_cache : dict, optional
+        Holds the target's top-face samples between calls (the same target for every view).
 
     Returns
     -------
@@ -397,7 +416,12 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         return Q, unknown, guessed
 
     Sx, unk_s, gue_s = top(S, source_frames, source_scan_step, T)
-    D, unk_d, gue_d = top(D, target_frames, target_scan_step, np.eye(4))
+    if target_cache is not None and "top" in target_cache:
+        D, unk_d, gue_d = target_cache["top"]
+    else:
+        D, unk_d, gue_d = top(D, target_frames, target_scan_step, np.eye(4))
+        if target_cache is not None:
+            target_cache["top"] = (D, unk_d, gue_d)
 
     def mask_out(m, g, lo, pitch, shape):
         if len(g):
@@ -417,7 +441,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             mask_out(m, g, lo, pitch, shape)
         Wpx = W[:2].copy()
         Wpx[:, 2] /= pitch
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 200, 1e-7)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_MAX_ITER, 1e-7)
         try:
             _, Wpx = cv2.findTransformECCWithMask(tmpl, inp, m_t, m_i, Wpx.astype(np.float32),
                                                   cv2.MOTION_EUCLIDEAN, crit, 3)
@@ -532,6 +556,7 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         raise ShapeError("method='none' needs planar_prealign=True")
     normals = estimate_normals(target) if method == "point_to_plane" else None
     out = [ViewRegistration(np.eye(4), np.eye(4), c0, None)]
+    target_cache: dict = {}  # view 0's top face, modelled once for all views
     for k in range(1, len(V)):
         rot, Tr = rotate_nominal(V[k], nominal_deg[k] - nominal_deg[0])
         ck = left_bottom_corner(rot, z_threshold_mm=corner_threshold_mm)
@@ -544,7 +569,8 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
             ss = scan_steps or [None] * len(V)
             fi = frame_ids or [None] * len(V)
             init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
-                                       target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0])
+                                       target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0],
+                                       target_cache=target_cache)
             gate = icp_max_dist_mm
         if method == "none":
             out.append(ViewRegistration(init, T_coarse, ck, None))
