@@ -199,3 +199,40 @@ def test_registration_rms_measures_the_misfit_not_the_sampling(rng):
     # the curved surface add a little: 0.01-0.04 mm
     assert 0.005 < rms0 < 0.04 and ov0 > 0.9, (rms0, ov0)
     assert abs(rms1 - np.hypot(0.2, rms0)) < 0.02, rms1
+
+
+@pytest.mark.parametrize("one_height", [True, False])
+@pytest.mark.parametrize("pitch", [2.0, 0.25])
+def test_height_image_matches_scipy_morphology(pitch, one_height):
+    # The height image (OpenCV closing and flood fill) against scipy.ndimage's binary_closing
+    # (border 0), binary_fill_holes and the nearest measured height (distance_transform_edt) as the
+    # oracle, on stripes every 0.7 mm over a face with a round hole: identical images and masks.
+    from scipy import ndimage
+
+    from fusedge.reconstruct.laser.registration import _height_image
+
+    rng = np.random.default_rng(3)
+    pts = []
+    for y in np.arange(-30, 30, 0.7):
+        x = np.arange(-30, 30, 0.1)
+        keep = np.hypot(x - 8, y - 5) > 9
+        z = np.ones(keep.sum()) if one_height else rng.uniform(0, 3, keep.sum())
+        pts.append(np.column_stack([x[keep], np.full(keep.sum(), y), z]))
+    P = np.vstack(pts)
+    lo, shape = np.array([-50.0, -50.0]), (int(100 / pitch) + 1, int(100 / pitch) + 3)
+    img, mask = _height_image(P, lo, pitch, shape)
+
+    h, w = shape
+    ij = np.rint((P[:, :2] - lo) / pitch).astype(np.int64)
+    ref = np.full(h * w, -np.inf)
+    np.maximum.at(ref, ij[:, 1] * w + ij[:, 0], P[:, 2])
+    ref = ref.reshape(h, w)
+    occ = np.isfinite(ref)
+    r = max(1, int(np.ceil(3.0 / pitch / 2)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    closed = ndimage.binary_closing(occ, structure=xx * xx + yy * yy <= r * r, border_value=0)
+    holes = ndimage.binary_fill_holes(closed) & ~closed
+    _, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
+    assert holes.sum() > 0.5 * np.pi * 9 ** 2 / pitch ** 2  # the hole is there to be found
+    np.testing.assert_array_equal(mask, (~holes).astype(np.uint8))
+    np.testing.assert_array_equal(img, np.where(closed, ref[tuple(idx)], 0.0).astype(np.float32))
