@@ -23,10 +23,32 @@ from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
 
 ICP_METHODS = ("point_to_point", "point_to_plane")
-#: Iterations of one ECC level: the warp settles in a few; on some views the finest level creeps by
-#: less than 1e-4 px per iteration up to any cap (measured: capped at 30, the poses of 7 benchmark
-#: scans agree with 200 to 1e-4 deg / 1e-4 mm, and one view took 8.8 s of 9.4 s at 200).
-ECC_MAX_ITER = 30
+#: ECC runs in chunks of this many iterations and stops when a chunk moves the warp by less than
+#: ``ECC_SETTLED_PX`` (at most ``ECC_MAX_ITER`` in all): on some views the finest level creeps by
+#: less than 1e-4 px per iteration up to any cap, which an epsilon on the increment does not stop
+#: (measured: one view 8.8 s of a scan's 9.4 s in ECC at 200 iterations; in chunks the poses of
+#: 7 benchmark scans agree with 200 iterations to 1e-4 deg / 1e-4 mm).
+ECC_CHUNK = 10
+ECC_SETTLED_PX = 0.01
+ECC_MAX_ITER = 200
+
+
+def _ecc(template, image, mask_t, mask_i, warp, motion):
+    """``cv2.findTransformECCWithMask`` (Gaussian 3) in chunks of ``ECC_CHUNK`` iterations until
+    the warp settles (see ``ECC_SETTLED_PX``): the 2x3 float32 warp."""
+    import cv2
+
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_CHUNK, 1e-7)
+    W = np.asarray(warp, dtype=np.float32)
+    h, w = template.shape
+    corners = np.array([[0, 0, 1], [w, 0, 1], [0, h, 1], [w, h, 1]], dtype=np.float64)
+    for _ in range(max(1, ECC_MAX_ITER // ECC_CHUNK)):
+        _, W1 = cv2.findTransformECCWithMask(template, image, mask_t, mask_i, W.copy(), motion, crit, 3)
+        moved = float(np.abs(corners @ (W1.astype(np.float64) - W.astype(np.float64)).T).max())
+        W = W1
+        if moved < ECC_SETTLED_PX:
+            break
+    return W
 REFINE_METHODS = ("none",) + ICP_METHODS
 
 
@@ -441,10 +463,8 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
             mask_out(m, g, lo, pitch, shape)
         Wpx = W[:2].copy()
         Wpx[:, 2] /= pitch
-        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_MAX_ITER, 1e-7)
         try:
-            _, Wpx = cv2.findTransformECCWithMask(tmpl, inp, m_t, m_i, Wpx.astype(np.float32),
-                                                  cv2.MOTION_EUCLIDEAN, crit, 3)
+            Wpx = _ecc(tmpl, inp, m_t, m_i, Wpx, cv2.MOTION_EUCLIDEAN)
         except cv2.error as e:
             why = " ".join((getattr(e, "err", None) or str(e)).split())  # one line
             raise EstimationError(f"planar pre-alignment of the height images failed at {pitch:g} mm: {why}") from None
@@ -468,7 +488,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         try:
             Rinv = np.linalg.inv(W[:2, :2].astype(np.float64))
             Wt[:, 2] = (Rinv @ W[:2, 2].astype(np.float64)) / pitch
-            _, Wt = cv2.findTransformECCWithMask(tmpl, inp_r, m_t, m_ir, Wt, cv2.MOTION_TRANSLATION, crit, 3)
+            Wt = _ecc(tmpl, inp_r, m_t, m_ir, Wt, cv2.MOTION_TRANSLATION)
             W[:2, 2] = (W[:2, :2].astype(np.float64) @ (Wt[:, 2].astype(np.float64) * pitch)).astype(np.float32)
         except (cv2.error, np.linalg.LinAlgError):
             pass  # keep the translation found with the rotation
