@@ -128,3 +128,28 @@ def test_the_systematic_term_widens_the_rotation_sigma_as_stated():
     sd0, sd1 = np.radians(c0["rotation_sigma_deg"]), np.radians(c1["rotation_sigma_deg"])
     assert n >= 2
     assert np.sqrt(v_min / n) <= sd1 <= np.sqrt(sd0 ** 2 + v_max / n)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ransac_line_agrees_with_skimage(seed):
+    # a rim of 60 ends (0.02 mm noise), a shorter one of 25 and 150 scattered ends: the vectorised
+    # RANSAC and skimage.measure.ransac (LineModelND) both return the long rim's ends, all of them
+    from skimage.measure import LineModelND, ransac
+
+    from fusedge.reconstruct.laser.features import ransac_line
+
+    rng = np.random.default_rng(seed)
+    t1 = rng.uniform(-40, 40, 60)
+    l1 = np.column_stack([t1, 0.3 * t1 + 5]) + rng.normal(0, 0.02, (60, 2))
+    t2 = rng.uniform(-15, 15, 25)
+    l2 = np.column_stack([t2 + 10, -2 * t2 - 20]) + rng.normal(0, 0.02, (25, 2))
+    far = rng.uniform(-50, 50, (150, 2))
+    far = far[np.abs(far[:, 1] - 0.3 * far[:, 0] - 5) / np.hypot(1, 0.3) > 0.3]
+    P = np.vstack([l1, l2, far])
+    truth = np.zeros(len(P), bool)
+    truth[:60] = True
+    ours = ransac_line(P, 0.12, trials=150, rng=seed)
+    _, theirs = ransac(P, LineModelND, min_samples=2, residual_threshold=0.12, max_trials=150,
+                       rng=np.random.default_rng(seed))
+    np.testing.assert_array_equal(ours, truth)
+    np.testing.assert_array_equal(theirs, truth)

@@ -10,8 +10,8 @@ a registration:
 
 * :func:`stripe_ends` -- the ends of the top-face segments of every stripe;
 * :func:`rim_features` -- circles (bores, round pockets: least-squares circle,
-  ``skimage.measure.CircleModel``) and straight rims (RANSAC lines, ``skimage.measure.ransac``)
-  fitted to the ends;
+  ``skimage.measure.CircleModel``) and straight rims (RANSAC lines, :func:`ransac_line`, tested
+  against ``skimage.measure.ransac``) fitted to the ends;
 * :func:`registration_check` -- the features of a registered view matched with view 0's: the
   angle between matched straight rims and the offset between matched circle centres, with their
   standard deviations from the fits: how far the data confirm the registration.
@@ -85,6 +85,34 @@ def _fit_circle(xy: np.ndarray):
     return np.array([xc, yc]), r, res
 
 
+def ransac_line(xy: np.ndarray, tol_mm: float, *, trials: int = 150, rng=None) -> np.ndarray | None:
+    """RANSAC for the 2-D line with the most points within ``tol_mm``: the inlier mask (N,) or None.
+
+    All ``trials`` two-point hypotheses are scored at once (one (trials, N) distance array), the one
+    with most inliers kept (ties: the smaller sum of inlier distances, then the first drawn) -- the
+    selection of ``skimage.measure.ransac`` with ``LineModelND``, which it is tested against,
+    without its per-trial Python overhead (6000 trials per scan: 13 s of a loaded 2-core machine).
+    """
+    P = np.asarray(xy, dtype=np.float64)
+    if len(P) < 2:
+        return None
+    rng = np.random.default_rng(rng)
+    ij = np.array([rng.choice(len(P), 2, replace=False) for _ in range(trials)])
+    a, b = P[ij[:, 0]], P[ij[:, 1]]
+    u = b - a
+    norm = np.hypot(u[:, 0], u[:, 1])
+    good = norm > 0
+    if not good.any():
+        return None
+    a, u = a[good], u[good] / norm[good, None]
+    d = np.abs((P[None, :, 0] - a[:, None, 0]) * u[:, None, 1] - (P[None, :, 1] - a[:, None, 1]) * u[:, None, 0])
+    inl = d <= tol_mm
+    cnt = inl.sum(axis=1)
+    cost = np.where(inl, d, 0.0).sum(axis=1)
+    best = np.lexsort((np.arange(len(cnt)), cost, -cnt))[0]
+    return inl[best]
+
+
 def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pitch_mm: float = 0.5,
                  fill_mm: float = 3.0, max_circle_rms_mm: float = 0.3, min_radius_mm: float = 2.0,
                  line_tol_mm: float = 0.12, min_line_mm: float = 20.0, min_line_points: int = 8,
@@ -97,7 +125,6 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     ``min_line_mm``; deterministic (``seed``).
     """
     from scipy import ndimage
-    from skimage.measure import LineModelND, ransac
 
     P = np.asarray(top_mm, dtype=np.float64)
     if len(P) < 10:
@@ -154,9 +181,8 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     for _ in range(max_lines):
         if len(rest) < min_line_points:
             break
-        model, inl = ransac(rest, LineModelND, min_samples=2, residual_threshold=line_tol_mm, max_trials=150,
-                            rng=rng)
-        if model is None or inl is None or inl.sum() < min_line_points:
+        inl = ransac_line(rest, line_tol_mm, trials=150, rng=rng)
+        if inl is None or inl.sum() < min_line_points:
             break
         Q = rest[inl]
         c = Q.mean(0)
