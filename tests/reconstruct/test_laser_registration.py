@@ -236,3 +236,16 @@ def test_height_image_matches_scipy_morphology(pitch, one_height):
     assert holes.sum() > 0.5 * np.pi * 9 ** 2 / pitch ** 2  # the hole is there to be found
     np.testing.assert_array_equal(mask, (~holes).astype(np.uint8))
     np.testing.assert_array_equal(img, np.where(closed, ref[tuple(idx)], 0.0).astype(np.float32))
+
+
+def test_voxel_downsample_is_the_centroid_per_voxel(rng):
+    # against the plain definition: group the points by their voxel (np.unique over the rows of
+    # voxel indices) and average; negative coordinates included; the same voxels in the same order
+    from fusedge.reconstruct.laser.registration import voxel_downsample
+
+    P = rng.normal(0.0, 20.0, size=(5000, 3))
+    key = np.floor(P / 0.7).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    ref = np.zeros((len(cnt), 3))
+    np.add.at(ref, inv.ravel(), P)
+    np.testing.assert_array_equal(voxel_downsample(P, 0.7), ref / cnt[:, None])

@@ -142,7 +142,12 @@ def voxel_downsample(points_mm, voxel_mm: float) -> np.ndarray:
     if voxel_mm <= 0 or len(P) == 0:
         return P.copy()
     key = np.floor(P / voxel_mm).astype(np.int64)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    # one integer per voxel, in the lexicographic order of (i, j, k): np.unique on it groups and
+    # orders the voxels as np.unique(key, axis=0) does, several times faster
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    _, inv, cnt = np.unique((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2], return_inverse=True,
+                            return_counts=True)
     inv = inv.ravel()
     out = np.zeros((len(cnt), 3))
     np.add.at(out, inv, P)
