@@ -1,6 +1,6 @@
 """Benchmark of `fusedge reconstruct laser` on simulated scans (issues 5, 16 and 17 targets).
 
-    .venv/bin/python benchmarks/laser.py [--scenes 12] [--frames 250] [--views 4] [--icp none]
+    .venv/bin/python benchmarks/laser.py [--scenes 12 | --seeds 4 5 11] [--frames 250] [--views 4] [--icp none]
                                          [--compare-icp point_to_plane] [--out DIR] [--reuse]
                                          [--write benchmarks/results/laser.md]
 
@@ -299,6 +299,9 @@ def table(rows, args, icp) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of SCENES")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None,
+                    help="only the scenes of these seeds (e.g. --seeds 4 5 11: three scans that are not refused, "
+                         "a speed run of a few minutes)")
     ap.add_argument("--frames", type=int, default=250)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--place-deg", type=float, default=3.0)
@@ -313,7 +316,9 @@ def main() -> None:
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
-    scenes = SCENES[: args.scenes]
+    scenes = SCENES[: args.scenes] if args.seeds is None else [sc for sc in SCENES if sc[1] in args.seeds]
+    if args.seeds is not None and len(scenes) != len(set(args.seeds)):
+        ap.error(f"--seeds: unknown seed(s); the scenes' seeds are {', '.join(str(sc[1]) for sc in SCENES)}")
     rows = []
     done = {}
     log = root / "rows.jsonl"
