@@ -358,9 +358,9 @@ def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: b
                 rec["xyz"] = pts
                 for name, v in scalars.items():
                     rec[str(name)] = v
-                f.write(rec.tobytes())
+                rec.tofile(f)  # straight from the array: no bytes copy of the whole cloud
             elif binary:
-                f.write(np.ascontiguousarray(pts, dtype=dt.newbyteorder("<")).tobytes())
+                np.ascontiguousarray(pts, dtype=dt.newbyteorder("<")).tofile(f)
             else:
                 np.savetxt(f, pts, fmt="%.17g")
     return Path(path)

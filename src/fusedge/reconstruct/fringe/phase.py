@@ -104,8 +104,8 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
             if abs(wc) > 1e-12:
                 c += np.float32(wc) * fk
             total += fk
-    phase = np.arctan2(s, c)
-    mod = np.float32(2.0 / n) * np.hypot(s, c) if modulation else None
+    phase, mag = phase_and_magnitude(s, c)
+    mod = np.multiply(mag, np.float32(2.0 / n), out=mag) if modulation else None
     if gamma is not None and gamma != 1.0:
         phase = compensate_gamma(phase, gamma=gamma, steps=n)
     saturated = np.zeros(shape, bool)
@@ -115,6 +115,29 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
         _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered)
     return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
                         mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered)
+
+
+def phase_and_magnitude(s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(atan2(s, c), hypot(s, c))`` of float32 arrays, float32, the phase in (-pi, pi].
+
+    OpenCV's ``cartToPolar`` gives both in one pass (about 50 x faster than ``np.arctan2``), its
+    angle to ~2e-4 rad; one Newton step on the tangent, ``a += (s cos a - c sin a) / r``, brings
+    that to float32 round-off (< 5e-7 rad, tested against the float64 ``np.arctan2``).
+    """
+    import cv2
+
+    shape = np.shape(s)
+    s = np.ascontiguousarray(s, np.float32).reshape(-1)  # OpenCV sees a column of any length
+    c = np.ascontiguousarray(c, np.float32).reshape(-1)
+    mag, a = (x.reshape(-1) for x in cv2.cartToPolar(c, s))  # angle in [0, 2 pi)
+    ca, sa = cv2.polarToCart(None, a)  # cos a, sin a (to ~1e-7)
+    num = s * ca.reshape(-1)
+    num -= c * sa.reshape(-1)
+    num /= cv2.max(mag, 1e-30)  # 0 where s = c = 0 (atan2(0, 0) = 0)
+    a += num
+    # (-pi, pi]: arithmetic on the comparison, not np.where (its branches are slow on noisy phase)
+    a -= (a > np.float32(np.pi)) * np.float32(TWO_PI)
+    return a.reshape(shape), mag.reshape(shape)
 
 
 @lru_cache(maxsize=256)
@@ -127,9 +150,10 @@ def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
 def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
     """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
     n = st.shape[0]
-    code = np.zeros(st.shape[1:], np.uint32)
+    ct = np.uint8 if n <= 8 else np.uint16 if n <= 16 else np.uint32
+    code = np.zeros(st.shape[1:], ct)
     for k in range(n):
-        code |= (st[k] >= level).astype(np.uint32) << np.uint32(k)
+        code |= (st[k] >= level).view(np.uint8).astype(ct, copy=False) << ct(k)
     flat = code.ravel()
     nz = np.flatnonzero(flat)
     order = nz[np.argsort(flat[nz], kind="stable")]
@@ -145,7 +169,7 @@ def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> No
         if len(keep) < 3:
             sa[pix] = True
             continue
-        coef = _ls_pinv(n, keep) @ frames[list(keep)][:, pix].astype(np.float64)
+        coef = _ls_pinv(n, keep) @ frames[:, pix][list(keep)].astype(np.float64)  # these pixels only
         p = np.arctan2(coef[2], coef[1])
         if gamma is not None and gamma != 1.0:
             p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
@@ -214,9 +238,11 @@ def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = No
     frac = x - fl
     idx = fl.astype(np.int32)
     np.bitwise_and(idx, n - 1, out=idx)  # periodic: n is a power of two
-    out = p + corr[idx] + frac * slope[idx]
-    out = np.where(out > np.pi, out - np.float32(TWO_PI), out)
-    return np.where(out <= -np.pi, out + np.float32(TWO_PI), out).astype(np.float32, copy=False)
+    out = p + corr[idx]
+    out += frac * slope[idx]
+    out -= (out > np.float32(np.pi)) * np.float32(TWO_PI)
+    out += (out <= np.float32(-np.pi)) * np.float32(TWO_PI)
+    return out
 
 
 def wrap(phase) -> np.ndarray:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError, NothingFoundError
-from fusedge.io._atomic import atomic_path, write_json_atomic
+from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
@@ -107,8 +107,11 @@ class FringeReconstruction:
     def cloud_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Valid points only: ((N, 3) float64 mm in row-major pixel order, (N,) flat pixel index)."""
         idx = np.flatnonzero(self.mask)
-        z = self.depth_mm.ravel()[idx].astype(np.float64)
-        pts = np.column_stack([self.rays[0].ravel()[idx] * z, self.rays[1].ravel()[idx] * z, z])
+        pts = np.empty((idx.size, 3))
+        z = pts[:, 2]
+        z[:] = self.depth_mm.ravel()[idx]
+        np.multiply(self.rays[0].ravel()[idx], z, out=pts[:, 0])
+        np.multiply(self.rays[1].ravel()[idx], z, out=pts[:, 1])
         return pts, idx
 
 
@@ -449,35 +452,43 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
     """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
-    atomically."""
-    import tifffile
+    atomically.
+
+    The float maps are uncompressed float32 TIFFs and the two PNGs are stored uncompressed (the
+    writing is the line's time, the disk is not); the files are written on two threads (the
+    encoders and the file writes release the GIL).
+    """
+    import contextvars
+    from concurrent.futures import ThreadPoolExecutor
 
     from fusedge.io import write_cloud_ply
+    from fusedge.io.images import write_image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    pts, idx = rec.cloud_mm()
-    scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
-    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
-                                     scalars=scalars)
-    with atomic_path(out / "depth.tiff") as tmp:
-        tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
-    paths["depth"] = out / "depth.tiff"
-    if rec.depth_sigma_mm is not None:
-        with atomic_path(out / "depth_sigma.tiff") as tmp:
-            tifffile.imwrite(tmp, rec.depth_sigma_mm.astype(np.float32))
-        paths["depth_sigma"] = out / "depth_sigma.tiff"
-    for name, img in (("texture", rec.decoded.texture), ("quality", rec.decoded.modulation)):
-        with atomic_path(out / f"{name}.png") as tmp:
-            if not cv2.imwrite(str(tmp), _to_image(img, dtype)):
-                raise InputError("could not write image", out / f"{name}.png")
-        paths[name] = out / f"{name}.png"
+
+    def cloud():
+        pts, idx = rec.cloud_mm()
+        scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
+        return write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
+                               scalars=scalars)
+
     cam = calib.camera
-    write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K, "dist": cam.dist,
-                                           "R": np.eye(3), "t": np.zeros(3)})
-    paths["calib"] = out / "calib.json"
-    return paths
+    jobs = {"cloud": cloud,
+            "depth": lambda: write_image(out / "depth.tiff", rec.depth_mm.astype(np.float32, copy=False),
+                                         compress=False)}
+    if rec.depth_sigma_mm is not None:
+        jobs["depth_sigma"] = lambda: write_image(out / "depth_sigma.tiff",
+                                                  rec.depth_sigma_mm.astype(np.float32, copy=False), compress=False)
+    jobs["texture"] = lambda: write_image(out / "texture.png", _to_image(rec.decoded.texture, dtype), compress=False)
+    jobs["quality"] = lambda: write_image(out / "quality.png", _to_image(rec.decoded.modulation, dtype),
+                                          compress=False)
+    jobs["calib"] = lambda: write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K,
+                                                                   "dist": cam.dist, "R": np.eye(3), "t": np.zeros(3)})
+    # each job runs in a copy of this context: inside an atomic_folder the files join its staging
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        futures = {k: ex.submit(contextvars.copy_context().run, f) for k, f in jobs.items()}
+        return {k: Path(f.result()) for k, f in futures.items()}
 
 
 @dataclass(frozen=True)
@@ -563,16 +574,14 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
 def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> dict:
     """Write phase_wrapped.tiff/.png, phase_unwrapped.tiff, relative_height.tiff/.png, phase_sigma.tiff,
     texture.png and quality.png (modulation) into ``out_dir`` atomically (float32 TIFFs, rad)."""
-    import tifffile
+    from fusedge.io.images import write_image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, arr in (("phase_wrapped", rel.wrapped), ("phase_unwrapped", rel.unwrapped),
                       ("relative_height", rel.relative), ("phase_sigma", rel.phase_sigma)):
-        with atomic_path(out / f"{name}.tiff") as tmp:
-            tifffile.imwrite(tmp, arr.astype(np.float32))
-        paths[name] = out / f"{name}.tiff"
+        paths[name] = write_image(out / f"{name}.tiff", arr.astype(np.float32), compress=False)
 
     def stretch(a):
         ok = np.isfinite(a)
@@ -583,8 +592,5 @@ def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> d
                 ("relative_height_preview", stretch(rel.relative)),
                 ("texture", _to_image(rel.texture, dtype)), ("quality", _to_image(rel.modulation, dtype)))
     for name, img in previews:
-        with atomic_path(out / f"{name}.png") as tmp:
-            if not cv2.imwrite(str(tmp), img):
-                raise InputError("could not write image", out / f"{name}.png")
-        paths[name] = out / f"{name}.png"
+        paths[name] = write_image(out / f"{name}.png", img)
     return paths

@@ -196,11 +196,41 @@ def triangulate_fast(x, y, coordinate_px, *, projector: Camera, axis: str = "x",
         Depth Z (mm); NaN where the ray misses. Float32 round-off is ~1e-4 mm at 200 mm in the
         worst case; three Newton steps from the distortion-free closed form reach that floor for
         projector distortion up to |k1| ~ 0.1 (tested against the float64 :func:`triangulate`).
+
+    The pixels are processed in blocks of ``_BLOCK`` (their ~30 temporaries stay in the CPU cache
+    instead of streaming whole-image arrays through memory), on two threads (NumPy releases the
+    GIL in its loops); each block runs its own Newton steps to the same convergence test.
     """
     f32 = np.float32
-    x = np.asarray(x, f32)
-    y = np.asarray(y, f32)
     c = np.asarray(coordinate_px, f32)
+    shape = c.shape
+    x = np.ascontiguousarray(np.broadcast_to(np.asarray(x, f32), shape)).reshape(-1)
+    y = np.ascontiguousarray(np.broadcast_to(np.asarray(y, f32), shape)).reshape(-1)
+    c = np.ascontiguousarray(c).reshape(-1)
+    out = np.empty(c.size, f32)
+    blocks = [slice(a, min(a + _BLOCK, c.size)) for a in range(0, c.size, _BLOCK)]
+
+    def one(sl):
+        out[sl] = _triangulate_block(x[sl], y[sl], c[sl], projector, axis, iterations)
+
+    if len(blocks) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            list(ex.map(one, blocks))
+    else:
+        for sl in blocks:
+            one(sl)
+    return out.reshape(shape)
+
+
+#: Pixels per block of :func:`triangulate_fast` (64 K float32: 256 KB per temporary).
+_BLOCK = 1 << 16
+
+
+def _triangulate_block(x, y, c, projector: Camera, axis: str, iterations: int) -> np.ndarray:
+    """:func:`triangulate_fast` on 1-D float32 arrays."""
+    f32 = np.float32
     R = projector.R.astype(f32)
     b = projector.t.astype(f32)
     K = projector.K
