@@ -530,18 +530,26 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     elif n >= 5:
         k = np.arange(n)
         f = st.astype(np.float32)
-        c2 = np.tensordot(np.exp(4j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
-        z = np.exp(2j * ph)
-        proj = np.real(c2 * np.conj(z))
+
+        def dft(m):  # (re, im) of sum_k I_k exp(2 pi i m k / N), real arithmetic
+            w = TWO_PI * m * k / n
+            return (np.tensordot(np.cos(w).astype(np.float32), f, axes=1),
+                    np.tensordot(np.sin(w).astype(np.float32), f, axes=1))
+
+        c2r, c2i = dft(2)
+        c2r *= np.float32(2.0 / n)
+        c2i *= np.float32(2.0 / n)
+        # the 2nd-harmonic bin projected on the fringe's own 2 phi: Re(c2 exp(-2 i phi))
+        proj = c2r * np.cos(2.0 * ph) + c2i * np.sin(2.0 * ph)
         ratio = float(np.sum(proj[m] * b[m]) / np.sum(b[m] ** 2))
         if n >= 6:
-            c1 = np.tensordot(np.exp(2j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
-            a = f.mean(axis=0)
+            # the fit's residual (bins 0, +-1, +-2 removed): by Parseval (1/N) times the energy of
+            # the bins 3 .. N-3 (for N = 6 the Nyquist bin alone, sum (-1)^k I_k)
             energy = np.zeros(ph.shape, np.float32)
-            for kk in range(n):
-                e1 = np.exp(-2j * np.pi * kk / n)
-                res = f[kk] - a - np.real(c1 * e1) - np.real(c2 * e1 * e1)
-                energy += res * res
+            for mm in range(3, n // 2 + 1):
+                re, im = dft(mm)
+                e = re * re + im * im
+                energy += e * np.float32((1.0 if 2 * mm == n else 2.0) / n)
             dof = n - 5
             # the 3rd harmonic of a gamma fringe stays in the residual: remove its expected energy
             if -0.5 < ratio < 1.0:
@@ -597,23 +605,37 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     info = {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
     if m.sum() < 1000:
         return None, info
-    # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact for k < pi/2)
-    kx = np.zeros(ph.shape, np.float32)
-    ky = np.zeros(ph.shape, np.float32)
-    kx[:, 1:-1] = 0.5 * wrap(ph[:, 2:] - ph[:, :-2])
-    ky[1:-1] = 0.5 * wrap(ph[2:] - ph[:-2])
-    gx = np.zeros_like(a)
-    gy = np.zeros_like(a)
-    gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
-    gy[1:-1] = 0.5 * (a[2:] - a[:-2])
     scale = np.float32(period_px / TWO_PI)
-    regs = [(kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * scale]
-    for mult in (steps, 2 * steps):
-        regs += [np.cos(mult * ph) * scale, np.sin(mult * ph) * scale]
+    h = ph.shape[0]
+
+    def regressors(r0: int, r1: int) -> list:
+        """The five regressors on rows r0..r1 (computed there only: the fit needs bands of rows)."""
+        # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact
+        # for k < pi/2); grad(A) likewise; 0 on the image's border rows and columns
+        p0, p1 = max(r0 - 1, 0), min(r1 + 1, h)
+        php, ap = ph[p0:p1], a[p0:p1]
+        kx = np.zeros((p1 - p0, ph.shape[1]), np.float32)
+        ky = np.zeros_like(kx)
+        kx[:, 1:-1] = 0.5 * wrap(php[:, 2:] - php[:, :-2])
+        ky[1:-1] = 0.5 * wrap(php[2:] - php[:-2])
+        gx = np.zeros_like(kx)
+        gy = np.zeros_like(kx)
+        gx[:, 1:-1] = 0.5 * (ap[:, 2:] - ap[:, :-2])
+        gy[1:-1] = 0.5 * (ap[2:] - ap[:-2])
+        if p0 == 0:  # the first image row has no upper neighbour
+            ky[0] = gy[0] = 0
+        if p1 == h:
+            ky[-1] = gy[-1] = 0
+        inner = slice(r0 - p0, r0 - p0 + (r1 - r0))
+        out = [((kx * gx + ky * gy) / np.maximum(ap, np.float32(1.0)) * scale)[inner]]
+        phi = ph[r0:r1]
+        for mult in (steps, 2 * steps):
+            out += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale]
+        return out
+
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
     # with a margin of 4 sigma) until max_fit_px pixels are reached
-    h = ph.shape[0]
     margin = int(np.ceil(4 * sigma_px))
     band = 48
     n_bands = max(1, min(int(np.ceil(max_fit_px / (band * ph.shape[1]))), h // (band + 2 * margin)))
@@ -635,7 +657,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         use[: r0 - a0] = False
         use[r0 - a0 + band:] = False
         ys.append(r[use])
-        Xs.append(np.column_stack([highpass(g[sl])[use] for g in regs]))
+        Xs.append(np.column_stack([highpass(g)[use] for g in regressors(a0, a1)]))
     y = np.concatenate(ys).astype(np.float64)
     X = np.concatenate(Xs).astype(np.float64)
     # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
@@ -652,20 +674,32 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     except np.linalg.LinAlgError:
         return None, info
     se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
-    out = np.zeros(ph.shape, np.float32)
-    used = False
-    if 0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t:
-        out += np.float32(coef[0]) * regs[0]
+    use_tex = bool(0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t)
+    if use_tex:
         info["psf_variance_px2"] = float(coef[0])
-        used = True
     c = coef[1:]
     # joint significance of the periodic term (Wald statistic, 4 d.o.f.), as a t-like number
     wald = float(c @ np.linalg.solve(cov[1:, 1:], c))
-    if np.sqrt(max(wald / 4.0, 0.0)) > min_t:
-        per = sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
-        out += per
+    use_per = bool(np.sqrt(max(wald / 4.0, 0.0)) > min_t)
+    if use_per:
         info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
-        used = True
-    if not used:
+    if not (use_tex or use_per):
         return None, info
-    return np.where(ok, out, np.float32(0)).astype(np.float32), info
+    out = np.zeros(ph.shape, np.float32)
+    blocks = [(r, min(r + 64, h)) for r in range(0, h, 64)]  # cache-sized bands of rows
+
+    def fill(rows):
+        r0, r1 = rows
+        regs = regressors(r0, r1)
+        o = out[r0:r1]
+        if use_tex:
+            o += np.float32(coef[0]) * regs[0]
+        if use_per:
+            o += sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
+        o *= ok[r0:r1]  # 0 where the 3 x 3 neighbourhood leaves the mask
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        list(ex.map(fill, blocks))
+    return out, info

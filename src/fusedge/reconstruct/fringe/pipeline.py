@@ -190,13 +190,21 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     if gamma is None:
         est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
-    for p, st in stacks.items():
+    def period_phase(p):
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
+        st = stacks[p]
         fine = p == finest
         g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
-        w = wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
+        waves = list(ex.map(period_phase, list(stacks)))
+    for p, w in zip(stacks, waves):
+        fine = p == finest
         phases[p] = w.phase
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
