@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from fusedge.errors import InputError
@@ -163,18 +164,24 @@ def extract_stripe(
     h, w = g.shape
     if h < 3 or w < 1:
         raise InputError(f"image too small for stripe extraction: {g.shape}")
-    # All per-column work runs on the transposed image (columns contiguous in memory), in float32.
-    gt = np.ascontiguousarray(g.T).astype(np.float32)  # (W, H)
+    # All per-column work runs on the transposed image (columns contiguous in memory), in the
+    # frame's own integer type (8/16-bit: every value below is exact, so the float32 arithmetic of
+    # the background-subtracted image ``st = I - bg`` is done only on the few samples that need it),
+    # float32 for float frames.
+    integer = raw.dtype.kind in "ui" and raw.dtype.itemsize <= 2
+    if not integer:
+        g = g.astype(np.float32, copy=False)
+    gt = cv2.transpose(g) if g.dtype in (np.uint8, np.uint16, np.float32) else np.ascontiguousarray(g.T)  # (W, H)
     # Background per column: the median of a subsample of the column's rows (the stripe covers a
     # few rows only; the upper median of an even count), and the noise from their median absolute
     # deviation (over every 8th column: one number for the frame).
     sub = gt[:, :: max(1, h // 64)]
-    bg = np.partition(sub, sub.shape[1] // 2, axis=1)[:, sub.shape[1] // 2]
-    st = gt - bg[:, None]
+    bg = np.partition(sub, sub.shape[1] // 2, axis=1)[:, sub.shape[1] // 2].astype(np.float32)
     cols = np.arange(w)
-    r0 = np.argmax(st, axis=1)
-    peak = st[cols, r0].astype(np.float64)
-    noise = 1.4826 * float(np.median(np.abs(sub[::8] - bg[::8, None]))) + 1e-9
+    # the peak of I - bg (bg is one number per column: for integer frames the peak of I)
+    r0 = np.argmax(gt if integer else gt - bg[:, None], axis=1)
+    peak = (gt[cols, r0].astype(np.float32) - bg).astype(np.float64)
+    noise = 1.4826 * _median_of(np.abs(sub[::8].astype(np.float32) - bg[::8, None])) + 1e-9
     if min_peak is None:
         min_peak = max(8.0 * noise, 0.1 * float(peak.max(initial=0.0)), 1e-6)
     has = peak >= min_peak
@@ -182,22 +189,45 @@ def extract_stripe(
     # Runs of rows above a low threshold, per column; the main run holds the peak.  A second run
     # (a reflection) whose maximum reaches ``ambiguity_ratio`` of the peak makes the column ambiguous.
     thr = 0.5 * min_peak
-    # The main run: the contiguous rows above ``thr`` around the peak (searched within +-K rows).
+    # The samples above ``thr`` (I - bg > thr in float32) are few (the stripe, a reflection): their
+    # (column, row) list, in column then row order.
+    t32 = np.float32(thr)
+    if integer:  # an integer I exceeds bg + t32 (exact in float64) iff I >= floor(bg + t32) + 1
+        lim = np.floor(bg.astype(np.float64) + float(t32)) + 1.0
+        above = gt >= np.clip(lim, 0, np.iinfo(gt.dtype).max + 1).astype(np.int32)[:, None]
+    else:
+        above = (gt - bg[:, None]) > t32
+    ac, ar = np.divmod(np.flatnonzero(above), h)  # (flatnonzero: ~10 x faster than a 2-D nonzero)
+    # The main run: the contiguous rows above ``thr`` around the peak, searched within +-K rows
+    # (rows K or more from the peak, even of the same run, count as another run).
     K = min(h, 96)
-    so = np.arange(-K, K + 1)
-    sr = r0[:, None] + so[None, :]  # (W, 2K + 1)
-    sv = (sr >= 0) & (sr < h)
-    sr_c = np.clip(sr, 0, h - 1)
-    aw = sv & (st[cols[:, None], sr_c] > thr)
-    lo_off = np.minimum(np.where(~aw & (so < 0), so, -K - 1).max(axis=1) + 1, 0)
-    hi_off = np.maximum(np.where(~aw & (so > 0), so, K + 1).min(axis=1) - 1, 0)
-    run_lo, run_hi = r0 + lo_off, r0 + hi_off
-    # Any other row above ``thr`` belongs to another run: the brightest of them is the second run's peak.
-    inrun = sv & (so[None, :] >= lo_off[:, None]) & (so[None, :] <= hi_off[:, None])
-    st_out = st.copy()
-    st_out[np.broadcast_to(cols[:, None], sr.shape)[inrun], sr[inrun]] = -np.inf
-    second = st_out.max(axis=1)
-    second = np.where(second > thr, second, -np.inf)
+    new_run = np.ones(ac.size, bool)
+    new_run[1:] = (ac[1:] != ac[:-1]) | (ar[1:] != ar[:-1] + 1)
+    rid = np.cumsum(new_run) - 1
+    starts_r = ar[new_run]
+    ends_r = np.r_[ar[np.flatnonzero(new_run)[1:] - 1], ar[-1:]] if ac.size else ar[:0]
+    run_lo, run_hi = r0.copy(), r0.copy()
+    at_peak = ar == r0[ac]
+    pk = rid[at_peak]
+    run_lo[ac[at_peak]] = starts_r[pk]
+    run_hi[ac[at_peak]] = ends_r[pk]
+    # the rows next to a peak that is not itself above thr (a column without a stripe): the
+    # neighbouring runs that touch it
+    below = ar == r0[ac] - 1
+    nb = ~above[cols, r0]
+    sel = below & nb[ac]
+    run_lo[ac[sel]] = starts_r[rid[sel]]
+    sel = (ar == r0[ac] + 1) & nb[ac]
+    run_hi[ac[sel]] = ends_r[rid[sel]]
+    run_lo = np.maximum(run_lo, r0 - K)
+    run_hi = np.minimum(run_hi, r0 + K)
+    # Any other sample above ``thr`` belongs to another run: the brightest of them is the second run's peak.
+    other = (ar < run_lo[ac]) | (ar > run_hi[ac])
+    second = np.full(w, -np.inf, np.float32)
+    if other.any():
+        oc = ac[other]
+        np.maximum.at(second, oc, gt[oc, ar[other]].astype(np.float32) - bg[oc])
+    second = second.astype(np.float64)
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
     # An ambiguous column may hold two real stripes (where a step's upper face and the surface
@@ -207,7 +237,7 @@ def extract_stripe(
     amb_uv = np.zeros((0, 2))
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
-        sa = st[ca]
+        sa = gt[ca].astype(np.float32) - bg[ca, None]
         aa = sa > thr
         starts = aa.copy()
         starts[:, 1:] &= ~aa[:, :-1]
@@ -233,8 +263,8 @@ def extract_stripe(
     rr = r0[None, :] + offs[:, None]  # (2k+1, W)
     valid = (rr >= 0) & (rr < h)
     rr_c = np.clip(rr, 0, h - 1)
-    win = np.where(valid, st[cols[None, :], rr_c], 0.0).astype(np.float64)
-    raw_win = np.where(valid, gt[cols[None, :], rr_c], 0.0)
+    raw_win = np.where(valid, gt[cols[None, :], rr_c].astype(np.float32), np.float32(0.0))
+    win = np.where(valid, raw_win - bg[None, :], 0.0).astype(np.float64)
     # Keep only the main run (rejects a neighbouring reflection inside the window).
     run = valid & (rr >= run_lo[None, :]) & (rr <= run_hi[None, :])
     is_sat = raw_win >= sat - 0.5
@@ -279,14 +309,14 @@ def extract_stripe(
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
-                                        st)
+                                        gt, bg)
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
                   end_uv_px=ends, ambiguous_uv_px=amb_uv)
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
-                       st: np.ndarray, *, max_jump_px: float = 2.0,
+                       gt: np.ndarray, bg: np.ndarray, *, max_jump_px: float = 2.0,
                        look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
     return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
@@ -295,7 +325,7 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
     starts = np.r_[0, np.flatnonzero(brk) + 1]
     stops = np.r_[starts[1:], len(idx)]
-    w, h = st.shape
+    w, h = gt.shape  # the transposed frame (W, H) and its background per column
     out = []
     for a, b in zip(starts, stops):
         seg = idx[a:b]
@@ -321,7 +351,8 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
                 p_out = float(peak[nxt])
             else:
                 r = int(round(centre[last]))
-                p_out = float(st[nxt, max(0, r - 1):min(h, r + 2)].max()) if 0 <= r < h else 0.0
+                p_out = float(gt[nxt, max(0, r - 1):min(h, r + 2)].max().astype(np.float32) - bg[nxt]) \
+                    if 0 <= r < h else 0.0
             p_in, level = float(peak[last]), ratio * ref
             if not (np.isfinite(p_out) and p_out < level <= p_in):
                 continue  # not a blurred end (bright beyond it): no sub-pixel end
@@ -331,6 +362,16 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
             out.append((last + out_dir * frac, centre[last] + slope * frac))
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
+
+
+def _median_of(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a finite array, by ``np.partition`` (without np.median's overhead)."""
+    v = np.ravel(a)
+    k = v.size // 2
+    if v.size % 2:
+        return float(np.partition(v, k)[k])
+    part = np.partition(v, [k - 1, k])
+    return float(np.mean(part[k - 1:k + 1]))
 
 
 def _median(a: np.ndarray) -> float:
