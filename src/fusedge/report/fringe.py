@@ -16,7 +16,7 @@ def fringe_result(rec, cal, files: dict, out_dir=None, *, timing: dict) -> dict:
     """The result dict of a :class:`~fusedge.reconstruct.fringe.pipeline.FringeReconstruction`;
     with ``out_dir``, also written there as ``result.json`` (listed in ``files``)."""
     body = rec.to_dict()
-    body["stats"] = {k: v for k, v in body["stats"].items() if k not in ("decode_s", "geometry_s")}  # -> timing_ms
+    body["stats"] = {k: v for k, v in body["stats"].items() if k not in ("decode_s", "geometry_s", "profile_s")}  # -> timing_ms
     files = dict(files)
     if out_dir is not None:
         files["result"] = Path(out_dir) / "result.json"

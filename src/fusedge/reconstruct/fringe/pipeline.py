@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +47,8 @@ class DecodedFringes:
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
+    profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
+        systematic errors, noise and mask)
     """
 
     coordinate_px: np.ndarray
@@ -63,6 +66,7 @@ class DecodedFringes:
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
+    profile_s: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -187,9 +191,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     finest = min(stacks)
     psf_s2 = profile_px = 0.0
     est = None
+    prof, tic = {}, time.perf_counter()
     if gamma is None:
         est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
+        prof["gamma_estimate"] = time.perf_counter() - tic
+        tic = time.perf_counter()
     def period_phase(p):
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
@@ -198,8 +205,6 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         fine = p == finest
         g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
         return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
-
-    from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
         waves = list(ex.map(period_phase, list(stacks)))
@@ -211,6 +216,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if fine:
             mod, tex, ph_fine = w.modulation, w.mean, w.phase
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
+    prof["wrapped_phase"] = time.perf_counter() - tic
+    tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
@@ -225,11 +232,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
-    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                                None if est is None else est[1], saturation_level=saturation_level,
-                                keep=mask & ~sat)
+    prof["unwrap_systematic"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
+        noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
+                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat)
+        if edge_px > 0:
+            disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
+        sigma, noise = noise_job.result()
     if edge_px > 0:
-        disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         if max_curvature_sigma > 0:
             disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
                            max_curvature_sigma, edge_px)
@@ -239,11 +250,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     sigma = np.where(mask, sigma, np.float32(np.nan))
+    prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
                           recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px)
+                          profile_error_px=profile_px, profile_s=prof)
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -418,6 +430,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
                                         projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
 
         depth = depth_at(dec.coordinate_px)
+    t_tri = time.perf_counter()
     sigma_mm = _depth_sigma(depth, dec, min(periods), depth_at)
     t2 = time.perf_counter()
     good = np.isfinite(depth)
@@ -432,7 +445,8 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
-             "decode_s": t1 - t0, "geometry_s": t2 - t1}
+             "decode_s": t1 - t0, "geometry_s": t2 - t1,
+             "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
 
 
