@@ -1,7 +1,10 @@
 """Benchmark of `fusedge reconstruct fringe`: accuracy against the phase-noise limit, and speed.
 
-    .venv/bin/python benchmarks/fringe.py [--scenes N] [--speed-runs 5] [--measure] [--out DIR]
+    .venv/bin/python benchmarks/fringe.py [--scenes N] [--speed-runs 5] [--speed-only] [--out DIR]
                                           [--write benchmarks/results/fringe.md]
+
+``--speed-only`` runs the speed section alone (about a minute: simulating the capture, then the
+warm runs) and, with ``--write``, replaces only the speed section of the report file.
 
 Accuracy: simulated plates (`fusedge.sim.fringe`, 640 x 480 px at 0.05 mm/px unless a scene says
 otherwise) that vary texture, projector gamma (given, or left out of the calibration so that it is
@@ -25,7 +28,9 @@ number of steps. Per scene, on the lit plate top:
 
 Speed: 1280 x 1024 (1.3 MP), 14 PNG frames (period 16 px x 6 steps, 128 and 1200 px x 4 steps):
 read + reconstruct + write all outputs, median of --speed-runs warm runs in this process, beside
-the plain decoder (read + decode + triangulate + write cloud.ply) as the baseline.
+the plain decoder (read + decode + triangulate + write cloud.ply) as the baseline, with the
+per-step profile of the decoding (``stats["profile_s"]``) and the CPU seconds of the process
+(all threads) beside the wall-clock seconds.
 """
 
 from __future__ import annotations
@@ -180,7 +185,11 @@ def accuracy(scenes) -> list[dict]:
 
 
 def _speed_capture(root: Path) -> Path:
-    """1280 x 1024, periods 16 (6 steps), 128 and 1200 (4 steps): 14 frames."""
+    """1280 x 1024, periods 16 (6 steps), 128 and 1200 (4 steps): 14 frames (kept in ``root/speed``
+    and reused when it is there: the simulation is deterministic)."""
+    d = root / "speed"
+    if (d / "FRINGE.json").is_file() and len(list(d.glob("p*_s*.png"))) == 14:
+        return d
     base = simulate_fringe(100, image_size=(1280, 1024), mm_per_px=0.025, texture="fibre", supersample=1)
     c = json.loads(json.dumps(base.calibration))
     fr = []
@@ -188,17 +197,25 @@ def _speed_capture(root: Path) -> Path:
         fr += [{"file": f"p{p:04d}_s{k}.png", "period_px": p, "steps": n, "shift_index": k} for k in range(n)]
     c["frames"] = fr
     sim = simulate_fringe(100, calibration=c, texture="fibre", phase_noise_mm=0.005)
-    d = root / "speed"
     write_fringe_simulation(sim, d)
     return d
+
+
+SPEED_STEPS = [("gamma_estimate", "gamma estimated from the captures"),
+               ("wrapped_phase", "wrapped phase, modulation, gamma table, saturated pixels (3 periods)"),
+               ("unwrap_systematic", "temporal unwrapping, texture and fringe-profile correction"),
+               ("noise_mask", "noise map, quality mask, jump and mixed-pixel tests"),
+               ("triangulation", "triangulation"), ("depth_sigma", "depth noise map")]
 
 
 def speed(root: Path, runs: int) -> dict:
     d = _speed_capture(root)
     cal = read_fringe_calibration(d / "FRINGE.json")
     rays = camera_ray_grid(cal.camera)
-    t = {k: [] for k in ("read", "decode", "geometry", "write", "total", "plain", "plain_read")}
+    t = {k: [] for k in ("read", "decode", "geometry", "write", "total", "cpu", "plain", "plain_read")}
+    prof = {k: [] for k, _ in SPEED_STEPS}
     for _ in range(runs):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
         t1 = time.perf_counter()
@@ -206,11 +223,14 @@ def speed(root: Path, runs: int) -> dict:
         t2 = time.perf_counter()
         write_fringe_outputs(rec, cal, root / "speed_out")
         t3 = time.perf_counter()
+        t["cpu"].append(time.process_time() - c0)
         t["read"].append(t1 - t0)
         t["decode"].append(rec.stats["decode_s"])
         t["geometry"].append(rec.stats["geometry_s"])
         t["write"].append(t3 - t2)
         t["total"].append(t3 - t0)
+        for k in prof:
+            prof[k].append(rec.stats["profile_s"].get(k, 0.0))
         # baseline: read, plain decode, triangulate, write the cloud only
         t0 = time.perf_counter()
         stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
@@ -224,10 +244,36 @@ def speed(root: Path, runs: int) -> dict:
         t["plain"].append(time.perf_counter() - t0)
         t["plain_read"].append(t1 - t0)
     out = {k: statistics.median(v) for k, v in t.items()}
+    out["profile"] = {k: statistics.median(v) for k, v in prof.items()}
     out["min_total"] = min(t["total"])
     out["n_points"] = rec.stats["n_points"]
     out["runs"] = runs
+    out["machine"] = machine_line()  # the load while the runs ran
     return out
+
+
+def speed_section(sp) -> list[str]:
+    """The speed section of the report (from its heading line to the end)."""
+    L = [SPEED_HEADING, "", f"machine (at the end of the runs): {sp['machine']}", "",
+         f"1280 x 1024 px, 14 PNG frames (16 px x 6 steps, 128 and 1200 px x 4 steps), "
+         f"{sp['n_points']} points; median of {sp['runs']} warm runs in this process. "
+         f"Rerun alone: `.venv/bin/python benchmarks/fringe.py --speed-only --write benchmarks/results/fringe.md`.",
+         "", "| stage | s |", "|---|---|",
+         f"| read 14 PNG frames (threads) | {sp['read']:.3f} |",
+         f"| decode: phase, gamma, unwrapping, texture correction, noise, mask | {sp['decode']:.3f} |"]
+    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[:4]
+          if sp["profile"].get(k, 0.0) > 0 or k != "gamma_estimate"]
+    L += [f"| geometry: triangulation and depth noise | {sp['geometry']:.3f} |"]
+    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[4:]]
+    L += [f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality.png, calib.json | {sp['write']:.3f} |",
+          f"| **total, read to files written** (target 0.5 s) | **{sp['total']:.3f}** (fastest {sp['min_total']:.3f}) |",
+          f"| CPU seconds of the process over the same run (all threads) | {sp['cpu']:.3f} |",
+          f"| baseline: read + plain decoder + triangulation + write cloud.ply | {sp['plain']:.3f} |",
+          f"| ratio total / baseline | {sp['total'] / sp['plain']:.2f} |", ""]
+    return L
+
+
+SPEED_HEADING = "## Speed"
 
 
 def report(rows, sp) -> str:
@@ -267,16 +313,7 @@ def report(rows, sp) -> str:
               f"| silently wrong scenes | 0 | {sum(r['silently_wrong'] for r in rows)} of {len(rows)} | "
               f"{'yes' if sum(r['silently_wrong'] for r in rows) == 0 else 'no'} |", ""]
     if sp:
-        L += [f"Speed: 1280 x 1024 px, 14 PNG frames (16 px x 6 steps, 128 and 1200 px x 4 steps), "
-              f"{sp['n_points']} points; median of {sp['runs']} warm runs in this process.", "",
-              "| stage | s |", "|---|---|",
-              f"| read 14 PNG frames (threads) | {sp['read']:.3f} |",
-              f"| decode: phase, gamma, unwrapping, texture correction, noise, mask | {sp['decode']:.3f} |",
-              f"| geometry: triangulation and depth noise | {sp['geometry']:.3f} |",
-              f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality.png, calib.json | {sp['write']:.3f} |",
-              f"| **total, read to files written** (target 0.5 s) | **{sp['total']:.3f}** (fastest {sp['min_total']:.3f}) |",
-              f"| baseline: read + plain decoder + triangulation + write cloud.ply | {sp['plain']:.3f} |",
-              f"| ratio total / baseline | {sp['total'] / sp['plain']:.2f} |", ""]
+        L += speed_section(sp)
     return "\n".join(L)
 
 
@@ -284,13 +321,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of the list")
     ap.add_argument("--speed-runs", type=int, default=5)
+    ap.add_argument("--speed-only", action="store_true",
+                    help="the speed section alone; with --write it replaces that section of the file")
     ap.add_argument("--out", type=Path, default=None, help="keep the speed capture here (default: a temp folder)")
     ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
-        rows = accuracy(SCENES[: args.scenes]) if args.scenes > 0 else []
-        sp = speed(root, args.speed_runs) if args.speed_runs > 0 else None
+        rows = accuracy(SCENES[: args.scenes]) if args.scenes > 0 and not args.speed_only else []
+        sp = speed(root, max(args.speed_runs, 1) if args.speed_only else args.speed_runs) \
+            if args.speed_runs > 0 or args.speed_only else None
+    if args.speed_only:
+        text = "\n".join(speed_section(sp))
+        print(text)
+        if args.write:
+            old = args.write.read_text() if args.write.is_file() else ""
+            head = old.split(SPEED_HEADING)[0].rstrip("\n") if SPEED_HEADING in old else old.split("\nSpeed: ")[0].rstrip("\n")
+            args.write.parent.mkdir(parents=True, exist_ok=True)
+            args.write.write_text((head + "\n\n" if head else "") + text + "\n")
+        return
     text = report(rows, sp)
     print(text)
     if args.write:

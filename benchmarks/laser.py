@@ -3,6 +3,12 @@
     .venv/bin/python benchmarks/laser.py [--scenes 12] [--frames 250] [--views 4] [--icp none]
                                          [--compare-icp point_to_plane] [--out DIR] [--reuse]
                                          [--write benchmarks/results/laser.md]
+    .venv/bin/python benchmarks/laser.py --speed-only [--out DIR] [--write benchmarks/results/laser.md]
+
+``--speed-only``: one default scan (seed 4, 4 x 250 frames; simulated into --out once, reused),
+reconstructed from its files with every output written, the per-stage timing, beside reading the
+frames alone and the stripe extraction alone (one thread), with the load; with --write it
+replaces only the speed section of the file.
 
 Scenes (``SCENES``): the paper's block, four hand-placed views within +-3 deg / +-5 mm, 640 x 480
 frames, each scene with its own seed and render settings: speckle 5-20 %, a second reflection
@@ -296,6 +302,62 @@ def table(rows, args, icp) -> list[str]:
     return L
 
 
+SPEED_HEADING = "## Speed"
+SPEED_STAGES = [("stripes_triangulation", "read the frames, stripe centres, triangulation (worker threads)"),
+                ("registration", "registration"), ("registration_check", "registration check (rims)"),
+                ("integration", "integration: merge, height map"), ("edges", "edges"), ("write", "write the files")]
+
+
+def speed(args, root: Path) -> dict:
+    """The speed run of ``--speed-only`` (see the module docstring)."""
+    import os
+    import statistics
+
+    from fusedge.io.images import read_image
+    from fusedge.reconstruct.laser.stripes import extract_stripe
+
+    seed = 4
+    d = root / f"seed{seed}"
+    if not (d / "truth.json").is_file():
+        simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames, place_deg=args.place_deg,
+                            place_mm=args.place_mm)
+    calib = read_laser_calibration(d / "laser.json", d)
+    t_read = read_floor(d, calib, args.workers)
+    sample = [f.path for v in calib.views for f in v.frames][::10]
+    imgs = [read_image(p) for p in sample]
+    c0 = time.thread_time()
+    for im in imgs:
+        extract_stripe(im)
+    stripe_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
+    c0, t0 = time.process_time(), time.perf_counter()
+    # tolerances 0: no refusal by the rim check, so that every stage runs and is timed
+    rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers,
+                            max_rotation_error_deg=0, max_translation_error_mm=0)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
+            "read_s": t_read, "stripe_ms": stripe_ms, "n_frames": sum(len(v.frames) for v in calib.views),
+            "views": len(calib.views), "workers": args.workers, "machine": machine_line(),
+            "load_start": os.getloadavg()[0], "n_points": rec.result["cloud"]["n_points"]}
+
+
+def speed_section(sp) -> list[str]:
+    t = sp["timing_s"]
+    n = sp["n_frames"]
+    L = [SPEED_HEADING, "", f"machine (at the end of the run): {sp['machine']}", "",
+         f"One default scan (seed 4): {sp['views']} views, {n} frames of 640 x 480 px, `reconstruct laser` from the "
+         f"files with every output written, {sp['workers']} worker threads; {sp['n_points']} points. Rerun alone: "
+         "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md`.", "",
+         "| stage | s |", "|---|---|"]
+    L += [f"| {label} | {t[k]:.2f} |" for k, label in SPEED_STAGES if k in t]
+    total = sp["wall_s"]
+    L += [f"| **total, files to files written** (target 6 s) | **{total:.2f}** |",
+          f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
+          f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
+          f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
+          f"| stripe extraction alone, one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |", ""]
+    return L
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of SCENES")
@@ -309,10 +371,21 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--reuse", action="store_true", help="Reuse scans already simulated in --out.")
     ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="the speed section alone (one default scan); with --write it replaces that section of the file")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
+    if args.speed_only:
+        text = "\n".join(speed_section(speed(args, root)))
+        print(text)
+        if args.write:
+            old = args.write.read_text() if args.write.is_file() else ""
+            head = old.split("\n" + SPEED_HEADING)[0].rstrip("\n")
+            args.write.parent.mkdir(parents=True, exist_ok=True)
+            args.write.write_text((head + "\n\n" if head else "") + text + "\n")
+        return
     scenes = SCENES[: args.scenes]
     rows = []
     done = {}
@@ -343,7 +416,9 @@ def main() -> None:
     (root / "benchmark.json").write_text(json.dumps(rows, indent=1, default=float))
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)
-        args.write.write_text(text + "\n")
+        old = args.write.read_text() if args.write.is_file() else ""
+        kept = ("\n" + SPEED_HEADING + old.split("\n" + SPEED_HEADING, 1)[1]) if "\n" + SPEED_HEADING in old else ""
+        args.write.write_text(text + "\n" + kept)  # the speed section (--speed-only) stays
 
 
 if __name__ == "__main__":
