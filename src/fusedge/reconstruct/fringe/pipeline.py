@@ -129,14 +129,15 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
     g = np.zeros(c.shape, np.float32)
     for axis in (0, 1):
         d = np.abs(np.diff(c, axis=axis))
-        d = np.nan_to_num(d, nan=0.0)
+        # fmax ignores the NaN of masked pixels (g >= 0 keeps its value there), in place
         if axis == 0:
-            g[1:] = np.maximum(g[1:], d)
-            g[:-1] = np.maximum(g[:-1], d)
+            np.fmax(g[1:], d, out=g[1:])
+            np.fmax(g[:-1], d, out=g[:-1])
         else:
-            g[:, 1:] = np.maximum(g[:, 1:], d)
-            g[:, :-1] = np.maximum(g[:, :-1], d)
-    typical = np.median(g[use][::7]) if use.any() else 0.0  # a subsample gives the median to < 1 %
+            np.fmax(g[:, 1:], d, out=g[:, 1:])
+            np.fmax(g[:, :-1], d, out=g[:, :-1])
+    # a subsample (every 7th valid pixel) gives the median to < 1 %
+    typical = np.median(g.ravel()[np.flatnonzero(use)[::7]]) if use.any() else 0.0
     # a jump, or a masked neighbour (the other side of a step is often shadowed or inconsistent)
     jump = (g > jump_factor * max(typical, 0.05)) | ~valid
     k = 2 * edge_px + 1
@@ -267,8 +268,8 @@ def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
     d2 = np.zeros(c.shape, np.float32)
     d2[:, 1:-1] = np.abs(c[:, 2:] - 2 * c[:, 1:-1] + c[:, :-2])
     d2[1:-1] = np.maximum(d2[1:-1], np.abs(c[2:] - 2 * c[1:-1] + c[:-2]))
-    lim = np.float32(factor * np.sqrt(6.0)) * np.where(np.isfinite(sigma_u), sigma_u, np.float32(np.inf))
-    bad = np.nan_to_num(d2, nan=0.0) > lim
+    # NaN (masked, or no noise estimate) compares False: no test there
+    bad = d2 > np.float32(factor * np.sqrt(6.0)) * sigma_u
     k = 2 * edge_px + 1
     bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     return bad & valid

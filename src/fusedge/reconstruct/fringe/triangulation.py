@@ -169,15 +169,18 @@ def _ray_grid(camera: Camera, step: int) -> np.ndarray:
     # interpolate the correction (ideal - distorted normalised), which is small and smooth
     dist_n = camera.pixels_to_normalized(np.column_stack([GX.ravel(), GY.ravel()]))
     corr = (xy - dist_n).reshape(len(gy), len(gx), 2).astype(np.float32)
-    mx, my = np.meshgrid((np.arange(w) + step) / step, (np.arange(h) + step) / step)
-    cx = cv2.remap(corr[:, :, 0], mx.astype(np.float32), my.astype(np.float32), cv2.INTER_CUBIC)
-    cy = cv2.remap(corr[:, :, 1], mx.astype(np.float32), my.astype(np.float32), cv2.INTER_CUBIC)
+    # the maps are separable: one row / one column broadcast (float32, as remap takes them)
+    mx = np.ascontiguousarray(np.broadcast_to(((np.arange(w) + step) / step).astype(np.float32), (h, w)))
+    my = np.ascontiguousarray(np.broadcast_to(((np.arange(h) + step) / step).astype(np.float32)[:, None], (h, w)))
+    cx = cv2.remap(corr[:, :, 0], mx, my, cv2.INTER_CUBIC)
+    cy = cv2.remap(corr[:, :, 1], mx, my, cv2.INTER_CUBIC)
     K = camera.K
-    y = (np.arange(h) - K[1, 2]) / K[1, 1]
-    x = (np.arange(w) - K[0, 2]) / K[0, 0]
-    yy, xx = np.meshgrid(y, x, indexing="ij")
-    xx = xx - K[0, 1] * yy / K[0, 0]
-    return np.stack([xx + cx, yy + cy]).astype(np.float32)
+    y = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
+    x = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :]
+    out = np.empty((2, h, w), np.float32)
+    out[0] = (x - K[0, 1] * y / K[0, 0]) + cx
+    out[1] = y + cy
+    return out
 
 
 def triangulate_fast(x, y, coordinate_px, *, projector: Camera, axis: str = "x", iterations: int = 3) -> np.ndarray:
