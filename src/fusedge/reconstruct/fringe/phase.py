@@ -150,18 +150,18 @@ def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
 def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
     """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
     n = st.shape[0]
-    ct = np.uint8 if n <= 8 else np.uint16 if n <= 16 else np.uint32
-    code = np.zeros(st.shape[1:], ct)
-    for k in range(n):
-        code |= (st[k] >= level).view(np.uint8).astype(ct, copy=False) << ct(k)
-    flat = code.ravel()
-    nz = np.flatnonzero(flat)
-    order = nz[np.argsort(flat[nz], kind="stable")]
-    codes = flat[order]
+    frames = st.reshape(n, -1)
+    # the pixels with a saturated frame (one pass: the frames' maximum), then their saturation
+    # pattern (bit k: frame k saturated) on those pixels only
+    nz = np.flatnonzero(np.max(frames, axis=0) >= level)
+    hit = frames[:, nz] >= level
+    flat_codes = (hit.astype(np.uint64) << np.arange(n, dtype=np.uint64)[:, None]).sum(axis=0)
+    srt = np.argsort(flat_codes, kind="stable")
+    order = nz[srt]
+    codes = flat_codes[srt]
     starts = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
     ends = np.r_[starts[1:], len(order)]
     ph, md, sa, rc = phase.reshape(-1), None if mod is None else mod.reshape(-1), saturated.reshape(-1), recovered.reshape(-1)
-    frames = st.reshape(n, -1)
     for a, b in zip(starts, ends):
         c = int(codes[a])
         pix = order[a:b]
