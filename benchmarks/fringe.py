@@ -230,7 +230,7 @@ def speed(root: Path, runs: int) -> dict:
         t["write"].append(t3 - t2)
         t["total"].append(t3 - t0)
         for k in prof:
-            prof[k].append(rec.stats["profile_s"].get(k, 0.0))
+            prof[k].append(rec.stats.get("profile_s", {}).get(k, 0.0))
         # baseline: read, plain decode, triangulate, write the cloud only
         t0 = time.perf_counter()
         stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)

@@ -337,7 +337,11 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
     f32 = np.float32
     p0, f0 = chain[0]
     margin = f32((p0 - coordinate_range_px) / 2.0 + 0.5)
-    u = np.mod(f0 * f32(p0 / TWO_PI) + margin, f32(p0)) - margin  # absolute coordinate, coarsest period
+    # absolute coordinate, coarsest period: x mod p0 for x in (-p0, p0) (np.mod's result, without its
+    # per-element floor division)
+    u = f0 * f32(p0 / TWO_PI) + margin
+    u += (u < 0) * f32(p0)
+    u -= margin
     resid = np.zeros_like(u)
     for p, f in chain[1:]:
         frac = f * f32(p / TWO_PI)  # coordinate modulo p, in (-p/2, p/2]
@@ -608,8 +612,15 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     scale = np.float32(period_px / TWO_PI)
     h = ph.shape[0]
 
-    def regressors(r0: int, r1: int) -> list:
-        """The five regressors on rows r0..r1 (computed there only: the fit needs bands of rows)."""
+    def regressors(r0: int, r1: int, texture: bool = True, periodic: bool = True) -> list:
+        """The five regressors on rows r0..r1 (computed there only: the fit needs bands of rows);
+        ``texture`` / ``periodic`` False: None in their places."""
+        phi = ph[r0:r1]
+        trig = []
+        for mult in (steps, 2 * steps):
+            trig += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale] if periodic else [None, None]
+        if not texture:
+            return [None] + trig
         # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact
         # for k < pi/2); grad(A) likewise; 0 on the image's border rows and columns
         p0, p1 = max(r0 - 1, 0), min(r1 + 1, h)
@@ -627,11 +638,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         if p1 == h:
             ky[-1] = gy[-1] = 0
         inner = slice(r0 - p0, r0 - p0 + (r1 - r0))
-        out = [((kx * gx + ky * gy) / np.maximum(ap, np.float32(1.0)) * scale)[inner]]
-        phi = ph[r0:r1]
-        for mult in (steps, 2 * steps):
-            out += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale]
-        return out
+        return [((kx * gx + ky * gy) / np.maximum(ap, np.float32(1.0)) * scale)[inner]] + trig
 
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
@@ -690,7 +697,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
 
     def fill(rows):
         r0, r1 = rows
-        regs = regressors(r0, r1)
+        regs = regressors(r0, r1, texture=use_tex, periodic=use_per)
         o = out[r0:r1]
         if use_tex:
             o += np.float32(coef[0]) * regs[0]

@@ -325,7 +325,12 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
             else np.float32(np.nan)
     med = float(np.median(noise[mask][::7])) if np.ndim(noise) and mask.any() else float(noise)
-    k = np.float32(n) if saturation_level is None else np.maximum((stack < saturation_level).sum(axis=0), 3).astype(np.float32)
+    if saturation_level is None:
+        k = np.float32(n)
+    else:  # the unsaturated frames per pixel, counted where some frame saturated (one maximum finds them)
+        k = np.full(stack.shape[1:], np.float32(n))
+        hit = np.flatnonzero(np.max(stack, axis=0) >= saturation_level)
+        k.reshape(-1)[hit] = np.maximum((stack.reshape(n, -1)[:, hit] < saturation_level).sum(axis=0), 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
     return np.where(keep, sigma, np.float32(np.nan)), med
