@@ -673,13 +673,17 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     X, y = X[keep], y[keep]
     if len(y) < 100:
         return None, info
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    res = y - X @ coef
-    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    # normal equations, equilibrated (5 unknowns, ~2e5 rows: X^T X is what the covariance needs anyway)
+    xtx = X.T @ X
+    d = np.sqrt(np.maximum(np.diag(xtx), 1e-300))
     try:
-        cov = np.linalg.inv(X.T @ X) * s2res
+        inv = np.linalg.inv(xtx / np.outer(d, d)) / np.outer(d, d)
     except np.linalg.LinAlgError:
         return None, info
+    coef = inv @ (X.T @ y)
+    res = y - X @ coef
+    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    cov = inv * s2res
     se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
     use_tex = bool(0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t)
     if use_tex:
