@@ -127,3 +127,24 @@ def test_partly_saturated_pixels_are_recovered_from_the_other_frames(rng, gamma)
     assert err[one].max() < 0.01
     assert np.abs(wrap(plain.phase - phi))[one].max() > 0.05
     assert np.all(sat >= 1)  # at this contrast every pixel clips at least one of the 4 frames
+
+
+def test_phase_and_magnitude_matches_float64_arctan2(rng):
+    from fusedge.reconstruct.fringe.phase import phase_and_magnitude
+
+    s = rng.normal(0, 100, (200, 300)).astype(np.float32)
+    c = rng.normal(0, 100, (200, 300)).astype(np.float32)
+    # the axes, the branch cut, zeros and tiny values (OpenCV's own angle is coarse there)
+    s[0, :6], c[0, :6] = [0, 0, 0, 1e-3, -1e-3, 5], [0, 1, -1, -1, -1, 0]
+    s[1], c[1] = np.float32(1e-8) * s[1], np.float32(1e-8) * c[1]
+    a, m = phase_and_magnitude(s, c)
+    ref = np.arctan2(s.astype(np.float64), c.astype(np.float64))
+    ref[0, 0] = 0.0
+    assert a.dtype == np.float32 and a.shape == s.shape
+    assert np.all(a > -np.pi) and np.all(a <= np.float32(np.pi))
+    # float32 round-off: |error| < 1e-6 rad (an unrefined OpenCV angle is off by up to 2e-4 rad)
+    assert np.max(np.abs(np.angle(np.exp(1j * (a - ref))))) < 1e-6
+    hyp = np.hypot(s.astype(np.float64), c.astype(np.float64))
+    assert np.max(np.abs(m - hyp) / np.maximum(hyp, 1e-30)) < 1e-6
+    a1, m1 = phase_and_magnitude(s.ravel()[:1000], c.ravel()[:1000])  # 1-D input keeps its shape
+    assert a1.shape == (1000,) and np.array_equal(a1, a.ravel()[:1000])

@@ -141,3 +141,20 @@ def test_fast_float32_path_matches_float64_triangulation(rng, axis):
     # float32: ~6e-8 relative per operation on Z ~ 200 mm and u_p ~ 1000 px -> ~1e-4 mm worst case
     assert np.max(np.abs(z32 - z64)) < 3e-4
     assert np.max(np.abs(z64 - X[:, 2])) < 1e-6
+
+
+def test_fast_triangulation_blocks_give_the_whole_image_result(rng, monkeypatch):
+    from fusedge.reconstruct.fringe import triangulation as tri
+
+    cam, proj = _setup((-0.15, 0.08, 0.001, -0.0008, 0.01), (0.06, -0.02, 0.0005, 0.0003, 0), skew=0.5,
+                       baseline="x")
+    grid = tri.camera_ray_grid(cam)
+    u = (rng.uniform(0, 1000, grid.shape[1:])).astype(np.float32)
+    u[::7, ::5] = np.nan
+    monkeypatch.setattr(tri, "_BLOCK", grid[0].size + 1)  # one block, no threads
+    whole = tri.triangulate_fast(grid[0], grid[1], u, projector=proj, axis="x")
+    monkeypatch.setattr(tri, "_BLOCK", 4099)  # many blocks of an odd size on two threads
+    blocks = tri.triangulate_fast(grid[0], grid[1], u, projector=proj, axis="x")
+    assert blocks.shape == u.shape and np.isnan(blocks[::7, ::5]).all()
+    # each block runs its own Newton steps to the same convergence test: the same depths to 1e-5 mm
+    np.testing.assert_allclose(blocks, whole, rtol=0, atol=1e-5, equal_nan=True)

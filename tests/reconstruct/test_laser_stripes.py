@@ -203,3 +203,18 @@ def test_ambiguous_columns_keep_both_stripes(rng):
     refl = amb[amb[:, 0] >= 100]
     assert np.max(np.abs(refl[:, 1] - 30.4)) < 0.1
     assert set(refl[:, 0].astype(int)) == set(range(100, 108)) | set(range(132, 140))
+
+
+def test_integer_and_float_frames_give_the_same_stripe(rng):
+    # 8/16-bit frames take the integer path (thresholds as exact integer bounds, the background
+    # subtracted only on the samples used); float frames take the float32 path: the same stripe
+    img, _ = _stripe_image(rng, sat=200, ghost=0.6)
+    img[:, 150:] = 0  # a segment end
+    a = extract_stripe(img, saturation=200)
+    b = extract_stripe(img.astype(np.float32), saturation=200)
+    c = extract_stripe(img.astype(np.uint16) * 257, saturation=200 * 257)
+    assert a.n_points > 100 and a.n_rejected_ambiguous == b.n_rejected_ambiguous == c.n_rejected_ambiguous
+    for other in (b, c):
+        np.testing.assert_allclose(other.uv_px, a.uv_px, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(other.end_uv_px, a.end_uv_px, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(other.saturated, a.saturated)

@@ -133,10 +133,15 @@ def phase_and_magnitude(s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.nd
     ca, sa = cv2.polarToCart(None, a)  # cos a, sin a (to ~1e-7)
     num = s * ca.reshape(-1)
     num -= c * sa.reshape(-1)
-    num /= cv2.max(mag, 1e-30)  # 0 where s = c = 0 (atan2(0, 0) = 0)
+    num /= cv2.max(mag, 1e-30)  # sin(true - a); 0 where s = c = 0 (atan2(0, 0) = 0)
     a += num
     # (-pi, pi]: arithmetic on the comparison, not np.where (its branches are slow on noisy phase)
     a -= (a > np.float32(np.pi)) * np.float32(TWO_PI)
+    # OpenCV's angle is coarse where |s|, |c| are near its epsilon (~1e-7): one step does not
+    # suffice there; those few pixels get NumPy's arctan2
+    far = np.flatnonzero(np.abs(num) > np.float32(1e-3))
+    if far.size:
+        a[far] = np.arctan2(s[far], c[far])
     return a.reshape(shape), mag.reshape(shape)
 
 
