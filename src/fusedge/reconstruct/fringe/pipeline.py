@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError, NothingFoundError
-from fusedge.io._atomic import atomic_path, write_json_atomic
+from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
@@ -46,6 +47,8 @@ class DecodedFringes:
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
+    profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
+        systematic errors, noise and mask)
     """
 
     coordinate_px: np.ndarray
@@ -63,6 +66,7 @@ class DecodedFringes:
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
+    profile_s: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -107,8 +111,11 @@ class FringeReconstruction:
     def cloud_mm(self) -> tuple[np.ndarray, np.ndarray]:
         """Valid points only: ((N, 3) float64 mm in row-major pixel order, (N,) flat pixel index)."""
         idx = np.flatnonzero(self.mask)
-        z = self.depth_mm.ravel()[idx].astype(np.float64)
-        pts = np.column_stack([self.rays[0].ravel()[idx] * z, self.rays[1].ravel()[idx] * z, z])
+        pts = np.empty((idx.size, 3))
+        z = pts[:, 2]
+        z[:] = self.depth_mm.ravel()[idx]
+        np.multiply(self.rays[0].ravel()[idx], z, out=pts[:, 0])
+        np.multiply(self.rays[1].ravel()[idx], z, out=pts[:, 1])
         return pts, idx
 
 
@@ -122,14 +129,15 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
     g = np.zeros(c.shape, np.float32)
     for axis in (0, 1):
         d = np.abs(np.diff(c, axis=axis))
-        d = np.nan_to_num(d, nan=0.0)
+        # fmax ignores the NaN of masked pixels (g >= 0 keeps its value there), in place
         if axis == 0:
-            g[1:] = np.maximum(g[1:], d)
-            g[:-1] = np.maximum(g[:-1], d)
+            np.fmax(g[1:], d, out=g[1:])
+            np.fmax(g[:-1], d, out=g[:-1])
         else:
-            g[:, 1:] = np.maximum(g[:, 1:], d)
-            g[:, :-1] = np.maximum(g[:, :-1], d)
-    typical = np.median(g[use][::7]) if use.any() else 0.0  # a subsample gives the median to < 1 %
+            np.fmax(g[:, 1:], d, out=g[:, 1:])
+            np.fmax(g[:, :-1], d, out=g[:, :-1])
+    # a subsample (every 7th valid pixel) gives the median to < 1 %
+    typical = np.median(g.ravel()[np.flatnonzero(use)[::7]]) if use.any() else 0.0
     # a jump, or a masked neighbour (the other side of a step is often shadowed or inconsistent)
     jump = (g > jump_factor * max(typical, 0.05)) | ~valid
     k = 2 * edge_px + 1
@@ -184,22 +192,33 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     finest = min(stacks)
     psf_s2 = profile_px = 0.0
     est = None
+    prof, tic = {}, time.perf_counter()
     if gamma is None:
         est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
-    for p, st in stacks.items():
+        prof["gamma_estimate"] = time.perf_counter() - tic
+        tic = time.perf_counter()
+    def period_phase(p):
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
+        st = stacks[p]
         fine = p == finest
         g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
-        w = wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+
+    with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
+        waves = list(ex.map(period_phase, list(stacks)))
+    for p, w in zip(stacks, waves):
+        fine = p == finest
         phases[p] = w.phase
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
             mod, tex, ph_fine = w.modulation, w.mean, w.phase
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
+    prof["wrapped_phase"] = time.perf_counter() - tic
+    tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
@@ -214,11 +233,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
                         max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
                         coordinate_range_px=coordinate_range_px)
-    sigma, noise = _phase_sigma(stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                                None if est is None else est[1], saturation_level=saturation_level,
-                                keep=mask & ~sat)
+    prof["unwrap_systematic"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
+        noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
+                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat)
+        if edge_px > 0:
+            disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
+        sigma, noise = noise_job.result()
     if edge_px > 0:
-        disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         if max_curvature_sigma > 0:
             disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
                            max_curvature_sigma, edge_px)
@@ -228,11 +251,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     mask &= ~sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     sigma = np.where(mask, sigma, np.float32(np.nan))
+    prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
                           recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px)
+                          profile_error_px=profile_px, profile_s=prof)
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -244,8 +268,8 @@ def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
     d2 = np.zeros(c.shape, np.float32)
     d2[:, 1:-1] = np.abs(c[:, 2:] - 2 * c[:, 1:-1] + c[:, :-2])
     d2[1:-1] = np.maximum(d2[1:-1], np.abs(c[2:] - 2 * c[1:-1] + c[:-2]))
-    lim = np.float32(factor * np.sqrt(6.0)) * np.where(np.isfinite(sigma_u), sigma_u, np.float32(np.inf))
-    bad = np.nan_to_num(d2, nan=0.0) > lim
+    # NaN (masked, or no noise estimate) compares False: no test there
+    bad = d2 > np.float32(factor * np.sqrt(6.0)) * sigma_u
     k = 2 * edge_px + 1
     bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     return bad & valid
@@ -301,7 +325,12 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
             else np.float32(np.nan)
     med = float(np.median(noise[mask][::7])) if np.ndim(noise) and mask.any() else float(noise)
-    k = np.float32(n) if saturation_level is None else np.maximum((stack < saturation_level).sum(axis=0), 3).astype(np.float32)
+    if saturation_level is None:
+        k = np.float32(n)
+    else:  # the unsaturated frames per pixel, counted where some frame saturated (one maximum finds them)
+        k = np.full(stack.shape[1:], np.float32(n))
+        hit = np.flatnonzero(np.max(stack, axis=0) >= saturation_level)
+        k.reshape(-1)[hit] = np.maximum((stack.reshape(n, -1)[:, hit] < saturation_level).sum(axis=0), 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
     return np.where(keep, sigma, np.float32(np.nan)), med
@@ -407,6 +436,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
                                         projector_px_per_mm=m.projector_px_per_mm).astype(np.float32)
 
         depth = depth_at(dec.coordinate_px)
+    t_tri = time.perf_counter()
     sigma_mm = _depth_sigma(depth, dec, min(periods), depth_at)
     t2 = time.perf_counter()
     good = np.isfinite(depth)
@@ -421,7 +451,8 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
-             "decode_s": t1 - t0, "geometry_s": t2 - t1}
+             "decode_s": t1 - t0, "geometry_s": t2 - t1,
+             "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
 
 
@@ -449,35 +480,43 @@ def _to_image(a: np.ndarray, dtype) -> np.ndarray:
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
     """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
-    atomically."""
-    import tifffile
+    atomically.
+
+    The float maps are uncompressed float32 TIFFs and the two PNGs are stored uncompressed (the
+    writing is the line's time, the disk is not); the files are written on two threads (the
+    encoders and the file writes release the GIL).
+    """
+    import contextvars
+    from concurrent.futures import ThreadPoolExecutor
 
     from fusedge.io import write_cloud_ply
+    from fusedge.io.images import write_image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    pts, idx = rec.cloud_mm()
-    scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
-    paths["cloud"] = write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
-                                     scalars=scalars)
-    with atomic_path(out / "depth.tiff") as tmp:
-        tifffile.imwrite(tmp, rec.depth_mm.astype(np.float32))
-    paths["depth"] = out / "depth.tiff"
-    if rec.depth_sigma_mm is not None:
-        with atomic_path(out / "depth_sigma.tiff") as tmp:
-            tifffile.imwrite(tmp, rec.depth_sigma_mm.astype(np.float32))
-        paths["depth_sigma"] = out / "depth_sigma.tiff"
-    for name, img in (("texture", rec.decoded.texture), ("quality", rec.decoded.modulation)):
-        with atomic_path(out / f"{name}.png") as tmp:
-            if not cv2.imwrite(str(tmp), _to_image(img, dtype)):
-                raise InputError("could not write image", out / f"{name}.png")
-        paths[name] = out / f"{name}.png"
+
+    def cloud():
+        pts, idx = rec.cloud_mm()
+        scalars = None if rec.depth_sigma_mm is None else {"sigma_mm": rec.depth_sigma_mm.ravel()[idx]}
+        return write_cloud_ply(out / "cloud.ply", pts, comment="fusedge reconstruct fringe, camera frame, mm",
+                               scalars=scalars)
+
     cam = calib.camera
-    write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K, "dist": cam.dist,
-                                           "R": np.eye(3), "t": np.zeros(3)})
-    paths["calib"] = out / "calib.json"
-    return paths
+    jobs = {"cloud": cloud,
+            "depth": lambda: write_image(out / "depth.tiff", rec.depth_mm.astype(np.float32, copy=False),
+                                         compress=False)}
+    if rec.depth_sigma_mm is not None:
+        jobs["depth_sigma"] = lambda: write_image(out / "depth_sigma.tiff",
+                                                  rec.depth_sigma_mm.astype(np.float32, copy=False), compress=False)
+    jobs["texture"] = lambda: write_image(out / "texture.png", _to_image(rec.decoded.texture, dtype), compress=False)
+    jobs["quality"] = lambda: write_image(out / "quality.png", _to_image(rec.decoded.modulation, dtype),
+                                          compress=False)
+    jobs["calib"] = lambda: write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K,
+                                                                   "dist": cam.dist, "R": np.eye(3), "t": np.zeros(3)})
+    # each job runs in a copy of this context: inside an atomic_folder the files join its staging
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        futures = {k: ex.submit(contextvars.copy_context().run, f) for k, f in jobs.items()}
+        return {k: Path(f.result()) for k, f in futures.items()}
 
 
 @dataclass(frozen=True)
@@ -563,16 +602,14 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
 def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> dict:
     """Write phase_wrapped.tiff/.png, phase_unwrapped.tiff, relative_height.tiff/.png, phase_sigma.tiff,
     texture.png and quality.png (modulation) into ``out_dir`` atomically (float32 TIFFs, rad)."""
-    import tifffile
+    from fusedge.io.images import write_image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, arr in (("phase_wrapped", rel.wrapped), ("phase_unwrapped", rel.unwrapped),
                       ("relative_height", rel.relative), ("phase_sigma", rel.phase_sigma)):
-        with atomic_path(out / f"{name}.tiff") as tmp:
-            tifffile.imwrite(tmp, arr.astype(np.float32))
-        paths[name] = out / f"{name}.tiff"
+        paths[name] = write_image(out / f"{name}.tiff", arr.astype(np.float32), compress=False)
 
     def stretch(a):
         ok = np.isfinite(a)
@@ -583,8 +620,5 @@ def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> d
                 ("relative_height_preview", stretch(rel.relative)),
                 ("texture", _to_image(rel.texture, dtype)), ("quality", _to_image(rel.modulation, dtype)))
     for name, img in previews:
-        with atomic_path(out / f"{name}.png") as tmp:
-            if not cv2.imwrite(str(tmp), img):
-                raise InputError("could not write image", out / f"{name}.png")
-        paths[name] = out / f"{name}.png"
+        paths[name] = write_image(out / f"{name}.png", img)
     return paths
