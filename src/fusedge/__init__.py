@@ -11,6 +11,7 @@ The public API (see :mod:`fusedge.api`), loaded lazily so that ``import fusedge`
     fusedge.reconstruct_fringe(stacks, calib, ...) -> FringeReconstruction
     fusedge.read_capture(folder) -> Capture
     fusedge.sim.plate(seed, ...) -> PlateScene
+    fusedge.write_report(out_dir) -> Path of out_dir/report.html
 
 Stages (a stage never imports a later one)::
 
@@ -33,6 +34,7 @@ _LAZY = {
     "reconstruct_laser": "fusedge.api:reconstruct_laser",
     "reconstruct_fringe": "fusedge.api:reconstruct_fringe",
     "read_capture": "fusedge.api:read_capture",
+    "write_report": "fusedge.api:write_report",
     "MeasureConfig": "fusedge.measure.config:MeasureConfig",
     "FusionOptions": "fusedge.fuse.pipeline:FusionOptions",
     "Camera": "fusedge.geometry.camera:Camera",

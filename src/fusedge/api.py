@@ -10,6 +10,7 @@
 ``fusedge.reconstruct_fringe`` fringe frame stacks + FRINGE.json -> ``FringeReconstruction``
 ``fusedge.read_capture``       a capture folder (or its three files) -> :class:`~fusedge.io.capture.Capture`
 ``fusedge.sim.plate``          a simulated drilled plate with its exact truth -> ``PlateScene``
+``fusedge.write_report``       a result folder -> its self-contained ``report.html`` (the path)
 =============================  ====================================================================
 
 Every result object has ``.to_dict()`` (the result dict; the jobs add the inputs and files).
@@ -36,7 +37,8 @@ import numpy as np
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
-__all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "read_capture"]
+__all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "read_capture",
+           "write_report"]
 
 
 def _camera(camera, name: str = "camera"):
@@ -305,3 +307,34 @@ def read_capture(folder=None, **kw):
     from fusedge.io.capture import read_capture as reader
 
     return reader(folder, **kw)
+
+
+def write_report(out_dir, result: dict | None = None) -> "os.PathLike":
+    """Render ``out_dir/report.html`` for a result folder (measure, repeat, fuse, reconstruct: the kind is
+    told from its ``result.json`` / ``repeat.json``, or from ``result`` when given) and write it
+    atomically; returns its path. What ``fusedge report DIR`` and ``--report`` run
+    (:func:`fusedge.report.html.write_report`).
+
+    One self-contained file: images as base64, plots as inline SVG, the result JSON embedded.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` holds no result fusedge can report on (names the folder).
+
+    Examples
+    --------
+    >>> import json, tempfile, fusedge
+    >>> folder = tempfile.mkdtemp()
+    >>> files = fusedge.sim.write_plate(fusedge.sim.plate(3, texture="plain", image_size=(800, 600)), folder + "/scene")
+    >>> r = fusedge.measure_files(files["image"], files["cloud"], files["calib"], folder + "/out")
+    >>> html = fusedge.write_report(folder + "/out")
+    >>> html.name, html.parent.name
+    ('report.html', 'out')
+    >>> text = html.read_text()
+    >>> f"{r['holes'][0]['diameter_mm']:.4f}" in text and "https://" not in text.split("<body")[0]
+    True
+    """
+    from fusedge.report.html import write_report as writer
+
+    return writer(out_dir, result)

@@ -49,6 +49,22 @@ def test_measure_writes_result_and_overlay(cli, scene_dir, tmp_path):
     assert r2["holes"][0]["diameter_mm"] == r["holes"][0]["diameter_mm"] and "overlay" not in r2["timing_ms"]
 
 
+def test_measure_summary_lists_every_file_written(cli, scene_dir, tmp_path):
+    """The summary's "wrote" line names every file the run wrote into --out (report.html included)."""
+    d, f, s = scene_dir
+    out = tmp_path / "out"
+    code, stdout, err = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"],
+                            "--out", out, "--report")
+    assert code == 0, err
+    wrote = [ln for ln in stdout.splitlines() if ln.startswith("wrote ")]
+    assert len(wrote) == 1, stdout
+    listed = {Path(p).name for p in wrote[0][len("wrote "):].split(", ")}
+    on_disk = {p.name for p in out.iterdir()}
+    assert listed == on_disk and {"result.json", "overlay.png", "results.csv", "report.html"} <= on_disk
+    for p in wrote[0][len("wrote "):].split(", "):
+        assert Path(p).parent == out
+
+
 def _assert_clean_error(code, err, name, expect=2):
     assert code == expect, err
     assert name in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

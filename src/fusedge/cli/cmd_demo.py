@@ -18,9 +18,9 @@ def demo_cmd(
     from fusedge.jobs.demo import demo
     from fusedge.report.measure import summary_text, truth_comparison_text
 
-    d = demo(out, seed=seed, progress=typer.echo)
-    typer.echo(summary_text(d["result"], out))
-    typer.echo(truth_comparison_text(d["truth_comparison"]))
     from fusedge.report.html import write_report
 
-    write_report(out)  # OUT/report.html beside result.json
+    d = demo(out, seed=seed, progress=typer.echo)
+    files = [*d["files"], write_report(out)]  # OUT/report.html beside result.json
+    typer.echo(summary_text(d["result"], out, files))
+    typer.echo(truth_comparison_text(d["truth_comparison"]))

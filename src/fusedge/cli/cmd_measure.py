@@ -25,16 +25,17 @@ def measure_cmd(
     no_overlay: bool = typer.Option(False, "--no-overlay", help="Do not draw OUT/overlay.png (saves its drawing and PNG encoding on a line)."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
-    from fusedge.jobs.measure import measure_files
+    from fusedge.jobs.measure import measure_job
     from fusedge.measure.config import MeasureConfig
     from fusedge.report.measure import summary_text
 
-    result = measure_files(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
-                           recipe=recipe, cloud_scale=cloud_scale, write_overlay=not no_overlay)
+    result, files = measure_job(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
+                                recipe=recipe, cloud_scale=cloud_scale, write_overlay=not no_overlay)
+    written = list(files.values())
     if report:
         from fusedge.report.html import write_report
 
-        write_report(out)
-    emit(result, as_json, lambda r: summary_text(r, out) + (f"\nwrote {out / 'report.html'}" if report else ""))
+        written.append(write_report(out))
+    emit(result, as_json, lambda r: summary_text(r, out, written))
     if "recipe" in result and not result["recipe"]["pass"]:
         raise typer.Exit(1)

@@ -44,9 +44,9 @@ def demo(out_dir: str | os.PathLike = "demo_out", *, seed: int = 0, progress=Non
     """Simulate a fibre plate into ``out_dir/scene``, measure it into ``out_dir``, compare with the truth.
 
     ``progress(text)`` is called once the scene is written. Returns ``{"scene": files, "sim_s",
-    "result": the measure result dict, "truth_comparison": [...]}``.
+    "result": the measure result dict, "files": the measure job's files, "truth_comparison": [...]}``.
     """
-    from fusedge.jobs.measure import measure_files
+    from fusedge.jobs.measure import measure_job
     from fusedge.sim.plate import simulate_plate, write_plate_scene
 
     from fusedge.io._atomic import atomic_folder
@@ -63,10 +63,11 @@ def demo(out_dir: str | os.PathLike = "demo_out", *, seed: int = 0, progress=Non
         sim_s = time.perf_counter() - tic
         if progress:
             progress(f"simulated a fibre plate (seed {seed}) in {sim_s:.1f} s: {out / 'scene'}")
-        result = measure_files(files["image"], files["cloud"], files["calib"], out)
+        result, written = measure_job(files["image"], files["cloud"], files["calib"], out)
     except BaseException:
         if not existed:  # a failed demo leaves nothing
             shutil.rmtree(out, ignore_errors=True)
         raise
     truth = json.loads(Path(files["truth"]).read_text())
-    return {"scene": files, "sim_s": sim_s, "result": result, "truth_comparison": truth_comparison(result, truth)}
+    return {"scene": files, "sim_s": sim_s, "result": result, "files": list(written.values()),
+            "truth_comparison": truth_comparison(result, truth)}

@@ -15,7 +15,7 @@ from fusedge.measure.pipeline import measure_part
 from fusedge.report.measure import measure_result, write_measure_outputs
 
 
-__all__ = ["measure_files"]
+__all__ = ["measure_files", "measure_job"]
 
 
 def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None, *,
@@ -53,6 +53,15 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     >>> abs(r["holes"][0]["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.002
     True
     """
+    return measure_job(image, cloud, calib, out_dir, config=config, recipe=recipe, cloud_scale=cloud_scale,
+                       write_overlay=write_overlay)[0]
+
+
+def measure_job(image, cloud, calib, out_dir: str | os.PathLike | None = None, *,
+                config: MeasureConfig | None = None, recipe=None, cloud_scale: float = 1.0,
+                write_overlay: bool = True) -> tuple[dict, dict]:
+    """:func:`measure_files` that also returns the files it wrote: ``(result, {kind: path})``
+    (``result``, ``overlay``, ``csv``, ``dfq``; empty without ``out_dir``)."""
     from fusedge.io._atomic import atomic_folder
     from fusedge.validate import out_folder
 
@@ -78,7 +87,8 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
         raise NothingFoundError(f"{image}: no hole found ({m.mode} mode; {why})")
     result = measure_result(m, cap.paths, evaluate_recipe(rec, m.to_dict())
                             if rec is not None else None, recipe_path=rec.path if rec is not None else None)
+    files = {}
     if out_dir is not None:
         with atomic_folder(out_dir):
-            write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
-    return result
+            files = write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
+    return result, files

@@ -58,8 +58,9 @@ def _u_text(u, sigma) -> str:
     return f"+-{1e3 * (sigma if u is None else u):.2f} um"
 
 
-def summary_text(result: dict, out_dir=None) -> str:
-    """The human summary `fusedge measure` prints."""
+def summary_text(result: dict, out_dir=None, files=None) -> str:
+    """The human summary `fusedge measure` prints; ``files``: every file the run wrote (the last line
+    lists them; without it, result.json and overlay.png in ``out_dir``)."""
     t = result["timing_ms"]
     lines = [f"fusedge measure: {len(result['holes'])} hole(s), {len(result['lines'])} boundary line(s) "
              f"({result['mode']} mode, {t['total']:.0f} ms)"]
@@ -81,7 +82,9 @@ def summary_text(result: dict, out_dir=None) -> str:
         from fusedge.report.exports import recipe_lines
 
         lines += recipe_lines(result["recipe"])
-    if out_dir is not None:
+    if files:
+        lines.append("wrote " + ", ".join(str(f) for f in files))
+    elif out_dir is not None:
         drawn = "overlay" in result.get("timing_ms", {})  # (not drawn with --no-overlay)
         lines.append(f"wrote {Path(out_dir) / 'result.json'}" + (f" and {Path(out_dir) / 'overlay.png'}" if drawn else ""))
     return "\n".join(lines)
