@@ -96,7 +96,7 @@ def test_icp_recovers_transform(model):
     dn = dense_n @ np.linalg.inv(T[:2, :2])
     dn /= np.linalg.norm(dn, axis=1, keepdims=True)
     res = icp_2d(src, dst, model=model, src_normals=nrm, dst_normals=dn, metric="line")
-    err = np.abs(map_points(res.matrix, src) - map_points(T, src)).max()
+    err = np.abs(map_points(res.T_dst_src, src) - map_points(T, src)).max()
     if model == "affine":
         # point-to-line on exact straight edges: the transform to 1e-3 px over the scene
         assert err < 1e-3

@@ -90,7 +90,7 @@ def test_icp_recovers_pose_and_agrees_with_small_gicp(rng, method):
     src_body = _surface(rng, 12000, size=50.0)  # other samples, partial overlap
     source = apply_transform(np.linalg.inv(T_true), src_body) + rng.normal(0, 0.01, size=src_body.shape)
     res = icp(source, target, method=method, max_dist_mm=5.0, min_dist_mm=0.5, max_iter=200)
-    ang, dist = _pose_error(res.T, T_true, at=(0, 0, 0))
+    ang, dist = _pose_error(res.T_dst_src, T_true, at=(0, 0, 0))
     # Samples every ~0.4 mm: nearest-neighbour quantisation limits point-to-point to a few
     # hundredths of a mm; point-to-plane is not limited by it.
     assert ang < 0.02 and dist < 0.03, (ang, dist)
@@ -101,7 +101,7 @@ def test_icp_recovers_pose_and_agrees_with_small_gicp(rng, method):
                            max_correspondence_distance=2.0 if kind == "ICP" else 1.0, max_iterations=200,
                            rotation_epsilon=1e-6, translation_epsilon=1e-6)
     assert ref.converged
-    a2, d2 = _pose_error(res.T, ref.T_target_source, at=(0, 0, 0))
+    a2, d2 = _pose_error(res.T_dst_src, ref.T_target_source, at=(0, 0, 0))
     assert a2 < 0.03 and d2 < 0.04, (a2, d2)
 
 

@@ -169,9 +169,9 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
         except EstimationError:
             pass
         if not options:      # ICP lost its matches: the start itself is the candidate
-            options = [ICPResult(T, 0, float("nan"), 0, False, np.zeros(len(rp), bool))]
+            options = [ICPResult.not_run(T, "px", len(rp))]
         for k, res in enumerate(options):
-            d, _ = tree.query(rp @ res.matrix[:2, :2].T + res.matrix[:2, 2], distance_upper_bound=1.0)
+            d, _ = tree.query(rp @ res.T_dst_src[:2, :2].T + res.T_dst_src[:2, 2], distance_upper_bound=1.0)
             frac = float(np.mean(np.isfinite(d)))
             key = frac - (0.0, 0.10)[k]   # the affine must earn 10 points of agreement (see the README, stage reference: fuse)
             if best is None or key > best[0]:
@@ -179,5 +179,5 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
     if best is None:
         raise EstimationError("no start of the multi-start alignment converged")
     icp = best[2]
-    chamfer = chamfer_score(dt, rp @ icp.matrix[:2, :2].T + icp.matrix[:2, 2])
+    chamfer = chamfer_score(dt, rp @ icp.T_dst_src[:2, :2].T + icp.T_dst_src[:2, 2])
     return FallbackResult(best[1], icp, chamfer, n_starts, best[3])

@@ -14,41 +14,16 @@ edges that exist in one map only do not pull) and whose edge normals agree, and 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError
+from fusedge.geometry.icp import ICPResult
 from fusedge.geometry.transforms import fit_transform
 
+__all__ = ["ICP_MODELS", "ICPResult", "icp_2d"]
+
 ICP_MODELS = ("rigid", "similarity", "affine")
-
-
-@dataclass(frozen=True)
-class ICPResult:
-    """Result of :func:`icp_2d`.
-
-    Attributes
-    ----------
-    matrix : ndarray (3, 3)
-        Final transform source px -> destination px.
-    iterations : int
-    rms_px : float
-        RMS of the final matched residuals (point-to-line distance for ``metric="line"``).
-    n_matched : int
-        Pairs used in the last iteration.
-    converged : bool
-    matched : ndarray (N,) bool
-        Which source points were matched in the last iteration.
-    """
-
-    matrix: np.ndarray
-    iterations: int
-    rms_px: float
-    n_matched: int
-    converged: bool
-    matched: np.ndarray
 
 
 def _apply(T, p):
@@ -99,6 +74,13 @@ def icp_2d(src_px, dst_px, *, init=None, model: str = "affine", metric: str = "l
     trim_px, min_trim_px : float
         Initial pairing distance, and its floor; each iteration uses max(min_trim, 3 x RMS) capped
         by the previous value.
+
+    Returns
+    -------
+    ICPResult
+        ``T_dst_src`` (3, 3) source px -> destination px, ``rms_px`` (point-to-line distance for
+        ``metric="line"``), ``iterations``, ``converged``, ``n_matched`` pairs and ``matched`` (N,)
+        of the last iteration.
     """
     if model not in ICP_MODELS:
         raise ValueError(f"model must be one of {ICP_MODELS}, got {model!r}")
@@ -153,4 +135,5 @@ def icp_2d(src_px, dst_px, *, init=None, model: str = "affine", metric: str = "l
         if step < tol_px:
             converged = True
             break
-    return ICPResult(T, it, rms, n_used, converged, matched)
+    return ICPResult(T_dst_src=T, rms=rms, unit="px", iterations=it, converged=converged, n_matched=n_used,
+                     inlier_fraction=float(matched.mean()), matched=matched)

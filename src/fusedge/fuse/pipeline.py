@@ -359,7 +359,7 @@ class _Aligner:
         return verdict(h.score, self.null(h)[0], h.agreement.support_extent)[0] == "ok"
 
     def hypothesis(self, name, reading, er, start, icp, **kw) -> Hypothesis | None:
-        A = icp.matrix
+        A = icp.T_dst_src
         if not affine_is_plausible(A):
             return None
         return Hypothesis(name, reading, A, np.asarray(start, dtype=np.float64), icp, self.score(er, A), er, **kw)
@@ -372,7 +372,7 @@ class _Aligner:
         note = ""
         try:
             icp = self.refine(er, I, trim_px=6.0)
-            A = icp.matrix
+            A = icp.T_dst_src
             h, w = self.grey.shape
             box = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
             sv = np.linalg.svd(A[:2, :2], compute_uv=False)
@@ -382,10 +382,10 @@ class _Aligner:
                     or shift > o.identity_max_shift_frac * max(h, w)):
                 note = (f"the refinement left the identity (scale {sv.min():.3f}-{sv.max():.3f}, rotation "
                         f"{rot:.1f} deg, {shift:.1f} px at the image corners): the identity kept")
-                icp = ICPResult(I, 0, float("nan"), 0, False, np.zeros(0, bool))
+                icp = ICPResult.not_run(I, "px")
         except EstimationError as e:
             note = f"identity refinement failed: {e}"
-            icp = ICPResult(I, 0, float("nan"), 0, False, np.zeros(0, bool))
+            icp = ICPResult.not_run(I, "px")
         return self.hypothesis("identity", reading, er, I, icp, note=note)
 
     def corners(self, er: EdgeMap, reading: str, reg_r, sig_r, pr, kr) -> tuple[Hypothesis | None, str]:
@@ -425,7 +425,7 @@ class _Aligner:
                                   range_normals=rn, intensity_normals=self.ei.normals)
         icp = fb.icp
         if o.final_model != "affine":
-            icp = self.refine(er, icp.matrix, trim_px=3.0)
+            icp = self.refine(er, icp.T_dst_src, trim_px=3.0)
         return self.hypothesis("fallback", reading, er, fb.start, icp)
 
     def carry(self, h: Hypothesis, er: EdgeMap, reading: str) -> Hypothesis | None:
@@ -449,8 +449,8 @@ class _Aligner:
         start = h.affine @ F
         try:
             icp = self.refine(h.range_edges, start, n_max=2000, max_iterations=30)
-            if self.score(h.range_edges, icp.matrix).within_1px > h.score:   # a contender: in full
-                icp = self.refine(h.range_edges, icp.matrix)
+            if self.score(h.range_edges, icp.T_dst_src).within_1px > h.score:   # a contender: in full
+                icp = self.refine(h.range_edges, icp.T_dst_src)
         except EstimationError:
             return None
         return self.hypothesis("rotated-180", h.reading, h.range_edges, start, icp)

@@ -323,9 +323,9 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             "registration_rms_mm": fit[k][0],
             "overlap_fraction": fit[k][1],
             "icp_rms_mm": None if r.icp is None else r.icp.rms_mm,
-            "icp_iterations": None if r.icp is None else r.icp.n_iter,
+            "icp_iterations": None if r.icp is None else r.icp.iterations,
             "icp_converged": None if r.icp is None else r.icp.converged,
-            "icp_overlap_fraction": None if r.icp is None else r.icp.overlap,
+            "icp_overlap_fraction": None if r.icp is None else r.icp.inlier_fraction,
             "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 != "refuse"},
             "verdict": checks[k]["verdict"],
         })

@@ -19,11 +19,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
+from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_3D as REFINE_METHODS
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
-
-ICP_METHODS = ("point_to_point", "point_to_plane")
-REFINE_METHODS = ("none",) + ICP_METHODS
 
 
 def _pts(a, name="points_mm") -> np.ndarray:
@@ -83,31 +81,6 @@ def left_bottom_corner(points_mm, *, z_threshold_mm: float, order: str = "diagon
         if cand.size == 0:
             return Q[i].copy()
         i = i + 1 + int(cand[0])
-
-
-@dataclass(frozen=True)
-class ICPResult:
-    """Result of :func:`icp`.
-
-    Attributes
-    ----------
-    T : ndarray (4, 4)
-        Transform mapping the source onto the target (includes the initial guess).
-    rms_mm : float
-        RMS distance of the kept (trimmed) pairs at the end.
-    n_pairs : int
-    n_iter : int
-    converged : bool
-    overlap : float
-        Fraction of source points that were kept as pairs.
-    """
-
-    T: np.ndarray
-    rms_mm: float
-    n_pairs: int
-    n_iter: int
-    converged: bool
-    overlap: float
 
 
 def voxel_downsample(points_mm, voxel_mm: float) -> np.ndarray:
@@ -263,8 +236,8 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
     Sx = apply_transform(T, S)
     dist, _ = tree.query(Sx, distance_upper_bound=gate)
     ok = np.isfinite(dist)
-    return ICPResult(T=T, rms_mm=rms, n_pairs=n_pairs, n_iter=it, converged=converged,
-                     overlap=float(ok.mean()))
+    return ICPResult(T_dst_src=T, rms=rms, unit="mm", iterations=it, converged=converged, n_matched=n_pairs,
+                     inlier_fraction=float(ok.mean()))
 
 
 def registration_rms(source_mm, target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5,
@@ -551,5 +524,5 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
             continue
         res = icp(prep(V[k]), target, init=init, method=method, max_dist_mm=gate,
                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
-        out.append(ViewRegistration(res.T, T_coarse, ck, res))
+        out.append(ViewRegistration(res.T_dst_src, T_coarse, ck, res))
     return out
