@@ -280,3 +280,49 @@ def violations(case: Case, code: int, err: str, out_path: Path | None, before: d
         changed = sorted(set(after) ^ set(before)) or [k for k in after if after[k] != before.get(k)]
         bad.append(f"partial output: {changed[:3]} changed")
     return bad
+
+
+#: Libraries a refusal must not wait for (each takes 0.3-3 s to import): a bad option or path is
+#: refused before any of them loads. NumPy, OpenCV and dask.utils (reading inputs, sizes) may load.
+HEAVY_LIBRARIES = ("scipy", "skimage", "matplotlib", "distributed", "trimesh", "jinja2", "sklearn", "numba",
+                   "pandas", "pyarrow", "small_gicp")
+
+
+def refusals_needing_heavy_imports(inputs: Path, tmp_root: Path) -> list[str]:
+    """Run every light before-the-work case in this process with :data:`HEAVY_LIBRARIES` blocked and
+    return the cases whose refusal needed one (``"case-id: scipy via jobs/measure.py:14 > ..."``).
+
+    Must run in a fresh interpreter (the libraries not imported yet): ``tests/contract`` starts one.
+    """
+    import contextlib
+    import importlib.abc
+    import io
+    import sys
+    import traceback
+
+    class Block(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in HEAVY_LIBRARIES:
+                raise ImportError(f"{name} (blocked)")
+            return None
+
+    loaded = [m for m in HEAVY_LIBRARIES if m in sys.modules]
+    if loaded:
+        raise RuntimeError(f"run in a fresh interpreter: {loaded} already imported")
+    sys.meta_path.insert(0, Block())
+    from fusedge.cli.app import run
+
+    bad = []
+    for case in CASES:
+        if case.heavy or not case.before_work:
+            continue
+        tmp = tmp_root / case.id
+        tmp.mkdir(parents=True, exist_ok=True)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                run(case.argv(inputs, tmp))
+        except ImportError as e:
+            where = [f"{f.filename.split('fusedge' + os.sep)[-1]}:{f.lineno}" for f in traceback.extract_tb(e.__traceback__)
+                     if f"{os.sep}fusedge{os.sep}" in f.filename]
+            bad.append(f"{case.id}: {e} via {' > '.join(where[-4:])}")
+    return bad

@@ -23,7 +23,7 @@ from battery import CASES, make_inputs, snapshot, violations  # noqa: E402
 
 #: The stage functions: a case refused before the work must not reach any of them.
 STAGES = [
-    "fusedge.jobs.measure.measure_part", "fusedge.jobs.repeat.simulated_runs", "fusedge.fuse.pipeline.fuse_edge_maps",
+    "fusedge.measure.pipeline.measure_part", "fusedge.jobs.repeat.simulated_runs", "fusedge.fuse.pipeline.fuse_edge_maps",
     "fusedge.fuse.cloud.fuse_cloud_edge_maps", "fusedge.reconstruct.laser.pipeline.reconstruct_laser",
     "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe", "fusedge.sim.plate.simulate_plate",
     "fusedge.sim.block.render_block_scene", "fusedge.sim.fringe.simulate_fringe", "fusedge.sim.laser.simulate_laser_scan",
@@ -94,6 +94,23 @@ def test_bad_input_keeps_the_contract(case, inputs, tmp_path, monkeypatch):
     if case.before_work:
         _tripwire(monkeypatch)
     assert check(case, inputs, tmp_path) == []
+
+
+def test_refusals_come_before_the_heavy_imports(inputs, tmp_path):
+    """Every refusal before the work happens before SciPy, scikit-image, matplotlib, Dask's
+    distributed, Jinja2 ... are imported (battery.HEAVY_LIBRARIES): the issue's "fails in <= 3 s"
+    checked by what is imported, whatever the machine's load (benchmarks/contract_battery.py times it)."""
+    import json
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    code = ("import json, sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+            "from battery import refusals_needing_heavy_imports as probe; "
+            "print(json.dumps(probe(Path(sys.argv[2]), Path(sys.argv[3]))))")
+    p = subprocess.run([sys.executable, "-c", code, str(here), str(inputs), str(tmp_path)], capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == []
 
 
 def test_every_command_is_in_the_battery():

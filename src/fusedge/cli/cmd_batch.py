@@ -46,12 +46,13 @@ def batch_cmd(
     """
     import sys
 
-    from fusedge.batch import run
     from fusedge.validate import memory_size, out_folder
 
     out_folder(out, "out")  # before the cluster starts (a resumed batch folder is an existing folder)
     if memory_limit != "auto":
         memory_size(memory_limit, "--memory-limit")
+    from fusedge.batch import run  # (Dask's distributed: imported once the options are checked)
+
     try:
         summary = run(manifest, recipe, out, workers=workers, scheduler=scheduler, retry_failed=retry_failed,
                       memory_limit=memory_limit)

@@ -36,19 +36,19 @@ def fuse_cmd(
     Exit 0 with verdict ok or doubtful (doubtful says so on the first line), 3 when the alignment
     failed (result.json and the diagnostic fused.png are still written), 2 on bad input.
     """
-    from fusedge.fuse.pipeline import FusionOptions
     from fusedge.jobs.fuse import fuse_files
-    from fusedge.report.fuse import fuse_summary
 
-    options = FusionOptions(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
-                            icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
-                            range_is_height=height, model=model)
+    options = dict(min_step_mm=min_step_mm, correspondence=correspondence, icp_model=icp_model,
+                   icp_metric=icp_metric, label_tol_px=label_tol_px, force_fallback=fallback,
+                   range_is_height=height, model=model)  # (checked by the job before the stage is imported)
     result = fuse_files(intensity_path, out, range_image=range_path, cloud=cloud, calib=calib,
                         depth_scale=depth_scale, cloud_scale=cloud_scale, options=options, plots=plots)
     if report:
         from fusedge.report.html import write_report
 
         result["files"].append(str(write_report(out)))
+    from fusedge.report.fuse import fuse_summary
+
     emit(result, as_json, fuse_summary)
     if result["verdict"] == "failed":
         from fusedge.errors import NothingFoundError

@@ -46,14 +46,14 @@ def demo(out_dir: str | os.PathLike = "demo_out", *, seed: int = 0, progress=Non
     ``progress(text)`` is called once the scene is written. Returns ``{"scene": files, "sim_s",
     "result": the measure result dict, "files": the measure job's files, "truth_comparison": [...]}``.
     """
-    from fusedge.jobs.measure import measure_job
-    from fusedge.sim.plate import simulate_plate, write_plate_scene
-
-    from fusedge.io._atomic import atomic_folder
     from fusedge.validate import number, out_folder
 
     number(seed, "seed", integer=True, ge=0)
     out = out_folder(out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.jobs.measure import measure_job
+    from fusedge.sim.plate import simulate_plate, write_plate_scene
+
     existed = out.exists()
     tic = time.perf_counter()
     scene = simulate_plate(seed, texture="fibre")

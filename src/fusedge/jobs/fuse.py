@@ -27,43 +27,51 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
         A 3-D model/cloud and the calibration JSON that projects it to 2-D.
     cloud_scale : float
         mm per cloud unit.
-    options : FusionOptions, optional
+    options : FusionOptions or dict, optional
+        The fusion's options (a dict of FusionOptions' fields is checked against
+        :data:`fusedge.validate.FUSION_OPTIONS` before the fusion stage is imported);
         ``range_is_height`` reads the range image as a height map (0 = the platform).
     """
-    from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
-    from fusedge.io import read_range_image
-    from fusedge.report.schema import Timer
-
     from fusedge.io._atomic import atomic_folder
-    from fusedge.validate import number, out_folder
+    from fusedge.report.schema import Timer
+    from fusedge.validate import FUSION_OPTIONS, check_settings, number, out_folder
 
+    # every check before the fusion stage (and scipy) is imported: a refusal takes no time
     if out_dir is not None:
         out_folder(out_dir)
     number(depth_scale, "depth_scale", gt=0, le=1e6, unit="mm per count", optional=True)
+    if isinstance(options, dict):
+        options = check_settings(options, schema=FUSION_OPTIONS)
     if (range_image is None) == (cloud is None):
         raise InputError("give exactly one of `range_image` or `cloud` (with `calib`)")
     if cloud is not None and calib is None:
         raise InputError("`cloud` needs `calib` (a 3x4 P or K/R/t calibration JSON)", cloud)
-    options = options or FusionOptions()
+    is_height = options.get("range_is_height", False) if isinstance(options, dict) else \
+        bool(options is not None and options.range_is_height)
     timer = Timer()
-    try:
+    with timer.stage("read"):
+        image = _intensity(intensity)
         if cloud is not None:
-            from fusedge.fuse.cloud import fuse_cloud_edge_maps
             from fusedge.io import read_cloud
             from fusedge.io.calibration import read_calibration
             from fusedge.io.capture import check_cloud_units
 
-            with timer.stage("read"):
-                image = _intensity(intensity)
-                cam = read_calibration(calib)
-                pc = read_cloud(cloud, scale_to_mm=cloud_scale)
-                check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
+            cam = read_calibration(calib)
+            pc = read_cloud(cloud, scale_to_mm=cloud_scale)
+            check_cloud_units(cam, pc.points_mm, cloud_scale, cloud)
+        else:
+            from fusedge.io import read_range_image
+
+            rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale, zero_is_valid=is_height)
+    from fusedge.fuse.pipeline import FusionOptions, fuse_edge_maps
+
+    options = FusionOptions(**options) if isinstance(options, dict) else options or FusionOptions()
+    try:
+        if cloud is not None:
+            from fusedge.fuse.cloud import fuse_cloud_edge_maps
+
             res = fuse_cloud_edge_maps(pc.points_mm, cam, image, options=options)
         else:
-            with timer.stage("read"):
-                image = _intensity(intensity)
-                rng_mm = read_range_image(range_image, depth_scale_mm_per_count=depth_scale,
-                                          zero_is_valid=options.range_is_height)
             res = fuse_edge_maps(rng_mm, image, options=options)
     except EstimationError as e:
         raise NothingFoundError(f"{cloud if cloud is not None else range_image}: no alignment found: {e}") from None

@@ -35,17 +35,13 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
     LaserReconstruction
         The arrays, with ``result`` the result dict (as written to ``result.json`` with ``out_dir``).
     """
-    from fusedge.io.frames import FrameFiles
-    from fusedge.reconstruct.laser.calib import read_laser_calibration
-    from fusedge.reconstruct.laser.pipeline import reconstruct_laser
-
-    from fusedge.io._atomic import atomic_folder
-    from fusedge.reconstruct.laser.registration import REFINE_METHODS
+    from fusedge.geometry.icp import REFINE_METHODS_3D
     from fusedge.reconstruct.laser.stripes import METHODS
     from fusedge.validate import check_memory, choice, number, out_folder
 
+    # every check before the reconstruction stage (and scipy) is imported: a refusal takes no time
     choice(options.get("stripe_method", "gaussian"), "stripe_method", METHODS)
-    choice(options.get("icp_method", "none"), "icp_method", REFINE_METHODS)
+    choice(options.get("icp_method", "none"), "icp_method", REFINE_METHODS_3D)
     for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0),
                          ("max_registration_rms_mm", 0.0, 100.0), ("max_translation_error_mm", 0.0, 100.0),
                          ("max_rotation_error_deg", 0.0, 180.0)):
@@ -58,6 +54,9 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
     scan_dir = Path(scan_dir)
     if not scan_dir.is_dir():
         raise InputError("scan folder not found", scan_dir)
+    from fusedge.io.frames import FrameFiles
+    from fusedge.reconstruct.laser.calib import read_laser_calibration
+
     cal = read_laser_calibration(calib, scan_dir)
     size = cal.camera.image_size if cal.camera is not None else None
     frames = [FrameFiles([f.path for f in v.frames], image_size=size, what="LASER.json") for v in cal.views]
@@ -67,6 +66,9 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
         cells = (extent / pitch + 1) ** 2
         check_memory(80.0 * cells, f"a height map of the scanned field ({extent:.0f} mm) at a pitch of "
                      f"{pitch:g} mm ({cells:.2g} cells)", "pitch_mm")
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.reconstruct.laser.pipeline import reconstruct_laser
+
     try:
         rec = reconstruct_laser(frames, cal, **options)
     except NothingFoundError as e:

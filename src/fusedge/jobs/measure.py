@@ -9,11 +9,9 @@ from __future__ import annotations
 import os
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
-from fusedge.io.capture import read_capture
 from fusedge.measure.config import MeasureConfig
-from fusedge.measure.pipeline import measure_part
-from fusedge.report.measure import measure_result, write_measure_outputs
 
+# (the stage and the readers are imported after the checks: a refusal comes before the heavy imports)
 
 __all__ = ["measure_files", "measure_job"]
 
@@ -62,20 +60,25 @@ def measure_job(image, cloud, calib, out_dir: str | os.PathLike | None = None, *
                 write_overlay: bool = True) -> tuple[dict, dict]:
     """:func:`measure_files` that also returns the files it wrote: ``(result, {kind: path})``
     (``result``, ``overlay``, ``csv``, ``dfq``; empty without ``out_dir``)."""
-    from fusedge.io._atomic import atomic_folder
     from fusedge.validate import out_folder
 
     if out_dir is not None:
         out_folder(out_dir)
     rec = None
     if recipe:
-        from fusedge.measure.recipe import evaluate_recipe, read_recipe  # (scipy.optimize: only with a recipe)
+        from fusedge.measure.recipe import evaluate_recipe, read_recipe
 
         rec = read_recipe(recipe)
     cfg = config or MeasureConfig()
     if rec and rec.settings:
         cfg = cfg.with_updates(**rec.settings)
+    from fusedge.io.capture import read_capture
+
     cap = read_capture(image=image, cloud=cloud, calib=calib, cloud_scale=cloud_scale)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.measure.pipeline import measure_part
+    from fusedge.report.measure import measure_result, write_measure_outputs
+
     try:
         m = measure_part(cap.image, cap.cloud.points_mm, cap.camera, config=cfg, timing_ms={"load": cap.load_ms})
     except InputError as e:

@@ -51,7 +51,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from fusedge.errors import InputError
 
@@ -362,6 +361,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     assign = {}
     if recipe.holes and measured:
         cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
+        from scipy.optimize import linear_sum_assignment  # (imported here: a recipe is checked before scipy loads)
+
         ri, mi = linear_sum_assignment(cost)
         assign = {int(a): int(b) for a, b in zip(ri, mi)}
     out_h = []
