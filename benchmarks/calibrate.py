@@ -156,7 +156,7 @@ def fringe_runs(n_heads: int, n_views: int, n_check: int, n_parts: int, work: Pa
     import tifffile
 
     from fusedge.calibrate.boards import read_board
-    from fusedge.calibrate.files import fringe_corner_check
+    from fusedge.jobs.calibrate import fringe_corner_check
     from fusedge.cli.app import run
     from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
     from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs

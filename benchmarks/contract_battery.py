@@ -8,12 +8,14 @@ codes and messages that are not one line naming the file or the option. A full d
 a file-size limit (``RLIMIT_FSIZE``: writes fail with "File too large") at several sizes, first into a
 new folder (nothing may be left) and then over a complete previous result (it must stay untouched).
 
-    .venv/bin/python benchmarks/contract_battery.py [--out benchmarks/results/contract.md] [--only SUBSTRING]
+    .venv/bin/python benchmarks/contract_battery.py [--out benchmarks/results/contract.md] [--only SUB[,SUB...]]
+        [--no-disk] [--times]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import datetime
 import resource
 import shutil
@@ -63,7 +65,10 @@ def run(argv, *, fsize=None) -> tuple[int, str, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=HERE / "results" / "contract.md")
-    ap.add_argument("--only", default="", help="Run only the cases whose id contains this.")
+    ap.add_argument("--only", default="", help="Run only the cases whose id contains one of these "
+                    "(comma separated; also filters the full-disk commands).")
+    ap.add_argument("--no-disk", action="store_true", help="Skip the full-disk runs.")
+    ap.add_argument("--times", action="store_true", help="List every case's exit code and time in the result file.")
     ap.add_argument("--budget-s", type=float, default=None,
                     help="Start no further case after this many seconds (the table then says how many ran).")
     args = ap.parse_args(argv)
@@ -91,7 +96,8 @@ def main(argv=None) -> int:
         rows, bad_cases = [], []
         stats = {k: 0 for k in ("cases", "kept", "tracebacks", "partial", "slow", "other")}
         worst = (0.0, "")
-        todo = [c for c in CASES if not args.only or args.only in c.id]
+        only = [w for w in args.only.split(",") if w]
+        todo = [c for c in CASES if not only or any(w in c.id for w in only)]
         if args.budget_s is not None:  # every kind of case early on: a stride through the list
             todo = [todo[i] for s in range(5) for i in range(s, len(todo), 5)]
         for case in todo:
@@ -112,7 +118,7 @@ def main(argv=None) -> int:
             if bad:
                 bad_cases.append((case.id, bad, err.strip().splitlines()[-1:] or [""]))
         disk = {k: 0 for k in ("runs", "kept", "tracebacks", "partial", "other")}
-        writers = {k: v for k, v in WRITERS.items() if not args.only or args.only in k}
+        writers = {} if args.no_disk else {k: v for k, v in WRITERS.items() if not only or any(w in k for w in only)}
         n_disk = len(writers) * len(LIMITS) * 2
         for name, cmd in writers.items():
             cmd = [a.replace("{in}", str(inputs)) for a in cmd]
@@ -125,7 +131,13 @@ def main(argv=None) -> int:
                     out = tmp / "out"
                     if previous:
                         c0, e0, _ = run([*cmd, "--out", str(out)])
-                        assert c0 in (0, 1), f"{name}: {e0}"
+                        if c0 not in (0, 1):  # no previous result to keep: say so, go on with the others
+                            disk["runs"] += 1
+                            disk["other"] += 1
+                            bad_cases.append((f"full disk {fsize} B: {name} (over a previous result)",
+                                              [f"the valid run that makes the previous result exited {c0}"],
+                                              e0.strip().splitlines()[-1:] or [""]))
+                            continue
                     before = snapshot(tmp)
                     code, err, _ = run([*cmd, "--out", str(out)], fsize=fsize)
                     disk["runs"] += 1
@@ -147,7 +159,8 @@ def main(argv=None) -> int:
                         bad_cases.append((f"full disk {fsize} B: {name}{' (over a previous result)' if previous else ''}",
                                           bad, err.strip().splitlines()[-1:] or [""]))
         ran = (stats["cases"], len(todo), disk["runs"], n_disk)
-        _write(args.out, stats, disk, rows, bad_cases, base, worst, ran)
+        _write(args.out, stats, disk, rows if args.times else None, bad_cases, base, worst, ran,
+               selection=(args.only, args.no_disk), nets=sorted(r[2] for r in rows))
         print(args.out.read_text())
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -170,8 +183,7 @@ def _count(stats, bad):
     stats["other"] += any(not (b == "traceback" or b.startswith(("partial", "slow"))) for b in bad)
 
 
-def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran):
-    nets = sorted(r[2] for r in rows)
+def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran, *, selection=("", False), nets=()):
     lines = [
         "# The contract battery: bad input never crashes, never half-writes, fails in seconds",
         "",
@@ -183,6 +195,9 @@ def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran):
         "",
         *([f"Partial run (time budget): {ran[0]} of {ran[1]} bad-input cases, {ran[2]} of {ran[3]} full-disk runs.", ""]
           if ran[0] < ran[1] or ran[2] < ran[3] else []),
+        *([f"Selection: the cases whose id contains one of `{selection[0]}`"
+           f"{'; no full-disk run' if selection[1] else ''} (`--only {selection[0]}`"
+           f"{' --no-disk' if selection[1] else ''}).", ""] if selection[0] or selection[1] else []),
         "| bad-input cases | kept the contract | tracebacks | partial outputs | slow failures (> 3 s) | other |",
         "|---:|---:|---:|---:|---:|---:|",
         f"| {stats['cases']} | {stats['kept']} | {stats['tracebacks']} | {stats['partial']} | {stats['slow']} | "
@@ -199,6 +214,10 @@ def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran):
         f"| {disk['runs']} | {disk['kept']} | {disk['tracebacks']} | {disk['partial']} | {disk['other']} |",
         "",
     ]
+    if rows:
+        lines += ["| case | exit | s beyond start-up |", "|---|---:|---:|"]
+        lines += [f"| `{cid}` | {code} | {net:.2f} |" for cid, code, net, _ in rows]
+        lines.append(f"\n(load at the end: {os.getloadavg()[0]:.1f})\n")
     if bad_cases:
         lines += ["Cases that broke the contract:", ""]
         lines += [f"- `{cid}`: {'; '.join(b)} (`{e[0][:160]}`)" for cid, b, e in bad_cases]

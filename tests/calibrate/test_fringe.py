@@ -48,7 +48,7 @@ def test_gamma_from_fringes_and_ramp(head, tmp_path):
     """gamma from the ramp and from the coarse fringe frames alone: within 0.005 of the projector's
     (measured 0.0006 and 0.001 on 640 x 480 views)."""
     from fusedge.calibrate.boards import read_board
-    from fusedge.calibrate.files import calibrate_fringe_files
+    from fusedge.jobs.calibrate import calibrate_fringe_files
 
     true_g = json.loads((head / "truth.json").read_text())["rig"]["gamma"]
     board = read_board(head / "board.toml")
@@ -88,7 +88,7 @@ def test_held_out_corner_distances(head, estimated):
     the estimated head within 1.3x (+1 um) of those with the true head (measured 5.8 vs 5.8 um rms:
     the corner localisation at 0.1 mm/px sets that floor) and below 10 um rms."""
     from fusedge.calibrate.boards import read_board
-    from fusedge.calibrate.files import fringe_corner_check
+    from fusedge.jobs.calibrate import fringe_corner_check
 
     board = read_board(head / "board.toml")
     truth = json.loads((head / "truth.json").read_text())["calibration"]

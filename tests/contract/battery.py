@@ -218,7 +218,9 @@ def make_inputs(root: Path, run) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     for argv in (["sim", "plate", "--seed", "3", "--texture", "plain", "--image-size", "800", "600", "--out", root / "plate"],
                  ["sim", "block", "--out", root / "block"],
-                 ["sim", "laser", "--views", "1", "--frames", "12", "--width", "160", "--height", "120", "--out",
+                 # (320 x 240: at 160 x 120 the 12 stripes are too coarse for the height map's
+                 # trust check, and `reconstruct laser` refuses the scan with exit 3)
+                 ["sim", "laser", "--views", "1", "--frames", "12", "--width", "320", "--height", "240", "--out",
                   root / "laser"],
                  ["sim", "fringe", "--image-size", "160", "120", "--out", root / "fringe"]):
         code = run([str(a) for a in argv])

@@ -28,7 +28,7 @@ STAGES = [
     "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe", "fusedge.sim.plate.simulate_plate",
     "fusedge.sim.block.render_block_scene", "fusedge.sim.fringe.simulate_fringe", "fusedge.sim.laser.simulate_laser_scan",
     "fusedge.sim.calibration.simulate_camera_views", "fusedge.sim.calibration.sim_laser_calibration_files",
-    "fusedge.geometry.transforms.fit_transform", "fusedge.calibrate.files.detect_board",
+    "fusedge.geometry.transforms.fit_transform", "fusedge.jobs.calibrate.detect_board",
     "fusedge.sim.calibration.sim_fringe_calibration_files", "fusedge.batch.runner._client",
     "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe_relative",
 ]

@@ -53,7 +53,7 @@ def calibrate_camera_cmd(
 ) -> None:
     """Calibrate a camera from board views; writes fusedge's calibration JSON (exit 3 if it fails its checks)."""
     from fusedge.calibrate.boards import Board, read_board
-    from fusedge.calibrate.files import calibrate_camera_files
+    from fusedge.jobs.calibrate import calibrate_camera_files
 
     if board is not None:
         if square is not None or pattern is not None:

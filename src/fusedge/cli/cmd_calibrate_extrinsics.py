@@ -35,7 +35,7 @@ def calibrate_extrinsics_cmd(
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Calibrate the camera's pose in the 3-D sensor's frame; writes calib.json (exit 3 if not trustworthy)."""
-    from fusedge.calibrate.files import calibrate_extrinsics_files
+    from fusedge.jobs.calibrate import calibrate_extrinsics_files
     from fusedge.errors import InputError
 
     if not 10 <= bootstrap <= 5000:

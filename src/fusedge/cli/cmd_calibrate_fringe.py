@@ -55,7 +55,7 @@ def calibrate_fringe_cmd(
 ) -> None:
     """Calibrate a camera-projector head; writes FRINGE.json (exit 3 if not trustworthy)."""
     from fusedge.calibrate.boards import read_board
-    from fusedge.calibrate.files import calibrate_fringe_files
+    from fusedge.jobs.calibrate import calibrate_fringe_files
 
     if axis not in ("x", "y"):
         raise InputError(f"--axis must be x or y, got {axis!r}")

@@ -38,7 +38,7 @@ def calibrate_laser_cmd(
 ) -> None:
     """Calibrate a laser-stripe scanner's sheet and scan step; writes LASER.json (sheet kind)."""
     from fusedge.calibrate.boards import read_board
-    from fusedge.calibrate.files import calibrate_laser_files
+    from fusedge.jobs.calibrate import calibrate_laser_files
     from fusedge.errors import InputError
 
     try:

@@ -32,7 +32,6 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
         :data:`fusedge.validate.FUSION_OPTIONS` before the fusion stage is imported);
         ``range_is_height`` reads the range image as a height map (0 = the platform).
     """
-    from fusedge.io._atomic import atomic_folder
     from fusedge.report.schema import Timer
     from fusedge.validate import FUSION_OPTIONS, check_settings, number, out_folder
 
@@ -75,6 +74,7 @@ def fuse_files(intensity, out_dir: str | os.PathLike | None = None, *, range_ima
             res = fuse_edge_maps(rng_mm, image, options=options)
     except EstimationError as e:
         raise NothingFoundError(f"{cloud if cloud is not None else range_image}: no alignment found: {e}") from None
+    from fusedge.io._atomic import atomic_folder
     from fusedge.report.fuse import fuse_result, write_fuse_outputs
 
     if out_dir is None:

@@ -1,7 +1,8 @@
 """The simulator jobs: write a simulated scene with its exact truth, return a summary dict.
 
-One per ``fusedge sim`` command. Each validates its arguments (naming them), simulates, writes the
-scene's files into ``out_dir`` and returns the dict the command prints with ``--json``.
+One per ``fusedge sim`` command. Each validates its arguments (naming them) before it imports the
+simulator, simulates, writes the scene's files into ``out_dir`` and returns the dict the command
+prints with ``--json``.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import os
 
 from fusedge.errors import InputError
-from fusedge.io._atomic import atomic_folder
 from fusedge.types import SCHEMA_VERSION
 from fusedge.validate import check_disk, check_memory, choice, image_size as check_image_size, number, out_folder
 
@@ -24,13 +24,14 @@ def sim_plate_files(out_dir: str | os.PathLike, *, seed: int = 0, texture: str =
                     side_face: str = "auto", background_level: float | None = None) -> dict:
     """A drilled plate (image.png, cloud.ply, calib.json, truth.json); see :func:`fusedge.sim.plate.simulate_plate`
     (``background``, ``backlight``, ``side_face``, ``background_level``: the set-up)."""
-    from fusedge.sim.plate import simulate_plate, write_plate_scene
-
     _seeds(seed=seed, noise_seed=noise_seed)  # (texture, background, side_face: simulate_plate's first lines)
     w, h = image_size = check_image_size(image_size, min_px=64)
     number(background_level, "background_level", ge=0, le=1.6, optional=True)
     out_folder(out_dir)
     check_disk(out_dir, w * h * (1 + 24) + 1e6, "the scene's files")  # image.png, cloud.ply (<= 1 point / px)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.sim.plate import simulate_plate, write_plate_scene
+
     scene = simulate_plate(seed, texture=texture, image_size=image_size, noise_seed=noise_seed, background=background,
                            backlight=backlight, side_face=side_face, background_level=background_level)
     with atomic_folder(out_dir):
@@ -63,14 +64,15 @@ def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: f
     ``range_scale`` mm), ``variety`` draws the variety of real captures from the seed; ``range_px_mm``
     (default 1, or drawn with ``variety``) the range pixel size on the platform.
     """
-    from fusedge.sim.block import block_variety, make_block, render_block_scene, write_block_scene
-
     _seeds(seed=seed)
     number(range_px_mm, "range_px_mm", ge=0.05, le=10, unit="mm", optional=True)
     choice(range_format, "range_format", ("depth", "height"))
     choice(range_file, "range_file", ("tiff", "png"))
     number(range_scale, "range_scale", gt=0, le=1000, unit="mm per count")
     out = out_folder(out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.sim.block import block_variety, make_block, render_block_scene, write_block_scene
+
     geometry, kw = block_variety(seed) if variety else (make_block(None if nominal else seed), {})
     if nominal and variety:
         geometry = make_block(None)
@@ -89,8 +91,6 @@ def sim_block_files(out_dir: str | os.PathLike, *, seed: int = 0, range_px_mm: f
 def sim_fringe_files(out_dir: str | os.PathLike, *, seed: int = 0, calibration=None, **options) -> dict:
     """The plate under phase-shifted fringes (frames, FRINGE.json, truth); ``calibration`` a FRINGE.json
     path to render with. ``options`` go to :func:`fusedge.sim.fringe.simulate_fringe`."""
-    from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
-
     _seeds(seed=seed, noise_seed=options.get("noise_seed"))
     number(options.get("mm_per_px", 0.05), "mm_per_px", ge=0.005, le=1.0, unit="mm")
     number(options.get("noise_gl", 1.0), "noise_gl", ge=0, le=255, unit="grey levels")
@@ -114,6 +114,9 @@ def sim_fringe_files(out_dir: str | os.PathLike, *, seed: int = 0, calibration=N
         check_memory(w * h * (8.0 * 16 * 4 + n), f"rendering {n} frames of {w} x {h} px", "image_size")
         check_disk(out_dir, w * h * (n + 8) + 1e6, f"{n} frames of {w} x {h} px")
     out_folder(out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.sim.fringe import simulate_fringe, write_fringe_simulation
+
     try:
         sim = simulate_fringe(seed, calibration=cal, **options)
     except InputError as e:
@@ -136,8 +139,6 @@ def sim_laser_files(out_dir: str | os.PathLike, *, seed: int = 0, place_deg: flo
                     **options) -> dict:
     """Laser-stripe scans of the block (viewK/frame_NNN.png, laser.json, truth.json, truth_height.tiff);
     ``options`` go to :func:`fusedge.sim.laser.simulate_laser_scan`."""
-    from fusedge.sim.laser import simulate_laser_scan
-
     _seeds(seed=seed)
     number(place_deg, "place_deg", ge=0, le=45, unit="deg")
     number(place_mm, "place_mm", ge=0, le=50, unit="mm")
@@ -147,6 +148,9 @@ def sim_laser_files(out_dir: str | os.PathLike, *, seed: int = 0, place_deg: flo
     check_memory(80.0 * w * h, f"rendering frames of {w} x {h} px", "image_size")  # ~10 float64 maps a frame
     out_folder(out_dir)
     check_disk(out_dir, n_views * n_frames * (w * h + 1000) + 1e6, f"{n_views} x {n_frames} frames of {w} x {h} px")
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.sim.laser import simulate_laser_scan
+
     with atomic_folder(out_dir):
         truth = simulate_laser_scan(out_dir, seed=seed, place_deg=place_deg, place_mm=place_mm, **options)
     return {**truth, "out_dir": str(out_dir)}
@@ -163,12 +167,9 @@ def sim_calibration_files(target: str, out_dir: str | os.PathLike, *, seed: int 
     (``n_views``, ``board``, ``image_size``, ``parallel`` / ``n_views``, ``n_parts``, ``image_size`` /
     ``n_poses``, ``n_frames`` / ``n_views``, ``n_parts``, ``image_size``, ``mm_per_px``, ``ramp_levels``,
     ``parallel``)."""
-    from fusedge.sim import calibration as simcal
-
-    writers = {"camera": simcal.sim_camera_files, "extrinsics": simcal.sim_extrinsics_files,
-               "laser": simcal.sim_laser_calibration_files, "fringe": simcal.sim_fringe_calibration_files}
-    if target not in writers:
-        raise InputError(f"`target` must be one of {', '.join(writers)}, got {target!r}")
+    targets = ("camera", "extrinsics", "laser", "fringe")
+    if target not in targets:
+        raise InputError(f"`target` must be one of {', '.join(targets)}, got {target!r}")
     _seeds(seed=seed)
     for name, lo, hi in (("n_views", 1, 100), ("n_parts", 0, 60), ("n_poses", 1, 12), ("n_frames", 2, MAX_LASER_FRAMES)):
         if name in options:
@@ -182,5 +183,10 @@ def sim_calibration_files(target: str, out_dir: str | os.PathLike, *, seed: int 
         w, h = check_image_size(options["image_size"], min_px=64)
         check_memory(80.0 * w * h, f"rendering views of {w} x {h} px", "image_size")
     out_folder(out_dir)
+    from fusedge.io._atomic import atomic_folder
+    from fusedge.sim import calibration as simcal
+
+    writers = {"camera": simcal.sim_camera_files, "extrinsics": simcal.sim_extrinsics_files,
+               "laser": simcal.sim_laser_calibration_files, "fringe": simcal.sim_fringe_calibration_files}
     with atomic_folder(out_dir):
         return writers[target](out_dir, seed=seed, **options)

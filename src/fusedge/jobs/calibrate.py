@@ -1,5 +1,6 @@
-"""File-level calibration jobs: read the captures, run the stage, write the calibration file and its
-pictures.  Nothing is written unless the calibration passed its checks; the JSON is written to a
+"""The calibration jobs (one per ``fusedge calibrate`` command): read the captures, run the stage
+(:mod:`fusedge.calibrate`, arrays and typed objects in, results out), write the calibration file and
+its pictures.  Nothing is written unless the calibration passed its checks; the JSON is written to a
 temporary name and renamed, the pictures into a temporary folder renamed onto the report folder."""
 
 from __future__ import annotations
