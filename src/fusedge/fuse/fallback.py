@@ -163,7 +163,7 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
             sim = icp_2d(rp, ip, init=T, model="similarity", src_normals=range_normals,
                          dst_normals=intensity_normals, trim_px=5.0, min_trim_px=1.5, tree=tree)
             options.append(sim)
-            options.append(icp_2d(rp, ip, init=sim.matrix, model="affine", metric=metric,
+            options.append(icp_2d(rp, ip, init=sim.T_dst_src, model="affine", metric=metric,
                                   src_normals=range_normals, dst_normals=intensity_normals,
                                   trim_px=3.0, min_trim_px=1.5, tree=tree))
         except EstimationError:
