@@ -305,7 +305,7 @@ def _part_reports(out: Path, worst: list[dict]) -> None:
         if not (d / "report.html").exists():
             try:
                 write_report(d)
-            except InputError:  # a result the report does not know: the summary links result.json
+            except (InputError, OSError):  # a result the report does not know, no room: the summary links result.json
                 pass
 
 
@@ -325,7 +325,10 @@ def _finish(parts: list[Part], out: Path, rec, recipe_sha, summary_extra: dict) 
         rows += part_rows(r, rec)
     summary = {**build_summary(records, rows, recipe_sha256=recipe_sha), **summary_extra}
     _part_reports(out, summary["worst_parts"])
-    write_tables(out, rows)
-    write_json_atomic(out / "summary.json", summary)
-    write_report(out / "report.html", summary, rows)
+    from fusedge.io._atomic import atomic_folder
+
+    with atomic_folder(out):  # the tables, summary.json and report.html replace the previous ones together
+        write_tables(out, rows)
+        write_json_atomic(out / "summary.json", summary)
+        write_report(out / "report.html", summary, rows)
     return summary

@@ -286,7 +286,10 @@ def run_part(part: Part, out_root: str, recipe: str | None = None, recipe_sha256
         body = {k: v for k, v in result.items() if k != "files"}
         status = part_status(result)
     except InputError as e:
-        error = {"kind": "input", "message": str(e)}
+        if e.path is not None and Path(e.path) == staging:  # the job could not write (full disk, size limit)
+            error = {"kind": "output", "message": f"{parts_dir / part.part_id}: {e.problem}"}
+        else:
+            error = {"kind": "input", "message": str(e)}
     except (NothingFoundError, EstimationError) as e:
         error = {"kind": "nothing-found", "message": str(e)}
     except Exception as e:  # a crash in one part must not stop the batch: recorded with its traceback
