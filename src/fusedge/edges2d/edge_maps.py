@@ -3,8 +3,8 @@
 * Range edges: Laplacian of Gaussian on the (hole-filled, interpolated) depth map; an edge is a
   zero crossing of the LoG whose jump is at least that of an ideal depth step of ``min_step_mm``.
   Sub-pixel position by linear interpolation of the zero crossing.
-* Intensity edges: Canny (OpenCV) on the grey image; sub-pixel position by a parabola through the
-  gradient magnitude across the edge.
+* Intensity edges: Canny (OpenCV) on the grey image for the pixel mask; sub-pixel positions from
+  :func:`fusedge.edges2d.subpixel.canny_subpixel` (the project's one sub-pixel Canny).
 
 Both return an :class:`EdgeMap` with pixel mask, sub-pixel points (x=col, y=row) and unit normals.
 """
@@ -29,7 +29,8 @@ class EdgeMap:
     mask : ndarray (H, W) bool
         Edge pixels.
     points_px : ndarray (N, 2) float64
-        Sub-pixel edge positions (x=col, y=row), one per edge pixel (same order as ``pixels_px``).
+        Sub-pixel edge positions (x=col, y=row), one per edge pixel (same order as ``pixels_px``;
+        intensity edges: the pixels the sub-pixel refinement could place).
     pixels_px : ndarray (N, 2) int
         The edge pixels (x, y).
     normals : ndarray (N, 2) float64
@@ -211,9 +212,19 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return img
 
 
+#: OpenCV's 3x3 Sobel without a scale is 8x the gradient in grey levels per px (the unit of
+#: :func:`fusedge.edges2d.subpixel.canny_subpixel`'s thresholds and magnitudes).
+SOBEL_GAIN = 8.0
+
+
 def intensity_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float | None = None,
                     high: float | None = None) -> EdgeMap:
     """Canny edges of an intensity image with sub-pixel positions.
+
+    The pixel mask is OpenCV's Canny (its closed contours bound the regions the fusion matches);
+    the sub-pixel points are those of :func:`fusedge.edges2d.subpixel.canny_subpixel` with the same
+    thresholds (the project's one sub-pixel Canny: a log-parabola along the pixel axis, about 0.01 px
+    on a blurred step), one point per edge pixel the refinement could place.
 
     Parameters
     ----------
@@ -226,7 +237,14 @@ def intensity_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float | No
         (L2 norm, ``cv2.Canny`` with ``L2gradient``). Default: Otsu's threshold of the
         gradient magnitude x 0.6 for ``high`` (so that soft shadow edges are kept) and 0.5 x that
         for ``low``.
+
+    Returns
+    -------
+    EdgeMap
+        ``strength``: the gradient magnitude at the sub-pixel peak, in the units of ``low`` / ``high``.
     """
+    from fusedge.edges2d.subpixel import canny_subpixel
+
     g = to_grey(image)
     lo, hi = float(g.min()), float(g.max())
     if hi - lo <= 0:
@@ -246,18 +264,6 @@ def intensity_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float | No
     dx16 = np.rint(gx).astype(np.int16)
     dy16 = np.rint(gy).astype(np.int16)
     mask = cv2.Canny(dx16, dy16, float(low), float(high), L2gradient=True) > 0
-    rr, cc = np.nonzero(mask)
-    m = mag[rr, cc].astype(np.float64)
-    n = np.column_stack([gx[rr, cc], gy[rr, cc]]).astype(np.float64)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    # parabola through the magnitude at -1, 0, +1 along the normal
-    p = np.column_stack([cc, rr]).astype(np.float64)
-    coords_m = (p - n)[:, ::-1].T
-    coords_p = (p + n)[:, ::-1].T
-    m_m = ndimage.map_coordinates(mag, coords_m, order=1, mode="nearest")
-    m_p = ndimage.map_coordinates(mag, coords_p, order=1, mode="nearest")
-    den = m_m - 2 * m + m_p
-    delta = np.where(den < 0, 0.5 * (m_m - m_p) / np.where(den < 0, den, -1.0), 0.0)
-    delta = np.clip(delta, -0.5, 0.5)
-    pts = p + delta[:, None] * n
-    return EdgeMap(mask, pts, np.column_stack([cc, rr]), n, m)
+    e = canny_subpixel(g, sigma_px=sigma_px, high=float(high) / SOBEL_GAIN, low=float(low) / SOBEL_GAIN)
+    pixels = np.rint(e.uv_px).astype(np.int64)
+    return EdgeMap(mask, e.uv_px, pixels, e.normal, SOBEL_GAIN * e.magnitude)
