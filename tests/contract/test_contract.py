@@ -89,11 +89,66 @@ def check(case, inputs, tmp):
     return violations(case, code, err, case.out_path(inputs, tmp), before, snapshot(inputs, tmp))
 
 
+# --- the troubleshooting page lists every message the battery meets ---------------------------------------
+
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "troubleshooting-errors.md"
+
+
+def _page_patterns(page: str) -> list:
+    """The messages the page lists (the first column of its tables, the ``fusedge:`` lines of its
+    examples) as regular expressions: ``...`` and the placeholders in capitals (``OUT``, ``FILE``,
+    ``KEY``) match any text; a pattern that would match anything is dropped."""
+    import re
+
+    texts = []
+    for line in page.splitlines():
+        if line.startswith("| "):
+            for a, b in re.findall(r"``+ ?(.+?) ?``+|`([^`]+)`", line.split(" | ")[0][2:]):
+                texts.append(a or b)
+        elif line.startswith("fusedge: "):
+            texts.append(re.sub(r"^fusedge: (error|nothing measurable): ", "", line))
+    out = []
+    for t in texts:
+        rx = "".join(".*" if tok == "..." else ".+?" if re.fullmatch(r"[A-Z][A-Z_]*", tok or "") else re.escape(tok)
+                     for tok in re.split(r"(\.\.\.|\b[A-Z][A-Z_]*\b)", t))
+        r = re.compile(rx)
+        if not r.match("zzz qqq: any text at all"):
+            out.append(r)
+    return out
+
+
+def documented(line: str, page: str) -> bool:
+    """``line`` (``fusedge: error: ...``) is listed on the page: a message of its tables, or an option
+    message (``--pitch must be ...``) of an option whose range the page's table gives."""
+    import re
+
+    msg = re.sub(r"^fusedge: (error|nothing measurable): ", "", line.strip())
+    ranges = page.split("## Numbers and choices", 1)[1].split("\n## ", 1)[0]
+    m = re.match(r"(--[a-z][a-z0-9-]*(?:/--[a-z]+)?)[: ]", msg)
+    if m and f"`{m.group(1)}`" in ranges or m and any(f"`{o}`" in ranges for o in m.group(1).split("/")):
+        return True
+    return any(r.match(msg) for r in _page_patterns(page))
+
+
+def test_the_page_check_can_fail():
+    page = PAGE.read_text()
+    assert documented("fusedge: error: /x/afile: --out must be a folder; this is an existing file", page)
+    assert documented("fusedge: error: --pitch must be a number >= 0.001 and <= 100 mm, got 0.0001", page)
+    assert not documented("fusedge: error: /x/y.png: the moon is in the wrong phase", page)
+    assert not documented("fusedge: error: --no-such-option must be 3, got 4", page)
+
+
 @pytest.mark.parametrize("case", [c for c in CASES if not c.heavy], ids=lambda c: c.id)
 def test_bad_input_keeps_the_contract(case, inputs, tmp_path, monkeypatch):
     if case.before_work:
         _tripwire(monkeypatch)
-    assert check(case, inputs, tmp_path) == []
+    before = snapshot(inputs, tmp_path)
+    try:
+        code, err = run_cli(case.argv(inputs, tmp_path))
+    except WorkStarted:
+        pytest.fail("the work started before the refusal")
+    assert violations(case, code, err, case.out_path(inputs, tmp_path), before, snapshot(inputs, tmp_path)) == []
+    assert documented(err, PAGE.read_text()), f"docs/troubleshooting-errors.md does not list: {err.strip()}"
 
 
 def test_refusals_come_before_the_heavy_imports(inputs, tmp_path):
