@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -248,6 +249,20 @@ def make_inputs(root: Path, run) -> Path:
                 body += "\n[[holes]]\ndiameter_mm = 3.5\ntolerance_mm = 0.02\n"
             Path(case.argv(root, root)[-1]).write_text(body)
     return root
+
+
+@contextmanager
+def file_size_limit(n_bytes: int):
+    """A full disk for this process and its children: files larger than ``n_bytes`` cannot be
+    written (``RLIMIT_FSIZE``: the write fails with "File too large")."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (n_bytes, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
 def snapshot(*folders: Path) -> dict:

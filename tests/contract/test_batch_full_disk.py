@@ -4,10 +4,8 @@ results stay complete, and the batch's tables, summary.json and report.html are 
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
-import resource
 import shutil
 import sys
 from pathlib import Path
@@ -15,21 +13,13 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "batch"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _parts import make_parts  # noqa: E402
+from battery import file_size_limit  # noqa: E402
 
 #: Above an error record (~1.4 kB), the tables and the batch report (~41 kB); below a part's
 #: overlay.png (~110 kB): every part that is computed cannot write its output.
 LIMIT = 60_000
-
-
-@contextlib.contextmanager
-def file_size_limit(n_bytes):
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (n_bytes, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import contextlib
 import io
 import math
 import os
-import resource
 import sys
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from battery import CASES, make_inputs, snapshot, violations  # noqa: E402
+from battery import CASES, file_size_limit, make_inputs, snapshot, violations  # noqa: E402
 
 #: The stage functions: a case refused before the work must not reach any of them.
 STAGES = [
@@ -229,16 +228,6 @@ def test_out_of_range_numbers_are_refused(base, opt, lo, hi, lo_ok, hi_ok, input
 
 
 # --- a full disk (a file-size limit: "File too large"), a previous result left untouched ----------------
-
-
-@contextlib.contextmanager
-def file_size_limit(n_bytes):
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (n_bytes, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
 @pytest.mark.parametrize("argv", [
