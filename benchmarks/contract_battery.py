@@ -195,9 +195,9 @@ def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran, *, select
         "",
         *([f"Partial run (time budget): {ran[0]} of {ran[1]} bad-input cases, {ran[2]} of {ran[3]} full-disk runs.", ""]
           if ran[0] < ran[1] or ran[2] < ran[3] else []),
-        *([f"Selection: the cases whose id contains one of `{selection[0]}`"
-           f"{'; no full-disk run' if selection[1] else ''} (`--only {selection[0]}`"
-           f"{' --no-disk' if selection[1] else ''}).", ""] if selection[0] or selection[1] else []),
+        *([f"Selection: {f'the cases whose id contains one of `{selection[0]}`' if selection[0] else 'every case'}"
+           f"{'; no full-disk run' if selection[1] else ''} (`{' '.join(filter(None, [f'--only {selection[0]}' if selection[0] else '', '--no-disk' if selection[1] else '']))}`).", ""]
+          if selection[0] or selection[1] else []),
         "| bad-input cases | kept the contract | tracebacks | partial outputs | slow failures (> 3 s) | other |",
         "|---:|---:|---:|---:|---:|---:|",
         f"| {stats['cases']} | {stats['kept']} | {stats['tracebacks']} | {stats['partial']} | {stats['slow']} | "
@@ -206,14 +206,17 @@ def _write(path: Path, stats, disk, rows, bad_cases, base, worst, ran, *, select
         f"Time to the refusal beyond start-up: median {statistics.median(nets) if nets else 0:.2f} s, "
         f"slowest {worst[0]:.2f} s ({worst[1]}).",
         "",
-        f"Full disk (a file-size limit of {', '.join(f'{n:,} B' for n in LIMITS)}; each into a new folder and over "
-        "a complete previous result):",
-        "",
-        "| runs | kept the contract | tracebacks | partial outputs | other |",
-        "|---:|---:|---:|---:|---:|",
-        f"| {disk['runs']} | {disk['kept']} | {disk['tracebacks']} | {disk['partial']} | {disk['other']} |",
-        "",
     ]
+    if not selection[1]:
+        lines += [
+            f"Full disk (a file-size limit of {', '.join(f'{n:,} B' for n in LIMITS)}; each into a new folder and over "
+            "a complete previous result):",
+            "",
+            "| runs | kept the contract | tracebacks | partial outputs | other |",
+            "|---:|---:|---:|---:|---:|",
+            f"| {disk['runs']} | {disk['kept']} | {disk['tracebacks']} | {disk['partial']} | {disk['other']} |",
+            "",
+        ]
     if rows:
         lines += ["| case | exit | s beyond start-up |", "|---|---:|---:|"]
         lines += [f"| `{cid}` | {code} | {net:.2f} |" for cid, code, net, _ in rows]
