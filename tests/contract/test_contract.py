@@ -11,7 +11,6 @@ import contextlib
 import io
 import math
 import os
-import resource
 import sys
 from pathlib import Path
 
@@ -19,16 +18,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from battery import CASES, make_inputs, snapshot, violations  # noqa: E402
+from battery import CASES, file_size_limit, make_inputs, snapshot, violations  # noqa: E402
 
 #: The stage functions: a case refused before the work must not reach any of them.
 STAGES = [
-    "fusedge.jobs.measure.measure_part", "fusedge.jobs.repeat.simulated_runs", "fusedge.fuse.pipeline.fuse_edge_maps",
+    "fusedge.measure.pipeline.measure_part", "fusedge.jobs.repeat.simulated_runs", "fusedge.fuse.pipeline.fuse_edge_maps",
     "fusedge.fuse.cloud.fuse_cloud_edge_maps", "fusedge.reconstruct.laser.pipeline.reconstruct_laser",
     "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe", "fusedge.sim.plate.simulate_plate",
     "fusedge.sim.block.render_block_scene", "fusedge.sim.fringe.simulate_fringe", "fusedge.sim.laser.simulate_laser_scan",
     "fusedge.sim.calibration.simulate_camera_views", "fusedge.sim.calibration.sim_laser_calibration_files",
-    "fusedge.geometry.transforms.fit_transform", "fusedge.calibrate.files.detect_board",
+    "fusedge.geometry.transforms.fit_transform", "fusedge.jobs.calibrate.detect_board",
     "fusedge.sim.calibration.sim_fringe_calibration_files", "fusedge.batch.runner._client",
     "fusedge.reconstruct.fringe.pipeline.reconstruct_fringe_relative",
 ]
@@ -89,11 +88,83 @@ def check(case, inputs, tmp):
     return violations(case, code, err, case.out_path(inputs, tmp), before, snapshot(inputs, tmp))
 
 
+# --- the troubleshooting page lists every message the battery meets ---------------------------------------
+
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "troubleshooting-errors.md"
+
+
+def _page_patterns(page: str) -> list:
+    """The messages the page lists (the first column of its tables, the ``fusedge:`` lines of its
+    examples) as regular expressions: ``...`` and the placeholders in capitals (``OUT``, ``FILE``,
+    ``KEY``) match any text; a pattern that would match anything is dropped."""
+    import re
+
+    texts = []
+    for line in page.splitlines():
+        if line.startswith("| "):
+            for a, b in re.findall(r"``+ ?(.+?) ?``+|`([^`]+)`", line.split(" | ")[0][2:]):
+                texts.append(a or b)
+        elif line.startswith("fusedge: "):
+            texts.append(re.sub(r"^fusedge: (error|nothing measurable): ", "", line))
+    out = []
+    for t in texts:
+        rx = "".join(".*" if tok == "..." else ".+?" if re.fullmatch(r"[A-Z][A-Z_]*", tok or "") else re.escape(tok)
+                     for tok in re.split(r"(\.\.\.|\b[A-Z][A-Z_]*\b)", t))
+        r = re.compile(rx)
+        if not r.match("zzz qqq: any text at all"):
+            out.append(r)
+    return out
+
+
+def documented(line: str, page: str) -> bool:
+    """``line`` (``fusedge: error: ...``) is listed on the page: a message of its tables, or an option
+    message (``--pitch must be ...``) of an option whose range the page's table gives."""
+    import re
+
+    msg = re.sub(r"^fusedge: (error|nothing measurable): ", "", line.strip())
+    ranges = page.split("## Numbers and choices", 1)[1].split("\n## ", 1)[0]
+    m = re.match(r"(--[a-z][a-z0-9-]*(?:/--[a-z]+)?)[: ]", msg)
+    if m and f"`{m.group(1)}`" in ranges or m and any(f"`{o}`" in ranges for o in m.group(1).split("/")):
+        return True
+    return any(r.match(msg) for r in _page_patterns(page))
+
+
+def test_the_page_check_can_fail():
+    page = PAGE.read_text()
+    assert documented("fusedge: error: /x/afile: --out must be a folder; this is an existing file", page)
+    assert documented("fusedge: error: --pitch must be a number >= 0.001 and <= 100 mm, got 0.0001", page)
+    assert not documented("fusedge: error: /x/y.png: the moon is in the wrong phase", page)
+    assert not documented("fusedge: error: --no-such-option must be 3, got 4", page)
+
+
 @pytest.mark.parametrize("case", [c for c in CASES if not c.heavy], ids=lambda c: c.id)
 def test_bad_input_keeps_the_contract(case, inputs, tmp_path, monkeypatch):
     if case.before_work:
         _tripwire(monkeypatch)
-    assert check(case, inputs, tmp_path) == []
+    before = snapshot(inputs, tmp_path)
+    try:
+        code, err = run_cli(case.argv(inputs, tmp_path))
+    except WorkStarted:
+        pytest.fail("the work started before the refusal")
+    assert violations(case, code, err, case.out_path(inputs, tmp_path), before, snapshot(inputs, tmp_path)) == []
+    assert documented(err, PAGE.read_text()), f"docs/troubleshooting-errors.md does not list: {err.strip()}"
+
+
+def test_refusals_come_before_the_heavy_imports(inputs, tmp_path):
+    """Every refusal before the work happens before SciPy, scikit-image, matplotlib, Dask's
+    distributed, Jinja2 ... are imported (battery.HEAVY_LIBRARIES): the issue's "fails in <= 3 s"
+    checked by what is imported, whatever the machine's load (benchmarks/contract_battery.py times it)."""
+    import json
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    code = ("import json, sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+            "from battery import refusals_needing_heavy_imports as probe; "
+            "print(json.dumps(probe(Path(sys.argv[2]), Path(sys.argv[3]))))")
+    p = subprocess.run([sys.executable, "-c", code, str(here), str(inputs), str(tmp_path)], capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == []
 
 
 def test_every_command_is_in_the_battery():
@@ -157,16 +228,6 @@ def test_out_of_range_numbers_are_refused(base, opt, lo, hi, lo_ok, hi_ok, input
 
 
 # --- a full disk (a file-size limit: "File too large"), a previous result left untouched ----------------
-
-
-@contextlib.contextmanager
-def file_size_limit(n_bytes):
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (n_bytes, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
 
 
 @pytest.mark.parametrize("argv", [
