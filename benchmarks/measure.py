@@ -229,7 +229,9 @@ def fringe_section(lines, seeds=(1, 2)):
     import json
 
     lines += ["", "## Fringe chain: sim fringe -> reconstruct fringe -> measure (1280 x 960 px, 0.025 mm/px)", "",
-              "| seed | table | cloud points | holes found | dD um | dCD um | verdicts | exit |", "|---|---|---|---|---|---|---|---|"]
+              "| seed | table | cloud points | holes found | dD um (u um) | dCD um (u um) | verdicts | exit |",
+              "|---|---|---|---|---|---|---|---|"]
+    feats = []  # (error um, u um, verdict) of every found diameter and CD
     for seed in seeds:
         for name, alb in (("dark (0.03)", 0.03), ("bright (0.4)", 0.4)):
             with tempfile.TemporaryDirectory() as tmp:
@@ -248,16 +250,25 @@ def fringe_section(lines, seeds=(1, 2)):
                     if not cand or min(cand)[0] > 0.3:
                         continue
                     k = min(cand)[1]
-                    dD.append(1e3 * (res["holes"][k]["diameter_mm"] - h["diameter_mm"]))
-                    verd.append(res["holes"][k]["verdict"])
+                    hk = res["holes"][k]
+                    dD.append((1e3 * (hk["diameter_mm"] - h["diameter_mm"]), 1e3 * (hk.get("u_diameter_mm") or np.nan)))
+                    verd.append(hk["verdict"])
+                    feats.append((*dD[-1], hk["verdict"]))
                     cd = [x for x in res["critical_dimensions"] if x["hole"] == k]
                     if cd:
-                        dCD.append(1e3 * (cd[0]["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]))
+                        dCD.append((1e3 * (cd[0]["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]),
+                                    1e3 * (cd[0].get("u_mm") or np.nan)))
+                        feats.append((*dCD[-1], cd[0]["verdict"]))
                 npts = res["cloud"]["n_points"] if res else 0
                 lines.append(f"| {seed} | {name} | {npts} | {len(dD)}/{len(truth['holes'])} | "
-                             f"{', '.join(f'{v:+.2f}' for v in dD)} | {', '.join(f'{v:+.2f}' for v in dCD)} | "
-                             f"{', '.join(verd)} | {code} |")
-            print(f"fringe seed {seed} {name} done", file=sys.stderr)
+                             f"{', '.join(f'{v:+.2f} ({u:.2f})' for v, u in dD)} | "
+                             f"{', '.join(f'{v:+.2f} ({u:.2f})' for v, u in dCD)} | {', '.join(verd)} | {code} |")
+            print(f"fringe seed {seed} {name} done: {lines[-1]}", file=sys.stderr)
+    ok = [(e, u) for e, u, v in feats if v == "ok"]
+    lines += ["", f"Verdict ok: {len(ok)} of {len(feats)} features; beyond 2 u: {sum(abs(e) > 2 * u for e, u in ok)}; "
+              f"beyond 5 um: {sum(abs(e) > 5 for e, u in ok)}; silently wrong (ok, > 10 um): "
+              f"{sum(abs(e) > 10 for e, u in ok)}. Doubtful features beyond 5 um: "
+              f"{sum(abs(e) > 5 for e, u, v in feats if v != 'ok')}."]
 
 
 def main(argv=None) -> int:
@@ -266,6 +277,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat-runs", type=int, default=30)
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
     ap.add_argument("--no-fringe", action="store_true")
+    ap.add_argument("--fringe-seeds", type=int, nargs="+", default=(1, 2, 3, 4),
+                    help="plates of the fringe chain (each with a dark and a bright table)")
     ap.add_argument("--dump", help="also write every feature's error, verdict and quality block to this JSON file")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure.md"))
     a = ap.parse_args(argv)
@@ -282,7 +295,7 @@ def main(argv=None) -> int:
     if a.repeat_runs >= 2:
         repeat_section(a.repeat_runs, a.size, lines)
     if not a.no_fringe:
-        fringe_section(lines)
+        fringe_section(lines, a.fringe_seeds)
     speed_table(rows, lines)
     lines += ["", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
     text = "\n".join(lines) + "\n"

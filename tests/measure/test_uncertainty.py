@@ -110,7 +110,7 @@ def test_budget_covers_the_error_on_a_small_capture():
     b = h.uncertainty["diameter"]
     assert h.u_diameter_mm >= h.sigma_diameter_mm
     assert b["u_mm"] == pytest.approx(np.sqrt(sum(v * v for v in b["terms_mm"].values())))
-    assert set(b["terms_mm"]) == {"statistical", "texture", "edge_location", "curvature", "competing_edge", "plane",
+    assert set(b["terms_mm"]) == {"statistical", "texture", "edge_location", "curvature", "competing_edge", "wall", "plane",
                                   "calibration"}
     assert abs(h.diameter_mm - th["diameter_mm"]) <= 2 * h.u_diameter_mm
     cd, tcd = m.critical_dimensions[0], s.truth["critical_dimensions"][0]

@@ -152,7 +152,7 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
     return q, why
 
 
-def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plane=None) -> Hole:
+def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plane=None, thickness_mm=None) -> Hole:
     f = ref.fit
     c3 = frame.to_3d(f.center)[0]
     res = f.residuals[f.inliers]
@@ -169,8 +169,9 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
         why.append("the rim lies at the border of the region of interest placed by the 3-D seed")
     ub = None
     if image is not None:
-        ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane)
+        ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane, thickness_mm)
         why += unc.doubt_from_budget(ub["diameter"], "diameter")
+        q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
                 u_center_mm=None if ub is None else ub["center"]["u_mm"], uncertainty=ub,
@@ -205,6 +206,7 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
     if image is not None:
         ub = unc.refined_budget(unc.line_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane)
         why += unc.doubt_from_budget(ub["offset"], "boundary") + unc.edge_choice_doubts(ref.choice)
+        q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Line(u_offset_mm=None if ub is None else ub["offset"]["u_mm"],
                 u_angle_rad=None if ub is None else ub["u_angle_rad"], uncertainty=ub,
@@ -415,7 +417,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 continue
             if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
                 continue
-            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q)
+            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q, thickness_mm=thickness)
             dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
             if dup:
                 # Two seeds led to one hole (a 3-D candidate beside a real hole, or repeated Hough

@@ -22,11 +22,22 @@ each from what the capture shows, and combines them in quadrature (GUM, uncorrel
 ``competing_edge``
     another edge ``g`` px away (side-face strip, the hole's visible wall, a shadow) pulls the gradient
     maximum by about ``c g exp(-g^2 / (2 S^2))`` px (``c`` the share of the feature it runs along).
+``wall``
+    a through-hole's wall, seen inside the far side of its rim as a strip ``g = s (R + (c - F) . u) / mm_per_px``
+    px wide (``s = T / (h + T)``, ``T`` the plate thickness, ``h`` the camera's height, ``F`` its foot,
+    ``u`` the rim direction), blurs into the rim where ``g`` is under about 3 blurs and pulls it inward by
+    about ``WALL_WEIGHT g exp(-g^2 / (2 S^2))`` px (the wall's grey level between the top's and the hole's);
+    the diameter term is twice the mean pull over the rim, the centre's twice its first harmonic. With
+    the thickness unknown (no table in the cloud, no far rim in the image), the largest pull over
+    ``T`` 0.3 - 10 mm, marked assumed (a budget it dominates makes the hole doubtful).
 ``plane``
     the top plane's height and tilt error propagated to a length in it (scale ``dz / h``).
 ``calibration``
-    the camera's stated reprojection uncertainty, when the calibration gives one (``rms_px``); else 0
-    and listed as not included.
+    what the calibration file states (``fusedge.io.calibration``): the lens model's residual (its
+    reprojection rms beyond the corner noise) times the pixel footprint, per edge, and the pose's
+    covariance propagated to the depth of the top plane along the feature's ray: a plane placed ``dz``
+    too far scales every length in it by ``dz / z``. Not stated: 0, and the budget and the quality block
+    say "calibration uncertainty unknown".
 
 ``k`` (coverage factor) is 2: the expanded uncertainty ``U = k u`` is what the decision rule uses. The
 coefficients were calibrated on benchmarks/measure_uncertainty.py (simulated captures 320 x 240 to
@@ -46,6 +57,7 @@ SECTORS_HOLE = 16
 SECTOR_LEN_PX = 12.0         # length sector of a line, in px along it
 FALLBACK_BLUR_PX = 1.2       # lens blur assumed when the edge profile cannot be read
 MAX_ASSUMED_SHARE = 0.5      # a budget more than half (in variance) made of assumed terms is doubtful
+WALL_WEIGHT = 0.5            # share of a merged wall strip's width that the rim moves (the wall's grey level)
 
 # Terms whose size the capture shows ("capture"), the fit gives ("fit"), a calibrated model states
 # ("model"), or nothing in the capture supports ("assumed": e.g. a blur that the profile could not give).
@@ -113,6 +125,52 @@ def _competing_px(competing: list, blur_px: float, max_gap_px: float = 12.0) -> 
     return float(tot)
 
 
+def wall_pull_px(center_ab, radius_mm: float, mm_per_px: float, blur_px: float, foot_ab, height_mm: float,
+                 thickness_mm: float | None) -> tuple[float, float]:
+    """(diameter, centre) pull in px of a through-hole's wall strip merging with the rim (module doc)."""
+    th = np.linspace(0.0, 2 * np.pi, 180, endpoint=False)
+    u = np.c_[np.cos(th), np.sin(th)]
+    lever = radius_mm + u @ (np.asarray(center_ab, float) - np.asarray(foot_ab, float))
+    Ts = np.geomspace(0.3, 10.0, 40) if thickness_mm is None else np.array([float(thickness_mm)])
+    best = (0.0, 0.0)
+    for T in Ts:
+        g = np.maximum(T / (height_mm + T) * lever / mm_per_px, 0.0)
+        pull = WALL_WEIGHT * g * np.exp(-g * g / (2 * blur_px * blur_px))
+        d, c = 2 * float(pull.mean()), 2 * float(np.hypot(*(pull @ u)) / len(th))
+        if d > best[0]:
+            best = (d, c)
+    return best
+
+
+def wall_from_blur(image, edges, ab_mm, fit, foot_ab, height_mm: float, mm_per_px: float,
+                   smoothing_px: float) -> dict | None:
+    """The merged wall strip read from the rim's edge profile: the blur on the far side of the rim (away
+    from the camera's foot, where the wall shows) against the near side (where the top rim hides it).
+
+    Two steps ``g`` apart, the far one carrying ``WALL_WEIGHT`` of the contrast, blur like one of variance
+    ``S^2 + W (1 - W) g^2``: ``g_far`` from the two blurs, then the thickness whose strip is that wide there.
+    Returns ``{"blur_far_px", "blur_near_px", "strip_far_px", "thickness_mm"}`` or None (the hole lies
+    under the camera, or too few points on either side)."""
+    c = np.asarray(fit.center, float)
+    away = c - np.asarray(foot_ab, float)
+    d = float(np.hypot(*away))
+    if d < 1.2 * fit.radius:
+        return None
+    rel = ab_mm - c
+    cosang = (rel @ away) / np.maximum(np.hypot(rel[:, 0], rel[:, 1]) * d, 1e-12)
+    far, near = cosang > 0.7, cosang < -0.7
+    if far.sum() < 12 or near.sum() < 12:
+        return None
+    sf = edge_blur_px(image, edges.uv_px[far], edges.normal[far], edges.magnitude[far], smoothing_px)
+    sn = edge_blur_px(image, edges.uv_px[near], edges.normal[near], edges.magnitude[near], smoothing_px)
+    if sf is None or sn is None:
+        return None
+    g = float(np.sqrt(max(sf * sf - sn * sn, 0.0) / (WALL_WEIGHT * (1 - WALL_WEIGHT))))
+    lever = fit.radius + d * float(np.mean(cosang[far]))  # R + (c - F) . u over the far points
+    s_ = min(g * mm_per_px / max(lever, 1e-9), 0.5)
+    return {"blur_far_px": sf, "blur_near_px": sn, "strip_far_px": g, "thickness_mm": float(s_ * height_mm / (1 - s_))}
+
+
 def _texture_px(fit_rms_px: float, expected_px: float | None) -> float:
     """Fit rms (px) beyond what the image noise explains, times ``TEXTURE_FACTOR``."""
     e = expected_px if expected_px is not None and np.isfinite(expected_px) else 0.0
@@ -131,9 +189,49 @@ def _combine(terms: dict, basis: dict) -> dict:
             "assumed_share": float(assumed / tot) if tot > 0 else 0.0}
 
 
+CALIBRATION_UNKNOWN = "calibration uncertainty unknown (the calibration file states no rms_px / pose_std)"
+
+
 def _calibration_px(camera) -> float | None:
-    v = getattr(camera, "rms_px", None)
+    v = getattr(camera, "lens_residual_px", None)
     return float(v) if v is not None and np.isfinite(v) else None
+
+
+def pose_scale_rel(camera, point_mm: np.ndarray, plane_normal: np.ndarray, direction=None) -> float | None:
+    """Relative error (1 sigma) of a length in the top plane at ``point_mm`` (cloud frame) from the pose
+    covariance of ``camera`` (``pose_cov``: ``X_cam' = X_cam + w x X_cam + d``), or None.
+
+    The ray through ``X`` (camera frame) meets the perturbed plane at ``s X``, ``s - 1 = (n . d - w . (n x X))
+    / (n . X)`` to first order; a length along ``e`` (in the plane) changes by ``(s - 1) + (grad s . e)
+    (X . e)`` with ``grad s . e = -w . (n x e) / (n . X)``. ``direction`` (cloud frame) gives ``e``; None:
+    the mean over all directions (a circle's diameter): ``-1.5 w . (n x X) / (n . X)`` for the rotation."""
+    cov = getattr(camera, "pose_cov", None)
+    if cov is None:
+        return None
+    X = camera.to_camera(np.asarray(point_mm, float).reshape(1, 3))[0]
+    n = camera.R @ np.asarray(plane_normal, float)
+    nx = float(n @ X)
+    if abs(nx) < 1e-9:
+        return None
+    if direction is None:
+        g_w = -1.5 * np.cross(n, X)
+    else:
+        e = camera.R @ np.asarray(direction, float)
+        e = e - (e @ n) * n
+        e /= max(np.linalg.norm(e), 1e-12)
+        g_w = -np.cross(n, X) - np.cross(n, e) * float(X @ e)
+    g = np.r_[g_w, n] / nx
+    return float(np.sqrt(max(g @ np.asarray(cov, float) @ g, 0.0)))
+
+
+def _calibration_status(calibration_px, calibration_rel) -> str:
+    if calibration_px is None and calibration_rel is None:
+        return CALIBRATION_UNKNOWN
+    parts = [f"lens model residual {calibration_px:.3f} px" if calibration_px is not None else
+             "lens model residual unknown (no rms_px)",
+             f"pose: scale {1e6 * calibration_rel:.1f} ppm" if calibration_rel is not None else
+             "pose uncertainty unknown (no pose_std)"]
+    return "included: " + ", ".join(parts)
 
 
 def _plane_rel(plane: dict | None, camera_height_mm: float | None) -> float:
@@ -146,8 +244,11 @@ def _plane_rel(plane: dict | None, camera_height_mm: float | None) -> float:
 
 def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothing_px: float,
                 ab_mm: np.ndarray, plane: dict | None = None, camera_height_mm: float | None = None,
-                calibration_px: float | None = None, expected_noise_px: float | None = None) -> dict:
+                calibration_px: float | None = None, calibration_rel: float | None = None,
+                expected_noise_px: float | None = None, wall: dict | None = None) -> dict:
     """Uncertainty budgets of a hole's diameter and centre.
+
+    ``wall``: ``{"foot_ab", "thickness_mm" (None: unknown), "thickness_source"}`` for the wall term.
 
     ``fit``: the CircleFit (plane mm), ``edges``: its inlier SubpixelEdges, ``ab_mm``: those points in the
     plane (same order), ``competing``: the refinement's competing edges (``offset_px``, ``coverage``).
@@ -172,21 +273,38 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     p_rel = _plane_rel(plane, camera_height_mm)
     blur_basis = "capture" if src == "edge profile" else "assumed"
     tex = _texture_px(fit.rms / mm_per_px, expected_noise_px) * mm_per_px
+    known = calibration_px is not None or calibration_rel is not None
+    w_d = w_c = 0.0
+    wall_basis, wall_info = blur_basis, None
+    if wall is not None and camera_height_mm:
+        T = wall.get("thickness_mm")
+        wall_info = {"thickness_mm": T, "thickness_source": wall.get("thickness_source")}
+        if T is None:
+            seen = wall_from_blur(image, edges, ab_mm, fit, wall["foot_ab"], camera_height_mm, mm_per_px,
+                                  smoothing_px)
+            if seen is not None:
+                T, wall_info = seen["thickness_mm"], {**seen, "thickness_source": "blur on the rim's far side"}
+            else:
+                wall_basis = "assumed"
+                wall_info["thickness_source"] = "unknown: the largest pull over 0.3 - 10 mm"
+        w_d, w_c = (v * mm_per_px for v in wall_pull_px(fit.center, fit.radius, mm_per_px, S, wall["foot_ab"],
+                                                         camera_height_mm, T))
     basis = {"statistical": "fit", "texture": "fit", "edge_location": "model", "curvature": blur_basis,
-             "competing_edge": blur_basis, "plane": "fit",
-             "calibration": "capture" if calibration_px is not None else "model"}
+             "competing_edge": blur_basis, "wall": wall_basis, "plane": "fit",
+             "calibration": "capture" if known else "model"}
     d_terms = {"statistical": 2 * s_r, "texture": 2 * tex, "edge_location": 2 * EDGE_BIAS_PX * mm_per_px,
-               "curvature": 2 * curv,
-               "competing_edge": 2 * comp, "plane": 2 * fit.radius * p_rel, "calibration": 2 * cal}
-    c_terms = {"statistical": s_c, "competing_edge": comp, "calibration": cal}
+               "curvature": 2 * curv, "competing_edge": 2 * comp, "wall": w_d, "plane": 2 * fit.radius * p_rel,
+               "calibration": float(np.hypot(2 * cal, 2 * fit.radius * (calibration_rel or 0.0)))}
+    c_terms = {"statistical": s_c, "competing_edge": comp, "wall": w_c, "calibration": cal}
     return {"diameter": _combine(d_terms, basis), "center": _combine(c_terms, basis), "blur_px": S,
-            "blur_source": src, "mm_per_px": float(mm_per_px),
-            "calibration": "included" if calibration_px is not None else "not included (no rms_px in the calibration)"}
+            "blur_source": src, "mm_per_px": float(mm_per_px), "calibration_rel": calibration_rel or 0.0, "wall": wall_info,
+            "calibration": _calibration_status(calibration_px, calibration_rel)}
 
 
 def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothing_px: float, ab_mm: np.ndarray,
                 plane: dict | None = None, camera_height_mm: float | None = None,
-                calibration_px: float | None = None, expected_noise_px: float | None = None) -> dict:
+                calibration_px: float | None = None, calibration_rel: float | None = None,
+                expected_noise_px: float | None = None) -> dict:
     """Uncertainty budgets of a boundary line: ``offset`` (mm, along its normal) and ``angle`` (rad)."""
     S = edge_blur_px(image, edges.uv_px, edges.normal, edges.magnitude, smoothing_px)
     src = "edge profile"
@@ -207,23 +325,38 @@ def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     cal = (calibration_px or 0.0) * mm_per_px
     blur_basis = "capture" if src == "edge profile" else "assumed"
     tex = _texture_px(fit.rms / mm_per_px, expected_noise_px) * mm_per_px
+    known = calibration_px is not None or calibration_rel is not None
     basis = {"statistical": "fit", "texture": "fit", "edge_location": "model", "competing_edge": blur_basis,
-             "plane": "fit", "calibration": "capture" if calibration_px is not None else "model"}
+             "plane": "fit", "calibration": "capture" if known else "model"}
     o_terms = {"statistical": s_off, "texture": tex, "edge_location": EDGE_BIAS_PX * mm_per_px,
                "competing_edge": comp, "calibration": cal}
     return {"offset": _combine(o_terms, basis), "u_angle_rad": s_ang, "blur_px": S, "blur_source": src,
             "mm_per_px": float(mm_per_px), "plane_rel": _plane_rel(plane, camera_height_mm),
-            "calibration": "included" if calibration_px is not None else "not included (no rms_px in the calibration)"}
+            "calibration_rel": calibration_rel or 0.0, "calibration": _calibration_status(calibration_px, calibration_rel)}
 
 
-def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane: dict | None) -> dict:
+def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane: dict | None,
+                   thickness_mm: float | None = None) -> dict:
     """``budget_fn`` (:func:`hole_budget` or :func:`line_budget`) of a refined feature (RefinedHole or
-    RefinedLine): its inlier edges back-projected onto the top plane, the camera's height above it."""
+    RefinedLine): its inlier edges back-projected onto the top plane, the camera's height above it; for a
+    hole, its wall's strip from the plate thickness (``thickness_mm``, else its own wall rim's)."""
     ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
     height = float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
+    is_hole = hasattr(ref.fit, "center")
+    at = frame.to_3d(ref.fit.center if is_hole else ref.fit.point)[0]
+    # a hole: its diameter (every direction); a line: the CD's direction, the line's normal in the plane
+    along = None if is_hole else frame.direction_to_3d(np.array([[-ref.fit.direction[1], ref.fit.direction[0]]]))[0]
+    extra = {}
+    if is_hole:
+        rim = ref.stats.get("wall_rim")
+        T, src = ((thickness_mm, "plate thickness (table plane in the cloud)") if thickness_mm is not None else
+                  (rim["thickness_mm"], "the wall's far rim in the image") if rim else (None, None))
+        extra["wall"] = {"foot_ab": frame.to_2d(np.asarray(cam.center_mm, float)[None])[0], "thickness_mm": T,
+                         "thickness_source": src}
     return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, ref.choice["competing_edges"], smoothing_px=smoothing_px,
                      ab_mm=ab, plane=plane, camera_height_mm=height, calibration_px=_calibration_px(cam),
-                     expected_noise_px=ref.stats["expected_edge_noise_px"])
+                     calibration_rel=pose_scale_rel(cam, at, frame.plane.normal, along),
+                     expected_noise_px=ref.stats["expected_edge_noise_px"], **extra)
 
 
 def cd_budget(hole: dict, line: dict, distance_mm: float, along_mm: float) -> dict:
@@ -235,6 +368,10 @@ def cd_budget(hole: dict, line: dict, distance_mm: float, along_mm: float) -> di
         terms[k] = float(np.hypot(hc["terms_mm"].get(k, 0.0), lo["terms_mm"].get(k, 0.0)))
     terms["angle_lever"] = float(abs(along_mm) * line["u_angle_rad"]) if np.isfinite(line["u_angle_rad"]) else 0.0
     terms["plane"] = float(abs(distance_mm) * line.get("plane_rel", 0.0))
+    # the pose's scale error is common to the hole and the line: it scales the CD as a whole (the larger of
+    # the line's, along its normal at its centroid, and the hole's, the mean over directions at its centre)
+    rel = max(hole.get("calibration_rel", 0.0), line.get("calibration_rel", 0.0))
+    terms["calibration"] = float(np.hypot(terms.get("calibration", 0.0), abs(distance_mm) * rel))
     basis = {**lo["basis"], **hc["basis"], "angle_lever": "fit", "plane": "fit"}
     return _combine(terms, basis)
 
@@ -257,6 +394,8 @@ def doubt_from_budget(budget: dict, what: str) -> list:
     """Reasons for a doubtful verdict from a budget: dominated by terms nothing in the capture supports."""
     if budget["assumed_share"] > MAX_ASSUMED_SHARE:
         names = [k for k, b in budget["basis"].items() if b == "assumed" and budget["share"].get(k, 0) > 0]
+        why = ("the plate thickness is unknown (no table in the cloud, no far rim of the wall in the image): "
+               "the hole's wall may blur into its rim" if names == ["wall"] else "the edge profile gives no blur")
         return [f"the {what}'s uncertainty is dominated by assumed terms ({', '.join(names)}: "
-                f"{100 * budget['assumed_share']:.0f} % of the variance; the edge profile gives no blur)"]
+                f"{100 * budget['assumed_share']:.0f} % of the variance; {why})"]
     return []
