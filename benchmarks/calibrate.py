@@ -11,8 +11,9 @@ fringe: heads of `fusedge sim calibration fringe` (640 x 480 camera, 0.05 mm/px,
 board views triangulated, and `reconstruct fringe` on plates of the same head with the estimated
 against the true FRINGE.json.
 
-Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 2] [--views 10] [--parts 5]
+Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 4] [--views 8] [--parts 3]
                                       [--fringe-heads 3] [--fringe-views 10] [--fringe-parts 3]
+The extrinsics section alone: python benchmarks/calibrate.py --keep --camera-runs 0 --fringe-heads 0 --laser-seeds 0
 Writes benchmarks/results/calibrate.md (and .json).
 """
 
@@ -118,6 +119,7 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
         at_data = (R @ Xm + t) - (Rt @ Xm + tt)
         rows.append({"seed": seed, "rotation_err_deg": ang, "t_err_mm": (t - tt).tolist(),
                      "err_at_data_um": (1e3 * at_data).tolist(), "rms_px": est["rms_px"], "std": est["std"],
+                     "geometry": est.get("view_geometry"), "warnings": est.get("warnings", []),
                      "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1})
         print(f"rig {seed}: rotation {ang:.4f} deg, at data {np.round(1e3 * at_data, 1)} um", flush=True)
         for pdir in sorted(d.glob("part_*")):
@@ -142,7 +144,17 @@ def _compare_parts(seed, name, res, truth):
     ok = len(d_t) == len(d_e) and len(cd_t) == len(cd_e)
     dd = [1e3 * (a - b) for a, b in zip(sorted(d_e), sorted(d_t))] if ok else []
     dcd = [1e3 * (a - b) for a, b in zip(sorted(cd_e), sorted(cd_t))] if ok else []
-    return {"seed": seed, "part": name, "measured": True, "same_features": ok, "d_diff_um": dd, "cd_diff_um": dcd}
+
+    def u_cal(f, key):  # the calibration term of the estimate's budget, um (0 when not stated)
+        b = f.get("uncertainty") or {}
+        b = b.get(key, b) if key else b
+        return 1e3 * float((b.get("terms_mm") or {}).get("calibration", 0.0))
+
+    hs = sorted(res["est"]["holes"], key=lambda h: h["diameter_mm"])
+    cs = sorted(res["est"]["critical_dimensions"], key=lambda c: c["distance_mm"])
+    return {"seed": seed, "part": name, "measured": True, "same_features": ok, "d_diff_um": dd, "cd_diff_um": dcd,
+            "d_ucal_um": [u_cal(h, "diameter") for h in hs] if ok else [],
+            "cd_ucal_um": [u_cal(c, None) for c in cs] if ok else []}
 
 
 def _plane_thickness(points, top, table):
@@ -306,9 +318,9 @@ def laser_runs(n_seeds: int, n_views: int, work: Path) -> dict:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--camera-runs", type=int, default=40)
-    ap.add_argument("--rigs", type=int, default=2)
-    ap.add_argument("--views", type=int, default=10)
-    ap.add_argument("--parts", type=int, default=5)
+    ap.add_argument("--rigs", type=int, default=4)
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--parts", type=int, default=3)
     ap.add_argument("--fringe-heads", type=int, default=3)
     ap.add_argument("--fringe-views", type=int, default=10)
     ap.add_argument("--fringe-check-views", type=int, default=3)
@@ -389,20 +401,26 @@ def report(res, a) -> str:
     if ex:
         cfg = res["extrinsics_config"]
         L += ["## extrinsics (simulated rigs, drilled calibration plates)", "", f"machine: {res['extrinsics_machine']}", "",
-              f"{cfg['views']} plate views per rig (7-9 holes each, plate tilt 0.2-2 deg, depth +-10 mm), true intrinsics; "
+              f"{cfg['views']} plate views per rig (7-9 holes each; odd views tilted 8-15 deg, even ones 0.2-2 deg; "
+              "heights +-10 mm), true intrinsics; "
               "targets: rotation within 0.005 deg, translation within 5 um (here: the pose's error at the centre of "
               "the calibration data, and the raw t); `measure` with the estimated calib.json within 1 um of "
-              "`measure` with the true one.", "",
-              "| rig | rotation error deg | error at data um (x, y, z) | t error um | rms px | bootstrap std rot deg (x, y, z) |",
-              "|---|---|---|---|---|---|"]
+              "`measure` with the true one. Tilt / depth spread: the largest angle between two views' plates and the "
+              "rms distance of all hole centres from one plane; predicted std: the Gauss-Newton rotation std.", "",
+              "| rig | rotation error deg | error at data um (x, y, z) | t error um | rms px | bootstrap std rot deg (x, y, z) | "
+              "tilt / depth spread | predicted std deg | warned |",
+              "|---|---|---|---|---|---|---|---|---|"]
         for r in ex["rows"]:
             if "rotation_err_deg" not in r:
-                L.append(f"| {r['seed']} | exit {r['exit']} | | | | |")
+                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | |")
                 continue
             s = r["std"]
+            g = r.get("geometry") or {}
             L.append(f"| {r['seed']} | {r['rotation_err_deg']:.4f} | {', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | "
                      f"{', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | {r['rms_px']:.3f} | "
-                     f"{s['rx_deg']:.4f}, {s['ry_deg']:.4f}, {s['rz_deg']:.4f} |")
+                     f"{s['rx_deg']:.4f}, {s['ry_deg']:.4f}, {s['rz_deg']:.4f} | "
+                     f"{g.get('tilt_spread_deg', float('nan')):.1f} deg / {g.get('depth_spread_mm', float('nan')):.1f} mm | "
+                     f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {'yes' if r.get('warnings') else 'no'} |")
         pr = [p for p in ex["parts"] if p.get("same_features")]
         if pr:
             dd = np.concatenate([p["d_diff_um"] for p in pr])
@@ -413,6 +431,13 @@ def report(res, a) -> str:
                   f"| diameter | {np.abs(dd).max():.2f} um | {np.median(np.abs(dd)):.2f} um | {np.sum(np.abs(dd) <= 1)} / {dd.size} |"]
             if dc.size:
                 L.append(f"| CD | {np.abs(dc).max():.2f} um | {np.median(np.abs(dc)):.2f} um | {np.sum(np.abs(dc) <= 1)} / {dc.size} |")
+            if any(p.get("d_ucal_um") for p in pr):
+                ud = np.concatenate([p["d_ucal_um"] for p in pr])
+                uc = np.concatenate([p["cd_ucal_um"] for p in pr]) if dc.size else np.zeros(0)
+                inside = int(np.sum(np.abs(dd) <= 2 * ud) + np.sum(np.abs(dc) <= 2 * uc))
+                L += ["", f"The estimate's calibration term of u (the pose covariance of calib.json propagated by `measure`): "
+                      f"median {np.median(ud):.2f} um on diameters, {np.median(uc) if uc.size else float('nan'):.2f} um on "
+                      f"CDs; estimated minus true within 2 u_calibration: {inside} / {dd.size + dc.size}."]
             # a rig is honest when its rotation error lies within 3x the norm of its bootstrap std
             covered = {r["seed"]: r["rotation_err_deg"] <= 3 * np.linalg.norm([r["std"][k] for k in ("rx_deg", "ry_deg", "rz_deg")])
                        for r in ex["rows"] if "rotation_err_deg" in r}

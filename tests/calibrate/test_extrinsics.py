@@ -129,3 +129,60 @@ def test_hole_pairing_against_exhaustive_search():
         assert _pairing_cost(C[:, :2], xy, r_mm, radii_n, ci, pi)[0] == pytest.approx(best, abs=1e-12)
         truth = {int(o): j for j, o in enumerate(order)}  # cloud hole -> image index
         assert all(truth.get(c) == p for c, p in zip(ci, pi)) and len(ci) == min(k, len(order))
+
+
+def _synthetic_views(tilts_deg, depths_mm, seed=0):
+    """Matched hole centres of planar plates (3 x 3 holes, 30 mm) under a camera 200 mm above, tilted and
+    raised as given, with their exact projections."""
+    from fusedge.calibrate.extrinsics import ViewPairs
+    from fusedge.geometry.camera import Camera
+    from fusedge.types import Plane
+
+    rng = np.random.default_rng(seed)
+    cam = Camera.create([[9000.0, 0, 600], [0, 9000.0, 450], [0, 0, 1]], (), cv2.Rodrigues(np.radians([4.0, -3.0, 20.0]))[0],
+                        [1.0, -2.0, 200.0], (1200, 900))
+    g = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], float) * 15.0
+    views = []
+    for k, (tilt, dz) in enumerate(zip(tilts_deg, depths_mm)):
+        az = rng.uniform(0, 2 * np.pi)
+        Rp = cv2.Rodrigues(np.radians(tilt) * np.array([np.cos(az), np.sin(az), 0.0]))[0]
+        X = np.column_stack([g, np.zeros(len(g))]) @ Rp.T + [rng.uniform(-2, 2), rng.uniform(-2, 2), dz]
+        views.append(ViewPairs(f"v{k}", X, np.full(len(X), 1.0), cam.project(X), Plane(Rp[:, 2], float(Rp[:, 2] @ X[0])),
+                               len(X), len(X)))
+    return cam, views
+
+
+def test_parallel_views_are_refused_with_what_to_capture():
+    from fusedge.calibrate.extrinsics import calibrate_extrinsics
+    from fusedge.errors import EstimationError
+
+    cam, views = _synthetic_views([0.0] * 4, [0.0] * 4)
+    intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+    with pytest.raises(EstimationError, match=r"parallel.*tilt the plate by >= 10 deg in at least 2 views"):
+        calibrate_extrinsics(views, intr, n_bootstrap=5)
+
+
+def test_predicted_rotation_std_against_monte_carlo():
+    """The Gauss-Newton rotation std of `view_geometry` against the spread of `solve_pose` over noise
+    draws (0.1 px on every centre): nearly flat views constrain the rotation far less than views with two
+    plates tilted 12 deg (measured 0.58x), and the prediction follows the solver (within 30 %, 60 draws)."""
+    from fusedge.calibrate.extrinsics import _rvec, solve_pose, view_geometry
+
+    out = {}
+    for name, tilts in (("flat", [0.5, 1.0, 1.5, 0.8]), ("tilted", [0.5, 12.0, 1.0, 12.0])):
+        cam, views = _synthetic_views(tilts, [0.0, 0.5, 0.0, -0.5])
+        intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+        rng = np.random.default_rng(1)
+        errs = []
+        for _ in range(60):
+            noisy = [v.__class__(v.name, v.centres_mm, v.radii_mm, v.uv_px + rng.normal(0, 0.1, v.uv_px.shape), v.plane,
+                                 v.n_cloud, v.n_image) for v in views]
+            n_pts = sum(len(v.uv_px) for v in views)
+            R, t, _, _ = solve_pose(noisy, intr, init=(cam.R, cam.t), bias=np.zeros((n_pts, 2)))
+            errs.append(np.degrees(_rvec(R @ cam.R.T)))
+        mc = float(np.max(np.std(errs, axis=0)))
+        g = view_geometry(views, cam, np.full((n_pts, 2), 0.1))
+        out[name] = g
+        assert g["predicted_rotation_std_deg"] == pytest.approx(mc, rel=0.3)
+    assert out["tilted"]["tilt_spread_deg"] > 10 and out["flat"]["tilt_spread_deg"] < 3
+    assert out["tilted"]["predicted_rotation_std_deg"] < 0.7 * out["flat"]["predicted_rotation_std_deg"]

@@ -118,3 +118,27 @@ def test_budget_covers_the_error_on_a_small_capture():
     assert abs(cd["distance_mm"] - tcd["distance_mm"]) <= 2 * cd["u_mm"]
     d = m.to_dict()
     assert d["holes"][0]["u_diameter_mm"] == h.u_diameter_mm and d["critical_dimensions"][0]["uncertainty"]
+
+
+@pytest.mark.parametrize("blur", [0.6, 1.5])
+@pytest.mark.parametrize("radius", [8.0, 30.0])
+def test_curvature_correction_on_blurred_discs(blur, radius):
+    """A dark disc on a bright ground, supersampled then blurred: the circle through the sub-pixel edges
+    reads short by (S^2 + 1/3) / (2 R) px (measured 0.03 - 0.23 px); the budget's correction, from the
+    blur read off the profile (to about 3 %: S^2 / 2R to 6 %, 0.013 px at R = 8, blur 1.5), leaves under
+    0.015 px and a quarter of the bias (measured <= 0.006 px)."""
+    from fusedge.geometry.fit2d import fit_circle
+
+    ss, N = 8, int(2 * radius + 24)
+    c = np.array([N / 2 + 0.37, N / 2 - 0.21])
+    yy, xx = (np.mgrid[0:N * ss, 0:N * ss] + 0.5) / ss - 0.5
+    big = cv2.GaussianBlur(np.where(np.hypot(xx - c[0], yy - c[1]) < radius, 40.0, 200.0), (0, 0), blur * ss)
+    img = big.reshape(N, ss, N, ss).mean(axis=(1, 3)).astype(np.float32)
+    e = canny_subpixel(img, sigma_px=1.0)
+    e = e.select(np.abs(np.hypot(*(e.uv_px - c).T) - radius) < 3)
+    fit = fit_circle(e.uv_px)
+    b = unc.hole_budget(img, fit, e, 1.0, [], smoothing_px=1.0, ab_mm=e.uv_px)
+    assert b["blur_source"] == "edge profile"
+    assert radius - fit.radius > 0.02  # the bias is there
+    left = abs(fit.radius + b["curvature_correction_mm"] / 2 - radius)
+    assert left < 0.015 and left < 0.25 * (radius - fit.radius)

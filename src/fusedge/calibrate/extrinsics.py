@@ -372,6 +372,10 @@ class ExtrinsicsCalibration:
     rms_px : reprojection rms over all hole centres
     residual_mm : rms 3-D distance between each cloud hole centre and its camera ray
     std : bootstrap std of the six pose parameters (rx, ry, rz deg about the camera axes; tx, ty, tz mm)
+    pose_cov : (6, 6) bootstrap covariance of the pose perturbation ``(w rad, d mm)``, ``X_cam' = X_cam +
+        w x X_cam + d`` (what ``fusedge measure`` propagates into its calibration term)
+    geometry : the views' spread (tilt between plate normals, deg; depth spread of the hole centres along
+        the optical axis, mm) and the rotation std the Gauss-Newton covariance predicts
     per_view : list of dicts (view, holes in cloud / image / matched, rms_px, residual_mm)
     """
 
@@ -383,6 +387,8 @@ class ExtrinsicsCalibration:
     max_ellipse_bias_px: float
     n_pairs: int
     warnings: list = field(default_factory=list)
+    pose_cov: np.ndarray | None = None
+    geometry: dict = field(default_factory=dict)
 
 
 def _ray_distance_mm(cam: Camera, X, uv):
@@ -399,18 +405,10 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     X = np.vstack([p.centres_mm for p in pairs])
     if len(X) < 6:
         raise EstimationError(f"only {len(X)} matched holes over all views: need >= 6")
-    # degenerate geometry: every centre on one plane (all views parallel and at the same depth)
-    Xc = X - X.mean(0)
-    sv = np.linalg.svd(Xc, compute_uv=False)
-    normals = np.array([p.plane.normal for p in pairs])
-    tilt_spread = float(np.degrees(np.arccos(np.clip(np.abs(normals @ normals[0]), 0, 1))).max())
-    depth_spread = float(sv[2] / np.sqrt(len(X)))
     R, t, resid, bias = solve_pose(pairs, intrinsics)
     cam = Camera.create(intrinsics.K, intrinsics.dist, R, t, intrinsics.image_size)
-    warnings = []
-    if tilt_spread < 0.5 and depth_spread < 0.5:
-        warnings.append(f"the plate barely changed tilt ({tilt_spread:.2f} deg) or depth ({depth_spread:.2f} mm) "
-                        f"between views: the pose along the optical axis rests on the lens model alone")
+    geometry = view_geometry(pairs, cam, resid)
+    geometry_warnings(geometry)  # refuses parallel views
     # bootstrap over views
     rng = np.random.default_rng(seed)
     samples = []
@@ -425,10 +423,16 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
         except EstimationError:
             continue
         dR = Rb @ R.T  # small rotation in the camera frame
-        samples.append(np.r_[np.degrees(_rvec(dR)), tb - t])
+        w = _rvec(dR)
+        # X_cam' = dR X_cam + tb - dR t: the perturbation (w, d) of camera-frame points
+        samples.append(np.r_[np.degrees(w), tb - t, w, tb - dR @ t])
     samples = np.array(samples)
-    std_v = samples.std(axis=0, ddof=1) if len(samples) > 2 else np.full(6, np.nan)
+    std_v = samples[:, :6].std(axis=0, ddof=1) if len(samples) > 2 else np.full(6, np.nan)
+    pose_cov = np.cov(samples[:, 6:].T) if len(samples) > 2 else None
     std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
+    geometry["bootstrap_rotation_std_deg"] = float(np.max(std_v[:3]))
+    warnings = geometry_warnings(geometry, residual_mm=float(np.sqrt(np.mean(
+        _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias) ** 2))))
     rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
     res3 = _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias)
     per_view, i0 = [], 0
@@ -451,5 +455,73 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     if res3_rms > 0.03:
         warnings.append(f"the cloud's hole centres lie {1000 * res3_rms:.0f} um (rms) from their camera rays: "
                         f"a coarse probe or poorly seen rims; use more views")
-    return ExtrinsicsCalibration(cam, rms, res3_rms, std, per_view,
-                                 float(np.abs(bias).max()), len(X), warnings)
+    return ExtrinsicsCalibration(cam, rms, res3_rms, std, per_view, float(np.abs(bias).max()), len(X), warnings,
+                                 pose_cov=pose_cov, geometry=geometry)
+
+
+# The views constrain the rotation only when the plate changes tilt or depth between them: with every
+# hole centre on nearly one plane at one depth, a rotation of the camera and a translation across the
+# optical axis move the image alike (the target's 0.005 deg needs a tilt spread of about 10 deg).
+MIN_TILT_SPREAD_DEG = 1.0      # below this and MIN_DEPTH_SPREAD_MM: the views are parallel, refused
+MIN_DEPTH_SPREAD_MM = 1.0
+GOOD_TILT_SPREAD_DEG = 10.0    # advice when the predicted rotation std is above MAX_ROTATION_STD_DEG
+MAX_ROTATION_STD_DEG = 0.005 / 3
+
+
+def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dict:
+    """The views' spread and the rotation std the Gauss-Newton covariance of the pose predicts.
+
+    ``tilt_spread_deg``: the largest angle between two views' plate normals; ``depth_spread_mm``: the rms
+    distance of all hole centres from one best-fit plane (0: every view shows the same plane);
+    ``predicted_rotation_std_deg``: from the Jacobian
+    of the image residuals in the perturbation (w, d) of camera-frame points, scaled by their rms."""
+    normals = np.array([p.plane.normal for p in pairs], float)
+    cosang = np.clip(np.abs(normals @ normals.T), 0, 1)
+    tilt = float(np.degrees(np.arccos(cosang)).max())
+    Xc = cam.to_camera(np.vstack([p.centres_mm for p in pairs]))
+    # rms distance of all hole centres from one best-fit plane: 0 when every view shows the same plane
+    depth = float(np.linalg.svd(Xc - Xc.mean(0), compute_uv=False)[2] / np.sqrt(len(Xc)))
+    fx, fy = cam.K[0, 0], cam.K[1, 1]
+    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+    # d(u, v) / d(w, d) of a pinhole projection of X + w x X + d (distortion left out: a conditioning figure)
+    J = []
+    for i in range(len(Xc)):
+        dX = np.hstack([-_skew(Xc[i]), np.eye(3)])  # dX/dw = -[X]x, dX/dd = I
+        du = fx * (dX[0] / z[i] - x[i] * dX[2] / z[i] ** 2)
+        dv = fy * (dX[1] / z[i] - y[i] * dX[2] / z[i] ** 2)
+        J += [du, dv]
+    J = np.array(J)
+    sigma = float(np.sqrt(np.mean(np.asarray(resid, float) ** 2)))
+    try:
+        cov = sigma ** 2 * np.linalg.inv(J.T @ J)
+        rot = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
+    except np.linalg.LinAlgError:
+        rot = float("inf")
+    return {"tilt_spread_deg": tilt, "depth_spread_mm": depth, "predicted_rotation_std_deg": rot,
+            "views": len(pairs)}
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]], float)
+
+
+def geometry_warnings(g: dict, residual_mm: float | None = None) -> list:
+    """Refuse parallel views (EstimationError); warn with what to capture when the rotation is poorly
+    constrained (the larger of the predicted and the bootstrap std above ``MAX_ROTATION_STD_DEG``): tilt
+    the plate when the views barely tilt, else the hole centres in the cloud limit the pose."""
+    if g["tilt_spread_deg"] < MIN_TILT_SPREAD_DEG and g["depth_spread_mm"] < MIN_DEPTH_SPREAD_MM:
+        raise EstimationError(
+            f"the {g['views']} views are parallel (plate tilt spread {g['tilt_spread_deg']:.2f} deg, depth spread "
+            f"{g['depth_spread_mm']:.2f} mm): the pose is not constrained; tilt the plate by >= "
+            f"{GOOD_TILT_SPREAD_DEG:.0f} deg in at least 2 views")
+    rot = max(g["predicted_rotation_std_deg"], g.get("bootstrap_rotation_std_deg", 0.0))
+    if not rot > MAX_ROTATION_STD_DEG:
+        return []
+    what = (f"tilt the plate by >= {GOOD_TILT_SPREAD_DEG:.0f} deg in at least 2 views, or add views at other heights"
+            if g["tilt_spread_deg"] < GOOD_TILT_SPREAD_DEG else
+            "the views' geometry is adequate: the cloud's hole centres limit the pose"
+            + (f" (they lie {1000 * residual_mm:.0f} um rms from their camera rays)" if residual_mm is not None else "")
+            + "; add views, or use a finer 3-D sensor setting or larger holes")
+    return [f"the rotation is constrained to {rot:.4f} deg only (1 sigma, the larger of the predicted and the "
+            f"bootstrap std; plate tilt spread {g['tilt_spread_deg']:.1f} deg, depth spread "
+            f"{g['depth_spread_mm']:.1f} mm): {what}; `measure` includes it in its calibration term"]

@@ -119,7 +119,7 @@ def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=N
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
     from fusedge.calibrate.pictures import holes_overlay
-    from fusedge.io.calibration import check_image_fits, read_calibration
+    from fusedge.io.calibration import check_image_fits, read_calibration, read_json_file
     from fusedge.io.clouds import read_cloud
     from fusedge.io.images import read_image
 
@@ -142,8 +142,15 @@ def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=N
         pairs.append(match_view(ch, ih, intr, str(d)))
         images.append(img)
     cal = calibrate_extrinsics(pairs, intr, n_bootstrap=n_bootstrap)
+    # the uncertainty `measure` propagates (io/calibration.py): the pose's, and the intrinsics' from cam.json
+    cam_obj = read_json_file(camera_path, "camera calibration")[0]
+    intr_unc = {k: cam_obj[k] for k in ("rms_px", "corner_noise_px", "std_fx_px", "std_fy_px") if k in cam_obj}
     r = {**cal.camera.to_dict(), "schema_version": 1, "rms_px": cal.rms_px, "residual_mm": cal.residual_mm,
-         "std": cal.std, "per_view": cal.per_view, "n_pairs": cal.n_pairs,
+         "std": cal.std, "pose_std": cal.std, "per_view": cal.per_view, "n_pairs": cal.n_pairs,
+         "view_geometry": cal.geometry, "intrinsics": intr_unc,
+         **({"pose_cov": cal.pose_cov.tolist(),
+             "pose_cov_units": "w (rad, camera axes), d (mm): X_cam' = X_cam + w x X_cam + d"}
+            if cal.pose_cov is not None else {}),
          "max_ellipse_bias_px": cal.max_ellipse_bias_px, "warnings": cal.warnings,
          "camera_calibration": str(camera_path), "views": [str(d) for d in dirs],
          "frame": "X_cam = R X_cloud + t, mm (the 3-D sensor's frame)"}

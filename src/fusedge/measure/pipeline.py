@@ -175,7 +175,8 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
                 u_center_mm=None if ub is None else ub["center"]["u_mm"], uncertainty=ub,
-                center_mm=c3, diameter_mm=2 * f.radius, center_px=cam.project(c3[None])[0],
+                center_mm=c3, diameter_mm=2 * f.radius + (0.0 if ub is None else ub["curvature_correction_mm"]),
+                center_px=cam.project(c3[None])[0],
                 fit_rms_mm=f.rms, n_edge_points=f.n_points, roundness_mm=float(res.max() - res.min()),
                 sigma_center_mm=f.sigma_center, sigma_diameter_mm=2 * f.sigma_radius, coverage_deg=f.coverage_deg,
                 source=source, edge_uv_px=ref.edges.uv_px, roi_px=ref.roi_px, center_ab_mm=f.center,

@@ -16,9 +16,12 @@ each from what the capture shows, and combines them in quadrature (GUM, uncorrel
     the sub-pixel detector's residual bias on a blurred step, ``EDGE_BIAS_PX`` times the pixel footprint
     in mm (``mm_per_px`` at the feature), per edge; a diameter has two.
 ``curvature``
-    the gradient maximum of a blurred circle lies inside the true rim by about ``S^2 / (2 R)`` px (``S`` the
-    total blur, lens + pre-smoothing, estimated from the edge profile; ``R`` the radius in px). A diameter
-    reads short by twice that; the term is its magnitude.
+    the gradient maximum of a blurred circle lies inside the true rim by ``(S^2 + 1/3) / (2 R)`` px (``S`` the
+    total blur, lens + pixel + pre-smoothing, estimated from the edge profile; ``1/3`` px^2 the variance of
+    the detector's central difference, which averages the profile over +-1 px; ``R`` the radius in px). When
+    the blur is read from the profile the diameter is corrected by that bias (``curvature_correction_mm``,
+    tested on blurred discs: 0.6 - 1.5 px blur, 8 - 60 px radius, residual <= 0.003 px); the term,
+    ``S^2 / (2 R)`` per edge, stays in the budget as the correction's uncertainty.
 ``competing_edge``
     another edge ``g`` px away (side-face strip, the hole's visible wall, a shadow) pulls the gradient
     maximum by about ``c g exp(-g^2 / (2 S^2))`` px (``c`` the share of the feature it runs along).
@@ -56,6 +59,7 @@ TEXTURE_FACTOR = 0.5         # per-edge shift per px of excess fit rms (calibrat
 SECTORS_HOLE = 16
 SECTOR_LEN_PX = 12.0         # length sector of a line, in px along it
 FALLBACK_BLUR_PX = 1.2       # lens blur assumed when the edge profile cannot be read
+DERIVATIVE_VAR_PX2 = 1.0 / 3.0  # the central difference averages a profile over +-1 px (variance 1/3)
 MAX_ASSUMED_SHARE = 0.5      # a budget more than half (in variance) made of assumed terms is doubtful
 WALL_WEIGHT = 0.5            # share of a merged wall strip's width that the rim moves (the wall's grey level)
 
@@ -268,6 +272,8 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     s_c = float(np.nanmax([fit.sigma_center, np.sqrt(2) * s_sec]))
     R_px = fit.radius / mm_per_px
     curv = CURVATURE_FACTOR * S * S / (2 * R_px) * mm_per_px
+    # the diameter's curvature bias, corrected when the profile gives the blur
+    corr_d = (S * S + DERIVATIVE_VAR_PX2) / R_px * mm_per_px if src == "edge profile" else 0.0
     comp = _competing_px(competing, S) * mm_per_px
     cal = (calibration_px or 0.0) * mm_per_px
     p_rel = _plane_rel(plane, camera_height_mm)
@@ -298,6 +304,7 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     c_terms = {"statistical": s_c, "competing_edge": comp, "wall": w_c, "calibration": cal}
     return {"diameter": _combine(d_terms, basis), "center": _combine(c_terms, basis), "blur_px": S,
             "blur_source": src, "mm_per_px": float(mm_per_px), "calibration_rel": calibration_rel or 0.0, "wall": wall_info,
+            "curvature_correction_mm": float(corr_d),
             "calibration": _calibration_status(calibration_px, calibration_rel)}
 
 
