@@ -158,7 +158,7 @@ def test_parallel_views_are_refused_with_what_to_capture():
 
     cam, views = _synthetic_views([0.0] * 4, [0.0] * 4)
     intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
-    with pytest.raises(EstimationError, match=r"parallel.*tilt the plate by >= 10 deg in at least 2 views"):
+    with pytest.raises(EstimationError, match=r"parallel.*raise or lower the plate by >= 5 mm between views"):
         calibrate_extrinsics(views, intr, n_bootstrap=5)
 
 

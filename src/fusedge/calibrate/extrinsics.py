@@ -459,12 +459,14 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
                                  pose_cov=pose_cov, geometry=geometry)
 
 
-# The views constrain the rotation only when the plate changes tilt or depth between them: with every
-# hole centre on nearly one plane at one depth, a rotation of the camera and a translation across the
-# optical axis move the image alike (the target's 0.005 deg needs a tilt spread of about 10 deg).
+# The views constrain the rotation only when the plate changes height or tilt between them: with every
+# hole centre on nearly one plane, a rotation of the camera and a translation across the optical axis
+# move the image alike. Height changes are the better lever: a plate tilted by many degrees shows its
+# holes' walls, which bias the image's hole centres (benchmarks/results/calibrate.md).
 MIN_TILT_SPREAD_DEG = 1.0      # below this and MIN_DEPTH_SPREAD_MM: the views are parallel, refused
 MIN_DEPTH_SPREAD_MM = 1.0
 GOOD_TILT_SPREAD_DEG = 10.0    # advice when the predicted rotation std is above MAX_ROTATION_STD_DEG
+GOOD_HEIGHT_STEP_MM = 5.0
 MAX_ROTATION_STD_DEG = 0.005 / 3
 
 
@@ -512,13 +514,15 @@ def geometry_warnings(g: dict, residual_mm: float | None = None) -> list:
     if g["tilt_spread_deg"] < MIN_TILT_SPREAD_DEG and g["depth_spread_mm"] < MIN_DEPTH_SPREAD_MM:
         raise EstimationError(
             f"the {g['views']} views are parallel (plate tilt spread {g['tilt_spread_deg']:.2f} deg, depth spread "
-            f"{g['depth_spread_mm']:.2f} mm): the pose is not constrained; tilt the plate by >= "
-            f"{GOOD_TILT_SPREAD_DEG:.0f} deg in at least 2 views")
+            f"{g['depth_spread_mm']:.2f} mm): the pose is not constrained; raise or lower the plate by >= "
+            f"{GOOD_HEIGHT_STEP_MM:.0f} mm between views (or tilt it by >= {GOOD_TILT_SPREAD_DEG:.0f} deg in at least "
+            "2 views)")
     rot = max(g["predicted_rotation_std_deg"], g.get("bootstrap_rotation_std_deg", 0.0))
     if not rot > MAX_ROTATION_STD_DEG:
         return []
-    what = (f"tilt the plate by >= {GOOD_TILT_SPREAD_DEG:.0f} deg in at least 2 views, or add views at other heights"
-            if g["tilt_spread_deg"] < GOOD_TILT_SPREAD_DEG else
+    what = (f"raise or lower the plate by >= {GOOD_HEIGHT_STEP_MM:.0f} mm between views (or tilt it by >= "
+            f"{GOOD_TILT_SPREAD_DEG:.0f} deg in at least 2 views)"
+            if g["depth_spread_mm"] < GOOD_HEIGHT_STEP_MM / 2 and g["tilt_spread_deg"] < GOOD_TILT_SPREAD_DEG else
             "the views' geometry is adequate: the cloud's hole centres limit the pose"
             + (f" (they lie {1000 * residual_mm:.0f} um rms from their camera rays)" if residual_mm is not None else "")
             + "; add views, or use a finer 3-D sensor setting or larger holes")
