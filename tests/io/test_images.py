@@ -62,12 +62,14 @@ def test_colour_png_to_grey_in_native_dtype(tmp_path, rng, dtype, channels):
         assert grey.max() > 255  # really 16-bit values, not rescaled to 8 bit
 
 
+@pytest.mark.parametrize("compression", ["fast", "none"])
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
-def test_fast_png_is_lossless(tmp_path, rng, dtype):
-    """``fast_png`` (the overlay's zlib level 1, up filter) keeps every value of an RGB image (OpenCV's reader)."""
+def test_fast_png_is_lossless(tmp_path, rng, dtype, compression):
+    """``compression="fast"`` (the overlay's zlib level 1, up filter) and ``"none"`` keep every value of an
+    RGB image (OpenCV's reader)."""
     rgb = rng.integers(0, np.iinfo(dtype).max, size=(31, 40, 3), endpoint=True).astype(dtype)
     rgb[5:20, 3:30] = rgb[5, 3]  # flat areas, where the filter and the run-length coding act
-    write_image(tmp_path / "f.png", rgb, fast_png=True)
+    write_image(tmp_path / "f.png", rgb, compression=compression)
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)[..., ::-1], rgb)
 
 

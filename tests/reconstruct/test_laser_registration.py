@@ -90,7 +90,7 @@ def test_icp_recovers_pose_and_agrees_with_small_gicp(rng, method):
     src_body = _surface(rng, 12000, size=50.0)  # other samples, partial overlap
     source = apply_transform(np.linalg.inv(T_true), src_body) + rng.normal(0, 0.01, size=src_body.shape)
     res = icp(source, target, method=method, max_dist_mm=5.0, min_dist_mm=0.5, max_iter=200)
-    ang, dist = _pose_error(res.T, T_true, at=(0, 0, 0))
+    ang, dist = _pose_error(res.T_dst_src, T_true, at=(0, 0, 0))
     # Samples every ~0.4 mm: nearest-neighbour quantisation limits point-to-point to a few
     # hundredths of a mm; point-to-plane is not limited by it.
     assert ang < 0.02 and dist < 0.03, (ang, dist)
@@ -101,7 +101,7 @@ def test_icp_recovers_pose_and_agrees_with_small_gicp(rng, method):
                            max_correspondence_distance=2.0 if kind == "ICP" else 1.0, max_iterations=200,
                            rotation_epsilon=1e-6, translation_epsilon=1e-6)
     assert ref.converged
-    a2, d2 = _pose_error(res.T, ref.T_target_source, at=(0, 0, 0))
+    a2, d2 = _pose_error(res.T_dst_src, ref.T_target_source, at=(0, 0, 0))
     assert a2 < 0.03 and d2 < 0.04, (a2, d2)
 
 
@@ -199,3 +199,53 @@ def test_registration_rms_measures_the_misfit_not_the_sampling(rng):
     # the curved surface add a little: 0.01-0.04 mm
     assert 0.005 < rms0 < 0.04 and ov0 > 0.9, (rms0, ov0)
     assert abs(rms1 - np.hypot(0.2, rms0)) < 0.02, rms1
+
+
+@pytest.mark.parametrize("one_height", [True, False])
+@pytest.mark.parametrize("pitch", [2.0, 0.25])
+def test_height_image_matches_scipy_morphology(pitch, one_height):
+    # The height image (OpenCV closing and flood fill) against scipy.ndimage's binary_closing
+    # (border 0), binary_fill_holes and the nearest measured height (distance_transform_edt) as the
+    # oracle, on stripes every 0.7 mm over a face with a round hole: identical images and masks.
+    from scipy import ndimage
+
+    from fusedge.reconstruct.laser.registration import _height_image
+
+    rng = np.random.default_rng(3)
+    pts = []
+    for y in np.arange(-30, 30, 0.7):
+        x = np.arange(-30, 30, 0.1)
+        keep = np.hypot(x - 8, y - 5) > 9
+        z = np.ones(keep.sum()) if one_height else rng.uniform(0, 3, keep.sum())
+        pts.append(np.column_stack([x[keep], np.full(keep.sum(), y), z]))
+    P = np.vstack(pts)
+    lo, shape = np.array([-50.0, -50.0]), (int(100 / pitch) + 1, int(100 / pitch) + 3)
+    img, mask = _height_image(P, lo, pitch, shape)
+
+    h, w = shape
+    ij = np.rint((P[:, :2] - lo) / pitch).astype(np.int64)
+    ref = np.full(h * w, -np.inf)
+    np.maximum.at(ref, ij[:, 1] * w + ij[:, 0], P[:, 2])
+    ref = ref.reshape(h, w)
+    occ = np.isfinite(ref)
+    r = max(1, int(np.ceil(3.0 / pitch / 2)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    closed = ndimage.binary_closing(occ, structure=xx * xx + yy * yy <= r * r, border_value=0)
+    holes = ndimage.binary_fill_holes(closed) & ~closed
+    _, idx = ndimage.distance_transform_edt(~occ, return_indices=True)
+    assert holes.sum() > 0.5 * np.pi * 9 ** 2 / pitch ** 2  # the hole is there to be found
+    np.testing.assert_array_equal(mask, (~holes).astype(np.uint8))
+    np.testing.assert_array_equal(img, np.where(closed, ref[tuple(idx)], 0.0).astype(np.float32))
+
+
+def test_voxel_downsample_is_the_centroid_per_voxel(rng):
+    # against the plain definition: group the points by their voxel (np.unique over the rows of
+    # voxel indices) and average; negative coordinates included; the same voxels in the same order
+    from fusedge.reconstruct.laser.registration import voxel_downsample
+
+    P = rng.normal(0.0, 20.0, size=(5000, 3))
+    key = np.floor(P / 0.7).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    ref = np.zeros((len(cnt), 3))
+    np.add.at(ref, inv.ravel(), P)
+    np.testing.assert_array_equal(voxel_downsample(P, 0.7), ref / cnt[:, None])

@@ -363,6 +363,8 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
         from scipy.optimize import linear_sum_assignment  # (imported only with a recipe: 0.3 s)
 
         cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
+        from scipy.optimize import linear_sum_assignment  # (imported here: a recipe is checked before scipy loads)
+
         ri, mi = linear_sum_assignment(cost)
         assign = {int(a): int(b) for a, b in zip(ri, mi)}
     out_h = []

@@ -104,8 +104,8 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
             if abs(wc) > 1e-12:
                 c += np.float32(wc) * fk
             total += fk
-    phase = np.arctan2(s, c)
-    mod = np.float32(2.0 / n) * np.hypot(s, c) if modulation else None
+    phase, mag = phase_and_magnitude(s, c)
+    mod = np.multiply(mag, np.float32(2.0 / n), out=mag) if modulation else None
     if gamma is not None and gamma != 1.0:
         phase = compensate_gamma(phase, gamma=gamma, steps=n)
     saturated = np.zeros(shape, bool)
@@ -115,6 +115,34 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
         _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered)
     return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
                         mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered)
+
+
+def phase_and_magnitude(s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(atan2(s, c), hypot(s, c))`` of float32 arrays, float32, the phase in (-pi, pi].
+
+    OpenCV's ``cartToPolar`` gives both in one pass (about 50 x faster than ``np.arctan2``), its
+    angle to ~2e-4 rad; one Newton step on the tangent, ``a += (s cos a - c sin a) / r``, brings
+    that to float32 round-off (< 5e-7 rad, tested against the float64 ``np.arctan2``).
+    """
+    import cv2
+
+    shape = np.shape(s)
+    s = np.ascontiguousarray(s, np.float32).reshape(-1)  # OpenCV sees a column of any length
+    c = np.ascontiguousarray(c, np.float32).reshape(-1)
+    mag, a = (x.reshape(-1) for x in cv2.cartToPolar(c, s))  # angle in [0, 2 pi)
+    ca, sa = cv2.polarToCart(None, a)  # cos a, sin a (to ~1e-7)
+    num = s * ca.reshape(-1)
+    num -= c * sa.reshape(-1)
+    num /= cv2.max(mag, 1e-30)  # sin(true - a); 0 where s = c = 0 (atan2(0, 0) = 0)
+    a += num
+    # (-pi, pi]: arithmetic on the comparison, not np.where (its branches are slow on noisy phase)
+    a -= (a > np.float32(np.pi)) * np.float32(TWO_PI)
+    # OpenCV's angle is coarse where |s|, |c| are near its epsilon (~1e-7): one step does not
+    # suffice there; those few pixels get NumPy's arctan2
+    far = np.flatnonzero(np.abs(num) > np.float32(1e-3))
+    if far.size:
+        a[far] = np.arctan2(s[far], c[far])
+    return a.reshape(shape), mag.reshape(shape)
 
 
 @lru_cache(maxsize=256)
@@ -127,17 +155,18 @@ def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
 def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
     """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
     n = st.shape[0]
-    code = np.zeros(st.shape[1:], np.uint32)
-    for k in range(n):
-        code |= (st[k] >= level).astype(np.uint32) << np.uint32(k)
-    flat = code.ravel()
-    nz = np.flatnonzero(flat)
-    order = nz[np.argsort(flat[nz], kind="stable")]
-    codes = flat[order]
+    frames = st.reshape(n, -1)
+    # the pixels with a saturated frame (one pass: the frames' maximum), then their saturation
+    # pattern (bit k: frame k saturated) on those pixels only
+    nz = np.flatnonzero(np.max(frames, axis=0) >= level)
+    hit = frames[:, nz] >= level
+    flat_codes = (hit.astype(np.uint64) << np.arange(n, dtype=np.uint64)[:, None]).sum(axis=0)
+    srt = np.argsort(flat_codes, kind="stable")
+    order = nz[srt]
+    codes = flat_codes[srt]
     starts = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])
     ends = np.r_[starts[1:], len(order)]
     ph, md, sa, rc = phase.reshape(-1), None if mod is None else mod.reshape(-1), saturated.reshape(-1), recovered.reshape(-1)
-    frames = st.reshape(n, -1)
     for a, b in zip(starts, ends):
         c = int(codes[a])
         pix = order[a:b]
@@ -145,7 +174,7 @@ def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> No
         if len(keep) < 3:
             sa[pix] = True
             continue
-        coef = _ls_pinv(n, keep) @ frames[list(keep)][:, pix].astype(np.float64)
+        coef = _ls_pinv(n, keep) @ frames[:, pix][list(keep)].astype(np.float64)  # these pixels only
         p = np.arctan2(coef[2], coef[1])
         if gamma is not None and gamma != 1.0:
             p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
@@ -214,9 +243,11 @@ def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = No
     frac = x - fl
     idx = fl.astype(np.int32)
     np.bitwise_and(idx, n - 1, out=idx)  # periodic: n is a power of two
-    out = p + corr[idx] + frac * slope[idx]
-    out = np.where(out > np.pi, out - np.float32(TWO_PI), out)
-    return np.where(out <= -np.pi, out + np.float32(TWO_PI), out).astype(np.float32, copy=False)
+    out = p + corr[idx]
+    out += frac * slope[idx]
+    out -= (out > np.float32(np.pi)) * np.float32(TWO_PI)
+    out += (out <= np.float32(-np.pi)) * np.float32(TWO_PI)
+    return out
 
 
 def wrap(phase) -> np.ndarray:
@@ -311,7 +342,11 @@ def temporal_unwrap(phases: dict, *, coordinate_range_px: float, method: str = "
     f32 = np.float32
     p0, f0 = chain[0]
     margin = f32((p0 - coordinate_range_px) / 2.0 + 0.5)
-    u = np.mod(f0 * f32(p0 / TWO_PI) + margin, f32(p0)) - margin  # absolute coordinate, coarsest period
+    # absolute coordinate, coarsest period: x mod p0 for x in (-p0, p0) (np.mod's result, without its
+    # per-element floor division)
+    u = f0 * f32(p0 / TWO_PI) + margin
+    u += (u < 0) * f32(p0)
+    u -= margin
     resid = np.zeros_like(u)
     for p, f in chain[1:]:
         frac = f * f32(p / TWO_PI)  # coordinate modulo p, in (-p/2, p/2]
@@ -504,18 +539,26 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     elif n >= 5:
         k = np.arange(n)
         f = st.astype(np.float32)
-        c2 = np.tensordot(np.exp(4j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
-        z = np.exp(2j * ph)
-        proj = np.real(c2 * np.conj(z))
+
+        def dft(m):  # (re, im) of sum_k I_k exp(2 pi i m k / N), real arithmetic
+            w = TWO_PI * m * k / n
+            return (np.tensordot(np.cos(w).astype(np.float32), f, axes=1),
+                    np.tensordot(np.sin(w).astype(np.float32), f, axes=1))
+
+        c2r, c2i = dft(2)
+        c2r *= np.float32(2.0 / n)
+        c2i *= np.float32(2.0 / n)
+        # the 2nd-harmonic bin projected on the fringe's own 2 phi: Re(c2 exp(-2 i phi))
+        proj = c2r * np.cos(2.0 * ph) + c2i * np.sin(2.0 * ph)
         ratio = float(np.sum(proj[m] * b[m]) / np.sum(b[m] ** 2))
         if n >= 6:
-            c1 = np.tensordot(np.exp(2j * np.pi * k / n).astype(np.complex64), f, axes=1) * np.float32(2.0 / n)
-            a = f.mean(axis=0)
+            # the fit's residual (bins 0, +-1, +-2 removed): by Parseval (1/N) times the energy of
+            # the bins 3 .. N-3 (for N = 6 the Nyquist bin alone, sum (-1)^k I_k)
             energy = np.zeros(ph.shape, np.float32)
-            for kk in range(n):
-                e1 = np.exp(-2j * np.pi * kk / n)
-                res = f[kk] - a - np.real(c1 * e1) - np.real(c2 * e1 * e1)
-                energy += res * res
+            for mm in range(3, n // 2 + 1):
+                re, im = dft(mm)
+                e = re * re + im * im
+                energy += e * np.float32((1.0 if 2 * mm == n else 2.0) / n)
             dof = n - 5
             # the 3rd harmonic of a gamma fringe stays in the residual: remove its expected energy
             if -0.5 < ratio < 1.0:
@@ -571,23 +614,40 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     info = {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
     if m.sum() < 1000:
         return None, info
-    # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact for k < pi/2)
-    kx = np.zeros(ph.shape, np.float32)
-    ky = np.zeros(ph.shape, np.float32)
-    kx[:, 1:-1] = 0.5 * wrap(ph[:, 2:] - ph[:, :-2])
-    ky[1:-1] = 0.5 * wrap(ph[2:] - ph[:-2])
-    gx = np.zeros_like(a)
-    gy = np.zeros_like(a)
-    gx[:, 1:-1] = 0.5 * (a[:, 2:] - a[:, :-2])
-    gy[1:-1] = 0.5 * (a[2:] - a[:-2])
     scale = np.float32(period_px / TWO_PI)
-    regs = [(kx * gx + ky * gy) / np.maximum(a, np.float32(1.0)) * scale]
-    for mult in (steps, 2 * steps):
-        regs += [np.cos(mult * ph) * scale, np.sin(mult * ph) * scale]
+    h = ph.shape[0]
+
+    def regressors(r0: int, r1: int, texture: bool = True, periodic: bool = True) -> list:
+        """The five regressors on rows r0..r1 (computed there only: the fit needs bands of rows);
+        ``texture`` / ``periodic`` False: None in their places."""
+        phi = ph[r0:r1]
+        trig = []
+        for mult in (steps, 2 * steps):
+            trig += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale] if periodic else [None, None]
+        if not texture:
+            return [None] + trig
+        # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact
+        # for k < pi/2); grad(A) likewise; 0 on the image's border rows and columns
+        p0, p1 = max(r0 - 1, 0), min(r1 + 1, h)
+        php, ap = ph[p0:p1], a[p0:p1]
+        kx = np.zeros((p1 - p0, ph.shape[1]), np.float32)
+        ky = np.zeros_like(kx)
+        kx[:, 1:-1] = 0.5 * wrap(php[:, 2:] - php[:, :-2])
+        ky[1:-1] = 0.5 * wrap(php[2:] - php[:-2])
+        gx = np.zeros_like(kx)
+        gy = np.zeros_like(kx)
+        gx[:, 1:-1] = 0.5 * (ap[:, 2:] - ap[:, :-2])
+        gy[1:-1] = 0.5 * (ap[2:] - ap[:-2])
+        if p0 == 0:  # the first image row has no upper neighbour
+            ky[0] = gy[0] = 0
+        if p1 == h:
+            ky[-1] = gy[-1] = 0
+        inner = slice(r0 - p0, r0 - p0 + (r1 - r0))
+        return [((kx * gx + ky * gy) / np.maximum(ap, np.float32(1.0)) * scale)[inner]] + trig
+
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
     # with a margin of 4 sigma) until max_fit_px pixels are reached
-    h = ph.shape[0]
     margin = int(np.ceil(4 * sigma_px))
     band = 48
     n_bands = max(1, min(int(np.ceil(max_fit_px / (band * ph.shape[1]))), h // (band + 2 * margin)))
@@ -609,7 +669,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         use[: r0 - a0] = False
         use[r0 - a0 + band:] = False
         ys.append(r[use])
-        Xs.append(np.column_stack([highpass(g[sl])[use] for g in regs]))
+        Xs.append(np.column_stack([highpass(g)[use] for g in regressors(a0, a1)]))
     y = np.concatenate(ys).astype(np.float64)
     X = np.concatenate(Xs).astype(np.float64)
     # robust to the few pixels at depth steps that the mask kept: drop |r| beyond 5 MAD
@@ -618,28 +678,44 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     X, y = X[keep], y[keep]
     if len(y) < 100:
         return None, info
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    res = y - X @ coef
-    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    # normal equations, equilibrated (5 unknowns, ~2e5 rows: X^T X is what the covariance needs anyway)
+    xtx = X.T @ X
+    d = np.sqrt(np.maximum(np.diag(xtx), 1e-300))
     try:
-        cov = np.linalg.inv(X.T @ X) * s2res
+        inv = np.linalg.inv(xtx / np.outer(d, d)) / np.outer(d, d)
     except np.linalg.LinAlgError:
         return None, info
+    coef = inv @ (X.T @ y)
+    res = y - X @ coef
+    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
+    cov = inv * s2res
     se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
-    out = np.zeros(ph.shape, np.float32)
-    used = False
-    if 0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t:
-        out += np.float32(coef[0]) * regs[0]
+    use_tex = bool(0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t)
+    if use_tex:
         info["psf_variance_px2"] = float(coef[0])
-        used = True
     c = coef[1:]
     # joint significance of the periodic term (Wald statistic, 4 d.o.f.), as a t-like number
     wald = float(c @ np.linalg.solve(cov[1:, 1:], c))
-    if np.sqrt(max(wald / 4.0, 0.0)) > min_t:
-        per = sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
-        out += per
+    use_per = bool(np.sqrt(max(wald / 4.0, 0.0)) > min_t)
+    if use_per:
         info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
-        used = True
-    if not used:
+    if not (use_tex or use_per):
         return None, info
-    return np.where(ok, out, np.float32(0)).astype(np.float32), info
+    out = np.zeros(ph.shape, np.float32)
+    blocks = [(r, min(r + 64, h)) for r in range(0, h, 64)]  # cache-sized bands of rows
+
+    def fill(rows):
+        r0, r1 = rows
+        regs = regressors(r0, r1, texture=use_tex, periodic=use_per)
+        o = out[r0:r1]
+        if use_tex:
+            o += np.float32(coef[0]) * regs[0]
+        if use_per:
+            o += sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
+        o *= ok[r0:r1]  # 0 where the 3 x 3 neighbourhood leaves the mask
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        list(ex.map(fill, blocks))
+    return out, info
