@@ -360,8 +360,6 @@ def evaluate_recipe(recipe: Recipe, result: dict) -> dict:
     rule = {**DEFAULT_DECISION, **recipe.decision}
     assign = {}
     if recipe.holes and measured:
-        from scipy.optimize import linear_sum_assignment  # (imported only with a recipe: 0.3 s)
-
         cost = np.array([[abs(m["diameter_mm"] - h.nominal_mm) for m in measured] for h in recipe.holes])
         from scipy.optimize import linear_sum_assignment  # (imported here: a recipe is checked before scipy loads)
 
