@@ -163,15 +163,15 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
             sim = icp_2d(rp, ip, init=T, model="similarity", src_normals=range_normals,
                          dst_normals=intensity_normals, trim_px=5.0, min_trim_px=1.5, tree=tree)
             options.append(sim)
-            options.append(icp_2d(rp, ip, init=sim.matrix, model="affine", metric=metric,
+            options.append(icp_2d(rp, ip, init=sim.T_dst_src, model="affine", metric=metric,
                                   src_normals=range_normals, dst_normals=intensity_normals,
                                   trim_px=3.0, min_trim_px=1.5, tree=tree))
         except EstimationError:
             pass
         if not options:      # ICP lost its matches: the start itself is the candidate
-            options = [ICPResult(T, 0, float("nan"), 0, False, np.zeros(len(rp), bool))]
+            options = [ICPResult.not_run(T, "px", len(rp))]
         for k, res in enumerate(options):
-            d, _ = tree.query(rp @ res.matrix[:2, :2].T + res.matrix[:2, 2], distance_upper_bound=1.0)
+            d, _ = tree.query(rp @ res.T_dst_src[:2, :2].T + res.T_dst_src[:2, 2], distance_upper_bound=1.0)
             frac = float(np.mean(np.isfinite(d)))
             key = frac - (0.0, 0.10)[k]   # the affine must earn 10 points of agreement (see the README, stage reference: fuse)
             if best is None or key > best[0]:
@@ -179,5 +179,5 @@ def multistart_alignment(range_pts, intensity_pts, *, range_shape, intensity_sha
     if best is None:
         raise EstimationError("no start of the multi-start alignment converged")
     icp = best[2]
-    chamfer = chamfer_score(dt, rp @ icp.matrix[:2, :2].T + icp.matrix[:2, 2])
+    chamfer = chamfer_score(dt, rp @ icp.T_dst_src[:2, :2].T + icp.T_dst_src[:2, 2])
     return FallbackResult(best[1], icp, chamfer, n_starts, best[3])
