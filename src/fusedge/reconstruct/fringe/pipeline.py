@@ -504,13 +504,13 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     cam = calib.camera
     jobs = {"cloud": cloud,
             "depth": lambda: write_image(out / "depth.tiff", rec.depth_mm.astype(np.float32, copy=False),
-                                         compress=False)}
+                                         compression="none")}
     if rec.depth_sigma_mm is not None:
         jobs["depth_sigma"] = lambda: write_image(out / "depth_sigma.tiff",
-                                                  rec.depth_sigma_mm.astype(np.float32, copy=False), compress=False)
-    jobs["texture"] = lambda: write_image(out / "texture.png", _to_image(rec.decoded.texture, dtype), compress=False)
+                                                  rec.depth_sigma_mm.astype(np.float32, copy=False), compression="none")
+    jobs["texture"] = lambda: write_image(out / "texture.png", _to_image(rec.decoded.texture, dtype), compression="none")
     jobs["quality"] = lambda: write_image(out / "quality.png", _to_image(rec.decoded.modulation, dtype),
-                                          compress=False)
+                                          compression="none")
     jobs["calib"] = lambda: write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K,
                                                                    "dist": cam.dist, "R": np.eye(3), "t": np.zeros(3)})
     # each job runs in a copy of this context: inside an atomic_folder the files join its staging
@@ -609,7 +609,7 @@ def write_relative_outputs(rel: RelativeFringe, out_dir, *, dtype=np.uint8) -> d
     paths = {}
     for name, arr in (("phase_wrapped", rel.wrapped), ("phase_unwrapped", rel.unwrapped),
                       ("relative_height", rel.relative), ("phase_sigma", rel.phase_sigma)):
-        paths[name] = write_image(out / f"{name}.tiff", arr.astype(np.float32), compress=False)
+        paths[name] = write_image(out / f"{name}.tiff", arr.astype(np.float32), compression="none")
 
     def stretch(a):
         ok = np.isfinite(a)
