@@ -21,6 +21,6 @@ def demo_cmd(
     from fusedge.report.html import write_report
 
     d = demo(out, seed=seed, progress=typer.echo)
-    files = [*d["files"], write_report(out)]  # OUT/report.html beside result.json
-    typer.echo(summary_text(d["result"], out, files))
+    write_report(out)  # OUT/report.html beside result.json
+    typer.echo(summary_text(d["result"], out))
     typer.echo(truth_comparison_text(d["truth_comparison"]))

@@ -31,7 +31,7 @@ def measure_cmd(
 
     result, files = measure_job(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
                                 recipe=recipe, cloud_scale=cloud_scale, write_overlay=not no_overlay)
-    written = list(files.values())
+    written = [files["result"], *(f for k, f in files.items() if k != "result")]  # result.json first
     if report:
         from fusedge.report.html import write_report
 
