@@ -439,8 +439,10 @@ def _levels(rng, mpp) -> dict:
 
 def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool, texture: str = "plain",
                        rig: dict | None = None) -> RigView:
-    """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary)
-    or a part to measure (1-3 holes near a straight boundary, as ``fusedge sim plate`` lays out)."""
+    """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary; tilted
+    0.2 - 2 deg, heights +-10 mm: the height spread constrains the pose; a plate tilted by many degrees
+    shows its holes' walls, which bias the image's hole centres) or a part to measure (1-3 holes near a
+    straight boundary, as ``fusedge sim plate`` lays out)."""
     from fusedge.sim import _plate_scene as P
     from fusedge.sim.plate import LABELS, PlateGeometry
     from fusedge.sim.textures import SUPER, make_texture
