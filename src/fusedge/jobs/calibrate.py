@@ -113,6 +113,16 @@ def calibrate_camera_files(images, board: Board, *, out=None, report_dir=None, s
     return r
 
 
+def _camera_intrinsics(camera_path):
+    """The intrinsics (K, dist, image_size) of a camera calibration file; the pose it may hold is dropped."""
+    from fusedge.io.calibration import read_calibration
+
+    cam = read_calibration(camera_path)
+    if cam.image_size is None:
+        raise InputError("the camera calibration has no image_size", camera_path)
+    return type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+
+
 def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200) -> dict:
     """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write."""
     from fusedge.validate import out_paths
@@ -120,14 +130,11 @@ def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=N
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
     from fusedge.calibrate.pictures import holes_overlay
-    from fusedge.io.calibration import check_image_fits, read_calibration, read_json_file
+    from fusedge.io.calibration import check_image_fits, read_json_file
     from fusedge.io.clouds import read_cloud
     from fusedge.io.images import read_image
 
-    cam = read_calibration(camera_path)
-    if cam.image_size is None:
-        raise InputError("the camera calibration has no image_size", camera_path)
-    intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+    intr = _camera_intrinsics(camera_path)
     dirs = [Path(d) for d in view_dirs]
     if len(dirs) < 2:
         raise InputError(f"{len(dirs)} view folder(s) given: extrinsics need >= 2 views of the plate")
@@ -187,13 +194,10 @@ def calibrate_laser_files(pose_dirs, camera_path, board: Board, *, scan_dir=None
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
     from fusedge.calibrate.laser import board_plane, calibrate_sheet, stripe_centres
     from fusedge.calibrate.pictures import features_overlay
-    from fusedge.io.calibration import check_image_fits, read_calibration, read_json_file
+    from fusedge.io.calibration import check_image_fits, read_json_file
     from fusedge.io.images import read_image
 
-    cam = read_calibration(camera_path)
-    if cam.image_size is None:
-        raise InputError("the camera calibration has no image_size", camera_path)
-    intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
+    intr = _camera_intrinsics(camera_path)
     dirs = [Path(d) for d in pose_dirs]
     if len(dirs) < 2:
         raise InputError(f"{len(dirs)} pose folder(s) given: the laser sheet needs >= 2 board poses")
