@@ -92,6 +92,44 @@ def test_hidden_top_edge_is_doubtful_not_silently_wrong(errors_vs_truth):
     assert m.lines[0].verdict == "doubtful"
     assert all(cd["verdict"] == "doubtful" for cd in m.critical_dimensions)
     assert "only one long edge" in m.lines[0].quality["doubtful_because"][0]
+    # The 3-D side tells why: the cloud's top surface does not reach that edge (no plate thickness, so
+    # the top edge cannot be placed from it).
+    assert "the cloud's top surface ends inside it" in m.lines[0].quality["doubtful_because"][0]
+    assert m.cloud["plate_thickness_mm"] is None
+
+
+def test_face_as_bright_as_the_top_is_placed_one_strip_inside_the_far_edge(errors_vs_truth):
+    """A face as bright as the top over a table: the image shows the face's far edge only. The cloud's
+    top surface ends one predicted strip inside it (plate thickness from the table plane), so the top
+    edge is placed there: every CD right (the far edge would make them one strip, ~7 px, too long)."""
+    s, m = measured(100, "plain", "table", False, "visible")
+    strip_px = s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"]
+    assert 5 < strip_px < 10
+    _, cd_err = _check_right(s, m, errors_vs_truth, tol_mm=0.001)
+    ln = m.lines[0]
+    ch = ln.quality["edge_choice"]
+    assert not any(c["long"] for c in ch["competing_edges"])  # no 2-D edge at the top edge
+    pr = ch["top_edge_predicted"]
+    assert pr["strip_px"] == pytest.approx(strip_px, rel=0.02)
+    assert pr["thickness_mm"] == pytest.approx(s.geometry.thickness_mm, rel=0.01)
+    assert ch["top_side_3d"]["decisive"] and "one predicted strip" in ch["why"]
+    assert ln.verdict == "ok" and all(cd["verdict"] == "ok" for cd in m.critical_dimensions)
+    assert "strip_prediction" in m.critical_dimensions[0]["uncertainty"]["terms_mm"]
+    assert np.all(np.abs(cd_err) <= 2 * np.array([cd["u_mm"] for cd in m.critical_dimensions]))
+
+
+def test_weak_top_edge_taken_where_the_cloud_top_surface_ends(errors_vs_truth):
+    """A fibre plate over a void, its face about as bright as the top: the far edge of a 12 px strip is the
+    long edge, the top edge only shows where the texture is darker than the face. No plate thickness (no
+    table, no wall rim): the cloud's top surface ending there names the weak edge the top edge."""
+    s, m = measured(301, "fibre", "void", False, "visible")
+    strip_px = s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"]
+    assert 10 < strip_px < 14 and m.cloud["plate_thickness_mm"] is None
+    _check_right(s, m, errors_vs_truth)
+    ch = m.lines[0].quality["edge_choice"]
+    assert ch["top_side_3d"]["decisive"]
+    far = [c for c in ch["competing_edges"] if c["long"]]
+    assert len(far) == 1 and far[0]["offset_px"] == pytest.approx(-strip_px, abs=1.0)
 
 
 def test_quality_block_in_result_json(errors_vs_truth):

@@ -199,9 +199,15 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
         longs = [c for c in ch["competing_edges"] if c["long"]]
         if strip is not None and strip < cfg.min_competing_edge_gap_px:
             why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
-        elif not longs and not ch.get("paired") and not ch.get("far_edge_reading_excluded"):
-            why.append("the camera sees the side face, but only one long edge shows: it may be the face's far "
-                       "edge (a face as bright as the top hides the top edge)"
+        elif (not longs and not ch.get("paired") and not ch.get("far_edge_reading_excluded")
+              and not (ch.get("top_side_3d") or {}).get("decisive")):
+            t3 = ch.get("top_side_3d") or {}
+            short = (len(t3.get("hypotheses", [])) == 1
+                     and t3["hypotheses"][0]["n_part_side"] <= t3["hypotheses"][0]["n_beyond"])
+            why.append("the camera sees the side face, but only one long edge shows: "
+                       + ("the cloud's top surface ends inside it, so it is the face's far edge" if short else
+                          "it may be the face's far edge")
+                       + " (a face as bright as the top hides the top edge)"
                        + ("" if strip is not None else "; the plate thickness is unknown"))
     ub = None
     if image is not None:
@@ -440,7 +446,10 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
                                   outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
                                   max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
-                                  max_inward_mm=2 * grid.pitch_mm if cfg.mode == "fused" else None)
+                                  max_inward_mm=2 * grid.pitch_mm if cfg.mode == "fused" else None,
+                                  cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=grid.pitch_mm,
+                                  thickness_u=((0.01, "fit") if thickness_source == "table plane in the cloud"
+                                               else (0.1, "assumed")))
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
                 continue

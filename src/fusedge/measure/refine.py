@@ -10,7 +10,7 @@ finally a robust geometric fit in millimetres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -471,9 +471,44 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     return lever > 0, float(s_ * lever)
 
 
+def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, positions, *, halfwidth_mm: float,
+                     height_tol_mm: float):
+    """How well each offset in ``positions`` (mm along ``toward_ab``, the in-plane direction onto the part,
+    from ``p0``) separates the cloud's top surface from what lies beyond it: the top surface's points
+    (within ``height_tol_mm`` of the plane) ``halfwidth_mm`` on either side of it, along the line's
+    extent ``t_range``. A step from the top surface's point density to none is where the 3-D data see
+    the top surface end. Returns ``[(log-likelihood ratio of a density step against none, n_part_side,
+    n_beyond), ...]``; the ratio is 0 where the part side is not the denser one."""
+    P = np.asarray(cloud_mm, float)
+    n, dpl = frame.plane.normal, frame.plane.d_mm
+    X0 = frame.to_3d(np.asarray(p0, float)[None])[0]
+    m3 = frame.direction_to_3d(np.asarray(toward_ab, float)[None])[0]
+    d3 = frame.direction_to_3d(np.asarray(d_ab, float)[None])[0]
+    pos = np.asarray(positions, float)
+    rel = P - X0
+    off = rel @ m3
+    near = (off > pos.min() - halfwidth_mm) & (off < pos.max() + halfwidth_mm)
+    rel, off = rel[near], off[near]
+    along = rel @ d3
+    top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
+    o = off[top]
+    out = []
+    for x in pos:
+        n_in = int(np.sum((o >= x) & (o < x + halfwidth_mm)))
+        n_out = int(np.sum((o < x) & (o >= x - halfwidth_mm)))
+        N = n_in + n_out
+        if N == 0 or n_in <= n_out:
+            out.append((0.0, n_in, n_out))
+            continue
+        ll = n_in * np.log(2 * n_in / N) + (n_out * np.log(2 * n_out / N) if n_out else 0.0)
+        out.append((float(ll), n_in, n_out))
+    return out
+
+
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
                 inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
-                max_inward_mm: float | None = None) -> RefinedLine:
+                max_inward_mm: float | None = None, cloud_mm=None, cloud_pitch_mm: float | None = None,
+                thickness_u: tuple = (0.01, "fit")) -> RefinedLine:
     """Measure one straight boundary in the image, seeded by a coarse line in the plane.
 
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
@@ -486,6 +521,13 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     camera sees it (its far edge), a shadow, the background. The top surface ends at the first of
     them seen from the part, so the innermost is the top edge. With the plate thickness (the table
     plane of the cloud) the camera pose predicts the strip's width, which names the far edge.
+
+    The 3-D side (``cloud_mm``, the raw cloud; where the camera sees the side face): the cloud's top
+    surface ends at the top edge. Each 2-D edge, and each position one predicted strip inside a long edge
+    (the top edge of a face as bright as the top shows no 2-D edge), is scored by the step of the top
+    surface's point density there (:func:`_top_side_scores`); a clear winner is the top edge. A
+    predicted one is measured on the face's far edge and moved one predicted strip onto the part
+    (``thickness_u``: the relative uncertainty of ``thickness_mm`` and its basis, for the budget).
     """
     p0 = np.asarray(point_ab, float)
     d = np.asarray(direction_ab, float)
@@ -544,6 +586,37 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         if pairs:
             paired = max(pairs, key=lambda c: (c[1], c[0]))[0]
             o0 = paired
+    three_d, far_of_predicted = None, None
+    if cloud_mm is not None and visible:
+        sep = max(1.5 * scale, 0.25 * strip) if strip is not None else 1.5 * scale
+        hyps = [(v, "edge") for v, _ in cands]
+        if strip is not None and strip > scale:
+            hyps += [(v + strip, "predicted") for v, _ in strong if all(abs(v + strip - a) >= sep for a, _ in cands)]
+        if hyps:
+            pos = np.array([h_[0] for h_ in hyps])
+            gaps = np.abs(pos[:, None] - pos[None, :])[~np.eye(len(pos), dtype=bool)]
+            if not len(gaps):  # one edge only: is it where the top surface ends?
+                gaps = np.array([strip if strip is not None and strip > scale else 6 * scale])
+            half = float(np.clip(0.8 * gaps.min(), 2 * scale, 0.15))
+            rms = getattr(frame.plane, "rms_mm", None)
+            tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
+            sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
+                                  height_tol_mm=tol_h)
+            order = np.argsort([-c[0] for c in sc])
+            b1 = int(order[0])
+            second = sc[int(order[1])][0] if len(order) > 1 else 0.0
+            resolvable = cloud_pitch_mm is None or gaps.min() >= 0.5 * cloud_pitch_mm
+            decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
+                            and sc[b1][2] <= 0.25 * sc[b1][1])
+            three_d = {"decisive": decisive, "halfwidth_mm": half,
+                       "hypotheses": [{"offset_mm": float(pos[k]), "kind": hyps[k][1], "llr": sc[k][0],
+                                       "n_part_side": sc[k][1], "n_beyond": sc[k][2]} for k in range(len(hyps))]}
+            if decisive:
+                if hyps[b1][1] == "edge":
+                    o0 = float(pos[b1])
+                else:
+                    far_of_predicted = float(pos[b1] - strip)
+                    o0 = far_of_predicted
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
@@ -553,6 +626,25 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
+    predicted = None
+    if far_of_predicted is not None:
+        # The fit is the face's far edge: the top edge lies one strip onto the part at each end (the
+        # strip is predicted at the top edge itself, a fixed point: three steps).
+        ends = fit.point + np.array([[-0.5], [0.5]]) * fit.length * fit.direction
+        tops, strips = [], []
+        for e_ in ends:
+            x_ = e_.copy()
+            for _ in range(3):
+                w_ = face_strip_prediction(cam, frame, x_, -s * nrm, thickness_mm)[1]
+                x_ = e_ + w_ * s * nrm
+            tops.append(x_)
+            strips.append(w_)
+        dn = tops[1] - tops[0]
+        dn /= np.linalg.norm(dn)
+        fit = replace(fit, point=0.5 * (tops[0] + tops[1]), direction=dn if dn @ fit.direction > 0 else -dn)
+        w_mid = float(np.mean(strips))
+        predicted = {"strip_mm": w_mid, "strip_px": w_mid / scale, "thickness_mm": float(thickness_mm),
+                     "u_mm": float(w_mid * thickness_u[0]), "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
     visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
     o_fit = float((fit.point - p0) @ (s * nrm))
@@ -576,7 +668,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                         and o_fit + strip > max_inward_mm)
     face = ("the camera sees the side face" + (f" (predicted strip {strip / scale:.1f} px)" if strip is not None else "")
             if visible else "the camera cannot see the side face")
-    if paired is not None:
+    if predicted is not None:
+        why = (f"one predicted strip ({predicted['strip_px']:.1f} px, plate thickness {thickness_mm:.2f} mm) onto the "
+               f"part from the face's far edge: the cloud's top surface ends there, and the top edge shows no 2-D edge "
+               f"(a face as bright as the top); {face}")
+    elif three_d is not None and three_d["decisive"]:
+        why = (f"the 2-D edge where the cloud's top surface ends (of {len(three_d['hypotheses'])} candidate "
+               f"position(s)); {face}")
+    elif paired is not None:
         why = (f"the inner edge of the pair of long edges the predicted strip width apart (the top edge and the "
                f"face's far edge; plate thickness {thickness_mm:.2f} mm); {face}")
     elif n_beyond == 0:
@@ -588,7 +687,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     occ = np.zeros(n_sec, bool)
     occ[sectors[idx]] = True
     choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
-              "paired": paired is not None, "far_edge_reading_excluded": far_excluded, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
+              "paired": paired is not None, "far_edge_reading_excluded": far_excluded,
+              "top_side_3d": three_d, "top_edge_predicted": predicted, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
               "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,

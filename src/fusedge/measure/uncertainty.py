@@ -312,8 +312,10 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
 def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothing_px: float, ab_mm: np.ndarray,
                 plane: dict | None = None, camera_height_mm: float | None = None,
                 calibration_px: float | None = None, calibration_rel: float | None = None,
-                expected_noise_px: float | None = None) -> dict:
-    """Uncertainty budgets of a boundary line: ``offset`` (mm, along its normal) and ``angle`` (rad)."""
+                expected_noise_px: float | None = None, predicted_strip: dict | None = None) -> dict:
+    """Uncertainty budgets of a boundary line: ``offset`` (mm, along its normal) and ``angle`` (rad).
+    ``predicted_strip``: where the top edge was placed one predicted side-face strip inside the face's far
+    edge, ``{"u_mm", "basis"}`` of the strip (from the plate thickness's)."""
     S = edge_blur_px(image, edges.uv_px, edges.normal, edges.magnitude, smoothing_px)
     src = "edge profile"
     if S is None:
@@ -338,6 +340,8 @@ def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
              "plane": "fit", "calibration": "capture" if known else "model"}
     o_terms = {"statistical": s_off, "texture": tex, "edge_location": EDGE_BIAS_PX * mm_per_px,
                "competing_edge": comp, "calibration": cal}
+    if predicted_strip is not None:
+        o_terms["strip_prediction"], basis["strip_prediction"] = float(predicted_strip["u_mm"]), predicted_strip["basis"]
     return {"offset": _combine(o_terms, basis), "u_angle_rad": s_ang, "blur_px": S, "blur_source": src,
             "mm_per_px": float(mm_per_px), "plane_rel": _plane_rel(plane, camera_height_mm),
             "calibration_rel": calibration_rel or 0.0, "calibration": _calibration_status(calibration_px, calibration_rel)}
@@ -361,6 +365,8 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
                   (rim["thickness_mm"], "the wall's far rim in the image") if rim else (None, None))
         extra["wall"] = {"foot_ab": frame.to_2d(np.asarray(cam.center_mm, float)[None])[0], "thickness_mm": T,
                          "thickness_source": src}
+    elif ref.choice.get("top_edge_predicted"):
+        extra["predicted_strip"] = ref.choice["top_edge_predicted"]
     return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, ref.choice["competing_edges"], smoothing_px=smoothing_px,
                      ab_mm=ab, plane=plane, camera_height_mm=height, calibration_px=_calibration_px(cam),
                      calibration_rel=pose_scale_rel(cam, at, frame.plane.normal, along),
@@ -403,7 +409,10 @@ def doubt_from_budget(budget: dict, what: str) -> list:
     if budget["assumed_share"] > MAX_ASSUMED_SHARE:
         names = [k for k, b in budget["basis"].items() if b == "assumed" and budget["share"].get(k, 0) > 0]
         why = ("the plate thickness is unknown (no table in the cloud, no far rim of the wall in the image): "
-               "the hole's wall may blur into its rim" if names == ["wall"] else "the edge profile gives no blur")
+               "the hole's wall may blur into its rim" if names == ["wall"] else
+               "the top edge lies one predicted side-face strip inside the face's far edge, with a plate thickness "
+               "read from the holes' wall rims (+-10 %)" if names == ["strip_prediction"] else
+               "the edge profile gives no blur")
         return [f"the {what}'s uncertainty is dominated by assumed terms ({', '.join(names)}: "
                 f"{100 * budget['assumed_share']:.0f} % of the variance; {why})"]
     return []
