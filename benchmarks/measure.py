@@ -9,7 +9,7 @@ side face (std and bias against the truth), the fringe chain (`sim fringe` -> `r
 `measure`, dark and bright table) and speed per stage (fused against 2d on the table scenes, in the
 same process).
 
-    .venv/bin/python benchmarks/measure.py [--per-group 20] [--repeat-runs 30] [--size 1600 1200]
+    .venv/bin/python benchmarks/measure.py [--per-group 20] [--repeat-runs 30] [--size 1600 1200] [--jobs 2]
 
 Prints markdown tables (machine and date first) and writes them to benchmarks/results/measure.md.
 """
@@ -114,29 +114,40 @@ def pct(vals, q):
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
-def run_groups(per_group: int, size, lines: list) -> tuple[dict, list]:
+def run_scene(group: str, k: int, size) -> dict:
+    """One scene of a group: measured (fused; on table scenes also the 2d mode, the speed baseline) and scored."""
+    seed, kw = scene_setup(group, k)
+    s = simulate_plate(seed, image_size=tuple(size), **kw)
+    cam = camera_from_dict(s.calib)
+    t0, c0 = time.perf_counter(), time.process_time()
+    m = measure_part(s.image, s.cloud_mm, cam)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r = score(s, m)
+    r.update(seed=seed, **kw, strip_px=s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"],
+             n_points=len(s.cloud_mm), wall=wall, cpu=cpu, stages=m.timing_ms)
+    if group == "table":  # the conventional method on the same scenes: the speed baseline
+        t0, c0 = time.perf_counter(), time.process_time()
+        measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="2d"))
+        r.update(wall_2d=time.perf_counter() - t0, cpu_2d=time.process_time() - c0)
+    print(f"{group} seed {seed} {kw['texture']} {kw['side_face']} {kw.get('background')}: holes {r['holes']}/"
+          f"{r['n_holes']} line {r['line']} dD {[round(1e3 * e, 1) for e, _ in r['D']]} "
+          f"dCD {[round(1e3 * e, 1) for e, _ in r['CD']]} doubtful {r['doubtful']} wrong {r['wrong']}",
+          file=sys.stderr, flush=True)
+    return r
+
+
+def run_groups(per_group: int, size, lines: list, jobs: int = 1) -> tuple[dict, list]:
     acc, timings = {}, []
+    specs = [(g, k, tuple(size)) for g in GROUPS for k in range(per_group)]
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            done = list(ex.map(run_scene, *zip(*specs)))
+    else:
+        done = [run_scene(*sp) for sp in specs]
     for group in GROUPS:
-        rows = []
-        for k in range(per_group):
-            seed, kw = scene_setup(group, k)
-            s = simulate_plate(seed, image_size=tuple(size), **kw)
-            cam = camera_from_dict(s.calib)
-            t0, c0 = time.perf_counter(), time.process_time()
-            m = measure_part(s.image, s.cloud_mm, cam)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            r = score(s, m)
-            r.update(seed=seed, **kw, strip_px=s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"],
-                     n_points=len(s.cloud_mm), wall=wall, cpu=cpu, stages=m.timing_ms)
-            if group == "table":  # the conventional method on the same scenes: the speed baseline
-                t0, c0 = time.perf_counter(), time.process_time()
-                measure_part(s.image, s.cloud_mm, cam, config=MeasureConfig(mode="2d"))
-                r.update(wall_2d=time.perf_counter() - t0, cpu_2d=time.process_time() - c0)
-            rows.append(r)
-            print(f"{group} seed {seed} {kw['texture']} {kw['side_face']} {kw.get('background')}: holes {r['holes']}/"
-                  f"{r['n_holes']} line {r['line']} dD {[round(1e3 * e, 1) for e, _ in r['D']]} "
-                  f"dCD {[round(1e3 * e, 1) for e, _ in r['CD']]} doubtful {r['doubtful']} wrong {r['wrong']}",
-                  file=sys.stderr)
+        rows = [r for sp, r in zip(specs, done) if sp[0] == group]
         acc[group] = rows
         timings += rows
     lines += ["## Accuracy against truth, by set-up (um)", "",
@@ -277,6 +288,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat-runs", type=int, default=30)
     ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200))
     ap.add_argument("--no-fringe", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1, help="scenes measured in this many processes (timings per scene "
+                    "then share the machine; the fused / 2d ratio is taken in one process either way)")
     ap.add_argument("--fringe-seeds", type=int, nargs="+", default=(1, 2, 3, 4),
                     help="plates of the fringe chain (each with a dark and a bright table)")
     ap.add_argument("--dump", help="also write every feature's error, verdict and quality block to this JSON file")
@@ -285,7 +298,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     lines = ["# fusedge measure benchmark", "", f"machine: {machine_line()}", "",
              f"{3 * a.per_group} plate scenes, {a.size[0]} x {a.size[1]} px, truth from `fusedge sim plate`.", ""]
-    _, rows = run_groups(a.per_group, a.size, lines)
+    _, rows = run_groups(a.per_group, a.size, lines, a.jobs)
     if a.dump:
         import json
 

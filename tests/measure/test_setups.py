@@ -190,3 +190,22 @@ def test_cli_reports_doubtful_and_a_recipe_fails_it(cli, tmp_path):
     code, out, err = cli(*args, "--recipe", recipe)
     assert code == 1, err
     assert "recipe CD1:" in out and "FAIL (doubtful)" in out
+
+
+@pytest.mark.parametrize("texture, backlight, old_error_um", [("plain", False, 79.0), ("shiny", True, -8.0)])
+def test_narrow_strip_top_edge_from_the_two_step_profile(texture, backlight, old_error_um, errors_vs_truth):
+    """A 3.9 px side-face strip: its far edge's blur reaches the top edge, and the one long edge the image
+    shows is the merged pair (plain: the face as bright as the top, the far edge alone; back-lit shiny:
+    the dark face pulls the top edge). The top edge from the mean profile modelled as two blurred steps one
+    predicted strip apart: every CD within 2 um (the gradient peak alone: ~79 um and ~8 um off)."""
+    s, m = measured(626, texture, "table", backlight, "visible")
+    strip_px = s.truth["params"]["image"]["side_face_strip_mm"] / s.truth["mm_per_px"]
+    assert 3 < strip_px < 4.5
+    _, cd_err = _check_right(s, m, errors_vs_truth, tol_mm=0.002)
+    assert np.all(np.abs(cd_err) < 0.1 * abs(old_error_um) * 1e-3)
+    nar = m.lines[0].quality["edge_choice"]["narrow_strip_profile"]
+    assert nar is not None and nar["strip_px"] == pytest.approx(strip_px, rel=0.02)
+    assert 0.5 < nar["blur_px"] < 3.0
+    if texture == "plain":
+        assert m.lines[0].verdict == "ok"
+        assert np.all(np.abs(cd_err) <= 2 * np.array([cd["u_mm"] for cd in m.critical_dimensions]))

@@ -200,7 +200,7 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
         if strip is not None and strip < cfg.min_competing_edge_gap_px:
             why.append(f"the side face is predicted {strip:.1f} px wide: its far edge blurs into the top edge")
         elif (not longs and not ch.get("paired") and not ch.get("far_edge_reading_excluded")
-              and not (ch.get("top_side_3d") or {}).get("decisive")):
+              and not (ch.get("top_side_3d") or {}).get("decisive") and not ch.get("narrow_strip_profile")):
             t3 = ch.get("top_side_3d") or {}
             short = (len(t3.get("hypotheses", [])) == 1
                      and t3["hypotheses"][0]["n_part_side"] <= t3["hypotheses"][0]["n_beyond"])

@@ -505,6 +505,62 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
+_PHI_Z = np.linspace(-8.0, 8.0, 16001)
+_PHI = None
+
+
+def _phi(z: np.ndarray) -> np.ndarray:
+    """Standard normal CDF by table interpolation (1e-3 steps; no SciPy on the measuring path)."""
+    global _PHI
+    if _PHI is None:
+        import math
+
+        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z])
+    return np.interp(z, _PHI_Z, _PHI)
+
+
+def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
+                         strip_mm: float, scale: float):
+    """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
+    profile across the boundary: two blurred steps ``strip_mm`` apart (background -> face at ``x - strip``,
+    face -> top at ``x``, offsets toward the part), any three levels, one blur. Grid search over ``x``
+    (from 1 px beyond ``point_ab`` to one strip and 1 px onto the part: the merged edge lies between the
+    two; 0.1 px, then 0.01 px about the best) and the blur (0.6 - 3 px), the levels by linear least squares. Returns ``{"offset_mm"``
+    (from ``point_ab``), ``"blur_px", "levels", "rms_gl"}`` or None (too few samples)."""
+    P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
+    reach = strip_mm + 6 * scale
+    o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
+    t = np.linspace(-0.45 * length_mm, 0.45 * length_mm, 240)
+    ab = P0 + t[:, None, None] * D + o[None, :, None] * N
+    uv = _project_ab(cam, frame, ab.reshape(-1, 2)).astype(np.float32)
+    H, W = image.shape[:2]
+    ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    ok = ok.reshape(len(t), len(o)).all(axis=1)
+    if ok.sum() < 20:
+        return None
+    vals = cv2.remap(image.astype(np.float32), uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+    prof = vals.reshape(len(t), len(o))[ok].mean(axis=0).astype(np.float64)
+    def best(xs, sig):
+        X, S = (v.ravel() for v in np.meshgrid(xs, sig, indexing="ij"))
+        f1 = _phi((o[None, :] - (X[:, None] - strip_mm)) / S[:, None])
+        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        A = np.stack([np.ones_like(f1), f1, f2], axis=2)  # (K, n, 3)
+        AtA = np.einsum("kni,knj->kij", A, A) + 1e-9 * np.eye(3)
+        coef = np.linalg.solve(AtA, np.einsum("kni,n->ki", A, prof)[..., None])[..., 0]
+        res = np.einsum("kni,ki->kn", A, coef) - prof[None, :]
+        sse = np.einsum("kn,kn->k", res, res)
+        k = int(np.argmin(sse))
+        return X[k], S[k], coef[k], sse[k]
+
+    # coarse (0.1 px, 0.1 px blur), then fine (0.01 px, 0.02 px blur) about the coarse best
+    x0, s0, _, _ = best(np.arange(-scale, strip_mm + scale + 1e-12, 0.1 * scale), np.arange(0.6, 3.0001, 0.1) * scale)
+    xk, sk, (a, b, c), ssek = best(x0 + np.arange(-0.1, 0.1001, 0.01) * scale,
+                                   np.clip(s0 + np.arange(-0.1, 0.1001, 0.02) * scale, 0.5 * scale, None))
+    return {"offset_mm": float(xk), "blur_px": float(sk / scale), "levels": [float(a), float(a + b), float(a + b + c)],
+            "rms_gl": float(np.sqrt(ssek / len(o)))}
+
+
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
                 inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
                 max_inward_mm: float | None = None, cloud_mm=None, cloud_pitch_mm: float | None = None,
@@ -645,6 +701,26 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         w_mid = float(np.mean(strips))
         predicted = {"strip_mm": w_mid, "strip_px": w_mid / scale, "thickness_mm": float(thickness_mm),
                      "u_mm": float(w_mid * thickness_u[0]), "basis": thickness_u[1]}
+    narrow = None
+    if visible and strip is not None and predicted is None and scale < strip < NARROW_STRIP_PX * scale:
+        # The face's far edge blurs into the top edge: the gradient peak lies between the two. The top
+        # edge from the two-step profile with the predicted strip width, on each half of the line (the
+        # strip, and so the pull, changes along it).
+        halves = []
+        for tau in (-0.25, 0.25):
+            c_h = fit.point + tau * fit.length * fit.direction
+            w_h = face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1]
+            r2 = _two_step_top_offset(image, cam, frame, c_h, fit.direction, s * nrm, 0.5 * fit.length, w_h, scale)
+            if r2 is None:
+                break
+            halves.append((c_h + r2["offset_mm"] * s * nrm, r2, w_h))
+        if len(halves) == 2:
+            (q1, ra, wa), (q2, rb, wb) = halves
+            dn = (q2 - q1) / np.linalg.norm(q2 - q1)
+            fit = replace(fit, point=0.5 * (q1 + q2), direction=dn if dn @ fit.direction > 0 else -dn)
+            narrow = {"shift_px": [ra["offset_mm"] / scale, rb["offset_mm"] / scale],
+                      "strip_px": 0.5 * (wa + wb) / scale, "blur_px": 0.5 * (ra["blur_px"] + rb["blur_px"]),
+                      "levels": [ra["levels"], rb["levels"]], "rms_gl": [ra["rms_gl"], rb["rms_gl"]]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
     visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
     o_fit = float((fit.point - p0) @ (s * nrm))
@@ -688,7 +764,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     occ[sectors[idx]] = True
     choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
               "paired": paired is not None, "far_edge_reading_excluded": far_excluded,
-              "top_side_3d": three_d, "top_edge_predicted": predicted, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
+              "top_side_3d": three_d, "top_edge_predicted": predicted, "narrow_strip_profile": narrow, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
               "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
