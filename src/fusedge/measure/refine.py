@@ -506,6 +506,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
 
 
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
+NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
 _PHI_Z = np.linspace(-8.0, 8.0, 16001)
 _PHI = None
 
@@ -720,7 +721,10 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             fit = replace(fit, point=0.5 * (q1 + q2), direction=dn if dn @ fit.direction > 0 else -dn)
             narrow = {"shift_px": [ra["offset_mm"] / scale, rb["offset_mm"] / scale],
                       "strip_px": 0.5 * (wa + wb) / scale, "blur_px": 0.5 * (ra["blur_px"] + rb["blur_px"]),
-                      "levels": [ra["levels"], rb["levels"]], "rms_gl": [ra["rms_gl"], rb["rms_gl"]]}
+                      "levels": [ra["levels"], rb["levels"]], "rms_gl": [ra["rms_gl"], rb["rms_gl"]],
+                      # the strip's width (the plate thickness's) and the profile model's own error
+                      "u_mm": float(np.hypot(0.5 * (wa + wb) * thickness_u[0], NARROW_MODEL_PX * scale)),
+                      "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
     visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
     o_fit = float((fit.point - p0) @ (s * nrm))

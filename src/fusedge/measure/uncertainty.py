@@ -314,8 +314,9 @@ def line_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
                 calibration_px: float | None = None, calibration_rel: float | None = None,
                 expected_noise_px: float | None = None, predicted_strip: dict | None = None) -> dict:
     """Uncertainty budgets of a boundary line: ``offset`` (mm, along its normal) and ``angle`` (rad).
-    ``predicted_strip``: where the top edge was placed one predicted side-face strip inside the face's far
-    edge, ``{"u_mm", "basis"}`` of the strip (from the plate thickness's)."""
+    ``predicted_strip``: where the top edge was placed with a predicted side-face strip width (one strip
+    inside the face's far edge, or the two-step profile of a narrow strip), ``{"u_mm", "basis"}`` of that
+    placement (from the plate thickness's)."""
     S = edge_blur_px(image, edges.uv_px, edges.normal, edges.magnitude, smoothing_px)
     src = "edge profile"
     if S is None:
@@ -365,8 +366,8 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
                   (rim["thickness_mm"], "the wall's far rim in the image") if rim else (None, None))
         extra["wall"] = {"foot_ab": frame.to_2d(np.asarray(cam.center_mm, float)[None])[0], "thickness_mm": T,
                          "thickness_source": src}
-    elif ref.choice.get("top_edge_predicted"):
-        extra["predicted_strip"] = ref.choice["top_edge_predicted"]
+    elif ref.choice.get("top_edge_predicted") or ref.choice.get("narrow_strip_profile"):
+        extra["predicted_strip"] = ref.choice.get("top_edge_predicted") or ref.choice["narrow_strip_profile"]
     return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, ref.choice["competing_edges"], smoothing_px=smoothing_px,
                      ab_mm=ab, plane=plane, camera_height_mm=height, calibration_px=_calibration_px(cam),
                      calibration_rel=pose_scale_rel(cam, at, frame.plane.normal, along),
@@ -410,8 +411,8 @@ def doubt_from_budget(budget: dict, what: str) -> list:
         names = [k for k, b in budget["basis"].items() if b == "assumed" and budget["share"].get(k, 0) > 0]
         why = ("the plate thickness is unknown (no table in the cloud, no far rim of the wall in the image): "
                "the hole's wall may blur into its rim" if names == ["wall"] else
-               "the top edge lies one predicted side-face strip inside the face's far edge, with a plate thickness "
-               "read from the holes' wall rims (+-10 %)" if names == ["strip_prediction"] else
+               "the top edge is placed with a predicted side-face strip width, from a plate thickness read from "
+               "the holes' wall rims (+-10 %)" if names == ["strip_prediction"] else
                "the edge profile gives no blur")
         return [f"the {what}'s uncertainty is dominated by assumed terms ({', '.join(names)}: "
                 f"{100 * budget['assumed_share']:.0f} % of the variance; {why})"]
