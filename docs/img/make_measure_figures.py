@@ -1,8 +1,11 @@
-"""Make docs/img/side_face_strip.png: a crop of `fusedge measure`'s edge choice at a side-face strip.
+"""Make docs/img/side_face_strip.png and side_face_hidden_top.png: crops of `fusedge measure`'s edge
+choice at a side-face strip.
 
-A simulated plain plate (seed 300, 800 x 600 px) whose side face the camera sees as a 5.4 px strip
-beyond the boundary. The crop (enlarged 8x) shows the accepted edge points of the top edge (green), the
-fitted top edge (blue) and the other long parallel edge the 2-D stage saw, the strip's far edge (grey).
+Simulated plain plates (800 x 600 px, a table behind them) whose side face the camera sees beyond the
+boundary: seed 300, a 5.4 px strip with both edges in the image; seed 100, a 7.4 px strip of a face as
+bright as the top, whose far edge is the only edge the image shows. Each crop (enlarged 8x) shows the
+accepted edge points (green), the reported top edge (blue) and the other long parallel edges the 2-D
+stage saw (grey).
 
     .venv/bin/python docs/img/make_measure_figures.py
 """
@@ -20,13 +23,13 @@ from fusedge.measure.pipeline import measure_part
 from fusedge.sim.plate import simulate_plate
 from fusedge.types import Plane
 
-OUT = Path(__file__).resolve().parent / "side_face_strip.png"
+HERE = Path(__file__).resolve().parent
 ZOOM = 8
 HALF = 28  # crop half-size, px
 
 
-def main() -> None:
-    s = simulate_plate(300, texture="plain", image_size=(800, 600), side_face="visible")
+def crop(seed: int, out: Path) -> None:
+    s = simulate_plate(seed, texture="plain", image_size=(800, 600), side_face="visible")
     cam = camera_from_dict(s.calib)
     m = measure_part(s.image, s.cloud_mm, cam)
     ln = m.lines[0]
@@ -57,16 +60,28 @@ def main() -> None:
     draw_line(ln.point_mm, (255, 120, 0), 1)
     strip = choice["side_face_strip_px"]
     far = [c for c in choice["competing_edges"] if c["long"]]
-    legend = [("top edge (taken): " + ("inner edge of the predicted pair" if choice["paired"] else "innermost"),
-               (255, 120, 0)),
-              (f"far edge of the side face, {abs(far[0]['offset_px']):.1f} px beyond" if far else "", (170, 170, 170)),
+    pred = choice.get("top_edge_predicted")
+    if pred:
+        how = "one predicted strip inside the far edge"
+    elif (choice.get("top_side_3d") or {}).get("decisive"):
+        how = "where the cloud's top surface ends"
+    else:
+        how = "inner edge of the predicted pair" if choice["paired"] else "innermost"
+    legend = [("top edge (reported): " + how, (255, 120, 0)),
+              (f"far edge of the side face, {abs(far[0]['offset_px']):.1f} px beyond" if far else
+               ("the face's far edge (green points): the only edge in the image" if pred else ""), (170, 170, 170)),
               (f"predicted strip {strip:.1f} px (plate thickness from the table plane)", (255, 255, 255)),
               ("green: accepted sub-pixel edge points; image enlarged 8x", (0, 220, 0))]
     pad = np.zeros((22 * len(legend) + 10, big.shape[1], 3), np.uint8)
     for i, (text, colour) in enumerate(legend):
         cv2.putText(pad, text, (8, 20 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
-    cv2.imwrite(str(OUT), np.vstack([big, pad]))
-    print(f"wrote {OUT} (strip {strip:.1f} px, verdict {ln.verdict})")
+    cv2.imwrite(str(out), np.vstack([big, pad]))
+    print(f"wrote {out} (strip {strip:.1f} px, verdict {ln.verdict})")
+
+
+def main() -> None:
+    crop(300, HERE / "side_face_strip.png")
+    crop(100, HERE / "side_face_hidden_top.png")
 
 
 if __name__ == "__main__":
