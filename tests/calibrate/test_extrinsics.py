@@ -18,22 +18,28 @@ def rig(tmp_path_factory):
 
 
 def test_features_against_truth(rig):
-    """Hole centres: image ellipse centres within 0.2 px of the true projections (measured <= 0.1),
-    cloud rim centres within 60 um (measured 4-40 um: a 30-80 um probe pitch with drop-outs and mixed
-    depths over a 0.1-0.4 mm band at the rims)."""
+    """Hole centres: image ellipse centres within 0.2 px of the true projections (measured <= 0.02),
+    cloud rim centres within 15 um of the truth (measured <= 6 um; a 30-80 um probe pitch with drop-outs
+    and mixed depths over a 0.1-0.4 mm band at the rims), and no common shift of a view's holes above
+    5 um (measured <= 1 um): the points below the top of a tilted plate (rim band, walls) are placed on
+    the plane along the probe's rays, not along the plane's normal (tens of um sideways otherwise)."""
     from fusedge.calibrate.extrinsics import find_cloud_holes, find_image_holes
     from fusedge.io.clouds import read_cloud
     from fusedge.io.images import read_image
 
-    v = rig / "view_00"
-    truth = json.loads((v / "truth.json").read_text())
-    c_true = np.array([h["center_mm"] for h in truth["holes"]])
-    p_true = np.array([h["center_px"] for h in truth["holes"]])
-    ih = find_image_holes(read_image(v / "image.png"))
-    ch = find_cloud_holes(read_cloud(v / "cloud.ply").points_mm)
-    assert len(ih.centres_px) == len(p_true) == len(ch.centres_mm)
-    assert max(np.min(np.linalg.norm(p_true - c, axis=1)) for c in ih.centres_px) < 0.2
-    assert max(np.min(np.linalg.norm(c_true - c, axis=1)) for c in ch.centres_mm) < 0.06
+    for v in sorted(rig.glob("view_*")):
+        truth = json.loads((v / "truth.json").read_text())
+        c_true = np.array([h["center_mm"] for h in truth["holes"]])
+        p_true = np.array([h["center_px"] for h in truth["holes"]])
+        ch = find_cloud_holes(read_cloud(v / "cloud.ply").points_mm)
+        assert len(p_true) == len(ch.centres_mm), v.name
+        d = np.array([c - c_true[np.argmin(np.linalg.norm(c_true - c, axis=1))] for c in ch.centres_mm])
+        assert np.linalg.norm(d, axis=1).max() < 0.015, v.name
+        assert np.linalg.norm(d.mean(0)) < 0.005, v.name
+        if v.name == "view_00":
+            ih = find_image_holes(read_image(v / "image.png"))
+            assert len(ih.centres_px) == len(p_true)
+            assert max(np.min(np.linalg.norm(p_true - c, axis=1)) for c in ih.centres_px) < 0.2
 
 
 def test_pose_and_measure(rig, tmp_path, cli):

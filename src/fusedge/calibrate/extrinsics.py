@@ -77,9 +77,14 @@ def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_r
     # not used for the pose).
     p = grid.pitch_mm
     pts = np.asarray(points_mm, float)
-    d = pts @ seg.plane.normal - seg.plane.d_mm
+    nrm = np.asarray(seg.plane.normal, float)
+    d = pts @ nrm - seg.plane.d_mm
     on_top = np.abs(d) < max(4 * seg.plane.rms_mm, 2 * p / 3, 0.02)
-    ab_all = frame.to_2d(pts)
+    # Each point where its probe ray (along the sensor's z) meets the top plane: a point below the top
+    # (a hole wall, a mixed depth at the rim) projected along the tilted plane's normal instead would
+    # land d tan(tilt) sideways, inside the rim's band on one side only (on a plate tilted by 2 deg and
+    # 4 mm thick, up to 0.14 mm), and shift the rim's centre by tens of um.
+    ab_all = frame.to_2d(pts - (d / nrm[2])[:, None] * np.array([0.0, 0.0, 1.0]))
     centres, radii = [], []
     for h in coarse:
         fit = _rim_logistic(ab_all, on_top, h.center_ab_mm, h.radius_mm, p)
@@ -96,10 +101,13 @@ def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_r
 def _rim_logistic(ab, on_top, c0, r0, pitch):
     """(centre (2,), radius) of the top surface's inner boundary around a coarse rim, or None.
 
-    On the top side of a rim the probe's points are on the top plane only in part (drop-outs and
-    mixed depths over a band whose outer end is ragged), inside the hole never: the step from
-    none to some is the rim.  Model: P(on top) = A sigmoid((|ab - c| - R) / s) over an annulus
-    from inside the hole to just past the step, fitted by maximum likelihood to every point.
+    On the top side of a rim the probe's points are on the top plane only in part over a band
+    (drop-outs and mixed depths), inside the hole never, past the band always: two concentric steps,
+    from none to some at the rim and from some to all at the band's outer end.  Model:
+    P(on top) = A1 sigmoid((r - R) / s) + A2 sigmoid((r - R - B) / s), r = |ab - c|, over an annulus
+    from inside the hole to past the band, fitted by maximum likelihood to every point: both steps
+    locate the centre c (a one-step model over a window that holds the band's end as well is pulled
+    between the two).
     """
     from scipy.optimize import minimize
 
@@ -115,22 +123,53 @@ def _rim_logistic(ab, on_top, c0, r0, pitch):
         return None
     rin = np.array([np.sort(r[near][y0][a == k])[:2].mean() for k in np.unique(a)])
     r_step = float(np.median(rin))
-    sel = (r > r_step - 0.25) & (r < r_step + 0.12)
+    outer = min(0.6, 0.8 * r0)
+    sel = (r > r_step - min(0.25, 0.5 * r_step)) & (r < r_step + outer)
     q, y = ab[sel], on_top[sel].astype(float)
 
-    width = 0.3 * pitch  # the step's width in the model: a grid samples it at the pitch
+    width = 0.3 * pitch  # the steps' width in the model: a grid samples them at the pitch
 
-    def nll(x):
-        rr = np.hypot(q[:, 0] - x[0], q[:, 1] - x[1])
-        amp = 0.02 + 0.96 / (1 + np.exp(-x[3]))
-        pr = 0.01 + amp / (1 + np.exp(np.clip(-(rr - x[2]) / width, -50, 50)))
-        return -float(np.sum(y * np.log(pr) + (1 - y) * np.log1p(-pr)))
+    def sig(z):
+        return 1 / (1 + np.exp(np.clip(-z, -50, 50)))
 
-    x0 = np.r_[c0, r_step - pitch / 2, 0.0]
-    res = minimize(nll, x0, method="Nelder-Mead",
-                   options={"xatol": 1e-7, "fatol": 1e-7, "maxiter": 6000, "maxfev": 6000})
-    x = res.x
-    if np.hypot(*(x[:2] - c0)) > 0.5 * r0 or not np.all(np.isfinite(x)):
+    def nll(x):  # the negative log-likelihood and its gradient
+        dx, dy = q[:, 0] - x[0], q[:, 1] - x[1]
+        rr = np.maximum(np.hypot(dx, dy), 1e-12)
+        g3, g5 = sig(x[3]), sig(x[5])
+        a1 = 0.02 + 0.96 * g3
+        a2 = (0.98 - a1) * g5
+        s1 = sig((rr - x[2]) / width)
+        s2 = sig((rr - x[2] - x[4]) / width)
+        pr = 0.01 + a1 * s1 + a2 * s2
+        f = -float(np.sum(y * np.log(pr) + (1 - y) * np.log1p(-pr)))
+        g = -(y / pr - (1 - y) / (1 - pr))  # d nll / d pr
+        d1, d2 = a1 * s1 * (1 - s1) / width, a2 * s2 * (1 - s2) / width  # d pr / d rr by step
+        drr = g * (d1 + d2)
+        da1 = 0.96 * g3 * (1 - g3)
+        grad = np.array([np.sum(drr * -dx / rr), np.sum(drr * -dy / rr), -np.sum(g * (d1 + d2)),
+                         np.sum(g * (s1 * da1 - s2 * da1 * g5)), -np.sum(g * d2),
+                         np.sum(g * s2 * (0.98 - a1) * g5 * (1 - g5))])
+        return f, grad
+
+    # start: the band's end where the on-top fraction first exceeds the mean of its two plateaus
+    rr0 = r[sel]
+    edges = np.arange(r_step, r_step + outer, pitch)
+    frac = np.array([y[(rr0 >= e) & (rr0 < e + pitch)].mean() if np.any((rr0 >= e) & (rr0 < e + pitch)) else np.nan
+                     for e in edges])
+    hi = np.nanmax(frac) if np.any(np.isfinite(frac)) else 1.0
+    lo = np.nanmedian(frac[: max(2, len(frac) // 4)]) if np.any(np.isfinite(frac)) else 0.5
+    band0 = float(edges[np.argmax(np.nan_to_num(frac) > 0.5 * (lo + hi))] - r_step) if hi - lo > 0.2 else outer
+    best = None
+    for b0 in {band0, outer}:
+        x0 = np.r_[c0, r_step - pitch / 2, 0.0, min(max(b0, pitch), outer), 2.0]
+        bounds = [(c0[0] - 0.5 * r0, c0[0] + 0.5 * r0), (c0[1] - 0.5 * r0, c0[1] + 0.5 * r0),
+                  (max(r_step - 0.3, 0.5 * r_step), r_step + 0.3), (-8, 8), (0.0, outer + 0.2), (-8, 8)]
+        res = minimize(nll, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"ftol": 1e-12, "gtol": 1e-7, "maxiter": 1000})
+        if best is None or res.fun < best.fun:
+            best = res
+    x = best.x
+    if np.hypot(*(x[:2] - c0)) > 0.5 * r0 or not np.all(np.isfinite(x)) or not x[2] > 0:
         return None
     return x[:2], float(x[2])
 
