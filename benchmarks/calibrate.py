@@ -401,8 +401,8 @@ def report(res, a) -> str:
     if ex:
         cfg = res["extrinsics_config"]
         L += ["## extrinsics (simulated rigs, drilled calibration plates)", "", f"machine: {res['extrinsics_machine']}", "",
-              f"{cfg['views']} plate views per rig (7-9 holes each, plate tilt 0.2-2 deg, heights "
-              "+-10 mm), true intrinsics; "
+              f"{cfg['views']} plate views per rig (7-9 holes each, plate tilt 0.2-2 deg, every other view 8-15 deg, "
+              "heights +-10 mm), true intrinsics; "
               "targets: rotation within 0.005 deg, translation within 5 um (here: the pose's error at the centre of "
               "the calibration data, and the raw t); `measure` with the estimated calib.json within 1 um of "
               "`measure` with the true one. Tilt / depth spread: the largest angle between two views' plates and the "

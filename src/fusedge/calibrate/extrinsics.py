@@ -500,8 +500,8 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
 
 # The views constrain the rotation only when the plate changes height or tilt between them: with every
 # hole centre on nearly one plane, a rotation of the camera and a translation across the optical axis
-# move the image alike. Height changes are the better lever: a plate tilted by many degrees shows its
-# holes' walls, which bias the image's hole centres (benchmarks/results/calibrate.md).
+# move the image alike. Height changes and tilts of 8-15 deg both help (a tilted plate's rim centres are
+# unbiased once the cloud's points are placed on the top plane along the probe's rays).
 MIN_TILT_SPREAD_DEG = 1.0      # below this and MIN_DEPTH_SPREAD_MM: the views are parallel, refused
 MIN_DEPTH_SPREAD_MM = 1.0
 GOOD_TILT_SPREAD_DEG = 10.0    # advice when the predicted rotation std is above MAX_ROTATION_STD_DEG

@@ -437,11 +437,14 @@ def _levels(rng, mpp) -> dict:
             "edge_mix_fraction": rng.uniform(0.3, 0.7), "supersample": 16}
 
 
+TARGET_TILT_DEG = (8.0, 15.0)  # the odd calibration views' plate tilt (the even ones: 0.2 - 2 deg)
+
+
 def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool, texture: str = "plain",
                        rig: dict | None = None) -> RigView:
     """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary; tilted
-    0.2 - 2 deg, heights +-10 mm: the height spread constrains the pose; a plate tilted by many degrees
-    shows its holes' walls, which bias the image's hole centres) or a part to measure (1-3 holes near a
+    0.2 - 2 deg, every other one ``TARGET_TILT_DEG``, heights +-10 mm: the height and tilt spread
+    constrain the pose) or a part to measure (1-3 holes near a
     straight boundary, as ``fusedge sim plate`` lays out)."""
     from fusedge.sim import _plate_scene as P
     from fusedge.sim.plate import LABELS, PlateGeometry
@@ -450,7 +453,11 @@ def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool
 
     rg = rng_for(seed, 1000 + 2 * index + (0 if target else 1))
     depth = (rig or {}).get("working_depth_mm", 200.0) + rg.uniform(-6.0, 6.0)
-    frame = _plate_frame(rg, depth + (rg.uniform(-4.0, 4.0) if target else 0.0), rg.uniform(0.2, 2.0) if target else rg.uniform(0.1, 0.9))
+    if target:
+        # every other calibration plate tilted TARGET_TILT_DEG (the others nearly flat), heights +-10 mm
+        frame = _plate_frame(rg, depth + rg.uniform(-4.0, 4.0), rg.uniform(*(TARGET_TILT_DEG if index % 2 else (0.2, 2.0))))
+    else:
+        frame = _plate_frame(rg, depth, rg.uniform(0.1, 0.9))
     mpp = (rig or {}).get("mm_per_px", 0.02)
     if target:
         centres, radii = _target_layout(rg, camera, frame, int(rg.integers(7, 10)), mpp)
