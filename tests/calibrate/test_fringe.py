@@ -64,7 +64,9 @@ def test_gamma_from_fringes_and_ramp(head, tmp_path):
 def test_head_against_truth(head, estimated):
     """Five views, 320 x 240 px: focal lengths within 0.5 % (measured -0.03 % camera, -0.15 % projector)
     and within 3 bootstrap sigma plus 0.1 %, the projector centre within 0.5 mm (measured 0.2 mm),
-    the triangulation angle within 0.1 deg; the file is what `reconstruct fringe` reads."""
+    the triangulation angle within 0.1 deg; the file is what `reconstruct fringe` reads.  The camera's
+    focal error lies within 3 reported sigma with no allowance (the reported std is the larger of the
+    bootstrap's and the camera-only calibration's, which the bootstrap over a few views falls below)."""
     from fusedge.reconstruct.fringe.calib import read_fringe_calibration
 
     est = read_fringe_calibration(estimated)
@@ -75,6 +77,10 @@ def test_head_against_truth(head, estimated):
                       (est.projector.K, t["projector"]["K"], s["projector_f_px"])):
         err = K[0, 0] - Kt[0][0]
         assert abs(err) < 5e-3 * Kt[0][0] and abs(err) < 3 * sd + 1e-3 * Kt[0][0]
+    assert abs(est.camera.K[0, 0] - t["camera"]["K"][0][0]) < 3 * s["camera_f_px"]
+    assert s["camera_f_px"] == max(s["camera_f_px_bootstrap"], s["camera_f_px_camera_only"])
+    assert s["depth_at_working_distance_um"] == pytest.approx(1e3 * s["working_distance_mm"] * s["camera_f_px"]
+                                                              / est.camera.K[0, 0], rel=1e-9)
     Rt, tt = np.array(t["projector"]["R"]), np.array(t["projector"]["t"])
     assert np.linalg.norm(est.projector.center_mm - (-Rt.T @ tt)) < 0.5
     ang_t = np.degrees(np.arccos(Rt[2, 2]))

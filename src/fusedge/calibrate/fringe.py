@@ -339,6 +339,14 @@ def calibrate_fringe(views: list[FringeView], image_size, projector_resolution, 
         std = {k: float("nan") for k in keys}
         warnings.append("too few views for a bootstrap of the uncertainty")
     std["n_bootstrap"] = len(samples)
+    # The focal length's std: the larger of the bootstrap's and the camera-only calibration's (from its
+    # Jacobian, cv2.calibrateCameraExtended). A bootstrap over ~10 views scatters and runs low (on
+    # simulated heads the stereo focal errors reached 3.7 bootstrap sigma, but 1.2 of the camera-only
+    # sigma): the depth scale is fixed by the board's perspective in the camera's corners, which the
+    # projector's corners copy (they are read at the camera's corners), so the camera-only std bounds it.
+    std["camera_f_px_bootstrap"] = std["camera_f_px"]
+    std["camera_f_px_camera_only"] = float(max(cc.std_fx_px, cc.std_fy_px))
+    std["camera_f_px"] = float(np.nanmax([std["camera_f_px_bootstrap"], std["camera_f_px_camera_only"]]))
     # the focal length sets the scale of depth: Z moves by Z std(f) / f (lengths and heights by std(f) / f)
     z_board = float(np.median(cc.board_distance_mm))
     std["depth_at_working_distance_um"] = float(1e3 * z_board * std["camera_f_px"] / camera.K[0, 0])
