@@ -21,6 +21,6 @@ def demo_cmd(
     from fusedge.report.html import write_report
 
     d = demo(out, seed=seed, progress=typer.echo)
-    write_report(out)  # OUT/report.html beside result.json
-    typer.echo(summary_text(d["result"], out))
+    report = write_report(out)  # OUT/report.html beside result.json
+    typer.echo(summary_text(d["result"], out, [*d["files"], report]))
     typer.echo(truth_comparison_text(d["truth_comparison"]))

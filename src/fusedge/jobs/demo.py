@@ -69,5 +69,5 @@ def demo(out_dir: str | os.PathLike = "demo_out", *, seed: int = 0, progress=Non
             shutil.rmtree(out, ignore_errors=True)
         raise
     truth = json.loads(Path(files["truth"]).read_text())
-    return {"scene": files, "sim_s": sim_s, "result": result, "files": list(written.values()),
+    return {"scene": files, "sim_s": sim_s, "result": result, "files": [written["result"], *(f for k, f in written.items() if k != "result")],
             "truth_comparison": truth_comparison(result, truth)}
