@@ -54,12 +54,13 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
     lab, n = comp.lab, comp.n
     if n == 0:
         return []
-    touching = set(np.unique(lab[not_top & ~inner]).tolist())
+    touching = np.zeros(n + 1, bool)
+    touching[lab[not_top & ~inner]] = True  # (marks: no sort as np.unique)
     min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
     sizes = comp.area
     out = []
     for k, sl in enumerate(comp.slices, start=1):
-        if k in touching or sizes[k] < min_area:
+        if touching[k] or sizes[k] < min_area:
             continue
         region = lab[sl] == k
         # A through-hole usually shows another surface (the table) inside. A region without points
@@ -105,7 +106,8 @@ def group_edges(edges: Edges3D, frame: PlaneFrame, grid: OrthoGrid, seg: Segment
         if arc.sum() < 12:
             continue
         try:
-            cf = fit_circle(pts[arc], robust=True, scale_floor=p)
+            # (a seed for the 2-D stage's region of interest: converged to 1 nm, not 1 pm)
+            cf = fit_circle(pts[arc], robust=True, scale_floor=p, tol=1e-6)
         except EstimationError:
             continue
         sel = sel.copy()

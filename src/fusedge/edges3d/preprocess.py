@@ -223,9 +223,16 @@ def _nanmedian_planes(planes: list) -> np.ndarray:
         lo = np.minimum(s[i], s[j])
         s[j] = np.maximum(s[i], s[j])
         s[i] = lo
-    st = np.stack(s)
-    lo = np.take_along_axis(st, np.clip((n - 1) // 2, 0, None)[None].astype(np.intp), axis=0)[0]
-    hi = np.take_along_axis(st, np.clip(n // 2, 0, 7)[None].astype(np.intp), axis=0)[0]
+    # The middle pair of each cell's n sorted finite values: sorted value k where the rank is k
+    # (most cells have 8 neighbours: one masked copy per other rank present, no (8, H, W) gather).
+    k_lo, k_hi = np.clip((n - 1) // 2, 0, None), np.clip(n // 2, 0, 7)
+    lo, hi = s[3].copy(), s[4].copy()
+    for k in range(8):
+        for out, rank, default in ((lo, k_lo, 3), (hi, k_hi, 4)):
+            if k != default:
+                sel = rank == k
+                if sel.any():
+                    np.copyto(out, s[k], where=sel)
     with np.errstate(invalid="ignore"):
         out = 0.5 * (lo + hi)
     out[n == 0] = np.nan
@@ -368,8 +375,9 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
                 # (nothing behind it returns points): left open, the 2-D image judges it.
                 min_area = np.pi * (keep_round_gaps_mm / grid.pitch_mm) ** 2 * 0.5
                 sizes = comp_g.area
-                for k, sl in enumerate(comp_g.slices, start=1):
-                    if fill[k] and sizes[k] >= min_area and is_round(lab_g[sl] == k):
+                # (the shape test on the large gaps still to fill only: most gaps are a few cells)
+                for k in np.flatnonzero(fill & (sizes >= min_area)).tolist():
+                    if is_round(lab_g[comp_g.slices[k - 1]] == k):
                         fill[k] = False
             top = top | fill[lab_g]
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)

@@ -105,7 +105,7 @@ def _coverage_deg(P, c) -> float:
 
 
 def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
-               max_iterations: int = 30) -> CircleFit:
+               max_iterations: int = 30, tol: float = 1e-12) -> CircleFit:
     """Geometric circle fit, optionally robust (Tukey IRLS).
 
     Parameters
@@ -115,6 +115,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     scale_floor : float
         Lower bound of the robust residual scale (same units as the points), so that nearly
         noise-free data does not reject good points.
+    tol : float
+        Stop when a step moves the centre and radius by less than ``tol * max(1, r)`` (after at least
+        three iterations).
     """
     P = np.asarray(points, float)
     if len(P) < 3:
@@ -150,7 +153,7 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         step = _solve_spd3(Uw @ U.T, Uw @ res)
         c = c + step[:2]
         r = r + step[2]
-        if np.abs(step).max() < 1e-12 * max(1.0, abs(r)) and it > 2:
+        if np.abs(step).max() < tol * max(1.0, abs(r)) and it > 2:
             break
     res = np.hypot(x - c[0], y - c[1]) - r
     inl = w > 0 if robust else np.ones(len(P), bool)

@@ -44,6 +44,11 @@ class RefinedLine:
     stats: dict = None
 
 
+# Convergence of the robust circle fits, relative to max(1, radius mm): fits that only place the next
+# fit's selection window, and the final fit.
+_TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
+
+
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
     return cam.project(frame.to_3d(ab))
 
@@ -380,11 +385,14 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
     sel = keep & (np.abs(dist - r0) < win)
-    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale)
-    for _ in range(2):
+    # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
+    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
+    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    for k in range(2):
         d2 = np.hypot(*(ab - fit.center).T) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale)
+        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
+                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
