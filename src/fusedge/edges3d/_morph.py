@@ -33,12 +33,15 @@ class Labels:
     slices: list
 
 
-def label(mask: np.ndarray, *, connectivity: int = 8) -> Labels:
-    """Connected components of a boolean mask (``connectivity`` 8: a 3 x 3 square, 4: the cross)."""
+def label(mask: np.ndarray, *, connectivity: int = 8, ordered: bool = True) -> Labels:
+    """Connected components of a boolean mask (``connectivity`` 8: a 3 x 3 square, 4: the cross).
+
+    ``ordered=False`` keeps OpenCV's numbering (not the raster order of :class:`Labels`; it may
+    depend on OpenCV's threads) for callers that treat every component alike (areas, marks)."""
     n1, lab, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(mask, dtype=np.uint8),
                                                           connectivity=connectivity, ltype=cv2.CV_32S)
     n = n1 - 1
-    if n > 1:
+    if n > 1 and ordered:
         # Renumber by the raster position of each component's first cell (OpenCV's numbering depends
         # on its algorithm and threads).
         flat = lab.ravel()

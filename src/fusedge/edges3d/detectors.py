@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from fusedge.edges3d._morph import erode
-from fusedge.edges3d.preprocess import OrthoGrid
+from fusedge.edges3d.preprocess import OrthoGrid, cells_of
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def neighbour_vector_sum(mask: np.ndarray, *, radius_cells: int = 3) -> np.ndarr
 
 def _result(grid: OrthoGrid, edge: np.ndarray, method: str) -> Edges3D:
     rc = np.argwhere(edge)
-    return Edges3D(points_mm=grid.xyz_mm[edge], cells=rc, mask=edge, method=method)
+    return Edges3D(points_mm=cells_of(grid.xyz_mm, edge), cells=rc, mask=edge, method=method)
 
 
 def step_edges(grid: OrthoGrid, object_mask: np.ndarray, *, radius_cells: int = 3,

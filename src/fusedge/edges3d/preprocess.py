@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
+from fusedge.geometry.fit2d import _median  # np.median's value, by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -53,7 +54,13 @@ class OrthoGrid:
     def points(self, mask=None) -> np.ndarray:
         """(N, 3) mean points of the occupied cells (within ``mask``)."""
         m = self.occupied if mask is None else (mask & self.occupied)
-        return self.xyz_mm[m]
+        return cells_of(self.xyz_mm, m)
+
+
+def cells_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``values[mask]`` for an (H, W, k) array and an (H, W) mask: (N, k) rows in raster order (a
+    gather by flat index, several times cheaper than boolean indexing over the trailing axis)."""
+    return values.reshape(-1, values.shape[-1]).take(np.flatnonzero(mask), axis=0)
 
 
 def _nn_distances(xy: np.ndarray) -> np.ndarray:
@@ -351,7 +358,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         sizes[0] = 0
         top = comp.lab == int(np.argmax(sizes))
     # Refit the plane on the segmented top surface (least squares on inliers).
-    plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
+    plane = fit_plane(grid.points(top), method="lsq")
     if fill_gaps_mm > 0:
         # Missing data is not a feature. A gap (connected cells without any point: speculars,
         # shadows, removed outliers) that touches no point of another surface and not the end of
@@ -360,7 +367,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         # outside of a part with nothing behind it) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
         gaps = ~occ & ~top
-        comp_g = label(gaps, connectivity=8)
+        comp_g = label(gaps, connectivity=8, ordered=False)  # (per-gap marks: any numbering)
         lab_g, n_g = comp_g.lab, comp_g.n
         if n_g:
             fill = np.ones(n_g + 1, bool)
@@ -393,7 +400,7 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
     What ``skimage.morphology.remove_small_holes(mask, max_size=max_size)`` does (tested against
     it), without importing scikit-image on the measuring path.
     """
-    comp = label(~mask, connectivity=4)
+    comp = label(~mask, connectivity=4, ordered=False)
     if comp.n == 0:
         return mask.copy()
     small = comp.area <= max_size
@@ -403,12 +410,14 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
 
 def _local_noise_mm(grid: OrthoGrid) -> float:
     """Robust depth noise from horizontal neighbour differences (sigma of one point)."""
-    z = grid.z_mm
+    z = np.ascontiguousarray(grid.z_mm)
     dz = (z[:, 1:] - z[:, :-1]).ravel()
     dz = dz[np.isfinite(dz)]
     if len(dz) == 0:
         return 0.01
-    return float(1.4826 * np.median(np.abs(dz - np.median(dz))) / np.sqrt(2))
+    med = _median(dz)
+    np.subtract(dz, med, out=dz)
+    return float(1.4826 * _median(np.abs(dz, out=dz)) / np.sqrt(2))
 
 
 def _convex_support(occ: np.ndarray) -> np.ndarray:

@@ -345,7 +345,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     laps.lap("preprocess.outliers")
     seg = segment_top_surface(grid)
     laps.lap("preprocess.segment")
-    top_pts = grid.xyz_mm[seg.top_mask & grid.occupied]
+    top_pts = grid.points(seg.top_mask)
     frame = PlaneFrame(seg.plane, origin_hint_mm=np.ones(len(top_pts)) @ top_pts / max(len(top_pts), 1))
     # The field of view is what the camera sees of the top plane as well as the data's hull: where
     # nothing lies behind the part (a void, a dark table the sensor does not return), the data end
