@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+
 
 @dataclass(frozen=True)
 class SubpixelEdges:
@@ -161,9 +163,9 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         return empty
     if high is None:
         vals = np.concatenate([mag[roi] for _, _, _, _, mag, roi in parts])
-        ref = (np.quantile(vals, high_quantile) if high_fraction_of_peak is None
-               else high_fraction_of_peak * np.quantile(vals, 0.995))
-        high = float(max(ref, 4 * np.median(vals), 1e-6))
+        ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
+               else high_fraction_of_peak * quantile(vals, 0.995))
+        high = float(max(ref, 4 * median(vals), 1e-6))
     if low is None:
         low = high / 2.5
     # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough;

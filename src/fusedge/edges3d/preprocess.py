@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
-from fusedge.geometry.fit2d import _median  # np.median's value, by one partition
+from fusedge.geometry.stats import median  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -126,7 +126,7 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
     d = d[d > 0]
     if len(d) == 0:
         raise EstimationError("all points share the same (x, y): not a lateral grid")
-    return float(np.median(d))
+    return float(median(d))
 
 
 def _cell_index(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
@@ -261,8 +261,8 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
-    m = np.median(vals)
-    mad = 1.4826 * np.median(np.abs(vals - m))
+    m = median(vals)
+    mad = 1.4826 * median(np.abs(vals - m))
     # A floor of half the typical distance keeps noisy-but-valid cells; a displaced point (an
     # outlier 0.2 mm or more off the surface) is far above it at any probe pitch.
     thr = m + max(std_ratio * mad, 0.5 * m)
@@ -415,9 +415,9 @@ def _local_noise_mm(grid: OrthoGrid) -> float:
     dz = dz[np.isfinite(dz)]
     if len(dz) == 0:
         return 0.01
-    med = _median(dz)
+    med = median(dz)
     np.subtract(dz, med, out=dz)
-    return float(1.4826 * _median(np.abs(dz, out=dz)) / np.sqrt(2))
+    return float(1.4826 * median(np.abs(dz, out=dz)) / np.sqrt(2))
 
 
 def _convex_support(occ: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusedge.errors import EstimationError
+from fusedge.geometry.stats import median
 
 
 @dataclass(frozen=True)
@@ -73,12 +74,7 @@ def _tukey(r, c):
 
 def _median(a: np.ndarray) -> float:
     """``np.median`` of a 1-D array (same value), without its overhead (called per IRLS iteration)."""
-    n = a.size
-    k = n // 2
-    if n % 2:
-        return float(np.partition(a, k)[k])
-    p = np.partition(a, (k - 1, k))
-    return float((p[k - 1] + p[k]) / 2)
+    return float(median(a))
 
 
 def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:

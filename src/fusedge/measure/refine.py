@@ -20,6 +20,7 @@ from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
+from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,7 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     """
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
-    sig = 1.4826 * np.median(np.abs(residuals - np.median(residuals)))
+    sig = 1.4826 * median(np.abs(residuals - median(residuals)))
     return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
 
 
@@ -277,7 +278,7 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     act = np.concatenate(acts)
     if len(d) < 30:
         return float("nan")
-    flat = act <= np.quantile(act, 1 / 3)
+    flat = act <= quantile(act, 1 / 3)
     v = d[flat].astype(np.float64)
     if v.size < 20:
         return float("nan")
@@ -312,7 +313,7 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     peak gradient h / (sqrt(2 pi) sigma_b)) and sigma_b = sqrt(1 + smoothing^2) px (a lens and pixel
     blur of about 1 px assumed). Returns (sigma_px, contrast_gl)."""
     sb = float(np.hypot(1.0, sigma_px))
-    h = float(np.median(magnitude)) * np.sqrt(2 * np.pi) * sb if len(magnitude) else float("nan")
+    h = float(median(magnitude)) * np.sqrt(2 * np.pi) * sb if len(magnitude) else float("nan")
     if not (np.isfinite(noise_gl) and h > 0):
         return float("nan"), h
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
@@ -343,7 +344,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
     Jv, mm_v = _image_direction(cam, frame, ab, np.tile([0.0, 1.0], (n_pts, 1)), e.uv_px)
     Ju, Jv = Ju / mm_u[:, None], Jv / mm_v[:, None]  # px per mm
-    scale = float(np.median(np.r_[mm_u, mm_v]))
+    scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
 
@@ -522,7 +523,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
     duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
-    scale = float(np.median(mm_per_px))
+    scale = float(median(mm_per_px))
     cosang = np.einsum("ij,ij->i", e.normal, duv)
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)

@@ -1,0 +1,34 @@
+"""One-partition median and quantile against NumPy's np.median / np.quantile (the oracle): the same
+value and scalar type, ties and both dtypes included."""
+
+import numpy as np
+import pytest
+
+from fusedge.geometry.stats import median, quantile
+
+
+def _samples(n, dtype):
+    rng = np.random.default_rng(n)
+    for k in range(12):
+        v = (rng.random(n) * rng.integers(1, 1000) - 200).astype(dtype)
+        yield np.round(v) if k % 3 == 0 else v  # ties
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 31, 1000, 20001])
+def test_same_as_numpy(dtype, n):
+    for v in _samples(n, dtype):
+        want, got = np.median(v), median(v)
+        assert got == want and type(got) is type(want), (want, got)
+        for q in (0.0, 0.02, 0.25, 1 / 3, 0.5, 0.9, 0.98, 0.995, 1.0):
+            want, got = np.quantile(v, q), quantile(v, q)
+            assert got == want and type(got) is type(want), (q, want, got)
+
+
+def test_input_unchanged_and_empty_refused():
+    v = np.array([3.0, 1.0, 2.0, 0.5])
+    assert median(v) == 1.5 and quantile(v, 0.5) == 1.5 and v.tolist() == [3.0, 1.0, 2.0, 0.5]
+    with pytest.raises(ValueError):
+        median(np.zeros(0))
+    with pytest.raises(ValueError):
+        quantile(np.zeros(0), 0.5)
