@@ -10,7 +10,7 @@ finally a robust geometric fit in millimetres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -480,9 +480,101 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     return lever > 0, float(s_ * lever)
 
 
+def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, positions, *, halfwidth_mm: float,
+                     height_tol_mm: float):
+    """How well each offset in ``positions`` (mm along ``toward_ab``, the in-plane direction onto the part,
+    from ``p0``) separates the cloud's top surface from what lies beyond it: the top surface's points
+    (within ``height_tol_mm`` of the plane) ``halfwidth_mm`` on either side of it, along the line's
+    extent ``t_range``. A step from the top surface's point density to none is where the 3-D data see
+    the top surface end. Returns ``[(log-likelihood ratio of a density step against none, n_part_side,
+    n_beyond), ...]``; the ratio is 0 where the part side is not the denser one."""
+    P = np.asarray(cloud_mm, float)
+    n, dpl = frame.plane.normal, frame.plane.d_mm
+    X0 = frame.to_3d(np.asarray(p0, float)[None])[0]
+    m3 = frame.direction_to_3d(np.asarray(toward_ab, float)[None])[0]
+    d3 = frame.direction_to_3d(np.asarray(d_ab, float)[None])[0]
+    pos = np.asarray(positions, float)
+    rel = P - X0
+    off = rel @ m3
+    near = (off > pos.min() - halfwidth_mm) & (off < pos.max() + halfwidth_mm)
+    rel, off = rel[near], off[near]
+    along = rel @ d3
+    top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
+    o = off[top]
+    out = []
+    for x in pos:
+        n_in = int(np.sum((o >= x) & (o < x + halfwidth_mm)))
+        n_out = int(np.sum((o < x) & (o >= x - halfwidth_mm)))
+        N = n_in + n_out
+        if N == 0 or n_in <= n_out:
+            out.append((0.0, n_in, n_out))
+            continue
+        ll = n_in * np.log(2 * n_in / N) + (n_out * np.log(2 * n_out / N) if n_out else 0.0)
+        out.append((float(ll), n_in, n_out))
+    return out
+
+
+NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
+NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
+_PHI_Z = np.linspace(-8.0, 8.0, 16001)
+_PHI = None
+
+
+def _phi(z: np.ndarray) -> np.ndarray:
+    """Standard normal CDF by table interpolation (1e-3 steps; no SciPy on the measuring path)."""
+    global _PHI
+    if _PHI is None:
+        import math
+
+        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z])
+    return np.interp(z, _PHI_Z, _PHI)
+
+
+def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
+                         strip_mm: float, scale: float):
+    """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
+    profile across the boundary: two blurred steps ``strip_mm`` apart (background -> face at ``x - strip``,
+    face -> top at ``x``, offsets toward the part), any three levels, one blur. Grid search over ``x``
+    (from 1 px beyond ``point_ab`` to one strip and 1 px onto the part: the merged edge lies between the
+    two; 0.1 px, then 0.01 px about the best) and the blur (0.6 - 3 px), the levels by linear least squares. Returns ``{"offset_mm"``
+    (from ``point_ab``), ``"blur_px", "levels", "rms_gl"}`` or None (too few samples)."""
+    P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
+    reach = strip_mm + 6 * scale
+    o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
+    t = np.linspace(-0.45 * length_mm, 0.45 * length_mm, 240)
+    ab = P0 + t[:, None, None] * D + o[None, :, None] * N
+    uv = _project_ab(cam, frame, ab.reshape(-1, 2)).astype(np.float32)
+    H, W = image.shape[:2]
+    ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    ok = ok.reshape(len(t), len(o)).all(axis=1)
+    if ok.sum() < 20:
+        return None
+    vals = cv2.remap(image.astype(np.float32), uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+    prof = vals.reshape(len(t), len(o))[ok].mean(axis=0).astype(np.float64)
+    def best(xs, sig):
+        X, S = (v.ravel() for v in np.meshgrid(xs, sig, indexing="ij"))
+        f1 = _phi((o[None, :] - (X[:, None] - strip_mm)) / S[:, None])
+        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        A = np.stack([np.ones_like(f1), f1, f2], axis=2)  # (K, n, 3)
+        AtA = np.einsum("kni,knj->kij", A, A) + 1e-9 * np.eye(3)
+        coef = np.linalg.solve(AtA, np.einsum("kni,n->ki", A, prof)[..., None])[..., 0]
+        res = np.einsum("kni,ki->kn", A, coef) - prof[None, :]
+        sse = np.einsum("kn,kn->k", res, res)
+        k = int(np.argmin(sse))
+        return X[k], S[k], coef[k], sse[k]
+
+    # coarse (0.1 px, 0.1 px blur), then fine (0.01 px, 0.02 px blur) about the coarse best
+    x0, s0, _, _ = best(np.arange(-scale, strip_mm + scale + 1e-12, 0.1 * scale), np.arange(0.6, 3.0001, 0.1) * scale)
+    xk, sk, (a, b, c), ssek = best(x0 + np.arange(-0.1, 0.1001, 0.01) * scale,
+                                   np.clip(s0 + np.arange(-0.1, 0.1001, 0.02) * scale, 0.5 * scale, None))
+    return {"offset_mm": float(xk), "blur_px": float(sk / scale), "levels": [float(a), float(a + b), float(a + b + c)],
+            "rms_gl": float(np.sqrt(ssek / len(o)))}
+
+
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
                 inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
-                max_inward_mm: float | None = None) -> RefinedLine:
+                max_inward_mm: float | None = None, cloud_mm=None, cloud_pitch_mm: float | None = None,
+                thickness_u: tuple = (0.01, "fit")) -> RefinedLine:
     """Measure one straight boundary in the image, seeded by a coarse line in the plane.
 
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
@@ -495,6 +587,13 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     camera sees it (its far edge), a shadow, the background. The top surface ends at the first of
     them seen from the part, so the innermost is the top edge. With the plate thickness (the table
     plane of the cloud) the camera pose predicts the strip's width, which names the far edge.
+
+    The 3-D side (``cloud_mm``, the raw cloud; where the camera sees the side face): the cloud's top
+    surface ends at the top edge. Each 2-D edge, and each position one predicted strip inside a long edge
+    (the top edge of a face as bright as the top shows no 2-D edge), is scored by the step of the top
+    surface's point density there (:func:`_top_side_scores`); a clear winner is the top edge. A
+    predicted one is measured on the face's far edge and moved one predicted strip onto the part
+    (``thickness_u``: the relative uncertainty of ``thickness_mm`` and its basis, for the budget).
     """
     p0 = np.asarray(point_ab, float)
     d = np.asarray(direction_ab, float)
@@ -553,6 +652,37 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         if pairs:
             paired = max(pairs, key=lambda c: (c[1], c[0]))[0]
             o0 = paired
+    three_d, far_of_predicted = None, None
+    if cloud_mm is not None and visible:
+        sep = max(1.5 * scale, 0.25 * strip) if strip is not None else 1.5 * scale
+        hyps = [(v, "edge") for v, _ in cands]
+        if strip is not None and strip > scale:
+            hyps += [(v + strip, "predicted") for v, _ in strong if all(abs(v + strip - a) >= sep for a, _ in cands)]
+        if hyps:
+            pos = np.array([h_[0] for h_ in hyps])
+            gaps = np.abs(pos[:, None] - pos[None, :])[~np.eye(len(pos), dtype=bool)]
+            if not len(gaps):  # one edge only: is it where the top surface ends?
+                gaps = np.array([strip if strip is not None and strip > scale else 6 * scale])
+            half = float(np.clip(0.8 * gaps.min(), 2 * scale, 0.15))
+            rms = getattr(frame.plane, "rms_mm", None)
+            tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
+            sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
+                                  height_tol_mm=tol_h)
+            order = np.argsort([-c[0] for c in sc])
+            b1 = int(order[0])
+            second = sc[int(order[1])][0] if len(order) > 1 else 0.0
+            resolvable = cloud_pitch_mm is None or gaps.min() >= 0.5 * cloud_pitch_mm
+            decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
+                            and sc[b1][2] <= 0.25 * sc[b1][1])
+            three_d = {"decisive": decisive, "halfwidth_mm": half,
+                       "hypotheses": [{"offset_mm": float(pos[k]), "kind": hyps[k][1], "llr": sc[k][0],
+                                       "n_part_side": sc[k][1], "n_beyond": sc[k][2]} for k in range(len(hyps))]}
+            if decisive:
+                if hyps[b1][1] == "edge":
+                    o0 = float(pos[b1])
+                else:
+                    far_of_predicted = float(pos[b1] - strip)
+                    o0 = far_of_predicted
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
@@ -562,6 +692,48 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
+    predicted = None
+    if far_of_predicted is not None:
+        # The fit is the face's far edge: the top edge lies one strip onto the part at each end (the
+        # strip is predicted at the top edge itself, a fixed point: three steps).
+        ends = fit.point + np.array([[-0.5], [0.5]]) * fit.length * fit.direction
+        tops, strips = [], []
+        for e_ in ends:
+            x_ = e_.copy()
+            for _ in range(3):
+                w_ = face_strip_prediction(cam, frame, x_, -s * nrm, thickness_mm)[1]
+                x_ = e_ + w_ * s * nrm
+            tops.append(x_)
+            strips.append(w_)
+        dn = tops[1] - tops[0]
+        dn /= np.linalg.norm(dn)
+        fit = replace(fit, point=0.5 * (tops[0] + tops[1]), direction=dn if dn @ fit.direction > 0 else -dn)
+        w_mid = float(np.mean(strips))
+        predicted = {"strip_mm": w_mid, "strip_px": w_mid / scale, "thickness_mm": float(thickness_mm),
+                     "u_mm": float(w_mid * thickness_u[0]), "basis": thickness_u[1]}
+    narrow = None
+    if visible and strip is not None and predicted is None and scale < strip < NARROW_STRIP_PX * scale:
+        # The face's far edge blurs into the top edge: the gradient peak lies between the two. The top
+        # edge from the two-step profile with the predicted strip width, on each half of the line (the
+        # strip, and so the pull, changes along it).
+        halves = []
+        for tau in (-0.25, 0.25):
+            c_h = fit.point + tau * fit.length * fit.direction
+            w_h = face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1]
+            r2 = _two_step_top_offset(image, cam, frame, c_h, fit.direction, s * nrm, 0.5 * fit.length, w_h, scale)
+            if r2 is None:
+                break
+            halves.append((c_h + r2["offset_mm"] * s * nrm, r2, w_h))
+        if len(halves) == 2:
+            (q1, ra, wa), (q2, rb, wb) = halves
+            dn = (q2 - q1) / np.linalg.norm(q2 - q1)
+            fit = replace(fit, point=0.5 * (q1 + q2), direction=dn if dn @ fit.direction > 0 else -dn)
+            narrow = {"shift_px": [ra["offset_mm"] / scale, rb["offset_mm"] / scale],
+                      "strip_px": 0.5 * (wa + wb) / scale, "blur_px": 0.5 * (ra["blur_px"] + rb["blur_px"]),
+                      "levels": [ra["levels"], rb["levels"]], "rms_gl": [ra["rms_gl"], rb["rms_gl"]],
+                      # the strip's width (the plate thickness's) and the profile model's own error
+                      "u_mm": float(np.hypot(0.5 * (wa + wb) * thickness_u[0], NARROW_MODEL_PX * scale)),
+                      "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
     visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
     o_fit = float((fit.point - p0) @ (s * nrm))
@@ -585,7 +757,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                         and o_fit + strip > max_inward_mm)
     face = ("the camera sees the side face" + (f" (predicted strip {strip / scale:.1f} px)" if strip is not None else "")
             if visible else "the camera cannot see the side face")
-    if paired is not None:
+    if predicted is not None:
+        why = (f"one predicted strip ({predicted['strip_px']:.1f} px, plate thickness {thickness_mm:.2f} mm) onto the "
+               f"part from the face's far edge: the cloud's top surface ends there, and the top edge shows no 2-D edge "
+               f"(a face as bright as the top); {face}")
+    elif three_d is not None and three_d["decisive"]:
+        why = (f"the 2-D edge where the cloud's top surface ends (of {len(three_d['hypotheses'])} candidate "
+               f"position(s)); {face}")
+    elif paired is not None:
         why = (f"the inner edge of the pair of long edges the predicted strip width apart (the top edge and the "
                f"face's far edge; plate thickness {thickness_mm:.2f} mm); {face}")
     elif n_beyond == 0:
@@ -597,7 +776,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     occ = np.zeros(n_sec, bool)
     occ[sectors[idx]] = True
     choice = {"edge": "top edge", "why": why, "polarity": pol, "positive_fraction": frac,
-              "paired": paired is not None, "far_edge_reading_excluded": far_excluded, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
+              "paired": paired is not None, "far_edge_reading_excluded": far_excluded,
+              "top_side_3d": three_d, "top_edge_predicted": predicted, "narrow_strip_profile": narrow, "toward_part": frame.direction_to_3d((s * nrm)[None])[0],
               "side_face_visible": bool(visible), "side_face_strip_px": None if strip is None else strip / scale,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
