@@ -14,6 +14,7 @@ from fusedge.reconstruct.laser.triangulation import (
     paper_height_mm,
     triangulate_paper,
     triangulate_sheet,
+    triangulate_sheet_frames,
 )
 from fusedge.types import Plane
 
@@ -100,6 +101,36 @@ def test_triangulate_sheet_against_known_points(rng):
     Xr = triangulate_sheet(uv, cam, plane)
     # Exact geometry, exact model: only the Newton undistortion's round-off remains (1e-9 mm).
     np.testing.assert_allclose(Xr, X, atol=1e-7)
+
+
+def test_triangulate_sheet_frames_bit_for_bit_per_frame(rng):
+    """The batched triangulation of a view's frames gives exactly the per-frame points (each frame's
+    Newton undistortion stops where it would alone), empty frames and a missed ray included; and
+    they are the true points (the known geometry, as in the test above)."""
+    cam = Camera.create(K, [-0.08, 0.02, 0.001, -0.0005, 0.0], image_size=(640, 480))
+    T = platform_frame(Plane(np.array([0, -0.3746066, -0.9271839]), -480.0))
+    planes, uvs, truth = [], [], []
+    for j in range(12):
+        n = np.array([0.0, 0.8 + 0.01 * j, 0.6])
+        plane = Plane(n / np.linalg.norm(n), 300.0 + 2.0 * j)
+        m = 0 if j in (3, 7) else int(rng.integers(1, 400))
+        xy = rng.uniform(-60 - 5 * j, 60 + 5 * j, size=(m, 2))  # frames of different widths: different
+        z = (plane.d_mm - plane.normal[:2] @ xy.T) / plane.normal[2]  # numbers of Newton iterations
+        X = np.column_stack([xy, z])
+        planes.append(plane)
+        uvs.append(cam.project(X))
+        truth.append(apply_transform(T, X))
+    uvs[5] = np.vstack([uvs[5], [[1e6, 1e6]]])  # a ray far outside the lens model: its own result
+    got = triangulate_sheet_frames(uvs, cam, planes, T)
+    assert len(got) == len(uvs)
+    for uv, plane, X, tru in zip(uvs, planes, got, truth):
+        ref = triangulate_sheet(uv, cam, plane, T)
+        assert X.shape == ref.shape
+        assert np.array_equal(X, ref, equal_nan=True)  # bit for bit
+        np.testing.assert_allclose(X[:len(tru)], tru, atol=1e-7)
+    assert [len(X) for X in triangulate_sheet_frames([np.zeros((0, 2))] * 2, cam, planes[:2])] == [0, 0]
+    with pytest.raises(ValueError, match="laser planes"):
+        triangulate_sheet_frames(uvs, cam, planes[:3])
 
 
 def test_paper_eq2_against_geometry(rng):

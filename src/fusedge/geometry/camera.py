@@ -166,17 +166,26 @@ class Camera:
         uv = self.normalized_to_pixels(self.distort_normalized(xy))
         return (uv, z) if return_depth else uv
 
-    def undistort_normalized(self, xy_d, *, iterations: int = 20) -> np.ndarray:
+    def undistort_normalized(self, xy_d, *, iterations: int = 20, groups=None) -> np.ndarray:
         """Invert the distortion model: (N, 2) distorted -> ideal normalised coordinates.
 
         Newton's method with the analytic Jacobian; converges to ~1e-15 for any lens that
-        OpenCV's model describes monotonically over the image.
+        OpenCV's model describes monotonically over the image.  ``groups`` (sizes of consecutive
+        runs of the points, summing to N; e.g. the frames of a scan): each run stops iterating when
+        it has converged, so that the result is bit for bit that of one call per run.
         """
         xy_d = _as_points(xy_d, "xy_d", 2)
         if not self.has_distortion:
             return xy_d.copy()
         k1, k2, p1, p2, k3 = self.dist
         x, y = xy_d[:, 0].copy(), xy_d[:, 1].copy()
+        if groups is not None:
+            sizes = np.asarray(groups, dtype=np.int64).reshape(-1)
+            if sizes.sum() != len(x) or np.any(sizes < 0):
+                raise ValueError(f"`groups` must be run sizes summing to {len(x)}")
+            starts = (np.cumsum(sizes) - sizes)[sizes > 0]  # reduceat needs non-empty runs
+            sizes = sizes[sizes > 0]
+            active = np.ones(len(x), dtype=bool)
         for _ in range(iterations):
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -190,9 +199,19 @@ class Camera:
             det = j11 * j22 - j12 * j21
             dx = (j22 * fx - j12 * fy) / det
             dy = (-j21 * fx + j11 * fy) / det
-            x -= dx
-            y -= dy
-            if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-15:
+            if groups is None:
+                x -= dx
+                y -= dy
+                if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-15:
+                    break
+                continue
+            x -= np.where(active, dx, 0.0)  # a converged run keeps its values (x - 0.0 == x)
+            y -= np.where(active, dy, 0.0)
+            step = np.abs(dx) + np.abs(dy)
+            step = np.maximum.reduceat(np.where(np.isnan(step), 0.0, step), starts) if len(starts) else step
+            done = step < 1e-15  # per run: nanmax(..., initial=0.0) < 1e-15 of one call per run
+            active &= np.repeat(~done, sizes)
+            if not active.any():
                 break
         return np.column_stack([x, y])
 
@@ -201,8 +220,9 @@ class Camera:
         xy = self.undistort_normalized(self.pixels_to_normalized(uv_px))
         return self.normalized_to_pixels(xy)
 
-    def pixel_rays(self, uv_px) -> tuple[np.ndarray, np.ndarray]:
-        """Back-project (N, 2) distorted pixels to rays in the cloud frame.
+    def pixel_rays(self, uv_px, *, groups=None) -> tuple[np.ndarray, np.ndarray]:
+        """Back-project (N, 2) distorted pixels to rays in the cloud frame (``groups``: see
+        :meth:`undistort_normalized`).
 
         Returns
         -------
@@ -211,7 +231,7 @@ class Camera:
         dirs : ndarray (N, 3)
             Unit ray directions in the cloud frame.
         """
-        xy = self.undistort_normalized(self.pixels_to_normalized(uv_px))
+        xy = self.undistort_normalized(self.pixels_to_normalized(uv_px), groups=groups)
         d_cam = np.column_stack([xy, np.ones(len(xy))])
         d = d_cam @ self.R  # R^T d_cam for each row
         d /= np.linalg.norm(d, axis=1, keepdims=True)

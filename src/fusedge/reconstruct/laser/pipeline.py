@@ -30,7 +30,7 @@ from fusedge.reconstruct.laser.integration import (
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
 from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
-from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
+from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet_frames
 from fusedge.types import SCHEMA_VERSION
 
 
@@ -81,8 +81,7 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
     if len(images) != len(view.frames):
         raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
 
-    def one(j):
-        frame = view.frames[j]
+    def stripe(j):
         img = np.asarray(images[j])
         if img.ndim != 2:
             raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
@@ -90,22 +89,33 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
             raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
                              f"the calibration says {size[0]}x{size[1]}")
         st = extract_stripe(img, method=stripe_method)
-        if st.n_points == 0:
-            return np.zeros((0, 3))
-        if calib.kind == "sheet":
-            X = triangulate_sheet(st.all_uv_px, calib.camera, frame.laser_plane_cam, T_pc)
-        else:
-            try:
-                X = triangulate_paper(st.all_uv_px, frame.index, calib.paper)
-            except EstimationError:
-                return np.zeros((0, 3))
-        return X[np.isfinite(X).all(axis=1)]
+        return st.all_uv_px if st.n_points else np.zeros((0, 2))
 
-    if workers > 1:
+    def paper(j, uv):
+        try:
+            return triangulate_paper(uv, view.frames[j].index, calib.paper)
+        except EstimationError:
+            return np.zeros((0, 3))
+
+    def chunk(js):
+        # the frames of one chunk: read and stripes frame by frame, then triangulated together
+        # (one vectorised pass for the sheet kind, the same points as frame by frame)
+        uvs = [stripe(j) for j in js]
+        if calib.kind == "sheet":
+            Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
+        else:
+            Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
+        return [X[np.isfinite(X).all(axis=1)] for X in Xs]
+
+    n_frames = len(view.frames)
+    # chunks of ~32 frames, at least 4 per worker (balanced workers; batches large enough to vectorise)
+    n_chunks = max(1, min(n_frames, max(4 * workers, -(-n_frames // 32))))
+    chunks = [c.tolist() for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
+    if workers > 1 and len(chunks) > 1:
         with ThreadPoolExecutor(max_workers=workers) as ex:
-            parts = list(ex.map(one, range(len(view.frames))))
+            parts = [X for Xs in ex.map(chunk, chunks) for X in Xs]
     else:
-        parts = [one(j) for j in range(len(view.frames))]
+        parts = [X for js in chunks for X in chunk(js)]
     n = sum(len(p) for p in parts)
     frames = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
     return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames

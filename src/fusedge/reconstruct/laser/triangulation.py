@@ -48,6 +48,27 @@ def triangulate_sheet(uv_px: np.ndarray, camera: Camera, laser_plane_cam: Plane,
     return X
 
 
+def triangulate_sheet_frames(uv_px: list, camera: Camera, laser_planes_cam: list,
+                             T_platform_from_cam: np.ndarray | None = None) -> list:
+    """:func:`triangulate_sheet` of many frames at once (a view's): ``uv_px[j]`` (N_j, 2) the centres of
+    frame j, ``laser_planes_cam[j]`` its plane; returns the list of (N_j, 3) points, bit for bit
+    those of one :func:`triangulate_sheet` call per frame (the distortion is undone for all the
+    frames in one vectorised pass, each frame's Newton iterations stopping as they would alone)."""
+    uvs = [np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in uv_px]
+    if len(uvs) != len(laser_planes_cam):
+        raise ValueError(f"{len(uvs)} frames of stripe centres, {len(laser_planes_cam)} laser planes")
+    sizes = [len(u) for u in uvs]
+    if sum(sizes) == 0:
+        return [np.zeros((0, 3)) for _ in uvs]
+    o, d = camera.pixel_rays(np.vstack(uvs), groups=sizes)
+    ends = np.cumsum(sizes)
+    X = [intersect_rays_plane(o, d[e - n:e], plane) if n else np.zeros((0, 3))
+         for n, e, plane in zip(sizes, ends, laser_planes_cam)]
+    if T_platform_from_cam is not None:
+        X = np.split(apply_transform(T_platform_from_cam, np.vstack(X)), ends[:-1])
+    return X
+
+
 def paper_height_mm(y_mm, theta_deg: float, beta_deg: float) -> np.ndarray:
     """The paper's eq. (2): height from the stripe displacement ``y_mm`` (mm on the platform)."""
     tt, tb = np.tan(np.radians(theta_deg)), np.tan(np.radians(beta_deg))
