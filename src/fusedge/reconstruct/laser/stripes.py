@@ -176,7 +176,9 @@ def extract_stripe(
     # few rows only; the upper median of an even count), and the noise from their median absolute
     # deviation (over every 8th column: one number for the frame).
     sub = gt[:, :: max(1, h // 64)]
-    bg = np.partition(sub, sub.shape[1] // 2, axis=1)[:, sub.shape[1] // 2].astype(np.float32)
+    # (8/16-bit values partitioned as int32: the same values, NumPy's SIMD partition, ~2x faster)
+    bg = np.partition(sub.astype(np.int32) if integer else sub, sub.shape[1] // 2,
+                      axis=1)[:, sub.shape[1] // 2].astype(np.float32)
     cols = np.arange(w)
     # the peak of I - bg (bg is one number per column: for integer frames the peak of I)
     r0 = np.argmax(gt if integer else gt - bg[:, None], axis=1)
@@ -194,7 +196,10 @@ def extract_stripe(
     t32 = np.float32(thr)
     if integer:  # an integer I exceeds bg + t32 (exact in float64) iff I >= floor(bg + t32) + 1
         lim = np.floor(bg.astype(np.float64) + float(t32)) + 1.0
-        above = gt >= np.clip(lim, 0, np.iinfo(gt.dtype).max + 1).astype(np.int32)[:, None]
+        top = np.iinfo(gt.dtype).max  # (compared in the frame's own type; no sample reaches top + 1)
+        above = gt >= np.clip(lim, 0, top).astype(gt.dtype)[:, None]
+        if lim.max(initial=0.0) > top:
+            above[lim > top] = False
     else:
         above = (gt - bg[:, None]) > t32
     ac, ar = np.divmod(np.flatnonzero(above), h)  # (flatnonzero: ~10 x faster than a 2-D nonzero)
@@ -405,9 +410,11 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
         L = np.where(use, np.log(np.maximum(win, 1e-12)), 0.0)
     wgt = np.where(use, win * win, 0.0)
     r = offs[:, None].astype(np.float64)
-    # Normal equations, 3x3 per column (symmetric, Hankel), solved by Cramer's rule elementwise.
-    S = [np.sum(wgt * r**p, axis=0) for p in range(5)]
-    T = [np.sum(wgt * L * r**p, axis=0) for p in range(3)]
+    # Normal equations, 3x3 per column (symmetric, Hankel), solved by Cramer's rule elementwise
+    # (the sums of wgt r^p and wgt L r^p; r^0 = 1 multiplies nothing).
+    wL = wgt * L
+    S = [np.sum(wgt, axis=0)] + [np.sum(wgt * r**p, axis=0) for p in range(1, 5)]
+    T = [np.sum(wL, axis=0)] + [np.sum(wL * r**p, axis=0) for p in range(1, 3)]
     S0, S1, S2, S3, S4 = S
     # cofactors of [[S0, S1, S2], [S1, S2, S3], [S2, S3, S4]]
     c00, c01, c02 = S2 * S4 - S3 * S3, S2 * S3 - S1 * S4, S1 * S3 - S2 * S2
