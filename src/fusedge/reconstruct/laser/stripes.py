@@ -325,23 +325,25 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
                        look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
     return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
-    keep0, keep = keep, keep.copy()  # keep0: before the trimming
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(idx)]
+    starts = np.r_[0, np.flatnonzero(brk) + 1].tolist()
+    stops = starts[1:] + [len(idx)]
     w, h = gt.shape  # the transposed frame (W, H) and its background per column
+    # the per-column loop on Python lists (the same float64 values, without NumPy's scalar overhead)
+    keep0, kp = keep.tolist(), keep.tolist()  # keep0: before the trimming
+    pk, ce, idx = peak.tolist(), centre.tolist(), idx.tolist()
     out = []
     for a, b in zip(starts, stops):
         seg = idx[a:b]
         if len(seg) < 2 * look_px:
             continue
         for order, out_dir in ((seg, -1), (seg[::-1], 1)):
-            ref = _median(peak[order[look_px:2 * look_px]])
+            ref = _median([pk[c] for c in order[look_px:2 * look_px]])
             last = None
             for c in order[:look_px]:
-                if peak[c] < ratio * ref:
-                    keep[c] = False
+                if pk[c] < ratio * ref:
+                    kp[c] = False
                 else:
                     last = c
                     break
@@ -352,19 +354,20 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
             nxt = last + out_dir
             if nxt < 0 or nxt >= w:
                 continue
-            if keep0[nxt] and seg.min() <= nxt <= seg.max():
-                p_out = float(peak[nxt])
+            if keep0[nxt] and seg[0] <= nxt <= seg[-1]:
+                p_out = pk[nxt]
             else:
-                r = int(round(centre[last]))
+                r = int(round(ce[last]))
                 p_out = float(gt[nxt, max(0, r - 1):min(h, r + 2)].max().astype(np.float32) - bg[nxt]) \
                     if 0 <= r < h else 0.0
-            p_in, level = float(peak[last]), ratio * ref
+            p_in, level = pk[last], ratio * ref
             if not (np.isfinite(p_out) and p_out < level <= p_in):
                 continue  # not a blurred end (bright beyond it): no sub-pixel end
             frac = (p_in - level) / (p_in - p_out)
             prev = last - out_dir  # one column inward, for the segment's local slope
-            slope = (centre[last] - centre[prev]) * out_dir if keep[prev] else 0.0
-            out.append((last + out_dir * frac, centre[last] + slope * frac))
+            slope = (ce[last] - ce[prev]) * out_dir if kp[prev] else 0.0
+            out.append((last + out_dir * frac, ce[last] + slope * frac))
+    keep = np.array(kp, dtype=bool)
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
 
@@ -379,9 +382,9 @@ def _median_of(a: np.ndarray) -> float:
     return float(np.mean(part[k - 1:k + 1]))
 
 
-def _median(a: np.ndarray) -> float:
-    """``np.median`` of a few values without its per-call overhead."""
-    v = sorted(a.tolist())
+def _median(a) -> float:
+    """``np.median`` of a few values (an array or a list) without its per-call overhead."""
+    v = sorted(a.tolist() if isinstance(a, np.ndarray) else a)
     n = len(v)
     return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
