@@ -75,6 +75,38 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
+    return triangulate_views(calib, {view_index: images}, stripe_method=stripe_method, workers=workers)[0]
+
+
+def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "gaussian",
+                      workers: int = 2) -> list:
+    """:func:`triangulate_view` of several views (``frames``: a list of each view's frames, or a dict
+    view index -> frames), one list entry per view in that order, with one pool of ``workers``
+    threads for all of them (no worker idles at the end of a view while the others still work)."""
+    items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
+    tasks = []  # (view entry, chunk function, frame indices)
+    for e, (k, images) in enumerate(items):
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method)
+        # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
+        n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
+        tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
+    if workers > 1 and len(tasks) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            done = list(ex.map(lambda t: t[1](t[2]), tasks))
+    else:
+        done = [fn(js) for _, fn, js in tasks]
+    out = []
+    for e in range(len(items)):
+        parts = [X for (ee, _, _), Xs in zip(tasks, done) if ee == e for X in Xs]
+        n = sum(len(p) for p in parts)
+        fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+        out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
+    return out
+
+
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str):
+    """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
+    of one view (see :func:`triangulate_view`)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
@@ -107,18 +139,7 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
             Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
         return [X[np.isfinite(X).all(axis=1)] for X in Xs]
 
-    n_frames = len(view.frames)
-    # chunks of ~32 frames, at least 4 per worker (balanced workers; batches large enough to vectorise)
-    n_chunks = max(1, min(n_frames, max(4 * workers, -(-n_frames // 32))))
-    chunks = [c.tolist() for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
-    if workers > 1 and len(chunks) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as ex:
-            parts = [X for Xs in ex.map(chunk, chunks) for X in Xs]
-    else:
-        parts = [X for js in chunks for X in chunk(js)]
-    n = sum(len(p) for p in parts)
-    frames = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
-    return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames
+    return chunk, len(view.frames)
 
 
 #: A height map whose median distance to the cloud's points exceeds this does not represent them.
@@ -213,12 +234,8 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     t0 = time.perf_counter()
     # 1-2. stripes and triangulation
-    raw, n_centres, raw_frames = [], [], []
-    for k in range(len(calib.views)):
-        P, n, fr = triangulate_view(calib, k, frames[k], stripe_method=stripe_method, workers=workers)
-        raw.append(P)
-        n_centres.append(n)
-        raw_frames.append(fr)
+    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers)
+    raw, n_centres, raw_frames = (list(v) for v in zip(*views))
     timing = {"stripes_triangulation_s": time.perf_counter() - t0}
     return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
                                    icp_method=icp_method, pitch_mm=pitch_mm,
