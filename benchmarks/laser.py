@@ -314,8 +314,11 @@ def speed(args, root: Path) -> dict:
     import statistics
 
     from fusedge.io.images import read_image
+    from fusedge.reconstruct.laser.calib import platform_frame
     from fusedge.reconstruct.laser.stripes import extract_stripe
+    from fusedge.reconstruct.laser.triangulation import triangulate_sheet_frames
 
+    load0 = os.getloadavg()[0]
     seed = 4
     d = root / f"seed{seed}"
     if not (d / "truth.json").is_file():
@@ -323,27 +326,32 @@ def speed(args, root: Path) -> dict:
                             place_mm=args.place_mm)
     calib = read_laser_calibration(d / "laser.json", d)
     t_read = read_floor(d, calib, args.workers)
-    sample = [f.path for v in calib.views for f in v.frames][::10]
-    imgs = [read_image(p) for p in sample]
+    sample = [f for v in calib.views for f in v.frames][::10]
+    imgs = [read_image(f.path) for f in sample]
     c0 = time.thread_time()
-    for im in imgs:
-        extract_stripe(im)
+    uvs = [extract_stripe(im).all_uv_px for im in imgs]
     stripe_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
+    # the same frames' triangulation, in one batch (as a chunk of a view's frames is)
+    c0 = time.thread_time()
+    triangulate_sheet_frames(uvs, calib.camera, [f.laser_plane_cam for f in sample],
+                             platform_frame(calib.platform_plane_cam))
+    tri_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
     c0, t0 = time.process_time(), time.perf_counter()
     # tolerances 0: no refusal by the rim check, so that every stage runs and is timed
     rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers,
                             max_rotation_error_deg=0, max_translation_error_mm=0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
-            "read_s": t_read, "stripe_ms": stripe_ms, "n_frames": sum(len(v.frames) for v in calib.views),
+            "read_s": t_read, "stripe_ms": stripe_ms, "tri_ms": tri_ms, "n_frames": sum(len(v.frames) for v in calib.views),
             "views": len(calib.views), "workers": args.workers, "machine": machine_line(),
-            "load_start": os.getloadavg()[0], "n_points": rec.result["cloud"]["n_points"]}
+            "load_start": load0, "n_points": rec.result["cloud"]["n_points"]}
 
 
 def speed_section(sp) -> list[str]:
     t = sp["timing_s"]
     n = sp["n_frames"]
-    L = [SPEED_HEADING, "", f"machine (at the end of the run): {sp['machine']}", "",
+    L = [SPEED_HEADING, "", f"machine (at the end of the run): {sp['machine']}; load avg at the start "
+         f"{sp['load_start']:.1f}", "",
          f"One default scan (seed 4): {sp['views']} views, {n} frames of 640 x 480 px, `reconstruct laser` from the "
          f"files with every output written, {sp['workers']} worker threads; {sp['n_points']} points. Rerun alone: "
          "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md`.", "",
@@ -354,7 +362,8 @@ def speed_section(sp) -> list[str]:
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
-          f"| stripe extraction alone, one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |", ""]
+          f"| stripe extraction alone, one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
+          f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]
     return L
 
 
