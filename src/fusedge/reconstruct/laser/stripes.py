@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError
+from fusedge.reconstruct.laser.stripe_ends import segment_ends
 
 METHODS = ("gaussian", "centroid", "skeleton")
 
@@ -308,8 +309,9 @@ def extract_stripe(
         amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
-        keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
-                                        gt, bg)
+        keep, _ = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
+                                     gt, bg)
+        ends = segment_ends(gt, bg, keep, centre, saturation=sat)  # where the brightness falls to half
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
                   end_uv_px=ends, ambiguous_uv_px=amb_uv)

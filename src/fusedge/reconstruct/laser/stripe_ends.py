@@ -1,0 +1,183 @@
+"""Where a laser stripe ends, to a fraction of a column, without the blur's bias.
+
+A stripe segment ends where the lit face does (an outline, a pocket's rim, a step).  The light of
+the segment is a line blurred by the optics: along the line, the brightness of its cross profile is
+a blurred step, ``A0 * Phi((t_e - t) / sigma_u)`` (``t`` the column counted outward from the
+segment, ``Phi`` the normal CDF), and the true end ``t_e`` is where it falls to *half* of the
+segment's brightness ``A0`` -- whatever the blur, for rising and falling ends alike (the blur is
+symmetric), so the ends of the stripes on either side of a face move by no common amount.
+
+:func:`segment_ends` measures that profile instead of taking the last lit column:
+
+* the brightness of every column around an end is the amplitude of the stripe's cross profile,
+  a least-squares fit of a Gaussian of the segment's own width (``sigma_v``, from its unsaturated
+  columns) centred on the segment's row (continued along its slope beyond the end) to the
+  column's *unsaturated* samples -- a clipped core carries no brightness, its flanks do, so a
+  saturated segment has the same profile as a dim one;
+* ``A0`` is the median amplitude of the columns 3 ``sigma_v`` and more inside the end;
+* ``t_e`` and ``sigma_u`` from a weighted straight-line fit of ``Phi^-1(A / A0)`` against ``t``
+  over the columns of the transition (``0.08 < A / A0 < 0.92``; weights ``phi(z)^2``, the
+  probit's inverse variance); with fewer than three such columns (a sharp end) ``sigma_u`` is
+  taken as ``sigma_v``.
+
+An end whose profile does not fall from ``A0`` to the background within the window (bright light
+beyond it, a segment too short for ``A0``) gives no sub-pixel end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import ndtri
+
+#: columns inward and outward of a segment's last column used for one end's profile
+HALF_WINDOW = 9
+#: rows either side of the segment's row used for the cross-profile amplitude
+ROW_HALF = 7
+
+
+def _row_sigma(P: np.ndarray, ok: np.ndarray, dr: np.ndarray) -> np.ndarray:
+    """Per end, the median cross-profile sigma (rows) of its columns: weighted least squares of
+    ``ln I = a + b r + c r^2`` per column (weights ``I^2``) over the ``ok`` samples; P, ok, dr
+    (E, C, R) with dr the rows relative to the column's centre. NaN where no column fits."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L = np.where(ok, np.log(np.maximum(P, 1e-9)), 0.0)
+    w = np.where(ok, P * P, 0.0)
+    S = np.stack([np.sum(w * dr ** p, axis=2) for p in range(5)], axis=-1)  # (E, C, 5)
+    T = np.stack([np.sum(w * L * dr ** p, axis=2) for p in range(3)], axis=-1)  # (E, C, 3)
+    A = np.stack([S[..., 0:3], S[..., 1:4], S[..., 2:5]], axis=-2)  # (E, C, 3, 3)
+    n = ok.sum(axis=2)
+    det = np.linalg.det(A)
+    good = (n >= 3) & (np.abs(det) > 1e-9 * np.maximum(1.0, np.abs(A).max(axis=(-1, -2))) ** 3)
+    sig = np.full(good.shape, np.nan)
+    if good.any():
+        coef = np.linalg.solve(A[good], T[good][..., None])[..., 0]
+        c = coef[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sig[good] = np.where(c < 0, np.sqrt(-0.5 / c), np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(sig, axis=1)
+
+
+def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.ndarray, *,
+                 saturation: float = np.inf, max_jump_px: float = 2.0, min_columns: int = 12,
+                 half_window: int = HALF_WINDOW, row_half: int = ROW_HALF) -> np.ndarray:
+    """Sub-pixel ends (M, 2) (x, y) = (col, row) of the stripe segments of one frame.
+
+    Parameters
+    ----------
+    gt : ndarray (W, H)
+        The frame, transposed (one row of ``gt`` per image column), any real dtype.
+    bg : ndarray (W,)
+        The background level of every column.
+    keep : ndarray (W,) bool
+        The columns that hold the stripe (after the trimming of blurred tails, or not).
+    centre : ndarray (W,)
+        The stripe's sub-pixel row in each kept column.
+    saturation : float
+        Samples at or above ``saturation - 0.5`` are left out of the amplitudes.
+    max_jump_px, min_columns : float, int
+        A row jump beyond ``max_jump_px`` or a missing column splits segments; segments shorter
+        than ``min_columns`` give no ends.
+
+    Returns
+    -------
+    ndarray (M, 2)
+        Where each segment's brightness falls to half of its own along the stripe (see the
+        module), the row continued along the segment's slope.
+    """
+    W, Hh = gt.shape
+    idx = np.flatnonzero(keep)
+    if len(idx) < min_columns:
+        return np.zeros((0, 2))
+    brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    stops = np.r_[starts[1:], len(idx)]
+    long_ = (stops - starts) >= min_columns
+    starts, stops = starts[long_], stops[long_]
+    if len(starts) == 0:
+        return np.zeros((0, 2))
+    # one end per (segment, side): its last column, outward direction, row and slope there
+    last = np.r_[idx[starts], idx[stops - 1]]
+    out_dir = np.r_[-np.ones(len(starts), int), np.ones(len(starts), int)]
+    inner = np.r_[idx[starts + 3], idx[stops - 4]]  # 3 columns inward: the local slope
+    slope = (centre[last] - centre[inner]) / (last - inner) * out_dir  # rows per outward column
+    E = len(last)
+    t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
+    C = last[:, None] + out_dir[:, None] * t[None, :]  # (E, T)
+    inside_img = (C >= 0) & (C < W)
+    Cc = np.clip(C, 0, W - 1)
+    # the row of the stripe: the fitted centres where the segment is, continued along its slope
+    seg_col = keep[Cc] & (t[None, :] <= 0)
+    r_line = centre[last][:, None] + slope[:, None] * t[None, :]
+    rc = np.where(seg_col, centre[Cc], r_line)
+    r0 = np.rint(rc).astype(np.int64)
+    dr_i = np.arange(-row_half, row_half + 1)
+    R = r0[..., None] + dr_i[None, None, :]  # (E, T, R)
+    in_rows = (R >= 0) & (R < Hh)
+    Rc = np.clip(R, 0, Hh - 1)
+    raw = gt[Cc[..., None], Rc].astype(np.float64)
+    P = raw - bg[Cc][..., None].astype(np.float64)
+    dr = R - rc[..., None]
+    unsat = in_rows & inside_img[..., None] & (raw < saturation - 0.5)
+    # the segment's cross-profile width from its inner columns (bright, unsaturated samples)
+    inner_cols = t[None, :] <= -4
+    fit_ok = unsat & (P > 0.05 * np.max(np.where(unsat, P, 0.0), axis=2, keepdims=True)) & inner_cols[..., None]
+    sig_v = np.clip(_row_sigma(P, fit_ok, dr), 0.4, 6.0)
+    # an end whose columns give no width (a sharp, saturated stripe: two samples per flank) takes
+    # the frame's (the median of its other ends'); none at all: no sub-pixel ends
+    bad_sig = ~np.isfinite(sig_v)
+    if bad_sig.all():
+        return np.zeros((0, 2))
+    sig_v = np.where(bad_sig, float(np.median(sig_v[~bad_sig])), sig_v)
+    bad_sig[:] = False
+    # amplitude of a Gaussian of that width at the stripe's row, over the unsaturated samples
+    g = np.exp(-0.5 * (dr / sig_v[:, None, None]) ** 2)
+    g = np.where(unsat, g, 0.0)
+    den = np.sum(g * g, axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        amp = np.where(den > 0.05, np.sum(g * P, axis=2) / den, np.nan)  # (E, T)
+    # the segment's brightness: columns 3 sigma and more inside the end
+    ref_cols = (t[None, :] <= -np.maximum(3.0 * sig_v[:, None], 3.0)) & seg_col
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            A0 = np.nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
+    p = amp / A0[:, None]
+    out = []
+    for e in range(E):
+        if bad_sig[e] or not np.isfinite(A0[e]) or A0[e] <= 0 or ref_cols[e].sum() < 2:
+            continue
+        pe = p[e]
+        ok = np.isfinite(pe) & inside_img[e]
+        # a blurred end: bright inside, dark beyond (the last columns below a quarter)
+        tail = ok & (t >= half_window - 2)
+        if tail.sum() < 2 or np.nanmax(np.where(tail, pe, np.nan)) > 0.25:
+            continue
+        # the transition: from the last column above 0.92 inward ... to the first below 0.08 outward
+        tr = ok & (pe > 0.08) & (pe < 0.92)
+        # only the one transition next to the segment's last column (not a bright spot further out)
+        near = np.abs(t) <= np.ceil(3.5 * sig_v[e]) + 1
+        tr &= near
+        tt = t[tr].astype(np.float64)
+        z = ndtri(pe[tr])
+        wz = np.exp(-z * z)  # phi(z)^2 up to a constant
+        if len(tt) >= 3 and np.ptp(tt) > 0:
+            Aw = np.column_stack([np.ones_like(tt), tt]) * np.sqrt(wz)[:, None]
+            (a, b), *_ = np.linalg.lstsq(Aw, z * np.sqrt(wz), rcond=None)
+            if not (b < 0 and 0.3 < -1.0 / b < 8.0):
+                continue
+            te = -a / b
+        elif len(tt) >= 1:
+            te = float(np.sum(wz * (tt + sig_v[e] * z)) / np.sum(wz))
+        else:
+            continue
+        if not (-half_window + 2 <= te <= half_window - 2):
+            continue
+        out.append((last[e] + out_dir[e] * te, centre[last[e]] + slope[e] * te))
+    return np.asarray(out, dtype=np.float64).reshape(-1, 2)

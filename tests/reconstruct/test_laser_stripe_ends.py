@@ -1,0 +1,61 @@
+"""Sub-pixel stripe ends (reconstruct.laser.stripe_ends) against the laser simulator's truth."""
+
+import numpy as np
+import pytest
+
+from fusedge.reconstruct.laser.stripes import extract_stripe
+from fusedge.sim.block import make_block
+from fusedge.sim.laser import _Scene, make_rig, render_frame, view_poses
+
+
+def _true_ends_px(block, T, rig, y0):
+    """The top face's ends on the sheet at ``y0``: (K, 2) px and the outward sign along +x (K,)."""
+    H = block.height_mm
+    y = y0 + H * np.cos(np.radians(rig.laser_elev_deg)) / np.sin(np.radians(rig.laser_elev_deg))
+    xs = np.arange(-90.0, 90.0, 0.002)
+    Tbw = np.linalg.inv(T)
+    xy = np.column_stack([xs, np.full_like(xs, y)])
+    top = np.abs(block.height_at(xy @ Tbw[:2, :2].T + Tbw[:2, 3]) - H) < 1e-9
+    i = np.flatnonzero(top[1:] != top[:-1])
+    xe = 0.5 * (xs[i] + xs[i + 1])
+    uv = rig.project(np.column_stack([xe, np.full_like(xe, y), np.full_like(xe, H)]))
+    return uv, np.where(top[i], 1.0, -1.0)
+
+
+def _end_errors(sigma, peak, speckle, n_frames=16, seed=3):
+    """Outward error (px along the stripe) of every matched top-face end, and its outward sign."""
+    block = make_block(seed)
+    rig = make_rig(image_size=(640, 480))
+    T = view_poses(block, [0], place_deg=3.0, rng=np.random.default_rng(seed))[0]
+    scene = _Scene(block, T)
+    rng = np.random.default_rng(seed)
+    errs, sides = [], []
+    for y0 in np.linspace(-80.0, 40.0, n_frames):
+        img, _ = render_frame(scene, rig, float(y0), rng, stripe_sigma_px=sigma, peak=peak, speckle=speckle)
+        ends = extract_stripe(img).end_uv_px
+        uv, out = _true_ends_px(block, T, rig, float(y0))
+        for (u, v), s in zip(uv, out):
+            d = np.hypot(ends[:, 0] - u, ends[:, 1] - v) if len(ends) else np.array([np.inf])
+            j = int(np.argmin(d))
+            if d[j] < 3.0:
+                errs.append((ends[j, 0] - u) * s)
+                sides.append(s)
+    return np.asarray(errs), np.asarray(sides)
+
+
+@pytest.mark.parametrize("sigma, peak", [(1.0, 300.0), (2.2, 300.0), (1.3, 600.0)])
+def test_stripe_ends_unbiased_against_the_simulator(sigma, peak):
+    # The simulator's stripe ends where the sheet leaves the top face (outline, pocket rims); the
+    # sub-pixel end is where the brightness along the stripe falls to half, for a sharp stripe
+    # (sigma 1.0 px), a defocused one (2.2 px: the last-lit-column ends were 0.25 px outward) and
+    # saturated cores (peak 600 on a 255 sensor), speckle 5 %.  Measured (16 frames, 49-56 ends):
+    # mean outward error per side -0.02..+0.05 px, standard deviation 0.16-0.26 px (the
+    # simulator's 0.1 mm sampling of the line alone scatters its end by 0.08 px).  Bounds: every
+    # side's mean within 0.15 px (0.05 mm; ~3 standard errors), both sides' mean within 0.1 px
+    # (a common shift), and the scatter below 0.4 px.
+    errs, sides = _end_errors(sigma, peak, 0.05)
+    assert len(errs) >= 45
+    for s in (-1, 1):
+        assert abs(np.mean(errs[sides == s])) < 0.15, (s, errs[sides == s])
+    assert abs(np.mean(errs)) < 0.1
+    assert np.std(errs) < 0.4
