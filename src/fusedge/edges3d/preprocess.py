@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
+from fusedge.geometry.stats import median  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -53,7 +54,13 @@ class OrthoGrid:
     def points(self, mask=None) -> np.ndarray:
         """(N, 3) mean points of the occupied cells (within ``mask``)."""
         m = self.occupied if mask is None else (mask & self.occupied)
-        return self.xyz_mm[m]
+        return cells_of(self.xyz_mm, m)
+
+
+def cells_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``values[mask]`` for an (H, W, k) array and an (H, W) mask: (N, k) rows in raster order (a
+    gather by flat index, several times cheaper than boolean indexing over the trailing axis)."""
+    return values.reshape(-1, values.shape[-1]).take(np.flatnonzero(mask), axis=0)
 
 
 def _nn_distances(xy: np.ndarray) -> np.ndarray:
@@ -119,7 +126,7 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
     d = d[d > 0]
     if len(d) == 0:
         raise EstimationError("all points share the same (x, y): not a lateral grid")
-    return float(np.median(d))
+    return float(median(d))
 
 
 def _cell_index(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
@@ -223,9 +230,16 @@ def _nanmedian_planes(planes: list) -> np.ndarray:
         lo = np.minimum(s[i], s[j])
         s[j] = np.maximum(s[i], s[j])
         s[i] = lo
-    st = np.stack(s)
-    lo = np.take_along_axis(st, np.clip((n - 1) // 2, 0, None)[None].astype(np.intp), axis=0)[0]
-    hi = np.take_along_axis(st, np.clip(n // 2, 0, 7)[None].astype(np.intp), axis=0)[0]
+    # The middle pair of each cell's n sorted finite values: sorted value k where the rank is k
+    # (most cells have 8 neighbours: one masked copy per other rank present, no (8, H, W) gather).
+    k_lo, k_hi = np.clip((n - 1) // 2, 0, None), np.clip(n // 2, 0, 7)
+    lo, hi = s[3].copy(), s[4].copy()
+    for k in range(8):
+        for out, rank, default in ((lo, k_lo, 3), (hi, k_hi, 4)):
+            if k != default:
+                sel = rank == k
+                if sel.any():
+                    np.copyto(out, s[k], where=sel)
     with np.errstate(invalid="ignore"):
         out = 0.5 * (lo + hi)
     out[n == 0] = np.nan
@@ -247,8 +261,8 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
-    m = np.median(vals)
-    mad = 1.4826 * np.median(np.abs(vals - m))
+    m = median(vals)
+    mad = 1.4826 * median(np.abs(vals - m))
     # A floor of half the typical distance keeps noisy-but-valid cells; a displaced point (an
     # outlier 0.2 mm or more off the surface) is far above it at any probe pitch.
     thr = m + max(std_ratio * mad, 0.5 * m)
@@ -344,7 +358,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         sizes[0] = 0
         top = comp.lab == int(np.argmax(sizes))
     # Refit the plane on the segmented top surface (least squares on inliers).
-    plane = fit_plane(grid.xyz_mm[top & occ], method="lsq")
+    plane = fit_plane(grid.points(top), method="lsq")
     if fill_gaps_mm > 0:
         # Missing data is not a feature. A gap (connected cells without any point: speculars,
         # shadows, removed outliers) that touches no point of another surface and not the end of
@@ -353,7 +367,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         # outside of a part with nothing behind it) stay open. Small gaps anywhere are filled too.
         other = occ & ~top
         gaps = ~occ & ~top
-        comp_g = label(gaps, connectivity=8)
+        comp_g = label(gaps, connectivity=8, ordered=False)  # (per-gap marks: any numbering)
         lab_g, n_g = comp_g.lab, comp_g.n
         if n_g:
             fill = np.ones(n_g + 1, bool)
@@ -368,8 +382,9 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
                 # (nothing behind it returns points): left open, the 2-D image judges it.
                 min_area = np.pi * (keep_round_gaps_mm / grid.pitch_mm) ** 2 * 0.5
                 sizes = comp_g.area
-                for k, sl in enumerate(comp_g.slices, start=1):
-                    if fill[k] and sizes[k] >= min_area and is_round(lab_g[sl] == k):
+                # (the shape test on the large gaps still to fill only: most gaps are a few cells)
+                for k in np.flatnonzero(fill & (sizes >= min_area)).tolist():
+                    if is_round(lab_g[comp_g.slices[k - 1]] == k):
                         fill[k] = False
             top = top | fill[lab_g]
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
@@ -385,7 +400,7 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
     What ``skimage.morphology.remove_small_holes(mask, max_size=max_size)`` does (tested against
     it), without importing scikit-image on the measuring path.
     """
-    comp = label(~mask, connectivity=4)
+    comp = label(~mask, connectivity=4, ordered=False)
     if comp.n == 0:
         return mask.copy()
     small = comp.area <= max_size
@@ -395,12 +410,14 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
 
 def _local_noise_mm(grid: OrthoGrid) -> float:
     """Robust depth noise from horizontal neighbour differences (sigma of one point)."""
-    z = grid.z_mm
+    z = np.ascontiguousarray(grid.z_mm)
     dz = (z[:, 1:] - z[:, :-1]).ravel()
     dz = dz[np.isfinite(dz)]
     if len(dz) == 0:
         return 0.01
-    return float(1.4826 * np.median(np.abs(dz - np.median(dz))) / np.sqrt(2))
+    med = median(dz)
+    np.subtract(dz, med, out=dz)
+    return float(1.4826 * median(np.abs(dz, out=dz)) / np.sqrt(2))
 
 
 def _convex_support(occ: np.ndarray) -> np.ndarray:

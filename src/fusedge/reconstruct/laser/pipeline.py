@@ -30,7 +30,7 @@ from fusedge.reconstruct.laser.integration import (
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
 from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
-from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet
+from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet_frames
 from fusedge.types import SCHEMA_VERSION
 
 
@@ -75,14 +75,45 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
+    return triangulate_views(calib, {view_index: images}, stripe_method=stripe_method, workers=workers)[0]
+
+
+def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "gaussian",
+                      workers: int = 2) -> list:
+    """:func:`triangulate_view` of several views (``frames``: a list of each view's frames, or a dict
+    view index -> frames), one list entry per view in that order, with one pool of ``workers``
+    threads for all of them (no worker idles at the end of a view while the others still work)."""
+    items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
+    tasks = []  # (view entry, chunk function, frame indices)
+    for e, (k, images) in enumerate(items):
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method)
+        # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
+        n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
+        tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
+    if workers > 1 and len(tasks) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            done = list(ex.map(lambda t: t[1](t[2]), tasks))
+    else:
+        done = [fn(js) for _, fn, js in tasks]
+    out = []
+    for e in range(len(items)):
+        parts = [X for (ee, _, _), Xs in zip(tasks, done) if ee == e for X in Xs]
+        n = sum(len(p) for p in parts)
+        fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
+        out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
+    return out
+
+
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str):
+    """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
+    of one view (see :func:`triangulate_view`)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
     if len(images) != len(view.frames):
         raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
 
-    def one(j):
-        frame = view.frames[j]
+    def stripe(j):
         img = np.asarray(images[j])
         if img.ndim != 2:
             raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
@@ -90,25 +121,25 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
             raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
                              f"the calibration says {size[0]}x{size[1]}")
         st = extract_stripe(img, method=stripe_method)
-        if st.n_points == 0:
-            return np.zeros((0, 3))
-        if calib.kind == "sheet":
-            X = triangulate_sheet(st.all_uv_px, calib.camera, frame.laser_plane_cam, T_pc)
-        else:
-            try:
-                X = triangulate_paper(st.all_uv_px, frame.index, calib.paper)
-            except EstimationError:
-                return np.zeros((0, 3))
-        return X[np.isfinite(X).all(axis=1)]
+        return st.all_uv_px if st.n_points else np.zeros((0, 2))
 
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=workers) as ex:
-            parts = list(ex.map(one, range(len(view.frames))))
-    else:
-        parts = [one(j) for j in range(len(view.frames))]
-    n = sum(len(p) for p in parts)
-    frames = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
-    return (np.vstack(parts) if parts else np.zeros((0, 3))), n, frames
+    def paper(j, uv):
+        try:
+            return triangulate_paper(uv, view.frames[j].index, calib.paper)
+        except EstimationError:
+            return np.zeros((0, 3))
+
+    def chunk(js):
+        # the frames of one chunk: read and stripes frame by frame, then triangulated together
+        # (one vectorised pass for the sheet kind, the same points as frame by frame)
+        uvs = [stripe(j) for j in js]
+        if calib.kind == "sheet":
+            Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
+        else:
+            Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
+        return [X[np.isfinite(X).all(axis=1)] for X in Xs]
+
+    return chunk, len(view.frames)
 
 
 #: A height map whose median distance to the cloud's points exceeds this does not represent them.
@@ -203,12 +234,8 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     t0 = time.perf_counter()
     # 1-2. stripes and triangulation
-    raw, n_centres, raw_frames = [], [], []
-    for k in range(len(calib.views)):
-        P, n, fr = triangulate_view(calib, k, frames[k], stripe_method=stripe_method, workers=workers)
-        raw.append(P)
-        n_centres.append(n)
-        raw_frames.append(fr)
+    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers)
+    raw, n_centres, raw_frames = (list(v) for v in zip(*views))
     timing = {"stripes_triangulation_s": time.perf_counter() - t0}
     return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
                                    icp_method=icp_method, pitch_mm=pitch_mm,
