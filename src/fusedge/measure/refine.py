@@ -515,6 +515,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
 
 
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
+MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
 NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
 _PHI_Z = np.linspace(-8.0, 8.0, 16001)
 _PHI = None
@@ -712,7 +713,10 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         predicted = {"strip_mm": w_mid, "strip_px": w_mid / scale, "thickness_mm": float(thickness_mm),
                      "u_mm": float(w_mid * thickness_u[0]), "basis": thickness_u[1]}
     narrow = None
-    if visible and strip is not None and predicted is None and scale < strip < NARROW_STRIP_PX * scale:
+    # Above 3 px the two edges are resolved and the pull is a fraction of a px: the profile is used
+    # there only with a thickness whose strip is known to 1 % (the table plane), not the wall rims'.
+    if (visible and strip is not None and predicted is None and scale < strip < NARROW_STRIP_PX * scale
+            and (strip < MERGED_STRIP_PX * scale or thickness_u[1] == "fit")):
         # The face's far edge blurs into the top edge: the gradient peak lies between the two. The top
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
