@@ -27,7 +27,6 @@ beyond it, a segment too short for ``A0``) gives no sub-pixel end.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import ndtri
 
 #: columns inward and outward of a segment's last column used for one end's profile
 HALF_WINDOW = 9
@@ -89,6 +88,7 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
         Where each segment's brightness falls to half of its own along the stripe (see the
         module), the row continued along the segment's slope.
     """
+    from scipy.special import ndtri  # here, not at the top: a refusal comes before SciPy's import
     W, Hh = gt.shape
     idx = np.flatnonzero(keep)
     if len(idx) < min_columns:
