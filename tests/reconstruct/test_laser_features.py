@@ -153,3 +153,33 @@ def test_ransac_line_agrees_with_skimage(seed):
                        rng=np.random.default_rng(seed))
     np.testing.assert_array_equal(ours, truth)
     np.testing.assert_array_equal(theirs, truth)
+
+
+@pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.04, (0.05, -0.03), False),
+                                                      (0.3, (0.4, -0.2), False)])
+@pytest.mark.parametrize("turn_deg", [90.0, 180.0])
+def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
+    # views turned 90 deg cross different rims steeply: the check uses every end of one view near a
+    # rim of the other (sharp across its stripe), and the circles; the correction it asks for must
+    # be the inverse of the known error E (truth) within its stated sigma
+    from fusedge.reconstruct.laser.features import pose_check
+
+    T0 = _planar(6.0, (-25.0, -20.0))
+    T1 = _planar(6.0 + turn_deg - 4.0, (30.0, -35.0) if turn_deg == 90.0 else (40.0, 30.0))
+    F0 = rim_features(*_scan(T0, seed=1, along_mm=0.05), (0.0, 1.0))
+    F1 = rim_features(*_scan(T1, seed=2, along_mm=0.05), (0.0, 1.0))
+    E = _planar(deg_err, t_err)
+    T = E @ T0 @ np.linalg.inv(T1)
+    centre = T0[:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + T0[:2, 2]
+    c = pose_check(F0, F1, _as4(T), centre_xy=centre)
+    assert c["n_features"] >= 3
+    assert c["rotation_deg"] == pytest.approx(-deg_err, abs=max(3 * c["rotation_sigma_deg"], 0.005))
+    moved = E[:2, :2] @ centre + E[:2, 2] - centre  # the error's displacement at the centre
+    assert np.linalg.norm(c["translation_mm"] + moved) < max(3 * c["translation_sigma_mm"], 0.01)
+    # ends sampled every 0.05 mm along the stripes (0.014 mm rms) on 50-70 mm rims: the rotation's
+    # sigma ~0.014 * sqrt(12 / 60) / 50 rad per rim, a few thousandths of a degree in all
+    assert c["rotation_sigma_deg"] < 0.012 and c["translation_sigma_mm"] < 0.02
+    assert (c["bound_deg"] <= 0.05 and c["bound_mm"] <= 0.1) == verified
+    # the correction applied: the features agree (a second check finds nothing left)
+    c2 = pose_check(F0, F1, c["T_correction"] @ _as4(T), centre_xy=centre)
+    assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005

@@ -72,9 +72,10 @@ def test_a_view_beyond_the_tolerance_is_not_ok(scan, recon):
         c = v["registration_check"]
         if ang > 0.05 or dist > 0.1:
             assert v["verdict"] == "doubtful", (ang, dist, c)
-        # the pocket's circle offset measures the translation there: within its sigma's 3 and the
-        # rotation error's lever arm (< 40 mm from the block's centre) of the truth's error
-        assert c["circle_offset_mm"] <= dist + 3 * c["circle_sigma_mm"] + np.radians(ang) * 40.0, (dist, c)
+        # the correction the rims ask for measures the error: its size within 3 sigma of the truth's
+        if c["bound_mm"] is not None:
+            assert c["rim_translation_mm"] <= dist + 3 * c["rim_translation_sigma_mm"] + 0.02, (dist, c)
+            assert abs(c["rim_rotation_deg"]) <= ang + 3 * c["rim_rotation_sigma_deg"] + 0.01, (ang, c)
     assert r["verdict"] == ("ok" if all(v["verdict"] == "ok" for v in r["views"]) else "doubtful")
     assert len(r["doubtful"]) == sum(v["verdict"] != "ok" for v in r["views"])
     from fusedge.report.laser import laser_summary
@@ -209,7 +210,7 @@ def test_paper2009_calibration_kind(scan, tmp_path):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p0", workers=2)
     # with the residual check off, the rims the stripes end on still show the registration off
     # (measured: view 1's circular rim 1.47 mm off view 0's) and refuse it
-    with pytest.raises(NothingFoundError, match="by the rims the stripes end on: view1: its circular rim is"):
+    with pytest.raises(NothingFoundError, match="by the rims the stripes end on: view1: its (circular rim is|rims are)"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p1", workers=2, max_registration_rms_mm=0)
     assert not (tmp_path / "p1").exists()
     rec = reconstruct_laser(d, d / "paper.json", tmp_path / "p", workers=2, max_registration_rms_mm=0,

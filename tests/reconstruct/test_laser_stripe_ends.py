@@ -32,7 +32,7 @@ def _end_errors(sigma, peak, speckle, n_frames=16, seed=3):
     errs, sides = [], []
     for y0 in np.linspace(-80.0, 40.0, n_frames):
         img, _ = render_frame(scene, rig, float(y0), rng, stripe_sigma_px=sigma, peak=peak, speckle=speckle)
-        ends = extract_stripe(img).end_uv_px
+        ends = extract_stripe(img, end_model=True).end_uv_px
         uv, out = _true_ends_px(block, T, rig, float(y0))
         for (u, v), s in zip(uv, out):
             d = np.hypot(ends[:, 0] - u, ends[:, 1] - v) if len(ends) else np.array([np.inf])
@@ -59,3 +59,18 @@ def test_stripe_ends_unbiased_against_the_simulator(sigma, peak):
         assert abs(np.mean(errs[sides == s])) < 0.15, (s, errs[sides == s])
     assert abs(np.mean(errs)) < 0.1
     assert np.std(errs) < 0.4
+
+
+def test_nanmedian_matches_numpy():
+    import warnings
+
+    from fusedge.reconstruct.laser.stripe_ends import _nanmedian
+
+    a = np.random.default_rng(0).normal(size=(40, 9))
+    a[a > 0.8] = np.nan
+    a[5] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanmedian(a, axis=1)
+    np.testing.assert_allclose(_nanmedian(a, axis=1), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(_nanmedian(a.T, axis=0), want, rtol=0, atol=1e-12)

@@ -45,6 +45,8 @@ class RimFeatures:
     circles: list = field(default_factory=list)
     lines: list = field(default_factory=list)
     n_ends: int = 0
+    ends_xy_mm: np.ndarray | None = None
+    stripe_dir_xy: np.ndarray | None = None
 
 
 def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
@@ -144,7 +146,9 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     rim = np.ones(len(ends), dtype=bool)
     rim[inside] = ~closed[beyond[inside, 1], beyond[inside, 0]]
     ends = ends[rim]
-    out = RimFeatures(n_ends=int(len(ends)))
+    dd = np.asarray(direction_xy, dtype=np.float64)[:2]
+    dd = dd / np.linalg.norm(dd)
+    out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]))
     if len(ends) < 10:
         return out
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)
@@ -216,7 +220,9 @@ def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
     circles = [{**c, "centre_xy_mm": R @ c["centre_xy_mm"] + t} for c in F.circles]
     lines = [{**ln, "point_xy_mm": R @ ln["point_xy_mm"] + t, "direction_xy": R @ ln["direction_xy"],
               "ends_xy_mm": ln["ends_xy_mm"] @ R.T + t} for ln in F.lines]
-    return RimFeatures(circles, lines, F.n_ends)
+    ends = None if F.ends_xy_mm is None else F.ends_xy_mm @ R.T + t
+    sd = None if F.stripe_dir_xy is None else R @ F.stripe_dir_xy
+    return RimFeatures(circles, lines, F.n_ends, ends, sd)
 
 
 def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
@@ -299,4 +305,194 @@ def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, cen
         if out["bound_deg"] is not None:
             lever = float(np.linalg.norm(c0 - a["centre_xy_mm"]))
             out["bound_mm"] = float(best[0] + 2 * sc + np.radians(out["bound_deg"]) * lever)
+    return out
+
+
+def _end_sigma(F: RimFeatures, default: float = 0.1) -> float:
+    """One stripe end's scatter along its stripe (mm), from the view's own straight rims: each
+    line's rms over the part of it along the stripes (lines crossed at over 45 degrees)."""
+    s = F.stripe_dir_xy
+    vals = []
+    for ln in F.lines:
+        n = np.array([-ln["direction_xy"][1], ln["direction_xy"][0]])
+        c = abs(float(n @ s)) if s is not None else 0.0
+        if c > 0.7 and ln["n"] >= 12:
+            vals.append(ln["rms_mm"] / c)
+    return float(np.median(vals)) if vals else default
+
+
+def _J(v: np.ndarray) -> np.ndarray:
+    """The derivative of a rotation about z applied to (N, 2) vectors: (-y, x)."""
+    v = np.atleast_2d(v)
+    return np.column_stack([-v[:, 1], v[:, 0]])
+
+
+def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
+               gate_mm: float = 0.4, floor_mm: float = 0.015, min_line_mm: float = 20.0,
+               max_centre_mm: float = 1.5, min_groups: int = 3) -> dict:
+    """The planar correction (rotation about ``centre_xy``, translation) that brings view k's rim
+    features, registered by ``T_k``, onto view 0's, with its uncertainty -- from every feature both
+    views share.
+
+    Observations (weighted least squares, three unknowns):
+
+    * every rim end of one view within ``gate_mm`` of a straight rim of the other (within its
+      extent): its distance to the rim.  An end is sharp across its stripe and scattered along it
+      (``sigma_end``, from the view's own rims crossed steeply by its stripes), so its variance is
+      ``(sigma_end |n . s|)^2 + floor^2`` (``n`` the rim's normal, ``s`` the end's stripe direction)
+      plus the rim's own (``rms^2 / n`` at its centroid, its slope's over the lever): the ends of
+      one view where its stripes graze a rim that the other view's stripes cross steeply pin
+      that rim across;
+    * the matched circle centres (a pocket, a bore): their offset, with ``rms / sqrt(n / 2)`` each.
+
+    The covariance is scaled by the fit's reduced chi-square when above 1, and a jackknife over
+    the features (each rim, the circle: leave one out) stands in for the systematic errors that
+    one feature's ends share; the larger is used.
+
+    Returns
+    -------
+    dict
+        ``rotation_deg`` (to add to view k's rotation), ``rotation_sigma_deg``, ``translation_mm``
+        (2,) at ``centre_xy``, ``translation_sigma_mm`` (largest axis), ``bound_deg`` = |rotation|
+        + 2 sigma, ``bound_mm`` = |translation| + 2 sigma (None when the features do not fix all
+        three: fewer than ``min_groups`` features, or parallel rims only), ``n_points``,
+        ``n_features``, ``chi2``, ``T_correction`` (4, 4) to apply after ``T_k``;
+        ``circle_offset_mm`` and ``circle_sigma_mm``: the matched circles' centres apart under
+        ``T_k`` (None without a circle), also when the rest cannot fix the pose.
+    """
+    c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
+    circle = _matched_circles(F0, _moved(Fk, T_k), max_centre_mm)
+    Tc = np.eye(4)
+    for _ in range(4):  # gather, solve, move view k by the correction, gather again (the gate)
+        out = _pose_step(F0, _moved(Fk, Tc @ np.asarray(T_k)), c0, gate_mm=gate_mm, floor_mm=floor_mm,
+                         min_line_mm=min_line_mm, max_centre_mm=max_centre_mm, min_groups=min_groups)
+        if out["bound_deg"] is None:
+            break
+        Tc = out["T_correction"] @ Tc
+        if abs(out["rotation_deg"]) < 1e-4 and np.linalg.norm(out["translation_mm"]) < 1e-4:
+            break
+    out["circle_offset_mm"], out["circle_sigma_mm"] = (None, None) if circle is None else (
+        float(np.linalg.norm(circle[0]["centre_xy_mm"] - circle[1]["centre_xy_mm"])), float(np.sqrt(circle[2])))
+    if out["bound_deg"] is None:
+        return out
+    # the total correction, with the last step's uncertainty
+    th = float(np.arctan2(Tc[1, 0], Tc[0, 0]))
+    tr = Tc[:2, :2] @ c0 + Tc[:2, 3] - c0
+    out.update(rotation_deg=float(np.degrees(th)), translation_mm=tr, T_correction=Tc,
+               bound_deg=float(np.degrees(abs(th)) + 2 * out["rotation_sigma_deg"]),
+               bound_mm=float(np.linalg.norm(tr) + 2 * out["translation_sigma_mm"]))
+    return out
+
+
+def _matched_circles(F0: RimFeatures, G: RimFeatures, max_centre_mm: float):
+    """The closest pair of circles (view 0's, view k's registered) within ``max_centre_mm`` and 1 mm
+    in radius: (a, b, variance of their centres' offset per axis), or None."""
+    best = None
+    for a in F0.circles:
+        for c in G.circles:
+            dd = float(np.linalg.norm(a["centre_xy_mm"] - c["centre_xy_mm"]))
+            if dd <= max_centre_mm and abs(a["radius_mm"] - c["radius_mm"]) <= 1.0 and (best is None or dd < best[0]):
+                best = (dd, a, c)
+    if best is None:
+        return None
+    _, a, c = best
+    return a, c, a["rms_mm"] ** 2 / (a["n"] / 2) + c["rms_mm"] ** 2 / (c["n"] / 2)
+
+
+def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: float, floor_mm: float,
+               min_line_mm: float, max_centre_mm: float, min_groups: int) -> dict:
+    """One linearised solve of :func:`pose_check` (view k's features ``G`` already registered)."""
+    A, b, var, grp = [], [], [], []
+    g = 0
+    for Fa, Fb, sgn in ((F0, G, -1.0), (G, F0, 1.0)):  # view k's ends on view 0's rims; view 0's on view k's
+        if Fb.ends_xy_mm is None or len(Fb.ends_xy_mm) == 0:
+            continue
+        q, s = Fb.ends_xy_mm, Fb.stripe_dir_xy
+        se = _end_sigma(Fb)
+        for ln in Fa.lines:
+            if ln["length_mm"] < min_line_mm:
+                continue
+            d = ln["direction_xy"]
+            n = np.array([-d[1], d[0]])
+            t = (q - ln["point_xy_mm"]) @ d
+            r = (q - ln["point_xy_mm"]) @ n
+            te = (ln["ends_xy_mm"] - ln["point_xy_mm"]) @ d
+            sel = (np.abs(r) <= gate_mm) & (t >= te.min() - 1.0) & (t <= te.max() + 1.0)
+            if sel.sum() < 3:
+                continue
+            qq, tt = q[sel], t[sel]
+            v = (se * abs(float(n @ s))) ** 2 + floor_mm ** 2
+            v = v + ln["rms_mm"] ** 2 / ln["n"] * (1.0 + 12.0 * tt ** 2 / ln["length_mm"] ** 2)
+            A.append(np.column_stack([_J(qq - c0) @ n, np.tile(n, (len(qq), 1))]))
+            b.append(sgn * r[sel])
+            var.append(v)
+            grp.append(np.full(len(qq), g))
+            g += 1
+    best = _matched_circles(F0, G, max_centre_mm)
+    if best is not None:
+        a, c, sc2 = best
+        Jc = _J(c["centre_xy_mm"] - c0)[0]
+        A.append(np.array([[Jc[0], 1.0, 0.0], [Jc[1], 0.0, 1.0]]))
+        b.append(a["centre_xy_mm"] - c["centre_xy_mm"])
+        var.append(np.full(2, sc2))
+        grp.append(np.full(2, g))
+        g += 1
+    out = {"rotation_deg": None, "rotation_sigma_deg": None, "translation_mm": None, "translation_sigma_mm": None,
+           "bound_deg": None, "bound_mm": None, "n_points": 0, "n_features": 0, "chi2": None,
+           "T_correction": np.eye(4)}
+    if not A:
+        return out
+    A, b, var, grp = np.vstack(A), np.concatenate(b), np.concatenate(var), np.concatenate(grp)
+    use = np.ones(len(b), dtype=bool)
+
+    def solve(m):
+        Wsq = 1.0 / np.sqrt(var[m])
+        M = A[m] * Wsq[:, None]
+        F = M.T @ M
+        if np.linalg.cond(F) > 1e12:
+            return None, None
+        x = np.linalg.solve(F, M.T @ (b[m] * Wsq))
+        return x, np.linalg.inv(F)
+
+    x, C = solve(use)
+    for _ in range(2):  # drop the ends 4 sigma off the fit (a stripe grazing a rim, a corner)
+        if x is None:
+            break
+        z = np.abs(b - A @ x) / np.sqrt(var)
+        new = z <= 4.0
+        if new.sum() < 6 or np.array_equal(new, use):
+            break
+        use = new
+        x, C = solve(use)
+    groups = np.unique(grp[use])
+    out.update(n_points=int(use.sum()), n_features=int(len(groups)))
+    if x is None or len(groups) < min_groups:
+        return out
+    res = (b - A @ x)[use] / np.sqrt(var[use])
+    dof = max(1, int(use.sum()) - 3)
+    chi2 = float(res @ res / dof)
+    C = C * max(1.0, chi2)
+    # jackknife over the features
+    xs = []
+    for gg in groups:
+        xj, Cj = solve(use & (grp != gg))
+        # a feature without which the rest cannot fix the pose (the only circle beside parallel
+        # rims) says nothing about the others' errors: left out of the jackknife
+        if xj is not None and np.all(np.diag(Cj) <= 25.0 * np.diag(C)):
+            xs.append(xj)
+    if len(xs) >= min_groups:
+        xs = np.asarray(xs)
+        CJ = (len(xs) - 1) / len(xs) * (xs - xs.mean(0)).T @ (xs - xs.mean(0))
+        C = np.where(np.diag(CJ)[:, None] * np.diag(CJ)[None, :] > np.diag(C)[:, None] * np.diag(C)[None, :], CJ, C)
+    sig_th = float(np.sqrt(C[0, 0]))
+    sig_t = float(np.sqrt(np.max(np.linalg.eigvalsh(C[1:, 1:]))))
+    th, tr = float(x[0]), x[1:].copy()
+    Tc = np.eye(4)
+    c, s_ = np.cos(th), np.sin(th)
+    Tc[:2, :2] = [[c, -s_], [s_, c]]
+    Tc[:2, 3] = c0 + tr - Tc[:2, :2] @ c0
+    out.update(rotation_deg=float(np.degrees(th)), rotation_sigma_deg=float(np.degrees(sig_th)),
+               translation_mm=tr, translation_sigma_mm=sig_t, chi2=chi2,
+               bound_deg=float(np.degrees(abs(th) + 2 * sig_th)), bound_mm=float(np.linalg.norm(tr) + 2 * sig_t),
+               T_correction=Tc)
     return out

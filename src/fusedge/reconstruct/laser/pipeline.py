@@ -366,9 +366,11 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
                        max_translation_error_mm: float = 0.1, top_band_mm: float = 1.5) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
-    (:mod:`fusedge.reconstruct.laser.features`): the check's numbers, ``verdict`` ok | doubtful,
-    ``reason`` and ``refuse`` (the features show the view off by more than the tolerance)."""
-    from fusedge.reconstruct.laser.features import registration_check, rim_features
+    (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
+    rim, outline side and pocket circle asks for, with its standard deviation from the data): the
+    check's numbers, ``verdict`` ok | doubtful, ``reason`` and ``refuse`` (the features show the
+    view off by more than the tolerance, beyond two standard deviations)."""
+    from fusedge.reconstruct.laser.features import pose_check, rim_features
 
     feats = []
     for P, fr, st in zip(obj, frames, steps):
@@ -385,32 +387,36 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             out.append({"verdict": "doubtful", "reason": "no scan direction: the rims cannot be checked",
                         "refuse": False})
             continue
-        c = registration_check(feats[0], feats[k], T[k], centre_xy=centre)
-        off = None if c["circle_offset_mm"] is None else float(np.linalg.norm(c["circle_offset_mm"]))
-        info = {"n_rim_lines": c["n_lines"], "n_rim_circles": c["n_circles"],
+        c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
+        off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
+        info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
-                "circle_offset_mm": off, "circle_sigma_mm": c["circle_sigma_mm"],
-                "bound_deg": c["bound_deg"], "bound_mm": c["bound_mm"]}
+                "rim_translation_mm": off, "rim_translation_sigma_mm": c["translation_sigma_mm"],
+                "rim_chi2": c["chi2"], "circle_offset_mm": c["circle_offset_mm"],
+                "circle_sigma_mm": c["circle_sigma_mm"], "bound_deg": c["bound_deg"], "bound_mm": c["bound_mm"]}
         why, refuse = [], False
-        # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
-        # turns that refusal off; the view is then doubtful)
-        if c["rotation_deg"] is not None and abs(c["rotation_deg"]) - 2 * c["rotation_sigma_deg"] > max_rotation_error_deg:
-            why.append(f"its straight rims are turned {c['rotation_deg']:+.3f} deg "
-                       f"(+-{c['rotation_sigma_deg']:.3f}) from view 0's")
-            refuse |= max_rotation_error_deg > 0
-        if off is not None and off - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
-            why.append(f"its circular rim is {off:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
+        circ = c["circle_offset_mm"]
+        if c["bound_deg"] is None and circ is not None and circ - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
+            why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
             refuse |= max_translation_error_mm > 0
-        if not why:
-            if c["bound_deg"] is None:
-                why.append("rotation not verified (fewer than 2 long straight rims crossed by the stripes of "
-                           "both views)")
-            elif c["bound_deg"] > max_rotation_error_deg:
-                why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
-            if off is None:
-                why.append("translation not verified (no circular rim seen in both views)")
-            elif c["bound_mm"] is not None and c["bound_mm"] > max_translation_error_mm:
-                why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+        elif c["bound_deg"] is None:
+            why.append(f"not verified ({c['n_features']} rim features shared with view 0, "
+                       f"{c['n_points']} points: too few to fix rotation and translation)")
+        else:
+            # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
+            # turns that refusal off; the view is then doubtful)
+            if abs(c["rotation_deg"]) - 2 * c["rotation_sigma_deg"] > max_rotation_error_deg:
+                why.append(f"its rims are turned {c['rotation_deg']:+.3f} deg (+-{c['rotation_sigma_deg']:.3f}) "
+                           f"from view 0's")
+                refuse |= max_rotation_error_deg > 0
+            if off - 2 * c["translation_sigma_mm"] > max_translation_error_mm:
+                why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's")
+                refuse |= max_translation_error_mm > 0
+            if not why:
+                if c["bound_deg"] > max_rotation_error_deg:
+                    why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
+                if c["bound_mm"] > max_translation_error_mm:
+                    why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
         ok = not why
         out.append({**info, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})

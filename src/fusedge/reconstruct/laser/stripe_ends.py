@@ -13,7 +13,9 @@ symmetric), so the ends of the stripes on either side of a face move by no commo
   a least-squares fit of a Gaussian of the segment's own width (``sigma_v``, from its unsaturated
   columns) centred on the segment's row (continued along its slope beyond the end) to the
   column's *unsaturated* samples -- a clipped core carries no brightness, its flanks do, so a
-  saturated segment has the same profile as a dim one;
+  saturated segment has the same profile as a dim one; another stripe a few rows beside the end
+  (a pocket's floor, lit through the gap in the top face) is fitted by a second Gaussian at
+  its own row;
 * ``A0`` is the median amplitude of the columns 3 ``sigma_v`` and more inside the end;
 * ``t_e`` and ``sigma_u`` from a weighted straight-line fit of ``Phi^-1(A / A0)`` against ``t``
   over the columns of the transition (``0.08 < A / A0 < 0.92``; weights ``phi(z)^2``, the
@@ -35,6 +37,17 @@ HALF_WINDOW = 9
 ROW_HALF = 7
 
 
+def _nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
+    """``np.nanmedian`` along ``axis`` of a 2-D array, NaN where a row has no finite value (without
+    its all-NaN warning, which ``warnings.catch_warnings`` cannot silence in worker threads)."""
+    a = np.moveaxis(np.asarray(a, dtype=np.float64), axis, -1)
+    srt = np.sort(a, axis=-1)  # NaN last
+    n = np.isfinite(a).sum(axis=-1)
+    lo = np.take_along_axis(srt, np.maximum((n - 1) // 2, 0)[..., None], -1)[..., 0]
+    hi = np.take_along_axis(srt, np.maximum(n // 2, 0)[..., None], -1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+
+
 def _row_sigma(P: np.ndarray, ok: np.ndarray, dr: np.ndarray) -> np.ndarray:
     """Per end, the median cross-profile sigma (rows) of its columns: weighted least squares of
     ``ln I = a + b r + c r^2`` per column (weights ``I^2``) over the ``ok`` samples; P, ok, dr
@@ -54,12 +67,7 @@ def _row_sigma(P: np.ndarray, ok: np.ndarray, dr: np.ndarray) -> np.ndarray:
         c = coef[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             sig[good] = np.where(c < 0, np.sqrt(-0.5 / c), np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return np.nanmedian(sig, axis=1)
+    return _nanmedian(sig, axis=1)
 
 
 def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.ndarray, *,
@@ -134,20 +142,41 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
         return np.zeros((0, 2))
     sig_v = np.where(bad_sig, float(np.median(sig_v[~bad_sig])), sig_v)
     bad_sig[:] = False
-    # amplitude of a Gaussian of that width at the stripe's row, over the unsaturated samples
-    g = np.exp(-0.5 * (dr / sig_v[:, None, None]) ** 2)
-    g = np.where(unsat, g, 0.0)
-    den = np.sum(g * g, axis=2)
+    # amplitude of a Gaussian of that width at the stripe's row, over the unsaturated samples; where
+    # another stripe runs a few rows beside the end (the floor of a pocket, lit through the gap the
+    # top face leaves: 4-5 rows away on the simulated block) a second Gaussian at its row takes
+    # its light (two amplitudes per column by least squares)
+    g = np.where(unsat, np.exp(-0.5 * (dr / sig_v[:, None, None]) ** 2), 0.0)
+    a11 = np.sum(g * g, axis=2)
+    b1 = np.sum(g * P, axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        amp = np.where(den > 0.05, np.sum(g * P, axis=2) / den, np.nan)  # (E, T)
+        amp = np.where(a11 > 0.05, b1 / a11, np.nan)  # (E, T)
+    beyond = (t[None, :] >= np.ceil(2.0 * sig_v[:, None]) + 1) & inside_img
+    m = unsat & beyond[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Pb = np.sum(np.where(m, P, 0.0), axis=1) / np.sum(m, axis=1)  # (E, R): beyond the end (NaN: none)
+    a_in = _nanmedian(np.where(t[None, :] <= -4, amp, np.nan), axis=1)
+    far = np.abs(dr_i)[None, :] >= np.maximum(2.0, 2.0 * sig_v[:, None])
+    Pf = np.where(far & np.isfinite(Pb), Pb, -np.inf)
+    j = np.argmax(Pf, axis=1)
+    other = Pf[np.arange(E), j] > 0.1 * a_in
+    if other.any():
+        jj = np.clip(j, 1, len(dr_i) - 2)
+        y0, y1, y2 = (np.nan_to_num(Pb[np.arange(E), jj + d], nan=0.0) for d in (-1, 0, 1))
+        den2 = y0 - 2 * y1 + y2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(den2 < 0, np.clip(0.5 * (y0 - y2) / den2, -0.5, 0.5), 0.0)
+        off2 = dr_i[jj] + frac  # the other stripe's row, from the integer rows r0
+        g2 = np.where(unsat, np.exp(-0.5 * ((R - r0[..., None] - off2[:, None, None]) / sig_v[:, None, None]) ** 2),
+                      0.0)
+        a12, a22, b2 = np.sum(g * g2, axis=2), np.sum(g2 * g2, axis=2), np.sum(g2 * P, axis=2)
+        det = a11 * a22 - a12 * a12
+        with np.errstate(invalid="ignore", divide="ignore"):
+            amp2 = np.where(det > 1e-3 * a11 * a22, (a22 * b1 - a12 * b2) / det, np.nan)
+        amp = np.where(other[:, None], amp2, amp)
     # the segment's brightness: columns 3 sigma and more inside the end
     ref_cols = (t[None, :] <= -np.maximum(3.0 * sig_v[:, None], 3.0)) & seg_col
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            A0 = np.nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
+    A0 = _nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
     p = amp / A0[:, None]
     out = []
     for e in range(E):

@@ -120,6 +120,7 @@ def extract_stripe(
     saturation: float | None = None,
     ambiguity_ratio: float = 0.8,
     trim_ends: float | None = 0.5,
+    end_model: bool = False,
 ) -> Stripe:
     """Sub-pixel stripe centre per column.
 
@@ -146,6 +147,12 @@ def extract_stripe(
         a few columns beyond the true end; those columns are dropped while their peak is below
         ``trim_ends`` times the segment's peak a few columns further in (the true end of a blurred
         line is where its brightness falls to half).  None keeps them.
+    end_model : bool
+        The sub-pixel ends from a fitted step of the brightness along the stripe
+        (:func:`fusedge.reconstruct.laser.stripe_ends.segment_ends`: unbiased by the blur's width and
+        by saturation against the simulator's truth) instead of the interpolation between two
+        columns.  Off by default: on the benchmark scans it moved the registration (which is tuned
+        to the kept columns) away from the truth (see docs/reconstruct.md, laser).
 
     Returns
     -------
@@ -153,7 +160,8 @@ def extract_stripe(
         With ``end_uv_px``: where each trimmed segment ends to a fraction of a column (the
         column at which its brightness, interpolated between the last column kept and the first
         one beyond, falls to ``trim_ends`` of the segment's; the row extrapolated along the
-        segment).  A whole-column end moves with the edge's position in the pixel grid by up to
+        segment; with ``end_model``, :func:`fusedge.reconstruct.laser.stripe_ends.segment_ends`:
+        the half point of a fitted step, blur and saturation aware).  A whole-column end moves with the edge's position in the pixel grid by up to
         a column: along an edge nearly parallel to the columns that is a slope error of up to
         one column over the edge (measured, simulated block: 0.1-0.2 deg per edge).
     """
@@ -309,9 +317,10 @@ def extract_stripe(
         amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
-        keep, _ = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
-                                     gt, bg)
-        ends = segment_ends(gt, bg, keep, centre, saturation=sat)  # where the brightness falls to half
+        keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
+                                        gt, bg)
+        if end_model:  # where the brightness along the stripe falls to half (reconstruct.laser.stripe_ends)
+            ends = segment_ends(gt, bg, keep, centre, saturation=sat)
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
                   end_uv_px=ends, ambiguous_uv_px=amb_uv)
