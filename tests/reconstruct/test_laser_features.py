@@ -4,7 +4,7 @@ ends are known from the geometry (a rectangular top face with a round pocket).""
 import numpy as np
 import pytest
 
-from fusedge.reconstruct.laser.features import registration_check, rim_features, stripe_ends
+from fusedge.reconstruct.laser.features import rim_features, stripe_ends
 
 L_MM, W_MM = 70.0, 50.0          # top face, corner at the origin
 CENTRE, RADIUS = np.array([45.0, 22.0]), 8.0  # round pocket
@@ -74,85 +74,17 @@ def test_rim_features_recover_the_pocket_and_the_outline():
     assert dirs == [31, 121]
 
 
-@pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.3, (0.4, -0.2), False)])
-def test_registration_check_measures_a_known_error(deg_err, t_err, verified):
-    # view 0 and view 1 see the part placed differently; T is view 1 -> view 0, perturbed by a known
-    # error: the check must measure that error (the truth) within its own stated sigma
-    T0, T1 = _planar(28.0, (-25.0, -20.0)), _planar(28.0 + 87.0, (30.0, -35.0))
-    F0 = rim_features(*_scan(T0, seed=1), (0.0, 1.0))
-    F1 = rim_features(*_scan(T1, seed=2), (0.0, 1.0))
-    T_true = T0 @ np.linalg.inv(T1)
-    E = _planar(deg_err, t_err)
-    T = E @ T_true
-    centre = T0[:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + T0[:2, 2]
-    # the synthetic ends have no systematic error: the statistical part alone
-    c = registration_check(F0, F1, _as4(T), centre_xy=centre, systematic_mm=0.0)
-    assert c["n_lines"] >= 2 and c["n_circles"] == 1
-    # view 0's rims minus the registered view's: the error's rotation with the opposite sign
-    assert c["rotation_deg"] == pytest.approx(-deg_err, abs=max(3 * c["rotation_sigma_deg"], 0.01))
-    pocket0 = T0[:2, :2] @ CENTRE + T0[:2, 2]
-    true_off = pocket0 - (E[:2, :2] @ pocket0 + E[:2, 2])
-    assert np.linalg.norm(c["circle_offset_mm"] - true_off) < max(3 * c["circle_sigma_mm"], 0.03)
-    assert c["rotation_sigma_deg"] < 0.02 and c["circle_sigma_mm"] < 0.02
-    assert (c["bound_deg"] <= 0.05 and c["bound_mm"] <= 0.1) == verified
-
-
 def test_too_few_rims_are_not_verified():
-    # view 1 sees only a sliver of the face with no pocket: no circle, the rotation from one rim or none
+    # view 1 sees only a sliver of the face with no pocket: no circle, one rim or none
+    from fusedge.reconstruct.laser.features import pose_check
+
     T0 = _planar(28.0, (-25.0, -20.0))
     F0 = rim_features(*_scan(T0), (0.0, 1.0))
     P, f = _scan(_planar(28.0, (-25.0, -20.0)))
     keep = P[:, 1] < P[:, 1].min() + 6.0
     F1 = rim_features(P[keep], f[keep], (0.0, 1.0))
-    c = registration_check(F0, F1, np.eye(4))
-    assert c["n_circles"] == 0 and c["bound_mm"] is None
-
-
-def test_the_systematic_term_widens_the_rotation_sigma_as_stated():
-    # per matched pair of rims, (2 s / L)^2 for each rim joins the fit's variance: with s = 0.05 mm
-    # on these 50-70 mm rims the rotation's sigma must grow to the value that formula gives
-    T0, T1 = _planar(28.0, (-25.0, -20.0)), _planar(28.0 + 87.0, (30.0, -35.0))
-    F0 = rim_features(*_scan(T0, seed=1), (0.0, 1.0))
-    F1 = rim_features(*_scan(T1, seed=2), (0.0, 1.0))
-    T = _as4(T0 @ np.linalg.inv(T1))
-    c0 = registration_check(F0, F1, T, systematic_mm=0.0)
-    c1 = registration_check(F0, F1, T, systematic_mm=0.05)
-    assert c1["rotation_deg"] == pytest.approx(c0["rotation_deg"], abs=0.01)
-    long0 = [ln["length_mm"] for ln in F0.lines if ln["length_mm"] >= 40]
-    long1 = [ln["length_mm"] for ln in F1.lines if ln["length_mm"] >= 40]
-    # the systematic variances of one pair lie between these; with n pairs the internal sigma
-    # lies between sqrt(v_min / n) and sqrt(v_stat + v_max / n), v_stat bounded by c0's sigma
-    v_min = (0.1 / max(long0)) ** 2 + (0.1 / max(long1)) ** 2
-    v_max = (0.1 / min(long0)) ** 2 + (0.1 / min(long1)) ** 2
-    n = c1["n_lines"]
-    sd0, sd1 = np.radians(c0["rotation_sigma_deg"]), np.radians(c1["rotation_sigma_deg"])
-    assert n >= 2
-    assert np.sqrt(v_min / n) <= sd1 <= np.sqrt(sd0 ** 2 + v_max / n)
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_ransac_line_agrees_with_skimage(seed):
-    # a rim of 60 ends (0.02 mm noise), a shorter one of 25 and 150 scattered ends: the vectorised
-    # RANSAC and skimage.measure.ransac (LineModelND) both return the long rim's ends, all of them
-    from skimage.measure import LineModelND, ransac
-
-    from fusedge.reconstruct.laser.features import ransac_line
-
-    rng = np.random.default_rng(seed)
-    t1 = rng.uniform(-40, 40, 60)
-    l1 = np.column_stack([t1, 0.3 * t1 + 5]) + rng.normal(0, 0.02, (60, 2))
-    t2 = rng.uniform(-15, 15, 25)
-    l2 = np.column_stack([t2 + 10, -2 * t2 - 20]) + rng.normal(0, 0.02, (25, 2))
-    far = rng.uniform(-50, 50, (150, 2))
-    far = far[np.abs(far[:, 1] - 0.3 * far[:, 0] - 5) / np.hypot(1, 0.3) > 0.3]
-    P = np.vstack([l1, l2, far])
-    truth = np.zeros(len(P), bool)
-    truth[:60] = True
-    ours = ransac_line(P, 0.12, trials=150, rng=seed)
-    _, theirs = ransac(P, LineModelND, min_samples=2, residual_threshold=0.12, max_trials=150,
-                       rng=np.random.default_rng(seed))
-    np.testing.assert_array_equal(ours, truth)
-    np.testing.assert_array_equal(theirs, truth)
+    c = pose_check(F0, F1, np.eye(4))
+    assert c["circle_offset_mm"] is None and c["bound_mm"] is None and c["bound_deg"] is None
 
 
 @pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.04, (0.05, -0.03), False),

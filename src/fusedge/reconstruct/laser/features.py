@@ -12,9 +12,9 @@ a registration:
 * :func:`rim_features` -- circles (bores, round pockets: least-squares circle,
   ``skimage.measure.CircleModel``) and straight rims (RANSAC lines, :func:`ransac_line`, tested
   against ``skimage.measure.ransac``) fitted to the ends;
-* :func:`registration_check` -- the features of a registered view matched with view 0's: the
-  angle between matched straight rims and the offset between matched circle centres, with their
-  standard deviations from the fits: how far the data confirm the registration.
+* :func:`pose_check` -- the features of a registered view matched with view 0's: the planar
+  correction (rotation, translation) that every shared rim and pocket circle asks for, with its
+  standard deviation from the data: how far the data confirm the registration.
 
 All coordinates are xy mm of a platform frame (z = height); a feature is fitted in its own view's
 frame and compared after the view's transform.
@@ -223,89 +223,6 @@ def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
     ends = None if F.ends_xy_mm is None else F.ends_xy_mm @ R.T + t
     sd = None if F.stripe_dir_xy is None else R @ F.stripe_dir_xy
     return RimFeatures(circles, lines, F.n_ends, ends, sd)
-
-
-def registration_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
-                       max_angle_deg: float = 1.5, max_offset_mm: float = 1.0, min_overlap_mm: float = 15.0,
-                       min_line_mm: float = 40.0, max_centre_mm: float = 1.5, min_lines: int = 2,
-                       systematic_mm: float = 0.03) -> dict:
-    """What view 0's rim features say about the registration ``T_k`` of view k (into view 0's frame).
-
-    Rotation: the angle between the matched straight rims (within ``max_angle_deg`` and
-    ``max_offset_mm`` of each other, overlapping by ``min_overlap_mm``, both at least
-    ``min_line_mm`` long), weighted by each pair's direction variance: per line its fit's
-    ``rms^2 12 / (n L^2)`` plus a systematic ``(2 systematic_mm / L)^2`` -- the ends of one rim
-    share errors that do not average out over its ends (the stripe's width, blur, saturation,
-    the sub-pixel peak's bias all move the ends of a rim together, by different amounts along it);
-    its standard deviation the larger of that and the matches' scatter; at least
-    ``min_lines`` matches, else not verified. Translation: the offset between the matched circle
-    centres (within ``max_centre_mm``, radii within 1 mm) with the standard deviation of the two
-    centres (``rms / sqrt(n / 2)`` each), moved to ``centre_xy`` with the rotation's bound.
-
-    Returns
-    -------
-    dict
-        ``n_lines``, ``n_circles`` (matched); ``rotation_deg`` (view 0's rims minus view k's,
-        registered) and ``rotation_sigma_deg`` or None; ``circle_offset_mm`` (2,) and
-        ``circle_sigma_mm`` or None; ``bound_deg`` = |rotation| + 2 sigma and ``bound_mm`` = the
-        circle offset + 2 sigma + the rotation bound times the lever from the circle to
-        ``centre_xy`` (None when not verified).
-    """
-    G = _moved(Fk, T_k)
-    c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
-    angles, var = [], []
-    for a in F0.lines:
-        if a["length_mm"] < min_line_mm:
-            continue
-        na = np.array([-a["direction_xy"][1], a["direction_xy"][0]])
-        best = None
-        for b in G.lines:
-            if b["length_mm"] < min_line_mm:
-                continue
-            cosang = float(a["direction_xy"] @ b["direction_xy"])
-            bd = b["direction_xy"] if cosang > 0 else -b["direction_xy"]
-            ang = float(np.arctan2(na @ bd, a["direction_xy"] @ bd))  # a's direction minus b's, rad
-            ang = -ang
-            if abs(np.degrees(ang)) > max_angle_deg:
-                continue
-            ta = (a["ends_xy_mm"] - a["point_xy_mm"]) @ a["direction_xy"]
-            tb = (b["ends_xy_mm"] - a["point_xy_mm"]) @ a["direction_xy"]
-            if min(ta.max(), tb.max()) - max(ta.min(), tb.min()) < min_overlap_mm:
-                continue
-            if abs(float((b["point_xy_mm"] - a["point_xy_mm"]) @ na)) > max_offset_mm:
-                continue
-            v = 12.0 * (a["rms_mm"] ** 2 / (a["n"] * a["length_mm"] ** 2) + b["rms_mm"] ** 2 / (b["n"] * b["length_mm"] ** 2))
-            v += (2 * systematic_mm / a["length_mm"]) ** 2 + (2 * systematic_mm / b["length_mm"]) ** 2
-            if best is None or v < best[1]:
-                best = (ang, v)
-        if best is not None:
-            angles.append(best[0])
-            var.append(best[1])
-    out = {"n_lines": len(angles), "n_circles": 0, "rotation_deg": None, "rotation_sigma_deg": None,
-           "circle_offset_mm": None, "circle_sigma_mm": None, "bound_deg": None, "bound_mm": None}
-    if len(angles) >= min_lines:
-        w = 1.0 / np.asarray(var)
-        th = float(np.sum(w * np.asarray(angles)) / w.sum())
-        internal = float(np.sqrt(1.0 / w.sum()))
-        external = float(np.sqrt(np.sum(w * (np.asarray(angles) - th) ** 2) / ((len(angles) - 1) * w.sum())))
-        sd = max(internal, external)
-        out.update(rotation_deg=float(np.degrees(th)), rotation_sigma_deg=float(np.degrees(sd)),
-                   bound_deg=float(np.degrees(abs(th) + 2 * sd)))
-    best = None
-    for a in F0.circles:
-        for b in G.circles:
-            dd = float(np.linalg.norm(a["centre_xy_mm"] - b["centre_xy_mm"]))
-            if dd <= max_centre_mm and abs(a["radius_mm"] - b["radius_mm"]) <= 1.0 and (best is None or dd < best[0]):
-                best = (dd, a, b)
-    if best is not None:
-        _, a, b = best
-        out["n_circles"] = 1
-        sc = float(np.hypot(a["rms_mm"] / np.sqrt(a["n"] / 2), b["rms_mm"] / np.sqrt(b["n"] / 2)))
-        out.update(circle_offset_mm=a["centre_xy_mm"] - b["centre_xy_mm"], circle_sigma_mm=sc)
-        if out["bound_deg"] is not None:
-            lever = float(np.linalg.norm(c0 - a["centre_xy_mm"]))
-            out["bound_mm"] = float(best[0] + 2 * sc + np.radians(out["bound_deg"]) * lever)
-    return out
 
 
 def _end_sigma(F: RimFeatures, default: float = 0.1) -> float:

@@ -177,7 +177,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     max_rotation_error_deg, max_translation_error_mm : float
         The registration each view must be verified to (rotation; translation at the centre of view
         0's top face) by the rim features its stripes end on
-        (:func:`fusedge.reconstruct.laser.features.registration_check`): a view verified within both
+        (:func:`fusedge.reconstruct.laser.features.pose_check`): a view verified within both
         is ``ok``; one the features cannot confirm is ``doubtful`` (the result's ``verdict`` is then
         ``doubtful``, with the reasons in ``doubtful``); one the features show off by more than the
         tolerance (beyond two standard deviations) is refused: NothingFoundError. 0 turns the
