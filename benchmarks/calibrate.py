@@ -457,7 +457,7 @@ def report(res, a) -> str:
               f"{cfg['parts']} plates of `fusedge sim fringe` per head reconstructed with the true and the estimated "
               "FRINGE.json. Targets: plate-top depth rms within 1.3x of the true head's; 3-D distances between board "
               "corners within 10 um.", "",
-              "| head | exit | f err camera / projector | z (bootstrap) | rotation err deg | centre err um | gamma err "
+              "| head | exit | f err camera / projector | z (reported std) | rotation err deg | centre err um | gamma err "
               "| held-out corner distances est / true: rms, max um | warnings |", "|---|---|---|---|---|---|---|---|---|"]
         for r in fr["rows"]:
             if r.get("exit") != 0:
