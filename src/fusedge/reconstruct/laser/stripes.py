@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError
+from fusedge.reconstruct.laser.stripe_ends import segment_ends
 
 METHODS = ("gaussian", "centroid", "skeleton")
 
@@ -176,7 +177,9 @@ def extract_stripe(
     # few rows only; the upper median of an even count), and the noise from their median absolute
     # deviation (over every 8th column: one number for the frame).
     sub = gt[:, :: max(1, h // 64)]
-    bg = np.partition(sub, sub.shape[1] // 2, axis=1)[:, sub.shape[1] // 2].astype(np.float32)
+    # (8/16-bit values partitioned as int32: the same values, NumPy's SIMD partition, ~2x faster)
+    bg = np.partition(sub.astype(np.int32) if integer else sub, sub.shape[1] // 2,
+                      axis=1)[:, sub.shape[1] // 2].astype(np.float32)
     cols = np.arange(w)
     # the peak of I - bg (bg is one number per column: for integer frames the peak of I)
     r0 = np.argmax(gt if integer else gt - bg[:, None], axis=1)
@@ -194,7 +197,10 @@ def extract_stripe(
     t32 = np.float32(thr)
     if integer:  # an integer I exceeds bg + t32 (exact in float64) iff I >= floor(bg + t32) + 1
         lim = np.floor(bg.astype(np.float64) + float(t32)) + 1.0
-        above = gt >= np.clip(lim, 0, np.iinfo(gt.dtype).max + 1).astype(np.int32)[:, None]
+        top = np.iinfo(gt.dtype).max  # (compared in the frame's own type; no sample reaches top + 1)
+        above = gt >= np.clip(lim, 0, top).astype(gt.dtype)[:, None]
+        if lim.max(initial=0.0) > top:
+            above[lim > top] = False
     else:
         above = (gt - bg[:, None]) > t32
     ac, ar = np.divmod(np.flatnonzero(above), h)  # (flatnonzero: ~10 x faster than a 2-D nonzero)
@@ -308,8 +314,9 @@ def extract_stripe(
         amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
-        keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
-                                        gt, bg)
+        keep, _ = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
+                                     gt, bg)
+        ends = segment_ends(gt, bg, keep, centre, saturation=sat)  # where the brightness falls to half
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
                   end_uv_px=ends, ambiguous_uv_px=amb_uv)
@@ -320,23 +327,25 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
                        look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
     return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
-    keep0, keep = keep, keep.copy()  # keep0: before the trimming
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(idx)]
+    starts = np.r_[0, np.flatnonzero(brk) + 1].tolist()
+    stops = starts[1:] + [len(idx)]
     w, h = gt.shape  # the transposed frame (W, H) and its background per column
+    # the per-column loop on Python lists (the same float64 values, without NumPy's scalar overhead)
+    keep0, kp = keep.tolist(), keep.tolist()  # keep0: before the trimming
+    pk, ce, idx = peak.tolist(), centre.tolist(), idx.tolist()
     out = []
     for a, b in zip(starts, stops):
         seg = idx[a:b]
         if len(seg) < 2 * look_px:
             continue
         for order, out_dir in ((seg, -1), (seg[::-1], 1)):
-            ref = _median(peak[order[look_px:2 * look_px]])
+            ref = _median([pk[c] for c in order[look_px:2 * look_px]])
             last = None
             for c in order[:look_px]:
-                if peak[c] < ratio * ref:
-                    keep[c] = False
+                if pk[c] < ratio * ref:
+                    kp[c] = False
                 else:
                     last = c
                     break
@@ -347,19 +356,20 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
             nxt = last + out_dir
             if nxt < 0 or nxt >= w:
                 continue
-            if keep0[nxt] and seg.min() <= nxt <= seg.max():
-                p_out = float(peak[nxt])
+            if keep0[nxt] and seg[0] <= nxt <= seg[-1]:
+                p_out = pk[nxt]
             else:
-                r = int(round(centre[last]))
+                r = int(round(ce[last]))
                 p_out = float(gt[nxt, max(0, r - 1):min(h, r + 2)].max().astype(np.float32) - bg[nxt]) \
                     if 0 <= r < h else 0.0
-            p_in, level = float(peak[last]), ratio * ref
+            p_in, level = pk[last], ratio * ref
             if not (np.isfinite(p_out) and p_out < level <= p_in):
                 continue  # not a blurred end (bright beyond it): no sub-pixel end
             frac = (p_in - level) / (p_in - p_out)
             prev = last - out_dir  # one column inward, for the segment's local slope
-            slope = (centre[last] - centre[prev]) * out_dir if keep[prev] else 0.0
-            out.append((last + out_dir * frac, centre[last] + slope * frac))
+            slope = (ce[last] - ce[prev]) * out_dir if kp[prev] else 0.0
+            out.append((last + out_dir * frac, ce[last] + slope * frac))
+    keep = np.array(kp, dtype=bool)
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
 
@@ -374,9 +384,9 @@ def _median_of(a: np.ndarray) -> float:
     return float(np.mean(part[k - 1:k + 1]))
 
 
-def _median(a: np.ndarray) -> float:
-    """``np.median`` of a few values without its per-call overhead."""
-    v = sorted(a.tolist())
+def _median(a) -> float:
+    """``np.median`` of a few values (an array or a list) without its per-call overhead."""
+    v = sorted(a.tolist() if isinstance(a, np.ndarray) else a)
     n = len(v)
     return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
@@ -405,9 +415,11 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
         L = np.where(use, np.log(np.maximum(win, 1e-12)), 0.0)
     wgt = np.where(use, win * win, 0.0)
     r = offs[:, None].astype(np.float64)
-    # Normal equations, 3x3 per column (symmetric, Hankel), solved by Cramer's rule elementwise.
-    S = [np.sum(wgt * r**p, axis=0) for p in range(5)]
-    T = [np.sum(wgt * L * r**p, axis=0) for p in range(3)]
+    # Normal equations, 3x3 per column (symmetric, Hankel), solved by Cramer's rule elementwise
+    # (the sums of wgt r^p and wgt L r^p; r^0 = 1 multiplies nothing).
+    wL = wgt * L
+    S = [np.sum(wgt, axis=0)] + [np.sum(wgt * r**p, axis=0) for p in range(1, 5)]
+    T = [np.sum(wL, axis=0)] + [np.sum(wL * r**p, axis=0) for p in range(1, 3)]
     S0, S1, S2, S3, S4 = S
     # cofactors of [[S0, S1, S2], [S1, S2, S3], [S2, S3, S4]]
     c00, c01, c02 = S2 * S4 - S3 * S3, S2 * S3 - S1 * S4, S1 * S3 - S2 * S2
