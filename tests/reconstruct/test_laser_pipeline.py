@@ -383,3 +383,29 @@ def test_a_height_map_that_does_not_follow_the_cloud_is_refused(tmp_path, monkey
     with pytest.raises(NothingFoundError, match=r"the height map does not follow the cloud \(median \|height - map\| 3\d\.\d+ mm"):
         reconstruct_laser(tmp_path / "s", tmp_path / "s" / "laser.json", tmp_path / "o", workers=2)
     assert not (tmp_path / "o").exists()
+
+
+def test_mesh_files_match_trimesh(tmp_path, rng):
+    """mesh.ply / mesh.stl are written with NumPy; trimesh (the oracle) reads back the same
+    vertices, faces and face normals, and trimesh's own PLY export of the mesh has the same body."""
+    import trimesh
+
+    from fusedge.reconstruct.laser.integration import HeightMap, mesh_from_height_map
+
+    H = rng.uniform(0.0, 5.0, size=(7, 9))
+    H[2, 3] = H[5, 0] = np.nan  # cells without a height: their quads give no face
+    m = mesh_from_height_map(HeightMap(H, np.array([10.0, 20.0]), 0.5))
+    assert len(m.vertices) == 61 and len(m.faces) == 2 * (6 * 8 - 4 - 2)  # an inner cell: 4 quads, an edge cell: 2
+    oracle = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False)
+    for ext in ("ply", "stl"):
+        m.export(tmp_path / f"m.{ext}", file_type=ext)
+        back = trimesh.load(tmp_path / f"m.{ext}", process=False)
+        np.testing.assert_allclose(back.vertices[back.faces], m.vertices[m.faces], rtol=0, atol=1e-5)  # float32
+    np.testing.assert_allclose(m.face_normals(), oracle.face_normals, atol=1e-12)
+    stl = trimesh.load(tmp_path / "m.stl", process=False)
+    np.testing.assert_allclose(stl.face_normals, oracle.face_normals, atol=1e-6)
+    ours = (tmp_path / "m.ply").read_bytes()
+    theirs = oracle.export(file_type="ply")
+    assert ours.split(b"end_header\n", 1)[1] == theirs.split(b"end_header\n", 1)[1]
+    with pytest.raises(ValueError, match="ply or stl"):
+        m.export(tmp_path / "m.obj", file_type="obj")

@@ -291,11 +291,55 @@ def point_residuals(points_mm, hm: HeightMap) -> np.ndarray:
     return P[:, 2] - h
 
 
-def mesh_from_height_map(hm: HeightMap):
-    """Triangle mesh (``trimesh.Trimesh``) of the height map: two triangles per grid quad whose four
-    corners all have a height."""
-    import trimesh
+@dataclass(frozen=True)
+class HeightMesh:
+    """Triangle mesh of a height map (:func:`mesh_from_height_map`).
 
+    Attributes
+    ----------
+    vertices : ndarray (V, 3) float64
+        The cell centres with a height, mm.
+    faces : ndarray (F, 3) int64
+        Vertex indices (each grid quad split into two triangles).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) unit normals (zero for a degenerate face)."""
+        v = self.vertices[self.faces]
+        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+    def export(self, path, file_type: str) -> None:
+        """Write ``path`` as binary little-endian PLY (float32 x y z, uchar/int face lists) or binary
+        STL (float32), the layouts trimesh writes, with NumPy (no trimesh import on the path)."""
+        v32 = self.vertices.astype("<f4")
+        if file_type == "ply":
+            head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v32)}\nproperty float x\n"
+                    f"property float y\nproperty float z\nelement face {len(self.faces)}\n"
+                    "property list uchar int vertex_indices\nend_header\n").encode("ascii")
+            f = np.zeros(len(self.faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+            f["n"], f["v"] = 3, self.faces
+            body = [v32.tobytes(), f.tobytes()]
+        elif file_type == "stl":
+            head = bytes(80) + np.uint32(len(self.faces)).astype("<u4").tobytes()
+            t = np.zeros(len(self.faces), dtype=[("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
+            t["n"], t["v"] = self.face_normals(), self.vertices[self.faces]
+            body = [t.tobytes()]
+        else:
+            raise ValueError(f"unknown mesh file type {file_type!r}: ply or stl")
+        with open(path, "wb") as fh:
+            fh.write(head)
+            for part in body:
+                fh.write(part)
+
+
+def mesh_from_height_map(hm: HeightMap) -> HeightMesh:
+    """Triangle mesh of the height map: two triangles per grid quad whose four corners all have a
+    height (:class:`HeightMesh`; its ``export`` writes PLY and STL)."""
     H = hm.height_mm
     h, w = H.shape
     gx, gy = hm.cell_centres_mm()
@@ -309,7 +353,7 @@ def mesh_from_height_map(hm: HeightMap):
     f1 = np.column_stack([a[quad], b[quad], d[quad]])
     f2 = np.column_stack([a[quad], d[quad], c[quad]])
     faces = np.vstack([f1, f2])
-    return trimesh.Trimesh(vertices=verts, faces=faces, process=False)
+    return HeightMesh(verts, faces)
 
 
 def log_edge_map(hm: HeightMap, *, sigma_mm: float = 1.0, min_step_mm: float = 1.0) -> np.ndarray:
