@@ -62,8 +62,21 @@ def hough_baseline(image: np.ndarray, mm_per_px: float, cfg: MeasureConfig):
                             minRadius=rmin, maxRadius=rmax)
 
 
-def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True) -> dict:
-    """Interleaved timings of one scene (ms): measurement wall/CPU, baseline, profile, overlay."""
+def load_code_baseline(src: Path):
+    """Another fusedge source tree's ``(measure_part, camera_from_dict)``, importable next to this one
+    (the package copied as ``fusedge_baseline``, as benchmarks/fuse.py does for its baseline)."""
+    from fuse import load_baseline  # benchmarks/fuse.py
+
+    load_baseline(src, Path(tempfile.mkdtemp()))
+    from fusedge_baseline.io.calibration import camera_from_dict as base_camera
+    from fusedge_baseline.measure.pipeline import measure_part as base_measure
+
+    return base_measure, base_camera
+
+
+def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, code_baseline=None) -> dict:
+    """Interleaved timings of one scene (ms): measurement wall/CPU, baseline, profile, overlay; with
+    ``code_baseline`` (:func:`load_code_baseline`) also that code's measurement, alternating with this one."""
     from fusedge.io import write_image
     from fusedge.report.overlay import draw_overlay
 
@@ -73,9 +86,15 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True) 
     measure_part(image, s.cloud_mm, cam)  # warm caches and lazy imports
     if baseline:
         hough_baseline(image, s.truth["mm_per_px"], cfg)
-    out = {"wall": [], "cpu": [], "hough": [], "profile": [], "stages": [], "draw": [], "png": []}
+    out = {"wall": [], "cpu": [], "hough": [], "profile": [], "stages": [], "draw": [], "png": [],
+           "base_wall": [], "base_cpu": [], "base_stages": []}
+    if code_baseline is not None:
+        base_measure, base_cam = code_baseline[0], code_baseline[1](s.calib)
+        base_measure(image, s.cloud_mm, base_cam)
     m = None
-    for _ in range(repeats):
+    for i in range(repeats):
+        if code_baseline is not None and i % 2 == 0:  # before this code on even runs, after it on odd ones
+            out = _time_base(out, base_measure, image, s.cloud_mm, base_cam)
         if baseline:
             t0 = time.perf_counter()
             hough_baseline(image, s.truth["mm_per_px"], cfg)
@@ -86,6 +105,8 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True) 
         out["cpu"].append(1e3 * (time.process_time() - c0))
         out["profile"].append(m.profile_ms)
         out["stages"].append({k: m.timing_ms.get(k, 0.0) for k in STAGES})
+        if code_baseline is not None and i % 2 == 1:
+            out = _time_base(out, base_measure, image, s.cloud_mm, base_cam)
     if overlay:
         with tempfile.TemporaryDirectory() as tmp:
             for _ in range(max(1, repeats // 2)):
@@ -97,6 +118,15 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True) 
                 out["png"].append(1e3 * (time.perf_counter() - t1))
     out["score"] = score(s, m)
     out["n_points"] = len(s.cloud_mm)
+    return out
+
+
+def _time_base(out: dict, base_measure, image, cloud, cam) -> dict:
+    t0, c0 = time.perf_counter(), time.process_time()
+    mb = base_measure(image, cloud, cam)
+    out["base_wall"].append(1e3 * (time.perf_counter() - t0))
+    out["base_cpu"].append(1e3 * (time.process_time() - c0))
+    out["base_stages"].append({k: mb.timing_ms.get(k, 0.0) for k in STAGES})
     return out
 
 
@@ -177,6 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--smoke", action="store_true", help="one 800 x 600 scene, one run: print the profile, write nothing")
     ap.add_argument("--out", type=Path, default=RESULTS / "measure_speed.md")
+    ap.add_argument("--baseline-src", type=Path, default=None,
+                    help="another fusedge source tree (e.g. ../main/src) timed against this one in the same process")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     if a.smoke:
@@ -191,10 +223,11 @@ def main(argv=None) -> int:
              f"{datetime.date.today().isoformat()}; {machine_line()}; OpenCV {cv2.__version__}, "
              f"{cv2.getNumThreads()} threads.", ""]
     groups = ("table", "void", "back-lit")
+    code_base = None if a.baseline_src is None else load_code_baseline(a.baseline_src.resolve())
     runs = []
     for i in range(a.scenes):
         seed, kw = scene_setup(groups[i % 3], i // 3)
-        r = time_scene(sim_scene(seed, kw), a.repeats)
+        r = time_scene(sim_scene(seed, kw), a.repeats, code_baseline=code_base)
         r.update(seed=seed, kw=kw)
         runs.append(r)
         print(f"seed {seed} {kw}: {r['n_points']} points, {med(r['wall']):.0f} ms, Hough {med(r['hough']):.0f} ms, "
@@ -226,8 +259,29 @@ def main(argv=None) -> int:
               f"+ PNG {med([med(r['png']) for r in runs]):.0f}) | {'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
               f"| silently wrong (verdict ok, error > {1e3 * WRONG_MM:.0f} um) = 0 | {wrong} | "
               f"{'yes' if wrong == 0 else 'no'} |",
-              "", "## Profile per stage and step (median and max over the scenes of each scene's median)", ""]
+              ""]
+    # HoughCircles' own time depends on the texture (clutter votes): the ratio per texture.
+    lines += ["By texture (medians over its scenes; the baseline's time grows with the clutter it votes for, "
+              "the measurement's much less):", "",
+              "| texture | scenes | measure ms | HoughCircles ALT ms | ratio |", "|---|---:|---:|---:|---:|"]
+    for tex in dict.fromkeys(r["kw"]["texture"] for r in runs):
+        rs = [r for r in runs if r["kw"]["texture"] == tex]
+        mw, mh = med([med(r["wall"]) for r in rs]), med([med(r["hough"]) for r in rs])
+        lines.append(f"| {tex} | {len(rs)} | {mw:.0f} | {mh:.0f} | {mw / mh:.2f} |")
+    lines += ["", "## Profile per stage and step (median and max over the scenes of each scene's median)", ""]
     lines += profile_lines(runs)
+    if code_base is not None:
+        lines += ["", f"## Against the code in `{a.baseline_src}`, same scenes, same process", "",
+                  "Runs alternate (that code before this one on even runs, after it on odd ones); medians over "
+                  "the scenes of each scene's median; ratio = this code / that code.", "",
+                  "| what | this code ms | that code ms | ratio |", "|---|---:|---:|---:|"]
+        for name, k_new, k_base in (("wall", "wall", "base_wall"), ("CPU", "cpu", "base_cpu")):
+            n_, b_ = med([med(r[k_new]) for r in runs]), med([med(r[k_base]) for r in runs])
+            lines.append(f"| measure_part {name} | {n_:.0f} | {b_:.0f} | {n_ / b_:.2f} |")
+        for k in STAGES:
+            n_ = med([med([st[k] for st in r["stages"]]) for r in runs])
+            b_ = med([med([st[k] for st in r["base_stages"]]) for r in runs])
+            lines.append(f"| {k} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |")
     if not a.no_scaling:
         scaling(lines, max(2, a.repeats - 2), a.out.with_suffix(".png"))
     lines += ["", f"benchmark wall time {time.perf_counter() - t_start:.0f} s"]

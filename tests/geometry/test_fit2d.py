@@ -44,3 +44,20 @@ def test_line_fit(rng):
     Q = P[30:] - P[30:].mean(0)
     axis = np.linalg.svd(Q, full_matrices=False)[2][0]
     assert abs(abs(axis @ f.direction) - 1) < 1e-9
+
+
+def test_principal_direction_matches_eigh():
+    """The closed-form TLS direction against numpy.linalg.eigh (the oracle), up to sign."""
+    from fusedge.geometry.fit2d import _principal_direction
+
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        A = rng.normal(size=(2, 2)) * rng.choice([1e-6, 1.0, 1e3])
+        S = A @ A.T
+        S[0, 1] = S[1, 0] = S[0, 1] * rng.choice([0.0, 1.0])  # diagonal matrices included
+        w, v = np.linalg.eigh(S)
+        if w[1] - w[0] < 1e-9 * max(abs(w[1]), 1e-300):
+            continue  # a repeated eigenvalue: any direction
+        d = _principal_direction(S[0, 0], S[0, 1], S[1, 1])
+        assert abs(np.linalg.norm(d) - 1) < 1e-12
+        assert abs(abs(d @ v[:, 1]) - 1) < 1e-9

@@ -78,7 +78,7 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     pad = int(np.ceil(3 * sigma_px)) + 3
     px0, py0, px1, py1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, W), min(y1 + pad, H)
     gx, gy = gradients(image[py0:py1, px0:px1], sigma_px=sigma_px)
-    mag = np.hypot(gx, gy)
+    mag = cv2.magnitude(gx, gy)  # (np.hypot on float32 costs ~20x more)
     roi = np.zeros(mag.shape, bool)
     sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
     sub[...] = True if mask is None else mask.astype(bool)
@@ -90,8 +90,11 @@ def _subpixel_points(xs, ys, gx, gy, mag):
     h, w = mag.shape
     inside = (xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1)
     xs, ys = xs[inside], ys[inside]
-    m0 = mag[ys, xs].astype(np.float64)
-    n = np.column_stack([gx[ys, xs], gy[ys, xs]]).astype(np.float64)
+    # Gathers by flat index (a fancy (rows, cols) index costs several times more).
+    flat = ys * w + xs
+    magf = mag.ravel()
+    m0 = magf.take(flat).astype(np.float64)
+    n = np.column_stack([gx.ravel().take(flat), gy.ravel().take(flat)]).astype(np.float64)
     n /= np.maximum(m0, 1e-12)[:, None]
     uv = np.full((len(xs), 2), np.nan)
     peak = m0.copy()
@@ -106,9 +109,10 @@ def _subpixel_points(xs, ys, gx, gy, mag):
         x, y, ax = xs[todo], ys[todo], along_x[todo]
         if attempt:
             ax = ~ax  # the points the first axis could not place: the other axis
-        sx, sy = ax.astype(np.intp), (~ax).astype(np.intp)
-        mm = mag[y - sy, x - sx].astype(np.float64)
-        mp = mag[y + sy, x + sx].astype(np.float64)
+        step = np.where(ax, 1, w)  # the flat offset of the axis neighbour
+        f = flat[todo]
+        mm = magf.take(f - step).astype(np.float64)
+        mp = magf.take(f + step).astype(np.float64)
         c = m0[todo]
         ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
         # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
@@ -177,7 +181,7 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         dy = (gy * scale).astype(np.int16)
         edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
         edges[~roi] = 0
-        ys, xs = np.nonzero(edges)
+        ys, xs = np.divmod(np.flatnonzero(edges), edges.shape[1])  # (np.nonzero of a 2-D array is slower)
         if len(xs):
             uv, n, peak, rows, cols = _subpixel_points(xs, ys, gx, gy, mag)
             out.append((uv + np.array([px0, py0], float), n, peak, rows + py0, cols + px0))

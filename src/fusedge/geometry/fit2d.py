@@ -7,6 +7,7 @@ Tukey's biweight and a MAD scale.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -162,14 +163,17 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
 
 
 def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:
-    """Unit eigenvector of the largest eigenvalue of [[sxx, sxy], [sxy, syy]] (the TLS direction)."""
-    _, v = np.linalg.eigh(np.array([[sxx, sxy], [sxy, syy]]))
-    return v[:, 1]
+    """Unit eigenvector of the largest eigenvalue of [[sxx, sxy], [sxy, syy]] (the TLS direction),
+    in closed form: at angle atan2(2 sxy, sxx - syy) / 2 (a numpy.linalg call costs more than the
+    rest of an IRLS iteration; tested against numpy.linalg.eigh)."""
+    th = 0.5 * math.atan2(2.0 * float(sxy), float(sxx) - float(syy))
+    return np.array([math.cos(th), math.sin(th)])
 
 
 def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
-             max_iterations: int = 30) -> LineFit:
-    """Total-least-squares line, optionally robust (Tukey IRLS)."""
+             max_iterations: int = 30, tol: float = 1e-5) -> LineFit:
+    """Total-least-squares line, optionally robust (Tukey IRLS, until no weight changes by more than
+    ``tol`` of itself, plus 1e-10)."""
     P = np.asarray(points, float)
     if len(P) < 2:
         raise EstimationError(f"line fit needs >= 2 points, got {len(P)}")
@@ -197,7 +201,7 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         act = w > 0
         s = max(1.4826 * _median(np.abs(res[act])), scale_floor, 1e-12)
         w_new = _tukey(res, tukey_c * s)
-        if np.all(np.abs(w_new - w) <= 1e-10 + 1e-5 * np.abs(w)):  # np.allclose(w_new, w, atol=1e-10)
+        if np.all(np.abs(w_new - w) <= 1e-10 + tol * np.abs(w)):  # np.allclose(w_new, w, rtol=tol, atol=1e-10)
             break
         w = w_new
     inl = w > 0 if robust else np.ones(len(P), bool)

@@ -555,11 +555,13 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             o0 = paired
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
-    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale)
-    for _ in range(2):
+    # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
+    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale, tol=1e-3)
+    for k in range(2):
         r = (ab - fit.point) @ fit.normal
         sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale)
+        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale,
+                       tol=1e-3 if k == 0 else 1e-5)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     # The side face as the camera pose predicts it, at the middle of the measured edge.
