@@ -5,6 +5,8 @@ the same run: a bare interpreter (``python -c pass``) and ``python -c "import nu
 any measuring command must import). The table gives the median wall time of each, the ratio of each
 command to the interpreter baseline, and the import time of the measuring path alone (``-X importtime``
 of the measure job). The machine line gives the load: on a shared machine the absolute times scale with it.
+The package's bytecode is compiled first, as ``pip install`` does: with PYTHONDONTWRITEBYTECODE set (this
+workplace sets it) a source checkout would otherwise recompile every fusedge module on every start.
 
     .venv/bin/python benchmarks/cold_start.py [--repeats 7] [--out benchmarks/results/cold_start.md]
 """
@@ -54,6 +56,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "cold_start.md")
     args = ap.parse_args(argv)
 
+    import os
+
+    import fusedge
+
+    subprocess.run([PY, "-m", "compileall", "-q", str(Path(fusedge.__file__).parent)], stdout=subprocess.DEVNULL,
+                   check=True)
     with tempfile.TemporaryDirectory() as tmp:
         scenes = {}
         for name, size in (("800 x 600", (800, 600)), ("1600 x 1200", (1600, 1200))):
@@ -101,6 +109,16 @@ def main(argv=None) -> int:
               "Inside `fusedge measure` (the job's own `timing_ms`, one in-process run, ms): "
               + "; ".join(f"{name}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()) for name, t in in_process.items())
               + ".", ""]
+    # Where the end-to-end time goes (1600 x 1200): numpy + cv2, the job's own stages and overlay, the rest
+    # (the interpreter, the CLI and stage imports, reading the files' headers, the exports, result.json, exit).
+    big = "1600 x 1200"
+    e2e = statistics.median(times[f"fusedge measure, {big}"])
+    npcv = statistics.median(times["python -c 'import numpy, cv2' (baseline)"])
+    job = in_process[big]["total"] / 1e3 + in_process[big].get("overlay", 0.0) / 1e3
+    lines += [f"Budget of `fusedge measure`, {big} (s): end to end {e2e:.3f} = import numpy, cv2 {npcv:.3f} + the "
+              f"job's load, stages and overlay {job:.3f} (one in-process run) + the rest {e2e - npcv - job:.3f} "
+              "(the other imports, the exports, result.json, exit). Bytecode compiled first"
+              f"{' (PYTHONDONTWRITEBYTECODE is set here)' if os.environ.get('PYTHONDONTWRITEBYTECODE') else ''}.", ""]
     text = "\n".join(lines)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
