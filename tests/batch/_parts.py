@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,20 @@ SIZE = (320, 240)
 NOMINAL_MM = 2.0
 TOL_MM = 0.02
 GEOMETRY = dict(texture="plain", image_size=SIZE, mm_per_px=0.02)
+
+
+@contextmanager
+def thread_client():
+    """A client of an in-process Dask cluster (one worker thread): fast to start."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
 
 
 def _scene(diameter_mm: float, noise_seed: int):

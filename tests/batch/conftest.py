@@ -11,6 +11,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import _parts  # noqa: E402
 from _parts import make_parts  # noqa: E402
 
 
@@ -60,10 +61,5 @@ def reference_run(_shared):
 @pytest.fixture
 def thread_client():
     """An in-process Dask cluster (one worker thread): fast to start."""
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
-    client = Client(cluster)
-    yield client
-    client.close()
-    cluster.close()
+    with _parts.thread_client() as client:
+        yield client

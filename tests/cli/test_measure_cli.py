@@ -20,11 +20,15 @@ def scene_dir(tmp_path_factory, plate):
     return d, files, s
 
 
+def _measure(cli, f, out, *options):
+    """``fusedge measure`` on the scene's files into ``out``: (exit code, stdout, stderr)."""
+    return cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", out, *options)
+
+
 def test_measure_writes_result_and_overlay(cli, scene_dir, tmp_path):
     d, f, s = scene_dir
     out = tmp_path / "out"
-    code, stdout, err = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"],
-                            "--out", out, "--json")
+    code, stdout, err = _measure(cli, f, out, "--json")
     assert code == 0, err
     r = json.loads(stdout)
     assert r == json.loads((out / "result.json").read_text())
@@ -38,12 +42,11 @@ def test_measure_writes_result_and_overlay(cli, scene_dir, tmp_path):
     # The measured diameter against the simulator's truth (2 um: the issue's median target).
     assert abs(h["diameter_mm"] - s.truth["holes"][0]["diameter_mm"]) < 0.002
     assert abs(r["critical_dimensions"][0]["distance_mm"] - s.truth["critical_dimensions"][0]["distance_mm"]) < 0.004
-    code, text, _ = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", out)
+    code, text, _ = _measure(cli, f, out)
     assert code == 0 and "H0  D =" in text and "CD0" in text
     # --no-overlay: the same measurement, no overlay.png, and the summary does not claim one.
     out2 = tmp_path / "out2"
-    code, text, _ = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"], "--out", out2,
-                        "--no-overlay")
+    code, text, _ = _measure(cli, f, out2, "--no-overlay")
     r2 = json.loads((out2 / "result.json").read_text())
     assert code == 0 and not (out2 / "overlay.png").exists() and "overlay.png" not in text
     assert r2["holes"][0]["diameter_mm"] == r["holes"][0]["diameter_mm"] and "overlay" not in r2["timing_ms"]
@@ -53,8 +56,7 @@ def test_measure_summary_lists_every_file_written(cli, scene_dir, tmp_path):
     """The summary's "wrote" line names every file the run wrote into --out (report.html included)."""
     d, f, s = scene_dir
     out = tmp_path / "out"
-    code, stdout, err = cli("measure", "--image", f["image"], "--cloud", f["cloud"], "--calib", f["calib"],
-                            "--out", out, "--report")
+    code, stdout, err = _measure(cli, f, out, "--report")
     assert code == 0, err
     wrote = [ln for ln in stdout.splitlines() if ln.startswith("wrote ")]
     assert len(wrote) == 1, stdout

@@ -14,7 +14,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "batch"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _parts import make_parts  # noqa: E402
+from _parts import make_parts, thread_client  # noqa: E402
 from battery import file_size_limit  # noqa: E402
 
 #: Above an error record (~1.4 kB), the tables and the batch report (~41 kB); below a part's
@@ -24,13 +24,8 @@ LIMIT = 60_000
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
-    c = Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
+    with thread_client() as c:  # one cluster for the module (the batch tests' own starts one per test)
+        yield c
 
 
 @pytest.fixture(scope="module")
