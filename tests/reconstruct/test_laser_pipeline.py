@@ -391,6 +391,7 @@ def test_mesh_files_match_trimesh(tmp_path, rng):
     vertices, faces and face normals, and trimesh's own PLY export of the mesh has the same body."""
     import trimesh
 
+    from fusedge.io.mesh import face_normals, write_mesh
     from fusedge.reconstruct.laser.integration import HeightMap, mesh_from_height_map
 
     H = rng.uniform(0.0, 5.0, size=(7, 9))
@@ -399,14 +400,14 @@ def test_mesh_files_match_trimesh(tmp_path, rng):
     assert len(m.vertices) == 61 and len(m.faces) == 2 * (6 * 8 - 4 - 2)  # an inner cell: 4 quads, an edge cell: 2
     oracle = trimesh.Trimesh(vertices=m.vertices, faces=m.faces, process=False)
     for ext in ("ply", "stl"):
-        m.export(tmp_path / f"m.{ext}", file_type=ext)
+        write_mesh(tmp_path / f"m.{ext}", m.vertices, m.faces)
         back = trimesh.load(tmp_path / f"m.{ext}", process=False)
         np.testing.assert_allclose(back.vertices[back.faces], m.vertices[m.faces], rtol=0, atol=1e-5)  # float32
-    np.testing.assert_allclose(m.face_normals(), oracle.face_normals, atol=1e-12)
+    np.testing.assert_allclose(face_normals(m.vertices, m.faces), oracle.face_normals, atol=1e-12)
     stl = trimesh.load(tmp_path / "m.stl", process=False)
     np.testing.assert_allclose(stl.face_normals, oracle.face_normals, atol=1e-6)
     ours = (tmp_path / "m.ply").read_bytes()
     theirs = oracle.export(file_type="ply")
     assert ours.split(b"end_header\n", 1)[1] == theirs.split(b"end_header\n", 1)[1]
     with pytest.raises(ValueError, match="ply or stl"):
-        m.export(tmp_path / "m.obj", file_type="obj")
+        write_mesh(tmp_path / "m.obj", m.vertices, m.faces)

@@ -30,6 +30,7 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     import tifffile
 
     from fusedge.io import atomic_path, write_cloud_ply, write_image, write_json_atomic
+    from fusedge.io.mesh import write_mesh
     from fusedge.reconstruct.laser.integration import mesh_from_height_map
 
     out = Path(out_dir)
@@ -45,9 +46,8 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     with atomic_path(files["height"]) as tmp:
         tifffile.imwrite(tmp, rec.height_map.height_mm.astype(np.float32))
     mesh = mesh_from_height_map(rec.height_map)
-    for key, ext in (("mesh_ply", "ply"), ("mesh_stl", "stl")):
-        with atomic_path(files[key]) as tmp:
-            mesh.export(str(tmp), file_type=ext)
+    for key in ("mesh_ply", "mesh_stl"):
+        write_mesh(files[key], mesh.vertices, mesh.faces)
     write_image(files["edges"], (rec.edges * 255).astype(np.uint8))
     result["mesh"] = {"files": ["mesh.ply", "mesh.stl"], "n_vertices": int(len(mesh.vertices)),
                       "n_faces": int(len(mesh.faces))}

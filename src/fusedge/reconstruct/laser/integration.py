@@ -306,40 +306,10 @@ class HeightMesh:
     vertices: np.ndarray
     faces: np.ndarray
 
-    def face_normals(self) -> np.ndarray:
-        """(F, 3) unit normals (zero for a degenerate face)."""
-        v = self.vertices[self.faces]
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
-    def export(self, path, file_type: str) -> None:
-        """Write ``path`` as binary little-endian PLY (float32 x y z, uchar/int face lists) or binary
-        STL (float32), the layouts trimesh writes, with NumPy (no trimesh import on the path)."""
-        v32 = self.vertices.astype("<f4")
-        if file_type == "ply":
-            head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v32)}\nproperty float x\n"
-                    f"property float y\nproperty float z\nelement face {len(self.faces)}\n"
-                    "property list uchar int vertex_indices\nend_header\n").encode("ascii")
-            f = np.zeros(len(self.faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
-            f["n"], f["v"] = 3, self.faces
-            body = [v32.tobytes(), f.tobytes()]
-        elif file_type == "stl":
-            head = bytes(80) + np.uint32(len(self.faces)).astype("<u4").tobytes()
-            t = np.zeros(len(self.faces), dtype=[("n", "<f4", (3,)), ("v", "<f4", (3, 3)), ("a", "<u2")])
-            t["n"], t["v"] = self.face_normals(), self.vertices[self.faces]
-            body = [t.tobytes()]
-        else:
-            raise ValueError(f"unknown mesh file type {file_type!r}: ply or stl")
-        with open(path, "wb") as fh:
-            fh.write(head)
-            for part in body:
-                fh.write(part)
-
 
 def mesh_from_height_map(hm: HeightMap) -> HeightMesh:
     """Triangle mesh of the height map: two triangles per grid quad whose four corners all have a
-    height (:class:`HeightMesh`; its ``export`` writes PLY and STL)."""
+    height (:class:`HeightMesh`; :func:`fusedge.io.mesh.write_mesh` writes it as PLY or STL)."""
     H = hm.height_mm
     h, w = H.shape
     gx, gy = hm.cell_centres_mm()
