@@ -52,6 +52,20 @@ def test_void_background_holes_without_floor_and_boundary_at_no_data(seed, textu
     assert m.cloud["plate_thickness_mm"] == pytest.approx(g.thickness_mm, rel=0.1)
 
 
+@pytest.mark.parametrize("seed", [403, 410])
+def test_void_plate_thickness_from_the_wall_rims_within_2_percent(seed):
+    """Nothing behind the part, the side face visible (3.3 px and 7.6 px strips): every hole's wall far
+    rim gives the plate thickness within 2 % of the simulator's (the coverage search alone, 3 % steps
+    and a 1 px band, read 4-6 % low on these plates), and so does the plate's (their median)."""
+    s, m = measured(seed, "plain", "void", False, "visible")
+    T = s.truth["params"]["thickness_mm"]
+    rims = [h.quality["wall_rim"] for h in m.holes if h.quality.get("wall_rim")]
+    assert rims and all(r["n_points"] >= 12 and r["rms_px"] < 0.2 for r in rims)
+    assert [r["thickness_mm"] for r in rims] == pytest.approx([T] * len(rims), rel=0.02)
+    assert m.cloud["plate_thickness_source"].startswith("far rim")
+    assert m.cloud["plate_thickness_mm"] == pytest.approx(T, rel=0.02)
+
+
 @pytest.mark.parametrize("seed, texture, background, face", [(503, "plain", "void", "hidden"),
                                                               (504, "fibre", "table", "hidden")])
 def test_backlit_holes_are_bright_and_measured(seed, texture, background, face, errors_vs_truth):

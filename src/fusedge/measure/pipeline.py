@@ -26,6 +26,8 @@ from fusedge.measure.refine import refine_hole, refine_line
 from fusedge.measure import uncertainty as unc
 from fusedge.types import SCHEMA_VERSION
 
+WALL_AGREE_REL = 0.02  # holes' wall-rim thicknesses within this of their median cross-check each other
+
 
 @dataclass(frozen=True)
 class Hole:
@@ -434,13 +436,19 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 continue
             holes.append(new)
         laps.lap("edges2d_fit.holes")
+        thickness_u = (0.01, "fit")  # the table plane's
         if thickness is None:
             # Nothing behind the part in the cloud: the plate thickness from the far rims of the
-            # holes' visible walls in the image, when they show.
-            walls = [h.quality.get("wall_rim") for h in holes if h.quality.get("wall_rim")]
+            # holes' visible walls in the image, when they show. Two or more holes that agree within
+            # WALL_AGREE_REL cross-check it (u: their largest deviation from the median, at least 1 %);
+            # one hole, or holes that disagree: +-10 %, assumed.
+            walls = [h.quality["wall_rim"]["thickness_mm"] for h in holes if h.quality.get("wall_rim")]
             if walls:
-                thickness = float(np.median([w["thickness_mm"] for w in walls]))
+                thickness = float(np.median(walls))
                 thickness_source = "far rim of the holes' visible walls (image)"
+                dev = max(abs(w / thickness - 1) for w in walls)
+                thickness_u = ((max(dev, 0.01), "fit") if len(walls) >= 2 and dev <= WALL_AGREE_REL
+                               else (0.1, "assumed"))
         for p_ab, d_ab, side in seeds_l:
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
@@ -448,8 +456,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                                   max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
                                   max_inward_mm=2 * grid.pitch_mm if cfg.mode == "fused" else None,
                                   cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=grid.pitch_mm,
-                                  thickness_u=((0.01, "fit") if thickness_source == "table plane in the cloud"
-                                               else (0.1, "assumed")))
+                                  thickness_u=thickness_u)
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
                 continue

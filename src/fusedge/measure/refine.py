@@ -430,9 +430,12 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     the rim circle scaled by ``1 - s`` about the camera's foot ``C_ab`` (``s = T / (h + T)``, ``h``
     the camera's height above the plate): centre ``c + s (C_ab - c)``, radius ``r (1 - s)``. The
     part of it the camera sees (the far side) is an edge inside the top rim. ``T`` is searched on a
-    geometric grid (0.2 - 30 mm) for the circle that the most angular sectors of those inner edge
-    points support (within 1 px). Returns ``{"thickness_mm", "coverage"}`` or None (no such rim:
-    the wall looks like what lies behind it, or the camera looks straight down the hole).
+    geometric grid (0.2 - 30 mm, 3 % steps) for the circle that the most angular sectors of those
+    inner edge points support (within 1 px). Within 1 px a band of neighbouring steps ties (a
+    plateau 10-20 % of ``T`` wide), so ``T`` is then fitted by least squares to the points near the
+    plateau's middle circle (``_wall_rim_fit``). Returns ``{"thickness_mm", "coverage",
+    "n_points", "rms_px"}`` or None (no such rim: the wall looks like what lies behind it, or the
+    camera looks straight down the hole).
     """
     rel = ab - fit.center
     dist = np.hypot(rel[:, 0], rel[:, 1])
@@ -458,7 +461,47 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
         return None
-    return {"thickness_mm": float(T[k]), "coverage": float(cov[k] / n_sec)}
+    # The plateau: the run of steps about the best within 90 % of its coverage; its middle (geometric)
+    # starts the fit.
+    lo = hi = k
+    while lo > 0 and cov[lo - 1] >= 0.9 * cov[k]:
+        lo -= 1
+    while hi < len(T) - 1 and cov[hi + 1] >= 0.9 * cov[k]:
+        hi += 1
+    fitted = _wall_rim_fit(P, fit.center, fit.radius, c_ab, h, float(np.sqrt(T[lo] * T[hi])), scale)
+    if fitted is None:
+        return {"thickness_mm": float(T[k]), "coverage": float(cov[k] / n_sec), "n_points": 0, "rms_px": None}
+    t_fit, n_fit, rms = fitted
+    return {"thickness_mm": t_fit, "coverage": float(cov[k] / n_sec), "n_points": n_fit, "rms_px": rms}
+
+
+def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: float, iters: int = 30):
+    """Least-squares plate thickness from the wall's far-rim points ``P`` (plane coordinates, mm):
+    Gauss-Newton on ``s = T / (h + T)`` of the radial residuals ``|P - c - s (C_ab - c)| - r (1 - s)``
+    over the points within a window of the current circle (1 px, then three robust sigmas, at least
+    0.3 px). Returns ``(T_mm, n_points, rms_px)`` or None (fewer than 12 points)."""
+    v = np.asarray(c_ab, float) - center
+    s_ = t0 / (h + t0)
+    win = scale
+    for _ in range(iters):
+        d = P - (center + s_ * v)
+        rho = np.hypot(d[:, 0], d[:, 1])
+        res = rho - radius * (1 - s_)
+        sel = np.abs(res) < win
+        if sel.sum() < 12:
+            return None
+        jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
+        ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
+        s_ = float(np.clip(s_ + ds, 1e-6, 0.5))
+        mad = float(median(np.abs(res[sel] - median(res[sel]))))
+        new_win = float(np.clip(3 * 1.4826 * mad, 0.3 * scale, scale))
+        if abs(ds) * (h + radius) < 1e-7 and new_win == win:
+            break
+        win = new_win
+    d = P - (center + s_ * v)
+    res = np.hypot(d[:, 0], d[:, 1]) - radius * (1 - s_)
+    sel = np.abs(res) < win
+    return float(s_ * h / (1 - s_)), int(sel.sum()), float(np.sqrt(np.mean(res[sel] ** 2)) / scale)
 
 
 def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, thickness_mm: float | None):
