@@ -574,45 +574,115 @@ def _phi(z: np.ndarray) -> np.ndarray:
     return np.interp(z, _PHI_Z, _PHI)
 
 
+def _two_step_design(o, x, S, strip_mm):
+    """The two blurred steps' columns (far edge at ``x - strip_mm``, top edge at ``x``) for every (x, S)
+    pair: ``(K, n)`` each."""
+    f1 = _phi((o[None, :] - (x[:, None] - strip_mm)) / S[:, None])
+    f2 = _phi((o[None, :] - x[:, None]) / S[:, None])
+    return f1, f2
+
+
+def _two_step_levels(prof, f1, f2):
+    """Levels (a, b, c) of ``a + b f1 + c f2`` by linear least squares for each row, and the row's SSE."""
+    # the normal equations from the columns' sums and products (no (K, n, 3) design array)
+    K, n = f1.shape
+    s1, s2 = f1.sum(axis=1), f2.sum(axis=1)
+    AtA = np.empty((K, 3, 3))
+    AtA[:, 0, 0] = n
+    AtA[:, 0, 1] = AtA[:, 1, 0] = s1
+    AtA[:, 0, 2] = AtA[:, 2, 0] = s2
+    AtA[:, 1, 1] = np.einsum("kn,kn->k", f1, f1)
+    AtA[:, 1, 2] = AtA[:, 2, 1] = np.einsum("kn,kn->k", f1, f2)
+    AtA[:, 2, 2] = np.einsum("kn,kn->k", f2, f2)
+    AtA += 1e-9 * np.eye(3)
+    Atb = np.column_stack([np.full(K, prof.sum()), f1 @ prof, f2 @ prof])
+    coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+    # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge)
+    sse = float(prof @ prof) - 2 * np.einsum("ki,ki->k", coef, Atb) + np.einsum("ki,kij,kj->k", coef, AtA, coef)
+    return coef, np.maximum(sse, 0.0)
+
+
+def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: float, s_hi: float):
+    """Least-squares fit of ``a + b Phi((o - x + strip) / S) + c Phi((o - x) / S)`` to ``prof``: a coarse
+    grid (0.5 px in ``x`` over ``[x_lo, x_hi]``, 0.4 px in ``S`` over ``[s_lo, s_hi]``; ``o`` and the
+    bounds in px units of the caller's choosing), the levels by linear least squares at each node, then
+    Levenberg-Marquardt on all five parameters (analytic Jacobian) from the best node, ``x`` and ``S``
+    kept within 0.1 of the bounds. Returns ``(x, S, (a, b, c), sse)``."""
+    xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
+    ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
+    X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
+    coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
+    k = int(np.argmin(sse))
+    p = np.array([*coef[k], X[k], S[k]])
+    best = float(sse[k])
+    lam = 1e-3
+    inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
+    for _ in range(50):
+        a, b, c, x, s_ = p
+        z1 = (o - x + strip_mm) / s_
+        z2 = (o - x) / s_
+        f1, f2 = _phi(z1), _phi(z2)
+        g1, g2 = np.exp(-0.5 * z1 * z1) * inv_sqrt_2pi, np.exp(-0.5 * z2 * z2) * inv_sqrt_2pi
+        r = a + b * f1 + c * f2 - prof
+        J = np.column_stack([np.ones_like(o), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_])
+        JtJ, g = J.T @ J, J.T @ r
+        while True:
+            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
+            q = p + step
+            q[3] = np.clip(q[3], x_lo - 0.1, x_hi + 0.1)
+            q[4] = np.clip(q[4], s_lo - 0.1, s_hi + 0.1)
+            rq = q[0] + q[1] * _phi((o - q[3] + strip_mm) / q[4]) + q[2] * _phi((o - q[3]) / q[4]) - prof
+            sq = float(rq @ rq)
+            if sq <= best:
+                done = best - sq <= 1e-12 * max(best, 1e-30) or np.max(np.abs(q[3:] - p[3:])) < 1e-6
+                p, best, lam = q, sq, max(lam / 10, 1e-9)
+                break
+            lam *= 10
+            if lam > 1e8:
+                done = True
+                break
+        if done:
+            break
+    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+
+
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
                          strip_mm: float, scale: float):
     """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
     profile across the boundary: two blurred steps ``strip_mm`` apart (background -> face at ``x - strip``,
-    face -> top at ``x``, offsets toward the part), any three levels, one blur. Grid search over ``x``
-    (from 1 px beyond ``point_ab`` to one strip and 1 px onto the part: the merged edge lies between the
-    two; 0.1 px, then 0.01 px about the best) and the blur (0.6 - 3 px), the levels by linear least squares. Returns ``{"offset_mm"``
-    (from ``point_ab``), ``"blur_px", "levels", "rms_gl"}`` or None (too few samples)."""
+    face -> top at ``x``, offsets toward the part), any three levels, one blur. ``x`` from 1 px beyond
+    ``point_ab`` to one strip and 1 px onto the part (the merged edge lies between the two), the blur
+    0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from ``point_ab``), ``"blur_px", "levels",
+    "rms_gl"}`` or None (too few samples)."""
     P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
     reach = strip_mm + 6 * scale
     o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
     t = np.linspace(-0.45 * length_mm, 0.45 * length_mm, 240)
-    ab = P0 + t[:, None, None] * D + o[None, :, None] * N
-    uv = _project_ab(cam, frame, ab.reshape(-1, 2)).astype(np.float32)
+    # Each row projected at three offsets (its ends and its middle), the samples between them by the
+    # quadratic through those (the lens map's curvature over a row of ~20 px: well under 1e-4 px).
+    nodes = np.array([-reach, 0.0, reach])
+    uv3 = _project_ab(cam, frame, (P0 + t[:, None, None] * D + nodes[None, :, None] * N).reshape(-1, 2))
+    uv3 = uv3.reshape(len(t), 3, 2)
+    lag = np.stack([(o - nodes[1]) * (o - nodes[2]) / ((nodes[0] - nodes[1]) * (nodes[0] - nodes[2])),
+                    (o - nodes[0]) * (o - nodes[2]) / ((nodes[1] - nodes[0]) * (nodes[1] - nodes[2])),
+                    (o - nodes[0]) * (o - nodes[1]) / ((nodes[2] - nodes[0]) * (nodes[2] - nodes[1]))])  # (3, n)
     H, W = image.shape[:2]
-    ok = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
-    ok = ok.reshape(len(t), len(o)).all(axis=1)
+    # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
+    ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1) & np.all(uv3[..., 0] <= W - 1.5, axis=1)
+          & np.all(uv3[..., 1] >= 0.5, axis=1) & np.all(uv3[..., 1] <= H - 1.5, axis=1))
     if ok.sum() < 20:
         return None
-    vals = cv2.remap(image.astype(np.float32), uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(len(t), len(o))[ok].mean(axis=0).astype(np.float64)
-    def best(xs, sig):
-        X, S = (v.ravel() for v in np.meshgrid(xs, sig, indexing="ij"))
-        f1 = _phi((o[None, :] - (X[:, None] - strip_mm)) / S[:, None])
-        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
-        A = np.stack([np.ones_like(f1), f1, f2], axis=2)  # (K, n, 3)
-        AtA = np.einsum("kni,knj->kij", A, A) + 1e-9 * np.eye(3)
-        coef = np.linalg.solve(AtA, np.einsum("kni,n->ki", A, prof)[..., None])[..., 0]
-        res = np.einsum("kni,ki->kn", A, coef) - prof[None, :]
-        sse = np.einsum("kn,kn->k", res, res)
-        k = int(np.argmin(sse))
-        return X[k], S[k], coef[k], sse[k]
-
-    # coarse (0.1 px, 0.1 px blur), then fine (0.01 px, 0.02 px blur) about the coarse best
-    x0, s0, _, _ = best(np.arange(-scale, strip_mm + scale + 1e-12, 0.1 * scale), np.arange(0.6, 3.0001, 0.1) * scale)
-    xk, sk, (a, b, c), ssek = best(x0 + np.arange(-0.1, 0.1001, 0.01) * scale,
-                                   np.clip(s0 + np.arange(-0.1, 0.1001, 0.02) * scale, 0.5 * scale, None))
-    return {"offset_mm": float(xk), "blur_px": float(sk / scale), "levels": [float(a), float(a + b), float(a + b + c)],
-            "rms_gl": float(np.sqrt(ssek / len(o)))}
+    uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+    # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
+    lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
+    c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
+    crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
+    vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
+    prof = vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
+    # in px units (the fit's grid steps and bounds are in px)
+    x, S, (a, b, c), sse = _two_step_fit(o / scale, prof, strip_mm / scale, -1.0, strip_mm / scale + 1.0, 0.6, 3.0)
+    return {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
+            "rms_gl": float(np.sqrt(sse / len(o)))}
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
