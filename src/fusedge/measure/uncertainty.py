@@ -368,7 +368,11 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
                          "thickness_source": src}
     elif ref.choice.get("top_edge_predicted") or ref.choice.get("narrow_strip_profile"):
         extra["predicted_strip"] = ref.choice.get("top_edge_predicted") or ref.choice["narrow_strip_profile"]
-    return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, ref.choice["competing_edges"], smoothing_px=smoothing_px,
+    competing = ref.choice["competing_edges"]
+    if not is_hole and ref.choice.get("narrow_strip_profile"):
+        # the two-step profile models the face's far edge (its pull is what it removes): not a competitor
+        competing = [c for c in competing if c.get("role") != "far edge of the side face"]
+    return budget_fn(image, ref.fit, ref.edges, ref.mm_per_px, competing, smoothing_px=smoothing_px,
                      ab_mm=ab, plane=plane, camera_height_mm=height, calibration_px=_calibration_px(cam),
                      calibration_rel=pose_scale_rel(cam, at, frame.plane.normal, along),
                      expected_noise_px=ref.stats["expected_edge_noise_px"], **extra)
