@@ -41,7 +41,8 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     dict
         ``result.json``'s content (with ``files``: name -> path).
     """
-    from fusedge.reconstruct.fringe.calib import read_fringe_calibration
+    from fusedge.io.calibration import read_json_file
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
     from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
     from fusedge.report.fringe import fringe_result
     from fusedge.report.schema import Timer
@@ -58,7 +59,10 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         out_folder(out_dir)
     timer = Timer()
     with timer.stage("read"):
-        cal = read_fringe_calibration(calib)
+        obj, path = read_json_file(calib, "fringe calibration")
+        cal = fringe_calibration_from_dict(obj, path)
+        # what `fusedge calibrate fringe` writes beside the model: its uncertainty
+        block = obj.get("calibration") if isinstance(obj.get("calibration"), dict) else None
         w, h = cal.camera.image_size
         n = len(cal.frames) + (len(cal.reference.frames) if cal.kind == "reference_plane" else 0)
         # the frames as float64 stacks, the phase maps and the cloud: about 8 (n + 24) bytes a pixel
@@ -88,12 +92,12 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
     timing = timer.ms()
     if out_dir is None:
-        return fringe_result(rec, cal, {}, None, timing=timing)
+        return fringe_result(rec, cal, {}, None, timing=timing, calibration=block)
     tic = time.perf_counter()
     with atomic_folder(out_dir):  # the folder appears whole, result.json with it
         files = write_fringe_outputs(rec, cal, out_dir, dtype=dtype)
         timing["write"] = 1e3 * (time.perf_counter() - tic)
-        return fringe_result(rec, cal, files, out_dir, timing=timing)
+        return fringe_result(rec, cal, files, out_dir, timing=timing, calibration=block)
 
 
 def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike | None = None, *,

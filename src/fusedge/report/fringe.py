@@ -6,16 +6,66 @@ from pathlib import Path
 
 from fusedge.types import SCHEMA_VERSION
 
-__all__ = ["fringe_result", "fringe_summary", "relative_result", "relative_summary", "METRIC_NEEDS"]
+__all__ = ["fringe_result", "fringe_summary", "relative_result", "relative_summary", "calibration_depth_std",
+           "METRIC_NEEDS"]
 
 METRIC_NEEDS = ("a metric cloud needs a FRINGE.json (--calib: camera and projector calibration, frames) and "
                 "absolute phase: a period >= the projector's range, or two or more periods")
 
 
-def fringe_result(rec, cal, files: dict, out_dir=None, *, timing: dict) -> dict:
+def calibration_depth_std(calibration: dict | None, camera_f_px: float, depth_mm) -> dict:
+    """The depth uncertainty the calibration leaves, common to every point of a reconstruction.
+
+    ``fusedge calibrate fringe`` writes the focal length's standard deviation (``calibration.std.
+    camera_f_px`` in FRINGE.json).  The focal length sets the scale of depth: a relative error ``e`` of
+    it moves every depth ``Z`` by ``Z e`` (one scale, not noise: averaging points does not reduce it).
+
+    Parameters
+    ----------
+    calibration : dict or None
+        FRINGE.json's ``calibration`` block (None when the file has none).
+    camera_f_px : float
+        The camera focal length the reconstruction used.
+    depth_mm : array
+        The valid depths of the reconstruction.
+
+    Returns
+    -------
+    dict
+        ``stated`` True: ``scale_rel_std`` (fraction), ``depth_median_mm``, ``std_at_median_depth_um``,
+        ``std_at_min_depth_um``, ``std_at_max_depth_um``, ``source``; ``stated`` False: ``reason``.
+    """
+    import numpy as np
+
+    std = (calibration or {}).get("std") or {}
+    sf = std.get("camera_f_px")
+    if not isinstance(sf, (int, float)) or not np.isfinite(sf) or sf < 0 or not camera_f_px > 0:
+        why = ("FRINGE.json has no calibration block" if not calibration else
+               "FRINGE.json's calibration states no focal-length std (calibration.std.camera_f_px)")
+        return {"stated": False, "reason": f"{why}: the absolute depth uncertainty is not known (make the file with "
+                                           f"`fusedge calibrate fringe`)"}
+    rel = float(sf) / float(camera_f_px)
+    z = np.asarray(depth_mm, np.float64)
+    z = z[np.isfinite(z)]
+    zm = float(np.median(z)) if z.size else float("nan")
+    return {"stated": True, "scale_rel_std": rel, "depth_median_mm": zm, "std_at_median_depth_um": 1e3 * zm * rel,
+            "std_at_min_depth_um": 1e3 * float(z.min()) * rel if z.size else float("nan"),
+            "std_at_max_depth_um": 1e3 * float(z.max()) * rel if z.size else float("nan"),
+            "source": "FRINGE.json calibration.std.camera_f_px / K[0][0], times the depth"}
+
+
+def fringe_result(rec, cal, files: dict, out_dir=None, *, timing: dict, calibration: dict | None = None) -> dict:
     """The result dict of a :class:`~fusedge.reconstruct.fringe.pipeline.FringeReconstruction`;
-    with ``out_dir``, also written there as ``result.json`` (listed in ``files``)."""
+    with ``out_dir``, also written there as ``result.json`` (listed in ``files``).  ``calibration``:
+    FRINGE.json's ``calibration`` block, for the depth uncertainty it leaves
+    (:func:`calibration_depth_std`, key ``depth_calibration``)."""
     body = rec.to_dict()
+    if cal.kind == "triangulation":
+        body["depth_calibration"] = calibration_depth_std(calibration, float(cal.camera.K[0, 0]),
+                                                          rec.depth_mm[rec.mask])
+    else:
+        body["depth_calibration"] = {"stated": False, "reason": "a reference-plane FRINGE.json states no "
+                                                                "calibration uncertainty"}
     body["stats"] = {k: v for k, v in body["stats"].items() if k not in ("decode_s", "geometry_s", "profile_s")}  # -> timing_ms
     files = dict(files)
     if out_dir is not None:
@@ -46,6 +96,12 @@ def fringe_summary(r: dict) -> str:
                      f"{' (estimated from the captures)' if s.get('gamma_estimated') else ''}; camera noise "
                      f"{s['noise_gl']:.2f} GL; depth noise median {1000 * s['depth_sigma_median_mm']:.2f} um "
                      f"(depth_sigma.tiff)")
+    dc = r.get("depth_calibration") or {}
+    if dc.get("stated"):  # (not stated: result.json's depth_calibration says why)
+        lines.append(f"depth scale from the calibration: std {100 * dc['scale_rel_std']:.4f} % -> "
+                     f"{dc['std_at_median_depth_um']:.1f} um at the median depth {dc['depth_median_mm']:.2f} mm "
+                     f"({dc['std_at_min_depth_um']:.1f} .. {dc['std_at_max_depth_um']:.1f} um over the depth range; "
+                     f"one scale common to all points: heights against a datum in the cloud keep only its ratio)")
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)
 
