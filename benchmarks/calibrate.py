@@ -152,9 +152,17 @@ def _compare_parts(seed, name, res, truth):
 
     hs = sorted(res["est"]["holes"], key=lambda h: h["diameter_mm"])
     cs = sorted(res["est"]["critical_dimensions"], key=lambda c: c["distance_mm"])
+
+    def ok_both(key, field):  # per feature (sorted as above): verdict ok with both calibrations
+        a = sorted(res["est"][key], key=lambda f: f[field])
+        b = sorted(res["true"][key], key=lambda f: f[field])
+        return [fa.get("verdict") == "ok" and fb.get("verdict") == "ok" for fa, fb in zip(a, b)]
+
     return {"seed": seed, "part": name, "measured": True, "same_features": ok, "d_diff_um": dd, "cd_diff_um": dcd,
             "d_ucal_um": [u_cal(h, "diameter") for h in hs] if ok else [],
-            "cd_ucal_um": [u_cal(c, None) for c in cs] if ok else []}
+            "cd_ucal_um": [u_cal(c, None) for c in cs] if ok else [],
+            "d_ok_both": ok_both("holes", "diameter_mm") if ok else [],
+            "cd_ok_both": ok_both("critical_dimensions", "distance_mm") if ok else []}
 
 
 def _plane_thickness(points, top, table):
@@ -431,6 +439,18 @@ def report(res, a) -> str:
                   f"| diameter | {np.abs(dd).max():.2f} um | {np.median(np.abs(dd)):.2f} um | {np.sum(np.abs(dd) <= 1)} / {dd.size} |"]
             if dc.size:
                 L.append(f"| CD | {np.abs(dc).max():.2f} um | {np.median(np.abs(dc)):.2f} um | {np.sum(np.abs(dc) <= 1)} / {dc.size} |")
+            if all("d_ok_both" in p for p in pr):  # verdicts recorded: the features ok with both calibrations
+                okd = np.concatenate([p["d_ok_both"] for p in pr]).astype(bool)
+                okc = np.concatenate([p["cd_ok_both"] for p in pr]).astype(bool) if dc.size else np.zeros(0, bool)
+                for lab, v, m in (("diameter, ok with both", dd, okd), ("CD, ok with both", dc, okc)):
+                    if m.any():
+                        L.append(f"| {lab} | {np.abs(v[m]).max():.2f} um | {np.median(np.abs(v[m])):.2f} um | "
+                                 f"{np.sum(np.abs(v[m]) <= 1)} / {m.sum()} |")
+                bad = [f"{p['seed']}/{p['part']} {k} {x:+.2f} um" for p in pr
+                       for k, vals, oks in (("D", p["d_diff_um"], p["d_ok_both"]), ("CD", p["cd_diff_um"], p["cd_ok_both"]))
+                       for x, o in zip(vals, oks) if not o]
+                L += ["", f"Features doubtful with either calibration (measure's own verdict; left out of the 'ok with "
+                      f"both' rows): {', '.join(bad) or 'none'}."]
             if any(p.get("d_ucal_um") for p in pr):
                 ud = np.concatenate([p["d_ucal_um"] for p in pr])
                 uc = np.concatenate([p["cd_ucal_um"] for p in pr]) if dc.size else np.zeros(0)
@@ -445,6 +465,12 @@ def report(res, a) -> str:
                      and max(np.abs(p["d_diff_um"] + p["cd_diff_um"]), default=0) > 1)
             L += ["", f"Silently wrong (a part off by more than 1 um on a rig whose rotation error lies outside 3x its "
                   f"reported std): {sw}"]
+            if all("d_ok_both" in p for p in pr) and any(p.get("d_ucal_um") for p in pr):
+                sw2 = sum(1 for p in pr for v, u, o in zip(p["d_diff_um"] + p["cd_diff_um"], p["d_ucal_um"] + p["cd_ucal_um"],
+                                                           p["d_ok_both"] + p["cd_ok_both"])
+                          if o and abs(v) > 1 and abs(v) > 2 * u)
+                L.append(f"Silently wrong features (ok with both calibrations, more than 1 um apart and outside 2 "
+                         f"u_calibration of the estimate): {sw2}")
         L.append("")
     fr = res.get("fringe")
     if fr:
