@@ -171,7 +171,8 @@ def test_parallel_views_are_refused_with_what_to_capture():
 def test_predicted_rotation_std_against_monte_carlo():
     """The Gauss-Newton rotation std of `view_geometry` against the spread of `solve_pose` over noise
     draws (0.1 px on every centre): nearly flat views constrain the rotation far less than views with two
-    plates tilted 12 deg (measured 0.58x), and the prediction follows the solver (within 30 %, 60 draws)."""
+    plates tilted 12 deg (measured 0.58x), and the prediction follows the solver (within 30 %, 60 draws), as
+    does the predicted scale std (the camera's distance to the data's centre, relative)."""
     from fusedge.calibrate.extrinsics import _rvec, solve_pose, view_geometry
 
     out = {}
@@ -179,16 +180,20 @@ def test_predicted_rotation_std_against_monte_carlo():
         cam, views = _synthetic_views(tilts, [0.0, 0.5, 0.0, -0.5])
         intr = type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
         rng = np.random.default_rng(1)
-        errs = []
+        errs, dist = [], []
+        Xm = np.vstack([v.centres_mm for v in views]).mean(0)  # sensor frame
         for _ in range(60):
             noisy = [v.__class__(v.name, v.centres_mm, v.radii_mm, v.uv_px + rng.normal(0, 0.1, v.uv_px.shape), v.plane,
                                  v.n_cloud, v.n_image) for v in views]
             n_pts = sum(len(v.uv_px) for v in views)
             R, t, _, _ = solve_pose(noisy, intr, init=(cam.R, cam.t), bias=np.zeros((n_pts, 2)))
             errs.append(np.degrees(_rvec(R @ cam.R.T)))
+            dist.append((R @ Xm + t)[2])  # the camera's distance to the data's centre
         mc = float(np.max(np.std(errs, axis=0)))
         g = view_geometry(views, cam, np.full((n_pts, 2), 0.1))
         out[name] = g
         assert g["predicted_rotation_std_deg"] == pytest.approx(mc, rel=0.3)
+        # the scale of lengths at the data (the distance's relative std) follows the solver too
+        assert g["predicted_scale_std_ppm"] == pytest.approx(1e6 * np.std(dist) / np.mean(dist), rel=0.3)
     assert out["tilted"]["tilt_spread_deg"] > 10 and out["flat"]["tilt_spread_deg"] < 3
     assert out["tilted"]["predicted_rotation_std_deg"] < 0.7 * out["flat"]["predicted_rotation_std_deg"]

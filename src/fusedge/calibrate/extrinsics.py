@@ -470,6 +470,8 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     pose_cov = np.cov(samples[:, 6:].T) if len(samples) > 2 else None
     std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
     geometry["bootstrap_rotation_std_deg"] = float(np.max(std_v[:3]))
+    if pose_cov is not None:
+        geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, cam.to_camera(X).mean(0))
     warnings = geometry_warnings(geometry, residual_mm=float(np.sqrt(np.mean(
         _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias) ** 2))))
     rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
@@ -536,10 +538,21 @@ def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dic
     try:
         cov = sigma ** 2 * np.linalg.inv(J.T @ J)
         rot = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
+        scale = scale_std_ppm(cov, Xc.mean(0))
     except np.linalg.LinAlgError:
-        rot = float("inf")
+        rot = scale = float("inf")
     return {"tilt_spread_deg": tilt, "depth_spread_mm": depth, "predicted_rotation_std_deg": rot,
-            "views": len(pairs)}
+            "predicted_scale_std_ppm": scale, "views": len(pairs)}
+
+
+def scale_std_ppm(cov: np.ndarray, X_mm: np.ndarray) -> float:
+    """The relative std (ppm) of the camera's distance to the point ``X_mm`` (camera frame, the data's
+    centre) under the pose covariance ``cov`` of the perturbation (w rad, d mm): the scale error of lengths
+    that `measure` takes from the image at that distance.  The hole layout's size in the cloud against its
+    size in the image is what fixes that distance, so the cloud centres' noise over the layout's extent
+    sets it."""
+    G = np.hstack([-_skew(np.asarray(X_mm, float)), np.eye(3)])  # the displacement w x X + d at X
+    return float(1e6 * np.sqrt(max((G @ cov @ G.T)[2, 2], 0.0)) / X_mm[2])
 
 
 def _skew(v):
