@@ -118,7 +118,7 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
         Xm = X.mean(0)
         at_data = (R @ Xm + t) - (Rt @ Xm + tt)
         rows.append({"seed": seed, "rotation_err_deg": ang, "t_err_mm": (t - tt).tolist(),
-                     "err_at_data_um": (1e3 * at_data).tolist(), "rms_px": est["rms_px"], "std": est["std"],
+                     "err_at_data_um": (1e3 * at_data).tolist(), "data_distance_mm": float((Rt @ Xm + tt)[2]), "rms_px": est["rms_px"], "std": est["std"],
                      "geometry": est.get("view_geometry"), "warnings": est.get("warnings", []),
                      "t_sim_s": t1 - t0, "t_calibrate_s": t2 - t1})
         print(f"rig {seed}: rotation {ang:.4f} deg, at data {np.round(1e3 * at_data, 1)} um", flush=True)
@@ -132,6 +132,66 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
             tr = json.loads((pdir / "truth.json").read_text())
             parts.append(_compare_parts(seed, pdir.name, res, tr))
     return {"rows": rows, "parts": parts}
+
+
+def _scale_cell(r) -> str:
+    """'error / predicted std, bootstrap std' of the scale at the data, ppm (the camera's distance to the
+    data's centre, relative), or '-' for rows written before it was recorded."""
+    g = r.get("geometry") or {}
+    if "data_distance_mm" not in r or "predicted_scale_std_ppm" not in g:
+        return "-"
+    err = 1e3 * r["err_at_data_um"][2] / r["data_distance_mm"]
+    return f"{err:+.0f} / {g['predicted_scale_std_ppm']:.0f}, {g.get('bootstrap_scale_std_ppm', float('nan')):.0f}"
+
+
+def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
+    """One rig with ``n_views`` plate views: calibrated from its first 8 (the main section's views of
+    that seed) and from all of them; rotation error, the pose's error at the data, the predicted and
+    bootstrap std, and `measure` with each estimate against `measure` with the true calib.json."""
+    import cv2
+
+    from fusedge.cli.app import run
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    d = work / f"views{seed}_{n_views}"
+    sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts)
+    truth = json.loads((d / "truth.json").read_text())["calibration"]
+    Rt, tt = np.array(truth["R"]), np.array(truth["t"])
+    true_meas = {}
+    for pdir in sorted(d.glob("part_*")):
+        o = pdir / "m_true"
+        code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                    str(pdir / "calib.json"), "--out", str(o)])
+        true_meas[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+    rows = []
+    for n in sorted({min(8, n_views), n_views}):
+        cal = d / f"calib_{n}.json"
+        tic = time.perf_counter()
+        code = run(["calibrate", "extrinsics", *[str(d / f"view_{i:02d}") for i in range(n)], "--camera",
+                    str(d / "cam.json"), "--out", str(cal), "--bootstrap", "50"])
+        if code != 0:
+            rows.append({"views": n, "exit": code})
+            continue
+        t_cal = time.perf_counter() - tic
+        est = json.loads(cal.read_text())
+        R, t = np.array(est["R"]), np.array(est["t"])
+        X = np.array([json.loads((d / f"view_{i:02d}" / "truth.json").read_text())["holes"][0]["center_mm"]
+                      for i in range(n)])
+        at = 1e3 * ((R @ X.mean(0) + t) - (Rt @ X.mean(0) + tt))
+        parts = []
+        for pdir in sorted(d.glob("part_*")):
+            o = pdir / f"m_est_{n}"
+            code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                        str(cal), "--out", str(o)])
+            res = {"true": true_meas[pdir.name], "est": json.loads((o / "result.json").read_text()) if code in (0, 1) else None}
+            parts.append(_compare_parts(seed, pdir.name, res, None))
+        rows.append({"views": n, "exit": 0, "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
+                     "err_at_data_um": at.tolist(), "data_distance_mm": float((Rt @ X.mean(0) + tt)[2]),
+                     "std": est["std"], "geometry": est.get("view_geometry"),
+                     "t_calibrate_s": t_cal, "parts": parts})
+        print(f"views study rig {seed}, {n} views: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
+              f"{np.round(at, 1)} um", flush=True)
+    return {"seed": seed, "rows": rows}
 
 
 def _compare_parts(seed, name, res, truth):
@@ -329,6 +389,8 @@ def main():
     ap.add_argument("--rigs", type=int, default=4)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--parts", type=int, default=3)
+    ap.add_argument("--views-study", default="", metavar="SEED:N",
+                    help="Also calibrate rig SEED from N views and from its first 8 (e.g. 2001:16); off by default.")
     ap.add_argument("--fringe-heads", type=int, default=3)
     ap.add_argument("--fringe-views", type=int, default=10)
     ap.add_argument("--fringe-check-views", type=int, default=3)
@@ -351,6 +413,10 @@ def main():
         res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
         res["extrinsics_machine"] = stamp
         res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    if a.views_study:
+        seed, n = (int(v) for v in a.views_study.split(":"))
+        res["extrinsics_views"] = views_study(seed, n, a.parts, a.work)
+        res["extrinsics_views_machine"] = stamp
     if a.fringe_heads:
         res["fringe"] = fringe_runs(a.fringe_heads, a.fringe_views, a.fringe_check_views, a.fringe_parts, a.work)
         res["fringe_machine"] = stamp
@@ -416,11 +482,11 @@ def report(res, a) -> str:
               "`measure` with the true one. Tilt / depth spread: the largest angle between two views' plates and the "
               "rms distance of all hole centres from one plane; predicted std: the Gauss-Newton rotation std.", "",
               "| rig | rotation error deg | error at data um (x, y, z) | t error um | rms px | bootstrap std rot deg (x, y, z) | "
-              "tilt / depth spread | predicted std deg | warned |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "tilt / depth spread | predicted std deg | scale at data ppm: error / std predicted, bootstrap | warned |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
         for r in ex["rows"]:
             if "rotation_err_deg" not in r:
-                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | |")
+                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | | |")
                 continue
             s = r["std"]
             g = r.get("geometry") or {}
@@ -428,7 +494,8 @@ def report(res, a) -> str:
                      f"{', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | {r['rms_px']:.3f} | "
                      f"{s['rx_deg']:.4f}, {s['ry_deg']:.4f}, {s['rz_deg']:.4f} | "
                      f"{g.get('tilt_spread_deg', float('nan')):.1f} deg / {g.get('depth_spread_mm', float('nan')):.1f} mm | "
-                     f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {'yes' if r.get('warnings') else 'no'} |")
+                     f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
+                     f"{'yes' if r.get('warnings') else 'no'} |")
         pr = [p for p in ex["parts"] if p.get("same_features")]
         if pr:
             dd = np.concatenate([p["d_diff_um"] for p in pr])
@@ -471,6 +538,28 @@ def report(res, a) -> str:
                           if o and abs(v) > 1 and abs(v) > 2 * u)
                 L.append(f"Silently wrong features (ok with both calibrations, more than 1 um apart and outside 2 "
                          f"u_calibration of the estimate): {sw2}")
+        L.append("")
+    vs = res.get("extrinsics_views")
+    if vs:
+        L += [f"### More views (rig {vs['seed']})", "", f"machine: {res['extrinsics_views_machine']}", "",
+              "The same rig calibrated from its first 8 plate views and from all of them (same drawing of views 0-7 "
+              "as above); `measure` on its parts, estimated minus true calib.json.", "",
+              "| views | rotation error deg | error at data um (x, y, z) | bootstrap std rot deg (x, y, z) | predicted std deg "
+              "| scale at data ppm: error / std predicted, bootstrap | max abs dD / dCD um (ok with both) | within 1 um D / CD "
+              "| calibrate s |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in vs["rows"]:
+            if r.get("exit"):
+                L.append(f"| {r['views']} | exit {r['exit']} | | | | | | | |")
+                continue
+            s_ = r["std"]
+            pr = [p for p in r["parts"] if p.get("same_features")]
+            dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
+            dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+            L.append(f"| {r['views']} | {r['rotation_err_deg']:.4f} | {', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | "
+                     f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | "
+                     f"{(r.get('geometry') or {}).get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
+                     f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
+                     f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
         L.append("")
     fr = res.get("fringe")
     if fr:
@@ -547,7 +636,7 @@ def report(res, a) -> str:
               "|---|---|---|---|---|---|---|---|---|"]
         for r in la["rows"]:
             if r.get("exit") != 0:
-                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | |")
+                L.append(f"| {r['seed']} | exit {r['exit']} | | | | | | | | |")
                 continue
             vt = (f"{r['vs_truth_median_true_um']:.1f} / {r['vs_truth_median_est_um']:.1f}, "
                   f"{100 * r['vs_truth_within_50um_true']:.2f} / {100 * r['vs_truth_within_50um_est']:.2f} %"
