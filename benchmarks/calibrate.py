@@ -144,6 +144,52 @@ def _scale_cell(r) -> str:
     return f"{err:+.0f} / {g['predicted_scale_std_ppm']:.0f}, {g.get('bootstrap_scale_std_ppm', float('nan')):.0f}"
 
 
+def line_conditioning(d: Path, n_views: int, sigma_px: float, line_um=(None, 1.0, 3.0, 10.0), length_mm: float = 20.0) -> list:
+    """What a straight plate boundary per view would add to the pose (a model, not a measurement): the
+    Gauss-Newton rotation std and scale std at the data (as `view_geometry` computes them, ``sigma_px`` on
+    each coordinate of every hole centre) on the rig's true hole geometry, without and with one boundary line per view in the
+    plate's plane (``length_mm`` long, 6 mm from the holes' centre, its offset known to ``line_um`` um
+    and its direction to sqrt(12) x that over its length: a fitted line's)."""
+    from fusedge.calibrate.extrinsics import _skew, scale_std_ppm
+
+    tr = json.loads((d / "truth.json").read_text())["calibration"]
+    K, R, t = np.array(tr["K"]), np.array(tr["R"]), np.array(tr["t"])
+
+    def rows(X):  # d(u, v) / d(w, d) of the pinhole projection of X + w x X + d
+        dX = np.hstack([-_skew(X), np.eye(3)])
+        return np.array([K[0, 0] * (dX[0] / X[2] - X[0] * dX[2] / X[2] ** 2),
+                         K[1, 1] * (dX[1] / X[2] - X[1] * dX[2] / X[2] ** 2)])
+
+    views = []
+    for i in range(n_views):
+        v = json.loads((d / f"view_{i:02d}" / "truth.json").read_text())
+        views.append((np.array([h["center_mm"] for h in v["holes"]]) @ R.T + t, np.array(v["top_plane"]["normal"]) @ R.T))
+    Xm = np.vstack([X for X, _ in views]).mean(0)
+    out = []
+    for s_um in line_um:
+        info = np.zeros((6, 6))
+        for X, n in views:
+            for x in X:
+                J = rows(x)
+                info += J.T @ J / sigma_px ** 2
+            if s_um is None:
+                continue
+            e = np.cross(n, [0.0, 1.0, 0.0])
+            e /= np.linalg.norm(e)
+            c = X.mean(0) + 6.0 * np.cross(n, e)
+            a, b = c - 0.5 * length_mm * e, c + 0.5 * length_mm * e
+            ua, ub = (K @ a)[:2] / a[2], (K @ b)[:2] / b[2]
+            L = float(np.linalg.norm(ub - ua))
+            nrm = np.array([-(ub - ua)[1], (ub - ua)[0]]) / L
+            s_off = 1e-3 * s_um * K[0, 0] / c[2]
+            J = np.vstack([nrm @ (0.5 * (rows(a) + rows(b))), (nrm @ rows(b) - nrm @ rows(a)) / L])
+            info += J.T @ np.diag([1 / s_off ** 2, L ** 2 / (12 * s_off ** 2)]) @ J
+        cov = np.linalg.inv(info)
+        out.append({"line_um": s_um, "rotation_std_deg": float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3])))),
+                    "scale_std_ppm": scale_std_ppm(cov, Xm)})
+    return out
+
+
 def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
     """One rig with ``n_views`` plate views: calibrated from its first 8 (the main section's views of
     that seed) and from all of them; rotation error, the pose's error at the data, the predicted and
@@ -189,6 +235,7 @@ def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
                      "err_at_data_um": at.tolist(), "data_distance_mm": float((Rt @ X.mean(0) + tt)[2]),
                      "std": est["std"], "geometry": est.get("view_geometry"),
                      "t_calibrate_s": t_cal, "parts": parts})
+        rows[-1]["line_conditioning"] = line_conditioning(d, n, est["rms_px"] / np.sqrt(2))  # per coordinate
         print(f"views study rig {seed}, {n} views: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
               f"{np.round(at, 1)} um", flush=True)
     return {"seed": seed, "rows": rows}
@@ -560,6 +607,15 @@ def report(res, a) -> str:
                      f"{(r.get('geometry') or {}).get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
                      f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
                      f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
+        lc = [r for r in vs["rows"] if r.get("line_conditioning")]
+        if lc:
+            L += ["", "What a straight plate boundary per view would add (a model on the rig's true hole geometry, the "
+                  "fit's rms per coordinate on every hole centre; one 20 mm line per view in the plate's plane, its offset known to "
+                  "the given um): the Gauss-Newton std of the rotation and of the scale at the data.", "",
+                  "| views | holes only: rotation deg, scale ppm | + line 1 um | + line 3 um | + line 10 um |", "|---|---|---|---|---|"]
+            for r in lc:
+                L.append(f"| {r['views']} | " + " | ".join(f"{c['rotation_std_deg']:.4f}, {c['scale_std_ppm']:.0f}"
+                                                          for c in r["line_conditioning"]) + " |")
         L.append("")
     fr = res.get("fringe")
     if fr:
