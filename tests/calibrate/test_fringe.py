@@ -258,3 +258,19 @@ def test_parallel_boards_refused(tmp_path, cli):
                        tmp_path / "par" / "board.toml", "--out", out, "--gamma", "2.2")
     assert code == 3 and "parallel" in err
     assert not out.exists()
+
+
+def test_calibration_depth_std_from_the_block():
+    """The depth std the calibration leaves: std(f) / f x Z at the median, nearest and farthest valid
+    depth (NaN depths ignored); a block without a usable focal std states none, with the reason."""
+    from fusedge.report.fringe import calibration_depth_std
+
+    z = np.array([190.0, 200.0, np.nan, 210.0, 205.0])
+    r = calibration_depth_std({"std": {"camera_f_px": 2.0}}, 4000.0, z)
+    assert r["stated"] and r["scale_rel_std"] == pytest.approx(5e-4)
+    assert r["depth_median_mm"] == pytest.approx(202.5)
+    assert (r["std_at_min_depth_um"], r["std_at_median_depth_um"], r["std_at_max_depth_um"]) == pytest.approx((95.0, 101.25, 105.0))
+    for block, why in ((None, "no calibration block"), ({"std": {"camera_f_px": float("nan")}}, "states no focal-length std"),
+                       ({"std": {"camera_f_px": "2"}}, "states no focal-length std"), ({"rms_px": 0.1}, "states no focal-length std")):
+        r = calibration_depth_std(block, 4000.0, z)
+        assert r["stated"] is False and why in r["reason"]
