@@ -8,6 +8,7 @@ a triangle mesh from the height map, and the LoG edge map of the model's depth.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,12 +89,14 @@ def merge_views(views_mm: list[np.ndarray], *, radius_mm: float = 0.25) -> Merge
         if len(V) == 0:
             continue
         tree = cKDTree(acc)
-        d, nn = tree.query(V, distance_upper_bound=radius_mm)
+        # (queried by 2 threads: the same nearest neighbours, SciPy splits the queries)
+        d, nn = tree.query(V, distance_upper_bound=radius_mm, workers=2)
         hit = np.isfinite(d)
-        # Several new points may hit the same old one: average them all into it.
+        # Several new points may hit the same old one: average them all into it (the sums in the
+        # points' order, as np.add.at adds them, by one bincount per coordinate).
         tgt = nn[hit]
-        add = np.zeros_like(acc)
-        np.add.at(add, tgt, V[hit])
+        Vh = V[hit]
+        add = np.column_stack([np.bincount(tgt, weights=Vh[:, i], minlength=len(acc)) for i in range(3)])
         c_add = np.bincount(tgt, minlength=len(acc)).astype(np.float64)
         acc = (acc * cnt[:, None] + add) / (cnt + c_add)[:, None]
         cnt = cnt + c_add
@@ -201,26 +204,22 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     med = Pk[pick, 2]
     xy_cells = Pk[pick, :2]
     cr, cc = np.divmod(cells, w)
+    fitting = None
+    if len(cells) >= 4:
+        # = griddata(..., method="cubic"), its global gradient estimation capped at 100 iterations /
+        # 1e-4 (scipy's 400 / 1e-6 took 3x longer on a benchmark scan; the height maps
+        # differ by < 1e-5 mm there); in a worker thread (Qhull, SciPy's gradient loop and the
+        # barycentric transforms release the GIL) while this one prepares what does not depend on it.
+        pool = ThreadPoolExecutor(max_workers=1)
+        fitting = pool.submit(_clough_tocher, xy_cells, med, grad_maxiter, grad_tol)
+        pool.shutdown(wait=False)
     gx, gy = np.meshgrid(lo[0] + pitch_mm * np.arange(w), lo[1] + pitch_mm * np.arange(h))
     occupied = np.zeros((h, w), dtype=bool)
     occupied[cr, cc] = True
     support = ndimage.distance_transform_edt(~occupied) * pitch_mm <= support_mm
     hgt = np.full((h, w), np.nan)
-    if len(cells) >= 4:
+    if fitting is not None:
         q = np.column_stack([gx[support], gy[support]])
-        # = griddata(..., method="cubic"), its global gradient estimation capped at 100 iterations /
-        # 1e-4 (scipy's 400 / 1e-6 took 3x longer on a benchmark scan; the height maps
-        # differ by < 1e-5 mm there).
-        interp = CloughTocher2DInterpolator(xy_cells, med, maxiter=grad_maxiter, tol=grad_tol)
-        vals = interp(q)
-        # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
-        # (no data: without this the clip below would extend a face into it by ``support_mm``).
-        tri = interp.tri
-        simp = tri.find_simplex(q)
-        V = tri.points[tri.simplices]  # (S, 3, 2)
-        side = np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
-        vals[(simp < 0) | (side[np.maximum(simp, 0)] > max_edge_mm)] = np.nan
-        hgt[support] = vals
         # Cubic interpolation overshoots at steps and in long boundary triangles; no fitted value may
         # leave the range of the measured cells around it (within ``support_mm``).
         r = max(1, int(np.ceil(support_mm / pitch_mm)))
@@ -230,9 +229,7 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
         hi_g[cr, cc] = med
         lo_g = ndimage.minimum_filter(lo_g, size=2 * r + 1, mode="nearest")
         hi_g = ndimage.maximum_filter(hi_g, size=2 * r + 1, mode="nearest")
-        hgt = np.clip(hgt, lo_g, hi_g)
         # At a step: the upper face where its samples are, else the lower face (see above).
-        step = np.isfinite(hgt) & (hi_g - lo_g > step_mm)
         if face_mm is not None and len(face_mm):
             # the faces as each stripe stands for them (see the parameter): cells holding one
             F = np.asarray(face_mm, dtype=np.float64).reshape(-1, 3)
@@ -247,6 +244,15 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             upper = np.zeros((h, w), dtype=bool)
             upper[cr, cc] = med >= hi_g[cr, cc] - step_mm
             near_up = ndimage.distance_transform_edt(~upper) * pitch_mm <= upper_reach_mm
+        interp, side = fitting.result()
+        vals = interp(q)
+        # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
+        # (no data: without this the clip below would extend a face into it by ``support_mm``).
+        simp = interp.tri.find_simplex(q)
+        vals[(simp < 0) | (side[np.maximum(simp, 0)] > max_edge_mm)] = np.nan
+        hgt[support] = vals
+        hgt = np.clip(hgt, lo_g, hi_g)
+        step = np.isfinite(hgt) & (hi_g - lo_g > step_mm)
         lower = step & ~near_up & ~(occupied & (hgt >= hi_g - step_mm))
         if lower.any():
             # the height of the nearest sample of the lower face (the local minimum itself would
@@ -275,6 +281,20 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
         hgt[np.isin(gaps, ids[ids > 0])] = 0.0
     # north-up: row 0 is the largest y
     return HeightMap(hgt[::-1].copy(), np.array([lo[0], lo[1] + (h - 1) * pitch_mm]), float(pitch_mm))
+
+
+def _clough_tocher(xy, z, maxiter: int, tol: float):
+    """The Clough-Tocher interpolant of the samples ``z`` at ``xy`` on their Delaunay triangulation
+    (SciPy's ``CloughTocher2DInterpolator``, its barycentric transforms computed here too) and the
+    longest side of each of the triangulation's triangles."""
+    from scipy.spatial import Delaunay
+
+    tri = Delaunay(xy)
+    interp = CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol)
+    tri.transform  # noqa: B018 - computed once here (SciPy caches it), used by every evaluation
+    V = tri.points[tri.simplices]  # (S, 3, 2)
+    side = np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
+    return interp, side
 
 
 def point_residuals(points_mm, hm: HeightMap) -> np.ndarray:
