@@ -3,7 +3,7 @@
 :class:`FrameFiles` is a sequence of (H, W) images backed by files: ``frames[j]`` reads file ``j``
 with :func:`fusedge.io.images.read_image` (the one image reader: stored dtype, colour to grey).
 A stage that takes "a sequence of frames" accepts it as it accepts a list of arrays, and reads
-the frames in its worker threads, in parallel with its processing.
+the frames in its worker threads, in parallel with its processing (:func:`read_ahead`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 
 from fusedge.errors import InputError
 
-__all__ = ["FrameFiles"]
+__all__ = ["FrameFiles", "read_ahead"]
 
 
 class FrameFiles(Sequence):
@@ -53,3 +53,25 @@ def as_frames(frames) -> Sequence:
             raise InputError(f"frames must be (N, H, W), got shape {frames.shape}")
         return list(frames)
     return frames
+
+
+def read_ahead(frames, indices):
+    """Yield ``frames[j]`` for each ``j`` of ``indices`` in order; of a :class:`FrameFiles`, the next
+    frame is read in a second thread while the caller works on the current one (reading a file and
+    OpenCV's decoding release the GIL: a worker whose processing holds it keeps a core busy with
+    the next frame's decoding meanwhile). Other sequences are indexed as they are. A read error is
+    raised when its frame's turn comes, as without reading ahead."""
+    idx = list(indices)
+    if not isinstance(frames, FrameFiles) or len(idx) < 2:
+        for j in idx:
+            yield frames[j]
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as reader:
+        nxt = reader.submit(frames.__getitem__, idx[0])
+        for n in range(len(idx)):
+            img = nxt.result()
+            if n + 1 < len(idx):
+                nxt = reader.submit(frames.__getitem__, idx[n + 1])
+            yield img

@@ -285,16 +285,24 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
 
 def _clough_tocher(xy, z, maxiter: int, tol: float):
     """The Clough-Tocher interpolant of the samples ``z`` at ``xy`` on their Delaunay triangulation
-    (SciPy's ``CloughTocher2DInterpolator``, its barycentric transforms computed here too) and the
-    longest side of each of the triangulation's triangles."""
+    (SciPy's ``CloughTocher2DInterpolator``) and the longest side of each of the triangulation's
+    triangles; the triangles' barycentric transforms (which every evaluation uses) are computed in
+    a second thread while the interpolant's gradients are estimated (both release the GIL)."""
     from scipy.spatial import Delaunay
 
     tri = Delaunay(xy)
-    interp = CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol)
-    tri.transform  # noqa: B018 - computed once here (SciPy caches it), used by every evaluation
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        sides = pool.submit(_transforms_and_sides, tri)
+        interp = CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol)
+        return interp, sides.result()
+
+
+def _transforms_and_sides(tri) -> np.ndarray:
+    """(S,) the longest side of each triangle of ``tri``; its barycentric transforms computed (SciPy
+    caches them on ``tri``)."""
+    tri.transform  # noqa: B018 - computed once here, used by every evaluation
     V = tri.points[tri.simplices]  # (S, 3, 2)
-    side = np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
-    return interp, side
+    return np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
 
 
 def point_residuals(points_mm, hm: HeightMap) -> np.ndarray:

@@ -17,6 +17,7 @@ from threadpoolctl import threadpool_limits
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.geometry.transforms import apply_transform
+from fusedge.io.frames import read_ahead
 from fusedge.reconstruct.laser.calib import LaserCalibration, platform_frame
 from fusedge.reconstruct.laser.integration import (
     HeightMap,
@@ -113,8 +114,8 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
     if len(images) != len(view.frames):
         raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
 
-    def stripe(j):
-        img = np.asarray(images[j])
+    def stripe(j, img):
+        img = np.asarray(img)
         if img.ndim != 2:
             raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
         if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
@@ -130,9 +131,10 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
             return np.zeros((0, 3))
 
     def chunk(js):
-        # the frames of one chunk: read and stripes frame by frame, then triangulated together
+        # the frames of one chunk: read (the next one while this one's stripe is extracted) and
+        # stripes frame by frame, then triangulated together
         # (one vectorised pass for the sheet kind, the same points as frame by frame)
-        uvs = [stripe(j) for j in js]
+        uvs = [stripe(j, img) for j, img in zip(js, read_ahead(images, js))]
         if calib.kind == "sheet":
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:
