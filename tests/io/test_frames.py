@@ -19,10 +19,29 @@ def files(tmp_path, rng):
     return paths
 
 
+def _in_a_thread(fn):
+    """fn() run in a worker thread (read_ahead reads ahead only outside the main thread)."""
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except Exception as e:  # re-raised in the caller's thread
+            out["error"] = e
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
 def test_read_ahead_yields_the_frames_in_order(files):
     frames = FrameFiles(files, image_size=(16, 12))
     order = [3, 0, 4, 1]
-    got = list(read_ahead(frames, order))
+    got = _in_a_thread(lambda: list(read_ahead(frames, order)))
+    assert [np.array_equal(a, b) for a, b in zip(got, read_ahead(frames, order))] == [True] * 4  # main thread
     assert len(got) == 4
     for j, img in zip(order, got):
         np.testing.assert_array_equal(img, read_image(files[j]))
@@ -39,18 +58,26 @@ def test_read_ahead_reads_the_next_frame_in_another_thread(files, monkeypatch):
         return real(self, j)
 
     monkeypatch.setattr(FrameFiles, "__getitem__", spy)
-    list(read_ahead(FrameFiles(files), range(5)))
-    assert len(seen) == 5 and threading.get_ident() not in seen
+    worker = _in_a_thread(lambda: [threading.get_ident(), *read_ahead(FrameFiles(files), range(5))][0])
+    assert len(seen) == 5 and worker not in seen and threading.get_ident() not in seen
+    seen.clear()
+    list(read_ahead(FrameFiles(files), range(5)))  # in the main thread: read there
+    assert seen == [threading.get_ident()] * 5
 
 
 def test_a_bad_frame_is_raised_at_its_turn(files, tmp_path):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
     frames = FrameFiles([files[0], files[1], bad, files[3]])
-    it = read_ahead(frames, range(4))
-    np.testing.assert_array_equal(next(it), read_image(files[0]))
-    np.testing.assert_array_equal(next(it), read_image(files[1]))
+    got = []
+
+    def consume():
+        for img in read_ahead(frames, range(4)):
+            got.append(img)
+
     with pytest.raises(InputError, match="bad.png"):
-        next(it)
+        _in_a_thread(consume)
+    assert len(got) == 2  # the frames before the bad one, then its error
+    np.testing.assert_array_equal(got[1], read_image(files[1]))
     with pytest.raises(InputError, match="12 px but"):  # the size check of FrameFiles, in the reader
-        list(read_ahead(FrameFiles(files, image_size=(16, 10)), range(3)))
+        _in_a_thread(lambda: list(read_ahead(FrameFiles(files, image_size=(16, 10)), range(3))))

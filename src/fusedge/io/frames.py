@@ -59,10 +59,14 @@ def read_ahead(frames, indices):
     """Yield ``frames[j]`` for each ``j`` of ``indices`` in order; of a :class:`FrameFiles`, the next
     frame is read in a second thread while the caller works on the current one (reading a file and
     OpenCV's decoding release the GIL: a worker whose processing holds it keeps a core busy with
-    the next frame's decoding meanwhile). Other sequences are indexed as they are. A read error is
-    raised when its frame's turn comes, as without reading ahead."""
+    the next frame's decoding meanwhile). Other sequences are indexed as they are, and so is a
+    FrameFiles in the main thread (where a codec's warnings are folded into a read error's message:
+    :func:`fusedge.validate.library_stderr`). A read error is raised when its frame's turn comes,
+    as without reading ahead."""
+    import threading
+
     idx = list(indices)
-    if not isinstance(frames, FrameFiles) or len(idx) < 2:
+    if not isinstance(frames, FrameFiles) or len(idx) < 2 or threading.current_thread() is threading.main_thread():
         for j in idx:
             yield frames[j]
         return
