@@ -355,6 +355,19 @@ def test_too_coarse_a_scan_is_refused_not_silently_wrong(tmp_path, cli):
         assert not (tmp_path / "o").exists()
 
 
+def test_the_refusal_of_a_coarse_scan_names_the_scan_step(tmp_path, cli):
+    # the contract battery's coarse scan: 12 frames of 160 x 120 px over the sheet's 200 mm travel,
+    # a stripe every 200 / 11 = 18.18 mm on the platform (the simulator's sheet positions): no
+    # height map can follow the cloud; the one-line refusal says how far apart the stripes lie
+    truth = simulate_laser_scan(tmp_path / "s", seed=0, n_views=1, n_frames=12, image_size=(160, 120))
+    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
+                         "--out", tmp_path / "o")
+    assert code == 3 and err.count("\n") == 1 and "Traceback" not in err
+    step = 200.0 / (truth["n_frames"] - 1)
+    assert f"the stripes lie {step:.2f} mm apart" in err and "12 frames per view" in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_one_view_coarse_scan_keeps_the_top_face(tmp_path):
     # 40 frames over 200 mm: a stripe every 5 mm, farther apart than the 3 mm a shadow may span;
     # the interpolation must bridge one scan step (else the gaps between the stripes, which touch

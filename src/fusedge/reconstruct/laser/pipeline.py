@@ -33,6 +33,11 @@ from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet_frames
 from fusedge.types import SCHEMA_VERSION
 
+#: The stripe ends from the fitted step of the brightness along the stripe
+#: (:func:`fusedge.reconstruct.laser.stripe_ends.segment_ends`) instead of the interpolation
+#: between the last two columns (``extract_stripe(end_model=...)``).
+END_MODEL = False
+
 
 @dataclass(frozen=True)
 class LaserReconstruction:
@@ -67,7 +72,7 @@ class LaserReconstruction:
 
 
 def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe_method: str = "gaussian",
-                     workers: int = 2) -> tuple[np.ndarray, int, np.ndarray]:
+                     workers: int = 2, end_model: bool = END_MODEL) -> tuple[np.ndarray, int, np.ndarray]:
     """Extract and triangulate every frame of one view.
 
     ``images`` is the view's sequence of (H, W) frames, in the calibration's frame order (a list
@@ -75,18 +80,19 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
-    return triangulate_views(calib, {view_index: images}, stripe_method=stripe_method, workers=workers)[0]
+    return triangulate_views(calib, {view_index: images}, stripe_method=stripe_method, workers=workers,
+                             end_model=end_model)[0]
 
 
 def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "gaussian",
-                      workers: int = 2) -> list:
+                      workers: int = 2, end_model: bool = END_MODEL) -> list:
     """:func:`triangulate_view` of several views (``frames``: a list of each view's frames, or a dict
     view index -> frames), one list entry per view in that order, with one pool of ``workers``
     threads for all of them (no worker idles at the end of a view while the others still work)."""
     items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
     tasks = []  # (view entry, chunk function, frame indices)
     for e, (k, images) in enumerate(items):
-        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method)
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
         n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
         tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
@@ -104,7 +110,7 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     return out
 
 
-def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str):
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool):
     """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
     of one view (see :func:`triangulate_view`)."""
     view = calib.views[view_index]
@@ -120,7 +126,7 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
             raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
                              f"the calibration says {size[0]}x{size[1]}")
-        st = extract_stripe(img, method=stripe_method)
+        st = extract_stripe(img, method=stripe_method, end_model=end_model)
         return st.all_uv_px if st.n_points else np.zeros((0, 2))
 
     def paper(j, uv):
@@ -183,7 +189,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                       voxel_mm: float = 0.5, workers: int | None = None,
                       max_registration_rms_mm: float = 0.15, max_rotation_error_deg: float = 0.05,
-                      max_translation_error_mm: float = 0.1) -> LaserReconstruction:
+                      max_translation_error_mm: float = 0.1, end_model: bool = END_MODEL) -> LaserReconstruction:
     """Reconstruct the object of a laser-stripe scan.
 
     Parameters
@@ -194,6 +200,9 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     calib : LaserCalibration
         The scan's calibration (:func:`fusedge.reconstruct.laser.calib.read_laser_calibration`).
     stripe_method : {"gaussian", "centroid", "skeleton"}
+    end_model : bool
+        Sub-pixel stripe ends from the fitted step of the brightness along the stripe (see
+        ``END_MODEL``).
     icp_method : {"none", "point_to_point", "point_to_plane"}
         Final ICP after the nominal rotation, the corner alignment and the height-image alignment.
         Off by default: on simulated scans it moved the views away from the truth (see the README, stage reference: laser).
@@ -234,7 +243,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     t0 = time.perf_counter()
     # 1-2. stripes and triangulation
-    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers)
+    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers, end_model=end_model)
     raw, n_centres, raw_frames = (list(v) for v in zip(*views))
     timing = {"stripes_triangulation_s": time.perf_counter() - t0}
     return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
@@ -290,7 +299,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     if bad:
         raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
                                 f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
-                                f"the part moved?")
+                                f"the part moved?" + _step_note(steps, calib))
     timing["registration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
@@ -329,7 +338,8 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     med_res = _nan_stat(np.median, np.abs(residual))
     if med_res is not None and med_res > MAX_MEDIAN_RESIDUAL_MM:
         raise NothingFoundError(f"the height map does not follow the cloud (median |height - map| "
-                                f"{med_res:.3f} mm > {MAX_MEDIAN_RESIDUAL_MM} mm): not trustworthy")
+                                f"{med_res:.3f} mm > {MAX_MEDIAN_RESIDUAL_MM} mm): not trustworthy"
+                                + _step_note(steps, calib))
     timing["total_s"] = time.perf_counter() - t0
 
     views_info = []
@@ -448,6 +458,17 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         out.append({**info, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
+
+
+def _step_note(steps: list, calib: LaserCalibration) -> str:
+    """'' or, for a refusal, how far apart the stripes lie: the scan step on the platform per view
+    (``scan_step``) and the frames per view -- a coarse scan is the usual cause."""
+    got = [(st[1], len(v.frames)) for st, v in zip(steps, calib.views) if st is not None]
+    if not got:
+        return ""
+    step, n = max(got)
+    return (f"; the stripes lie {step:.2f} mm apart on the platform (scan step, {n} frames per view): "
+            f"a finer scan (more frames) samples the part more densely")
 
 
 def _nan_stat(f, a) -> float | None:
