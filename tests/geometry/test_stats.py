@@ -4,7 +4,7 @@ value and scalar type, ties and both dtypes included."""
 import numpy as np
 import pytest
 
-from fusedge.geometry.stats import median, quantile
+from fusedge.geometry.stats import median, median_rows, nanmedian_columns, quantile
 
 
 def _samples(n, dtype):
@@ -32,3 +32,21 @@ def test_input_unchanged_and_empty_refused():
         median(np.zeros(0))
     with pytest.raises(ValueError):
         quantile(np.zeros(0), 0.5)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("rows", [1, 2, 5, 6, 101])
+def test_row_median_and_column_nanmedian_same_as_numpy(dtype, rows):
+    rng = np.random.default_rng(rows)
+    a = (rng.random((rows, 40)) * 300 - 100).astype(dtype)
+    a[:, ::4] = np.round(a[:, ::4])  # ties
+    want, got = np.median(a, axis=0), median_rows(a)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert np.array_equal(median_rows(list(a)), want)  # a list of rows, as np.median takes
+    b = a.T.copy()
+    b[rng.random(b.shape) < 0.3] = np.nan
+    b[:, -1] = np.nan  # a column of NaN only
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        want = np.nanmedian(b, axis=0)
+    got = nanmedian_columns(b)
+    assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)

@@ -19,6 +19,7 @@ from fusedge.edges3d.preprocess import OrthoGrid, Segmentation, is_round
 from fusedge.errors import EstimationError
 from fusedge.geometry.fit2d import fit_circle, fit_line, ransac_circle, ransac_line
 from fusedge.geometry.plane import PlaneFrame
+from fusedge.geometry.stats import median
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,7 @@ def _outer_envelope(lf, side: float, pts_ab: np.ndarray, *, reach_mm: float, bin
     maxima = o[order][last]
     if len(maxima) < 3:
         return lf.point
-    return lf.point + float(np.median(maxima)) * out_dir
+    return lf.point + float(median(maxima)) * out_dir
 
 
 def _object_side(lf, top_ab: np.ndarray) -> float:

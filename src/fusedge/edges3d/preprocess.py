@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
-from fusedge.geometry.stats import median  # np.median by one partition
+from fusedge.geometry.stats import median, nanmedian_columns  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -99,7 +99,7 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
         xs, ys = xs[ok], ys[ok]
         if len(xs) == 0:
             raise EstimationError("no finite point to estimate the lateral pitch")
-        k = int(np.argmin((xs - np.median(xs)) ** 2 + (ys - np.median(ys)) ** 2))
+        k = int(np.argmin((xs - median(xs)) ** 2 + (ys - median(ys)) ** 2))
         cx, cy = xs[k], ys[k]
         area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
         half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
@@ -190,7 +190,7 @@ _SORT8 = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2)
 def _neighbour_distance_planes(grid: OrthoGrid) -> list:
     """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (NaN where absent)."""
     # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
-    ref = np.nanmedian(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3), axis=0)
+    ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
     X, Y, Z = ((grid.xyz_mm[..., k] - ref[k]).astype(np.float32) for k in range(3))
     h, w = grid.shape
     planes = [None] * 8
@@ -343,7 +343,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
         if inl[remaining].sum() < min_fraction * len(pts):
             break
-        planes.append((pl, float(np.median(pts[:, 2][inl]))))
+        planes.append((pl, float(median(pts[:, 2][inl]))))
         remaining &= ~inl
     if not planes:
         raise EstimationError("no dominant plane found in the cloud")

@@ -46,3 +46,31 @@ def quantile(a: np.ndarray, q: float):
     d = x1 - x0
     # NumPy's _lerp: from the upper neighbour for t >= 0.5; t a Python float (float32 data stay float32).
     return (x1 - d * (1 - t)) if t >= 0.5 else (x0 + d * t)
+
+
+def median_rows(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` of a 2-D array without NaN (at least one row): the same values, by one
+    partition along the rows (``np.median`` imports ``numpy.ma`` on its first call, ~40 ms of a cold start)."""
+    a = np.asarray(a)
+    n = a.shape[0]
+    if n == 0:
+        raise ValueError("median of an empty array")
+    k = n // 2
+    if n % 2:
+        return np.partition(a, k, axis=0)[k]
+    p = np.partition(a, k, axis=0)
+    return (p[:k].max(axis=0) + p[k]) / 2
+
+
+def nanmedian_columns(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=0)`` of a 2-D float array: each column's median over its non-NaN
+    values (NaN for a column of NaN only)."""
+    a = np.asarray(a)
+    out = np.full(a.shape[1], np.nan, dtype=a.dtype if a.dtype.kind == "f" else np.float64)
+    for j in range(a.shape[1]):
+        c = a[:, j]
+        c = c[~np.isnan(c)]
+        if c.size:
+            out[j] = median(c)
+    return out
+

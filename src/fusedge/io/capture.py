@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fusedge.errors import InputError
+from fusedge.geometry.stats import median, quantile
 from fusedge.types import PointCloud
 
 __all__ = ["Capture", "read_capture", "check_capture", "find_capture_files", "read_manifest", "check_cloud_units",
@@ -64,13 +65,19 @@ def find_capture_files(folder: str | os.PathLike) -> tuple[Path, Path, Path] | N
     return (img, cld, cal) if img and cld and cal else None
 
 
+def _span(P: np.ndarray) -> float:
+    """The largest 2-98 % percentile range of the columns of ``P`` (``np.percentile``'s values, by one
+    partition each: ``np.percentile`` imports ``numpy.ma``, ~40 ms of a cold start)."""
+    return max(float(quantile(c, 0.98) - quantile(c, 0.02)) for c in P.T)
+
+
 def _fit(camera, P: np.ndarray) -> tuple[float, float]:
     """(fraction of ``P`` projecting into the image in front of the camera, extent / image footprint)."""
     uv, z = camera.project(P, return_depth=True)
     ok = (z > 0) & np.all(np.isfinite(uv), axis=1)
     ok &= camera.in_image(np.nan_to_num(uv, nan=-1e9))
-    span = float(np.max(np.diff(np.percentile(P, [2, 98], axis=0), axis=0)))
-    zc = float(np.median(z))
+    span = _span(P)
+    zc = float(median(z))
     f = float(min(camera.K[0, 0], camera.K[1, 1]))
     footprint_mm = min(camera.image_size) * abs(zc) / f if f > 0 else np.inf
     return float(ok.mean()), span / footprint_mm if footprint_mm > 0 else np.inf
@@ -110,7 +117,7 @@ def check_cloud_units(camera, points_mm: np.ndarray, cloud_scale: float = 1.0, p
             best = (fr, mm_per_unit, name)
     if best is None:
         return
-    span = float(np.max(np.diff(np.percentile(P, [2, 98], axis=0), axis=0)))
+    span = _span(P)
     raise InputError(
         f"the cloud spans {span / cloud_scale:.3g} units, which does not fit the calibration (in mm): "
         f"{best[2]}? use `cloud_scale={best[1]:g}`", path)

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -167,6 +166,8 @@ def _ident(d, default, where, path):
 
 def parse_recipe(text: str, path: str | os.PathLike = "") -> Recipe:
     """Parse and validate recipe TOML ``text`` (``path`` names it in errors)."""
+    import tomllib  # (here: the measure job imports this module for its verdicts, with no recipe)
+
     p = path or None
     try:
         data = tomllib.loads(text)

@@ -494,9 +494,14 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     m3 = frame.direction_to_3d(np.asarray(toward_ab, float)[None])[0]
     d3 = frame.direction_to_3d(np.asarray(d_ab, float)[None])[0]
     pos = np.asarray(positions, float)
-    rel = P - X0
+    lo, hi = pos.min() - halfwidth_mm, pos.max() + halfwidth_mm
+    # The band first, by one projection of the raw points (no (N, 3) difference array): with a
+    # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
+    c = float(X0 @ m3)
+    band = np.flatnonzero(np.abs(P @ m3 - (c + 0.5 * (lo + hi))) < 0.5 * (hi - lo) + 1e-6)
+    rel = P[band] - X0
     off = rel @ m3
-    near = (off > pos.min() - halfwidth_mm) & (off < pos.max() + halfwidth_mm)
+    near = (off > lo) & (off < hi)
     rel, off = rel[near], off[near]
     along = rel @ d3
     top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])

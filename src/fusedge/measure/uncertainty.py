@@ -53,6 +53,8 @@ from statistics import NormalDist
 
 import numpy as np
 
+from fusedge.geometry.stats import median, median_rows  # (np.median imports numpy.ma)
+
 K_COVERAGE = 2.0
 EDGE_BIAS_PX = 0.02          # residual per-edge bias of the sub-pixel detector (calibrated)
 CURVATURE_FACTOR = 1.0       # multiplier of S^2 / (2 R) (calibrated)
@@ -94,15 +96,15 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     f = image.astype(np.float64)
     uv, nm, g = uv_px[idx], normal[idx], magnitude[idx]
     ts = np.arange(reach_px - 1.0, reach_px + 1.01, 0.5)
-    hi = np.median([_bilinear(f, uv[:, 0] + t * nm[:, 0], uv[:, 1] + t * nm[:, 1]) for t in ts], axis=0)
-    lo = np.median([_bilinear(f, uv[:, 0] - t * nm[:, 0], uv[:, 1] - t * nm[:, 1]) for t in ts], axis=0)
+    hi = median_rows([_bilinear(f, uv[:, 0] + t * nm[:, 0], uv[:, 1] + t * nm[:, 1]) for t in ts])
+    lo = median_rows([_bilinear(f, uv[:, 0] - t * nm[:, 0], uv[:, 1] - t * nm[:, 1]) for t in ts])
     h = hi - lo
     ok = (h > 0) & (g > 0)
     if ok.sum() < 12:
         return None
     # The detector's derivative is a central difference (Sobel / 8): on a step blurred by S its peak is
     # h erf(1 / (S sqrt 2)) / 2 (-> h / (sqrt(2 pi) S) for a wide blur).
-    r = np.median(g[ok] / h[ok])
+    r = median(g[ok] / h[ok])
     if not 0 < 2 * r < 1:
         return None
     S = 1.0 / NormalDist().inv_cdf(0.5 + float(r))  # 1 / (sqrt 2 erfinv(2 r)), without SciPy's import
