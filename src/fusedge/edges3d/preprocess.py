@@ -32,12 +32,16 @@ class OrthoGrid:
         (x, y) of the centre of cell [0, 0].
     pitch_mm : float
         Cell size.
+    cloud_pitch_mm : float or None
+        The binned cloud's own lateral pitch (its median nearest-neighbour distance), where it was
+        estimated (the automatic pitch); None for a grid of a given pitch.
     """
 
     xyz_mm: np.ndarray
     count: np.ndarray
     origin_mm: np.ndarray
     pitch_mm: float
+    cloud_pitch_mm: float | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -154,7 +158,8 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
     # indices each read the columns.
     x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
-    p = _pitch_of_xy(x, y) if pitch_mm is None else float(pitch_mm)
+    own = _pitch_of_xy(x, y) if pitch_mm is None else None
+    p = own if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
     lo = np.array([x.min(), y.min()])
@@ -178,7 +183,7 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
         sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             xyz = sums / count[:, None]
-    return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p)
+    return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p, cloud_pitch_mm=own)
 
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
@@ -270,7 +275,7 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     xyz = grid.xyz_mm.copy()
     xyz[removed] = np.nan
     count = np.where(removed, 0, grid.count)
-    return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm), removed
+    return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm, grid.cloud_pitch_mm), removed
 
 
 def remove_outliers_knn(points_mm, *, k: int = 8, std_ratio: float = 1.0, workers: int = -1) -> np.ndarray:

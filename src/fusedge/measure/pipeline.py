@@ -17,7 +17,7 @@ import numpy as np
 
 from fusedge.edges3d.detectors import Edges3D, laplacian_edges, step_edges
 from fusedge.edges3d.features import CoarseHole, CoarseLine, group_edges
-from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
+from fusedge.edges3d.preprocess import build_ortho_grid, estimate_pitch_mm, remove_outliers_grid, segment_top_surface
 from fusedge.errors import EstimationError, InputError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.plane import PlaneFrame
@@ -25,6 +25,12 @@ from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
 from fusedge.measure import uncertainty as unc
 from fusedge.types import SCHEMA_VERSION
+
+#: A boundary's top edge lies at most this many of the raw cloud's pitches inside its 3-D seed (the
+#: cloud sees the top surface out to the seed); long 2-D edges further inside are texture on the top.
+#: Counted in the cloud's own pitch, not the grid's, so that the edge choice does not depend on the
+#: down-sampling chosen for speed.
+MAX_INWARD_PITCHES = 4.0
 
 
 @dataclass(frozen=True)
@@ -346,6 +352,9 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     # The 3-D stages only place regions of interest: a grid of ~150 k cells is plenty, and the
     # down-sampling (the paper's, by selection of one point per cell) makes them 4-9x cheaper.
     grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm, max_cells=cfg.max_grid_cells, reduce="pick")
+    # The raw cloud's own pitch (the grid's is a multiple of it, chosen for speed): what the 3-D side
+    # of the boundary edge choice can resolve, independent of the grid size.
+    cloud_pitch = grid.cloud_pitch_mm if grid.cloud_pitch_mm is not None else estimate_pitch_mm(P)
     laps.lap("preprocess.grid")
     grid, removed = remove_outliers_grid(grid, std_ratio=cfg.outlier_std_ratio)
     laps.lap("preprocess.outliers")
@@ -446,8 +455,8 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
                                   outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
                                   max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
-                                  max_inward_mm=2 * grid.pitch_mm if cfg.mode == "fused" else None,
-                                  cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=grid.pitch_mm,
+                                  max_inward_mm=MAX_INWARD_PITCHES * cloud_pitch if cfg.mode == "fused" else None,
+                                  cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=cloud_pitch,
                                   thickness_u=((0.01, "fit") if thickness_source == "table plane in the cloud"
                                                else (0.1, "assumed")))
             except EstimationError as err:

@@ -586,7 +586,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
     (``outer_mm`` onto the part, ``inner_mm`` off it); None for a symmetric ROI of ``inner_mm``.
     ``max_inward_mm``: the top edge lies at most this far inside the seed (the 3-D data see the top
-    surface out to the seed); ``thickness_mm``: the plate's, for the side-face prediction.
+    surface out to the seed); ``thickness_mm``: the plate's, for the side-face prediction;
+    ``cloud_pitch_mm``: the raw cloud's lateral pitch (3-D hypotheses closer than it are not resolved).
 
     Edge choice: the long straight edges in the ROI (coverage of the line's length >= 30 % and >= 60 %
     of the best) are the top edge and whatever lies beyond it: the side face as a strip when the
@@ -677,7 +678,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             order = np.argsort([-c[0] for c in sc])
             b1 = int(order[0])
             second = sc[int(order[1])][0] if len(order) > 1 else 0.0
-            resolvable = cloud_pitch_mm is None or gaps.min() >= 0.5 * cloud_pitch_mm
+            resolvable = cloud_pitch_mm is None or gaps.min() >= cloud_pitch_mm
             decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
                             and sc[b1][2] <= 0.25 * sc[b1][1])
             three_d = {"decisive": decisive, "halfwidth_mm": half,
