@@ -35,6 +35,14 @@ def test_pitch_and_grid(rng):
     assert g.shape == (160, 200) and g.count.max() == 1 and g.occupied.sum() == len(P)
     coarse = build_ortho_grid(P, pitch_mm=2 * PITCH)  # the paper's down-sampling
     assert coarse.occupied.sum() < 0.3 * len(P)
+    assert abs(g.cloud_pitch_mm - PITCH) < 1e-9 and coarse.cloud_pitch_mm is None  # (given a pitch: not estimated)
+    # automatic down-sampling (32 k points, at most 4 k cells): the smallest integer multiple of the
+    # cloud's own pitch that keeps the grid below the limit; the cloud's pitch kept beside it
+    auto = build_ortho_grid(P, max_cells=4000, reduce="pick")
+    assert abs(auto.pitch_mm - 3 * PITCH) < 1e-9 and abs(auto.cloud_pitch_mm - PITCH) < 1e-9
+    assert auto.occupied.sum() <= 4000
+    cleaned, _ = remove_outliers_grid(auto)
+    assert cleaned.cloud_pitch_mm == auto.cloud_pitch_mm
 
 
 @pytest.mark.parametrize("method", ["grid", "knn"])

@@ -12,7 +12,7 @@ class MeasureConfig:
     mode: str = "fused"                 # fused | 2d | 3d
     edges3d: str = "step"               # step (Algorithm 1) | laplacian (eq. (1)-(4))
     lateral_resolution_mm: float | None = None  # down-sampling pitch; None = automatic (max_grid_cells)
-    max_grid_cells: int = 150_000       # automatic down-sampling: an integer multiple of the cloud's pitch
+    max_grid_cells: int = 100_000       # automatic down-sampling: an integer multiple of the cloud's pitch
     outlier_std_ratio: float = 4.0
     step_radius_cells: int = 3
     laplacian_threshold_mm: float = 0.5

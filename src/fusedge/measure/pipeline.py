@@ -349,7 +349,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     P = np.asarray(points_mm, float)
     notes = []
     laps = _Laps()
-    # The 3-D stages only place regions of interest: a grid of ~150 k cells is plenty, and the
+    # The 3-D stages only place regions of interest: a grid of ~100 k cells is plenty, and the
     # down-sampling (the paper's, by selection of one point per cell) makes them 4-9x cheaper.
     grid = build_ortho_grid(P, pitch_mm=cfg.lateral_resolution_mm, max_cells=cfg.max_grid_cells, reduce="pick")
     # The raw cloud's own pitch (the grid's is a multiple of it, chosen for speed): what the 3-D side
