@@ -9,29 +9,55 @@ from __future__ import annotations
 import sys
 import warnings
 
-from fusedge.cli._apps import app
+from fusedge.cli import _apps
 from fusedge.cli._common import command_of, option_words
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
-# Command modules register themselves on the apps when imported.
-from fusedge.cli import cmd_fit_transform  # noqa: F401,E402
-from fusedge.cli import cmd_reconstruct_fringe  # noqa: F401,E402
-from fusedge.cli import cmd_sim_fringe  # noqa: F401,E402
-from fusedge.cli import cmd_measure  # noqa: F401,E402
-from fusedge.cli import cmd_repeat  # noqa: F401,E402
-from fusedge.cli import cmd_demo  # noqa: F401,E402
-from fusedge.cli import cmd_sim_block  # noqa: F401,E402
-from fusedge.cli import cmd_sim_plate  # noqa: F401,E402
-from fusedge.cli import cmd_fuse  # noqa: F401,E402
-from fusedge.cli import cmd_reconstruct_laser  # noqa: F401,E402
-from fusedge.cli import cmd_sim_laser  # noqa: F401,E402
-from fusedge.cli import cmd_calibrate_camera  # noqa: F401,E402
-from fusedge.cli import cmd_sim_calibration  # noqa: F401,E402
-from fusedge.cli import cmd_calibrate_extrinsics  # noqa: F401,E402
-from fusedge.cli import cmd_calibrate_laser  # noqa: F401,E402
-from fusedge.cli import cmd_calibrate_fringe  # noqa: F401,E402
-from fusedge.cli import cmd_report  # noqa: F401,E402
-from fusedge.cli import cmd_batch  # noqa: F401,E402
+#: The command modules (each registers its commands on the apps when imported), in the order
+#: ``fusedge --help`` lists them, by the first word of the command line.
+COMMAND_MODULES = {
+    "fit-transform": ("cmd_fit_transform",),
+    "reconstruct": ("cmd_reconstruct_fringe", "cmd_reconstruct_laser"),
+    "sim": ("cmd_sim_fringe", "cmd_sim_block", "cmd_sim_plate", "cmd_sim_laser", "cmd_sim_calibration"),
+    "measure": ("cmd_measure",),
+    "repeat": ("cmd_repeat",),
+    "demo": ("cmd_demo",),
+    "fuse": ("cmd_fuse",),
+    "calibrate": ("cmd_calibrate_camera", "cmd_calibrate_extrinsics", "cmd_calibrate_laser", "cmd_calibrate_fringe"),
+    "report": ("cmd_report",),
+    "batch": ("cmd_batch",),
+}
+_ORDER = [m for mods in COMMAND_MODULES.values() for m in mods]
+_registered: set = set()
+
+
+def register_commands(argv: list[str] | None = None):
+    """Register the commands ``argv`` runs (its first word's modules), or all of them (no argv, an
+    option such as ``--help`` first, an unknown command); returns the Typer app.
+
+    A command line names its command first, so ``fusedge measure ...`` builds the measure command
+    alone (the other command modules and their Typer commands cost ~30 ms of every start)."""
+    import importlib
+
+    first = argv[0] if argv else None
+    mods = COMMAND_MODULES.get(first, _ORDER) if first else _ORDER
+    new = [m for m in mods if m not in _registered]
+    earlier = bool(_registered)
+    for m in new:
+        importlib.import_module(f"fusedge.cli.{m}")
+        _registered.add(m)
+    if new and earlier:
+        # registered in two steps (one command, then all, in one process): --help's order
+        key = {f"fusedge.cli.{m}": i for i, m in enumerate(_ORDER)}
+        _apps.app.registered_commands.sort(key=lambda c: key.get(getattr(c.callback, "__module__", ""), 0))
+    return _apps.app
+
+
+def __getattr__(name):
+    if name == "app":  # `from fusedge.cli.app import app`: the whole CLI
+        return register_commands()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["app", "main", "run"]
 
@@ -50,7 +76,7 @@ def run(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # numpy's RuntimeWarnings and the like: not the user's business
             warnings.simplefilter("ignore")
-            code = app(args=argv, prog_name="fusedge", standalone_mode=False)
+            code = register_commands(argv)(args=argv, prog_name="fusedge", standalone_mode=False)
         return code if isinstance(code, int) else 0
     except typer.TyperException as e:  # typer's usage errors (click's UsageError), one line
         return _usage_error(e)
