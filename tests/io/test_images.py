@@ -73,6 +73,29 @@ def test_fast_png_is_lossless(tmp_path, rng, dtype, compression):
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)[..., ::-1], rgb)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (13, 9), (600, 700, 3), (410, 500, 4)])
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_fast_png_in_two_threads_is_lossless(tmp_path, rng, shape, dtype):
+    """The fast PNG (written here, not by OpenCV: "up" filter, zlib level 1, an image over 1 MB deflated
+    as two pieces of one stream in two threads) read back by OpenCV's decoder: every value, grey, RGB and
+    RGBA, 8 and 16 bit; the same bytes whichever the image's memory layout."""
+    from fusedge.io.images import _png_fast
+
+    img = rng.integers(0, np.iinfo(dtype).max, size=shape, endpoint=True).astype(dtype)
+    img[: shape[0] // 2, : shape[1] // 3] = img[0, 0]  # flat areas
+    write_image(tmp_path / "f.png", img, compression="fast")
+    back = cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED)
+    if img.ndim == 3:
+        back = back[..., [2, 1, 0, 3][: shape[2]]]  # OpenCV reads BGR(A)
+    assert back.dtype == img.dtype
+    np.testing.assert_array_equal(back, img)
+    for parts in (1, 3):  # any cut of the rows decodes to the same image
+        dec = cv2.imdecode(np.frombuffer(_png_fast(img, parts), np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(dec, cv2.imdecode(np.frombuffer(_png_fast(img, 2), np.uint8),
+                                                        cv2.IMREAD_UNCHANGED))
+    assert _png_fast(np.asfortranarray(img)) == _png_fast(img)
+
+
 def test_rgb_tiff_channel_order_agrees_with_png(tmp_path, rng):
     rgb = rng.integers(0, 255, size=(9, 11, 3), endpoint=True).astype(np.uint8)
     rgb[..., 0] = 255  # strongly red: a swapped R/B would move grey by ~0.185 * 255

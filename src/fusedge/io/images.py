@@ -158,6 +158,54 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return to_grey(arr, bgr=bgr, name=p)
 
 
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    import zlib
+
+    return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(data, zlib.crc32(kind)).to_bytes(4, "big")
+
+
+def _compress_part(data, last: bool, out: list, k: int) -> None:
+    import zlib
+
+    c = zlib.compressobj(1, zlib.DEFLATED, -15)  # raw deflate, level 1
+    out[k] = c.compress(data) + c.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
+
+
+def _png_fast(img: np.ndarray, parts: int = 2) -> bytes:
+    """A PNG of a uint8/uint16 (H, W), (H, W, 3) RGB or (H, W, 4) RGBA image: "up" row filter, zlib
+    level 1, the rows deflated in ``parts`` threads (zlib releases the GIL) as consecutive pieces of
+    one deflate stream (each but the last ends on a full flush, so the next starts byte-aligned with
+    no back-reference across the cut; the stream's Adler-32 covers the whole). Lossless; read back
+    by any PNG decoder (tested against OpenCV's)."""
+    import threading
+    import zlib
+
+    h, w = img.shape[:2]
+    ch = 1 if img.ndim == 2 else img.shape[2]
+    rows = np.ascontiguousarray(img.astype(">u2", copy=False) if img.dtype == np.uint16 else img)
+    rows = rows.view(np.uint8).reshape(h, -1)
+    f = np.empty((h, rows.shape[1] + 1), np.uint8)
+    f[:, 0] = 2  # filter type "up": each byte minus the one above (modulo 256)
+    f[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=f[1:, 1:])
+    flat = memoryview(f.reshape(-1))
+    cuts = [round(h * k / parts) * f.shape[1] for k in range(parts + 1)]
+    out = [b""] * parts
+    threads = [threading.Thread(target=_compress_part, args=(flat[cuts[k]:cuts[k + 1]], k == parts - 1, out, k))
+               for k in range(parts - 1)]
+    for t in threads:
+        t.start()
+    _compress_part(flat[cuts[-2]:cuts[-1]], True, out, parts - 1)
+    adler = zlib.adler32(flat)
+    for t in threads:
+        t.join()
+    ihdr = (w.to_bytes(4, "big") + h.to_bytes(4, "big")
+            + bytes([16 if img.dtype == np.uint16 else 8, {1: 0, 3: 2, 4: 6}[ch], 0, 0, 0]))
+    idat = b"\x78\x01" + b"".join(out) + adler.to_bytes(4, "big")
+    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", idat)
+            + _png_chunk(b"IEND", b""))
+
+
 def write_image(path: str | os.PathLike, image: np.ndarray, *, compression: str = "small") -> Path:
     """Write an image atomically: PNG (uint8/uint16) or TIFF (uint8/uint16/float32/float64).
 
@@ -169,8 +217,9 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, compression: str 
         Values are written as they are (no rescaling). TIFF is zlib-compressed.
     compression : {"small", "fast", "none"}
         "small" (default): OpenCV's default PNG zlib level, zlib-compressed TIFF. "fast": PNG with zlib
-        level 1 and the "up" row filter (for previews such as the measure overlay: about 20 % faster
-        to encode than the default, and smaller), TIFF as "small". "none": PNG stored without
+        level 1 and the "up" row filter (for previews such as the measure overlay: faster to encode
+        than the default, and smaller), an image over 1 MB deflated in two threads (the two halves of
+        its rows: about half the time on two idle cores), TIFF as "small". "none": PNG stored without
         compression or row filters, TIFF without zlib (about 10 x faster to write a 1.3 MP image, twice
         the size). Every choice is lossless.
 
@@ -189,6 +238,8 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, compression: str 
     if sfx == ".png":
         if img.dtype not in (np.uint8, np.uint16):
             raise ShapeError(f"PNG holds uint8 or uint16, got {img.dtype} (write float images as .tif)", "image")
+        if compression == "fast":
+            return write_bytes_atomic(p, _png_fast(img, parts=2 if img.nbytes > 1 << 20 else 1))
         if img.ndim == 3:
             img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR if img.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
         opts = {"small": [], "fast": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP],
