@@ -142,10 +142,10 @@ def main(argv=None) -> int:
     lines += ["", f"{len(diffs)} calls: this tree's median {np.median(t_new_all):.1f} ms per call (max "
               f"{max(t_new_all):.1f}), median ratio to the baseline {np.median(ratios):.3f}; largest |this - baseline| "
               f"{max(abs(d) for d in diffs):.3f} um.", "", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(text)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print(out.read_text())
     return 0
 
 
