@@ -247,10 +247,13 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             upper[cr, cc] = med >= hi_g[cr, cc] - step_mm
             near_up = ndimage.distance_transform_edt(~upper) * pitch_mm <= upper_reach_mm
         interp, side = fitting.result()
-        vals = interp(q)
         # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
         # (no data: without this the clip below would extend a face into it by ``support_mm``).
-        simp = interp.tri.find_simplex(q)
+        # (the cells' triangles found in a second thread while the interpolant is evaluated)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            simplex = pool.submit(interp.tri.find_simplex, q)
+            vals = interp(q)
+            simp = simplex.result()
         vals[(simp < 0) | (side[np.maximum(simp, 0)] > max_edge_mm)] = np.nan
         hgt[support] = vals
         hgt = np.clip(hgt, lo_g, hi_g)
