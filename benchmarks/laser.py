@@ -4,11 +4,14 @@
                                          [--compare-icp point_to_plane] [--out DIR] [--reuse]
                                          [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only [--out DIR] [--write benchmarks/results/laser.md]
+    .venv/bin/python benchmarks/laser.py --speed-only --smoke
 
 ``--speed-only``: one default scan (seed 4, 4 x 250 frames; simulated into --out once, reused),
 reconstructed from its files with every output written, the per-stage timing, beside reading the
 frames alone and the stripe extraction alone (one thread), with the load; with --write it
-replaces only the speed section of the file.
+replaces only the speed section of the file. ``--smoke``: the same on a small scan (2 views x 80
+frames of 320 x 240 px, the tests' block; about a minute with its simulation), printed only (a CI
+smoke run that shows the per-stage profile and asserts nothing about time).
 
 Scenes (``SCENES``): the paper's block, four hand-placed views within +-3 deg / +-5 mm, 640 x 480
 frames, each scene with its own seed and render settings: speckle 5-20 %, a second reflection
@@ -121,6 +124,10 @@ SCENES = [  # the robustness cases first: a long run reported early (--report-on
     ("sharp stripe sigma 1.0 px", 11, dict(stripe_sigma_px=1.0)),
     ("dim stripe (peak 120), noise 3 GL", 13, dict(peak=120.0, noise=3.0)),
 ]
+
+
+#: The block of the smoke scan (the tests' small scene: tests/reconstruct/test_laser_pipeline.py).
+SMOKE_BLOCK = dict(length_mm=70, width_mm=70, height_mm=20, pocket_depth_mm=5, notch_width_mm=14, notch_depth_mm=10)
 
 
 def read_floor(d: Path, calib, workers: int) -> float:
@@ -320,10 +327,14 @@ def speed(args, root: Path) -> dict:
 
     load0 = os.getloadavg()[0]
     seed = 4
-    d = root / f"seed{seed}"
+    d = root / (f"smoke{seed}" if args.smoke else f"seed{seed}")
     if not (d / "truth.json").is_file():
-        simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames, place_deg=args.place_deg,
-                            place_mm=args.place_mm)
+        if args.smoke:  # the small scan of tests/reconstruct/test_laser_pipeline.py
+            simulate_laser_scan(d, seed=seed, n_views=2, n_frames=80, image_size=(320, 240), y_range_mm=(-55, 50),
+                                block=make_block(seed, **SMOKE_BLOCK), field_mm=125)
+        else:
+            simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames, place_deg=args.place_deg,
+                                place_mm=args.place_mm)
     calib = read_laser_calibration(d / "laser.json", d)
     t_read = read_floor(d, calib, args.workers)
     sample = [f for v in calib.views for f in v.frames][::10]
@@ -337,13 +348,16 @@ def speed(args, root: Path) -> dict:
                              platform_frame(calib.platform_plane_cam))
     tri_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
     c0, t0 = time.process_time(), time.perf_counter()
-    # tolerances 0: no refusal by the rim check, so that every stage runs and is timed
+    # tolerances 0: no refusal by the rim check (nor, for the coarse smoke scan, by the residual
+    # check), so that every stage runs and is timed
+    extra = {"max_registration_rms_mm": 0} if args.smoke else {}
     rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers,
-                            max_rotation_error_deg=0, max_translation_error_mm=0)
+                            max_rotation_error_deg=0, max_translation_error_mm=0, **extra)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
             "read_s": t_read, "stripe_ms": stripe_ms, "tri_ms": tri_ms, "n_frames": sum(len(v.frames) for v in calib.views),
-            "views": len(calib.views), "workers": args.workers, "machine": machine_line(),
+            "views": len(calib.views), "workers": args.workers, "machine": machine_line(), "smoke": args.smoke,
+            "image_size": tuple(calib.camera.image_size), "seed": seed,
             "load_start": load0, "n_points": rec.result["cloud"]["n_points"]}
 
 
@@ -352,13 +366,15 @@ def speed_section(sp) -> list[str]:
     n = sp["n_frames"]
     L = [SPEED_HEADING, "", f"machine (at the end of the run): {sp['machine']}; load avg at the start "
          f"{sp['load_start']:.1f}", "",
-         f"One default scan (seed 4): {sp['views']} views, {n} frames of 640 x 480 px, `reconstruct laser` from the "
+         f"One {'small (smoke)' if sp['smoke'] else 'default'} scan (seed {sp['seed']}): {sp['views']} views, {n} frames "
+         f"of {sp['image_size'][0]} x {sp['image_size'][1]} px, `reconstruct laser` from the "
          f"files with every output written, {sp['workers']} worker threads; {sp['n_points']} points. Rerun alone: "
-         "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md`.", "",
+         + ("`.venv/bin/python benchmarks/laser.py --speed-only --smoke`." if sp["smoke"] else
+            "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md`."), "",
          "| stage | s |", "|---|---|"]
     L += [f"| {label} | {t[k]:.2f} |" for k, label in SPEED_STAGES if k in t]
     total = sp["wall_s"]
-    L += [f"| **total, files to files written** (target 6 s) | **{total:.2f}** |",
+    L += [f"| **total, files to files written**{'' if sp['smoke'] else ' (target 6 s)'} | **{total:.2f}** |",
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
@@ -385,10 +401,14 @@ def main() -> None:
     ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
     ap.add_argument("--speed-only", action="store_true",
                     help="the speed section alone (one default scan); with --write it replaces that section of the file")
+    ap.add_argument("--smoke", action="store_true",
+                    help="with --speed-only: a small scan, printed only (a CI smoke run; no --write)")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
+    if args.smoke and (not args.speed_only or args.write):
+        ap.error("--smoke goes with --speed-only and without --write (it is not the benchmark's scan)")
     if args.speed_only:
         text = "\n".join(speed_section(speed(args, root)))
         print(text)
