@@ -199,7 +199,11 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     flat = r * w + c
     order = np.lexsort((Pk[:, 2], flat))
     flat_s = flat[order]
-    cells, start, counts = np.unique(flat_s, return_index=True, return_counts=True)
+    # the runs of one cell in the sorted list (= np.unique(flat_s, return_index=True,
+    # return_counts=True), without sorting it again)
+    start = np.flatnonzero(np.r_[True, flat_s[1:] != flat_s[:-1]])
+    cells = flat_s[start]
+    counts = np.diff(np.r_[start, len(flat_s)])
     # One sample per cell: the point of median height (its own xy: cell centres would form a
     # regular, co-circular grid that makes the Delaunay triangulation degenerate and slow).
     pick = order[start + (counts - 1) // 2]
