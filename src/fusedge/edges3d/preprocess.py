@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
-from fusedge.geometry.stats import median  # np.median by one partition
+from fusedge.geometry.stats import median, nanmedian_columns  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -32,12 +32,16 @@ class OrthoGrid:
         (x, y) of the centre of cell [0, 0].
     pitch_mm : float
         Cell size.
+    cloud_pitch_mm : float or None
+        The binned cloud's own lateral pitch (its median nearest-neighbour distance), where it was
+        estimated (the automatic pitch); None for a grid of a given pitch.
     """
 
     xyz_mm: np.ndarray
     count: np.ndarray
     origin_mm: np.ndarray
     pitch_mm: float
+    cloud_pitch_mm: float | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -99,7 +103,7 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
         xs, ys = xs[ok], ys[ok]
         if len(xs) == 0:
             raise EstimationError("no finite point to estimate the lateral pitch")
-        k = int(np.argmin((xs - np.median(xs)) ** 2 + (ys - np.median(ys)) ** 2))
+        k = int(np.argmin((xs - median(xs)) ** 2 + (ys - median(ys)) ** 2))
         cx, cy = xs[k], ys[k]
         area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
         half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
@@ -154,7 +158,8 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
     # indices each read the columns.
     x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
-    p = _pitch_of_xy(x, y) if pitch_mm is None else float(pitch_mm)
+    own = _pitch_of_xy(x, y) if pitch_mm is None else None
+    p = own if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
     lo = np.array([x.min(), y.min()])
@@ -178,7 +183,7 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
         sums = np.stack([np.bincount(flat, weights=P[:, k], minlength=h * w) for k in range(3)], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             xyz = sums / count[:, None]
-    return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p)
+    return OrthoGrid(xyz_mm=xyz.reshape(h, w, 3), count=count.reshape(h, w), origin_mm=lo, pitch_mm=p, cloud_pitch_mm=own)
 
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
@@ -190,7 +195,7 @@ _SORT8 = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2)
 def _neighbour_distance_planes(grid: OrthoGrid) -> list:
     """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (NaN where absent)."""
     # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
-    ref = np.nanmedian(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3), axis=0)
+    ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
     X, Y, Z = ((grid.xyz_mm[..., k] - ref[k]).astype(np.float32) for k in range(3))
     h, w = grid.shape
     planes = [None] * 8
@@ -270,7 +275,7 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     xyz = grid.xyz_mm.copy()
     xyz[removed] = np.nan
     count = np.where(removed, 0, grid.count)
-    return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm), removed
+    return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm, grid.cloud_pitch_mm), removed
 
 
 def remove_outliers_knn(points_mm, *, k: int = 8, std_ratio: float = 1.0, workers: int = -1) -> np.ndarray:
@@ -343,7 +348,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
         inl = np.abs(pts @ pl.normal - pl.d_mm) < threshold_mm
         if inl[remaining].sum() < min_fraction * len(pts):
             break
-        planes.append((pl, float(np.median(pts[:, 2][inl]))))
+        planes.append((pl, float(median(pts[:, 2][inl]))))
         remaining &= ~inl
     if not planes:
         raise EstimationError("no dominant plane found in the cloud")

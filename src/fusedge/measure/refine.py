@@ -430,9 +430,12 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     the rim circle scaled by ``1 - s`` about the camera's foot ``C_ab`` (``s = T / (h + T)``, ``h``
     the camera's height above the plate): centre ``c + s (C_ab - c)``, radius ``r (1 - s)``. The
     part of it the camera sees (the far side) is an edge inside the top rim. ``T`` is searched on a
-    geometric grid (0.2 - 30 mm) for the circle that the most angular sectors of those inner edge
-    points support (within 1 px). Returns ``{"thickness_mm", "coverage"}`` or None (no such rim:
-    the wall looks like what lies behind it, or the camera looks straight down the hole).
+    geometric grid (0.2 - 30 mm, 3 % steps) for the circle that the most angular sectors of those
+    inner edge points support (within 1 px). Within 1 px a band of neighbouring steps ties (a
+    plateau 10-20 % of ``T`` wide), so ``T`` is then fitted by least squares to the points near the
+    plateau's middle circle (``_wall_rim_fit``). Returns ``{"thickness_mm", "coverage",
+    "n_points", "rms_px"}`` or None (no such rim: the wall looks like what lies behind it, or the
+    camera looks straight down the hole).
     """
     rel = ab - fit.center
     dist = np.hypot(rel[:, 0], rel[:, 1])
@@ -458,7 +461,47 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
         return None
-    return {"thickness_mm": float(T[k]), "coverage": float(cov[k] / n_sec)}
+    # The plateau: the run of steps about the best within 90 % of its coverage; its middle (geometric)
+    # starts the fit.
+    lo = hi = k
+    while lo > 0 and cov[lo - 1] >= 0.9 * cov[k]:
+        lo -= 1
+    while hi < len(T) - 1 and cov[hi + 1] >= 0.9 * cov[k]:
+        hi += 1
+    fitted = _wall_rim_fit(P, fit.center, fit.radius, c_ab, h, float(np.sqrt(T[lo] * T[hi])), scale)
+    if fitted is None:
+        return {"thickness_mm": float(T[k]), "coverage": float(cov[k] / n_sec), "n_points": 0, "rms_px": None}
+    t_fit, n_fit, rms = fitted
+    return {"thickness_mm": t_fit, "coverage": float(cov[k] / n_sec), "n_points": n_fit, "rms_px": rms}
+
+
+def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: float, iters: int = 30):
+    """Least-squares plate thickness from the wall's far-rim points ``P`` (plane coordinates, mm):
+    Gauss-Newton on ``s = T / (h + T)`` of the radial residuals ``|P - c - s (C_ab - c)| - r (1 - s)``
+    over the points within a window of the current circle (1 px, then three robust sigmas, at least
+    0.3 px). Returns ``(T_mm, n_points, rms_px)`` or None (fewer than 12 points)."""
+    v = np.asarray(c_ab, float) - center
+    s_ = t0 / (h + t0)
+    win = scale
+    for _ in range(iters):
+        d = P - (center + s_ * v)
+        rho = np.hypot(d[:, 0], d[:, 1])
+        res = rho - radius * (1 - s_)
+        sel = np.abs(res) < win
+        if sel.sum() < 12:
+            return None
+        jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
+        ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
+        s_ = float(np.clip(s_ + ds, 1e-6, 0.5))
+        mad = float(median(np.abs(res[sel] - median(res[sel]))))
+        new_win = float(np.clip(3 * 1.4826 * mad, 0.3 * scale, scale))
+        if abs(ds) * (h + radius) < 1e-7 and new_win == win:
+            break
+        win = new_win
+    d = P - (center + s_ * v)
+    res = np.hypot(d[:, 0], d[:, 1]) - radius * (1 - s_)
+    sel = np.abs(res) < win
+    return float(s_ * h / (1 - s_)), int(sel.sum()), float(np.sqrt(np.mean(res[sel] ** 2)) / scale)
 
 
 def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, thickness_mm: float | None):
@@ -494,9 +537,14 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     m3 = frame.direction_to_3d(np.asarray(toward_ab, float)[None])[0]
     d3 = frame.direction_to_3d(np.asarray(d_ab, float)[None])[0]
     pos = np.asarray(positions, float)
-    rel = P - X0
+    lo, hi = pos.min() - halfwidth_mm, pos.max() + halfwidth_mm
+    # The band first, by one projection of the raw points (no (N, 3) difference array): with a
+    # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
+    c = float(X0 @ m3)
+    band = np.flatnonzero(np.abs(P @ m3 - (c + 0.5 * (lo + hi))) < 0.5 * (hi - lo) + 1e-6)
+    rel = P[band] - X0
     off = rel @ m3
-    near = (off > pos.min() - halfwidth_mm) & (off < pos.max() + halfwidth_mm)
+    near = (off > lo) & (off < hi)
     rel, off = rel[near], off[near]
     along = rel @ d3
     top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
@@ -581,7 +629,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     ``object_side`` (+1/-1: the part lies on the +normal/-normal side) makes the ROI asymmetric
     (``outer_mm`` onto the part, ``inner_mm`` off it); None for a symmetric ROI of ``inner_mm``.
     ``max_inward_mm``: the top edge lies at most this far inside the seed (the 3-D data see the top
-    surface out to the seed); ``thickness_mm``: the plate's, for the side-face prediction.
+    surface out to the seed); ``thickness_mm``: the plate's, for the side-face prediction;
+    ``cloud_pitch_mm``: the raw cloud's lateral pitch (3-D hypotheses closer than it are not resolved).
 
     Edge choice: the long straight edges in the ROI (coverage of the line's length >= 30 % and >= 60 %
     of the best) are the top edge and whatever lies beyond it: the side face as a strip when the
@@ -672,7 +721,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             order = np.argsort([-c[0] for c in sc])
             b1 = int(order[0])
             second = sc[int(order[1])][0] if len(order) > 1 else 0.0
-            resolvable = cloud_pitch_mm is None or gaps.min() >= 0.5 * cloud_pitch_mm
+            resolvable = cloud_pitch_mm is None or gaps.min() >= cloud_pitch_mm
             decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
                             and sc[b1][2] <= 0.25 * sc[b1][1])
             three_d = {"decisive": decisive, "halfwidth_mm": half,
