@@ -8,7 +8,11 @@ of the measure job). The machine line gives the load: on a shared machine the ab
 The package's bytecode is compiled first, as ``pip install`` does: with PYTHONDONTWRITEBYTECODE set (this
 workplace sets it) a source checkout would otherwise recompile every fusedge module on every start.
 
-    .venv/bin/python benchmarks/cold_start.py [--repeats 7] [--out benchmarks/results/cold_start.md]
+    .venv/bin/python benchmarks/cold_start.py [--repeats 7] [--baseline-src ../main/src] [--out benchmarks/results/cold_start.md]
+
+``--baseline-src`` also runs `fusedge --help` and `fusedge measure` (1600 x 1200) of another fusedge source
+tree (on PYTHONPATH, byte-compiled the same way), interleaved with this tree's, both started by the same
+one-line launcher, and adds the ratio of their medians: the figure to compare between loads.
 """
 
 from __future__ import annotations
@@ -30,10 +34,21 @@ PY = sys.executable
 FUSEDGE = str(Path(PY).with_name("fusedge"))
 
 
-def wall(cmd: list[str]) -> float:
+LAUNCH = "import sys; from fusedge.cli.app import main; sys.argv[0] = 'fusedge'; main()"
+
+
+def wall(cmd: list[str], env=None, cpu: list | None = None) -> float:
+    """Wall time of ``cmd`` (s); with ``cpu``, its CPU time (user + system, s) is appended there."""
+    import resource
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     tic = time.perf_counter()
-    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
-    return time.perf_counter() - tic
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True, env=env)
+    t = time.perf_counter() - tic
+    if cpu is not None:
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return t
 
 
 def import_ms(module: str) -> tuple[float, list[tuple[str, float]]]:
@@ -54,6 +69,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "cold_start.md")
+    ap.add_argument("--baseline-src", type=Path, default=None,
+                    help="another fusedge source tree (e.g. ../main/src) started against this one in the same run")
     args = ap.parse_args(argv)
 
     import os
@@ -62,6 +79,12 @@ def main(argv=None) -> int:
 
     subprocess.run([PY, "-m", "compileall", "-q", str(Path(fusedge.__file__).parent)], stdout=subprocess.DEVNULL,
                    check=True)
+    envs = {"this code": None}
+    if args.baseline_src is not None:
+        base = args.baseline_src.resolve()
+        subprocess.run([PY, "-m", "compileall", "-q", str(base / "fusedge")], stdout=subprocess.DEVNULL, check=True)
+        envs = {"this code": dict(os.environ, PYTHONPATH=str(Path(fusedge.__file__).parent.parent)),
+                f"`{args.baseline_src}`": dict(os.environ, PYTHONPATH=str(base))}
     with tempfile.TemporaryDirectory() as tmp:
         scenes = {}
         for name, size in (("800 x 600", (800, 600)), ("1600 x 1200", (1600, 1200))):
@@ -77,12 +100,26 @@ def main(argv=None) -> int:
             cases[f"fusedge measure, {name}"] = [FUSEDGE, "measure", "--image", str(d / "image.png"), "--cloud",
                                                  str(d / "cloud.ply"), "--calib", str(d / "calib.json"), "--out",
                                                  str(d / "out")]
+        pair = {}  # (what, code) -> command line, started by the same launcher for both trees
+        if len(envs) > 1:
+            big = scenes["1600 x 1200"]
+            for code in envs:
+                pair[("fusedge --help", code)] = [PY, "-c", LAUNCH, "--help"]
+                pair[("fusedge measure, 1600 x 1200", code)] = [
+                    PY, "-c", LAUNCH, "measure", "--image", str(big / "image.png"), "--cloud", str(big / "cloud.ply"),
+                    "--calib", str(big / "calib.json"), "--out", str(big / f"out-{len(code)}")]
         for cmd in cases.values():  # warm the file cache
             wall(cmd)
+        for (_, code), cmd in pair.items():
+            wall(cmd, envs[code])
         times = {k: [] for k in cases}
+        ptimes = {k: [] for k in pair}
+        pcpu = {k: [] for k in pair}
         for _ in range(args.repeats):
             for k, cmd in cases.items():
                 times[k].append(wall(cmd))
+            for k, cmd in pair.items():
+                ptimes[k].append(wall(cmd, envs[k[1]], pcpu[k]))
         in_process = {}
         for name, d in scenes.items():
             out = subprocess.run([PY, "-c", (
@@ -103,6 +140,17 @@ def main(argv=None) -> int:
         t = targets.get(k)
         lines.append(f"| {k} | {statistics.median(v):.3f} | {min(v):.3f} | {statistics.median(v) / base:.1f} | "
                      f"{'' if t is None else f'{t:.1f}'} |")
+    if ptimes:
+        this, that = list(envs)
+        lines += ["", f"This code against the code in {that}, same run, interleaved, both started as "
+                  "`python -c \"from fusedge.cli.app import main; main()\" ...` (medians, s; CPU: the process's user + "
+                  "system time, less sensitive to the load than the wall time):", "",
+                  "| command | this code wall | that code wall | ratio | this code CPU | that code CPU | CPU ratio |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for what in dict.fromkeys(w for w, _ in ptimes):
+            a, b = statistics.median(ptimes[(what, this)]), statistics.median(ptimes[(what, that)])
+            ca, cb = statistics.median(pcpu[(what, this)]), statistics.median(pcpu[(what, that)])
+            lines.append(f"| {what} | {a:.3f} | {b:.3f} | {a / b:.2f} | {ca:.3f} | {cb:.3f} | {ca / cb:.2f} |")
     lines += ["", f"Import time (`-X importtime`, one run): `fusedge.cli.app` {imp_cli:.0f} ms; the measure job "
               f"`fusedge.jobs.measure` {imp_job:.0f} ms, of which "
               + ", ".join(f"`{n}` {c:.0f} ms" for n, c in top_job) + ".", "",
