@@ -222,11 +222,28 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
         return None
-    tol = 1.0 * scale
-    best = None
     # float32 about the seed centre: ~1e-7 mm on ROI-sized offsets, for a 1 px inlier band.
     px, py = (np.ascontiguousarray(pts[:, k] - c0[k], dtype=np.float32) for k in range(2))
     cen = cen - np.asarray(c0, float)
+    if n > RIM_SAMPLE:
+        # Every hypothesis scored on an even sample of the points, the best few again on all of them.
+        st = -(-n // RIM_SAMPLE)
+        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec)
+        top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
+        cen, rad = cen[top], rad[top]
+    cov = _rim_coverage(px, py, cen, rad, scale, n_sec)
+    j = int(np.argmax(cov))
+    return int(cov[j]), cen[j] + c0, float(rad[j])
+
+
+RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
+RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
+
+
+def _rim_coverage(px, py, cen, rad, tol, n_sec) -> np.ndarray:
+    """Sectors (of ``n_sec`` about each centre) holding a point within ``tol`` of each circle
+    ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin."""
+    out = np.empty(len(cen), int)
     for k in range(0, len(cen), 100):
         cc, rr = cen[k : k + 100], rad[k : k + 100]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
@@ -241,11 +258,8 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
                .astype(int) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ[h_idx, sec] = True
-        cov = occ.sum(1)
-        j = int(np.argmax(cov))
-        if best is None or cov[j] > best[0]:
-            best = (int(cov[j]), cc[j] + c0, float(rr[j]))
-    return best
+        out[k : k + 100] = occ.sum(1)
+    return out
 
 
 def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
