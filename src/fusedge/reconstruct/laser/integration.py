@@ -199,7 +199,11 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     flat = r * w + c
     order = np.lexsort((Pk[:, 2], flat))
     flat_s = flat[order]
-    cells, start, counts = np.unique(flat_s, return_index=True, return_counts=True)
+    # the runs of one cell in the sorted list (= np.unique(flat_s, return_index=True,
+    # return_counts=True), without sorting it again)
+    start = np.flatnonzero(np.r_[True, flat_s[1:] != flat_s[:-1]])
+    cells = flat_s[start]
+    counts = np.diff(np.r_[start, len(flat_s)])
     # One sample per cell: the point of median height (its own xy: cell centres would form a
     # regular, co-circular grid that makes the Delaunay triangulation degenerate and slow).
     pick = order[start + (counts - 1) // 2]
@@ -247,10 +251,13 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             upper[cr, cc] = med >= hi_g[cr, cc] - step_mm
             near_up = ndimage.distance_transform_edt(~upper) * pitch_mm <= upper_reach_mm
         interp, side = fitting.result()
-        vals = interp(q)
         # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
         # (no data: without this the clip below would extend a face into it by ``support_mm``).
-        simp = interp.tri.find_simplex(q)
+        # (the cells' triangles found in a second thread while the interpolant is evaluated)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            simplex = pool.submit(interp.tri.find_simplex, q)
+            vals = interp(q)
+            simp = simplex.result()
         vals[(simp < 0) | (side[np.maximum(simp, 0)] > max_edge_mm)] = np.nan
         hgt[support] = vals
         hgt = np.clip(hgt, lo_g, hi_g)
