@@ -209,7 +209,7 @@ def test_paper2009_calibration_kind(scan, tmp_path):
     with pytest.raises(NothingFoundError, match="do not lie on view 0"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p0", workers=2)
     # with the residual check off, the rims the stripes end on still show the registration off
-    # (measured: view 1's circular rim 1.47 mm off view 0's) and refuse it
+    # (measured: view 1's circular rim 1.76 mm off view 0's) and refuse it
     with pytest.raises(NothingFoundError, match="by the rims the stripes end on: view1: its (circular rim is|rims are)"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p1", workers=2, max_registration_rms_mm=0)
     assert not (tmp_path / "p1").exists()

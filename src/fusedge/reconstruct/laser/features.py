@@ -246,7 +246,7 @@ def _J(v: np.ndarray) -> np.ndarray:
 
 def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
                gate_mm: float = 0.4, floor_mm: float = 0.015, min_line_mm: float = 20.0,
-               max_centre_mm: float = 1.5, min_groups: int = 3) -> dict:
+               max_centre_mm: float = 1.5, min_groups: int = 3, report_centre_mm: float = 3.0) -> dict:
     """The planar correction (rotation about ``centre_xy``, translation) that brings view k's rim
     features, registered by ``T_k``, onto view 0's, with its uncertainty -- from every feature both
     views share.
@@ -275,10 +275,12 @@ def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(
         three: fewer than ``min_groups`` features, or parallel rims only), ``n_points``,
         ``n_features``, ``chi2``, ``T_correction`` (4, 4) to apply after ``T_k``;
         ``circle_offset_mm`` and ``circle_sigma_mm``: the matched circles' centres apart under
-        ``T_k`` (None without a circle), also when the rest cannot fix the pose.
+        ``T_k`` (None without a circle), also when the rest cannot fix the pose -- matched within
+        ``report_centre_mm`` (a pocket's rim 1.5-3 mm off is still that pocket's: its offset is
+        reported), while the pose solve takes only circles within ``max_centre_mm``.
     """
     c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
-    circle = _matched_circles(F0, _moved(Fk, T_k), max_centre_mm)
+    circle = _matched_circles(F0, _moved(Fk, T_k), report_centre_mm)
     Tc = np.eye(4)
     for _ in range(4):  # gather, solve, move view k by the correction, gather again (the gate)
         out = _pose_step(F0, _moved(Fk, Tc @ np.asarray(T_k)), c0, gate_mm=gate_mm, floor_mm=floor_mm,

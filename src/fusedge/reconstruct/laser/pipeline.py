@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -36,7 +36,7 @@ from fusedge.types import SCHEMA_VERSION
 #: The stripe ends from the fitted step of the brightness along the stripe
 #: (:func:`fusedge.reconstruct.laser.stripe_ends.segment_ends`) instead of the interpolation
 #: between the last two columns (``extract_stripe(end_model=...)``).
-END_MODEL = False
+END_MODEL = True
 
 
 @dataclass(frozen=True)
@@ -291,6 +291,15 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
                               voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
     except EstimationError as e:
         raise NothingFoundError(f"the views could not be registered ({e})") from None
+    timing["registration_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
+                                max_rotation_error_deg=max_rotation_error_deg,
+                                max_translation_error_mm=max_translation_error_mm)
+    # a view the rims fix firmly enough takes the rims' pose (see check_registration)
+    regs = [replace(r, T_view0_from_view=c["T_view0_from_view"]) if c.get("refined") else r
+            for r, c in zip(regs, checks)]
+    timing["registration_check_s"] = time.perf_counter() - t
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
     on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
@@ -300,17 +309,11 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
         raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
                                 f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
                                 f"the part moved?" + _step_note(steps, calib))
-    timing["registration_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
-                                max_rotation_error_deg=max_rotation_error_deg,
-                                max_translation_error_mm=max_translation_error_mm)
     wrong = [f"{calib.views[k].folder or k}: {c['reason']}" for k, c in enumerate(checks) if c["refuse"]]
     if wrong:
         raise NothingFoundError("the registration is off by more than the tolerance "
                                 f"({max_rotation_error_deg:g} deg, {max_translation_error_mm:g} mm) by the rims the stripes end on: "
                                 + "; ".join(wrong))
-    timing["registration_check_s"] = time.perf_counter() - t
 
     # 4. integration
     t = time.perf_counter()
@@ -363,7 +366,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             "icp_iterations": None if r.icp is None else r.icp.iterations,
             "icp_converged": None if r.icp is None else r.icp.converged,
             "icp_overlap_fraction": None if r.icp is None else r.icp.inlier_fraction,
-            "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 != "refuse"},
+            "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 not in ("refuse", "T_view0_from_view")},
             "verdict": checks[k]["verdict"],
         })
     finite = np.isfinite(hm.height_mm)
@@ -400,13 +403,30 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     return LaserReconstruction(reg_views, merged.points_mm, hm, edges, result, residual)
 
 
+#: A view whose rim fit (:func:`fusedge.reconstruct.laser.features.pose_check`) fixes its pose to
+#: within these (two standard deviations) and agrees with the height images' pose to within them
+#: takes the rims' pose (the stripe ends are sharp across their stripes; the height-image
+#: alignment knows the outline between the stripes only to a fraction of the scan step).  Where
+#: the two disagree by more, either may be the wrong one (measured: a defocused scan's rims
+#: 0.1 deg off with a standard deviation of 0.02 deg), and the view keeps the height images' pose
+#: and the check's verdict.
+RIM_REFINE_DEG = 0.05
+RIM_REFINE_MM = 0.1
+
+
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
-                       max_translation_error_mm: float = 0.1, top_band_mm: float = 1.5) -> list[dict]:
+                       max_translation_error_mm: float = 0.1, top_band_mm: float = 1.5,
+                       refine: bool = True) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
     (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
     rim, outline side and pocket circle asks for, with its standard deviation from the data): the
     check's numbers, ``verdict`` ok | doubtful, ``reason`` and ``refuse`` (the features show the
-    view off by more than the tolerance, beyond two standard deviations)."""
+    view off by more than the tolerance, beyond two standard deviations).
+
+    With ``refine``, a view whose rim fit is within ``RIM_REFINE_DEG`` / ``RIM_REFINE_MM`` (two
+    standard deviations, and the correction it asks for) is moved onto the rims (``refined`` true, the pose in
+    ``T_view0_from_view``, the correction applied in ``refined_by_deg`` / ``refined_by_mm``) and
+    checked again there: it is then ``ok`` when the rims fix it within the tolerance."""
     from fusedge.reconstruct.laser.features import pose_check, rim_features
 
     feats = []
@@ -425,6 +445,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                         "refuse": False})
             continue
         c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
+        moved = {"refined": False}
+        if (refine and c["bound_deg"] is not None and 2 * c["rotation_sigma_deg"] <= RIM_REFINE_DEG
+                and 2 * c["translation_sigma_mm"] <= RIM_REFINE_MM and abs(c["rotation_deg"]) <= RIM_REFINE_DEG
+                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM):
+            Tk = c["T_correction"] @ np.asarray(T[k])
+            moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
+                     "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
+            c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
@@ -455,7 +483,7 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                 if c["bound_mm"] > max_translation_error_mm:
                     why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
         ok = not why
-        out.append({**info, "verdict": "ok" if ok else "doubtful",
+        out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
 

@@ -132,9 +132,10 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
     dr = R - rc[..., None]
     unsat = in_rows & inside_img[..., None] & (raw < saturation - 0.5)
     # the segment's cross-profile width from its inner columns (bright, unsaturated samples)
-    inner_cols = t[None, :] <= -4
-    fit_ok = unsat & (P > 0.05 * np.max(np.where(unsat, P, 0.0), axis=2, keepdims=True)) & inner_cols[..., None]
-    sig_v = np.clip(_row_sigma(P, fit_ok, dr), 0.4, 6.0)
+    ic = t <= -4  # (only those columns: the others would give no width)
+    Pi, ui = P[:, ic], unsat[:, ic]
+    fit_ok = ui & (Pi > 0.05 * np.max(np.where(ui, Pi, 0.0), axis=2, keepdims=True))
+    sig_v = np.clip(_row_sigma(Pi, fit_ok, dr[:, ic]), 0.4, 6.0)
     # an end whose columns give no width (a sharp, saturated stripe: two samples per flank) takes
     # the frame's (the median of its other ends'); none at all: no sub-pixel ends
     bad_sig = ~np.isfinite(sig_v)
@@ -177,36 +178,36 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
     # the segment's brightness: columns 3 sigma and more inside the end
     ref_cols = (t[None, :] <= -np.maximum(3.0 * sig_v[:, None], 3.0)) & seg_col
     A0 = _nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
-    p = amp / A0[:, None]
-    out = []
-    for e in range(E):
-        if bad_sig[e] or not np.isfinite(A0[e]) or A0[e] <= 0 or ref_cols[e].sum() < 2:
-            continue
-        pe = p[e]
-        ok = np.isfinite(pe) & inside_img[e]
-        # a blurred end: bright inside, dark beyond (the last columns below a quarter)
-        tail = ok & (t >= half_window - 2)
-        if tail.sum() < 2 or np.nanmax(np.where(tail, pe, np.nan)) > 0.25:
-            continue
-        # the transition: from the last column above 0.92 inward ... to the first below 0.08 outward
-        tr = ok & (pe > 0.08) & (pe < 0.92)
-        # only the one transition next to the segment's last column (not a bright spot further out)
-        near = np.abs(t) <= np.ceil(3.5 * sig_v[e]) + 1
-        tr &= near
-        tt = t[tr].astype(np.float64)
-        z = ndtri(pe[tr])
-        wz = np.exp(-z * z)  # phi(z)^2 up to a constant
-        if len(tt) >= 3 and np.ptp(tt) > 0:
-            Aw = np.column_stack([np.ones_like(tt), tt]) * np.sqrt(wz)[:, None]
-            (a, b), *_ = np.linalg.lstsq(Aw, z * np.sqrt(wz), rcond=None)
-            if not (b < 0 and 0.3 < -1.0 / b < 8.0):
-                continue
-            te = -a / b
-        elif len(tt) >= 1:
-            te = float(np.sum(wz * (tt + sig_v[e] * z)) / np.sum(wz))
-        else:
-            continue
-        if not (-half_window + 2 <= te <= half_window - 2):
-            continue
-        out.append((last[e] + out_dir[e] * te, centre[last[e]] + slope[e] * te))
-    return np.asarray(out, dtype=np.float64).reshape(-1, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = amp / A0[:, None]
+    # every end at once (masked sums over its columns)
+    valid = ~bad_sig & np.isfinite(A0) & (A0 > 0) & (ref_cols.sum(axis=1) >= 2)
+    ok = np.isfinite(p) & inside_img
+    # a blurred end: bright inside, dark beyond (the last columns below a quarter)
+    tail = ok & (t[None, :] >= half_window - 2)
+    valid &= (tail.sum(axis=1) >= 2) & ~np.any(tail & (p > 0.25), axis=1)
+    # the transition: from the last column above 0.92 inward ... to the first below 0.08 outward,
+    # only the one next to the segment's last column (not a bright spot further out)
+    near = np.abs(t)[None, :] <= np.ceil(3.5 * sig_v)[:, None] + 1
+    tr = ok & (p > 0.08) & (p < 0.92) & near
+    z = np.where(tr, ndtri(np.where(tr, p, 0.5)), 0.0)
+    wz = np.where(tr, np.exp(-z * z), 0.0)  # phi(z)^2 up to a constant
+    tt = np.broadcast_to(t[None, :].astype(np.float64), p.shape)
+    n_tr = tr.sum(axis=1)
+    spread = np.any(tr & (tt != np.where(tr, tt, np.inf).min(axis=1, keepdims=True)), axis=1)
+    # weighted straight line z = a + b t (the normal equations of the weighted least squares)
+    S0, S1, S2 = wz.sum(axis=1), (wz * tt).sum(axis=1), (wz * tt * tt).sum(axis=1)
+    Z0, Z1 = (wz * z).sum(axis=1), (wz * z * tt).sum(axis=1)
+    det = S0 * S2 - S1 * S1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b = (S0 * Z1 - S1 * Z0) / det
+        a = (Z0 - b * S1) / S0
+        te_fit = -a / b
+        fit_ok = (b < 0) & (-1.0 / b > 0.3) & (-1.0 / b < 8.0)
+        # one or two columns (a sharp end): each column's own estimate with the segment's width
+        te_few = (wz * (tt + sig_v[:, None] * z)).sum(axis=1) / S0
+    line = (n_tr >= 3) & spread & (det > 0)
+    te = np.where(line, te_fit, te_few)
+    valid &= np.where(line, fit_ok, n_tr >= 1) & (te >= -half_window + 2) & (te <= half_window - 2)
+    te, sel = te[valid], np.flatnonzero(valid)
+    return np.column_stack([last[sel] + out_dir[sel] * te, centre[last[sel]] + slope[sel] * te]).reshape(-1, 2)

@@ -151,8 +151,8 @@ def extract_stripe(
         The sub-pixel ends from a fitted step of the brightness along the stripe
         (:func:`fusedge.reconstruct.laser.stripe_ends.segment_ends`: unbiased by the blur's width and
         by saturation against the simulator's truth) instead of the interpolation between two
-        columns.  Off by default: on the benchmark scans it moved the registration (which is tuned
-        to the kept columns) away from the truth (see docs/reconstruct.md, laser).
+        columns (then not computed).  ``reconstruct laser`` turns it on
+        (:data:`fusedge.reconstruct.laser.pipeline.END_MODEL`).
 
     Returns
     -------
@@ -323,7 +323,7 @@ def extract_stripe(
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
-                                        gt, bg)
+                                        gt, bg, subpixel=not end_model)
         if end_model:  # where the brightness along the stripe falls to half (reconstruct.laser.stripe_ends)
             ends = segment_ends(gt, bg, keep, centre, saturation=sat)
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
@@ -333,9 +333,10 @@ def extract_stripe(
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
                        gt: np.ndarray, bg: np.ndarray, *, max_jump_px: float = 2.0,
-                       look_px: int = 6) -> tuple[np.ndarray, np.ndarray]:
+                       look_px: int = 6, subpixel: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
-    return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments."""
+    return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments (none without
+    ``subpixel``: the trimming only)."""
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
     starts = np.r_[0, np.flatnonzero(brk) + 1].tolist()
@@ -358,7 +359,7 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
                 else:
                     last = c
                     break
-            if last is None:
+            if last is None or not subpixel:
                 continue
             # Brightness one column further out: the segment's trimmed tail, or (past the
             # segment) the image at the segment's row; the end is where it crosses ratio * ref.
