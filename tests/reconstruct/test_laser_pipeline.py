@@ -80,8 +80,11 @@ def test_a_view_beyond_the_tolerance_is_not_ok(scan, recon):
     assert len(r["doubtful"]) == sum(v["verdict"] != "ok" for v in r["views"])
     from fusedge.report.laser import laser_summary
 
-    first = laser_summary(r).splitlines()[0]
-    assert first.startswith("DOUBTFUL:") == (r["verdict"] == "doubtful")
+    text = laser_summary(r)
+    assert text.splitlines()[0].startswith("DOUBTFUL:") == (r["verdict"] == "doubtful")
+    # a view moved onto its rims (the rims fix it within 0.05 deg / 0.1 mm and agree with the
+    # height images to that) says so in the summary
+    assert text.count("pose from the rims") == sum(bool(v["registration_check"].get("refined")) for v in r["views"])
 
 
 def _truth_on_grid(hm, b, truth):

@@ -69,7 +69,10 @@ def laser_summary(r: dict) -> str:
             f"{v['registration_rms_mm']:.3f} mm over {100 * v['overlap_fraction']:.0f} %")
         lines.append(f"  {v['folder']:>8}: {v['n_frames']} frames, {v['n_object_points']} object points, "
                      f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}"
-                     + (f", {v['verdict']}" if "verdict" in v else ""))
+                     + (f", {v['verdict']}" if "verdict" in v else "")
+                     + (f" (pose from the rims: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
+                        f"{v['registration_check']['refined_by_mm']:.3f} mm)"
+                        if v.get("registration_check", {}).get("refined") else ""))
     hm = r["height_map"]
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "
