@@ -428,7 +428,9 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     With ``refine``, a view whose rim fit is within ``RIM_REFINE_DEG`` / ``RIM_REFINE_MM`` (two
     standard deviations, and the correction it asks for) is moved onto the rims (``refined`` true, the pose in
     ``T_view0_from_view``, the correction applied in ``refined_by_deg`` / ``refined_by_mm``) and
-    checked again there: it is then ``ok`` when the rims fix it within the tolerance."""
+    checked again there: it is then ``ok`` when its bounds (two standard deviations plus the
+    correction applied) are within the tolerance -- the verdict of the height images' pose, the
+    pose the rims'."""
     from fusedge.reconstruct.laser.features import pose_check, rim_features
 
     feats = []
@@ -455,6 +457,12 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
                      "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
+            if c["bound_deg"] is not None:
+                # the verdict bounds the rims' pose by the two estimates' disagreement too: where the
+                # rims are the biased ones (measured: 0.052 deg off at 2 sigma = 0.043 deg after a
+                # move of 0.037 deg), the height images' pose was that much closer
+                c = {**c, "bound_deg": c["bound_deg"] + abs(moved["refined_by_deg"]),
+                     "bound_mm": c["bound_mm"] + moved["refined_by_mm"]}
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
