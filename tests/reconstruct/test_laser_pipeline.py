@@ -80,8 +80,11 @@ def test_a_view_beyond_the_tolerance_is_not_ok(scan, recon):
     assert len(r["doubtful"]) == sum(v["verdict"] != "ok" for v in r["views"])
     from fusedge.report.laser import laser_summary
 
-    first = laser_summary(r).splitlines()[0]
-    assert first.startswith("DOUBTFUL:") == (r["verdict"] == "doubtful")
+    text = laser_summary(r)
+    assert text.splitlines()[0].startswith("DOUBTFUL:") == (r["verdict"] == "doubtful")
+    # a view moved onto its rims (the rims fix it within 0.05 deg / 0.1 mm and agree with the
+    # height images to that) says so in the summary
+    assert text.count("pose from the rims") == sum(bool(v["registration_check"].get("refined")) for v in r["views"])
 
 
 def _truth_on_grid(hm, b, truth):
@@ -209,7 +212,7 @@ def test_paper2009_calibration_kind(scan, tmp_path):
     with pytest.raises(NothingFoundError, match="do not lie on view 0"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p0", workers=2)
     # with the residual check off, the rims the stripes end on still show the registration off
-    # (measured: view 1's circular rim 1.47 mm off view 0's) and refuse it
+    # (measured: view 1's circular rim 1.76 mm off view 0's) and refuse it
     with pytest.raises(NothingFoundError, match="by the rims the stripes end on: view1: its (circular rim is|rims are)"):
         reconstruct_laser(d, d / "paper.json", tmp_path / "p1", workers=2, max_registration_rms_mm=0)
     assert not (tmp_path / "p1").exists()
