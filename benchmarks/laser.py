@@ -51,7 +51,7 @@ from scipy import ndimage
 
 from fusedge.reconstruct.laser.calib import read_laser_calibration
 from fusedge.jobs.laser import reconstruct_laser_files as reconstruct_laser
-from fusedge.reconstruct.laser.pipeline import scan_step
+from fusedge.reconstruct.laser.pipeline import END_MODEL, scan_step
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
 
@@ -340,7 +340,7 @@ def speed(args, root: Path) -> dict:
     sample = [f for v in calib.views for f in v.frames][::10]
     imgs = [read_image(f.path) for f in sample]
     c0 = time.thread_time()
-    uvs = [extract_stripe(im).all_uv_px for im in imgs]
+    uvs = [extract_stripe(im, end_model=END_MODEL).all_uv_px for im in imgs]  # as the pipeline does
     stripe_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
     # the same frames' triangulation, in one batch (as a chunk of a view's frames is)
     c0 = time.thread_time()
@@ -378,7 +378,7 @@ def speed_section(sp) -> list[str]:
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
-          f"| stripe extraction alone, one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
+          f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
           f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]
     return L
 
