@@ -21,6 +21,7 @@ from fusedge.edges3d.preprocess import build_ortho_grid, estimate_pitch_mm, remo
 from fusedge.errors import EstimationError, InputError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.plane import PlaneFrame
+from fusedge.geometry.stats import median  # np.median imports numpy.ma (~40 ms of a cold start)
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
 from fusedge.measure import uncertainty as unc
@@ -452,7 +453,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             # one hole, or holes that disagree: +-10 %, assumed.
             walls = [h.quality["wall_rim"]["thickness_mm"] for h in holes if h.quality.get("wall_rim")]
             if walls:
-                thickness = float(np.median(walls))
+                thickness = float(median(np.asarray(walls)))
                 thickness_source = "far rim of the holes' visible walls (image)"
                 dev = max(abs(w / thickness - 1) for w in walls)
                 thickness_u = ((max(dev, 0.01), "fit") if len(walls) >= 2 and dev <= WALL_AGREE_REL
