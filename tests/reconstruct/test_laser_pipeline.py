@@ -279,8 +279,8 @@ def test_model_height_map_fuses_with_a_photo(scan, recon, tmp_path, cli):
 def test_reflection_as_bright_as_the_stripe(tmp_path, cli):
     # Every column holds the stripe and a reflection 14 rows below at 0.9 of its brightness: no
     # column can be told (ambiguous), and the reflection continues no stripe, so no false surface is
-    # built -- the views have nothing to register: exit 3, one line naming the scan, no traceback,
-    # no output folder.
+    # built -- the views have nothing to register: exit 3, one line naming the scan and the cause
+    # (how many of each view's stripe columns were ambiguous), no traceback, no output folder.
     b = make_block(1, **BLOCK)
     simulate_laser_scan(tmp_path / "s", seed=1, n_views=2, n_frames=40, image_size=(320, 240),
                         y_range_mm=(-55, 50), block=b, field_mm=125, ghost=0.9)
@@ -288,6 +288,7 @@ def test_reflection_as_bright_as_the_stripe(tmp_path, cli):
                          "--out", tmp_path / "o")
     assert code == 3, err
     assert err.count("\n") == 1 and "Traceback" not in err and str(tmp_path / "s") in err
+    assert "a reflection as bright as the stripe" in err and "view0: " in err and "view1: " in err
     assert not (tmp_path / "o").exists()
 
 

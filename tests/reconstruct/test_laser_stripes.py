@@ -59,6 +59,23 @@ def test_second_reflection_rejected(rng):
     assert st2.n_rejected_ambiguous > 0.5 * img2.shape[1]
 
 
+@pytest.mark.parametrize("ghost_dy", [14, -14])
+def test_saturated_stripe_told_from_its_saturated_reflection(rng, ghost_dy):
+    # A stripe at 1.8x the sensor's range (sigma 1.8 px) and its reflection at 0.6 of it, 14 rows
+    # below or above: both clip at 255, so their peaks are equal (ambiguous by the peak ratio), but
+    # the stripe's plateau is wider: its summed brightness decides.  Every column keeps the stripe
+    # (above: the reflection holds the first brightest row), never the reflection.
+    img, centre = _stripe_image(rng, amp=460.0, sigma=1.8, sat=255.0, ghost=0.6, ghost_dy=ghost_dy)
+    st = extract_stripe(img)
+    assert st.n_rejected_ambiguous == 0 and st.n_points == img.shape[1]
+    err = st.uv_px[:, 1] - centre[st.uv_px[:, 0].astype(int)]
+    # as a saturated stripe alone (test_saturated_stripe_centre): the flanks fix the centre
+    assert np.sqrt(np.mean(err**2)) < 0.1 and np.abs(err).max() < 0.3
+    # a saturated reflection as bright as the stripe has as wide a plateau: still ambiguous, dropped
+    img2, _ = _stripe_image(rng, amp=460.0, sigma=1.8, sat=255.0, ghost=1.0, ghost_dy=ghost_dy)
+    assert extract_stripe(img2).n_rejected_ambiguous > 0.9 * img2.shape[1]
+
+
 def test_no_stripe_no_points(rng):
     img = np.clip(rng.normal(20, 2, size=(80, 100)), 0, 255).astype(np.uint8)
     img[:, 40:60] = 0  # nothing bright anywhere

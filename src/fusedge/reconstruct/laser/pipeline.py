@@ -86,14 +86,19 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
 
 
 def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "gaussian",
-                      workers: int = 2, end_model: bool = END_MODEL) -> list:
+                      workers: int = 2, end_model: bool = END_MODEL, stripe_stats: list | None = None) -> list:
     """:func:`triangulate_view` of several views (``frames``: a list of each view's frames, or a dict
     view index -> frames), one list entry per view in that order, with one pool of ``workers``
-    threads for all of them (no worker idles at the end of a view while the others still work)."""
+    threads for all of them (no worker idles at the end of a view while the others still work).
+
+    ``stripe_stats``, a list: receives per view (in that order) a dict ``n_columns`` (columns
+    with a stripe, kept or ambiguous, over all frames) and ``n_ambiguous`` (of them, the columns
+    dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``)."""
     items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
     tasks = []  # (view entry, chunk function, frame indices)
+    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
     for e, (k, images) in enumerate(items):
-        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model, counts[e])
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
         n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
         tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
@@ -108,12 +113,17 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
         n = sum(len(p) for p in parts)
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
         out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
+    if stripe_stats is not None:
+        stripe_stats.extend({"n_columns": int(sum(c for c, _ in cnt)), "n_ambiguous": int(sum(a for _, a in cnt))}
+                            for cnt in counts)
     return out
 
 
-def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool):
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool,
+                   counts: list | None = None):
     """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
-    of one view (see :func:`triangulate_view`)."""
+    of one view (see :func:`triangulate_view`); ``counts`` receives (columns with a stripe,
+    ambiguous columns) per frame."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
@@ -128,6 +138,8 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
             raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
                              f"the calibration says {size[0]}x{size[1]}")
         st = extract_stripe(img, method=stripe_method, end_model=end_model)
+        if counts is not None:
+            counts.append((st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous))
         return st.all_uv_px if st.n_points else np.zeros((0, 2))
 
     def paper(j, uv):
@@ -245,14 +257,17 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     t0 = time.perf_counter()
     # 1-2. stripes and triangulation
-    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers, end_model=end_model)
+    stats: list = []
+    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers, end_model=end_model,
+                              stripe_stats=stats)
     raw, n_centres, raw_frames = (list(v) for v in zip(*views))
     timing = {"stripes_triangulation_s": time.perf_counter() - t0}
     return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
                                    icp_method=icp_method, pitch_mm=pitch_mm,
                                    platform_threshold_mm=platform_threshold_mm, merge_radius_mm=merge_radius_mm,
                                    voxel_mm=voxel_mm, max_registration_rms_mm=max_registration_rms_mm,
-                                   max_rotation_error_deg=max_rotation_error_deg, max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0)
+                                   max_rotation_error_deg=max_rotation_error_deg, max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0,
+                                   stripe_stats=stats)
 
 
 @threadpool_limits.wrap(limits=1, user_api="blas")
@@ -261,12 +276,14 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
                             platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                             voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
                             max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
-                            timing: dict | None = None, t0: float | None = None) -> LaserReconstruction:
+                            timing: dict | None = None, t0: float | None = None,
+                            stripe_stats: list | None = None) -> LaserReconstruction:
     """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
 
     ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
     ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
-    (default N_k). Other parameters as :func:`reconstruct_laser`.
+    (default N_k); ``stripe_stats`` the views' stripe column counts (``triangulate_views``), named
+    in a refusal where most columns were ambiguous. Other parameters as :func:`reconstruct_laser`.
     """
     timing = {} if timing is None else dict(timing)
     t0 = time.perf_counter() if t0 is None else t0
@@ -286,13 +303,15 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     for k, O in enumerate(obj):
         if len(O) < 50:
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
-                                    f"(threshold {platform_threshold_mm} mm): is an object on it?")
+                                    f"(threshold {platform_threshold_mm} mm): is an object on it?"
+                                    + _ambiguity_note(stripe_stats, calib))
     steps = [scan_step(calib, k) for k in range(len(calib.views))]
     try:
         regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
                               voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
     except EstimationError as e:
-        raise NothingFoundError(f"the views could not be registered ({e})") from None
+        raise NothingFoundError(f"the views could not be registered ({e})" + _ambiguity_note(stripe_stats, calib)) \
+            from None
     timing["registration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
@@ -496,6 +515,24 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
+
+
+#: A view where more than this fraction of the stripe's columns were ambiguous (a second line
+#: about as bright, ``extract_stripe(ambiguity_ratio=)``) is named in a refusal as the likely cause.
+AMBIGUOUS_NOTE_FRACTION = 0.5
+
+
+def _ambiguity_note(stripe_stats: list | None, calib: LaserCalibration) -> str:
+    """'' or, for a refusal, the views whose stripe columns were mostly ambiguous (a reflection as
+    bright as the stripe in every column cannot be told from the stripe: those columns are dropped)."""
+    bad = [(v.folder or str(k), st["n_ambiguous"] / st["n_columns"])
+           for k, (v, st) in enumerate(zip(calib.views, stripe_stats or []))
+           if st["n_columns"] and st["n_ambiguous"] > AMBIGUOUS_NOTE_FRACTION * st["n_columns"]]
+    if not bad:
+        return ""
+    return ("; " + ", ".join(f"{name}: {100 * f:.0f} %" for name, f in bad)
+            + " of the columns the stripe lit hold a second line about as bright (a reflection as bright as "
+            "the stripe): there the stripe cannot be told from its reflection, and those columns were dropped")
 
 
 def _step_note(steps: list, calib: LaserCalibration) -> str:

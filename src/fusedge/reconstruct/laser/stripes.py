@@ -244,28 +244,16 @@ def extract_stripe(
     second = second.astype(np.float64)
     ambiguous = has & (second >= ambiguity_ratio * peak)
     has &= ~ambiguous
-    # An ambiguous column may hold two real stripes (where a step's upper face and the surface
-    # below it are seen in the same columns): both runs' centroids, apart from the per-column
-    # centres -- each kept only where it continues the stripe of a nearby unambiguous column (a
-    # reflection as bright as the stripe continues none, see _continuing).
+    # An ambiguous column whose brightness is clipped is told by its runs' summed brightness, or it
+    # may hold two real stripes (a step's upper face and the surface below it): see _ambiguous_runs.
     amb_uv = np.zeros((0, 2))
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
-        sa = gt[ca].astype(np.float32) - bg[ca, None]
-        aa = sa > thr
-        starts = aa.copy()
-        starts[:, 1:] &= ~aa[:, :-1]
-        ra = np.cumsum(starts, axis=1, dtype=np.int32)
-        ma = aa & (ra == ra[np.arange(len(ca)), r0[ca]][:, None])
-        sec_row = np.argmax(np.where(aa & ~ma, sa, -np.inf), axis=1)
-        sec_id = ra[np.arange(len(ca)), sec_row]
-        rows_h = np.arange(h)[None, :]
-        for sel in (ma, aa & (ra == sec_id[:, None])):
-            wts = np.where(sel, sa - thr, 0.0).astype(np.float64)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                cen = (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
-            ok = np.isfinite(cen)
-            amb_uv = np.vstack([amb_uv, np.column_stack([ca[ok].astype(np.float64), cen[ok]])])
+        told, lo_a, hi_a, pk_a, amb_uv = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat)
+        ct = ca[told]
+        run_lo[ct], run_hi[ct], peak[ct] = lo_a[told], hi_a[told], pk_a[told]
+        ambiguous[ct] = False
+        has[ct] = True
     # Centre the window on the main run (a saturated plateau can be wider than the window), and
     # widen it so that the flanks of the widest run are inside.
     rc = np.where(has, (run_lo + run_hi) // 2, r0)
@@ -329,6 +317,62 @@ def extract_stripe(
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
                   end_uv_px=ends, ambiguous_uv_px=amb_uv)
+
+
+def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, ca: np.ndarray, ratio: float,
+                    sat: float) -> tuple:
+    """The ambiguous columns ``ca`` of the transposed frame ``gt`` (W, H): each has a main run of
+    rows above ``thr`` (holding the peak row ``r0``) and a second run whose peak reaches ``ratio``
+    of the main one's.
+
+    Where the main run is saturated its peak says nothing of its brightness, but its width does:
+    the run whose summed brightness (above ``thr``) is below ``ratio`` of the other's is the
+    reflection (a stripe of twice the sensor's range clips to a plateau several rows wider than
+    its reflection at half that brightness, which may clip as well).  The second run is taken
+    only when it is saturated too.  The other columns stay ambiguous: both runs' centroids are
+    returned, for the caller to keep where they continue the stripe of a nearby unambiguous
+    column (two real stripes where a step's upper face and the surface below it share columns; a
+    reflection as bright as the stripe continues none, see :func:`_continuing`); so is the run
+    not chosen in a decided column.
+
+    Returns
+    -------
+    (told (A,) bool, the chosen run's first and last rows (A,) int each, its peak above the
+    background (A,), the centroids (M, 2) as (col, row) of the runs not chosen)
+    """
+    h = gt.shape[1]
+    n = np.arange(len(ca))
+    raw = gt[ca]
+    sa = raw.astype(np.float32) - bg[ca, None]
+    aa = sa > thr
+    starts = aa.copy()
+    starts[:, 1:] &= ~aa[:, :-1]
+    ra = np.cumsum(starts, axis=1, dtype=np.int32)
+    ma = aa & (ra == ra[n, r0[ca]][:, None])
+    sec_row = np.argmax(np.where(aa & ~ma, sa, -np.inf), axis=1)
+    sm = aa & (ra == ra[n, sec_row][:, None])
+    clipped = raw >= sat - 0.5
+    e_main = np.where(ma, sa - thr, 0.0).sum(axis=1, dtype=np.float64)
+    e_sec = np.where(sm, sa - thr, 0.0).sum(axis=1, dtype=np.float64)
+    sat_main, sat_sec = (ma & clipped).any(axis=1), (sm & clipped).any(axis=1)
+    pick_sec = sat_main & sat_sec & (e_main < ratio * e_sec)
+    told = (sat_main & (e_sec < ratio * e_main)) | pick_sec
+    chosen = np.where(pick_sec[:, None], sm, ma)
+    lo = np.argmax(chosen, axis=1)
+    hi = h - 1 - np.argmax(chosen[:, ::-1], axis=1)
+    pk = np.where(chosen, sa, -np.inf).max(axis=1).astype(np.float64)
+    uv = np.zeros((0, 2))
+    rows_h = np.arange(h)[None, :]
+    und = ~told
+    # the undecided columns' two runs, and the decided columns' other run (the surface below a
+    # step can be as saturated as the face above it, and dimmer: kept where it continues a stripe)
+    for sel, c in ((ma[und], und), (sm[und], und), (np.where(pick_sec[:, None], ma, sm)[told], told)):
+        wts = np.where(sel, sa[c] - thr, 0.0).astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cen = (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
+        ok = np.isfinite(cen)
+        uv = np.vstack([uv, np.column_stack([ca[c][ok].astype(np.float64), cen[ok]])])
+    return told, lo, hi, pk, uv
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
