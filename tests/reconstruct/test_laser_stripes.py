@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fusedge.errors import InputError
-from fusedge.reconstruct.laser.stripes import extract_stripe, skeleton_stripe, stripe_continuity
+from fusedge.reconstruct.laser.stripes import _continuing, extract_stripe, skeleton_stripe, stripe_continuity
 
 
 def _stripe_image(rng, *, w=200, h=120, sigma=1.4, amp=180.0, noise=1.5, sat=None, ghost=0.0, ghost_dy=15):
@@ -74,6 +74,16 @@ def test_saturated_stripe_told_from_its_saturated_reflection(rng, ghost_dy):
     # a saturated reflection as bright as the stripe has as wide a plateau: still ambiguous, dropped
     img2, _ = _stripe_image(rng, amp=460.0, sigma=1.8, sat=255.0, ghost=1.0, ghost_dy=ghost_dy)
     assert extract_stripe(img2).n_rejected_ambiguous > 0.9 * img2.shape[1]
+
+
+def test_a_candidate_continues_past_a_column_of_the_other_stripe():
+    # kept: columns 0-9 on row 10, column 10 on row 50 (the other face of a step); a candidate in
+    # column 12 on row 10.2 continues the first stripe (8 columns at most, 2 rows), one on row 30
+    # nothing, one in column 19 on row 10 is 10 columns from the stripe: too far
+    cols = np.arange(11)
+    rows = np.r_[np.full(10, 10.0), 50.0]
+    cand = np.array([[12, 10.2], [12, 30.0], [19, 10.0], [11, 50.5]])
+    assert _continuing(cand, cols, rows).tolist() == [True, False, False, True]
 
 
 def test_no_stripe_no_points(rng):

@@ -10,7 +10,8 @@ Two families:
   out of the Gaussian fit (a clipped flat top carries no position information beyond its centre),
   and a second, weaker reflection in the same column is rejected because only the strongest peak's
   connected run above threshold is used; a column whose runner-up peak is almost as bright as the
-  strongest one (ambiguous) is dropped.
+  strongest one (ambiguous) is dropped, unless both are clipped and the stripe's wider plateau tells
+  it from its reflection (:func:`_ambiguous_runs`).
 
 The stripe is assumed to run across the columns (one centre per column).  For stripes running
 along the columns transpose the image first.
@@ -141,7 +142,9 @@ def extract_stripe(
         Saturation level; default the dtype maximum (255 for uint8).
     ambiguity_ratio : float
         A column whose second run of bright rows (separated from the main one by darker rows)
-        peaks at this fraction of the brightest one is dropped as ambiguous (stripe and its reflection equally bright).
+        peaks at this fraction of the brightest one is dropped as ambiguous (stripe and its reflection equally bright);
+        where the brightest is saturated, the runs' summed brightness decides when it differs by this
+        ratio (:func:`_ambiguous_runs`).
     trim_ends : float or None
         Where a stripe segment ends (the edge of a face, a step), the optics' blur carries its light
         a few columns beyond the true end; those columns are dropped while their peak is below
@@ -249,7 +252,9 @@ def extract_stripe(
     amb_uv = np.zeros((0, 2))
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
-        told, lo_a, hi_a, pk_a, amb_uv = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat)
+        ref = np.flatnonzero(has)  # the unambiguous columns and their main runs' middle rows
+        told, lo_a, hi_a, pk_a, amb_uv = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat,
+                                                         ref, 0.5 * (run_lo[ref] + run_hi[ref]))
         ct = ca[told]
         run_lo[ct], run_hi[ct], peak[ct] = lo_a[told], hi_a[told], pk_a[told]
         ambiguous[ct] = False
@@ -320,7 +325,7 @@ def extract_stripe(
 
 
 def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, ca: np.ndarray, ratio: float,
-                    sat: float) -> tuple:
+                    sat: float, ref_cols: np.ndarray, ref_rows: np.ndarray) -> tuple:
     """The ambiguous columns ``ca`` of the transposed frame ``gt`` (W, H): each has a main run of
     rows above ``thr`` (holding the peak row ``r0``) and a second run whose peak reaches ``ratio``
     of the main one's.
@@ -329,16 +334,17 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     the run whose summed brightness (above ``thr``) is below ``ratio`` of the other's is the
     reflection (a stripe of twice the sensor's range clips to a plateau several rows wider than
     its reflection at half that brightness, which may clip as well).  The second run is taken
-    only when it is saturated too.  The other columns stay ambiguous: both runs' centroids are
+    only when it is saturated too, and neither is where the run left out continues the stripe of
+    a nearby unambiguous column (``ref_cols``, ``ref_rows``: then both may be real, a step's
+    upper face and the surface below it).  The other columns stay ambiguous: both runs' centroids are
     returned, for the caller to keep where they continue the stripe of a nearby unambiguous
     column (two real stripes where a step's upper face and the surface below it share columns; a
-    reflection as bright as the stripe continues none, see :func:`_continuing`); so is the run
-    not chosen in a decided column.
+    reflection as bright as the stripe continues none, see :func:`_continuing`).
 
     Returns
     -------
     (told (A,) bool, the chosen run's first and last rows (A,) int each, its peak above the
-    background (A,), the centroids (M, 2) as (col, row) of the runs not chosen)
+    background (A,), the undecided columns' centroids (M, 2) as (col, row))
     """
     h = gt.shape[1]
     n = np.arange(len(ca))
@@ -357,21 +363,25 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     sat_main, sat_sec = (ma & clipped).any(axis=1), (sm & clipped).any(axis=1)
     pick_sec = sat_main & sat_sec & (e_main < ratio * e_sec)
     told = (sat_main & (e_sec < ratio * e_main)) | pick_sec
+    rows_h = np.arange(h)[None, :]
+
+    def centroids(sel):
+        wts = np.where(sel, sa - thr, 0.0).astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
+
+    cen_m, cen_s = centroids(ma), centroids(sm)
+    if told.any():  # the run left out must continue no stripe
+        left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
+        told &= ~(np.isfinite(left[:, 1]) & _continuing(np.nan_to_num(left), ref_cols, ref_rows))
+    pick_sec &= told
     chosen = np.where(pick_sec[:, None], sm, ma)
     lo = np.argmax(chosen, axis=1)
     hi = h - 1 - np.argmax(chosen[:, ::-1], axis=1)
     pk = np.where(chosen, sa, -np.inf).max(axis=1).astype(np.float64)
-    uv = np.zeros((0, 2))
-    rows_h = np.arange(h)[None, :]
     und = ~told
-    # the undecided columns' two runs, and the decided columns' other run (the surface below a
-    # step can be as saturated as the face above it, and dimmer: kept where it continues a stripe)
-    for sel, c in ((ma[und], und), (sm[und], und), (np.where(pick_sec[:, None], ma, sm)[told], told)):
-        wts = np.where(sel, sa[c] - thr, 0.0).astype(np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cen = (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
-        ok = np.isfinite(cen)
-        uv = np.vstack([uv, np.column_stack([ca[c][ok].astype(np.float64), cen[ok]])])
+    uv = np.vstack([np.column_stack([ca[und & np.isfinite(c)].astype(np.float64), c[und & np.isfinite(c)]])
+                    for c in (cen_m, cen_s)])
     return told, lo, hi, pk, uv
 
 
@@ -447,17 +457,20 @@ def _median(a) -> float:
 
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
                 max_jump_px: float = 2.0) -> np.ndarray:
-    """(M,) bool: the point (col, row) continues the stripe of the nearest kept column on its left
-    or its right (within ``max_gap_px`` columns, ``max_jump_px`` rows)."""
-    if len(cols) == 0:
+    """(M,) bool: the point (col, row) continues the stripe of a kept column on its left or its
+    right: one within ``max_gap_px`` columns whose row is within ``max_jump_px`` (a kept column
+    of another stripe between them, the other face of a step, does not hide it)."""
+    if len(cols) == 0 or len(uv) == 0:
         return np.zeros(len(uv), dtype=bool)
-    c = uv[:, 0]
+    c = np.rint(uv[:, 0]).astype(np.int64)
+    off = max_gap_px + 1
+    row_at = np.full(int(max(cols.max(), c.max())) + 2 * off + 1, np.nan)
+    row_at[np.asarray(cols, dtype=np.int64) + off] = rows
     ok = np.zeros(len(uv), dtype=bool)
-    i = np.searchsorted(cols, c)
-    for j in (i - 1, i):  # the nearest kept column on the left, on the right
-        jj = np.clip(j, 0, len(cols) - 1)
-        near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
-        ok |= near & (np.abs(rows[jj] - uv[:, 1]) <= max_jump_px)
+    with np.errstate(invalid="ignore"):
+        for d in range(1, max_gap_px + 1):
+            for s in (-d, d):
+                ok |= np.abs(row_at[c + off + s] - uv[:, 1]) <= max_jump_px
     return ok
 
 
