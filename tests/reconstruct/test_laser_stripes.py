@@ -76,14 +76,16 @@ def test_saturated_stripe_told_from_its_saturated_reflection(rng, ghost_dy):
     assert extract_stripe(img2).n_rejected_ambiguous > 0.9 * img2.shape[1]
 
 
-def test_a_candidate_continues_past_a_column_of_the_other_stripe():
-    # kept: columns 0-9 on row 10, column 10 on row 50 (the other face of a step); a candidate in
-    # column 12 on row 10.2 continues the first stripe (8 columns at most, 2 rows), one on row 30
-    # nothing, one in column 19 on row 10 is 10 columns from the stripe: too far
+def test_continuing_nearest_or_any_kept_column():
+    # kept: columns 0-9 on row 10, column 10 on row 50 (the other face of a step); candidates in
+    # column 12 on row 10.2 / on row 30, in column 19 on row 10 (10 columns from the first stripe)
+    # and in column 11 on row 50.5.  The nearest kept column on the left of column 12 is column 10
+    # (row 50): only with nearest=False does the first candidate continue the stripe of columns 0-9.
     cols = np.arange(11)
     rows = np.r_[np.full(10, 10.0), 50.0]
     cand = np.array([[12, 10.2], [12, 30.0], [19, 10.0], [11, 50.5]])
-    assert _continuing(cand, cols, rows).tolist() == [True, False, False, True]
+    assert _continuing(cand, cols, rows).tolist() == [False, False, False, True]
+    assert _continuing(cand, cols, rows, nearest=False).tolist() == [True, False, False, True]
 
 
 def test_no_stripe_no_points(rng):
@@ -245,3 +247,39 @@ def test_integer_and_float_frames_give_the_same_stripe(rng):
         np.testing.assert_allclose(other.uv_px, a.uv_px, rtol=0, atol=1e-9)
         np.testing.assert_allclose(other.end_uv_px, a.end_uv_px, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(other.saturated, a.saturated)
+
+
+def test_saturated_stripe_and_reflection_on_the_simulated_block(tmp_path):
+    # The benchmark's seed-14 set-up on a small scan: stripe at 450 GL (clipped at 255), defocus
+    # 1.8 px, speckle 20 %, a reflection at half the stripe 14 rows below (clipped too where the
+    # speckle is bright), 12 frames of one view across a 70 x 70 x 20 mm block with 5 mm pockets.
+    # Most columns on the part hold two clipped runs; the stripe's is the wider.  Against the
+    # simulator's truth: few columns left ambiguous (measured 3 %; 32 % by the peak ratio alone),
+    # and the points on the top face away from its rims at the true height -- no reflection among
+    # them (a reflection's point lies ~5 mm off; measured p99 0.18 mm, 98 % within 0.2 mm: the
+    # defocused, speckled stripe's noise).
+    from fusedge.reconstruct.laser.calib import read_laser_calibration
+    from fusedge.reconstruct.laser.pipeline import triangulate_view
+    from fusedge.sim.block import make_block
+    from fusedge.sim.laser import simulate_laser_scan
+
+    b = make_block(1, length_mm=70, width_mm=70, height_mm=20, pocket_depth_mm=5, notch_width_mm=14,
+                   notch_depth_mm=10)
+    d = tmp_path / "s"
+    truth = simulate_laser_scan(d, seed=1, n_views=1, n_frames=12, image_size=(320, 240), y_range_mm=(-30, 30),
+                                block=b, field_mm=125, peak=450.0, ghost=0.5, stripe_sigma_px=1.8, speckle=0.2)
+    cal = read_laser_calibration(d / "laser.json", d)
+    imgs = [cv2.imread(str(f.path), cv2.IMREAD_UNCHANGED) for f in cal.views[0].frames]
+    sts = [extract_stripe(im, end_model=True) for im in imgs]
+    amb = sum(s.n_rejected_ambiguous for s in sts)
+    assert amb < 0.10 * sum(s.n_points + s.n_rejected_ambiguous for s in sts)
+    P, _, _ = triangulate_view(cal, 0, imgs)
+    Tb = np.asarray(truth["T_block_from_view0"])
+    xy = P[:, :2] @ Tb[:2, :2].T + Tb[:2, 3]
+    inner = np.ones(len(P), dtype=bool)  # on the top face, 1 mm and more from any rim
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            inner &= b.height_at(xy + np.array([dx, dy])) == b.height_mm
+    err = np.abs(P[inner, 2] - b.height_mm)
+    assert inner.sum() > 1000
+    assert np.percentile(err, 99) < 0.3 and np.mean(err < 0.2) > 0.97

@@ -250,6 +250,7 @@ def extract_stripe(
     # An ambiguous column whose brightness is clipped is told by its runs' summed brightness, or it
     # may hold two real stripes (a step's upper face and the surface below it): see _ambiguous_runs.
     amb_uv = np.zeros((0, 2))
+    unamb = has
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
         ref = np.flatnonzero(has)  # the unambiguous columns and their main runs' middle rows
@@ -258,6 +259,7 @@ def extract_stripe(
         ct = ca[told]
         run_lo[ct], run_hi[ct], peak[ct] = lo_a[told], hi_a[told], pk_a[told]
         ambiguous[ct] = False
+        unamb = has.copy()  # the candidates below continue the stripes of these columns only
         has[ct] = True
     # Centre the window on the main run (a saturated plateau can be wider than the window), and
     # widen it so that the flanks of the widest run are inside.
@@ -312,7 +314,8 @@ def extract_stripe(
                 centre = sums / cnts
     keep = has & np.isfinite(centre)
     if len(amb_uv):
-        amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
+        ref = keep & unamb  # (a told column's stripe would hide another stripe's candidates beside it)
+        amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(ref), centre[ref])]
     ends = np.zeros((0, 2))
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
@@ -335,8 +338,8 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     reflection (a stripe of twice the sensor's range clips to a plateau several rows wider than
     its reflection at half that brightness, which may clip as well).  The second run is taken
     only when it is saturated too, and neither is where the run left out continues the stripe of
-    a nearby unambiguous column (``ref_cols``, ``ref_rows``: then both may be real, a step's
-    upper face and the surface below it).  The other columns stay ambiguous: both runs' centroids are
+    any unambiguous column within 8 columns (``ref_cols``, ``ref_rows``: then both may be real, a
+    step's upper face and the surface below it).  The other columns stay ambiguous: both runs' centroids are
     returned, for the caller to keep where they continue the stripe of a nearby unambiguous
     column (two real stripes where a step's upper face and the surface below it share columns; a
     reflection as bright as the stripe continues none, see :func:`_continuing`).
@@ -373,7 +376,7 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     cen_m, cen_s = centroids(ma), centroids(sm)
     if told.any():  # the run left out must continue no stripe
         left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
-        told &= ~(np.isfinite(left[:, 1]) & _continuing(np.nan_to_num(left), ref_cols, ref_rows))
+        told &= ~(np.isfinite(left[:, 1]) & _continuing(np.nan_to_num(left), ref_cols, ref_rows, nearest=False))
     pick_sec &= told
     chosen = np.where(pick_sec[:, None], sm, ma)
     lo = np.argmax(chosen, axis=1)
@@ -456,21 +459,30 @@ def _median(a) -> float:
 
 
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
-                max_jump_px: float = 2.0) -> np.ndarray:
-    """(M,) bool: the point (col, row) continues the stripe of a kept column on its left or its
-    right: one within ``max_gap_px`` columns whose row is within ``max_jump_px`` (a kept column
-    of another stripe between them, the other face of a step, does not hide it)."""
+                max_jump_px: float = 2.0, nearest: bool = True) -> np.ndarray:
+    """(M,) bool: the point (col, row) continues the stripe of the nearest kept column on its left
+    or its right (within ``max_gap_px`` columns, ``max_jump_px`` rows); with ``nearest=False``, of
+    any kept column within ``max_gap_px`` columns (a kept column of another stripe between them,
+    the other face of a step, does not hide it)."""
     if len(cols) == 0 or len(uv) == 0:
         return np.zeros(len(uv), dtype=bool)
-    c = np.rint(uv[:, 0]).astype(np.int64)
-    off = max_gap_px + 1
-    row_at = np.full(int(max(cols.max(), c.max())) + 2 * off + 1, np.nan)
-    row_at[np.asarray(cols, dtype=np.int64) + off] = rows
+    c = uv[:, 0]
     ok = np.zeros(len(uv), dtype=bool)
-    with np.errstate(invalid="ignore"):
-        for d in range(1, max_gap_px + 1):
-            for s in (-d, d):
-                ok |= np.abs(row_at[c + off + s] - uv[:, 1]) <= max_jump_px
+    if not nearest:
+        ci = np.rint(c).astype(np.int64)
+        off = max_gap_px + 1
+        row_at = np.full(int(max(cols.max(), ci.max())) + 2 * off + 1, np.nan)
+        row_at[np.asarray(cols, dtype=np.int64) + off] = rows
+        with np.errstate(invalid="ignore"):
+            for d in range(1, max_gap_px + 1):
+                for sd in (-d, d):
+                    ok |= np.abs(row_at[ci + off + sd] - uv[:, 1]) <= max_jump_px
+        return ok
+    i = np.searchsorted(cols, c)
+    for j in (i - 1, i):  # the nearest kept column on the left, on the right
+        jj = np.clip(j, 0, len(cols) - 1)
+        near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
+        ok |= near & (np.abs(rows[jj] - uv[:, 1]) <= max_jump_px)
     return ok
 
 
