@@ -169,7 +169,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     d_c = float(np.linalg.norm(f.center - st["seed_center_ab_mm"]))
     d_r = float(f.radius - st["seed_radius_mm"])
     q = {"coverage_deg": f.coverage_deg, **q, "seed_center_offset_mm": d_c, "seed_radius_offset_mm": d_r,
-         "wall_rim": st["wall_rim"]}
+         "wall_rim": st["wall_rim"], "wall_profile": st.get("wall_profile")}
     if f.coverage_deg < cfg.min_ok_coverage_deg:
         why.append(f"the rim is seen over {f.coverage_deg:.0f} deg only")
     r_in, r_out = st["roi_radii_mm"]
@@ -429,7 +429,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 # nearly closed rim in the image, dark or bright: a specular gap shows none.
                 ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
                                   sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg,
-                                  min_coverage=0.7 if empty else 0.4)
+                                  min_coverage=0.7 if empty else 0.4, thickness_mm=thickness)
             except EstimationError as err:
                 notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
                 continue

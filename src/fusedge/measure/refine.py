@@ -334,7 +334,8 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
-                sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4) -> RefinedHole:
+                sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
+                thickness_mm: float | None = None) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
     The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
@@ -343,7 +344,10 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     angular coverage, and the outermost of those within 85 % of it: everything else inside a
     through-hole (the far rim of the visible wall, the see-through aperture) lies inside the top
     rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
-    sectors that must hold edge points. Raises EstimationError when no rim is found in the ROI.
+    sectors that must hold edge points. Where the hole's visible wall blurs into the rim, the rim's
+    points are moved by the pull its radial profiles give (:func:`_rim_wall_profile`; the plate
+    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Raises EstimationError
+    when no rim is found in the ROI.
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -418,13 +422,25 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
            f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
+    edges = e.select(idx)
+    prof = _rim_wall_profile(image, cam, frame, fit, scale,
+                             thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
+                             noise_gl, sigma_px)
+    wall_profile = None
+    if prof is not None:
+        fit0 = fit
+        fit, edges = _rim_wall_correction(cam, frame, fit, edges, scale, prof)
+        wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
+        wall_profile.update(largest_shift_px=float(np.min(prof["shift_px"])),
+                            correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
+                            correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
-             "saturated_fraction": _saturated_fraction(image, e.select(idx))}
-    return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
+             "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, e.select(idx))}
+    return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats)
 
 
@@ -632,25 +648,37 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
     coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
     k = int(np.argmin(sse))
-    p = np.array([*coef[k], X[k], S[k]])
-    best = float(sse[k])
+    p, best = _two_step_lm(o, prof, np.array([*coef[k], X[k], S[k]]), float(sse[k]), strip_mm, (x_lo, x_hi),
+                           (s_lo, s_hi))
+    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+
+
+def _two_step_lm(o, prof, p, best: float, strip, x_b, s_b, g_b=None):
+    """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)`` from ``p = (a, b, c, x, S)``
+    with the strip ``g = strip`` fixed, or from ``p = (a, b, c, x, S, g)`` with ``g`` free within ``g_b``
+    (analytic Jacobian; ``x``, ``S`` and ``g`` kept within 0.1 of their bounds). Returns ``(p, sse)``."""
+    free = g_b is not None
     lam = 1e-3
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     for _ in range(50):
-        a, b, c, x, s_ = p
-        z1 = (o - x + strip_mm) / s_
+        a, b, c, x, s_ = p[:5]
+        st = p[5] if free else strip
+        z1 = (o - x + st) / s_
         z2 = (o - x) / s_
         f1, f2 = _phi(z1), _phi(z2)
         g1, g2 = np.exp(-0.5 * z1 * z1) * inv_sqrt_2pi, np.exp(-0.5 * z2 * z2) * inv_sqrt_2pi
         r = a + b * f1 + c * f2 - prof
-        J = np.column_stack([np.ones_like(o), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_])
+        cols = [np.ones_like(o), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_]
+        J = np.column_stack(cols + [b * g1 / s_] if free else cols)
         JtJ, g = J.T @ J, J.T @ r
         while True:
             step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
             q = p + step
-            q[3] = np.clip(q[3], x_lo - 0.1, x_hi + 0.1)
-            q[4] = np.clip(q[4], s_lo - 0.1, s_hi + 0.1)
-            rq = q[0] + q[1] * _phi((o - q[3] + strip_mm) / q[4]) + q[2] * _phi((o - q[3]) / q[4]) - prof
+            q[3] = np.clip(q[3], x_b[0] - 0.1, x_b[1] + 0.1)
+            q[4] = np.clip(q[4], s_b[0] - 0.1, s_b[1] + 0.1)
+            if free:
+                q[5] = np.clip(q[5], g_b[0] - 0.1, g_b[1] + 0.1)
+            rq = q[0] + q[1] * _phi((o - q[3] + (q[5] if free else strip)) / q[4]) + q[2] * _phi((o - q[3]) / q[4]) - prof
             sq = float(rq @ rq)
             if sq <= best:
                 done = best - sq <= 1e-12 * max(best, 1e-30) or np.max(np.abs(q[3:] - p[3:])) < 1e-6
@@ -662,7 +690,7 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
                 break
         if done:
             break
-    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+    return p, best
 
 
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
@@ -702,6 +730,154 @@ def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab
     x, S, (a, b, c), sse = _two_step_fit(o / scale, prof, strip_mm / scale, -1.0, strip_mm / scale + 1.0, 0.6, 3.0)
     return {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
             "rms_gl": float(np.sqrt(sse / len(o)))}
+
+
+WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
+WALL_PROFILE_RAYS = 4          # radial profiles averaged per sector
+WALL_RESOLVED_PX = 1.2         # a wall strip at least this wide is resolved by the raw image's profile
+WALL_MIN_FIT_SHARE = 0.5       # share of the wall-showing sectors whose profile fit must be good
+
+
+def _peak_shift_px(b: float, c: float, g: float, S: float, sigma_px: float) -> float:
+    """Where the sub-pixel Canny detector (Gaussian ``sigma_px``, central difference, log-parabola through
+    three pixels) puts the edge on a profile ``b Phi((o + g) / S) + c Phi(o / S)`` (top edge at 0, the
+    wall's far edge ``g`` inside), minus where it puts it on the single step ``(b + c) Phi(o / S)``:
+    the wall's pull in px, averaged over ten pixel phases (the rim crosses the pixel grid at every
+    phase). Negative: toward the wall."""
+    St = float(np.hypot(S, sigma_px))
+    k = np.arange(-6.0, 7.0)[None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[:, None]  # (phases, 13)
+
+    def est(bb, cc, gg):
+        D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
+                   + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
+        near = np.abs(k) < 2.5
+        j = np.argmax(np.where(near, D, -1.0), axis=1)
+        rows = np.arange(len(k))
+        lm, l0, lp = (np.log(np.maximum(D[rows, j + d], 1e-300)) for d in (-1, 0, 1))
+        den = lm - 2 * l0 + lp
+        return float(np.mean(k[rows, j] + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300)))
+
+    return est(b, c, g) - est(0.0, b + c, 0.0)
+
+
+def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, thickness_mm: float | None,
+                      noise_gl: float, sigma_px: float) -> dict | None:
+    """The pull of a through-hole's visible wall on its top rim, from the rim's radial grey-level profiles.
+
+    Inside the far side of the rim (away from the camera's foot ``F``) the camera sees the wall as a
+    strip ``g = s (R + (c - F) . u) / mm_per_px`` px wide (``s = T / (h + T)``). Per angular sector the
+    mean radial profile of the raw image (not pre-smoothed, where a strip of ``WALL_RESOLVED_PX`` or more
+    is resolved) is fitted as two blurred steps ``g`` apart (hole -> wall -> top: three levels, one blur,
+    the top edge's position free; :func:`_two_step_fit`). With the thickness unknown, the strip is first
+    fitted free on the sectors of the longest lever and ``s`` taken as their median. The wall's grey level
+    and the blur give the pull the sub-pixel detector gets there (:func:`_peak_shift_px`); sectors whose
+    strip is too narrow to resolve, or whose fit is poor, take the wall level of the nearest well fitted
+    sectors. A fit is good when its rms is within three times the mean profile's noise plus 1 % of the
+    step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians.
+
+    Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
+    "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
+    far edge), "sectors_fitted", "sectors_wall"}``, or None (the camera looks down the hole, no wall
+    strip, or too few good fits: the budget's wall term then bounds the pull)."""
+    K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
+    c = np.asarray(fit.center, float)
+    R = float(fit.radius)
+    _, _, h = _plane_towards(cam, frame)
+    F = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
+    theta = -np.pi + (np.arange(K) + 0.5) * 2 * np.pi / K
+    rays = theta[:, None] + (np.arange(n_r) - (n_r - 1) / 2)[None, :] * (2 * np.pi / K / n_r)
+    u = np.stack([np.cos(rays), np.sin(rays)], axis=-1)  # (K, n_r, 2)
+    lever = R + u @ (c - F)  # mm, (K, n_r)
+    if lever.max() <= 0:
+        return None
+    o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
+    uv = _project_ab(cam, frame, ab.reshape(-1, 2)).astype(np.float32)
+    if not np.all(np.isfinite(uv)):
+        return None
+    H, W = image.shape[:2]
+    if uv[:, 0].min() < 1 or uv[:, 1].min() < 1 or uv[:, 0].max() > W - 2 or uv[:, 1].max() > H - 2:
+        return None
+    vals = cv2.remap(image.astype(np.float32), uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+    prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
+    noise = noise_gl / np.sqrt(n_r)
+    lev_mean = lever.mean(axis=1)
+
+    def fit_sector(k, g_px=None):
+        """(x, S, (a, b, c), rms, g) of sector k: the strip fixed at g_px, or free."""
+        if g_px is not None:
+            x, S, lv, sse = _two_step_fit(o, prof[k], g_px, -1.5, 1.5, 0.4, 2.4)
+            return x, S, lv, float(np.sqrt(sse / len(o))), g_px
+        xs, ss, gs = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4), np.arange(0.5, 6.01, 0.5)
+        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
+        f1 = _phi((o[None, :] - X[:, None] + G[:, None]) / S[:, None])
+        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        coef, sse = _two_step_levels(prof[k], f1, f2)
+        j = int(np.argmin(sse))
+        p, best = _two_step_lm(o, prof[k], np.array([*coef[j], X[j], S[j], G[j]]), float(sse[j]), None,
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0))
+        return p[3], p[4], tuple(p[:3]), float(np.sqrt(best / len(o))), p[5]
+
+    def good(fits):
+        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks."""
+        if not fits:
+            return []
+        S_med = median(np.array([f[1] for f in fits.values()]))
+        x_med = median(np.array([f[0] for f in fits.values()]))
+        return [k for k, (x, S, lv, rms, _) in fits.items()
+                if rms <= 3 * noise + 0.01 * abs(lv[1] + lv[2]) and abs(S / S_med - 1) <= 0.25
+                and abs(x - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
+
+    if thickness_mm is None:
+        far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
+        fits = {k: fit_sector(k) for k in far}
+        ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
+        if len(ok) < 3:
+            return None
+        s_k = np.array([fits[k][4] * scale / lev_mean[k] for k in ok])
+        s_ = float(median(s_k))
+        if float(median(np.abs(s_k / s_ - 1))) > 0.1:
+            return None
+        T, src = s_ * h / (1 - s_), "the wall strip in the rim's profile"
+    else:
+        T, src = float(thickness_mm), "plate thickness"
+    s_ = T / (h + T)
+    g = np.maximum(s_ * lever / scale, 0.0).mean(axis=1)  # px per sector
+    wall = np.flatnonzero(g > 0.3)
+    if len(wall) == 0:
+        return None
+    resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+    fits = {k: fit_sector(k, float(g[k])) for k in resolved}
+    ok = good(fits)
+    if len(ok) < 3 or len(ok) < WALL_MIN_FIT_SHARE * len(resolved):
+        return None
+    S_med = float(median(np.array([fits[k][1] for k in ok])))
+    # the wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
+    Wk = np.array([fits[k][2][1] / (fits[k][2][1] + fits[k][2][2]) for k in ok])
+    th_ok = theta[ok]
+    order = np.argsort(th_ok)
+    W_all = np.interp(theta, th_ok[order], Wk[order], period=2 * np.pi)
+    shift = np.zeros(K)
+    for k in wall:
+        if k in ok:
+            x, S, (a_, b_, c_), _, _ = fits[k]
+            shift[k] = _peak_shift_px(b_, c_, g[k], S, sigma_px)
+        else:
+            shift[k] = _peak_shift_px(W_all[k], 1.0 - W_all[k], g[k], S_med, sigma_px)
+    return {"shift_px": shift, "theta": theta, "thickness_mm": float(T), "thickness_source": src,
+            "blur_px": S_med, "wall_level": float(median(Wk)), "sectors_fitted": len(ok), "sectors_wall": int(len(wall))}
+
+
+def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, scale: float, prof: dict):
+    """The rim's edge points moved outward by the wall's pull at their angle (``prof["shift_px"]``,
+    interpolated between sectors) and the circle refitted. Returns ``(fit, edges)``."""
+    ab = frame.to_2d(cam.intersect_plane(edges.uv_px, frame.plane))
+    rel = ab - fit.center
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
+    ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
+    new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
+    return new, replace(edges, uv_px=_project_ab(cam, frame, ab2))
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,

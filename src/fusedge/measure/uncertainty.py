@@ -32,7 +32,9 @@ each from what the capture shows, and combines them in quadrature (GUM, uncorrel
     about ``WALL_WEIGHT g exp(-g^2 / (2 S^2))`` px (the wall's grey level between the top's and the hole's);
     the diameter term is twice the mean pull over the rim, the centre's twice its first harmonic. With
     the thickness unknown (no table in the cloud, no far rim in the image), the largest pull over
-    ``T`` 0.3 - 10 mm, marked assumed (a budget it dominates makes the hole doubtful).
+    ``T`` 0.3 - 10 mm, marked assumed (a budget it dominates makes the hole doubtful). Where the rim's
+    radial profiles gave the wall's level and the blur and the rim was corrected by the pull they give
+    (``refine._rim_wall_profile``), the term is ``WALL_PROFILE_REL`` of that correction instead.
 ``plane``
     the top plane's height and tilt error propagated to a length in it (scale ``dz / h``).
 ``calibration``
@@ -65,6 +67,7 @@ FALLBACK_BLUR_PX = 1.2       # lens blur assumed when the edge profile cannot be
 DERIVATIVE_VAR_PX2 = 1.0 / 3.0  # the central difference averages a profile over +-1 px (variance 1/3)
 MAX_ASSUMED_SHARE = 0.5      # a budget more than half (in variance) made of assumed terms is doubtful
 WALL_WEIGHT = 0.5            # share of a merged wall strip's width that the rim moves (the wall's grey level)
+WALL_PROFILE_REL = 0.3       # uncertainty of the wall-pull correction from the rim's profiles, share of it
 
 # Terms whose size the capture shows ("capture"), the fit gives ("fit"), a calibrated model states
 # ("model"), or nothing in the capture supports ("assumed": e.g. a blur that the profile could not give).
@@ -285,7 +288,14 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     known = calibration_px is not None or calibration_rel is not None
     w_d = w_c = 0.0
     wall_basis, wall_info = blur_basis, None
-    if wall is not None and camera_height_mm:
+    prof = (wall or {}).get("profile")
+    if prof is not None:
+        # the pull was measured from the rim's profiles and corrected: the correction's uncertainty
+        wall_info = {"thickness_mm": prof["thickness_mm"], "thickness_source": prof["thickness_source"],
+                     "profile_correction": True}
+        w_d = WALL_PROFILE_REL * abs(prof["correction_diameter_mm"])
+        w_c = WALL_PROFILE_REL * prof["correction_center_mm"]
+    elif wall is not None and camera_height_mm:
         T = wall.get("thickness_mm")
         wall_info = {"thickness_mm": T, "thickness_source": wall.get("thickness_source")}
         if T is None:
@@ -367,7 +377,7 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
         T, src = ((thickness_mm, "plate thickness (table plane in the cloud)") if thickness_mm is not None else
                   (rim["thickness_mm"], "the wall's far rim in the image") if rim else (None, None))
         extra["wall"] = {"foot_ab": frame.to_2d(np.asarray(cam.center_mm, float)[None])[0], "thickness_mm": T,
-                         "thickness_source": src}
+                         "thickness_source": src, "profile": ref.stats.get("wall_profile")}
     elif ref.choice.get("top_edge_predicted") or ref.choice.get("narrow_strip_profile"):
         extra["predicted_strip"] = ref.choice.get("top_edge_predicted") or ref.choice["narrow_strip_profile"]
     competing = ref.choice["competing_edges"]
