@@ -423,15 +423,17 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = e.select(idx)
-    prof = _rim_wall_profile(image, cam, frame, fit, scale,
+    prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
     wall_profile = None
-    if prof is not None:
+    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(np.flatnonzero(sel)),
+                                                                ab[sel], scale, prof)
+    if corrected is not None:
         fit0 = fit
-        fit, edges = _rim_wall_correction(cam, frame, fit, edges, scale, prof)
+        fit, edges = corrected
         wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
-        wall_profile.update(largest_shift_px=float(np.min(prof["shift_px"])),
+        wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
                             correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
@@ -605,8 +607,12 @@ def _phi(z: np.ndarray) -> np.ndarray:
     if _PHI is None:
         import math
 
-        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z])
-    return np.interp(z, _PHI_Z, _PHI)
+        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z] + [1.0])
+    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more)
+    t = (np.clip(z, -8.0, 8.0) + 8.0) * 1000.0
+    i = t.astype(np.intp)
+    f = t - i
+    return _PHI[i] * (1.0 - f) + _PHI[i + 1] * f
 
 
 def _two_step_design(o, x, S, strip_mm):
@@ -648,48 +654,71 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
     coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
     k = int(np.argmin(sse))
-    p, best = _two_step_lm(o, prof, np.array([*coef[k], X[k], S[k]]), float(sse[k]), strip_mm, (x_lo, x_hi),
-                           (s_lo, s_hi))
+    p, best = _two_step_lm(o, prof[None, :], np.array([[*coef[k], X[k], S[k]]]), [sse[k]], strip_mm,
+                           (x_lo, x_hi), (s_lo, s_hi))
+    p, best = p[0], float(best[0])
     return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
 
 
-def _two_step_lm(o, prof, p, best: float, strip, x_b, s_b, g_b=None):
-    """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)`` from ``p = (a, b, c, x, S)``
-    with the strip ``g = strip`` fixed, or from ``p = (a, b, c, x, S, g)`` with ``g`` free within ``g_b``
-    (analytic Jacobian; ``x``, ``S`` and ``g`` kept within 0.1 of their bounds). Returns ``(p, sse)``."""
+def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None):
+    """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
+    (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
+    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
+    per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds. Returns ``(p, sse)``, (K, .) and (K,)."""
     free = g_b is not None
-    lam = 1e-3
+    p, best = np.array(p, float), np.array(best, float)
+    K, m = p.shape
+    strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
+    lam = np.full(K, 1e-3)
+    active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
+    eye = np.eye(m)
+
+    def model(q, rows):
+        st = q[:, 5] if free else strip[rows]
+        return (q[:, :1] + q[:, 1:2] * _phi((o[None, :] - q[:, 3:4] + st[:, None]) / q[:, 4:5])
+                + q[:, 2:3] * _phi((o[None, :] - q[:, 3:4]) / q[:, 4:5]))
+
     for _ in range(50):
-        a, b, c, x, s_ = p[:5]
-        st = p[5] if free else strip
-        z1 = (o - x + st) / s_
-        z2 = (o - x) / s_
+        if not len(active):
+            break
+        q0 = p[active]
+        a, b, c, x, s_ = (q0[:, j:j + 1] for j in range(5))
+        st = q0[:, 5:6] if free else strip[active][:, None]
+        z1 = (o[None, :] - x + st) / s_
+        z2 = (o[None, :] - x) / s_
         f1, f2 = _phi(z1), _phi(z2)
         g1, g2 = np.exp(-0.5 * z1 * z1) * inv_sqrt_2pi, np.exp(-0.5 * z2 * z2) * inv_sqrt_2pi
-        r = a + b * f1 + c * f2 - prof
-        cols = [np.ones_like(o), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_]
-        J = np.column_stack(cols + [b * g1 / s_] if free else cols)
-        JtJ, g = J.T @ J, J.T @ r
-        while True:
-            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
-            q = p + step
-            q[3] = np.clip(q[3], x_b[0] - 0.1, x_b[1] + 0.1)
-            q[4] = np.clip(q[4], s_b[0] - 0.1, s_b[1] + 0.1)
+        r = a + b * f1 + c * f2 - prof[active]
+        cols = [np.ones_like(f1), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_]
+        J = np.stack(cols + [b * g1 / s_] if free else cols, axis=-1)  # (k, n, m)
+        JtJ = np.einsum("knm,knl->kml", J, J)
+        g = np.einsum("knm,kn->km", J, r)
+        dg = np.einsum("kmm->km", JtJ) + 1e-12
+        pend = np.arange(len(active))  # rows of `active` still looking for a step
+        stop = np.zeros(len(active), bool)
+        while len(pend):
+            rows = active[pend]
+            A = JtJ[pend] + lam[rows][:, None, None] * dg[pend][:, :, None] * eye
+            q = q0[pend] + np.linalg.solve(A, -g[pend][..., None])[..., 0]
+            q[:, 3] = np.clip(q[:, 3], x_b[0] - 0.1, x_b[1] + 0.1)
+            q[:, 4] = np.clip(q[:, 4], s_b[0] - 0.1, s_b[1] + 0.1)
             if free:
-                q[5] = np.clip(q[5], g_b[0] - 0.1, g_b[1] + 0.1)
-            rq = q[0] + q[1] * _phi((o - q[3] + (q[5] if free else strip)) / q[4]) + q[2] * _phi((o - q[3]) / q[4]) - prof
-            sq = float(rq @ rq)
-            if sq <= best:
-                done = best - sq <= 1e-12 * max(best, 1e-30) or np.max(np.abs(q[3:] - p[3:])) < 1e-6
-                p, best, lam = q, sq, max(lam / 10, 1e-9)
-                break
-            lam *= 10
-            if lam > 1e8:
-                done = True
-                break
-        if done:
-            break
+                q[:, 5] = np.clip(q[:, 5], g_b[0] - 0.1, g_b[1] + 0.1)
+            rq = model(q, rows) - prof[rows]
+            sq = np.einsum("kn,kn->k", rq, rq)
+            acc = sq <= best[rows]
+            if acc.any():
+                ra, qa, sa = rows[acc], q[acc], sq[acc]
+                stop[pend[acc]] = ((best[ra] - sa <= 1e-12 * np.maximum(best[ra], 1e-30))
+                                   | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < 1e-6))
+                p[ra], best[ra], lam[ra] = qa, sa, np.maximum(lam[ra] / 10, 1e-9)
+            rej = rows[~acc]
+            lam[rej] *= 10
+            over = lam[rej] > 1e8
+            stop[pend[~acc][over]] = True
+            pend = pend[~acc][~over]
+        active = active[~stop]
     return p, best
 
 
@@ -735,33 +764,41 @@ def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab
 WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
 WALL_PROFILE_RAYS = 4          # radial profiles averaged per sector
 WALL_RESOLVED_PX = 1.2         # a wall strip at least this wide is resolved by the raw image's profile
-WALL_MIN_FIT_SHARE = 0.5       # share of the wall-showing sectors whose profile fit must be good
+WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profile fit must be good
+WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
+WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
 
 
-def _peak_shift_px(b: float, c: float, g: float, S: float, sigma_px: float) -> float:
+def _peak_shift_px(b, c, g, S, sigma_px: float):
     """Where the sub-pixel Canny detector (Gaussian ``sigma_px``, central difference, log-parabola through
     three pixels) puts the edge on a profile ``b Phi((o + g) / S) + c Phi(o / S)`` (top edge at 0, the
     wall's far edge ``g`` inside), minus where it puts it on the single step ``(b + c) Phi(o / S)``:
     the wall's pull in px, averaged over ten pixel phases (the rim crosses the pixel grid at every
-    phase). Negative: toward the wall."""
-    St = float(np.hypot(S, sigma_px))
-    k = np.arange(-6.0, 7.0)[None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[:, None]  # (phases, 13)
+    phase). Negative: toward the wall. Scalars or arrays of one shape (one pull each)."""
+    b, c, g, S = np.broadcast_arrays(*(np.asarray(v, float) for v in (b, c, g, S)))
+    shape = b.shape
+    b, c, g, S = (v.reshape(-1, 1, 1) for v in (b, c, g, S))
+    St = np.hypot(S, sigma_px)
+    k = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
 
     def est(bb, cc, gg):
         D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
                    + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
-        near = np.abs(k) < 2.5
-        j = np.argmax(np.where(near, D, -1.0), axis=1)
-        rows = np.arange(len(k))
-        lm, l0, lp = (np.log(np.maximum(D[rows, j + d], 1e-300)) for d in (-1, 0, 1))
+        # the local maximum nearest the top edge (the wall's far edge, resolved, is another one)
+        peak = np.zeros_like(D, bool)
+        peak[..., 1:-1] = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
+        j = np.argmin(np.where(peak, np.abs(k), np.inf), axis=-1)[..., None]
+        lm, l0, lp = (np.log(np.maximum(np.take_along_axis(D, j + d, axis=-1), 1e-300))[..., 0] for d in (-1, 0, 1))
         den = lm - 2 * l0 + lp
-        return float(np.mean(k[rows, j] + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300)))
+        kj = np.take_along_axis(np.broadcast_to(k, D.shape), j, axis=-1)[..., 0]
+        return np.mean(kj + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300), axis=-1)
 
-    return est(b, c, g) - est(0.0, b + c, 0.0)
+    out = est(b, c, g) - est(0.0 * b, b + c, 0.0 * g)
+    return float(out[0]) if shape == () else out.reshape(shape)
 
 
-def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, thickness_mm: float | None,
-                      noise_gl: float, sigma_px: float) -> dict | None:
+def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scale: float,
+                      thickness_mm: float | None, noise_gl: float, sigma_px: float) -> dict | None:
     """The pull of a through-hole's visible wall on its top rim, from the rim's radial grey-level profiles.
 
     Inside the far side of the rim (away from the camera's foot ``F``) the camera sees the wall as a
@@ -771,14 +808,19 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, 
     the top edge's position free; :func:`_two_step_fit`). With the thickness unknown, the strip is first
     fitted free on the sectors of the longest lever and ``s`` taken as their median. The wall's grey level
     and the blur give the pull the sub-pixel detector gets there (:func:`_peak_shift_px`); sectors whose
-    strip is too narrow to resolve, or whose fit is poor, take the wall level of the nearest well fitted
-    sectors. A fit is good when its rms is within three times the mean profile's noise plus 1 % of the
-    step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians.
+    strip is too narrow to resolve, or whose fit is poor, take the wall level of a good sector at most
+    ``WALL_NEAR_SECTORS`` away when it lies between the hole's and the top's (else no pull is taken
+    there). A fit is good when its rms is within three times the mean profile's noise plus 1 % of the
+    step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians, and the
+    detector's own points ``ab_edges`` (the rim's inliers, plane mm) in the sector lie within
+    ``WALL_CHECK_PX`` of the profile's top edge plus the pull. At least three sectors and half the
+    resolved ones must be good.
 
     Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
     "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
-    far edge), "sectors_fitted", "sectors_wall"}``, or None (the camera looks down the hole, no wall
-    strip, or too few good fits: the budget's wall term then bounds the pull)."""
+    far edge), "sectors_fitted", "sectors_wall", "check_px" (median miss of that check),
+    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, or too few good
+    fits: the budget's wall term then bounds the pull)."""
     K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
     c = np.asarray(fit.center, float)
     R = float(fit.radius)
@@ -803,20 +845,28 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, 
     noise = noise_gl / np.sqrt(n_r)
     lev_mean = lever.mean(axis=1)
 
-    def fit_sector(k, g_px=None):
-        """(x, S, (a, b, c), rms, g) of sector k: the strip fixed at g_px, or free."""
-        if g_px is not None:
-            x, S, lv, sse = _two_step_fit(o, prof[k], g_px, -1.5, 1.5, 0.4, 2.4)
-            return x, S, lv, float(np.sqrt(sse / len(o))), g_px
-        xs, ss, gs = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4), np.arange(0.5, 6.01, 0.5)
+    def fit_sectors(ks, g_px=None):
+        """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
+        free (0.5 - 6 px). The best node of a coarse grid (0.5 px in x and g, 0.4 px in S; the levels
+        linear at each node), then Levenberg-Marquardt on all the sectors at once."""
+        ks = list(ks)
+        if not ks:
+            return {}
+        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
+        gs = np.arange(0.5, 6.01, 0.5) if g_px is None else np.zeros(1)
         X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
-        f1 = _phi((o[None, :] - X[:, None] + G[:, None]) / S[:, None])
         f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
-        coef, sse = _two_step_levels(prof[k], f1, f2)
-        j = int(np.argmin(sse))
-        p, best = _two_step_lm(o, prof[k], np.array([*coef[j], X[j], S[j], G[j]]), float(sse[j]), None,
-                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0))
-        return p[3], p[4], tuple(p[:3]), float(np.sqrt(best / len(o))), p[5]
+        start, sse0 = [], []
+        for i, k in enumerate(ks):
+            Gk = G if g_px is None else np.full_like(X, g_px[i])
+            coef, sse = _two_step_levels(prof[k], _phi((o[None, :] - X[:, None] + Gk[:, None]) / S[:, None]), f2)
+            j = int(np.argmin(sse))
+            start.append([*coef[j], X[j], S[j]] + ([G[j]] if g_px is None else []))
+            sse0.append(sse[j])
+        p, best = _two_step_lm(o, prof[ks], np.array(start), sse0, None if g_px is None else np.asarray(g_px, float),
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None)
+        return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
+                    p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
     def good(fits):
         """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks."""
@@ -830,7 +880,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, 
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
-        fits = {k: fit_sector(k) for k in far}
+        fits = fit_sectors(far)
         ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
         if len(ok) < 3:
             return None
@@ -847,37 +897,62 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, scale: float, 
     if len(wall) == 0:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
-    fits = {k: fit_sector(k, float(g[k])) for k in resolved}
-    ok = good(fits)
+    fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
+    # The detector's own points check the model: in a sector where the profile puts the top edge x px
+    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
+    rel = ab_edges - c
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
+    shift = np.zeros(K)
+    ok, miss = [], []
+    gk = good(fits)
+    if gk:
+        shift[gk] = _peak_shift_px([fits[k][2][1] for k in gk], [fits[k][2][2] for k in gk], g[gk],
+                                   [fits[k][1] for k in gk], sigma_px)
+    for k in gk:
+        x = fits[k][0]
+        r_k = res_px[sec == k]
+        if len(r_k) >= 3:
+            miss.append(abs(x + shift[k] - float(median(r_k))))
+            if miss[-1] <= WALL_CHECK_PX:
+                ok.append(k)
+                continue
+        shift[k] = 0.0  # not checked, or the check failed: as a sector without a good fit (below)
     if len(ok) < 3 or len(ok) < WALL_MIN_FIT_SHARE * len(resolved):
         return None
     S_med = float(median(np.array([fits[k][1] for k in ok])))
-    # the wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
+    # The wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
+    # within WALL_NEAR_SECTORS, where it lies between the hole's and the top's levels (the pull is then
+    # under that share of the strip); otherwise none is taken.
     Wk = np.array([fits[k][2][1] / (fits[k][2][1] + fits[k][2][2]) for k in ok])
     th_ok = theta[ok]
     order = np.argsort(th_ok)
     W_all = np.interp(theta, th_ok[order], Wk[order], period=2 * np.pi)
-    shift = np.zeros(K)
-    for k in wall:
-        if k in ok:
-            x, S, (a_, b_, c_), _, _ = fits[k]
-            shift[k] = _peak_shift_px(b_, c_, g[k], S, sigma_px)
-        else:
-            shift[k] = _peak_shift_px(W_all[k], 1.0 - W_all[k], g[k], S_med, sigma_px)
+    near = np.min(np.abs((np.arange(K)[:, None] - np.asarray(ok)[None, :] + K // 2) % K - K // 2), axis=1)
+    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS and 0.0 <= W_all[k] <= 1.0]
+    if rest:
+        shift[rest] = _peak_shift_px(W_all[rest], 1.0 - W_all[rest], g[rest], S_med, sigma_px)
     return {"shift_px": shift, "theta": theta, "thickness_mm": float(T), "thickness_source": src,
-            "blur_px": S_med, "wall_level": float(median(Wk)), "sectors_fitted": len(ok), "sectors_wall": int(len(wall))}
+            "blur_px": S_med, "wall_level": float(median(Wk)), "sectors_fitted": len(ok), "sectors_wall": int(len(wall)),
+            "check_px": float(median(np.array(miss))),
+            "sectors_uncorrected": int(sum(1 for k in wall if shift[k] == 0.0 and k not in ok))}
 
 
-def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, scale: float, prof: dict):
-    """The rim's edge points moved outward by the wall's pull at their angle (``prof["shift_px"]``,
-    interpolated between sectors) and the circle refitted. Returns ``(fit, edges)``."""
-    ab = frame.to_2d(cam.intersect_plane(edges.uv_px, frame.plane))
+def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, ab, scale: float, prof: dict):
+    """The final fit's points (``edges``, ``ab`` in the plane) moved outward by the wall's pull at their
+    angle (``prof["shift_px"]``, interpolated between sectors) and the circle refitted as the final fit
+    was (no pull: the same circle). Returns ``(fit, inlier edges)``, or None when the refit moves the
+    circle by more than 1 px."""
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
     ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
-    return new, replace(edges, uv_px=_project_ab(cam, frame, ab2))
+    if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
+        return None
+    idx = np.flatnonzero(new.inliers)
+    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx]))
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,

@@ -34,7 +34,8 @@ each from what the capture shows, and combines them in quadrature (GUM, uncorrel
     the thickness unknown (no table in the cloud, no far rim in the image), the largest pull over
     ``T`` 0.3 - 10 mm, marked assumed (a budget it dominates makes the hole doubtful). Where the rim's
     radial profiles gave the wall's level and the blur and the rim was corrected by the pull they give
-    (``refine._rim_wall_profile``), the term is ``WALL_PROFILE_REL`` of that correction instead.
+    (``refine._rim_wall_profile``), the term is ``WALL_PROFILE_REL`` of that correction and, in
+    quadrature, the model's pull times the share of the wall's sectors the profiles left uncorrected.
 ``plane``
     the top plane's height and tilt error propagated to a length in it (scale ``dz / h``).
 ``calibration``
@@ -289,12 +290,16 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     w_d = w_c = 0.0
     wall_basis, wall_info = blur_basis, None
     prof = (wall or {}).get("profile")
-    if prof is not None:
-        # the pull was measured from the rim's profiles and corrected: the correction's uncertainty
+    if prof is not None and camera_height_mm and wall is not None:
+        # The pull was measured from the rim's profiles and corrected: the correction's uncertainty, and
+        # the model's pull over the share of the wall's sectors left uncorrected.
         wall_info = {"thickness_mm": prof["thickness_mm"], "thickness_source": prof["thickness_source"],
                      "profile_correction": True}
-        w_d = WALL_PROFILE_REL * abs(prof["correction_diameter_mm"])
-        w_c = WALL_PROFILE_REL * prof["correction_center_mm"]
+        m_d, m_c = (v * mm_per_px for v in wall_pull_px(fit.center, fit.radius, mm_per_px, S, wall["foot_ab"],
+                                                         camera_height_mm, prof["thickness_mm"]))
+        left = prof["sectors_uncorrected"] / max(prof["sectors_wall"], 1)
+        w_d = float(np.hypot(WALL_PROFILE_REL * prof["correction_diameter_mm"], left * m_d))
+        w_c = float(np.hypot(WALL_PROFILE_REL * prof["correction_center_mm"], left * m_c))
     elif wall is not None and camera_height_mm:
         T = wall.get("thickness_mm")
         wall_info = {"thickness_mm": T, "thickness_source": wall.get("thickness_source")}
