@@ -223,3 +223,27 @@ def test_narrow_strip_top_edge_from_the_two_step_profile(texture, backlight, old
     if texture == "plain":
         assert m.lines[0].verdict == "ok"
         assert np.all(np.abs(cd_err) <= 2 * np.array([cd["u_mm"] for cd in m.critical_dimensions]))
+
+
+def test_fibre_along_the_edge_a_strip_inside_is_not_the_top_edge(tmp_path):
+    """Rig 2001's part 0 (`sim calibration extrinsics --seed 2001`, fibre, 1200 x 900, a saturating bright
+    top): a bright fibre runs along the boundary 11.5 px inside the top edge, one predicted side-face
+    strip (11.7 px), so it and the top edge look like the top edge and the face's far edge. The cloud's
+    top surface goes on beyond the fibre (a quarter as many points beyond as inside: the top surface, not
+    its end); the top edge is where it ends. It was taken 226 um inside (doubtful); now the CD and the
+    diameter within 1 um of the truth, verdict ok."""
+    from fusedge.cli.app import run
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    sim_extrinsics_files(tmp_path / "rig", seed=2001, n_views=1, n_parts=1)
+    p = tmp_path / "rig" / "part_00"
+    assert run(["measure", "--image", str(p / "image.png"), "--cloud", str(p / "cloud.ply"),
+                "--calib", str(p / "calib.json"), "--out", str(tmp_path / "m")]) == 0
+    truth = json.loads((p / "truth.json").read_text())
+    res = json.loads((tmp_path / "m" / "result.json").read_text())
+    (cd,), (h,) = res["critical_dimensions"], res["holes"]
+    assert abs(cd["distance_mm"] - truth["critical_dimensions"][0]["distance_mm"]) < 0.001
+    assert abs(h["diameter_mm"] - truth["holes"][0]["diameter_mm"]) < 0.001
+    assert cd["verdict"] == "ok"
+    ends = res["lines"][0]["quality"]["edge_choice"]["top_side_3d"]
+    assert ends["decisive"]

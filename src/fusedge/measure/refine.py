@@ -594,6 +594,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surface ends, per point on its part side
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
 NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
@@ -1053,12 +1054,16 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
             sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
                                   height_tol_mm=tol_h)
-            order = np.argsort([-c[0] for c in sc])
-            b1 = int(order[0])
+            # Where the top surface ends, next to nothing of it lies beyond (outliers, the sensor's edge
+            # band): a position with more than TOP_END_BEYOND of its part side's points beyond it lies on
+            # the top surface (texture along the edge), whatever its density step; the winner is chosen
+            # among the others.
+            ends = [k_ for k_ in range(len(sc)) if sc[k_][2] <= TOP_END_BEYOND * sc[k_][1]]
+            order = sorted(ends, key=lambda k_: -sc[k_][0])
+            b1 = int(order[0]) if order else int(np.argmax([c[0] for c in sc]))
             second = sc[int(order[1])][0] if len(order) > 1 else 0.0
             resolvable = cloud_pitch_mm is None or gaps.min() >= cloud_pitch_mm
-            decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
-                            and sc[b1][2] <= 0.25 * sc[b1][1])
+            decisive = bool(resolvable and order and sc[b1][0] >= 20 and sc[b1][0] - second >= 10)
             three_d = {"decisive": decisive, "halfwidth_mm": half,
                        "hypotheses": [{"offset_mm": float(pos[k]), "kind": hyps[k][1], "llr": sc[k][0],
                                        "n_part_side": sc[k][1], "n_beyond": sc[k][2]} for k in range(len(hyps))]}
