@@ -661,11 +661,13 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
 
 
-def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None):
+def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
     """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
     (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
     ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
-    per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds. Returns ``(p, sse)``, (K, .) and (K,)."""
+    per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
+    its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
+    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,)."""
     free = g_b is not None
     p, best = np.array(p, float), np.array(best, float)
     K, m = p.shape
@@ -680,7 +682,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None):
         return (q[:, :1] + q[:, 1:2] * _phi((o[None, :] - q[:, 3:4] + st[:, None]) / q[:, 4:5])
                 + q[:, 2:3] * _phi((o[None, :] - q[:, 3:4]) / q[:, 4:5]))
 
-    for _ in range(50):
+    for _ in range(iters):
         if not len(active):
             break
         q0 = p[active]
@@ -711,8 +713,8 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None):
             acc = sq <= best[rows]
             if acc.any():
                 ra, qa, sa = rows[acc], q[acc], sq[acc]
-                stop[pend[acc]] = ((best[ra] - sa <= 1e-12 * np.maximum(best[ra], 1e-30))
-                                   | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < 1e-6))
+                stop[pend[acc]] = ((best[ra] - sa <= tol[0] * np.maximum(best[ra], 1e-30))
+                                   | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < tol[1]))
                 p[ra], best[ra], lam[ra] = qa, sa, np.maximum(lam[ra] / 10, 1e-9)
             rej = rows[~acc]
             lam[rej] *= 10
@@ -766,6 +768,7 @@ WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 de
 WALL_PROFILE_RAYS = 4          # radial profiles averaged per sector
 WALL_RESOLVED_PX = 1.2         # a wall strip at least this wide is resolved by the raw image's profile
 WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profile fit must be good
+WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
 
@@ -833,18 +836,31 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     lever = R + u @ (c - F)  # mm, (K, n_r)
     if lever.max() <= 0:
         return None
+    lev_mean = lever.mean(axis=1)
+
+    def strips(T):
+        """The strip per sector (px) for thickness T, and the sectors where it merges with the rim or
+        pulls it (a wider strip is a separate edge: its pull under 0.01 px)."""
+        g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
+        return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
+
+    if thickness_mm is not None and len(strips(float(thickness_mm))[1]) < 3:
+        return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
     ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
-    uv = _project_ab(cam, frame, ab.reshape(-1, 2)).astype(np.float32)
+    uv = _project_ab(cam, frame, ab.reshape(-1, 2))
     if not np.all(np.isfinite(uv)):
         return None
     H, W = image.shape[:2]
-    if uv[:, 0].min() < 1 or uv[:, 1].min() < 1 or uv[:, 0].max() > W - 2 or uv[:, 1].max() > H - 2:
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
         return None
-    vals = cv2.remap(image.astype(np.float32), uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+    x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
+    crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
+    uv = (uv - [x0, y0]).astype(np.float32)
+    vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
     prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
     noise = noise_gl / np.sqrt(n_r)
-    lev_mean = lever.mean(axis=1)
 
     def fit_sectors(ks, g_px=None):
         """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
@@ -865,7 +881,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
             start.append([*coef[j], X[j], S[j]] + ([G[j]] if g_px is None else []))
             sse0.append(sse[j])
         p, best = _two_step_lm(o, prof[ks], np.array(start), sse0, None if g_px is None else np.asarray(g_px, float),
-                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None)
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
@@ -892,10 +908,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         T, src = s_ * h / (1 - s_), "the wall strip in the rim's profile"
     else:
         T, src = float(thickness_mm), "plate thickness"
-    s_ = T / (h + T)
-    g = np.maximum(s_ * lever / scale, 0.0).mean(axis=1)  # px per sector
-    wall = np.flatnonzero(g > 0.3)
-    if len(wall) == 0:
+    g, wall = strips(T)  # px per sector
+    if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
