@@ -89,11 +89,25 @@ def test_fast_png_in_two_threads_is_lossless(tmp_path, rng, shape, dtype):
         back = back[..., [2, 1, 0, 3][: shape[2]]]  # OpenCV reads BGR(A)
     assert back.dtype == img.dtype
     np.testing.assert_array_equal(back, img)
-    for parts in (1, 3):  # any cut of the rows decodes to the same image
-        dec = cv2.imdecode(np.frombuffer(_png_fast(img, parts), np.uint8), cv2.IMREAD_UNCHANGED)
-        np.testing.assert_array_equal(dec, cv2.imdecode(np.frombuffer(_png_fast(img, 2), np.uint8),
-                                                        cv2.IMREAD_UNCHANGED))
+    import zlib
+
+    for parts in (1, 3):  # any cut of the rows decodes to the same image, with either deflate encoder
+        for z in (None, zlib):  # ISA-L's (python-isal), the standard library's (the fallback)
+            dec = cv2.imdecode(np.frombuffer(_png_fast(img, parts, z), np.uint8), cv2.IMREAD_UNCHANGED)
+            np.testing.assert_array_equal(dec, cv2.imdecode(np.frombuffer(_png_fast(img, 2), np.uint8),
+                                                            cv2.IMREAD_UNCHANGED))
     assert _png_fast(np.asfortranarray(img)) == _png_fast(img)
+    if img.ndim == 3:  # a channel-reversed view (the overlay: an OpenCV BGR drawing written as RGB)
+        rev = np.ascontiguousarray(img[:, :, ::-1])
+        assert _png_fast(rev[:, :, ::-1]) == _png_fast(img)
+
+
+def test_fast_png_uses_isa_l_when_installed():
+    """python-isal is a dependency: the fast PNG's deflate is ISA-L's (the zlib fallback is for a
+    platform without its wheel)."""
+    from fusedge.io.images import _deflate_module
+
+    assert _deflate_module().__name__ == "isal.isal_zlib"
 
 
 def test_rgb_tiff_channel_order_agrees_with_png(tmp_path, rng):

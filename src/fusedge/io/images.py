@@ -164,25 +164,43 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(data, zlib.crc32(kind)).to_bytes(4, "big")
 
 
-def _compress_part(data, last: bool, out: list, k: int) -> None:
-    import zlib
+def _deflate_module():
+    """The deflate encoder of the fast PNG: ISA-L's (``isal.isal_zlib``, level 1: about 4 x zlib's
+    level-1 speed and a smaller stream on an overlay), or the standard library's zlib where python-isal
+    is not installed (level 1). Both write a standard raw deflate stream that any inflater reads."""
+    try:
+        from isal import isal_zlib
 
-    c = zlib.compressobj(1, zlib.DEFLATED, -15)  # raw deflate, level 1
-    out[k] = c.compress(data) + c.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
+        return isal_zlib
+    except ImportError:  # (a platform without its wheel)
+        import zlib
+
+        return zlib
 
 
-def _png_fast(img: np.ndarray, parts: int = 2) -> bytes:
-    """A PNG of a uint8/uint16 (H, W), (H, W, 3) RGB or (H, W, 4) RGBA image: "up" row filter, zlib
-    level 1, the rows deflated in ``parts`` threads (zlib releases the GIL) as consecutive pieces of
-    one deflate stream (each but the last ends on a full flush, so the next starts byte-aligned with
-    no back-reference across the cut; the stream's Adler-32 covers the whole). Lossless; read back
-    by any PNG decoder (tested against OpenCV's)."""
+def _compress_part(data, last: bool, out: list, k: int, z) -> None:
+    c = z.compressobj(1, z.DEFLATED, -15)  # raw deflate, level 1
+    out[k] = c.compress(data) + c.flush(z.Z_FINISH if last else z.Z_FULL_FLUSH)
+
+
+def _png_fast(img: np.ndarray, parts: int = 2, deflate=None) -> bytes:
+    """A PNG of a uint8/uint16 (H, W), (H, W, 3) RGB or (H, W, 4) RGBA image: "up" row filter, deflate
+    level 1 (``deflate``: a zlib-like module, default :func:`_deflate_module`), the rows deflated in
+    ``parts`` threads (the encoders release the GIL) as consecutive pieces of one deflate stream (each
+    but the last ends on a full flush, so the next starts byte-aligned with no back-reference across
+    the cut; the stream's Adler-32 covers the whole). Lossless; read back by any PNG decoder (tested
+    against OpenCV's)."""
     import threading
-    import zlib
 
+    z = deflate or _deflate_module()
     h, w = img.shape[:2]
     ch = 1 if img.ndim == 2 else img.shape[2]
-    rows = np.ascontiguousarray(img.astype(">u2", copy=False) if img.dtype == np.uint16 else img)
+    if ch == 3 and img.dtype == np.uint8 and img[:, :, ::-1].flags.c_contiguous:
+        # The channel-reversed view of a BGR array (an OpenCV drawing written as RGB): OpenCV's swap,
+        # not NumPy's copy of a negative-stride axis (~10 ms on 1600 x 1200 x 3)
+        rows = cv2.cvtColor(img[:, :, ::-1], cv2.COLOR_BGR2RGB)
+    else:
+        rows = np.ascontiguousarray(img.astype(">u2", copy=False) if img.dtype == np.uint16 else img)
     rows = rows.view(np.uint8).reshape(h, -1)
     f = np.empty((h, rows.shape[1] + 1), np.uint8)
     f[:, 0] = 2  # filter type "up": each byte minus the one above (modulo 256)
@@ -191,12 +209,12 @@ def _png_fast(img: np.ndarray, parts: int = 2) -> bytes:
     flat = memoryview(f.reshape(-1))
     cuts = [round(h * k / parts) * f.shape[1] for k in range(parts + 1)]
     out = [b""] * parts
-    threads = [threading.Thread(target=_compress_part, args=(flat[cuts[k]:cuts[k + 1]], k == parts - 1, out, k))
+    threads = [threading.Thread(target=_compress_part, args=(flat[cuts[k]:cuts[k + 1]], k == parts - 1, out, k, z))
                for k in range(parts - 1)]
     for t in threads:
         t.start()
-    _compress_part(flat[cuts[-2]:cuts[-1]], True, out, parts - 1)
-    adler = zlib.adler32(flat)
+    _compress_part(flat[cuts[-2]:cuts[-1]], True, out, parts - 1, z)
+    adler = z.adler32(flat)
     for t in threads:
         t.join()
     ihdr = (w.to_bytes(4, "big") + h.to_bytes(4, "big")
