@@ -93,7 +93,7 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     if n < 12:
         return None
     idx = np.linspace(0, n - 1, min(n, max_points)).astype(int)
-    f = image.astype(np.float64)
+    f = image  # (sampled in its own dtype: _bilinear's float64 weights promote exactly; no whole-image copy)
     uv, nm, g = uv_px[idx], normal[idx], magnitude[idx]
     ts = np.arange(reach_px - 1.0, reach_px + 1.01, 0.5)
     hi = median_rows([_bilinear(f, uv[:, 0] + t * nm[:, 0], uv[:, 1] + t * nm[:, 1]) for t in ts])
