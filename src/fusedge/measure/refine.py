@@ -228,10 +228,10 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     if n > RIM_SAMPLE:
         # Every hypothesis scored on an even sample of the points, the best few again on all of them.
         st = -(-n // RIM_SAMPLE)
-        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec)
+        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE)
         top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
         cen, rad = cen[top], rad[top]
-    cov = _rim_coverage(px, py, cen, rad, scale, n_sec)
+    cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1)
     j = int(np.argmax(cov))
     return int(cov[j]), cen[j] + c0, float(rad[j])
 
@@ -240,12 +240,18 @@ RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
 RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
 
 
-def _rim_coverage(px, py, cen, rad, tol, n_sec) -> np.ndarray:
+def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50) -> np.ndarray:
     """Sectors (of ``n_sec`` about each centre) holding a point within ``tol`` of each circle
-    ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin."""
-    out = np.empty(len(cen), int)
-    for k in range(0, len(cen), 100):
-        cc, rr = cen[k : k + 100], rad[k : k + 100]
+    ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin.
+
+    With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
+    cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
+    coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
+    scored: a clean full rim needs one chunk of hypotheses instead of all."""
+    out = np.full(len(cen), -1, int)
+    full = 0
+    for k in range(0, len(cen), chunk):
+        cc, rr = cen[k : k + chunk], rad[k : k + chunk]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
         dy = py[None, :] - cc[:, 1:].astype(np.float32)
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
@@ -258,7 +264,11 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec) -> np.ndarray:
                .astype(int) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ[h_idx, sec] = True
-        out[k : k + 100] = occ.sum(1)
+        out[k : k + chunk] = c = occ.sum(1)
+        if enough is not None:
+            full += int(np.count_nonzero(c == n_sec))
+            if full >= enough:
+                break
     return out
 
 

@@ -1,0 +1,55 @@
+"""The hole rim's RANSAC search (refine._ransac_rim): scoring stops early only where the result cannot change."""
+
+import numpy as np
+import pytest
+
+from fusedge.geometry.fit2d import circumcircles
+from fusedge.measure.refine import RIM_RESCORE, _ransac_rim, _rim_coverage
+
+
+def _rim(rng, n, r=1.5, arc_deg=360.0, noise=0.002, clutter=0):
+    t = rng.uniform(0, np.radians(arc_deg), n)
+    pts = np.column_stack([0.03 + r * np.cos(t), -0.02 + r * np.sin(t)]) + rng.normal(0, noise, (n, 2))
+    if clutter:
+        pts = np.vstack([pts, rng.uniform(-2 * r, 2 * r, (clutter, 2))])
+    return pts
+
+
+def _hypotheses(rng, pts, n_hyp=600):
+    idx = rng.integers(0, len(pts), size=(n_hyp, 3))
+    cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
+    ok &= (rad > 0.5) & (rad < 3.0)
+    return cen[ok], rad[ok]
+
+
+@pytest.mark.parametrize("arc_deg, clutter", [(360.0, 0), (360.0, 300), (250.0, 0), (359.0, 100)])
+@pytest.mark.parametrize("n", [150, 800, 3000])
+def test_early_stop_picks_what_full_scoring_picks(n, arc_deg, clutter):
+    """Every circle scored (the reference) against scoring that stops once ``enough`` circles cover all
+    sectors: the same argmax and the same first RIM_RESCORE by a stable sort, on full rims (where
+    the stop acts), partial ones (where it cannot) and cluttered ones."""
+    rng = np.random.default_rng(n + int(arc_deg) + clutter)
+    pts = _rim(rng, n, arc_deg=arc_deg, clutter=clutter)
+    cen, rad = _hypotheses(rng, pts)
+    px, py = (np.ascontiguousarray(pts[:, k], dtype=np.float32) for k in range(2))
+    tol, n_sec = 0.0185, 90
+    full = _rim_coverage(px, py, cen, rad, tol, n_sec)
+    assert full.min() >= 0 and full.max() <= n_sec
+    one = _rim_coverage(px, py, cen, rad, tol, n_sec, enough=1)
+    assert int(np.argmax(one)) == int(np.argmax(full)) and one.max() == full.max()
+    some = _rim_coverage(px, py, cen, rad, tol, n_sec, enough=RIM_RESCORE)
+    np.testing.assert_array_equal(np.argsort(-some, kind="stable")[:RIM_RESCORE],
+                                  np.argsort(-full, kind="stable")[:RIM_RESCORE])
+    scored = one >= 0
+    np.testing.assert_array_equal(one[scored], full[scored])  # what is scored is scored the same
+    if arc_deg == 360.0 and clutter == 0 and n >= 800:
+        assert not scored.all()  # a clean full rim: the stop acted
+
+
+def test_ransac_rim_finds_the_circle():
+    """The search's circle against the simulated one (a 1 px band at 0.0185 mm/px)."""
+    rng = np.random.default_rng(7)
+    pts = _rim(rng, 2500, r=1.5, clutter=400)
+    cov, c, r = _ransac_rim(pts, np.array([0.0, 0.0]), 1.0, 2.0, 0.35, 0.0185, 90)
+    assert cov == 90
+    assert np.hypot(c[0] - 0.03, c[1] + 0.02) < 0.01 and abs(r - 1.5) < 0.01
