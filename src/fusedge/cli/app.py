@@ -120,7 +120,16 @@ def _usage_error(e) -> int:
 
 
 def main() -> None:
-    sys.exit(run(sys.argv[1:]))
+    code = run(sys.argv[1:])
+    # The process ends here: the interpreter's finalisation runs its garbage collections over every
+    # object still alive (numpy's, OpenCV's, typer's modules, the command's arrays), 30-60 ms of a
+    # `fusedge measure`. Frozen, they are skipped; atexit handlers, finalizers registered with
+    # weakref.finalize and the flushing of the standard streams still run, and what refcounting
+    # frees is freed as before.
+    import gc
+
+    gc.freeze()
+    sys.exit(code)
 
 
 if __name__ == "__main__":
