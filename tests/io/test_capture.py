@@ -111,3 +111,25 @@ def test_cli_cloud_scale_on_measure(cli, capture_dir, tmp_path):
     assert abs(r["holes"][0]["diameter_mm"] - s.truth["holes"][0]["diameter_mm"]) < 0.003
     code, out, err = cli(*args, "--out", tmp_path / "o", "--cloud-scale", -1)
     assert code == 2 and err.startswith("fusedge: error: --cloud-scale: must be finite and > 0")
+
+
+def test_image_and_cloud_read_together_report_as_read_in_turn(tmp_path, capture_dir):
+    """The image is decoded in a second thread while the cloud is read: a bad image is still the
+    error named when the cloud is bad too, a bad cloud alone is named, and the arrays are those of
+    reading each file on its own."""
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    d, _ = capture_dir
+    bad_img, bad_cloud = tmp_path / "bad.png", tmp_path / "bad.ply"
+    bad_img.write_bytes(b"not a png")
+    bad_cloud.write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(InputError) as e:
+        read_capture(image=bad_img, cloud=bad_cloud, calib=d / "calib.json")
+    assert e.value.path is not None and str(e.value.path).endswith("bad.png")
+    with pytest.raises(InputError) as e:
+        read_capture(image=d / "image.png", cloud=bad_cloud, calib=d / "calib.json")
+    assert str(e.value.path).endswith("bad.ply")
+    cap = read_capture(d)
+    assert np.array_equal(cap.image, read_image(d / "image.png"))
+    assert np.array_equal(cap.cloud.points_mm, read_cloud(d / "cloud.ply").points_mm)

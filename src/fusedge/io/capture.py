@@ -138,6 +138,35 @@ def check_capture(image: np.ndarray, points_mm: np.ndarray, camera, *, cloud_sca
     check_cloud_projects(camera, points_mm, calib_path or "camera")
 
 
+def _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale):
+    """The image decoded in a second thread while this one reads the cloud (the PNG decoder and the
+    file reads release the GIL: on two cores the shorter of the two is hidden, ~10-20 ms of a
+    1600 x 1200 capture). The image's error, if any, is raised first, as when read one after the other."""
+    import threading
+
+    got: dict = {}
+
+    def _image():
+        try:
+            got["image"] = read_image(image)
+        except BaseException as e:  # (re-raised below, in the caller's thread)
+            got["error"] = e
+
+    th = threading.Thread(target=_image, name="fusedge-read-image", daemon=True)
+    th.start()
+    try:
+        pc = read_cloud(cloud, scale_to_mm=cloud_scale)
+    except BaseException:
+        th.join()
+        if "error" in got:
+            raise got["error"] from None
+        raise
+    th.join()
+    if "error" in got:
+        raise got["error"] from None
+    return got["image"], pc
+
+
 def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=None, calib=None,
                  cloud_scale: float = 1.0) -> Capture:
     """Read and cross-check one capture: a capture folder, or the three files by name.
@@ -191,8 +220,7 @@ def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=N
     if image is None or cloud is None or calib is None:
         raise InputError("give a capture folder or all of `image`, `cloud` and `calib`")
     tic = time.perf_counter()
-    img = read_image(image)
-    pc = read_cloud(cloud, scale_to_mm=cloud_scale)
+    img, pc = _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale)
     camera = read_calibration(calib)
     check_capture(img, pc.points_mm, camera, cloud_scale=cloud_scale, image_path=image, cloud_path=cloud,
                   calib_path=calib)
