@@ -116,9 +116,47 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
                 write_image(Path(tmp) / "overlay.png", ov[:, :, ::-1], compression="fast")
                 out["draw"].append(1e3 * (t1 - t0))
                 out["png"].append(1e3 * (time.perf_counter() - t1))
+                out["png_bytes"] = (Path(tmp) / "overlay.png").stat().st_size
+        out["overlay_rgb"] = ov[:, :, ::-1]
     out["score"] = score(s, m)
     out["n_points"] = len(s.cloud_mm)
+    out["n_features"] = (len(m.holes), len(m.lines))
     return out
+
+
+def png_levels(rgb: np.ndarray, repeats: int = 5) -> list:
+    """The overlay PNG's deflate, encoder by encoder and level by level (one thread, the "up" filter,
+    best of ``repeats``): table lines of time and size, and OpenCV's own PNG writer for reference."""
+    import zlib
+
+    from fusedge.io.images import _deflate_module, _png_fast
+
+    z = _deflate_module()
+    rows = [("OpenCV imencode (zlib, its default level)", lambda: cv2.imencode(".png", rgb[:, :, ::-1])[1].tobytes())]
+    rows += [(f"zlib level {lv}", (lambda lv: lambda: _png_fast(rgb, 1, _Level(zlib, lv)))(lv)) for lv in (1, 2, 3)]
+    if z is not zlib:
+        rows += [(f"ISA-L level {lv}", (lambda lv: lambda: _png_fast(rgb, 1, _Level(z, lv)))(lv)) for lv in (0, 1, 2, 3)]
+    rows.append((f"the overlay's encoder ({z.__name__}, level 1), two threads", lambda: _png_fast(rgb, 2)))
+    out = [f"| encoder | ms | MB |", "|---|---:|---:|"]
+    for name, fn in rows:
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            b = fn()
+            ts.append(1e3 * (time.perf_counter() - t0))
+        out.append(f"| {name} | {min(ts):.1f} | {len(b) / 1e6:.2f} |")
+    return out
+
+
+class _Level:
+    """A zlib-like module whose compressobj uses ``level`` (for :func:`png_levels`)."""
+
+    def __init__(self, z, level):
+        self.z, self.level = z, level
+        self.DEFLATED, self.Z_FINISH, self.Z_FULL_FLUSH, self.adler32 = z.DEFLATED, z.Z_FINISH, z.Z_FULL_FLUSH, z.adler32
+
+    def compressobj(self, _level, method, wbits):
+        return self.z.compressobj(self.level, method, wbits)
 
 
 def _time_base(out: dict, base_measure, image, cloud, cam) -> dict:
@@ -256,7 +294,8 @@ def main(argv=None) -> int:
               f"| no stage > {STAGE_MS:.0f} ms | largest stage median {stage_max:.0f} ms | "
               f"{'yes' if stage_max <= STAGE_MS else 'no'} |",
               f"| overlay <= {OVERLAY_MS:.0f} ms | {med(ov):.0f} ms (drawing {med([med(r['draw']) for r in runs]):.0f} "
-              f"+ PNG {med([med(r['png']) for r in runs]):.0f}) | {'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
+              f"+ PNG {med([med(r['png']) for r in runs]):.0f}, {med([r['png_bytes'] for r in runs]) / 1e6:.2f} MB) | "
+              f"{'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
               f"| silently wrong (verdict ok, error > {1e3 * WRONG_MM:.0f} um) = 0 | {wrong} | "
               f"{'yes' if wrong == 0 else 'no'} |",
               ""]
@@ -268,8 +307,32 @@ def main(argv=None) -> int:
         rs = [r for r in runs if r["kw"]["texture"] == tex]
         mw, mh = med([med(r["wall"]) for r in rs]), med([med(r["hough"]) for r in rs])
         lines.append(f"| {tex} | {len(rs)} | {mw:.0f} | {mh:.0f} | {mw / mh:.2f} |")
+    lines += ["", f"The overlay PNG of scene {runs[0]['seed']} ({runs[0]['overlay_rgb'].shape[1]} x "
+              f"{runs[0]['overlay_rgb'].shape[0]} RGB, lossless, \"up\" row filter), by deflate encoder and level "
+              "(one thread unless said, best of 5):", ""]
+    lines += png_levels(runs[0]["overlay_rgb"])
     lines += ["", "## Profile per stage and step (median and max over the scenes of each scene's median)", ""]
     lines += profile_lines(runs)
+    lines += ["", f"Stages over {STAGE_MS:.0f} ms (each scene's median), with the features the stage measured "
+              "and its time per feature:", "", "| scene | stage | ms | features | ms per feature |",
+              "|---|---|---:|---|---:|"]
+    over = 0
+    for r in runs:
+        nh, nl = r["n_features"]
+        for k in STAGES:
+            t = med([st[k] for st in r["stages"]])
+            if t <= STAGE_MS:
+                continue
+            over += 1
+            if k == "edges2d_fit":
+                th = med([p.get("edges2d_fit.holes", 0.0) for p in r["profile"]])
+                tl = med([p.get("edges2d_fit.lines", 0.0) for p in r["profile"]])
+                feat, per = f"{nh} holes, {nl} boundaries", f"hole {th / max(nh, 1):.1f}, boundary {tl / max(nl, 1):.1f}"
+            else:
+                feat, per = "the cloud", ""
+            lines.append(f"| {r['seed']} | {k} | {t:.1f} | {feat} | {per} |")
+    if not over:
+        lines.append("| (none) | | | | |")
     if code_base is not None:
         lines += ["", f"## Against the code in `{a.baseline_src}`, same scenes, same process", "",
                   "Runs alternate (that code before this one on even runs, after it on odd ones); medians over "
