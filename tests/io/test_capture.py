@@ -114,7 +114,7 @@ def test_cli_cloud_scale_on_measure(cli, capture_dir, tmp_path):
 
 
 def test_image_and_cloud_read_together_report_as_read_in_turn(tmp_path, capture_dir):
-    """The image is decoded in a second thread while the cloud is read: a bad image is still the
+    """The cloud is read in a second thread while the image is decoded: a bad image is still the
     error named when the cloud is bad too, a bad cloud alone is named, and the arrays are those of
     reading each file on its own."""
     from fusedge.io.clouds import read_cloud

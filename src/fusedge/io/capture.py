@@ -139,32 +139,30 @@ def check_capture(image: np.ndarray, points_mm: np.ndarray, camera, *, cloud_sca
 
 
 def _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale):
-    """The image decoded in a second thread while this one reads the cloud (the PNG decoder and the
-    file reads release the GIL: on two cores the shorter of the two is hidden, ~10-20 ms of a
-    1600 x 1200 capture). The image's error, if any, is raised first, as when read one after the other."""
+    """The cloud read in a second thread while this one decodes the image (file reads, NumPy's
+    conversions and the PNG decoder release the GIL: on two cores the shorter of the two is hidden,
+    ~10-20 ms of a 1600 x 1200 capture). The image stays in the calling thread, where what libpng
+    prints on stderr is caught into the one-line error (:func:`fusedge.validate.library_stderr`); its
+    error, if any, is raised first, as when the files are read one after the other."""
     import threading
 
     got: dict = {}
 
-    def _image():
+    def _cloud():
         try:
-            got["image"] = read_image(image)
+            got["cloud"] = read_cloud(cloud, scale_to_mm=cloud_scale)
         except BaseException as e:  # (re-raised below, in the caller's thread)
             got["error"] = e
 
-    th = threading.Thread(target=_image, name="fusedge-read-image", daemon=True)
+    th = threading.Thread(target=_cloud, name="fusedge-read-cloud", daemon=True)
     th.start()
     try:
-        pc = read_cloud(cloud, scale_to_mm=cloud_scale)
-    except BaseException:
+        img = read_image(image)
+    finally:
         th.join()
-        if "error" in got:
-            raise got["error"] from None
-        raise
-    th.join()
     if "error" in got:
         raise got["error"] from None
-    return got["image"], pc
+    return img, got["cloud"]
 
 
 def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=None, calib=None,
