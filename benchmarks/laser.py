@@ -322,7 +322,7 @@ def speed(args, root: Path) -> dict:
 
     from fusedge.io.images import read_image
     from fusedge.reconstruct.laser.calib import platform_frame
-    from fusedge.reconstruct.laser.stripes import extract_stripe
+    from fusedge.reconstruct.laser.stripes import extract_stripes
     from fusedge.reconstruct.laser.triangulation import triangulate_sheet_frames
 
     load0 = os.getloadavg()[0]
@@ -340,7 +340,8 @@ def speed(args, root: Path) -> dict:
     sample = [f for v in calib.views for f in v.frames][::10]
     imgs = [read_image(f.path) for f in sample]
     c0 = time.thread_time()
-    uvs = [extract_stripe(im, end_model=END_MODEL).all_uv_px for im in imgs]  # as the pipeline does
+    # as the pipeline does: the stripe-end model of 32 frames at once
+    uvs = [st.all_uv_px for i in range(0, len(imgs), 32) for st in extract_stripes(imgs[i:i + 32], end_model=END_MODEL)]
     stripe_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
     # the same frames' triangulation, in one batch (as a chunk of a view's frames is)
     c0 = time.thread_time()
@@ -378,7 +379,7 @@ def speed_section(sp) -> list[str]:
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
-          f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
+          f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
           f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]
     return L
 

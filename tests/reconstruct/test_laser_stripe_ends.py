@@ -74,3 +74,33 @@ def test_nanmedian_matches_numpy():
         want = np.nanmedian(a, axis=1)
     np.testing.assert_allclose(_nanmedian(a, axis=1), want, rtol=0, atol=1e-12)
     np.testing.assert_allclose(_nanmedian(a.T, axis=0), want, rtol=0, atol=1e-12)
+
+
+def test_frames_fitted_together_give_each_frames_own_ends():
+    # extract_stripes fits the stripe-end model of all its frames at once (the pipeline's chunks):
+    # every frame's ends must be exactly those of extract_stripe on that frame alone -- sharp,
+    # defocused and saturated stripes (an end whose columns give no width takes its own frame's
+    # median width), a frame without a stripe and a frame of noise among them.
+    from fusedge.reconstruct.laser.stripes import extract_stripes
+
+    block = make_block(5)
+    rig = make_rig(image_size=(640, 480))
+    T = view_poses(block, [0], place_deg=3.0, rng=np.random.default_rng(5))[0]
+    scene = _Scene(block, T)
+    rng = np.random.default_rng(5)
+    frames = []
+    for k, y0 in enumerate(np.linspace(-80.0, 40.0, 16)):
+        # (sigma 0.6 px, peak 2000: ends whose columns give no width, some frames with no end that does)
+        sigma, peak = [(1.0, 300.0), (2.2, 300.0), (1.3, 900.0), (0.6, 2000.0)][k % 4]
+        frames.append(render_frame(scene, rig, float(y0), rng, stripe_sigma_px=sigma, peak=peak, speckle=0.1)[0])
+    frames.insert(3, np.zeros((480, 640), np.uint8))
+    frames.insert(7, rng.integers(0, 40, (480, 640)).astype(np.uint8))
+    alone = [extract_stripe(f, end_model=True) for f in frames]
+    together = extract_stripes(iter(frames), end_model=True)
+    assert sum(len(s.end_uv_px) for s in alone) >= 30
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(a.end_uv_px, b.end_uv_px)
+        np.testing.assert_array_equal(a.uv_px, b.uv_px)
+    # without the model: the interpolated ends, frame by frame as extract_stripe's
+    for a, b in zip((extract_stripe(f) for f in frames), extract_stripes(frames), strict=True):
+        np.testing.assert_array_equal(a.end_uv_px, b.end_uv_px)

@@ -30,7 +30,7 @@ from fusedge.reconstruct.laser.integration import (
 )
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
 from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
-from fusedge.reconstruct.laser.stripes import METHODS, extract_stripe
+from fusedge.reconstruct.laser.stripes import METHODS, extract_stripes
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet_frames
 from fusedge.types import SCHEMA_VERSION
 
@@ -120,15 +120,14 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
     if len(images) != len(view.frames):
         raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
 
-    def stripe(j, img):
+    def checked(j, img):
         img = np.asarray(img)
         if img.ndim != 2:
             raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
         if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
             raise InputError(f"view {view.folder!r} frame {j}: image is {img.shape[1]}x{img.shape[0]} px but "
                              f"the calibration says {size[0]}x{size[1]}")
-        st = extract_stripe(img, method=stripe_method, end_model=end_model)
-        return st.all_uv_px if st.n_points else np.zeros((0, 2))
+        return img
 
     def paper(j, uv):
         try:
@@ -140,7 +139,10 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         # the frames of one chunk: read (the next one while this one's stripe is extracted) and
         # stripes frame by frame, then triangulated together
         # (one vectorised pass for the sheet kind, the same points as frame by frame)
-        uvs = [stripe(j, img) for j, img in zip(js, read_ahead(images, js))]
+        # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
+        sts = extract_stripes((checked(j, img) for j, img in zip(js, read_ahead(images, js))),
+                              method=stripe_method, end_model=end_model)
+        uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:

@@ -96,53 +96,85 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
         Where each segment's brightness falls to half of its own along the stripe (see the
         module), the row continued along the segment's slope.
     """
-    from scipy.special import ndtri  # here, not at the top: a refusal comes before SciPy's import
+    s = end_samples(gt, bg, keep, centre, saturation=saturation, max_jump_px=max_jump_px,
+                    min_columns=min_columns, half_window=half_window, row_half=row_half)
+    return fit_ends([s], half_window=half_window, row_half=row_half)[0]
+
+
+def end_samples(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.ndarray, *,
+                saturation: float = np.inf, max_jump_px: float = 2.0, min_columns: int = 12,
+                half_window: int = HALF_WINDOW, row_half: int = ROW_HALF) -> dict | None:
+    """The samples around every segment end of one frame (the arguments of :func:`segment_ends`),
+    for :func:`fit_ends`; None when the frame has no segment long enough."""
     W, Hh = gt.shape
     idx = np.flatnonzero(keep)
     if len(idx) < min_columns:
-        return np.zeros((0, 2))
+        return None
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
     starts = np.r_[0, np.flatnonzero(brk) + 1]
     stops = np.r_[starts[1:], len(idx)]
     long_ = (stops - starts) >= min_columns
     starts, stops = starts[long_], stops[long_]
     if len(starts) == 0:
-        return np.zeros((0, 2))
+        return None
     # one end per (segment, side): its last column, outward direction, row and slope there
     last = np.r_[idx[starts], idx[stops - 1]]
     out_dir = np.r_[-np.ones(len(starts), int), np.ones(len(starts), int)]
     inner = np.r_[idx[starts + 3], idx[stops - 4]]  # 3 columns inward: the local slope
-    slope = (centre[last] - centre[inner]) / (last - inner) * out_dir  # rows per outward column
-    E = len(last)
+    c_last = centre[last]
+    slope = (c_last - centre[inner]) / (last - inner) * out_dir  # rows per outward column
     t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
     C = last[:, None] + out_dir[:, None] * t[None, :]  # (E, T)
     inside_img = (C >= 0) & (C < W)
     Cc = np.clip(C, 0, W - 1)
     # the row of the stripe: the fitted centres where the segment is, continued along its slope
     seg_col = keep[Cc] & (t[None, :] <= 0)
-    r_line = centre[last][:, None] + slope[:, None] * t[None, :]
-    rc = np.where(seg_col, centre[Cc], r_line)
+    rc = np.where(seg_col, centre[Cc], c_last[:, None] + slope[:, None] * t[None, :])
     r0 = np.rint(rc).astype(np.int64)
-    dr_i = np.arange(-row_half, row_half + 1)
-    R = r0[..., None] + dr_i[None, None, :]  # (E, T, R)
-    in_rows = (R >= 0) & (R < Hh)
+    R = r0[..., None] + np.arange(-row_half, row_half + 1)  # (E, T, R)
     Rc = np.clip(R, 0, Hh - 1)
     raw = gt[Cc[..., None], Rc].astype(np.float64)
     P = raw - bg[Cc][..., None].astype(np.float64)
-    dr = R - rc[..., None]
-    unsat = in_rows & inside_img[..., None] & (raw < saturation - 0.5)
+    unsat = (R >= 0) & (R < Hh) & inside_img[..., None] & (raw < saturation - 0.5)
+    return {"last": last, "out_dir": out_dir, "slope": slope, "c_last": c_last, "inside_img": inside_img,
+            "seg_col": seg_col, "dr": R - rc[..., None], "P": P, "unsat": unsat}
+
+
+def fit_ends(samples: list, *, half_window: int = HALF_WINDOW, row_half: int = ROW_HALF) -> list:
+    """The sub-pixel ends (M_k, 2) of every frame's :func:`end_samples` (None: no ends), all the
+    frames' ends fitted at once (every step is per end but for the width of an end whose columns
+    give none, the median of its own frame's other ends)."""
+    from scipy.special import ndtri  # here, not at the top: a refusal comes before SciPy's import
+    none = np.zeros((0, 2))
+    have = [k for k, s in enumerate(samples) if s is not None]
+    out = [none] * len(samples)
+    if not have:
+        return out
+    cat = {key: np.concatenate([samples[k][key] for k in have]) for key in samples[have[0]]}
+    counts = np.array([len(samples[k]["last"]) for k in have])
+    frame = np.repeat(np.arange(len(have)), counts)  # each end's frame (among ``have``)
+    last, out_dir, slope, c_last = cat["last"], cat["out_dir"], cat["slope"], cat["c_last"]
+    inside_img, seg_col, dr, P, unsat = cat["inside_img"], cat["seg_col"], cat["dr"], cat["P"], cat["unsat"]
+    E = len(last)
+    t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
+    dr_i = np.arange(-row_half, row_half + 1)
     # the segment's cross-profile width from its inner columns (bright, unsaturated samples)
     ic = t <= -4  # (only those columns: the others would give no width)
     Pi, ui = P[:, ic], unsat[:, ic]
     fit_ok = ui & (Pi > 0.05 * np.max(np.where(ui, Pi, 0.0), axis=2, keepdims=True))
     sig_v = np.clip(_row_sigma(Pi, fit_ok, dr[:, ic]), 0.4, 6.0)
     # an end whose columns give no width (a sharp, saturated stripe: two samples per flank) takes
-    # the frame's (the median of its other ends'); none at all: no sub-pixel ends
+    # its frame's (the median of its other ends'); none at all in the frame: no sub-pixel ends
     bad_sig = ~np.isfinite(sig_v)
-    if bad_sig.all():
-        return np.zeros((0, 2))
-    sig_v = np.where(bad_sig, float(np.median(sig_v[~bad_sig])), sig_v)
-    bad_sig[:] = False
+    frame_ok = np.ones(len(have), bool)
+    for f in np.unique(frame[bad_sig]):
+        of = frame == f
+        good = of & ~bad_sig
+        if not good.any():
+            frame_ok[f] = False
+            continue
+        sig_v[of & bad_sig] = float(np.median(sig_v[good]))
+    sig_v[~frame_ok[frame]] = 1.0  # (any width: these frames' ends are dropped)
     # amplitude of a Gaussian of that width at the stripe's row, over the unsaturated samples; where
     # another stripe runs a few rows beside the end (the floor of a pocket, lit through the gap the
     # top face leaves: 4-5 rows away on the simulated block) a second Gaussian at its row takes
@@ -162,26 +194,27 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
     j = np.argmax(Pf, axis=1)
     other = Pf[np.arange(E), j] > 0.1 * a_in
     if other.any():
-        jj = np.clip(j, 1, len(dr_i) - 2)
-        y0, y1, y2 = (np.nan_to_num(Pb[np.arange(E), jj + d], nan=0.0) for d in (-1, 0, 1))
+        o = np.flatnonzero(other)  # (only those ends: the others keep their one amplitude)
+        jj = np.clip(j[o], 1, len(dr_i) - 2)
+        y0, y1, y2 = (np.nan_to_num(Pb[o, jj + d], nan=0.0) for d in (-1, 0, 1))
         den2 = y0 - 2 * y1 + y2
         with np.errstate(invalid="ignore", divide="ignore"):
             frac = np.where(den2 < 0, np.clip(0.5 * (y0 - y2) / den2, -0.5, 0.5), 0.0)
         off2 = dr_i[jj] + frac  # the other stripe's row, from the integer rows r0
-        g2 = np.where(unsat, np.exp(-0.5 * ((R - r0[..., None] - off2[:, None, None]) / sig_v[:, None, None]) ** 2),
+        uo, go, Po, a11o = unsat[o], g[o], P[o], a11[o]
+        g2 = np.where(uo, np.exp(-0.5 * ((dr_i[None, None, :] - off2[:, None, None]) / sig_v[o, None, None]) ** 2),
                       0.0)
-        a12, a22, b2 = np.sum(g * g2, axis=2), np.sum(g2 * g2, axis=2), np.sum(g2 * P, axis=2)
-        det = a11 * a22 - a12 * a12
+        a12, a22, b2 = np.sum(go * g2, axis=2), np.sum(g2 * g2, axis=2), np.sum(g2 * Po, axis=2)
+        det = a11o * a22 - a12 * a12
         with np.errstate(invalid="ignore", divide="ignore"):
-            amp2 = np.where(det > 1e-3 * a11 * a22, (a22 * b1 - a12 * b2) / det, np.nan)
-        amp = np.where(other[:, None], amp2, amp)
+            amp[o] = np.where(det > 1e-3 * a11o * a22, (a22 * b1[o] - a12 * b2) / det, np.nan)
     # the segment's brightness: columns 3 sigma and more inside the end
     ref_cols = (t[None, :] <= -np.maximum(3.0 * sig_v[:, None], 3.0)) & seg_col
     A0 = _nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         p = amp / A0[:, None]
     # every end at once (masked sums over its columns)
-    valid = ~bad_sig & np.isfinite(A0) & (A0 > 0) & (ref_cols.sum(axis=1) >= 2)
+    valid = frame_ok[frame] & np.isfinite(A0) & (A0 > 0) & (ref_cols.sum(axis=1) >= 2)
     ok = np.isfinite(p) & inside_img
     # a blurred end: bright inside, dark beyond (the last columns below a quarter)
     tail = ok & (t[None, :] >= half_window - 2)
@@ -209,5 +242,9 @@ def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nd
     line = (n_tr >= 3) & spread & (det > 0)
     te = np.where(line, te_fit, te_few)
     valid &= np.where(line, fit_ok, n_tr >= 1) & (te >= -half_window + 2) & (te <= half_window - 2)
-    te, sel = te[valid], np.flatnonzero(valid)
-    return np.column_stack([last[sel] + out_dir[sel] * te, centre[last[sel]] + slope[sel] * te]).reshape(-1, 2)
+    ends = np.column_stack([last + out_dir * te, c_last + slope * te])
+    bounds = np.r_[0, np.cumsum(counts)]
+    for f, k in enumerate(have):
+        sel = valid[bounds[f]:bounds[f + 1]]
+        out[k] = ends[bounds[f]:bounds[f + 1]][sel].reshape(-1, 2)
+    return out

@@ -18,13 +18,13 @@ along the columns transpose the image first.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from fusedge.errors import InputError
-from fusedge.reconstruct.laser.stripe_ends import segment_ends
+from fusedge.reconstruct.laser.stripe_ends import end_samples, fit_ends
 
 METHODS = ("gaussian", "centroid", "skeleton")
 
@@ -165,6 +165,27 @@ def extract_stripe(
         a column: along an edge nearly parallel to the columns that is a slope error of up to
         one column over the edge (measured, simulated block: 0.1-0.2 deg per edge).
     """
+    return _extract_stripe(image, method=method, min_peak=min_peak, half_window_px=half_window_px,
+                           saturation=saturation, ambiguity_ratio=ambiguity_ratio, trim_ends=trim_ends,
+                           end_model=end_model)[0]
+
+
+def extract_stripes(images, *, end_model: bool = False, **options) -> list:
+    """:func:`extract_stripe` of every frame of ``images`` (an iterable of frames, consumed in
+    order), the stripe-end model's fits of all of them at once
+    (:func:`fusedge.reconstruct.laser.stripe_ends.fit_ends`: the same ends as frame by frame,
+    without the per-call overhead of a few ends' small arrays); a list of Stripe."""
+    out = [_extract_stripe(im, end_model=end_model, defer_ends=True, **options) for im in images]
+    if not end_model:
+        return [st for st, _ in out]
+    ends = fit_ends([s for _, s in out])
+    return [replace(st, end_uv_px=e) for (st, _), e in zip(out, ends)]
+
+
+def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4, saturation=None,
+                    ambiguity_ratio=0.8, trim_ends=0.5, end_model=False, defer_ends=False):
+    """:func:`extract_stripe`'s (Stripe, the frame's stripe-end samples or None); with
+    ``defer_ends`` the stripe-end model's ends are left to the caller (:func:`extract_stripes`)."""
     if method not in METHODS:
         raise InputError(f"unknown stripe method {method!r}; choose one of {', '.join(METHODS)}")
     raw = np.asarray(image)
@@ -320,15 +341,17 @@ def extract_stripe(
     keep = has & np.isfinite(centre)
     if len(amb_uv):
         amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(keep), centre[keep])]
-    ends = np.zeros((0, 2))
+    ends, samples = np.zeros((0, 2)), None
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
                                         gt, bg, subpixel=not end_model)
         if end_model:  # where the brightness along the stripe falls to half (reconstruct.laser.stripe_ends)
-            ends = segment_ends(gt, bg, keep, centre, saturation=sat)
+            samples = end_samples(gt, bg, keep, centre, saturation=sat)
+            if not defer_ends:
+                ends = fit_ends([samples])[0]
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
-                  end_uv_px=ends, ambiguous_uv_px=amb_uv)
+                  end_uv_px=ends, ambiguous_uv_px=amb_uv), samples
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
