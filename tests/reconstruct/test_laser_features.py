@@ -115,3 +115,22 @@ def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
     # the correction applied: the features agree (a second check finds nothing left)
     c2 = pose_check(F0, F1, c["T_correction"] @ _as4(T), centre_xy=centre)
     assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005
+
+
+def test_ransac_pairs_are_numpys_choice():
+    # the two-point hypotheses drawn at once: the pairs of rng.choice(n, 2, replace=False) trial
+    # by trial (the oracle) and the generator left in the same state; n near 2^31 makes Lemire's
+    # method reject words (the replay); a tiny n and another bit generator take NumPy's loop
+    from fusedge.reconstruct.laser.features import _two_point_draws
+
+    for seed, n, trials, skew in [(0, 3, 150, 0), (1, 519, 150, 1), (2, 4999, 7, 0), (3, 2 ** 31 + 12345, 60, 1),
+                                  (4, 2, 5, 0)]:
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        for r in (r1, r2)[:2] if skew else ():
+            r.integers(0, 2 ** 32, dtype=np.uint32)  # an odd 32-bit word drawn before
+        want = np.array([r1.choice(n, 2, replace=False) for _ in range(trials)])
+        np.testing.assert_array_equal(_two_point_draws(r2, n, trials), want)
+        assert r1.bit_generator.state == r2.bit_generator.state
+    r1, r2 = (np.random.Generator(np.random.MT19937(5)) for _ in range(2))
+    want = np.array([r1.choice(100, 2, replace=False) for _ in range(20)])
+    np.testing.assert_array_equal(_two_point_draws(r2, 100, 20), want)

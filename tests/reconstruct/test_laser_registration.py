@@ -249,3 +249,50 @@ def test_voxel_downsample_is_the_centroid_per_voxel(rng):
     ref = np.zeros((len(cnt), 3))
     np.add.at(ref, inv.ravel(), P)
     np.testing.assert_array_equal(voxel_downsample(P, 0.7), ref / cnt[:, None])
+
+
+def test_height_image_cell_maximum_whatever_the_order():
+    # the cell maximum against np.maximum.at (the oracle) with the points shuffled, many in one
+    # cell, some off the grid on every side (negative indices included) and varied heights: the
+    # measured cells off the border row (which the closing's border 0 erodes) hold their maximum
+    # (the rest is the closing and nearest fill tested above)
+    from fusedge.reconstruct.laser.registration import _height_image
+
+    rng = np.random.default_rng(8)
+    P = np.column_stack([rng.uniform(-60, 60, 40000), rng.uniform(-60, 60, 40000), rng.uniform(0, 5, 40000)])
+    lo, pitch, (h, w) = np.array([-50.0, -45.0]), 2.0, (40, 47)
+    ij = np.rint((P[:, :2] - lo) / pitch).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    assert 0.2 < ok.mean() < 0.9
+    ref = np.full(h * w, -np.inf)
+    np.maximum.at(ref, ij[ok, 1] * w + ij[ok, 0], P[ok, 2])
+    ref = ref.reshape(h, w)
+    occ = np.isfinite(ref)
+    occ[[0, -1]] = False
+    occ[:, [0, -1]] = False
+    assert occ.sum() > 1000
+    for Q in (P, P[rng.permutation(len(P))], P[np.argsort(ij[:, 1] * w + ij[:, 0])]):
+        img, _ = _height_image(Q, lo, pitch, (h, w))
+        np.testing.assert_array_equal(img[occ], ref[occ].astype(np.float32))
+    img, mask = _height_image(P[~ok], lo, pitch, (h, w))  # nothing on the grid
+    assert not img.any() and mask.all()
+
+
+def test_outline_aranges_are_numpys():
+    # top_face_samples' fills: every (start, stop, step) run as np.arange makes it, bit for bit
+    # (integer and float starts, either direction, empty and one-value runs)
+    from fusedge.reconstruct.laser.outline import _aranges
+
+    rng = np.random.default_rng(4)
+    n = 3000
+    start = np.where(rng.random(n) < 0.3, rng.integers(-40, 40, n).astype(float), rng.uniform(-40, 40, n))
+    step = rng.choice([-1.0, 1.0], n) * rng.uniform(1e-3, 2.0, n)
+    stop = start + step * rng.uniform(-3, 30, n)
+    x = rng.normal(size=n)
+    xs, ws = _aranges([x[:1000], x[1000:]], [(start[:1000], stop[:1000], step[:1000]),
+                                             (start[1000:], stop[1000:], step[1000:])])
+    want = [np.arange(a, b, s) for a, b, s in zip(start, stop, step)]
+    assert sum(len(v) == 0 for v in want) > 100 and sum(len(v) == 1 for v in want) > 10
+    np.testing.assert_array_equal(ws[0], np.concatenate(want))
+    np.testing.assert_array_equal(xs[0], np.repeat(x, [len(v) for v in want]))
+    assert _aranges([], []) == ([], [])

@@ -168,24 +168,23 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
         guessed = len(jumps) == 0  # the whole gap, filled to its middle
         modelled[rr, bb] = True
         # fill each gap from the stripe on the face up to the modelled edge; what the model cannot
-        # tell is returned as unknown
+        # tell is returned as unknown (every gap of the chain and its nus columns at once: rows of
+        # ws, one per column, as np.arange makes them, see _aranges)
         nus = max(1, int(round(u_bin_mm / h)))
-        for r, b in zip(rr, bb):
-            us = u0 + (b + (np.arange(nus) + 0.5) / nus) * u_bin_mm
-            wl, hw = line(us)
-            lo, hi = np.clip(wl - hw, r, r + 1), np.clip(wl + hw, r, r + 1)
-            lo_side = occ[r, b]  # the face is on row r's side: from w = r up to the edge
-            for x, wx, a_, b_ in zip(us, wl, lo, hi):
-                if guessed:
-                    ws = np.arange(r, wx, dw) if lo_side else np.arange(r + 1, wx, -dw)
-                else:
-                    ws = np.arange(r, a_, dw) if lo_side else np.arange(r + 1, b_, -dw)
-                fill_u.append(np.full(len(ws), x))
-                fill_w.append(ws)
-                if b_ > a_:
-                    wu = np.arange(a_, b_ + 1e-12, dw)
-                    (gue_u if guessed else unk_u).append(np.full(len(wu), x))
-                    (gue_w if guessed else unk_w).append(wu)
+        us = u0 + (bb[:, None] + (np.arange(nus) + 0.5) / nus) * u_bin_mm  # (gaps, nus)
+        wl, hw = line(us)
+        r = rr[:, None]
+        lo, hi = np.clip(wl - hw, r, r + 1), np.clip(wl + hw, r, r + 1)
+        lo_side = np.broadcast_to(occ[rr, bb][:, None], us.shape)  # the face on row r's side: from w = r up
+        fill_u.append(us.ravel())
+        fill_w.append((np.where(lo_side, r, r + 1).ravel(), (wl if guessed else np.where(lo_side, lo, hi)).ravel(),
+                       np.where(lo_side, dw, -dw).ravel()))
+        wide = (hi > lo).ravel()
+        (gue_u if guessed else unk_u).append(us.ravel()[wide])
+        (gue_w if guessed else unk_w).append((lo.ravel()[wide], hi.ravel()[wide] + 1e-12, np.full(wide.sum(), dw)))
+    fill_u, fill_w = _aranges(fill_u, fill_w)
+    unk_u, unk_w = _aranges(unk_u, unk_w)
+    gue_u, gue_w = _aranges(gue_u, gue_w)
     # every stripe point spread over one scan step, except into the modelled gaps
     n_sp = max(2, int(np.ceil(abs(step) / h)))
     offs = ((np.arange(n_sp) + 0.5) / n_sp - 0.5) * step
@@ -206,3 +205,24 @@ def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25,
         return Uu[:, None] * e[None, :] + Vu[:, None] * d[None, :]
 
     return out, xy(unk_u, unk_w), xy(gue_u, gue_w)
+
+
+def _aranges(xs: list, ranges: list) -> tuple[list, list]:
+    """``np.arange(start, stop, step)`` of every (start, stop, step) of the arrays in ``ranges``
+    (one triple of equal-length arrays per entry), each repeated with its ``x`` (``xs``, arrays of the
+    same lengths): ([the x of every value], [the values]), one array each (empty lists for none).
+    NumPy's values bit for bit: ``start``, ``start + step``, then ``start + i * delta`` with
+    ``delta = (start + step) - start``; ``ceil((stop - start) / step)`` of them."""
+    if not xs:
+        return [], []
+    x = np.concatenate(xs)
+    start, stop, step = (np.concatenate([r[k] for r in ranges]).astype(np.float64) for k in range(3))
+    with np.errstate(invalid="ignore"):
+        n = np.ceil((stop - start) / step)
+    if not np.all(np.isfinite(n)):
+        raise ValueError("arange: cannot compute length")
+    n = np.where(n > 0, n, 0).astype(np.int64)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    s0, st = np.repeat(start, n), np.repeat(step, n)
+    s1 = s0 + st
+    return [np.repeat(x, n)], [np.where(k == 0, s0, np.where(k == 1, s1, s0 + k * (s1 - s0)))]

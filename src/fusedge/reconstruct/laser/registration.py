@@ -320,10 +320,23 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     import cv2
 
     h, w = shape
-    ij = np.rint((points_mm[:, :2] - origin) / pitch).astype(np.int64)
-    ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    t = points_mm[:, :2] - origin
+    t /= pitch
+    ij = np.rint(t, out=t).astype(np.int64)
+    # (unsigned: a negative index is out of range too)
+    ok = (ij[:, 0].view(np.uint64) < w) & (ij[:, 1].view(np.uint64) < h)
+    cell = (ij[:, 1] * w + ij[:, 0])[ok]
+    z = points_mm[ok, 2]
+    # the cell maximum (np.maximum.at's, ~2.5x faster): the runs of consecutive points in one cell
+    # (a stripe's neighbours) reduced first, then the runs' cells sorted and reduced again
     img = np.full(h * w, -np.inf)
-    np.maximum.at(img, ij[ok, 1] * w + ij[ok, 0], points_mm[ok, 2])
+    if cell.size:
+        r0 = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
+        cell, z = cell[r0], np.maximum.reduceat(z, r0)
+        o = np.argsort(cell, kind="stable")
+        cell = cell[o]
+        r1 = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
+        img[cell[r1]] = np.maximum.reduceat(z[o], r1)
     img = img.reshape(h, w)
     occ = np.isfinite(img)
     if not occ.any():
