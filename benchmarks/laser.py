@@ -5,13 +5,17 @@
                                          [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only [--out DIR] [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only --smoke
+    .venv/bin/python benchmarks/laser.py --speed-only --compare-rev REV [--compare-runs 3]
 
 ``--speed-only``: one default scan (seed 4, 4 x 250 frames; simulated into --out once, reused),
 reconstructed from its files with every output written, the per-stage timing, beside reading the
 frames alone and the stripe extraction alone (one thread), with the load; with --write it
 replaces only the speed section of the file. ``--smoke``: the same on a small scan (2 views x 80
 frames of 320 x 240 px, the tests' block; about a minute with its simulation), printed only (a CI
-smoke run that shows the per-stage profile and asserts nothing about time).
+smoke run that shows the per-stage profile and asserts nothing about time). ``--compare-rev REV``:
+after it, the same scan reconstructed by REV's ``src/`` (``git archive``) and by this tree, one
+process each, alternating, ``--compare-runs`` times (a baseline in the same session: the ratios
+hold where the machine's speed or load moves between sessions).
 
 Scenes (``SCENES``): the paper's block, four hand-placed views within +-3 deg / +-5 mm, 640 x 480
 frames, each scene with its own seed and render settings: speckle 5-20 %, a second reflection
@@ -352,14 +356,63 @@ def speed(args, root: Path) -> dict:
     # tolerances 0: no refusal by the rim check (nor, for the coarse smoke scan, by the residual
     # check), so that every stage runs and is timed
     extra = {"max_registration_rms_mm": 0} if args.smoke else {}
-    rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers,
-                            max_rotation_error_deg=0, max_translation_error_mm=0, **extra)
+    options = {"max_rotation_error_deg": 0, "max_translation_error_mm": 0, **extra}
+    rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers, **options)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
+    compare = (compare_runs(d, root, args.compare_rev, args.compare_runs, args.workers, options)
+               if args.compare_rev else None)
+    return {"compare": compare, "timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
             "read_s": t_read, "stripe_ms": stripe_ms, "tri_ms": tri_ms, "n_frames": sum(len(v.frames) for v in calib.views),
             "views": len(calib.views), "workers": args.workers, "machine": machine_line(), "smoke": args.smoke,
             "image_size": tuple(calib.camera.image_size), "seed": seed,
             "load_start": load0, "n_points": rec.result["cloud"]["n_points"]}
+
+
+#: One reconstruction of a scan in a fresh process (``sys.argv``: scan folder, output folder, workers,
+#: the options as JSON): its
+#: wall and CPU seconds and the per-stage timing, as one JSON line.
+_ONE_RUN = """
+import json, sys, time
+import scipy.special  # noqa: F401 - the imports before the clock (the stripe-end model's ndtri, the pipeline)
+import fusedge.reconstruct.laser.pipeline  # noqa: F401
+import fusedge.report.laser  # noqa: F401
+from fusedge.jobs.laser import reconstruct_laser_files
+c0, t0 = time.process_time(), time.perf_counter()
+rec = reconstruct_laser_files(sys.argv[1], sys.argv[1] + "/laser.json", sys.argv[2], workers=int(sys.argv[3]),
+                              **json.loads(sys.argv[4]))
+print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                  **{k: v / 1e3 for k, v in rec.result["timing_ms"].items()}}))
+"""
+
+
+def compare_runs(d: Path, root: Path, rev: str, runs: int, workers: int, options: dict) -> dict:
+    """The scan ``d`` reconstructed by ``rev``'s sources and by this tree's, alternating, one fresh
+    process per run (imports included in neither time: the library call only)."""
+    import os
+    import shutil
+    import statistics
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parent.parent
+    base = root / f"src_{rev}"
+    if not (base / "src" / "fusedge").is_dir():
+        base.mkdir(parents=True, exist_ok=True)
+        tar = subprocess.run(["git", "-C", str(repo), "archive", rev, "src"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base)], input=tar, check=True)
+    srcs = {"baseline": base / "src", "this": repo / "src"}
+    rows = {k: [] for k in srcs}
+    load0 = os.getloadavg()[0]
+    for _ in range(runs):
+        for k, src in srcs.items():
+            out = root / f"compare_{k}"
+            shutil.rmtree(out, ignore_errors=True)
+            env = dict(os.environ, PYTHONPATH=str(src))
+            r = subprocess.run([sys.executable, "-c", _ONE_RUN, str(d), str(out), str(workers), json.dumps(options)], env=env,
+                               check=True, capture_output=True, text=True)
+            rows[k].append(json.loads(r.stdout.strip().splitlines()[-1]))
+    med = {k: {m: statistics.median(x[m] for x in v) for m in v[0]} for k, v in rows.items()}
+    return {"rev": rev, "runs": runs, "median": med, "load_start": load0, "load_end": os.getloadavg()[0]}
 
 
 def speed_section(sp) -> list[str]:
@@ -381,6 +434,17 @@ def speed_section(sp) -> list[str]:
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
           f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
           f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]
+    cmp = sp.get("compare")
+    if cmp:
+        b, t = cmp["median"]["baseline"], cmp["median"]["this"]
+        L += [f"The same scan by `{cmp['rev']}` (baseline) and by this tree, one process each, alternating, "
+              f"{cmp['runs']} runs each (medians; load {cmp['load_start']:.1f} at the start, "
+              f"{cmp['load_end']:.1f} at the end):", "",
+              "| s | baseline | this | ratio |", "|---|---|---|---|"]
+        names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process")]
+        names += [(k, label) for k, label in SPEED_STAGES if k in t]
+        L += [f"| {label} | {b[k]:.2f} | {t[k]:.2f} | {t[k] / b[k]:.2f} |" for k, label in names if b.get(k)]
+        L.append("")
     return L
 
 
@@ -404,10 +468,16 @@ def main() -> None:
                     help="the speed section alone (one default scan); with --write it replaces that section of the file")
     ap.add_argument("--smoke", action="store_true",
                     help="with --speed-only: a small scan, printed only (a CI smoke run; no --write)")
+    ap.add_argument("--compare-rev", default=None,
+                    help="with --speed-only: also reconstruct the scan by this git revision's src/ and by this tree, "
+                         "alternating (a baseline in the same session)")
+    ap.add_argument("--compare-runs", type=int, default=3, help="runs of each with --compare-rev")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
+    if args.compare_rev and not args.speed_only:
+        ap.error("--compare-rev goes with --speed-only")
     if args.smoke and (not args.speed_only or args.write):
         ap.error("--smoke goes with --speed-only and without --write (it is not the benchmark's scan)")
     if args.speed_only:
