@@ -34,6 +34,7 @@ class CloudHoles:
     radii_mm: np.ndarray  # (k,)
     frame_u: np.ndarray
     frame_v: np.ndarray
+    level: np.ndarray | None = None  # (k,) int: 0 the top-most level of the plate, 1 the next (a stepped plate)
 
 
 @dataclass(frozen=True)
@@ -47,9 +48,44 @@ class ImageHoles:
     n_points: np.ndarray  # (m,)
 
 
+MIN_STEP_MM = 1.0  # a lower level of a stepped plate lies at least this far below the one above it
+
+
 def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_radius_mm: float = 12.0,
-                     view: str = "") -> CloudHoles:
-    """Through-holes of a plate in its cloud: centres on the top plane and radii."""
+                     view: str = "", max_levels: int = 2) -> CloudHoles:
+    """Through-holes of a plate in its cloud: centres on their level's plane and radii.
+
+    A stepped plate (levels parallel to the top, ``MIN_STEP_MM`` or more apart) gives its holes on up to
+    ``max_levels`` levels: the top-most level first (:func:`_level_holes`), then, when at least 10 % of
+    the points lie below it, the same on the points below it (a level with no hole adds none).  The
+    holes' depth differences within a view are what tells a rotation of the camera from a shift."""
+    pts = np.asarray(points_mm, float)
+    first = _level_holes(pts, min_radius_mm, max_radius_mm, view)
+    out = [first]
+    nrm = np.asarray(first.plane.normal, float)
+    for _ in range(max_levels - 1):
+        below = pts @ nrm < out[-1].plane.d_mm - MIN_STEP_MM
+        if below.mean() < 0.1:
+            break
+        pts = pts[below]
+        try:
+            nxt = _level_holes(pts, min_radius_mm, max_radius_mm, view)
+        except (NothingFoundError, EstimationError):
+            break
+        nn = np.asarray(nxt.plane.normal, float)
+        parallel = abs(float(nn @ nrm)) > np.cos(np.radians(1.0))
+        if not parallel or len(nxt.centres_mm) < 3:
+            break
+        out.append(nxt)
+    if len(out) == 1:
+        return first
+    return CloudHoles(first.plane, np.vstack([h.centres_mm for h in out]), np.concatenate([h.radii_mm for h in out]),
+                      first.frame_u, first.frame_v,
+                      level=np.concatenate([np.full(len(h.centres_mm), i) for i, h in enumerate(out)]))
+
+
+def _level_holes(points_mm: np.ndarray, min_radius_mm: float, max_radius_mm: float, view: str) -> CloudHoles:
+    """Through-holes of the top-most plane of the cloud (the nearest to the sensor with 5 % of its cells)."""
     from fusedge.edges3d.detectors import step_edges
     from fusedge.edges3d.features import group_edges
     from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
@@ -95,7 +131,7 @@ def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_r
     if not centres:
         raise NothingFoundError(f"{where}no hole rim could be refined in the cloud")
     c3 = frame.to_3d(np.array(centres))
-    return CloudHoles(seg.plane, c3, np.array(radii), frame.u, frame.v)
+    return CloudHoles(seg.plane, c3, np.array(radii), frame.u, frame.v, level=np.zeros(len(c3), int))
 
 
 def _rim_logistic(ab, on_top, c0, r0, pitch):
@@ -269,6 +305,16 @@ class ViewPairs:
     plane: Plane
     n_cloud: int
     n_image: int
+    level: np.ndarray | None = None  # (k,) the cloud level of each pair (0: the top-most)
+
+    def levels(self, keep) -> "ViewPairs":
+        """The pairs on the levels ``keep`` only (e.g. ``(0,)``: the top-most level's holes)."""
+        from dataclasses import replace
+
+        lv = np.zeros(len(self.centres_mm), int) if self.level is None else np.asarray(self.level)
+        sel = np.isin(lv, list(keep))
+        return replace(self, centres_mm=self.centres_mm[sel], radii_mm=self.radii_mm[sel], uv_px=self.uv_px[sel],
+                       level=lv[sel])
 
 
 def _similarity_residual(src, dst):
@@ -322,18 +368,37 @@ def match_view(cloud: CloudHoles, img: ImageHoles, camera: Camera, name: str = "
         raise NothingFoundError(f"{where}{m} hole(s) found in the image: a view needs >= 3")
     # undistorted, normalised image positions: the similarity holds for them, not for the pixels
     xy = camera.undistort_normalized(camera.pixels_to_normalized(img.centres_px))
-    src = cloud.centres_mm[:, :2]
     radii_n = img.axes_px[:, 0] / camera.K[0, 0]
-    best = None
-    for ci, perm in _candidate_assignments(src, xy):
-        cost, res = _pairing_cost(src, xy, cloud.radii_mm, radii_n, ci, perm)
-        if best is None or cost < best[0]:
-            best = (cost, ci, perm, res)
-    cost, ci, perm, res = best
-    if res > 0.05:
-        raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
-                              f"{100 * res:.1f} % of its size)")
-    return ViewPairs(name, cloud.centres_mm[ci], cloud.radii_mm[ci], img.centres_px[perm], cloud.plane, k, m)
+    level = np.zeros(k, int) if cloud.level is None else np.asarray(cloud.level, int)
+    # level by level (the levels' perspective scales and parallax differ), the top-most first; a lower
+    # level pairs with the image holes left over and is dropped when it does not match
+    free = np.arange(m)
+    idx_c, idx_i, lv_out = [], [], []
+    for lv in np.unique(level):
+        own = np.flatnonzero(level == lv)
+        if len(own) < 3 or len(free) < 3:
+            continue
+        src = cloud.centres_mm[own, :2]
+        best = None
+        for ci, perm in _candidate_assignments(src, xy[free]):
+            cost, res = _pairing_cost(src, xy[free], cloud.radii_mm[own], radii_n[free], ci, perm)
+            if best is None or cost < best[0]:
+                best = (cost, ci, perm, res)
+        cost, ci, perm, res = best
+        if res > 0.05:
+            if lv == level.min():
+                raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
+                                      f"{100 * res:.1f} % of its size)")
+            continue
+        idx_c += own[ci].tolist()
+        idx_i += free[perm].tolist()
+        lv_out += [int(lv)] * len(ci)
+        free = np.setdiff1d(free, free[perm])
+    if len(idx_c) < 3:
+        raise NothingFoundError(f"{where}no level of the plate has >= 3 holes in the cloud that pair with the image")
+    ic, ii = np.array(idx_c, int), np.array(idx_i, int)
+    return ViewPairs(name, cloud.centres_mm[ic], cloud.radii_mm[ic], img.centres_px[ii], cloud.plane, k, m,
+                     level=np.array(lv_out, int))
 
 
 def _ellipse_centre_bias(camera: Camera, centres_mm, radii_mm, plane: Plane, u, n=96) -> np.ndarray:

@@ -43,12 +43,15 @@ def sim_calibration_extrinsics_cmd(
     views: int = typer.Option(10, "--views", help="Drilled calibration plates (image.png + cloud.ply each)."),
     parts: int = typer.Option(0, "--parts", help="Plates to measure, seen by the same rig."),
     image_size: tuple[int, int] = typer.Option((1200, 900), "--image-size", help="Image width and height, px."),
+    relief: str = typer.Option("flat", "--relief", help="Calibration plates: flat, or step (a second level 4-8 mm "
+                               "higher, holes on both, the outer boundary in view)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Drilled plates seen by one fixed rig of a 2-D camera and a 3-D probe."""
     from fusedge.jobs.sim import sim_calibration_files
 
-    emit(sim_calibration_files("extrinsics", out, seed=seed, n_views=views, n_parts=parts, image_size=image_size),
+    emit(sim_calibration_files("extrinsics", out, seed=seed, n_views=views, n_parts=parts, image_size=image_size,
+                               relief=relief),
          as_json, _files_text)
 
 

@@ -401,6 +401,40 @@ def _target_layout(rng, camera, frame, n_holes, mpp):
     return centres, np.array(radii)
 
 
+def _stepped_geometry(flat, camera, step_mm: float, c2: float, level: np.ndarray):
+    """The :class:`SteppedPlate` of a flat target geometry (its boundary the outer edge, its holes on
+    ``level`` 0 / 1), without the holes whose rim the step hides from the camera or the probe; returns
+    (plate, kept (k,) bool)."""
+    from dataclasses import replace
+
+    n = np.asarray(flat.normal, float)
+    level = np.asarray(level, int)
+
+    def build(keep):
+        lower = replace(flat, hole_centres_uv_mm=flat.hole_centres_uv_mm[keep], hole_radii_mm=flat.hole_radii_mm[keep])
+        up = keep & (level == 1)
+        upper = replace(flat, d_mm=flat.d_mm + step_mm, thickness_mm=flat.thickness_mm + step_mm,
+                        origin_mm=flat.origin_mm + step_mm * n, edge_offset_mm=c2,
+                        hole_centres_uv_mm=flat.hole_centres_uv_mm[up], hole_radii_mm=flat.hole_radii_mm[up])
+        return SteppedPlate(lower, upper, step_mm)
+
+    keep = np.ones(len(level), bool)
+    plate = build(keep)
+    a = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+    ring = np.stack([np.cos(a), np.sin(a)], 1)
+    for i, (cuv, r, lv) in enumerate(zip(flat.hole_centres_uv_mm, flat.hole_radii_mm, level)):
+        # points just outside the rim, on the hole's level: each must be the first surface its camera
+        # ray and its probe ray (along +z) meet
+        X = flat.to_mm(cuv + (r + 0.3) * ring) + lv * step_mm * n
+        d = X - camera.centre_mm
+        dist = np.linalg.norm(d, axis=1)
+        cam_hit = plate.intersect(camera.centre_mm, d / dist[:, None])
+        probe_hit = plate.intersect(np.c_[X[:, :2], np.zeros(len(X))], np.tile([0.0, 0.0, 1.0], (len(X), 1)))
+        if not (np.all(np.abs(cam_hit.t_mm - dist) < 1e-3) and np.all(np.abs(probe_hit.t_mm - X[:, 2]) < 1e-3)):
+            keep[i] = False
+    return (build(keep) if not keep.all() else plate), keep
+
+
 def render_plate(camera: SimCamera, geom, prm: dict, rng_noise) -> tuple[np.ndarray, np.ndarray, dict]:
     """Image and probe cloud of a plate (the plate simulator's shading, PSF, noise and probe)."""
     from fusedge.sim import _plate_scene as P
@@ -438,14 +472,122 @@ def _levels(rng, mpp) -> dict:
 
 
 TARGET_TILT_DEG = (8.0, 15.0)  # the odd calibration views' plate tilt (the even ones: 0.2 - 2 deg)
+STEP_HEIGHT_MM = (4.0, 8.0)    # a stepped calibration plate's second level, above the first
+
+
+@dataclass(frozen=True)
+class SteppedPlate:
+    """A stepped calibration plate: the ``lower`` plate (its straight outer boundary, the table beyond
+    it) with an ``upper`` level ``step_mm`` higher over ``m2 . uv <= c2`` (a parallel slab through to the
+    same bottom), through-holes on both levels.  Rays meet the nearer of the two slabs' surfaces (the
+    union of two solids); the attributes ``render_plate`` and the probe read are the union's."""
+
+    lower: object  # PlateGeometry: top at level 0, every hole
+    upper: object  # PlateGeometry: top at step_mm, its own holes, edge (m2, c2) = the step
+    step_mm: float
+
+    @property
+    def normal(self):
+        return self.lower.normal
+
+    @property
+    def d_mm(self):
+        return self.upper.d_mm
+
+    @property
+    def thickness_mm(self):
+        return self.upper.thickness_mm
+
+    def to_uv(self, points_mm):
+        return self.lower.to_uv(points_mm)
+
+    def _on_upper(self, xy_mm):
+        up = self.upper
+        uv = up.to_uv(np.concatenate([xy_mm, up.top_depth_mm(xy_mm)[:, None]], axis=1))
+        return uv @ up.edge_normal_uv <= up.edge_offset_mm
+
+    def top_depth_mm(self, xy_mm):
+        return np.where(self._on_upper(xy_mm), self.upper.top_depth_mm(xy_mm), self.lower.top_depth_mm(xy_mm))
+
+    def table_depth_mm(self, xy_mm):
+        return self.lower.table_depth_mm(xy_mm)
+
+    def edge_distance_uv_mm(self, uv_mm):
+        up = self.upper
+        return np.minimum(self.lower.edge_distance_uv_mm(uv_mm), np.abs(uv_mm @ up.edge_normal_uv - up.edge_offset_mm))
+
+    def intersect(self, origins_mm, dirs):
+        from fusedge.sim.plate import Hit
+
+        a, b = self.lower.intersect(origins_mm, dirs), self.upper.intersect(origins_mm, dirs)
+        up = (b.label >= 0) & ((a.label < 0) | (b.t_mm < a.t_mm))
+        return Hit(np.where(up, b.t_mm, a.t_mm), np.where(up, b.label, a.label),
+                   np.where(up[:, None], b.normal, a.normal), np.where(up[:, None], b.plate_uv_mm, a.plate_uv_mm))
+
+    def albedo(self, label, plate_uv_mm, points_mm, *, filtered=True):
+        return self.lower.albedo(label, plate_uv_mm, points_mm, filtered=filtered)
+
+
+def _stepped_layout(rng, camera, frame, mpp, step_mm):
+    """The holes and lines of a stepped calibration plate, laid out in the image along the image axis
+    (+-x or +-y) that points most toward the camera's foot on the plate: the upper level over the first
+    45 % of the image along it (two columns of holes), the step's top edge there (its wall faces the
+    camera and hides none of the lower level), the lower level (two columns) and its outer boundary at 90 %,
+    the table beyond.  Returns (m, c, c2, centres_uv (k, 2) on their level's plane, radii, level (k,) 0
+    lower / 1 upper)."""
+    from fusedge.sim.render import back_project_to_plane
+
+    w, h = camera.image_size
+    n = frame.normal
+    centre_px = np.array([[0.5 * w, 0.5 * h]])
+
+    def on(level, px):
+        return frame.to_uv(back_project_to_plane(camera, np.asarray(px, float).reshape(-1, 2), n,
+                                                 frame.d_mm + level * step_mm))
+
+    basis = np.stack([frame.e_u, frame.e_v], 1)
+    foot = (camera.centre_mm - frame.origin_mm) @ basis - on(0, centre_px)[0]
+    axes = []
+    for ax, sign in ((0, 1), (0, -1), (1, 1), (1, -1)):
+        step = np.zeros(2)
+        step[ax] = sign * 0.1 * (w, h)[ax]
+        m = on(0, centre_px + step)[0] - on(0, centre_px)[0]
+        axes.append((float(m @ foot / np.linalg.norm(m)), ax, sign, m / np.linalg.norm(m)))
+    _, ax, sign, m = max(axes, key=lambda a: a[0])
+
+    def px_at(f_along, f_across):  # image position at fractions along the chosen axis (+m) and across it
+        p = np.empty(2)
+        size = (w, h)
+        p[ax] = (f_along if sign > 0 else 1 - f_along) * size[ax]
+        p[1 - ax] = f_across * size[1 - ax]
+        return p
+
+    c2 = float(on(1, px_at(0.45, 0.5))[0] @ m)
+    c = float(on(0, px_at(0.90, 0.5))[0] @ m)
+    centres, radii, level = [], [], []
+    for lv, cols in ((1, (0.15, 0.32)), (0, (0.60, 0.77))):
+        cells = [(a, b) for a in cols for b in (0.2, 0.5, 0.8)]
+        pick = rng.permutation(len(cells))[: int(rng.integers(4, 6))]
+        for k in pick:
+            a, b = cells[k]
+            r = rng.uniform(0.035, 0.05) * min(w, h) * mpp
+            uv = on(lv, px_at(a + rng.uniform(-0.02, 0.02), b + rng.uniform(-0.04, 0.04)))[0]
+            s_m = uv @ m
+            if (lv == 1 and s_m <= c2 - r - 0.5) or (lv == 0 and c2 + r + 0.5 <= s_m <= c - r - 0.5):
+                centres.append(uv)
+                radii.append(r)
+                level.append(lv)
+    return m, c, c2, np.array(centres), np.array(radii), np.array(level, int)
 
 
 def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool, texture: str = "plain",
-                       rig: dict | None = None) -> RigView:
+                       rig: dict | None = None, relief: str = "flat") -> RigView:
     """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary; tilted
     0.2 - 2 deg, every other one ``TARGET_TILT_DEG``, heights +-10 mm: the height and tilt spread
     constrain the pose) or a part to measure (1-3 holes near a
-    straight boundary, as ``fusedge sim plate`` lays out)."""
+    straight boundary, as ``fusedge sim plate`` lays out).  ``relief="step"``: the calibration plate is
+    stepped (:class:`SteppedPlate`: a second level ``STEP_HEIGHT_MM`` higher, holes on both levels, its
+    straight outer boundary in view with the table beyond)."""
     from fusedge.sim import _plate_scene as P
     from fusedge.sim.plate import LABELS, PlateGeometry
     from fusedge.sim.textures import SUPER, make_texture
@@ -459,9 +601,16 @@ def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool
     else:
         frame = _plate_frame(rg, depth, rg.uniform(0.1, 0.9))
     mpp = (rig or {}).get("mm_per_px", 0.02)
+    step = None
     if target:
-        centres, radii = _target_layout(rg, camera, frame, int(rg.integers(7, 10)), mpp)
-        m, c = np.array([1.0, 0.0]), 1e6
+        if relief == "step":
+            rs = rng_for(seed, 7000 + index)
+            h_step = float(rs.uniform(*STEP_HEIGHT_MM))
+            m, c, c2, centres, radii, level = _stepped_layout(rs, camera, frame, mpp, h_step)
+            step = (h_step, c2, level)
+        else:
+            centres, radii = _target_layout(rg, camera, frame, int(rg.integers(7, 10)), mpp)
+            m, c = np.array([1.0, 0.0]), 1e6
     else:
         diam = np.sort(rg.uniform(1.5, 6.0, 3))[::-1]
         m, c, centres, radii = P.layout(rg, camera, frame, diam, int(rg.integers(1, 4)), False, False)
@@ -478,13 +627,33 @@ def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool
                          origin_mm=frame.origin_mm, e_u=frame.e_u, e_v=frame.e_v, edge_normal_uv=m, edge_offset_mm=c,
                          hole_centres_uv_mm=centres, hole_radii_mm=radii, albedo_levels={k: alb[k] for k in LABELS},
                          texture=tex)
+    if step is not None:
+        geom, keep = _stepped_geometry(geom, camera, *step)
+        step = (step[0], step[1], step[2][keep])
     prm.update({"albedo_" + k: v for k, v in alb.items()}, cloud_pitch_drawn_mm=prm["cloud_pitch_mm"],
                max_cloud_points=2_000_000)
     image, cloud, facts = render_plate(camera, geom, prm, rng_for(seed, 5000 + 2 * index + (0 if target else 1)))
-    truth = P.truth_record(geom, camera, prm, mpp_scale=np.array([mpp, mpp, mpp]), seed=seed, noise_seed=seed,
+    truth = P.truth_record(geom if step is None else geom.lower, camera, prm, mpp_scale=np.array([mpp, mpp, mpp]),
+                           seed=seed, noise_seed=seed,
                            texture=texture, drawn={"view": index, "target": target}, cloud_facts=facts, n_edge_px=0)
     if target:
         truth["lines"], truth["critical_dimensions"] = [], []
+    if step is not None:
+        h_step, c2, level = step
+        n = np.asarray(geom.normal, float)
+        for hole, lv in zip(truth["holes"], level):
+            hole["level"] = int(lv)
+            if lv:
+                hole["center_mm"] = np.asarray(hole["center_mm"], float) + h_step * n
+                hole["center_px"] = camera.project(hole["center_mm"][None])[0]
+        truth["hole_centers_px"] = [h["center_px"] for h in truth["holes"]]
+        p_b, d_b = geom.lower.boundary_line()
+        p_s, d_s = geom.upper.boundary_line()
+        truth["lines"] = [{"index": 0, "point_mm": p_b, "direction": d_b, "outward_normal": geom.lower.edge_normal_mm,
+                           "description": "outer top edge of the lower level; the table beyond it"},
+                          {"index": 1, "point_mm": p_s, "direction": d_s, "outward_normal": geom.upper.edge_normal_mm,
+                           "description": "top edge of the step: the upper level on the side opposite outward_normal"}]
+        truth["relief"] = {"kind": "step", "step_mm": h_step, "upper_plane": {"normal": n, "d_mm": geom.upper.d_mm}}
     truth["generator"] = "fusedge.sim.calibration extrinsics"
     return RigView(image=image, cloud_mm=cloud, truth=truth)
 
@@ -504,10 +673,12 @@ def write_rig_view(view: RigView, camera: SimCamera, out_dir) -> dict:
     return files
 
 
-def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200, 900)) -> dict:
-    """``fusedge sim calibration extrinsics``: ``view_NN/`` drilled calibration plates and ``part_NN/``
-    plates to measure, all seen by one rig; ``cam.json`` (the true intrinsics), ``truth.json`` (the
-    true camera-to-sensor pose)."""
+def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200, 900), relief="flat") -> dict:
+    """``fusedge sim calibration extrinsics``: ``view_NN/`` drilled calibration plates (``relief``:
+    ``flat`` or ``step``, see :func:`simulate_rig_plate`) and ``part_NN/`` plates to measure, all seen by
+    one rig; ``cam.json`` (the true intrinsics), ``truth.json`` (the true camera-to-sensor pose)."""
+    if relief not in ("flat", "step"):
+        raise InputError(f"relief must be flat or step, got {relief!r}", path="--relief")
     if not 1 <= int(n_views) <= 60 or not 0 <= int(n_parts) <= 60:
         raise InputError(f"views must be 1-60 and parts 0-60, got {n_views} and {n_parts}", path="--views")
     w, h = (int(v) for v in image_size)
@@ -517,14 +688,14 @@ def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200
     out = Path(out)
     files = []
     for i in range(int(n_views)):
-        files += list(write_rig_view(simulate_rig_plate(cam, seed, i, target=True, rig=rig), cam, out / f"view_{i:02d}").values())
+        files += list(write_rig_view(simulate_rig_plate(cam, seed, i, target=True, rig=rig, relief=relief), cam, out / f"view_{i:02d}").values())
     for i in range(int(n_parts)):
         part = simulate_rig_plate(cam, seed, i, target=False, rig=rig, texture=("fibre", "plain", "shiny")[i % 3])
         files += list(write_rig_view(part, cam, out / f"part_{i:02d}").values())
     intr = {"image_size": [w, h], "K": cam.K, "dist": cam.dist}
     files.append(write_bytes_atomic(out / "cam.json", (json.dumps(jsonable(intr), indent=2) + "\n").encode()))
     truth = {"schema_version": 1, "generator": "fusedge.sim.calibration extrinsics", "seed": int(seed),
-             "calibration": cam.to_calib_dict(), "rig": rig, "frame": "X_cam = R X_sensor + t, mm"}
+             "calibration": cam.to_calib_dict(), "rig": rig, "relief": relief, "frame": "X_cam = R X_sensor + t, mm"}
     files.append(write_bytes_atomic(out / "truth.json", (json.dumps(jsonable(truth), indent=2) + "\n").encode()))
     return {"schema_version": 1, "seed": seed, "n_views": int(n_views), "n_parts": int(n_parts),
             "calibration": truth["calibration"], "files": [str(p) for p in files],
