@@ -134,6 +134,65 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
     return {"rows": rows, "parts": parts}
 
 
+def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
+    """The rigs of :func:`extrinsics_runs` (same seeds, same parts) with stepped calibration plates
+    (``--relief step``: a second level 4-8 mm higher, holes on both): calibrated from the top-most
+    level's holes only and from both levels; the pose against the truth and `measure` on the parts with
+    each estimate against `measure` with the true calib.json."""
+    import cv2
+
+    from fusedge.cli.app import run
+    from fusedge.jobs.calibrate import calibrate_extrinsics_files
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    rows = []
+    for k in range(n_rigs):
+        seed = 2000 + k
+        d = work / f"step{seed}"
+        t0 = time.perf_counter()
+        sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts, relief="step")
+        t_sim = time.perf_counter() - t0
+        truth = json.loads((d / "truth.json").read_text())["calibration"]
+        Rt, tt = np.array(truth["R"]), np.array(truth["t"])
+        true_meas = {}
+        for pdir in sorted(d.glob("part_*")):
+            o = pdir / "m_true"
+            code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                        str(pdir / "calib.json"), "--out", str(o)])
+            true_meas[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+        views = sorted(d.glob("view_*"))
+        X = np.vstack([[h["center_mm"] for h in json.loads((v / "truth.json").read_text())["holes"]] for v in views])
+        Xm = X.mean(0)
+        for levels in (1, 2):
+            cal = d / f"calib_levels{levels}.json"
+            tic = time.perf_counter()
+            try:
+                est = calibrate_extrinsics_files(views, d / "cam.json", out=cal, n_bootstrap=50, max_levels=levels)
+            except Exception as e:  # a refusal is a row
+                rows.append({"seed": seed, "levels": levels, "exit": type(e).__name__, "reason": str(e)})
+                continue
+            t_cal = time.perf_counter() - tic
+            R, t = np.array(est["R"]), np.array(est["t"])
+            at = 1e3 * ((R @ Xm + t) - (Rt @ Xm + tt))
+            parts = []
+            for pdir in sorted(d.glob("part_*")):
+                o = pdir / f"m_levels{levels}"
+                code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                            str(cal), "--out", str(o)])
+                res = {"true": true_meas[pdir.name],
+                       "est": json.loads((o / "result.json").read_text()) if code in (0, 1) else None}
+                parts.append(_compare_parts(seed, pdir.name, res, None))
+            rows.append({"seed": seed, "levels": levels, "exit": 0,
+                         "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
+                         "t_err_mm": (t - tt).tolist(), "err_at_data_um": at.tolist(),
+                         "data_distance_mm": float((Rt @ Xm + tt)[2]), "rms_px": est["rms_px"], "std": est["std"],
+                         "geometry": est.get("view_geometry"), "warnings": est.get("warnings", []),
+                         "pairs": est["n_pairs"], "t_sim_s": t_sim, "t_calibrate_s": t_cal, "parts": parts})
+            print(f"stepped rig {seed}, levels {levels}: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
+                  f"{np.round(at, 1)} um", flush=True)
+    return {"rows": rows}
+
+
 def _scale_cell(r) -> str:
     """'error / predicted std, bootstrap std' of the scale at the data, ppm (the camera's distance to the
     data's centre, relative), or '-' for rows written before it was recorded."""
@@ -436,6 +495,7 @@ def main():
     ap.add_argument("--rigs", type=int, default=4)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--parts", type=int, default=3)
+    ap.add_argument("--step-rigs", type=int, default=4, help="Rigs calibrated from stepped plates (0: skip).")
     ap.add_argument("--views-study", default="", metavar="SEED:N",
                     help="Also calibrate rig SEED from N views and from its first 8 (e.g. 2001:16); off by default.")
     ap.add_argument("--fringe-heads", type=int, default=3)
@@ -460,6 +520,10 @@ def main():
         res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
         res["extrinsics_machine"] = stamp
         res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    if a.step_rigs:
+        res["extrinsics_step"] = stepped_runs(a.step_rigs, a.views, a.parts, a.work)
+        res["extrinsics_step_machine"] = stamp
+        res["extrinsics_step_config"] = {"views": a.views, "parts": a.parts, "rigs": a.step_rigs}
     if a.views_study:
         seed, n = (int(v) for v in a.views_study.split(":"))
         res["extrinsics_views"] = views_study(seed, n, a.parts, a.work)
@@ -586,6 +650,9 @@ def report(res, a) -> str:
                 L.append(f"Silently wrong features (ok with both calibrations, more than 1 um apart and outside 2 "
                          f"u_calibration of the estimate): {sw2}")
         L.append("")
+    st = res.get("extrinsics_step")
+    if st:
+        L += _stepped_report(st, res["extrinsics_step_config"], res["extrinsics_step_machine"])
     vs = res.get("extrinsics_views")
     if vs:
         L += [f"### More views (rig {vs['seed']})", "", f"machine: {res['extrinsics_views_machine']}", "",
@@ -707,6 +774,60 @@ def report(res, a) -> str:
               "surface (a wall's points land on either side of it); against the simulator's map both reconstructions "
               "have such cells, with the true LASER.json too.", ""]
     return "\n".join(L) + "\n"
+
+
+def _stepped_report(st, cfg, machine) -> list:
+    L = ["### Stepped calibration plates", "", f"machine: {machine}", "",
+         f"The same rigs (seeds, cameras, parts) with {cfg['views']} stepped plate views each (`--relief step`: a second "
+         "level 4-8 mm above the first over ~45 % of the view, 4-5 holes on each, the step's wall facing the camera, the "
+         "plate's outer boundary in view with the table beyond; tilts and heights as above), calibrated from the top-most "
+         "level's holes only (1) and from both levels (2); `measure` on the parts, estimated minus true calib.json "
+         "(features ok with both).", "",
+         "| rig | levels | pairs | rotation error deg | error at data um (x, y, z) | t error um | bootstrap std rot deg (x, y, z) "
+         "| depth spread | predicted std deg | scale at data ppm: error / std predicted, bootstrap | max abs dD / dCD um "
+         "| within 1 um D / CD | calibrate s |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in st["rows"]:
+        if r.get("exit") != 0:
+            L.append(f"| {r['seed']} | {r['levels']} | refused: {r.get('reason', '')} | | | | | | | | | | |")
+            continue
+        s_, g = r["std"], r.get("geometry") or {}
+        pr = [p for p in r["parts"] if p.get("same_features")]
+        dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
+        dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+        L.append(f"| {r['seed']} | {r['levels']} | {r['pairs']} | {r['rotation_err_deg']:.4f} | "
+                 f"{', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | {', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | "
+                 f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | {g.get('depth_spread_mm', float('nan')):.1f} mm | "
+                 f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
+                 f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
+                 f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
+    ok = [r for r in st["rows"] if r.get("exit") == 0]
+    L.append("")
+    for lv in (1, 2):
+        rr = [r for r in ok if r["levels"] == lv]
+        if not rr:
+            continue
+        rot = np.array([r["rotation_err_deg"] for r in rr])
+        at = np.array([r["err_at_data_um"] for r in rr])
+        pr = [p for r in rr for p in r["parts"] if p.get("same_features")]
+        dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
+        dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+        pred = np.array([(r.get("geometry") or {}).get("predicted_rotation_std_deg", np.nan) for r in rr])
+        covered = sum(r["rotation_err_deg"] <= 3 * max(np.linalg.norm([r["std"][k] for k in ("rx_deg", "ry_deg", "rz_deg")]),
+                                                      (r.get("geometry") or {}).get("predicted_rotation_std_deg", 0.0))
+                      for r in rr)
+        sw = sum(1 for r in rr for p in r["parts"] if p.get("same_features")
+                 for v, u, o in zip(p["d_diff_um"] + p["cd_diff_um"], p["d_ucal_um"] + p["cd_ucal_um"], p["d_ok_both"] + p["cd_ok_both"])
+                 if o and abs(v) > 1 and abs(v) > 2 * u)
+        L.append(f"- levels {lv}: rotation error max {rot.max():.4f} deg, median {np.median(rot):.4f} (within 0.005: "
+                 f"{np.sum(rot <= 0.005)} / {len(rot)}; within 3x the larger of the bootstrap and predicted std: {covered} / "
+                 f"{len(rr)}; predicted std median {np.nanmedian(pred):.4f}); error at the data max |x, y| "
+                 f"{np.abs(at[:, :2]).max():.1f} um, |z| {np.abs(at[:, 2]).max():.1f} um (within 5 um in all three: "
+                 f"{np.sum(np.all(np.abs(at) <= 5, axis=1))} / {len(rr)}); `measure`: D {np.sum(np.abs(dd) <= 1)} / {dd.size} and CD "
+                 f"{np.sum(np.abs(dc) <= 1)} / {dc.size} within 1 um (max {np.abs(dd).max() if dd.size else float('nan'):.2f} / "
+                 f"{np.abs(dc).max() if dc.size else float('nan'):.2f} um); silently wrong features (ok with both, more "
+                 f"than 1 um apart and outside 2 u_calibration): {sw}")
+    L.append("")
+    return L
 
 
 if __name__ == "__main__":

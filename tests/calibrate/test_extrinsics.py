@@ -197,3 +197,66 @@ def test_predicted_rotation_std_against_monte_carlo():
         assert g["predicted_scale_std_ppm"] == pytest.approx(1e6 * np.std(dist) / np.mean(dist), rel=0.3)
     assert out["tilted"]["tilt_spread_deg"] > 10 and out["flat"]["tilt_spread_deg"] < 3
     assert out["tilted"]["predicted_rotation_std_deg"] < 0.7 * out["flat"]["predicted_rotation_std_deg"]
+
+
+@pytest.fixture(scope="module")
+def stepped_rig(tmp_path_factory):
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    d = tmp_path_factory.mktemp("stepped")
+    sim_extrinsics_files(d, seed=3, n_views=4, n_parts=0, image_size=(800, 600), relief="step")
+    return d
+
+
+def test_stepped_plate_holes_on_both_levels(stepped_rig):
+    """A stepped calibration plate (`--relief step`): every hole found in the cloud on its own level (the
+    top-most first: the simulator's upper level 1 is the cloud's level 0) within 25 um of the truth
+    (measured <= 20 um at this rig's 41-64 um probe pitch and 1.1-1.5 mm holes; the flat plates of the same
+    rig: up to 54 um), in the image within 0.2 px of its true projection, and paired with the right image
+    hole on both levels."""
+    from fusedge.calibrate.extrinsics import find_cloud_holes, find_image_holes, match_view
+    from fusedge.jobs.calibrate import _camera_intrinsics
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    intr = _camera_intrinsics(stepped_rig / "cam.json")
+    for v in sorted(stepped_rig.glob("view_*")):
+        truth = json.loads((v / "truth.json").read_text())
+        c_true = np.array([h["center_mm"] for h in truth["holes"]])
+        p_true = np.array([h["center_px"] for h in truth["holes"]])
+        up_true = np.array([h["level"] for h in truth["holes"]])
+        assert truth["relief"]["kind"] == "step" and 0 < up_true.sum() < len(up_true)
+        ch = find_cloud_holes(read_cloud(v / "cloud.ply").points_mm)
+        assert len(ch.centres_mm) == len(c_true), v.name
+        j = [int(np.argmin(np.linalg.norm(c_true - c, axis=1))) for c in ch.centres_mm]
+        assert sorted(j) == list(range(len(c_true)))
+        assert np.linalg.norm(ch.centres_mm - c_true[j], axis=1).max() < 0.025, v.name
+        assert np.array_equal(ch.level, 1 - up_true[j]), v.name
+        p = match_view(ch, find_image_holes(read_image(v / "image.png")), intr, v.name)
+        assert len(p.centres_mm) == len(c_true)
+        jj = [int(np.argmin(np.linalg.norm(c_true - c, axis=1))) for c in p.centres_mm]
+        assert np.linalg.norm(p.uv_px - p_true[jj], axis=1).max() < 0.2, v.name
+
+
+def test_stepped_plate_levels_constrain_the_rotation(stepped_rig):
+    """Four stepped views (3 + 3 holes each): the second level's holes (4-7 mm below the first) help tell
+    the camera's rotation from a shift across its axis; the Gauss-Newton rotation std with both levels is
+    below 0.75x the top-level-only one (measured 0.59x: 0.0132 vs 0.0222 deg) and the rotation error
+    within 3x the larger of the bootstrap and predicted std with both (measured 0.0195 deg, std 0.0194)."""
+    from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
+    from fusedge.jobs.calibrate import _camera_intrinsics
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    intr = _camera_intrinsics(stepped_rig / "cam.json")
+    Rt = np.array(json.loads((stepped_rig / "truth.json").read_text())["calibration"]["R"])
+    pairs = [match_view(find_cloud_holes(read_cloud(v / "cloud.ply").points_mm), find_image_holes(read_image(v / "image.png")),
+                        intr, v.name) for v in sorted(stepped_rig.glob("view_*"))]
+    out = {}
+    for name, ps in (("top", [p.levels((0,)) for p in pairs]), ("both", pairs)):
+        cal = calibrate_extrinsics(ps, intr, n_bootstrap=30)
+        g = cal.geometry
+        err = float(np.degrees(np.linalg.norm(cv2.Rodrigues(cal.camera.R @ Rt.T)[0])))
+        out[name] = (err, g["predicted_rotation_std_deg"], max(g["predicted_rotation_std_deg"], g["bootstrap_rotation_std_deg"]))
+    assert out["both"][1] < 0.75 * out["top"][1]
+    assert out["both"][0] < 3 * out["both"][2]

@@ -546,6 +546,7 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
         k = len(p.centres_mm)
         r = resid[i0:i0 + k]
         per_view.append({"view": p.name, "holes_cloud": p.n_cloud, "holes_image": p.n_image, "matched": k,
+                         "levels": 1 if p.level is None else int(len(np.unique(p.level))),
                          "rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))),
                          "residual_mm": float(np.sqrt(np.mean(res3[i0:i0 + k] ** 2)))})
         i0 += k

@@ -123,8 +123,10 @@ def _camera_intrinsics(camera_path):
     return type(cam).create(cam.K, cam.dist, image_size=cam.image_size)
 
 
-def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200) -> dict:
-    """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write."""
+def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200,
+                               max_levels: int = 2) -> dict:
+    """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write
+    (``max_levels``: the levels of a stepped plate whose holes are used, 1 = the top-most only)."""
     from fusedge.validate import out_paths
 
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
@@ -145,7 +147,7 @@ def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=N
         img = read_image(d / "image.png")
         check_image_fits(intr, img.shape, d / "image.png")
         cloud = read_cloud(d / "cloud.ply")
-        ch = find_cloud_holes(cloud.points_mm, view=str(d))
+        ch = find_cloud_holes(cloud.points_mm, view=str(d), max_levels=max_levels)
         ih = find_image_holes(img, view=str(d))
         pairs.append(match_view(ch, ih, intr, str(d)))
         images.append(img)

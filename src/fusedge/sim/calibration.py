@@ -562,20 +562,29 @@ def _stepped_layout(rng, camera, frame, mpp, step_mm):
         p[1 - ax] = f_across * size[1 - ax]
         return p
 
-    c2 = float(on(1, px_at(0.45, 0.5))[0] @ m)
+    c2 = float(on(1, px_at(0.40, 0.5))[0] @ m)
     c = float(on(0, px_at(0.90, 0.5))[0] @ m)
+    s_far = float(on(1, px_at(0.06, 0.5))[0] @ m)
     centres, radii, level = [], [], []
-    for lv, cols in ((1, (0.15, 0.32)), (0, (0.60, 0.77))):
-        cells = [(a, b) for a in cols for b in (0.2, 0.5, 0.8)]
+    # two columns per level, placed along m within the level's own strip of the plate (its width in the
+    # image depends on the tilt and on the step's parallax), rows across it at 0.2 / 0.5 / 0.8 of the image
+    for lv, lo, hi in ((1, s_far, c2), (0, c2, c)):
+        r = rng.uniform(0.045, 0.06, 6) * min(w, h) * mpp
+        a, b = lo + r.max() + 0.5, hi - r.max() - 0.5
+        cols = (a + 0.2 * (b - a), a + 0.8 * (b - a)) if 0.4 * (b - a) > 2 * r.max() + 0.5 else ((a + b) / 2,)
+        cells = [(sc_, f) for sc_ in cols for f in (0.2, 0.5, 0.8)]
         pick = rng.permutation(len(cells))[: int(rng.integers(4, 6))]
-        for k in pick:
-            a, b = cells[k]
-            r = rng.uniform(0.035, 0.05) * min(w, h) * mpp
-            uv = on(lv, px_at(a + rng.uniform(-0.02, 0.02), b + rng.uniform(-0.04, 0.04)))[0]
+        for k, rk in zip(pick, r):
+            sc_, f = cells[k]
+            base = on(lv, px_at(0.5, f + rng.uniform(-0.04, 0.04)))[0]
+            uv = base + (sc_ + rng.uniform(-0.1, 0.1) * (b - a) / len(cols) - base @ m) * m
+            X = frame.to_mm(uv[None])[0] + lv * step_mm * n
+            px = camera.project(X[None])[0]
+            inside = 0.05 * w + rk / mpp < px[0] < 0.95 * w - rk / mpp and 0.05 * h + rk / mpp < px[1] < 0.95 * h - rk / mpp
             s_m = uv @ m
-            if (lv == 1 and s_m <= c2 - r - 0.5) or (lv == 0 and c2 + r + 0.5 <= s_m <= c - r - 0.5):
+            if inside and lo + rk + 0.5 <= s_m <= hi - rk - 0.5:
                 centres.append(uv)
-                radii.append(r)
+                radii.append(rk)
                 level.append(lv)
     return m, c, c2, np.array(centres), np.array(radii), np.array(level, int)
 
