@@ -190,7 +190,21 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
                          "pairs": est["n_pairs"], "t_sim_s": t_sim, "t_calibrate_s": t_cal, "parts": parts})
             print(f"stepped rig {seed}, levels {levels}: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
                   f"{np.round(at, 1)} um", flush=True)
-    return {"rows": rows}
+    return {"rows": rows, "models": stepped_models(rows, n_views, work)}
+
+
+def stepped_models(rows, n_views: int, work: Path) -> list:
+    """The models of :func:`step_conditioning` and :func:`drawing_conditioning` on each stepped rig (the
+    image residual per coordinate: the both-level fit's rms / sqrt(2))."""
+    out = []
+    for r in rows:
+        if r.get("exit") != 0 or r["levels"] != 2:
+            continue
+        d = work / f"step{r['seed']}"
+        out.append({"seed": r["seed"], "sigma_px": r["rms_px"] / np.sqrt(2),
+                    "steps": step_conditioning(d, n_views, r["rms_px"] / np.sqrt(2)),
+                    "drawing": drawing_conditioning(d, n_views)})
+    return out
 
 
 def _scale_cell(r) -> str:
@@ -246,6 +260,120 @@ def line_conditioning(d: Path, n_views: int, sigma_px: float, line_um=(None, 1.0
         cov = np.linalg.inv(info)
         out.append({"line_um": s_um, "rotation_std_deg": float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3])))),
                     "scale_std_ppm": scale_std_ppm(cov, Xm)})
+    return out
+
+
+def _gn_pose_std(K, R, t, X_views, segments, sigma_px):
+    """Gauss-Newton std of the rotation (deg, the largest about the camera axes) and of the scale at the
+    data (ppm) of one pose over all views' hole centres ``X_views`` (sensor frame, ``sigma_px`` on each image
+    coordinate) and line segments ``segments`` [(a (3,), b (3,), offset std um)] in the image (offset and
+    direction of each: a fitted line's)."""
+    from fusedge.calibrate.extrinsics import _skew, scale_std_ppm
+
+    def rows(X):  # d(u, v) / d(w, d) of the pinhole projection of X + w x X + d (camera frame)
+        dX = np.hstack([-_skew(X), np.eye(3)])
+        return np.array([K[0, 0] * (dX[0] / X[2] - X[0] * dX[2] / X[2] ** 2),
+                         K[1, 1] * (dX[1] / X[2] - X[1] * dX[2] / X[2] ** 2)])
+
+    info = np.zeros((6, 6))
+    Xc_all = [np.asarray(X) @ R.T + t for X in X_views]
+    for Xc in Xc_all:
+        for x in Xc:
+            J = rows(x)
+            info += J.T @ J / sigma_px ** 2
+    for a, b, s_um in segments:
+        a, b = R @ a + t, R @ b + t
+        ua, ub = (K @ a)[:2] / a[2], (K @ b)[:2] / b[2]
+        L = float(np.linalg.norm(ub - ua))
+        nrm = np.array([-(ub - ua)[1], (ub - ua)[0]]) / L
+        s_off = 1e-3 * s_um * K[0, 0] / (0.5 * (a[2] + b[2]))
+        J = np.vstack([nrm @ (0.5 * (rows(a) + rows(b))), (nrm @ rows(b) - nrm @ rows(a)) / L])
+        info += J.T @ np.diag([1 / s_off ** 2, L ** 2 / (12 * s_off ** 2)]) @ J
+    cov = np.linalg.inv(info)
+    return float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3])))), scale_std_ppm(cov, np.vstack(Xc_all).mean(0))
+
+
+def step_conditioning(d: Path, n_views: int, sigma_px: float, heights_mm=(0.0, None, 10.0, 15.0, 20.0),
+                      line_um: float = 3.0, length_mm: float = 15.0) -> list:
+    """A model on a stepped rig's true geometry (`--relief step`, ``sigma_px`` per coordinate on every hole
+    centre): the Gauss-Newton rotation and scale std at the data with the upper level's holes moved along
+    the plate normal to a step of ``heights_mm`` (0: every hole on one plane; None: the drawn steps), and,
+    at the drawn steps, with each view's two straight edges (the outer boundary on the lower level, the
+    step's top edge on the upper one, ``length_mm`` of each about the holes, known to ``line_um``) added."""
+    tr = json.loads((d / "truth.json").read_text())["calibration"]
+    K, R, t = np.array(tr["K"]), np.array(tr["R"]), np.array(tr["t"])
+    views = [json.loads((d / f"view_{i:02d}" / "truth.json").read_text()) for i in range(n_views)]
+    out = []
+    for hgt in heights_mm:
+        Xs = []
+        for v in views:
+            n = np.array(v["top_plane"]["normal"])
+            h0 = v["relief"]["step_mm"]
+            X = np.array([np.asarray(h["center_mm"]) + (h["level"] * ((hgt if hgt is not None else h0) - h0)) * n
+                          for h in v["holes"]])
+            Xs.append(X)
+        rot, sc = _gn_pose_std(K, R, t, Xs, [], sigma_px)
+        out.append({"step_mm": hgt, "lines": False, "rotation_std_deg": rot, "scale_std_ppm": sc})
+    segs = []
+    for v in views:
+        c = np.mean([h["center_mm"] for h in v["holes"]], axis=0)
+        for ln in v["lines"]:
+            p, e = np.asarray(ln["point_mm"]), np.asarray(ln["direction"])
+            q = p + ((c - p) @ e) * e  # the line's point nearest the holes' centre
+            segs.append((q - 0.5 * length_mm * e, q + 0.5 * length_mm * e, line_um))
+    rot, sc = _gn_pose_std(K, R, t, [np.array([h["center_mm"] for h in v["holes"]]) for v in views], segs, sigma_px)
+    out.append({"step_mm": None, "lines": True, "line_um": line_um, "rotation_std_deg": rot, "scale_std_ppm": sc})
+    return out
+
+
+def drawing_conditioning(d: Path, n_views: int, sigma_cloud_um=(2.0, 4.0, 7.0), sigma_img_px: float = 0.02,
+                         sigma_plane_um: float = 0.5) -> list:
+    """What a known plate drawing would give (a model on the rig's true geometry): one pose and a rigid pose
+    of the plate per view, fitted to the image centres (``sigma_img_px``) and to the cloud's hole centres
+    (``sigma_cloud_um`` across, ``sigma_plane_um`` along the probe axis) of a drawing known exactly,
+    against the fit without a drawing (every cloud centre a point of its own, the image residual's rms
+    per coordinate ``sqrt(sigma_cloud^2 f^2 / Z^2 + sigma_img^2)``): the Gauss-Newton rotation std (deg) and
+    scale std at the data (ppm) of the camera pose."""
+    from fusedge.calibrate.extrinsics import _skew, scale_std_ppm
+
+    tr = json.loads((d / "truth.json").read_text())["calibration"]
+    K, R, t = np.array(tr["K"]), np.array(tr["R"]), np.array(tr["t"])
+    views = [np.array([h["center_mm"] for h in json.loads((d / f"view_{i:02d}" / "truth.json").read_text())["holes"]])
+             for i in range(n_views)]
+
+    def proj_rows(Xc):
+        x, y, z = Xc
+        return np.array([[K[0, 0] / z, 0, -K[0, 0] * x / z ** 2], [0, K[1, 1] / z, -K[1, 1] * y / z ** 2]])
+
+    Xc_all = np.vstack([X @ R.T + t for X in views])
+    z_med = float(np.median(Xc_all[:, 2]))
+    out = []
+    for s_c in sigma_cloud_um:
+        n = 6 + 6 * n_views
+        info = np.zeros((n, n))
+        for i, X in enumerate(views):
+            ctr = X.mean(0)
+            for x in X:
+                xc = R @ x + t
+                P = proj_rows(xc)
+                # image: d u / d(w, d) of the camera pose, and d u / d(omega_i, tau_i) of the plate's pose
+                # (sensor frame: x' = x + omega x (x - ctr) + tau)
+                Jw = P @ np.hstack([-_skew(xc), np.eye(3)])
+                Jp = P @ R @ np.hstack([-_skew(x - ctr), np.eye(3)])
+                J = np.zeros((2, n))
+                J[:, :6], J[:, 6 + 6 * i:12 + 6 * i] = Jw, Jp
+                info += J.T @ J / sigma_img_px ** 2
+                # cloud: the hole centre x' itself
+                Jc = np.zeros((3, n))
+                Jc[:, 6 + 6 * i:12 + 6 * i] = np.hstack([-_skew(x - ctr), np.eye(3)])
+                W = np.diag([1 / (1e-3 * s_c) ** 2, 1 / (1e-3 * s_c) ** 2, 1 / (1e-3 * sigma_plane_um) ** 2])
+                info += Jc.T @ W @ Jc
+        cov = np.linalg.inv(info)[:6, :6]
+        rot_d = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
+        sc_d = scale_std_ppm(cov, Xc_all.mean(0))
+        sig = float(np.hypot(1e-3 * s_c * K[0, 0] / z_med, sigma_img_px))
+        rot_n, sc_n = _gn_pose_std(K, R, t, views, [], sig)
+        out.append({"sigma_cloud_um": s_c, "without": [rot_n, sc_n], "with_drawing": [rot_d, sc_d]})
     return out
 
 
@@ -496,6 +624,8 @@ def main():
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--parts", type=int, default=3)
     ap.add_argument("--step-rigs", type=int, default=4, help="Rigs calibrated from stepped plates (0: skip).")
+    ap.add_argument("--step-models", action="store_true", help="With --keep --step-rigs 0: recompute the stepped "
+                    "rigs' models from their captures in --work.")
     ap.add_argument("--views-study", default="", metavar="SEED:N",
                     help="Also calibrate rig SEED from N views and from its first 8 (e.g. 2001:16); off by default.")
     ap.add_argument("--fringe-heads", type=int, default=3)
@@ -520,6 +650,8 @@ def main():
         res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
         res["extrinsics_machine"] = stamp
         res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    if a.step_models and res.get("extrinsics_step"):  # the models again, on the kept runs' captures in --work
+        res["extrinsics_step"]["models"] = stepped_models(res["extrinsics_step"]["rows"], a.views, a.work)
     if a.step_rigs:
         res["extrinsics_step"] = stepped_runs(a.step_rigs, a.views, a.parts, a.work)
         res["extrinsics_step_machine"] = stamp
@@ -827,6 +959,29 @@ def _stepped_report(st, cfg, machine) -> list:
                  f"{np.abs(dc).max() if dc.size else float('nan'):.2f} um); silently wrong features (ok with both, more "
                  f"than 1 um apart and outside 2 u_calibration): {sw}")
     L.append("")
+    ms = st.get("models")
+    if ms:
+        hs = [c["step_mm"] for c in ms[0]["steps"] if not c["lines"]]
+        L += ["Models on each stepped rig's true geometry (Gauss-Newton std of the rotation, deg, and of the scale at the "
+              "data, ppm; the image residual per coordinate as measured with both levels): the upper level's holes moved "
+              "along the plate normal to other step heights (0: one plane per view; 'drawn': the 4-8 mm drawn), and the "
+              "two straight edges of each view (outer boundary, step edge; 15 mm of each, known to 3 um) added to the "
+              "holes at the drawn steps.", "",
+              "| rig | sigma px | " + " | ".join("drawn step" if h is None else f"step {h:g} mm" for h in hs) +
+              " | drawn + edge lines |", "|---|---|" + "---|" * (len(hs) + 1)]
+        for m in ms:
+            L.append(f"| {m['seed']} | {m['sigma_px']:.3f} | " + " | ".join(
+                f"{c['rotation_std_deg']:.4f}, {c['scale_std_ppm']:.0f}" for c in m["steps"]) + " |")
+        L += ["", "A known plate drawing (a model: one plate, its holes' positions known exactly, one rigid pose of it per "
+              "view fitted with the camera pose to the image centres, 0.02 px, and to the cloud's centres, the given "
+              "std across and 0.5 um along the probe axis), against the fit of today (every cloud centre a point of "
+              "its own): rotation std deg, scale std ppm.", "",
+              "| rig | cloud centre std um | without a drawing | with the drawing |", "|---|---|---|---|"]
+        for m in ms:
+            for c in m["drawing"]:
+                L.append(f"| {m['seed']} | {c['sigma_cloud_um']:g} | {c['without'][0]:.4f}, {c['without'][1]:.0f} | "
+                         f"{c['with_drawing'][0]:.4f}, {c['with_drawing'][1]:.1f} |")
+        L.append("")
     return L
 
 

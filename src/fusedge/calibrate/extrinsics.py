@@ -214,13 +214,39 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
     """Dark, closed, elliptical regions (holes seen on a bright plate top) with sub-pixel outlines."""
     import cv2
 
-    from fusedge.edges2d.subpixel import canny_subpixel
-
     from fusedge.calibrate.boards import grey_u8
 
     g8 = grey_u8(image)
     blur = cv2.GaussianBlur(g8, (0, 0), 2.0)
-    _, dark = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    H, W = g8.shape[:2]
+    # Two thresholds: Otsu's over the image (the holes dark against the plate), and Otsu's over the pixels
+    # above it (a deep hole seen at an angle shows its wall, grey, not the dark table beyond: the
+    # first threshold then finds at most a crescent of it).  Of two overlapping ellipses the larger is
+    # the hole's top rim.
+    t1, _ = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    above = blur[blur > t1]
+    t2 = cv2.threshold(above.reshape(1, -1), 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)[0] if above.size > 100 else t1
+    found = []
+    for thr in sorted({float(t1), float(t2)}):
+        for fit, area in _dark_ellipses(g8, (blur <= thr).astype(np.uint8), min_radius_px):
+            found.append((fit, area))
+    out = []
+    for fit, area in sorted(found, key=lambda f: -f[1]):
+        if all(np.hypot(*(fit[0] - o[0])) > 0.5 * o[1][1] for o in out):
+            out.append(fit)
+    if not out:
+        raise NothingFoundError(f"{view + ': ' if view else ''}no hole (dark elliptical region) found in the image")
+    c, ax, an, rms, npts = (np.array(v) for v in zip(*out))
+    return ImageHoles(c, ax, an, rms, npts)
+
+
+def _dark_ellipses(g8, dark, min_radius_px):
+    """(ellipse fit, region area) of each closed dark region of ``dark`` (uint8 mask) that is elliptical,
+    with its sub-pixel outline (Canny edges whose gradient points outward) fitted by an ellipse."""
+    import cv2
+
+    from fusedge.edges2d.subpixel import canny_subpixel
+
     n, lab, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
     H, W = g8.shape[:2]
     out = []
@@ -257,11 +283,8 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
         fit = _ellipse_fit(pts)
         if fit is None:
             continue
-        out.append(fit)
-    if not out:
-        raise NothingFoundError(f"{view + ': ' if view else ''}no hole (dark elliptical region) found in the image")
-    c, ax, an, rms, npts = (np.array(v) for v in zip(*out))
-    return ImageHoles(c, ax, an, rms, npts)
+        out.append((fit, float(area)))
+    return out
 
 
 def _ellipse_fit(pts: np.ndarray):

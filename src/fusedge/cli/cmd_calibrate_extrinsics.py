@@ -16,14 +16,14 @@ def _human(r: dict) -> str:
              f"rms {r['rms_px']:.3f} px, 3-D residual {1000 * r['residual_mm']:.1f} um",
              f"  std (bootstrap): rotation {s['rx_deg']:.4f} {s['ry_deg']:.4f} {s['rz_deg']:.4f} deg, "
              f"translation {1000 * s['tx_mm']:.1f} {1000 * s['ty_mm']:.1f} {1000 * s['tz_mm']:.1f} um",
-             "  view                          holes cloud/image/used   rms px   residual um"]
+             "  view                          holes cloud/image/used   levels   rms px   residual um"]
     g = r.get("view_geometry") or {}
     if "bootstrap_scale_std_ppm" in g:  # the camera's distance to the data: the scale of lengths in the part plane
         ppm = max(g["bootstrap_scale_std_ppm"], g["predicted_scale_std_ppm"])
         lines.insert(2, f"  scale of lengths at the plates' distance: std {g['bootstrap_scale_std_ppm']:.0f} ppm "
                         f"(bootstrap; {g['predicted_scale_std_ppm']:.0f} predicted), {10 * ppm / 1e3:.2f} um on 10 mm")
     lines += [f"  {v['view'][-28:]:28s}  {v['holes_cloud']:3d} / {v['holes_image']:3d} / {v['matched']:3d}"
-              f"          {v['rms_px']:.3f}    {1000 * v['residual_mm']:.1f}" for v in r["per_view"]]
+              f"   {v.get('levels', 1):6d}   {v['rms_px']:.3f}    {1000 * v['residual_mm']:.1f}" for v in r["per_view"]]
     lines += [f"  warning: {w}" for w in r["warnings"]]
     if r.get("out"):
         lines.append(f"  written: {r['out']} (pictures: {r['report_dir']})")

@@ -566,13 +566,14 @@ def _stepped_layout(rng, camera, frame, mpp, step_mm):
     c = float(on(0, px_at(0.90, 0.5))[0] @ m)
     s_far = float(on(1, px_at(0.06, 0.5))[0] @ m)
     centres, radii, level = [], [], []
-    # two columns per level, placed along m within the level's own strip of the plate (its width in the
-    # image depends on the tilt and on the step's parallax), rows across it at 0.2 / 0.5 / 0.8 of the image
+    # two columns per level (one where the strip is narrow), placed along m within the level's own strip of
+    # the plate (its width in the image depends on the tilt and on the step's parallax), rows across it
     for lv, lo, hi in ((1, s_far, c2), (0, c2, c)):
         r = rng.uniform(0.045, 0.06, 6) * min(w, h) * mpp
         a, b = lo + r.max() + 0.5, hi - r.max() - 0.5
-        cols = (a + 0.2 * (b - a), a + 0.8 * (b - a)) if 0.4 * (b - a) > 2 * r.max() + 0.5 else ((a + b) / 2,)
-        cells = [(sc_, f) for sc_ in cols for f in (0.2, 0.5, 0.8)]
+        two = 0.5 * (b - a) > 2 * r.max() + 0.5
+        cols = (a + 0.2 * (b - a), a + 0.8 * (b - a)) if two else ((a + b) / 2,)
+        cells = [(sc_, f) for sc_ in cols for f in ((0.2, 0.5, 0.8) if two else (0.15, 0.38, 0.62, 0.85))]
         pick = rng.permutation(len(cells))[: int(rng.integers(4, 6))]
         for k, rk in zip(pick, r):
             sc_, f = cells[k]
