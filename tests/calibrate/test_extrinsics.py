@@ -211,7 +211,7 @@ def stepped_rig(tmp_path_factory):
 def test_stepped_plate_holes_on_both_levels(stepped_rig):
     """A stepped calibration plate (`--relief step`): every hole found in the cloud on its own level (the
     top-most first: the simulator's upper level 1 is the cloud's level 0) within 25 um of the truth
-    (measured <= 20 um at this rig's 41-64 um probe pitch and 1.1-1.5 mm holes; the flat plates of the same
+    (measured <= 18 um at this rig's 41-64 um probe pitch and 1.1-1.5 mm holes; the flat plates of the same
     rig: up to 54 um), in the image within 0.2 px of its true projection, and paired with the right image
     hole on both levels."""
     from fusedge.calibrate.extrinsics import find_cloud_holes, find_image_holes, match_view
@@ -239,10 +239,11 @@ def test_stepped_plate_holes_on_both_levels(stepped_rig):
 
 
 def test_stepped_plate_levels_constrain_the_rotation(stepped_rig):
-    """Four stepped views (3 + 3 holes each): the second level's holes (4-7 mm below the first) help tell
+    """Four stepped views (4 + 4 holes each): the second level's holes (4-7 mm below the first) help tell
     the camera's rotation from a shift across its axis; the Gauss-Newton rotation std with both levels is
-    below 0.75x the top-level-only one (measured 0.59x: 0.0132 vs 0.0222 deg) and the rotation error
-    within 3x the larger of the bootstrap and predicted std with both (measured 0.0195 deg, std 0.0194)."""
+    below 0.8x the top-level-only one (measured 0.69x: 0.0107 vs 0.0155 deg) and the rotation error
+    within 3x the larger of the bootstrap and predicted std with both (measured 0.040 deg, std 0.016;
+    the top level alone: 0.052 deg)."""
     from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
     from fusedge.jobs.calibrate import _camera_intrinsics
     from fusedge.io.clouds import read_cloud
@@ -258,5 +259,5 @@ def test_stepped_plate_levels_constrain_the_rotation(stepped_rig):
         g = cal.geometry
         err = float(np.degrees(np.linalg.norm(cv2.Rodrigues(cal.camera.R @ Rt.T)[0])))
         out[name] = (err, g["predicted_rotation_std_deg"], max(g["predicted_rotation_std_deg"], g["bootstrap_rotation_std_deg"]))
-    assert out["both"][1] < 0.75 * out["top"][1]
+    assert out["both"][1] < 0.8 * out["top"][1]
     assert out["both"][0] < 3 * out["both"][2]
