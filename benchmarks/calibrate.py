@@ -134,6 +134,20 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
     return {"rows": rows, "parts": parts}
 
 
+def _measure_parts(d: Path, tag: str, calib: Path | None = None) -> dict:
+    """`measure` on every ``part_*`` of a rig folder with ``calib`` (None: each part's true calib.json):
+    {part: result.json or None when not measured}."""
+    from fusedge.cli.app import run
+
+    out = {}
+    for pdir in sorted(d.glob("part_*")):
+        o = pdir / f"m_{tag}"
+        code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                    str(calib if calib is not None else pdir / "calib.json"), "--out", str(o)])
+        out[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+    return out
+
+
 def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
     """The rigs of :func:`extrinsics_runs` (same seeds, same parts) with stepped calibration plates
     (``--relief step``: a second level 4-8 mm higher, holes on both): calibrated from the top-most
@@ -141,7 +155,6 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
     each estimate against `measure` with the true calib.json."""
     import cv2
 
-    from fusedge.cli.app import run
     from fusedge.jobs.calibrate import calibrate_extrinsics_files
     from fusedge.sim.calibration import sim_extrinsics_files
 
@@ -154,12 +167,7 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
         t_sim = time.perf_counter() - t0
         truth = json.loads((d / "truth.json").read_text())["calibration"]
         Rt, tt = np.array(truth["R"]), np.array(truth["t"])
-        true_meas = {}
-        for pdir in sorted(d.glob("part_*")):
-            o = pdir / "m_true"
-            code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                        str(pdir / "calib.json"), "--out", str(o)])
-            true_meas[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+        true_meas = _measure_parts(d, "true")
         views = sorted(d.glob("view_*"))
         X = np.vstack([[h["center_mm"] for h in json.loads((v / "truth.json").read_text())["holes"]] for v in views])
         Xm = X.mean(0)
@@ -174,14 +182,8 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
             t_cal = time.perf_counter() - tic
             R, t = np.array(est["R"]), np.array(est["t"])
             at = 1e3 * ((R @ Xm + t) - (Rt @ Xm + tt))
-            parts = []
-            for pdir in sorted(d.glob("part_*")):
-                o = pdir / f"m_levels{levels}"
-                code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                            str(cal), "--out", str(o)])
-                res = {"true": true_meas[pdir.name],
-                       "est": json.loads((o / "result.json").read_text()) if code in (0, 1) else None}
-                parts.append(_compare_parts(seed, pdir.name, res, None))
+            est_meas = _measure_parts(d, f"levels{levels}", cal)
+            parts = [_compare_parts(seed, k, {"true": true_meas[k], "est": est_meas[k]}, None) for k in sorted(est_meas)]
             rows.append({"seed": seed, "levels": levels, "exit": 0,
                          "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
                          "t_err_mm": (t - tt).tolist(), "err_at_data_um": at.tolist(),
@@ -390,12 +392,7 @@ def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
     sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts)
     truth = json.loads((d / "truth.json").read_text())["calibration"]
     Rt, tt = np.array(truth["R"]), np.array(truth["t"])
-    true_meas = {}
-    for pdir in sorted(d.glob("part_*")):
-        o = pdir / "m_true"
-        code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                    str(pdir / "calib.json"), "--out", str(o)])
-        true_meas[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+    true_meas = _measure_parts(d, "true")
     rows = []
     for n in sorted({min(8, n_views), n_views}):
         cal = d / f"calib_{n}.json"
@@ -411,13 +408,8 @@ def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
         X = np.array([json.loads((d / f"view_{i:02d}" / "truth.json").read_text())["holes"][0]["center_mm"]
                       for i in range(n)])
         at = 1e3 * ((R @ X.mean(0) + t) - (Rt @ X.mean(0) + tt))
-        parts = []
-        for pdir in sorted(d.glob("part_*")):
-            o = pdir / f"m_est_{n}"
-            code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                        str(cal), "--out", str(o)])
-            res = {"true": true_meas[pdir.name], "est": json.loads((o / "result.json").read_text()) if code in (0, 1) else None}
-            parts.append(_compare_parts(seed, pdir.name, res, None))
+        est_meas = _measure_parts(d, f"est_{n}", cal)
+        parts = [_compare_parts(seed, k, {"true": true_meas[k], "est": est_meas[k]}, None) for k in sorted(est_meas)]
         rows.append({"views": n, "exit": 0, "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
                      "err_at_data_um": at.tolist(), "data_distance_mm": float((Rt @ X.mean(0) + tt)[2]),
                      "std": est["std"], "geometry": est.get("view_geometry"),
@@ -798,14 +790,11 @@ def report(res, a) -> str:
                 L.append(f"| {r['views']} | exit {r['exit']} | | | | | | | |")
                 continue
             s_ = r["std"]
-            pr = [p for p in r["parts"] if p.get("same_features")]
-            dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
-            dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+            dd, dc = _ok_diffs(r["parts"])
             L.append(f"| {r['views']} | {r['rotation_err_deg']:.4f} | {', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | "
                      f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | "
                      f"{(r.get('geometry') or {}).get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
-                     f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
-                     f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
+                     f"{_diff_cells(dd, dc)} | {r['t_calibrate_s']:.0f} |")
         lc = [r for r in vs["rows"] if r.get("line_conditioning")]
         if lc:
             L += ["", "What a straight plate boundary per view would add (a model on the rig's true hole geometry, the "
@@ -908,6 +897,19 @@ def report(res, a) -> str:
     return "\n".join(L) + "\n"
 
 
+def _ok_diffs(parts):
+    """Estimated minus true calib.json (um) of the diameters and of the CDs ok with both, over ``parts``."""
+    pr = [p for p in parts if p.get("same_features")]
+    return (np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o]),
+            np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o]))
+
+
+def _diff_cells(dd, dc) -> str:
+    """'max abs dD / dCD | within 1 um D / CD' table cells."""
+    mx = [f"{np.abs(v).max():.2f}" if v.size else "nan" for v in (dd, dc)]
+    return f"{mx[0]} / {mx[1]} | {np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size}"
+
+
 def _stepped_report(st, cfg, machine) -> list:
     L = ["### Stepped calibration plates", "", f"machine: {machine}", "",
          f"The same rigs (seeds, cameras, parts) with {cfg['views']} stepped plate views each (`--relief step`: a second "
@@ -923,15 +925,12 @@ def _stepped_report(st, cfg, machine) -> list:
             L.append(f"| {r['seed']} | {r['levels']} | refused: {r.get('reason', '')} | | | | | | | | | | |")
             continue
         s_, g = r["std"], r.get("geometry") or {}
-        pr = [p for p in r["parts"] if p.get("same_features")]
-        dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
-        dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+        dd, dc = _ok_diffs(r["parts"])
         L.append(f"| {r['seed']} | {r['levels']} | {r['pairs']} | {r['rotation_err_deg']:.4f} | "
                  f"{', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | {', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | "
                  f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | {g.get('depth_spread_mm', float('nan')):.1f} mm | "
                  f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
-                 f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
-                 f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
+                 f"{_diff_cells(dd, dc)} | {r['t_calibrate_s']:.0f} |")
     ok = [r for r in st["rows"] if r.get("exit") == 0]
     L.append("")
     for lv in (1, 2):
@@ -940,9 +939,7 @@ def _stepped_report(st, cfg, machine) -> list:
             continue
         rot = np.array([r["rotation_err_deg"] for r in rr])
         at = np.array([r["err_at_data_um"] for r in rr])
-        pr = [p for r in rr for p in r["parts"] if p.get("same_features")]
-        dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
-        dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+        dd, dc = _ok_diffs([p for r in rr for p in r["parts"]])
         pred = np.array([(r.get("geometry") or {}).get("predicted_rotation_std_deg", np.nan) for r in rr])
         covered = sum(r["rotation_err_deg"] <= 3 * max(np.linalg.norm([r["std"][k] for k in ("rx_deg", "ry_deg", "rz_deg")]),
                                                       (r.get("geometry") or {}).get("predicted_rotation_std_deg", 0.0))

@@ -89,7 +89,6 @@ def _level_holes(points_mm: np.ndarray, min_radius_mm: float, max_radius_mm: flo
     from fusedge.edges3d.detectors import step_edges
     from fusedge.edges3d.features import group_edges
     from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
-    from fusedge.geometry.fit2d import fit_circle
     from fusedge.geometry.plane import PlaneFrame
 
     where = f"{view}: " if view else ""
