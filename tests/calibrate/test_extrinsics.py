@@ -261,3 +261,27 @@ def test_stepped_plate_levels_constrain_the_rotation(stepped_rig):
         out[name] = (err, g["predicted_rotation_std_deg"], max(g["predicted_rotation_std_deg"], g["bootstrap_rotation_std_deg"]))
     assert out["both"][1] < 0.8 * out["top"][1]
     assert out["both"][0] < 3 * out["both"][2]
+
+
+def test_pose_cov_no_smaller_than_the_gauss_newton_prediction():
+    """`pose_cov` (what `measure` propagates) is the bootstrap's, scaled up as a whole until neither its
+    rotation std nor its scale std at the data falls below the Gauss-Newton prediction; a larger bootstrap
+    is kept as it is."""
+    from fusedge.calibrate.extrinsics import _no_smaller_than, scale_std_ppm
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(6, 6))
+    boot = 1e-8 * (A @ A.T + 6 * np.eye(6))
+    X = np.array([1.0, -2.0, 200.0])
+    for gn_scale, want in ((0.25, 1.0), (16.0, None)):
+        gn = gn_scale * boot[::-1, ::-1].copy()  # another shape
+        cov, k = _no_smaller_than(boot, gn, X)
+        if want == 1.0:
+            assert k == 1.0 and np.array_equal(cov, boot)
+            continue
+        rot = lambda c: np.sqrt(np.max(np.diag(c)[:3]))  # noqa: E731
+        assert rot(cov) >= rot(gn) * (1 - 1e-9) and scale_std_ppm(cov, X) >= scale_std_ppm(gn, X) * (1 - 1e-9)
+        # the binding one of the two equals its prediction
+        assert min(rot(cov) / rot(gn), scale_std_ppm(cov, X) / scale_std_ppm(gn, X)) == pytest.approx(1.0)
+        assert np.allclose(cov / k ** 2, boot)
+    assert _no_smaller_than(boot, None, X) == (boot, 1.0)

@@ -557,8 +557,11 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     pose_cov = np.cov(samples[:, 6:].T) if len(samples) > 2 else None
     std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
     geometry["bootstrap_rotation_std_deg"] = float(np.max(std_v[:3]))
+    gn_cov = geometry.pop("_cov")
     if pose_cov is not None:
-        geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, cam.to_camera(X).mean(0))
+        Xm_cam = cam.to_camera(X).mean(0)
+        geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, Xm_cam)
+        pose_cov, geometry["pose_cov_inflation"] = _no_smaller_than(pose_cov, gn_cov, Xm_cam)
     warnings = geometry_warnings(geometry, residual_mm=float(np.sqrt(np.mean(
         _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias) ** 2))))
     rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
@@ -628,9 +631,22 @@ def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dic
         rot = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
         scale = scale_std_ppm(cov, Xc.mean(0))
     except np.linalg.LinAlgError:
-        rot = scale = float("inf")
+        cov, rot, scale = None, float("inf"), float("inf")
     return {"tilt_spread_deg": tilt, "depth_spread_mm": depth, "predicted_rotation_std_deg": rot,
-            "predicted_scale_std_ppm": scale, "views": len(pairs)}
+            "predicted_scale_std_ppm": scale, "views": len(pairs), "_cov": cov}
+
+
+def _no_smaller_than(boot_cov: np.ndarray, gn_cov: np.ndarray | None, X_mm: np.ndarray):
+    """The bootstrap covariance scaled up (by a factor on the whole matrix, its shape kept) until neither
+    its largest rotation std nor its scale std at the data ``X_mm`` is below the Gauss-Newton prediction's:
+    a bootstrap over few views can understate them (rig 2001, 8 views: scale std 55 ppm bootstrap, 85
+    predicted, error -120).  Returns (covariance, factor on the std)."""
+    if gn_cov is None or not np.all(np.isfinite(gn_cov)):
+        return boot_cov, 1.0
+    rot_b, rot_g = np.sqrt(np.max(np.diag(boot_cov)[:3])), np.sqrt(np.max(np.diag(gn_cov)[:3]))
+    sc_b, sc_g = scale_std_ppm(boot_cov, X_mm), scale_std_ppm(gn_cov, X_mm)
+    k = max(1.0, rot_g / rot_b if rot_b > 0 else 1.0, sc_g / sc_b if sc_b > 0 else 1.0)
+    return boot_cov * k ** 2, float(k)
 
 
 def scale_std_ppm(cov: np.ndarray, X_mm: np.ndarray) -> float:
