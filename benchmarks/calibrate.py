@@ -148,7 +148,7 @@ def _measure_parts(d: Path, tag: str, calib: Path | None = None) -> dict:
     return out
 
 
-def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
+def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path, step_mm=(4.0, 8.0)) -> dict:
     """The rigs of :func:`extrinsics_runs` (same seeds, same parts) with stepped calibration plates
     (``--relief step``: a second level 4-8 mm higher, holes on both): calibrated from the top-most
     level's holes only and from both levels; the pose against the truth and `measure` on the parts with
@@ -163,7 +163,7 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
         seed = 2000 + k
         d = work / f"step{seed}"
         t0 = time.perf_counter()
-        sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts, relief="step")
+        sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts, relief="step", step_mm=step_mm)
         t_sim = time.perf_counter() - t0
         truth = json.loads((d / "truth.json").read_text())["calibration"]
         Rt, tt = np.array(truth["R"]), np.array(truth["t"])
@@ -192,7 +192,7 @@ def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict:
                          "pairs": est["n_pairs"], "t_sim_s": t_sim, "t_calibrate_s": t_cal, "parts": parts})
             print(f"stepped rig {seed}, levels {levels}: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
                   f"{np.round(at, 1)} um", flush=True)
-    return {"rows": rows, "models": stepped_models(rows, n_views, work)}
+    return {"rows": rows, "models": stepped_models(rows, n_views, work), "step_mm": list(step_mm)}
 
 
 def stepped_models(rows, n_views: int, work: Path) -> list:
@@ -616,6 +616,8 @@ def main():
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--parts", type=int, default=3)
     ap.add_argument("--step-rigs", type=int, default=4, help="Rigs calibrated from stepped plates (0: skip).")
+    ap.add_argument("--tall-step-rigs", type=int, default=0, help="Rigs calibrated from stepped plates with a "
+                    "15-20 mm step (0: skip, the default).")
     ap.add_argument("--step-models", action="store_true", help="With --keep --step-rigs 0: recompute the stepped "
                     "rigs' models from their captures in --work.")
     ap.add_argument("--views-study", default="", metavar="SEED:N",
@@ -648,6 +650,10 @@ def main():
         res["extrinsics_step"] = stepped_runs(a.step_rigs, a.views, a.parts, a.work)
         res["extrinsics_step_machine"] = stamp
         res["extrinsics_step_config"] = {"views": a.views, "parts": a.parts, "rigs": a.step_rigs}
+    if a.tall_step_rigs:
+        res["extrinsics_tall_step"] = stepped_runs(a.tall_step_rigs, a.views, a.parts, a.work / "tall", step_mm=(15.0, 20.0))
+        res["extrinsics_tall_step_machine"] = stamp
+        res["extrinsics_tall_step_config"] = {"views": a.views, "parts": a.parts, "rigs": a.tall_step_rigs}
     if a.views_study:
         seed, n = (int(v) for v in a.views_study.split(":"))
         res["extrinsics_views"] = views_study(seed, n, a.parts, a.work)
@@ -774,9 +780,9 @@ def report(res, a) -> str:
                 L.append(f"Silently wrong features (ok with both calibrations, more than 1 um apart and outside 2 "
                          f"u_calibration of the estimate): {sw2}")
         L.append("")
-    st = res.get("extrinsics_step")
-    if st:
-        L += _stepped_report(st, res["extrinsics_step_config"], res["extrinsics_step_machine"])
+    for key in ("extrinsics_step", "extrinsics_tall_step"):
+        if res.get(key):
+            L += _stepped_report(res[key], res[f"{key}_config"], res[f"{key}_machine"])
     vs = res.get("extrinsics_views")
     if vs:
         L += [f"### More views (rig {vs['seed']})", "", f"machine: {res['extrinsics_views_machine']}", "",
@@ -911,9 +917,10 @@ def _diff_cells(dd, dc) -> str:
 
 
 def _stepped_report(st, cfg, machine) -> list:
-    L = ["### Stepped calibration plates", "", f"machine: {machine}", "",
+    lo, hi = st.get("step_mm", (4.0, 8.0))
+    L = [f"### Stepped calibration plates ({lo:g}-{hi:g} mm step)", "", f"machine: {machine}", "",
          f"The same rigs (seeds, cameras, parts) with {cfg['views']} stepped plate views each (`--relief step`: a second "
-         "level 4-8 mm above the first over ~45 % of the view, 4-5 holes on each, the step's wall facing the camera, the "
+         f"level {lo:g}-{hi:g} mm above the first over ~40 % of the view, 4-5 holes on each, the step's wall facing the camera, the "
          "plate's outer boundary in view with the table beyond; tilts and heights as above), calibrated from the top-most "
          "level's holes only (1) and from both levels (2); `measure` on the parts, estimated minus true calib.json "
          "(features ok with both).", "",
@@ -961,7 +968,7 @@ def _stepped_report(st, cfg, machine) -> list:
         hs = [c["step_mm"] for c in ms[0]["steps"] if not c["lines"]]
         L += ["Models on each stepped rig's true geometry (Gauss-Newton std of the rotation, deg, and of the scale at the "
               "data, ppm; the image residual per coordinate as measured with both levels): the upper level's holes moved "
-              "along the plate normal to other step heights (0: one plane per view; 'drawn': the 4-8 mm drawn), and the "
+              "along the plate normal to other step heights (0: one plane per view; 'drawn': the steps drawn), and the "
               "two straight edges of each view (outer boundary, step edge; 15 mm of each, known to 3 um) added to the "
               "holes at the drawn steps.", "",
               "| rig | sigma px | " + " | ".join("drawn step" if h is None else f"step {h:g} mm" for h in hs) +

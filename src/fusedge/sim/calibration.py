@@ -591,12 +591,12 @@ def _stepped_layout(rng, camera, frame, mpp, step_mm):
 
 
 def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool, texture: str = "plain",
-                       rig: dict | None = None, relief: str = "flat") -> RigView:
+                       rig: dict | None = None, relief: str = "flat", step_mm=STEP_HEIGHT_MM) -> RigView:
     """One plate under the rig: a calibration target (7-9 holes spread over the view, no boundary; tilted
     0.2 - 2 deg, every other one ``TARGET_TILT_DEG``, heights +-10 mm: the height and tilt spread
     constrain the pose) or a part to measure (1-3 holes near a
     straight boundary, as ``fusedge sim plate`` lays out).  ``relief="step"``: the calibration plate is
-    stepped (:class:`SteppedPlate`: a second level ``STEP_HEIGHT_MM`` higher, holes on both levels, its
+    stepped (:class:`SteppedPlate`: a second level ``step_mm`` (a range) higher, holes on both levels, its
     straight outer boundary in view with the table beyond)."""
     from fusedge.sim import _plate_scene as P
     from fusedge.sim.plate import LABELS, PlateGeometry
@@ -615,7 +615,7 @@ def simulate_rig_plate(camera: SimCamera, seed: int, index: int, *, target: bool
     if target:
         if relief == "step":
             rs = rng_for(seed, 7000 + index)
-            h_step = float(rs.uniform(*STEP_HEIGHT_MM))
+            h_step = float(rs.uniform(*step_mm))
             m, c, c2, centres, radii, level = _stepped_layout(rs, camera, frame, mpp, h_step)
             step = (h_step, c2, level)
         else:
@@ -683,7 +683,8 @@ def write_rig_view(view: RigView, camera: SimCamera, out_dir) -> dict:
     return files
 
 
-def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200, 900), relief="flat") -> dict:
+def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200, 900), relief="flat",
+                         step_mm=STEP_HEIGHT_MM) -> dict:
     """``fusedge sim calibration extrinsics``: ``view_NN/`` drilled calibration plates (``relief``:
     ``flat`` or ``step``, see :func:`simulate_rig_plate`) and ``part_NN/`` plates to measure, all seen by
     one rig; ``cam.json`` (the true intrinsics), ``truth.json`` (the true camera-to-sensor pose)."""
@@ -698,7 +699,8 @@ def sim_extrinsics_files(out, *, seed=0, n_views=10, n_parts=0, image_size=(1200
     out = Path(out)
     files = []
     for i in range(int(n_views)):
-        files += list(write_rig_view(simulate_rig_plate(cam, seed, i, target=True, rig=rig, relief=relief), cam, out / f"view_{i:02d}").values())
+        files += list(write_rig_view(simulate_rig_plate(cam, seed, i, target=True, rig=rig, relief=relief,
+                                                                   step_mm=step_mm), cam, out / f"view_{i:02d}").values())
     for i in range(int(n_parts)):
         part = simulate_rig_plate(cam, seed, i, target=False, rig=rig, texture=("fibre", "plain", "shiny")[i % 3])
         files += list(write_rig_view(part, cam, out / f"part_{i:02d}").values())
