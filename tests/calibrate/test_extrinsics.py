@@ -197,3 +197,91 @@ def test_predicted_rotation_std_against_monte_carlo():
         assert g["predicted_scale_std_ppm"] == pytest.approx(1e6 * np.std(dist) / np.mean(dist), rel=0.3)
     assert out["tilted"]["tilt_spread_deg"] > 10 and out["flat"]["tilt_spread_deg"] < 3
     assert out["tilted"]["predicted_rotation_std_deg"] < 0.7 * out["flat"]["predicted_rotation_std_deg"]
+
+
+@pytest.fixture(scope="module")
+def stepped_rig(tmp_path_factory):
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    d = tmp_path_factory.mktemp("stepped")
+    sim_extrinsics_files(d, seed=3, n_views=4, n_parts=0, image_size=(800, 600), relief="step")
+    return d
+
+
+def test_stepped_plate_holes_on_both_levels(stepped_rig):
+    """A stepped calibration plate (`--relief step`): every hole found in the cloud on its own level (the
+    top-most first: the simulator's upper level 1 is the cloud's level 0) within 25 um of the truth
+    (measured <= 18 um at this rig's 41-64 um probe pitch and 1.1-1.5 mm holes; the flat plates of the same
+    rig: up to 54 um), in the image within 0.2 px of its true projection, and paired with the right image
+    hole on both levels."""
+    from fusedge.calibrate.extrinsics import find_cloud_holes, find_image_holes, match_view
+    from fusedge.jobs.calibrate import _camera_intrinsics
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    intr = _camera_intrinsics(stepped_rig / "cam.json")
+    for v in sorted(stepped_rig.glob("view_*")):
+        truth = json.loads((v / "truth.json").read_text())
+        c_true = np.array([h["center_mm"] for h in truth["holes"]])
+        p_true = np.array([h["center_px"] for h in truth["holes"]])
+        up_true = np.array([h["level"] for h in truth["holes"]])
+        assert truth["relief"]["kind"] == "step" and 0 < up_true.sum() < len(up_true)
+        ch = find_cloud_holes(read_cloud(v / "cloud.ply").points_mm)
+        assert len(ch.centres_mm) == len(c_true), v.name
+        j = [int(np.argmin(np.linalg.norm(c_true - c, axis=1))) for c in ch.centres_mm]
+        assert sorted(j) == list(range(len(c_true)))
+        assert np.linalg.norm(ch.centres_mm - c_true[j], axis=1).max() < 0.025, v.name
+        assert np.array_equal(ch.level, 1 - up_true[j]), v.name
+        p = match_view(ch, find_image_holes(read_image(v / "image.png")), intr, v.name)
+        assert len(p.centres_mm) == len(c_true)
+        jj = [int(np.argmin(np.linalg.norm(c_true - c, axis=1))) for c in p.centres_mm]
+        assert np.linalg.norm(p.uv_px - p_true[jj], axis=1).max() < 0.2, v.name
+
+
+def test_stepped_plate_levels_constrain_the_rotation(stepped_rig):
+    """Four stepped views (4 + 4 holes each): the second level's holes (4-7 mm below the first) help tell
+    the camera's rotation from a shift across its axis; the Gauss-Newton rotation std with both levels is
+    below 0.8x the top-level-only one (measured 0.69x: 0.0107 vs 0.0155 deg) and the rotation error
+    within 3x the larger of the bootstrap and predicted std with both (measured 0.040 deg, std 0.016;
+    the top level alone: 0.052 deg)."""
+    from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
+    from fusedge.jobs.calibrate import _camera_intrinsics
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.images import read_image
+
+    intr = _camera_intrinsics(stepped_rig / "cam.json")
+    Rt = np.array(json.loads((stepped_rig / "truth.json").read_text())["calibration"]["R"])
+    pairs = [match_view(find_cloud_holes(read_cloud(v / "cloud.ply").points_mm), find_image_holes(read_image(v / "image.png")),
+                        intr, v.name) for v in sorted(stepped_rig.glob("view_*"))]
+    out = {}
+    for name, ps in (("top", [p.levels((0,)) for p in pairs]), ("both", pairs)):
+        cal = calibrate_extrinsics(ps, intr, n_bootstrap=30)
+        g = cal.geometry
+        err = float(np.degrees(np.linalg.norm(cv2.Rodrigues(cal.camera.R @ Rt.T)[0])))
+        out[name] = (err, g["predicted_rotation_std_deg"], max(g["predicted_rotation_std_deg"], g["bootstrap_rotation_std_deg"]))
+    assert out["both"][1] < 0.8 * out["top"][1]
+    assert out["both"][0] < 3 * out["both"][2]
+
+
+def test_pose_cov_no_smaller_than_the_gauss_newton_prediction():
+    """`pose_cov` (what `measure` propagates) is the bootstrap's, scaled up as a whole until neither its
+    rotation std nor its scale std at the data falls below the Gauss-Newton prediction; a larger bootstrap
+    is kept as it is."""
+    from fusedge.calibrate.extrinsics import _no_smaller_than, scale_std_ppm
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(6, 6))
+    boot = 1e-8 * (A @ A.T + 6 * np.eye(6))
+    X = np.array([1.0, -2.0, 200.0])
+    for gn_scale, want in ((0.25, 1.0), (16.0, None)):
+        gn = gn_scale * boot[::-1, ::-1].copy()  # another shape
+        cov, k = _no_smaller_than(boot, gn, X)
+        if want == 1.0:
+            assert k == 1.0 and np.array_equal(cov, boot)
+            continue
+        rot = lambda c: np.sqrt(np.max(np.diag(c)[:3]))  # noqa: E731
+        assert rot(cov) >= rot(gn) * (1 - 1e-9) and scale_std_ppm(cov, X) >= scale_std_ppm(gn, X) * (1 - 1e-9)
+        # the binding one of the two equals its prediction
+        assert min(rot(cov) / rot(gn), scale_std_ppm(cov, X) / scale_std_ppm(gn, X)) == pytest.approx(1.0)
+        assert np.allclose(cov / k ** 2, boot)
+    assert _no_smaller_than(boot, None, X) == (boot, 1.0)
