@@ -134,6 +134,81 @@ def extrinsics_runs(n_rigs: int, n_views: int, n_parts: int, work: Path) -> dict
     return {"rows": rows, "parts": parts}
 
 
+def _measure_parts(d: Path, tag: str, calib: Path | None = None) -> dict:
+    """`measure` on every ``part_*`` of a rig folder with ``calib`` (None: each part's true calib.json):
+    {part: result.json or None when not measured}."""
+    from fusedge.cli.app import run
+
+    out = {}
+    for pdir in sorted(d.glob("part_*")):
+        o = pdir / f"m_{tag}"
+        code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
+                    str(calib if calib is not None else pdir / "calib.json"), "--out", str(o)])
+        out[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+    return out
+
+
+def stepped_runs(n_rigs: int, n_views: int, n_parts: int, work: Path, step_mm=(4.0, 8.0)) -> dict:
+    """The rigs of :func:`extrinsics_runs` (same seeds, same parts) with stepped calibration plates
+    (``--relief step``: a second level 4-8 mm higher, holes on both): calibrated from the top-most
+    level's holes only and from both levels; the pose against the truth and `measure` on the parts with
+    each estimate against `measure` with the true calib.json."""
+    import cv2
+
+    from fusedge.jobs.calibrate import calibrate_extrinsics_files
+    from fusedge.sim.calibration import sim_extrinsics_files
+
+    rows = []
+    for k in range(n_rigs):
+        seed = 2000 + k
+        d = work / f"step{seed}"
+        t0 = time.perf_counter()
+        sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts, relief="step", step_mm=step_mm)
+        t_sim = time.perf_counter() - t0
+        truth = json.loads((d / "truth.json").read_text())["calibration"]
+        Rt, tt = np.array(truth["R"]), np.array(truth["t"])
+        true_meas = _measure_parts(d, "true")
+        views = sorted(d.glob("view_*"))
+        X = np.vstack([[h["center_mm"] for h in json.loads((v / "truth.json").read_text())["holes"]] for v in views])
+        Xm = X.mean(0)
+        for levels in (1, 2):
+            cal = d / f"calib_levels{levels}.json"
+            tic = time.perf_counter()
+            try:
+                est = calibrate_extrinsics_files(views, d / "cam.json", out=cal, n_bootstrap=50, max_levels=levels)
+            except Exception as e:  # a refusal is a row
+                rows.append({"seed": seed, "levels": levels, "exit": type(e).__name__, "reason": str(e)})
+                continue
+            t_cal = time.perf_counter() - tic
+            R, t = np.array(est["R"]), np.array(est["t"])
+            at = 1e3 * ((R @ Xm + t) - (Rt @ Xm + tt))
+            est_meas = _measure_parts(d, f"levels{levels}", cal)
+            parts = [_compare_parts(seed, k, {"true": true_meas[k], "est": est_meas[k]}, None) for k in sorted(est_meas)]
+            rows.append({"seed": seed, "levels": levels, "exit": 0,
+                         "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
+                         "t_err_mm": (t - tt).tolist(), "err_at_data_um": at.tolist(),
+                         "data_distance_mm": float((Rt @ Xm + tt)[2]), "rms_px": est["rms_px"], "std": est["std"],
+                         "geometry": est.get("view_geometry"), "warnings": est.get("warnings", []),
+                         "pairs": est["n_pairs"], "t_sim_s": t_sim, "t_calibrate_s": t_cal, "parts": parts})
+            print(f"stepped rig {seed}, levels {levels}: rotation {rows[-1]['rotation_err_deg']:.4f} deg, at data "
+                  f"{np.round(at, 1)} um", flush=True)
+    return {"rows": rows, "models": stepped_models(rows, n_views, work), "step_mm": list(step_mm)}
+
+
+def stepped_models(rows, n_views: int, work: Path) -> list:
+    """The models of :func:`step_conditioning` and :func:`drawing_conditioning` on each stepped rig (the
+    image residual per coordinate: the both-level fit's rms / sqrt(2))."""
+    out = []
+    for r in rows:
+        if r.get("exit") != 0 or r["levels"] != 2:
+            continue
+        d = work / f"step{r['seed']}"
+        out.append({"seed": r["seed"], "sigma_px": r["rms_px"] / np.sqrt(2),
+                    "steps": step_conditioning(d, n_views, r["rms_px"] / np.sqrt(2)),
+                    "drawing": drawing_conditioning(d, n_views)})
+    return out
+
+
 def _scale_cell(r) -> str:
     """'error / predicted std, bootstrap std' of the scale at the data, ppm (the camera's distance to the
     data's centre, relative), or '-' for rows written before it was recorded."""
@@ -190,6 +265,120 @@ def line_conditioning(d: Path, n_views: int, sigma_px: float, line_um=(None, 1.0
     return out
 
 
+def _gn_pose_std(K, R, t, X_views, segments, sigma_px):
+    """Gauss-Newton std of the rotation (deg, the largest about the camera axes) and of the scale at the
+    data (ppm) of one pose over all views' hole centres ``X_views`` (sensor frame, ``sigma_px`` on each image
+    coordinate) and line segments ``segments`` [(a (3,), b (3,), offset std um)] in the image (offset and
+    direction of each: a fitted line's)."""
+    from fusedge.calibrate.extrinsics import _skew, scale_std_ppm
+
+    def rows(X):  # d(u, v) / d(w, d) of the pinhole projection of X + w x X + d (camera frame)
+        dX = np.hstack([-_skew(X), np.eye(3)])
+        return np.array([K[0, 0] * (dX[0] / X[2] - X[0] * dX[2] / X[2] ** 2),
+                         K[1, 1] * (dX[1] / X[2] - X[1] * dX[2] / X[2] ** 2)])
+
+    info = np.zeros((6, 6))
+    Xc_all = [np.asarray(X) @ R.T + t for X in X_views]
+    for Xc in Xc_all:
+        for x in Xc:
+            J = rows(x)
+            info += J.T @ J / sigma_px ** 2
+    for a, b, s_um in segments:
+        a, b = R @ a + t, R @ b + t
+        ua, ub = (K @ a)[:2] / a[2], (K @ b)[:2] / b[2]
+        L = float(np.linalg.norm(ub - ua))
+        nrm = np.array([-(ub - ua)[1], (ub - ua)[0]]) / L
+        s_off = 1e-3 * s_um * K[0, 0] / (0.5 * (a[2] + b[2]))
+        J = np.vstack([nrm @ (0.5 * (rows(a) + rows(b))), (nrm @ rows(b) - nrm @ rows(a)) / L])
+        info += J.T @ np.diag([1 / s_off ** 2, L ** 2 / (12 * s_off ** 2)]) @ J
+    cov = np.linalg.inv(info)
+    return float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3])))), scale_std_ppm(cov, np.vstack(Xc_all).mean(0))
+
+
+def step_conditioning(d: Path, n_views: int, sigma_px: float, heights_mm=(0.0, None, 10.0, 15.0, 20.0),
+                      line_um: float = 3.0, length_mm: float = 15.0) -> list:
+    """A model on a stepped rig's true geometry (`--relief step`, ``sigma_px`` per coordinate on every hole
+    centre): the Gauss-Newton rotation and scale std at the data with the upper level's holes moved along
+    the plate normal to a step of ``heights_mm`` (0: every hole on one plane; None: the drawn steps), and,
+    at the drawn steps, with each view's two straight edges (the outer boundary on the lower level, the
+    step's top edge on the upper one, ``length_mm`` of each about the holes, known to ``line_um``) added."""
+    tr = json.loads((d / "truth.json").read_text())["calibration"]
+    K, R, t = np.array(tr["K"]), np.array(tr["R"]), np.array(tr["t"])
+    views = [json.loads((d / f"view_{i:02d}" / "truth.json").read_text()) for i in range(n_views)]
+    out = []
+    for hgt in heights_mm:
+        Xs = []
+        for v in views:
+            n = np.array(v["top_plane"]["normal"])
+            h0 = v["relief"]["step_mm"]
+            X = np.array([np.asarray(h["center_mm"]) + (h["level"] * ((hgt if hgt is not None else h0) - h0)) * n
+                          for h in v["holes"]])
+            Xs.append(X)
+        rot, sc = _gn_pose_std(K, R, t, Xs, [], sigma_px)
+        out.append({"step_mm": hgt, "lines": False, "rotation_std_deg": rot, "scale_std_ppm": sc})
+    segs = []
+    for v in views:
+        c = np.mean([h["center_mm"] for h in v["holes"]], axis=0)
+        for ln in v["lines"]:
+            p, e = np.asarray(ln["point_mm"]), np.asarray(ln["direction"])
+            q = p + ((c - p) @ e) * e  # the line's point nearest the holes' centre
+            segs.append((q - 0.5 * length_mm * e, q + 0.5 * length_mm * e, line_um))
+    rot, sc = _gn_pose_std(K, R, t, [np.array([h["center_mm"] for h in v["holes"]]) for v in views], segs, sigma_px)
+    out.append({"step_mm": None, "lines": True, "line_um": line_um, "rotation_std_deg": rot, "scale_std_ppm": sc})
+    return out
+
+
+def drawing_conditioning(d: Path, n_views: int, sigma_cloud_um=(2.0, 4.0, 7.0), sigma_img_px: float = 0.02,
+                         sigma_plane_um: float = 0.5) -> list:
+    """What a known plate drawing would give (a model on the rig's true geometry): one pose and a rigid pose
+    of the plate per view, fitted to the image centres (``sigma_img_px``) and to the cloud's hole centres
+    (``sigma_cloud_um`` across, ``sigma_plane_um`` along the probe axis) of a drawing known exactly,
+    against the fit without a drawing (every cloud centre a point of its own, the image residual's rms
+    per coordinate ``sqrt(sigma_cloud^2 f^2 / Z^2 + sigma_img^2)``): the Gauss-Newton rotation std (deg) and
+    scale std at the data (ppm) of the camera pose."""
+    from fusedge.calibrate.extrinsics import _skew, scale_std_ppm
+
+    tr = json.loads((d / "truth.json").read_text())["calibration"]
+    K, R, t = np.array(tr["K"]), np.array(tr["R"]), np.array(tr["t"])
+    views = [np.array([h["center_mm"] for h in json.loads((d / f"view_{i:02d}" / "truth.json").read_text())["holes"]])
+             for i in range(n_views)]
+
+    def proj_rows(Xc):
+        x, y, z = Xc
+        return np.array([[K[0, 0] / z, 0, -K[0, 0] * x / z ** 2], [0, K[1, 1] / z, -K[1, 1] * y / z ** 2]])
+
+    Xc_all = np.vstack([X @ R.T + t for X in views])
+    z_med = float(np.median(Xc_all[:, 2]))
+    out = []
+    for s_c in sigma_cloud_um:
+        n = 6 + 6 * n_views
+        info = np.zeros((n, n))
+        for i, X in enumerate(views):
+            ctr = X.mean(0)
+            for x in X:
+                xc = R @ x + t
+                P = proj_rows(xc)
+                # image: d u / d(w, d) of the camera pose, and d u / d(omega_i, tau_i) of the plate's pose
+                # (sensor frame: x' = x + omega x (x - ctr) + tau)
+                Jw = P @ np.hstack([-_skew(xc), np.eye(3)])
+                Jp = P @ R @ np.hstack([-_skew(x - ctr), np.eye(3)])
+                J = np.zeros((2, n))
+                J[:, :6], J[:, 6 + 6 * i:12 + 6 * i] = Jw, Jp
+                info += J.T @ J / sigma_img_px ** 2
+                # cloud: the hole centre x' itself
+                Jc = np.zeros((3, n))
+                Jc[:, 6 + 6 * i:12 + 6 * i] = np.hstack([-_skew(x - ctr), np.eye(3)])
+                W = np.diag([1 / (1e-3 * s_c) ** 2, 1 / (1e-3 * s_c) ** 2, 1 / (1e-3 * sigma_plane_um) ** 2])
+                info += Jc.T @ W @ Jc
+        cov = np.linalg.inv(info)[:6, :6]
+        rot_d = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
+        sc_d = scale_std_ppm(cov, Xc_all.mean(0))
+        sig = float(np.hypot(1e-3 * s_c * K[0, 0] / z_med, sigma_img_px))
+        rot_n, sc_n = _gn_pose_std(K, R, t, views, [], sig)
+        out.append({"sigma_cloud_um": s_c, "without": [rot_n, sc_n], "with_drawing": [rot_d, sc_d]})
+    return out
+
+
 def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
     """One rig with ``n_views`` plate views: calibrated from its first 8 (the main section's views of
     that seed) and from all of them; rotation error, the pose's error at the data, the predicted and
@@ -203,12 +392,7 @@ def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
     sim_extrinsics_files(d, seed=seed, n_views=n_views, n_parts=n_parts)
     truth = json.loads((d / "truth.json").read_text())["calibration"]
     Rt, tt = np.array(truth["R"]), np.array(truth["t"])
-    true_meas = {}
-    for pdir in sorted(d.glob("part_*")):
-        o = pdir / "m_true"
-        code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                    str(pdir / "calib.json"), "--out", str(o)])
-        true_meas[pdir.name] = json.loads((o / "result.json").read_text()) if code in (0, 1) else None
+    true_meas = _measure_parts(d, "true")
     rows = []
     for n in sorted({min(8, n_views), n_views}):
         cal = d / f"calib_{n}.json"
@@ -224,13 +408,8 @@ def views_study(seed: int, n_views: int, n_parts: int, work: Path) -> dict:
         X = np.array([json.loads((d / f"view_{i:02d}" / "truth.json").read_text())["holes"][0]["center_mm"]
                       for i in range(n)])
         at = 1e3 * ((R @ X.mean(0) + t) - (Rt @ X.mean(0) + tt))
-        parts = []
-        for pdir in sorted(d.glob("part_*")):
-            o = pdir / f"m_est_{n}"
-            code = run(["measure", "--image", str(pdir / "image.png"), "--cloud", str(pdir / "cloud.ply"), "--calib",
-                        str(cal), "--out", str(o)])
-            res = {"true": true_meas[pdir.name], "est": json.loads((o / "result.json").read_text()) if code in (0, 1) else None}
-            parts.append(_compare_parts(seed, pdir.name, res, None))
+        est_meas = _measure_parts(d, f"est_{n}", cal)
+        parts = [_compare_parts(seed, k, {"true": true_meas[k], "est": est_meas[k]}, None) for k in sorted(est_meas)]
         rows.append({"views": n, "exit": 0, "rotation_err_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))),
                      "err_at_data_um": at.tolist(), "data_distance_mm": float((Rt @ X.mean(0) + tt)[2]),
                      "std": est["std"], "geometry": est.get("view_geometry"),
@@ -436,6 +615,11 @@ def main():
     ap.add_argument("--rigs", type=int, default=4)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--parts", type=int, default=3)
+    ap.add_argument("--step-rigs", type=int, default=4, help="Rigs calibrated from stepped plates (0: skip).")
+    ap.add_argument("--tall-step-rigs", type=int, default=0, help="Rigs calibrated from stepped plates with a "
+                    "15-20 mm step (0: skip, the default).")
+    ap.add_argument("--step-models", action="store_true", help="With --keep --step-rigs 0: recompute the stepped "
+                    "rigs' models from their captures in --work.")
     ap.add_argument("--views-study", default="", metavar="SEED:N",
                     help="Also calibrate rig SEED from N views and from its first 8 (e.g. 2001:16); off by default.")
     ap.add_argument("--fringe-heads", type=int, default=3)
@@ -460,6 +644,16 @@ def main():
         res["extrinsics"] = extrinsics_runs(a.rigs, a.views, a.parts, a.work)
         res["extrinsics_machine"] = stamp
         res["extrinsics_config"] = {"views": a.views, "parts": a.parts, "rigs": a.rigs}
+    if a.step_models and res.get("extrinsics_step"):  # the models again, on the kept runs' captures in --work
+        res["extrinsics_step"]["models"] = stepped_models(res["extrinsics_step"]["rows"], a.views, a.work)
+    if a.step_rigs:
+        res["extrinsics_step"] = stepped_runs(a.step_rigs, a.views, a.parts, a.work)
+        res["extrinsics_step_machine"] = stamp
+        res["extrinsics_step_config"] = {"views": a.views, "parts": a.parts, "rigs": a.step_rigs}
+    if a.tall_step_rigs:
+        res["extrinsics_tall_step"] = stepped_runs(a.tall_step_rigs, a.views, a.parts, a.work / "tall", step_mm=(15.0, 20.0))
+        res["extrinsics_tall_step_machine"] = stamp
+        res["extrinsics_tall_step_config"] = {"views": a.views, "parts": a.parts, "rigs": a.tall_step_rigs}
     if a.views_study:
         seed, n = (int(v) for v in a.views_study.split(":"))
         res["extrinsics_views"] = views_study(seed, n, a.parts, a.work)
@@ -586,6 +780,9 @@ def report(res, a) -> str:
                 L.append(f"Silently wrong features (ok with both calibrations, more than 1 um apart and outside 2 "
                          f"u_calibration of the estimate): {sw2}")
         L.append("")
+    for key in ("extrinsics_step", "extrinsics_tall_step"):
+        if res.get(key):
+            L += _stepped_report(res[key], res[f"{key}_config"], res[f"{key}_machine"])
     vs = res.get("extrinsics_views")
     if vs:
         L += [f"### More views (rig {vs['seed']})", "", f"machine: {res['extrinsics_views_machine']}", "",
@@ -599,14 +796,11 @@ def report(res, a) -> str:
                 L.append(f"| {r['views']} | exit {r['exit']} | | | | | | | |")
                 continue
             s_ = r["std"]
-            pr = [p for p in r["parts"] if p.get("same_features")]
-            dd = np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o])
-            dc = np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o])
+            dd, dc = _ok_diffs(r["parts"])
             L.append(f"| {r['views']} | {r['rotation_err_deg']:.4f} | {', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | "
                      f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | "
                      f"{(r.get('geometry') or {}).get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
-                     f"{np.abs(dd).max() if dd.size else float('nan'):.2f} / {np.abs(dc).max() if dc.size else float('nan'):.2f} | "
-                     f"{np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size} | {r['t_calibrate_s']:.0f} |")
+                     f"{_diff_cells(dd, dc)} | {r['t_calibrate_s']:.0f} |")
         lc = [r for r in vs["rows"] if r.get("line_conditioning")]
         if lc:
             L += ["", "What a straight plate boundary per view would add (a model on the rig's true hole geometry, the "
@@ -707,6 +901,92 @@ def report(res, a) -> str:
               "surface (a wall's points land on either side of it); against the simulator's map both reconstructions "
               "have such cells, with the true LASER.json too.", ""]
     return "\n".join(L) + "\n"
+
+
+def _ok_diffs(parts):
+    """Estimated minus true calib.json (um) of the diameters and of the CDs ok with both, over ``parts``."""
+    pr = [p for p in parts if p.get("same_features")]
+    return (np.array([x for p in pr for x, o in zip(p["d_diff_um"], p["d_ok_both"]) if o]),
+            np.array([x for p in pr for x, o in zip(p["cd_diff_um"], p["cd_ok_both"]) if o]))
+
+
+def _diff_cells(dd, dc) -> str:
+    """'max abs dD / dCD | within 1 um D / CD' table cells."""
+    mx = [f"{np.abs(v).max():.2f}" if v.size else "nan" for v in (dd, dc)]
+    return f"{mx[0]} / {mx[1]} | {np.sum(np.abs(dd) <= 1)} / {dd.size}, {np.sum(np.abs(dc) <= 1)} / {dc.size}"
+
+
+def _stepped_report(st, cfg, machine) -> list:
+    lo, hi = st.get("step_mm", (4.0, 8.0))
+    L = [f"### Stepped calibration plates ({lo:g}-{hi:g} mm step)", "", f"machine: {machine}", "",
+         f"The same rigs (seeds, cameras, parts) with {cfg['views']} stepped plate views each (`--relief step`: a second "
+         f"level {lo:g}-{hi:g} mm above the first over ~40 % of the view, 4-5 holes on each, the step's wall facing the camera, the "
+         "plate's outer boundary in view with the table beyond; tilts and heights as above), calibrated from the top-most "
+         "level's holes only (1) and from both levels (2); `measure` on the parts, estimated minus true calib.json "
+         "(features ok with both).", "",
+         "| rig | levels | pairs | rotation error deg | error at data um (x, y, z) | t error um | bootstrap std rot deg (x, y, z) "
+         "| depth spread | predicted std deg | scale at data ppm: error / std predicted, bootstrap | max abs dD / dCD um "
+         "| within 1 um D / CD | calibrate s |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in st["rows"]:
+        if r.get("exit") != 0:
+            L.append(f"| {r['seed']} | {r['levels']} | refused: {r.get('reason', '')} | | | | | | | | | | |")
+            continue
+        s_, g = r["std"], r.get("geometry") or {}
+        dd, dc = _ok_diffs(r["parts"])
+        L.append(f"| {r['seed']} | {r['levels']} | {r['pairs']} | {r['rotation_err_deg']:.4f} | "
+                 f"{', '.join(f'{v:.1f}' for v in r['err_at_data_um'])} | {', '.join(f'{1e3 * v:.0f}' for v in r['t_err_mm'])} | "
+                 f"{s_['rx_deg']:.4f}, {s_['ry_deg']:.4f}, {s_['rz_deg']:.4f} | {g.get('depth_spread_mm', float('nan')):.1f} mm | "
+                 f"{g.get('predicted_rotation_std_deg', float('nan')):.4f} | {_scale_cell(r)} | "
+                 f"{_diff_cells(dd, dc)} | {r['t_calibrate_s']:.0f} |")
+    ok = [r for r in st["rows"] if r.get("exit") == 0]
+    L.append("")
+    for lv in (1, 2):
+        rr = [r for r in ok if r["levels"] == lv]
+        if not rr:
+            continue
+        rot = np.array([r["rotation_err_deg"] for r in rr])
+        at = np.array([r["err_at_data_um"] for r in rr])
+        dd, dc = _ok_diffs([p for r in rr for p in r["parts"]])
+        pred = np.array([(r.get("geometry") or {}).get("predicted_rotation_std_deg", np.nan) for r in rr])
+        covered = sum(r["rotation_err_deg"] <= 3 * max(np.linalg.norm([r["std"][k] for k in ("rx_deg", "ry_deg", "rz_deg")]),
+                                                      (r.get("geometry") or {}).get("predicted_rotation_std_deg", 0.0))
+                      for r in rr)
+        sw = sum(1 for r in rr for p in r["parts"] if p.get("same_features")
+                 for v, u, o in zip(p["d_diff_um"] + p["cd_diff_um"], p["d_ucal_um"] + p["cd_ucal_um"], p["d_ok_both"] + p["cd_ok_both"])
+                 if o and abs(v) > 1 and abs(v) > 2 * u)
+        L.append(f"- levels {lv}: rotation error max {rot.max():.4f} deg, median {np.median(rot):.4f} (within 0.005: "
+                 f"{np.sum(rot <= 0.005)} / {len(rot)}; within 3x the larger of the bootstrap and predicted std: {covered} / "
+                 f"{len(rr)}; predicted std median {np.nanmedian(pred):.4f}); error at the data max |x, y| "
+                 f"{np.abs(at[:, :2]).max():.1f} um, |z| {np.abs(at[:, 2]).max():.1f} um (within 5 um in all three: "
+                 f"{np.sum(np.all(np.abs(at) <= 5, axis=1))} / {len(rr)}); `measure`: D {np.sum(np.abs(dd) <= 1)} / {dd.size} and CD "
+                 f"{np.sum(np.abs(dc) <= 1)} / {dc.size} within 1 um (max {np.abs(dd).max() if dd.size else float('nan'):.2f} / "
+                 f"{np.abs(dc).max() if dc.size else float('nan'):.2f} um); silently wrong features (ok with both, more "
+                 f"than 1 um apart and outside 2 u_calibration): {sw}")
+    L.append("")
+    ms = st.get("models")
+    if ms:
+        hs = [c["step_mm"] for c in ms[0]["steps"] if not c["lines"]]
+        L += ["Models on each stepped rig's true geometry (Gauss-Newton std of the rotation, deg, and of the scale at the "
+              "data, ppm; the image residual per coordinate as measured with both levels): the upper level's holes moved "
+              "along the plate normal to other step heights (0: one plane per view; 'drawn': the steps drawn), and the "
+              "two straight edges of each view (outer boundary, step edge; 15 mm of each, known to 3 um) added to the "
+              "holes at the drawn steps.", "",
+              "| rig | sigma px | " + " | ".join("drawn step" if h is None else f"step {h:g} mm" for h in hs) +
+              " | drawn + edge lines |", "|---|---|" + "---|" * (len(hs) + 1)]
+        for m in ms:
+            L.append(f"| {m['seed']} | {m['sigma_px']:.3f} | " + " | ".join(
+                f"{c['rotation_std_deg']:.4f}, {c['scale_std_ppm']:.0f}" for c in m["steps"]) + " |")
+        L += ["", "A known plate drawing (a model: one plate, its holes' positions known exactly, one rigid pose of it per "
+              "view fitted with the camera pose to the image centres, 0.02 px, and to the cloud's centres, the given "
+              "std across and 0.5 um along the probe axis), against the fit of today (every cloud centre a point of "
+              "its own): rotation std deg, scale std ppm.", "",
+              "| rig | cloud centre std um | without a drawing | with the drawing |", "|---|---|---|---|"]
+        for m in ms:
+            for c in m["drawing"]:
+                L.append(f"| {m['seed']} | {c['sigma_cloud_um']:g} | {c['without'][0]:.4f}, {c['without'][1]:.0f} | "
+                         f"{c['with_drawing'][0]:.4f}, {c['with_drawing'][1]:.1f} |")
+        L.append("")
+    return L
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ class CloudHoles:
     radii_mm: np.ndarray  # (k,)
     frame_u: np.ndarray
     frame_v: np.ndarray
+    level: np.ndarray | None = None  # (k,) int: 0 the top-most level of the plate, 1 the next (a stepped plate)
 
 
 @dataclass(frozen=True)
@@ -47,13 +48,47 @@ class ImageHoles:
     n_points: np.ndarray  # (m,)
 
 
+MIN_STEP_MM = 1.0  # a lower level of a stepped plate lies at least this far below the one above it
+
+
 def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_radius_mm: float = 12.0,
-                     view: str = "") -> CloudHoles:
-    """Through-holes of a plate in its cloud: centres on the top plane and radii."""
+                     view: str = "", max_levels: int = 2) -> CloudHoles:
+    """Through-holes of a plate in its cloud: centres on their level's plane and radii.
+
+    A stepped plate (levels parallel to the top, ``MIN_STEP_MM`` or more apart) gives its holes on up to
+    ``max_levels`` levels: the top-most level first (:func:`_level_holes`), then, when at least 10 % of
+    the points lie below it, the same on the points below it (a level with no hole adds none).  The
+    holes' depth differences within a view are what tells a rotation of the camera from a shift."""
+    pts = np.asarray(points_mm, float)
+    first = _level_holes(pts, min_radius_mm, max_radius_mm, view)
+    out = [first]
+    nrm = np.asarray(first.plane.normal, float)
+    for _ in range(max_levels - 1):
+        below = pts @ nrm < out[-1].plane.d_mm - MIN_STEP_MM
+        if below.mean() < 0.1:
+            break
+        pts = pts[below]
+        try:
+            nxt = _level_holes(pts, min_radius_mm, max_radius_mm, view)
+        except (NothingFoundError, EstimationError):
+            break
+        nn = np.asarray(nxt.plane.normal, float)
+        parallel = abs(float(nn @ nrm)) > np.cos(np.radians(1.0))
+        if not parallel or len(nxt.centres_mm) < 3:
+            break
+        out.append(nxt)
+    if len(out) == 1:
+        return first
+    return CloudHoles(first.plane, np.vstack([h.centres_mm for h in out]), np.concatenate([h.radii_mm for h in out]),
+                      first.frame_u, first.frame_v,
+                      level=np.concatenate([np.full(len(h.centres_mm), i) for i, h in enumerate(out)]))
+
+
+def _level_holes(points_mm: np.ndarray, min_radius_mm: float, max_radius_mm: float, view: str) -> CloudHoles:
+    """Through-holes of the top-most plane of the cloud (the nearest to the sensor with 5 % of its cells)."""
     from fusedge.edges3d.detectors import step_edges
     from fusedge.edges3d.features import group_edges
     from fusedge.edges3d.preprocess import build_ortho_grid, remove_outliers_grid, segment_top_surface
-    from fusedge.geometry.fit2d import fit_circle
     from fusedge.geometry.plane import PlaneFrame
 
     where = f"{view}: " if view else ""
@@ -95,7 +130,7 @@ def find_cloud_holes(points_mm: np.ndarray, *, min_radius_mm: float = 0.4, max_r
     if not centres:
         raise NothingFoundError(f"{where}no hole rim could be refined in the cloud")
     c3 = frame.to_3d(np.array(centres))
-    return CloudHoles(seg.plane, c3, np.array(radii), frame.u, frame.v)
+    return CloudHoles(seg.plane, c3, np.array(radii), frame.u, frame.v, level=np.zeros(len(c3), int))
 
 
 def _rim_logistic(ab, on_top, c0, r0, pitch):
@@ -178,13 +213,39 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
     """Dark, closed, elliptical regions (holes seen on a bright plate top) with sub-pixel outlines."""
     import cv2
 
-    from fusedge.edges2d.subpixel import canny_subpixel
-
     from fusedge.calibrate.boards import grey_u8
 
     g8 = grey_u8(image)
     blur = cv2.GaussianBlur(g8, (0, 0), 2.0)
-    _, dark = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    H, W = g8.shape[:2]
+    # Two thresholds: Otsu's over the image (the holes dark against the plate), and Otsu's over the pixels
+    # above it (a deep hole seen at an angle shows its wall, grey, not the dark table beyond: the
+    # first threshold then finds at most a crescent of it).  Of two overlapping ellipses the larger is
+    # the hole's top rim.
+    t1, _ = cv2.threshold(blur, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    above = blur[blur > t1]
+    t2 = cv2.threshold(above.reshape(1, -1), 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)[0] if above.size > 100 else t1
+    found = []
+    for thr in sorted({float(t1), float(t2)}):
+        for fit, area in _dark_ellipses(g8, (blur <= thr).astype(np.uint8), min_radius_px):
+            found.append((fit, area))
+    out = []
+    for fit, area in sorted(found, key=lambda f: -f[1]):
+        if all(np.hypot(*(fit[0] - o[0])) > 0.5 * o[1][1] for o in out):
+            out.append(fit)
+    if not out:
+        raise NothingFoundError(f"{view + ': ' if view else ''}no hole (dark elliptical region) found in the image")
+    c, ax, an, rms, npts = (np.array(v) for v in zip(*out))
+    return ImageHoles(c, ax, an, rms, npts)
+
+
+def _dark_ellipses(g8, dark, min_radius_px):
+    """(ellipse fit, region area) of each closed dark region of ``dark`` (uint8 mask) that is elliptical,
+    with its sub-pixel outline (Canny edges whose gradient points outward) fitted by an ellipse."""
+    import cv2
+
+    from fusedge.edges2d.subpixel import canny_subpixel
+
     n, lab, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
     H, W = g8.shape[:2]
     out = []
@@ -221,11 +282,8 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
         fit = _ellipse_fit(pts)
         if fit is None:
             continue
-        out.append(fit)
-    if not out:
-        raise NothingFoundError(f"{view + ': ' if view else ''}no hole (dark elliptical region) found in the image")
-    c, ax, an, rms, npts = (np.array(v) for v in zip(*out))
-    return ImageHoles(c, ax, an, rms, npts)
+        out.append((fit, float(area)))
+    return out
 
 
 def _ellipse_fit(pts: np.ndarray):
@@ -269,6 +327,16 @@ class ViewPairs:
     plane: Plane
     n_cloud: int
     n_image: int
+    level: np.ndarray | None = None  # (k,) the cloud level of each pair (0: the top-most)
+
+    def levels(self, keep) -> "ViewPairs":
+        """The pairs on the levels ``keep`` only (e.g. ``(0,)``: the top-most level's holes)."""
+        from dataclasses import replace
+
+        lv = np.zeros(len(self.centres_mm), int) if self.level is None else np.asarray(self.level)
+        sel = np.isin(lv, list(keep))
+        return replace(self, centres_mm=self.centres_mm[sel], radii_mm=self.radii_mm[sel], uv_px=self.uv_px[sel],
+                       level=lv[sel])
 
 
 def _similarity_residual(src, dst):
@@ -322,18 +390,37 @@ def match_view(cloud: CloudHoles, img: ImageHoles, camera: Camera, name: str = "
         raise NothingFoundError(f"{where}{m} hole(s) found in the image: a view needs >= 3")
     # undistorted, normalised image positions: the similarity holds for them, not for the pixels
     xy = camera.undistort_normalized(camera.pixels_to_normalized(img.centres_px))
-    src = cloud.centres_mm[:, :2]
     radii_n = img.axes_px[:, 0] / camera.K[0, 0]
-    best = None
-    for ci, perm in _candidate_assignments(src, xy):
-        cost, res = _pairing_cost(src, xy, cloud.radii_mm, radii_n, ci, perm)
-        if best is None or cost < best[0]:
-            best = (cost, ci, perm, res)
-    cost, ci, perm, res = best
-    if res > 0.05:
-        raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
-                              f"{100 * res:.1f} % of its size)")
-    return ViewPairs(name, cloud.centres_mm[ci], cloud.radii_mm[ci], img.centres_px[perm], cloud.plane, k, m)
+    level = np.zeros(k, int) if cloud.level is None else np.asarray(cloud.level, int)
+    # level by level (the levels' perspective scales and parallax differ), the top-most first; a lower
+    # level pairs with the image holes left over and is dropped when it does not match
+    free = np.arange(m)
+    idx_c, idx_i, lv_out = [], [], []
+    for lv in np.unique(level):
+        own = np.flatnonzero(level == lv)
+        if len(own) < 3 or len(free) < 3:
+            continue
+        src = cloud.centres_mm[own, :2]
+        best = None
+        for ci, perm in _candidate_assignments(src, xy[free]):
+            cost, res = _pairing_cost(src, xy[free], cloud.radii_mm[own], radii_n[free], ci, perm)
+            if best is None or cost < best[0]:
+                best = (cost, ci, perm, res)
+        cost, ci, perm, res = best
+        if res > 0.05:
+            if lv == level.min():
+                raise EstimationError(f"{where}the holes of the cloud and of the image do not match (layout residual "
+                                      f"{100 * res:.1f} % of its size)")
+            continue
+        idx_c += own[ci].tolist()
+        idx_i += free[perm].tolist()
+        lv_out += [int(lv)] * len(ci)
+        free = np.setdiff1d(free, free[perm])
+    if len(idx_c) < 3:
+        raise NothingFoundError(f"{where}no level of the plate has >= 3 holes in the cloud that pair with the image")
+    ic, ii = np.array(idx_c, int), np.array(idx_i, int)
+    return ViewPairs(name, cloud.centres_mm[ic], cloud.radii_mm[ic], img.centres_px[ii], cloud.plane, k, m,
+                     level=np.array(lv_out, int))
 
 
 def _ellipse_centre_bias(camera: Camera, centres_mm, radii_mm, plane: Plane, u, n=96) -> np.ndarray:
@@ -470,8 +557,11 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     pose_cov = np.cov(samples[:, 6:].T) if len(samples) > 2 else None
     std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
     geometry["bootstrap_rotation_std_deg"] = float(np.max(std_v[:3]))
+    gn_cov = geometry.pop("_cov")
     if pose_cov is not None:
-        geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, cam.to_camera(X).mean(0))
+        Xm_cam = cam.to_camera(X).mean(0)
+        geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, Xm_cam)
+        pose_cov, geometry["pose_cov_inflation"] = _no_smaller_than(pose_cov, gn_cov, Xm_cam)
     warnings = geometry_warnings(geometry, residual_mm=float(np.sqrt(np.mean(
         _ray_distance_mm(cam, X, np.vstack([p.uv_px for p in pairs]) - bias) ** 2))))
     rms = float(np.sqrt(np.mean(np.sum(resid ** 2, axis=1))))
@@ -481,6 +571,7 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
         k = len(p.centres_mm)
         r = resid[i0:i0 + k]
         per_view.append({"view": p.name, "holes_cloud": p.n_cloud, "holes_image": p.n_image, "matched": k,
+                         "levels": 1 if p.level is None else int(len(np.unique(p.level))),
                          "rms_px": float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))),
                          "residual_mm": float(np.sqrt(np.mean(res3[i0:i0 + k] ** 2)))})
         i0 += k
@@ -540,9 +631,22 @@ def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dic
         rot = float(np.degrees(np.sqrt(np.max(np.diag(cov)[:3]))))
         scale = scale_std_ppm(cov, Xc.mean(0))
     except np.linalg.LinAlgError:
-        rot = scale = float("inf")
+        cov, rot, scale = None, float("inf"), float("inf")
     return {"tilt_spread_deg": tilt, "depth_spread_mm": depth, "predicted_rotation_std_deg": rot,
-            "predicted_scale_std_ppm": scale, "views": len(pairs)}
+            "predicted_scale_std_ppm": scale, "views": len(pairs), "_cov": cov}
+
+
+def _no_smaller_than(boot_cov: np.ndarray, gn_cov: np.ndarray | None, X_mm: np.ndarray):
+    """The bootstrap covariance scaled up (by a factor on the whole matrix, its shape kept) until neither
+    its largest rotation std nor its scale std at the data ``X_mm`` is below the Gauss-Newton prediction's:
+    a bootstrap over few views can understate them (rig 2001, 8 views: scale std 55 ppm bootstrap, 85
+    predicted, error -120).  Returns (covariance, factor on the std)."""
+    if gn_cov is None or not np.all(np.isfinite(gn_cov)):
+        return boot_cov, 1.0
+    rot_b, rot_g = np.sqrt(np.max(np.diag(boot_cov)[:3])), np.sqrt(np.max(np.diag(gn_cov)[:3]))
+    sc_b, sc_g = scale_std_ppm(boot_cov, X_mm), scale_std_ppm(gn_cov, X_mm)
+    k = max(1.0, rot_g / rot_b if rot_b > 0 else 1.0, sc_g / sc_b if sc_b > 0 else 1.0)
+    return boot_cov * k ** 2, float(k)
 
 
 def scale_std_ppm(cov: np.ndarray, X_mm: np.ndarray) -> float:
