@@ -320,13 +320,14 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     import cv2
 
     h, w = shape
-    t = points_mm[:, :2] - origin
-    t /= pitch
-    ij = np.rint(t, out=t).astype(np.int64)
+    # (per coordinate: the same values as np.rint((points_mm[:, :2] - origin) / pitch), contiguous)
+    ix, iy = (np.rint(np.divide(points_mm[:, k] - origin[k], pitch)).astype(np.int64) for k in (0, 1))
     # (unsigned: a negative index is out of range too)
-    ok = (ij[:, 0].view(np.uint64) < w) & (ij[:, 1].view(np.uint64) < h)
-    cell = (ij[:, 1] * w + ij[:, 0])[ok]
-    z = points_mm[ok, 2]
+    ok = (ix.view(np.uint64) < w) & (iy.view(np.uint64) < h)
+    cell = iy * w + ix
+    z = points_mm[:, 2]
+    if not ok.all():  # (the grids of align_height_images hold every point: no copies then)
+        cell, z = cell[ok], z[ok]
     # the cell maximum (np.maximum.at's, ~2.5x faster): the runs of consecutive points in one cell
     # (a stripe's neighbours) reduced first, then the runs' cells sorted and reduced again
     img = np.full(h * w, -np.inf)
