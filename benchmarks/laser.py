@@ -403,8 +403,10 @@ def compare_runs(d: Path, root: Path, rev: str, runs: int, workers: int, options
     srcs = {"baseline": base / "src", "this": repo / "src"}
     rows = {k: [] for k in srcs}
     load0 = os.getloadavg()[0]
-    for _ in range(runs):
-        for k, src in srcs.items():
+    for i in range(runs):
+        # baseline-this, this-baseline, ...: a load that rises or falls over the session favours neither
+        for k in (("baseline", "this") if i % 2 == 0 else ("this", "baseline")):
+            src = srcs[k]
             out = root / f"compare_{k}"
             shutil.rmtree(out, ignore_errors=True)
             env = dict(os.environ, PYTHONPATH=str(src))
@@ -412,7 +414,8 @@ def compare_runs(d: Path, root: Path, rev: str, runs: int, workers: int, options
                                check=True, capture_output=True, text=True)
             rows[k].append(json.loads(r.stdout.strip().splitlines()[-1]))
     med = {k: {m: statistics.median(x[m] for x in v) for m in v[0]} for k, v in rows.items()}
-    return {"rev": rev, "runs": runs, "median": med, "load_start": load0, "load_end": os.getloadavg()[0]}
+    best = {k: {m: min(x[m] for x in v) for m in v[0]} for k, v in rows.items()}
+    return {"rev": rev, "runs": runs, "median": med, "min": best, "load_start": load0, "load_end": os.getloadavg()[0]}
 
 
 def speed_section(sp) -> list[str]:
@@ -437,13 +440,16 @@ def speed_section(sp) -> list[str]:
     cmp = sp.get("compare")
     if cmp:
         b, t = cmp["median"]["baseline"], cmp["median"]["this"]
-        L += [f"The same scan by `{cmp['rev']}` (baseline) and by this tree, one process each, alternating, "
-              f"{cmp['runs']} runs each (medians; load {cmp['load_start']:.1f} at the start, "
+        bm, tm = cmp["min"]["baseline"], cmp["min"]["this"]
+        L += [f"The same scan by `{cmp['rev']}` (baseline) and by this tree, one process each, alternating "
+              f"(ABBA...), {cmp['runs']} runs each (load {cmp['load_start']:.1f} at the start, "
               f"{cmp['load_end']:.1f} at the end):", "",
-              "| s | baseline | this | ratio |", "|---|---|---|---|"]
+              "| s | baseline median | this median | ratio | baseline min | this min | ratio |",
+              "|---|---|---|---|---|---|---|"]
         names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process")]
         names += [(k, label) for k, label in SPEED_STAGES if k in t]
-        L += [f"| {label} | {b[k]:.2f} | {t[k]:.2f} | {t[k] / b[k]:.2f} |" for k, label in names if b.get(k)]
+        L += [f"| {label} | {b[k]:.2f} | {t[k]:.2f} | {t[k] / b[k]:.2f} | {bm[k]:.2f} | {tm[k]:.2f} | {tm[k] / bm[k]:.2f} |"
+              for k, label in names if b.get(k) and bm.get(k)]
         L.append("")
     return L
 

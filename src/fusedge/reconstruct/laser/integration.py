@@ -195,7 +195,9 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     c = np.rint((P[:, 0] - lo[0]) / pitch_mm).astype(np.int64)
     r = np.rint((P[:, 1] - lo[1]) / pitch_mm).astype(np.int64)
     ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-    c, r, Pk = c[ok], r[ok], P[ok]
+    Pk = P
+    if not ok.all():  # (no copies when the grid holds every point: it spans them)
+        c, r, Pk = c[ok], r[ok], P[ok]
     flat = r * w + c
     order = np.lexsort((Pk[:, 2], flat))
     flat_s = flat[order]
@@ -242,7 +244,9 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             fc = np.rint((F[:, 0] - lo[0]) / pitch_mm).astype(np.int64)
             fr = np.rint((F[:, 1] - lo[1]) / pitch_mm).astype(np.int64)
             okf = (fc >= 0) & (fc < w) & (fr >= 0) & (fr < h)
-            fc, fr, fz = fc[okf], fr[okf], F[okf, 2]
+            fz = F[:, 2]
+            if not okf.all():
+                fc, fr, fz = fc[okf], fr[okf], fz[okf]
             top = fz >= hi_g[fr, fc] - step_mm
             near_up = np.zeros((h, w), dtype=bool)
             near_up[fr[top], fc[top]] = True
