@@ -228,10 +228,10 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     if n > RIM_SAMPLE:
         # Every hypothesis scored on an even sample of the points, the best few again on all of them.
         st = -(-n // RIM_SAMPLE)
-        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec)
+        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE)
         top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
         cen, rad = cen[top], rad[top]
-    cov = _rim_coverage(px, py, cen, rad, scale, n_sec)
+    cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1)
     j = int(np.argmax(cov))
     return int(cov[j]), cen[j] + c0, float(rad[j])
 
@@ -240,12 +240,18 @@ RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
 RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
 
 
-def _rim_coverage(px, py, cen, rad, tol, n_sec) -> np.ndarray:
+def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50) -> np.ndarray:
     """Sectors (of ``n_sec`` about each centre) holding a point within ``tol`` of each circle
-    ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin."""
-    out = np.empty(len(cen), int)
-    for k in range(0, len(cen), 100):
-        cc, rr = cen[k : k + 100], rad[k : k + 100]
+    ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin.
+
+    With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
+    cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
+    coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
+    scored: a clean full rim needs one chunk of hypotheses instead of all."""
+    out = np.full(len(cen), -1, int)
+    full = 0
+    for k in range(0, len(cen), chunk):
+        cc, rr = cen[k : k + chunk], rad[k : k + chunk]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
         dy = py[None, :] - cc[:, 1:].astype(np.float32)
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
@@ -258,7 +264,11 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec) -> np.ndarray:
                .astype(int) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ[h_idx, sec] = True
-        out[k : k + 100] = occ.sum(1)
+        out[k : k + chunk] = c = occ.sum(1)
+        if enough is not None:
+            full += int(np.count_nonzero(c == n_sec))
+            if full >= enough:
+                break
     return out
 
 
@@ -334,7 +344,8 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
-                sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4) -> RefinedHole:
+                sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
+                thickness_mm: float | None = None) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
     The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
@@ -343,7 +354,10 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     angular coverage, and the outermost of those within 85 % of it: everything else inside a
     through-hole (the far rim of the visible wall, the see-through aperture) lies inside the top
     rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
-    sectors that must hold edge points. Raises EstimationError when no rim is found in the ROI.
+    sectors that must hold edge points. Where the hole's visible wall blurs into the rim, the rim's
+    points are moved by the pull its radial profiles give (:func:`_rim_wall_profile`; the plate
+    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Raises EstimationError
+    when no rim is found in the ROI.
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -418,13 +432,27 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
            f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
+    edges = e.select(idx)
+    prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
+                             thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
+                             noise_gl, sigma_px)
+    wall_profile = None
+    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(np.flatnonzero(sel)),
+                                                                ab[sel], scale, prof)
+    if corrected is not None:
+        fit0 = fit
+        fit, edges = corrected
+        wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
+        wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
+                            correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
+                            correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
-             "saturated_fraction": _saturated_fraction(image, e.select(idx))}
-    return RefinedHole(fit=fit, edges=e.select(idx), roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
+             "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, e.select(idx))}
+    return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats)
 
 
@@ -576,6 +604,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surface ends, per point on its part side
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
 NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
@@ -589,8 +618,12 @@ def _phi(z: np.ndarray) -> np.ndarray:
     if _PHI is None:
         import math
 
-        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z])
-    return np.interp(z, _PHI_Z, _PHI)
+        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z] + [1.0])
+    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more)
+    t = (np.clip(z, -8.0, 8.0) + 8.0) * 1000.0
+    i = t.astype(np.intp)
+    f = t - i
+    return _PHI[i] * (1.0 - f) + _PHI[i + 1] * f
 
 
 def _two_step_design(o, x, S, strip_mm):
@@ -632,37 +665,74 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
     coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
     k = int(np.argmin(sse))
-    p = np.array([*coef[k], X[k], S[k]])
-    best = float(sse[k])
-    lam = 1e-3
+    p, best = _two_step_lm(o, prof[None, :], np.array([[*coef[k], X[k], S[k]]]), [sse[k]], strip_mm,
+                           (x_lo, x_hi), (s_lo, s_hi))
+    p, best = p[0], float(best[0])
+    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+
+
+def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
+    """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
+    (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
+    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
+    per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
+    its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
+    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,)."""
+    free = g_b is not None
+    p, best = np.array(p, float), np.array(best, float)
+    K, m = p.shape
+    strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
+    lam = np.full(K, 1e-3)
+    active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
-    for _ in range(50):
-        a, b, c, x, s_ = p
-        z1 = (o - x + strip_mm) / s_
-        z2 = (o - x) / s_
+    eye = np.eye(m)
+
+    def model(q, rows):
+        st = q[:, 5] if free else strip[rows]
+        return (q[:, :1] + q[:, 1:2] * _phi((o[None, :] - q[:, 3:4] + st[:, None]) / q[:, 4:5])
+                + q[:, 2:3] * _phi((o[None, :] - q[:, 3:4]) / q[:, 4:5]))
+
+    for _ in range(iters):
+        if not len(active):
+            break
+        q0 = p[active]
+        a, b, c, x, s_ = (q0[:, j:j + 1] for j in range(5))
+        st = q0[:, 5:6] if free else strip[active][:, None]
+        z1 = (o[None, :] - x + st) / s_
+        z2 = (o[None, :] - x) / s_
         f1, f2 = _phi(z1), _phi(z2)
         g1, g2 = np.exp(-0.5 * z1 * z1) * inv_sqrt_2pi, np.exp(-0.5 * z2 * z2) * inv_sqrt_2pi
-        r = a + b * f1 + c * f2 - prof
-        J = np.column_stack([np.ones_like(o), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_])
-        JtJ, g = J.T @ J, J.T @ r
-        while True:
-            step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
-            q = p + step
-            q[3] = np.clip(q[3], x_lo - 0.1, x_hi + 0.1)
-            q[4] = np.clip(q[4], s_lo - 0.1, s_hi + 0.1)
-            rq = q[0] + q[1] * _phi((o - q[3] + strip_mm) / q[4]) + q[2] * _phi((o - q[3]) / q[4]) - prof
-            sq = float(rq @ rq)
-            if sq <= best:
-                done = best - sq <= 1e-12 * max(best, 1e-30) or np.max(np.abs(q[3:] - p[3:])) < 1e-6
-                p, best, lam = q, sq, max(lam / 10, 1e-9)
-                break
-            lam *= 10
-            if lam > 1e8:
-                done = True
-                break
-        if done:
-            break
-    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+        r = a + b * f1 + c * f2 - prof[active]
+        cols = [np.ones_like(f1), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_]
+        J = np.stack(cols + [b * g1 / s_] if free else cols, axis=-1)  # (k, n, m)
+        JtJ = np.einsum("knm,knl->kml", J, J)
+        g = np.einsum("knm,kn->km", J, r)
+        dg = np.einsum("kmm->km", JtJ) + 1e-12
+        pend = np.arange(len(active))  # rows of `active` still looking for a step
+        stop = np.zeros(len(active), bool)
+        while len(pend):
+            rows = active[pend]
+            A = JtJ[pend] + lam[rows][:, None, None] * dg[pend][:, :, None] * eye
+            q = q0[pend] + np.linalg.solve(A, -g[pend][..., None])[..., 0]
+            q[:, 3] = np.clip(q[:, 3], x_b[0] - 0.1, x_b[1] + 0.1)
+            q[:, 4] = np.clip(q[:, 4], s_b[0] - 0.1, s_b[1] + 0.1)
+            if free:
+                q[:, 5] = np.clip(q[:, 5], g_b[0] - 0.1, g_b[1] + 0.1)
+            rq = model(q, rows) - prof[rows]
+            sq = np.einsum("kn,kn->k", rq, rq)
+            acc = sq <= best[rows]
+            if acc.any():
+                ra, qa, sa = rows[acc], q[acc], sq[acc]
+                stop[pend[acc]] = ((best[ra] - sa <= tol[0] * np.maximum(best[ra], 1e-30))
+                                   | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < tol[1]))
+                p[ra], best[ra], lam[ra] = qa, sa, np.maximum(lam[ra] / 10, 1e-9)
+            rej = rows[~acc]
+            lam[rej] *= 10
+            over = lam[rej] > 1e8
+            stop[pend[~acc][over]] = True
+            pend = pend[~acc][~over]
+        active = active[~stop]
+    return p, best
 
 
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
@@ -702,6 +772,212 @@ def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab
     x, S, (a, b, c), sse = _two_step_fit(o / scale, prof, strip_mm / scale, -1.0, strip_mm / scale + 1.0, 0.6, 3.0)
     return {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
             "rms_gl": float(np.sqrt(sse / len(o)))}
+
+
+WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
+WALL_PROFILE_RAYS = 4          # radial profiles averaged per sector
+WALL_RESOLVED_PX = 1.2         # a wall strip at least this wide is resolved by the raw image's profile
+WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profile fit must be good
+WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
+WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
+WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
+
+
+def _peak_shift_px(b, c, g, S, sigma_px: float):
+    """Where the sub-pixel Canny detector (Gaussian ``sigma_px``, central difference, log-parabola through
+    three pixels) puts the edge on a profile ``b Phi((o + g) / S) + c Phi(o / S)`` (top edge at 0, the
+    wall's far edge ``g`` inside), minus where it puts it on the single step ``(b + c) Phi(o / S)``:
+    the wall's pull in px, averaged over ten pixel phases (the rim crosses the pixel grid at every
+    phase). Negative: toward the wall. Scalars or arrays of one shape (one pull each)."""
+    b, c, g, S = np.broadcast_arrays(*(np.asarray(v, float) for v in (b, c, g, S)))
+    shape = b.shape
+    b, c, g, S = (v.reshape(-1, 1, 1) for v in (b, c, g, S))
+    St = np.hypot(S, sigma_px)
+    k = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
+
+    def est(bb, cc, gg):
+        D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
+                   + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
+        # the local maximum nearest the top edge (the wall's far edge, resolved, is another one)
+        peak = np.zeros_like(D, bool)
+        peak[..., 1:-1] = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
+        j = np.argmin(np.where(peak, np.abs(k), np.inf), axis=-1)[..., None]
+        lm, l0, lp = (np.log(np.maximum(np.take_along_axis(D, j + d, axis=-1), 1e-300))[..., 0] for d in (-1, 0, 1))
+        den = lm - 2 * l0 + lp
+        kj = np.take_along_axis(np.broadcast_to(k, D.shape), j, axis=-1)[..., 0]
+        return np.mean(kj + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300), axis=-1)
+
+    out = est(b, c, g) - est(0.0 * b, b + c, 0.0 * g)
+    return float(out[0]) if shape == () else out.reshape(shape)
+
+
+def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scale: float,
+                      thickness_mm: float | None, noise_gl: float, sigma_px: float) -> dict | None:
+    """The pull of a through-hole's visible wall on its top rim, from the rim's radial grey-level profiles.
+
+    Inside the far side of the rim (away from the camera's foot ``F``) the camera sees the wall as a
+    strip ``g = s (R + (c - F) . u) / mm_per_px`` px wide (``s = T / (h + T)``). Per angular sector the
+    mean radial profile of the raw image (not pre-smoothed, where a strip of ``WALL_RESOLVED_PX`` or more
+    is resolved) is fitted as two blurred steps ``g`` apart (hole -> wall -> top: three levels, one blur,
+    the top edge's position free; :func:`_two_step_fit`). With the thickness unknown, the strip is first
+    fitted free on the sectors of the longest lever and ``s`` taken as their median. The wall's grey level
+    and the blur give the pull the sub-pixel detector gets there (:func:`_peak_shift_px`); sectors whose
+    strip is too narrow to resolve, or whose fit is poor, take the wall level of a good sector at most
+    ``WALL_NEAR_SECTORS`` away when it lies between the hole's and the top's (else no pull is taken
+    there). A fit is good when its rms is within three times the mean profile's noise plus 1 % of the
+    step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians, and the
+    detector's own points ``ab_edges`` (the rim's inliers, plane mm) in the sector lie within
+    ``WALL_CHECK_PX`` of the profile's top edge plus the pull. At least three sectors and half the
+    resolved ones must be good.
+
+    Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
+    "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
+    far edge), "sectors_fitted", "sectors_wall", "check_px" (median miss of that check),
+    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, or too few good
+    fits: the budget's wall term then bounds the pull)."""
+    K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
+    c = np.asarray(fit.center, float)
+    R = float(fit.radius)
+    _, _, h = _plane_towards(cam, frame)
+    F = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
+    theta = -np.pi + (np.arange(K) + 0.5) * 2 * np.pi / K
+    rays = theta[:, None] + (np.arange(n_r) - (n_r - 1) / 2)[None, :] * (2 * np.pi / K / n_r)
+    u = np.stack([np.cos(rays), np.sin(rays)], axis=-1)  # (K, n_r, 2)
+    lever = R + u @ (c - F)  # mm, (K, n_r)
+    if lever.max() <= 0:
+        return None
+    lev_mean = lever.mean(axis=1)
+
+    def strips(T):
+        """The strip per sector (px) for thickness T, and the sectors where it merges with the rim or
+        pulls it (a wider strip is a separate edge: its pull under 0.01 px)."""
+        g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
+        return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
+
+    if thickness_mm is not None and len(strips(float(thickness_mm))[1]) < 3:
+        return None
+    o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
+    uv = _project_ab(cam, frame, ab.reshape(-1, 2))
+    if not np.all(np.isfinite(uv)):
+        return None
+    H, W = image.shape[:2]
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
+        return None
+    x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
+    crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
+    uv = (uv - [x0, y0]).astype(np.float32)
+    vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+    prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
+    noise = noise_gl / np.sqrt(n_r)
+
+    def fit_sectors(ks, g_px=None):
+        """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
+        free (0.5 - 6 px). The best node of a coarse grid (0.5 px in x and g, 0.4 px in S; the levels
+        linear at each node), then Levenberg-Marquardt on all the sectors at once."""
+        ks = list(ks)
+        if not ks:
+            return {}
+        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
+        gs = np.arange(0.5, 6.01, 0.5) if g_px is None else np.zeros(1)
+        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
+        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        start, sse0 = [], []
+        for i, k in enumerate(ks):
+            Gk = G if g_px is None else np.full_like(X, g_px[i])
+            coef, sse = _two_step_levels(prof[k], _phi((o[None, :] - X[:, None] + Gk[:, None]) / S[:, None]), f2)
+            j = int(np.argmin(sse))
+            start.append([*coef[j], X[j], S[j]] + ([G[j]] if g_px is None else []))
+            sse0.append(sse[j])
+        p, best = _two_step_lm(o, prof[ks], np.array(start), sse0, None if g_px is None else np.asarray(g_px, float),
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
+        return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
+                    p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
+
+    def good(fits):
+        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks."""
+        if not fits:
+            return []
+        S_med = median(np.array([f[1] for f in fits.values()]))
+        x_med = median(np.array([f[0] for f in fits.values()]))
+        return [k for k, (x, S, lv, rms, _) in fits.items()
+                if rms <= 3 * noise + 0.01 * abs(lv[1] + lv[2]) and abs(S / S_med - 1) <= 0.25
+                and abs(x - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
+
+    if thickness_mm is None:
+        far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
+        fits = fit_sectors(far)
+        ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
+        if len(ok) < 3:
+            return None
+        s_k = np.array([fits[k][4] * scale / lev_mean[k] for k in ok])
+        s_ = float(median(s_k))
+        if float(median(np.abs(s_k / s_ - 1))) > 0.1:
+            return None
+        T, src = s_ * h / (1 - s_), "the wall strip in the rim's profile"
+    else:
+        T, src = float(thickness_mm), "plate thickness"
+    g, wall = strips(T)  # px per sector
+    if len(wall) < 3:
+        return None
+    resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+    fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
+    # The detector's own points check the model: in a sector where the profile puts the top edge x px
+    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
+    rel = ab_edges - c
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
+    shift = np.zeros(K)
+    ok, miss = [], []
+    gk = good(fits)
+    if gk:
+        shift[gk] = _peak_shift_px([fits[k][2][1] for k in gk], [fits[k][2][2] for k in gk], g[gk],
+                                   [fits[k][1] for k in gk], sigma_px)
+    for k in gk:
+        x = fits[k][0]
+        r_k = res_px[sec == k]
+        if len(r_k) >= 3:
+            miss.append(abs(x + shift[k] - float(median(r_k))))
+            if miss[-1] <= WALL_CHECK_PX:
+                ok.append(k)
+                continue
+        shift[k] = 0.0  # not checked, or the check failed: as a sector without a good fit (below)
+    if len(ok) < 3 or len(ok) < WALL_MIN_FIT_SHARE * len(resolved):
+        return None
+    S_med = float(median(np.array([fits[k][1] for k in ok])))
+    # The wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
+    # within WALL_NEAR_SECTORS, where it lies between the hole's and the top's levels (the pull is then
+    # under that share of the strip); otherwise none is taken.
+    Wk = np.array([fits[k][2][1] / (fits[k][2][1] + fits[k][2][2]) for k in ok])
+    th_ok = theta[ok]
+    order = np.argsort(th_ok)
+    W_all = np.interp(theta, th_ok[order], Wk[order], period=2 * np.pi)
+    near = np.min(np.abs((np.arange(K)[:, None] - np.asarray(ok)[None, :] + K // 2) % K - K // 2), axis=1)
+    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS and 0.0 <= W_all[k] <= 1.0]
+    if rest:
+        shift[rest] = _peak_shift_px(W_all[rest], 1.0 - W_all[rest], g[rest], S_med, sigma_px)
+    return {"shift_px": shift, "theta": theta, "thickness_mm": float(T), "thickness_source": src,
+            "blur_px": S_med, "wall_level": float(median(Wk)), "sectors_fitted": len(ok), "sectors_wall": int(len(wall)),
+            "check_px": float(median(np.array(miss))),
+            "sectors_uncorrected": int(sum(1 for k in wall if shift[k] == 0.0 and k not in ok))}
+
+
+def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, ab, scale: float, prof: dict):
+    """The final fit's points (``edges``, ``ab`` in the plane) moved outward by the wall's pull at their
+    angle (``prof["shift_px"]``, interpolated between sectors) and the circle refitted as the final fit
+    was (no pull: the same circle). Returns ``(fit, inlier edges)``, or None when the refit moves the
+    circle by more than 1 px."""
+    rel = ab - fit.center
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
+    ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
+    new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
+    if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
+        return None
+    idx = np.flatnonzero(new.inliers)
+    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx]))
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
@@ -802,12 +1078,16 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
             sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
                                   height_tol_mm=tol_h)
-            order = np.argsort([-c[0] for c in sc])
-            b1 = int(order[0])
+            # Where the top surface ends, next to nothing of it lies beyond (outliers, the sensor's edge
+            # band): a position with more than TOP_END_BEYOND of its part side's points beyond it lies on
+            # the top surface (texture along the edge), whatever its density step; the winner is chosen
+            # among the others.
+            ends = [k_ for k_ in range(len(sc)) if sc[k_][2] <= TOP_END_BEYOND * sc[k_][1]]
+            order = sorted(ends, key=lambda k_: -sc[k_][0])
+            b1 = int(order[0]) if order else int(np.argmax([c[0] for c in sc]))
             second = sc[int(order[1])][0] if len(order) > 1 else 0.0
             resolvable = cloud_pitch_mm is None or gaps.min() >= cloud_pitch_mm
-            decisive = bool(resolvable and sc[b1][0] >= 20 and sc[b1][0] - second >= 10
-                            and sc[b1][2] <= 0.25 * sc[b1][1])
+            decisive = bool(resolvable and order and sc[b1][0] >= 20 and sc[b1][0] - second >= 10)
             three_d = {"decisive": decisive, "halfwidth_mm": half,
                        "hypotheses": [{"offset_mm": float(pos[k]), "kind": hyps[k][1], "llr": sc[k][0],
                                        "n_part_side": sc[k][1], "n_beyond": sc[k][2]} for k in range(len(hyps))]}
