@@ -427,7 +427,8 @@ def speed_section(sp) -> list[str]:
          f"of {sp['image_size'][0]} x {sp['image_size'][1]} px, `reconstruct laser` from the "
          f"files with every output written, {sp['workers']} worker threads; {sp['n_points']} points. Rerun alone: "
          + ("`.venv/bin/python benchmarks/laser.py --speed-only --smoke`." if sp["smoke"] else
-            "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md`."), "",
+            "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md"
+            + (f" --compare-rev {sp['compare']['rev']}" if sp.get("compare") else "") + "`."), "",
          "| stage | s |", "|---|---|"]
     L += [f"| {label} | {t[k]:.2f} |" for k, label in SPEED_STAGES if k in t]
     total = sp["wall_s"]
