@@ -1,9 +1,10 @@
 """The 2-D camera to the 3-D sensor of a fixed rig (``fusedge calibrate extrinsics``).
 
-From views where both see a drilled plate (>= 3 through-holes anywhere): the holes' top-rim
-centres are found in the cloud with the project's 3-D stage (top-plane segmentation, Algorithm 1
-step edges, hole regions, a rim circle in the plane, refined on the boundary of the top-surface
-points) and in the image (dark regions, sub-pixel Canny edges on their outline, a direct ellipse
+From views where both see a drilled plate (>= 3 through-holes anywhere; or a stepped plate, >= 3 holes
+on each of two parallel levels, whose depth differences tell the camera's rotation from a shift): the
+holes' top-rim centres are found in the cloud with the project's 3-D stage (top-plane segmentation,
+Algorithm 1 step edges, hole regions, a rim circle in the plane, refined on the boundary of the
+top-surface points; level by level) and in the image (dark regions, sub-pixel Canny edges on their outline, a direct ellipse
 fit).  The camera intrinsics come from ``cam.json``.  Correspondences are made per view (hole
 layout in the sensor's x-y against the image by a similarity fit and the radii, over the
 pairings that two holes' similarity proposes), then one pose over all views: ``cv2.solvePnP`` (SQPnP) on every pair, refined by
