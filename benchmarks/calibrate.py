@@ -5,13 +5,15 @@ camera: N runs (default 40) of `fusedge sim calibration camera` (25 views of a 1
 and how often they fall inside 3 reported sigma.  Real boards: the LaserMat photos.
 extrinsics: rigs of `fusedge sim calibration extrinsics` (drilled plates) -> `calibrate extrinsics`;
 rotation / translation errors, and `measure` on parts of the same rig with the estimated against
-the true calib.json.
+the true calib.json; the same rigs with stepped plates (`--relief step`, 4-8 mm; --tall-step-rigs:
+15-20 mm), calibrated from the top level's holes only and from both levels, with the Gauss-Newton
+models (step height, edge lines, a known plate drawing).
 fringe: heads of `fusedge sim calibration fringe` (640 x 480 camera, 0.05 mm/px, 1024 x 768 projector)
 -> `calibrate fringe` (gamma from the fringes); the head against its truth, the corners of held-out
 board views triangulated, and `reconstruct fringe` on plates of the same head with the estimated
 against the true FRINGE.json.
 
-Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 4] [--views 8] [--parts 3]
+Usage: python benchmarks/calibrate.py [--camera-runs 40] [--rigs 4] [--step-rigs 4] [--tall-step-rigs 0] [--views 8] [--parts 3]
                                       [--fringe-heads 3] [--fringe-views 10] [--fringe-parts 3]
 The extrinsics section alone: python benchmarks/calibrate.py --keep --camera-runs 0 --fringe-heads 0 --laser-seeds 0
 Writes benchmarks/results/calibrate.md (and .json).
