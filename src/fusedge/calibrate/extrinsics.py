@@ -218,7 +218,6 @@ def find_image_holes(image: np.ndarray, *, min_radius_px: float = 8.0, view: str
 
     g8 = grey_u8(image)
     blur = cv2.GaussianBlur(g8, (0, 0), 2.0)
-    H, W = g8.shape[:2]
     # Two thresholds: Otsu's over the image (the holes dark against the plate), and Otsu's over the pixels
     # above it (a deep hole seen at an angle shows its wall, grey, not the dark table beyond: the
     # first threshold then finds at most a crescent of it).  Of two overlapping ellipses the larger is
@@ -534,7 +533,7 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
         raise EstimationError(f"only {len(X)} matched holes over all views: need >= 6")
     R, t, resid, bias = solve_pose(pairs, intrinsics)
     cam = Camera.create(intrinsics.K, intrinsics.dist, R, t, intrinsics.image_size)
-    geometry = view_geometry(pairs, cam, resid)
+    geometry, gn_cov = _view_geometry(pairs, cam, resid)
     geometry_warnings(geometry)  # refuses parallel views
     # bootstrap over views
     rng = np.random.default_rng(seed)
@@ -558,7 +557,6 @@ def calibrate_extrinsics(pairs: list[ViewPairs], intrinsics: Camera, *, n_bootst
     pose_cov = np.cov(samples[:, 6:].T) if len(samples) > 2 else None
     std = dict(zip(("rx_deg", "ry_deg", "rz_deg", "tx_mm", "ty_mm", "tz_mm"), map(float, std_v)))
     geometry["bootstrap_rotation_std_deg"] = float(np.max(std_v[:3]))
-    gn_cov = geometry.pop("_cov")
     if pose_cov is not None:
         Xm_cam = cam.to_camera(X).mean(0)
         geometry["bootstrap_scale_std_ppm"] = scale_std_ppm(pose_cov, Xm_cam)
@@ -604,12 +602,19 @@ MAX_ROTATION_STD_DEG = 0.005 / 3
 
 
 def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dict:
+    """The views' spread and the rotation std the Gauss-Newton covariance of the pose predicts
+    (:func:`_view_geometry`'s dict)."""
+    return _view_geometry(pairs, cam, resid)[0]
+
+
+def _view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> tuple[dict, np.ndarray | None]:
     """The views' spread and the rotation std the Gauss-Newton covariance of the pose predicts.
 
     ``tilt_spread_deg``: the largest angle between two views' plate normals; ``depth_spread_mm``: the rms
     distance of all hole centres from one best-fit plane (0: every view shows the same plane);
     ``predicted_rotation_std_deg``: from the Jacobian
-    of the image residuals in the perturbation (w, d) of camera-frame points, scaled by their rms."""
+    of the image residuals in the perturbation (w, d) of camera-frame points, scaled by their rms; and that
+    (6, 6) covariance of (w, d) itself (None where J^T J is singular)."""
     normals = np.array([p.plane.normal for p in pairs], float)
     cosang = np.clip(np.abs(normals @ normals.T), 0, 1)
     tilt = float(np.degrees(np.arccos(cosang)).max())
@@ -634,7 +639,7 @@ def view_geometry(pairs: list[ViewPairs], cam: Camera, resid: np.ndarray) -> dic
     except np.linalg.LinAlgError:
         cov, rot, scale = None, float("inf"), float("inf")
     return {"tilt_spread_deg": tilt, "depth_spread_mm": depth, "predicted_rotation_std_deg": rot,
-            "predicted_scale_std_ppm": scale, "views": len(pairs), "_cov": cov}
+            "predicted_scale_std_ppm": scale, "views": len(pairs)}, cov
 
 
 def _no_smaller_than(boot_cov: np.ndarray, gn_cov: np.ndarray | None, X_mm: np.ndarray):
