@@ -9,9 +9,10 @@ from __future__ import annotations
 import sys
 import warnings
 
-from fusedge.cli import _apps
-from fusedge.cli._common import command_of, option_words
 from fusedge.errors import EstimationError, InputError, NothingFoundError
+
+# (typer, ``fusedge.cli._apps`` and ``_common``, are imported by the functions: :func:`main` starts
+# reading a measure command's files before them, see :mod:`fusedge.io._prefetch`)
 
 #: The command modules (each registers its commands on the apps when imported), in the order
 #: ``fusedge --help`` lists them, by the first word of the command line.
@@ -38,6 +39,8 @@ def register_commands(argv: list[str] | None = None):
     A command line names its command first, so ``fusedge measure ...`` builds the measure command
     alone (the other command modules and their Typer commands cost ~30 ms of every start)."""
     import importlib
+
+    from fusedge.cli import _apps
 
     first = argv[0] if argv else None
     mods = COMMAND_MODULES.get(first, _ORDER) if first else _ORDER
@@ -71,6 +74,8 @@ def run(argv: list[str] | None = None) -> int:
     memory exit 2 with the file and the system's reason.
     """
     import typer
+
+    from fusedge.cli._common import command_of, option_words
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
@@ -120,7 +125,17 @@ def _usage_error(e) -> int:
 
 
 def main() -> None:
-    code = run(sys.argv[1:])
+    argv = sys.argv[1:]
+    if argv[:1] == ["measure"]:
+        # The files are read in a thread while typer, the CLI and the stages are imported (their
+        # reading releases the GIL; the job takes what was read, see fusedge.io._prefetch).
+        try:
+            from fusedge.io._prefetch import from_argv
+
+            from_argv(argv)
+        except Exception:  # (a head start only: the job reads and reports as usual)
+            pass
+    code = run(argv)
     # The process ends here: the interpreter's finalisation runs its garbage collections over every
     # object still alive (numpy's, OpenCV's, typer's modules, the command's arrays), 30-60 ms of a
     # `fusedge measure`. Frozen, they are skipped; atexit handlers, finalizers registered with

@@ -196,9 +196,14 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+def write_bytes_atomic(path: str | os.PathLike, data) -> Path:
+    """Write ``data`` (bytes, or a list of bytes-like pieces written one after the other) atomically."""
     with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+        if isinstance(data, list):
+            with open(tmp, "wb") as f:
+                f.writelines(data)
+        else:
+            tmp.write_bytes(data)
     return Path(path)
 
 

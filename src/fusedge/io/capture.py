@@ -143,9 +143,18 @@ def _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale):
     conversions and the PNG decoder release the GIL: on two cores the shorter of the two is hidden,
     ~10-20 ms of a 1600 x 1200 capture). The image stays in the calling thread, where what libpng
     prints on stderr is caught into the one-line error (:func:`fusedge.validate.library_stderr`); its
-    error, if any, is raised first, as when the files are read one after the other."""
+    error, if any, is raised first, as when the files are read one after the other. What
+    :mod:`fusedge.io._prefetch` read ahead (``fusedge measure``) is taken as it is."""
     import threading
 
+    from fusedge.io import _prefetch
+
+    img = _prefetch.take("image", image)
+    pc = _prefetch.take("cloud", cloud, cloud_scale)
+    if pc is not None:  # read ahead (:mod:`fusedge.io._prefetch`): the image alone, if it was not
+        return (read_image(image) if img is None else img), pc
+    if img is not None:
+        return img, read_cloud(cloud, scale_to_mm=cloud_scale)
     got: dict = {}
 
     def _cloud():

@@ -189,8 +189,16 @@ def _png_fast(img: np.ndarray, parts: int = 2, deflate=None) -> bytes:
     ``parts`` threads (the encoders release the GIL) as consecutive pieces of one deflate stream (each
     but the last ends on a full flush, so the next starts byte-aligned with no back-reference across
     the cut; the stream's Adler-32 covers the whole). Lossless; read back by any PNG decoder (tested
-    against OpenCV's)."""
+    against OpenCV's). The file's bytes are :func:`_png_fast_pieces` joined."""
+    return b"".join(_png_fast_pieces(img, parts, deflate))
+
+
+def _png_fast_pieces(img: np.ndarray, parts: int = 2, deflate=None) -> list:
+    """:func:`_png_fast` as the consecutive pieces of the file (the deflated parts as they came, the
+    chunks' lengths and CRCs around them), for a writer to write one after the other: joining 1.6 MB
+    of pieces into one IDAT chunk, and that into the file, are two copies of it."""
     import threading
+    import zlib
 
     z = deflate or _deflate_module()
     h, w = img.shape[:2]
@@ -219,9 +227,13 @@ def _png_fast(img: np.ndarray, parts: int = 2, deflate=None) -> bytes:
         t.join()
     ihdr = (w.to_bytes(4, "big") + h.to_bytes(4, "big")
             + bytes([16 if img.dtype == np.uint16 else 8, {1: 0, 3: 2, 4: 6}[ch], 0, 0, 0]))
-    idat = b"\x78\x01" + b"".join(out) + adler.to_bytes(4, "big")
-    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", idat)
-            + _png_chunk(b"IEND", b""))
+    idat = [b"\x78\x01", *out, adler.to_bytes(4, "big")]
+    crc = zlib.crc32(b"IDAT")
+    for piece in idat:
+        crc = zlib.crc32(piece, crc)
+    size = sum(len(piece) for piece in idat)
+    return [b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + size.to_bytes(4, "big") + b"IDAT", *idat,
+            crc.to_bytes(4, "big") + _png_chunk(b"IEND", b"")]
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray, *, compression: str = "small") -> Path:
@@ -257,7 +269,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, compression: str 
         if img.dtype not in (np.uint8, np.uint16):
             raise ShapeError(f"PNG holds uint8 or uint16, got {img.dtype} (write float images as .tif)", "image")
         if compression == "fast":
-            return write_bytes_atomic(p, _png_fast(img, parts=2 if img.nbytes > 1 << 20 else 1))
+            return write_bytes_atomic(p, _png_fast_pieces(img, parts=2 if img.nbytes > 1 << 20 else 1))
         if img.ndim == 3:
             img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR if img.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
         opts = {"small": [], "fast": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP],

@@ -24,6 +24,26 @@ def _poly(img, pts, color, thickness=1, closed=True):
     cv2.polylines(img, [np.round(pts * 16).astype(np.int32)], closed, color, thickness, cv2.LINE_AA, shift=4)
 
 
+#: Divisors of 720 (the fitted circle's 721 vertices, the last the first): the steps it is thinned by.
+_STEPS = [k for k in range(1, 721) if 720 % k == 0]
+
+
+def _fewer_vertices(circ: np.ndarray, sagitta_px: float = 0.1, max_chord_px: float = 12.0) -> np.ndarray:
+    """Every k-th vertex of a closed projected circle (721 vertices, the first repeated last), k the
+    largest divisor of 720 whose chord still lies within ``sagitta_px`` of the arc (chord c on radius
+    r: c^2 / (8 r)) and is no longer than ``max_chord_px``: a thick anti-aliased polyline costs per
+    vertex (~3 ms for a 540 px circle drawn on 721 of them), and a vertex every 1-3 px draws the same
+    curve as one every 10."""
+    seg = np.hypot(*np.diff(circ, axis=0).T)
+    if len(circ) != 721 or not np.all(np.isfinite(seg)):
+        return circ
+    step = float(seg.sum()) / 720
+    r_px = 720 * step / (2 * np.pi)
+    chord = min(max_chord_px, float(np.sqrt(8 * r_px * sagitta_px)))
+    k = max(s for s in _STEPS if s * step <= max(chord, step))
+    return circ[::k]
+
+
 def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, plane_d_mm) -> np.ndarray:
     """Return a BGR uint8 overlay of ``measurement`` (a :class:`fusedge.measure.pipeline.Measurement`)."""
     from fusedge.types import Plane
@@ -50,7 +70,7 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         c_ab = frame.to_2d(h.center_mm[None])[0]
         r = h.diameter_mm / 2
         circ = camera.project(frame.to_3d(c_ab + r * np.column_stack([np.cos(t), np.sin(t)])))
-        _poly(out, circ, (0, 0, 255), th)
+        _poly(out, _fewer_vertices(circ), (0, 0, 255), th)
         cx, cy = h.center_px
         cv2.drawMarker(out, (int(cx), int(cy)), (0, 0, 255), cv2.MARKER_CROSS, int(20 * fs), th)
         cv2.putText(out, f"H{i}: D {h.diameter_mm:.4f} mm" + (" doubtful" if h.verdict == "doubtful" else ""),
