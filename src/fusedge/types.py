@@ -41,12 +41,16 @@ class PointCloud:
         (missing grid cells are simply absent).
     source : str
         Where it came from (file name), for messages.
+    quality : dict or None
+        ``{name: (N,)}``: a per-point quality read with the points (PLY ``sigma_mm`` of a fringe
+        cloud, ``residual_mm`` of a laser cloud, in mm; NaN = unknown), one value per point.
     """
 
     points_mm: np.ndarray
     grid_shape: tuple[int, int] | None = None
     grid_index: np.ndarray | None = None
     source: str = ""
+    quality: dict | None = None
 
     @property
     def n_points(self) -> int:

@@ -20,7 +20,7 @@ CLOUD_SCALE_OPTION = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit 
 #: :func:`option_words` shows it as the option a CLI user typed.
 FLAGS: dict[str, str] = {
     "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "runs": "--runs", "texture": "--texture",
-    "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d", "out_dir": "--out",
+    "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d", "point_quality": "--point-quality", "out_dir": "--out",
     "range_image": "--range", "cloud": "--cloud", "calib": "--calib", "intensity": "--intensity",
     "depth_scale": "--depth-scale", "unwrap": "--unwrap", "max_order_residual": "--max-order-residual",
     "min_modulation": "--min-modulation", "edge_px": "--edge-px", "stripe_method": "--stripe",

@@ -23,13 +23,14 @@ def measure_cmd(
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report)."),
     as_json: bool = typer.Option(False, "--json", help="Print result.json instead of the summary."),
     no_overlay: bool = typer.Option(False, "--no-overlay", help="Do not draw OUT/overlay.png (saves its drawing and PNG encoding on a line)."),
+    point_quality: str = typer.Option("auto", "--point-quality", help="auto: reject cloud points whose PLY sigma_mm / residual_mm is far beyond the cloud's typical one, before the fits; off: use every point."),
 ) -> None:
     """Measure hole diameters, boundary lines and hole-to-boundary distances (mm, in the part plane)."""
     from fusedge.jobs.measure import measure_job
     from fusedge.measure.config import MeasureConfig
     from fusedge.report.measure import summary_text
 
-    result, files = measure_job(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d),
+    result, files = measure_job(image, cloud, calib, out, config=MeasureConfig(mode=mode, edges3d=edges3d, point_quality=point_quality),
                                 recipe=recipe, cloud_scale=cloud_scale, write_overlay=not no_overlay)
     written = [files["result"], *(f for k, f in files.items() if k != "result")]  # result.json first
     if report:

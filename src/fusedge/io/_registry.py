@@ -32,10 +32,14 @@ class RawCloud:
         Coordinates as stored in the file (file units). May contain NaN/inf (= missing).
     grid_shape : tuple (H, W) or None
         For organised data, the grid; then ``N == H * W`` and rows are in row-major order.
+    quality : dict or None
+        ``{name: (N,) float64}``: a per-point quality the file holds beside the coordinates (PLY
+        ``sigma_mm`` or ``residual_mm``; NaN = unknown), row for row with ``xyz``.
     """
 
     xyz: np.ndarray
     grid_shape: tuple[int, int] | None = None
+    quality: dict | None = None
 
 
 Reader = Callable[[bytes, Path], RawCloud]

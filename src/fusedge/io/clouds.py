@@ -138,7 +138,9 @@ def read_cloud(path: str | os.PathLike, *, scale_to_mm: float = 1.0) -> PointClo
     -------
     PointCloud
         ``points_mm`` (N, 3) finite float64; organised files (PCD with HEIGHT > 1, (H, W, 3)
-        ``.npy``, XYZ TIFF) keep ``grid_shape`` (H, W) and ``grid_index`` (N,).
+        ``.npy``, XYZ TIFF) keep ``grid_shape`` (H, W) and ``grid_index`` (N,); a PLY with a
+        per-point quality (``sigma_mm``, ``residual_mm``) keeps it in ``quality``, in mm (not
+        scaled by ``scale_to_mm``: the property's name gives its unit).
 
     Raises
     ------
@@ -165,7 +167,9 @@ def read_cloud(path: str | os.PathLike, *, scale_to_mm: float = 1.0) -> PointClo
         raise InputError(f"no valid points ({held})", p)
     pts = xyz if n_ok == len(xyz) else xyz[ok]
     grid_index = np.flatnonzero(ok) if raw.grid_shape is not None else None
-    return PointCloud(points_mm=np.ascontiguousarray(pts), grid_shape=raw.grid_shape, grid_index=grid_index, source=str(p))
+    quality = None if raw.quality is None else {k: (v if n_ok == len(xyz) else v[ok]) for k, v in raw.quality.items()}
+    return PointCloud(points_mm=np.ascontiguousarray(pts), grid_shape=raw.grid_shape, grid_index=grid_index, source=str(p),
+                      quality=quality)
 
 
 def write_cloud_npy(path: str | os.PathLike, points_mm: np.ndarray) -> Path:

@@ -1,8 +1,10 @@
 """PLY (Stanford polygon format) reading of vertex coordinates, and writing of point clouds.
 
-Reads ``ascii``, ``binary_little_endian`` and ``binary_big_endian`` files. Only the ``x``, ``y``,
-``z`` properties of the ``vertex`` element are used; they may have any PLY scalar type. Other
-vertex properties are ignored; list properties (in the vertex element or in other elements such
+Reads ``ascii``, ``binary_little_endian`` and ``binary_big_endian`` files. The ``x``, ``y``, ``z``
+properties of the ``vertex`` element are used, and the first of :data:`QUALITY_PROPERTIES`
+(a per-point quality: ``sigma_mm`` of ``fusedge reconstruct fringe``, ``residual_mm`` of
+``fusedge reconstruct laser``) when the vertex element has it; they may have any PLY scalar type.
+Other vertex properties are ignored; list properties (in the vertex element or in other elements such
 as ``face``) are skipped row by row. Elements after ``vertex`` are not read at all.
 
 Binary vertex data without list properties is read with one ``np.frombuffer`` over a structured
@@ -23,7 +25,11 @@ from fusedge.errors import InputError
 from fusedge.io._atomic import atomic_path
 from fusedge.io._registry import RawCloud, check_suffix, check_points, register
 
-__all__ = ["read_ply_xyz", "write_cloud_ply", "PLY_SCALAR_TYPES"]
+__all__ = ["read_ply_xyz", "write_cloud_ply", "PLY_SCALAR_TYPES", "QUALITY_PROPERTIES"]
+
+#: Per-point quality properties read with the coordinates (the first one a file has), in mm:
+#: a depth standard deviation, and a residual against a fitted surface.
+QUALITY_PROPERTIES = ("sigma_mm", "residual_mm")
 
 #: PLY scalar type names (both spellings) -> numpy type code (without byte order).
 PLY_SCALAR_TYPES: dict[str, str] = {
@@ -108,7 +114,8 @@ def _parse_header(data: bytes, path: Path) -> tuple[str | None, list[_Element], 
 
 
 def _vertex_layout(elements: list[_Element], path: Path) -> tuple[int, list[int]]:
-    """Index of the vertex element and the property indices of x, y, z in it."""
+    """Index of the vertex element and the property indices of x, y, z in it, then that of the first
+    scalar :data:`QUALITY_PROPERTIES` it has, if any."""
     names = [e.name for e in elements]
     if "vertex" not in names:
         raise InputError("PLY file has no 'vertex' element", path)
@@ -123,7 +130,9 @@ def _vertex_layout(elements: list[_Element], path: Path) -> tuple[int, list[int]
         if props[i].count_code is not None:
             raise InputError(f"PLY vertex property '{axis}' is a list", path)
         idx.append(i)
-    return iv, idx
+    q = next((pnames.index(n) for n in QUALITY_PROPERTIES if n in pnames
+              and props[pnames.index(n)].count_code is None), None)
+    return iv, idx + ([] if q is None else [q])
 
 
 def _truncated(n_declared: int, n_held: int, path: Path) -> InputError:
@@ -194,10 +203,11 @@ def _read_binary(data: bytes, off: int, elements: list[_Element], bo: str, path:
         if len(codes) == 1:  # one scalar type (the usual case): a plain (N, k) array, one copy
             k = len(vert.props)
             flat = np.frombuffer(data, dtype=bo + codes.pop(), count=vert.count * k, offset=off).reshape(vert.count, k)
-            cols = slice(idx[0], idx[0] + 3) if idx == list(range(idx[0], idx[0] + 3)) else idx
+            n = len(idx)
+            cols = slice(idx[0], idx[0] + n) if idx == list(range(idx[0], idx[0] + n)) else idx
             return flat[:, cols].astype(np.float64)
         rows = np.frombuffer(data, dtype=dt, count=vert.count, offset=off)
-        xyz = np.empty((vert.count, 3), dtype=np.float64)
+        xyz = np.empty((vert.count, len(idx)), dtype=np.float64)
         for j, i in enumerate(idx):
             xyz[:, j] = rows[f"f{i}"]
         return xyz
@@ -205,7 +215,7 @@ def _read_binary(data: bytes, off: int, elements: list[_Element], bo: str, path:
     _, starts = _skip_rows_binary(data, off, vert, bo, path)
     if len(starts) < vert.count:
         raise _truncated(vert.count, len(starts), path)
-    xyz = np.empty((vert.count, 3), dtype=np.float64)
+    xyz = np.empty((vert.count, len(idx)), dtype=np.float64)
     for j, i in enumerate(idx):
         # offset of property i inside a row = sum of sizes of the scalar props before it, plus
         # the lists before it, whose lengths vary: recompute per row.
@@ -253,8 +263,8 @@ def _read_ascii(data: bytes, off: int, elements: list[_Element], path: Path) -> 
             cols = [_as_declared(np.array(toks[i::k], dtype=np.bytes_).astype(np.float64), vert.props[i].code) for i in idx]
         except ValueError as e:
             raise InputError(f"PLY ascii vertex data: {e}", path) from None
-        return np.stack(cols, axis=1) if vert.count else np.empty((0, 3))
-    xyz = np.empty((vert.count, 3), dtype=np.float64)
+        return np.stack(cols, axis=1) if vert.count else np.empty((0, len(idx)))
+    xyz = np.empty((vert.count, len(idx)), dtype=np.float64)
     for r, ln in enumerate(rows):
         tok = ln.split()
         t = 0
@@ -292,14 +302,19 @@ def read_ply_xyz(data: bytes, path: Path) -> RawCloud:
     Returns
     -------
     RawCloud
-        ``xyz`` (N, 3) float64 in the file's unit; never organised.
+        ``xyz`` (N, 3) float64 in the file's unit; never organised. ``quality`` ``{name: (N,)}``
+        float64 with the first of :data:`QUALITY_PROPERTIES` the vertices have, else None.
     """
     byte_order, elements, off = _parse_header(data, path)
     if byte_order is None:
-        xyz = _read_ascii(data, off, elements, path)
+        cols = _read_ascii(data, off, elements, path)
     else:
-        xyz = _read_binary(data, off, elements, byte_order, path)
-    return RawCloud(xyz)
+        cols = _read_binary(data, off, elements, byte_order, path)
+    if cols.shape[1] == 3:
+        return RawCloud(cols)
+    vert = next(e for e in elements if e.name == "vertex")
+    name = next(n for n in QUALITY_PROPERTIES if n in {p.name for p in vert.props})
+    return RawCloud(np.ascontiguousarray(cols[:, :3]), quality={name: np.ascontiguousarray(cols[:, 3])})
 
 
 def write_cloud_ply(path: str | os.PathLike, points_mm: np.ndarray, *, binary: bool = True, dtype=np.float64,

@@ -79,12 +79,15 @@ def measure_job(image, cloud, calib, out_dir: str | os.PathLike | None = None, *
     from fusedge.measure.pipeline import measure_part
     from fusedge.report.measure import measure_result, write_measure_outputs
 
+    points, pq = _quality_points(cap.cloud, cfg)
     try:
-        m = measure_part(cap.image, cap.cloud.points_mm, cap.camera, config=cfg, timing_ms={"load": cap.load_ms})
+        m = measure_part(cap.image, points, cap.camera, config=cfg, timing_ms={"load": cap.load_ms})
     except InputError as e:
         raise InputError(str(e), cloud) from None
     except EstimationError as e:  # e.g. no plane in the cloud
         raise NothingFoundError(f"{cloud}: {e}") from None
+    if pq is not None:
+        m.cloud["point_quality"] = pq
     if not m.holes:
         why = "; ".join(m.notes) if m.notes else f"{m.cloud['coarse_holes']} hole candidates in the 3-D edges"
         raise NothingFoundError(f"{image}: no hole found ({m.mode} mode; {why})")
@@ -95,3 +98,16 @@ def measure_job(image, cloud, calib, out_dir: str | os.PathLike | None = None, *
         with atomic_folder(out_dir):
             files = write_measure_outputs(out_dir, result, m, cap.image, cap.camera, overlay=write_overlay)
     return result, files
+
+
+def _quality_points(cloud, cfg: MeasureConfig):
+    """The cloud's points less those its per-point quality rejects (``cfg.point_quality``, see
+    :mod:`fusedge.measure.point_quality`), and the result's ``cloud.point_quality`` block (None for a
+    cloud without a quality)."""
+    if not cloud.quality:
+        return cloud.points_mm, None
+    from fusedge.measure.point_quality import point_quality_mask
+
+    keep, block = point_quality_mask(cloud.quality, sigma_ratio=cfg.point_sigma_ratio,
+                                     residual_sigmas=cfg.point_residual_sigmas, enabled=cfg.point_quality != "off")
+    return (cloud.points_mm if keep is None else cloud.points_mm[keep]), block

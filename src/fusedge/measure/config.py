@@ -31,6 +31,10 @@ class MeasureConfig:
     rms_floor_px: float = 0.5           # ... unless the rms is below this anyway (fibre texture: up to ~0.3 px)
     min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
     max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
+    # The cloud's per-point quality (PLY sigma_mm / residual_mm, see fusedge.measure.point_quality):
+    point_quality: str = "auto"         # auto (reject points beyond the bound when the cloud has one) | off
+    point_sigma_ratio: float = 3.0      # reject sigma_mm > this x its median
+    point_residual_sigmas: float = 4.0  # reject |residual_mm - median| > this x its robust sigma
 
     def __post_init__(self):
         from fusedge.validate import check_settings  # types, ranges, units (validate.MEASURE_SETTINGS)
