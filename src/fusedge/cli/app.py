@@ -144,6 +144,19 @@ def main() -> None:
     import gc
 
     gc.freeze()
+    if argv[:1] == ["measure"]:
+        # A measure command has written and renamed all of its files and runs nothing in the
+        # background: the interpreter's finalisation (tearing down every module, numpy's and
+        # OpenCV's among them, 15-30 ms under load even with the objects frozen) is skipped, the
+        # standard streams flushed first. Other commands (batch's workers, Dask) exit as usual.
+        import os
+
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):  # (a closed pipe: nothing more can be said)
+            pass
+        os._exit(code)
     sys.exit(code)
 
 
