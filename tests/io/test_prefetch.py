@@ -43,6 +43,36 @@ def test_what_is_taken_equals_the_ordinary_readers(capture):
     assert _prefetch.take("image", capture / "image.png") is None
 
 
+def test_the_calibration_is_read_and_checked_against_the_arrays_taken(capture):
+    from fusedge.io.calibration import read_calibration
+
+    _prefetch.start(capture / "image.png", capture / "cloud.ply", 1.0, capture / "calib.json")
+    img = _prefetch.take("image", capture / "image.png")
+    pc = _prefetch.take("cloud", capture / "cloud.ply", 1.0)
+    assert _prefetch.take_camera(capture / "calib.json", img.copy(), pc) is None  # other arrays: not these checks
+    _prefetch._THREAD, _prefetch._READ = None, {}
+    _prefetch.start(capture / "image.png", capture / "cloud.ply", 1.0, capture / "calib.json")
+    img = _prefetch.take("image", capture / "image.png")
+    pc = _prefetch.take("cloud", capture / "cloud.ply", 1.0)
+    cam = _prefetch.take_camera(capture / "calib.json", img, pc)
+    want = read_calibration(capture / "calib.json")
+    np.testing.assert_array_equal(cam.K, want.K)
+    np.testing.assert_array_equal(cam.project(pc.points_mm[:100]), want.project(pc.points_mm[:100]))
+
+
+def test_a_capture_that_fails_its_checks_is_not_taken_and_fails_as_usual(capture, tmp_path):
+    from fusedge.errors import InputError
+    from fusedge.io.capture import read_capture
+
+    cal = json.loads((capture / "calib.json").read_text())
+    cal["image_size"] = [cal["image_size"][0] + 8, cal["image_size"][1]]
+    (tmp_path / "wrong.json").write_text(json.dumps(cal))
+    _prefetch.start(capture / "image.png", capture / "cloud.ply", 1.0, tmp_path / "wrong.json")
+    with pytest.raises(InputError) as e:
+        read_capture(image=capture / "image.png", cloud=capture / "cloud.ply", calib=tmp_path / "wrong.json")
+    assert "wrong.json" in str(e.value)
+
+
 def test_another_scale_or_a_changed_file_is_not_taken(capture):
     _prefetch.start(capture / "image.png", capture / "cloud.ply", 1.0)
     assert _prefetch.take("cloud", capture / "cloud.ply", 1000.0) is None
@@ -85,14 +115,15 @@ def test_from_argv_reads_only_what_a_measure_command_names(capture, monkeypatch)
     _prefetch.from_argv(["measure", "--image", "a.png", "--cloud-scale", "oops", "--cloud", "b.ply"])
     assert started == []
     _prefetch.from_argv(["measure", "--image=a.png", "--cloud", "b.ply", "--cloud-scale", "1000", "--calib", "c.json"])
-    assert started == [("a.png", "b.ply", 1000.0)]
+    assert started == [("a.png", "b.ply", 1000.0, "c.json")]
 
 
 def test_the_reading_thread_imports_nothing(capture):
     code = ("import sys; from fusedge.io import _prefetch; "
-            f"_prefetch.start(r'{capture / 'image.png'}', r'{capture / 'cloud.ply'}'); before = set(sys.modules); "
-            "_prefetch._THREAD.join(); print(sorted(set(sys.modules) - before)); "
-            f"print(_prefetch.take('image', r'{capture / 'image.png'}') is not None)")
+            f"_prefetch.start(r'{capture / 'image.png'}', r'{capture / 'cloud.ply'}', 1.0, r'{capture / 'calib.json'}'); "
+            "before = set(sys.modules); _prefetch._THREAD.join(); print(sorted(set(sys.modules) - before)); "
+            f"print(_prefetch.take('image', r'{capture / 'image.png'}') is not None and "
+            f"_prefetch.take('calib', r'{capture / 'calib.json'}') is not None)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split("\n")[:2] == ["[]", "True"]
