@@ -155,3 +155,11 @@ def test_a_corrupt_png_still_ends_in_one_line_from_a_process(capture, tmp_path):
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("fusedge: error:") and "bad.png" in p.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_measure_help_reads_nothing_ahead_and_imports_no_numpy():
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "fusedge", "measure", "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0 and "--point-quality" in p.stdout
+    imported = {line.split("|")[-1].strip() for line in p.stderr.splitlines() if line.startswith("import time:")}
+    assert "numpy" not in imported and "cv2" not in imported and "fusedge.io._prefetch" not in imported

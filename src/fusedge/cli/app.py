@@ -126,9 +126,10 @@ def _usage_error(e) -> int:
 
 def main() -> None:
     argv = sys.argv[1:]
-    if argv[:1] == ["measure"]:
+    if argv[:1] == ["measure"] and "--help" not in argv and any(a.startswith(("--image", "--cloud")) for a in argv):
         # The files are read in a thread while typer, the CLI and the stages are imported (their
-        # reading releases the GIL; the job takes what was read, see fusedge.io._prefetch).
+        # reading releases the GIL; the job takes what was read, see fusedge.io._prefetch). Not for
+        # `fusedge measure --help`, which needs neither numpy nor the readers.
         try:
             from fusedge.io._prefetch import from_argv
 
