@@ -126,6 +126,14 @@ def _usage_error(e) -> int:
 
 def main() -> None:
     argv = sys.argv[1:]
+    if argv[:1] == ["measure"]:
+        # A measure process is short and frees its memory by reference counting (its arrays, the
+        # readers' bytes): the cyclic garbage collector's ~70 young-generation passes over the
+        # objects that the imports and the stages allocate (20-90 ms of a run, more under load) find
+        # next to nothing, so it stays off for the few reference cycles left until the exit.
+        import gc
+
+        gc.disable()
     if argv[:1] == ["measure"] and "--help" not in argv and any(a.startswith(("--image", "--cloud")) for a in argv):
         # The files are read in a thread while typer, the CLI and the stages are imported (their
         # reading releases the GIL; the job takes what was read, see fusedge.io._prefetch). Not for
