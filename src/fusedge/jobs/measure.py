@@ -28,7 +28,10 @@ def measure_files(image, cloud, calib, out_dir: str | os.PathLike | None = None,
     out_dir : path-like, optional
         Writes ``result.json`` and (``write_overlay``) ``overlay.png`` there.
     config : MeasureConfig, optional
-        Settings; a recipe's ``[settings]`` are applied on top.
+        Settings; a recipe's ``[settings]`` are applied on top. With ``point_quality="auto"`` (the
+        default) the points of a cloud whose PLY holds a per-point ``sigma_mm`` or ``residual_mm``
+        beyond the bound are rejected before the fits (:mod:`fusedge.measure.point_quality`; the count
+        in ``result["cloud"]["point_quality"]``); ``"off"`` uses every point.
     recipe : path-like, optional
         A TOML recipe: its evaluation is added as ``result["recipe"]`` (``pass`` True/False).
     cloud_scale : float
