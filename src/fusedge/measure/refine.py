@@ -619,11 +619,20 @@ def _phi(z: np.ndarray) -> np.ndarray:
         import math
 
         _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z] + [1.0])
-    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more)
-    t = (np.clip(z, -8.0, 8.0) + 8.0) * 1000.0
+    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more);
+    # clipped by maximum and minimum, in place (np.clip's wrapper costs more than the ufuncs on the
+    # small arrays of the profile fits)
+    t = np.maximum(z, -8.0)
+    np.minimum(t, 8.0, out=t)
+    t += 8.0
+    t *= 1000.0
     i = t.astype(np.intp)
-    f = t - i
-    return _PHI[i] * (1.0 - f) + _PHI[i + 1] * f
+    t -= i
+    out = _PHI[i]
+    out *= 1.0 - t
+    t *= _PHI[i + 1]
+    out += t
+    return out
 
 
 def _two_step_design(o, x, S, strip_mm):
@@ -635,23 +644,37 @@ def _two_step_design(o, x, S, strip_mm):
 
 
 def _two_step_levels(prof, f1, f2):
-    """Levels (a, b, c) of ``a + b f1 + c f2`` by linear least squares for each row, and the row's SSE."""
+    """Levels (a, b, c) of ``a + b f1 + c f2`` by linear least squares for each row, and the row's SSE:
+    ``prof`` (n,) with ``f1``, ``f2`` (K, n); or profiles ``prof`` (P, n) with ``f1`` (P, K, n) or
+    (K, n) (the same columns for every profile) and ``f2`` (K, n): ``(P, K, 3)`` and ``(P, K)``."""
+    one = prof.ndim == 1
+    if one:
+        prof, f1 = prof[None], f1[None]
+    n = f1.shape[-1]
     # the normal equations from the columns' sums and products (no (K, n, 3) design array)
-    K, n = f1.shape
-    s1, s2 = f1.sum(axis=1), f2.sum(axis=1)
-    AtA = np.empty((K, 3, 3))
-    AtA[:, 0, 0] = n
-    AtA[:, 0, 1] = AtA[:, 1, 0] = s1
-    AtA[:, 0, 2] = AtA[:, 2, 0] = s2
-    AtA[:, 1, 1] = np.einsum("kn,kn->k", f1, f1)
-    AtA[:, 1, 2] = AtA[:, 2, 1] = np.einsum("kn,kn->k", f1, f2)
-    AtA[:, 2, 2] = np.einsum("kn,kn->k", f2, f2)
+    AtA = np.empty(f1.shape[:-1] + (3, 3))
+    AtA[..., 0, 0] = n
+    AtA[..., 0, 1] = AtA[..., 1, 0] = f1.sum(axis=-1)
+    AtA[..., 0, 2] = AtA[..., 2, 0] = f2.sum(axis=-1)
+    AtA[..., 1, 1] = np.einsum("...n,...n->...", f1, f1)
+    AtA[..., 1, 2] = AtA[..., 2, 1] = np.einsum("...n,...n->...", f1, f2)
+    AtA[..., 2, 2] = np.einsum("kn,kn->k", f2, f2)
     AtA += 1e-9 * np.eye(3)
-    Atb = np.column_stack([np.full(K, prof.sum()), f1 @ prof, f2 @ prof])
-    coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+    P, K = len(prof), f2.shape[0]
+    Atb = np.empty((P, K, 3))
+    Atb[..., 0] = prof.sum(axis=1)[:, None]
+    Atb[..., 1] = (f1 @ prof[:, :, None])[..., 0] if f1.ndim == 3 else prof @ f1.T
+    Atb[..., 2] = prof @ f2.T
+    if AtA.ndim == 3:  # one design for every profile: one factorisation, the profiles as columns
+        coef = np.linalg.solve(AtA, Atb.transpose(1, 2, 0)).transpose(2, 0, 1)
+        AtA = AtA[None]
+    else:
+        coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
     # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge)
-    sse = float(prof @ prof) - 2 * np.einsum("ki,ki->k", coef, Atb) + np.einsum("ki,kij,kj->k", coef, AtA, coef)
-    return coef, np.maximum(sse, 0.0)
+    sse = (np.einsum("pn,pn->p", prof, prof)[:, None] - 2 * np.einsum("pki,pki->pk", coef, Atb)
+           + np.einsum("pki,pkij,pkj->pk", coef, np.broadcast_to(AtA, coef.shape + (3,)), coef))
+    sse = np.maximum(sse, 0.0)
+    return (coef[0], sse[0]) if one else (coef, sse)
 
 
 def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: float, s_hi: float):
@@ -677,48 +700,64 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
     per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
     its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
-    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,)."""
+    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,).
+
+    The profiles are small (K of 1 - 10, n ~50): the cost is the number of array operations, not their
+    size, so both steps' CDFs are evaluated in one call, and the CDFs and residuals of an accepted step
+    are kept for the next Jacobian (the same values it would compute again)."""
     free = g_b is not None
     p, best = np.array(p, float), np.array(best, float)
     K, m = p.shape
+    o = np.asarray(o, float)
+    prof = np.asarray(prof, float)
     strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
     lam = np.full(K, 1e-3)
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
+    lo_b = np.array([x_b[0], s_b[0]] + ([g_b[0]] if free else [])) - 0.1
+    hi_b = np.array([x_b[1], s_b[1]] + ([g_b[1]] if free else [])) + 0.1
 
-    def model(q, rows):
+    def evaluate(q, rows):
+        """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``."""
         st = q[:, 5] if free else strip[rows]
-        return (q[:, :1] + q[:, 1:2] * _phi((o[None, :] - q[:, 3:4] + st[:, None]) / q[:, 4:5])
-                + q[:, 2:3] * _phi((o[None, :] - q[:, 3:4]) / q[:, 4:5]))
+        z = np.empty((len(q), 2, len(o)))
+        np.subtract(o[None, :], q[:, 3:4], out=z[:, 1])
+        np.add(z[:, 1], st[:, None], out=z[:, 0])
+        z /= q[:, 4:5, None]
+        f = _phi(z)
+        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - prof[rows]
+        return z, f, r
 
+    Z, F, Rs = evaluate(p, active)
+    J = np.empty((K, m, len(o)))
+    J[:, 0] = 1.0
     for _ in range(iters):
         if not len(active):
             break
         q0 = p[active]
-        a, b, c, x, s_ = (q0[:, j:j + 1] for j in range(5))
-        st = q0[:, 5:6] if free else strip[active][:, None]
-        z1 = (o[None, :] - x + st) / s_
-        z2 = (o[None, :] - x) / s_
-        f1, f2 = _phi(z1), _phi(z2)
-        g1, g2 = np.exp(-0.5 * z1 * z1) * inv_sqrt_2pi, np.exp(-0.5 * z2 * z2) * inv_sqrt_2pi
-        r = a + b * f1 + c * f2 - prof[active]
-        cols = [np.ones_like(f1), f1, f2, -(b * g1 + c * g2) / s_, -(b * g1 * z1 + c * g2 * z2) / s_]
-        J = np.stack(cols + [b * g1 / s_] if free else cols, axis=-1)  # (k, n, m)
-        JtJ = np.einsum("knm,knl->kml", J, J)
-        g = np.einsum("knm,kn->km", J, r)
-        dg = np.einsum("kmm->km", JtJ) + 1e-12
+        z, f, r = Z[active], F[active], Rs[active]
+        b, c, s_ = q0[:, 1:2], q0[:, 2:3], q0[:, 4:5]
+        gz = np.exp(-0.5 * z * z) * inv_sqrt_2pi  # (k, 2, n)
+        bg1, cg2 = b * gz[:, 0], c * gz[:, 1]
+        Ja = J[: len(active)]
+        Ja[:, 1:3] = f
+        np.divide(-(bg1 + cg2), s_, out=Ja[:, 3])
+        np.divide(-(bg1 * z[:, 0] + cg2 * z[:, 1]), s_, out=Ja[:, 4])
+        if free:
+            np.divide(bg1, s_, out=Ja[:, 5])
+        JtJ = Ja @ Ja.transpose(0, 2, 1)
+        g = (Ja @ r[:, :, None])[..., 0]
+        dg = np.diagonal(JtJ, axis1=1, axis2=2) + 1e-12
         pend = np.arange(len(active))  # rows of `active` still looking for a step
         stop = np.zeros(len(active), bool)
         while len(pend):
             rows = active[pend]
             A = JtJ[pend] + lam[rows][:, None, None] * dg[pend][:, :, None] * eye
             q = q0[pend] + np.linalg.solve(A, -g[pend][..., None])[..., 0]
-            q[:, 3] = np.clip(q[:, 3], x_b[0] - 0.1, x_b[1] + 0.1)
-            q[:, 4] = np.clip(q[:, 4], s_b[0] - 0.1, s_b[1] + 0.1)
-            if free:
-                q[:, 5] = np.clip(q[:, 5], g_b[0] - 0.1, g_b[1] + 0.1)
-            rq = model(q, rows) - prof[rows]
+            qb = q[:, 3:]
+            np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
+            zq, fq, rq = evaluate(q, rows)
             sq = np.einsum("kn,kn->k", rq, rq)
             acc = sq <= best[rows]
             if acc.any():
@@ -726,6 +765,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                 stop[pend[acc]] = ((best[ra] - sa <= tol[0] * np.maximum(best[ra], 1e-30))
                                    | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < tol[1]))
                 p[ra], best[ra], lam[ra] = qa, sa, np.maximum(lam[ra] / 10, 1e-9)
+                Z[ra], F[ra], Rs[ra] = zq[acc], fq[acc], rq[acc]
             rej = rows[~acc]
             lam[rej] *= 10
             over = lam[rej] > 1e8
@@ -883,14 +923,17 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         gs = np.arange(0.5, 6.01, 0.5) if g_px is None else np.zeros(1)
         X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
         f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
-        start, sse0 = [], []
-        for i, k in enumerate(ks):
-            Gk = G if g_px is None else np.full_like(X, g_px[i])
-            coef, sse = _two_step_levels(prof[k], _phi((o[None, :] - X[:, None] + Gk[:, None]) / S[:, None]), f2)
-            j = int(np.argmin(sse))
-            start.append([*coef[j], X[j], S[j]] + ([G[j]] if g_px is None else []))
-            sse0.append(sse[j])
-        p, best = _two_step_lm(o, prof[ks], np.array(start), sse0, None if g_px is None else np.asarray(g_px, float),
+        # every sector's grid at once: the strips free (one design for all), or each sector's own
+        if g_px is None:
+            f1 = _phi((o[None, :] - X[:, None] + G[:, None]) / S[:, None])
+        else:
+            f1 = _phi((o[None, None, :] - X[None, :, None] + np.asarray(g_px, float)[:, None, None]) / S[None, :, None])
+        coef, sse = _two_step_levels(prof[ks], f1, f2)
+        j = np.argmin(sse, axis=1)
+        r_ = np.arange(len(ks))
+        start = np.column_stack([coef[r_, j], X[j], S[j]] + ([G[j]] if g_px is None else []))
+        sse0 = sse[r_, j]
+        p, best = _two_step_lm(o, prof[ks], start, sse0, None if g_px is None else np.asarray(g_px, float),
                                (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
