@@ -5,6 +5,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from fusedge.edges3d.detectors import laplacian_edges, step_edges
+from fusedge.errors import InputError
 from fusedge.edges3d.preprocess import (
     build_ortho_grid, estimate_pitch_mm, remove_outliers_grid, remove_outliers_knn, segment_top_surface,
     voxel_downsample,
@@ -43,6 +44,27 @@ def test_pitch_and_grid(rng):
     assert auto.occupied.sum() <= 4000
     cleaned, _ = remove_outliers_grid(auto)
     assert cleaned.cloud_pitch_mm == auto.cloud_pitch_mm
+
+
+def test_grid_cells_match_per_point_rounding(rng):
+    # each point's cell is rint((c - min) / pitch) per axis: counts per cell against np.unique of those
+    P, _, _ = _plate_cloud(rng)
+    P[:, :2] += rng.uniform(-0.3, 0.3, (len(P), 2)) * PITCH  # off the exact lattice
+    g = build_ortho_grid(P, pitch_mm=2.5 * PITCH)
+    ix = np.rint((P[:, 0] - P[:, 0].min()) / (2.5 * PITCH)).astype(int)
+    iy = np.rint((P[:, 1] - P[:, 1].min()) / (2.5 * PITCH)).astype(int)
+    assert g.shape == (iy.max() + 1, ix.max() + 1)
+    cells, counts = np.unique(np.column_stack([iy, ix]), axis=0, return_counts=True)
+    assert np.array_equal(g.count[cells[:, 0], cells[:, 1]], counts) and g.count.sum() == len(P)
+    picked = build_ortho_grid(P, pitch_mm=2.5 * PITCH, reduce="pick")
+    last = np.full(g.shape, -1)
+    last[iy, ix] = np.arange(len(P))  # the last point of each cell is the one picked
+    occ = last >= 0
+    assert np.array_equal(picked.occupied, occ) and np.array_equal(picked.xyz_mm[occ], P[last[occ]])
+    bad = P.copy()
+    bad[7, 0] = np.nan
+    with pytest.raises(InputError, match="non-finite"):
+        build_ortho_grid(bad, pitch_mm=PITCH)
 
 
 @pytest.mark.parametrize("method", ["grid", "knn"])

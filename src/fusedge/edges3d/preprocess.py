@@ -107,10 +107,11 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
         cx, cy = xs[k], ys[k]
         area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
         half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
+        band, tmp = np.empty(n, bool), np.empty(n, bool)  # (reused: no fresh pages per try)
         for _ in range(60):
             # The x band first (a few % of the cloud), then y on the band only: the same window.
-            band = x >= cx - half
-            band &= x <= cx + half
+            np.greater_equal(x, cx - half, out=band)
+            band &= np.less_equal(x, cx + half, out=tmp)
             win = np.flatnonzero(band)
             yw = y[win]
             win = win[(yw >= cy - half) & (yw <= cy + half)]
@@ -133,12 +134,11 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
     return float(median(d))
 
 
-def _cell_index(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
-    """``rint((c - origin) / pitch)`` as integers, in place on one temporary."""
+def _cell_coordinate(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
+    """``rint((c - origin) / pitch)`` (float64, integral values), in place on one temporary."""
     t = c - origin
     t /= pitch
-    np.rint(t, out=t)
-    return t.astype(np.intp)
+    return np.rint(t, out=t)
 
 
 def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int | None = None,
@@ -163,11 +163,22 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
     lo = np.array([x.min(), y.min()])
-    ix, iy = (_cell_index(c, o, p) for c, o in ((x, lo[0]), (y, lo[1])))
-    w, h = int(ix.max()) + 1, int(iy.max()) + 1
+    # The grid's size from the extreme points (rint((c - origin) / pitch) does not decrease with c:
+    # its largest value is that of the largest c, the same float operations on one number).
+    ext = [np.rint((c.max() - o) / p) for c, o in ((x, lo[0]), (y, lo[1]))]
+    if not np.all(np.isfinite(ext + list(lo))):
+        raise InputError("cloud holds non-finite x or y coordinates")
+    w, h = int(ext[0]) + 1, int(ext[1]) + 1
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
-    flat = iy * w + ix
+    # The flat cell index row * w + column, on the cell coordinates' float64 temporaries (integral
+    # values below 2^53: exact), one conversion to integers (fewer fresh (N,) arrays: on a 0.6 M-point
+    # cloud each one's first touch costs about as much as the arithmetic).
+    fy = _cell_coordinate(y, lo[1], p)
+    fy *= w
+    fy += _cell_coordinate(x, lo[0], p)
+    flat = fy.astype(np.intp)
+    del fy
     count = None if reduce == "pick" else np.bincount(flat, minlength=h * w)
     if reduce == "pick" or count.max() == 1:
         # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of

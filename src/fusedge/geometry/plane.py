@@ -73,12 +73,23 @@ def fit_plane(
         o = sub[0]
         sx, sy, sz = (np.ascontiguousarray(sub[:, k] - o[k], dtype=np.float32) for k in range(3))
         n32 = normals.astype(np.float32)
-        dist = n32[:, :1] * sx
-        dist += n32[:, 1:2] * sy
-        dist += n32[:, 2:3] * sz
-        dist -= (ds - normals @ o).astype(np.float32)[:, None]
-        np.abs(dist, out=dist)
-        counts = np.count_nonzero(dist < threshold_mm, axis=1)
+        d32 = (ds - normals @ o).astype(np.float32)
+        # In blocks of hypotheses on two reused buffers (a block's distances stay in cache; no
+        # (M, K) temporaries): the same float32 operations in the same order.
+        counts = np.empty(len(n32), np.intp)
+        blk = max(1, 65536 // len(sx))
+        buf, tmp = np.empty((blk, len(sx)), np.float32), np.empty((blk, len(sx)), np.float32)
+        for k in range(0, len(n32), blk):
+            nb = n32[k:k + blk]
+            dist, t = buf[: len(nb)], tmp[: len(nb)]
+            np.multiply(nb[:, :1], sx, out=dist)
+            np.multiply(nb[:, 1:2], sy, out=t)
+            dist += t
+            np.multiply(nb[:, 2:3], sz, out=t)
+            dist += t
+            dist -= d32[k:k + blk, None]
+            np.abs(dist, out=dist)
+            counts[k:k + blk] = np.count_nonzero(dist < threshold_mm, axis=1)
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
