@@ -46,6 +46,16 @@ def test_pitch_and_grid(rng):
     assert cleaned.cloud_pitch_mm == auto.cloud_pitch_mm
 
 
+def test_nn_distances_against_kdtree(rng):
+    # blocks of 64 rows: a count that is no multiple of it, duplicates included (distance 0)
+    from fusedge.edges3d.preprocess import _nn_distances
+
+    xy = rng.uniform(0, 3, (150, 2))
+    xy[149] = xy[3]
+    d, _ = cKDTree(xy).query(xy, k=2)
+    assert np.allclose(_nn_distances(xy), d[:, 1], rtol=0, atol=1e-12)
+
+
 def test_grid_cells_match_per_point_rounding(rng):
     # each point's cell is rint((c - min) / pitch) per axis: counts per cell against np.unique of those
     P, _, _ = _plate_cloud(rng)

@@ -67,16 +67,24 @@ def cells_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return values.reshape(-1, values.shape[-1]).take(np.flatnonzero(mask), axis=0)
 
 
-def _nn_distances(xy: np.ndarray) -> np.ndarray:
-    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force)."""
-    x, y = xy[:, 0], xy[:, 1]
-    d2 = np.subtract.outer(x, x)
-    d2 *= d2
-    dy = np.subtract.outer(y, y)
-    dy *= dy
-    d2 += dy
-    np.fill_diagonal(d2, np.inf)
-    return np.sqrt(d2.min(axis=1))
+def _nn_distances(xy: np.ndarray, block: int = 64) -> np.ndarray:
+    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force, in
+    blocks of ``block`` rows on two reused buffers: the (M, M) distance matrix never exists at once)."""
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    M = len(x)
+    out = np.empty(M)
+    d2, dy = np.empty((min(block, M), M)), np.empty((min(block, M), M))
+    for k in range(0, M, block):
+        b = min(block, M - k)
+        d, e = d2[:b], dy[:b]
+        np.subtract(x[k:k + b, None], x[None, :], out=d)
+        d *= d
+        np.subtract(y[k:k + b, None], y[None, :], out=e)
+        e *= e
+        d += e
+        d[np.arange(b), np.arange(k, k + b)] = np.inf
+        d.min(axis=1, out=out[k:k + b])
+    return np.sqrt(out, out=out)
 
 
 def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
