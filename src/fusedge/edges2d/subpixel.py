@@ -85,16 +85,21 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     return px0, py0, gx, gy, mag, roi
 
 
-def _subpixel_points(xs, ys, gx, gy, mag):
-    """Sub-pixel positions (crop coordinates), unit normals and peak magnitudes of edge pixels."""
-    h, w = mag.shape
-    inside = (xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1)
+def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
+    """Sub-pixel positions (crop coordinates), unit normals and peak magnitudes of edge pixels, and the
+    indices of the pixels placed. ``gxf, gyf, magf``: a crop's raveled gradients, or several crops'
+    concatenated (``base``: each pixel's crop's offset in them); ``w, h``: each pixel's crop size
+    (numbers for one crop, arrays for several: the same operations on every pixel in one pass)."""
+    inside = np.flatnonzero((xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1))
     xs, ys = xs[inside], ys[inside]
+    if np.ndim(w):
+        w = w[inside]
+    if np.ndim(base):
+        base = base[inside]
     # Gathers by flat index (a fancy (rows, cols) index costs several times more).
-    flat = ys * w + xs
-    magf = mag.ravel()
+    flat = base + ys * w + xs
     m0 = magf.take(flat).astype(np.float64)
-    n = np.column_stack([gx.ravel().take(flat), gy.ravel().take(flat)]).astype(np.float64)
+    n = np.column_stack([gxf.take(flat), gyf.take(flat)]).astype(np.float64)
     n /= np.maximum(m0, 1e-12)[:, None]
     uv = np.full((len(xs), 2), np.nan)
     peak = m0.copy()
@@ -109,7 +114,7 @@ def _subpixel_points(xs, ys, gx, gy, mag):
         x, y, ax = xs[todo], ys[todo], along_x[todo]
         if attempt:
             ax = ~ax  # the points the first axis could not place: the other axis
-        step = np.where(ax, 1, w)  # the flat offset of the axis neighbour
+        step = np.where(ax, 1, w if np.ndim(w) == 0 else w[todo])  # the flat offset of the axis neighbour
         f = flat[todo]
         mm = magf.take(f - step).astype(np.float64)
         mp = magf.take(f + step).astype(np.float64)
@@ -130,7 +135,7 @@ def _subpixel_points(xs, ys, gx, gy, mag):
         peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
         todo = todo[~ok]
     ok = np.isfinite(uv[:, 0])
-    return uv[ok], n[ok], peak[ok], ys[ok], xs[ok]
+    return uv[ok], n[ok], peak[ok], inside[ok]
 
 
 def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, tiles=None,
@@ -175,20 +180,28 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough;
     # |g| <= magnitude, so the scaled values fit without clipping).
     scale = 16000.0 / max(max(float(t[4].max()) for t in parts), 1e-9)
-    out = []
+    # Canny piece by piece; the sub-pixel step on all pieces' pixels at once.
+    pix = []
     for px0, py0, gx, gy, mag, roi in parts:
         dx = (gx * scale).astype(np.int16)
         dy = (gy * scale).astype(np.int16)
         edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
         edges[~roi] = 0
-        ys, xs = np.divmod(np.flatnonzero(edges), edges.shape[1])  # (np.nonzero of a 2-D array is slower)
-        if len(xs):
-            uv, n, peak, rows, cols = _subpixel_points(xs, ys, gx, gy, mag)
-            out.append((uv + np.array([px0, py0], float), n, peak, rows + py0, cols + px0))
-    if not out:
+        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))  # (np.nonzero of a 2-D array is slower)
+    cnt = np.array([len(ys) for ys, _ in pix])
+    if not cnt.sum():
         return empty
-    if len(out) == 1:
-        return SubpixelEdges(*out[0][:3])
-    uv, n, peak, rows, cols = (np.concatenate([o[k] for o in out]) for k in range(5))
-    order = np.lexsort((cols, rows))  # raster order of the edge pixels, as from one piece
+    if len(parts) == 1:
+        (ys, xs), (px0, py0, gx, gy, mag, _) = pix[0], parts[0]
+        uv, n, peak, _ = _subpixel_points(xs, ys, gx.ravel(), gy.ravel(), mag.ravel(), mag.shape[1], mag.shape[0])
+        return SubpixelEdges(uv + np.array([px0, py0], float), n, peak)
+    sizes = np.array([t[4].size for t in parts])
+    per = lambda v: np.repeat(np.asarray(v), cnt)  # noqa: E731 (each piece's value on its pixels)
+    ys, xs = (np.concatenate([p[k] for p in pix]) for k in range(2))
+    gxf, gyf, magf = (np.concatenate([t[k].ravel() for t in parts]) for k in (2, 3, 4))
+    w, h = per([t[4].shape[1] for t in parts]), per([t[4].shape[0] for t in parts])
+    uv, n, peak, idx = _subpixel_points(xs, ys, gxf, gyf, magf, w, h, per(np.cumsum(sizes) - sizes))
+    ox, oy = per([t[0] for t in parts])[idx], per([t[1] for t in parts])[idx]
+    uv = uv + np.column_stack([ox, oy]).astype(float)
+    order = np.lexsort((xs[idx] + ox, ys[idx] + oy))  # raster order of the edge pixels, as from one piece
     return SubpixelEdges(uv[order], n[order], peak[order])

@@ -583,7 +583,9 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     # The band first, by one projection of the raw points (no (N, 3) difference array): with a
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
     c = float(X0 @ m3)
-    band = np.flatnonzero(np.abs(P @ m3 - (c + 0.5 * (lo + hi))) < 0.5 * (hi - lo) + 1e-6)
+    v = P @ m3
+    v -= c + 0.5 * (lo + hi)  # (in place: one fresh (N,) array, not three)
+    band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
     rel = P[band] - X0
     off = rel @ m3
     near = (off > lo) & (off < hi)

@@ -117,7 +117,12 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
 
 def _sector_sigma(values: np.ndarray, sectors: np.ndarray, n_sec: int, *, min_per_sector: int = 3) -> tuple[float, int]:
     """Standard error of the mean of ``values`` from their per-sector means: std(means) / sqrt(K)."""
-    means = [values[sectors == k].mean() for k in range(n_sec) if np.sum(sectors == k) >= min_per_sector]
+    # per-sector sums and counts in one pass each (a mask per sector costs ~3 array operations per sector)
+    values = np.asarray(values, float)
+    sectors = np.asarray(sectors, np.intp)
+    cnt = np.bincount(sectors, minlength=n_sec)[:n_sec]
+    ok = cnt >= min_per_sector
+    means = np.bincount(sectors, weights=values, minlength=n_sec)[:n_sec][ok] / cnt[ok]
     K = len(means)
     if K < 4:
         return float("nan"), K
