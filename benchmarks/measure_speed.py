@@ -38,7 +38,7 @@ from _machine import machine_line  # benchmarks/_machine.py (the script's folder
 from measure import WRONG_MM, scene_setup, score  # the measure benchmark's set-ups and scoring
 
 RESULTS = Path(__file__).resolve().parent / "results"
-TARGET_MS, TARGET_RATIO, STAGE_MS, OVERLAY_MS = 120.0, 1.0, 40.0, 30.0
+TARGET_MS, TARGET_RATIO, STAGE_MS, OVERLAY_MS, FEATURE_MS = 120.0, 1.0, 40.0, 30.0, 25.0
 STAGES = ("preprocess", "edges3d", "edges2d_fit")
 
 
@@ -86,7 +86,7 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
     measure_part(image, s.cloud_mm, cam)  # warm caches and lazy imports
     if baseline:
         hough_baseline(image, s.truth["mm_per_px"], cfg)
-    out = {"wall": [], "cpu": [], "hough": [], "profile": [], "stages": [], "draw": [], "png": [],
+    out = {"wall": [], "cpu": [], "hough": [], "profile": [], "features": [], "stages": [], "draw": [], "png": [],
            "base_wall": [], "base_cpu": [], "base_stages": []}
     if code_baseline is not None:
         base_measure, base_cam = code_baseline[0], code_baseline[1](s.calib)
@@ -104,6 +104,7 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
         out["wall"].append(1e3 * (time.perf_counter() - t0))
         out["cpu"].append(1e3 * (time.process_time() - c0))
         out["profile"].append(m.profile_ms)
+        out["features"].append(m.feature_ms)
         out["stages"].append({k: m.timing_ms.get(k, 0.0) for k in STAGES})
         if code_baseline is not None and i % 2 == 1:
             out = _time_base(out, base_measure, image, s.cloud_mm, base_cam)
@@ -170,6 +171,16 @@ def _time_base(out: dict, base_measure, image, cloud, cam) -> dict:
 
 def med(v) -> float:
     return float(np.median(v)) if len(v) else float("nan")
+
+
+def feature_medians(r: dict) -> dict:
+    """The 2-D stage's split by feature (``Measurement.feature_ms``): each key's median over the runs."""
+    keys = list(dict.fromkeys(k for f in r["features"] for k in f))
+    return {k: med([f.get(k, 0.0) for f in r["features"]]) for k in keys}
+
+
+def largest_feature_ms(r: dict) -> float:
+    return max((v for k, v in feature_medians(r).items() if k not in ("other", "unconfirmed")), default=0.0)
 
 
 def profile_lines(runs: list) -> list:
@@ -256,6 +267,7 @@ def main(argv=None) -> int:
               f"{med(r['wall']):.0f} ms, HoughCircles {med(r['hough']):.0f} ms, overlay draw "
               f"{med(r['draw']):.0f} ms + PNG {med(r['png']):.0f} ms, silently wrong {r['score']['wrong']}")
         print("\n".join(profile_lines([r])))
+        print("edges2d_fit by feature (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in feature_medians(r).items()))
         return 0
     lines = ["# fusedge measure: line speed", "",
              f"{datetime.date.today().isoformat()}; {machine_line()}; OpenCV {cv2.__version__}, "
@@ -273,6 +285,7 @@ def main(argv=None) -> int:
     walls = [med(r["wall"]) for r in runs]
     ratios = [med(r["wall"]) / med(r["hough"]) for r in runs]
     stage_max = max(med([st[k] for st in r["stages"]]) for r in runs for k in STAGES)
+    feat_max = [largest_feature_ms(r) for r in runs]
     ov = [med(r["draw"]) + med(r["png"]) for r in runs]
     wrong = sum(r["score"]["wrong"] for r in runs)
     lines += [f"{len(runs)} scenes, 1600 x 1200 px, clouds of {min(r['n_points'] for r in runs)} - "
@@ -293,6 +306,9 @@ def main(argv=None) -> int:
               f"{min(ratios):.2f} - {max(ratios):.2f}) | {'yes' if med(ratios) <= TARGET_RATIO else 'no'} |",
               f"| no stage > {STAGE_MS:.0f} ms | largest stage median {stage_max:.0f} ms | "
               f"{'yes' if stage_max <= STAGE_MS else 'no'} |",
+              f"| every feature's 2-D fit <= {FEATURE_MS:.0f} ms (its share of edges2d_fit) | largest per scene "
+              f"{min(feat_max):.0f} - {max(feat_max):.0f} ms (median {med(feat_max):.0f}) | "
+              f"{'yes' if max(feat_max) <= FEATURE_MS else 'no'} |",
               f"| overlay <= {OVERLAY_MS:.0f} ms | {med(ov):.0f} ms (drawing {med([med(r['draw']) for r in runs]):.0f} "
               f"+ PNG {med([med(r['png']) for r in runs]):.0f}, {med([r['png_bytes'] for r in runs]) / 1e6:.2f} MB) | "
               f"{'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
@@ -314,8 +330,10 @@ def main(argv=None) -> int:
     lines += ["", "## Profile per stage and step (median and max over the scenes of each scene's median)", ""]
     lines += profile_lines(runs)
     lines += ["", f"Stages over {STAGE_MS:.0f} ms (each scene's median), with the features the stage measured "
-              "and its time per feature:", "", "| scene | stage | ms | features | ms per feature |",
-              "|---|---|---:|---|---:|"]
+              "and, for the 2-D stage, its split by feature (`Measurement.feature_ms`: each hole H and boundary "
+              "L its own seed's refinement, fit and budget; \"other\" the rest of the stage; the parts add up to "
+              "the stage):", "", "| scene | stage | ms | features | ms per feature |",
+              "|---|---|---:|---|---|"]
     over = 0
     for r in runs:
         nh, nl = r["n_features"]
@@ -325,9 +343,8 @@ def main(argv=None) -> int:
                 continue
             over += 1
             if k == "edges2d_fit":
-                th = med([p.get("edges2d_fit.holes", 0.0) for p in r["profile"]])
-                tl = med([p.get("edges2d_fit.lines", 0.0) for p in r["profile"]])
-                feat, per = f"{nh} holes, {nl} boundaries", f"hole {th / max(nh, 1):.1f}, boundary {tl / max(nl, 1):.1f}"
+                feat = f"{nh} holes, {nl} boundaries"
+                per = ", ".join(f"{name} {v:.1f}" for name, v in feature_medians(r).items())
             else:
                 feat, per = "the cloud", ""
             lines.append(f"| {r['seed']} | {k} | {t:.1f} | {feat} | {per} |")

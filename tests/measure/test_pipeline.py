@@ -67,6 +67,19 @@ def test_deterministic(scene_camera, plate, errors_vs_truth):
     assert a["critical_dimensions"] == b["critical_dimensions"]
 
 
+def test_feature_split_of_the_2d_stage(scene_camera, plate):
+    # (bookkeeping, not speed) every hole and boundary has its share of edges2d_fit, and the shares
+    # (with the seeds that gave nothing and the rest of the stage) add up to the stage
+    s = plate(3, "plain")
+    m = measure_part(s.image, s.cloud_mm, scene_camera(s))
+    f = m.feature_ms
+    want = [f"H{i}" for i in range(len(m.holes))] + [f"L{j}" for j in range(len(m.lines))]
+    assert [k for k in f if k not in ("unconfirmed", "other")] == want and "other" in f
+    assert all(v >= 0 for v in f.values())
+    assert abs(sum(f.values()) - m.timing_ms["edges2d_fit"]) < 1e-6
+    assert not measure_part(s.image, s.cloud_mm, scene_camera(s), config=MeasureConfig(mode="3d")).feature_ms
+
+
 def test_data_gaps_are_not_holes(scene_camera, plate, errors_vs_truth, rng):
     """Specular drop-outs (elongated regions without points, one touching a rim, as in the fringe
     probe's shiny scenes) must neither become holes nor hide the real ones."""

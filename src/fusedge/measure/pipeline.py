@@ -92,6 +92,10 @@ class Measurement:
     # Finer wall-clock split of the stages (ms), in run order, for benchmarks: "stage.step" keys
     # summing to the stage's timing_ms entry (not written to result.json).
     profile_ms: dict = field(default_factory=dict, repr=False)
+    # The 2-D stage (edges2d_fit) split by feature (ms): "H0", "H1", ..., "L0", ... (each seed's time
+    # charged to the hole or boundary it gave, or to "unconfirmed" seeds), "other" the rest of the
+    # stage; the values add up to timing_ms["edges2d_fit"] (not written to result.json).
+    feature_ms: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         holes = [{
@@ -390,6 +394,10 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
 
     holes, lines = [], []
     plane_q = {"rms_mm": seg.plane.rms_mm, "n_cells": int(seg.top_mask.sum())}
+    feat_ms = {}
+
+    def charge(label: str, since: float) -> None:
+        feat_ms[label] = feat_ms.get(label, 0.0) + 1e3 * (time.perf_counter() - since)
     if cfg.mode == "3d":
         # The 3-D edges alone: located to the point spacing and biased by the sensor's diffraction
         # band (tens of um); every feature says so.
@@ -424,6 +432,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             laps.lap("seeds2d.hough")
             T["seeds2d"] = laps.stage("seeds2d")  # whole-image Canny + Hough
         for c_ab, r, empty in seeds_h:
+            t_seed = time.perf_counter()
             try:
                 # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
                 # nearly closed rim in the image, dark or bright: a specular gap shows none.
@@ -432,8 +441,10 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                                   min_coverage=0.7 if empty else 0.4, thickness_mm=thickness)
             except EstimationError as err:
                 notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
+                charge("unconfirmed", t_seed)
                 continue
             if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
+                charge("unconfirmed", t_seed)
                 continue
             new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q, thickness_mm=thickness)
             dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
@@ -442,8 +453,10 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 # circles): keep the better fit.
                 if new.fit_rms_mm < holes[dup[0]].fit_rms_mm:
                     holes[dup[0]] = new
+                charge(f"H{dup[0]}", t_seed)
                 continue
             holes.append(new)
+            charge(f"H{len(holes) - 1}", t_seed)
         laps.lap("edges2d_fit.holes")
         thickness_u = (0.01, "fit")  # the table plane's
         if thickness is None:
@@ -459,6 +472,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 thickness_u = ((max(dev, 0.01), "fit") if len(walls) >= 2 and dev <= WALL_AGREE_REL
                                else (0.1, "assumed"))
         for p_ab, d_ab, side in seeds_l:
+            t_seed = time.perf_counter()
             try:
                 ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
                                   outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
@@ -468,16 +482,22 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                                   thickness_u=thickness_u)
             except EstimationError as err:
                 notes.append(f"boundary seed not confirmed in 2-D: {err}")
+                charge("unconfirmed", t_seed)
                 continue
             new = _line_from_fit(ref, frame, cfg.mode, cfg, image=image, cam=camera, plane=plane_q)
             dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
             if dup:
                 if lines[dup[0]].n_edge_points < new.n_edge_points:
                     lines[dup[0]] = new
+                charge(f"L{dup[0]}", t_seed)
                 continue
             lines.append(new)
+            charge(f"L{len(lines) - 1}", t_seed)
         laps.lap("edges2d_fit.lines")
     T["edges2d_fit"] = laps.stage("edges2d_fit")
+    if feat_ms:
+        feat_ms = dict(sorted(feat_ms.items(), key=lambda kv: (kv[0][0] != "H", len(kv[0]), kv[0])))
+        feat_ms["other"] = max(T["edges2d_fit"] - sum(feat_ms.values()), 0.0)
     cds = _critical_dimensions(holes, lines)
     T["total"] = T.get("load", 0.0) + 1e3 * (time.perf_counter() - t0)
     plane = {"normal": seg.plane.normal, "d_mm": seg.plane.d_mm, "rms_mm": seg.plane.rms_mm,
@@ -488,4 +508,4 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
              "mm_per_px_center": _mm_per_px_at_center(camera, frame, image.shape),
              "plate_thickness_mm": thickness, "plate_thickness_source": thickness_source}
     return Measurement(mode=cfg.mode, holes=holes, lines=lines, critical_dimensions=cds, plane=plane, cloud=cloud,
-                       timing_ms=T, edges3d_uv_px=e3_uv, notes=notes, profile_ms=laps.ms)
+                       timing_ms=T, edges3d_uv_px=e3_uv, notes=notes, profile_ms=laps.ms, feature_ms=feat_ms)
