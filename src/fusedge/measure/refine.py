@@ -708,12 +708,13 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     size, so both steps' CDFs are evaluated in one call, and the CDFs and residuals of an accepted step
     are kept for the next Jacobian (the same values it would compute again)."""
     free = g_b is not None
-    p, best = np.array(p, float), np.array(best, float)
+    p = np.array(p, float)
+    best = [float(v) for v in np.asarray(best, float).reshape(-1)]  # (plain floats: see the steps below)
     K, m = p.shape
     o = np.asarray(o, float)
     prof = np.asarray(prof, float)
     strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
-    lam = np.full(K, 1e-3)
+    lam = [1e-3] * K
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
@@ -751,30 +752,42 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         JtJ = Ja @ Ja.transpose(0, 2, 1)
         g = (Ja @ r[:, :, None])[..., 0]
         dg = np.diagonal(JtJ, axis1=1, axis2=2) + 1e-12
-        pend = np.arange(len(active))  # rows of `active` still looking for a step
-        stop = np.zeros(len(active), bool)
-        while len(pend):
-            rows = active[pend]
-            A = JtJ[pend] + lam[rows][:, None, None] * dg[pend][:, :, None] * eye
-            q = q0[pend] + np.linalg.solve(A, -g[pend][..., None])[..., 0]
+        # The rows' acceptance, damping and stopping decisions in plain floats (K is small: a NumPy
+        # call per decision costs more than the step's arithmetic; the same float64 comparisons).
+        pend = list(range(len(active)))  # positions in `active` of the rows still looking for a step
+        stop = [False] * len(active)
+        while pend:
+            pi = np.array(pend)
+            rows = active[pi]
+            rl = rows.tolist()
+            A = JtJ[pi] + np.array([lam[k] for k in rl])[:, None, None] * dg[pi][:, :, None] * eye
+            q = q0[pi] + np.linalg.solve(A, -g[pi][..., None])[..., 0]
             qb = q[:, 3:]
             np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             zq, fq, rq = evaluate(q, rows)
-            sq = np.einsum("kn,kn->k", rq, rq)
-            acc = sq <= best[rows]
-            if acc.any():
-                ra, qa, sa = rows[acc], q[acc], sq[acc]
-                stop[pend[acc]] = ((best[ra] - sa <= tol[0] * np.maximum(best[ra], 1e-30))
-                                   | (np.max(np.abs(qa[:, 3:] - p[ra, 3:]), axis=1) < tol[1]))
-                p[ra], best[ra], lam[ra] = qa, sa, np.maximum(lam[ra] / 10, 1e-9)
-                Z[ra], F[ra], Rs[ra] = zq[acc], fq[acc], rq[acc]
-            rej = rows[~acc]
-            lam[rej] *= 10
-            over = lam[rej] > 1e8
-            stop[pend[~acc][over]] = True
-            pend = pend[~acc][~over]
-        active = active[~stop]
-    return p, best
+            sq = np.einsum("kn,kn->k", rq, rq).tolist()
+            moved = np.max(np.abs(qb - p[rows, 3:]), axis=1).tolist()
+            nxt, took = [], []
+            for j, (i, k) in enumerate(zip(pend, rl)):
+                b0 = best[k]
+                if sq[j] <= b0:
+                    stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved[j] < tol[1]
+                    best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
+                    took.append(j)
+                else:
+                    lam[k] *= 10
+                    if lam[k] > 1e8:
+                        stop[i] = True
+                    else:
+                        nxt.append(i)
+            if took:
+                tj = np.array(took)
+                ra = rows[tj]
+                p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
+            pend = nxt
+        active = active[~np.array(stop, bool)]
+    return p, np.array(best)
+
 
 
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
