@@ -71,6 +71,9 @@ def test_grid_cells_match_per_point_rounding(rng):
     last[iy, ix] = np.arange(len(P))  # the last point of each cell is the one picked
     occ = last >= 0
     assert np.array_equal(picked.occupied, occ) and np.array_equal(picked.xyz_mm[occ], P[last[occ]])
+    F = np.asfortranarray(P)  # (its columns are contiguous: the grid must still copy them)
+    g_f = build_ortho_grid(F, pitch_mm=2.5 * PITCH)
+    assert np.array_equal(F, P) and np.array_equal(g_f.count, g.count)
     bad = P.copy()
     bad[7, 0] = np.nan
     with pytest.raises(InputError, match="non-finite"):

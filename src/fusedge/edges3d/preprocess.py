@@ -143,10 +143,10 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
 
 
 def _cell_coordinate(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
-    """``rint((c - origin) / pitch)`` (float64, integral values), in place on one temporary."""
-    t = c - origin
-    t /= pitch
-    return np.rint(t, out=t)
+    """``rint((c - origin) / pitch)`` (float64, integral values), in place: ``c`` is overwritten."""
+    c -= origin
+    c /= pitch
+    return np.rint(c, out=c)
 
 
 def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int | None = None,
@@ -164,8 +164,8 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
         raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
     # Column by column, on contiguous copies: on an (N, 3) array, reductions, comparisons and
     # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
-    # indices each read the columns.
-    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    # indices each read the columns (copies always: the cell coordinates overwrite them below).
+    x, y = P[:, 0].copy(), P[:, 1].copy()
     own = _pitch_of_xy(x, y) if pitch_mm is None else None
     p = own if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
@@ -179,14 +179,15 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     w, h = int(ext[0]) + 1, int(ext[1]) + 1
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
-    # The flat cell index row * w + column, on the cell coordinates' float64 temporaries (integral
-    # values below 2^53: exact), one conversion to integers (fewer fresh (N,) arrays: on a 0.6 M-point
-    # cloud each one's first touch costs about as much as the arithmetic).
+    # The flat cell index row * w + column, computed in place on the columns' copies (the cell
+    # coordinates are integral float64 values below 2^53: exact), one conversion to integers (fewer
+    # fresh (N,) arrays: on a 0.6 M-point cloud each one's first touch costs about as much as the
+    # arithmetic on it).
     fy = _cell_coordinate(y, lo[1], p)
     fy *= w
     fy += _cell_coordinate(x, lo[0], p)
     flat = fy.astype(np.intp)
-    del fy
+    del fy, x, y
     count = None if reduce == "pick" else np.bincount(flat, minlength=h * w)
     if reduce == "pick" or count.max() == 1:
         # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of
