@@ -44,3 +44,13 @@ def test_two_step_fit_top_edge_near_the_end_of_the_range():
     prof = _profile(o, x, S, (30.0, 100.0, 60.0), strip)
     xf, sf, _, sse = _two_step_fit(o, prof, strip, -1.0, strip + 1.0, 0.6, 3.0)
     assert xf == pytest.approx(x, abs=1e-4) and sf == pytest.approx(S, abs=1e-4) and sse < 1e-6
+
+
+def test_normal_cdf_table_against_scipy():
+    """refine._phi (the table both profile fits evaluate) against SciPy's ndtr: arrays of any shape,
+    numbers, and beyond the table's +-8 (clipped to 0 and 1)."""
+    from fusedge.measure.refine import _phi
+
+    z = np.linspace(-9.0, 9.0, 20001).reshape(3, -1)
+    assert _phi(z).shape == z.shape and np.abs(_phi(z) - ndtr(z)).max() < 5e-8  # linear on 1e-3 steps
+    assert abs(_phi(0.3) - ndtr(0.3)) < 5e-8 and _phi(-20.0) < 1e-15 and 1 - _phi(20.0) < 1e-15

@@ -625,6 +625,8 @@ def _phi(z: np.ndarray) -> np.ndarray:
     # clipped by maximum and minimum, in place (np.clip's wrapper costs more than the ufuncs on the
     # small arrays of the profile fits)
     t = np.maximum(z, -8.0)
+    if np.ndim(t) == 0:  # (a number: the same steps on a one-element array)
+        return _phi(np.reshape(z, 1))[0]
     np.minimum(t, 8.0, out=t)
     t += 8.0
     t *= 1000.0
