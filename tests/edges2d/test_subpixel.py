@@ -85,3 +85,31 @@ def test_weaker_parallel_edge_found_with_threshold_from_peak():
     weak, strong = xp[xp < 54], xp[xp >= 54]
     assert len(weak) > 60 and len(strong) > 60
     assert np.abs(weak - 50.3).max() < 0.01 and np.abs(strong - 58.3).max() < 0.01
+
+
+def test_tiled_band_is_its_pieces_in_raster_order(rng):
+    """A band given as pieces (``tiles``): the sub-pixel step runs once on every piece's Canny pixels;
+    the result must be each piece measured alone (same thresholds), merged in raster order."""
+    img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
+    band = np.zeros(img.shape, bool)
+    yy, xx = np.mgrid[0:120, 0:200]
+    band[np.abs((xx - 80.3) * np.cos(np.radians(25)) + (yy - 60) * np.sin(np.radians(25))) < 12] = True
+    tiles = []
+    for a in range(0, 200, 48):
+        piece = band[:, a:a + 48]
+        rows = np.flatnonzero(piece.any(axis=1))
+        if len(rows):
+            tiles.append((piece[rows[0]:rows[-1] + 1], (a, rows[0], a + piece.shape[1], rows[-1] + 1)))
+    assert len(tiles) >= 3
+    kw = dict(sigma_px=1.0, high=30.0, low=12.0)
+    whole = canny_subpixel(img, tiles=tiles, **kw)
+    alone = [canny_subpixel(img, mask=m, bbox=b, **kw) for m, b in tiles]
+    uv = np.concatenate([e.uv_px for e in alone])
+    nrm = np.concatenate([e.normal for e in alone])
+    mag = np.concatenate([e.magnitude for e in alone])
+    # raster order of the edge pixels: the pixel is the rounded point along the axis it was not moved on
+    pix = np.rint(uv).astype(int)
+    order = np.lexsort((pix[:, 0], pix[:, 1]))
+    assert len(whole) == len(uv) > 50
+    assert np.array_equal(whole.uv_px, uv[order]) and np.array_equal(whole.normal, nrm[order])
+    assert np.array_equal(whole.magnitude, mag[order])
