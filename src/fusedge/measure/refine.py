@@ -759,21 +759,25 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         pend = list(range(len(active)))  # positions in `active` of the rows still looking for a step
         stop = [False] * len(active)
         while pend:
-            pi = np.array(pend)
-            rows = active[pi]
+            if len(pend) == len(active):  # (every row: the arrays themselves, no gathers)
+                pi, rows, JtJ_p, dg_p, g_p, q0_p = None, active, JtJ, dg, g, q0
+            else:
+                pi = np.array(pend)
+                rows, JtJ_p, dg_p, g_p, q0_p = active[pi], JtJ[pi], dg[pi], g[pi], q0[pi]
             rl = rows.tolist()
-            A = JtJ[pi] + np.array([lam[k] for k in rl])[:, None, None] * dg[pi][:, :, None] * eye
-            q = q0[pi] + np.linalg.solve(A, -g[pi][..., None])[..., 0]
+            A = JtJ_p + np.array([lam[k] for k in rl])[:, None, None] * dg_p[:, :, None] * eye
+            q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
             np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             zq, fq, rq = evaluate(q, rows)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
-            moved = np.max(np.abs(qb - p[rows, 3:]), axis=1).tolist()
+            qn, pn = qb.tolist(), p[rows, 3:].tolist()
             nxt, took = [], []
             for j, (i, k) in enumerate(zip(pend, rl)):
                 b0 = best[k]
                 if sq[j] <= b0:
-                    stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved[j] < tol[1]
+                    moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
+                    stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
                     best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
                     took.append(j)
                 else:
