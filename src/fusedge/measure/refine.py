@@ -173,8 +173,8 @@ def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5,
     nb = max(int(np.ceil((hi - lo) / bin_w)), 1)
     b = np.floor((values - lo) / bin_w).astype(int)
     ok = (b >= 0) & (b < nb)
-    cnt = np.zeros((nb + 2, n_sec), np.int32)
-    np.add.at(cnt, (b[ok] + 1, sectors[ok]), 1)
+    # counts per (bin, sector) by one bincount of the flat index (np.add.at costs ~10x more)
+    cnt = np.bincount((b[ok] + 1) * n_sec + sectors[ok], minlength=(nb + 2) * n_sec).reshape(nb + 2, n_sec)
     win = cnt[:-2] + cnt[1:-1] + cnt[2:]
     cov = (win >= min_per_sector).sum(1)
     centres = lo + (np.arange(nb) + 0.5) * bin_w
