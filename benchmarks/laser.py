@@ -314,9 +314,18 @@ def table(rows, args, icp) -> list[str]:
 
 
 SPEED_HEADING = "## Speed"
-SPEED_STAGES = [("stripes_triangulation", "read the frames, stripe centres, triangulation (worker threads)"),
+SPEED_STAGES = [("stripes_triangulation", "read the frames, stripe centres, triangulation (forked workers)"),
                 ("registration", "registration"), ("registration_check", "registration check (rims)"),
                 ("integration", "integration: merge, height map"), ("edges", "edges"), ("write", "write the files")]
+
+
+def cpu_s() -> float:
+    """CPU seconds of this process and of its children waited for (the forked frame workers of
+    ``reconstruct laser``), all threads."""
+    import resource
+
+    return sum(getattr(resource.getrusage(w), a) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+               for a in ("ru_utime", "ru_stime"))
 
 
 def speed(args, root: Path) -> dict:
@@ -352,13 +361,13 @@ def speed(args, root: Path) -> dict:
     triangulate_sheet_frames(uvs, calib.camera, [f.laser_plane_cam for f in sample],
                              platform_frame(calib.platform_plane_cam))
     tri_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
-    c0, t0 = time.process_time(), time.perf_counter()
+    c0, t0 = cpu_s(), time.perf_counter()
     # tolerances 0: no refusal by the rim check (nor, for the coarse smoke scan, by the residual
     # check), so that every stage runs and is timed
     extra = {"max_registration_rms_mm": 0} if args.smoke else {}
     options = {"max_rotation_error_deg": 0, "max_translation_error_mm": 0, **extra}
     rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers, **options)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall, cpu = time.perf_counter() - t0, cpu_s() - c0
     compare = (compare_runs(d, root, args.compare_rev, args.compare_runs, args.workers, options)
                if args.compare_rev else None)
     return {"compare": compare, "timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
@@ -372,15 +381,18 @@ def speed(args, root: Path) -> dict:
 #: the options as JSON): its
 #: wall and CPU seconds and the per-stage timing, as one JSON line.
 _ONE_RUN = """
-import json, sys, time
+import json, resource, sys, time
 import scipy.special  # noqa: F401 - the imports before the clock (the stripe-end model's ndtri, the pipeline)
 import fusedge.reconstruct.laser.pipeline  # noqa: F401
 import fusedge.report.laser  # noqa: F401
 from fusedge.jobs.laser import reconstruct_laser_files
-c0, t0 = time.process_time(), time.perf_counter()
+def cpu_s():  # this process's CPU and its (waited-for) children's: the forked frame workers
+    return sum(getattr(resource.getrusage(w), a) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+               for a in ("ru_utime", "ru_stime"))
+c0, t0 = cpu_s(), time.perf_counter()
 rec = reconstruct_laser_files(sys.argv[1], sys.argv[1] + "/laser.json", sys.argv[2], workers=int(sys.argv[3]),
                               **json.loads(sys.argv[4]))
-print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0,
                   **{k: v / 1e3 for k, v in rec.result["timing_ms"].items()}}))
 """
 
@@ -425,7 +437,7 @@ def speed_section(sp) -> list[str]:
          f"{sp['load_start']:.1f}", "",
          f"One {'small (smoke)' if sp['smoke'] else 'default'} scan (seed {sp['seed']}): {sp['views']} views, {n} frames "
          f"of {sp['image_size'][0]} x {sp['image_size'][1]} px, `reconstruct laser` from the "
-         f"files with every output written, {sp['workers']} worker threads; {sp['n_points']} points. Rerun alone: "
+         f"files with every output written, {sp['workers']} workers (forked processes on Linux); {sp['n_points']} points. Rerun alone: "
          + ("`.venv/bin/python benchmarks/laser.py --speed-only --smoke`." if sp["smoke"] else
             "`.venv/bin/python benchmarks/laser.py --speed-only --write benchmarks/results/laser.md"
             + (f" --compare-rev {sp['compare']['rev']}" if sp.get("compare") else "") + "`."), "",
@@ -433,7 +445,7 @@ def speed_section(sp) -> list[str]:
     L += [f"| {label} | {t[k]:.2f} |" for k, label in SPEED_STAGES if k in t]
     total = sp["wall_s"]
     L += [f"| **total, files to files written**{'' if sp['smoke'] else ' (target 6 s)'} | **{total:.2f}** |",
-          f"| CPU seconds of the process over the same run (all threads) | {sp['cpu_s']:.2f} |",
+          f"| CPU seconds of the process and its frame workers over the same run (all threads) | {sp['cpu_s']:.2f} |",
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
           f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
@@ -447,7 +459,7 @@ def speed_section(sp) -> list[str]:
               f"{cmp['load_end']:.1f} at the end):", "",
               "| s | baseline median | this median | ratio | baseline min | this min | ratio |",
               "|---|---|---|---|---|---|---|"]
-        names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process")]
+        names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process and its frame workers")]
         names += [(k, label) for k, label in SPEED_STAGES if k in t]
         L += [f"| {label} | {b[k]:.2f} | {t[k]:.2f} | {t[k] / b[k]:.2f} | {bm[k]:.2f} | {tm[k]:.2f} | {tm[k] / bm[k]:.2f} |"
               for k, label in names if b.get(k) and bm.get(k)]

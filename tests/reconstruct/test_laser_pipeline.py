@@ -428,3 +428,55 @@ def test_mesh_files_match_trimesh(tmp_path, rng):
     assert ours.split(b"end_header\n", 1)[1] == theirs.split(b"end_header\n", 1)[1]
     with pytest.raises(ValueError, match="ply or stl"):
         write_mesh(tmp_path / "m.obj", m.vertices, m.faces)
+
+
+def _scan_frames(d):
+    from fusedge.io.frames import FrameFiles
+    from fusedge.reconstruct.laser.calib import read_laser_calibration
+
+    cal = read_laser_calibration(d / "laser.json", d)
+    return cal, [FrameFiles([f.path for f in v.frames], image_size=cal.camera.image_size) for v in cal.views]
+
+
+def test_stage_one_in_forked_workers_is_the_same_as_in_threads_and_in_one(scan, monkeypatch):
+    # the forked workers (FORK_WORKERS, Linux) compute what threads and one worker compute, bit for
+    # bit: the points of every view, their frames and the stripe column counts
+    from fusedge.reconstruct.laser import pipeline
+
+    d, _, _ = scan
+    cal, frames = _scan_frames(d)
+    assert pipeline._fork_available()
+    runs = {}
+    for name, fork, workers in (("fork", True, 2), ("threads", False, 2), ("one", True, 1)):
+        monkeypatch.setattr(pipeline, "FORK_WORKERS", fork)
+        stats: list = []
+        runs[name] = (pipeline.triangulate_views(cal, frames, workers=workers, stripe_stats=stats), stats)
+    ref, ref_stats = runs["one"]
+    assert sum(len(P) for P, _, _ in ref) > 5000 and all(s["n_columns"] > 0 for s in ref_stats)
+    for name in ("fork", "threads"):
+        views, stats = runs[name]
+        assert stats == ref_stats
+        for (P, n, fr), (P0, n0, fr0) in zip(views, ref):
+            assert n == n0 and np.array_equal(P, P0) and np.array_equal(fr, fr0)
+
+
+def test_a_bad_frame_read_by_a_forked_worker_is_a_one_line_input_error(scan, tmp_path, cli):
+    # the error raised in the worker process reaches the CLI as in one process: exit 2, one line
+    # naming the file, nothing written
+    import shutil
+
+    d, _, _ = scan
+    s = tmp_path / "s"
+    shutil.copytree(d, s, ignore=shutil.ignore_patterns("out"))
+    bad = s / "view1" / "frame_050.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)
+    code, out, err = cli("reconstruct", "laser", s, "--calib", s / "laser.json", "--out", tmp_path / "o",
+                         "--workers", 2)
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(bad) in err and not (tmp_path / "o").exists()
+    # the API's InputError as raised in one process: the file as its ``path``
+    from fusedge.errors import InputError
+
+    with pytest.raises(InputError) as e:
+        reconstruct_laser(s, s / "laser.json", None, workers=2)
+    assert e.value.path == str(bad) and str(bad) not in e.value.problem

@@ -7,6 +7,7 @@ its own (X = col * xcoeff, Y = frame * scan_step, Z = height) frame.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -98,18 +99,16 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     tasks = []  # (view entry, chunk function, frame indices)
     counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
     for e, (k, images) in enumerate(items):
-        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model, counts[e])
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
         n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
         tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
-    if workers > 1 and len(tasks) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as ex:
-            done = list(ex.map(lambda t: t[1](t[2]), tasks))
-    else:
-        done = [fn(js) for _, fn, js in tasks]
+    done = _run_chunks([(fn, js) for _, fn, js in tasks], workers)
+    for (e, _, _), (_, cnt) in zip(tasks, done):
+        counts[e].extend(cnt)
     out = []
     for e in range(len(items)):
-        parts = [X for (ee, _, _), Xs in zip(tasks, done) if ee == e for X in Xs]
+        parts = [X for (ee, _, _), (Xs, _) in zip(tasks, done) if ee == e for X in Xs]
         n = sum(len(p) for p in parts)
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
         out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
@@ -119,11 +118,57 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     return out
 
 
-def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool,
-                   counts: list | None = None):
-    """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
-    of one view (see :func:`triangulate_view`); ``counts`` receives (columns with a stripe,
-    ambiguous columns) per frame."""
+#: Stage 1 (reading, stripes, triangulation) in ``workers`` forked processes where the platform
+#: can fork (Linux) and the caller may have children (not a daemonic process, as a Dask worker
+#: is): the stripe search is many small NumPy calls that hold the GIL, so that two threads reached
+#: ~1.2x on two cores; forked workers share nothing but the chunks' points coming back.
+#: Elsewhere, or False, worker threads.
+FORK_WORKERS = True
+
+_FORK_CHUNKS: dict = {}  # token -> the chunks of one call, set just before its workers are forked
+_FORK_TOKENS = itertools.count()
+
+
+def _fork_available() -> bool:
+    import multiprocessing
+    import sys
+
+    return (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
+
+
+def _run_chunks(chunks: list, workers: int) -> list:
+    """``[fn(js) for fn, js in chunks]``, in that order: on ``workers`` forked processes (see
+    ``FORK_WORKERS``), else threads, else (one worker) here."""
+    if workers <= 1 or len(chunks) <= 1:
+        return [fn(js) for fn, js in chunks]
+    if not _fork_available():
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            return list(ex.map(lambda c: c[0](c[1]), chunks))
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    token = next(_FORK_TOKENS)
+    _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)),
+                                 mp_context=multiprocessing.get_context("fork")) as ex:
+            return list(ex.map(_forked_chunk, [token] * len(chunks), range(len(chunks))))
+    finally:
+        del _FORK_CHUNKS[token]
+
+
+def _forked_chunk(token: int, i: int):
+    """Chunk ``i`` of the call ``token`` (``_FORK_CHUNKS``), in a forked worker (an error raised
+    here is raised in the parent as it is: a fusedge error pickles with its ``path`` and ``problem``)."""
+    fn, js = _FORK_CHUNKS[token][i]
+    return fn(js)
+
+
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool):
+    """(function of a list of frame indices -> (their points, one (N_j, 3) array each; per frame
+    (columns with a stripe, ambiguous columns)); number of frames) of one view (see
+    :func:`triangulate_view`)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
@@ -152,14 +197,13 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
         sts = extract_stripes((checked(j, img) for j, img in zip(js, read_ahead(images, js))),
                               method=stripe_method, end_model=end_model)
-        if counts is not None:  # (list.append is atomic: chunks run in the worker threads)
-            counts.extend((st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts)
+        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts]
         uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:
             Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
-        return [X[np.isfinite(X).all(axis=1)] for X in Xs]
+        return [X[np.isfinite(X).all(axis=1)] for X in Xs], counts
 
     return chunk, len(view.frames)
 
