@@ -11,6 +11,7 @@ from fusedge.reconstruct.laser.registration import (
     align_height_images,
     icp,
     left_bottom_corner,
+    register_views,
     rotate_nominal,
     rotation_z,
 )
@@ -296,3 +297,29 @@ def test_outline_aranges_are_numpys():
     np.testing.assert_array_equal(ws[0], np.concatenate(want))
     np.testing.assert_array_equal(xs[0], np.repeat(x, [len(v) for v in want]))
     assert _aranges([], []) == ([], [])
+
+
+def test_views_registered_in_threads_as_one_by_one():
+    # register_views aligns views 1.. onto view 0 in two threads (sharing view 0's modelled top
+    # face): each view's pose is the one it gets registered alone with view 0 (the two-view call
+    # runs in this thread), bit for bit; and each converged onto the truth (within 0.1 deg /
+    # 0.4 mm on these noise-free scans, measured 0.07 deg at most: views at 0.6-1.4 deg from the
+    # stripes, see the test above for the 0.05 deg cases)
+    b = make_block(4)
+    c = np.array([b.length_mm / 2, b.width_mm / 2, 0])
+    poses, scans = [], []
+    for deg, t in ((0.6, (0.0, 0.0)), (91.2, (3.0, -2.0)), (178.9, (-2.0, 1.5)), (271.4, (1.0, 2.5))):
+        T = rotation_z(deg)
+        T[:3, 3] = np.r_[t, 0.0] - T[:3, :3] @ c
+        poses.append(T)
+        scans.append(_stripe_scan(b, T))
+    step = (np.array([0.0, 1.0]), 0.8)
+    nominal = [0.0, 90.0, 180.0, 270.0]
+    kw = dict(scan_steps=[step] * 4)
+    regs = register_views([P for P, _ in scans], nominal, frame_ids=[f for _, f in scans], **kw)
+    for k in range(1, 4):
+        alone = register_views([scans[0][0], scans[k][0]], [nominal[0], nominal[k]],
+                               frame_ids=[scans[0][1], scans[k][1]], scan_steps=[step] * 2)[1]
+        assert np.array_equal(regs[k].T_view0_from_view, alone.T_view0_from_view)
+        ang, dist = _pose_error(regs[k].T_view0_from_view, poses[0] @ np.linalg.inv(poses[k]), at=(0, 0, 0))
+        assert ang < 0.1 and dist < 0.4, (k, ang, dist)

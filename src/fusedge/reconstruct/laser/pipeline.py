@@ -151,11 +151,25 @@ def _run_chunks(chunks: list, workers: int) -> list:
     token = next(_FORK_TOKENS)
     _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)),
-                                 mp_context=multiprocessing.get_context("fork")) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork"),
+                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as ex:
             return list(ex.map(_forked_chunk, [token] * len(chunks), range(len(chunks))))
     finally:
         del _FORK_CHUNKS[token]
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """A forked worker ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
+    reconstruction killed mid-scan leaves no worker waiting for chunks that never come)."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent ended before the call
+        os._exit(1)
 
 
 def _forked_chunk(token: int, i: int):

@@ -431,12 +431,15 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         return Q, unknown, guessed
 
     Sx, unk_s, gue_s = top(S, source_frames, source_scan_step, T)
-    if target_cache is not None and "top" in target_cache:
-        D, unk_d, gue_d = target_cache["top"]
-    else:
+    if target_cache is None:
         D, unk_d, gue_d = top(D, target_frames, target_scan_step, np.eye(4))
-        if target_cache is not None:
-            target_cache["top"] = (D, unk_d, gue_d)
+    else:
+        import threading
+
+        with target_cache.setdefault("lock", threading.Lock()):  # (views aligned in threads share it)
+            if "top" not in target_cache:
+                target_cache["top"] = top(D, target_frames, target_scan_step, np.eye(4))
+        D, unk_d, gue_d = target_cache["top"]
 
     def mask_out(m, g, lo, pitch, shape):
         if len(g):
@@ -452,6 +455,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         shape = (int(np.ceil((hi[1] - lo[1]) / pitch)) + 1, int(np.ceil((hi[0] - lo[0]) / pitch)) + 1)
         tmpl, m_t = _height_image(D, lo, pitch, shape)
         inp, m_i = _height_image(Sx, lo, pitch, shape)
+        finest = (tmpl, m_t.copy(), inp, m_i.copy())  # (the last level's: the translation step's below)
         for g, m in ((unk_s, m_i), (unk_d, m_t), (gue_s, m_i), (gue_d, m_t)):  # where the outline is unknown
             mask_out(m, g, lo, pitch, shape)
         Wpx = W[:2].copy()
@@ -468,8 +472,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         # The rotation found without the guessed gaps, the translation once more with them (at the
         # finest level): where both views of a pair have edges along their stripes, those guesses
         # are the only hold across the stripes.
-        tmpl, m_t = _height_image(D, lo, pitch, shape)
-        inp, m_i = _height_image(Sx, lo, pitch, shape)
+        tmpl, m_t, inp, m_i = finest  # (the same grid as the finest level's: its height images)
         mask_out(m_i, unk_s, lo, pitch, shape)
         mask_out(m_t, unk_d, lo, pitch, shape)
         Wt = np.eye(2, 3, dtype=np.float32)
@@ -568,9 +571,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     if method == "none" and not planar_prealign:
         raise ShapeError("method='none' needs planar_prealign=True")
     normals = estimate_normals(target) if method == "point_to_plane" else None
-    out = [ViewRegistration(np.eye(4), np.eye(4), c0, None)]
     target_cache: dict = {}  # view 0's top face, modelled once for all views
-    for k in range(1, len(V)):
+
+    def one(k):
         rot, Tr = rotate_nominal(V[k], nominal_deg[k] - nominal_deg[0])
         ck = left_bottom_corner(rot, z_threshold_mm=corner_threshold_mm)
         Tc = np.eye(4)
@@ -586,9 +589,18 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                                        target_cache=target_cache)
             gate = icp_max_dist_mm
         if method == "none":
-            out.append(ViewRegistration(init, T_coarse, ck, None))
-            continue
+            return ViewRegistration(init, T_coarse, ck, None)
         res = icp(prep(V[k]), target, init=init, method=method, max_dist_mm=gate,
                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
-        out.append(ViewRegistration(res.T_dst_src, T_coarse, ck, res))
-    return out
+        return ViewRegistration(res.T_dst_src, T_coarse, ck, res)
+
+    # the views one by one onto view 0, independent of each other: in 2 threads (ECC, most of
+    # the time, releases the GIL); the same poses as one by one
+    if len(V) > 2:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            rest = list(ex.map(one, range(1, len(V))))
+    else:
+        rest = [one(k) for k in range(1, len(V))]
+    return [ViewRegistration(np.eye(4), np.eye(4), c0, None)] + rest
