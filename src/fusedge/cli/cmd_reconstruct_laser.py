@@ -24,7 +24,8 @@ def reconstruct_laser_cmd(
     icp: str = typer.Option("none", "--icp", help=f"Final ICP after the height-image alignment: {ICP_METHODS_HELP}."),
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
-    workers: int = typer.Option(2, "--workers", help="Threads for reading frames and stripe extraction."),
+    workers: int = typer.Option(2, "--workers", help="Workers reading the frames and extracting the stripes "
+                                "(processes on Linux, else threads)."),
     max_registration_rms: float = typer.Option(0.15, "--max-registration-rms", help="Refuse (exit 3) when a registered view lies farther than this RMS (mm) from view 0 (0: off)."),
     max_rotation_error: float = typer.Option(0.05, "--max-rotation-error", help="Rotation (deg) each view's registration must be verified to by the rims its stripes end on; a view shown off by more is refused (exit 3), one not verified is doubtful (0: no refusal)."),
     max_translation_error: float = typer.Option(0.1, "--max-translation-error", help="The same for the translation (mm, at the centre of view 0's top face)."),

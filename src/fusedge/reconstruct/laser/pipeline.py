@@ -78,7 +78,7 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
     """Extract and triangulate every frame of one view.
 
     ``images`` is the view's sequence of (H, W) frames, in the calibration's frame order (a list
-    of arrays, or :class:`fusedge.io.frames.FrameFiles`, read here in the worker threads).
+    of arrays, or :class:`fusedge.io.frames.FrameFiles`, read here by the workers: ``FORK_WORKERS``).
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
@@ -144,7 +144,7 @@ def _run_chunks(chunks: list, workers: int) -> list:
         return [fn(js) for fn, js in chunks]
     if not _fork_available():
         with ThreadPoolExecutor(max_workers=workers) as ex:
-            return list(ex.map(lambda c: c[0](c[1]), chunks))
+            return _ordered(ex, lambda c: c[0](c[1]), chunks)
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -153,17 +153,29 @@ def _run_chunks(chunks: list, workers: int) -> list:
     try:
         with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork"),
                                  initializer=_die_with_parent, initargs=(os.getpid(),)) as ex:
-            return list(ex.map(_forked_chunk, [token] * len(chunks), range(len(chunks))))
+            return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
     finally:
         del _FORK_CHUNKS[token]
 
 
+def _ordered(ex, fn, items) -> list:
+    """``[fn(x) for x in items]`` on the executor ``ex``; the first error (a bad frame, an
+    interrupt) cancels the chunks not started, so that it is raised without waiting for them."""
+    try:
+        return list(ex.map(fn, items))
+    except BaseException:
+        ex.shutdown(wait=True, cancel_futures=True)
+        raise
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """A forked worker ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
-    reconstruction killed mid-scan leaves no worker waiting for chunks that never come)."""
+    reconstruction killed mid-scan leaves no worker waiting for chunks that never come), and leaves
+    Ctrl-C to the parent (which stops the call; no traceback from every worker)."""
     import ctypes
     import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
@@ -172,9 +184,11 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _forked_chunk(token: int, i: int):
-    """Chunk ``i`` of the call ``token`` (``_FORK_CHUNKS``), in a forked worker (an error raised
-    here is raised in the parent as it is: a fusedge error pickles with its ``path`` and ``problem``)."""
+def _forked_chunk(item: tuple[int, int]):
+    """Chunk ``i`` of the call ``token`` (``item``; ``_FORK_CHUNKS``), in a forked worker (an error
+    raised here is raised in the parent as it is: a fusedge error pickles with its ``path`` and
+    ``problem``)."""
+    token, i = item
     fn, js = _FORK_CHUNKS[token][i]
     return fn(js)
 
@@ -270,7 +284,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     ----------
     frames : sequence of sequences of (H, W) arrays
         Per view of ``calib``, its frames in the calibration's order: lists of arrays, or
-        :class:`fusedge.io.frames.FrameFiles` (read in the worker threads).
+        :class:`fusedge.io.frames.FrameFiles` (read by the workers: ``FORK_WORKERS``).
     calib : LaserCalibration
         The scan's calibration (:func:`fusedge.reconstruct.laser.calib.read_laser_calibration`).
     stripe_method : {"gaussian", "centroid", "skeleton"}
