@@ -319,12 +319,13 @@ SPEED_STAGES = [("stripes_triangulation", "read the frames, stripe centres, tria
                 ("integration", "integration: merge, height map"), ("edges", "edges"), ("write", "write the files")]
 
 
-def cpu_s() -> float:
-    """CPU seconds of this process and of its children waited for (the forked frame workers of
-    ``reconstruct laser``), all threads."""
+def cpu_s(who: str = "all") -> float:
+    """CPU seconds, all threads, of this process (``who="self"``), of its children waited for (the
+    forked frame workers of ``reconstruct laser``, ``"children"``), or of both."""
     import resource
 
-    return sum(getattr(resource.getrusage(w), a) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    kinds = {"self": (resource.RUSAGE_SELF,), "children": (resource.RUSAGE_CHILDREN,)}
+    return sum(getattr(resource.getrusage(w), a) for w in kinds.get(who, kinds["self"] + kinds["children"])
                for a in ("ru_utime", "ru_stime"))
 
 
@@ -361,16 +362,17 @@ def speed(args, root: Path) -> dict:
     triangulate_sheet_frames(uvs, calib.camera, [f.laser_plane_cam for f in sample],
                              platform_frame(calib.platform_plane_cam))
     tri_ms = 1e3 * (time.thread_time() - c0) / len(imgs)
-    c0, t0 = cpu_s(), time.perf_counter()
+    c0, k0, t0 = cpu_s(), cpu_s("children"), time.perf_counter()
     # tolerances 0: no refusal by the rim check (nor, for the coarse smoke scan, by the residual
     # check), so that every stage runs and is timed
     extra = {"max_registration_rms_mm": 0} if args.smoke else {}
     options = {"max_rotation_error_deg": 0, "max_translation_error_mm": 0, **extra}
     rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers, **options)
-    wall, cpu = time.perf_counter() - t0, cpu_s() - c0
+    wall, cpu, cpu_workers = time.perf_counter() - t0, cpu_s() - c0, cpu_s("children") - k0
     compare = (compare_runs(d, root, args.compare_rev, args.compare_runs, args.workers, options)
                if args.compare_rev else None)
     return {"compare": compare, "timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
+            "cpu_workers_s": cpu_workers, "cores": os.cpu_count() or 1,
             "read_s": t_read, "stripe_ms": stripe_ms, "tri_ms": tri_ms, "n_frames": sum(len(v.frames) for v in calib.views),
             "views": len(calib.views), "workers": args.workers, "machine": machine_line(), "smoke": args.smoke,
             "image_size": tuple(calib.camera.image_size), "seed": seed,
@@ -430,6 +432,20 @@ def compare_runs(d: Path, root: Path, rev: str, runs: int, workers: int, options
     return {"rev": rev, "runs": runs, "median": med, "min": best, "load_start": load0, "load_end": os.getloadavg()[0]}
 
 
+def _bound_rows(sp) -> list[str]:
+    """The honest bound of the run: its CPU split into the forked frame workers' (stage 1) and the
+    main process's (the rest), and the wall time if every stage were perfectly parallel on this
+    machine's cores."""
+    cw, n = sp.get("cpu_workers_s", 0.0), sp.get("cores", 1)
+    if cw <= 0:  # (no forked workers: threads)
+        return [f"| floor on {n} cores, every stage perfectly parallel (CPU / {n}) | {sp['cpu_s'] / n:.2f} |"]
+    cm = sp["cpu_s"] - cw
+    return [f"| of it, the forked frame workers (reading, stripes, triangulation) | {cw:.2f} |",
+            f"| of it, the main process (registration, rim check, integration, writing; stage 1's bookkeeping) | {cm:.2f} |",
+            f"| floor on {n} cores, every stage perfectly parallel (CPU / {n}) | {sp['cpu_s'] / n:.2f} |",
+            f"| bound with the main process's stages serial (workers' CPU / {n} + main CPU) | {cw / n + cm:.2f} |"]
+
+
 def speed_section(sp) -> list[str]:
     t = sp["timing_s"]
     n = sp["n_frames"]
@@ -446,6 +462,7 @@ def speed_section(sp) -> list[str]:
     total = sp["wall_s"]
     L += [f"| **total, files to files written**{'' if sp['smoke'] else ' (target 6 s)'} | **{total:.2f}** |",
           f"| CPU seconds of the process and its frame workers over the same run (all threads) | {sp['cpu_s']:.2f} |",
+          *_bound_rows(sp),
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
           f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
