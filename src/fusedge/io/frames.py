@@ -3,7 +3,9 @@
 :class:`FrameFiles` is a sequence of (H, W) images backed by files: ``frames[j]`` reads file ``j``
 with :func:`fusedge.io.images.read_image` (the one image reader: stored dtype, colour to grey).
 A stage that takes "a sequence of frames" accepts it as it accepts a list of arrays, and reads
-the frames in its worker threads, in parallel with its processing (:func:`read_ahead`).
+the frames in its workers (processes or threads), in a worker thread in parallel with its
+processing (:func:`read_ahead`). A FrameFiles holds only paths: a forked worker reads its own
+frames.
 """
 
 from __future__ import annotations
