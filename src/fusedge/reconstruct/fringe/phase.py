@@ -64,7 +64,7 @@ def _stack(frames) -> np.ndarray:
 
 
 def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float | None = None,
-                  modulation: bool = True) -> WrappedPhase:
+                  modulation: bool = True, gamma_all_frames: bool = True) -> WrappedPhase:
     """N-step phase shifting of ``frames`` (N, H, W) with shifts ``2 pi k / N``, k = 0..N-1.
 
     Parameters
@@ -80,6 +80,11 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
         Projector gamma; when given the phase is compensated with :func:`compensate_gamma`.
     modulation : bool
         Compute the modulation (False: ``modulation`` is None; saves time for coarse periods).
+    gamma_all_frames : bool
+        False: ``gamma`` compensates only the phases fitted to a subset of the frames (partly
+        saturated pixels, where its error is large: 0.29 rad at gamma 2.2 from 3 of 4 frames),
+        not the N-frame phase (0.01 rad with N = 4; a coarse period that only fixes fringe orders
+        does not need it).
     """
     st = _stack(frames)
     n = st.shape[0]
@@ -106,7 +111,7 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
             total += fk
     phase, mag = phase_and_magnitude(s, c)
     mod = np.multiply(mag, np.float32(2.0 / n), out=mag) if modulation else None
-    if gamma is not None and gamma != 1.0:
+    if gamma is not None and gamma != 1.0 and gamma_all_frames:
         phase = compensate_gamma(phase, gamma=gamma, steps=n)
     saturated = np.zeros(shape, bool)
     recovered = np.zeros(shape, bool)

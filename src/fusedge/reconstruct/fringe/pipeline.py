@@ -204,8 +204,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
         st = stacks[p]
         fine = p == finest
-        g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
-        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+        full = fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)
+        # the phases of partly saturated pixels (fitted to a subset of the frames) are compensated
+        # in every period: their gamma error is large (3 of 4 frames: 0.29 rad at gamma 2.2, a
+        # third of a fringe order of the next period at a period ratio of 9)
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=fine,
+                             gamma_all_frames=full)
 
     with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
         waves = list(ex.map(period_phase, list(stacks)))
