@@ -148,3 +148,24 @@ def test_phase_and_magnitude_matches_float64_arctan2(rng):
     assert np.max(np.abs(m - hyp) / np.maximum(hyp, 1e-30)) < 1e-6
     a1, m1 = phase_and_magnitude(s.ravel()[:1000], c.ravel()[:1000])  # 1-D input keeps its shape
     assert a1.shape == (1000,) and np.array_equal(a1, a.ravel()[:1000])
+
+
+@pytest.mark.parametrize("n,gamma", [(3, 2.2), (4, 2.2)])
+def test_noise_gain_predicts_the_compensated_phase_noise(rng, n, gamma):
+    # a distorted fringe's phase response g is not of slope 1: the compensated phase's noise is
+    # sqrt(2/N) sigma_I / B_measured times d g^-1 / d measured (noise_gain); oracle: the std of
+    # 400 noisy repeats per pixel against the noise-free phase, over 64 phases spanning a period
+    phi = np.linspace(-np.pi, np.pi, 64, endpoint=False)[:, None] * np.ones((1, 400))
+    A, B, s = np.full(phi.shape, 30.0), np.full(phi.shape, 60.0), 0.3
+    clean = _frames(A, B, phi, n, gamma)
+    w = wrapped_phase(clean + rng.normal(0, s, clean.shape), gamma=gamma)
+    err = wrap(w.phase - phi)
+    measured = err.std(axis=1)
+    predicted = np.sqrt(np.mean((np.sqrt(2 / n) * s / w.modulation * w.noise_gain) ** 2, axis=1))
+    # 400 samples: each std known to 3.5 % (1 sigma); the gain spans 0.45 .. 2.2 for N = 3
+    assert np.max(np.abs(measured / predicted - 1)) < 0.15
+    assert np.sqrt(np.mean((measured / predicted - 1) ** 2)) < 0.05
+    if n == 3:
+        assert w.noise_gain.max() > 1.8 and w.noise_gain.min() < 0.6
+    # without gamma compensation there is no gain map
+    assert wrapped_phase(clean).noise_gain is None

@@ -45,6 +45,11 @@ class WrappedPhase:
         Too many frames reached the saturation level here: fewer than 3 usable frames remain.
     recovered : ndarray (H, W) bool or None
         Some frames saturated but >= 3 did not: the phase is the least-squares fit to those.
+    noise_gain : ndarray (H, W) float32 or None
+        ``d phase / d measured``: the factor by which the gamma compensation scales the phase
+        noise of each pixel (the slope of the inverse phase response; 1 +- 0.04 for N = 4 at
+        gamma 2.2, 0.45 .. 3 for N = 3 or a 3-of-4-frame fit); None without compensation or
+        when the modulation is not computed.
     """
 
     phase: np.ndarray
@@ -52,6 +57,7 @@ class WrappedPhase:
     mean: np.ndarray
     saturated: np.ndarray
     recovered: np.ndarray | None = None
+    noise_gain: np.ndarray | None = None
 
 
 def _stack(frames) -> np.ndarray:
@@ -111,15 +117,22 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
             total += fk
     phase, mag = phase_and_magnitude(s, c)
     mod = np.multiply(mag, np.float32(2.0 / n), out=mag) if modulation else None
+    gain = None
     if gamma is not None and gamma != 1.0 and gamma_all_frames:
-        phase = compensate_gamma(phase, gamma=gamma, steps=n)
+        if modulation:
+            phase, gain = compensate_gamma(phase, gamma=gamma, steps=n, with_gain=True)
+        else:
+            phase = compensate_gamma(phase, gamma=gamma, steps=n)
     saturated = np.zeros(shape, bool)
     recovered = np.zeros(shape, bool)
     if saturation_level is not None and st.max() >= saturation_level:
         phase = phase.astype(np.float32, copy=True)
-        _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered)
+        if modulation and gain is None and gamma is not None and gamma != 1.0:
+            gain = np.ones(shape, np.float32)  # the recovered pixels' own gain goes in
+        _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered, gain)
     return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
-                        mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered)
+                        mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered,
+                        noise_gain=gain)
 
 
 def phase_and_magnitude(s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -157,8 +170,9 @@ def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
     return np.linalg.pinv(np.column_stack([np.ones(len(keep)), np.cos(d), np.sin(d)]))
 
 
-def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
-    """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
+def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered, gain=None) -> None:
+    """In place: least-squares phase from the unsaturated frames of partly saturated pixels (and
+    their noise gain into ``gain`` when given)."""
     n = st.shape[0]
     frames = st.reshape(n, -1)
     # the pixels with a saturated frame (one pass: the frames' maximum), then their saturation
@@ -182,7 +196,10 @@ def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> No
         coef = _ls_pinv(n, keep) @ frames[:, pix][list(keep)].astype(np.float64)  # these pixels only
         p = np.arctan2(coef[2], coef[1])
         if gamma is not None and gamma != 1.0:
-            p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
+            if gain is not None:
+                p, gain.reshape(-1)[pix] = compensate_gamma(p, gamma=gamma, steps=n, keep=keep, with_gain=True)
+            else:
+                p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
         ph[pix] = p
         if md is not None:
             md[pix] = np.hypot(coef[1], coef[2])
@@ -233,12 +250,14 @@ def gamma_phase_error(gamma: float, steps: int) -> float:
     return float(np.max(np.abs(meas - true)))
 
 
-def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = None) -> np.ndarray:
+def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = None, with_gain: bool = False):
     """Undo the phase error of a projector gamma: ``true = g^{-1}(measured)`` (same shape, float32).
 
     ``g^{-1}`` is tabulated once per (gamma, N) on 2^14 uniform cells of the measured phase and
     interpolated linearly (node value + slope): error < 1e-6 rad even for N = 3 (tested against
-    the exact inverse), float32 and two table look-ups per pixel.
+    the exact inverse), float32 and two table look-ups per pixel. ``with_gain``: also returns the
+    slope ``d g^{-1} / d measured`` per pixel (float32): the factor by which the compensation
+    scales the phase noise.
     """
     start, corr, slope = _inverse_lut(float(gamma), int(steps), None if keep is None else tuple(keep))
     n = corr.size
@@ -252,6 +271,11 @@ def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = No
     out += frac * slope[idx]
     out -= (out > np.float32(np.pi)) * np.float32(TWO_PI)
     out += (out <= np.float32(-np.pi)) * np.float32(TWO_PI)
+    if with_gain:
+        gain = slope[idx]
+        gain *= np.float32(n / TWO_PI)
+        gain += np.float32(1.0)
+        return out, gain
     return out
 
 

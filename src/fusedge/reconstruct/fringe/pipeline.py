@@ -219,7 +219,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
-            mod, tex, ph_fine = w.modulation, w.mean, w.phase
+            mod, tex, ph_fine, gain_fine = w.modulation, w.mean, w.phase, w.noise_gain
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
@@ -241,7 +241,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     tic = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
         noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat)
+                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
+                              gain=gain_fine)
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
@@ -304,14 +305,16 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None) -> tuple[np.ndarray, float]:
+                 keep=None, gain=None) -> tuple[np.ndarray, float]:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
     pooled with ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or
     5 (no residual) from Immerkaer's fast noise estimate on the first frame (one number). ``K`` is
     the number of frames the pixel's phase was fitted to: N, or its unsaturated frames where some
-    reached ``saturation_level``. The map covers ``keep`` (default ``mask``), NaN elsewhere.
+    reached ``saturation_level``. ``gain`` (the gamma compensation's ``d phase / d measured``,
+    :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
+    covers ``keep`` (default ``mask``), NaN elsewhere.
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
@@ -337,6 +340,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         k.reshape(-1)[hit] = np.maximum((stack.reshape(n, -1)[:, hit] < saturation_level).sum(axis=0), 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
+    if gain is not None:
+        sigma *= gain
     return np.where(keep, sigma, np.float32(np.nan)), med
 
 
@@ -585,7 +590,7 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
         raise NothingFoundError("no region of the image has usable fringes (modulation below "
                                 f"{min_modulation:g} GL or phase breaking everywhere)")
     sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1],
-                                saturation_level=saturation_level, keep=mask)
+                                saturation_level=saturation_level, keep=mask, gain=w.noise_gain)
     rows, cols = np.nonzero(mask)
     u = sp.phase[mask].astype(np.float64)
     A = np.column_stack([np.ones(u.size), cols, rows]).astype(np.float64)
