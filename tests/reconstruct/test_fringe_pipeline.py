@@ -69,16 +69,27 @@ def test_shadows_and_saturation_are_masked_or_recovered():
 
 
 def test_recovered_saturated_pixels_are_accurate():
-    # without a camera PSF: a 3-of-4 subset is sensitive to the 2nd harmonic of the gamma fringe,
-    # which the PSF attenuates at 6 px per fringe and the subset LUT cannot know (see the README, stage reference: fringe)
+    # without a camera PSF the joint fit's model is exact: the partly saturated pixels (1-3 clean
+    # frames of the finest period) get the truth within their own stated noise
     sim, rec, err = _run(2, texture="shiny", blur_sigma_px=0.0)
-    rc = rec.decoded.recovered & (sim.label == TOP)
-    assert rc.sum() > 100
-    rms_rc = np.sqrt(np.mean(err[rc] ** 2))
-    rms = np.sqrt(np.mean(err[(sim.label == TOP) & rec.mask & ~rec.decoded.recovered] ** 2))
-    # measured: 0.0066 mm (recovered, 3 frames: more noise) vs 0.0051 mm (all four frames); with the
-    # 0.6 px PSF the recovered pixels reach 0.020 mm (the limitation above) while the rest stay 0.0059
-    assert rms_rc < 0.01 and rms < 0.01
+    ft = rec.decoded.fitted & (sim.label == TOP)
+    assert ft.sum() > 500 and np.all(rec.decoded.recovered[ft])
+    fine = min(sim.truth["params"]["periods_px"])
+    names = [f["file"] for f in sim.calibration["frames"] if f["period_px"] == fine]
+    clean_fine = (np.stack([sim.frames[n] for n in names]) < 255).sum(axis=0)
+    assert (ft & (clean_fine <= 2)).sum() > 50  # pixels the N-step fit could not decode (measured 86)
+    z = err[ft] / rec.depth_sigma_mm[ft]
+    # measured rms z 0.99, max 3.3 over ~1500 px
+    assert abs(np.sqrt(np.mean(z ** 2)) - 1) < 0.1 and np.max(np.abs(z)) < 5
+    # with the PSF (6 camera px per fringe): the lit top is covered, and the fitted pixels' error
+    # is close to their own estimate (measured rms 5.1 um vs 4.1 um: the PSF mixes the fringe
+    # across a specular spot's edge, beyond the first-order texture correction)
+    sim, rec, err = _run(2, texture="shiny")
+    lit_top = (sim.label == TOP) & sim.lit
+    assert (lit_top & rec.mask).sum() / lit_top.sum() > 0.98
+    ft = rec.decoded.fitted & lit_top
+    assert np.sqrt(np.mean(err[ft] ** 2)) < 1.5 * np.sqrt(np.mean(rec.depth_sigma_mm[ft] ** 2))
+    assert np.sqrt(np.mean(err[lit_top & rec.mask] ** 2)) < 0.01
 
 
 def test_reference_plane_model_on_a_parallel_axis_setup():

@@ -22,7 +22,7 @@ from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
-                                             systematic_coordinate_error, wrapped_phase)
+                                             systematic_coordinate_error, wrap, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -40,6 +40,10 @@ class DecodedFringes:
     saturated, discontinuity : bool
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
+    fitted : bool, the partly saturated pixels of the finest period (or with too few clean frames
+        of another): one coordinate fitted to the clean frames of all periods, their offset and
+        gain shared (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`); a subset
+        of ``recovered``
     phase_sigma : float32, estimated phase noise of the finest period (rad):
         ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
     gamma : float or None, projector gamma compensated (given or estimated)
@@ -60,6 +64,7 @@ class DecodedFringes:
     discontinuity: np.ndarray
     method: str
     recovered: np.ndarray | None = None
+    fitted: np.ndarray | None = None
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
@@ -221,12 +226,30 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if fine:
             mod, tex, ph_fine, gain_fine = w.modulation, w.mean, w.phase, w.noise_gain
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
+            fine_partial = w.saturated | w.recovered
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    fitted = np.zeros(tex.shape, bool)
+    fit_sigma = None
+    if saturation_level is not None and (fine_partial.any() or sat.any()):
+        # partly saturated pixels: one coordinate fitted to the clean frames of all periods, with
+        # the offset and gain they share (pixelfit); from here on they are decoded pixels like the
+        # others (texture correction, jump and mixed tests), with their own phase noise
+        res = _fit_saturated(stacks, fine_partial | sat, ph_fine, mod, sat, tex_good, est, gamma=gamma,
+                             saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
+                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex)
+        if res is not None:
+            fitted, c, fit_sigma = res
+            ph_fine = np.where(fitted, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
+            un = dataclasses.replace(un, coordinate_px=c,
+                                     order_residual=np.where(fitted, np.float32(0), un.order_residual))
+        lost = fine_partial & ~fitted  # the 3-of-N fits the joint fit did not confirm
+        sat = (sat | lost) & ~fitted
+        recov = (recov & ~fine_partial) | fitted
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
-        good = tex_good & (un.order_residual <= max_order_residual)
+        good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
         err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
                                                 steps=stacks[finest].shape[0])
         psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
@@ -246,6 +269,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
+    if fit_sigma is not None:
+        sigma = np.where(fitted & mask, fit_sigma, sigma)
     if edge_px > 0:
         if max_curvature_sigma > 0:
             disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
@@ -259,9 +284,66 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          recovered=recov & mask, fitted=fitted & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
+
+
+def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
+                   min_modulation, coord, texture, window_px: int = 31, max_sigma_factor: float = 4.0):
+    """Fit the ``candidates`` (partly saturated pixels) with
+    :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
+    (``mod``) and mean intensity (``texture``: ``O + G c0``, beyond the saturation level). Returns
+    (fitted mask, the coordinate map with theirs, their phase-noise map in rad of the finest
+    period) or None when no candidate fits.
+
+    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`). The finest
+    period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
+    ``window_px`` box of clean pixels around each candidate. Fits whose phase noise exceeds
+    ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
+    fringe's flat trough adds noise, not coverage).
+    """
+    from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
+
+    finest, coarsest = min(stacks), max(stacks)
+    pix = np.flatnonzero(candidates)
+    if not pix.size or not clean_good.any():
+        return None
+    st = stacks[finest]
+    sig_clean, noise = _phase_sigma(st, phase, mod, clean_good, None if est is None else est[1])
+    if coarsest != finest:
+        wc = wrapped_phase(stacks[coarsest])
+        good = clean_good & (wc.modulation >= min_modulation) & ~candidates & ~sat
+        ratio = np.where(good, mod / np.maximum(wc.modulation, np.float32(1e-6)), 0).astype(np.float32)
+        k = (window_px, window_px)
+        num = cv2.boxFilter(ratio, -1, k, normalize=False).reshape(-1)[pix]
+        den = cv2.boxFilter(good.astype(np.float32), -1, k, normalize=False).reshape(-1)[pix]
+        glob = float(np.median(ratio[good])) if good.any() else 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(den >= 5, num / den, glob)
+        kappa = -np.log(np.clip(r, 0.2, 1.0))
+    else:
+        kappa = np.zeros(pix.size)
+    fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
+                                coordinate_range_px=coordinate_range_px, kappa=kappa,
+                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0))
+    sig_phase = fit.sigma_px * (2 * np.pi / finest)
+    ref = sig_clean[clean_good & np.isfinite(sig_clean)]
+    ok = fit.ok & (fit.modulation >= min_modulation)
+    if ref.size:
+        ok &= sig_phase <= max_sigma_factor * float(np.median(ref[::7]))
+    if not ok.any():
+        return None
+    sel = pix[ok]
+    fitted = np.zeros(candidates.shape, bool)
+    fitted.reshape(-1)[sel] = True
+    c = coord.copy()
+    c.reshape(-1)[sel] = fit.coordinate_px[ok]
+    mod.reshape(-1)[sel] = fit.modulation[ok]
+    texture.reshape(-1)[sel] = fit.offset[ok] + fit.gain[ok] * profile_harmonics(gamma)[0]
+    sigma = np.full(candidates.shape, np.nan, np.float32)
+    sigma.reshape(-1)[sel] = sig_phase[ok]
+    return fitted, c, sigma
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:

@@ -1,0 +1,271 @@
+"""One projector coordinate per pixel fitted to the frames of all periods at once.
+
+Every period's frames at a camera pixel see the same surface under the same projector
+brightness: frame ``k`` of period ``p`` (``N_p`` steps) is
+
+    I_k = O + G F_p(2 pi u / p - 2 pi k / N_p),
+
+with one offset ``O`` (ambient light times albedo), one gain ``G`` (projector light times albedo
+and incidence) and one projector coordinate ``u`` for all periods. ``F_p`` is the emitted fringe
+``((1 + cos t) / 2) ** gamma`` whose harmonic ``h`` the camera PSF and the projector defocus
+attenuate by ``exp(-kappa h^2 (p_f / p)^2)`` (a Gaussian blur of ``kappa`` at the finest period
+``p_f``; it scales with ``1 / p^2``).
+
+A pixel where some frames saturated has too few clean frames of one period for its own N-step
+phase, but the clean frames of the other periods fix ``O`` and ``G``: the fit uses every
+unsaturated frame (and requires the saturated ones to be predicted at or above the saturation
+level), so one or two clean frames of the finest period give its phase. ``u`` is found on a grid
+of the whole projector range (variable projection: ``O``, ``G`` are linear), its uniqueness is
+tested against the best other minimum, and it is refined by Gauss-Newton with the pixel's own
+attenuation; its standard deviation comes from the fit's covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class PixelFit:
+    """Result of :func:`fit_pixel_coordinates` for P pixels (all arrays (P,)).
+
+    Attributes
+    ----------
+    coordinate_px : float64, projector coordinate ``u`` (px)
+    sigma_px : float64, its standard deviation (px) for the given camera noise
+    offset, gain : float64, ``O`` and ``G`` (grey levels)
+    modulation : float64, the finest period's first-harmonic amplitude ``G c1 exp(-kappa)`` (GL)
+    chi2 : float64, residual sum of squares over the camera noise variance (clean frames)
+    separation : float64, chi2 of the best other minimum minus that of the solution (grid)
+    n_fine : int, clean frames of the finest period
+    ok : bool, unique (``separation`` > ``min_separation``), consistent (chi2 within its 99.99 %
+        quantile; saturated frames predicted at or above the level), ``G`` > 0, inside the range
+    """
+
+    coordinate_px: np.ndarray
+    sigma_px: np.ndarray
+    offset: np.ndarray
+    gain: np.ndarray
+    modulation: np.ndarray
+    chi2: np.ndarray
+    separation: np.ndarray
+    n_fine: np.ndarray
+    ok: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def profile_harmonics(gamma: float | None, n_harmonics: int = 8) -> np.ndarray:
+    """Cosine coefficients ``c_0 .. c_H`` of ``((1 + cos t) / 2) ** gamma`` (gamma None: linear)."""
+    g = 1.0 if gamma is None else float(gamma)
+    t = TWO_PI * np.arange(4096) / 4096
+    spec = np.fft.rfft(((1.0 + np.cos(t)) / 2.0) ** g) / 4096
+    c = 2.0 * spec.real[: n_harmonics + 1]
+    c[0] = spec.real[0]
+    return c
+
+
+def _profile(cos1, sin1, wts, derivative: bool = False):
+    """``sum_h wts_h cos(h theta)`` (and its theta derivative) from ``cos theta``, ``sin theta``
+    (..., M) by the angle-addition recurrence; ``wts`` (H+1, ..., M), harmonic first."""
+    ch, sh = cos1, sin1
+    f = wts[0] + wts[1] * ch
+    df = -wts[1] * sh if derivative else None
+    for h in range(2, wts.shape[0]):
+        ch, sh = ch * cos1 - sh * sin1, sh * cos1 + ch * sin1
+        f += wts[h] * ch
+        if derivative:
+            df -= (h * wts[h]) * sh
+    return (f, df) if derivative else f
+
+
+def _gauss_newton(I, w, u, per, shift, wts, iterations):
+    """(O, G, u) refined on the clean frames (weights ``w``) from the start ``u``; returns
+    (O, G, u, prediction, d prediction / du, normal matrix)."""
+    P = I.shape[0]
+    dtheta = TWO_PI / per
+    O = np.zeros(P)
+    G = np.ones(P)
+    for it in range(iterations + 2):
+        th = TWO_PI * u[:, None] / per[None, :] - shift[None, :]
+        f, df = _profile(np.cos(th), np.sin(th), wts, derivative=True)
+        if it == 0:  # O, G at the start: linear least squares
+            A = np.stack([w, w * f], axis=-1)
+            ata = np.einsum("pmi,pmj->pij", A, A) + 1e-12 * np.eye(2)
+            sol = np.linalg.solve(ata, np.einsum("pmi,pm->pi", A, w * I)[..., None])[..., 0]
+            O, G = sol[:, 0], sol[:, 1]
+            continue
+        J = np.stack([w, w * f, w * G[:, None] * df * dtheta[None, :]], axis=-1)  # (P, M, 3)
+        jtj = np.einsum("pmi,pmj->pij", J, J)
+        if it == iterations + 1:
+            return O, G, u, O[:, None] + G[:, None] * f, G[:, None] * df * dtheta[None, :], jtj
+        r = w * (I - O[:, None] - G[:, None] * f)
+        step = np.linalg.solve(jtj + 1e-9 * np.eye(3), np.einsum("pmi,pm->pi", J, r)[..., None])[..., 0]
+        O = O + step[:, 0]
+        G = G + step[:, 1]
+        u = u + np.clip(step[:, 2], -2.0, 2.0)
+
+
+def _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts, chunk: int = 1024):
+    """Largest |du| (px) on a local grid (+-6 sigma and +-3 px) where the profile chi2 stays below
+    ``chi2 + 9``."""
+    P = u.size
+    t = np.linspace(-6.0, 6.0, 13)
+    d_abs = np.linspace(-3.0, 3.0, 25)
+    out = np.zeros(P)
+    w = clean.astype(np.float64)
+    for a in range(0, P, chunk):
+        b = min(a + chunk, P)
+        s_ = np.where(np.isfinite(sigma[a:b]), sigma[a:b], 0.0)
+        du = np.concatenate([s_[:, None] * t[None, :], np.broadcast_to(d_abs, (b - a, d_abs.size))], axis=1)  # (p, D)
+        th = TWO_PI * (u[a:b, None, None] + du[:, :, None]) / per[None, None, :] - shift[None, None, :]  # (p, D, M)
+        f = _profile(np.cos(th), np.sin(th), wts[:, a:b, None, :])
+        wi = w[a:b, None, :]
+        Ii = I[a:b, None, :]
+        Sw, Sf, Sff = wi.sum(-1), (wi * f).sum(-1), (wi * f * f).sum(-1)
+        SI, SfI = (wi * Ii).sum(-1), (wi * f * Ii).sum(-1)
+        det = Sw * Sff - Sf * Sf
+        with np.errstate(divide="ignore", invalid="ignore"):
+            G = (Sw * SfI - Sf * SI) / det
+            O = (SI - G * Sf) / Sw
+        pred = O[..., None] + G[..., None] * f
+        r = np.where(clean[a:b, None, :], I[a:b, None, :] - pred, 0.0)
+        short = np.where(clean[a:b, None, :], 0.0, np.maximum(level - pred, 0.0))
+        c2 = (np.sum(r * r, -1) + np.sum(short * short, -1)) / sig[a:b, None] ** 2
+        inside = np.isfinite(c2) & (c2 < chi2[a:b, None] + 9.0)
+        out[a:b] = np.max(np.where(inside, np.abs(du), 0.0), axis=1)
+    return out
+
+
+def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | None, saturation_level: float | None,
+                          coordinate_range_px: float, kappa: np.ndarray, noise_gl: np.ndarray,
+                          grid_step_px: float = 2.0, min_separation: float = 25.0, chunk: int = 4096,
+                          iterations: int = 6) -> PixelFit:
+    """Fit ``(O, G, u)`` to the unsaturated frames of all periods at the flat ``pixels``.
+
+    Parameters
+    ----------
+    stacks : dict {period_px: (N, H, W)}
+        The frames in shift order.
+    pixels : (P,) int
+        Flat indices of the pixels to fit.
+    gamma : float or None
+        Projector gamma of the emitted fringe (None: linear).
+    saturation_level : float or None
+        Frames at or above it are left out of the fit (and must be predicted at or above it).
+    coordinate_range_px : float
+        Projector extent along the coded axis: ``u`` is searched in [-0.5, range - 0.5].
+    kappa : (P,) float
+        Harmonic attenuation exponent of the finest period at each pixel (``B_fine / B_coarse =
+        exp(-kappa)``).
+    noise_gl : (P,) float
+        Camera noise of one frame (grey levels) at each pixel.
+    grid_step_px : float
+        Step of the search grid; the best grid point and the best one more than 3 px from it are
+        both refined (Gauss-Newton) and the lower chi2 wins.
+    min_separation : float
+        Required chi2 gap between the solution and the other refined minimum.
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    periods = sorted(stacks)
+    pf = periods[0]
+    pix = np.asarray(pixels, np.int64)
+    P = pix.size
+    cols, per, shift, scale = [], [], [], []
+    for p in periods:
+        st = np.asarray(stacks[p])
+        n = st.shape[0]
+        cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
+        per += [p] * n
+        shift += list(TWO_PI * np.arange(n) / n)
+        scale += [(pf / p) ** 2] * n
+    I = np.concatenate(cols, axis=1)  # (P, M)
+    per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+    M = I.shape[1]
+    level = np.inf if saturation_level is None else float(saturation_level)
+    clean = I < level
+    w = clean.astype(np.float64)
+    n_fine = clean[:, per == pf].sum(axis=1)
+    c = profile_harmonics(gamma)
+    h2 = np.arange(c.size) ** 2
+    kap = np.asarray(kappa, np.float64).reshape(-1) * np.ones(P)
+    sig = np.asarray(noise_gl, np.float64).reshape(-1) * np.ones(P)
+
+    # grid search with the median attenuation (variable projection: O, G linear at every u), float32
+    grid = np.arange(-0.5, coordinate_range_px - 0.5 + 1e-9, grid_step_px)
+    theta = TWO_PI * grid[:, None] / per[None, :] - shift[None, :]  # (U, M)
+    wts = c[:, None] * np.exp(-np.median(kap) * h2[:, None] * scale[None, :])  # (H+1, M)
+    F = _profile(np.cos(theta), np.sin(theta), wts[:, None, :]).T.astype(np.float32)  # (M, U)
+    F2 = F * F
+    starts = np.empty((2, P))
+    excl = max(3.0, 1.5 * grid_step_px)
+    lv = np.float32(level)
+    for a in range(0, P, chunk):
+        b = min(a + chunk, P)
+        wi, Ii = w[a:b].astype(np.float32), I[a:b].astype(np.float32)
+        wI = wi * Ii
+        Sw = wi.sum(axis=1)[:, None]
+        SI = wI.sum(axis=1)[:, None]
+        SII = (wI * Ii).sum(axis=1)[:, None]
+        Sf, Sff, SfI = wi @ F, wi @ F2, wI @ F
+        det = Sw * Sff - Sf * Sf
+        with np.errstate(divide="ignore", invalid="ignore"):
+            G = (Sw * SfI - Sf * SI) / det
+            O = (SI - G * Sf) / Sw
+            cost = SII - O * SI - G * SfI
+        for k in range(M):  # saturated frames must be predicted at or above the level
+            sel = np.flatnonzero(~clean[a:b, k])
+            if sel.size:
+                short = np.maximum(lv - (O[sel] + G[sel] * F[k][None, :]), 0)
+                cost[sel] += short * short
+        bad = ~((det > 1e-6) & (G > 0) & np.isfinite(cost))
+        cost[bad] = np.inf
+        j = np.argmin(cost, axis=1)
+        cost[np.abs(grid[None, :] - grid[j][:, None]) <= excl] = np.inf
+        starts[0, a:b] = grid[j]
+        starts[1, a:b] = grid[np.argmin(cost, axis=1)]
+
+    # Gauss-Newton on (O, G, u) from both starts with each pixel's own attenuation, clean frames only
+    wts_p = c[:, None, None] * np.exp(-h2[:, None, None] * kap[None, :, None] * scale[None, None, :])  # (H+1, P, M)
+    O, G, u, pred, dpred, jtj = _gauss_newton(np.concatenate([I, I]), np.concatenate([w, w]), starts.reshape(-1),
+                                              per, shift, np.concatenate([wts_p, wts_p], axis=1), iterations)
+    sig2 = np.concatenate([sig, sig])
+    II = np.concatenate([I, I])
+    cl2 = np.concatenate([clean, clean])
+    r = np.where(cl2, II - pred, 0.0)
+    short = np.where(cl2, 0.0, np.maximum(level - pred, 0.0))
+    chi2 = (np.sum(r * r, axis=1) + np.sum(short * short, axis=1)) / sig2 ** 2
+    chi2 = np.where((G > 0) & np.isfinite(chi2), chi2, np.inf).reshape(2, P)
+    pick = np.argmin(chi2, axis=0)
+    sel = pick * P + np.arange(P)
+    with np.errstate(invalid="ignore"):
+        separation = np.nan_to_num(np.abs(chi2[1] - chi2[0]), nan=0.0)
+    # the two refined starts may have met in one minimum: then they are not rivals
+    same = np.abs(u.reshape(2, P)[0] - u.reshape(2, P)[1]) < 0.5
+    separation[same] = np.inf
+    O, G, u, pred, jtj, chi2 = O[sel], G[sel], u[sel], pred[sel], jtj[sel], chi2[pick, np.arange(P)]
+    with np.errstate(invalid="ignore"):
+        det = np.linalg.det(jtj)
+    good_det = np.isfinite(det) & (np.abs(det) > 1e-9)
+    cov_uu = np.full(P, np.inf)
+    if good_det.any():
+        cov_uu[good_det] = np.linalg.inv(jtj[good_det])[:, 2, 2]
+    sigma = sig * np.sqrt(np.maximum(cov_uu, 0.0))
+    # the linearised sigma holds only where chi2 is quadratic in u: with clean frames only near
+    # the fringe's flat trough (a bright pixel) two minima can lie within a pixel. The profile chi2
+    # (O, G re-solved, saturated frames included) on a local grid gives the extent of chi2 < best
+    # + 9; beyond 4 sigma the sigma becomes a third of that extent
+    extent = _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts_p)
+    sigma = np.maximum(sigma, extent / 3.0)
+    dof = clean.sum(axis=1) - 3
+    limit = np.where(dof > 0, chi2_dist.ppf(0.9999, np.maximum(dof, 1)), 20.0)
+    ok = (good_det & np.isfinite(sigma) & (G > 0) & (chi2 <= limit) & (separation > min_separation)
+          & (n_fine >= 1) & (u >= -0.5) & (u <= coordinate_range_px - 0.5))
+    mod = G * c[1] * np.exp(-kap)
+    return PixelFit(coordinate_px=u, sigma_px=sigma, offset=O, gain=G, modulation=mod, chi2=chi2,
+                    separation=separation, n_fine=n_fine, ok=ok)

@@ -1,0 +1,74 @@
+"""The joint per-pixel fit of partly saturated pixels against synthetic frames of known coordinate."""
+
+import numpy as np
+
+from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
+
+PERIODS = (16.0, 128.0, 1200.0)
+
+
+def _frames(u, O, G, gamma, kappa, noise, rng, n=4):
+    """{period: (n, 1, P)} of O + G ((1 + cos)/2)^gamma, harmonics of the finest period attenuated by
+    exp(-kappa h^2 (16 / p)^2) (built from the direct Fourier series of the profile, 4096 samples),
+    clipped at 255 after the noise."""
+    t = 2 * np.pi * np.arange(4096) / 4096
+    spec = np.fft.rfft(((1 + np.cos(t)) / 2) ** gamma)
+    out = {}
+    for p in PERIODS:
+        h = np.arange(spec.size)
+        prof = np.fft.irfft(spec * np.exp(-kappa * h ** 2 * (16.0 / p) ** 2), 4096)
+        st = []
+        for k in range(n):
+            th = np.mod(2 * np.pi * u / p - 2 * np.pi * k / n, 2 * np.pi)
+            v = np.interp(th, np.r_[t, 2 * np.pi], np.r_[prof, prof[0]])
+            st.append(np.clip(O + G * v + rng.normal(0, noise, u.shape), 0, 255))
+        out[p] = np.stack(st)[:, None, :]
+    return out
+
+
+def test_profile_harmonics_rebuild_the_fringe():
+    c = profile_harmonics(2.2)
+    t = np.linspace(0, 2 * np.pi, 97)
+    rebuilt = sum(ch * np.cos(h * t) for h, ch in enumerate(c))
+    assert np.max(np.abs(rebuilt - ((1 + np.cos(t)) / 2) ** 2.2)) < 1e-4  # 8 harmonics
+    assert np.allclose(profile_harmonics(None)[:2], [0.5, 0.5]) and np.allclose(profile_harmonics(None)[2:], 0)
+
+
+def test_saturated_pixels_get_the_true_coordinate_with_their_stated_noise(rng):
+    P, noise, kappa = 6000, 0.5, 0.05
+    u = rng.uniform(0, 1023, P)
+    O = rng.uniform(10, 60, P)
+    G = rng.uniform(220, 1500, P)  # the fringe's peak saturates: 1 .. 3 clean frames of 4 per period
+    fr = _frames(u, O, G, 2.2, kappa, noise, rng)
+    fit = fit_pixel_coordinates(fr, np.arange(P), gamma=2.2, saturation_level=255.0, coordinate_range_px=1024,
+                                kappa=np.full(P, kappa), noise_gl=np.full(P, noise))
+    clean_fine = (fr[16.0][:, 0] < 255).sum(axis=0)
+    assert np.array_equal(fit.n_fine, clean_fine)
+    for q in (1, 2, 3):
+        assert (clean_fine == q).sum() > 200  # every case is there
+    z = (fit.coordinate_px - u) / fit.sigma_px
+    # oracle: the drawn coordinate. Accepted pixels: none off by a fringe order or beyond 5 sigma,
+    # and the stated sigma is the spread (rms of z within 10 % of 1)
+    assert fit.ok.mean() > 0.8
+    for q in (1, 2, 3):
+        sel = fit.ok & (clean_fine == q)
+        assert sel.sum() > 100
+        assert np.max(np.abs(z[sel])) < 5
+        assert abs(np.sqrt(np.mean(z[sel] ** 2)) - 1) < 0.1
+    # the fit recovers the shared offset and gain, and the fine modulation G c1 exp(-kappa)
+    assert np.median(np.abs(fit.gain[fit.ok] / G[fit.ok] - 1)) < 0.01
+    assert np.allclose(fit.modulation, fit.gain * profile_harmonics(2.2)[1] * np.exp(-kappa))
+    # one clean fine frame: its phase is two-fold ambiguous without the coarse frames; accepted only
+    # when the other minimum is far in chi2 (the coarse periods tell them apart)
+    assert np.all(fit.separation[fit.ok] > 25)
+
+
+def test_pixels_without_a_clean_fine_frame_are_refused(rng):
+    P = 500
+    u = rng.uniform(0, 1023, P)
+    fr = _frames(u, np.full(P, 250.0), np.full(P, 400.0), 2.2, 0.05, 0.5, rng)
+    clean_fine = (fr[16.0][:, 0] < 255).sum(axis=0)
+    fit = fit_pixel_coordinates(fr, np.arange(P), gamma=2.2, saturation_level=255.0, coordinate_range_px=1024,
+                                kappa=np.full(P, 0.05), noise_gl=np.full(P, 0.5))
+    assert (clean_fine == 0).sum() > 50
+    assert not np.any(fit.ok & (clean_fine == 0))
