@@ -23,8 +23,13 @@ number of steps. Per scene, on the lit plate top:
 * a plain NumPy decoder (arctan2 per period, a gamma look-up table with the *true* gamma, the same
   hierarchical unwrapping, modulation mask, the same triangulation) on the same captures.
 
+* the partly saturated pixels fitted to the clean frames of all periods: their rms against their
+  own noise estimate (target <= 1.3);
+* a breakdown of the lit plate-top pixels left out, by the test that removed them.
+
 "Silently wrong": the reconstruction returned a cloud (exit 0) but its plate-top rms exceeds
-1.3 x the limit or it has an unwrapping error.
+1.3 x the limit, it has an unwrapping error, or its fitted saturated pixels (>= 50) exceed 1.3 x
+their own estimate.
 
 Speed: 1280 x 1024 (1.3 MP), 14 PNG frames (period 16 px x 6 steps, 128 and 1200 px x 4 steps):
 read + reconstruct + write all outputs, median of --speed-runs warm runs in this process, beside
@@ -138,6 +143,34 @@ def _bound(sim, rec, cal):
         return np.sqrt(2 / n) * np.sqrt(var_i) / rec.decoded.modulation * p / (2 * np.pi) * dzdu
 
 
+LOSS = [("saturated", "saturated (too few clean frames, not fitted)"),
+        ("low_modulation", "modulation below --min-modulation"),
+        ("order", "fringe order inconsistent / outside the projector"),
+        ("edge", "jump test: within --edge-px of a coordinate jump or a masked pixel"),
+        ("mixed", "curvature (mixed-pixel) test")]
+
+
+def loss_breakdown(rec, lit_top, sim) -> dict:
+    """Lit plate-top pixels left out, by the first test that removed them (fractions of the lit
+    top), and how many of those lie within 2 px of the lit top's edge (a shadow, a hole rim, the
+    boundary) in the simulator's truth."""
+    d = rec.decoded
+    lost = lit_top & ~rec.mask
+    n = max(int(lit_top.sum()), 1)
+    sat = lost & d.saturated
+    low = lost & ~sat & (d.modulation < 6.0)
+    mixed = lost & ~sat & ~low & d.mixed
+    edge = lost & ~sat & ~low & ~mixed & d.discontinuity
+    order = lost & ~sat & ~low & ~mixed & ~edge
+    k = np.ones((5, 5), np.uint8)
+    near = cv2.dilate((~lit_top).astype(np.uint8), k) > 0
+    out = {}
+    for key, m in (("saturated", sat), ("low_modulation", low), ("order", order), ("edge", edge), ("mixed", mixed)):
+        out[key] = float(m.sum() / n)
+        out[key + "_at_edge"] = float((m & near).sum() / max(int(m.sum()), 1))
+    return out
+
+
 def accuracy(scenes) -> list[dict]:
     rows = []
     for label, kw, gmode in scenes:
@@ -176,7 +209,16 @@ def accuracy(scenes) -> list[dict]:
                "plain_coverage": float(ptop.sum() / max(lit_top.sum(), 1)),
                "plain_unwrap_errors": int(np.sum((np.abs(perr) > half_order) & np.isfinite(plain) & uniform)),
                "psf_s2": rec.stats["psf_variance_px2"], "sim_s": t_sim, "rec_s": t_rec}
-        row["silently_wrong"] = int(row["ratio"] > 1.3 or row["unwrap_errors"] > 0)
+        # partly saturated pixels fitted to the clean frames of all periods: their error against
+        # their own noise estimate (the benchmark's per-pixel limit assumes all N frames)
+        ft = top & rec.decoded.fitted
+        row["fitted"] = int(ft.sum())
+        row["fitted_rms_um"] = 1000 * float(np.sqrt(np.mean(err[ft] ** 2))) if ft.any() else float("nan")
+        row["fitted_est_um"] = 1000 * float(np.sqrt(np.mean(rec.depth_sigma_mm[ft] ** 2))) if ft.any() else float("nan")
+        row["fitted_ratio"] = row["fitted_rms_um"] / row["fitted_est_um"] if ft.sum() >= 50 else float("nan")
+        row["loss"] = loss_breakdown(rec, lit_top, sim)
+        row["silently_wrong"] = int(row["ratio"] > 1.3 or row["unwrap_errors"] > 0
+                                    or (ft.sum() >= 50 and row["fitted_ratio"] > 1.3))
         rows.append(row)
         print(f"{label} (seed {seed}): rms {row['rms_um']:.2f} um, limit {row['bound_um']:.2f} um "
               f"(x{row['ratio']:.2f}), covered {100 * row['coverage']:.1f} %, plain {row['plain_rms_um']:.2f} um",
@@ -296,6 +338,7 @@ def report(rows, sp) -> str:
                      f"{100 * r['coverage']:.1f} % | {r['unwrap_errors']} | {r['mixed']} | "
                      f"{r['plain_rms_um']:.2f} ({100 * r['plain_coverage']:.1f} %) | {r['silently_wrong']} |")
         d = [r for r in rows if r["label"] == "defaults"]
+        fr = [r["fitted_ratio"] for r in rows if np.isfinite(r["fitted_ratio"])]
         L += ["", "| target | bound | measured | met |", "|---|---|---|---|",
               f"| plate-top rms within 1.3 x the noise limit | 1.30 | worst {max(r['ratio'] for r in rows):.2f} "
               f"(median {statistics.median(r['ratio'] for r in rows):.2f}) | "
@@ -310,8 +353,26 @@ def report(rows, sp) -> str:
               + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
                           f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
                           for r in rows if r["gamma_mode"] == "estimated") + " | - |",
+              f"| saturated pixels fitted from 1-3 clean frames: rms within 1.3 x their own estimate | 1.30 | "
+              + (f"worst {max(fr):.2f} ({len(fr)} scenes with >= 50 fitted px) | {'yes' if max(fr) <= 1.3 else 'no'} |"
+                 if fr else "- | - |"),
               f"| silently wrong scenes | 0 | {sum(r['silently_wrong'] for r in rows)} of {len(rows)} | "
               f"{'yes' if sum(r['silently_wrong'] for r in rows) == 0 else 'no'} |", ""]
+        L += ["Partly saturated pixels: fitted to the clean frames of all periods (offset and gain shared), "
+              "1-3 clean frames of the finest period; their rms against their own noise estimate.", "",
+              "| scene | seed | fitted px on the lit top | rms um | own estimate um | rms / estimate |",
+              "|---|---|---|---|---|---|"]
+        L += [f"| {r['label']} | {r['seed']} | {r['fitted']} | {r['fitted_rms_um']:.2f} | {r['fitted_est_um']:.2f} | "
+              f"{r['fitted_ratio']:.2f} |" for r in rows if r["fitted"] > 0]
+        L += ["", "Lit plate-top pixels left out, by the first test that removed them (% of the lit top; in brackets "
+              "the share of them within 2 px of the lit top's edge in the truth: a shadow, a hole rim, the boundary).",
+              "", "| scene | seed | covered | " + " | ".join(lbl for _, lbl in LOSS) + " |",
+              "|---|---|---|" + "---|" * len(LOSS)]
+        for r in rows:
+            lo = r["loss"]
+            L.append(f"| {r['label']} | {r['seed']} | {100 * r['coverage']:.1f} % | "
+                     + " | ".join(f"{100 * lo[k]:.2f} ({100 * lo[k + '_at_edge']:.0f} %)" for k, _ in LOSS) + " |")
+        L.append("")
     if sp:
         L += speed_section(sp)
     return "\n".join(L)

@@ -38,6 +38,8 @@ class DecodedFringes:
     mask : bool, trustworthy pixels
     order_residual : float32, temporal-unwrapping consistency (fringe orders)
     saturated, discontinuity : bool
+    mixed : bool, the part of ``discontinuity`` that the curvature (mixed-pixel) test masked, not
+        the jump test
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
     fitted : bool, the partly saturated pixels of the finest period (or with too few clean frames
@@ -65,6 +67,7 @@ class DecodedFringes:
     method: str
     recovered: np.ndarray | None = None
     fitted: np.ndarray | None = None
+    mixed: np.ndarray | None = None
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
@@ -226,7 +229,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if fine:
             mod, tex, ph_fine, gain_fine = w.modulation, w.mean, w.phase, w.noise_gain
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
-            fine_partial = w.saturated | w.recovered
+            # the pixels the joint fit takes: too few clean frames, or (N <= 4) a 3-frame subset,
+            # whose gamma-table phase the PSF-attenuated harmonics bias (7 um rms against 4 um of
+            # noise on shiny plates); with N >= 5 the subset fit of >= 3 frames is kept (it is cheap)
+            fine_partial = w.saturated | w.recovered if stacks[p].shape[0] <= 4 else w.saturated
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
@@ -236,9 +242,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # partly saturated pixels: one coordinate fitted to the clean frames of all periods, with
         # the offset and gain they share (pixelfit); from here on they are decoded pixels like the
         # others (texture correction, jump and mixed tests), with their own phase noise
+        # a start where every period kept >= 3 clean frames and the orders agree (Gauss-Newton only)
+        start = np.where(~sat & (un.order_residual <= max_order_residual), un.coordinate_px, np.float32(np.nan))
         res = _fit_saturated(stacks, fine_partial | sat, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
-                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex)
+                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex, start=start)
         if res is not None:
             fitted, c, fit_sigma = res
             ph_fine = np.where(fitted, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
@@ -270,11 +278,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
     if fit_sigma is not None:
-        sigma = np.where(fitted & mask, fit_sigma, sigma)
+        sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
+    mixed = np.zeros_like(mask)
     if edge_px > 0:
         if max_curvature_sigma > 0:
-            disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
-                           max_curvature_sigma, edge_px)
+            mixed = _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
+                           max_curvature_sigma, edge_px) & ~disc
+            disc |= mixed
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
@@ -284,13 +294,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, fitted=fitted & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
-                   min_modulation, coord, texture, window_px: int = 31, max_sigma_factor: float = 4.0):
+                   min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``) and mean intensity (``texture``: ``O + G c0``, beyond the saturation level). Returns
@@ -305,28 +315,16 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
-    finest, coarsest = min(stacks), max(stacks)
+    finest = min(stacks)
     pix = np.flatnonzero(candidates)
     if not pix.size or not clean_good.any():
         return None
-    st = stacks[finest]
-    sig_clean, noise = _phase_sigma(st, phase, mod, clean_good, None if est is None else est[1])
-    if coarsest != finest:
-        wc = wrapped_phase(stacks[coarsest])
-        good = clean_good & (wc.modulation >= min_modulation) & ~candidates & ~sat
-        ratio = np.where(good, mod / np.maximum(wc.modulation, np.float32(1e-6)), 0).astype(np.float32)
-        k = (window_px, window_px)
-        num = cv2.boxFilter(ratio, -1, k, normalize=False).reshape(-1)[pix]
-        den = cv2.boxFilter(good.astype(np.float32), -1, k, normalize=False).reshape(-1)[pix]
-        glob = float(np.median(ratio[good])) if good.any() else 1.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(den >= 5, num / den, glob)
-        kappa = -np.log(np.clip(r, 0.2, 1.0))
-    else:
-        kappa = np.zeros(pix.size)
+    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[1], step=8)
+    kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
     fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
                                 coordinate_range_px=coordinate_range_px, kappa=kappa,
-                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0))
+                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0),
+                                start_px=None if start is None else start.reshape(-1)[pix])
     sig_phase = fit.sigma_px * (2 * np.pi / finest)
     ref = sig_clean[clean_good & np.isfinite(sig_clean)]
     ok = fit.ok & (fit.modulation >= min_modulation)
@@ -344,6 +342,29 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     sigma = np.full(candidates.shape, np.nan, np.float32)
     sigma.reshape(-1)[sel] = sig_phase[ok]
     return fitted, c, sigma
+
+
+def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) -> np.ndarray:
+    """``kappa`` at the flat ``pix``: ``-ln`` of ``B_fine / B_coarsest`` averaged over the ``good``
+    pixels of a ``window_px`` box (the finest period's harmonic attenuation; 0 with one period)."""
+    finest, coarsest = min(stacks), max(stacks)
+    if coarsest == finest:
+        return np.zeros(pix.size)
+    # on every 4th pixel of every 4th row (the attenuation varies with the fringe's camera period,
+    # slowly), the box ``window_px / 4`` of those
+    sub = (slice(None, None, 4), slice(None, None, 4))
+    wc = wrapped_phase(np.asarray(stacks[coarsest])[(slice(None),) + sub])
+    good = good[sub] & (wc.modulation >= min_modulation)
+    ratio = np.where(good, mod[sub] / np.maximum(wc.modulation, np.float32(1e-6)), 0).astype(np.float32)
+    k = (max(window_px // 4, 3) | 1,) * 2
+    w_full = mod.shape[1]
+    at = (pix // w_full // 4) * ratio.shape[1] + (pix % w_full) // 4
+    num = cv2.boxFilter(ratio, -1, k, normalize=False).reshape(-1)[at]
+    den = cv2.boxFilter(good.astype(np.float32), -1, k, normalize=False).reshape(-1)[at]
+    glob = float(np.median(ratio[good])) if good.any() else 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den >= 3, num / den, glob)
+    return -np.log(np.clip(r, 0.2, 1.0))
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -387,7 +408,7 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None, gain=None) -> tuple[np.ndarray, float]:
+                 keep=None, gain=None, step: int = 2) -> tuple[np.ndarray, float]:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
@@ -396,11 +417,12 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     the number of frames the pixel's phase was fitted to: N, or its unsaturated frames where some
     reached ``saturation_level``. ``gain`` (the gamma compensation's ``d phase / d measured``,
     :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
-    covers ``keep`` (default ``mask``), NaN elsewhere.
+    covers ``keep`` (default ``mask``), NaN elsewhere. ``step``: the residual is computed on every
+    step-th pixel of every step-th row.
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
-    noise = fringe_harmonics(stack, phase, modulation, mask, step=2, window_px=5).noise_gl
+    noise = fringe_harmonics(stack, phase, modulation, mask, step=step, window_px=5).noise_gl
     if noise is not None and other_noise is not None:
         noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
     elif noise is None:

@@ -22,6 +22,7 @@ attenuation; its standard deviation comes from the fit's covariance.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -84,27 +85,37 @@ def _profile(cos1, sin1, wts, derivative: bool = False):
 
 
 def _gauss_newton(I, w, u, per, shift, wts, iterations):
-    """(O, G, u) refined on the clean frames (weights ``w``) from the start ``u``; returns
-    (O, G, u, prediction, d prediction / du, normal matrix)."""
-    P = I.shape[0]
+    """(O, G, u) refined on the clean frames (0/1 weights ``w``) from the start ``u``; returns
+    (O, G, u, prediction, d prediction / du, normal matrix (P, 3, 3))."""
     dtheta = TWO_PI / per
-    O = np.zeros(P)
-    G = np.ones(P)
+    O = G = None
     for it in range(iterations + 2):
         th = TWO_PI * u[:, None] / per[None, :] - shift[None, :]
         f, df = _profile(np.cos(th), np.sin(th), wts, derivative=True)
-        if it == 0:  # O, G at the start: linear least squares
-            A = np.stack([w, w * f], axis=-1)
-            ata = np.einsum("pmi,pmj->pij", A, A) + 1e-12 * np.eye(2)
-            sol = np.linalg.solve(ata, np.einsum("pmi,pm->pi", A, w * I)[..., None])[..., 0]
-            O, G = sol[:, 0], sol[:, 1]
+        wf = w * f
+        if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
+            Sw, Sf, Sff = w.sum(axis=1), wf.sum(axis=1), (wf * f).sum(axis=1)
+            SI, SfI = (w * I).sum(axis=1), (wf * I).sum(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                G = (Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)
+                O = (SI - G * Sf) / Sw
             continue
-        J = np.stack([w, w * f, w * G[:, None] * df * dtheta[None, :]], axis=-1)  # (P, M, 3)
-        jtj = np.einsum("pmi,pmj->pij", J, J)
+        j2 = w * (G[:, None] * df * dtheta[None, :])
+        jtj = np.empty((u.size, 3, 3))
+        jtj[:, 0, 0] = w.sum(axis=1)
+        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=1)
+        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=1)
+        jtj[:, 1, 1] = (wf * f).sum(axis=1)
+        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=1)
+        jtj[:, 2, 2] = (j2 * j2).sum(axis=1)
+        pred = O[:, None] + G[:, None] * f
         if it == iterations + 1:
-            return O, G, u, O[:, None] + G[:, None] * f, G[:, None] * df * dtheta[None, :], jtj
-        r = w * (I - O[:, None] - G[:, None] * f)
-        step = np.linalg.solve(jtj + 1e-9 * np.eye(3), np.einsum("pmi,pm->pi", J, r)[..., None])[..., 0]
+            return O, G, u, pred, G[:, None] * df * dtheta[None, :], jtj
+        r = w * (I - pred)
+        rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1)
+        with np.errstate(invalid="ignore"):
+            step = np.linalg.solve(jtj + 1e-9 * np.eye(3), rhs[..., None])[..., 0]
+        step = np.nan_to_num(step)
         O = O + step[:, 0]
         G = G + step[:, 1]
         u = u + np.clip(step[:, 2], -2.0, 2.0)
@@ -144,7 +155,7 @@ def _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts, chunk: i
 def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | None, saturation_level: float | None,
                           coordinate_range_px: float, kappa: np.ndarray, noise_gl: np.ndarray,
                           grid_step_px: float = 2.0, min_separation: float = 25.0, chunk: int = 4096,
-                          iterations: int = 6) -> PixelFit:
+                          iterations: int = 6, start_px: np.ndarray | None = None) -> PixelFit:
     """Fit ``(O, G, u)`` to the unsaturated frames of all periods at the flat ``pixels``.
 
     Parameters
@@ -169,9 +180,11 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         both refined (Gauss-Newton) and the lower chi2 wins.
     min_separation : float
         Required chi2 gap between the solution and the other refined minimum.
+    start_px : (P,) float, optional
+        Where finite: a coordinate already known to a fraction of the finest period (a pixel with
+        at least 3 clean frames in every period, temporally unwrapped): Gauss-Newton from it alone
+        (one step from the start's O, G), no grid search, separation and chi2-extent tests (``separation`` inf).
     """
-    from scipy.stats import chi2 as chi2_dist
-
     periods = sorted(stacks)
     pf = periods[0]
     pix = np.asarray(pixels, np.int64)
@@ -196,6 +209,30 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     kap = np.asarray(kappa, np.float64).reshape(-1) * np.ones(P)
     sig = np.asarray(noise_gl, np.float64).reshape(-1) * np.ones(P)
 
+    wts_p = c[:, None, None] * np.exp(-h2[:, None, None] * kap[None, :, None] * scale[None, None, :])  # (H+1, P, M)
+    if start_px is not None and np.any(np.isfinite(start_px)):
+        # the pixels with a start: Gauss-Newton only; the others by the grid below
+        has = np.isfinite(np.asarray(start_px, np.float64))
+        hs = np.flatnonzero(has)
+        O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[hs], w[hs], np.asarray(start_px, np.float64)[hs], per, shift,
+                                                   wts_p[:, hs], 1)
+        chi1 = np.sum((w[hs] * (I[hs] - pred1)) ** 2, axis=1) / sig[hs] ** 2
+        fit1 = _finish(O1, G1, u1, chi1, jtj1, np.full(hs.size, np.inf), np.zeros(hs.size), sig[hs], clean[hs],
+                       n_fine[hs], kap[hs], c, coordinate_range_px, min_separation)
+        rest = np.flatnonzero(~has)
+        if not rest.size:
+            return fit1
+        fit2 = fit_pixel_coordinates(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
+                                     coordinate_range_px=coordinate_range_px, kappa=kap[rest], noise_gl=sig[rest],
+                                     grid_step_px=grid_step_px, min_separation=min_separation, chunk=chunk,
+                                     iterations=iterations)
+        merged = {}
+        for f in dataclasses.fields(PixelFit):
+            a1, a2 = getattr(fit1, f.name), getattr(fit2, f.name)
+            m = np.empty(P, dtype=np.result_type(a1, a2))
+            m[hs], m[rest] = a1, a2
+            merged[f.name] = m
+        return PixelFit(**merged)
     # grid search with the median attenuation (variable projection: O, G linear at every u), float32
     grid = np.arange(-0.5, coordinate_range_px - 0.5 + 1e-9, grid_step_px)
     theta = TWO_PI * grid[:, None] / per[None, :] - shift[None, :]  # (U, M)
@@ -231,7 +268,6 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         starts[1, a:b] = grid[np.argmin(cost, axis=1)]
 
     # Gauss-Newton on (O, G, u) from both starts with each pixel's own attenuation, clean frames only
-    wts_p = c[:, None, None] * np.exp(-h2[:, None, None] * kap[None, :, None] * scale[None, None, :])  # (H+1, P, M)
     O, G, u, pred, dpred, jtj = _gauss_newton(np.concatenate([I, I]), np.concatenate([w, w]), starts.reshape(-1),
                                               per, shift, np.concatenate([wts_p, wts_p], axis=1), iterations)
     sig2 = np.concatenate([sig, sig])
@@ -249,22 +285,34 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     same = np.abs(u.reshape(2, P)[0] - u.reshape(2, P)[1]) < 0.5
     separation[same] = np.inf
     O, G, u, pred, jtj, chi2 = O[sel], G[sel], u[sel], pred[sel], jtj[sel], chi2[pick, np.arange(P)]
-    with np.errstate(invalid="ignore"):
-        det = np.linalg.det(jtj)
-    good_det = np.isfinite(det) & (np.abs(det) > 1e-9)
-    cov_uu = np.full(P, np.inf)
-    if good_det.any():
-        cov_uu[good_det] = np.linalg.inv(jtj[good_det])[:, 2, 2]
-    sigma = sig * np.sqrt(np.maximum(cov_uu, 0.0))
+    sigma0 = _sigma_u(jtj, sig)
     # the linearised sigma holds only where chi2 is quadratic in u: with clean frames only near
     # the fringe's flat trough (a bright pixel) two minima can lie within a pixel. The profile chi2
     # (O, G re-solved, saturated frames included) on a local grid gives the extent of chi2 < best
     # + 9; beyond 4 sigma the sigma becomes a third of that extent
-    extent = _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts_p)
-    sigma = np.maximum(sigma, extent / 3.0)
+    extent = _chi2_extent(I, clean, level, u, sigma0, chi2, sig, per, shift, wts_p)
+    return _finish(O, G, u, chi2, jtj, separation, extent, sig, clean, n_fine, kap, c, coordinate_range_px,
+                   min_separation)
+
+
+def _sigma_u(jtj, sig):
+    with np.errstate(invalid="ignore"):
+        det = np.linalg.det(jtj)
+    good = np.isfinite(det) & (np.abs(det) > 1e-9)
+    cov_uu = np.full(sig.size, np.inf)
+    if good.any():
+        cov_uu[good] = np.linalg.inv(jtj[good])[:, 2, 2]
+    return sig * np.sqrt(np.maximum(cov_uu, 0.0))
+
+
+def _finish(O, G, u, chi2, jtj, separation, extent, sig, clean, n_fine, kap, c, coordinate_range_px,
+            min_separation) -> PixelFit:
+    from scipy.stats import chi2 as chi2_dist
+
+    sigma = np.maximum(_sigma_u(jtj, sig), extent / 3.0)
     dof = clean.sum(axis=1) - 3
     limit = np.where(dof > 0, chi2_dist.ppf(0.9999, np.maximum(dof, 1)), 20.0)
-    ok = (good_det & np.isfinite(sigma) & (G > 0) & (chi2 <= limit) & (separation > min_separation)
+    ok = (np.isfinite(sigma) & (G > 0) & (chi2 <= limit) & (separation > min_separation)
           & (n_fine >= 1) & (u >= -0.5) & (u <= coordinate_range_px - 0.5))
     mod = G * c[1] * np.exp(-kap)
     return PixelFit(coordinate_px=u, sigma_px=sigma, offset=O, gain=G, modulation=mod, chi2=chi2,
