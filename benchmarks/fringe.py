@@ -28,8 +28,9 @@ number of steps. Per scene, on the lit plate top:
 * a breakdown of the lit plate-top pixels left out, by the test that removed them.
 
 "Silently wrong": the reconstruction returned a cloud (exit 0) but its plate-top rms exceeds
-1.3 x the limit, it has an unwrapping error, or its fitted saturated pixels (>= 50) exceed 1.3 x
-their own estimate.
+1.3 x both the noise limit and its own noise estimate (depth_sigma: a scene above 1.3 x the limit
+whose own estimate says so is not silently wrong), it has an unwrapping error, or its fitted
+saturated pixels (>= 50) exceed 1.3 x their own estimate.
 
 Speed: 1280 x 1024 (1.3 MP), 14 PNG frames (period 16 px x 6 steps, 128 and 1200 px x 4 steps):
 read + reconstruct + write all outputs, median of --speed-runs warm runs in this process, beside
@@ -217,8 +218,11 @@ def accuracy(scenes) -> list[dict]:
         row["fitted_est_um"] = 1000 * float(np.sqrt(np.mean(rec.depth_sigma_mm[ft] ** 2))) if ft.any() else float("nan")
         row["fitted_ratio"] = row["fitted_rms_um"] / row["fitted_est_um"] if ft.sum() >= 50 else float("nan")
         row["loss"] = loss_breakdown(rec, lit_top, sim)
-        row["silently_wrong"] = int(row["ratio"] > 1.3 or row["unwrap_errors"] > 0
-                                    or (ft.sum() >= 50 and row["fitted_ratio"] > 1.3))
+        # silently wrong: an error beyond 1.3 x both the noise limit and the cloud's own estimate
+        # (depth_sigma: what it tells the user), an unwrapping error, or fitted pixels beyond 1.3 x
+        # their own estimate
+        row["silently_wrong"] = int(row["rms_um"] > 1.3 * max(row["bound_um"], row["est_um"])
+                                    or row["unwrap_errors"] > 0 or (ft.sum() >= 50 and row["fitted_ratio"] > 1.3))
         rows.append(row)
         print(f"{label} (seed {seed}): rms {row['rms_um']:.2f} um, limit {row['bound_um']:.2f} um "
               f"(x{row['ratio']:.2f}), covered {100 * row['coverage']:.1f} %, plain {row['plain_rms_um']:.2f} um",
@@ -353,17 +357,18 @@ def report(rows, sp) -> str:
               + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
                           f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
                           for r in rows if r["gamma_mode"] == "estimated") + " | - |",
-              f"| saturated pixels fitted from 1-3 clean frames: rms within 1.3 x their own estimate | 1.30 | "
+              f"| partly saturated pixels fitted: rms within 1.3 x their own estimate | 1.30 | "
               + (f"worst {max(fr):.2f} ({len(fr)} scenes with >= 50 fitted px) | {'yes' if max(fr) <= 1.3 else 'no'} |"
                  if fr else "- | - |"),
               f"| silently wrong scenes | 0 | {sum(r['silently_wrong'] for r in rows)} of {len(rows)} | "
               f"{'yes' if sum(r['silently_wrong'] for r in rows) == 0 else 'no'} |", ""]
-        L += ["Partly saturated pixels: fitted to the clean frames of all periods (offset and gain shared), "
-              "1-3 clean frames of the finest period; their rms against their own noise estimate.", "",
+        L += ["Partly saturated pixels (a frame of the finest period saturated, or fewer than 3 clean frames in "
+              "another period): fitted to the clean frames of all periods (offset and gain shared); their rms against "
+              "their own noise estimate (the ratio where >= 50 px).", "",
               "| scene | seed | fitted px on the lit top | rms um | own estimate um | rms / estimate |",
               "|---|---|---|---|---|---|"]
         L += [f"| {r['label']} | {r['seed']} | {r['fitted']} | {r['fitted_rms_um']:.2f} | {r['fitted_est_um']:.2f} | "
-              f"{r['fitted_ratio']:.2f} |" for r in rows if r["fitted"] > 0]
+              + (f"{r['fitted_ratio']:.2f} |" if np.isfinite(r["fitted_ratio"]) else "- |") for r in rows if r["fitted"] > 0]
         L += ["", "Lit plate-top pixels left out, by the first test that removed them (% of the lit top; in brackets "
               "the share of them within 2 px of the lit top's edge in the truth: a shadow, a hole rim, the boundary).",
               "", "| scene | seed | covered | " + " | ".join(lbl for _, lbl in LOSS) + " |",

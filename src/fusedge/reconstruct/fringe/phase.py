@@ -611,7 +611,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
 
 def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
                                 sigma_px: float = 3.0, min_t: float = 5.0, max_s_px2: float = 4.0,
-                                max_fit_px: int = 200_000) -> tuple[np.ndarray | None, dict]:
+                                max_fit_px: int = 200_000, no_profile=None) -> tuple[np.ndarray | None, dict]:
     """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
 
     Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
@@ -630,7 +630,10 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
       ``N phi`` and ``2 N phi``.
 
     Each effect is kept only when significant (t > ``min_t``; the texture also needs
-    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample). Returns (the error map in projector px to subtract, or None when
+    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample).
+    ``no_profile`` (bool (H, W)): pixels whose coordinate does not come from the N-step phase (the
+    joint fit of partly saturated pixels models the fringe profile itself): the periodic term is
+    0 there, in the fit and in the map. Returns (the error map in projector px to subtract, or None when
     neither is kept; {"psf_variance_px2": s2 or 0, "profile_error_px": rms of the periodic term or
     0}). The map is 0 where the 3 x 3 neighbourhood leaves ``mask``.
     """
@@ -651,8 +654,9 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         ``texture`` / ``periodic`` False: None in their places."""
         phi = ph[r0:r1]
         trig = []
+        on = scale if no_profile is None else np.where(no_profile[r0:r1], np.float32(0), scale)
         for mult in (steps, 2 * steps):
-            trig += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale] if periodic else [None, None]
+            trig += [np.cos(mult * phi) * on, np.sin(mult * phi) * on] if periodic else [None, None]
         if not texture:
             return [None] + trig
         # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact

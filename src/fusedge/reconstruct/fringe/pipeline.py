@@ -259,7 +259,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
         good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
         err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
-                                                steps=stacks[finest].shape[0])
+                                                steps=stacks[finest].shape[0],
+                                                no_profile=fitted if fitted.any() else None)
         psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
         if err is not None:
             un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)

@@ -183,7 +183,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     start_px : (P,) float, optional
         Where finite: a coordinate already known to a fraction of the finest period (a pixel with
         at least 3 clean frames in every period, temporally unwrapped): Gauss-Newton from it alone
-        (one step from the start's O, G), no grid search, separation and chi2-extent tests (``separation`` inf).
+        (3 iterations), no grid search, separation and chi2-extent tests (``separation`` inf).
     """
     periods = sorted(stacks)
     pf = periods[0]
@@ -215,7 +215,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         has = np.isfinite(np.asarray(start_px, np.float64))
         hs = np.flatnonzero(has)
         O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[hs], w[hs], np.asarray(start_px, np.float64)[hs], per, shift,
-                                                   wts_p[:, hs], 1)
+                                                   wts_p[:, hs], 3)
         chi1 = np.sum((w[hs] * (I[hs] - pred1)) ** 2, axis=1) / sig[hs] ** 2
         fit1 = _finish(O1, G1, u1, chi1, jtj1, np.full(hs.size, np.inf), np.zeros(hs.size), sig[hs], clean[hs],
                        n_fine[hs], kap[hs], c, coordinate_range_px, min_separation)
