@@ -45,6 +45,11 @@ class WrappedPhase:
         Too many frames reached the saturation level here: fewer than 3 usable frames remain.
     recovered : ndarray (H, W) bool or None
         Some frames saturated but >= 3 did not: the phase is the least-squares fit to those.
+    noise_gain : ndarray (H, W) float32 or None
+        ``d phase / d measured``: the factor by which the gamma compensation scales the phase
+        noise of each pixel (the slope of the inverse phase response; 1 +- 0.04 for N = 4 at
+        gamma 2.2, 0.45 .. 3 for N = 3 or a 3-of-4-frame fit); None without compensation or
+        when the modulation is not computed.
     """
 
     phase: np.ndarray
@@ -52,6 +57,7 @@ class WrappedPhase:
     mean: np.ndarray
     saturated: np.ndarray
     recovered: np.ndarray | None = None
+    noise_gain: np.ndarray | None = None
 
 
 def _stack(frames) -> np.ndarray:
@@ -64,7 +70,7 @@ def _stack(frames) -> np.ndarray:
 
 
 def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float | None = None,
-                  modulation: bool = True) -> WrappedPhase:
+                  modulation: bool = True, gamma_all_frames: bool = True) -> WrappedPhase:
     """N-step phase shifting of ``frames`` (N, H, W) with shifts ``2 pi k / N``, k = 0..N-1.
 
     Parameters
@@ -80,6 +86,11 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
         Projector gamma; when given the phase is compensated with :func:`compensate_gamma`.
     modulation : bool
         Compute the modulation (False: ``modulation`` is None; saves time for coarse periods).
+    gamma_all_frames : bool
+        False: ``gamma`` compensates only the phases fitted to a subset of the frames (partly
+        saturated pixels, where its error is large: 0.29 rad at gamma 2.2 from 3 of 4 frames),
+        not the N-frame phase (0.01 rad with N = 4; a coarse period that only fixes fringe orders
+        does not need it).
     """
     st = _stack(frames)
     n = st.shape[0]
@@ -106,15 +117,22 @@ def wrapped_phase(frames, *, saturation_level: float | None = None, gamma: float
             total += fk
     phase, mag = phase_and_magnitude(s, c)
     mod = np.multiply(mag, np.float32(2.0 / n), out=mag) if modulation else None
-    if gamma is not None and gamma != 1.0:
-        phase = compensate_gamma(phase, gamma=gamma, steps=n)
+    gain = None
+    if gamma is not None and gamma != 1.0 and gamma_all_frames:
+        if modulation:
+            phase, gain = compensate_gamma(phase, gamma=gamma, steps=n, with_gain=True)
+        else:
+            phase = compensate_gamma(phase, gamma=gamma, steps=n)
     saturated = np.zeros(shape, bool)
     recovered = np.zeros(shape, bool)
     if saturation_level is not None and st.max() >= saturation_level:
         phase = phase.astype(np.float32, copy=True)
-        _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered)
+        if modulation and gain is None and gamma is not None and gamma != 1.0:
+            gain = np.ones(shape, np.float32)  # the recovered pixels' own gain goes in
+        _recover_saturated(st, saturation_level, gamma, phase, mod, saturated, recovered, gain)
     return WrappedPhase(phase=phase.astype(np.float32, copy=False), modulation=mod,
-                        mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered)
+                        mean=total * np.float32(1.0 / n), saturated=saturated, recovered=recovered,
+                        noise_gain=gain)
 
 
 def phase_and_magnitude(s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -152,8 +170,9 @@ def _ls_pinv(steps: int, keep: tuple) -> np.ndarray:
     return np.linalg.pinv(np.column_stack([np.ones(len(keep)), np.cos(d), np.sin(d)]))
 
 
-def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> None:
-    """In place: least-squares phase from the unsaturated frames of partly saturated pixels."""
+def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered, gain=None) -> None:
+    """In place: least-squares phase from the unsaturated frames of partly saturated pixels (and
+    their noise gain into ``gain`` when given)."""
     n = st.shape[0]
     frames = st.reshape(n, -1)
     # the pixels with a saturated frame (one pass: the frames' maximum), then their saturation
@@ -177,7 +196,10 @@ def _recover_saturated(st, level, gamma, phase, mod, saturated, recovered) -> No
         coef = _ls_pinv(n, keep) @ frames[:, pix][list(keep)].astype(np.float64)  # these pixels only
         p = np.arctan2(coef[2], coef[1])
         if gamma is not None and gamma != 1.0:
-            p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
+            if gain is not None:
+                p, gain.reshape(-1)[pix] = compensate_gamma(p, gamma=gamma, steps=n, keep=keep, with_gain=True)
+            else:
+                p = compensate_gamma(p, gamma=gamma, steps=n, keep=keep)
         ph[pix] = p
         if md is not None:
             md[pix] = np.hypot(coef[1], coef[2])
@@ -228,12 +250,14 @@ def gamma_phase_error(gamma: float, steps: int) -> float:
     return float(np.max(np.abs(meas - true)))
 
 
-def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = None) -> np.ndarray:
+def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = None, with_gain: bool = False):
     """Undo the phase error of a projector gamma: ``true = g^{-1}(measured)`` (same shape, float32).
 
     ``g^{-1}`` is tabulated once per (gamma, N) on 2^14 uniform cells of the measured phase and
     interpolated linearly (node value + slope): error < 1e-6 rad even for N = 3 (tested against
-    the exact inverse), float32 and two table look-ups per pixel.
+    the exact inverse), float32 and two table look-ups per pixel. ``with_gain``: also returns the
+    slope ``d g^{-1} / d measured`` per pixel (float32): the factor by which the compensation
+    scales the phase noise.
     """
     start, corr, slope = _inverse_lut(float(gamma), int(steps), None if keep is None else tuple(keep))
     n = corr.size
@@ -247,6 +271,11 @@ def compensate_gamma(phase, *, gamma: float, steps: int, keep: tuple | None = No
     out += frac * slope[idx]
     out -= (out > np.float32(np.pi)) * np.float32(TWO_PI)
     out += (out <= np.float32(-np.pi)) * np.float32(TWO_PI)
+    if with_gain:
+        gain = slope[idx]
+        gain *= np.float32(n / TWO_PI)
+        gain += np.float32(1.0)
+        return out, gain
     return out
 
 
@@ -582,7 +611,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
 
 def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
                                 sigma_px: float = 3.0, min_t: float = 5.0, max_s_px2: float = 4.0,
-                                max_fit_px: int = 200_000) -> tuple[np.ndarray | None, dict]:
+                                max_fit_px: int = 200_000, no_profile=None) -> tuple[np.ndarray | None, dict]:
     """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
 
     Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
@@ -601,7 +630,10 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
       ``N phi`` and ``2 N phi``.
 
     Each effect is kept only when significant (t > ``min_t``; the texture also needs
-    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample). Returns (the error map in projector px to subtract, or None when
+    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample).
+    ``no_profile`` (bool (H, W)): pixels whose coordinate does not come from the N-step phase (the
+    joint fit of partly saturated pixels models the fringe profile itself): the periodic term is
+    0 there, in the fit and in the map. Returns (the error map in projector px to subtract, or None when
     neither is kept; {"psf_variance_px2": s2 or 0, "profile_error_px": rms of the periodic term or
     0}). The map is 0 where the 3 x 3 neighbourhood leaves ``mask``.
     """
@@ -622,8 +654,9 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         ``texture`` / ``periodic`` False: None in their places."""
         phi = ph[r0:r1]
         trig = []
+        on = scale if no_profile is None else np.where(no_profile[r0:r1], np.float32(0), scale)
         for mult in (steps, 2 * steps):
-            trig += [np.cos(mult * phi) * scale, np.sin(mult * phi) * scale] if periodic else [None, None]
+            trig += [np.cos(mult * phi) * on, np.sin(mult * phi) * on] if periodic else [None, None]
         if not texture:
             return [None] + trig
         # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact
