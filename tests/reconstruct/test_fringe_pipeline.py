@@ -87,6 +87,14 @@ def test_recovered_saturated_pixels_are_accurate():
     sim, rec, err = _run(2, texture="shiny")
     lit_top = (sim.label == TOP) & sim.lit
     assert (lit_top & rec.mask).sum() / lit_top.sum() > 0.98
+    # recovered.png's codes: 2 exactly on the fitted pixels, and only where a frame saturated
+    # (the oracle: the frames themselves); 0 where every frame of every period is clean
+    from fusedge.reconstruct.fringe.pipeline import recovered_codes
+
+    codes = recovered_codes(rec.decoded)
+    any_sat = np.max(np.stack(list(sim.frames.values())), axis=0) >= 255
+    assert np.array_equal(codes == 2, rec.decoded.fitted & rec.mask) and (codes == 2).sum() > 500
+    assert not np.any((codes > 0) & ~any_sat) and not np.any(rec.mask & any_sat & (codes == 0))
     ft = rec.decoded.fitted & lit_top
     assert np.sqrt(np.mean(err[ft] ** 2)) < 1.5 * np.sqrt(np.mean(rec.depth_sigma_mm[ft] ** 2))
     assert np.sqrt(np.mean(err[lit_top & rec.mask] ** 2)) < 0.01

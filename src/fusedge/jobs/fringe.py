@@ -24,7 +24,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     calib : path-like
         FRINGE.json (camera, projector, pattern, frames).
     out_dir : path-like, optional
-        Writes ``cloud.ply``, ``depth.tiff``, ``texture.png``, ``quality.png``, ``calib.json`` (the
+        Writes ``cloud.ply``, ``depth.tiff``, ``texture.png``, ``quality.png``, ``recovered.png``, ``calib.json`` (the
         camera, for ``fusedge measure``) and ``result.json``.
     min_modulation : float
         Minimum fringe amplitude in grey levels of the 8-bit scale (x257 for 16-bit frames).

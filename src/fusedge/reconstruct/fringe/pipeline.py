@@ -238,6 +238,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
+    tex_sys = tex  # the texture correction's mean image (the fitted pixels' unclipped mean, below)
     if saturation_level is not None and (fine_partial.any() or sat.any()):
         # partly saturated pixels: one coordinate fitted to the clean frames of all periods, with
         # the offset and gain they share (pixelfit); from here on they are decoded pixels like the
@@ -247,8 +248,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         res = _fit_saturated(stacks, fine_partial | sat, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex, start=start)
+        # (res: the fitted mask, the coordinate map with theirs, their phase noise, the mean image
+        # with their unclipped O + G c0)
         if res is not None:
-            fitted, c, fit_sigma = res
+            fitted, c, fit_sigma, tex_sys = res
             ph_fine = np.where(fitted, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
             un = dataclasses.replace(un, coordinate_px=c,
                                      order_residual=np.where(fitted, np.float32(0), un.order_residual))
@@ -258,7 +261,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
         good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
-        err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
+        err, info = systematic_coordinate_error(ph_fine, tex_sys, un.coordinate_px, good, period_px=finest,
                                                 steps=stacks[finest].shape[0],
                                                 no_profile=fitted if fitted.any() else None)
         psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
@@ -304,9 +307,9 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
                    min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
-    (``mod``) and mean intensity (``texture``: ``O + G c0``, beyond the saturation level). Returns
-    (fitted mask, the coordinate map with theirs, their phase-noise map in rad of the finest
-    period) or None when no candidate fits.
+    (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
+    the finest period, a copy of ``texture`` with their mean intensity ``O + G c0``, beyond the
+    saturation level) or None when no candidate fits.
 
     The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`). The finest
     period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
@@ -339,10 +342,11 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     c = coord.copy()
     c.reshape(-1)[sel] = fit.coordinate_px[ok]
     mod.reshape(-1)[sel] = fit.modulation[ok]
-    texture.reshape(-1)[sel] = fit.offset[ok] + fit.gain[ok] * profile_harmonics(gamma)[0]
+    tex = texture.copy()
+    tex.reshape(-1)[sel] = fit.offset[ok] + fit.gain[ok] * profile_harmonics(gamma)[0]
     sigma = np.full(candidates.shape, np.nan, np.float32)
     sigma.reshape(-1)[sel] = sig_phase[ok]
-    return fitted, c, sigma
+    return fitted, c, sigma, tex
 
 
 def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) -> np.ndarray:
@@ -587,14 +591,27 @@ def _depth_sigma(depth, dec: DecodedFringes, period_px: float, depth_at, step: i
     return np.where(np.isfinite(depth), sig, np.float32(np.nan)).astype(np.float32)
 
 
+def recovered_codes(dec: DecodedFringes) -> np.ndarray:
+    """(H, W) uint8 map of the pixels some of whose frames saturated: 0 all frames clean (or
+    masked), 1 phases from the clean frames of their periods (least squares over >= 3 of them),
+    2 one coordinate fitted to the clean frames of all periods (``fitted``; its noise is in
+    ``depth_sigma``)."""
+    out = np.zeros(dec.mask.shape, np.uint8)
+    if dec.recovered is not None:
+        out[dec.recovered & dec.mask] = 1
+    if dec.fitted is not None:
+        out[dec.fitted & dec.mask] = 2
+    return out
+
+
 def _to_image(a: np.ndarray, dtype) -> np.ndarray:
     top = 65535 if dtype == np.uint16 else 255
     return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
 
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
-    """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png and calib.json into ``out_dir``
-    atomically.
+    """Write cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png, recovered.png and calib.json
+    into ``out_dir`` atomically.
 
     The float maps are uncompressed float32 TIFFs and the two PNGs are stored uncompressed (the
     writing is the line's time, the disk is not); the files are written on two threads (the
@@ -625,6 +642,7 @@ def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, ou
     jobs["texture"] = lambda: write_image(out / "texture.png", _to_image(rec.decoded.texture, dtype), compression="none")
     jobs["quality"] = lambda: write_image(out / "quality.png", _to_image(rec.decoded.modulation, dtype),
                                           compression="none")
+    jobs["recovered"] = lambda: write_image(out / "recovered.png", recovered_codes(rec.decoded), compression="none")
     jobs["calib"] = lambda: write_json_atomic(out / "calib.json", {"image_size": list(cam.image_size), "K": cam.K,
                                                                    "dist": cam.dist, "R": np.eye(3), "t": np.zeros(3)})
     # each job runs in a copy of this context: inside an atomic_folder the files join its staging
