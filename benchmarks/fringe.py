@@ -311,7 +311,7 @@ def speed_section(sp) -> list[str]:
           if sp["profile"].get(k, 0.0) > 0 or k != "gamma_estimate"]
     L += [f"| geometry: triangulation and depth noise | {sp['geometry']:.3f} |"]
     L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[4:]]
-    L += [f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality.png, calib.json | {sp['write']:.3f} |",
+    L += [f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality/recovered.png, calib.json | {sp['write']:.3f} |",
           f"| **total, read to files written** (target 0.5 s) | **{sp['total']:.3f}** (fastest {sp['min_total']:.3f}) |",
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu']:.3f} |",
           f"| baseline: read + plain decoder + triangulation + write cloud.ply | {sp['plain']:.3f} |",

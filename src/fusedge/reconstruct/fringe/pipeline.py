@@ -597,10 +597,9 @@ def recovered_codes(dec: DecodedFringes) -> np.ndarray:
     2 one coordinate fitted to the clean frames of all periods (``fitted``; its noise is in
     ``depth_sigma``)."""
     out = np.zeros(dec.mask.shape, np.uint8)
-    if dec.recovered is not None:
-        out[dec.recovered & dec.mask] = 1
-    if dec.fitted is not None:
-        out[dec.fitted & dec.mask] = 2
+    for m in (dec.recovered, dec.fitted):  # fitted is a subset of recovered: 1 + 1 = 2
+        if m is not None:
+            out += (m & dec.mask).view(np.uint8)
     return out
 
 
