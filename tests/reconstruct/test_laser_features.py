@@ -117,20 +117,38 @@ def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
     assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005
 
 
-def test_ransac_pairs_are_numpys_choice():
-    # the two-point hypotheses drawn at once: the pairs of rng.choice(n, 2, replace=False) trial
-    # by trial (the oracle) and the generator left in the same state; n near 2^31 makes Lemire's
-    # method reject words (the replay); a tiny n and another bit generator take NumPy's loop
+def test_ransac_pairs_are_distinct_and_uniform():
+    # the two-point hypotheses: two distinct indices each, every ordered pair of n equally likely
+    # (chi-square over the n (n - 1) pairs), the same pairs from the same seed
+    from scipy.stats import chisquare
+
     from fusedge.reconstruct.laser.features import _two_point_draws
 
-    for seed, n, trials, skew in [(0, 3, 150, 0), (1, 519, 150, 1), (2, 4999, 7, 0), (3, 2 ** 31 + 12345, 60, 1),
-                                  (4, 2, 5, 0)]:
-        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
-        for r in (r1, r2)[:2] if skew else ():
-            r.integers(0, 2 ** 32, dtype=np.uint32)  # an odd 32-bit word drawn before
-        want = np.array([r1.choice(n, 2, replace=False) for _ in range(trials)])
-        np.testing.assert_array_equal(_two_point_draws(r2, n, trials), want)
-        assert r1.bit_generator.state == r2.bit_generator.state
-    r1, r2 = (np.random.Generator(np.random.MT19937(5)) for _ in range(2))
-    want = np.array([r1.choice(100, 2, replace=False) for _ in range(20)])
-    np.testing.assert_array_equal(_two_point_draws(r2, 100, 20), want)
+    for n in (2, 3, 7):
+        ij = _two_point_draws(np.random.default_rng(n), n, 60000)
+        assert ij.shape == (60000, 2) and ij.min() >= 0 and ij.max() < n and np.all(ij[:, 0] != ij[:, 1])
+        counts = np.bincount(ij[:, 0] * n + ij[:, 1], minlength=n * n).reshape(n, n)
+        assert not np.diag(counts).any()
+        assert chisquare(counts[~np.eye(n, dtype=bool)]).pvalue > 1e-3
+    np.testing.assert_array_equal(_two_point_draws(np.random.default_rng(1), 519, 150),
+                                  _two_point_draws(np.random.default_rng(1), 519, 150))
+
+
+def test_ransac_line_finds_skimages_line():
+    # oracle: skimage.measure.ransac with LineModelND on a noisy rim (0.03 mm) among 40 % outliers:
+    # the same inliers (the draws differ; both find the one line), the line within the noise
+    from skimage.measure import LineModelND, ransac
+
+    from fusedge.reconstruct.laser.features import ransac_line
+
+    rng = np.random.default_rng(7)
+    t = rng.uniform(-30, 30, 300)
+    d = np.array([np.cos(0.4), np.sin(0.4)])
+    line = np.array([5.0, -3.0]) + t[:, None] * d + rng.normal(0, 0.03, 300)[:, None] * np.array([-d[1], d[0]])
+    P = np.vstack([line, rng.uniform(-30, 30, (200, 2))])
+    mine = ransac_line(P, 0.12, trials=150, rng=0)
+    _, theirs = ransac(P, LineModelND, min_samples=2, residual_threshold=0.12, max_trials=150, rng=0)
+    assert mine is not None and mine[:300].mean() > 0.99
+    assert (mine != theirs).sum() <= 2
+    c = P[mine].mean(0)
+    assert abs((c - np.array([5.0, -3.0])) @ np.array([-d[1], d[0]])) < 0.01

@@ -279,8 +279,9 @@ def test_height_image_cell_maximum_whatever_the_order():
 
 
 def test_outline_aranges_are_numpys():
-    # top_face_samples' fills: every (start, stop, step) run as np.arange makes it, bit for bit
-    # (integer and float starts, either direction, empty and one-value runs)
+    # top_face_samples' fills: every (start, stop, step) run as np.arange makes it, the same count
+    # of values and the values to rounding (integer and float starts, either direction, empty and
+    # one-value runs)
     from fusedge.reconstruct.laser.outline import _aranges
 
     rng = np.random.default_rng(4)
@@ -293,6 +294,6 @@ def test_outline_aranges_are_numpys():
                                              (start[1000:], stop[1000:], step[1000:])])
     want = [np.arange(a, b, s) for a, b, s in zip(start, stop, step)]
     assert sum(len(v) == 0 for v in want) > 100 and sum(len(v) == 1 for v in want) > 10
-    np.testing.assert_array_equal(ws[0], np.concatenate(want))
+    np.testing.assert_allclose(ws[0], np.concatenate(want), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(xs[0], np.repeat(x, [len(v) for v in want]))
     assert _aranges([], []) == ([], [])

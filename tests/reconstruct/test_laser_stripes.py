@@ -88,6 +88,25 @@ def test_continuing_nearest_or_any_kept_column():
     assert _continuing(cand, cols, rows, nearest=False).tolist() == [True, False, False, True]
 
 
+@pytest.mark.parametrize("end_model", [True, False])
+def test_blurred_tails_of_two_stripes_in_one_column_are_not_kept(end_model):
+    # a face's stripe (row 40) begins at column 100.5 where another one (row 90, the platform
+    # below the face's edge) ends at 99.5, both blurred along and across (sigma 1.3 px): the
+    # columns between hold the two stripes' tails about equally bright (ambiguous). Neither tail
+    # continues its stripe past the end (the trimming drops such a column where it is alone): no
+    # point of either stripe lies more than 0.3 px beyond its true end
+    from scipy.special import ndtr
+
+    sig, cols, rows = 1.3, np.arange(200.0), np.arange(130.0)[:, None]
+    img = 12.0 + sum(200.0 * np.exp(-0.5 * ((rows - r) / sig) ** 2) * ndtr(s * (cols - c) / sig)[None, :]
+                     for r, c, s in ((40.0, 100.5, 1.0), (90.0, 99.5, -1.0)))
+    st = extract_stripe(np.rint(img).astype(np.uint8), end_model=end_model)
+    uv = st.all_uv_px
+    face, below = uv[np.abs(uv[:, 1] - 40) < 2], uv[np.abs(uv[:, 1] - 90) < 2]
+    assert st.n_rejected_ambiguous >= 1 and len(face) > 90 and len(below) > 90
+    assert face[:, 0].min() > 100.5 - 0.3 and below[:, 0].max() < 99.5 + 0.3
+
+
 def test_no_stripe_no_points(rng):
     img = np.clip(rng.normal(20, 2, size=(80, 100)), 0, 255).astype(np.uint8)
     img[:, 40:60] = 0  # nothing bright anywhere

@@ -107,18 +107,25 @@ def test_stripe_segment_ends_are_half_bright_at_the_true_end(rng):
     # A lit line that stops at the edge of a face must look like a line seen through the lens: its
     # brightness along the line falls to half at the true end, with no bright dot before it (the
     # one-sided sample length used to make the last sample before a jump up to 2.5x too bright,
-    # which moved the ends of every segment by ~0.15 mm).  Truth: the projected first and last
-    # top-face hit of the sheet.
-    from fusedge.sim.laser import _hits, _visible
-
+    # which moved the ends of every segment by ~0.15 mm), wherever the end lies between the
+    # sheet's samples (the last sample standing for a whole one put it anywhere within half a
+    # sample, 0.14 px, the same in every frame where a rim moves by whole samples).  Truth: the
+    # projected ends of the top face along the sheet's line on it, from the block's geometry
+    # every 1e-4 mm; several sheets, so that the ends fall at several places between samples.
     b = make_block(2)
     rig = make_rig(image_size=(640, 480), field_mm=230)
     T = view_poses(b, (0,), rng=np.random.default_rng(0))[0]
     sc = _Scene(b, T)
-    y0 = -60.0  # the sheet crosses the top face away from the pockets and the notch
+    for y0 in (-60.0, -59.97, -59.93, -59.9):  # the sheet crosses the top face away from the pockets and the notch
+        _check_ends_half_bright(b, rig, sc, y0, rng)
+
+
+def _check_ends_half_bright(b, rig, sc, y0, rng):
     img, _ = render_frame(sc, rig, y0, rng, peak=150.0, speckle=0.0, ghost=0.0, noise=0.0, ambient=0.0)
-    P = _hits(sc, rig, y0, np.arange(-120, 120, 0.1))
-    P = P[_visible(sc, rig, P) & (P[:, 2] > b.height_mm - 1e-3)]
+    y_top = y0 + b.height_mm / np.tan(np.radians(rig.laser_elev_deg))
+    xs = np.arange(-120, 120, 1e-4)
+    on = sc.height(np.column_stack([xs, np.full_like(xs, y_top)])) >= b.height_mm - 1e-9
+    P = np.column_stack([xs[on], np.full(on.sum(), y_top), np.full(on.sum(), b.height_mm)])
     uv = rig.project(P)
     # the longest run of top-face hits (the face between its two outer sides)
     brk = np.flatnonzero(np.diff(uv[:, 0]) > 1.0) + 1
@@ -138,5 +145,5 @@ def test_stripe_segment_ends_are_half_bright_at_the_true_end(rng):
         v = vals if out > 0 else vals[::-1]
         k = int(np.flatnonzero(v < 0.5 * ref)[0])
         x = seq[k - 1] + (v[k - 1] - 0.5 * ref) / (v[k - 1] - v[k]) * (seq[k] - seq[k - 1])
-        # 8-bit rounding, the sampling of the splat (0.1 mm, 0.3 px) and the peak-of-rows profile: 0.2 px
-        assert abs(x - u_end) < 0.2, (x, u_end)
+        # 8-bit rounding, the last piece splatted at its middle and the peak-of-rows profile: 0.1 px
+        assert abs(x - u_end) < 0.1, (x, u_end)

@@ -188,6 +188,43 @@ def _hits(scene: _Scene, rig: LaserRig, y0: float, xs: np.ndarray) -> np.ndarray
     return np.column_stack([xs, y0 + z * cot, z])
 
 
+def _face_end_pieces(scene: _Scene, rig: LaserRig, y0: float, P: np.ndarray, sample_mm: float) -> dict:
+    """Where the lit line leaves (or joins) the part's top face between two samples, to 1e-5 mm:
+    ``{sample index: (x of the middle of its piece, x0, x1)}`` for every sample next to such an
+    end whose other neighbour lies on the face -- its piece of line runs from half a sample inward
+    to the face's end.  (With every sample standing for ``sample_mm`` of line, a face's end
+    lay anywhere within half a sample of the last one; where a rim moves by a whole number of
+    samples from frame to frame that error is the same in every frame: a bias of up to 0.05 mm.)
+    The top face only: nothing above it shades it from the laser, so a point of the sheet at its
+    height is on it where the part is that high; the ends on lower faces keep the sampling's."""
+    z = P[:, 2]
+    if len(z) < 3:
+        return {}
+    top = np.abs(z - scene.hmax) < 1e-3
+    flat = (np.abs(np.diff(z)) < 1e-3) & top[1:] & top[:-1]  # (i, i + 1) both on the top face
+    brk = np.flatnonzero(~flat)
+    left = brk[(brk >= 1)]
+    left = left[flat[left - 1]]  # the face of sample i ends between i and i + 1
+    right = brk[brk + 2 <= len(z) - 1]
+    right = right[flat[right + 1]]  # the face of sample i + 1 begins between i and i + 1
+    out = {}
+    for face, other in ((left, left + 1), (right + 1, right)):
+        if len(face) == 0:
+            continue
+        lo, hi = P[face, 0].copy(), P[other, 0].copy()
+        y_top = P[face, 1]
+        for _ in range(14):  # bisection: lo on the face, hi off it
+            mid = 0.5 * (lo + hi)
+            on = scene.height(np.column_stack([mid, y_top])) >= scene.hmax - 1e-3
+            lo, hi = np.where(on, mid, lo), np.where(on, hi, mid)
+        x_end = 0.5 * (lo + hi)
+        x_in = P[face, 0] - 0.5 * sample_mm * np.sign(P[other, 0] - P[face, 0])
+        for i, a, b in zip(face.tolist(), x_in.tolist(), x_end.tolist()):
+            if i not in out:
+                out[i] = (0.5 * (a + b), min(a, b), max(a, b))
+    return out
+
+
 def _visible(scene: _Scene, rig: LaserRig, P: np.ndarray) -> np.ndarray:
     """(N,) bool: the segment from P toward the camera stays above the height field."""
     C = rig.center_world
@@ -225,6 +262,9 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
     half = 0.5 * w * rig.t_cam_from_world[2] / rig.K[0, 0] * 1.3  # the field of view at the platform, with margin
     xs = np.arange(-half, half, sample_mm)
     P = _hits(scene, rig, y0, xs)
+    pieces = _face_end_pieces(scene, rig, y0, P, sample_mm)
+    for i, (xc, _, _) in pieces.items():
+        P[i, 0] = xc  # (a horizontal face: the same y and z along the line)
     vis = _visible(scene, rig, P)
     uv = rig.project(P)
     inside = (uv[:, 0] > -3) & (uv[:, 0] < w + 2) & (uv[:, 1] > -3) & (uv[:, 1] < h + 2)
@@ -242,6 +282,9 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
         seg = np.where(n_ok > 0, np.nansum(both, axis=1) / np.maximum(n_ok, 1), med)
     else:
         seg = np.ones(len(uv))
+    for i, (_, a, b) in pieces.items():  # the image length of a face's last piece, to the face's end
+        ends = rig.project(np.array([[a, P[i, 1], P[i, 2]], [b, P[i, 1], P[i, 2]]]))
+        seg[i] = float(np.linalg.norm(ends[1] - ends[0]))
     keep = vis & inside & np.isfinite(uv).all(1)
     uv, P, seg = uv[keep], P[keep], seg[keep]
     amp = peak * scene.albedo(P[:, :2]) if len(P) else np.zeros(0)

@@ -88,29 +88,10 @@ def _fit_circle(xy: np.ndarray):
 
 
 def _two_point_draws(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
-    """``np.array([rng.choice(n, 2, replace=False) for _ in range(trials)])``, the same pairs and the
-    same state of ``rng`` after them, from one draw of 32-bit words (a PCG64 generator, n >= 3).
-
-    NumPy's ``choice`` of 2 of ``n`` (Floyd's algorithm, then a shuffle) takes three 32-bit words a
-    pair: ``a`` in [0, n-2] and ``b`` in [0, n-1] (``b = n-1`` where it equals ``a``) by Lemire's
-    multiply-shift, then the order from the top bit of the third word. Lemire's method rejects a
-    word with a probability below n / 2^32; then the draw is replayed the slow way from the saved state."""
-    if type(rng.bit_generator) is not np.random.PCG64 or n < 3 or trials < 1:
-        return np.array([rng.choice(n, 2, replace=False) for _ in range(trials)])
-    state = rng.bit_generator.state
-    x = rng.integers(0, 2 ** 32, size=(trials, 3), dtype=np.uint32).astype(np.uint64)
-    out, rejected = [], False
-    for col, excl in ((0, n - 1), (1, n)):
-        m = x[:, col] * np.uint64(excl)
-        rejected |= bool(np.any((m & np.uint64(0xFFFFFFFF)) < np.uint64((0xFFFFFFFF - (excl - 1)) % excl)))
-        out.append((m >> np.uint64(32)).astype(np.int64))
-    if rejected:
-        rng.bit_generator.state = state
-        return np.array([rng.choice(n, 2, replace=False) for _ in range(trials)])
-    a, b = out
-    b = np.where(b == a, n - 1, b)
-    swap = (x[:, 2] >> np.uint64(31)) == 0
-    return np.column_stack([np.where(swap, b, a), np.where(swap, a, b)])
+    """(trials, 2) pairs of distinct indices in [0, n) (n >= 2), every ordered pair equally likely:
+    ``a`` uniform, ``b = (a + o) % n`` with the offset ``o`` uniform in [1, n - 1]."""
+    a = rng.integers(0, n, size=trials)
+    return np.column_stack([a, (a + rng.integers(1, n, size=trials)) % n])
 
 
 def ransac_line(xy: np.ndarray, tol_mm: float, *, trials: int = 150, rng=None) -> np.ndarray | None:

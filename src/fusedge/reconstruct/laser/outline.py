@@ -211,8 +211,7 @@ def _aranges(xs: list, ranges: list) -> tuple[list, list]:
     """``np.arange(start, stop, step)`` of every (start, stop, step) of the arrays in ``ranges``
     (one triple of equal-length arrays per entry), each repeated with its ``x`` (``xs``, arrays of the
     same lengths): ([the x of every value], [the values]), one array each (empty lists for none).
-    NumPy's values bit for bit: ``start``, ``start + step``, then ``start + i * delta`` with
-    ``delta = (start + step) - start``; ``ceil((stop - start) / step)`` of them."""
+    ``ceil((stop - start) / step)`` values ``start + i * step`` each (np.arange's to rounding)."""
     if not xs:
         return [], []
     x = np.concatenate(xs)
@@ -223,6 +222,4 @@ def _aranges(xs: list, ranges: list) -> tuple[list, list]:
         raise ValueError("arange: cannot compute length")
     n = np.where(n > 0, n, 0).astype(np.int64)
     k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    s0, st = np.repeat(start, n), np.repeat(step, n)
-    s1 = s0 + st
-    return [np.repeat(x, n)], [np.where(k == 0, s0, np.where(k == 1, s1, s0 + k * (s1 - s0)))]
+    return [np.repeat(x, n)], [np.repeat(start, n) + k * np.repeat(step, n)]

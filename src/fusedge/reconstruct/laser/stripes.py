@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError
-from fusedge.reconstruct.laser.stripe_ends import end_samples, fit_ends
+from fusedge.reconstruct.laser.stripe_ends import _nanmedian, end_samples, fit_ends
 
 METHODS = ("gaussian", "centroid", "skeleton")
 
@@ -275,8 +275,8 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
         ref = np.flatnonzero(has)  # the unambiguous columns and their main runs' middle rows
-        told, lo_a, hi_a, pk_a, amb_uv = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat,
-                                                         ref, 0.5 * (run_lo[ref] + run_hi[ref]))
+        told, lo_a, hi_a, pk_a, amb_uv, amb_pk = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat,
+                                                                 ref, 0.5 * (run_lo[ref] + run_hi[ref]))
         ct = ca[told]
         run_lo[ct], run_hi[ct], peak[ct] = lo_a[told], hi_a[told], pk_a[told]
         ambiguous[ct] = False
@@ -336,7 +336,11 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     keep = has & np.isfinite(centre)
     if len(amb_uv):
         ref = keep & unamb  # (a told column's stripe would hide another stripe's candidates beside it)
-        amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(ref), centre[ref])]
+        # a candidate dimmer than trim_ends of the column it continues is that stripe's blurred
+        # tail beyond a segment's end (its column ambiguous by another stripe's light, a pocket's
+        # floor or the platform below an edge): the trimming would have dropped it
+        amb_uv = amb_uv[_continuing(amb_uv, np.flatnonzero(ref), centre[ref], peaks=amb_pk, ref_peaks=peak[ref],
+                                    min_ratio=0.0 if trim_ends is None else float(trim_ends))]
     ends, samples = np.zeros((0, 2)), None
     if trim_ends is not None and keep.any():
         keep, ends = _trim_segment_ends(keep, centre, level if method == "gaussian" else peak, float(trim_ends),
@@ -370,7 +374,8 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     Returns
     -------
     (told (A,) bool, the chosen run's first and last rows (A,) int each, its peak above the
-    background (A,), the undecided columns' centroids (M, 2) as (col, row))
+    background (A,), the undecided columns' centroids (M, 2) as (col, row), their runs' peaks
+    above the background (M,))
     """
     h = gt.shape[1]
     n = np.arange(len(ca))
@@ -408,7 +413,9 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     und = ~told
     uv = np.vstack([np.column_stack([ca[und & np.isfinite(c)].astype(np.float64), c[und & np.isfinite(c)]])
                     for c in (cen_m, cen_s)])
-    return told, lo, hi, pk, uv
+    pk_m, pk_s = (np.where(sel, sa, -np.inf).max(axis=1).astype(np.float64) for sel in (ma, sm))
+    uv_pk = np.concatenate([pk_m[und & np.isfinite(cen_m)], pk_s[und & np.isfinite(cen_s)]])
+    return told, lo, hi, pk, uv, uv_pk
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
@@ -482,11 +489,15 @@ def _median(a) -> float:
 
 
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
-                max_jump_px: float = 2.0, nearest: bool = True) -> np.ndarray:
+                max_jump_px: float = 2.0, nearest: bool = True, peaks: np.ndarray | None = None,
+                ref_peaks: np.ndarray | None = None, min_ratio: float = 0.0) -> np.ndarray:
     """(M,) bool: the point (col, row) continues the stripe of the nearest kept column on its left
     or its right (within ``max_gap_px`` columns, ``max_jump_px`` rows); with ``nearest=False``, of
     any kept column within ``max_gap_px`` columns (a kept column of another stripe between them,
-    the other face of a step, does not hide it)."""
+    the other face of a step, does not hide it). With ``peaks`` (M,) and ``ref_peaks`` (one per
+    kept column), the point must also be at least ``min_ratio`` as bright as the stripe it
+    continues: the median of the 8 kept columns from the nearest one away from the point (a
+    segment's brightness, as the end trimming takes it; nearest columns only)."""
     if len(cols) == 0 or len(uv) == 0:
         return np.zeros(len(uv), dtype=bool)
     c = uv[:, 0]
@@ -502,11 +513,21 @@ def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_p
                     ok |= np.abs(row_at[ci + off + sd] - uv[:, 1]) <= max_jump_px
         return ok
     i = np.searchsorted(cols, c)
-    for j in (i - 1, i):  # the nearest kept column on the left, on the right
+    if peaks is not None:
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        n_ref = 8
+        pad = np.r_[np.full(n_ref - 1, np.nan), np.asarray(ref_peaks, dtype=np.float64), np.full(n_ref - 1, np.nan)]
+        win = sliding_window_view(pad, n_ref)  # win[q] = columns q-7 .. q; win[q + 7] = q .. q+7
+        level = {-1: _nanmedian(win[: len(cols)], axis=1), 0: _nanmedian(win[n_ref - 1:], axis=1)}
+    for side, j in ((-1, i - 1), (0, i)):  # the nearest kept column on the left, on the right
         jj = np.clip(j, 0, len(cols) - 1)
         near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
+        if peaks is not None:
+            near &= peaks >= min_ratio * level[side][jj]
         ok |= near & (np.abs(rows[jj] - uv[:, 1]) <= max_jump_px)
     return ok
+
 
 
 def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
