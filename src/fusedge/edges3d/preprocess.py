@@ -67,16 +67,24 @@ def cells_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return values.reshape(-1, values.shape[-1]).take(np.flatnonzero(mask), axis=0)
 
 
-def _nn_distances(xy: np.ndarray) -> np.ndarray:
-    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force)."""
-    x, y = xy[:, 0], xy[:, 1]
-    d2 = np.subtract.outer(x, x)
-    d2 *= d2
-    dy = np.subtract.outer(y, y)
-    dy *= dy
-    d2 += dy
-    np.fill_diagonal(d2, np.inf)
-    return np.sqrt(d2.min(axis=1))
+def _nn_distances(xy: np.ndarray, block: int = 64) -> np.ndarray:
+    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force, in
+    blocks of ``block`` rows on two reused buffers: the (M, M) distance matrix never exists at once)."""
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    M = len(x)
+    out = np.empty(M)
+    d2, dy = np.empty((min(block, M), M)), np.empty((min(block, M), M))
+    for k in range(0, M, block):
+        b = min(block, M - k)
+        d, e = d2[:b], dy[:b]
+        np.subtract(x[k:k + b, None], x[None, :], out=d)
+        d *= d
+        np.subtract(y[k:k + b, None], y[None, :], out=e)
+        e *= e
+        d += e
+        d[np.arange(b), np.arange(k, k + b)] = np.inf
+        d.min(axis=1, out=out[k:k + b])
+    return np.sqrt(out, out=out)
 
 
 def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
@@ -107,10 +115,11 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
         cx, cy = xs[k], ys[k]
         area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
         half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
+        band, tmp = np.empty(n, bool), np.empty(n, bool)  # (reused: no fresh pages per try)
         for _ in range(60):
             # The x band first (a few % of the cloud), then y on the band only: the same window.
-            band = x >= cx - half
-            band &= x <= cx + half
+            np.greater_equal(x, cx - half, out=band)
+            band &= np.less_equal(x, cx + half, out=tmp)
             win = np.flatnonzero(band)
             yw = y[win]
             win = win[(yw >= cy - half) & (yw <= cy + half)]
@@ -133,12 +142,11 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
     return float(median(d))
 
 
-def _cell_index(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
-    """``rint((c - origin) / pitch)`` as integers, in place on one temporary."""
-    t = c - origin
-    t /= pitch
-    np.rint(t, out=t)
-    return t.astype(np.intp)
+def _cell_coordinate(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
+    """``rint((c - origin) / pitch)`` (float64, integral values), in place: ``c`` is overwritten."""
+    c -= origin
+    c /= pitch
+    return np.rint(c, out=c)
 
 
 def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int | None = None,
@@ -156,18 +164,30 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
         raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
     # Column by column, on contiguous copies: on an (N, 3) array, reductions, comparisons and
     # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
-    # indices each read the columns.
-    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    # indices each read the columns (copies always: the cell coordinates overwrite them below).
+    x, y = P[:, 0].copy(), P[:, 1].copy()
     own = _pitch_of_xy(x, y) if pitch_mm is None else None
     p = own if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
         p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
     lo = np.array([x.min(), y.min()])
-    ix, iy = (_cell_index(c, o, p) for c, o in ((x, lo[0]), (y, lo[1])))
-    w, h = int(ix.max()) + 1, int(iy.max()) + 1
+    # The grid's size from the extreme points (rint((c - origin) / pitch) does not decrease with c:
+    # its largest value is that of the largest c, the same float operations on one number).
+    ext = [np.rint((c.max() - o) / p) for c, o in ((x, lo[0]), (y, lo[1]))]
+    if not np.all(np.isfinite(ext + list(lo))):
+        raise InputError("cloud holds non-finite x or y coordinates")
+    w, h = int(ext[0]) + 1, int(ext[1]) + 1
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
-    flat = iy * w + ix
+    # The flat cell index row * w + column, computed in place on the columns' copies (the cell
+    # coordinates are integral float64 values below 2^53: exact), one conversion to integers (fewer
+    # fresh (N,) arrays: on a 0.6 M-point cloud each one's first touch costs about as much as the
+    # arithmetic on it).
+    fy = _cell_coordinate(y, lo[1], p)
+    fy *= w
+    fy += _cell_coordinate(x, lo[0], p)
+    flat = fy.astype(np.intp)
+    del fy, x, y
     count = None if reduce == "pick" else np.bincount(flat, minlength=h * w)
     if reduce == "pick" or count.max() == 1:
         # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of

@@ -7,6 +7,7 @@ its own (X = col * xcoeff, Y = frame * scan_step, Z = height) frame.
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -77,7 +78,7 @@ def triangulate_view(calib: LaserCalibration, view_index: int, images, *, stripe
     """Extract and triangulate every frame of one view.
 
     ``images`` is the view's sequence of (H, W) frames, in the calibration's frame order (a list
-    of arrays, or :class:`fusedge.io.frames.FrameFiles`, read here in the worker threads).
+    of arrays, or :class:`fusedge.io.frames.FrameFiles`, read here by the workers: ``FORK_WORKERS``).
 
     Returns (points (N, 3) in the platform frame, number of stripe centres, the frame index (N,)
     of every point)."""
@@ -98,18 +99,16 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     tasks = []  # (view entry, chunk function, frame indices)
     counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
     for e, (k, images) in enumerate(items):
-        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model, counts[e])
+        fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
         n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
         tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
-    if workers > 1 and len(tasks) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as ex:
-            done = list(ex.map(lambda t: t[1](t[2]), tasks))
-    else:
-        done = [fn(js) for _, fn, js in tasks]
+    done = _run_chunks([(fn, js) for _, fn, js in tasks], workers)
+    for (e, _, _), (_, cnt) in zip(tasks, done):
+        counts[e].extend(cnt)
     out = []
     for e in range(len(items)):
-        parts = [X for (ee, _, _), Xs in zip(tasks, done) if ee == e for X in Xs]
+        parts = [X for (ee, _, _), (Xs, _) in zip(tasks, done) if ee == e for X in Xs]
         n = sum(len(p) for p in parts)
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
         out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
@@ -119,11 +118,85 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     return out
 
 
-def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool,
-                   counts: list | None = None):
-    """(function of a list of frame indices -> their points, one (N_j, 3) array each; number of frames)
-    of one view (see :func:`triangulate_view`); ``counts`` receives (columns with a stripe,
-    ambiguous columns) per frame."""
+#: Stage 1 (reading, stripes, triangulation) in ``workers`` forked processes where the platform
+#: can fork (Linux) and the caller may have children (not a daemonic process, as a Dask worker
+#: is): the stripe search is many small NumPy calls that hold the GIL, so that two threads reached
+#: ~1.2x on two cores; forked workers share nothing but the chunks' points coming back.
+#: Elsewhere, or False, worker threads.
+FORK_WORKERS = True
+
+_FORK_CHUNKS: dict = {}  # token -> the chunks of one call, set just before its workers are forked
+_FORK_TOKENS = itertools.count()
+
+
+def _fork_available() -> bool:
+    import multiprocessing
+    import sys
+
+    return (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
+
+
+def _run_chunks(chunks: list, workers: int) -> list:
+    """``[fn(js) for fn, js in chunks]``, in that order: on ``workers`` forked processes (see
+    ``FORK_WORKERS``), else threads, else (one worker) here."""
+    if workers <= 1 or len(chunks) <= 1:
+        return [fn(js) for fn, js in chunks]
+    if not _fork_available():
+        with ThreadPoolExecutor(max_workers=workers) as ex:
+            return _ordered(ex, lambda c: c[0](c[1]), chunks)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    token = next(_FORK_TOKENS)
+    _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork"),
+                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as ex:
+            return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
+    finally:
+        del _FORK_CHUNKS[token]
+
+
+def _ordered(ex, fn, items) -> list:
+    """``[fn(x) for x in items]`` on the executor ``ex``; the first error (a bad frame, an
+    interrupt) cancels the chunks not started, so that it is raised without waiting for them."""
+    try:
+        return list(ex.map(fn, items))
+    except BaseException:
+        ex.shutdown(wait=True, cancel_futures=True)
+        raise
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """A forked worker ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
+    reconstruction killed mid-scan leaves no worker waiting for chunks that never come), and leaves
+    Ctrl-C to the parent (which stops the call; no traceback from every worker)."""
+    import ctypes
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent ended before the call
+        os._exit(1)
+
+
+def _forked_chunk(item: tuple[int, int]):
+    """Chunk ``i`` of the call ``token`` (``item``; ``_FORK_CHUNKS``), in a forked worker (an error
+    raised here is raised in the parent as it is: a fusedge error pickles with its ``path`` and
+    ``problem``)."""
+    token, i = item
+    fn, js = _FORK_CHUNKS[token][i]
+    return fn(js)
+
+
+def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool):
+    """(function of a list of frame indices -> (their points, one (N_j, 3) array each; per frame
+    (columns with a stripe, ambiguous columns)); number of frames) of one view (see
+    :func:`triangulate_view`)."""
     view = calib.views[view_index]
     T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
     size = calib.camera.image_size if calib.camera is not None else None
@@ -152,14 +225,13 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
         sts = extract_stripes((checked(j, img) for j, img in zip(js, read_ahead(images, js))),
                               method=stripe_method, end_model=end_model)
-        if counts is not None:  # (list.append is atomic: chunks run in the worker threads)
-            counts.extend((st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts)
+        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts]
         uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:
             Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
-        return [X[np.isfinite(X).all(axis=1)] for X in Xs]
+        return [X[np.isfinite(X).all(axis=1)] for X in Xs], counts
 
     return chunk, len(view.frames)
 
@@ -212,7 +284,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     ----------
     frames : sequence of sequences of (H, W) arrays
         Per view of ``calib``, its frames in the calibration's order: lists of arrays, or
-        :class:`fusedge.io.frames.FrameFiles` (read in the worker threads).
+        :class:`fusedge.io.frames.FrameFiles` (read by the workers: ``FORK_WORKERS``).
     calib : LaserCalibration
         The scan's calibration (:func:`fusedge.reconstruct.laser.calib.read_laser_calibration`).
     stripe_method : {"gaussian", "centroid", "skeleton"}
