@@ -258,8 +258,9 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         for k in range(M):  # saturated frames must be predicted at or above the level
             sel = np.flatnonzero(~clean[a:b, k])
             if sel.size:
-                short = np.maximum(lv - (O[sel] + G[sel] * F[k][None, :]), 0)
-                cost[sel] += short * short
+                with np.errstate(invalid="ignore", over="ignore"):  # (degenerate u: inf, dropped below)
+                    short = np.maximum(lv - (O[sel] + G[sel] * F[k][None, :]), 0)
+                    cost[sel] += short * short
         bad = ~((det > 1e-6) & (G > 0) & np.isfinite(cost))
         cost[bad] = np.inf
         j = np.argmin(cost, axis=1)
