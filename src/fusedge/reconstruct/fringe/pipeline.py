@@ -22,7 +22,7 @@ from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
                                              phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
-                                             systematic_coordinate_error, wrapped_phase)
+                                             systematic_coordinate_error, wrap, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -38,8 +38,14 @@ class DecodedFringes:
     mask : bool, trustworthy pixels
     order_residual : float32, temporal-unwrapping consistency (fringe orders)
     saturated, discontinuity : bool
+    mixed : bool, the part of ``discontinuity`` that the curvature (mixed-pixel) test masked, not
+        the jump test
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
+    fitted : bool, the partly saturated pixels of the finest period (or with too few clean frames
+        of another): one coordinate fitted to the clean frames of all periods, their offset and
+        gain shared (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`); a subset
+        of ``recovered``
     phase_sigma : float32, estimated phase noise of the finest period (rad):
         ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
     gamma : float or None, projector gamma compensated (given or estimated)
@@ -60,6 +66,8 @@ class DecodedFringes:
     discontinuity: np.ndarray
     method: str
     recovered: np.ndarray | None = None
+    fitted: np.ndarray | None = None
+    mixed: np.ndarray | None = None
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
@@ -204,8 +212,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
         st = stacks[p]
         fine = p == finest
-        g = gamma if (fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)) else None
-        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine)
+        full = fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)
+        # the phases of partly saturated pixels (fitted to a subset of the frames) are compensated
+        # in every period: their gamma error is large (3 of 4 frames: 0.29 rad at gamma 2.2, a
+        # third of a fringe order of the next period at a period ratio of 9)
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=fine,
+                             gamma_all_frames=full)
 
     with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
         waves = list(ex.map(period_phase, list(stacks)))
@@ -215,16 +227,40 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = w.saturated if sat is None else sat | w.saturated
         recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
         if fine:
-            mod, tex, ph_fine = w.modulation, w.mean, w.phase
+            mod, tex, ph_fine, gain_fine = w.modulation, w.mean, w.phase, w.noise_gain
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered
+            # the pixels the joint fit takes: too few clean frames, or (N <= 4) a 3-frame subset,
+            # whose gamma-table phase the PSF-attenuated harmonics bias (7 um rms against 4 um of
+            # noise on shiny plates); with N >= 5 the subset fit of >= 3 frames is kept (it is cheap)
+            fine_partial = w.saturated | w.recovered if stacks[p].shape[0] <= 4 else w.saturated
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    fitted = np.zeros(tex.shape, bool)
+    fit_sigma = None
+    if saturation_level is not None and (fine_partial.any() or sat.any()):
+        # partly saturated pixels: one coordinate fitted to the clean frames of all periods, with
+        # the offset and gain they share (pixelfit); from here on they are decoded pixels like the
+        # others (texture correction, jump and mixed tests), with their own phase noise
+        # a start where every period kept >= 3 clean frames and the orders agree (Gauss-Newton only)
+        start = np.where(~sat & (un.order_residual <= max_order_residual), un.coordinate_px, np.float32(np.nan))
+        res = _fit_saturated(stacks, fine_partial | sat, ph_fine, mod, sat, tex_good, est, gamma=gamma,
+                             saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
+                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex, start=start)
+        if res is not None:
+            fitted, c, fit_sigma = res
+            ph_fine = np.where(fitted, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
+            un = dataclasses.replace(un, coordinate_px=c,
+                                     order_residual=np.where(fitted, np.float32(0), un.order_residual))
+        lost = fine_partial & ~fitted  # the 3-of-N fits the joint fit did not confirm
+        sat = (sat | lost) & ~fitted
+        recov = (recov & ~fine_partial) | fitted
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
-        good = tex_good & (un.order_residual <= max_order_residual)
+        good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
         err, info = systematic_coordinate_error(ph_fine, tex, un.coordinate_px, good, period_px=finest,
-                                                steps=stacks[finest].shape[0])
+                                                steps=stacks[finest].shape[0],
+                                                no_profile=fitted if fitted.any() else None)
         psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
         if err is not None:
             un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
@@ -237,14 +273,19 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     tic = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
         noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat)
+                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
+                              gain=gain_fine)
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
+    if fit_sigma is not None:
+        sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
+    mixed = np.zeros_like(mask)
     if edge_px > 0:
         if max_curvature_sigma > 0:
-            disc |= _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
-                           max_curvature_sigma, edge_px)
+            mixed = _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
+                           max_curvature_sigma, edge_px) & ~disc
+            disc |= mixed
         mask &= ~disc
     else:
         disc = np.zeros_like(mask)
@@ -254,9 +295,77 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
+
+
+def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
+                   min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0):
+    """Fit the ``candidates`` (partly saturated pixels) with
+    :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
+    (``mod``) and mean intensity (``texture``: ``O + G c0``, beyond the saturation level). Returns
+    (fitted mask, the coordinate map with theirs, their phase-noise map in rad of the finest
+    period) or None when no candidate fits.
+
+    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`). The finest
+    period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
+    ``window_px`` box of clean pixels around each candidate. Fits whose phase noise exceeds
+    ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
+    fringe's flat trough adds noise, not coverage).
+    """
+    from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
+
+    finest = min(stacks)
+    pix = np.flatnonzero(candidates)
+    if not pix.size or not clean_good.any():
+        return None
+    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[1], step=8)
+    kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
+    fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
+                                coordinate_range_px=coordinate_range_px, kappa=kappa,
+                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0),
+                                start_px=None if start is None else start.reshape(-1)[pix])
+    sig_phase = fit.sigma_px * (2 * np.pi / finest)
+    ref = sig_clean[clean_good & np.isfinite(sig_clean)]
+    ok = fit.ok & (fit.modulation >= min_modulation)
+    if ref.size:
+        ok &= sig_phase <= max_sigma_factor * float(np.median(ref[::7]))
+    if not ok.any():
+        return None
+    sel = pix[ok]
+    fitted = np.zeros(candidates.shape, bool)
+    fitted.reshape(-1)[sel] = True
+    c = coord.copy()
+    c.reshape(-1)[sel] = fit.coordinate_px[ok]
+    mod.reshape(-1)[sel] = fit.modulation[ok]
+    texture.reshape(-1)[sel] = fit.offset[ok] + fit.gain[ok] * profile_harmonics(gamma)[0]
+    sigma = np.full(candidates.shape, np.nan, np.float32)
+    sigma.reshape(-1)[sel] = sig_phase[ok]
+    return fitted, c, sigma
+
+
+def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) -> np.ndarray:
+    """``kappa`` at the flat ``pix``: ``-ln`` of ``B_fine / B_coarsest`` averaged over the ``good``
+    pixels of a ``window_px`` box (the finest period's harmonic attenuation; 0 with one period)."""
+    finest, coarsest = min(stacks), max(stacks)
+    if coarsest == finest:
+        return np.zeros(pix.size)
+    # on every 4th pixel of every 4th row (the attenuation varies with the fringe's camera period,
+    # slowly), the box ``window_px / 4`` of those
+    sub = (slice(None, None, 4), slice(None, None, 4))
+    wc = wrapped_phase(np.asarray(stacks[coarsest])[(slice(None),) + sub])
+    good = good[sub] & (wc.modulation >= min_modulation)
+    ratio = np.where(good, mod[sub] / np.maximum(wc.modulation, np.float32(1e-6)), 0).astype(np.float32)
+    k = (max(window_px // 4, 3) | 1,) * 2
+    w_full = mod.shape[1]
+    at = (pix // w_full // 4) * ratio.shape[1] + (pix % w_full) // 4
+    num = cv2.boxFilter(ratio, -1, k, normalize=False).reshape(-1)[at]
+    den = cv2.boxFilter(good.astype(np.float32), -1, k, normalize=False).reshape(-1)[at]
+    glob = float(np.median(ratio[good])) if good.any() else 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den >= 3, num / den, glob)
+    return -np.log(np.clip(r, 0.2, 1.0))
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -300,18 +409,21 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None) -> tuple[np.ndarray, float]:
+                 keep=None, gain=None, step: int = 2) -> tuple[np.ndarray, float]:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
     pooled with ``other_noise`` (another period's estimate of the same camera noise); with N = 3 or
     5 (no residual) from Immerkaer's fast noise estimate on the first frame (one number). ``K`` is
     the number of frames the pixel's phase was fitted to: N, or its unsaturated frames where some
-    reached ``saturation_level``. The map covers ``keep`` (default ``mask``), NaN elsewhere.
+    reached ``saturation_level``. ``gain`` (the gamma compensation's ``d phase / d measured``,
+    :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
+    covers ``keep`` (default ``mask``), NaN elsewhere. ``step``: the residual is computed on every
+    step-th pixel of every step-th row.
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
-    noise = fringe_harmonics(stack, phase, modulation, mask, step=2, window_px=5).noise_gl
+    noise = fringe_harmonics(stack, phase, modulation, mask, step=step, window_px=5).noise_gl
     if noise is not None and other_noise is not None:
         noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
     elif noise is None:
@@ -333,6 +445,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         k.reshape(-1)[hit] = np.maximum((stack.reshape(n, -1)[:, hit] < saturation_level).sum(axis=0), 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
+    if gain is not None:
+        sigma *= gain
     return np.where(keep, sigma, np.float32(np.nan)), med
 
 
@@ -581,7 +695,7 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
         raise NothingFoundError("no region of the image has usable fringes (modulation below "
                                 f"{min_modulation:g} GL or phase breaking everywhere)")
     sigma, noise = _phase_sigma(st, w.phase, w.modulation, mask & ~w.recovered, None if est is None else est[1],
-                                saturation_level=saturation_level, keep=mask)
+                                saturation_level=saturation_level, keep=mask, gain=w.noise_gain)
     rows, cols = np.nonzero(mask)
     u = sp.phase[mask].astype(np.float64)
     A = np.column_stack([np.ones(u.size), cols, rows]).astype(np.float64)
