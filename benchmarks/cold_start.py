@@ -40,10 +40,6 @@ FUSEDGE = str(Path(PY).with_name("fusedge"))
 
 
 LAUNCH = "import sys; from fusedge.cli.app import main; sys.argv[0] = 'fusedge'; main()"
-#: ``fusedge.cli.app.main`` of a measure command line without its read-ahead (fusedge.io._prefetch): the
-#: same collector off, run, flush and exit, for the read-ahead's own share of the time.
-NO_READ_AHEAD = ("import gc, os, sys; from fusedge.cli import app; gc.disable(); c = app.run(sys.argv[1:]); "
-                 "gc.freeze(); sys.stdout.flush(); sys.stderr.flush(); os._exit(c)")
 
 
 def wall(cmd: list[str], env=None, cpu: list | None = None) -> float:
@@ -178,11 +174,6 @@ def main(argv=None) -> int:
                 pair[("fusedge measure, 1600 x 1200", code)] = [
                     PY, "-c", LAUNCH, "measure", "--image", str(big / "image.png"), "--cloud", str(big / "cloud.ply"),
                     "--calib", str(big / "calib.json"), "--out", str(pouts[("fusedge measure, 1600 x 1200", code)])]
-            this = next(iter(envs))
-            k = ("fusedge measure, 1600 x 1200, no read-ahead", this)
-            pouts[k] = big / "out-pair-nora"
-            pair[k] = [PY, "-c", NO_READ_AHEAD, "measure", "--image", str(big / "image.png"), "--cloud",
-                       str(big / "cloud.ply"), "--calib", str(big / "calib.json"), "--out", str(pouts[k])]
         for cmd in cases.values():  # warm the file cache
             wall(cmd)
         for (_, code), cmd in pair.items():
@@ -261,13 +252,6 @@ def main(argv=None) -> int:
             else:
                 extra, ovs = " |  |  |", ""
             lines.append(f"| {what} | {a:.3f} | {b:.3f} | {a / b:.2f} | {extra} {ca:.3f} | {cb:.3f} | {ca / cb:.2f} | {ovs} |")
-        kw, kn = ("fusedge measure, 1600 x 1200", this), ("fusedge measure, 1600 x 1200, no read-ahead", this)
-        rest = lambda k: med([w - j["stages"] for w, j in zip(ptimes[k], pjob[k])])  # noqa: E731
-        lines += ["", "The read-ahead's own share (this code, interleaved in the same run, started without it by "
-                  "`fusedge.cli.app.run` with the same collector, flush and exit as `main`): wall "
-                  f"{med(ptimes[kw]):.3f} s with it, {med(ptimes[kn]):.3f} s without ({med(ptimes[kw]) / med(ptimes[kn]):.2f}); "
-                  f"less stages {rest(kw):.3f} / {rest(kn):.3f} s ({rest(kw) / rest(kn):.2f}); CPU "
-                  f"{med(pcpu[kw]):.3f} / {med(pcpu[kn]):.3f} s. It needs an idle core: under load it gains nothing."]
     lines += ["", f"Import time (`-X importtime`, one run): the measure command's module `fusedge.cli.cmd_measure` "
               f"(typer and the CLI) {imp_cli:.0f} ms; the measure job "
               f"`fusedge.jobs.measure` {imp_job:.0f} ms, of which "
@@ -284,8 +268,7 @@ def main(argv=None) -> int:
     ov = med([j["overlay"] for j in job[bk]])
     ld = med([j["load"] for j in job[bk]])
     lines += [f"Budget of `{bk}` (s, medians of the timed runs): end to end {e2e:.3f} = import numpy, cv2 {npcv:.3f} "
-              f"+ the job's stages {st:.3f} + its overlay {ov:.3f} + the reading left to the job {ld:.3f} (the rest is "
-              "read ahead, during the imports) + the rest "
+              f"+ the job's stages {st:.3f} + its overlay {ov:.3f} + the reading {ld:.3f} + the rest "
               f"{e2e - npcv - st - ov - ld:.3f} (the interpreter, the other imports, the exports, result.json, exit). "
               f"Bytecode compiled first{' (PYTHONDONTWRITEBYTECODE is set here)' if os.environ.get('PYTHONDONTWRITEBYTECODE') else ''}.", ""]
     qa, qo = quality["auto"], quality["off"]

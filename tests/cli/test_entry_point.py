@@ -38,3 +38,12 @@ def test_a_bad_input_exits_2_with_one_line(tmp_path):
     assert p.returncode == 2
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("fusedge: error:") and "none.png" in p.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_measure_help_imports_no_numpy():
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "fusedge", "measure", "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0 and "--point-quality" in p.stdout
+    imported = {line.split("|")[-1].strip() for line in p.stderr.splitlines() if line.startswith("import time:")}
+    assert "typer" in imported  # (the listing is read: an empty one would pass the next line)
+    assert "numpy" not in imported and "cv2" not in imported

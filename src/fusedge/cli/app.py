@@ -11,8 +11,7 @@ import warnings
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
-# (typer, ``fusedge.cli._apps`` and ``_common``, are imported by the functions: :func:`main` starts
-# reading a measure command's files before them, see :mod:`fusedge.io._prefetch`)
+# (typer, ``fusedge.cli._apps`` and ``_common`` are imported by the functions that use them)
 
 #: The command modules (each registers its commands on the apps when imported), in the order
 #: ``fusedge --help`` lists them, by the first word of the command line.
@@ -134,16 +133,6 @@ def main() -> None:
         import gc
 
         gc.disable()
-    if argv[:1] == ["measure"] and "--help" not in argv and any(a.startswith(("--image", "--cloud")) for a in argv):
-        # The files are read in a thread while typer, the CLI and the stages are imported (their
-        # reading releases the GIL; the job takes what was read, see fusedge.io._prefetch). Not for
-        # `fusedge measure --help`, which needs neither numpy nor the readers.
-        try:
-            from fusedge.io._prefetch import from_argv
-
-            from_argv(argv)
-        except Exception:  # (a head start only: the job reads and reports as usual)
-            pass
     code = run(argv)
     # The process ends here: the interpreter's finalisation runs its garbage collections over every
     # object still alive (numpy's, OpenCV's, typer's modules, the command's arrays), 30-60 ms of a

@@ -46,8 +46,7 @@ class Capture:
     paths : dict
         ``{"image", "cloud", "calib"}`` -> the file each came from (``str``).
     load_ms : float
-        Time spent reading and checking (by this call: what a cold ``fusedge measure`` read ahead
-        during its imports, :mod:`fusedge.io._prefetch`, is not counted).
+        Time spent reading and checking.
     """
 
     image: np.ndarray
@@ -144,18 +143,9 @@ def _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale):
     conversions and the PNG decoder release the GIL: on two cores the shorter of the two is hidden,
     ~10-20 ms of a 1600 x 1200 capture). The image stays in the calling thread, where what libpng
     prints on stderr is caught into the one-line error (:func:`fusedge.validate.library_stderr`); its
-    error, if any, is raised first, as when the files are read one after the other. What
-    :mod:`fusedge.io._prefetch` read ahead (``fusedge measure``) is taken as it is."""
+    error, if any, is raised first, as when the files are read one after the other."""
     import threading
 
-    from fusedge.io import _prefetch
-
-    img = _prefetch.take("image", image)
-    pc = _prefetch.take("cloud", cloud, cloud_scale)
-    if pc is not None:  # read ahead (:mod:`fusedge.io._prefetch`): the image alone, if it was not
-        return (read_image(image) if img is None else img), pc
-    if img is not None:
-        return img, read_cloud(cloud, scale_to_mm=cloud_scale)
     got: dict = {}
 
     def _cloud():
@@ -229,13 +219,9 @@ def read_capture(folder: str | os.PathLike | None = None, *, image=None, cloud=N
         raise InputError("give a capture folder or all of `image`, `cloud` and `calib`")
     tic = time.perf_counter()
     img, pc = _read_image_and_cloud(read_image, image, read_cloud, cloud, cloud_scale)
-    from fusedge.io._prefetch import take_camera
-
-    camera = take_camera(calib, img, pc)  # read and checked ahead, against these very arrays
-    if camera is None:
-        camera = read_calibration(calib)
-        check_capture(img, pc.points_mm, camera, cloud_scale=cloud_scale, image_path=image, cloud_path=cloud,
-                      calib_path=calib)
+    camera = read_calibration(calib)
+    check_capture(img, pc.points_mm, camera, cloud_scale=cloud_scale, image_path=image, cloud_path=cloud,
+                  calib_path=calib)
     return Capture(img, pc, camera, {"image": str(image), "cloud": str(cloud), "calib": str(calib)},
                    1e3 * (time.perf_counter() - tic))
 
