@@ -529,7 +529,6 @@ def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_p
     return ok
 
 
-
 def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np.ndarray) -> np.ndarray:
     """Per column, least-squares fit of ``ln I = a + b r + c r^2`` over the ``use`` samples
     (weights I^2, the usual fix for the log transform's noise amplification); returns the centres
