@@ -54,3 +54,15 @@ def test_a_cloud_without_quality_has_none(tmp_path):
     assert read_cloud(tmp_path / "c.ply").quality is None
     np.save(tmp_path / "c.npy", np.ones((4, 3)))
     assert read_cloud(tmp_path / "c.npy").quality is None
+
+
+def test_a_list_quality_property_is_skipped_and_the_scalar_one_keeps_its_name(tmp_path):
+    # a list-valued sigma_mm is not a per-point quality: the scalar residual_mm after it is read,
+    # under its own name
+    head = ("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+            "property list uchar float sigma_mm\nproperty float residual_mm\nend_header\n")
+    (tmp_path / "c.ply").write_text(head + "0 0 1 1 0.5 0.25\n1 2 3 1 0.5 0.75\n")
+    pc = read_cloud(tmp_path / "c.ply")
+    assert list(pc.quality) == ["residual_mm"]
+    np.testing.assert_array_equal(pc.quality["residual_mm"], [0.25, 0.75])
+    np.testing.assert_array_equal(pc.points_mm, [[0, 0, 1], [1, 2, 3]])

@@ -312,8 +312,8 @@ def read_ply_xyz(data: bytes, path: Path) -> RawCloud:
         cols = _read_binary(data, off, elements, byte_order, path)
     if cols.shape[1] == 3:
         return RawCloud(cols)
-    vert = next(e for e in elements if e.name == "vertex")
-    name = next(n for n in QUALITY_PROPERTIES if n in {p.name for p in vert.props})
+    iv, idx = _vertex_layout(elements, path)  # (the 4th column: the property it found)
+    name = elements[iv].props[idx[3]].name
     return RawCloud(np.ascontiguousarray(cols[:, :3]), quality={name: np.ascontiguousarray(cols[:, 3])})
 
 
