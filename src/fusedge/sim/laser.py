@@ -188,7 +188,7 @@ def _hits(scene: _Scene, rig: LaserRig, y0: float, xs: np.ndarray) -> np.ndarray
     return np.column_stack([xs, y0 + z * cot, z])
 
 
-def _face_end_pieces(scene: _Scene, rig: LaserRig, y0: float, P: np.ndarray, sample_mm: float) -> dict:
+def _face_end_pieces(scene: _Scene, P: np.ndarray, sample_mm: float) -> dict:
     """Where the lit line leaves (or joins) the part's top face between two samples, to 1e-5 mm:
     ``{sample index: (x of the middle of its piece, x0, x1)}`` for every sample next to such an
     end whose other neighbour lies on the face -- its piece of line runs from half a sample inward
@@ -262,7 +262,7 @@ def render_frame(scene: _Scene, rig: LaserRig, y0: float, rng: np.random.Generat
     half = 0.5 * w * rig.t_cam_from_world[2] / rig.K[0, 0] * 1.3  # the field of view at the platform, with margin
     xs = np.arange(-half, half, sample_mm)
     P = _hits(scene, rig, y0, xs)
-    pieces = _face_end_pieces(scene, rig, y0, P, sample_mm)
+    pieces = _face_end_pieces(scene, P, sample_mm)
     for i, (xc, _, _) in pieces.items():
         P[i, 0] = xc  # (a horizontal face: the same y and z along the line)
     vis = _visible(scene, rig, P)
