@@ -438,26 +438,65 @@ def _scan_frames(d):
     return cal, [FrameFiles([f.path for f in v.frames], image_size=cal.camera.image_size) for v in cal.views]
 
 
-def test_stage_one_in_forked_workers_is_the_same_as_in_threads_and_in_one(scan, monkeypatch):
-    # the forked workers (FORK_WORKERS, Linux) compute what threads and one worker compute, bit for
-    # bit: the points of every view, their frames and the stripe column counts
+#: Stage 1 of the module's scan in a fresh process (pytest-xdist's worker has threads of its own, so
+#: that in it the workers are never forked from the process itself): argv scan folder, output .npz;
+#: it asserts the start method it was meant to take.
+_STAGE_ONE_ALONE = """
+import sys, threading
+import numpy as np
+from fusedge.io.frames import FrameFiles
+from fusedge.reconstruct.laser import pipeline
+from fusedge.reconstruct.laser.calib import read_laser_calibration
+d, out = sys.argv[1], sys.argv[2]
+cal = read_laser_calibration(d + "/laser.json", d)
+frames = [FrameFiles([f.path for f in v.frames], image_size=cal.camera.image_size) for v in cal.views]
+assert threading.active_count() == 1 and pipeline._process_start_method() == "fork"
+stats = []
+views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
+np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)],
+         stats=np.array([[s["n_columns"], s["n_ambiguous"]] for s in stats]))
+"""
+
+
+def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
+    # worker processes forked from the process itself (a process without other threads: run in a
+    # fresh one), forked by a forkserver (a process with other live threads: forking it could copy
+    # a lock another thread holds), threads and one worker compute the same, bit for bit: the
+    # points of every view, their frames and the stripe column counts; in-memory frames too
+    import subprocess
+    import sys
+    import threading
+
     from fusedge.reconstruct.laser import pipeline
 
     d, _, _ = scan
     cal, frames = _scan_frames(d)
-    assert pipeline._fork_available()
-    runs = {}
-    for name, fork, workers in (("fork", True, 2), ("threads", False, 2), ("one", True, 1)):
-        monkeypatch.setattr(pipeline, "FORK_WORKERS", fork)
-        stats: list = []
-        runs[name] = (pipeline.triangulate_views(cal, frames, workers=workers, stripe_stats=stats), stats)
+    subprocess.run([sys.executable, "-c", _STAGE_ONE_ALONE, str(d), str(tmp_path / "fork.npz")], check=True)
+    z = np.load(tmp_path / "fork.npz")
+    fork = ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(len(frames))],
+            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
+    runs = {"fork": fork}
+    stop = threading.Event()
+    host = threading.Thread(target=stop.wait)  # an API user's thread, alive during the calls
+    host.start()
+    try:
+        assert pipeline._process_start_method() == "forkserver"
+        in_memory = [[img for img in v] for v in frames]
+        for name, fork_workers, workers, fr in (("forkserver", True, 2, frames), ("forkserver arrays", True, 2, in_memory),
+                                                ("threads", False, 2, frames), ("one", True, 1, frames)):
+            monkeypatch.setattr(pipeline, "FORK_WORKERS", fork_workers)
+            stats: list = []
+            runs[name] = (pipeline.triangulate_views(cal, fr, workers=workers, stripe_stats=stats), stats)
+    finally:
+        stop.set()
+        host.join()
     ref, ref_stats = runs["one"]
     assert sum(len(P) for P, _, _ in ref) > 5000 and all(s["n_columns"] > 0 for s in ref_stats)
-    for name in ("fork", "threads"):
+    for name in ("fork", "forkserver", "forkserver arrays", "threads"):
         views, stats = runs[name]
-        assert stats == ref_stats
+        assert stats == ref_stats, name
         for (P, n, fr), (P0, n0, fr0) in zip(views, ref):
-            assert n == n0 and np.array_equal(P, P0) and np.array_equal(fr, fr0)
+            assert n == n0 and np.array_equal(P, P0) and np.array_equal(fr, fr0), name
 
 
 def test_a_bad_frame_read_by_a_forked_worker_is_a_one_line_input_error(scan, tmp_path, cli):

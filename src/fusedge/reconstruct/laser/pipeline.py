@@ -118,41 +118,65 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     return out
 
 
-#: Stage 1 (reading, stripes, triangulation) in ``workers`` forked processes where the platform
-#: can fork (Linux) and the caller may have children (not a daemonic process, as a Dask worker
-#: is): the stripe search is many small NumPy calls that hold the GIL, so that two threads reached
-#: ~1.2x on two cores; forked workers share nothing but the chunks' points coming back.
-#: Elsewhere, or False, worker threads.
+#: Stage 1 (reading, stripes, triangulation) in ``workers`` processes where the platform can fork
+#: (Linux) and the caller may have children (not a daemonic process, as a Dask worker is): the
+#: stripe search is many small NumPy calls that hold the GIL, so that two threads reached ~1.2x on
+#: two cores; worker processes share nothing but the chunks' points coming back.  A caller with
+#: no other thread (the CLI) forks them from itself (the chunks inherited, nothing pickled); a
+#: caller with other live threads (an API user's thread pool: forking it could copy a lock another
+#: thread holds, and the child would wait on it for ever) has them forked by a ``forkserver``
+#: process started without threads (once per process; the chunks pickled: frame files as their
+#: paths, in-memory frames only those of the chunk).  Elsewhere, or False, worker threads.
 FORK_WORKERS = True
 
 _FORK_CHUNKS: dict = {}  # token -> the chunks of one call, set just before its workers are forked
 _FORK_TOKENS = itertools.count()
 
 
-def _fork_available() -> bool:
+def _process_start_method() -> str | None:
+    """How stage 1's worker processes start here: ``"fork"`` (this process has no other live
+    thread), ``"forkserver"`` (it has), or None (threads: see ``FORK_WORKERS``)."""
     import multiprocessing
     import sys
+    import threading
 
-    return (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon)
+    if not (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon):
+        return None
+    if threading.active_count() == 1:
+        return "fork"
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else None
+
+
+def _fork_available() -> bool:
+    return _process_start_method() is not None
 
 
 def _run_chunks(chunks: list, workers: int) -> list:
-    """``[fn(js) for fn, js in chunks]``, in that order: on ``workers`` forked processes (see
+    """``[fn(js) for fn, js in chunks]``, in that order: on ``workers`` worker processes (see
     ``FORK_WORKERS``), else threads, else (one worker) here."""
     if workers <= 1 or len(chunks) <= 1:
         return [fn(js) for fn, js in chunks]
-    if not _fork_available():
+    method = _process_start_method()
+    if method is None:
         with ThreadPoolExecutor(max_workers=workers) as ex:
             return _ordered(ex, lambda c: c[0](c[1]), chunks)
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    ctx = multiprocessing.get_context(method)
+    n = min(workers, len(chunks))
+    if method == "forkserver":
+        # the server imports the pipeline once; each worker is forked from it and gets its chunks pickled
+        ctx.set_forkserver_preload([__name__])
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
+                                 initargs=(None,)) as ex:
+            return _ordered(ex, _call_chunk, [(fn.part(js), js) for fn, js in chunks])
     token = next(_FORK_TOKENS)
     _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=multiprocessing.get_context("fork"),
-                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as ex:
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
+                                 initargs=(os.getpid(),)) as ex:
             return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
     finally:
         del _FORK_CHUNKS[token]
@@ -168,10 +192,12 @@ def _ordered(ex, fn, items) -> list:
         raise
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """A forked worker ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
-    reconstruction killed mid-scan leaves no worker waiting for chunks that never come), and leaves
-    Ctrl-C to the parent (which stops the call; no traceback from every worker)."""
+def _die_with_parent(parent_pid: int | None) -> None:
+    """A worker process ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
+    reconstruction killed mid-scan leaves no worker waiting for chunks that never come; a
+    forkserver's worker with the server, which ends with its parent), and leaves Ctrl-C to the
+    parent (which stops the call; no traceback from every worker).  ``parent_pid``: the forking
+    process's id, to tell whether it ended before the call (None: not known, a forkserver's)."""
     import ctypes
     import signal
 
@@ -180,7 +206,7 @@ def _die_with_parent(parent_pid: int) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
         return
-    if os.getppid() != parent_pid:  # the parent ended before the call
+    if parent_pid is not None and os.getppid() != parent_pid:  # the parent ended before the call
         os._exit(1)
 
 
@@ -193,17 +219,45 @@ def _forked_chunk(item: tuple[int, int]):
     return fn(js)
 
 
+def _call_chunk(chunk):
+    """``fn(js)`` of a pickled chunk ``(fn, js)`` (a forkserver's worker)."""
+    fn, js = chunk
+    return fn(js)
+
+
 def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_method: str, end_model: bool):
     """(function of a list of frame indices -> (their points, one (N_j, 3) array each; per frame
     (columns with a stripe, ambiguous columns)); number of frames) of one view (see
-    :func:`triangulate_view`)."""
+    :func:`triangulate_view`): a :class:`_ViewChunk`."""
     view = calib.views[view_index]
-    T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
-    size = calib.camera.image_size if calib.camera is not None else None
     if len(images) != len(view.frames):
         raise InputError(f"view {view.folder!r}: {len(images)} frames, the calibration lists {len(view.frames)}")
+    return _ViewChunk(calib, view_index, images, stripe_method, end_model), len(view.frames)
 
-    def checked(j, img):
+
+@dataclass(frozen=True)
+class _ViewChunk:
+    """Stage 1 of some frames of one view: ``chunk(js)`` -> (their points, one (N_j, 3) array each;
+    per frame (columns with a stripe, ambiguous columns)).  Picklable (a forkserver's workers):
+    :meth:`part` holds only the frames of ``js`` of in-memory frames."""
+
+    calib: LaserCalibration
+    view_index: int
+    images: object
+    stripe_method: str
+    end_model: bool
+
+    def part(self, js) -> "_ViewChunk":
+        """This chunk function with only the frames ``js`` (frame files keep their paths: all)."""
+        from fusedge.io.frames import FrameFiles
+
+        if isinstance(self.images, FrameFiles):
+            return self
+        return replace(self, images={j: self.images[j] for j in js})
+
+    def _checked(self, j, img):
+        view = self.calib.views[self.view_index]
+        size = self.calib.camera.image_size if self.calib.camera is not None else None
         img = np.asarray(img)
         if img.ndim != 2:
             raise InputError(f"view {view.folder!r} frame {j}: must be a (H, W) grey image, got shape {img.shape}")
@@ -212,28 +266,28 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
                              f"the calibration says {size[0]}x{size[1]}")
         return img
 
-    def paper(j, uv):
+    def _paper(self, j, uv):
         try:
-            return triangulate_paper(uv, view.frames[j].index, calib.paper)
+            return triangulate_paper(uv, self.calib.views[self.view_index].frames[j].index, self.calib.paper)
         except EstimationError:
             return np.zeros((0, 3))
 
-    def chunk(js):
+    def __call__(self, js):
         # the frames of one chunk: read (the next one while this one's stripe is extracted) and
         # stripes frame by frame, then triangulated together
         # (one vectorised pass for the sheet kind, the same points as frame by frame)
         # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
-        sts = extract_stripes((checked(j, img) for j, img in zip(js, read_ahead(images, js))),
-                              method=stripe_method, end_model=end_model)
+        calib, view = self.calib, self.calib.views[self.view_index]
+        sts = extract_stripes((self._checked(j, img) for j, img in zip(js, read_ahead(self.images, js))),
+                              method=self.stripe_method, end_model=self.end_model)
         counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts]
         uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
+            T_pc = platform_frame(calib.platform_plane_cam)
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:
-            Xs = [paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
+            Xs = [self._paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
         return [X[np.isfinite(X).all(axis=1)] for X in Xs], counts
-
-    return chunk, len(view.frames)
 
 
 #: A height map whose median distance to the cloud's points exceeds this does not represent them.
