@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import griddata
 
-from fusedge.reconstruct.laser.integration import grid_height_map, merge_views
+from fusedge.reconstruct.laser.integration import barycentric_transforms, grid_height_map, merge_views
 
 
 def _merge_oracle(views, radius):
@@ -62,6 +62,29 @@ def test_height_map_against_griddata_and_truth(rng):
     # the gradient estimation is capped (100 iterations, 1e-4) where griddata's runs to 400 / 1e-6
     np.testing.assert_allclose(H[inside], oracle, rtol=0, atol=1e-4)
     np.testing.assert_allclose(H[inside], f(cx[inside], cy[inside]), rtol=0, atol=2e-3)
+
+
+def test_barycentric_transforms_against_scipy(rng):
+    # SciPy's own (LAPACK, triangle by triangle) as the oracle, on a jittered grid (the height
+    # map's samples: slivers on the hull) and a random set; a degenerate (collinear) triangle is
+    # NaN in both
+    from scipy.spatial import Delaunay
+    from scipy.spatial._qhull import _get_barycentric_transforms
+
+    gx, gy = np.meshgrid(np.arange(0, 40, 0.5), np.arange(0, 30, 0.5))
+    grid = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-0.2, 0.2, (gx.size, 2))
+    for pts in (grid, rng.uniform(-50, 50, (3000, 2))):
+        tri = Delaunay(pts)
+        want = tri.transform
+        got = barycentric_transforms(tri.points, tri.simplices)
+        assert got.shape == want.shape and np.isfinite(got).all()
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    pts = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [0.0, 1.0]])
+    simplices = np.array([[0, 1, 2], [0, 1, 3]], dtype=np.intc)
+    want = _get_barycentric_transforms(pts, simplices, np.finfo(float).eps)
+    got = barycentric_transforms(pts, simplices)
+    assert np.isnan(got[0]).all() and np.isnan(want[0]).all()
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-12)
 
 
 @pytest.mark.parametrize("n", [3, 4])

@@ -299,21 +299,49 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
 def _clough_tocher(xy, z, maxiter: int, tol: float):
     """The Clough-Tocher interpolant of the samples ``z`` at ``xy`` on their Delaunay triangulation
     (SciPy's ``CloughTocher2DInterpolator``) and the longest side of each of the triangulation's
-    triangles; the triangles' barycentric transforms (which every evaluation uses) are computed in
-    a second thread while the interpolant's gradients are estimated (both release the GIL)."""
+    triangles; the triangles' barycentric transforms (which every evaluation uses) computed
+    in closed form (:func:`barycentric_transforms`)."""
     from scipy.spatial import Delaunay
 
     tri = Delaunay(xy)
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        sides = pool.submit(_transforms_and_sides, tri)
-        interp = CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol)
-        return interp, sides.result()
+    sides = _transforms_and_sides(tri)
+    return CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol), sides
+
+
+def barycentric_transforms(points: np.ndarray, simplices: np.ndarray) -> np.ndarray:
+    """(S, 3, 2) the barycentric transforms of the triangles ``simplices`` (S, 3) of the 2-D
+    ``points``, as ``scipy.spatial.Delaunay.transform`` holds them: ``[:, :2]`` the inverse of
+    ``T = [p0 - p2, p1 - p2]`` (columns), ``[:, 2]`` the vertex ``p2``; NaN for a triangle whose
+    ``T`` has a reciprocal condition number (1-norm) below the float64 epsilon, as SciPy's.
+
+    SciPy computes them triangle by triangle with LAPACK (LU, a condition estimate, a solve: ~1.5 us
+    each, 0.2-1 s for a scan's 130 000 triangles); the 2 x 2 inverse in closed form gives the same
+    values to a few units in the last place (within 4e-12 relative on the speed scan's
+    triangulation, sliver triangles included) in ~10 ms."""
+    V = np.asarray(points, dtype=np.float64)[simplices]  # (S, 3, 2)
+    r = V[:, 2]
+    a, b = V[:, 0, 0] - r[:, 0], V[:, 1, 0] - r[:, 0]
+    c, d = V[:, 0, 1] - r[:, 1], V[:, 1, 1] - r[:, 1]
+    out = np.empty((len(V), 3, 2))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        det = a * d - b * c
+        inv = np.stack([np.stack([d / det, -b / det], axis=-1), np.stack([-c / det, a / det], axis=-1)], axis=1)
+        # 1-norm (largest column sum) of T and of its inverse
+        nt = np.maximum(np.abs(a) + np.abs(c), np.abs(b) + np.abs(d))
+        ni = np.maximum(np.abs(inv[:, 0, 0]) + np.abs(inv[:, 1, 0]), np.abs(inv[:, 0, 1]) + np.abs(inv[:, 1, 1]))
+        singular = ~(1.0 / (nt * ni) >= np.finfo(np.float64).eps)
+    out[:, :2] = inv
+    out[:, 2] = r
+    out[singular] = np.nan
+    return out
 
 
 def _transforms_and_sides(tri) -> np.ndarray:
-    """(S,) the longest side of each triangle of ``tri``; its barycentric transforms computed (SciPy
-    caches them on ``tri``)."""
-    tri.transform  # noqa: B018 - computed once here, used by every evaluation
+    """(S,) the longest side of each triangle of ``tri``; its barycentric transforms set (SciPy
+    caches them on ``tri`` in ``_transform``: :func:`barycentric_transforms` there, or SciPy's own)."""
+    if getattr(tri, "_transform", 0) is None and tri.ndim == 2:
+        tri._transform = barycentric_transforms(tri.points, tri.simplices)
+    tri.transform  # noqa: B018 - computed once here (unless set above), used by every evaluation
     V = tri.points[tri.simplices]  # (S, 3, 2)
     return np.max(np.linalg.norm(V - np.roll(V, 1, axis=1), axis=2), axis=1)
 
