@@ -462,7 +462,6 @@ class _EarlyRegistration:
         self.futures: dict = {}  # view -> Future of its ViewRegistration
         self._registrar = None
         self._pool = None
-        self._view0 = self._view0_fit = None
 
     def __enter__(self):
         return self
@@ -488,21 +487,9 @@ class _EarlyRegistration:
             except EstimationError:
                 return  # (register_views raises it again where the other views' checks come first)
             self._pool = ThreadPoolExecutor(max_workers=2)
-            # view 0 prepared as the target of every view's registration residual (fit_to: its
-            # normals, most of that check's time)
-            self._view0 = apply_transform(self._registrar.first.T_view0_from_view, obj)
-            self._view0_fit = self._pool.submit(fit_to, self._view0)
         elif self._registrar is not None and len(obj) >= MIN_VIEW_POINTS:
             self.futures[k] = self._pool.submit(self._registrar, obj, self.calib.views[k].nominal_rotation_deg,
                                                 scan_step=self.steps[k], frame_ids=frames)
-
-    def fit_to_view0(self, T0: np.ndarray, obj0: np.ndarray):
-        """``fit_to(apply_transform(T0, obj0))`` (registered view 0 as the residual's target),
-        prepared during stage 1 where ``T0`` and ``obj0`` are those it was prepared for."""
-        if (self._registrar is None or obj0 is not self.prepared[0][1]
-                or not np.array_equal(T0, self._registrar.first.T_view0_from_view)):
-            return fit_to(apply_transform(T0, obj0))
-        return self._view0_fit.result()
 
     def registrations(self, obj: list, obj_frames: list, steps: list) -> list:
         """Every view's registration, as ``register_views`` of them all (the views registered
@@ -562,8 +549,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             for r, c in zip(regs, checks)]
     timing["registration_check_s"] = time.perf_counter() - t
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
-    on_view0 = (_early.fit_to_view0(regs[0].T_view0_from_view, obj[0]) if _early is not None
-                else fit_to(reg_views[0]))
+    on_view0 = fit_to(reg_views[0])
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
     bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
            if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]
