@@ -95,46 +95,27 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     ``stripe_stats``, a list: receives per view (in that order) a dict ``n_columns`` (columns
     with a stripe, kept or ambiguous, over all frames) and ``n_ambiguous`` (of them, the columns
     dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``)."""
-    out = []
-    for _, view, st in iter_triangulated_views(calib, frames, stripe_method=stripe_method, workers=workers,
-                                               end_model=end_model):
-        out.append(view)
-        if stripe_stats is not None:
-            stripe_stats.append(st)
-    return out
-
-
-def iter_triangulated_views(calib: LaserCalibration, frames, *, stripe_method: str = "gaussian",
-                            workers: int = 2, end_model: bool = END_MODEL):
-    """:func:`triangulate_views` view by view: yields ``(entry, (points, n_centres, frame ids),
-    stripe stats)`` for each view in order as soon as its last chunk is done (the later views'
-    chunks still running), so that the caller can work on a view while the next ones are read."""
     items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
     tasks = []  # (view entry, chunk function, frame indices)
+    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
     for e, (k, images) in enumerate(items):
         fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
         n_chunks = max(1, min(n_frames, -(-n_frames // 32)))
         tasks += [(e, fn, c.tolist()) for c in np.array_split(np.arange(n_frames), n_chunks) if len(c)]
-    last = {e: i for i, (e, _, _) in enumerate(tasks)}  # the last chunk of each view
-    parts: list = []
-    counts: list = []
-    e_done = -1
-    for i, (Xs, cnt) in enumerate(_iter_chunks([(fn, js) for _, fn, js in tasks], workers)):
-        parts += Xs
-        counts += cnt
-        e = tasks[i][0]
-        if last[e] != i:
-            continue
-        for ee in range(e_done + 1, e):  # (views without a frame)
-            yield ee, (np.zeros((0, 3)), 0, np.zeros(0, dtype=np.int64)), {"n_columns": 0, "n_ambiguous": 0}
+    done = _run_chunks([(fn, js) for _, fn, js in tasks], workers)
+    for (e, _, _), (_, cnt) in zip(tasks, done):
+        counts[e].extend(cnt)
+    out = []
+    for e in range(len(items)):
+        parts = [X for (ee, _, _), (Xs, _) in zip(tasks, done) if ee == e for X in Xs]
         n = sum(len(p) for p in parts)
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
-        yield e, ((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr), \
-            {"n_columns": int(sum(c for c, _ in counts)), "n_ambiguous": int(sum(a for _, a in counts))}
-        parts, counts, e_done = [], [], e
-    for ee in range(e_done + 1, len(items)):
-        yield ee, (np.zeros((0, 3)), 0, np.zeros(0, dtype=np.int64)), {"n_columns": 0, "n_ambiguous": 0}
+        out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
+    if stripe_stats is not None:
+        stripe_stats.extend({"n_columns": int(sum(c for c, _ in cnt)), "n_ambiguous": int(sum(a for _, a in cnt))}
+                            for cnt in counts)
+    return out
 
 
 #: Stage 1 (reading, stripes, triangulation) in ``workers`` processes where the platform can fork
@@ -174,20 +155,12 @@ def _fork_available() -> bool:
 def _run_chunks(chunks: list, workers: int) -> list:
     """``[fn(js) for fn, js in chunks]``, in that order: on ``workers`` worker processes (see
     ``FORK_WORKERS``), else threads, else (one worker) here."""
-    return list(_iter_chunks(chunks, workers))
-
-
-def _iter_chunks(chunks: list, workers: int):
-    """``fn(js) for fn, js in chunks``, yielded in that order as they are done (:func:`_run_chunks`)."""
     if workers <= 1 or len(chunks) <= 1:
-        for fn, js in chunks:
-            yield fn(js)
-        return
+        return [fn(js) for fn, js in chunks]
     method = _process_start_method()
     if method is None:
         with ThreadPoolExecutor(max_workers=workers) as ex:
-            yield from _ordered(ex, lambda c: c[0](c[1]), chunks)
-        return
+            return _ordered(ex, lambda c: c[0](c[1]), chunks)
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -198,24 +171,22 @@ def _iter_chunks(chunks: list, workers: int):
         ctx.set_forkserver_preload([__name__])
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
                                  initargs=(None,)) as ex:
-            yield from _ordered(ex, _call_chunk, [(fn.part(js), js) for fn, js in chunks])
-        return
+            return _ordered(ex, _call_chunk, [(fn.part(js), js) for fn, js in chunks])
     token = next(_FORK_TOKENS)
     _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
     try:
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
                                  initargs=(os.getpid(),)) as ex:
-            yield from _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
+            return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
     finally:
-        _FORK_CHUNKS.pop(token, None)
+        del _FORK_CHUNKS[token]
 
 
-def _ordered(ex, fn, items):
-    """``fn(x) for x in items`` on the executor ``ex``, yielded in order; the first error (a bad
-    frame, an interrupt, the caller leaving the loop) cancels the chunks not started, so that it is
-    raised without waiting for them."""
+def _ordered(ex, fn, items) -> list:
+    """``[fn(x) for x in items]`` on the executor ``ex``; the first error (a bad frame, an
+    interrupt) cancels the chunks not started, so that it is raised without waiting for them."""
     try:
-        yield from ex.map(fn, items)
+        return list(ex.map(fn, items))
     except BaseException:
         ex.shutdown(wait=True, cancel_futures=True)
         raise
@@ -413,91 +384,18 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     if len(frames) != len(calib.views):
         raise InputError(f"{len(frames)} views of frames, the calibration lists {len(calib.views)}")
     t0 = time.perf_counter()
-    # 1-2. stripes and triangulation; each view's object points and its registration onto view 0
-    # (step 3) start as soon as the view's frames are done, while the next views' are read
+    # 1-2. stripes and triangulation
     stats: list = []
-    views = []
-    with _EarlyRegistration(calib, platform_threshold_mm, icp_method, voxel_mm) as early:
-        for e, view, st in iter_triangulated_views(calib, frames, stripe_method=stripe_method, workers=workers,
-                                                   end_model=end_model):
-            views.append(view)
-            stats.append(st)
-            early.add(e, view[0], view[2])
-        raw, n_centres, raw_frames = (list(v) for v in zip(*views))
-        timing = {"stripes_triangulation_s": time.perf_counter() - t0}
-        return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
-                                       icp_method=icp_method, pitch_mm=pitch_mm,
-                                       platform_threshold_mm=platform_threshold_mm, merge_radius_mm=merge_radius_mm,
-                                       voxel_mm=voxel_mm, max_registration_rms_mm=max_registration_rms_mm,
-                                       max_rotation_error_deg=max_rotation_error_deg,
-                                       max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0,
-                                       stripe_stats=stats, _early=early)
-
-
-#: Views with fewer object points than this are refused (``reconstruct_from_points``).
-MIN_VIEW_POINTS = 50
-
-
-def _object_points(P: np.ndarray, fr: np.ndarray, platform_threshold_mm: float):
-    """One view's (mask of the points above the platform, its object points, their frames, the
-    number of stray points dropped): platform removed, small clusters dropped."""
-    above = remove_platform(P, threshold_mm=platform_threshold_mm)
-    O, f = P[above], fr[above]
-    keep = drop_small_clusters(O)
-    return above, O[keep], f[keep], int((~keep).sum())
-
-
-class _EarlyRegistration:
-    """Step 3 of :func:`reconstruct_from_points` started view by view during stage 1: each view's
-    object points (:func:`_object_points`) as its frames are done, and its registration onto view 0
-    (:class:`fusedge.reconstruct.laser.registration.ViewRegistrar`, the same poses as
-    ``register_views``) in one of 2 threads of this process as soon as both exist.  A context
-    manager: leaving it waits for the registrations still running (an error cancels those not
-    started)."""
-
-    def __init__(self, calib: LaserCalibration, platform_threshold_mm: float, icp_method: str, voxel_mm: float):
-        self.calib, self.threshold, self.icp_method, self.voxel_mm = calib, platform_threshold_mm, icp_method, voxel_mm
-        self.prepared: dict = {}  # view -> _object_points
-        self.steps: dict = {}
-        self.futures: dict = {}  # view -> Future of its ViewRegistration
-        self._registrar = None
-        self._pool = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
-        return False
-
-    def add(self, k: int, P: np.ndarray, fr: np.ndarray) -> None:
-        self.prepared[k] = _object_points(P, fr, self.threshold)
-        self.steps[k] = scan_step(self.calib, k)
-        obj, frames = self.prepared[k][1], self.prepared[k][2]
-        if k == 0:
-            if len(obj) < MIN_VIEW_POINTS:
-                return
-            from fusedge.reconstruct.laser.registration import ViewRegistrar
-
-            try:
-                self._registrar = ViewRegistrar(obj, self.calib.views[0].nominal_rotation_deg,
-                                                method=self.icp_method, voxel_mm=self.voxel_mm,
-                                                scan_step=self.steps[0], frame_ids=frames)
-            except EstimationError:
-                return  # (register_views raises it again where the other views' checks come first)
-            self._pool = ThreadPoolExecutor(max_workers=2)
-        elif self._registrar is not None and len(obj) >= MIN_VIEW_POINTS:
-            self.futures[k] = self._pool.submit(self._registrar, obj, self.calib.views[k].nominal_rotation_deg,
-                                                scan_step=self.steps[k], frame_ids=frames)
-
-    def registrations(self, obj: list, obj_frames: list, steps: list) -> list:
-        """Every view's registration, as ``register_views`` of them all (the views registered
-        early taken from their threads, any other registered here)."""
-        if self._registrar is None or len(self.futures) != len(obj) - 1:
-            return register_views(obj, [v.nominal_rotation_deg for v in self.calib.views], method=self.icp_method,
-                                  voxel_mm=self.voxel_mm, scan_steps=steps, frame_ids=obj_frames)
-        return [self._registrar.first] + [self.futures[k].result() for k in range(1, len(obj))]
+    views = triangulate_views(calib, frames, stripe_method=stripe_method, workers=workers, end_model=end_model,
+                              stripe_stats=stats)
+    raw, n_centres, raw_frames = (list(v) for v in zip(*views))
+    timing = {"stripes_triangulation_s": time.perf_counter() - t0}
+    return reconstruct_from_points(raw, raw_frames, calib, n_centres=n_centres, stripe_method=stripe_method,
+                                   icp_method=icp_method, pitch_mm=pitch_mm,
+                                   platform_threshold_mm=platform_threshold_mm, merge_radius_mm=merge_radius_mm,
+                                   voxel_mm=voxel_mm, max_registration_rms_mm=max_registration_rms_mm,
+                                   max_rotation_error_deg=max_rotation_error_deg, max_translation_error_mm=max_translation_error_mm, timing=timing, t0=t0,
+                                   stripe_stats=stats)
 
 
 @threadpool_limits.wrap(limits=1, user_api="blas")
@@ -507,8 +405,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
                             voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
                             max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
                             timing: dict | None = None, t0: float | None = None,
-                            stripe_stats: list | None = None, _early: _EarlyRegistration | None = None
-                            ) -> LaserReconstruction:
+                            stripe_stats: list | None = None) -> LaserReconstruction:
     """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
 
     ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
@@ -522,20 +419,24 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 
     # 3. platform removal and registration
     t = time.perf_counter()
-    # (``_early``: the views' object points and registrations begun during stage 1 by reconstruct_laser)
-    prepared = [_early.prepared[k] if _early is not None and k in _early.prepared
-                else _object_points(P, fr, platform_threshold_mm) for k, (P, fr) in enumerate(zip(raw, raw_frames))]
-    above, obj, obj_frames, n_stray = (list(x) for x in zip(*prepared))
+    above = [remove_platform(P, threshold_mm=platform_threshold_mm) for P in raw]
+    obj = [P[m] for P, m in zip(raw, above)]
+    obj_frames = [fr[m] for fr, m in zip(raw_frames, above)]
+    n_stray = []
     for k, O in enumerate(obj):
-        if len(O) < MIN_VIEW_POINTS:
+        keep = drop_small_clusters(O)
+        n_stray.append(int((~keep).sum()))
+        obj[k] = O[keep]
+        obj_frames[k] = obj_frames[k][keep]
+    for k, O in enumerate(obj):
+        if len(O) < 50:
             raise NothingFoundError(f"view {calib.views[k].folder!r}: only {len(O)} points above the platform "
                                     f"(threshold {platform_threshold_mm} mm): is an object on it?"
                                     + _ambiguity_note(stripe_stats, calib))
     steps = [scan_step(calib, k) for k in range(len(calib.views))]
     try:
-        regs = (_early.registrations(obj, obj_frames, steps) if _early is not None else
-                register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
-                               voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames))
+        regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
+                              voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
     except EstimationError as e:
         raise NothingFoundError(f"the views could not be registered ({e})" + _ambiguity_note(stripe_stats, calib)) \
             from None

@@ -557,16 +557,42 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
     V = [_pts(v, f"views_mm[{i}]") for i, v in enumerate(views_mm)]
-    ss = scan_steps or [None] * len(V)
-    fi = frame_ids or [None] * len(V)
-    onto = ViewRegistrar(V[0], nominal_deg[0], method=method, voxel_mm=voxel_mm,
-                         corner_threshold_mm=corner_threshold_mm, max_dist_mm=max_dist_mm,
-                         trim_fraction=trim_fraction, resample_mm=resample_mm, support_mm=support_mm,
-                         planar_prealign=planar_prealign, icp_max_dist_mm=icp_max_dist_mm,
-                         icp_min_dist_mm=icp_min_dist_mm, scan_step=ss[0], frame_ids=fi[0])
+    if corner_threshold_mm is None:
+        corner_threshold_mm = 0.5 * float(np.percentile(V[0][:, 2], 99)) if len(V[0]) else 0.0
+    c0 = left_bottom_corner(V[0], z_threshold_mm=corner_threshold_mm)
+    def prep(v):
+        if resample_mm:
+            return surface_samples(v, pitch_mm=resample_mm, support_mm=support_mm)
+        return voxel_downsample(v, voxel_mm)
+
+    target = prep(V[0]) if method != "none" else V[0]
+    if method not in REFINE_METHODS:
+        raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
+    if method == "none" and not planar_prealign:
+        raise ShapeError("method='none' needs planar_prealign=True")
+    normals = estimate_normals(target) if method == "point_to_plane" else None
+    target_cache: dict = {}  # view 0's top face, modelled once for all views
 
     def one(k):
-        return onto(V[k], nominal_deg[k], scan_step=ss[k], frame_ids=fi[k])
+        rot, Tr = rotate_nominal(V[k], nominal_deg[k] - nominal_deg[0])
+        ck = left_bottom_corner(rot, z_threshold_mm=corner_threshold_mm)
+        Tc = np.eye(4)
+        Tc[:3, 3] = c0 - ck
+        Tc[2, 3] = 0.0  # both corners are on the top face: only the platform translation is coarse
+        T_coarse = Tc @ Tr
+        init, gate = T_coarse, max_dist_mm
+        if planar_prealign:
+            ss = scan_steps or [None] * len(V)
+            fi = frame_ids or [None] * len(V)
+            init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
+                                       target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0],
+                                       target_cache=target_cache)
+            gate = icp_max_dist_mm
+        if method == "none":
+            return ViewRegistration(init, T_coarse, ck, None)
+        res = icp(prep(V[k]), target, init=init, method=method, max_dist_mm=gate,
+                  min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
+        return ViewRegistration(res.T_dst_src, T_coarse, ck, res)
 
     # the views one by one onto view 0, independent of each other: in 2 threads (ECC, most of
     # the time, releases the GIL); the same poses as one by one
@@ -577,61 +603,4 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
             rest = list(ex.map(one, range(1, len(V))))
     else:
         rest = [one(k) for k in range(1, len(V))]
-    return [onto.first] + rest
-
-
-class ViewRegistrar:
-    """:func:`register_views` one view at a time: built from view 0 (its points, nominal angle,
-    scan step and frames; the options of :func:`register_views`), then called with each other view
-    (``registrar(points, nominal_deg, scan_step=, frame_ids=)`` -> its :class:`ViewRegistration`),
-    in any order and from several threads (the views are independent; view 0's modelled top face
-    is built once): the same registrations as :func:`register_views` of all the views, so that a
-    view can be registered as soon as its points exist.  ``first``: view 0's (the identity)."""
-
-    def __init__(self, view0_mm, nominal0_deg: float, *, method: str = "none", voxel_mm: float = 0.5,
-                 corner_threshold_mm: float | None = None, max_dist_mm: float = 8.0, trim_fraction: float = 1.0,
-                 resample_mm: float | None = None, support_mm: float = 3.0, planar_prealign: bool = True,
-                 icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5, scan_step=None, frame_ids=None):
-        V0 = _pts(view0_mm, "views_mm[0]")
-        if corner_threshold_mm is None:
-            corner_threshold_mm = 0.5 * float(np.percentile(V0[:, 2], 99)) if len(V0) else 0.0
-        self._c0 = left_bottom_corner(V0, z_threshold_mm=corner_threshold_mm)
-        self.first = ViewRegistration(np.eye(4), np.eye(4), self._c0, None)
-        self._V0, self._nominal0, self._corner_threshold_mm = V0, nominal0_deg, corner_threshold_mm
-        self._method, self._voxel_mm, self._resample_mm, self._support_mm = method, voxel_mm, resample_mm, support_mm
-        self._max_dist_mm, self._trim_fraction, self._planar_prealign = max_dist_mm, trim_fraction, planar_prealign
-        self._icp_max_dist_mm, self._icp_min_dist_mm = icp_max_dist_mm, icp_min_dist_mm
-        self._step0, self._frames0 = scan_step, frame_ids
-        self._target = self._prep(V0) if method != "none" else V0
-        if method not in REFINE_METHODS:
-            raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
-        if method == "none" and not planar_prealign:
-            raise ShapeError("method='none' needs planar_prealign=True")
-        self._normals = estimate_normals(self._target) if method == "point_to_plane" else None
-        self._target_cache: dict = {}  # view 0's top face, modelled once for all views
-
-    def _prep(self, v):
-        if self._resample_mm:
-            return surface_samples(v, pitch_mm=self._resample_mm, support_mm=self._support_mm)
-        return voxel_downsample(v, self._voxel_mm)
-
-    def __call__(self, view_mm, nominal_deg: float, *, scan_step=None, frame_ids=None) -> ViewRegistration:
-        Vk = _pts(view_mm)
-        rot, Tr = rotate_nominal(Vk, nominal_deg - self._nominal0)
-        ck = left_bottom_corner(rot, z_threshold_mm=self._corner_threshold_mm)
-        Tc = np.eye(4)
-        Tc[:3, 3] = self._c0 - ck
-        Tc[2, 3] = 0.0  # both corners are on the top face: only the platform translation is coarse
-        T_coarse = Tc @ Tr
-        init, gate = T_coarse, self._max_dist_mm
-        if self._planar_prealign:
-            init = align_height_images(Vk, self._V0, init=T_coarse, source_scan_step=scan_step,
-                                       target_scan_step=self._step0, source_frames=frame_ids,
-                                       target_frames=self._frames0, target_cache=self._target_cache)
-            gate = self._icp_max_dist_mm
-        if self._method == "none":
-            return ViewRegistration(init, T_coarse, ck, None)
-        res = icp(self._prep(Vk), self._target, init=init, method=self._method, max_dist_mm=gate,
-                  min_dist_mm=min(self._icp_min_dist_mm, gate), trim_fraction=self._trim_fraction,
-                  target_normals=self._normals)
-        return ViewRegistration(res.T_dst_src, T_coarse, ck, res)
+    return [ViewRegistration(np.eye(4), np.eye(4), c0, None)] + rest
