@@ -438,24 +438,44 @@ def _scan_frames(d):
     return cal, [FrameFiles([f.path for f in v.frames], image_size=cal.camera.image_size) for v in cal.views]
 
 
-#: Stage 1 of the module's scan in a fresh process (pytest-xdist's worker has threads of its own, so
-#: that in it the workers are never forked from the process itself): argv scan folder, output .npz;
-#: it asserts the start method it was meant to take.
+#: Stage 1 of the module's scan in a fresh process, as an application's script with no
+#: ``if __name__ == "__main__":`` guard (a runner's threads, pytest-xdist's, would decide the start
+#: method in the test's own process): argv scan folder, output .npz, "thread" to keep a second
+#: thread alive during the call; it asserts the start method it was meant to take.
 _STAGE_ONE_ALONE = """
 import sys, threading
 import numpy as np
 from fusedge.io.frames import FrameFiles
 from fusedge.reconstruct.laser import pipeline
 from fusedge.reconstruct.laser.calib import read_laser_calibration
-d, out = sys.argv[1], sys.argv[2]
+d, out, host = sys.argv[1], sys.argv[2], sys.argv[3] == "thread"
 cal = read_laser_calibration(d + "/laser.json", d)
 frames = [FrameFiles([f.path for f in v.frames], image_size=cal.camera.image_size) for v in cal.views]
-assert threading.active_count() == 1 and pipeline._process_start_method() == "fork"
+stop = threading.Event()
+th = threading.Thread(target=stop.wait)
+if host:
+    th.start()
+assert pipeline._process_start_method() == ("forkserver" if host else "fork")
 stats = []
 views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
+stop.set()
 np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)],
          stats=np.array([[s["n_columns"], s["n_ambiguous"]] for s in stats]))
 """
+
+
+def _stage_one_alone(d, tmp_path, mode):
+    import subprocess
+    import sys
+
+    script = tmp_path / f"stage_one_{mode}.py"  # (a file: a script multiprocessing would import again)
+    script.write_text(_STAGE_ONE_ALONE)
+    out = tmp_path / f"{mode}.npz"
+    subprocess.run([sys.executable, str(script), str(d), str(out), mode], check=True, timeout=600)
+    z = np.load(out)
+    n_views = (len(z.files) - 1) // 3
+    return ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(n_views)],
+            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
 
 
 def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
@@ -463,19 +483,14 @@ def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan
     # fresh one), forked by a forkserver (a process with other live threads: forking it could copy
     # a lock another thread holds), threads and one worker compute the same, bit for bit: the
     # points of every view, their frames and the stripe column counts; in-memory frames too
-    import subprocess
-    import sys
     import threading
 
     from fusedge.reconstruct.laser import pipeline
 
     d, _, _ = scan
     cal, frames = _scan_frames(d)
-    subprocess.run([sys.executable, "-c", _STAGE_ONE_ALONE, str(d), str(tmp_path / "fork.npz")], check=True)
-    z = np.load(tmp_path / "fork.npz")
-    fork = ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(len(frames))],
-            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
-    runs = {"fork": fork}
+    # (the script's forkserver workers do not import it again: unguarded, it would run again in each)
+    runs = {"fork": _stage_one_alone(d, tmp_path, "fork"), "script forkserver": _stage_one_alone(d, tmp_path, "thread")}
     stop = threading.Event()
     host = threading.Thread(target=stop.wait)  # an API user's thread, alive during the calls
     host.start()
@@ -492,7 +507,7 @@ def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan
         host.join()
     ref, ref_stats = runs["one"]
     assert sum(len(P) for P, _, _ in ref) > 5000 and all(s["n_columns"] > 0 for s in ref_stats)
-    for name in ("fork", "forkserver", "forkserver arrays", "threads"):
+    for name in ("fork", "script forkserver", "forkserver", "forkserver arrays", "threads"):
         views, stats = runs[name]
         assert stats == ref_stats, name
         for (P, n, fr), (P0, n0, fr0) in zip(views, ref):

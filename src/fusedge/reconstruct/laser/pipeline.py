@@ -169,6 +169,7 @@ def _run_chunks(chunks: list, workers: int) -> list:
     if method == "forkserver":
         # the server imports the pipeline once; each worker is forked from it and gets its chunks pickled
         ctx.set_forkserver_preload([__name__])
+        ctx = _forkserver_without_main(ctx)
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
                                  initargs=(None,)) as ex:
             return _ordered(ex, _call_chunk, [(fn.part(js), js) for fn, js in chunks])
@@ -180,6 +181,58 @@ def _run_chunks(chunks: list, workers: int) -> list:
             return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
     finally:
         del _FORK_CHUNKS[token]
+
+
+def _forkserver_without_main(ctx):
+    """The forkserver context ``ctx`` whose workers do not import the caller's ``__main__``:
+    multiprocessing's would run an application's script again in every worker unless its top level
+    is guarded by ``if __name__ == "__main__":`` (and fail: a script that reconstructs starts
+    workers again); the chunks need nothing of it (their functions are this module's).  ``ctx``
+    itself where this Python's forkserver is not the one :class:`_NoMainPopen` mirrors."""
+    if _NoMainForkServerProcess is None:
+        return ctx
+    out = type(ctx)()
+    out.Process = _NoMainForkServerProcess
+    return out
+
+
+try:
+    import io as _io
+    import multiprocessing.context as _mpc
+    from multiprocessing import forkserver as _forkserver, popen_forkserver as _popen_forkserver
+    from multiprocessing import reduction as _reduction, spawn as _spawn, util as _mp_util
+
+    assert all(hasattr(m, a) for m, a in ((_forkserver, "connect_to_new_process"), (_forkserver, "read_signed"),
+                                          (_mpc, "set_spawning_popen"), (_mpc, "ForkServerProcess"),
+                                          (_spawn, "get_preparation_data"), (_popen_forkserver.Popen, "_launch")))
+
+    class _NoMainPopen(_popen_forkserver.Popen):
+        """``multiprocessing.popen_forkserver.Popen`` (CPython 3.8-3.13), its child told nothing
+        of the parent's main module (:func:`_forkserver_without_main`)."""
+
+        def _launch(self, process_obj):
+            prep = {k: v for k, v in _spawn.get_preparation_data(process_obj._name).items()
+                    if k not in ("init_main_from_name", "init_main_from_path")}
+            buf = _io.BytesIO()
+            _mpc.set_spawning_popen(self)
+            try:
+                _reduction.dump(prep, buf)
+                _reduction.dump(process_obj, buf)
+            finally:
+                _mpc.set_spawning_popen(None)
+            self.sentinel, w = _forkserver.connect_to_new_process(self._fds)
+            parent_w = os.dup(w)  # (the parent's sentinel in the child, as multiprocessing's)
+            self.finalizer = _mp_util.Finalize(self, _mp_util.close_fds, (parent_w, self.sentinel))
+            with open(w, "wb", closefd=True) as f:
+                f.write(buf.getbuffer())
+            self.pid = _forkserver.read_signed(self.sentinel)
+
+    class _NoMainForkServerProcess(_mpc.ForkServerProcess):
+        @staticmethod
+        def _Popen(process_obj):
+            return _NoMainPopen(process_obj)
+except (ImportError, AttributeError, AssertionError):  # (no forkserver here, or another one)
+    _NoMainForkServerProcess = None
 
 
 def _ordered(ex, fn, items) -> list:
