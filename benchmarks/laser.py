@@ -369,6 +369,7 @@ def speed(args, root: Path) -> dict:
     options = {"max_rotation_error_deg": 0, "max_translation_error_mm": 0, **extra}
     rec = reconstruct_laser(d, d / "laser.json", root / "speed_out", workers=args.workers, **options)
     wall, cpu, cpu_workers = time.perf_counter() - t0, cpu_s() - c0, cpu_s("children") - k0
+    hosted = None if args.smoke else hosted_runs(d, root, args.workers, options)
     compare = (compare_runs(d, root, args.compare_rev, args.compare_runs, args.workers, options)
                if args.compare_rev else None)
     return {"compare": compare, "timing_s": {k: v / 1e3 for k, v in rec.result["timing_ms"].items()}, "wall_s": wall, "cpu_s": cpu,
@@ -376,7 +377,31 @@ def speed(args, root: Path) -> dict:
             "read_s": t_read, "stripe_ms": stripe_ms, "tri_ms": tri_ms, "n_frames": sum(len(v.frames) for v in calib.views),
             "views": len(calib.views), "workers": args.workers, "machine": machine_line(), "smoke": args.smoke,
             "image_size": tuple(calib.camera.image_size), "seed": seed,
-            "load_start": load0, "n_points": rec.result["cloud"]["n_points"]}
+            "load_start": load0, "n_points": rec.result["cloud"]["n_points"], "hosted": hosted}
+
+
+def hosted_runs(d: Path, root: Path, workers: int, options: dict) -> list:
+    """Wall seconds of the same reconstruction called twice while another thread of this process
+    is alive (an application's thread pool): the workers are then forked by a forkserver (its start
+    in the first call), not by this process."""
+    import threading
+
+    from fusedge.reconstruct.laser import pipeline
+
+    stop = threading.Event()
+    host = threading.Thread(target=stop.wait)
+    host.start()
+    try:
+        assert pipeline._process_start_method() == "forkserver"
+        out = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            reconstruct_laser(d, d / "laser.json", root / "speed_out_hosted", workers=workers, **options)
+            out.append(time.perf_counter() - t0)
+        return out
+    finally:
+        stop.set()
+        host.join()
 
 
 #: One reconstruction of a scan in a fresh process (``sys.argv``: scan folder, output folder, workers,
@@ -465,6 +490,8 @@ def speed_section(sp) -> list[str]:
           *_bound_rows(sp),
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
+          *([f"| the same, called with another thread of the process alive (workers forked by a forkserver): first call (the server's start included) / second call | {sp['hosted'][0]:.2f} / {sp['hosted'][1]:.2f} |"]
+            if sp.get("hosted") else []),
           f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
           f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]
     cmp = sp.get("compare")
