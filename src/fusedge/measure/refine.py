@@ -914,8 +914,25 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
         return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
 
-    if thickness_mm is not None and len(strips(float(thickness_mm))[1]) < 3:
-        return None
+    # The detector's own points check the model: in a sector where the profile puts the top edge x px
+    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
+    rel = ab_edges - c
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
+    pts_k = np.bincount(sec, minlength=K)
+
+    def too_few(ks, resolved):
+        """Whether fewer of the sectors ``ks`` than the resolved ones need (at least 3, and
+        WALL_MIN_FIT_SHARE of ``resolved``) have the 3 edge points a sector's check needs (below): then
+        the answer is None whatever the fits give, and they are not made."""
+        return sum(1 for k in ks if pts_k[k] >= 3) < max(3, WALL_MIN_FIT_SHARE * len(resolved))
+
+    if thickness_mm is not None:
+        g, wall = strips(float(thickness_mm))
+        resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+        if len(wall) < 3 or too_few(resolved, resolved):
+            return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
     ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
     uv = _project_ab(cam, frame, ab.reshape(-1, 2))
@@ -985,16 +1002,14 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+    if too_few(resolved, resolved):
+        return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
-    # The detector's own points check the model: in a sector where the profile puts the top edge x px
-    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
-    rel = ab_edges - c
-    ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
-    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     shift = np.zeros(K)
     ok, miss = [], []
     gk = good(fits)
+    if too_few(gk, resolved):  # (a sector passes only with a good fit)
+        return None
     if gk:
         shift[gk] = _peak_shift_px([fits[k][2][1] for k in gk], [fits[k][2][2] for k in gk], g[gk],
                                    [fits[k][1] for k in gk], sigma_px)
