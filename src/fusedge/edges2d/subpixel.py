@@ -183,10 +183,13 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     # Canny piece by piece; the sub-pixel step on all pieces' pixels at once.
     pix = []
     for px0, py0, gx, gy, mag, roi in parts:
-        dx = (gx * scale).astype(np.int16)
-        dy = (gy * scale).astype(np.int16)
+        # (the float32 product cast to int16 on output: the values of (gx * scale).astype(np.int16)
+        # without the float32 temporary)
+        dx, dy = np.empty(gx.shape, np.int16), np.empty(gy.shape, np.int16)
+        np.multiply(gx, scale, out=dx, casting="unsafe")
+        np.multiply(gy, scale, out=dy, casting="unsafe")
         edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
-        edges[~roi] = 0
+        np.multiply(edges, roi, out=edges)  # (0 outside the ROI: no inverted mask)
         pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))  # (np.nonzero of a 2-D array is slower)
     cnt = np.array([len(ys) for ys, _ in pix])
     if not cnt.sum():

@@ -249,8 +249,12 @@ def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
 def _nanmedian_planes(planes: list) -> np.ndarray:
     """Cell-wise median of 8 (H, W) planes ignoring NaN; NaN where all are NaN (a sorting network:
     much faster than sorting 8 values per cell)."""
-    n = sum(np.isfinite(p).astype(np.int8) for p in planes)
-    s = [np.where(np.isfinite(p), p, np.inf) for p in planes]
+    n = np.zeros(planes[0].shape, np.int8)
+    s = []
+    for p in planes:  # (each plane's finite mask once, for the count and the fill)
+        fin = np.isfinite(p)
+        n += fin
+        s.append(np.where(fin, p, np.inf))
     for i, j in _SORT8:
         lo = np.minimum(s[i], s[j])
         s[j] = np.maximum(s[i], s[j])

@@ -79,6 +79,7 @@ def fit_plane(
         counts = np.empty(len(n32), np.intp)
         blk = max(1, 65536 // len(sx))
         buf, tmp = np.empty((blk, len(sx)), np.float32), np.empty((blk, len(sx)), np.float32)
+        inl = np.empty((blk, len(sx)), bool)
         for k in range(0, len(n32), blk):
             nb = n32[k:k + blk]
             dist, t = buf[: len(nb)], tmp[: len(nb)]
@@ -89,7 +90,11 @@ def fit_plane(
             dist += t
             dist -= d32[k:k + blk, None]
             np.abs(dist, out=dist)
-            counts[k:k + blk] = np.count_nonzero(dist < threshold_mm, axis=1)
+            # the inliers per hypothesis by an int32 sum of the flags' bytes (np.count_nonzero along
+            # an axis casts and sums by a slower path; the same counts)
+            flags = inl[: len(nb)]
+            np.less(dist, threshold_mm, out=flags)
+            counts[k:k + blk] = np.add.reduce(flags.view(np.uint8), axis=1, dtype=np.int32)
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
