@@ -87,7 +87,7 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
     if baseline:
         hough_baseline(image, s.truth["mm_per_px"], cfg)
     out = {"wall": [], "cpu": [], "hough": [], "profile": [], "features": [], "stages": [], "draw": [], "png": [],
-           "base_wall": [], "base_cpu": [], "base_stages": []}
+           "base_wall": [], "base_cpu": [], "base_stages": [], "base_profile": [], "base_features": []}
     if code_baseline is not None:
         base_measure, base_cam = code_baseline[0], code_baseline[1](s.calib)
         base_measure(image, s.cloud_mm, base_cam)
@@ -166,6 +166,8 @@ def _time_base(out: dict, base_measure, image, cloud, cam) -> dict:
     out["base_wall"].append(1e3 * (time.perf_counter() - t0))
     out["base_cpu"].append(1e3 * (time.process_time() - c0))
     out["base_stages"].append({k: mb.timing_ms.get(k, 0.0) for k in STAGES})
+    out["base_profile"].append(getattr(mb, "profile_ms", {}))
+    out["base_features"].append(getattr(mb, "feature_ms", {}))
     return out
 
 
@@ -362,6 +364,22 @@ def main(argv=None) -> int:
             n_ = med([med([st[k] for st in r["stages"]]) for r in runs])
             b_ = med([med([st[k] for st in r["base_stages"]]) for r in runs])
             lines.append(f"| {k} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |")
+        # the steps both codes report (a step only one of them has is left out), and the largest hole's
+        # and boundary's share of the 2-D stage (each scene's median, then the median over the scenes)
+        keys = [k for k in dict.fromkeys(k for r in runs for p in r["profile"] for k in p)
+                if all(k in p for r in runs for p in r["base_profile"])]
+        for k in keys:
+            n_ = med([med([p.get(k, 0.0) for p in r["profile"]]) for r in runs])
+            b_ = med([med([p.get(k, 0.0) for p in r["base_profile"]]) for r in runs])
+            lines.append(f"| {k} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |" if b_ > 0 else f"| {k} (wall) | {n_:.1f} | {b_:.1f} | |")
+        for name, pre in (("largest hole's 2-D fit", "H"), ("largest boundary's 2-D fit", "L")):
+            def largest(fs, pre=pre):
+                keys_ = list(dict.fromkeys(k for f in fs for k in f if k[:1] == pre and k[1:].isdigit()))
+                return max((med([f.get(k, 0.0) for f in fs]) for k in keys_), default=float("nan"))
+            n_ = med([largest(r["features"]) for r in runs])
+            b_ = med([largest(r["base_features"]) for r in runs])
+            if np.isfinite(b_):
+                lines.append(f"| {name} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |")
     if not a.no_scaling:
         scaling(lines, max(2, a.repeats - 2), a.out.with_suffix(".png"))
     lines += ["", f"benchmark wall time {time.perf_counter() - t_start:.0f} s"]

@@ -66,3 +66,31 @@ def test_fringe_dark_table_hole_wall_pull_corrected(tmp_path):
         e_cd = cd["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]
         assert abs(e_d) < 0.0015 and abs(e_d) <= 2 * hk["u_diameter_mm"]
         assert abs(e_cd) < 0.0015 and abs(e_cd) <= 2 * cd["u_mm"]
+
+
+def test_wall_profile_fits_skipped_only_where_the_answer_is_none(monkeypatch):
+    """A plain plate on a table (seed 100, 1600 x 1200: the profiles correct the wall's pull) against the
+    same rim with its edge points left in two sectors only: a sector's check needs 3 of its points, so
+    no profile can pass and the answer is None, given without a profile fit (none made); with all the
+    points the fits are made and the correction is the one the measurement reports."""
+    from fusedge.io.calibration import camera_from_dict
+    from fusedge.measure import refine
+    from fusedge.measure.pipeline import measure_part
+    from fusedge.sim.plate import simulate_plate
+
+    s = simulate_plate(100, texture="plain", background="table", side_face="visible")
+    calls, real = [], refine._rim_wall_profile
+    monkeypatch.setattr(refine, "_rim_wall_profile", lambda *a, **k: calls.append((a, k)) or real(*a, **k))
+    m = measure_part(s.image, s.cloud_mm, camera_from_dict(s.calib))
+    fitted = [h.quality["wall_profile"] for h in m.holes if h.quality.get("wall_profile")]
+    assert fitted, "the scene no longer exercises the wall-profile correction"
+    lm, real_lm = [], refine._two_step_lm
+    monkeypatch.setattr(refine, "_two_step_lm", lambda *a, **k: lm.append(1) or real_lm(*a, **k))
+    a, k = next((a, k) for a, k in calls if real(*a, **k) is not None)
+    assert lm  # the full rim: fitted
+    fit, ab = a[3], a[4]
+    ang = np.arctan2(ab[:, 1] - fit.center[1], ab[:, 0] - fit.center[0])
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * refine.WALL_PROFILE_SECTORS).astype(int) % refine.WALL_PROFILE_SECTORS
+    two = np.isin(sec, np.unique(sec)[:2])
+    lm.clear()
+    assert real(*a[:4], ab[two], *a[5:], **k) is None and not lm

@@ -100,8 +100,11 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     f = image  # (sampled in its own dtype: _bilinear's float64 weights promote exactly; no whole-image copy)
     uv, nm, g = uv_px[idx], normal[idx], magnitude[idx]
     ts = np.arange(reach_px - 1.0, reach_px + 1.01, 0.5)
-    hi = median_rows([_bilinear(f, uv[:, 0] + t * nm[:, 0], uv[:, 1] + t * nm[:, 1]) for t in ts])
-    lo = median_rows([_bilinear(f, uv[:, 0] - t * nm[:, 0], uv[:, 1] - t * nm[:, 1]) for t in ts])
+    # every offset on both sides in one sampling (the same values, point by point, as one call per
+    # offset): rows 0..k-1 the brighter side, k..2k-1 the darker one
+    tt = np.r_[ts, -ts][:, None]
+    v = _bilinear(f, (uv[:, 0] + tt * nm[:, 0]).ravel(), (uv[:, 1] + tt * nm[:, 1]).ravel()).reshape(len(tt), -1)
+    hi, lo = median_rows(v[: len(ts)]), median_rows(v[len(ts):])
     h = hi - lo
     ok = (h > 0) & (g > 0)
     if ok.sum() < 12:
