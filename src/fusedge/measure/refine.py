@@ -32,6 +32,7 @@ class RefinedHole:
     polarity: int                 # +1: brighter outside the hole, -1 darker, 0 mixed around the rim
     choice: dict = None           # which edge was taken and why, the competing edges
     stats: dict = None            # noise, contrast, expected edge noise, seed (for the quality block)
+    edges_ab_mm: np.ndarray = None  # ``edges`` on the top plane (mm), as the fit saw them (None: not kept)
 
 
 @dataclass(frozen=True)
@@ -433,6 +434,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
+    edges_ab = ab[idx]
     prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
@@ -441,7 +443,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                                                                 ab[sel], scale, prof)
     if corrected is not None:
         fit0 = fit
-        fit, edges = corrected
+        fit, edges, edges_ab = corrected
         wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
         wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
@@ -453,7 +455,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
              "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, top_edges)}
     return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats)
+                       choice=choice, stats=stats, edges_ab_mm=edges_ab)
 
 
 def _plane_towards(cam: Camera, frame: PlaneFrame):
@@ -1045,8 +1047,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, ab, scale: float, prof: dict):
     """The final fit's points (``edges``, ``ab`` in the plane) moved outward by the wall's pull at their
     angle (``prof["shift_px"]``, interpolated between sectors) and the circle refitted as the final fit
-    was (no pull: the same circle). Returns ``(fit, inlier edges)``, or None when the refit moves the
-    circle by more than 1 px."""
+    was (no pull: the same circle). Returns ``(fit, inlier edges, their moved plane points)``, or None
+    when the refit moves the circle by more than 1 px."""
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
@@ -1055,7 +1057,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
     idx = np.flatnonzero(new.inliers)
-    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx]))
+    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,

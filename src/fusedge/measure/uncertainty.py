@@ -378,7 +378,9 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
     """``budget_fn`` (:func:`hole_budget` or :func:`line_budget`) of a refined feature (RefinedHole or
     RefinedLine): its inlier edges back-projected onto the top plane, the camera's height above it; for a
     hole, its wall's strip from the plate thickness (``thickness_mm``, else its own wall rim's)."""
-    ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
+    ab = getattr(ref, "edges_ab_mm", None)  # (a hole keeps its edges' plane coordinates: no second back-projection)
+    if ab is None:
+        ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
     height = float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
     is_hole = hasattr(ref.fit, "center")
     at = frame.to_3d(ref.fit.center if is_hole else ref.fit.point)[0]
