@@ -25,6 +25,49 @@ def test_fit_plane_ransac_with_outliers(rng):
     assert np.degrees(np.arccos(abs(lsq.normal @ n_true))) > 0.01  # the plain fit is pulled
 
 
+@pytest.mark.parametrize("noise", [0.002, 0.01, 0.03])
+def test_fit_plane_ransac_refine_stops_only_when_nothing_changes(rng, noise):
+    """The RANSAC's least-squares refinement on its inliers stops once a round keeps the same inliers
+    (the next rounds would fit the same points): the plane of three full rounds by hand (the
+    reference), bit for bit, on clouds whose inliers settle after one, two or more rounds."""
+    import fusedge.geometry.plane as gp
+
+    xy = rng.uniform(-10, 10, (30000, 2))
+    P = np.column_stack([xy, 0.02 * xy[:, 0] - 0.01 * xy[:, 1] + rng.normal(0, noise, 30000)])
+    P[:6000, 2] += rng.uniform(0.03, 3, 6000)  # a band of outliers near the threshold and far ones
+    pl = fit_plane(P, method="ransac", threshold_mm=0.05, rng=3)
+    calls = []
+    real = gp._tls_plane
+    gp_rng = np.random.default_rng(3)  # the same draws as fit_plane's
+    idx = gp_rng.integers(0, len(P), size=(200, 3))
+    try:
+        gp._tls_plane = lambda Q: calls.append(len(Q)) or real(Q)
+        again = fit_plane(P, method="ransac", threshold_mm=0.05, rng=3)
+    finally:
+        gp._tls_plane = real
+    assert again.normal.tolist() == pl.normal.tolist() and again.d_mm == pl.d_mm
+    # the reference: the same best hypothesis, then exactly three rounds on the 20 k-point subsample
+    a, b, c = P[idx[:, 0]], P[idx[:, 1]], P[idx[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    sub = P[gp_rng.choice(len(P), 5000, replace=False)]
+    ds = np.einsum("ij,ij->i", nrm, a)
+    o = sub[0]
+    sx, sy, sz = ((sub[:, k] - o[k]).astype(np.float32) for k in range(3))
+    n32, d32 = nrm.astype(np.float32), (ds - nrm @ o).astype(np.float32)
+    # the scoring's float32 operations in its order
+    cnt = [np.count_nonzero(np.abs(n32[j, 0] * sx + n32[j, 1] * sy + n32[j, 2] * sz - d32[j]) < 0.05)
+           for j in range(len(nrm))]
+    n, d = nrm[int(np.argmax(cnt))], float(ds[int(np.argmax(cnt))])
+    ref = P[gp_rng.choice(len(P), 20000, replace=False)]
+    for _ in range(3):
+        n, d = real(ref[np.abs(ref @ n - d) < 0.05])
+    if n[2] > 0:
+        n, d = -n, -d
+    assert pl.normal.tolist() == n.tolist() and pl.d_mm == d
+    assert 1 <= len(calls) <= 3
+
+
 def test_fit_plane_degenerate():
     with pytest.raises(EstimationError):
         fit_plane(np.zeros((2, 3)))

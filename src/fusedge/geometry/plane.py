@@ -99,11 +99,15 @@ def fit_plane(
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
         ref = P if len(P) <= 20000 else P[rng.choice(len(P), 20000, replace=False)]
+        prev = None
         for _ in range(3):
             mask = np.abs(ref @ n - d) < threshold_mm
             if mask.sum() < 3:
                 raise EstimationError("plane RANSAC: fewer than 3 inliers")
+            if prev is not None and np.array_equal(mask, prev):
+                break  # the same inliers give the same plane again: the rounds left change nothing
             n, d = _tls_plane(ref[mask])
+            prev = mask
         mask = np.abs(P @ n - d) < threshold_mm
     else:
         raise ValueError(f"method must be 'lsq' or 'ransac', got {method!r}")
