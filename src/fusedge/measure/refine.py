@@ -251,6 +251,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     scored: a clean full rim needs one chunk of hypotheses instead of all."""
     out = np.full(len(cen), -1, int)
     full = 0
+    n = len(px)
     for k in range(0, len(cen), chunk):
         cc, rr = cen[k : k + chunk], rad[k : k + chunk]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
@@ -259,12 +260,14 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         d2 = dx * dx
         d2 += dy * dy
         lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
-        h_idx, p_idx = np.nonzero((d2 > lo[:, None]) & (d2 < hi[:, None]))
+        inl = d2 > lo[:, None]
+        inl &= d2 < hi[:, None]
+        f = np.flatnonzero(inl)  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
         # The sector of each inlier only (the angle of every point is the costly part).
-        sec = (np.floor((np.arctan2(dy[h_idx, p_idx], dx[h_idx, p_idx]) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(int) % n_sec)
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
-        occ[h_idx, sec] = True
+        occ.ravel()[(f // n) * n_sec + sec] = True
         out[k : k + chunk] = c = occ.sum(1)
         if enough is not None:
             full += int(np.count_nonzero(c == n_sec))
