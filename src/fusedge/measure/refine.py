@@ -499,11 +499,12 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     dx = P[None, :, 0] - cen[:, :1]
     dy = P[None, :, 1] - cen[:, 1:]
     hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    rows, cols = np.nonzero(hit)
+    f = np.flatnonzero(hit)  # (thickness, point) pairs by flat index: gathers by a 2-D index cost more
     # The sector of the hits only (the angle of every point and thickness is the costly part).
-    sec = (np.floor((np.arctan2(dy[rows, cols], dx[rows, cols]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+    sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+           .astype(np.intp) % n_sec)
     occ = np.zeros((len(T), n_sec), bool)
-    occ[rows, sec] = True
+    occ.ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
