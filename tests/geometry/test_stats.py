@@ -4,7 +4,7 @@ value and scalar type, ties and both dtypes included."""
 import numpy as np
 import pytest
 
-from fusedge.geometry.stats import median, median_rows, nanmedian_columns, quantile
+from fusedge.geometry.stats import count_rows, median, median_rows, nanmedian_columns, quantile
 
 
 def _samples(n, dtype):
@@ -50,3 +50,12 @@ def test_row_median_and_column_nanmedian_same_as_numpy(dtype, rows):
         want = np.nanmedian(b, axis=0)
     got = nanmedian_columns(b)
     assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (3, 5000), (100, 257), (13, 1)])
+def test_count_rows_same_as_count_nonzero(shape):
+    rng = np.random.default_rng(shape[1])
+    for p in (0.0, 0.03, 0.5, 1.0):
+        flags = rng.random(shape) < p
+        assert count_rows(flags).tolist() == np.count_nonzero(flags, axis=1).tolist()
+        assert count_rows(flags[:, ::2]).tolist() == np.count_nonzero(flags[:, ::2], axis=1).tolist()  # a view

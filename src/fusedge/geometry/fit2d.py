@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusedge.errors import EstimationError
-from fusedge.geometry.stats import median
+from fusedge.geometry.stats import count_rows, median
 
 
 @dataclass(frozen=True)
@@ -241,7 +241,7 @@ def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np
     dist = nrm[:, :1] * sx
     dist += nrm[:, 1:] * sy
     dist -= off[:, None]
-    counts = np.count_nonzero(np.abs(dist, out=dist) < threshold, axis=1)
+    counts = count_rows(np.abs(dist, out=dist) < threshold)
     b = int(np.argmax(counts))
     return np.abs(P @ nrm[b] - off[b]) < threshold
 
@@ -283,7 +283,9 @@ def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: flo
         dy = y[None, :] - cen[k : k + 100, 1:]
         d2 = dx * dx
         d2 += dy * dy
-        cnt = np.count_nonzero((d2 > lo2[k : k + 100, None]) & (d2 < hi2[k : k + 100, None]), axis=1)
+        inl = d2 > lo2[k : k + 100, None]
+        inl &= d2 < hi2[k : k + 100, None]
+        cnt = count_rows(inl)
         j = int(np.argmax(cnt))
         if cnt[j] > best_n:
             best_n, best = int(cnt[j]), (cen[k + j], rad[k + j])

@@ -7,6 +7,7 @@ import numpy as np
 from fusedge.errors import EstimationError
 from fusedge.types import Plane
 from fusedge.geometry.camera import _as_points
+from fusedge.geometry.stats import count_rows
 
 
 def _tls_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -90,11 +91,8 @@ def fit_plane(
             dist += t
             dist -= d32[k:k + blk, None]
             np.abs(dist, out=dist)
-            # the inliers per hypothesis by an int32 sum of the flags' bytes (np.count_nonzero along
-            # an axis casts and sums by a slower path; the same counts)
             flags = inl[: len(nb)]
-            np.less(dist, threshold_mm, out=flags)
-            counts[k:k + blk] = np.add.reduce(flags.view(np.uint8), axis=1, dtype=np.int32)
+            counts[k:k + blk] = count_rows(np.less(dist, threshold_mm, out=flags))
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
