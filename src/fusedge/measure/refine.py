@@ -582,9 +582,11 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     lo, hi = pos.min() - halfwidth_mm, pos.max() + halfwidth_mm
     # The band first, by one projection of the raw points (no (N, 3) difference array): with a
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
-    c = float(X0 @ m3)
-    v = P @ m3
-    v -= c + 0.5 * (lo + hi)  # (in place: one fresh (N,) array, not three)
+    # OpenCV's transform, not ``P @ m3``: NumPy hands that to OpenBLAS's threaded matrix-vector product,
+    # which on a loaded machine costs ten times as much (the same values either way).
+    # (the offset from the band's middle in the same pass: one fresh (N,) array, not three)
+    mid = float(X0 @ m3) + 0.5 * (lo + hi)
+    v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
     band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
     rel = P[band] - X0
     off = rel @ m3
@@ -592,11 +594,12 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     rel, off = rel[near], off[near]
     along = rel @ d3
     top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
-    o = off[top]
+    # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
+    o = np.sort(off[top])
+    c_lo, c_x, c_hi = (np.searchsorted(o, e, side="left").tolist()
+                       for e in (pos - halfwidth_mm, pos, pos + halfwidth_mm))
     out = []
-    for x in pos:
-        n_in = int(np.sum((o >= x) & (o < x + halfwidth_mm)))
-        n_out = int(np.sum((o < x) & (o >= x - halfwidth_mm)))
+    for n_in, n_out in zip((b - a for a, b in zip(c_x, c_hi)), (b - a for a, b in zip(c_lo, c_x))):
         N = n_in + n_out
         if N == 0 or n_in <= n_out:
             out.append((0.0, n_in, n_out))
@@ -687,21 +690,42 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     bounds in px units of the caller's choosing), the levels by linear least squares at each node, then
     Levenberg-Marquardt on all five parameters (analytic Jacobian) from the best node, ``x`` and ``S``
     kept within 0.1 of the bounds. Returns ``(x, S, (a, b, c), sse)``."""
-    xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
-    ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
-    X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
-    coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
-    k = int(np.argmin(sse))
-    p, best = _two_step_lm(o, prof[None, :], np.array([[*coef[k], X[k], S[k]]]), [sse[k]], strip_mm,
-                           (x_lo, x_hi), (s_lo, s_hi))
-    p, best = p[0], float(best[0])
-    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+    return _two_step_fits([o], [prof], [strip_mm], [x_hi], x_lo, s_lo, s_hi)[0]
+
+
+def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: float) -> list:
+    """:func:`_two_step_fit` of several profiles, each with its own offsets, strip and upper position bound:
+    the grid profile by profile, one Levenberg-Marquardt for the profiles of equal length (each row
+    converges on its own, as alone; the cost of a step is its number of array operations, not its rows)."""
+    starts, sse0 = [], []
+    for o, prof, strip, x_hi in zip(os_, profs, strips, x_his):
+        xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
+        ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
+        X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
+        coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip))
+        k = int(np.argmin(sse))
+        starts.append([*coef[k], X[k], S[k]])
+        sse0.append(sse[k])
+    out = [None] * len(profs)
+    groups = {}
+    for i, o in enumerate(os_):
+        groups.setdefault(len(o), []).append(i)
+    for rows in groups.values():
+        o = np.array([os_[i] for i in rows])
+        p, best = _two_step_lm(o if len(rows) > 1 else o[0], np.array([profs[i] for i in rows]),
+                               np.array([starts[i] for i in rows]), [sse0[i] for i in rows],
+                               np.array([strips[i] for i in rows], float),
+                               (x_lo, np.array([x_his[i] for i in rows], float)), (s_lo, s_hi))
+        for j, i in enumerate(rows):
+            out[i] = (float(p[j, 3]), float(p[j, 4]), (float(p[j, 0]), float(p[j, 1]), float(p[j, 2])), float(best[j]))
+    return out
 
 
 def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
     """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
     (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
-    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
+    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares; ``o`` (n,) the offsets of every
+    profile or (K, n) each its own, and a bound may be a number or (K,) per profile): analytic Jacobian, one damping
     per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
     its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
     or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,).
@@ -720,14 +744,19 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
-    lo_b = np.array([x_b[0], s_b[0]] + ([g_b[0]] if free else [])) - 0.1
-    hi_b = np.array([x_b[1], s_b[1]] + ([g_b[1]] if free else [])) + 0.1
+    # the bounds of (x, S[, g]) widened by 0.1: (m - 3,), or (K, m - 3) where one differs by profile
+    bnd = [x_b, s_b] + ([g_b] if free else [])
+    lo_b = np.column_stack(np.broadcast_arrays(*[b[0] for b in bnd])) - 0.1
+    hi_b = np.column_stack(np.broadcast_arrays(*[b[1] for b in bnd])) + 0.1
+    per_row = lo_b.ndim == 2 and (lo_b.shape[0] > 1 or hi_b.shape[0] > 1)
+    lo_b, hi_b = (np.broadcast_to(v, (K, m - 3)) if per_row else v.reshape(-1) for v in (lo_b, hi_b))
+    o_rows = o.ndim == 2  # each profile its own offsets
 
     def evaluate(q, rows):
         """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``."""
         st = q[:, 5] if free else strip[rows]
-        z = np.empty((len(q), 2, len(o)))
-        np.subtract(o[None, :], q[:, 3:4], out=z[:, 1])
+        z = np.empty((len(q), 2, o.shape[-1]))
+        np.subtract(o[rows] if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
@@ -735,7 +764,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         return z, f, r
 
     Z, F, Rs = evaluate(p, active)
-    J = np.empty((K, m, len(o)))
+    J = np.empty((K, m, o.shape[-1]))
     J[:, 0] = 1.0
     for _ in range(iters):
         if not len(active):
@@ -768,21 +797,26 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             A = JtJ_p + np.array([lam[k] for k in rl])[:, None, None] * dg_p[:, :, None] * eye
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
-            np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
+            if per_row:
+                np.minimum(np.maximum(qb, lo_b[rows], out=qb), hi_b[rows], out=qb)
+            else:
+                np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             zq, fq, rq = evaluate(q, rows)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
             qn, pn = qb.tolist(), p[rows, 3:].tolist()
             nxt, took = [], []
             for j, (i, k) in enumerate(zip(pend, rl)):
                 b0 = best[k]
+                moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
                 if sq[j] <= b0:
-                    moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
                     stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
                     best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
                     took.append(j)
                 else:
+                    # A step that moves less than the tolerance and still does not lower the sum of
+                    # squares: the minimum is reached to rounding (more damping only shrinks the step).
                     lam[k] *= 10
-                    if lam[k] > 1e8:
+                    if lam[k] > 1e8 or moved < tol[1]:
                         stop[i] = True
                     else:
                         nxt.append(i)
@@ -798,11 +832,39 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
                          strip_mm: float, scale: float):
     """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
-    profile across the boundary: two blurred steps ``strip_mm`` apart (background -> face at ``x - strip``,
-    face -> top at ``x``, offsets toward the part), any three levels, one blur. ``x`` from 1 px beyond
-    ``point_ab`` to one strip and 1 px onto the part (the merged edge lies between the two), the blur
-    0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from ``point_ab``), ``"blur_px", "levels",
-    "rms_gl"}`` or None (too few samples)."""
+    profile across the boundary (:func:`_two_step_profile`): two blurred steps ``strip_mm`` apart
+    (background -> face at ``x - strip``, face -> top at ``x``, offsets toward the part), any three levels,
+    one blur. ``x`` from 1 px beyond ``point_ab`` to one strip and 1 px onto the part (the merged edge lies
+    between the two), the blur 0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from
+    ``point_ab``), ``"blur_px", "levels", "rms_gl"}`` or None (too few samples). (refine_line fits both
+    halves of a boundary at once: :func:`_two_step_top_offsets`.)"""
+    return _two_step_top_offsets(image, cam, frame, [point_ab], dir_ab, toward_ab, length_mm, [strip_mm], scale)[0]
+
+
+def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab, toward_ab, length_mm: float,
+                          strips_mm, scale: float) -> list:
+    """:func:`_two_step_top_offset` at several points of one boundary (each with its own strip), the
+    profiles fitted together (:func:`_two_step_fits`): a list of its results (None where too few samples)."""
+    sampled = [_two_step_profile(image, cam, frame, p_, dir_ab, toward_ab, length_mm, w_, scale)
+               for p_, w_ in zip(points_ab, strips_mm)]
+    have = [i for i, v in enumerate(sampled) if v is not None]
+    # in px units (the fit's grid steps and bounds are in px)
+    fits = _two_step_fits([sampled[i][0] / scale for i in have], [sampled[i][1] for i in have],
+                          [strips_mm[i] / scale for i in have], [strips_mm[i] / scale + 1.0 for i in have],
+                          -1.0, 0.6, 3.0) if have else []
+    out = [None] * len(sampled)
+    for i, (x, S, (a, b, c), sse) in zip(have, fits):
+        out[i] = {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
+                  "rms_gl": float(np.sqrt(sse / len(sampled[i][0])))}
+    return out
+
+
+def _two_step_profile(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
+                      strip_mm: float, scale: float):
+    """The mean grey-level profile across a boundary at ``point_ab``: rows across it over 90 % of
+    ``length_mm`` (240 of them), sampled every 0.25 px from one strip and 6 px beyond ``point_ab`` to as far
+    onto the part. Returns ``(o, profile)`` (offsets in mm toward the part, (n,) each) or None (fewer than
+    20 rows inside the image)."""
     P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
     reach = strip_mm + 6 * scale
     o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
@@ -827,11 +889,7 @@ def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab
     c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
     crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
     vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
-    # in px units (the fit's grid steps and bounds are in px)
-    x, S, (a, b, c), sse = _two_step_fit(o / scale, prof, strip_mm / scale, -1.0, strip_mm / scale + 1.0, 0.6, 3.0)
-    return {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
-            "rms_gl": float(np.sqrt(sse / len(o)))}
+    return o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
 
 
 WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
@@ -1198,14 +1256,10 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         # The face's far edge blurs into the top edge: the gradient peak lies between the two. The top
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
-        halves = []
-        for tau in (-0.25, 0.25):
-            c_h = fit.point + tau * fit.length * fit.direction
-            w_h = face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1]
-            r2 = _two_step_top_offset(image, cam, frame, c_h, fit.direction, s * nrm, 0.5 * fit.length, w_h, scale)
-            if r2 is None:
-                break
-            halves.append((c_h + r2["offset_mm"] * s * nrm, r2, w_h))
+        c_hs = [fit.point + tau * fit.length * fit.direction for tau in (-0.25, 0.25)]
+        w_hs = [face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1] for c_h in c_hs]
+        r2s = _two_step_top_offsets(image, cam, frame, c_hs, fit.direction, s * nrm, 0.5 * fit.length, w_hs, scale)
+        halves = [(c_h + r2["offset_mm"] * s * nrm, r2, w_h) for c_h, r2, w_h in zip(c_hs, r2s, w_hs) if r2 is not None]
         if len(halves) == 2:
             (q1, ra, wa), (q2, rb, wb) = halves
             dn = (q2 - q1) / np.linalg.norm(q2 - q1)
