@@ -238,10 +238,19 @@ def ransac_line(points, *, threshold: float, iterations: int = 300, rng=0) -> np
     sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
     # Column by column (a (K, 2) x (2, M) product goes to a threaded BLAS kernel, slow on a loaded machine).
     sx, sy = np.ascontiguousarray(sub[:, 0]), np.ascontiguousarray(sub[:, 1])
-    dist = nrm[:, :1] * sx
-    dist += nrm[:, 1:] * sy
-    dist -= off[:, None]
-    counts = count_rows(np.abs(dist, out=dist) < threshold)
+    # In blocks of hypotheses on reused buffers (a block's distances stay in cache; a (K, M) array of
+    # 300 x 5000 float64 does not): the same operations on every element.
+    counts = np.empty(len(nrm), np.int32)
+    blk = max(1, 32768 // len(sx))
+    buf, tmp = np.empty((min(blk, len(nrm)), len(sx))), np.empty((min(blk, len(nrm)), len(sx)))
+    flags = np.empty(buf.shape, bool)
+    for k in range(0, len(nrm), blk):
+        nb = nrm[k : k + blk]
+        dist, t = buf[: len(nb)], tmp[: len(nb)]
+        np.multiply(nb[:, :1], sx, out=dist)
+        dist += np.multiply(nb[:, 1:], sy, out=t)
+        dist -= off[k : k + blk, None]
+        counts[k : k + blk] = count_rows(np.less(np.abs(dist, out=dist), threshold, out=flags[: len(nb)]))
     b = int(np.argmax(counts))
     return np.abs(P @ nrm[b] - off[b]) < threshold
 
@@ -278,13 +287,14 @@ def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: flo
     x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     lo2 = np.where(rad > threshold, (rad - threshold) ** 2, -1.0)
     hi2 = (rad + threshold) ** 2
-    for k in range(0, len(cen), 100):
-        dx = x[None, :] - cen[k : k + 100, :1]
-        dy = y[None, :] - cen[k : k + 100, 1:]
+    ch = max(8, 32768 // n)  # hypotheses per block: its (block, n) arrays stay in cache (the best is the
+    for k in range(0, len(cen), ch):  # first of the most inliers whatever the blocks)
+        dx = x[None, :] - cen[k : k + ch, :1]
+        dy = y[None, :] - cen[k : k + ch, 1:]
         d2 = dx * dx
         d2 += dy * dy
-        inl = d2 > lo2[k : k + 100, None]
-        inl &= d2 < hi2[k : k + 100, None]
+        inl = d2 > lo2[k : k + ch, None]
+        inl &= d2 < hi2[k : k + ch, None]
         cnt = count_rows(inl)
         j = int(np.argmax(cnt))
         if cnt[j] > best_n:
