@@ -496,15 +496,20 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
     P = ab[inner]
-    dx = P[None, :, 0] - cen[:, :1]
-    dy = P[None, :, 1] - cen[:, 1:]
-    hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    f = np.flatnonzero(hit)  # (thickness, point) pairs by flat index: gathers by a 2-D index cost more
-    # The sector of the hits only (the angle of every point and thickness is the costly part).
-    sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-           .astype(np.intp) % n_sec)
+    px, py = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     occ = np.zeros((len(T), n_sec), bool)
-    occ.ravel()[(f // len(P)) * n_sec + sec] = True
+    # In blocks of thicknesses whose (block, points) arrays stay in cache (160 x 3000 float64 do not).
+    blk = max(1, 16384 // len(P))
+    for k0 in range(0, len(T), blk):
+        dx = px[None, :] - cen[k0 : k0 + blk, :1]
+        dy = py[None, :] - cen[k0 : k0 + blk, 1:]
+        d = np.hypot(dx, dy)
+        d -= rad[k0 : k0 + blk, None]
+        f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
+        # The sector of the hits only (the angle of every point and thickness is the costly part).
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
+        occ[k0 : k0 + blk].ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
