@@ -248,12 +248,14 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
     cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
     coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
-    scored: a clean full rim needs one chunk of hypotheses instead of all."""
+    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all."""
     out = np.full(len(cen), -1, int)
     full = 0
     n = len(px)
-    for k in range(0, len(cen), chunk):
-        cc, rr = cen[k : k + chunk], rad[k : k + chunk]
+    # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
+    first = max(1, chunk // 4) if enough is not None else chunk
+    for k, k1 in zip([0] + list(range(first, len(cen), chunk)), list(range(first, len(cen), chunk)) + [len(cen)]):
+        cc, rr = cen[k:k1], rad[k:k1]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
         dy = py[None, :] - cc[:, 1:].astype(np.float32)
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
@@ -268,7 +270,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
                .astype(np.intp) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ.ravel()[(f // n) * n_sec + sec] = True
-        out[k : k + chunk] = c = occ.sum(1)
+        out[k:k1] = c = occ.sum(1)
         if enough is not None:
             full += int(np.count_nonzero(c == n_sec))
             if full >= enough:
