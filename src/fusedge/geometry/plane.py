@@ -7,6 +7,7 @@ import numpy as np
 from fusedge.errors import EstimationError
 from fusedge.types import Plane
 from fusedge.geometry.camera import _as_points
+from fusedge.geometry.stats import count_rows
 
 
 def _tls_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -79,6 +80,7 @@ def fit_plane(
         counts = np.empty(len(n32), np.intp)
         blk = max(1, 65536 // len(sx))
         buf, tmp = np.empty((blk, len(sx)), np.float32), np.empty((blk, len(sx)), np.float32)
+        inl = np.empty((blk, len(sx)), bool)
         for k in range(0, len(n32), blk):
             nb = n32[k:k + blk]
             dist, t = buf[: len(nb)], tmp[: len(nb)]
@@ -89,16 +91,21 @@ def fit_plane(
             dist += t
             dist -= d32[k:k + blk, None]
             np.abs(dist, out=dist)
-            counts[k:k + blk] = np.count_nonzero(dist < threshold_mm, axis=1)
+            flags = inl[: len(nb)]
+            counts[k:k + blk] = count_rows(np.less(dist, threshold_mm, out=flags))
         best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
         ref = P if len(P) <= 20000 else P[rng.choice(len(P), 20000, replace=False)]
+        prev = None
         for _ in range(3):
             mask = np.abs(ref @ n - d) < threshold_mm
             if mask.sum() < 3:
                 raise EstimationError("plane RANSAC: fewer than 3 inliers")
+            if prev is not None and np.array_equal(mask, prev):
+                break  # the same inliers give the same plane again: the rounds left change nothing
             n, d = _tls_plane(ref[mask])
+            prev = mask
         mask = np.abs(P @ n - d) < threshold_mm
     else:
         raise ValueError(f"method must be 'lsq' or 'ransac', got {method!r}")

@@ -32,6 +32,7 @@ class RefinedHole:
     polarity: int                 # +1: brighter outside the hole, -1 darker, 0 mixed around the rim
     choice: dict = None           # which edge was taken and why, the competing edges
     stats: dict = None            # noise, contrast, expected edge noise, seed (for the quality block)
+    edges_ab_mm: np.ndarray = None  # ``edges`` on the top plane (mm), as the fit saw them (None: not kept)
 
 
 @dataclass(frozen=True)
@@ -247,24 +248,29 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
     cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
     coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
-    scored: a clean full rim needs one chunk of hypotheses instead of all."""
+    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all."""
     out = np.full(len(cen), -1, int)
     full = 0
-    for k in range(0, len(cen), chunk):
-        cc, rr = cen[k : k + chunk], rad[k : k + chunk]
+    n = len(px)
+    # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
+    first = max(1, chunk // 4) if enough is not None else chunk
+    for k, k1 in zip([0] + list(range(first, len(cen), chunk)), list(range(first, len(cen), chunk)) + [len(cen)]):
+        cc, rr = cen[k:k1], rad[k:k1]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
         dy = py[None, :] - cc[:, 1:].astype(np.float32)
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
         d2 = dx * dx
         d2 += dy * dy
         lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
-        h_idx, p_idx = np.nonzero((d2 > lo[:, None]) & (d2 < hi[:, None]))
+        inl = d2 > lo[:, None]
+        inl &= d2 < hi[:, None]
+        f = np.flatnonzero(inl)  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
         # The sector of each inlier only (the angle of every point is the costly part).
-        sec = (np.floor((np.arctan2(dy[h_idx, p_idx], dx[h_idx, p_idx]) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(int) % n_sec)
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
-        occ[h_idx, sec] = True
-        out[k : k + chunk] = c = occ.sum(1)
+        occ.ravel()[(f // n) * n_sec + sec] = True
+        out[k:k1] = c = occ.sum(1)
         if enough is not None:
             full += int(np.count_nonzero(c == n_sec))
             if full >= enough:
@@ -433,6 +439,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
+    edges_ab = ab[idx]
     prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
@@ -441,7 +448,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                                                                 ab[sel], scale, prof)
     if corrected is not None:
         fit0 = fit
-        fit, edges = corrected
+        fit, edges, edges_ab = corrected
         wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
         wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
@@ -453,7 +460,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
              "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, top_edges)}
     return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats)
+                       choice=choice, stats=stats, edges_ab_mm=edges_ab)
 
 
 def _plane_towards(cam: Camera, frame: PlaneFrame):
@@ -491,14 +498,20 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
     P = ab[inner]
-    dx = P[None, :, 0] - cen[:, :1]
-    dy = P[None, :, 1] - cen[:, 1:]
-    hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    rows, cols = np.nonzero(hit)
-    # The sector of the hits only (the angle of every point and thickness is the costly part).
-    sec = (np.floor((np.arctan2(dy[rows, cols], dx[rows, cols]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+    px, py = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     occ = np.zeros((len(T), n_sec), bool)
-    occ[rows, sec] = True
+    # In blocks of thicknesses whose (block, points) arrays stay in cache (160 x 3000 float64 do not).
+    blk = max(1, 16384 // len(P))
+    for k0 in range(0, len(T), blk):
+        dx = px[None, :] - cen[k0 : k0 + blk, :1]
+        dy = py[None, :] - cen[k0 : k0 + blk, 1:]
+        d = np.hypot(dx, dy)
+        d -= rad[k0 : k0 + blk, None]
+        f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
+        # The sector of the hits only (the angle of every point and thickness is the costly part).
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
+        occ[k0 : k0 + blk].ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
@@ -582,9 +595,11 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     lo, hi = pos.min() - halfwidth_mm, pos.max() + halfwidth_mm
     # The band first, by one projection of the raw points (no (N, 3) difference array): with a
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
-    c = float(X0 @ m3)
-    v = P @ m3
-    v -= c + 0.5 * (lo + hi)  # (in place: one fresh (N,) array, not three)
+    # OpenCV's transform, not ``P @ m3``: NumPy hands that to OpenBLAS's threaded matrix-vector product,
+    # which on a loaded machine costs ten times as much (the same values either way).
+    # (the offset from the band's middle in the same pass: one fresh (N,) array, not three)
+    mid = float(X0 @ m3) + 0.5 * (lo + hi)
+    v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
     band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
     rel = P[band] - X0
     off = rel @ m3
@@ -592,11 +607,12 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     rel, off = rel[near], off[near]
     along = rel @ d3
     top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
-    o = off[top]
+    # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
+    o = np.sort(off[top])
+    c_lo, c_x, c_hi = (np.searchsorted(o, e, side="left").tolist()
+                       for e in (pos - halfwidth_mm, pos, pos + halfwidth_mm))
     out = []
-    for x in pos:
-        n_in = int(np.sum((o >= x) & (o < x + halfwidth_mm)))
-        n_out = int(np.sum((o < x) & (o >= x - halfwidth_mm)))
+    for n_in, n_out in zip((b - a for a, b in zip(c_x, c_hi)), (b - a for a, b in zip(c_lo, c_x))):
         N = n_in + n_out
         if N == 0 or n_in <= n_out:
             out.append((0.0, n_in, n_out))
@@ -687,21 +703,42 @@ def _two_step_fit(o, prof, strip_mm: float, x_lo: float, x_hi: float, s_lo: floa
     bounds in px units of the caller's choosing), the levels by linear least squares at each node, then
     Levenberg-Marquardt on all five parameters (analytic Jacobian) from the best node, ``x`` and ``S``
     kept within 0.1 of the bounds. Returns ``(x, S, (a, b, c), sse)``."""
-    xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
-    ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
-    X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
-    coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip_mm))
-    k = int(np.argmin(sse))
-    p, best = _two_step_lm(o, prof[None, :], np.array([[*coef[k], X[k], S[k]]]), [sse[k]], strip_mm,
-                           (x_lo, x_hi), (s_lo, s_hi))
-    p, best = p[0], float(best[0])
-    return float(p[3]), float(p[4]), (float(p[0]), float(p[1]), float(p[2])), best
+    return _two_step_fits([o], [prof], [strip_mm], [x_hi], x_lo, s_lo, s_hi)[0]
+
+
+def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: float) -> list:
+    """:func:`_two_step_fit` of several profiles, each with its own offsets, strip and upper position bound:
+    the grid profile by profile, one Levenberg-Marquardt for the profiles of equal length (each row
+    converges on its own, as alone; the cost of a step is its number of array operations, not its rows)."""
+    starts, sse0 = [], []
+    for o, prof, strip, x_hi in zip(os_, profs, strips, x_his):
+        xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
+        ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
+        X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
+        coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip))
+        k = int(np.argmin(sse))
+        starts.append([*coef[k], X[k], S[k]])
+        sse0.append(sse[k])
+    out = [None] * len(profs)
+    groups = {}
+    for i, o in enumerate(os_):
+        groups.setdefault(len(o), []).append(i)
+    for rows in groups.values():
+        o = np.array([os_[i] for i in rows])
+        p, best = _two_step_lm(o if len(rows) > 1 else o[0], np.array([profs[i] for i in rows]),
+                               np.array([starts[i] for i in rows]), [sse0[i] for i in rows],
+                               np.array([strips[i] for i in rows], float),
+                               (x_lo, np.array([x_his[i] for i in rows], float)), (s_lo, s_hi))
+        for j, i in enumerate(rows):
+            out[i] = (float(p[j, 3]), float(p[j, 4]), (float(p[j, 0]), float(p[j, 1]), float(p[j, 2])), float(best[j]))
+    return out
 
 
 def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
     """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
     (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
-    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares): analytic Jacobian, one damping
+    ``g`` free within ``g_b``; ``best`` (K,) the starting sums of squares; ``o`` (n,) the offsets of every
+    profile or (K, n) each its own, and a bound may be a number or (K,) per profile): analytic Jacobian, one damping
     per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
     its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
     or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,).
@@ -720,14 +757,19 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
-    lo_b = np.array([x_b[0], s_b[0]] + ([g_b[0]] if free else [])) - 0.1
-    hi_b = np.array([x_b[1], s_b[1]] + ([g_b[1]] if free else [])) + 0.1
+    # the bounds of (x, S[, g]) widened by 0.1: (m - 3,), or (K, m - 3) where one differs by profile
+    bnd = [x_b, s_b] + ([g_b] if free else [])
+    lo_b = np.column_stack(np.broadcast_arrays(*[b[0] for b in bnd])) - 0.1
+    hi_b = np.column_stack(np.broadcast_arrays(*[b[1] for b in bnd])) + 0.1
+    per_row = lo_b.ndim == 2 and (lo_b.shape[0] > 1 or hi_b.shape[0] > 1)
+    lo_b, hi_b = (np.broadcast_to(v, (K, m - 3)) if per_row else v.reshape(-1) for v in (lo_b, hi_b))
+    o_rows = o.ndim == 2  # each profile its own offsets
 
     def evaluate(q, rows):
         """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``."""
         st = q[:, 5] if free else strip[rows]
-        z = np.empty((len(q), 2, len(o)))
-        np.subtract(o[None, :], q[:, 3:4], out=z[:, 1])
+        z = np.empty((len(q), 2, o.shape[-1]))
+        np.subtract(o[rows] if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
@@ -735,7 +777,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         return z, f, r
 
     Z, F, Rs = evaluate(p, active)
-    J = np.empty((K, m, len(o)))
+    J = np.empty((K, m, o.shape[-1]))
     J[:, 0] = 1.0
     for _ in range(iters):
         if not len(active):
@@ -768,21 +810,26 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             A = JtJ_p + np.array([lam[k] for k in rl])[:, None, None] * dg_p[:, :, None] * eye
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
-            np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
+            if per_row:
+                np.minimum(np.maximum(qb, lo_b[rows], out=qb), hi_b[rows], out=qb)
+            else:
+                np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             zq, fq, rq = evaluate(q, rows)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
             qn, pn = qb.tolist(), p[rows, 3:].tolist()
             nxt, took = [], []
             for j, (i, k) in enumerate(zip(pend, rl)):
                 b0 = best[k]
+                moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
                 if sq[j] <= b0:
-                    moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
                     stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
                     best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
                     took.append(j)
                 else:
+                    # A step that moves less than the tolerance and still does not lower the sum of
+                    # squares: the minimum is reached to rounding (more damping only shrinks the step).
                     lam[k] *= 10
-                    if lam[k] > 1e8:
+                    if lam[k] > 1e8 or moved < tol[1]:
                         stop[i] = True
                     else:
                         nxt.append(i)
@@ -798,11 +845,39 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
                          strip_mm: float, scale: float):
     """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
-    profile across the boundary: two blurred steps ``strip_mm`` apart (background -> face at ``x - strip``,
-    face -> top at ``x``, offsets toward the part), any three levels, one blur. ``x`` from 1 px beyond
-    ``point_ab`` to one strip and 1 px onto the part (the merged edge lies between the two), the blur
-    0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from ``point_ab``), ``"blur_px", "levels",
-    "rms_gl"}`` or None (too few samples)."""
+    profile across the boundary (:func:`_two_step_profile`): two blurred steps ``strip_mm`` apart
+    (background -> face at ``x - strip``, face -> top at ``x``, offsets toward the part), any three levels,
+    one blur. ``x`` from 1 px beyond ``point_ab`` to one strip and 1 px onto the part (the merged edge lies
+    between the two), the blur 0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from
+    ``point_ab``), ``"blur_px", "levels", "rms_gl"}`` or None (too few samples). (refine_line fits both
+    halves of a boundary at once: :func:`_two_step_top_offsets`.)"""
+    return _two_step_top_offsets(image, cam, frame, [point_ab], dir_ab, toward_ab, length_mm, [strip_mm], scale)[0]
+
+
+def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab, toward_ab, length_mm: float,
+                          strips_mm, scale: float) -> list:
+    """:func:`_two_step_top_offset` at several points of one boundary (each with its own strip), the
+    profiles fitted together (:func:`_two_step_fits`): a list of its results (None where too few samples)."""
+    sampled = [_two_step_profile(image, cam, frame, p_, dir_ab, toward_ab, length_mm, w_, scale)
+               for p_, w_ in zip(points_ab, strips_mm)]
+    have = [i for i, v in enumerate(sampled) if v is not None]
+    # in px units (the fit's grid steps and bounds are in px)
+    fits = _two_step_fits([sampled[i][0] / scale for i in have], [sampled[i][1] for i in have],
+                          [strips_mm[i] / scale for i in have], [strips_mm[i] / scale + 1.0 for i in have],
+                          -1.0, 0.6, 3.0) if have else []
+    out = [None] * len(sampled)
+    for i, (x, S, (a, b, c), sse) in zip(have, fits):
+        out[i] = {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
+                  "rms_gl": float(np.sqrt(sse / len(sampled[i][0])))}
+    return out
+
+
+def _two_step_profile(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
+                      strip_mm: float, scale: float):
+    """The mean grey-level profile across a boundary at ``point_ab``: rows across it over 90 % of
+    ``length_mm`` (240 of them), sampled every 0.25 px from one strip and 6 px beyond ``point_ab`` to as far
+    onto the part. Returns ``(o, profile)`` (offsets in mm toward the part, (n,) each) or None (fewer than
+    20 rows inside the image)."""
     P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
     reach = strip_mm + 6 * scale
     o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
@@ -827,11 +902,7 @@ def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab
     c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
     crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
     vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
-    # in px units (the fit's grid steps and bounds are in px)
-    x, S, (a, b, c), sse = _two_step_fit(o / scale, prof, strip_mm / scale, -1.0, strip_mm / scale + 1.0, 0.6, 3.0)
-    return {"offset_mm": float(x * scale), "blur_px": float(S), "levels": [float(a), float(a + b), float(a + b + c)],
-            "rms_gl": float(np.sqrt(sse / len(o)))}
+    return o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
 
 
 WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
@@ -914,8 +985,25 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
         return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
 
-    if thickness_mm is not None and len(strips(float(thickness_mm))[1]) < 3:
-        return None
+    # The detector's own points check the model: in a sector where the profile puts the top edge x px
+    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
+    rel = ab_edges - c
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
+    pts_k = np.bincount(sec, minlength=K)
+
+    def too_few(ks, resolved):
+        """Whether fewer of the sectors ``ks`` than the resolved ones need (at least 3, and
+        WALL_MIN_FIT_SHARE of ``resolved``) have the 3 edge points a sector's check needs (below): then
+        the answer is None whatever the fits give, and they are not made."""
+        return sum(1 for k in ks if pts_k[k] >= 3) < max(3, WALL_MIN_FIT_SHARE * len(resolved))
+
+    if thickness_mm is not None:
+        g, wall = strips(float(thickness_mm))
+        resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+        if len(wall) < 3 or too_few(resolved, resolved):
+            return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
     ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
     uv = _project_ab(cam, frame, ab.reshape(-1, 2))
@@ -985,16 +1073,14 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+    if too_few(resolved, resolved):
+        return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
-    # The detector's own points check the model: in a sector where the profile puts the top edge x px
-    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
-    rel = ab_edges - c
-    ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
-    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     shift = np.zeros(K)
     ok, miss = [], []
     gk = good(fits)
+    if too_few(gk, resolved):  # (a sector passes only with a good fit)
+        return None
     if gk:
         shift[gk] = _peak_shift_px([fits[k][2][1] for k in gk], [fits[k][2][2] for k in gk], g[gk],
                                    [fits[k][1] for k in gk], sigma_px)
@@ -1030,8 +1116,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, ab, scale: float, prof: dict):
     """The final fit's points (``edges``, ``ab`` in the plane) moved outward by the wall's pull at their
     angle (``prof["shift_px"]``, interpolated between sectors) and the circle refitted as the final fit
-    was (no pull: the same circle). Returns ``(fit, inlier edges)``, or None when the refit moves the
-    circle by more than 1 px."""
+    was (no pull: the same circle). Returns ``(fit, inlier edges, their moved plane points)``, or None
+    when the refit moves the circle by more than 1 px."""
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
@@ -1040,7 +1126,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
     idx = np.flatnonzero(new.inliers)
-    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx]))
+    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
@@ -1198,14 +1284,10 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         # The face's far edge blurs into the top edge: the gradient peak lies between the two. The top
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
-        halves = []
-        for tau in (-0.25, 0.25):
-            c_h = fit.point + tau * fit.length * fit.direction
-            w_h = face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1]
-            r2 = _two_step_top_offset(image, cam, frame, c_h, fit.direction, s * nrm, 0.5 * fit.length, w_h, scale)
-            if r2 is None:
-                break
-            halves.append((c_h + r2["offset_mm"] * s * nrm, r2, w_h))
+        c_hs = [fit.point + tau * fit.length * fit.direction for tau in (-0.25, 0.25)]
+        w_hs = [face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1] for c_h in c_hs]
+        r2s = _two_step_top_offsets(image, cam, frame, c_hs, fit.direction, s * nrm, 0.5 * fit.length, w_hs, scale)
+        halves = [(c_h + r2["offset_mm"] * s * nrm, r2, w_h) for c_h, r2, w_h in zip(c_hs, r2s, w_hs) if r2 is not None]
         if len(halves) == 2:
             (q1, ra, wa), (q2, rb, wb) = halves
             dn = (q2 - q1) / np.linalg.norm(q2 - q1)
