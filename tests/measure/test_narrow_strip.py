@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
-from fusedge.measure.refine import _two_step_fit
+from fusedge.measure.refine import _two_step_fit, _two_step_fits
 
 
 def _profile(o, x, S, levels, strip):
@@ -26,14 +26,34 @@ def test_two_step_fit_is_the_least_squares_minimum(strip, x, S, levels):
     prof = _profile(o, x, S, levels, strip) + rng.normal(0, 0.3, len(o))
     xf, sf, coef, sse = _two_step_fit(o, prof, strip, -1.0, strip + 1.0, 0.6, 3.0)
 
-    ref = least_squares(lambda p: _profile(o, p[3], p[4], p[:3], strip) - prof, [*levels, x, S], xtol=1e-14,
-                        ftol=1e-14, gtol=1e-14)
-    assert xf == pytest.approx(ref.x[3], abs=1e-5)  # px
-    assert sf == pytest.approx(ref.x[4], abs=1e-5)
+    ref = least_squares(lambda p: _profile(o, p[3], p[4], p[:3], strip) - prof, [*levels, x, S], xtol=1e-15,
+                        ftol=1e-15, gtol=1e-15)
+    assert xf == pytest.approx(ref.x[3], abs=1e-6)  # px
+    assert sf == pytest.approx(ref.x[4], abs=1e-6)
     assert np.allclose(coef, ref.x[:3], atol=1e-3)
     assert sse == pytest.approx(2 * ref.cost, rel=1e-6)
     # and the truth within the noise (0.3 grey levels on ~100 samples of a 100-grey-level step)
     assert abs(xf - x) < 0.03 and abs(sf - S) < 0.05
+
+
+def test_two_step_fits_of_several_profiles_at_once_are_each_ones_minimum():
+    """refine._two_step_fits (a boundary's two halves in one Levenberg-Marquardt, each its own offsets, strip
+    and position range; one of another length fitted on its own): every profile at SciPy's least-squares
+    minimum of its own problem within 1e-6 px, as when fitted alone."""
+    rng = np.random.default_rng(11)
+    cases = [(2.1, 0.7, 0.8, (30.0, 110.0, 45.0)), (2.3, 0.9, 0.9, (28.0, 115.0, 40.0)),
+             (4.6, 3.1, 1.2, (210.0, -140.0, 25.0))]
+    os_ = [np.arange(-(w + 6), w + 6 + 1e-9, 0.25) for w, *_ in cases]
+    os_[1] = os_[1][: len(os_[0])]  # the two halves: the same number of samples, different offsets
+    profs = [_profile(o, x, S, lv, w) + rng.normal(0, 0.5, len(o)) for o, (w, x, S, lv) in zip(os_, cases)]
+    fits = _two_step_fits(os_, profs, [c[0] for c in cases], [c[0] + 1.0 for c in cases], -1.0, 0.6, 3.0)
+    for o, prof, (w, x, S, lv), (xf, sf, coef, sse) in zip(os_, profs, cases, fits):
+        ref = least_squares(lambda p: _profile(o, p[3], p[4], p[:3], w) - prof, [*lv, x, S], xtol=1e-15,
+                            ftol=1e-15, gtol=1e-15)
+        assert abs(xf - ref.x[3]) < 1e-6 and abs(sf - ref.x[4]) < 1e-6
+        assert sse == pytest.approx(2 * ref.cost, rel=1e-9)
+        alone = _two_step_fit(o, prof, w, -1.0, w + 1.0, 0.6, 3.0)
+        assert abs(alone[0] - xf) < 1e-6 and abs(alone[1] - sf) < 1e-6
 
 
 def test_two_step_fit_top_edge_near_the_end_of_the_range():
@@ -51,6 +71,11 @@ def test_normal_cdf_table_against_scipy():
     numbers, and beyond the table's +-8 (clipped to 0 and 1)."""
     from fusedge.measure.refine import _phi
 
-    z = np.linspace(-9.0, 9.0, 20001).reshape(3, -1)
-    assert _phi(z).shape == z.shape and np.abs(_phi(z) - ndtr(z)).max() < 5e-8  # linear on 1e-3 steps
-    assert abs(_phi(0.3) - ndtr(0.3)) < 5e-8 and _phi(-20.0) < 1e-15 and 1 - _phi(20.0) < 1e-15
+    z = np.linspace(-9.0, 9.0, 200001).reshape(3, -1)
+    assert _phi(z).shape == z.shape and np.abs(_phi(z) - ndtr(z)).max() < 3e-15  # cubic Hermite on 1e-3 steps
+    assert abs(_phi(0.3) - ndtr(0.3)) < 3e-15 and _phi(-20.0) < 1e-15 and 1 - _phi(20.0) < 1e-15
+    # its slope is the normal density (the profile fits' Jacobian): central differences within 1e-9
+    h = 1e-5
+    zz = np.linspace(-7.9, 7.9, 3001)
+    dens = np.exp(-0.5 * zz * zz) / np.sqrt(2 * np.pi)
+    assert np.abs((_phi(zz + h) - _phi(zz - h)) / (2 * h) - dens).max() < 1e-9

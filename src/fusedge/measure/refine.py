@@ -613,32 +613,43 @@ TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surf
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
 NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
-_PHI_Z = np.linspace(-8.0, 8.0, 16001)
-_PHI = None
+_PHI = None  # the CDF's cubic pieces on [-8, 8], 1e-3 wide: four coefficient tables (built on first use)
 
 
 def _phi(z: np.ndarray) -> np.ndarray:
-    """Standard normal CDF by table interpolation (1e-3 steps; no SciPy on the measuring path)."""
+    """Standard normal CDF (no SciPy on the measuring path): on each 1e-3 step of [-8, 8] the cubic that
+    takes the CDF's values and slopes (the normal density) at both ends (cubic Hermite, error below
+    2e-15, and continuously differentiable: the profile fits' analytic Jacobians are its derivative);
+    clipped to the ends of the table beyond (within 7e-16 of 0 and 1). Arrays of any shape, or a number."""
     global _PHI
     if _PHI is None:
         import math
 
-        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z] + [1.0])
-    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more);
-    # clipped by maximum and minimum, in place (np.clip's wrapper costs more than the ufuncs on the
-    # small arrays of the profile fits)
-    t = np.maximum(z, -8.0)
-    if np.ndim(t) == 0:  # (a number: the same steps on a one-element array)
+        z_ = np.linspace(-8.0, 8.0, 16001)
+        f = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in z_])
+        d = 1e-3 * np.exp(-0.5 * z_ * z_) / math.sqrt(2.0 * math.pi)  # slope per step
+        df = np.diff(f)
+        # f(i + t) = c0 + t (c1 + t (c2 + t c3)), t in [0, 1); the last node's row is its value alone
+        c1, c2, c3 = (np.append(v, 0.0) for v in (d[:-1], 3 * df - 2 * d[:-1] - d[1:], d[:-1] + d[1:] - 2 * df))
+        _PHI = (f, c1, c2, c3)
+    if np.ndim(z) == 0:  # (a number: the same steps on a one-element array)
         return _phi(np.reshape(z, 1))[0]
+    # the position in the table by direct index, in place (np.clip's and np.interp's wrappers cost more
+    # than these ufuncs on the profile fits' small arrays)
+    t = np.maximum(z, -8.0)
     np.minimum(t, 8.0, out=t)
     t += 8.0
     t *= 1000.0
     i = t.astype(np.intp)
     t -= i
-    out = _PHI[i]
-    out *= 1.0 - t
-    t *= _PHI[i + 1]
-    out += t
+    c0, c1, c2, c3 = _PHI
+    out = c3[i]
+    out *= t
+    out += c2[i]
+    out *= t
+    out += c1[i]
+    out *= t
+    out += c0[i]
     return out
 
 
