@@ -32,6 +32,7 @@ class RefinedHole:
     polarity: int                 # +1: brighter outside the hole, -1 darker, 0 mixed around the rim
     choice: dict = None           # which edge was taken and why, the competing edges
     stats: dict = None            # noise, contrast, expected edge noise, seed (for the quality block)
+    edges_ab_mm: np.ndarray = None  # ``edges`` on the top plane (mm), as the fit saw them (None: not kept)
 
 
 @dataclass(frozen=True)
@@ -250,6 +251,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     scored: a clean full rim needs one chunk of hypotheses instead of all."""
     out = np.full(len(cen), -1, int)
     full = 0
+    n = len(px)
     for k in range(0, len(cen), chunk):
         cc, rr = cen[k : k + chunk], rad[k : k + chunk]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
@@ -258,12 +260,14 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         d2 = dx * dx
         d2 += dy * dy
         lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
-        h_idx, p_idx = np.nonzero((d2 > lo[:, None]) & (d2 < hi[:, None]))
+        inl = d2 > lo[:, None]
+        inl &= d2 < hi[:, None]
+        f = np.flatnonzero(inl)  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
         # The sector of each inlier only (the angle of every point is the costly part).
-        sec = (np.floor((np.arctan2(dy[h_idx, p_idx], dx[h_idx, p_idx]) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(int) % n_sec)
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
-        occ[h_idx, sec] = True
+        occ.ravel()[(f // n) * n_sec + sec] = True
         out[k : k + chunk] = c = occ.sum(1)
         if enough is not None:
             full += int(np.count_nonzero(c == n_sec))
@@ -433,6 +437,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
+    edges_ab = ab[idx]
     prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
@@ -441,7 +446,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                                                                 ab[sel], scale, prof)
     if corrected is not None:
         fit0 = fit
-        fit, edges = corrected
+        fit, edges, edges_ab = corrected
         wall_profile = {k: v for k, v in prof.items() if k not in ("shift_px", "theta")}
         wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
@@ -453,7 +458,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
              "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, top_edges)}
     return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats)
+                       choice=choice, stats=stats, edges_ab_mm=edges_ab)
 
 
 def _plane_towards(cam: Camera, frame: PlaneFrame):
@@ -494,11 +499,12 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     dx = P[None, :, 0] - cen[:, :1]
     dy = P[None, :, 1] - cen[:, 1:]
     hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    rows, cols = np.nonzero(hit)
+    f = np.flatnonzero(hit)  # (thickness, point) pairs by flat index: gathers by a 2-D index cost more
     # The sector of the hits only (the angle of every point and thickness is the costly part).
-    sec = (np.floor((np.arctan2(dy[rows, cols], dx[rows, cols]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec)
+    sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+           .astype(np.intp) % n_sec)
     occ = np.zeros((len(T), n_sec), bool)
-    occ[rows, sec] = True
+    occ.ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
@@ -983,8 +989,25 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
         return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
 
-    if thickness_mm is not None and len(strips(float(thickness_mm))[1]) < 3:
-        return None
+    # The detector's own points check the model: in a sector where the profile puts the top edge x px
+    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
+    rel = ab_edges - c
+    ang = np.arctan2(rel[:, 1], rel[:, 0])
+    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
+    pts_k = np.bincount(sec, minlength=K)
+
+    def too_few(ks, resolved):
+        """Whether fewer of the sectors ``ks`` than the resolved ones need (at least 3, and
+        WALL_MIN_FIT_SHARE of ``resolved``) have the 3 edge points a sector's check needs (below): then
+        the answer is None whatever the fits give, and they are not made."""
+        return sum(1 for k in ks if pts_k[k] >= 3) < max(3, WALL_MIN_FIT_SHARE * len(resolved))
+
+    if thickness_mm is not None:
+        g, wall = strips(float(thickness_mm))
+        resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+        if len(wall) < 3 or too_few(resolved, resolved):
+            return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
     ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
     uv = _project_ab(cam, frame, ab.reshape(-1, 2))
@@ -1054,16 +1077,14 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
+    if too_few(resolved, resolved):
+        return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
-    # The detector's own points check the model: in a sector where the profile puts the top edge x px
-    # from the circle and the pull at p px, the sector's edge points lie x + p from it.
-    rel = ab_edges - c
-    ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
-    sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     shift = np.zeros(K)
     ok, miss = [], []
     gk = good(fits)
+    if too_few(gk, resolved):  # (a sector passes only with a good fit)
+        return None
     if gk:
         shift[gk] = _peak_shift_px([fits[k][2][1] for k in gk], [fits[k][2][2] for k in gk], g[gk],
                                    [fits[k][1] for k in gk], sigma_px)
@@ -1099,8 +1120,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdges, ab, scale: float, prof: dict):
     """The final fit's points (``edges``, ``ab`` in the plane) moved outward by the wall's pull at their
     angle (``prof["shift_px"]``, interpolated between sectors) and the circle refitted as the final fit
-    was (no pull: the same circle). Returns ``(fit, inlier edges)``, or None when the refit moves the
-    circle by more than 1 px."""
+    was (no pull: the same circle). Returns ``(fit, inlier edges, their moved plane points)``, or None
+    when the refit moves the circle by more than 1 px."""
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
@@ -1109,7 +1130,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
     idx = np.flatnonzero(new.inliers)
-    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx]))
+    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
 
 
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
