@@ -44,6 +44,7 @@ class RefinedLine:
     polarity: int
     choice: dict = None
     stats: dict = None
+    edges_ab_mm: np.ndarray = None  # ``edges`` on the top plane (mm), as the fit saw them (None: not kept)
 
 
 # Convergence of the robust circle fits, relative to max(1, radius mm): fits that only place the next
@@ -1353,4 +1354,4 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
              "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats)
+                       choice=choice, stats=stats, edges_ab_mm=ab[idx])
