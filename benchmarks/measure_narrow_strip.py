@@ -41,19 +41,26 @@ SCENES += [("table 626 plain 800x600", 626, dict(texture="plain", image_size=(80
 
 
 def record_calls(seed: int, kw: dict) -> list:
-    """The (args, kwargs) of every `_two_step_top_offset` call `measure_part` makes on one scene."""
-    calls, orig = [], refine._two_step_top_offset
+    """The (args, kwargs) of every `_two_step_top_offset` call `measure_part` makes on one scene (where
+    refine_line fits both halves at once, `_two_step_top_offsets`: one call per half, as the
+    one-point function takes it)."""
+    name = "_two_step_top_offsets" if hasattr(refine, "_two_step_top_offsets") else "_two_step_top_offset"
+    calls, orig = [], getattr(refine, name)
 
     def rec(*a, **k):
-        calls.append((a, k))
+        if name == "_two_step_top_offset":
+            calls.append((a, k))
+        else:
+            image, cam, frame, points, d_ab, toward, length, strips, scale = a
+            calls.extend(((image, cam, frame, p_, d_ab, toward, length, w_, scale), k) for p_, w_ in zip(points, strips))
         return orig(*a, **k)
 
     s = simulate_plate(seed, **kw)
-    refine._two_step_top_offset = rec
+    setattr(refine, name, rec)
     try:
         measure_part(s.image, s.cloud_mm, camera_from_dict(s.calib))
     finally:
-        refine._two_step_top_offset = orig
+        setattr(refine, name, orig)
     return calls
 
 

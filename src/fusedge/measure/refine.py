@@ -850,7 +850,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
                          strip_mm: float, scale: float):
     """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
-    profile across the boundary (:func:`_two_step_profile`): two blurred steps ``strip_mm`` apart
+    profile across the boundary (:func:`_two_step_profiles`): two blurred steps ``strip_mm`` apart
     (background -> face at ``x - strip``, face -> top at ``x``, offsets toward the part), any three levels,
     one blur. ``x`` from 1 px beyond ``point_ab`` to one strip and 1 px onto the part (the merged edge lies
     between the two), the blur 0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from
@@ -863,8 +863,7 @@ def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_
                           strips_mm, scale: float) -> list:
     """:func:`_two_step_top_offset` at several points of one boundary (each with its own strip), the
     profiles fitted together (:func:`_two_step_fits`): a list of its results (None where too few samples)."""
-    sampled = [_two_step_profile(image, cam, frame, p_, dir_ab, toward_ab, length_mm, w_, scale)
-               for p_, w_ in zip(points_ab, strips_mm)]
+    sampled = _two_step_profiles(image, cam, frame, points_ab, dir_ab, toward_ab, length_mm, strips_mm, scale)
     have = [i for i, v in enumerate(sampled) if v is not None]
     # in px units (the fit's grid steps and bounds are in px)
     fits = _two_step_fits([sampled[i][0] / scale for i in have], [sampled[i][1] for i in have],
@@ -877,37 +876,42 @@ def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_
     return out
 
 
-def _two_step_profile(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
-                      strip_mm: float, scale: float):
-    """The mean grey-level profile across a boundary at ``point_ab``: rows across it over 90 % of
-    ``length_mm`` (240 of them), sampled every 0.25 px from one strip and 6 px beyond ``point_ab`` to as far
-    onto the part. Returns ``(o, profile)`` (offsets in mm toward the part, (n,) each) or None (fewer than
-    20 rows inside the image)."""
-    P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
-    reach = strip_mm + 6 * scale
-    o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
+def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab, toward_ab, length_mm: float,
+                       strips_mm, scale: float) -> list:
+    """The mean grey-level profile across a boundary at each of ``points_ab``: rows across it over 90 % of
+    ``length_mm`` (240 of them), sampled every 0.25 px from the point's strip and 6 px beyond it to as far
+    onto the part. Returns ``[(o, profile) or None, ...]`` (offsets in mm toward the part, (n,) each; None:
+    fewer than 20 rows inside the image)."""
+    D, N = (np.asarray(v, float) for v in (dir_ab, toward_ab))
     t = np.linspace(-0.45 * length_mm, 0.45 * length_mm, 240)
     # Each row projected at three offsets (its ends and its middle), the samples between them by the
-    # quadratic through those (the lens map's curvature over a row of ~20 px: well under 1e-4 px).
-    nodes = np.array([-reach, 0.0, reach])
-    uv3 = _project_ab(cam, frame, (P0 + t[:, None, None] * D + nodes[None, :, None] * N).reshape(-1, 2))
-    uv3 = uv3.reshape(len(t), 3, 2)
-    lag = np.stack([(o - nodes[1]) * (o - nodes[2]) / ((nodes[0] - nodes[1]) * (nodes[0] - nodes[2])),
-                    (o - nodes[0]) * (o - nodes[2]) / ((nodes[1] - nodes[0]) * (nodes[1] - nodes[2])),
-                    (o - nodes[0]) * (o - nodes[1]) / ((nodes[2] - nodes[0]) * (nodes[2] - nodes[1]))])  # (3, n)
+    # quadratic through those (the lens map's curvature over a row of ~20 px: well under 1e-4 px); every
+    # point's rows in one projection.
+    nodes = [np.array([-(w + 6 * scale), 0.0, w + 6 * scale]) for w in strips_mm]
+    rows = [np.asarray(p_, float) + t[:, None, None] * D + nd[None, :, None] * N for p_, nd in zip(points_ab, nodes)]
+    uv3s = _project_ab(cam, frame, np.concatenate(rows).reshape(-1, 2)).reshape(len(rows), len(t), 3, 2)
     H, W = image.shape[:2]
-    # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
-    ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1) & np.all(uv3[..., 0] <= W - 1.5, axis=1)
-          & np.all(uv3[..., 1] >= 0.5, axis=1) & np.all(uv3[..., 1] <= H - 1.5, axis=1))
-    if ok.sum() < 20:
-        return None
-    uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
-    # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-    lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
-    c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
-    crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
-    vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-    return o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
+    out = []
+    for uv3, nd in zip(uv3s, nodes):
+        o = np.arange(nd[0], nd[2] + 1e-12, 0.25 * scale)
+        lag = np.stack([(o - nd[1]) * (o - nd[2]) / ((nd[0] - nd[1]) * (nd[0] - nd[2])),
+                        (o - nd[0]) * (o - nd[2]) / ((nd[1] - nd[0]) * (nd[1] - nd[2])),
+                        (o - nd[0]) * (o - nd[1]) / ((nd[2] - nd[0]) * (nd[2] - nd[1]))])  # (3, n)
+        # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
+        ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1)
+              & np.all(uv3[..., 0] <= W - 1.5, axis=1) & np.all(uv3[..., 1] >= 0.5, axis=1)
+              & np.all(uv3[..., 1] <= H - 1.5, axis=1))
+        if ok.sum() < 20:
+            out.append(None)
+            continue
+        uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+        # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
+        lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
+        c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
+        crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
+        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
+        out.append((o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)))
+    return out
 
 
 WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
@@ -1185,7 +1189,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
-    duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
+    duv, mm_per_px = _image_direction(cam, frame, ab, s * nrm, e.uv_px)  # (one direction: broadcast)
     scale = float(median(mm_per_px))
     cosang = np.einsum("ij,ij->i", e.normal, duv)
     cmin = np.cos(np.radians(max_angle_deg))
