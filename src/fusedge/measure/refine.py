@@ -719,7 +719,7 @@ def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: fl
     for o, prof, strip, x_hi in zip(os_, profs, strips, x_his):
         xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
         ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
-        X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
+        X, S = np.repeat(xs, len(ss)), np.tile(ss, len(xs))  # every (x, S) node, x slowest (meshgrid's "ij")
         coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip))
         k = int(np.argmin(sse))
         starts.append([*coef[k], X[k], S[k]])
@@ -1138,6 +1138,30 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
 
 
+def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
+    """The part of the plane line ``p0 + t d`` (``t`` in mm, -200 .. 200 in 0.1 mm steps) that projects
+    into the image (2 px inside its border): ``(t_first, t_last)`` of the positions that do, or None where
+    fewer than two do. Every 10th position first (an image holds a few cm of the line: most positions
+    fall outside); where those inside form one run, only the positions between its ends and their
+    outside neighbours are projected besides (the positions inside are one interval: the same extent),
+    otherwise all of them."""
+    t = np.linspace(-200, 200, 4001)
+    H, W = image_shape[:2]
+
+    def inside_of(tt):
+        uv = _project_ab(cam, frame, p0 + tt[:, None] * d)
+        return np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+
+    run = np.flatnonzero(inside_of(t[::10]))
+    if len(run) and run[-1] - run[0] + 1 == len(run):
+        j0, j1 = 10 * int(run[0]), 10 * int(run[-1])
+        near = t[np.r_[max(j0 - 9, 0):j0, j1 + 1:min(j1 + 10, len(t))]]
+        t_in = np.concatenate([near[inside_of(near)], t[np.unique([j0, j1])]])
+    else:
+        t_in = t[inside_of(t)]
+    return (float(t_in.min()), float(t_in.max())) if len(t_in) >= 2 else None
+
+
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
                 inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
                 max_inward_mm: float | None = None, cloud_mm=None, cloud_pitch_mm: float | None = None,
@@ -1176,13 +1200,10 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         if vis0 and strip0 is not None and strip0 > 0:
             lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
-    t = np.linspace(-200, 200, 4001)
-    uv = _project_ab(cam, frame, p0 + t[:, None] * d)
-    H, W = image.shape[:2]
-    inside = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
-    if inside.sum() < 2:
+    t_in = _line_extent(cam, frame, p0, d, image.shape)
+    if t_in is None:
         raise EstimationError("line ROI falls outside the image")
-    t = np.linspace(t[inside].min(), t[inside].max(), 200)
+    t = np.linspace(t_in[0], t_in[1], 200)
     side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
