@@ -746,7 +746,8 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     profile or (K, n) each its own, and a bound may be a number or (K,) per profile): analytic Jacobian, one damping
     per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
     its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
-    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,).
+    when a step that moves them by less than ``tol[1]`` does not lower it, or after ``iters`` steps.
+    Returns ``(p, sse)``, (K, .) and (K,).
 
     The profiles are small (K of 1 - 10, n ~50): the cost is the number of array operations, not their
     size, so both steps' CDFs are evaluated in one call, and the CDFs and residuals of an accepted step
