@@ -38,3 +38,14 @@ def test_line_extent_is_that_of_every_position(p0, angle_deg):
     p0 = np.asarray(p0, float)
     d = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
     assert _line_extent(CAM, FRAME, p0, d, (600, 800)) == _every_position(p0, d, (600, 800))
+
+
+def test_line_extent_of_a_line_inside_the_image_from_end_to_end():
+    """A camera 5 m away: all 400 mm of positions project into the image (no neighbours beyond the run)."""
+    far = camera_from_dict({"image_size": [800, 600], "K": [[900.0, 0, 400], [0, 900.0, 300], [0, 0, 1]],
+                            "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0.0, 0.0, 5000.0]})
+    p0, d = np.array([5.0, -3.0]), np.array([0.8, 0.6])
+    t = np.linspace(-200, 200, 4001)
+    uv = _project_ab(far, FRAME, p0 + t[:, None] * d)
+    assert np.all((uv[:, 0] > 2) & (uv[:, 0] < 797) & (uv[:, 1] > 2) & (uv[:, 1] < 597))
+    assert _line_extent(far, FRAME, p0, d, (600, 800)) == (-200.0, 200.0)
