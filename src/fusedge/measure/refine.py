@@ -249,12 +249,14 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
     cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
     coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
-    scored: a clean full rim needs one chunk of hypotheses instead of all."""
+    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all."""
     out = np.full(len(cen), -1, int)
     full = 0
     n = len(px)
-    for k in range(0, len(cen), chunk):
-        cc, rr = cen[k : k + chunk], rad[k : k + chunk]
+    # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
+    first = max(1, chunk // 4) if enough is not None else chunk
+    for k, k1 in zip([0] + list(range(first, len(cen), chunk)), list(range(first, len(cen), chunk)) + [len(cen)]):
+        cc, rr = cen[k:k1], rad[k:k1]
         dx = px[None, :] - cc[:, :1].astype(np.float32)
         dy = py[None, :] - cc[:, 1:].astype(np.float32)
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
@@ -269,7 +271,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
                .astype(np.intp) % n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ.ravel()[(f // n) * n_sec + sec] = True
-        out[k : k + chunk] = c = occ.sum(1)
+        out[k:k1] = c = occ.sum(1)
         if enough is not None:
             full += int(np.count_nonzero(c == n_sec))
             if full >= enough:
@@ -497,15 +499,20 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
     P = ab[inner]
-    dx = P[None, :, 0] - cen[:, :1]
-    dy = P[None, :, 1] - cen[:, 1:]
-    hit = np.abs(np.hypot(dx, dy) - rad[:, None]) < scale
-    f = np.flatnonzero(hit)  # (thickness, point) pairs by flat index: gathers by a 2-D index cost more
-    # The sector of the hits only (the angle of every point and thickness is the costly part).
-    sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-           .astype(np.intp) % n_sec)
+    px, py = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     occ = np.zeros((len(T), n_sec), bool)
-    occ.ravel()[(f // len(P)) * n_sec + sec] = True
+    # In blocks of thicknesses whose (block, points) arrays stay in cache (160 x 3000 float64 do not).
+    blk = max(1, 16384 // len(P))
+    for k0 in range(0, len(T), blk):
+        dx = px[None, :] - cen[k0 : k0 + blk, :1]
+        dy = py[None, :] - cen[k0 : k0 + blk, 1:]
+        d = np.hypot(dx, dy)
+        d -= rad[k0 : k0 + blk, None]
+        f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
+        # The sector of the hits only (the angle of every point and thickness is the costly part).
+        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
+               .astype(np.intp) % n_sec)
+        occ[k0 : k0 + blk].ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
     if cov[k] < 0.2 * n_sec:
