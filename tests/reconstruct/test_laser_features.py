@@ -152,3 +152,53 @@ def test_ransac_line_finds_skimages_line():
     assert (mine != theirs).sum() <= 2
     c = P[mine].mean(0)
     assert abs((c - np.array([5.0, -3.0])) @ np.array([-d[1], d[0]])) < 0.01
+
+
+def _scan_noisy_ends(T_view_from_part, sigma_mm, step_mm=0.8, along_mm=0.05, seed=0):
+    """As ``_scan``, with each segment's two ends moved along its stripe by their own N(0, sigma_mm)
+    (the scatter of the stripe ends under speckle)."""
+    rng = np.random.default_rng(seed)
+    Tinv = np.linalg.inv(T_view_from_part)
+    pts, fr = [], []
+    for k, y in enumerate(np.arange(-60.0, 60.0, step_mm)):
+        x = np.arange(-60.0, 80.0, along_mm) + rng.uniform(0, along_mm)
+        v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
+        idx = np.flatnonzero(_on_top((v @ Tinv.T)[:, :2]))
+        m = np.zeros(len(x), dtype=bool)
+        for r in (np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []):
+            m |= (x >= x[r[0]] + rng.normal(0, sigma_mm)) & (x <= x[r[-1]] + rng.normal(0, sigma_mm))
+        pts.append(np.column_stack([x[m], np.full(m.sum(), y), np.full(m.sum(), 20.0)]))
+        fr.append(np.full(m.sum(), k))
+    return np.vstack(pts), np.concatenate(fr)
+
+
+def test_end_scatter_is_the_ends_not_the_ransac_inliers():
+    # ends scattered by 0.17 mm along their stripes (speckle 20 %): the RANSAC inliers lie within
+    # the 0.12 mm band by construction (rms ~0.065 mm whatever the scatter), the end sigma the
+    # check weights the ends by must be the ends' own (truth 0.17 mm; median of 5 scans within 25 %)
+    from fusedge.reconstruct.laser.features import _end_sigma
+
+    got, rms = [], []
+    for seed in range(5):
+        F = rim_features(*_scan_noisy_ends(_planar(2.0, (-25.0, -20.0)), 0.17, seed=seed), (0.0, 1.0))
+        got.append(_end_sigma(F))
+        rms += [ln["rms_mm"] for ln in F.lines]
+    assert max(rms) < 0.08
+    assert float(np.median(got)) == pytest.approx(0.17, rel=0.25)
+
+
+def test_an_end_counts_for_its_own_rim_only():
+    # a view's ends on its own rim y = 50 (crossed steeply by its stripes) near the corner with the
+    # rim x = 0: the first lies 0.19 mm off x = 0, inside the gate of that rim without being a
+    # sample of it; the ends on no rim of another direction stay
+    from fusedge.reconstruct.laser.features import OTHER_RIM_SIN, RimFeatures, _own_rims
+
+    ends = np.column_stack([np.r_[0.19, np.arange(2.0, 40.0, 2.0)], np.full(20, 50.0)])
+    ends = np.vstack([ends, [[-0.02, 20.0], [0.03, 30.0]]])  # two ends on x = 0 (grazing stripes)
+    line = {"point_xy_mm": np.array([20.0, 50.0]), "direction_xy": np.array([1.0, 0.0]), "length_mm": 39.8,
+            "rms_mm": 0.03, "scatter_mm": 0.03, "n": 20, "ends_xy_mm": np.array([[0.19, 50.0], [39.99, 50.0]])}
+    F = RimFeatures(lines=[line], n_ends=len(ends), ends_xy_mm=ends, stripe_dir_xy=np.array([0.0, 1.0]))
+    (d, on), = _own_rims(F)
+    n_other = np.array([-1.0, 0.0])  # the normal of the rim x = 0
+    assert abs(float(d @ n_other)) > OTHER_RIM_SIN
+    assert on[:20].all() and not on[20:].any()

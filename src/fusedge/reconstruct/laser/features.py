@@ -218,8 +218,22 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
         res = (Qb - c) @ np.array([-dirn[1], dirn[0]])
         out.lines.append({"point_xy_mm": c, "direction_xy": dirn, "length_mm": float(t.max() - t.min()),
                           "rms_mm": float(np.sqrt(np.mean(res ** 2))), "n": int(len(Qb)),
+                          "scatter_mm": _line_scatter(ends, c, dirn, t.min(), t.max(), line_tol_mm),
                           "ends_xy_mm": np.array([c + t.min() * dirn, c + t.max() * dirn])})
     return out
+
+
+def _line_scatter(ends: np.ndarray, c: np.ndarray, dirn: np.ndarray, t0: float, t1: float, tol_mm: float,
+                  band: float = 5.0) -> float:
+    """The scatter of the ends about a fitted rim (mm, 1.4826 x the median absolute distance of
+    the ends within ``band`` x ``tol_mm`` of it, inside its extent): the RANSAC inliers lie within
+    ``tol_mm`` by construction, so their rms is at most ``tol_mm`` / sqrt(3) whatever the ends'
+    scatter (speckle 20 %: inlier rms 0.06 mm, the ends 0.17 mm about the true rim)."""
+    q = ends - c
+    t = q @ dirn
+    r = q @ np.array([-dirn[1], dirn[0]])
+    m = (t >= t0) & (t <= t1) & (np.abs(r) <= band * tol_mm)
+    return float(1.4826 * np.median(np.abs(r[m]))) if m.any() else 0.0
 
 
 def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
@@ -241,8 +255,27 @@ def _end_sigma(F: RimFeatures, default: float = 0.1) -> float:
         n = np.array([-ln["direction_xy"][1], ln["direction_xy"][0]])
         c = abs(float(n @ s)) if s is not None else 0.0
         if c > 0.7 and ln["n"] >= 12:
-            vals.append(ln["rms_mm"] / c)
+            vals.append(ln.get("scatter_mm", ln["rms_mm"]) / c)
     return float(np.median(vals)) if vals else default
+
+
+#: Two rims whose directions differ by more than asin(this) (10 degrees) are different rims.
+OTHER_RIM_SIN = 0.17
+
+
+def _own_rims(F: RimFeatures, tol_mm: float = 0.12) -> list:
+    """Per straight rim of ``F``: (its direction, the mask of ``F``'s ends on it: within 3 x its
+    scatter (at least ``tol_mm``) and inside its extent)."""
+    out = []
+    for ln in F.lines:
+        d = ln["direction_xy"]
+        q = F.ends_xy_mm - ln["point_xy_mm"]
+        t = q @ d
+        te = (ln["ends_xy_mm"] - ln["point_xy_mm"]) @ d
+        band = max(tol_mm, 3.0 * ln.get("scatter_mm", ln["rms_mm"]))
+        on = (np.abs(q @ np.array([-d[1], d[0]])) <= band) & (t >= te.min() - 0.5) & (t <= te.max() + 0.5)
+        out.append((d, on))
+    return out
 
 
 def _J(v: np.ndarray) -> np.ndarray:
@@ -335,6 +368,7 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             continue
         q, s = Fb.ends_xy_mm, Fb.stripe_dir_xy
         se = _end_sigma(Fb)
+        own = _own_rims(Fb)
         for ln in Fa.lines:
             if ln["length_mm"] < min_line_mm:
                 continue
@@ -344,6 +378,11 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             r = (q - ln["point_xy_mm"]) @ n
             te = (ln["ends_xy_mm"] - ln["point_xy_mm"]) @ d
             sel = (np.abs(r) <= gate_mm) & (t >= te.min() - 1.0) & (t <= te.max() + 1.0)
+            # an end on a rim of its own view that runs another way is a sample of that rim (a
+            # corner's end, within the gate of the other rim without lying on it)
+            for dirn, on in own:
+                if abs(float(dirn @ n)) > OTHER_RIM_SIN:
+                    sel &= ~on
             if sel.sum() < 3:
                 continue
             qq, tt = q[sel], t[sel]

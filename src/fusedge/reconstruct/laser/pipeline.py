@@ -543,19 +543,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             continue
         c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
         moved = {"refined": False}
-        if (refine and c["bound_deg"] is not None and 2 * c["rotation_sigma_deg"] <= RIM_REFINE_DEG
-                and 2 * c["translation_sigma_mm"] <= RIM_REFINE_MM and abs(c["rotation_deg"]) <= RIM_REFINE_DEG
-                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM):
+        sr, st = c["rotation_sigma_deg"], c["translation_sigma_mm"]
+        if (refine and c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
+                and abs(c["rotation_deg"]) <= RIM_REFINE_DEG + 2 * sr
+                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM + 2 * st):
             Tk = c["T_correction"] @ np.asarray(T[k])
             moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
                      "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
-            if c["bound_deg"] is not None:
-                # the verdict bounds the rims' pose by the two estimates' disagreement too: where the
-                # rims are the biased ones (measured: 0.052 deg off at 2 sigma = 0.043 deg after a
-                # move of 0.037 deg), the height images' pose was that much closer
-                c = {**c, "bound_deg": c["bound_deg"] + abs(moved["refined_by_deg"]),
-                     "bound_mm": c["bound_mm"] + moved["refined_by_mm"]}
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
@@ -585,6 +580,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
                 if c["bound_mm"] > max_translation_error_mm:
                     why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+            # the rims' pose is confirmed by the height images' only where the two agree within the
+            # tolerance (two independent estimates; a bias all of one view's ends share is not in
+            # the rims' standard deviation)
+            if not why and moved["refined"]:
+                if abs(moved["refined_by_deg"]) > max_rotation_error_deg:
+                    why.append(f"its rims and its height images disagree by {abs(moved['refined_by_deg']):.3f} deg")
+                if moved["refined_by_mm"] > max_translation_error_mm:
+                    why.append(f"its rims and its height images disagree by {moved['refined_by_mm']:.3f} mm")
         ok = not why
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
