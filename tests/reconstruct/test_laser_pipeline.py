@@ -276,18 +276,52 @@ def test_model_height_map_fuses_with_a_photo(scan, recon, tmp_path, cli):
     assert np.median(err_px) < 1.0 and err_px.max() < 1.5, err_px
 
 
-def test_reflection_as_bright_as_the_stripe(tmp_path, cli):
-    # Every column holds the stripe and a reflection 14 rows below at 0.9 of its brightness: no
-    # column can be told (ambiguous), and the reflection continues no stripe, so no false surface is
-    # built -- the views have nothing to register: exit 3, one line naming the scan and the cause
-    # (how many of each view's stripe columns were ambiguous), no traceback, no output folder.
+@pytest.fixture(scope="module")
+def bright_reflection(tmp_path_factory):
+    # every column holds the stripe and a reflection 14 rows below at 0.9 of its brightness
+    d = tmp_path_factory.mktemp("laser_reflection")
     b = make_block(1, **BLOCK)
-    simulate_laser_scan(tmp_path / "s", seed=1, n_views=2, n_frames=40, image_size=(320, 240),
-                        y_range_mm=(-55, 50), block=b, field_mm=125, ghost=0.9)
-    code, out, err = cli("reconstruct", "laser", tmp_path / "s", "--calib", tmp_path / "s" / "laser.json",
-                         "--out", tmp_path / "o")
+    truth = simulate_laser_scan(d / "s", seed=1, n_views=2, n_frames=40, image_size=(320, 240),
+                                y_range_mm=(-55, 50), block=b, field_mm=125, ghost=0.9)
+    return d / "s", b, truth
+
+
+def test_reflection_as_bright_as_the_stripe_is_told_by_its_offset(bright_reflection):
+    # the reflection model learnt where the stripe lies on the platform (its offset, 14 rows in the
+    # simulator) tells the stripe from its reflection in most columns, and the points are the
+    # surface's, not the reflection's (a reflection's point lies ~5 mm off): truth heights from the
+    # simulator's block and poses; measured 1.0-1.1 % of the points beyond 0.5 mm (walls, rims; the
+    # same scan without the reflection 1.4 %)
+    from fusedge.reconstruct.laser.integration import remove_platform
+    from fusedge.reconstruct.laser.pipeline import triangulate_views
+
+    d, b, truth = bright_reflection
+    cal, frames = _scan_frames(d)
+    stats = []
+    views = triangulate_views(cal, frames, workers=2, stripe_stats=stats)
+    Tb = np.asarray(truth["T_block_from_view0"])
+    for k, ((P, _, _), st) in enumerate(zip(views, stats)):
+        assert st["n_reflection"] > 0.8 * st["n_columns"] and st["n_ambiguous"] < 0.1 * st["n_columns"], st
+        P = P[remove_platform(P, threshold_mm=1.0)]
+        T = np.asarray(truth["views"][k]["T_view0_from_view"])
+        Q = (P @ T[:3, :3].T + T[:3, 3]) @ Tb[:3, :3].T + Tb[:3, 3]
+        e = np.abs(P[:, 2] - b.height_at(Q[:, :2]))
+        assert len(P) > 2000 and np.mean(e > 0.5) < 0.02 and np.median(e) < 0.1, (len(P), np.mean(e > 0.5))
+
+
+def test_a_reflection_with_no_model_is_refused_naming_it(bright_reflection, tmp_path, cli, monkeypatch):
+    # where no reflection model can be learnt (no consistent offset), no column can be told: the
+    # reflection continues no stripe, so no false surface is built -- exit 3, one line naming the
+    # scan and the cause (how many of each view's stripe columns were ambiguous), no traceback, no
+    # output folder
+    from fusedge.reconstruct.laser import pipeline
+
+    monkeypatch.setattr(pipeline, "FORK_WORKERS", False)  # (the patch below reaches the workers)
+    monkeypatch.setattr(pipeline, "_reflection_model", lambda *a, **k: None)
+    d, _, _ = bright_reflection
+    code, out, err = cli("reconstruct", "laser", d, "--calib", d / "laser.json", "--out", tmp_path / "o")
     assert code == 3, err
-    assert err.count("\n") == 1 and "Traceback" not in err and str(tmp_path / "s") in err
+    assert err.count("\n") == 1 and "Traceback" not in err and str(d) in err
     assert "a reflection as bright as the stripe" in err and "view0: " in err and "view1: " in err
     assert not (tmp_path / "o").exists()
 

@@ -302,3 +302,44 @@ def test_saturated_stripe_and_reflection_on_the_simulated_block(tmp_path):
     err = np.abs(P[inner, 2] - b.height_mm)
     assert inner.sum() > 1000
     assert np.percentile(err, 99) < 0.3 and np.mean(err < 0.2) > 0.97
+
+
+@pytest.mark.parametrize("ghost_dy", [12, -12])
+def test_a_reflection_as_bright_as_the_stripe_told_by_its_offset(rng, ghost_dy):
+    # the reflection model: a second line as bright as the stripe ``ghost_dy`` rows from it in every
+    # column; told by its offset (reflection row - stripe row), every column keeps the stripe
+    # (truth: the centres of _stripe_image), none the reflection; the wrong sign keeps none of them
+    img, centre = _stripe_image(rng, ghost=1.0, ghost_dy=ghost_dy)
+    st = extract_stripe(img, reflection_offset_px=float(ghost_dy))
+    err = st.uv_px[:, 1] - centre[st.uv_px[:, 0].astype(int)]
+    assert st.n_points >= img.shape[1] - 2 and st.n_reflection >= img.shape[1] - 2
+    assert np.abs(err).max() < 0.3
+    wrong = extract_stripe(img, reflection_offset_px=float(-ghost_dy))
+    err_w = wrong.uv_px[:, 1] - centre[wrong.uv_px[:, 0].astype(int)]
+    assert np.all(np.abs(err_w - ghost_dy) < 0.3)  # (the model is what decides: checked with its sign flipped)
+    # without a model the columns stay ambiguous, and their two runs are handed out as pairs
+    plain = extract_stripe(img)
+    assert plain.n_rejected_ambiguous > 0.9 * img.shape[1] and len(plain.ambiguous_pairs_px) > 0.9 * img.shape[1]
+
+
+def test_reflection_offset_is_learnt_where_the_stripe_lies_on_the_platform(rng):
+    # pairs (col, row a, row b): the stripe on the platform (height 0) with its reflection 14 rows
+    # below (height 6 mm: off the platform), in either order, plus columns on the part (both runs
+    # off the platform: no sample); the offset is the reflection's, +14 (truth)
+    from fusedge.reconstruct.laser.stripes import reflection_offset
+
+    n = 120
+    rows = 100 + rng.normal(0, 0.1, n)
+    refl = rows + 14 + rng.normal(0, 0.1, n)
+    swap = rng.random(n) < 0.5
+    a, b = np.where(swap, refl, rows), np.where(swap, rows, refl)
+    za, zb = np.where(swap, 6.0, 0.02), np.where(swap, 0.02, 6.0)
+    pairs = np.column_stack([np.arange(n), a, b])
+    part = np.column_stack([np.arange(40), rows[:40] - 30, rows[:40] - 16])
+    got = reflection_offset(np.vstack([pairs, part]), np.r_[za, np.full(40, 20.0)], np.r_[zb, np.full(40, 26.0)])
+    assert got == pytest.approx(14.0, abs=0.05)
+    # too few platform columns, or offsets that do not agree (no consistent geometry): no model
+    assert reflection_offset(pairs[:30], za[:30], zb[:30]) is None
+    scattered = np.column_stack([np.arange(n), a, b + np.where(swap, 0, rng.normal(0, 3, n))])
+    scattered[swap, 1] += rng.normal(0, 3, swap.sum())
+    assert reflection_offset(scattered, za, zb) is None

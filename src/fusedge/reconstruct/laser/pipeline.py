@@ -93,11 +93,13 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     threads for all of them (no worker idles at the end of a view while the others still work).
 
     ``stripe_stats``, a list: receives per view (in that order) a dict ``n_columns`` (columns
-    with a stripe, kept or ambiguous, over all frames) and ``n_ambiguous`` (of them, the columns
-    dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``)."""
+    with a stripe, kept or ambiguous, over all frames), ``n_ambiguous`` (of them, the columns
+    dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``) and
+    ``n_reflection`` (the columns told from a reflection by the reflection model learnt where the
+    stripe lies on the platform: ``_reflection_model``)."""
     items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
     tasks = []  # (view entry, chunk function, frame indices)
-    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
+    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous, told by the reflection model) per frame
     for e, (k, images) in enumerate(items):
         fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
@@ -113,8 +115,8 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
         out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
     if stripe_stats is not None:
-        stripe_stats.extend({"n_columns": int(sum(c for c, _ in cnt)), "n_ambiguous": int(sum(a for _, a in cnt))}
-                            for cnt in counts)
+        stripe_stats.extend({"n_columns": int(sum(c[0] for c in cnt)), "n_ambiguous": int(sum(c[1] for c in cnt)),
+                             "n_reflection": int(sum(c[2] for c in cnt))} for cnt in counts)
     return out
 
 
@@ -223,9 +225,15 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         # stripes frame by frame, then triangulated together
         # (one vectorised pass for the sheet kind, the same points as frame by frame)
         # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
-        sts = extract_stripes((checked(j, img) for j, img in zip(js, read_ahead(images, js))),
+        imgs = []  # (kept for a second pass with a reflection model)
+        sts = extract_stripes((imgs.append(checked(j, img)) or imgs[-1] for j, img in zip(js, read_ahead(images, js))),
                               method=stripe_method, end_model=end_model)
-        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts]
+        if calib.kind == "sheet":
+            delta = _reflection_model(sts, [view.frames[j].laser_plane_cam for j in js], calib.camera, T_pc)
+            if delta is not None:
+                sts = extract_stripes(imgs, method=stripe_method, end_model=end_model, reflection_offset_px=delta)
+        del imgs
+        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous, st.n_reflection) for st in sts]
         uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
@@ -234,6 +242,22 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
         return [X[np.isfinite(X).all(axis=1)] for X in Xs], counts
 
     return chunk, len(view.frames)
+
+
+def _reflection_model(sts: list, planes: list, camera, T_pc) -> float | None:
+    """The reflection's offset (px, :func:`fusedge.reconstruct.laser.stripes.reflection_offset`)
+    of a chunk's frames where most of their stripe columns were ambiguous (more than
+    ``AMBIGUOUS_NOTE_FRACTION``: a reflection about as bright as the stripe), learnt from the
+    columns whose stripe lies on the platform; None elsewhere (the frames are not extracted again)."""
+    from fusedge.reconstruct.laser.stripes import reflection_offset
+
+    n_amb = sum(st.n_rejected_ambiguous for st in sts)
+    if n_amb <= AMBIGUOUS_NOTE_FRACTION * sum(st.n_points + st.n_rejected_ambiguous for st in sts):
+        return None
+    pairs = [np.zeros((0, 3)) if st.ambiguous_pairs_px is None else st.ambiguous_pairs_px for st in sts]
+    za, zb = ([X[:, 2] for X in triangulate_sheet_frames([p[:, [0, c]] for p in pairs], camera, planes, T_pc)]
+              for c in (1, 2))
+    return reflection_offset(np.vstack(pairs), np.concatenate(za), np.concatenate(zb))
 
 
 #: A height map whose median distance to the cloud's points exceeds this does not represent them.

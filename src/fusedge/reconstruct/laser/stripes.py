@@ -48,6 +48,12 @@ class Stripe:
         Sub-pixel ends of the stripe segments (see :func:`extract_stripe`).
     ambiguous_uv_px : ndarray (A, 2) or None
         Centroids of the runs of ambiguous columns that continue a nearby unambiguous stripe.
+    ambiguous_pairs_px : ndarray (P, 3) or None
+        The ambiguous columns left undecided: (col, row of one run's centroid, row of the other's),
+        from which a reflection model learns the reflection's offset (:func:`reflection_offset`).
+    n_reflection : int
+        Ambiguous columns told by the reflection model (``extract_stripe(reflection_offset_px=)``):
+        their run whose partner lies at the reflection's offset is the stripe.
     """
 
     uv_px: np.ndarray
@@ -56,6 +62,8 @@ class Stripe:
     n_rejected_ambiguous: int = 0
     end_uv_px: np.ndarray | None = None
     ambiguous_uv_px: np.ndarray | None = None
+    ambiguous_pairs_px: np.ndarray | None = None
+    n_reflection: int = 0
 
     @property
     def n_points(self) -> int:
@@ -122,6 +130,7 @@ def extract_stripe(
     ambiguity_ratio: float = 0.8,
     trim_ends: float | None = 0.5,
     end_model: bool = False,
+    reflection_offset_px: float | None = None,
 ) -> Stripe:
     """Sub-pixel stripe centre per column.
 
@@ -156,6 +165,12 @@ def extract_stripe(
         by saturation against the simulator's truth) instead of the interpolation between two
         columns (then not computed).  ``reconstruct laser`` turns it on
         (:data:`fusedge.reconstruct.laser.pipeline.END_MODEL`).
+    reflection_offset_px : float, optional
+        A reflection model: the reflection is a second line ``reflection_offset_px`` rows from the
+        stripe (signed: reflection row - stripe row; learnt by :func:`reflection_offset`). An
+        ambiguous column whose two runs lie that far apart (within ``REFLECTION_TOL_PX``) keeps
+        the run whose partner is at the offset, unless the run left out continues the stripe of an
+        unambiguous column within 8 columns (a step's two faces) (``Stripe.n_reflection``).
 
     Returns
     -------
@@ -170,7 +185,7 @@ def extract_stripe(
     """
     return _extract_stripe(image, method=method, min_peak=min_peak, half_window_px=half_window_px,
                            saturation=saturation, ambiguity_ratio=ambiguity_ratio, trim_ends=trim_ends,
-                           end_model=end_model)[0]
+                           end_model=end_model, reflection_offset_px=reflection_offset_px)[0]
 
 
 def extract_stripes(images, *, end_model: bool = False, **options) -> list:
@@ -186,7 +201,8 @@ def extract_stripes(images, *, end_model: bool = False, **options) -> list:
 
 
 def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4, saturation=None,
-                    ambiguity_ratio=0.8, trim_ends=0.5, end_model=False, defer_ends=False):
+                    ambiguity_ratio=0.8, trim_ends=0.5, end_model=False, defer_ends=False,
+                    reflection_offset_px=None):
     """:func:`extract_stripe`'s (Stripe, the frame's stripe-end samples or None); with
     ``defer_ends`` the stripe-end model's ends are left to the caller (:func:`extract_stripes`)."""
     if method not in METHODS:
@@ -271,12 +287,14 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     # An ambiguous column whose brightness is clipped is told by its runs' summed brightness, or it
     # may hold two real stripes (a step's upper face and the surface below it): see _ambiguous_runs.
     amb_uv = np.zeros((0, 2))
+    pairs, n_refl = None, 0
     unamb = has
     if ambiguous.any():
         ca = np.flatnonzero(ambiguous)
         ref = np.flatnonzero(has)  # the unambiguous columns and their main runs' middle rows
-        told, lo_a, hi_a, pk_a, amb_uv, amb_pk = _ambiguous_runs(gt, bg, thr, r0, ca, ambiguity_ratio, sat,
-                                                                 ref, 0.5 * (run_lo[ref] + run_hi[ref]))
+        told, lo_a, hi_a, pk_a, amb_uv, amb_pk, pairs, n_refl = _ambiguous_runs(
+            gt, bg, thr, r0, ca, ambiguity_ratio, sat, ref, 0.5 * (run_lo[ref] + run_hi[ref]),
+            reflection_offset_px=reflection_offset_px)
         ct = ca[told]
         run_lo[ct], run_hi[ct], peak[ct] = lo_a[told], hi_a[told], pk_a[told]
         ambiguous[ct] = False
@@ -334,6 +352,10 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
             with np.errstate(invalid="ignore", divide="ignore"):
                 centre = sums / cnts
     keep = has & np.isfinite(centre)
+    if len(amb_uv) and reflection_offset_px is not None:
+        # under a reflection model the few unambiguous columns may hold the reflection alone (its
+        # stripe hidden): a run continuing them may be the reflection's; the undecided columns are dropped
+        amb_uv = amb_uv[:0]
     if len(amb_uv):
         ref = keep & unamb  # (a told column's stripe would hide another stripe's candidates beside it)
         # a candidate dimmer than trim_ends of the column it continues is that stripe's blurred
@@ -351,11 +373,12 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
                 ends = fit_ends([samples])[0]
     uv = np.column_stack([cols[keep].astype(np.float64), centre[keep]])
     return Stripe(uv_px=uv, peak=peak[keep], saturated=col_sat[keep], n_rejected_ambiguous=int(ambiguous.sum()),
-                  end_uv_px=ends, ambiguous_uv_px=amb_uv), samples
+                  end_uv_px=ends, ambiguous_uv_px=amb_uv, ambiguous_pairs_px=pairs, n_reflection=n_refl), samples
 
 
 def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, ca: np.ndarray, ratio: float,
-                    sat: float, ref_cols: np.ndarray, ref_rows: np.ndarray) -> tuple:
+                    sat: float, ref_cols: np.ndarray, ref_rows: np.ndarray, *,
+                    reflection_offset_px: float | None = None) -> tuple:
     """The ambiguous columns ``ca`` of the transposed frame ``gt`` (W, H): each has a main run of
     rows above ``thr`` (holding the peak row ``r0``) and a second run whose peak reaches ``ratio``
     of the main one's.
@@ -370,12 +393,15 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     returned, for the caller to keep where they continue the stripe of a nearby unambiguous
     column (two real stripes where a step's upper face and the surface below it share columns; a
     reflection as bright as the stripe continues none, see :func:`_continuing`).
+    With ``reflection_offset_px`` (a reflection model, see :func:`extract_stripe`) a column whose
+    runs' centroids lie that far apart is told by it, under the same rule for the run left out.
 
     Returns
     -------
     (told (A,) bool, the chosen run's first and last rows (A,) int each, its peak above the
     background (A,), the undecided columns' centroids (M, 2) as (col, row), their runs' peaks
-    above the background (M,))
+    above the background (M,), the undecided columns' (col, row, row) (P, 3), the number told by
+    the reflection model)
     """
     h = gt.shape[1]
     n = np.arange(len(ca))
@@ -402,9 +428,26 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
             return (wts * rows_h).sum(axis=1) / wts.sum(axis=1)
 
     cen_m, cen_s = centroids(ma), centroids(sm)
+    by_refl = np.zeros(len(ca), dtype=bool)
+    if reflection_offset_px is not None:
+        d = cen_s - cen_m
+        main_is = ~told & (np.abs(d - reflection_offset_px) <= REFLECTION_TOL_PX)  # the second run is the reflection
+        sec_is = ~told & ~main_is & (np.abs(-d - reflection_offset_px) <= REFLECTION_TOL_PX)
+        by_refl = main_is | sec_is
+        pick_sec |= sec_is
+        told |= by_refl
     if told.any():  # the run left out must continue no stripe
         left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
         told &= ~(np.isfinite(left[:, 1]) & _continuing(np.nan_to_num(left), ref_cols, ref_rows, nearest=False))
+    if by_refl.any():
+        # nor the stripe the model keeps in the columns around (in a reflection's scan nearly every
+        # column is ambiguous: where a face's stripe meets the next face's, a run left out there
+        # may be the other face's stripe, not the reflection)
+        kept = np.where(pick_sec, cen_s, cen_m)
+        left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
+        mk = by_refl & told & np.isfinite(kept)
+        told &= ~(by_refl & np.isfinite(left[:, 1])
+                  & _continuing(np.nan_to_num(left), ca[mk], kept[mk], nearest=False))
     pick_sec &= told
     chosen = np.where(pick_sec[:, None], sm, ma)
     lo = np.argmax(chosen, axis=1)
@@ -415,7 +458,40 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
                     for c in (cen_m, cen_s)])
     pk_m, pk_s = (np.where(sel, sa, -np.inf).max(axis=1).astype(np.float64) for sel in (ma, sm))
     uv_pk = np.concatenate([pk_m[und & np.isfinite(cen_m)], pk_s[und & np.isfinite(cen_s)]])
-    return told, lo, hi, pk, uv, uv_pk
+    both = und & np.isfinite(cen_m) & np.isfinite(cen_s)
+    pairs = np.column_stack([ca[both].astype(np.float64), cen_m[both], cen_s[both]])
+    return told, lo, hi, pk, uv, uv_pk, pairs, int((told & by_refl).sum())
+
+
+#: The reflection model's tolerance on the offset between an ambiguous column's two runs (px).
+REFLECTION_TOL_PX = 1.5
+
+
+def reflection_offset(pairs: np.ndarray, height_a_mm: np.ndarray, height_b_mm: np.ndarray, *,
+                      platform_mm: float = 0.3, off_mm: float = 1.0, min_columns: int = 50,
+                      max_spread_px: float = 0.5) -> float | None:
+    """The reflection's offset (reflection row - stripe row, px) from ambiguous columns whose
+    stripe lies on the platform, or None.
+
+    ``pairs`` (P, 3): the undecided ambiguous columns' (col, row a, row b)
+    (``Stripe.ambiguous_pairs_px`` of the frames of a chunk); ``height_a_mm`` / ``height_b_mm``:
+    each run triangulated by its frame's laser plane, its height above the platform. Where one run
+    lies on the platform (within ``platform_mm``) and the other off it (beyond ``off_mm``), the
+    first is the stripe: its partner's offset is a sample of the reflection's. At least
+    ``min_columns`` samples whose offsets agree (1.4826 x their median absolute deviation within
+    ``max_spread_px``) give the model; a reflection with no consistent geometry gives none."""
+    P = np.asarray(pairs, dtype=np.float64).reshape(-1, 3)
+    za, zb = np.abs(np.asarray(height_a_mm, float)), np.abs(np.asarray(height_b_mm, float))
+    a_on = (za <= platform_mm) & (zb > off_mm)
+    b_on = (zb <= platform_mm) & (za > off_mm)
+    d = np.r_[P[a_on, 2] - P[a_on, 1], P[b_on, 1] - P[b_on, 2]]
+    d = d[np.isfinite(d)]
+    if len(d) < min_columns:
+        return None
+    med = float(np.median(d))
+    if 1.4826 * float(np.median(np.abs(d - med))) > max_spread_px:
+        return None
+    return med
 
 
 def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, ratio: float,
