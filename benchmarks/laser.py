@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/laser.py [--scenes 12 | --seeds 4 5 11] [--frames 250] [--views 4] [--icp none]
                                          [--compare-icp point_to_plane] [--out DIR] [--reuse]
                                          [--write benchmarks/results/laser.md]
+    .venv/bin/python benchmarks/laser.py --icp-compare point_to_plane [--seeds ...] [--out DIR] [--reuse]
+                                         [--report-only] [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only [--out DIR] [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only --smoke
     .venv/bin/python benchmarks/laser.py --speed-only --compare-rev REV [--compare-runs 3]
@@ -39,6 +41,8 @@ doubtful verdict (exit 0, the summary's first line says why) are counted apart: 
 scene is wrong, "false alarm" when it is within every bound. Per view the same with the view's own
 verdict (``views[k].verdict``, from the rims its stripes end on).
 ``--compare-icp`` reconstructs the same scans again with that final ICP and prints both tables.
+``--icp-compare METHOD`` is the comparison alone, at less cost: each scan's stage-1 points computed
+once and registered both ways (``reconstruct_from_points``), its own section of the results file.
 """
 
 from __future__ import annotations
@@ -313,6 +317,70 @@ def table(rows, args, icp) -> list[str]:
     return L
 
 
+ICP_HEADING = "## ICP after the top-face alignment"
+
+
+def icp_compare_seed(seed, args, root: Path, label: str, icp: str) -> dict:
+    """One scan (simulated into ``root`` already) registered both ways from the same stage-1
+    points (``triangulate_views`` once, then ``reconstruct_from_points`` with ``icp_method`` "none"
+    and ``icp``: registration, rim check, integration): per way the views' pose errors against the
+    truth (for a refused scan, those of the same run with the rim check's tolerances 0), the
+    verdicts, and whether it was refused."""
+    from fusedge.errors import NothingFoundError
+    from fusedge.io.frames import FrameFiles
+    from fusedge.reconstruct.laser.pipeline import reconstruct_from_points, triangulate_views
+
+    d = root / f"seed{seed}"
+    truth = json.loads((d / "truth.json").read_text())
+    b = make_block(seed)
+    calib = read_laser_calibration(d / "laser.json", d)
+    frames = [FrameFiles([f.path for f in v.frames], image_size=calib.camera.image_size) for v in calib.views]
+    raw, n_centres, raw_frames = (list(v) for v in zip(*triangulate_views(calib, frames, workers=args.workers)))
+    out = {"seed": seed, "label": label}
+    for method in ("none", icp):
+        kw = dict(n_centres=n_centres, icp_method=method)
+        try:
+            rec, refused = reconstruct_from_points(raw, raw_frames, calib, **kw), None
+        except NothingFoundError as e:
+            refused = str(e)
+            try:
+                rec = reconstruct_from_points(raw, raw_frames, calib, **kw, max_rotation_error_deg=0,
+                                              max_translation_error_mm=0, max_registration_rms_mm=0)
+            except NothingFoundError:
+                out[method] = {"refused": refused, "reg": None, "verdicts": None}
+                continue
+        reg = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]), at=(0, 0, b.height_mm / 2))
+               for v, tv in zip(rec.result["views"][1:], truth["views"][1:])]
+        out[method] = {"refused": refused, "reg": reg, "verdicts": [v["verdict"] for v in rec.result["views"][1:]],
+                       "rms_mm": [v["registration_rms_mm"] for v in rec.result["views"][1:]]}
+    return out
+
+
+def icp_table(rows, icp: str) -> list[str]:
+    """The ICP comparison (``--icp-compare``): per scene, each way's worst view and verdict."""
+    def cell(r):
+        if r["reg"] is None:
+            return "refused, no registration | | "
+        a, m = max(x[0] for x in r["reg"]), max(x[1] for x in r["reg"])
+        bad = sum(x[0] > 0.05 or x[1] > 0.1 for x in r["reg"])
+        v = "refused" if r["refused"] else " / ".join(r["verdicts"])
+        return f"{a:.3f} / {m:.3f} | {bad} | {v}"
+    L = [f"| scene | seed | --icp none: worst view deg / mm | views off | verdict (views 1-3) | --icp {icp}: worst view "
+         "deg / mm | views off | verdict (views 1-3) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['label']} | {r['seed']} | {cell(r['none'])} | {cell(r[icp])} |")
+    tot = {}
+    for m in ("none", icp):
+        regs = [x for r in rows if r[m]["reg"] for x in r[m]["reg"]]
+        tot[m] = (sum(x[0] <= 0.05 and x[1] <= 0.1 for x in regs), len(regs),
+                  float(np.median([x[0] for x in regs])) if regs else float("nan"),
+                  float(np.median([x[1] for x in regs])) if regs else float("nan"),
+                  sum(r[m]["refused"] is not None for r in rows))
+    L += ["", "| | views within 0.05 deg / 0.1 mm | median view error deg / mm | scenes refused |", "|---|---|---|---|"]
+    L += [f"| --icp {m} | {t[0]} of {t[1]} | {t[2]:.3f} / {t[3]:.3f} | {t[4]} of {len(rows)} |" for m, t in tot.items()]
+    return L
+
+
 SPEED_HEADING = "## Speed"
 SPEED_STAGES = [("stripes_triangulation", "read the frames, stripe centres, triangulation (forked workers)"),
                 ("registration", "registration"), ("registration_check", "registration check (rims)"),
@@ -508,6 +576,10 @@ def main() -> None:
                     help="with --speed-only: also reconstruct the scan by this git revision's src/ and by this tree, "
                          "alternating (a baseline in the same session)")
     ap.add_argument("--compare-runs", type=int, default=3, help="runs of each with --compare-rev")
+    ap.add_argument("--icp-compare", default=None, metavar="METHOD",
+                    help="the ICP comparison alone: every scene's stage-1 points registered with --icp none and with "
+                         "METHOD (rows appended to --out/icp_rows.jsonl; with --report-only, reported from it); with "
+                         "--write it replaces only that section of the file")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
@@ -528,6 +600,9 @@ def main() -> None:
     scenes = SCENES[: args.scenes] if args.seeds is None else [sc for sc in SCENES if sc[1] in args.seeds]
     if args.seeds is not None and len(scenes) != len(set(args.seeds)):
         ap.error(f"--seeds: unknown seed(s); the scenes' seeds are {', '.join(str(sc[1]) for sc in SCENES)}")
+    if args.icp_compare:
+        icp_main(args, root, scenes)
+        return
     rows = []
     done = {}
     log = root / "rows.jsonl"
@@ -558,8 +633,44 @@ def main() -> None:
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)
         old = args.write.read_text() if args.write.is_file() else ""
-        kept = ("\n" + SPEED_HEADING + old.split("\n" + SPEED_HEADING, 1)[1]) if "\n" + SPEED_HEADING in old else ""
-        args.write.write_text(text + "\n" + kept)  # the speed section (--speed-only) stays
+        # the ICP comparison (--icp-compare) and the speed section (--speed-only) stay
+        kept = next(("\n" + h + old.split("\n" + h, 1)[1] for h in (ICP_HEADING, SPEED_HEADING) if "\n" + h in old), "")
+        args.write.write_text(text + "\n" + kept)
+
+
+def icp_main(args, root: Path, scenes) -> None:
+    """``--icp-compare``: see its help."""
+    log = root / "icp_rows.jsonl"
+    done = {r["seed"]: r for r in map(json.loads, log.read_text().splitlines())} if log.is_file() else {}
+    rows = []
+    for label, seed, kw in scenes:
+        if args.report_only or seed in done:
+            if seed in done:
+                rows.append(done[seed])
+            continue
+        if not (root / f"seed{seed}" / "truth.json").is_file():
+            simulate_laser_scan(root / f"seed{seed}", seed=seed, n_views=args.views, n_frames=args.frames,
+                                place_deg=args.place_deg, place_mm=args.place_mm, **kw)
+        rows.append(icp_compare_seed(seed, args, root, label, args.icp_compare))
+        with open(log, "a") as f:
+            f.write(json.dumps(rows[-1], default=float) + "\n")
+    L = [ICP_HEADING, "",
+         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, machine: {machine_line()}", "",
+         f"{len(rows)} scenes, each scan's stage-1 points (stripes, triangulation) registered twice: `--icp none` and "
+         f"`--icp {args.icp_compare}` (trimmed) after the top-face alignment, then the rim check and the integration "
+         "(`reconstruct_from_points`); pose errors against the simulator's truth (for a refused scan, those of the same "
+         "registration with the rim check's tolerances 0). Run: `.venv/bin/python benchmarks/laser.py --icp-compare "
+         f"{args.icp_compare} --out DIR [--reuse]`.", ""]
+    L += icp_table(rows, args.icp_compare)
+    text = "\n".join(L)
+    print(text)
+    if args.write:
+        old = args.write.read_text() if args.write.is_file() else ""
+        head, _, rest = old.partition("\n" + ICP_HEADING)
+        tail = ("\n" + SPEED_HEADING + rest.split("\n" + SPEED_HEADING, 1)[1]) if "\n" + SPEED_HEADING in rest else ""
+        if not rest and "\n" + SPEED_HEADING in head:
+            head, tail = head.split("\n" + SPEED_HEADING, 1)[0], "\n" + SPEED_HEADING + head.split("\n" + SPEED_HEADING, 1)[1]
+        args.write.write_text(head.rstrip("\n") + "\n\n" + text + "\n" + tail)
 
 
 if __name__ == "__main__":
