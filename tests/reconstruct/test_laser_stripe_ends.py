@@ -64,7 +64,7 @@ def test_stripe_ends_unbiased_against_the_simulator(sigma, peak):
 def test_nanmedian_matches_numpy():
     import warnings
 
-    from fusedge.reconstruct.laser.stripe_ends import _nanmedian
+    from fusedge.reconstruct.laser.stripe_ends import nanmedian
 
     a = np.random.default_rng(0).normal(size=(40, 9))
     a[a > 0.8] = np.nan
@@ -72,8 +72,8 @@ def test_nanmedian_matches_numpy():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         want = np.nanmedian(a, axis=1)
-    np.testing.assert_allclose(_nanmedian(a, axis=1), want, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(_nanmedian(a.T, axis=0), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(nanmedian(a, axis=1), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(nanmedian(a.T, axis=0), want, rtol=0, atol=1e-12)
 
 
 def test_frames_fitted_together_give_each_frames_own_ends():

@@ -36,9 +36,10 @@ HALF_WINDOW = 9
 ROW_HALF = 7
 
 
-def _nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
+def nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
     """``np.nanmedian`` along ``axis`` of a 2-D array, NaN where a row has no finite value (without
-    its all-NaN warning, which ``warnings.catch_warnings`` cannot silence in worker threads)."""
+    its all-NaN warning, which ``warnings.catch_warnings`` cannot silence in worker threads); the
+    stripe search's helper too (``stripes._continuing``)."""
     a = np.moveaxis(np.asarray(a, dtype=np.float64), axis, -1)
     srt = np.sort(a, axis=-1)  # NaN last
     n = np.isfinite(a).sum(axis=-1)
@@ -66,7 +67,7 @@ def _row_sigma(P: np.ndarray, ok: np.ndarray, dr: np.ndarray) -> np.ndarray:
         c = coef[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             sig[good] = np.where(c < 0, np.sqrt(-0.5 / c), np.nan)
-    return _nanmedian(sig, axis=1)
+    return nanmedian(sig, axis=1)
 
 
 def segment_ends(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.ndarray, *,
@@ -188,7 +189,7 @@ def fit_ends(samples: list, *, half_window: int = HALF_WINDOW, row_half: int = R
     m = unsat & beyond[..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
         Pb = np.sum(np.where(m, P, 0.0), axis=1) / np.sum(m, axis=1)  # (E, R): beyond the end (NaN: none)
-    a_in = _nanmedian(np.where(t[None, :] <= -4, amp, np.nan), axis=1)
+    a_in = nanmedian(np.where(t[None, :] <= -4, amp, np.nan), axis=1)
     far = np.abs(dr_i)[None, :] >= np.maximum(2.0, 2.0 * sig_v[:, None])
     Pf = np.where(far & np.isfinite(Pb), Pb, -np.inf)
     j = np.argmax(Pf, axis=1)
@@ -210,7 +211,7 @@ def fit_ends(samples: list, *, half_window: int = HALF_WINDOW, row_half: int = R
             amp[o] = np.where(det > 1e-3 * a11o * a22, (a22 * b1[o] - a12 * b2) / det, np.nan)
     # the segment's brightness: columns 3 sigma and more inside the end
     ref_cols = (t[None, :] <= -np.maximum(3.0 * sig_v[:, None], 3.0)) & seg_col
-    A0 = _nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
+    A0 = nanmedian(np.where(ref_cols, amp, np.nan), axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         p = amp / A0[:, None]
     # every end at once (masked sums over its columns)

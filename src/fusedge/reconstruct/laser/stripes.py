@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError
-from fusedge.reconstruct.laser.stripe_ends import _nanmedian, end_samples, fit_ends
+from fusedge.reconstruct.laser.stripe_ends import end_samples, fit_ends, nanmedian
 
 METHODS = ("gaussian", "centroid", "skeleton")
 
@@ -595,7 +595,7 @@ def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_p
         n_ref = 8
         pad = np.r_[np.full(n_ref - 1, np.nan), np.asarray(ref_peaks, dtype=np.float64), np.full(n_ref - 1, np.nan)]
         win = sliding_window_view(pad, n_ref)  # win[q] = columns q-7 .. q; win[q + 7] = q .. q+7
-        level = {-1: _nanmedian(win[: len(cols)], axis=1), 0: _nanmedian(win[n_ref - 1:], axis=1)}
+        level = {-1: nanmedian(win[: len(cols)], axis=1), 0: nanmedian(win[n_ref - 1:], axis=1)}
     for side, j in ((-1, i - 1), (0, i)):  # the nearest kept column on the left, on the right
         jj = np.clip(j, 0, len(cols) - 1)
         near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
