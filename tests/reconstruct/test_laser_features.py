@@ -202,3 +202,34 @@ def test_an_end_counts_for_its_own_rim_only():
     n_other = np.array([-1.0, 0.0])  # the normal of the rim x = 0
     assert abs(float(d @ n_other)) > OTHER_RIM_SIN
     assert on[:20].all() and not on[20:].any()
+
+
+@pytest.mark.parametrize("deg_err, t_err, verdict", [(0.02, (0.02, -0.01), "ok"), (0.055, (0.03, 0.02), "doubtful"),
+                                                     (0.005, (0.105, 0.0), "doubtful"), (0.09, (0.0, 0.0), "refused")])
+def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict):
+    # a view registered with a known error E (truth): the rims fix it to 0.006 deg / 0.014 mm (one
+    # sigma), so it takes the rims' pose (within 0.005 deg / 0.01 mm of the truth) unless E is shown
+    # beyond the tolerance by more than two sigma (refused); it is ok only where the height images'
+    # pose (E) was within the tolerance of it (0.05 deg, 0.1 mm), else doubtful with the
+    # disagreement named
+    from fusedge.reconstruct.laser.pipeline import check_registration
+
+    T0 = _planar(6.0, (-25.0, -20.0))
+    T1 = _planar(6.0 + 90.0 - 4.0, (30.0, -35.0))
+    P0, f0 = _scan(T0, seed=1, along_mm=0.05)
+    P1, f1 = _scan(T1, seed=2, along_mm=0.05)
+    E = _planar(deg_err, t_err)
+    T_true = _as4(T0 @ np.linalg.inv(T1))
+    T = _as4(E) @ T_true
+    steps = [(np.array([0.0, 1.0, 0.0]), 0.8)] * 2
+    c = check_registration([P0, P1], [f0, f1], steps, [np.eye(4), T])[1]
+    if verdict == "refused":
+        assert c["refuse"] and not c["refined"]
+        return
+    assert c["refined"] and not c["refuse"]
+    D = np.linalg.inv(T_true) @ c["T_view0_from_view"]
+    centre = np.array([L_MM / 2, W_MM / 2, 0.0])
+    assert abs(np.degrees(np.arctan2(D[1, 0], D[0, 0]))) < 0.005
+    assert np.linalg.norm(D[:3, :3] @ centre + D[:3, 3] - centre) < 0.01
+    assert c["verdict"] == verdict, c["reason"]
+    assert ("disagree" in c["reason"]) == (verdict == "doubtful")
