@@ -16,10 +16,12 @@ def _on_top(xy):
     return inside & (np.hypot(x - CENTRE[0], y - CENTRE[1]) > RADIUS)
 
 
-def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0):
+def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0):
     """Stripes along the view's x, one every ``step_mm`` along its y (the scan direction): the
     top-face points of the part moved by ``T_view_from_part`` (3x3 planar), in the view's frame,
-    with their frame ids; each sample jittered along the stripe (sub-sample end positions)."""
+    with their frame ids; each sample jittered along the stripe (sub-sample end positions). With
+    ``end_sigma_mm``, each segment's two ends moved along its stripe by their own N(0, end_sigma_mm)
+    (the scatter of the stripe ends under speckle)."""
     rng = np.random.default_rng(seed)
     Tinv = np.linalg.inv(T_view_from_part)
     pts, fr = [], []
@@ -28,6 +30,11 @@ def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0):
         v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
         part = v @ Tinv.T
         m = _on_top(part[:, :2])
+        if end_sigma_mm > 0:
+            idx = np.flatnonzero(m)
+            m = np.zeros(len(x), dtype=bool)
+            for r in (np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []):
+                m |= (x >= x[r[0]] + rng.normal(0, end_sigma_mm)) & (x <= x[r[-1]] + rng.normal(0, end_sigma_mm))
         pts.append(np.column_stack([v[m, :2], np.full(m.sum(), 20.0)]))
         fr.append(np.full(m.sum(), k))
     return np.vstack(pts), np.concatenate(fr)
@@ -154,24 +161,6 @@ def test_ransac_line_finds_skimages_line():
     assert abs((c - np.array([5.0, -3.0])) @ np.array([-d[1], d[0]])) < 0.01
 
 
-def _scan_noisy_ends(T_view_from_part, sigma_mm, step_mm=0.8, along_mm=0.05, seed=0):
-    """As ``_scan``, with each segment's two ends moved along its stripe by their own N(0, sigma_mm)
-    (the scatter of the stripe ends under speckle)."""
-    rng = np.random.default_rng(seed)
-    Tinv = np.linalg.inv(T_view_from_part)
-    pts, fr = [], []
-    for k, y in enumerate(np.arange(-60.0, 60.0, step_mm)):
-        x = np.arange(-60.0, 80.0, along_mm) + rng.uniform(0, along_mm)
-        v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
-        idx = np.flatnonzero(_on_top((v @ Tinv.T)[:, :2]))
-        m = np.zeros(len(x), dtype=bool)
-        for r in (np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []):
-            m |= (x >= x[r[0]] + rng.normal(0, sigma_mm)) & (x <= x[r[-1]] + rng.normal(0, sigma_mm))
-        pts.append(np.column_stack([x[m], np.full(m.sum(), y), np.full(m.sum(), 20.0)]))
-        fr.append(np.full(m.sum(), k))
-    return np.vstack(pts), np.concatenate(fr)
-
-
 def test_end_scatter_is_the_ends_not_the_ransac_inliers():
     # ends scattered by 0.17 mm along their stripes (speckle 20 %): the RANSAC inliers lie within
     # the 0.12 mm band by construction (rms ~0.065 mm whatever the scatter), the end sigma the
@@ -180,7 +169,8 @@ def test_end_scatter_is_the_ends_not_the_ransac_inliers():
 
     got, rms = [], []
     for seed in range(5):
-        F = rim_features(*_scan_noisy_ends(_planar(2.0, (-25.0, -20.0)), 0.17, seed=seed), (0.0, 1.0))
+        F = rim_features(*_scan(_planar(2.0, (-25.0, -20.0)), along_mm=0.05, seed=seed, end_sigma_mm=0.17),
+                         (0.0, 1.0))
         got.append(_end_sigma(F))
         rms += [ln["rms_mm"] for ln in F.lines]
     assert max(rms) < 0.08
