@@ -100,8 +100,11 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
     f = image  # (sampled in its own dtype: _bilinear's float64 weights promote exactly; no whole-image copy)
     uv, nm, g = uv_px[idx], normal[idx], magnitude[idx]
     ts = np.arange(reach_px - 1.0, reach_px + 1.01, 0.5)
-    hi = median_rows([_bilinear(f, uv[:, 0] + t * nm[:, 0], uv[:, 1] + t * nm[:, 1]) for t in ts])
-    lo = median_rows([_bilinear(f, uv[:, 0] - t * nm[:, 0], uv[:, 1] - t * nm[:, 1]) for t in ts])
+    # every offset on both sides in one sampling (the same values, point by point, as one call per
+    # offset): rows 0..k-1 the brighter side, k..2k-1 the darker one
+    tt = np.r_[ts, -ts][:, None]
+    v = _bilinear(f, (uv[:, 0] + tt * nm[:, 0]).ravel(), (uv[:, 1] + tt * nm[:, 1]).ravel()).reshape(len(tt), -1)
+    hi, lo = median_rows(v[: len(ts)]), median_rows(v[len(ts):])
     h = hi - lo
     ok = (h > 0) & (g > 0)
     if ok.sum() < 12:
@@ -375,7 +378,9 @@ def refined_budget(budget_fn, image, cam, frame, ref, smoothing_px: float, plane
     """``budget_fn`` (:func:`hole_budget` or :func:`line_budget`) of a refined feature (RefinedHole or
     RefinedLine): its inlier edges back-projected onto the top plane, the camera's height above it; for a
     hole, its wall's strip from the plate thickness (``thickness_mm``, else its own wall rim's)."""
-    ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
+    ab = getattr(ref, "edges_ab_mm", None)  # (a hole keeps its edges' plane coordinates: no second back-projection)
+    if ab is None:
+        ab = frame.to_2d(cam.intersect_plane(ref.edges.uv_px, frame.plane))
     height = float(abs(np.asarray(cam.center_mm, float) @ frame.plane.normal - frame.plane.d_mm))
     is_hole = hasattr(ref.fit, "center")
     at = frame.to_3d(ref.fit.center if is_hole else ref.fit.point)[0]
