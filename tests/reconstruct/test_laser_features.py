@@ -16,10 +16,12 @@ def _on_top(xy):
     return inside & (np.hypot(x - CENTRE[0], y - CENTRE[1]) > RADIUS)
 
 
-def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0):
+def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0):
     """Stripes along the view's x, one every ``step_mm`` along its y (the scan direction): the
     top-face points of the part moved by ``T_view_from_part`` (3x3 planar), in the view's frame,
-    with their frame ids; each sample jittered along the stripe (sub-sample end positions)."""
+    with their frame ids; each sample jittered along the stripe (sub-sample end positions). With
+    ``end_sigma_mm``, each segment's two ends moved along its stripe by their own N(0, end_sigma_mm)
+    (the scatter of the stripe ends under speckle)."""
     rng = np.random.default_rng(seed)
     Tinv = np.linalg.inv(T_view_from_part)
     pts, fr = [], []
@@ -28,6 +30,11 @@ def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0):
         v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
         part = v @ Tinv.T
         m = _on_top(part[:, :2])
+        if end_sigma_mm > 0:
+            idx = np.flatnonzero(m)
+            m = np.zeros(len(x), dtype=bool)
+            for r in (np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []):
+                m |= (x >= x[r[0]] + rng.normal(0, end_sigma_mm)) & (x <= x[r[-1]] + rng.normal(0, end_sigma_mm))
         pts.append(np.column_stack([v[m, :2], np.full(m.sum(), 20.0)]))
         fr.append(np.full(m.sum(), k))
     return np.vstack(pts), np.concatenate(fr)
@@ -152,3 +159,67 @@ def test_ransac_line_finds_skimages_line():
     assert (mine != theirs).sum() <= 2
     c = P[mine].mean(0)
     assert abs((c - np.array([5.0, -3.0])) @ np.array([-d[1], d[0]])) < 0.01
+
+
+def test_end_scatter_is_the_ends_not_the_ransac_inliers():
+    # ends scattered by 0.17 mm along their stripes (speckle 20 %): the RANSAC inliers lie within
+    # the 0.12 mm band by construction (rms ~0.065 mm whatever the scatter), the end sigma the
+    # check weights the ends by must be the ends' own (truth 0.17 mm; median of 5 scans within 25 %)
+    from fusedge.reconstruct.laser.features import _end_sigma
+
+    got, rms = [], []
+    for seed in range(5):
+        F = rim_features(*_scan(_planar(2.0, (-25.0, -20.0)), along_mm=0.05, seed=seed, end_sigma_mm=0.17),
+                         (0.0, 1.0))
+        got.append(_end_sigma(F))
+        rms += [ln["rms_mm"] for ln in F.lines]
+    assert max(rms) < 0.08
+    assert float(np.median(got)) == pytest.approx(0.17, rel=0.25)
+
+
+def test_an_end_counts_for_its_own_rim_only():
+    # a view's ends on its own rim y = 50 (crossed steeply by its stripes) near the corner with the
+    # rim x = 0: the first lies 0.19 mm off x = 0, inside the gate of that rim without being a
+    # sample of it; the ends on no rim of another direction stay
+    from fusedge.reconstruct.laser.features import OTHER_RIM_SIN, RimFeatures, _own_rims
+
+    ends = np.column_stack([np.r_[0.19, np.arange(2.0, 40.0, 2.0)], np.full(20, 50.0)])
+    ends = np.vstack([ends, [[-0.02, 20.0], [0.03, 30.0]]])  # two ends on x = 0 (grazing stripes)
+    line = {"point_xy_mm": np.array([20.0, 50.0]), "direction_xy": np.array([1.0, 0.0]), "length_mm": 39.8,
+            "rms_mm": 0.03, "scatter_mm": 0.03, "n": 20, "ends_xy_mm": np.array([[0.19, 50.0], [39.99, 50.0]])}
+    F = RimFeatures(lines=[line], n_ends=len(ends), ends_xy_mm=ends, stripe_dir_xy=np.array([0.0, 1.0]))
+    (d, on), = _own_rims(F)
+    n_other = np.array([-1.0, 0.0])  # the normal of the rim x = 0
+    assert abs(float(d @ n_other)) > OTHER_RIM_SIN
+    assert on[:20].all() and not on[20:].any()
+
+
+@pytest.mark.parametrize("deg_err, t_err, verdict", [(0.02, (0.02, -0.01), "ok"), (0.055, (0.03, 0.02), "doubtful"),
+                                                     (0.005, (0.105, 0.0), "doubtful"), (0.09, (0.0, 0.0), "refused")])
+def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict):
+    # a view registered with a known error E (truth): the rims fix it to 0.006 deg / 0.014 mm (one
+    # sigma), so it takes the rims' pose (within 0.005 deg / 0.01 mm of the truth) unless E is shown
+    # beyond the tolerance by more than two sigma (refused); it is ok only where the height images'
+    # pose (E) was within the tolerance of it (0.05 deg, 0.1 mm), else doubtful with the
+    # disagreement named
+    from fusedge.reconstruct.laser.pipeline import check_registration
+
+    T0 = _planar(6.0, (-25.0, -20.0))
+    T1 = _planar(6.0 + 90.0 - 4.0, (30.0, -35.0))
+    P0, f0 = _scan(T0, seed=1, along_mm=0.05)
+    P1, f1 = _scan(T1, seed=2, along_mm=0.05)
+    E = _planar(deg_err, t_err)
+    T_true = _as4(T0 @ np.linalg.inv(T1))
+    T = _as4(E) @ T_true
+    steps = [(np.array([0.0, 1.0, 0.0]), 0.8)] * 2
+    c = check_registration([P0, P1], [f0, f1], steps, [np.eye(4), T])[1]
+    if verdict == "refused":
+        assert c["refuse"] and not c["refined"]
+        return
+    assert c["refined"] and not c["refuse"]
+    D = np.linalg.inv(T_true) @ c["T_view0_from_view"]
+    centre = np.array([L_MM / 2, W_MM / 2, 0.0])
+    assert abs(np.degrees(np.arctan2(D[1, 0], D[0, 0]))) < 0.005
+    assert np.linalg.norm(D[:3, :3] @ centre + D[:3, 3] - centre) < 0.01
+    assert c["verdict"] == verdict, c["reason"]
+    assert ("disagree" in c["reason"]) == (verdict == "doubtful")
