@@ -193,3 +193,23 @@ def test_cloud_ply_carries_the_depth_noise_of_each_point(cli, tmp_path):
     assert np.all(np.isfinite(P["s"])) and np.all(P["s"] > 0)
     # the project's cloud reader still reads the points (extra vertex properties are ignored)
     np.testing.assert_allclose(read_cloud(tmp_path / "o" / "cloud.ply").points_mm, P["xyz"])
+
+
+@pytest.mark.parametrize("seed, extra", [(1, {}), (2, {"texture": "fibre"}), (3, {"projector_defocus_px": 2.0})])
+def test_three_steps_with_gamma_reach_the_limit_by_the_joint_fit(seed, extra):
+    # N = 3 under gamma 2.2: the gamma table alone gave 1.37 x the limit (its inverse amplifies the
+    # noise with the phase); the coordinate fitted to all periods' frames with their shared offset
+    # and gain, the attenuation fitted from the frames, gets near the profile's own bound
+    sim = simulate_fringe(seed, **{**SCENE, "steps": 3, **extra})
+    cal = _calib(sim)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    lit = (sim.label == TOP) & sim.lit
+    top = lit & rec.mask
+    rms = np.sqrt(np.mean((rec.depth_mm - sim.depth_mm)[top] ** 2))
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, rec, cal)[top] ** 2))
+    est = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))
+    # measured 1.18 plain, 1.23 fibre, 1.01 defocus (its harmonics are gone: a sinusoid)
+    assert rms < 1.3 * bound
+    # the own estimate (the fit's covariance): measured 0.98, 1.20, 1.01 x the rms
+    assert 0.8 * rms < est < 1.25 * rms
+    assert top.sum() >= 0.97 * lit.sum()  # measured 98.2 - 99.2 %

@@ -1,6 +1,7 @@
 """The joint per-pixel fit of partly saturated pixels against synthetic frames of known coordinate."""
 
 import numpy as np
+import pytest
 
 from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -72,3 +73,72 @@ def test_pixels_without_a_clean_fine_frame_are_refused(rng):
                                 kappa=np.full(P, 0.05), noise_gl=np.full(P, 0.5))
     assert (clean_fine == 0).sum() > 50
     assert not np.any(fit.ok & (clean_fine == 0))
+
+
+def _lut_three_step_u(fr, u_true, gamma):
+    """The N = 3 gamma-table estimate of the finest coordinate (its fringe order from the truth)."""
+    from fusedge.reconstruct.fringe.phase import wrapped_phase
+
+    ph = wrapped_phase(fr[16.0], gamma=gamma).phase[0].astype(np.float64)
+    frac = ph * 16.0 / (2 * np.pi)
+    return frac + np.round((u_true - frac) / 16.0) * 16.0
+
+
+def test_three_step_fit_with_the_shared_offset_and_gain_beats_the_gamma_table(rng):
+    # N = 3 at gamma 2.2: the three frames of one period fix O, G and the phase exactly, and the
+    # gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase. With O, G shared by
+    # the coarse periods' frames the coordinate's noise is the profile's own (oracle: the drawn u)
+    P, noise, kappa = 20000, 1.0, 0.03
+    u = rng.uniform(0, 1023, P)
+    O, G = rng.uniform(15, 40, P), rng.uniform(120, 200, P)  # nothing saturates
+    fr = _frames(u, O, G, 2.2, kappa, noise, rng, n=3)
+    lut = _lut_three_step_u(fr, u, 2.2)
+    fit = fit_pixel_coordinates(fr, np.arange(P), gamma=2.2, saturation_level=255.0, coordinate_range_px=1024,
+                                kappa=np.full(P, kappa), noise_gl=np.full(P, noise), start_px=lut, single=True)
+    assert fit.ok.mean() > 0.999
+    err = fit.coordinate_px - u
+    # the table's noise alone: its error less its mean in 64 phase bins (the table ignores kappa)
+    bins = np.digitize(np.mod(u, 16.0), np.linspace(0, 16.0, 65))
+    err_lut = lut - u
+    for b in range(1, 65):
+        err_lut[bins == b] -= err_lut[bins == b].mean()
+    # Cramer-Rao bound with O, G known: sigma_u = noise / (G 2 pi / 16 sqrt(sum_k F'(theta_k)^2)),
+    # F the attenuated profile (its derivative by the Fourier series of the emitted fringe)
+    t = 2 * np.pi * np.arange(4096) / 4096
+    spec = np.fft.rfft(((1 + np.cos(t)) / 2) ** 2.2) / 4096
+    h = np.arange(spec.size)
+    amp = 2 * spec.real * np.exp(-kappa * h ** 2)
+    info = 0
+    for k in range(3):
+        th = 2 * np.pi * u / 16.0 - 2 * np.pi * k / 3
+        info = info + (np.sin(np.outer(th, h[1:40])) @ (h[1:40] * amp[1:40])) ** 2
+    crb = noise / (G * 2 * np.pi / 16.0 * np.sqrt(info))
+    rms, rms_lut, rms_crb = (np.sqrt(np.mean(x ** 2)) for x in (err, err_lut, crb))
+    # measured: the fit 1.03 x the bound with O, G known (they are fitted too), the table's noise 1.24 x
+    assert rms_crb <= rms < 1.05 * rms_crb
+    assert rms < 0.9 * rms_lut
+    # unbiased in every phase bin
+    bins = np.digitize(np.mod(u, 16.0), np.linspace(0, 16.0, 9))
+    se = np.sqrt(np.mean(err ** 2) / (P / 8))
+    assert max(abs(np.mean(err[bins == b])) for b in range(1, 9)) < 4 * se
+    # the stated sigma is the spread
+    assert abs(np.sqrt(np.mean((err / fit.sigma_px) ** 2)) - 1) < 0.05
+    # the chi2 of 9 frames - 3 unknowns: mean 6
+    assert np.mean(fit.chi2) == pytest.approx(6.0, rel=0.05)
+    # float32 arithmetic: the same coordinate to 1e-3 px
+    f64 = fit_pixel_coordinates(fr, np.arange(2000), gamma=2.2, saturation_level=255.0, coordinate_range_px=1024,
+                                kappa=np.full(2000, kappa), noise_gl=np.full(2000, noise), start_px=lut[:2000])
+    assert np.max(np.abs(f64.coordinate_px - fit.coordinate_px[:2000])) < 1e-3
+
+
+@pytest.mark.parametrize("kappa", [0.0, 0.03, 0.3])
+def test_attenuation_is_fitted_from_the_frames(rng, kappa):
+    from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
+
+    P = 4000
+    u = rng.uniform(0, 1023, P)
+    fr = _frames(u, rng.uniform(15, 40, P), rng.uniform(120, 200, P), 2.2, kappa, 1.0, rng, n=3)
+    start = _lut_three_step_u(fr, u, 2.2)
+    k = fit_attenuation(fr, np.arange(P), start, gamma=2.2, saturation_level=255.0, coordinate_range_px=1024)
+    # measured 0.0003 off at 0.03, 0.001 at 0.3 (0.002 biases the 3-step coordinate by ~0.1 of its noise)
+    assert k == pytest.approx(kappa, abs=0.002)

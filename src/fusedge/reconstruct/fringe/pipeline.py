@@ -258,6 +258,32 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         lost = fine_partial & ~fitted  # the 3-of-N fits the joint fit did not confirm
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
+    joint = np.zeros(tex.shape, bool)
+    if stacks[finest].shape[0] == 3 and gamma is not None and gamma != 1.0 and len(stacks) > 1:
+        # N = 3 under a projector gamma: the three frames fix the offset, the gain and the phase
+        # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the
+        # phase. The other periods' frames see the same offset and gain: one coordinate fitted to
+        # all frames (offset and gain shared) uses them, from the unwrapped start (Gauss-Newton)
+        from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
+
+        cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
+        # the attenuation of the finest period's harmonics (camera PSF, projector defocus): one
+        # number, fitted on ~4000 of the candidates
+        sub = np.flatnonzero(cand)
+        sub = sub[:: max(sub.size // 4000, 1)]
+        kap = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
+                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
+            if sub.size >= 100 else None
+        res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
+                             saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
+                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
+                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap, single=True)
+        if res is not None:
+            joint, c, js, tex_sys = res
+            ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
+            un = dataclasses.replace(un, coordinate_px=c)
+            fit_sigma = js if fit_sigma is None else np.where(joint, js, fit_sigma)
+        prof["joint_fit"] = time.perf_counter() - tic
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
         good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
@@ -304,7 +330,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
-                   min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0):
+                   min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0,
+                   kappa: float | None = None, single: bool = False):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
@@ -315,7 +342,8 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
     ``window_px`` box of clean pixels around each candidate. Fits whose phase noise exceeds
     ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
-    fringe's flat trough adds noise, not coverage).
+    fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates
+    instead (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -324,11 +352,14 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     if not pix.size or not clean_good.any():
         return None
     sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[1], step=8)
-    kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
+    if kappa is None:
+        kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
+    else:
+        kappa = np.full(pix.size, kappa)
     fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
                                 coordinate_range_px=coordinate_range_px, kappa=kappa,
                                 noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0),
-                                start_px=None if start is None else start.reshape(-1)[pix])
+                                start_px=None if start is None else start.reshape(-1)[pix], single=single)
     sig_phase = fit.sigma_px * (2 * np.pi / finest)
     ref = sig_clean[clean_good & np.isfinite(sig_clean)]
     ok = fit.ok & (fit.modulation >= min_modulation)

@@ -84,23 +84,28 @@ def _profile(cos1, sin1, wts, derivative: bool = False):
     return (f, df) if derivative else f
 
 
-def _gauss_newton(I, w, u, per, shift, wts, iterations):
+def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
     """(O, G, u) refined on the clean frames (0/1 weights ``w``) from the start ``u``; returns
-    (O, G, u, prediction, d prediction / du, normal matrix (P, 3, 3))."""
-    dtheta = TWO_PI / per
+    (O, G, u, prediction, d prediction / du, normal matrix (P, 3, 3)). ``single``: the profile and
+    the per-frame arithmetic in float32 (the phase 2 pi u / p to ~3e-5 rad at u = 1000 px, far
+    below camera noise), the unknowns and the normal matrices in float64."""
+    ft = np.float32 if single else np.float64
+    dtheta = (TWO_PI / per).astype(ft)
+    I, w, wts = I.astype(ft, copy=False), w.astype(ft, copy=False), wts.astype(ft, copy=False)
     O = G = None
     for it in range(iterations + 2):
-        th = TWO_PI * u[:, None] / per[None, :] - shift[None, :]
+        th = (TWO_PI * u[:, None] / per[None, :] - shift[None, :]).astype(ft, copy=False)
         f, df = _profile(np.cos(th), np.sin(th), wts, derivative=True)
         wf = w * f
         if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
             Sw, Sf, Sff = w.sum(axis=1), wf.sum(axis=1), (wf * f).sum(axis=1)
             SI, SfI = (w * I).sum(axis=1), (wf * I).sum(axis=1)
             with np.errstate(divide="ignore", invalid="ignore"):
-                G = (Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)
-                O = (SI - G * Sf) / Sw
+                G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
+                O = ((SI - G * Sf) / Sw).astype(np.float64)
             continue
-        j2 = w * (G[:, None] * df * dtheta[None, :])
+        Gf = G.astype(ft)[:, None]
+        j2 = w * (Gf * df * dtheta[None, :])
         jtj = np.empty((u.size, 3, 3))
         jtj[:, 0, 0] = w.sum(axis=1)
         jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=1)
@@ -108,14 +113,12 @@ def _gauss_newton(I, w, u, per, shift, wts, iterations):
         jtj[:, 1, 1] = (wf * f).sum(axis=1)
         jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=1)
         jtj[:, 2, 2] = (j2 * j2).sum(axis=1)
-        pred = O[:, None] + G[:, None] * f
+        pred = O.astype(ft)[:, None] + Gf * f
         if it == iterations + 1:
-            return O, G, u, pred, G[:, None] * df * dtheta[None, :], jtj
+            return O, G, u, pred, Gf * df * dtheta[None, :], jtj
         r = w * (I - pred)
-        rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1)
-        with np.errstate(invalid="ignore"):
-            step = np.linalg.solve(jtj + 1e-9 * np.eye(3), rhs[..., None])[..., 0]
-        step = np.nan_to_num(step)
+        rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1).astype(np.float64)
+        step = np.nan_to_num(_solve3(jtj, rhs))
         O = O + step[:, 0]
         G = G + step[:, 1]
         u = u + np.clip(step[:, 2], -2.0, 2.0)
@@ -155,7 +158,7 @@ def _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts, chunk: i
 def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | None, saturation_level: float | None,
                           coordinate_range_px: float, kappa: np.ndarray, noise_gl: np.ndarray,
                           grid_step_px: float = 2.0, min_separation: float = 25.0, chunk: int = 4096,
-                          iterations: int = 6, start_px: np.ndarray | None = None) -> PixelFit:
+                          iterations: int = 6, start_px: np.ndarray | None = None, single: bool = False) -> PixelFit:
     """Fit ``(O, G, u)`` to the unsaturated frames of all periods at the flat ``pixels``.
 
     Parameters
@@ -184,6 +187,9 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         Where finite: a coordinate already known to a fraction of the finest period (a pixel with
         at least 3 clean frames in every period, temporally unwrapped): Gauss-Newton from it alone
         (3 iterations), no grid search, separation and chi2-extent tests (``separation`` inf).
+    single : bool
+        With ``start_px``: the Gauss-Newton's per-frame arithmetic in float32 (about 2 x faster; the
+        coordinate to ~1e-4 px).
     """
     periods = sorted(stacks)
     pf = periods[0]
@@ -209,16 +215,43 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     kap = np.asarray(kappa, np.float64).reshape(-1) * np.ones(P)
     sig = np.asarray(noise_gl, np.float64).reshape(-1) * np.ones(P)
 
-    wts_p = c[:, None, None] * np.exp(-h2[:, None, None] * kap[None, :, None] * scale[None, None, :])  # (H+1, P, M)
+    def weights(idx=None):
+        """(H+1, P or 1, M) harmonic weights ``c_h exp(-kappa h^2 (p_f / p)^2)`` of the pixels ``idx``
+        (one row when their attenuation is one number)."""
+        k = kap if idx is None else kap[idx]
+        if k.size and np.all(k == k[0]):
+            k = k[:1]
+        wt = c[:, None, None] * np.exp(-h2[:, None, None] * k[None, :, None] * scale[None, None, :])
+        if single:  # float32 arithmetic: the harmonics below 3e-4 of the first (< 0.1 GL) left out
+            big = np.flatnonzero(np.max(np.abs(wt), axis=(1, 2)) >= 3e-4 * abs(c[1]))
+            wt = wt[: max(int(big[-1]) + 1, 2)]
+        return wt
+
     if start_px is not None and np.any(np.isfinite(start_px)):
-        # the pixels with a start: Gauss-Newton only; the others by the grid below
+        # the pixels with a start: Gauss-Newton only; the others by the grid below. In blocks of
+        # pixels on two threads (the (P, M) temporaries stay in cache; NumPy releases the GIL)
         has = np.isfinite(np.asarray(start_px, np.float64))
         hs = np.flatnonzero(has)
-        O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[hs], w[hs], np.asarray(start_px, np.float64)[hs], per, shift,
-                                                   wts_p[:, hs], 3)
-        chi1 = np.sum((w[hs] * (I[hs] - pred1)) ** 2, axis=1) / sig[hs] ** 2
-        fit1 = _finish(O1, G1, u1, chi1, jtj1, np.full(hs.size, np.inf), np.zeros(hs.size), sig[hs], clean[hs],
-                       n_fine[hs], kap[hs], c, coordinate_range_px, min_separation)
+        u_start = np.asarray(start_px, np.float64)
+
+        def block(a):
+            ix = hs[a: a + 16384]
+            O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[ix], w[ix], u_start[ix], per, shift, weights(ix), 3,
+                                                       single=single)
+            chi1 = np.sum((w[ix] * (I[ix] - pred1)) ** 2, axis=1, dtype=np.float64) / sig[ix] ** 2
+            return _finish(O1, G1, u1, chi1, jtj1, np.full(ix.size, np.inf), np.zeros(ix.size), sig[ix], clean[ix],
+                           n_fine[ix], kap[ix], c, coordinate_range_px, min_separation)
+
+        starts_ = range(0, hs.size, 16384)
+        if len(starts_) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=2) as ex:
+                parts = list(ex.map(block, starts_))
+            fit1 = PixelFit(**{f.name: np.concatenate([getattr(q, f.name) for q in parts])
+                               for f in dataclasses.fields(PixelFit)})
+        else:
+            fit1 = block(0)
         rest = np.flatnonzero(~has)
         if not rest.size:
             return fit1
@@ -233,6 +266,9 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
             m[hs], m[rest] = a1, a2
             merged[f.name] = m
         return PixelFit(**merged)
+    wts_p = weights()
+    if wts_p.shape[1] != P:
+        wts_p = np.broadcast_to(wts_p, (wts_p.shape[0], P, M))
     # grid search with the median attenuation (variable projection: O, G linear at every u), float32
     grid = np.arange(-0.5, coordinate_range_px - 0.5 + 1e-9, grid_step_px)
     theta = TWO_PI * grid[:, None] / per[None, :] - shift[None, :]  # (U, M)
@@ -296,23 +332,86 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
                    min_separation)
 
 
+def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, gamma: float | None,
+                    saturation_level: float | None, coordinate_range_px: float, max_kappa: float = 2.0) -> float:
+    """One harmonic attenuation ``kappa`` of the finest period for the ``pixels`` (flat indices,
+    a subsample of clean ones), by the least total chi2 of their fits from ``start_px``.
+
+    The offset ``O`` and gain ``G`` shared by the periods make ``kappa`` observable at every pixel:
+    the fringe profile's harmonics, attenuated by ``exp(-kappa h^2)``, change the frames' shape.
+    ``B_fine / B_coarse`` cannot give it with N = 3 (the 2nd harmonic aliases onto the measured
+    modulation by up to ``c2 / c1``, 29 % at gamma 2.2). A coarse grid (0, then doubling from
+    0.005 to ``max_kappa``), then a parabola through the best point and its neighbours; the chi2
+    of each pixel is capped at 50 (a pixel at a step or a shadow does not steer it).
+    """
+    pix = np.asarray(pixels, np.int64)
+    start = np.asarray(start_px, np.float64)
+
+    def cost(k):
+        f = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
+                                  coordinate_range_px=coordinate_range_px, kappa=np.full(pix.size, k),
+                                  noise_gl=np.ones(pix.size), start_px=start, single=True)
+        return float(np.mean(np.minimum(np.nan_to_num(f.chi2, nan=50.0, posinf=50.0), 50.0)))
+
+    grid = [0.0]
+    while grid[-1] < max_kappa:
+        grid.append(0.005 if grid[-1] == 0 else 2 * grid[-1])
+    costs = [cost(k) for k in grid]
+    j = int(np.argmin(costs))
+    # refine between the neighbours: 6 more points, then the parabola through the best three
+    lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, len(grid) - 1)]
+    fine = list(np.linspace(lo, hi, 8)[1:-1])
+    ks = np.array(grid + fine)
+    cs = np.array(costs + [cost(k) for k in fine])
+    order = np.argsort(ks)
+    ks, cs = ks[order], cs[order]
+    j = int(np.argmin(cs))
+    if 0 < j < ks.size - 1:
+        x, y = ks[j - 1: j + 2], cs[j - 1: j + 2]
+        a, b, _ = np.polyfit(x, y, 2)
+        if a > 0:
+            return float(np.clip(-b / (2 * a), x[0], x[2]))
+    return float(ks[j])
+
+
+def _solve3(a, b):
+    """Solve the symmetric (P, 3, 3) systems ``a x = b`` (b (P, 3)) by the adjugate (closed form;
+    ``np.linalg.solve`` costs ~10 x more on many tiny systems); NaN where singular."""
+    a00, a01, a02, a11, a12, a22 = a[:, 0, 0] + 1e-9, a[:, 0, 1], a[:, 0, 2], a[:, 1, 1] + 1e-9, a[:, 1, 2], a[:, 2, 2] + 1e-9
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 1.0 / det
+        b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+        return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * r, (c01 * b0 + c11 * b1 + c12 * b2) * r,
+                         (c02 * b0 + c12 * b1 + c22 * b2) * r], axis=1)
+
+
 def _sigma_u(jtj, sig):
-    with np.errstate(invalid="ignore"):
-        det = np.linalg.det(jtj)
-    good = np.isfinite(det) & (np.abs(det) > 1e-9)
-    cov_uu = np.full(sig.size, np.inf)
-    if good.any():
-        cov_uu[good] = np.linalg.inv(jtj[good])[:, 2, 2]
+    """``sig sqrt((jtj^-1)_uu)`` (the coordinate is the third unknown); inf where singular."""
+    a00, a01, a02 = jtj[:, 0, 0], jtj[:, 0, 1], jtj[:, 0, 2]
+    a11, a12, a22 = jtj[:, 1, 1], jtj[:, 1, 2], jtj[:, 2, 2]
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * (a11 * a22 - a12 * a12) + a01 * (a02 * a12 - a01 * a22) + a02 * (a01 * a12 - a02 * a11)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        good = np.isfinite(det) & (np.abs(det) > 1e-9)
+        cov_uu = np.where(good, c22 / np.where(good, det, 1.0), np.inf)
     return sig * np.sqrt(np.maximum(cov_uu, 0.0))
 
 
 def _finish(O, G, u, chi2, jtj, separation, extent, sig, clean, n_fine, kap, c, coordinate_range_px,
             min_separation) -> PixelFit:
-    from scipy.stats import chi2 as chi2_dist
+    from scipy.special import chdtri  # the chi2 quantile (scipy.stats costs ~1 s to import)
 
     sigma = np.maximum(_sigma_u(jtj, sig), extent / 3.0)
     dof = clean.sum(axis=1) - 3
-    limit = np.where(dof > 0, chi2_dist.ppf(0.9999, np.maximum(dof, 1)), 20.0)
+    dofs, inv = np.unique(np.maximum(dof, 1), return_inverse=True)  # a few distinct values
+    limit = np.where(dof > 0, chdtri(dofs, 1e-4)[inv.reshape(-1)], 20.0)
     ok = (np.isfinite(sigma) & (G > 0) & (chi2 <= limit) & (separation > min_separation)
           & (n_fine >= 1) & (u >= -0.5) & (u <= coordinate_range_px - 0.5))
     mod = G * c[1] * np.exp(-kap)
