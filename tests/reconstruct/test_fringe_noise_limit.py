@@ -58,6 +58,24 @@ def test_harmonic_ratio_gives_gamma_and_residual_gives_noise(n, gamma):
     assert np.median(res.noise_gl) == pytest.approx(1.5, rel=0.05)
 
 
+@pytest.mark.parametrize("n", [4, 6])
+def test_shot_noise_is_estimated_from_the_residuals(n):
+    # variance 0.5 + 0.08 I per frame (read + shot noise): under shot noise the pixel's own phase
+    # and modulation correlate with its N = 4 residual (cov(R, phase) = b sin 2 phi / 4), which took
+    # ~half the variance out of the estimate (0.69 x the noise); the regressors now come from the
+    # neighbours. Truth: the mean variance of the pixel's frames
+    rng = np.random.default_rng(n)
+    h, w = 120, 240
+    phi = np.broadcast_to(2 * np.pi * np.arange(w) / 37.0, (h, w))
+    clean = np.stack([20 + 200 * ((1 + np.cos(phi - 2 * np.pi * k / n)) / 2) ** 2.2 for k in range(n)])
+    var = 0.5 + 0.08 * clean
+    frames = (clean + rng.normal(0, 1, clean.shape) * np.sqrt(var)).astype(np.float32)
+    wp = wrapped_phase(frames, gamma=2.2)
+    res = fringe_harmonics(frames, wp.phase, wp.modulation, np.ones((h, w), bool))
+    ratio = np.median(res.noise_gl[8:-8, 8:-8] / np.sqrt(var.mean(axis=0))[8:-8, 8:-8])
+    assert ratio == pytest.approx(1.0, abs=0.05)  # measured 0.99 (N = 4; before: 0.66), 1.00 (N = 6)
+
+
 def test_gamma_is_estimated_when_the_calibration_gives_none():
     sim = simulate_fringe(0, **SCENE)  # projector gamma 2.2
     known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)

@@ -557,14 +557,36 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         r = 0.25 * (f[0] - f[1] + f[2] - f[3])
         # the 3rd harmonic aliases onto the fringe and modulates the measured B by ~cos 4 phi: the
         # second regressor takes it out (R = ratio b1 cos 2 phi with b1 ~ B (1 - rho3 cos 4 phi))
-        x = b * np.cos(2.0 * ph)
-        x2 = x * np.cos(4.0 * ph)
+        # the regressors' phase from two opposite neighbours, not the pixel's own: under shot noise
+        # (variance a + b_s I_k) the pixel's own phase error correlates with its R (cov = b_s sin 2 phi
+        # / 4) and the fit took ~half the noise with it. The own B keeps the albedo of a fibre; its
+        # correlation, cov(R, B) = b_s B cos 2 phi / 4, lowers E[4 Rc^2] by 2 ratio b_s B cos^2 2 phi:
+        # b_s is fitted with the read noise (variance a + b_s (A - 2 ratio B cos^2 2 phi) against the
+        # residuals: the a + b I model of the noise) and that term added back
+        a_own = 0.25 * (f[0] + f[1] + f[2] + f[3])
+        ph_n = _neighbour_phase(ph, m)
+        # a pair across a depth step, or with a mixed pixel, predicts the pixel badly: left out
+        # beyond 8 x the median difference (about 6 sigma of the noise: the choice hardly depends
+        # on the pixel's own noise)
+        with np.errstate(invalid="ignore"):
+            dev = np.abs(wrap(ph - ph_n))
+            ok = m & np.isfinite(dev)
+            if ok.sum() < 16:
+                return FringeHarmonics(None, None)
+            m = ok & (dev < 8.0 * np.median(dev[ok]) + 1e-6)
+        c2 = np.cos(2.0 * ph_n)
+        x = b * c2
+        x2 = x * np.cos(4.0 * ph_n)
         X = np.column_stack([x[m], x2[m]]).astype(np.float64)
         coef, *_ = np.linalg.lstsq(X, r[m].astype(np.float64), rcond=None)
         ratio = float(coef[0])
-        # the phase's own noise enters through cos 2 phi: E[4 Rc^2] = sigma^2 (1 + 8 ratio^2 sin^2 2 phi)
-        infl = 1.0 + 8.0 * ratio ** 2 * np.sin(2.0 * ph) ** 2
-        energy, dof = (r - np.float32(coef[0]) * x - np.float32(coef[1]) * x2) ** 2 * np.float32(4.0) / infl, 1
+        # the neighbours' phase noise (half a pixel's variance) and the own B's noise enter through
+        # the regressor: E[4 Rc^2] = sigma^2 (1 + 4 ratio^2 sin^2 2 phi + 2 ratio^2 cos^2 2 phi)
+        infl = 1.0 + ratio ** 2 * (2.0 + 2.0 * np.sin(2.0 * ph_n) ** 2)
+        raw = (r - np.float32(coef[0]) * x - np.float32(coef[1]) * x2) ** 2 * np.float32(4.0)
+        shot = np.float32(2.0 * ratio) * b * c2 * c2  # the B correlation's term per unit b_s
+        b_s = _shot_gain(raw[m], infl[m], a_own[m], shot[m])
+        energy, dof = (raw + np.float32(b_s) * shot) / infl, 1
     elif n >= 5:
         k = np.arange(n)
         f = st.astype(np.float32)
@@ -598,6 +620,11 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
                 energy -= e3 * (np.float32(n) * np.cos(3.0 * ph) ** 2 if n == 6 else np.float32(n / 2.0))
     noise = None
     if energy is not None:
+        # a pixel with a residual beyond 25 sigma^2 per degree of freedom (a step, a mixed pixel;
+        # noise alone: 6e-7 for one degree of freedom) does not set its neighbours' noise (the
+        # median of chi2 with k degrees of freedom is about k - 2/3, 0.455 for k = 1)
+        # (|energy|: with N = 6 the 3rd harmonic's expected energy is subtracted per pixel)
+        m = m & (energy < 25.0 * dof / max(dof - 2.0 / 3.0, 0.455) * np.median(np.abs(energy[m])) + 1e-12)
         w = m.astype(np.float32)
         num = cv2.boxFilter(np.where(m, energy, 0).astype(np.float32), -1, (window_px, window_px), normalize=False)
         den = cv2.boxFilter(w, -1, (window_px, window_px), normalize=False)
@@ -607,6 +634,46 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
         noise = np.sqrt(var).astype(np.float32)
     return FringeHarmonics(ratio, noise)
+
+
+def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0) -> float:
+    """Shot-noise gain ``b_s`` of ``E[raw] = (a + b_s mean) infl - b_s shot`` (least squares over
+    the given pixels, the few beyond 20 x the median left out); 0 unless positive and significant
+    (t > ``min_t``)."""
+    keep = raw < 20 * np.median(raw) + 1e-12
+    X = np.column_stack([infl, mean * infl - shot]).astype(np.float64)[keep]
+    y = raw[keep].astype(np.float64)
+    if y.size < 100:
+        return 0.0
+    d = np.sqrt(np.maximum((X * X).sum(axis=0), 1e-300))  # equilibrated columns
+    coef, *_ = np.linalg.lstsq(X / d, y, rcond=None)
+    coef = coef / d
+    res = y - X @ coef
+    cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(y.size - 2, 1)
+    b_s = float(coef[1])
+    return b_s if b_s > 0 and b_s / np.sqrt(max(cov[1, 1], 1e-300)) > min_t else 0.0
+
+
+def _neighbour_phase(phase, valid):
+    """Each pixel's phase from its two opposite neighbours (above and below, or left and right: the
+    pair whose phases differ less, i.e. the one along the fringe): ``a + wrap(b - a) / 2`` is exact
+    for a locally linear phase and shares no noise with the pixel. NaN where that pair is not both
+    ``valid`` (or on the image border)."""
+    h, w = phase.shape
+    best = np.full((h, w), np.inf, np.float32)
+    ph_n = np.full((h, w), np.nan, np.float32)
+    for axis in (0, 1):
+        if phase.shape[axis] < 3:
+            continue
+        lo = (slice(None, -2), slice(None)) if axis == 0 else (slice(None), slice(None, -2))
+        hi = (slice(2, None), slice(None)) if axis == 0 else (slice(None), slice(2, None))
+        mid = (slice(1, -1), slice(None)) if axis == 0 else (slice(None), slice(1, -1))
+        d = wrap(phase[hi] - phase[lo]).astype(np.float32)
+        ad = np.where(valid[hi] & valid[lo], np.abs(d), np.float32(np.inf))
+        take = ad < best[mid]
+        best[mid] = np.where(take, ad, best[mid])
+        ph_n[mid] = np.where(take, wrap(phase[lo] + 0.5 * d), ph_n[mid])
+    return ph_n
 
 
 def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
