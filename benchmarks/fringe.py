@@ -144,6 +144,36 @@ def _bound(sim, rec, cal):
         return np.sqrt(2 / n) * np.sqrt(var_i) / rec.decoded.modulation * p / (2 * np.pi) * dzdu
 
 
+def _profile_bound(sim, rec, cal, bound):
+    """The limit with the gamma profile, offset and gain known (Cramer-Rao): ``bound`` (the
+    sinusoid's ``sqrt(2/N) sigma_I / B``) times ``sqrt((N/2) b1^2 / sum_k F'(theta_k)^2)``, ``F`` the
+    emitted fringe ``((1 + cos) / 2) ** gamma`` (simulator truth) with its harmonic ``h`` attenuated
+    by ``exp(-2 pi^2 h^2 (s_d^2 + s_c^2 |du/dx|^2) / p^2)`` (the simulator's projector defocus
+    ``s_d`` and camera PSF ``s_c``, the fringe's camera period from the decoded coordinate),
+    ``b1`` its first harmonic, ``theta_k`` the pixel's phase at frame k. Below the sinusoid's bound
+    for N >= 4 (the harmonics carry phase too), above it for N = 3 at some phases."""
+    tr = sim.truth["params"]
+    p = min(cal.periods())
+    n = cal.periods()[p][0].steps
+    g = 1.0 if tr["gamma"] is None else float(tr["gamma"])
+    t = 2 * np.pi * np.arange(4096) / 4096
+    c = 2 * np.fft.rfft(((1 + np.cos(t)) / 2) ** g).real[:12] / 4096
+    h = np.arange(c.size)
+    u = rec.decoded.coordinate_px.astype(np.float64)
+    gy, gx = np.gradient(u)
+    slope2 = np.nan_to_num(gx ** 2 + gy ** 2, nan=float(np.nanmedian(gx ** 2 + gy ** 2)))
+    kap = 2 * np.pi ** 2 * (tr["projector_defocus_px"] ** 2 + tr["blur_sigma_px"] ** 2 * slope2) / p ** 2
+    theta = 2 * np.pi * np.nan_to_num(u) / p
+    info = np.zeros(u.shape)
+    for k in range(n):
+        th = theta - 2 * np.pi * k / n
+        d = sum(-hh * c[hh] * np.exp(-kap * hh ** 2) * np.sin(hh * th) for hh in h[1:])
+        info += d ** 2
+    b1 = c[1] * np.exp(-kap)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return bound * np.sqrt(n / 2 * b1 ** 2 / info)
+
+
 LOSS = [("saturated", "saturated (too few clean frames, not fitted)"),
         ("low_modulation", "modulation below --min-modulation"),
         ("order", "fringe order inconsistent / outside the projector"),
@@ -198,9 +228,11 @@ def accuracy(scenes) -> list[dict]:
         perr = plain.astype(np.float64) - sim.depth_mm
         rms = float(np.sqrt(np.mean(err[top] ** 2)))
         lim = float(np.sqrt(np.nanmean(bound[top] ** 2)))
+        lim_profile = float(np.sqrt(np.nanmean(_profile_bound(sim, rec, cal, bound)[top] ** 2)))
         row = {"label": label, "seed": seed, "texture": kw.get("texture", "plain"),
                "gamma_true": sim.truth["params"]["gamma"], "gamma_mode": gmode, "gamma_used": rec.stats["gamma"],
                "rms_um": 1000 * rms, "bound_um": 1000 * lim, "ratio": rms / lim,
+               "bound_profile_um": 1000 * lim_profile,
                "est_um": 1000 * float(np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))),
                "bias_um": 1000 * float(np.mean(err[top])), "p99_um": 1000 * float(np.percentile(np.abs(err[top]), 99)),
                "coverage": float(top.sum() / max(lit_top.sum(), 1)),
@@ -329,16 +361,22 @@ def report(rows, sp) -> str:
         L += [f"Accuracy: {len(rows)} simulated plates (640 x 480 px at 0.05 mm/px, 4 steps, periods 16/128/1200 px, "
               "PSF 0.6 px, noise 1 GL unless the scene says otherwise). Depth errors on the lit plate top against the "
               "simulator's truth; the limit is the per-pixel phase-noise bound sqrt(2/N) sigma_I / B through the "
-              "finest period and the triangulation (rms over the same pixels).", "",
-              "| scene | seed | gamma true / used | rms um | noise limit um | rms / limit | own estimate um | bias um "
+              "finest period and the triangulation (rms over the same pixels). The limit with the gamma profile is the "
+              "Cramer-Rao bound of the same frames when the offset and gain are known and the fringe is the projector's "
+              "((1 + cos) / 2)^gamma (simulator truth) with its harmonics attenuated by the simulator's PSF and "
+              "defocus: the gamma table's gain at N = 3 (above the sinusoid's limit at some phases), and for N >= 4 "
+              "the phase information of the harmonics (below it).", "",
+              "| scene | seed | gamma true / used | rms um | noise limit um | rms / limit | limit with the gamma profile um "
+              "| rms / that | own estimate um | own estimate / rms | bias um "
               "| p99 um | top covered | unwrap errors | mixed edge px | plain decoder rms um (covered) | silently wrong |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             gt = "linear" if r["gamma_true"] is None else f"{r['gamma_true']:g}"
             gu = "linear" if r["gamma_used"] is None else f"{r['gamma_used']:g}"
             gu += " (est.)" if r["gamma_mode"] == "estimated" else ""
             L.append(f"| {r['label']} | {r['seed']} | {gt} / {gu} | {r['rms_um']:.2f} | {r['bound_um']:.2f} | "
-                     f"{r['ratio']:.2f} | {r['est_um']:.2f} | {r['bias_um']:+.2f} | {r['p99_um']:.1f} | "
+                     f"{r['ratio']:.2f} | {r['bound_profile_um']:.2f} | {r['rms_um'] / r['bound_profile_um']:.2f} | "
+                     f"{r['est_um']:.2f} | {r['est_um'] / r['rms_um']:.2f} | {r['bias_um']:+.2f} | {r['p99_um']:.1f} | "
                      f"{100 * r['coverage']:.1f} % | {r['unwrap_errors']} | {r['mixed']} | "
                      f"{r['plain_rms_um']:.2f} ({100 * r['plain_coverage']:.1f} %) | {r['silently_wrong']} |")
         d = [r for r in rows if r["label"] == "defaults"]
@@ -347,6 +385,9 @@ def report(rows, sp) -> str:
               f"| plate-top rms within 1.3 x the noise limit | 1.30 | worst {max(r['ratio'] for r in rows):.2f} "
               f"(median {statistics.median(r['ratio'] for r in rows):.2f}) | "
               f"{'yes' if all(r['ratio'] <= 1.3 for r in rows) else 'no'} |",
+              f"| own noise estimate within 0.8 - 1.25 x the rms | 0.80 - 1.25 | "
+              f"{min(r['est_um'] / r['rms_um'] for r in rows):.2f} - {max(r['est_um'] / r['rms_um'] for r in rows):.2f} | "
+              f"{'yes' if all(0.8 <= r['est_um'] / r['rms_um'] <= 1.25 for r in rows) else 'no'} |",
               f"| rms on the simulator's defaults | 7 um | {max(r['rms_um'] for r in d):.2f} um | "
               f"{'yes' if max(r['rms_um'] for r in d) <= 7 else 'no'} |",
               f"| lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in rows):.1f} % | "
