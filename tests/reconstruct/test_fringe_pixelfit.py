@@ -142,3 +142,28 @@ def test_attenuation_is_fitted_from_the_frames(rng, kappa):
     k = fit_attenuation(fr, np.arange(P), start, gamma=2.2, saturation_level=255.0, coordinate_range_px=1024)
     # measured 0.0003 off at 0.03, 0.001 at 0.3 (0.002 biases the 3-step coordinate by ~0.1 of its noise)
     assert k == pytest.approx(kappa, abs=0.002)
+
+
+def test_nan_inputs_are_missing_frames_or_refused_pixels_without_warnings(rng):
+    import warnings
+
+    P = 400
+    u = rng.uniform(0, 1023, P)
+    fr = {p: st.astype(np.float32) for p, st in _frames(u, np.full(P, 30.0), np.full(P, 180.0), 2.2, 0.03, 0.5,
+                                                         rng).items()}
+    fr[128.0][1, 0, :100] = np.nan  # one frame of a coarse period missing: still 11 clean frames
+    noise = np.full(P, 0.5)
+    noise[100:110] = np.nan
+    kappa = np.full(P, 0.03)
+    kappa[110:120] = np.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning from the NaN
+        fit = fit_pixel_coordinates(fr, np.arange(P), gamma=2.2, saturation_level=255.0, coordinate_range_px=1024,
+                                    kappa=kappa, noise_gl=noise)
+    assert not fit.ok[100:120].any()
+    good = np.r_[0:100, 120:P]
+    assert fit.ok[good].mean() > 0.99
+    # the missing frame is neither a clean one nor a saturated one: the coordinate stays within
+    # 5 sigma of the truth (a frame taken as saturated would have pulled it off)
+    z = (fit.coordinate_px[:100] - u[:100]) / fit.sigma_px[:100]
+    assert np.max(np.abs(z)) < 5

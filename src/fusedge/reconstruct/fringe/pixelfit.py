@@ -124,9 +124,9 @@ def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
         u = u + np.clip(step[:, 2], -2.0, 2.0)
 
 
-def _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts, chunk: int = 1024):
+def _chi2_extent(I, clean, satf, level, u, sigma, chi2, sig, per, shift, wts, chunk: int = 1024):
     """Largest |du| (px) on a local grid (+-6 sigma and +-3 px) where the profile chi2 stays below
-    ``chi2 + 9``."""
+    ``chi2 + 9`` (``satf``: the saturated frames, predicted at or above ``level``)."""
     P = u.size
     t = np.linspace(-6.0, 6.0, 13)
     d_abs = np.linspace(-3.0, 3.0, 25)
@@ -148,14 +148,30 @@ def _chi2_extent(I, clean, level, u, sigma, chi2, sig, per, shift, wts, chunk: i
             O = (SI - G * Sf) / Sw
         pred = O[..., None] + G[..., None] * f
         r = np.where(clean[a:b, None, :], I[a:b, None, :] - pred, 0.0)
-        short = np.where(clean[a:b, None, :], 0.0, np.maximum(level - pred, 0.0))
+        short = np.where(satf[a:b, None, :], np.maximum(level - pred, 0.0), 0.0)
         c2 = (np.sum(r * r, -1) + np.sum(short * short, -1)) / sig[a:b, None] ** 2
         inside = np.isfinite(c2) & (c2 < chi2[a:b, None] + 9.0)
         out[a:b] = np.max(np.where(inside, np.abs(du), 0.0), axis=1)
     return out
 
 
-def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | None, saturation_level: float | None,
+def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, kappa: np.ndarray, noise_gl: np.ndarray,
+                          **kw) -> PixelFit:
+    """Fit ``(O, G, u)`` to the unsaturated frames of all periods at the flat ``pixels`` (see
+    :func:`_fit_pixels` for the parameters). Not-a-number input is handled explicitly: a NaN
+    frame value is a missing frame (neither clean nor saturated), and a pixel whose ``kappa`` or
+    ``noise_gl`` is not a positive finite number is fitted with 0 and 1 and returned ``ok`` False."""
+    P = np.asarray(pixels).size
+    kap = np.asarray(kappa, np.float64).reshape(-1) * np.ones(P)
+    sig = np.asarray(noise_gl, np.float64).reshape(-1) * np.ones(P)
+    bad = ~(np.isfinite(kap) & np.isfinite(sig) & (sig > 0))
+    if bad.any():
+        kap, sig = np.where(bad, 0.0, kap), np.where(bad, 1.0, sig)
+    fit = _fit_pixels(stacks, pixels, kappa=kap, noise_gl=sig, **kw)
+    return dataclasses.replace(fit, ok=fit.ok & ~bad) if bad.any() else fit
+
+
+def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, saturation_level: float | None,
                           coordinate_range_px: float, kappa: np.ndarray, noise_gl: np.ndarray,
                           grid_step_px: float = 2.0, min_separation: float = 25.0, chunk: int = 4096,
                           iterations: int = 6, start_px: np.ndarray | None = None, single: bool = False) -> PixelFit:
@@ -207,7 +223,11 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
     M = I.shape[1]
     level = np.inf if saturation_level is None else float(saturation_level)
-    clean = I < level
+    finite = np.isfinite(I)
+    if not finite.all():
+        I = np.where(finite, I, 0.0)
+    clean = finite & (I < level)
+    satf = finite & (I >= level)  # saturated frames: the fit must predict them at or above the level
     w = clean.astype(np.float64)
     n_fine = clean[:, per == pf].sum(axis=1)
     c = profile_harmonics(gamma)
@@ -255,7 +275,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
         rest = np.flatnonzero(~has)
         if not rest.size:
             return fit1
-        fit2 = fit_pixel_coordinates(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
+        fit2 = _fit_pixels(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
                                      coordinate_range_px=coordinate_range_px, kappa=kap[rest], noise_gl=sig[rest],
                                      grid_step_px=grid_step_px, min_separation=min_separation, chunk=chunk,
                                      iterations=iterations)
@@ -292,7 +312,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
             O = (SI - G * Sf) / Sw
             cost = SII - O * SI - G * SfI
         for k in range(M):  # saturated frames must be predicted at or above the level
-            sel = np.flatnonzero(~clean[a:b, k])
+            sel = np.flatnonzero(satf[a:b, k])
             if sel.size:
                 with np.errstate(invalid="ignore", over="ignore"):  # (degenerate u: inf, dropped below)
                     short = np.maximum(lv - (O[sel] + G[sel] * F[k][None, :]), 0)
@@ -311,7 +331,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     II = np.concatenate([I, I])
     cl2 = np.concatenate([clean, clean])
     r = np.where(cl2, II - pred, 0.0)
-    short = np.where(cl2, 0.0, np.maximum(level - pred, 0.0))
+    short = np.where(np.concatenate([satf, satf]), np.maximum(level - pred, 0.0), 0.0)
     chi2 = (np.sum(r * r, axis=1) + np.sum(short * short, axis=1)) / sig2 ** 2
     chi2 = np.where((G > 0) & np.isfinite(chi2), chi2, np.inf).reshape(2, P)
     pick = np.argmin(chi2, axis=0)
@@ -327,7 +347,7 @@ def fit_pixel_coordinates(stacks: dict, pixels: np.ndarray, *, gamma: float | No
     # the fringe's flat trough (a bright pixel) two minima can lie within a pixel. The profile chi2
     # (O, G re-solved, saturated frames included) on a local grid gives the extent of chi2 < best
     # + 9; beyond 4 sigma the sigma becomes a third of that extent
-    extent = _chi2_extent(I, clean, level, u, sigma0, chi2, sig, per, shift, wts_p)
+    extent = _chi2_extent(I, clean, satf, level, u, sigma0, chi2, sig, per, shift, wts_p)
     return _finish(O, G, u, chi2, jtj, separation, extent, sig, clean, n_fine, kap, c, coordinate_range_px,
                    min_separation)
 
