@@ -624,8 +624,9 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         # noise alone: 6e-7 for one degree of freedom) does not set its neighbours' noise (the
         # median of chi2 with k degrees of freedom is about k - 2/3, 0.455 for k = 1)
         # (|energy|: with N = 6 the 3rd harmonic's expected energy is subtracted per pixel)
-        # (the median of every 7th mask pixel: to < 1 %)
-        med = np.median(np.abs(energy.ravel()[np.flatnonzero(m)[::7]]))
+        # (on a large image the median of every 7th mask pixel: to < 1 %)
+        idx = np.flatnonzero(m)
+        med = np.median(np.abs(energy.ravel()[idx[:: 7 if idx.size > 70000 else 1]]))
         m = m & (energy < np.float32(25.0 * dof / max(dof - 2.0 / 3.0, 0.455) * med + 1e-12))
         w = m.astype(np.float32)
         num = cv2.boxFilter(np.where(m, energy, 0).astype(np.float32), -1, (window_px, window_px), normalize=False)
