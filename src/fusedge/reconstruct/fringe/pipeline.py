@@ -266,6 +266,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # all frames (offset and gain shared) uses them, from the unwrapped start (Gauss-Newton)
         from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
 
+        t_joint = time.perf_counter()
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
         # the attenuation of the finest period's harmonics (camera PSF, projector defocus): one
         # number, fitted on ~4000 of the candidates
@@ -283,7 +284,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
             un = dataclasses.replace(un, coordinate_px=c)
             fit_sigma = js if fit_sigma is None else np.where(joint, js, fit_sigma)
-        prof["joint_fit"] = time.perf_counter() - tic
+        prof["joint_fit"] = time.perf_counter() - t_joint  # (a part of unwrap_systematic)
     if texture_correction:
         # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
         good = (tex_good | fitted) & (un.order_residual <= max_order_residual)

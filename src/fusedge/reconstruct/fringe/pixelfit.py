@@ -204,8 +204,8 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
         at least 3 clean frames in every period, temporally unwrapped): Gauss-Newton from it alone
         (3 iterations), no grid search, separation and chi2-extent tests (``separation`` inf).
     single : bool
-        With ``start_px``: the Gauss-Newton's per-frame arithmetic in float32 (about 2 x faster; the
-        coordinate to ~1e-4 px).
+        With ``start_px``: the Gauss-Newton's per-frame arithmetic in float32 and 2 iterations
+        instead of 3 (about 2 x faster; the coordinate to ~1e-4 px of the float64 fit's).
     """
     periods = sorted(stacks)
     pf = periods[0]
@@ -256,7 +256,7 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
 
         def block(a):
             ix = hs[a: a + 16384]
-            O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[ix], w[ix], u_start[ix], per, shift, weights(ix), 3,
+            O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[ix], w[ix], u_start[ix], per, shift, weights(ix), 2 if single else 3,
                                                        single=single)
             chi1 = np.sum((w[ix] * (I[ix] - pred1)) ** 2, axis=1, dtype=np.float64) / sig[ix] ** 2
             return _finish(O1, G1, u1, chi1, jtj1, np.full(ix.size, np.inf), np.zeros(ix.size), sig[ix], clean[ix],
