@@ -231,3 +231,30 @@ def test_three_steps_with_gamma_reach_the_limit_by_the_joint_fit(seed, extra):
     # the own estimate (the fit's covariance): measured 0.98, 1.20, 1.01 x the rms
     assert 0.8 * rms < est < 1.25 * rms
     assert top.sum() >= 0.97 * lit.sum()  # measured 98.2 - 99.2 %
+
+
+def test_three_steps_without_a_gamma_are_refused_with_what_is_needed(cli, tmp_path):
+    # N = 3 everywhere and no pattern.gamma: nothing can estimate the gamma (its 2nd harmonic
+    # aliases onto the fringe), and a linear assumption on a gamma-2.2 projector gave 18 um rms on
+    # 3 % of the lit top with an own estimate of 4.5 um (silently wrong): refused, exit 2
+    from fusedge.errors import InputError
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3})
+    cal = _calib(sim, None)
+    with pytest.raises(InputError, match="pattern.gamma.*3-step.*N >= 4"):
+        reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    c = json.loads((tmp_path / "sim" / "FRINGE.json").read_text())
+    c["pattern"].pop("gamma")
+    (tmp_path / "sim" / "FRINGE.json").write_text(json.dumps(c))
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "FRINGE.json" in err and "pattern.gamma" in err
+    assert not (tmp_path / "o").exists()
+    # a declared linear projector ("gamma": 1) is decoded (no estimate needed)
+    c["pattern"]["gamma"] = 1
+    (tmp_path / "sim" / "FRINGE.json").write_text(json.dumps(c))
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 0, err

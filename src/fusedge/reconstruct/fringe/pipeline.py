@@ -202,6 +202,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     est = None
     prof, tic = {}, time.perf_counter()
     if gamma is None:
+        if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
+            # the 2nd harmonic aliases onto the fringe with N = 3: a linear projector would be
+            # assumed, and a gamma of 2.2 then leaves ~20 um errors that the noise map does not show
+            raise InputError("pattern.gamma is not given and 3-step captures cannot estimate it (the fringe's 2nd "
+                             "harmonic aliases onto its 1st): give the projector gamma in the calibration (1 for a "
+                             "linear projector) or capture one period with N >= 4 steps")
         est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
         prof["gamma_estimate"] = time.perf_counter() - tic
