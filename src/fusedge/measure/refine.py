@@ -44,6 +44,7 @@ class RefinedLine:
     polarity: int
     choice: dict = None
     stats: dict = None
+    edges_ab_mm: np.ndarray = None  # ``edges`` on the top plane (mm), as the fit saw them (None: not kept)
 
 
 # Convergence of the robust circle fits, relative to max(1, radius mm): fits that only place the next
@@ -626,32 +627,43 @@ TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surf
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
 NARROW_MODEL_PX = 0.05  # error of the two-step profile model (Gaussian blur, uniform face) in px
-_PHI_Z = np.linspace(-8.0, 8.0, 16001)
-_PHI = None
+_PHI = None  # the CDF's cubic pieces on [-8, 8], 1e-3 wide: four coefficient tables (built on first use)
 
 
 def _phi(z: np.ndarray) -> np.ndarray:
-    """Standard normal CDF by table interpolation (1e-3 steps; no SciPy on the measuring path)."""
+    """Standard normal CDF (no SciPy on the measuring path): on each 1e-3 step of [-8, 8] the cubic that
+    takes the CDF's values and slopes (the normal density) at both ends (cubic Hermite, error below
+    2e-15, and continuously differentiable: the profile fits' analytic Jacobians are its derivative);
+    clipped to the ends of the table beyond (within 7e-16 of 0 and 1). Arrays of any shape, or a number."""
     global _PHI
     if _PHI is None:
         import math
 
-        _PHI = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in _PHI_Z] + [1.0])
-    # linear interpolation on the uniform table by direct index (np.interp's bisection costs ~3x more);
-    # clipped by maximum and minimum, in place (np.clip's wrapper costs more than the ufuncs on the
-    # small arrays of the profile fits)
-    t = np.maximum(z, -8.0)
-    if np.ndim(t) == 0:  # (a number: the same steps on a one-element array)
+        z_ = np.linspace(-8.0, 8.0, 16001)
+        f = np.array([0.5 * (1.0 + math.erf(v / math.sqrt(2.0))) for v in z_])
+        d = 1e-3 * np.exp(-0.5 * z_ * z_) / math.sqrt(2.0 * math.pi)  # slope per step
+        df = np.diff(f)
+        # f(i + t) = c0 + t (c1 + t (c2 + t c3)), t in [0, 1); the last node's row is its value alone
+        c1, c2, c3 = (np.append(v, 0.0) for v in (d[:-1], 3 * df - 2 * d[:-1] - d[1:], d[:-1] + d[1:] - 2 * df))
+        _PHI = (f, c1, c2, c3)
+    if np.ndim(z) == 0:  # (a number: the same steps on a one-element array)
         return _phi(np.reshape(z, 1))[0]
+    # the position in the table by direct index, in place (np.clip's and np.interp's wrappers cost more
+    # than these ufuncs on the profile fits' small arrays)
+    t = np.maximum(z, -8.0)
     np.minimum(t, 8.0, out=t)
     t += 8.0
     t *= 1000.0
     i = t.astype(np.intp)
     t -= i
-    out = _PHI[i]
-    out *= 1.0 - t
-    t *= _PHI[i + 1]
-    out += t
+    c0, c1, c2, c3 = _PHI
+    out = c3[i]
+    out *= t
+    out += c2[i]
+    out *= t
+    out += c1[i]
+    out *= t
+    out += c0[i]
     return out
 
 
@@ -714,7 +726,7 @@ def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: fl
     for o, prof, strip, x_hi in zip(os_, profs, strips, x_his):
         xs = np.arange(x_lo, x_hi + 1e-12, 0.5)
         ss = np.arange(s_lo, s_hi + 1e-12, 0.4)
-        X, S = (v.ravel() for v in np.meshgrid(xs, ss, indexing="ij"))
+        X, S = np.repeat(xs, len(ss)), np.tile(ss, len(xs))  # every (x, S) node, x slowest (meshgrid's "ij")
         coef, sse = _two_step_levels(prof, *_two_step_design(o, X, S, strip))
         k = int(np.argmin(sse))
         starts.append([*coef[k], X[k], S[k]])
@@ -741,7 +753,8 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     profile or (K, n) each its own, and a bound may be a number or (K,) per profile): analytic Jacobian, one damping
     per profile, ``x``, ``S`` and ``g`` kept within 0.1 of their bounds; a profile stops when a step lowers
     its sum of squares by less than ``tol[0]`` of it or moves ``x``, ``S`` and ``g`` by less than ``tol[1]``,
-    or after ``iters`` steps. Returns ``(p, sse)``, (K, .) and (K,).
+    when a step that moves them by less than ``tol[1]`` does not lower it, or after ``iters`` steps.
+    Returns ``(p, sse)``, (K, .) and (K,).
 
     The profiles are small (K of 1 - 10, n ~50): the cost is the number of array operations, not their
     size, so both steps' CDFs are evaluated in one call, and the CDFs and residuals of an accepted step
@@ -845,7 +858,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
 def _two_step_top_offset(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
                          strip_mm: float, scale: float):
     """The top edge of a narrow side-face strip whose far edge blurs into it, from the mean grey-level
-    profile across the boundary (:func:`_two_step_profile`): two blurred steps ``strip_mm`` apart
+    profile across the boundary (:func:`_two_step_profiles`): two blurred steps ``strip_mm`` apart
     (background -> face at ``x - strip``, face -> top at ``x``, offsets toward the part), any three levels,
     one blur. ``x`` from 1 px beyond ``point_ab`` to one strip and 1 px onto the part (the merged edge lies
     between the two), the blur 0.6 - 3 px: :func:`_two_step_fit`. Returns ``{"offset_mm"`` (from
@@ -858,8 +871,7 @@ def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_
                           strips_mm, scale: float) -> list:
     """:func:`_two_step_top_offset` at several points of one boundary (each with its own strip), the
     profiles fitted together (:func:`_two_step_fits`): a list of its results (None where too few samples)."""
-    sampled = [_two_step_profile(image, cam, frame, p_, dir_ab, toward_ab, length_mm, w_, scale)
-               for p_, w_ in zip(points_ab, strips_mm)]
+    sampled = _two_step_profiles(image, cam, frame, points_ab, dir_ab, toward_ab, length_mm, strips_mm, scale)
     have = [i for i, v in enumerate(sampled) if v is not None]
     # in px units (the fit's grid steps and bounds are in px)
     fits = _two_step_fits([sampled[i][0] / scale for i in have], [sampled[i][1] for i in have],
@@ -872,37 +884,42 @@ def _two_step_top_offsets(image, cam: Camera, frame: PlaneFrame, points_ab, dir_
     return out
 
 
-def _two_step_profile(image, cam: Camera, frame: PlaneFrame, point_ab, dir_ab, toward_ab, length_mm: float,
-                      strip_mm: float, scale: float):
-    """The mean grey-level profile across a boundary at ``point_ab``: rows across it over 90 % of
-    ``length_mm`` (240 of them), sampled every 0.25 px from one strip and 6 px beyond ``point_ab`` to as far
-    onto the part. Returns ``(o, profile)`` (offsets in mm toward the part, (n,) each) or None (fewer than
-    20 rows inside the image)."""
-    P0, D, N = (np.asarray(v, float) for v in (point_ab, dir_ab, toward_ab))
-    reach = strip_mm + 6 * scale
-    o = np.arange(-reach, reach + 1e-12, 0.25 * scale)
+def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab, toward_ab, length_mm: float,
+                       strips_mm, scale: float) -> list:
+    """The mean grey-level profile across a boundary at each of ``points_ab``: rows across it over 90 % of
+    ``length_mm`` (240 of them), sampled every 0.25 px from the point's strip and 6 px beyond it to as far
+    onto the part. Returns ``[(o, profile) or None, ...]`` (offsets in mm toward the part, (n,) each; None:
+    fewer than 20 rows inside the image)."""
+    D, N = (np.asarray(v, float) for v in (dir_ab, toward_ab))
     t = np.linspace(-0.45 * length_mm, 0.45 * length_mm, 240)
     # Each row projected at three offsets (its ends and its middle), the samples between them by the
-    # quadratic through those (the lens map's curvature over a row of ~20 px: well under 1e-4 px).
-    nodes = np.array([-reach, 0.0, reach])
-    uv3 = _project_ab(cam, frame, (P0 + t[:, None, None] * D + nodes[None, :, None] * N).reshape(-1, 2))
-    uv3 = uv3.reshape(len(t), 3, 2)
-    lag = np.stack([(o - nodes[1]) * (o - nodes[2]) / ((nodes[0] - nodes[1]) * (nodes[0] - nodes[2])),
-                    (o - nodes[0]) * (o - nodes[2]) / ((nodes[1] - nodes[0]) * (nodes[1] - nodes[2])),
-                    (o - nodes[0]) * (o - nodes[1]) / ((nodes[2] - nodes[0]) * (nodes[2] - nodes[1]))])  # (3, n)
+    # quadratic through those (the lens map's curvature over a row of ~20 px: well under 1e-4 px); every
+    # point's rows in one projection.
+    nodes = [np.array([-(w + 6 * scale), 0.0, w + 6 * scale]) for w in strips_mm]
+    rows = [np.asarray(p_, float) + t[:, None, None] * D + nd[None, :, None] * N for p_, nd in zip(points_ab, nodes)]
+    uv3s = _project_ab(cam, frame, np.concatenate(rows).reshape(-1, 2)).reshape(len(rows), len(t), 3, 2)
     H, W = image.shape[:2]
-    # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
-    ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1) & np.all(uv3[..., 0] <= W - 1.5, axis=1)
-          & np.all(uv3[..., 1] >= 0.5, axis=1) & np.all(uv3[..., 1] <= H - 1.5, axis=1))
-    if ok.sum() < 20:
-        return None
-    uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
-    # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-    lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
-    c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
-    crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
-    vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-    return o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)
+    out = []
+    for uv3, nd in zip(uv3s, nodes):
+        o = np.arange(nd[0], nd[2] + 1e-12, 0.25 * scale)
+        lag = np.stack([(o - nd[1]) * (o - nd[2]) / ((nd[0] - nd[1]) * (nd[0] - nd[2])),
+                        (o - nd[0]) * (o - nd[2]) / ((nd[1] - nd[0]) * (nd[1] - nd[2])),
+                        (o - nd[0]) * (o - nd[1]) / ((nd[2] - nd[0]) * (nd[2] - nd[1]))])  # (3, n)
+        # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
+        ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1)
+              & np.all(uv3[..., 0] <= W - 1.5, axis=1) & np.all(uv3[..., 1] >= 0.5, axis=1)
+              & np.all(uv3[..., 1] <= H - 1.5, axis=1))
+        if ok.sum() < 20:
+            out.append(None)
+            continue
+        uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+        # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
+        lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
+        c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
+        crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
+        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
+        out.append((o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)))
+    return out
 
 
 WALL_PROFILE_SECTORS = 48      # angular sectors of a hole's rim profile (7.5 deg)
@@ -1129,6 +1146,30 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
 
 
+def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
+    """The part of the plane line ``p0 + t d`` (``t`` in mm, -200 .. 200 in 0.1 mm steps) that projects
+    into the image (2 px inside its border): ``(t_first, t_last)`` of the positions that do, or None where
+    fewer than two do. Every 10th position first (an image holds a few cm of the line: most positions
+    fall outside); where those inside form one run, only the positions between its ends and their
+    outside neighbours are projected besides (the positions inside are one interval: the same extent),
+    otherwise all of them."""
+    t = np.linspace(-200, 200, 4001)
+    H, W = image_shape[:2]
+
+    def inside_of(tt):
+        uv = _project_ab(cam, frame, p0 + tt[:, None] * d)
+        return np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+
+    run = np.flatnonzero(inside_of(t[::10]))
+    if len(run) and run[-1] - run[0] + 1 == len(run):
+        j0, j1 = 10 * int(run[0]), 10 * int(run[-1])
+        near = t[np.r_[max(j0 - 9, 0):j0, j1 + 1:min(j1 + 10, len(t))]]
+        t_in = np.concatenate([near[inside_of(near)], t[np.unique([j0, j1])]])
+    else:
+        t_in = t[inside_of(t)]
+    return (float(t_in.min()), float(t_in.max())) if len(t_in) >= 2 else None
+
+
 def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *, object_side: float | None,
                 inner_mm, outer_mm, sigma_px=1.0, max_angle_deg=30.0, thickness_mm: float | None = None,
                 max_inward_mm: float | None = None, cloud_mm=None, cloud_pitch_mm: float | None = None,
@@ -1167,20 +1208,17 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         if vis0 and strip0 is not None and strip0 > 0:
             lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
-    t = np.linspace(-200, 200, 4001)
-    uv = _project_ab(cam, frame, p0 + t[:, None] * d)
-    H, W = image.shape[:2]
-    inside = np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
-    if inside.sum() < 2:
+    t_in = _line_extent(cam, frame, p0, d, image.shape)
+    if t_in is None:
         raise EstimationError("line ROI falls outside the image")
-    t = np.linspace(t[inside].min(), t[inside].max(), 200)
+    t = np.linspace(t_in[0], t_in[1], 200)
     side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
     off = (ab - p0) @ (s * nrm)
     along = (ab - p0) @ d
-    duv, mm_per_px = _image_direction(cam, frame, ab, np.tile(s * nrm, (len(ab), 1)), e.uv_px)
+    duv, mm_per_px = _image_direction(cam, frame, ab, s * nrm, e.uv_px)  # (one direction: broadcast)
     scale = float(median(mm_per_px))
     cosang = np.einsum("ij,ij->i", e.normal, duv)
     cmin = np.cos(np.radians(max_angle_deg))
@@ -1349,4 +1387,4 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
              "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats)
+                       choice=choice, stats=stats, edges_ab_mm=ab[idx])

@@ -93,11 +93,13 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     threads for all of them (no worker idles at the end of a view while the others still work).
 
     ``stripe_stats``, a list: receives per view (in that order) a dict ``n_columns`` (columns
-    with a stripe, kept or ambiguous, over all frames) and ``n_ambiguous`` (of them, the columns
-    dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``)."""
+    with a stripe, kept or ambiguous, over all frames), ``n_ambiguous`` (of them, the columns
+    dropped because a second line was about as bright: ``Stripe.n_rejected_ambiguous``) and
+    ``n_reflection`` (the columns told from a reflection by the reflection model learnt where the
+    stripe lies on the platform: ``_reflection_model``)."""
     items = list(frames.items()) if isinstance(frames, dict) else list(enumerate(frames))
     tasks = []  # (view entry, chunk function, frame indices)
-    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous) per frame
+    counts = [[] for _ in items]  # per view: (columns with a stripe, ambiguous, told by the reflection model) per frame
     for e, (k, images) in enumerate(items):
         fn, n_frames = _view_chunk_fn(calib, k, images, stripe_method, end_model)
         # chunks of ~32 frames (batches large enough to vectorise, small enough to balance the workers)
@@ -113,8 +115,8 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
         fr = np.repeat(np.arange(len(parts)), [len(p) for p in parts])
         out.append(((np.vstack(parts) if parts else np.zeros((0, 3))), n, fr))
     if stripe_stats is not None:
-        stripe_stats.extend({"n_columns": int(sum(c for c, _ in cnt)), "n_ambiguous": int(sum(a for _, a in cnt))}
-                            for cnt in counts)
+        stripe_stats.extend({"n_columns": int(sum(c[0] for c in cnt)), "n_ambiguous": int(sum(c[1] for c in cnt)),
+                             "n_reflection": int(sum(c[2] for c in cnt))} for cnt in counts)
     return out
 
 
@@ -331,16 +333,40 @@ class _ViewChunk:
         # (one vectorised pass for the sheet kind, the same points as frame by frame)
         # (the stripe-end model's fits of the chunk's frames at once: extract_stripes)
         calib, view = self.calib, self.calib.views[self.view_index]
-        sts = extract_stripes((self._checked(j, img) for j, img in zip(js, read_ahead(self.images, js))),
+        T_pc = platform_frame(calib.platform_plane_cam) if calib.kind == "sheet" else None
+        imgs = []  # (kept for a second pass with a reflection model)
+        sts = extract_stripes((imgs.append(self._checked(j, img)) or imgs[-1]
+                               for j, img in zip(js, read_ahead(self.images, js))),
                               method=self.stripe_method, end_model=self.end_model)
-        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous) for st in sts]
+        if calib.kind == "sheet":
+            delta = _reflection_model(sts, [view.frames[j].laser_plane_cam for j in js], calib.camera, T_pc)
+            if delta is not None:
+                sts = extract_stripes(imgs, method=self.stripe_method, end_model=self.end_model,
+                                      reflection_offset_px=delta)
+        del imgs
+        counts = [(st.n_points + st.n_rejected_ambiguous, st.n_rejected_ambiguous, st.n_reflection) for st in sts]
         uvs = [st.all_uv_px if st.n_points else np.zeros((0, 2)) for st in sts]
         if calib.kind == "sheet":
-            T_pc = platform_frame(calib.platform_plane_cam)
             Xs = triangulate_sheet_frames(uvs, calib.camera, [view.frames[j].laser_plane_cam for j in js], T_pc)
         else:
             Xs = [self._paper(j, uv) if len(uv) else np.zeros((0, 3)) for j, uv in zip(js, uvs)]
         return [X[np.isfinite(X).all(axis=1)] for X in Xs], counts
+
+
+def _reflection_model(sts: list, planes: list, camera, T_pc) -> float | None:
+    """The reflection's offset (px, :func:`fusedge.reconstruct.laser.stripes.reflection_offset`)
+    of a chunk's frames where most of their stripe columns were ambiguous (more than
+    ``AMBIGUOUS_NOTE_FRACTION``: a reflection about as bright as the stripe), learnt from the
+    columns whose stripe lies on the platform; None elsewhere (the frames are not extracted again)."""
+    from fusedge.reconstruct.laser.stripes import reflection_offset
+
+    n_amb = sum(st.n_rejected_ambiguous for st in sts)
+    if n_amb <= AMBIGUOUS_NOTE_FRACTION * sum(st.n_points + st.n_rejected_ambiguous for st in sts):
+        return None
+    pairs = [np.zeros((0, 3)) if st.ambiguous_pairs_px is None else st.ambiguous_pairs_px for st in sts]
+    za, zb = ([X[:, 2] for X in triangulate_sheet_frames([p[:, [0, c]] for p in pairs], camera, planes, T_pc)]
+              for c in (1, 2))
+    return reflection_offset(np.vstack(pairs), np.concatenate(za), np.concatenate(zb))
 
 
 #: A height map whose median distance to the cloud's points exceeds this does not represent them.
@@ -650,19 +676,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             continue
         c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
         moved = {"refined": False}
-        if (refine and c["bound_deg"] is not None and 2 * c["rotation_sigma_deg"] <= RIM_REFINE_DEG
-                and 2 * c["translation_sigma_mm"] <= RIM_REFINE_MM and abs(c["rotation_deg"]) <= RIM_REFINE_DEG
-                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM):
+        sr, st = c["rotation_sigma_deg"], c["translation_sigma_mm"]
+        if (refine and c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
+                and abs(c["rotation_deg"]) <= RIM_REFINE_DEG + 2 * sr
+                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM + 2 * st):
             Tk = c["T_correction"] @ np.asarray(T[k])
             moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
                      "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
-            if c["bound_deg"] is not None:
-                # the verdict bounds the rims' pose by the two estimates' disagreement too: where the
-                # rims are the biased ones (measured: 0.052 deg off at 2 sigma = 0.043 deg after a
-                # move of 0.037 deg), the height images' pose was that much closer
-                c = {**c, "bound_deg": c["bound_deg"] + abs(moved["refined_by_deg"]),
-                     "bound_mm": c["bound_mm"] + moved["refined_by_mm"]}
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
@@ -692,6 +713,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
                 if c["bound_mm"] > max_translation_error_mm:
                     why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+            # the rims' pose is confirmed by the height images' only where the two agree within the
+            # tolerance (two independent estimates; a bias all of one view's ends share is not in
+            # the rims' standard deviation)
+            if not why and moved["refined"]:
+                if abs(moved["refined_by_deg"]) > max_rotation_error_deg:
+                    why.append(f"its rims and its height images disagree by {abs(moved['refined_by_deg']):.3f} deg")
+                if moved["refined_by_mm"] > max_translation_error_mm:
+                    why.append(f"its rims and its height images disagree by {moved['refined_by_mm']:.3f} mm")
         ok = not why
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
