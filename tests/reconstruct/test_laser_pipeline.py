@@ -477,7 +477,7 @@ def _scan_frames(d):
 #: method in the test's own process): argv scan folder, output .npz, "thread" to keep a second
 #: thread alive during the call; it asserts the start method it was meant to take.
 _STAGE_ONE_ALONE = """
-import sys, threading
+import json, sys, threading
 import numpy as np
 from fusedge.io.frames import FrameFiles
 from fusedge.reconstruct.laser import pipeline
@@ -493,23 +493,23 @@ assert pipeline._process_start_method() == ("forkserver" if host else "fork")
 stats = []
 views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
 stop.set()
-np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)],
-         stats=np.array([[s["n_columns"], s["n_ambiguous"]] for s in stats]))
+np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)])
+open(out + ".json", "w").write(json.dumps(stats))
 """
 
 
 def _stage_one_alone(d, tmp_path, mode):
     import subprocess
     import sys
+    from pathlib import Path
 
     script = tmp_path / f"stage_one_{mode}.py"  # (a file: a script multiprocessing would import again)
     script.write_text(_STAGE_ONE_ALONE)
     out = tmp_path / f"{mode}.npz"
     subprocess.run([sys.executable, str(script), str(d), str(out), mode], check=True, timeout=600)
     z = np.load(out)
-    n_views = (len(z.files) - 1) // 3
-    return ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(n_views)],
-            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
+    return ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(len(z.files) // 3)],
+            json.loads(Path(f"{out}.json").read_text()))
 
 
 def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
