@@ -494,7 +494,7 @@ stats = []
 views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
 stop.set()
 np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)],
-         stats=np.array([[s["n_columns"], s["n_ambiguous"]] for s in stats]))
+         stats=np.array([list(s.values()) for s in stats]), stat_keys=np.array(list(stats[0])))
 """
 
 
@@ -507,9 +507,10 @@ def _stage_one_alone(d, tmp_path, mode):
     out = tmp_path / f"{mode}.npz"
     subprocess.run([sys.executable, str(script), str(d), str(out), mode], check=True, timeout=600)
     z = np.load(out)
-    n_views = (len(z.files) - 1) // 3
+    n_views = (len(z.files) - 2) // 3
+    keys = [str(k) for k in z["stat_keys"]]
     return ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(n_views)],
-            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
+            [dict(zip(keys, map(int, row))) for row in z["stats"]])
 
 
 def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
