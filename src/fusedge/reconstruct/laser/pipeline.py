@@ -523,12 +523,12 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 
 
 #: A view whose rim fit (:func:`fusedge.reconstruct.laser.features.pose_check`) fixes its pose to
-#: within these (two standard deviations) and agrees with the height images' pose to within them
-#: takes the rims' pose (the stripe ends are sharp across their stripes; the height-image
-#: alignment knows the outline between the stripes only to a fraction of the scan step).  Where
-#: the two disagree by more, either may be the wrong one (measured: a defocused scan's rims
-#: 0.1 deg off with a standard deviation of 0.02 deg), and the view keeps the height images' pose
-#: and the check's verdict.
+#: within these (two standard deviations) takes the rims' pose unless the check refuses it (the
+#: correction beyond the tolerance by more than two standard deviations): the stripe ends are
+#: sharp across their stripes, while the height-image alignment knows the outline between the
+#: stripes only to a fraction of the scan step (benchmark seed 8 view 3: 0.146 mm off by the
+#: height images, 0.013 mm by its rims).  It is ``ok`` only where the two poses also agree within
+#: the tolerance (a bias all of one view's ends share is not in the rims' standard deviation).
 RIM_REFINE_DEG = 0.05
 RIM_REFINE_MM = 0.1
 
@@ -543,11 +543,11 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     view off by more than the tolerance, beyond two standard deviations).
 
     With ``refine``, a view whose rim fit is within ``RIM_REFINE_DEG`` / ``RIM_REFINE_MM`` (two
-    standard deviations, and the correction it asks for) is moved onto the rims (``refined`` true, the pose in
-    ``T_view0_from_view``, the correction applied in ``refined_by_deg`` / ``refined_by_mm``) and
-    checked again there: it is then ``ok`` when its bounds (two standard deviations plus the
-    correction applied) are within the tolerance -- the verdict of the height images' pose, the
-    pose the rims'."""
+    standard deviations) and whose correction is not beyond them by more than two standard
+    deviations is moved onto the rims (``refined`` true, the pose in ``T_view0_from_view``, the
+    correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
+    then ``ok`` when its bounds there are within the tolerance and the correction applied is too
+    (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
     from fusedge.reconstruct.laser.features import pose_check, rim_features
 
     feats = []
