@@ -58,6 +58,24 @@ def test_harmonic_ratio_gives_gamma_and_residual_gives_noise(n, gamma):
     assert np.median(res.noise_gl) == pytest.approx(1.5, rel=0.05)
 
 
+@pytest.mark.parametrize("n", [4, 6])
+def test_shot_noise_is_estimated_from_the_residuals(n):
+    # variance 0.5 + 0.08 I per frame (read + shot noise): under shot noise the pixel's own phase
+    # and modulation correlate with its N = 4 residual (cov(R, phase) = b sin 2 phi / 4), which took
+    # ~half the variance out of the estimate (0.69 x the noise); the regressors now come from the
+    # neighbours. Truth: the mean variance of the pixel's frames
+    rng = np.random.default_rng(n)
+    h, w = 120, 240
+    phi = np.broadcast_to(2 * np.pi * np.arange(w) / 37.0, (h, w))
+    clean = np.stack([20 + 200 * ((1 + np.cos(phi - 2 * np.pi * k / n)) / 2) ** 2.2 for k in range(n)])
+    var = 0.5 + 0.08 * clean
+    frames = (clean + rng.normal(0, 1, clean.shape) * np.sqrt(var)).astype(np.float32)
+    wp = wrapped_phase(frames, gamma=2.2)
+    res = fringe_harmonics(frames, wp.phase, wp.modulation, np.ones((h, w), bool))
+    ratio = np.median(res.noise_gl[8:-8, 8:-8] / np.sqrt(var.mean(axis=0))[8:-8, 8:-8])
+    assert ratio == pytest.approx(1.0, abs=0.05)  # measured 0.99 (N = 4; before: 0.66), 1.00 (N = 6)
+
+
 def test_gamma_is_estimated_when_the_calibration_gives_none():
     sim = simulate_fringe(0, **SCENE)  # projector gamma 2.2
     known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)
@@ -193,3 +211,50 @@ def test_cloud_ply_carries_the_depth_noise_of_each_point(cli, tmp_path):
     assert np.all(np.isfinite(P["s"])) and np.all(P["s"] > 0)
     # the project's cloud reader still reads the points (extra vertex properties are ignored)
     np.testing.assert_allclose(read_cloud(tmp_path / "o" / "cloud.ply").points_mm, P["xyz"])
+
+
+@pytest.mark.parametrize("seed, extra", [(1, {}), (2, {"texture": "fibre"}), (3, {"projector_defocus_px": 2.0})])
+def test_three_steps_with_gamma_reach_the_limit_by_the_joint_fit(seed, extra):
+    # N = 3 under gamma 2.2: the gamma table alone gave 1.37 x the limit (its inverse amplifies the
+    # noise with the phase); the coordinate fitted to all periods' frames with their shared offset
+    # and gain, the attenuation fitted from the frames, gets near the profile's own bound
+    sim = simulate_fringe(seed, **{**SCENE, "steps": 3, **extra})
+    cal = _calib(sim)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    lit = (sim.label == TOP) & sim.lit
+    top = lit & rec.mask
+    rms = np.sqrt(np.mean((rec.depth_mm - sim.depth_mm)[top] ** 2))
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, rec, cal)[top] ** 2))
+    est = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))
+    # measured 1.18 plain, 1.23 fibre, 1.01 defocus (its harmonics are gone: a sinusoid)
+    assert rms < 1.3 * bound
+    # the own estimate (the fit's covariance): measured 0.98, 1.20, 1.01 x the rms
+    assert 0.8 * rms < est < 1.25 * rms
+    assert top.sum() >= 0.97 * lit.sum()  # measured 98.2 - 99.2 %
+
+
+def test_three_steps_without_a_gamma_are_refused_with_what_is_needed(cli, tmp_path):
+    # N = 3 everywhere and no pattern.gamma: nothing can estimate the gamma (its 2nd harmonic
+    # aliases onto the fringe), and a linear assumption on a gamma-2.2 projector gave 18 um rms on
+    # 3 % of the lit top with an own estimate of 4.5 um (silently wrong): refused, exit 2
+    from fusedge.errors import InputError
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3})
+    cal = _calib(sim, None)
+    with pytest.raises(InputError, match="pattern.gamma.*3-step.*N >= 4"):
+        reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    c = json.loads((tmp_path / "sim" / "FRINGE.json").read_text())
+    c["pattern"].pop("gamma")
+    (tmp_path / "sim" / "FRINGE.json").write_text(json.dumps(c))
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "FRINGE.json" in err and "pattern.gamma" in err
+    assert not (tmp_path / "o").exists()
+    # a declared linear projector ("gamma": 1) is decoded (no estimate needed)
+    c["pattern"]["gamma"] = 1
+    (tmp_path / "sim" / "FRINGE.json").write_text(json.dumps(c))
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
+                         "--out", tmp_path / "o")
+    assert code == 0, err
