@@ -494,7 +494,7 @@ stats = []
 views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
 stop.set()
 np.savez(out, *[a for P, n, fr in views for a in (P, np.array([n]), fr)],
-         stats=np.array([[s["n_columns"], s["n_ambiguous"]] for s in stats]))
+         stats=np.array([[s["n_columns"], s["n_ambiguous"], s["n_reflection"]] for s in stats]))
 """
 
 
@@ -509,7 +509,7 @@ def _stage_one_alone(d, tmp_path, mode):
     z = np.load(out)
     n_views = (len(z.files) - 1) // 3
     return ([(z[f"arr_{3 * k}"], int(z[f"arr_{3 * k + 1}"][0]), z[f"arr_{3 * k + 2}"]) for k in range(n_views)],
-            [{"n_columns": int(c), "n_ambiguous": int(a)} for c, a in z["stats"]])
+            [{"n_columns": int(c), "n_ambiguous": int(a), "n_reflection": int(r)} for c, a, r in z["stats"]])
 
 
 def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
