@@ -450,8 +450,8 @@ def speed(args, root: Path) -> dict:
 
 def hosted_runs(d: Path, root: Path, workers: int, options: dict) -> list:
     """Wall seconds of the same reconstruction called twice while another thread of this process
-    is alive (an application's thread pool): the workers are then forked by a forkserver (its start
-    in the first call), not by this process."""
+    is alive (an application's thread pool): stage 1's workers are then threads (a fork could copy
+    a lock the other thread holds), not forked processes."""
     import threading
 
     from fusedge.reconstruct.laser import pipeline
@@ -460,7 +460,7 @@ def hosted_runs(d: Path, root: Path, workers: int, options: dict) -> list:
     host = threading.Thread(target=stop.wait)
     host.start()
     try:
-        assert pipeline._process_start_method() == "forkserver"
+        assert pipeline._process_start_method() is None
         out = []
         for _ in range(2):
             t0 = time.perf_counter()
@@ -558,7 +558,7 @@ def speed_section(sp) -> list[str]:
           *_bound_rows(sp),
           f"| baseline: reading the {n} frames alone ({sp['workers']} threads, cv2.imread) | {sp['read_s']:.2f} |",
           f"| ratio total / reading alone | {total / sp['read_s']:.1f} |",
-          *([f"| the same, called with another thread of the process alive (workers forked by a forkserver): first call (the server's start included) / second call | {sp['hosted'][0]:.2f} / {sp['hosted'][1]:.2f} |"]
+          *([f"| the same, called with another thread of the process alive (stage 1 in worker threads): first / second call | {sp['hosted'][0]:.2f} / {sp['hosted'][1]:.2f} |"]
             if sp.get("hosted") else []),
           f"| stripe extraction alone (stripe-end model {'on' if END_MODEL else 'off'}, as the pipeline: its fits of 32 frames at once), one thread, CPU ms per frame (every 10th frame) | {sp['stripe_ms']:.2f} ms |",
           f"| triangulation alone, the same frames in one batch, CPU ms per frame | {sp['tri_ms']:.2f} ms |", ""]

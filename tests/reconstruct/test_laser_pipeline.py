@@ -475,7 +475,8 @@ def _scan_frames(d):
 #: Stage 1 of the module's scan in a fresh process, as an application's script with no
 #: ``if __name__ == "__main__":`` guard (a runner's threads, pytest-xdist's, would decide the start
 #: method in the test's own process): argv scan folder, output .npz, "thread" to keep a second
-#: thread alive during the call; it asserts the start method it was meant to take.
+#: thread alive during the call (workers are then threads); it asserts the start method it was
+#: meant to take.
 _STAGE_ONE_ALONE = """
 import sys, threading
 import numpy as np
@@ -489,7 +490,7 @@ stop = threading.Event()
 th = threading.Thread(target=stop.wait)
 if host:
     th.start()
-assert pipeline._process_start_method() == ("forkserver" if host else "fork")
+assert pipeline._process_start_method() == (None if host else "fork")
 stats = []
 views = pipeline.triangulate_views(cal, frames, workers=2, stripe_stats=stats)
 stop.set()
@@ -515,8 +516,8 @@ def _stage_one_alone(d, tmp_path, mode):
 
 def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan, monkeypatch, tmp_path):
     # worker processes forked from the process itself (a process without other threads: run in a
-    # fresh one), forked by a forkserver (a process with other live threads: forking it could copy
-    # a lock another thread holds), threads and one worker compute the same, bit for bit: the
+    # fresh one), worker threads (a process with other live threads, where a fork could copy a lock
+    # another thread holds; or FORK_WORKERS off) and one worker compute the same, bit for bit: the
     # points of every view, their frames and the stripe column counts; in-memory frames too
     import threading
 
@@ -524,15 +525,14 @@ def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan
 
     d, _, _ = scan
     cal, frames = _scan_frames(d)
-    # (the script's forkserver workers do not import it again: unguarded, it would run again in each)
-    runs = {"fork": _stage_one_alone(d, tmp_path, "fork"), "script forkserver": _stage_one_alone(d, tmp_path, "thread")}
+    runs = {"fork": _stage_one_alone(d, tmp_path, "fork"), "script with a thread": _stage_one_alone(d, tmp_path, "thread")}
     stop = threading.Event()
     host = threading.Thread(target=stop.wait)  # an API user's thread, alive during the calls
     host.start()
     try:
-        assert pipeline._process_start_method() == "forkserver"
+        assert pipeline._process_start_method() is None
         in_memory = [[img for img in v] for v in frames]
-        for name, fork_workers, workers, fr in (("forkserver", True, 2, frames), ("forkserver arrays", True, 2, in_memory),
+        for name, fork_workers, workers, fr in (("host thread", True, 2, frames), ("host thread arrays", True, 2, in_memory),
                                                 ("threads", False, 2, frames), ("one", True, 1, frames)):
             monkeypatch.setattr(pipeline, "FORK_WORKERS", fork_workers)
             stats: list = []
@@ -542,7 +542,7 @@ def test_stage_one_in_worker_processes_is_the_same_as_in_threads_and_in_one(scan
         host.join()
     ref, ref_stats = runs["one"]
     assert sum(len(P) for P, _, _ in ref) > 5000 and all(s["n_columns"] > 0 for s in ref_stats)
-    for name in ("fork", "script forkserver", "forkserver", "forkserver arrays", "threads"):
+    for name in ("fork", "script with a thread", "host thread", "host thread arrays", "threads"):
         views, stats = runs[name]
         assert stats == ref_stats, name
         for (P, n, fr), (P0, n0, fr0) in zip(views, ref):

@@ -120,15 +120,14 @@ def triangulate_views(calib: LaserCalibration, frames, *, stripe_method: str = "
     return out
 
 
-#: Stage 1 (reading, stripes, triangulation) in ``workers`` processes where the platform can fork
-#: (Linux) and the caller may have children (not a daemonic process, as a Dask worker is): the
-#: stripe search is many small NumPy calls that hold the GIL, so that two threads reached ~1.2x on
-#: two cores; worker processes share nothing but the chunks' points coming back.  A caller with
-#: no other thread (the CLI) forks them from itself (the chunks inherited, nothing pickled); a
-#: caller with other live threads (an API user's thread pool: forking it could copy a lock another
-#: thread holds, and the child would wait on it for ever) has them forked by a ``forkserver``
-#: process started without threads (once per process; the chunks pickled: frame files as their
-#: paths, in-memory frames only those of the chunk).  Elsewhere, or False, worker threads.
+#: Stage 1 (reading, stripes, triangulation) in ``workers`` processes forked from the caller where
+#: the platform can fork (Linux), the caller may have children (not a daemonic process, as a Dask
+#: worker is) and it has no other live thread (the CLI): the stripe search is many small NumPy
+#: calls that hold the GIL, so that two threads reached ~1.2x on two cores; forked workers share
+#: nothing but the chunks' points coming back (the chunks inherited, nothing pickled).  A caller
+#: with other live threads (an API user's thread pool: forking it could copy a lock another thread
+#: holds, and the child would wait on it for ever) gets worker threads, as does every caller
+#: elsewhere or with False.
 FORK_WORKERS = True
 
 _FORK_CHUNKS: dict = {}  # token -> the chunks of one call, set just before its workers are forked
@@ -136,18 +135,16 @@ _FORK_TOKENS = itertools.count()
 
 
 def _process_start_method() -> str | None:
-    """How stage 1's worker processes start here: ``"fork"`` (this process has no other live
-    thread), ``"forkserver"`` (it has), or None (threads: see ``FORK_WORKERS``)."""
+    """How stage 1's workers start here: ``"fork"`` (processes forked from this one, which has no
+    other live thread) or None (threads: see ``FORK_WORKERS``)."""
     import multiprocessing
     import sys
     import threading
 
-    if not (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon):
-        return None
-    if threading.active_count() == 1:
+    if (FORK_WORKERS and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon and threading.active_count() == 1):
         return "fork"
-    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else None
+    return None
 
 
 def _fork_available() -> bool:
@@ -168,13 +165,6 @@ def _run_chunks(chunks: list, workers: int) -> list:
 
     ctx = multiprocessing.get_context(method)
     n = min(workers, len(chunks))
-    if method == "forkserver":
-        # the server imports the pipeline once; each worker is forked from it and gets its chunks pickled
-        ctx.set_forkserver_preload([__name__])
-        ctx = _forkserver_without_main(ctx)
-        with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_die_with_parent,
-                                 initargs=(None,)) as ex:
-            return _ordered(ex, _call_chunk, [(fn.part(js), js) for fn, js in chunks])
     token = next(_FORK_TOKENS)
     _FORK_CHUNKS[token] = chunks  # (inherited by the forked workers: no closure, no frame is pickled)
     try:
@@ -183,58 +173,6 @@ def _run_chunks(chunks: list, workers: int) -> list:
             return _ordered(ex, _forked_chunk, [(token, i) for i in range(len(chunks))])
     finally:
         del _FORK_CHUNKS[token]
-
-
-def _forkserver_without_main(ctx):
-    """The forkserver context ``ctx`` whose workers do not import the caller's ``__main__``:
-    multiprocessing's would run an application's script again in every worker unless its top level
-    is guarded by ``if __name__ == "__main__":`` (and fail: a script that reconstructs starts
-    workers again); the chunks need nothing of it (their functions are this module's).  ``ctx``
-    itself where this Python's forkserver is not the one :class:`_NoMainPopen` mirrors."""
-    if _NoMainForkServerProcess is None:
-        return ctx
-    out = type(ctx)()
-    out.Process = _NoMainForkServerProcess
-    return out
-
-
-try:
-    import io as _io
-    import multiprocessing.context as _mpc
-    from multiprocessing import forkserver as _forkserver, popen_forkserver as _popen_forkserver
-    from multiprocessing import reduction as _reduction, spawn as _spawn, util as _mp_util
-
-    assert all(hasattr(m, a) for m, a in ((_forkserver, "connect_to_new_process"), (_forkserver, "read_signed"),
-                                          (_mpc, "set_spawning_popen"), (_mpc, "ForkServerProcess"),
-                                          (_spawn, "get_preparation_data"), (_popen_forkserver.Popen, "_launch")))
-
-    class _NoMainPopen(_popen_forkserver.Popen):
-        """``multiprocessing.popen_forkserver.Popen`` (CPython 3.8-3.13), its child told nothing
-        of the parent's main module (:func:`_forkserver_without_main`)."""
-
-        def _launch(self, process_obj):
-            prep = {k: v for k, v in _spawn.get_preparation_data(process_obj._name).items()
-                    if k not in ("init_main_from_name", "init_main_from_path")}
-            buf = _io.BytesIO()
-            _mpc.set_spawning_popen(self)
-            try:
-                _reduction.dump(prep, buf)
-                _reduction.dump(process_obj, buf)
-            finally:
-                _mpc.set_spawning_popen(None)
-            self.sentinel, w = _forkserver.connect_to_new_process(self._fds)
-            parent_w = os.dup(w)  # (the parent's sentinel in the child, as multiprocessing's)
-            self.finalizer = _mp_util.Finalize(self, _mp_util.close_fds, (parent_w, self.sentinel))
-            with open(w, "wb", closefd=True) as f:
-                f.write(buf.getbuffer())
-            self.pid = _forkserver.read_signed(self.sentinel)
-
-    class _NoMainForkServerProcess(_mpc.ForkServerProcess):
-        @staticmethod
-        def _Popen(process_obj):
-            return _NoMainPopen(process_obj)
-except (ImportError, AttributeError, AssertionError):  # (no forkserver here, or another one)
-    _NoMainForkServerProcess = None
 
 
 def _ordered(ex, fn, items) -> list:
@@ -247,12 +185,10 @@ def _ordered(ex, fn, items) -> list:
         raise
 
 
-def _die_with_parent(parent_pid: int | None) -> None:
-    """A worker process ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
-    reconstruction killed mid-scan leaves no worker waiting for chunks that never come; a
-    forkserver's worker with the server, which ends with its parent), and leaves Ctrl-C to the
-    parent (which stops the call; no traceback from every worker).  ``parent_pid``: the forking
-    process's id, to tell whether it ended before the call (None: not known, a forkserver's)."""
+def _die_with_parent(parent_pid: int) -> None:
+    """A forked worker ends when the process that forked it does (Linux PR_SET_PDEATHSIG: a
+    reconstruction killed mid-scan leaves no worker waiting for chunks that never come), and leaves
+    Ctrl-C to the parent (which stops the call; no traceback from every worker)."""
     import ctypes
     import signal
 
@@ -261,7 +197,7 @@ def _die_with_parent(parent_pid: int | None) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
         return
-    if parent_pid is not None and os.getppid() != parent_pid:  # the parent ended before the call
+    if os.getppid() != parent_pid:  # the parent ended before the call
         os._exit(1)
 
 
@@ -271,12 +207,6 @@ def _forked_chunk(item: tuple[int, int]):
     ``problem``)."""
     token, i = item
     fn, js = _FORK_CHUNKS[token][i]
-    return fn(js)
-
-
-def _call_chunk(chunk):
-    """``fn(js)`` of a pickled chunk ``(fn, js)`` (a forkserver's worker)."""
-    fn, js = chunk
     return fn(js)
 
 
@@ -293,22 +223,13 @@ def _view_chunk_fn(calib: LaserCalibration, view_index: int, images, stripe_meth
 @dataclass(frozen=True)
 class _ViewChunk:
     """Stage 1 of some frames of one view: ``chunk(js)`` -> (their points, one (N_j, 3) array each;
-    per frame (columns with a stripe, ambiguous columns)).  Picklable (a forkserver's workers):
-    :meth:`part` holds only the frames of ``js`` of in-memory frames."""
+    per frame (columns with a stripe, ambiguous columns, columns told from a reflection))."""
 
     calib: LaserCalibration
     view_index: int
     images: object
     stripe_method: str
     end_model: bool
-
-    def part(self, js) -> "_ViewChunk":
-        """This chunk function with only the frames ``js`` (frame files keep their paths: all)."""
-        from fusedge.io.frames import FrameFiles
-
-        if isinstance(self.images, FrameFiles):
-            return self
-        return replace(self, images={j: self.images[j] for j in js})
 
     def _checked(self, j, img):
         view = self.calib.views[self.view_index]
