@@ -87,6 +87,8 @@ SCENES = [
     ("shiny, defocus 2, gamma est.", dict(seed=20, texture="shiny", projector_defocus_px=2.0), "estimated"),
     ("6 steps, fibre", dict(seed=21, steps=6, texture="fibre"), "estimated"),
     ("3 steps", dict(seed=22, steps=3), "given"),
+    ("3 steps, fibre", dict(seed=24, steps=3, texture="fibre"), "given"),
+    ("3 steps, shot noise", dict(seed=25, steps=3, noise_gl=0.5, shot_gain_gl=0.05), "given"),
     ("1600 x 1200 at 0.02 mm/px, fibre", dict(seed=23, image_size=(1600, 1200), mm_per_px=0.02, texture="fibre",
                                               phase_noise_mm=0.005), "estimated"),
 ]
