@@ -242,6 +242,23 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
+    # N = 3 under a projector gamma: the three frames fix the offset, the gain and the phase
+    # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase. The
+    # other periods' frames see the same offset and gain: every pixel's coordinate is fitted to all
+    # frames (below). The attenuation of the finest period's harmonics (camera PSF, projector
+    # defocus) is one number, fitted on ~4000 clean pixels (B_fine / B_coarse, which the partly
+    # saturated pixels' fit uses otherwise, is aliased by the 2nd harmonic at N = 3)
+    three = stacks[finest].shape[0] == 3 and gamma is not None and gamma != 1.0 and len(stacks) > 1
+    kap3 = None
+    if three:
+        from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
+
+        t_joint = time.perf_counter()
+        sub = np.flatnonzero(tex_good & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px))
+        sub = sub[:: max(sub.size // 4000, 1)]
+        kap3 = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
+                               saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
+            if sub.size >= 100 else None
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
     tex_sys = tex  # the texture correction's mean image (the fitted pixels' unclipped mean, below)
@@ -253,7 +270,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         start = np.where(~sat & (un.order_residual <= max_order_residual), un.coordinate_px, np.float32(np.nan))
         res = _fit_saturated(stacks, fine_partial | sat, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
-                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex, start=start)
+                             min_modulation=min_modulation, coord=un.coordinate_px, texture=tex, start=start,
+                             kappa=kap3)
         # (res: the fitted mask, the coordinate map with theirs, their phase noise, the mean image
         # with their unclipped O + G c0)
         if res is not None:
@@ -265,26 +283,14 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
     joint = np.zeros(tex.shape, bool)
-    if stacks[finest].shape[0] == 3 and gamma is not None and gamma != 1.0 and len(stacks) > 1:
-        # N = 3 under a projector gamma: the three frames fix the offset, the gain and the phase
-        # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the
-        # phase. The other periods' frames see the same offset and gain: one coordinate fitted to
-        # all frames (offset and gain shared) uses them, from the unwrapped start (Gauss-Newton)
-        from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
-
-        t_joint = time.perf_counter()
+    if three and kap3 is not None:
+        # one coordinate per pixel fitted to all frames (offset and gain shared), Gauss-Newton from
+        # the unwrapped start
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
-        # the attenuation of the finest period's harmonics (camera PSF, projector defocus): one
-        # number, fitted on ~4000 of the candidates
-        sub = np.flatnonzero(cand)
-        sub = sub[:: max(sub.size // 4000, 1)]
-        kap = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
-                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
-            if sub.size >= 100 else None
         res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
-                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap, single=True)
+                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True)
         if res is not None:
             joint, c, js, tex_sys = res
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
