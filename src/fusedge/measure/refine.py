@@ -101,15 +101,42 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
     return out
 
 
+def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
+    """A region of interest cut into ``size`` x ``size`` squares, each cropped to its own pixels and
+    those without any left out: ``[(mask, bbox), ...]``, disjoint, together the whole region. An
+    annulus (a hole's ROI) covers a third of its bounding box or less; its squares cover little more.
+    A box up to 3 x 3 squares stays whole (it fits the cache: pieces only add their overhead)."""
+    h, w = mask.shape
+    if h * w <= 9 * size * size:
+        return [(mask, bbox)]
+    x0, y0 = bbox[:2]
+    out = []
+    for r in range(0, h, size):
+        band = mask[r : r + size]
+        for c in range(0, w, size):
+            piece = band[:, c : c + size]
+            rows = np.flatnonzero(piece.any(axis=1))
+            if len(rows) == 0:
+                continue
+            cols = np.flatnonzero(piece.any(axis=0))
+            r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+            bx, by = x0 + c + c0, y0 + r + r0
+            out.append((piece[r0:r1, c0:c1], (bx, by, bx + c1 - c0, by + r1 - r0)))
+    return out
+
+
 def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
     ok = np.all(np.isfinite(X), axis=1)
     return frame.to_2d(X[ok]), ok
 
 
-def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False):
+def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False,
+               noise_grid: bool = False):
     """Sub-pixel Canny edges inside the ROI, their plane coordinates (mm) and the ROI's image noise.
-    With ``tile`` (a long band), the edges are found on the band's pieces (:func:`_tiles`)."""
+    With ``tile`` (a long band), the edges are found on the band's pieces (:func:`_tiles`). With
+    ``noise_grid`` (an annulus), the noise is computed on the ROI's squares (:func:`_grid_tiles`:
+    the same value on less area) while the edges are found on the whole box."""
     mask, bbox = _roi_mask(polys_in, polys_out, image.shape)
     if mask.size == 0:
         raise EstimationError(f"{what} ROI falls outside the image")
@@ -118,7 +145,7 @@ def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: 
     if len(e) < 12:
         raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
     ab, ok = _backproject(cam, frame, e)
-    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox, tiles)
+    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox, _grid_tiles(mask, bbox) if noise_grid else tiles)
 
 
 def _image_direction(cam, frame, ab, dir_ab, uv):
@@ -373,7 +400,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = np.column_stack([np.cos(th), np.sin(th)])
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole")
+    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
     # Local linear map from plane directions to image directions at every edge point.
     n_pts = len(ab)
     Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
