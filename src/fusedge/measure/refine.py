@@ -110,18 +110,17 @@ def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
     if h * w <= 9 * size * size:
         return [(mask, bbox)]
     x0, y0 = bbox[:2]
+    nr, nc = -(-h // size), -(-w // size)
+    m = np.zeros((nr * size, nc * size), bool)
+    m[:h, :w] = mask
+    m = m.reshape(nr, size, nc, size)
+    rows_any, cols_any = m.any(axis=3), m.any(axis=1)  # (nr, size, nc): a square's rows; (nr, nc, size)
     out = []
-    for r in range(0, h, size):
-        band = mask[r : r + size]
-        for c in range(0, w, size):
-            piece = band[:, c : c + size]
-            rows = np.flatnonzero(piece.any(axis=1))
-            if len(rows) == 0:
-                continue
-            cols = np.flatnonzero(piece.any(axis=0))
-            r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-            bx, by = x0 + c + c0, y0 + r + r0
-            out.append((piece[r0:r1, c0:c1], (bx, by, bx + c1 - c0, by + r1 - r0)))
+    for i, j in zip(*np.nonzero(cols_any.any(axis=2))):
+        rows, cols = np.flatnonzero(rows_any[i, :, j]), np.flatnonzero(cols_any[i, j])
+        r0, r1 = i * size + rows[0], i * size + rows[-1] + 1
+        c0, c1 = j * size + cols[0], j * size + cols[-1] + 1
+        out.append((mask[r0:r1, c0:c1], (x0 + c0, y0 + r0, x0 + c1, y0 + r1)))
     return out
 
 
