@@ -401,10 +401,13 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
     # Local linear map from plane directions to image directions at every edge point.
+    # (both plane axes in one projection: the same values point by point)
     n_pts = len(ab)
-    Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
-    Jv, mm_v = _image_direction(cam, frame, ab, np.tile([0.0, 1.0], (n_pts, 1)), e.uv_px)
-    Ju, Jv = Ju / mm_u[:, None], Jv / mm_v[:, None]  # px per mm
+    dirs = np.zeros((2 * n_pts, 2))
+    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
+    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
+    J /= mm_uv[:, None]  # px per mm
+    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
     scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
