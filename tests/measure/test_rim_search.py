@@ -53,3 +53,26 @@ def test_ransac_rim_finds_the_circle():
     cov, c, r = _ransac_rim(pts, np.array([0.0, 0.0]), 1.0, 2.0, 0.35, 0.0185, 90)
     assert cov == 90
     assert np.hypot(c[0] - 0.03, c[1] + 0.02) < 0.01 and abs(r - 1.5) < 0.01
+
+
+@pytest.mark.parametrize("n, clutter", [(700, 0), (700, 300), (1500, 100)])
+def test_near_full_stop_scores_what_full_scoring_scores(n, clutter):
+    """With ``full`` below the sector count (the search's sparse first pass), scoring stops once
+    ``enough`` circles cover that many sectors: the circles scored score as with every circle scored,
+    at least ``enough`` of them reach ``full``, and the last chunk scored is the one where the count
+    was reached (test_ransac_rim_finds_the_circle runs the search itself through this first pass)."""
+    rng = np.random.default_rng(n + clutter)
+    pts = _rim(rng, n, clutter=clutter)
+    cen, rad = _hypotheses(rng, pts)
+    px, py = (np.ascontiguousarray(pts[::2, k], dtype=np.float32) for k in range(2))  # the sparse sample
+    tol, n_sec = 0.0185, 90
+    ref = _rim_coverage(px, py, cen, rad, tol, n_sec)
+    got = _rim_coverage(px, py, cen, rad, tol, n_sec, enough=RIM_RESCORE, full=n_sec - 2)
+    scored = got >= 0
+    np.testing.assert_array_equal(got[scored], ref[scored])
+    reached = np.cumsum(ref >= n_sec - 2)
+    if reached[-1] >= RIM_RESCORE:
+        k = int(np.searchsorted(reached, RIM_RESCORE))  # the circle that reaches the count
+        assert not scored.all() or k >= len(ref) - 50
+        assert scored[: k + 1].all() and np.count_nonzero(got >= n_sec - 2) >= RIM_RESCORE
+        assert np.count_nonzero(scored) - (k + 1) < 50  # at most the rest of its chunk

@@ -256,7 +256,7 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     if n > RIM_SAMPLE:
         # Every hypothesis scored on an even sample of the points, the best few again on all of them.
         st = -(-n // RIM_SAMPLE)
-        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE)
+        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE, full=n_sec - 2)
         top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
         cen, rad = cen[top], rad[top]
     cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1)
@@ -268,16 +268,20 @@ RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
 RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
 
 
-def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50) -> np.ndarray:
+def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50,
+                  full: int | None = None) -> np.ndarray:
     """Sectors (of ``n_sec`` about each centre) holding a point within ``tol`` of each circle
     ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin.
 
     With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
     cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
     coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
-    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all."""
+    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all.
+    With ``full`` (< ``n_sec``), circles covering ``full`` sectors count toward ``enough`` (on a sparse
+    sample of a rim's points no circle may cover every sector): the first ``enough`` by coverage are
+    then those of the circles scored."""
     out = np.full(len(cen), -1, int)
-    full = 0
+    n_full = 0
     n = len(px)
     # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
     first = max(1, chunk // 4) if enough is not None else chunk
@@ -299,8 +303,8 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         occ.ravel()[(f // n) * n_sec + sec] = True
         out[k:k1] = c = occ.sum(1)
         if enough is not None:
-            full += int(np.count_nonzero(c == n_sec))
-            if full >= enough:
+            n_full += int(np.count_nonzero(c >= (n_sec if full is None else full)))
+            if n_full >= enough:
                 break
     return out
 
