@@ -101,15 +101,41 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
     return out
 
 
+def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
+    """A region of interest cut into ``size`` x ``size`` squares, each cropped to its own pixels and
+    those without any left out: ``[(mask, bbox), ...]``, disjoint, together the whole region. An
+    annulus (a hole's ROI) covers a third of its bounding box or less; its squares cover little more.
+    A box up to 3 x 3 squares stays whole (it fits the cache: pieces only add their overhead)."""
+    h, w = mask.shape
+    if h * w <= 9 * size * size:
+        return [(mask, bbox)]
+    x0, y0 = bbox[:2]
+    nr, nc = -(-h // size), -(-w // size)
+    m = np.zeros((nr * size, nc * size), bool)
+    m[:h, :w] = mask
+    m = m.reshape(nr, size, nc, size)
+    rows_any, cols_any = m.any(axis=3), m.any(axis=1)  # (nr, size, nc): a square's rows; (nr, nc, size)
+    out = []
+    for i, j in zip(*np.nonzero(cols_any.any(axis=2))):
+        rows, cols = np.flatnonzero(rows_any[i, :, j]), np.flatnonzero(cols_any[i, j])
+        r0, r1 = i * size + rows[0], i * size + rows[-1] + 1
+        c0, c1 = j * size + cols[0], j * size + cols[-1] + 1
+        out.append((mask[r0:r1, c0:c1], (x0 + c0, y0 + r0, x0 + c1, y0 + r1)))
+    return out
+
+
 def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
     ok = np.all(np.isfinite(X), axis=1)
     return frame.to_2d(X[ok]), ok
 
 
-def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False):
+def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False,
+               noise_grid: bool = False):
     """Sub-pixel Canny edges inside the ROI, their plane coordinates (mm) and the ROI's image noise.
-    With ``tile`` (a long band), the edges are found on the band's pieces (:func:`_tiles`)."""
+    With ``tile`` (a long band), the edges are found on the band's pieces (:func:`_tiles`). With
+    ``noise_grid`` (an annulus), the noise is computed on the ROI's squares (:func:`_grid_tiles`:
+    the same value on less area) while the edges are found on the whole box."""
     mask, bbox = _roi_mask(polys_in, polys_out, image.shape)
     if mask.size == 0:
         raise EstimationError(f"{what} ROI falls outside the image")
@@ -118,7 +144,7 @@ def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: 
     if len(e) < 12:
         raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
     ab, ok = _backproject(cam, frame, e)
-    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox, tiles)
+    return e.select(ok), ab, _roi_noise_gl(image, mask, bbox, _grid_tiles(mask, bbox) if noise_grid else tiles)
 
 
 def _image_direction(cam, frame, ab, dir_ab, uv):
@@ -230,7 +256,7 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     if n > RIM_SAMPLE:
         # Every hypothesis scored on an even sample of the points, the best few again on all of them.
         st = -(-n // RIM_SAMPLE)
-        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE)
+        cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE, full=n_sec - 2)
         top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
         cen, rad = cen[top], rad[top]
     cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1)
@@ -242,16 +268,20 @@ RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
 RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
 
 
-def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50) -> np.ndarray:
+def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50,
+                  full: int | None = None) -> np.ndarray:
     """Sectors (of ``n_sec`` about each centre) holding a point within ``tol`` of each circle
     ``(cen[k], rad[k])``; points ``(px, py)`` float32, relative to the centres' origin.
 
     With ``enough``: the circles are scored in index order, and scoring stops once ``enough`` of them
     cover all ``n_sec`` sectors (the most any can); the rest get -1. The first ``enough`` circles by
     coverage, ties in index order (``argmax``, a stable sort), are then the same as with every circle
-    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all."""
+    scored: a clean full rim needs the first chunk (a quarter of ``chunk``) of hypotheses instead of all.
+    With ``full`` (< ``n_sec``), circles covering ``full`` sectors count toward ``enough`` (on a sparse
+    sample of a rim's points no circle may cover every sector): the first ``enough`` by coverage are
+    then those of the circles scored."""
     out = np.full(len(cen), -1, int)
-    full = 0
+    n_full = 0
     n = len(px)
     # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
     first = max(1, chunk // 4) if enough is not None else chunk
@@ -273,8 +303,8 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         occ.ravel()[(f // n) * n_sec + sec] = True
         out[k:k1] = c = occ.sum(1)
         if enough is not None:
-            full += int(np.count_nonzero(c == n_sec))
-            if full >= enough:
+            n_full += int(np.count_nonzero(c >= (n_sec if full is None else full)))
+            if n_full >= enough:
                 break
     return out
 
@@ -373,12 +403,15 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = np.column_stack([np.cos(th), np.sin(th)])
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole")
+    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
     # Local linear map from plane directions to image directions at every edge point.
+    # (both plane axes in one projection: the same values point by point)
     n_pts = len(ab)
-    Ju, mm_u = _image_direction(cam, frame, ab, np.tile([1.0, 0.0], (n_pts, 1)), e.uv_px)
-    Jv, mm_v = _image_direction(cam, frame, ab, np.tile([0.0, 1.0], (n_pts, 1)), e.uv_px)
-    Ju, Jv = Ju / mm_u[:, None], Jv / mm_v[:, None]  # px per mm
+    dirs = np.zeros((2 * n_pts, 2))
+    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
+    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
+    J /= mm_uv[:, None]  # px per mm
+    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
     scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
