@@ -75,7 +75,6 @@ def nanmedian_columns(a: np.ndarray) -> np.ndarray:
     return out
 
 
-
 def count_rows(flags: np.ndarray) -> np.ndarray:
     """``np.count_nonzero(flags, axis=1)`` of a 2-D bool array (the same counts, as int32): an int32
     sum of the flags' bytes, which costs about half of count_nonzero's cast-and-sum along an axis."""
