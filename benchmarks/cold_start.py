@@ -217,7 +217,7 @@ def main(argv=None) -> int:
     med = statistics.median
     base = med(times["python -c pass (baseline)"])
     targets = {"fusedge --help": 0.3, "fusedge measure, 800 x 600": 0.6, "fusedge measure, 1600 x 1200": 0.6}
-    lines = [f"# Cold start of the command line", "",
+    lines = ["# Cold start of the command line", "",
              f"{datetime.date.today().isoformat()}; {machine_line()}; {args.repeats} runs each, interleaved.", "",
              "Each `fusedge measure` writes result.json, overlay.png, results.csv and results.dfq. \"Less stages\": "
              "the run's wall time less its own stage time (`timing_ms` preprocess + edges3d + edges2d_fit of the "

@@ -396,11 +396,11 @@ def report(rows, sp) -> str:
               f"{'yes' if min(r['coverage'] for r in rows) >= 0.97 else 'no'} |",
               f"| unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in rows)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in rows) == 0 else 'no'} |",
-              f"| gamma estimated from the captures | - | "
+              "| gamma estimated from the captures | - | "
               + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
                           f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
                           for r in rows if r["gamma_mode"] == "estimated") + " | - |",
-              f"| partly saturated pixels fitted: rms within 1.3 x their own estimate | 1.30 | "
+              "| partly saturated pixels fitted: rms within 1.3 x their own estimate | 1.30 | "
               + (f"worst {max(fr):.2f} ({len(fr)} scenes with >= 50 fitted px) | {'yes' if max(fr) <= 1.3 else 'no'} |"
                  if fr else "- | - |"),
               f"| silently wrong scenes | 0 | {sum(r['silently_wrong'] for r in rows)} of {len(rows)} | "

@@ -400,7 +400,6 @@ def cpu_s(who: str = "all") -> float:
 def speed(args, root: Path) -> dict:
     """The speed run of ``--speed-only`` (see the module docstring)."""
     import os
-    import statistics
 
     from fusedge.io.images import read_image
     from fusedge.reconstruct.laser.calib import platform_frame

@@ -138,7 +138,7 @@ def png_levels(rgb: np.ndarray, repeats: int = 5) -> list:
     if z is not zlib:
         rows += [(f"ISA-L level {lv}", (lambda lv: lambda: _png_fast(rgb, 1, _Level(z, lv)))(lv)) for lv in (0, 1, 2, 3)]
     rows.append((f"the overlay's encoder ({z.__name__}, level 1), two threads", lambda: _png_fast(rgb, 2)))
-    out = [f"| encoder | ms | MB |", "|---|---:|---:|"]
+    out = ["| encoder | ms | MB |", "|---|---:|---:|"]
     for name, fn in rows:
         ts = []
         for _ in range(repeats):

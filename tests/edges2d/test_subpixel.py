@@ -1,11 +1,10 @@
 """Sub-pixel Canny against exactly rendered edges (area-integrated, Gaussian-blurred)."""
 
-import cv2
 import numpy as np
 from scipy.special import erf
 
 from fusedge.edges2d.subpixel import canny_subpixel
-from fusedge.geometry.fit2d import fit_circle, fit_line
+from fusedge.geometry.fit2d import fit_circle
 
 
 def _render_line(x0, angle_deg, sigma=1.0, lo=40.0, hi=200.0, size=(120, 160), noise=0.0, rng=None):

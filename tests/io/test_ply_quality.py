@@ -3,7 +3,6 @@ its coordinates, in every layout the reader has: mixed types (double x y z + flo
 (float x y z residual), ascii, and with the rows of non-finite points dropped from both."""
 
 import numpy as np
-import pytest
 
 from fusedge.io import read_cloud, write_cloud_ply
 

@@ -83,7 +83,7 @@ def test_occlusion_leaves_shadows(rng):
 def test_scan_files_and_determinism(tmp_path):
     kw = dict(seed=5, n_views=2, n_frames=3, image_size=(160, 120))
     t1 = simulate_laser_scan(tmp_path / "a", **kw)
-    t2 = simulate_laser_scan(tmp_path / "b", **kw)
+    simulate_laser_scan(tmp_path / "b", **kw)
     for v in ("view0", "view1"):
         for f in ("frame_000.png", "frame_002.png"):
             a = cv2.imread(str(tmp_path / "a" / v / f), cv2.IMREAD_UNCHANGED)

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from fusedge.edges3d.detectors import Edges3D, laplacian_edges, step_edges
-from fusedge.edges3d.features import CoarseHole, CoarseLine, group_edges
+from fusedge.edges3d.detectors import laplacian_edges, step_edges
+from fusedge.edges3d.features import group_edges
 from fusedge.edges3d.preprocess import build_ortho_grid, estimate_pitch_mm, remove_outliers_grid, segment_top_surface
 from fusedge.errors import EstimationError, InputError
 from fusedge.geometry.camera import Camera

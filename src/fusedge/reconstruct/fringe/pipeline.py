@@ -196,7 +196,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     if len(shapes) != 1:
         raise InputError(f"fringe frames differ in size: {sorted(shapes)}")
     phases = {}
-    sat = None
+    sat = recov = None
     finest = min(stacks)
     psf_s2 = profile_px = 0.0
     est = None
@@ -231,7 +231,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         fine = p == finest
         phases[p] = w.phase
         sat = w.saturated if sat is None else sat | w.saturated
-        recov = w.recovered if p == next(iter(stacks)) else recov | w.recovered
+        recov = w.recovered if recov is None else recov | w.recovered
         if fine:
             mod, tex, ph_fine, gain_fine = w.modulation, w.mean, w.phase, w.noise_gain
             tex_good = (mod >= min_modulation) & ~w.saturated & ~w.recovered

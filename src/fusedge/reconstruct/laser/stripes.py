@@ -439,12 +439,11 @@ def _ambiguous_runs(gt: np.ndarray, bg: np.ndarray, thr: float, r0: np.ndarray, 
     if told.any():  # the run left out must continue no stripe
         left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
         told &= ~(np.isfinite(left[:, 1]) & _continuing(np.nan_to_num(left), ref_cols, ref_rows, nearest=False))
-    if by_refl.any():
+    if by_refl.any():  # (then told.any(): ``left`` is set)
         # nor the stripe the model keeps in the columns around (in a reflection's scan nearly every
         # column is ambiguous: where a face's stripe meets the next face's, a run left out there
         # may be the other face's stripe, not the reflection)
         kept = np.where(pick_sec, cen_s, cen_m)
-        left = np.column_stack([ca.astype(np.float64), np.where(pick_sec, cen_m, cen_s)])
         mk = by_refl & told & np.isfinite(kept)
         told &= ~(by_refl & np.isfinite(left[:, 1])
                   & _continuing(np.nan_to_num(left), ca[mk], kept[mk], nearest=False))
