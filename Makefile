@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 DEMO_OUT ?= demo_out
 
-.PHONY: install install-test demo test bench docs clean
+.PHONY: install install-test demo lint test bench docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -17,7 +17,7 @@ $(BIN)/fusedge: $(BIN)/python pyproject.toml
 
 install: $(BIN)/fusedge
 
-# Install with the test extras (pytest, xdist, hypothesis).
+# Install with the test extras (pytest, xdist, hypothesis, ruff).
 $(VENV)/.test-installed: $(BIN)/fusedge
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	@touch $@
@@ -27,7 +27,11 @@ install-test: $(VENV)/.test-installed
 demo: install
 	$(BIN)/fusedge demo --out $(DEMO_OUT)
 
-test: install-test
+# Lint (pyflakes' rules, [tool.ruff] in pyproject.toml) before the tests: an unused import fails CI.
+lint: install-test
+	$(BIN)/ruff check src tests benchmarks docs
+
+test: lint
 	$(BIN)/python -m pytest -n 2 tests
 
 # The documentation site (MkDocs Material): figures made by the code, then a strict build into site/.

@@ -8,7 +8,6 @@ import shutil
 import statistics
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from fusedge.batch import read_batch_manifest, run

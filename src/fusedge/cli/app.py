@@ -61,7 +61,7 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["app", "main", "run"]
+__all__ = ["app", "main", "run"]  # noqa: F822 (app: the module __getattr__ above builds it on demand)
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -41,11 +41,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fusedge.edges2d.edge_maps import EdgeMap, intensity_edges, range_edges, to_grey
-from fusedge.errors import EstimationError, InputError
+from fusedge.errors import EstimationError
 from fusedge.fuse.affine import affine_from_control_points, affine_is_plausible, map_points
 from fusedge.fuse.correspondence import Correspondence, invariant_correspondence, paper_correspondence
 from fusedge.fuse.fallback import multistart_alignment
-from fusedge.fuse.icp2d import ICP_MODELS, ICPResult, icp_2d
+from fusedge.fuse.icp2d import ICPResult, icp_2d
 from fusedge.fuse.quality import (FAILED_NULL_RATIO, FAILED_WITHIN_1PX, OK_NULL_RATIO, OK_SUPPORT_EXTENT,
                                   OK_WITHIN_1PX, NULL_SHIFTS, EdgeAgreement, edge_agreement, null_edges, verdict)
 from fusedge.fuse.regions import Region, segment_regions
