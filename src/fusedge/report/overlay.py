@@ -24,6 +24,59 @@ def _poly(img, pts, color, thickness=1, closed=True):
     cv2.polylines(img, [np.round(pts * 16).astype(np.int32)], closed, color, thickness, cv2.LINE_AA, shift=4)
 
 
+def _overlap(a, b) -> float:
+    """Area shared by the boxes ``a`` and ``b``, each ``(x0, y0, x1, y1)``."""
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
+def place_labels(sizes, anchors, W: int, H: int, gap: float) -> list[tuple[float, float, float, float]]:
+    """Boxes ``(x0, y0, x1, y1)`` px for labels of ``sizes`` ``(w, h)`` beside their ``anchors`` ``(x, y)``.
+
+    In the given order, each label takes the first of eight places around its anchor (``gap`` px away:
+    above right, below right, above left, below left, above, below, right, left), clamped into the
+    image, that overlaps no label placed before it; where all eight do, the same eight one and then two
+    label heights further out; where every place overlaps one, the place with the least overlapping area.
+    """
+    placed: list[tuple[float, float, float, float]] = []
+    for (w, h), (ax, ay) in zip(sizes, anchors):
+        best = None
+        for ring in range(3):
+            g = gap + ring * h
+            cands = [(ax + g, ay - g - h), (ax + g, ay + g), (ax - g - w, ay - g - h), (ax - g - w, ay + g),
+                     (ax - w / 2, ay - 2 * g - h), (ax - w / 2, ay + 2 * g), (ax + 2 * g, ay - h / 2),
+                     (ax - 2 * g - w, ay - h / 2)]
+            for x0, y0 in cands:
+                x0, y0 = min(max(x0, 0.0), max(W - w, 0.0)), min(max(y0, 0.0), max(H - h, 0.0))
+                box = (x0, y0, x0 + w, y0 + h)
+                cost = sum(_overlap(box, b) for b in placed)
+                if best is None or cost < best[0]:
+                    best = (cost, box)
+                if cost == 0:
+                    break
+            if best[0] == 0:
+                break
+        placed.append(best[1])
+    return placed
+
+
+def _draw_labels(out: np.ndarray, labels, fs: float, th: int) -> None:
+    """Draw ``labels`` (text, anchor (x, y) px, BGR colour) last, each on a darkened box, none over another."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    pad = max(2, int(round(4 * fs)))
+    sizes, metrics = [], []
+    for text, _, _ in labels:
+        (tw, tht), base = cv2.getTextSize(text, font, fs, th)
+        sizes.append((tw + 2 * pad, tht + base + 2 * pad))
+        metrics.append(base)
+    H, W = out.shape[:2]
+    boxes = place_labels(sizes, [a for _, a, _ in labels], W, H, gap=10 * fs)
+    for (text, _, color), (x0, y0, x1, y1), base in zip(labels, boxes, metrics):
+        x0, y0, x1, y1 = (int(round(v)) for v in (x0, y0, x1, y1))
+        roi = out[max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)]
+        roi //= 3                                              # darkened: the text readable on any ground
+        cv2.putText(out, text, (x0 + pad, y1 - pad - base), font, fs, color, th, cv2.LINE_AA)
+
+
 #: Divisors of 720 (the fitted circle's 721 vertices, the last the first): the steps it is thinned by.
 _STEPS = [k for k in range(1, 721) if 720 % k == 0]
 
@@ -65,6 +118,7 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         for poly in feat.roi_px:
             _poly(out, poly, (0, 200, 255), 1)                # regions of interest (orange)
         dots(feat.edge_uv_px, (0, 255, 0))                    # accepted sub-pixel edge points (green)
+    labels = []                                               # (text, anchor px, colour): drawn last
     t = np.linspace(0, 2 * np.pi, 721)
     for i, h in enumerate(measurement.holes):
         c_ab = frame.to_2d(h.center_mm[None])[0]
@@ -73,9 +127,8 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         _poly(out, _fewer_vertices(circ), (0, 0, 255), th)
         cx, cy = h.center_px
         cv2.drawMarker(out, (int(cx), int(cy)), (0, 0, 255), cv2.MARKER_CROSS, int(20 * fs), th)
-        cv2.putText(out, f"H{i}: D {h.diameter_mm:.4f} mm" + (" doubtful" if h.verdict == "doubtful" else ""),
-                    (int(cx + 10 * fs), int(cy - 10 * fs)),
-                    cv2.FONT_HERSHEY_SIMPLEX, fs, (0, 0, 255), th, cv2.LINE_AA)
+        labels.append((f"H{i}: D {h.diameter_mm:.4f} mm" + (" doubtful" if h.verdict == "doubtful" else ""),
+                       (cx, cy), (80, 80, 255)))
     for j, ln in enumerate(measurement.lines):
         p_ab = frame.to_2d(ln.point_mm[None])[0]
         d3 = ln.direction
@@ -98,8 +151,7 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         if ok.any():
             q = uv[ok][len(uv[ok]) // 2]
             label = f"L{j}" + (" doubtful" if ln.verdict == "doubtful" else "")
-            cv2.putText(out, label, (int(q[0] + 8), int(q[1] - 8)), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 120, 0), th,
-                        cv2.LINE_AA)
+            labels.append((label, (float(q[0]), float(q[1])), (255, 150, 40)))
     for k, cd in enumerate(measurement.critical_dimensions):
         h = measurement.holes[cd["hole"]]
         ln = measurement.lines[cd["line"]]
@@ -111,6 +163,6 @@ def draw_overlay(image: np.ndarray, measurement, camera: Camera, plane_normal, p
         _poly(out, seg, (255, 255, 0), th, closed=False)
         mid = seg.mean(0)
         if np.all(np.isfinite(mid)):
-            cv2.putText(out, f"CD{k}: {cd['distance_mm']:.4f} mm", (int(mid[0] + 8), int(mid[1] + 20 * fs)),
-                        cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 0), th, cv2.LINE_AA)
+            labels.append((f"CD{k}: {cd['distance_mm']:.4f} mm", (float(mid[0]), float(mid[1])), (255, 255, 0)))
+    _draw_labels(out, labels, fs, th)
     return out
