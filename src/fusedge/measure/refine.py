@@ -21,6 +21,7 @@ from fusedge.geometry.camera import Camera
 from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
 from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+from fusedge.measure import rim_parallax
 
 
 @dataclass(frozen=True)
@@ -453,23 +454,36 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
-    sel = keep & (np.abs(dist - r0) < win)
-    # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
-    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
-    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
-    for k in range(2):
-        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
-        sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
-                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+    fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
+    # A bright aperture (a back-light through the hole) is bounded by the bottom rim wherever the camera
+    # sees the wall: where the top rim shows outside it as the parallax predicts, that is the top rim.
+    _, _, h_cam = _plane_towards(cam, frame)
+    foot = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
+    outside = (rim_parallax.top_rim_outside(ab, keep, cosang, fit.center, fit.radius, foot, h_cam, scale,
+                                            thickness_mm) if pol == -1 else None)
+    if outside is not None:
+        c0 = outside["center_ab_mm"]
+        cosang, dist, keep, cands = vote(c0)
+        near_r = [v for v, _ in cands if abs(v - outside["radius_mm"]) < scale]
+        r0 = near_r[0] if near_r else outside["radius_mm"]
+        win = _window_between(cands, r0, scale)
+        fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
+        idx = np.flatnonzero(sel)[fit.inliers]
+        pol, frac = _polarity(cosang[idx])
     others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
                "role": ("inside the top rim: far rim of the visible wall or the see-through aperture"
                         if v < fit.radius else "outside the top rim: texture on the top surface")}
               for v, cv in cands if abs(v - r0) > 1e-9]
     why = ("the closed edge with the largest angular coverage" if len(strong) == 1 else
            f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
+    if outside is not None:
+        why = (f"the closed edge outside the bright aperture where the parallax puts the top rim (plate thickness "
+               f"{outside['thickness_mm']:.2f} mm{'' if thickness_mm is None else ' near the known one'}: the "
+               f"aperture is bounded by the bottom rim, {rim_parallax.PARALLAX_SEP_PX:.0f} px or more inside the top rim, "
+               f"over {4 * outside['sectors_apart']} deg, where the top rim's edge shows over "
+               f"{4 * outside['sectors_held']} deg)")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
@@ -487,14 +501,36 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
                             correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
+    t_par = thickness_mm if thickness_mm is not None else (outside or wall or {}).get("thickness_mm")
+    parallax = {"bright_aperture": bool(pol == -1), "top_rim_outside": outside,
+                **rim_parallax.bottom_rim_offset(fit.center, fit.radius, foot, h_cam, scale, t_par),
+                "thickness_mm": t_par}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
+    if parallax["bright_aperture"] or outside is not None:  # (only there: a dark hole's top rim is its outermost)
+        choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
              "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, top_edges)}
     return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats, edges_ab_mm=edges_ab)
+
+
+def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
+    """The rim's robust circle from the kept points within ``win`` of radius ``r0`` about ``c0``
+    (``dist``: the points' distances from ``c0``), then twice from those within the inliers' window
+    (:func:`_window`, at most ``win``) of the last circle. Returns ``(fit, selection)``."""
+    sel = keep & (np.abs(dist - r0) < win)
+    # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
+    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
+    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    for k in range(2):
+        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
+        sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
+        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
+                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+    return fit, sel
 
 
 def _plane_towards(cam: Camera, frame: PlaneFrame):
