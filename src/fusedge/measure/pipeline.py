@@ -24,7 +24,7 @@ from fusedge.geometry.plane import PlaneFrame
 from fusedge.geometry.stats import median  # np.median imports numpy.ma (~40 ms of a cold start)
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
-from fusedge.measure.rim_parallax import parallax_doubts
+from fusedge.measure.rim_parallax import dark_wall_doubts, parallax_doubts
 from fusedge.measure import uncertainty as unc
 from fusedge.types import SCHEMA_VERSION
 
@@ -178,6 +178,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     if f.coverage_deg < cfg.min_ok_coverage_deg:
         why.append(f"the rim is seen over {f.coverage_deg:.0f} deg only")
     why += parallax_doubts((ref.choice or {}).get("parallax"), st["wall_rim"], st.get("wall_profile"))
+    why += dark_wall_doubts((ref.choice or {}).get("parallax"))
     r_in, r_out = st["roi_radii_mm"]
     if min(f.radius - r_in, r_out - f.radius) < ref.mm_per_px:
         why.append("the rim lies at the border of the region of interest placed by the 3-D seed")

@@ -502,12 +502,14 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
                             correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
     t_par = thickness_mm if thickness_mm is not None else (outside or wall or {}).get("thickness_mm")
+    pull = (rim_parallax.dark_wall_pull(image, cam, frame, fit.center, fit.radius, foot, h_cam, scale, t_par, sigma_px)
+            if wall_profile is None else None)
     parallax = {"bright_aperture": bool(pol == -1), "top_rim_outside": outside,
                 **rim_parallax.bottom_rim_offset(fit.center, fit.radius, foot, h_cam, scale, t_par),
-                "thickness_mm": t_par}
+                "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
-    if parallax["bright_aperture"] or outside is not None:  # (only there: a dark hole's top rim is its outermost)
+    if parallax["bright_aperture"] or outside is not None or pull is not None:  # (only there: a dark hole's top rim is its outermost)
         choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
@@ -998,6 +1000,7 @@ WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profil
 WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
+WALL_SHARE_AGREE = 0.2         # a wall beyond both levels: the good sectors' shares agree within this (median)
 
 
 def _peak_shift_px(b, c, g, S, sigma_px: float):
@@ -1132,15 +1135,18 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
-    def good(fits):
-        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks."""
+    def good(fits, pull=None):
+        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks. With ``pull``
+        (k -> the detector's pull there), the position checked is where the detector puts the edge
+        (the top edge plus the pull) instead of the top edge."""
         if not fits:
             return []
         S_med = median(np.array([f[1] for f in fits.values()]))
-        x_med = median(np.array([f[0] for f in fits.values()]))
+        xs = {k: f[0] + (0.0 if pull is None else pull[k]) for k, f in fits.items()}
+        x_med = median(np.array(list(xs.values())))
         return [k for k, (x, S, lv, rms, _) in fits.items()
                 if rms <= 3 * noise + 0.01 * abs(lv[1] + lv[2]) and abs(S / S_med - 1) <= 0.25
-                and abs(x - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
+                and abs(xs[k] - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
@@ -1165,6 +1171,15 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     shift = np.zeros(K)
     ok, miss = [], []
     gk = good(fits)
+    if too_few(gk, resolved) and fits:
+        # The top edge's place against the circle varies around the rim by more than the check allows
+        # where the pull does (a wall darker than both the top and a back-light behind the hole: the
+        # two edges of opposite sign push each other apart by up to ~1 px): the place the detector
+        # should see, the top edge plus its pull, is checked instead (its points then check it again).
+        ks = list(fits)
+        pulls = _peak_shift_px([fits[k][2][1] for k in ks], [fits[k][2][2] for k in ks], g[ks],
+                               [fits[k][1] for k in ks], sigma_px)
+        gk = good(fits, dict(zip(ks, np.atleast_1d(pulls))))
     if too_few(gk, resolved):  # (a sector passes only with a good fit)
         return None
     if gk:
@@ -1184,13 +1199,18 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     S_med = float(median(np.array([fits[k][1] for k in ok])))
     # The wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
     # within WALL_NEAR_SECTORS, where it lies between the hole's and the top's levels (the pull is then
-    # under that share of the strip); otherwise none is taken.
+    # under that share of the strip), or where every good sector sees the wall beyond both levels (a wall
+    # darker than the top and a back-light behind the hole: share > 1) with shares that agree within
+    # WALL_SHARE_AGREE; otherwise none is taken.
     Wk = np.array([fits[k][2][1] / (fits[k][2][1] + fits[k][2][2]) for k in ok])
     th_ok = theta[ok]
     order = np.argsort(th_ok)
     W_all = np.interp(theta, th_ok[order], Wk[order], period=2 * np.pi)
     near = np.min(np.abs((np.arange(K)[:, None] - np.asarray(ok)[None, :] + K // 2) % K - K // 2), axis=1)
-    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS and 0.0 <= W_all[k] <= 1.0]
+    W_med = float(median(Wk))
+    beyond = bool((np.all(Wk > 1.0) or np.all(Wk < 0.0)) and median(np.abs(Wk / W_med - 1)) <= WALL_SHARE_AGREE)
+    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS
+            and (0.0 <= W_all[k] <= 1.0 or beyond)]
     if rest:
         shift[rest] = _peak_shift_px(W_all[rest], 1.0 - W_all[rest], g[rest], S_med, sigma_px)
     return {"shift_px": shift, "theta": theta, "thickness_mm": float(T), "thickness_source": src,

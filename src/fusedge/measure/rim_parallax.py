@@ -55,6 +55,19 @@ def parallax_doubts(parallax: dict | None, wall_rim, wall_profile) -> list:
     return []
 
 
+def dark_wall_doubts(parallax: dict | None) -> list:
+    """Reasons to doubt a back-lit hole's rim that the wall-pull correction did not place: the worst pull
+    of the dark wall strip (:func:`dark_wall_pull`) averages over ``PULL_DOUBT_PX`` around the turn."""
+    p = (parallax or {}).get("dark_wall_pull")
+    if not p or abs(p["mean_pull_px"]) <= PULL_DOUBT_PX:
+        return []
+    return [f"back-lit through-hole: the wall strip between the top rim and the bright aperture (up to "
+            f"{parallax['max_px']:.1f} px wide, plate thickness {parallax['thickness_mm']:.2f} mm) can be darker than "
+            f"both and move the rim's edge by up to {p['max_pull_px']:.1f} px ({abs(p['mean_pull_px']):.2f} px "
+            f"{'outward' if p['mean_pull_px'] > 0 else 'inward'} over the turn for a black wall); the rim's "
+            "profiles did not give the correction"]
+
+
 def bottom_rim_offset(center, radius: float, foot, h: float, scale: float, thickness_mm: float | None,
                       n_sec: int = 90) -> dict:
     """Where the bottom rim of the through-hole whose top rim is ``(center, radius)`` lies, in px inside
@@ -83,7 +96,9 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
     candidate's centre) where the candidate lies ``PARALLAX_SEP_PX`` or more outside the chosen circle,
     and those of them holding an edge point within 1 px of it. The best ``T`` (most such sectors held)
     is accepted when the sectors apart span ``PARALLAX_MIN_ARC`` of the turn, ``PARALLAX_MIN_COVER`` of
-    them are held, and ``PARALLAX_SIGN`` of the points there share one polarity.
+    them are held, and ``PARALLAX_SIGN`` of the points there share one polarity; of the thicknesses
+    that tie, the middle one, then ``T`` by least squares on the points it holds (a fine grid, the
+    residuals clipped at 1 px).
 
     Returns ``{"center_ab_mm", "radius_mm", "thickness_mm", "sectors_apart", "sectors_held",
     "positive_fraction"}`` or None."""
@@ -124,6 +139,60 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
           & (np.maximum(pos, 1 - pos) >= PARALLAX_SIGN))
     if not ok.any():
         return None
-    k = int(np.argmax(np.where(ok, n_held, -1)))
-    return {"center_ab_mm": cA[k], "radius_mm": float(RA[k]), "thickness_mm": float(T[k]),
+    # Within 1 px a run of neighbouring thicknesses ties: its middle one.
+    ks = np.flatnonzero(ok & (n_held == n_held[ok].max()))
+    k = int(ks[len(ks) // 2])
+    # The sectors apart grow with T (so do those held): T then by least squares on the points held
+    # (residuals clipped at 1 px), on a fine grid about the best step.
+    Q = P[in_apart[k]]
+    Tf = T[k] * np.geomspace(1 / 1.3, 1.3, 53)
+    sf = Tf / (h + Tf)
+    cf = (c1[None, :] - sf[:, None] * F[None, :]) / (1 - sf)[:, None]
+    Rf = radius / (1 - sf)
+    res = np.hypot(Q[None, :, 0] - cf[:, :1], Q[None, :, 1] - cf[:, 1:]) - Rf[:, None]
+    j = int(np.argmin(np.minimum(res * res, scale * scale).sum(1)))
+    return {"center_ab_mm": cf[j], "radius_mm": float(Rf[j]), "thickness_mm": float(Tf[j]),
             "sectors_apart": int(n_apart[k]), "sectors_held": int(n_held[k]), "positive_fraction": float(pos[k])}
+
+
+PULL_DOUBT_PX = 0.15  # a dark wall strip's worst pull on a back-lit rim, mean over the turn (in size)
+
+
+def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, scale: float,
+                   thickness_mm: float | None, sigma_px: float, blur_px: float = 1.0, n_sec: int = 48) -> dict | None:
+    """The worst pull on a back-lit hole's top rim by the wall strip between it and the bright aperture.
+
+    Against a back-light the wall, lit at grazing incidence, is darker than both the top and the
+    aperture: the strip's two edges are of opposite sign and, closer than a few blurs, push each other
+    apart, the top rim's edge outward (up to ~1 px). Per sector the strip is ``g = s (R + (c - F) . u)``
+    px wide (:func:`bottom_rim_offset`); the pull the sub-pixel detector gets there is that of the
+    profile aperture -> wall -> top with the wall black (the worst case; the aperture's and the top's
+    grey levels read from the image, a blur ``blur_px``); a strip under ~1 px merges with the rim into
+    one dip and moves it inward. Returns ``{"levels_gl": [aperture, top], "mean_pull_px" (over the turn,
+    > 0 outward), "max_pull_px" (the largest in size)}``, or None where the hole is not brighter than the
+    top (no back-light) or the thickness is unknown."""
+    if thickness_mm is None or not np.isfinite(thickness_mm):
+        return None
+    from fusedge.measure.refine import _peak_shift_px, _project_ab  # (refine imports this module)
+
+    c = np.asarray(center, float)
+    th = -np.pi + (np.arange(n_sec) + 0.5) * 2 * np.pi / n_sec
+    u = np.column_stack([np.cos(th), np.sin(th)])
+    H, W = image.shape[:2]
+
+    def level(r_mm):
+        uv = np.rint(_project_ab(cam, frame, c + r_mm * u)).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return float(np.median(image[uv[ok, 1], uv[ok, 0]])) if ok.sum() >= n_sec // 2 else float("nan")
+
+    lh, lt = level(0.5 * radius), level(radius + 4 * scale)
+    if not (np.isfinite(lh) and np.isfinite(lt)) or lh <= lt:
+        return None
+    s = thickness_mm / (h + thickness_mm)
+    g = s * (radius + u @ (c - np.asarray(foot, float))) / scale
+    pull = np.zeros(n_sec)
+    on = g > 0.3
+    if on.any():
+        pull[on] = _peak_shift_px(np.full(on.sum(), -lh), np.full(on.sum(), lt), g[on], np.full(on.sum(), blur_px),
+                                  sigma_px)
+    return {"levels_gl": [lh, lt], "mean_pull_px": float(np.mean(pull)), "max_pull_px": float(np.max(np.abs(pull)))}
