@@ -11,7 +11,10 @@ verdict ok, error > 10 um; `measure.py`'s `score`).
 
     .venv/bin/python benchmarks/measure_variety.py [--scenes 48] [--jobs 2]
 
-Writes benchmarks/results/measure_variety.md (date and machine first).
+Writes benchmarks/results/measure_variety.md (date and machine first). With `--tilt-sweep`: seeds
+(`--sweep-seeds`, 702 711 725) x {void, table} x camera tilts 0, 1.5, 3, 5, 8 deg x {back-lit, not}, plain
+plates, 1600 x 1200 (`--size`): per scene the errors, verdicts and reasons, per back-light and tilt the
+silently wrong count; writes benchmarks/results/measure_tilt_sweep.md.
 """
 
 from __future__ import annotations
@@ -118,12 +121,91 @@ def factor_table(rows: list[dict], lines: list[str]) -> None:
     row("all", "", rows)
 
 
+#: The tilt sweep (--tilt-sweep): plain plates at camera tilts where a camera looks nearly along the
+#: holes' axes, with and without a back-light, a table or a void behind.
+SWEEP_TILTS_DEG = (0.0, 1.5, 3.0, 5.0, 8.0)
+SWEEP_SEEDS = (702, 711, 725)
+
+
+def run_tilt_scene(job: tuple) -> dict:
+    from fusedge.io.calibration import camera_from_dict
+    from fusedge.measure.pipeline import measure_part
+    from fusedge.sim.plate import simulate_plate
+
+    seed, background, backlight, tilt, size = job
+    s = simulate_plate(seed, texture="plain", image_size=size, background=background, backlight=backlight,
+                       camera_tilt_deg=tilt)
+    m = measure_part(s.image, s.cloud_mm, camera_from_dict(s.calib))
+    row = dict(seed=seed, background=background, backlight=backlight, tilt=tilt, **score(s, m))
+    why = sorted({w[:60] for h in m.holes for w in h.quality["doubtful_because"]})
+    row["reasons"] = why
+    print(f"seed {seed} {background} back-lit {backlight} tilt {tilt}: dD {[round(1e3 * e, 1) for e, _ in row['D']]} "
+          f"dCD {[round(1e3 * e, 1) for e, _ in row['CD']]} {[v[0] for _, v in row['D'] + row['CD']]} "
+          f"wrong {row['wrong']}", file=sys.stderr, flush=True)
+    return row
+
+
+def tilt_sweep(a) -> int:
+    """Seeds x {void, table} x tilts x {back-lit, not}: per scene the errors and verdicts, and per back-light
+    and tilt the silently wrong count; writes benchmarks/results/measure_tilt_sweep.md."""
+    t0 = time.perf_counter()
+    size = tuple(a.size)
+    jobs = [(sd, bg, bl, t, size) for bl in (True, False) for sd in a.sweep_seeds for bg in ("void", "table")
+            for t in SWEEP_TILTS_DEG]
+    if a.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=a.jobs) as ex:
+            rows = list(ex.map(run_tilt_scene, jobs))
+    else:
+        rows = [run_tilt_scene(j) for j in jobs]
+    lines = ["# fusedge measure at low camera tilt, back-lit and not (plain plates)", "",
+             f"{datetime.date.today().isoformat()}; {machine_line()}", "",
+             f"Seeds {', '.join(map(str, a.sweep_seeds))}, {size[0]} x {size[1]}, texture plain, a table or a void "
+             f"behind, camera tilt {', '.join(f'{t:g}' for t in SWEEP_TILTS_DEG)} deg, with and without a back-light "
+             "(`benchmarks/measure_variety.py --tilt-sweep`). Errors in um (hole diameters, then CDs), verdicts "
+             "o(k) / d(oubtful); silently wrong: exit 0, verdict ok, |error| > 10 um.", "",
+             "| back-lit | tilt deg | scenes | features | doubtful | wrong but doubtful | silently wrong | median abs dD | "
+             "p90 abs dD |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for bl in (True, False):
+        for t in SWEEP_TILTS_DEG:
+            rr = [r for r in rows if r["backlight"] == bl and r["tilt"] == t]
+            D = [e for r in rr for e, _ in r["D"]]
+            lines.append(f"| {'yes' if bl else 'no'} | {t:g} | {len(rr)} | {sum(r['n_features'] for r in rr)} | "
+                         f"{sum(r['doubtful'] for r in rr)} | {sum(r['flagged_wrong'] for r in rr)} | "
+                         f"{sum(r['wrong'] for r in rr)} | {1e3 * pct(D, 50):.2f} | {1e3 * pct(D, 90):.2f} |")
+    lines += ["", "| seed | behind | back-lit | tilt deg | dD um | dCD um | verdicts | silently wrong | doubtful because |",
+              "|---:|---|---|---:|---|---|---|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['seed']} | {r['background']} | {'yes' if r['backlight'] else 'no'} | {r['tilt']:g} | "
+                     f"{', '.join(f'{1e3 * e:+.1f}' for e, _ in r['D'])} | {', '.join(f'{1e3 * e:+.1f}' for e, _ in r['CD'])} | "
+                     f"{''.join(v[0] for _, v in r['D'] + r['CD'])} | {r['wrong']} | {'; '.join(r['reasons'])} |")
+    lines += ["", f"Silently wrong over all scenes: **{sum(r['wrong'] for r in rows)}** "
+              f"(back-lit {sum(r['wrong'] for r in rows if r['backlight'])}); wrong but doubtful: "
+              f"{sum(r['flagged_wrong'] for r in rows)}.", "", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out = Path(a.out) if a.out else Path(__file__).resolve().parent / "results" / "measure_tilt_sweep.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(out)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=int, default=48)
     ap.add_argument("--jobs", type=int, default=1, help="scenes simulated and measured in this many processes")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure_variety.md"))
+    ap.add_argument("--out", default=None, help="default benchmarks/results/measure_variety.md "
+                                                "(measure_tilt_sweep.md with --tilt-sweep)")
+    ap.add_argument("--tilt-sweep", action="store_true", help="the low-tilt sweep instead (SWEEP_TILTS_DEG)")
+    ap.add_argument("--sweep-seeds", type=int, nargs="+", default=SWEEP_SEEDS)
+    ap.add_argument("--size", type=int, nargs=2, default=(1600, 1200), help="the tilt sweep's image size")
     a = ap.parse_args(argv)
+    if a.tilt_sweep:
+        return tilt_sweep(a)
+    a.out = a.out or str(Path(__file__).resolve().parent / "results" / "measure_variety.md")
     t0 = time.perf_counter()
     if a.jobs > 1:
         from concurrent.futures import ProcessPoolExecutor

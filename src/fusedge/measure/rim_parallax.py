@@ -90,7 +90,7 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
 
     ``ab`` (N, 2) the ROI's edge points on the top plane (mm), ``keep`` those whose normal runs radially,
     ``cosang`` their normal against the outward radial direction (> 0: brighter outside). The plate
-    thickness ``T`` is searched over 0.2 - 30 mm (6.5 % steps), or within 15 % of ``thickness_mm`` when
+    thickness ``T`` is searched over 0.2 - 30 mm (11 % steps), or within 15 % of ``thickness_mm`` when
     known (the chosen circle is a fit to the aperture, which is bounded by the top rim where the bottom
     rim hides: it is not the bottom rim exactly). For each ``T``: the sectors (of ``n_sec`` about the
     candidate's centre) where the candidate lies ``PARALLAX_SEP_PX`` or more outside the chosen circle,
@@ -105,7 +105,7 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
     c1 = np.asarray(center, float)
     F = np.asarray(foot, float)
     if thickness_mm is None:
-        T = np.geomspace(0.2, 30.0, 80)
+        T = np.geomspace(0.2, 30.0, 48)
     else:
         T = float(thickness_mm) * np.linspace(0.85, 1.15, 11)
     s = T / (h + T)
@@ -122,17 +122,20 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
     th = -np.pi + (np.arange(n_sec) + 0.5) * 2 * np.pi / n_sec
     u = np.column_stack([np.cos(th), np.sin(th)])
     apart = (s[:, None] * (RA[:, None] + (cA - F) @ u.T) / scale) >= PARALLAX_SEP_PX  # (T, n_sec)
-    dx = P[None, :, 0] - cA[:, :1]
-    dy = P[None, :, 1] - cA[:, 1:]
-    hit = np.abs(np.hypot(dx, dy) - RA[:, None]) < scale  # (T, N)
-    sec = (np.floor((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp) % n_sec)
+    # Distances and sectors about the chosen centre, each candidate's to first order in its centre's
+    # offset (a few px on a rim of ~100 px: under 0.1 px, and the sectors under one)
+    rel = P - c1
+    rho = np.hypot(rel[:, 0], rel[:, 1])
+    uh = rel / rho[:, None]
+    sec_p = (np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp) % n_sec)
+    hit = np.abs(rho[None, :] - (cA - c1) @ uh.T - RA[:, None]) < scale  # (T, N)
     held = np.zeros((len(T), n_sec), bool)
     ti, pj = np.nonzero(hit)
-    held[ti, sec[ti, pj]] = True
+    held[ti, sec_p[pj]] = True
     held &= apart
     n_apart, n_held = apart.sum(1), held.sum(1)
     # the points of each thickness's held sectors: their share of positive polarity
-    in_apart = hit & apart[np.arange(len(T))[:, None], sec]
+    in_apart = hit & apart[:, sec_p]
     n_in = in_apart.sum(1)
     pos = (in_apart & sg[None, :]).sum(1) / np.maximum(n_in, 1)
     ok = ((n_apart >= PARALLAX_MIN_ARC * n_sec) & (n_held >= PARALLAX_MIN_COVER * n_apart)
@@ -191,7 +194,7 @@ def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, sca
     s = thickness_mm / (h + thickness_mm)
     g = s * (radius + u @ (c - np.asarray(foot, float))) / scale
     pull = np.zeros(n_sec)
-    on = g > 0.3
+    on = (g > 0.3) & (g < 5 * np.hypot(blur_px, sigma_px))  # (a wider strip's pull: under 1e-3 px)
     if on.any():
         pull[on] = _peak_shift_px(np.full(on.sum(), -lh), np.full(on.sum(), lt), g[on], np.full(on.sum(), blur_px),
                                   sigma_px)
