@@ -161,6 +161,25 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
 PULL_DOUBT_PX = 0.15  # a dark wall strip's worst pull on a back-lit rim, mean over the turn (in size)
 
 
+def backlit_levels(image, cam, frame, center, radius: float, scale: float, n_sec: int = 48):
+    """The median grey levels of the hole's middle (half its radius) and of the top 4 px outside its rim,
+    ``(aperture, top)``, where the hole is the brighter (a back-light behind it); else None."""
+    from fusedge.measure.refine import _project_ab  # (refine imports this module)
+
+    c = np.asarray(center, float)
+    th = -np.pi + (np.arange(n_sec) + 0.5) * 2 * np.pi / n_sec
+    u = np.column_stack([np.cos(th), np.sin(th)])
+    H, W = image.shape[:2]
+
+    def level(r_mm):
+        uv = np.rint(_project_ab(cam, frame, c + r_mm * u)).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return float(np.median(image[uv[ok, 1], uv[ok, 0]])) if ok.sum() >= n_sec // 2 else float("nan")
+
+    lh, lt = level(0.5 * radius), level(radius + 4 * scale)
+    return (lh, lt) if np.isfinite(lh) and np.isfinite(lt) and lh > lt else None
+
+
 def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, scale: float,
                    thickness_mm: float | None, sigma_px: float, blur_px: float = 1.0, n_sec: int = 48) -> dict | None:
     """The worst pull on a back-lit hole's top rim by the wall strip between it and the bright aperture.
@@ -176,21 +195,15 @@ def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, sca
     top (no back-light) or the thickness is unknown."""
     if thickness_mm is None or not np.isfinite(thickness_mm):
         return None
-    from fusedge.measure.refine import _peak_shift_px, _project_ab  # (refine imports this module)
+    from fusedge.measure.refine import _peak_shift_px  # (refine imports this module)
 
+    lv = backlit_levels(image, cam, frame, center, radius, scale, n_sec)
+    if lv is None:
+        return None
+    lh, lt = lv
     c = np.asarray(center, float)
     th = -np.pi + (np.arange(n_sec) + 0.5) * 2 * np.pi / n_sec
     u = np.column_stack([np.cos(th), np.sin(th)])
-    H, W = image.shape[:2]
-
-    def level(r_mm):
-        uv = np.rint(_project_ab(cam, frame, c + r_mm * u)).astype(int)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        return float(np.median(image[uv[ok, 1], uv[ok, 0]])) if ok.sum() >= n_sec // 2 else float("nan")
-
-    lh, lt = level(0.5 * radius), level(radius + 4 * scale)
-    if not (np.isfinite(lh) and np.isfinite(lt)) or lh <= lt:
-        return None
     s = thickness_mm / (h + thickness_mm)
     g = s * (radius + u @ (c - np.asarray(foot, float))) / scale
     pull = np.zeros(n_sec)
