@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fusedge.geometry.stats import median  # np.median imports numpy.ma on first call
+
 PARALLAX_SEP_PX = 2.0     # the top rim stands apart from the aperture's edge where it lies this far outside
 PARALLAX_MIN_ARC = 0.2    # those sectors must span this share of the turn at least ...
 PARALLAX_MIN_COVER = 0.8  # ... and this share of them must hold the top rim's edge (within 1 px) ...
@@ -161,27 +163,30 @@ def top_rim_outside(ab, keep, cosang, center, radius: float, foot, h: float, sca
 PULL_DOUBT_PX = 0.15  # a dark wall strip's worst pull on a back-lit rim, mean over the turn (in size)
 
 
-def backlit_levels(image, cam, frame, center, radius: float, scale: float, n_sec: int = 48):
-    """The median grey levels of the hole's middle (half its radius) and of the top 4 px outside its rim,
-    ``(aperture, top)``, where the hole is the brighter (a back-light behind it); else None."""
+def backlit_levels(image, cam, frame, center, radius: float, scale: float, n_sec: int = 24):
+    """The median grey levels of the hole's middle (half its radius) and of the top 4 px outside its rim
+    (``n_sec`` points each), ``(aperture, top)``, where the hole is the brighter (a back-light behind
+    it); else None."""
     from fusedge.measure.refine import _project_ab  # (refine imports this module)
 
     c = np.asarray(center, float)
     th = -np.pi + (np.arange(n_sec) + 0.5) * 2 * np.pi / n_sec
     u = np.column_stack([np.cos(th), np.sin(th)])
     H, W = image.shape[:2]
-
-    def level(r_mm):
-        uv = np.rint(_project_ab(cam, frame, c + r_mm * u)).astype(int)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        return float(np.median(image[uv[ok, 1], uv[ok, 0]])) if ok.sum() >= n_sec // 2 else float("nan")
-
-    lh, lt = level(0.5 * radius), level(radius + 4 * scale)
-    return (lh, lt) if np.isfinite(lh) and np.isfinite(lt) and lh > lt else None
+    uv = np.rint(_project_ab(cam, frame, c + np.r_[np.full(n_sec, 0.5 * radius), np.full(n_sec, radius + 4 * scale)][:, None]
+                             * np.vstack([u, u])))
+    ok = np.all(np.isfinite(uv), axis=1)
+    uv = np.where(ok[:, None], uv, -1).astype(int)
+    ok &= (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    vals = image[np.clip(uv[:, 1], 0, H - 1), np.clip(uv[:, 0], 0, W - 1)].astype(np.float64)
+    if ok[:n_sec].sum() < n_sec // 2 or ok[n_sec:].sum() < n_sec // 2:
+        return None
+    lh, lt = float(median(vals[:n_sec][ok[:n_sec]])), float(median(vals[n_sec:][ok[n_sec:]]))
+    return (lh, lt) if lh > lt else None
 
 
 def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, scale: float,
-                   thickness_mm: float | None, sigma_px: float, blur_px: float = 1.0, n_sec: int = 48) -> dict | None:
+                   thickness_mm: float | None, sigma_px: float, blur_px: float = 1.0, n_sec: int = 24) -> dict | None:
     """The worst pull on a back-lit hole's top rim by the wall strip between it and the bright aperture.
 
     Against a back-light the wall, lit at grazing incidence, is darker than both the top and the
@@ -197,7 +202,7 @@ def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, sca
         return None
     from fusedge.measure.refine import _peak_shift_px  # (refine imports this module)
 
-    lv = backlit_levels(image, cam, frame, center, radius, scale, n_sec)
+    lv = backlit_levels(image, cam, frame, center, radius, scale)
     if lv is None:
         return None
     lh, lt = lv
