@@ -188,9 +188,11 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         dx, dy = np.empty(gx.shape, np.int16), np.empty(gy.shape, np.int16)
         np.multiply(gx, scale, out=dx, casting="unsafe")
         np.multiply(gy, scale, out=dy, casting="unsafe")
-        edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
-        np.multiply(edges, roi, out=edges)  # (0 outside the ROI: no inverted mask)
-        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))  # (np.nonzero of a 2-D array is slower)
+        edges = np.greater(cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True), 0)
+        edges &= roi  # (False outside the ROI: no inverted mask)
+        # (by flat index of a bool array: np.nonzero of a 2-D array, or of Canny's uint8 output, is
+        # several times slower)
+        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))
     cnt = np.array([len(ys) for ys, _ in pix])
     if not cnt.sum():
         return empty
