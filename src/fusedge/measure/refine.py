@@ -812,24 +812,28 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     o_rows = o.ndim == 2  # each profile its own offsets
 
     def evaluate(q, rows):
-        """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``."""
-        st = q[:, 5] if free else strip[rows]
+        """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``
+        (None: every profile, without gathers)."""
+        st = q[:, 5] if free else (strip if rows is None else strip[rows])
         z = np.empty((len(q), 2, o.shape[-1]))
-        np.subtract(o[rows] if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
+        np.subtract(o[rows] if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
-        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - prof[rows]
+        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof[rows])
         return z, f, r
 
-    Z, F, Rs = evaluate(p, active)
+    Z, F, Rs = evaluate(p, None)
     J = np.empty((K, m, o.shape[-1]))
     J[:, 0] = 1.0
     for _ in range(iters):
         if not len(active):
             break
-        q0 = p[active]
-        z, f, r = Z[active], F[active], Rs[active]
+        # While every profile is active, the arrays themselves (no gathers; a row's values change only
+        # once it has taken its step, after its last use below).
+        full = len(active) == K
+        q0 = p if full else p[active]
+        z, f, r = (Z, F, Rs) if full else (Z[active], F[active], Rs[active])
         b, c, s_ = q0[:, 1:2], q0[:, 2:3], q0[:, 4:5]
         gz = np.exp(-0.5 * z * z) * inv_sqrt_2pi  # (k, 2, n)
         bg1, cg2 = b * gz[:, 0], c * gz[:, 1]
@@ -841,13 +845,14 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             np.divide(bg1, s_, out=Ja[:, 5])
         JtJ = Ja @ Ja.transpose(0, 2, 1)
         g = (Ja @ r[:, :, None])[..., 0]
-        dg = np.diagonal(JtJ, axis1=1, axis2=2) + 1e-12
+        dg = JtJ.reshape(len(JtJ), m * m)[:, :: m + 1] + 1e-12  # (the diagonal: a strided view of the product)
         # The rows' acceptance, damping and stopping decisions in plain floats (K is small: a NumPy
         # call per decision costs more than the step's arithmetic; the same float64 comparisons).
         pend = list(range(len(active)))  # positions in `active` of the rows still looking for a step
         stop = [False] * len(active)
         while pend:
-            if len(pend) == len(active):  # (every row: the arrays themselves, no gathers)
+            every = len(pend) == len(active)  # (every row: the arrays themselves, no gathers)
+            if every:
                 pi, rows, JtJ_p, dg_p, g_p, q0_p = None, active, JtJ, dg, g, q0
             else:
                 pi = np.array(pend)
@@ -860,13 +865,15 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                 np.minimum(np.maximum(qb, lo_b[rows], out=qb), hi_b[rows], out=qb)
             else:
                 np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
-            zq, fq, rq = evaluate(q, rows)
+            allk = every and full
+            zq, fq, rq = evaluate(q, None if allk else rows)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
-            qn, pn = qb.tolist(), p[rows, 3:].tolist()
+            # how far each row's (x, S[, g]) moved (the largest of them)
+            mv = np.abs(qb - (p[:, 3:] if allk else p[rows, 3:])).max(axis=1).tolist()
             nxt, took = [], []
             for j, (i, k) in enumerate(zip(pend, rl)):
                 b0 = best[k]
-                moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
+                moved = mv[j]
                 if sq[j] <= b0:
                     stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
                     best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
@@ -879,12 +886,17 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                         stop[i] = True
                     else:
                         nxt.append(i)
-            if took:
+            if len(took) == len(rl) and allk:  # every profile took its step: the new arrays themselves
+                p, Z, F, Rs = q, zq, fq, rq
+            elif len(took) == len(rl):
+                p[rows], Z[rows], F[rows], Rs[rows] = q, zq, fq, rq
+            elif took:
                 tj = np.array(took)
                 ra = rows[tj]
                 p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
             pend = nxt
-        active = active[~np.array(stop, bool)]
+        if any(stop):
+            active = active[~np.array(stop, bool)]
     return p, np.array(best)
 
 
