@@ -162,7 +162,9 @@ class Camera:
         if self.has_distortion:
             rmax = self.max_radius_normalized
             if np.isfinite(rmax):
-                xy[(xy**2).sum(axis=1) > rmax * rmax] = np.nan
+                # (x^2 + y^2 column by column: the values of (xy**2).sum(axis=1), whose reduction across
+                # the two columns takes NumPy's slow path)
+                xy[xy[:, 0] * xy[:, 0] + xy[:, 1] * xy[:, 1] > rmax * rmax] = np.nan
         uv = self.normalized_to_pixels(self.distort_normalized(xy))
         return (uv, z) if return_depth else uv
 
@@ -234,7 +236,8 @@ class Camera:
         xy = self.undistort_normalized(self.pixels_to_normalized(uv_px), groups=groups)
         d_cam = np.column_stack([xy, np.ones(len(xy))])
         d = d_cam @ self.R  # R^T d_cam for each row
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        # (np.linalg.norm(d, axis=1)'s values column by column: its reduction across the 3 columns is slower)
+        d /= np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])[:, None]
         return self.center_mm, d
 
     def intersect_plane(self, uv_px, plane: Plane) -> np.ndarray:

@@ -189,7 +189,7 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
     sig = 1.4826 * median(np.abs(residuals - median(residuals)))
-    return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
+    return float(min(max(4 * sig, 0.5 * scale_mm_per_px), 3 * scale_mm_per_px))  # (np.clip's value; on a number it costs more)
 
 
 def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5, min_per_sector=1):
@@ -510,6 +510,10 @@ def _plane_towards(cam: Camera, frame: PlaneFrame):
     return n, d, float(C @ n - d)
 
 
+_WALL_T = np.geomspace(0.2, 30.0, 160)  # the far rim's thickness grid, mm (3 % steps)
+_WALL_T.flags.writeable = False
+
+
 def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: float, n_sec: int = 90):
     """Plate thickness from the far rim of a through-hole's visible wall.
 
@@ -531,7 +535,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
         return None
     _, _, h = _plane_towards(cam, frame)
     c_ab = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
-    T = np.geomspace(0.2, 30.0, 160)
+    T = _WALL_T
     sf = T / (h + T)
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
@@ -585,9 +589,9 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
             return None
         jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
         ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
-        s_ = float(np.clip(s_ + ds, 1e-6, 0.5))
+        s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
         mad = float(median(np.abs(res[sel] - median(res[sel]))))
-        new_win = float(np.clip(3 * 1.4826 * mad, 0.3 * scale, scale))
+        new_win = float(min(max(3 * 1.4826 * mad, 0.3 * scale), scale))
         if abs(ds) * (h + radius) < 1e-7 and new_win == win:
             break
         win = new_win
