@@ -81,8 +81,12 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     y = np.clip(y, 0, h - 1.000001)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = x - x0, y - y0
-    return ((img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx) * (1 - fy)
-            + (img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx) * fy)
+    if img.flags.c_contiguous:  # the four neighbours by flat index (the same values; a (row, col) gather costs more)
+        f, i = img.ravel(), y0 * w + x0
+        a, b, c, d = f.take(i), f.take(i + 1), f.take(i + w), f.take(i + w + 1)
+    else:
+        a, b, c, d = img[y0, x0], img[y0, x0 + 1], img[y0 + 1, x0], img[y0 + 1, x0 + 1]
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
 
 
 def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magnitude: np.ndarray,
@@ -116,6 +120,12 @@ def edge_blur_px(image: np.ndarray, uv_px: np.ndarray, normal: np.ndarray, magni
         return None
     S = 1.0 / NormalDist().inv_cdf(0.5 + float(r))  # 1 / (sqrt 2 erfinv(2 r)), without SciPy's import
     return float(max(S, smoothing_px)) if np.isfinite(S) else None
+
+
+def _nanmax(*v) -> float:
+    """``np.nanmax`` of a few numbers (its value; NaN when all are NaN), without an array."""
+    ok = [float(x) for x in v if x == x]
+    return max(ok) if ok else float("nan")
 
 
 def _sector_sigma(values: np.ndarray, sectors: np.ndarray, n_sec: int, *, min_per_sector: int = 3) -> tuple[float, int]:
@@ -283,8 +293,8 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     sec = (np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * SECTORS_HOLE).astype(int)
            % SECTORS_HOLE)
     s_sec, _ = _sector_sigma(res, sec, SECTORS_HOLE)
-    s_r = float(np.nanmax([fit.sigma_radius, s_sec]))
-    s_c = float(np.nanmax([fit.sigma_center, np.sqrt(2) * s_sec]))
+    s_r = _nanmax(fit.sigma_radius, s_sec)
+    s_c = _nanmax(fit.sigma_center, np.sqrt(2) * s_sec)
     R_px = fit.radius / mm_per_px
     curv = CURVATURE_FACTOR * S * S / (2 * R_px) * mm_per_px
     # the diameter's curvature bias, corrected when the profile gives the blur
