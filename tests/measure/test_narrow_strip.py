@@ -79,3 +79,36 @@ def test_normal_cdf_table_against_scipy():
     zz = np.linspace(-7.9, 7.9, 3001)
     dens = np.exp(-0.5 * zz * zz) / np.sqrt(2 * np.pi)
     assert np.abs((_phi(zz + h) - _phi(zz - h)) / (2 * h) - dens).max() < 1e-9
+
+
+def test_lm_several_dampings_per_pass_same_steps_as_one_at_a_time(monkeypatch):
+    """refine._two_step_lm tries the next few dampings of a row in one pass (a rejected step only raises the
+    damping tenfold): the same steps and stops, bit for bit, as one damping per pass, in fewer passes. Rows
+    that reject steps: minima beyond the position bound (pinned there), a narrow strip, a far start."""
+    import fusedge.measure.refine as refine
+
+    rng = np.random.default_rng(3)
+    o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    cases = [(1.5, 2.4, 1.0), (1.3, -2.2, 0.7), (2.0, 0.3, 1.1), (1.6, 0.9, 2.3), (4.0, 0.0, 1.4), (3.0, 1.1, 0.5)]
+    prof = np.array([_profile(o, x, S, (40.0, 90.0, 30.0), g) + rng.normal(0, 0.4, len(o)) for g, x, S in cases])
+    start = np.array([[35.0, 80.0, 35.0, 1.5 * np.sign(x) if abs(x) > 1.5 else -x, 1.2] for _, x, _ in cases])
+    sse0 = ((start[:, :1] + start[:, 1:2] * ndtr((o - start[:, 3:4] + np.array(cases)[:, :1]) / start[:, 4:5])
+             + start[:, 2:3] * ndtr((o - start[:, 3:4]) / start[:, 4:5]) - prof) ** 2).sum(axis=1)
+    args = (o, prof, start, sse0, np.array(cases)[:, 0], (-1.5, 1.5), (0.4, 2.4))
+    runs = {}
+    for trials in (1, refine._LM_TRIALS):
+        n = [0]
+        phi = refine._phi
+
+        def counted(z, phi=phi, n=n):
+            n[0] += 1
+            return phi(z)
+        monkeypatch.setattr(refine, "_LM_TRIALS", trials)
+        monkeypatch.setattr(refine, "_phi", counted)
+        runs[trials] = (*refine._two_step_lm(*args, tol=(1e-7, 1e-4), iters=15), n[0])
+        monkeypatch.undo()
+    (p1, s1, n1), (p4, s4, n4) = runs[1], runs[refine._LM_TRIALS]
+    assert np.array_equal(p1, p4) and np.array_equal(s1, s4)
+    assert n4 < n1  # rows did reject steps, and took them in fewer passes
+    # the pinned rows end at the widened bound (x within 0.1 of [-1.5, 1.5]); the others at their minimum
+    assert abs(p4[0, 3] - 1.6) < 1e-9 and abs(p4[1, 3] + 1.6) < 1e-9

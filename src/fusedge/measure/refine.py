@@ -636,11 +636,12 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
     band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
     rel = P[band] - X0
-    off = rel @ m3
+    dot = lambda v3: rel[:, 0] * v3[0] + rel[:, 1] * v3[1] + rel[:, 2] * v3[2]  # noqa: E731 (by column: see refine_line)
+    off = dot(m3)
     near = (off > lo) & (off < hi)
     rel, off = rel[near], off[near]
-    along = rel @ d3
-    top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
+    along = dot(d3)
+    top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
     # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
     o = np.sort(off[top])
     c_lo, c_x, c_hi = (np.searchsorted(o, e, side="left").tolist()
@@ -779,6 +780,9 @@ def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: fl
     return out
 
 
+_LM_TRIALS = 4  # the most dampings _two_step_lm tries in one pass
+
+
 def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
     """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
     (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
@@ -800,6 +804,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     prof = np.asarray(prof, float)
     strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
     lam = [1e-3] * K
+    tries = [1] * K  # the dampings each row tried at its last step
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
@@ -848,8 +853,15 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         dg = JtJ.reshape(len(JtJ), m * m)[:, :: m + 1] + 1e-12  # (the diagonal: a strided view of the product)
         # The rows' acceptance, damping and stopping decisions in plain floats (K is small: a NumPy
         # call per decision costs more than the step's arithmetic; the same float64 comparisons).
+        # A rejected step only raises the damping tenfold and solves again with the same JtJ and g, so
+        # each pass solves and evaluates the next few dampings of every pending row at once and each
+        # row walks its own in order: the same steps, decisions and values as one damping per pass, in
+        # fewer passes (the cost of a pass is its number of array operations, not its rows). A row's
+        # first pass tries as many dampings as it needed at its previous step (up to _LM_TRIALS), later
+        # passes _LM_TRIALS.
         pend = list(range(len(active)))  # positions in `active` of the rows still looking for a step
         stop = [False] * len(active)
+        first = True
         while pend:
             every = len(pend) == len(active)  # (every row: the arrays themselves, no gathers)
             if every:
@@ -858,43 +870,64 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                 pi = np.array(pend)
                 rows, JtJ_p, dg_p, g_p, q0_p = active[pi], JtJ[pi], dg[pi], g[pi], q0[pi]
             rl = rows.tolist()
-            A = JtJ_p + np.array([lam[k] for k in rl])[:, None, None] * dg_p[:, :, None] * eye
+            n_c = [min(tries[k], _LM_TRIALS) for k in rl] if first else [_LM_TRIALS] * len(rl)
+            lams = []  # each row's dampings, by the same tenfold products as one rejection after another
+            for k, nk in zip(rl, n_c):
+                lk = [lam[k]]
+                for _ in range(nk - 1):
+                    lk.append(lk[-1] * 10)
+                lams.extend(lk)
+            single = len(lams) == len(rl)
+            if not single:  # the trials of a row side by side: (sum of n_c, ...)
+                rows_c = np.repeat(rows, n_c)
+                JtJ_p, dg_p, g_p, q0_p = (np.repeat(v, n_c, axis=0) for v in (JtJ_p, dg_p, g_p, q0_p))
+            else:
+                rows_c = rows
+            A = JtJ_p + np.array(lams)[:, None, None] * dg_p[:, :, None] * eye
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
             if per_row:
-                np.minimum(np.maximum(qb, lo_b[rows], out=qb), hi_b[rows], out=qb)
+                np.minimum(np.maximum(qb, lo_b[rows_c], out=qb), hi_b[rows_c], out=qb)
             else:
                 np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
-            allk = every and full
-            zq, fq, rq = evaluate(q, None if allk else rows)
+            allk = every and full and single
+            zq, fq, rq = evaluate(q, None if allk else rows_c)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
-            # how far each row's (x, S[, g]) moved (the largest of them)
-            mv = np.abs(qb - (p[:, 3:] if allk else p[rows, 3:])).max(axis=1).tolist()
+            # how far each trial moved its row's (x, S[, g]) (the largest of them)
+            mv = np.abs(qb - (p[:, 3:] if allk else p[rows_c, 3:])).max(axis=1).tolist()
             nxt, took = [], []
-            for j, (i, k) in enumerate(zip(pend, rl)):
+            j0 = 0
+            for i, k, nk in zip(pend, rl, n_c):
                 b0 = best[k]
-                moved = mv[j]
-                if sq[j] <= b0:
-                    stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
-                    best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
-                    took.append(j)
-                else:
+                if first:
+                    tries[k] = 0
+                for jc in range(j0, j0 + nk):
+                    moved = mv[jc]
+                    tries[k] += 1
+                    if sq[jc] <= b0:
+                        stop[i] = b0 - sq[jc] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
+                        best[k], lam[k] = sq[jc], max(lam[k] / 10, 1e-9)
+                        took.append(jc)
+                        break
                     # A step that moves less than the tolerance and still does not lower the sum of
                     # squares: the minimum is reached to rounding (more damping only shrinks the step).
                     lam[k] *= 10
                     if lam[k] > 1e8 or moved < tol[1]:
                         stop[i] = True
-                    else:
-                        nxt.append(i)
+                        break
+                else:
+                    nxt.append(i)
+                j0 += nk
             if len(took) == len(rl) and allk:  # every profile took its step: the new arrays themselves
                 p, Z, F, Rs = q, zq, fq, rq
-            elif len(took) == len(rl):
+            elif len(took) == len(rl) and single:
                 p[rows], Z[rows], F[rows], Rs[rows] = q, zq, fq, rq
             elif took:
                 tj = np.array(took)
-                ra = rows[tj]
+                ra = rows_c[tj]
                 p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
             pend = nxt
+            first = False
         if any(stop):
             active = active[~np.array(stop, bool)]
     return p, np.array(best)
@@ -951,15 +984,18 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
                         (o - nd[0]) * (o - nd[2]) / ((nd[1] - nd[0]) * (nd[1] - nd[2])),
                         (o - nd[0]) * (o - nd[1]) / ((nd[2] - nd[0]) * (nd[2] - nd[1]))])  # (3, n)
         # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
-        ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1)
-              & np.all(uv3[..., 0] <= W - 1.5, axis=1) & np.all(uv3[..., 1] >= 0.5, axis=1)
-              & np.all(uv3[..., 1] <= H - 1.5, axis=1))
+        # (node by node and coordinate by coordinate: reductions across short axes cost more)
+        ok = np.ones(len(uv3), bool)
+        for j in range(3):
+            x, y = uv3[:, j, 0], uv3[:, j, 1]
+            ok &= np.isfinite(x) & np.isfinite(y) & (x >= 0.5) & (x <= W - 1.5) & (y >= 0.5) & (y <= H - 1.5)
         if ok.sum() < 20:
             out.append(None)
             continue
         uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-        lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
+        xs_, ys_ = uv3[ok][..., 0], uv3[ok][..., 1]
+        lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
         crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
         vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
@@ -1203,7 +1239,8 @@ def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
 
     def inside_of(tt):
         uv = _project_ab(cam, frame, p0 + tt[:, None] * d)
-        return np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+        x, y = uv[:, 0], uv[:, 1]  # (column by column: see refine_line)
+        return np.isfinite(x) & np.isfinite(y) & (x > 2) & (x < W - 3) & (y > 2) & (y < H - 3)
 
     run = np.flatnonzero(inside_of(t[::10]))
     if len(run) and run[-1] - run[0] + 1 == len(run):
@@ -1261,11 +1298,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
     poly = np.vstack([side_a, side_b[::-1]])
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
-    off = (ab - p0) @ (s * nrm)
-    along = (ab - p0) @ d
+    # (products by column: NumPy 2's reductions across the short axis of an (N, 2) array, a matrix-vector
+    # product or an einsum, cost several times the two columns' arithmetic)
+    ra_, rb_ = ab[:, 0] - p0[0], ab[:, 1] - p0[1]
+    off = ra_ * (s * nrm[0]) + rb_ * (s * nrm[1])
+    along = ra_ * d[0] + rb_ * d[1]
     duv, mm_per_px = _image_direction(cam, frame, ab, s * nrm, e.uv_px)  # (one direction: broadcast)
     scale = float(median(mm_per_px))
-    cosang = np.einsum("ij,ij->i", e.normal, duv)
+    cosang = e.normal[:, 0] * duv[:, 0] + e.normal[:, 1] * duv[:, 1]
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)
     n_sec = int(np.clip(L / 0.25, 8, 400))
@@ -1334,7 +1374,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
     fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale, tol=1e-3)
     for k in range(2):
-        r = (ab - fit.point) @ fit.normal
+        r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
         sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale,
                        tol=1e-3 if k == 0 else 1e-5)
