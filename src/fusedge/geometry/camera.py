@@ -99,8 +99,9 @@ class Camera:
         """3x4 projection matrix ``K [R | t]`` (ignores distortion)."""
         return self.K @ np.c_[self.R, self.t]
 
-    @property
+    @cached_property
     def has_distortion(self) -> bool:
+        """Whether any distortion coefficient is non-zero (computed once per camera: every projection asks)."""
         return bool(np.any(self.dist != 0))
 
     @cached_property
@@ -131,22 +132,27 @@ class Camera:
         x, y = xy[:, 0], xy[:, 1]
         r2 = x * x + y * y
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.column_stack([xd, yd])
+        out = np.empty((len(x), 2))  # (the columns written in place: np.column_stack costs more)
+        out[:, 0] = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        out[:, 1] = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return out
 
     def normalized_to_pixels(self, xy_d) -> np.ndarray:
         K = self.K
         x, y = xy_d[:, 0], xy_d[:, 1]
-        return np.column_stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]])
+        out = np.empty((len(x), 2))
+        out[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+        out[:, 1] = K[1, 1] * y + K[1, 2]
+        return out
 
     def pixels_to_normalized(self, uv_px) -> np.ndarray:
         """Distorted pixels -> distorted normalised coordinates (inverse of K only)."""
         uv = _as_points(uv_px, "uv_px", 2)
         K = self.K
-        y = (uv[:, 1] - K[1, 2]) / K[1, 1]
-        x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-        return np.column_stack([x, y])
+        out = np.empty((len(uv), 2))
+        out[:, 1] = y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        out[:, 0] = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        return out
 
     def project(self, points_mm, *, return_depth: bool = False):
         """Project (N, 3) cloud-frame points to (N, 2) distorted pixel coordinates (x, y).
@@ -234,7 +240,9 @@ class Camera:
             Unit ray directions in the cloud frame.
         """
         xy = self.undistort_normalized(self.pixels_to_normalized(uv_px), groups=groups)
-        d_cam = np.column_stack([xy, np.ones(len(xy))])
+        d_cam = np.empty((len(xy), 3))
+        d_cam[:, :2] = xy
+        d_cam[:, 2] = 1.0
         d = d_cam @ self.R  # R^T d_cam for each row
         # (np.linalg.norm(d, axis=1)'s values column by column: its reduction across the 3 columns is slower)
         d /= np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])[:, None]
