@@ -1018,6 +1018,7 @@ WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profil
 WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
+WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4)
 
 
 def _peak_shift_px(b, c, g, S, sigma_px: float):
@@ -1065,13 +1066,13 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians, and the
     detector's own points ``ab_edges`` (the rim's inliers, plane mm) in the sector lie within
     ``WALL_CHECK_PX`` of the profile's top edge plus the pull. At least three sectors and half the
-    resolved ones must be good.
+    resolved ones must be good. Only the sectors that are fitted are sampled.
 
     Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
     "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
     far edge), "sectors_fitted", "sectors_wall", "check_px" (median miss of that check),
-    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, or too few good
-    fits: the budget's wall term then bounds the pull)."""
+    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, a fitted sector's
+    profile leaves the image, or too few good fits: the budget's wall term then bounds the pull)."""
     K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
     c = np.asarray(fit.center, float)
     R = float(fit.radius)
@@ -1111,26 +1112,39 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         if len(wall) < 3 or too_few(resolved, resolved):
             return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
-    ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
-    uv = _project_ab(cam, frame, ab.reshape(-1, 2))
-    if not np.all(np.isfinite(uv)):
-        return None
     H, W = image.shape[:2]
-    # (column by column: the same extremes; a reduction along axis 0 of an (N, 2) array is ~25x slower)
-    lo, hi = np.array([uv[:, 0].min(), uv[:, 1].min()]), np.array([uv[:, 0].max(), uv[:, 1].max()])
-    if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
-        return None
-    x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
-    crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
-    uv = (uv - [x0, y0]).astype(np.float32)
-    vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
+    prof = np.full((K, len(o)), np.nan)  # the mean radial profile of each sector, once sampled
+    sampled = np.zeros(K, bool)
+
+    def sample(ks) -> bool:
+        """Sample the profiles of the sectors ``ks`` (those not sampled yet; the others are never
+        fitted): False where a sample would leave the image (then no answer)."""
+        ks = [k for k in ks if not sampled[k]]
+        if not ks:
+            return True
+        ab = c + (R + o[None, None, :, None] * scale) * u[ks][:, :, None, :]
+        uv = _project_ab(cam, frame, ab.reshape(-1, 2))
+        if not np.all(np.isfinite(uv)):
+            return False
+        # (column by column: a reduction along axis 0 of an (N, 2) array is ~25x slower)
+        lo, hi = np.array([uv[:, 0].min(), uv[:, 1].min()]), np.array([uv[:, 0].max(), uv[:, 1].max()])
+        if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
+            return False
+        x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
+        crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
+        uv = (uv - [x0, y0]).astype(np.float32)
+        vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+        prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
+        sampled[ks] = True
+        return True
+
     noise = noise_gl / np.sqrt(n_r)
 
     def fit_sectors(ks, g_px=None):
         """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
         free (0.5 - 6 px). The best node of a coarse grid (0.5 px in x and g, 0.4 px in S; the levels
-        linear at each node), then Levenberg-Marquardt on all the sectors at once."""
+        linear at each node), then Levenberg-Marquardt on all the sectors at once (at most WALL_LM_STEPS
+        steps: a row still moving then moves by well under 0.01 px)."""
         ks = list(ks)
         if not ks:
             return {}
@@ -1149,7 +1163,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         start = np.column_stack([coef[r_, j], X[j], S[j]] + ([G[j]] if g_px is None else []))
         sse0 = sse[r_, j]
         p, best = _two_step_lm(o, prof[ks], start, sse0, None if g_px is None else np.asarray(g_px, float),
-                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=WALL_LM_STEPS)
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
@@ -1165,6 +1179,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
+        if not sample(far):
+            return None
         fits = fit_sectors(far)
         ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
         if len(ok) < 3:
@@ -1180,7 +1196,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
-    if too_few(resolved, resolved):
+    if too_few(resolved, resolved) or not sample(resolved):
         return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
     shift = np.zeros(K)
