@@ -68,7 +68,9 @@ def circle_kasa(points) -> tuple[np.ndarray, float]:
 
 def _tukey(r, c):
     u = r / c
-    w = (1 - u**2) ** 2
+    w = u * u  # (1 - u**2) ** 2 in place: the same values, no temporaries
+    np.subtract(1, w, out=w)
+    w *= w
     w[np.abs(u) >= 1] = 0
     return w
 
@@ -89,8 +91,8 @@ def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(A, b, rcond=None)[0]
     c22, c23, c33 = a11 * a33 - a13 * a13, a12 * a13 - a11 * a23, a11 * a22 - a12 * a12
     b1, b2, b3 = b.tolist()
-    return np.array([c11 * b1 + c12 * b2 + c13 * b3, c12 * b1 + c22 * b2 + c23 * b3,
-                     c13 * b1 + c23 * b2 + c33 * b3]) / det
+    return np.array([(c11 * b1 + c12 * b2 + c13 * b3) / det, (c12 * b1 + c22 * b2 + c23 * b3) / det,
+                     (c13 * b1 + c23 * b2 + c33 * b3) / det])  # (each / det: the values of the array's division)
 
 
 def _coverage_deg(P, c) -> float:
@@ -143,9 +145,13 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r, Jacobian -U^T; the weighted
         # normal equations (U W U^T) step = U W res.
         ok = dist > 0  # (a point at the centre has no radial direction)
-        U[:2] = 0.0
-        np.divide(dx, dist, out=U[0], where=ok)
-        np.divide(dy, dist, out=U[1], where=ok)
+        if ok.all():  # (the usual case: plain divisions, the values of the masked ones)
+            np.divide(dx, dist, out=U[0])
+            np.divide(dy, dist, out=U[1])
+        else:
+            U[:2] = 0.0
+            np.divide(dx, dist, out=U[0], where=ok)
+            np.divide(dy, dist, out=U[1], where=ok)
         Uw = U * w
         step = _solve_spd3(Uw @ U.T, Uw @ res)
         c = c + step[:2]
