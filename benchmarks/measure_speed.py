@@ -39,6 +39,7 @@ from measure import WRONG_MM, scene_setup, score  # the measure benchmark's set-
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TARGET_MS, TARGET_RATIO, STAGE_MS, OVERLAY_MS, FEATURE_MS = 120.0, 1.0, 40.0, 30.0, 25.0
+HOLE_MS, LINE_MS = 9.0, 10.0  # each hole's / boundary's share of edges2d_fit (4 features within STAGE_MS)
 STAGES = ("preprocess", "edges3d", "edges2d_fit")
 
 
@@ -181,8 +182,29 @@ def feature_medians(r: dict) -> dict:
     return {k: med([f.get(k, 0.0) for f in r["features"]]) for k in keys}
 
 
-def largest_feature_ms(r: dict) -> float:
-    return max((v for k, v in feature_medians(r).items() if k not in ("other", "unconfirmed")), default=0.0)
+def largest_feature_ms(r: dict, prefix: str = "HL", key: str = "features") -> float:
+    """The largest median share of the 2-D stage among the features whose name starts with ``prefix``
+    (H: holes, L: boundaries); ``key`` "base_features" for the baseline code's."""
+    f = feature_medians({"features": r[key]})
+    return max((v for k, v in f.items() if k[:1] in prefix and k[1:].isdigit()), default=float("nan"))
+
+
+def feature_lines(runs: list, baseline: bool) -> list:
+    """Each scene's 2-D fit by feature (median ms), with the baseline code's and the ratio where it ran."""
+    out = ["| scene | features | edges2d_fit ms | by feature: ms" + (" (ratio to that code)" if baseline else "") + " |",
+           "|---|---|---:|---|"]
+    for r in runs:
+        f = feature_medians(r)
+        fb = feature_medians({"features": r["base_features"]}) if baseline and r["base_features"] else {}
+        parts = []
+        for k, v in f.items():
+            if k in ("other", "unconfirmed") and v < 0.5:
+                continue
+            parts.append(f"{k} {v:.1f}" + (f" ({v / fb[k]:.2f})" if fb.get(k) else ""))
+        nh, nl = r["n_features"]
+        out.append(f"| {r['seed']} | {nh} holes, {nl} boundaries | {med([st['edges2d_fit'] for st in r['stages']]):.1f} | "
+                   f"{', '.join(parts)} |")
+    return out
 
 
 def profile_lines(runs: list) -> list:
@@ -287,7 +309,9 @@ def main(argv=None) -> int:
     walls = [med(r["wall"]) for r in runs]
     ratios = [med(r["wall"]) / med(r["hough"]) for r in runs]
     stage_max = max(med([st[k] for st in r["stages"]]) for r in runs for k in STAGES)
-    feat_max = [largest_feature_ms(r) for r in runs]
+    feat_max = [v for v in (largest_feature_ms(r) for r in runs) if np.isfinite(v)]
+    hole_max = [v for v in (largest_feature_ms(r, "H") for r in runs) if np.isfinite(v)]
+    line_max = [v for v in (largest_feature_ms(r, "L") for r in runs) if np.isfinite(v)]
     ov = [med(r["draw"]) + med(r["png"]) for r in runs]
     wrong = sum(r["score"]["wrong"] for r in runs)
     lines += [f"{len(runs)} scenes, 1600 x 1200 px, clouds of {min(r['n_points'] for r in runs)} - "
@@ -311,6 +335,10 @@ def main(argv=None) -> int:
               f"| every feature's 2-D fit <= {FEATURE_MS:.0f} ms (its share of edges2d_fit) | largest per scene "
               f"{min(feat_max):.0f} - {max(feat_max):.0f} ms (median {med(feat_max):.0f}) | "
               f"{'yes' if max(feat_max) <= FEATURE_MS else 'no'} |",
+              f"| every hole's 2-D fit <= {HOLE_MS:.0f} ms | largest per scene {min(hole_max):.1f} - "
+              f"{max(hole_max):.1f} ms (median {med(hole_max):.1f}) | {'yes' if max(hole_max) <= HOLE_MS else 'no'} |",
+              f"| every boundary's 2-D fit <= {LINE_MS:.0f} ms | largest per scene {min(line_max):.1f} - "
+              f"{max(line_max):.1f} ms (median {med(line_max):.1f}) | {'yes' if max(line_max) <= LINE_MS else 'no'} |",
               f"| overlay <= {OVERLAY_MS:.0f} ms | {med(ov):.0f} ms (drawing {med([med(r['draw']) for r in runs]):.0f} "
               f"+ PNG {med([med(r['png']) for r in runs]):.0f}, {med([r['png_bytes'] for r in runs]) / 1e6:.2f} MB) | "
               f"{'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
@@ -352,6 +380,10 @@ def main(argv=None) -> int:
             lines.append(f"| {r['seed']} | {k} | {t:.1f} | {feat} | {per} |")
     if not over:
         lines.append("| (none) | | | | |")
+    lines += ["", "The 2-D stage by feature, every scene (`Measurement.feature_ms`, each scene's median"
+              + (f"; in brackets the ratio to the code in `{a.baseline_src}`, same run" if code_base is not None else "")
+              + "):", ""]
+    lines += feature_lines(runs, code_base is not None)
     if code_base is not None:
         lines += ["", f"## Against the code in `{a.baseline_src}`, same scenes, same process", "",
                   "Runs alternate (that code before this one on even runs, after it on odd ones); medians over "
@@ -373,11 +405,8 @@ def main(argv=None) -> int:
             b_ = med([med([p.get(k, 0.0) for p in r["base_profile"]]) for r in runs])
             lines.append(f"| {k} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |" if b_ > 0 else f"| {k} (wall) | {n_:.1f} | {b_:.1f} | |")
         for name, pre in (("largest hole's 2-D fit", "H"), ("largest boundary's 2-D fit", "L")):
-            def largest(fs, pre=pre):
-                keys_ = list(dict.fromkeys(k for f in fs for k in f if k[:1] == pre and k[1:].isdigit()))
-                return max((med([f.get(k, 0.0) for f in fs]) for k in keys_), default=float("nan"))
-            n_ = med([largest(r["features"]) for r in runs])
-            b_ = med([largest(r["base_features"]) for r in runs])
+            n_ = med([largest_feature_ms(r, pre) for r in runs])
+            b_ = med([largest_feature_ms(r, pre, "base_features") for r in runs])
             if np.isfinite(b_):
                 lines.append(f"| {name} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |")
     if not a.no_scaling:
