@@ -427,7 +427,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         img = Ju * rad[:, :1] + Jv * rad[:, 1:]
         img /= np.maximum(np.sqrt(img[:, 0] * img[:, 0] + img[:, 1] * img[:, 1]), 1e-12)[:, None]
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return np.einsum("ij,ij->i", e.normal, img), d_c, sec
+        return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
         cosang, dist, sec = expected_cos(c)
