@@ -42,7 +42,7 @@ FACTORS = {
     "texture": ["plain", "fibre", "shiny"],
     "background": ["table", "void"],
     "backlight": [False, False, True],
-    "side_face": ["visible", "hidden"],
+    "side_face": ["visible", "hidden"],  # "auto" where the camera cannot see the face (tilt near 0)
 }
 
 
@@ -68,7 +68,13 @@ def run_scene(k: int) -> dict:
 
     seed, kw, lv = scene_setup(k)
     try:
-        s = simulate_plate(seed, **kw)
+        try:
+            s = simulate_plate(seed, **kw)
+        except FusedgeError as e:  # a camera along the axis sees no side face: the simulator draws it
+            if "side-face" not in str(e):
+                raise
+            kw["side_face"] = lv["side_face"] = "auto"
+            s = simulate_plate(seed, **kw)
     except FusedgeError as e:  # e.g. the holes do not fit the field of view: no scene
         print(f"seed {seed} {kw}: not simulated ({e})", file=sys.stderr, flush=True)
         return dict(seed=seed, levels=lv, simulated=False)
@@ -110,7 +116,7 @@ def factor_table(rows: list[dict], lines: list[str]) -> None:
                      f"{sum(r['flagged_wrong'] for r in ok)} | {sum(r['wrong'] for r in ok)} |")
 
     for f, levels in FACTORS.items():
-        for level in dict.fromkeys(levels):
+        for level in dict.fromkeys(list(levels) + [r["levels"][f] for r in rows]):
             rr = [r for r in rows if r["levels"][f] == level]
             if rr:
                 name = "drawn" if level is None else (f"{level[0]} x {level[1]}" if f == "image_size" else level)
@@ -136,8 +142,7 @@ def main(argv=None) -> int:
     rows = [r for r in rows if r["simulated"]]
     lines = ["# fusedge measure over the set-ups a rig varies (size, pixel size, blur, noise, tilt, lens, density)", "",
              f"{datetime.date.today().isoformat()}; {machine_line()}", "",
-             f"{len(rows)} plate scenes (seeds 700 - {699 + a.scenes}; not simulated, the holes not fitting the "
-             f"field of view: {unsimulated or 'none'}), truth from `fusedge sim plate`. Each scene draws one level of "
+             f"{len(rows)} plate scenes (seeds 700 - {699 + a.scenes}; not simulated: {unsimulated or 'none'}), truth from `fusedge sim plate`. Each scene draws one level of "
              "every factor below (`FACTORS` in the script; 'drawn' leaves it to the simulator). Silently wrong: "
              "exit 0, verdict ok, |error| > 10 um."]
     factor_table(rows, lines)
