@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
-from measure import pct, score     # benchmarks/measure.py: truth matching and the silently-wrong rule
+from measure import WRONG_MM, hole_found, line_found, pct, score  # benchmarks/measure.py: truth matching, the rule
 
 #: The set-up factors and their levels; each scene draws one level of each (its own seeded generator).
 #: None: the simulator's own draw. The fixed levels reach beyond the simulator's drawn ranges (its
@@ -92,18 +92,40 @@ def run_scene(k: int) -> dict:
         print(f"seed {seed} {kw}: refused ({row['refused']})", file=sys.stderr, flush=True)
         return row
     row.update(score(s, m), refused=None, wall=time.perf_counter() - t0)
+    # every feature with verdict ok: its error and its own stated uncertainty (k = 1), to tell a wrong
+    # number stated as sure from one whose stated uncertainty covers the error
+    tr, ok_u = s.truth, []
+    j = line_found(tr["lines"][0], m.lines)
+    for i, h in enumerate(tr["holes"]):
+        k = hole_found(h, m.holes)
+        if k is None:
+            continue
+        hk = m.holes[k]
+        if hk.verdict == "ok":
+            ok_u.append((hk.diameter_mm - h["diameter_mm"], hk.u_diameter_mm))
+        tcd = [cd for cd in tr["critical_dimensions"] if cd["hole"] == i][0]
+        for cd in m.critical_dimensions:
+            if cd["hole"] == k and cd["line"] == j and cd["verdict"] == "ok":
+                ok_u.append((cd["distance_mm"] - tcd["distance_mm"], cd["u_mm"]))
+    row["ok_u"] = ok_u
     print(f"seed {seed} {kw}: holes {row['holes']}/{row['n_holes']} line {row['line']} "
           f"dD {[round(1e3 * e, 2) for e, _ in row['D']]} dCD {[round(1e3 * e, 2) for e, _ in row['CD']]} "
           f"doubtful {row['doubtful']} wrong {row['wrong']}", file=sys.stderr, flush=True)
     return row
 
 
+def beyond_2u(rows: list[dict]) -> int:
+    """Features with verdict ok, |error| > 10 um and more than twice their own stated uncertainty (or none stated)."""
+    return sum(abs(e) > WRONG_MM and not (u is not None and abs(e) <= 2 * u) for r in rows for e, u in r["ok_u"])
+
+
 def factor_table(rows: list[dict], lines: list[str]) -> None:
     lines += ["", "By factor and level (every scene counts once under each factor; 'drawn': the simulator's own "
               "draw):", "",
               "| factor | level | scenes | refused | holes found | boundaries found | median abs dD | p90 abs dD | "
-              "median abs dCD | p90 abs dCD | doubtful features | wrong but doubtful | silently wrong |",
-              "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|---:|---:|"]
+              "median abs dCD | p90 abs dCD | doubtful features | wrong but doubtful | silently wrong | "
+              "of which beyond 2 u |",
+              "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|---:|---:|---:|"]
 
     def row(name, level, rr):
         ok = [r for r in rr if not r["refused"]]
@@ -113,7 +135,7 @@ def factor_table(rows: list[dict], lines: list[str]) -> None:
                      f"{sum(r['n_holes'] for r in ok)} | {sum(r['line'] for r in ok)}/{len(ok)} | "
                      f"{1e3 * pct(D, 50):.2f} | {1e3 * pct(D, 90):.2f} | {1e3 * pct(CD, 50):.2f} | "
                      f"{1e3 * pct(CD, 90):.2f} | {sum(r['doubtful'] for r in ok)}/{sum(r['n_features'] for r in ok)} | "
-                     f"{sum(r['flagged_wrong'] for r in ok)} | {sum(r['wrong'] for r in ok)} |")
+                     f"{sum(r['flagged_wrong'] for r in ok)} | {sum(r['wrong'] for r in ok)} | {beyond_2u(ok)} |")
 
     for f, levels in FACTORS.items():
         for level in dict.fromkeys(list(levels) + [r["levels"][f] for r in rows]):
@@ -144,7 +166,8 @@ def main(argv=None) -> int:
              f"{datetime.date.today().isoformat()}; {machine_line()}", "",
              f"{len(rows)} plate scenes (seeds 700 - {699 + a.scenes}; not simulated: {unsimulated or 'none'}), truth from `fusedge sim plate`. Each scene draws one level of "
              "every factor below (`FACTORS` in the script; 'drawn' leaves it to the simulator). Silently wrong: "
-             "exit 0, verdict ok, |error| > 10 um."]
+             "exit 0, verdict ok, |error| > 10 um (as benchmarks/measure.py); 'of which beyond 2 u': those whose "
+             "error is also more than twice the uncertainty the result states for it (u_diameter_mm, a CD's u_mm)."]
     factor_table(rows, lines)
     lines += ["", "What the simulator drew over these scenes (min - max):", "",
               "| draw | min | median | max |", "|---|---:|---:|---:|"]
@@ -153,7 +176,8 @@ def main(argv=None) -> int:
         v = np.array([r["draws"][name] for r in rows], float)
         lines.append(f"| {name} | {v.min():{fmt}} | {np.median(v):{fmt}} | {v.max():{fmt}} |")
     wrong = sum(r.get("wrong", 0) for r in rows)
-    lines += ["", f"Silently wrong over all scenes: **{wrong}**; refused: {sum(bool(r['refused']) for r in rows)}; "
+    measured = [r for r in rows if not r["refused"]]
+    lines += ["", f"Silently wrong over all scenes: **{wrong}** (beyond twice their stated u: {beyond_2u(measured)}); refused: {sum(bool(r['refused']) for r in rows)}; "
               f"largest |error| of a feature with verdict ok: "
               f"{1e3 * max((abs(e) for r in rows if not r['refused'] for e, v in r['D'] + r['CD'] if v == 'ok'), default=float('nan')):.2f} um.",
               "", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
