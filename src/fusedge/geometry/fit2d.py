@@ -129,7 +129,8 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     U[2] = 1.0
     for it in range(max_iterations):
         dx, dy = x - c[0], y - c[1]
-        dist = np.hypot(dx, dy)
+        # (sqrt(dx^2 + dy^2): np.hypot, which guards against overflow, costs 5-8x more; within 1 ulp of it)
+        dist = np.sqrt(dx * dx + dy * dy)
         res = dist - r
         if robust and it > 0:
             act = w > 0
@@ -158,7 +159,8 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         r = r + step[2]
         if np.abs(step).max() < tol * max(1.0, abs(r)) and it > 2:
             break
-    res = np.hypot(x - c[0], y - c[1]) - r
+    dx, dy = x - c[0], y - c[1]
+    res = np.sqrt(dx * dx + dy * dy) - r
     inl = w > 0 if robust else np.ones(len(P), bool)
     n = int(inl.sum())
     rms = float(np.sqrt(np.mean(res[inl] ** 2)))

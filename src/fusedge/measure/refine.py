@@ -52,6 +52,12 @@ class RefinedLine:
 _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
 
 
+def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``sqrt(x^2 + y^2)`` elementwise: within 1 ulp of ``np.hypot`` (which guards against overflow, never
+    near at mm and px scales) at a fifth to an eighth of its cost."""
+    return np.sqrt(x * x + y * y)
+
+
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
     return cam.project(frame.to_3d(ab))
 
@@ -247,7 +253,8 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
     cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
-    ok &= (rad >= r_in) & (rad <= r_out) & (np.hypot(*(cen - c0).T) <= search)
+    dc = cen - c0
+    ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
         return None
@@ -422,7 +429,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
 
     def expected_cos(c):
         rel_c = ab - c
-        d_c = np.hypot(rel_c[:, 0], rel_c[:, 1])
+        d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
         rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
         img = Ju * rad[:, :1] + Jv * rad[:, 1:]
         img /= np.maximum(np.sqrt(img[:, 0] * img[:, 0] + img[:, 1] * img[:, 1]), 1e-12)[:, None]
@@ -462,7 +469,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
     for k in range(2):
-        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
+        rel_f = ab - fit.center
+        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
                          tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
@@ -529,7 +537,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     camera looks straight down the hole).
     """
     rel = ab - fit.center
-    dist = np.hypot(rel[:, 0], rel[:, 1])
+    dist = _norm2(rel[:, 0], rel[:, 1])
     inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
     if inner.sum() < 12:
         return None
@@ -547,7 +555,9 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     for k0 in range(0, len(T), blk):
         dx = px[None, :] - cen[k0 : k0 + blk, :1]
         dy = py[None, :] - cen[k0 : k0 + blk, 1:]
-        d = np.hypot(dx, dy)
+        d = dx * dx  # (the distance in place: np.hypot costs 5-8x more)
+        d += dy * dy
+        np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
         f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
         # The sector of the hits only (the angle of every point and thickness is the costly part).
@@ -582,7 +592,7 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
     win = scale
     for _ in range(iters):
         d = P - (center + s_ * v)
-        rho = np.hypot(d[:, 0], d[:, 1])
+        rho = _norm2(d[:, 0], d[:, 1])
         res = rho - radius * (1 - s_)
         sel = np.abs(res) < win
         if sel.sum() < 12:
@@ -596,7 +606,7 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
             break
         win = new_win
     d = P - (center + s_ * v)
-    res = np.hypot(d[:, 0], d[:, 1]) - radius * (1 - s_)
+    res = _norm2(d[:, 0], d[:, 1]) - radius * (1 - s_)
     sel = np.abs(res) < win
     return float(s_ * h / (1 - s_)), int(sel.sum()), float(np.sqrt(np.mean(res[sel] ** 2)) / scale)
 
@@ -1096,7 +1106,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     # from the circle and the pull at p px, the sector's edge points lie x + p from it.
     rel = ab_edges - c
     ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    res_px = (_norm2(rel[:, 0], rel[:, 1]) - R) / scale
     sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     pts_k = np.bincount(sec, minlength=K)
 
@@ -1244,7 +1254,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
-    ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
+    ab2 = ab - (sh * scale / np.maximum(_norm2(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
