@@ -601,15 +601,23 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     then back-projects onto the top plane ``strip`` mm beyond the top edge (along ``outward_ab``).
     Returns ``(visible, strip_mm or None)``.
     """
+    return _face_strip_predictor(cam, frame, outward_ab, thickness_mm)(point_ab)
+
+
+def _face_strip_predictor(cam: Camera, frame: PlaneFrame, outward_ab, thickness_mm: float | None):
+    """:func:`face_strip_prediction` along one boundary (one outward direction): the camera's centre and
+    height and the direction computed once; returns ``point_ab -> (visible, strip_mm or None)``."""
     C = np.asarray(cam.center_mm, float)
-    x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
     m3 = frame.direction_to_3d(np.asarray(outward_ab, float)[None])[0]
     _, _, h = _plane_towards(cam, frame)
-    lever = float((C - x_top) @ m3)
-    if thickness_mm is None or not np.isfinite(thickness_mm):
-        return lever > 0, None
-    s_ = thickness_mm / (h + thickness_mm)
-    return lever > 0, float(s_ * lever)
+    known = thickness_mm is not None and np.isfinite(thickness_mm)
+    s_ = thickness_mm / (h + thickness_mm) if known else None
+
+    def at(point_ab):
+        x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
+        lever = float((C - x_top) @ m3)
+        return (lever > 0, float(s_ * lever)) if known else (lever > 0, None)
+    return at
 
 
 def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, positions, *, halfwidth_mm: float,
@@ -704,8 +712,10 @@ def _phi(z: np.ndarray) -> np.ndarray:
 def _two_step_design(o, x, S, strip_mm):
     """The two blurred steps' columns (far edge at ``x - strip_mm``, top edge at ``x``) for every (x, S)
     pair: ``(K, n)`` each."""
-    f1 = _phi((o[None, :] - (x[:, None] - strip_mm)) / S[:, None])
-    f2 = _phi((o[None, :] - x[:, None]) / S[:, None])
+    z = np.empty((2, len(x), len(o)))  # (both steps' CDFs in one call)
+    np.divide(o[None, :] - (x[:, None] - strip_mm), S[:, None], out=z[0])
+    np.divide(o[None, :] - x[:, None], S[:, None], out=z[1])
+    f1, f2 = _phi(z)
     return f1, f2
 
 
@@ -1283,10 +1293,11 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     nrm = np.array([-d[1], d[0]])
     s = 1.0 if object_side is None else float(np.sign(object_side) or 1.0)
     lo, hi = (-inner_mm, outer_mm) if object_side is not None else (-inner_mm, inner_mm)
+    face_at = _face_strip_predictor(cam, frame, -s * nrm, thickness_mm)  # the side face below a top-edge point
     if object_side is not None:
         # Where the camera sees the side face, the ROI reaches one predicted strip further off the
         # part, so that the strip's far edge is seen too (it names the top edge).
-        vis0, strip0 = face_strip_prediction(cam, frame, p0, -s * nrm, thickness_mm)
+        vis0, strip0 = face_at(p0)
         if vis0 and strip0 is not None and strip0 > 0:
             lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
@@ -1294,8 +1305,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     if t_in is None:
         raise EstimationError("line ROI falls outside the image")
     t = np.linspace(t_in[0], t_in[1], 200)
-    side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
-    side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
+    side_a, side_b = _project_ab(cam, frame, np.concatenate([p0 + t[:, None] * d + (s * hi) * nrm,
+                                                             p0 + t[:, None] * d + (s * lo) * nrm])).reshape(2, -1, 2)
     poly = np.vstack([side_a, side_b[::-1]])
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
     # (products by column: NumPy 2's reductions across the short axis of an (N, 2) array, a matrix-vector
@@ -1326,7 +1337,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     o0 = max(v for v, _ in strong)  # innermost (toward the part)
     # With the plate thickness, the camera pose predicts the strip: a pair of edges the strip's
     # width apart is the top edge (inner) and the face's far edge (outer).
-    visible, strip = face_strip_prediction(cam, frame, p0 + o0 * s * nrm, -s * nrm, thickness_mm)
+    visible, strip = face_at(p0 + o0 * s * nrm)
     paired = None
     if visible and strip is not None and strip > scale:
         tol = max(1.5 * scale, 0.25 * strip)
@@ -1389,7 +1400,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         for e_ in ends:
             x_ = e_.copy()
             for _ in range(3):
-                w_ = face_strip_prediction(cam, frame, x_, -s * nrm, thickness_mm)[1]
+                w_ = face_at(x_)[1]
                 x_ = e_ + w_ * s * nrm
             tops.append(x_)
             strips.append(w_)
@@ -1408,7 +1419,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
         c_hs = [fit.point + tau * fit.length * fit.direction for tau in (-0.25, 0.25)]
-        w_hs = [face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1] for c_h in c_hs]
+        w_hs = [face_at(c_h)[1] for c_h in c_hs]
         r2s = _two_step_top_offsets(image, cam, frame, c_hs, fit.direction, s * nrm, 0.5 * fit.length, w_hs, scale)
         halves = [(c_h + r2["offset_mm"] * s * nrm, r2, w_h) for c_h, r2, w_h in zip(c_hs, r2s, w_hs) if r2 is not None]
         if len(halves) == 2:
@@ -1422,7 +1433,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                       "u_mm": float(np.hypot(0.5 * (wa + wb) * thickness_u[0], NARROW_MODEL_PX * scale)),
                       "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
-    visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
+    visible, strip = face_at(fit.point)
     o_fit = float((fit.point - p0) @ (s * nrm))
     others = []
     for v, cv in cands:
