@@ -1319,7 +1319,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     cosang = e.normal[:, 0] * duv[:, 0] + e.normal[:, 1] * duv[:, 1]
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)
-    n_sec = int(np.clip(L / 0.25, 8, 400))
+    n_sec = int(min(max(L / 0.25, 8), 400))  # (np.clip's value; on numbers it costs ~100x more)
     sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
     keep = np.abs(cosang) > cmin  # polarity learnt below: either sign, or mixed along a textured edge
     per_sector = max(1, int(0.3 * L / n_sec / scale))
@@ -1356,7 +1356,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             gaps = np.abs(pos[:, None] - pos[None, :])[~np.eye(len(pos), dtype=bool)]
             if not len(gaps):  # one edge only: is it where the top surface ends?
                 gaps = np.array([strip if strip is not None and strip > scale else 6 * scale])
-            half = float(np.clip(0.8 * gaps.min(), 2 * scale, 0.15))
+            half = float(min(max(0.8 * gaps.min(), 2 * scale), 0.15))  # (np.clip's value)
             rms = getattr(frame.plane, "rms_mm", None)
             tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
             sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
