@@ -6,11 +6,12 @@ line's extent."""
 import numpy as np
 
 from fusedge.geometry.plane import PlaneFrame
+import fusedge.measure.refine as refine
 from fusedge.measure.refine import _top_side_scores
 from fusedge.types import Plane
 
 
-def test_top_side_counts_match_their_definition():
+def test_top_side_counts_match_their_definition(monkeypatch):
     rng = np.random.default_rng(3)
     n = np.array([0.05, -0.08, 1.0])
     n /= np.linalg.norm(n)
@@ -47,3 +48,9 @@ def test_top_side_counts_match_their_definition():
         assert llr == want
     # where the top surface ends (0.1 mm) the step is the strongest
     assert int(np.argmax([g[0] for g in got])) in (2, 3)
+    # the band test in chunks of the cloud (refine.TOP_SIDE_CHUNK points; here 997, the last chunk partial):
+    # the same counts and ratios as in one
+    monkeypatch.setattr(refine, "TOP_SIDE_CHUNK", 997)
+    assert _top_side_scores(cloud, frame, p0, toward, d_ab, t_range, positions, halfwidth_mm=half,
+                            height_tol_mm=tol_h) == got
+    assert len(cloud) % 997 and len(cloud) > 997

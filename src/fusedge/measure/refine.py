@@ -639,15 +639,27 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
     # OpenCV's transform, not ``P @ m3``: NumPy hands that to OpenBLAS's threaded matrix-vector product,
     # which on a loaded machine costs ten times as much (the same values either way).
-    # (the offset from the band's middle in the same pass: one fresh (N,) array, not three)
+    # (the offset from the band's middle in the same pass; in chunks of TOP_SIDE_CHUNK points on two reused
+    # buffers, so that the projection, its magnitude and the test stay in cache and no fresh array of the
+    # cloud's size is touched: the same values and indices)
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
-    v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
-    band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
-    rel = P[band] - X0
-    dot = lambda v3: rel[:, 0] * v3[0] + rel[:, 1] * v3[1] + rel[:, 2] * v3[2]  # noqa: E731 (by column: see refine_line)
+    M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
+    C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
+    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    band = [np.zeros(0, np.intp)]
+    for a in range(0, len(P), C):
+        n_ = min(C, len(P) - a)
+        v = cv2.transform(P3[a:a + n_], M, dst=vb[:n_]).reshape(-1)
+        band.append(np.flatnonzero(np.less(np.abs(v, out=v), half_w, out=fb[:n_])) + a)
+    band = np.concatenate(band)
+    # The band's rows by take and their coordinates column by column (P[band] and (N, 3) - (3,) take
+    # NumPy's slow paths for rows of three: several times the time, the same values).
+    rel = P.take(band, axis=0)
+    r0, r1, r2 = rel[:, 0] - X0[0], rel[:, 1] - X0[1], rel[:, 2] - X0[2]
+    dot = lambda v3: r0 * v3[0] + r1 * v3[1] + r2 * v3[2]  # noqa: E731 (by column: see refine_line)
     off = dot(m3)
-    near = (off > lo) & (off < hi)
-    rel, off = rel[near], off[near]
+    near = np.flatnonzero((off > lo) & (off < hi))
+    r0, r1, r2, off = r0[near], r1[near], r2[near], off[near]
     along = dot(d3)
     top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
     # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
@@ -665,6 +677,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+TOP_SIDE_CHUNK = 65536  # cloud points per pass of _top_side_scores' band test
 TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surface ends, per point on its part side
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
@@ -1383,12 +1396,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
-    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale, tol=1e-3)
+    # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
+    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
+                   scale_floor=0.02 * scale, tol=1e-3)
     for k in range(2):
         r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
         sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale,
-                       tol=1e-3 if k == 0 else 1e-5)
+        fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+                       scale_floor=0.02 * scale, tol=1e-3 if k == 0 else 1e-5)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
@@ -1483,4 +1498,4 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
              "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats, edges_ab_mm=ab[idx])
+                       choice=choice, stats=stats, edges_ab_mm=ab.take(idx, axis=0))
