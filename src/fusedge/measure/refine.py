@@ -1015,9 +1015,10 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         if ok.sum() < 20:
             out.append(None)
             continue
-        uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+        u3 = uv3 if ok.all() else uv3.take(np.flatnonzero(ok), axis=0)  # (the rows inside: uv3[ok], by take)
+        uv = (lag.T @ u3).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-        xs_, ys_ = uv3[ok][..., 0], uv3[ok][..., 1]
+        xs_, ys_ = u3[..., 0], u3[..., 1]
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
         crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
