@@ -842,13 +842,14 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     def evaluate(q, rows):
         """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``
         (None: every profile, without gathers)."""
-        st = q[:, 5] if free else (strip if rows is None else strip[rows])
+        st = q[:, 5] if free else (strip if rows is None else strip.take(rows))
         z = np.empty((len(q), 2, o.shape[-1]))
-        np.subtract(o[rows] if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
+        np.subtract(o.take(rows, axis=0) if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4],
+                    out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
-        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof[rows])
+        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof.take(rows, axis=0))
         return z, f, r
 
     Z, F, Rs = evaluate(p, None)
@@ -858,10 +859,11 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         if not len(active):
             break
         # While every profile is active, the arrays themselves (no gathers; a row's values change only
-        # once it has taken its step, after its last use below).
+        # once it has taken its step, after its last use below). Gathers by take (a fancy index of the
+        # rows costs ~5x more on these small arrays; the same values).
         full = len(active) == K
-        q0 = p if full else p[active]
-        z, f, r = (Z, F, Rs) if full else (Z[active], F[active], Rs[active])
+        q0 = p if full else p.take(active, axis=0)
+        z, f, r = (Z, F, Rs) if full else (Z.take(active, axis=0), F.take(active, axis=0), Rs.take(active, axis=0))
         b, c, s_ = q0[:, 1:2], q0[:, 2:3], q0[:, 4:5]
         gz = np.exp(-0.5 * z * z) * inv_sqrt_2pi  # (k, 2, n)
         bg1, cg2 = b * gz[:, 0], c * gz[:, 1]
@@ -891,7 +893,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                 pi, rows, JtJ_p, dg_p, g_p, q0_p = None, active, JtJ, dg, g, q0
             else:
                 pi = np.array(pend)
-                rows, JtJ_p, dg_p, g_p, q0_p = active[pi], JtJ[pi], dg[pi], g[pi], q0[pi]
+                rows, JtJ_p, dg_p, g_p, q0_p = (v.take(pi, axis=0) for v in (active, JtJ, dg, g, q0))
             rl = rows.tolist()
             n_c = [min(tries[k], _LM_TRIALS) for k in rl] if first else [_LM_TRIALS] * len(rl)
             lams = []  # each row's dampings, by the same tenfold products as one rejection after another
@@ -910,14 +912,14 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
             if per_row:
-                np.minimum(np.maximum(qb, lo_b[rows_c], out=qb), hi_b[rows_c], out=qb)
+                np.minimum(np.maximum(qb, lo_b.take(rows_c, axis=0), out=qb), hi_b.take(rows_c, axis=0), out=qb)
             else:
                 np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             allk = every and full and single
             zq, fq, rq = evaluate(q, None if allk else rows_c)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
             # how far each trial moved its row's (x, S[, g]) (the largest of them)
-            mv = np.abs(qb - (p[:, 3:] if allk else p[rows_c, 3:])).max(axis=1).tolist()
+            mv = np.abs(qb - (p[:, 3:] if allk else p.take(rows_c, axis=0)[:, 3:])).max(axis=1).tolist()
             nxt, took = [], []
             j0 = 0
             for i, k, nk in zip(pend, rl, n_c):
@@ -948,7 +950,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             elif took:
                 tj = np.array(took)
                 ra = rows_c[tj]
-                p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
+                p[ra], Z[ra], F[ra], Rs[ra] = (v.take(tj, axis=0) for v in (q, zq, fq, rq))
             pend = nxt
             first = False
         if any(stop):
