@@ -712,13 +712,13 @@ def _phi(z: np.ndarray) -> np.ndarray:
     i = t.astype(np.intp)
     t -= i
     c0, c1, c2, c3 = _PHI
-    out = c3[i]
+    out = c3.take(i)  # (take: the fancy index's values, faster)
     out *= t
-    out += c2[i]
+    out += c2.take(i)
     out *= t
-    out += c1[i]
+    out += c1.take(i)
     out *= t
-    out += c0[i]
+    out += c0.take(i)
     return out
 
 
