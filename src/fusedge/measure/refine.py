@@ -619,15 +619,23 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     then back-projects onto the top plane ``strip`` mm beyond the top edge (along ``outward_ab``).
     Returns ``(visible, strip_mm or None)``.
     """
+    return _face_strip_predictor(cam, frame, outward_ab, thickness_mm)(point_ab)
+
+
+def _face_strip_predictor(cam: Camera, frame: PlaneFrame, outward_ab, thickness_mm: float | None):
+    """:func:`face_strip_prediction` along one boundary (one outward direction): the camera's centre and
+    height and the direction computed once; returns ``point_ab -> (visible, strip_mm or None)``."""
     C = np.asarray(cam.center_mm, float)
-    x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
     m3 = frame.direction_to_3d(np.asarray(outward_ab, float)[None])[0]
     _, _, h = _plane_towards(cam, frame)
-    lever = float((C - x_top) @ m3)
-    if thickness_mm is None or not np.isfinite(thickness_mm):
-        return lever > 0, None
-    s_ = thickness_mm / (h + thickness_mm)
-    return lever > 0, float(s_ * lever)
+    known = thickness_mm is not None and np.isfinite(thickness_mm)
+    s_ = thickness_mm / (h + thickness_mm) if known else None
+
+    def at(point_ab):
+        x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
+        lever = float((C - x_top) @ m3)
+        return (lever > 0, float(s_ * lever)) if known else (lever > 0, None)
+    return at
 
 
 def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, positions, *, halfwidth_mm: float,
@@ -649,15 +657,27 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
     # OpenCV's transform, not ``P @ m3``: NumPy hands that to OpenBLAS's threaded matrix-vector product,
     # which on a loaded machine costs ten times as much (the same values either way).
-    # (the offset from the band's middle in the same pass: one fresh (N,) array, not three)
+    # (the offset from the band's middle in the same pass; in chunks of TOP_SIDE_CHUNK points on two reused
+    # buffers, so that the projection, its magnitude and the test stay in cache and no fresh array of the
+    # cloud's size is touched: the same values and indices)
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
-    v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
-    band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
-    rel = P[band] - X0
-    dot = lambda v3: rel[:, 0] * v3[0] + rel[:, 1] * v3[1] + rel[:, 2] * v3[2]  # noqa: E731 (by column: see refine_line)
+    M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
+    C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
+    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    band = [np.zeros(0, np.intp)]
+    for a in range(0, len(P), C):
+        n_ = min(C, len(P) - a)
+        v = cv2.transform(P3[a:a + n_], M, dst=vb[:n_]).reshape(-1)
+        band.append(np.flatnonzero(np.less(np.abs(v, out=v), half_w, out=fb[:n_])) + a)
+    band = np.concatenate(band)
+    # The band's rows by take and their coordinates column by column (P[band] and (N, 3) - (3,) take
+    # NumPy's slow paths for rows of three: several times the time, the same values).
+    rel = P.take(band, axis=0)
+    r0, r1, r2 = rel[:, 0] - X0[0], rel[:, 1] - X0[1], rel[:, 2] - X0[2]
+    dot = lambda v3: r0 * v3[0] + r1 * v3[1] + r2 * v3[2]  # noqa: E731 (by column: see refine_line)
     off = dot(m3)
-    near = (off > lo) & (off < hi)
-    rel, off = rel[near], off[near]
+    near = np.flatnonzero((off > lo) & (off < hi))
+    r0, r1, r2, off = r0[near], r1[near], r2[near], off[near]
     along = dot(d3)
     top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
     # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
@@ -675,6 +695,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+TOP_SIDE_CHUNK = 65536  # cloud points per pass of _top_side_scores' band test
 TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surface ends, per point on its part side
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
@@ -709,21 +730,23 @@ def _phi(z: np.ndarray) -> np.ndarray:
     i = t.astype(np.intp)
     t -= i
     c0, c1, c2, c3 = _PHI
-    out = c3[i]
+    out = c3.take(i)  # (take: the fancy index's values, faster)
     out *= t
-    out += c2[i]
+    out += c2.take(i)
     out *= t
-    out += c1[i]
+    out += c1.take(i)
     out *= t
-    out += c0[i]
+    out += c0.take(i)
     return out
 
 
 def _two_step_design(o, x, S, strip_mm):
     """The two blurred steps' columns (far edge at ``x - strip_mm``, top edge at ``x``) for every (x, S)
     pair: ``(K, n)`` each."""
-    f1 = _phi((o[None, :] - (x[:, None] - strip_mm)) / S[:, None])
-    f2 = _phi((o[None, :] - x[:, None]) / S[:, None])
+    z = np.empty((2, len(x), len(o)))  # (both steps' CDFs in one call)
+    np.divide(o[None, :] - (x[:, None] - strip_mm), S[:, None], out=z[0])
+    np.divide(o[None, :] - x[:, None], S[:, None], out=z[1])
+    f1, f2 = _phi(z)
     return f1, f2
 
 
@@ -837,13 +860,14 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     def evaluate(q, rows):
         """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``
         (None: every profile, without gathers)."""
-        st = q[:, 5] if free else (strip if rows is None else strip[rows])
+        st = q[:, 5] if free else (strip if rows is None else strip.take(rows))
         z = np.empty((len(q), 2, o.shape[-1]))
-        np.subtract(o[rows] if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
+        np.subtract(o.take(rows, axis=0) if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4],
+                    out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
-        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof[rows])
+        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof.take(rows, axis=0))
         return z, f, r
 
     Z, F, Rs = evaluate(p, None)
@@ -853,10 +877,11 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
         if not len(active):
             break
         # While every profile is active, the arrays themselves (no gathers; a row's values change only
-        # once it has taken its step, after its last use below).
+        # once it has taken its step, after its last use below). Gathers by take (a fancy index of the
+        # rows costs ~5x more on these small arrays; the same values).
         full = len(active) == K
-        q0 = p if full else p[active]
-        z, f, r = (Z, F, Rs) if full else (Z[active], F[active], Rs[active])
+        q0 = p if full else p.take(active, axis=0)
+        z, f, r = (Z, F, Rs) if full else (Z.take(active, axis=0), F.take(active, axis=0), Rs.take(active, axis=0))
         b, c, s_ = q0[:, 1:2], q0[:, 2:3], q0[:, 4:5]
         gz = np.exp(-0.5 * z * z) * inv_sqrt_2pi  # (k, 2, n)
         bg1, cg2 = b * gz[:, 0], c * gz[:, 1]
@@ -886,7 +911,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
                 pi, rows, JtJ_p, dg_p, g_p, q0_p = None, active, JtJ, dg, g, q0
             else:
                 pi = np.array(pend)
-                rows, JtJ_p, dg_p, g_p, q0_p = active[pi], JtJ[pi], dg[pi], g[pi], q0[pi]
+                rows, JtJ_p, dg_p, g_p, q0_p = (v.take(pi, axis=0) for v in (active, JtJ, dg, g, q0))
             rl = rows.tolist()
             n_c = [min(tries[k], _LM_TRIALS) for k in rl] if first else [_LM_TRIALS] * len(rl)
             lams = []  # each row's dampings, by the same tenfold products as one rejection after another
@@ -905,14 +930,14 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
             if per_row:
-                np.minimum(np.maximum(qb, lo_b[rows_c], out=qb), hi_b[rows_c], out=qb)
+                np.minimum(np.maximum(qb, lo_b.take(rows_c, axis=0), out=qb), hi_b.take(rows_c, axis=0), out=qb)
             else:
                 np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
             allk = every and full and single
             zq, fq, rq = evaluate(q, None if allk else rows_c)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
             # how far each trial moved its row's (x, S[, g]) (the largest of them)
-            mv = np.abs(qb - (p[:, 3:] if allk else p[rows_c, 3:])).max(axis=1).tolist()
+            mv = np.abs(qb - (p[:, 3:] if allk else p.take(rows_c, axis=0)[:, 3:])).max(axis=1).tolist()
             nxt, took = [], []
             j0 = 0
             for i, k, nk in zip(pend, rl, n_c):
@@ -943,7 +968,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             elif took:
                 tj = np.array(took)
                 ra = rows_c[tj]
-                p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
+                p[ra], Z[ra], F[ra], Rs[ra] = (v.take(tj, axis=0) for v in (q, zq, fq, rq))
             pend = nxt
             first = False
         if any(stop):
@@ -1010,9 +1035,10 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         if ok.sum() < 20:
             out.append(None)
             continue
-        uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+        u3 = uv3 if ok.all() else uv3.take(np.flatnonzero(ok), axis=0)  # (the rows inside: uv3[ok], by take)
+        uv = (lag.T @ u3).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-        xs_, ys_ = uv3[ok][..., 0], uv3[ok][..., 1]
+        xs_, ys_ = u3[..., 0], u3[..., 1]
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
         crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
@@ -1318,10 +1344,11 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     nrm = np.array([-d[1], d[0]])
     s = 1.0 if object_side is None else float(np.sign(object_side) or 1.0)
     lo, hi = (-inner_mm, outer_mm) if object_side is not None else (-inner_mm, inner_mm)
+    face_at = _face_strip_predictor(cam, frame, -s * nrm, thickness_mm)  # the side face below a top-edge point
     if object_side is not None:
         # Where the camera sees the side face, the ROI reaches one predicted strip further off the
         # part, so that the strip's far edge is seen too (it names the top edge).
-        vis0, strip0 = face_strip_prediction(cam, frame, p0, -s * nrm, thickness_mm)
+        vis0, strip0 = face_at(p0)
         if vis0 and strip0 is not None and strip0 > 0:
             lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
@@ -1329,8 +1356,8 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     if t_in is None:
         raise EstimationError("line ROI falls outside the image")
     t = np.linspace(t_in[0], t_in[1], 200)
-    side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
-    side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
+    side_a, side_b = _project_ab(cam, frame, np.concatenate([p0 + t[:, None] * d + (s * hi) * nrm,
+                                                             p0 + t[:, None] * d + (s * lo) * nrm])).reshape(2, -1, 2)
     poly = np.vstack([side_a, side_b[::-1]])
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
     # (products by column: NumPy 2's reductions across the short axis of an (N, 2) array, a matrix-vector
@@ -1343,7 +1370,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     cosang = e.normal[:, 0] * duv[:, 0] + e.normal[:, 1] * duv[:, 1]
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)
-    n_sec = int(np.clip(L / 0.25, 8, 400))
+    n_sec = int(min(max(L / 0.25, 8), 400))  # (np.clip's value; on numbers it costs ~100x more)
     sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
     keep = np.abs(cosang) > cmin  # polarity learnt below: either sign, or mixed along a textured edge
     per_sector = max(1, int(0.3 * L / n_sec / scale))
@@ -1361,7 +1388,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     o0 = max(v for v, _ in strong)  # innermost (toward the part)
     # With the plate thickness, the camera pose predicts the strip: a pair of edges the strip's
     # width apart is the top edge (inner) and the face's far edge (outer).
-    visible, strip = face_strip_prediction(cam, frame, p0 + o0 * s * nrm, -s * nrm, thickness_mm)
+    visible, strip = face_at(p0 + o0 * s * nrm)
     paired = None
     if visible and strip is not None and strip > scale:
         tol = max(1.5 * scale, 0.25 * strip)
@@ -1380,7 +1407,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             gaps = np.abs(pos[:, None] - pos[None, :])[~np.eye(len(pos), dtype=bool)]
             if not len(gaps):  # one edge only: is it where the top surface ends?
                 gaps = np.array([strip if strip is not None and strip > scale else 6 * scale])
-            half = float(np.clip(0.8 * gaps.min(), 2 * scale, 0.15))
+            half = float(min(max(0.8 * gaps.min(), 2 * scale), 0.15))  # (np.clip's value)
             rms = getattr(frame.plane, "rms_mm", None)
             tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
             sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
@@ -1407,12 +1434,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
-    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale, tol=1e-3)
+    # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
+    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
+                   scale_floor=0.02 * scale, tol=1e-3)
     for k in range(2):
         r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
         sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale,
-                       tol=1e-3 if k == 0 else 1e-5)
+        fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+                       scale_floor=0.02 * scale, tol=1e-3 if k == 0 else 1e-5)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
@@ -1424,7 +1453,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         for e_ in ends:
             x_ = e_.copy()
             for _ in range(3):
-                w_ = face_strip_prediction(cam, frame, x_, -s * nrm, thickness_mm)[1]
+                w_ = face_at(x_)[1]
                 x_ = e_ + w_ * s * nrm
             tops.append(x_)
             strips.append(w_)
@@ -1443,7 +1472,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
         c_hs = [fit.point + tau * fit.length * fit.direction for tau in (-0.25, 0.25)]
-        w_hs = [face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1] for c_h in c_hs]
+        w_hs = [face_at(c_h)[1] for c_h in c_hs]
         r2s = _two_step_top_offsets(image, cam, frame, c_hs, fit.direction, s * nrm, 0.5 * fit.length, w_hs, scale)
         halves = [(c_h + r2["offset_mm"] * s * nrm, r2, w_h) for c_h, r2, w_h in zip(c_hs, r2s, w_hs) if r2 is not None]
         if len(halves) == 2:
@@ -1457,7 +1486,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                       "u_mm": float(np.hypot(0.5 * (wa + wb) * thickness_u[0], NARROW_MODEL_PX * scale)),
                       "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
-    visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
+    visible, strip = face_at(fit.point)
     o_fit = float((fit.point - p0) @ (s * nrm))
     others = []
     for v, cv in cands:
@@ -1507,4 +1536,4 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
              "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats, edges_ab_mm=ab[idx])
+                       choice=choice, stats=stats, edges_ab_mm=ab.take(idx, axis=0))
