@@ -21,6 +21,7 @@ from fusedge.geometry.camera import Camera
 from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
 from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+from fusedge.measure import rim_parallax
 
 
 @dataclass(frozen=True)
@@ -464,24 +465,36 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
-    sel = keep & (np.abs(dist - r0) < win)
-    # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
-    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
-    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
-    for k in range(2):
-        rel_f = ab - fit.center
-        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
-        sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
-                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+    fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
+    # A bright aperture (a back-light through the hole) is bounded by the bottom rim wherever the camera
+    # sees the wall: where the top rim shows outside it as the parallax predicts, that is the top rim.
+    _, _, h_cam = _plane_towards(cam, frame)
+    foot = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
+    outside = (rim_parallax.top_rim_outside(ab, keep, cosang, fit.center, fit.radius, foot, h_cam, scale,
+                                            thickness_mm) if pol == -1 else None)
+    if outside is not None:
+        c0 = outside["center_ab_mm"]
+        cosang, dist, keep, cands = vote(c0)
+        near_r = [v for v, _ in cands if abs(v - outside["radius_mm"]) < scale]
+        r0 = near_r[0] if near_r else outside["radius_mm"]
+        win = _window_between(cands, r0, scale)
+        fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
+        idx = np.flatnonzero(sel)[fit.inliers]
+        pol, frac = _polarity(cosang[idx])
     others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
                "role": ("inside the top rim: far rim of the visible wall or the see-through aperture"
                         if v < fit.radius else "outside the top rim: texture on the top surface")}
               for v, cv in cands if abs(v - r0) > 1e-9]
     why = ("the closed edge with the largest angular coverage" if len(strong) == 1 else
            f"the outermost of {len(strong)} closed edges of near-full coverage (the others lie inside the hole)")
+    if outside is not None:
+        why = (f"the closed edge outside the bright aperture where the parallax puts the top rim (plate thickness "
+               f"{outside['thickness_mm']:.2f} mm{'' if thickness_mm is None else ' near the known one'}: the "
+               f"aperture is bounded by the bottom rim, {rim_parallax.PARALLAX_SEP_PX:.0f} px or more inside the top rim, "
+               f"over {4 * outside['sectors_apart']} deg, where the top rim's edge shows over "
+               f"{4 * outside['sectors_held']} deg)")
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
@@ -499,14 +512,39 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         wall_profile.update(largest_shift_px=float(prof["shift_px"][np.argmax(np.abs(prof["shift_px"]))]),
                             correction_diameter_mm=float(2 * (fit.radius - fit0.radius)),
                             correction_center_mm=float(np.hypot(*(fit.center - fit0.center))))
+    t_par = thickness_mm if thickness_mm is not None else (outside or wall or {}).get("thickness_mm")
+    pull = (rim_parallax.dark_wall_pull(image, cam, frame, fit.center, fit.radius, foot, h_cam, scale, t_par, sigma_px)
+            if wall_profile is None else None)
+    parallax = {"bright_aperture": bool(pol == -1), "top_rim_outside": outside,
+                **rim_parallax.bottom_rim_offset(fit.center, fit.radius, foot, h_cam, scale, t_par),
+                "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
+    if parallax["bright_aperture"] or outside is not None or pull is not None:  # (only there: a dark hole's top rim is its outermost)
+        choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
              "fit_rms_px": fit.rms / scale, "seed_center_ab_mm": np.asarray(center_ab, float),
              "seed_radius_mm": float(radius_mm), "roi_radii_mm": (r_in, r_out), "wall_rim": wall,
              "wall_profile": wall_profile, "saturated_fraction": _saturated_fraction(image, top_edges)}
     return RefinedHole(fit=fit, edges=edges, roi_px=[poly_out, poly_in], mm_per_px=scale, polarity=pol,
                        choice=choice, stats=stats, edges_ab_mm=edges_ab)
+
+
+def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
+    """The rim's robust circle from the kept points within ``win`` of radius ``r0`` about ``c0``
+    (``dist``: the points' distances from ``c0``), then twice from those within the inliers' window
+    (:func:`_window`, at most ``win``) of the last circle. Returns ``(fit, selection)``."""
+    sel = keep & (np.abs(dist - r0) < win)
+    # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
+    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
+    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    for k in range(2):
+        rel_f = ab - fit.center
+        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
+        sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
+        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
+                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+    return fit, sel
 
 
 def _plane_towards(cam: Camera, frame: PlaneFrame):
@@ -1055,6 +1093,7 @@ WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing)
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
 WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4)
+WALL_SHARE_AGREE = 0.2         # a wall beyond both levels: the good sectors' shares agree within this (median)
 
 
 def _peak_shift_px(b, c, g, S, sigma_px: float):
@@ -1203,15 +1242,18 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
-    def good(fits):
-        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks."""
+    def good(fits, pull=None):
+        """Indices of the fits (dict k -> fit) that pass the rms, blur and position checks. With ``pull``
+        (k -> the detector's pull there), the position checked is where the detector puts the edge
+        (the top edge plus the pull) instead of the top edge."""
         if not fits:
             return []
         S_med = median(np.array([f[1] for f in fits.values()]))
-        x_med = median(np.array([f[0] for f in fits.values()]))
+        xs = {k: f[0] + (0.0 if pull is None else pull[k]) for k, f in fits.items()}
+        x_med = median(np.array(list(xs.values())))
         return [k for k, (x, S, lv, rms, _) in fits.items()
                 if rms <= 3 * noise + 0.01 * abs(lv[1] + lv[2]) and abs(S / S_med - 1) <= 0.25
-                and abs(x - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
+                and abs(xs[k] - x_med) <= 0.25 and abs(lv[1] + lv[2]) > 10 * noise]
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
@@ -1238,6 +1280,15 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     shift = np.zeros(K)
     ok, miss = [], []
     gk = good(fits)
+    if too_few(gk, resolved) and fits:
+        # The top edge's place against the circle varies around the rim by more than the check allows
+        # where the pull does (a wall darker than both the top and a back-light behind the hole: the
+        # two edges of opposite sign push each other apart by up to ~1 px): the place the detector
+        # should see, the top edge plus its pull, is checked instead (its points then check it again).
+        ks = list(fits)
+        pulls = _peak_shift_px([fits[k][2][1] for k in ks], [fits[k][2][2] for k in ks], g[ks],
+                               [fits[k][1] for k in ks], sigma_px)
+        gk = good(fits, dict(zip(ks, np.atleast_1d(pulls))))
     if too_few(gk, resolved):  # (a sector passes only with a good fit)
         return None
     if gk:
@@ -1257,13 +1308,18 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     S_med = float(median(np.array([fits[k][1] for k in ok])))
     # The wall's share of the step (b / (b + c)) per sector; elsewhere that of the nearest good sectors
     # within WALL_NEAR_SECTORS, where it lies between the hole's and the top's levels (the pull is then
-    # under that share of the strip); otherwise none is taken.
+    # under that share of the strip), or where every good sector sees the wall beyond both levels (a wall
+    # darker than the top and a back-light behind the hole: share > 1) with shares that agree within
+    # WALL_SHARE_AGREE; otherwise none is taken.
     Wk = np.array([fits[k][2][1] / (fits[k][2][1] + fits[k][2][2]) for k in ok])
     th_ok = theta[ok]
     order = np.argsort(th_ok)
     W_all = np.interp(theta, th_ok[order], Wk[order], period=2 * np.pi)
     near = np.min(np.abs((np.arange(K)[:, None] - np.asarray(ok)[None, :] + K // 2) % K - K // 2), axis=1)
-    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS and 0.0 <= W_all[k] <= 1.0]
+    W_med = float(median(Wk))
+    beyond = bool((np.all(Wk > 1.0) or np.all(Wk < 0.0)) and median(np.abs(Wk / W_med - 1)) <= WALL_SHARE_AGREE)
+    rest = [k for k in wall if k not in ok and near[k] <= WALL_NEAR_SECTORS
+            and (0.0 <= W_all[k] <= 1.0 or beyond)]
     if rest:
         shift[rest] = _peak_shift_px(W_all[rest], 1.0 - W_all[rest], g[rest], S_med, sigma_px)
     return {"shift_px": shift, "theta": theta, "thickness_mm": float(T), "thickness_source": src,
