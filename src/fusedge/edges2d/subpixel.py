@@ -40,7 +40,11 @@ class SubpixelEdges:
         return len(self.uv_px)
 
     def select(self, keep: np.ndarray) -> "SubpixelEdges":
-        return SubpixelEdges(self.uv_px[keep], self.normal[keep], self.magnitude[keep])
+        """The points of ``keep`` (a bool mask or indices), by ``take`` (the same rows; a row gather of an
+        (N, 2) array by a mask or a fancy index costs 10-25x more)."""
+        keep = np.asarray(keep)
+        i = np.flatnonzero(keep) if keep.dtype == bool else keep
+        return SubpixelEdges(self.uv_px.take(i, axis=0), self.normal.take(i, axis=0), self.magnitude.take(i))
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

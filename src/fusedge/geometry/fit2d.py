@@ -133,9 +133,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         dist = np.sqrt(dx * dx + dy * dy)
         res = dist - r
         if robust and it > 0:
-            act = w > 0
-            n_act = int(np.count_nonzero(act))
-            ra = res[act]
+            ia = np.flatnonzero(w > 0)  # (the active residuals by take: res[w > 0]'s values, faster)
+            n_act = len(ia)
+            ra = res.take(ia)
             med = _median(ra) if n_act > 3 else 0.0
             s = 1.4826 * _median(np.abs(ra - med)) if n_act > 3 else 0.0
             s = max(s, scale_floor, 1e-12)
@@ -167,7 +167,7 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     sig = rms / np.sqrt(max(n, 1))
     return CircleFit(center=c, radius=float(r), rms=rms, n_points=n, inliers=inl, residuals=res,
                      sigma_center=float(np.sqrt(2) * sig), sigma_radius=float(sig),
-                     coverage_deg=_coverage_deg(P[inl], c))
+                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c))
 
 
 def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:

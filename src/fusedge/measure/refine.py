@@ -53,6 +53,13 @@ class RefinedLine:
 _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
 
 
+def _rows(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``a[m]`` for a bool mask or indices ``m`` over the rows of ``a``, by ``take`` (the same rows; NumPy's
+    row gather of an (N, 2) or (N, 3) array by a mask or a fancy index costs 10-25x more)."""
+    m = np.asarray(m)
+    return a.take(np.flatnonzero(m) if m.dtype == bool else m, axis=0)
+
+
 def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``sqrt(x^2 + y^2)`` elementwise: within 1 ulp of ``np.hypot`` (which guards against overflow, never
     near at mm and px scales) at a fifth to an eighth of its cost."""
@@ -135,7 +142,7 @@ def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
     # (column by column: a reduction across the 3 columns of an (N, 3) array takes NumPy's slow path)
     ok = np.isfinite(X[:, 0]) & np.isfinite(X[:, 1]) & np.isfinite(X[:, 2])
-    return frame.to_2d(X[ok]), ok
+    return frame.to_2d(_rows(X, ok)), ok
 
 
 def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: bool = False,
@@ -455,7 +462,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         # RANSAC circles through three edge points, scored by the angular coverage of their points
         # within 1 px; the rim (a full circle) outscores the wall's far rim (part of a circle),
         # highlights and fibres.
-        cand = _ransac_rim(ab[keep], c0, r_in, r_out, search, scale, n_sec)
+        cand = _ransac_rim(_rows(ab, keep), c0, r_in, r_out, search, scale, n_sec)
         if cand is not None and cand[0] > best_cov:
             c0 = cand[1]
             cosang, dist, keep, cands = vote(c0)
@@ -498,13 +505,13 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     sig_px, contrast = _expected_edge_noise_px(noise_gl, e.magnitude[idx], sigma_px)
     wall = _wall_rim_thickness(ab, keep, fit, cam, frame, scale)
     edges = top_edges = e.select(idx)
-    edges_ab = ab[idx]
-    prof = _rim_wall_profile(image, cam, frame, fit, ab[idx], scale,
+    edges_ab = _rows(ab, idx)
+    prof = _rim_wall_profile(image, cam, frame, fit, edges_ab, scale,
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
     wall_profile = None
     corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(np.flatnonzero(sel)),
-                                                                ab[sel], scale, prof)
+                                                                _rows(ab, sel), scale, prof)
     if corrected is not None:
         fit0 = fit
         fit, edges, edges_ab = corrected
@@ -537,12 +544,12 @@ def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
     sel = keep & (np.abs(dist - r0) < win)
     # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
-    fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
     for k in range(2):
         rel_f = ab - fit.center
         d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
+        fit = fit_circle(_rows(ab, sel), init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
                          tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
     return fit, sel
 
@@ -585,7 +592,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     sf = T / (h + T)
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
-    P = ab[inner]
+    P = _rows(ab, inner)
     px, py = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     occ = np.zeros((len(T), n_sec), bool)
     # In blocks of thicknesses whose (block, points) arrays stay in cache (160 x 3000 float64 do not).
