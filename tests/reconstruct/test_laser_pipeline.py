@@ -309,6 +309,24 @@ def test_reflection_as_bright_as_the_stripe_is_told_by_its_offset(bright_reflect
         assert len(P) > 2000 and np.mean(e > 0.5) < 0.02 and np.median(e) < 0.1, (len(P), np.mean(e > 0.5))
 
 
+def test_the_reflection_models_column_counts_are_in_the_result_and_the_summary(bright_reflection, tmp_path, cli):
+    # result.json's per-view evidence carries the stripe columns: lit, ambiguous and dropped, told
+    # from the reflection by its model -- the same counts as triangulate_views' stripe_stats (the
+    # test above: > 80 % of the lit columns told, < 10 % dropped); the summary names the model
+    import json
+
+    d, _, _ = bright_reflection
+    code, out, err = cli("reconstruct", "laser", d, "--calib", d / "laser.json", "--out", tmp_path / "o",
+                         "--max-registration-rms", 0, "--max-rotation-error", 0, "--max-translation-error", 0)
+    assert code == 0, err
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    for v in r["views"]:
+        sc = v["stripe_columns"]
+        assert sc["reflection_model"] and sc["n_told_by_reflection"] > 0.8 * sc["n_lit"], sc
+        assert sc["n_ambiguous_dropped"] < 0.1 * sc["n_lit"], sc
+    assert out.count("reflection model: ") == 2 and "lit columns told from a reflection" in out
+
+
 def test_a_reflection_with_no_model_is_refused_naming_it(bright_reflection, tmp_path, cli, monkeypatch):
     # where no reflection model can be learnt (no consistent offset), no column can be told: the
     # reflection continues no stripe, so no false surface is built -- exit 3, one line naming the

@@ -73,6 +73,10 @@ def laser_summary(r: dict) -> str:
                      + (f" (pose from the rims: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
                         f"{v['registration_check']['refined_by_mm']:.3f} mm)"
                         if v.get("registration_check", {}).get("refined") else ""))
+        sc = v.get("stripe_columns")
+        if sc and sc["reflection_model"]:
+            lines.append(f"            reflection model: {sc['n_told_by_reflection']} of {sc['n_lit']} lit columns told "
+                         f"from a reflection as bright as the stripe, {sc['n_ambiguous_dropped']} ambiguous dropped")
     hm = r["height_map"]
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "

@@ -517,6 +517,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             "icp_overlap_fraction": None if r.icp is None else r.icp.inlier_fraction,
             "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 not in ("refuse", "T_view0_from_view")},
             "verdict": checks[k]["verdict"],
+            "stripe_columns": _column_counts(stripe_stats, k),
         })
     finite = np.isfinite(hm.height_mm)
     doubtful = [f"{v['folder'] or k}: {v['registration_check']['reason']}" for k, v in enumerate(views_info)
@@ -664,6 +665,19 @@ def _ambiguity_note(stripe_stats: list | None, calib: LaserCalibration) -> str:
     return ("; " + ", ".join(f"{name}: {100 * f:.0f} %" for name, f in bad)
             + " of the columns the stripe lit hold a second line about as bright (a reflection as bright as "
             "the stripe): there the stripe cannot be told from its reflection, and those columns were dropped")
+
+
+def _column_counts(stripe_stats: list | None, k: int) -> dict | None:
+    """View k's stripe columns over all its frames (``triangulate_views``' ``stripe_stats``) for
+    ``result.json``: ``n_lit`` (columns with a stripe), ``n_ambiguous_dropped`` (of them, dropped:
+    a second line about as bright, undecided), ``n_told_by_reflection`` (of them, kept: told from a
+    reflection as bright as the stripe by the reflection model) and ``reflection_model`` (whether
+    the model was learnt for any of the view's frames); None without the counts."""
+    if not stripe_stats or k >= len(stripe_stats):
+        return None
+    st = stripe_stats[k]
+    return {"n_lit": st["n_columns"], "n_ambiguous_dropped": st["n_ambiguous"],
+            "n_told_by_reflection": st["n_reflection"], "reflection_model": st["n_reflection"] > 0}
 
 
 def _step_note(steps: list, calib: LaserCalibration) -> str:
