@@ -124,6 +124,38 @@ def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
     assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005
 
 
+def test_pose_graph_undoes_known_errors_of_four_views():
+    # four views turned 0 / 90 / 180 / 270 deg (+ a few degrees), their stripe ends scattered along
+    # the stripes by 0.05 mm, registered with known errors E_k (up to 0.08 deg, 0.16 mm): the
+    # corrections all six pairs ask for together bring every view within half the reconstruction's
+    # tolerance of the truth (0.025 deg, 0.05 mm; measured 0.001 / 0.037), and a view at 90 deg to
+    # view 0 -- few rims shared with it, all of them with the view at 180 deg to it -- is fixed
+    # more firmly than by its direct pair alone (measured 0.007 vs 0.013 deg)
+    from fusedge.reconstruct.laser.features import pose_check, pose_graph
+
+    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
+    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    feats = [rim_features(*_scan(T, seed=10 + k, end_sigma_mm=0.05, along_mm=0.05), (0.0, 1.0))
+             for k, T in enumerate(Ts)]
+    errs = [_planar(0.0, (0.0, 0.0)), _planar(0.06, (0.08, -0.05)), _planar(-0.04, (-0.1, 0.12)),
+            _planar(0.08, (0.15, 0.06))]
+    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
+    centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
+    g = pose_graph(feats, reg, centre_xy=centre)
+    assert g is not None and g["n_pairs"] == 6
+    for k in range(1, 4):
+        D = np.linalg.inv(_as4(Ts[0] @ np.linalg.inv(Ts[k]))) @ g["T_correction"][k] @ reg[k]
+        assert abs(np.degrees(np.arctan2(D[1, 0], D[0, 0]))) < 0.025
+        assert np.linalg.norm(D[:2, :2] @ centre + D[:2, 3] - centre) < 0.05
+        assert g["rotation_sigma_deg"][k] < 0.025 and g["translation_sigma_mm"][k] < 0.025
+    for k in (1, 3):
+        assert g["rotation_sigma_deg"][k] < pose_check(feats[0], feats[k], reg[k], centre_xy=centre)["rotation_sigma_deg"]
+    # a view that no pair fixes (a sliver of the face, no pocket): no graph
+    P, f = _scan(Ts[3], seed=3)
+    keep = P[:, 1] < P[:, 1].min() + 6.0
+    assert pose_graph(feats[:3] + [rim_features(P[keep], f[keep], (0.0, 1.0))], reg, centre_xy=centre) is None
+
+
 def test_ransac_pairs_are_distinct_and_uniform():
     # the two-point hypotheses: two distinct indices each, every ordered pair of n equally likely
     # (chi-square over the n (n - 1) pairs), the same pairs from the same seed

@@ -56,6 +56,10 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     return result
 
 
+def _rims(check: dict) -> str:
+    return "rims of every pair of views" if check.get("refined_from") == "pose graph" else "rims"
+
+
 def laser_summary(r: dict) -> str:
     """The human summary `fusedge reconstruct laser` prints."""
     lines = []
@@ -70,7 +74,7 @@ def laser_summary(r: dict) -> str:
         lines.append(f"  {v['folder']:>8}: {v['n_frames']} frames, {v['n_object_points']} object points, "
                      f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}"
                      + (f", {v['verdict']}" if "verdict" in v else "")
-                     + (f" (pose from the rims: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
+                     + (f" (pose from the {_rims(v['registration_check'])}: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
                         f"{v['registration_check']['refined_by_mm']:.3f} mm)"
                         if v.get("registration_check", {}).get("refined") else ""))
         sc = v.get("stripe_columns")

@@ -459,5 +459,78 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
     out.update(rotation_deg=float(np.degrees(th)), rotation_sigma_deg=float(np.degrees(sig_th)),
                translation_mm=tr, translation_sigma_mm=sig_t, chi2=chi2,
                bound_deg=float(np.degrees(abs(th) + 2 * sig_th)), bound_mm=float(np.linalg.norm(tr) + 2 * sig_t),
-               T_correction=Tc)
+               T_correction=Tc, covariance=C)
+    return out
+
+
+def _small_motion(rotation_rad: float, translation_mm, c0: np.ndarray) -> np.ndarray:
+    """(4, 4) the planar motion: a turn by ``rotation_rad`` about ``c0``, then ``translation_mm``."""
+    T = np.eye(4)
+    c, s = np.cos(rotation_rad), np.sin(rotation_rad)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = c0 + np.asarray(translation_mm, dtype=np.float64) - T[:2, :2] @ c0
+    return T
+
+
+def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dict | None:
+    """The corrections of views 1.. that every pair of views' rims ask for together (a pose graph).
+
+    For every pair (i, j), :func:`pose_check` of view j's features registered by ``T[j]`` against
+    view i's registered by ``T[i]`` gives the correction ``c_ij`` (rotation about ``centre_xy``,
+    translation) that view j needs relative to view i, with its standard deviations; to first
+    order ``c_ij = d_j - d_i`` with ``d_0 = 0``. The ``d_k`` are the generalised least-squares
+    solution over the pairs that fix all three (each pair weighted by the inverse of its own
+    covariance, ``pose_check``'s ``covariance``), their covariance scaled by the solve's reduced
+    chi-square where above 1.  A view at 90 degrees from
+    view 0 shares few rims with it but many with the view at 180 degrees from it (their stripes
+    run the same way), so the chain through that view adds to the direct pair.
+
+    Returns None where some view is in no pair that fixes it, else a dict: ``T_correction`` (list
+    per view, (4, 4), identity for view 0) to apply after ``T[k]``, ``rotation_deg`` /
+    ``translation_mm`` (the corrections), ``rotation_sigma_deg`` / ``translation_sigma_mm`` per view
+    (0 for view 0), ``chi2``, ``n_pairs``."""
+    n = len(feats)
+    c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
+    if n < 2 or any(F is None for F in feats):
+        return None
+    A, b, Wb = [], [], []
+    seen = np.zeros(n, dtype=bool)
+    seen[0] = True
+    n_pairs = 0
+    for i in range(n):
+        Fi = _moved(feats[i], T[i])
+        for j in range(i + 1, n):
+            c = pose_check(Fi, feats[j], T[j], centre_xy=c0, **check_kw)
+            if c["bound_deg"] is None:
+                continue
+            n_pairs += 1
+            seen[[i, j]] = True
+            r = np.zeros((3, 3 * (n - 1)))
+            if j > 0:
+                r[:, 3 * (j - 1):3 * j] += np.eye(3)
+            if i > 0:
+                r[:, 3 * (i - 1):3 * i] -= np.eye(3)
+            A.append(r)
+            b.append(np.r_[np.radians(c["rotation_deg"]), np.asarray(c["translation_mm"], dtype=np.float64)])
+            Wb.append(np.linalg.inv(c["covariance"]))  # the pair's (rotation rad, translation) weight
+    if not seen.all():
+        return None
+    H = sum(r.T @ Wk @ r for r, Wk in zip(A, Wb))
+    if np.linalg.cond(H) > 1e12:
+        return None
+    d = np.linalg.solve(H, sum(r.T @ Wk @ x for r, Wk, x in zip(A, Wb, b)))
+    S = np.linalg.inv(H)
+    chi2 = float(sum((x - r @ d) @ Wk @ (x - r @ d) for r, Wk, x in zip(A, Wb, b)) / max(1, 3 * len(A) - len(d)))
+    S = S * max(1.0, chi2)
+    out = {"T_correction": [np.eye(4)], "rotation_deg": [0.0], "translation_mm": [np.zeros(2)],
+           "rotation_sigma_deg": [0.0], "translation_sigma_mm": [0.0], "chi2": chi2, "n_pairs": n_pairs}
+    for k in range(1, n):
+        q = slice(3 * (k - 1), 3 * k)
+        th, tr = float(d[q][0]), d[q][1:]
+        Sk = S[q, q]
+        out["T_correction"].append(_small_motion(th, tr, c0))
+        out["rotation_deg"].append(float(np.degrees(th)))
+        out["translation_mm"].append(tr)
+        out["rotation_sigma_deg"].append(float(np.degrees(np.sqrt(Sk[0, 0]))))
+        out["translation_sigma_mm"].append(float(np.sqrt(np.max(np.linalg.eigvalsh(Sk[1:, 1:])))))
     return out

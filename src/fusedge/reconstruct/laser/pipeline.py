@@ -562,6 +562,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 #: the tolerance (a bias all of one view's ends share is not in the rims' standard deviation).
 RIM_REFINE_DEG = 0.05
 RIM_REFINE_MM = 0.1
+RIM_POSE_GRAPH = True
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
@@ -579,7 +580,7 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
     (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
-    from fusedge.reconstruct.laser.features import pose_check, rim_features
+    from fusedge.reconstruct.laser.features import pose_check, pose_graph, rim_features
 
     feats = []
     for P, fr, st in zip(obj, frames, steps):
@@ -591,6 +592,7 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
     centre = top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
+    graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):
         if feats[0] is None or feats[k] is None:
             out.append({"verdict": "doubtful", "reason": "no scan direction: the rims cannot be checked",
@@ -599,12 +601,26 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
         moved = {"refined": False}
         sr, st = c["rotation_sigma_deg"], c["translation_sigma_mm"]
-        if (refine and c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
-                and abs(c["rotation_deg"]) <= RIM_REFINE_DEG + 2 * sr
-                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM + 2 * st):
-            Tk = c["T_correction"] @ np.asarray(T[k])
-            moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
-                     "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
+        shown_off = c["bound_deg"] is not None and (abs(c["rotation_deg"]) > RIM_REFINE_DEG + 2 * sr
+                                                   or float(np.linalg.norm(c["translation_mm"])) > RIM_REFINE_MM + 2 * st)
+        g = None if graph is None else (graph["T_correction"][k], graph["rotation_deg"][k],
+                                        float(np.linalg.norm(graph["translation_mm"][k])),
+                                        graph["rotation_sigma_deg"][k], graph["translation_sigma_mm"][k])
+        firm = c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
+        g_firm = g is not None and 2 * g[3] <= RIM_REFINE_DEG and 2 * g[4] <= RIM_REFINE_MM
+        pick = None
+        if refine and not shown_off:
+            if g_firm and not firm:
+                pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
+            elif firm:
+                pick = ("rims", c["T_correction"], c["rotation_deg"], float(np.linalg.norm(c["translation_mm"])), sr, st)
+        if pick is not None:
+            Tk = pick[1] @ np.asarray(T[k])
+            moved = {"refined": True, "refined_from": pick[0], "refined_by_deg": pick[2], "refined_by_mm": pick[3],
+                     "T_view0_from_view": Tk}
+            if pick[0] == "pose graph":
+                moved.update(graph_rotation_sigma_deg=pick[4], graph_translation_sigma_mm=pick[5],
+                             graph_chi2=graph["chi2"], graph_pairs=graph["n_pairs"])
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
