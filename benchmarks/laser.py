@@ -173,6 +173,7 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
             out["refused_reg"] = [pose_error(np.asarray(v["T_view0_from_view"]), np.asarray(tv["T_view0_from_view"]),
                                              at=(0, 0, b.height_mm / 2))
                                   for v, tv in zip(rec.result["views"][1:], truth["views"][1:])]
+            out["stripe_columns"] = [v.get("stripe_columns") for v in rec.result["views"]]
         return out
     t_rec = time.perf_counter() - t
     t_read = read_floor(d, read_laser_calibration(d / "laser.json", d), args.workers)
@@ -215,8 +216,29 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
         "dims_mm": [dims[1], dims[0], Hh], "true_dims_mm": [true_dims[1], true_dims[0], b.height_mm],
         "n_points": rec.result["cloud"]["n_points"],
         "verdict": rec.result["verdict"], "view_verdicts": [v["verdict"] for v in rec.result["views"][1:]],
+        "pose_from": [pose_source(v["registration_check"]) for v in rec.result["views"][1:]],
+        "stripe_columns": [v.get("stripe_columns") for v in rec.result["views"]],
         "doubtful": rec.result["doubtful"],
     }
+
+
+def pose_source(check: dict) -> str:
+    """Where a view's pose came from: the height images, its rims against view 0's, or the pose
+    graph of every pair of views' rims (``registration_check.refined_from``)."""
+    if not check.get("refined"):
+        return "height images"
+    return "pose graph" if check.get("refined_from") == "pose graph" else "rims"
+
+
+def columns_note(r) -> str:
+    """'' or, where the reflection model was learnt, each view's columns it told apart and the
+    columns left ambiguous (dropped), in % of the lit columns."""
+    sc = r.get("stripe_columns") or []
+    if not any(c and c["reflection_model"] for c in sc):
+        return ""
+    return ("columns told by the reflection model / left ambiguous (% of the lit): "
+            + ", ".join(f"view{k} {100 * c['n_told_by_reflection'] / max(c['n_lit'], 1):.1f} / "
+                        f"{100 * c['n_ambiguous_dropped'] / max(c['n_lit'], 1):.1f}" for k, c in enumerate(sc) if c))
 
 
 def wrong(r) -> bool:
@@ -282,9 +304,14 @@ def table(rows, args, icp) -> list[str]:
         views = [x for r in ok for x in r["reg"]]
         L += ["", "per view (rotation deg / translation mm):"]
         for r in ok:
+            src = r.get("pose_from") or [""] * len(r["reg"])
             L.append(f"  {r['label']} (seed {r['seed']}): "
-                     + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" for i, (a, m) in enumerate(r["reg"]))
+                     + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" + (f" ({s_})" if s_ else "")
+                                 for i, ((a, m), s_) in enumerate(zip(r["reg"], src)))
                      + "; timing " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items()))
+        for r in rows:
+            if columns_note(r):
+                L.append(f"  seed {r['seed']}: {columns_note(r)}")
         n_rot = sum(a <= 0.05 for a, _ in views)
         n_tr = sum(m <= 0.1 for _, m in views)
         t_med = float(np.median([r["t_rec_s"] for r in ok]))

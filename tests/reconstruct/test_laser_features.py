@@ -156,6 +156,38 @@ def test_pose_graph_undoes_known_errors_of_four_views():
     assert pose_graph(feats[:3] + [rim_features(P[keep], f[keep], (0.0, 1.0))], reg, centre_xy=centre) is None
 
 
+@pytest.mark.parametrize("graph", [True, False])
+def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch):
+    # four synthetic views, view 3 registered 0.25 mm off (its height-image pose, say): its rims
+    # against view 0's show it off; the rims of every pair agree with them (a consistent graph),
+    # so it takes its rims' pose -- within half the tolerance of the truth (0.025 deg / 0.05 mm;
+    # measured 0.021 deg) -- doubtful (the rims
+    # and the first pose disagree), not refused. Without the graph's confirmation (the graph off,
+    # or its chi-square bound 0) the scan is refused, as before.
+    from fusedge.reconstruct.laser import pipeline
+
+    monkeypatch.setattr(pipeline, "RIM_POSE_GRAPH", graph)
+    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
+    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    scans = [_scan(T, seed=20 + k, end_sigma_mm=0.05, along_mm=0.05) for k, T in enumerate(Ts)]
+    errs = [_planar(0.0, (0.0, 0.0))] * 3 + [_planar(0.0, (0.2, -0.15))]
+    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
+    steps = [((0.0, 1.0, 0.0), 0.8)] * 4
+    checks = pipeline.check_registration([P for P, _ in scans], [f for _, f in scans], steps, reg)
+    c = checks[3]
+    if not graph:
+        assert c["refuse"] and "mm (+-" in c["reason"], c
+        return
+    assert not c["refuse"] and c["refined"] and c["refined_from"] == "rims and pose graph", c
+    assert c["verdict"] == "doubtful" and "disagree by 0.2" in c["reason"], c["reason"]
+    D = np.linalg.inv(_as4(Ts[0] @ np.linalg.inv(Ts[3]))) @ c["T_view0_from_view"]
+    centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
+    assert abs(np.degrees(np.arctan2(D[1, 0], D[0, 0]))) < 0.025
+    assert np.linalg.norm(D[:2, :2] @ centre + D[:2, 3] - centre) < 0.05
+    monkeypatch.setattr(pipeline, "GRAPH_MAX_CHI2", 0.0)
+    assert pipeline.check_registration([P for P, _ in scans], [f for _, f in scans], steps, reg)[3]["refuse"]
+
+
 def test_ransac_pairs_are_distinct_and_uniform():
     # the two-point hypotheses: two distinct indices each, every ordered pair of n equally likely
     # (chi-square over the n (n - 1) pairs), the same pairs from the same seed
