@@ -223,11 +223,13 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
 
 
 def pose_source(check: dict) -> str:
-    """Where a view's pose came from: the height images, its rims against view 0's, or the pose
-    graph of every pair of views' rims (``registration_check.refined_from``)."""
+    """Where a view's pose came from: the height images, its rims against view 0's, the pose
+    graph of every pair of views' rims, or its rims where they showed the height images' pose off
+    and the pose graph confirmed them (``registration_check.refined_from``)."""
     if not check.get("refined"):
         return "height images"
-    return "pose graph" if check.get("refined_from") == "pose graph" else "rims"
+    return {"pose graph": "pose graph", "rims and pose graph": "rims, confirmed by the pose graph"}.get(
+        check.get("refined_from"), "rims")
 
 
 def columns_note(r) -> str:
