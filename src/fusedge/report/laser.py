@@ -57,7 +57,8 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
 
 
 def _rims(check: dict) -> str:
-    return "rims of every pair of views" if check.get("refined_from") == "pose graph" else "rims"
+    return {"pose graph": "rims of every pair of views",
+            "rims and pose graph": "rims, confirmed by every pair of views"}.get(check.get("refined_from"), "rims")
 
 
 def laser_summary(r: dict) -> str:
