@@ -233,16 +233,38 @@ def test_three_steps_with_gamma_reach_the_limit_by_the_joint_fit(seed, extra):
     assert top.sum() >= 0.97 * lit.sum()  # measured 98.2 - 99.2 %
 
 
-def test_three_steps_without_a_gamma_are_refused_with_what_is_needed(cli, tmp_path):
-    # N = 3 everywhere and no pattern.gamma: nothing can estimate the gamma (its 2nd harmonic
-    # aliases onto the fringe), and a linear assumption on a gamma-2.2 projector gave 18 um rms on
-    # 3 % of the lit top with an own estimate of 4.5 um (silently wrong): refused, exit 2
+@pytest.mark.parametrize("seed, gamma, extra", [(0, 2.2, {}), (4, None, {"texture": "fibre"})])
+def test_three_steps_without_a_gamma_estimate_it_from_the_joint_fit(seed, gamma, extra):
+    # N = 3 everywhere and no pattern.gamma: no period alone shows the gamma (its 2nd harmonic
+    # aliases onto the fringe), the joint fit of all periods' frames does. Oracle: the simulator's
+    # gamma, within 3 of the stated standard errors (measured 0.3 - 1.5 on 13 scenes); the depth as
+    # with the gamma given
+    sim = simulate_fringe(seed, **{**SCENE, "steps": 3, "gamma": gamma, **extra})
+    cal = _calib(sim, None)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    s = rec.stats
+    assert s["gamma_estimated"] and 0 < s["gamma_std"] < 0.01
+    if gamma is None:  # found linear (within 0.02 of 1)
+        assert s["gamma"] is None
+    else:
+        assert abs(s["gamma"] - gamma) < 3 * s["gamma_std"] + 5e-5  # (+ the 4-decimal rounding)
+    known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)
+    top = (sim.label == TOP) & sim.lit & known.mask & rec.mask
+    rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (known, rec)]
+    assert rms[1] < 1.02 * rms[0]
+    assert rec.mask[(sim.label == TOP) & sim.lit].mean() >= 0.97
+
+
+def test_three_steps_without_a_gamma_are_refused_when_it_is_not_identifiable(cli, tmp_path):
+    # one 3-step period (>= the projector, so absolute): its three frames fix offset, modulation
+    # and phase exactly, nothing shows the gamma; a linear assumption on a gamma-2.2 projector gave
+    # 18 um rms on 3 % of the lit top with an own estimate of 4.5 um (silently wrong): exit 2
     from fusedge.errors import InputError
     from fusedge.sim.fringe import write_fringe_simulation
 
-    sim = simulate_fringe(0, **{**SCENE, "steps": 3})
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3, "periods_px": (1200,)})
     cal = _calib(sim, None)
-    with pytest.raises(InputError, match="pattern.gamma.*3-step.*N >= 4"):
+    with pytest.raises(InputError, match="pattern.gamma.*3-step.*one fringe period.*N >= 4"):
         reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
     write_fringe_simulation(sim, tmp_path / "sim")
     c = json.loads((tmp_path / "sim" / "FRINGE.json").read_text())

@@ -167,3 +167,24 @@ def test_nan_inputs_are_missing_frames_or_refused_pixels_without_warnings(rng):
     # 5 sigma of the truth (a frame taken as saturated would have pulled it off)
     z = (fit.coordinate_px[:100] - u[:100]) / fit.sigma_px[:100]
     assert np.max(np.abs(z)) < 5
+
+
+@pytest.mark.parametrize("gamma", [1.0, 1.8, 2.6])
+def test_gamma_is_fitted_from_three_step_frames_with_an_honest_standard_error(rng, gamma):
+    from fusedge.reconstruct.fringe.pixelfit import fit_gamma
+
+    P, kappa = 4000, 0.03
+    u = rng.uniform(0, 1023, P)
+    fr = _frames(u, rng.uniform(15, 40, P), rng.uniform(120, 200, P), gamma, kappa, 1.0, rng, n=3)
+    blocks = np.arange(P) % 8
+    fit = fit_gamma(fr, np.arange(P), lambda g: _lut_three_step_u(fr, u, g), saturation_level=255.0,
+                    coordinate_range_px=1024, blocks=blocks)
+    assert fit.reason is None and 0 < fit.std < 0.005
+    # oracle: the drawn gamma, within 3 stated standard errors (measured 0.1 - 1.4)
+    assert abs(fit.value - gamma) < 3 * fit.std
+    assert fit.gamma is None if gamma == 1.0 else fit.gamma == pytest.approx(fit.value, abs=5e-5)
+    assert fit.kappa == pytest.approx(kappa, abs=0.003)
+    # one period: not identifiable (its three frames fix offset, modulation and phase exactly)
+    one = fit_gamma({16.0: fr[16.0]}, np.arange(P), lambda g: _lut_three_step_u(fr, u, g), saturation_level=255.0,
+                    coordinate_range_px=1024)
+    assert one.gamma is None and one.reason is not None and "one fringe period" in one.reason

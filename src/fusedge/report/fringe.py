@@ -92,8 +92,10 @@ def fringe_summary(r: dict) -> str:
              f"time {t['total'] / 1e3:.2f} s (decode {t['decode'] / 1e3:.2f} s, geometry {t['geometry'] / 1e3:.2f} s)"]
     if "noise_gl" in s:
         g = s.get("gamma")
-        lines.append(f"gamma {'linear' if g is None else f'{g:g}'}"
-                     f"{' (estimated from the captures)' if s.get('gamma_estimated') else ''}; camera noise "
+        how = " (estimated from the captures)" if s.get("gamma_estimated") else ""
+        if s.get("gamma_std") is not None:  # the 3-step periods' joint fit, with its standard error
+            how = f" +- {s['gamma_std']:.4f} (estimated from the joint fit of the 3-step periods' frames)"
+        lines.append(f"gamma {'linear' if g is None else f'{g:g}'}{how}; camera noise "
                      f"{s['noise_gl']:.2f} GL; depth noise median {1000 * s['depth_sigma_median_mm']:.2f} um "
                      f"(depth_sigma.tiff)")
     dc = r.get("depth_calibration") or {}

@@ -49,7 +49,10 @@ class DecodedFringes:
     phase_sigma : float32, estimated phase noise of the finest period (rad):
         ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
     gamma : float or None, projector gamma compensated (given or estimated)
-    gamma_estimated : bool, gamma estimated from the captures' 2nd harmonic (none in the calibration)
+    gamma_estimated : bool, gamma estimated from the captures (none in the calibration): from the
+        2nd harmonic of a period with N >= 4, or, all periods with N = 3, from the joint fit of all
+        periods' frames (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`)
+    gamma_std : float or None, the standard error of the joint fit's gamma (None otherwise)
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
@@ -71,6 +74,7 @@ class DecodedFringes:
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
+    gamma_std: float | None = None
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
@@ -201,14 +205,23 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     psf_s2 = profile_px = 0.0
     est = None
     prof, tic = {}, time.perf_counter()
+    gfit = None
     if gamma is None:
         if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
-            # the 2nd harmonic aliases onto the fringe with N = 3: a linear projector would be
-            # assumed, and a gamma of 2.2 then leaves ~20 um errors that the noise map does not show
-            raise InputError("pattern.gamma is not given and 3-step captures cannot estimate it (the fringe's 2nd "
-                             "harmonic aliases onto its 1st): give the projector gamma in the calibration (1 for a "
-                             "linear projector) or capture one period with N >= 4 steps")
-        est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
+            # N = 3: the 2nd harmonic aliases onto the fringe and no period alone shows the gamma;
+            # the joint fit of all periods' frames does (pixelfit.fit_gamma). A linear assumption on
+            # a gamma-2.2 projector left ~20 um errors that the noise map did not show: refused
+            # when the gamma is not identifiable
+            gfit = _estimate_gamma_joint(stacks, saturation_level=saturation_level, min_modulation=min_modulation,
+                                         coordinate_range_px=coordinate_range_px, method=method,
+                                         max_order_residual=max_order_residual)
+            if gfit.reason is not None:
+                raise InputError(f"pattern.gamma is not given and the 3-step captures do not determine it: "
+                                 f"{gfit.reason}; give the projector gamma in the calibration (1 for a linear "
+                                 f"projector) or capture one period with N >= 4 steps")
+            est = (gfit.gamma, None)
+        else:
+            est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
         prof["gamma_estimate"] = time.perf_counter() - tic
         tic = time.perf_counter()
@@ -256,9 +269,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         t_joint = time.perf_counter()
         sub = np.flatnonzero(tex_good & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px))
         sub = sub[:: max(sub.size // 4000, 1)]
-        kap3 = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
-                               saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
-            if sub.size >= 100 else None
+        if gfit is not None:  # fitted with the gamma
+            kap3 = gfit.kappa
+        else:
+            kap3 = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
+                                   saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
+                if sub.size >= 100 else None
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
     tex_sys = tex  # the texture correction's mean image (the fitted pixels' unclipped mean, below)
@@ -337,7 +353,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma,
+                          gamma_estimated=est is not None, gamma_std=None if gfit is None else gfit.std,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
 
@@ -430,6 +447,39 @@ def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
     k = 2 * edge_px + 1
     bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     return bad & valid
+
+
+def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coordinate_range_px, method,
+                         max_order_residual, n_sample: int = 4000, blocks: tuple = (4, 2)):
+    """The gamma of an all-3-step capture by :func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`
+    on about ``n_sample`` pixels: every frame of every period below the saturation level, the
+    finest period's modulation >= 2 x ``min_modulation``, 2 px or more from any pixel that is not
+    (shadows, steps, specular spots), spread evenly over the image; their spatial blocks a
+    ``blocks`` (columns, rows) grid. The sample is decoded per trial gamma (gamma table, temporal
+    unwrapping)."""
+    from fusedge.reconstruct.fringe.pixelfit import fit_gamma
+
+    finest = min(stacks)
+    first = next(iter(stacks.values()))
+    h, w = first.shape[1:]
+    ok = wrapped_phase(stacks[finest]).modulation >= 2 * min_modulation
+    if saturation_level is not None:
+        for st in stacks.values():
+            ok &= np.max(st, axis=0) < saturation_level
+    ok = cv2.erode(ok.astype(np.uint8), np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    pix = np.flatnonzero(ok)
+    pix = pix[:: max(pix.size // n_sample, 1)]
+    cols = {p: np.asarray(st).reshape(st.shape[0], -1)[:, pix][:, None, :] for p, st in stacks.items()}
+
+    def start(g):
+        ph = {p: wrapped_phase(c, gamma=None if abs(g - 1.0) < 1e-9 else g, modulation=False).phase
+              for p, c in cols.items()}
+        un = temporal_unwrap(ph, coordinate_range_px=coordinate_range_px, method=method)
+        return np.where(un.order_residual <= max_order_residual, un.coordinate_px, np.nan).reshape(-1)
+
+    lab = (pix % w) * blocks[0] // w + blocks[0] * ((pix // w) * blocks[1] // h)
+    return fit_gamma(stacks, pix, start, saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
+                     blocks=lab)
 
 
 def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
@@ -609,7 +659,8 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
              "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
-             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
+             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated,
+             **({} if dec.gamma_std is None else {"gamma_std": dec.gamma_std}), "noise_gl": dec.noise_gl,
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),

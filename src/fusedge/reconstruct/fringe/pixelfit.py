@@ -394,6 +394,133 @@ def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, g
     return float(ks[j])
 
 
+@dataclass(frozen=True)
+class GammaFit:
+    """Result of :func:`fit_gamma`.
+
+    Attributes
+    ----------
+    gamma : float or None, the projector gamma (None: linear, within 0.02 of 1; also None when
+        not identifiable)
+    value : float, the estimate itself (NaN when not identifiable)
+    std : float, its standard error: the larger of the fit's (the curvature of the total chi2 with
+        the attenuation profiled out) and the spread of the estimates of spatial blocks of the
+        sample
+    kappa : float, the finest period's harmonic attenuation fitted with it
+    n_pixels : int, sample pixels whose fit was not capped (used)
+    reason : str or None, why the gamma is not identifiable from these captures
+    """
+
+    gamma: float | None
+    value: float
+    std: float
+    kappa: float
+    n_pixels: int
+    reason: str | None = None
+
+
+def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: float | None, coordinate_range_px: float,
+              blocks: np.ndarray | None = None, grid=(0.8, 1.2, 1.6, 2.0, 2.4, 2.8, 3.2, 3.6),
+              max_std: float = 0.05) -> GammaFit:
+    """The projector gamma of a capture from the joint fit of its frames (for N = 3, where the
+    fringe's 2nd harmonic aliases onto the 1st and no period alone shows it).
+
+    Every period's frames at a pixel share the offset ``O``, the gain ``G`` and the projector
+    coordinate ``u`` (:func:`fit_pixel_coordinates`): with two or more periods a pixel gives more
+    frames than unknowns (9 frames, 3 unknowns for three 3-step periods), and the fringe profile
+    ``((1 + cos) / 2) ** gamma`` shows in how the periods' frames agree on one ``u``: the coarse
+    periods (hardly blurred) fix the gamma, the finest one the attenuation ``kappa``. The gamma and
+    ``kappa`` minimise the total chi2 of the ``pixels`` (flat indices of clean, well-modulated
+    pixels away from edges; each pixel's squared residual capped at 8 x the sample's median so
+    that a pixel at a step or with a wrong fringe order does not steer it): a grid over ``grid``,
+    ``kappa`` by :func:`fit_attenuation`, then a quadratic in (gamma, kappa) through 3 x 3 points
+    around the best, twice. ``start(gamma)`` returns the sample's temporally unwrapped coordinate
+    decoded with that gamma (its fringe orders depend on it). ``blocks`` (labels of the sample's
+    spatial blocks): the estimate per block, whose spread bounds the standard error from below
+    (texture, blur and noise vary over the image). Not identifiable (``reason`` set): one period,
+    fewer than 200 pixels, a minimum at the grid's edge, a chi2 not curved in the gamma, or a
+    standard error above ``max_std``.
+    """
+    pix = np.asarray(pixels, np.int64)
+    if len(stacks) < 2:
+        return GammaFit(None, float("nan"), float("inf"), 0.0, 0,
+                        "one fringe period: its frames fix the offset, modulation and phase of each pixel exactly, "
+                        "nothing is left over to show the fringe's profile")
+    if pix.size < 200:
+        return GammaFit(None, float("nan"), float("inf"), 0.0, int(pix.size),
+                        f"only {pix.size} clean, well-modulated pixels away from edges (200 needed)")
+    kw = dict(saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
+
+    def chi2(g, k, u0):  # per pixel, the residual sum of squares (GL^2), NaN as inf
+        f = fit_pixel_coordinates(stacks, pix, gamma=g, kappa=np.full(pix.size, k), noise_gl=np.ones(pix.size),
+                                  start_px=u0, single=True, **kw)
+        return np.nan_to_num(f.chi2, nan=np.inf)
+
+    # 1. the grid, kappa fixed (it hardly changes the coarse periods' frames)
+    k0 = 0.05
+    starts = {g: np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0) for g in grid}
+    first = [chi2(g, k0, starts[g]) for g in grid]
+    cap = 8.0 * float(min(np.median(c) for c in first))
+    costs = [float(np.mean(np.minimum(c, cap))) for c in first]
+    j = int(np.argmin(costs))
+    if j in (0, len(grid) - 1):
+        return GammaFit(None, float("nan"), float("inf"), k0, 0,
+                        f"the frames fit best at the edge of the searched gamma range {grid[0]:g} .. {grid[-1]:g}")
+    g, u0 = float(grid[j]), starts[grid[j]]
+    hg = 0.5 * (grid[1] - grid[0])
+    k = fit_attenuation(stacks, pix, u0, gamma=g, **kw)
+    # 2. a quadratic in (gamma, kappa) through 3 x 3 points around the best, twice (halving the step)
+    for rnd in range(3):
+        u0 = np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0)
+        hk = max(0.3 * k, 0.01) * 0.25 ** rnd
+        pts, per_px = [], []
+        for dg in (-hg, 0.0, hg):
+            for dk in (-hk, 0.0, hk):
+                pts.append((dg, dk))
+                per_px.append(np.minimum(chi2(g + dg, max(k + dk, 0.0), u0), cap))
+        pts = np.asarray(pts)
+        per_px = np.asarray(per_px)  # (9, P)
+        X = np.column_stack([np.ones(9), pts[:, 0], pts[:, 1], pts[:, 0] ** 2, pts[:, 0] * pts[:, 1], pts[:, 1] ** 2])
+
+        def vertex(y):
+            c = np.linalg.lstsq(X, y, rcond=None)[0]
+            Hs = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
+            if not (Hs[0, 0] > 0 and np.linalg.det(Hs) > 0):
+                return None, Hs
+            return np.linalg.solve(Hs, -c[1:3]), Hs
+
+        used = per_px[4] < cap
+        v, Hs = vertex(per_px.mean(axis=1))
+        if v is None:
+            return GammaFit(None, float("nan"), float("inf"), k, int(used.sum()),
+                            "the frames' chi2 is not curved in the gamma (the fringe's harmonics do not show)")
+        v = np.clip(v, [-2 * hg, -2 * hk], [2 * hg, 2 * hk])
+        g, k = g + float(v[0]), max(k + float(v[1]), 0.0)
+        hg *= 0.25
+    # the standard error: S = n * mean chi2 (noise 1 GL), sigma^2 = the residual variance per frame,
+    # cov = 2 sigma^2 H_S^-1 with H_S = n H_mean
+    n = int(used.sum())
+    dof = max(sum(np.asarray(st).shape[0] for st in stacks.values()) - 3, 1)
+    s2 = float(np.mean(per_px[4][used])) / dof
+    std_fit = float(np.sqrt(max(2.0 * s2 * np.linalg.inv(Hs)[0, 0] / max(n, 1), 0.0)))
+    std_blk = 0.0
+    if blocks is not None:
+        vals = []
+        for b in np.unique(blocks):
+            m = blocks == b
+            if m.sum() >= 100:
+                vb, _ = vertex(per_px[:, m].mean(axis=1))
+                if vb is not None:
+                    vals.append(g - float(v[0]) + float(vb[0]))  # (relative to the last round's centre)
+        if len(vals) >= 3:
+            std_blk = float(np.std(vals, ddof=1) / np.sqrt(len(vals)))
+    std = max(std_fit, std_blk)
+    if not np.isfinite(std) or std > max_std:
+        return GammaFit(None, g, std, k, n, f"the gamma is not determined by these captures (estimate {g:.3f} +- "
+                                             f"{std:.3f}, more than {max_std:g})")
+    return GammaFit(None if abs(g - 1.0) < 0.02 else round(g, 4), g, std, k, n)
+
+
 def _solve3(a, b):
     """Solve the symmetric (P, 3, 3) systems ``a x = b`` (b (P, 3)) by the adjugate (closed form;
     ``np.linalg.solve`` costs ~10 x more on many tiny systems); NaN where singular."""
