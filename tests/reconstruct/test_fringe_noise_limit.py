@@ -162,6 +162,29 @@ def test_single_period_spatial_unwrap_matches_temporal_unwrapping():
     assert rel.stats["unwrap_jumps"] == 0
 
 
+def test_single_three_step_period_warns_that_a_linear_projector_is_assumed(cli, tmp_path):
+    # one period of three frames: no residual shows the gamma; the relative result assumes a linear
+    # projector and says so (stats warnings and the summary), with the error a gamma of 2.2 causes
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3, "periods_px": (16,)})  # projector gamma 2.2
+    st = _stacks(sim, _calib(sim))[16.0]
+    rel = reconstruct_fringe_relative(st, saturation_level=255)
+    (w,) = rel.stats["warnings"]
+    assert "linear projector" in w and "--gamma" in w and rel.stats["gamma"] is None
+    # the stated bend: the linear phase against the phase with the simulator's gamma compensated
+    known = reconstruct_fringe_relative(st, gamma=2.2, saturation_level=255)
+    assert "warnings" not in known.stats
+    m = rel.mask & known.mask
+    d = np.angle(np.exp(1j * (rel.wrapped - known.wrapped)[m].astype(np.float64)))
+    stated = float(w.split("up to ")[1].split(" rad")[0])
+    assert np.percentile(np.abs(d), 99.9) == pytest.approx(stated, rel=0.15)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--frames", "p0016_*.png", "--out", tmp_path / "o")
+    assert code == 0, err
+    assert "warning: the projector gamma is not given" in out
+
+
 def test_single_period_with_a_calibration_is_refused_with_what_a_metric_result_needs(cli, tmp_path):
     from fusedge.errors import NothingFoundError
     from fusedge.sim.fringe import write_fringe_simulation
@@ -244,10 +267,11 @@ def test_three_steps_without_a_gamma_estimate_it_from_the_joint_fit(seed, gamma,
     rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
     s = rec.stats
     assert s["gamma_estimated"] and 0 < s["gamma_std"] < 0.01
+    assert abs(s["gamma_fitted"] - (gamma or 1.0)) < 3 * s["gamma_std"]
     if gamma is None:  # found linear (within 0.02 of 1)
         assert s["gamma"] is None
     else:
-        assert abs(s["gamma"] - gamma) < 3 * s["gamma_std"] + 5e-5  # (+ the 4-decimal rounding)
+        assert s["gamma"] == pytest.approx(s["gamma_fitted"], abs=5e-5)  # (rounded to 4 decimals)
     known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)
     top = (sim.label == TOP) & sim.lit & known.mask & rec.mask
     rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (known, rec)]

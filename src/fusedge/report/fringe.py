@@ -138,5 +138,6 @@ def relative_summary(r: dict) -> str:
              f"plane; scale and sign need a calibration); gamma {'linear' if g is None else f'{g:g}'}"
              f"{' (estimated)' if s['gamma_estimated'] else ''}; phase noise median {s['phase_sigma_median_rad']:.4f} rad",
              f"relative result only: {r['metric_needs']}"]
+    lines += [f"warning: {w}" for w in s.get("warnings", [])]
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)

@@ -52,7 +52,9 @@ class DecodedFringes:
     gamma_estimated : bool, gamma estimated from the captures (none in the calibration): from the
         2nd harmonic of a period with N >= 4, or, all periods with N = 3, from the joint fit of all
         periods' frames (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`)
-    gamma_std : float or None, the standard error of the joint fit's gamma (None otherwise)
+    gamma_fit : GammaFit or None, the joint fit's gamma (its value before the linear test, its
+        standard error, the attenuation; :class:`~fusedge.reconstruct.fringe.pixelfit.GammaFit`)
+        when it was estimated so
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
@@ -74,7 +76,7 @@ class DecodedFringes:
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
-    gamma_std: float | None = None
+    gamma_fit: object | None = None
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
@@ -354,7 +356,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
                           recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma,
-                          gamma_estimated=est is not None, gamma_std=None if gfit is None else gfit.std,
+                          gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
 
@@ -660,7 +662,8 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
              "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated,
-             **({} if dec.gamma_std is None else {"gamma_std": dec.gamma_std}), "noise_gl": dec.noise_gl,
+             **({} if dec.gamma_fit is None else {"gamma_fitted": dec.gamma_fit.value, "gamma_std": dec.gamma_fit.std}),
+             "noise_gl": dec.noise_gl,
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
@@ -785,12 +788,22 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
     phase breaks at depth steps and mixed pixels, and a break left in would let the unwrapper carry
     a wrong fringe order into a region. Pixels within ``edge_px`` of a break or a masked pixel are
     left out too. Quality-guided unwrapping per 4-connected region
-    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4).
+    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4);
+    with N = 3 a linear projector is assumed and ``stats["warnings"]`` says so (one period of three
+    frames has no residual to show the gamma).
     Raises NothingFoundError when no region is left.
     """
     st = np.asarray(frames)
     est = None
-    if gamma is None:
+    warnings = []
+    if gamma is None and st.shape[0] < 4:
+        # one 3-step period: its three frames fix offset, modulation and phase exactly, nothing is
+        # left over to show the fringe's profile (the joint fit needs a second period): linear assumed
+        warnings.append(f"the projector gamma is not given and {st.shape[0]} frames of one period cannot show it: "
+                        f"the phase assumes a linear projector (a gamma of 2.2 would bend it by up to "
+                        f"{gamma_phase_error(2.2, st.shape[0]):.2f} rad, periodic in {st.shape[0]} x the phase); give "
+                        f"the gamma (--gamma, or pattern.gamma) or capture N >= 4 frames")
+    elif gamma is None:
         est = _estimate_gamma({0.0: st}, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
     w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
@@ -821,6 +834,8 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
              "gamma_estimated": est is not None, "noise_gl": noise,
              "phase_sigma_median_rad": float(np.nanmedian(sigma)), "carrier_plane_rad_per_px": [float(coef[1]),
                                                                                                float(coef[2])]}
+    if warnings:  # (only when there is one: the result files of other captures keep their keys)
+        stats["warnings"] = warnings
     return RelativeFringe(wrapped=w.phase, unwrapped=sp.phase, relative=rel, modulation=w.modulation, texture=w.mean,
                           phase_sigma=sigma, mask=mask, labels=sp.labels, stats=stats)
 
