@@ -1,6 +1,6 @@
 """Benchmark of `fusedge reconstruct fringe`: accuracy against the phase-noise limit, and speed.
 
-    .venv/bin/python benchmarks/fringe.py [--scenes N] [--speed-runs 5] [--speed-only] [--out DIR]
+    .venv/bin/python benchmarks/fringe.py [--scenes N] [--seeds 22,26] [--speed-runs 5] [--speed-only] [--out DIR]
                                           [--write benchmarks/results/fringe.md]
 
 ``--speed-only`` runs the speed section alone (about a minute: simulating the capture, then the
@@ -89,6 +89,8 @@ SCENES = [
     ("3 steps", dict(seed=22, steps=3), "given"),
     ("3 steps, fibre", dict(seed=24, steps=3, texture="fibre"), "given"),
     ("3 steps, shot noise", dict(seed=25, steps=3, noise_gl=0.5, shot_gain_gl=0.05), "given"),
+    ("3 steps, gamma 2.2 est.", dict(seed=26, steps=3), "estimated"),
+    ("3 steps, gamma 1.0 est.", dict(seed=27, steps=3, gamma=1.0), "estimated"),
     ("1600 x 1200 at 0.02 mm/px, fibre", dict(seed=23, image_size=(1600, 1200), mm_per_px=0.02, texture="fibre",
                                               phase_noise_mm=0.005), "estimated"),
 ]
@@ -233,6 +235,7 @@ def accuracy(scenes) -> list[dict]:
         lim_profile = float(np.sqrt(np.nanmean(_profile_bound(sim, rec, cal, bound)[top] ** 2)))
         row = {"label": label, "seed": seed, "texture": kw.get("texture", "plain"),
                "gamma_true": sim.truth["params"]["gamma"], "gamma_mode": gmode, "gamma_used": rec.stats["gamma"],
+               "gamma_fitted": rec.stats.get("gamma_fitted"), "gamma_std": rec.stats.get("gamma_std"),
                "rms_um": 1000 * rms, "bound_um": 1000 * lim, "ratio": rms / lim,
                "bound_profile_um": 1000 * lim_profile,
                "est_um": 1000 * float(np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))),
@@ -356,6 +359,21 @@ def speed_section(sp) -> list[str]:
 SPEED_HEADING = "## Speed"
 
 
+def _three_step_gamma_rows(rows) -> list[str]:
+    """Target rows of the all-3-step scenes without pattern.gamma (gamma by the joint fit)."""
+    j = [r for r in rows if r.get("gamma_std") is not None]
+    if not j:
+        return []
+    z = [(r["gamma_fitted"] - (1.0 if r["gamma_true"] is None else r["gamma_true"])) / r["gamma_std"] for r in j]
+    q = [r["rms_um"] / r["bound_profile_um"] for r in j]
+    return [f"| 3-step scenes without pattern.gamma: gamma within 3 of its stated standard errors of the truth | 3 | "
+            + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}: "
+                        f"{r['gamma_fitted']:.4f} +- {r['gamma_std']:.4f} ({zz:+.2f})" for r, zz in zip(j, z))
+            + f" | {'yes' if all(abs(zz) <= 3 for zz in z) else 'no'} |",
+            f"| 3-step scenes without pattern.gamma: rms within 1.3 x the limit with the gamma profile | 1.30 | "
+            + ", ".join(f"{qq:.2f}" for qq in q) + f" | {'yes' if all(qq <= 1.3 for qq in q) else 'no'} |"]
+
+
 def report(rows, sp) -> str:
     L = [f"# fusedge reconstruct fringe benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
          "", f"machine: {machine_line()}", ""]
@@ -375,7 +393,10 @@ def report(rows, sp) -> str:
         for r in rows:
             gt = "linear" if r["gamma_true"] is None else f"{r['gamma_true']:g}"
             gu = "linear" if r["gamma_used"] is None else f"{r['gamma_used']:g}"
-            gu += " (est.)" if r["gamma_mode"] == "estimated" else ""
+            if r.get("gamma_std") is not None:  # the joint fit of all-3-step captures: value and error
+                gu = f"{r['gamma_fitted']:.4f} +- {r['gamma_std']:.4f} (joint fit{': linear' if r['gamma_used'] is None else ''})"
+            else:
+                gu += " (est.)" if r["gamma_mode"] == "estimated" else ""
             L.append(f"| {r['label']} | {r['seed']} | {gt} / {gu} | {r['rms_um']:.2f} | {r['bound_um']:.2f} | "
                      f"{r['ratio']:.2f} | {r['bound_profile_um']:.2f} | {r['rms_um'] / r['bound_profile_um']:.2f} | "
                      f"{r['est_um']:.2f} | {r['est_um'] / r['rms_um']:.2f} | {r['bias_um']:+.2f} | {r['p99_um']:.1f} | "
@@ -400,6 +421,7 @@ def report(rows, sp) -> str:
               + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
                           f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
                           for r in rows if r["gamma_mode"] == "estimated") + " | - |",
+              ] + _three_step_gamma_rows(rows) + [
               "| partly saturated pixels fitted: rms within 1.3 x their own estimate | 1.30 | "
               + (f"worst {max(fr):.2f} ({len(fr)} scenes with >= 50 fitted px) | {'yes' if max(fr) <= 1.3 else 'no'} |"
                  if fr else "- | - |"),
@@ -429,6 +451,7 @@ def report(rows, sp) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=len(SCENES), help="the first N scenes of the list")
+    ap.add_argument("--seeds", type=str, default=None, help="only the scenes of these seeds (comma-separated)")
     ap.add_argument("--speed-runs", type=int, default=5)
     ap.add_argument("--speed-only", action="store_true",
                     help="the speed section alone; with --write it replaces that section of the file")
@@ -437,7 +460,11 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
-        rows = accuracy(SCENES[: args.scenes]) if args.scenes > 0 and not args.speed_only else []
+        scenes = SCENES[: args.scenes]
+        if args.seeds:
+            keep = {int(x) for x in args.seeds.split(",")}
+            scenes = [sc for sc in scenes if sc[1]["seed"] in keep]
+        rows = accuracy(scenes) if scenes and not args.speed_only else []
         sp = speed(root, max(args.speed_runs, 1) if args.speed_only else args.speed_runs) \
             if args.speed_runs > 0 or args.speed_only else None
     if args.speed_only:
