@@ -104,8 +104,10 @@ def test_depth_sigma_map_predicts_the_error_and_the_error_is_at_the_limit(textur
     est = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))
     # the captures' own noise estimate is within 10 % of the truth bound (measured +4 %)
     assert est == pytest.approx(bound, rel=0.10)
-    # issue 17: within 1.3 x the phase-noise limit (measured 1.01 plain, 1.08 fibre), never below it
-    assert 0.95 * bound < rms < 1.3 * bound
+    # issue 17: within 1.3 x the phase-noise limit (measured 0.93 plain, 0.95 fibre: the joint fit
+    # takes the phase information of the gamma fringe's harmonics too), never below the limit with
+    # the gamma profile (the Cramer-Rao bound of these frames: 0.92 x it here, benchmarks/fringe.py)
+    assert 0.85 * bound < rms < 1.3 * bound
     # normalised errors are unit normal; beyond 5 sigma remain mixed pixels at a hole's rim or the
     # boundary step (the blur takes in a sliver of wall: 0.02-0.06 mm) and, on fibre, a few
     # pixels where the first-order texture correction is not enough (measured 6 of 57 000)
@@ -134,15 +136,20 @@ def test_texture_correction_removes_the_psf_albedo_error():
     assert on.stats["psf_variance_px2"] == pytest.approx(0.40, abs=0.08)
     assert rms_on < 0.9 * rms_off and rms_on < 1.15 * bound
     # a plain plate has no albedo gradients, but at 6 px per fringe the PSF attenuates the gamma
-    # fringe's harmonics, so the exact-gamma look-up table over-corrects (periodic in 4 phi): the
-    # fitted periodic term takes that out (measured 1.4 um rms of change, the error falls)
-    p = simulate_fringe(0, **SCENE)
-    a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
-    b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
-    t = (p.label == TOP) & p.lit & a.mask & b.mask
-    ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
-    assert b.stats["profile_error_px"] > 0 and rb < ra
-    assert rb < 1.1 * np.sqrt(np.nanmean(_bound_mm(p, b, _calib(p))[t] ** 2))
+    # fringe's harmonics, so with N = 5 the exact-gamma look-up table over-corrects (periodic in
+    # 5 phi): the fitted periodic term takes that out (measured 0.002 px, the error falls). With
+    # N = 4 the joint fit of all periods' frames models the attenuation: no periodic term is left
+    for steps, periodic in ((5, True), (4, False)):
+        p = simulate_fringe(0, **{**SCENE, "steps": steps})
+        a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
+        b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
+        t = (p.label == TOP) & p.lit & a.mask & b.mask
+        ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
+        if periodic:
+            assert b.stats["profile_error_px"] > 0 and rb < ra
+        else:
+            assert b.stats["profile_error_px"] == 0
+        assert rb < 1.1 * np.sqrt(np.nanmean(_bound_mm(p, b, _calib(p))[t] ** 2))
 
 
 def test_single_period_spatial_unwrap_matches_temporal_unwrapping():

@@ -257,26 +257,35 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
-    # N = 3 under a projector gamma: the three frames fix the offset, the gain and the phase
-    # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase. The
-    # other periods' frames see the same offset and gain: every pixel's coordinate is fitted to all
-    # frames (below). The attenuation of the finest period's harmonics (camera PSF, projector
-    # defocus) is one number, fitted on ~4000 clean pixels (B_fine / B_coarse, which the partly
-    # saturated pixels' fit uses otherwise, is aliased by the 2nd harmonic at N = 3)
-    three = stacks[finest].shape[0] == 3 and gamma is not None and gamma != 1.0 and len(stacks) > 1
+    # N = 3 or 4 under a projector gamma: the three frames fix the offset, the gain and the phase
+    # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase; with
+    # four the table ignores the phase information of the fringe's harmonics (1.12 x the limit with
+    # the gamma profile). The other periods' frames see the same offset and gain: every pixel's
+    # coordinate is fitted to all frames (below; 1.00 x that limit). The attenuation of the finest
+    # period's harmonics (camera PSF, projector defocus) is one number, fitted on ~4000 clean pixels
+    # (B_fine / B_coarse, which the partly saturated pixels' fit uses otherwise, is aliased by the
+    # 2nd harmonic at N = 3)
+    fit_all = stacks[finest].shape[0] <= 4 and gamma is not None and gamma != 1.0 and len(stacks) > 1
     kap3 = None
-    if three:
+    if fit_all:
         from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
 
         t_joint = time.perf_counter()
         sub = np.flatnonzero(tex_good & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px))
-        sub = sub[:: max(sub.size // 4000, 1)]
-        if gfit is not None:  # fitted with the gamma
-            kap3 = gfit.kappa
-        else:
-            kap3 = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
-                                   saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
-                if sub.size >= 100 else None
+        sub = sub[:: max(sub.size // 8000, 1)]
+        if sub.size >= 400:
+            # the camera PSF (in camera pixels) attenuates the finest fringe's harmonic h by
+            # exp(-2 pi^2 s^2 |grad u|^2 h^2 / p^2): kappa varies with the fringe's camera period
+            # (perspective, tilt); the projector defocus adds a constant. One kappa per quartile of
+            # |grad u|^2, each fitted on its quarter of the sample
+            gy, gx = np.gradient(un.coordinate_px)
+            g2 = gx * gx + gy * gy
+            q = np.quantile(g2.reshape(-1)[sub], [0.25, 0.5, 0.75])
+            bins = np.digitize(np.nan_to_num(g2, nan=float(q[1])), q)
+            kv = [fit_attenuation(stacks, sb, un.coordinate_px.reshape(-1)[sb], gamma=gamma,
+                                  saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
+                  for sb in (sub[bins.reshape(-1)[sub] == b] for b in range(4))]
+            kap3 = np.asarray(kv)[bins]
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
     tex_sys = tex  # the texture correction's mean image (the fitted pixels' unclipped mean, below)
@@ -301,14 +310,19 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
     joint = np.zeros(tex.shape, bool)
-    if three and kap3 is not None:
+    if fit_all and kap3 is not None:
         # one coordinate per pixel fitted to all frames (offset and gain shared), Gauss-Newton from
         # the unwrapped start
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
+        # the camera noise at each pixel from the N-step residuals of its gamma-table phase (a shot
+        # noise varies with the brightness: one number under-stated it on bright pixels)
+        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, None if est is None else est[1],
+                           return_noise=True)[2]
         res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
-                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True)
+                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True,
+                             noise_px=npx)
         if res is not None:
             joint, c, js, tex_sys = res
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
@@ -363,19 +377,22 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
                    min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0,
-                   kappa: float | None = None, single: bool = False):
+                   kappa: float | None = None, single: bool = False, noise_px=None):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
     the finest period, a copy of ``texture`` with their mean intensity ``O + G c0``, beyond the
     saturation level) or None when no candidate fits.
 
-    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`). The finest
+    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`), or at each
+    candidate the map ``noise_px`` (grey levels, (H, W): the residuals' window mean, which follows a
+    shot noise) where given. The finest
     period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
     ``window_px`` box of clean pixels around each candidate. Fits whose phase noise exceeds
     ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
-    fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates
-    instead (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
+    fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates,
+    or an (H, W) map of a few values, instead
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -387,10 +404,12 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     if kappa is None:
         kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
     else:
-        kappa = np.full(pix.size, kappa)
+        kappa = np.asarray(kappa, np.float64).reshape(-1)[pix] if np.ndim(kappa) else np.full(pix.size, kappa)
     fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
                                 coordinate_range_px=coordinate_range_px, kappa=kappa,
-                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0),
+                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0) if noise_px is None
+                                else np.nan_to_num(np.broadcast_to(np.asarray(noise_px, np.float64), candidates.shape)
+                                                   .reshape(-1)[pix], nan=noise if np.isfinite(noise) else 1.0),
                                 start_px=None if start is None else start.reshape(-1)[pix], single=single)
     sig_phase = fit.sigma_px * (2 * np.pi / finest)
     ref = sig_clean[clean_good & np.isfinite(sig_clean)]
@@ -509,7 +528,7 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None, gain=None, step: int = 2) -> tuple[np.ndarray, float]:
+                 keep=None, gain=None, step: int = 2, return_noise: bool = False) -> tuple:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
@@ -519,7 +538,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     reached ``saturation_level``. ``gain`` (the gamma compensation's ``d phase / d measured``,
     :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
     covers ``keep`` (default ``mask``), NaN elsewhere. ``step``: the residual is computed on every
-    step-th pixel of every step-th row.
+    step-th pixel of every step-th row. ``return_noise``: also the camera noise ``sigma_I`` itself
+    (an (H, W) map, or one number).
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
@@ -547,6 +567,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
     if gain is not None:
         sigma *= gain
+    if return_noise:
+        return np.where(keep, sigma, np.float32(np.nan)), med, noise
     return np.where(keep, sigma, np.float32(np.nan)), med
 
 

@@ -90,6 +90,8 @@ def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
     the per-frame arithmetic in float32 (the phase 2 pi u / p to ~3e-5 rad at u = 1000 px, far
     below camera noise), the unknowns and the normal matrices in float64."""
     ft = np.float32 if single else np.float64
+    if wts.shape[1] == 1:  # one attenuation for all pixels: frames-first arrays, the profile per period
+        return _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft)
     dtheta = (TWO_PI / per).astype(ft)
     I, w, wts = I.astype(ft, copy=False), w.astype(ft, copy=False), wts.astype(ft, copy=False)
     O = G = None
@@ -118,6 +120,86 @@ def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
             return O, G, u, pred, Gf * df * dtheta[None, :], jtj
         r = w * (I - pred)
         rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1).astype(np.float64)
+        step = np.nan_to_num(_solve3(jtj, rhs))
+        O = O + step[:, 0]
+        G = G + step[:, 1]
+        u = u + np.clip(step[:, 2], -2.0, 2.0)
+
+
+def _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft):
+    """:func:`_gauss_newton` when the harmonic weights are the same for every pixel (``wts``
+    (H+1, 1, M)), on frames-first (M, P) arrays (the sums over the frames add rows). The profile of
+    a period's frames comes from its ``cos h phi``, ``sin h phi`` (``phi = 2 pi u / p``, one
+    angle-addition recurrence per period, not per frame) by
+    ``F_k = w_0 + sum_h w_h (cos h phi cos h d_k + sin h phi sin h d_k)``, and its derivative by
+    ``sum_h h w_h (cos h phi sin h d_k - sin h phi cos h d_k)`` (coefficients that vanish, e.g.
+    at N = 4, skipped). Same unknowns as the pixel-first loop to float round-off."""
+    IT = np.ascontiguousarray(I.T, dtype=ft)
+    wT = np.ascontiguousarray(w.T, dtype=ft)
+    M, P = IT.shape
+    H = wts.shape[0] - 1
+    dtheta = (TWO_PI / per).astype(ft)
+    hh = np.arange(H + 1)
+    wk = wts[:, 0, :].astype(np.float64)  # (H+1, M)
+    ca = wk * np.cos(hh[:, None] * shift[None, :])  # w_h cos h d_k
+    sa = wk * np.sin(hh[:, None] * shift[None, :])
+    eps = 1e-12 * np.max(np.abs(wk))
+    groups = np.flatnonzero(np.r_[True, per[1:] != per[:-1]])
+    groups = list(zip(groups, list(groups[1:]) + [M]))
+
+    def profile(u, derivative):
+        f = np.empty((M, P), ft)
+        df = np.empty((M, P), ft) if derivative else None
+        for a, b in groups:
+            phi = (TWO_PI / per[a]) * u
+            c1, s1 = np.cos(phi).astype(ft), np.sin(phi).astype(ft)
+            C, S = [None, c1], [None, s1]
+            for h in range(2, H + 1):
+                C.append(C[h - 1] * c1 - S[h - 1] * s1)
+                S.append(S[h - 1] * c1 + C[h - 1] * s1)
+            for k in range(a, b):
+                acc = np.full(P, ft(ca[0, k]), ft)
+                dacc = np.zeros(P, ft) if derivative else None
+                for h in range(1, H + 1):
+                    if abs(ca[h, k]) > eps:
+                        acc += ft(ca[h, k]) * C[h]
+                        if derivative:
+                            dacc -= ft(h * ca[h, k]) * S[h]
+                    if abs(sa[h, k]) > eps:
+                        acc += ft(sa[h, k]) * S[h]
+                        if derivative:
+                            dacc += ft(h * sa[h, k]) * C[h]
+                f[k] = acc
+                if derivative:
+                    df[k] = dacc
+        return f, df
+
+    O = G = None
+    for it in range(iterations + 2):
+        f, df = profile(u, it > 0)
+        wf = wT * f
+        if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
+            Sw, Sf, Sff = wT.sum(axis=0), wf.sum(axis=0), (wf * f).sum(axis=0)
+            SI, SfI = (wT * IT).sum(axis=0), (wf * IT).sum(axis=0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
+                O = ((SI - G * Sf) / Sw).astype(np.float64)
+            continue
+        Gf = G.astype(ft)[None, :]
+        dpred = Gf * df * dtheta[:, None]
+        j2 = wT * dpred
+        jtj = np.empty((P, 3, 3))
+        jtj[:, 0, 0] = wT.sum(axis=0)
+        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=0)
+        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=0)
+        jtj[:, 1, 1] = (wf * f).sum(axis=0)
+        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=0)
+        jtj[:, 2, 2] = (j2 * j2).sum(axis=0)
+        pred = O.astype(ft)[None, :] + Gf * f
+        if it == iterations + 1:
+            return O, G, u, np.ascontiguousarray(pred.T), np.ascontiguousarray(dpred.T), jtj
+        r = wT * (IT - pred)
+        rhs = np.stack([r.sum(axis=0), (wf * r).sum(axis=0), (j2 * r).sum(axis=0)], axis=1).astype(np.float64)
         step = np.nan_to_num(_solve3(jtj, rhs))
         O = O + step[:, 0]
         G = G + step[:, 1]
@@ -252,38 +334,41 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
         # pixels on two threads (the (P, M) temporaries stay in cache; NumPy releases the GIL)
         has = np.isfinite(np.asarray(start_px, np.float64))
         hs = np.flatnonzero(has)
+        # the pixels of one attenuation together, blocks that do not straddle a change (one profile
+        # per block: _gauss_newton_shared)
+        hs = hs[np.argsort(kap[hs], kind="stable")]
+        cuts = np.flatnonzero(np.diff(kap[hs]) != 0) + 1
+        edges = sorted(set(range(0, hs.size, 16384)) | set(cuts.tolist()) | {hs.size})
         u_start = np.asarray(start_px, np.float64)
 
-        def block(a):
-            ix = hs[a: a + 16384]
+        def block(ab):
+            ix = hs[ab[0]: ab[1]]
             O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[ix], w[ix], u_start[ix], per, shift, weights(ix), 2 if single else 3,
                                                        single=single)
             chi1 = np.sum((w[ix] * (I[ix] - pred1)) ** 2, axis=1, dtype=np.float64) / sig[ix] ** 2
             return _finish(O1, G1, u1, chi1, jtj1, np.full(ix.size, np.inf), np.zeros(ix.size), sig[ix], clean[ix],
                            n_fine[ix], kap[ix], c, coordinate_range_px, min_separation)
 
-        starts_ = range(0, hs.size, 16384)
-        if len(starts_) > 1:
+        spans = list(zip(edges[:-1], edges[1:]))
+        if len(spans) > 1:
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(max_workers=2) as ex:
-                parts = list(ex.map(block, starts_))
-            fit1 = PixelFit(**{f.name: np.concatenate([getattr(q, f.name) for q in parts])
-                               for f in dataclasses.fields(PixelFit)})
+                parts = list(ex.map(block, spans))
         else:
-            fit1 = block(0)
+            parts = [block(spans[0])]
         rest = np.flatnonzero(~has)
-        if not rest.size:
-            return fit1
-        fit2 = _fit_pixels(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
+        if rest.size:
+            parts.append(_fit_pixels(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
                                      coordinate_range_px=coordinate_range_px, kappa=kap[rest], noise_gl=sig[rest],
                                      grid_step_px=grid_step_px, min_separation=min_separation, chunk=chunk,
-                                     iterations=iterations)
+                                     iterations=iterations))
+        order = np.concatenate([hs, rest])  # the pixels of the parts, in their order
         merged = {}
         for f in dataclasses.fields(PixelFit):
-            a1, a2 = getattr(fit1, f.name), getattr(fit2, f.name)
-            m = np.empty(P, dtype=np.result_type(a1, a2))
-            m[hs], m[rest] = a1, a2
+            vals = np.concatenate([getattr(q, f.name) for q in parts])
+            m = np.empty(P, dtype=vals.dtype)
+            m[order] = vals
             merged[f.name] = m
         return PixelFit(**merged)
     wts_p = weights()
@@ -362,16 +447,23 @@ def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, g
     ``B_fine / B_coarse`` cannot give it with N = 3 (the 2nd harmonic aliases onto the measured
     modulation by up to ``c2 / c1``, 29 % at gamma 2.2). A coarse grid (0, then doubling from
     0.005 to ``max_kappa``), then a parabola through the best point and its neighbours; the chi2
-    of each pixel is capped at 50 (a pixel at a step or a shadow does not steer it).
+    of each pixel is capped at 50 / 5.35 x the median at ``kappa`` 0 (50 GL^2 at 1 GL of noise: the
+    cap scales with the frames' noise and bit depth; a pixel at a step or a shadow does not steer
+    it).
     """
     pix = np.asarray(pixels, np.int64)
     start = np.asarray(start_px, np.float64)
+    cap = [None]
 
     def cost(k):
         f = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
                                   coordinate_range_px=coordinate_range_px, kappa=np.full(pix.size, k),
                                   noise_gl=np.ones(pix.size), start_px=start, single=True)
-        return float(np.mean(np.minimum(np.nan_to_num(f.chi2, nan=50.0, posinf=50.0), 50.0)))
+        c = np.nan_to_num(f.chi2, nan=np.inf)
+        if cap[0] is None:  # 50 (GL^2) at 1 GL of noise and 8 bits: in the frames' own scale
+            fin = c[np.isfinite(c)]
+            cap[0] = 50.0 * max(float(np.median(fin)) / 5.35, 1e-12) if fin.size else 50.0
+        return float(np.mean(np.minimum(c, cap[0])))
 
     grid = [0.0]
     while grid[-1] < max_kappa:
