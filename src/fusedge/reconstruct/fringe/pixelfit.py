@@ -437,6 +437,42 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
                    min_separation)
 
 
+def _sample_chi2(stacks: dict, pixels: np.ndarray, saturation_level: float | None):
+    """``chi2(gamma, kappa, start)``: the residual sum of squares (GL^2, NaN as inf) of each of the
+    ``pixels`` after the float32 Gauss-Newton from ``start`` with one ``kappa`` -- what
+    :func:`fit_pixel_coordinates` (``single``, unit noise) gives as ``chi2``, without its tests and
+    with the frames taken out of the stacks once (the searches of :func:`fit_attenuation` and
+    :func:`fit_gamma` evaluate it tens of times)."""
+    periods = sorted(stacks)
+    pf = periods[0]
+    pix = np.asarray(pixels, np.int64)
+    cols, per, shift, scale = [], [], [], []
+    for p in periods:
+        st = np.asarray(stacks[p])
+        n = st.shape[0]
+        cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
+        per += [p] * n
+        shift += list(TWO_PI * np.arange(n) / n)
+        scale += [(pf / p) ** 2] * n
+    I = np.concatenate(cols, axis=1)
+    per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+    finite = np.isfinite(I)
+    I = np.where(finite, I, 0.0)
+    level = np.inf if saturation_level is None else float(saturation_level)
+    w = (finite & (I < level)).astype(np.float64)
+
+    def chi2(gamma, kappa, start):
+        c = profile_harmonics(gamma)
+        wt = c[:, None, None] * np.exp(-(np.arange(c.size) ** 2)[:, None, None] * float(kappa) * scale[None, None, :])
+        big = np.flatnonzero(np.max(np.abs(wt), axis=(1, 2)) >= 3e-4 * abs(c[1]))  # as ``single``
+        wt = wt[: max(int(big[-1]) + 1, 2)]
+        _, _, _, pred, _, _ = _gauss_newton(I, w, np.asarray(start, np.float64), per, shift, wt, 2, single=True)
+        r = np.sum((w * (I - pred)) ** 2, axis=1, dtype=np.float64)
+        return np.nan_to_num(r, nan=np.inf)
+
+    return chi2
+
+
 def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, gamma: float | None,
                     saturation_level: float | None, coordinate_range_px: float, max_kappa: float = 2.0) -> float:
     """One harmonic attenuation ``kappa`` of the finest period for the ``pixels`` (flat indices,
@@ -454,12 +490,10 @@ def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, g
     pix = np.asarray(pixels, np.int64)
     start = np.asarray(start_px, np.float64)
     cap = [None]
+    chi2 = _sample_chi2(stacks, pix, saturation_level)
 
     def cost(k):
-        f = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
-                                  coordinate_range_px=coordinate_range_px, kappa=np.full(pix.size, k),
-                                  noise_gl=np.ones(pix.size), start_px=start, single=True)
-        c = np.nan_to_num(f.chi2, nan=np.inf)
+        c = chi2(gamma, k, start)
         if cap[0] is None:  # 50 (GL^2) at 1 GL of noise and 8 bits: in the frames' own scale
             fin = c[np.isfinite(c)]
             cap[0] = 50.0 * max(float(np.median(fin)) / 5.35, 1e-12) if fin.size else 50.0
@@ -542,11 +576,7 @@ def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: floa
         return GammaFit(None, float("nan"), float("inf"), 0.0, int(pix.size),
                         f"only {pix.size} clean, well-modulated pixels away from edges (200 needed)")
     kw = dict(saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
-
-    def chi2(g, k, u0):  # per pixel, the residual sum of squares (GL^2), NaN as inf
-        f = fit_pixel_coordinates(stacks, pix, gamma=g, kappa=np.full(pix.size, k), noise_gl=np.ones(pix.size),
-                                  start_px=u0, single=True, **kw)
-        return np.nan_to_num(f.chi2, nan=np.inf)
+    chi2 = _sample_chi2(stacks, pix, saturation_level)  # per pixel, the residual sum of squares (GL^2)
 
     # 1. the grid, kappa fixed (it hardly changes the coarse periods' frames)
     k0 = 0.05
