@@ -87,58 +87,78 @@ def _profile(cos1, sin1, wts, derivative: bool = False):
 def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
     """(O, G, u) refined on the clean frames (0/1 weights ``w``) from the start ``u``; returns
     (O, G, u, prediction, d prediction / du, normal matrix (P, 3, 3)). ``single``: the profile and
-    the per-frame arithmetic in float32 (the phase 2 pi u / p to ~3e-5 rad at u = 1000 px, far
-    below camera noise), the unknowns and the normal matrices in float64."""
+    the per-frame arithmetic in float32, the unknowns and the normal matrices in float64. With one
+    attenuation for all pixels (``wts`` (H+1, 1, M)) the arrays are frames-first (M, P), so that
+    the sums over the frames add rows, and the profile comes per period
+    (:func:`_shared_profile`: the phase in float64, to ~1e-6 px of the float64 fit)."""
     ft = np.float32 if single else np.float64
-    if wts.shape[1] == 1:  # one attenuation for all pixels: frames-first arrays, the profile per period
-        return _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft)
-    dtheta = (TWO_PI / per).astype(ft)
-    I, w, wts = I.astype(ft, copy=False), w.astype(ft, copy=False), wts.astype(ft, copy=False)
+    if wts.shape[1] == 1:
+        O, G, u, pred, dpred, jtj = _gn_loop(np.ascontiguousarray(I.T, dtype=ft), np.ascontiguousarray(w.T, dtype=ft),
+                                             u, (TWO_PI / per).astype(ft), _shared_profile(per, shift, wts, ft),
+                                             iterations, ft, axis=0)
+        return O, G, u, np.ascontiguousarray(pred.T), np.ascontiguousarray(dpred.T), jtj
+    wts = wts.astype(ft, copy=False)
+
+    def profile(u, derivative):
+        th = (TWO_PI * u[:, None] / per[None, :] - shift[None, :]).astype(ft, copy=False)
+        return _profile(np.cos(th), np.sin(th), wts, derivative=True) if derivative \
+            else (_profile(np.cos(th), np.sin(th), wts), None)
+
+    return _gn_loop(I.astype(ft, copy=False), w.astype(ft, copy=False), u, (TWO_PI / per).astype(ft), profile,
+                    iterations, ft, axis=1)
+
+
+def _gn_loop(I, w, u, dtheta, profile, iterations, ft, axis: int):
+    """The Gauss-Newton iterations of :func:`_gauss_newton` on (P, M) arrays (``axis`` 1, the
+    frames) or (M, P) ones (``axis`` 0); ``profile(u, derivative)`` gives the fringe and its
+    phase derivative in that layout. Returns (O, G, u, prediction, d prediction / du, (P, 3, 3))
+    with the arrays in the input's layout."""
+    def px(v):  # a per-pixel vector against the frames
+        return v[:, None] if axis == 1 else v[None, :]
+
+    dth = dtheta[None, :] if axis == 1 else dtheta[:, None]
     O = G = None
     for it in range(iterations + 2):
-        th = (TWO_PI * u[:, None] / per[None, :] - shift[None, :]).astype(ft, copy=False)
-        f, df = _profile(np.cos(th), np.sin(th), wts, derivative=True)
+        f, df = profile(u, it > 0)
         wf = w * f
         if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
-            Sw, Sf, Sff = w.sum(axis=1), wf.sum(axis=1), (wf * f).sum(axis=1)
-            SI, SfI = (w * I).sum(axis=1), (wf * I).sum(axis=1)
+            Sw, Sf, Sff = w.sum(axis=axis), wf.sum(axis=axis), (wf * f).sum(axis=axis)
+            SI, SfI = (w * I).sum(axis=axis), (wf * I).sum(axis=axis)
             with np.errstate(divide="ignore", invalid="ignore"):
                 G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
                 O = ((SI - G * Sf) / Sw).astype(np.float64)
             continue
-        Gf = G.astype(ft)[:, None]
-        j2 = w * (Gf * df * dtheta[None, :])
+        Gf = px(G.astype(ft))
+        dpred = Gf * df * dth
+        j2 = w * dpred
         jtj = np.empty((u.size, 3, 3))
-        jtj[:, 0, 0] = w.sum(axis=1)
-        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=1)
-        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=1)
-        jtj[:, 1, 1] = (wf * f).sum(axis=1)
-        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=1)
-        jtj[:, 2, 2] = (j2 * j2).sum(axis=1)
-        pred = O.astype(ft)[:, None] + Gf * f
+        jtj[:, 0, 0] = w.sum(axis=axis)
+        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=axis)
+        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=axis)
+        jtj[:, 1, 1] = (wf * f).sum(axis=axis)
+        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=axis)
+        jtj[:, 2, 2] = (j2 * j2).sum(axis=axis)
+        pred = px(O.astype(ft)) + Gf * f
         if it == iterations + 1:
-            return O, G, u, pred, Gf * df * dtheta[None, :], jtj
+            return O, G, u, pred, dpred, jtj
         r = w * (I - pred)
-        rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1).astype(np.float64)
+        rhs = np.stack([r.sum(axis=axis), (wf * r).sum(axis=axis), (j2 * r).sum(axis=axis)], axis=1).astype(np.float64)
         step = np.nan_to_num(_solve3(jtj, rhs))
         O = O + step[:, 0]
         G = G + step[:, 1]
         u = u + np.clip(step[:, 2], -2.0, 2.0)
 
 
-def _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft):
-    """:func:`_gauss_newton` when the harmonic weights are the same for every pixel (``wts``
-    (H+1, 1, M)), on frames-first (M, P) arrays (the sums over the frames add rows). The profile of
-    a period's frames comes from its ``cos h phi``, ``sin h phi`` (``phi = 2 pi u / p``, one
+def _shared_profile(per, shift, wts, ft):
+    """``profile(u, derivative)`` for :func:`_gn_loop` on frames-first arrays when the harmonic
+    weights are the same for every pixel (``wts`` (H+1, 1, M); the frames of a period contiguous):
+    a period's frames from its ``cos h phi``, ``sin h phi`` (``phi = 2 pi u / p`` in float64, one
     angle-addition recurrence per period, not per frame) by
-    ``F_k = w_0 + sum_h w_h (cos h phi cos h d_k + sin h phi sin h d_k)``, and its derivative by
-    ``sum_h h w_h (cos h phi sin h d_k - sin h phi cos h d_k)`` (coefficients that vanish, e.g.
-    at N = 4, skipped). Same unknowns as the pixel-first loop to float round-off."""
-    IT = np.ascontiguousarray(I.T, dtype=ft)
-    wT = np.ascontiguousarray(w.T, dtype=ft)
-    M, P = IT.shape
+    ``F_k = w_0 + sum_h w_h (cos h phi cos h d_k + sin h phi sin h d_k)``, its derivative by
+    ``sum_h h w_h (cos h phi sin h d_k - sin h phi cos h d_k)`` (vanishing coefficients, e.g. at
+    N = 4, skipped)."""
+    M = per.size
     H = wts.shape[0] - 1
-    dtheta = (TWO_PI / per).astype(ft)
     hh = np.arange(H + 1)
     wk = wts[:, 0, :].astype(np.float64)  # (H+1, M)
     ca = wk * np.cos(hh[:, None] * shift[None, :])  # w_h cos h d_k
@@ -148,6 +168,7 @@ def _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft):
     groups = list(zip(groups, list(groups[1:]) + [M]))
 
     def profile(u, derivative):
+        P = u.size
         f = np.empty((M, P), ft)
         df = np.empty((M, P), ft) if derivative else None
         for a, b in groups:
@@ -174,36 +195,7 @@ def _gauss_newton_shared(I, w, u, per, shift, wts, iterations, ft):
                     df[k] = dacc
         return f, df
 
-    O = G = None
-    for it in range(iterations + 2):
-        f, df = profile(u, it > 0)
-        wf = wT * f
-        if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
-            Sw, Sf, Sff = wT.sum(axis=0), wf.sum(axis=0), (wf * f).sum(axis=0)
-            SI, SfI = (wT * IT).sum(axis=0), (wf * IT).sum(axis=0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
-                O = ((SI - G * Sf) / Sw).astype(np.float64)
-            continue
-        Gf = G.astype(ft)[None, :]
-        dpred = Gf * df * dtheta[:, None]
-        j2 = wT * dpred
-        jtj = np.empty((P, 3, 3))
-        jtj[:, 0, 0] = wT.sum(axis=0)
-        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=0)
-        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=0)
-        jtj[:, 1, 1] = (wf * f).sum(axis=0)
-        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=0)
-        jtj[:, 2, 2] = (j2 * j2).sum(axis=0)
-        pred = O.astype(ft)[None, :] + Gf * f
-        if it == iterations + 1:
-            return O, G, u, np.ascontiguousarray(pred.T), np.ascontiguousarray(dpred.T), jtj
-        r = wT * (IT - pred)
-        rhs = np.stack([r.sum(axis=0), (wf * r).sum(axis=0), (j2 * r).sum(axis=0)], axis=1).astype(np.float64)
-        step = np.nan_to_num(_solve3(jtj, rhs))
-        O = O + step[:, 0]
-        G = G + step[:, 1]
-        u = u + np.clip(step[:, 2], -2.0, 2.0)
+    return profile
 
 
 def _chi2_extent(I, clean, satf, level, u, sigma, chi2, sig, per, shift, wts, chunk: int = 1024):
@@ -289,20 +281,10 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
         With ``start_px``: the Gauss-Newton's per-frame arithmetic in float32 and 2 iterations
         instead of 3 (about 2 x faster; the coordinate to ~1e-4 px of the float64 fit's).
     """
-    periods = sorted(stacks)
-    pf = periods[0]
+    pf = min(stacks)
     pix = np.asarray(pixels, np.int64)
     P = pix.size
-    cols, per, shift, scale = [], [], [], []
-    for p in periods:
-        st = np.asarray(stacks[p])
-        n = st.shape[0]
-        cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
-        per += [p] * n
-        shift += list(TWO_PI * np.arange(n) / n)
-        scale += [(pf / p) ** 2] * n
-    I = np.concatenate(cols, axis=1)  # (P, M)
-    per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+    I, per, shift, scale = _frame_columns(stacks, pix)  # I (P, M)
     M = I.shape[1]
     level = np.inf if saturation_level is None else float(saturation_level)
     finite = np.isfinite(I)
@@ -437,15 +419,11 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
                    min_separation)
 
 
-def _sample_chi2(stacks: dict, pixels: np.ndarray, saturation_level: float | None):
-    """``chi2(gamma, kappa, start)``: the residual sum of squares (GL^2, NaN as inf) of each of the
-    ``pixels`` after the float32 Gauss-Newton from ``start`` with one ``kappa`` -- what
-    :func:`fit_pixel_coordinates` (``single``, unit noise) gives as ``chi2``, without its tests and
-    with the frames taken out of the stacks once (the searches of :func:`fit_attenuation` and
-    :func:`fit_gamma` evaluate it tens of times)."""
+def _frame_columns(stacks: dict, pix: np.ndarray):
+    """The frames of all periods at the flat ``pix``: (I (P, M) float64, and per frame its period,
+    shift ``2 pi k / N`` and harmonic scale ``(p_f / p)^2``), periods finest first, each period's
+    frames in shift order."""
     periods = sorted(stacks)
-    pf = periods[0]
-    pix = np.asarray(pixels, np.int64)
     cols, per, shift, scale = [], [], [], []
     for p in periods:
         st = np.asarray(stacks[p])
@@ -453,9 +431,17 @@ def _sample_chi2(stacks: dict, pixels: np.ndarray, saturation_level: float | Non
         cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
         per += [p] * n
         shift += list(TWO_PI * np.arange(n) / n)
-        scale += [(pf / p) ** 2] * n
-    I = np.concatenate(cols, axis=1)
-    per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+        scale += [(periods[0] / p) ** 2] * n
+    return np.concatenate(cols, axis=1), np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+
+
+def _sample_chi2(stacks: dict, pixels: np.ndarray, saturation_level: float | None):
+    """``chi2(gamma, kappa, start)``: the residual sum of squares (GL^2, NaN as inf) of each of the
+    ``pixels`` after the float32 Gauss-Newton from ``start`` with one ``kappa`` -- what
+    :func:`fit_pixel_coordinates` (``single``, unit noise) gives as ``chi2``, without its tests and
+    with the frames taken out of the stacks once (the searches of :func:`fit_attenuation` and
+    :func:`fit_gamma` evaluate it tens of times)."""
+    I, per, shift, scale = _frame_columns(stacks, np.asarray(pixels, np.int64))
     finite = np.isfinite(I)
     I = np.where(finite, I, 0.0)
     level = np.inf if saturation_level is None else float(saturation_level)
