@@ -17,7 +17,7 @@ def reconstruct_fringe_cmd(
     calib: Path = typer.Option(None, "--calib", help="FRINGE.json (camera, projector, pattern, frames); without it, --frames gives one uncalibrated period (relative result)."),
     out: Path = typer.Option(..., "--out", help="Output folder (cloud.ply, depth.tiff, depth_sigma.tiff, texture.png, quality.png, recovered.png, calib.json, result.json; relative: phase_*.tiff, relative_height.tiff)."),
     frames: str = typer.Option(None, "--frames", help="Without --calib: file pattern in FRAMES_DIR (e.g. 'lens_crop_*.jpg'); sorted by name they are shifts 2 pi k / N, k = 0..N-1, of one period."),
-    gamma: float = typer.Option(None, "--gamma", help="Without --calib: projector gamma (default: estimated from the frames, N >= 4)."),
+    gamma: float = typer.Option(None, "--gamma", help="Without --calib: projector gamma (default: estimated from the frames with N >= 4; with 3 frames a linear projector is assumed, with a warning)."),
     min_modulation: float = typer.Option(6.0, "--min-modulation", help="Minimum fringe amplitude, grey levels (8-bit scale; x257 for 16-bit frames)."),
     max_order_residual: float = typer.Option(0.25, "--max-order-residual", help="Temporal-unwrapping consistency limit, fringe orders (0-0.5)."),
     edge_px: int = typer.Option(1, "--edge-px", help="Mask pixels within this distance of a depth step or a masked pixel (0: off)."),

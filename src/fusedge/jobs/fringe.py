@@ -116,7 +116,8 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         ``phase_sigma.tiff`` (float32 rad), their previews, ``texture.png``, ``quality.png`` and
         ``result.json``.
     gamma : float, optional
-        Projector gamma; default estimated from the frames (N >= 4).
+        Projector gamma; default estimated from the frames (N >= 4; with N = 3 a linear projector
+        is assumed and the result warns).
     min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
     """
     from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
