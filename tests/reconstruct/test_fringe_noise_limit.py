@@ -311,3 +311,22 @@ def test_three_steps_without_a_gamma_are_refused_when_it_is_not_identifiable(cli
     code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
                          "--out", tmp_path / "o")
     assert code == 0, err
+
+
+@pytest.mark.parametrize("texture", ["plain", "fibre"])
+def test_four_steps_joint_fit_beats_the_gamma_table(texture):
+    # N = 4 under gamma 2.2: the gamma table leaves out the phase information of the fringe's
+    # harmonics; the coordinate fitted to all periods' frames takes it (oracle: the simulator's
+    # depth); joint_fit=False (--gamma-table) keeps the table
+    sim = simulate_fringe(3, **{**SCENE, "texture": texture})
+    cal = _calib(sim)
+    joint = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    table = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255, joint_fit=False)
+    top = (sim.label == TOP) & sim.lit & joint.mask & table.mask
+    rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (joint, table)]
+    est = [np.sqrt(np.nanmean(r.depth_sigma_mm[top] ** 2)) for r in (joint, table)]
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, joint, cal)[top] ** 2))
+    assert rms[0] < 0.95 * rms[1]  # measured 0.91 plain, 0.92 fibre
+    assert rms[0] < 1.3 * bound and rms[1] < 1.3 * bound
+    for r, e in zip(rms, est):  # each states its own noise
+        assert 0.8 * r < e < 1.25 * r

@@ -14,7 +14,7 @@ UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
                              min_modulation: float = 6.0, max_order_residual: float = 0.25, edge_px: int = 1,
-                             unwrap: str = "auto") -> dict:
+                             unwrap: str = "auto", joint_fit: bool = True) -> dict:
     """Reconstruct a phase-shift capture into a camera-frame cloud and a pixel-aligned 2-D image.
 
     Parameters
@@ -35,6 +35,9 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     unwrap : {"auto", "hierarchical", "heterodyne", "spatial"}
         ``spatial``: the finest period alone, spatially unwrapped: the relative result of
         :func:`relative_fringe_files` (no cloud).
+    joint_fit : bool
+        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (False: the
+        gamma table; faster, about 10 % more depth noise). N = 3 is always fitted.
 
     Returns
     -------
@@ -86,7 +89,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     try:
         rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
                                  min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
-                                 method=unwrap, edge_px=edge_px)
+                                 method=unwrap, edge_px=edge_px, joint_fit=joint_fit)
     except InputError as e:
         raise InputError(str(e), calib) from None
     timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})

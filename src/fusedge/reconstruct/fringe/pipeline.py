@@ -164,7 +164,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
                    edge_px: int = 1, texture_correction: bool = True,
-                   max_curvature_sigma: float = 6.0) -> DecodedFringes:
+                   max_curvature_sigma: float = 6.0, joint_fit: bool = True) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -195,6 +195,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         (:func:`~fusedge.reconstruct.fringe.phase.systematic_coordinate_error`, fitted from the capture).
     gamma : None
         Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
+    joint_fit : bool
+        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (about 10 % less
+        depth noise than the gamma table, about 5 x the decoding time); False: the gamma table.
+        N = 3 under a gamma is always fitted (the table amplifies its noise by up to 2.2).
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -265,7 +269,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     # period's harmonics (camera PSF, projector defocus) is one number, fitted on ~4000 clean pixels
     # (B_fine / B_coarse, which the partly saturated pixels' fit uses otherwise, is aliased by the
     # 2nd harmonic at N = 3)
-    fit_all = stacks[finest].shape[0] <= 4 and gamma is not None and gamma != 1.0 and len(stacks) > 1
+    fit_all = stacks[finest].shape[0] <= (4 if joint_fit else 3) and gamma is not None and gamma != 1.0 \
+        and len(stacks) > 1
     kap3 = None
     if fit_all:
         from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
@@ -635,7 +640,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
                        max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
-                       texture_correction: bool = True) -> FringeReconstruction:
+                       texture_correction: bool = True, joint_fit: bool = True) -> FringeReconstruction:
     """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
 
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
@@ -651,7 +656,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     t0 = time.perf_counter()
     kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
               min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
-    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, **kw)
+    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, joint_fit=joint_fit, **kw)
     t1 = time.perf_counter()
     h, w = dec.mask.shape
     rays = camera_ray_grid(calib.camera)
