@@ -117,22 +117,25 @@ def _gn_loop(I, w, u, dtheta, profile, iterations, ft, axis: int):
         return v[:, None] if axis == 1 else v[None, :]
 
     dth = dtheta[None, :] if axis == 1 else dtheta[:, None]
+    # every frame clean (the joint fit of unsaturated pixels): the 0/1 weights are ones, the
+    # products with them left out (exact)
+    unit = bool(np.all(w == 1))
     O = G = None
     for it in range(iterations + 2):
         f, df = profile(u, it > 0)
-        wf = w * f
+        wf = f if unit else w * f
         if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
             Sw, Sf, Sff = w.sum(axis=axis), wf.sum(axis=axis), (wf * f).sum(axis=axis)
-            SI, SfI = (w * I).sum(axis=axis), (wf * I).sum(axis=axis)
+            SI, SfI = (I if unit else w * I).sum(axis=axis), (wf * I).sum(axis=axis)
             with np.errstate(divide="ignore", invalid="ignore"):
                 G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
                 O = ((SI - G * Sf) / Sw).astype(np.float64)
             continue
         Gf = px(G.astype(ft))
         dpred = Gf * df * dth
-        j2 = w * dpred
+        j2 = dpred if unit else w * dpred
         jtj = np.empty((u.size, 3, 3))
-        jtj[:, 0, 0] = w.sum(axis=axis)
+        jtj[:, 0, 0] = Sw
         jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=axis)
         jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=axis)
         jtj[:, 1, 1] = (wf * f).sum(axis=axis)
@@ -141,7 +144,7 @@ def _gn_loop(I, w, u, dtheta, profile, iterations, ft, axis: int):
         pred = px(O.astype(ft)) + Gf * f
         if it == iterations + 1:
             return O, G, u, pred, dpred, jtj
-        r = w * (I - pred)
+        r = I - pred if unit else w * (I - pred)
         rhs = np.stack([r.sum(axis=axis), (wf * r).sum(axis=axis), (j2 * r).sum(axis=axis)], axis=1).astype(np.float64)
         step = np.nan_to_num(_solve3(jtj, rhs))
         O = O + step[:, 0]
