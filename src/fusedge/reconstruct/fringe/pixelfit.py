@@ -549,8 +549,10 @@ def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: floa
     pixels away from edges; each pixel's squared residual capped at 8 x the sample's median so
     that a pixel at a step or with a wrong fringe order does not steer it): a grid over ``grid``,
     ``kappa`` by :func:`fit_attenuation`, then a quadratic in (gamma, kappa) through 3 x 3 points
-    around the best, twice. ``start(gamma)`` returns the sample's temporally unwrapped coordinate
-    decoded with that gamma (its fringe orders depend on it). ``blocks`` (labels of the sample's
+    around the best, three rounds with the steps shrinking 4 x (0.2, 0.05, 0.0125 in gamma: wider
+    steps bias the vertex by the chi2's asymmetry, +0.002 .. 0.005). ``start(gamma)`` returns the
+    sample's temporally unwrapped coordinate decoded with that gamma (its fringe orders depend on
+    it). ``blocks`` (labels of the sample's
     spatial blocks): the estimate per block, whose spread bounds the standard error from below
     (texture, blur and noise vary over the image). Not identifiable (``reason`` set): one period,
     fewer than 200 pixels, a minimum at the grid's edge, a chi2 not curved in the gamma, or a
@@ -580,7 +582,7 @@ def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: floa
     g, u0 = float(grid[j]), starts[grid[j]]
     hg = 0.5 * (grid[1] - grid[0])
     k = fit_attenuation(stacks, pix, u0, gamma=g, **kw)
-    # 2. a quadratic in (gamma, kappa) through 3 x 3 points around the best, twice (halving the step)
+    # 2. a quadratic in (gamma, kappa) through 3 x 3 points around the best, three rounds (step / 4 each)
     for rnd in range(3):
         u0 = np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0)
         hk = max(0.3 * k, 0.01) * 0.25 ** rnd
