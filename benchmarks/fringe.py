@@ -366,11 +366,11 @@ def _three_step_gamma_rows(rows) -> list[str]:
         return []
     z = [(r["gamma_fitted"] - (1.0 if r["gamma_true"] is None else r["gamma_true"])) / r["gamma_std"] for r in j]
     q = [r["rms_um"] / r["bound_profile_um"] for r in j]
-    return [f"| 3-step scenes without pattern.gamma: gamma within 3 of its stated standard errors of the truth | 3 | "
+    return ["| 3-step scenes without pattern.gamma: gamma within 3 of its stated standard errors of the truth | 3 | "
             + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}: "
                         f"{r['gamma_fitted']:.4f} +- {r['gamma_std']:.4f} ({zz:+.2f})" for r, zz in zip(j, z))
             + f" | {'yes' if all(abs(zz) <= 3 for zz in z) else 'no'} |",
-            f"| 3-step scenes without pattern.gamma: rms within 1.3 x the limit with the gamma profile | 1.30 | "
+            "| 3-step scenes without pattern.gamma: rms within 1.3 x the limit with the gamma profile | 1.30 | "
             + ", ".join(f"{qq:.2f}" for qq in q) + f" | {'yes' if all(qq <= 1.3 for qq in q) else 'no'} |"]
 
 
