@@ -56,6 +56,11 @@ def write_laser_outputs(rec, out_dir: str | os.PathLike, names: list[str]) -> di
     return result
 
 
+def _rims(check: dict) -> str:
+    return {"pose graph": "rims of every pair of views",
+            "rims and pose graph": "rims, confirmed by every pair of views"}.get(check.get("refined_from"), "rims")
+
+
 def laser_summary(r: dict) -> str:
     """The human summary `fusedge reconstruct laser` prints."""
     lines = []
@@ -70,9 +75,13 @@ def laser_summary(r: dict) -> str:
         lines.append(f"  {v['folder']:>8}: {v['n_frames']} frames, {v['n_object_points']} object points, "
                      f"rotation {v['rotation_deg']:+.3f} deg, fit to view 0 {rms}"
                      + (f", {v['verdict']}" if "verdict" in v else "")
-                     + (f" (pose from the rims: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
+                     + (f" (pose from the {_rims(v['registration_check'])}: moved {v['registration_check']['refined_by_deg']:+.3f} deg, "
                         f"{v['registration_check']['refined_by_mm']:.3f} mm)"
                         if v.get("registration_check", {}).get("refined") else ""))
+        sc = v.get("stripe_columns")
+        if sc and sc["reflection_model"]:
+            lines.append(f"            reflection model: {sc['n_told_by_reflection']} of {sc['n_lit']} lit columns told "
+                         f"from a reflection as bright as the stripe, {sc['n_ambiguous_dropped']} ambiguous dropped")
     hm = r["height_map"]
     lines.append(f"  cloud: {r['cloud']['n_points']} points ({r['cloud']['n_overlap_merged']} overlapping merged)")
     lines.append(f"  height map: {hm['shape'][1]} x {hm['shape'][0]} cells of {hm['pitch_mm']} mm, "

@@ -517,6 +517,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             "icp_overlap_fraction": None if r.icp is None else r.icp.inlier_fraction,
             "registration_check": {k2: v2 for k2, v2 in checks[k].items() if k2 not in ("refuse", "T_view0_from_view")},
             "verdict": checks[k]["verdict"],
+            "stripe_columns": _column_counts(stripe_stats, k),
         })
     finite = np.isfinite(hm.height_mm)
     doubtful = [f"{v['folder'] or k}: {v['registration_check']['reason']}" for k, v in enumerate(views_info)
@@ -561,6 +562,12 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 #: the tolerance (a bias all of one view's ends share is not in the rims' standard deviation).
 RIM_REFINE_DEG = 0.05
 RIM_REFINE_MM = 0.1
+RIM_POSE_GRAPH = True
+#: The pose graph confirms a view's rims against a refusal only where its pairs agree with one
+#: another: its reduced chi-square at most this (benchmark scans: 0.19-1.10 where every view's
+#: graph pose was within the tolerance; 1.82 on the saturated-core scan, whose graph put two
+#: views 0.06-0.07 deg off).
+GRAPH_MAX_CHI2 = 1.5
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
@@ -578,7 +585,7 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
     (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
-    from fusedge.reconstruct.laser.features import pose_check, rim_features
+    from fusedge.reconstruct.laser.features import pose_check, pose_graph, rim_features
 
     feats = []
     for P, fr, st in zip(obj, frames, steps):
@@ -590,6 +597,7 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
     centre = top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
+    graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):
         if feats[0] is None or feats[k] is None:
             out.append({"verdict": "doubtful", "reason": "no scan direction: the rims cannot be checked",
@@ -598,12 +606,35 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         c = pose_check(feats[0], feats[k], T[k], centre_xy=centre)
         moved = {"refined": False}
         sr, st = c["rotation_sigma_deg"], c["translation_sigma_mm"]
-        if (refine and c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
-                and abs(c["rotation_deg"]) <= RIM_REFINE_DEG + 2 * sr
-                and float(np.linalg.norm(c["translation_mm"])) <= RIM_REFINE_MM + 2 * st):
-            Tk = c["T_correction"] @ np.asarray(T[k])
-            moved = {"refined": True, "refined_by_deg": c["rotation_deg"],
-                     "refined_by_mm": float(np.linalg.norm(c["translation_mm"])), "T_view0_from_view": Tk}
+        shown_off = c["bound_deg"] is not None and (abs(c["rotation_deg"]) > RIM_REFINE_DEG + 2 * sr
+                                                   or float(np.linalg.norm(c["translation_mm"])) > RIM_REFINE_MM + 2 * st)
+        g = None if graph is None else (graph["T_correction"][k], graph["rotation_deg"][k],
+                                        float(np.linalg.norm(graph["translation_mm"][k])),
+                                        graph["rotation_sigma_deg"][k], graph["translation_sigma_mm"][k])
+        firm = c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
+        g_firm = g is not None and 2 * g[3] <= RIM_REFINE_DEG and 2 * g[4] <= RIM_REFINE_MM
+        pick = None
+        direct = None if not firm else ("rims", c["T_correction"], c["rotation_deg"],
+                                        float(np.linalg.norm(c["translation_mm"])), sr, st)
+        if refine and not shown_off:
+            if g_firm and not firm:
+                pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
+            elif firm:
+                pick = direct
+        elif (refine and shown_off and firm and g_firm and graph["chi2"] <= GRAPH_MAX_CHI2
+              and abs(g[1] - c["rotation_deg"]) <= RIM_REFINE_DEG
+              and float(np.linalg.norm(graph["translation_mm"][k] - c["translation_mm"])) <= RIM_REFINE_MM):
+            # the rims show the height images' pose off, and the rims of every pair of views agree
+            # with view 0's: the view takes its rims' pose instead of refusing the scan (doubtful:
+            # the two poses disagree by more than the tolerance)
+            pick = ("rims and pose graph",) + direct[1:]
+        if pick is not None:
+            Tk = pick[1] @ np.asarray(T[k])
+            moved = {"refined": True, "refined_from": pick[0], "refined_by_deg": pick[2], "refined_by_mm": pick[3],
+                     "T_view0_from_view": Tk}
+            if pick[0] != "rims":
+                moved.update(graph_rotation_sigma_deg=g[3], graph_translation_sigma_mm=g[4],
+                             graph_chi2=graph["chi2"], graph_pairs=graph["n_pairs"])
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
@@ -664,6 +695,19 @@ def _ambiguity_note(stripe_stats: list | None, calib: LaserCalibration) -> str:
     return ("; " + ", ".join(f"{name}: {100 * f:.0f} %" for name, f in bad)
             + " of the columns the stripe lit hold a second line about as bright (a reflection as bright as "
             "the stripe): there the stripe cannot be told from its reflection, and those columns were dropped")
+
+
+def _column_counts(stripe_stats: list | None, k: int) -> dict | None:
+    """View k's stripe columns over all its frames (``triangulate_views``' ``stripe_stats``) for
+    ``result.json``: ``n_lit`` (columns with a stripe), ``n_ambiguous_dropped`` (of them, dropped:
+    a second line about as bright, undecided), ``n_told_by_reflection`` (of them, kept: told from a
+    reflection as bright as the stripe by the reflection model) and ``reflection_model`` (whether
+    the model was learnt for any of the view's frames); None without the counts."""
+    if not stripe_stats or k >= len(stripe_stats):
+        return None
+    st = stripe_stats[k]
+    return {"n_lit": st["n_columns"], "n_ambiguous_dropped": st["n_ambiguous"],
+            "n_told_by_reflection": st["n_reflection"], "reflection_model": st["n_reflection"] > 0}
 
 
 def _step_note(steps: list, calib: LaserCalibration) -> str:
