@@ -40,7 +40,11 @@ class SubpixelEdges:
         return len(self.uv_px)
 
     def select(self, keep: np.ndarray) -> "SubpixelEdges":
-        return SubpixelEdges(self.uv_px[keep], self.normal[keep], self.magnitude[keep])
+        """The points of ``keep`` (a bool mask or indices), by ``take`` (the same rows; a row gather of an
+        (N, 2) array by a mask or a fancy index costs 10-25x more)."""
+        keep = np.asarray(keep)
+        i = np.flatnonzero(keep) if keep.dtype == bool else keep
+        return SubpixelEdges(self.uv_px.take(i, axis=0), self.normal.take(i, axis=0), self.magnitude.take(i))
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -188,9 +192,11 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         dx, dy = np.empty(gx.shape, np.int16), np.empty(gy.shape, np.int16)
         np.multiply(gx, scale, out=dx, casting="unsafe")
         np.multiply(gy, scale, out=dy, casting="unsafe")
-        edges = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)
-        np.multiply(edges, roi, out=edges)  # (0 outside the ROI: no inverted mask)
-        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))  # (np.nonzero of a 2-D array is slower)
+        edges = np.greater(cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True), 0)
+        edges &= roi  # (False outside the ROI: no inverted mask)
+        # (by flat index of a bool array: np.nonzero of a 2-D array, or of Canny's uint8 output, is
+        # several times slower)
+        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))
     cnt = np.array([len(ys) for ys, _ in pix])
     if not cnt.sum():
         return empty
