@@ -66,8 +66,8 @@ def dark_wall_doubts(parallax: dict | None) -> list:
     return [f"back-lit through-hole: the wall strip between the top rim and the bright aperture (up to "
             f"{parallax['max_px']:.1f} px wide, plate thickness {parallax['thickness_mm']:.2f} mm) can be darker than "
             f"both and move the rim's edge by up to {p['max_pull_px']:.1f} px ({abs(p['mean_pull_px']):.2f} px "
-            f"{'outward' if p['mean_pull_px'] > 0 else 'inward'} over the turn for a black wall); the rim's "
-            "profiles did not give the correction"]
+            f"{'outward' if p['mean_pull_px'] > 0 else 'inward'} over the turn, the wall's level "
+            f"{p['wall_level'].split(' (')[0]}); the rim's profiles did not give the correction"]
 
 
 def bottom_rim_offset(center, radius: float, foot, h: float, scale: float, thickness_mm: float | None,
@@ -193,9 +193,11 @@ def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, sca
     aperture: the strip's two edges are of opposite sign and, closer than a few blurs, push each other
     apart, the top rim's edge outward (up to ~1 px). Per sector the strip is ``g = s (R + (c - F) . u)``
     px wide (:func:`bottom_rim_offset`); the pull the sub-pixel detector gets there is that of the
-    profile aperture -> wall -> top with the wall black (the worst case; the aperture's and the top's
-    grey levels read from the image, a blur ``blur_px``); a strip under ~1 px merges with the rim into
-    one dip and moves it inward. Returns ``{"levels_gl": [aperture, top], "mean_pull_px" (over the turn,
+    profile aperture -> wall -> top (the aperture's and the top's grey levels read from the image, the
+    wall's where its strip is 4 px wide or more, else black: the worst case; a blur ``blur_px``); a
+    strip under ~1 px merges with the rim into one dip and moves it inward. No pull where the wall is
+    not darker than both (the wall-pull budget term covers a wall between them). Returns
+    ``{"levels_gl": [aperture, wall, top], "wall_level" (its basis), "mean_pull_px" (over the turn,
     > 0 outward), "max_pull_px" (the largest in size)}``, or None where the hole is not brighter than the
     top (no back-light) or the thickness is unknown."""
     if thickness_mm is None or not np.isfinite(thickness_mm):
@@ -211,9 +213,22 @@ def dark_wall_pull(image, cam, frame, center, radius: float, foot, h: float, sca
     u = np.column_stack([np.cos(th), np.sin(th)])
     s = thickness_mm / (h + thickness_mm)
     g = s * (radius + u @ (c - np.asarray(foot, float))) / scale
+    # The wall's own level where its strip is wide enough to read (4 px or more: its middle, 1 px
+    # either side clear of the blurred edges), else black.
+    wide = g >= 4.0
+    lw, basis = 0.0, "black (no strip wide enough to read)"
+    if wide.sum() >= 3:
+        from fusedge.measure.refine import _project_ab  # (refine imports this module)
+
+        uv = np.rint(_project_ab(cam, frame, c + (radius - 0.5 * g[wide] * scale)[:, None] * u[wide])).astype(int)
+        H, W = image.shape[:2]
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        if ok.sum() >= 3:
+            lw, basis = float(median(image[uv[ok, 1], uv[ok, 0]].astype(np.float64))), "read where the strip is wide"
     pull = np.zeros(n_sec)
     on = (g > 0.3) & (g < 5 * np.hypot(blur_px, sigma_px))  # (a wider strip's pull: under 1e-3 px)
-    if on.any():
-        pull[on] = _peak_shift_px(np.full(on.sum(), -lh), np.full(on.sum(), lt), g[on], np.full(on.sum(), blur_px),
-                                  sigma_px)
-    return {"levels_gl": [lh, lt], "mean_pull_px": float(np.mean(pull)), "max_pull_px": float(np.max(np.abs(pull)))}
+    if on.any() and lw < min(lh, lt):
+        pull[on] = _peak_shift_px(np.full(on.sum(), lw - lh), np.full(on.sum(), lt - lw), g[on],
+                                  np.full(on.sum(), blur_px), sigma_px)
+    return {"levels_gl": [lh, lw, lt], "wall_level": basis, "mean_pull_px": float(np.mean(pull)),
+            "max_pull_px": float(np.max(np.abs(pull)))}
