@@ -287,9 +287,12 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             g2 = gx * gx + gy * gy
             q = np.quantile(g2.reshape(-1)[sub], [0.25, 0.5, 0.75])
             bins = np.digitize(np.nan_to_num(g2, nan=float(q[1])), q)
-            kv = [fit_attenuation(stacks, sb, un.coordinate_px.reshape(-1)[sb], gamma=gamma,
-                                  saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
-                  for sb in (sub[bins.reshape(-1)[sub] == b] for b in range(4))]
+            def att(sb):
+                return fit_attenuation(stacks, sb, un.coordinate_px.reshape(-1)[sb], gamma=gamma,
+                                       saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
+
+            with ThreadPoolExecutor(max_workers=2) as ex:  # the quartiles on two threads (NumPy releases the GIL)
+                kv = list(ex.map(att, [sub[bins.reshape(-1)[sub] == b] for b in range(4)]))
             kap3 = np.asarray(kv)[bins]
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
