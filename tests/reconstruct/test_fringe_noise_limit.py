@@ -136,13 +136,15 @@ def test_texture_correction_removes_the_psf_albedo_error():
     assert on.stats["psf_variance_px2"] == pytest.approx(0.40, abs=0.08)
     assert rms_on < 0.9 * rms_off and rms_on < 1.15 * bound
     # a plain plate has no albedo gradients, but at 6 px per fringe the PSF attenuates the gamma
-    # fringe's harmonics, so with N = 5 the exact-gamma look-up table over-corrects (periodic in
-    # 5 phi): the fitted periodic term takes that out (measured 0.002 px, the error falls). With
-    # N = 4 the joint fit of all periods' frames models the attenuation: no periodic term is left
-    for steps, periodic in ((5, True), (4, False)):
+    # fringe's harmonics, so the exact-gamma look-up table (N = 5, and N = 4 by default)
+    # over-corrects (periodic in N phi): the fitted periodic term takes that out (measured 0.002 px
+    # at N = 5, the error falls). With N = 4 and joint_fit=True the fit of all periods' frames
+    # models the attenuation: no periodic term is left
+    for steps, joint, periodic in ((5, False, True), (4, False, True), (4, True, False)):
         p = simulate_fringe(0, **{**SCENE, "steps": steps})
-        a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
-        b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
+        a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False,
+                               joint_fit=joint)
+        b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, joint_fit=joint)
         t = (p.label == TOP) & p.lit & a.mask & b.mask
         ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
         if periodic:
@@ -317,11 +319,11 @@ def test_three_steps_without_a_gamma_are_refused_when_it_is_not_identifiable(cli
 def test_four_steps_joint_fit_beats_the_gamma_table(texture):
     # N = 4 under gamma 2.2: the gamma table leaves out the phase information of the fringe's
     # harmonics; the coordinate fitted to all periods' frames takes it (oracle: the simulator's
-    # depth); joint_fit=False (--gamma-table) keeps the table
+    # depth); joint_fit=True (--joint-fit) asks for it, the default keeps the table (line speed)
     sim = simulate_fringe(3, **{**SCENE, "texture": texture})
     cal = _calib(sim)
-    joint = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
-    table = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255, joint_fit=False)
+    joint = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255, joint_fit=True)
+    table = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
     top = (sim.label == TOP) & sim.lit & joint.mask & table.mask
     rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (joint, table)]
     est = [np.sqrt(np.nanmean(r.depth_sigma_mm[top] ** 2)) for r in (joint, table)]

@@ -38,7 +38,7 @@ FLAGS: dict[str, str] = {
     "range_format": "--range-format", "range_file": "--range-file", "range_scale": "--range-scale",
     "ramp_levels": "--ramp", "max_registration_rms_mm": "--max-registration-rms",
     "max_rotation_error_deg": "--max-rotation-error", "max_translation_error_mm": "--max-translation-error", "n_radial": "--radial",
-    "n_bootstrap": "--bootstrap", "memory_limit": "--memory-limit",
+    "n_bootstrap": "--bootstrap", "memory_limit": "--memory-limit", "joint_fit": "--joint-fit",
 }
 #: Where a command sets an argument with another option than FLAGS says.
 COMMAND_FLAGS: dict[tuple, dict[str, str]] = {

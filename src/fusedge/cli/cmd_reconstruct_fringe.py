@@ -22,7 +22,7 @@ def reconstruct_fringe_cmd(
     max_order_residual: float = typer.Option(0.25, "--max-order-residual", help="Temporal-unwrapping consistency limit, fringe orders (0-0.5)."),
     edge_px: int = typer.Option(1, "--edge-px", help="Mask pixels within this distance of a depth step or a masked pixel (0: off)."),
     unwrap: str = typer.Option("auto", "--unwrap", help="auto, hierarchical, heterodyne or spatial (one period, relative result)."),
-    gamma_table: bool = typer.Option(False, "--gamma-table", help="4-step periods under a projector gamma: decode by the gamma table instead of fitting every pixel's coordinate to all periods' frames (about 5 x faster decoding, about 10 % more depth noise; 3-step periods are always fitted)."),
+    joint_fit: bool = typer.Option(False, "--joint-fit", help="4-step periods under a projector gamma: fit every pixel's coordinate to all periods' frames instead of decoding by the gamma table (about 10 % less depth noise, 6-12 x the decoding time; 3-step periods are always fitted)."),
     report: bool = typer.Option(False, "--report", help="Also write OUT/report.html (self-contained inspection report of a metric result)."),
     as_json: bool = JSON_OPTION,
 ) -> None:
@@ -45,7 +45,7 @@ def reconstruct_fringe_cmd(
     else:
         result = reconstruct_fringe_files(frames_dir, calib, out, min_modulation=min_modulation,
                                           max_order_residual=max_order_residual, edge_px=edge_px, unwrap=unwrap,
-                                          joint_fit=not gamma_table)
+                                          joint_fit=joint_fit)
     if report and result["kind"] != "relative":
         from fusedge.report.html import write_report
 

@@ -14,7 +14,7 @@ UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
                              min_modulation: float = 6.0, max_order_residual: float = 0.25, edge_px: int = 1,
-                             unwrap: str = "auto", joint_fit: bool = True) -> dict:
+                             unwrap: str = "auto", joint_fit: bool = False) -> dict:
     """Reconstruct a phase-shift capture into a camera-frame cloud and a pixel-aligned 2-D image.
 
     Parameters
@@ -36,8 +36,9 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         ``spatial``: the finest period alone, spatially unwrapped: the relative result of
         :func:`relative_fringe_files` (no cloud).
     joint_fit : bool
-        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (False: the
-        gamma table; faster, about 10 % more depth noise). N = 3 is always fitted.
+        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (about 10 % less
+        depth noise, 6-12 x the decoding time); False (default): the gamma table. N = 3 is always
+        fitted.
 
     Returns
     -------

@@ -164,7 +164,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
                    edge_px: int = 1, texture_correction: bool = True,
-                   max_curvature_sigma: float = 6.0, joint_fit: bool = True) -> DecodedFringes:
+                   max_curvature_sigma: float = 6.0, joint_fit: bool = False) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -196,9 +196,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     gamma : None
         Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
     joint_fit : bool
-        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (about 10 % less
-        depth noise than the gamma table, about 5 x the decoding time); False: the gamma table.
-        N = 3 under a gamma is always fitted (the table amplifies its noise by up to 2.2).
+        N = 4 under a gamma: True fits every pixel's coordinate to all periods' frames (about 10 %
+        less depth noise than the gamma table, 6-12 x its decoding time: 2.7-2.9 s against
+        0.23-0.45 s for 640 x 480 at load 10); False (default, for line speed): the gamma table,
+        1.08-1.16 x the limit with the gamma profile. N = 3 under a gamma is always fitted (the
+        table amplifies its noise by up to 2.2).
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -643,7 +645,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
                        max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
-                       texture_correction: bool = True, joint_fit: bool = True) -> FringeReconstruction:
+                       texture_correction: bool = True, joint_fit: bool = False) -> FringeReconstruction:
     """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
 
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
