@@ -179,6 +179,8 @@ def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(grap
         assert c["refuse"] and "mm (+-" in c["reason"], c
         return
     assert not c["refuse"] and c["refined"] and c["refined_from"] == "rims and pose graph", c
+    # the graph's correction at the first pose (evidence in result.json): the 0.25 mm put in
+    assert c["pose_graph"]["n_pairs"] == 6 and abs(c["pose_graph"]["translation_mm"] - 0.25) < 0.05, c["pose_graph"]
     assert c["verdict"] == "doubtful" and "disagree by 0.2" in c["reason"], c["reason"]
     D = np.linalg.inv(_as4(Ts[0] @ np.linalg.inv(Ts[3]))) @ c["T_view0_from_view"]
     centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]

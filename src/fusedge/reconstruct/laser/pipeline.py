@@ -674,6 +674,9 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                 if moved["refined_by_mm"] > max_translation_error_mm:
                     why.append(f"its rims and its height images disagree by {moved['refined_by_mm']:.3f} mm")
         ok = not why
+        if g is not None:  # the graph's correction at the registration's pose (evidence; it verifies nothing)
+            info["pose_graph"] = {"rotation_deg": g[1], "translation_mm": g[2], "rotation_sigma_deg": g[3],
+                                  "translation_sigma_mm": g[4], "chi2": graph["chi2"], "n_pairs": graph["n_pairs"]}
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
