@@ -52,6 +52,12 @@ class RefinedLine:
 _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
 
 
+def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``sqrt(x^2 + y^2)`` elementwise: within 1 ulp of ``np.hypot`` (which guards against overflow, never
+    near at mm and px scales) at a fifth to an eighth of its cost."""
+    return np.sqrt(x * x + y * y)
+
+
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
     return cam.project(frame.to_3d(ab))
 
@@ -126,7 +132,8 @@ def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
 
 def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
-    ok = np.all(np.isfinite(X), axis=1)
+    # (column by column: a reduction across the 3 columns of an (N, 3) array takes NumPy's slow path)
+    ok = np.isfinite(X[:, 0]) & np.isfinite(X[:, 1]) & np.isfinite(X[:, 2])
     return frame.to_2d(X[ok]), ok
 
 
@@ -152,7 +159,7 @@ def _image_direction(cam, frame, ab, dir_ab, uv):
     step_mm = 0.01
     uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
     d = uv2 - uv
-    L = np.linalg.norm(d, axis=1)
+    L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
     return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
 
 
@@ -188,7 +195,7 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
     sig = 1.4826 * median(np.abs(residuals - median(residuals)))
-    return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
+    return float(min(max(4 * sig, 0.5 * scale_mm_per_px), 3 * scale_mm_per_px))  # (np.clip's value; on a number it costs more)
 
 
 def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5, min_per_sector=1):
@@ -246,7 +253,8 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
     cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
-    ok &= (rad >= r_in) & (rad <= r_out) & (np.hypot(*(cen - c0).T) <= search)
+    dc = cen - c0
+    ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
         return None
@@ -380,6 +388,10 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
+_CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])
+_CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by every call: read-only)
+
+
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
                 thickness_mm: float | None = None) -> RefinedHole:
@@ -399,8 +411,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
     r_out = radius_mm + outer_mm
-    th = np.linspace(0, 2 * np.pi, 721)
-    circ = np.column_stack([np.cos(th), np.sin(th)])
+    circ = _CIRCLE_721
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
@@ -418,12 +429,12 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
 
     def expected_cos(c):
         rel_c = ab - c
-        d_c = np.hypot(rel_c[:, 0], rel_c[:, 1])
+        d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
         rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
         img = Ju * rad[:, :1] + Jv * rad[:, 1:]
-        img /= np.maximum(np.linalg.norm(img, axis=1), 1e-12)[:, None]
+        img /= np.maximum(np.sqrt(img[:, 0] * img[:, 0] + img[:, 1] * img[:, 1]), 1e-12)[:, None]
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return np.einsum("ij,ij->i", e.normal, img), d_c, sec
+        return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
         cosang, dist, sec = expected_cos(c)
@@ -458,7 +469,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
     for k in range(2):
-        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
+        rel_f = ab - fit.center
+        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
                          tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
@@ -506,6 +518,10 @@ def _plane_towards(cam: Camera, frame: PlaneFrame):
     return n, d, float(C @ n - d)
 
 
+_WALL_T = np.geomspace(0.2, 30.0, 160)  # the far rim's thickness grid, mm (3 % steps)
+_WALL_T.flags.writeable = False
+
+
 def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: float, n_sec: int = 90):
     """Plate thickness from the far rim of a through-hole's visible wall.
 
@@ -521,13 +537,13 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     camera looks straight down the hole).
     """
     rel = ab - fit.center
-    dist = np.hypot(rel[:, 0], rel[:, 1])
+    dist = _norm2(rel[:, 0], rel[:, 1])
     inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
     if inner.sum() < 12:
         return None
     _, _, h = _plane_towards(cam, frame)
     c_ab = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
-    T = np.geomspace(0.2, 30.0, 160)
+    T = _WALL_T
     sf = T / (h + T)
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
@@ -539,7 +555,9 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     for k0 in range(0, len(T), blk):
         dx = px[None, :] - cen[k0 : k0 + blk, :1]
         dy = py[None, :] - cen[k0 : k0 + blk, 1:]
-        d = np.hypot(dx, dy)
+        d = dx * dx  # (the distance in place: np.hypot costs 5-8x more)
+        d += dy * dy
+        np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
         f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
         # The sector of the hits only (the angle of every point and thickness is the costly part).
@@ -574,21 +592,21 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
     win = scale
     for _ in range(iters):
         d = P - (center + s_ * v)
-        rho = np.hypot(d[:, 0], d[:, 1])
+        rho = _norm2(d[:, 0], d[:, 1])
         res = rho - radius * (1 - s_)
         sel = np.abs(res) < win
         if sel.sum() < 12:
             return None
         jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
         ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
-        s_ = float(np.clip(s_ + ds, 1e-6, 0.5))
+        s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
         mad = float(median(np.abs(res[sel] - median(res[sel]))))
-        new_win = float(np.clip(3 * 1.4826 * mad, 0.3 * scale, scale))
+        new_win = float(min(max(3 * 1.4826 * mad, 0.3 * scale), scale))
         if abs(ds) * (h + radius) < 1e-7 and new_win == win:
             break
         win = new_win
     d = P - (center + s_ * v)
-    res = np.hypot(d[:, 0], d[:, 1]) - radius * (1 - s_)
+    res = _norm2(d[:, 0], d[:, 1]) - radius * (1 - s_)
     sel = np.abs(res) < win
     return float(s_ * h / (1 - s_)), int(sel.sum()), float(np.sqrt(np.mean(res[sel] ** 2)) / scale)
 
@@ -601,15 +619,23 @@ def face_strip_prediction(cam: Camera, frame: PlaneFrame, point_ab, outward_ab, 
     then back-projects onto the top plane ``strip`` mm beyond the top edge (along ``outward_ab``).
     Returns ``(visible, strip_mm or None)``.
     """
+    return _face_strip_predictor(cam, frame, outward_ab, thickness_mm)(point_ab)
+
+
+def _face_strip_predictor(cam: Camera, frame: PlaneFrame, outward_ab, thickness_mm: float | None):
+    """:func:`face_strip_prediction` along one boundary (one outward direction): the camera's centre and
+    height and the direction computed once; returns ``point_ab -> (visible, strip_mm or None)``."""
     C = np.asarray(cam.center_mm, float)
-    x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
     m3 = frame.direction_to_3d(np.asarray(outward_ab, float)[None])[0]
     _, _, h = _plane_towards(cam, frame)
-    lever = float((C - x_top) @ m3)
-    if thickness_mm is None or not np.isfinite(thickness_mm):
-        return lever > 0, None
-    s_ = thickness_mm / (h + thickness_mm)
-    return lever > 0, float(s_ * lever)
+    known = thickness_mm is not None and np.isfinite(thickness_mm)
+    s_ = thickness_mm / (h + thickness_mm) if known else None
+
+    def at(point_ab):
+        x_top = frame.to_3d(np.asarray(point_ab, float)[None])[0]
+        lever = float((C - x_top) @ m3)
+        return (lever > 0, float(s_ * lever)) if known else (lever > 0, None)
+    return at
 
 
 def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, positions, *, halfwidth_mm: float,
@@ -631,16 +657,29 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     # 1 nm margin, then the exact test on the band's points (the same points as testing them all).
     # OpenCV's transform, not ``P @ m3``: NumPy hands that to OpenBLAS's threaded matrix-vector product,
     # which on a loaded machine costs ten times as much (the same values either way).
-    # (the offset from the band's middle in the same pass: one fresh (N,) array, not three)
+    # (the offset from the band's middle in the same pass; in chunks of TOP_SIDE_CHUNK points on two reused
+    # buffers, so that the projection, its magnitude and the test stay in cache and no fresh array of the
+    # cloud's size is touched: the same values and indices)
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
-    v = cv2.transform(P.reshape(-1, 1, 3), np.append(m3, -mid).reshape(1, 4)).reshape(-1)
-    band = np.flatnonzero(np.abs(v, out=v) < 0.5 * (hi - lo) + 1e-6)
-    rel = P[band] - X0
-    off = rel @ m3
-    near = (off > lo) & (off < hi)
-    rel, off = rel[near], off[near]
-    along = rel @ d3
-    top = (np.abs(rel @ n + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
+    M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
+    C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
+    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    band = [np.zeros(0, np.intp)]
+    for a in range(0, len(P), C):
+        n_ = min(C, len(P) - a)
+        v = cv2.transform(P3[a:a + n_], M, dst=vb[:n_]).reshape(-1)
+        band.append(np.flatnonzero(np.less(np.abs(v, out=v), half_w, out=fb[:n_])) + a)
+    band = np.concatenate(band)
+    # The band's rows by take and their coordinates column by column (P[band] and (N, 3) - (3,) take
+    # NumPy's slow paths for rows of three: several times the time, the same values).
+    rel = P.take(band, axis=0)
+    r0, r1, r2 = rel[:, 0] - X0[0], rel[:, 1] - X0[1], rel[:, 2] - X0[2]
+    dot = lambda v3: r0 * v3[0] + r1 * v3[1] + r2 * v3[2]  # noqa: E731 (by column: see refine_line)
+    off = dot(m3)
+    near = np.flatnonzero((off > lo) & (off < hi))
+    r0, r1, r2, off = r0[near], r1[near], r2[near], off[near]
+    along = dot(d3)
+    top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
     # the top points in [x, x + halfwidth) (part side) and [x - halfwidth, x) (beyond), by sorted counts
     o = np.sort(off[top])
     c_lo, c_x, c_hi = (np.searchsorted(o, e, side="left").tolist()
@@ -656,6 +695,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     return out
 
 
+TOP_SIDE_CHUNK = 65536  # cloud points per pass of _top_side_scores' band test
 TOP_END_BEYOND = 0.15  # top-surface points beyond a position where the top surface ends, per point on its part side
 NARROW_STRIP_PX = 6.0  # a predicted strip narrower than this: its far edge pulls the top edge (blurs into it under 3 px)
 MERGED_STRIP_PX = 3.0  # under this the far edge and the top edge make one gradient peak
@@ -690,21 +730,23 @@ def _phi(z: np.ndarray) -> np.ndarray:
     i = t.astype(np.intp)
     t -= i
     c0, c1, c2, c3 = _PHI
-    out = c3[i]
+    out = c3.take(i)  # (take: the fancy index's values, faster)
     out *= t
-    out += c2[i]
+    out += c2.take(i)
     out *= t
-    out += c1[i]
+    out += c1.take(i)
     out *= t
-    out += c0[i]
+    out += c0.take(i)
     return out
 
 
 def _two_step_design(o, x, S, strip_mm):
     """The two blurred steps' columns (far edge at ``x - strip_mm``, top edge at ``x``) for every (x, S)
     pair: ``(K, n)`` each."""
-    f1 = _phi((o[None, :] - (x[:, None] - strip_mm)) / S[:, None])
-    f2 = _phi((o[None, :] - x[:, None]) / S[:, None])
+    z = np.empty((2, len(x), len(o)))  # (both steps' CDFs in one call)
+    np.divide(o[None, :] - (x[:, None] - strip_mm), S[:, None], out=z[0])
+    np.divide(o[None, :] - x[:, None], S[:, None], out=z[1])
+    f1, f2 = _phi(z)
     return f1, f2
 
 
@@ -779,6 +821,9 @@ def _two_step_fits(os_, profs, strips, x_his, x_lo: float, s_lo: float, s_hi: fl
     return out
 
 
+_LM_TRIALS = 4  # the most dampings _two_step_lm tries in one pass
+
+
 def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6), iters: int = 50):
     """Levenberg-Marquardt on ``a + b Phi((o - x + g) / S) + c Phi((o - x) / S)``, for K profiles at once
     (``prof`` (K, n), ``p`` (K, 5) = (a, b, c, x, S) with the strips ``strip`` (K,) fixed, or (K, 6) with
@@ -800,6 +845,7 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     prof = np.asarray(prof, float)
     strip = None if free else np.broadcast_to(np.asarray(strip, float), (K,))
     lam = [1e-3] * K
+    tries = [1] * K  # the dampings each row tried at its last step
     active = np.arange(K)
     inv_sqrt_2pi = 1.0 / np.sqrt(2.0 * np.pi)
     eye = np.eye(m)
@@ -812,24 +858,30 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
     o_rows = o.ndim == 2  # each profile its own offsets
 
     def evaluate(q, rows):
-        """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``."""
-        st = q[:, 5] if free else strip[rows]
+        """z of both steps (k, 2, n), their CDFs and the residuals at parameters ``q`` of ``rows``
+        (None: every profile, without gathers)."""
+        st = q[:, 5] if free else (strip if rows is None else strip.take(rows))
         z = np.empty((len(q), 2, o.shape[-1]))
-        np.subtract(o[rows] if o_rows else o[None, :], q[:, 3:4], out=z[:, 1])
+        np.subtract(o.take(rows, axis=0) if o_rows and rows is not None else o if o_rows else o[None, :], q[:, 3:4],
+                    out=z[:, 1])
         np.add(z[:, 1], st[:, None], out=z[:, 0])
         z /= q[:, 4:5, None]
         f = _phi(z)
-        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - prof[rows]
+        r = q[:, :1] + q[:, 1:2] * f[:, 0] + q[:, 2:3] * f[:, 1] - (prof if rows is None else prof.take(rows, axis=0))
         return z, f, r
 
-    Z, F, Rs = evaluate(p, active)
+    Z, F, Rs = evaluate(p, None)
     J = np.empty((K, m, o.shape[-1]))
     J[:, 0] = 1.0
     for _ in range(iters):
         if not len(active):
             break
-        q0 = p[active]
-        z, f, r = Z[active], F[active], Rs[active]
+        # While every profile is active, the arrays themselves (no gathers; a row's values change only
+        # once it has taken its step, after its last use below). Gathers by take (a fancy index of the
+        # rows costs ~5x more on these small arrays; the same values).
+        full = len(active) == K
+        q0 = p if full else p.take(active, axis=0)
+        z, f, r = (Z, F, Rs) if full else (Z.take(active, axis=0), F.take(active, axis=0), Rs.take(active, axis=0))
         b, c, s_ = q0[:, 1:2], q0[:, 2:3], q0[:, 4:5]
         gz = np.exp(-0.5 * z * z) * inv_sqrt_2pi  # (k, 2, n)
         bg1, cg2 = b * gz[:, 0], c * gz[:, 1]
@@ -841,50 +893,86 @@ def _two_step_lm(o, prof, p, best, strip, x_b, s_b, g_b=None, tol=(1e-12, 1e-6),
             np.divide(bg1, s_, out=Ja[:, 5])
         JtJ = Ja @ Ja.transpose(0, 2, 1)
         g = (Ja @ r[:, :, None])[..., 0]
-        dg = np.diagonal(JtJ, axis1=1, axis2=2) + 1e-12
+        dg = JtJ.reshape(len(JtJ), m * m)[:, :: m + 1] + 1e-12  # (the diagonal: a strided view of the product)
         # The rows' acceptance, damping and stopping decisions in plain floats (K is small: a NumPy
         # call per decision costs more than the step's arithmetic; the same float64 comparisons).
+        # A rejected step only raises the damping tenfold and solves again with the same JtJ and g, so
+        # each pass solves and evaluates the next few dampings of every pending row at once and each
+        # row walks its own in order: the same steps, decisions and values as one damping per pass, in
+        # fewer passes (the cost of a pass is its number of array operations, not its rows). A row's
+        # first pass tries as many dampings as it needed at its previous step (up to _LM_TRIALS), later
+        # passes _LM_TRIALS.
         pend = list(range(len(active)))  # positions in `active` of the rows still looking for a step
         stop = [False] * len(active)
+        first = True
         while pend:
-            if len(pend) == len(active):  # (every row: the arrays themselves, no gathers)
+            every = len(pend) == len(active)  # (every row: the arrays themselves, no gathers)
+            if every:
                 pi, rows, JtJ_p, dg_p, g_p, q0_p = None, active, JtJ, dg, g, q0
             else:
                 pi = np.array(pend)
-                rows, JtJ_p, dg_p, g_p, q0_p = active[pi], JtJ[pi], dg[pi], g[pi], q0[pi]
+                rows, JtJ_p, dg_p, g_p, q0_p = (v.take(pi, axis=0) for v in (active, JtJ, dg, g, q0))
             rl = rows.tolist()
-            A = JtJ_p + np.array([lam[k] for k in rl])[:, None, None] * dg_p[:, :, None] * eye
+            n_c = [min(tries[k], _LM_TRIALS) for k in rl] if first else [_LM_TRIALS] * len(rl)
+            lams = []  # each row's dampings, by the same tenfold products as one rejection after another
+            for k, nk in zip(rl, n_c):
+                lk = [lam[k]]
+                for _ in range(nk - 1):
+                    lk.append(lk[-1] * 10)
+                lams.extend(lk)
+            single = len(lams) == len(rl)
+            if not single:  # the trials of a row side by side: (sum of n_c, ...)
+                rows_c = np.repeat(rows, n_c)
+                JtJ_p, dg_p, g_p, q0_p = (np.repeat(v, n_c, axis=0) for v in (JtJ_p, dg_p, g_p, q0_p))
+            else:
+                rows_c = rows
+            A = JtJ_p + np.array(lams)[:, None, None] * dg_p[:, :, None] * eye
             q = q0_p + np.linalg.solve(A, -g_p[..., None])[..., 0]
             qb = q[:, 3:]
             if per_row:
-                np.minimum(np.maximum(qb, lo_b[rows], out=qb), hi_b[rows], out=qb)
+                np.minimum(np.maximum(qb, lo_b.take(rows_c, axis=0), out=qb), hi_b.take(rows_c, axis=0), out=qb)
             else:
                 np.minimum(np.maximum(qb, lo_b, out=qb), hi_b, out=qb)
-            zq, fq, rq = evaluate(q, rows)
+            allk = every and full and single
+            zq, fq, rq = evaluate(q, None if allk else rows_c)
             sq = np.einsum("kn,kn->k", rq, rq).tolist()
-            qn, pn = qb.tolist(), p[rows, 3:].tolist()
+            # how far each trial moved its row's (x, S[, g]) (the largest of them)
+            mv = np.abs(qb - (p[:, 3:] if allk else p.take(rows_c, axis=0)[:, 3:])).max(axis=1).tolist()
             nxt, took = [], []
-            for j, (i, k) in enumerate(zip(pend, rl)):
+            j0 = 0
+            for i, k, nk in zip(pend, rl, n_c):
                 b0 = best[k]
-                moved = max(abs(u - v) for u, v in zip(qn[j], pn[j]))
-                if sq[j] <= b0:
-                    stop[i] = b0 - sq[j] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
-                    best[k], lam[k] = sq[j], max(lam[k] / 10, 1e-9)
-                    took.append(j)
-                else:
+                if first:
+                    tries[k] = 0
+                for jc in range(j0, j0 + nk):
+                    moved = mv[jc]
+                    tries[k] += 1
+                    if sq[jc] <= b0:
+                        stop[i] = b0 - sq[jc] <= tol[0] * max(b0, 1e-30) or moved < tol[1]
+                        best[k], lam[k] = sq[jc], max(lam[k] / 10, 1e-9)
+                        took.append(jc)
+                        break
                     # A step that moves less than the tolerance and still does not lower the sum of
                     # squares: the minimum is reached to rounding (more damping only shrinks the step).
                     lam[k] *= 10
                     if lam[k] > 1e8 or moved < tol[1]:
                         stop[i] = True
-                    else:
-                        nxt.append(i)
-            if took:
+                        break
+                else:
+                    nxt.append(i)
+                j0 += nk
+            if len(took) == len(rl) and allk:  # every profile took its step: the new arrays themselves
+                p, Z, F, Rs = q, zq, fq, rq
+            elif len(took) == len(rl) and single:
+                p[rows], Z[rows], F[rows], Rs[rows] = q, zq, fq, rq
+            elif took:
                 tj = np.array(took)
-                ra = rows[tj]
-                p[ra], Z[ra], F[ra], Rs[ra] = q[tj], zq[tj], fq[tj], rq[tj]
+                ra = rows_c[tj]
+                p[ra], Z[ra], F[ra], Rs[ra] = (v.take(tj, axis=0) for v in (q, zq, fq, rq))
             pend = nxt
-        active = active[~np.array(stop, bool)]
+            first = False
+        if any(stop):
+            active = active[~np.array(stop, bool)]
     return p, np.array(best)
 
 
@@ -939,15 +1027,19 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
                         (o - nd[0]) * (o - nd[2]) / ((nd[1] - nd[0]) * (nd[1] - nd[2])),
                         (o - nd[0]) * (o - nd[1]) / ((nd[2] - nd[0]) * (nd[2] - nd[1]))])  # (3, n)
         # rows inside the image: their three nodes within it by 0.5 px (the samples lie between them)
-        ok = (np.all(np.isfinite(uv3), axis=(1, 2)) & np.all(uv3[..., 0] >= 0.5, axis=1)
-              & np.all(uv3[..., 0] <= W - 1.5, axis=1) & np.all(uv3[..., 1] >= 0.5, axis=1)
-              & np.all(uv3[..., 1] <= H - 1.5, axis=1))
+        # (node by node and coordinate by coordinate: reductions across short axes cost more)
+        ok = np.ones(len(uv3), bool)
+        for j in range(3):
+            x, y = uv3[:, j, 0], uv3[:, j, 1]
+            ok &= np.isfinite(x) & np.isfinite(y) & (x >= 0.5) & (x <= W - 1.5) & (y >= 0.5) & (y <= H - 1.5)
         if ok.sum() < 20:
             out.append(None)
             continue
-        uv = (lag.T @ uv3[ok]).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
+        u3 = uv3 if ok.all() else uv3.take(np.flatnonzero(ok), axis=0)  # (the rows inside: uv3[ok], by take)
+        uv = (lag.T @ u3).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
-        lo_, hi_ = uv3[ok].reshape(-1, 2).min(axis=0), uv3[ok].reshape(-1, 2).max(axis=0)
+        xs_, ys_ = u3[..., 0], u3[..., 1]
+        lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
         crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
         vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
@@ -962,6 +1054,7 @@ WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profil
 WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
+WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4)
 
 
 def _peak_shift_px(b, c, g, S, sigma_px: float):
@@ -1009,13 +1102,13 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians, and the
     detector's own points ``ab_edges`` (the rim's inliers, plane mm) in the sector lie within
     ``WALL_CHECK_PX`` of the profile's top edge plus the pull. At least three sectors and half the
-    resolved ones must be good.
+    resolved ones must be good. Only the sectors that are fitted are sampled.
 
     Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
     "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
     far edge), "sectors_fitted", "sectors_wall", "check_px" (median miss of that check),
-    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, or too few good
-    fits: the budget's wall term then bounds the pull)."""
+    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, a fitted sector's
+    profile leaves the image, or too few good fits: the budget's wall term then bounds the pull)."""
     K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
     c = np.asarray(fit.center, float)
     R = float(fit.radius)
@@ -1039,7 +1132,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     # from the circle and the pull at p px, the sector's edge points lie x + p from it.
     rel = ab_edges - c
     ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    res_px = (_norm2(rel[:, 0], rel[:, 1]) - R) / scale
     sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     pts_k = np.bincount(sec, minlength=K)
 
@@ -1055,25 +1148,39 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         if len(wall) < 3 or too_few(resolved, resolved):
             return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
-    ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
-    uv = _project_ab(cam, frame, ab.reshape(-1, 2))
-    if not np.all(np.isfinite(uv)):
-        return None
     H, W = image.shape[:2]
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
-        return None
-    x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
-    crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
-    uv = (uv - [x0, y0]).astype(np.float32)
-    vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
+    prof = np.full((K, len(o)), np.nan)  # the mean radial profile of each sector, once sampled
+    sampled = np.zeros(K, bool)
+
+    def sample(ks) -> bool:
+        """Sample the profiles of the sectors ``ks`` (those not sampled yet; the others are never
+        fitted): False where a sample would leave the image (then no answer)."""
+        ks = [k for k in ks if not sampled[k]]
+        if not ks:
+            return True
+        ab = c + (R + o[None, None, :, None] * scale) * u[ks][:, :, None, :]
+        uv = _project_ab(cam, frame, ab.reshape(-1, 2))
+        if not np.all(np.isfinite(uv)):
+            return False
+        # (column by column: a reduction along axis 0 of an (N, 2) array is ~25x slower)
+        lo, hi = np.array([uv[:, 0].min(), uv[:, 1].min()]), np.array([uv[:, 0].max(), uv[:, 1].max()])
+        if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
+            return False
+        x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
+        crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
+        uv = (uv - [x0, y0]).astype(np.float32)
+        vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+        prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
+        sampled[ks] = True
+        return True
+
     noise = noise_gl / np.sqrt(n_r)
 
     def fit_sectors(ks, g_px=None):
         """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
         free (0.5 - 6 px). The best node of a coarse grid (0.5 px in x and g, 0.4 px in S; the levels
-        linear at each node), then Levenberg-Marquardt on all the sectors at once."""
+        linear at each node), then Levenberg-Marquardt on all the sectors at once (at most WALL_LM_STEPS
+        steps: a row still moving then moves by well under 0.01 px)."""
         ks = list(ks)
         if not ks:
             return {}
@@ -1092,7 +1199,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         start = np.column_stack([coef[r_, j], X[j], S[j]] + ([G[j]] if g_px is None else []))
         sse0 = sse[r_, j]
         p, best = _two_step_lm(o, prof[ks], start, sse0, None if g_px is None else np.asarray(g_px, float),
-                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=WALL_LM_STEPS)
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
@@ -1108,6 +1215,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
+        if not sample(far):
+            return None
         fits = fit_sectors(far)
         ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
         if len(ok) < 3:
@@ -1123,7 +1232,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
-    if too_few(resolved, resolved):
+    if too_few(resolved, resolved) or not sample(resolved):
         return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
     shift = np.zeros(K)
@@ -1171,7 +1280,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
-    ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
+    ab2 = ab - (sh * scale / np.maximum(_norm2(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
@@ -1191,7 +1300,8 @@ def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
 
     def inside_of(tt):
         uv = _project_ab(cam, frame, p0 + tt[:, None] * d)
-        return np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > 2) & (uv[:, 0] < W - 3) & (uv[:, 1] > 2) & (uv[:, 1] < H - 3)
+        x, y = uv[:, 0], uv[:, 1]  # (column by column: see refine_line)
+        return np.isfinite(x) & np.isfinite(y) & (x > 2) & (x < W - 3) & (y > 2) & (y < H - 3)
 
     run = np.flatnonzero(inside_of(t[::10]))
     if len(run) and run[-1] - run[0] + 1 == len(run):
@@ -1234,10 +1344,11 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     nrm = np.array([-d[1], d[0]])
     s = 1.0 if object_side is None else float(np.sign(object_side) or 1.0)
     lo, hi = (-inner_mm, outer_mm) if object_side is not None else (-inner_mm, inner_mm)
+    face_at = _face_strip_predictor(cam, frame, -s * nrm, thickness_mm)  # the side face below a top-edge point
     if object_side is not None:
         # Where the camera sees the side face, the ROI reaches one predicted strip further off the
         # part, so that the strip's far edge is seen too (it names the top edge).
-        vis0, strip0 = face_strip_prediction(cam, frame, p0, -s * nrm, thickness_mm)
+        vis0, strip0 = face_at(p0)
         if vis0 and strip0 is not None and strip0 > 0:
             lo -= min(strip0, 2.0)
     # Extent along the line that projects into the image.
@@ -1245,18 +1356,21 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     if t_in is None:
         raise EstimationError("line ROI falls outside the image")
     t = np.linspace(t_in[0], t_in[1], 200)
-    side_a = _project_ab(cam, frame, p0 + t[:, None] * d + (s * hi) * nrm)
-    side_b = _project_ab(cam, frame, p0 + t[:, None] * d + (s * lo) * nrm)
+    side_a, side_b = _project_ab(cam, frame, np.concatenate([p0 + t[:, None] * d + (s * hi) * nrm,
+                                                             p0 + t[:, None] * d + (s * lo) * nrm])).reshape(2, -1, 2)
     poly = np.vstack([side_a, side_b[::-1]])
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly], [], sigma_px, "boundary", tile=True)
-    off = (ab - p0) @ (s * nrm)
-    along = (ab - p0) @ d
+    # (products by column: NumPy 2's reductions across the short axis of an (N, 2) array, a matrix-vector
+    # product or an einsum, cost several times the two columns' arithmetic)
+    ra_, rb_ = ab[:, 0] - p0[0], ab[:, 1] - p0[1]
+    off = ra_ * (s * nrm[0]) + rb_ * (s * nrm[1])
+    along = ra_ * d[0] + rb_ * d[1]
     duv, mm_per_px = _image_direction(cam, frame, ab, s * nrm, e.uv_px)  # (one direction: broadcast)
     scale = float(median(mm_per_px))
-    cosang = np.einsum("ij,ij->i", e.normal, duv)
+    cosang = e.normal[:, 0] * duv[:, 0] + e.normal[:, 1] * duv[:, 1]
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)
-    n_sec = int(np.clip(L / 0.25, 8, 400))
+    n_sec = int(min(max(L / 0.25, 8), 400))  # (np.clip's value; on numbers it costs ~100x more)
     sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
     keep = np.abs(cosang) > cmin  # polarity learnt below: either sign, or mixed along a textured edge
     per_sector = max(1, int(0.3 * L / n_sec / scale))
@@ -1274,7 +1388,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     o0 = max(v for v, _ in strong)  # innermost (toward the part)
     # With the plate thickness, the camera pose predicts the strip: a pair of edges the strip's
     # width apart is the top edge (inner) and the face's far edge (outer).
-    visible, strip = face_strip_prediction(cam, frame, p0 + o0 * s * nrm, -s * nrm, thickness_mm)
+    visible, strip = face_at(p0 + o0 * s * nrm)
     paired = None
     if visible and strip is not None and strip > scale:
         tol = max(1.5 * scale, 0.25 * strip)
@@ -1293,7 +1407,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
             gaps = np.abs(pos[:, None] - pos[None, :])[~np.eye(len(pos), dtype=bool)]
             if not len(gaps):  # one edge only: is it where the top surface ends?
                 gaps = np.array([strip if strip is not None and strip > scale else 6 * scale])
-            half = float(np.clip(0.8 * gaps.min(), 2 * scale, 0.15))
+            half = float(min(max(0.8 * gaps.min(), 2 * scale), 0.15))  # (np.clip's value)
             rms = getattr(frame.plane, "rms_mm", None)
             tol_h = max(3 * rms if rms and np.isfinite(rms) else 0.03, 0.005)
             sc = _top_side_scores(cloud_mm, frame, p0, s * nrm, d, (t.min(), t.max()), pos, halfwidth_mm=half,
@@ -1320,12 +1434,14 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
     # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
-    fit = fit_line(ab[sel], init=(p0 + o0 * s * nrm, d), robust=True, scale_floor=0.02 * scale, tol=1e-3)
+    # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
+    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
+                   scale_floor=0.02 * scale, tol=1e-3)
     for k in range(2):
-        r = (ab - fit.point) @ fit.normal
+        r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
         sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_line(ab[sel], init=(fit.point, fit.direction), robust=True, scale_floor=0.02 * scale,
-                       tol=1e-3 if k == 0 else 1e-5)
+        fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+                       scale_floor=0.02 * scale, tol=1e-3 if k == 0 else 1e-5)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
@@ -1337,7 +1453,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         for e_ in ends:
             x_ = e_.copy()
             for _ in range(3):
-                w_ = face_strip_prediction(cam, frame, x_, -s * nrm, thickness_mm)[1]
+                w_ = face_at(x_)[1]
                 x_ = e_ + w_ * s * nrm
             tops.append(x_)
             strips.append(w_)
@@ -1356,7 +1472,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
         # edge from the two-step profile with the predicted strip width, on each half of the line (the
         # strip, and so the pull, changes along it).
         c_hs = [fit.point + tau * fit.length * fit.direction for tau in (-0.25, 0.25)]
-        w_hs = [face_strip_prediction(cam, frame, c_h, -s * nrm, thickness_mm)[1] for c_h in c_hs]
+        w_hs = [face_at(c_h)[1] for c_h in c_hs]
         r2s = _two_step_top_offsets(image, cam, frame, c_hs, fit.direction, s * nrm, 0.5 * fit.length, w_hs, scale)
         halves = [(c_h + r2["offset_mm"] * s * nrm, r2, w_h) for c_h, r2, w_h in zip(c_hs, r2s, w_hs) if r2 is not None]
         if len(halves) == 2:
@@ -1370,7 +1486,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                       "u_mm": float(np.hypot(0.5 * (wa + wb) * thickness_u[0], NARROW_MODEL_PX * scale)),
                       "basis": thickness_u[1]}
     # The side face as the camera pose predicts it, at the middle of the measured edge.
-    visible, strip = face_strip_prediction(cam, frame, fit.point, -s * nrm, thickness_mm)
+    visible, strip = face_at(fit.point)
     o_fit = float((fit.point - p0) @ (s * nrm))
     others = []
     for v, cv in cands:
@@ -1420,4 +1536,4 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
              "saturated_fraction": _saturated_fraction(image, e.select(idx)),
              "roi_offsets_mm": (lo, hi)}
     return RefinedLine(fit=fit, edges=e.select(idx), roi_px=[poly], mm_per_px=scale, polarity=pol,
-                       choice=choice, stats=stats, edges_ab_mm=ab[idx])
+                       choice=choice, stats=stats, edges_ab_mm=ab.take(idx, axis=0))
