@@ -104,8 +104,10 @@ def test_depth_sigma_map_predicts_the_error_and_the_error_is_at_the_limit(textur
     est = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))
     # the captures' own noise estimate is within 10 % of the truth bound (measured +4 %)
     assert est == pytest.approx(bound, rel=0.10)
-    # issue 17: within 1.3 x the phase-noise limit (measured 1.01 plain, 1.08 fibre), never below it
-    assert 0.95 * bound < rms < 1.3 * bound
+    # issue 17: within 1.3 x the phase-noise limit (measured 0.93 plain, 0.95 fibre: the joint fit
+    # takes the phase information of the gamma fringe's harmonics too), never below the limit with
+    # the gamma profile (the Cramer-Rao bound of these frames: 0.92 x it here, benchmarks/fringe.py)
+    assert 0.85 * bound < rms < 1.3 * bound
     # normalised errors are unit normal; beyond 5 sigma remain mixed pixels at a hole's rim or the
     # boundary step (the blur takes in a sliver of wall: 0.02-0.06 mm) and, on fibre, a few
     # pixels where the first-order texture correction is not enough (measured 6 of 57 000)
@@ -134,15 +136,20 @@ def test_texture_correction_removes_the_psf_albedo_error():
     assert on.stats["psf_variance_px2"] == pytest.approx(0.40, abs=0.08)
     assert rms_on < 0.9 * rms_off and rms_on < 1.15 * bound
     # a plain plate has no albedo gradients, but at 6 px per fringe the PSF attenuates the gamma
-    # fringe's harmonics, so the exact-gamma look-up table over-corrects (periodic in 4 phi): the
-    # fitted periodic term takes that out (measured 1.4 um rms of change, the error falls)
-    p = simulate_fringe(0, **SCENE)
-    a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
-    b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
-    t = (p.label == TOP) & p.lit & a.mask & b.mask
-    ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
-    assert b.stats["profile_error_px"] > 0 and rb < ra
-    assert rb < 1.1 * np.sqrt(np.nanmean(_bound_mm(p, b, _calib(p))[t] ** 2))
+    # fringe's harmonics, so with N = 5 the exact-gamma look-up table over-corrects (periodic in
+    # 5 phi): the fitted periodic term takes that out (measured 0.002 px, the error falls). With
+    # N = 4 the joint fit of all periods' frames models the attenuation: no periodic term is left
+    for steps, periodic in ((5, True), (4, False)):
+        p = simulate_fringe(0, **{**SCENE, "steps": steps})
+        a = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255, texture_correction=False)
+        b = reconstruct_fringe(_stacks(p, _calib(p)), _calib(p), saturation_level=255)
+        t = (p.label == TOP) & p.lit & a.mask & b.mask
+        ra, rb = (np.sqrt(np.mean((r.depth_mm - p.depth_mm)[t] ** 2)) for r in (a, b))
+        if periodic:
+            assert b.stats["profile_error_px"] > 0 and rb < ra
+        else:
+            assert b.stats["profile_error_px"] == 0
+        assert rb < 1.1 * np.sqrt(np.nanmean(_bound_mm(p, b, _calib(p))[t] ** 2))
 
 
 def test_single_period_spatial_unwrap_matches_temporal_unwrapping():
@@ -160,6 +167,29 @@ def test_single_period_spatial_unwrap_matches_temporal_unwrapping():
     # one constant order offset over the whole plate top: no unwrapping error
     assert np.max(np.abs(k)) < 0.1
     assert rel.stats["unwrap_jumps"] == 0
+
+
+def test_single_three_step_period_warns_that_a_linear_projector_is_assumed(cli, tmp_path):
+    # one period of three frames: no residual shows the gamma; the relative result assumes a linear
+    # projector and says so (stats warnings and the summary), with the error a gamma of 2.2 causes
+    from fusedge.sim.fringe import write_fringe_simulation
+
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3, "periods_px": (16,)})  # projector gamma 2.2
+    st = _stacks(sim, _calib(sim))[16.0]
+    rel = reconstruct_fringe_relative(st, saturation_level=255)
+    (w,) = rel.stats["warnings"]
+    assert "linear projector" in w and "--gamma" in w and rel.stats["gamma"] is None
+    # the stated bend: the linear phase against the phase with the simulator's gamma compensated
+    known = reconstruct_fringe_relative(st, gamma=2.2, saturation_level=255)
+    assert "warnings" not in known.stats
+    m = rel.mask & known.mask
+    d = np.angle(np.exp(1j * (rel.wrapped - known.wrapped)[m].astype(np.float64)))
+    stated = float(w.split("up to ")[1].split(" rad")[0])
+    assert np.percentile(np.abs(d), 99.9) == pytest.approx(stated, rel=0.15)
+    write_fringe_simulation(sim, tmp_path / "sim")
+    code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--frames", "p0016_*.png", "--out", tmp_path / "o")
+    assert code == 0, err
+    assert "warning: the projector gamma is not given" in out
 
 
 def test_single_period_with_a_calibration_is_refused_with_what_a_metric_result_needs(cli, tmp_path):
@@ -233,16 +263,39 @@ def test_three_steps_with_gamma_reach_the_limit_by_the_joint_fit(seed, extra):
     assert top.sum() >= 0.97 * lit.sum()  # measured 98.2 - 99.2 %
 
 
-def test_three_steps_without_a_gamma_are_refused_with_what_is_needed(cli, tmp_path):
-    # N = 3 everywhere and no pattern.gamma: nothing can estimate the gamma (its 2nd harmonic
-    # aliases onto the fringe), and a linear assumption on a gamma-2.2 projector gave 18 um rms on
-    # 3 % of the lit top with an own estimate of 4.5 um (silently wrong): refused, exit 2
+@pytest.mark.parametrize("seed, gamma, extra", [(0, 2.2, {}), (4, None, {"texture": "fibre"})])
+def test_three_steps_without_a_gamma_estimate_it_from_the_joint_fit(seed, gamma, extra):
+    # N = 3 everywhere and no pattern.gamma: no period alone shows the gamma (its 2nd harmonic
+    # aliases onto the fringe), the joint fit of all periods' frames does. Oracle: the simulator's
+    # gamma, within 3 of the stated standard errors (measured 0.3 - 1.5 on 13 scenes); the depth as
+    # with the gamma given
+    sim = simulate_fringe(seed, **{**SCENE, "steps": 3, "gamma": gamma, **extra})
+    cal = _calib(sim, None)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    s = rec.stats
+    assert s["gamma_estimated"] and 0 < s["gamma_std"] < 0.01
+    assert abs(s["gamma_fitted"] - (gamma or 1.0)) < 3 * s["gamma_std"]
+    if gamma is None:  # found linear (within 0.02 of 1)
+        assert s["gamma"] is None
+    else:
+        assert s["gamma"] == pytest.approx(s["gamma_fitted"], abs=5e-5)  # (rounded to 4 decimals)
+    known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)
+    top = (sim.label == TOP) & sim.lit & known.mask & rec.mask
+    rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (known, rec)]
+    assert rms[1] < 1.02 * rms[0]
+    assert rec.mask[(sim.label == TOP) & sim.lit].mean() >= 0.97
+
+
+def test_three_steps_without_a_gamma_are_refused_when_it_is_not_identifiable(cli, tmp_path):
+    # one 3-step period (>= the projector, so absolute): its three frames fix offset, modulation
+    # and phase exactly, nothing shows the gamma; a linear assumption on a gamma-2.2 projector gave
+    # 18 um rms on 3 % of the lit top with an own estimate of 4.5 um (silently wrong): exit 2
     from fusedge.errors import InputError
     from fusedge.sim.fringe import write_fringe_simulation
 
-    sim = simulate_fringe(0, **{**SCENE, "steps": 3})
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3, "periods_px": (1200,)})
     cal = _calib(sim, None)
-    with pytest.raises(InputError, match="pattern.gamma.*3-step.*N >= 4"):
+    with pytest.raises(InputError, match="pattern.gamma.*3-step.*one fringe period.*N >= 4"):
         reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
     write_fringe_simulation(sim, tmp_path / "sim")
     c = json.loads((tmp_path / "sim" / "FRINGE.json").read_text())
@@ -258,3 +311,22 @@ def test_three_steps_without_a_gamma_are_refused_with_what_is_needed(cli, tmp_pa
     code, out, err = cli("reconstruct", "fringe", tmp_path / "sim", "--calib", tmp_path / "sim" / "FRINGE.json",
                          "--out", tmp_path / "o")
     assert code == 0, err
+
+
+@pytest.mark.parametrize("texture", ["plain", "fibre"])
+def test_four_steps_joint_fit_beats_the_gamma_table(texture):
+    # N = 4 under gamma 2.2: the gamma table leaves out the phase information of the fringe's
+    # harmonics; the coordinate fitted to all periods' frames takes it (oracle: the simulator's
+    # depth); joint_fit=False (--gamma-table) keeps the table
+    sim = simulate_fringe(3, **{**SCENE, "texture": texture})
+    cal = _calib(sim)
+    joint = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    table = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255, joint_fit=False)
+    top = (sim.label == TOP) & sim.lit & joint.mask & table.mask
+    rms = [np.sqrt(np.mean((r.depth_mm - sim.depth_mm)[top] ** 2)) for r in (joint, table)]
+    est = [np.sqrt(np.nanmean(r.depth_sigma_mm[top] ** 2)) for r in (joint, table)]
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, joint, cal)[top] ** 2))
+    assert rms[0] < 0.95 * rms[1]  # measured 0.91 plain, 0.92 fibre
+    assert rms[0] < 1.3 * bound and rms[1] < 1.3 * bound
+    for r, e in zip(rms, est):  # each states its own noise
+        assert 0.8 * r < e < 1.25 * r

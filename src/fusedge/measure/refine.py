@@ -52,6 +52,12 @@ class RefinedLine:
 _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
 
 
+def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``sqrt(x^2 + y^2)`` elementwise: within 1 ulp of ``np.hypot`` (which guards against overflow, never
+    near at mm and px scales) at a fifth to an eighth of its cost."""
+    return np.sqrt(x * x + y * y)
+
+
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
     return cam.project(frame.to_3d(ab))
 
@@ -126,7 +132,8 @@ def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
 
 def _backproject(cam, frame, e: SubpixelEdges):
     X = cam.intersect_plane(e.uv_px, frame.plane)
-    ok = np.all(np.isfinite(X), axis=1)
+    # (column by column: a reduction across the 3 columns of an (N, 3) array takes NumPy's slow path)
+    ok = np.isfinite(X[:, 0]) & np.isfinite(X[:, 1]) & np.isfinite(X[:, 2])
     return frame.to_2d(X[ok]), ok
 
 
@@ -152,7 +159,7 @@ def _image_direction(cam, frame, ab, dir_ab, uv):
     step_mm = 0.01
     uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
     d = uv2 - uv
-    L = np.linalg.norm(d, axis=1)
+    L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
     return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
 
 
@@ -188,7 +195,7 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
     sig = 1.4826 * median(np.abs(residuals - median(residuals)))
-    return float(np.clip(4 * sig, 0.5 * scale_mm_per_px, 3 * scale_mm_per_px))
+    return float(min(max(4 * sig, 0.5 * scale_mm_per_px), 3 * scale_mm_per_px))  # (np.clip's value; on a number it costs more)
 
 
 def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5, min_per_sector=1):
@@ -246,7 +253,8 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
     cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
-    ok &= (rad >= r_in) & (rad <= r_out) & (np.hypot(*(cen - c0).T) <= search)
+    dc = cen - c0
+    ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
     cen, rad = cen[ok], rad[ok]
     if len(cen) == 0:
         return None
@@ -380,6 +388,10 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
+_CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])
+_CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by every call: read-only)
+
+
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
                 thickness_mm: float | None = None) -> RefinedHole:
@@ -399,8 +411,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
     r_out = radius_mm + outer_mm
-    th = np.linspace(0, 2 * np.pi, 721)
-    circ = np.column_stack([np.cos(th), np.sin(th)])
+    circ = _CIRCLE_721
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
@@ -418,12 +429,12 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
 
     def expected_cos(c):
         rel_c = ab - c
-        d_c = np.hypot(rel_c[:, 0], rel_c[:, 1])
+        d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
         rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
         img = Ju * rad[:, :1] + Jv * rad[:, 1:]
-        img /= np.maximum(np.linalg.norm(img, axis=1), 1e-12)[:, None]
+        img /= np.maximum(np.sqrt(img[:, 0] * img[:, 0] + img[:, 1] * img[:, 1]), 1e-12)[:, None]
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return np.einsum("ij,ij->i", e.normal, img), d_c, sec
+        return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
         cosang, dist, sec = expected_cos(c)
@@ -458,7 +469,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
     fit = fit_circle(ab[sel], init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
     for k in range(2):
-        d2 = np.hypot(*(ab - fit.center).T) - fit.radius
+        rel_f = ab - fit.center
+        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(ab[sel], init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
                          tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
@@ -506,6 +518,10 @@ def _plane_towards(cam: Camera, frame: PlaneFrame):
     return n, d, float(C @ n - d)
 
 
+_WALL_T = np.geomspace(0.2, 30.0, 160)  # the far rim's thickness grid, mm (3 % steps)
+_WALL_T.flags.writeable = False
+
+
 def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: float, n_sec: int = 90):
     """Plate thickness from the far rim of a through-hole's visible wall.
 
@@ -521,13 +537,13 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     camera looks straight down the hole).
     """
     rel = ab - fit.center
-    dist = np.hypot(rel[:, 0], rel[:, 1])
+    dist = _norm2(rel[:, 0], rel[:, 1])
     inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
     if inner.sum() < 12:
         return None
     _, _, h = _plane_towards(cam, frame)
     c_ab = frame.to_2d(np.asarray(cam.center_mm, float)[None])[0]
-    T = np.geomspace(0.2, 30.0, 160)
+    T = _WALL_T
     sf = T / (h + T)
     cen = fit.center[None, :] + sf[:, None] * (c_ab - fit.center)[None, :]
     rad = fit.radius * (1 - sf)
@@ -539,7 +555,9 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     for k0 in range(0, len(T), blk):
         dx = px[None, :] - cen[k0 : k0 + blk, :1]
         dy = py[None, :] - cen[k0 : k0 + blk, 1:]
-        d = np.hypot(dx, dy)
+        d = dx * dx  # (the distance in place: np.hypot costs 5-8x more)
+        d += dy * dy
+        np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
         f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
         # The sector of the hits only (the angle of every point and thickness is the costly part).
@@ -574,21 +592,21 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
     win = scale
     for _ in range(iters):
         d = P - (center + s_ * v)
-        rho = np.hypot(d[:, 0], d[:, 1])
+        rho = _norm2(d[:, 0], d[:, 1])
         res = rho - radius * (1 - s_)
         sel = np.abs(res) < win
         if sel.sum() < 12:
             return None
         jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
         ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
-        s_ = float(np.clip(s_ + ds, 1e-6, 0.5))
+        s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
         mad = float(median(np.abs(res[sel] - median(res[sel]))))
-        new_win = float(np.clip(3 * 1.4826 * mad, 0.3 * scale, scale))
+        new_win = float(min(max(3 * 1.4826 * mad, 0.3 * scale), scale))
         if abs(ds) * (h + radius) < 1e-7 and new_win == win:
             break
         win = new_win
     d = P - (center + s_ * v)
-    res = np.hypot(d[:, 0], d[:, 1]) - radius * (1 - s_)
+    res = _norm2(d[:, 0], d[:, 1]) - radius * (1 - s_)
     sel = np.abs(res) < win
     return float(s_ * h / (1 - s_)), int(sel.sum()), float(np.sqrt(np.mean(res[sel] ** 2)) / scale)
 
@@ -1036,6 +1054,7 @@ WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profil
 WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
+WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4)
 
 
 def _peak_shift_px(b, c, g, S, sigma_px: float):
@@ -1083,13 +1102,13 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     step, its blur within 25 % and its top edge within 0.25 px of the sectors' medians, and the
     detector's own points ``ab_edges`` (the rim's inliers, plane mm) in the sector lie within
     ``WALL_CHECK_PX`` of the profile's top edge plus the pull. At least three sectors and half the
-    resolved ones must be good.
+    resolved ones must be good. Only the sectors that are fitted are sampled.
 
     Returns ``{"shift_px": (K,) pull per sector (negative: inward), "theta": (K,) sector angles,
     "thickness_mm", "thickness_source", "blur_px", "wall_level" (median share of the step at the wall's
     far edge), "sectors_fitted", "sectors_wall", "check_px" (median miss of that check),
-    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, or too few good
-    fits: the budget's wall term then bounds the pull)."""
+    "sectors_uncorrected"}``, or None (the camera looks down the hole, no wall strip, a fitted sector's
+    profile leaves the image, or too few good fits: the budget's wall term then bounds the pull)."""
     K, n_r = WALL_PROFILE_SECTORS, WALL_PROFILE_RAYS
     c = np.asarray(fit.center, float)
     R = float(fit.radius)
@@ -1113,7 +1132,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     # from the circle and the pull at p px, the sector's edge points lie x + p from it.
     rel = ab_edges - c
     ang = np.arctan2(rel[:, 1], rel[:, 0])
-    res_px = (np.hypot(rel[:, 0], rel[:, 1]) - R) / scale
+    res_px = (_norm2(rel[:, 0], rel[:, 1]) - R) / scale
     sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     pts_k = np.bincount(sec, minlength=K)
 
@@ -1129,25 +1148,39 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         if len(wall) < 3 or too_few(resolved, resolved):
             return None
     o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
-    ab = c + (R + o[None, None, :, None] * scale) * u[:, :, None, :]
-    uv = _project_ab(cam, frame, ab.reshape(-1, 2))
-    if not np.all(np.isfinite(uv)):
-        return None
     H, W = image.shape[:2]
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
-        return None
-    x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
-    crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
-    uv = (uv - [x0, y0]).astype(np.float32)
-    vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
-    prof = vals.reshape(K, n_r, len(o)).mean(axis=1, dtype=np.float64)
+    prof = np.full((K, len(o)), np.nan)  # the mean radial profile of each sector, once sampled
+    sampled = np.zeros(K, bool)
+
+    def sample(ks) -> bool:
+        """Sample the profiles of the sectors ``ks`` (those not sampled yet; the others are never
+        fitted): False where a sample would leave the image (then no answer)."""
+        ks = [k for k in ks if not sampled[k]]
+        if not ks:
+            return True
+        ab = c + (R + o[None, None, :, None] * scale) * u[ks][:, :, None, :]
+        uv = _project_ab(cam, frame, ab.reshape(-1, 2))
+        if not np.all(np.isfinite(uv)):
+            return False
+        # (column by column: a reduction along axis 0 of an (N, 2) array is ~25x slower)
+        lo, hi = np.array([uv[:, 0].min(), uv[:, 1].min()]), np.array([uv[:, 0].max(), uv[:, 1].max()])
+        if lo[0] < 1 or lo[1] < 1 or hi[0] > W - 2 or hi[1] > H - 2:
+            return False
+        x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
+        crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
+        uv = (uv - [x0, y0]).astype(np.float32)
+        vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+        prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
+        sampled[ks] = True
+        return True
+
     noise = noise_gl / np.sqrt(n_r)
 
     def fit_sectors(ks, g_px=None):
         """{k: (x, S, (a, b, c), rms, g)} of sectors ``ks``: the strips fixed at ``g_px`` (per sector), or
         free (0.5 - 6 px). The best node of a coarse grid (0.5 px in x and g, 0.4 px in S; the levels
-        linear at each node), then Levenberg-Marquardt on all the sectors at once."""
+        linear at each node), then Levenberg-Marquardt on all the sectors at once (at most WALL_LM_STEPS
+        steps: a row still moving then moves by well under 0.01 px)."""
         ks = list(ks)
         if not ks:
             return {}
@@ -1166,7 +1199,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         start = np.column_stack([coef[r_, j], X[j], S[j]] + ([G[j]] if g_px is None else []))
         sse0 = sse[r_, j]
         p, best = _two_step_lm(o, prof[ks], start, sse0, None if g_px is None else np.asarray(g_px, float),
-                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=15)
+                               (-1.5, 1.5), (0.4, 2.4), (0.5, 6.0) if g_px is None else None, tol=(1e-7, 1e-4), iters=WALL_LM_STEPS)
         return {k: (p[i, 3], p[i, 4], tuple(p[i, :3]), float(np.sqrt(best[i] / len(o))),
                     p[i, 5] if g_px is None else g_px[i]) for i, k in enumerate(ks)}
 
@@ -1182,6 +1215,8 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
 
     if thickness_mm is None:
         far = [k for k in np.argsort(-lev_mean)[: K // 6] if lev_mean[k] > 0]
+        if not sample(far):
+            return None
         fits = fit_sectors(far)
         ok = [k for k in good(fits) if fits[k][4] >= WALL_RESOLVED_PX]
         if len(ok) < 3:
@@ -1197,7 +1232,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     if len(wall) < 3:
         return None
     resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
-    if too_few(resolved, resolved):
+    if too_few(resolved, resolved) or not sample(resolved):
         return None
     fits = fit_sectors(resolved, [float(g[k]) for k in resolved])
     shift = np.zeros(K)
@@ -1245,7 +1280,7 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     rel = ab - fit.center
     ang = np.arctan2(rel[:, 1], rel[:, 0])
     sh = np.interp(ang, prof["theta"], prof["shift_px"], period=2 * np.pi)
-    ab2 = ab - (sh * scale / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
+    ab2 = ab - (sh * scale / np.maximum(_norm2(rel[:, 0], rel[:, 1]), 1e-12))[:, None] * rel
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None

@@ -49,7 +49,12 @@ class DecodedFringes:
     phase_sigma : float32, estimated phase noise of the finest period (rad):
         ``sqrt(2 / N) sigma_I / B`` with the camera noise ``sigma_I`` from the fit residuals
     gamma : float or None, projector gamma compensated (given or estimated)
-    gamma_estimated : bool, gamma estimated from the captures' 2nd harmonic (none in the calibration)
+    gamma_estimated : bool, gamma estimated from the captures (none in the calibration): from the
+        2nd harmonic of a period with N >= 4, or, all periods with N = 3, from the joint fit of all
+        periods' frames (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`)
+    gamma_fit : GammaFit or None, the joint fit's gamma (its value before the linear test, its
+        standard error, the attenuation; :class:`~fusedge.reconstruct.fringe.pixelfit.GammaFit`)
+        when it was estimated so
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
@@ -71,6 +76,7 @@ class DecodedFringes:
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
+    gamma_fit: object | None = None
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
@@ -158,7 +164,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
                    edge_px: int = 1, texture_correction: bool = True,
-                   max_curvature_sigma: float = 6.0) -> DecodedFringes:
+                   max_curvature_sigma: float = 6.0, joint_fit: bool = True) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -189,6 +195,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         (:func:`~fusedge.reconstruct.fringe.phase.systematic_coordinate_error`, fitted from the capture).
     gamma : None
         Estimated from the 2nd harmonic of the captures (:func:`_estimate_gamma`).
+    joint_fit : bool
+        N = 4 under a gamma: every pixel's coordinate fitted to all periods' frames (about 10 % less
+        depth noise than the gamma table, about 5 x the decoding time); False: the gamma table.
+        N = 3 under a gamma is always fitted (the table amplifies its noise by up to 2.2).
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -201,14 +211,23 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     psf_s2 = profile_px = 0.0
     est = None
     prof, tic = {}, time.perf_counter()
+    gfit = None
     if gamma is None:
         if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
-            # the 2nd harmonic aliases onto the fringe with N = 3: a linear projector would be
-            # assumed, and a gamma of 2.2 then leaves ~20 um errors that the noise map does not show
-            raise InputError("pattern.gamma is not given and 3-step captures cannot estimate it (the fringe's 2nd "
-                             "harmonic aliases onto its 1st): give the projector gamma in the calibration (1 for a "
-                             "linear projector) or capture one period with N >= 4 steps")
-        est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
+            # N = 3: the 2nd harmonic aliases onto the fringe and no period alone shows the gamma;
+            # the joint fit of all periods' frames does (pixelfit.fit_gamma). A linear assumption on
+            # a gamma-2.2 projector left ~20 um errors that the noise map did not show: refused
+            # when the gamma is not identifiable
+            gfit = _estimate_gamma_joint(stacks, saturation_level=saturation_level, min_modulation=min_modulation,
+                                         coordinate_range_px=coordinate_range_px, method=method,
+                                         max_order_residual=max_order_residual)
+            if gfit.reason is not None:
+                raise InputError(f"pattern.gamma is not given and the 3-step captures do not determine it: "
+                                 f"{gfit.reason}; give the projector gamma in the calibration (1 for a linear "
+                                 f"projector) or capture one period with N >= 4 steps")
+            est = (gfit.gamma, None)
+        else:
+            est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
         prof["gamma_estimate"] = time.perf_counter() - tic
         tic = time.perf_counter()
@@ -242,23 +261,36 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
-    # N = 3 under a projector gamma: the three frames fix the offset, the gain and the phase
-    # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase. The
-    # other periods' frames see the same offset and gain: every pixel's coordinate is fitted to all
-    # frames (below). The attenuation of the finest period's harmonics (camera PSF, projector
-    # defocus) is one number, fitted on ~4000 clean pixels (B_fine / B_coarse, which the partly
-    # saturated pixels' fit uses otherwise, is aliased by the 2nd harmonic at N = 3)
-    three = stacks[finest].shape[0] == 3 and gamma is not None and gamma != 1.0 and len(stacks) > 1
+    # N = 3 or 4 under a projector gamma: the three frames fix the offset, the gain and the phase
+    # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase; with
+    # four the table ignores the phase information of the fringe's harmonics (1.12 x the limit with
+    # the gamma profile). The other periods' frames see the same offset and gain: every pixel's
+    # coordinate is fitted to all frames (below; 1.00 x that limit). The attenuation of the finest
+    # period's harmonics (camera PSF, projector defocus) is one number, fitted on ~4000 clean pixels
+    # (B_fine / B_coarse, which the partly saturated pixels' fit uses otherwise, is aliased by the
+    # 2nd harmonic at N = 3)
+    fit_all = stacks[finest].shape[0] <= (4 if joint_fit else 3) and gamma is not None and gamma != 1.0 \
+        and len(stacks) > 1
     kap3 = None
-    if three:
+    if fit_all:
         from fusedge.reconstruct.fringe.pixelfit import fit_attenuation
 
         t_joint = time.perf_counter()
         sub = np.flatnonzero(tex_good & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px))
-        sub = sub[:: max(sub.size // 4000, 1)]
-        kap3 = fit_attenuation(stacks, sub, un.coordinate_px.reshape(-1)[sub], gamma=gamma,
-                               saturation_level=saturation_level, coordinate_range_px=coordinate_range_px) \
-            if sub.size >= 100 else None
+        sub = sub[:: max(sub.size // 8000, 1)]
+        if sub.size >= 400:
+            # the camera PSF (in camera pixels) attenuates the finest fringe's harmonic h by
+            # exp(-2 pi^2 s^2 |grad u|^2 h^2 / p^2): kappa varies with the fringe's camera period
+            # (perspective, tilt); the projector defocus adds a constant. One kappa per quartile of
+            # |grad u|^2, each fitted on its quarter of the sample
+            gy, gx = np.gradient(un.coordinate_px)
+            g2 = gx * gx + gy * gy
+            q = np.quantile(g2.reshape(-1)[sub], [0.25, 0.5, 0.75])
+            bins = np.digitize(np.nan_to_num(g2, nan=float(q[1])), q)
+            kv = [fit_attenuation(stacks, sb, un.coordinate_px.reshape(-1)[sb], gamma=gamma,
+                                  saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
+                  for sb in (sub[bins.reshape(-1)[sub] == b] for b in range(4))]
+            kap3 = np.asarray(kv)[bins]
     fitted = np.zeros(tex.shape, bool)
     fit_sigma = None
     tex_sys = tex  # the texture correction's mean image (the fitted pixels' unclipped mean, below)
@@ -283,14 +315,19 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
     joint = np.zeros(tex.shape, bool)
-    if three and kap3 is not None:
+    if fit_all and kap3 is not None:
         # one coordinate per pixel fitted to all frames (offset and gain shared), Gauss-Newton from
         # the unwrapped start
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
+        # the camera noise at each pixel from the N-step residuals of its gamma-table phase (a shot
+        # noise varies with the brightness: one number under-stated it on bright pixels)
+        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, None if est is None else est[1],
+                           return_noise=True)[2]
         res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
-                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True)
+                             start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True,
+                             noise_px=npx)
         if res is not None:
             joint, c, js, tex_sys = res
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
@@ -337,26 +374,30 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma, gamma_estimated=est is not None,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma,
+                          gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
                    min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0,
-                   kappa: float | None = None, single: bool = False):
+                   kappa: float | None = None, single: bool = False, noise_px=None):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
     the finest period, a copy of ``texture`` with their mean intensity ``O + G c0``, beyond the
     saturation level) or None when no candidate fits.
 
-    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`). The finest
+    The camera noise is that of the clean pixels (``clean_good``, :func:`_phase_sigma`), or at each
+    candidate the map ``noise_px`` (grey levels, (H, W): the residuals' window mean, which follows a
+    shot noise) where given. The finest
     period's harmonic attenuation ``exp(-kappa) = B_fine / B_coarsest`` is averaged over a
     ``window_px`` box of clean pixels around each candidate. Fits whose phase noise exceeds
     ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
-    fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates
-    instead (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
+    fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates,
+    or an (H, W) map of a few values, instead
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -368,10 +409,12 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     if kappa is None:
         kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
     else:
-        kappa = np.full(pix.size, kappa)
+        kappa = np.asarray(kappa, np.float64).reshape(-1)[pix] if np.ndim(kappa) else np.full(pix.size, kappa)
     fit = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
                                 coordinate_range_px=coordinate_range_px, kappa=kappa,
-                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0),
+                                noise_gl=np.full(pix.size, noise if np.isfinite(noise) else 1.0) if noise_px is None
+                                else np.nan_to_num(np.broadcast_to(np.asarray(noise_px, np.float64), candidates.shape)
+                                                   .reshape(-1)[pix], nan=noise if np.isfinite(noise) else 1.0),
                                 start_px=None if start is None else start.reshape(-1)[pix], single=single)
     sig_phase = fit.sigma_px * (2 * np.pi / finest)
     ref = sig_clean[clean_good & np.isfinite(sig_clean)]
@@ -432,6 +475,39 @@ def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
     return bad & valid
 
 
+def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coordinate_range_px, method,
+                         max_order_residual, n_sample: int = 4000, blocks: tuple = (4, 2)):
+    """The gamma of an all-3-step capture by :func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`
+    on about ``n_sample`` pixels: every frame of every period below the saturation level, the
+    finest period's modulation >= 2 x ``min_modulation``, 2 px or more from any pixel that is not
+    (shadows, steps, specular spots), spread evenly over the image; their spatial blocks a
+    ``blocks`` (columns, rows) grid. The sample is decoded per trial gamma (gamma table, temporal
+    unwrapping)."""
+    from fusedge.reconstruct.fringe.pixelfit import fit_gamma
+
+    finest = min(stacks)
+    first = next(iter(stacks.values()))
+    h, w = first.shape[1:]
+    ok = wrapped_phase(stacks[finest]).modulation >= 2 * min_modulation
+    if saturation_level is not None:
+        for st in stacks.values():
+            ok &= np.max(st, axis=0) < saturation_level
+    ok = cv2.erode(ok.astype(np.uint8), np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    pix = np.flatnonzero(ok)
+    pix = pix[:: max(pix.size // n_sample, 1)]
+    cols = {p: np.asarray(st).reshape(st.shape[0], -1)[:, pix][:, None, :] for p, st in stacks.items()}
+
+    def start(g):
+        ph = {p: wrapped_phase(c, gamma=None if abs(g - 1.0) < 1e-9 else g, modulation=False).phase
+              for p, c in cols.items()}
+        un = temporal_unwrap(ph, coordinate_range_px=coordinate_range_px, method=method)
+        return np.where(un.order_residual <= max_order_residual, un.coordinate_px, np.nan).reshape(-1)
+
+    lab = (pix % w) * blocks[0] // w + blocks[0] * ((pix // w) * blocks[1] // h)
+    return fit_gamma(stacks, pix, start, saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
+                     blocks=lab)
+
+
 def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
     """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
     the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
@@ -457,7 +533,7 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None, gain=None, step: int = 2) -> tuple[np.ndarray, float]:
+                 keep=None, gain=None, step: int = 2, return_noise: bool = False) -> tuple:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
@@ -467,7 +543,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     reached ``saturation_level``. ``gain`` (the gamma compensation's ``d phase / d measured``,
     :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
     covers ``keep`` (default ``mask``), NaN elsewhere. ``step``: the residual is computed on every
-    step-th pixel of every step-th row.
+    step-th pixel of every step-th row. ``return_noise``: also the camera noise ``sigma_I`` itself
+    (an (H, W) map, or one number).
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
@@ -495,6 +572,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
     if gain is not None:
         sigma *= gain
+    if return_noise:
+        return np.where(keep, sigma, np.float32(np.nan)), med, noise
     return np.where(keep, sigma, np.float32(np.nan)), med
 
 
@@ -561,7 +640,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
                        max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
-                       texture_correction: bool = True) -> FringeReconstruction:
+                       texture_correction: bool = True, joint_fit: bool = True) -> FringeReconstruction:
     """Frame stacks -> camera-frame points and depth (see :func:`decode_fringes` for the options).
 
     ``calib.kind == "reference_plane"`` needs ``reference_stacks`` (the reference plane's frames).
@@ -577,7 +656,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     t0 = time.perf_counter()
     kw = dict(coordinate_range_px=calib.coordinate_range_px, gamma=calib.gamma, saturation_level=saturation_level,
               min_modulation=min_modulation, max_order_residual=max_order_residual, method=method)
-    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, **kw)
+    dec = decode_fringes(stacks, edge_px=edge_px, texture_correction=texture_correction, joint_fit=joint_fit, **kw)
     t1 = time.perf_counter()
     h, w = dec.mask.shape
     rays = camera_ray_grid(calib.camera)
@@ -609,7 +688,9 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     stats = {"n_points": n, "valid_fraction": n / (h * w), "n_saturated": int(dec.saturated.sum()),
              "n_recovered": int(dec.recovered.sum()),
              "n_discontinuity": int(dec.discontinuity.sum()), "unwrap_method": dec.method,
-             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated, "noise_gl": dec.noise_gl,
+             "gamma": dec.gamma, "gamma_estimated": dec.gamma_estimated,
+             **({} if dec.gamma_fit is None else {"gamma_fitted": dec.gamma_fit.value, "gamma_std": dec.gamma_fit.std}),
+             "noise_gl": dec.noise_gl,
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
@@ -734,12 +815,22 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
     phase breaks at depth steps and mixed pixels, and a break left in would let the unwrapper carry
     a wrong fringe order into a region. Pixels within ``edge_px`` of a break or a masked pixel are
     left out too. Quality-guided unwrapping per 4-connected region
-    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4).
+    (:func:`~fusedge.reconstruct.fringe.phase.spatial_unwrap`). ``gamma`` None: estimated (N >= 4);
+    with N = 3 a linear projector is assumed and ``stats["warnings"]`` says so (one period of three
+    frames has no residual to show the gamma).
     Raises NothingFoundError when no region is left.
     """
     st = np.asarray(frames)
     est = None
-    if gamma is None:
+    warnings = []
+    if gamma is None and st.shape[0] < 4:
+        # one 3-step period: its three frames fix offset, modulation and phase exactly, nothing is
+        # left over to show the fringe's profile (the joint fit needs a second period): linear assumed
+        warnings.append(f"the projector gamma is not given and {st.shape[0]} frames of one period cannot show it: "
+                        f"the phase assumes a linear projector (a gamma of 2.2 would bend it by up to "
+                        f"{gamma_phase_error(2.2, st.shape[0]):.2f} rad, periodic in {st.shape[0]} x the phase); give "
+                        f"the gamma (--gamma, or pattern.gamma) or capture N >= 4 frames")
+    elif gamma is None:
         est = _estimate_gamma({0.0: st}, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
     w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma)
@@ -770,6 +861,8 @@ def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturatio
              "gamma_estimated": est is not None, "noise_gl": noise,
              "phase_sigma_median_rad": float(np.nanmedian(sigma)), "carrier_plane_rad_per_px": [float(coef[1]),
                                                                                                float(coef[2])]}
+    if warnings:  # (only when there is one: the result files of other captures keep their keys)
+        stats["warnings"] = warnings
     return RelativeFringe(wrapped=w.phase, unwrapped=sp.phase, relative=rel, modulation=w.modulation, texture=w.mean,
                           phase_sigma=sigma, mask=mask, labels=sp.labels, stats=stats)
 

@@ -87,41 +87,118 @@ def _profile(cos1, sin1, wts, derivative: bool = False):
 def _gauss_newton(I, w, u, per, shift, wts, iterations, single: bool = False):
     """(O, G, u) refined on the clean frames (0/1 weights ``w``) from the start ``u``; returns
     (O, G, u, prediction, d prediction / du, normal matrix (P, 3, 3)). ``single``: the profile and
-    the per-frame arithmetic in float32 (the phase 2 pi u / p to ~3e-5 rad at u = 1000 px, far
-    below camera noise), the unknowns and the normal matrices in float64."""
+    the per-frame arithmetic in float32, the unknowns and the normal matrices in float64. With one
+    attenuation for all pixels (``wts`` (H+1, 1, M)) the arrays are frames-first (M, P), so that
+    the sums over the frames add rows, and the profile comes per period
+    (:func:`_shared_profile`: the phase in float64, to ~1e-6 px of the float64 fit)."""
     ft = np.float32 if single else np.float64
-    dtheta = (TWO_PI / per).astype(ft)
-    I, w, wts = I.astype(ft, copy=False), w.astype(ft, copy=False), wts.astype(ft, copy=False)
+    if wts.shape[1] == 1:
+        O, G, u, pred, dpred, jtj = _gn_loop(np.ascontiguousarray(I.T, dtype=ft), np.ascontiguousarray(w.T, dtype=ft),
+                                             u, (TWO_PI / per).astype(ft), _shared_profile(per, shift, wts, ft),
+                                             iterations, ft, axis=0)
+        return O, G, u, np.ascontiguousarray(pred.T), np.ascontiguousarray(dpred.T), jtj
+    wts = wts.astype(ft, copy=False)
+
+    def profile(u, derivative):
+        th = (TWO_PI * u[:, None] / per[None, :] - shift[None, :]).astype(ft, copy=False)
+        return _profile(np.cos(th), np.sin(th), wts, derivative=True) if derivative \
+            else (_profile(np.cos(th), np.sin(th), wts), None)
+
+    return _gn_loop(I.astype(ft, copy=False), w.astype(ft, copy=False), u, (TWO_PI / per).astype(ft), profile,
+                    iterations, ft, axis=1)
+
+
+def _gn_loop(I, w, u, dtheta, profile, iterations, ft, axis: int):
+    """The Gauss-Newton iterations of :func:`_gauss_newton` on (P, M) arrays (``axis`` 1, the
+    frames) or (M, P) ones (``axis`` 0); ``profile(u, derivative)`` gives the fringe and its
+    phase derivative in that layout. Returns (O, G, u, prediction, d prediction / du, (P, 3, 3))
+    with the arrays in the input's layout."""
+    def px(v):  # a per-pixel vector against the frames
+        return v[:, None] if axis == 1 else v[None, :]
+
+    dth = dtheta[None, :] if axis == 1 else dtheta[:, None]
+    # every frame clean (the joint fit of unsaturated pixels): the 0/1 weights are ones, the
+    # products with them left out (exact)
+    unit = bool(np.all(w == 1))
     O = G = None
     for it in range(iterations + 2):
-        th = (TWO_PI * u[:, None] / per[None, :] - shift[None, :]).astype(ft, copy=False)
-        f, df = _profile(np.cos(th), np.sin(th), wts, derivative=True)
-        wf = w * f
+        f, df = profile(u, it > 0)
+        wf = f if unit else w * f
         if it == 0:  # O, G at the start: linear least squares (2 x 2, closed form)
-            Sw, Sf, Sff = w.sum(axis=1), wf.sum(axis=1), (wf * f).sum(axis=1)
-            SI, SfI = (w * I).sum(axis=1), (wf * I).sum(axis=1)
+            Sw, Sf, Sff = w.sum(axis=axis), wf.sum(axis=axis), (wf * f).sum(axis=axis)
+            SI, SfI = (I if unit else w * I).sum(axis=axis), (wf * I).sum(axis=axis)
             with np.errstate(divide="ignore", invalid="ignore"):
                 G = ((Sw * SfI - Sf * SI) / (Sw * Sff - Sf * Sf)).astype(np.float64)
                 O = ((SI - G * Sf) / Sw).astype(np.float64)
             continue
-        Gf = G.astype(ft)[:, None]
-        j2 = w * (Gf * df * dtheta[None, :])
+        Gf = px(G.astype(ft))
+        dpred = Gf * df * dth
+        j2 = dpred if unit else w * dpred
         jtj = np.empty((u.size, 3, 3))
-        jtj[:, 0, 0] = w.sum(axis=1)
-        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=1)
-        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=1)
-        jtj[:, 1, 1] = (wf * f).sum(axis=1)
-        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=1)
-        jtj[:, 2, 2] = (j2 * j2).sum(axis=1)
-        pred = O.astype(ft)[:, None] + Gf * f
+        jtj[:, 0, 0] = Sw
+        jtj[:, 0, 1] = jtj[:, 1, 0] = wf.sum(axis=axis)
+        jtj[:, 0, 2] = jtj[:, 2, 0] = j2.sum(axis=axis)
+        jtj[:, 1, 1] = (wf * f).sum(axis=axis)
+        jtj[:, 1, 2] = jtj[:, 2, 1] = (wf * j2).sum(axis=axis)
+        jtj[:, 2, 2] = (j2 * j2).sum(axis=axis)
+        pred = px(O.astype(ft)) + Gf * f
         if it == iterations + 1:
-            return O, G, u, pred, Gf * df * dtheta[None, :], jtj
-        r = w * (I - pred)
-        rhs = np.stack([r.sum(axis=1), (wf * r).sum(axis=1), (j2 * r).sum(axis=1)], axis=1).astype(np.float64)
+            return O, G, u, pred, dpred, jtj
+        r = I - pred if unit else w * (I - pred)
+        rhs = np.stack([r.sum(axis=axis), (wf * r).sum(axis=axis), (j2 * r).sum(axis=axis)], axis=1).astype(np.float64)
         step = np.nan_to_num(_solve3(jtj, rhs))
         O = O + step[:, 0]
         G = G + step[:, 1]
         u = u + np.clip(step[:, 2], -2.0, 2.0)
+
+
+def _shared_profile(per, shift, wts, ft):
+    """``profile(u, derivative)`` for :func:`_gn_loop` on frames-first arrays when the harmonic
+    weights are the same for every pixel (``wts`` (H+1, 1, M); the frames of a period contiguous):
+    a period's frames from its ``cos h phi``, ``sin h phi`` (``phi = 2 pi u / p`` in float64, one
+    angle-addition recurrence per period, not per frame) by
+    ``F_k = w_0 + sum_h w_h (cos h phi cos h d_k + sin h phi sin h d_k)``, its derivative by
+    ``sum_h h w_h (cos h phi sin h d_k - sin h phi cos h d_k)`` (vanishing coefficients, e.g. at
+    N = 4, skipped)."""
+    M = per.size
+    H = wts.shape[0] - 1
+    hh = np.arange(H + 1)
+    wk = wts[:, 0, :].astype(np.float64)  # (H+1, M)
+    ca = wk * np.cos(hh[:, None] * shift[None, :])  # w_h cos h d_k
+    sa = wk * np.sin(hh[:, None] * shift[None, :])
+    eps = 1e-12 * np.max(np.abs(wk))
+    groups = np.flatnonzero(np.r_[True, per[1:] != per[:-1]])
+    groups = list(zip(groups, list(groups[1:]) + [M]))
+
+    def profile(u, derivative):
+        P = u.size
+        f = np.empty((M, P), ft)
+        df = np.empty((M, P), ft) if derivative else None
+        for a, b in groups:
+            phi = (TWO_PI / per[a]) * u
+            c1, s1 = np.cos(phi).astype(ft), np.sin(phi).astype(ft)
+            C, S = [None, c1], [None, s1]
+            for h in range(2, H + 1):
+                C.append(C[h - 1] * c1 - S[h - 1] * s1)
+                S.append(S[h - 1] * c1 + C[h - 1] * s1)
+            for k in range(a, b):
+                acc = np.full(P, ft(ca[0, k]), ft)
+                dacc = np.zeros(P, ft) if derivative else None
+                for h in range(1, H + 1):
+                    if abs(ca[h, k]) > eps:
+                        acc += ft(ca[h, k]) * C[h]
+                        if derivative:
+                            dacc -= ft(h * ca[h, k]) * S[h]
+                    if abs(sa[h, k]) > eps:
+                        acc += ft(sa[h, k]) * S[h]
+                        if derivative:
+                            dacc += ft(h * sa[h, k]) * C[h]
+                f[k] = acc
+                if derivative:
+                    df[k] = dacc
+        return f, df
+
+    return profile
 
 
 def _chi2_extent(I, clean, satf, level, u, sigma, chi2, sig, per, shift, wts, chunk: int = 1024):
@@ -207,20 +284,10 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
         With ``start_px``: the Gauss-Newton's per-frame arithmetic in float32 and 2 iterations
         instead of 3 (about 2 x faster; the coordinate to ~1e-4 px of the float64 fit's).
     """
-    periods = sorted(stacks)
-    pf = periods[0]
+    pf = min(stacks)
     pix = np.asarray(pixels, np.int64)
     P = pix.size
-    cols, per, shift, scale = [], [], [], []
-    for p in periods:
-        st = np.asarray(stacks[p])
-        n = st.shape[0]
-        cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
-        per += [p] * n
-        shift += list(TWO_PI * np.arange(n) / n)
-        scale += [(pf / p) ** 2] * n
-    I = np.concatenate(cols, axis=1)  # (P, M)
-    per, shift, scale = np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+    I, per, shift, scale = _frame_columns(stacks, pix)  # I (P, M)
     M = I.shape[1]
     level = np.inf if saturation_level is None else float(saturation_level)
     finite = np.isfinite(I)
@@ -252,38 +319,41 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
         # pixels on two threads (the (P, M) temporaries stay in cache; NumPy releases the GIL)
         has = np.isfinite(np.asarray(start_px, np.float64))
         hs = np.flatnonzero(has)
+        # the pixels of one attenuation together, blocks that do not straddle a change (one profile
+        # per block: _gauss_newton_shared)
+        hs = hs[np.argsort(kap[hs], kind="stable")]
+        cuts = np.flatnonzero(np.diff(kap[hs]) != 0) + 1
+        edges = sorted(set(range(0, hs.size, 16384)) | set(cuts.tolist()) | {hs.size})
         u_start = np.asarray(start_px, np.float64)
 
-        def block(a):
-            ix = hs[a: a + 16384]
+        def block(ab):
+            ix = hs[ab[0]: ab[1]]
             O1, G1, u1, pred1, _, jtj1 = _gauss_newton(I[ix], w[ix], u_start[ix], per, shift, weights(ix), 2 if single else 3,
                                                        single=single)
             chi1 = np.sum((w[ix] * (I[ix] - pred1)) ** 2, axis=1, dtype=np.float64) / sig[ix] ** 2
             return _finish(O1, G1, u1, chi1, jtj1, np.full(ix.size, np.inf), np.zeros(ix.size), sig[ix], clean[ix],
                            n_fine[ix], kap[ix], c, coordinate_range_px, min_separation)
 
-        starts_ = range(0, hs.size, 16384)
-        if len(starts_) > 1:
+        spans = list(zip(edges[:-1], edges[1:]))
+        if len(spans) > 1:
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(max_workers=2) as ex:
-                parts = list(ex.map(block, starts_))
-            fit1 = PixelFit(**{f.name: np.concatenate([getattr(q, f.name) for q in parts])
-                               for f in dataclasses.fields(PixelFit)})
+                parts = list(ex.map(block, spans))
         else:
-            fit1 = block(0)
+            parts = [block(spans[0])]
         rest = np.flatnonzero(~has)
-        if not rest.size:
-            return fit1
-        fit2 = _fit_pixels(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
+        if rest.size:
+            parts.append(_fit_pixels(stacks, pix[rest], gamma=gamma, saturation_level=saturation_level,
                                      coordinate_range_px=coordinate_range_px, kappa=kap[rest], noise_gl=sig[rest],
                                      grid_step_px=grid_step_px, min_separation=min_separation, chunk=chunk,
-                                     iterations=iterations)
+                                     iterations=iterations))
+        order = np.concatenate([hs, rest])  # the pixels of the parts, in their order
         merged = {}
         for f in dataclasses.fields(PixelFit):
-            a1, a2 = getattr(fit1, f.name), getattr(fit2, f.name)
-            m = np.empty(P, dtype=np.result_type(a1, a2))
-            m[hs], m[rest] = a1, a2
+            vals = np.concatenate([getattr(q, f.name) for q in parts])
+            m = np.empty(P, dtype=vals.dtype)
+            m[order] = vals
             merged[f.name] = m
         return PixelFit(**merged)
     wts_p = weights()
@@ -352,6 +422,46 @@ def _fit_pixels(stacks: dict, pixels: np.ndarray, *, gamma: float | None, satura
                    min_separation)
 
 
+def _frame_columns(stacks: dict, pix: np.ndarray):
+    """The frames of all periods at the flat ``pix``: (I (P, M) float64, and per frame its period,
+    shift ``2 pi k / N`` and harmonic scale ``(p_f / p)^2``), periods finest first, each period's
+    frames in shift order."""
+    periods = sorted(stacks)
+    cols, per, shift, scale = [], [], [], []
+    for p in periods:
+        st = np.asarray(stacks[p])
+        n = st.shape[0]
+        cols.append(st.reshape(n, -1)[:, pix].astype(np.float64).T)
+        per += [p] * n
+        shift += list(TWO_PI * np.arange(n) / n)
+        scale += [(periods[0] / p) ** 2] * n
+    return np.concatenate(cols, axis=1), np.asarray(per, float), np.asarray(shift), np.asarray(scale)
+
+
+def _sample_chi2(stacks: dict, pixels: np.ndarray, saturation_level: float | None):
+    """``chi2(gamma, kappa, start)``: the residual sum of squares (GL^2, NaN as inf) of each of the
+    ``pixels`` after the float32 Gauss-Newton from ``start`` with one ``kappa`` -- what
+    :func:`fit_pixel_coordinates` (``single``, unit noise) gives as ``chi2``, without its tests and
+    with the frames taken out of the stacks once (the searches of :func:`fit_attenuation` and
+    :func:`fit_gamma` evaluate it tens of times)."""
+    I, per, shift, scale = _frame_columns(stacks, np.asarray(pixels, np.int64))
+    finite = np.isfinite(I)
+    I = np.where(finite, I, 0.0)
+    level = np.inf if saturation_level is None else float(saturation_level)
+    w = (finite & (I < level)).astype(np.float64)
+
+    def chi2(gamma, kappa, start):
+        c = profile_harmonics(gamma)
+        wt = c[:, None, None] * np.exp(-(np.arange(c.size) ** 2)[:, None, None] * float(kappa) * scale[None, None, :])
+        big = np.flatnonzero(np.max(np.abs(wt), axis=(1, 2)) >= 3e-4 * abs(c[1]))  # as ``single``
+        wt = wt[: max(int(big[-1]) + 1, 2)]
+        _, _, _, pred, _, _ = _gauss_newton(I, w, np.asarray(start, np.float64), per, shift, wt, 2, single=True)
+        r = np.sum((w * (I - pred)) ** 2, axis=1, dtype=np.float64)
+        return np.nan_to_num(r, nan=np.inf)
+
+    return chi2
+
+
 def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, gamma: float | None,
                     saturation_level: float | None, coordinate_range_px: float, max_kappa: float = 2.0) -> float:
     """One harmonic attenuation ``kappa`` of the finest period for the ``pixels`` (flat indices,
@@ -362,16 +472,21 @@ def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, g
     ``B_fine / B_coarse`` cannot give it with N = 3 (the 2nd harmonic aliases onto the measured
     modulation by up to ``c2 / c1``, 29 % at gamma 2.2). A coarse grid (0, then doubling from
     0.005 to ``max_kappa``), then a parabola through the best point and its neighbours; the chi2
-    of each pixel is capped at 50 (a pixel at a step or a shadow does not steer it).
+    of each pixel is capped at 50 / 5.35 x the median at ``kappa`` 0 (50 GL^2 at 1 GL of noise: the
+    cap scales with the frames' noise and bit depth; a pixel at a step or a shadow does not steer
+    it).
     """
     pix = np.asarray(pixels, np.int64)
     start = np.asarray(start_px, np.float64)
+    cap = [None]
+    chi2 = _sample_chi2(stacks, pix, saturation_level)
 
     def cost(k):
-        f = fit_pixel_coordinates(stacks, pix, gamma=gamma, saturation_level=saturation_level,
-                                  coordinate_range_px=coordinate_range_px, kappa=np.full(pix.size, k),
-                                  noise_gl=np.ones(pix.size), start_px=start, single=True)
-        return float(np.mean(np.minimum(np.nan_to_num(f.chi2, nan=50.0, posinf=50.0), 50.0)))
+        c = chi2(gamma, k, start)
+        if cap[0] is None:  # 50 (GL^2) at 1 GL of noise and 8 bits: in the frames' own scale
+            fin = c[np.isfinite(c)]
+            cap[0] = 50.0 * max(float(np.median(fin)) / 5.35, 1e-12) if fin.size else 50.0
+        return float(np.mean(np.minimum(c, cap[0])))
 
     grid = [0.0]
     while grid[-1] < max_kappa:
@@ -392,6 +507,131 @@ def fit_attenuation(stacks: dict, pixels: np.ndarray, start_px: np.ndarray, *, g
         if a > 0:
             return float(np.clip(-b / (2 * a), x[0], x[2]))
     return float(ks[j])
+
+
+@dataclass(frozen=True)
+class GammaFit:
+    """Result of :func:`fit_gamma`.
+
+    Attributes
+    ----------
+    gamma : float or None, the projector gamma (None: linear, within 0.02 of 1; also None when
+        not identifiable)
+    value : float, the estimate itself (NaN when not identifiable)
+    std : float, its standard error: the larger of the fit's (the curvature of the total chi2 with
+        the attenuation profiled out) and the spread of the estimates of spatial blocks of the
+        sample
+    kappa : float, the finest period's harmonic attenuation fitted with it
+    n_pixels : int, sample pixels whose fit was not capped (used)
+    reason : str or None, why the gamma is not identifiable from these captures
+    """
+
+    gamma: float | None
+    value: float
+    std: float
+    kappa: float
+    n_pixels: int
+    reason: str | None = None
+
+
+def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: float | None, coordinate_range_px: float,
+              blocks: np.ndarray | None = None, grid=(0.8, 1.2, 1.6, 2.0, 2.4, 2.8, 3.2, 3.6),
+              max_std: float = 0.05) -> GammaFit:
+    """The projector gamma of a capture from the joint fit of its frames (for N = 3, where the
+    fringe's 2nd harmonic aliases onto the 1st and no period alone shows it).
+
+    Every period's frames at a pixel share the offset ``O``, the gain ``G`` and the projector
+    coordinate ``u`` (:func:`fit_pixel_coordinates`): with two or more periods a pixel gives more
+    frames than unknowns (9 frames, 3 unknowns for three 3-step periods), and the fringe profile
+    ``((1 + cos) / 2) ** gamma`` shows in how the periods' frames agree on one ``u``: the coarse
+    periods (hardly blurred) fix the gamma, the finest one the attenuation ``kappa``. The gamma and
+    ``kappa`` minimise the total chi2 of the ``pixels`` (flat indices of clean, well-modulated
+    pixels away from edges; each pixel's squared residual capped at 8 x the sample's median so
+    that a pixel at a step or with a wrong fringe order does not steer it): a grid over ``grid``,
+    ``kappa`` by :func:`fit_attenuation`, then a quadratic in (gamma, kappa) through 3 x 3 points
+    around the best, three rounds with the steps shrinking 4 x (0.2, 0.05, 0.0125 in gamma: wider
+    steps bias the vertex by the chi2's asymmetry, +0.002 .. 0.005). ``start(gamma)`` returns the
+    sample's temporally unwrapped coordinate decoded with that gamma (its fringe orders depend on
+    it). ``blocks`` (labels of the sample's
+    spatial blocks): the estimate per block, whose spread bounds the standard error from below
+    (texture, blur and noise vary over the image). Not identifiable (``reason`` set): one period,
+    fewer than 200 pixels, a minimum at the grid's edge, a chi2 not curved in the gamma, or a
+    standard error above ``max_std``.
+    """
+    pix = np.asarray(pixels, np.int64)
+    if len(stacks) < 2:
+        return GammaFit(None, float("nan"), float("inf"), 0.0, 0,
+                        "one fringe period: its frames fix the offset, modulation and phase of each pixel exactly, "
+                        "nothing is left over to show the fringe's profile")
+    if pix.size < 200:
+        return GammaFit(None, float("nan"), float("inf"), 0.0, int(pix.size),
+                        f"only {pix.size} clean, well-modulated pixels away from edges (200 needed)")
+    kw = dict(saturation_level=saturation_level, coordinate_range_px=coordinate_range_px)
+    chi2 = _sample_chi2(stacks, pix, saturation_level)  # per pixel, the residual sum of squares (GL^2)
+
+    # 1. the grid, kappa fixed (it hardly changes the coarse periods' frames)
+    k0 = 0.05
+    starts = {g: np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0) for g in grid}
+    first = [chi2(g, k0, starts[g]) for g in grid]
+    cap = 8.0 * float(min(np.median(c) for c in first))
+    costs = [float(np.mean(np.minimum(c, cap))) for c in first]
+    j = int(np.argmin(costs))
+    if j in (0, len(grid) - 1):
+        return GammaFit(None, float("nan"), float("inf"), k0, 0,
+                        f"the frames fit best at the edge of the searched gamma range {grid[0]:g} .. {grid[-1]:g}")
+    g, u0 = float(grid[j]), starts[grid[j]]
+    hg = 0.5 * (grid[1] - grid[0])
+    k = fit_attenuation(stacks, pix, u0, gamma=g, **kw)
+    # 2. a quadratic in (gamma, kappa) through 3 x 3 points around the best, three rounds (step / 4 each)
+    for rnd in range(3):
+        u0 = np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0)
+        hk = max(0.3 * k, 0.01) * 0.25 ** rnd
+        pts, per_px = [], []
+        for dg in (-hg, 0.0, hg):
+            for dk in (-hk, 0.0, hk):
+                pts.append((dg, dk))
+                per_px.append(np.minimum(chi2(g + dg, max(k + dk, 0.0), u0), cap))
+        pts = np.asarray(pts)
+        per_px = np.asarray(per_px)  # (9, P)
+        X = np.column_stack([np.ones(9), pts[:, 0], pts[:, 1], pts[:, 0] ** 2, pts[:, 0] * pts[:, 1], pts[:, 1] ** 2])
+
+        def vertex(y):
+            c = np.linalg.lstsq(X, y, rcond=None)[0]
+            Hs = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
+            if not (Hs[0, 0] > 0 and np.linalg.det(Hs) > 0):
+                return None, Hs
+            return np.linalg.solve(Hs, -c[1:3]), Hs
+
+        used = per_px[4] < cap
+        v, Hs = vertex(per_px.mean(axis=1))
+        if v is None:
+            return GammaFit(None, float("nan"), float("inf"), k, int(used.sum()),
+                            "the frames' chi2 is not curved in the gamma (the fringe's harmonics do not show)")
+        v = np.clip(v, [-2 * hg, -2 * hk], [2 * hg, 2 * hk])
+        g, k = g + float(v[0]), max(k + float(v[1]), 0.0)
+        hg *= 0.25
+    # the standard error: S = n * mean chi2 (noise 1 GL), sigma^2 = the residual variance per frame,
+    # cov = 2 sigma^2 H_S^-1 with H_S = n H_mean
+    n = int(used.sum())
+    dof = max(sum(np.asarray(st).shape[0] for st in stacks.values()) - 3, 1)
+    s2 = float(np.mean(per_px[4][used])) / dof
+    std_fit = float(np.sqrt(max(2.0 * s2 * np.linalg.inv(Hs)[0, 0] / max(n, 1), 0.0)))
+    std_blk = 0.0
+    if blocks is not None:
+        vals = []
+        for b in np.unique(blocks):
+            m = blocks == b
+            if m.sum() >= 100:
+                vb, _ = vertex(per_px[:, m].mean(axis=1))
+                if vb is not None:
+                    vals.append(g - float(v[0]) + float(vb[0]))  # (relative to the last round's centre)
+        if len(vals) >= 3:
+            std_blk = float(np.std(vals, ddof=1) / np.sqrt(len(vals)))
+    std = max(std_fit, std_blk)
+    if not np.isfinite(std) or std > max_std:
+        return GammaFit(None, g, std, k, n, f"the gamma is not determined by these captures (estimate {g:.3f} +- "
+                                             f"{std:.3f}, more than {max_std:g})")
+    return GammaFit(None if abs(g - 1.0) < 0.02 else round(g, 4), g, std, k, n)
 
 
 def _solve3(a, b):
