@@ -327,8 +327,9 @@ def table(rows, args, icp) -> list[str]:
               f"{'yes' if max(r['height_rms_mm'] for r in ok) <= 0.05 else 'no'} |",
               f"| top face covered | 99 % | worst {100 * min(r['coverage'] for r in ok):.1f} % | "
               f"{'yes' if min(r['coverage'] for r in ok) >= 0.99 else 'no'} |",
-              f"| 4 x 250 frames reconstructed | 6 s | median {t_med:.1f} s (reading the frames alone: {f_med:.1f} s, "
-              f"ratio {t_med / f_med:.1f}) | {'yes' if t_med <= 6 else 'no'} |",
+              f"| time per scan in this run (not the speed target: its 6 s is timed alone on a quiet machine, "
+              f"Speed section) | - | median {t_med:.1f} s (reading the frames alone: {f_med:.1f} s, "
+              f"ratio {t_med / f_med:.1f}) | - |",
               f"| silently wrong scenes | 0 | {sum(silently_wrong(r) for r in rows)} of {len(rows)} "
               f"({sum(r['refused'] is not None for r in rows)} refused with a reason) | "
               f"{'yes' if not any(silently_wrong(r) for r in rows) else 'no'} |"]
