@@ -167,7 +167,7 @@ def _image_direction(cam, frame, ab, dir_ab, uv):
     step_mm = 0.01
     uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
     d = uv2 - uv
-    L = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
+    L = _norm2(d[:, 0], d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
     return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
 
 
@@ -440,7 +440,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
         rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
         img = Ju * rad[:, :1] + Jv * rad[:, 1:]
-        img /= np.maximum(np.sqrt(img[:, 0] * img[:, 0] + img[:, 1] * img[:, 1]), 1e-12)[:, None]
+        img /= np.maximum(_norm2(img[:, 0], img[:, 1]), 1e-12)[:, None]
         sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
         return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
 

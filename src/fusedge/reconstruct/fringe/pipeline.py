@@ -267,7 +267,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     # exactly, and the gamma table's inverse amplifies the noise by 0.45 .. 2.2 with the phase; with
     # four the table ignores the phase information of the fringe's harmonics (1.12 x the limit with
     # the gamma profile). The other periods' frames see the same offset and gain: every pixel's
-    # coordinate is fitted to all frames (below; 1.00 x that limit). The attenuation of the finest
+    # coordinate is fitted to all frames (below; 1.00 x that limit; for N = 4 only with joint_fit, as
+    # it costs 6-12 x the table's decoding time). The attenuation of the finest
     # period's harmonics (camera PSF, projector defocus) is one number, fitted on ~4000 clean pixels
     # (B_fine / B_coarse, which the partly saturated pixels' fit uses otherwise, is aliased by the
     # 2nd harmonic at N = 3)
