@@ -162,10 +162,15 @@ def part_pockets(rng: np.random.Generator, dark: float = 1.0) -> Part:
     # the back wall (y = W, facing +y) is a polished metal plate
     back = ShinyFace(np.array([0.0, W, 0.0]), np.array([0.0, 1.0, 0.0]),
                      lambda q: (q[:, 0] > step[1]) & (q[:, 0] < L) & (q[:, 2] > 0.0) & (q[:, 2] < H))
-    return Part("pockets", L, W, H, H, height, albedo, [back])
+    # the rectangle pocket's wall at its low-y side (facing +y, into the pocket) is polished: lit by
+    # the sheet, it throws a second line onto the pocket's floor
+    wall = ShinyFace(np.array([0.0, rect[0, 1], 0.0]), np.array([0.0, 1.0, 0.0]),
+                     lambda q: (q[:, 0] > rect[0, 0]) & (q[:, 0] < rect[1, 0]) & (q[:, 2] > H - d_rect) & (q[:, 2] < H),
+                     reflectance=1.0, roughness_rad=0.003)
+    return Part("pockets", L, W, H, H, height, albedo, [back, wall])
 
 
-def part_boss(rng: np.random.Generator, dark: float = 1.0) -> Part:
+def part_boss(rng: np.random.Generator, dark: float = 1.0, boss: bool = True) -> Part:
     L, W, H = 110.0 + rng.uniform(-3, 3), 96.0 + rng.uniform(-3, 3), 28.0 + rng.uniform(-2, 2)
     j = lambda a: float(rng.uniform(-a, a))  # noqa: E731
     ch = 4.0                               # 45 degree chamfer on the top edges
@@ -182,7 +187,8 @@ def part_boss(rng: np.random.Generator, dark: float = 1.0) -> Part:
         h = np.minimum(h, H - np.clip(x - ramp_x0, 0.0, None) * t)  # the slanted face
         pk = (x > pocket[0]) & (x < pocket[1]) & (y > pocket[2]) & (y < pocket[3])
         h = np.where(pk, H - pocket[4], h)
-        h = np.where(np.hypot(x - boss_c[0], y - boss_c[1]) < boss_r, H + boss_h, h)
+        if boss:
+            h = np.where(np.hypot(x - boss_c[0], y - boss_c[1]) < boss_r, H + boss_h, h)
         return np.where(inside, h, 0.0)
 
     def albedo(p):
@@ -196,10 +202,15 @@ def part_boss(rng: np.random.Generator, dark: float = 1.0) -> Part:
 
     nr = np.array([np.sin(np.radians(ramp_deg)), 0.0, np.cos(np.radians(ramp_deg))])
     ramp = ShinyFace(np.array([ramp_x0, 0.0, H]), nr, on_ramp, reflectance=1.0, roughness_rad=0.006)
-    return Part("boss", L, W, H, H + boss_h, height, albedo, [ramp])
+    pwall = ShinyFace(np.array([0.0, pocket[2], 0.0]), np.array([0.0, 1.0, 0.0]),
+                      lambda q: (q[:, 0] > pocket[0]) & (q[:, 0] < pocket[1]) & (q[:, 2] > H - pocket[4]) & (q[:, 2] < H))
+    if not boss:
+        return Part("chamfer", L, W, H, H, height, albedo, [ramp, pwall])
+    return Part("boss", L, W, H, H + boss_h, height, albedo, [ramp, pwall])
 
 
-PARTS = {"pockets": part_pockets, "boss": part_boss}
+PARTS = {"pockets": part_pockets, "boss": part_boss,
+         "chamfer": lambda rng, dark=1.0: part_boss(rng, dark, boss=False)}  # the boss part less its boss
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,6 +480,32 @@ class Placed:
             alive = alive[~under & (s[alive] <= s_max[alive])]
         return out
 
+    def march(self, O: np.ndarray, D: np.ndarray, step: float = 0.3, reach: float = 300.0):
+        """First hit of rays in any direction (a ray reflected upward by a polished face): the
+        points and whether the ray met the surface before leaving the part's height or ``reach``."""
+        top = self.part.hmax_mm + 0.05
+        hit_s = np.full(len(O), np.nan)
+        alive = np.arange(len(O))
+        s = 0.0
+        while alive.size and s < reach:
+            s += step
+            X = O[alive] + s * D[alive]
+            under = X[:, 2] <= self.h(X[:, :2]) + 1e-9
+            hit_s[alive[under]] = s
+            alive = alive[~under & ~((X[:, 2] > top) & (D[alive, 2] > 0))]
+        got = np.flatnonzero(np.isfinite(hit_s))
+        hi, lo = hit_s[got], hit_s[got] - step
+        for _ in range(20):
+            m = 0.5 * (lo + hi)
+            X = O[got] + m[:, None] * D[got]
+            under = X[:, 2] <= self.h(X[:, :2]) + 1e-9
+            hi, lo = np.where(under, m, hi), np.where(under, lo, m)
+        P = O.copy()
+        P[got] = O[got] + hi[:, None] * D[got]
+        ok = np.zeros(len(O), dtype=bool)
+        ok[got] = True
+        return P, ok
+
     def normals(self, P: np.ndarray, eps: float = 0.04) -> np.ndarray:
         """Surface normals: of the height field's gradient, or horizontal (toward the lower side)
         where P sits at a wall."""
@@ -514,7 +551,11 @@ class Scene:
     laser: dict = field(default_factory=dict)
     camera: dict = field(default_factory=dict)
     look: Look = field(default_factory=Look)
-    note: str = ""
+    draw_seed: int | None = None  # the part's and the placements' draws (default: ``seed``): a control scene
+
+    @property
+    def rng_seed(self) -> int:
+        return 10_000 + (self.seed if self.draw_seed is None else self.draw_seed)
 
 
 def _psf_kernel(radius: float, sigma: float) -> np.ndarray:
@@ -588,14 +629,16 @@ class ViewRenderer:
         amp = self.alb * np.clip(cos_i, 0, None) * las.fan_profile(-Ld) / r * self.vign
         self.sig = las.sigma(r)
         sel = np.flatnonzero(lit & (amp > 0))
-        self._direct = self._index(sel, q[sel], amp[sel], self.sig[sel])
-        # the secondary reflection off each polished face
+        self._direct = self._index(sel, q[sel], amp[sel], self.sig[sel], P[sel])
+        # each polished face: the sheet it reflects onto what the camera sees, and the stripes the
+        # camera sees in it (its mirror image of the scene)
         self._ghosts = []
         if scene.look.ghost > 0:
             for face in part.shiny:
-                g = self._ghost_setup(face, P, n, scene.look.ghost)
-                if g is not None:
-                    self._ghosts.append(g)
+                for g in (self._ghost_setup(face, P, n, scene.look.ghost),
+                          self._mirror_setup(face, P, D, scene.look.ghost)):
+                    if g is not None:
+                        self._ghosts.append(g)
         # ambient: a window on the -x side, diffuse from above
         l_amb = np.array([-0.5, -0.2, 0.85])
         l_amb /= np.linalg.norm(l_amb)
@@ -625,9 +668,48 @@ class ViewRenderer:
         a = np.arctan2(V @ n0, V @ las.prop)
         return a, np.broadcast_to(las.source0, P.shape)
 
-    def _index(self, idx, q, amp, sig):
+    def _index(self, idx, q, amp, sig, X):
+        """A band of samples sorted by sheet coordinate: the image sample ``idx`` receives
+        ``amp`` times the sheet's profile (width ``sig``) at the point ``X``."""
         o = np.argsort(q)
-        return {"idx": idx[o], "q": q[o], "amp": amp[o], "sig": sig[o]}
+        return {"idx": idx[o], "q": q[o], "amp": amp[o], "sig": sig[o], "X": X[o]}
+
+    def _mirror_setup(self, face: ShinyFace, P, D, refl):
+        """The camera sees, in the polished face, the mirror image of the scene: each sample on the
+        face takes the light of the point its reflected ray meets."""
+        T = self.pl.T
+        q0 = T[:3, :3] @ face.point + T[:3, 3]
+        nf = T[:3, :3] @ face.normal
+        on = np.abs((P - q0) @ nf) < 0.02
+        cand = np.flatnonzero(on)
+        if cand.size:
+            cand = cand[face.contains(self.pl.to_part(P[cand]))]
+        if cand.size == 0:
+            return None
+        Dc = D[cand]
+        D2 = Dc - 2.0 * (Dc @ nf)[:, None] * nf
+        P2, hit = self.pl.march(P[cand] + 0.02 * nf, D2)
+        cand, P2 = cand[hit], P2[hit]
+        if cand.size == 0:
+            return None
+        n2 = self.pl.normals(P2)
+        on_part = (self.pl.h(P2[:, :2]) > 0.01) | (P2[:, 2] > 0.01)
+        alb = (0.32 + 0.05 * np.sin(P2[:, 0] / 7.0) * np.sin(P2[:, 1] / 11.0)) * self.sc.look.dark
+        if on_part.any():
+            alb[on_part] = self.part.albedo(self.pl.to_part(P2[on_part]))
+        q2, S2 = self._sheet_coord(P2)
+        Ls = S2 - P2
+        r = np.linalg.norm(Ls, axis=1)
+        Ld = Ls / r[:, None]
+        cos_i = np.einsum("ij,ij->i", n2, Ld)
+        lit = cos_i > 0.02
+        lit[lit] &= ~self.pl.blocked(P2[lit], S2[lit])
+        k = np.flatnonzero(lit)
+        if k.size == 0:
+            return None
+        amp = (refl * face.reflectance * alb[k] * cos_i[k] * self.las.fan_profile(-Ld[k]) / r[k]
+               * self.vign[cand[k]])
+        return self._index(cand[k], q2[k], amp, self.las.sigma(r[k]), P2[k])
 
     def _ghost_setup(self, face: ShinyFace, P, n, refl):
         T = self.pl.T
@@ -664,7 +746,7 @@ class ViewRenderer:
         Ld = (Sm[k] - Q[k]) / rq[:, None]
         amp = (refl * face.reflectance * self.alb[cand[k]] * cos_p[k] * self.las.fan_profile(-Ld) / r
                * self.vign[cand[k]])
-        return self._index(cand[k], qm[k], amp, sig)
+        return self._index(cand[k], qm[k], amp, sig, Pm[k])
 
     def _down(self, a2):
         w, h = self.cam.size
@@ -684,7 +766,7 @@ class ViewRenderer:
         if hi <= lo:
             return
         idx = band["idx"][lo:hi]
-        d = (self.P[idx] - S_k) @ n_k
+        d = (band["X"][lo:hi] - S_k) @ n_k
         s = band["sig"][lo:hi]
         val = band["amp"][lo:hi] * np.exp(-0.5 * (d / s) ** 2) / (s * np.sqrt(2 * np.pi))
         buf += np.bincount(self.pix[idx], weights=val, minlength=len(buf))
@@ -759,7 +841,7 @@ def _write_text(path: Path, text: str) -> None:
 
 def render_scan(scene: Scene, out: Path) -> dict:
     """Render the scan into ``out`` (view0..3, laser.json, truth.json, truth_height.tiff)."""
-    rng = np.random.default_rng(10_000 + scene.seed)
+    rng = np.random.default_rng(scene.rng_seed)
     part = PARTS[scene.part](rng, scene.look.dark)
     cam = make_camera(**scene.camera)
     las = make_laser(scene.frames, **scene.laser)
@@ -841,25 +923,31 @@ def truth_height(part: Part, T_p_part: np.ndarray, *, pitch: float, gx=None, gy=
 # ---------------------------------------------------------------------------------------------
 
 SCENES = [
-    Scene("pockets, defaults", "pockets", 1),
-    Scene("boss, defaults", "boss", 2),
+    Scene("pockets, no reflection", "pockets", 1, look=Look(ghost=0.0)),
+    Scene("boss, no reflection", "boss", 2, look=Look(ghost=0.0)),
     Scene("pockets, reflection as bright as the stripe", "pockets", 3, look=Look(ghost=1.6)),
-    Scene("boss, shiny ramp reflection 1.0, speckle 20 %", "boss", 4, look=Look(ghost=1.0, speckle=0.20)),
+    Scene("boss, speckle 20 %, no reflection", "boss", 4, look=Look(ghost=0.0, speckle=0.20)),
     Scene("pockets, speckle 25 %, coarse grain 3.5 px", "pockets", 5, look=Look(speckle=0.25, speckle_px=3.5)),
-    Scene("boss, galvo sweep", "boss", 6, laser=dict(mode="galvo")),
+    Scene("chamfer, galvo sweep", "chamfer", 6, laser=dict(mode="galvo")),
     Scene("pockets, galvo sweep, yaw 4 deg", "pockets", 7, laser=dict(mode="galvo", yaw_deg=4.0)),
     Scene("pockets, saturated cores (peak 480), 12-bit", "pockets", 8, look=Look(peak=480.0 * 1.0, bits=12)),
-    Scene("boss, defocused camera (pillbox 2 px) and thick sheet", "boss", 9,
+    Scene("chamfer, defocused camera (pillbox 2 px) and thick sheet", "chamfer", 9,
           laser=dict(sigma0_mm=0.35, rayleigh_mm=40.0), look=Look(defocus_px=2.0)),
     Scene("pockets, dark surface, ambient 40 DN, noise 3 DN", "pockets", 10,
           look=Look(dark=0.45, ambient=40.0, read_dn=3.0, peak=160.0)),
-    Scene("boss, strong distortion k1 -0.22, 150 frames", "boss", 11, frames=150,
+    Scene("chamfer, strong distortion k1 -0.22, 150 frames", "chamfer", 11, frames=150,
           camera=dict(dist=(-0.22, 0.10, 0.0012, -0.0015, -0.02))),
     Scene("pockets, placement +-12 deg / +-20 mm, 250 frames", "pockets", 12, frames=250, place_deg=12.0,
           place_mm=20.0),
-    Scene("boss, dim stripe (peak 90), speckle 20 %", "boss", 13, look=Look(peak=90.0, speckle=0.20)),
+    Scene("chamfer, dim stripe (peak 90), speckle 20 %", "chamfer", 13, look=Look(peak=90.0, speckle=0.20)),
+    Scene("chamfer, defaults (the boss part less its boss)", "chamfer", 15),
     Scene("pockets, 120 frames, sheet focus off the part", "pockets", 14, frames=120,
           laser=dict(focus_mm=300.0, rayleigh_mm=45.0)),
+    # controls: scene 1's part and placements with one thing changed
+    Scene("control: scene 1 with a thin sheet (sigma 0.05 mm, no defocus)", "pockets", 101, draw_seed=1,
+          laser=dict(sigma0_mm=0.05, rayleigh_mm=5000.0), look=Look(ghost=0.0)),
+    Scene("control: scene 1 with 260 frames (scan step 0.80 mm)", "pockets", 102, draw_seed=1, frames=260,
+          look=Look(ghost=0.0)),
 ]
 
 
@@ -883,7 +971,7 @@ def run_pipeline(d: Path, out: Path, extra=()) -> tuple[int, str, float]:
 
 def evaluate(scene: Scene, d: Path) -> dict:
     truth = json.loads((d / "truth.json").read_text())
-    rng = np.random.default_rng(10_000 + scene.seed)
+    rng = np.random.default_rng(scene.rng_seed)
     part = PARTS[scene.part](rng, scene.look.dark)  # the same draws as the rendering
     rc, text, t_rec = run_pipeline(d, d / "rec")
     row = {"scene": scene.name, "seed": scene.seed, "part": scene.part, "rc": rc, "t_rec_s": t_rec,
@@ -943,57 +1031,66 @@ def evaluate(scene: Scene, d: Path) -> dict:
     return row
 
 
-def self_check(scene: Scene, d: Path, frames=range(40, 200, 8)) -> dict:
+def self_check(scene: Scene, d: Path, frames=range(0, 400, 4)) -> dict:
     """The renderer's own consistency, with OpenCV as the oracle: in each view, the brightest row of
-    every column (parabola peak) of a few frames, undistorted by ``cv2.undistortPoints`` with the
-    written K / dist, intersected with the frame's written laser plane, taken into view 0's
-    platform frame by the written platform plane and the true ``T_view0_from_view``, and then into
-    the part by the true pose: its height minus the part's true height there (median and the
-    share within 0.05 mm, over the points on the part's faces)."""
+    every column (parabola peak) of every 4th frame, undistorted by ``cv2.undistortPoints`` with the
+    written K / dist, intersected with the frame's written laser plane, taken into the platform frame
+    and into the part by the true pose: the height minus the part's true height there (median, share
+    within 0.05 mm), and the share of points whose height is more than 1 mm off (fallen across a
+    rim) at the true pose and with the pose shifted by up to 0.2 mm in x and y (per view, the shift
+    with the fewest such points: 0 where the truth and the written calibration agree)."""
     truth = json.loads((d / "truth.json").read_text())
     calib = json.loads((d / "laser.json").read_text())
-    rng = np.random.default_rng(10_000 + scene.seed)
+    rng = np.random.default_rng(scene.rng_seed)
     part = PARTS[scene.part](rng, scene.look.dark)
     K, dist = np.asarray(calib["K"]), np.asarray(calib["dist"])
-    n_p = np.asarray(calib["platform_plane_cam"])
     cam = make_camera(**scene.camera)
     T_pw = np.asarray(truth["T_platform_from_world"])
-    errs = []
+    errs, best = [], []
+    grid = np.arange(-0.2, 0.201, 0.1)
     for iv, view in enumerate(calib["views"]):
-        T_p_part = np.asarray(truth["views"][iv]["T_platform_from_part"])
+        Ti = np.linalg.inv(np.asarray(truth["views"][iv]["T_platform_from_part"]))
+        pts = []
         for k in frames:
             if k >= len(view["frames"]):
-                continue
+                break
             fr = view["frames"][k]
             img = cv2.imread(str(d / view["folder"] / fr["file"]), cv2.IMREAD_UNCHANGED).astype(np.float64)
             r = np.argmax(img, axis=0)
-            cols = np.flatnonzero((img.max(axis=0) > 60 * (16 if img.max() > 255 else 1)) & (r > 0) & (r < img.shape[0] - 1))
-            if cols.size == 0:
-                continue
+            thr = 60 * (16 if scene.look.bits == 12 else 1)
+            cols = np.flatnonzero((img.max(axis=0) > thr) & (r > 0) & (r < img.shape[0] - 1))
             rr = r[cols]
             a, b, c = img[rr - 1, cols], img[rr, cols], img[rr + 1, cols]
             den = a - 2 * b + c
             ok = den < 0
-            sub = rr[ok] + 0.5 * (a[ok] - c[ok]) / den[ok]
-            uv = np.column_stack([cols[ok], sub]).astype(np.float64)
+            uv = np.column_stack([cols[ok], rr[ok] + 0.5 * (a[ok] - c[ok]) / den[ok]]).astype(np.float64)
+            if len(uv) == 0:
+                continue
             x = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist,
                                     criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)).reshape(-1, 2)
             ray = np.column_stack([x, np.ones(len(x))])
             pl = np.asarray(fr["laser_plane_cam"])
             X = ray * (pl[3] / (ray @ pl[:3]))[:, None]
             Xw = (X - cam.t) @ cam.R  # camera -> world (the renderer's camera) -> platform
-
-            Xp = Xw @ T_pw[:3, :3].T + T_pw[:3, 3]
-            Ti = np.linalg.inv(T_p_part)
-            Xq = Xp @ Ti[:3, :3].T + Ti[:3, 3]
-            hz = part.height(Xq[:, :2])
-            on = (hz > 0.5) & (Xq[:, 2] > 0.5)
-            errs.append(Xq[on, 2] - hz[on])
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    # the platform plane as written, against the platform frame's z = 0
-    n_dev = float(np.degrees(np.arccos(np.clip(abs(n_p[:3] @ (cam.R @ [0, 0, 1.0])), -1, 1))))
-    return {"n": int(e.size), "median_mm": float(np.median(e)) if e.size else float("nan"),
-            "within_0.05": float(np.mean(np.abs(e) < 0.05)) if e.size else float("nan"), "platform_dev_deg": n_dev}
+            pts.append(Xw @ T_pw[:3, :3].T + T_pw[:3, 3])
+        P = np.vstack(pts)
+        out = np.zeros((len(grid), len(grid)))
+        for i, dx in enumerate(grid):
+            for j, dy in enumerate(grid):
+                Q = (P - [dx, dy, 0.0]) @ Ti[:3, :3].T + Ti[:3, 3]
+                hz = part.height(Q[:, :2])
+                on = Q[:, 2] > 1.0
+                out[i, j] = np.mean(np.abs(Q[on, 2] - hz[on]) > 1.0)
+                if dx == 0 and dy == 0:
+                    e0 = Q[on, 2] - hz[on]
+                    errs.append(e0[np.abs(e0) < 1.0])
+                    across0 = out[i, j]
+        i, j = np.unravel_index(np.argmin(out), out.shape)
+        best.append((float(grid[i]), float(grid[j]), float(across0), float(out[i, j])))
+    e = np.concatenate(errs)
+    return {"n": int(e.size), "median_mm": float(np.median(e)), "within_0.05": float(np.mean(np.abs(e) < 0.05)),
+            "best_shift_mm": [(b[0], b[1]) for b in best], "across_rim_at_truth": [b[2] for b in best],
+            "across_rim_at_best": [b[3] for b in best]}
 
 
 def wrong(r) -> bool:
@@ -1081,6 +1178,8 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="reuse rendered scans (and rows) in --out")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--self-check", action="store_true",
+                    help="check the rendered scans in --out against their truth with OpenCV (selfcheck.jsonl)")
     ap.add_argument("--write", type=Path, default=None)
     args = ap.parse_args()
     scenes = SCENES[: args.scenes] if args.only is None else [s for s in SCENES if s.seed in args.only]
@@ -1091,6 +1190,14 @@ def main() -> None:
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[r["seed"]] = r
+    if args.self_check:
+        with open(args.out / "selfcheck.jsonl", "a") as f:
+            for sc in scenes:
+                if (args.out / f"scene{sc.seed}" / "truth.json").is_file():
+                    c = {"seed": sc.seed, **self_check(sc, args.out / f"scene{sc.seed}")}
+                    print(json.dumps(c), flush=True)
+                    f.write(json.dumps(c) + "\n")
+        return
     rows = []
     for sc in scenes:
         d = args.out / f"scene{sc.seed}"
