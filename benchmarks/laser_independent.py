@@ -927,6 +927,11 @@ SCENES = [
     Scene("boss, no reflection", "boss", 2, look=Look(ghost=0.0)),
     Scene("pockets, reflection as bright as the stripe", "pockets", 3, look=Look(ghost=1.6)),
     Scene("boss, speckle 20 %, no reflection", "boss", 4, look=Look(ghost=0.0, speckle=0.20)),
+    # controls: scene 1's part and placements with one thing changed
+    Scene("control: scene 1 with a thin sheet (sigma 0.05 mm, no defocus)", "pockets", 101, draw_seed=1,
+          laser=dict(sigma0_mm=0.05, rayleigh_mm=5000.0), look=Look(ghost=0.0)),
+    Scene("control: scene 1 with 260 frames (scan step 0.80 mm)", "pockets", 102, draw_seed=1, frames=260,
+          look=Look(ghost=0.0)),
     Scene("pockets, speckle 25 %, coarse grain 3.5 px", "pockets", 5, look=Look(speckle=0.25, speckle_px=3.5)),
     Scene("chamfer, galvo sweep", "chamfer", 6, laser=dict(mode="galvo")),
     Scene("pockets, galvo sweep, yaw 4 deg", "pockets", 7, laser=dict(mode="galvo", yaw_deg=4.0)),
@@ -943,11 +948,6 @@ SCENES = [
     Scene("chamfer, defaults (the boss part less its boss)", "chamfer", 15),
     Scene("pockets, 120 frames, sheet focus off the part", "pockets", 14, frames=120,
           laser=dict(focus_mm=300.0, rayleigh_mm=45.0)),
-    # controls: scene 1's part and placements with one thing changed
-    Scene("control: scene 1 with a thin sheet (sigma 0.05 mm, no defocus)", "pockets", 101, draw_seed=1,
-          laser=dict(sigma0_mm=0.05, rayleigh_mm=5000.0), look=Look(ghost=0.0)),
-    Scene("control: scene 1 with 260 frames (scan step 0.80 mm)", "pockets", 102, draw_seed=1, frames=260,
-          look=Look(ghost=0.0)),
 ]
 
 
@@ -960,6 +960,19 @@ def pose_error(T, T_true, at) -> tuple[float, float]:
     ang = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)))
     c = np.asarray(at, dtype=float)
     return float(ang), float(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
+
+
+#: A refused scan's poses: ``reconstruct_laser_files`` with the rim check's and the registration
+#: residual's tolerances 0 and the height map's median-residual refusal off (for the benchmark's
+#: diagnosis only: the result of such a run is not trustworthy, which is why it was refused).
+_NO_REFUSAL = """
+import sys
+import fusedge.reconstruct.laser.pipeline as pl
+from fusedge.jobs.laser import reconstruct_laser_files
+pl.MAX_MEDIAN_RESIDUAL_MM = float("inf")
+reconstruct_laser_files(sys.argv[1], sys.argv[1] + "/laser.json", sys.argv[2], max_rotation_error_deg=0,
+                        max_translation_error_mm=0, max_registration_rms_mm=0)
+"""
 
 
 def run_pipeline(d: Path, out: Path, extra=()) -> tuple[int, str, float]:
@@ -984,10 +997,17 @@ def evaluate(scene: Scene, d: Path) -> dict:
         rc2, text2, _ = run_pipeline(d, d / "rec_tol0", ("--max-rotation-error", "0", "--max-translation-error", "0",
                                                          "--max-registration-rms", "0"))
         row["rerun_rc"] = rc2
+        res_dir = d / "rec_tol0"
         if rc2 != 0:
             row["rerun_message"] = text2[-400:]
-            return row
-        res_dir = d / "rec_tol0"
+            # the integration's own refusal too: the library call with it off, for the poses only
+            p = subprocess.run(["nice", sys.executable, "-c", _NO_REFUSAL, str(d), str(d / "rec_norefusal")],
+                               capture_output=True, text=True)
+            if p.returncode != 0:
+                row["norefusal_message"] = (p.stdout + p.stderr)[-400:]
+                return row
+            res_dir = d / "rec_norefusal"
+        row["poses_from"] = res_dir.name
     res = json.loads((res_dir / "result.json").read_text())
     row["verdict"] = res.get("verdict")
     row["doubtful"] = res.get("doubtful", [])
@@ -1106,7 +1126,7 @@ def silently_wrong(r) -> bool:
 # Report
 # ---------------------------------------------------------------------------------------------
 
-def report(rows: list, n_scenes: int) -> str:
+def report(rows: list, n_scenes: int, checks: dict | None = None) -> str:
     now = datetime.datetime.now(datetime.timezone.utc)
     L = [f"# Laser scans from an independent renderer through `reconstruct laser` -- {now:%Y-%m-%d %H:%M} UTC", "",
          f"machine: {machine_line()}", "",
@@ -1130,7 +1150,8 @@ def report(rows: list, n_scenes: int) -> str:
         ver = "refused" if r["rc"] == 3 else r["verdict"]
         ver += f" ({' / '.join(str(v) for v in r['view_verdicts'])})"
         if r["rc"] == 3:
-            ver += " [poses from the rerun with tolerances 0]"
+            ver += (" [poses of the library call with every refusal off]" if r.get("poses_from") == "rec_norefusal"
+                    else " [poses of the rerun with tolerances 0]")
         L.append(f"| {r['scene']} | {r['seed']} | {r['rc']} | {ver} | {a:.3f} / {m:.3f} | {r['height_rms_mm']:.3f} | "
                  f"{r['height_p99_mm']:.3f} | {r['height_rms_all_mm']:.3f} | {100 * r['coverage']:.1f} % | "
                  f"{r['phantom_cells']} | {r['t_rec_s']:.0f} | {int(silently_wrong(r))} |")
@@ -1161,12 +1182,27 @@ def report(rows: list, n_scenes: int) -> str:
           f"| silently wrong views (verdict ok, beyond 0.05 deg / 0.1 mm) | 0 | {n_silent_v} of {len(views)} |",
           f"| refused (exit 3) | - | {len(refused)} ({len(false_ref)} within every bound: false refusals) |",
           f"| other exits (crash / bad input) | 0 | {len(other)} |"]
+    L += ["", "Verdicts' reasons and refusals:", ""]
     for r in rows:
-        if r.get("doubtful"):
-            L.append(f"  doubtful, {r['scene']}: " + "; ".join(r["doubtful"]))
+        if r.get("doubtful") and r["rc"] == 0:
+            L.append(f"* doubtful, {r['scene']} (seed {r['seed']}): " + "; ".join(r["doubtful"]))
         if r["rc"] != 0:
             msg = r.get("message", "").splitlines()
-            L.append(f"  exit {r['rc']}, {r['scene']}: " + (msg[0][:300] if msg else ""))
+            L.append(f"* exit {r['rc']}, {r['scene']} (seed {r['seed']}): " + (msg[0][:400] if msg else ""))
+    if checks:
+        L += ["", "The renderer's self-check (`--self-check`): the stripes of every 4th frame of each view found by "
+              "the brightest row of each column (parabola peak), undistorted by `cv2.undistortPoints` with the written "
+              "K / dist, cut with the written laser plane and taken into the part by the TRUE pose: height minus the "
+              "part's true height; and the share of points fallen across a rim (> 1 mm off) at the true pose and at "
+              "the best pose shifted by up to 0.2 mm (step 0.1) in x / y. A wrong truth pose or calibration would "
+              "show as a median off 0 or a best shift away from 0 (the crude extractor's rows are coarse along "
+              "the scan, so y is flat to about 0.1 mm).", "",
+              "| seed | points | median height error mm | within 0.05 mm | across a rim at the truth (per mille, views 0-3) "
+              "| best shift x / y mm (views 0-3) |", "|---|---|---|---|---|---|"]
+        for seed, c in sorted(checks.items()):
+            L.append(f"| {seed} | {c['n']} | {c['median_mm']:+.4f} | {100 * c['within_0.05']:.0f} % | "
+                     + " / ".join(f"{1e3 * v:.2f}" for v in c["across_rim_at_truth"]) + " | "
+                     + ", ".join(f"{a:+.1f} / {b:+.1f}" for a, b in c["best_shift_mm"]) + " |")
     return "\n".join(L) + "\n"
 
 
@@ -1178,6 +1214,7 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="reuse rendered scans (and rows) in --out")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--refill", action="store_true", help="with --reuse: evaluate again the rows that have no poses")
     ap.add_argument("--self-check", action="store_true",
                     help="check the rendered scans in --out against their truth with OpenCV (selfcheck.jsonl)")
     ap.add_argument("--write", type=Path, default=None)
@@ -1211,7 +1248,7 @@ def main() -> None:
             print(f"rendered {sc.name} in {time.perf_counter() - t:.0f} s", flush=True)
         if args.render_only:
             continue
-        if args.reuse and sc.seed in done:
+        if args.reuse and sc.seed in done and not (args.refill and "reg" not in done[sc.seed]):
             rows.append(done[sc.seed])
             continue
         r = evaluate(sc, d)
@@ -1222,7 +1259,12 @@ def main() -> None:
                                                  "view_verdicts")}, default=float), flush=True)
     if args.render_only:
         return
-    text = report(rows, len(scenes))
+    checks = {}
+    if (args.out / "selfcheck.jsonl").is_file():
+        for line in (args.out / "selfcheck.jsonl").read_text().splitlines():
+            c = json.loads(line)
+            checks[c["seed"]] = c
+    text = report(rows, len(scenes), {k: v for k, v in checks.items() if k in {s.seed for s in scenes}})
     print(text)
     if args.write:
         args.write.parent.mkdir(parents=True, exist_ok=True)
