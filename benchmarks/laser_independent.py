@@ -113,6 +113,7 @@ class Part:
     height: object = None  # (N, 2) -> (N,)
     albedo: object = None  # (N, 3) part-frame points -> (N,)
     shiny: list = field(default_factory=list)
+    circle: tuple | None = None  # a round pocket's (centre (2,), radius) in the part frame
 
     @property
     def centre(self) -> np.ndarray:
@@ -167,7 +168,7 @@ def part_pockets(rng: np.random.Generator, dark: float = 1.0) -> Part:
     wall = ShinyFace(np.array([0.0, rect[0, 1], 0.0]), np.array([0.0, 1.0, 0.0]),
                      lambda q: (q[:, 0] > rect[0, 0]) & (q[:, 0] < rect[1, 0]) & (q[:, 2] > H - d_rect) & (q[:, 2] < H),
                      reflectance=1.0, roughness_rad=0.003)
-    return Part("pockets", L, W, H, H, height, albedo, [back, wall])
+    return Part("pockets", L, W, H, H, height, albedo, [back, wall], circle=(cc, cr))
 
 
 def part_boss(rng: np.random.Generator, dark: float = 1.0, boss: bool = True) -> Part:
@@ -935,6 +936,8 @@ SCENES = [
     Scene("control: scene 1 with the stripes along the platform's x (laser yaw 0, camera roll 0, no x offset)",
           "pockets", 103, draw_seed=1, laser=dict(yaw_deg=0.0), camera=dict(roll_deg=0.0, offset_x_mm=0.0),
           look=Look(ghost=0.0)),
+    Scene("control: scene 1's part placed within +-3 deg / +-5 mm (the sim's placement)", "pockets", 104,
+          draw_seed=1, place_deg=3.0, place_mm=5.0, look=Look(ghost=0.0)),
     Scene("pockets, speckle 25 %, coarse grain 3.5 px", "pockets", 5, look=Look(speckle=0.25, speckle_px=3.5)),
     Scene("chamfer, galvo sweep", "chamfer", 6, laser=dict(mode="galvo")),
     Scene("pockets, galvo sweep, yaw 4 deg", "pockets", 7, laser=dict(mode="galvo", yaw_deg=4.0)),
@@ -1023,6 +1026,7 @@ def evaluate(scene: Scene, d: Path) -> dict:
                                np.asarray(truth["views"][k]["T_view0_from_view"]), at[:3]))
         vv.append(views[k].get("verdict"))
     row["reg"], row["view_verdicts"] = regs, vv
+    row["circle_ends"] = circle_end_check(part, truth, res_dir)
     row["reg_rms_mm"] = [v.get("registration_rms_mm") for v in views[1:]]
     row["stripe_columns"] = [v.get("stripe_columns") for v in views]
     hmi = res["height_map"]
@@ -1054,9 +1058,9 @@ def evaluate(scene: Scene, d: Path) -> dict:
     return row
 
 
-def self_check(scene: Scene, d: Path, frames=range(0, 400, 4)) -> dict:
+def self_check(scene: Scene, d: Path, frames=range(0, 400, 8)) -> dict:
     """The renderer's own consistency, with OpenCV as the oracle: in each view, the brightest row of
-    every column (parabola peak) of every 4th frame, undistorted by ``cv2.undistortPoints`` with the
+    every column (parabola peak) of every 8th frame, undistorted by ``cv2.undistortPoints`` with the
     written K / dist, intersected with the frame's written laser plane, taken into the platform frame
     and into the part by the true pose: the height minus the part's true height there (median, share
     within 0.05 mm), and the share of points whose height is more than 1 mm off (fallen across a
@@ -1114,6 +1118,54 @@ def self_check(scene: Scene, d: Path, frames=range(0, 400, 4)) -> dict:
     return {"n": int(e.size), "median_mm": float(np.median(e)), "within_0.05": float(np.mean(np.abs(e) < 0.05)),
             "best_shift_mm": [(b[0], b[1]) for b in best], "across_rim_at_truth": [b[2] for b in best],
             "across_rim_at_best": [b[3] for b in best]}
+
+
+def circle_end_check(part: Part, truth: dict, res_dir: Path) -> list | None:
+    """Where the pipeline's own stripe ends put the round pocket, per view at the TRUE pose: the
+    view's points (``views/viewK.ply``, its registration undone) on the top face near the pocket,
+    per stripe (the stripes run along the platform's x) the end nearest the circle on either side
+    (grazing stripes left out), an algebraic circle fit.  Per view: the centre's offset from the true
+    centre (platform x, y, mm), the radius's, and the median distance of the ends short of the true
+    rim on the circle's +y and -y halves."""
+    from fusedge.io.ply import read_ply_xyz  # reading the documented file format only
+
+    if part.circle is None or not (res_dir / "views").is_dir():
+        return None
+    res = json.loads((res_dir / "result.json").read_text())
+    cc, cr = part.circle
+    out = []
+    for k, v in enumerate(res["views"]):
+        p = res_dir / "views" / f"{v['folder']}.ply"
+        V = read_ply_xyz(p.read_bytes(), p).xyz
+        Ti = np.linalg.inv(np.asarray(v["T_view0_from_view"]))
+        P = V @ Ti[:3, :3].T + Ti[:3, 3]
+        c = (np.asarray(truth["views"][k]["T_platform_from_part"]) @ np.r_[cc, part.top_mm, 1.0])[:2]
+        top = P[np.abs(P[:, 2] - part.top_mm) < 0.5]
+        r = np.hypot(top[:, 0] - c[0], top[:, 1] - c[1])
+        near = top[(r > cr - 1.0) & (r < cr + 2.0)]
+        o = np.argsort(near[:, 1])
+        ends = []
+        for g in np.split(o, np.flatnonzero(np.diff(near[o, 1]) > 0.4) + 1):
+            seg = near[g]
+            if abs(float(np.median(seg[:, 1])) - c[1]) > 0.8 * cr:
+                continue
+            left, right = seg[seg[:, 0] < c[0]], seg[seg[:, 0] > c[0]]
+            if len(left):
+                ends.append(left[np.argmax(left[:, 0]), :2])
+            if len(right):
+                ends.append(right[np.argmin(right[:, 0]), :2])
+        E = np.asarray(ends)
+        if len(E) < 8:
+            out.append(None)
+            continue
+        A = np.column_stack([2 * E, np.ones(len(E))])
+        sol = np.linalg.lstsq(A, (E ** 2).sum(1), rcond=None)[0]
+        short = np.hypot(E[:, 0] - c[0], E[:, 1] - c[1]) - cr
+        up = E[:, 1] > c[1]
+        out.append({"n_ends": int(len(E)), "centre_offset_mm": (sol[:2] - c).tolist(),
+                    "radius_offset_mm": float(np.sqrt(sol[2] + sol[:2] @ sol[:2]) - cr),
+                    "short_plus_y_mm": float(np.median(short[up])), "short_minus_y_mm": float(np.median(short[~up]))})
+    return out
 
 
 def wrong(r) -> bool:
@@ -1192,8 +1244,23 @@ def report(rows: list, n_scenes: int, checks: dict | None = None) -> str:
         if r["rc"] != 0:
             msg = r.get("message", "").splitlines()
             L.append(f"* exit {r['rc']}, {r['scene']} (seed {r['seed']}): " + (msg[0][:400] if msg else ""))
+    circ = [r for r in rows if r.get("circle_ends")]
+    if circ:
+        L += ["", "Where the pipeline's own stripe ends put the round pocket, each view at its TRUE pose (`circle_end_check`: "
+              "per stripe the end nearest the circle, a circle fit): the centre's offset from the truth along the "
+              "platform's x (the stripes' direction, which the ends measure) and y (the scan direction), and how far the "
+              "ends stop short of the true rim on the circle's +y and -y halves. A shift along y that every view shares "
+              "is registered as (I - R) b: invisible to any check between the views.", "",
+              "| scene | seed | centre offset x / y mm, views 0-3 | radius offset mm | ends short of the rim, +y half / -y half mm |",
+              "|---|---|---|---|---|"]
+        for r in circ:
+            c = [v for v in r["circle_ends"] if v]
+            L.append(f"| {r['scene']} | {r['seed']} | "
+                     + ", ".join(f"{v['centre_offset_mm'][0]:+.3f} / {v['centre_offset_mm'][1]:+.3f}" for v in c) + " | "
+                     + ", ".join(f"{v['radius_offset_mm']:+.3f}" for v in c) + " | "
+                     + ", ".join(f"{v['short_plus_y_mm']:+.3f} / {v['short_minus_y_mm']:+.3f}" for v in c) + " |")
     if checks:
-        L += ["", "The renderer's self-check (`--self-check`): the stripes of every 4th frame of each view found by "
+        L += ["", "The renderer's self-check (`--self-check`): the stripes of every 8th frame of each view found by "
               "the brightest row of each column (parabola peak), undistorted by `cv2.undistortPoints` with the written "
               "K / dist, cut with the written laser plane and taken into the part by the TRUE pose: height minus the "
               "part's true height; and the share of points fallen across a rim (> 1 mm off) at the true pose and at "
@@ -1262,6 +1329,13 @@ def main() -> None:
                                                  "view_verdicts")}, default=float), flush=True)
     if args.render_only:
         return
+    for r in rows:  # rows evaluated before circle_end_check existed
+        if "circle_ends" not in r and "reg" in r and r.get("part") == "pockets":
+            sc = next(s_ for s_ in scenes if s_.seed == r["seed"])
+            d = args.out / f"scene{sc.seed}"
+            res_dir = d / r.get("poses_from", "rec_tol0" if r["rc"] == 3 else "rec")
+            r["circle_ends"] = circle_end_check(PARTS[sc.part](np.random.default_rng(sc.rng_seed), sc.look.dark),
+                                                json.loads((d / "truth.json").read_text()), res_dir)
     checks = {}
     if (args.out / "selfcheck.jsonl").is_file():
         for line in (args.out / "selfcheck.jsonl").read_text().splitlines():
