@@ -938,6 +938,7 @@ SCENES = [
           look=Look(ghost=0.0)),
     Scene("control: scene 1's part placed within +-3 deg / +-5 mm (the sim's placement)", "pockets", 104,
           draw_seed=1, place_deg=3.0, place_mm=5.0, look=Look(ghost=0.0)),
+    Scene("chamfer, defaults (the boss part less its boss)", "chamfer", 15),
     Scene("pockets, speckle 25 %, coarse grain 3.5 px", "pockets", 5, look=Look(speckle=0.25, speckle_px=3.5)),
     Scene("chamfer, galvo sweep", "chamfer", 6, laser=dict(mode="galvo")),
     Scene("pockets, galvo sweep, yaw 4 deg", "pockets", 7, laser=dict(mode="galvo", yaw_deg=4.0)),
@@ -951,7 +952,6 @@ SCENES = [
     Scene("pockets, placement +-12 deg / +-20 mm, 250 frames", "pockets", 12, frames=250, place_deg=12.0,
           place_mm=20.0),
     Scene("chamfer, dim stripe (peak 90), speckle 20 %", "chamfer", 13, look=Look(peak=90.0, speckle=0.20)),
-    Scene("chamfer, defaults (the boss part less its boss)", "chamfer", 15),
     Scene("pockets, 120 frames, sheet focus off the part", "pockets", 14, frames=120,
           laser=dict(focus_mm=300.0, rayleigh_mm=45.0)),
 ]
