@@ -334,6 +334,36 @@ def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
     return seeds_h, seeds_l
 
 
+#: The turn that takes a cloud whose z axis points towards the camera (a profiler's height map, z up)
+#: into the frame the 3-D stages assume (z along the sensor's view, away from it): 180 deg about x.
+_Z_UP_TURN = np.diag([1.0, -1.0, -1.0])
+
+
+def _z_points_to_camera(points_mm: np.ndarray, camera: Camera) -> bool:
+    """True when the camera's centre lies on the cloud's +z side of its points (z up, towards the camera)."""
+    P = np.asarray(points_mm, float)
+    if P.ndim != 2 or P.shape[1] != 3 or not len(P):
+        return False
+    z = P[:: max(1, len(P) // 20000), 2]
+    z = z[np.isfinite(z)]
+    c_z = float(-(camera.R[:, 2] @ camera.t))  # the camera's centre in the cloud frame: -R^T t (its z)
+    return bool(len(z)) and c_z > float(median(z))
+
+
+def _turned_back(m: "Measurement", F: np.ndarray) -> "Measurement":
+    """A measurement made in the turned frame, its 3-D results given in the cloud's own frame (F = F^-1)."""
+    holes = [replace(h, center_mm=F @ h.center_mm) for h in m.holes]
+    lines = []
+    for ln in m.lines:
+        q = dict(ln.quality)
+        ch = q.get("edge_choice")
+        if isinstance(ch, dict) and ch.get("toward_part") is not None:
+            q["edge_choice"] = dict(ch, toward_part=F @ np.asarray(ch["toward_part"], float))
+        lines.append(replace(ln, point_mm=F @ ln.point_mm, direction=F @ ln.direction, quality=q))
+    plane = dict(m.plane, normal=F @ np.asarray(m.plane["normal"], float))
+    return replace(m, holes=holes, lines=lines, plane=plane)
+
+
 def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                  config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
     """Measure holes, straight boundaries and hole-to-boundary critical dimensions.
@@ -341,7 +371,9 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     Parameters
     ----------
     image : (H, W) grey image (not rescaled), same viewpoint as the cloud's sensor
-    points_mm : (N, 3) cloud in the sensor frame (mm), z along the sensor axis
+    points_mm : (N, 3) cloud in the sensor frame (mm), z along the sensor axis (away from the sensor),
+        or a height map with z up towards the camera (a profiler's convention: told from the camera's
+        position in the calibration, measured in a frame turned 180 deg about x, results in this frame)
     camera : calibrated camera, ``X_cam = R X_cloud + t``
     config : settings (mode, detectors, ROI widths, ...)
     timing_ms : extra timings to report (e.g. loading), merged into the result
@@ -350,6 +382,20 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     ------
     InputError for inconsistent inputs; EstimationError when no part surface is found.
     """
+    if not _z_points_to_camera(points_mm, camera):
+        return _measure_part(image, points_mm, camera, config=config, timing_ms=timing_ms)
+    F = _Z_UP_TURN
+    turned = replace(camera, R=camera.R @ F)  # X_cam = R X = (R F)(F X): the same camera, the turned cloud
+    m = _measure_part(image, np.asarray(points_mm, float) @ F, turned, config=config, timing_ms=timing_ms)
+    m = _turned_back(m, F)
+    note = ("the cloud's z axis points towards the camera (a height map, z up): its 3-D stages ran in a "
+            "frame turned 180 deg about x; every result is given in the cloud's own frame")
+    return replace(m, notes=[note] + list(m.notes))
+
+
+def _measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
+                  config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
+    """:func:`measure_part` on a cloud whose z axis points away from the camera."""
     cfg = config or MeasureConfig()
     T = dict(timing_ms or {})
     t0 = time.perf_counter()
