@@ -61,3 +61,15 @@ def test_principal_direction_matches_eigh():
         d = _principal_direction(S[0, 0], S[0, 1], S[1, 1])
         assert abs(np.linalg.norm(d) - 1) < 1e-12
         assert abs(abs(d @ v[:, 1]) - 1) < 1e-9
+
+
+def test_circle_fit_without_coverage_is_the_same_fit(rng):
+    # coverage=False leaves out only the coverage (NaN); the fit itself bit for bit, on an arc with outliers
+    t = rng.uniform(0.3, 4.5, 400)
+    P = np.column_stack([3 + 7 * np.cos(t), -2 + 7 * np.sin(t)]) + rng.normal(0, 0.01, (400, 2))
+    P[::25] += rng.normal(0, 0.5, (16, 2))
+    a = fit_circle(P, init=((3.1, -2.1), 6.9), robust=True, scale_floor=0.001, tol=1e-9)
+    b = fit_circle(P, init=((3.1, -2.1), 6.9), robust=True, scale_floor=0.001, tol=1e-9, coverage=False)
+    assert np.array_equal(a.center, b.center) and a.radius == b.radius and a.rms == b.rms
+    assert np.array_equal(a.inliers, b.inliers) and np.array_equal(a.residuals, b.residuals)
+    assert np.isnan(b.coverage_deg) and 230 < a.coverage_deg < 245  # the arc's 240 deg, less its end gaps

@@ -94,3 +94,44 @@ def test_wall_profile_fits_skipped_only_where_the_answer_is_none(monkeypatch):
     two = np.isin(sec, np.unique(sec)[:2])
     lm.clear()
     assert real(*a[:4], ab[two], *a[5:], **k) is None and not lm
+
+
+def _peak_shift_reference(b, c, g, S, sigma_px):
+    """_peak_shift_px as first written (take_along_axis, both estimates in full): the oracle of the faster one."""
+    from fusedge.measure.refine import _phi
+
+    b, c, g, S = np.broadcast_arrays(*(np.asarray(v, float) for v in (b, c, g, S)))
+    shape = b.shape
+    b, c, g, S = (v.reshape(-1, 1, 1) for v in (b, c, g, S))
+    St = np.hypot(S, sigma_px)
+    k = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]
+
+    def est(bb, cc, gg):
+        D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
+                   + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
+        peak = np.zeros_like(D, bool)
+        peak[..., 1:-1] = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
+        j = np.argmin(np.where(peak, np.abs(k), np.inf), axis=-1)[..., None]
+        lm, l0, lp = (np.log(np.maximum(np.take_along_axis(D, j + d, axis=-1), 1e-300))[..., 0] for d in (-1, 0, 1))
+        den = lm - 2 * l0 + lp
+        kj = np.take_along_axis(np.broadcast_to(k, D.shape), j, axis=-1)[..., 0]
+        return np.mean(kj + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300), axis=-1)
+
+    out = est(b, c, g) - est(0.0 * b, b + c, 0.0 * g)
+    return float(out[0]) if shape == () else out.reshape(shape)
+
+
+def test_peak_shift_bit_for_bit_against_its_reference():
+    # random walls (lighter and darker, strips past the sample window: rows without a local maximum),
+    # one height and blur for every row (a back-lit hole's dark_wall_pull: one row of the single step
+    # serves all), scalars and 2-D shapes
+    rng = np.random.default_rng(5)
+    n = 400
+    cases = [(rng.uniform(-200, 200, n), rng.uniform(-200, 200, n), rng.uniform(-9, 9, n), rng.uniform(0.2, 3, n), s)
+             for s in (1.0, 0.0)]
+    cases += [(np.full(12, -80.0), np.full(12, 150.0), rng.uniform(0.3, 4, 12), np.full(12, 1.0), 1.0),
+              (100.0, 0.0, 9.0, 0.4, 0.0), (20, 80, 1.5, 0.8, 1.0),
+              (np.array([[20, 50.0], [-30, 5]]), 80.0, np.array([1.5, 0.5]), 0.8, 1.0)]
+    for b, c, g, S, s in cases:
+        got, ref = _peak_shift_px(b, c, g, S, s), _peak_shift_reference(b, c, g, S, s)
+        assert np.shape(got) == np.shape(ref) and np.array_equal(got, ref)

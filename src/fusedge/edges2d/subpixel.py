@@ -175,7 +175,8 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     if not parts:
         return empty
     if high is None:
-        vals = np.concatenate([mag[roi] for _, _, _, _, mag, roi in parts])
+        # (by take of the flat indices: the values of mag[roi], in the same order; a bool-mask gather costs more)
+        vals = np.concatenate([mag.ravel().take(np.flatnonzero(roi)) for _, _, _, _, mag, roi in parts])
         ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
                else high_fraction_of_peak * quantile(vals, 0.995))
         high = float(max(ref, 4 * median(vals), 1e-6))

@@ -104,7 +104,7 @@ def _coverage_deg(P, c) -> float:
 
 
 def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
-               max_iterations: int = 30, tol: float = 1e-12) -> CircleFit:
+               max_iterations: int = 30, tol: float = 1e-12, coverage: bool = True) -> CircleFit:
     """Geometric circle fit, optionally robust (Tukey IRLS).
 
     Parameters
@@ -117,6 +117,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     tol : float
         Stop when a step moves the centre and radius by less than ``tol * max(1, r)`` (after at least
         three iterations).
+    coverage : bool
+        False: ``coverage_deg`` is NaN (not computed: an angle per inlier and a sort, for a fit whose
+        coverage is never read, e.g. one that only places the next fit's selection).
     """
     P = np.asarray(points, float)
     if len(P) < 3:
@@ -145,11 +148,11 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
             raise EstimationError("robust circle fit: fewer than 3 points kept")
         # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r, Jacobian -U^T; the weighted
         # normal equations (U W U^T) step = U W res.
-        ok = dist > 0  # (a point at the centre has no radial direction)
-        if ok.all():  # (the usual case: plain divisions, the values of the masked ones)
+        if dist.min() > 0:  # (the usual case: plain divisions, the values of the masked ones; NaN: not taken)
             np.divide(dx, dist, out=U[0])
             np.divide(dy, dist, out=U[1])
         else:
+            ok = dist > 0  # (a point at the centre has no radial direction)
             U[:2] = 0.0
             np.divide(dx, dist, out=U[0], where=ok)
             np.divide(dy, dist, out=U[1], where=ok)
@@ -157,7 +160,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         step = _solve_spd3(Uw @ U.T, Uw @ res)
         c = c + step[:2]
         r = r + step[2]
-        if np.abs(step).max() < tol * max(1.0, abs(r)) and it > 2:
+        # (every |step| below: np.abs(step).max()'s decision, NaN included, without two NumPy calls on 3 numbers)
+        thr = tol * max(1.0, abs(r))
+        if it > 2 and all(abs(v) < thr for v in step.tolist()):
             break
     dx, dy = x - c[0], y - c[1]
     res = np.sqrt(dx * dx + dy * dy) - r
@@ -167,7 +172,7 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     sig = rms / np.sqrt(max(n, 1))
     return CircleFit(center=c, radius=float(r), rms=rms, n_points=n, inliers=inl, residuals=res,
                      sigma_center=float(np.sqrt(2) * sig), sigma_radius=float(sig),
-                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c))
+                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c) if coverage else float("nan"))
 
 
 def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:

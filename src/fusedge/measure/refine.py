@@ -544,13 +544,15 @@ def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
     sel = keep & (np.abs(dist - r0) < win)
     # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
-    fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    # (the coverage of the final fit only: the others' is never read)
+    fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW,
+                     coverage=False)
     for k in range(2):
         rel_f = ab - fit.center
         d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(_rows(ab, sel), init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
-                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL, coverage=k == 1)
     return fit, sel
 
 
@@ -1109,26 +1111,56 @@ def _peak_shift_px(b, c, g, S, sigma_px: float):
     wall's far edge ``g`` inside), minus where it puts it on the single step ``(b + c) Phi(o / S)``:
     the wall's pull in px, averaged over ten pixel phases (the rim crosses the pixel grid at every
     phase). Negative: toward the wall. Scalars or arrays of one shape (one pull each)."""
-    b, c, g, S = np.broadcast_arrays(*(np.asarray(v, float) for v in (b, c, g, S)))
-    shape = b.shape
-    b, c, g, S = (v.reshape(-1, 1, 1) for v in (b, c, g, S))
+    b, c, g, S = (np.asarray(v, float) for v in (b, c, g, S))
+    shape = np.broadcast_shapes(b.shape, c.shape, g.shape, S.shape)
+    b, c, g, S = (np.broadcast_to(v, shape).reshape(-1, 1, 1) for v in (b, c, g, S))
     St = np.hypot(S, sigma_px)
-    k = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
+    k = _PEAK_K
+    # The four CDFs in one call (elementwise: the values of four calls): the wall's step at ``g`` and the
+    # top's at 0, one pixel either side of each sample.
+    z = np.empty((4,) + np.broadcast_shapes(g.shape, k.shape))
+    np.add(k + 1, g, out=z[0])
+    np.add(k - 1, g, out=z[1])
+    z[2], z[3] = k + 1, k - 1
+    z /= St
+    f = _phi(z)
+    top = f[2] - f[3]  # the top step's central difference per unit height (both estimates use it)
 
-    def est(bb, cc, gg):
-        D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
-                   + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
+    def est(D):
         # the local maximum nearest the top edge (the wall's far edge, resolved, is another one)
-        peak = np.zeros_like(D, bool)
-        peak[..., 1:-1] = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
-        j = np.argmin(np.where(peak, np.abs(k), np.inf), axis=-1)[..., None]
-        lm, l0, lp = (np.log(np.maximum(np.take_along_axis(D, j + d, axis=-1), 1e-300))[..., 0] for d in (-1, 0, 1))
+        peak = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
+        w = np.where(peak, _PEAK_ABS_K, np.inf)
+        j = np.argmin(w, axis=-1).ravel()  # (the peak's sample less one: 0 .. 10)
+        # D and k at the peak and its neighbours by flat index (np.take_along_axis's values: its overhead
+        # costs more than the arithmetic here)
+        n_k = D.shape[-1]
+        at = np.arange(0, D.size, n_k) + j
+        ix = np.concatenate([at, at + 1, at + 2])
+        kx = at % _PEAK_K.size + 1
+        none = np.isinf(w.take(np.arange(0, w.size, n_k - 2) + j))
+        if none.any():  # no local maximum in a row: the first sample (j = 0, its left neighbour the last one)
+            row = at - j
+            ix = np.where(np.concatenate([none] * 3), np.concatenate([row + n_k - 1, row, row + 1]), ix)
+            kx = np.where(none, kx - j - 1, kx)
+        lm, l0, lp = np.log(np.maximum(D.take(ix), 1e-300)).reshape(3, *D.shape[:-1])
         den = lm - 2 * l0 + lp
-        kj = np.take_along_axis(np.broadcast_to(k, D.shape), j, axis=-1)[..., 0]
+        kj = _PEAK_K.take(kx).reshape(D.shape[:-1])
         return np.mean(kj + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300), axis=-1)
 
-    out = est(b, c, g) - est(0.0 * b, b + c, 0.0 * g)
+    # The single step (b + c) Phi(o / S): |(b + c) top|, the values of the two-step expression with the
+    # wall's height and strip 0 (0 * a finite number adds nothing). Where every profile has the same
+    # height and blur (a back-lit hole's levels, one blur), one row of it serves all.
+    bc = b + c
+    one = len(bc) > 1 and bool(np.all(bc == bc[0]) and np.all(St == St[0]))
+    single = est(np.abs(bc[:1] * top[:1] if one else bc * top))
+    out = est(np.abs(b * (f[0] - f[1]) + c * top)) - single
     return float(out[0]) if shape == () else out.reshape(shape)
+
+
+_PEAK_K = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
+_PEAK_K.flags.writeable = False  # _peak_shift_px's samples: 13 pixels about the edge at ten phases
+_PEAK_ABS_K = np.abs(_PEAK_K[..., 1:-1])  # (the interior samples' distances from the edge)
+_PEAK_ABS_K.flags.writeable = False
 
 
 def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scale: float,
