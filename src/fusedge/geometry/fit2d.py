@@ -132,15 +132,21 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     U[2] = 1.0
     for it in range(max_iterations):
         dx, dy = x - c[0], y - c[1]
-        # (sqrt(dx^2 + dy^2): np.hypot, which guards against overflow, costs 5-8x more; within 1 ulp of it)
-        dist = np.sqrt(dx * dx + dy * dy)
+        # (sqrt(dx^2 + dy^2), in place: np.hypot, which guards against overflow, costs 5-8x more; within 1 ulp of it)
+        dist = dx * dx
+        dist += dy * dy
+        np.sqrt(dist, out=dist)
         res = dist - r
         if robust and it > 0:
             ia = np.flatnonzero(w > 0)  # (the active residuals by take: res[w > 0]'s values, faster)
             n_act = len(ia)
             ra = res.take(ia)
             med = _median(ra) if n_act > 3 else 0.0
-            s = 1.4826 * _median(np.abs(ra - med)) if n_act > 3 else 0.0
+            if n_act > 3:
+                dev = ra - med
+                s = 1.4826 * _median(np.abs(dev, out=dev))
+            else:
+                s = 0.0
             s = max(s, scale_floor, 1e-12)
             # Centred residuals: a biased start (radius off) must not reject every point.
             w = _tukey(res - med, tukey_c * s)
@@ -272,7 +278,8 @@ def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarr
     """Circles through point triples, vectorised: ``a, b, c`` (N, 2) -> (centres (N, 2), radii (N,),
     ok (N,) bool); ``ok`` is False for (nearly) collinear triples, whose centre is not finite."""
     d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
-    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    # (x^2 + y^2 column by column: the values of (a**2).sum(1), whose reduction across two columns is NumPy's slow path)
+    a2, b2, c2 = (p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1] for p in (a, b, c))
     with np.errstate(divide="ignore", invalid="ignore"):
         ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
         uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d

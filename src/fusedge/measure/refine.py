@@ -260,10 +260,11 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
         return None
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
-    cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
+    cen, rad, ok = circumcircles(*(pts.take(idx[:, j], axis=0) for j in range(3)))  # (take: the rows of pts[idx[:, j]])
     dc = cen - c0
     ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
-    cen, rad = cen[ok], rad[ok]
+    ok = np.flatnonzero(ok)
+    cen, rad = cen.take(ok, axis=0), rad.take(ok)
     if len(cen) == 0:
         return None
     # float32 about the seed centre: ~1e-7 mm on ROI-sized offsets, for a 1 px inlier band.
@@ -1247,7 +1248,9 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
         crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
         uv = (uv - [x0, y0]).astype(np.float32)
-        vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
+        # (maps of one row per ray, its samples along it: the samples of (N, 1) maps, which cost ~4x more)
+        vals = cv2.remap(crop, np.ascontiguousarray(uv[:, 0]).reshape(-1, len(o)),
+                         np.ascontiguousarray(uv[:, 1]).reshape(-1, len(o)), cv2.INTER_LINEAR)
         prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
         sampled[ks] = True
         return True
