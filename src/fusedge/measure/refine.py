@@ -1164,6 +1164,30 @@ _PEAK_ABS_K = np.abs(_PEAK_K[..., 1:-1])  # (the interior samples' distances fro
 _PEAK_ABS_K.flags.writeable = False
 
 
+_WALL_O = np.arange(-6.0, 6.0 + 1e-9, 0.25)  # the rim profiles' radial samples, px from the rim
+_WALL_O.flags.writeable = False
+_WALL_GRIDS = {}
+
+
+def _wall_grid(free: bool):
+    """The wall profile fits' coarse grid (:func:`_rim_wall_profile`'s ``fit_sectors``), the same for
+    every hole: its nodes ``X, S, G`` (0.5 px in x and g, 0.4 px in S; ``G`` zero for fixed strips),
+    ``o - X`` per node, and the top step's columns ``f2`` with, for free strips, the wall's ``f1``
+    (None for fixed strips: each sector's own). Built on first use, read-only."""
+    if free not in _WALL_GRIDS:
+        o = _WALL_O
+        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
+        gs = np.arange(0.5, 6.01, 0.5) if free else np.zeros(1)
+        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
+        oX = o[None, :] - X[:, None]
+        f2 = _phi(oX / S[:, None])
+        f1 = _phi((oX + G[:, None]) / S[:, None]) if free else None
+        for v in (X, S, G, oX, f2) + ((f1,) if free else ()):
+            v.flags.writeable = False
+        _WALL_GRIDS[free] = (X, S, G, oX, f1, f2)
+    return _WALL_GRIDS[free]
+
+
 def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scale: float,
                       thickness_mm: float | None, noise_gl: float, sigma_px: float) -> dict | None:
     """The pull of a through-hole's visible wall on its top rim, from the rim's radial grey-level profiles.
@@ -1226,7 +1250,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
         if len(wall) < 3 or too_few(resolved, resolved):
             return None
-    o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    o = _WALL_O
     H, W = image.shape[:2]
     prof = np.full((K, len(o)), np.nan)  # the mean radial profile of each sector, once sampled
     sampled = np.zeros(K, bool)
@@ -1265,15 +1289,10 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         ks = list(ks)
         if not ks:
             return {}
-        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
-        gs = np.arange(0.5, 6.01, 0.5) if g_px is None else np.zeros(1)
-        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
-        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        X, S, G, oX, f1, f2 = _wall_grid(g_px is None)
         # every sector's grid at once: the strips free (one design for all), or each sector's own
-        if g_px is None:
-            f1 = _phi((o[None, :] - X[:, None] + G[:, None]) / S[:, None])
-        else:
-            f1 = _phi((o[None, None, :] - X[None, :, None] + np.asarray(g_px, float)[:, None, None]) / S[None, :, None])
+        if g_px is not None:
+            f1 = _phi((oX[None] + np.asarray(g_px, float)[:, None, None]) / S[None, :, None])
         coef, sse = _two_step_levels(prof[ks], f1, f2)
         j = np.argmin(sse, axis=1)
         r_ = np.arange(len(ks))
