@@ -376,12 +376,22 @@ def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float
         return 0.0
     H, W = image.shape[:2]
     sat = np.zeros(len(e), bool)
+    if image.ndim != 2:
+        for k in np.arange(1.0, reach_px + 0.5):
+            p = np.rint(e.uv_px + k * e.normal).astype(int)
+            ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
+            v = np.zeros(len(e), bool)
+            v[ok] = image[p[ok, 1], p[ok, 0]] >= top
+            sat |= v
+        return float(sat.mean())
+    # A grey image: the same pixels column by column and by flat index (gathers of (N, 2) rows by a mask
+    # and a 2-D fancy index cost several times more); a pixel outside the image reads as not saturated.
+    u, v, nx, ny = e.uv_px[:, 0], e.uv_px[:, 1], e.normal[:, 0], e.normal[:, 1]
+    flat_img = image.ravel()
     for k in np.arange(1.0, reach_px + 0.5):
-        p = np.rint(e.uv_px + k * e.normal).astype(int)
-        ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
-        v = np.zeros(len(e), bool)
-        v[ok] = image[p[ok, 1], p[ok, 0]] >= top
-        sat |= v
+        px, py = np.rint(u + k * nx).astype(int), np.rint(v + k * ny).astype(int)
+        ok = (px >= 0) & (px < W) & (py >= 0) & (py < H)
+        sat |= ok & (flat_img.take(np.where(ok, py * W + px, 0)) >= top)
     return float(sat.mean())
 
 
