@@ -440,20 +440,27 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     dirs = np.zeros((2 * n_pts, 2))
     dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
     J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
-    J /= mm_uv[:, None]  # px per mm
-    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
+    mm_u, mm_v = mm_uv[:n_pts], mm_uv[n_pts:]
     scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
 
+    # The map (px per mm: J / mm_uv), the points and the normals column by column (the values of the (N, 2)
+    # expressions, whose broadcasts across two columns take NumPy's slow paths).
+    ju_x, ju_y, jv_x, jv_y = J[:n_pts, 0] / mm_u, J[:n_pts, 1] / mm_u, J[n_pts:, 0] / mm_v, J[n_pts:, 1] / mm_v
+    ab_x, ab_y, n_x, n_y = (np.ascontiguousarray(a[:, k]) for a in (ab, e.normal) for k in range(2))
+
     def expected_cos(c):
-        rel_c = ab - c
-        d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
-        rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
-        img = Ju * rad[:, :1] + Jv * rad[:, 1:]
-        img /= np.maximum(_norm2(img[:, 0], img[:, 1]), 1e-12)[:, None]
-        sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
+        rx, ry = ab_x - c[0], ab_y - c[1]
+        d_c = _norm2(rx, ry)
+        m = np.maximum(d_c, 1e-12)
+        ux, uy = rx / m, ry / m  # the unit radial direction in the plane ...
+        ix, iy = ju_x * ux + jv_x * uy, ju_y * ux + jv_y * uy  # ... in the image
+        m = np.maximum(_norm2(ix, iy), 1e-12)
+        ix /= m
+        iy /= m
+        sec = np.floor((np.arctan2(ry, rx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
+        return n_x * ix + n_y * iy, d_c, sec  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
         cosang, dist, sec = expected_cos(c)
