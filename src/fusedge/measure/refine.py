@@ -566,8 +566,7 @@ def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
     fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW,
                      coverage=False)
     for k in range(2):
-        rel_f = ab - fit.center
-        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
+        d2 = _norm2(ab[:, 0] - fit.center[0], ab[:, 1] - fit.center[1]) - fit.radius  # (ab - center by column)
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(_rows(ab, sel), init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
                          tol=_TOL_WINDOW if k == 0 else _TOL_FINAL, coverage=k == 1)
@@ -601,8 +600,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     "n_points", "rms_px"}`` or None (no such rim: the wall looks like what lies behind it, or the
     camera looks straight down the hole).
     """
-    rel = ab - fit.center
-    dist = _norm2(rel[:, 0], rel[:, 1])
+    dist = _norm2(ab[:, 0] - fit.center[0], ab[:, 1] - fit.center[1])  # (ab - center by column)
     inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
     if inner.sum() < 12:
         return None
