@@ -1290,7 +1290,13 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         # (maps of one row per ray, its samples along it: the samples of (N, 1) maps, which cost ~4x more)
         vals = cv2.remap(crop, np.ascontiguousarray(uv[:, 0]).reshape(-1, len(o)),
                          np.ascontiguousarray(uv[:, 1]).reshape(-1, len(o)), cv2.INTER_LINEAR)
-        prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
+        # The rays' mean per sector in float64: the sum ray by ray, then / n_r (the values of
+        # .mean(axis=1, dtype=np.float64), whose cast reduction across the middle axis costs ~10x more).
+        vals = vals.reshape(len(ks), n_r, len(o))
+        acc = vals[:, 0].astype(np.float64)
+        for j in range(1, n_r):
+            acc += vals[:, j]
+        prof[ks] = acc / n_r
         sampled[ks] = True
         return True
 
