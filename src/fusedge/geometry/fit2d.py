@@ -99,7 +99,7 @@ def _coverage_deg(P, c) -> float:
     ang = np.sort(np.arctan2(P[:, 1] - c[1], P[:, 0] - c[0]))
     if len(ang) < 2:
         return 0.0
-    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    gaps = np.diff(np.concatenate((ang, [ang[0] + 2 * np.pi])))  # (np.r_'s values; its parsing costs ~20x more)
     return float(np.degrees(2 * np.pi - gaps.max()))
 
 

@@ -224,7 +224,7 @@ def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5,
     if cov.size == 0 or cov.max() < min_cov:
         return []
     thr = max(min_cov, rel * cov.max())
-    above = np.r_[False, cov >= thr, False]
+    above = np.concatenate(([False], cov >= thr, [False]))  # (np.r_'s values; its parsing costs ~20x more)
     starts = np.flatnonzero(~above[:-1] & above[1:])
     stops = np.flatnonzero(above[:-1] & ~above[1:])
     out = []
@@ -441,7 +441,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
     J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
     mm_u, mm_v = mm_uv[:n_pts], mm_uv[n_pts:]
-    scale = float(median(np.r_[mm_u, mm_v]))
+    scale = float(median(mm_uv))  # (mm_u then mm_v: np.r_[mm_u, mm_v]'s values, without its ~40 us)
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
 
