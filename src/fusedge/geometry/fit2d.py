@@ -99,12 +99,12 @@ def _coverage_deg(P, c) -> float:
     ang = np.sort(np.arctan2(P[:, 1] - c[1], P[:, 0] - c[0]))
     if len(ang) < 2:
         return 0.0
-    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    gaps = np.diff(np.concatenate((ang, [ang[0] + 2 * np.pi])))  # (np.r_'s values; its parsing costs ~20x more)
     return float(np.degrees(2 * np.pi - gaps.max()))
 
 
 def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, scale_floor: float = 0.0,
-               max_iterations: int = 30, tol: float = 1e-12) -> CircleFit:
+               max_iterations: int = 30, tol: float = 1e-12, coverage: bool = True) -> CircleFit:
     """Geometric circle fit, optionally robust (Tukey IRLS).
 
     Parameters
@@ -117,6 +117,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     tol : float
         Stop when a step moves the centre and radius by less than ``tol * max(1, r)`` (after at least
         three iterations).
+    coverage : bool
+        False: ``coverage_deg`` is NaN (not computed: an angle per inlier and a sort, for a fit whose
+        coverage is never read, e.g. one that only places the next fit's selection).
     """
     P = np.asarray(points, float)
     if len(P) < 3:
@@ -129,15 +132,21 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     U[2] = 1.0
     for it in range(max_iterations):
         dx, dy = x - c[0], y - c[1]
-        # (sqrt(dx^2 + dy^2): np.hypot, which guards against overflow, costs 5-8x more; within 1 ulp of it)
-        dist = np.sqrt(dx * dx + dy * dy)
+        # (sqrt(dx^2 + dy^2), in place: np.hypot, which guards against overflow, costs 5-8x more; within 1 ulp of it)
+        dist = dx * dx
+        dist += dy * dy
+        np.sqrt(dist, out=dist)
         res = dist - r
         if robust and it > 0:
             ia = np.flatnonzero(w > 0)  # (the active residuals by take: res[w > 0]'s values, faster)
             n_act = len(ia)
             ra = res.take(ia)
             med = _median(ra) if n_act > 3 else 0.0
-            s = 1.4826 * _median(np.abs(ra - med)) if n_act > 3 else 0.0
+            if n_act > 3:
+                dev = ra - med
+                s = 1.4826 * _median(np.abs(dev, out=dev))
+            else:
+                s = 0.0
             s = max(s, scale_floor, 1e-12)
             # Centred residuals: a biased start (radius off) must not reject every point.
             w = _tukey(res - med, tukey_c * s)
@@ -145,11 +154,11 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
             raise EstimationError("robust circle fit: fewer than 3 points kept")
         # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r, Jacobian -U^T; the weighted
         # normal equations (U W U^T) step = U W res.
-        ok = dist > 0  # (a point at the centre has no radial direction)
-        if ok.all():  # (the usual case: plain divisions, the values of the masked ones)
+        if dist.min() > 0:  # (the usual case: plain divisions, the values of the masked ones; NaN: not taken)
             np.divide(dx, dist, out=U[0])
             np.divide(dy, dist, out=U[1])
         else:
+            ok = dist > 0  # (a point at the centre has no radial direction)
             U[:2] = 0.0
             np.divide(dx, dist, out=U[0], where=ok)
             np.divide(dy, dist, out=U[1], where=ok)
@@ -157,7 +166,9 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         step = _solve_spd3(Uw @ U.T, Uw @ res)
         c = c + step[:2]
         r = r + step[2]
-        if np.abs(step).max() < tol * max(1.0, abs(r)) and it > 2:
+        # (every |step| below: np.abs(step).max()'s decision, NaN included, without two NumPy calls on 3 numbers)
+        thr = tol * max(1.0, abs(r))
+        if it > 2 and all(abs(v) < thr for v in step.tolist()):
             break
     dx, dy = x - c[0], y - c[1]
     res = np.sqrt(dx * dx + dy * dy) - r
@@ -167,7 +178,7 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     sig = rms / np.sqrt(max(n, 1))
     return CircleFit(center=c, radius=float(r), rms=rms, n_points=n, inliers=inl, residuals=res,
                      sigma_center=float(np.sqrt(2) * sig), sigma_radius=float(sig),
-                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c))
+                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c) if coverage else float("nan"))
 
 
 def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:
@@ -267,7 +278,8 @@ def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarr
     """Circles through point triples, vectorised: ``a, b, c`` (N, 2) -> (centres (N, 2), radii (N,),
     ok (N,) bool); ``ok`` is False for (nearly) collinear triples, whose centre is not finite."""
     d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
-    a2, b2, c2 = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    # (x^2 + y^2 column by column: the values of (a**2).sum(1), whose reduction across two columns is NumPy's slow path)
+    a2, b2, c2 = (p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1] for p in (a, b, c))
     with np.errstate(divide="ignore", invalid="ignore"):
         ux = (a2 * (b[:, 1] - c[:, 1]) + b2 * (c[:, 1] - a[:, 1]) + c2 * (a[:, 1] - b[:, 1])) / d
         uy = (a2 * (c[:, 0] - b[:, 0]) + b2 * (a[:, 0] - c[:, 0]) + c2 * (b[:, 0] - a[:, 0])) / d
