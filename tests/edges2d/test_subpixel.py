@@ -1,9 +1,10 @@
 """Sub-pixel Canny against exactly rendered edges (area-integrated, Gaussian-blurred)."""
 
 import numpy as np
+import pytest
 from scipy.special import erf
 
-from fusedge.edges2d.subpixel import canny_subpixel
+from fusedge.edges2d.subpixel import canny_subpixel, gradients
 from fusedge.geometry.fit2d import fit_circle
 
 
@@ -86,9 +87,12 @@ def test_weaker_parallel_edge_found_with_threshold_from_peak():
     assert np.abs(weak - 50.3).max() < 0.01 and np.abs(strong - 58.3).max() < 0.01
 
 
-def test_tiled_band_is_its_pieces_in_raster_order(rng):
+@pytest.mark.parametrize("auto", [False, True])
+def test_tiled_band_is_its_pieces_in_raster_order(rng, auto):
     """A band given as pieces (``tiles``): the sub-pixel step runs once on every piece's Canny pixels;
-    the result must be each piece measured alone (same thresholds), merged in raster order."""
+    the result must be each piece measured alone (same thresholds), merged in raster order. With the
+    thresholds left to the function (``auto``): those of the whole band, from its pixels' gradient
+    magnitudes (the whole image's gradients as the oracle: a piece's padded crop sees the same pixels)."""
     img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
     band = np.zeros(img.shape, bool)
     yy, xx = np.mgrid[0:120, 0:200]
@@ -101,7 +105,14 @@ def test_tiled_band_is_its_pieces_in_raster_order(rng):
             tiles.append((piece[rows[0]:rows[-1] + 1], (a, rows[0], a + piece.shape[1], rows[-1] + 1)))
     assert len(tiles) >= 3
     kw = dict(sigma_px=1.0, high=30.0, low=12.0)
-    whole = canny_subpixel(img, tiles=tiles, **kw)
+    if auto:
+        gx, gy = gradients(img, sigma_px=1.0)
+        vals = np.hypot(gx, gy)[band].astype(np.float64)
+        high = max(0.25 * np.quantile(vals, 0.995), 4 * np.median(vals))
+        kw = dict(sigma_px=1.0, high=float(high), low=float(high) / 2.5)
+        whole = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    else:
+        whole = canny_subpixel(img, tiles=tiles, **kw)
     alone = [canny_subpixel(img, mask=m, bbox=b, **kw) for m, b in tiles]
     uv = np.concatenate([e.uv_px for e in alone])
     nrm = np.concatenate([e.normal for e in alone])

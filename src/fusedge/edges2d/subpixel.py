@@ -168,6 +168,8 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         99.5th percentile), at least 4x the median. For ROIs that hold a strong edge and a weaker
         parallel one (a side-face strip): the quantile would rise above the weaker edge's peak.
     """
+    if tiles is not None and len(tiles) > 1:
+        return _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak)
     empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
     parts = ([_tile_gradients(image, mask, bbox, sigma_px)] if tiles is None else
              [_tile_gradients(image, m, b, sigma_px, min_size=1) for m, b in tiles])
@@ -214,3 +216,72 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     uv = uv + np.column_stack([ox, oy]).astype(float)
     order = np.lexsort((xs[idx] + ox, ys[idx] + oy))  # raster order of the edge pixels, as from one piece
     return SubpixelEdges(uv[order], n[order], peak[order])
+
+
+def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak) -> SubpixelEdges:
+    """:func:`canny_subpixel` on several pieces: each piece's padded crop's gradients (as
+    :func:`_tile_gradients`), its ROI flags and Canny's output written into one flat buffer each, pieces one
+    after another, so that the thresholds, the int16 scaling, the edge pixels and the sub-pixel step are one
+    call each over every piece (no concatenation of the pieces' arrays). The same values, pixels and order
+    as one piece at a time."""
+    empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    H, W = image.shape[:2]
+    pad = int(np.ceil(3 * sigma_px)) + 3
+    geo = []  # (crop box, the piece's box inside its crop, mask) of the pieces with ROI pixels
+    for m, b in tiles:
+        x0, y0, x1, y1 = (int(v) for v in b)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if x1 - x0 < 1 or y1 - y0 < 1 or not m.any():
+            continue
+        px0, py0 = max(x0 - pad, 0), max(y0 - pad, 0)
+        geo.append(((px0, py0, min(x1 + pad, W), min(y1 + pad, H)), (x0 - px0, y0 - py0, x1 - px0, y1 - py0), m))
+    if not geo:
+        return empty
+    ws = np.array([g[0][2] - g[0][0] for g in geo])
+    hs = np.array([g[0][3] - g[0][1] for g in geo])
+    sizes = ws * hs
+    starts = np.cumsum(sizes) - sizes
+    total = int(sizes.sum())
+    gxf, gyf, magf = np.empty(total, np.float32), np.empty(total, np.float32), np.empty(total, np.float32)
+    roif = np.zeros(total, bool)
+    views = []
+    for ((px0, py0, px1, py1), (a0, b0, a1, b1), m), s0, w, h in zip(geo, starts.tolist(), ws.tolist(), hs.tolist()):
+        v = slice(s0, s0 + w * h)
+        gx, gy, mag, roi = (f[v].reshape(h, w) for f in (gxf, gyf, magf, roif))
+        f = image[py0:py1, px0:px1].astype(np.float32)
+        if sigma_px > 0:
+            f = cv2.GaussianBlur(f, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT)
+        cv2.Sobel(f, cv2.CV_32F, 1, 0, dst=gx, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+        cv2.Sobel(f, cv2.CV_32F, 0, 1, dst=gy, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+        cv2.magnitude(gx, gy, magnitude=mag)
+        roi[b0:b1, a0:a1] = m.astype(bool)
+        views.append((v, h, w))
+    if high is None:
+        vals = magf[roif]
+        ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
+               else high_fraction_of_peak * quantile(vals, 0.995))
+        high = float(max(ref, 4 * median(vals), 1e-6))
+    if low is None:
+        low = high / 2.5
+    scale = 16000.0 / max(float(magf.max()), 1e-9)
+    dxf, dyf = np.empty(total, np.int16), np.empty(total, np.int16)
+    np.multiply(gxf, scale, out=dxf, casting="unsafe")
+    np.multiply(gyf, scale, out=dyf, casting="unsafe")
+    ef = np.empty(total, np.uint8)
+    for v, h, w in views:
+        cv2.Canny(dxf[v].reshape(h, w), dyf[v].reshape(h, w), low * scale, high * scale, edges=ef[v].reshape(h, w),
+                  L2gradient=True)
+    edges = np.greater(ef, 0)
+    edges &= roif
+    flat = np.flatnonzero(edges)
+    if not len(flat):
+        return empty
+    k = np.searchsorted(starts, flat, side="right") - 1  # each edge pixel's piece
+    w, h, base = ws.take(k), hs.take(k), starts.take(k)
+    ys, xs = np.divmod(flat - base, w)
+    uv, n, peak, idx = _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base)
+    ki = k.take(idx)
+    ox, oy = np.array([g[0][0] for g in geo]).take(ki), np.array([g[0][1] for g in geo]).take(ki)
+    uv = uv + np.column_stack([ox, oy]).astype(float)
+    order = np.lexsort((xs.take(idx) + ox, ys.take(idx) + oy))  # raster order of the edge pixels, as from one piece
+    return SubpixelEdges(uv.take(order, axis=0), n.take(order, axis=0), peak.take(order))

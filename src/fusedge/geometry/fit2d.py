@@ -70,8 +70,11 @@ def _tukey(r, c):
     u = r / c
     w = u * u  # (1 - u**2) ** 2 in place: the same values, no temporaries
     np.subtract(1, w, out=w)
+    # 0 where |u| >= 1: there 1 - u^2 <= 0 (and only there: below 1, u^2 rounds below 1), so clipping it
+    # at 0 before squaring gives the values of ``w[np.abs(u) >= 1] = 0`` after it (NaN stays NaN), in
+    # one pass instead of three (the mask assignment is the slowest of them)
+    np.maximum(w, 0.0, out=w)
     w *= w
-    w[np.abs(u) >= 1] = 0
     return w
 
 
@@ -194,8 +197,12 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         med = _median(res)
         s = max(1.4826 * _median(np.abs(res - med)), scale_floor, 1e-12)
         w = _tukey(res - med, tukey_c * s) if robust else w
+    # (the convergence test on two reused buffers; the weights are >= 0, so |w| is w: the values and
+    # decisions of ``np.allclose(w_new, w, rtol=tol, atol=1e-10)``)
+    dw, thr, conv = np.empty(len(P)), np.empty(len(P)), np.empty(len(P), bool)
     for it in range(max_iterations):
-        if np.count_nonzero(w) < 2:
+        act = w > 0
+        if np.count_nonzero(act) < 2:
             raise EstimationError("robust line fit: fewer than 2 points kept")
         ww = w / w.sum()
         c = np.array([ww @ x, ww @ y])
@@ -206,10 +213,12 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         res = qx * nrm[0] + qy * nrm[1]
         if not robust:
             break
-        act = w > 0
         s = max(1.4826 * _median(np.abs(res[act])), scale_floor, 1e-12)
         w_new = _tukey(res, tukey_c * s)
-        if np.all(np.abs(w_new - w) <= 1e-10 + tol * np.abs(w)):  # np.allclose(w_new, w, rtol=tol, atol=1e-10)
+        np.abs(np.subtract(w_new, w, out=dw), out=dw)
+        np.multiply(w, tol, out=thr)
+        thr += 1e-10
+        if np.less_equal(dw, thr, out=conv).all():
             break
         w = w_new
     inl = w > 0 if robust else np.ones(len(P), bool)
@@ -217,10 +226,11 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
     if d[0] < 0 or (d[0] == 0 and d[1] < 0):
         d = -d
     nrm = np.array([-d[1], d[0]])
-    c = P[inl].mean(0)
+    Pi = P.take(np.flatnonzero(inl), axis=0)  # (P[inl]'s rows by take: faster on (N, 2), the same values)
+    c = Pi.mean(0)
     res = (P - c) @ nrm
     rms = float(np.sqrt(np.mean(res[inl] ** 2)))
-    t = (P[inl] - c) @ d
+    t = (Pi - c) @ d
     length = float(t.max() - t.min()) if n else 0.0
     sig_off = rms / np.sqrt(max(n, 1))
     sig_ang = float(np.sqrt(12.0) * rms / (np.sqrt(max(n, 1)) * max(length, 1e-12)))
