@@ -95,34 +95,37 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
     concatenated (``base``: each pixel's crop's offset in them); ``w, h``: each pixel's crop size
     (numbers for one crop, arrays for several: the same operations on every pixel in one pass)."""
     inside = np.flatnonzero((xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1))
-    xs, ys = xs[inside], ys[inside]
+    xs, ys = xs.take(inside), ys.take(inside)
     if np.ndim(w):
-        w = w[inside]
+        w = w.take(inside)
     if np.ndim(base):
-        base = base[inside]
+        base = base.take(inside)
     # Gathers by flat index (a fancy (rows, cols) index costs several times more).
     flat = base + ys * w + xs
     m0 = magf.take(flat).astype(np.float64)
-    n = np.column_stack([gxf.take(flat), gyf.take(flat)]).astype(np.float64)
-    n /= np.maximum(m0, 1e-12)[:, None]
-    uv = np.full((len(xs), 2), np.nan)
-    peak = m0.copy()
+    # the unit normal column by column (the values of an (N, 2) array divided by m0[:, None])
+    mq = np.maximum(m0, 1e-12)
+    nx, ny = gxf.take(flat).astype(np.float64), gyf.take(flat).astype(np.float64)
+    nx /= mq
+    ny /= mq
     # Along the pixel axis closer to the gradient (then the other one): a parabola through the
     # magnitude of the pixel and its two axis neighbours. Along any line crossing a straight blurred
     # step the magnitude peaks exactly on the step, and no interpolation between pixels is needed.
-    along_x = np.abs(n[:, 0]) >= np.abs(n[:, 1])
-    todo = np.arange(len(xs))
+    along_x = np.abs(nx) >= np.abs(ny)
+    # (the first axis on every pixel at once, the second on those it could not place: the same
+    # arithmetic on each pixel as one pass per axis over the pixels still to place)
+    u, v, peak, placed = xs.astype(np.float64), ys.astype(np.float64), m0.copy(), np.zeros(len(xs), bool)
+    todo = None
     for attempt in range(2):
-        if len(todo) == 0:
+        if todo is not None and len(todo) == 0:
             break
-        x, y, ax = xs[todo], ys[todo], along_x[todo]
-        if attempt:
-            ax = ~ax  # the points the first axis could not place: the other axis
-        step = np.where(ax, 1, w if np.ndim(w) == 0 else w[todo])  # the flat offset of the axis neighbour
-        f = flat[todo]
+        ax = along_x if todo is None else ~along_x.take(todo)  # second: the other axis
+        wt = w if np.ndim(w) == 0 or todo is None else w.take(todo)
+        step = np.where(ax, 1, wt)  # the flat offset of the axis neighbour
+        f = flat if todo is None else flat.take(todo)
         mm = magf.take(f - step).astype(np.float64)
         mp = magf.take(f + step).astype(np.float64)
-        c = m0[todo]
+        c = m0 if todo is None else m0.take(todo)
         ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
         # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
         # step (no phase bias), where a parabola on the magnitude itself is off by up to 0.02 px.
@@ -132,14 +135,27 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
             off = 0.5 * (lm - lp) / den
         ok &= den < 0
         ok &= np.abs(off) <= 0.5
-        idx = todo[ok]
-        o, axo = off[ok], ax[ok]
-        uv[idx, 0] = np.where(axo, x[ok] + o, x[ok])
-        uv[idx, 1] = np.where(axo, y[ok], y[ok] + o)
-        peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
-        todo = todo[~ok]
-    ok = np.isfinite(uv[:, 0])
-    return uv[ok], n[ok], peak[ok], inside[ok]
+        if todo is None:
+            placed |= ok
+            o = np.where(ok, off, 0.0)  # (x + 0.0 == x: the pixels not placed keep their values, unused)
+            np.add(u, o, out=u, where=ax)
+            np.add(v, o, out=v, where=~ax)
+            pk = c - 0.25 * (mm - mp) * off
+            np.copyto(peak, pk, where=ok)
+            todo = np.flatnonzero(~ok)
+        else:
+            idx = todo.take(np.flatnonzero(ok))
+            o, axo = off[ok], ax[ok]
+            u[idx] += np.where(axo, o, 0.0)
+            v[idx] += np.where(axo, 0.0, o)
+            peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
+            placed[idx] = True
+    keep = np.flatnonzero(placed)
+    uv = np.empty((len(keep), 2))
+    uv[:, 0], uv[:, 1] = u.take(keep), v.take(keep)
+    n = np.empty((len(keep), 2))
+    n[:, 0], n[:, 1] = nx.take(keep), ny.take(keep)
+    return uv, n, peak.take(keep), inside.take(keep)
 
 
 def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, tiles=None,

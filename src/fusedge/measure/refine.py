@@ -344,13 +344,14 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
             continue
         d = f[:, 1:] - f[:, :-1]
         act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
-        m = mask[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+        # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
+        # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
+        r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
+        c1_ = min(tx1 - cx0, d.shape[1])
+        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        own = np.zeros(ok.shape, bool)
-        own[ty0 - cy0 : ty1 - cy0, tx0 - cx0 : tx1 - cx0] = True
-        ok &= own
-        ds.append(d[ok])
-        acts.append(act[ok])
+        ds.append(d[r0_:r1_, c0_:c1_][ok])
+        acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
@@ -1087,8 +1088,10 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
         crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
-        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-        out.append((o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)))
+        # (the maps as (rows, n): the same value at every sample as an (N, 1) map, whose one-pixel rows
+        # cost remap ~4x more)
+        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, len(o)), (uv[:, 1] - r0).reshape(-1, len(o)), cv2.INTER_LINEAR)
+        out.append((o, vals.mean(axis=0, dtype=np.float64)))
     return out
 
 
