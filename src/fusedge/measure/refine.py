@@ -103,10 +103,19 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
         return [(mask, bbox)]
     x0, y0 = bbox[:2]
     across = 1 if w >= h else 0
+    # Pieces across the columns (a wide box): every piece's occupied rows by one OR over each piece's
+    # columns (reduceat) and the occupied columns by one reduction of the whole mask, instead of each
+    # narrow piece's reductions (strided, slow): the same flags as each piece's ``any``. (Across the rows
+    # the pieces' own reductions are the faster.)
+    rows_of = np.logical_or.reduceat(mask, np.arange(0, w, width), axis=1) if across == 1 else None
+    cols_all = mask.any(axis=0) if across == 1 else None
     out = []
-    for a in range(0, mask.shape[across], width):
+    for j, a in enumerate(range(0, mask.shape[across], width)):
         piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
-        rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+        if across == 1:
+            rows, cols = np.flatnonzero(rows_of[:, j]), np.flatnonzero(cols_all[a : a + width])
+        else:
+            rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
         if len(rows) == 0:
             continue
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
