@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from fusedge._scratch import work_buffer
 from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
 
 
@@ -234,6 +235,7 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     return SubpixelEdges(uv[order], n[order], peak[order])
 
 
+
 def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak) -> SubpixelEdges:
     """:func:`canny_subpixel` on several pieces: each piece's padded crop's gradients (as
     :func:`_tile_gradients`), its ROI flags and Canny's output written into one flat buffer each, pieces one
@@ -258,8 +260,11 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
     sizes = ws * hs
     starts = np.cumsum(sizes) - sizes
     total = int(sizes.sum())
-    gxf, gyf, magf = np.empty(total, np.float32), np.empty(total, np.float32), np.empty(total, np.float32)
-    roif = np.zeros(total, bool)
+    # (work buffers reused from call to call: fresh memory of this size costs more than the work in it;
+    # fusedge._scratch)
+    gxf, gyf, magf = (work_buffer(f"tiles.{k}", total, np.float32) for k in ("gx", "gy", "mag"))
+    roif = work_buffer("tiles.roi", total, bool)
+    roif[:] = False
     views = []
     for ((px0, py0, px1, py1), (a0, b0, a1, b1), m), s0, w, h in zip(geo, starts.tolist(), ws.tolist(), hs.tolist()):
         v = slice(s0, s0 + w * h)
@@ -280,14 +285,14 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
     if low is None:
         low = high / 2.5
     scale = 16000.0 / max(float(magf.max()), 1e-9)
-    dxf, dyf = np.empty(total, np.int16), np.empty(total, np.int16)
+    dxf, dyf = work_buffer("tiles.dx", total, np.int16), work_buffer("tiles.dy", total, np.int16)
     np.multiply(gxf, scale, out=dxf, casting="unsafe")
     np.multiply(gyf, scale, out=dyf, casting="unsafe")
-    ef = np.empty(total, np.uint8)
+    ef = work_buffer("tiles.canny", total, np.uint8)
     for v, h, w in views:
         cv2.Canny(dxf[v].reshape(h, w), dyf[v].reshape(h, w), low * scale, high * scale, edges=ef[v].reshape(h, w),
                   L2gradient=True)
-    edges = np.greater(ef, 0)
+    edges = np.greater(ef, 0, out=work_buffer("tiles.edges", total, bool))
     edges &= roif
     flat = np.flatnonzero(edges)
     if not len(flat):

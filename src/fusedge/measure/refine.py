@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from fusedge._scratch import work_buffer
 from fusedge.edges2d.subpixel import SubpixelEdges, canny_subpixel
 from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
@@ -71,7 +72,8 @@ def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
 
 
 def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray, tuple]:
-    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box."""
+    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box. The mask is a view of
+    this thread's work buffer (fusedge._scratch): valid until the next call in the thread."""
     H, W = image_shape[:2]
     allp = np.vstack([p for p in polys_in if len(p)])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
@@ -82,7 +84,10 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 5 or y1 - y0 < 5:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
-    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    # (the mask drawn in a work buffer, its bool view returned: the values of a fresh zeros array's
+    # ``astype(bool)``, without two fresh arrays the size of the box; used only inside _roi_edges' call)
+    m = work_buffer("roi_mask", (y1 - y0) * (x1 - x0), np.uint8).reshape(y1 - y0, x1 - x0)
+    m[:] = 0
     shift = np.array([x0, y0], float)
     def pts(p):
         q = p[np.all(np.isfinite(p), axis=1)] - shift
@@ -91,7 +96,7 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
         cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
     for p in polys_out:
         cv2.fillPoly(m, pts(p), 0, lineType=cv2.LINE_8, shift=4)
-    return m.astype(bool), (x0, y0, x1, y1)
+    return m.view(bool), (x0, y0, x1, y1)  # (fillPoly wrote 0 and 1 only: valid bools)
 
 
 def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
@@ -718,7 +723,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
     M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
     C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
-    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    vb, fb = work_buffer("top_side.v", C, float).reshape(C, 1), work_buffer("top_side.flags", C, bool)
     band = [np.zeros(0, np.intp)]
     for a in range(0, len(P), C):
         n_ = min(C, len(P) - a)
@@ -1096,7 +1101,9 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         xs_, ys_ = u3[..., 0], u3[..., 1]
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
-        crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
+        src = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4]
+        crop = work_buffer("two_step.crop", src.size, np.float32).reshape(src.shape)  # (src.astype's values)
+        np.copyto(crop, src)
         # (the maps as (rows, n): the same value at every sample as an (N, 1) map, whose one-pixel rows
         # cost remap ~4x more)
         vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, len(o)), (uv[:, 1] - r0).reshape(-1, len(o)), cv2.INTER_LINEAR)
