@@ -202,18 +202,20 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
     dw, thr, conv = np.empty(len(P)), np.empty(len(P)), np.empty(len(P), bool)
     for it in range(max_iterations):
         act = w > 0
-        if np.count_nonzero(act) < 2:
+        n_act = np.count_nonzero(act)
+        if n_act < 2:
             raise EstimationError("robust line fit: fewer than 2 points kept")
         ww = w / w.sum()
-        c = np.array([ww @ x, ww @ y])
-        qx, qy = x - c[0], y - c[1]
+        # (the centre and the normal as plain floats: the values of the (2,) arrays' elements)
+        cx, cy = float(ww @ x), float(ww @ y)
+        qx, qy = x - cx, y - cy
         wqx, wqy = ww * qx, ww * qy
         d = _principal_direction(wqx @ qx, wqx @ qy, wqy @ qy)
-        nrm = np.array([-d[1], d[0]])
-        res = qx * nrm[0] + qy * nrm[1]
+        res = qx * -float(d[1]) + qy * float(d[0])
         if not robust:
             break
-        s = max(1.4826 * _median(np.abs(res[act])), scale_floor, 1e-12)
+        ares = np.abs(res)  # (|res| of the points kept: every point while all weights are > 0, no gather)
+        s = max(1.4826 * _median(ares if n_act == len(ares) else ares[act]), scale_floor, 1e-12)
         w_new = _tukey(res, tukey_c * s)
         np.abs(np.subtract(w_new, w, out=dw), out=dw)
         np.multiply(w, tol, out=thr)
