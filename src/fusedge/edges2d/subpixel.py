@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from fusedge._scratch import work_buffer
 from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
 
 
@@ -95,34 +96,37 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
     concatenated (``base``: each pixel's crop's offset in them); ``w, h``: each pixel's crop size
     (numbers for one crop, arrays for several: the same operations on every pixel in one pass)."""
     inside = np.flatnonzero((xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1))
-    xs, ys = xs[inside], ys[inside]
+    xs, ys = xs.take(inside), ys.take(inside)
     if np.ndim(w):
-        w = w[inside]
+        w = w.take(inside)
     if np.ndim(base):
-        base = base[inside]
+        base = base.take(inside)
     # Gathers by flat index (a fancy (rows, cols) index costs several times more).
     flat = base + ys * w + xs
     m0 = magf.take(flat).astype(np.float64)
-    n = np.column_stack([gxf.take(flat), gyf.take(flat)]).astype(np.float64)
-    n /= np.maximum(m0, 1e-12)[:, None]
-    uv = np.full((len(xs), 2), np.nan)
-    peak = m0.copy()
+    # the unit normal column by column (the values of an (N, 2) array divided by m0[:, None])
+    mq = np.maximum(m0, 1e-12)
+    nx, ny = gxf.take(flat).astype(np.float64), gyf.take(flat).astype(np.float64)
+    nx /= mq
+    ny /= mq
     # Along the pixel axis closer to the gradient (then the other one): a parabola through the
     # magnitude of the pixel and its two axis neighbours. Along any line crossing a straight blurred
     # step the magnitude peaks exactly on the step, and no interpolation between pixels is needed.
-    along_x = np.abs(n[:, 0]) >= np.abs(n[:, 1])
-    todo = np.arange(len(xs))
+    along_x = np.abs(nx) >= np.abs(ny)
+    # (the first axis on every pixel at once, the second on those it could not place: the same
+    # arithmetic on each pixel as one pass per axis over the pixels still to place)
+    u, v, peak, placed = xs.astype(np.float64), ys.astype(np.float64), m0.copy(), np.zeros(len(xs), bool)
+    todo = None
     for attempt in range(2):
-        if len(todo) == 0:
+        if todo is not None and len(todo) == 0:
             break
-        x, y, ax = xs[todo], ys[todo], along_x[todo]
-        if attempt:
-            ax = ~ax  # the points the first axis could not place: the other axis
-        step = np.where(ax, 1, w if np.ndim(w) == 0 else w[todo])  # the flat offset of the axis neighbour
-        f = flat[todo]
+        ax = along_x if todo is None else ~along_x.take(todo)  # second: the other axis
+        wt = w if np.ndim(w) == 0 or todo is None else w.take(todo)
+        step = np.where(ax, 1, wt)  # the flat offset of the axis neighbour
+        f = flat if todo is None else flat.take(todo)
         mm = magf.take(f - step).astype(np.float64)
         mp = magf.take(f + step).astype(np.float64)
-        c = m0[todo]
+        c = m0 if todo is None else m0.take(todo)
         ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
         # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
         # step (no phase bias), where a parabola on the magnitude itself is off by up to 0.02 px.
@@ -132,14 +136,27 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
             off = 0.5 * (lm - lp) / den
         ok &= den < 0
         ok &= np.abs(off) <= 0.5
-        idx = todo[ok]
-        o, axo = off[ok], ax[ok]
-        uv[idx, 0] = np.where(axo, x[ok] + o, x[ok])
-        uv[idx, 1] = np.where(axo, y[ok], y[ok] + o)
-        peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
-        todo = todo[~ok]
-    ok = np.isfinite(uv[:, 0])
-    return uv[ok], n[ok], peak[ok], inside[ok]
+        if todo is None:
+            placed |= ok
+            o = np.where(ok, off, 0.0)  # (x + 0.0 == x: the pixels not placed keep their values, unused)
+            np.add(u, o, out=u, where=ax)
+            np.add(v, o, out=v, where=~ax)
+            pk = c - 0.25 * (mm - mp) * off
+            np.copyto(peak, pk, where=ok)
+            todo = np.flatnonzero(~ok)
+        else:
+            idx = todo.take(np.flatnonzero(ok))
+            o, axo = off[ok], ax[ok]
+            u[idx] += np.where(axo, o, 0.0)
+            v[idx] += np.where(axo, 0.0, o)
+            peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
+            placed[idx] = True
+    keep = np.flatnonzero(placed)
+    uv = np.empty((len(keep), 2))
+    uv[:, 0], uv[:, 1] = u.take(keep), v.take(keep)
+    n = np.empty((len(keep), 2))
+    n[:, 0], n[:, 1] = nx.take(keep), ny.take(keep)
+    return uv, n, peak.take(keep), inside.take(keep)
 
 
 def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, tiles=None,
@@ -168,6 +185,8 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         99.5th percentile), at least 4x the median. For ROIs that hold a strong edge and a weaker
         parallel one (a side-face strip): the quantile would rise above the weaker edge's peak.
     """
+    if tiles is not None and len(tiles) > 1:
+        return _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak)
     empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
     parts = ([_tile_gradients(image, mask, bbox, sigma_px)] if tiles is None else
              [_tile_gradients(image, m, b, sigma_px, min_size=1) for m, b in tiles])
@@ -215,3 +234,76 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     uv = uv + np.column_stack([ox, oy]).astype(float)
     order = np.lexsort((xs[idx] + ox, ys[idx] + oy))  # raster order of the edge pixels, as from one piece
     return SubpixelEdges(uv[order], n[order], peak[order])
+
+
+
+def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak) -> SubpixelEdges:
+    """:func:`canny_subpixel` on several pieces: each piece's padded crop's gradients (as
+    :func:`_tile_gradients`), its ROI flags and Canny's output written into one flat buffer each, pieces one
+    after another, so that the thresholds, the int16 scaling, the edge pixels and the sub-pixel step are one
+    call each over every piece (no concatenation of the pieces' arrays). The same values, pixels and order
+    as one piece at a time."""
+    empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    H, W = image.shape[:2]
+    pad = int(np.ceil(3 * sigma_px)) + 3
+    geo = []  # (crop box, the piece's box inside its crop, mask) of the pieces with ROI pixels
+    for m, b in tiles:
+        x0, y0, x1, y1 = (int(v) for v in b)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+        if x1 - x0 < 1 or y1 - y0 < 1 or not m.any():
+            continue
+        px0, py0 = max(x0 - pad, 0), max(y0 - pad, 0)
+        geo.append(((px0, py0, min(x1 + pad, W), min(y1 + pad, H)), (x0 - px0, y0 - py0, x1 - px0, y1 - py0), m))
+    if not geo:
+        return empty
+    ws = np.array([g[0][2] - g[0][0] for g in geo])
+    hs = np.array([g[0][3] - g[0][1] for g in geo])
+    sizes = ws * hs
+    starts = np.cumsum(sizes) - sizes
+    total = int(sizes.sum())
+    # (work buffers reused from call to call: fresh memory of this size costs more than the work in it;
+    # fusedge._scratch)
+    gxf, gyf, magf = (work_buffer(f"tiles.{k}", total, np.float32) for k in ("gx", "gy", "mag"))
+    roif = work_buffer("tiles.roi", total, bool)
+    roif[:] = False
+    views = []
+    for ((px0, py0, px1, py1), (a0, b0, a1, b1), m), s0, w, h in zip(geo, starts.tolist(), ws.tolist(), hs.tolist()):
+        v = slice(s0, s0 + w * h)
+        gx, gy, mag, roi = (f[v].reshape(h, w) for f in (gxf, gyf, magf, roif))
+        f = image[py0:py1, px0:px1].astype(np.float32)
+        if sigma_px > 0:
+            f = cv2.GaussianBlur(f, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT)
+        cv2.Sobel(f, cv2.CV_32F, 1, 0, dst=gx, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+        cv2.Sobel(f, cv2.CV_32F, 0, 1, dst=gy, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
+        cv2.magnitude(gx, gy, magnitude=mag)
+        roi[b0:b1, a0:a1] = m.astype(bool)
+        views.append((v, h, w))
+    if high is None:
+        vals = magf[roif]
+        ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
+               else high_fraction_of_peak * quantile(vals, 0.995))
+        high = float(max(ref, 4 * median(vals), 1e-6))
+    if low is None:
+        low = high / 2.5
+    scale = 16000.0 / max(float(magf.max()), 1e-9)
+    dxf, dyf = work_buffer("tiles.dx", total, np.int16), work_buffer("tiles.dy", total, np.int16)
+    np.multiply(gxf, scale, out=dxf, casting="unsafe")
+    np.multiply(gyf, scale, out=dyf, casting="unsafe")
+    ef = work_buffer("tiles.canny", total, np.uint8)
+    for v, h, w in views:
+        cv2.Canny(dxf[v].reshape(h, w), dyf[v].reshape(h, w), low * scale, high * scale, edges=ef[v].reshape(h, w),
+                  L2gradient=True)
+    edges = np.greater(ef, 0, out=work_buffer("tiles.edges", total, bool))
+    edges &= roif
+    flat = np.flatnonzero(edges)
+    if not len(flat):
+        return empty
+    k = np.searchsorted(starts, flat, side="right") - 1  # each edge pixel's piece
+    w, h, base = ws.take(k), hs.take(k), starts.take(k)
+    ys, xs = np.divmod(flat - base, w)
+    uv, n, peak, idx = _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base)
+    ki = k.take(idx)
+    ox, oy = np.array([g[0][0] for g in geo]).take(ki), np.array([g[0][1] for g in geo]).take(ki)
+    uv = uv + np.column_stack([ox, oy]).astype(float)
+    order = np.lexsort((xs.take(idx) + ox, ys.take(idx) + oy))  # raster order of the edge pixels, as from one piece
+    return SubpixelEdges(uv.take(order, axis=0), n.take(order, axis=0), peak.take(order))
