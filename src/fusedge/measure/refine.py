@@ -396,6 +396,94 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
+def _plane_jacobian(cam, frame, ab, uv):
+    """The local linear map from plane directions to image directions at plane points ``ab`` (pixels
+    ``uv``): the image directions (px per mm) of the plane's two axes, and mm per px along each."""
+    # (both plane axes in one projection: the same values point by point)
+    n_pts = len(ab)
+    dirs = np.zeros((2 * n_pts, 2))
+    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
+    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([uv, uv]))
+    J /= mm_uv[:, None]  # px per mm
+    return J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
+
+
+RIM_PARTIAL = 0.4      # a rim held over this share of its sectors gets the band search where more is required
+RIM_BAND_PX = 3.0      # the band's half-width about the partial rim's circle
+RIM_BAND_SIGMAS = 14.0  # the band's Canny high threshold, in sigmas of the gradient's noise (low: high / 2.5)
+
+
+def _gradient_noise_gain(sigma_px: float) -> float:
+    """Standard deviation of one gradient component (:func:`fusedge.edges2d.subpixel.gradients`) per grey
+    level of white image noise: the root sum of squares of its kernel (0.143 at a 1 px smoothing)."""
+    from fusedge.edges2d.subpixel import gradients
+
+    n = 2 * int(np.ceil(4 * sigma_px)) + 9
+    delta = np.zeros((n, n), np.float32)
+    delta[n // 2, n // 2] = 1.0
+    gx, _ = gradients(delta, sigma_px=sigma_px)
+    return float(np.sqrt(np.sum(gx.astype(np.float64) ** 2)))
+
+
+def _band_threshold(noise_gl: float, sigma_px: float) -> float:
+    """The band search's Canny high threshold (grey levels per px): ``RIM_BAND_SIGMAS`` sigmas of the
+    gradient's noise (the image noise at least 0.3 gl, as for the expected edge noise)."""
+    return float(RIM_BAND_SIGMAS * max(noise_gl, 0.3) * _gradient_noise_gain(sigma_px))
+
+
+def _rim_band_edges(image, cam: Camera, frame: PlaneFrame, center, radius: float, scale: float, sigma_px: float,
+                    noise_gl: float):
+    """Sub-pixel Canny edges within ``RIM_BAND_PX`` of the circle ``(center, radius)`` (plane, mm), with
+    hysteresis thresholds from the image noise (:func:`_band_threshold`) instead of the ROI's strongest
+    gradients: the weak arcs of a rim whose other arcs are strong (a bright disc against a texture about
+    as bright in places, a dark wall crescent on one side). Returns ``(edges, ab_mm)`` or None."""
+    if not np.isfinite(noise_gl):
+        return None
+    circ = _CIRCLE_721
+    po = _project_ab(cam, frame, center + (radius + RIM_BAND_PX * scale) * circ)
+    pi = _project_ab(cam, frame, center + max(radius - RIM_BAND_PX * scale, 0.5 * radius) * circ)
+    mask, bbox = _roi_mask([po], [pi], image.shape)
+    if mask.size == 0:
+        return None
+    high = _band_threshold(noise_gl, sigma_px)
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px, high=high, low=high / 2.5)
+    if len(e) < 12:
+        return None
+    ab, ok = _backproject(cam, frame, e)
+    return e.select(ok), ab
+
+
+def _no_rim_reason(image, cam: Camera, frame: PlaneFrame, partial, scale: float, coverage: float,
+                   min_coverage: float, noise_gl: float) -> str:
+    """Why a hole seed is refused: no closed rim, with the share of the turn its best closed edge holds;
+    with a partial rim's circle ``partial`` (a fit, or None), the grey levels inside it and on the top
+    around it, and, where they differ by less than ``RIM_SAME_LEVEL_SIGMAS`` noise sigmas, that the hole
+    shows as bright as the top (only the wall's crescent has an edge: nothing there places the rest)."""
+    head = (f"no closed rim found in the hole's region of interest (its best closed edge holds "
+            f"{100 * coverage:.0f} % of the turn, {100 * min_coverage:.0f} % required")
+    if partial is None:
+        return head + ")"
+    r, c = partial.radius, partial.center
+    rho_in = np.linspace(0.3 * r, max(r - 4 * scale, 0.35 * r), 6)
+    rho_out = np.linspace(r + 4 * scale, r + max(0.25, 8 * scale), 6)
+    def level(rho):
+        pts = (c[None, None, :] + rho[:, None, None] * _CIRCLE_721[None, ::4, :]).reshape(-1, 2)
+        uv = np.rint(_project_ab(cam, frame, pts))
+        H, W = image.shape[:2]
+        ok = np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return float(median(image[uv[ok, 1].astype(int), uv[ok, 0].astype(int)].astype(np.float64))) if ok.any() else np.nan
+    inside, top = level(rho_in), level(rho_out)
+    if not (np.isfinite(inside) and np.isfinite(top)):
+        return head + ")"
+    same = abs(inside - top) < RIM_SAME_LEVEL_SIGMAS * max(noise_gl, 0.3)
+    return head + (f"; the hole shows as bright as the top around it ({inside:.0f} against {top:.0f} grey levels, "
+                   f"noise {noise_gl:.1f}): only the wall's crescent has an edge, nothing places the rest of the rim)"
+                   if same else f"; inside {inside:.0f}, top {top:.0f} grey levels, noise {noise_gl:.1f})")
+
+
+RIM_SAME_LEVEL_SIGMAS = 3.0  # the hole's inside and the top closer than this (noise sigmas): "as bright as the top"
+
+
 _CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])
 _CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by every call: read-only)
 
@@ -425,12 +513,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
     # Local linear map from plane directions to image directions at every edge point.
     # (both plane axes in one projection: the same values point by point)
-    n_pts = len(ab)
-    dirs = np.zeros((2 * n_pts, 2))
-    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
-    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
-    J /= mm_uv[:, None]  # px per mm
-    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
+    Ju, Jv, mm_u, mm_v = _plane_jacobian(cam, frame, ab, e.uv_px)
     scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
@@ -467,8 +550,34 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
             c0 = cand[1]
             cosang, dist, keep, cands = vote(c0)
             best_cov = max((cv for _, cv in cands), default=0)
+    band = fit_p = None
+    if min_coverage * n_sec > best_cov >= RIM_PARTIAL * n_sec:
+        # A partial rim where a nearly closed one is required (a seed without floor points): where the
+        # top's texture is about as bright as what the hole shows, the ROI's Canny thresholds (set by
+        # its strongest edges and the texture) drop the rim's weak arcs. A second look in a narrow band
+        # about the partial rim's circle, with thresholds from the image noise (:func:`_rim_band_edges`).
+        r_part = max(v for v, cv in cands if cv == best_cov)
+        fit_p, _ = _fit_rim_window(ab, keep, dist, c0, r_part, _window_between(cands, r_part, scale), scale)
+        found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
+        if found is not None:
+            rel_p = ab - fit_p.center
+            away = np.flatnonzero(np.abs(_norm2(rel_p[:, 0], rel_p[:, 1]) - fit_p.radius) > RIM_BAND_PX * scale)
+            e_b, ab_b = found
+            saved = e, ab, Ju, Jv  # (vote and expected_cos read these)
+            e = SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
+                              np.vstack([e.normal.take(away, axis=0), e_b.normal]), np.r_[e.magnitude.take(away), e_b.magnitude])
+            ab = np.vstack([_rows(ab, away), ab_b])
+            Ju, Jv, _, _ = _plane_jacobian(cam, frame, ab, e.uv_px)
+            cosang_b, dist_b, keep_b, cands_b = vote(fit_p.center)
+            cov_b = max((cv for _, cv in cands_b), default=0)
+            if cov_b >= min_coverage * n_sec:
+                band = {"partial_coverage": best_cov / n_sec, "band_px": RIM_BAND_PX,
+                        "high_gl_per_px": _band_threshold(noise_gl, sigma_px)}
+                c0, cosang, dist, keep, cands, best_cov = fit_p.center, cosang_b, dist_b, keep_b, cands_b, cov_b
+            else:
+                e, ab, Ju, Jv = saved
     if best_cov < min_coverage * n_sec:
-        raise EstimationError("no closed rim found in the hole's region of interest")
+        raise EstimationError(_no_rim_reason(image, cam, frame, fit_p, scale, best_cov / n_sec, min_coverage, noise_gl))
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
@@ -527,6 +636,11 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                 "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
+    if band is not None:
+        choice["why"] += (f"; completed by a second edge search within {RIM_BAND_PX:.0f} px of the partial rim "
+                          f"({100 * band['partial_coverage']:.0f} % of the turn) at a noise-set threshold "
+                          f"({band['high_gl_per_px']:.2f} grey levels per px)")
+        choice["band_search"] = band
     if parallax["bright_aperture"] or outside is not None or pull is not None:  # (only there: a dark hole's top rim is its outermost)
         choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
