@@ -396,18 +396,6 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
-def _plane_jacobian(cam, frame, ab, uv):
-    """The local linear map from plane directions to image directions at plane points ``ab`` (pixels
-    ``uv``): the image directions (px per mm) of the plane's two axes, and mm per px along each."""
-    # (both plane axes in one projection: the same values point by point)
-    n_pts = len(ab)
-    dirs = np.zeros((2 * n_pts, 2))
-    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
-    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([uv, uv]))
-    J /= mm_uv[:, None]  # px per mm
-    return J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
-
-
 RIM_PARTIAL = 0.4      # a rim held over this share of its sectors gets the band search where more is required
 RIM_BAND_PX = 3.0      # the band's half-width about the partial rim's circle
 RIM_BAND_SIGMAS = 14.0  # the band's Canny high threshold, in sigmas of the gradient's noise (low: high / 2.5)
@@ -490,7 +478,7 @@ _CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
-                thickness_mm: float | None = None) -> RefinedHole:
+                thickness_mm: float | None = None, _band: dict | None = None) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
     The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
@@ -501,8 +489,11 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
     sectors that must hold edge points. Where the hole's visible wall blurs into the rim, the rim's
     points are moved by the pull its radial profiles give (:func:`_rim_wall_profile`; the plate
-    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Raises EstimationError
-    when no rim is found in the ROI.
+    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Where more of the turn is
+    required than the ROI's edges hold (``min_coverage`` over ``RIM_PARTIAL``), the rim is searched again
+    with the edges of a band about the partial one (:func:`_rim_band_edges`; ``_band``: that search's
+    edges, their plane points, the noise and the partial rim's centre). Raises EstimationError when no
+    rim is found in the ROI, with the cause where it shows (:func:`_no_rim_reason`).
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -510,10 +501,18 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = _CIRCLE_721
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    if _band is None:
+        e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    else:
+        e, ab, noise_gl = _band["edges"], _band["ab_mm"], _band["noise_gl"]
     # Local linear map from plane directions to image directions at every edge point.
     # (both plane axes in one projection: the same values point by point)
-    Ju, Jv, mm_u, mm_v = _plane_jacobian(cam, frame, ab, e.uv_px)
+    n_pts = len(ab)
+    dirs = np.zeros((2 * n_pts, 2))
+    dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
+    J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
+    J /= mm_uv[:, None]  # px per mm
+    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
     scale = float(median(np.r_[mm_u, mm_v]))
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
@@ -538,7 +537,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the angular coverage of each radius bin (a fibre segment cannot outvote a whole rim).
     search = min(0.35, 0.5 * radius_mm)
     per_sector = max(1, int(0.3 * 2 * np.pi * radius_mm / n_sec / scale))
-    cosang, dist, keep, cands = vote(c0)
+    cosang, dist, keep, cands = vote(c0 if _band is None else _band["center_ab_mm"])
     best_cov = max((cv for _, cv in cands), default=0)
     if best_cov < 0.75 * n_sec:
         # The coarse centre does not see most of a rim (drop-outs or shadows cut into the 3-D rim):
@@ -550,32 +549,31 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
             c0 = cand[1]
             cosang, dist, keep, cands = vote(c0)
             best_cov = max((cv for _, cv in cands), default=0)
-    band = fit_p = None
-    if min_coverage * n_sec > best_cov >= RIM_PARTIAL * n_sec:
+    fit_p = None
+    if _band is None and min_coverage * n_sec > best_cov >= RIM_PARTIAL * n_sec:
         # A partial rim where a nearly closed one is required (a seed without floor points): where the
         # top's texture is about as bright as what the hole shows, the ROI's Canny thresholds (set by
         # its strongest edges and the texture) drop the rim's weak arcs. A second look in a narrow band
-        # about the partial rim's circle, with thresholds from the image noise (:func:`_rim_band_edges`).
+        # about the partial rim's circle, with thresholds from the image noise (:func:`_rim_band_edges`):
+        # its edges there, the ROI's elsewhere.
         r_part = max(v for v, cv in cands if cv == best_cov)
         fit_p, _ = _fit_rim_window(ab, keep, dist, c0, r_part, _window_between(cands, r_part, scale), scale)
         found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
         if found is not None:
-            rel_p = ab - fit_p.center
-            away = np.flatnonzero(np.abs(_norm2(rel_p[:, 0], rel_p[:, 1]) - fit_p.radius) > RIM_BAND_PX * scale)
             e_b, ab_b = found
-            saved = e, ab, Ju, Jv  # (vote and expected_cos read these)
-            e = SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
-                              np.vstack([e.normal.take(away, axis=0), e_b.normal]), np.r_[e.magnitude.take(away), e_b.magnitude])
-            ab = np.vstack([_rows(ab, away), ab_b])
-            Ju, Jv, _, _ = _plane_jacobian(cam, frame, ab, e.uv_px)
-            cosang_b, dist_b, keep_b, cands_b = vote(fit_p.center)
-            cov_b = max((cv for _, cv in cands_b), default=0)
-            if cov_b >= min_coverage * n_sec:
-                band = {"partial_coverage": best_cov / n_sec, "band_px": RIM_BAND_PX,
-                        "high_gl_per_px": _band_threshold(noise_gl, sigma_px)}
-                c0, cosang, dist, keep, cands, best_cov = fit_p.center, cosang_b, dist_b, keep_b, cands_b, cov_b
-            else:
-                e, ab, Ju, Jv = saved
+            away = np.flatnonzero(np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
+                                  > RIM_BAND_PX * scale)
+            band = {"edges": SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
+                                           np.vstack([e.normal.take(away, axis=0), e_b.normal]),
+                                           np.r_[e.magnitude.take(away), e_b.magnitude]),
+                    "ab_mm": np.vstack([_rows(ab, away), ab_b]), "noise_gl": noise_gl, "center_ab_mm": fit_p.center,
+                    "partial_coverage": best_cov / n_sec}
+            try:
+                return refine_hole(image, cam, frame, center_ab, radius_mm, inner_mm=inner_mm, outer_mm=outer_mm,
+                                   sigma_px=sigma_px, max_angle_deg=max_angle_deg, min_coverage=min_coverage,
+                                   thickness_mm=thickness_mm, _band=band)
+            except EstimationError:
+                pass  # the band holds no more of the rim: refused below, with the partial rim's reason
     if best_cov < min_coverage * n_sec:
         raise EstimationError(_no_rim_reason(image, cam, frame, fit_p, scale, best_cov / n_sec, min_coverage, noise_gl))
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
@@ -636,7 +634,9 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                 "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
-    if band is not None:
+    if _band is not None:
+        band = {"partial_coverage": _band["partial_coverage"], "band_px": RIM_BAND_PX,
+                "high_gl_per_px": _band_threshold(noise_gl, sigma_px)}
         choice["why"] += (f"; completed by a second edge search within {RIM_BAND_PX:.0f} px of the partial rim "
                           f"({100 * band['partial_coverage']:.0f} % of the turn) at a noise-set threshold "
                           f"({band['high_gl_per_px']:.2f} grey levels per px)")
