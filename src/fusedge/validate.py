@@ -315,6 +315,8 @@ MEASURE_SETTINGS: dict[str, Rule] = {
     "rms_floor_px": Rule("float", ge=0, le=100),
     "min_competing_edge_gap_px": Rule("float", ge=0, le=1000),
     "max_saturated_fraction": Rule("float", ge=0, le=1),
+    "blur_doubt_px": Rule("float", gt=0, le=100),
+    "max_blurred_rms_px": Rule("float", ge=0, le=100),
     "point_quality": Rule("choice", choices=("auto", "off")),
     "point_sigma_ratio": Rule("float", gt=1, le=1e6),
     "point_residual_sigmas": Rule("float", gt=0, le=1e6),

@@ -51,3 +51,22 @@ def test_hole_as_bright_as_the_top_is_refused_with_its_cause():
     assert not m.holes
     notes = [n for n in m.notes if "hole seed" in n]
     assert len(notes) == 1 and "as bright as the top" in notes[0] and "wall's crescent" in notes[0], notes
+
+
+def test_wide_blur_with_scattered_rim_points_is_doubtful(errors_vs_truth):
+    """Seed 713 of the variety benchmark at 800 x 600: blur 2.5 px, noise 3 gl, 0.03 mm/px, a dark hole
+    in a plain plate. The rims' points scatter by 0.5-0.7 px and the diameters come out 6-19 um large
+    (6608d07: verdict ok, two silently wrong); each is doubtful, naming the blur, and still within its
+    own 2 u."""
+    s = simulate_plate(713, image_size=(800, 600), texture="plain", background="table", backlight=True,
+                       side_face="hidden", mm_per_px=0.03, blur_sigma_px=2.5, noise_sigma_gl=3.0, cloud_pitch_mm=0.07,
+                       background_level=0.8, dist=(0.25, 0.0, 0.0, 0.0, 0.0))
+    m = measure_part(s.image, s.cloud_mm, camera_from_dict(s.calib))
+    d_err, _, _, found = errors_vs_truth(s, m)
+    assert found == len(s.truth["holes"]) == 3
+    for t in s.truth["holes"]:
+        h = min(m.holes, key=lambda x: np.linalg.norm(x.center_mm - np.asarray(t["center_mm"])))
+        e = h.diameter_mm - t["diameter_mm"]
+        assert abs(e) <= 2 * h.u_diameter_mm, (e, h.u_diameter_mm)
+        assert h.verdict == "doubtful" and any("blurred over" in w for w in h.quality["doubtful_because"])
+    assert np.any(np.abs(d_err) > 0.010)  # the case the rule is for: off by more than the benchmark's 10 um

@@ -31,6 +31,11 @@ class MeasureConfig:
     rms_floor_px: float = 0.5           # ... unless the rms is below this anyway (fibre texture: up to ~0.3 px)
     min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
     max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
+    # A hole rim blurred over this many px or more (the edge profile's blur) whose fit scatters more than
+    # max_blurred_rms_px: the sub-pixel edge of a wide, noisy step drifts toward its noisier side (see
+    # docs/measure.md; variety benchmark seeds 711-713, 724, 741: 0.1-0.2 px at 0.4-0.6 px scatter).
+    blur_doubt_px: float = 2.0
+    max_blurred_rms_px: float = 0.4
     # The cloud's per-point quality (PLY sigma_mm / residual_mm, see fusedge.measure.point_quality):
     point_quality: str = "auto"         # auto (reject points beyond the bound when the cloud has one) | off
     point_sigma_ratio: float = 3.0      # reject sigma_mm > this x its median

@@ -165,6 +165,21 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
     return q, why
 
 
+def _blur_doubts(budget: dict, rms_px: float, cfg: MeasureConfig) -> list:
+    """A hole rim blurred over ``cfg.blur_doubt_px`` or more (the budget's blur, read from the edge profile)
+    whose fit scatters more than ``cfg.max_blurred_rms_px``: on a wide step the gradient's peak is flat, the
+    image noise moves the sub-pixel points by several tenths of a px, and more of them toward the step's
+    noisier (brighter) side: the rim drifts by 0.1-0.2 px, beyond what its scatter's share of the budget
+    states as a bias."""
+    S = budget.get("blur_px")
+    if budget.get("blur_source") != "edge profile" or S is None or S < cfg.blur_doubt_px:
+        return []
+    if not (np.isfinite(rms_px) and rms_px > cfg.max_blurred_rms_px):
+        return []
+    return [f"the rim's edge is blurred over {S:.1f} px and its points scatter by {rms_px:.2f} px: the sub-pixel "
+            "edge of a wide, noisy step drifts toward its noisier side (by 0.1-0.2 px)"]
+
+
 def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plane=None, thickness_mm=None) -> Hole:
     f = ref.fit
     c3 = frame.to_3d(f.center)[0]
@@ -186,6 +201,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     if image is not None:
         ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane, thickness_mm)
         why += unc.doubt_from_budget(ub["diameter"], "diameter")
+        why += _blur_doubts(ub, st["fit_rms_px"], cfg)
         q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
