@@ -447,7 +447,7 @@ def render(sc: Scene, ss: int = 3):
     lut = _lut(sc.curve)
     dn_per_e = (255.0 - sc.offset) / sc.full_well
     amb = alb * sc.ambient
-    frames, nf_fine, names, fr_list = {}, [], [], []
+    frames, nf_fine, fr_list = {}, [], []
     for period, n in sc.periods:
         for k in range(n):
             prof, u0, os_ = _profiles(sc, lut, radii, period, n, k, wp)
