@@ -404,11 +404,14 @@ def render(sc: Scene, ss: int = 3):
     """Render every frame: dict with frames, calibration, truth arrays and the per-pixel limit."""
     geo = build_scene(sc)
     cam, proj, g = geo["cam"], geo["proj"], geo["g"]
-    w, h = sc.image_size
+    w0, h0 = sc.image_size
+    mg = 8  # rendered with a margin: the PSF and the halo see the scene beyond the image border
+    w, h = w0 + 2 * mg, h0 + 2 * mg
+    crop = (slice(mg, mg + h0), slice(mg, mg + w0))
     wp, hp = sc.projector_size
     rng = np.random.default_rng(np.random.SeedSequence([sc.seed, 4242]))
     off = (np.arange(ss) - (ss - 1) / 2) / ss
-    vv, uu = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    vv, uu = np.meshgrid(np.arange(-mg, h0 + mg), np.arange(-mg, w0 + mg), indexing="ij")
     us = (uu[:, None, :, None] + off[None, None, None, :]) + 0 * off[None, :, None, None]
     vs = (vv[:, None, :, None] + off[None, :, None, None]) + 0 * off[None, None, None, :]
     us, vs = us.reshape(h * ss, w * ss), vs.reshape(h * ss, w * ss)
@@ -458,6 +461,7 @@ def render(sc: Scene, ss: int = 3):
             img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
             glob = cv2.GaussianBlur(img, (0, 0), 25)
             img = (1 - sc.halo) * img + sc.halo * cv2.GaussianBlur(img, (0, 0), 8) + sc.interreflection * glob
+            img = img[crop]
             electrons = np.clip(img.astype(np.float64) * 0.78 * sc.exposure * sc.full_well, 0, None)
             mean_dn = sc.offset + electrons * dn_per_e
             shot = rng.poisson(electrons)
@@ -469,11 +473,11 @@ def render(sc: Scene, ss: int = 3):
                 nf_fine.append(mean_dn)
     # truth at pixel centres (the middle sub-sample; ss is odd)
     c = (ss - 1) // 2
-    Xc = Xw.reshape(h, ss, w, ss, 3)[:, c, :, c]
+    Xc = Xw.reshape(h, ss, w, ss, 3)[:, c, :, c][crop]
     Zc = ((Xc - cam.C) @ cam.R.T)[..., 2]
-    labs = lab.reshape(h, ss, w, ss)
+    labs = lab.reshape(h, ss, w, ss)[mg:mg + h0, :, mg:mg + w0]
     inside = inside_v & (up >= -0.5) & (up <= wp - 0.5)
-    lits = (lit * inside * (cos_i > 0.05)).reshape(h, ss, w, ss)
+    lits = (lit * inside * (cos_i > 0.05)).reshape(h, ss, w, ss)[mg:mg + h0, :, mg:mg + w0]
     label = labs[:, c, :, c].astype(np.int8)
     uniform_px = (labs == label[:, None, :, None]).all(axis=(1, 3))
     lit_px = (lits > 0.999).all(axis=(1, 3))
@@ -501,7 +505,7 @@ def render(sc: Scene, ss: int = 3):
     Rcp = proj.R @ cam.R.T
     tcp = proj.R @ (cam.C - proj.C)
     calib = {"kind": "triangulation",
-             "camera": {"image_size": [w, h], "K": cam.K.tolist(), "dist": [cam.k1, cam.k2, 0.0, 0.0, 0.0]},
+             "camera": {"image_size": [w0, h0], "K": cam.K.tolist(), "dist": [cam.k1, cam.k2, 0.0, 0.0, 0.0]},
              "projector": {"resolution": [wp, hp], "K": proj.K.tolist(),
                            "dist": [proj.k1, proj.k2, 0.0, 0.0, 0.0], "R": Rcp.tolist(), "t": tcp.tolist()},
              "pattern": {"axis": "x"}, "frames": fr_list}
