@@ -40,6 +40,8 @@ class DecodedFringes:
     saturated, discontinuity : bool
     mixed : bool, the part of ``discontinuity`` that the curvature (mixed-pixel) test masked, not
         the jump test
+    near_saturated : bool, pixels masked because a neighbour (3 x 3) has a saturated frame of the
+        finest period and no fit of its brightness: the camera PSF mixes its unknown light in
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
     fitted : bool, the partly saturated pixels of the finest period (or with too few clean frames
@@ -73,6 +75,7 @@ class DecodedFringes:
     recovered: np.ndarray | None = None
     fitted: np.ndarray | None = None
     mixed: np.ndarray | None = None
+    near_saturated: np.ndarray | None = None
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
@@ -260,6 +263,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             # whose gamma-table phase the PSF-attenuated harmonics bias (7 um rms against 4 um of
             # noise on shiny plates); with N >= 5 the subset fit of >= 3 frames is kept (it is cheap)
             fine_partial = w.saturated | w.recovered if stacks[p].shape[0] <= 4 else w.saturated
+            fine_clipped = w.saturated | w.recovered  # some frame of the finest period saturated
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
@@ -375,12 +379,22 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     else:
         disc = np.zeros_like(mask)
     mask &= ~sat
+    # beside a pixel whose brightness the finest period's frames do not give (a saturated frame,
+    # and no fit that models it): the camera PSF mixes that pixel's light into its neighbours, and
+    # the texture correction's k . grad(A) / A needs its unclipped mean. A specular spot's edge
+    # biases its neighbours by 4-5 x their noise (benchmarks/fringe_independent.py): masked
+    near_sat = np.zeros_like(mask)
+    if edge_px > 0 and fine_clipped.any():
+        unknown = fine_clipped & ~(fitted & mask)
+        near_sat = (cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~unknown & mask
+        mask &= ~near_sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     sigma = np.where(mask, sigma, np.float32(np.nan))
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, near_saturated=near_sat,
+                          phase_sigma=sigma, gamma=gamma,
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, profile_s=prof)
