@@ -160,6 +160,10 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
                    "pulls the edge toward the dark side)")
     if np.isfinite(ratio) and ratio > cfg.max_rms_over_expected and rms_px > cfg.rms_floor_px:
         why.append(f"fit rms {rms_px:.2f} px is {ratio:.1f}x the expected edge noise ({exp_px:.3f} px)")
+    if np.isfinite(exp_px) and exp_px > cfg.max_expected_edge_noise_px:
+        cn = st["contrast_gl"] / st["noise_gl"] if st["noise_gl"] else float("inf")
+        why.append(f"weak edge: its contrast is {cn:.1f}x the image noise, so its points scatter by "
+                   f"{exp_px:.2f} px (expected) and texture can pull it")
     if near and min(near) < cfg.min_competing_edge_gap_px:
         why.append(f"another edge {min(near):.1f} px away blurs into the chosen one (they bias each other)")
     return q, why
