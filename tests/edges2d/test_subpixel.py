@@ -112,3 +112,24 @@ def test_tiled_band_is_its_pieces_in_raster_order(rng):
     assert len(whole) == len(uv) > 50
     assert np.array_equal(whole.uv_px, uv[order]) and np.array_equal(whole.normal, nrm[order])
     assert np.array_equal(whole.magnitude, mag[order])
+
+
+def test_gradients_do_not_depend_on_where_numpy_puts_its_arrays():
+    # OpenCV's IPP magnitude rounds by the alignment of its output (1 ulp on ~0.4 % of the pixels, weak
+    # gradients): the gradient magnitude canny_subpixel thresholds and interpolates must not change with
+    # the heap's state (arrays allocated and freed in between move the next allocations between 0 and
+    # 16 bytes modulo 32); it is the magnitude to float32 precision
+    from fusedge.edges2d.subpixel import _tile_gradients
+
+    rng = np.random.default_rng(11)
+    img = rng.integers(0, 256, (400, 420)).astype(np.uint8)
+    ref = _tile_gradients(img, None, None, 1.0)
+    gx, gy = ref[2].astype(np.float64), ref[3].astype(np.float64)
+    exact = np.sqrt(gx * gx + gy * gy).astype(np.float32)
+    assert np.all(np.abs(ref[4] - exact) <= 1e-6 * exact)
+    keep = []
+    for k in range(24):
+        keep.append(np.empty(int(rng.integers(1, 400000)), np.uint8))
+        if k % 3 == 0:
+            keep = keep[-2:]
+        assert np.array_equal(_tile_gradients(img, None, None, 1.0)[4], ref[4])

@@ -71,6 +71,15 @@ def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, 
     return gx, gy
 
 
+def _aligned_empty(shape, dtype, align: int = 64) -> np.ndarray:
+    """``np.empty(shape, dtype)`` whose data start on an ``align``-byte boundary (a view of a slightly
+    larger buffer)."""
+    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    buf = np.empty(n + align, np.uint8)
+    off = (-buf.ctypes.data) % align
+    return buf[off : off + n].view(dtype).reshape(shape)
+
+
 def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     """Gradients of one region of interest on its padded crop: (px0, py0, gx, gy, mag, roi) or None."""
     H, W = image.shape[:2]
@@ -82,7 +91,10 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     pad = int(np.ceil(3 * sigma_px)) + 3
     px0, py0, px1, py1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, W), min(y1 + pad, H)
     gx, gy = gradients(image[py0:py1, px0:px1], sigma_px=sigma_px)
-    mag = cv2.magnitude(gx, gy)  # (np.hypot on float32 costs ~20x more)
+    # (np.hypot on float32 costs ~20x more) Into a 64-byte aligned array: OpenCV's IPP magnitude rounds
+    # differently (1 ulp, ~0.4 % of the pixels) by the alignment of its output, which NumPy's allocator
+    # leaves to the heap's state: the same image could give other edges from one call to the next.
+    mag = cv2.magnitude(gx, gy, magnitude=_aligned_empty(gx.shape, np.float32))
     roi = np.zeros(mag.shape, bool)
     sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
     sub[...] = True if mask is None else mask.astype(bool)
