@@ -165,6 +165,21 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
     return q, why
 
 
+def _blur_doubts(budget: dict, rms_px: float, cfg: MeasureConfig) -> list:
+    """A hole rim blurred over ``cfg.blur_doubt_px`` or more (the budget's blur, read from the edge profile)
+    whose fit scatters more than ``cfg.max_blurred_rms_px``: on a wide step the gradient's peak is flat, the
+    image noise moves the sub-pixel points by several tenths of a px, and more of them toward the step's
+    noisier (brighter) side: the rim drifts by 0.1-0.2 px, beyond what its scatter's share of the budget
+    states as a bias."""
+    S = budget.get("blur_px")
+    if budget.get("blur_source") != "edge profile" or S is None or S < cfg.blur_doubt_px:
+        return []
+    if not (np.isfinite(rms_px) and rms_px > cfg.max_blurred_rms_px):
+        return []
+    return [f"the rim's edge is blurred over {S:.1f} px and its points scatter by {rms_px:.2f} px: the sub-pixel "
+            "edge of a wide, noisy step drifts toward its noisier side (by 0.1-0.2 px)"]
+
+
 def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plane=None, thickness_mm=None) -> Hole:
     f = ref.fit
     c3 = frame.to_3d(f.center)[0]
@@ -186,6 +201,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     if image is not None:
         ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane, thickness_mm)
         why += unc.doubt_from_budget(ub["diameter"], "diameter")
+        why += _blur_doubts(ub, st["fit_rms_px"], cfg)
         q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],
@@ -334,6 +350,36 @@ def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
     return seeds_h, seeds_l
 
 
+#: The turn that takes a cloud whose z axis points towards the camera (a profiler's height map, z up)
+#: into the frame the 3-D stages assume (z along the sensor's view, away from it): 180 deg about x.
+_Z_UP_TURN = np.diag([1.0, -1.0, -1.0])
+
+
+def _z_points_to_camera(points_mm: np.ndarray, camera: Camera) -> bool:
+    """True when the camera's centre lies on the cloud's +z side of its points (z up, towards the camera)."""
+    P = np.asarray(points_mm, float)
+    if P.ndim != 2 or P.shape[1] != 3 or not len(P):
+        return False
+    z = P[:: max(1, len(P) // 20000), 2]
+    z = z[np.isfinite(z)]
+    c_z = float(-(camera.R[:, 2] @ camera.t))  # the camera's centre in the cloud frame: -R^T t (its z)
+    return bool(len(z)) and c_z > float(median(z))
+
+
+def _turned_back(m: "Measurement", F: np.ndarray) -> "Measurement":
+    """A measurement made in the turned frame, its 3-D results given in the cloud's own frame (F = F^-1)."""
+    holes = [replace(h, center_mm=F @ h.center_mm) for h in m.holes]
+    lines = []
+    for ln in m.lines:
+        q = dict(ln.quality)
+        ch = q.get("edge_choice")
+        if isinstance(ch, dict) and ch.get("toward_part") is not None:
+            q["edge_choice"] = dict(ch, toward_part=F @ np.asarray(ch["toward_part"], float))
+        lines.append(replace(ln, point_mm=F @ ln.point_mm, direction=F @ ln.direction, quality=q))
+    plane = dict(m.plane, normal=F @ np.asarray(m.plane["normal"], float))
+    return replace(m, holes=holes, lines=lines, plane=plane)
+
+
 def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                  config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
     """Measure holes, straight boundaries and hole-to-boundary critical dimensions.
@@ -341,7 +387,9 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     Parameters
     ----------
     image : (H, W) grey image (not rescaled), same viewpoint as the cloud's sensor
-    points_mm : (N, 3) cloud in the sensor frame (mm), z along the sensor axis
+    points_mm : (N, 3) cloud in the sensor frame (mm), z along the sensor axis (away from the sensor),
+        or a height map with z up towards the camera (a profiler's convention: told from the camera's
+        position in the calibration, measured in a frame turned 180 deg about x, results in this frame)
     camera : calibrated camera, ``X_cam = R X_cloud + t``
     config : settings (mode, detectors, ROI widths, ...)
     timing_ms : extra timings to report (e.g. loading), merged into the result
@@ -350,6 +398,20 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     ------
     InputError for inconsistent inputs; EstimationError when no part surface is found.
     """
+    if not _z_points_to_camera(points_mm, camera):
+        return _measure_part(image, points_mm, camera, config=config, timing_ms=timing_ms)
+    F = _Z_UP_TURN
+    turned = replace(camera, R=camera.R @ F)  # X_cam = R X = (R F)(F X): the same camera, the turned cloud
+    m = _measure_part(image, np.asarray(points_mm, float) @ F, turned, config=config, timing_ms=timing_ms)
+    m = _turned_back(m, F)
+    note = ("the cloud's z axis points towards the camera (a height map, z up): its 3-D stages ran in a "
+            "frame turned 180 deg about x; every result is given in the cloud's own frame")
+    return replace(m, notes=[note] + list(m.notes))
+
+
+def _measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
+                  config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
+    """:func:`measure_part` on a cloud whose z axis points away from the camera."""
     cfg = config or MeasureConfig()
     T = dict(timing_ms or {})
     t0 = time.perf_counter()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from fusedge._scratch import work_buffer
 from fusedge.edges2d.subpixel import SubpixelEdges, canny_subpixel
 from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
@@ -71,7 +72,8 @@ def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
 
 
 def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray, tuple]:
-    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box."""
+    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box. The mask is a view of
+    this thread's work buffer (fusedge._scratch): valid until the next call in the thread."""
     H, W = image_shape[:2]
     allp = np.vstack([p for p in polys_in if len(p)])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
@@ -82,7 +84,10 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 5 or y1 - y0 < 5:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
-    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    # (the mask drawn in a work buffer, its bool view returned: the values of a fresh zeros array's
+    # ``astype(bool)``, without two fresh arrays the size of the box; used only inside _roi_edges' call)
+    m = work_buffer("roi_mask", (y1 - y0) * (x1 - x0), np.uint8).reshape(y1 - y0, x1 - x0)
+    m[:] = 0
     shift = np.array([x0, y0], float)
     def pts(p):
         q = p[np.all(np.isfinite(p), axis=1)] - shift
@@ -91,7 +96,7 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
         cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
     for p in polys_out:
         cv2.fillPoly(m, pts(p), 0, lineType=cv2.LINE_8, shift=4)
-    return m.astype(bool), (x0, y0, x1, y1)
+    return m.view(bool), (x0, y0, x1, y1)  # (fillPoly wrote 0 and 1 only: valid bools)
 
 
 def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
@@ -103,10 +108,19 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
         return [(mask, bbox)]
     x0, y0 = bbox[:2]
     across = 1 if w >= h else 0
+    # Pieces across the columns (a wide box): every piece's occupied rows by one OR over each piece's
+    # columns (reduceat) and the occupied columns by one reduction of the whole mask, instead of each
+    # narrow piece's reductions (strided, slow): the same flags as each piece's ``any``. (Across the rows
+    # the pieces' own reductions are the faster.)
+    rows_of = np.logical_or.reduceat(mask, np.arange(0, w, width), axis=1) if across == 1 else None
+    cols_all = mask.any(axis=0) if across == 1 else None
     out = []
-    for a in range(0, mask.shape[across], width):
+    for j, a in enumerate(range(0, mask.shape[across], width)):
         piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
-        rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+        if across == 1:
+            rows, cols = np.flatnonzero(rows_of[:, j]), np.flatnonzero(cols_all[a : a + width])
+        else:
+            rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
         if len(rows) == 0:
             continue
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
@@ -345,13 +359,14 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
             continue
         d = f[:, 1:] - f[:, :-1]
         act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
-        m = mask[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+        # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
+        # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
+        r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
+        c1_ = min(tx1 - cx0, d.shape[1])
+        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        own = np.zeros(ok.shape, bool)
-        own[ty0 - cy0 : ty1 - cy0, tx0 - cx0 : tx1 - cx0] = True
-        ok &= own
-        ds.append(d[ok])
-        acts.append(act[ok])
+        ds.append(d[r0_:r1_, c0_:c1_][ok])
+        acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
@@ -407,13 +422,89 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
+RIM_PARTIAL = 0.4      # a rim held over this share of its sectors gets the band search where more is required
+RIM_BAND_PX = 3.0      # the band's half-width about the partial rim's circle
+RIM_BAND_SIGMAS = 14.0  # the band's Canny high threshold, in sigmas of the gradient's noise (low: high / 2.5)
+
+
+def _gradient_noise_gain(sigma_px: float) -> float:
+    """Standard deviation of one gradient component (:func:`fusedge.edges2d.subpixel.gradients`) per grey
+    level of white image noise: the root sum of squares of its kernel (0.143 at a 1 px smoothing)."""
+    from fusedge.edges2d.subpixel import gradients
+
+    n = 2 * int(np.ceil(4 * sigma_px)) + 9
+    delta = np.zeros((n, n), np.float32)
+    delta[n // 2, n // 2] = 1.0
+    gx, _ = gradients(delta, sigma_px=sigma_px)
+    return float(np.sqrt(np.sum(gx.astype(np.float64) ** 2)))
+
+
+def _band_threshold(noise_gl: float, sigma_px: float) -> float:
+    """The band search's Canny high threshold (grey levels per px): ``RIM_BAND_SIGMAS`` sigmas of the
+    gradient's noise (the image noise at least 0.3 gl, as for the expected edge noise)."""
+    return float(RIM_BAND_SIGMAS * max(noise_gl, 0.3) * _gradient_noise_gain(sigma_px))
+
+
+def _rim_band_edges(image, cam: Camera, frame: PlaneFrame, center, radius: float, scale: float, sigma_px: float,
+                    noise_gl: float):
+    """Sub-pixel Canny edges within ``RIM_BAND_PX`` of the circle ``(center, radius)`` (plane, mm), with
+    hysteresis thresholds from the image noise (:func:`_band_threshold`) instead of the ROI's strongest
+    gradients: the weak arcs of a rim whose other arcs are strong (a bright disc against a texture about
+    as bright in places, a dark wall crescent on one side). Returns ``(edges, ab_mm)`` or None."""
+    if not np.isfinite(noise_gl):
+        return None
+    circ = _CIRCLE_721
+    po = _project_ab(cam, frame, center + (radius + RIM_BAND_PX * scale) * circ)
+    pi = _project_ab(cam, frame, center + max(radius - RIM_BAND_PX * scale, 0.5 * radius) * circ)
+    mask, bbox = _roi_mask([po], [pi], image.shape)
+    if mask.size == 0:
+        return None
+    high = _band_threshold(noise_gl, sigma_px)
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px, high=high, low=high / 2.5)
+    if len(e) < 12:
+        return None
+    ab, ok = _backproject(cam, frame, e)
+    return e.select(ok), ab
+
+
+def _no_rim_reason(image, cam: Camera, frame: PlaneFrame, partial, scale: float, coverage: float,
+                   min_coverage: float, noise_gl: float) -> str:
+    """Why a hole seed is refused: no closed rim, with the share of the turn its best closed edge holds;
+    with a partial rim's circle ``partial`` (a fit, or None), the grey levels inside it and on the top
+    around it, and, where they differ by less than ``RIM_SAME_LEVEL_SIGMAS`` noise sigmas, that the hole
+    shows as bright as the top (only the wall's crescent has an edge: nothing there places the rest)."""
+    head = (f"no closed rim found in the hole's region of interest (its best closed edge holds "
+            f"{100 * coverage:.0f} % of the turn, {100 * min_coverage:.0f} % required")
+    if partial is None:
+        return head + ")"
+    r, c = partial.radius, partial.center
+    rho_in = np.linspace(0.3 * r, max(r - 4 * scale, 0.35 * r), 6)
+    rho_out = np.linspace(r + 4 * scale, r + max(0.25, 8 * scale), 6)
+    def level(rho):
+        pts = (c[None, None, :] + rho[:, None, None] * _CIRCLE_721[None, ::4, :]).reshape(-1, 2)
+        uv = np.rint(_project_ab(cam, frame, pts))
+        H, W = image.shape[:2]
+        ok = np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return float(median(image[uv[ok, 1].astype(int), uv[ok, 0].astype(int)].astype(np.float64))) if ok.any() else np.nan
+    inside, top = level(rho_in), level(rho_out)
+    if not (np.isfinite(inside) and np.isfinite(top)):
+        return head + ")"
+    same = abs(inside - top) < RIM_SAME_LEVEL_SIGMAS * max(noise_gl, 0.3)
+    return head + (f"; the hole shows as bright as the top around it ({inside:.0f} against {top:.0f} grey levels, "
+                   f"noise {noise_gl:.1f}): only the wall's crescent has an edge, nothing places the rest of the rim)"
+                   if same else f"; inside {inside:.0f}, top {top:.0f} grey levels, noise {noise_gl:.1f})")
+
+
+RIM_SAME_LEVEL_SIGMAS = 3.0  # the hole's inside and the top closer than this (noise sigmas): "as bright as the top"
+
+
 _CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])
 _CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by every call: read-only)
 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
-                thickness_mm: float | None = None) -> RefinedHole:
+                thickness_mm: float | None = None, _band: dict | None = None) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
     The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
@@ -424,8 +515,11 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
     sectors that must hold edge points. Where the hole's visible wall blurs into the rim, the rim's
     points are moved by the pull its radial profiles give (:func:`_rim_wall_profile`; the plate
-    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Raises EstimationError
-    when no rim is found in the ROI.
+    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Where more of the turn is
+    required than the ROI's edges hold (``min_coverage`` over ``RIM_PARTIAL``), the rim is searched again
+    with the edges of a band about the partial one (:func:`_rim_band_edges`; ``_band``: that search's
+    edges, their plane points, the noise and the partial rim's centre). Raises EstimationError when no
+    rim is found in the ROI, with the cause where it shows (:func:`_no_rim_reason`).
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -433,7 +527,10 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = _CIRCLE_721
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    if _band is None:
+        e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    else:
+        e, ab, noise_gl = _band["edges"], _band["ab_mm"], _band["noise_gl"]
     # Local linear map from plane directions to image directions at every edge point.
     # (both plane axes in one projection: the same values point by point)
     n_pts = len(ab)
@@ -473,7 +570,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the angular coverage of each radius bin (a fibre segment cannot outvote a whole rim).
     search = min(0.35, 0.5 * radius_mm)
     per_sector = max(1, int(0.3 * 2 * np.pi * radius_mm / n_sec / scale))
-    cosang, dist, keep, cands = vote(c0)
+    cosang, dist, keep, cands = vote(c0 if _band is None else _band["center_ab_mm"])
     best_cov = max((cv for _, cv in cands), default=0)
     if best_cov < 0.75 * n_sec:
         # The coarse centre does not see most of a rim (drop-outs or shadows cut into the 3-D rim):
@@ -485,8 +582,33 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
             c0 = cand[1]
             cosang, dist, keep, cands = vote(c0)
             best_cov = max((cv for _, cv in cands), default=0)
+    fit_p = None
+    if _band is None and min_coverage * n_sec > best_cov >= RIM_PARTIAL * n_sec:
+        # A partial rim where a nearly closed one is required (a seed without floor points): where the
+        # top's texture is about as bright as what the hole shows, the ROI's Canny thresholds (set by
+        # its strongest edges and the texture) drop the rim's weak arcs. A second look in a narrow band
+        # about the partial rim's circle, with thresholds from the image noise (:func:`_rim_band_edges`):
+        # its edges there, the ROI's elsewhere.
+        r_part = max(v for v, cv in cands if cv == best_cov)
+        fit_p, _ = _fit_rim_window(ab, keep, dist, c0, r_part, _window_between(cands, r_part, scale), scale)
+        found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
+        if found is not None:
+            e_b, ab_b = found
+            away = np.flatnonzero(np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
+                                  > RIM_BAND_PX * scale)
+            band = {"edges": SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
+                                           np.vstack([e.normal.take(away, axis=0), e_b.normal]),
+                                           np.r_[e.magnitude.take(away), e_b.magnitude]),
+                    "ab_mm": np.vstack([_rows(ab, away), ab_b]), "noise_gl": noise_gl, "center_ab_mm": fit_p.center,
+                    "partial_coverage": best_cov / n_sec}
+            try:
+                return refine_hole(image, cam, frame, center_ab, radius_mm, inner_mm=inner_mm, outer_mm=outer_mm,
+                                   sigma_px=sigma_px, max_angle_deg=max_angle_deg, min_coverage=min_coverage,
+                                   thickness_mm=thickness_mm, _band=band)
+            except EstimationError:
+                pass  # the band holds no more of the rim: refused below, with the partial rim's reason
     if best_cov < min_coverage * n_sec:
-        raise EstimationError("no closed rim found in the hole's region of interest")
+        raise EstimationError(_no_rim_reason(image, cam, frame, fit_p, scale, best_cov / n_sec, min_coverage, noise_gl))
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
@@ -545,6 +667,13 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                 "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
+    if _band is not None:
+        band = {"partial_coverage": _band["partial_coverage"], "band_px": RIM_BAND_PX,
+                "high_gl_per_px": _band_threshold(noise_gl, sigma_px)}
+        choice["why"] += (f"; completed by a second edge search within {RIM_BAND_PX:.0f} px of the partial rim "
+                          f"({100 * band['partial_coverage']:.0f} % of the turn) at a noise-set threshold "
+                          f"({band['high_gl_per_px']:.2f} grey levels per px)")
+        choice["band_search"] = band
     if parallax["bright_aperture"] or outside is not None or pull is not None:  # (only there: a dark hole's top rim is its outermost)
         choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
@@ -726,7 +855,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
     M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
     C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
-    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    vb, fb = work_buffer("top_side.v", C, float).reshape(C, 1), work_buffer("top_side.flags", C, bool)
     band = [np.zeros(0, np.intp)]
     for a in range(0, len(P), C):
         n_ = min(C, len(P) - a)
@@ -1104,9 +1233,13 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         xs_, ys_ = u3[..., 0], u3[..., 1]
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
-        crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
-        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-        out.append((o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)))
+        src = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4]
+        crop = work_buffer("two_step.crop", src.size, np.float32).reshape(src.shape)  # (src.astype's values)
+        np.copyto(crop, src)
+        # (the maps as (rows, n): the same value at every sample as an (N, 1) map, whose one-pixel rows
+        # cost remap ~4x more)
+        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, len(o)), (uv[:, 1] - r0).reshape(-1, len(o)), cv2.INTER_LINEAR)
+        out.append((o, vals.mean(axis=0, dtype=np.float64)))
     return out
 
 
