@@ -1555,8 +1555,8 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
-    idx = np.flatnonzero(new.inliers)
-    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
+    ab_in = _rows(ab2, new.inliers)  # (the rows of ab2[idx], by take, once)
+    return new, replace(edges.select(new.inliers), uv_px=_project_ab(cam, frame, ab_in)), ab_in
 
 
 def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
