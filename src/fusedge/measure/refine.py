@@ -789,7 +789,7 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
         sel = np.abs(res) < win
         if sel.sum() < 12:
             return None
-        jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
+        jac = radius - (_rows(d, sel) @ v) / np.maximum(rho[sel], 1e-12)  # (take: the rows of d[sel])
         ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
         s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
         mad = float(median(np.abs(res[sel] - median(res[sel]))))
