@@ -789,7 +789,7 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
         sel = np.abs(res) < win
         if sel.sum() < 12:
             return None
-        jac = radius - (d[sel] @ v) / np.maximum(rho[sel], 1e-12)
+        jac = radius - (_rows(d, sel) @ v) / np.maximum(rho[sel], 1e-12)  # (take: the rows of d[sel])
         ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
         s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
         mad = float(median(np.abs(res[sel] - median(res[sel]))))
@@ -1555,8 +1555,8 @@ def _rim_wall_correction(cam: Camera, frame: PlaneFrame, fit, edges: SubpixelEdg
     new = fit_circle(ab2, init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale, tol=_TOL_FINAL)
     if abs(new.radius - fit.radius) > scale or np.hypot(*(new.center - fit.center)) > scale:
         return None
-    idx = np.flatnonzero(new.inliers)
-    return new, replace(edges.select(idx), uv_px=_project_ab(cam, frame, ab2[idx])), ab2[idx]
+    ab_in = _rows(ab2, new.inliers)  # (the rows of ab2[idx], by take, once)
+    return new, replace(edges.select(new.inliers), uv_px=_project_ab(cam, frame, ab_in)), ab_in
 
 
 def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
