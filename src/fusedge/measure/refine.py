@@ -1388,8 +1388,9 @@ def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
     run = np.flatnonzero(inside_of(t[::10]))
     if len(run) and run[-1] - run[0] + 1 == len(run):
         j0, j1 = 10 * int(run[0]), 10 * int(run[-1])
-        near = t[np.r_[max(j0 - 9, 0):j0, j1 + 1:min(j1 + 10, len(t))]]
-        t_in = np.concatenate([near[inside_of(near)], t[np.unique([j0, j1])]])
+        # (np.r_'s and np.unique's indices by plain ranges: ~50 us less, the same positions)
+        near = t[list(range(max(j0 - 9, 0), j0)) + list(range(j1 + 1, min(j1 + 10, len(t))))]
+        t_in = np.concatenate([near[inside_of(near)], t[[j0] if j0 == j1 else [j0, j1]]])
     else:
         t_in = t[inside_of(t)]
     return (float(t_in.min()), float(t_in.max())) if len(t_in) >= 2 else None
@@ -1453,7 +1454,7 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     cmin = np.cos(np.radians(max_angle_deg))
     L = max(float(t.max() - t.min()), 1e-6)
     n_sec = int(min(max(L / 0.25, 8), 400))  # (np.clip's value; on numbers it costs ~100x more)
-    sectors = np.clip(((along - t.min()) / L * n_sec).astype(int), 0, n_sec - 1)
+    sectors = np.minimum(np.maximum(((along - t.min()) / L * n_sec).astype(int), 0), n_sec - 1)  # (np.clip's values)
     keep = np.abs(cosang) > cmin  # polarity learnt below: either sign, or mixed along a textured edge
     per_sector = max(1, int(0.3 * L / n_sec / scale))
     cands = _edge_candidates(off[keep], sectors[keep], n_sec, lo, hi, 0.5 * scale, min_cov=0.3 * n_sec, rel=0.3,
