@@ -123,8 +123,33 @@ def _usage_error(e) -> int:
     return int(getattr(e, "exit_code", 2)) or 2
 
 
+def _keep_freed_memory() -> None:
+    """glibc only (via ctypes; elsewhere, or where the user tunes the allocator through MALLOC_* or
+    GLIBC_TUNABLES, nothing): freed blocks up to 32 MB stay in the process (M_MMAP_THRESHOLD) and up to
+    256 MB of free heap top (M_TRIM_THRESHOLD, M_TOP_PAD 64 MB) are kept instead of returned to the
+    system. Each stage allocates and frees MB-size arrays part after part; given back, they come back as
+    fresh zeroed pages whose first touch costs more than the arithmetic in them (measured on a boundary's
+    2-D fit: 0.83-0.92x the CPU time under load; docs/measure.md). The memory stays the process's until
+    it exits."""
+    import os
+
+    if os.environ.get("GLIBC_TUNABLES") or any(k.startswith("MALLOC_") for k in os.environ):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # no C library by that name, or no mallopt in it
+        return
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    for param, value in ((-3, 32 << 20), (-1, 256 << 20), (-2, 64 << 20)):  # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD, M_TOP_PAD
+        mallopt(param, value)
+
+
 def main() -> None:
     argv = sys.argv[1:]
+    if argv[:1] and argv[0] in COMMAND_MODULES and not {"--help", "-h"} & set(argv):
+        _keep_freed_memory()  # (a command that computes: not for --help, whose cold start ctypes would slow)
     if argv[:1] == ["measure"]:
         # A measure process is short and frees its memory by reference counting (its arrays, the
         # readers' bytes): the cyclic garbage collector's ~70 young-generation passes over the
