@@ -123,3 +123,18 @@ def test_tiled_band_is_its_pieces_in_raster_order(rng, auto):
     assert len(whole) == len(uv) > 50
     assert np.array_equal(whole.uv_px, uv[order]) and np.array_equal(whole.normal, nrm[order])
     assert np.array_equal(whole.magnitude, mag[order])
+
+
+def test_tiled_result_survives_the_next_call(rng):
+    """The tiled path works in per-thread buffers reused from call to call (fusedge._scratch): a result
+    must own its arrays, unchanged by the next call on another image."""
+    img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
+    other, _ = _render_line(60.0, -10.0, size=(120, 200), noise=2.0, rng=rng)
+    tiles = [(np.ones((120, 48), bool), (a, 0, a + 48, 120)) for a in range(0, 192, 48)]
+    first = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    kept = [first.uv_px.copy(), first.normal.copy(), first.magnitude.copy()]
+    second = canny_subpixel(other, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    assert len(first) > 50 and len(second) > 50
+    assert np.array_equal(first.uv_px, kept[0]) and np.array_equal(first.normal, kept[1])
+    assert np.array_equal(first.magnitude, kept[2])
+    assert np.array_equal(canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25).uv_px, kept[0])
