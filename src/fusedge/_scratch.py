@@ -17,13 +17,21 @@ import numpy as np
 _LOCAL = threading.local()
 
 
+ALIGN = 64  # bytes: every work area starts on a multiple of this
+
+
 def work_buffer(name: str, n: int, dtype) -> np.ndarray:
     """A 1-D work area of ``n`` elements of ``dtype`` named ``name`` (one per name and thread; reused, grown
-    when too small; contents undefined). Reshape it as needed: it is contiguous."""
+    when too small; contents undefined). Reshape it as needed: it is contiguous, and it starts on an
+    ``ALIGN``-byte boundary (OpenCV's IPP kernels round some results by the alignment of their output,
+    e.g. ``cv2.magnitude``: the same address class every call keeps the results the same call to call)."""
     dtype = np.dtype(dtype)
     key = (name, dtype.str)
     bufs = _LOCAL.__dict__.setdefault("bufs", {})
     buf = bufs.get(key)
     if buf is None or buf.size < n:
-        buf = bufs[key] = np.empty(max(int(n), 1 << 12), dtype)
+        size = max(int(n), 1 << 12)
+        raw = np.empty(size + ALIGN // dtype.itemsize, dtype)
+        off = (-raw.ctypes.data % ALIGN) // dtype.itemsize
+        buf = bufs[key] = raw[off : off + size]
     return buf[:n]

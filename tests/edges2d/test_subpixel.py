@@ -138,3 +138,18 @@ def test_tiled_result_survives_the_next_call(rng):
     assert np.array_equal(first.uv_px, kept[0]) and np.array_equal(first.normal, kept[1])
     assert np.array_equal(first.magnitude, kept[2])
     assert np.array_equal(canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25).uv_px, kept[0])
+
+
+def test_tiled_result_does_not_depend_on_where_its_buffers_lie(rng):
+    """cv2.magnitude rounds by the alignment of its output: the tiled path computes every piece's magnitude
+    at a 64-byte boundary, so heap churn and pieces of odd sizes between calls leave the edges the same."""
+    img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
+    tiles = [(np.ones((117, 47), bool), (a, 1, a + 47, 118)) for a in range(1, 150, 47)]
+    ref = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    junk = []
+    for k in range(12):
+        junk.append(np.empty(1000 + 17 * k, np.uint8))  # heap churn: other offsets for fresh arrays
+        again = canny_subpixel(img, tiles=tiles[k % 2:], sigma_px=1.0, high_fraction_of_peak=0.25) if k % 3 == 2 else \
+            canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+        if k % 3 != 2:
+            assert np.array_equal(again.uv_px, ref.uv_px) and np.array_equal(again.magnitude, ref.magnitude)

@@ -259,13 +259,21 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
     ws = np.array([g[0][2] - g[0][0] for g in geo])
     hs = np.array([g[0][3] - g[0][1] for g in geo])
     sizes = ws * hs
-    starts = np.cumsum(sizes) - sizes
-    total = int(sizes.sum())
+    # Each piece starts on a 64-byte boundary of the (64-byte aligned) buffers: cv2.magnitude (IPP) rounds
+    # by the alignment of its output (1 ulp on a few weak gradients), so every piece's magnitude is
+    # computed at the same alignment every call (and as into a fresh 64-byte aligned array of its own).
+    # The gaps between pieces are never ROI pixels (their flags False, their magnitude 0).
+    room = -(-sizes // 16) * 16
+    starts = np.cumsum(room) - room
+    total = int(room.sum())
     # (work buffers reused from call to call: fresh memory of this size costs more than the work in it;
     # fusedge._scratch)
     gxf, gyf, magf = (work_buffer(f"tiles.{k}", total, np.float32) for k in ("gx", "gy", "mag"))
     roif = work_buffer("tiles.roi", total, bool)
     roif[:] = False
+    for s0, n_ in zip(starts.tolist(), sizes.tolist()):
+        for f in (gxf, gyf, magf):  # (the gap after the piece: 0, no part of the maximum or the scaling)
+            f[s0 + n_ : s0 + -(-n_ // 16) * 16] = 0.0
     views = []
     for ((px0, py0, px1, py1), (a0, b0, a1, b1), m), s0, w, h in zip(geo, starts.tolist(), ws.tolist(), hs.tolist()):
         v = slice(s0, s0 + w * h)
