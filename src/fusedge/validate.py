@@ -317,6 +317,8 @@ MEASURE_SETTINGS: dict[str, Rule] = {
     "max_saturated_fraction": Rule("float", ge=0, le=1),
     "blur_doubt_px": Rule("float", gt=0, le=100),
     "max_blurred_rms_px": Rule("float", ge=0, le=100),
+    "parallax_doubt_px": Rule("float", ge=0, le=100),
+    "pull_doubt_px": Rule("float", ge=0, le=100),
     "point_quality": Rule("choice", choices=("auto", "off")),
     "point_sigma_ratio": Rule("float", gt=1, le=1e6),
     "point_residual_sigmas": Rule("float", gt=0, le=1e6),

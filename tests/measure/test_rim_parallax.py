@@ -8,6 +8,8 @@ import pytest
 
 from fusedge.io.calibration import camera_from_dict
 from fusedge.measure.pipeline import measure_part
+from fusedge.measure import rim_parallax
+from fusedge.measure.config import MeasureConfig
 from fusedge.measure.rim_parallax import bottom_rim_offset, parallax_doubts, top_rim_outside
 from fusedge.sim.plate import simulate_plate
 
@@ -80,6 +82,18 @@ def test_parallax_doubts_name_the_cause():
     assert parallax_doubts(dict(par, mean_px=0.1, max_px=0.2, thickness_mm=0.1), None, None) == []
     assert parallax_doubts(par, {"thickness_mm": 2.0}, None) == []  # the wall's far rim shows inside: the top rim
     assert parallax_doubts(dict(par, bright_aperture=False), None, None) == []
+    # the threshold is MeasureConfig's parallax_doubt_px (default 0.3 px): a user's 3 px lets 2.6 px pass
+    assert MeasureConfig().parallax_doubt_px == rim_parallax.PARALLAX_DOUBT_PX
+    assert parallax_doubts(dict(par, mean_px=2.6, max_px=2.8, thickness_mm=2.0), None, None, 3.0) == []
+
+
+def test_dark_wall_doubts_threshold_is_the_setting():
+    par = {"max_px": 3.0, "thickness_mm": 2.0,
+           "dark_wall_pull": {"mean_pull_px": 0.2, "max_pull_px": 0.5, "wall_level": "black (no strip wide enough)"}}
+    assert MeasureConfig().pull_doubt_px == rim_parallax.PULL_DOUBT_PX == 0.15
+    (why,) = rim_parallax.dark_wall_doubts(par, MeasureConfig().pull_doubt_px)
+    assert "0.20 px outward" in why and "up to 0.5 px" in why
+    assert rim_parallax.dark_wall_doubts(par, 0.25) == []
 
 
 @functools.lru_cache(maxsize=None)

@@ -36,6 +36,11 @@ class MeasureConfig:
     # docs/measure.md; variety benchmark seeds 711-713, 724, 741: 0.1-0.2 px at 0.4-0.6 px scatter).
     blur_doubt_px: float = 2.0
     max_blurred_rms_px: float = 0.4
+    # A back-lit hole (rim_parallax): doubtful when its bright aperture may be bounded by the bottom rim
+    # lying this far inside on average (px), or when its dark wall strip, uncorrected, can move the rim by
+    # this much over the turn (px).
+    parallax_doubt_px: float = 0.3
+    pull_doubt_px: float = 0.15
     # The cloud's per-point quality (PLY sigma_mm / residual_mm, see fusedge.measure.point_quality):
     point_quality: str = "auto"         # auto (reject points beyond the bound when the cloud has one) | off
     point_sigma_ratio: float = 3.0      # reject sigma_mm > this x its median

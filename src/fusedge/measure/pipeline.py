@@ -192,8 +192,9 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
          "wall_rim": st["wall_rim"], "wall_profile": st.get("wall_profile")}
     if f.coverage_deg < cfg.min_ok_coverage_deg:
         why.append(f"the rim is seen over {f.coverage_deg:.0f} deg only")
-    why += parallax_doubts((ref.choice or {}).get("parallax"), st["wall_rim"], st.get("wall_profile"))
-    why += dark_wall_doubts((ref.choice or {}).get("parallax"))
+    why += parallax_doubts((ref.choice or {}).get("parallax"), st["wall_rim"], st.get("wall_profile"),
+                           cfg.parallax_doubt_px)
+    why += dark_wall_doubts((ref.choice or {}).get("parallax"), cfg.pull_doubt_px)
     r_in, r_out = st["roi_radii_mm"]
     if min(f.radius - r_in, r_out - f.radius) < ref.mm_per_px:
         why.append("the rim lies at the border of the region of interest placed by the 3-D seed")

@@ -34,13 +34,13 @@ PARALLAX_DOUBT_PX = 0.3   # a bright aperture with no top rim outside it: doubtf
                           # wall profile's own lower bound, refine._rim_wall_profile)
 
 
-def parallax_doubts(parallax: dict | None, wall_rim, wall_profile) -> list:
+def parallax_doubts(parallax: dict | None, wall_rim, wall_profile, doubt_px: float = PARALLAX_DOUBT_PX) -> list:
     """Reasons to doubt a hole's rim when its edge is a bright aperture's (brighter inside all round: a
     back-light through the hole) and nothing shows that it is the top rim: no top rim outside it where
     the parallax would put one (:func:`top_rim_outside`), no wall's far rim inside it, no wall strip in
     its profiles. The aperture may then be bounded by the bottom rim, ``g`` px inside the top rim
-    (:func:`bottom_rim_offset`): doubtful when ``g`` averages over ``PARALLAX_DOUBT_PX``, or when the
-    plate thickness is unknown."""
+    (:func:`bottom_rim_offset`): doubtful when ``g`` averages over ``doubt_px`` (MeasureConfig
+    ``parallax_doubt_px``, default ``PARALLAX_DOUBT_PX``), or when the plate thickness is unknown."""
     if not parallax or not parallax.get("bright_aperture") or parallax.get("top_rim_outside") is not None:
         return []
     if wall_rim is not None or wall_profile is not None:
@@ -51,17 +51,19 @@ def parallax_doubts(parallax: dict | None, wall_rim, wall_profile) -> list:
     if parallax.get("mean_px") is None:
         return [head + f"{parallax['px_per_mm']:.1f} px per mm of plate thickness" + tail
                 + "; the plate thickness is unknown"]
-    if parallax["mean_px"] > PARALLAX_DOUBT_PX:
+    if parallax["mean_px"] > doubt_px:
         return [head + f"{parallax['mean_px']:.1f} px (up to {parallax['max_px']:.1f} px; plate thickness "
                 f"{parallax['thickness_mm']:.2f} mm)" + tail]
     return []
 
 
-def dark_wall_doubts(parallax: dict | None) -> list:
+def dark_wall_doubts(parallax: dict | None, doubt_px: float | None = None) -> list:
     """Reasons to doubt a back-lit hole's rim that the wall-pull correction did not place: the worst pull
-    of the dark wall strip (:func:`dark_wall_pull`) averages over ``PULL_DOUBT_PX`` around the turn."""
+    of the dark wall strip (:func:`dark_wall_pull`) averages over ``doubt_px`` around the turn
+    (MeasureConfig ``pull_doubt_px``, default ``PULL_DOUBT_PX``)."""
+    doubt_px = PULL_DOUBT_PX if doubt_px is None else doubt_px
     p = (parallax or {}).get("dark_wall_pull")
-    if not p or abs(p["mean_pull_px"]) <= PULL_DOUBT_PX:
+    if not p or abs(p["mean_pull_px"]) <= doubt_px:
         return []
     return [f"back-lit through-hole: the wall strip between the top rim and the bright aperture (up to "
             f"{parallax['max_px']:.1f} px wide, plate thickness {parallax['thickness_mm']:.2f} mm) can be darker than "
