@@ -41,6 +41,7 @@ error, or a plate-top rms beyond 1.3 x the limit with no warning).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -156,7 +157,7 @@ class Scene:
     halo: float = 0.02
     dome: bool = True
     holes: int | None = None
-    options: tuple = ("default", "gamma_estimated", "joint_fit")
+    options: tuple = ("default", "gamma_estimated")  # ("joint_fit" where a scene names it)
     extra: dict = field(default_factory=dict)
 
 
@@ -516,33 +517,60 @@ def render(sc: Scene, ss: int = 3):
                 lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"])
 
 
-def write_capture(r, d: Path):
+TRUTH_KEYS = ("depth", "label", "uniform", "lit", "bound", "half_order", "B", "A")
+
+
+def _key(sc: Scene | None) -> str:
+    """What a capture depends on (the scene without its list of options)."""
+    return repr(None if sc is None else dataclasses.replace(sc, options=()))
+
+
+def write_capture(r, d: Path, sc: Scene | None = None):
+    """Frames (PNG), FRINGE.json, truth_depth.tiff (float32 mm), truth_label.png, and truth.npz
+    (every truth array; with the scene's parameters, so that ``--keep`` reuses it)."""
     d.mkdir(parents=True, exist_ok=True)
     for name, img in r["frames"].items():
         cv2.imwrite(str(d / name), img)
     (d / "FRINGE.json").write_text(json.dumps(r["calib"], indent=1) + "\n")
     cv2.imwrite(str(d / "truth_depth.tiff"), r["depth"].astype(np.float32))
     cv2.imwrite(str(d / "truth_label.png"), r["label"].astype(np.uint8))
+    np.savez_compressed(d / "truth.npz", **{k: r[k] for k in TRUTH_KEYS}, sat_frac=r["sat_frac"],
+                        scene=_key(sc))
+
+
+def load_capture(d: Path, sc: Scene):
+    """A capture written by :func:`write_capture` for this very scene, or None."""
+    f = d / "truth.npz"
+    if not f.is_file():
+        return None
+    z = np.load(f)
+    if str(z["scene"]) != _key(sc):
+        return None
+    r = {k: z[k] for k in TRUTH_KEYS}
+    r["sat_frac"] = float(z["sat_frac"])
+    r["calib"] = json.loads((d / "FRINGE.json").read_text())
+    return r
 
 
 # ----------------------------------------------------------------------------------------------
 # scenes
 
 SCENES = [
-    Scene("srgb, speckle", 1),
-    Scene("srgb, print", 2, texture="print"),
-    Scene("srgb, grooves", 3, texture="grooves"),
+    Scene("srgb, speckle", 1, options=("default", "gamma_estimated", "joint_fit")),
+    Scene("srgb, print", 2, texture="print", options=("default", "gamma_estimated", "joint_fit")),
+    Scene("srgb, grooves", 3, texture="grooves", options=("default", "gamma_estimated", "joint_fit")),
     Scene("srgb, plain", 4, texture="plain"),
-    Scene("lut, speckle", 5, curve="lut"),
+    Scene("lut, speckle", 5, curve="lut", options=("default", "gamma_estimated", "joint_fit")),
     Scene("lut, mixed texture", 6, curve="lut", texture="mixed"),
     Scene("power 2.2 control, speckle", 7, curve="power2.2"),
     Scene("power 1.8, calib says 2.2", 8, curve="power1.8"),
-    Scene("linear projector, calib says 2.2", 9, curve="linear", texture="print"),
+    Scene("linear projector, calib says 2.2", 9, curve="linear", texture="print",
+          options=("default", "gamma_estimated", "joint_fit")),
     Scene("defocus 2 px + 0.3/mm", 10, defocus_px=2.0, defocus_slope=0.3),
     Scene("defocus 3 px, lut", 11, defocus_px=3.0, curve="lut"),
     Scene("strong shot noise (full well 3000)", 12, full_well=3000.0, read_noise=0.8),
     Scene("read noise 3 GL", 13, read_noise=3.0),
-    Scene("exposure 1.35 (saturation)", 14, exposure=1.35),
+    Scene("exposure 1.35 (saturation)", 14, exposure=1.35, options=("default", "gamma_estimated", "joint_fit")),
     Scene("very shiny dome + patches", 15, specular=2.5),
     Scene("ambient 0.2, inter-reflection 0.1", 16, ambient=0.2, interreflection=0.1),
     Scene("tilt 12 deg, print", 17, tilt_deg=12.0, texture="print"),
@@ -564,10 +592,8 @@ def _fusedge():
     return [str(exe)] if exe.is_file() else [sys.executable, "-m", "fusedge"]
 
 
-def run_option(sc: Scene, r, option: str, root: Path) -> dict:
+def run_option(sc: Scene, r, option: str, root: Path, reuse: bool = False) -> dict:
     d = root / f"s{sc.seed:03d}"
-    if not (d / "FRINGE.json").is_file():
-        write_capture(r, d)
     calib = json.loads(json.dumps(r["calib"]))
     if option == "gamma_estimated":
         calib["pattern"].pop("gamma", None)
@@ -575,8 +601,11 @@ def run_option(sc: Scene, r, option: str, root: Path) -> dict:
     cpath.write_text(json.dumps(calib, indent=1) + "\n")
     out = d / f"rec_{option}"
     t0 = time.perf_counter()
-    p = subprocess.run(_fusedge() + ["reconstruct", "fringe", str(d), "--calib", str(cpath), "--out", str(out)]
-                       + OPTIONS[option], capture_output=True, text=True)
+    if reuse and (out / "result.json").is_file():  # a reconstruction of this capture kept by --keep
+        p = subprocess.CompletedProcess([], 0, "", "")
+    else:
+        p = subprocess.run(_fusedge() + ["reconstruct", "fringe", str(d), "--calib", str(cpath), "--out", str(out)]
+                           + OPTIONS[option], capture_output=True, text=True)
     dt = time.perf_counter() - t0
     row = {"scene": sc.name, "seed": sc.seed, "option": option, "exit": p.returncode, "time_s": dt,
            "stderr": p.stderr.strip().splitlines()[-1] if p.stderr.strip() else "",
@@ -602,6 +631,8 @@ def evaluate(r, z, s) -> dict:
     code = (r["label"].astype(np.int16) * 2 + r["lit"] + 2).astype(np.uint8)
     uni = (cv2.dilate(code, k) == cv2.erode(code, k)) & r["uniform"] & r["lit"]
     near_edge = cv2.dilate((~lit_top).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    good = (r["B"] >= 12) & (r["A"] + r["B"] <= 250)
+    good &= cv2.erode(good.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     dome = (r["label"] == DOME) & uni & acc
     ua = uni & acc
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -613,6 +644,10 @@ def evaluate(r, z, s) -> dict:
         "est_um": 1000 * float(np.sqrt(np.nanmean(s[top] ** 2))) if top.any() else float("nan"),
         "coverage": float(top.sum() / max(lit_top.sum(), 1)),
         "coverage_edge": float((top & near_edge).sum() / max((lit_top & near_edge).sum(), 1)),
+        # the lit top whose fringes are good: true modulation >= 12 GL (2 x --min-modulation) and no
+        # frame of the finest period near saturation (noise-free mean + modulation <= 250 GL)
+        "coverage_good": float((top & good).sum() / max((lit_top & good).sum(), 1)),
+        "good_frac": float((lit_top & good).sum() / max(lit_top.sum(), 1)),
         "unwrap_errors": int(np.sum((np.abs(err) > r["half_order"]) & ua)),
         "beyond5_frac": float(beyond.sum() / max(ua.sum(), 1)),
         "beyond5": int(beyond.sum()),
@@ -660,18 +695,19 @@ def report(rows, scenes, machine) -> str:
          "estimate with no warning). `strict` also counts rms beyond 1.3 x the limit with no warning when the "
          "own estimate states it.", "",
          "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | own est. um | bias um "
-         "| covered | covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
+         "| covered | covered where the fringes are good (share of the top) | covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
          "| sat. % | silently wrong (strict) | why |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["exit"] != 0:
             L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | {r['exit']} | - | - | - | - | - | - | - | - | "
-                     f"- | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
+                     f"- | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
             continue
         gu = r.get("gamma_used")
         L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | 0 | "
                  f"{'lin' if gu is None else f'{gu:.3g}'} | {r['rms_um']:.2f} | {r['limit_um']:.2f} | "
                  f"{r['ratio']:.2f} | {r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
+                 f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | "
                  f"{100 * r['coverage_edge']:.1f} % | {r['unwrap_errors']} | {100 * r['beyond5_frac']:.3f} % | "
                  f"{r['dome_rms_um']:.1f} / {r['dome_limit_um']:.1f} | {100 * r['sat_frac']:.2f} | "
                  f"{r['sw']} ({r['sw_strict']}) | {r['why']}{' (warned)' if r.get('warnings') else ''} |")
@@ -686,6 +722,9 @@ def report(rows, scenes, machine) -> str:
               f"{'yes' if all(r['ratio'] <= 1.3 for r in o) else 'no'} |",
               f"| {opt}: lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage'] for r in o) >= 0.97 else 'no'} |",
+              f"| {opt}: lit plate top covered where the fringes are good (B >= 12 GL, unsaturated) | 97 % | worst "
+              f"{100 * min(r['coverage_good'] for r in o):.1f} % | "
+              f"{'yes' if min(r['coverage_good'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
     n_sw = sum(r.get("sw", 0) for r in rows)
@@ -707,6 +746,9 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the captures and reconstructions here")
     ap.add_argument("--write", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    ap.add_argument("--reuse", action="store_true",
+                    help="with --keep: reuse the reconstructions found there (after a change of the scenes' "
+                         "list only; a change of the decoder needs them redone)")
     args = ap.parse_args()
     scenes = SCENES[: args.scenes]
     if args.names:
@@ -718,12 +760,15 @@ def main() -> None:
         root = args.keep or Path(tmp)
         for sc in scenes:
             t0 = time.perf_counter()
-            r = render(sc)
+            r = load_capture(root / f"s{sc.seed:03d}", sc)
+            if r is None:
+                r = render(sc)
+                write_capture(r, root / f"s{sc.seed:03d}", sc)
             t_r = time.perf_counter() - t0
             for opt in opts:
                 if opt not in sc.options:
                     continue
-                row = run_option(sc, r, opt, root)
+                row = run_option(sc, r, opt, root, reuse=args.reuse)
                 if row["exit"] == 0:
                     row.update(silently_wrong(row))
                 rows.append(row)
@@ -733,6 +778,10 @@ def main() -> None:
                        if row["exit"] == 0 else f"exit {row['exit']}: {row['stderr'][:200]}")
                 print(f"[{sc.seed}] {sc.name} / {opt}: {msg} (render {t_r:.1f} s, rec {row['time_s']:.1f} s)",
                       file=sys.stderr, flush=True)
+            if args.write:  # after every scene: a long run leaves its rows so far
+                done = [s_ for s_ in scenes if any(r_["seed"] == s_.seed for r_ in rows)]
+                args.write.parent.mkdir(parents=True, exist_ok=True)
+                args.write.write_text(report(rows, done, machine_line()) + "\n")
     text = report(rows, scenes, machine_line())
     print(text)
     if args.write:

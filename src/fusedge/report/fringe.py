@@ -104,6 +104,7 @@ def fringe_summary(r: dict) -> str:
                      f"{dc['std_at_median_depth_um']:.1f} um at the median depth {dc['depth_median_mm']:.2f} mm "
                      f"({dc['std_at_min_depth_um']:.1f} .. {dc['std_at_max_depth_um']:.1f} um over the depth range; "
                      f"one scale common to all points: heights against a datum in the cloud keep only its ratio)")
+    lines += [f"warning: {w}" for w in s.get("warnings", [])]
     lines += [f"wrote {p}" for p in r["files"].values()]
     return "\n".join(lines)
 

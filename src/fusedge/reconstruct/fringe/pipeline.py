@@ -60,6 +60,8 @@ class DecodedFringes:
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
+    noise_excess : float, median factor by which the coordinate's pixel-to-pixel scatter exceeded
+        the noise the N-step residuals predict (``phase_sigma`` includes it; 1: none significant)
     profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
         systematic errors, noise and mask)
     """
@@ -83,6 +85,7 @@ class DecodedFringes:
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
+    noise_excess: float = 1.0
     profile_s: dict = field(default_factory=dict)
 
 
@@ -389,7 +392,11 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         near_sat = (cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~unknown & mask
         mask &= ~near_sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
-    sigma = np.where(mask, sigma, np.float32(np.nan))
+    # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
+    # a profile error the correction left): measured, not assumed
+    excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
+    sigma = np.where(mask, sigma * excess, np.float32(np.nan))
+    noise_excess = float(np.median(excess[mask][::7])) if mask.any() else 1.0
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
@@ -397,7 +404,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                           phase_sigma=sigma, gamma=gamma,
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px, profile_s=prof)
+                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof)
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
@@ -477,6 +484,56 @@ def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(den >= 3, num / den, glob)
     return -np.log(np.clip(r, 0.2, 1.0))
+
+
+#: Immerkaer's kernel: the product of the second differences along x and y; it annihilates every
+#: quadratic surface, so what it leaves of a coordinate map is its pixel-to-pixel noise
+_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+
+
+def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: int = 300) -> np.ndarray:
+    """The larger of :func:`_spatial_noise_factor_k` with Immerkaer's kernel on neighbouring pixels
+    and on every second pixel (an error the camera PSF spreads over two pixels: the first sees
+    only part of it)."""
+    k2 = np.zeros((5, 5), np.float32)
+    k2[::2, ::2] = _IMMERKAER
+    return np.maximum(_spatial_noise_factor_k(coord, valid, sigma_u, _IMMERKAER, window_px, min_px),
+                      _spatial_noise_factor_k(coord, valid, sigma_u, k2, window_px, min_px))
+
+
+def _spatial_noise_factor_k(coord, valid, sigma_u, kernel, window_px: int = 41, min_px: int = 300) -> np.ndarray:
+    """How much the coordinate's pixel-to-pixel scatter exceeds its stated noise, per pixel (>= 1).
+
+    The N-step residual gives the camera noise of each frame, but an error that the frames share
+    leaves no residual: albedo texture finer than a pixel moves the centroid of what the pixel
+    integrates under the fringe (about 1 rad of phase per pixel at 6 px a period), and what is left
+    of a fringe-profile error periodic in ``N phi``. The coordinate map shows them: Immerkaer's
+    kernel ``K`` applied to it has, for independent pixel errors, the variance ``sum K^2
+    sigma_u^2`` (``K^2`` filtered over ``sigma_u^2``). The ratio ``z^2`` of the two, capped at 16
+    (steps and mixed pixels the mask kept), averaged over ``window_px`` boxes of valid
+    neighbourhoods (at least ``min_px`` of them, else the image's mean), gives the factor
+    ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is multiplied by where the mean
+    exceeds 1 by 3 of its standard errors (1 elsewhere)."""
+    import cv2
+
+    u = np.where(valid, coord, np.float32(0)).astype(np.float32)
+    ok = cv2.erode(valid.astype(np.uint8), np.ones(kernel.shape, np.uint8), borderType=cv2.BORDER_CONSTANT,
+                   borderValue=0) > 0
+    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32) ** 2
+    num = cv2.filter2D(u, -1, kernel, borderType=cv2.BORDER_REPLICATE) ** 2
+    den = cv2.filter2D(var, -1, kernel * kernel, borderType=cv2.BORDER_REPLICATE)
+    ok &= den > 0
+    z2 = np.where(ok, np.minimum(num / np.where(ok, den, np.float32(1)), np.float32(16)), np.float32(0))
+    okf = ok.astype(np.float32)
+    n = cv2.boxFilter(okf, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    sz = cv2.boxFilter(z2, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    e16 = 0.99988  # E[min(z^2, 16)] for a standard normal z
+    nt = int(ok.sum())
+    glob = float(z2[ok].mean()) / e16 if nt >= min_px else 1.0
+    mean = np.where(n >= min_px, sz / np.maximum(n, 1) / np.float32(e16), np.float32(glob))
+    # kept where significant: above 1 by 3 of its standard errors (sqrt(2 / n) for a mean of n z^2)
+    sig = np.where(n >= min_px, np.sqrt(2.0 / np.maximum(n, 1)), np.float32(np.sqrt(2.0 / max(nt, 1))))
+    return np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -714,6 +771,11 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
+             # (only when there is one: the result files of other captures keep their keys)
+             **({"noise_excess": dec.noise_excess,
+                 "warnings": [f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals "
+                              "predict (albedo texture finer than a pixel, or a fringe-profile error the frames "
+                              "share): depth_sigma includes it"]} if dec.noise_excess > 1.15 else {}),
              "decode_s": t1 - t0, "geometry_s": t2 - t1,
              "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)

@@ -1,0 +1,74 @@
+"""Fringe reconstruction on captures of the independent renderer (benchmarks/fringe_independent.py:
+its own ray-cast scene, projector with a non-power gamma curve and a pillbox defocus, camera with
+Poisson shot noise, a PSF and saturation; it shares no code with fusedge.sim or the decoder).
+
+The truth is the renderer's: camera-frame depth at pixel centres, surface labels, and each pixel's
+phase-noise limit from its own noise model. Two blind spots that benchmark found, small scenes:
+
+* a pixel beside a saturated one whose brightness no fit models: the camera PSF mixes that unknown
+  light in (specular patches: 23-26 um rms against 5 um stated at 640 x 480) -- masked now;
+* albedo texture finer than a pixel under a fine fringe moves every pixel's phase by what its
+  footprint integrates, which the N-step residuals cannot see (rms 1.31 x the stated noise at 6.5
+  camera px a period) -- the stated noise now includes the coordinate's measured pixel-to-pixel
+  scatter.
+"""
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+import fringe_independent as ind  # noqa: E402
+
+from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict  # noqa: E402
+from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe  # noqa: E402
+
+
+def _run(sc, ss):
+    r = ind.render(sc, ss=ss)
+    cal = fringe_calibration_from_dict(r["calib"])
+    st = {p: np.stack([r["frames"][f.file] for f in fs]) for p, fs in cal.periods().items()}
+    rec = reconstruct_fringe(st, cal, saturation_level=255.0)
+    return r, rec, ind.evaluate(r, rec.depth_mm.astype(np.float64), rec.depth_sigma_mm.astype(np.float64))
+
+
+def test_saturated_specular_patches_neighbours_masked():
+    # a linear projector (the calibration says the nominal 2.2) on polished patches that saturate:
+    # before, 89 accepted pixels beside a clipped one read 11 x their stated sigma (rms of the
+    # ratio), 23 of them beyond 5 x, and 0.10 % of all accepted pixels lay beyond 5 x
+    sc = ind.Scene("specular", 9, image_size=(240, 180), mm_per_px=0.13, curve="linear", specular=2.5,
+                   texture="plain", dome=False, holes=1)
+    r, rec, e = _run(sc, ss=1)
+    assert r["sat_frac"] > 0.01  # the scene does saturate
+    fine = [n for n in r["frames"] if n.startswith("fr_0016")]
+    clipped = np.any([r["frames"][n] >= 255 for n in fine], axis=0)
+    ring = (cv2.dilate(clipped.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~clipped
+    z = (rec.depth_mm - r["depth"]) / rec.depth_sigma_mm
+    m = ring & np.isfinite(z) & r["uniform"] & r["lit"]
+    assert m.sum() == 0 or np.sqrt(np.mean(z[m] ** 2)) <= 2.0
+    assert rec.decoded.near_saturated.sum() > 0
+    assert e["beyond5_frac"] <= 0.0005
+    assert e["unwrap_errors"] == 0
+    assert e["coverage_good"] >= 0.97  # where the fringes are good and unsaturated
+    assert e["ratio"] <= 1.3
+
+
+@pytest.mark.parametrize("texture", ["speckle", "plain"])
+def test_stated_noise_includes_subpixel_texture_scatter(texture):
+    # 6.5 camera px a fine period: a speckle albedo finer than the pixel adds a phase error each
+    # pixel's frames share: before, the stated noise was 0.73 x the rms (8.41 against 11.48 um)
+    # and 0.13 % of the accepted pixels lay beyond 5 x it; the plain plate shows no excess
+    sc = ind.Scene("texture", 9, image_size=(240, 180), mm_per_px=0.1, projector_size=(768, 576), curve="linear",
+                   texture=texture, specular=0.0, dome=False, holes=1)
+    r, rec, e = _run(sc, ss=3)
+    assert 0.8 <= e["est_um"] / e["rms_um"] <= 1.25
+    assert e["beyond5_frac"] <= 0.001
+    assert e["unwrap_errors"] == 0
+    if texture == "plain":
+        assert e["ratio"] <= 1.3
+        assert rec.decoded.noise_excess < 1.15 and "warnings" not in rec.stats
+    else:  # rms 1.38 x the limit: said, with the reason
+        assert rec.decoded.noise_excess > 1.15 and "finer than a pixel" in rec.stats["warnings"][0]
