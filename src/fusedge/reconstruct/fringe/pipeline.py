@@ -486,54 +486,61 @@ def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) ->
     return -np.log(np.clip(r, 0.2, 1.0))
 
 
-#: Immerkaer's kernel: the product of the second differences along x and y; it annihilates every
-#: quadratic surface, so what it leaves of a coordinate map is its pixel-to-pixel noise
-_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-
-
 def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: int = 300) -> np.ndarray:
-    """The larger of :func:`_spatial_noise_factor_k` with Immerkaer's kernel on neighbouring pixels
-    and on every second pixel (an error the camera PSF spreads over two pixels: the first sees
-    only part of it)."""
-    k2 = np.zeros((5, 5), np.float32)
-    k2[::2, ::2] = _IMMERKAER
-    return np.maximum(_spatial_noise_factor_k(coord, valid, sigma_u, _IMMERKAER, window_px, min_px),
-                      _spatial_noise_factor_k(coord, valid, sigma_u, k2, window_px, min_px))
-
-
-def _spatial_noise_factor_k(coord, valid, sigma_u, kernel, window_px: int = 41, min_px: int = 300) -> np.ndarray:
     """How much the coordinate's pixel-to-pixel scatter exceeds its stated noise, per pixel (>= 1).
 
     The N-step residual gives the camera noise of each frame, but an error that the frames share
     leaves no residual: albedo texture finer than a pixel moves the centroid of what the pixel
     integrates under the fringe (about 1 rad of phase per pixel at 6 px a period), and what is left
     of a fringe-profile error periodic in ``N phi``. The coordinate map shows them: Immerkaer's
-    kernel ``K`` applied to it has, for independent pixel errors, the variance ``sum K^2
-    sigma_u^2`` (``K^2`` filtered over ``sigma_u^2``). The ratio ``z^2`` of the two, capped at 16
-    (steps and mixed pixels the mask kept), averaged over ``window_px`` boxes of valid
-    neighbourhoods (at least ``min_px`` of them, else the image's mean), gives the factor
-    ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is multiplied by where the mean
-    exceeds 1 by 3 of its standard errors (1 elsewhere)."""
+    kernel ``K`` (the product of the second differences along x and y, ``[1, -2, 1]`` each way: it
+    annihilates every quadratic surface) has, for independent pixel errors, the variance ``sum K^2
+    sigma_u^2`` (``K^2`` filtered over ``sigma_u^2``). It is taken on neighbouring pixels and on
+    every second pixel (an error the camera PSF spreads over two pixels: the first sees only part
+    of it), the larger factor kept. The ratio ``z^2`` of the two, capped at 16 (steps and mixed
+    pixels the mask kept), on every second pixel of every second row, averaged over
+    ``window_px`` boxes of valid neighbourhoods (at least ``min_px / 4`` of them, else the
+    image's mean), gives the factor ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is
+    multiplied by where the mean exceeds 1 by 3 of its standard errors (1 elsewhere; the
+    standard error counts the correlation of neighbouring outputs)."""
     import cv2
 
+    h, w = valid.shape
     u = np.where(valid, coord, np.float32(0)).astype(np.float32)
-    ok = cv2.erode(valid.astype(np.uint8), np.ones(kernel.shape, np.uint8), borderType=cv2.BORDER_CONSTANT,
-                   borderValue=0) > 0
-    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32) ** 2
-    num = cv2.filter2D(u, -1, kernel, borderType=cv2.BORDER_REPLICATE) ** 2
-    den = cv2.filter2D(var, -1, kernel * kernel, borderType=cv2.BORDER_REPLICATE)
-    ok &= den > 0
-    z2 = np.where(ok, np.minimum(num / np.where(ok, den, np.float32(1)), np.float32(16)), np.float32(0))
-    okf = ok.astype(np.float32)
-    n = cv2.boxFilter(okf, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    sz = cv2.boxFilter(z2, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    e16 = 0.99988  # E[min(z^2, 16)] for a standard normal z
-    nt = int(ok.sum())
-    glob = float(z2[ok].mean()) / e16 if nt >= min_px else 1.0
-    mean = np.where(n >= min_px, sz / np.maximum(n, 1) / np.float32(e16), np.float32(glob))
-    # kept where significant: above 1 by 3 of its standard errors (sqrt(2 / n) for a mean of n z^2)
-    sig = np.where(n >= min_px, np.sqrt(2.0 / np.maximum(n, 1)), np.float32(np.sqrt(2.0 / max(nt, 1))))
-    return np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
+    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32)
+    var *= var
+    v8 = valid.astype(np.uint8)
+    out = None
+    e16 = np.float32(0.99988)  # E[min(z^2, 16)] for a standard normal z
+    win = max(window_px // 2, 3) | 1
+    # c: how many z^2 one independent sample is worth on the sampled grid (neighbouring kernel
+    # outputs share pixels: correlation rho of the outputs, rho^2 of their squares, summed; [1, -2,
+    # 1] correlates -2/3 at one tap, 1/6 at two): (1 + 2/36)^2 for K on every second pixel, (1 +
+    # 2 (4/9) + 2/36)^2 for K on every second pixel sampled so
+    for d, taps, taps2, c in ((3, [1, -2, 1], [1, 4, 1], 1.114), (5, [1, 0, -2, 0, 1], [1, 0, 4, 0, 1], 3.78)):
+        k = np.asarray(taps, np.float32)
+        k2 = np.asarray(taps2, np.float32)
+        ok = (cv2.erode(v8, np.ones((d, d), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[::2, ::2]
+        num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        ok &= den > 0
+        num *= num
+        z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
+        np.minimum(z2, np.float32(16), out=z2)
+        okf = ok.astype(np.float32)
+        n = cv2.boxFilter(okf, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sz = cv2.boxFilter(z2, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        nt = int(ok.sum())
+        small = max(min_px // 4, 1)
+        glob = float(z2[ok].mean()) / e16 if nt >= small else 1.0
+        enough = n >= small
+        mean = np.where(enough, sz / np.maximum(n, 1) / e16, np.float32(glob))
+        # kept where significant: above 1 by 3 of its standard errors (sqrt(2 / n) for a mean of n z^2)
+        sig = np.where(enough, np.sqrt(np.float32(2 * c) / np.maximum(n, 1)),
+                       np.float32(np.sqrt(2.0 * c / max(nt, 1))))
+        f = np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
+        out = f if out is None else np.maximum(out, f)
+    return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
