@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from fusedge._scratch import work_buffer
 from fusedge.edges2d.subpixel import SubpixelEdges, canny_subpixel
 from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
@@ -71,7 +72,8 @@ def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
 
 
 def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray, tuple]:
-    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box."""
+    """Mask of (union of polys_in) minus (union of polys_out), on its bounding box. The mask is a view of
+    this thread's work buffer (fusedge._scratch): valid until the next call in the thread."""
     H, W = image_shape[:2]
     allp = np.vstack([p for p in polys_in if len(p)])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
@@ -82,7 +84,10 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 5 or y1 - y0 < 5:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
-    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    # (the mask drawn in a work buffer, its bool view returned: the values of a fresh zeros array's
+    # ``astype(bool)``, without two fresh arrays the size of the box; used only inside _roi_edges' call)
+    m = work_buffer("roi_mask", (y1 - y0) * (x1 - x0), np.uint8).reshape(y1 - y0, x1 - x0)
+    m[:] = 0
     shift = np.array([x0, y0], float)
     def pts(p):
         q = p[np.all(np.isfinite(p), axis=1)] - shift
@@ -91,7 +96,7 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
         cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
     for p in polys_out:
         cv2.fillPoly(m, pts(p), 0, lineType=cv2.LINE_8, shift=4)
-    return m.astype(bool), (x0, y0, x1, y1)
+    return m.view(bool), (x0, y0, x1, y1)  # (fillPoly wrote 0 and 1 only: valid bools)
 
 
 def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
@@ -103,10 +108,19 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
         return [(mask, bbox)]
     x0, y0 = bbox[:2]
     across = 1 if w >= h else 0
+    # Pieces across the columns (a wide box): every piece's occupied rows by one OR over each piece's
+    # columns (reduceat) and the occupied columns by one reduction of the whole mask, instead of each
+    # narrow piece's reductions (strided, slow): the same flags as each piece's ``any``. (Across the rows
+    # the pieces' own reductions are the faster.)
+    rows_of = np.logical_or.reduceat(mask, np.arange(0, w, width), axis=1) if across == 1 else None
+    cols_all = mask.any(axis=0) if across == 1 else None
     out = []
-    for a in range(0, mask.shape[across], width):
+    for j, a in enumerate(range(0, mask.shape[across], width)):
         piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
-        rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+        if across == 1:
+            rows, cols = np.flatnonzero(rows_of[:, j]), np.flatnonzero(cols_all[a : a + width])
+        else:
+            rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
         if len(rows) == 0:
             continue
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
@@ -224,7 +238,7 @@ def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5,
     if cov.size == 0 or cov.max() < min_cov:
         return []
     thr = max(min_cov, rel * cov.max())
-    above = np.r_[False, cov >= thr, False]
+    above = np.concatenate(([False], cov >= thr, [False]))  # (np.r_'s values; its parsing costs ~20x more)
     starts = np.flatnonzero(~above[:-1] & above[1:])
     stops = np.flatnonzero(above[:-1] & ~above[1:])
     out = []
@@ -260,10 +274,11 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
         return None
     rng = np.random.default_rng(rng)
     idx = rng.integers(0, n, size=(n_hyp, 3))
-    cen, rad, ok = circumcircles(pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]])
+    cen, rad, ok = circumcircles(*(pts.take(idx[:, j], axis=0) for j in range(3)))  # (take: the rows of pts[idx[:, j]])
     dc = cen - c0
     ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
-    cen, rad = cen[ok], rad[ok]
+    ok = np.flatnonzero(ok)
+    cen, rad = cen.take(ok, axis=0), rad.take(ok)
     if len(cen) == 0:
         return None
     # float32 about the seed centre: ~1e-7 mm on ROI-sized offsets, for a 1 px inlier band.
@@ -344,13 +359,14 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
             continue
         d = f[:, 1:] - f[:, :-1]
         act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
-        m = mask[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+        # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
+        # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
+        r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
+        c1_ = min(tx1 - cx0, d.shape[1])
+        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        own = np.zeros(ok.shape, bool)
-        own[ty0 - cy0 : ty1 - cy0, tx0 - cx0 : tx1 - cx0] = True
-        ok &= own
-        ds.append(d[ok])
-        acts.append(act[ok])
+        ds.append(d[r0_:r1_, c0_:c1_][ok])
+        acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
@@ -375,12 +391,22 @@ def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float
         return 0.0
     H, W = image.shape[:2]
     sat = np.zeros(len(e), bool)
+    if image.ndim != 2:
+        for k in np.arange(1.0, reach_px + 0.5):
+            p = np.rint(e.uv_px + k * e.normal).astype(int)
+            ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
+            v = np.zeros(len(e), bool)
+            v[ok] = image[p[ok, 1], p[ok, 0]] >= top
+            sat |= v
+        return float(sat.mean())
+    # A grey image: the same pixels column by column and by flat index (gathers of (N, 2) rows by a mask
+    # and a 2-D fancy index cost several times more); a pixel outside the image reads as not saturated.
+    u, v, nx, ny = e.uv_px[:, 0], e.uv_px[:, 1], e.normal[:, 0], e.normal[:, 1]
+    flat_img = image.ravel()
     for k in np.arange(1.0, reach_px + 0.5):
-        p = np.rint(e.uv_px + k * e.normal).astype(int)
-        ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
-        v = np.zeros(len(e), bool)
-        v[ok] = image[p[ok, 1], p[ok, 0]] >= top
-        sat |= v
+        px, py = np.rint(u + k * nx).astype(int), np.rint(v + k * ny).astype(int)
+        ok = (px >= 0) & (px < W) & (py >= 0) & (py < H)
+        sat |= ok & (flat_img.take(np.where(ok, py * W + px, 0)) >= top)
     return float(sat.mean())
 
 
@@ -396,13 +422,89 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
     return float(1.88 * max(noise_gl, 0.3) / h * np.sqrt(sb)), h
 
 
+RIM_PARTIAL = 0.4      # a rim held over this share of its sectors gets the band search where more is required
+RIM_BAND_PX = 3.0      # the band's half-width about the partial rim's circle
+RIM_BAND_SIGMAS = 14.0  # the band's Canny high threshold, in sigmas of the gradient's noise (low: high / 2.5)
+
+
+def _gradient_noise_gain(sigma_px: float) -> float:
+    """Standard deviation of one gradient component (:func:`fusedge.edges2d.subpixel.gradients`) per grey
+    level of white image noise: the root sum of squares of its kernel (0.143 at a 1 px smoothing)."""
+    from fusedge.edges2d.subpixel import gradients
+
+    n = 2 * int(np.ceil(4 * sigma_px)) + 9
+    delta = np.zeros((n, n), np.float32)
+    delta[n // 2, n // 2] = 1.0
+    gx, _ = gradients(delta, sigma_px=sigma_px)
+    return float(np.sqrt(np.sum(gx.astype(np.float64) ** 2)))
+
+
+def _band_threshold(noise_gl: float, sigma_px: float) -> float:
+    """The band search's Canny high threshold (grey levels per px): ``RIM_BAND_SIGMAS`` sigmas of the
+    gradient's noise (the image noise at least 0.3 gl, as for the expected edge noise)."""
+    return float(RIM_BAND_SIGMAS * max(noise_gl, 0.3) * _gradient_noise_gain(sigma_px))
+
+
+def _rim_band_edges(image, cam: Camera, frame: PlaneFrame, center, radius: float, scale: float, sigma_px: float,
+                    noise_gl: float):
+    """Sub-pixel Canny edges within ``RIM_BAND_PX`` of the circle ``(center, radius)`` (plane, mm), with
+    hysteresis thresholds from the image noise (:func:`_band_threshold`) instead of the ROI's strongest
+    gradients: the weak arcs of a rim whose other arcs are strong (a bright disc against a texture about
+    as bright in places, a dark wall crescent on one side). Returns ``(edges, ab_mm)`` or None."""
+    if not np.isfinite(noise_gl):
+        return None
+    circ = _CIRCLE_721
+    po = _project_ab(cam, frame, center + (radius + RIM_BAND_PX * scale) * circ)
+    pi = _project_ab(cam, frame, center + max(radius - RIM_BAND_PX * scale, 0.5 * radius) * circ)
+    mask, bbox = _roi_mask([po], [pi], image.shape)
+    if mask.size == 0:
+        return None
+    high = _band_threshold(noise_gl, sigma_px)
+    e = canny_subpixel(image, mask=mask, bbox=bbox, sigma_px=sigma_px, high=high, low=high / 2.5)
+    if len(e) < 12:
+        return None
+    ab, ok = _backproject(cam, frame, e)
+    return e.select(ok), ab
+
+
+def _no_rim_reason(image, cam: Camera, frame: PlaneFrame, partial, scale: float, coverage: float,
+                   min_coverage: float, noise_gl: float) -> str:
+    """Why a hole seed is refused: no closed rim, with the share of the turn its best closed edge holds;
+    with a partial rim's circle ``partial`` (a fit, or None), the grey levels inside it and on the top
+    around it, and, where they differ by less than ``RIM_SAME_LEVEL_SIGMAS`` noise sigmas, that the hole
+    shows as bright as the top (only the wall's crescent has an edge: nothing there places the rest)."""
+    head = (f"no closed rim found in the hole's region of interest (its best closed edge holds "
+            f"{100 * coverage:.0f} % of the turn, {100 * min_coverage:.0f} % required")
+    if partial is None:
+        return head + ")"
+    r, c = partial.radius, partial.center
+    rho_in = np.linspace(0.3 * r, max(r - 4 * scale, 0.35 * r), 6)
+    rho_out = np.linspace(r + 4 * scale, r + max(0.25, 8 * scale), 6)
+    def level(rho):
+        pts = (c[None, None, :] + rho[:, None, None] * _CIRCLE_721[None, ::4, :]).reshape(-1, 2)
+        uv = np.rint(_project_ab(cam, frame, pts))
+        H, W = image.shape[:2]
+        ok = np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return float(median(image[uv[ok, 1].astype(int), uv[ok, 0].astype(int)].astype(np.float64))) if ok.any() else np.nan
+    inside, top = level(rho_in), level(rho_out)
+    if not (np.isfinite(inside) and np.isfinite(top)):
+        return head + ")"
+    same = abs(inside - top) < RIM_SAME_LEVEL_SIGMAS * max(noise_gl, 0.3)
+    return head + (f"; the hole shows as bright as the top around it ({inside:.0f} against {top:.0f} grey levels, "
+                   f"noise {noise_gl:.1f}): only the wall's crescent has an edge, nothing places the rest of the rim)"
+                   if same else f"; inside {inside:.0f}, top {top:.0f} grey levels, noise {noise_gl:.1f})")
+
+
+RIM_SAME_LEVEL_SIGMAS = 3.0  # the hole's inside and the top closer than this (noise sigmas): "as bright as the top"
+
+
 _CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])
 _CIRCLE_721.flags.writeable = False  # the ROI outline's unit circle (shared by every call: read-only)
 
 
 def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, inner_mm, outer_mm,
                 sigma_px=1.0, max_angle_deg=30.0, min_coverage: float = 0.4,
-                thickness_mm: float | None = None) -> RefinedHole:
+                thickness_mm: float | None = None, _band: dict | None = None) -> RefinedHole:
     """Measure one hole's rim in the image, seeded by a coarse circle in the plane.
 
     The edge polarity is learnt per hole (dark hole in a bright plate, bright hole in a darker one,
@@ -413,8 +515,11 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     rim and covers only part of a turn. ``min_coverage`` is the fraction of the rim's angular
     sectors that must hold edge points. Where the hole's visible wall blurs into the rim, the rim's
     points are moved by the pull its radial profiles give (:func:`_rim_wall_profile`; the plate
-    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Raises EstimationError
-    when no rim is found in the ROI.
+    thickness ``thickness_mm``, else the wall's far rim's, else the profiles'). Where more of the turn is
+    required than the ROI's edges hold (``min_coverage`` over ``RIM_PARTIAL``), the rim is searched again
+    with the edges of a band about the partial one (:func:`_rim_band_edges`; ``_band``: that search's
+    edges, their plane points, the noise and the partial rim's centre). Raises EstimationError when no
+    rim is found in the ROI, with the cause where it shows (:func:`_no_rim_reason`).
     """
     c0 = np.asarray(center_ab, float)
     r_in = max(radius_mm - inner_mm, 0.25 * radius_mm)
@@ -422,27 +527,37 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     circ = _CIRCLE_721
     poly_out = _project_ab(cam, frame, c0 + r_out * circ)
     poly_in = _project_ab(cam, frame, c0 + r_in * circ)
-    e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    if _band is None:
+        e, ab, noise_gl = _roi_edges(image, cam, frame, [poly_out], [poly_in], sigma_px, "hole", noise_grid=True)
+    else:
+        e, ab, noise_gl = _band["edges"], _band["ab_mm"], _band["noise_gl"]
     # Local linear map from plane directions to image directions at every edge point.
     # (both plane axes in one projection: the same values point by point)
     n_pts = len(ab)
     dirs = np.zeros((2 * n_pts, 2))
     dirs[:n_pts, 0] = dirs[n_pts:, 1] = 1.0
     J, mm_uv = _image_direction(cam, frame, np.vstack([ab, ab]), dirs, np.vstack([e.uv_px, e.uv_px]))
-    J /= mm_uv[:, None]  # px per mm
-    Ju, Jv, mm_u, mm_v = J[:n_pts], J[n_pts:], mm_uv[:n_pts], mm_uv[n_pts:]
-    scale = float(median(np.r_[mm_u, mm_v]))
+    mm_u, mm_v = mm_uv[:n_pts], mm_uv[n_pts:]
+    scale = float(median(mm_uv))  # (mm_u then mm_v: np.r_[mm_u, mm_v]'s values, without its ~40 us)
     cmin = np.cos(np.radians(max_angle_deg))
     n_sec = 90
 
+    # The map (px per mm: J / mm_uv), the points and the normals column by column (the values of the (N, 2)
+    # expressions, whose broadcasts across two columns take NumPy's slow paths).
+    ju_x, ju_y, jv_x, jv_y = J[:n_pts, 0] / mm_u, J[:n_pts, 1] / mm_u, J[n_pts:, 0] / mm_v, J[n_pts:, 1] / mm_v
+    ab_x, ab_y, n_x, n_y = (np.ascontiguousarray(a[:, k]) for a in (ab, e.normal) for k in range(2))
+
     def expected_cos(c):
-        rel_c = ab - c
-        d_c = _norm2(rel_c[:, 0], rel_c[:, 1])
-        rad = rel_c / np.maximum(d_c, 1e-12)[:, None]
-        img = Ju * rad[:, :1] + Jv * rad[:, 1:]
-        img /= np.maximum(_norm2(img[:, 0], img[:, 1]), 1e-12)[:, None]
-        sec = np.floor((np.arctan2(rel_c[:, 1], rel_c[:, 0]) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return e.normal[:, 0] * img[:, 0] + e.normal[:, 1] * img[:, 1], d_c, sec  # (einsum "ij,ij->i"'s values)
+        rx, ry = ab_x - c[0], ab_y - c[1]
+        d_c = _norm2(rx, ry)
+        m = np.maximum(d_c, 1e-12)
+        ux, uy = rx / m, ry / m  # the unit radial direction in the plane ...
+        ix, iy = ju_x * ux + jv_x * uy, ju_y * ux + jv_y * uy  # ... in the image
+        m = np.maximum(_norm2(ix, iy), 1e-12)
+        ix /= m
+        iy /= m
+        sec = np.floor((np.arctan2(ry, rx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
+        return n_x * ix + n_y * iy, d_c, sec  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
         cosang, dist, sec = expected_cos(c)
@@ -455,7 +570,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     # the angular coverage of each radius bin (a fibre segment cannot outvote a whole rim).
     search = min(0.35, 0.5 * radius_mm)
     per_sector = max(1, int(0.3 * 2 * np.pi * radius_mm / n_sec / scale))
-    cosang, dist, keep, cands = vote(c0)
+    cosang, dist, keep, cands = vote(c0 if _band is None else _band["center_ab_mm"])
     best_cov = max((cv for _, cv in cands), default=0)
     if best_cov < 0.75 * n_sec:
         # The coarse centre does not see most of a rim (drop-outs or shadows cut into the 3-D rim):
@@ -467,8 +582,33 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
             c0 = cand[1]
             cosang, dist, keep, cands = vote(c0)
             best_cov = max((cv for _, cv in cands), default=0)
+    fit_p = None
+    if _band is None and min_coverage * n_sec > best_cov >= RIM_PARTIAL * n_sec:
+        # A partial rim where a nearly closed one is required (a seed without floor points): where the
+        # top's texture is about as bright as what the hole shows, the ROI's Canny thresholds (set by
+        # its strongest edges and the texture) drop the rim's weak arcs. A second look in a narrow band
+        # about the partial rim's circle, with thresholds from the image noise (:func:`_rim_band_edges`):
+        # its edges there, the ROI's elsewhere.
+        r_part = max(v for v, cv in cands if cv == best_cov)
+        fit_p, _ = _fit_rim_window(ab, keep, dist, c0, r_part, _window_between(cands, r_part, scale), scale)
+        found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
+        if found is not None:
+            e_b, ab_b = found
+            away = np.flatnonzero(np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
+                                  > RIM_BAND_PX * scale)
+            band = {"edges": SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
+                                           np.vstack([e.normal.take(away, axis=0), e_b.normal]),
+                                           np.r_[e.magnitude.take(away), e_b.magnitude]),
+                    "ab_mm": np.vstack([_rows(ab, away), ab_b]), "noise_gl": noise_gl, "center_ab_mm": fit_p.center,
+                    "partial_coverage": best_cov / n_sec}
+            try:
+                return refine_hole(image, cam, frame, center_ab, radius_mm, inner_mm=inner_mm, outer_mm=outer_mm,
+                                   sigma_px=sigma_px, max_angle_deg=max_angle_deg, min_coverage=min_coverage,
+                                   thickness_mm=thickness_mm, _band=band)
+            except EstimationError:
+                pass  # the band holds no more of the rim: refused below, with the partial rim's reason
     if best_cov < min_coverage * n_sec:
-        raise EstimationError("no closed rim found in the hole's region of interest")
+        raise EstimationError(_no_rim_reason(image, cam, frame, fit_p, scale, best_cov / n_sec, min_coverage, noise_gl))
     strong = [(v, cv) for v, cv in cands if cv >= 0.85 * best_cov]
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
@@ -527,6 +667,13 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                 "thickness_mm": t_par, "dark_wall_pull": pull}
     choice = {"edge": "top rim", "why": why, "polarity": pol, "positive_fraction": frac,
               "competing_edges": others}
+    if _band is not None:
+        band = {"partial_coverage": _band["partial_coverage"], "band_px": RIM_BAND_PX,
+                "high_gl_per_px": _band_threshold(noise_gl, sigma_px)}
+        choice["why"] += (f"; completed by a second edge search within {RIM_BAND_PX:.0f} px of the partial rim "
+                          f"({100 * band['partial_coverage']:.0f} % of the turn) at a noise-set threshold "
+                          f"({band['high_gl_per_px']:.2f} grey levels per px)")
+        choice["band_search"] = band
     if parallax["bright_aperture"] or outside is not None or pull is not None:  # (only there: a dark hole's top rim is its outermost)
         choice["parallax"] = parallax
     stats = {"noise_gl": noise_gl, "contrast_gl": contrast, "expected_edge_noise_px": sig_px,
@@ -544,13 +691,14 @@ def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
     sel = keep & (np.abs(dist - r0) < win)
     # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
     # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
-    fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW)
+    # (the coverage of the final fit only: the others' is never read)
+    fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW,
+                     coverage=False)
     for k in range(2):
-        rel_f = ab - fit.center
-        d2 = _norm2(rel_f[:, 0], rel_f[:, 1]) - fit.radius
+        d2 = _norm2(ab[:, 0] - fit.center[0], ab[:, 1] - fit.center[1]) - fit.radius  # (ab - center by column)
         sel = keep & (np.abs(d2) < min(_window(d2[sel & _inliers_of(fit, sel)], scale), win))
         fit = fit_circle(_rows(ab, sel), init=(fit.center, fit.radius), robust=True, scale_floor=0.02 * scale,
-                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL)
+                         tol=_TOL_WINDOW if k == 0 else _TOL_FINAL, coverage=k == 1)
     return fit, sel
 
 
@@ -581,8 +729,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
     "n_points", "rms_px"}`` or None (no such rim: the wall looks like what lies behind it, or the
     camera looks straight down the hole).
     """
-    rel = ab - fit.center
-    dist = _norm2(rel[:, 0], rel[:, 1])
+    dist = _norm2(ab[:, 0] - fit.center[0], ab[:, 1] - fit.center[1])  # (ab - center by column)
     inner = keep & (dist < fit.radius - 2 * scale) & (dist > 0.5 * fit.radius)
     if inner.sum() < 12:
         return None
@@ -708,7 +855,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     mid = float(X0 @ m3) + 0.5 * (lo + hi)
     M, half_w, P3 = np.append(m3, -mid).reshape(1, 4), 0.5 * (hi - lo) + 1e-6, P.reshape(-1, 1, 3)
     C = max(min(TOP_SIDE_CHUNK, len(P)), 1)
-    vb, fb = np.empty((C, 1)), np.empty(C, bool)
+    vb, fb = work_buffer("top_side.v", C, float).reshape(C, 1), work_buffer("top_side.flags", C, bool)
     band = [np.zeros(0, np.intp)]
     for a in range(0, len(P), C):
         n_ = min(C, len(P) - a)
@@ -1086,9 +1233,13 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         xs_, ys_ = u3[..., 0], u3[..., 1]
         lo_, hi_ = (xs_.min(), ys_.min()), (xs_.max(), ys_.max())
         c0, r0 = max(int(lo_[0]) - 2, 0), max(int(lo_[1]) - 2, 0)
-        crop = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4].astype(np.float32)
-        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, 1), (uv[:, 1] - r0).reshape(-1, 1), cv2.INTER_LINEAR)
-        out.append((o, vals.reshape(-1, len(o)).mean(axis=0, dtype=np.float64)))
+        src = image[r0:int(hi_[1]) + 4, c0:int(hi_[0]) + 4]
+        crop = work_buffer("two_step.crop", src.size, np.float32).reshape(src.shape)  # (src.astype's values)
+        np.copyto(crop, src)
+        # (the maps as (rows, n): the same value at every sample as an (N, 1) map, whose one-pixel rows
+        # cost remap ~4x more)
+        vals = cv2.remap(crop, (uv[:, 0] - c0).reshape(-1, len(o)), (uv[:, 1] - r0).reshape(-1, len(o)), cv2.INTER_LINEAR)
+        out.append((o, vals.mean(axis=0, dtype=np.float64)))
     return out
 
 
@@ -1109,26 +1260,80 @@ def _peak_shift_px(b, c, g, S, sigma_px: float):
     wall's far edge ``g`` inside), minus where it puts it on the single step ``(b + c) Phi(o / S)``:
     the wall's pull in px, averaged over ten pixel phases (the rim crosses the pixel grid at every
     phase). Negative: toward the wall. Scalars or arrays of one shape (one pull each)."""
-    b, c, g, S = np.broadcast_arrays(*(np.asarray(v, float) for v in (b, c, g, S)))
-    shape = b.shape
-    b, c, g, S = (v.reshape(-1, 1, 1) for v in (b, c, g, S))
+    b, c, g, S = (np.asarray(v, float) for v in (b, c, g, S))
+    shape = np.broadcast_shapes(b.shape, c.shape, g.shape, S.shape)
+    b, c, g, S = (np.broadcast_to(v, shape).reshape(-1, 1, 1) for v in (b, c, g, S))
     St = np.hypot(S, sigma_px)
-    k = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
+    k = _PEAK_K
+    # The four CDFs in one call (elementwise: the values of four calls): the wall's step at ``g`` and the
+    # top's at 0, one pixel either side of each sample.
+    z = np.empty((4,) + np.broadcast_shapes(g.shape, k.shape))
+    np.add(k + 1, g, out=z[0])
+    np.add(k - 1, g, out=z[1])
+    z[2], z[3] = k + 1, k - 1
+    z /= St
+    f = _phi(z)
+    top = f[2] - f[3]  # the top step's central difference per unit height (both estimates use it)
 
-    def est(bb, cc, gg):
-        D = np.abs(bb * (_phi((k + 1 + gg) / St) - _phi((k - 1 + gg) / St))
-                   + cc * (_phi((k + 1) / St) - _phi((k - 1) / St)))
+    def est(D):
         # the local maximum nearest the top edge (the wall's far edge, resolved, is another one)
-        peak = np.zeros_like(D, bool)
-        peak[..., 1:-1] = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
-        j = np.argmin(np.where(peak, np.abs(k), np.inf), axis=-1)[..., None]
-        lm, l0, lp = (np.log(np.maximum(np.take_along_axis(D, j + d, axis=-1), 1e-300))[..., 0] for d in (-1, 0, 1))
+        peak = (D[..., 1:-1] >= D[..., :-2]) & (D[..., 1:-1] > D[..., 2:])
+        w = np.where(peak, _PEAK_ABS_K, np.inf)
+        j = np.argmin(w, axis=-1).ravel()  # (the peak's sample less one: 0 .. 10)
+        # D and k at the peak and its neighbours by flat index (np.take_along_axis's values: its overhead
+        # costs more than the arithmetic here)
+        n_k = D.shape[-1]
+        at = np.arange(0, D.size, n_k) + j
+        ix = np.concatenate([at, at + 1, at + 2])
+        kx = at % _PEAK_K.size + 1
+        none = np.isinf(w.take(np.arange(0, w.size, n_k - 2) + j))
+        if none.any():  # no local maximum in a row: the first sample (j = 0, its left neighbour the last one)
+            row = at - j
+            ix = np.where(np.concatenate([none] * 3), np.concatenate([row + n_k - 1, row, row + 1]), ix)
+            kx = np.where(none, kx - j - 1, kx)
+        lm, l0, lp = np.log(np.maximum(D.take(ix), 1e-300)).reshape(3, *D.shape[:-1])
         den = lm - 2 * l0 + lp
-        kj = np.take_along_axis(np.broadcast_to(k, D.shape), j, axis=-1)[..., 0]
+        kj = _PEAK_K.take(kx).reshape(D.shape[:-1])
         return np.mean(kj + 0.5 * (lm - lp) / np.where(den < 0, den, -1e-300), axis=-1)
 
-    out = est(b, c, g) - est(0.0 * b, b + c, 0.0 * g)
+    # The single step (b + c) Phi(o / S): |(b + c) top|, the values of the two-step expression with the
+    # wall's height and strip 0 (0 * a finite number adds nothing). Where every profile has the same
+    # height and blur (a back-lit hole's levels, one blur), one row of it serves all.
+    bc = b + c
+    one = len(bc) > 1 and bool(np.all(bc == bc[0]) and np.all(St == St[0]))
+    single = est(np.abs(bc[:1] * top[:1] if one else bc * top))
+    out = est(np.abs(b * (f[0] - f[1]) + c * top)) - single
     return float(out[0]) if shape == () else out.reshape(shape)
+
+
+_PEAK_K = np.arange(-6.0, 7.0)[None, None, :] + np.linspace(0.0, 1.0, 10, endpoint=False)[None, :, None]  # (1, 10, 13)
+_PEAK_K.flags.writeable = False  # _peak_shift_px's samples: 13 pixels about the edge at ten phases
+_PEAK_ABS_K = np.abs(_PEAK_K[..., 1:-1])  # (the interior samples' distances from the edge)
+_PEAK_ABS_K.flags.writeable = False
+
+
+_WALL_O = np.arange(-6.0, 6.0 + 1e-9, 0.25)  # the rim profiles' radial samples, px from the rim
+_WALL_O.flags.writeable = False
+_WALL_GRIDS = {}
+
+
+def _wall_grid(free: bool):
+    """The wall profile fits' coarse grid (:func:`_rim_wall_profile`'s ``fit_sectors``), the same for
+    every hole: its nodes ``X, S, G`` (0.5 px in x and g, 0.4 px in S; ``G`` zero for fixed strips),
+    ``o - X`` per node, and the top step's columns ``f2`` with, for free strips, the wall's ``f1``
+    (None for fixed strips: each sector's own). Built on first use, read-only."""
+    if free not in _WALL_GRIDS:
+        o = _WALL_O
+        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
+        gs = np.arange(0.5, 6.01, 0.5) if free else np.zeros(1)
+        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
+        oX = o[None, :] - X[:, None]
+        f2 = _phi(oX / S[:, None])
+        f1 = _phi((oX + G[:, None]) / S[:, None]) if free else None
+        for v in (X, S, G, oX, f2) + ((f1,) if free else ()):
+            v.flags.writeable = False
+        _WALL_GRIDS[free] = (X, S, G, oX, f1, f2)
+    return _WALL_GRIDS[free]
 
 
 def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scale: float,
@@ -1193,7 +1398,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         resolved = [k for k in wall if g[k] >= WALL_RESOLVED_PX]
         if len(wall) < 3 or too_few(resolved, resolved):
             return None
-    o = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+    o = _WALL_O
     H, W = image.shape[:2]
     prof = np.full((K, len(o)), np.nan)  # the mean radial profile of each sector, once sampled
     sampled = np.zeros(K, bool)
@@ -1215,8 +1420,16 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         x0, y0 = int(lo[0]) - 1, int(lo[1]) - 1
         crop = image[y0:int(hi[1]) + 3, x0:int(hi[0]) + 3].astype(np.float32)
         uv = (uv - [x0, y0]).astype(np.float32)
-        vals = cv2.remap(crop, uv[:, 0].reshape(-1, 1), uv[:, 1].reshape(-1, 1), cv2.INTER_LINEAR)
-        prof[ks] = vals.reshape(len(ks), n_r, len(o)).mean(axis=1, dtype=np.float64)
+        # (maps of one row per ray, its samples along it: the samples of (N, 1) maps, which cost ~4x more)
+        vals = cv2.remap(crop, np.ascontiguousarray(uv[:, 0]).reshape(-1, len(o)),
+                         np.ascontiguousarray(uv[:, 1]).reshape(-1, len(o)), cv2.INTER_LINEAR)
+        # The rays' mean per sector in float64: the sum ray by ray, then / n_r (the values of
+        # .mean(axis=1, dtype=np.float64), whose cast reduction across the middle axis costs ~10x more).
+        vals = vals.reshape(len(ks), n_r, len(o))
+        acc = vals[:, 0].astype(np.float64)
+        for j in range(1, n_r):
+            acc += vals[:, j]
+        prof[ks] = acc / n_r
         sampled[ks] = True
         return True
 
@@ -1230,15 +1443,10 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         ks = list(ks)
         if not ks:
             return {}
-        xs, ss = np.arange(-1.5, 1.51, 0.5), np.arange(0.4, 2.41, 0.4)
-        gs = np.arange(0.5, 6.01, 0.5) if g_px is None else np.zeros(1)
-        X, S, G = (v.ravel() for v in np.meshgrid(xs, ss, gs, indexing="ij"))
-        f2 = _phi((o[None, :] - X[:, None]) / S[:, None])
+        X, S, G, oX, f1, f2 = _wall_grid(g_px is None)
         # every sector's grid at once: the strips free (one design for all), or each sector's own
-        if g_px is None:
-            f1 = _phi((o[None, :] - X[:, None] + G[:, None]) / S[:, None])
-        else:
-            f1 = _phi((o[None, None, :] - X[None, :, None] + np.asarray(g_px, float)[:, None, None]) / S[None, :, None])
+        if g_px is not None:
+            f1 = _phi((oX[None] + np.asarray(g_px, float)[:, None, None]) / S[None, :, None])
         coef, sse = _two_step_levels(prof[ks], f1, f2)
         j = np.argmin(sse, axis=1)
         r_ = np.arange(len(ks))
