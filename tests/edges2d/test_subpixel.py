@@ -1,9 +1,10 @@
 """Sub-pixel Canny against exactly rendered edges (area-integrated, Gaussian-blurred)."""
 
 import numpy as np
+import pytest
 from scipy.special import erf
 
-from fusedge.edges2d.subpixel import canny_subpixel
+from fusedge.edges2d.subpixel import canny_subpixel, gradients
 from fusedge.geometry.fit2d import fit_circle
 
 
@@ -86,9 +87,12 @@ def test_weaker_parallel_edge_found_with_threshold_from_peak():
     assert np.abs(weak - 50.3).max() < 0.01 and np.abs(strong - 58.3).max() < 0.01
 
 
-def test_tiled_band_is_its_pieces_in_raster_order(rng):
+@pytest.mark.parametrize("auto", [False, True])
+def test_tiled_band_is_its_pieces_in_raster_order(rng, auto):
     """A band given as pieces (``tiles``): the sub-pixel step runs once on every piece's Canny pixels;
-    the result must be each piece measured alone (same thresholds), merged in raster order."""
+    the result must be each piece measured alone (same thresholds), merged in raster order. With the
+    thresholds left to the function (``auto``): those of the whole band, from its pixels' gradient
+    magnitudes (the whole image's gradients as the oracle: a piece's padded crop sees the same pixels)."""
     img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
     band = np.zeros(img.shape, bool)
     yy, xx = np.mgrid[0:120, 0:200]
@@ -101,7 +105,14 @@ def test_tiled_band_is_its_pieces_in_raster_order(rng):
             tiles.append((piece[rows[0]:rows[-1] + 1], (a, rows[0], a + piece.shape[1], rows[-1] + 1)))
     assert len(tiles) >= 3
     kw = dict(sigma_px=1.0, high=30.0, low=12.0)
-    whole = canny_subpixel(img, tiles=tiles, **kw)
+    if auto:
+        gx, gy = gradients(img, sigma_px=1.0)
+        vals = np.hypot(gx, gy)[band].astype(np.float64)
+        high = max(0.25 * np.quantile(vals, 0.995), 4 * np.median(vals))
+        kw = dict(sigma_px=1.0, high=float(high), low=float(high) / 2.5)
+        whole = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    else:
+        whole = canny_subpixel(img, tiles=tiles, **kw)
     alone = [canny_subpixel(img, mask=m, bbox=b, **kw) for m, b in tiles]
     uv = np.concatenate([e.uv_px for e in alone])
     nrm = np.concatenate([e.normal for e in alone])
@@ -112,3 +123,54 @@ def test_tiled_band_is_its_pieces_in_raster_order(rng):
     assert len(whole) == len(uv) > 50
     assert np.array_equal(whole.uv_px, uv[order]) and np.array_equal(whole.normal, nrm[order])
     assert np.array_equal(whole.magnitude, mag[order])
+
+
+def test_gradients_do_not_depend_on_where_numpy_puts_its_arrays():
+    # OpenCV's IPP magnitude rounds by the alignment of its output (1 ulp on ~0.4 % of the pixels, weak
+    # gradients): the gradient magnitude canny_subpixel thresholds and interpolates must not change with
+    # the heap's state (arrays allocated and freed in between move the next allocations between 0 and
+    # 16 bytes modulo 32); it is the magnitude to float32 precision
+    from fusedge.edges2d.subpixel import _tile_gradients
+
+    rng = np.random.default_rng(11)
+    img = rng.integers(0, 256, (400, 420)).astype(np.uint8)
+    ref = _tile_gradients(img, None, None, 1.0)
+    gx, gy = ref[2].astype(np.float64), ref[3].astype(np.float64)
+    exact = np.sqrt(gx * gx + gy * gy).astype(np.float32)
+    assert np.all(np.abs(ref[4] - exact) <= 1e-6 * exact)
+    keep = []
+    for k in range(24):
+        keep.append(np.empty(int(rng.integers(1, 400000)), np.uint8))
+        if k % 3 == 0:
+            keep = keep[-2:]
+        assert np.array_equal(_tile_gradients(img, None, None, 1.0)[4], ref[4])
+
+
+def test_tiled_result_survives_the_next_call(rng):
+    """The tiled path works in per-thread buffers reused from call to call (fusedge._scratch): a result
+    must own its arrays, unchanged by the next call on another image."""
+    img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
+    other, _ = _render_line(60.0, -10.0, size=(120, 200), noise=2.0, rng=rng)
+    tiles = [(np.ones((120, 48), bool), (a, 0, a + 48, 120)) for a in range(0, 192, 48)]
+    first = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    kept = [first.uv_px.copy(), first.normal.copy(), first.magnitude.copy()]
+    second = canny_subpixel(other, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    assert len(first) > 50 and len(second) > 50
+    assert np.array_equal(first.uv_px, kept[0]) and np.array_equal(first.normal, kept[1])
+    assert np.array_equal(first.magnitude, kept[2])
+    assert np.array_equal(canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25).uv_px, kept[0])
+
+
+def test_tiled_result_does_not_depend_on_where_its_buffers_lie(rng):
+    """cv2.magnitude rounds by the alignment of its output: the tiled path computes every piece's magnitude
+    at a 64-byte boundary, so heap churn and pieces of odd sizes between calls leave the edges the same."""
+    img, _ = _render_line(80.3, 25.0, size=(120, 200), noise=2.0, rng=rng)
+    tiles = [(np.ones((117, 47), bool), (a, 1, a + 47, 118)) for a in range(1, 150, 47)]
+    ref = canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+    junk = []
+    for k in range(12):
+        junk.append(np.empty(1000 + 17 * k, np.uint8))  # heap churn: other offsets for fresh arrays
+        again = canny_subpixel(img, tiles=tiles[k % 2:], sigma_px=1.0, high_fraction_of_peak=0.25) if k % 3 == 2 else \
+            canny_subpixel(img, tiles=tiles, sigma_px=1.0, high_fraction_of_peak=0.25)
+        if k % 3 != 2:
+            assert np.array_equal(again.uv_px, ref.uv_px) and np.array_equal(again.magnitude, ref.magnitude)

@@ -40,6 +40,8 @@ class DecodedFringes:
     saturated, discontinuity : bool
     mixed : bool, the part of ``discontinuity`` that the curvature (mixed-pixel) test masked, not
         the jump test
+    near_saturated : bool, pixels masked because a neighbour (3 x 3) has a saturated frame of the
+        finest period and no fit of its brightness: the camera PSF mixes its unknown light in
     method : str, unwrapping method
     recovered : bool, partly saturated pixels decoded from their unsaturated frames (any period)
     fitted : bool, the partly saturated pixels of the finest period (or with too few clean frames
@@ -58,6 +60,8 @@ class DecodedFringes:
     noise_gl : float, median camera noise estimate (grey levels; NaN when N leaves no residual)
     psf_variance_px2 : float, camera PSF variance fitted by the texture correction (0: not applied)
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
+    noise_excess : float, median factor by which the coordinate's pixel-to-pixel scatter exceeded
+        the noise the N-step residuals predict (``phase_sigma`` includes it; 1: none significant)
     profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
         systematic errors, noise and mask)
     """
@@ -73,6 +77,7 @@ class DecodedFringes:
     recovered: np.ndarray | None = None
     fitted: np.ndarray | None = None
     mixed: np.ndarray | None = None
+    near_saturated: np.ndarray | None = None
     phase_sigma: np.ndarray | None = None
     gamma: float | None = None
     gamma_estimated: bool = False
@@ -80,6 +85,7 @@ class DecodedFringes:
     noise_gl: float = float("nan")
     psf_variance_px2: float = 0.0
     profile_error_px: float = 0.0
+    noise_excess: float = 1.0
     profile_s: dict = field(default_factory=dict)
 
 
@@ -260,6 +266,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             # whose gamma-table phase the PSF-attenuated harmonics bias (7 um rms against 4 um of
             # noise on shiny plates); with N >= 5 the subset fit of >= 3 frames is kept (it is cheap)
             fine_partial = w.saturated | w.recovered if stacks[p].shape[0] <= 4 else w.saturated
+            fine_clipped = w.saturated | w.recovered  # some frame of the finest period saturated
     prof["wrapped_phase"] = time.perf_counter() - tic
     tic = time.perf_counter()
     un = temporal_unwrap(phases, coordinate_range_px=coordinate_range_px, method=method)
@@ -375,15 +382,29 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     else:
         disc = np.zeros_like(mask)
     mask &= ~sat
+    # beside a pixel whose brightness the finest period's frames do not give (a saturated frame,
+    # and no fit that models it): the camera PSF mixes that pixel's light into its neighbours, and
+    # the texture correction's k . grad(A) / A needs its unclipped mean. A specular spot's edge
+    # biases its neighbours by 4-5 x their noise (benchmarks/fringe_independent.py): masked
+    near_sat = np.zeros_like(mask)
+    if edge_px > 0 and fine_clipped.any():
+        unknown = fine_clipped & ~(fitted & mask)
+        near_sat = (cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~unknown & mask
+        mask &= ~near_sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
-    sigma = np.where(mask, sigma, np.float32(np.nan))
+    # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
+    # a profile error the correction left): measured, not assumed
+    excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
+    sigma = np.where(mask, sigma * excess, np.float32(np.nan))
+    noise_excess = float(np.median(excess[mask][::7])) if mask.any() else 1.0
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
-                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, phase_sigma=sigma, gamma=gamma,
+                          recovered=recov & mask, fitted=fitted & mask, mixed=mixed, near_saturated=near_sat,
+                          phase_sigma=sigma, gamma=gamma,
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px, profile_s=prof)
+                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof)
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
@@ -463,6 +484,63 @@ def _attenuation(stacks, mod, good, pix, min_modulation, window_px: int = 31) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(den >= 3, num / den, glob)
     return -np.log(np.clip(r, 0.2, 1.0))
+
+
+def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: int = 300) -> np.ndarray:
+    """How much the coordinate's pixel-to-pixel scatter exceeds its stated noise, per pixel (>= 1).
+
+    The N-step residual gives the camera noise of each frame, but an error that the frames share
+    leaves no residual: albedo texture finer than a pixel moves the centroid of what the pixel
+    integrates under the fringe (about 1 rad of phase per pixel at 6 px a period), and what is left
+    of a fringe-profile error periodic in ``N phi``. The coordinate map shows them: Immerkaer's
+    kernel ``K`` (the product of the second differences along x and y, ``[1, -2, 1]`` each way: it
+    annihilates every quadratic surface) has, for independent pixel errors, the variance ``sum K^2
+    sigma_u^2`` (``K^2`` filtered over ``sigma_u^2``). It is taken on neighbouring pixels and on
+    every second pixel (an error the camera PSF spreads over two pixels: the first sees only part
+    of it), the larger factor kept. The ratio ``z^2`` of the two, capped at 16 (steps and mixed
+    pixels the mask kept), on every second pixel of every second row, averaged over
+    ``window_px`` boxes of valid neighbourhoods (at least ``min_px / 4`` of them, else the
+    image's mean), gives the factor ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is
+    multiplied by where the mean exceeds 1 by 3 of its standard errors (1 elsewhere; the
+    standard error counts the correlation of neighbouring outputs)."""
+    import cv2
+
+    h, w = valid.shape
+    u = np.where(valid, coord, np.float32(0)).astype(np.float32)
+    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32)
+    var *= var
+    v8 = valid.astype(np.uint8)
+    out = None
+    e16 = np.float32(0.99988)  # E[min(z^2, 16)] for a standard normal z
+    win = max(window_px // 2, 3) | 1
+    # c: how many z^2 one independent sample is worth on the sampled grid (neighbouring kernel
+    # outputs share pixels: correlation rho of the outputs, rho^2 of their squares, summed; [1, -2,
+    # 1] correlates -2/3 at one tap, 1/6 at two): (1 + 2/36)^2 for K on every second pixel, (1 +
+    # 2 (4/9) + 2/36)^2 for K on every second pixel sampled so
+    for d, taps, taps2, c in ((3, [1, -2, 1], [1, 4, 1], 1.114), (5, [1, 0, -2, 0, 1], [1, 0, 4, 0, 1], 3.78)):
+        k = np.asarray(taps, np.float32)
+        k2 = np.asarray(taps2, np.float32)
+        ok = (cv2.erode(v8, np.ones((d, d), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[::2, ::2]
+        num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        ok &= den > 0
+        num *= num
+        z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
+        np.minimum(z2, np.float32(16), out=z2)
+        okf = ok.astype(np.float32)
+        n = cv2.boxFilter(okf, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sz = cv2.boxFilter(z2, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        nt = int(ok.sum())
+        small = max(min_px // 4, 1)
+        glob = float(z2[ok].mean()) / e16 if nt >= small else 1.0
+        enough = n >= small
+        mean = np.where(enough, sz / np.maximum(n, 1) / e16, np.float32(glob))
+        # kept where significant: above 1 by 3 of its standard errors (sqrt(2 / n) for a mean of n z^2)
+        sig = np.where(enough, np.sqrt(np.float32(2 * c) / np.maximum(n, 1)),
+                       np.float32(np.sqrt(2.0 * c / max(nt, 1))))
+        f = np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
+        out = f if out is None else np.maximum(out, f)
+    return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
@@ -700,6 +778,11 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "psf_variance_px2": dec.psf_variance_px2,
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
+             # (only when there is one: the result files of other captures keep their keys)
+             **({"noise_excess": dec.noise_excess,
+                 "warnings": [f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals "
+                              "predict (albedo texture finer than a pixel, or a fringe-profile error the frames "
+                              "share): depth_sigma includes it"]} if dec.noise_excess > 1.15 else {}),
              "decode_s": t1 - t0, "geometry_s": t2 - t1,
              "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
