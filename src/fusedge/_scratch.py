@@ -20,6 +20,15 @@ _LOCAL = threading.local()
 ALIGN = 64  # bytes: every work area starts on a multiple of this
 
 
+def aligned_empty(shape, dtype, align: int = ALIGN) -> np.ndarray:
+    """``np.empty(shape, dtype)`` whose data start on an ``align``-byte boundary (a view of a slightly
+    larger buffer)."""
+    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    buf = np.empty(n + align, np.uint8)
+    off = (-buf.ctypes.data) % align
+    return buf[off : off + n].view(dtype).reshape(shape)
+
+
 def work_buffer(name: str, n: int, dtype) -> np.ndarray:
     """A 1-D work area of ``n`` elements of ``dtype`` named ``name`` (one per name and thread; reused, grown
     when too small; contents undefined). Reshape it as needed: it is contiguous, and it starts on an
@@ -30,8 +39,5 @@ def work_buffer(name: str, n: int, dtype) -> np.ndarray:
     bufs = _LOCAL.__dict__.setdefault("bufs", {})
     buf = bufs.get(key)
     if buf is None or buf.size < n:
-        size = max(int(n), 1 << 12)
-        raw = np.empty(size + ALIGN // dtype.itemsize, dtype)
-        off = (-raw.ctypes.data % ALIGN) // dtype.itemsize
-        buf = bufs[key] = raw[off : off + size]
+        buf = bufs[key] = aligned_empty(max(int(n), 1 << 12), dtype)
     return buf[:n]

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from fusedge._scratch import work_buffer
+from fusedge._scratch import aligned_empty, work_buffer
 from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
 
 
@@ -72,15 +72,6 @@ def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, 
     return gx, gy
 
 
-def _aligned_empty(shape, dtype, align: int = 64) -> np.ndarray:
-    """``np.empty(shape, dtype)`` whose data start on an ``align``-byte boundary (a view of a slightly
-    larger buffer)."""
-    n = int(np.prod(shape)) * np.dtype(dtype).itemsize
-    buf = np.empty(n + align, np.uint8)
-    off = (-buf.ctypes.data) % align
-    return buf[off : off + n].view(dtype).reshape(shape)
-
-
 def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     """Gradients of one region of interest on its padded crop: (px0, py0, gx, gy, mag, roi) or None."""
     H, W = image.shape[:2]
@@ -95,7 +86,7 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     # (np.hypot on float32 costs ~20x more) Into a 64-byte aligned array: OpenCV's IPP magnitude rounds
     # differently (1 ulp, ~0.4 % of the pixels) by the alignment of its output, which NumPy's allocator
     # leaves to the heap's state: the same image could give other edges from one call to the next.
-    mag = cv2.magnitude(gx, gy, magnitude=_aligned_empty(gx.shape, np.float32))
+    mag = cv2.magnitude(gx, gy, magnitude=aligned_empty(gx.shape, np.float32))
     roi = np.zeros(mag.shape, bool)
     sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
     sub[...] = True if mask is None else mask.astype(bool)

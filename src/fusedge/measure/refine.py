@@ -10,6 +10,7 @@ finally a robust geometric fit in millimetres.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import cv2
@@ -391,16 +392,9 @@ def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float
         return 0.0
     H, W = image.shape[:2]
     sat = np.zeros(len(e), bool)
-    if image.ndim != 2:
-        for k in np.arange(1.0, reach_px + 0.5):
-            p = np.rint(e.uv_px + k * e.normal).astype(int)
-            ok = (p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)
-            v = np.zeros(len(e), bool)
-            v[ok] = image[p[ok, 1], p[ok, 0]] >= top
-            sat |= v
-        return float(sat.mean())
-    # A grey image: the same pixels column by column and by flat index (gathers of (N, 2) rows by a mask
-    # and a 2-D fancy index cost several times more); a pixel outside the image reads as not saturated.
+    # (a grey image, as every caller's) the pixels column by column and by flat index (gathers of (N, 2)
+    # rows by a mask and a 2-D fancy index cost several times more); a pixel outside the image reads as
+    # not saturated.
     u, v, nx, ny = e.uv_px[:, 0], e.uv_px[:, 1], e.normal[:, 0], e.normal[:, 1]
     flat_img = image.ravel()
     for k in np.arange(1.0, reach_px + 0.5):
@@ -425,8 +419,10 @@ def _expected_edge_noise_px(noise_gl, magnitude, sigma_px) -> tuple[float, float
 RIM_PARTIAL = 0.4      # a rim held over this share of its sectors gets the band search where more is required
 RIM_BAND_PX = 3.0      # the band's half-width about the partial rim's circle
 RIM_BAND_SIGMAS = 14.0  # the band's Canny high threshold, in sigmas of the gradient's noise (low: high / 2.5)
+RIM_SAME_LEVEL_SIGMAS = 3.0  # the hole's inside and the top closer than this (noise sigmas): "as bright as the top"
 
 
+@functools.lru_cache(maxsize=8)
 def _gradient_noise_gain(sigma_px: float) -> float:
     """Standard deviation of one gradient component (:func:`fusedge.edges2d.subpixel.gradients`) per grey
     level of white image noise: the root sum of squares of its kernel (0.143 at a 1 px smoothing)."""
@@ -493,9 +489,6 @@ def _no_rim_reason(image, cam: Camera, frame: PlaneFrame, partial, scale: float,
     return head + (f"; the hole shows as bright as the top around it ({inside:.0f} against {top:.0f} grey levels, "
                    f"noise {noise_gl:.1f}): only the wall's crescent has an edge, nothing places the rest of the rim)"
                    if same else f"; inside {inside:.0f}, top {top:.0f} grey levels, noise {noise_gl:.1f})")
-
-
-RIM_SAME_LEVEL_SIGMAS = 3.0  # the hole's inside and the top closer than this (noise sigmas): "as bright as the top"
 
 
 _CIRCLE_721 = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 721)), np.sin(np.linspace(0, 2 * np.pi, 721))])

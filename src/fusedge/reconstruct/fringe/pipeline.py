@@ -503,8 +503,6 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     image's mean), gives the factor ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is
     multiplied by where the mean exceeds 1 by 3 of its standard errors (1 elsewhere; the
     standard error counts the correlation of neighbouring outputs)."""
-    import cv2
-
     h, w = valid.shape
     u = np.where(valid, coord, np.float32(0)).astype(np.float32)
     var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32)
