@@ -61,8 +61,9 @@ def test_stated_noise_includes_subpixel_texture_scatter(texture):
     # 6.5 camera px a fine period: a speckle albedo finer than the pixel adds a phase error each
     # pixel's frames share: before, the stated noise was 0.73 x the rms (8.41 against 11.48 um)
     # and 0.13 % of the accepted pixels lay beyond 5 x it; the plain plate shows no excess
+    # (the calibration says the projector is linear, as it is: no gamma warning either)
     sc = ind.Scene("texture", 9, image_size=(240, 180), mm_per_px=0.1, projector_size=(768, 576), curve="linear",
-                   texture=texture, specular=0.0, dome=False, holes=1)
+                   gamma_in_calib=1.0, texture=texture, specular=0.0, dome=False, holes=1)
     r, rec, e = _run(sc, ss=3)
     assert 0.8 <= e["est_um"] / e["rms_um"] <= 1.25
     assert e["beyond5_frac"] <= 0.001

@@ -10,7 +10,7 @@ import pytest
 
 from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
 from fusedge.reconstruct.fringe.phase import fringe_harmonics, gamma_from_harmonic_ratio, wrapped_phase
-from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe, reconstruct_fringe_relative
+from fusedge.reconstruct.fringe.pipeline import check_gamma, reconstruct_fringe, reconstruct_fringe_relative
 from fusedge.reconstruct.fringe.triangulation import triangulate_fast
 from fusedge.sim.fringe import simulate_fringe
 from fusedge.sim.plate import TOP
@@ -332,3 +332,61 @@ def test_four_steps_joint_fit_beats_the_gamma_table(texture):
     assert rms[0] < 1.3 * bound and rms[1] < 1.3 * bound
     for r, e in zip(rms, est):  # each states its own noise
         assert 0.8 * r < e < 1.25 * r
+
+
+# a projector gamma given in the calibration is checked against the captures' own (issue 17): before,
+# a calibration saying 1.0 for a gamma-2.2 projector left 3-step captures with 46 um rms on 0.5 % of
+# the lit top (the rest inconsistent), and 4-step ones with a 4 phi ripple
+
+def _top_rms(sim, rec, cal):
+    lit = (sim.label == TOP) & sim.lit
+    top = lit & rec.mask
+    rms = np.sqrt(np.mean((rec.depth_mm - sim.depth_mm)[top] ** 2))
+    bound = np.sqrt(np.nanmean(_bound_mm(sim, rec, cal)[top] ** 2))
+    return rms, bound, top.sum() / lit.sum()
+
+
+@pytest.mark.parametrize("steps", [4, 3])
+@pytest.mark.parametrize("truth, said", [(2.2, 1.0), (None, 2.2)])
+def test_a_wrong_given_gamma_is_replaced_by_the_captures_with_a_warning(steps, truth, said):
+    sim = simulate_fringe(0, **{**SCENE, "steps": steps, "gamma": truth})
+    cal = _calib(sim, said)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    chk = rec.stats["gamma_check"]
+    # the captures' estimate: within 0.02 of the simulator's gamma (measured 2.1990 / 1.0001 from
+    # the 1200 px period's 2nd harmonic, 2.1999 / 0.9995 from the 3-step joint fit), with a
+    # standard error below 0.01 and the truth inside 3 of them + the 0.03 floor
+    assert chk["captures"] == pytest.approx(truth or 1.0, abs=0.02)
+    assert 0 < chk["captures_std"] < 0.01
+    assert abs(chk["captures"] - (truth or 1.0)) <= chk["tolerance"]
+    assert chk["used"] == "captures" and chk["given"] == said
+    assert rec.stats["gamma"] == (None if truth is None else pytest.approx(truth, abs=0.02))
+    assert any("disagrees with the captures" in w and "pattern.gamma" in w for w in rec.stats["warnings"])
+    rms, bound, cov = _top_rms(sim, rec, cal)
+    # measured 1.00-1.03 (4 steps), 1.26 (3 steps under gamma 2.2: the sinusoid's bound misses
+    # the aliased harmonics, see benchmarks/fringe_independent.py), 1.00 (3 steps, linear)
+    assert rms < 1.3 * bound
+    assert cov >= 0.97
+    # the same as with the right gamma given (to 2 %)
+    right = reconstruct_fringe(_stacks(sim, cal), _calib(sim, truth or 1.0), saturation_level=255)
+    assert "warnings" not in right.stats and right.stats["gamma_check"]["used"] == "given"
+    assert rms <= 1.02 * _top_rms(sim, right, cal)[0]
+
+
+def test_a_right_given_gamma_is_kept_and_the_check_is_reported():
+    sim = simulate_fringe(1, **{**SCENE, "texture": "fibre"})  # gamma 2.2, said 2.2
+    cal = _calib(sim)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    chk = rec.stats["gamma_check"]
+    assert chk["used"] == "given" and rec.stats["gamma"] == 2.2 and "warnings" not in rec.stats
+    assert abs(chk["captures"] - 2.2) <= chk["tolerance"] and chk["tolerance"] < 0.06
+
+
+def test_an_undetermined_estimate_keeps_the_given_gamma_with_the_reason():
+    # one 3-step period: its frames fix offset, modulation and phase exactly, nothing shows the gamma
+    sim = simulate_fringe(0, **{**SCENE, "steps": 3, "periods_px": (1200,)})
+    st = _stacks(sim, _calib(sim))
+    chk = check_gamma(st, 1.0, saturation_level=255, min_modulation=6.0, coordinate_range_px=1024,
+                      method="auto", max_order_residual=0.25)
+    assert chk.used == "given" and chk.gamma == 1.0 and "one fringe period" in chk.reason
+    assert chk.warning is None

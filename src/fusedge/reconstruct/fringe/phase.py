@@ -508,11 +508,15 @@ class FringeHarmonics:
         ``(gamma - 1) / (gamma + 2)``); None with N = 3 (the 2nd harmonic aliases onto the fringe).
     noise_gl : ndarray (H, W) float32 or None
         Camera noise per frame (grey levels) from the residual of the N-step fit, averaged over a
-        window of good pixels; None when N leaves no residual (N = 3, 5).
+        window of good pixels; None when N leaves no residual (N = 3, 5), or not asked for.
+    block_ratios : tuple of float
+        ``second_harmonic_ratio`` of each labelled block (``labels``, label order; NaN where a
+        block has fewer than 16 pixels).
     """
 
     second_harmonic_ratio: float | None
     noise_gl: np.ndarray | None
+    block_ratios: tuple = ()
 
 
 def gamma_from_harmonic_ratio(ratio: float) -> float:
@@ -522,7 +526,8 @@ def gamma_from_harmonic_ratio(ratio: float) -> float:
     return (1.0 + 2.0 * ratio) / (1.0 - ratio)
 
 
-def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1) -> FringeHarmonics:
+def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1, noise: bool = True,
+                     labels: np.ndarray | None = None) -> FringeHarmonics:
     """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
 
     For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
@@ -532,6 +537,8 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     residual has N - 5 degrees of freedom per pixel; bin 2 gives ``b2 / b1`` (N >= 5).
     ``step`` > 1 works on every step-th pixel of every step-th row (the window then spans
     ``window_px`` of those) and resizes the noise map back (the noise varies slowly).
+    ``noise`` False: the ratio alone (no noise map). ``labels`` (H, W) int, 0 .. L-1 (N >= 4, with
+    ``step`` 1): the ratio of each block too, fitted with the same regressors.
     """
     import cv2
 
@@ -551,7 +558,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     m = np.asarray(mask, bool) & np.isfinite(ph) & (b > 0)
     if m.sum() < 16:
         return FringeHarmonics(None, None)
-    ratio, energy, dof = None, None, 0
+    ratio, energy, dof, blocks = None, None, 0, ()
     if n == 4:
         f = st.astype(np.float32)
         r = 0.25 * (f[0] - f[1] + f[2] - f[3])
@@ -580,6 +587,12 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         X = np.column_stack([x[m], x2[m]]).astype(np.float64)
         coef, *_ = np.linalg.lstsq(X, r[m].astype(np.float64), rcond=None)
         ratio = float(coef[0])
+        if labels is not None:
+            lab, rm = np.asarray(labels)[m], r[m].astype(np.float64)
+            blocks = tuple(float(np.linalg.lstsq(X[lab == b], rm[lab == b], rcond=None)[0][0])
+                           if np.sum(lab == b) >= 16 else float("nan") for b in range(int(lab.max()) + 1))
+        if not noise:
+            return FringeHarmonics(ratio, None, blocks)
         # the neighbours' phase noise (half a pixel's variance) and the own B's noise enter through
         # the regressor: E[4 Rc^2] = sigma^2 (1 + 4 ratio^2 sin^2 2 phi + 2 ratio^2 cos^2 2 phi)
         infl = 1.0 + ratio ** 2 * (2.0 + 2.0 * np.sin(2.0 * ph_n) ** 2)
@@ -602,6 +615,13 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         # the 2nd-harmonic bin projected on the fringe's own 2 phi: Re(c2 exp(-2 i phi))
         proj = c2r * np.cos(2.0 * ph) + c2i * np.sin(2.0 * ph)
         ratio = float(np.sum(proj[m] * b[m]) / np.sum(b[m] ** 2))
+        if labels is not None:
+            lab, pb, bb = np.asarray(labels)[m], (proj[m] * b[m]).astype(np.float64), (b[m] ** 2).astype(np.float64)
+            num, den = np.bincount(lab, pb), np.bincount(lab, bb)
+            cnt = np.bincount(lab)
+            blocks = tuple(float(nu / de) if c >= 16 else float("nan") for nu, de, c in zip(num, den, cnt))
+        if not noise:
+            return FringeHarmonics(ratio, None, blocks)
         if n >= 6:
             # the fit's residual (bins 0, +-1, +-2 removed): by Parseval (1/N) times the energy of
             # the bins 3 .. N-3 (for N = 6 the Nyquist bin alone, sum (-1)^k I_k)
@@ -636,7 +656,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         # pixels with no good neighbour take the median noise of the image
         var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
         noise = np.sqrt(var).astype(np.float32)
-    return FringeHarmonics(ratio, noise)
+    return FringeHarmonics(ratio, noise, blocks)
 
 
 def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0) -> float:

@@ -87,6 +87,54 @@ class DecodedFringes:
     profile_error_px: float = 0.0
     noise_excess: float = 1.0
     profile_s: dict = field(default_factory=dict)
+    gamma_check: GammaCheck | None = None
+    warnings: tuple = ()
+
+
+@dataclass(frozen=True)
+class GammaCheck:
+    """The calibration's projector gamma checked against the captures (:func:`check_gamma`).
+
+    Attributes
+    ----------
+    given : float, the calibration's gamma (1: linear)
+    estimate : float or None, the captures' gamma (1.0 for a linear projector; None: not
+        determined by these captures, ``reason`` says why)
+    std : float, its standard error (inf when not determined)
+    tolerance : float, the largest difference taken as agreement: 3 ``std`` + 0.03 (the
+        estimators' own bias on fringe profiles that are not a pure power, measured 0.01 on an
+        sRGB curve)
+    source : str, which estimator (the 2nd harmonic of an N >= 4 period, or the joint fit of the
+        3-step periods' frames)
+    used : str, "given" or "captures"
+    gamma : float or None, the gamma decoded with (the given one, or the captures'; None: linear)
+    reason : str or None, why the captures do not determine it
+    fit : GammaFit or None, the 3-step joint fit (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`)
+    """
+
+    given: float
+    estimate: float | None
+    std: float
+    tolerance: float
+    source: str
+    used: str
+    gamma: float | None
+    reason: str | None = None
+    fit: object | None = None
+
+    def to_dict(self) -> dict:
+        return {"given": self.given, "captures": self.estimate,
+                "captures_std": self.std if np.isfinite(self.std) else None, "tolerance": self.tolerance,
+                "source": self.source, "used": self.used, **({"reason": self.reason} if self.reason else {})}
+
+    @property
+    def warning(self) -> str | None:
+        if self.used != "captures":
+            return None
+        g = "linear" if self.estimate is None or abs(self.estimate - 1.0) < 0.02 else f"{self.estimate:.3f}"
+        return (f"the calibration's projector gamma {self.given:g} disagrees with the captures' {g} +- "
+                f"{self.std:.3f} ({self.source}; more than the tolerance {self.tolerance:.3f}): decoded with the "
+                f"captures' gamma; correct pattern.gamma in the calibration")
 
 
 @dataclass(frozen=True)
@@ -170,7 +218,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
                    edge_px: int = 1, texture_correction: bool = True,
-                   max_curvature_sigma: float = 6.0, joint_fit: bool = False) -> DecodedFringes:
+                   max_curvature_sigma: float = 6.0, joint_fit: bool = False,
+                   gamma_check: bool = True) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -207,6 +256,9 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         0.23-0.45 s for 640 x 480 at load 10); False (default, for line speed): the gamma table,
         1.08-1.16 x the limit with the gamma profile. N = 3 under a gamma is always fitted (the
         table amplifies its noise by up to 2.2).
+    gamma_check : bool
+        A given ``gamma`` is checked against the captures' own estimate (:func:`check_gamma`) and
+        replaced by it, with a warning, where they disagree beyond the estimate's uncertainty.
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -219,8 +271,19 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     psf_s2 = profile_px = 0.0
     est = None
     prof, tic = {}, time.perf_counter()
-    gfit = None
-    if gamma is None:
+    gfit = gcheck = None
+    warnings = []
+    if gamma is not None and gamma_check:
+        gcheck = check_gamma(stacks, gamma, saturation_level=saturation_level, min_modulation=min_modulation,
+                             coordinate_range_px=coordinate_range_px, method=method,
+                             max_order_residual=max_order_residual)
+        gamma = gcheck.gamma
+        if gcheck.used == "captures":
+            gfit = gcheck.fit
+            warnings.append(gcheck.warning)
+        prof["gamma_check"] = time.perf_counter() - tic
+        tic = time.perf_counter()
+    if gamma is None and gcheck is None:
         if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
             # N = 3: the 2nd harmonic aliases onto the fringe and no period alone shows the gamma;
             # the joint fit of all periods' frames does (pixelfit.fit_gamma). A linear assumption on
@@ -389,7 +452,14 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     near_sat = np.zeros_like(mask)
     if edge_px > 0 and fine_clipped.any():
         unknown = fine_clipped & ~(fitted & mask)
-        near_sat = (cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~unknown & mask
+        k3 = np.ones((3, 3), np.uint8)
+        near_sat = (cv2.dilate(unknown.astype(np.uint8), k3) > 0) & ~unknown & mask
+        # a fitted pixel masked so (beside an unknown one) is no known neighbour either: its own
+        # neighbours go too (on a linear projector's specular patch one read 61 um, 5.7 x its sigma)
+        lost = near_sat & fine_clipped
+        if lost.any():
+            unknown |= lost
+            near_sat = (cv2.dilate(unknown.astype(np.uint8), k3) > 0) & mask
         mask &= ~near_sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
@@ -404,7 +474,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                           phase_sigma=sigma, gamma=gamma,
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof)
+                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof,
+                          gamma_check=gcheck, warnings=tuple(warnings))
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
@@ -614,6 +685,84 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
     return round(g, 3), h.noise_gl
 
 
+GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
+
+
+def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = (4, 2),
+                    max_px: int = 40000) -> tuple[float | None, float, str | None]:
+    """The gamma of one N >= 4 period from its 2nd harmonic (as :func:`_estimate_gamma`, on every
+    ``step``-th pixel of every ``step``-th row, ``max_px`` pixels or fewer) and its standard error
+    from the spread of the estimates of ``blocks`` (columns, rows) spatial blocks (the texture, the
+    blur and the noise vary over the image; the pixels' own noise alone gives a far smaller
+    error). Returns (gamma, its standard error, reason when not determined); 1.0 for linear."""
+    n, h, w = stack.shape
+    step = max(1, int(round(np.sqrt(h * w / max_px))))
+    st = stack[:, ::step, ::step]
+    wp = wrapped_phase(st, saturation_level=saturation_level)
+    m = (wp.modulation >= min_modulation) & ~wp.saturated & ~wp.recovered
+    hs, ws = m.shape
+    rows = np.minimum(np.arange(hs) * blocks[1] // hs, blocks[1] - 1)
+    cols = np.minimum(np.arange(ws) * blocks[0] // ws, blocks[0] - 1)
+    labels = rows[:, None] * blocks[0] + cols[None, :]
+    phase, g, h_ = wp.phase, 1.0, None
+    for it in range(3):  # as _estimate_gamma: the raw phase's gamma error biases cos 2 phi
+        h_ = fringe_harmonics(st, phase, wp.modulation, m, window_px=5, noise=False,
+                              labels=labels if it == 2 else None)
+        r = h_.second_harmonic_ratio
+        if r is None or not -0.4 < r < 0.9:
+            return None, float("inf"), "the 2nd harmonic of the fringes fits no projector gamma"
+        g = gamma_from_harmonic_ratio(r)
+        if it < 2:
+            phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
+    counts = np.bincount(labels[m], minlength=blocks[0] * blocks[1])
+    vals = [gamma_from_harmonic_ratio(rb) for rb, c in zip(h_.block_ratios, counts)
+            if c >= 200 and np.isfinite(rb) and -0.4 < rb < 0.9]
+    if len(vals) < 3:
+        return g, float("inf"), f"too few well-modulated parts of the image ({len(vals)} of {blocks[0] * blocks[1]})"
+    return g, float(np.std(vals, ddof=1) / np.sqrt(len(vals))), None
+
+
+def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation, coordinate_range_px, method,
+                max_order_residual, max_std: float = 0.05) -> GammaCheck:
+    """The calibration's gamma ``given`` checked against the captures' own.
+
+    The estimate: the 2nd harmonic of the coarsest period with N >= 4 (:func:`_harmonic_gamma`),
+    or, all periods with N = 3, the joint fit of all periods' frames
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`, the chi2 of the frames against the
+    fringe profile of each trial gamma: the evidence of the N-step model's residual at each pixel).
+    They disagree when the difference exceeds 3 standard errors + ``GAMMA_TOLERANCE_FLOOR``; then
+    the captures' gamma is used (and the result warns). Not determined (one 3-step period, too few
+    clean pixels, a standard error above ``max_std``): the given gamma is kept, the reason
+    recorded. A wrong given gamma costs 3-step captures up to 1.7 x the phase-noise limit
+    (benchmarks/fringe_independent.py: a measured-looking LUT of gamma ~1.9 decoded as 2.2), 4-step
+    ones a 4 phi ripple of ~0.03 rad between 1 and 2.2.
+    """
+    given = float(given)
+    usable = [p for p, st in stacks.items() if np.asarray(st).shape[0] >= 4]
+    fit = None
+    if usable:
+        p = max(usable)
+        n = np.asarray(stacks[p]).shape[0]
+        est, std, reason = _harmonic_gamma(np.asarray(stacks[p]), saturation_level=saturation_level,
+                                           min_modulation=min_modulation)
+        source = f"2nd harmonic of the {p:g} px period's {n} frames"
+    else:
+        fit = _estimate_gamma_joint(stacks, saturation_level=saturation_level, min_modulation=min_modulation,
+                                    coordinate_range_px=coordinate_range_px, method=method,
+                                    max_order_residual=max_order_residual)
+        est, std, reason = (None if not np.isfinite(fit.value) else float(fit.value)), float(fit.std), fit.reason
+        source = "joint fit of the 3-step periods' frames"
+    if reason is None and not std <= max_std:
+        reason = f"standard error {std:.3f} above {max_std:g}"
+    tol = 3.0 * std + GAMMA_TOLERANCE_FLOOR if np.isfinite(std) else float("inf")
+    keep = GammaCheck(given=given, estimate=est, std=std, tolerance=tol, source=source, used="given",
+                      gamma=given, reason=reason)
+    if reason is not None or est is None or abs(est - given) <= tol:
+        return keep
+    g = None if abs(est - 1.0) < 0.02 else round(est, 4 if fit is not None else 3)
+    return dataclasses.replace(keep, used="captures", gamma=g, fit=fit)
+
+
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
                  keep=None, gain=None, step: int = 2, return_noise: bool = False) -> tuple:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
@@ -777,12 +926,17 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
              # (only when there is one: the result files of other captures keep their keys)
-             **({"noise_excess": dec.noise_excess,
-                 "warnings": [f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals "
-                              "predict (albedo texture finer than a pixel, or a fringe-profile error the frames "
-                              "share): depth_sigma includes it"]} if dec.noise_excess > 1.15 else {}),
+             **({} if dec.gamma_check is None else {"gamma_check": dec.gamma_check.to_dict()}),
+             **({"noise_excess": dec.noise_excess} if dec.noise_excess > 1.15 else {}),
              "decode_s": t1 - t0, "geometry_s": t2 - t1,
              "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
+    warnings = list(dec.warnings)
+    if dec.noise_excess > 1.15:
+        warnings.append(f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals predict "
+                        "(albedo texture finer than a pixel, or a fringe-profile error the frames share): depth_sigma "
+                        "includes it")
+    if warnings:  # (only when there is one: the result files of other captures keep their keys)
+        stats["warnings"] = warnings
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
 
 
