@@ -291,8 +291,38 @@ SPEED_STEPS = [("gamma_estimate", "gamma estimated from the captures"),
                ("triangulation", "triangulation"), ("depth_sigma", "depth noise map")]
 
 
-def speed(root: Path, runs: int) -> dict:
+def _timed_runs(d: Path, runs: int, out: Path) -> dict:
+    """Median wall and CPU seconds of read + reconstruct + write (``runs`` runs after one warm-up)
+    with whichever fusedge is imported: the ``--baseline-src`` child runs this with the baseline's."""
+    cal = read_fringe_calibration(d / "FRINGE.json")
+    tot, cpu = [], []
+    for i in range(runs + 1):
+        c0, t0 = time.process_time(), time.perf_counter()
+        stacks, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
+        rec = reconstruct_fringe(stacks, cal, saturation_level=sat)
+        write_fringe_outputs(rec, cal, out)
+        if i:
+            tot.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+    return {"total": statistics.median(tot), "cpu": statistics.median(cpu), "runs": runs}
+
+
+def _baseline_runs(src: Path, d: Path, runs: int, out: Path) -> dict:
+    """:func:`_timed_runs` in a child process that imports fusedge from ``src`` (e.g. ``git archive
+    <rev> src | tar -x -C DIR``, then DIR/src)."""
+    import os
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    code = (f"import sys, json; sys.path.insert(0, {str(Path(__file__).parent)!r}); import fringe; "
+            f"print(json.dumps(fringe._timed_runs(fringe.Path({str(d)!r}), {runs}, fringe.Path({str(out)!r}))))")
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def speed(root: Path, runs: int, baseline_src: Path | None = None) -> dict:
     d = _speed_capture(root)
+    base = [_baseline_runs(baseline_src, d, runs, root / "base_out")] if baseline_src else []
     cal = read_fringe_calibration(d / "FRINGE.json")
     rays = camera_ray_grid(cal.camera)
     t = {k: [] for k in ("read", "decode", "geometry", "write", "total", "cpu", "plain", "plain_read")}
@@ -328,6 +358,12 @@ def speed(root: Path, runs: int) -> dict:
         t["plain_read"].append(t1 - t0)
     out = {k: statistics.median(v) for k, v in t.items()}
     out["profile"] = {k: statistics.median(v) for k, v in prof.items()}
+    if baseline_src:  # before and after this process's runs (the load drifts)
+        base.append(_baseline_runs(baseline_src, d, runs, root / "base_out"))
+        mine = _timed_runs(d, runs, root / "speed_out")  # the same loop as the baseline's child
+        out["baseline"] = {"src": str(baseline_src), "total": statistics.median([b["total"] for b in base]),
+                           "cpu": statistics.median([b["cpu"] for b in base]), "blocks": base,
+                           "this_total": mine["total"], "this_cpu": mine["cpu"]}
     out["min_total"] = min(t["total"])
     out["n_points"] = rec.stats["n_points"]
     out["runs"] = runs
@@ -353,6 +389,14 @@ def speed_section(sp) -> list[str]:
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu']:.3f} |",
           f"| baseline: read + plain decoder + triangulation + write cloud.ply | {sp['plain']:.3f} |",
           f"| ratio total / baseline | {sp['total'] / sp['plain']:.2f} |", ""]
+    b = sp.get("baseline")
+    if b:
+        blocks = ", ".join(f"{x['total']:.3f}" for x in b["blocks"])
+        L += [f"Against `{b['src']}` (the same read + reconstruct + write loop, {b['blocks'][0]['runs']} warm runs "
+              f"in a child process before and after this process's runs; medians): this tree "
+              f"{b['this_total']:.3f} s wall / {b['this_cpu']:.3f} s CPU, the baseline "
+              f"{b['total']:.3f} s / {b['cpu']:.3f} s (blocks {blocks} s): "
+              f"ratio **{b['this_total'] / b['total']:.2f}** wall, **{b['this_cpu'] / b['cpu']:.2f}** CPU.", ""]
     return L
 
 
@@ -457,6 +501,9 @@ def main() -> None:
                     help="the speed section alone; with --write it replaces that section of the file")
     ap.add_argument("--out", type=Path, default=None, help="keep the speed capture here (default: a temp folder)")
     ap.add_argument("--write", type=Path, default=None, help="also write the report here (markdown)")
+    ap.add_argument("--baseline-src", type=Path, default=None,
+                    help="speed: also time the fusedge of this src folder (a child process; e.g. after `git archive "
+                         "aa586f5 src | tar -x -C /tmp/base`: /tmp/base/src) and give the ratio")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
@@ -465,7 +512,7 @@ def main() -> None:
             keep = {int(x) for x in args.seeds.split(",")}
             scenes = [sc for sc in scenes if sc[1]["seed"] in keep]
         rows = accuracy(scenes) if scenes and not args.speed_only else []
-        sp = speed(root, max(args.speed_runs, 1) if args.speed_only else args.speed_runs) \
+        sp = speed(root, max(args.speed_runs, 1) if args.speed_only else args.speed_runs, args.baseline_src) \
             if args.speed_runs > 0 or args.speed_only else None
     if args.speed_only:
         text = "\n".join(speed_section(sp))

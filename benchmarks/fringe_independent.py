@@ -452,19 +452,37 @@ def render(sc: Scene, ss: int = 3):
     dn_per_e = (255.0 - sc.offset) / sc.full_well
     amb = alb * sc.ambient
     frames, nf_fine, fr_list = {}, [], []
+
+    def camera(rad):
+        """Radiance on the sub-samples -> electrons per pixel (noise-free; linear in ``rad``)."""
+        # camera PSF core on the sub-samples, pixel integration, then the halo and inter-reflection
+        img = cv2.GaussianBlur(rad.astype(np.float32), (0, 0), sc.psf_sigma * ss)
+        img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
+        glob = cv2.GaussianBlur(img, (0, 0), 25)
+        img = (1 - sc.halo) * img + sc.halo * cv2.GaussianBlur(img, (0, 0), 8) + sc.interreflection * glob
+        return img[crop].astype(np.float64) * 0.78 * sc.exposure * sc.full_well
+
+    # the Cramer-Rao bound of the projector coordinate (see _crb): per pixel the sums of
+    # w, w I, w I^2, w D, w I D, w D^2 over the frames (w = 1 / the frame's noise variance, I its
+    # noise-free level, D = dI/du), of the finest period alone and of all periods
+    fisher = {"fine": np.zeros((7, h0, w0)), "joint": np.zeros((7, h0, w0))}
+    du = 0.25  # projector px: the central difference of the pattern's shift
     for period, n in sc.periods:
         for k in range(n):
             prof, u0, os_ = _profiles(sc, lut, radii, period, n, k, wp)
             e = _sample(prof, (up - u0) * os_, rix).astype(np.float64)
             rad = (diffuse + specular) * e + amb
-            # camera PSF core on the sub-samples, pixel integration, then the halo and inter-reflection
-            img = cv2.GaussianBlur(rad.astype(np.float32), (0, 0), sc.psf_sigma * ss)
-            img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
-            glob = cv2.GaussianBlur(img, (0, 0), 25)
-            img = (1 - sc.halo) * img + sc.halo * cv2.GaussianBlur(img, (0, 0), 8) + sc.interreflection * glob
-            img = img[crop]
-            electrons = np.clip(img.astype(np.float64) * 0.78 * sc.exposure * sc.full_well, 0, None)
+            electrons = np.clip(camera(rad), 0, None)
             mean_dn = sc.offset + electrons * dn_per_e
+            de = (_sample(prof, (up + du - u0) * os_, rix).astype(np.float64)
+                  - _sample(prof, (up - du - u0) * os_, rix).astype(np.float64)) / (2 * du)
+            dI = camera((diffuse + specular) * de) * dn_per_e
+            # a frame at or above the saturation level tells the decoder nothing (it drops it)
+            wk = np.where(mean_dn < 254.5, 1.0 / (sc.read_noise ** 2 + 1 / 12 + electrons * dn_per_e ** 2), 0.0)
+            terms = (wk, wk * mean_dn, wk * mean_dn ** 2, wk * dI, wk * mean_dn * dI, wk * dI ** 2, wk > 0)
+            for key in ("fine", "joint") if period == sc.periods[0][0] else ("joint",):
+                for j, t in enumerate(terms):
+                    fisher[key][j] += t
             shot = rng.poisson(electrons)
             dn = sc.offset + shot * dn_per_e + rng.normal(0, sc.read_noise, electrons.shape)
             name = f"fr_{int(period):04d}_{k:02d}.png"
@@ -501,6 +519,7 @@ def render(sc: Scene, ss: int = 3):
     dzdu = 0.02 / np.abs(ua - ub)
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = np.sqrt(2 / n0) * np.sqrt(var_i) / B * p0 / (2 * np.pi) * dzdu
+    crb_fine, crb_joint = _crb(fisher["fine"]) * dzdu, _crb(fisher["joint"]) * dzdu
     half_order = 0.5 * p0 * dzdu
     # calibration written from the renderer's own geometry (X_proj = R X_cam + t)
     Rcp = proj.R @ cam.R.T
@@ -514,10 +533,36 @@ def render(sc: Scene, ss: int = 3):
         calib["pattern"]["gamma"] = sc.gamma_in_calib
     sat = np.mean([np.mean(f >= 255) for f in frames.values()])
     return dict(frames=frames, calib=calib, depth=Zc.astype(np.float64), label=label, uniform=uniform_px,
-                lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"])
+                lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"],
+                crb_fine=crb_fine, crb_joint=crb_joint, _fisher=fisher)
 
 
-TRUTH_KEYS = ("depth", "label", "uniform", "lit", "bound", "half_order", "B", "A")
+def _crb(f):
+    """Standard deviation (projector px) of the Cramer-Rao bound of the coordinate ``u`` per pixel.
+
+    The model of a pixel's frames: ``I_k = a + b I_k^0(u)`` with ``I_k^0`` the renderer's
+    noise-free frame (whatever its profile: the gamma curve's harmonics, the defocus, the PSF), a
+    free offset ``a`` and gain ``b`` (ambient light, albedo), independent Gaussian noise of the
+    frame's own variance ``sigma_k^2`` (read + quantisation + shot at its level). The Fisher matrix
+    of ``(a, b, u)`` at ``a = 0, b = 1`` is ``J^T W J`` with the rows ``J_k = (1, I_k, D_k)``, ``D_k =
+    dI_k/du`` and ``W = diag(1 / sigma_k^2)``; ``var(u) >= (F^-1)_uu`` = the 2 x 2 minor of
+    ``(1, I)`` over ``det F``. ``f``: the six sums (w, wI, wI^2, wD, wID, wD^2) and the count of
+    unsaturated frames, (7, H, W); NaN where fewer than 3 are left (a 3-step period with a
+    saturated frame bounds nothing on its own: those pixels are the joint fit's).
+    For a sinusoid ``I_k = A + B cos(phi - 2 pi k / N)`` under constant noise it is the issue's
+    ``sqrt(2 / N) sigma / B`` (times ``p / 2 pi``); under a gamma with N = 3 the profile's 2nd and
+    4th harmonics alias onto the fringe and make ``D_k`` vary with the phase: the bound is higher
+    at some phases, and its rms over the plate exceeds the sinusoid's (the bound of
+    ``bound`` of :func:`render` misses that term)."""
+    s0, s1, s2, d0, d1, d2, cnt = f
+    m = s0 * s2 - s1 * s1
+    det = s0 * (s2 * d2 - d1 * d1) - s1 * (s1 * d2 - d1 * d0) + d0 * (s1 * d1 - s2 * d0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = m / det
+    return np.sqrt(np.where((v > 0) & np.isfinite(v) & (cnt >= 3), v, np.nan))
+
+
+TRUTH_KEYS = ("depth", "label", "uniform", "lit", "bound", "half_order", "B", "A", "crb_fine", "crb_joint")
 
 
 def _key(sc: Scene | None) -> str:
@@ -544,7 +589,7 @@ def load_capture(d: Path, sc: Scene):
     if not f.is_file():
         return None
     z = np.load(f)
-    if str(z["scene"]) != _key(sc):
+    if str(z["scene"]) != _key(sc) or any(k not in z for k in TRUTH_KEYS):
         return None
     r = {k: z[k] for k in TRUTH_KEYS}
     r["sat_frac"] = float(z["sat_frac"])
@@ -642,6 +687,10 @@ def evaluate(r, z, s) -> dict:
         "bias_um": 1000 * float(np.mean(err[top])) if top.any() else float("nan"),
         "limit_um": 1000 * float(np.sqrt(np.nanmean(r["bound"][top] ** 2))) if top.any() else float("nan"),
         "est_um": 1000 * float(np.sqrt(np.nanmean(s[top] ** 2))) if top.any() else float("nan"),
+        # the Cramer-Rao bounds of the frames (_crb): the finest period alone with its own offset
+        # and gain, and all periods' frames sharing them (the joint fit's model)
+        "crb_um": 1000 * float(np.sqrt(np.nanmean(r["crb_fine"][top] ** 2))) if top.any() else float("nan"),
+        "crb_joint_um": 1000 * float(np.sqrt(np.nanmean(r["crb_joint"][top] ** 2))) if top.any() else float("nan"),
         "coverage": float(top.sum() / max(lit_top.sum(), 1)),
         "coverage_edge": float((top & near_edge).sum() / max((lit_top & near_edge).sum(), 1)),
         # the lit top whose fringes are good: true modulation >= 12 GL (2 x --min-modulation) and no

@@ -62,6 +62,10 @@ class DecodedFringes:
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
     noise_excess : float, median factor by which the coordinate's pixel-to-pixel scatter exceeded
         the noise the N-step residuals predict (``phase_sigma`` includes it; 1: none significant)
+    gamma_check : GammaCheck or None, a given gamma checked against the captures
+    noise_vs_limit : float, ``phase_sigma`` against the sinusoid's limit ``sqrt(2/N) sigma_I / B``
+        of the same noise estimate (rms over the mask, weighted as a depth rms); above 1.3 a warning
+    warnings : tuple of str, what the result must say (a gamma replaced, noise beyond the limit)
     profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
         systematic errors, noise and mask)
     """
@@ -88,6 +92,7 @@ class DecodedFringes:
     noise_excess: float = 1.0
     profile_s: dict = field(default_factory=dict)
     gamma_check: GammaCheck | None = None
+    noise_vs_limit: float = 1.0
     warnings: tuple = ()
 
 
@@ -433,6 +438,9 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
+    # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
+    # table's gain taken out): what the stated noise is compared with below
+    sine = sigma if gain_fine is None else sigma / gain_fine
     if fit_sigma is not None:
         sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
     mixed = np.zeros_like(mask)
@@ -467,6 +475,21 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
     sigma = np.where(mask, sigma * excess, np.float32(np.nan))
     noise_excess = float(np.median(excess[mask][::7])) if mask.any() else 1.0
+    # the stated phase noise against the sinusoid's limit of the same frames (rms over the mask,
+    # as a plate-top rms is taken): above 1.3 the result says so (benchmarks/fringe_independent.py:
+    # 3-step captures of a speckled plate under an sRGB curve, 1.33 x the limit, stated 1.41 x)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = (sigma / sine)[mask][::7]
+        s2 = (sine * sine)[mask][::7]
+    ok_q = np.isfinite(q) & np.isfinite(s2)
+    noise_vs_limit = float(np.sqrt(np.sum((q * q * s2)[ok_q]) / np.sum(s2[ok_q]))) if ok_q.any() else 1.0
+    if noise_vs_limit > 1.3:
+        why = [f"{stacks[finest].shape[0]}-step finest period"] + ([] if gamma is None else [f"gamma {gamma:g}"])
+        if noise_excess > 1.15:
+            why.append(f"pixel-to-pixel scatter {noise_excess:.2f} x the residuals' noise")
+        warnings.append(f"the stated depth noise is {noise_vs_limit:.2f} x the phase-noise limit sqrt(2/N) sigma_I / B "
+                        f"of these frames ({', '.join(why)}): depth_sigma states it; more steps or a finer period get "
+                        "nearer the limit")
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
@@ -475,7 +498,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
                           profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof,
-                          gamma_check=gcheck, warnings=tuple(warnings))
+                          gamma_check=gcheck, noise_vs_limit=noise_vs_limit, warnings=tuple(warnings))
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
@@ -928,6 +951,7 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              # (only when there is one: the result files of other captures keep their keys)
              **({} if dec.gamma_check is None else {"gamma_check": dec.gamma_check.to_dict()}),
              **({"noise_excess": dec.noise_excess} if dec.noise_excess > 1.15 else {}),
+             "phase_noise_vs_limit": dec.noise_vs_limit,
              "decode_s": t1 - t0, "geometry_s": t2 - t1,
              "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
     warnings = list(dec.warnings)
