@@ -236,6 +236,7 @@ def accuracy(scenes) -> list[dict]:
         row = {"label": label, "seed": seed, "texture": kw.get("texture", "plain"),
                "gamma_true": sim.truth["params"]["gamma"], "gamma_mode": gmode, "gamma_used": rec.stats["gamma"],
                "gamma_fitted": rec.stats.get("gamma_fitted"), "gamma_std": rec.stats.get("gamma_std"),
+               "gamma_check": rec.stats.get("gamma_check"), "warnings": rec.stats.get("warnings", []),
                "rms_um": 1000 * rms, "bound_um": 1000 * lim, "ratio": rms / lim,
                "bound_profile_um": 1000 * lim_profile,
                "est_um": 1000 * float(np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2))),
@@ -284,7 +285,8 @@ def _speed_capture(root: Path) -> Path:
     return d
 
 
-SPEED_STEPS = [("gamma_estimate", "gamma estimated from the captures"),
+SPEED_STEPS = [("gamma_check", "the calibration's gamma checked against the captures (2nd harmonic, <= 40000 px)"),
+               ("gamma_estimate", "gamma estimated from the captures"),
                ("wrapped_phase", "wrapped phase, modulation, gamma table, saturated pixels (3 periods)"),
                ("unwrap_systematic", "temporal unwrapping, texture and fringe-profile correction"),
                ("noise_mask", "noise map, quality mask, jump and mixed-pixel tests"),
@@ -380,10 +382,10 @@ def speed_section(sp) -> list[str]:
          "", "| stage | s |", "|---|---|",
          f"| read 14 PNG frames (threads) | {sp['read']:.3f} |",
          f"| decode: phase, gamma, unwrapping, texture correction, noise, mask | {sp['decode']:.3f} |"]
-    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[:4]
-          if sp["profile"].get(k, 0.0) > 0 or k != "gamma_estimate"]
+    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[:5]
+          if sp["profile"].get(k, 0.0) > 0 or k not in ("gamma_estimate", "gamma_check")]
     L += [f"| geometry: triangulation and depth noise | {sp['geometry']:.3f} |"]
-    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[4:]]
+    L += [f"| &nbsp;&nbsp;{label} | {sp['profile'][k]:.3f} |" for k, label in SPEED_STEPS[5:]]
     L += [f"| write cloud.ply, depth.tiff, depth_sigma.tiff, texture/quality/recovered.png, calib.json | {sp['write']:.3f} |",
           f"| **total, read to files written** (target 0.5 s) | **{sp['total']:.3f}** (fastest {sp['min_total']:.3f}) |",
           f"| CPU seconds of the process over the same run (all threads) | {sp['cpu']:.3f} |",
@@ -401,6 +403,20 @@ def speed_section(sp) -> list[str]:
 
 
 SPEED_HEADING = "## Speed"
+
+
+def _gamma_check_rows(rows) -> list[str]:
+    """Target row of the scenes whose calibration gives the (true) gamma: the check against the
+    captures agrees (no gamma replaced, no warning)."""
+    c = [r for r in rows if r.get("gamma_check")]
+    if not c:
+        return []
+    kept = sum(r["gamma_check"]["used"] == "given" for r in c)
+    dev = max(abs(r["gamma_check"]["captures"] - r["gamma_check"]["given"]) / r["gamma_check"]["tolerance"]
+              for r in c if r["gamma_check"]["captures"] is not None)
+    return [f"| gamma given (the true one): the captures' estimate agrees, the given one kept | {len(c)} of {len(c)} | "
+            f"{kept} of {len(c)} (largest difference {dev:.2f} x the tolerance) | {'yes' if kept == len(c) else 'no'} |",
+            f"| runs with a warning | - | {sum(bool(r['warnings']) for r in rows)} of {len(rows)} | - |"]
 
 
 def _three_step_gamma_rows(rows) -> list[str]:
@@ -465,7 +481,7 @@ def report(rows, sp) -> str:
               + ", ".join(f"{'lin' if r['gamma_true'] is None else r['gamma_true']:}->"
                           f"{'lin' if r['gamma_used'] is None else r['gamma_used']}"
                           for r in rows if r["gamma_mode"] == "estimated") + " | - |",
-              ] + _three_step_gamma_rows(rows) + [
+              ] + _three_step_gamma_rows(rows) + _gamma_check_rows(rows) + [
               "| partly saturated pixels fitted: rms within 1.3 x their own estimate | 1.30 | "
               + (f"worst {max(fr):.2f} ({len(fr)} scenes with >= 50 fitted px) | {'yes' if max(fr) <= 1.3 else 'no'} |"
                  if fr else "- | - |"),

@@ -534,7 +534,7 @@ def render(sc: Scene, ss: int = 3):
     sat = np.mean([np.mean(f >= 255) for f in frames.values()])
     return dict(frames=frames, calib=calib, depth=Zc.astype(np.float64), label=label, uniform=uniform_px,
                 lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"],
-                crb_fine=crb_fine, crb_joint=crb_joint, _fisher=fisher)
+                crb_fine=crb_fine, crb_joint=crb_joint)
 
 
 def _crb(f):
@@ -696,6 +696,8 @@ def evaluate(r, z, s) -> dict:
         # the lit top whose fringes are good: true modulation >= 12 GL (2 x --min-modulation) and no
         # frame of the finest period near saturation (noise-free mean + modulation <= 250 GL)
         "coverage_good": float((top & good).sum() / max((lit_top & good).sum(), 1)),
+        # of those, the ones within 2 px of a shadow, a hole rim or the plate's edge (in the truth)
+        "coverage_good_edge": float((top & good & near_edge).sum() / max((lit_top & good & near_edge).sum(), 1)),
         "good_frac": float((lit_top & good).sum() / max(lit_top.sum(), 1)),
         "unwrap_errors": int(np.sum((np.abs(err) > r["half_order"]) & ua)),
         "beyond5_frac": float(beyond.sum() / max(ua.sum(), 1)),
@@ -706,6 +708,18 @@ def evaluate(r, z, s) -> dict:
         "edge_px_bad": int(np.sum((np.abs(err) > 0.05) & acc & ~uni)),
     }
     out["ratio"] = out["rms_um"] / out["limit_um"]
+    out["ratio_crb"] = out["rms_um"] / out["crb_joint_um"]
+    return out
+
+
+def _warning_kinds(row) -> list[str]:
+    """What the result's warnings say, in a word each: gamma (the calibration's replaced by the
+    captures'), noise (the stated noise beyond 1.3 x the phase-noise limit), scatter (the depth
+    scatters more than the residuals' noise), other."""
+    out = []
+    for w in row.get("warnings") or []:
+        out.append("gamma" if "disagrees with the captures" in w else "noise" if "phase-noise limit" in w
+                   else "scatter" if "scatters" in w else "other")
     return out
 
 
@@ -717,7 +731,9 @@ def silently_wrong(row) -> dict:
         why.append(f"{100 * row['beyond5_frac']:.2f} % beyond 5 sigma")
     if row["unwrap_errors"] > 0:
         why.append(f"{row['unwrap_errors']} unwrap errors")
-    warned = bool(row.get("warnings"))
+    # a warning counts when it says the depth noise is beyond what the limit allows (the gamma
+    # replaced by the captures' says nothing of the noise)
+    warned = any(k in ("noise", "scatter") for k in _warning_kinds(row))
     strict = list(why)
     if row["ratio"] > 1.3 and not warned:
         strict.append(f"rms {row['ratio']:.2f} x limit")
@@ -742,24 +758,39 @@ def report(rows, scenes, machine) -> str:
          "Silently wrong: exit 0 and (more than 0.1 % of the accepted uniform pixels beyond 5 x their stated "
          "sigma, or an unwrapping error, or the plate-top rms beyond 1.3 x the limit and 1.3 x the result's own "
          "estimate with no warning). `strict` also counts rms beyond 1.3 x the limit with no warning when the "
-         "own estimate states it.", "",
-         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | own est. um | bias um "
-         "| covered | covered where the fringes are good (share of the top) | covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
+         "own estimate states it. A warning counts when it is about the noise (`noise`: the stated noise beyond "
+         "1.3 x the phase-noise limit of the frames' own noise estimate; `scatter`: the depth scatters more than "
+         "the residuals predict), not `gamma` (the calibration's gamma disagreed with the captures' and was "
+         "replaced).", "",
+         "The Cramer-Rao bound (CRB) of each capture's frames, beside the limit: the model `I_k = a + b I_k^0(u)` "
+         "with `I_k^0` the renderer's noise-free frame (its gamma curve's harmonics, defocus, PSF), a free offset "
+         "and gain, each frame's own noise (read + quantisation + shot at its level), saturated frames left out; "
+         "`var(u) >= (F^-1)_uu` with `F = J^T W J`, rows `J_k = (1, I_k, dI_k/du)` (`dI/du` by rendering the "
+         "pattern shifted by +-0.25 projector px), through `|dZ/du|`. `CRB` here: all periods' frames sharing the "
+         "offset and gain (the joint fit's model; the finest period alone differs by < 5 %). For a sinusoid under "
+         "constant noise it is the limit itself; it shows what the limit's formula misses (the aliased harmonics "
+         "of a 3-step fringe, shot noise varying over the frames).", "",
+         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | CRB um | rms / CRB "
+         "| own est. um | bias um "
+         "| covered | covered where the fringes are good (share of the top) | of those, <= 2 px of an edge "
+         "| covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
          "| sat. % | silently wrong (strict) | why |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["exit"] != 0:
             L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | {r['exit']} | - | - | - | - | - | - | - | - | "
-                     f"- | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
+                     f"- | - | - | - | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
             continue
         gu = r.get("gamma_used")
         L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | 0 | "
                  f"{'lin' if gu is None else f'{gu:.3g}'} | {r['rms_um']:.2f} | {r['limit_um']:.2f} | "
-                 f"{r['ratio']:.2f} | {r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
-                 f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | "
+                 f"{r['ratio']:.2f} | {r['crb_joint_um']:.2f} | {r['ratio_crb']:.2f} | "
+                 f"{r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
+                 f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | {100 * r['coverage_good_edge']:.1f} % | "
                  f"{100 * r['coverage_edge']:.1f} % | {r['unwrap_errors']} | {100 * r['beyond5_frac']:.3f} % | "
                  f"{r['dome_rms_um']:.1f} / {r['dome_limit_um']:.1f} | {100 * r['sat_frac']:.2f} | "
-                 f"{r['sw']} ({r['sw_strict']}) | {r['why']}{' (warned)' if r.get('warnings') else ''} |")
+                 f"{r['sw']} ({r['sw_strict']}) | {r['why']}"
+                 f"{' (warned: ' + ', '.join(_warning_kinds(r)) + ')' if r.get('warnings') else ''} |")
     ok = [r for r in rows if r["exit"] == 0]
     L += ["", "| target | bound | measured | met |", "|---|---|---|---|"]
     for opt in OPTIONS:
@@ -769,11 +800,19 @@ def report(rows, scenes, machine) -> str:
         L += [f"| {opt}: rms within 1.3 x the limit | 1.30 | worst {max(r['ratio'] for r in o):.2f}, median "
               f"{np.median([r['ratio'] for r in o]):.2f}, {sum(r['ratio'] > 1.3 for r in o)} of {len(o)} above | "
               f"{'yes' if all(r['ratio'] <= 1.3 for r in o) else 'no'} |",
+              f"| {opt}: rms within 1.3 x the frames' Cramer-Rao bound | 1.30 | worst "
+              f"{max(r['ratio_crb'] for r in o):.2f}, median {np.median([r['ratio_crb'] for r in o]):.2f}, "
+              f"{sum(r['ratio_crb'] > 1.3 for r in o)} of {len(o)} above | "
+              f"{'yes' if all(r['ratio_crb'] <= 1.3 for r in o) else 'no'} |",
               f"| {opt}: lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: lit plate top covered where the fringes are good (B >= 12 GL, unsaturated) | 97 % | worst "
               f"{100 * min(r['coverage_good'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage_good'] for r in o) >= 0.97 else 'no'} |",
+              f"| {opt}: of those, the pixels <= 2 px of a shadow, a hole rim or the edge | 97 % | worst "
+              f"{100 * min(r['coverage_good_edge'] for r in o):.1f} % "
+              f"({sum(r['coverage_good_edge'] < 0.97 for r in o)} of {len(o)} below) | "
+              f"{'yes' if min(r['coverage_good_edge'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
     n_sw = sum(r.get("sw", 0) for r in rows)
