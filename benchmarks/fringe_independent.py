@@ -723,6 +723,59 @@ def _warning_kinds(row) -> list[str]:
     return out
 
 
+def _good_edge(r):
+    """(lit plate top, the good-fringe pixels of it within 2 px of its edge, their distance to
+    the edge 1 or 2 px) from the truth, as :func:`evaluate` defines them."""
+    lit_top = (r["label"] == TOP) & r["uniform"] & r["lit"]
+    good = (r["B"] >= 12) & (r["A"] + r["B"] <= 250)
+    good &= cv2.erode(good.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out = (~lit_top).astype(np.uint8)
+    near1 = cv2.dilate(out, np.ones((3, 3), np.uint8)) > 0
+    near2 = cv2.dilate(out, np.ones((5, 5), np.uint8)) > 0
+    return lit_top, lit_top & good & near2, near1
+
+
+EDGE_LOSS = ("saturated", "near_saturated", "low_modulation", "order", "mixed", "jump")
+
+
+def edge_analysis(r, d: Path) -> dict:
+    """The good-fringe lit-top pixels within 2 px of a shadow, a hole rim or the plate's edge that
+    the default reconstruction leaves out, by the first test that removed them (the API on the
+    same capture and calibration: ``DecodedFringes``' masks), and the same decoded with
+    ``edge_px = 0`` (the jump and mixed-pixel tests off): how many it keeps and how their errors
+    compare with their stated sigma."""
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe
+
+    cal = fringe_calibration_from_dict(r["calib"])
+    st, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
+    _, ge, near1 = _good_edge(r)
+    n = max(int(ge.sum()), 1)
+    out = {"n_good_edge": int(ge.sum()), "at_1px": float((ge & near1).sum() / n)}
+    rec = reconstruct_fringe(st, cal, saturation_level=sat)
+    dec = rec.decoded
+    lost = ge & ~rec.mask
+    left = lost.copy()
+    tests = {"saturated": dec.saturated, "near_saturated": dec.near_saturated, "low_modulation": dec.modulation < 6.0,
+             "mixed": dec.mixed, "jump": dec.discontinuity, "order": np.ones_like(lost)}
+    for k in ("saturated", "near_saturated", "low_modulation", "mixed", "jump", "order"):
+        m = left & (tests[k] if tests[k] is not None else False)
+        out["lost_" + k] = float(m.sum() / n)
+        out["lost_" + k + "_1px"] = float((m & near1).sum() / max(int(m.sum()), 1))
+        left &= ~m
+    e0 = reconstruct_fringe(st, cal, saturation_level=sat, edge_px=0)
+    acc = ge & e0.mask
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = (e0.depth_mm.astype(np.float64) - r["depth"]) / e0.depth_sigma_mm
+    out["edge0_coverage"] = float(acc.sum() / n)
+    out["edge0_z_rms"] = float(np.sqrt(np.mean(z[acc] ** 2))) if acc.any() else float("nan")
+    out["edge0_beyond5"] = float(np.mean(np.abs(z[acc]) > 5)) if acc.any() else float("nan")
+    added = acc & ~rec.mask
+    out["edge0_added_z_rms"] = float(np.sqrt(np.mean(z[added] ** 2))) if added.any() else float("nan")
+    out["edge0_added_beyond5"] = float(np.mean(np.abs(z[added]) > 5)) if added.any() else float("nan")
+    return out
+
+
 def silently_wrong(row) -> dict:
     if row["exit"] != 0:
         return {"sw": 0, "sw_strict": 0, "why": ""}
@@ -766,11 +819,15 @@ def report(rows, scenes, machine) -> str:
          "with `I_k^0` the renderer's noise-free frame (its gamma curve's harmonics, defocus, PSF), a free offset "
          "and gain, each frame's own noise (read + quantisation + shot at its level), saturated frames left out; "
          "`var(u) >= (F^-1)_uu` with `F = J^T W J`, rows `J_k = (1, I_k, dI_k/du)` (`dI/du` by rendering the "
-         "pattern shifted by +-0.25 projector px), through `|dZ/du|`. `CRB` here: all periods' frames sharing the "
-         "offset and gain (the joint fit's model; the finest period alone differs by < 5 %). For a sinusoid under "
-         "constant noise it is the limit itself; it shows what the limit's formula misses (the aliased harmonics "
-         "of a 3-step fringe, shot noise varying over the frames).", "",
-         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | CRB um | rms / CRB "
+         "pattern shifted by +-0.25 projector px), through `|dZ/du|`. `CRB`: all periods' frames sharing the "
+         "offset and gain (the joint fit's model); in brackets the finest period's frames alone, each with their "
+         "own (the gamma table's model; NaN-free pixels only: a 3-step period with a saturated frame bounds "
+         "nothing alone). For a sinusoid under constant noise both are the limit itself; they show what the "
+         "limit's formula misses: under a gamma the 3-step frames' 2nd and 4th harmonics alias onto the fringe "
+         "(for a pure power 2.2 unblurred, the finest period's bound is 1.43 x the formula's; here the PSF and "
+         "the defocus blur the harmonics: 1.11 x on seed 20).", "",
+         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | CRB um (finest period alone) "
+         "| rms / CRB "
          "| own est. um | bias um "
          "| covered | covered where the fringes are good (share of the top) | of those, <= 2 px of an edge "
          "| covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
@@ -784,7 +841,7 @@ def report(rows, scenes, machine) -> str:
         gu = r.get("gamma_used")
         L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | 0 | "
                  f"{'lin' if gu is None else f'{gu:.3g}'} | {r['rms_um']:.2f} | {r['limit_um']:.2f} | "
-                 f"{r['ratio']:.2f} | {r['crb_joint_um']:.2f} | {r['ratio_crb']:.2f} | "
+                 f"{r['ratio']:.2f} | {r['crb_joint_um']:.2f} ({r['crb_um']:.2f}) | {r['ratio_crb']:.2f} | "
                  f"{r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
                  f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | {100 * r['coverage_good_edge']:.1f} % | "
                  f"{100 * r['coverage_edge']:.1f} % | {r['unwrap_errors']} | {100 * r['beyond5_frac']:.3f} % | "
@@ -815,6 +872,26 @@ def report(rows, scenes, machine) -> str:
               f"{'yes' if min(r['coverage_good_edge'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
+    ed = [r for r in rows if r.get("edges")]
+    if ed:
+        L += ["", "Good-fringe lit-top pixels within 2 px of a shadow, a hole rim or the plate's edge (in the truth; "
+              "the share of them 1 px from it in brackets): left out by the default run, by the first test that "
+              "removed them (the API's masks on the same capture: saturated, beside a saturated pixel whose "
+              "brightness no fit models, modulation below --min-modulation, the curvature (mixed-pixel) test, the "
+              "jump test -- within --edge-px of a coordinate jump or of a masked pixel --, the fringe-order test), "
+              "each with the share of it 1 px from the edge; and decoded with `--edge-px 0` (jump and "
+              "mixed-pixel tests off): the share kept, the rms of error / stated sigma, and of the pixels it adds "
+              "the same and the share beyond 5 sigma.", "",
+              "| scene | seed | pixels (1 px) | covered | " + " | ".join(EDGE_LOSS) + " | --edge-px 0: covered | "
+              "z rms | added: z rms | added beyond 5 sigma |",
+              "|---|---|---|---|" + "---|" * len(EDGE_LOSS) + "---|---|---|---|"]
+        for r in ed:
+            e = r["edges"]
+            L.append(f"| {r['scene']} | {r['seed']} | {e['n_good_edge']} ({100 * e['at_1px']:.0f} %) | "
+                     f"{100 * r['coverage_good_edge']:.1f} % | "
+                     + " | ".join(f"{100 * e['lost_' + k]:.1f} ({100 * e['lost_' + k + '_1px']:.0f} %)" for k in EDGE_LOSS)
+                     + f" | {100 * e['edge0_coverage']:.1f} % | {e['edge0_z_rms']:.2f} | {e['edge0_added_z_rms']:.2f} | "
+                     f"{100 * e['edge0_added_beyond5']:.1f} % |")
     n_sw = sum(r.get("sw", 0) for r in rows)
     n_st = sum(r.get("sw_strict", 0) for r in rows)
     ref = sum(r["exit"] != 0 for r in rows)
@@ -834,6 +911,9 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the captures and reconstructions here")
     ap.add_argument("--write", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    ap.add_argument("--no-edges", dest="edges", action="store_false",
+                    help="skip the breakdown of the good-fringe pixels left out beside edges (two in-process "
+                         "reconstructions of each scene's default run)")
     ap.add_argument("--reuse", action="store_true",
                     help="with --keep: reuse the reconstructions found there (after a change of the scenes' "
                          "list only; a change of the decoder needs them redone)")
@@ -859,6 +939,8 @@ def main() -> None:
                 row = run_option(sc, r, opt, root, reuse=args.reuse)
                 if row["exit"] == 0:
                     row.update(silently_wrong(row))
+                if opt == "default" and row["exit"] == 0 and args.edges:
+                    row["edges"] = edge_analysis(r, root / f"s{sc.seed:03d}")
                 rows.append(row)
                 msg = (f"rms {row['rms_um']:.2f} limit {row['limit_um']:.2f} (x{row['ratio']:.2f}) est "
                        f"{row['est_um']:.2f} cov {100 * row['coverage']:.1f} % unwrap {row['unwrap_errors']} "

@@ -390,3 +390,21 @@ def test_an_undetermined_estimate_keeps_the_given_gamma_with_the_reason():
                       method="auto", max_order_residual=0.25)
     assert chk.used == "given" and chk.gamma == 1.0 and "one fringe period" in chk.reason
     assert chk.warning is None
+
+
+@pytest.mark.parametrize("seed, extra", [(1, {}), (2, {"texture": "fibre"})])
+def test_stated_noise_against_the_limit_is_reported_and_warned_above_1_3(seed, extra):
+    # 3 steps under gamma 2.2 (the joint fit): the frames' own noise is the fit's residual, not the
+    # spatial estimate N = 3 falls back to (a fibre's albedo read as noise). Oracle: the stated
+    # depth noise over the simulator's limit (truth noise and B) on the lit top; measured 1.15 /
+    # 1.14 (plain) and 1.48 / 1.47 (fibre)
+    sim = simulate_fringe(seed, **{**SCENE, "steps": 3, **extra})
+    cal = _calib(sim)
+    rec = reconstruct_fringe(_stacks(sim, cal), cal, saturation_level=255)
+    top = (sim.label == TOP) & sim.lit & rec.mask
+    truth = np.sqrt(np.nanmean(rec.depth_sigma_mm[top] ** 2) / np.nanmean(_bound_mm(sim, rec, cal)[top] ** 2))
+    got = rec.stats["phase_noise_vs_limit"]
+    assert got == pytest.approx(truth, rel=0.08)
+    warned = any("phase-noise limit" in w for w in rec.stats.get("warnings", []))
+    assert warned == (got > 1.3)
+    assert warned == (seed == 2)

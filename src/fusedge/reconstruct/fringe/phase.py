@@ -745,8 +745,11 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         phi = ph[r0:r1]
         trig = []
         on = scale if no_profile is None else np.where(no_profile[r0:r1], np.float32(0), scale)
-        for mult in (steps, 2 * steps):
-            trig += [np.cos(mult * phi) * on, np.sin(mult * phi) * on] if periodic else [None, None]
+        if periodic:  # N phi, and 2 N phi by the double angle (two trigonometric calls, not four)
+            cn, sn = np.cos(steps * phi), np.sin(steps * phi)
+            trig = [cn * on, sn * on, (np.float32(2) * cn * cn - np.float32(1)) * on, np.float32(2) * sn * cn * on]
+        else:
+            trig = [None] * 4
         if not texture:
             return [None] + trig
         # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact

@@ -278,17 +278,18 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     prof, tic = {}, time.perf_counter()
     gfit = gcheck = None
     warnings = []
-    if gamma is not None and gamma_check:
-        gcheck = check_gamma(stacks, gamma, saturation_level=saturation_level, min_modulation=min_modulation,
-                             coordinate_range_px=coordinate_range_px, method=method,
-                             max_order_residual=max_order_residual)
-        gamma = gcheck.gamma
-        if gcheck.used == "captures":
-            gfit = gcheck.fit
-            warnings.append(gcheck.warning)
+    check_kw = dict(saturation_level=saturation_level, min_modulation=min_modulation,
+                    coordinate_range_px=coordinate_range_px, method=method, max_order_residual=max_order_residual)
+    # a given gamma is checked beside the periods' phases (4 steps or more: the check is a small
+    # subsample, it fits into the thread that finishes first); decoded again in the rare case
+    # that the captures disagree. All 3-step: the joint fit, before (it is the larger part)
+    overlap = gamma is not None and gamma_check and any(np.asarray(st).shape[0] >= 4 for st in stacks.values())
+    if gamma is not None and gamma_check and not overlap:
+        gcheck = check_gamma(stacks, gamma, **check_kw)
         prof["gamma_check"] = time.perf_counter() - tic
         tic = time.perf_counter()
-    if gamma is None and gcheck is None:
+        gamma = gcheck.gamma
+    if gamma is None and gcheck is None and not overlap:
         if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
             # N = 3: the 2nd harmonic aliases onto the fringe and no period alone shows the gamma;
             # the joint fit of all periods' frames does (pixelfit.fit_gamma). A linear assumption on
@@ -307,21 +308,36 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         gamma = est[0]
         prof["gamma_estimate"] = time.perf_counter() - tic
         tic = time.perf_counter()
-    def period_phase(p):
+
+    def period_phase(p, g):
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
         st = stacks[p]
         fine = p == finest
-        full = fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)
+        full = fine or (g is not None and gamma_phase_error(g, st.shape[0]) > 0.02)
         # the phases of partly saturated pixels (fitted to a subset of the frames) are compensated
         # in every period: their gamma error is large (3 of 4 frames: 0.29 rad at gamma 2.2, a
         # third of a fringe order of the next period at a period ratio of 9)
-        return wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=fine,
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine,
                              gamma_all_frames=full)
 
+    def timed_check():
+        t = time.perf_counter()
+        return check_gamma(stacks, gamma, **check_kw), time.perf_counter() - t
+
     with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
-        waves = list(ex.map(period_phase, list(stacks)))
+        jobs = [ex.submit(period_phase, p, gamma) for p in stacks]
+        chk = ex.submit(timed_check) if overlap else None
+        waves = [j.result() for j in jobs]
+        if chk is not None:
+            gcheck, prof["gamma_check"] = chk.result()
+            if gcheck.gamma != gamma:  # the captures' gamma: the phases again with it
+                gamma = gcheck.gamma
+                waves = list(ex.map(lambda p: period_phase(p, gamma), list(stacks)))
+    if gcheck is not None and gcheck.used == "captures":
+        gfit = gcheck.fit
+        warnings.append(gcheck.warning)
     for p, w in zip(stacks, waves):
         fine = p == finest
         phases[p] = w.phase
@@ -396,6 +412,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
     joint = np.zeros(tex.shape, bool)
+    joint_info = {}
     if fit_all and kap3 is not None:
         # one coordinate per pixel fitted to all frames (offset and gain shared), Gauss-Newton from
         # the unwrapped start
@@ -408,7 +425,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
                              start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True,
-                             noise_px=npx)
+                             noise_px=npx, info=joint_info)
         if res is not None:
             joint, c, js, tex_sys = res
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
@@ -441,6 +458,10 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
     # table's gain taken out): what the stated noise is compared with below
     sine = sigma if gain_fine is None else sigma / gain_fine
+    # with the joint fit the frames' own noise is the fit's residual (M - 3 degrees of freedom per
+    # pixel: 6 for three 3-step periods), not the spatial estimate that N = 3 falls back to (which
+    # takes the albedo texture for noise: 1.27 x on a speckled plate)
+    sine_scale = float(np.sqrt(joint_info["chi2_ratio"])) if joint_info.get("chi2_ratio") else 1.0
     if fit_sigma is not None:
         sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
     mixed = np.zeros_like(mask)
@@ -474,15 +495,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     # a profile error the correction left): measured, not assumed
     excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
     sigma = np.where(mask, sigma * excess, np.float32(np.nan))
-    noise_excess = float(np.median(excess[mask][::7])) if mask.any() else 1.0
+    sub = np.flatnonzero(mask)[::7]  # every 7th valid pixel: the medians and means below to < 1 %
+    noise_excess = float(np.median(excess.reshape(-1)[sub])) if sub.size else 1.0
     # the stated phase noise against the sinusoid's limit of the same frames (rms over the mask,
     # as a plate-top rms is taken): above 1.3 the result says so (benchmarks/fringe_independent.py:
     # 3-step captures of a speckled plate under an sRGB curve, 1.33 x the limit, stated 1.41 x)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = (sigma / sine)[mask][::7]
-        s2 = (sine * sine)[mask][::7]
-    ok_q = np.isfinite(q) & np.isfinite(s2)
-    noise_vs_limit = float(np.sqrt(np.sum((q * q * s2)[ok_q]) / np.sum(s2[ok_q]))) if ok_q.any() else 1.0
+    st_s, sn_s = sigma.reshape(-1)[sub].astype(np.float64), sine.reshape(-1)[sub].astype(np.float64)
+    ok_q = np.isfinite(st_s) & np.isfinite(sn_s)
+    noise_vs_limit = float(np.sqrt(np.sum(st_s[ok_q] ** 2) / np.sum(sn_s[ok_q] ** 2))) / sine_scale if ok_q.any() \
+        else 1.0
     if noise_vs_limit > 1.3:
         why = [f"{stacks[finest].shape[0]}-step finest period"] + ([] if gamma is None else [f"gamma {gamma:g}"])
         if noise_excess > 1.15:
@@ -503,7 +524,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
                    min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0,
-                   kappa: float | None = None, single: bool = False, noise_px=None):
+                   kappa: float | None = None, single: bool = False, noise_px=None, info: dict | None = None):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
@@ -518,7 +539,9 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
     fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates,
     or an (H, W) map of a few values, instead
-    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`). ``info`` (a dict): gets
+    ``chi2_ratio``, the fitted pixels' median chi2 per degree of freedom over its expectation
+    under the noise used (the frames' own noise over it, squared; all frames clean).
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -544,6 +567,13 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
         ok &= sig_phase <= max_sigma_factor * float(np.median(ref[::7]))
     if not ok.any():
         return None
+    if info is not None:
+        from scipy.special import chdtri  # the chi2 median (scipy.stats costs ~1 s to import)
+
+        m_frames = sum(np.asarray(st).shape[0] for st in stacks.values())
+        full = ok & (fit.chi2 > 0) & (np.isfinite(fit.chi2))
+        if full.sum() >= 100 and m_frames > 3:
+            info["chi2_ratio"] = float(np.median(fit.chi2[full]) / chdtri(m_frames - 3, 0.5))
     sel = pix[ok]
     fitted = np.zeros(candidates.shape, bool)
     fitted.reshape(-1)[sel] = True
@@ -613,8 +643,13 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
         k = np.asarray(taps, np.float32)
         k2 = np.asarray(taps2, np.float32)
         ok = (cv2.erode(v8, np.ones((d, d), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[::2, ::2]
-        num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
-        den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        if d == 5:  # taps at even offsets only: the filter of every second pixel of every second row
+            # (the same numbers where ``ok``: the rows and columns it differs on are within 2 px of the border)
+            num = cv2.sepFilter2D(u[::2, ::2], -1, k[::2], k[::2], borderType=cv2.BORDER_REPLICATE)
+            den = cv2.sepFilter2D(var[::2, ::2], -1, k2[::2], k2[::2], borderType=cv2.BORDER_REPLICATE)
+        else:
+            num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+            den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
         ok &= den > 0
         num *= num
         z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
