@@ -285,7 +285,8 @@ def _speed_capture(root: Path) -> Path:
     return d
 
 
-SPEED_STEPS = [("gamma_check", "the calibration's gamma checked against the captures (2nd harmonic, <= 40000 px)"),
+SPEED_STEPS = [("gamma_check", "the calibration's gamma checked against the captures (2nd harmonic, <= 40000 px; "
+                "beside the wrapped phase, on the thread that finishes first)"),
                ("gamma_estimate", "gamma estimated from the captures"),
                ("wrapped_phase", "wrapped phase, modulation, gamma table, saturated pixels (3 periods)"),
                ("unwrap_systematic", "temporal unwrapping, texture and fringe-profile correction"),
@@ -448,8 +449,9 @@ def report(rows, sp) -> str:
               "the phase information of the harmonics (below it).", "",
               "| scene | seed | gamma true / used | rms um | noise limit um | rms / limit | limit with the gamma profile um "
               "| rms / that | own estimate um | own estimate / rms | bias um "
-              "| p99 um | top covered | unwrap errors | mixed edge px | plain decoder rms um (covered) | silently wrong |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| p99 um | top covered | unwrap errors | mixed edge px | plain decoder rms um (covered) | silently wrong "
+              "| warnings |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             gt = "linear" if r["gamma_true"] is None else f"{r['gamma_true']:g}"
             gu = "linear" if r["gamma_used"] is None else f"{r['gamma_used']:g}"
@@ -461,7 +463,8 @@ def report(rows, sp) -> str:
                      f"{r['ratio']:.2f} | {r['bound_profile_um']:.2f} | {r['rms_um'] / r['bound_profile_um']:.2f} | "
                      f"{r['est_um']:.2f} | {r['est_um'] / r['rms_um']:.2f} | {r['bias_um']:+.2f} | {r['p99_um']:.1f} | "
                      f"{100 * r['coverage']:.1f} % | {r['unwrap_errors']} | {r['mixed']} | "
-                     f"{r['plain_rms_um']:.2f} ({100 * r['plain_coverage']:.1f} %) | {r['silently_wrong']} |")
+                     f"{r['plain_rms_um']:.2f} ({100 * r['plain_coverage']:.1f} %) | {r['silently_wrong']} | "
+                     + "; ".join(w[:70] + ("..." if len(w) > 70 else "") for w in r.get("warnings", [])) + " |")
         d = [r for r in rows if r["label"] == "defaults"]
         fr = [r["fitted_ratio"] for r in rows if np.isfinite(r["fitted_ratio"])]
         L += ["", "| target | bound | measured | met |", "|---|---|---|---|",
