@@ -42,16 +42,26 @@ def test_features_against_truth(rig):
             assert max(np.min(np.linalg.norm(p_true - c, axis=1)) for c in ih.centres_px) < 0.2
 
 
-def test_pose_and_measure(rig, tmp_path, cli):
+@pytest.fixture(scope="module")
+def rig_calib(rig, tmp_path_factory):
+    """`fusedge calibrate extrinsics` on the rig's four views (z away: the simulator's sensor frame)."""
+    from fusedge.cli.app import run
+
+    d = tmp_path_factory.mktemp("calib")
+    out = d / "calib.json"
+    code = run(["calibrate", "extrinsics", *map(str, sorted(rig.glob("view_*"))), "--camera", str(rig / "cam.json"),
+                "--out", str(out), "--bootstrap", "20", "--json"])
+    return code, out
+
+
+def test_pose_and_measure(rig, rig_calib, tmp_path, cli):
     """Four views: the pose reprojects the true hole centres within 1 px where the data were
     (measured ~0.6 px = 8 um at 12.7 um/px), rotation within 0.3 deg (measured 0.1: the cloud's rim
     centres limit it, see the benchmark); the bootstrap std covers the error (3 sigma); `measure`
     on a part of the same rig: the same features, diameters within 5 um of those with the true
     calibration (measured 1-2 um)."""
-    out = tmp_path / "calib.json"
-    code, stdout, err = cli("calibrate", "extrinsics", *sorted(rig.glob("view_*")), "--camera", rig / "cam.json",
-                            "--out", out, "--bootstrap", 20, "--json")
-    assert code == 0, err
+    code, out = rig_calib
+    assert code == 0
     est, true = json.loads(out.read_text()), json.loads((rig / "truth.json").read_text())["calibration"]
     R, Rt = np.array(est["R"]), np.array(true["R"])
     ang = np.degrees(np.linalg.norm(cv2.Rodrigues(R @ Rt.T)[0]))
@@ -65,7 +75,7 @@ def test_pose_and_measure(rig, tmp_path, cli):
     X = np.array([h["center_mm"] for v in sorted(rig.glob("view_*"))
                   for h in json.loads((v / "truth.json").read_text())["holes"]])
     assert np.abs(cam_e.project(X) - cam_t.project(X)).max() < 1.0
-    assert len(list((tmp_path / "calib_views").glob("view_*.png"))) == 4
+    assert len(list((out.parent / "calib_views").glob("view_*.png"))) == 4
     part = rig / "part_00"
     res = {}
     for which, cal in (("true", part / "calib.json"), ("est", out)):
@@ -92,6 +102,9 @@ def test_bad_captures(rig, tmp_path, cli):
     code, _, err = cli("calibrate", "extrinsics", rig / "view_00", tmp_path / "missing", "--camera", rig / "cam.json",
                        "--out", out)
     assert code == 2 and "missing" in err
+    code, _, err = cli("calibrate", "extrinsics", rig / "view_00", rig / "view_01", "--camera", rig / "cam.json",
+                       "--out", out, "--cloud-z", "down")
+    assert code == 2 and "--cloud-z" in err and "auto, away, up" in err
     assert not out.exists() and not (tmp_path / "calib_views").exists()
 
 
@@ -285,3 +298,40 @@ def test_pose_cov_no_smaller_than_the_gauss_newton_prediction():
         assert min(rot(cov) / rot(gn), scale_std_ppm(cov, X) / scale_std_ppm(gn, X)) == pytest.approx(1.0)
         assert np.allclose(cov / k ** 2, boot)
     assert _no_smaller_than(boot, None, X) == (boot, 1.0)
+
+
+def test_z_up_clouds_give_the_same_pose(rig, rig_calib, tmp_path, cli):
+    """The rig's clouds written with z up, towards the camera (a profiler's height map: the sensor frame
+    turned 180 deg about x), calibrated with the default `--cloud-z auto`: told from the pose (the z-up
+    clouds read as given take the table for the plate's top), the holes found in the turned frame, the
+    pose given in the z-up frame.  Exact: the z-away pose turned (R F, t) to 1e-12; against the truth
+    as the z-away test (rotation within 0.3 deg, the true hole centres reprojected within 1 px)."""
+    from fusedge.io.calibration import read_calibration
+    from fusedge.io.clouds import read_cloud
+    from fusedge.io.ply import write_cloud_ply
+
+    F = np.diag([1.0, -1.0, -1.0])
+    views = []
+    for v in sorted(rig.glob("view_*")):
+        w = tmp_path / "up" / v.name
+        w.mkdir(parents=True)
+        (w / "image.png").write_bytes((v / "image.png").read_bytes())
+        write_cloud_ply(w / "cloud.ply", read_cloud(v / "cloud.ply").points_mm @ F)
+        views.append(w)
+    out = tmp_path / "up.json"
+    code, _, err = cli("calibrate", "extrinsics", *views, "--camera", rig / "cam.json", "--out", out,
+                       "--bootstrap", 20, "--json")
+    assert code == 0, err
+    up, away = json.loads(out.read_text()), json.loads(rig_calib[1].read_text())
+    assert up["cloud_z_axis"] == "up" and away["cloud_z_axis"] == "away"
+    assert any("towards the camera" in w for w in up["warnings"])
+    np.testing.assert_allclose(np.array(up["R"]), np.array(away["R"]) @ F, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(up["t"], away["t"], rtol=0, atol=1e-9)
+    assert up["rms_px"] == pytest.approx(away["rms_px"], abs=1e-9)
+    true = json.loads((rig / "truth.json").read_text())["calibration"]
+    ang = np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(up["R"]) @ (np.array(true["R"]) @ F).T)[0]))
+    assert ang < 0.3
+    X = np.array([h["center_mm"] for v in sorted(rig.glob("view_*"))
+                  for h in json.loads((v / "truth.json").read_text())["holes"]])
+    cam_up, cam_t = read_calibration(out), read_calibration(rig / "view_00" / "calib.json")
+    assert np.abs(cam_up.project(X @ F) - cam_t.project(X)).max() < 1.0

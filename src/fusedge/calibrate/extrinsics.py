@@ -691,3 +691,94 @@ def geometry_warnings(g: dict, residual_mm: float | None = None) -> list:
     return [f"the rotation is constrained to {rot:.4f} deg only (1 sigma, the larger of the predicted and the "
             f"bootstrap std; plate tilt spread {g['tilt_spread_deg']:.1f} deg, depth spread "
             f"{g['depth_spread_mm']:.1f} mm): {what}; `measure` includes it in its calibration term"]
+
+
+#: The turn from a cloud whose z axis points towards the camera (a profiler's height map, z up) into the
+#: frame the 3-D stage assumes (z along the sensor's view, away from it): 180 deg about x, its own inverse
+#: (the same turn as `measure`'s, which tells the two apart from the calibration this writes).
+Z_UP_TURN = np.diag([1.0, -1.0, -1.0])
+CLOUD_Z = ("auto", "away", "up")
+
+
+def _turned(p: ViewPairs, F: np.ndarray) -> ViewPairs:
+    """A view's pairs with their 3-D data turned by ``F`` (``F = F^-1``; the plane n . X = d keeps d)."""
+    from dataclasses import replace
+
+    pl = replace(p.plane, normal=F @ np.asarray(p.plane.normal, float), inlier_mask=None)
+    return replace(p, centres_mm=p.centres_mm @ F.T, plane=pl)
+
+
+def _camera_on_minus_z(pairs: list[ViewPairs], intrinsics: Camera) -> bool:
+    """True when the pose from ``pairs`` puts the camera's centre (-R^T t) on the -z side of the hole
+    centres (their median z): the side a sensor whose z points away from it sees them from."""
+    R, t, _, _ = solve_pose(pairs, intrinsics, bias_rounds=0)
+    X = np.vstack([p.centres_mm for p in pairs])
+    return float(-(R[:, 2] @ t)) < float(np.median(X[:, 2]))
+
+
+def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str = "auto"):
+    """Holes of every view's cloud and image, paired; the cloud's z convention told or found.
+
+    ``views``: ``(name, image, points_mm)`` per view.  ``cloud_z``: ``"away"`` (z along the sensor's view,
+    away from it: the 3-D stage's frame), ``"up"`` (z towards the camera: a height map), or ``"auto"``: the
+    clouds as given when their pose puts the camera on their -z side, else turned by :data:`Z_UP_TURN`
+    (a z-up cloud over a table is read as given with the table for the plate's top, and no hole is found;
+    over a void its pose puts the camera on its +z side).  The 3-D stage runs in the turned frame (the
+    points turned exactly: sign flips), the pairs come back in the cloud's own frame.
+    Returns (pairs, ``"away"`` or ``"up"``)."""
+    if cloud_z not in CLOUD_Z:
+        raise InputError(f"`cloud_z` must be one of {', '.join(CLOUD_Z)}, got {cloud_z!r}")
+    F = Z_UP_TURN
+    imgs = {}
+
+    def paired(turn: bool) -> list[ViewPairs]:
+        out = []
+        for name, image, pts in views:
+            P = np.asarray(pts, float)
+            ch = find_cloud_holes(P @ F if turn else P, view=name, max_levels=max_levels)
+            if name not in imgs:
+                imgs[name] = find_image_holes(image, view=name)
+            out.append(match_view(ch, imgs[name], intrinsics, name))
+        return out
+
+    if cloud_z != "auto":
+        pairs = paired(cloud_z == "up")
+        return ([_turned(p, F) for p in pairs] if cloud_z == "up" else pairs), cloud_z
+    err = None
+    try:
+        pairs = paired(False)
+        if len(pairs) < 2 or _camera_on_minus_z(pairs, intrinsics):
+            return pairs, "away"
+    except (NothingFoundError, EstimationError) as e:
+        err = e
+    try:
+        turned = paired(True)
+    except (NothingFoundError, EstimationError):
+        if err is not None:
+            raise err from None
+        turned = None
+    if turned is not None and _camera_on_minus_z(turned, intrinsics):
+        return [_turned(p, F) for p in turned], "up"
+    if err is not None:
+        raise err
+    raise EstimationError("the camera lies on the cloud's +z side of the plate read either way (z away or z up): "
+                          "the clouds and the images do not show the same plate from one camera")
+
+
+def calibrate_extrinsics_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str = "auto",
+                               n_bootstrap: int = 200, seed: int = 0):
+    """:func:`pair_views` then :func:`calibrate_extrinsics`; returns (calibration, pairs, cloud z convention).
+
+    The pose is solved in the frame the 3-D stage ran in (a z-up cloud's turned one, where the pairs are
+    the same numbers as a z-away sensor's) and given in the cloud's own frame: ``R F``, ``t`` (exact)."""
+    from dataclasses import replace
+
+    pairs, conv = pair_views(views, intrinsics, max_levels=max_levels, cloud_z=cloud_z)
+    if conv == "away":
+        return calibrate_extrinsics(pairs, intrinsics, n_bootstrap=n_bootstrap, seed=seed), pairs, conv
+    F = Z_UP_TURN
+    cal = calibrate_extrinsics([_turned(p, F) for p in pairs], intrinsics, n_bootstrap=n_bootstrap, seed=seed)
+    cam = replace(cal.camera, R=cal.camera.R @ F)  # X_cam = R (F X) + t: camera-frame figures unchanged
+    note = ("the clouds' z axis points towards the camera (a height map, z up): the holes were found in a frame "
+            "turned 180 deg about x; the pose is given in the clouds' own frame")
+    return replace(cal, camera=cam, warnings=[note] + list(cal.warnings)), pairs, conv

@@ -19,7 +19,7 @@ CLOUD_SCALE_OPTION = typer.Option(1.0, "--cloud-scale", help="mm per cloud unit 
 #: (``cloud_scale` must be > 0``, ``use `cloud_scale=1000```) or as the ``path`` of an InputError;
 #: :func:`option_words` shows it as the option a CLI user typed.
 FLAGS: dict[str, str] = {
-    "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "runs": "--runs", "texture": "--texture",
+    "cloud_scale": "--cloud-scale", "scale_to_mm": "--cloud-scale", "cloud_z": "--cloud-z", "runs": "--runs", "texture": "--texture",
     "sim": "--sim", "manifest": "--manifest", "mode": "--mode", "edges3d": "--edges3d", "point_quality": "--point-quality", "out_dir": "--out",
     "range_image": "--range", "cloud": "--cloud", "calib": "--calib", "intensity": "--intensity",
     "depth_scale": "--depth-scale", "unwrap": "--unwrap", "max_order_residual": "--max-order-residual",

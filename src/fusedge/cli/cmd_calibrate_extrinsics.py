@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from fusedge.cli._apps import calibrate_app
-from fusedge.cli._common import JSON_OPTION, emit
+from fusedge.cli._common import CLOUD_SCALE_OPTION, JSON_OPTION, emit
 
 
 def _human(r: dict) -> str:
@@ -37,6 +37,9 @@ def calibrate_extrinsics_cmd(
     out: Path = typer.Option(None, "--out", help="Write the rig's calibration JSON here (what `measure` reads)."),
     report_dir: Path = typer.Option(None, "--report-dir", help="Folder for the per-view overlays (default OUT_STEM_views/)."),
     bootstrap: int = typer.Option(200, "--bootstrap", help="Bootstrap resamples of the views for the pose's std."),
+    cloud_z: str = typer.Option("auto", "--cloud-z", help="The clouds' z axis: 'away' from the 3-D sensor (along its "
+                                "view), 'up' towards the camera (a height map), or 'auto' (told from the pose)."),
+    cloud_scale: float = CLOUD_SCALE_OPTION,
     as_json: bool = JSON_OPTION,
 ) -> None:
     """Calibrate the camera's pose in the 3-D sensor's frame; writes calib.json (exit 3 if not trustworthy)."""
@@ -45,5 +48,5 @@ def calibrate_extrinsics_cmd(
 
     if not 10 <= bootstrap <= 5000:
         raise InputError(f"--bootstrap must be 10-5000, got {bootstrap}")
-    emit(calibrate_extrinsics_files(views, camera, out=out, report_dir=report_dir, n_bootstrap=bootstrap),
-         as_json, _human)
+    emit(calibrate_extrinsics_files(views, camera, out=out, report_dir=report_dir, n_bootstrap=bootstrap,
+                                    cloud_z=cloud_z, scale_to_mm=cloud_scale), as_json, _human)

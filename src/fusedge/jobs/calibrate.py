@@ -124,34 +124,36 @@ def _camera_intrinsics(camera_path):
 
 
 def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=None, n_bootstrap: int = 200,
-                               max_levels: int = 2) -> dict:
+                               max_levels: int = 2, cloud_z: str = "auto", scale_to_mm: float = 1.0) -> dict:
     """``fusedge calibrate extrinsics``: holes in every VIEW_DIR's cloud and image, one pose, write
-    (``max_levels``: the levels of a stepped plate whose holes are used, 1 = the top-most only)."""
+    (``max_levels``: the levels of a stepped plate whose holes are used, 1 = the top-most only;
+    ``cloud_z``: the clouds' z towards the camera ``"up"``, away from it ``"away"``, or ``"auto"``, see
+    :func:`fusedge.calibrate.extrinsics.pair_views`; ``scale_to_mm``: mm per cloud unit)."""
     from fusedge.validate import out_paths
 
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
-    from fusedge.calibrate.extrinsics import calibrate_extrinsics, find_cloud_holes, find_image_holes, match_view
+    from fusedge.calibrate.extrinsics import CLOUD_Z, calibrate_extrinsics_views
     from fusedge.calibrate.pictures import holes_overlay
     from fusedge.io.calibration import check_image_fits, read_json_file
     from fusedge.io.clouds import read_cloud
     from fusedge.io.images import read_image
 
+    if cloud_z not in CLOUD_Z:
+        raise InputError(f"`cloud_z` must be one of {', '.join(CLOUD_Z)}, got {cloud_z!r}")
     intr = _camera_intrinsics(camera_path)
     dirs = [Path(d) for d in view_dirs]
     if len(dirs) < 2:
         raise InputError(f"{len(dirs)} view folder(s) given: extrinsics need >= 2 views of the plate")
-    pairs, images = [], []
+    views, images = [], []
     for d in dirs:
         if not d.is_dir():
             raise InputError("view folder not found", d)
         img = read_image(d / "image.png")
         check_image_fits(intr, img.shape, d / "image.png")
-        cloud = read_cloud(d / "cloud.ply")
-        ch = find_cloud_holes(cloud.points_mm, view=str(d), max_levels=max_levels)
-        ih = find_image_holes(img, view=str(d))
-        pairs.append(match_view(ch, ih, intr, str(d)))
+        views.append((str(d), img, read_cloud(d / "cloud.ply", scale_to_mm=scale_to_mm).points_mm))
         images.append(img)
-    cal = calibrate_extrinsics(pairs, intr, n_bootstrap=n_bootstrap)
+    cal, pairs, conv = calibrate_extrinsics_views(views, intr, max_levels=max_levels, cloud_z=cloud_z,
+                                                  n_bootstrap=n_bootstrap)
     # the uncertainty `measure` propagates (io/calibration.py): the pose's, and the intrinsics' from cam.json
     cam_obj = read_json_file(camera_path, "camera calibration")[0]
     intr_unc = {k: cam_obj[k] for k in ("rms_px", "corner_noise_px", "std_fx_px", "std_fy_px") if k in cam_obj}
@@ -163,7 +165,7 @@ def calibrate_extrinsics_files(view_dirs, camera_path, *, out=None, report_dir=N
             if cal.pose_cov is not None else {}),
          "max_ellipse_bias_px": cal.max_ellipse_bias_px, "warnings": cal.warnings,
          "camera_calibration": str(camera_path), "views": [str(d) for d in dirs],
-         "frame": "X_cam = R X_cloud + t, mm (the 3-D sensor's frame)"}
+         "frame": "X_cam = R X_cloud + t, mm (the 3-D sensor's frame)", "cloud_z_axis": conv}
     if out is not None:
         out = Path(out)
         rep = Path(report_dir) if report_dir is not None else default_report_dir(out)
