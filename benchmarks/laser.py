@@ -6,6 +6,8 @@
     .venv/bin/python benchmarks/laser.py --icp-compare point_to_plane [--seeds ...] [--out DIR] [--reuse]
                                          [--report-only] [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only [--out DIR] [--write benchmarks/results/laser.md]
+    .venv/bin/python benchmarks/laser.py --graph-check [--seeds ...] [--out DIR] [--report-only]
+                                         [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --speed-only --smoke
     .venv/bin/python benchmarks/laser.py --speed-only --compare-rev REV [--compare-runs 3]
 
@@ -131,6 +133,21 @@ SCENES = [  # the robustness cases first: a long run reported early (--report-on
     ("reflection 0.5", 8, dict(ghost=0.5)),
     ("sharp stripe sigma 1.0 px", 11, dict(stripe_sigma_px=1.0)),
     ("dim stripe (peak 120), noise 3 GL", 13, dict(peak=120.0, noise=3.0)),
+]
+
+
+#: Further scans for the pose graph's consistency bound (``--graph-check``; label, seed, render
+#: keywords, placement (deg, mm)): the robustness settings varied and combined, and wider placement.
+GRAPH_SCENES = [
+    ("defocus 2.0, speckle 18 %", 15, dict(stripe_sigma_px=2.0, speckle=0.18), (3.0, 5.0)),
+    ("saturated cores (peak 550), defocus 1.6", 16, dict(peak=550.0, stripe_sigma_px=1.6), (3.0, 5.0)),
+    ("reflection 0.8, speckle 20 %", 17, dict(ghost=0.8, speckle=0.20), (3.0, 5.0)),
+    ("defaults, placement +-5 deg / +-8 mm", 18, {}, (5.0, 8.0)),
+    ("defocus 2.4", 19, dict(stripe_sigma_px=2.4), (3.0, 5.0)),
+    ("peak 500, speckle 20 %, noise 3 GL", 20, dict(peak=500.0, speckle=0.20, noise=3.0), (3.0, 5.0)),
+    ("defocus 1.8, speckle 20 %, peak 450 (seed 14 without its reflection)", 21,
+     dict(stripe_sigma_px=1.8, speckle=0.20, peak=450.0), (3.0, 5.0)),
+    ("speckle 10 %, placement +-4 deg / +-6 mm", 22, dict(speckle=0.10), (4.0, 6.0)),
 ]
 
 
@@ -345,6 +362,146 @@ def table(rows, args, icp) -> list[str]:
             if r.get("doubtful"):
                 L.append(f"  doubtful, {r['label']} (seed {r['seed']}): " + "; ".join(r["doubtful"]))
     return L
+
+
+GRAPH_HEADING = "## The pose graph's consistency bound"
+
+
+def stage1_points(d: Path, calib, workers: int) -> tuple[list, list]:
+    """Each view's triangulated points and their frame ids (``triangulate_views``), cached in the
+    scan's folder (``stage1.npz``, written once: a rerun of the rim check costs seconds)."""
+    from fusedge.io.frames import FrameFiles
+    from fusedge.reconstruct.laser.pipeline import triangulate_views
+
+    cache = d / "stage1.npz"
+    if cache.is_file():
+        z = np.load(cache)
+        n = len(calib.views)
+        return [z[f"points{k}"] for k in range(n)], [z[f"frames{k}"] for k in range(n)]
+    frames = [FrameFiles([f.path for f in v.frames], image_size=calib.camera.image_size) for v in calib.views]
+    raw, _, raw_frames = (list(v) for v in zip(*triangulate_views(calib, frames, workers=workers)))
+    tmp = d / "stage1.tmp.npz"
+    np.savez(tmp, **{f"points{k}": P for k, P in enumerate(raw)}, **{f"frames{k}": f for k, f in enumerate(raw_frames)})
+    tmp.replace(cache)
+    return raw, raw_frames
+
+
+def graph_seed(seed, args, root: Path, label: str, kw: dict, place) -> dict:
+    """One scan (simulated into ``root`` if not there) up to the rim check: its stage-1 points, the
+    height-image registration, the rim check (``check_registration``) and the pose graph of every
+    pair of views' rims; per view the errors against the simulator's truth of the height-image
+    pose, of the graph's pose and of the pose the check left it at, its verdict, the refusal."""
+    from fusedge.errors import NothingFoundError
+    from fusedge.reconstruct.laser.features import pose_graph
+    from fusedge.reconstruct.laser.pipeline import GRAPH_MAX_CHI2, check_registration, register_points, view_rim_features
+
+    d = root / f"seed{seed}"
+    if not (d / "truth.json").is_file():
+        simulate_laser_scan(d, seed=seed, n_views=args.views, n_frames=args.frames, place_deg=place[0],
+                            place_mm=place[1], **kw)
+    truth = json.loads((d / "truth.json").read_text())
+    at = (0, 0, make_block(seed).height_mm / 2)
+    calib = read_laser_calibration(d / "laser.json", d)
+    raw, raw_frames = stage1_points(d, calib, args.workers)
+    out = {"seed": seed, "label": label, "place": list(place)}
+    try:
+        _, obj, of, _, steps, regs = register_points(raw, raw_frames, calib)
+    except NothingFoundError as e:
+        return {**out, "error": str(e)}
+    T = [r.T_view0_from_view for r in regs]
+    true = [np.asarray(v["T_view0_from_view"]) for v in truth["views"]]
+    feats, centre = view_rim_features(obj, of, steps)
+    g = pose_graph(feats, T, centre_xy=centre)
+    checks = check_registration(obj, of, steps, T)
+    final = [c["T_view0_from_view"] if c.get("refined") else Tk for c, Tk in zip(checks, T)]
+    out.update(
+        chi2=None if g is None else g["chi2"], n_pairs=None if g is None else g["n_pairs"],
+        height=[pose_error(Tk, Tt, at) for Tk, Tt in zip(T[1:], true[1:])],
+        graph=None if g is None else [pose_error(g["T_correction"][k] @ T[k], true[k], at) for k in range(1, len(T))],
+        graph_sigma=None if g is None else [(g["rotation_sigma_deg"][k], g["translation_sigma_mm"][k])
+                                            for k in range(1, len(T))],
+        final=[pose_error(np.asarray(Tk), Tt, at) for Tk, Tt in zip(final[1:], true[1:])],
+        verdicts=[c["verdict"] for c in checks[1:]], refused=any(c["refuse"] for c in checks),
+        sources=[pose_source(c) for c in checks[1:]], bound=GRAPH_MAX_CHI2)
+    return out
+
+
+def _worst(v) -> str:
+    return f"{max(x[0] for x in v):.3f} / {max(x[1] for x in v):.3f}"
+
+
+def _within(v) -> bool:
+    return all(a <= 0.05 and m <= 0.1 for a, m in v)
+
+
+def graph_table(rows) -> list[str]:
+    """The ``--graph-check`` table: per scan the graph's reduced chi-square, its poses' worst error
+    against the truth, and what the rim check made of the scan."""
+    L = ["| scene | seed | graph chi2 | graph poses: worst deg / mm | graph poses within 0.05 deg / 0.1 mm "
+         "| height-image poses: worst deg / mm | after the rim check: worst deg / mm | verdicts (views 1-3) "
+         "| silently wrong views |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("error") or r.get("graph") is None:
+            L.append(f"| {r['label']} | {r['seed']} | - | {r.get('error') or 'no graph'} | | | | | 0 |")
+            continue
+        fin = "refused" if r["refused"] else " / ".join(f"{v} ({src})" for v, src in zip(r["verdicts"], r["sources"]))
+        sil = 0 if r["refused"] else sum(v == "ok" and (a > 0.05 or m > 0.1) for v, (a, m) in zip(r["verdicts"], r["final"]))
+        L.append(f"| {r['label']} | {r['seed']} | {r['chi2']:.2f} | {_worst(r['graph'])} | "
+                 f"{'yes' if _within(r['graph']) else 'no'} | {_worst(r['height'])} | "
+                 f"{'-' if r['refused'] else _worst(r['final'])} | {fin} | {sil} |")
+    ok = [r for r in rows if r.get("graph") is not None]
+    right = [r["chi2"] for r in ok if _within(r["graph"])]
+    off = [r["chi2"] for r in ok if not _within(r["graph"])]
+    acc = [r for r in ok if not r["refused"]]
+    views = [(v, e) for r in acc for v, e in zip(r["verdicts"], r["final"])]
+    rng = f"{min(right):.2f}-{max(right):.2f}" if right else "-"
+    offs = ", ".join(f"{c:.2f}" for c in sorted(off)) if off else "-"
+    L += ["", f"{len(ok)} scans with a graph: {len(right)} with every graph pose within the tolerance (chi2 {rng}), "
+          f"{len(off)} with a graph pose off (chi2 {offs}); the bound in use {ok[0]['bound'] if ok else '-'}. "
+          f"Accepted scans {len(acc)} of {len(ok)}; their views: "
+          f"{sum(a <= 0.05 and m <= 0.1 for _, (a, m) in views)} of {len(views)} within 0.05 deg / 0.1 mm, "
+          f"{sum(v == 'ok' for v, _ in views)} ok, silently wrong "
+          f"{sum(v == 'ok' and (a > 0.05 or m > 0.1) for v, (a, m) in views)}."]
+    return L
+
+
+def graph_main(args, root: Path) -> None:
+    """``--graph-check``: see its help."""
+    scenes = [(lab, s_, kw, (args.place_deg, args.place_mm)) for lab, s_, kw in SCENES] + GRAPH_SCENES
+    if args.seeds is not None:
+        scenes = [sc for sc in scenes if sc[1] in args.seeds]
+    log = root / "graph_rows.jsonl"
+    done = {r["seed"]: r for r in map(json.loads, log.read_text().splitlines())} if log.is_file() else {}
+    rows = []
+    for label, seed, kw, place in scenes:
+        if args.report_only or seed in done:
+            if seed in done:
+                rows.append(done[seed])
+            continue
+        rows.append(graph_seed(seed, args, root, label, kw, place))
+        with open(log, "a") as f:
+            f.write(json.dumps(rows[-1], default=float) + "\n")
+    L = [GRAPH_HEADING, "",
+         f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, machine: {machine_line()}", "",
+         f"{len(rows)} scans: the 12 scenes above and {len(GRAPH_SCENES)} more (`GRAPH_SCENES`: defocus, speckle, "
+         "saturated cores and reflections combined, placement up to +-5 deg / +-8 mm), each up to the rim check: the "
+         "pose graph of every pair of views' rims at the height-image poses (its reduced chi-square, its poses' errors "
+         "against the simulator's truth) and what the check made of the scan (`check_registration`). Run: "
+         "`.venv/bin/python benchmarks/laser.py --graph-check --out DIR` (scans already in DIR are reused; rows "
+         "appended to DIR/graph_rows.jsonl, `--report-only` reports them).", ""]
+    L += graph_table(rows)
+    text = "\n".join(L)
+    print(text)
+    if args.write:
+        old = args.write.read_text() if args.write.is_file() else ""
+        if "\n" + GRAPH_HEADING in old:
+            head, _, rest = old.partition("\n" + GRAPH_HEADING)
+            nxt = [rest.index("\n" + h) for h in (ICP_HEADING, SPEED_HEADING) if "\n" + h in rest]
+            tail = rest[min(nxt):] if nxt else ""
+        else:
+            cut = [old.index("\n" + h) for h in (ICP_HEADING, SPEED_HEADING) if "\n" + h in old]
+            head, tail = (old[:min(cut)], old[min(cut):]) if cut else (old, "")
+        args.write.write_text(head.rstrip("\n") + "\n\n" + text + "\n" + tail)
 
 
 ICP_HEADING = "## ICP after the top-face alignment"
@@ -636,6 +793,9 @@ def main() -> None:
                     help="the ICP comparison alone: every scene's stage-1 points registered with --icp none and with "
                          "METHOD (rows appended to --out/icp_rows.jsonl; with --report-only, reported from it); with "
                          "--write it replaces only that section of the file")
+    ap.add_argument("--graph-check", action="store_true",
+                    help="the pose graph's consistency bound: every scene of SCENES and GRAPH_SCENES up to the rim "
+                         "check (rows appended to --out/graph_rows.jsonl); with --write it replaces only that section")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
     args = ap.parse_args()
@@ -654,8 +814,11 @@ def main() -> None:
             args.write.write_text((head + "\n\n" if head else "") + text + "\n")
         return
     scenes = SCENES[: args.scenes] if args.seeds is None else [sc for sc in SCENES if sc[1] in args.seeds]
-    if args.seeds is not None and len(scenes) != len(set(args.seeds)):
+    if args.seeds is not None and len(scenes) != len(set(args.seeds)) and not args.graph_check:
         ap.error(f"--seeds: unknown seed(s); the scenes' seeds are {', '.join(str(sc[1]) for sc in SCENES)}")
+    if args.graph_check:
+        graph_main(args, root)
+        return
     if args.icp_compare:
         icp_main(args, root, scenes)
         return
@@ -690,7 +853,8 @@ def main() -> None:
         args.write.parent.mkdir(parents=True, exist_ok=True)
         old = args.write.read_text() if args.write.is_file() else ""
         # the ICP comparison (--icp-compare) and the speed section (--speed-only) stay
-        kept = next(("\n" + h + old.split("\n" + h, 1)[1] for h in (ICP_HEADING, SPEED_HEADING) if "\n" + h in old), "")
+        kept = next(("\n" + h + old.split("\n" + h, 1)[1] for h in (GRAPH_HEADING, ICP_HEADING, SPEED_HEADING)
+                     if "\n" + h in old), "")
         args.write.write_text(text + "\n" + kept)
 
 

@@ -16,12 +16,13 @@ def _on_top(xy):
     return inside & (np.hypot(x - CENTRE[0], y - CENTRE[1]) > RADIUS)
 
 
-def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0):
+def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0, end_bias_mm=0.0):
     """Stripes along the view's x, one every ``step_mm`` along its y (the scan direction): the
     top-face points of the part moved by ``T_view_from_part`` (3x3 planar), in the view's frame,
     with their frame ids; each sample jittered along the stripe (sub-sample end positions). With
     ``end_sigma_mm``, each segment's two ends moved along its stripe by their own N(0, end_sigma_mm)
-    (the scatter of the stripe ends under speckle)."""
+    (the scatter of the stripe ends under speckle), and by ``end_bias_mm`` outward (a bias all the
+    ends share)."""
     rng = np.random.default_rng(seed)
     Tinv = np.linalg.inv(T_view_from_part)
     pts, fr = [], []
@@ -30,14 +31,24 @@ def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0
         v = np.column_stack([x, np.full_like(x, y), np.ones_like(x)])
         part = v @ Tinv.T
         m = _on_top(part[:, :2])
-        if end_sigma_mm > 0:
+        if end_sigma_mm > 0 or end_bias_mm != 0:
             idx = np.flatnonzero(m)
             m = np.zeros(len(x), dtype=bool)
             for r in (np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if len(idx) else []):
-                m |= (x >= x[r[0]] + rng.normal(0, end_sigma_mm)) & (x <= x[r[-1]] + rng.normal(0, end_sigma_mm))
+                m |= ((x >= x[r[0]] - end_bias_mm + rng.normal(0, end_sigma_mm))
+                      & (x <= x[r[-1]] + end_bias_mm + rng.normal(0, end_sigma_mm)))
         pts.append(np.column_stack([v[m, :2], np.full(m.sum(), 20.0)]))
         fr.append(np.full(m.sum(), k))
     return np.vstack(pts), np.concatenate(fr)
+
+
+@pytest.fixture
+def exact_pockets(monkeypatch):
+    """The synthetic pocket's ends are exact (no view-dependent offset on its rim, which the rim
+    fit's error model grants real pockets: ``POCKET_TAU_MM``)."""
+    from fusedge.reconstruct.laser import features
+
+    monkeypatch.setattr(features, "POCKET_TAU_MM", 0.0)
 
 
 def _planar(deg, t):
@@ -94,10 +105,10 @@ def test_too_few_rims_are_not_verified():
     assert c["circle_offset_mm"] is None and c["bound_mm"] is None and c["bound_deg"] is None
 
 
-@pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.04, (0.05, -0.03), False),
+@pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.047, (0.05, -0.03), False),
                                                       (0.3, (0.4, -0.2), False)])
 @pytest.mark.parametrize("turn_deg", [90.0, 180.0])
-def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
+def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg, exact_pockets):
     # views turned 90 deg cross different rims steeply: the check uses every end of one view near a
     # rim of the other (sharp across its stripe), and the circles; the correction it asks for must
     # be the inverse of the known error E (truth) within its stated sigma
@@ -116,15 +127,17 @@ def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
     moved = E[:2, :2] @ centre + E[:2, 2] - centre  # the error's displacement at the centre
     assert np.linalg.norm(c["translation_mm"] + moved) < max(3 * c["translation_sigma_mm"], 0.01)
     # ends sampled every 0.05 mm along the stripes (0.014 mm rms) on 50-70 mm rims: the rotation's
-    # sigma ~0.014 * sqrt(12 / 60) / 50 rad per rim, a few thousandths of a degree in all
-    assert c["rotation_sigma_deg"] < 0.012 and c["translation_sigma_mm"] < 0.02
+    # sigma ~0.014 * sqrt(12 / 60) / 50 rad per rim, a few thousandths of a degree in all; the
+    # jackknife over the physical rims (a side's line in both views left out together: four sides
+    # and the pocket) leaves the rotation to one long side at a time: up to about twice that
+    assert c["rotation_sigma_deg"] < 0.015 and c["translation_sigma_mm"] < 0.02
     assert (c["bound_deg"] <= 0.05 and c["bound_mm"] <= 0.1) == verified
     # the correction applied: the features agree (a second check finds nothing left)
     c2 = pose_check(F0, F1, c["T_correction"] @ _as4(T), centre_xy=centre)
     assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005
 
 
-def test_pose_graph_undoes_known_errors_of_four_views():
+def test_pose_graph_undoes_known_errors_of_four_views(exact_pockets):
     # four views turned 0 / 90 / 180 / 270 deg (+ a few degrees), their stripe ends scattered along
     # the stripes by 0.05 mm, registered with known errors E_k (up to 0.08 deg, 0.16 mm): the
     # corrections all six pairs ask for together bring every view within half the reconstruction's
@@ -157,7 +170,7 @@ def test_pose_graph_undoes_known_errors_of_four_views():
 
 
 @pytest.mark.parametrize("graph", [True, False])
-def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch):
+def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch, exact_pockets):
     # four synthetic views, view 3 registered 0.25 mm off (its height-image pose, say): its rims
     # against view 0's show it off; the rims of every pair agree with them (a consistent graph),
     # so it takes its rims' pose -- within half the tolerance of the truth (0.025 deg / 0.05 mm;
@@ -178,7 +191,7 @@ def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(grap
     if not graph:
         assert c["refuse"] and "mm (+-" in c["reason"], c
         return
-    assert not c["refuse"] and c["refined"] and c["refined_from"] == "rims and pose graph", c
+    assert not c["refuse"] and c["refined"] and c["refined_from"] == "pose graph", c
     # the graph's correction at the first pose (evidence in result.json): the 0.25 mm put in
     assert c["pose_graph"]["n_pairs"] == 6 and abs(c["pose_graph"]["translation_mm"] - 0.25) < 0.05, c["pose_graph"]
     assert c["verdict"] == "doubtful" and "disagree by 0.2" in c["reason"], c["reason"]
@@ -229,8 +242,9 @@ def test_ransac_line_finds_skimages_line():
 
 def test_end_scatter_is_the_ends_not_the_ransac_inliers():
     # ends scattered by 0.17 mm along their stripes (speckle 20 %): the RANSAC inliers lie within
-    # the 0.12 mm band by construction (rms ~0.065 mm whatever the scatter), the end sigma the
-    # check weights the ends by must be the ends' own (truth 0.17 mm; median of 5 scans within 25 %)
+    # the 0.12 mm band by construction (rms ~0.065 mm whatever the scatter); each rim is refitted to
+    # its ends within 2.5 sigma, so its rms and the end sigma the check weights the ends by are the
+    # ends' own (truth 0.17 mm, rms of the cut normal 0.95 of it; medians of 5 scans within 25 %)
     from fusedge.reconstruct.laser.features import _end_sigma
 
     got, rms = [], []
@@ -238,8 +252,8 @@ def test_end_scatter_is_the_ends_not_the_ransac_inliers():
         F = rim_features(*_scan(_planar(2.0, (-25.0, -20.0)), along_mm=0.05, seed=seed, end_sigma_mm=0.17),
                          (0.0, 1.0))
         got.append(_end_sigma(F))
-        rms += [ln["rms_mm"] for ln in F.lines]
-    assert max(rms) < 0.08
+        rms += [ln["rms_mm"] for ln in F.lines if ln["n"] >= 40]
+    assert float(np.median(rms)) == pytest.approx(0.95 * 0.17, rel=0.25)
     assert float(np.median(got)) == pytest.approx(0.17, rel=0.25)
 
 
@@ -262,7 +276,7 @@ def test_an_end_counts_for_its_own_rim_only():
 
 @pytest.mark.parametrize("deg_err, t_err, verdict", [(0.02, (0.02, -0.01), "ok"), (0.055, (0.03, 0.02), "doubtful"),
                                                      (0.005, (0.105, 0.0), "doubtful"), (0.09, (0.0, 0.0), "refused")])
-def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict):
+def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict, exact_pockets):
     # a view registered with a known error E (truth): the rims fix it to 0.006 deg / 0.014 mm (one
     # sigma), so it takes the rims' pose (within 0.005 deg / 0.01 mm of the truth) unless E is shown
     # beyond the tolerance by more than two sigma (refused); it is ok only where the height images'

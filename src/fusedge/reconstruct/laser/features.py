@@ -47,6 +47,7 @@ class RimFeatures:
     n_ends: int = 0
     ends_xy_mm: np.ndarray | None = None
     stripe_dir_xy: np.ndarray | None = None
+    ends_out_xy: np.ndarray | None = None
 
 
 def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
@@ -152,10 +153,11 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     inside = (beyond[:, 0] >= 0) & (beyond[:, 0] < w) & (beyond[:, 1] >= 0) & (beyond[:, 1] < h)
     rim = np.ones(len(ends), dtype=bool)
     rim[inside] = ~closed[beyond[inside, 1], beyond[inside, 0]]
-    ends = ends[rim]
+    ends, outward = ends[rim], outward[rim]
     dd = np.asarray(direction_xy, dtype=np.float64)[:2]
     dd = dd / np.linalg.norm(dd)
-    out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]))
+    out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]),
+                      ends_out_xy=outward)
     if len(ends) < 10:
         return out
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)
@@ -187,15 +189,18 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
             if rms <= max_circle_rms_mm and rad >= min_radius_mm:
                 out.circles.append({"centre_xy_mm": c, "radius_mm": rad, "rms_mm": rms, "n": int(len(sel))})
                 used[sel] = True
-    rest = ends[~used]
+    free, free_out = ends[~used], outward[~used]
+    alive = np.ones(len(free), dtype=bool)  # the ends no rim has taken yet
     rng = np.random.default_rng(seed)
     for _ in range(max_lines):
-        if len(rest) < min_line_points:
+        idx = np.flatnonzero(alive)
+        if len(idx) < min_line_points:
             break
-        inl = ransac_line(rest, line_tol_mm, trials=150, rng=rng)
+        inl = ransac_line(free[idx], line_tol_mm, trials=150, rng=rng)
         if inl is None or inl.sum() < min_line_points:
             break
-        Q = rest[inl]
+        sel = idx[inl]
+        Q = free[sel]
         c = Q.mean(0)
         _, _, vt = np.linalg.svd(Q - c)
         dirn = vt[0]
@@ -203,24 +208,86 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
         # the longest run of inliers without a gap over 10 mm (collinear rims apart are two lines)
         o = np.argsort(t)
         cut = np.flatnonzero(np.diff(t[o]) > 10.0) + 1
-        runs = np.split(o, cut)
-        best = max(runs, key=len)
-        Qb = Q[best]
-        rest = np.vstack([rest[~inl], np.delete(Q, best, axis=0)])
-        if len(Qb) < min_line_points:
+        best = sel[max(np.split(o, cut), key=len)]
+        alive[best] = False
+        if len(best) < min_line_points:
             continue
+        Qb, Qbo = free[best], free_out[best]
         c = Qb.mean(0)
         _, _, vt = np.linalg.svd(Qb - c)
         dirn = vt[0]
         t = (Qb - c) @ dirn
         if t.max() - t.min() < min_line_mm:
             continue
-        res = (Qb - c) @ np.array([-dirn[1], dirn[0]])
-        out.lines.append({"point_xy_mm": c, "direction_xy": dirn, "length_mm": float(t.max() - t.min()),
-                          "rms_mm": float(np.sqrt(np.mean(res ** 2))), "n": int(len(Qb)),
-                          "scatter_mm": _line_scatter(ends, c, dirn, t.min(), t.max(), line_tol_mm),
-                          "ends_xy_mm": np.array([c + t.min() * dirn, c + t.max() * dirn])})
+        scatter = _line_scatter(ends, c, dirn, t.min(), t.max(), line_tol_mm)
+        e0, e1 = c + t.min() * dirn, c + t.max() * dirn
+        m = _refit_line(free, c, dirn, t.min(), t.max(), line_tol_mm, scatter)
+        if m is not None:
+            # every end of the rim is its (the ends beyond the inlier band would make a second,
+            # parallel line of the same rim): taken from the ends left
+            alive &= ~m
+            Qb, Qbo = free[m], free_out[m]
+            c = Qb.mean(0)
+            _, _, vt = np.linalg.svd(Qb - c)
+            dirn = vt[0] if vt[0] @ dirn >= 0 else -vt[0]
+            e0, e1 = c + ((e0 - c) @ dirn) * dirn, c + ((e1 - c) @ dirn) * dirn
+            scatter = float(1.4826 * np.median(np.abs((Qb - c) @ np.array([-dirn[1], dirn[0]])))) / TRUNC_MAD
+        nrm = np.array([-dirn[1], dirn[0]])
+        res = (Qb - c) @ nrm
+        outn = float(np.mean(Qbo @ nrm))
+        line = {"point_xy_mm": c, "direction_xy": dirn, "length_mm": float(np.linalg.norm(e1 - e0)),
+                "rms_mm": float(np.sqrt(np.mean(res ** 2))), "n": int(len(Qb)), "outward_n": outn,
+                "pocket": _beyond_is_pocket(holes, lo, pitch_mm, c, nrm * np.sign(outn), fill_mm),
+                "scatter_mm": scatter, "ends_xy_mm": np.array([e0, e1])}
+        if any(np.sign(l2["outward_n"]) == np.sign(outn) for l2 in _same_rim(line, out.lines)):
+            continue  # a rim already fitted (its refit took the ends of this one too)
+        out.lines.append(line)
     return out
+
+
+#: Each straight rim is refitted to every end within ``REFIT_SIGMA`` of its scatter (iterated), not
+#: to the RANSAC inliers alone: the 0.12 mm inlier band is narrower than the ends' scatter under
+#: speckle (0.13-0.25 mm), so the inliers are a slice of the ends wherever the band fell (against
+#: the simulator's rims, seed 10: lines 0.09-0.17 mm off, 2-7 times their stated error, before;
+#: 0.00-0.06 mm after).
+REFIT_SIGMA = 2.5
+#: 1.4826 x the median absolute deviation of a normal sample cut at +-2.5 sigma, in sigma
+TRUNC_MAD = 0.9661
+
+
+def _refit_line(E: np.ndarray, c: np.ndarray, d: np.ndarray, t0: float, t1: float, tol_mm: float,
+                sig: float, iters: int = 4) -> np.ndarray | None:
+    """The mask of the ends ``E`` on the rim through ``c`` along ``d`` (extent ``t0..t1``): within
+    ``REFIT_SIGMA`` x its scatter (at least ``tol_mm``), the line refitted to them and the band
+    recentred, ``iters`` times. None where fewer than 3 remain."""
+    m = None
+    for _ in range(iters):
+        n = np.array([-d[1], d[0]])
+        q = E - c
+        t, r = q @ d, q @ n
+        new = (t >= t0 - 0.5) & (t <= t1 + 0.5) & (np.abs(r) <= max(REFIT_SIGMA * sig, tol_mm))
+        if new.sum() < 3:
+            return m
+        if m is not None and np.array_equal(new, m):
+            break
+        m = new
+        Q = E[m]
+        c2 = Q.mean(0)
+        _, _, vt = np.linalg.svd(Q - c2)
+        d2 = vt[0] if vt[0] @ d >= 0 else -vt[0]
+        t0, t1 = t0 + (c - c2) @ d, t1 + (c - c2) @ d
+        c, d = c2, d2
+        sig = float(1.4826 * np.median(np.abs((Q - c) @ np.array([-d[1], d[0]])))) / TRUNC_MAD
+    return m
+
+
+def _beyond_is_pocket(holes: np.ndarray, lo: np.ndarray, pitch_mm: float, c: np.ndarray, out_n: np.ndarray,
+                      fill_mm: float) -> bool:
+    """Whether the face beyond a rim (``fill_mm`` past its middle ``c`` along its outward normal) is
+    a pocket: a hole the top face encloses (``holes``, labelled), not the outside of the part."""
+    q = np.floor((c + fill_mm * out_n - lo) / pitch_mm).astype(np.int64)
+    h, w = holes.shape
+    return bool(0 <= q[0] < w and 0 <= q[1] < h and holes[q[1], q[0]] > 0)
 
 
 def _line_scatter(ends: np.ndarray, c: np.ndarray, dirn: np.ndarray, t0: float, t1: float, tol_mm: float,
@@ -243,7 +310,8 @@ def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
               "ends_xy_mm": ln["ends_xy_mm"] @ R.T + t} for ln in F.lines]
     ends = None if F.ends_xy_mm is None else F.ends_xy_mm @ R.T + t
     sd = None if F.stripe_dir_xy is None else R @ F.stripe_dir_xy
-    return RimFeatures(circles, lines, F.n_ends, ends, sd)
+    eo = None if F.ends_out_xy is None else F.ends_out_xy @ R.T
+    return RimFeatures(circles, lines, F.n_ends, ends, sd, eo)
 
 
 def _end_sigma(F: RimFeatures, default: float = 0.1) -> float:
@@ -358,16 +426,64 @@ def _matched_circles(F0: RimFeatures, G: RimFeatures, max_centre_mm: float):
     return a, c, a["rms_mm"] ** 2 / (a["n"] / 2) + c["rms_mm"] ** 2 / (c["n"] / 2)
 
 
+#: The rim fit's error model (:func:`_pose_step`), from the benchmark scans' stripe ends against the
+#: simulator's true rims (benchmarks/results/laser.md, "The rim fit's error model"):
+#:
+#: * a rim's fitted place is shared by every end of the other view on it: its offset and slope
+#:   errors (``scatter^2 / n``, at least what its view's ends scatter across it) enter each
+#:   group's covariance ``D + U P U^T`` (U = [1, t]), not each end's own variance;
+#: * the stripe ends of every view sit outward of the rim along their stripe by a common amount
+#:   (0.01-0.04 mm): one unknown per pair, prior ``END_BIAS_PRIOR_MM``; it cancels between views
+#:   whose stripes cross a rim the same way and not where one view's stripes graze it;
+#: * the ends where a view's stripes graze a rim (``|n . s| < GRAZE_NS``) scatter across it by
+#:   0.03-0.08 mm, not the 0.015 mm floor: each class's variance (steep, grazing) is scaled by
+#:   its own robust residual scatter about its rims where above 1;
+#: * a feature's place is off by more than its scatter says (a systematic offset per feature,
+#:   variance ``tau^2`` from the groups' mean residuals, per pair), a pocket's rim (a line with a
+#:   pocket beyond it, a circle) by ``POCKET_TAU_MM`` more: the ends on it sit off it by an amount
+#:   that differs from view to view (defocus, saturated cores, the floor's stripe beside the end;
+#:   0.05-0.16 mm on the defocused, saturated scans), and the jackknife leaves out a physical rim
+#:   (its line in both views) at a time.
+END_BIAS_PRIOR_MM = 0.1
+GRAZE_NS = 0.3
+POCKET_TAU_MM = 0.05
+
+
+def _group_info(w: np.ndarray, A: np.ndarray, y: np.ndarray, U: np.ndarray, grp: np.ndarray, P: np.ndarray):
+    """Per group g: the information ``A_g^T W_g A_g`` (G, p, p), ``A_g^T W_g y_g`` (G, p) and
+    ``y_g^T W_g y_g`` (G,) of observations with the covariance ``diag(1 / w) + U_g diag(P_g) U_g^T``
+    (Woodbury; ``w`` 0 drops an observation; a group with ``P`` 0 has no shared error)."""
+    n_g, p = len(P), A.shape[1]
+    Fg, hg, AU = np.zeros((n_g, p, p)), np.zeros((n_g, p)), np.zeros((n_g, p, 2))
+    UU, Uy, yy = np.zeros((n_g, 2, 2)), np.zeros((n_g, 2)), np.zeros(n_g)
+    np.add.at(Fg, grp, w[:, None, None] * A[:, :, None] * A[:, None, :])
+    np.add.at(hg, grp, (w * y)[:, None] * A)
+    np.add.at(AU, grp, w[:, None, None] * A[:, :, None] * U[:, None, :])
+    np.add.at(UU, grp, w[:, None, None] * U[:, :, None] * U[:, None, :])
+    np.add.at(Uy, grp, (w * y)[:, None] * U)
+    np.add.at(yy, grp, w * y * y)
+    sh = np.all(P > 0, axis=1)
+    if sh.any():
+        M = UU[sh] + np.eye(2)[None] / P[sh][:, None, :]
+        Mi = np.linalg.inv(M)
+        Fg[sh] -= AU[sh] @ Mi @ np.transpose(AU[sh], (0, 2, 1))
+        hg[sh] -= (AU[sh] @ (Mi @ Uy[sh][:, :, None]))[:, :, 0]
+        yy[sh] -= np.einsum("gi,gij,gj->g", Uy[sh], Mi, Uy[sh])
+    return Fg, hg, yy
+
+
 def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: float, floor_mm: float,
                min_line_mm: float, max_centre_mm: float, min_groups: int) -> dict:
-    """One linearised solve of :func:`pose_check` (view k's features ``G`` already registered)."""
-    A, b, var, grp = [], [], [], []
-    g = 0
+    """One linearised solve of :func:`pose_check` (view k's features ``G`` already registered).
+
+    Unknowns: the rotation (rad, about ``c0``), the translation (mm) and the ends' common outward
+    bias (mm); the error model above."""
+    A, y, var, grp, U, cls, P0, rim_of = [], [], [], [], [], [], [], []
     for Fa, Fb, sgn in ((F0, G, -1.0), (G, F0, 1.0)):  # view k's ends on view 0's rims; view 0's on view k's
         if Fb.ends_xy_mm is None or len(Fb.ends_xy_mm) == 0:
             continue
-        q, s = Fb.ends_xy_mm, Fb.stripe_dir_xy
-        se = _end_sigma(Fb)
+        q, s, qo = Fb.ends_xy_mm, Fb.stripe_dir_xy, Fb.ends_out_xy
+        se, se_a = _end_sigma(Fb), _end_sigma(Fa)
         own = _own_rims(Fb)
         for ln in Fa.lines:
             if ln["length_mm"] < min_line_mm:
@@ -383,84 +499,165 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             for dirn, on in own:
                 if abs(float(dirn @ n)) > OTHER_RIM_SIN:
                     sel &= ~on
+            # a stripe that ends on this rim leaves the face across it: its end points out of the face
+            # as the rim's own ends do (an end pointing the other way ends on another face: a corner)
+            if qo is not None and "outward_n" in ln:
+                sel &= (qo @ n) * ln["outward_n"] > 0
             if sel.sum() < 3:
                 continue
-            qq, tt = q[sel], t[sel]
-            v = (se * abs(float(n @ s))) ** 2 + floor_mm ** 2
-            v = v + ln["rms_mm"] ** 2 / ln["n"] * (1.0 + 12.0 * tt ** 2 / ln["length_mm"] ** 2)
-            A.append(np.column_stack([_J(qq - c0) @ n, np.tile(n, (len(qq), 1))]))
-            b.append(sgn * r[sel])
-            var.append(v)
-            grp.append(np.full(len(qq), g))
-            g += 1
+            m = int(sel.sum())
+            ns = abs(float(n @ s))
+            # the ends' outward bias across the rim, less the rim's own (its view's ends')
+            bias = np.zeros(m) if qo is None or "outward_n" not in ln else sgn * (qo[sel] @ n - ln["outward_n"])
+            A.append(np.column_stack([_J(q[sel] - c0) @ n, np.tile(n, (m, 1)), bias]))
+            y.append(sgn * r[sel])
+            var.append(np.full(m, (se * ns) ** 2 + floor_mm ** 2))
+            U.append(np.column_stack([np.ones(m), t[sel]]))
+            # the rim's place: its ends' scatter, at least what its view's ends scatter across it (a
+            # rim whose ends lie tighter than that is no better placed), and a pocket's systematic
+            sc = max(ln.get("scatter_mm", ln["rms_mm"]),
+                     se_a * abs(float(n @ Fa.stripe_dir_xy)) if Fa.stripe_dir_xy is not None else 0.0)
+            pocket = ln.get("pocket") or any(l2.get("pocket") for l2 in _same_rim(ln, Fb.lines))
+            P0.append((sc ** 2 / ln["n"] + (POCKET_TAU_MM ** 2 if pocket else 0.0),
+                       12.0 * sc ** 2 / (ln["n"] * ln["length_mm"] ** 2)))
+            cls.append(np.full(m, 0 if ns >= GRAZE_NS else 1))
+            grp.append(np.full(m, len(P0) - 1))
+            rim_of.append(_physical_rim(ln, F0.lines if sgn > 0 else [], rim_of))
     best = _matched_circles(F0, G, max_centre_mm)
     if best is not None:
         a, c, sc2 = best
         Jc = _J(c["centre_xy_mm"] - c0)[0]
-        A.append(np.array([[Jc[0], 1.0, 0.0], [Jc[1], 0.0, 1.0]]))
-        b.append(a["centre_xy_mm"] - c["centre_xy_mm"])
-        var.append(np.full(2, sc2))
-        grp.append(np.full(2, g))
-        g += 1
+        A.append(np.array([[Jc[0], 1.0, 0.0, 0.0], [Jc[1], 0.0, 1.0, 0.0]]))
+        y.append(a["centre_xy_mm"] - c["centre_xy_mm"])
+        var.append(np.full(2, sc2 + POCKET_TAU_MM ** 2))
+        U.append(np.eye(2))  # the centres' systematic offset per axis: tau (below)
+        P0.append((0.0, 0.0))
+        cls.append(np.full(2, 2))
+        grp.append(np.full(2, len(P0) - 1))
+        rim_of.append(("circle",))
     out = {"rotation_deg": None, "rotation_sigma_deg": None, "translation_mm": None, "translation_sigma_mm": None,
            "bound_deg": None, "bound_mm": None, "n_points": 0, "n_features": 0, "chi2": None,
            "T_correction": np.eye(4)}
     if not A:
         return out
-    A, b, var, grp = np.vstack(A), np.concatenate(b), np.concatenate(var), np.concatenate(grp)
-    use = np.ones(len(b), dtype=bool)
+    A, y, var, grp, U, cls = (np.vstack(A), np.concatenate(y), np.concatenate(var), np.concatenate(grp),
+                              np.vstack(U), np.concatenate(cls))
+    P0 = np.asarray(P0)
+    n_g = len(P0)
+    line_g = P0[:, 0] > 0
+    prior = np.diag([0.0, 0.0, 0.0, 1.0 / END_BIAS_PRIOR_MM ** 2])
+    scale = np.ones(3)  # per class: steep, grazing, circle
+    tau2 = 0.0
 
-    def solve(m):
-        Wsq = 1.0 / np.sqrt(var[m])
-        M = A[m] * Wsq[:, None]
-        F = M.T @ M
-        if np.linalg.cond(F) > 1e12:
+    def shared():
+        P = P0.copy()
+        P[line_g, 0] += tau2
+        P[~line_g] = tau2
+        return P
+
+    def solve(Fg, hg, keep=None):
+        F = prior + (Fg.sum(0) if keep is None else Fg[keep].sum(0))
+        h = hg.sum(0) if keep is None else hg[keep].sum(0)
+        if np.linalg.cond(F[:3, :3]) > 1e12:
             return None, None
-        x = np.linalg.solve(F, M.T @ (b[m] * Wsq))
-        return x, np.linalg.inv(F)
+        return np.linalg.solve(F, h), np.linalg.inv(F)
 
-    x, C = solve(use)
-    for _ in range(2):  # drop the ends 4 sigma off the fit (a stripe grazing a rim, a corner)
+    use = np.ones(len(y), dtype=bool)
+    Fg, hg, _ = _group_info(1.0 / var, A, y, U, grp, shared())
+    x, C = solve(Fg, hg)
+    for _ in range(4):  # drop the ends 4 sigma off the fit (a stripe grazing a rim, a corner); the variances' scales
         if x is None:
             break
-        z = np.abs(b - A @ x) / np.sqrt(var)
-        new = z <= 4.0
-        if new.sum() < 6 or np.array_equal(new, use):
+        P = shared()
+        rr = y - A @ x
+        new = np.abs(rr) <= 4.0 * np.sqrt(var * scale[cls] + U[:, 0] ** 2 * P[grp, 0] + U[:, 1] ** 2 * P[grp, 1])
+        w = np.where(new, 1.0 / (var * scale[cls]), 0.0)
+        sw = np.bincount(grp, w, minlength=n_g)
+        cnt = np.bincount(grp, new.astype(float), minlength=n_g)
+        mg = np.bincount(grp, w * rr, minlength=n_g) / np.maximum(sw, 1e-300)
+        changed = False
+        # each class's ends about their rim's mean against their own variances (robust: 1.4826 x
+        # the median absolute z; the tails are the 4-sigma cut's)
+        zd = np.abs(rr - mg[grp]) * np.sqrt(w / np.maximum(1.0 - 1.0 / np.maximum(cnt[grp], 1.0), 1e-9))
+        for k in range(2):
+            mk = new & (cls == k) & (cnt[grp] >= 2)
+            if mk.sum() >= 5:
+                f = float(1.4826 * np.median(zd[mk])) ** 2
+                if f > 1.05:
+                    scale[k] *= f
+                    changed = True
+        # the rims' mean residuals and the circles' centres against their stated errors: tau^2
+        gm, cm = line_g & (cnt >= 3), new & (cls == 2)
+        if gm.sum() + cm.sum() >= 3:
+            t2 = max(0.0, float(np.mean(np.r_[mg[gm] ** 2 - 1.0 / np.maximum(sw[gm], 1e-300) - P0[gm, 0],
+                                              rr[cm] ** 2 - var[cm]])))
+            if abs(t2 - tau2) > 0.05 * t2 + 1e-6:
+                tau2, changed = t2, True
+        if new.sum() < 6 or (np.array_equal(new, use) and not changed):
             break
         use = new
-        x, C = solve(use)
+        Fg, hg, _ = _group_info(np.where(use, 1.0 / (var * scale[cls]), 0.0), A, y, U, grp, shared())
+        x, C = solve(Fg, hg)
     groups = np.unique(grp[use])
     out.update(n_points=int(use.sum()), n_features=int(len(groups)))
     if x is None or len(groups) < min_groups:
         return out
-    res = (b - A @ x)[use] / np.sqrt(var[use])
-    dof = max(1, int(use.sum()) - 3)
-    chi2 = float(res @ res / dof)
+    # reduced chi-square with the shared errors (r^T C_g^-1 r per group)
+    _, _, q = _group_info(np.where(use, 1.0 / (var * scale[cls]), 0.0), A, y - A @ x, U, grp, shared())
+    chi2 = float(q.sum() / max(1, int(use.sum()) - 4))
     C = C * max(1.0, chi2)
-    # jackknife over the features
+    # jackknife over the physical rims (one rim's line in both views shares its systematic error)
     xs = []
+    jk = {}
     for gg in groups:
-        xj, Cj = solve(use & (grp != gg))
+        jk.setdefault(rim_of[gg], []).append(gg)
+    for gs in jk.values():
+        xj, Cj = solve(Fg, hg, keep=~np.isin(np.arange(n_g), gs))
         # a feature without which the rest cannot fix the pose (the only circle beside parallel
         # rims) says nothing about the others' errors: left out of the jackknife
-        if xj is not None and np.all(np.diag(Cj) <= 25.0 * np.diag(C)):
+        if xj is not None and np.all(np.diag(Cj)[:3] <= 25.0 * np.diag(C)[:3]):
             xs.append(xj)
     if len(xs) >= min_groups:
         xs = np.asarray(xs)
         CJ = (len(xs) - 1) / len(xs) * (xs - xs.mean(0)).T @ (xs - xs.mean(0))
         C = np.where(np.diag(CJ)[:, None] * np.diag(CJ)[None, :] > np.diag(C)[:, None] * np.diag(C)[None, :], CJ, C)
+    C = C[:3, :3]
     sig_th = float(np.sqrt(C[0, 0]))
     sig_t = float(np.sqrt(np.max(np.linalg.eigvalsh(C[1:, 1:]))))
-    th, tr = float(x[0]), x[1:].copy()
-    Tc = np.eye(4)
-    c, s_ = np.cos(th), np.sin(th)
-    Tc[:2, :2] = [[c, -s_], [s_, c]]
-    Tc[:2, 3] = c0 + tr - Tc[:2, :2] @ c0
+    th, tr = float(x[0]), x[1:3].copy()
+    Tc = _small_motion(th, tr, c0)
     out.update(rotation_deg=float(np.degrees(th)), rotation_sigma_deg=float(np.degrees(sig_th)),
                translation_mm=tr, translation_sigma_mm=sig_t, chi2=chi2,
                bound_deg=float(np.degrees(abs(th) + 2 * sig_th)), bound_mm=float(np.linalg.norm(tr) + 2 * sig_t),
-               T_correction=Tc, covariance=C)
+               T_correction=Tc, covariance=C, end_bias_mm=float(x[3]), class_scale=scale.copy(),
+               rim_tau_mm=float(np.sqrt(tau2)))
     return out
+
+
+def _same_rim(ln: dict, lines: list) -> list:
+    """The lines of ``lines`` on the same rim as ``ln`` (parallel within ``OTHER_RIM_SIN``, within
+    1 mm across, overlapping)."""
+    d, p = ln["direction_xy"], ln["point_xy_mm"]
+    n = np.array([-d[1], d[0]])
+    out = []
+    for l0 in lines:
+        if abs(float(l0["direction_xy"] @ n)) > OTHER_RIM_SIN or abs(float((l0["point_xy_mm"] - p) @ n)) > 1.0:
+            continue
+        t0 = (l0["ends_xy_mm"] - p) @ d
+        te = (ln["ends_xy_mm"] - p) @ d
+        if min(t0.max(), te.max()) > max(t0.min(), te.min()):
+            out.append(l0)
+    return out
+
+
+def _physical_rim(ln: dict, lines0: list, seen: list) -> tuple:
+    """A key naming the physical rim of line ``ln``: that of view 0's line on the same rim
+    (:func:`_same_rim`) where ``lines0`` (view 0's lines, when ``ln`` is view k's) has one that a
+    group already names (``seen``), else ``ln``'s own."""
+    for l0 in _same_rim(ln, lines0):
+        if ("line", id(l0)) in seen:
+            return ("line", id(l0))
+    return ("line", id(ln))
 
 
 def _small_motion(rotation_rad: float, translation_mm, c0: np.ndarray) -> np.ndarray:

@@ -398,27 +398,13 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                    stripe_stats=stats)
 
 
-@threadpool_limits.wrap(limits=1, user_api="blas")
-def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
-                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
-                            platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
-                            voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
-                            max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
-                            timing: dict | None = None, t0: float | None = None,
-                            stripe_stats: list | None = None) -> LaserReconstruction:
-    """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
-
-    ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
-    ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
-    (default N_k); ``stripe_stats`` the views' stripe column counts (``triangulate_views``), named
-    in a refusal where most columns were ambiguous. Other parameters as :func:`reconstruct_laser`.
-    """
-    timing = {} if timing is None else dict(timing)
-    t0 = time.perf_counter() if t0 is None else t0
-    n_centres = [len(P) for P in raw] if n_centres is None else n_centres
-
-    # 3. platform removal and registration
-    t = time.perf_counter()
+def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp_method: str = "none",
+                    platform_threshold_mm: float = 1.0, voxel_mm: float = 0.5, stripe_stats: list | None = None):
+    """Step 3 of :func:`reconstruct_laser` before the rim check: each view's points above the platform
+    (stray clusters dropped) registered onto view 0 by the height images. Returns (above-platform
+    masks of ``raw``, object points, their frame ids, stray points dropped per view, scan steps,
+    :func:`register_views`' registrations); NothingFoundError where a view has no object or the
+    views cannot be registered."""
     above = [remove_platform(P, threshold_mm=platform_threshold_mm) for P in raw]
     obj = [P[m] for P, m in zip(raw, above)]
     obj_frames = [fr[m] for fr, m in zip(raw_frames, above)]
@@ -440,6 +426,33 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     except EstimationError as e:
         raise NothingFoundError(f"the views could not be registered ({e})" + _ambiguity_note(stripe_stats, calib)) \
             from None
+    return above, obj, obj_frames, n_stray, steps, regs
+
+
+@threadpool_limits.wrap(limits=1, user_api="blas")
+def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
+                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
+                            platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
+                            voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
+                            max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
+                            timing: dict | None = None, t0: float | None = None,
+                            stripe_stats: list | None = None) -> LaserReconstruction:
+    """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
+
+    ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
+    ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
+    (default N_k); ``stripe_stats`` the views' stripe column counts (``triangulate_views``), named
+    in a refusal where most columns were ambiguous. Other parameters as :func:`reconstruct_laser`.
+    """
+    timing = {} if timing is None else dict(timing)
+    t0 = time.perf_counter() if t0 is None else t0
+    n_centres = [len(P) for P in raw] if n_centres is None else n_centres
+
+    # 3. platform removal and registration
+    t = time.perf_counter()
+    above, obj, obj_frames, n_stray, steps, regs = register_points(
+        raw, raw_frames, calib, icp_method=icp_method, platform_threshold_mm=platform_threshold_mm,
+        voxel_mm=voxel_mm, stripe_stats=stripe_stats)
     timing["registration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
@@ -568,6 +581,24 @@ RIM_POSE_GRAPH = True
 #: graph pose was within the tolerance; 1.82 on the saturated-core scan, whose graph put two
 #: views 0.06-0.07 deg off).
 GRAPH_MAX_CHI2 = 1.5
+GRAPH_FIRST = True
+
+
+def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float = 1.5) -> tuple[list, np.ndarray]:
+    """Each view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features` of its
+    top face: the points within ``top_band_mm`` of its 99th height percentile; None without a scan
+    direction) and the centre of view 0's top face (xy mm), about which the rim check turns."""
+    from fusedge.reconstruct.laser.features import rim_features
+
+    feats = []
+    for P, fr, st in zip(obj, frames, steps):
+        if st is None or len(P) < 50:
+            feats.append(None)
+            continue
+        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        feats.append(rim_features(P[m], fr[m], st[0]))
+    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
+    return feats, (top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2))
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
@@ -585,17 +616,9 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
     (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
-    from fusedge.reconstruct.laser.features import pose_check, pose_graph, rim_features
+    from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    feats = []
-    for P, fr, st in zip(obj, frames, steps):
-        if st is None or len(P) < 50:
-            feats.append(None)
-            continue
-        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
-        feats.append(rim_features(P[m], fr[m], st[0]))
-    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
-    centre = top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2)
+    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
     graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):
@@ -616,7 +639,12 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         pick = None
         direct = None if not firm else ("rims", c["T_correction"], c["rotation_deg"],
                                         float(np.linalg.norm(c["translation_mm"])), sr, st)
-        if refine and not shown_off:
+        g_ok = g_firm and graph["chi2"] <= GRAPH_MAX_CHI2
+        if refine and GRAPH_FIRST and g_ok:
+            # the pairs of views agree with one another and fix the view: the graph's pose, which
+            # uses every pair's rims (view 0's among them), whether or not view 0's show it off
+            pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
+        elif refine and not shown_off:
             if g_firm and not firm:
                 pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
             elif firm:
