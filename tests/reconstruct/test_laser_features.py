@@ -42,15 +42,6 @@ def _scan(T_view_from_part, step_mm=0.8, along_mm=0.15, seed=0, end_sigma_mm=0.0
     return np.vstack(pts), np.concatenate(fr)
 
 
-@pytest.fixture
-def exact_pockets(monkeypatch):
-    """The synthetic pocket's ends are exact (no view-dependent offset on its rim, which the rim
-    fit's error model grants real pockets: ``POCKET_TAU_MM``)."""
-    from fusedge.reconstruct.laser import features
-
-    monkeypatch.setattr(features, "POCKET_TAU_MM", 0.0)
-
-
 def _planar(deg, t):
     a = np.radians(deg)
     return np.array([[np.cos(a), -np.sin(a), t[0]], [np.sin(a), np.cos(a), t[1]], [0, 0, 1.0]])
@@ -108,7 +99,7 @@ def test_too_few_rims_are_not_verified():
 @pytest.mark.parametrize("deg_err, t_err, verified", [(0.0, (0.0, 0.0), True), (0.047, (0.05, -0.03), False),
                                                       (0.3, (0.4, -0.2), False)])
 @pytest.mark.parametrize("turn_deg", [90.0, 180.0])
-def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg, exact_pockets):
+def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg):
     # views turned 90 deg cross different rims steeply: the check uses every end of one view near a
     # rim of the other (sharp across its stripe), and the circles; the correction it asks for must
     # be the inverse of the known error E (truth) within its stated sigma
@@ -137,7 +128,7 @@ def test_pose_check_measures_a_known_error(deg_err, t_err, verified, turn_deg, e
     assert abs(c2["rotation_deg"]) < 0.005 and np.linalg.norm(c2["translation_mm"]) < 0.005
 
 
-def test_pose_graph_undoes_known_errors_of_four_views(exact_pockets):
+def test_pose_graph_undoes_known_errors_of_four_views():
     # four views turned 0 / 90 / 180 / 270 deg (+ a few degrees), their stripe ends scattered along
     # the stripes by 0.05 mm, registered with known errors E_k (up to 0.08 deg, 0.16 mm): the
     # corrections all six pairs ask for together bring every view within half the reconstruction's
@@ -170,7 +161,7 @@ def test_pose_graph_undoes_known_errors_of_four_views(exact_pockets):
 
 
 @pytest.mark.parametrize("graph", [True, False])
-def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch, exact_pockets):
+def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch):
     # four synthetic views, view 3 registered 0.25 mm off (its height-image pose, say): its rims
     # against view 0's show it off; the rims of every pair agree with them (a consistent graph),
     # so it takes its rims' pose -- within half the tolerance of the truth (0.025 deg / 0.05 mm;
@@ -276,7 +267,7 @@ def test_an_end_counts_for_its_own_rim_only():
 
 @pytest.mark.parametrize("deg_err, t_err, verdict", [(0.02, (0.02, -0.01), "ok"), (0.055, (0.03, 0.02), "doubtful"),
                                                      (0.005, (0.105, 0.0), "doubtful"), (0.09, (0.0, 0.0), "refused")])
-def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict, exact_pockets):
+def test_a_view_moved_onto_its_rims_is_ok_only_where_the_two_poses_agree(deg_err, t_err, verdict):
     # a view registered with a known error E (truth): the rims fix it to 0.006 deg / 0.014 mm (one
     # sigma), so it takes the rims' pose (within 0.005 deg / 0.01 mm of the truth) unless E is shown
     # beyond the tolerance by more than two sigma (refused); it is ok only where the height images'

@@ -439,14 +439,15 @@ def _matched_circles(F0: RimFeatures, G: RimFeatures, max_centre_mm: float):
 #:   0.03-0.08 mm, not the 0.015 mm floor: each class's variance (steep, grazing) is scaled by
 #:   its own robust residual scatter about its rims where above 1;
 #: * a feature's place is off by more than its scatter says (a systematic offset per feature,
-#:   variance ``tau^2`` from the groups' mean residuals, per pair), a pocket's rim (a line with a
-#:   pocket beyond it, a circle) by ``POCKET_TAU_MM`` more: the ends on it sit off it by an amount
-#:   that differs from view to view (defocus, saturated cores, the floor's stripe beside the end;
-#:   0.05-0.16 mm on the defocused, saturated scans), and the jackknife leaves out a physical rim
-#:   (its line in both views) at a time.
+#:   variance ``tau^2`` from the groups' mean residuals, per pair), and the jackknife leaves out a
+#:   physical rim (its line in both views) at a time;
+#: * ``POCKET_TAU_MM``: a further systematic of a pocket's rim (a line with a pocket beyond it, a
+#:   circle), whose ends sit off it by an amount that differs from view to view under defocus and
+#:   saturated cores (0.05-0.16 mm on seed 14). Off (0): at 0.05 mm the benchmark scans had one
+#:   view more beyond the tolerance (seed 7: 0.055 deg) and none fewer (laser.md).
 END_BIAS_PRIOR_MM = 0.1
 GRAZE_NS = 0.3
-POCKET_TAU_MM = 0.05
+POCKET_TAU_MM = 0.0
 
 
 def _group_info(w: np.ndarray, A: np.ndarray, y: np.ndarray, U: np.ndarray, grp: np.ndarray, P: np.ndarray):
@@ -620,7 +621,10 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
     if len(xs) >= min_groups:
         xs = np.asarray(xs)
         CJ = (len(xs) - 1) / len(xs) * (xs - xs.mean(0)).T @ (xs - xs.mean(0))
-        C = np.where(np.diag(CJ)[:, None] * np.diag(CJ)[None, :] > np.diag(C)[:, None] * np.diag(C)[None, :], CJ, C)
+        # each unknown's variance raised to the jackknife's where that is larger, the correlations
+        # kept (a positive definite covariance, which the pose graph inverts)
+        f = np.sqrt(np.maximum(1.0, np.diag(CJ) / np.diag(C)))
+        C = C * f[:, None] * f[None, :]
     C = C[:3, :3]
     sig_th = float(np.sqrt(C[0, 0]))
     sig_t = float(np.sqrt(np.max(np.linalg.eigvalsh(C[1:, 1:]))))
