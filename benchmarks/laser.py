@@ -481,10 +481,12 @@ def graph_main(args, root: Path) -> None:
         rows.append(graph_seed(seed, args, root, label, kw, place))
         with open(log, "a") as f:
             f.write(json.dumps(rows[-1], default=float) + "\n")
+    n_main = sum(r["seed"] in {sc[1] for sc in SCENES} for r in rows)
     L = [GRAPH_HEADING, "",
          f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, machine: {machine_line()}", "",
-         f"{len(rows)} scans: the 12 scenes above and {len(GRAPH_SCENES)} more (`GRAPH_SCENES`: defocus, speckle, "
-         "saturated cores and reflections combined, placement up to +-5 deg / +-8 mm), each up to the rim check: the "
+         f"{len(rows)} scans: {n_main} of the 12 scenes above and {len(rows) - n_main} of the {len(GRAPH_SCENES)} "
+         "more in `GRAPH_SCENES` (defocus, speckle, saturated cores and reflections combined, placement up to "
+         "+-5 deg / +-8 mm), each up to the rim check: the "
          "pose graph of every pair of views' rims at the height-image poses (its reduced chi-square, its poses' errors "
          "against the simulator's truth) and what the check made of the scan (`check_registration`). Run: "
          "`.venv/bin/python benchmarks/laser.py --graph-check --out DIR` (scans already in DIR are reused; rows "

@@ -576,11 +576,16 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 RIM_REFINE_DEG = 0.05
 RIM_REFINE_MM = 0.1
 RIM_POSE_GRAPH = True
-#: The pose graph confirms a view's rims against a refusal only where its pairs agree with one
-#: another: its reduced chi-square at most this (benchmark scans: 0.19-1.10 where every view's
-#: graph pose was within the tolerance; 1.82 on the saturated-core scan, whose graph put two
-#: views 0.06-0.07 deg off).
+#: The pose graph's pose is taken only where its pairs agree with one another: its reduced
+#: chi-square at most this (with the rim fit's error model of laser10, the benchmark scans' graphs
+#: had 0.06-0.61, every graph pose within the tolerance but seed 14's (0.34-0.39); before it, the
+#: saturated-core scan had 1.82 and two graph poses 0.06-0.07 deg off: benchmarks/results/laser.md,
+#: "The pose graph's consistency bound").
 GRAPH_MAX_CHI2 = 1.5
+#: A view the pose graph fixes (two standard deviations within the tolerance) takes the graph's
+#: pose where its chi-square is within ``GRAPH_MAX_CHI2``, whether or not view 0's rims fix it or
+#: show it off (the graph uses every pair's rims, view 0's among them); off: the graph only where
+#: view 0's rims do not fix the view, or confirming them against a refusal.
 GRAPH_FIRST = True
 
 
