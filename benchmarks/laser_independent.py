@@ -394,8 +394,16 @@ class Placed:
             out[near] = self.part.height(q)
         return out
 
-    def cast(self, O: np.ndarray, D: np.ndarray, dz: float = 0.6) -> np.ndarray:
-        """First hit of the rays O + s D (D pointing down) on the height field: (N, 3)."""
+    def cast(self, O: np.ndarray, D: np.ndarray, dz: float = 0.6, fine_dz: float = 0.01) -> np.ndarray:
+        """First hit of the rays O + s D (D pointing down) on the height field: (N, 3).
+
+        The exact march (phase 2) steps ``fine_dz`` in height, not ``dz``: a ray that meets a face
+        within one step of the face's edge and passes beyond it (the rims that face away from the
+        camera: the part's far side, a pocket's near rim) was missed with 0.6 mm steps, which ate a
+        sliver of up to ~0.4 mm (0.2 mm on average) off the top face at every such rim -- a bias
+        fixed in the platform frame, along the camera's view (the scan direction), which every view's
+        stripe ends shared (ends11: the pocket block's rims 0.1-0.25 mm short on their +y side, the
+        registration's (I - R_k) b)."""
         top = self.part.hmax_mm + 0.05
         s0 = (top - O[:, 2]) / D[:, 2]
         s1 = (0.0 - O[:, 2]) / D[:, 2]
@@ -427,6 +435,7 @@ class Placed:
             if alive.size == 0:
                 break
         start = np.maximum(start, sa)
+        ds = fine_dz / np.abs(Dc[:, 2])
         hit_s = np.full(len(cand), np.nan)
         alive = np.arange(len(cand))
         i = 0
@@ -507,9 +516,10 @@ class Placed:
         ok[got] = True
         return P, ok
 
-    def normals(self, P: np.ndarray, eps: float = 0.04) -> np.ndarray:
+    def normals(self, P: np.ndarray, eps: float = 0.002) -> np.ndarray:
         """Surface normals: of the height field's gradient, or horizontal (toward the lower side)
-        where P sits at a wall."""
+        where P sits at a wall.  (``eps`` was 0.04 mm: every hit within 0.04 mm of a face's edge
+        took the wall's normal, a dark or dim strip along every rim; the hits are exact to ~1e-6 mm.)"""
         xy = P[:, :2]
         ex, ey = np.array([eps, 0.0]), np.array([0.0, eps])
         gx = (self.h(xy + ex) - self.h(xy - ex)) / (2 * eps)

@@ -9,9 +9,18 @@ symmetric), so the ends of the stripes on either side of a face move by no commo
 
 :func:`segment_ends` measures that profile instead of taking the last lit column:
 
+* the stripe's row around an end is a straight line through the centres of the segment's columns
+  ``INNER_COLUMNS`` (6-11) inward of its last one, continued outward: not the last columns' own
+  centres, which a rim crossing the stripe obliquely pulls toward the face -- a real sheet has a
+  thickness (a lit band ~0.3-0.4 mm wide on the face), the rim cuts the band at a slant, and
+  the columns it cuts keep only the band's face side.  On the independent renderer's noise-free
+  pocket block (ends11) the ends on rims facing +y triangulated 0.15-0.24 mm low and those facing
+  -y 0.06-0.22 mm high, i.e. 0.02-0.10 mm short along the scan: a shift every view shares, fixed
+  in the platform frame; an analytic band (tests/reconstruct/test_laser_stripe_end_rim.py) cut
+  at 30-60 degrees gave rows 0.56-0.98 px off, 0.02 px with the line;
 * the brightness of every column around an end is the amplitude of the stripe's cross profile,
   a least-squares fit of a Gaussian of the segment's own width (``sigma_v``, from its unsaturated
-  columns) centred on the segment's row (continued along its slope beyond the end) to the
+  columns) centred on that row to the
   column's *unsaturated* samples -- a clipped core carries no brightness, its flanks do, so a
   saturated segment has the same profile as a dim one; another stripe a few rows beside the end
   (a pocket's floor, lit through the gap in the top face) is fitted by a second Gaussian at
@@ -34,6 +43,10 @@ import numpy as np
 HALF_WINDOW = 9
 #: rows either side of the segment's row used for the cross-profile amplitude
 ROW_HALF = 7
+#: the columns (counted inward from a segment's last one) whose centres give the stripe's row at
+#: its end: a straight line through them, continued outward (4-9 left the analytic band cut at 30
+#: degrees 0.13 px off in row, 6-11: 0.02 px; a segment has at least 12 columns)
+INNER_COLUMNS = (6, 11)
 
 
 def nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
@@ -121,16 +134,21 @@ def end_samples(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nda
     # one end per (segment, side): its last column, outward direction, row and slope there
     last = np.r_[idx[starts], idx[stops - 1]]
     out_dir = np.r_[-np.ones(len(starts), int), np.ones(len(starts), int)]
-    inner = np.r_[idx[starts + 3], idx[stops - 4]]  # 3 columns inward: the local slope
-    c_last = centre[last]
-    slope = (c_last - centre[inner]) / (last - inner) * out_dir  # rows per outward column
+    # the row of the stripe: a straight line through the centres of the columns INNER_COLUMNS
+    # inward of the last one, continued outward (the last columns' centres are pulled toward the
+    # face where a rim cuts the lit band of a thick sheet obliquely: see the module)
+    j = np.arange(INNER_COLUMNS[0], INNER_COLUMNS[1] + 1)
+    tj = -j.astype(np.float64)
+    rows_in = centre[last[:, None] - out_dir[:, None] * j[None, :]]  # (E, J): the segment's own columns
+    tm = tj.mean()
+    slope = ((rows_in - rows_in.mean(axis=1, keepdims=True)) * (tj - tm)).sum(axis=1) / ((tj - tm) ** 2).sum()
+    c_last = rows_in.mean(axis=1) - slope * tm  # the line's row at the last column
     t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
     C = last[:, None] + out_dir[:, None] * t[None, :]  # (E, T)
     inside_img = (C >= 0) & (C < W)
     Cc = np.clip(C, 0, W - 1)
-    # the row of the stripe: the fitted centres where the segment is, continued along its slope
     seg_col = keep[Cc] & (t[None, :] <= 0)
-    rc = np.where(seg_col, centre[Cc], c_last[:, None] + slope[:, None] * t[None, :])
+    rc = c_last[:, None] + slope[:, None] * t[None, :]
     r0 = np.rint(rc).astype(np.int64)
     R = r0[..., None] + np.arange(-row_half, row_half + 1)  # (E, T, R)
     Rc = np.clip(R, 0, Hh - 1)
