@@ -800,6 +800,9 @@ def main() -> None:
                          "check (rows appended to --out/graph_rows.jsonl); with --write it replaces only that section")
     ap.add_argument("--report-only", action="store_true",
                     help="report the scenes already reconstructed into --out (rows.jsonl), run nothing")
+    ap.add_argument("--before", type=Path, default=None, metavar="DIR",
+                    help="a run of the same scans by another revision (its --out, rows.jsonl; e.g. `git archive REV "
+                         "src | tar -x -C BASE` and PYTHONPATH=BASE/src): a per-view before / after table")
     args = ap.parse_args()
     root = args.out or Path(tempfile.mkdtemp(prefix="laser_bench_"))
     if args.compare_rev and not args.speed_only:
@@ -843,6 +846,8 @@ def main() -> None:
         L += [f"**{len(rows)} of the {len(scenes)} scenes** (the rest had not finished when this report was written: "
               f"--report-only)", ""]
     L += table(rows, args, args.icp)
+    if args.before is not None:
+        L += before_after(rows, args.before)
     if args.compare_icp and not args.report_only:
         rows2 = [run_seed(seed, args, root, kw, label, icp=args.compare_icp) for label, seed, kw in scenes]
         L += ["", f"## The same scans with the final ICP ({args.compare_icp}, trimmed)", ""]
@@ -858,6 +863,36 @@ def main() -> None:
         kept = next(("\n" + h + old.split("\n" + h, 1)[1] for h in (GRAPH_HEADING, ICP_HEADING, SPEED_HEADING)
                      if "\n" + h in old), "")
         args.write.write_text(text + "\n" + kept)
+
+
+def _view_cells(r) -> list:
+    """Per view 1-3 of a row: 'deg / mm verdict', or the refusal (with the poses of the rerun
+    with the tolerances 0 where known)."""
+    if r["refused"] is not None:
+        rr = r.get("refused_reg") or []
+        return [f"{a:.3f} / {m:.3f} refused" for a, m in rr] or ["refused"] * 3
+    return [f"{a:.3f} / {m:.3f} {v}" for (a, m), v in zip(r["reg"], r.get("view_verdicts", ["?"] * 3))]
+
+
+def before_after(rows, before_dir: Path) -> list[str]:
+    """``--before``: each view of the scans both runs have, before -> after, and both runs' counts."""
+    log = before_dir / "rows.jsonl"
+    if not log.is_file():
+        return ["", f"(--before {before_dir}: no rows.jsonl)"]
+    old = {r["seed"]: r for r in map(json.loads, log.read_text().splitlines())}
+    both = [r for r in rows if r["seed"] in old]
+    L = ["", f"Before ({before_dir}) -> after (this run), per view: rotation deg / translation mm, verdict:", "",
+         "| scene | seed | view1 | view2 | view3 |", "|---|---|---|---|---|"]
+    for r in both:
+        cells = [f"{b} -> {a}" for b, a in zip(_view_cells(old[r["seed"]]), _view_cells(r))]
+        L.append(f"| {r['label']} | {r['seed']} | " + " | ".join(cells) + " |")
+    for name, rs in (("before", [old[r["seed"]] for r in both]), ("after", both)):
+        c = verdict_counts(rs)
+        L.append(f"\n{name}: scenes silently wrong {c['scenes']['silent']} of {len(rs)} (refused {c['scenes']['refused']}, "
+                 f"{c['scenes']['false_refusal']} falsely); views: ok and right {c['views']['right']}, ok but wrong "
+                 f"(silently wrong) {c['views']['silent']}, wrong and doubtful {c['views']['caught']}, doubtful but "
+                 f"right {c['views']['false_alarm']}")
+    return L
 
 
 def icp_main(args, root: Path, scenes) -> None:

@@ -5,7 +5,7 @@ the stripe), and a rim that crosses the stripe at a slant cuts that band at a sl
 columns before the end keep only the band's face side.  The end of the stripe is where the rim
 line crosses the band's centre line (the laser plane the pipeline triangulates with): that point
 is known exactly here.  ``stripe_ends`` (ends11) takes the stripe's row at the end from the
-segment's columns 6-11 inward, not from the cut columns' centres, which lean toward the face.
+segment's columns 6-40 inward, not from the cut columns' centres, which lean toward the face.
 """
 
 import cv2
@@ -47,8 +47,8 @@ def _band_image(angle_deg: float, side: int, *, sigma_px=1.2, slope=0.04, peak=1
 @pytest.mark.parametrize("side", [1, -1])
 def test_end_at_an_oblique_rim_is_where_the_rim_crosses_the_band_centre(angle_deg, side):
     # Truth: the rim line meets the band's centre line at (150.3, 60.4) px. Measured with the row
-    # from the inner columns' line (6-11): column errors -0.043..+0.039 px, row errors
-    # -0.005..+0.015 px over the angles and sides (noise-free). Bounds: 0.1 px in column (0.04 mm
+    # from the inner columns' line (6-40): column errors -0.042..+0.037 px, row errors
+    # -0.001..+0.002 px over the angles and sides (noise-free). Bounds: 0.1 px in column (0.04 mm
     # on the independent renderer's block) and in row (0.1 px moves a triangulated end ~0.05 mm
     # along the scan). Before (the cut columns' own centres continued outward): rows 0.56-0.98 px
     # off at 30-60 deg, columns up to 0.40 px, the sign of the row error set by the rim's lean.

@@ -587,6 +587,18 @@ GRAPH_MAX_CHI2 = 1.5
 #: show it off (the graph uses every pair's rims, view 0's among them); off: the graph only where
 #: view 0's rims do not fix the view, or confirming them against a refusal.
 GRAPH_FIRST = True
+#: A stripe-end offset every view shares in its own platform frame (fixed to the rig: the sheet's
+#: side, the scan direction, the camera's view) moves every rim feature by the same b, so the
+#: registration places view k off by (I - R_k) b while every pair of views' rims agree: no check
+#: between the views can see it.  Its size enters each view's stated translation uncertainty,
+#: ``|I - R_k| SHARED_END_OFFSET_MM`` in quadrature (1.41x at 90 deg, 2x at 180 deg): the common
+#: offset of the rim features at the TRUE poses after the stripe ends' row was taken from the
+#: segment's inner columns (ends11): on the independent renderer's noise-free pocket block
+#: 0.019-0.047 mm per view, their mean over the 4 views (-0.002, -0.024) mm; on the simulator's
+#: defocused seed 10, 0.014-0.023 mm (it was 0.04-0.16 mm on the independent scans before the
+#: renderer's and the ends' fixes, where laser10's pose-graph poses turned one view 0.200 mm off into
+#: ``ok``).
+SHARED_END_OFFSET_MM = 0.02
 
 
 def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float = 1.5) -> tuple[list, np.ndarray]:
@@ -670,11 +682,16 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                              graph_chi2=graph["chi2"], graph_pairs=graph["n_pairs"])
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
+        # the translation a shared end offset leaves unseen: |I - R_k| b (see SHARED_END_OFFSET_MM)
+        Tk_now = np.asarray(moved.get("T_view0_from_view", T[k]))
+        shared = 2.0 * abs(np.sin(0.5 * np.arctan2(Tk_now[1, 0], Tk_now[0, 0]))) * SHARED_END_OFFSET_MM
+        bound_mm = None if c["bound_mm"] is None else off + 2.0 * float(np.hypot(c["translation_sigma_mm"], shared))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
                 "rim_translation_mm": off, "rim_translation_sigma_mm": c["translation_sigma_mm"],
                 "rim_chi2": c["chi2"], "circle_offset_mm": c["circle_offset_mm"],
-                "circle_sigma_mm": c["circle_sigma_mm"], "bound_deg": c["bound_deg"], "bound_mm": c["bound_mm"]}
+                "circle_sigma_mm": c["circle_sigma_mm"], "bound_deg": c["bound_deg"], "bound_mm": bound_mm,
+                "rim_bound_mm": c["bound_mm"], "shared_offset_sigma_mm": shared}
         why, refuse = [], False
         circ = c["circle_offset_mm"]
         if c["bound_deg"] is None and circ is not None and circ - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
@@ -696,8 +713,8 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             if not why:
                 if c["bound_deg"] > max_rotation_error_deg:
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
-                if c["bound_mm"] > max_translation_error_mm:
-                    why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+                if bound_mm > max_translation_error_mm:
+                    why.append(f"translation verified to {bound_mm:.3f} mm only")
             # the rims' pose is confirmed by the height images' only where the two agree within the
             # tolerance (two independent estimates; a bias all of one view's ends share is not in
             # the rims' standard deviation)

@@ -10,7 +10,7 @@ symmetric), so the ends of the stripes on either side of a face move by no commo
 :func:`segment_ends` measures that profile instead of taking the last lit column:
 
 * the stripe's row around an end is a straight line through the centres of the segment's columns
-  ``INNER_COLUMNS`` (6-11) inward of its last one, continued outward: not the last columns' own
+  ``INNER_COLUMNS`` (6-40) inward of its last one, continued outward: not the last columns' own
   centres, which a rim crossing the stripe obliquely pulls toward the face -- a real sheet has a
   thickness (a lit band ~0.3-0.4 mm wide on the face), the rim cuts the band at a slant, and
   the columns it cuts keep only the band's face side.  On the independent renderer's noise-free
@@ -43,10 +43,12 @@ import numpy as np
 HALF_WINDOW = 9
 #: rows either side of the segment's row used for the cross-profile amplitude
 ROW_HALF = 7
-#: the columns (counted inward from a segment's last one) whose centres give the stripe's row at
-#: its end: a straight line through them, continued outward (4-9 left the analytic band cut at 30
-#: degrees 0.13 px off in row, 6-11: 0.02 px; a segment has at least 12 columns)
-INNER_COLUMNS = (6, 11)
+#: the columns (counted inward from a segment's last one; those of the segment) whose centres give
+#: the stripe's row at its end: a straight line through them, continued outward (from column 4 the
+#: analytic band cut at 30 degrees was 0.10-0.13 px off in row, from 6 0.02 px; up to 40, not 11: a
+#: line through 6 columns 6-11 inward scatters ~2x one column's centre at the end, one through
+#: 6-40 ~0.4x; a segment has at least 12 columns)
+INNER_COLUMNS = (6, 40)
 
 
 def nanmedian(a: np.ndarray, axis: int) -> np.ndarray:
@@ -137,12 +139,17 @@ def end_samples(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nda
     # the row of the stripe: a straight line through the centres of the columns INNER_COLUMNS
     # inward of the last one, continued outward (the last columns' centres are pulled toward the
     # face where a rim cuts the lit band of a thick sheet obliquely: see the module)
+    seg_len = np.r_[stops - starts, stops - starts]
     j = np.arange(INNER_COLUMNS[0], INNER_COLUMNS[1] + 1)
-    tj = -j.astype(np.float64)
-    rows_in = centre[last[:, None] - out_dir[:, None] * j[None, :]]  # (E, J): the segment's own columns
-    tm = tj.mean()
-    slope = ((rows_in - rows_in.mean(axis=1, keepdims=True)) * (tj - tm)).sum(axis=1) / ((tj - tm) ** 2).sum()
-    c_last = rows_in.mean(axis=1) - slope * tm  # the line's row at the last column
+    wj = (j[None, :] < seg_len[:, None]).astype(np.float64)  # (E, J): the segment's own columns
+    tj = np.broadcast_to(-j.astype(np.float64), wj.shape)
+    rows_in = centre[np.clip(last[:, None] - out_dir[:, None] * j[None, :], 0, W - 1)]
+    rows_in = np.where(wj > 0, rows_in, 0.0)
+    sw = wj.sum(axis=1)
+    tm = (wj * tj).sum(axis=1) / sw
+    rm = (wj * rows_in).sum(axis=1) / sw
+    slope = (wj * (rows_in - rm[:, None]) * (tj - tm[:, None])).sum(axis=1) / (wj * (tj - tm[:, None]) ** 2).sum(axis=1)
+    c_last = rm - slope * tm  # the line's row at the last column
     t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
     C = last[:, None] + out_dir[:, None] * t[None, :]  # (E, T)
     inside_img = (C >= 0) & (C < W)
