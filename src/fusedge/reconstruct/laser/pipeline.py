@@ -599,6 +599,14 @@ GRAPH_FIRST = True
 #: renderer's and the ends' fixes, where laser10's pose-graph poses turned one view 0.200 mm off into
 #: ``ok``).
 SHARED_END_OFFSET_MM = 0.02
+#: A view whose rims show it off refuses the scan only where the check's standard deviation in that
+#: quantity is within these (two of them within the 0.4 mm band the check gathers ends in, and its
+#: rotation analogue over a ~60 mm lever): a worse-determined fit shows nothing firmly (an
+#: ill-conditioned one, "its rims are 17.250 mm (+-3.112) off" on a chamfered part whose view was
+#: 0.078 mm off: parts11); the view is doubtful instead, with ``UNCERTAIN_NOTE``.
+REFUSE_MAX_SIGMA_MM = 0.2
+REFUSE_MAX_SIGMA_DEG = 0.2
+UNCERTAIN_NOTE = " (too uncertain to refuse the scan)"
 
 
 def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float = 1.5) -> tuple[list, np.ndarray]:
@@ -695,21 +703,27 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         why, refuse = [], False
         circ = c["circle_offset_mm"]
         if c["bound_deg"] is None and circ is not None and circ - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
-            why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
-            refuse |= max_translation_error_mm > 0
+            firm_c = c["circle_sigma_mm"] <= REFUSE_MAX_SIGMA_MM
+            why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's"
+                       + ("" if firm_c else UNCERTAIN_NOTE))
+            refuse |= max_translation_error_mm > 0 and firm_c
         elif c["bound_deg"] is None:
             why.append(f"not verified ({c['n_features']} rim features shared with view 0, "
                        f"{c['n_points']} points: too few to fix rotation and translation)")
         else:
             # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
-            # turns that refusal off; the view is then doubtful)
+            # turns that refusal off; the view is then doubtful); refused only where the check is
+            # firm in that quantity (REFUSE_MAX_SIGMA_MM / _DEG), else doubtful
+            firm_r = c["rotation_sigma_deg"] <= REFUSE_MAX_SIGMA_DEG
+            firm_t = c["translation_sigma_mm"] <= REFUSE_MAX_SIGMA_MM
             if abs(c["rotation_deg"]) - 2 * c["rotation_sigma_deg"] > max_rotation_error_deg:
                 why.append(f"its rims are turned {c['rotation_deg']:+.3f} deg (+-{c['rotation_sigma_deg']:.3f}) "
-                           f"from view 0's")
-                refuse |= max_rotation_error_deg > 0
+                           f"from view 0's" + ("" if firm_r else UNCERTAIN_NOTE))
+                refuse |= max_rotation_error_deg > 0 and firm_r
             if off - 2 * c["translation_sigma_mm"] > max_translation_error_mm:
-                why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's")
-                refuse |= max_translation_error_mm > 0
+                why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's"
+                           + ("" if firm_t else UNCERTAIN_NOTE))
+                refuse |= max_translation_error_mm > 0 and firm_t
             if not why:
                 if c["bound_deg"] > max_rotation_error_deg:
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
