@@ -398,27 +398,13 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                    stripe_stats=stats)
 
 
-@threadpool_limits.wrap(limits=1, user_api="blas")
-def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
-                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
-                            platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
-                            voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
-                            max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
-                            timing: dict | None = None, t0: float | None = None,
-                            stripe_stats: list | None = None) -> LaserReconstruction:
-    """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
-
-    ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
-    ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
-    (default N_k); ``stripe_stats`` the views' stripe column counts (``triangulate_views``), named
-    in a refusal where most columns were ambiguous. Other parameters as :func:`reconstruct_laser`.
-    """
-    timing = {} if timing is None else dict(timing)
-    t0 = time.perf_counter() if t0 is None else t0
-    n_centres = [len(P) for P in raw] if n_centres is None else n_centres
-
-    # 3. platform removal and registration
-    t = time.perf_counter()
+def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp_method: str = "none",
+                    platform_threshold_mm: float = 1.0, voxel_mm: float = 0.5, stripe_stats: list | None = None):
+    """Step 3 of :func:`reconstruct_laser` before the rim check: each view's points above the platform
+    (stray clusters dropped) registered onto view 0 by the height images. Returns (above-platform
+    masks of ``raw``, object points, their frame ids, stray points dropped per view, scan steps,
+    :func:`register_views`' registrations); NothingFoundError where a view has no object or the
+    views cannot be registered."""
     above = [remove_platform(P, threshold_mm=platform_threshold_mm) for P in raw]
     obj = [P[m] for P, m in zip(raw, above)]
     obj_frames = [fr[m] for fr, m in zip(raw_frames, above)]
@@ -440,6 +426,33 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     except EstimationError as e:
         raise NothingFoundError(f"the views could not be registered ({e})" + _ambiguity_note(stripe_stats, calib)) \
             from None
+    return above, obj, obj_frames, n_stray, steps, regs
+
+
+@threadpool_limits.wrap(limits=1, user_api="blas")
+def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
+                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
+                            platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
+                            voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
+                            max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
+                            timing: dict | None = None, t0: float | None = None,
+                            stripe_stats: list | None = None) -> LaserReconstruction:
+    """Steps 3-4 of :func:`reconstruct_laser` from each view's triangulated points.
+
+    ``raw[k]`` (N_k, 3) the points of view k in the platform frame (:func:`triangulate_view`),
+    ``raw_frames[k]`` (N_k,) the frame of each point; ``n_centres[k]`` the number of stripe centres
+    (default N_k); ``stripe_stats`` the views' stripe column counts (``triangulate_views``), named
+    in a refusal where most columns were ambiguous. Other parameters as :func:`reconstruct_laser`.
+    """
+    timing = {} if timing is None else dict(timing)
+    t0 = time.perf_counter() if t0 is None else t0
+    n_centres = [len(P) for P in raw] if n_centres is None else n_centres
+
+    # 3. platform removal and registration
+    t = time.perf_counter()
+    above, obj, obj_frames, n_stray, steps, regs = register_points(
+        raw, raw_frames, calib, icp_method=icp_method, platform_threshold_mm=platform_threshold_mm,
+        voxel_mm=voxel_mm, stripe_stats=stripe_stats)
     timing["registration_s"] = time.perf_counter() - t
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
@@ -563,11 +576,54 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 RIM_REFINE_DEG = 0.05
 RIM_REFINE_MM = 0.1
 RIM_POSE_GRAPH = True
-#: The pose graph confirms a view's rims against a refusal only where its pairs agree with one
-#: another: its reduced chi-square at most this (benchmark scans: 0.19-1.10 where every view's
-#: graph pose was within the tolerance; 1.82 on the saturated-core scan, whose graph put two
-#: views 0.06-0.07 deg off).
+#: The pose graph's pose is taken only where its pairs agree with one another: its reduced
+#: chi-square at most this (with the rim fit's error model of laser10, the benchmark scans' graphs
+#: had 0.06-0.61, every graph pose within the tolerance but seed 14's (0.34-0.39); before it, the
+#: saturated-core scan had 1.82 and two graph poses 0.06-0.07 deg off: benchmarks/results/laser.md,
+#: "The pose graph's consistency bound").
 GRAPH_MAX_CHI2 = 1.5
+#: A view the pose graph fixes (two standard deviations within the tolerance) takes the graph's
+#: pose where its chi-square is within ``GRAPH_MAX_CHI2``, whether or not view 0's rims fix it or
+#: show it off (the graph uses every pair's rims, view 0's among them); off: the graph only where
+#: view 0's rims do not fix the view, or confirming them against a refusal.
+GRAPH_FIRST = True
+#: A stripe-end offset every view shares in its own platform frame (fixed to the rig: the sheet's
+#: side, the scan direction, the camera's view) moves every rim feature by the same b, so the
+#: registration places view k off by (I - R_k) b while every pair of views' rims agree: no check
+#: between the views can see it.  Its size enters each view's stated translation uncertainty,
+#: ``|I - R_k| SHARED_END_OFFSET_MM`` in quadrature (1.41x at 90 deg, 2x at 180 deg): the common
+#: offset of the rim features at the TRUE poses after the stripe ends' row was taken from the
+#: segment's inner columns (ends11): on the independent renderer's noise-free pocket block
+#: 0.019-0.047 mm per view, their mean over the 4 views (-0.002, -0.024) mm; on the simulator's
+#: defocused seed 10, 0.014-0.023 mm (it was 0.04-0.16 mm on the independent scans before the
+#: renderer's and the ends' fixes, where laser10's pose-graph poses turned one view 0.200 mm off into
+#: ``ok``).
+SHARED_END_OFFSET_MM = 0.02
+#: A view whose rims show it off refuses the scan only where the check's standard deviation in that
+#: quantity is within these (two of them within the 0.4 mm band the check gathers ends in, and its
+#: rotation analogue over a ~60 mm lever): a worse-determined fit shows nothing firmly (an
+#: ill-conditioned one, "its rims are 17.250 mm (+-3.112) off" on a chamfered part whose view was
+#: 0.078 mm off: parts11); the view is doubtful instead, with ``UNCERTAIN_NOTE``.
+REFUSE_MAX_SIGMA_MM = 0.2
+REFUSE_MAX_SIGMA_DEG = 0.2
+UNCERTAIN_NOTE = " (too uncertain to refuse the scan)"
+
+
+def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float = 1.5) -> tuple[list, np.ndarray]:
+    """Each view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features` of its
+    top face: the points within ``top_band_mm`` of its 99th height percentile; None without a scan
+    direction) and the centre of view 0's top face (xy mm), about which the rim check turns."""
+    from fusedge.reconstruct.laser.features import rim_features
+
+    feats = []
+    for P, fr, st in zip(obj, frames, steps):
+        if st is None or len(P) < 50:
+            feats.append(None)
+            continue
+        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        feats.append(rim_features(P[m], fr[m], st[0]))
+    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
+    return feats, (top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2))
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
@@ -585,17 +641,9 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
     (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
-    from fusedge.reconstruct.laser.features import pose_check, pose_graph, rim_features
+    from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    feats = []
-    for P, fr, st in zip(obj, frames, steps):
-        if st is None or len(P) < 50:
-            feats.append(None)
-            continue
-        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
-        feats.append(rim_features(P[m], fr[m], st[0]))
-    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
-    centre = top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2)
+    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
     graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):
@@ -616,7 +664,12 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         pick = None
         direct = None if not firm else ("rims", c["T_correction"], c["rotation_deg"],
                                         float(np.linalg.norm(c["translation_mm"])), sr, st)
-        if refine and not shown_off:
+        g_ok = g_firm and graph["chi2"] <= GRAPH_MAX_CHI2
+        if refine and GRAPH_FIRST and g_ok:
+            # the pairs of views agree with one another and fix the view: the graph's pose, which
+            # uses every pair's rims (view 0's among them), whether or not view 0's show it off
+            pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
+        elif refine and not shown_off:
             if g_firm and not firm:
                 pick = ("pose graph", g[0], g[1], g[2], g[3], g[4])
             elif firm:
@@ -637,34 +690,45 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                              graph_chi2=graph["chi2"], graph_pairs=graph["n_pairs"])
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
+        # the translation a shared end offset leaves unseen: |I - R_k| b (see SHARED_END_OFFSET_MM)
+        Tk_now = np.asarray(moved.get("T_view0_from_view", T[k]))
+        shared = 2.0 * abs(np.sin(0.5 * np.arctan2(Tk_now[1, 0], Tk_now[0, 0]))) * SHARED_END_OFFSET_MM
+        bound_mm = None if c["bound_mm"] is None else off + 2.0 * float(np.hypot(c["translation_sigma_mm"], shared))
         info = {"n_rim_points": c["n_points"], "n_rim_features": c["n_features"],
                 "rim_rotation_deg": c["rotation_deg"], "rim_rotation_sigma_deg": c["rotation_sigma_deg"],
                 "rim_translation_mm": off, "rim_translation_sigma_mm": c["translation_sigma_mm"],
                 "rim_chi2": c["chi2"], "circle_offset_mm": c["circle_offset_mm"],
-                "circle_sigma_mm": c["circle_sigma_mm"], "bound_deg": c["bound_deg"], "bound_mm": c["bound_mm"]}
+                "circle_sigma_mm": c["circle_sigma_mm"], "bound_deg": c["bound_deg"], "bound_mm": bound_mm,
+                "rim_bound_mm": c["bound_mm"], "shared_offset_sigma_mm": shared}
         why, refuse = [], False
         circ = c["circle_offset_mm"]
         if c["bound_deg"] is None and circ is not None and circ - 2 * c["circle_sigma_mm"] > max_translation_error_mm:
-            why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
-            refuse |= max_translation_error_mm > 0
+            firm_c = c["circle_sigma_mm"] <= REFUSE_MAX_SIGMA_MM
+            why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's"
+                       + ("" if firm_c else UNCERTAIN_NOTE))
+            refuse |= max_translation_error_mm > 0 and firm_c
         elif c["bound_deg"] is None:
             why.append(f"not verified ({c['n_features']} rim features shared with view 0, "
                        f"{c['n_points']} points: too few to fix rotation and translation)")
         else:
             # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
-            # turns that refusal off; the view is then doubtful)
+            # turns that refusal off; the view is then doubtful); refused only where the check is
+            # firm in that quantity (REFUSE_MAX_SIGMA_MM / _DEG), else doubtful
+            firm_r = c["rotation_sigma_deg"] <= REFUSE_MAX_SIGMA_DEG
+            firm_t = c["translation_sigma_mm"] <= REFUSE_MAX_SIGMA_MM
             if abs(c["rotation_deg"]) - 2 * c["rotation_sigma_deg"] > max_rotation_error_deg:
                 why.append(f"its rims are turned {c['rotation_deg']:+.3f} deg (+-{c['rotation_sigma_deg']:.3f}) "
-                           f"from view 0's")
-                refuse |= max_rotation_error_deg > 0
+                           f"from view 0's" + ("" if firm_r else UNCERTAIN_NOTE))
+                refuse |= max_rotation_error_deg > 0 and firm_r
             if off - 2 * c["translation_sigma_mm"] > max_translation_error_mm:
-                why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's")
-                refuse |= max_translation_error_mm > 0
+                why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's"
+                           + ("" if firm_t else UNCERTAIN_NOTE))
+                refuse |= max_translation_error_mm > 0 and firm_t
             if not why:
                 if c["bound_deg"] > max_rotation_error_deg:
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
-                if c["bound_mm"] > max_translation_error_mm:
-                    why.append(f"translation verified to {c['bound_mm']:.3f} mm only")
+                if bound_mm > max_translation_error_mm:
+                    why.append(f"translation verified to {bound_mm:.3f} mm only")
             # the rims' pose is confirmed by the height images' only where the two agree within the
             # tolerance (two independent estimates; a bias all of one view's ends share is not in
             # the rims' standard deviation)
