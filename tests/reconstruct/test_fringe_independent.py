@@ -73,3 +73,36 @@ def test_stated_noise_includes_subpixel_texture_scatter(texture):
         assert rec.decoded.noise_excess < 1.15 and "warnings" not in rec.stats
     else:  # rms 1.38 x the limit: said, with the reason
         assert rec.decoded.noise_excess > 1.15 and "finer than a pixel" in rec.stats["warnings"][0]
+
+
+def test_cramer_rao_bound_of_the_frames_against_numpy_and_the_exact_decoder():
+    # the benchmark's per-pixel bound (_crb: the six Fisher sums, the 3 x 3 inverse in closed form)
+    # against numpy.linalg.inv of J^T W J, and, three frames of a pure gamma-2.2 fringe being an
+    # exactly determined system, against the Monte-Carlo scatter of the gamma table's decoder (its
+    # exact inverse): measured 1.000 and 0.999; the bound is 1.43 x the sinusoid formula's there
+    from fusedge.reconstruct.fringe.phase import compensate_gamma
+
+    g, n, off, gain, sig = 2.2, 3, 20.0, 200.0, 1.0
+    phi = np.linspace(-np.pi, np.pi, 721)[:-1]
+    d = 2 * np.pi * np.arange(n) / n
+
+    def fringe(t):
+        return off + gain * ((1 + np.cos(t)) / 2) ** g
+
+    I = fringe(phi[:, None] - d)
+    D = (fringe(phi[:, None] + 1e-5 - d) - fringe(phi[:, None] - 1e-5 - d)) / 2e-5  # dI / dphi
+    w = np.full(I.shape, 1 / sig ** 2)
+    f = np.stack([w.sum(1), (w * I).sum(1), (w * I * I).sum(1), (w * D).sum(1), (w * I * D).sum(1), (w * D * D).sum(1),
+                  np.full(phi.size, n)])
+    J = np.stack([np.ones_like(I), I, D], axis=2)
+    oracle = np.linalg.inv(np.einsum("pmi,pmj->pij", J, J) / sig ** 2)[:, 2, 2]
+    np.testing.assert_allclose(ind._crb(f) ** 2, oracle, rtol=1e-6)
+    rng = np.random.default_rng(0)
+    noisy = I[None] + rng.normal(0, sig, (400,) + I.shape)
+    s, c = (noisy * np.sin(d)).sum(-1), (noisy * np.cos(d)).sum(-1)
+    err = np.angle(np.exp(1j * (compensate_gamma(np.arctan2(s, c).astype(np.float32), gamma=g, steps=n) - phi)))
+    assert np.sqrt(np.mean(err ** 2) / np.mean(oracle)) == pytest.approx(1.0, abs=0.02)
+    # a saturated frame (weight 0, count 2) leaves the finest period's 3-frame bound undefined
+    f2 = f.copy()
+    f2[6] = 2
+    assert np.all(np.isnan(ind._crb(f2)))
