@@ -957,7 +957,9 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
     else:
         if reference_stacks is None:
             raise InputError("the reference_plane calibration needs the reference frames")
-        ref = decode_fringes(reference_stacks, edge_px=0, **kw)
+        # the reference plane decoded with the object's gamma (checked on the object's frames): a
+        # gamma of its own would leave a phase error that the difference does not cancel
+        ref = decode_fringes(reference_stacks, edge_px=0, **{**kw, "gamma": dec.gamma}, gamma_check=False)
         m = calib.reference
 
         def depth_at(coord, sl=(slice(None), slice(None))):
