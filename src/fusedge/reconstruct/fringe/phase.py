@@ -701,7 +701,7 @@ def _neighbour_phase(phase, valid):
 
 def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: float, steps: int,
                                 sigma_px: float = 3.0, min_t: float = 5.0, max_s_px2: float = 4.0,
-                                max_fit_px: int = 200_000, no_profile=None) -> tuple[np.ndarray | None, dict]:
+                                max_fit_px: int = 100_000, no_profile=None) -> tuple[np.ndarray | None, dict]:
     """The systematic errors of the unwrapped projector coordinate that the capture itself reveals.
 
     Two effects, fitted together by least squares on the high-pass part of ``coordinate_px`` (its
@@ -804,7 +804,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     X, y = X[keep], y[keep]
     if len(y) < 100:
         return None, info
-    # normal equations, equilibrated (5 unknowns, ~2e5 rows: X^T X is what the covariance needs anyway)
+    # normal equations, equilibrated (5 unknowns, ~1e5 rows: X^T X is what the covariance needs anyway)
     xtx = X.T @ X
     d = np.sqrt(np.maximum(np.diag(xtx), 1e-300))
     try:
