@@ -314,6 +314,8 @@ MEASURE_SETTINGS: dict[str, Rule] = {
     "max_rms_over_expected": Rule("float", gt=0, le=1e6),
     "rms_floor_px": Rule("float", ge=0, le=100),
     "max_expected_edge_noise_px": Rule("float", gt=0, le=100),
+    "max_ok_expanded_u_mm": Rule("float", gt=0, le=100),
+    "expanded_u_rule": Rule("choice", choices=("weak_edges", "all")),
     "min_competing_edge_gap_px": Rule("float", ge=0, le=1000),
     "max_saturated_fraction": Rule("float", ge=0, le=1),
     "blur_doubt_px": Rule("float", gt=0, le=100),

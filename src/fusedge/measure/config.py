@@ -31,10 +31,17 @@ class MeasureConfig:
     rms_floor_px: float = 0.5           # ... unless the rms is below this anyway (fibre texture: up to ~0.3 px)
     min_competing_edge_gap_px: float = 3.0  # another long edge closer than this biases the chosen one
     max_saturated_fraction: float = 0.2  # edge points whose bright side is saturated
-    # An edge too weak for sub-pixel location: its expected noise (D.1, from the ROI's noise and the edge's
-    # contrast) above this. A boundary against a table as bright as the top (contrast 4x the noise, 0.52 px)
-    # was 10-12 um off with verdict ok (benchmarks/measure_independent.py scene 15).
+    # A weak edge (its expected noise, D.1 from the ROI's noise and the edge's contrast, above
+    # max_expected_edge_noise_px) is doubtful when its expanded uncertainty (U = k u, k = 2: its own budget,
+    # which carries the edge noise, and the texture that pulls a weak edge through the fit's rms) exceeds
+    # max_ok_expanded_u_mm: it cannot be ok to the accuracy `measure` is held to (the benchmarks' 10 um).
+    # A boundary against a table as bright as the top, 10-12 um off (independent renderer scene 15), states
+    # U = 30 um: doubtful; the same set-up on our simulator, right to 0.3 um, states U ~ 1 um: ok (the
+    # bound alone, before, called it doubtful). expanded_u_rule "all": every feature whose U exceeds
+    # max_ok_expanded_u_mm is doubtful (variety benchmark: 102 of 160 features doubtful against 75).
     max_expected_edge_noise_px: float = 0.3
+    max_ok_expanded_u_mm: float = 0.010
+    expanded_u_rule: str = "weak_edges"  # weak_edges | all
     # A hole rim blurred over this many px or more (the edge profile's blur) whose fit scatters more than
     # max_blurred_rms_px: the sub-pixel edge of a wide, noisy step drifts toward its noisier side (see
     # docs/measure.md; variety benchmark seeds 711-713, 724, 741: 0.1-0.2 px at 0.4-0.6 px scatter).

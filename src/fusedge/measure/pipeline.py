@@ -160,13 +160,29 @@ def _common_quality(st: dict, choice: dict, cfg: MeasureConfig, scale: float) ->
                    "pulls the edge toward the dark side)")
     if np.isfinite(ratio) and ratio > cfg.max_rms_over_expected and rms_px > cfg.rms_floor_px:
         why.append(f"fit rms {rms_px:.2f} px is {ratio:.1f}x the expected edge noise ({exp_px:.3f} px)")
-    if np.isfinite(exp_px) and exp_px > cfg.max_expected_edge_noise_px:
-        cn = st["contrast_gl"] / st["noise_gl"] if st["noise_gl"] else float("inf")
-        why.append(f"weak edge: its contrast is {cn:.1f}x the image noise, so its points scatter by "
-                   f"{exp_px:.2f} px (expected) and texture can pull it")
     if near and min(near) < cfg.min_competing_edge_gap_px:
         why.append(f"another edge {min(near):.1f} px away blurs into the chosen one (they bias each other)")
     return q, why
+
+
+def _weak_edge(st: dict) -> str:
+    cn = st["contrast_gl"] / st["noise_gl"] if st["noise_gl"] else float("inf")
+    return (f"its contrast is {cn:.1f}x the image noise, so its points scatter by {st['expected_edge_noise_px']:.2f} "
+            "px (expected) and texture can pull it")
+
+
+def _u_doubts(budget: dict, what: str, cfg: MeasureConfig, st: dict | None = None) -> list:
+    """A weak edge (expected noise above ``cfg.max_expected_edge_noise_px``; with ``cfg.expanded_u_rule``
+    "all", any feature) whose expanded uncertainty ``U`` (k = 2) exceeds ``cfg.max_ok_expanded_u_mm``: it
+    cannot be ok. The reason names the weak edge, ``U``, the bound and the budget's largest term."""
+    U = budget["U_mm"]
+    exp_px = (st or {}).get("expected_edge_noise_px")
+    weak = exp_px is not None and np.isfinite(exp_px) and exp_px > cfg.max_expected_edge_noise_px
+    if not (weak or cfg.expanded_u_rule == "all") or not (np.isfinite(U) and U > cfg.max_ok_expanded_u_mm):
+        return []
+    head = f"weak edge: {_weak_edge(st)}; the" if weak else "the"
+    return [f"{head} {what}'s expanded uncertainty U = {1e3 * U:.1f} um (k = 2) exceeds "
+            f"{1e3 * cfg.max_ok_expanded_u_mm:.1f} um (largest term: {budget.get('dominant')})"]
 
 
 def _blur_doubts(budget: dict, rms_px: float, cfg: MeasureConfig) -> list:
@@ -205,7 +221,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     ub = None
     if image is not None:
         ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane, thickness_mm)
-        why += unc.doubt_from_budget(ub["diameter"], "diameter")
+        why += unc.doubt_from_budget(ub["diameter"], "diameter") + _u_doubts(ub["diameter"], "diameter", cfg, st)
         why += _blur_doubts(ub, st["fit_rms_px"], cfg)
         q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
@@ -248,7 +264,8 @@ def _line_from_fit(ref, frame, source, cfg: MeasureConfig, image=None, cam=None,
     ub = None
     if image is not None:
         ub = unc.refined_budget(unc.line_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane)
-        why += unc.doubt_from_budget(ub["offset"], "boundary") + unc.edge_choice_doubts(ref.choice)
+        why += (unc.doubt_from_budget(ub["offset"], "boundary") + unc.edge_choice_doubts(ref.choice)
+                + _u_doubts(ub["offset"], "boundary's offset", cfg, st))
         q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Line(u_offset_mm=None if ub is None else ub["offset"]["u_mm"],
@@ -266,7 +283,7 @@ def _same_line(a: Line, b: Line, *, angle_deg: float = 1.0, offset_mm: float = 0
     return cosang > np.cos(np.radians(angle_deg)) and abs((b.point_ab_mm - a.point_ab_mm) @ nrm) < offset_mm
 
 
-def _critical_dimensions(holes, lines) -> list:
+def _critical_dimensions(holes, lines, cfg: MeasureConfig | None = None) -> list:
     out = []
     for i, h in enumerate(holes):
         for j, ln in enumerate(lines):
@@ -279,6 +296,8 @@ def _critical_dimensions(holes, lines) -> list:
             bad = [f"H{i} doubtful"] * (h.verdict != "ok") + [f"L{j} doubtful"] * (ln.verdict != "ok")
             ub = (unc.cd_budget(h.uncertainty, ln.uncertainty, dist, along)
                   if h.uncertainty is not None and ln.uncertainty is not None else None)
+            if ub is not None and cfg is not None:
+                bad += _u_doubts(ub, "CD", cfg)
             out.append({"hole": i, "line": j, "distance_mm": dist, "sigma_mm": float(sig),
                         "u_mm": None if ub is None else ub["u_mm"], "uncertainty": ub,
                         "verdict": _verdict(bad), "doubtful_because": bad})
@@ -568,7 +587,7 @@ def _measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     if feat_ms:
         feat_ms = dict(sorted(feat_ms.items(), key=lambda kv: (kv[0][0] != "H", len(kv[0]), kv[0])))
         feat_ms["other"] = max(T["edges2d_fit"] - sum(feat_ms.values()), 0.0)
-    cds = _critical_dimensions(holes, lines)
+    cds = _critical_dimensions(holes, lines, cfg)
     T["total"] = T.get("load", 0.0) + 1e3 * (time.perf_counter() - t0)
     plane = {"normal": seg.plane.normal, "d_mm": seg.plane.d_mm, "rms_mm": seg.plane.rms_mm,
              "n_cells": int(seg.top_mask.sum())}
