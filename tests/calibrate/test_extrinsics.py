@@ -301,37 +301,40 @@ def test_pose_cov_no_smaller_than_the_gauss_newton_prediction():
 
 
 def test_z_up_clouds_give_the_same_pose(rig, rig_calib, tmp_path, cli):
-    """The rig's clouds written with z up, towards the camera (a profiler's height map: the sensor frame
-    turned 180 deg about x), calibrated with the default `--cloud-z auto`: told from the pose (the z-up
-    clouds read as given take the table for the plate's top), the holes found in the turned frame, the
-    pose given in the z-up frame.  Exact: the z-away pose turned (R F, t) to 1e-12; against the truth
-    as the z-away test (rotation within 0.3 deg, the true hole centres reprojected within 1 px)."""
+    """The rig's clouds written as a profiler would: z up, towards the camera (the sensor frame turned
+    180 deg about x), 50 mm higher, in metres; calibrated with the default `--cloud-z auto` and
+    `--cloud-scale 1000`: told from the pose (read as given they find no hole or do not pair with the images), the holes
+    found in the turned frame, the pose given in the clouds' own frame.  The z-away pose carried into
+    that frame (R F, t - R F s): rotation to 1e-9, t to 1e-6 mm (measured 0 and 2e-9: the turn is exact,
+    the metres' rounding ~1e-13 mm); against the truth as the z-away test (rotation within 0.3 deg, the
+    true hole centres reprojected within 1 px)."""
     from fusedge.io.calibration import read_calibration
     from fusedge.io.clouds import read_cloud
     from fusedge.io.ply import write_cloud_ply
 
-    F = np.diag([1.0, -1.0, -1.0])
+    F, s = np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, 50.0])
     views = []
     for v in sorted(rig.glob("view_*")):
         w = tmp_path / "up" / v.name
         w.mkdir(parents=True)
         (w / "image.png").write_bytes((v / "image.png").read_bytes())
-        write_cloud_ply(w / "cloud.ply", read_cloud(v / "cloud.ply").points_mm @ F)
+        write_cloud_ply(w / "cloud.ply", (read_cloud(v / "cloud.ply").points_mm @ F + s) / 1000.0)
         views.append(w)
     out = tmp_path / "up.json"
     code, _, err = cli("calibrate", "extrinsics", *views, "--camera", rig / "cam.json", "--out", out,
-                       "--bootstrap", 20, "--json")
+                       "--bootstrap", 20, "--json", "--cloud-scale", 1000)
     assert code == 0, err
     up, away = json.loads(out.read_text()), json.loads(rig_calib[1].read_text())
     assert up["cloud_z_axis"] == "up" and away["cloud_z_axis"] == "away"
     assert any("towards the camera" in w for w in up["warnings"])
-    np.testing.assert_allclose(np.array(up["R"]), np.array(away["R"]) @ F, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(up["t"], away["t"], rtol=0, atol=1e-9)
-    assert up["rms_px"] == pytest.approx(away["rms_px"], abs=1e-9)
+    Ra = np.array(away["R"])
+    np.testing.assert_allclose(np.array(up["R"]), Ra @ F, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(up["t"], np.array(away["t"]) - Ra @ F @ s, rtol=0, atol=1e-6)
+    assert up["rms_px"] == pytest.approx(away["rms_px"], abs=1e-6)
     true = json.loads((rig / "truth.json").read_text())["calibration"]
     ang = np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(up["R"]) @ (np.array(true["R"]) @ F).T)[0]))
     assert ang < 0.3
     X = np.array([h["center_mm"] for v in sorted(rig.glob("view_*"))
                   for h in json.loads((v / "truth.json").read_text())["holes"]])
     cam_up, cam_t = read_calibration(out), read_calibration(rig / "view_00" / "calib.json")
-    assert np.abs(cam_up.project(X @ F) - cam_t.project(X)).max() < 1.0
+    assert np.abs(cam_up.project(X @ F + s) - cam_t.project(X)).max() < 1.0

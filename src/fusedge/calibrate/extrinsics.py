@@ -723,7 +723,8 @@ def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str =
     away from it: the 3-D stage's frame), ``"up"`` (z towards the camera: a height map), or ``"auto"``: the
     clouds as given when their pose puts the camera on their -z side, else turned by :data:`Z_UP_TURN`
     (a z-up cloud over a table is read as given with the table for the plate's top, and no hole is found;
-    over a void its pose puts the camera on its +z side).  The 3-D stage runs in the turned frame (the
+    over a void its holes do not pair with the image's, the z-up frame mirroring the sensor's in x-y, or
+    where they do, their pose puts the camera on the clouds' +z side).  The 3-D stage runs in the turned frame (the
     points turned exactly: sign flips), the pairs come back in the cloud's own frame.
     Returns (pairs, ``"away"`` or ``"up"``)."""
     if cloud_z not in CLOUD_Z:
