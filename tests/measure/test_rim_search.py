@@ -76,3 +76,27 @@ def test_near_full_stop_scores_what_full_scoring_scores(n, clutter):
         assert not scored.all() or k >= len(ref) - 50
         assert scored[: k + 1].all() and np.count_nonzero(got >= n_sec - 2) >= RIM_RESCORE
         assert np.count_nonzero(scored) - (k + 1) < 50  # at most the rest of its chunk
+
+
+@pytest.mark.parametrize("clutter", [0, 150])
+def test_rim_window_fit_against_truth(clutter):
+    """The rim's circle from its window (refine._fit_rim_window: one robust fit, then two refits on the inliers'
+    window) against the simulated circle: centre and radius within 4 standard errors of the point noise
+    (sigma / sqrt(n) per coordinate), with texture clutter in and around the window."""
+    from fusedge.measure.refine import _fit_rim_window
+
+    rng = np.random.default_rng(11 + clutter)
+    n, noise, scale = 600, 0.002, 0.0185
+    pts = _rim(rng, n, r=1.5, noise=noise)
+    if clutter:  # clutter within the 3 px window about the seed radius and beyond it
+        t = rng.uniform(0, 2 * np.pi, clutter)
+        rr = 1.5 + rng.uniform(-4 * scale, 4 * scale, clutter)
+        pts = np.vstack([pts, np.column_stack([0.03 + rr * np.cos(t), -0.02 + rr * np.sin(t)])])
+    c0 = np.array([0.031, -0.018])  # a seed near the centre, as the vote leaves it
+    dist = np.hypot(pts[:, 0] - c0[0], pts[:, 1] - c0[1])
+    fit, sel = _fit_rim_window(pts, np.ones(len(pts), bool), dist, c0, 1.501, 3 * scale, scale)
+    se = noise / np.sqrt(n)
+    assert abs(fit.radius - 1.5) < 4 * se * np.sqrt(2)
+    assert np.hypot(fit.center[0] - 0.03, fit.center[1] + 0.02) < 4 * se * np.sqrt(2) * 2
+    assert fit.inliers[:n].mean() > 0.97  # the rim's own points kept
+    assert np.isfinite(fit.coverage_deg) and fit.coverage_deg > 350

@@ -51,8 +51,9 @@ class RefinedLine:
 
 
 # Convergence of the robust circle fits, relative to max(1, radius mm): fits that only place the next
-# fit's selection window, and the final fit.
-_TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-9
+# fit's selection window, and the final fit (0.1 nm: at 1 pm the final fit took 2 - 3 more IRLS steps of
+# its 6 - 9, for answers that moved by at most 3e-4 um on the speed scenes).
+_TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-7
 
 
 def _rows(a: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -170,6 +171,9 @@ def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: 
     if mask.size == 0:
         raise EstimationError(f"{what} ROI falls outside the image")
     tiles = _tiles(mask, bbox) if tile else [(mask, bbox)]
+    # (An annulus' Canny on its squares as well, 5 % less CPU per hole, moved a fibre hole of
+    # benchmarks/measure_variety.py from 1.7 um (ok) to 11 um (doubtful): the pieces' common int16 scaling
+    # and hysteresis differ from the box's; the box stays.)
     e = canny_subpixel(image, tiles=tiles, sigma_px=sigma_px, high_fraction_of_peak=0.25)
     if len(e) < 12:
         raise EstimationError(f"no 2-D edges in the {what}'s region of interest")
@@ -683,7 +687,9 @@ def _fit_rim_window(ab, keep, dist, c0, r0: float, win: float, scale: float):
     (:func:`_window`, at most ``win``) of the last circle. Returns ``(fit, selection)``."""
     sel = keep & (np.abs(dist - r0) < win)
     # The first two fits only place the window of the next one (>= 0.5 px wide): converged to 1 nm;
-    # the last one to 1 pm (the IRLS converges linearly: a tighter tolerance only adds iterations).
+    # the last one to 0.1 nm (the IRLS converges linearly: a tighter tolerance only adds iterations).
+    # (Two fits instead of three, the final one on the first one's window, moved an ok hole of
+    # benchmarks/measure_variety.py from 8 to 60 um (doubtful) onto another edge: the third stays.)
     # (the coverage of the final fit only: the others' is never read)
     fit = fit_circle(_rows(ab, sel), init=(c0, r0), robust=True, scale_floor=0.02 * scale, tol=_TOL_WINDOW,
                      coverage=False)
@@ -1243,7 +1249,8 @@ WALL_MIN_FIT_SHARE = 0.5       # share of the resolved wall sectors whose profil
 WALL_APART_BLURS = 3.5         # a strip wider than this many (lens + smoothing) blurs no longer pulls the rim
 WALL_NEAR_SECTORS = 3          # a sector without a good fit takes the wall level of a good one this near
 WALL_CHECK_PX = 0.06           # a good sector's edge points lie within this of where its profile puts them
-WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4)
+WALL_LM_STEPS = 8              # Levenberg-Marquardt steps of the sectors' profile fits (most stop after 2 - 4;
+#                                4 moved an ok hole of benchmarks/measure_independent.py scene 2 from -0.4 to +4.8 um)
 WALL_SHARE_AGREE = 0.2         # a wall beyond both levels: the good sectors' shares agree within this (median)
 
 
@@ -1698,15 +1705,15 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
                     o0 = far_of_predicted
     win = _window_between(cands, o0, scale)
     sel = keep & (np.abs(off - o0) < win)
-    # (as for the holes: the first two fits place the next one's window; their weights to 0.1 %)
+    # (as for the holes: the first fit places the final one's window, its weights to 0.1 %; one refit on
+    # the inliers' window: a third fit moved the line by 0 - 0.09 um on the speed scenes)
     # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
     fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
                    scale_floor=0.02 * scale, tol=1e-3)
-    for k in range(2):
-        r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
-        sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-        fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
-                       scale_floor=0.02 * scale, tol=1e-3 if k == 0 else 1e-5)
+    r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
+    sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
+    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+                   scale_floor=0.02 * scale, tol=1e-5)
     idx = np.flatnonzero(sel)[fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
