@@ -452,19 +452,37 @@ def render(sc: Scene, ss: int = 3):
     dn_per_e = (255.0 - sc.offset) / sc.full_well
     amb = alb * sc.ambient
     frames, nf_fine, fr_list = {}, [], []
+
+    def camera(rad):
+        """Radiance on the sub-samples -> electrons per pixel (noise-free; linear in ``rad``)."""
+        # camera PSF core on the sub-samples, pixel integration, then the halo and inter-reflection
+        img = cv2.GaussianBlur(rad.astype(np.float32), (0, 0), sc.psf_sigma * ss)
+        img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
+        glob = cv2.GaussianBlur(img, (0, 0), 25)
+        img = (1 - sc.halo) * img + sc.halo * cv2.GaussianBlur(img, (0, 0), 8) + sc.interreflection * glob
+        return img[crop].astype(np.float64) * 0.78 * sc.exposure * sc.full_well
+
+    # the Cramer-Rao bound of the projector coordinate (see _crb): per pixel the sums of
+    # w, w I, w I^2, w D, w I D, w D^2 over the frames (w = 1 / the frame's noise variance, I its
+    # noise-free level, D = dI/du), of the finest period alone and of all periods
+    fisher = {"fine": np.zeros((7, h0, w0)), "joint": np.zeros((7, h0, w0))}
+    du = 0.25  # projector px: the central difference of the pattern's shift
     for period, n in sc.periods:
         for k in range(n):
             prof, u0, os_ = _profiles(sc, lut, radii, period, n, k, wp)
             e = _sample(prof, (up - u0) * os_, rix).astype(np.float64)
             rad = (diffuse + specular) * e + amb
-            # camera PSF core on the sub-samples, pixel integration, then the halo and inter-reflection
-            img = cv2.GaussianBlur(rad.astype(np.float32), (0, 0), sc.psf_sigma * ss)
-            img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
-            glob = cv2.GaussianBlur(img, (0, 0), 25)
-            img = (1 - sc.halo) * img + sc.halo * cv2.GaussianBlur(img, (0, 0), 8) + sc.interreflection * glob
-            img = img[crop]
-            electrons = np.clip(img.astype(np.float64) * 0.78 * sc.exposure * sc.full_well, 0, None)
+            electrons = np.clip(camera(rad), 0, None)
             mean_dn = sc.offset + electrons * dn_per_e
+            de = (_sample(prof, (up + du - u0) * os_, rix).astype(np.float64)
+                  - _sample(prof, (up - du - u0) * os_, rix).astype(np.float64)) / (2 * du)
+            dI = camera((diffuse + specular) * de) * dn_per_e
+            # a frame at or above the saturation level tells the decoder nothing (it drops it)
+            wk = np.where(mean_dn < 254.5, 1.0 / (sc.read_noise ** 2 + 1 / 12 + electrons * dn_per_e ** 2), 0.0)
+            terms = (wk, wk * mean_dn, wk * mean_dn ** 2, wk * dI, wk * mean_dn * dI, wk * dI ** 2, wk > 0)
+            for key in ("fine", "joint") if period == sc.periods[0][0] else ("joint",):
+                for j, t in enumerate(terms):
+                    fisher[key][j] += t
             shot = rng.poisson(electrons)
             dn = sc.offset + shot * dn_per_e + rng.normal(0, sc.read_noise, electrons.shape)
             name = f"fr_{int(period):04d}_{k:02d}.png"
@@ -501,6 +519,7 @@ def render(sc: Scene, ss: int = 3):
     dzdu = 0.02 / np.abs(ua - ub)
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = np.sqrt(2 / n0) * np.sqrt(var_i) / B * p0 / (2 * np.pi) * dzdu
+    crb_fine, crb_joint = _crb(fisher["fine"]) * dzdu, _crb(fisher["joint"]) * dzdu
     half_order = 0.5 * p0 * dzdu
     # calibration written from the renderer's own geometry (X_proj = R X_cam + t)
     Rcp = proj.R @ cam.R.T
@@ -514,10 +533,36 @@ def render(sc: Scene, ss: int = 3):
         calib["pattern"]["gamma"] = sc.gamma_in_calib
     sat = np.mean([np.mean(f >= 255) for f in frames.values()])
     return dict(frames=frames, calib=calib, depth=Zc.astype(np.float64), label=label, uniform=uniform_px,
-                lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"])
+                lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"],
+                crb_fine=crb_fine, crb_joint=crb_joint)
 
 
-TRUTH_KEYS = ("depth", "label", "uniform", "lit", "bound", "half_order", "B", "A")
+def _crb(f):
+    """Standard deviation (projector px) of the Cramer-Rao bound of the coordinate ``u`` per pixel.
+
+    The model of a pixel's frames: ``I_k = a + b I_k^0(u)`` with ``I_k^0`` the renderer's
+    noise-free frame (whatever its profile: the gamma curve's harmonics, the defocus, the PSF), a
+    free offset ``a`` and gain ``b`` (ambient light, albedo), independent Gaussian noise of the
+    frame's own variance ``sigma_k^2`` (read + quantisation + shot at its level). The Fisher matrix
+    of ``(a, b, u)`` at ``a = 0, b = 1`` is ``J^T W J`` with the rows ``J_k = (1, I_k, D_k)``, ``D_k =
+    dI_k/du`` and ``W = diag(1 / sigma_k^2)``; ``var(u) >= (F^-1)_uu`` = the 2 x 2 minor of
+    ``(1, I)`` over ``det F``. ``f``: the six sums (w, wI, wI^2, wD, wID, wD^2) and the count of
+    unsaturated frames, (7, H, W); NaN where fewer than 3 are left (a 3-step period with a
+    saturated frame bounds nothing on its own: those pixels are the joint fit's).
+    For a sinusoid ``I_k = A + B cos(phi - 2 pi k / N)`` under constant noise it is the issue's
+    ``sqrt(2 / N) sigma / B`` (times ``p / 2 pi``); under a gamma with N = 3 the profile's 2nd and
+    4th harmonics alias onto the fringe and make ``D_k`` vary with the phase: the bound is higher
+    at some phases, and its rms over the plate exceeds the sinusoid's (the bound of
+    ``bound`` of :func:`render` misses that term)."""
+    s0, s1, s2, d0, d1, d2, cnt = f
+    m = s0 * s2 - s1 * s1
+    det = s0 * (s2 * d2 - d1 * d1) - s1 * (s1 * d2 - d1 * d0) + d0 * (s1 * d1 - s2 * d0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = m / det
+    return np.sqrt(np.where((v > 0) & np.isfinite(v) & (cnt >= 3), v, np.nan))
+
+
+TRUTH_KEYS = ("depth", "label", "uniform", "lit", "bound", "half_order", "B", "A", "crb_fine", "crb_joint")
 
 
 def _key(sc: Scene | None) -> str:
@@ -544,7 +589,7 @@ def load_capture(d: Path, sc: Scene):
     if not f.is_file():
         return None
     z = np.load(f)
-    if str(z["scene"]) != _key(sc):
+    if str(z["scene"]) != _key(sc) or any(k not in z for k in TRUTH_KEYS):
         return None
     r = {k: z[k] for k in TRUTH_KEYS}
     r["sat_frac"] = float(z["sat_frac"])
@@ -642,11 +687,17 @@ def evaluate(r, z, s) -> dict:
         "bias_um": 1000 * float(np.mean(err[top])) if top.any() else float("nan"),
         "limit_um": 1000 * float(np.sqrt(np.nanmean(r["bound"][top] ** 2))) if top.any() else float("nan"),
         "est_um": 1000 * float(np.sqrt(np.nanmean(s[top] ** 2))) if top.any() else float("nan"),
+        # the Cramer-Rao bounds of the frames (_crb): the finest period alone with its own offset
+        # and gain, and all periods' frames sharing them (the joint fit's model)
+        "crb_um": 1000 * float(np.sqrt(np.nanmean(r["crb_fine"][top] ** 2))) if top.any() else float("nan"),
+        "crb_joint_um": 1000 * float(np.sqrt(np.nanmean(r["crb_joint"][top] ** 2))) if top.any() else float("nan"),
         "coverage": float(top.sum() / max(lit_top.sum(), 1)),
         "coverage_edge": float((top & near_edge).sum() / max((lit_top & near_edge).sum(), 1)),
         # the lit top whose fringes are good: true modulation >= 12 GL (2 x --min-modulation) and no
         # frame of the finest period near saturation (noise-free mean + modulation <= 250 GL)
         "coverage_good": float((top & good).sum() / max((lit_top & good).sum(), 1)),
+        # of those, the ones within 2 px of a shadow, a hole rim or the plate's edge (in the truth)
+        "coverage_good_edge": float((top & good & near_edge).sum() / max((lit_top & good & near_edge).sum(), 1)),
         "good_frac": float((lit_top & good).sum() / max(lit_top.sum(), 1)),
         "unwrap_errors": int(np.sum((np.abs(err) > r["half_order"]) & ua)),
         "beyond5_frac": float(beyond.sum() / max(ua.sum(), 1)),
@@ -657,6 +708,71 @@ def evaluate(r, z, s) -> dict:
         "edge_px_bad": int(np.sum((np.abs(err) > 0.05) & acc & ~uni)),
     }
     out["ratio"] = out["rms_um"] / out["limit_um"]
+    out["ratio_crb"] = out["rms_um"] / out["crb_joint_um"]
+    return out
+
+
+def _warning_kinds(row) -> list[str]:
+    """What the result's warnings say, in a word each: gamma (the calibration's replaced by the
+    captures'), noise (the stated noise beyond 1.3 x the phase-noise limit), scatter (the depth
+    scatters more than the residuals' noise), other."""
+    out = []
+    for w in row.get("warnings") or []:
+        out.append("gamma" if "disagrees with the captures" in w else "noise" if "phase-noise limit" in w
+                   else "scatter" if "scatters" in w else "other")
+    return out
+
+
+def _good_edge(r):
+    """(lit plate top, the good-fringe pixels of it within 2 px of its edge, their distance to
+    the edge 1 or 2 px) from the truth, as :func:`evaluate` defines them."""
+    lit_top = (r["label"] == TOP) & r["uniform"] & r["lit"]
+    good = (r["B"] >= 12) & (r["A"] + r["B"] <= 250)
+    good &= cv2.erode(good.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out = (~lit_top).astype(np.uint8)
+    near1 = cv2.dilate(out, np.ones((3, 3), np.uint8)) > 0
+    near2 = cv2.dilate(out, np.ones((5, 5), np.uint8)) > 0
+    return lit_top, lit_top & good & near2, near1
+
+
+EDGE_LOSS = ("saturated", "near_saturated", "low_modulation", "order", "mixed", "jump")
+
+
+def edge_analysis(r, d: Path) -> dict:
+    """The good-fringe lit-top pixels within 2 px of a shadow, a hole rim or the plate's edge that
+    the default reconstruction leaves out, by the first test that removed them (the API on the
+    same capture and calibration: ``DecodedFringes``' masks), and the same decoded with
+    ``edge_px = 0`` (the jump and mixed-pixel tests off): how many it keeps and how their errors
+    compare with their stated sigma."""
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe
+
+    cal = fringe_calibration_from_dict(r["calib"])
+    st, sat = load_stacks(d, cal.frames, image_size=cal.camera.image_size)
+    _, ge, near1 = _good_edge(r)
+    n = max(int(ge.sum()), 1)
+    out = {"n_good_edge": int(ge.sum()), "at_1px": float((ge & near1).sum() / n)}
+    rec = reconstruct_fringe(st, cal, saturation_level=sat)
+    dec = rec.decoded
+    lost = ge & ~rec.mask
+    left = lost.copy()
+    tests = {"saturated": dec.saturated, "near_saturated": dec.near_saturated, "low_modulation": dec.modulation < 6.0,
+             "mixed": dec.mixed, "jump": dec.discontinuity, "order": np.ones_like(lost)}
+    for k in ("saturated", "near_saturated", "low_modulation", "mixed", "jump", "order"):
+        m = left & (tests[k] if tests[k] is not None else False)
+        out["lost_" + k] = float(m.sum() / n)
+        out["lost_" + k + "_1px"] = float((m & near1).sum() / max(int(m.sum()), 1))
+        left &= ~m
+    e0 = reconstruct_fringe(st, cal, saturation_level=sat, edge_px=0)
+    acc = ge & e0.mask
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = (e0.depth_mm.astype(np.float64) - r["depth"]) / e0.depth_sigma_mm
+    out["edge0_coverage"] = float(acc.sum() / n)
+    out["edge0_z_rms"] = float(np.sqrt(np.mean(z[acc] ** 2))) if acc.any() else float("nan")
+    out["edge0_beyond5"] = float(np.mean(np.abs(z[acc]) > 5)) if acc.any() else float("nan")
+    added = acc & ~rec.mask
+    out["edge0_added_z_rms"] = float(np.sqrt(np.mean(z[added] ** 2))) if added.any() else float("nan")
+    out["edge0_added_beyond5"] = float(np.mean(np.abs(z[added]) > 5)) if added.any() else float("nan")
     return out
 
 
@@ -668,7 +784,9 @@ def silently_wrong(row) -> dict:
         why.append(f"{100 * row['beyond5_frac']:.2f} % beyond 5 sigma")
     if row["unwrap_errors"] > 0:
         why.append(f"{row['unwrap_errors']} unwrap errors")
-    warned = bool(row.get("warnings"))
+    # a warning counts when it says the depth noise is beyond what the limit allows (the gamma
+    # replaced by the captures' says nothing of the noise)
+    warned = any(k in ("noise", "scatter") for k in _warning_kinds(row))
     strict = list(why)
     if row["ratio"] > 1.3 and not warned:
         strict.append(f"rms {row['ratio']:.2f} x limit")
@@ -693,24 +811,43 @@ def report(rows, scenes, machine) -> str:
          "Silently wrong: exit 0 and (more than 0.1 % of the accepted uniform pixels beyond 5 x their stated "
          "sigma, or an unwrapping error, or the plate-top rms beyond 1.3 x the limit and 1.3 x the result's own "
          "estimate with no warning). `strict` also counts rms beyond 1.3 x the limit with no warning when the "
-         "own estimate states it.", "",
-         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | own est. um | bias um "
-         "| covered | covered where the fringes are good (share of the top) | covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
+         "own estimate states it. A warning counts when it is about the noise (`noise`: the stated noise beyond "
+         "1.3 x the phase-noise limit of the frames' own noise estimate; `scatter`: the depth scatters more than "
+         "the residuals predict), not `gamma` (the calibration's gamma disagreed with the captures' and was "
+         "replaced).", "",
+         "The Cramer-Rao bound (CRB) of each capture's frames, beside the limit: the model `I_k = a + b I_k^0(u)` "
+         "with `I_k^0` the renderer's noise-free frame (its gamma curve's harmonics, defocus, PSF), a free offset "
+         "and gain, each frame's own noise (read + quantisation + shot at its level), saturated frames left out; "
+         "`var(u) >= (F^-1)_uu` with `F = J^T W J`, rows `J_k = (1, I_k, dI_k/du)` (`dI/du` by rendering the "
+         "pattern shifted by +-0.25 projector px), through `|dZ/du|`. `CRB`: all periods' frames sharing the "
+         "offset and gain (the joint fit's model); in brackets the finest period's frames alone, each with their "
+         "own (the gamma table's model; NaN-free pixels only: a 3-step period with a saturated frame bounds "
+         "nothing alone). For a sinusoid under constant noise both are the limit itself; they show what the "
+         "limit's formula misses: under a gamma the 3-step frames' 2nd and 4th harmonics alias onto the fringe "
+         "(for a pure power 2.2 unblurred, the finest period's bound is 1.43 x the formula's; here the PSF and "
+         "the defocus blur the harmonics: 1.11 x on seed 20).", "",
+         "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | CRB um (finest period alone) "
+         "| rms / CRB "
+         "| own est. um | bias um "
+         "| covered | covered where the fringes are good (share of the top) | of those, <= 2 px of an edge "
+         "| covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
          "| sat. % | silently wrong (strict) | why |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["exit"] != 0:
             L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | {r['exit']} | - | - | - | - | - | - | - | - | "
-                     f"- | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
+                     f"- | - | - | - | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
             continue
         gu = r.get("gamma_used")
         L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | 0 | "
                  f"{'lin' if gu is None else f'{gu:.3g}'} | {r['rms_um']:.2f} | {r['limit_um']:.2f} | "
-                 f"{r['ratio']:.2f} | {r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
-                 f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | "
+                 f"{r['ratio']:.2f} | {r['crb_joint_um']:.2f} ({r['crb_um']:.2f}) | {r['ratio_crb']:.2f} | "
+                 f"{r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
+                 f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | {100 * r['coverage_good_edge']:.1f} % | "
                  f"{100 * r['coverage_edge']:.1f} % | {r['unwrap_errors']} | {100 * r['beyond5_frac']:.3f} % | "
                  f"{r['dome_rms_um']:.1f} / {r['dome_limit_um']:.1f} | {100 * r['sat_frac']:.2f} | "
-                 f"{r['sw']} ({r['sw_strict']}) | {r['why']}{' (warned)' if r.get('warnings') else ''} |")
+                 f"{r['sw']} ({r['sw_strict']}) | {r['why']}"
+                 f"{' (warned: ' + ', '.join(_warning_kinds(r)) + ')' if r.get('warnings') else ''} |")
     ok = [r for r in rows if r["exit"] == 0]
     L += ["", "| target | bound | measured | met |", "|---|---|---|---|"]
     for opt in OPTIONS:
@@ -720,13 +857,41 @@ def report(rows, scenes, machine) -> str:
         L += [f"| {opt}: rms within 1.3 x the limit | 1.30 | worst {max(r['ratio'] for r in o):.2f}, median "
               f"{np.median([r['ratio'] for r in o]):.2f}, {sum(r['ratio'] > 1.3 for r in o)} of {len(o)} above | "
               f"{'yes' if all(r['ratio'] <= 1.3 for r in o) else 'no'} |",
+              f"| {opt}: rms within 1.3 x the frames' Cramer-Rao bound | 1.30 | worst "
+              f"{max(r['ratio_crb'] for r in o):.2f}, median {np.median([r['ratio_crb'] for r in o]):.2f}, "
+              f"{sum(r['ratio_crb'] > 1.3 for r in o)} of {len(o)} above | "
+              f"{'yes' if all(r['ratio_crb'] <= 1.3 for r in o) else 'no'} |",
               f"| {opt}: lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: lit plate top covered where the fringes are good (B >= 12 GL, unsaturated) | 97 % | worst "
               f"{100 * min(r['coverage_good'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage_good'] for r in o) >= 0.97 else 'no'} |",
+              f"| {opt}: of those, the pixels <= 2 px of a shadow, a hole rim or the edge | 97 % | worst "
+              f"{100 * min(r['coverage_good_edge'] for r in o):.1f} % "
+              f"({sum(r['coverage_good_edge'] < 0.97 for r in o)} of {len(o)} below) | "
+              f"{'yes' if min(r['coverage_good_edge'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
+    ed = [r for r in rows if r.get("edges")]
+    if ed:
+        L += ["", "Good-fringe lit-top pixels within 2 px of a shadow, a hole rim or the plate's edge (in the truth; "
+              "the share of them 1 px from it in brackets): left out by the default run, by the first test that "
+              "removed them (the API's masks on the same capture: saturated, beside a saturated pixel whose "
+              "brightness no fit models, modulation below --min-modulation, the curvature (mixed-pixel) test, the "
+              "jump test -- within --edge-px of a coordinate jump or of a masked pixel --, the fringe-order test), "
+              "each with the share of it 1 px from the edge; and decoded with `--edge-px 0` (jump and "
+              "mixed-pixel tests off): the share kept, the rms of error / stated sigma, and of the pixels it adds "
+              "the same and the share beyond 5 sigma.", "",
+              "| scene | seed | pixels (1 px) | covered | " + " | ".join(EDGE_LOSS) + " | --edge-px 0: covered | "
+              "z rms | added: z rms | added beyond 5 sigma |",
+              "|---|---|---|---|" + "---|" * len(EDGE_LOSS) + "---|---|---|---|"]
+        for r in ed:
+            e = r["edges"]
+            L.append(f"| {r['scene']} | {r['seed']} | {e['n_good_edge']} ({100 * e['at_1px']:.0f} %) | "
+                     f"{100 * r['coverage_good_edge']:.1f} % | "
+                     + " | ".join(f"{100 * e['lost_' + k]:.1f} ({100 * e['lost_' + k + '_1px']:.0f} %)" for k in EDGE_LOSS)
+                     + f" | {100 * e['edge0_coverage']:.1f} % | {e['edge0_z_rms']:.2f} | {e['edge0_added_z_rms']:.2f} | "
+                     f"{100 * e['edge0_added_beyond5']:.1f} % |")
     n_sw = sum(r.get("sw", 0) for r in rows)
     n_st = sum(r.get("sw_strict", 0) for r in rows)
     ref = sum(r["exit"] != 0 for r in rows)
@@ -746,6 +911,9 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the captures and reconstructions here")
     ap.add_argument("--write", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    ap.add_argument("--no-edges", dest="edges", action="store_false",
+                    help="skip the breakdown of the good-fringe pixels left out beside edges (two in-process "
+                         "reconstructions of each scene's default run)")
     ap.add_argument("--reuse", action="store_true",
                     help="with --keep: reuse the reconstructions found there (after a change of the scenes' "
                          "list only; a change of the decoder needs them redone)")
@@ -771,6 +939,8 @@ def main() -> None:
                 row = run_option(sc, r, opt, root, reuse=args.reuse)
                 if row["exit"] == 0:
                     row.update(silently_wrong(row))
+                if opt == "default" and row["exit"] == 0 and args.edges:
+                    row["edges"] = edge_analysis(r, root / f"s{sc.seed:03d}")
                 rows.append(row)
                 msg = (f"rms {row['rms_um']:.2f} limit {row['limit_um']:.2f} (x{row['ratio']:.2f}) est "
                        f"{row['est_um']:.2f} cov {100 * row['coverage']:.1f} % unwrap {row['unwrap_errors']} "
