@@ -12,7 +12,7 @@ from fusedge.cli._common import JSON_OPTION, emit
 # the stage's reconstruct.laser.stripes.METHODS and registration.REFINE_METHODS (a test keeps them equal):
 # named here so that `fusedge --help` does not import the stage
 STRIPE_METHODS_HELP = "gaussian, centroid, skeleton"
-ICP_METHODS_HELP = "none, point_to_point, point_to_plane"
+ICP_METHODS_HELP = "none, point_to_point, point_to_plane, auto"
 
 
 @reconstruct_app.command("laser")
@@ -21,7 +21,8 @@ def reconstruct_laser_cmd(
     calib: Path = typer.Option(..., "--calib", help="LASER.json (sheet-of-light or paper2009 kind)."),
     out: Path = typer.Option(..., "--out", help="Output folder (cloud.ply, views/, height.tiff, mesh.*, result.json)."),
     stripe: str = typer.Option("gaussian", "--stripe", help=f"Stripe centre: {STRIPE_METHODS_HELP}."),
-    icp: str = typer.Option("none", "--icp", help=f"Final ICP after the height-image alignment: {ICP_METHODS_HELP}."),
+    icp: str = typer.Option("auto", "--icp", help=f"Final ICP after the height-image alignment: {ICP_METHODS_HELP} "
+                            "(auto: point-to-plane where sloped faces fix the views' in-plane pose, else none)."),
     pitch: float = typer.Option(0.5, "--pitch", help="Height-map grid pitch (mm)."),
     platform_threshold: float = typer.Option(1.0, "--platform-threshold", help="Points lower than this (mm) are platform."),
     workers: int = typer.Option(2, "--workers", help="Workers reading the frames and extracting the stripes "

@@ -41,7 +41,7 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
 
     # every check before the reconstruction stage (and scipy) is imported: a refusal takes no time
     choice(options.get("stripe_method", "gaussian"), "stripe_method", METHODS)
-    choice(options.get("icp_method", "none"), "icp_method", REFINE_METHODS_3D)
+    choice(options.get("icp_method", "auto"), "icp_method", REFINE_METHODS_3D + ("auto",))  # registration.REFINE_METHODS
     for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0),
                          ("max_registration_rms_mm", 0.0, 100.0), ("max_translation_error_mm", 0.0, 100.0),
                          ("max_rotation_error_deg", 0.0, 180.0)):

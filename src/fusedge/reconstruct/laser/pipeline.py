@@ -30,7 +30,7 @@ from fusedge.reconstruct.laser.integration import (
     remove_platform,
 )
 from fusedge.reconstruct.laser.outline import spread_over_scan_step
-from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views
+from fusedge.reconstruct.laser.registration import REFINE_METHODS, fit_to, register_views, top_face, top_face_mask
 from fusedge.reconstruct.laser.stripes import METHODS, extract_stripes
 from fusedge.reconstruct.laser.triangulation import triangulate_paper, triangulate_sheet_frames
 from fusedge.types import SCHEMA_VERSION
@@ -327,7 +327,7 @@ def scan_step(calib: LaserCalibration, view_index: int):
 # benchmark machine: the height map of a 4 x 250-frame scan 43 s with 2 BLAS threads, 6.5 s with 1).
 @threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "gaussian",
-                      icp_method: str = "none", pitch_mm: float = 0.5,
+                      icp_method: str = "auto", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                       voxel_mm: float = 0.5, workers: int | None = None,
                       max_registration_rms_mm: float = 0.15, max_rotation_error_deg: float = 0.05,
@@ -345,9 +345,14 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
     end_model : bool
         Sub-pixel stripe ends from the fitted step of the brightness along the stripe (see
         ``END_MODEL``).
-    icp_method : {"none", "point_to_point", "point_to_plane"}
+    icp_method : {"auto", "none", "point_to_point", "point_to_plane"}
         Final ICP after the nominal rotation, the corner alignment and the height-image alignment.
-        Off by default: on simulated scans it moved the views away from the truth (see the README, stage reference: laser).
+        "auto" (default): point-to-plane ICP for the views whose sloped faces (chamfers, ramps)
+        fix the in-plane pose (:func:`fusedge.reconstruct.laser.registration.slope_information`),
+        none for the others: on a block whose walls no view both lights and sees, ICP slides the
+        views along the faces (independent scans: 0.2-13 mm; on our simulator's it moved the views
+        away from the truth), while on chamfered parts it took them from 0.02-0.33 deg / up to
+        0.97 mm off to within 0.021 deg / 0.17 mm (docs/reconstruct.md).
     pitch_mm : float
         Height-map grid pitch.
     platform_threshold_mm : float
@@ -398,7 +403,7 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                    stripe_stats=stats)
 
 
-def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp_method: str = "none",
+def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp_method: str = "auto",
                     platform_threshold_mm: float = 1.0, voxel_mm: float = 0.5, stripe_stats: list | None = None):
     """Step 3 of :func:`reconstruct_laser` before the rim check: each view's points above the platform
     (stray clusters dropped) registered onto view 0 by the height images. Returns (above-platform
@@ -431,7 +436,7 @@ def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp
 
 @threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
-                            stripe_method: str = "gaussian", icp_method: str = "none", pitch_mm: float = 0.5,
+                            stripe_method: str = "gaussian", icp_method: str = "auto", pitch_mm: float = 0.5,
                             platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
                             voxel_mm: float = 0.5, max_registration_rms_mm: float = 0.15,
                             max_rotation_error_deg: float = 0.05, max_translation_error_mm: float = 0.1,
@@ -458,6 +463,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
                                 max_rotation_error_deg=max_rotation_error_deg,
                                 max_translation_error_mm=max_translation_error_mm)
+    checks = [_with_top_face_check(c, r, regs[0]) for c, r in zip(checks, regs)]
     # a view the rims fix firmly enough takes the rims' pose (see check_registration)
     regs = [replace(r, T_view0_from_view=c["T_view0_from_view"]) if c.get("refined") else r
             for r, c in zip(regs, checks)]
@@ -470,7 +476,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     if bad:
         raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
                                 f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
-                                f"the part moved?" + _step_note(steps, calib))
+                                f"the part moved?" + _step_note(steps, calib) + _ambiguity_note(stripe_stats, calib))
     wrong = [f"{calib.views[k].folder or k}: {c['reason']}" for k, c in enumerate(checks) if c["refuse"]]
     if wrong:
         raise NothingFoundError("the registration is off by more than the tolerance "
@@ -524,6 +530,10 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             "corner_mm": r.corner_mm,
             "registration_rms_mm": fit[k][0],
             "overlap_fraction": fit[k][1],
+            "icp_method_used": r.refined_by,
+            "slope_information": r.slope_information,
+            "top_face": None if r.top_face is None else r.top_face.to_dict(),
+            "independent_cue": _independent_cue(checks[k], k, max_rotation_error_deg, max_translation_error_mm),
             "icp_rms_mm": None if r.icp is None else r.icp.rms_mm,
             "icp_iterations": None if r.icp is None else r.icp.iterations,
             "icp_converged": None if r.icp is None else r.icp.converged,
@@ -589,25 +599,29 @@ GRAPH_MAX_CHI2 = 1.5
 GRAPH_FIRST = True
 
 
-def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float = 1.5) -> tuple[list, np.ndarray]:
+def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float | None = None,
+                      top=None) -> tuple[list, np.ndarray]:
     """Each view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features` of its
-    top face: the points within ``top_band_mm`` of its 99th height percentile; None without a scan
-    direction) and the centre of view 0's top face (xy mm), about which the rim check turns."""
+    top face: the points higher than view 0's main top face (``top``, default
+    :func:`fusedge.reconstruct.laser.registration.top_face` of view 0) less ``top_band_mm``
+    (default the top face's own band); None without a scan direction) and the centre of view 0's
+    top face (xy mm), about which the rim check turns."""
     from fusedge.reconstruct.laser.features import rim_features
 
+    top = top_face(obj[0]) if top is None else top
     feats = []
     for P, fr, st in zip(obj, frames, steps):
         if st is None or len(P) < 50:
             feats.append(None)
             continue
-        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        m = top_face_mask(P, top, fr, st[0]) if top_band_mm is None else P[:, 2] > top.level_mm - top_band_mm
         feats.append(rim_features(P[m], fr[m], st[0]))
-    top0 = obj[0][obj[0][:, 2] > float(np.percentile(obj[0][:, 2], 99.0)) - top_band_mm]
+    top0 = obj[0][top_face_mask(obj[0], top) if top_band_mm is None else obj[0][:, 2] > top.level_mm - top_band_mm]
     return feats, (top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2))
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
-                       max_translation_error_mm: float = 0.1, top_band_mm: float = 1.5,
+                       max_translation_error_mm: float = 0.1, top_band_mm: float | None = None,
                        refine: bool = True) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
     (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
@@ -681,8 +695,9 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             why.append(f"its circular rim is {circ:.3f} mm (+-{c['circle_sigma_mm']:.3f}) off view 0's")
             refuse |= max_translation_error_mm > 0
         elif c["bound_deg"] is None:
-            why.append(f"not verified ({c['n_features']} rim features shared with view 0, "
-                       f"{c['n_points']} points: too few to fix rotation and translation)")
+            why.append(f"no independent cue verifies its pose ({c['n_features']} rim features shared with view 0, "
+                       f"{c['n_points']} points: too few to fix rotation and translation); the registration "
+                       f"residual is the only evidence")
         else:
             # shown off: beyond the tolerance by more than two standard deviations (a tolerance of 0
             # turns that refusal off; the view is then doubtful)
@@ -713,6 +728,51 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
+
+
+#: A view whose own main top face (:func:`fusedge.reconstruct.laser.registration.top_face`) lies
+#: farther than this from view 0's is doubtful: the planar alignment used view 0's level for both.
+TOP_FACE_LEVEL_TOL_MM = 0.5
+#: Rim bounds this many times the tolerance or more verify nothing: the shared rims fix fewer
+#: degrees of freedom than the pose has (one line, parallel lines, a circle alone).
+CUE_DEGENERATE_FACTOR = 10.0
+
+
+def _with_top_face_check(check: dict, reg, reg0) -> dict:
+    """``check`` (a view's :func:`check_registration` entry), doubtful where view 0's main top face
+    is not verified against the part's outline (:attr:`TopFace.verified`: the alignment then holds
+    on a face too small to fix the pose) or the view's own top face lies at another height."""
+    t0, tk = reg0.top_face, reg.top_face
+    why = []
+    if t0 is not None and not t0.verified:
+        why.append(f"view 0's top face (at {t0.level_mm:.2f} mm) covers "
+                   f"{100 * min(t0.footprint_share, t0.plane_share):.0f} % of the part's outline only: no horizontal "
+                   f"face for the planar alignment to hold on")
+    if t0 is not None and tk is not None and abs(tk.level_mm - t0.level_mm) > TOP_FACE_LEVEL_TOL_MM:
+        why.append(f"its top face lies at {tk.level_mm:.2f} mm, view 0's at {t0.level_mm:.2f} mm")
+    if not why:
+        return check
+    reason = "; ".join(why) if check["verdict"] == "ok" else check["reason"] + "; " + "; ".join(why)
+    return {**check, "verdict": "doubtful", "reason": reason}
+
+
+def _independent_cue(check: dict, k: int, max_rotation_error_deg: float, max_translation_error_mm: float) -> str:
+    """What verifies view k's pose besides the registration residual: ``"reference"`` (view 0),
+    ``"rims"`` (its rims verify it within the tolerance), ``"rims, weakly"`` (they bound it, more
+    loosely than the tolerance), or ``"none: the registration residual is the only evidence"``
+    (no shared rim features, or ones that fix fewer degrees of freedom than the pose has)."""
+    if k == 0:
+        return "reference"
+    bd, bm = check.get("bound_deg"), check.get("bound_mm")
+    if bd is None or bm is None:
+        return "none: the registration residual is the only evidence"
+    if (bd >= CUE_DEGENERATE_FACTOR * max(max_rotation_error_deg, 1e-9)
+            or bm >= CUE_DEGENERATE_FACTOR * max(max_translation_error_mm, 1e-9)):
+        return ("none: the rims shared with view 0 fix fewer degrees of freedom than the pose has; "
+                "the registration residual is the only evidence")
+    if bd <= max_rotation_error_deg and bm <= max_translation_error_mm and check["verdict"] == "ok":
+        return "rims"
+    return "rims, weakly"
 
 
 #: A view where more than this fraction of the stripe's columns were ambiguous (a second line

@@ -19,7 +19,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
-from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_3D as REFINE_METHODS
+from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_3D
+
+#: The final refinements :func:`register_views` offers: none, the two ICP methods, and "auto"
+#: (point-to-plane where the views' sloped faces fix the in-plane pose: :func:`slope_information`).
+REFINE_METHODS = REFINE_METHODS_3D + ("auto",)
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
 
@@ -309,6 +313,196 @@ def fit_to(target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5, k: int
     return fit
 
 
+#: The main top face is the highest horizontal plane whose area is at least this share of the
+#: largest plane's (:func:`top_face`): a boss, a step or a rib standing above the top face covers
+#: far less (the independent renderer's boss: ~6 % of the top face; its 99th height percentile,
+#: which the alignment used before, was the boss disk's and the views came out 28-55 deg off).
+TOP_MIN_SHARE_OF_LARGEST = 0.5
+#: The top face (with whatever stands on it) must cover at least this share of the part's
+#: footprint (both outlines filled, stripe gaps closed) to be trusted as the face that fixes the
+#: views' planar pose (the renderer's chamfered top: ~0.6; a boss disk alone: ~0.04).
+TOP_MIN_FOOTPRINT_SHARE = 0.3
+#: The top face's points are those within this many standard deviations of its level (the
+#: height noise of its points, a robust estimate), clipped to ``TOP_BAND_MM``: where the top
+#: face meets a chamfer or a ramp the stripe runs on down the slope, so the band's edge is the
+#: top face's outline only if the band is tight -- a slope that one view lights and another
+#: (grazing) does not is cut at the band's depth in one and at the crease in the other
+#: (independent chamfered scans, band 1.5 mm below the top: views 0.5-1.6 mm off; 0.2 mm: 0.03-0.2 mm).
+TOP_BAND_SIGMAS = 5.0
+#: A horizontal plane's cells lie within this (robust standard deviation) of its level; a gentle
+#: slope (a cone, a ramp) fills the whole +-``plane_tol_mm`` window evenly (0.29 mm) and is no plane.
+PLANE_MAX_SPREAD_MM = 0.15
+TOP_BAND_MM = (0.15, 1.5)
+
+
+@dataclass(frozen=True)
+class TopFace:
+    """The main top face of a view (:func:`top_face`).
+
+    Attributes
+    ----------
+    level_mm : float
+        Its height (median of its cells).
+    area_mm2 : float
+        Its area (cells within ``plane_tol_mm`` of the level).
+    noise_mm : float
+        The robust standard deviation of its points' heights about the level.
+    band_mm : float
+        The top face's points are those higher than ``level_mm - band_mm`` (``TOP_BAND_SIGMAS``
+        times ``noise_mm``, within ``TOP_BAND_MM``).
+    footprint_share : float
+        The area inside its outline (its cells and everything above it, holes filled) over the
+        area inside the part's outline (every object point).
+    plane_share : float
+        The same for the plane alone (its cells, holes filled), without what stands on it.
+    planes : list of (level_mm, area_mm2)
+        The horizontal planes found, largest first.
+    verified : bool
+        ``footprint_share`` and ``plane_share`` both at least
+        ``TOP_MIN_FOOTPRINT_SHARE`` (a top face that is not horizontal -- the paper2009
+        calibration's orthographic frame tilts it -- spreads over many heights: its plane is small).
+    """
+
+    level_mm: float
+    area_mm2: float
+    noise_mm: float
+    band_mm: float
+    footprint_share: float
+    plane_share: float
+    planes: list
+    verified: bool
+
+    def to_dict(self) -> dict:
+        return {"level_mm": self.level_mm, "area_mm2": self.area_mm2, "noise_mm": self.noise_mm,
+                "band_mm": self.band_mm, "footprint_share": self.footprint_share, "plane_share": self.plane_share,
+                "planes_mm_mm2": [[float(z), float(a)] for z, a in self.planes], "verified": self.verified}
+
+
+def top_face(points_mm, *, cell_mm: float = 1.0, bin_mm: float = 0.25, plane_tol_mm: float = 0.5,
+             max_planes: int = 8, min_plane_share: float = 0.02, fill_mm: float = 3.0) -> TopFace:
+    """The main top face of a view's object points (platform removed), by area, not by percentile.
+
+    The points are gridded on ``cell_mm`` cells (the median height of each); the histogram of the
+    cells' heights (bins of ``bin_mm``) has one peak per horizontal face.  Planes are taken peak by
+    peak (the cells within ``plane_tol_mm`` of the largest remaining peak; their median is the
+    level) while they hold at least ``min_plane_share`` of the cells (a window whose heights spread
+    more than ``PLANE_MAX_SPREAD_MM``, a slope, is left out); the main top face is the
+    highest plane with at least ``TOP_MIN_SHARE_OF_LARGEST`` of the largest plane's area, so that a
+    boss, a step or a ramp (whose heights spread over many bins) does not become "the top".  It is
+    verified against the part's outline: the area inside the outline of the top face and of what
+    stands on it (cells above ``level - plane_tol_mm``) over the area inside the outline of all cells,
+    both with stripe gaps closed over ``fill_mm`` and holes filled, at least
+    ``TOP_MIN_FOOTPRINT_SHARE``.
+
+    Returns
+    -------
+    TopFace
+    """
+    import cv2
+    from scipy import ndimage
+
+    P = _pts(points_mm)
+    if len(P) == 0:
+        raise EstimationError("no object points: no top face")
+    ij = np.floor((P[:, :2] - P[:, :2].min(0)) / cell_mm).astype(np.int64)
+    w, h = ij.max(0) + 1
+    flat = ij[:, 1] * w + ij[:, 0]
+    order = np.lexsort((P[:, 2], flat))
+    fs, zs = flat[order], P[order, 2]
+    cells, start, counts = np.unique(fs, return_index=True, return_counts=True)
+    zc = zs[start + (counts - 1) // 2]  # median height of each cell
+    free = np.ones(len(zc), dtype=bool)
+    edges = np.arange(np.floor(zc.min() / bin_mm) * bin_mm, zc.max() + 2 * bin_mm, bin_mm)
+    planes = []
+    for _ in range(len(edges)):  # (every window taken leaves at least one bin empty)
+        if len(planes) == max_planes:
+            break
+        hist, _ = np.histogram(zc[free], bins=edges)
+        if hist.sum() == 0:
+            break
+        b = int(np.argmax(np.convolve(hist, np.ones(3), mode="same")))  # a face's heights straddle bins
+        near = free & (np.abs(zc - (edges[b] + 0.5 * bin_mm)) <= plane_tol_mm)
+        if near.sum() < max(3, min_plane_share * len(zc)):
+            break
+        level = float(np.median(zc[near]))
+        near = free & (np.abs(zc - level) <= plane_tol_mm)
+        free &= ~near
+        if 1.4826 * float(np.median(np.abs(zc[near] - level))) > PLANE_MAX_SPREAD_MM:
+            continue  # a slope's heights (spread over the whole window), not a plane's
+        planes.append((level, float(near.sum()) * cell_mm ** 2))
+    if not planes:
+        raise EstimationError("no horizontal face in the object points: no top face")
+    largest = max(a for _, a in planes)
+    level, area = max((p for p in planes if p[1] >= TOP_MIN_SHARE_OF_LARGEST * largest), key=lambda p: p[0])
+    r = max(1, int(np.ceil(fill_mm / cell_mm / 2)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    disk = (xx * xx + yy * yy <= r * r).astype(np.uint8)
+    pad = r + 1
+
+    def filled(sel):
+        occ = np.zeros((h + 2 * pad, w + 2 * pad), dtype=np.uint8)
+        rr, cc = np.divmod(cells[sel], w)
+        occ[rr + pad, cc + pad] = 1
+        closed = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, disk, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        return ndimage.binary_fill_holes(closed)
+
+    foot = max(1.0, float(filled(np.ones(len(zc), bool)).sum()))
+    share = float(filled(zc > level - plane_tol_mm).sum()) / foot
+    plane_share = float(filled(np.abs(zc - level) <= plane_tol_mm).sum()) / foot
+    verified = min(share, plane_share) >= TOP_MIN_FOOTPRINT_SHARE
+    planes.sort(key=lambda p: -p[1])
+    r = P[np.abs(P[:, 2] - level) <= plane_tol_mm, 2] - level
+    noise = float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else 0.0
+    band = float(np.clip(TOP_BAND_SIGMAS * noise, *TOP_BAND_MM))
+    return TopFace(level, area, noise, band, share, plane_share, planes, verified)
+
+
+#: How far below the top face a stripe's points may droop where the stripe ends at a rim (the
+#: stripe's last points, partly over the edge, triangulate low) and still count as the top face's.
+TOP_DROOP_MM = 1.5
+
+
+def top_face_mask(points_mm, top: TopFace, frame_ids=None, direction_xy=None, *, droop_mm: float = TOP_DROOP_MM,
+                  gap_mm: float = 1.0) -> np.ndarray:
+    """Which of a view's points are its top face's, and what stands on it: (N,) bool.
+
+    The points within ``top.band_mm`` of the level or above it, and -- stripe by stripe (with the
+    frame of every point and the scan direction) -- the runs of points between the band and
+    ``droop_mm`` below it that end the stripe or lie between top-face points: the last points of a
+    stripe that ends at a rim triangulate low (they are the rim's), while a stripe that runs on
+    down a chamfer or a ramp (its points go on below ``droop_mm``, no gap wider than ``gap_mm``
+    along the stripe) leaves the top face at the band, where every view sees the same outline
+    whether it lights the slope or not.  Without frames: the band only.  A top face that is not
+    verified (:attr:`TopFace.verified`) has no level to trust: the points higher than the 99th
+    height percentile less ``droop_mm``, as before the top face was found by area.
+    """
+    P = _pts(points_mm)
+    if not top.verified:
+        return P[:, 2] > (float(np.percentile(P[:, 2], 99.0)) if len(P) else 0.0) - droop_mm
+    d = top.level_mm - P[:, 2]
+    cls = np.where(d <= top.band_mm, 0, np.where(d < droop_mm, 1, 2))  # 0 top, 1 droop?, 2 off the face
+    if frame_ids is None or direction_xy is None or len(P) == 0:
+        return cls == 0
+    a = np.asarray(direction_xy, dtype=np.float64)[:2]
+    u = P[:, :2] @ (np.array([-a[1], a[0]]) / np.linalg.norm(a))  # along the stripe
+    fr = np.asarray(frame_ids)
+    o = np.lexsort((u, fr))
+    c, f, uo = cls[o], fr[o], u[o]
+    seg = np.cumsum(np.r_[True, (f[1:] != f[:-1]) | (np.diff(uo) > gap_mm)])
+    change = np.r_[True, (c[1:] != c[:-1]) | (seg[1:] != seg[:-1])]
+    starts = np.flatnonzero(change)
+    ends = np.r_[starts[1:], len(c)] - 1
+    rc = c[starts]
+    prev, nxt = starts - 1, ends + 1
+    low_before = (prev >= 0) & (seg[np.maximum(prev, 0)] == seg[starts]) & (c[np.maximum(prev, 0)] == 2)
+    nxt_c = np.minimum(nxt, len(c) - 1)
+    low_after = (nxt < len(c)) & (seg[nxt_c] == seg[starts]) & (c[nxt_c] == 2)
+    keep_run = (rc == 0) | ((rc == 1) & ~low_before & ~low_after)
+    keep = np.empty(len(P), dtype=bool)
+    keep[o] = keep_run[np.cumsum(change) - 1]
+    return keep
+
+
 def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape: tuple[int, int],
                   fill_mm: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Height image (float32) of object points on a grid and its validity mask (uint8).
@@ -366,8 +560,8 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
 
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
-                        top_band_mm: float | None = 1.5, source_scan_step=None,
-                        target_scan_step=None, source_frames=None, target_frames=None,
+                        top_band_mm: float | str | None = "auto", top0: TopFace | None = None,
+                        source_scan_step=None, target_scan_step=None, source_frames=None, target_frames=None,
                         target_cache: dict | None = None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
@@ -382,9 +576,13 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         The two views' object points, each in its own platform frame.
     init : ndarray (4, 4), optional
         Source-to-target starting transform (the nominal rotation and the corner).
-    top_band_mm : float or None
-        Use only the top face (points within this of the 99th percentile height); None: the whole
-        height image.
+    top_band_mm : "auto", float or None
+        Use only the top face and what stands on it: points higher than the top face's level less
+        this ("auto": the top face's own band, :attr:`TopFace.band_mm`); None: the whole height
+        image.
+    top0 : TopFace, optional
+        The main top face (:func:`top_face`) of view 0, for both clouds (the views share the
+        platform's z); default each cloud's own.
     source_scan_step, target_scan_step : (direction_xy, step_mm) or None
         How the stripes advance per frame on a horizontal face (see ``pipeline.scan_step``).
     source_frames, target_frames : ndarray (N,) int, optional
@@ -416,7 +614,11 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         none = np.zeros((0, 2))
         if top_band_mm is None:
             return apply_transform(Tv, spread_over_scan_step(P, step, pitch_mm)), none, none
-        m = P[:, 2] > float(np.percentile(P[:, 2], 99.0)) - top_band_mm
+        tf = top_face(P) if top0 is None else top0
+        if top_band_mm == "auto":
+            m = top_face_mask(P, tf, frames, None if step is None else step[0])
+        else:
+            m = P[:, 2] > tf.level_mm - float(top_band_mm)
         if frames is not None and step is not None:
             xy, unknown, guessed = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
             Q = np.column_stack([xy, np.zeros(len(xy))])
@@ -513,12 +715,41 @@ class ViewRegistration:
     corner_mm : ndarray (3,)
         The view's left-bottom corner after the nominal rotation.
     icp : ICPResult or None (None for view 0 and without ICP)
+    top_face : TopFace or None
+        The view's own main top face (:func:`top_face`); the alignment used view 0's level.
     """
 
     T_view0_from_view: np.ndarray
     T_coarse: np.ndarray
     corner_mm: np.ndarray
     icp: ICPResult | None
+    top_face: TopFace | None = None
+    refined_by: str = "none"
+    slope_information: float | None = None
+
+
+#: A normal steeper than this (the sine of its angle from the platform normal: 15 deg) is a
+#: sloped face's, which pins the in-plane pose in point-to-plane ICP.
+SLOPE_MIN_SIN = 0.26
+#: ``icp_method="auto"`` runs point-to-plane ICP after the height-image alignment where both views'
+#: :func:`slope_information` reaches this (mm^0: the weakest in-plane direction counted in points
+#: of a fully vertical face); elsewhere it stops after the alignment.  Measured (independent
+#: renderer, 0.5 mm voxels): pocket blocks, whose walls no view both lights and sees, 0.1-14 --
+#: there ICP slid the views 0.2-13 mm along the faces; chamfered parts and the boss part 350-720,
+#: where it took the views from 0.02-0.33 deg / 0.03-0.97 mm to 0.003-0.021 deg / 0.03-0.17 mm.
+ICP_MIN_SLOPE_INFORMATION = 100.0
+
+
+def slope_information(points_mm, normals) -> float:
+    """How firmly a view's sloped faces fix its in-plane translation in point-to-plane ICP: the
+    smaller eigenvalue of the sum of ``n_xy n_xy^T`` over the points whose normal is steeper than
+    ``SLOPE_MIN_SIN`` (a flat face's noise normals left out; a horizontal face gives nothing)."""
+    n = np.asarray(normals, dtype=np.float64)
+    nh = n[:, :2][np.hypot(n[:, 0], n[:, 1]) > SLOPE_MIN_SIN]
+    if len(nh) < 2:
+        return 0.0
+    lam = float(np.linalg.eigvalsh(nh.T @ nh)[0])
+    return lam if lam > 1e-9 else 0.0
 
 
 def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, method: str = "none",
@@ -535,11 +766,13 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         Each view's object points in its own (the common) platform frame.
     nominal_deg : list of float
         The angle the object was turned (anticlockwise seen from the camera) for each view.
-    method : {"none", "point_to_point", "point_to_plane"}
-        Final ICP refinement: none (stop after the planar pre-alignment), Horn's point-to-point, or
-        point-to-plane.
+    method : {"none", "point_to_point", "point_to_plane", "auto"}
+        Final ICP refinement: none (stop after the planar pre-alignment), Horn's point-to-point,
+        point-to-plane, or "auto": point-to-plane where the faces fix the in-plane pose (both
+        views' :func:`slope_information` at least ``ICP_MIN_SLOPE_INFORMATION``), else none.
     corner_threshold_mm : float, optional
-        The paper's corner threshold; default half the 99th percentile height of view 0.
+        The paper's corner threshold; default half the height of view 0's main top face
+        (:func:`top_face`).
     resample_mm : float or None
         ICP runs on each view's surface resampled on a grid of this pitch (:func:`surface_samples`);
         None: on the voxel-downsampled raw points.
@@ -557,20 +790,22 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
     V = [_pts(v, f"views_mm[{i}]") for i, v in enumerate(views_mm)]
+    tops = [top_face(v) if len(v) else None for v in V]
     if corner_threshold_mm is None:
-        corner_threshold_mm = 0.5 * float(np.percentile(V[0][:, 2], 99)) if len(V[0]) else 0.0
+        corner_threshold_mm = 0.5 * tops[0].level_mm if tops[0] is not None else 0.0
     c0 = left_bottom_corner(V[0], z_threshold_mm=corner_threshold_mm)
     def prep(v):
         if resample_mm:
             return surface_samples(v, pitch_mm=resample_mm, support_mm=support_mm)
         return voxel_downsample(v, voxel_mm)
 
-    target = prep(V[0]) if method != "none" else V[0]
     if method not in REFINE_METHODS:
         raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
-    if method == "none" and not planar_prealign:
-        raise ShapeError("method='none' needs planar_prealign=True")
-    normals = estimate_normals(target) if method == "point_to_plane" else None
+    if method in ("none", "auto") and not planar_prealign:
+        raise ShapeError(f"method={method!r} needs planar_prealign=True")
+    target = prep(V[0]) if method != "none" else V[0]
+    normals = estimate_normals(target) if method in ("point_to_plane", "auto") else None
+    info0 = slope_information(target, normals) if method == "auto" else None
     target_cache: dict = {}  # view 0's top face, modelled once for all views
 
     def one(k):
@@ -586,13 +821,20 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
             fi = frame_ids or [None] * len(V)
             init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
                                        target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0],
-                                       target_cache=target_cache)
+                                       target_cache=target_cache, top0=tops[0])
             gate = icp_max_dist_mm
         if method == "none":
-            return ViewRegistration(init, T_coarse, ck, None)
-        res = icp(prep(V[k]), target, init=init, method=method, max_dist_mm=gate,
+            return ViewRegistration(init, T_coarse, ck, None, tops[k])
+        src = prep(V[k])
+        how, info = method, None
+        if method == "auto":
+            info = min(info0, slope_information(src, estimate_normals(src)))
+            if info < ICP_MIN_SLOPE_INFORMATION:
+                return ViewRegistration(init, T_coarse, ck, None, tops[k], "none", info)
+            how = "point_to_plane"
+        res = icp(src, target, init=init, method=how, max_dist_mm=gate,
                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
-        return ViewRegistration(res.T_dst_src, T_coarse, ck, res)
+        return ViewRegistration(res.T_dst_src, T_coarse, ck, res, tops[k], how, info)
 
     # the views one by one onto view 0, independent of each other: in 2 threads (ECC, most of
     # the time, releases the GIL); the same poses as one by one
@@ -603,4 +845,4 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
             rest = list(ex.map(one, range(1, len(V))))
     else:
         rest = [one(k) for k in range(1, len(V))]
-    return [ViewRegistration(np.eye(4), np.eye(4), c0, None)] + rest
+    return [ViewRegistration(np.eye(4), np.eye(4), c0, None, tops[0])] + rest
