@@ -62,6 +62,10 @@ class DecodedFringes:
     profile_error_px : float, rms of the periodic fringe-profile error removed (0: not applied)
     noise_excess : float, median factor by which the coordinate's pixel-to-pixel scatter exceeded
         the noise the N-step residuals predict (``phase_sigma`` includes it; 1: none significant)
+    gamma_check : GammaCheck or None, a given gamma checked against the captures
+    noise_vs_limit : float, ``phase_sigma`` against the sinusoid's limit ``sqrt(2/N) sigma_I / B``
+        of the same noise estimate (rms over the mask, weighted as a depth rms); above 1.3 a warning
+    warnings : tuple of str, what the result must say (a gamma replaced, noise beyond the limit)
     profile_s : dict, seconds per decoding step (gamma estimate, wrapped phase, unwrapping and
         systematic errors, noise and mask)
     """
@@ -87,6 +91,55 @@ class DecodedFringes:
     profile_error_px: float = 0.0
     noise_excess: float = 1.0
     profile_s: dict = field(default_factory=dict)
+    gamma_check: GammaCheck | None = None
+    noise_vs_limit: float = 1.0
+    warnings: tuple = ()
+
+
+@dataclass(frozen=True)
+class GammaCheck:
+    """The calibration's projector gamma checked against the captures (:func:`check_gamma`).
+
+    Attributes
+    ----------
+    given : float, the calibration's gamma (1: linear)
+    estimate : float or None, the captures' gamma (1.0 for a linear projector; None: not
+        determined by these captures, ``reason`` says why)
+    std : float, its standard error (inf when not determined)
+    tolerance : float, the largest difference taken as agreement: 3 ``std`` + 0.03 (the
+        estimators' own bias on fringe profiles that are not a pure power, measured 0.01 on an
+        sRGB curve)
+    source : str, which estimator (the 2nd harmonic of an N >= 4 period, or the joint fit of the
+        3-step periods' frames)
+    used : str, "given" or "captures"
+    gamma : float or None, the gamma decoded with (the given one, or the captures'; None: linear)
+    reason : str or None, why the captures do not determine it
+    fit : GammaFit or None, the 3-step joint fit (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`)
+    """
+
+    given: float
+    estimate: float | None
+    std: float
+    tolerance: float
+    source: str
+    used: str
+    gamma: float | None
+    reason: str | None = None
+    fit: object | None = None
+
+    def to_dict(self) -> dict:
+        return {"given": self.given, "captures": self.estimate,
+                "captures_std": self.std if np.isfinite(self.std) else None, "tolerance": self.tolerance,
+                "source": self.source, "used": self.used, **({"reason": self.reason} if self.reason else {})}
+
+    @property
+    def warning(self) -> str | None:
+        if self.used != "captures":
+            return None
+        g = "linear" if self.estimate is None or abs(self.estimate - 1.0) < 0.02 else f"{self.estimate:.3f}"
+        return (f"the calibration's projector gamma {self.given:g} disagrees with the captures' {g} +- "
+                f"{self.std:.3f} ({self.source}; more than the tolerance {self.tolerance:.3f}): decoded with the "
+                f"captures' gamma; correct pattern.gamma in the calibration")
 
 
 @dataclass(frozen=True)
@@ -170,7 +223,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
                    edge_px: int = 1, texture_correction: bool = True,
-                   max_curvature_sigma: float = 6.0, joint_fit: bool = False) -> DecodedFringes:
+                   max_curvature_sigma: float = 6.0, joint_fit: bool = False,
+                   gamma_check: bool = True) -> DecodedFringes:
     """Decode frame stacks ``{period_px: (N, H, W)}`` into an absolute projector coordinate.
 
     Parameters
@@ -207,6 +261,9 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         0.23-0.45 s for 640 x 480 at load 10); False (default, for line speed): the gamma table,
         1.08-1.16 x the limit with the gamma profile. N = 3 under a gamma is always fitted (the
         table amplifies its noise by up to 2.2).
+    gamma_check : bool
+        A given ``gamma`` is checked against the captures' own estimate (:func:`check_gamma`) and
+        replaced by it, with a warning, where they disagree beyond the estimate's uncertainty.
     """
     if not stacks:
         raise InputError("no fringe frames")
@@ -219,8 +276,20 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     psf_s2 = profile_px = 0.0
     est = None
     prof, tic = {}, time.perf_counter()
-    gfit = None
-    if gamma is None:
+    gfit = gcheck = None
+    warnings = []
+    check_kw = dict(saturation_level=saturation_level, min_modulation=min_modulation,
+                    coordinate_range_px=coordinate_range_px, method=method, max_order_residual=max_order_residual)
+    # a given gamma is checked beside the periods' phases (4 steps or more: the check is a small
+    # subsample, it fits into the thread that finishes first); decoded again in the rare case
+    # that the captures disagree. All 3-step: the joint fit, before (it is the larger part)
+    overlap = gamma is not None and gamma_check and any(np.asarray(st).shape[0] >= 4 for st in stacks.values())
+    if gamma is not None and gamma_check and not overlap:
+        gcheck = check_gamma(stacks, gamma, **check_kw)
+        prof["gamma_check"] = time.perf_counter() - tic
+        tic = time.perf_counter()
+        gamma = gcheck.gamma
+    if gamma is None and gcheck is None and not overlap:
         if all(np.asarray(st).shape[0] < 4 for st in stacks.values()):
             # N = 3: the 2nd harmonic aliases onto the fringe and no period alone shows the gamma;
             # the joint fit of all periods' frames does (pixelfit.fit_gamma). A linear assumption on
@@ -239,21 +308,36 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         gamma = est[0]
         prof["gamma_estimate"] = time.perf_counter() - tic
         tic = time.perf_counter()
-    def period_phase(p):
+
+    def period_phase(p, g):
         # coarse periods only fix fringe orders: their modulation is not needed (a shadow or a dark
         # spot shows in the finest period's modulation, a bad coarse phase in the order residual),
         # and their gamma error only when it is large (N = 3: 0.29 rad at gamma 2.2; N = 4: 0.01)
         st = stacks[p]
         fine = p == finest
-        full = fine or (gamma is not None and gamma_phase_error(gamma, st.shape[0]) > 0.02)
+        full = fine or (g is not None and gamma_phase_error(g, st.shape[0]) > 0.02)
         # the phases of partly saturated pixels (fitted to a subset of the frames) are compensated
         # in every period: their gamma error is large (3 of 4 frames: 0.29 rad at gamma 2.2, a
         # third of a fringe order of the next period at a period ratio of 9)
-        return wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=fine,
+        return wrapped_phase(st, saturation_level=saturation_level, gamma=g, modulation=fine,
                              gamma_all_frames=full)
 
+    def timed_check():
+        t = time.perf_counter()
+        return check_gamma(stacks, gamma, **check_kw), time.perf_counter() - t
+
     with ThreadPoolExecutor(max_workers=2) as ex:  # the periods on two threads (NumPy and OpenCV release the GIL)
-        waves = list(ex.map(period_phase, list(stacks)))
+        jobs = [ex.submit(period_phase, p, gamma) for p in stacks]
+        chk = ex.submit(timed_check) if overlap else None
+        waves = [j.result() for j in jobs]
+        if chk is not None:
+            gcheck, prof["gamma_check"] = chk.result()
+            if gcheck.gamma != gamma:  # the captures' gamma: the phases again with it
+                gamma = gcheck.gamma
+                waves = list(ex.map(lambda p: period_phase(p, gamma), list(stacks)))
+    if gcheck is not None and gcheck.used == "captures":
+        gfit = gcheck.fit
+        warnings.append(gcheck.warning)
     for p, w in zip(stacks, waves):
         fine = p == finest
         phases[p] = w.phase
@@ -328,6 +412,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         sat = (sat | lost) & ~fitted
         recov = (recov & ~fine_partial) | fitted
     joint = np.zeros(tex.shape, bool)
+    joint_info = {}
     if fit_all and kap3 is not None:
         # one coordinate per pixel fitted to all frames (offset and gain shared), Gauss-Newton from
         # the unwrapped start
@@ -340,7 +425,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
                              start=un.coordinate_px, max_sigma_factor=np.inf, kappa=kap3, single=True,
-                             noise_px=npx)
+                             noise_px=npx, info=joint_info)
         if res is not None:
             joint, c, js, tex_sys = res
             ph_fine = np.where(joint, wrap(c * np.float32(2 * np.pi / finest)), ph_fine).astype(np.float32)
@@ -370,6 +455,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
+    # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
+    # table's gain taken out): what the stated noise is compared with below
+    sine = sigma if gain_fine is None else sigma / gain_fine
+    # with the joint fit the frames' own noise is the fit's residual (M - 3 degrees of freedom per
+    # pixel: 6 for three 3-step periods), not the spatial estimate that N = 3 falls back to (which
+    # takes the albedo texture for noise: 1.27 x on a speckled plate)
+    sine_scale = float(np.sqrt(joint_info["chi2_ratio"])) if joint_info.get("chi2_ratio") else 1.0
     if fit_sigma is not None:
         sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
     mixed = np.zeros_like(mask)
@@ -389,14 +481,36 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     near_sat = np.zeros_like(mask)
     if edge_px > 0 and fine_clipped.any():
         unknown = fine_clipped & ~(fitted & mask)
-        near_sat = (cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) & ~unknown & mask
+        k3 = np.ones((3, 3), np.uint8)
+        near_sat = (cv2.dilate(unknown.astype(np.uint8), k3) > 0) & ~unknown & mask
+        # a fitted pixel masked so (beside an unknown one) is no known neighbour either: its own
+        # neighbours go too (on a linear projector's specular patch one read 61 um, 5.7 x its sigma)
+        lost = near_sat & fine_clipped
+        if lost.any():
+            unknown |= lost
+            near_sat = (cv2.dilate(unknown.astype(np.uint8), k3) > 0) & mask
         mask &= ~near_sat
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
     # a profile error the correction left): measured, not assumed
     excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
     sigma = np.where(mask, sigma * excess, np.float32(np.nan))
-    noise_excess = float(np.median(excess[mask][::7])) if mask.any() else 1.0
+    sub = np.flatnonzero(mask)[::7]  # every 7th valid pixel: the medians and means below to < 1 %
+    noise_excess = float(np.median(excess.reshape(-1)[sub])) if sub.size else 1.0
+    # the stated phase noise against the sinusoid's limit of the same frames (rms over the mask,
+    # as a plate-top rms is taken): above 1.3 the result says so (benchmarks/fringe_independent.py:
+    # 3-step captures of a speckled plate under an sRGB curve, 1.33 x the limit, stated 1.41 x)
+    st_s, sn_s = sigma.reshape(-1)[sub].astype(np.float64), sine.reshape(-1)[sub].astype(np.float64)
+    ok_q = np.isfinite(st_s) & np.isfinite(sn_s)
+    noise_vs_limit = float(np.sqrt(np.sum(st_s[ok_q] ** 2) / np.sum(sn_s[ok_q] ** 2))) / sine_scale if ok_q.any() \
+        else 1.0
+    if noise_vs_limit > 1.3:
+        why = [f"{stacks[finest].shape[0]}-step finest period"] + ([] if gamma is None else [f"gamma {gamma:g}"])
+        if noise_excess > 1.15:
+            why.append(f"pixel-to-pixel scatter {noise_excess:.2f} x the residuals' noise")
+        warnings.append(f"the stated depth noise is {noise_vs_limit:.2f} x the phase-noise limit sqrt(2/N) sigma_I / B "
+                        f"of these frames ({', '.join(why)}): depth_sigma states it; more steps or a finer period get "
+                        "nearer the limit")
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
@@ -404,12 +518,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                           phase_sigma=sigma, gamma=gamma,
                           gamma_estimated=est is not None, gamma_fit=gfit,
                           noise_gl=noise, psf_variance_px2=psf_s2,
-                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof)
+                          profile_error_px=profile_px, noise_excess=noise_excess, profile_s=prof,
+                          gamma_check=gcheck, noise_vs_limit=noise_vs_limit, warnings=tuple(warnings))
 
 
 def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamma, saturation_level, coordinate_range_px,
                    min_modulation, coord, texture, start=None, window_px: int = 31, max_sigma_factor: float = 4.0,
-                   kappa: float | None = None, single: bool = False, noise_px=None):
+                   kappa: float | None = None, single: bool = False, noise_px=None, info: dict | None = None):
     """Fit the ``candidates`` (partly saturated pixels) with
     :func:`~fusedge.reconstruct.fringe.pixelfit.fit_pixel_coordinates`; in place: their modulation
     (``mod``). Returns (fitted mask, the coordinate map with theirs, their phase-noise map in rad of
@@ -424,7 +539,9 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     ``max_sigma_factor`` x the clean pixels' median are left out (a single clean frame near the
     fringe's flat trough adds noise, not coverage). ``kappa``: one attenuation for all candidates,
     or an (H, W) map of a few values, instead
-    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`).
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_attenuation`). ``info`` (a dict): gets
+    ``chi2_ratio``, the fitted pixels' median chi2 per degree of freedom over its expectation
+    under the noise used (the frames' own noise over it, squared; all frames clean).
     """
     from fusedge.reconstruct.fringe.pixelfit import fit_pixel_coordinates, profile_harmonics
 
@@ -450,6 +567,13 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
         ok &= sig_phase <= max_sigma_factor * float(np.median(ref[::7]))
     if not ok.any():
         return None
+    if info is not None:
+        from scipy.special import chdtri  # the chi2 median (scipy.stats costs ~1 s to import)
+
+        m_frames = sum(np.asarray(st).shape[0] for st in stacks.values())
+        full = ok & (fit.chi2 > 0) & (np.isfinite(fit.chi2))
+        if full.sum() >= 100 and m_frames > 3:
+            info["chi2_ratio"] = float(np.median(fit.chi2[full]) / chdtri(m_frames - 3, 0.5))
     sel = pix[ok]
     fitted = np.zeros(candidates.shape, bool)
     fitted.reshape(-1)[sel] = True
@@ -519,8 +643,13 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
         k = np.asarray(taps, np.float32)
         k2 = np.asarray(taps2, np.float32)
         ok = (cv2.erode(v8, np.ones((d, d), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[::2, ::2]
-        num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
-        den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+        if d == 5:  # taps at even offsets only: the filter of every second pixel of every second row
+            # (the same numbers where ``ok``: the rows and columns it differs on are within 2 px of the border)
+            num = cv2.sepFilter2D(u[::2, ::2], -1, k[::2], k[::2], borderType=cv2.BORDER_REPLICATE)
+            den = cv2.sepFilter2D(var[::2, ::2], -1, k2[::2], k2[::2], borderType=cv2.BORDER_REPLICATE)
+        else:
+            num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+            den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
         ok &= den > 0
         num *= num
         z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
@@ -612,6 +741,84 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
             return None, h.noise_gl
         phase = compensate_gamma(w.phase, gamma=g, steps=stacks[p].shape[0])
     return round(g, 3), h.noise_gl
+
+
+GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
+
+
+def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = (4, 2),
+                    max_px: int = 40000) -> tuple[float | None, float, str | None]:
+    """The gamma of one N >= 4 period from its 2nd harmonic (as :func:`_estimate_gamma`, on every
+    ``step``-th pixel of every ``step``-th row, ``max_px`` pixels or fewer) and its standard error
+    from the spread of the estimates of ``blocks`` (columns, rows) spatial blocks (the texture, the
+    blur and the noise vary over the image; the pixels' own noise alone gives a far smaller
+    error). Returns (gamma, its standard error, reason when not determined); 1.0 for linear."""
+    n, h, w = stack.shape
+    step = max(1, int(round(np.sqrt(h * w / max_px))))
+    st = stack[:, ::step, ::step]
+    wp = wrapped_phase(st, saturation_level=saturation_level)
+    m = (wp.modulation >= min_modulation) & ~wp.saturated & ~wp.recovered
+    hs, ws = m.shape
+    rows = np.minimum(np.arange(hs) * blocks[1] // hs, blocks[1] - 1)
+    cols = np.minimum(np.arange(ws) * blocks[0] // ws, blocks[0] - 1)
+    labels = rows[:, None] * blocks[0] + cols[None, :]
+    phase, g, h_ = wp.phase, 1.0, None
+    for it in range(3):  # as _estimate_gamma: the raw phase's gamma error biases cos 2 phi
+        h_ = fringe_harmonics(st, phase, wp.modulation, m, window_px=5, noise=False,
+                              labels=labels if it == 2 else None)
+        r = h_.second_harmonic_ratio
+        if r is None or not -0.4 < r < 0.9:
+            return None, float("inf"), "the 2nd harmonic of the fringes fits no projector gamma"
+        g = gamma_from_harmonic_ratio(r)
+        if it < 2:
+            phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
+    counts = np.bincount(labels[m], minlength=blocks[0] * blocks[1])
+    vals = [gamma_from_harmonic_ratio(rb) for rb, c in zip(h_.block_ratios, counts)
+            if c >= 200 and np.isfinite(rb) and -0.4 < rb < 0.9]
+    if len(vals) < 3:
+        return g, float("inf"), f"too few well-modulated parts of the image ({len(vals)} of {blocks[0] * blocks[1]})"
+    return g, float(np.std(vals, ddof=1) / np.sqrt(len(vals))), None
+
+
+def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation, coordinate_range_px, method,
+                max_order_residual, max_std: float = 0.05) -> GammaCheck:
+    """The calibration's gamma ``given`` checked against the captures' own.
+
+    The estimate: the 2nd harmonic of the coarsest period with N >= 4 (:func:`_harmonic_gamma`),
+    or, all periods with N = 3, the joint fit of all periods' frames
+    (:func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`, the chi2 of the frames against the
+    fringe profile of each trial gamma: the evidence of the N-step model's residual at each pixel).
+    They disagree when the difference exceeds 3 standard errors + ``GAMMA_TOLERANCE_FLOOR``; then
+    the captures' gamma is used (and the result warns). Not determined (one 3-step period, too few
+    clean pixels, a standard error above ``max_std``): the given gamma is kept, the reason
+    recorded. A wrong given gamma costs 3-step captures up to 1.7 x the phase-noise limit
+    (benchmarks/fringe_independent.py: a measured-looking LUT of gamma ~1.9 decoded as 2.2), 4-step
+    ones a 4 phi ripple of ~0.03 rad between 1 and 2.2.
+    """
+    given = float(given)
+    usable = [p for p, st in stacks.items() if np.asarray(st).shape[0] >= 4]
+    fit = None
+    if usable:
+        p = max(usable)
+        n = np.asarray(stacks[p]).shape[0]
+        est, std, reason = _harmonic_gamma(np.asarray(stacks[p]), saturation_level=saturation_level,
+                                           min_modulation=min_modulation)
+        source = f"2nd harmonic of the {p:g} px period's {n} frames"
+    else:
+        fit = _estimate_gamma_joint(stacks, saturation_level=saturation_level, min_modulation=min_modulation,
+                                    coordinate_range_px=coordinate_range_px, method=method,
+                                    max_order_residual=max_order_residual)
+        est, std, reason = (None if not np.isfinite(fit.value) else float(fit.value)), float(fit.std), fit.reason
+        source = "joint fit of the 3-step periods' frames"
+    if reason is None and not std <= max_std:
+        reason = f"standard error {std:.3f} above {max_std:g}"
+    tol = 3.0 * std + GAMMA_TOLERANCE_FLOOR if np.isfinite(std) else float("inf")
+    keep = GammaCheck(given=given, estimate=est, std=std, tolerance=tol, source=source, used="given",
+                      gamma=given, reason=reason)
+    if reason is not None or est is None or abs(est - given) <= tol:
+        return keep
+    g = None if abs(est - 1.0) < 0.02 else round(est, 4 if fit is not None else 3)
+    return dataclasses.replace(keep, used="captures", gamma=g, fit=fit)
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
@@ -777,12 +984,18 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
              "profile_error_px": dec.profile_error_px,
              "depth_sigma_median_mm": float(np.nanmedian(sigma_mm[good][::7])) if n else float("nan"),
              # (only when there is one: the result files of other captures keep their keys)
-             **({"noise_excess": dec.noise_excess,
-                 "warnings": [f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals "
-                              "predict (albedo texture finer than a pixel, or a fringe-profile error the frames "
-                              "share): depth_sigma includes it"]} if dec.noise_excess > 1.15 else {}),
+             **({} if dec.gamma_check is None else {"gamma_check": dec.gamma_check.to_dict()}),
+             **({"noise_excess": dec.noise_excess} if dec.noise_excess > 1.15 else {}),
+             "phase_noise_vs_limit": dec.noise_vs_limit,
              "decode_s": t1 - t0, "geometry_s": t2 - t1,
              "profile_s": {**dec.profile_s, "triangulation": t_tri - t1, "depth_sigma": t2 - t_tri}}
+    warnings = list(dec.warnings)
+    if dec.noise_excess > 1.15:
+        warnings.append(f"the depth scatters {dec.noise_excess:.2f} x (median) the noise the frames' residuals predict "
+                        "(albedo texture finer than a pixel, or a fringe-profile error the frames share): depth_sigma "
+                        "includes it")
+    if warnings:  # (only when there is one: the result files of other captures keep their keys)
+        stats["warnings"] = warnings
     return FringeReconstruction(depth_mm=depth, rays=rays, decoded=dec, stats=stats, depth_sigma_mm=sigma_mm)
 
 
