@@ -462,7 +462,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
                                 max_rotation_error_deg=max_rotation_error_deg,
-                                max_translation_error_mm=max_translation_error_mm)
+                                max_translation_error_mm=max_translation_error_mm, top=regs[0].top_face)
     checks = [_with_top_face_check(c, r, regs[0]) for c, r in zip(checks, regs)]
     # a view the rims fix firmly enough takes the rims' pose (see check_registration)
     regs = [replace(r, T_view0_from_view=c["T_view0_from_view"]) if c.get("refined") else r
@@ -642,7 +642,7 @@ def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: floa
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
                        max_translation_error_mm: float = 0.1, top_band_mm: float | None = None,
-                       refine: bool = True) -> list[dict]:
+                       refine: bool = True, top=None) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
     (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
     rim, outline side and pocket circle asks for, with its standard deviation from the data): the
@@ -654,10 +654,12 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     deviations is moved onto the rims (``refined`` true, the pose in ``T_view0_from_view``, the
     correction applied in ``refined_by_deg`` / ``refined_by_mm``) and checked again there: it is
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
-    (the height images' pose agrees), else ``doubtful`` naming the disagreement."""
+    (the height images' pose agrees), else ``doubtful`` naming the disagreement.  ``top``: view 0's
+    main top face when the caller has it
+    (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_face`), else found here."""
     from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm)
+    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm, top=top)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
     graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):
