@@ -172,12 +172,53 @@ def estimate_normals(points_mm, *, k: int = 12, tree: cKDTree | None = None) -> 
     tree = cKDTree(P) if tree is None else tree
     k = min(k, len(P))
     _, nn = tree.query(P, k=k)
-    Q = P[nn] - P[nn].mean(axis=1, keepdims=True)
+    return _pca_normals(P[nn])
+
+
+def _pca_normals(G: np.ndarray) -> np.ndarray:
+    """(N, 3) unit normals (toward +z) of the neighbourhoods ``G`` (N, k, 3) by PCA."""
+    Q = G - G.mean(axis=1, keepdims=True)
     C = np.einsum("nki,nkj->nij", Q, Q)
     _, v = np.linalg.eigh(C)
     n = v[:, :, 0]
     n[n[:, 2] < 0] *= -1
     return n
+
+
+#: Point-to-plane ICP pairs only points inside a face (:func:`inner_surface`): not on the border of
+#: a view's cloud -- the centroid of a point's ``BORDER_K`` nearest neighbours, in its tangent plane,
+#: farther than ``BORDER_SHIFT`` of their mean distance (a view's partner there lies beyond the
+#: overlap, and the stripe ends there carry the end's own error) -- and not at a crease: the
+#: smallest share of the variance of its ``CREASE_K`` neighbours at most ``CREASE_MAX_VARIATION``
+#: (a thick sheet's band wraps round a chamfer's edges: its points there lay 0.1-0.4 mm off the
+#: faces, the same way in every view, which ICP read as a shift along the scan; independent
+#: renderer, chamfered part seed 9: view 2 0.153 -> 0.074 mm).
+BORDER_K, BORDER_SHIFT = 16, 0.35
+CREASE_K, CREASE_MAX_VARIATION = 24, 0.01
+#: Point-to-plane ICP's gate on the distance along the target's normal ends here (mm).
+PLANE_MIN_GATE_MM = 0.25
+
+
+def inner_surface(points_mm, *, tree: cKDTree | None = None, k_normals: int = 12) -> np.ndarray:
+    """(N,) bool: the points inside a face, off the cloud's border and off creases (see
+    ``BORDER_*`` and ``CREASE_*``); the normals from the ``k_normals`` nearest neighbours."""
+    P = _pts(points_mm)
+    k = min(max(BORDER_K, CREASE_K, k_normals), len(P))
+    if k < 4:
+        return np.ones(len(P), dtype=bool)
+    tree = cKDTree(P) if tree is None else tree
+    d, nn = tree.query(P, k=k)
+    G = P[nn]
+    n = _pca_normals(G[:, :min(k_normals, k)])
+    kb = min(BORDER_K, k)
+    off = G[:, :kb].mean(axis=1) - P
+    off -= np.einsum("ij,ij->i", off, n)[:, None] * n
+    border = np.linalg.norm(off, axis=1) > BORDER_SHIFT * d[:, 1:kb].mean(axis=1)
+    Q = G[:, :min(CREASE_K, k)]
+    Q = Q - Q.mean(axis=1, keepdims=True)
+    w = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", Q, Q))
+    crease = w[:, 0] > CREASE_MAX_VARIATION * w.sum(axis=1)
+    return ~border & ~crease
 
 
 def _point_to_plane_step(s: np.ndarray, d: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -201,7 +242,7 @@ def _point_to_plane_step(s: np.ndarray, d: np.ndarray, n: np.ndarray) -> np.ndar
 def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "point_to_point",
         max_iter: int = 150, max_dist_mm: float = 5.0, trim_fraction: float = 0.85,
         min_dist_mm: float = 1.0, tol_rot_deg: float = 1e-4, tol_trans_mm: float = 1e-4,
-        target_normals: np.ndarray | None = None) -> ICPResult:
+        target_normals: np.ndarray | None = None, min_plane_dist_mm: float = PLANE_MIN_GATE_MM) -> ICPResult:
     """Trimmed ICP of ``source_mm`` onto ``target_mm``.
 
     Every iteration pairs each transformed source point with its nearest target point (cKDTree),
@@ -211,6 +252,13 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
     The gate starts at ``max_dist_mm`` and is halved each time ICP has converged at the current gate,
     down to ``min_dist_mm`` (a gate that followed the median pair distance would collapse on the
     flat faces, which fit at once, and drop the rims that fix the sliding directions).
+
+    Point-to-plane pairs each source point with its nearest target point within ``max_dist_mm``
+    and gates the pair by its distance along the target's normal (what it minimises), halved from
+    ``max_dist_mm`` down to ``min_plane_dist_mm``: a Euclidean gate of 0.5 mm, less than the stripe
+    spacing across a chamfer, kept the pairs whose stripes happened to lie close and slid a view
+    along the chamfers (independent renderer, chamfered part seed 6: 0.8 mm of 1.5 mm per pass);
+    and it pairs only points inside a face of both clouds (:func:`inner_surface`).
 
     Parameters
     ----------
@@ -234,21 +282,32 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
     tree = cKDTree(D)
     normals = None
-    if method == "point_to_plane":
+    plane = method == "point_to_plane"
+    gate, floor = float(max_dist_mm), float(min_dist_mm)
+    if plane:
         normals = estimate_normals(D, tree=tree) if target_normals is None else np.asarray(target_normals)
-    gate = float(max_dist_mm)
+        inner_t, inner_s = inner_surface(D, tree=tree), inner_surface(S)
+        floor = min(float(min_plane_dist_mm), gate)
     converged = False
     rms, n_pairs, it = np.inf, 0, 0
     for it in range(1, max_iter + 1):
         Sx = apply_transform(T, S)
-        dist, nn = tree.query(Sx, distance_upper_bound=gate)
+        dist, nn = tree.query(Sx, distance_upper_bound=max_dist_mm if plane else gate)
         ok = np.isfinite(dist)
-        if ok.sum() < 6:
-            raise EstimationError(f"ICP lost the overlap: only {int(ok.sum())} pairs within {gate:.3g} mm")
-        sel = np.flatnonzero(ok)
+        if plane:
+            ok &= inner_s
+            ok[ok] &= inner_t[nn[ok]]
+            sel = np.flatnonzero(ok)
+            score = np.abs(np.einsum("ij,ij->i", Sx[sel] - D[nn[sel]], normals[nn[sel]]))
+            sel, score = sel[score <= gate], score[score <= gate]
+        else:
+            sel = np.flatnonzero(ok)
+            score = dist[sel]
+        if sel.size < 6:
+            raise EstimationError(f"ICP lost the overlap: only {int(sel.size)} pairs within {gate:.3g} mm")
         if trim_fraction < 1.0:
             m = max(6, int(np.ceil(trim_fraction * sel.size)))
-            sel = sel[np.argpartition(dist[sel], m - 1)[:m]]
+            sel = sel[np.argpartition(score, m - 1)[:m]]
         s, d = Sx[sel], D[nn[sel]]
         if method == "point_to_point":
             R, t = horn_quaternion(s, d)
@@ -265,12 +324,12 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
         n_pairs = int(sel.size)
         ang = np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1)))
         if ang < tol_rot_deg and np.linalg.norm(dT[:3, 3]) < tol_trans_mm:
-            if gate <= min_dist_mm:
+            if gate <= floor:
                 converged = True
                 break
-            gate = max(min_dist_mm, 0.5 * gate)
+            gate = max(floor, 0.5 * gate)
     Sx = apply_transform(T, S)
-    dist, _ = tree.query(Sx, distance_upper_bound=gate)
+    dist, _ = tree.query(Sx, distance_upper_bound=max_dist_mm if plane else gate)
     ok = np.isfinite(dist)
     return ICPResult(T_dst_src=T, rms=rms, unit="mm", iterations=it, converged=converged, n_matched=n_pairs,
                      inlier_fraction=float(ok.mean()))
