@@ -48,6 +48,23 @@ class RimFeatures:
     ends_xy_mm: np.ndarray | None = None
     stripe_dir_xy: np.ndarray | None = None
     ends_out_xy: np.ndarray | None = None
+    n_slope_cuts: int = 0
+
+
+def _segments(P: np.ndarray, f: np.ndarray, direction_xy, gap_mm: float, min_points: int):
+    """Each stripe's top-face segments (see :func:`stripe_ends`): (the points' order by frame and
+    along the stripe, the segments' first and last positions in it, the unit vector along the stripe)."""
+    d = np.asarray(direction_xy, dtype=np.float64)[:2]
+    d = d / np.linalg.norm(d)
+    e = np.array([-d[1], d[0]])
+    u = P[:, :2] @ e
+    order = np.lexsort((u, f))
+    fs, us = f[order], u[order]
+    brk = (np.diff(fs) != 0) | (np.diff(us) > gap_mm)
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    stops = np.r_[starts[1:], len(fs)]
+    ok = stops - starts >= min_points
+    return order, starts[ok], stops[ok] - 1, e
 
 
 def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
@@ -62,19 +79,68 @@ def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_
     f = np.asarray(frame_ids, dtype=np.int64)
     if len(P) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    d = np.asarray(direction_xy, dtype=np.float64)[:2]
-    d = d / np.linalg.norm(d)
-    e = np.array([-d[1], d[0]])
-    u = P[:, :2] @ e
-    order = np.lexsort((u, f))
-    fs, us = f[order], u[order]
-    brk = (np.diff(fs) != 0) | (np.diff(us) > gap_mm)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(fs)]
-    ok = stops - starts >= min_points
-    idx = np.r_[order[starts[ok]], order[stops[ok] - 1]]
-    out = np.r_[np.tile(-e, (int(ok.sum()), 1)), np.tile(e, (int(ok.sum()), 1))].reshape(-1, 2)
+    order, first, last, e = _segments(P, f, direction_xy, gap_mm, min_points)
+    idx = np.r_[order[first], order[last]]
+    n = len(first)
+    out = np.r_[np.tile(-e, (n, 1)), np.tile(e, (n, 1))].reshape(-1, 2)
     return P[idx, :2], out
+
+
+def stripe_end_frames(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
+                      min_points: int = 4) -> np.ndarray:
+    """(M,) the frame of each end :func:`stripe_ends` returns (same arguments, same order)."""
+    P = np.asarray(top_mm, dtype=np.float64)
+    f = np.asarray(frame_ids, dtype=np.int64)
+    if len(P) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order, first, last, _ = _segments(P, f, direction_xy, gap_mm, min_points)
+    return f[np.r_[order[first], order[last]]]
+
+
+#: An end is a sloped face's cut (:func:`slope_cuts`), not a rim, where its own stripe goes on
+#: beyond it, within ``SLOPE_CUT_CORRIDOR_MM`` of its line, at least ``SLOPE_CUT_REACH_MM`` out and
+#: no steeper than ``SLOPE_CUT_MAX_DEG`` below the top face (a chamfer: 45 deg, the independent
+#: renderer's ramp 18 deg); a wall's points (steeper) and a pocket floor's (the inclined sheet
+#: lights it elsewhere along the scan, off the end's line) do not make an end a cut.
+SLOPE_CUT_CORRIDOR_MM = 0.4
+SLOPE_CUT_REACH_MM = 0.8
+SLOPE_CUT_MAX_DEG = 60.0
+
+
+def slope_cuts(ends_xy: np.ndarray, outward_xy: np.ndarray, end_frames: np.ndarray, level_mm: float,
+               rest_mm: np.ndarray, rest_frames: np.ndarray, *, span_mm: float = 2.0) -> np.ndarray:
+    """(M,) bool: the stripe ends ``ends_xy`` (outward ``outward_xy``, frames ``end_frames``) of a
+    top face at ``level_mm`` where the same stripe runs on down a sloped face (see
+    ``SLOPE_CUT_*``), from the view's points below the top face ``rest_mm`` (frames ``rest_frames``)."""
+    from scipy.spatial import cKDTree
+
+    E = np.asarray(ends_xy, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(len(E), dtype=bool)
+    R = np.asarray(rest_mm, dtype=np.float64).reshape(-1, 3)
+    if len(E) == 0 or len(R) == 0:
+        return out
+    rf = np.asarray(rest_frames, dtype=np.int64)
+    ef = np.asarray(end_frames, dtype=np.int64)
+    drop = level_mm - R[:, 2]
+    near = (drop > 0.0) & (drop < np.tan(np.radians(SLOPE_CUT_MAX_DEG)) * span_mm + 0.5)
+    R, rf, drop = R[near], rf[near], drop[near]
+    if len(R) == 0:
+        return out
+    # frames far apart in a third coordinate: neighbours share the end's frame
+    big = 10.0 * (span_mm + 1.0)
+    tree = cKDTree(np.column_stack([R[:, :2], rf * big]))
+    cand = tree.query_ball_point(np.column_stack([E, ef * big]), r=span_mm + SLOPE_CUT_CORRIDOR_MM)
+    t = np.tan(np.radians(SLOPE_CUT_MAX_DEG))
+    for i, idx in enumerate(cand):
+        if not idx:
+            continue
+        d = R[idx, :2] - E[i]
+        o = outward_xy[i]
+        s = d @ o
+        c = np.abs(d[:, 0] * o[1] - d[:, 1] * o[0])
+        m = (s > 0.0) & (s <= span_mm) & (c <= SLOPE_CUT_CORRIDOR_MM) & (drop[idx] <= t * s + 0.15)
+        out[i] = bool(m.sum() >= 3 and s[m].max() >= SLOPE_CUT_REACH_MM)
+    return out
 
 
 def _fit_circle(xy: np.ndarray):
@@ -126,13 +192,18 @@ def ransac_line(xy: np.ndarray, tol_mm: float, *, trials: int = 150, rng=None) -
 def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pitch_mm: float = 0.5,
                  fill_mm: float = 3.0, max_circle_rms_mm: float = 0.3, min_radius_mm: float = 2.0,
                  line_tol_mm: float = 0.12, min_line_mm: float = 20.0, min_line_points: int = 8,
-                 max_lines: int = 10, seed: int = 0) -> RimFeatures:
+                 max_lines: int = 10, seed: int = 0, rest_mm: np.ndarray | None = None,
+                 rest_frames: np.ndarray | None = None) -> RimFeatures:
     """Circles and straight rims of a view's top face from its stripe ends (see the module).
 
     Circles: every pocket (a hole in the top face's occupancy, stripe gaps closed over ``fill_mm``)
     whose nearby ends fit a circle to ``max_circle_rms_mm``. Lines: sequential RANSAC over the
     remaining ends (inlier band ``line_tol_mm``), kept when at least ``min_line_points`` ends span
     ``min_line_mm``; deterministic (``seed``).
+
+    ``rest_mm`` / ``rest_frames``: the view's other points (below the top face) and their frames;
+    with them, an end where its stripe runs on down a sloped face (a chamfer, a ramp:
+    :func:`slope_cuts`) is no rim and is left out (``RimFeatures.n_slope_cuts``).
     """
     from scipy import ndimage
 
@@ -140,6 +211,12 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     if len(P) < 10:
         return RimFeatures()
     ends, outward = stripe_ends(P, frame_ids, direction_xy)
+    n_cuts = 0
+    if rest_mm is not None and len(ends):
+        ef = stripe_end_frames(P, frame_ids, direction_xy)
+        cut = slope_cuts(ends, outward, ef, float(np.median(P[:, 2])), rest_mm, rest_frames)
+        n_cuts = int(cut.sum())
+        ends, outward = ends[~cut], outward[~cut]
     lo = P[:, :2].min(0) - 2 * fill_mm
     ij = np.floor((P[:, :2] - lo) / pitch_mm).astype(np.int64)
     w, h = ij.max(0) + 1 + int(np.ceil(2 * fill_mm / pitch_mm))
@@ -157,7 +234,7 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     dd = np.asarray(direction_xy, dtype=np.float64)[:2]
     dd = dd / np.linalg.norm(dd)
     out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]),
-                      ends_out_xy=outward)
+                      ends_out_xy=outward, n_slope_cuts=n_cuts)
     if len(ends) < 10:
         return out
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)

@@ -147,10 +147,21 @@ class HeightMap:
                            self.origin_xy_mm[1] - self.pitch_mm * np.arange(h))
 
 
+#: A sloped face in the height map (:func:`grid_height_map`): a triangle of samples with no side
+#: longer than this (neighbouring stripes, nothing hidden between them) ...
+SLOPE_EDGE_MM = 1.6
+#: ... rising between these angles (deg): a flat face's triangles keep the step rule, a wall's
+#: (and the transitions from a face to the points on a wall the camera sees) are steeper.
+SLOPE_FACE_DEG = (10.0, 60.0)
+#: ... and each of its samples a cell whose points span no more height than such a face across the
+#: cell's diagonal plus this (mm; the stripes' noise): a cell on a wall holds points all down it.
+SLOPE_CELL_NOISE_MM = 0.2
+
+
 def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0, median_size: int = 5,
                     margin_mm: float = 5.0, platform_mm=None, platform_level_mm: float = 1.0,
                     max_edge_mm: float = 3.0, step_mm: float = 1.0, upper_reach_mm: float = 0.5,
-                    face_mm=None,
+                    face_mm=None, slope_edge_mm: float | None = None, slope_deg: tuple | None = None,
                     grad_maxiter: int = 100, grad_tol: float = 1e-4) -> HeightMap:
     """Surface fitting on a grid.
 
@@ -177,6 +188,12 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     as the stripes stand for it: unbiased across the stripes, exact along them), else within
     ``upper_reach_mm`` of an upper-face sample.  Without this rule the interpolation ramps across
     the hidden strip and puts the outline half of it outside (0.7-0.9 mm on the test scan).
+    A sloped face (a chamfer, a ramp) also spans more than ``step_mm`` over the window, but its
+    samples lie on it: a cell inside a triangle of the samples with no side longer than
+    ``slope_edge_mm`` (neighbouring stripes, no hidden strip between them; default ``SLOPE_EDGE_MM``)
+    and rising at an angle within ``slope_deg`` (default ``SLOPE_FACE_DEG``) keeps the interpolation (the rule above put the outer half of a 45 deg
+    chamfer on its lowest samples: a staircase ~1 mm low).  A wall's hidden strip or shadow is
+    bridged by longer or steeper triangles and stays a step.
     """
     P = np.asarray(points_mm, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) < 4:
@@ -211,6 +228,9 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
     pick = order[start + (counts - 1) // 2]
     med = Pk[pick, 2]
     xy_cells = Pk[pick, :2]
+    # each cell's height range (its points sorted by height): a face's cell spans little, a cell on
+    # a wall the camera sees holds points all down the wall
+    spread = Pk[order[start + counts - 1], 2] - Pk[order[start], 2]
     cr, cc = np.divmod(cells, w)
     fitting = None
     if len(cells) >= 4:
@@ -254,7 +274,7 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
             upper = np.zeros((h, w), dtype=bool)
             upper[cr, cc] = med >= hi_g[cr, cc] - step_mm
             near_up = ndimage.distance_transform_edt(~upper) * pitch_mm <= upper_reach_mm
-        interp, side = fitting.result()
+        interp, side, slope = fitting.result()
         # No bridging of gaps: a triangle with a side longer than ``max_edge_mm`` spans a shadow
         # (no data: without this the clip below would extend a face into it by ``support_mm``).
         # (the cells' triangles found in a second thread while the interpolant is evaluated)
@@ -266,7 +286,23 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
         hgt[support] = vals
         hgt = np.clip(hgt, lo_g, hi_g)
         step = np.isfinite(hgt) & (hi_g - lo_g > step_mm)
-        lower = step & ~near_up & ~(occupied & (hgt >= hi_g - step_mm))
+        # a sloped face's cells: inside a short, not too steep triangle of its own samples (see
+        # above); by a step, the plane through the triangle's samples (the cubic's gradients there
+        # feel the step: on a chamfer's foot it rose up to 0.9 mm above the face)
+        s0 = np.maximum(simp, 0)
+        lo_deg, hi_deg = SLOPE_FACE_DEG if slope_deg is None else slope_deg
+        tan_hi = np.tan(np.radians(hi_deg))
+        clean = spread <= tan_hi * pitch_mm * np.sqrt(2.0) + SLOPE_CELL_NOISE_MM  # a face's cell, not a wall's
+        face_q = (simp >= 0) & (side[s0] <= (SLOPE_EDGE_MM if slope_edge_mm is None else slope_edge_mm)) \
+            & (slope[s0] >= np.tan(np.radians(lo_deg))) & (slope[s0] <= tan_hi) \
+            & clean[interp.tri.simplices[s0]].all(axis=1)
+        on_face = np.zeros((h, w), dtype=bool)
+        on_face[support] = face_q
+        on_face &= step
+        if on_face.any():
+            fq = face_q & step[support]
+            hgt.flat[np.flatnonzero(support)[fq]] = _linear_in_triangles(interp.tri, med, q[fq], simp[fq])
+        lower = step & ~near_up & ~(occupied & (hgt >= hi_g - step_mm)) & ~on_face
         if lower.any():
             # the height of the nearest sample of the lower face (the local minimum itself would
             # be biased low by the noise)
@@ -298,14 +334,37 @@ def grid_height_map(points_mm, *, pitch_mm: float = 0.5, support_mm: float = 2.0
 
 def _clough_tocher(xy, z, maxiter: int, tol: float):
     """The Clough-Tocher interpolant of the samples ``z`` at ``xy`` on their Delaunay triangulation
-    (SciPy's ``CloughTocher2DInterpolator``) and the longest side of each of the triangulation's
-    triangles; the triangles' barycentric transforms (which every evaluation uses) computed
-    in closed form (:func:`barycentric_transforms`)."""
+    (SciPy's ``CloughTocher2DInterpolator``), the longest side of each of the triangulation's
+    triangles and the slope of each (:func:`triangle_slopes`); the triangles' barycentric transforms
+    (which every evaluation uses) computed in closed form (:func:`barycentric_transforms`)."""
     from scipy.spatial import Delaunay
 
     tri = Delaunay(xy)
     sides = _transforms_and_sides(tri)
-    return CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol), sides
+    z = np.asarray(z, dtype=np.float64)
+    return (CloughTocher2DInterpolator(tri, z, maxiter=maxiter, tol=tol), sides,
+            triangle_slopes(tri.transform, z[tri.simplices]))
+
+
+def _linear_in_triangles(tri, z: np.ndarray, q: np.ndarray, simp: np.ndarray) -> np.ndarray:
+    """(N,) the linear (barycentric) interpolation of the vertex values ``z`` at the points ``q``
+    (N, 2) inside the triangles ``simp`` (N,) of ``tri``."""
+    T = tri.transform[simp]  # (N, 3, 2)
+    b = np.einsum("nij,nj->ni", T[:, :2], q - T[:, 2])
+    lam = np.column_stack([b, 1.0 - b.sum(axis=1)])
+    return np.einsum("ni,ni->n", lam, np.asarray(z, dtype=np.float64)[tri.simplices[simp]])
+
+
+def triangle_slopes(transforms: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(S,) the gradient magnitude (rise over run) of the plane through each triangle's three
+    samples: ``transforms`` (S, 3, 2) their barycentric transforms (``Delaunay.transform``),
+    ``z`` (S, 3) the vertices' heights; inf for a degenerate triangle (NaN transform)."""
+    inv = transforms[:, :2]  # (S, 2, 2): barycentric (l0, l1) = inv @ (x - p2)
+    dz = z[:, :2] - z[:, 2:3]  # z(x) = z2 + dz . (inv @ (x - p2))
+    g = np.einsum("sji,sj->si", inv, dz)
+    out = np.hypot(g[:, 0], g[:, 1])
+    out[~np.isfinite(out)] = np.inf
+    return out
 
 
 def barycentric_transforms(points: np.ndarray, simplices: np.ndarray) -> np.ndarray:
