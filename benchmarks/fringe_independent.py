@@ -157,6 +157,9 @@ class Scene:
     halo: float = 0.02
     dome: bool = True
     holes: int | None = None
+    # the projector lights only this window of its image (u0, u1, v0, v1 as fractions; black level
+    # elsewhere), as a user masks the patterns to the part: None, the whole image
+    window: tuple | None = None
     options: tuple = ("default", "gamma_estimated")  # ("joint_fit" where a scene names it)
     extra: dict = field(default_factory=dict)
 
@@ -451,7 +454,7 @@ def render(sc: Scene, ss: int = 3):
     lut = _lut(sc.curve)
     dn_per_e = (255.0 - sc.offset) / sc.full_well
     amb = alb * sc.ambient
-    frames, nf_fine, fr_list = {}, [], []
+    frames, nf_fine, fr_list, nf_frames = {}, [], [], {}
 
     def camera(rad):
         """Radiance on the sub-samples -> electrons per pixel (noise-free; linear in ``rad``)."""
@@ -467,15 +470,22 @@ def render(sc: Scene, ss: int = 3):
     # noise-free level, D = dI/du), of the finest period alone and of all periods
     fisher = {"fine": np.zeros((7, h0, w0)), "joint": np.zeros((7, h0, w0))}
     du = 0.25  # projector px: the central difference of the pattern's shift
+    if sc.window is not None:
+        w0_, w1_, v0_, v1_ = sc.window
+        win = (up >= w0_ * wp) & (up <= w1_ * wp) & (vp >= v0_ * hp) & (vp <= v1_ * hp)
     for period, n in sc.periods:
         for k in range(n):
             prof, u0, os_ = _profiles(sc, lut, radii, period, n, k, wp)
             e = _sample(prof, (up - u0) * os_, rix).astype(np.float64)
+            if sc.window is not None:
+                e = np.where(win, e, sc.black)
             rad = (diffuse + specular) * e + amb
             electrons = np.clip(camera(rad), 0, None)
             mean_dn = sc.offset + electrons * dn_per_e
             de = (_sample(prof, (up + du - u0) * os_, rix).astype(np.float64)
                   - _sample(prof, (up - du - u0) * os_, rix).astype(np.float64)) / (2 * du)
+            if sc.window is not None:
+                de = np.where(win, de, 0.0)
             dI = camera((diffuse + specular) * de) * dn_per_e
             # a frame at or above the saturation level tells the decoder nothing (it drops it)
             wk = np.where(mean_dn < 254.5, 1.0 / (sc.read_noise ** 2 + 1 / 12 + electrons * dn_per_e ** 2), 0.0)
@@ -487,6 +497,9 @@ def render(sc: Scene, ss: int = 3):
             dn = sc.offset + shot * dn_per_e + rng.normal(0, sc.read_noise, electrons.shape)
             name = f"fr_{int(period):04d}_{k:02d}.png"
             frames[name] = np.clip(np.round(dn), 0, 255).astype(np.uint8)
+            # the same frame without noise (no shot, read or quantisation noise; clipped where the
+            # camera saturates): what the decoder leaves on it is its deterministic error
+            nf_frames[name] = np.minimum(mean_dn, 255.0).astype(np.float32)
             fr_list.append({"file": name, "period_px": period, "steps": n, "shift_index": k})
             if period == sc.periods[0][0]:
                 nf_fine.append(mean_dn)
@@ -496,6 +509,8 @@ def render(sc: Scene, ss: int = 3):
     Zc = ((Xc - cam.C) @ cam.R.T)[..., 2]
     labs = lab.reshape(h, ss, w, ss)[mg:mg + h0, :, mg:mg + w0]
     inside = inside_v & (up >= -0.5) & (up <= wp - 0.5)
+    if sc.window is not None:
+        inside = inside & win
     lits = (lit * inside * (cos_i > 0.05)).reshape(h, ss, w, ss)[mg:mg + h0, :, mg:mg + w0]
     label = labs[:, c, :, c].astype(np.int8)
     uniform_px = (labs == label[:, None, :, None]).all(axis=(1, 3))
@@ -534,7 +549,7 @@ def render(sc: Scene, ss: int = 3):
     sat = np.mean([np.mean(f >= 255) for f in frames.values()])
     return dict(frames=frames, calib=calib, depth=Zc.astype(np.float64), label=label, uniform=uniform_px,
                 lit=lit_px, bound=bound, half_order=half_order, B=B, A=A, sat_frac=float(sat), T=geo["T"],
-                crb_fine=crb_fine, crb_joint=crb_joint)
+                crb_fine=crb_fine, crb_joint=crb_joint, nf_frames=nf_frames)
 
 
 def _crb(f):
@@ -580,7 +595,7 @@ def write_capture(r, d: Path, sc: Scene | None = None):
     cv2.imwrite(str(d / "truth_depth.tiff"), r["depth"].astype(np.float32))
     cv2.imwrite(str(d / "truth_label.png"), r["label"].astype(np.uint8))
     np.savez_compressed(d / "truth.npz", **{k: r[k] for k in TRUTH_KEYS}, sat_frac=r["sat_frac"],
-                        scene=_key(sc))
+                        scene=_key(sc), **{"nf_" + k: v for k, v in r["nf_frames"].items()})
 
 
 def load_capture(d: Path, sc: Scene):
@@ -594,6 +609,9 @@ def load_capture(d: Path, sc: Scene):
     r = {k: z[k] for k in TRUTH_KEYS}
     r["sat_frac"] = float(z["sat_frac"])
     r["calib"] = json.loads((d / "FRINGE.json").read_text())
+    r["nf_frames"] = {k[3:]: z[k] for k in z.files if k.startswith("nf_")}
+    if len(r["nf_frames"]) != len(r["calib"]["frames"]):  # kept by an older version of this script
+        return None
     return r
 
 
@@ -627,6 +645,13 @@ SCENES = [
           projector_size=(1280, 800)),
     Scene("PSF 1.0 px, halo 5 %", 23, psf_sigma=1.0, halo=0.05, texture="mixed"),
     Scene("projector distortion 0.2", 24, projector_k=(0.2, 0.05), curve="lut"),
+    # the patterns masked to a window around the part (the rest of the projector image black), the
+    # calibration's nominal gamma wrong: the captures' 2nd harmonic checks it on strips of the lit
+    # window; on the tiny one too few pixels are lit to tell its spread, the given gamma stays and
+    # the result says it is unverified
+    Scene("patterns masked to a window, linear, calib says 2.2", 33, curve="linear", window=(0.3, 0.38, 0.3, 0.42)),
+    Scene("patterns masked to a tiny window, linear, calib says 2.2", 31, curve="linear",
+          window=(0.3, 0.33, 0.3, 0.35)),
 ]
 
 OPTIONS = {"default": [], "gamma_estimated": [], "joint_fit": ["--joint-fit"]}
@@ -663,11 +688,25 @@ def run_option(sc: Scene, r, option: str, root: Path, reuse: bool = False) -> di
     row["gamma_used"] = stats.get("gamma")
     z = cv2.imread(str(out / "depth.tiff"), cv2.IMREAD_UNCHANGED).astype(np.float64)
     s = cv2.imread(str(out / "depth_sigma.tiff"), cv2.IMREAD_UNCHANGED).astype(np.float64)
-    row.update(evaluate(r, z, s))
+    row.update(evaluate(r, z, s, noise_free(r, calib, option)))
     return row
 
 
-def evaluate(r, z, s) -> dict:
+def noise_free(r, calib: dict, option: str) -> np.ndarray:
+    """Depth (mm) decoded by the API from the renderer's noise-free frames of this capture, with the
+    option's calibration and flags; ``edge_px = 0`` (the jump and mixed-pixel tests divide by a
+    noise estimate that is ~0 here: the noisy run's mask decides which pixels count)."""
+    from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
+    from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe
+
+    cal = fringe_calibration_from_dict(calib)
+    st = {p: np.stack([r["nf_frames"][f.file] for f in sorted(fs, key=lambda f: f.shift_index)])
+          for p, fs in cal.periods().items()}
+    rec = reconstruct_fringe(st, cal, saturation_level=255.0, edge_px=0, joint_fit=option == "joint_fit")
+    return rec.depth_mm.astype(np.float64)
+
+
+def evaluate(r, z, s, z_nf=None) -> dict:
     err = z - r["depth"]
     acc = np.isfinite(z)
     lit_top = (r["label"] == TOP) & r["uniform"] & r["lit"]
@@ -709,17 +748,28 @@ def evaluate(r, z, s) -> dict:
     }
     out["ratio"] = out["rms_um"] / out["limit_um"]
     out["ratio_crb"] = out["rms_um"] / out["crb_joint_um"]
+    if z_nf is not None:
+        # the rms split: the decoder's error on the noise-free frames (deterministic: albedo texture
+        # under the PSF and the pixel, fringe-profile model) and the rest (noise), on the top pixels
+        # that both decodings give, against the CRB over the same pixels
+        both = top & np.isfinite(z_nf)
+        e0 = z_nf - r["depth"]
+        if both.sum() > 100:
+            out["nf_rms_um"] = 1000 * float(np.sqrt(np.mean(e0[both] ** 2)))
+            out["noise_part_um"] = 1000 * float(np.sqrt(np.mean((err - e0)[both] ** 2)))
+            out["noise_part_crb"] = out["noise_part_um"] / (1000 * float(np.sqrt(np.nanmean(r["crb_joint"][both] ** 2))))
     return out
 
 
 def _warning_kinds(row) -> list[str]:
     """What the result's warnings say, in a word each: gamma (the calibration's replaced by the
     captures'), noise (the stated noise beyond 1.3 x the phase-noise limit), scatter (the depth
-    scatters more than the residuals' noise), other."""
+    scatters more than the residuals' noise), unchecked (the calibration's gamma kept, the captures
+    could not check it: the depth may carry an error depth_sigma does not state), other."""
     out = []
     for w in row.get("warnings") or []:
         out.append("gamma" if "disagrees with the captures" in w else "noise" if "phase-noise limit" in w
-                   else "scatter" if "scatters" in w else "other")
+                   else "scatter" if "scatters" in w else "unchecked" if "could not be checked" in w else "other")
     return out
 
 
@@ -773,6 +823,21 @@ def edge_analysis(r, d: Path) -> dict:
     added = acc & ~rec.mask
     out["edge0_added_z_rms"] = float(np.sqrt(np.mean(z[added] ** 2))) if added.any() else float("nan")
     out["edge0_added_beyond5"] = float(np.mean(np.abs(z[added]) > 5)) if added.any() else float("nan")
+    # the ones next to a SHADOW on the top itself (within 2 px of unlit plate top, farther than 2 px
+    # from any other surface: no depth step, no mixed depth), e.g. the dome's cast shadow
+    k5 = np.ones((5, 5), np.uint8)
+    top_l = r["label"] == TOP
+    shadow = top_l & ~r["lit"]
+    other = cv2.dilate((~top_l).astype(np.uint8), k5) > 0
+    sh = ge & (cv2.dilate(shadow.astype(np.uint8), k5) > 0) & ~other
+    ns = int(sh.sum())
+    out["shadow_n"] = ns
+    out["shadow_covered"] = float((sh & rec.mask).sum() / max(ns, 1))
+    out["shadow_lost_jump"] = float((sh & ~rec.mask & dec.discontinuity & ~dec.mixed).sum() / max(ns, 1))
+    sa = sh & e0.mask & ~rec.mask
+    out["shadow_edge0_added"] = int(sa.sum())
+    out["shadow_edge0_z_rms"] = float(np.sqrt(np.mean(z[sa] ** 2))) if sa.any() else float("nan")
+    out["shadow_edge0_beyond5"] = int(np.sum(np.abs(z[sa]) > 5)) if sa.any() else 0
     return out
 
 
@@ -786,7 +851,7 @@ def silently_wrong(row) -> dict:
         why.append(f"{row['unwrap_errors']} unwrap errors")
     # a warning counts when it says the depth noise is beyond what the limit allows (the gamma
     # replaced by the captures' says nothing of the noise)
-    warned = any(k in ("noise", "scatter") for k in _warning_kinds(row))
+    warned = any(k in ("noise", "scatter", "unchecked") for k in _warning_kinds(row))
     strict = list(why)
     if row["ratio"] > 1.3 and not warned:
         strict.append(f"rms {row['ratio']:.2f} x limit")
@@ -826,22 +891,33 @@ def report(rows, scenes, machine) -> str:
          "limit's formula misses: under a gamma the 3-step frames' 2nd and 4th harmonics alias onto the fringe "
          "(for a pure power 2.2 unblurred, the finest period's bound is 1.43 x the formula's; here the PSF and "
          "the defocus blur the harmonics: 1.11 x on seed 20).", "",
+         "The rms split: each run's options are decoded again (the API, `edge_px = 0`) from the renderer's "
+         "noise-free frames (no shot, read or quantisation noise; clipped at 255): the rms of that decoding's "
+         "error (`noise-free frames' rms`) is the decoder's deterministic error on these captures, and the rms of "
+         "the difference of the two decodings (`noise part`) is what the noise adds, compared with the CRB over "
+         "the same pixels. The CRB bounds the noise part of an unbiased decoder; the deterministic part is what "
+         "the frames cannot tell from a shifted surface: albedo texture finer than the PSF and the pixel moves "
+         "the centroid of what a pixel integrates (1.1 um on seed 20 with a plain albedo, 5.6 um with speckle), "
+         "and at N = 3 a gamma's 2nd and 4th harmonics alias onto the fringe with the texture's own per-pixel "
+         "weights, which no profile model of the image has (seed 20 with a linear projector: 3.8 um).", "",
          "| scene | seed | option | exit | gamma used | rms um | limit um | rms / limit | CRB um (finest period alone) "
-         "| rms / CRB "
+         "| rms / CRB | noise-free frames' rms um | noise part um / CRB "
          "| own est. um | bias um "
          "| covered | covered where the fringes are good (share of the top) | of those, <= 2 px of an edge "
          "| covered <= 2 px of an edge | unwrap err | beyond 5 sigma | dome rms / limit um "
          "| sat. % | silently wrong (strict) | why |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["exit"] != 0:
-            L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | {r['exit']} | - | - | - | - | - | - | - | - | "
+            L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | {r['exit']} | - | - | - | - | - | - | - | - | - | - | "
                      f"- | - | - | - | - | - | - | {100 * r['sat_frac']:.2f} | 0 | refused: {r['stderr'][:160]} |")
             continue
         gu = r.get("gamma_used")
         L.append(f"| {r['scene']} | {r['seed']} | {r['option']} | 0 | "
                  f"{'lin' if gu is None else f'{gu:.3g}'} | {r['rms_um']:.2f} | {r['limit_um']:.2f} | "
                  f"{r['ratio']:.2f} | {r['crb_joint_um']:.2f} ({r['crb_um']:.2f}) | {r['ratio_crb']:.2f} | "
+                 f"{r.get('nf_rms_um', float('nan')):.2f} | {r.get('noise_part_um', float('nan')):.2f} / "
+                 f"{r.get('noise_part_crb', float('nan')):.2f} | "
                  f"{r['est_um']:.2f} | {r['bias_um']:+.2f} | {100 * r['coverage']:.1f} % | "
                  f"{100 * r['coverage_good']:.1f} % ({100 * r['good_frac']:.0f} %) | {100 * r['coverage_good_edge']:.1f} % | "
                  f"{100 * r['coverage_edge']:.1f} % | {r['unwrap_errors']} | {100 * r['beyond5_frac']:.3f} % | "
@@ -861,6 +937,11 @@ def report(rows, scenes, machine) -> str:
               f"{max(r['ratio_crb'] for r in o):.2f}, median {np.median([r['ratio_crb'] for r in o]):.2f}, "
               f"{sum(r['ratio_crb'] > 1.3 for r in o)} of {len(o)} above | "
               f"{'yes' if all(r['ratio_crb'] <= 1.3 for r in o) else 'no'} |",
+              f"| {opt}: the noise part (rms of noisy minus noise-free decoding) within 1.3 x the CRB | 1.30 | worst "
+              f"{np.nanmax([r.get('noise_part_crb', np.nan) for r in o]):.2f}, median "
+              f"{np.nanmedian([r.get('noise_part_crb', np.nan) for r in o]):.2f}; the noise-free frames' rms "
+              f"{np.nanmin([r.get('nf_rms_um', np.nan) for r in o]):.2f}-{np.nanmax([r.get('nf_rms_um', np.nan) for r in o]):.2f} um | "
+              f"{'yes' if np.nanmax([r.get('noise_part_crb', np.nan) for r in o]) <= 1.3 else 'no'} |",
               f"| {opt}: lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in o):.1f} % | "
               f"{'yes' if min(r['coverage'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: lit plate top covered where the fringes are good (B >= 12 GL, unsaturated) | 97 % | worst "
@@ -872,6 +953,11 @@ def report(rows, scenes, machine) -> str:
               f"{'yes' if min(r['coverage_good_edge'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
+    n_sw = sum(r.get("sw", 0) for r in rows)
+    n_st = sum(r.get("sw_strict", 0) for r in rows)
+    ref = sum(r["exit"] != 0 for r in rows)
+    L += [f"| silently wrong runs | 0 | {n_sw} of {len(rows)} (strict {n_st}); {ref} refused | "
+          f"{'yes' if n_sw == 0 else 'no'} |"]
     ed = [r for r in rows if r.get("edges")]
     if ed:
         L += ["", "Good-fringe lit-top pixels within 2 px of a shadow, a hole rim or the plate's edge (in the truth; "
@@ -892,11 +978,21 @@ def report(rows, scenes, machine) -> str:
                      + " | ".join(f"{100 * e['lost_' + k]:.1f} ({100 * e['lost_' + k + '_1px']:.0f} %)" for k in EDGE_LOSS)
                      + f" | {100 * e['edge0_coverage']:.1f} % | {e['edge0_z_rms']:.2f} | {e['edge0_added_z_rms']:.2f} | "
                      f"{100 * e['edge0_added_beyond5']:.1f} % |")
-    n_sw = sum(r.get("sw", 0) for r in rows)
-    n_st = sum(r.get("sw_strict", 0) for r in rows)
-    ref = sum(r["exit"] != 0 for r in rows)
-    L += [f"| silently wrong runs | 0 | {n_sw} of {len(rows)} (strict {n_st}); {ref} refused | "
-          f"{'yes' if n_sw == 0 else 'no'} |", ""]
+    if ed:
+        L += ["", "Of those, the ones next to a shadow on the plate top itself (within 2 px of unlit top, more than "
+              "2 px from any other surface: not mixed in depth; the dome's cast shadow): how many, covered by the "
+              "default run, dropped by the jump test's ring, and the ones `--edge-px 0` adds: count, rms of error / "
+              "stated sigma, count beyond 5 sigma.", "",
+              "| scene | seed | pixels | covered | dropped by the jump ring | --edge-px 0 adds | z rms | beyond 5 sigma |",
+              "|---|---|---|---|---|---|---|---|"]
+        for r in ed:
+            e = r["edges"]
+            if e.get("shadow_n", 0) == 0:
+                continue
+            L.append(f"| {r['scene']} | {r['seed']} | {e['shadow_n']} | {100 * e['shadow_covered']:.1f} % | "
+                     f"{100 * e['shadow_lost_jump']:.1f} % | {e['shadow_edge0_added']} | {e['shadow_edge0_z_rms']:.2f} | "
+                     f"{e['shadow_edge0_beyond5']} |")
+    L.append("")
     return "\n".join(L)
 
 

@@ -71,8 +71,13 @@ def test_stated_noise_includes_subpixel_texture_scatter(texture):
     if texture == "plain":
         assert e["ratio"] <= 1.3
         assert rec.decoded.noise_excess < 1.15 and "warnings" not in rec.stats
-    else:  # rms 1.38 x the limit: said, with the reason
-        assert rec.decoded.noise_excess > 1.15 and "finer than a pixel" in rec.stats["warnings"][0]
+    else:
+        # the texture correction's two-distance derivative of the mean image takes more of the
+        # speckle's phase error out: rms 11.48 -> 10.18 um, 1.38 -> 1.23 x the limit (so no
+        # warning: the median scatter factor 1.13 is below 1.15); what is left still widens the
+        # stated noise where it is significant (est / rms 0.92)
+        assert e["ratio"] <= 1.3
+        assert rec.decoded.noise_excess > 1.05
 
 
 def test_cramer_rao_bound_of_the_frames_against_numpy_and_the_exact_decoder():

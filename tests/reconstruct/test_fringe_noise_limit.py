@@ -389,7 +389,31 @@ def test_an_undetermined_estimate_keeps_the_given_gamma_with_the_reason():
     chk = check_gamma(st, 1.0, saturation_level=255, min_modulation=6.0, coordinate_range_px=1024,
                       method="auto", max_order_residual=0.25)
     assert chk.used == "given" and chk.gamma == 1.0 and "one fringe period" in chk.reason
-    assert chk.warning is None
+    # kept, but the result says it is unverified (a wrong one would bend the phase unseen)
+    assert "could not be checked" in chk.warning and "one fringe period" in chk.warning
+
+
+def test_a_lit_window_checks_the_gamma_on_strips_of_it():
+    # the patterns lit only on a window of ~3 % of the image, inside one of the 4 x 2 blocks whose
+    # spread gives the estimate's standard error: before, "too few well-modulated parts of the
+    # image (1 of 8)" and the calibration's wrong 1.0 was kept; now strips of the lit pixels give
+    # the spread, and the captures' gamma (the simulator's 2.2) replaces it
+    sim = simulate_fringe(1, **SCENE)
+    st = _stacks(sim, _calib(sim))
+    h, w = next(iter(st.values())).shape[1:]
+    win = np.zeros((h, w), bool)
+    win[int(0.1 * h):int(0.4 * h), int(0.28 * w):int(0.47 * w)] = True  # rows in block 0, columns in block 1
+    st = {p: np.where(win, s, np.round(s.mean(axis=0)).astype(s.dtype)) for p, s in st.items()}
+    chk = check_gamma(st, 1.0, saturation_level=255, min_modulation=6.0, coordinate_range_px=1024,
+                      method="auto", max_order_residual=0.25)
+    assert chk.reason is None and chk.used == "captures"
+    assert abs(chk.estimate - 2.2) <= chk.tolerance < 0.15
+    assert "disagrees with the captures" in chk.warning
+    # an unlit image: nothing to check the gamma on; kept, and said
+    flat = {p: np.round(s.mean(axis=0, keepdims=True)).repeat(s.shape[0], 0).astype(s.dtype) for p, s in st.items()}
+    chk = check_gamma(flat, 1.0, saturation_level=255, min_modulation=6.0, coordinate_range_px=1024,
+                      method="auto", max_order_residual=0.25)
+    assert chk.used == "given" and "could not be checked" in chk.warning
 
 
 @pytest.mark.parametrize("seed, extra", [(1, {}), (2, {"texture": "fibre"})])

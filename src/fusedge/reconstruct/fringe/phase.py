@@ -527,7 +527,7 @@ def gamma_from_harmonic_ratio(ratio: float) -> float:
 
 
 def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1, noise: bool = True,
-                     labels: np.ndarray | None = None) -> FringeHarmonics:
+                     labels: np.ndarray | None = None, harmonic_window_px: int = 0) -> FringeHarmonics:
     """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
 
     For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
@@ -546,7 +546,8 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         full = np.asarray(phase).shape
         sl = (slice(None, None, step), slice(None, None, step))
         sub = fringe_harmonics(np.asarray(frames)[(slice(None),) + sl], np.asarray(phase)[sl],
-                               np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px)
+                               np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px,
+                               harmonic_window_px=harmonic_window_px)
         noise = sub.noise_gl
         if noise is not None:
             noise = cv2.resize(noise, (full[1], full[0]), interpolation=cv2.INTER_LINEAR)
@@ -595,9 +596,16 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
             return FringeHarmonics(ratio, None, blocks)
         # the neighbours' phase noise (half a pixel's variance) and the own B's noise enter through
         # the regressor: E[4 Rc^2] = sigma^2 (1 + 4 ratio^2 sin^2 2 phi + 2 ratio^2 cos^2 2 phi)
-        infl = 1.0 + ratio ** 2 * (2.0 + 2.0 * np.sin(2.0 * ph_n) ** 2)
-        raw = (r - np.float32(coef[0]) * x - np.float32(coef[1]) * x2) ** 2 * np.float32(4.0)
-        shot = np.float32(2.0 * ratio) * b * c2 * c2  # the B correlation's term per unit b_s
+        # the harmonic removed with the coefficients of a local fit (a box of ``harmonic_window_px``
+        # around each pixel), not the image's: a projector defocus that grows with the distance from
+        # its focus plane (a pillbox's transfer at the 2nd harmonic changes sign between 2 and 3 px)
+        # varies b2 / b1 over the image, and the global ratio's leftover b2 cos 2 phi read as noise
+        # (1.7 x the measured depth noise on benchmarks/fringe_independent.py's 2 px + 0.3 px/mm)
+        c0l, c1l = _local_coefficients(x, x2, r, m, coef, harmonic_window_px)
+        ratio_l = c0l
+        infl = 1.0 + ratio_l ** 2 * (2.0 + 2.0 * np.sin(2.0 * ph_n) ** 2)
+        raw = (r - c0l * x - c1l * x2) ** 2 * np.float32(4.0)
+        shot = np.float32(2.0) * ratio_l * b * c2 * c2  # the B correlation's term per unit b_s
         b_s = _shot_gain(raw[m], infl[m], a_own[m], shot[m])
         energy, dof = (raw + np.float32(b_s) * shot) / infl, 1
     elif n >= 5:
@@ -659,6 +667,33 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     return FringeHarmonics(ratio, noise, blocks)
 
 
+def _local_coefficients(x, x2, r, m, coef, window_px: int):
+    """Per pixel, the least-squares coefficients of ``r ~ c0 x + c1 x2`` over the ``m`` pixels of a
+    ``window_px`` box (box-filtered normal equations, 2 x 2 solved in closed form); the global
+    ``coef`` where the box has fewer than 50 of them or its system is ill-conditioned, and
+    everywhere when ``window_px`` is 0."""
+    import cv2
+
+    g0, g1 = np.float32(coef[0]), np.float32(coef[1])
+    if window_px <= 0:
+        return g0, g1
+    k = (window_px, window_px)
+    z = np.float32(0)
+
+    def box(v):
+        return cv2.boxFilter(np.where(m, v, z).astype(np.float32), -1, k, normalize=False)
+
+    n = box(np.ones_like(x))
+    sxx, sxy, syy = box(x * x), box(x * x2), box(x2 * x2)
+    sxr, syr = box(x * r), box(x2 * r)
+    det = sxx * syy - sxy * sxy
+    ok = (n >= 50) & (det > np.float32(1e-3) * sxx * syy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c0 = np.where(ok, (syy * sxr - sxy * syr) / det, g0).astype(np.float32)
+        c1 = np.where(ok, (sxx * syr - sxy * sxr) / det, g1).astype(np.float32)
+    return c0, c1
+
+
 def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0) -> float:
     """Shot-noise gain ``b_s`` of ``E[raw] = (a + b_s mean) infl - b_s shot`` (least squares over
     the given pixels, the few beyond 20 x the median left out); 0 unless positive and significant
@@ -712,15 +747,20 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
       of gradient ``k`` (rad/px) and albedo ``a``, ``sum g(s) a(x+s) exp(i k.s)`` has the phase
       ``phi + s2 k . grad(a) / a`` to first order, ``s2`` the PSF's variance (px^2): a fibre or a
       print moves the phase where its contrast changes. ``grad(a)/a`` comes from the mean image
-      ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase``; regressor
-      ``k . grad(A) / A * period / 2 pi``, coefficient ``s2``.
+      ``A`` (the same PSF blurs it), ``k`` from the wrapped ``phase``; regressors
+      ``k . grad(A) / A * period / 2 pi`` with ``grad(A)`` from the two neighbours and from the
+      two pixels 2 px away, two coefficients: the central difference alone underestimates the
+      gradient of an albedo that the PSF and the pixel resolve only in part (speckle), and the two
+      make the derivative filter that fits (on the independent renderer's speckle, noise-free
+      frames: 3.9 -> 2.9 um rms left; their sum is ``s2`` for a smooth albedo).
     * **fringe-profile residual**: a non-sinusoidal fringe (a gamma the look-up table does not
       match exactly because the camera PSF or projector defocus attenuated its harmonics, or none
       given) leaves an N-step phase error periodic in ``N phi``; regressors ``cos / sin`` of
       ``N phi`` and ``2 N phi``.
 
-    Each effect is kept only when significant (t > ``min_t``; the texture also needs
-    ``0 < s2 <= max_s_px2``); the fit uses at most ``max_fit_px`` pixels (a regular subsample).
+    Each effect is kept only when significant (t > ``min_t``, jointly for the texture's two and the
+    periodic term's four coefficients; the texture also needs ``0 < s2 <= max_s_px2``); the fit uses
+    at most ``max_fit_px`` pixels (a regular subsample).
     ``no_profile`` (bool (H, W)): pixels whose coordinate does not come from the N-step phase (the
     joint fit of partly saturated pixels models the fringe profile itself): the periodic term is
     0 there, in the fit and in the map. Returns (the error map in projector px to subtract, or None when
@@ -740,7 +780,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     h = ph.shape[0]
 
     def regressors(r0: int, r1: int, texture: bool = True, periodic: bool = True) -> list:
-        """The five regressors on rows r0..r1 (computed there only: the fit needs bands of rows);
+        """The six regressors on rows r0..r1 (computed there only: the fit needs bands of rows);
         ``texture`` / ``periodic`` False: None in their places."""
         phi = ph[r0:r1]
         trig = []
@@ -751,10 +791,12 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         else:
             trig = [None] * 4
         if not texture:
-            return [None] + trig
+            return [None, None] + trig
         # k = grad(phi) without unwrapping: the wrapped difference of the two neighbours (exact
-        # for k < pi/2); grad(A) likewise; 0 on the image's border rows and columns
-        p0, p1 = max(r0 - 1, 0), min(r1 + 1, h)
+        # for k < pi/2); grad(A) twice: from the two neighbours and from the two pixels 2 px away
+        # (their two coefficients make the derivative filter that the albedo's centroid under the
+        # PSF and the pixel needs; 0 on the border rows and columns they do not reach)
+        p0, p1 = max(r0 - 2, 0), min(r1 + 2, h)
         php, ap = ph[p0:p1], a[p0:p1]
         kx = np.zeros((p1 - p0, ph.shape[1]), np.float32)
         ky = np.zeros_like(kx)
@@ -764,14 +806,25 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         gy = np.zeros_like(kx)
         gx[:, 1:-1] = 0.5 * (ap[:, 2:] - ap[:, :-2])
         gy[1:-1] = 0.5 * (ap[2:] - ap[:-2])
-        if p0 == 0:  # the first image row has no upper neighbour
+        gx2 = np.zeros_like(kx)
+        gy2 = np.zeros_like(kx)
+        gx2[:, 2:-2] = 0.25 * (ap[:, 4:] - ap[:, :-4])
+        gy2[2:-2] = 0.25 * (ap[4:] - ap[:-4])
+        if p0 == 0:  # the first image rows have no upper neighbours
             ky[0] = gy[0] = 0
+            gy2[:2] = 0
         if p1 == h:
             ky[-1] = gy[-1] = 0
+            gy2[-2:] = 0
         inner = slice(r0 - p0, r0 - p0 + (r1 - r0))
-        return [((kx * gx + ky * gy) / np.maximum(ap, np.float32(1.0)) * scale)[inner]] + trig
+        inv_a = scale / np.maximum(ap, np.float32(1.0))
+        return [((kx * gx + ky * gy) * inv_a)[inner], ((kx * gx2 + ky * gy2) * inv_a)[inner]] + trig
 
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    # the derivative from 2 px away needs the 5 x 5 neighbourhood: the fit takes those pixels only,
+    # and where it leaves the mask the map uses the neighbours' difference with the two
+    # coefficients' sum (the same for a smooth albedo)
+    ok5 = cv2.erode(m.astype(np.uint8), np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     # the fit needs far fewer pixels than an image has: bands of rows (each high-passed on its own,
     # with a margin of 4 sigma) until max_fit_px pixels are reached
     margin = int(np.ceil(4 * sigma_px))
@@ -791,7 +844,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
             return x - cv2.GaussianBlur(np.where(mb, x, 0).astype(np.float32), (0, 0), sigma_px) * inv
 
         r = highpass(u[sl])
-        use = ok[sl] & (den > 0.5) & np.isfinite(r)
+        use = ok5[sl] & (den > 0.5) & np.isfinite(r)
         use[: r0 - a0] = False
         use[r0 - a0 + band:] = False
         ys.append(r[use])
@@ -804,7 +857,7 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     X, y = X[keep], y[keep]
     if len(y) < 100:
         return None, info
-    # normal equations, equilibrated (5 unknowns, ~1e5 rows: X^T X is what the covariance needs anyway)
+    # normal equations, equilibrated (6 unknowns, ~1e5 rows: X^T X is what the covariance needs anyway)
     xtx = X.T @ X
     d = np.sqrt(np.maximum(np.diag(xtx), 1e-300))
     try:
@@ -815,13 +868,17 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     res = y - X @ coef
     s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
     cov = inv * s2res
-    se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
-    use_tex = bool(0.0 < coef[0] <= max_s_px2 and coef[0] / se[0] > min_t)
+    # the texture: the two derivative filters' coefficients (their sum is the PSF and pixel's
+    # variance for a smooth albedo), kept when jointly significant (Wald, 2 d.o.f., as a t-like number)
+    ct = coef[:2]
+    wald_t = float(ct @ np.linalg.solve(cov[:2, :2], ct))
+    s2 = float(ct.sum())
+    use_tex = bool(0.0 < s2 <= max_s_px2 and np.sqrt(max(wald_t / 2.0, 0.0)) > min_t)
     if use_tex:
-        info["psf_variance_px2"] = float(coef[0])
-    c = coef[1:]
+        info["psf_variance_px2"] = s2
+    c = coef[2:]
     # joint significance of the periodic term (Wald statistic, 4 d.o.f.), as a t-like number
-    wald = float(c @ np.linalg.solve(cov[1:, 1:], c))
+    wald = float(c @ np.linalg.solve(cov[2:, 2:], c))
     use_per = bool(np.sqrt(max(wald / 4.0, 0.0)) > min_t)
     if use_per:
         info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
@@ -835,9 +892,10 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         regs = regressors(r0, r1, texture=use_tex, periodic=use_per)
         o = out[r0:r1]
         if use_tex:
-            o += np.float32(coef[0]) * regs[0]
+            o += np.where(ok5[r0:r1], np.float32(coef[0]) * regs[0] + np.float32(coef[1]) * regs[1],
+                          np.float32(coef[0] + coef[1]) * regs[0])
         if use_per:
-            o += sum(np.float32(ci) * g for ci, g in zip(c, regs[1:]))
+            o += sum(np.float32(ci) * g for ci, g in zip(c, regs[2:]))
         o *= ok[r0:r1]  # 0 where the 3 x 3 neighbourhood leaves the mask
 
     from concurrent.futures import ThreadPoolExecutor

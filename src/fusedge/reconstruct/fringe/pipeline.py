@@ -134,6 +134,14 @@ class GammaCheck:
 
     @property
     def warning(self) -> str | None:
+        if self.used != "captures" and self.reason is not None:
+            # not determined: the given gamma is kept, unverified (a wrong one leaves a phase error
+            # periodic in N phi that no residual of the kept frames shows: a linear projector decoded
+            # as 2.2 with 4 steps on 845 lit plate-top px, 13.8 um rms against 8.3 um of limit)
+            est = "" if self.estimate is None else f" (their point estimate {self.estimate:.3f}, not confirmed)"
+            return (f"the calibration's projector gamma {self.given:g} could not be checked against the "
+                    f"captures{est}: {self.reason}; a wrong gamma leaves a depth error periodic in the fringe "
+                    f"phase that depth_sigma does not state")
         if self.used != "captures":
             return None
         g = "linear" if self.estimate is None or abs(self.estimate - 1.0) < 0.02 else f"{self.estimate:.3f}"
@@ -337,6 +345,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                 waves = list(ex.map(lambda p: period_phase(p, gamma), list(stacks)))
     if gcheck is not None and gcheck.used == "captures":
         gfit = gcheck.fit
+    if gcheck is not None and gcheck.warning:
         warnings.append(gcheck.warning)
     for p, w in zip(stacks, waves):
         fine = p == finest
@@ -719,6 +728,12 @@ def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coo
                      blocks=lab)
 
 
+# N = 4: the box (on the every-2nd-pixel grid the noise is estimated on) over which the fringe's
+# 2nd harmonic is fitted before its residual is taken for noise (phase.fringe_harmonics): a depth-
+# dependent projector defocus varies b2 / b1 over the image
+HARMONIC_WINDOW_PX = 31
+
+
 def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
     """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
     the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
@@ -733,7 +748,8 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
     # the gamma error of the raw phase biases cos 2 phi (2.6 reads as 2.43): re-estimate on the
     # phase compensated with the previous estimate (converges in two steps: 2.6 -> 2.597 -> 2.600)
     for _ in range(3):
-        h = fringe_harmonics(stacks[p], phase, w.modulation, m, step=2, window_px=5)
+        h = fringe_harmonics(stacks[p], phase, w.modulation, m, step=2, window_px=5,
+                             harmonic_window_px=HARMONIC_WINDOW_PX)
         if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
             return None, h.noise_gl
         g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
@@ -747,12 +763,16 @@ GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
 
 
 def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = (4, 2),
-                    max_px: int = 40000) -> tuple[float | None, float, str | None]:
+                    max_px: int = 40000, min_block_px: int = 200) -> tuple[float | None, float, str | None]:
     """The gamma of one N >= 4 period from its 2nd harmonic (as :func:`_estimate_gamma`, on every
     ``step``-th pixel of every ``step``-th row, ``max_px`` pixels or fewer) and its standard error
     from the spread of the estimates of ``blocks`` (columns, rows) spatial blocks (the texture, the
     blur and the noise vary over the image; the pixels' own noise alone gives a far smaller
-    error). Returns (gamma, its standard error, reason when not determined); 1.0 for linear."""
+    error). Where fewer than 3 blocks hold ``min_block_px`` well-modulated pixels (a part in a
+    corner of the image, patterns masked to the part), the blocks are instead strips of the
+    well-modulated pixels across the fringes (in row order for fringes along the columns), of
+    ``min_block_px`` or more each, 8 at most. Returns
+    (gamma, its standard error, reason when not determined); 1.0 for linear."""
     n, h, w = stack.shape
     step = max(1, int(round(np.sqrt(h * w / max_px))))
     st = stack[:, ::step, ::step]
@@ -762,6 +782,22 @@ def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = 
     rows = np.minimum(np.arange(hs) * blocks[1] // hs, blocks[1] - 1)
     cols = np.minimum(np.arange(ws) * blocks[0] // ws, blocks[0] - 1)
     labels = rows[:, None] * blocks[0] + cols[None, :]
+    n_blocks = blocks[0] * blocks[1]
+    if np.sum(np.bincount(labels[m], minlength=n_blocks) >= min_block_px) < 3:
+        # the strips across the fringes (each spans the window's range of phase: along the fringes
+        # a strip would see one phase only and fit nothing): in row order when the phase changes
+        # more along the rows
+        gx = np.abs(wrap(np.diff(wp.phase, axis=1)))[m[:, 1:] & m[:, :-1]]
+        gy = np.abs(wrap(np.diff(wp.phase, axis=0)))[m[1:] & m[:-1]]
+        across_rows = gx.size == 0 or gy.size == 0 or float(np.mean(gx)) >= float(np.mean(gy))
+        mo = m if across_rows else m.T
+        idx = np.flatnonzero(mo)
+        n_blocks = int(min(8, idx.size // min_block_px))
+        if n_blocks >= 3:
+            lab = np.zeros(mo.shape, np.intp)
+            lab.reshape(-1)[idx] = np.arange(idx.size) * n_blocks // idx.size
+            labels = lab if across_rows else lab.T
+    counts = np.bincount(labels[m], minlength=n_blocks)
     phase, g, h_ = wp.phase, 1.0, None
     for it in range(3):  # as _estimate_gamma: the raw phase's gamma error biases cos 2 phi
         h_ = fringe_harmonics(st, phase, wp.modulation, m, window_px=5, noise=False,
@@ -772,11 +808,13 @@ def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = 
         g = gamma_from_harmonic_ratio(r)
         if it < 2:
             phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
-    counts = np.bincount(labels[m], minlength=blocks[0] * blocks[1])
     vals = [gamma_from_harmonic_ratio(rb) for rb, c in zip(h_.block_ratios, counts)
-            if c >= 200 and np.isfinite(rb) and -0.4 < rb < 0.9]
+            if c >= min_block_px and np.isfinite(rb) and -0.4 < rb < 0.9]
     if len(vals) < 3:
-        return g, float("inf"), f"too few well-modulated parts of the image ({len(vals)} of {blocks[0] * blocks[1]})"
+        return g, float("inf"), (f"too few well-modulated pixels to tell its spread ({int(m.sum())} on every "
+                                 f"{step}-th pixel of every {step}-th row: 3 parts of {min_block_px} needed)"
+                                 if n_blocks < 3 else
+                                 f"too few well-modulated parts of the image ({len(vals)} of {n_blocks})")
     return g, float(np.std(vals, ddof=1) / np.sqrt(len(vals))), None
 
 
@@ -791,7 +829,7 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
     They disagree when the difference exceeds 3 standard errors + ``GAMMA_TOLERANCE_FLOOR``; then
     the captures' gamma is used (and the result warns). Not determined (one 3-step period, too few
     clean pixels, a standard error above ``max_std``): the given gamma is kept, the reason
-    recorded. A wrong given gamma costs 3-step captures up to 1.7 x the phase-noise limit
+    recorded, and the result warns that the gamma is unverified (:attr:`GammaCheck.warning`). A wrong given gamma costs 3-step captures up to 1.7 x the phase-noise limit
     (benchmarks/fringe_independent.py: a measured-looking LUT of gamma ~1.9 decoded as 2.2), 4-step
     ones a 4 phi ripple of ~0.03 rad between 1 and 2.2.
     """
@@ -837,7 +875,8 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
-    noise = fringe_harmonics(stack, phase, modulation, mask, step=step, window_px=5).noise_gl
+    noise = fringe_harmonics(stack, phase, modulation, mask, step=step, window_px=5,
+                             harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
     if noise is not None and other_noise is not None:
         noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
     elif noise is None:
