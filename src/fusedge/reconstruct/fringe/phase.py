@@ -752,14 +752,16 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
       two pixels 2 px away, two coefficients: the central difference alone underestimates the
       gradient of an albedo that the PSF and the pixel resolve only in part (speckle), and the two
       make the derivative filter that fits (on the independent renderer's speckle, noise-free
-      frames: 3.9 -> 2.9 um rms left; their sum is ``s2`` for a smooth albedo).
+      frames: 3.9 -> 2.9 um rms left; their sum is ``s2`` for a smooth albedo); kept when the
+      second is significantly negative (a sharper derivative) and the sum in ``(0, max_s_px2]``,
+      else the first alone.
     * **fringe-profile residual**: a non-sinusoidal fringe (a gamma the look-up table does not
       match exactly because the camera PSF or projector defocus attenuated its harmonics, or none
       given) leaves an N-step phase error periodic in ``N phi``; regressors ``cos / sin`` of
       ``N phi`` and ``2 N phi``.
 
-    Each effect is kept only when significant (t > ``min_t``, jointly for the texture's two and the
-    periodic term's four coefficients; the texture also needs ``0 < s2 <= max_s_px2``); the fit uses
+    Each effect is kept only when significant (t > ``min_t``; jointly for the periodic term's four
+    coefficients; the texture also needs ``0 < s2 <= max_s_px2``); the fit uses
     at most ``max_fit_px`` pixels (a regular subsample).
     ``no_profile`` (bool (H, W)): pixels whose coordinate does not come from the N-step phase (the
     joint fit of partly saturated pixels models the fringe profile itself): the periodic term is
@@ -858,22 +860,38 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     if len(y) < 100:
         return None, info
     # normal equations, equilibrated (6 unknowns, ~1e5 rows: X^T X is what the covariance needs anyway)
-    xtx = X.T @ X
-    d = np.sqrt(np.maximum(np.diag(xtx), 1e-300))
+    xtx, xty = X.T @ X, X.T @ y
+
+    def solve(cols):
+        """Least squares on the regressors ``cols``: (coefficients, covariance), zero elsewhere."""
+        a = xtx[np.ix_(cols, cols)]
+        d = np.sqrt(np.maximum(np.diag(a), 1e-300))
+        inv = np.linalg.inv(a / np.outer(d, d)) / np.outer(d, d)
+        cf = np.zeros(X.shape[1])
+        cf[cols] = inv @ xty[cols]
+        res = y - X @ cf
+        cv = np.zeros((X.shape[1], X.shape[1]))
+        cv[np.ix_(cols, cols)] = inv * (float(res @ res) / max(len(y) - len(cols), 1))
+        return cf, cv
+
     try:
-        inv = np.linalg.inv(xtx / np.outer(d, d)) / np.outer(d, d)
+        coef, cov = solve([0, 1, 2, 3, 4, 5])
+        # the texture: the two derivative filters (their sum is the PSF and pixel's variance for a
+        # smooth albedo), kept when they make a sharper derivative than the neighbours' difference
+        # (the 2-px one significantly negative: an albedo the PSF and the pixel resolve only in
+        # part, speckle: 0.85 and -0.44 on the independent renderer) and the sum is plausible;
+        # otherwise the neighbours' difference alone: printed marks with sharp edges fit a positive
+        # 2-px coefficient that made the depth worse (7.24 -> 7.39 um rms with the joint fit), and
+        # an albedo periodic at 2-3 px (turned grooves) leaves the pair's sum undetermined
+        se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
+        s2 = float(coef[0] + coef[1])
+        if not (0.0 < s2 <= max_s_px2 and coef[1] / se[1] < -min_t):
+            coef, cov = solve([0, 2, 3, 4, 5])
+            se = np.sqrt(np.maximum(np.diag(cov), 1e-30))
+            s2 = float(coef[0])
     except np.linalg.LinAlgError:
         return None, info
-    coef = inv @ (X.T @ y)
-    res = y - X @ coef
-    s2res = float(res @ res) / max(len(y) - X.shape[1], 1)
-    cov = inv * s2res
-    # the texture: the two derivative filters' coefficients (their sum is the PSF and pixel's
-    # variance for a smooth albedo), kept when jointly significant (Wald, 2 d.o.f., as a t-like number)
-    ct = coef[:2]
-    wald_t = float(ct @ np.linalg.solve(cov[:2, :2], ct))
-    s2 = float(ct.sum())
-    use_tex = bool(0.0 < s2 <= max_s_px2 and np.sqrt(max(wald_t / 2.0, 0.0)) > min_t)
+    use_tex = bool(0.0 < s2 <= max_s_px2 and coef[0] / se[0] > min_t)
     if use_tex:
         info["psf_variance_px2"] = s2
     c = coef[2:]
