@@ -1,6 +1,6 @@
 """Benchmark of `fusedge reconstruct laser` on simulated scans (issues 5, 16 and 17 targets).
 
-    .venv/bin/python benchmarks/laser.py [--scenes 12 | --seeds 4 5 11] [--frames 250] [--views 4] [--icp none]
+    .venv/bin/python benchmarks/laser.py [--scenes 12 | --seeds 4 5 11] [--frames 250] [--views 4] [--icp auto]
                                          [--compare-icp point_to_plane] [--out DIR] [--reuse]
                                          [--write benchmarks/results/laser.md]
     .venv/bin/python benchmarks/laser.py --icp-compare point_to_plane [--seeds ...] [--out DIR] [--reuse]
@@ -42,6 +42,9 @@ surface RMS above 0.05 mm or a top face covered < 99 %. A refusal (exit 3 with i
 doubtful verdict (exit 0, the summary's first line says why) are counted apart: "caught" when the
 scene is wrong, "false alarm" when it is within every bound. Per view the same with the view's own
 verdict (``views[k].verdict``, from the rims its stripes end on).
+``--icp``: the final refinement, by default the product's (``reconstruct laser``'s default, ``auto``:
+point-to-plane ICP only where both views' sloped faces fix the in-plane pose; the per-view lines
+say what it chose and each view's ``slope_information``).
 ``--compare-icp`` reconstructs the same scans again with that final ICP and prints both tables.
 ``--icp-compare METHOD`` is the comparison alone, at less cost: each scan's stage-1 points computed
 once and registered both ways (``reconstruct_from_points``), its own section of the results file.
@@ -51,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import inspect
 import json
 import tempfile
 import time
@@ -61,11 +65,15 @@ from scipy import ndimage
 
 from fusedge.reconstruct.laser.calib import read_laser_calibration
 from fusedge.jobs.laser import reconstruct_laser_files as reconstruct_laser
-from fusedge.reconstruct.laser.pipeline import END_MODEL, scan_step
+from fusedge.reconstruct.laser.pipeline import END_MODEL, reconstruct_laser as _pipeline_reconstruct, scan_step
 from fusedge.sim.block import make_block
 from fusedge.sim.laser import simulate_laser_scan
 
 from _machine import machine_line  # benchmarks/_machine.py (the script's folder is on sys.path)
+
+
+#: The final refinement ``reconstruct laser`` runs by default (the benchmark's default too).
+PRODUCT_ICP = inspect.signature(_pipeline_reconstruct).parameters["icp_method"].default
 
 
 def pose_error(T, T_true, at):
@@ -234,6 +242,8 @@ def run_seed(seed, args, root: Path, render_kw=None, label="", icp=None) -> dict
         "n_points": rec.result["cloud"]["n_points"],
         "verdict": rec.result["verdict"], "view_verdicts": [v["verdict"] for v in rec.result["views"][1:]],
         "pose_from": [pose_source(v["registration_check"]) for v in rec.result["views"][1:]],
+        "icp_used": [v.get("icp_method_used") for v in rec.result["views"][1:]],
+        "slope_information": [v.get("slope_information") for v in rec.result["views"][1:]],
         "stripe_columns": [v.get("stripe_columns") for v in rec.result["views"]],
         "doubtful": rec.result["doubtful"],
     }
@@ -327,7 +337,11 @@ def table(rows, args, icp) -> list[str]:
             L.append(f"  {r['label']} (seed {r['seed']}): "
                      + ", ".join(f"view{i + 1} {a:.3f} / {m:.3f}" + (f" ({s_})" if s_ else "")
                                  for i, ((a, m), s_) in enumerate(zip(r["reg"], src)))
-                     + "; timing " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items()))
+                     + "; timing " + ", ".join(f"{k} {v:.2f}" for k, v in r["timing"].items())
+                     + ("; ICP " + ", ".join(f"view{i + 1} {u} (slope information {si:.3g})" if si is not None else
+                                             f"view{i + 1} {u}" for i, (u, si) in
+                                             enumerate(zip(r["icp_used"], r["slope_information"])))
+                        if r.get("icp_used") else ""))
         for r in rows:
             if columns_note(r):
                 L.append(f"  seed {r['seed']}: {columns_note(r)}")
@@ -777,7 +791,8 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--place-deg", type=float, default=3.0)
     ap.add_argument("--place-mm", type=float, default=5.0)
-    ap.add_argument("--icp", default="none")
+    ap.add_argument("--icp", default=PRODUCT_ICP,
+                    help=f"the final refinement after the height-image alignment (default: the product's, {PRODUCT_ICP})")
     ap.add_argument("--compare-icp", default=None, help="also reconstruct every scan with this final ICP")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)

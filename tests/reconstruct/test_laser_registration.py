@@ -302,8 +302,8 @@ def test_outline_aranges_are_numpys():
 
 def test_views_registered_in_threads_as_one_by_one():
     # register_views aligns views 1.. onto view 0 in two threads (sharing view 0's modelled top
-    # face): each view's pose is the one it gets registered alone with view 0 (the two-view call
-    # runs in this thread), bit for bit; and each converged onto the truth (within 0.1 deg /
+    # face, its own task): each view's pose is the one it gets registered alone with view 0 (the
+    # two-view call: no other view's tasks beside it), bit for bit; and each converged onto the truth (within 0.1 deg /
     # 0.4 mm on these noise-free scans, measured 0.07 deg at most: views at 0.6-1.4 deg from the
     # stripes, see the test above for the 0.05 deg cases)
     b = make_block(4)

@@ -462,7 +462,8 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     t = time.perf_counter()
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
                                 max_rotation_error_deg=max_rotation_error_deg,
-                                max_translation_error_mm=max_translation_error_mm, top=regs[0].top_face)
+                                max_translation_error_mm=max_translation_error_mm, top=regs[0].top_face,
+                                top_masks=[r.top_mask for r in regs])
     checks = [_with_top_face_check(c, r, regs[0]) for c, r in zip(checks, regs)]
     # a view the rims fix firmly enough takes the rims' pose (see check_registration)
     regs = [replace(r, T_view0_from_view=c["T_view0_from_view"]) if c.get("refined") else r
@@ -620,21 +621,26 @@ UNCERTAIN_NOTE = " (too uncertain to refuse the scan)"
 
 
 def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float | None = None,
-                      top=None) -> tuple[list, np.ndarray]:
+                      top=None, top_masks: list | None = None) -> tuple[list, np.ndarray]:
     """Each view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features` of its
     top face: the points higher than view 0's main top face (``top``, default
     :func:`fusedge.reconstruct.laser.registration.top_face` of view 0) less ``top_band_mm``
     (default the top face's own band); None without a scan direction) and the centre of view 0's
-    top face (xy mm), about which the rim check turns."""
+    top face (xy mm), about which the rim check turns.  ``top_masks``: per view, its
+    :func:`fusedge.reconstruct.laser.registration.top_face_mask` with ``top`` where the caller has
+    it (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_mask`: the registration
+    took the same points), else None."""
     from fusedge.reconstruct.laser.features import rim_features
 
     top = top_face(obj[0]) if top is None else top
+    top_masks = top_masks or [None] * len(obj)
     feats = []
-    for P, fr, st in zip(obj, frames, steps):
+    for P, fr, st, m in zip(obj, frames, steps, top_masks):
         if st is None or len(P) < 50:
             feats.append(None)
             continue
-        m = top_face_mask(P, top, fr, st[0]) if top_band_mm is None else P[:, 2] > top.level_mm - top_band_mm
+        if m is None or top_band_mm is not None:
+            m = top_face_mask(P, top, fr, st[0]) if top_band_mm is None else P[:, 2] > top.level_mm - top_band_mm
         feats.append(rim_features(P[m], fr[m], st[0]))
     top0 = obj[0][top_face_mask(obj[0], top) if top_band_mm is None else obj[0][:, 2] > top.level_mm - top_band_mm]
     return feats, (top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2))
@@ -642,7 +648,7 @@ def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: floa
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
                        max_translation_error_mm: float = 0.1, top_band_mm: float | None = None,
-                       refine: bool = True, top=None) -> list[dict]:
+                       refine: bool = True, top=None, top_masks: list | None = None) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
     (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
     rim, outline side and pocket circle asks for, with its standard deviation from the data): the
@@ -656,10 +662,11 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     then ``ok`` when its bounds there are within the tolerance and the correction applied is too
     (the height images' pose agrees), else ``doubtful`` naming the disagreement.  ``top``: view 0's
     main top face when the caller has it
-    (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_face`), else found here."""
+    (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_face`), else found here;
+    ``top_masks`` the views' top-face points with it (:func:`view_rim_features`)."""
     from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm, top=top)
+    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm, top=top, top_masks=top_masks)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
     graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):

@@ -558,11 +558,49 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     return out.astype(np.float32), (~holes).astype(np.uint8)
 
 
+def top_samples(points_mm, frames, step, T, *, top_band_mm: float | str | None = "auto", top: TopFace | None = None,
+                pitch_mm: float = 0.25, mask: np.ndarray | None = None) -> tuple:
+    """A view's top face as :func:`align_height_images` correlates it: (samples (M, 3) moved by ``T``
+    with z = 1, the cells the outline model cannot tell (K, 2) and the gaps it can only guess
+    (G, 2), both xy mm moved by ``T``, the mask of the view's points used (N,) bool or None).
+
+    Each stripe stands for the surface half-way to its neighbours: every point is spread over one
+    scan step along the scan direction (in its own view), so that an edge running along the stripes
+    sits, on average, where it is instead of at the last stripe that hit it -- or, with the frame of
+    every point known, the top face's outline between the stripes is modelled
+    (:func:`fusedge.reconstruct.laser.outline.top_face_samples`).  ``top``: the main top face to use
+    (default the view's own, :func:`top_face`); ``mask``: the view's :func:`top_face_mask` when the
+    caller has it (the same one this would compute)."""
+    P = points_mm
+    none = np.zeros((0, 2))
+    if top_band_mm is None:
+        return apply_transform(T, spread_over_scan_step(P, step, pitch_mm)), none, none, None
+    if mask is None:
+        tf = top_face(P) if top is None else top
+        if top_band_mm == "auto":
+            mask = top_face_mask(P, tf, frames, None if step is None else step[0])
+        else:
+            mask = P[:, 2] > tf.level_mm - float(top_band_mm)
+    m = mask
+    if frames is not None and step is not None:
+        xy, unknown, guessed = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
+        Q = np.column_stack([xy, np.zeros(len(xy))])
+        unknown = unknown @ T[:2, :2].T + T[:2, 3]
+        guessed = guessed @ T[:2, :2].T + T[:2, 3]
+    else:
+        Q, unknown, guessed = spread_over_scan_step(P[m], step, pitch_mm), none, none
+    Q = apply_transform(T, Q)
+    # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
+    # part's outline and its pockets' rims) is the same in every view, unlike walls and floors.
+    Q[:, 2] = 1.0
+    return Q, unknown, guessed, mask
+
+
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
                         top_band_mm: float | str | None = "auto", top0: TopFace | None = None,
                         source_scan_step=None, target_scan_step=None, source_frames=None, target_frames=None,
-                        target_cache: dict | None = None) -> np.ndarray:
+                        target_cache: dict | None = None, source_top_mask: np.ndarray | None = None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
 
@@ -592,7 +630,11 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         the rotation and used for a last translation-only step.  Without them each stripe is
         spread over one scan step.
     target_cache : dict, optional
-        Holds the target's top-face samples between calls (the same target for every view).
+        Holds the target's top-face samples between calls (the same target for every view):
+        ``"top"``, :func:`top_samples` of the target (a caller may put it there first).
+    source_top_mask : ndarray (N,) bool, optional
+        The source's :func:`top_face_mask` (with ``top0`` and ``source_frames``) when the caller
+        has it: not computed again.
 
     Returns
     -------
@@ -605,43 +647,19 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     D = _pts(target_mm, "target_mm")
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
 
-    # Each stripe stands for the surface half-way to its neighbours: spread every point over one
-    # scan step along the scan direction (in its own view), so that an edge running along the
-    # stripes sits, on average, where it is instead of at the last stripe that hit it -- or, with
-    # the frame of every point known, model the top face's outline between the stripes
-    # (:func:`fusedge.reconstruct.laser.outline.top_face_samples`).
-    def top(P, frames, step, Tv):
-        none = np.zeros((0, 2))
-        if top_band_mm is None:
-            return apply_transform(Tv, spread_over_scan_step(P, step, pitch_mm)), none, none
-        tf = top_face(P) if top0 is None else top0
-        if top_band_mm == "auto":
-            m = top_face_mask(P, tf, frames, None if step is None else step[0])
-        else:
-            m = P[:, 2] > tf.level_mm - float(top_band_mm)
-        if frames is not None and step is not None:
-            xy, unknown, guessed = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
-            Q = np.column_stack([xy, np.zeros(len(xy))])
-            unknown = unknown @ Tv[:2, :2].T + Tv[:2, 3]
-            guessed = guessed @ Tv[:2, :2].T + Tv[:2, 3]
-        else:
-            Q, unknown, guessed = spread_over_scan_step(P[m], step, pitch_mm), none, none
-        Q = apply_transform(Tv, Q)
-        # Only the top face: nothing can hide it from the laser or the camera, so its outline (the
-        # part's outline and its pockets' rims) is the same in every view, unlike walls and floors.
-        Q[:, 2] = 1.0
-        return Q, unknown, guessed
+    def top(P, frames, step, Tv, mask=None):
+        return top_samples(P, frames, step, Tv, top_band_mm=top_band_mm, top=top0, pitch_mm=pitch_mm, mask=mask)
 
-    Sx, unk_s, gue_s = top(S, source_frames, source_scan_step, T)
+    Sx, unk_s, gue_s, _ = top(S, source_frames, source_scan_step, T, source_top_mask)
     if target_cache is None:
-        D, unk_d, gue_d = top(D, target_frames, target_scan_step, np.eye(4))
+        D, unk_d, gue_d, _ = top(D, target_frames, target_scan_step, np.eye(4))
     else:
         import threading
 
         with target_cache.setdefault("lock", threading.Lock()):  # (views aligned in threads share it)
             if "top" not in target_cache:
                 target_cache["top"] = top(D, target_frames, target_scan_step, np.eye(4))
-        D, unk_d, gue_d = target_cache["top"]
+        D, unk_d, gue_d, _ = target_cache["top"]
 
     def mask_out(m, g, lo, pitch, shape):
         if len(g):
@@ -717,6 +735,13 @@ class ViewRegistration:
     icp : ICPResult or None (None for view 0 and without ICP)
     top_face : TopFace or None
         The view's own main top face (:func:`top_face`); the alignment used view 0's level.
+    refined_by : str
+        The final refinement run: "none" or the ICP method.
+    slope_information : float or None
+        With ``method="auto"``: the smaller of view 0's and the view's :func:`slope_information`.
+    top_mask : ndarray (N,) bool or None
+        Which of the view's points the alignment took for the top face (:func:`top_face_mask`
+        with view 0's top face); None without frames or a scan direction.
     """
 
     T_view0_from_view: np.ndarray
@@ -726,6 +751,7 @@ class ViewRegistration:
     top_face: TopFace | None = None
     refined_by: str = "none"
     slope_information: float | None = None
+    top_mask: np.ndarray | None = None
 
 
 #: A normal steeper than this (the sine of its angle from the platform normal: 15 deg) is a
@@ -789,60 +815,95 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     """
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
+    if method not in REFINE_METHODS:
+        raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
+    if method in ("none", "auto") and not planar_prealign:
+        raise ShapeError(f"method={method!r} needs planar_prealign=True")
+    from concurrent.futures import ThreadPoolExecutor
+
     V = [_pts(v, f"views_mm[{i}]") for i, v in enumerate(views_mm)]
-    tops = [top_face(v) if len(v) else None for v in V]
+    top0 = top_face(V[0]) if len(V[0]) else None
     if corner_threshold_mm is None:
-        corner_threshold_mm = 0.5 * tops[0].level_mm if tops[0] is not None else 0.0
+        corner_threshold_mm = 0.5 * top0.level_mm if top0 is not None else 0.0
     c0 = left_bottom_corner(V[0], z_threshold_mm=corner_threshold_mm)
+    ss = scan_steps or [None] * len(V)
+    fi = frame_ids or [None] * len(V)
+
     def prep(v):
         if resample_mm:
             return surface_samples(v, pitch_mm=resample_mm, support_mm=support_mm)
         return voxel_downsample(v, voxel_mm)
 
-    if method not in REFINE_METHODS:
-        raise ShapeError(f"unknown ICP method {method!r}; choose one of {', '.join(REFINE_METHODS)}")
-    if method in ("none", "auto") and not planar_prealign:
-        raise ShapeError(f"method={method!r} needs planar_prealign=True")
-    target = prep(V[0]) if method != "none" else V[0]
-    normals = estimate_normals(target) if method in ("point_to_plane", "auto") else None
-    info0 = slope_information(target, normals) if method == "auto" else None
-    target_cache: dict = {}  # view 0's top face, modelled once for all views
+    def mask_of(k):  # the view's top-face points, as the alignment takes them (view 0's top face)
+        if top0 is None or ss[k] is None or fi[k] is None:
+            return None
+        return top_face_mask(V[k], top0, fi[k], ss[k][0])
 
-    def one(k):
+    def target_top():  # view 0's top face as every view's alignment correlates it
+        m = mask_of(0)
+        return top_samples(V[0], fi[0], ss[0], np.eye(4), top=top0, mask=m), m
+
+    def target_points():  # ICP's target (with its normals for point-to-plane) and its slope information
+        target = prep(V[0])
+        normals = estimate_normals(target) if method in ("point_to_plane", "auto") else None
+        return target, normals, (slope_information(target, normals) if method == "auto" else None)
+
+    def align(k):
+        top_k = top_face(V[k]) if len(V[k]) else None
         rot, Tr = rotate_nominal(V[k], nominal_deg[k] - nominal_deg[0])
         ck = left_bottom_corner(rot, z_threshold_mm=corner_threshold_mm)
         Tc = np.eye(4)
         Tc[:3, 3] = c0 - ck
         Tc[2, 3] = 0.0  # both corners are on the top face: only the platform translation is coarse
         T_coarse = Tc @ Tr
-        init, gate = T_coarse, max_dist_mm
+        init, m = T_coarse, None
         if planar_prealign:
-            ss = scan_steps or [None] * len(V)
-            fi = frame_ids or [None] * len(V)
+            m = mask_of(k)
+            target_cache["top"] = top0_samples.result()[0]  # (the same for every view; set before any use)
             init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
                                        target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0],
-                                       target_cache=target_cache, top0=tops[0])
-            gate = icp_max_dist_mm
-        if method == "none":
-            return ViewRegistration(init, T_coarse, ck, None, tops[k])
+                                       target_cache=target_cache, top0=top0, source_top_mask=m)
+        return init, T_coarse, ck, top_k, m
+
+    def own_information(k):
         src = prep(V[k])
-        how, info = method, None
-        if method == "auto":
-            info = min(info0, slope_information(src, estimate_normals(src)))
-            if info < ICP_MIN_SLOPE_INFORMATION:
-                return ViewRegistration(init, T_coarse, ck, None, tops[k], "none", info)
-            how = "point_to_plane"
-        res = icp(src, target, init=init, method=how, max_dist_mm=gate,
-                  min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
-        return ViewRegistration(res.T_dst_src, T_coarse, ck, res, tops[k], how, info)
+        return src, slope_information(src, estimate_normals(src))
 
-    # the views one by one onto view 0, independent of each other: in 2 threads (ECC, most of
-    # the time, releases the GIL); the same poses as one by one
-    if len(V) > 2:
-        from concurrent.futures import ThreadPoolExecutor
+    def refine(k, src, init, gate, how):
+        return icp(src if src is not None else prep(V[k]), target, init=init, method=how, max_dist_mm=gate,
+                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
 
-        with ThreadPoolExecutor(max_workers=2) as ex:
-            rest = list(ex.map(one, range(1, len(V))))
-    else:
-        rest = [one(k) for k in range(1, len(V))]
-    return [ViewRegistration(np.eye(4), np.eye(4), c0, None, tops[0])] + rest
+    # Every step that does not need another's result is a task of its own, in two threads (ECC,
+    # the normals' neighbour search and eigen-solutions release the GIL): view 0's modelled top face
+    # (which every view's alignment correlates), view 0's resampled points and normals (ICP's
+    # target, the slope information), each view's top face and alignment onto view 0, each view's
+    # own slope information (only where view 0's is not 0: the smaller of the two decides, and none
+    # is below 0), then ICP where it runs.  The same values as one step after another.
+    target_cache: dict = {}
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        top0_samples = ex.submit(target_top) if planar_prealign else None
+        fut_t = ex.submit(target_points) if method != "none" else None
+        fut_a = {k: ex.submit(align, k) for k in range(1, len(V))}
+        target, normals, info0 = fut_t.result() if fut_t is not None else (V[0], None, None)
+        fut_i = ({k: ex.submit(own_information, k) for k in fut_a} if method == "auto" and info0 > 0.0 else {})
+        out, fut_r = {}, {}
+        for k, f in fut_a.items():
+            init, T_coarse, ck, top_k, m = f.result()
+            gate = icp_max_dist_mm if planar_prealign else max_dist_mm
+            if method == "none":
+                out[k] = ViewRegistration(init, T_coarse, ck, None, top_k, top_mask=m)
+                continue
+            how, info, src = method, None, None
+            if method == "auto":
+                src, own = fut_i[k].result() if k in fut_i else (None, 0.0)
+                info = min(info0, own)
+                if info < ICP_MIN_SLOPE_INFORMATION:
+                    out[k] = ViewRegistration(init, T_coarse, ck, None, top_k, "none", info, top_mask=m)
+                    continue
+                how = "point_to_plane"
+            fut_r[k] = (ex.submit(refine, k, src, init, gate, how), T_coarse, ck, top_k, how, info, m)
+        for k, (f, T_coarse, ck, top_k, how, info, m) in fut_r.items():
+            res = f.result()
+            out[k] = ViewRegistration(res.T_dst_src, T_coarse, ck, res, top_k, how, info, top_mask=m)
+        m0 = top0_samples.result()[1] if top0_samples is not None else None
+    return [ViewRegistration(np.eye(4), np.eye(4), c0, None, top0, top_mask=m0)] + [out[k] for k in sorted(out)]
