@@ -426,8 +426,11 @@ def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp
                                     + _ambiguity_note(stripe_stats, calib))
     steps = [scan_step(calib, k) for k in range(len(calib.views))]
     try:
+        # the rim check's features of every view's top face (the same points the alignment takes)
+        # found in the registration's threads, beside the other views' alignments
         regs = register_views(obj, [v.nominal_rotation_deg for v in calib.views], method=icp_method,
-                              voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames)
+                              voxel_mm=voxel_mm, scan_steps=steps, frame_ids=obj_frames,
+                              on_top_mask=lambda k, m: _found_early(obj[k], obj_frames[k], steps[k], m))
     except EstimationError as e:
         raise NothingFoundError(f"the views could not be registered ({e})" + _ambiguity_note(stripe_stats, calib)) \
             from None
@@ -463,7 +466,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     checks = check_registration(obj, obj_frames, steps, [r.T_view0_from_view for r in regs],
                                 max_rotation_error_deg=max_rotation_error_deg,
                                 max_translation_error_mm=max_translation_error_mm, top=regs[0].top_face,
-                                top_masks=[r.top_mask for r in regs])
+                                top_masks=[r.top_mask for r in regs], features=[r.top_result for r in regs])
     checks = [_with_top_face_check(c, r, regs[0]) for c, r in zip(checks, regs)]
     # a view the rims fix firmly enough takes the rims' pose (see check_registration)
     regs = [replace(r, T_view0_from_view=c["T_view0_from_view"]) if c.get("refined") else r
@@ -620,8 +623,27 @@ REFUSE_MAX_SIGMA_DEG = 0.2
 UNCERTAIN_NOTE = " (too uncertain to refuse the scan)"
 
 
+def _view_rim_features(P: np.ndarray, fr: np.ndarray, st, m: np.ndarray | None):
+    """One view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features`) of its
+    top-face points ``m``; None without a scan direction or with fewer than 50 points."""
+    from fusedge.reconstruct.laser.features import rim_features
+
+    if st is None or len(P) < 50:
+        return None
+    return rim_features(P[m], fr[m], st[0])
+
+
+def _found_early(P, fr, st, m):
+    """:func:`_view_rim_features` during the registration; None where it fails (the rim check
+    finds them again and fails there, as it would have)."""
+    try:
+        return _view_rim_features(P, fr, st, m)
+    except Exception:  # noqa: BLE001 - raised again, in its place, by the rim check
+        return None
+
+
 def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: float | None = None,
-                      top=None, top_masks: list | None = None) -> tuple[list, np.ndarray]:
+                      top=None, top_masks: list | None = None, found: list | None = None) -> tuple[list, np.ndarray]:
     """Each view's rim features (:func:`fusedge.reconstruct.laser.features.rim_features` of its
     top face: the points higher than view 0's main top face (``top``, default
     :func:`fusedge.reconstruct.laser.registration.top_face` of view 0) less ``top_band_mm``
@@ -629,26 +651,28 @@ def view_rim_features(obj: list, frames: list, steps: list, *, top_band_mm: floa
     top face (xy mm), about which the rim check turns.  ``top_masks``: per view, its
     :func:`fusedge.reconstruct.laser.registration.top_face_mask` with ``top`` where the caller has
     it (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_mask`: the registration
-    took the same points), else None."""
-    from fusedge.reconstruct.laser.features import rim_features
-
+    took the same points), else None; ``found`` the features where the caller has them
+    (:func:`_view_rim_features` of those points, run during the registration), else None."""
     top = top_face(obj[0]) if top is None else top
     top_masks = top_masks or [None] * len(obj)
+    found = found or [None] * len(obj)
     feats = []
-    for P, fr, st, m in zip(obj, frames, steps, top_masks):
-        if st is None or len(P) < 50:
-            feats.append(None)
+    for P, fr, st, m, f in zip(obj, frames, steps, top_masks, found):
+        if top_band_mm is None and f is not None:
+            feats.append(f)
             continue
         if m is None or top_band_mm is not None:
-            m = top_face_mask(P, top, fr, st[0]) if top_band_mm is None else P[:, 2] > top.level_mm - top_band_mm
-        feats.append(rim_features(P[m], fr[m], st[0]))
+            m = None if st is None else (top_face_mask(P, top, fr, st[0]) if top_band_mm is None
+                                         else P[:, 2] > top.level_mm - top_band_mm)
+        feats.append(_view_rim_features(P, fr, st, m))
     top0 = obj[0][top_face_mask(obj[0], top) if top_band_mm is None else obj[0][:, 2] > top.level_mm - top_band_mm]
     return feats, (top0[:, :2].mean(axis=0) if len(top0) else np.zeros(2))
 
 
 def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rotation_error_deg: float = 0.05,
                        max_translation_error_mm: float = 0.1, top_band_mm: float | None = None,
-                       refine: bool = True, top=None, top_masks: list | None = None) -> list[dict]:
+                       refine: bool = True, top=None, top_masks: list | None = None,
+                       features: list | None = None) -> list[dict]:
     """Per view, what the rims its stripes end on say about its registration ``T[k]`` onto view 0
     (:func:`fusedge.reconstruct.laser.features.pose_check`: the planar correction every shared
     rim, outline side and pocket circle asks for, with its standard deviation from the data): the
@@ -663,10 +687,12 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
     (the height images' pose agrees), else ``doubtful`` naming the disagreement.  ``top``: view 0's
     main top face when the caller has it
     (:attr:`fusedge.reconstruct.laser.registration.ViewRegistration.top_face`), else found here;
-    ``top_masks`` the views' top-face points with it (:func:`view_rim_features`)."""
+    ``top_masks`` the views' top-face points with it and ``features`` their rim features where
+    already found (:func:`view_rim_features`)."""
     from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm, top=top, top_masks=top_masks)
+    feats, centre = view_rim_features(obj, frames, steps, top_band_mm=top_band_mm, top=top, top_masks=top_masks,
+                                      found=features)
     out = [{"verdict": "ok", "reason": "view 0: the reference", "refuse": False}]
     graph = pose_graph(feats, T, centre_xy=centre) if refine and RIM_POSE_GRAPH and len(obj) > 2 else None
     for k in range(1, len(obj)):

@@ -13,7 +13,7 @@ All points are (N, 3) mm in a platform frame (z = height above the platform).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -742,6 +742,13 @@ class ViewRegistration:
     top_mask : ndarray (N,) bool or None
         Which of the view's points the alignment took for the top face (:func:`top_face_mask`
         with view 0's top face); None without frames or a scan direction.
+    target_normals : (voxel_mm, ndarray (M, 3)) or None
+        View 0's only, where the refinement needed them: the normals (:func:`estimate_normals`)
+        of view 0's points voxel-downsampled at ``voxel_mm`` (ICP's target), for a caller that
+        needs the same (:func:`fit_to`); None elsewhere.
+    top_result : object
+        What :func:`register_views`' ``on_top_mask`` returned for the view's ``top_mask`` (None
+        without it).
     """
 
     T_view0_from_view: np.ndarray
@@ -752,6 +759,8 @@ class ViewRegistration:
     refined_by: str = "none"
     slope_information: float | None = None
     top_mask: np.ndarray | None = None
+    target_normals: tuple | None = None
+    top_result: object = None
 
 
 #: A normal steeper than this (the sine of its angle from the platform normal: 15 deg) is a
@@ -783,7 +792,8 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                    max_dist_mm: float = 8.0, trim_fraction: float = 1.0, resample_mm: float | None = None,
                    support_mm: float = 3.0, planar_prealign: bool = True,
                    icp_max_dist_mm: float = 1.0, icp_min_dist_mm: float = 0.5,
-                   scan_steps: list | None = None, frame_ids: list | None = None) -> list[ViewRegistration]:
+                   scan_steps: list | None = None, frame_ids: list | None = None,
+                   on_top_mask=None) -> list[ViewRegistration]:
     """Register every view's object points (platform removed) onto view 0's.
 
     Parameters
@@ -812,6 +822,11 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         Per view, the frame each point came from; with ``scan_steps`` the alignment models where the
         top face's outline lies between the stripes
         (:func:`fusedge.reconstruct.laser.outline.top_face_samples`).
+    on_top_mask : callable (k, mask) -> object, optional
+        Run in the registration's threads on every view whose top-face points are known
+        (:attr:`ViewRegistration.top_mask`: with frames and a scan direction), its result in
+        :attr:`ViewRegistration.top_result` (the rim check's features of the same points, found
+        while the other views are being aligned).
     """
     if len(views_mm) != len(nominal_deg) or not views_mm:
         raise ShapeError("need one nominal angle per view")
@@ -884,11 +899,16 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         top0_samples = ex.submit(target_top) if planar_prealign else None
         fut_t = ex.submit(target_points) if method != "none" else None
         fut_a = {k: ex.submit(align, k) for k in range(1, len(V))}
+        m0, fut_x = (top0_samples.result()[1] if top0_samples is not None else None), {}
+        if on_top_mask is not None and m0 is not None:
+            fut_x[0] = ex.submit(on_top_mask, 0, m0)
         target, normals, info0 = fut_t.result() if fut_t is not None else (V[0], None, None)
         fut_i = ({k: ex.submit(own_information, k) for k in fut_a} if method == "auto" and info0 > 0.0 else {})
         out, fut_r = {}, {}
         for k, f in fut_a.items():
             init, T_coarse, ck, top_k, m = f.result()
+            if on_top_mask is not None and m is not None:
+                fut_x[k] = ex.submit(on_top_mask, k, m)
             gate = icp_max_dist_mm if planar_prealign else max_dist_mm
             if method == "none":
                 out[k] = ViewRegistration(init, T_coarse, ck, None, top_k, top_mask=m)
@@ -905,5 +925,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         for k, (f, T_coarse, ck, top_k, how, info, m) in fut_r.items():
             res = f.result()
             out[k] = ViewRegistration(res.T_dst_src, T_coarse, ck, res, top_k, how, info, top_mask=m)
-        m0 = top0_samples.result()[1] if top0_samples is not None else None
-    return [ViewRegistration(np.eye(4), np.eye(4), c0, None, top0, top_mask=m0)] + [out[k] for k in sorted(out)]
+        done = {k: f.result() for k, f in fut_x.items()}
+        out = {k: replace(r, top_result=done.get(k)) for k, r in out.items()}
+    prepared = (voxel_mm, normals) if normals is not None and not resample_mm else None
+    return ([ViewRegistration(np.eye(4), np.eye(4), c0, None, top0, top_mask=m0, target_normals=prepared,
+                              top_result=done.get(0))]
+            + [out[k] for k in sorted(out)])
