@@ -50,10 +50,43 @@ def test_nn_distances_against_kdtree(rng):
     # blocks of 64 rows: a count that is no multiple of it, duplicates included (distance 0)
     from fusedge.edges3d.preprocess import _nn_distances
 
+    from fusedge.edges3d.preprocess import _nn_distances_brute
+
     xy = rng.uniform(0, 3, (150, 2))
     xy[149] = xy[3]
     d, _ = cKDTree(xy).query(xy, k=2)
     assert np.allclose(_nn_distances(xy), d[:, 1], rtol=0, atol=1e-12)
+    # the sorted sweep (a few steps on a grid, brute force where 64 steps do not settle it: a column
+    # of equal x) gives the brute force's values exactly, and the k-d tree's to 1e-12
+    gx, gy = np.meshgrid(np.arange(25) * PITCH, np.arange(24) * PITCH)
+    for pts in (np.column_stack([gx.ravel(), gy.ravel()]) + rng.normal(0, 1e-3 * PITCH, (600, 2)),
+                np.column_stack([np.zeros(300), rng.uniform(0, 1, 300)]), np.round(rng.uniform(0, 1, (400, 2)), 1)):
+        d, _ = cKDTree(pts).query(pts, k=2)
+        assert np.array_equal(_nn_distances(pts), _nn_distances_brute(pts))
+        assert np.allclose(_nn_distances(pts), d[:, 1], rtol=0, atol=1e-12)
+
+
+def test_grid_in_chunks(rng, monkeypatch):
+    # The grid's two passes over the cloud run in chunks of rows: with chunks of 97 rows (the pitch
+    # window's points spread over many of them, a chunk's extent missing the window skipped) the same
+    # grid as in one chunk, and each cell the last of its points, rint((c - min) / pitch) per axis.
+    import fusedge.edges3d.preprocess as pp
+
+    P, _, _ = _plate_cloud(rng)
+    one = [pp.build_ortho_grid(P, max_cells=4000, reduce=r) for r in ("pick", "mean")]
+    monkeypatch.setattr(pp, "_CHUNK", 97)
+    many = [pp.build_ortho_grid(P, max_cells=4000, reduce=r) for r in ("pick", "mean")]
+    for a, b in zip(one, many):
+        assert a.pitch_mm == b.pitch_mm == 3 * a.cloud_pitch_mm and a.cloud_pitch_mm == b.cloud_pitch_mm
+        assert np.array_equal(a.xyz_mm, b.xyz_mm, equal_nan=True) and np.array_equal(a.count, b.count)
+    p = many[0].pitch_mm
+    ix = np.rint((P[:, 0] - P[:, 0].min()) / p).astype(int)
+    iy = np.rint((P[:, 1] - P[:, 1].min()) / p).astype(int)
+    last = np.full(many[0].shape, -1)
+    last[iy, ix] = np.arange(len(P))
+    occ = last >= 0
+    assert np.array_equal(many[0].occupied, occ) and np.array_equal(many[0].xyz_mm[occ], P[last[occ]])
+    assert abs(many[0].cloud_pitch_mm - PITCH) < 1e-9
 
 
 def test_grid_cells_match_per_point_rounding(rng):

@@ -67,9 +67,41 @@ def cells_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return values.reshape(-1, values.shape[-1]).take(np.flatnonzero(mask), axis=0)
 
 
-def _nn_distances(xy: np.ndarray, block: int = 64) -> np.ndarray:
-    """Distance from each of a small set of (M, 2) points to its nearest other point (brute force, in
-    blocks of ``block`` rows on two reused buffers: the (M, M) distance matrix never exists at once)."""
+def _nn_distances(xy: np.ndarray, block: int = 64, max_sweep: int = 64) -> np.ndarray:
+    """Distance from each of a small set of (M, 2) points to its nearest other point.
+
+    A sweep over the points sorted by x: the pairs k apart in that order, k = 1, 2, ..., until every
+    pair k apart is farther apart in x alone than both its points' nearest so far (then no pair
+    farther apart in the order can be nearer: its x gap, hence its distance, is no smaller). On a
+    lateral grid that takes a few columns' worth of k. Where ``max_sweep`` steps do not suffice, brute
+    force in blocks of ``block`` rows on two reused buffers (the (M, M) matrix never exists at once).
+    Either way each pair's squared distance is ``dx * dx + dy * dy`` (the same value in both orders),
+    so both give the same values.
+    """
+    M = len(xy)
+    o = np.argsort(xy[:, 0], kind="stable")
+    x, y = xy[o, 0], xy[o, 1]
+    best = np.full(M, np.inf)
+    for k in range(1, min(M, max_sweep + 1)):
+        d = x[k:] - x[:-k]
+        d *= d
+        if (d >= best[k:]).all() and (d >= best[:-k]).all():
+            break
+        e = y[k:] - y[:-k]
+        e *= e
+        d += e
+        np.minimum(best[k:], d, out=best[k:])
+        np.minimum(best[:-k], d, out=best[:-k])
+    else:
+        if M - 1 > max_sweep:
+            return _nn_distances_brute(xy, block)
+    out = np.empty(M)
+    out[o] = np.sqrt(best, out=best)
+    return out
+
+
+def _nn_distances_brute(xy: np.ndarray, block: int = 64) -> np.ndarray:
+    """:func:`_nn_distances` by brute force (in blocks of ``block`` rows on two reused buffers)."""
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     M = len(x)
     out = np.empty(M)
@@ -94,44 +126,59 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
     of the cloud, in which every point's nearest neighbour is found by brute force (no tree over the
     whole cloud, no scipy.spatial on the measuring path).
     """
-    P = np.asarray(points_mm, float)
-    return _pitch_of_xy(P[:, 0], P[:, 1], sample=sample)
+    return _pitch_of_cloud(np.asarray(points_mm, float), sample=sample)
 
 
-def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
-    """:func:`estimate_pitch_mm` of the points' (N,) x and y (contiguous copies are several times
-    faster to compare than the columns of an (N, 3) array)."""
-    n = len(x)
-    if n < 10:
-        raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {n}")
-    if n > sample:
-        st = max(1, n // 10000)
-        xs, ys = x[::st], y[::st]
-        ok = np.isfinite(xs) & np.isfinite(ys)
-        xs, ys = xs[ok], ys[ok]
-        if len(xs) == 0:
-            raise EstimationError("no finite point to estimate the lateral pitch")
-        k = int(np.argmin((xs - median(xs)) ** 2 + (ys - median(ys)) ** 2))
-        cx, cy = xs[k], ys[k]
-        area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
-        half = 0.5 * np.sqrt(area * 2 * sample / n)  # a window expected to hold ~2 samples' worth
-        band, tmp = np.empty(n, bool), np.empty(n, bool)  # (reused: no fresh pages per try)
-        for _ in range(60):
-            # The x band first (a few % of the cloud), then y on the band only: the same window.
-            np.greater_equal(x, cx - half, out=band)
-            band &= np.less_equal(x, cx + half, out=tmp)
-            win = np.flatnonzero(band)
-            yw = y[win]
-            win = win[(yw >= cy - half) & (yw <= cy + half)]
-            if len(win) >= sample:
-                break
-            half *= 1.5
-        xy = np.column_stack([x[win], y[win]])
-        if len(xy) > sample:
-            cheb = np.maximum(np.abs(xy[:, 0] - cx), np.abs(xy[:, 1] - cy))
-            xy = xy[np.argpartition(cheb, sample - 1)[:sample]]
-    else:
-        xy = np.column_stack([x, y])
+#: Rows of the cloud per chunk in the grid's passes: a chunk's x and y columns (two 128 kB float64
+#: buffers) and its rows stay in the core's cache while every operation of the pass runs on them.
+_CHUNK = 1 << 14
+
+
+def _chunks(n: int):
+    return ((i, min(i + _CHUNK, n)) for i in range(0, n, _CHUNK))
+
+
+def _window_centre(P: np.ndarray, sample: int) -> tuple:
+    """The pitch window's centre (the finite point of a strided sample nearest its median) and the
+    half width expected to hold ~2 samples' worth of points: ``(cx, cy, half)``."""
+    n = len(P)
+    st = max(1, n // 10000)
+    xs, ys = np.ascontiguousarray(P[::st, 0]), np.ascontiguousarray(P[::st, 1])
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    xs, ys = xs[ok], ys[ok]
+    if len(xs) == 0:
+        raise EstimationError("no finite point to estimate the lateral pitch")
+    k = int(np.argmin((xs - median(xs)) ** 2 + (ys - median(ys)) ** 2))
+    area = max(float(np.ptp(xs) * np.ptp(ys)), 1e-300)
+    return xs[k], ys[k], 0.5 * np.sqrt(area * 2 * sample / n)
+
+
+def _in_window(xc: np.ndarray, yc: np.ndarray, cx, cy, half) -> np.ndarray:
+    """Indices of the chunk's points within ``half`` (Chebyshev) of (cx, cy): the x band first (a few
+    % of the points), then y on the band only."""
+    win = np.flatnonzero((xc >= cx - half) & (xc <= cx + half))
+    yw = yc[win]
+    return win[(yw >= cy - half) & (yw <= cy + half)]
+
+
+def _window_points(P: np.ndarray, cx, cy, half, xb: np.ndarray, yb: np.ndarray) -> np.ndarray:
+    """Cloud indices (ascending) of the points within ``half`` of (cx, cy), chunk by chunk."""
+    parts = []
+    for i, j in _chunks(len(P)):
+        xc, yc = xb[: j - i], yb[: j - i]
+        np.copyto(xc, P[i:j, 0])
+        np.copyto(yc, P[i:j, 1])
+        parts.append(_in_window(xc, yc, cx, cy, half) + i)
+    return np.concatenate(parts)
+
+
+def _pitch_of_window(P: np.ndarray, win: np.ndarray, cx, cy, sample: int) -> float:
+    """The median nearest-neighbour distance among the ``sample`` window points nearest (Chebyshev) to
+    (cx, cy) (all of them when fewer)."""
+    xy = np.column_stack([P[win, 0], P[win, 1]])
+    if len(xy) > sample:
+        cheb = np.maximum(np.abs(xy[:, 0] - cx), np.abs(xy[:, 1] - cy))
+        xy = xy[np.argpartition(cheb, sample - 1)[:sample]]
     xy = xy[np.isfinite(xy).all(axis=1)]
     if len(xy) < 2:
         raise EstimationError("too few finite points to estimate the lateral pitch")
@@ -140,6 +187,34 @@ def _pitch_of_xy(x: np.ndarray, y: np.ndarray, *, sample: int = 600) -> float:
     if len(d) == 0:
         raise EstimationError("all points share the same (x, y): not a lateral grid")
     return float(median(d))
+
+
+def _too_few_for_pitch(n: int) -> None:
+    if n < 10:
+        raise EstimationError(f"need >= 10 points to estimate the lateral pitch, got {n}")
+
+
+def _pitch_of_cloud(P: np.ndarray, *, sample: int = 600, window=None) -> float:
+    """:func:`estimate_pitch_mm` of an (N, >= 2) cloud; ``window``: ``(cx, cy, half, win)`` where the
+    caller already found the first window's points (:func:`build_ortho_grid`'s first pass)."""
+    n = len(P)
+    _too_few_for_pitch(n)
+    if n <= sample:
+        return _pitch_of_window(P, np.arange(n), 0.0, 0.0, sample)
+    if window is None:
+        cx, cy, half = _window_centre(P, sample)
+        win = None
+    else:
+        cx, cy, half, win = window
+    xb, yb = np.empty(min(_CHUNK, n)), np.empty(min(_CHUNK, n))
+    for it in range(60):  # (the window grows until it holds the sample; the 60th is kept whatever it holds)
+        if win is None:
+            win = _window_points(P, cx, cy, half, xb, yb)
+        if len(win) >= sample or it == 59:
+            break
+        half *= 1.5
+        win = None
+    return _pitch_of_window(P, win, cx, cy, sample)
 
 
 def _cell_coordinate(c: np.ndarray, origin: float, pitch: float) -> np.ndarray:
@@ -162,38 +237,70 @@ def build_ortho_grid(points_mm, *, pitch_mm: float | None = None, max_cells: int
     P = np.asarray(points_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
         raise InputError(f"cloud must be a non-empty (N, 3) array, got {P.shape}")
-    # Column by column, on contiguous copies: on an (N, 3) array, reductions, comparisons and
-    # arithmetic along the short axis are several times slower; the pitch, the bounds and the cell
-    # indices each read the columns (copies always: the cell coordinates overwrite them below).
-    x, y = P[:, 0].copy(), P[:, 1].copy()
-    own = _pitch_of_xy(x, y) if pitch_mm is None else None
+    n = len(P)
+    # Two passes over the cloud in chunks of _CHUNK rows (no copy of a whole column, no temporary of
+    # the cloud's size: on a 0.6 M-point cloud each pass over a 5 MB array costs about as much as the
+    # arithmetic in it, cache misses and fresh pages included). Each chunk's x and y are copied into
+    # two small reused buffers (arithmetic on the columns of an (N, 3) array is several times
+    # slower). The first pass takes the extremes and the pitch window's points, the second the cells.
+    auto = pitch_mm is None and n > 600
+    if pitch_mm is None:
+        _too_few_for_pitch(n)
+    if auto:
+        cx, cy, half = _window_centre(P, 600)
+    xb, yb = np.empty(min(_CHUNK, n)), np.empty(min(_CHUNK, n))
+    ext = np.empty((4, -(-n // _CHUNK)))
+    parts = []
+    for k, (i, j) in enumerate(_chunks(n)):
+        xc, yc = xb[: j - i], yb[: j - i]
+        np.copyto(xc, P[i:j, 0])
+        np.copyto(yc, P[i:j, 1])
+        ext[:, k] = lo_x, lo_y, hi_x, hi_y = xc.min(), yc.min(), xc.max(), yc.max()
+        # (a chunk whose extent misses the window holds none of its points: most, on a scanned cloud)
+        if auto and lo_x <= cx + half and hi_x >= cx - half and lo_y <= cy + half and hi_y >= cy - half:
+            parts.append(_in_window(xc, yc, cx, cy, half) + i)
+    own = None
+    if pitch_mm is None:
+        own = _pitch_of_cloud(P, window=(cx, cy, half, np.concatenate(parts or [np.zeros(0, np.intp)])) if auto else None)
     p = own if pitch_mm is None else float(pitch_mm)
     if pitch_mm is None and max_cells:
-        p *= max(1, int(np.ceil(np.sqrt(len(P) / max_cells))))
-    lo = np.array([x.min(), y.min()])
+        p *= max(1, int(np.ceil(np.sqrt(n / max_cells))))
+    # (a NaN in a column makes its extreme NaN; the extremes of the chunks' extremes are the columns')
+    lo = np.array([ext[0].min(), ext[1].min()])
     # The grid's size from the extreme points (rint((c - origin) / pitch) does not decrease with c:
     # its largest value is that of the largest c, the same float operations on one number).
-    ext = [np.rint((c.max() - o) / p) for c, o in ((x, lo[0]), (y, lo[1]))]
+    ext = [np.rint((c - o) / p) for c, o in ((ext[2].max(), lo[0]), (ext[3].max(), lo[1]))]
     if not np.all(np.isfinite(ext + list(lo))):
         raise InputError("cloud holds non-finite x or y coordinates")
     w, h = int(ext[0]) + 1, int(ext[1]) + 1
     if h * w > 60_000_000:
         raise InputError(f"cloud spans {w} x {h} cells at pitch {p:.4f} mm: too large a grid")
-    # The flat cell index row * w + column, computed in place on the columns' copies (the cell
-    # coordinates are integral float64 values below 2^53: exact), one conversion to integers (fewer
-    # fresh (N,) arrays: on a 0.6 M-point cloud each one's first touch costs about as much as the
-    # arithmetic on it).
-    fy = _cell_coordinate(y, lo[1], p)
-    fy *= w
-    fy += _cell_coordinate(x, lo[0], p)
-    flat = fy.astype(np.intp)
-    del fy, x, y
+    # The flat cell index row * w + column, chunk by chunk in place on the columns' copies (the cell
+    # coordinates are integral float64 values below 2^53: exact), one conversion to integers; for a
+    # pick, each chunk's points are written into their cells at once (in cloud order: the last of a
+    # cell's points stays), so the cloud's flat index never exists whole.
+    pick = np.full(h * w, -1, np.intp) if reduce == "pick" else None
+    flat = np.empty(n, np.intp) if pick is None else np.empty(min(_CHUNK, n), np.intp)
+    for i, j in _chunks(n):
+        xc, yc = xb[: j - i], yb[: j - i]
+        np.copyto(xc, P[i:j, 0])
+        np.copyto(yc, P[i:j, 1])
+        fy = _cell_coordinate(yc, lo[1], p)
+        fy *= w
+        fy += _cell_coordinate(xc, lo[0], p)
+        if pick is None:
+            np.copyto(flat[i:j], fy, casting="unsafe")
+        else:
+            fc = flat[: j - i]
+            np.copyto(fc, fy, casting="unsafe")
+            pick[fc] = np.arange(i, j)
     count = None if reduce == "pick" else np.bincount(flat, minlength=h * w)
     if reduce == "pick" or count.max() == 1:
         # One point per cell (the cloud's own pitch), or down-sampling by selection: the index of
         # each cell's last point, then one gather of the picked rows.
-        pick = np.full(h * w, -1, np.intp)
-        pick[flat] = np.arange(len(P))
+        if pick is None:
+            pick = np.full(h * w, -1, np.intp)
+            pick[flat] = np.arange(n)
         xyz = P.take(np.maximum(pick, 0), axis=0)
         empty = pick < 0
         xyz[empty] = np.nan
