@@ -27,6 +27,27 @@ def test_label_matches_ndimage(seed, connectivity):
         assert np.array_equal(got.lab, ref)  # same numbering (raster order of the first cell)
         assert np.array_equal(got.area, np.bincount(ref.ravel(), minlength=n + 1))
         assert got.slices == ndimage.find_objects(ref)
+        # OpenCV's own numbering: the same components (by first cell), boxes, areas and largest one
+        un = _morph.label(m, connectivity=connectivity, ordered=False)
+        assert un.n == n
+        if n:
+            old = ref.ravel()[un.first[1:]]  # the ordered label of each component's first cell
+            assert np.array_equal(np.r_[0, old][un.lab], ref)
+            assert np.array_equal(un.area[1:], got.area[old]) and un.area[0] == got.area[0]
+            assert [un.box(k) for k in range(1, n + 1)] == [got.slices[o - 1] for o in old]
+            sizes = got.area.copy()
+            sizes[0] = 0
+            assert old[un.largest() - 1] == np.argmax(sizes) == got.largest()
+        else:
+            assert un.largest() == 0 and un.slices == []
+
+
+def test_largest_ties_to_first_in_raster_order():
+    m = np.zeros((9, 12), bool)
+    m[6:8, 1:3] = m[1:3, 8:10] = m[4, 4:6] = True  # two of 4 cells (the upper right first), one of 2
+    for ordered in (True, False):
+        lab = _morph.label(m, ordered=ordered)
+        assert lab.n == 3 and lab.lab[1, 8] == lab.largest() != lab.lab[6, 1]
 
 
 @pytest.mark.parametrize("seed", range(4))

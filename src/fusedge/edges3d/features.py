@@ -51,18 +51,20 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
     """
     inner = erode(seg.support_mask, 2)
     not_top = seg.support_mask & ~seg.top_mask
-    comp = label(not_top, connectivity=8)
+    comp = label(not_top, connectivity=8, ordered=False)  # (the regions kept are put in raster order below)
     lab, n = comp.lab, comp.n
     if n == 0:
         return []
     touching = np.zeros(n + 1, bool)
     touching[lab[not_top & ~inner]] = True  # (marks: no sort as np.unique)
     min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
-    sizes = comp.area
+    keep = np.flatnonzero(~touching[1:] & (comp.area[1:] >= min_area)) + 1
+    # In raster order of their first cell (the box's top row, there the first cell of the region).
+    boxes = {k: comp.box(k) for k in keep.tolist()}
+    first = {k: (sl[0].start, sl[1].start + int(np.argmax(lab[sl[0].start, sl[1]] == k))) for k, sl in boxes.items()}
     out = []
-    for k, sl in enumerate(comp.slices, start=1):
-        if touching[k] or sizes[k] < min_area:
-            continue
+    for k in sorted(boxes, key=first.__getitem__):
+        sl = boxes[k]
         region = lab[sl] == k
         # A through-hole usually shows another surface (the table) inside. A region without points
         # is either a hole whose floor the sensor did not see or a gap in the data (a specular

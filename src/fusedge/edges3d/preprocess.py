@@ -488,11 +488,9 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
     with np.errstate(invalid="ignore"):
         top = occ & (np.abs(grid.xyz_mm @ plane.normal - plane.d_mm) < threshold_mm)
     planes = [(p, None) for p, _ in planes]
-    comp = label(top, connectivity=8)
+    comp = label(top, connectivity=8, ordered=False)  # (the largest component, ties to the first in raster order)
     if comp.n > 1:
-        sizes = comp.area.copy()
-        sizes[0] = 0
-        top = comp.lab == int(np.argmax(sizes))
+        top = comp.lab == comp.largest()
     # Refit the plane on the segmented top surface (least squares on inliers).
     plane = fit_plane(grid.points(top), method="lsq")
     if fill_gaps_mm > 0:
@@ -520,7 +518,7 @@ def segment_top_surface(grid: OrthoGrid, *, threshold_mm: float | None = None, m
                 sizes = comp_g.area
                 # (the shape test on the large gaps still to fill only: most gaps are a few cells)
                 for k in np.flatnonzero(fill & (sizes >= min_area)).tolist():
-                    if is_round(lab_g[comp_g.slices[k - 1]] == k):
+                    if is_round(lab_g[comp_g.box(k)] == k):
                         fill[k] = False
             top = top | fill[lab_g]
         area = int(np.pi * (fill_gaps_mm / 2 / grid.pitch_mm) ** 2)
