@@ -217,3 +217,32 @@ def test_outer_envelope_moves_the_line_to_the_edge(rng):
     side = 1.0 if lf.normal[1] < 0 else -1.0  # the part lies toward -y
     p = _outer_envelope(lf, side, pts, reach_mm=0.6)
     assert abs(p[1]) < 2 * PITCH
+
+
+def test_neighbour_median_against_nanmedian(rng):
+    # The outlier test's per-cell median of the 3-D distances to the neighbours present: a pruned
+    # sorting network on the 4 directions' distances, the cells lacking a neighbour sorted apart;
+    # numpy.nanmedian over the 8 neighbour planes is the oracle (bit-identical: same float32 values)
+    import warnings
+
+    from fusedge.edges3d.preprocess import _neighbour_median_mm, neighbour_distances_mm
+
+    P, _, _ = _plate_cloud(rng)
+    g = build_ortho_grid(P, max_cells=4000, reduce="pick")
+    xyz = g.xyz_mm.copy()
+    xyz[rng.random(g.shape) < 0.15] = np.nan  # gaps: cells with 0 - 8 neighbours
+    xyz[5:8, 5:8] = np.nan
+    xyz[6, 6] = g.xyz_mm[6, 6]  # an isolated cell: no neighbour
+    xyz[10, 10, 2] = np.nan  # an occupied cell whose depth is missing
+    xyz[30:33, 30:34] = np.nan
+    xyz[31, 31:33] = g.xyz_mm[31, 31:33]  # two cells of one neighbour each
+    cnt = np.where(np.isnan(xyz[..., 0]), 0, 1)
+    g = type(g)(xyz, cnt, g.origin_mm, g.pitch_mm)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # (all-NaN cells)
+        ref = np.nanmedian(neighbour_distances_mm(g), axis=-1)
+    got = _neighbour_median_mm(g)
+    assert got.dtype == np.float32 and np.array_equal(got, ref, equal_nan=True)
+    assert np.isnan(got[6, 6]) and np.isnan(got[10, 10]) and np.isfinite(got[20, 20]) == np.isfinite(ref[20, 20])
+    n = np.isfinite(neighbour_distances_mm(g)).sum(-1)
+    assert {0, 1, 2, 3, 4, 5, 6, 7, 8} <= set(n[g.occupied].tolist())  # every count of neighbours tried

@@ -353,32 +353,91 @@ def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
     return np.stack(_neighbour_distance_planes(grid), axis=-1)
 
 
-def _nanmedian_planes(planes: list) -> np.ndarray:
-    """Cell-wise median of 8 (H, W) planes ignoring NaN; NaN where all are NaN (a sorting network:
-    much faster than sorting 8 values per cell)."""
-    n = np.zeros(planes[0].shape, np.int8)
-    s = []
-    for p in planes:  # (each plane's finite mask once, for the count and the fill)
-        fin = np.isfinite(p)
-        n += fin
-        s.append(np.where(fin, p, np.inf))
-    for i, j in _SORT8:
-        lo = np.minimum(s[i], s[j])
-        s[j] = np.maximum(s[i], s[j])
-        s[i] = lo
-    # The middle pair of each cell's n sorted finite values: sorted value k where the rank is k
-    # (most cells have 8 neighbours: one masked copy per other rank present, no (8, H, W) gather).
-    k_lo, k_hi = np.clip((n - 1) // 2, 0, None), np.clip(n // 2, 0, 7)
-    lo, hi = s[3].copy(), s[4].copy()
-    for k in range(8):
-        for out, rank, default in ((lo, k_lo, 3), (hi, k_hi, 4)):
-            if k != default:
-                sel = rank == k
-                if sel.any():
-                    np.copyto(out, s[k], where=sel)
-    with np.errstate(invalid="ignore"):
-        out = 0.5 * (lo + hi)
-    out[n == 0] = np.nan
+def _pruned_network(network: list, outputs: set) -> list:
+    """``network``'s compare-exchanges that the sorted ``outputs`` (wire indices) depend on, as
+    ``(i, j, need_min, need_max)``: the same values on those wires, without the operations whose
+    results no output reads."""
+    live, out = set(outputs), []
+    for i, j in reversed(network):
+        lo, hi = i in live, j in live
+        if lo or hi:
+            out.append((i, j, lo, hi))
+            live |= {i, j}
+    return out[::-1]
+
+
+# Of the 8 sorted values of a cell with all its neighbours, its median needs ranks 3 and 4; the
+# largest (rank 7) tells which cells lack a neighbour (29 of the network's 38 minima and maxima).
+_MEDIAN8 = _pruned_network(_SORT8, {3, 4, 7})
+
+
+def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
+    """(H, W) float32 median of each cell's 3-D distances to its grid neighbours present (NaN where
+    none): the values of ``np.nanmedian(neighbour_distances_mm(grid), axis=-1)``.
+
+    Each of the 4 neighbour directions' distances is computed once, on the grid padded by a cell of
+    NaN (absent: +inf), and serves both cells of every pair: the 8 neighbours' planes are views of
+    those 4 arrays. A sorting network (vectorised over the cells, pruned to the ranks it needs) gives
+    ranks 3 and 4 of the 8 values and their maximum; the cells that lack a neighbour (the maximum is
+    inf: the border, next to gaps) are sorted apart, their few values gathered by index.
+    """
+    ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
+    h, w = grid.shape
+    C = []
+    for k in range(3):  # (the values of (xyz[..., k] - ref[k]).astype(float32), in a padded frame)
+        c = np.full((h + 2, w + 2), np.nan, np.float32)
+        c[1:-1, 1:-1] = grid.xyz_mm[..., k] - ref[k]
+        C.append(c)
+    views, where = [], []
+    for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        # D[r, c]: the distance from padded cell (r, c) to (r + dy, c + dx)
+        D = np.full((h + 2, w + 2), np.inf, np.float32)
+        r1, c0, c1 = h + 2 - dy, max(0, -dx), min(w + 2, w + 2 - dx)
+        d = D[:r1, c0:c1]
+        np.subtract(C[0][dy:r1 + dy, c0 + dx:c1 + dx], C[0][:r1, c0:c1], out=d)
+        d *= d
+        for A in C[1:]:
+            e = A[dy:r1 + dy, c0 + dx:c1 + dx] - A[:r1, c0:c1]
+            e *= e
+            d += e
+        np.sqrt(d, out=d)
+        np.fmin(d, np.inf, out=d)  # (NaN, a pair with an absent cell: +inf)
+        # the neighbour at (+dy, +dx) of cell (i, j) is D[i + 1, j + 1]; at (-dy, -dx), D[i + 1 - dy, j + 1 - dx]
+        for oy, ox in ((1, 1), (1 - dy, 1 - dx)):
+            views.append(D[oy:oy + h, ox:ox + w])
+            where.append((D, oy, ox))
+    s = list(views)
+    fresh = [False] * 8  # (a view of D is shared by two wires: never written in place)
+    for i, j, need_lo, need_hi in _MEDIAN8:
+        a, b = s[i], s[j]
+        if need_lo and need_hi:
+            lo = np.minimum(a, b)
+            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
+            s[i] = lo
+        elif need_lo:
+            s[i] = np.minimum(a, b, out=a if fresh[i] else None)
+        else:
+            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
+        fresh[i] |= need_lo
+        fresh[j] |= need_hi
+    out = np.add(s[3], s[4])
+    out *= np.float32(0.5)
+    # An empty cell (NaN: every distance from it NaN) has no neighbour: NaN.
+    occ = grid.occupied
+    out[~occ] = np.nan
+    odd = np.flatnonzero((s[7] == np.inf) & occ)
+    if len(odd):
+        # Occupied cells lacking a neighbour: the middle pair of their n sorted finite values (those of
+        # the 8 planes at the cell, gathered by flat index in the padded frame).
+        r, c = np.divmod(odd, w)
+        pf = (r + 1) * (w + 2) + (c + 1)
+        S = np.sort(np.stack([D.ravel().take(pf + (oy - 1) * (w + 2) + (ox - 1)) for D, oy, ox in where], axis=1), axis=1)
+        n = (S < np.inf).sum(axis=1)
+        rows = np.arange(len(odd))
+        v = np.add(S[rows, np.maximum((n - 1) // 2, 0)], S[rows, np.minimum(n // 2, 7)])
+        v *= np.float32(0.5)
+        v[n == 0] = np.nan
+        out.ravel()[odd] = v
     return out
 
 
@@ -393,7 +452,7 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     Returns the cleaned grid and the (H, W) bool mask of removed cells.
     """
     occ = grid.occupied
-    med = _nanmedian_planes(_neighbour_distance_planes(grid))
+    med = _neighbour_median_mm(grid)
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
