@@ -246,3 +246,26 @@ def test_neighbour_median_against_nanmedian(rng):
     assert np.isnan(got[6, 6]) and np.isnan(got[10, 10]) and np.isfinite(got[20, 20]) == np.isfinite(ref[20, 20])
     n = np.isfinite(neighbour_distances_mm(g)).sum(-1)
     assert {0, 1, 2, 3, 4, 5, 6, 7, 8} <= set(n[g.occupied].tolist())  # every count of neighbours tried
+
+
+@pytest.mark.parametrize("radius", [2, 3, 4, 6])
+@pytest.mark.parametrize("fraction", [0.25, 0.3])
+def test_step_edges_rule_against_hypot(rng, radius, fraction):
+    # Algorithm 1's |vector sum| > fraction * S_half (the sum's magnitude by np.hypot, as the paper
+    # writes it) on random object masks: the same edge cells and points, in np.argwhere's order
+    from scipy import ndimage
+
+    from fusedge.edges3d.detectors import _disc_offsets, neighbour_vector_sum
+    from fusedge.edges3d.preprocess import OrthoGrid
+
+    h, w = 70, 90
+    obj = ndimage.binary_opening(rng.random((h, w)) < 0.6)
+    xyz = np.dstack([*np.meshgrid(np.arange(w) * PITCH, np.arange(h) * PITCH), np.full((h, w), 100.0)])
+    xyz[rng.random((h, w)) < 0.05] = np.nan
+    g = OrthoGrid(xyz, np.isfinite(xyz[..., 0]).astype(int), np.zeros(2), PITCH)
+    e = step_edges(g, obj, radius_cells=radius, min_sum_fraction=fraction)
+    s = neighbour_vector_sum(obj, radius_cells=radius)
+    s_half = float(np.clip(_disc_offsets(radius)[0], 0, None).sum())
+    ref = obj & g.occupied & (np.hypot(s[..., 0], s[..., 1]) > fraction * s_half)
+    assert ref.any() and np.array_equal(e.mask, ref)
+    assert np.array_equal(e.cells, np.argwhere(ref)) and np.array_equal(e.points_mm, xyz[ref])

@@ -10,12 +10,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from fusedge.edges3d._morph import erode
-from fusedge.edges3d.preprocess import OrthoGrid, cells_of
+from fusedge.edges3d.preprocess import OrthoGrid
 
 
 @dataclass(frozen=True)
@@ -36,28 +37,40 @@ class Edges3D:
     method: str
 
 
+@lru_cache(maxsize=8)
 def _disc_offsets(radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """The offset kernels (dx, dy) of the disc of ``radius`` cells (float32, read-only: cached)."""
     r = int(radius)
     dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
     inside = (dx * dx + dy * dy) <= r * r
     kx = np.where(inside, dx, 0).astype(np.float32)
     ky = np.where(inside, dy, 0).astype(np.float32)
+    kx.flags.writeable = ky.flags.writeable = False
     return kx, ky
 
 
-def neighbour_vector_sum(mask: np.ndarray, *, radius_cells: int = 3) -> np.ndarray:
-    """(H, W, 2) sum of the vectors (dx, dy) from each cell to the object cells within the disc."""
+def _vector_sums(mask: np.ndarray, radius_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (H, W) float32 x and y sums of :func:`neighbour_vector_sum`."""
     kx, ky = _disc_offsets(radius_cells)
     m = mask.astype(np.float32)
     # filter2D computes correlation: out[i, j] = sum_k m[i + dy, j + dx] * k[dy, dx].
     sx = cv2.filter2D(m, cv2.CV_32F, kx, borderType=cv2.BORDER_CONSTANT)
     sy = cv2.filter2D(m, cv2.CV_32F, ky, borderType=cv2.BORDER_CONSTANT)
-    return np.stack([sx, sy], axis=-1)
+    return sx, sy
+
+
+def neighbour_vector_sum(mask: np.ndarray, *, radius_cells: int = 3) -> np.ndarray:
+    """(H, W, 2) sum of the vectors (dx, dy) from each cell to the object cells within the disc."""
+    return np.stack(_vector_sums(mask, radius_cells), axis=-1)
 
 
 def _result(grid: OrthoGrid, edge: np.ndarray, method: str) -> Edges3D:
-    rc = np.argwhere(edge)
-    return Edges3D(points_mm=cells_of(grid.xyz_mm, edge), cells=rc, mask=edge, method=method)
+    # (the edge cells' flat indices once, for their (row, col) and their points: np.argwhere's values)
+    flat = np.flatnonzero(edge)
+    rc = np.empty((len(flat), 2), np.intp)
+    np.divmod(flat, edge.shape[1], out=(rc[:, 0], rc[:, 1]))
+    pts = grid.xyz_mm.reshape(-1, grid.xyz_mm.shape[-1]).take(flat, axis=0)
+    return Edges3D(points_mm=pts, cells=rc, mask=edge, method=method)
 
 
 def step_edges(grid: OrthoGrid, object_mask: np.ndarray, *, radius_cells: int = 3,
@@ -81,11 +94,22 @@ def step_edges(grid: OrthoGrid, object_mask: np.ndarray, *, radius_cells: int = 
     # The mask may include filled drop-out cells (see segment_top_surface); edges are reported only
     # at cells that hold a point.
     obj = object_mask.astype(bool)
-    s = neighbour_vector_sum(obj, radius_cells=radius_cells)
-    mag = np.hypot(s[..., 0], s[..., 1])
+    sx, sy = _vector_sums(obj, radius_cells)
     kx, _ = _disc_offsets(radius_cells)
     s_half = float(np.clip(kx, 0, None).sum())
-    edge = obj & grid.occupied & (mag > min_sum_fraction * s_half)
+    thr = min_sum_fraction * s_half
+    if (4 * thr).is_integer() and s_half < 2048:
+        # |sum| > t as sx^2 + sy^2 > t^2 (7x cheaper than np.hypot): the sums are integers of at most
+        # s_half (0/1 cells times integer offsets), so their squares' sum K is exact in float32; with
+        # t a multiple of 1/4, an integer K is either t^2 or at least 1/16 from it, farther than
+        # hypot's rounding can move sqrt(K) across t: the same cells (tested against np.hypot).
+        sx *= sx
+        sy *= sy
+        sx += sy
+        big = sx > thr * thr
+    else:
+        big = np.hypot(sx, sy) > thr
+    edge = obj & grid.occupied & big
     if support_mask is not None:
         edge &= erode(support_mask, radius_cells + 1)
     return _result(grid, edge, "step")
