@@ -129,9 +129,10 @@ def estimate_pitch_mm(points_mm: np.ndarray, *, sample: int = 600) -> float:
     return _pitch_of_cloud(np.asarray(points_mm, float), sample=sample)
 
 
-#: Rows of the cloud per chunk in the grid's passes: a chunk's x and y columns (two 128 kB float64
-#: buffers) and its rows stay in the core's cache while every operation of the pass runs on them.
-_CHUNK = 1 << 14
+#: Rows of the cloud per chunk in the grid's passes: a chunk's x and y columns (two 256 kB float64
+#: buffers) stay in the core's cache while every operation of the pass runs on them (measured on the
+#: speed scenes' grids: 16 k rows 1.2x the time of 24 - 32 k, 128 k rows 1.4x).
+_CHUNK = 1 << 15
 
 
 def _chunks(n: int):
@@ -617,12 +618,14 @@ def _convex_support(occ: np.ndarray) -> np.ndarray:
     import cv2
 
     # The hull of each row's first and last occupied cell is the hull of all of them.
-    rows = np.flatnonzero(occ.any(axis=1))
+    # (each row's first occupied cell by argmax; the rows holding any: that cell occupied. A bool
+    # any() along the rows takes NumPy's slow reduction path)
+    first = np.argmax(occ, axis=1)
+    rows = np.flatnonzero(occ[np.arange(occ.shape[0]), first])
     if len(rows) == 0:
         return np.zeros(occ.shape, bool)
-    sub = occ[rows]
-    first = np.argmax(sub, axis=1)
-    last = occ.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
+    first = first[rows]
+    last = occ.shape[1] - 1 - np.argmax(occ[rows, ::-1], axis=1)
     pts = np.concatenate([np.column_stack([first, rows]), np.column_stack([last, rows])]).astype(np.int32)
     hull = cv2.convexHull(pts)
     m = np.zeros(occ.shape, np.uint8)
