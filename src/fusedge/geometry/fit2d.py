@@ -320,13 +320,20 @@ def ransac_circle(points, *, threshold: float, iterations: int = 400, r_min: flo
     lo2 = np.where(rad > threshold, (rad - threshold) ** 2, -1.0)
     hi2 = (rad + threshold) ** 2
     ch = max(8, 32768 // n)  # hypotheses per block: its (block, n) arrays stay in cache (the best is the
-    for k in range(0, len(cen), ch):  # first of the most inliers whatever the blocks)
-        dx = x[None, :] - cen[k : k + ch, :1]
-        dy = y[None, :] - cen[k : k + ch, 1:]
-        d2 = dx * dx
-        d2 += dy * dy
-        inl = d2 > lo2[k : k + ch, None]
-        inl &= d2 < hi2[k : k + ch, None]
+    # first of the most inliers whatever the blocks); the blocks' arrays are reused buffers
+    m = min(ch, len(cen))
+    bx, by, bf, bg = np.empty((m, n)), np.empty((m, n)), np.empty((m, n), bool), np.empty((m, n), bool)
+    for k in range(0, len(cen), ch):
+        cb = cen[k : k + ch]
+        nb = len(cb)
+        d2, dy = bx[:nb], by[:nb]
+        np.subtract(x[None, :], cb[:, :1], out=d2)
+        np.subtract(y[None, :], cb[:, 1:], out=dy)
+        d2 *= d2
+        dy *= dy
+        d2 += dy  # (dx * dx + dy * dy, as before)
+        inl = np.greater(d2, lo2[k : k + ch, None], out=bf[:nb])
+        inl &= np.less(d2, hi2[k : k + ch, None], out=bg[:nb])
         cnt = count_rows(inl)
         j = int(np.argmax(cnt))
         if cnt[j] > best_n:

@@ -46,9 +46,11 @@ def fit_plane(
     Plane with ``rms_mm`` over the inliers, ``n_inliers`` and ``inlier_mask``.
     """
     P = _as_points(points_mm, "points_mm", 3)
-    finite = np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
-    if not finite.all():
-        P = P[finite]
+    # (a finite sum has no NaN or inf among its terms: the rows' finite mask only where it is not)
+    if not np.isfinite(P.sum()):
+        finite = np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
+        if not finite.all():
+            P = P[finite]
     if len(P) < 3:
         raise EstimationError(f"plane fit needs >= 3 finite points, got {len(P)}")
     if method == "lsq":
