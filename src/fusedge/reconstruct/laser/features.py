@@ -103,8 +103,13 @@ def stripe_end_frames(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *
 #: renderer's ramp 18 deg); a wall's points (steeper) and a pocket floor's (the inclined sheet
 #: lights it elsewhere along the scan, off the end's line) do not make an end a cut.
 SLOPE_CUT_CORRIDOR_MM = 0.4
-SLOPE_CUT_REACH_MM = 0.8
+SLOPE_CUT_REACH_MM = 0.6
 SLOPE_CUT_MAX_DEG = 60.0
+#: A line (or circle) more than this share of whose ends are such cuts is a sloped face's edge, not
+#: a rim (:func:`rim_features`): the stripes that run on down a chamfer are not all seen to (on the
+#: independent renderer's chamfered part 30-60 % of a chamfer edge's ends are told; of a pocket
+#: block's rims' 0 of 438-447 per view).
+SLOPE_CUT_SHARE = 0.25
 
 
 def slope_cuts(ends_xy: np.ndarray, outward_xy: np.ndarray, end_frames: np.ndarray, level_mm: float,
@@ -139,7 +144,7 @@ def slope_cuts(ends_xy: np.ndarray, outward_xy: np.ndarray, end_frames: np.ndarr
         s = d @ o
         c = np.abs(d[:, 0] * o[1] - d[:, 1] * o[0])
         m = (s > 0.0) & (s <= span_mm) & (c <= SLOPE_CUT_CORRIDOR_MM) & (drop[idx] <= t * s + 0.15)
-        out[i] = bool(m.sum() >= 3 and s[m].max() >= SLOPE_CUT_REACH_MM)
+        out[i] = bool(m.sum() >= 2 and s[m].max() >= SLOPE_CUT_REACH_MM)
     return out
 
 
@@ -203,7 +208,8 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
 
     ``rest_mm`` / ``rest_frames``: the view's other points (below the top face) and their frames;
     with them, an end where its stripe runs on down a sloped face (a chamfer, a ramp:
-    :func:`slope_cuts`) is no rim and is left out (``RimFeatures.n_slope_cuts``).
+    :func:`slope_cuts`) is no rim's, and a line or circle of such ends (``SLOPE_CUT_SHARE``) is
+    left out (``RimFeatures.n_slope_cuts``: the ends told).
     """
     from scipy import ndimage
 
@@ -211,12 +217,10 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     if len(P) < 10:
         return RimFeatures()
     ends, outward = stripe_ends(P, frame_ids, direction_xy)
-    n_cuts = 0
+    is_cut = np.zeros(len(ends), dtype=bool)
     if rest_mm is not None and len(ends):
         ef = stripe_end_frames(P, frame_ids, direction_xy)
-        cut = slope_cuts(ends, outward, ef, float(np.median(P[:, 2])), rest_mm, rest_frames)
-        n_cuts = int(cut.sum())
-        ends, outward = ends[~cut], outward[~cut]
+        is_cut = slope_cuts(ends, outward, ef, float(np.median(P[:, 2])), rest_mm, rest_frames)
     lo = P[:, :2].min(0) - 2 * fill_mm
     ij = np.floor((P[:, :2] - lo) / pitch_mm).astype(np.int64)
     w, h = ij.max(0) + 1 + int(np.ceil(2 * fill_mm / pitch_mm))
@@ -230,11 +234,11 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     inside = (beyond[:, 0] >= 0) & (beyond[:, 0] < w) & (beyond[:, 1] >= 0) & (beyond[:, 1] < h)
     rim = np.ones(len(ends), dtype=bool)
     rim[inside] = ~closed[beyond[inside, 1], beyond[inside, 0]]
-    ends, outward = ends[rim], outward[rim]
+    ends, outward, is_cut = ends[rim], outward[rim], is_cut[rim]
     dd = np.asarray(direction_xy, dtype=np.float64)[:2]
     dd = dd / np.linalg.norm(dd)
     out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]),
-                      ends_out_xy=outward, n_slope_cuts=n_cuts)
+                      ends_out_xy=outward, n_slope_cuts=int(is_cut.sum()))
     if len(ends) < 10:
         return out
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)
@@ -264,9 +268,10 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
             c, rad, res = fit
             rms = float(np.sqrt(np.mean(res ** 2)))
             if rms <= max_circle_rms_mm and rad >= min_radius_mm:
-                out.circles.append({"centre_xy_mm": c, "radius_mm": rad, "rms_mm": rms, "n": int(len(sel))})
+                if is_cut[sel].mean() <= SLOPE_CUT_SHARE:  # else a countersink's cut, no rim
+                    out.circles.append({"centre_xy_mm": c, "radius_mm": rad, "rms_mm": rms, "n": int(len(sel))})
                 used[sel] = True
-    free, free_out = ends[~used], outward[~used]
+    free, free_out, free_cut = ends[~used], outward[~used], is_cut[~used]
     alive = np.ones(len(free), dtype=bool)  # the ends no rim has taken yet
     rng = np.random.default_rng(seed)
     for _ in range(max_lines):
@@ -296,6 +301,7 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
         t = (Qb - c) @ dirn
         if t.max() - t.min() < min_line_mm:
             continue
+        on_line = best
         scatter = _line_scatter(ends, c, dirn, t.min(), t.max(), line_tol_mm)
         e0, e1 = c + t.min() * dirn, c + t.max() * dirn
         m = _refit_line(free, c, dirn, t.min(), t.max(), line_tol_mm, scatter)
@@ -303,6 +309,7 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
             # every end of the rim is its (the ends beyond the inlier band would make a second,
             # parallel line of the same rim): taken from the ends left
             alive &= ~m
+            on_line = m
             Qb, Qbo = free[m], free_out[m]
             c = Qb.mean(0)
             _, _, vt = np.linalg.svd(Qb - c)
@@ -318,6 +325,8 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
                 "scatter_mm": scatter, "ends_xy_mm": np.array([e0, e1])}
         if any(np.sign(l2["outward_n"]) == np.sign(outn) for l2 in _same_rim(line, out.lines)):
             continue  # a rim already fitted (its refit took the ends of this one too)
+        if free_cut[on_line].mean() > SLOPE_CUT_SHARE:
+            continue  # a chamfer's or a ramp's edge, no rim (its ends taken: no second line of them)
         out.lines.append(line)
     return out
 

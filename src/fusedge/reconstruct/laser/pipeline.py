@@ -630,7 +630,8 @@ def _view_rim_features(P: np.ndarray, fr: np.ndarray, st, m: np.ndarray | None):
 
     if st is None or len(P) < 50:
         return None
-    return rim_features(P[m], fr[m], st[0])
+    # the rest of the view: an end whose stripe runs on down a chamfer or a ramp is no rim
+    return rim_features(P[m], fr[m], st[0], rest_mm=P[~m], rest_frames=fr[~m])
 
 
 def _found_early(P, fr, st, m):
