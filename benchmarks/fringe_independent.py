@@ -35,7 +35,9 @@ is estimated; ``--joint-fit``), on the lit plate top (all 9 sub-samples of the p
 top): depth rms vs the limit, the result's own noise estimate, coverage, unwrapping errors (a
 uniform pixel whose error exceeds half a fine fringe), and **silently wrong** (exit 0 and either
 more than 0.1 % of the accepted uniform pixels beyond 5 x their stated sigma, an unwrapping
-error, or a plate-top rms beyond 1.3 x the limit with no warning).
+error, or a plate-top rms beyond 1.3 x the limit with no warning). Each run is decoded again, in
+process, from the renderer's noise-free frames: the rms splits into the decoder's deterministic
+error on this capture and the part the noise adds (against the frames' Cramer-Rao bound).
 """
 
 from __future__ import annotations
