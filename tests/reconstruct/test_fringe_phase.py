@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from fusedge.errors import InputError
-from fusedge.reconstruct.fringe.phase import (beat_period, compensate_gamma, quality_mask, temporal_unwrap,
-                                              wrap, wrapped_phase)
+from fusedge.reconstruct.fringe.phase import (beat_period, compensate_gamma, fringe_harmonics, quality_mask,
+                                              temporal_unwrap, wrap, wrapped_phase)
 
 
 def _frames(A, B, phi, n, gamma=None):
@@ -169,3 +169,26 @@ def test_noise_gain_predicts_the_compensated_phase_noise(rng, n, gamma):
         assert w.noise_gain.max() > 1.8 and w.noise_gain.min() < 0.6
     # without gamma compensation there is no gain map
     assert wrapped_phase(clean).noise_gain is None
+
+
+def test_four_step_noise_with_a_harmonic_that_varies_over_the_image(rng):
+    # a projector defocus that grows with the distance from its focus plane varies the fringe's
+    # 2nd harmonic over the image (here b2 / b1 from +0.25 to -0.10 across it, as a pillbox's
+    # transfer changes sign): the image's one ratio left b2 cos 2 phi in the residual, read as
+    # noise; fitted in a 31 px box it leaves the camera noise (truth 1.5 GL)
+    h, w = 240, 320
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    phi = 2 * np.pi * xx / 13.0 + 0.3 * yy / h
+    ratio = 0.25 - 0.35 * xx / (w - 1)
+    A, B, sigma = 120.0, 50.0, 1.5
+    d = 2 * np.pi * np.arange(4) / 4
+    st = np.stack([A + B * np.cos(phi - dk) + ratio * B * np.cos(2 * (phi - dk)) for dk in d])
+    st = (st + rng.normal(0, sigma, st.shape)).astype(np.float32)
+    wp = wrapped_phase(st)
+    m = np.ones((h, w), bool)
+    glob = fringe_harmonics(st, wp.phase, wp.modulation, m, window_px=5)
+    loc = fringe_harmonics(st, wp.phase, wp.modulation, m, window_px=5, harmonic_window_px=31)
+    inner = (slice(20, -20), slice(20, -20))
+    assert np.median(glob.noise_gl[inner]) > 1.5 * sigma  # the global ratio's leftover
+    assert np.median(loc.noise_gl[inner]) == pytest.approx(sigma, rel=0.05)
+    assert glob.second_harmonic_ratio == loc.second_harmonic_ratio  # the ratio itself: the image's

@@ -781,9 +781,9 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
     scale = np.float32(period_px / TWO_PI)
     h = ph.shape[0]
 
-    def regressors(r0: int, r1: int, texture: bool = True, periodic: bool = True) -> list:
+    def regressors(r0: int, r1: int, texture: bool = True, periodic: bool = True, second: bool = True) -> list:
         """The six regressors on rows r0..r1 (computed there only: the fit needs bands of rows);
-        ``texture`` / ``periodic`` False: None in their places."""
+        ``texture`` / ``periodic`` / ``second`` (the 2-px derivative) False: None in their places."""
         phi = ph[r0:r1]
         trig = []
         on = scale if no_profile is None else np.where(no_profile[r0:r1], np.float32(0), scale)
@@ -808,19 +808,24 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         gy = np.zeros_like(kx)
         gx[:, 1:-1] = 0.5 * (ap[:, 2:] - ap[:, :-2])
         gy[1:-1] = 0.5 * (ap[2:] - ap[:-2])
-        gx2 = np.zeros_like(kx)
-        gy2 = np.zeros_like(kx)
-        gx2[:, 2:-2] = 0.25 * (ap[:, 4:] - ap[:, :-4])
-        gy2[2:-2] = 0.25 * (ap[4:] - ap[:-4])
         if p0 == 0:  # the first image rows have no upper neighbours
             ky[0] = gy[0] = 0
-            gy2[:2] = 0
         if p1 == h:
             ky[-1] = gy[-1] = 0
-            gy2[-2:] = 0
         inner = slice(r0 - p0, r0 - p0 + (r1 - r0))
         inv_a = scale / np.maximum(ap, np.float32(1.0))
-        return [((kx * gx + ky * gy) * inv_a)[inner], ((kx * gx2 + ky * gy2) * inv_a)[inner]] + trig
+        out = [((kx * gx + ky * gy) * inv_a)[inner], None]
+        if second:
+            gx2 = np.zeros_like(kx)
+            gy2 = np.zeros_like(kx)
+            gx2[:, 2:-2] = 0.25 * (ap[:, 4:] - ap[:, :-4])
+            gy2[2:-2] = 0.25 * (ap[4:] - ap[:-4])
+            if p0 == 0:
+                gy2[:2] = 0
+            if p1 == h:
+                gy2[-2:] = 0
+            out[1] = ((kx * gx2 + ky * gy2) * inv_a)[inner]
+        return out + trig
 
     ok = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     # the derivative from 2 px away needs the 5 x 5 neighbourhood: the fit takes those pixels only,
@@ -902,16 +907,19 @@ def systematic_coordinate_error(phase, mean, coordinate_px, mask, *, period_px: 
         info["profile_error_px"] = float(np.sqrt(0.5 * np.sum(c ** 2)) * period_px / TWO_PI)
     if not (use_tex or use_per):
         return None, info
+    two = bool(use_tex and coef[1] != 0)  # the 2-px derivative kept
     out = np.zeros(ph.shape, np.float32)
     blocks = [(r, min(r + 64, h)) for r in range(0, h, 64)]  # cache-sized bands of rows
 
     def fill(rows):
         r0, r1 = rows
-        regs = regressors(r0, r1, texture=use_tex, periodic=use_per)
+        regs = regressors(r0, r1, texture=use_tex, periodic=use_per, second=two)
         o = out[r0:r1]
-        if use_tex:
+        if use_tex and two:
             o += np.where(ok5[r0:r1], np.float32(coef[0]) * regs[0] + np.float32(coef[1]) * regs[1],
                           np.float32(coef[0] + coef[1]) * regs[0])
+        elif use_tex:
+            o += np.float32(coef[0]) * regs[0]
         if use_per:
             o += sum(np.float32(ci) * g for ci, g in zip(c, regs[2:]))
         o *= ok[r0:r1]  # 0 where the 3 x 3 neighbourhood leaves the mask

@@ -136,8 +136,9 @@ class GammaCheck:
     def warning(self) -> str | None:
         if self.used != "captures" and self.reason is not None:
             # not determined: the given gamma is kept, unverified (a wrong one leaves a phase error
-            # periodic in N phi that no residual of the kept frames shows: a linear projector decoded
-            # as 2.2 with 4 steps on 845 lit plate-top px, 13.8 um rms against 8.3 um of limit)
+            # periodic in N phi that no residual of the kept frames shows; with 4 steps the profile
+            # correction takes most of it: a linear projector decoded as 2.2 and as 1 on 845 lit
+            # plate-top px, 13.76 and 13.70 um rms, benchmarks/fringe_independent.py)
             est = "" if self.estimate is None else f" (their point estimate {self.estimate:.3f}, not confirmed)"
             return (f"the calibration's projector gamma {self.given:g} could not be checked against the "
                     f"captures{est}: {self.reason}; a wrong gamma leaves a depth error periodic in the fringe "
