@@ -50,10 +50,43 @@ def test_nn_distances_against_kdtree(rng):
     # blocks of 64 rows: a count that is no multiple of it, duplicates included (distance 0)
     from fusedge.edges3d.preprocess import _nn_distances
 
+    from fusedge.edges3d.preprocess import _nn_distances_brute
+
     xy = rng.uniform(0, 3, (150, 2))
     xy[149] = xy[3]
     d, _ = cKDTree(xy).query(xy, k=2)
     assert np.allclose(_nn_distances(xy), d[:, 1], rtol=0, atol=1e-12)
+    # the sorted sweep (a few steps on a grid, brute force where 64 steps do not settle it: a column
+    # of equal x) gives the brute force's values exactly, and the k-d tree's to 1e-12
+    gx, gy = np.meshgrid(np.arange(25) * PITCH, np.arange(24) * PITCH)
+    for pts in (np.column_stack([gx.ravel(), gy.ravel()]) + rng.normal(0, 1e-3 * PITCH, (600, 2)),
+                np.column_stack([np.zeros(300), rng.uniform(0, 1, 300)]), np.round(rng.uniform(0, 1, (400, 2)), 1)):
+        d, _ = cKDTree(pts).query(pts, k=2)
+        assert np.array_equal(_nn_distances(pts), _nn_distances_brute(pts))
+        assert np.allclose(_nn_distances(pts), d[:, 1], rtol=0, atol=1e-12)
+
+
+def test_grid_in_chunks(rng, monkeypatch):
+    # The grid's two passes over the cloud run in chunks of rows: with chunks of 97 rows (the pitch
+    # window's points spread over many of them, a chunk's extent missing the window skipped) the same
+    # grid as in one chunk, and each cell the last of its points, rint((c - min) / pitch) per axis.
+    import fusedge.edges3d.preprocess as pp
+
+    P, _, _ = _plate_cloud(rng)
+    one = [pp.build_ortho_grid(P, max_cells=4000, reduce=r) for r in ("pick", "mean")]
+    monkeypatch.setattr(pp, "_CHUNK", 97)
+    many = [pp.build_ortho_grid(P, max_cells=4000, reduce=r) for r in ("pick", "mean")]
+    for a, b in zip(one, many):
+        assert a.pitch_mm == b.pitch_mm == 3 * a.cloud_pitch_mm and a.cloud_pitch_mm == b.cloud_pitch_mm
+        assert np.array_equal(a.xyz_mm, b.xyz_mm, equal_nan=True) and np.array_equal(a.count, b.count)
+    p = many[0].pitch_mm
+    ix = np.rint((P[:, 0] - P[:, 0].min()) / p).astype(int)
+    iy = np.rint((P[:, 1] - P[:, 1].min()) / p).astype(int)
+    last = np.full(many[0].shape, -1)
+    last[iy, ix] = np.arange(len(P))
+    occ = last >= 0
+    assert np.array_equal(many[0].occupied, occ) and np.array_equal(many[0].xyz_mm[occ], P[last[occ]])
+    assert abs(many[0].cloud_pitch_mm - PITCH) < 1e-9
 
 
 def test_grid_cells_match_per_point_rounding(rng):
@@ -184,3 +217,55 @@ def test_outer_envelope_moves_the_line_to_the_edge(rng):
     side = 1.0 if lf.normal[1] < 0 else -1.0  # the part lies toward -y
     p = _outer_envelope(lf, side, pts, reach_mm=0.6)
     assert abs(p[1]) < 2 * PITCH
+
+
+def test_neighbour_median_against_nanmedian(rng):
+    # The outlier test's per-cell median of the 3-D distances to the neighbours present: a pruned
+    # sorting network on the 4 directions' distances, the cells lacking a neighbour sorted apart;
+    # numpy.nanmedian over the 8 neighbour planes is the oracle (bit-identical: same float32 values)
+    import warnings
+
+    from fusedge.edges3d.preprocess import _neighbour_median_mm, neighbour_distances_mm
+
+    P, _, _ = _plate_cloud(rng)
+    g = build_ortho_grid(P, max_cells=4000, reduce="pick")
+    xyz = g.xyz_mm.copy()
+    xyz[rng.random(g.shape) < 0.15] = np.nan  # gaps: cells with 0 - 8 neighbours
+    xyz[5:8, 5:8] = np.nan
+    xyz[6, 6] = g.xyz_mm[6, 6]  # an isolated cell: no neighbour
+    xyz[10, 10, 2] = np.nan  # an occupied cell whose depth is missing
+    xyz[30:33, 30:34] = np.nan
+    xyz[31, 31:33] = g.xyz_mm[31, 31:33]  # two cells of one neighbour each
+    cnt = np.where(np.isnan(xyz[..., 0]), 0, 1)
+    g = type(g)(xyz, cnt, g.origin_mm, g.pitch_mm)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # (all-NaN cells)
+        ref = np.nanmedian(neighbour_distances_mm(g), axis=-1)
+    got = _neighbour_median_mm(g)
+    assert got.dtype == np.float32 and np.array_equal(got, ref, equal_nan=True)
+    assert np.isnan(got[6, 6]) and np.isnan(got[10, 10]) and np.isfinite(got[20, 20]) == np.isfinite(ref[20, 20])
+    n = np.isfinite(neighbour_distances_mm(g)).sum(-1)
+    assert {0, 1, 2, 3, 4, 5, 6, 7, 8} <= set(n[g.occupied].tolist())  # every count of neighbours tried
+
+
+@pytest.mark.parametrize("radius", [2, 3, 4, 6])
+@pytest.mark.parametrize("fraction", [0.25, 0.3])
+def test_step_edges_rule_against_hypot(rng, radius, fraction):
+    # Algorithm 1's |vector sum| > fraction * S_half (the sum's magnitude by np.hypot, as the paper
+    # writes it) on random object masks: the same edge cells and points, in np.argwhere's order
+    from scipy import ndimage
+
+    from fusedge.edges3d.detectors import _disc_offsets, neighbour_vector_sum
+    from fusedge.edges3d.preprocess import OrthoGrid
+
+    h, w = 70, 90
+    obj = ndimage.binary_opening(rng.random((h, w)) < 0.6)
+    xyz = np.dstack([*np.meshgrid(np.arange(w) * PITCH, np.arange(h) * PITCH), np.full((h, w), 100.0)])
+    xyz[rng.random((h, w)) < 0.05] = np.nan
+    g = OrthoGrid(xyz, np.isfinite(xyz[..., 0]).astype(int), np.zeros(2), PITCH)
+    e = step_edges(g, obj, radius_cells=radius, min_sum_fraction=fraction)
+    s = neighbour_vector_sum(obj, radius_cells=radius)
+    s_half = float(np.clip(_disc_offsets(radius)[0], 0, None).sum())
+    ref = obj & g.occupied & (np.hypot(s[..., 0], s[..., 1]) > fraction * s_half)
+    assert ref.any() and np.array_equal(e.mask, ref)
+    assert np.array_equal(e.cells, np.argwhere(ref)) and np.array_equal(e.points_mm, xyz[ref])
