@@ -133,8 +133,13 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
         ok = (c >= mm) & (c >= mp) & (mm > 0) & (mp > 0)
         # Parabola on the log-magnitude: exact for the Gaussian profile of a Gaussian-blurred
         # step (no phase bias), where a parabola on the magnitude itself is off by up to 0.02 px.
+        # (the pixel's own log from the first pass on the second: np.log's values, elementwise)
         with np.errstate(divide="ignore", invalid="ignore"):
-            lm, l0, lp = np.log(mm), np.log(c), np.log(mp)
+            lm, lp = np.log(mm), np.log(mp)
+            if todo is None:
+                l0 = log_m0 = np.log(c)
+            else:
+                l0 = log_m0.take(todo)
             den = lm - 2 * l0 + lp
             off = 0.5 * (lm - lp) / den
         ok &= den < 0

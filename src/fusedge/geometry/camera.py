@@ -128,18 +128,16 @@ class Camera:
     def distort_normalized(self, xy) -> np.ndarray:
         """Apply the distortion model to (N, 2) ideal normalised coordinates."""
         xy = _as_points(xy, "xy", 2)
-        k1, k2, p1, p2, k3 = self.dist
-        x, y = xy[:, 0], xy[:, 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        out = np.empty((len(x), 2))  # (the columns written in place: np.column_stack costs more)
-        out[:, 0] = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        out[:, 1] = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        out = np.empty((len(xy), 2))  # (the columns written in place: np.column_stack costs more)
+        out[:, 0], out[:, 1] = self._distort_columns(xy[:, 0], xy[:, 1])
         return out
 
     def normalized_to_pixels(self, xy_d) -> np.ndarray:
+        return self._pixels_of_columns(xy_d[:, 0], xy_d[:, 1])
+
+    def _pixels_of_columns(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`normalized_to_pixels` of the columns ``x``, ``y``: (N, 2) pixels."""
         K = self.K
-        x, y = xy_d[:, 0], xy_d[:, 1]
         out = np.empty((len(x), 2))
         out[:, 0] = K[0, 0] * x + K[0, 1] * y + K[0, 2]
         out[:, 1] = K[1, 1] * y + K[1, 2]
@@ -162,17 +160,29 @@ class Camera:
         """
         Xc = self.to_camera(points_mm)
         z = Xc[:, 2]
+        # Column by column, on contiguous columns (the values of the (N, 2) expressions
+        # ``Xc[:, :2] / z[:, None]``, the row masks and distort_normalized / normalized_to_pixels, whose
+        # broadcasts and strided columns cost more on the few hundred points of a ROI outline)
         with np.errstate(divide="ignore", invalid="ignore"):
-            xy = Xc[:, :2] / z[:, None]
-        xy[z <= 0] = np.nan
+            x, y = Xc[:, 0] / z, Xc[:, 1] / z
+        bad = z <= 0
         if self.has_distortion:
             rmax = self.max_radius_normalized
             if np.isfinite(rmax):
-                # (x^2 + y^2 column by column: the values of (xy**2).sum(axis=1), whose reduction across
-                # the two columns takes NumPy's slow path)
-                xy[xy[:, 0] * xy[:, 0] + xy[:, 1] * xy[:, 1] > rmax * rmax] = np.nan
-        uv = self.normalized_to_pixels(self.distort_normalized(xy))
+                bad |= x * x + y * y > rmax * rmax
+        if bad.any():
+            x[bad] = np.nan
+            y[bad] = np.nan
+        uv = self._pixels_of_columns(*(self._distort_columns(x, y) if self.has_distortion else (x, y)))
         return (uv, z) if return_depth else uv
+
+    def _distort_columns(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`distort_normalized` on the columns ``x``, ``y``: the same expressions, the same values."""
+        k1, k2, p1, p2, k3 = self.dist
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
 
     def undistort_normalized(self, xy_d, *, iterations: int = 20, groups=None) -> np.ndarray:
         """Invert the distortion model: (N, 2) distorted -> ideal normalised coordinates.
@@ -194,23 +204,71 @@ class Camera:
             starts = (np.cumsum(sizes) - sizes)[sizes > 0]  # reduceat needs non-empty runs
             sizes = sizes[sizes > 0]
             active = np.ones(len(x), dtype=bool)
+        # The Newton step's terms, each product formed once and shared (in the order and grouping of
+        # the written-out expressions, so the same values: e.g. 2 * x * x is (2 * x) * x in both
+        # ``fx`` and ``j11``; the Jacobian is symmetric, j21 is j12), in place where a temporary is
+        # not needed again. The coefficients' products are numbers, formed once.
+        c2k2, c3k3, c2p1, c2p2, c6p1, c6p2 = 2 * k2, 3 * k3, 2 * p1, 2 * p2, 6 * p1, 6 * p2
+        xd, yd = xy_d[:, 0], xy_d[:, 1]
         for _ in range(iterations):
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
-            fx = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xy_d[:, 0]
-            fy = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - xy_d[:, 1]
-            j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-            j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-            j21 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-            j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * fx - j12 * fy) / det
-            dy = (-j21 * fx + j11 * fy) / det
+            r2 = x * x
+            r2 += y * y
+            radial = r2 * k3
+            radial += k2
+            radial *= r2
+            radial += k1
+            radial *= r2
+            radial += 1  # 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial = c3k3 * r2
+            dradial += c2k2
+            dradial *= r2
+            dradial += k1  # d radial / d r2: k1 + r2 * (2 k2 + 3 k3 r2)
+            x2 = 2 * x
+            y2 = 2 * y
+            xx2, yy2, xy2 = x2 * x, y2 * y, x2 * y
+            p1x, p2x = c2p1 * x, c2p2 * x
+            # fx = x radial + 2 p1 x y + p2 (r2 + 2 x x) - x_d
+            fx = x * radial
+            fx += p1x * y
+            t = r2 + xx2
+            t *= p2
+            fx += t
+            fx -= xd
+            # fy = y radial + p1 (r2 + 2 y y) + 2 p2 x y - y_d
+            fy = y * radial
+            t = r2 + yy2
+            t *= p1
+            fy += t
+            fy += p2x * y
+            fy -= yd
+            # j11 = radial + 2 x x dradial + 2 p1 y + 6 p2 x, j22 = radial + 2 y y dradial + 6 p1 y + 2 p2 x
+            j11 = xx2 * dradial
+            j11 += radial
+            j11 += c2p1 * y
+            j11 += c6p2 * x
+            j22 = yy2 * dradial
+            j22 += radial
+            j22 += c6p1 * y
+            j22 += p2x
+            # j12 = j21 = 2 x y dradial + 2 p1 x + 2 p2 y
+            j12 = xy2 * dradial
+            j12 += p1x
+            j12 += c2p2 * y
+            det = j11 * j22
+            det -= j12 * j12
+            dx = j22 * fx
+            dx -= j12 * fy
+            dx /= det
+            dy = j11 * fy
+            dy -= j12 * fx  # (-j21 fx + j11 fy: the same sum)
+            dy /= det
             if groups is None:
                 x -= dx
                 y -= dy
-                if np.nanmax(np.abs(dx) + np.abs(dy), initial=0.0) < 1e-15:
+                # (np.nanmax(..., initial=0.0)'s value: its maximum ignoring NaN, without its wrapper)
+                np.abs(dx, out=dx)
+                dx += np.abs(dy, out=dy)
+                if np.fmax.reduce(dx, initial=0.0) < 1e-15:
                     break
                 continue
             x -= np.where(active, dx, 0.0)  # a converged run keeps its values (x - 0.0 == x)

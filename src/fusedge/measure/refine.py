@@ -11,6 +11,7 @@ finally a robust geometric fit in millimetres.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -77,12 +78,20 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     """Mask of (union of polys_in) minus (union of polys_out), on its bounding box. The mask is a view of
     this thread's work buffer (fusedge._scratch): valid until the next call in the thread."""
     H, W = image_shape[:2]
-    allp = np.vstack([p for p in polys_in if len(p)])
-    allp = allp[np.all(np.isfinite(allp), axis=1)]
-    if len(allp) == 0:
+    # (the finite rows and the extremes column by column: the values of np.all(..., axis=1) and of
+    # min(0) / max(0), which take NumPy's slow path across the two columns; one polygon, no vstack)
+    ins = [p for p in polys_in if len(p)]
+    allp = ins[0] if len(ins) == 1 else np.vstack(ins)
+    px_, py_ = allp[:, 0], allp[:, 1]
+    fin = np.isfinite(px_)
+    fin &= np.isfinite(py_)
+    if not fin.all():
+        i_ = fin.nonzero()[0]
+        px_, py_ = px_.take(i_), py_.take(i_)
+    if len(px_) == 0:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
-    x0, y0 = np.floor(allp.min(0)).astype(int) - 2
-    x1, y1 = np.ceil(allp.max(0)).astype(int) + 3
+    x0, y0 = math.floor(px_.min()) - 2, math.floor(py_.min()) - 2
+    x1, y1 = math.ceil(px_.max()) + 3, math.ceil(py_.max()) + 3
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 5 or y1 - y0 < 5:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
@@ -92,8 +101,11 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     m[:] = 0
     shift = np.array([x0, y0], float)
     def pts(p):
-        q = p[np.all(np.isfinite(p), axis=1)] - shift
-        return [np.round(q * 16).astype(np.int32)]
+        f = np.isfinite(p[:, 0])  # (the finite rows column by column, as above)
+        f &= np.isfinite(p[:, 1])
+        q = (p if f.all() else p.take(f.nonzero()[0], axis=0)) - shift
+        q *= 16
+        return [q.round().astype(np.int32)]
     for p in polys_in:
         cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
     for p in polys_out:
