@@ -44,7 +44,7 @@ class SubpixelEdges:
         """The points of ``keep`` (a bool mask or indices), by ``take`` (the same rows; a row gather of an
         (N, 2) array by a mask or a fancy index costs 10-25x more)."""
         keep = np.asarray(keep)
-        i = np.flatnonzero(keep) if keep.dtype == bool else keep
+        i = keep.ravel().nonzero()[0] if keep.dtype == bool else keep
         return SubpixelEdges(self.uv_px.take(i, axis=0), self.normal.take(i, axis=0), self.magnitude.take(i))
 
 
@@ -98,7 +98,7 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
     indices of the pixels placed. ``gxf, gyf, magf``: a crop's raveled gradients, or several crops'
     concatenated (``base``: each pixel's crop's offset in them); ``w, h``: each pixel's crop size
     (numbers for one crop, arrays for several: the same operations on every pixel in one pass)."""
-    inside = np.flatnonzero((xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1))
+    inside = ((xs > 0) & (xs < w - 1) & (ys > 0) & (ys < h - 1)).ravel().nonzero()[0]
     xs, ys = xs.take(inside), ys.take(inside)
     if np.ndim(w):
         w = w.take(inside)
@@ -151,15 +151,15 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
             np.add(v, o, out=v, where=~ax)
             pk = c - 0.25 * (mm - mp) * off
             np.copyto(peak, pk, where=ok)
-            todo = np.flatnonzero(~ok)
+            todo = (~ok).ravel().nonzero()[0]
         else:
-            idx = todo.take(np.flatnonzero(ok))
+            idx = todo.take(ok.ravel().nonzero()[0])
             o, axo = off[ok], ax[ok]
             u[idx] += np.where(axo, o, 0.0)
             v[idx] += np.where(axo, 0.0, o)
             peak[idx] = c[ok] - 0.25 * (mm[ok] - mp[ok]) * o
             placed[idx] = True
-    keep = np.flatnonzero(placed)
+    keep = placed.ravel().nonzero()[0]
     uv = np.empty((len(keep), 2))
     uv[:, 0], uv[:, 1] = u.take(keep), v.take(keep)
     n = np.empty((len(keep), 2))
@@ -203,7 +203,7 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         return empty
     if high is None:
         # (by take of the flat indices: the values of mag[roi], in the same order; a bool-mask gather costs more)
-        vals = np.concatenate([mag.ravel().take(np.flatnonzero(roi)) for _, _, _, _, mag, roi in parts])
+        vals = np.concatenate([mag.ravel().take(roi.ravel().nonzero()[0]) for _, _, _, _, mag, roi in parts])
         ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
                else high_fraction_of_peak * quantile(vals, 0.995))
         high = float(max(ref, 4 * median(vals), 1e-6))
@@ -224,7 +224,7 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         edges &= roi  # (False outside the ROI: no inverted mask)
         # (by flat index of a bool array: np.nonzero of a 2-D array, or of Canny's uint8 output, is
         # several times slower)
-        pix.append(np.divmod(np.flatnonzero(edges), edges.shape[1]))
+        pix.append(np.divmod(edges.ravel().nonzero()[0], edges.shape[1]))
     cnt = np.array([len(ys) for ys, _ in pix])
     if not cnt.sum():
         return empty
@@ -311,7 +311,7 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
                   L2gradient=True)
     edges = np.greater(ef, 0, out=work_buffer("tiles.edges", total, bool))
     edges &= roif
-    flat = np.flatnonzero(edges)
+    flat = edges.ravel().nonzero()[0]
     if not len(flat):
         return empty
     k = np.searchsorted(starts, flat, side="right") - 1  # each edge pixel's piece

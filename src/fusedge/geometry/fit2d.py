@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fusedge.errors import EstimationError
-from fusedge.geometry.stats import count_rows, median
+from fusedge.geometry.stats import count_rows, median, median_in_place
 
 
 @dataclass(frozen=True)
@@ -66,21 +66,28 @@ def circle_kasa(points) -> tuple[np.ndarray, float]:
     return c + c0, float(np.sqrt(r2))
 
 
-def _tukey(r, c):
-    u = r / c
-    w = u * u  # (1 - u**2) ** 2 in place: the same values, no temporaries
-    np.subtract(1, w, out=w)
-    # 0 where |u| >= 1: there 1 - u^2 <= 0 (and only there: below 1, u^2 rounds below 1), so clipping it
-    # at 0 before squaring gives the values of ``w[np.abs(u) >= 1] = 0`` after it (NaN stays NaN), in
-    # one pass instead of three (the mask assignment is the slowest of them)
-    np.maximum(w, 0.0, out=w)
-    w *= w
-    return w
-
-
 def _median(a: np.ndarray) -> float:
     """``np.median`` of a 1-D array (same value), without its overhead (called per IRLS iteration)."""
     return float(median(a))
+
+
+def _median_own(a: np.ndarray) -> float:
+    """:func:`_median` of a fresh array whose order is not needed again (partitioned in place, no copy)."""
+    return float(median_in_place(a))
+
+
+def _tukey_own(r, c):
+    """Tukey's biweight ``(1 - (r / c)^2)^2``, 0 where ``|r| >= c``, of a fresh array ``r``: computed in its
+    buffer (``r`` is overwritten by the weights)."""
+    r /= c
+    np.multiply(r, r, out=r)  # (1 - u**2) ** 2 in place: the same values, no temporaries
+    np.subtract(1, r, out=r)
+    # 0 where |u| >= 1: there 1 - u^2 <= 0 (and only there: below 1, u^2 rounds below 1), so clipping it
+    # at 0 before squaring gives the values of ``w[np.abs(u) >= 1] = 0`` after it (NaN stays NaN), in
+    # one pass instead of three (the mask assignment is the slowest of them)
+    np.maximum(r, 0.0, out=r)
+    r *= r
+    return r
 
 
 def _solve_spd3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -141,23 +148,25 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
         np.sqrt(dist, out=dist)
         res = dist - r
         if robust and it > 0:
-            ia = np.flatnonzero(w > 0)  # (the active residuals by take: res[w > 0]'s values, faster)
+            ia = (w > 0).ravel().nonzero()[0]  # (the active residuals by take: res[w > 0]'s values, faster)
             n_act = len(ia)
             ra = res.take(ia)
-            med = _median(ra) if n_act > 3 else 0.0
+            # (both medians on arrays of their own, partitioned in place: the residuals' deviations from
+            # their median have the same median in any order)
+            med = _median_own(ra) if n_act > 3 else 0.0
             if n_act > 3:
                 dev = ra - med
-                s = 1.4826 * _median(np.abs(dev, out=dev))
+                s = 1.4826 * _median_own(np.abs(dev, out=dev))
             else:
                 s = 0.0
             s = max(s, scale_floor, 1e-12)
             # Centred residuals: a biased start (radius off) must not reject every point.
-            w = _tukey(res - med, tukey_c * s)
+            w = _tukey_own(res - med, tukey_c * s)
         if np.count_nonzero(w) < 3:
             raise EstimationError("robust circle fit: fewer than 3 points kept")
         # Gauss-Newton step on (cx, cy, r): residual_i = |p_i - c| - r, Jacobian -U^T; the weighted
         # normal equations (U W U^T) step = U W res.
-        if dist.min() > 0:  # (the usual case: plain divisions, the values of the masked ones; NaN: not taken)
+        if np.minimum.reduce(dist) > 0:  # (dist.min(); the usual case: plain divisions, the values of the masked ones; NaN: not taken)
             np.divide(dx, dist, out=U[0])
             np.divide(dy, dist, out=U[1])
         else:
@@ -181,7 +190,7 @@ def fit_circle(points, *, init=None, robust: bool = True, tukey_c: float = 4.685
     sig = rms / np.sqrt(max(n, 1))
     return CircleFit(center=c, radius=float(r), rms=rms, n_points=n, inliers=inl, residuals=res,
                      sigma_center=float(np.sqrt(2) * sig), sigma_radius=float(sig),
-                     coverage_deg=_coverage_deg(P.take(np.flatnonzero(inl), axis=0), c) if coverage else float("nan"))
+                     coverage_deg=_coverage_deg(P.take(inl.ravel().nonzero()[0], axis=0), c) if coverage else float("nan"))
 
 
 def _principal_direction(sxx: float, sxy: float, syy: float) -> np.ndarray:
@@ -206,8 +215,8 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         nrm = np.array([-d0[1], d0[0]]) / np.linalg.norm(d0)
         res = (x - p0[0]) * nrm[0] + (y - p0[1]) * nrm[1]
         med = _median(res)
-        s = max(1.4826 * _median(np.abs(res - med)), scale_floor, 1e-12)
-        w = _tukey(res - med, tukey_c * s) if robust else w
+        s = max(1.4826 * _median_own(np.abs(res - med)), scale_floor, 1e-12)
+        w = _tukey_own(res - med, tukey_c * s) if robust else w
     # (the convergence test on two reused buffers; the weights are >= 0, so |w| is w: the values and
     # decisions of ``np.allclose(w_new, w, rtol=tol, atol=1e-10)``)
     dw, thr, conv = np.empty(len(P)), np.empty(len(P)), np.empty(len(P), bool)
@@ -226,8 +235,8 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
         if not robust:
             break
         ares = np.abs(res)  # (|res| of the points kept: every point while all weights are > 0, no gather)
-        s = max(1.4826 * _median(ares if n_act == len(ares) else ares[act]), scale_floor, 1e-12)
-        w_new = _tukey(res, tukey_c * s)
+        s = max(1.4826 * _median_own(ares if n_act == len(ares) else ares[act]), scale_floor, 1e-12)
+        w_new = _tukey_own(res, tukey_c * s)  # (res is not needed again)
         np.abs(np.subtract(w_new, w, out=dw), out=dw)
         np.multiply(w, tol, out=thr)
         thr += 1e-10
@@ -239,7 +248,7 @@ def fit_line(points, *, init=None, robust: bool = True, tukey_c: float = 4.685, 
     if d[0] < 0 or (d[0] == 0 and d[1] < 0):
         d = -d
     nrm = np.array([-d[1], d[0]])
-    Pi = P.take(np.flatnonzero(inl), axis=0)  # (P[inl]'s rows by take: faster on (N, 2), the same values)
+    Pi = P.take(inl.ravel().nonzero()[0], axis=0)  # (P[inl]'s rows by take: faster on (N, 2), the same values)
     c = Pi.mean(0)
     res = (P - c) @ nrm
     rms = float(np.sqrt(np.mean(res[inl] ** 2)))

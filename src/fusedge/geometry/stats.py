@@ -14,10 +14,13 @@ import math
 import numpy as np
 
 
-def _pair(a: np.ndarray, lo: int, hi: int):
-    """Order statistics ``lo`` and ``hi = lo`` or ``lo + 1`` of a 1-D array (by one partition)."""
-    p = np.partition(a, hi)
-    return (p[hi], p[hi]) if hi == lo else (p[:hi].max(), p[hi])
+def _pair(a: np.ndarray, lo: int, hi: int, *, in_place: bool = False):
+    """Order statistics ``lo`` and ``hi = lo`` or ``lo + 1`` of a 1-D array (by one partition; with
+    ``in_place``, of ``a`` itself, which is left reordered)."""
+    # (np.partition's copy and partition, and ``max``'s reduction, without their wrappers: the same values)
+    p = a if in_place else a.copy()
+    p.partition(hi)
+    return (p[hi], p[hi]) if hi == lo else (np.maximum.reduce(p[:hi]), p[hi])
 
 
 def median(a: np.ndarray):
@@ -28,6 +31,17 @@ def median(a: np.ndarray):
         raise ValueError("median of an empty array")
     k = n // 2
     lo, hi = _pair(a.ravel(), k - 1 + n % 2, k)
+    return hi if n % 2 else (lo + hi) / 2
+
+
+def median_in_place(a: np.ndarray):
+    """:func:`median` of a non-empty 1-D array that the caller no longer needs in its order: partitioned in
+    place (no copy), the same value and scalar type (a median does not depend on the order)."""
+    n = a.size
+    if n == 0:
+        raise ValueError("median of an empty array")
+    k = n // 2
+    lo, hi = _pair(a, k - 1 + n % 2, k, in_place=True)
     return hi if n % 2 else (lo + hi) / 2
 
 

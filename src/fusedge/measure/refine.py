@@ -59,9 +59,10 @@ _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-7
 
 def _rows(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     """``a[m]`` for a bool mask or indices ``m`` over the rows of ``a``, by ``take`` (the same rows; NumPy's
-    row gather of an (N, 2) or (N, 3) array by a mask or a fancy index costs 10-25x more)."""
+    row gather of an (N, 2) or (N, 3) array by a mask or a fancy index costs 10-25x more). (Here and below
+    ``m.ravel().nonzero()[0]`` is ``np.flatnonzero(m)``, the same indices without its two wrapper calls.)"""
     m = np.asarray(m)
-    return a.take(np.flatnonzero(m) if m.dtype == bool else m, axis=0)
+    return a.take(m.ravel().nonzero()[0] if m.dtype == bool else m, axis=0)
 
 
 def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -132,9 +133,9 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
     for j, a in enumerate(range(0, mask.shape[across], width)):
         piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
         if across == 1:
-            rows, cols = np.flatnonzero(rows_of[:, j]), np.flatnonzero(cols_all[a : a + width])
+            rows, cols = rows_of[:, j].ravel().nonzero()[0], cols_all[a : a + width].ravel().nonzero()[0]
         else:
-            rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+            rows, cols = piece.any(axis=1).ravel().nonzero()[0], piece.any(axis=0).ravel().nonzero()[0]
         if len(rows) == 0:
             continue
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
@@ -159,7 +160,7 @@ def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
     rows_any, cols_any = m.any(axis=3), m.any(axis=1)  # (nr, size, nc): a square's rows; (nr, nc, size)
     out = []
     for i, j in zip(*np.nonzero(cols_any.any(axis=2))):
-        rows, cols = np.flatnonzero(rows_any[i, :, j]), np.flatnonzero(cols_any[i, j])
+        rows, cols = rows_any[i, :, j].ravel().nonzero()[0], cols_any[i, j].ravel().nonzero()[0]
         r0, r1 = i * size + rows[0], i * size + rows[-1] + 1
         c0, c1 = j * size + cols[0], j * size + cols[-1] + 1
         out.append((mask[r0:r1, c0:c1], (x0 + c0, y0 + r0, x0 + c1, y0 + r1)))
@@ -222,7 +223,7 @@ def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
 def _inliers_of(fit, sel: np.ndarray) -> np.ndarray:
     """The fit's inlier flags spread back onto the full point set (False outside ``sel``)."""
     out = np.zeros(len(sel), bool)
-    out[np.flatnonzero(sel)[fit.inliers]] = True
+    out[sel.ravel().nonzero()[0][fit.inliers]] = True
     return out
 
 
@@ -256,8 +257,8 @@ def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5,
         return []
     thr = max(min_cov, rel * cov.max())
     above = np.concatenate(([False], cov >= thr, [False]))  # (np.r_'s values; its parsing costs ~20x more)
-    starts = np.flatnonzero(~above[:-1] & above[1:])
-    stops = np.flatnonzero(above[:-1] & ~above[1:])
+    starts = (~above[:-1] & above[1:]).ravel().nonzero()[0]
+    stops = (above[:-1] & ~above[1:]).ravel().nonzero()[0]
     out = []
     for a, b_ in zip(starts, stops):
         w = cov[a:b_].astype(float)
@@ -294,7 +295,7 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     cen, rad, ok = circumcircles(*(pts.take(idx[:, j], axis=0) for j in range(3)))  # (take: the rows of pts[idx[:, j]])
     dc = cen - c0
     ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
-    ok = np.flatnonzero(ok)
+    ok = ok.ravel().nonzero()[0]
     cen, rad = cen.take(ok, axis=0), rad.take(ok)
     if len(cen) == 0:
         return None
@@ -343,7 +344,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
         inl = d2 > lo[:, None]
         inl &= d2 < hi[:, None]
-        f = np.flatnonzero(inl)  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
+        f = inl.ravel().nonzero()[0]  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
         # The sector of each inlier only (the angle of every point is the costly part).
         sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
                .astype(np.intp) % n_sec)
@@ -603,8 +604,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
         if found is not None:
             e_b, ab_b = found
-            away = np.flatnonzero(np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
-                                  > RIM_BAND_PX * scale)
+            away = (np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
+                                  > RIM_BAND_PX * scale).ravel().nonzero()[0]
             band = {"edges": SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
                                            np.vstack([e.normal.take(away, axis=0), e_b.normal]),
                                            np.r_[e.magnitude.take(away), e_b.magnitude]),
@@ -622,7 +623,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
     fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
-    idx = np.flatnonzero(sel)[fit.inliers]
+    idx = sel.ravel().nonzero()[0][fit.inliers]
     pol, frac = _polarity(cosang[idx])
     # A bright aperture (a back-light through the hole) is bounded by the bottom rim wherever the camera
     # sees the wall: where the top rim shows outside it as the parallax predicts, that is the top rim.
@@ -637,7 +638,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         r0 = near_r[0] if near_r else outside["radius_mm"]
         win = _window_between(cands, r0, scale)
         fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
-        idx = np.flatnonzero(sel)[fit.inliers]
+        idx = sel.ravel().nonzero()[0][fit.inliers]
         pol, frac = _polarity(cosang[idx])
     others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
                "role": ("inside the top rim: far rim of the visible wall or the see-through aperture"
@@ -659,7 +660,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
     wall_profile = None
-    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(np.flatnonzero(sel)),
+    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(sel.ravel().nonzero()[0]),
                                                                 _rows(ab, sel), scale, prof)
     if corrected is not None:
         fit0 = fit
@@ -762,7 +763,7 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
         d += dy * dy
         np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
-        f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
+        f = (np.abs(d, out=d) < scale).ravel().nonzero()[0]  # (thickness, point) pairs by flat index
         # The sector of the hits only (the angle of every point and thickness is the costly part).
         sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
                .astype(np.intp) % n_sec)
@@ -871,7 +872,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     for a in range(0, len(P), C):
         n_ = min(C, len(P) - a)
         v = cv2.transform(P3[a:a + n_], M, dst=vb[:n_]).reshape(-1)
-        band.append(np.flatnonzero(np.less(np.abs(v, out=v), half_w, out=fb[:n_])) + a)
+        band.append(np.less(np.abs(v, out=v), half_w, out=fb[:n_]).ravel().nonzero()[0] + a)
     band = np.concatenate(band)
     # The band's rows by take and their coordinates column by column (P[band] and (N, 3) - (3,) take
     # NumPy's slow paths for rows of three: several times the time, the same values).
@@ -879,7 +880,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     r0, r1, r2 = rel[:, 0] - X0[0], rel[:, 1] - X0[1], rel[:, 2] - X0[2]
     dot = lambda v3: r0 * v3[0] + r1 * v3[1] + r2 * v3[2]  # noqa: E731 (by column: see refine_line)
     off = dot(m3)
-    near = np.flatnonzero((off > lo) & (off < hi))
+    near = ((off > lo) & (off < hi)).ravel().nonzero()[0]
     r0, r1, r2, off = r0[near], r1[near], r2[near], off[near]
     along = dot(d3)
     top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
@@ -1238,7 +1239,7 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         if ok.sum() < 20:
             out.append(None)
             continue
-        u3 = uv3 if ok.all() else uv3.take(np.flatnonzero(ok), axis=0)  # (the rows inside: uv3[ok], by take)
+        u3 = uv3 if ok.all() else uv3.take(ok.ravel().nonzero()[0], axis=0)  # (the rows inside: uv3[ok], by take)
         uv = (lag.T @ u3).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
         xs_, ys_ = u3[..., 0], u3[..., 1]
@@ -1389,7 +1390,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         """The strip per sector (px) for thickness T, and the sectors where it merges with the rim or
         pulls it (a wider strip is a separate edge: its pull under 0.01 px)."""
         g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
-        return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
+        return g_, ((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px))).ravel().nonzero()[0]
 
     # The detector's own points check the model: in a sector where the profile puts the top edge x px
     # from the circle and the pull at p px, the sector's edge points lie x + p from it.
@@ -1586,7 +1587,7 @@ def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
         x, y = uv[:, 0], uv[:, 1]  # (column by column: see refine_line)
         return np.isfinite(x) & np.isfinite(y) & (x > 2) & (x < W - 3) & (y > 2) & (y < H - 3)
 
-    run = np.flatnonzero(inside_of(t[::10]))
+    run = inside_of(t[::10]).ravel().nonzero()[0]
     if len(run) and run[-1] - run[0] + 1 == len(run):
         j0, j1 = 10 * int(run[0]), 10 * int(run[-1])
         # (np.r_'s and np.unique's indices by plain ranges: ~50 us less, the same positions)
@@ -1720,13 +1721,13 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     # (as for the holes: the first fit places the final one's window, its weights to 0.1 %; one refit on
     # the inliers' window: a third fit moved the line by 0 - 0.09 um on the speed scenes)
     # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
-    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
+    fit = fit_line(ab.take(sel.ravel().nonzero()[0], axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
                    scale_floor=0.02 * scale, tol=1e-3)
     r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
     sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+    fit = fit_line(ab.take(sel.ravel().nonzero()[0], axis=0), init=(fit.point, fit.direction), robust=True,
                    scale_floor=0.02 * scale, tol=1e-5)
-    idx = np.flatnonzero(sel)[fit.inliers]
+    idx = sel.ravel().nonzero()[0][fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
     if far_of_predicted is not None:
