@@ -23,7 +23,7 @@ from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
-from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+from fusedge.geometry.stats import median, median_in_place, quantile  # np.median / np.quantile by one partition
 from fusedge.measure import rim_parallax
 
 
@@ -231,10 +231,11 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     """Re-selection half-width: 4 robust sigmas of the inliers' residuals, within 0.5-3 px.
 
     From the robust scale (MAD), never the RMS, so that outliers cannot widen their own window.
+    ``residuals`` (a fresh array of the caller's) is left reordered: its medians are taken in place.
     """
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
-    sig = 1.4826 * median(np.abs(residuals - median(residuals)))
+    sig = 1.4826 * median_in_place(np.abs(residuals - median_in_place(residuals)))
     return float(min(max(4 * sig, 0.5 * scale_mm_per_px), 3 * scale_mm_per_px))  # (np.clip's value; on a number it costs more)
 
 
@@ -372,11 +373,18 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
         # activity there is what it is on the whole box; pairs are counted by their left pixel.
         cx0, cy0, cx1, cy1 = max(tx0 - 3, x0), max(ty0 - 3, y0), min(tx1 + 3, x1), min(ty1 + 3, y1)
-        f = image[cy0:cy1, cx0:cx1].astype(np.float32)
-        if f.shape[1] < 2:
+        crop = image[cy0:cy1, cx0:cx1]
+        if crop.shape[1] < 2:
             continue
-        d = f[:, 1:] - f[:, :-1]
-        act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
+        # |difference| only (the noise is an RMS: no sign is read), by one absdiff: in the image's own
+        # unsigned integers (exact) then as float32, else on the float32 crop (the values of
+        # ``np.abs(f[:, 1:] - f[:, :-1])`` of the float32 crop ``f`` either way)
+        if crop.dtype == np.uint8 or crop.dtype == np.uint16:
+            d = cv2.absdiff(crop[:, 1:], crop[:, :-1]).astype(np.float32)
+        else:
+            f = crop.astype(np.float32)
+            d = cv2.absdiff(f[:, 1:], f[:, :-1])
+        act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
         # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
         # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
         r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
@@ -393,9 +401,11 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     v = d[flat].astype(np.float64)
     if v.size < 20:
         return float("nan")
-    s0 = np.sqrt(np.mean(v * v))
-    v = v[np.abs(v) <= 4 * max(s0, 0.5)]
-    return float(np.sqrt(np.mean(v * v) / 2))
+    # (the squares once; each mean as its sum over the count, np.mean's value without its wrapper)
+    v2 = v * v
+    s0 = math.sqrt(v2.sum() / len(v2))
+    v2 = v2[v <= 4 * max(s0, 0.5)]  # (v = |d| >= 0)
+    return math.sqrt(v2.sum() / len(v2) / 2) if len(v2) else float("nan")  # (none: NaN in the image)
 
 
 def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float:
@@ -798,13 +808,16 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
         d = P - (center + s_ * v)
         rho = _norm2(d[:, 0], d[:, 1])
         res = rho - radius * (1 - s_)
-        sel = np.abs(res) < win
-        if sel.sum() < 12:
+        # (the window's points by index, their residuals gathered once: the values of d[sel], rho[sel], res[sel])
+        sel = (np.abs(res) < win).nonzero()[0]
+        if len(sel) < 12:
             return None
-        jac = radius - (_rows(d, sel) @ v) / np.maximum(rho[sel], 1e-12)  # (take: the rows of d[sel])
-        ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
+        res_s = res.take(sel)
+        jac = radius - (d.take(sel, axis=0) @ v) / np.maximum(rho.take(sel), 1e-12)
+        ds = -float(jac @ res_s) / max(float(jac @ jac), 1e-300)
         s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
-        mad = float(median(np.abs(res[sel] - median(res[sel]))))
+        # (res_s is not needed in its order again: both medians in place)
+        mad = float(median_in_place(np.abs(res_s - median_in_place(res_s))))
         new_win = float(min(max(3 * 1.4826 * mad, 0.3 * scale), scale))
         if abs(ds) * (h + radius) < 1e-7 and new_win == win:
             break
