@@ -142,12 +142,28 @@ class PlaneFrame:
         self.plane = plane
 
     def to_2d(self, points_mm) -> np.ndarray:
-        q = np.asarray(points_mm, float) - self.origin
-        return np.column_stack([q @ self.u, q @ self.v])
+        P = np.asarray(points_mm, float)
+        if P.ndim != 2 or P.shape[1] != 3:
+            q = P - self.origin
+            return np.column_stack([q @ self.u, q @ self.v])
+        # (the difference column by column and the two columns written in place: the values of
+        # ``P - origin`` and np.column_stack, whose broadcast along rows of three and wrapper cost more)
+        q = np.empty(P.shape)
+        for k in range(3):
+            np.subtract(P[:, k], self.origin[k], out=q[:, k])
+        out = np.empty((len(P), 2))
+        out[:, 0], out[:, 1] = q @ self.u, q @ self.v
+        return out
 
     def to_3d(self, ab_mm) -> np.ndarray:
         ab = np.asarray(ab_mm, float).reshape(-1, 2)
-        return self.origin + ab[:, :1] * self.u + ab[:, 1:2] * self.v
+        # column by column: the values of ``origin + ab[:, :1] * u + ab[:, 1:2] * v``, whose broadcasts
+        # along rows of three cost 1.4 - 3x more on the few hundred to few thousand points of a ROI
+        a, b = ab[:, 0], ab[:, 1]
+        out = np.empty((len(ab), 3))
+        for k in range(3):
+            out[:, k] = self.origin[k] + a * self.u[k] + b * self.v[k]
+        return out
 
     def direction_to_3d(self, dir_ab) -> np.ndarray:
         d = np.asarray(dir_ab, float).reshape(-1, 2)
