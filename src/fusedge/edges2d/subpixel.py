@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from fusedge._scratch import aligned_empty, work_buffer
-from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+from fusedge.geometry.stats import median, median_and_quantile, quantile  # np.median / np.quantile by one partition
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,8 @@ def gradients(image: np.ndarray, *, sigma_px: float = 1.0) -> tuple[np.ndarray, 
 
 
 def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
-    """Gradients of one region of interest on its padded crop: (px0, py0, gx, gy, mag, roi) or None."""
+    """Gradients of one region of interest on its padded crop: ``(px0, py0, gx, gy, mag, win, m)`` or None;
+    ``win`` the region's (rows, columns) slices in the crop, ``m`` its bool mask there (None: all of it)."""
     H, W = image.shape[:2]
     x0, y0, x1, y1 = (0, 0, W, H) if bbox is None else [int(v) for v in bbox]
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
@@ -87,10 +88,10 @@ def _tile_gradients(image, mask, bbox, sigma_px, min_size=5):
     # differently (1 ulp, ~0.4 % of the pixels) by the alignment of its output, which NumPy's allocator
     # leaves to the heap's state: the same image could give other edges from one call to the next.
     mag = cv2.magnitude(gx, gy, magnitude=aligned_empty(gx.shape, np.float32))
-    roi = np.zeros(mag.shape, bool)
-    sub = roi[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
-    sub[...] = True if mask is None else mask.astype(bool)
-    return px0, py0, gx, gy, mag, roi
+    win = (slice(y0 - py0, y1 - py0), slice(x0 - px0, x1 - px0))
+    # (the mask as the region's bool flags, of its shape: where it is not, the error of assigning it there)
+    m = None if mask is None else np.broadcast_to(np.asarray(mask, bool), (y1 - y0, x1 - x0))
+    return px0, py0, gx, gy, mag, win, m
 
 
 def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
@@ -196,53 +197,46 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
     if tiles is not None and len(tiles) > 1:
         return _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak)
     empty = SubpixelEdges(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
-    parts = ([_tile_gradients(image, mask, bbox, sigma_px)] if tiles is None else
-             [_tile_gradients(image, m, b, sigma_px, min_size=1) for m, b in tiles])
-    parts = [t for t in parts if t is not None and t[5].any()]
-    if not parts:
+    if tiles is not None and not len(tiles):
         return empty
+    t = (_tile_gradients(image, mask, bbox, sigma_px) if tiles is None else
+         _tile_gradients(image, tiles[0][0], tiles[0][1], sigma_px, min_size=1))
+    if t is None or (t[6] is not None and not t[6].any()):
+        return empty
+    px0, py0, gx, gy, mag, win, m = t
     if high is None:
-        # (by take of the flat indices: the values of mag[roi], in the same order; a bool-mask gather costs more)
-        vals = np.concatenate([mag.ravel().take(roi.ravel().nonzero()[0]) for _, _, _, _, mag, roi in parts])
-        ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
-               else high_fraction_of_peak * quantile(vals, 0.995))
-        high = float(max(ref, 4 * median(vals), 1e-6))
+        # the magnitude at the ROI's pixels (raster order; their quantiles do not depend on it), its median
+        # and quantile by one partition and one of the upper part (geometry.stats.median_and_quantile)
+        sub = mag[win]
+        vals = sub.ravel() if m is None else sub[m]
+        med, ref = median_and_quantile(vals, 0.995 if high_fraction_of_peak is not None else high_quantile)
+        if high_fraction_of_peak is not None:
+            ref = high_fraction_of_peak * ref
+        high = float(max(ref, 4 * med, 1e-6))
     if low is None:
         low = high / 2.5
     # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough;
     # |g| <= magnitude, so the scaled values fit without clipping).
-    scale = 16000.0 / max(max(float(t[4].max()) for t in parts), 1e-9)
-    # Canny piece by piece; the sub-pixel step on all pieces' pixels at once.
-    pix = []
-    for px0, py0, gx, gy, mag, roi in parts:
-        # (the float32 product cast to int16 on output: the values of (gx * scale).astype(np.int16)
-        # without the float32 temporary)
-        dx, dy = np.empty(gx.shape, np.int16), np.empty(gy.shape, np.int16)
-        np.multiply(gx, scale, out=dx, casting="unsafe")
-        np.multiply(gy, scale, out=dy, casting="unsafe")
-        edges = np.greater(cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True), 0)
-        edges &= roi  # (False outside the ROI: no inverted mask)
-        # (by flat index of a bool array: np.nonzero of a 2-D array, or of Canny's uint8 output, is
-        # several times slower)
-        pix.append(np.divmod(edges.ravel().nonzero()[0], edges.shape[1]))
-    cnt = np.array([len(ys) for ys, _ in pix])
-    if not cnt.sum():
+    scale = 16000.0 / max(float(mag.max()), 1e-9)
+    # (the float32 product cast to int16 on output: the values of (gx * scale).astype(np.int16)
+    # without the float32 temporary)
+    dx, dy = np.empty(gx.shape, np.int16), np.empty(gy.shape, np.int16)
+    np.multiply(gx, scale, out=dx, casting="unsafe")
+    np.multiply(gy, scale, out=dy, casting="unsafe")
+    # The edge pixels inside the ROI: Canny's output on the ROI's window, cut to its mask (OpenCV's AND
+    # with the flags as 0 / 1 bytes), in raster order by OpenCV's findNonZero (the pixels and order of
+    # np.flatnonzero of the crop's flags: fewer passes over the crop)
+    ce = cv2.Canny(dx, dy, low * scale, high * scale, L2gradient=True)[win]
+    if m is not None:
+        ce = cv2.bitwise_and(ce, m.view(np.uint8))
+    pts = cv2.findNonZero(ce)
+    if pts is None:
         return empty
-    if len(parts) == 1:
-        (ys, xs), (px0, py0, gx, gy, mag, _) = pix[0], parts[0]
-        uv, n, peak, _ = _subpixel_points(xs, ys, gx.ravel(), gy.ravel(), mag.ravel(), mag.shape[1], mag.shape[0])
-        return SubpixelEdges(uv + np.array([px0, py0], float), n, peak)
-    sizes = np.array([t[4].size for t in parts])
-    per = lambda v: np.repeat(np.asarray(v), cnt)  # noqa: E731 (each piece's value on its pixels)
-    ys, xs = (np.concatenate([p[k] for p in pix]) for k in range(2))
-    gxf, gyf, magf = (np.concatenate([t[k].ravel() for t in parts]) for k in (2, 3, 4))
-    w, h = per([t[4].shape[1] for t in parts]), per([t[4].shape[0] for t in parts])
-    uv, n, peak, idx = _subpixel_points(xs, ys, gxf, gyf, magf, w, h, per(np.cumsum(sizes) - sizes))
-    ox, oy = per([t[0] for t in parts])[idx], per([t[1] for t in parts])[idx]
-    uv = uv + np.column_stack([ox, oy]).astype(float)
-    order = np.lexsort((xs[idx] + ox, ys[idx] + oy))  # raster order of the edge pixels, as from one piece
-    return SubpixelEdges(uv[order], n[order], peak[order])
-
+    pts = pts.reshape(-1, 2)
+    xs = pts[:, 0].astype(np.intp) + win[1].start
+    ys = pts[:, 1].astype(np.intp) + win[0].start
+    uv, n, peak, _ = _subpixel_points(xs, ys, gx.ravel(), gy.ravel(), mag.ravel(), mag.shape[1], mag.shape[0])
+    return SubpixelEdges(uv + np.array([px0, py0], float), n, peak)
 
 
 def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction_of_peak) -> SubpixelEdges:

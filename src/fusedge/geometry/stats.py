@@ -62,6 +62,29 @@ def quantile(a: np.ndarray, q: float):
     return (x1 - d * (1 - t)) if t >= 0.5 else (x0 + d * t)
 
 
+def median_and_quantile(a: np.ndarray, q: float):
+    """``(median(a), quantile(a, q))`` of a non-empty 1-D array without NaN, for ``q`` in [0.5, 1]: the same
+    values as the two calls, by one partition of a copy about the median and one of its upper part (the
+    order statistics above the median are those of the part above it)."""
+    a = np.asarray(a).ravel()
+    n = a.size
+    if n == 0:
+        raise ValueError("median of an empty array")
+    k = n // 2
+    vi = (n - 1) * float(q)
+    lo = min(math.floor(vi), n - 1)
+    if lo < k:  # (the quantile's lower neighbour below the median's upper one: two calls)
+        return median(a), quantile(a, q)
+    p = a.copy()
+    m_lo, m_hi = _pair(p, k - 1 + n % 2, k, in_place=True)
+    med = m_hi if n % 2 else (m_lo + m_hi) / 2
+    hi = n - 1 if vi >= n - 1 else lo + 1
+    x0, x1 = _pair(p[k:], (lo if hi > lo else hi) - k, hi - k, in_place=True)
+    t = float(vi - math.floor(vi))
+    d = x1 - x0
+    return med, ((x1 - d * (1 - t)) if t >= 0.5 else (x0 + d * t))
+
+
 def median_rows(a: np.ndarray) -> np.ndarray:
     """``np.median(a, axis=0)`` of a 2-D array without NaN (at least one row): the same values, by one
     partition along the rows (``np.median`` imports ``numpy.ma`` on its first call, ~40 ms of a cold start)."""
