@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from fusedge._scratch import aligned_empty, work_buffer
-from fusedge.geometry.stats import median, median_and_quantile, quantile  # np.median / np.quantile by one partition
+from fusedge.geometry.stats import median_and_quantile  # np.median and np.quantile by partitions
 
 
 @dataclass(frozen=True)
@@ -286,13 +286,14 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
         cv2.Sobel(f, cv2.CV_32F, 1, 0, dst=gx, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
         cv2.Sobel(f, cv2.CV_32F, 0, 1, dst=gy, ksize=3, scale=1 / 8, borderType=cv2.BORDER_REFLECT)
         cv2.magnitude(gx, gy, magnitude=mag)
-        roi[b0:b1, a0:a1] = m.astype(bool)
+        roi[b0:b1, a0:a1] = m  # (bool flags: the values of m.astype(bool), no copy)
         views.append((v, h, w))
     if high is None:
         vals = magf[roif]
-        ref = (quantile(vals, high_quantile) if high_fraction_of_peak is None
-               else high_fraction_of_peak * quantile(vals, 0.995))
-        high = float(max(ref, 4 * median(vals), 1e-6))
+        med, ref = median_and_quantile(vals, 0.995 if high_fraction_of_peak is not None else high_quantile)
+        if high_fraction_of_peak is not None:
+            ref = high_fraction_of_peak * ref
+        high = float(max(ref, 4 * med, 1e-6))
     if low is None:
         low = high / 2.5
     scale = 16000.0 / max(float(magf.max()), 1e-9)
@@ -303,11 +304,14 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
     for v, h, w in views:
         cv2.Canny(dxf[v].reshape(h, w), dyf[v].reshape(h, w), low * scale, high * scale, edges=ef[v].reshape(h, w),
                   L2gradient=True)
-    edges = np.greater(ef, 0, out=work_buffer("tiles.edges", total, bool))
-    edges &= roif
-    flat = edges.ravel().nonzero()[0]
-    if not len(flat):
+    # the edge pixels inside the ROI in buffer order: OpenCV's AND of Canny's output with the flags as 0 / 1
+    # bytes and its findNonZero on the buffer as one row (the indices of np.flatnonzero((ef > 0) & roif))
+    edges = cv2.bitwise_and(ef.reshape(1, -1), roif.view(np.uint8).reshape(1, -1),
+                            dst=work_buffer("tiles.edges", total, np.uint8).reshape(1, -1))
+    pts = cv2.findNonZero(edges)
+    if pts is None:
         return empty
+    flat = pts.reshape(-1, 2)[:, 0].astype(np.intp)
     k = np.searchsorted(starts, flat, side="right") - 1  # each edge pixel's piece
     w, h, base = ws.take(k), hs.take(k), starts.take(k)
     ys, xs = np.divmod(flat - base, w)

@@ -197,10 +197,19 @@ def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: 
 def _image_direction(cam, frame, ab, dir_ab, uv):
     """Unit image direction of the plane direction ``dir_ab`` at plane points ``ab`` (pixels ``uv``)."""
     step_mm = 0.01
-    uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
-    d = uv2 - uv
-    L = _norm2(d[:, 0], d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
-    return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
+    dir_ab = np.asarray(dir_ab, float)
+    if dir_ab.ndim == 1:  # (one direction: the shifted points column by column, the broadcast's values)
+        moved = np.empty(ab.shape)
+        moved[:, 0], moved[:, 1] = ab[:, 0] + step_mm * dir_ab[0], ab[:, 1] + step_mm * dir_ab[1]
+    else:
+        moved = ab + step_mm * dir_ab
+    uv2 = _project_ab(cam, frame, moved)
+    # (column by column: the values of ``d / L[:, None]``, whose broadcast along rows of two costs more)
+    dx, dy = uv2[:, 0] - uv[:, 0], uv2[:, 1] - uv[:, 1]
+    L = np.maximum(_norm2(dx, dy), 1e-12)  # (np.linalg.norm's values; along axis 1 it is slower)
+    out = np.empty((len(L), 2))
+    out[:, 0], out[:, 1] = dx / L, dy / L
+    return out, step_mm / L
 
 
 def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
@@ -994,9 +1003,16 @@ def _two_step_levels(prof, f1, f2):
         AtA = AtA[None]
     else:
         coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
-    # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge)
-    sse = (np.einsum("pn,pn->p", prof, prof)[:, None] - 2 * np.einsum("pki,pki->pk", coef, Atb)
-           + np.einsum("pki,pkij,pkj->pk", coef, np.broadcast_to(AtA, coef.shape + (3,)), coef))
+    # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge); c.AtA.c as
+    # the sum of its nine products (c_i AtA_ij) c_j in (i, j) order: the values of
+    # np.einsum("pki,pkij,pkj->pk", ...), whose three-operand loop costs several times more
+    quad = np.zeros(coef.shape[:2])
+    AtA_b = np.broadcast_to(AtA, coef.shape + (3,))
+    for i in range(3):
+        c_i = coef[..., i]
+        for j in range(3):
+            quad += c_i * AtA_b[..., i, j] * coef[..., j]
+    sse = np.einsum("pn,pn->p", prof, prof)[:, None] - 2 * np.einsum("pki,pki->pk", coef, Atb) + quad
     sse = np.maximum(sse, 0.0)
     return (coef[0], sse[0]) if one else (coef, sse)
 
