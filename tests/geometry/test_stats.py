@@ -4,7 +4,8 @@ value and scalar type, ties and both dtypes included."""
 import numpy as np
 import pytest
 
-from fusedge.geometry.stats import count_rows, median, median_rows, nanmedian_columns, quantile
+from fusedge.geometry.stats import (count_rows, median, median_and_quantile, median_in_place, median_rows,
+                                   nanmedian_columns, quantile)
 
 
 def _samples(n, dtype):
@@ -23,6 +24,26 @@ def test_same_as_numpy(dtype, n):
         for q in (0.0, 0.02, 0.25, 1 / 3, 0.5, 0.9, 0.98, 0.995, 1.0):
             want, got = np.quantile(v, q), quantile(v, q)
             assert got == want and type(got) is type(want), (q, want, got)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("n", [1, 2, 3, 6, 31, 1000, 20001])
+def test_in_place_median_and_the_median_quantile_pair_same_as_numpy(dtype, n):
+    for v in _samples(n, dtype):
+        want = np.median(v)
+        w = v.copy()
+        got = median_in_place(w)
+        assert got == want and type(got) is type(want), (want, got)
+        assert np.array_equal(np.sort(w), np.sort(v))  # reordered, the same values
+        for q in (0.0, 0.25, 0.5, 0.9, 0.995, 1.0):  # (below the median: the two calls)
+            m, x = median_and_quantile(v, q)
+            want_q = np.quantile(v, q)
+            assert m == want and type(m) is type(want), (q, want, m)
+            assert x == want_q and type(x) is type(want_q), (q, want_q, x)
+    with pytest.raises(ValueError):
+        median_in_place(np.zeros(0))
+    with pytest.raises(ValueError):
+        median_and_quantile(np.zeros(0), 0.9)
 
 
 def test_input_unchanged_and_empty_refused():

@@ -143,11 +143,12 @@ class PlaneFrame:
 
     def to_2d(self, points_mm) -> np.ndarray:
         P = np.asarray(points_mm, float)
-        if P.ndim != 2 or P.shape[1] != 3:
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 16:
             q = P - self.origin
             return np.column_stack([q @ self.u, q @ self.v])
         # (the difference column by column and the two columns written in place: the values of
-        # ``P - origin`` and np.column_stack, whose broadcast along rows of three and wrapper cost more)
+        # ``P - origin`` and np.column_stack, whose broadcast along rows of three and wrapper cost more
+        # on more than a few points)
         q = np.empty(P.shape)
         for k in range(3):
             np.subtract(P[:, k], self.origin[k], out=q[:, k])
@@ -157,8 +158,10 @@ class PlaneFrame:
 
     def to_3d(self, ab_mm) -> np.ndarray:
         ab = np.asarray(ab_mm, float).reshape(-1, 2)
-        # column by column: the values of ``origin + ab[:, :1] * u + ab[:, 1:2] * v``, whose broadcasts
-        # along rows of three cost 1.4 - 3x more on the few hundred to few thousand points of a ROI
+        if len(ab) < 16:
+            return self.origin + ab[:, :1] * self.u + ab[:, 1:2] * self.v
+        # column by column: the values of the expression above, whose broadcasts along rows of three
+        # cost 1.4 - 3x more on the few hundred to few thousand points of a ROI
         a, b = ab[:, 0], ab[:, 1]
         out = np.empty((len(ab), 3))
         for k in range(3):

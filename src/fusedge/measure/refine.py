@@ -344,16 +344,18 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     n = len(px)
     # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
     first = max(1, chunk // 4) if enough is not None else chunk
+    # (the centres and the squared band limits as float32 once for every circle: each chunk's values)
+    cen32 = cen.astype(np.float32)
+    lo_all, hi_all = (np.maximum(rad - tol, 0.0) ** 2).astype(np.float32), ((rad + tol) ** 2).astype(np.float32)
     for k, k1 in zip([0] + list(range(first, len(cen), chunk)), list(range(first, len(cen), chunk)) + [len(cen)]):
-        cc, rr = cen[k:k1], rad[k:k1]
-        dx = px[None, :] - cc[:, :1].astype(np.float32)
-        dy = py[None, :] - cc[:, 1:].astype(np.float32)
+        cc = cen32[k:k1]
+        dx = px[None, :] - cc[:, :1]
+        dy = py[None, :] - cc[:, 1:]
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
         d2 = dx * dx
         d2 += dy * dy
-        lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
-        inl = d2 > lo[:, None]
-        inl &= d2 < hi[:, None]
+        inl = d2 > lo_all[k:k1, None]
+        inl &= d2 < hi_all[k:k1, None]
         f = inl.ravel().nonzero()[0]  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
         # The sector of each inlier only (the angle of every point is the costly part).
         sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
@@ -400,8 +402,12 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         c1_ = min(tx1 - cx0, d.shape[1])
         m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        ds.append(d[r0_:r1_, c0_:c1_][ok])
-        acts.append(act[r0_:r1_, c0_:c1_][ok])
+        # (both gathers by one flat index into the crop's arrays: the values and order of
+        # ``d[r0_:r1_, c0_:c1_][ok]`` and the same of ``act``, one pass over the mask instead of two)
+        rr, cc = np.divmod(ok.ravel().nonzero()[0], ok.shape[1])
+        at = (rr + r0_) * d.shape[1] + (cc + c0_)
+        ds.append(d.ravel().take(at))
+        acts.append(act.ravel().take(at))
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
@@ -585,14 +591,20 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         m = np.maximum(_norm2(ix, iy), 1e-12)
         ix /= m
         iy /= m
-        sec = np.floor((np.arctan2(ry, rx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return n_x * ix + n_y * iy, d_c, sec  # (einsum "ij,ij->i"'s values)
+        return n_x * ix + n_y * iy, d_c, rx, ry  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
-        cosang, dist, sec = expected_cos(c)
+        cosang, dist, rx, ry = expected_cos(c)
         keep = np.abs(cosang) > cmin
-        cands = _edge_candidates(dist[keep], sec[keep], n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
-                                 min_per_sector=per_sector) if keep.sum() >= 12 else []
+        kept = keep.nonzero()[0]
+        if len(kept) < 12:
+            return cosang, dist, keep, []
+        # the angular sector of the kept points only (their values of the sector of every point; the
+        # angle is the costly part)
+        sec = (np.floor((np.arctan2(ry.take(kept), rx.take(kept)) + np.pi) / (2 * np.pi) * n_sec).astype(int)
+               % n_sec)
+        cands = _edge_candidates(dist.take(kept), sec, n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
+                                 min_per_sector=per_sector)
         return cosang, dist, keep, cands
 
     # Hough vote seeded by the 3-D circle: radius about the coarse centre, within the ROI, scored by
