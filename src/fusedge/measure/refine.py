@@ -71,6 +71,44 @@ def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.sqrt(x * x + y * y)
 
 
+# atan on [0, 1] (|error| < 1.7e-6 rad, float32 or float64 evaluation): the first guess of _sectors
+_ATAN_POLY = (-0.01172120, 0.05265332, -0.11643287, 0.19354346, -0.33262347, 0.99997726)
+_SECTOR_MARGIN = 2e-3  # sector units: the guess decides only this far from a sector boundary
+
+
+def _sectors(y: np.ndarray, x: np.ndarray, n_sec: int) -> np.ndarray:
+    """``floor((arctan2(y, x) + pi) / (2 pi) * n_sec).astype(intp) % n_sec`` elementwise, in the arrays'
+    own float dtype (float32 or float64), the same integers, at a fraction of the cost: the angle from a
+    polynomial (a few SIMD array operations instead of one libm call per element), its sector taken
+    wherever it lies more than ``_SECTOR_MARGIN`` from a boundary (the polynomial's error and the
+    expression's rounding in either dtype stay below 1e-4 sector there: the floor is that of the
+    expression); the few others, and NaN, by the expression itself."""
+    ax, ay = np.abs(x), np.abs(y)
+    mx, t = np.maximum(ax, ay), np.minimum(ax, ay)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t /= mx  # (0 / 0: NaN, decided below by the expression)
+    z = t * t
+    a = np.full_like(t, _ATAN_POLY[0])
+    for c in _ATAN_POLY[1:]:
+        a *= z
+        a += c
+    a *= t  # atan(min / max) in [0, pi / 4]
+    a = np.where(ay > ax, np.pi / 2 - a, a)
+    a = np.where(x < 0, np.pi - a, a)
+    a = np.where(y < 0, -a, a)  # ~ arctan2(y, x)
+    v = (a + np.pi) * (n_sec / (2 * np.pi))
+    fl = np.floor(v)
+    v -= fl
+    sure = (v > _SECTOR_MARGIN) & (v < 1 - _SECTOR_MARGIN)  # (NaN: not sure)
+    with np.errstate(invalid="ignore"):
+        out = fl.astype(np.intp)
+    unsure = (~sure).nonzero()[0]
+    if len(unsure):
+        out[unsure] = np.floor((np.arctan2(y.take(unsure), x.take(unsure)) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp)
+    out %= n_sec
+    return out
+
+
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
     return cam.project(frame.to_3d(ab))
 
@@ -357,9 +395,8 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
         inl = d2 > lo_all[k:k1, None]
         inl &= d2 < hi_all[k:k1, None]
         f = inl.ravel().nonzero()[0]  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
-        # The sector of each inlier only (the angle of every point is the costly part).
-        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(np.intp) % n_sec)
+        # The sector of each inlier only (the angle of every point is the costly part; _sectors: its values).
+        sec = _sectors(dy.ravel().take(f), dx.ravel().take(f), n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ.ravel()[(f // n) * n_sec + sec] = True
         out[k:k1] = c = occ.sum(1)
@@ -402,12 +439,8 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         c1_ = min(tx1 - cx0, d.shape[1])
         m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        # (both gathers by one flat index into the crop's arrays: the values and order of
-        # ``d[r0_:r1_, c0_:c1_][ok]`` and the same of ``act``, one pass over the mask instead of two)
-        rr, cc = np.divmod(ok.ravel().nonzero()[0], ok.shape[1])
-        at = (rr + r0_) * d.shape[1] + (cc + c0_)
-        ds.append(d.ravel().take(at))
-        acts.append(act.ravel().take(at))
+        ds.append(d[r0_:r1_, c0_:c1_][ok])
+        acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
@@ -600,9 +633,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         if len(kept) < 12:
             return cosang, dist, keep, []
         # the angular sector of the kept points only (their values of the sector of every point; the
-        # angle is the costly part)
-        sec = (np.floor((np.arctan2(ry.take(kept), rx.take(kept)) + np.pi) / (2 * np.pi) * n_sec).astype(int)
-               % n_sec)
+        # angle is the costly part; _sectors: its values)
+        sec = _sectors(ry.take(kept), rx.take(kept), n_sec)
         cands = _edge_candidates(dist.take(kept), sec, n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
                                  min_per_sector=per_sector)
         return cosang, dist, keep, cands
@@ -795,9 +827,9 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
         np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
         f = (np.abs(d, out=d) < scale).ravel().nonzero()[0]  # (thickness, point) pairs by flat index
-        # The sector of the hits only (the angle of every point and thickness is the costly part).
-        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(np.intp) % n_sec)
+        # The sector of the hits only (the angle of every point and thickness is the costly part; _sectors:
+        # its values).
+        sec = _sectors(dy.ravel().take(f), dx.ravel().take(f), n_sec)
         occ[k0 : k0 + blk].ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
