@@ -158,13 +158,16 @@ class Camera:
         With ``return_depth`` also returns the (N,) camera-frame depth Z in mm (points with
         Z <= 0 are behind the camera; their pixels are NaN).
         """
-        Xc = self.to_camera(points_mm)
-        z = Xc[:, 2]
-        # Column by column, on contiguous columns (the values of the (N, 2) expressions
-        # ``Xc[:, :2] / z[:, None]``, the row masks and distort_normalized / normalized_to_pixels, whose
-        # broadcasts and strided columns cost more on the few hundred points of a ROI outline)
+        X = _as_points(points_mm, "points_mm", 3)
+        XR, t = X @ self.R.T, self.t
+        # Column by column, on contiguous columns (the values of to_camera's ``X @ R.T + t`` and of the
+        # (N, 2) expressions ``Xc[:, :2] / z[:, None]``, the row masks and distort_normalized /
+        # normalized_to_pixels, whose broadcasts and strided columns cost more on ROI-sized point sets)
+        z = XR[:, 2] + t[2]
+        x, y = XR[:, 0] + t[0], XR[:, 1] + t[1]
         with np.errstate(divide="ignore", invalid="ignore"):
-            x, y = Xc[:, 0] / z, Xc[:, 1] / z
+            x /= z
+            y /= z
         bad = z <= 0
         if self.has_distortion:
             rmax = self.max_radius_normalized
@@ -302,8 +305,11 @@ class Camera:
         d_cam[:, :2] = xy
         d_cam[:, 2] = 1.0
         d = d_cam @ self.R  # R^T d_cam for each row
-        # (np.linalg.norm(d, axis=1)'s values column by column: its reduction across the 3 columns is slower)
-        d /= np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])[:, None]
+        # (np.linalg.norm(d, axis=1)'s values column by column: its reduction across the 3 columns is slower;
+        # each column divided by it: the values of ``d /= norm[:, None]``, without its broadcast along rows of 3)
+        norm = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        for k in range(3):
+            d[:, k] /= norm
         return self.center_mm, d
 
     def intersect_plane(self, uv_px, plane: Plane) -> np.ndarray:
@@ -341,4 +347,10 @@ def intersect_rays_plane(origin_mm, dirs, plane: Plane) -> np.ndarray:
         s = (plane.d_mm - o @ n) / denom
     bad = ~np.isfinite(s) | (s <= 0) | (np.abs(denom) < 1e-12)
     s = np.where(bad, np.nan, s)
-    return o + s[:, None] * d
+    if len(o) != 1:
+        return o + s[:, None] * d
+    # (one origin: column by column, the values of ``o + s[:, None] * d`` without its broadcasts along rows of 3)
+    out = np.empty(d.shape)
+    for k in range(3):
+        out[:, k] = o[0, k] + s * d[:, k]
+    return out
