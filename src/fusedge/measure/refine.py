@@ -74,7 +74,7 @@ def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 # atan on [0, 1] (|error| < 1.7e-6 rad, float32 or float64 evaluation): the first guess of _sectors
 _ATAN_POLY = (-0.01172120, 0.05265332, -0.11643287, 0.19354346, -0.33262347, 0.99997726)
 _SECTOR_MARGIN = 2e-3  # sector units: the guess decides only this far from a sector boundary
-_SECTOR_DIRECT = 16384  # fewer elements: the expression itself (callgrind, the speed scenes' replays)
+_SECTOR_DIRECT = 1024  # fewer elements: the expression itself (callgrind, the speed scenes' replays)
 
 
 def _sectors(y: np.ndarray, x: np.ndarray, n_sec: int) -> np.ndarray:
@@ -83,9 +83,10 @@ def _sectors(y: np.ndarray, x: np.ndarray, n_sec: int) -> np.ndarray:
     polynomial (a few SIMD array operations instead of one libm call per element), its sector taken
     wherever it lies more than ``_SECTOR_MARGIN`` from a boundary (the polynomial's error and the
     expression's rounding in either dtype stay below 1e-4 sector there: the floor is that of the
-    expression); the few others, and NaN, by the expression itself. Under ``_SECTOR_DIRECT`` elements the
-    expression alone (the polynomial's array operations cost more than the angles they save there)."""
-    if y.size < _SECTOR_DIRECT:
+    expression); the few others, and NaN, by the expression itself. On float64, or under ``_SECTOR_DIRECT``
+    elements, the expression alone (libm's float64 atan2 is cheap enough, and on few elements the
+    polynomial's array operations cost more than the angles they save)."""
+    if y.dtype != np.float32 or y.size < _SECTOR_DIRECT:
         return np.floor((np.arctan2(y, x) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp) % n_sec
     ax, ay = np.abs(x), np.abs(y)
     mx, t = np.maximum(ax, ay), np.minimum(ax, ay)
