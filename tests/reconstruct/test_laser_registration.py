@@ -324,3 +324,63 @@ def test_views_registered_in_threads_as_one_by_one():
         assert np.array_equal(regs[k].T_view0_from_view, alone.T_view0_from_view)
         ang, dist = _pose_error(regs[k].T_view0_from_view, poses[0] @ np.linalg.inv(poses[k]), at=(0, 0, 0))
         assert ang < 0.1 and dist < 0.4, (k, ang, dist)
+
+
+def _same(a, b) -> bool:
+    """Equal bit for bit: dicts, lists and tuples element by element, arrays exactly, NaN as NaN."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
+        return True
+    return a == b
+
+
+def test_registration_hands_on_what_its_callers_would_find_again():
+    # register_views hands on what its callers need of the same points: each view's top-face mask
+    # and what the caller's on_top_mask found on it in the registration's threads (the rim check's
+    # features), and view 0's ICP-target normals (the registration residual's, fit_to): the rim
+    # check and the residuals from them equal those computed afresh, bit for bit.  A flat top face
+    # has no slope information: below the bound every view reports view 0's (its own is not
+    # estimated) and none is refined.
+    from fusedge.reconstruct.laser import pipeline
+    from fusedge.reconstruct.laser.registration import (
+        estimate_normals,
+        fit_to,
+        slope_information,
+        top_face_mask,
+        voxel_downsample,
+    )
+
+    b = make_block(4)
+    c = np.array([b.length_mm / 2, b.width_mm / 2, 0])
+    Ps, Fs = [], []
+    for deg, t in ((0.6, (0.0, 0.0)), (91.2, (3.0, -2.0)), (178.9, (-2.0, 1.5))):
+        T = rotation_z(deg)
+        T[:3, 3] = np.r_[t, 0.0] - T[:3, :3] @ c
+        P, F = _stripe_scan(b, T, noise=0.01, rng=np.random.default_rng(int(deg)))
+        Ps.append(P)
+        Fs.append(F)
+    steps = [(np.array([0.0, 1.0]), 0.8)] * 3
+    regs = register_views(Ps, [0.0, 90.0, 180.0], method="auto", scan_steps=steps, frame_ids=Fs,
+                          on_top_mask=lambda k, m: pipeline._view_rim_features(Ps[k], Fs[k], steps[k], m))
+    top0 = regs[0].top_face
+    for k, r in enumerate(regs):
+        assert np.array_equal(r.top_mask, top_face_mask(Ps[k], top0, Fs[k], steps[k][0]))
+        assert r.top_result is not None
+    T = [r.T_view0_from_view for r in regs]
+    fresh = pipeline.check_registration(Ps, Fs, steps, T, top=top0)
+    handed = pipeline.check_registration(Ps, Fs, steps, T, top=top0, top_masks=[r.top_mask for r in regs],
+                                         features=[r.top_result for r in regs])
+    assert _same(fresh, handed)
+    voxel, normals = regs[0].target_normals
+    D = voxel_downsample(Ps[0], voxel)
+    assert np.array_equal(normals, estimate_normals(D))
+    for P in Ps[1:]:
+        assert fit_to(Ps[0], voxel_mm=voxel, normals=normals)(P) == fit_to(Ps[0], voxel_mm=voxel)(P)
+    info0 = slope_information(D, normals)
+    assert info0 < 100.0
+    assert all(r.slope_information == info0 and r.refined_by == "none" for r in regs[1:])

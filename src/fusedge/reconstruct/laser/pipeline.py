@@ -403,6 +403,11 @@ def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "
                                    stripe_stats=stats)
 
 
+#: The voxel on which the registration residual (:func:`fusedge.reconstruct.laser.registration.fit_to`)
+#: compares the views.
+FIT_VOXEL_MM = 0.5
+
+
 def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp_method: str = "auto",
                     platform_threshold_mm: float = 1.0, voxel_mm: float = 0.5, stripe_stats: list | None = None):
     """Step 3 of :func:`reconstruct_laser` before the rim check: each view's points above the platform
@@ -473,7 +478,11 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
             for r, c in zip(regs, checks)]
     timing["registration_check_s"] = time.perf_counter() - t
     reg_views = [apply_transform(r.T_view0_from_view, O) for r, O in zip(regs, obj)]
-    on_view0 = fit_to(reg_views[0])
+    # view 0's normals as the registration estimated them where it did (the same points: view 0
+    # stays where it is; the same voxels), not once more
+    tn = regs[0].target_normals
+    same = tn is not None and tn[0] == FIT_VOXEL_MM and np.array_equal(regs[0].T_view0_from_view, np.eye(4))
+    on_view0 = fit_to(reg_views[0], voxel_mm=FIT_VOXEL_MM, normals=tn[1] if same else None)
     fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
     bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
            if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]

@@ -293,11 +293,16 @@ def registration_rms(source_mm, target_mm, *, max_dist_mm: float = 1.0, voxel_mm
     return fit_to(target_mm, max_dist_mm=max_dist_mm, voxel_mm=voxel_mm, k=k)(source_mm)
 
 
-def fit_to(target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5, k: int = 12):
-    """``source_mm -> (rms_mm, overlap_fraction)`` against one target (see :func:`registration_rms`)."""
+def fit_to(target_mm, *, max_dist_mm: float = 1.0, voxel_mm: float = 0.5, k: int = 12,
+           normals: np.ndarray | None = None):
+    """``source_mm -> (rms_mm, overlap_fraction)`` against one target (see :func:`registration_rms`).
+    ``normals``: those of the target voxel-downsampled (:func:`estimate_normals` with ``k``) where
+    the caller has them (:attr:`ViewRegistration.target_normals`), else estimated here."""
     D = voxel_downsample(_pts(target_mm, "target_mm"), voxel_mm)
     tree = cKDTree(D) if len(D) >= k else None
-    n = estimate_normals(D, k=k, tree=tree) if tree is not None else None
+    if tree is not None and normals is not None and len(normals) != len(D):
+        raise ShapeError(f"`normals` has {len(normals)} rows for {len(D)} downsampled target points")
+    n = None if tree is None else (estimate_normals(D, k=k, tree=tree) if normals is None else normals)
 
     def fit(source_mm) -> tuple[float, float]:
         S = voxel_downsample(_pts(source_mm, "source_mm"), voxel_mm)
@@ -738,7 +743,9 @@ class ViewRegistration:
     refined_by : str
         The final refinement run: "none" or the ICP method.
     slope_information : float or None
-        With ``method="auto"``: the smaller of view 0's and the view's :func:`slope_information`.
+        With ``method="auto"``: the smaller of view 0's and the view's :func:`slope_information`
+        -- view 0's alone where that is below ``ICP_MIN_SLOPE_INFORMATION`` (no view is refined
+        then, and the view's own is not estimated).
     top_mask : ndarray (N,) bool or None
         Which of the view's points the alignment took for the top face (:func:`top_face_mask`
         with view 0's top face); None without frames or a scan direction.
@@ -892,8 +899,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     # the normals' neighbour search and eigen-solutions release the GIL): view 0's modelled top face
     # (which every view's alignment correlates), view 0's resampled points and normals (ICP's
     # target, the slope information), each view's top face and alignment onto view 0, each view's
-    # own slope information (only where view 0's is not 0: the smaller of the two decides, and none
-    # is below 0), then ICP where it runs.  The same values as one step after another.
+    # own slope information (only where view 0's reaches ICP_MIN_SLOPE_INFORMATION: the smaller of
+    # the two decides), then ICP where it runs, and the caller's ``on_top_mask``.  The same poses as
+    # one step after another.
     target_cache: dict = {}
     with ThreadPoolExecutor(max_workers=2) as ex:
         top0_samples = ex.submit(target_top) if planar_prealign else None
@@ -903,7 +911,10 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         if on_top_mask is not None and m0 is not None:
             fut_x[0] = ex.submit(on_top_mask, 0, m0)
         target, normals, info0 = fut_t.result() if fut_t is not None else (V[0], None, None)
-        fut_i = ({k: ex.submit(own_information, k) for k in fut_a} if method == "auto" and info0 > 0.0 else {})
+        # a view's own slope information only where view 0's reaches the bound (below it no view
+        # is refined, whatever its own)
+        fut_i = ({k: ex.submit(own_information, k) for k in fut_a}
+                 if method == "auto" and info0 >= ICP_MIN_SLOPE_INFORMATION else {})
         out, fut_r = {}, {}
         for k, f in fut_a.items():
             init, T_coarse, ck, top_k, m = f.result()
@@ -915,7 +926,7 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                 continue
             how, info, src = method, None, None
             if method == "auto":
-                src, own = fut_i[k].result() if k in fut_i else (None, 0.0)
+                src, own = fut_i[k].result() if k in fut_i else (None, info0)
                 info = min(info0, own)
                 if info < ICP_MIN_SLOPE_INFORMATION:
                     out[k] = ViewRegistration(init, T_coarse, ck, None, top_k, "none", info, top_mask=m)
