@@ -14,10 +14,13 @@ import math
 import numpy as np
 
 
-def _pair(a: np.ndarray, lo: int, hi: int):
-    """Order statistics ``lo`` and ``hi = lo`` or ``lo + 1`` of a 1-D array (by one partition)."""
-    p = np.partition(a, hi)
-    return (p[hi], p[hi]) if hi == lo else (p[:hi].max(), p[hi])
+def _pair(a: np.ndarray, lo: int, hi: int, *, in_place: bool = False):
+    """Order statistics ``lo`` and ``hi = lo`` or ``lo + 1`` of a 1-D array (by one partition; with
+    ``in_place``, of ``a`` itself, which is left reordered)."""
+    # (np.partition's copy and partition, and ``max``'s reduction, without their wrappers: the same values)
+    p = a if in_place else a.copy()
+    p.partition(hi)
+    return (p[hi], p[hi]) if hi == lo else (np.maximum.reduce(p[:hi]), p[hi])
 
 
 def median(a: np.ndarray):
@@ -28,6 +31,17 @@ def median(a: np.ndarray):
         raise ValueError("median of an empty array")
     k = n // 2
     lo, hi = _pair(a.ravel(), k - 1 + n % 2, k)
+    return hi if n % 2 else (lo + hi) / 2
+
+
+def median_in_place(a: np.ndarray):
+    """:func:`median` of a non-empty 1-D array that the caller no longer needs in its order: partitioned in
+    place (no copy), the same value and scalar type (a median does not depend on the order)."""
+    n = a.size
+    if n == 0:
+        raise ValueError("median of an empty array")
+    k = n // 2
+    lo, hi = _pair(a, k - 1 + n % 2, k, in_place=True)
     return hi if n % 2 else (lo + hi) / 2
 
 
@@ -46,6 +60,29 @@ def quantile(a: np.ndarray, q: float):
     d = x1 - x0
     # NumPy's _lerp: from the upper neighbour for t >= 0.5; t a Python float (float32 data stay float32).
     return (x1 - d * (1 - t)) if t >= 0.5 else (x0 + d * t)
+
+
+def median_and_quantile(a: np.ndarray, q: float):
+    """``(median(a), quantile(a, q))`` of a non-empty 1-D array without NaN, for ``q`` in [0.5, 1]: the same
+    values as the two calls, by one partition of a copy about the median and one of its upper part (the
+    order statistics above the median are those of the part above it)."""
+    a = np.asarray(a).ravel()
+    n = a.size
+    if n == 0:
+        raise ValueError("median of an empty array")
+    k = n // 2
+    vi = (n - 1) * float(q)
+    lo = min(math.floor(vi), n - 1)
+    if lo < k:  # (the quantile's lower neighbour below the median's upper one: two calls)
+        return median(a), quantile(a, q)
+    p = a.copy()
+    m_lo, m_hi = _pair(p, k - 1 + n % 2, k, in_place=True)
+    med = m_hi if n % 2 else (m_lo + m_hi) / 2
+    hi = n - 1 if vi >= n - 1 else lo + 1
+    x0, x1 = _pair(p[k:], (lo if hi > lo else hi) - k, hi - k, in_place=True)
+    t = float(vi - math.floor(vi))
+    d = x1 - x0
+    return med, ((x1 - d * (1 - t)) if t >= 0.5 else (x0 + d * t))
 
 
 def median_rows(a: np.ndarray) -> np.ndarray:

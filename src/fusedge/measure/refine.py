@@ -11,6 +11,7 @@ finally a robust geometric fit in millimetres.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -22,7 +23,7 @@ from fusedge.errors import EstimationError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.fit2d import CircleFit, LineFit, circumcircles, fit_circle, fit_line
 from fusedge.geometry.plane import PlaneFrame
-from fusedge.geometry.stats import median, quantile  # np.median / np.quantile by one partition
+from fusedge.geometry.stats import median, median_in_place, quantile  # np.median / np.quantile by one partition
 from fusedge.measure import rim_parallax
 
 
@@ -58,15 +59,59 @@ _TOL_WINDOW, _TOL_FINAL = 1e-6, 1e-7
 
 def _rows(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     """``a[m]`` for a bool mask or indices ``m`` over the rows of ``a``, by ``take`` (the same rows; NumPy's
-    row gather of an (N, 2) or (N, 3) array by a mask or a fancy index costs 10-25x more)."""
+    row gather of an (N, 2) or (N, 3) array by a mask or a fancy index costs 10-25x more). (Here and below
+    ``m.ravel().nonzero()[0]`` is ``np.flatnonzero(m)``, the same indices without its two wrapper calls.)"""
     m = np.asarray(m)
-    return a.take(np.flatnonzero(m) if m.dtype == bool else m, axis=0)
+    return a.take(m.ravel().nonzero()[0] if m.dtype == bool else m, axis=0)
 
 
 def _norm2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``sqrt(x^2 + y^2)`` elementwise: within 1 ulp of ``np.hypot`` (which guards against overflow, never
     near at mm and px scales) at a fifth to an eighth of its cost."""
     return np.sqrt(x * x + y * y)
+
+
+# atan on [0, 1] (|error| < 1.7e-6 rad, float32 or float64 evaluation): the first guess of _sectors
+_ATAN_POLY = (-0.01172120, 0.05265332, -0.11643287, 0.19354346, -0.33262347, 0.99997726)
+_SECTOR_MARGIN = 2e-3  # sector units: the guess decides only this far from a sector boundary
+_SECTOR_DIRECT = 1024  # fewer elements: the expression itself (callgrind, the speed scenes' replays)
+
+
+def _sectors(y: np.ndarray, x: np.ndarray, n_sec: int) -> np.ndarray:
+    """``floor((arctan2(y, x) + pi) / (2 pi) * n_sec).astype(intp) % n_sec`` elementwise, in the arrays'
+    own float dtype (float32 or float64), the same integers, at a fraction of the cost: the angle from a
+    polynomial (a few SIMD array operations instead of one libm call per element), its sector taken
+    wherever it lies more than ``_SECTOR_MARGIN`` from a boundary (the polynomial's error and the
+    expression's rounding in either dtype stay below 1e-4 sector there: the floor is that of the
+    expression); the few others, and NaN, by the expression itself. On float64, or under ``_SECTOR_DIRECT``
+    elements, the expression alone (libm's float64 atan2 is cheap enough, and on few elements the
+    polynomial's array operations cost more than the angles they save)."""
+    if y.dtype != np.float32 or y.size < _SECTOR_DIRECT:
+        return np.floor((np.arctan2(y, x) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp) % n_sec
+    ax, ay = np.abs(x), np.abs(y)
+    mx, t = np.maximum(ax, ay), np.minimum(ax, ay)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t /= mx  # (0 / 0: NaN, decided below by the expression)
+    z = t * t
+    a = np.full_like(t, _ATAN_POLY[0])
+    for c in _ATAN_POLY[1:]:
+        a *= z
+        a += c
+    a *= t  # atan(min / max) in [0, pi / 4]
+    a = np.where(ay > ax, np.pi / 2 - a, a)
+    a = np.where(x < 0, np.pi - a, a)
+    a = np.where(y < 0, -a, a)  # ~ arctan2(y, x)
+    v = (a + np.pi) * (n_sec / (2 * np.pi))
+    fl = np.floor(v)
+    v -= fl
+    sure = (v > _SECTOR_MARGIN) & (v < 1 - _SECTOR_MARGIN)  # (NaN: not sure)
+    with np.errstate(invalid="ignore"):
+        out = fl.astype(np.intp)
+    unsure = (~sure).nonzero()[0]
+    if len(unsure):
+        out[unsure] = np.floor((np.arctan2(y.take(unsure), x.take(unsure)) + np.pi) / (2 * np.pi) * n_sec).astype(np.intp)
+    out %= n_sec
+    return out
 
 
 def _project_ab(cam: Camera, frame: PlaneFrame, ab: np.ndarray) -> np.ndarray:
@@ -77,12 +122,20 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     """Mask of (union of polys_in) minus (union of polys_out), on its bounding box. The mask is a view of
     this thread's work buffer (fusedge._scratch): valid until the next call in the thread."""
     H, W = image_shape[:2]
-    allp = np.vstack([p for p in polys_in if len(p)])
-    allp = allp[np.all(np.isfinite(allp), axis=1)]
-    if len(allp) == 0:
+    # (the finite rows and the extremes column by column: the values of np.all(..., axis=1) and of
+    # min(0) / max(0), which take NumPy's slow path across the two columns; one polygon, no vstack)
+    ins = [p for p in polys_in if len(p)]
+    allp = ins[0] if len(ins) == 1 else np.vstack(ins)
+    px_, py_ = allp[:, 0], allp[:, 1]
+    fin = np.isfinite(px_)
+    fin &= np.isfinite(py_)
+    if not fin.all():
+        i_ = fin.nonzero()[0]
+        px_, py_ = px_.take(i_), py_.take(i_)
+    if len(px_) == 0:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
-    x0, y0 = np.floor(allp.min(0)).astype(int) - 2
-    x1, y1 = np.ceil(allp.max(0)).astype(int) + 3
+    x0, y0 = math.floor(px_.min()) - 2, math.floor(py_.min()) - 2
+    x1, y1 = math.ceil(px_.max()) + 3, math.ceil(py_.max()) + 3
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 5 or y1 - y0 < 5:
         return np.zeros((0, 0), bool), (0, 0, 0, 0)
@@ -92,8 +145,11 @@ def _roi_mask(polys_in: list, polys_out: list, image_shape) -> tuple[np.ndarray,
     m[:] = 0
     shift = np.array([x0, y0], float)
     def pts(p):
-        q = p[np.all(np.isfinite(p), axis=1)] - shift
-        return [np.round(q * 16).astype(np.int32)]
+        f = np.isfinite(p[:, 0])  # (the finite rows column by column, as above)
+        f &= np.isfinite(p[:, 1])
+        q = (p if f.all() else p.take(f.nonzero()[0], axis=0)) - shift
+        q *= 16
+        return [q.round().astype(np.int32)]
     for p in polys_in:
         cv2.fillPoly(m, pts(p), 1, lineType=cv2.LINE_8, shift=4)
     for p in polys_out:
@@ -120,9 +176,9 @@ def _tiles(mask: np.ndarray, bbox: tuple, width: int = 96) -> list:
     for j, a in enumerate(range(0, mask.shape[across], width)):
         piece = mask[:, a : a + width] if across == 1 else mask[a : a + width, :]
         if across == 1:
-            rows, cols = np.flatnonzero(rows_of[:, j]), np.flatnonzero(cols_all[a : a + width])
+            rows, cols = rows_of[:, j].ravel().nonzero()[0], cols_all[a : a + width].ravel().nonzero()[0]
         else:
-            rows, cols = np.flatnonzero(piece.any(axis=1)), np.flatnonzero(piece.any(axis=0))
+            rows, cols = piece.any(axis=1).ravel().nonzero()[0], piece.any(axis=0).ravel().nonzero()[0]
         if len(rows) == 0:
             continue
         r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
@@ -147,7 +203,7 @@ def _grid_tiles(mask: np.ndarray, bbox: tuple, size: int = 128) -> list:
     rows_any, cols_any = m.any(axis=3), m.any(axis=1)  # (nr, size, nc): a square's rows; (nr, nc, size)
     out = []
     for i, j in zip(*np.nonzero(cols_any.any(axis=2))):
-        rows, cols = np.flatnonzero(rows_any[i, :, j]), np.flatnonzero(cols_any[i, j])
+        rows, cols = rows_any[i, :, j].ravel().nonzero()[0], cols_any[i, j].ravel().nonzero()[0]
         r0, r1 = i * size + rows[0], i * size + rows[-1] + 1
         c0, c1 = j * size + cols[0], j * size + cols[-1] + 1
         out.append((mask[r0:r1, c0:c1], (x0 + c0, y0 + r0, x0 + c1, y0 + r1)))
@@ -184,10 +240,19 @@ def _roi_edges(image, cam, frame, polys_in, polys_out, sigma_px, what, *, tile: 
 def _image_direction(cam, frame, ab, dir_ab, uv):
     """Unit image direction of the plane direction ``dir_ab`` at plane points ``ab`` (pixels ``uv``)."""
     step_mm = 0.01
-    uv2 = _project_ab(cam, frame, ab + step_mm * dir_ab)
-    d = uv2 - uv
-    L = _norm2(d[:, 0], d[:, 1])  # (np.linalg.norm's values; along axis 1 it is slower)
-    return d / np.maximum(L, 1e-12)[:, None], step_mm / np.maximum(L, 1e-12)
+    dir_ab = np.asarray(dir_ab, float)
+    if dir_ab.ndim == 1:  # (one direction: the shifted points column by column, the broadcast's values)
+        moved = np.empty(ab.shape)
+        moved[:, 0], moved[:, 1] = ab[:, 0] + step_mm * dir_ab[0], ab[:, 1] + step_mm * dir_ab[1]
+    else:
+        moved = ab + step_mm * dir_ab
+    uv2 = _project_ab(cam, frame, moved)
+    # (column by column: the values of ``d / L[:, None]``, whose broadcast along rows of two costs more)
+    dx, dy = uv2[:, 0] - uv[:, 0], uv2[:, 1] - uv[:, 1]
+    L = np.maximum(_norm2(dx, dy), 1e-12)  # (np.linalg.norm's values; along axis 1 it is slower)
+    out = np.empty((len(L), 2))
+    out[:, 0], out[:, 1] = dx / L, dy / L
+    return out, step_mm / L
 
 
 def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
@@ -210,7 +275,7 @@ def _coverage_vote(values, sectors, n_sectors, lo, hi, bin_w, halfwidth_bins=2):
 def _inliers_of(fit, sel: np.ndarray) -> np.ndarray:
     """The fit's inlier flags spread back onto the full point set (False outside ``sel``)."""
     out = np.zeros(len(sel), bool)
-    out[np.flatnonzero(sel)[fit.inliers]] = True
+    out[sel.ravel().nonzero()[0][fit.inliers]] = True
     return out
 
 
@@ -218,10 +283,11 @@ def _window(residuals: np.ndarray, scale_mm_per_px: float) -> float:
     """Re-selection half-width: 4 robust sigmas of the inliers' residuals, within 0.5-3 px.
 
     From the robust scale (MAD), never the RMS, so that outliers cannot widen their own window.
+    ``residuals`` (a fresh array of the caller's) is left reordered: its medians are taken in place.
     """
     if len(residuals) < 3:
         return 3 * scale_mm_per_px
-    sig = 1.4826 * median(np.abs(residuals - median(residuals)))
+    sig = 1.4826 * median_in_place(np.abs(residuals - median_in_place(residuals)))
     return float(min(max(4 * sig, 0.5 * scale_mm_per_px), 3 * scale_mm_per_px))  # (np.clip's value; on a number it costs more)
 
 
@@ -244,8 +310,8 @@ def _edge_candidates(values, sectors, n_sec, lo, hi, bin_w, *, min_cov, rel=0.5,
         return []
     thr = max(min_cov, rel * cov.max())
     above = np.concatenate(([False], cov >= thr, [False]))  # (np.r_'s values; its parsing costs ~20x more)
-    starts = np.flatnonzero(~above[:-1] & above[1:])
-    stops = np.flatnonzero(above[:-1] & ~above[1:])
+    starts = (~above[:-1] & above[1:]).ravel().nonzero()[0]
+    stops = (above[:-1] & ~above[1:]).ravel().nonzero()[0]
     out = []
     for a, b_ in zip(starts, stops):
         w = cov[a:b_].astype(float)
@@ -282,7 +348,7 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
     cen, rad, ok = circumcircles(*(pts.take(idx[:, j], axis=0) for j in range(3)))  # (take: the rows of pts[idx[:, j]])
     dc = cen - c0
     ok &= (rad >= r_in) & (rad <= r_out) & (_norm2(dc[:, 0], dc[:, 1]) <= search)
-    ok = np.flatnonzero(ok)
+    ok = ok.ravel().nonzero()[0]
     cen, rad = cen.take(ok, axis=0), rad.take(ok)
     if len(cen) == 0:
         return None
@@ -321,20 +387,21 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     n = len(px)
     # A first chunk of a quarter (a clean rim's first full circles come early), then whole chunks.
     first = max(1, chunk // 4) if enough is not None else chunk
+    # (the centres and the squared band limits as float32 once for every circle: each chunk's values)
+    cen32 = cen.astype(np.float32)
+    lo_all, hi_all = (np.maximum(rad - tol, 0.0) ** 2).astype(np.float32), ((rad + tol) ** 2).astype(np.float32)
     for k, k1 in zip([0] + list(range(first, len(cen), chunk)), list(range(first, len(cen), chunk)) + [len(cen)]):
-        cc, rr = cen[k:k1], rad[k:k1]
-        dx = px[None, :] - cc[:, :1].astype(np.float32)
-        dy = py[None, :] - cc[:, 1:].astype(np.float32)
+        cc = cen32[k:k1]
+        dx = px[None, :] - cc[:, :1]
+        dy = py[None, :] - cc[:, 1:]
         # |distance - radius| < tol, on squared distances (no square root per point and hypothesis).
         d2 = dx * dx
         d2 += dy * dy
-        lo, hi = (np.maximum(rr - tol, 0.0) ** 2).astype(np.float32), ((rr + tol) ** 2).astype(np.float32)
-        inl = d2 > lo[:, None]
-        inl &= d2 < hi[:, None]
-        f = np.flatnonzero(inl)  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
-        # The sector of each inlier only (the angle of every point is the costly part).
-        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(np.intp) % n_sec)
+        inl = d2 > lo_all[k:k1, None]
+        inl &= d2 < hi_all[k:k1, None]
+        f = inl.ravel().nonzero()[0]  # (hypothesis, point) pairs by flat index: gathers by a 2-D index cost more
+        # The sector of each inlier only (the angle of every point is the costly part; _sectors: its values).
+        sec = _sectors(dy.ravel().take(f), dx.ravel().take(f), n_sec)
         occ = np.zeros((len(cc), n_sec), bool)
         occ.ravel()[(f // n) * n_sec + sec] = True
         out[k:k1] = c = occ.sum(1)
@@ -359,11 +426,18 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
         # activity there is what it is on the whole box; pairs are counted by their left pixel.
         cx0, cy0, cx1, cy1 = max(tx0 - 3, x0), max(ty0 - 3, y0), min(tx1 + 3, x1), min(ty1 + 3, y1)
-        f = image[cy0:cy1, cx0:cx1].astype(np.float32)
-        if f.shape[1] < 2:
+        crop = image[cy0:cy1, cx0:cx1]
+        if crop.shape[1] < 2:
             continue
-        d = f[:, 1:] - f[:, :-1]
-        act = cv2.blur(np.abs(d), (5, 5), borderType=cv2.BORDER_REFLECT)
+        # |difference| only (the noise is an RMS: no sign is read), by one absdiff: in the image's own
+        # unsigned integers (exact) then as float32, else on the float32 crop (the values of
+        # ``np.abs(f[:, 1:] - f[:, :-1])`` of the float32 crop ``f`` either way)
+        if crop.dtype == np.uint8 or crop.dtype == np.uint16:
+            d = cv2.absdiff(crop[:, 1:], crop[:, :-1]).astype(np.float32)
+        else:
+            f = crop.astype(np.float32)
+            d = cv2.absdiff(f[:, 1:], f[:, :-1])
+        act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
         # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
         # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
         r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
@@ -380,9 +454,11 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     v = d[flat].astype(np.float64)
     if v.size < 20:
         return float("nan")
-    s0 = np.sqrt(np.mean(v * v))
-    v = v[np.abs(v) <= 4 * max(s0, 0.5)]
-    return float(np.sqrt(np.mean(v * v) / 2))
+    # (the squares once; each mean as its sum over the count, np.mean's value without its wrapper)
+    v2 = v * v
+    s0 = math.sqrt(v2.sum() / len(v2))
+    v2 = v2[v <= 4 * max(s0, 0.5)]  # (v = |d| >= 0)
+    return math.sqrt(v2.sum() / len(v2) / 2) if len(v2) else float("nan")  # (none: NaN in the image)
 
 
 def _saturated_fraction(image, e: SubpixelEdges, reach_px: float = 3.0) -> float:
@@ -553,14 +629,19 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         m = np.maximum(_norm2(ix, iy), 1e-12)
         ix /= m
         iy /= m
-        sec = np.floor((np.arctan2(ry, rx) + np.pi) / (2 * np.pi) * n_sec).astype(int) % n_sec
-        return n_x * ix + n_y * iy, d_c, sec  # (einsum "ij,ij->i"'s values)
+        return n_x * ix + n_y * iy, d_c, rx, ry  # (einsum "ij,ij->i"'s values)
 
     def vote(c):
-        cosang, dist, sec = expected_cos(c)
+        cosang, dist, rx, ry = expected_cos(c)
         keep = np.abs(cosang) > cmin
-        cands = _edge_candidates(dist[keep], sec[keep], n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
-                                 min_per_sector=per_sector) if keep.sum() >= 12 else []
+        kept = keep.nonzero()[0]
+        if len(kept) < 12:
+            return cosang, dist, keep, []
+        # the angular sector of the kept points only (their values of the sector of every point; the
+        # angle is the costly part; _sectors: its values)
+        sec = _sectors(ry.take(kept), rx.take(kept), n_sec)
+        cands = _edge_candidates(dist.take(kept), sec, n_sec, r_in, r_out, 0.5 * scale, min_cov=0.25 * n_sec,
+                                 min_per_sector=per_sector)
         return cosang, dist, keep, cands
 
     # Hough vote seeded by the 3-D circle: radius about the coarse centre, within the ROI, scored by
@@ -591,8 +672,8 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         found = _rim_band_edges(image, cam, frame, fit_p.center, fit_p.radius, scale, sigma_px, noise_gl)
         if found is not None:
             e_b, ab_b = found
-            away = np.flatnonzero(np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
-                                  > RIM_BAND_PX * scale)
+            away = (np.abs(_norm2(ab[:, 0] - fit_p.center[0], ab[:, 1] - fit_p.center[1]) - fit_p.radius)
+                                  > RIM_BAND_PX * scale).ravel().nonzero()[0]
             band = {"edges": SubpixelEdges(np.vstack([e.uv_px.take(away, axis=0), e_b.uv_px]),
                                            np.vstack([e.normal.take(away, axis=0), e_b.normal]),
                                            np.r_[e.magnitude.take(away), e_b.magnitude]),
@@ -610,7 +691,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
     r0 = max(v for v, _ in strong)
     win = _window_between(cands, r0, scale)
     fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
-    idx = np.flatnonzero(sel)[fit.inliers]
+    idx = sel.ravel().nonzero()[0][fit.inliers]
     pol, frac = _polarity(cosang[idx])
     # A bright aperture (a back-light through the hole) is bounded by the bottom rim wherever the camera
     # sees the wall: where the top rim shows outside it as the parallax predicts, that is the top rim.
@@ -625,7 +706,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
         r0 = near_r[0] if near_r else outside["radius_mm"]
         win = _window_between(cands, r0, scale)
         fit, sel = _fit_rim_window(ab, keep, dist, c0, r0, win, scale)
-        idx = np.flatnonzero(sel)[fit.inliers]
+        idx = sel.ravel().nonzero()[0][fit.inliers]
         pol, frac = _polarity(cosang[idx])
     others = [{"radius_mm": v, "coverage": cv / n_sec, "offset_px": (v - fit.radius) / scale,
                "role": ("inside the top rim: far rim of the visible wall or the see-through aperture"
@@ -647,7 +728,7 @@ def refine_hole(image, cam: Camera, frame: PlaneFrame, center_ab, radius_mm, *, 
                              thickness_mm if thickness_mm is not None else (wall or {}).get("thickness_mm"),
                              noise_gl, sigma_px)
     wall_profile = None
-    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(np.flatnonzero(sel)),
+    corrected = None if prof is None else _rim_wall_correction(cam, frame, fit, e.select(sel.ravel().nonzero()[0]),
                                                                 _rows(ab, sel), scale, prof)
     if corrected is not None:
         fit0 = fit
@@ -750,10 +831,10 @@ def _wall_rim_thickness(ab, keep, fit, cam: Camera, frame: PlaneFrame, scale: fl
         d += dy * dy
         np.sqrt(d, out=d)
         d -= rad[k0 : k0 + blk, None]
-        f = np.flatnonzero(np.abs(d, out=d) < scale)  # (thickness, point) pairs by flat index
-        # The sector of the hits only (the angle of every point and thickness is the costly part).
-        sec = (np.floor((np.arctan2(dy.ravel().take(f), dx.ravel().take(f)) + np.pi) / (2 * np.pi) * n_sec)
-               .astype(np.intp) % n_sec)
+        f = (np.abs(d, out=d) < scale).ravel().nonzero()[0]  # (thickness, point) pairs by flat index
+        # The sector of the hits only (the angle of every point and thickness is the costly part; _sectors:
+        # its values).
+        sec = _sectors(dy.ravel().take(f), dx.ravel().take(f), n_sec)
         occ[k0 : k0 + blk].ravel()[(f // len(P)) * n_sec + sec] = True
     cov = occ.sum(1)
     k = int(np.argmax(cov))
@@ -785,13 +866,16 @@ def _wall_rim_fit(P, center, radius: float, c_ab, h: float, t0: float, scale: fl
         d = P - (center + s_ * v)
         rho = _norm2(d[:, 0], d[:, 1])
         res = rho - radius * (1 - s_)
-        sel = np.abs(res) < win
-        if sel.sum() < 12:
+        # (the window's points by index, their residuals gathered once: the values of d[sel], rho[sel], res[sel])
+        sel = (np.abs(res) < win).nonzero()[0]
+        if len(sel) < 12:
             return None
-        jac = radius - (_rows(d, sel) @ v) / np.maximum(rho[sel], 1e-12)  # (take: the rows of d[sel])
-        ds = -float(jac @ res[sel]) / max(float(jac @ jac), 1e-300)
+        res_s = res.take(sel)
+        jac = radius - (d.take(sel, axis=0) @ v) / np.maximum(rho.take(sel), 1e-12)
+        ds = -float(jac @ res_s) / max(float(jac @ jac), 1e-300)
         s_ = float(min(max(s_ + ds, 1e-6), 0.5))  # (np.clip's value, without its cost on a number)
-        mad = float(median(np.abs(res[sel] - median(res[sel]))))
+        # (res_s is not needed in its order again: both medians in place)
+        mad = float(median_in_place(np.abs(res_s - median_in_place(res_s))))
         new_win = float(min(max(3 * 1.4826 * mad, 0.3 * scale), scale))
         if abs(ds) * (h + radius) < 1e-7 and new_win == win:
             break
@@ -859,7 +943,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     for a in range(0, len(P), C):
         n_ = min(C, len(P) - a)
         v = cv2.transform(P3[a:a + n_], M, dst=vb[:n_]).reshape(-1)
-        band.append(np.flatnonzero(np.less(np.abs(v, out=v), half_w, out=fb[:n_])) + a)
+        band.append(np.less(np.abs(v, out=v), half_w, out=fb[:n_]).ravel().nonzero()[0] + a)
     band = np.concatenate(band)
     # The band's rows by take and their coordinates column by column (P[band] and (N, 3) - (3,) take
     # NumPy's slow paths for rows of three: several times the time, the same values).
@@ -867,7 +951,7 @@ def _top_side_scores(cloud_mm, frame: PlaneFrame, p0, toward_ab, d_ab, t_range, 
     r0, r1, r2 = rel[:, 0] - X0[0], rel[:, 1] - X0[1], rel[:, 2] - X0[2]
     dot = lambda v3: r0 * v3[0] + r1 * v3[1] + r2 * v3[2]  # noqa: E731 (by column: see refine_line)
     off = dot(m3)
-    near = np.flatnonzero((off > lo) & (off < hi))
+    near = ((off > lo) & (off < hi)).ravel().nonzero()[0]
     r0, r1, r2, off = r0[near], r1[near], r2[near], off[near]
     along = dot(d3)
     top = (np.abs(dot(n) + (X0 @ n - dpl)) < height_tol_mm) & (along >= t_range[0]) & (along <= t_range[1])
@@ -968,9 +1052,16 @@ def _two_step_levels(prof, f1, f2):
         AtA = AtA[None]
     else:
         coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
-    # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge)
-    sse = (np.einsum("pn,pn->p", prof, prof)[:, None] - 2 * np.einsum("pki,pki->pk", coef, Atb)
-           + np.einsum("pki,pkij,pkj->pk", coef, np.broadcast_to(AtA, coef.shape + (3,)), coef))
+    # SSE = |p|^2 - 2 c.Atb + c.AtA.c (= |p|^2 - c.Atb at the solution, up to the 1e-9 ridge); c.AtA.c as
+    # the sum of its nine products (c_i AtA_ij) c_j in (i, j) order: the values of
+    # np.einsum("pki,pkij,pkj->pk", ...), whose three-operand loop costs several times more
+    quad = np.zeros(coef.shape[:2])
+    AtA_b = np.broadcast_to(AtA, coef.shape + (3,))
+    for i in range(3):
+        c_i = coef[..., i]
+        for j in range(3):
+            quad += c_i * AtA_b[..., i, j] * coef[..., j]
+    sse = np.einsum("pn,pn->p", prof, prof)[:, None] - 2 * np.einsum("pki,pki->pk", coef, Atb) + quad
     sse = np.maximum(sse, 0.0)
     return (coef[0], sse[0]) if one else (coef, sse)
 
@@ -1226,7 +1317,7 @@ def _two_step_profiles(image, cam: Camera, frame: PlaneFrame, points_ab, dir_ab,
         if ok.sum() < 20:
             out.append(None)
             continue
-        u3 = uv3 if ok.all() else uv3.take(np.flatnonzero(ok), axis=0)  # (the rows inside: uv3[ok], by take)
+        u3 = uv3 if ok.all() else uv3.take(ok.ravel().nonzero()[0], axis=0)  # (the rows inside: uv3[ok], by take)
         uv = (lag.T @ u3).reshape(-1, 2).astype(np.float32)  # (rows, n, 2)
         # the samples' bounding box only, as float32 (bilinear: the same values as on the whole image)
         xs_, ys_ = u3[..., 0], u3[..., 1]
@@ -1377,7 +1468,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
         """The strip per sector (px) for thickness T, and the sectors where it merges with the rim or
         pulls it (a wider strip is a separate edge: its pull under 0.01 px)."""
         g_ = np.maximum(T / (h + T) * lever / scale, 0.0).mean(axis=1)
-        return g_, np.flatnonzero((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px)))
+        return g_, ((g_ > 0.3) & (g_ < WALL_APART_BLURS * np.hypot(1.2, sigma_px))).ravel().nonzero()[0]
 
     # The detector's own points check the model: in a sector where the profile puts the top edge x px
     # from the circle and the pull at p px, the sector's edge points lie x + p from it.
@@ -1574,7 +1665,7 @@ def _line_extent(cam: Camera, frame: PlaneFrame, p0, d, image_shape):
         x, y = uv[:, 0], uv[:, 1]  # (column by column: see refine_line)
         return np.isfinite(x) & np.isfinite(y) & (x > 2) & (x < W - 3) & (y > 2) & (y < H - 3)
 
-    run = np.flatnonzero(inside_of(t[::10]))
+    run = inside_of(t[::10]).ravel().nonzero()[0]
     if len(run) and run[-1] - run[0] + 1 == len(run):
         j0, j1 = 10 * int(run[0]), 10 * int(run[-1])
         # (np.r_'s and np.unique's indices by plain ranges: ~50 us less, the same positions)
@@ -1708,13 +1799,13 @@ def refine_line(image, cam: Camera, frame: PlaneFrame, point_ab, direction_ab, *
     # (as for the holes: the first fit places the final one's window, its weights to 0.1 %; one refit on
     # the inliers' window: a third fit moved the line by 0 - 0.09 um on the speed scenes)
     # (the window's points by take: ab[sel]'s rows, faster on (N, 2))
-    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
+    fit = fit_line(ab.take(sel.ravel().nonzero()[0], axis=0), init=(p0 + o0 * s * nrm, d), robust=True,
                    scale_floor=0.02 * scale, tol=1e-3)
     r = (ab[:, 0] - fit.point[0]) * fit.normal[0] + (ab[:, 1] - fit.point[1]) * fit.normal[1]
     sel = keep & (np.abs(r) < min(_window(r[sel & _inliers_of(fit, sel)], scale), win))
-    fit = fit_line(ab.take(np.flatnonzero(sel), axis=0), init=(fit.point, fit.direction), robust=True,
+    fit = fit_line(ab.take(sel.ravel().nonzero()[0], axis=0), init=(fit.point, fit.direction), robust=True,
                    scale_floor=0.02 * scale, tol=1e-5)
-    idx = np.flatnonzero(sel)[fit.inliers]
+    idx = sel.ravel().nonzero()[0][fit.inliers]
     pol, frac = _polarity(cosang[idx])
     predicted = None
     if far_of_predicted is not None:
