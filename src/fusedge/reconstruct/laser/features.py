@@ -217,10 +217,7 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     if len(P) < 10:
         return RimFeatures()
     ends, outward = stripe_ends(P, frame_ids, direction_xy)
-    is_cut = np.zeros(len(ends), dtype=bool)
-    if rest_mm is not None and len(ends):
-        ef = stripe_end_frames(P, frame_ids, direction_xy)
-        is_cut = slope_cuts(ends, outward, ef, float(np.median(P[:, 2])), rest_mm, rest_frames)
+    ef = stripe_end_frames(P, frame_ids, direction_xy) if rest_mm is not None and len(ends) else None
     lo = P[:, :2].min(0) - 2 * fill_mm
     ij = np.floor((P[:, :2] - lo) / pitch_mm).astype(np.int64)
     w, h = ij.max(0) + 1 + int(np.ceil(2 * fill_mm / pitch_mm))
@@ -234,7 +231,11 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     inside = (beyond[:, 0] >= 0) & (beyond[:, 0] < w) & (beyond[:, 1] >= 0) & (beyond[:, 1] < h)
     rim = np.ones(len(ends), dtype=bool)
     rim[inside] = ~closed[beyond[inside, 1], beyond[inside, 0]]
-    ends, outward, is_cut = ends[rim], outward[rim], is_cut[rim]
+    ends, outward = ends[rim], outward[rim]
+    # (each end told on its own: only the rim ends are)
+    is_cut = np.zeros(len(ends), dtype=bool)
+    if ef is not None and len(ends):
+        is_cut = slope_cuts(ends, outward, ef[rim], float(np.median(P[:, 2])), rest_mm, rest_frames)
     dd = np.asarray(direction_xy, dtype=np.float64)[:2]
     dd = dd / np.linalg.norm(dd)
     out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]),

@@ -242,7 +242,8 @@ def _point_to_plane_step(s: np.ndarray, d: np.ndarray, n: np.ndarray) -> np.ndar
 def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "point_to_point",
         max_iter: int = 150, max_dist_mm: float = 5.0, trim_fraction: float = 0.85,
         min_dist_mm: float = 1.0, tol_rot_deg: float = 1e-4, tol_trans_mm: float = 1e-4,
-        target_normals: np.ndarray | None = None, min_plane_dist_mm: float = PLANE_MIN_GATE_MM) -> ICPResult:
+        target_normals: np.ndarray | None = None, min_plane_dist_mm: float = PLANE_MIN_GATE_MM,
+        target_inner: np.ndarray | None = None) -> ICPResult:
     """Trimmed ICP of ``source_mm`` onto ``target_mm``.
 
     Every iteration pairs each transformed source point with its nearest target point (cKDTree),
@@ -268,6 +269,9 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
     method : {"point_to_point", "point_to_plane"}
     target_normals : ndarray (M, 3), optional
         For point-to-plane; estimated by PCA if absent.
+    target_inner : ndarray (M,) bool, optional
+        For point-to-plane: the target's :func:`inner_surface`, if already known (one target, many
+        sources); found here if absent.
 
     Returns
     -------
@@ -286,7 +290,8 @@ def icp(source_mm, target_mm, *, init: np.ndarray | None = None, method: str = "
     gate, floor = float(max_dist_mm), float(min_dist_mm)
     if plane:
         normals = estimate_normals(D, tree=tree) if target_normals is None else np.asarray(target_normals)
-        inner_t, inner_s = inner_surface(D, tree=tree), inner_surface(S)
+        inner_t = inner_surface(D, tree=tree) if target_inner is None else np.asarray(target_inner, dtype=bool)
+        inner_s = inner_surface(S)
         floor = min(float(min_plane_dist_mm), gate)
     converged = False
     rms, n_pairs, it = np.inf, 0, 0
@@ -950,9 +955,10 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         src = prep(V[k])
         return src, slope_information(src, estimate_normals(src))
 
-    def refine(k, src, init, gate, how):
+    def refine(k, src, init, gate, how, inner):
         return icp(src if src is not None else prep(V[k]), target, init=init, method=how, max_dist_mm=gate,
-                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals)
+                   min_dist_mm=min(icp_min_dist_mm, gate), trim_fraction=trim_fraction, target_normals=normals,
+                   target_inner=inner.result() if how == "point_to_plane" else None)
 
     # Every step that does not need another's result is a task of its own, in two threads (ECC,
     # the normals' neighbour search and eigen-solutions release the GIL): view 0's modelled top face
@@ -974,7 +980,7 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         # is refined, whatever its own)
         fut_i = ({k: ex.submit(own_information, k) for k in fut_a}
                  if method == "auto" and info0 >= ICP_MIN_SLOPE_INFORMATION else {})
-        out, fut_r = {}, {}
+        out, fut_r, inner_t = {}, {}, None
         for k, f in fut_a.items():
             init, T_coarse, ck, top_k, m = f.result()
             if on_top_mask is not None and m is not None:
@@ -991,7 +997,9 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
                     out[k] = ViewRegistration(init, T_coarse, ck, None, top_k, "none", info, top_mask=m)
                     continue
                 how = "point_to_plane"
-            fut_r[k] = (ex.submit(refine, k, src, init, gate, how), T_coarse, ck, top_k, how, info, m)
+            if how == "point_to_plane" and inner_t is None:  # view 0's inner surface, once for every view
+                inner_t = ex.submit(inner_surface, target)
+            fut_r[k] = (ex.submit(refine, k, src, init, gate, how, inner_t), T_coarse, ck, top_k, how, info, m)
         for k, (f, T_coarse, ck, top_k, how, info, m) in fut_r.items():
             res = f.result()
             out[k] = ViewRegistration(res.T_dst_src, T_coarse, ck, res, top_k, how, info, top_mask=m)
