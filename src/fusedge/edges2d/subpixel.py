@@ -168,6 +168,16 @@ def _subpixel_points(xs, ys, gxf, gyf, magf, w, h, base=0):
     return uv, n, peak.take(keep), inside.take(keep)
 
 
+
+def _auto_high(vals, high_quantile: float, high_fraction_of_peak) -> float:
+    """Canny's automatic high threshold from the gradient magnitudes ``vals`` at the ROI's pixels: their
+    ``high_quantile`` (or ``high_fraction_of_peak`` of the 99.5 % quantile), at least 4x their median
+    (one partition and one of the upper part: geometry.stats.median_and_quantile)."""
+    med, ref = median_and_quantile(vals, 0.995 if high_fraction_of_peak is not None else high_quantile)
+    if high_fraction_of_peak is not None:
+        ref = high_fraction_of_peak * ref
+    return float(max(ref, 4 * med, 1e-6))
+
 def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=None, tiles=None,
                    sigma_px: float = 1.0, high: float | None = None, low: float | None = None,
                    high_quantile: float = 0.9, high_fraction_of_peak: float | None = None) -> SubpixelEdges:
@@ -209,10 +219,7 @@ def canny_subpixel(image: np.ndarray, *, mask: np.ndarray | None = None, bbox=No
         # and quantile by one partition and one of the upper part (geometry.stats.median_and_quantile)
         sub = mag[win]
         vals = sub.ravel() if m is None else sub[m]
-        med, ref = median_and_quantile(vals, 0.995 if high_fraction_of_peak is not None else high_quantile)
-        if high_fraction_of_peak is not None:
-            ref = high_fraction_of_peak * ref
-        high = float(max(ref, 4 * med, 1e-6))
+        high = _auto_high(vals, high_quantile, high_fraction_of_peak)
     if low is None:
         low = high / 2.5
     # OpenCV's Canny on our own gradients (int16 via a common scale keeps any image dtype exact enough;
@@ -289,11 +296,7 @@ def _canny_tiles(image, tiles, sigma_px, high, low, high_quantile, high_fraction
         roi[b0:b1, a0:a1] = m  # (bool flags: the values of m.astype(bool), no copy)
         views.append((v, h, w))
     if high is None:
-        vals = magf[roif]
-        med, ref = median_and_quantile(vals, 0.995 if high_fraction_of_peak is not None else high_quantile)
-        if high_fraction_of_peak is not None:
-            ref = high_fraction_of_peak * ref
-        high = float(max(ref, 4 * med, 1e-6))
+        high = _auto_high(magf[roif], high_quantile, high_fraction_of_peak)
     if low is None:
         low = high / 2.5
     scale = 16000.0 / max(float(magf.max()), 1e-9)
