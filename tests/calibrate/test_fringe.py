@@ -274,3 +274,59 @@ def test_calibration_depth_std_from_the_block():
                        ({"std": {"camera_f_px": "2"}}, "states no focal-length std"), ({"rms_px": 0.1}, "states no focal-length std")):
         r = calibration_depth_std(block, 4000.0, z)
         assert r["stated"] is False and why in r["reason"]
+
+
+@pytest.mark.parametrize("given", [1.6, None])
+def test_given_gamma_that_the_board_contradicts(head, given):
+    """A `--gamma` (1.6, or none: linear) that the board's fringes contradict (the head's projector is
+    1.907): the board is decoded with one gamma of the captures (the ramp's, as `--gamma auto`) and
+    FRINGE.json records that same gamma, not the given one; the calibration block keeps the given one
+    beside it and warns.  Main decoded each view with its own captures' gamma and recorded the given
+    one, silently (a plate then decoded with 1.6 unless its own check caught it).  The geometry
+    against the simulator's truth as with `--gamma auto` (test_head_against_truth): focal lengths
+    within 0.5 %, the held-out view's corner distances below 10 um rms (measured 5.8 um)."""
+    from fusedge.calibrate.boards import read_board
+    from fusedge.jobs.calibrate import calibrate_fringe_files, fringe_corner_check
+    from fusedge.reconstruct.fringe import pipeline as pl
+
+    truth = json.loads((head / "truth.json").read_text())
+    true_g = truth["rig"]["gamma"]
+    board = read_board(head / "board.toml")
+    seen = []
+    real = pl.decode_fringes
+
+    def spy(*a, **k):  # the gamma every board decode ended with
+        dec = real(*a, **k)
+        seen.append(dec.gamma)
+        return dec
+
+    pl.decode_fringes = spy
+    try:
+        r = calibrate_fringe_files([head / f"view_{i:02d}" for i in range(5)], board, gamma=given, n_bootstrap=0)
+    finally:
+        pl.decode_fringes = real
+    g = r["pattern"]["gamma"]
+    assert abs(g - true_g) < 0.005
+    # every view decoded with its captures' own gamma first (1.905-1.906), then again with the one recorded
+    assert seen[-10:] == [g] * 10
+    cg = r["calibration"]["gamma"]
+    assert cg["source"] == "ramp" and cg["given"] == (1.0 if given is None else given)
+    w = [x for x in r["calibration"]["warnings"] if "disagrees" in x]
+    assert len(w) == 1 and f"{cg['given']:g}" in w[0] and "5 of 5 views" in w[0]
+    for K, Kt in ((r["camera"]["K"], truth["calibration"]["camera"]["K"]),
+                  (r["projector"]["K"], truth["calibration"]["projector"]["K"])):
+        assert abs(K[0][0] / Kt[0][0] - 1) < 5e-3
+    e = 1e3 * fringe_corner_check([head / "view_05"], board, r)[0]["distance_err_mm"]
+    assert np.sqrt(np.mean(e ** 2)) < 10.0
+
+
+def test_given_gamma_that_the_board_confirms(head):
+    """A `--gamma` within the board's tolerance of its fringes' (1.9 for the head's 1.907): recorded as
+    given, every view decoded with it, no gamma warning."""
+    from fusedge.calibrate.boards import read_board
+    from fusedge.jobs.calibrate import calibrate_fringe_files
+
+    r = calibrate_fringe_files([head / f"view_{i:02d}" for i in range(5)], read_board(head / "board.toml"),
+                               gamma=1.9, n_bootstrap=0)
+    assert r["pattern"]["gamma"] == 1.9 and r["calibration"]["gamma"] is None
+    assert not [x for x in r["calibration"]["warnings"] if "gamma" in x]

@@ -325,16 +325,54 @@ def _gamma_samples(cap, coords, masks, mod, *, ramp: bool, rng, n_max: int = 400
     return I[keep], V[keep]
 
 
-def _decode_fringe_view(cap, gamma):
+def _decode_fringe_view(cap, gamma, *, gamma_check: bool = True) -> dict:
+    """Both axes of a calibration view decoded (``gamma``: None estimates it from the captures, a number
+    is checked against them unless ``gamma_check`` is False). Returns ``coords``, ``masks``, ``mods``
+    and, per axis, the ``gamma`` decoded with and the ``checks`` (:class:`GammaCheck` or None)."""
     from fusedge.reconstruct.fringe.pipeline import decode_fringes, load_stacks
 
-    coords, masks, mods = {}, {}, {}
+    out = {k: {} for k in ("coords", "masks", "mods", "gamma", "checks")}
     for k, ax in enumerate(("x", "y")):
         stacks, sat = load_stacks(cap["dir"], cap["frames"][ax])
         dec = decode_fringes(stacks, coordinate_range_px=cap["projector_resolution"][k], gamma=gamma,
-                             saturation_level=sat)
-        coords[ax], masks[ax], mods[ax] = dec.coordinate_px, dec.mask, dec.modulation
-    return coords, masks, mods
+                             saturation_level=sat, gamma_check=gamma_check)
+        out["coords"][ax], out["masks"][ax], out["mods"][ax] = dec.coordinate_px, dec.mask, dec.modulation
+        out["gamma"][ax], out["checks"][ax] = dec.gamma, dec.gamma_check
+    return out
+
+
+def _board_gamma(caps, decoded, *, use_ramp: bool, rng) -> dict:
+    """One projector gamma of all views (:func:`estimate_gamma` on the ramp's or the coarse fringe
+    frames' samples of the decoded board pixels); refused when too few pixels or implausible."""
+    from fusedge.calibrate.fringe import estimate_gamma
+    from fusedge.errors import EstimationError, NothingFoundError
+
+    I, V = [], []
+    for c, d in zip(caps, decoded):
+        i, v = _gamma_samples(c, d["coords"], d["masks"], d["mods"]["x"], ramp=use_ramp, rng=rng)
+        if len(i):  # (a view without decoded fringes gives none; its refusal comes with its corners)
+            I.append(i)
+            V.append(v)
+    if sum(map(len, I)) < 100:
+        raise NothingFoundError("fewer than 100 well-lit, unsaturated board pixels carry decoded fringes in all "
+                                "views together: gamma cannot be estimated (expose the fringes brighter, or give "
+                                "--gamma)")
+    fit = estimate_gamma(np.vstack(I), np.vstack(V))
+    fit["source"] = "ramp" if use_ramp else "fringes"
+    g = fit["gamma"]
+    if not 0.5 <= g <= 4.0:
+        raise EstimationError(f"projector gamma {g:.3f} from the {fit['source']} is implausible (0.5-4): "
+                              f"the camera saturates or the projector's black level is not uniform")
+    return fit
+
+
+def _gamma_disagreements(checks) -> tuple[list, list]:
+    """The (view, axis, GammaCheck) whose captures contradicted the gamma decoded with, and those whose
+    captures could not check it."""
+    bad = [(v, ax, ch) for v, chs in checks for ax, ch in chs.items() if ch is not None and ch.used == "captures"]
+    unchecked = [(v, ax, ch) for v, chs in checks for ax, ch in chs.items()
+                 if ch is not None and ch.used != "captures" and ch.reason is not None]
+    return bad, unchecked
 
 
 def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None, axis: str = "x", gamma="auto",
@@ -346,10 +384,9 @@ def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None
     from fusedge.validate import out_paths
 
     out_paths(files=[("out", out)], folders=[("report_dir", report_dir)])  # before any work
-    from fusedge.calibrate.fringe import FringeView, calibrate_fringe, estimate_gamma, projector_corners
+    from fusedge.calibrate.fringe import FringeView, calibrate_fringe, projector_corners
     from fusedge.calibrate.pictures import coverage_picture, features_overlay
     from fusedge.calibrate.camera import coverage_fraction
-    from fusedge.errors import EstimationError, NothingFoundError
     from fusedge.io.images import read_image
 
     if axis not in ("x", "y"):
@@ -376,31 +413,45 @@ def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None
         corners.append(detect_board(img, board, view=str(c["dir"])))
     rng = np.random.default_rng(0)
     gamma_fit = None
-    use_ramp = gamma == "auto" and all(c["ramp"] for c in caps)
+    use_ramp = all(c["ramp"] for c in caps)
     if gamma == "auto":
-        I, V = [], []
-        for c in caps:
-            coords, masks, mods = _decode_fringe_view(c, None)
-            i, v = _gamma_samples(c, coords, masks, mods["x"], ramp=use_ramp, rng=rng)
-            I.append(i)
-            V.append(v)
-        I, V = np.vstack(I), np.vstack(V)
-        if len(I) < 100:
-            raise NothingFoundError("fewer than 100 well-lit, unsaturated board pixels carry decoded fringes in all "
-                                    "views together: gamma cannot be estimated (expose the fringes brighter, or give "
-                                    "--gamma)")
-        gamma_fit = estimate_gamma(I, V)
-        gamma_fit["source"] = "ramp" if use_ramp else "fringes"
-        g = gamma_fit["gamma"]
-        if not 0.5 <= g <= 4.0:
-            raise EstimationError(f"projector gamma {g:.3f} from the {gamma_fit['source']} is implausible (0.5-4): "
-                                  f"the camera saturates or the projector's black level is not uniform")
-        gamma_value = g
+        gamma_fit = _board_gamma(caps, [_decode_fringe_view(c, None) for c in caps], use_ramp=use_ramp, rng=rng)
+        gamma_value = gamma_fit["gamma"]
     else:
-        gamma_value = None if gamma is None else float(gamma)
+        # a given gamma (none: linear, 1) is checked against each view's fringes, as `reconstruct
+        # fringe` checks a calibration's: the board must be decoded with the gamma FRINGE.json records
+        gamma_value = 1.0 if gamma is None else float(gamma)
+    decoded = [_decode_fringe_view(c, gamma_value) for c in caps]
+    bad, unchecked = _gamma_disagreements([(str(c["dir"]), d["checks"]) for c, d in zip(caps, decoded)])
+    gamma_warnings = []
+    if bad:
+        views = sorted({v for v, _, _ in bad})
+        est = [ch.estimate if ch.estimate is not None else 1.0 for _, _, ch in bad]
+        what = (f"the board's fringes give {min(est):.3f}" + ("" if max(est) - min(est) < 5e-4 else f"-{max(est):.3f}")
+                + f" ({bad[0][2].source}) in {len(views)} of {len(caps)} views")
+        if gamma_fit is None:
+            # the given gamma is wrong: one gamma of all views from the captures (as --gamma auto)
+            given = gamma_value
+            gamma_fit = _board_gamma(caps, decoded, use_ramp=use_ramp, rng=rng)
+            gamma_fit["given"] = given
+            gamma_value = gamma_fit["gamma"]
+            gamma_warnings.append(f"the given projector gamma {given:g}{' (linear)' if given == 1 else ''} disagrees "
+                                  f"with the board: {what}; calibrated "
+                                  f"and recorded with the {gamma_fit['source']}'s {gamma_value:.4f} +- "
+                                  f"{gamma_fit['std']:.4f}: check the projector's gamma setting")
+        else:
+            gamma_warnings.append(f"the {gamma_fit['source']}'s projector gamma {gamma_value:.4f} disagrees with the "
+                                  f"board's fringes: {what}; calibrated and recorded with {gamma_value:.4f}")
+        # every view decoded with the recorded gamma (a view decoded with its own is decoded again)
+        decoded = [d if all(gd == gamma_value for gd in d["gamma"].values())
+                   else _decode_fringe_view(c, gamma_value, gamma_check=False) for c, d in zip(caps, decoded)]
+    elif unchecked:
+        views = sorted({v for v, _, _ in unchecked})
+        gamma_warnings.append(f"the projector gamma {gamma_value:g} could not be checked against the board's fringes "
+                              f"in {len(views)} of {len(caps)} views: {unchecked[0][2].reason}")
     fviews = []
-    for c, cr in zip(caps, corners):
-        coords, masks, mods = _decode_fringe_view(c, gamma_value)
+    for c, cr, d in zip(caps, corners, decoded):
+        coords, mods = d["coords"], d["mods"]
         nx, ny = cr.grid_shape
         grid = cr.uv_px.reshape(ny, nx, 2)
         spacing = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2)))
@@ -418,7 +469,7 @@ def calibrate_fringe_files(view_dirs, board: Board, *, out=None, report_dir=None
                          "corner_distance_um": cal.corner_distance_um, "triangulation_deg": cal.triangulation_deg,
                          "baseline_mm": float(np.linalg.norm(cal.projector.center_mm)), "gamma": gamma_fit,
                          "model": {"radial": n_radial, "tangential": tangential}, "board": board.to_dict(),
-                         "views": [str(d) for d in dirs], "warnings": cal.warnings,
+                         "views": [str(d) for d in dirs], "warnings": [*cal.warnings, *gamma_warnings],
                          "frame": "camera frame, mm; X_proj = R X_cam + t"}}
     if check_dirs:
         r["calibration"]["check"] = []
@@ -465,7 +516,8 @@ def fringe_corner_check(view_dirs, board: Board, calibration: dict) -> list[dict
     for d in view_dirs:
         cap = read_fringe_capture(d)
         cr = detect_board(read_image(cap["board_image"]), board, view=str(d))
-        coords, _, mods = _decode_fringe_view(cap, cal.gamma)
+        dv = _decode_fringe_view(cap, cal.gamma)
+        coords, mods = dv["coords"], dv["mods"]
         nx, ny = cr.grid_shape
         spacing = float(np.median(np.linalg.norm(np.diff(cr.uv_px.reshape(ny, nx, 2), axis=1), axis=2)))
         P, valid = projector_corners(coords["x"], coords["y"], mods["x"], mods["y"], cr.uv_px, 0.5 * spacing)
