@@ -200,3 +200,25 @@ def test_cli_16_bit_frames_give_the_same_depth(cli, scene_dir, tmp_path):
     assert np.array_equal(np.isfinite(z16), np.isfinite(z8))
     assert np.nanmax(np.abs(z16 - z8)) < 1e-4
     assert cv2.imread(str(tmp_path / "o" / "texture.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
+
+
+def test_reference_plane_takes_the_objects_linear_gamma():
+    """A linear projector, 3 steps, no gamma in the calibration: the object's frames give it linear
+    (DecodedFringes.gamma None), and the reference plane is decoded with that, not with a gamma of its
+    own. Main passed the None on, so the reference estimated its own by the joint fit, which refused a
+    reference lit in a 12 x 12 px window (64 clean pixels, 200 needed). The window's depth against
+    the simulator's truth within 0.012 mm rms (measured 8.4 um; the whole reference: 9.2 um, the
+    reference-plane test's 0.01 mm bound with its quadrature noise)."""
+    sim = simulate_fringe(0, **{**SCENE, "reference_plane": True, "steps": 3, "gamma": None})
+    cal = fringe_calibration_from_dict(sim.calibration)
+    assert cal.gamma is None
+    ref = {p: np.stack([sim.frames["ref_" + f.file] for f in fs]) for p, fs in cal.periods().items()}
+    win = np.zeros(sim.depth_mm.shape, bool)
+    win[100:112, 150:162] = True
+    ref = {p: np.where(win, s, s.min()).astype(s.dtype) for p, s in ref.items()}
+    stacks = {p: np.stack([sim.frames[f.file] for f in fs]) for p, fs in cal.periods().items()}
+    rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=255)
+    assert rec.decoded.gamma is None and rec.decoded.gamma_estimated
+    m = rec.mask & win
+    assert m.sum() >= 140 and not (rec.mask & ~win).any()
+    assert np.sqrt(np.mean((rec.depth_mm - sim.depth_mm)[m] ** 2)) < 0.012

@@ -998,8 +998,11 @@ def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stac
         if reference_stacks is None:
             raise InputError("the reference_plane calibration needs the reference frames")
         # the reference plane decoded with the object's gamma (checked on the object's frames): a
-        # gamma of its own would leave a phase error that the difference does not cancel
-        ref = decode_fringes(reference_stacks, edge_px=0, **{**kw, "gamma": dec.gamma}, gamma_check=False)
+        # gamma of its own would leave a phase error that the difference does not cancel. The
+        # object's None is "linear" (given, estimated or checked so), 1.0 here: None would have the
+        # reference estimate its own (and a 3-step reference could refuse)
+        ref = decode_fringes(reference_stacks, edge_px=0, **{**kw, "gamma": 1.0 if dec.gamma is None else dec.gamma},
+                             gamma_check=False)
         m = calib.reference
 
         def depth_at(coord, sl=(slice(None), slice(None))):
