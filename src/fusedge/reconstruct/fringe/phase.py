@@ -519,6 +519,16 @@ class FringeHarmonics:
     block_ratios: tuple = ()
 
 
+# a gamma estimate within this of 1 is taken as a linear projector (decoded without compensation)
+LINEAR_GAMMA_WITHIN = 0.02
+
+
+def linear_or_rounded(gamma: float, digits: int) -> float | None:
+    """An estimated gamma as decoded: None (linear) within :data:`LINEAR_GAMMA_WITHIN` of 1, else
+    rounded to ``digits``."""
+    return None if abs(gamma - 1.0) < LINEAR_GAMMA_WITHIN else round(gamma, digits)
+
+
 def gamma_from_harmonic_ratio(ratio: float) -> float:
     """Projector gamma whose fringe ``((1 + cos) / 2) ** gamma`` has ``b2 / b1 = ratio``."""
     if not -0.5 < ratio < 1.0:
@@ -547,7 +557,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         sl = (slice(None, None, step), slice(None, None, step))
         sub = fringe_harmonics(np.asarray(frames)[(slice(None),) + sl], np.asarray(phase)[sl],
                                np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px,
-                               harmonic_window_px=harmonic_window_px)
+                               noise=noise, harmonic_window_px=harmonic_window_px)
         noise = sub.noise_gl
         if noise is not None:
             noise = cv2.resize(noise, (full[1], full[0]), interpolation=cv2.INTER_LINEAR)

@@ -21,8 +21,8 @@ from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
 from fusedge.reconstruct.fringe.phase import (compensate_gamma, fringe_harmonics, gamma_from_harmonic_ratio, gamma_phase_error,
-                                             phase_curvature, quality_mask, spatial_unwrap, temporal_unwrap,
-                                             systematic_coordinate_error, wrap, wrapped_phase)
+                                             linear_or_rounded, phase_curvature, quality_mask, spatial_unwrap,
+                                             temporal_unwrap, systematic_coordinate_error, wrap, wrapped_phase)
 from fusedge.reconstruct.fringe.triangulation import camera_ray_grid, depth_from_reference, triangulate_fast
 
 
@@ -145,7 +145,7 @@ class GammaCheck:
                     f"phase that depth_sigma does not state")
         if self.used != "captures":
             return None
-        g = "linear" if self.estimate is None or abs(self.estimate - 1.0) < 0.02 else f"{self.estimate:.3f}"
+        g = "linear" if self.estimate is None or linear_or_rounded(self.estimate, 3) is None else f"{self.estimate:.3f}"
         return (f"the calibration's projector gamma {self.given:g} disagrees with the captures' {g} +- "
                 f"{self.std:.3f} ({self.source}; more than the tolerance {self.tolerance:.3f}): decoded with the "
                 f"captures' gamma; correct pattern.gamma in the calibration")
@@ -735,29 +735,44 @@ def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coo
 HARMONIC_WINDOW_PX = 31
 
 
+def _harmonic_gamma_rounds(stack, wp, mask, *, stop_linear: bool, last_labels=None, **kw):
+    """The gamma of an N >= 4 period from its 2nd harmonic (:func:`fringe_harmonics` with ``kw``,
+    no noise map), three rounds: the gamma error of the raw phase ``wp.phase`` biases cos 2 phi (2.6
+    reads as 2.43), so each round re-fits on the phase compensated with the previous estimate
+    (converges in two steps: 2.6 -> 2.597 -> 2.600); ``last_labels`` go to the last round's fit.
+    Returns (gamma, the last round's FringeHarmonics, the phase it was fitted on, why it stopped:
+    None after three rounds, "ratio" for a 2nd harmonic that fits no gamma, "linear" within
+    ``LINEAR_GAMMA_WITHIN`` of 1 with ``stop_linear``)."""
+    n = stack.shape[0]
+    phase = wp.phase
+    for it in range(3):
+        h = fringe_harmonics(stack, phase, wp.modulation, mask, noise=False,
+                             **({"labels": last_labels} if it == 2 and last_labels is not None else {}), **kw)
+        r = h.second_harmonic_ratio
+        if r is None or not -0.4 < r < 0.9:
+            return None, h, phase, "ratio"
+        g = gamma_from_harmonic_ratio(r)
+        if stop_linear and linear_or_rounded(g, 3) is None:
+            return g, h, phase, "linear"
+        if it < 2:
+            phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
+    return g, h, phase, None
+
+
 def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
     """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
     the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
-    N >= 4. Also returns that period's camera-noise map (or None)."""
+    N >= 4. Also returns that period's camera-noise map (or None), on the phase of the last round."""
     usable = [p for p, st in stacks.items() if st.shape[0] >= 4]
     if not usable:
         return None, None
     p = max(usable)
     w = wrapped_phase(stacks[p], saturation_level=saturation_level)
     m = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
-    phase, g = w.phase, 1.0
-    # the gamma error of the raw phase biases cos 2 phi (2.6 reads as 2.43): re-estimate on the
-    # phase compensated with the previous estimate (converges in two steps: 2.6 -> 2.597 -> 2.600)
-    for _ in range(3):
-        h = fringe_harmonics(stacks[p], phase, w.modulation, m, step=2, window_px=5,
-                             harmonic_window_px=HARMONIC_WINDOW_PX)
-        if h.second_harmonic_ratio is None or not -0.4 < h.second_harmonic_ratio < 0.9:
-            return None, h.noise_gl
-        g = gamma_from_harmonic_ratio(h.second_harmonic_ratio)
-        if abs(g - 1.0) < 0.02:
-            return None, h.noise_gl
-        phase = compensate_gamma(w.phase, gamma=g, steps=stacks[p].shape[0])
-    return round(g, 3), h.noise_gl
+    kw = dict(step=2, window_px=5, harmonic_window_px=HARMONIC_WINDOW_PX)
+    g, _, phase, why = _harmonic_gamma_rounds(stacks[p], w, m, stop_linear=True, **kw)
+    noise = fringe_harmonics(stacks[p], phase, w.modulation, m, **kw).noise_gl
+    return (None if why is not None else round(g, 3)), noise
 
 
 GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
@@ -799,16 +814,9 @@ def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = 
             lab.reshape(-1)[idx] = np.arange(idx.size) * n_blocks // idx.size
             labels = lab if across_rows else lab.T
     counts = np.bincount(labels[m], minlength=n_blocks)
-    phase, g, h_ = wp.phase, 1.0, None
-    for it in range(3):  # as _estimate_gamma: the raw phase's gamma error biases cos 2 phi
-        h_ = fringe_harmonics(st, phase, wp.modulation, m, window_px=5, noise=False,
-                              labels=labels if it == 2 else None)
-        r = h_.second_harmonic_ratio
-        if r is None or not -0.4 < r < 0.9:
-            return None, float("inf"), "the 2nd harmonic of the fringes fits no projector gamma"
-        g = gamma_from_harmonic_ratio(r)
-        if it < 2:
-            phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
+    g, h_, _, why = _harmonic_gamma_rounds(st, wp, m, stop_linear=False, last_labels=labels, window_px=5)
+    if why is not None:
+        return None, float("inf"), "the 2nd harmonic of the fringes fits no projector gamma"
     vals = [gamma_from_harmonic_ratio(rb) for rb, c in zip(h_.block_ratios, counts)
             if c >= min_block_px and np.isfinite(rb) and -0.4 < rb < 0.9]
     if len(vals) < 3:
@@ -856,7 +864,7 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
                       gamma=given, reason=reason)
     if reason is not None or est is None or abs(est - given) <= tol:
         return keep
-    g = None if abs(est - 1.0) < 0.02 else round(est, 4 if fit is not None else 3)
+    g = linear_or_rounded(est, 4 if fit is not None else 3)
     return dataclasses.replace(keep, used="captures", gamma=g, fit=fit)
 
 

@@ -28,6 +28,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fusedge.reconstruct.fringe.phase import linear_or_rounded
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -631,7 +633,7 @@ def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: floa
     if not np.isfinite(std) or std > max_std:
         return GammaFit(None, g, std, k, n, f"the gamma is not determined by these captures (estimate {g:.3f} +- "
                                              f"{std:.3f}, more than {max_std:g})")
-    return GammaFit(None if abs(g - 1.0) < 0.02 else round(g, 4), g, std, k, n)
+    return GammaFit(linear_or_rounded(g, 4), g, std, k, n)
 
 
 def _solve3(a, b):
