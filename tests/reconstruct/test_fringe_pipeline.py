@@ -222,3 +222,26 @@ def test_reference_plane_takes_the_objects_linear_gamma():
     m = rec.mask & win
     assert m.sum() >= 140 and not (rec.mask & ~win).any()
     assert np.sqrt(np.mean((rec.depth_mm - sim.depth_mm)[m] ** 2)) < 0.012
+
+
+def test_three_step_gamma_check_quick_fit_and_its_fallback():
+    """A given gamma on 3-step captures (simulated 2.2): the check's quick joint fit (2000 px, two
+    rounds) decides agreement where it is within half the tolerance, within 0.005 of the full fit
+    (measured 0.0005 here, <= 0.005 on six captures); a gamma between half and the whole tolerance
+    away (2.225) and a wrong one (2.3) go to the full fit, whose estimate is the gamma
+    estimate's (_estimate_gamma_joint, 4000 px, three rounds), and the wrong one is replaced by it."""
+    from fusedge.reconstruct.fringe.pipeline import _estimate_gamma_joint, check_gamma
+
+    sim = simulate_fringe(5, **{**SCENE, "steps": 3})
+    cal = fringe_calibration_from_dict(sim.calibration)
+    st = {p: np.stack([sim.frames[f.file] for f in fs]) for p, fs in cal.periods().items()}
+    kw = dict(saturation_level=255, min_modulation=6.0, coordinate_range_px=cal.coordinate_range_px, method="auto",
+              max_order_residual=0.25)
+    full = _estimate_gamma_joint(st, **kw)
+    assert abs(full.value - 2.2) < 0.01
+    ok = check_gamma(st, 2.2, **kw)
+    assert ok.used == "given" and "quick" in ok.source and abs(ok.estimate - full.value) < 0.005
+    near = check_gamma(st, 2.225, **kw)
+    assert near.used == "given" and "quick" not in near.source and near.estimate == full.value
+    wrong = check_gamma(st, 2.3, **kw)
+    assert wrong.used == "captures" and wrong.gamma == round(full.value, 4) and wrong.fit == full

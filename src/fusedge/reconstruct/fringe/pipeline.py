@@ -697,7 +697,7 @@ def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
 
 
 def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coordinate_range_px, method,
-                         max_order_residual, n_sample: int = 4000, blocks: tuple = (4, 2)):
+                         max_order_residual, n_sample: int = 4000, blocks: tuple = (4, 2), rounds: int = 3):
     """The gamma of an all-3-step capture by :func:`~fusedge.reconstruct.fringe.pixelfit.fit_gamma`
     on about ``n_sample`` pixels: every frame of every period below the saturation level, the
     finest period's modulation >= 2 x ``min_modulation``, 2 px or more from any pixel that is not
@@ -726,7 +726,7 @@ def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coo
 
     lab = (pix % w) * blocks[0] // w + blocks[0] * ((pix // w) * blocks[1] // h)
     return fit_gamma(stacks, pix, start, saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
-                     blocks=lab)
+                     blocks=lab, rounds=rounds)
 
 
 # N = 4: the box (on the every-2nd-pixel grid the noise is estimated on) over which the fringe's
@@ -776,6 +776,7 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[
 
 
 GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
+CHECK_SAMPLE = 2000  # check_gamma's quick joint fit (3-step captures): its pixels (the estimate's: 4000)
 
 
 def _harmonic_gamma(stack, *, saturation_level, min_modulation, blocks: tuple = (4, 2),
@@ -852,9 +853,18 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
                                            min_modulation=min_modulation)
         source = f"2nd harmonic of the {p:g} px period's {n} frames"
     else:
-        fit = _estimate_gamma_joint(stacks, saturation_level=saturation_level, min_modulation=min_modulation,
-                                    coordinate_range_px=coordinate_range_px, method=method,
-                                    max_order_residual=max_order_residual)
+        jkw = dict(saturation_level=saturation_level, min_modulation=min_modulation,
+                   coordinate_range_px=coordinate_range_px, method=method, max_order_residual=max_order_residual)
+        # first a quick fit (CHECK_SAMPLE pixels, two rounds: 0.55 x the CPU); where it agrees with the
+        # given gamma within half its tolerance that decides it (the full fit moved the estimate by
+        # <= 0.005 on 6 captures, the tolerance is >= 0.03), else the full one decides
+        q = _estimate_gamma_joint(stacks, n_sample=CHECK_SAMPLE, rounds=2, **jkw)
+        if q.reason is None and q.std <= max_std and abs(q.value - given) <= 0.5 * (3.0 * q.std + GAMMA_TOLERANCE_FLOOR):
+            return GammaCheck(given=given, estimate=float(q.value), std=float(q.std),
+                              tolerance=3.0 * float(q.std) + GAMMA_TOLERANCE_FLOOR,
+                              source=f"joint fit of the 3-step periods' frames (quick: {CHECK_SAMPLE} px, 2 rounds)",
+                              used="given", gamma=given)
+        fit = _estimate_gamma_joint(stacks, **jkw)
         est, std, reason = (None if not np.isfinite(fit.value) else float(fit.value)), float(fit.std), fit.reason
         source = "joint fit of the 3-step periods' frames"
     if reason is None and not std <= max_std:

@@ -538,7 +538,7 @@ class GammaFit:
 
 def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: float | None, coordinate_range_px: float,
               blocks: np.ndarray | None = None, grid=(0.8, 1.2, 1.6, 2.0, 2.4, 2.8, 3.2, 3.6),
-              max_std: float = 0.05) -> GammaFit:
+              max_std: float = 0.05, rounds: int = 3) -> GammaFit:
     """The projector gamma of a capture from the joint fit of its frames (for N = 3, where the
     fringe's 2nd harmonic aliases onto the 1st and no period alone shows it).
 
@@ -585,7 +585,7 @@ def fit_gamma(stacks: dict, pixels: np.ndarray, start, *, saturation_level: floa
     hg = 0.5 * (grid[1] - grid[0])
     k = fit_attenuation(stacks, pix, u0, gamma=g, **kw)
     # 2. a quadratic in (gamma, kappa) through 3 x 3 points around the best, three rounds (step / 4 each)
-    for rnd in range(3):
+    for rnd in range(rounds):
         u0 = np.nan_to_num(np.asarray(start(g), np.float64), nan=0.0)
         hk = max(0.3 * k, 0.01) * 0.25 ** rnd
         pts, per_px = [], []
