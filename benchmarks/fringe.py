@@ -4,7 +4,8 @@
                                           [--write benchmarks/results/fringe.md]
 
 ``--speed-only`` runs the speed section alone (about a minute: simulating the capture, then the
-warm runs) and, with ``--write``, replaces only the speed section of the report file.
+warm runs) and, with ``--write``, replaces only the speed section of the report file; an
+accuracy-only run (``--speed-runs 0``) with ``--write`` keeps the file's speed section.
 
 Accuracy: simulated plates (`fusedge.sim.fringe`, 640 x 480 px at 0.05 mm/px unless a scene says
 otherwise) that vary texture, projector gamma (given, or left out of the calibration so that it is
@@ -545,8 +546,12 @@ def main() -> None:
     text = report(rows, sp)
     print(text)
     if args.write:
+        old = args.write.read_text() if args.write.is_file() else ""
+        text += "\n"
+        if sp is None and SPEED_HEADING in old:  # an accuracy-only write keeps the file's speed section
+            text = text.rstrip("\n") + "\n\n" + SPEED_HEADING + old.split(SPEED_HEADING, 1)[1]
         args.write.parent.mkdir(parents=True, exist_ok=True)
-        args.write.write_text(text + "\n")
+        args.write.write_text(text)
 
 
 if __name__ == "__main__":
