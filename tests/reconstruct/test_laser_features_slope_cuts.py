@@ -4,7 +4,7 @@ wall and on the floor included), on synthetic stripes of a known block."""
 
 import numpy as np
 
-from fusedge.reconstruct.laser.features import rim_features, slope_cuts, stripe_end_frames, stripe_ends
+from fusedge.reconstruct.laser.features import rim_features, slope_cuts, stripe_ends
 
 L_MM, W_MM, H_MM, CH_MM = 70.0, 56.0, 24.0, 4.0
 POCKET = (20.0, 40.0, 14.0, 42.0, 6.0)  # x0, x1, y0, y1, depth: vertical walls
@@ -50,8 +50,7 @@ def _scan(rng, step_mm=1.0, along_mm=0.15, shift_mm=1.2):
 def test_chamfer_and_ramp_ends_are_cuts_pocket_rim_ends_are_not(rng):
     P, f = _scan(rng)
     top = P[:, 2] > H_MM - 0.15
-    ends, out = stripe_ends(P[top], f[top], (0.0, 1.0))
-    ef = stripe_end_frames(P[top], f[top], (0.0, 1.0))
+    ends, out, ef = stripe_ends(P[top], f[top], (0.0, 1.0), with_frames=True)
     assert len(ef) == len(ends)
     cut = slope_cuts(ends, out, ef, H_MM, P[~top], f[~top])
     x0, x1, y0, y1, _ = POCKET

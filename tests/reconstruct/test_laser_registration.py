@@ -381,6 +381,6 @@ def test_registration_hands_on_what_its_callers_would_find_again():
     assert np.array_equal(normals, estimate_normals(D))
     for P in Ps[1:]:
         assert fit_to(Ps[0], voxel_mm=voxel, normals=normals)(P) == fit_to(Ps[0], voxel_mm=voxel)(P)
-    info0 = slope_information(D, normals)
+    info0 = slope_information(normals)
     assert info0 < 100.0
     assert all(r.slope_information == info0 and r.refined_by == "none" for r in regs[1:])

@@ -129,7 +129,7 @@ def test_auto_icp_runs_only_where_sloped_faces_fix_the_in_plane_pose():
     for chamfer, expect_icp in ((True, True), (False, False)):
         P, _ = scan(placed(0.0, [0.0, 0.0]), rng, chamfer=chamfer, boss=False)
         D = voxel_downsample(P, 0.5)
-        info = slope_information(D, estimate_normals(D))
+        info = slope_information(estimate_normals(D))
         if expect_icp:
             # per direction, the two chamfers facing it: 2 x 3 stripes x 188 voxels along them
             # (y-facing) or 2 x 94 stripes x 6 voxels across them (x-facing), n_xy^2 = 0.5 each:

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusedge.reconstruct.laser.outline import stripe_runs
+
 
 @dataclass(frozen=True)
 class RimFeatures:
@@ -54,22 +56,17 @@ class RimFeatures:
 def _segments(P: np.ndarray, f: np.ndarray, direction_xy, gap_mm: float, min_points: int):
     """Each stripe's top-face segments (see :func:`stripe_ends`): (the points' order by frame and
     along the stripe, the segments' first and last positions in it, the unit vector along the stripe)."""
-    d = np.asarray(direction_xy, dtype=np.float64)[:2]
-    d = d / np.linalg.norm(d)
-    e = np.array([-d[1], d[0]])
-    u = P[:, :2] @ e
-    order = np.lexsort((u, f))
-    fs, us = f[order], u[order]
-    brk = (np.diff(fs) != 0) | (np.diff(us) > gap_mm)
+    order, brk, e = stripe_runs(P, f, direction_xy, gap_mm)
     starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(fs)]
+    stops = np.r_[starts[1:], len(order)]
     ok = stops - starts >= min_points
     return order, starts[ok], stops[ok] - 1, e
 
 
 def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
-                min_points: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """The ends of every stripe's top-face segments: ((M, 2) xy, (M, 2) outward unit direction).
+                min_points: int = 4, with_frames: bool = False) -> tuple:
+    """The ends of every stripe's top-face segments: ((M, 2) xy, (M, 2) outward unit direction),
+    and with ``with_frames`` (M,) the frame of each end.
 
     Per frame, the top-face points are ordered along the stripe (perpendicular to the scan
     ``direction_xy``); a gap wider than ``gap_mm`` separates two segments; each segment of at
@@ -78,23 +75,13 @@ def stripe_ends(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_
     P = np.asarray(top_mm, dtype=np.float64)
     f = np.asarray(frame_ids, dtype=np.int64)
     if len(P) == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2))
+        none = (np.zeros((0, 2)), np.zeros((0, 2)))
+        return none + (np.zeros(0, dtype=np.int64),) if with_frames else none
     order, first, last, e = _segments(P, f, direction_xy, gap_mm, min_points)
     idx = np.r_[order[first], order[last]]
     n = len(first)
     out = np.r_[np.tile(-e, (n, 1)), np.tile(e, (n, 1))].reshape(-1, 2)
-    return P[idx, :2], out
-
-
-def stripe_end_frames(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, gap_mm: float = 1.5,
-                      min_points: int = 4) -> np.ndarray:
-    """(M,) the frame of each end :func:`stripe_ends` returns (same arguments, same order)."""
-    P = np.asarray(top_mm, dtype=np.float64)
-    f = np.asarray(frame_ids, dtype=np.int64)
-    if len(P) == 0:
-        return np.zeros(0, dtype=np.int64)
-    order, first, last, _ = _segments(P, f, direction_xy, gap_mm, min_points)
-    return f[np.r_[order[first], order[last]]]
+    return (P[idx, :2], out, f[idx]) if with_frames else (P[idx, :2], out)
 
 
 #: An end is a sloped face's cut (:func:`slope_cuts`), not a rim, where its own stripe goes on
@@ -216,8 +203,9 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     P = np.asarray(top_mm, dtype=np.float64)
     if len(P) < 10:
         return RimFeatures()
-    ends, outward = stripe_ends(P, frame_ids, direction_xy)
-    ef = stripe_end_frames(P, frame_ids, direction_xy) if rest_mm is not None and len(ends) else None
+    ends, outward, ef = stripe_ends(P, frame_ids, direction_xy, with_frames=True)
+    if rest_mm is None or not len(ends):
+        ef = None
     lo = P[:, :2].min(0) - 2 * fill_mm
     ij = np.floor((P[:, :2] - lo) / pitch_mm).astype(np.int64)
     w, h = ij.max(0) + 1 + int(np.ceil(2 * fill_mm / pitch_mm))

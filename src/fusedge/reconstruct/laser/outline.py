@@ -44,6 +44,20 @@ def spread_over_scan_step(points_mm: np.ndarray, scan_step, spacing_mm: float) -
     return (P[None, :, :] + offs[:, None, None] * d[None, None, :]).reshape(-1, 3)
 
 
+def stripe_runs(points_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, gap_mm: float):
+    """Each stripe's runs of points along it: (the points' order by frame and along the stripe (N,),
+    where a new run starts after each position of that order (N - 1,) bool: another frame or a gap
+    wider than ``gap_mm`` along the stripe, the unit vector along the stripe (2,)); ``direction_xy``
+    is the scan direction (the stripes advance along it, the stripe runs across it)."""
+    d = np.asarray(direction_xy, dtype=np.float64)[:2]
+    d = d / np.linalg.norm(d)
+    e = np.array([-d[1], d[0]])
+    u = points_mm[:, :2] @ e
+    order = np.lexsort((u, frame_ids))
+    fs, us = frame_ids[order], u[order]
+    return order, (np.diff(fs) != 0) | (np.diff(us) > gap_mm), e
+
+
 def top_face_samples(top_mm, frame_ids, direction_xy, *, pitch_mm: float = 0.25, u_bin_mm: float = 1.0,
                      min_chain_mm: float = 4.0, min_crossing_spacing_mm: float = 4.0):
     """Samples of a view's top face, filled between stripes by the outline model above.

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from fusedge.errors import EstimationError, ShapeError
 from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_3D
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
-from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
+from fusedge.reconstruct.laser.outline import spread_over_scan_step, stripe_runs, top_face_samples
 
 #: The final refinements :func:`register_views` offers: none, the two ICP methods, and "auto"
 #: (point-to-plane where the views' sloped faces fix the in-plane pose: :func:`slope_information`).
@@ -552,12 +552,9 @@ def top_face_mask(points_mm, top: TopFace, frame_ids=None, direction_xy=None, *,
     cls = np.where(d <= top.band_mm, 0, np.where(d < droop_mm, 1, 2))  # 0 top, 1 droop?, 2 off the face
     if frame_ids is None or direction_xy is None or len(P) == 0:
         return cls == 0
-    a = np.asarray(direction_xy, dtype=np.float64)[:2]
-    u = P[:, :2] @ (np.array([-a[1], a[0]]) / np.linalg.norm(a))  # along the stripe
-    fr = np.asarray(frame_ids)
-    o = np.lexsort((u, fr))
-    c, f, uo = cls[o], fr[o], u[o]
-    seg = np.cumsum(np.r_[True, (f[1:] != f[:-1]) | (np.diff(uo) > gap_mm)])
+    o, brk, _ = stripe_runs(P, np.asarray(frame_ids), direction_xy, gap_mm)
+    c = cls[o]
+    seg = np.cumsum(np.r_[True, brk])
     change = np.r_[True, (c[1:] != c[:-1]) | (seg[1:] != seg[:-1])]
     starts = np.flatnonzero(change)
     ends = np.r_[starts[1:], len(c)] - 1
@@ -627,7 +624,7 @@ def _height_image(points_mm: np.ndarray, origin: np.ndarray, pitch: float, shape
     return out.astype(np.float32), (~holes).astype(np.uint8)
 
 
-def top_samples(points_mm, frames, step, T, *, top_band_mm: float | str | None = "auto", top: TopFace | None = None,
+def top_samples(points_mm, frames, step, T, *, top_band_mm: str | None = "auto", top: TopFace | None = None,
                 pitch_mm: float = 0.25, mask: np.ndarray | None = None) -> tuple:
     """A view's top face as :func:`align_height_images` correlates it: (samples (M, 3) moved by ``T``
     with z = 1, the cells the outline model cannot tell (K, 2) and the gaps it can only guess
@@ -645,11 +642,7 @@ def top_samples(points_mm, frames, step, T, *, top_band_mm: float | str | None =
     if top_band_mm is None:
         return apply_transform(T, spread_over_scan_step(P, step, pitch_mm)), none, none, None
     if mask is None:
-        tf = top_face(P) if top is None else top
-        if top_band_mm == "auto":
-            mask = top_face_mask(P, tf, frames, None if step is None else step[0])
-        else:
-            mask = P[:, 2] > tf.level_mm - float(top_band_mm)
+        mask = top_face_mask(P, top_face(P) if top is None else top, frames, None if step is None else step[0])
     m = mask
     if frames is not None and step is not None:
         xy, unknown, guessed = top_face_samples(P[m], np.asarray(frames)[m], step[0], pitch_mm=pitch_mm)
@@ -667,9 +660,9 @@ def top_samples(points_mm, frames, step, T, *, top_band_mm: float | str | None =
 
 def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None, pitch_mm: float = 0.25,
                         margin_mm: float = 20.0, levels=(2.0, 1.0, 0.5, 0.25),
-                        top_band_mm: float | str | None = "auto", top0: TopFace | None = None,
+                        top_band_mm: str | None = "auto", top0: TopFace | None = None,
                         source_scan_step=None, target_scan_step=None, source_frames=None, target_frames=None,
-                        target_cache: dict | None = None, source_top_mask: np.ndarray | None = None) -> np.ndarray:
+                        target_top: tuple | None = None, source_top_mask: np.ndarray | None = None) -> np.ndarray:
     """Planar (rotation about z + translation in xy) pre-alignment of two 2.5-D views by maximising the
     correlation of their height images (``cv2.findTransformECC``, Euclidean motion, coarse to fine).
 
@@ -683,10 +676,10 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         The two views' object points, each in its own platform frame.
     init : ndarray (4, 4), optional
         Source-to-target starting transform (the nominal rotation and the corner).
-    top_band_mm : "auto", float or None
-        Use only the top face and what stands on it: points higher than the top face's level less
-        this ("auto": the top face's own band, :attr:`TopFace.band_mm`); None: the whole height
-        image.
+    top_band_mm : "auto" or None
+        "auto": use only the top face and what stands on it (:func:`top_face_mask`: the points
+        within the top face's band, :attr:`TopFace.band_mm`, of its level or above it, and the
+        stripes' drooping ends); None: the whole height image.
     top0 : TopFace, optional
         The main top face (:func:`top_face`) of view 0, for both clouds (the views share the
         platform's z); default each cloud's own.
@@ -698,9 +691,9 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         cells the model cannot tell are left out, and the gaps it can only guess are left out of
         the rotation and used for a last translation-only step.  Without them each stripe is
         spread over one scan step.
-    target_cache : dict, optional
-        Holds the target's top-face samples between calls (the same target for every view):
-        ``"top"``, :func:`top_samples` of the target (a caller may put it there first).
+    target_top : tuple, optional
+        :func:`top_samples` of the target (with ``top0``, ``target_frames`` and ``target_scan_step``,
+        not moved) when the caller has it (the same target for every view): not computed again.
     source_top_mask : ndarray (N,) bool, optional
         The source's :func:`top_face_mask` (with ``top0`` and ``source_frames``) when the caller
         has it: not computed again.
@@ -712,6 +705,8 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
     """
     import cv2
 
+    if top_band_mm not in ("auto", None):
+        raise ShapeError(f"`top_band_mm` must be 'auto' or None, got {top_band_mm!r}")
     S = _pts(source_mm, "source_mm")
     D = _pts(target_mm, "target_mm")
     T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
@@ -720,15 +715,7 @@ def align_height_images(source_mm, target_mm, *, init: np.ndarray | None = None,
         return top_samples(P, frames, step, Tv, top_band_mm=top_band_mm, top=top0, pitch_mm=pitch_mm, mask=mask)
 
     Sx, unk_s, gue_s, _ = top(S, source_frames, source_scan_step, T, source_top_mask)
-    if target_cache is None:
-        D, unk_d, gue_d, _ = top(D, target_frames, target_scan_step, np.eye(4))
-    else:
-        import threading
-
-        with target_cache.setdefault("lock", threading.Lock()):  # (views aligned in threads share it)
-            if "top" not in target_cache:
-                target_cache["top"] = top(D, target_frames, target_scan_step, np.eye(4))
-        D, unk_d, gue_d, _ = target_cache["top"]
+    D, unk_d, gue_d, _ = top(D, target_frames, target_scan_step, np.eye(4)) if target_top is None else target_top
 
     def mask_out(m, g, lo, pitch, shape):
         if len(g):
@@ -846,7 +833,7 @@ SLOPE_MIN_SIN = 0.26
 ICP_MIN_SLOPE_INFORMATION = 100.0
 
 
-def slope_information(points_mm, normals) -> float:
+def slope_information(normals) -> float:
     """How firmly a view's sloped faces fix its in-plane translation in point-to-plane ICP: the
     smaller eigenvalue of the sum of ``n_xy n_xy^T`` over the points whose normal is steeper than
     ``SLOPE_MIN_SIN`` (a flat face's noise normals left out; a horizontal face gives nothing)."""
@@ -932,7 +919,7 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     def target_points():  # ICP's target (with its normals for point-to-plane) and its slope information
         target = prep(V[0])
         normals = estimate_normals(target) if method in ("point_to_plane", "auto") else None
-        return target, normals, (slope_information(target, normals) if method == "auto" else None)
+        return target, normals, (slope_information(normals) if method == "auto" else None)
 
     def align(k):
         top_k = top_face(V[k]) if len(V[k]) else None
@@ -945,15 +932,14 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
         init, m = T_coarse, None
         if planar_prealign:
             m = mask_of(k)
-            target_cache["top"] = top0_samples.result()[0]  # (the same for every view; set before any use)
             init = align_height_images(V[k], V[0], init=T_coarse, source_scan_step=ss[k],
                                        target_scan_step=ss[0], source_frames=fi[k], target_frames=fi[0],
-                                       target_cache=target_cache, top0=top0, source_top_mask=m)
+                                       target_top=top0_samples.result()[0], top0=top0, source_top_mask=m)
         return init, T_coarse, ck, top_k, m
 
     def own_information(k):
         src = prep(V[k])
-        return src, slope_information(src, estimate_normals(src))
+        return src, slope_information(estimate_normals(src))
 
     def refine(k, src, init, gate, how, inner):
         return icp(src if src is not None else prep(V[k]), target, init=init, method=how, max_dist_mm=gate,
@@ -967,7 +953,6 @@ def register_views(views_mm: list[np.ndarray], nominal_deg: list[float], *, meth
     # own slope information (only where view 0's reaches ICP_MIN_SLOPE_INFORMATION: the smaller of
     # the two decides), then ICP where it runs, and the caller's ``on_top_mask``.  The same poses as
     # one step after another.
-    target_cache: dict = {}
     with ThreadPoolExecutor(max_workers=2) as ex:
         top0_samples = ex.submit(target_top) if planar_prealign else None
         fut_t = ex.submit(target_points) if method != "none" else None
