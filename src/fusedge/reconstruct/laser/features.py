@@ -12,6 +12,8 @@ a registration:
 * :func:`rim_features` -- circles (bores, round pockets: least-squares circle,
   ``skimage.measure.CircleModel``) and straight rims (RANSAC lines, :func:`ransac_line`, tested
   against ``skimage.measure.ransac``) fitted to the ends;
+* :func:`crease_line` -- where a stripe runs on down a chamfer or a ramp, its end is no rim's:
+  the crease there is where the planes of the top face's and the sloped face's points meet;
 * :func:`pose_check` -- the features of a registered view matched with view 0's: the planar
   correction (rotation, translation) that every shared rim and pocket circle asks for, with its
   standard deviation from the data: how far the data confirm the registration.
@@ -42,6 +44,10 @@ class RimFeatures:
         (extent of the inliers), ``rms_mm``, ``n``, ``ends_xy_mm`` (2, 2).
     n_ends : int
         Stripe ends found on the top face.
+    creases : list of dict
+        The creases where the top face meets a chamfer or a ramp (:func:`crease_line`).
+    ends_cut : ndarray (M,) bool or None
+        Which of ``ends_xy_mm`` are a slope's cuts (:func:`slope_cuts`); None where none is.
     """
 
     circles: list = field(default_factory=list)
@@ -51,6 +57,8 @@ class RimFeatures:
     stripe_dir_xy: np.ndarray | None = None
     ends_out_xy: np.ndarray | None = None
     n_slope_cuts: int = 0
+    creases: list = field(default_factory=list)
+    ends_cut: np.ndarray | None = None
 
 
 def _segments(P: np.ndarray, f: np.ndarray, direction_xy, gap_mm: float, min_points: int):
@@ -227,7 +235,8 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
     dd = np.asarray(direction_xy, dtype=np.float64)[:2]
     dd = dd / np.linalg.norm(dd)
     out = RimFeatures(n_ends=int(len(ends)), ends_xy_mm=ends, stripe_dir_xy=np.array([-dd[1], dd[0]]),
-                      ends_out_xy=outward, n_slope_cuts=int(is_cut.sum()))
+                      ends_out_xy=outward, n_slope_cuts=int(is_cut.sum()),
+                      ends_cut=is_cut if is_cut.any() else None)
     if len(ends) < 10:
         return out
     holes, n_holes = ndimage.label(ndimage.binary_fill_holes(closed) & ~closed)
@@ -315,9 +324,110 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
         if any(np.sign(l2["outward_n"]) == np.sign(outn) for l2 in _same_rim(line, out.lines)):
             continue  # a rim already fitted (its refit took the ends of this one too)
         if free_cut[on_line].mean() > SLOPE_CUT_SHARE:
-            continue  # a chamfer's or a ramp's edge, no rim (its ends taken: no second line of them)
+            # a chamfer's or a ramp's edge, no rim (its ends taken: no second line of them); where
+            # the view's points fix the faces either side, the crease where they meet
+            if rest_mm is not None:
+                cr = crease_line(P, rest_mm, line)
+                if cr is not None and not any(_same_rim(cr, [c2]) for c2 in out.creases):
+                    out.creases.append(cr)
+            continue
         out.lines.append(line)
     return out
+
+
+#: A crease (:func:`crease_line`): the top face's points from ``CREASE_TOP_MM`` inside the edge its
+#: stripe ends give and the sloped face's from ``CREASE_SLOPE_MM`` beyond it (clear of the ~1 mm
+#: about an edge where a thick sheet's band wraps round it: there the points lie 0.1-0.4 mm off
+#: both faces), a plane fitted to each (robust, 3 sigma); the slope kept between
+#: ``CREASE_MIN_DEG`` and ``SLOPE_CUT_MAX_DEG`` with at least ``CREASE_MIN_POINTS`` points.
+CREASE_TOP_MM = (-5.0, -1.0)
+CREASE_SLOPE_MM = (1.0, 3.0)
+CREASE_MIN_DEG = 10.0
+CREASE_MIN_POINTS = 40
+
+
+def _plane(Q: np.ndarray):
+    """Least-squares plane z = a + b x + c y of ``Q`` (3 robust 3-sigma passes): (coefficients (3,),
+    their covariance (3, 3), the points used (n,), the residual scatter) or None."""
+    X = np.column_stack([np.ones(len(Q)), Q[:, 0], Q[:, 1]])
+    m = np.ones(len(Q), dtype=bool)
+    for _ in range(3):
+        if m.sum() < CREASE_MIN_POINTS:
+            return None
+        coef, *_ = np.linalg.lstsq(X[m], Q[m, 2], rcond=None)
+        r = Q[:, 2] - X @ coef
+        sig = float(1.4826 * np.median(np.abs(r[m])))
+        new = np.abs(r) <= max(3.0 * sig, 1e-3)
+        if np.array_equal(new, m):
+            break
+        m = new
+    if m.sum() < CREASE_MIN_POINTS:
+        return None
+    coef, *_ = np.linalg.lstsq(X[m], Q[m, 2], rcond=None)
+    r = Q[m, 2] - X[m] @ coef
+    s2 = float(r @ r) / max(1, int(m.sum()) - 3)
+    return coef, s2 * np.linalg.inv(X[m].T @ X[m]), int(m.sum()), float(np.sqrt(s2))
+
+
+def crease_line(top_mm: np.ndarray, rest_mm: np.ndarray, edge: dict, iters: int = 3) -> dict | None:
+    """The crease where a view's top face meets a sloped face (a chamfer, a ramp), near the edge
+    ``edge`` (a line of :func:`rim_features` fitted to the stripe ends there, ``outward_n`` its
+    side): the line where a plane fitted to the top face's points and one fitted to the sloped
+    face's meet (see ``CREASE_*``), iterated from the ends' line to the crease.  The ends of a
+    stripe that runs on down a slope sit where it leaves the top face's band, about ``band /
+    tan(slope)`` beyond the crease, scattered by the noise over that slope (0.2-0.6 mm); the faces'
+    planes place the crease from every point either side, independent of the ends.
+
+    Returns None where either face has too few points or the slope is out of range, else a dict
+    like a line's (``point_xy_mm`` the crease's point of least uncertainty, ``direction_xy``,
+    ``length_mm``, ``ends_xy_mm``, ``outward_n`` +-1 along its normal) with ``offset_var_mm2`` (its
+    place across it at ``point_xy_mm``), ``angle_var_rad2``, ``slope_deg``, ``n_top``, ``n_slope``,
+    ``rms_mm`` (the sloped face's residual scatter)."""
+    T = np.asarray(top_mm, dtype=np.float64)
+    R = np.asarray(rest_mm, dtype=np.float64)
+    d = np.asarray(edge["direction_xy"], dtype=np.float64)
+    n = np.array([-d[1], d[0]]) * np.sign(edge["outward_n"])  # outward across the edge
+    c = np.asarray(edge["point_xy_mm"], dtype=np.float64)
+    te = (edge["ends_xy_mm"] - c) @ d
+    t0, t1 = float(te.min()), float(te.max())
+    tt, rt = (T[:, :2] - c) @ d, (T[:, :2] - c) @ n
+    tr, rr = (R[:, :2] - c) @ d, (R[:, :2] - c) @ n
+    along_t, along_r = (tt >= t0) & (tt <= t1), (tr >= t0) & (tr <= t1)
+    off = 0.0
+    for _ in range(iters):
+        top = _plane(T[along_t & (rt >= off + CREASE_TOP_MM[0]) & (rt <= off + CREASE_TOP_MM[1])])
+        slope = _plane(R[along_r & (rr >= off + CREASE_SLOPE_MM[0]) & (rr <= off + CREASE_SLOPE_MM[1])])
+        if top is None or slope is None:
+            return None
+        g = slope[0] - top[0]  # the planes' difference: g0 + g1 x + g2 y = 0 on the crease
+        grad = g[1:]
+        gn = float(np.hypot(*grad))
+        ang = float(np.degrees(np.arctan(gn)))
+        if not CREASE_MIN_DEG <= ang <= SLOPE_CUT_MAX_DEG or float(grad @ n) >= 0.0:
+            return None  # no slope, a wall, or a face rising beyond the edge
+        # the crease's offset from the edge's middle along n: where g vanishes on c + s n
+        new = -float(g[0] + grad @ c) / float(grad @ n)
+        if abs(new) > 2.0:
+            return None
+        done = abs(new - off) < 0.01
+        off = new
+        if done:
+            break
+    dc = np.array([-grad[1], grad[0]]) / gn
+    dc = dc if dc @ d >= 0 else -dc
+    nc = np.array([-dc[1], dc[0]])
+    p0 = c + off * n
+    # across-crease variance at p0 + t dc: [1, x, y] C [1, x, y]^T / |grad|^2 = v0 + 2 v1 t + v2 t^2
+    C = top[1] + slope[1]
+    u0, u1 = np.r_[1.0, p0], np.r_[0.0, dc]
+    v0, v1, v2 = (float(a @ C @ b) / gn ** 2 for a, b in ((u0, u0), (u0, u1), (u1, u1)))
+    ts = -v1 / v2 if v2 > 0 else 0.0
+    p = p0 + ts * dc
+    e = np.array([p0 + (t0 - ts) * dc, p0 + (t1 - ts) * dc])
+    e = np.array([c + t0 * d + off * n, c + t1 * d + off * n])
+    return {"point_xy_mm": p, "direction_xy": dc, "length_mm": float(t1 - t0), "ends_xy_mm": e,
+            "outward_n": float(np.sign(nc @ n)), "offset_var_mm2": max(v0 - v1 * v1 / v2, 0.0) if v2 > 0 else v0,
+            "angle_var_rad2": v2, "slope_deg": ang, "n_top": top[2], "n_slope": slope[2], "rms_mm": slope[3]}
 
 
 #: Each straight rim is refitted to every end within ``REFIT_SIGMA`` of its scatter (iterated), not
@@ -386,7 +496,14 @@ def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
     ends = None if F.ends_xy_mm is None else F.ends_xy_mm @ R.T + t
     sd = None if F.stripe_dir_xy is None else R @ F.stripe_dir_xy
     eo = None if F.ends_out_xy is None else F.ends_out_xy @ R.T
-    return RimFeatures(circles, lines, F.n_ends, ends, sd, eo)
+    creases = [_moved_line(cr, T) for cr in F.creases]
+    return RimFeatures(circles, lines, F.n_ends, ends, sd, eo, F.n_slope_cuts, creases, F.ends_cut)
+
+
+def _moved_line(ln: dict, T: np.ndarray) -> dict:
+    R, t = np.asarray(T)[:2, :2], np.asarray(T)[:2, 3]
+    return {**ln, "point_xy_mm": R @ ln["point_xy_mm"] + t, "direction_xy": R @ ln["direction_xy"],
+            "ends_xy_mm": ln["ends_xy_mm"] @ R.T + t}
 
 
 def _end_sigma(F: RimFeatures, default: float = 0.1) -> float:
@@ -444,6 +561,10 @@ def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(
       one view where its stripes graze a rim that the other view's stripes cross steeply pin
       that rim across;
     * the matched circle centres (a pocket, a bore): their offset, with ``rms / sqrt(n / 2)`` each.
+    * the creases both views' ends show (:func:`crease_line`, ``USE_CREASES``): view k's across
+      view 0's at its point and the angle between them, with the planes' fit errors; a rim of
+      one view on a crease of the other is left out (a chamfer's edge whose stripes leave toward a
+      face its camera does not see), and so is every end that is a slope's cut (no rim's).
 
     The covariance is scaled by the fit's reduced chi-square when above 1, and a jackknife over
     the features (each rim, the circle: leave one out) stands in for the systematic errors that
@@ -564,6 +685,10 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
         for ln in Fa.lines:
             if ln["length_mm"] < min_line_mm:
                 continue
+            if USE_CREASES and _same_rim(ln, Fb.creases):
+                # the other view sees a crease there: this "rim" is a chamfer's edge whose stripes
+                # leave toward a face this view does not see (its ends are no rim's)
+                continue
             d = ln["direction_xy"]
             n = np.array([-d[1], d[0]])
             t = (q - ln["point_xy_mm"]) @ d
@@ -579,6 +704,8 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             # as the rim's own ends do (an end pointing the other way ends on another face: a corner)
             if qo is not None and "outward_n" in ln:
                 sel &= (qo @ n) * ln["outward_n"] > 0
+            if USE_CREASES and Fb.ends_cut is not None:
+                sel &= ~Fb.ends_cut  # a stripe that runs on down a slope ends on no rim
             if sel.sum() < 3:
                 continue
             m = int(sel.sum())
@@ -599,6 +726,22 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             cls.append(np.full(m, 0 if ns >= GRAZE_NS else 1))
             grp.append(np.full(m, len(P0) - 1))
             rim_of.append(_physical_rim(ln, F0.lines if sgn > 0 else [], rim_of))
+    for a, b in _matched_creases(F0, G) if USE_CREASES else ():
+        # a crease of both views: view k's across view 0's at its point, and the angle between them
+        d, pb = a["direction_xy"], b["point_xy_mm"]
+        n = np.array([-d[1], d[0]])
+        db = b["direction_xy"] if b["direction_xy"] @ d >= 0 else -b["direction_xy"]
+        ta = float((pb - a["point_xy_mm"]) @ d)
+        A.append(np.array([np.r_[_J(pb - c0)[0] @ n, n, 0.0], [1.0, 0.0, 0.0, 0.0]]))
+        y.append(np.array([-float((pb - a["point_xy_mm"]) @ n), float(np.arctan2(d[0] * db[1] - d[1] * db[0], d @ db))
+                           * -1.0]))
+        var.append(np.array([a["offset_var_mm2"] + ta * ta * a["angle_var_rad2"] + b["offset_var_mm2"]
+                             + 2 * CREASE_FLOOR_MM ** 2, a["angle_var_rad2"] + b["angle_var_rad2"]]))
+        U.append(np.array([[1.0, 0.0], [0.0, 0.0]]))  # the crease pair's systematic offset: tau (below)
+        P0.append((0.0, 0.0))
+        cls.append(np.array([2, 3]))
+        grp.append(np.full(2, len(P0) - 1))
+        rim_of.append(("crease", id(a)))
     best = _matched_circles(F0, G, max_centre_mm)
     if best is not None:
         a, c, sc2 = best
@@ -622,7 +765,7 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
     n_g = len(P0)
     line_g = P0[:, 0] > 0
     prior = np.diag([0.0, 0.0, 0.0, 1.0 / END_BIAS_PRIOR_MM ** 2])
-    scale = np.ones(3)  # per class: steep, grazing, circle
+    scale = np.ones(4)  # per class: steep, grazing, circle or crease offset, crease angle
     tau2 = 0.0
 
     def shared():
@@ -710,6 +853,28 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
                bound_deg=float(np.degrees(abs(th) + 2 * sig_th)), bound_mm=float(np.linalg.norm(tr) + 2 * sig_t),
                T_correction=Tc, covariance=C, end_bias_mm=float(x[3]), class_scale=scale.copy(),
                rim_tau_mm=float(np.sqrt(tau2)))
+    return out
+
+
+#: The chamfers' and ramps' creases (:func:`crease_line`) as features of the rim check: a crease
+#: both views see gives its offset and its angle (the crease's place from the planes' fits, plus
+#: ``CREASE_FLOOR_MM`` per view for what the fits do not see).
+USE_CREASES = True
+CREASE_FLOOR_MM = 0.015
+
+
+def _matched_creases(F0: RimFeatures, G: RimFeatures) -> list:
+    """Pairs (view 0's crease, view k's registered) on the same crease (:func:`_same_rim`, the same
+    outward side), each of view k's used once (the closest)."""
+    out = []
+    for b in G.creases:
+        cand = [a for a in _same_rim(b, F0.creases)
+                if np.sign(a["outward_n"] * (np.array([-a["direction_xy"][1], a["direction_xy"][0]])
+                                             @ np.array([-b["direction_xy"][1], b["direction_xy"][0]])))
+                == np.sign(b["outward_n"])]
+        if cand:
+            n = lambda a: np.array([-a["direction_xy"][1], a["direction_xy"][0]])  # noqa: E731
+            out.append((min(cand, key=lambda a: abs(float((b["point_xy_mm"] - a["point_xy_mm"]) @ n(a)))), b))
     return out
 
 
