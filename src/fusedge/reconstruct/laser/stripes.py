@@ -230,7 +230,10 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
                       axis=1)[:, sub.shape[1] // 2].astype(np.float32)
     cols = np.arange(w)
     # the peak of I - bg (bg is one number per column: for integer frames the peak of I)
-    r0 = np.argmax(gt if integer else gt - bg[:, None], axis=1)
+    # (of an integer frame: the first row equal to the column's maximum, as argmax gives it; the
+    # maximum and a boolean argmax are ~3 x faster than argmax on 8-bit rows)
+    r0 = (np.argmax(gt == gt.max(axis=1)[:, None], axis=1) if integer
+          else np.argmax(gt - bg[:, None], axis=1))
     peak = (gt[cols, r0].astype(np.float32) - bg).astype(np.float64)
     noise = 1.4826 * _median_of(np.abs(sub[::8].astype(np.float32) - bg[::8, None])) + 1e-9
     if min_peak is None:
@@ -308,36 +311,44 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
         k = int(min(max(k, np.ceil(np.max(run_hi[has] - run_lo[has]) / 2) + 2), 40))
     r0 = rc
     offs = np.arange(-k, k + 1)
-    rr = r0[None, :] + offs[:, None]  # (2k+1, W)
+    # The windows of the columns with a stripe only (the others keep no centre): each column's
+    # values are computed alone, so the same as over every column.
+    hc = np.flatnonzero(has)
+    r0h = r0[hc]
+    rr = r0h[None, :] + offs[:, None]  # (2k+1, n)
     valid = (rr >= 0) & (rr < h)
     rr_c = np.clip(rr, 0, h - 1)
-    raw_win = np.where(valid, gt[cols[None, :], rr_c].astype(np.float32), np.float32(0.0))
-    win = np.where(valid, raw_win - bg[None, :], 0.0).astype(np.float64)
+    raw_win = np.where(valid, gt[hc[None, :], rr_c].astype(np.float32), np.float32(0.0))
+    win = np.where(valid, raw_win - bg[hc][None, :], 0.0).astype(np.float64)
     # Keep only the main run (rejects a neighbouring reflection inside the window).
-    run = valid & (rr >= run_lo[None, :]) & (rr <= run_hi[None, :])
+    run = valid & (rr >= run_lo[hc][None, :]) & (rr <= run_hi[hc][None, :])
     is_sat = raw_win >= sat - 0.5
-    col_sat = (is_sat & run).any(axis=0)
+    col_sat = np.zeros(w, dtype=bool)
+    col_sat[hc] = (is_sat & run).any(axis=0)
+    centre = np.full(w, np.nan)
 
     if method == "centroid":
         wts = np.where(run, win - thr, 0.0)
         sw = wts.sum(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            centre = r0 + (wts * offs[:, None]).sum(axis=0) / sw
+            centre[hc] = r0h + (wts * offs[:, None]).sum(axis=0) / sw
     elif method == "gaussian":
-        centre, amp = _gaussian_centres(win, run & ~is_sat, offs, r0)
+        ch, amp = _gaussian_centres(win, run & ~is_sat, offs, r0h)
         # The fitted (unclipped) amplitude is the right brightness for the end trimming.
-        level = np.where(np.isfinite(amp) & (amp > 0), amp, peak)
+        level = peak.copy()
+        level[hc] = np.where(np.isfinite(amp) & (amp > 0), amp, peak[hc])
         # Fully saturated (or too few unsaturated samples): use the plateau's centre.
-        bad = ~np.isfinite(centre) | (np.abs(centre - r0) > k)
+        bad = ~np.isfinite(ch) | (np.abs(ch - r0h) > k)
         if bad.any():
             plateau = run & is_sat
             cnt = plateau.sum(axis=0)
             with np.errstate(invalid="ignore", divide="ignore"):
-                pc = r0 + (plateau * offs[:, None]).sum(axis=0) / cnt
+                pc = r0h + (plateau * offs[:, None]).sum(axis=0) / cnt
             wts = np.where(run, win - thr, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
-                cc = r0 + (wts * offs[:, None]).sum(axis=0) / wts.sum(axis=0)
-            centre = np.where(bad, np.where(cnt > 0, pc, cc), centre)
+                cc = r0h + (wts * offs[:, None]).sum(axis=0) / wts.sum(axis=0)
+            ch = np.where(bad, np.where(cnt > 0, pc, cc), ch)
+        centre[hc] = ch
     else:  # skeleton
         sk = skeleton_stripe(raw, threshold=float(np.median(bg)) + thr)
         centre = np.full(w, np.nan)
@@ -499,49 +510,68 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
     """Drop the blurred tails at both ends of every continuous stripe segment (see extract_stripe);
     return the new ``keep`` and the sub-pixel ends (M, 2) of the trimmed segments (none without
     ``subpixel``: the trimming only)."""
+    keep_in = keep
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
-    starts = np.r_[0, np.flatnonzero(brk) + 1].tolist()
-    stops = starts[1:] + [len(idx)]
+    starts = np.r_[0, np.flatnonzero(brk) + 1]
+    stops = np.r_[starts[1:], len(idx)]
+    long_ = (stops - starts) >= 2 * look_px
+    starts, stops = starts[long_], stops[long_]
+    # every end of every segment at once, in the segments' order, each segment's first end
+    # (outward -1) then its last (+1): its 2 * look_px columns counted inward from the end
+    j = np.arange(2 * look_px)
+    pos = np.empty((2 * len(starts), 2 * look_px), dtype=np.int64)
+    pos[0::2] = starts[:, None] + j
+    pos[1::2] = stops[:, None] - 1 - j
+    C = idx[pos]
+    P = peak[C]
+    # the segment's brightness: the median of the columns look_px .. 2 look_px - 1 inward (of an
+    # even count the mean of the middle two)
+    srt = np.sort(P[:, look_px:], axis=1)
+    m = look_px // 2
+    ref = srt[:, m] if look_px % 2 else 0.5 * (srt[:, m - 1] + srt[:, m])
+    # the columns from the end inward while dimmer than ratio * ref (at most look_px) are dropped
+    dim = np.cumprod(P[:, :look_px] < (ratio * ref)[:, None], axis=1).astype(bool)
+    n_dim = dim.sum(axis=1)
+    keep = keep.copy()
+    keep[C[:, :look_px][dim]] = False
+    if not subpixel:
+        return keep, np.zeros((0, 2))
     w, h = gt.shape  # the transposed frame (W, H) and its background per column
-    # the per-column loop on Python lists (the same float64 values, without NumPy's scalar overhead)
-    keep0, kp = keep.tolist(), keep.tolist()  # keep0: before the trimming
-    pk, ce, idx = peak.tolist(), centre.tolist(), idx.tolist()
+    # the sub-pixel ends, end by end (Python lists: the same float64 values without NumPy's scalar
+    # overhead); a segment's last end sees its first end's trimming, as trimmed end by end
+    keep0 = keep_in.tolist()
+    first_dim = np.zeros(len(keep0), dtype=bool)
+    first_dim[C[0::2, :look_px][dim[0::2]]] = True
+    first_dim = first_dim.tolist()
+    pk, ce = peak.tolist(), centre.tolist()
     out = []
-    for a, b in zip(starts, stops):
-        seg = idx[a:b]
-        if len(seg) < 2 * look_px:
+    for e, (nd, out_dir) in enumerate(zip(n_dim.tolist(), [-1, 1] * len(starts))):
+        if nd == look_px:
             continue
-        for order, out_dir in ((seg, -1), (seg[::-1], 1)):
-            ref = _median([pk[c] for c in order[look_px:2 * look_px]])
-            last = None
-            for c in order[:look_px]:
-                if pk[c] < ratio * ref:
-                    kp[c] = False
-                else:
-                    last = c
-                    break
-            if last is None or not subpixel:
-                continue
-            # Brightness one column further out: the segment's trimmed tail, or (past the
-            # segment) the image at the segment's row; the end is where it crosses ratio * ref.
-            nxt = last + out_dir
-            if nxt < 0 or nxt >= w:
-                continue
-            if keep0[nxt] and seg[0] <= nxt <= seg[-1]:
-                p_out = pk[nxt]
-            else:
-                r = int(round(ce[last]))
-                p_out = float(gt[nxt, max(0, r - 1):min(h, r + 2)].max().astype(np.float32) - bg[nxt]) \
-                    if 0 <= r < h else 0.0
-            p_in, level = pk[last], ratio * ref
-            if not (np.isfinite(p_out) and p_out < level <= p_in):
-                continue  # not a blurred end (bright beyond it): no sub-pixel end
-            frac = (p_in - level) / (p_in - p_out)
-            prev = last - out_dir  # one column inward, for the segment's local slope
-            slope = (ce[last] - ce[prev]) * out_dir if kp[prev] else 0.0
-            out.append((last + out_dir * frac, ce[last] + slope * frac))
-    keep = np.array(kp, dtype=bool)
+        last = int(C[e, nd])
+        seg0, seg1 = int(idx[starts[e // 2]]), int(idx[stops[e // 2] - 1])
+        # Brightness one column further out: the segment's trimmed tail, or (past the
+        # segment) the image at the segment's row; the end is where it crosses ratio * ref.
+        nxt = last + out_dir
+        if nxt < 0 or nxt >= w:
+            continue
+        if keep0[nxt] and seg0 <= nxt <= seg1:
+            p_out = pk[nxt]
+        else:
+            r = int(round(ce[last]))
+            p_out = float(gt[nxt, max(0, r - 1):min(h, r + 2)].max().astype(np.float32) - bg[nxt]) \
+                if 0 <= r < h else 0.0
+        p_in, level = pk[last], ratio * float(ref[e])
+        if not (np.isfinite(p_out) and p_out < level <= p_in):
+            continue  # not a blurred end (bright beyond it): no sub-pixel end
+        frac = (p_in - level) / (p_in - p_out)
+        prev = last - out_dir  # one column inward, for the segment's local slope
+        # (kept then: a first end's inward neighbour is not trimmed by its own end; a last end's
+        # may be by the segment's first end)
+        kept_prev = keep0[prev] if out_dir < 0 else (keep0[prev] and not first_dim[prev])
+        slope = (ce[last] - ce[prev]) * out_dir if kept_prev else 0.0
+        out.append((last + out_dir * frac, ce[last] + slope * frac))
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
 
@@ -554,13 +584,6 @@ def _median_of(a: np.ndarray) -> float:
         return float(np.partition(v, k)[k])
     part = np.partition(v, [k - 1, k])
     return float(np.mean(part[k - 1:k + 1]))
-
-
-def _median(a) -> float:
-    """``np.median`` of a few values (an array or a list) without its per-call overhead."""
-    v = sorted(a.tolist() if isinstance(a, np.ndarray) else a)
-    n = len(v)
-    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
 
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
