@@ -482,39 +482,42 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
     # stays where it is; the same voxels), not once more
     tn = regs[0].target_normals
     same = tn is not None and tn[0] == FIT_VOXEL_MM and np.array_equal(regs[0].T_view0_from_view, np.eye(4))
-    on_view0 = fit_to(reg_views[0], voxel_mm=FIT_VOXEL_MM, normals=tn[1] if same else None)
-    fit = [(None, None)] + [on_view0(V) for V in reg_views[1:]]
-    bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
-           if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]
-    if bad:
-        raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
-                                f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
-                                f"the part moved?" + _step_note(steps, calib) + _ambiguity_note(stripe_stats, calib))
-    wrong = [f"{calib.views[k].folder or k}: {c['reason']}" for k, c in enumerate(checks) if c["refuse"]]
-    if wrong:
-        raise NothingFoundError("the registration is off by more than the tolerance "
-                                f"({max_rotation_error_deg:g} deg, {max_translation_error_mm:g} mm) by the rims the stripes end on: "
-                                + "; ".join(wrong))
 
-    # 4. integration
-    t = time.perf_counter()
-    merged = merge_views(reg_views, radius_mm=merge_radius_mm)
-    # the platform around the part, from every view (registered with it), for the height map only
-    platform = np.vstack([apply_transform(r.T_view0_from_view, P[~m]) for r, P, m in zip(regs, raw, above)])
-    # each view's points spread over one scan step along its (registered) scan direction: the
-    # faces as the stripes stand for them, which decide where a step's upper face ends
-    faces = [spread_over_scan_step(V, None if st is None else (r.T_view0_from_view[:2, :2] @ st[0][:2], st[1]),
-                                   0.5 * pitch_mm) for r, V, st in zip(regs, reg_views, steps)]
-    # gaps the interpolation may bridge: at least one scan step between neighbouring stripes (a
-    # coarse scan's stripes lie farther apart than the 3 mm that bounds a shadow otherwise)
-    step_max = max([st[1] for st in steps if st is not None], default=0.0)
-    bridge = {"max_edge_mm": max(3.0, 1.5 * step_max), "support_mm": max(2.0, step_max)}
-    try:
-        hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
-                             platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces), **bridge)
-    except EstimationError as e:
-        raise NothingFoundError(f"no height map ({e})") from None
-    timing["integration_s"] = time.perf_counter() - t
+    def residuals() -> list:
+        on_view0 = fit_to(reg_views[0], voxel_mm=FIT_VOXEL_MM, normals=tn[1] if same else None)
+        return [(None, None)] + [on_view0(V) for V in reg_views[1:]]
+
+    def refuse_if_off(fit: list) -> None:
+        bad = [f"{calib.views[k].folder or k} {rms:.3f} mm" for k, (rms, _) in enumerate(fit)
+               if rms is not None and max_registration_rms_mm > 0 and not rms <= max_registration_rms_mm]
+        if bad:
+            raise NothingFoundError(f"the registered views do not lie on view 0 (residual {', '.join(bad)} > "
+                                    f"{max_registration_rms_mm:g} mm): not trustworthy; too few frames per view, or "
+                                    f"the part moved?" + _step_note(steps, calib) + _ambiguity_note(stripe_stats, calib))
+        wrong = [f"{calib.views[k].folder or k}: {c['reason']}" for k, c in enumerate(checks) if c["refuse"]]
+        if wrong:
+            raise NothingFoundError("the registration is off by more than the tolerance "
+                                    f"({max_rotation_error_deg:g} deg, {max_translation_error_mm:g} mm) by the rims the "
+                                    "stripes end on: " + "; ".join(wrong))
+
+    # The registration residual (each view against view 0) in a worker thread, beside the
+    # integration (the KD-tree queries and NumPy's loops release the GIL): its refusal, then the rim
+    # check's, come before anything the integration raises, as when run first; a scan the rims
+    # refuse is not integrated.
+    # (the thread ended before this returns: a later call may fork its frame workers)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        fitting = pool.submit(residuals)
+        if any(c["refuse"] for c in checks):
+            refuse_if_off(fitting.result())
+        try:
+            merged, hm, timing["integration_s"] = _integrate(
+                regs, reg_views, raw, above, steps, pitch_mm=pitch_mm, merge_radius_mm=merge_radius_mm,
+                platform_threshold_mm=platform_threshold_mm)
+        except BaseException:
+            refuse_if_off(fitting.result())
+            raise
+        fit = fitting.result()
+    refuse_if_off(fit)
     t = time.perf_counter()
     edges = log_edge_map(hm)
     timing["edges_s"] = time.perf_counter() - t
@@ -630,6 +633,30 @@ SHARED_END_OFFSET_MM = 0.02
 REFUSE_MAX_SIGMA_MM = 0.2
 REFUSE_MAX_SIGMA_DEG = 0.2
 UNCERTAIN_NOTE = " (too uncertain to refuse the scan)"
+
+
+def _integrate(regs: list, reg_views: list, raw: list, above: list, steps: list, *, pitch_mm: float,
+               merge_radius_mm: float, platform_threshold_mm: float) -> tuple:
+    """Step 4 of :func:`reconstruct_from_points`: the registered views merged and their height map
+    (with the platform around the part); (MergeResult, HeightMap, seconds taken)."""
+    t = time.perf_counter()
+    merged = merge_views(reg_views, radius_mm=merge_radius_mm)
+    # the platform around the part, from every view (registered with it), for the height map only
+    platform = np.vstack([apply_transform(r.T_view0_from_view, P[~m]) for r, P, m in zip(regs, raw, above)])
+    # each view's points spread over one scan step along its (registered) scan direction: the
+    # faces as the stripes stand for them, which decide where a step's upper face ends
+    faces = [spread_over_scan_step(V, None if st is None else (r.T_view0_from_view[:2, :2] @ st[0][:2], st[1]),
+                                   0.5 * pitch_mm) for r, V, st in zip(regs, reg_views, steps)]
+    # gaps the interpolation may bridge: at least one scan step between neighbouring stripes (a
+    # coarse scan's stripes lie farther apart than the 3 mm that bounds a shadow otherwise)
+    step_max = max([st[1] for st in steps if st is not None], default=0.0)
+    bridge = {"max_edge_mm": max(3.0, 1.5 * step_max), "support_mm": max(2.0, step_max)}
+    try:
+        hm = grid_height_map(merged.points_mm, pitch_mm=pitch_mm, platform_mm=platform,
+                             platform_level_mm=platform_threshold_mm, face_mm=np.vstack(faces), **bridge)
+    except EstimationError as e:
+        raise NothingFoundError(f"no height map ({e})") from None
+    return merged, hm, time.perf_counter() - t
 
 
 def _view_rim_features(P: np.ndarray, fr: np.ndarray, st, m: np.ndarray | None):
