@@ -127,23 +127,25 @@ def end_samples(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nda
     if len(idx) < min_columns:
         return None
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(idx)]
+    # (np.concatenate and np.minimum/np.maximum, not np.r_ and np.clip: the same values without
+    # their Python-level overhead, which dominates these few ends' small arrays)
+    starts = np.concatenate(([0], np.flatnonzero(brk) + 1))
+    stops = np.concatenate((starts[1:], [len(idx)]))
     long_ = (stops - starts) >= min_columns
     starts, stops = starts[long_], stops[long_]
     if len(starts) == 0:
         return None
     # one end per (segment, side): its last column, outward direction, row and slope there
-    last = np.r_[idx[starts], idx[stops - 1]]
-    out_dir = np.r_[-np.ones(len(starts), int), np.ones(len(starts), int)]
+    last = np.concatenate((idx[starts], idx[stops - 1]))
+    out_dir = np.repeat(np.array([-1, 1]), len(starts))
     # the row of the stripe: a straight line through the centres of the columns INNER_COLUMNS
     # inward of the last one, continued outward (the last columns' centres are pulled toward the
     # face where a rim cuts the lit band of a thick sheet obliquely: see the module)
-    seg_len = np.r_[stops - starts, stops - starts]
+    seg_len = np.tile(stops - starts, 2)
     j = np.arange(INNER_COLUMNS[0], INNER_COLUMNS[1] + 1)
     wj = (j[None, :] < seg_len[:, None]).astype(np.float64)  # (E, J): the segment's own columns
     tj = np.broadcast_to(-j.astype(np.float64), wj.shape)
-    rows_in = centre[np.clip(last[:, None] - out_dir[:, None] * j[None, :], 0, W - 1)]
+    rows_in = centre[np.minimum(np.maximum(last[:, None] - out_dir[:, None] * j[None, :], 0), W - 1)]
     rows_in = np.where(wj > 0, rows_in, 0.0)
     sw = wj.sum(axis=1)
     tm = (wj * tj).sum(axis=1) / sw
@@ -153,12 +155,12 @@ def end_samples(gt: np.ndarray, bg: np.ndarray, keep: np.ndarray, centre: np.nda
     t = np.arange(-half_window, half_window + 1)  # outward columns from the last one
     C = last[:, None] + out_dir[:, None] * t[None, :]  # (E, T)
     inside_img = (C >= 0) & (C < W)
-    Cc = np.clip(C, 0, W - 1)
+    Cc = np.minimum(np.maximum(C, 0), W - 1)
     seg_col = keep[Cc] & (t[None, :] <= 0)
     rc = c_last[:, None] + slope[:, None] * t[None, :]
     r0 = np.rint(rc).astype(np.int64)
     R = r0[..., None] + np.arange(-row_half, row_half + 1)  # (E, T, R)
-    Rc = np.clip(R, 0, Hh - 1)
+    Rc = np.minimum(np.maximum(R, 0), Hh - 1)
     raw = gt[Cc[..., None], Rc].astype(np.float64)
     P = raw - bg[Cc][..., None].astype(np.float64)
     unsat = (R >= 0) & (R < Hh) & inside_img[..., None] & (raw < saturation - 0.5)

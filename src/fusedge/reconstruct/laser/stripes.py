@@ -262,7 +262,7 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     new_run[1:] = (ac[1:] != ac[:-1]) | (ar[1:] != ar[:-1] + 1)
     rid = np.cumsum(new_run) - 1
     starts_r = ar[new_run]
-    ends_r = np.r_[ar[np.flatnonzero(new_run)[1:] - 1], ar[-1:]] if ac.size else ar[:0]
+    ends_r = np.concatenate((ar[np.flatnonzero(new_run)[1:] - 1], ar[-1:])) if ac.size else ar[:0]
     run_lo, run_hi = r0.copy(), r0.copy()
     at_peak = ar == r0[ac]
     pk = rid[at_peak]
@@ -317,7 +317,7 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     r0h = r0[hc]
     rr = r0h[None, :] + offs[:, None]  # (2k+1, n)
     valid = (rr >= 0) & (rr < h)
-    rr_c = np.clip(rr, 0, h - 1)
+    rr_c = np.minimum(np.maximum(rr, 0), h - 1)
     raw_win = np.where(valid, gt[hc[None, :], rr_c].astype(np.float32), np.float32(0.0))
     win = np.where(valid, raw_win - bg[hc][None, :], 0.0).astype(np.float64)
     # Keep only the main run (rejects a neighbouring reflection inside the window).
@@ -513,8 +513,8 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
     keep_in = keep
     idx = np.flatnonzero(keep)
     brk = (np.diff(idx) != 1) | (np.abs(np.diff(centre[idx])) > max_jump_px)
-    starts = np.r_[0, np.flatnonzero(brk) + 1]
-    stops = np.r_[starts[1:], len(idx)]
+    starts = np.concatenate(([0], np.flatnonzero(brk) + 1))
+    stops = np.concatenate((starts[1:], [len(idx)]))
     long_ = (stops - starts) >= 2 * look_px
     starts, stops = starts[long_], stops[long_]
     # every end of every segment at once, in the segments' order, each segment's first end
@@ -615,14 +615,14 @@ def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_p
         from numpy.lib.stride_tricks import sliding_window_view
 
         n_ref = 8
-        pad = np.r_[np.full(n_ref - 1, np.nan), np.asarray(ref_peaks, dtype=np.float64), np.full(n_ref - 1, np.nan)]
+        pad = np.concatenate((np.full(n_ref - 1, np.nan), np.asarray(ref_peaks, dtype=np.float64),
+                              np.full(n_ref - 1, np.nan)))
         win = sliding_window_view(pad, n_ref)  # win[q] = columns q-7 .. q; win[q + 7] = q .. q+7
-        level = {-1: nanmedian(win[: len(cols)], axis=1), 0: nanmedian(win[n_ref - 1:], axis=1)}
     for side, j in ((-1, i - 1), (0, i)):  # the nearest kept column on the left, on the right
         jj = np.clip(j, 0, len(cols) - 1)
         near = (j >= 0) & (j < len(cols)) & (np.abs(cols[jj] - c) <= max_gap_px)
-        if peaks is not None:
-            near &= peaks >= min_ratio * level[side][jj]
+        if peaks is not None:  # (the medians of the windows of those columns only: each row's alone)
+            near &= peaks >= min_ratio * nanmedian(win[jj if side < 0 else jj + n_ref - 1], axis=1)
         ok |= near & (np.abs(rows[jj] - uv[:, 1]) <= max_jump_px)
     return ok
 
