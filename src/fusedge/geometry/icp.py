@@ -15,11 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ICPResult", "ICP_METHODS_3D", "REFINE_METHODS_3D"]
+__all__ = ["ICPResult", "ICP_METHODS_3D", "REFINE_METHODS_3D", "REFINE_METHODS_LASER"]
 
 #: The 3-D ICP variants of the laser-view registration, and the refinements a user may choose.
 ICP_METHODS_3D = ("point_to_point", "point_to_plane")
 REFINE_METHODS_3D = ("none",) + ICP_METHODS_3D
+#: The laser registration's final refinements (``registration.REFINE_METHODS``): those and "auto"
+#: (point-to-plane where the views' sloped faces fix the in-plane pose), here so that the laser
+#: job checks an option against them before SciPy (which the registration imports) loads.
+REFINE_METHODS_LASER = REFINE_METHODS_3D + ("auto",)
 
 
 @dataclass(frozen=True)

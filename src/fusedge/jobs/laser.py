@@ -35,13 +35,13 @@ def reconstruct_laser_files(scan_dir, calib, out_dir: str | os.PathLike | None =
     LaserReconstruction
         The arrays, with ``result`` the result dict (as written to ``result.json`` with ``out_dir``).
     """
-    from fusedge.geometry.icp import REFINE_METHODS_3D
+    from fusedge.geometry.icp import REFINE_METHODS_LASER  # = registration.REFINE_METHODS, without SciPy
     from fusedge.reconstruct.laser.stripes import METHODS
     from fusedge.validate import check_memory, choice, number, out_folder
 
     # every check before the reconstruction stage (and scipy) is imported: a refusal takes no time
     choice(options.get("stripe_method", "gaussian"), "stripe_method", METHODS)
-    choice(options.get("icp_method", "auto"), "icp_method", REFINE_METHODS_3D + ("auto",))  # registration.REFINE_METHODS
+    choice(options.get("icp_method", "auto"), "icp_method", REFINE_METHODS_LASER)
     for name, lo, hi in (("pitch_mm", MIN_PITCH_MM, 100.0), ("platform_threshold_mm", 0.0, 1000.0),
                          ("max_registration_rms_mm", 0.0, 100.0), ("max_translation_error_mm", 0.0, 100.0),
                          ("max_rotation_error_deg", 0.0, 180.0)):

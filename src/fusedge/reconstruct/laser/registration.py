@@ -19,13 +19,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
-from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_3D
+from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_LASER
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, top_face_samples
 
 #: The final refinements :func:`register_views` offers: none, the two ICP methods, and "auto"
 #: (point-to-plane where the views' sloped faces fix the in-plane pose: :func:`slope_information`).
-REFINE_METHODS = REFINE_METHODS_3D + ("auto",)
+REFINE_METHODS = REFINE_METHODS_LASER
 
 #: ECC runs in chunks of this many iterations and stops when a chunk moves the warp by less than
 #: ``ECC_SETTLED_PX`` (at most ``ECC_MAX_ITER`` in all): on some views the finest level creeps by
