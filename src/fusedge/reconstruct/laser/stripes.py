@@ -646,21 +646,18 @@ def _gaussian_centres(win: np.ndarray, use: np.ndarray, offs: np.ndarray, r0: np
     c11, c12, c22 = S0 * S4 - S2 * S2, S1 * S2 - S0 * S3, S0 * S2 - S1 * S1
     det = S0 * c00 + S1 * c01 + S2 * c02
     n_use = use.sum(axis=0)
-    out = np.full(win.shape[1], np.nan)
-    amp = np.full(win.shape[1], np.nan)
     scale = np.maximum(1.0, np.max(np.abs(np.stack(S)), axis=0)) ** 3
     ok = (n_use >= 3) & (np.abs(det) > 1e-12 * scale)
-    if ok.any():
-        T0, T1, T2 = (t[ok] for t in T)
-        d = det[ok]
-        a = (c00[ok] * T0 + c01[ok] * T1 + c02[ok] * T2) / d
-        b = (c01[ok] * T0 + c11[ok] * T1 + c12[ok] * T2) / d
-        c = (c02[ok] * T0 + c12[ok] * T1 + c22[ok] * T2) / d
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            x = np.where(c < 0, -b / (2 * c), np.nan)
-            amp[ok] = np.exp(np.clip(a - b * b / (4 * c), -50, 50))
-        out[ok] = r0[ok] + x
-    return out, amp
+    # every column's solution, then those of the well-posed columns kept (elementwise: the same
+    # values as solving those columns alone, without a boolean selection of every operand)
+    T0, T1, T2 = T
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        a = (c00 * T0 + c01 * T1 + c02 * T2) / det
+        b = (c01 * T0 + c11 * T1 + c12 * T2) / det
+        c = (c02 * T0 + c12 * T1 + c22 * T2) / det
+        x = np.where(c < 0, -b / (2 * c), np.nan)
+        amp = np.where(ok, np.exp(np.clip(a - b * b / (4 * c), -50, 50)), np.nan)
+    return np.where(ok, r0 + x, np.nan), amp
 
 
 def stripe_continuity(uv_px: np.ndarray, *, max_jump_px: float = 2.0) -> dict:
