@@ -683,13 +683,13 @@ import scipy.special  # noqa: F401 - the imports before the clock (the stripe-en
 import fusedge.reconstruct.laser.pipeline  # noqa: F401
 import fusedge.report.laser  # noqa: F401
 from fusedge.jobs.laser import reconstruct_laser_files
-def cpu_s():  # this process's CPU and its (waited-for) children's: the forked frame workers
-    return sum(getattr(resource.getrusage(w), a) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-               for a in ("ru_utime", "ru_stime"))
-c0, t0 = cpu_s(), time.perf_counter()
+def cpu_s(who=(resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)):  # this process's CPU and its (waited-for)
+    return sum(getattr(resource.getrusage(w), a) for w in who for a in ("ru_utime", "ru_stime"))  # children's
+c0, k0, t0 = cpu_s(), cpu_s((resource.RUSAGE_CHILDREN,)), time.perf_counter()
 rec = reconstruct_laser_files(sys.argv[1], sys.argv[1] + "/laser.json", sys.argv[2], workers=int(sys.argv[3]),
                               **json.loads(sys.argv[4]))
 print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0,
+                  "cpu_workers_s": cpu_s((resource.RUSAGE_CHILDREN,)) - k0,
                   **{k: v / 1e3 for k, v in rec.result["timing_ms"].items()}}))
 """
 
@@ -773,7 +773,8 @@ def speed_section(sp) -> list[str]:
               f"{cmp['load_end']:.1f} at the end):", "",
               "| s | baseline median | this median | ratio | baseline min | this min | ratio |",
               "|---|---|---|---|---|---|---|"]
-        names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process and its frame workers")]
+        names = [("wall_s", "wall, files to files written"), ("cpu_s", "CPU of the process and its frame workers"),
+                 ("cpu_workers_s", "of it, the forked frame workers' (stage 1)")]
         names += [(k, label) for k, label in SPEED_STAGES if k in t]
         L += [f"| {label} | {b[k]:.2f} | {t[k]:.2f} | {t[k] / b[k]:.2f} | {bm[k]:.2f} | {tm[k]:.2f} | {tm[k] / bm[k]:.2f} |"
               for k, label in names if b.get(k) and bm.get(k)]
