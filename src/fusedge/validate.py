@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import re
 import shutil
 import tempfile
 import threading
@@ -399,12 +400,17 @@ def check_settings(values: dict, *, where: str | None = None, path=None, schema:
 # --- what C libraries print on stderr ----------------------------------------------------------------
 
 
+_CV_LOG_PREFIX = re.compile(r"\[\s*(?:FATAL|ERROR|WARN|INFO|DEBUG|VERBOSE):\d+@[\d.]+\]\s*(?:global\s+)?")
+
+
 class _Captured:
     text: str = ""
 
     def line(self) -> str:
-        """The captured text on one line (empty when nothing was printed)."""
-        return " ".join(self.text.split())
+        """The captured text on one line (empty when nothing was printed), without OpenCV's log
+        prefixes (``[ERROR:0@41.973] global ``: a thread number and the seconds since start, which
+        would make the same bad file give a different message at every run)."""
+        return " ".join(_CV_LOG_PREFIX.sub(" ", self.text).split())
 
 
 @contextmanager

@@ -214,3 +214,21 @@ def test_to_grey_is_the_one_colour_to_grey():
         g = stage_grey(rgb)
         assert g.dtype == np.float64 and np.allclose(g, want)                       # float, not rounded
     assert to_grey(rgb[..., 0]) is not None and np.array_equal(to_grey(rgb[..., 0]), rgb[..., 0])
+
+
+def test_a_broken_png_gives_the_same_one_line_message_every_time(tmp_path):
+    """The codec's complaint is folded into the error without OpenCV's log prefix, whose
+    "[ERROR:0@41.973]" holds the seconds since start: the same file, the same message."""
+    import time
+
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    messages = []
+    for _ in range(2):
+        with pytest.raises(InputError) as e:
+            read_image(bad)
+        messages.append(str(e.value))
+        time.sleep(0.01)
+    assert messages[0] == messages[1]
+    assert "bad.png" in messages[0] and "\n" not in messages[0]
+    assert "@" not in messages[0].replace(str(tmp_path), "") and "[ERROR" not in messages[0]
