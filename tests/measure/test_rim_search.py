@@ -46,13 +46,17 @@ def test_early_stop_picks_what_full_scoring_picks(n, arc_deg, clutter):
         assert not scored.all()  # a clean full rim: the stop acted
 
 
-def test_ransac_rim_finds_the_circle():
-    """The search's circle against the simulated one (a 1 px band at 0.0185 mm/px)."""
-    rng = np.random.default_rng(7)
-    pts = _rim(rng, 2500, r=1.5, clutter=400)
+@pytest.mark.parametrize("n, arc_deg, clutter, cov_min, tol_mm", [(2500, 360.0, 400, 90, 0.01), (700, 356.0, 150, 88, 0.01),
+                                                                 (900, 250.0, 200, 60, 0.0185)])
+def test_ransac_rim_finds_the_circle(n, arc_deg, clutter, cov_min, tol_mm):
+    """The search's circle against the simulated one (a 1 px band at 0.0185 mm/px): a full rim with clutter
+    (its sparse first pass), a nearly full one (no circle covers every sector: the search stops at the first
+    covering all but two) and a partial one (every hypothesis scored; its centre within the 1 px band)."""
+    rng = np.random.default_rng(7 + n)
+    pts = _rim(rng, n, r=1.5, arc_deg=arc_deg, clutter=clutter)
     cov, c, r = _ransac_rim(pts, np.array([0.0, 0.0]), 1.0, 2.0, 0.35, 0.0185, 90)
-    assert cov == 90
-    assert np.hypot(c[0] - 0.03, c[1] + 0.02) < 0.01 and abs(r - 1.5) < 0.01
+    assert cov >= cov_min
+    assert np.hypot(c[0] - 0.03, c[1] + 0.02) < tol_mm and abs(r - 1.5) < 0.01
 
 
 @pytest.mark.parametrize("n, clutter", [(700, 0), (700, 300), (1500, 100)])

@@ -338,7 +338,7 @@ def _window_between(cands, chosen, scale):
     return w
 
 
-def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp: int = 600, rng=0):
+def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp: int = 300, rng=0):
     """Best circle (coverage, centre, radius) through 3 of ``pts``, centre within ``search`` of ``c0``."""
     n = len(pts)
     if n < 12:
@@ -361,13 +361,16 @@ def _ransac_rim(pts: np.ndarray, c0, r_in, r_out, search, scale, n_sec, *, n_hyp
         cov = _rim_coverage(px[::st], py[::st], cen, rad, scale, n_sec, enough=RIM_RESCORE, full=n_sec - 2)
         top = np.sort(np.argsort(-cov, kind="stable")[:RIM_RESCORE])
         cen, rad = cen[top], rad[top]
-    cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1)
+    # (scoring stops at the chunk where a circle covers all sectors but two: the search only seeds the vote's
+    # centre, whose radius bins and windows then place the fits; 300 hypotheses, the best 12 rescored: on the
+    # speed scenes the same fits as 600 and 24, 3.5 % less per hole)
+    cov = _rim_coverage(px, py, cen, rad, scale, n_sec, enough=1, full=n_sec - 2)
     j = int(np.argmax(cov))
     return int(cov[j]), cen[j] + c0, float(rad[j])
 
 
 RIM_SAMPLE = 1500  # points that score every rim hypothesis ...
-RIM_RESCORE = 24  # ... and the hypotheses scored again on all points
+RIM_RESCORE = 12  # ... and the hypotheses scored again on all points
 
 
 def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, chunk: int = 50,
