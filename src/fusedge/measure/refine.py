@@ -415,7 +415,7 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     return out
 
 
-NOISE_ROW_STEP = 2  # the ROI's noise from every second image row (its pairs and their activity): see _roi_noise_gl
+NOISE_ROW_STEP = 2  # the ROI's noise from the pairs of every second image row: see _roi_noise_gl
 
 
 def _roi_noise_gl(image, mask, bbox, tiles=None, row_step: int = NOISE_ROW_STEP) -> float:
@@ -426,23 +426,19 @@ def _roi_noise_gl(image, mask, bbox, tiles=None, row_step: int = NOISE_ROW_STEP)
     :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area.
 
     ``row_step``: the pairs of every ``row_step``-th image row only (rows ``0 mod row_step`` of the image,
-    so that pieces and the whole box take the same rows), the activity a 5 x 5 mean over those rows. The
-    value is a statistic of some 10^4 - 10^5 pairs: its standard error (1 / sqrt(2 n) of it, ~0.5 %) grows by
-    sqrt(row_step), under 1 % at 2, for half the work (the 2-D stage's largest single step)."""
+    so that pieces and the whole box take the same pairs), each with its activity on every row as before:
+    the same statistic on fewer samples. It is an RMS over 10^4 - 10^5 pairs (a third of them kept): its
+    relative standard error, 1 / sqrt(2 n), about 0.5 %, grows by sqrt(row_step)."""
     x0, y0, x1, y1 = bbox
     if x1 - x0 < 8 or y1 - y0 < 8:
         return float("nan")
     s = max(int(row_step), 1)
-    rpad = 3 * s  # (image rows of context: the 5-row mean needs 2 sampled rows on either side)
     ds, acts = [], []
     for _, (tx0, ty0, tx1, ty1) in (tiles or [(mask, bbox)]):
-        # The piece's crop with 3 px (3 sampled rows) of context inside the ROI's box (the 5 x 5 mean needs
-        # 2): the activity there is what it is on the whole box; pairs are counted by their left pixel.
-        cx0, cy0, cx1, cy1 = max(tx0 - 3, x0), max(ty0 - rpad, y0), min(tx1 + 3, x1), min(ty1 + rpad, y1)
-        cy0 += -cy0 % s  # (the first sampled row in the crop)
-        if cy0 >= cy1:
-            continue
-        crop = image[cy0:cy1:s, cx0:cx1]
+        # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
+        # activity there is what it is on the whole box; pairs are counted by their left pixel.
+        cx0, cy0, cx1, cy1 = max(tx0 - 3, x0), max(ty0 - 3, y0), min(tx1 + 3, x1), min(ty1 + 3, y1)
+        crop = image[cy0:cy1, cx0:cx1]
         if crop.shape[1] < 2:
             continue
         # |difference| only (the noise is an RMS: no sign is read), by one absdiff: in the image's own
@@ -455,15 +451,16 @@ def _roi_noise_gl(image, mask, bbox, tiles=None, row_step: int = NOISE_ROW_STEP)
             d = cv2.absdiff(f[:, 1:], f[:, :-1])
         act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
         # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's sampled rows
-        # and columns only: the pairs, in the order, of the crop's pair mask cut to the piece
-        r0_, r1_, c0_ = -(-(ty0 - cy0) // s), -(-(ty1 - cy0) // s), tx0 - cx0
+        # and its columns only: the pairs, in the order, of the crop's pair mask cut to the piece
+        r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
+        r0_ += -(cy0 + r0_) % s  # (the piece's first sampled row)
         if r0_ >= r1_:
             continue
         c1_ = min(tx1 - cx0, d.shape[1])
-        m = mask[cy0 - y0 + r0_ * s : cy0 - y0 + r1_ * s : s, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
+        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_ : s, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        ds.append(d[r0_:r1_, c0_:c1_][ok])
-        acts.append(act[r0_:r1_, c0_:c1_][ok])
+        ds.append(d[r0_:r1_:s, c0_:c1_][ok])
+        acts.append(act[r0_:r1_:s, c0_:c1_][ok])
     if not ds:
         return float("nan")
     d = np.concatenate(ds)
