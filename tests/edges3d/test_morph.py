@@ -31,6 +31,11 @@ def test_label_matches_ndimage(seed, connectivity):
         un = _morph.label(m, connectivity=connectivity, ordered=False)
         assert un.n == n
         if n:
+            # each label's first cell (raster order), one label at a time from its box as for all at once
+            fresh = _morph.label(m, connectivity=connectivity, ordered=False)  # (its first not yet computed)
+            want = [int(np.flatnonzero(fresh.lab.ravel() == k)[0]) for k in range(1, n + 1)]
+            assert [fresh.first_cell(k) for k in range(1, n + 1)] == want == fresh.first[1:].tolist()
+            assert [fresh.first_cell(k, fresh.box(k)) for k in range(1, n + 1)] == want
             old = ref.ravel()[un.first[1:]]  # the ordered label of each component's first cell
             assert np.array_equal(np.r_[0, old][un.lab], ref)
             assert np.array_equal(un.area[1:], got.area[old]) and un.area[0] == got.area[0]

@@ -23,6 +23,7 @@ import numpy as np
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.geometry.camera import Camera
+from fusedge.geometry.zup import Z_UP_TURN, camera_z_offset_mm
 from fusedge.types import Plane
 
 
@@ -693,10 +694,6 @@ def geometry_warnings(g: dict, residual_mm: float | None = None) -> list:
             f"{g['depth_spread_mm']:.1f} mm): {what}; `measure` includes it in its calibration term"]
 
 
-#: The turn from a cloud whose z axis points towards the camera (a profiler's height map, z up) into the
-#: frame the 3-D stage assumes (z along the sensor's view, away from it): 180 deg about x, its own inverse
-#: (the same turn as `measure`'s, which tells the two apart from the calibration this writes).
-Z_UP_TURN = np.diag([1.0, -1.0, -1.0])
 CLOUD_Z = ("auto", "away", "up")
 
 
@@ -712,8 +709,7 @@ def _camera_on_minus_z(pairs: list[ViewPairs], intrinsics: Camera) -> bool:
     """True when the pose from ``pairs`` puts the camera's centre (-R^T t) on the -z side of the hole
     centres (their median z): the side a sensor whose z points away from it sees them from."""
     R, t, _, _ = solve_pose(pairs, intrinsics, bias_rounds=0)
-    X = np.vstack([p.centres_mm for p in pairs])
-    return float(-(R[:, 2] @ t)) < float(np.median(X[:, 2]))
+    return camera_z_offset_mm(R, t, np.vstack([p.centres_mm for p in pairs])[:, 2]) < 0
 
 
 def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str = "auto"):
@@ -727,6 +723,12 @@ def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str =
     where they do, their pose puts the camera on the clouds' +z side).  The 3-D stage runs in the turned frame (the
     points turned exactly: sign flips), the pairs come back in the cloud's own frame.
     Returns (pairs, ``"away"`` or ``"up"``)."""
+    pairs, conv = _pair_views(views, intrinsics, max_levels=max_levels, cloud_z=cloud_z)
+    return ([_turned(p, Z_UP_TURN) for p in pairs] if conv == "up" else pairs), conv
+
+
+def _pair_views(views, intrinsics: Camera, *, max_levels: int, cloud_z: str):
+    """:func:`pair_views` with the pairs in the frame the 3-D stage ran in (a z-up cloud's turned one)."""
     if cloud_z not in CLOUD_Z:
         raise InputError(f"`cloud_z` must be one of {', '.join(CLOUD_Z)}, got {cloud_z!r}")
     F = Z_UP_TURN
@@ -743,8 +745,7 @@ def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str =
         return out
 
     if cloud_z != "auto":
-        pairs = paired(cloud_z == "up")
-        return ([_turned(p, F) for p in pairs] if cloud_z == "up" else pairs), cloud_z
+        return paired(cloud_z == "up"), cloud_z
     err = None
     try:
         pairs = paired(False)
@@ -759,7 +760,7 @@ def pair_views(views, intrinsics: Camera, *, max_levels: int = 2, cloud_z: str =
             raise err from None
         turned = None
     if turned is not None and _camera_on_minus_z(turned, intrinsics):
-        return [_turned(p, F) for p in turned], "up"
+        return turned, "up"
     if err is not None:
         raise err
     raise EstimationError("the camera lies on the cloud's +z side of the plate read either way (z away or z up): "
@@ -774,12 +775,13 @@ def calibrate_extrinsics_views(views, intrinsics: Camera, *, max_levels: int = 2
     the same numbers as a z-away sensor's) and given in the cloud's own frame: ``R F``, ``t`` (exact)."""
     from dataclasses import replace
 
-    pairs, conv = pair_views(views, intrinsics, max_levels=max_levels, cloud_z=cloud_z)
+    pairs, conv = _pair_views(views, intrinsics, max_levels=max_levels, cloud_z=cloud_z)
     if conv == "away":
         return calibrate_extrinsics(pairs, intrinsics, n_bootstrap=n_bootstrap, seed=seed), pairs, conv
     F = Z_UP_TURN
-    cal = calibrate_extrinsics([_turned(p, F) for p in pairs], intrinsics, n_bootstrap=n_bootstrap, seed=seed)
+    # (solved on the pairs in the turned frame, returned in the clouds' own: each turned once)
+    cal = calibrate_extrinsics(pairs, intrinsics, n_bootstrap=n_bootstrap, seed=seed)
     cam = replace(cal.camera, R=cal.camera.R @ F)  # X_cam = R (F X) + t: camera-frame figures unchanged
     note = ("the clouds' z axis points towards the camera (a height map, z up): the holes were found in a frame "
             "turned 180 deg about x; the pose is given in the clouds' own frame")
-    return replace(cal, camera=cam, warnings=[note] + list(cal.warnings)), pairs, conv
+    return replace(cal, camera=cam, warnings=[note] + list(cal.warnings)), [_turned(p, F) for p in pairs], conv

@@ -66,6 +66,14 @@ class Labels:
         rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
         return (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
 
+    def first_cell(self, k: int, box: tuple | None = None) -> int:
+        """``first[k]`` of one label, from its box (:meth:`box`, or ``box`` where the caller has it): the
+        first cell of the box's top row that is ``k`` (without the first cells of the others)."""
+        if "first" in self.__dict__:
+            return int(self.first[k])
+        rows, cols = self.box(k) if box is None else box
+        return rows.start * self.lab.shape[1] + cols.start + int(np.argmax(self.lab[rows.start, cols] == k))
+
     def largest(self) -> int:
         """The label of the largest component (0 if none), the first in raster order among equals
         (``argmax`` of the areas in the ordered numbering)."""

@@ -59,11 +59,10 @@ def find_hole_regions(seg: Segmentation, pitch_mm: float, *, min_radius_mm: floa
     touching[lab[not_top & ~inner]] = True  # (marks: no sort as np.unique)
     min_area = np.pi * (min_radius_mm / pitch_mm) ** 2 * 0.5
     keep = np.flatnonzero(~touching[1:] & (comp.area[1:] >= min_area)) + 1
-    # In raster order of their first cell (the box's top row, there the first cell of the region).
+    # In raster order of their first cell.
     boxes = {k: comp.box(k) for k in keep.tolist()}
-    first = {k: (sl[0].start, sl[1].start + int(np.argmax(lab[sl[0].start, sl[1]] == k))) for k, sl in boxes.items()}
     out = []
-    for k in sorted(boxes, key=first.__getitem__):
+    for k in sorted(boxes, key=lambda k: comp.first_cell(k, boxes[k])):
         sl = boxes[k]
         region = lab[sl] == k
         # A through-hole usually shows another surface (the table) inside. A region without points

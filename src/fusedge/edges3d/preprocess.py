@@ -320,68 +320,18 @@ _SORT8 = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2)
           (0, 4), (1, 5), (2, 6), (3, 7), (2, 4), (3, 5), (1, 2), (3, 4), (5, 6)]
 
 
-def _neighbour_distance_planes(grid: OrthoGrid) -> list:
-    """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (NaN where absent)."""
+#: The neighbour (row, col) offset of each of :func:`_neighbour_distance_views`' planes.
+_VIEW_DIRECTIONS = [(0, 1), (0, -1), (1, -1), (-1, 1), (1, 0), (-1, 0), (1, 1), (-1, -1)]
+
+
+def _neighbour_distance_views(grid: OrthoGrid) -> tuple[list, list]:
+    """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (in the order of :data:`_VIEW_DIRECTIONS`),
+    +inf where a neighbour is absent, as
+    views of 4 arrays (each of the 4 neighbour directions' distances computed once, on the grid padded
+    by a cell of NaN, serves both cells of every pair: never write into them); and each view's
+    ``(array, row offset, col offset)`` in the padded frame (plane k at cell (i, j) is
+    ``array[i + row offset, j + col offset]``)."""
     # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
-    ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
-    X, Y, Z = ((grid.xyz_mm[..., k] - ref[k]).astype(np.float32) for k in range(3))
-    h, w = grid.shape
-    planes = [None] * 8
-    for k, (dy, dx) in enumerate(_NEIGHBOURS):
-        if planes[k] is not None:
-            continue
-        ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-        xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-        d = X[ys, xs] - X[yd, xd]
-        d *= d
-        for A in (Y, Z):
-            e = A[ys, xs] - A[yd, xd]
-            e *= e
-            d += e
-        np.sqrt(d, out=d)
-        # The distance to the neighbour at (dy, dx) is that neighbour's distance at (-dy, -dx).
-        fwd = np.full((h, w), np.nan, np.float32)
-        fwd[yd, xd] = d
-        back = np.full((h, w), np.nan, np.float32)
-        back[ys, xs] = d
-        planes[k] = fwd
-        planes[_NEIGHBOURS.index((-dy, -dx))] = back
-    return planes
-
-
-def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
-    """(H, W, 8) float32 3-D distance from each cell's point to its 8 grid neighbours' (NaN if absent)."""
-    return np.stack(_neighbour_distance_planes(grid), axis=-1)
-
-
-def _pruned_network(network: list, outputs: set) -> list:
-    """``network``'s compare-exchanges that the sorted ``outputs`` (wire indices) depend on, as
-    ``(i, j, need_min, need_max)``: the same values on those wires, without the operations whose
-    results no output reads."""
-    live, out = set(outputs), []
-    for i, j in reversed(network):
-        lo, hi = i in live, j in live
-        if lo or hi:
-            out.append((i, j, lo, hi))
-            live |= {i, j}
-    return out[::-1]
-
-
-# Of the 8 sorted values of a cell with all its neighbours, its median needs ranks 3 and 4; the
-# largest (rank 7) tells which cells lack a neighbour (29 of the network's 38 minima and maxima).
-_MEDIAN8 = _pruned_network(_SORT8, {3, 4, 7})
-
-
-def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
-    """(H, W) float32 median of each cell's 3-D distances to its grid neighbours present (NaN where
-    none): the values of ``np.nanmedian(neighbour_distances_mm(grid), axis=-1)``.
-
-    Each of the 4 neighbour directions' distances is computed once, on the grid padded by a cell of
-    NaN (absent: +inf), and serves both cells of every pair: the 8 neighbours' planes are views of
-    those 4 arrays. A sorting network (vectorised over the cells, pruned to the ranks it needs) gives
-    ranks 3 and 4 of the 8 values and their maximum; the cells that lack a neighbour (the maximum is
-    inf: the border, next to gaps) are sorted apart, their few values gathered by index.
-    """
     ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
     h, w = grid.shape
     C = []
@@ -407,6 +357,46 @@ def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
         for oy, ox in ((1, 1), (1 - dy, 1 - dx)):
             views.append(D[oy:oy + h, ox:ox + w])
             where.append((D, oy, ox))
+    return views, where
+
+
+def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
+    """(H, W, 8) float32 3-D distance from each cell's point to its 8 grid neighbours' (NaN if absent)."""
+    views = _neighbour_distance_views(grid)[0]
+    out = np.stack([views[_VIEW_DIRECTIONS.index(d)] for d in _NEIGHBOURS], axis=-1)
+    out[out == np.inf] = np.nan
+    return out
+
+
+def _pruned_network(network: list, outputs: set) -> list:
+    """``network``'s compare-exchanges that the sorted ``outputs`` (wire indices) depend on, as
+    ``(i, j, need_min, need_max)``: the same values on those wires, without the operations whose
+    results no output reads."""
+    live, out = set(outputs), []
+    for i, j in reversed(network):
+        lo, hi = i in live, j in live
+        if lo or hi:
+            out.append((i, j, lo, hi))
+            live |= {i, j}
+    return out[::-1]
+
+
+# Of the 8 sorted values of a cell with all its neighbours, its median needs ranks 3 and 4; the
+# largest (rank 7) tells which cells lack a neighbour (29 of the network's 38 minima and maxima).
+_MEDIAN8 = _pruned_network(_SORT8, {3, 4, 7})
+
+
+def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
+    """(H, W) float32 median of each cell's 3-D distances to its grid neighbours present (NaN where
+    none): the values of ``np.nanmedian(neighbour_distances_mm(grid), axis=-1)``.
+
+    The 8 neighbours' planes are views of 4 arrays (:func:`_neighbour_distance_views`: each pair's
+    distance computed once, absent: +inf). A sorting network (vectorised over the cells, pruned to the ranks it needs) gives
+    ranks 3 and 4 of the 8 values and their maximum; the cells that lack a neighbour (the maximum is
+    inf: the border, next to gaps) are sorted apart, their few values gathered by index.
+    """
+    h, w = grid.shape
+    views, where = _neighbour_distance_views(grid)
     s = list(views)
     fresh = [False] * 8  # (a view of D is shared by two wires: never written in place)
     for i, j, need_lo, need_hi in _MEDIAN8:

@@ -23,26 +23,25 @@ def _pair(a: np.ndarray, lo: int, hi: int, *, in_place: bool = False):
     return (p[hi], p[hi]) if hi == lo else (np.maximum.reduce(p[:hi]), p[hi])
 
 
-def median(a: np.ndarray):
-    """``np.median(a)`` of a non-empty 1-D array without NaN: the same value and scalar type."""
-    a = np.asarray(a)
-    n = a.size
+def _median_of(p: np.ndarray, in_place: bool):
+    """The median of a 1-D array (partitioned in place with ``in_place``)."""
+    n = p.size
     if n == 0:
         raise ValueError("median of an empty array")
     k = n // 2
-    lo, hi = _pair(a.ravel(), k - 1 + n % 2, k)
+    lo, hi = _pair(p, k - 1 + n % 2, k, in_place=in_place)
     return hi if n % 2 else (lo + hi) / 2
+
+
+def median(a: np.ndarray):
+    """``np.median(a)`` of a non-empty 1-D array without NaN: the same value and scalar type."""
+    return _median_of(np.asarray(a).ravel(), False)
 
 
 def median_in_place(a: np.ndarray):
     """:func:`median` of a non-empty 1-D array that the caller no longer needs in its order: partitioned in
     place (no copy), the same value and scalar type (a median does not depend on the order)."""
-    n = a.size
-    if n == 0:
-        raise ValueError("median of an empty array")
-    k = n // 2
-    lo, hi = _pair(a, k - 1 + n % 2, k, in_place=True)
-    return hi if n % 2 else (lo + hi) / 2
+    return _median_of(a, True)
 
 
 def quantile(a: np.ndarray, q: float):
@@ -76,8 +75,7 @@ def median_and_quantile(a: np.ndarray, q: float):
     if lo < k:  # (the quantile's lower neighbour below the median's upper one: two calls)
         return median(a), quantile(a, q)
     p = a.copy()
-    m_lo, m_hi = _pair(p, k - 1 + n % 2, k, in_place=True)
-    med = m_hi if n % 2 else (m_lo + m_hi) / 2
+    med = _median_of(p, True)  # (p partitioned about its median's upper index k)
     hi = n - 1 if vi >= n - 1 else lo + 1
     x0, x1 = _pair(p[k:], (lo if hi > lo else hi) - k, hi - k, in_place=True)
     t = float(vi - math.floor(vi))

@@ -21,6 +21,7 @@ from fusedge.edges3d.preprocess import build_ortho_grid, estimate_pitch_mm, remo
 from fusedge.errors import EstimationError, InputError
 from fusedge.geometry.camera import Camera
 from fusedge.geometry.plane import PlaneFrame
+from fusedge.geometry.zup import Z_UP_TURN, camera_z_offset_mm  # (the z-up turn, shared with calibrate)
 from fusedge.geometry.stats import median  # np.median imports numpy.ma (~40 ms of a cold start)
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
@@ -374,20 +375,12 @@ def _detect_2d_seeds(image, cam, frame, cfg) -> tuple[list, list]:
     return seeds_h, seeds_l
 
 
-#: The turn that takes a cloud whose z axis points towards the camera (a profiler's height map, z up)
-#: into the frame the 3-D stages assume (z along the sensor's view, away from it): 180 deg about x.
-_Z_UP_TURN = np.diag([1.0, -1.0, -1.0])
-
-
 def _z_points_to_camera(points_mm: np.ndarray, camera: Camera) -> bool:
     """True when the camera's centre lies on the cloud's +z side of its points (z up, towards the camera)."""
     P = np.asarray(points_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or not len(P):
         return False
-    z = P[:: max(1, len(P) // 20000), 2]
-    z = z[np.isfinite(z)]
-    c_z = float(-(camera.R[:, 2] @ camera.t))  # the camera's centre in the cloud frame: -R^T t (its z)
-    return bool(len(z)) and c_z > float(median(z))
+    return camera_z_offset_mm(camera.R, camera.t, P[:: max(1, len(P) // 20000), 2]) > 0
 
 
 def _turned_back(m: "Measurement", F: np.ndarray) -> "Measurement":
@@ -424,7 +417,7 @@ def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
     """
     if not _z_points_to_camera(points_mm, camera):
         return _measure_part(image, points_mm, camera, config=config, timing_ms=timing_ms)
-    F = _Z_UP_TURN
+    F = Z_UP_TURN
     turned = replace(camera, R=camera.R @ F)  # X_cam = R X = (R F)(F X): the same camera, the turned cloud
     m = _measure_part(image, np.asarray(points_mm, float) @ F, turned, config=config, timing_ms=timing_ms)
     m = _turned_back(m, F)
