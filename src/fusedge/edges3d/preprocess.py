@@ -334,25 +334,30 @@ def _neighbour_distance_views(grid: OrthoGrid) -> tuple[list, list]:
     # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
     ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
     h, w = grid.shape
+    W, L = w + 2, (h + 2) * (w + 2)
     C = []
     for k in range(3):  # (the values of (xyz[..., k] - ref[k]).astype(float32), in a padded frame)
-        c = np.full((h + 2, w + 2), np.nan, np.float32)
+        c = np.full((h + 2, W), np.nan, np.float32)
         c[1:-1, 1:-1] = grid.xyz_mm[..., k] - ref[k]
-        C.append(c)
+        C.append(c.ravel())
+    e = np.empty(L, np.float32)
     views, where = [], []
     for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        # D[r, c]: the distance from padded cell (r, c) to (r + dy, c + dx)
-        D = np.full((h + 2, w + 2), np.inf, np.float32)
-        r1, c0, c1 = h + 2 - dy, max(0, -dx), min(w + 2, w + 2 - dx)
-        d = D[:r1, c0:c1]
-        np.subtract(C[0][dy:r1 + dy, c0 + dx:c1 + dx], C[0][:r1, c0:c1], out=d)
+        # D[r, c]: the distance from padded cell (r, c) to (r + dy, c + dx), on the flat padded frame (one
+        # contiguous pass: the pair of flat index p is p + off; where that wraps past a row's end, one of
+        # the two is a padding cell (NaN): +inf, as for the pairs that leave the frame)
+        off = dy * W + dx
+        D = np.full(L, np.inf, np.float32)
+        d, t = D[: L - off], e[: L - off]
+        np.subtract(C[0][off:], C[0][: L - off], out=d)
         d *= d
         for A in C[1:]:
-            e = A[dy:r1 + dy, c0 + dx:c1 + dx] - A[:r1, c0:c1]
-            e *= e
-            d += e
+            np.subtract(A[off:], A[: L - off], out=t)
+            t *= t
+            d += t
         np.sqrt(d, out=d)
         np.fmin(d, np.inf, out=d)  # (NaN, a pair with an absent cell: +inf)
+        D = D.reshape(h + 2, W)
         # the neighbour at (+dy, +dx) of cell (i, j) is D[i + 1, j + 1]; at (-dy, -dx), D[i + 1 - dy, j + 1 - dx]
         for oy, ox in ((1, 1), (1 - dy, 1 - dx)):
             views.append(D[oy:oy + h, ox:ox + w])
@@ -397,26 +402,35 @@ def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
     """
     h, w = grid.shape
     views, where = _neighbour_distance_views(grid)
-    s = list(views)
-    fresh = [False] * 8  # (a view of D is shared by two wires: never written in place)
+    # The network on the planes as flat runs of h full padded rows (contiguous: several times cheaper
+    # than the (H, W) views; the 2 padding columns of each row are computed and dropped)
+    W = w + 2
+    s = [D.ravel()[oy * W + ox: oy * W + ox + h * W] for D, oy, ox in where]
+    # Each wire's own buffer once written (a view of D is shared by two wires: never written in place),
+    # reused from compare-exchange to compare-exchange (no fresh memory per operation)
+    own, spare = [None] * 8, []
+
+    def buffer():
+        return spare.pop() if spare else np.empty(h * W, np.float32)
+
     for i, j, need_lo, need_hi in _MEDIAN8:
         a, b = s[i], s[j]
         if need_lo and need_hi:
-            lo = np.minimum(a, b)
-            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
-            s[i] = lo
+            lo = np.minimum(a, b, out=buffer())
+            hi = np.maximum(a, b, out=own[j] if own[j] is not None else buffer())
+            if own[i] is not None:
+                spare.append(own[i])
+            own[i], own[j] = s[i], s[j] = lo, hi
         elif need_lo:
-            s[i] = np.minimum(a, b, out=a if fresh[i] else None)
+            own[i] = s[i] = np.minimum(a, b, out=own[i] if own[i] is not None else buffer())
         else:
-            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
-        fresh[i] |= need_lo
-        fresh[j] |= need_hi
-    out = np.add(s[3], s[4])
-    out *= np.float32(0.5)
+            own[j] = s[j] = np.maximum(a, b, out=own[j] if own[j] is not None else buffer())
+    out = np.empty((h, w), np.float32)
+    np.multiply(np.add(s[3], s[4]).reshape(h, W)[:, :w], np.float32(0.5), out=out)
     # An empty cell (NaN: every distance from it NaN) has no neighbour: NaN.
     occ = grid.occupied
     out[~occ] = np.nan
-    odd = np.flatnonzero((s[7] == np.inf) & occ)
+    odd = np.flatnonzero((s[7].reshape(h, W)[:, :w] == np.inf) & occ)
     if len(odd):
         # Occupied cells lacking a neighbour: the middle pair of their n sorted finite values (those of
         # the 8 planes at the cell, gathered by flat index in the padded frame).
