@@ -55,10 +55,16 @@ def test_fit_plane_ransac_refine_stops_only_when_nothing_changes(rng, noise):
     o = sub[0]
     sx, sy, sz = ((sub[:, k] - o[k]).astype(np.float32) for k in range(3))
     n32, d32 = nrm.astype(np.float32), (ds - nrm @ o).astype(np.float32)
-    # the scoring's float32 operations in its order
-    cnt = [np.count_nonzero(np.abs(n32[j, 0] * sx + n32[j, 1] * sy + n32[j, 2] * sz - d32[j]) < 0.05)
-           for j in range(len(nrm))]
-    n, d = nrm[int(np.argmax(cnt))], float(ds[int(np.argmax(cnt))])
+    # the scoring's float32 operations in its order: every hypothesis on every 10th point of the sample,
+    # the 20 best of those (ties: the first) on all of it
+    def count(j, st=1):
+        x, y, z = sx[::st], sy[::st], sz[::st]
+        return np.count_nonzero(np.abs(n32[j, 0] * x + n32[j, 1] * y + n32[j, 2] * z - d32[j]) < 0.05)
+
+    pre = np.array([count(j, 10) for j in range(len(nrm))])
+    keep = sorted(sorted(range(len(nrm)), key=lambda j: -pre[j])[:20])
+    best = keep[int(np.argmax([count(j) for j in keep]))]
+    n, d = nrm[best], float(ds[best])
     ref = P[gp_rng.choice(len(P), 20000, replace=False)]
     for _ in range(3):
         n, d = real(ref[np.abs(ref @ n - d) < 0.05])

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
-from fusedge.geometry.stats import median, nanmedian_columns  # np.median by one partition
+from fusedge.geometry.stats import median, median_in_place, nanmedian_columns  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -608,14 +608,15 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
 
 def _local_noise_mm(grid: OrthoGrid) -> float:
     """Robust depth noise from horizontal neighbour differences (sigma of one point)."""
-    z = np.ascontiguousarray(grid.z_mm)
-    dz = (z[:, 1:] - z[:, :-1]).ravel()
+    z = grid.z_mm
+    dz = np.subtract(z[:, 1:], z[:, :-1]).ravel()
     dz = dz[np.isfinite(dz)]
     if len(dz) == 0:
         return 0.01
-    med = median(dz)
+    # (both medians partition dz in place: what follows each does not depend on the values' order)
+    med = median_in_place(dz)
     np.subtract(dz, med, out=dz)
-    return float(1.4826 * median(np.abs(dz, out=dz)) / np.sqrt(2))
+    return float(1.4826 * median_in_place(np.abs(dz, out=dz)) / np.sqrt(2))
 
 
 def _convex_support(occ: np.ndarray) -> np.ndarray:

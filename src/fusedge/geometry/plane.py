@@ -13,10 +13,42 @@ from fusedge.geometry.stats import count_rows
 def _tls_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Total least squares: the normal is the covariance's eigenvector of least eigenvalue."""
     c = np.ones(len(points)) @ points / len(points)  # (an axis-0 mean of an (N, 3) array is slow)
-    q = points - c
+    # (column by column: the values of ``points - c``, whose broadcast along rows of three costs ~2x more)
+    q = np.empty(points.shape)
+    for k in range(3):
+        np.subtract(points[:, k], c[k], out=q[:, k])
     _, v = np.linalg.eigh(q.T @ q)
     n = v[:, 0]
     return n, float(n @ c)
+
+
+#: Hypotheses of the plane RANSAC scored on its whole sample (the best of a first scoring on a tenth).
+_PREEMPT = 20
+
+
+def _count_inliers(n32, d32, sx, sy, sz, threshold_mm) -> np.ndarray:
+    """Each hypothesis' (rows of ``n32``, ``d32``) inliers among the points (``sx, sy, sz``), float32.
+
+    (hypotheses, points), column by column: a (M, 3) x (3, K) matrix product goes to a threaded BLAS
+    kernel that costs 10-40x more than this on a loaded 2-core machine; in blocks of hypotheses on two
+    reused buffers (a block's distances stay in cache; no (M, K) temporaries)."""
+    counts = np.empty(len(n32), np.intp)
+    blk = max(1, 65536 // len(sx))
+    buf, tmp = np.empty((blk, len(sx)), np.float32), np.empty((blk, len(sx)), np.float32)
+    inl = np.empty((blk, len(sx)), bool)
+    for k in range(0, len(n32), blk):
+        nb = n32[k:k + blk]
+        dist, t = buf[: len(nb)], tmp[: len(nb)]
+        np.multiply(nb[:, :1], sx, out=dist)
+        np.multiply(nb[:, 1:2], sy, out=t)
+        dist += t
+        np.multiply(nb[:, 2:3], sz, out=t)
+        dist += t
+        dist -= d32[k:k + blk, None]
+        np.abs(dist, out=dist)
+        flags = inl[: len(nb)]
+        counts[k:k + blk] = count_rows(np.less(dist, threshold_mm, out=flags))
+    return counts
 
 
 def fit_plane(
@@ -70,32 +102,23 @@ def fit_plane(
         ds = np.einsum("ij,ij->i", normals, a)
         # Score hypotheses on a subsample for speed, then refine the best one on all points.
         sub = P if len(P) <= 5000 else P[rng.choice(len(P), 5000, replace=False)]
-        # (hypotheses, points), column by column: a (M, 3) x (3, K) matrix product goes to a threaded
-        # BLAS kernel that costs 10-40x more than this on a loaded 2-core machine.
         # float32 about the sample's first point: ~1e-5 mm on part-sized offsets, for choosing a hypothesis.
         o = sub[0]
         sx, sy, sz = (np.ascontiguousarray(sub[:, k] - o[k], dtype=np.float32) for k in range(3))
         n32 = normals.astype(np.float32)
         d32 = (ds - normals @ o).astype(np.float32)
-        # In blocks of hypotheses on two reused buffers (a block's distances stay in cache; no
-        # (M, K) temporaries): the same float32 operations in the same order.
-        counts = np.empty(len(n32), np.intp)
-        blk = max(1, 65536 // len(sx))
-        buf, tmp = np.empty((blk, len(sx)), np.float32), np.empty((blk, len(sx)), np.float32)
-        inl = np.empty((blk, len(sx)), bool)
-        for k in range(0, len(n32), blk):
-            nb = n32[k:k + blk]
-            dist, t = buf[: len(nb)], tmp[: len(nb)]
-            np.multiply(nb[:, :1], sx, out=dist)
-            np.multiply(nb[:, 1:2], sy, out=t)
-            dist += t
-            np.multiply(nb[:, 2:3], sz, out=t)
-            dist += t
-            dist -= d32[k:k + blk, None]
-            np.abs(dist, out=dist)
-            flags = inl[: len(nb)]
-            counts[k:k + blk] = count_rows(np.less(dist, threshold_mm, out=flags))
-        best = int(np.argmax(counts))
+        # Preemptive scoring: every hypothesis on a strided tenth of the sample (~500 points), the
+        # _PREEMPT best of them on all of it (a hypothesis' count on 500 points tells the good ones from
+        # the bad; among the good, the whole sample chooses; the refinement below then settles on the
+        # inliers' own plane).
+        st = max(1, len(sx) // 500)
+        counts = _count_inliers(n32, d32, *(np.ascontiguousarray(c[::st]) for c in (sx, sy, sz)), threshold_mm)
+        if st > 1 and len(n32) > _PREEMPT:
+            keep = np.argsort(-counts, kind="stable")[:_PREEMPT]  # (ties: the first hypothesis, as argmax)
+            keep.sort()
+            best = int(keep[np.argmax(_count_inliers(n32[keep], d32[keep], sx, sy, sz, threshold_mm))])
+        else:
+            best = int(np.argmax(counts))
         n, d = normals[best], float(ds[best])
         # Refine on a subsample (20 k points: as good for the estimate, much cheaper), then label all points.
         ref = P if len(P) <= 20000 else P[rng.choice(len(P), 20000, replace=False)]
