@@ -461,14 +461,14 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
-    m = median(vals)
-    mad = 1.4826 * median(np.abs(vals - m))
+    m = median_in_place(vals)  # (vals is this function's own copy: its order does not matter below)
+    mad = 1.4826 * median_in_place(np.abs(np.subtract(vals, m, out=vals), out=vals))
     # A floor of half the typical distance keeps noisy-but-valid cells; a displaced point (an
     # outlier 0.2 mm or more off the surface) is far above it at any probe pitch.
     thr = m + max(std_ratio * mad, 0.5 * m)
     removed = occ & (~np.isfinite(med) | (med > thr))
     xyz = grid.xyz_mm.copy()
-    xyz[removed] = np.nan
+    xyz.reshape(-1, 3)[np.flatnonzero(removed)] = np.nan  # (the few removed cells by index: no mask scan of xyz)
     count = np.where(removed, 0, grid.count)
     return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm, grid.cloud_pitch_mm), removed
 
