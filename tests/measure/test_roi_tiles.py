@@ -37,23 +37,3 @@ def test_grid_tiles_cover_the_roi_and_give_its_noise(cx, cy, r_in, r_out):
     # Not nan, and of the simulated noise's size (2 grey levels; the flattest third, picked by low
     # activity, also holds the smaller differences: the estimate runs ~15 % low on pure Gaussian noise).
     assert 1.5 < noise < 2.1
-
-
-@pytest.mark.parametrize("cx, cy, r_in, r_out", [(400.3, 380.7, 250.0, 318.0), (300.0, 300.0, 40.0, 60.0)])
-def test_noise_on_every_second_row_is_the_statistic_within_its_standard_error(cx, cy, r_in, r_out):
-    """``_roi_noise_gl``'s default takes the pairs of every second image row (refine.NOISE_ROW_STEP): the same
-    rows on the squares as on the whole box (the same value), and within three standard errors of the
-    estimate from every row on a textured ROI with white noise of 2 grey levels."""
-    shape = (700, 900)
-    rng = np.random.default_rng(11)
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    img = 90 + 40 * (np.sin(xx / 7.0) > 0.6) + 60 * (np.hypot(xx - cx, yy - cy) < r_in) + rng.normal(0, 2, shape)
-    img = np.clip(img, 0, 255).astype(np.uint8)
-    mask, bbox = _annulus(cx, cy, r_in, r_out, shape)
-    tiles = _grid_tiles(mask, bbox)
-    every = _roi_noise_gl(img, mask, bbox, tiles, row_step=1)
-    half = _roi_noise_gl(img, mask, bbox, tiles)
-    assert half == _roi_noise_gl(img, mask, bbox) == _roi_noise_gl(img, mask, bbox, row_step=2)
-    n_used = mask.sum() / 2 / 3  # pairs on the sampled rows, their flattest third
-    assert abs(half / every - 1) < 3 / np.sqrt(2 * n_used)
-    assert half != every  # (other pixels: the test can fail)

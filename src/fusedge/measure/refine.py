@@ -415,24 +415,15 @@ def _rim_coverage(px, py, cen, rad, tol, n_sec, *, enough: int | None = None, ch
     return out
 
 
-NOISE_ROW_STEP = 2  # the ROI's noise from the pairs of every second image row: see _roi_noise_gl
-
-
-def _roi_noise_gl(image, mask, bbox, tiles=None, row_step: int = NOISE_ROW_STEP) -> float:
+def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     """Image noise (grey levels) in a region of interest: RMS of horizontal neighbour differences
     / sqrt(2), over the ROI's flattest third (lowest local activity, a 5 x 5 mean of |difference|),
     trimmed at 4 sigma. The RMS (not a median) is not fooled by 8-bit quantisation of low noise;
     texture left in the flat third errs on the generous side. With ``tiles`` (pieces of the ROI,
-    :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area.
-
-    ``row_step``: the pairs of every ``row_step``-th image row only (rows ``0 mod row_step`` of the image,
-    so that pieces and the whole box take the same pairs), each with its activity on every row as before:
-    the same statistic on fewer samples. It is an RMS over 10^4 - 10^5 pairs (a third of them kept): its
-    relative standard error, 1 / sqrt(2 n), about 0.5 %, grows by sqrt(row_step)."""
+    :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area."""
     x0, y0, x1, y1 = bbox
     if x1 - x0 < 8 or y1 - y0 < 8:
         return float("nan")
-    s = max(int(row_step), 1)
     ds, acts = [], []
     for _, (tx0, ty0, tx1, ty1) in (tiles or [(mask, bbox)]):
         # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
@@ -450,19 +441,14 @@ def _roi_noise_gl(image, mask, bbox, tiles=None, row_step: int = NOISE_ROW_STEP)
             f = crop.astype(np.float32)
             d = cv2.absdiff(f[:, 1:], f[:, :-1])
         act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
-        # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's sampled rows
-        # and its columns only: the pairs, in the order, of the crop's pair mask cut to the piece
+        # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
+        # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
         r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
-        r0_ += -(cy0 + r0_) % s  # (the piece's first sampled row)
-        if r0_ >= r1_:
-            continue
         c1_ = min(tx1 - cx0, d.shape[1])
-        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_ : s, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
+        m = mask[cy0 - y0 + r0_ : cy0 - y0 + r1_, cx0 - x0 + c0_ : cx0 - x0 + c1_ + 1]
         ok = m[:, 1:] & m[:, :-1]
-        ds.append(d[r0_:r1_:s, c0_:c1_][ok])
-        acts.append(act[r0_:r1_:s, c0_:c1_][ok])
-    if not ds:
-        return float("nan")
+        ds.append(d[r0_:r1_, c0_:c1_][ok])
+        acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
     if len(d) < 30:
