@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from fusedge.edges3d._morph import dilate, label
 from fusedge.errors import EstimationError, InputError
-from fusedge.geometry.stats import median, nanmedian_columns  # np.median by one partition
+from fusedge.geometry.stats import median, median_in_place, nanmedian_columns  # np.median by one partition
 from fusedge.geometry.plane import fit_plane
 from fusedge.types import Plane
 
@@ -320,38 +320,57 @@ _SORT8 = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (1, 2)
           (0, 4), (1, 5), (2, 6), (3, 7), (2, 4), (3, 5), (1, 2), (3, 4), (5, 6)]
 
 
-def _neighbour_distance_planes(grid: OrthoGrid) -> list:
-    """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (NaN where absent)."""
+#: The neighbour (row, col) offset of each of :func:`_neighbour_distance_views`' planes.
+_VIEW_DIRECTIONS = [(0, 1), (0, -1), (1, -1), (-1, 1), (1, 0), (-1, 0), (1, 1), (-1, -1)]
+
+
+def _neighbour_distance_views(grid: OrthoGrid) -> tuple[list, list]:
+    """The 8 (H, W) float32 planes of :func:`neighbour_distances_mm` (in the order of :data:`_VIEW_DIRECTIONS`),
+    +inf where a neighbour is absent, as
+    views of 4 arrays (each of the 4 neighbour directions' distances computed once, on the grid padded
+    by a cell of NaN, serves both cells of every pair: never write into them); and each view's
+    ``(array, row offset, col offset)`` in the padded frame (plane k at cell (i, j) is
+    ``array[i + row offset, j + col offset]``)."""
     # Relative to a reference point (float32 then keeps ~1e-6 mm resolution on part-sized data).
     ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
-    X, Y, Z = ((grid.xyz_mm[..., k] - ref[k]).astype(np.float32) for k in range(3))
     h, w = grid.shape
-    planes = [None] * 8
-    for k, (dy, dx) in enumerate(_NEIGHBOURS):
-        if planes[k] is not None:
-            continue
-        ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-        xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-        d = X[ys, xs] - X[yd, xd]
+    W, L = w + 2, (h + 2) * (w + 2)
+    C = []
+    for k in range(3):  # (the values of (xyz[..., k] - ref[k]).astype(float32), in a padded frame)
+        c = np.full((h + 2, W), np.nan, np.float32)
+        c[1:-1, 1:-1] = grid.xyz_mm[..., k] - ref[k]
+        C.append(c.ravel())
+    e = np.empty(L, np.float32)
+    views, where = [], []
+    for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        # D[r, c]: the distance from padded cell (r, c) to (r + dy, c + dx), on the flat padded frame (one
+        # contiguous pass: the pair of flat index p is p + off; where that wraps past a row's end, one of
+        # the two is a padding cell (NaN): +inf, as for the pairs that leave the frame)
+        off = dy * W + dx
+        D = np.full(L, np.inf, np.float32)
+        d, t = D[: L - off], e[: L - off]
+        np.subtract(C[0][off:], C[0][: L - off], out=d)
         d *= d
-        for A in (Y, Z):
-            e = A[ys, xs] - A[yd, xd]
-            e *= e
-            d += e
+        for A in C[1:]:
+            np.subtract(A[off:], A[: L - off], out=t)
+            t *= t
+            d += t
         np.sqrt(d, out=d)
-        # The distance to the neighbour at (dy, dx) is that neighbour's distance at (-dy, -dx).
-        fwd = np.full((h, w), np.nan, np.float32)
-        fwd[yd, xd] = d
-        back = np.full((h, w), np.nan, np.float32)
-        back[ys, xs] = d
-        planes[k] = fwd
-        planes[_NEIGHBOURS.index((-dy, -dx))] = back
-    return planes
+        np.fmin(d, np.inf, out=d)  # (NaN, a pair with an absent cell: +inf)
+        D = D.reshape(h + 2, W)
+        # the neighbour at (+dy, +dx) of cell (i, j) is D[i + 1, j + 1]; at (-dy, -dx), D[i + 1 - dy, j + 1 - dx]
+        for oy, ox in ((1, 1), (1 - dy, 1 - dx)):
+            views.append(D[oy:oy + h, ox:ox + w])
+            where.append((D, oy, ox))
+    return views, where
 
 
 def neighbour_distances_mm(grid: OrthoGrid) -> np.ndarray:
     """(H, W, 8) float32 3-D distance from each cell's point to its 8 grid neighbours' (NaN if absent)."""
-    return np.stack(_neighbour_distance_planes(grid), axis=-1)
+    views = _neighbour_distance_views(grid)[0]
+    out = np.stack([views[_VIEW_DIRECTIONS.index(d)] for d in _NEIGHBOURS], axis=-1)
+    out[out == np.inf] = np.nan
+    return out
 
 
 def _pruned_network(network: list, outputs: set) -> list:
@@ -376,57 +395,42 @@ def _neighbour_median_mm(grid: OrthoGrid) -> np.ndarray:
     """(H, W) float32 median of each cell's 3-D distances to its grid neighbours present (NaN where
     none): the values of ``np.nanmedian(neighbour_distances_mm(grid), axis=-1)``.
 
-    Each of the 4 neighbour directions' distances is computed once, on the grid padded by a cell of
-    NaN (absent: +inf), and serves both cells of every pair: the 8 neighbours' planes are views of
-    those 4 arrays. A sorting network (vectorised over the cells, pruned to the ranks it needs) gives
+    The 8 neighbours' planes are views of 4 arrays (:func:`_neighbour_distance_views`: each pair's
+    distance computed once, absent: +inf). A sorting network (vectorised over the cells, pruned to the ranks it needs) gives
     ranks 3 and 4 of the 8 values and their maximum; the cells that lack a neighbour (the maximum is
     inf: the border, next to gaps) are sorted apart, their few values gathered by index.
     """
-    ref = nanmedian_columns(grid.xyz_mm[:: max(1, grid.shape[0] // 64), :: max(1, grid.shape[1] // 64)].reshape(-1, 3))
     h, w = grid.shape
-    C = []
-    for k in range(3):  # (the values of (xyz[..., k] - ref[k]).astype(float32), in a padded frame)
-        c = np.full((h + 2, w + 2), np.nan, np.float32)
-        c[1:-1, 1:-1] = grid.xyz_mm[..., k] - ref[k]
-        C.append(c)
-    views, where = [], []
-    for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        # D[r, c]: the distance from padded cell (r, c) to (r + dy, c + dx)
-        D = np.full((h + 2, w + 2), np.inf, np.float32)
-        r1, c0, c1 = h + 2 - dy, max(0, -dx), min(w + 2, w + 2 - dx)
-        d = D[:r1, c0:c1]
-        np.subtract(C[0][dy:r1 + dy, c0 + dx:c1 + dx], C[0][:r1, c0:c1], out=d)
-        d *= d
-        for A in C[1:]:
-            e = A[dy:r1 + dy, c0 + dx:c1 + dx] - A[:r1, c0:c1]
-            e *= e
-            d += e
-        np.sqrt(d, out=d)
-        np.fmin(d, np.inf, out=d)  # (NaN, a pair with an absent cell: +inf)
-        # the neighbour at (+dy, +dx) of cell (i, j) is D[i + 1, j + 1]; at (-dy, -dx), D[i + 1 - dy, j + 1 - dx]
-        for oy, ox in ((1, 1), (1 - dy, 1 - dx)):
-            views.append(D[oy:oy + h, ox:ox + w])
-            where.append((D, oy, ox))
-    s = list(views)
-    fresh = [False] * 8  # (a view of D is shared by two wires: never written in place)
+    views, where = _neighbour_distance_views(grid)
+    # The network on the planes as flat runs of h full padded rows (contiguous: several times cheaper
+    # than the (H, W) views; the 2 padding columns of each row are computed and dropped)
+    W = w + 2
+    s = [D.ravel()[oy * W + ox: oy * W + ox + h * W] for D, oy, ox in where]
+    # Each wire's own buffer once written (a view of D is shared by two wires: never written in place),
+    # reused from compare-exchange to compare-exchange (no fresh memory per operation)
+    own, spare = [None] * 8, []
+
+    def buffer():
+        return spare.pop() if spare else np.empty(h * W, np.float32)
+
     for i, j, need_lo, need_hi in _MEDIAN8:
         a, b = s[i], s[j]
         if need_lo and need_hi:
-            lo = np.minimum(a, b)
-            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
-            s[i] = lo
+            lo = np.minimum(a, b, out=buffer())
+            hi = np.maximum(a, b, out=own[j] if own[j] is not None else buffer())
+            if own[i] is not None:
+                spare.append(own[i])
+            own[i], own[j] = s[i], s[j] = lo, hi
         elif need_lo:
-            s[i] = np.minimum(a, b, out=a if fresh[i] else None)
+            own[i] = s[i] = np.minimum(a, b, out=own[i] if own[i] is not None else buffer())
         else:
-            s[j] = np.maximum(a, b, out=b if fresh[j] else None)
-        fresh[i] |= need_lo
-        fresh[j] |= need_hi
-    out = np.add(s[3], s[4])
-    out *= np.float32(0.5)
+            own[j] = s[j] = np.maximum(a, b, out=own[j] if own[j] is not None else buffer())
+    out = np.empty((h, w), np.float32)
+    np.multiply(np.add(s[3], s[4]).reshape(h, W)[:, :w], np.float32(0.5), out=out)
     # An empty cell (NaN: every distance from it NaN) has no neighbour: NaN.
     occ = grid.occupied
     out[~occ] = np.nan
-    odd = np.flatnonzero((s[7] == np.inf) & occ)
+    odd = np.flatnonzero((s[7].reshape(h, W)[:, :w] == np.inf) & occ)
     if len(odd):
         # Occupied cells lacking a neighbour: the middle pair of their n sorted finite values (those of
         # the 8 planes at the cell, gathered by flat index in the padded frame).
@@ -457,14 +461,14 @@ def remove_outliers_grid(grid: OrthoGrid, *, std_ratio: float = 4.0) -> tuple[Or
     vals = med[occ & np.isfinite(med)]
     if len(vals) == 0:
         raise EstimationError("no cell has a neighbour: the cloud is not a lateral grid at this pitch")
-    m = median(vals)
-    mad = 1.4826 * median(np.abs(vals - m))
+    m = median_in_place(vals)  # (vals is this function's own copy: its order does not matter below)
+    mad = 1.4826 * median_in_place(np.abs(np.subtract(vals, m, out=vals), out=vals))
     # A floor of half the typical distance keeps noisy-but-valid cells; a displaced point (an
     # outlier 0.2 mm or more off the surface) is far above it at any probe pitch.
     thr = m + max(std_ratio * mad, 0.5 * m)
     removed = occ & (~np.isfinite(med) | (med > thr))
     xyz = grid.xyz_mm.copy()
-    xyz[removed] = np.nan
+    xyz.reshape(-1, 3)[np.flatnonzero(removed)] = np.nan  # (the few removed cells by index: no mask scan of xyz)
     count = np.where(removed, 0, grid.count)
     return OrthoGrid(xyz, count, grid.origin_mm, grid.pitch_mm, grid.cloud_pitch_mm), removed
 
@@ -604,14 +608,15 @@ def fill_small_holes(mask: np.ndarray, *, max_size: int) -> np.ndarray:
 
 def _local_noise_mm(grid: OrthoGrid) -> float:
     """Robust depth noise from horizontal neighbour differences (sigma of one point)."""
-    z = np.ascontiguousarray(grid.z_mm)
-    dz = (z[:, 1:] - z[:, :-1]).ravel()
+    z = grid.z_mm
+    dz = np.subtract(z[:, 1:], z[:, :-1]).ravel()
     dz = dz[np.isfinite(dz)]
     if len(dz) == 0:
         return 0.01
-    med = median(dz)
+    # (both medians partition dz in place: what follows each does not depend on the values' order)
+    med = median_in_place(dz)
     np.subtract(dz, med, out=dz)
-    return float(1.4826 * median(np.abs(dz, out=dz)) / np.sqrt(2))
+    return float(1.4826 * median_in_place(np.abs(dz, out=dz)) / np.sqrt(2))
 
 
 def _convex_support(occ: np.ndarray) -> np.ndarray:
