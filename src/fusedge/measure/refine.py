@@ -420,10 +420,17 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
     / sqrt(2), over the ROI's flattest third (lowest local activity, a 5 x 5 mean of |difference|),
     trimmed at 4 sigma. The RMS (not a median) is not fooled by 8-bit quantisation of low noise;
     texture left in the flat third errs on the generous side. With ``tiles`` (pieces of the ROI,
-    :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area."""
+    :func:`_tiles`), computed piece by piece on crops 3 px larger: the same values, on less area.
+
+    On 8- and 16-bit images in integers (the same value bit for bit): the differences are integers, the
+    activity is their 5 x 5 box sum (the float 5 x 5 mean is a strictly increasing function of it, so the
+    flattest third is the pairs whose sum is at most the third's order statistic: the quantile lies between
+    it and the next larger value), and the RMS of integers is exact in float64 in any order (on 8 bits from
+    the flat pairs' histogram of differences)."""
     x0, y0, x1, y1 = bbox
     if x1 - x0 < 8 or y1 - y0 < 8:
         return float("nan")
+    integer = image.dtype == np.uint8 or image.dtype == np.uint16
     ds, acts = [], []
     for _, (tx0, ty0, tx1, ty1) in (tiles or [(mask, bbox)]):
         # The piece's crop with 3 px of context inside the ROI's box (the 5 x 5 mean needs 2): the
@@ -433,14 +440,16 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         if crop.shape[1] < 2:
             continue
         # |difference| only (the noise is an RMS: no sign is read), by one absdiff: in the image's own
-        # unsigned integers (exact) then as float32, else on the float32 crop (the values of
-        # ``np.abs(f[:, 1:] - f[:, :-1])`` of the float32 crop ``f`` either way)
-        if crop.dtype == np.uint8 or crop.dtype == np.uint16:
-            d = cv2.absdiff(crop[:, 1:], crop[:, :-1]).astype(np.float32)
+        # unsigned integers (exact; the activity their 5 x 5 box sum, 25 times the mean, uint16 on 8 bits),
+        # else on the float32 crop (the values of ``np.abs(f[:, 1:] - f[:, :-1])``) and its 5 x 5 mean
+        if integer:
+            d = cv2.absdiff(crop[:, 1:], crop[:, :-1])
+            act = cv2.boxFilter(d, cv2.CV_16U if d.dtype == np.uint8 else cv2.CV_32S, (5, 5), normalize=False,
+                                borderType=cv2.BORDER_REFLECT)
         else:
             f = crop.astype(np.float32)
             d = cv2.absdiff(f[:, 1:], f[:, :-1])
-        act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
+            act = cv2.blur(d, (5, 5), borderType=cv2.BORDER_REFLECT)
         # the pairs whose left pixel is the piece's own (both pixels in the ROI), on the piece's rows and
         # columns only: the pairs, in the order, of the crop's pair mask cut to the piece
         r0_, r1_, c0_ = ty0 - cy0, ty1 - cy0, tx0 - cx0
@@ -451,9 +460,32 @@ def _roi_noise_gl(image, mask, bbox, tiles=None) -> float:
         acts.append(act[r0_:r1_, c0_:c1_][ok])
     d = np.concatenate(ds)
     act = np.concatenate(acts)
-    if len(d) < 30:
+    n = len(d)
+    if n < 30:
         return float("nan")
-    flat = act <= quantile(act, 1 / 3)
+    if integer:
+        # the flattest third: activity at most the order statistic below quantile(act, 1 / 3)'s position
+        # (the float quantile lies in [it, the next larger value): at least 1/75 above it, far above rounding)
+        lo = min(math.floor((n - 1) * float(1 / 3)), n - 1)
+        if d.dtype == np.uint8:
+            # (by counts: the sums' cumulative histogram gives the order statistic and the flat pairs' number,
+            # their differences' histogram the sums of squares, integers, the values of the float sums)
+            cum = np.bincount(act).cumsum()
+            s_lo = int(np.searchsorted(cum, lo + 1))
+            n_flat = int(cum[s_lo])
+            if n_flat < 20:
+                return float("nan")
+            h = np.bincount(d[act <= s_lo])
+            h2 = h * np.arange(len(h), dtype=np.int64) ** 2
+            s0 = math.sqrt(int(h2.sum()) / n_flat)
+            k = min(len(h), math.floor(4 * max(s0, 0.5)) + 1)  # (the differences up to 4 sigma: 0 ... k - 1)
+            n_kept = int(h[:k].sum())
+            return math.sqrt(int(h2[:k].sum()) / n_kept / 2) if n_kept else float("nan")
+        p = act.copy()
+        p.partition(lo)
+        flat = act <= p[lo]
+    else:
+        flat = act <= quantile(act, 1 / 3)
     v = d[flat].astype(np.float64)
     if v.size < 20:
         return float("nan")
