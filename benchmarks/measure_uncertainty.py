@@ -163,7 +163,7 @@ def table(rows, group_key, lines):
         cs, ns = coverage(rr, "sigma_mm")
         ca, na = coverage(ra)
         doms = [r["dominant"] for r in rr if r["dominant"]]
-        dom = max(set(doms), key=doms.count) if doms else "-"
+        dom = max(sorted(set(doms)), key=doms.count) if doms else "-"  # (ties: the first by name, every run)
         med = f"{1e3 * np.median([r['u_mm'] for r in rr]):.2f}" if rr else "-"
         p95 = f"{1e3 * np.percentile(np.abs([r['err_mm'] for r in rr]), 95):.2f}" if rr else "-"
         lines.append(f"| {g} | {n} | {c}/{n} ({100 * c / max(n, 1):.1f} %) | {100 * cs / max(ns, 1):.1f} % | {med} | "
