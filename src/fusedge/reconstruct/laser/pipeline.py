@@ -599,7 +599,15 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 #: stripes only to a fraction of the scan step (benchmark seed 8 view 3: 0.146 mm off by the
 #: height images, 0.013 mm by its rims).  It is ``ok`` only where the two poses also agree within
 #: the tolerance (a bias all of one view's ends share is not in the rims' standard deviation).
-RIM_REFINE_DEG = 0.05
+#: The rotation's is a little wider than the tolerance (0.06 deg): it decides which pose a view
+#: takes, not whether the view is verified (the verdict's bound is the tolerance), and a rim or
+#: graph pose known to +-0.06 deg is better than the height images' (off by up to 0.13 deg and
+#: 0.5 mm on the benchmark scans); independent control 102 view 1 (graph 2 sigma 0.056 deg) then
+#: takes the graph's pose: 0.022 deg / 0.127 mm -> 0.023 / 0.014, every other pose and verdict the
+#: same (laser14: 20 of the 31 benchmark scans, at 0.07 too; session 13: all 31); at 0.08 seed 14
+#: view 3 would take its inconsistent graph's (chi-square 1.71) pose, 0.107 -> 0.130 deg, and
+#: independent scan 14 (a view 0.170 deg off) would no longer be refused.
+RIM_REFINE_DEG = 0.06
 RIM_REFINE_MM = 0.1
 RIM_POSE_GRAPH = True
 #: The pose graph's pose is taken only where its pairs agree with one another: its reduced
