@@ -604,7 +604,7 @@ def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration
 #: graph pose known to +-0.06 deg is better than the height images' (off by up to 0.13 deg and
 #: 0.5 mm on the benchmark scans); independent control 102 view 1 (graph 2 sigma 0.056 deg) then
 #: takes the graph's pose: 0.022 deg / 0.127 mm -> 0.023 / 0.014, every other pose and verdict the
-#: same (laser14: 20 of the 31 benchmark scans, at 0.07 too; session 13: all 31); at 0.08 seed 14
+#: same (laser14: all 31 benchmark scans, 93 views; at 0.07 too); at 0.08 seed 14
 #: view 3 would take its inconsistent graph's (chi-square 1.71) pose, 0.107 -> 0.130 deg, and
 #: independent scan 14 (a view 0.170 deg off) would no longer be refused.
 RIM_REFINE_DEG = 0.06
