@@ -76,6 +76,29 @@ def test_shot_noise_is_estimated_from_the_residuals(n):
     assert ratio == pytest.approx(1.0, abs=0.05)  # measured 0.99 (N = 4; before: 0.66), 1.00 (N = 6)
 
 
+@pytest.mark.parametrize("graded", [False, True])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_shot_gain_is_fitted_consistently(graded, seed):
+    # frames of variance 1 + 0.03 I per frame (the simulator's read + shot noise model), gamma 2.2,
+    # 8-bit, a uniform or a graded (0.4-1.0) albedo: the fitted shot-noise gain against the true
+    # 0.030 and the noise map against the truth (the mean variance of the pixel's frames and the
+    # rounding's 1/12). Before (one cut at 20 x the image's median residual, which truncates the bright
+    # pixels' chi-square tails more; no gamma slope in the neighbours' phase noise, no 3rd-order shot
+    # terms): b_s 0.0218-0.0229, noise 0.966-0.973 x; now 0.0297-0.0310, 0.991-0.997 x
+    rng = np.random.default_rng(seed)
+    h, w = 480, 640
+    phi = np.broadcast_to(2 * np.pi * np.arange(w) / 37.0, (h, w))
+    albedo = np.linspace(0.4, 1.0, h)[:, None] if graded else 1.0
+    clean = np.stack([albedo * (20 + 200 * ((1 + np.cos(phi - 2 * np.pi * k / 4)) / 2) ** 2.2) for k in range(4)])
+    var = 1.0 + 0.03 * clean
+    frames = np.clip(np.rint(clean + rng.standard_normal(clean.shape) * np.sqrt(var)), 0, 255).astype(np.uint8)
+    wp = wrapped_phase(frames, gamma=2.2)
+    res = fringe_harmonics(frames, wp.phase, wp.modulation, np.ones((h, w), bool), gain=wp.noise_gain)
+    assert res.shot_gain == pytest.approx(0.030, rel=0.05)
+    truth = np.sqrt(var.mean(axis=0) + 1 / 12)
+    assert np.median(res.noise_gl[8:-8, 8:-8] / truth[8:-8, 8:-8]) == pytest.approx(1.0, abs=0.015)
+
+
 def test_gamma_is_estimated_when_the_calibration_gives_none():
     sim = simulate_fringe(0, **SCENE)  # projector gamma 2.2
     known = reconstruct_fringe(_stacks(sim, _calib(sim)), _calib(sim), saturation_level=255)

@@ -512,11 +512,15 @@ class FringeHarmonics:
     block_ratios : tuple of float
         ``second_harmonic_ratio`` of each labelled block (``labels``, label order; NaN where a
         block has fewer than 16 pixels).
+    shot_gain : float
+        N = 4 with the noise map: the shot-noise gain ``b_s`` of the frames' variance ``a + b_s I``
+        fitted from the residuals (0 where not significant, and for other N).
     """
 
     second_harmonic_ratio: float | None
     noise_gl: np.ndarray | None
     block_ratios: tuple = ()
+    shot_gain: float = 0.0
 
 
 # a gamma estimate within this of 1 is taken as a linear projector (decoded without compensation)
@@ -537,7 +541,8 @@ def gamma_from_harmonic_ratio(ratio: float) -> float:
 
 
 def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, step: int = 1, noise: bool = True,
-                     labels: np.ndarray | None = None, harmonic_window_px: int = 0) -> FringeHarmonics:
+                     labels: np.ndarray | None = None, harmonic_window_px: int = 0,
+                     gain: np.ndarray | None = None, legacy: bool = False) -> FringeHarmonics:
     """Second harmonic and camera noise of an N-step set (shifts ``2 pi k / N``).
 
     For N = 4 the residual of the fit is the Nyquist bin ``R = (1/4) sum (-1)^k I_k``, which holds
@@ -548,7 +553,12 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     ``step`` > 1 works on every step-th pixel of every step-th row (the window then spans
     ``window_px`` of those) and resizes the noise map back (the noise varies slowly).
     ``noise`` False: the ratio alone (no noise map). ``labels`` (H, W) int, 0 .. L-1 (N >= 4, with
-    ``step`` 1): the ratio of each block too, fitted with the same regressors.
+    ``step`` 1): the ratio of each block too, fitted with the same regressors. ``gain`` (H, W): the
+    gamma compensation's ``d phase / d measured`` of ``phase``
+    (:attr:`WrappedPhase.noise_gain`; None: 1), which scales the neighbours' phase noise (N = 4).
+    ``legacy``: the noise model before session 14 (N = 4: the shot gain fitted under one cut at 20 x
+    the median residual, no ``gain``, no 3rd-order shot terms), which reads a shot noise 5-25 % low:
+    kept for the weights of the pixel fits and their selection, so that their depths do not move.
     """
     import cv2
 
@@ -557,11 +567,12 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         sl = (slice(None, None, step), slice(None, None, step))
         sub = fringe_harmonics(np.asarray(frames)[(slice(None),) + sl], np.asarray(phase)[sl],
                                np.asarray(modulation)[sl], np.asarray(mask)[sl], window_px=window_px,
-                               noise=noise, harmonic_window_px=harmonic_window_px)
+                               noise=noise, harmonic_window_px=harmonic_window_px,
+                               gain=None if gain is None else np.asarray(gain)[sl], legacy=legacy)
         noise = sub.noise_gl
         if noise is not None:
             noise = cv2.resize(noise, (full[1], full[0]), interpolation=cv2.INTER_LINEAR)
-        return FringeHarmonics(sub.second_harmonic_ratio, noise)
+        return FringeHarmonics(sub.second_harmonic_ratio, noise, shot_gain=sub.shot_gain)
     st = _stack(frames)
     n = st.shape[0]
     ph = np.asarray(phase, np.float32)
@@ -569,7 +580,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
     m = np.asarray(mask, bool) & np.isfinite(ph) & (b > 0)
     if m.sum() < 16:
         return FringeHarmonics(None, None)
-    ratio, energy, dof, blocks = None, None, 0, ()
+    ratio, energy, dof, blocks, b_s = None, None, 0, (), 0.0
     if n == 4:
         f = st.astype(np.float32)
         r = 0.25 * (f[0] - f[1] + f[2] - f[3])
@@ -613,10 +624,22 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         # (1.7 x the measured depth noise on benchmarks/fringe_independent.py's 2 px + 0.3 px/mm)
         c0l, c1l = _local_coefficients(x, x2, r, m, coef, harmonic_window_px)
         ratio_l = c0l
-        infl = 1.0 + ratio_l ** 2 * (2.0 + 2.0 * np.sin(2.0 * ph_n) ** 2)
         raw = (r - c0l * x - c1l * x2) ** 2 * np.float32(4.0)
-        shot = np.float32(2.0) * ratio_l * b * c2 * c2  # the B correlation's term per unit b_s
-        b_s = _shot_gain(raw[m], infl[m], a_own[m], shot[m])
+        # the neighbours' phase noise passes the gamma compensation's slope ``gain`` (squared)
+        g2 = np.float32(1.0) if gain is None or legacy else np.asarray(gain, np.float32) ** 2
+        cc, ss = c2 * c2, np.sin(2.0 * ph_n) ** 2
+        r2 = ratio_l ** 2
+        # the B correlation's term per unit b_s, with the 3rd-order terms of shot noise in the own B's
+        # variance (+ b_s ratio B cos^2 2 phi / 2) and the neighbours' phase variance (- b_s ratio B
+        # cos^2 2 phi / (4 B^2), each times gain^2): frames of variance a + b_s I_k with I_k's 2nd
+        # harmonic ratio B (without them b_s read 0.0276-0.0284 for 0.030 at gamma 2.2, with 0.0297-0.0305)
+        if legacy:
+            infl = 1.0 + r2 * (2.0 + 2.0 * ss)
+            shot = np.float32(2.0) * ratio_l * b * c2 * c2
+        else:
+            infl = 1.0 + r2 * (2.0 * cc + 4.0 * ss * g2)
+            shot = np.float32(2.0) * ratio_l * b * cc * (1.0 - r2 * cc + 2.0 * r2 * ss * g2)
+        b_s = _shot_gain(raw[m], infl[m], a_own[m], shot[m], rounds=0 if legacy else 2)
         energy, dof = (raw + np.float32(b_s) * shot) / infl, 1
     elif n >= 5:
         k = np.arange(n)
@@ -674,7 +697,7 @@ def fringe_harmonics(frames, phase, modulation, mask, *, window_px: int = 9, ste
         # pixels with no good neighbour take the median noise of the image
         var = np.where(den >= 3, var, np.float32(np.median(var[den >= 3])) if np.any(den >= 3) else np.nan)
         noise = np.sqrt(var).astype(np.float32)
-    return FringeHarmonics(ratio, noise, blocks)
+    return FringeHarmonics(ratio, noise, blocks, b_s)
 
 
 def _local_coefficients(x, x2, r, m, coef, window_px: int):
@@ -704,20 +727,31 @@ def _local_coefficients(x, x2, r, m, coef, window_px: int):
     return c0, c1
 
 
-def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0) -> float:
+def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0, cut: float = 25.0, rounds: int = 2) -> float:
     """Shot-noise gain ``b_s`` of ``E[raw] = (a + b_s mean) infl - b_s shot`` (least squares over
-    the given pixels, the few beyond 20 x the median left out); 0 unless positive and significant
-    (t > ``min_t``)."""
+    the given pixels); 0 unless positive and significant (t > ``min_t``).
+
+    ``raw`` is chi-square with one degree of freedom around its expectation ``mu``, whose scale grows
+    with the brightness: a cut at one multiple of the image's median truncates the bright pixels'
+    tails more than the dark ones' and flattens the slope (0.0205-0.025 for a true 0.030 with 20 x
+    the median). So the cut (a step, a mixed pixel) is each pixel's own ``cut`` x ``mu`` from the
+    previous round's fit (the first from 20 x the median), ``rounds`` times: at 25 x the truncation
+    leaves ``P(chi2_3 > 25) / P(chi2_1 < 25)`` = 1.6e-5 of the mean out, so the fit is consistent.
+    """
+    X = np.column_stack([infl, mean * infl - shot]).astype(np.float64)
     keep = raw < 20 * np.median(raw) + 1e-12
-    X = np.column_stack([infl, mean * infl - shot]).astype(np.float64)[keep]
-    y = raw[keep].astype(np.float64)
-    if y.size < 100:
-        return 0.0
-    d = np.sqrt(np.maximum((X * X).sum(axis=0), 1e-300))  # equilibrated columns
-    coef, *_ = np.linalg.lstsq(X / d, y, rcond=None)
-    coef = coef / d
-    res = y - X @ coef
-    cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(y.size - 2, 1)
+    y = np.asarray(raw, np.float64)
+    for it in range(rounds + 1):
+        if keep.sum() < 100:
+            return 0.0
+        Xk, yk = X[keep], y[keep]
+        d = np.sqrt(np.maximum((Xk * Xk).sum(axis=0), 1e-300))  # equilibrated columns
+        coef, *_ = np.linalg.lstsq(Xk / d, yk, rcond=None)
+        coef = coef / d
+        if it < rounds:
+            keep = y < cut * np.maximum(X @ coef, 0.0) + 1e-12
+    res = yk - Xk @ coef
+    cov = np.linalg.pinv(Xk.T @ Xk) * float(res @ res) / max(yk.size - 2, 1)
     b_s = float(coef[1])
     return b_s if b_s > 0 and b_s / np.sqrt(max(cov[1, 1], 1e-300)) > min_t else 0.0
 

@@ -311,7 +311,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                 raise InputError(f"pattern.gamma is not given and the 3-step captures do not determine it: "
                                  f"{gfit.reason}; give the projector gamma in the calibration (1 for a linear "
                                  f"projector) or capture one period with N >= 4 steps")
-            est = (gfit.gamma, None)
+            est = (gfit.gamma, None, None)
         else:
             est = _estimate_gamma(stacks, saturation_level=saturation_level, min_modulation=min_modulation)
         gamma = est[0]
@@ -429,8 +429,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
         # the camera noise at each pixel from the N-step residuals of its gamma-table phase (a shot
         # noise varies with the brightness: one number under-stated it on bright pixels)
-        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, None if est is None else est[1],
-                           return_noise=True)[2]
+        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, None if est is None else est[2],
+                           return_noise=True, legacy=True)[2]
         res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
                              min_modulation=min_modulation, coord=un.coordinate_px, texture=tex_sys,
@@ -559,7 +559,8 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     pix = np.flatnonzero(candidates)
     if not pix.size or not clean_good.any():
         return None
-    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[1], step=8)
+    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[2], step=8,
+                                    legacy=True)
     if kappa is None:
         kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
     else:
@@ -735,44 +736,52 @@ def _estimate_gamma_joint(stacks: dict, *, saturation_level, min_modulation, coo
 HARMONIC_WINDOW_PX = 31
 
 
-def _harmonic_gamma_rounds(stack, wp, mask, *, stop_linear: bool, last_labels=None, **kw):
+def _harmonic_gamma_rounds(stack, wp, mask, *, stop_linear: bool, last_labels=None, with_gain: bool = False, **kw):
     """The gamma of an N >= 4 period from its 2nd harmonic (:func:`fringe_harmonics` with ``kw``,
     no noise map), three rounds: the gamma error of the raw phase ``wp.phase`` biases cos 2 phi (2.6
     reads as 2.43), so each round re-fits on the phase compensated with the previous estimate
     (converges in two steps: 2.6 -> 2.597 -> 2.600); ``last_labels`` go to the last round's fit.
     Returns (gamma, the last round's FringeHarmonics, the phase it was fitted on, why it stopped:
     None after three rounds, "ratio" for a 2nd harmonic that fits no gamma, "linear" within
-    ``LINEAR_GAMMA_WITHIN`` of 1 with ``stop_linear``)."""
+    ``LINEAR_GAMMA_WITHIN`` of 1 with ``stop_linear``); ``with_gain``: and, last, the compensation's
+    slope on that phase (:func:`compensate_gamma`'s gain; None for the raw phase)."""
     n = stack.shape[0]
-    phase = wp.phase
+    phase, gain = wp.phase, None
     for it in range(3):
         h = fringe_harmonics(stack, phase, wp.modulation, mask, noise=False,
                              **({"labels": last_labels} if it == 2 and last_labels is not None else {}), **kw)
         r = h.second_harmonic_ratio
         if r is None or not -0.4 < r < 0.9:
-            return None, h, phase, "ratio"
+            return (None, h, phase, "ratio") + ((gain,) if with_gain else ())
         g = gamma_from_harmonic_ratio(r)
         if stop_linear and linear_or_rounded(g, 3) is None:
-            return g, h, phase, "linear"
+            return (g, h, phase, "linear") + ((gain,) if with_gain else ())
         if it < 2:
-            phase = compensate_gamma(wp.phase, gamma=g, steps=n) if abs(g - 1.0) > 1e-6 else wp.phase
-    return g, h, phase, None
+            if abs(g - 1.0) <= 1e-6:
+                phase, gain = wp.phase, None
+            elif with_gain:
+                phase, gain = compensate_gamma(wp.phase, gamma=g, steps=n, with_gain=True)
+            else:
+                phase = compensate_gamma(wp.phase, gamma=g, steps=n)
+    return (g, h, phase, None) + ((gain,) if with_gain else ())
 
 
-def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple[float | None, np.ndarray | None]:
+def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple:
     """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
     the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
-    N >= 4. Also returns that period's camera-noise map (or None), on the phase of the last round."""
+    N >= 4. Also returns that period's camera-noise map (or None), on the phase of the last round, and
+    the same with ``legacy`` noise model (:func:`fringe_harmonics`: for the pixel fits)."""
     usable = [p for p, st in stacks.items() if st.shape[0] >= 4]
     if not usable:
-        return None, None
+        return None, None, None
     p = max(usable)
     w = wrapped_phase(stacks[p], saturation_level=saturation_level)
     m = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
     kw = dict(step=2, window_px=5, harmonic_window_px=HARMONIC_WINDOW_PX)
-    g, _, phase, why = _harmonic_gamma_rounds(stacks[p], w, m, stop_linear=True, **kw)
-    noise = fringe_harmonics(stacks[p], phase, w.modulation, m, **kw).noise_gl
-    return (None if why is not None else round(g, 3)), noise
+    g, _, phase, why, gain = _harmonic_gamma_rounds(stacks[p], w, m, stop_linear=True, with_gain=True, **kw)
+    noise = fringe_harmonics(stacks[p], phase, w.modulation, m, gain=gain, **kw).noise_gl
+    legacy = fringe_harmonics(stacks[p], phase, w.modulation, m, legacy=True, **kw).noise_gl
+    return (None if why is not None else round(g, 3)), noise, legacy
 
 
 GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
@@ -879,7 +888,7 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
 
 
 def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation_level=None,
-                 keep=None, gain=None, step: int = 2, return_noise: bool = False) -> tuple:
+                 keep=None, gain=None, step: int = 2, return_noise: bool = False, legacy: bool = False) -> tuple:
     """Per-pixel phase noise ``sqrt(2/K) sigma_I / B`` of one period and the median camera noise.
 
     ``sigma_I`` comes from the residual of the N-step fit (:func:`fringe_harmonics`) over ``mask``,
@@ -890,12 +899,13 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     :attr:`~fusedge.reconstruct.fringe.phase.WrappedPhase.noise_gain`) scales it per pixel. The map
     covers ``keep`` (default ``mask``), NaN elsewhere. ``step``: the residual is computed on every
     step-th pixel of every step-th row. ``return_noise``: also the camera noise ``sigma_I`` itself
-    (an (H, W) map, or one number).
+    (an (H, W) map, or one number). ``legacy``: the residuals' noise model before session 14
+    (:func:`fringe_harmonics`), for the pixel fits' weights and selection.
     """
     n = stack.shape[0]
     keep = mask if keep is None else keep
     noise = fringe_harmonics(stack, phase, modulation, mask, step=step, window_px=5,
-                             harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
+                             harmonic_window_px=HARMONIC_WINDOW_PX, gain=gain, legacy=legacy).noise_gl
     if noise is not None and other_noise is not None:
         noise = np.sqrt(0.5 * (noise ** 2 + other_noise ** 2))
     elif noise is None:
