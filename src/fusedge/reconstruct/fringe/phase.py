@@ -741,15 +741,29 @@ def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0, cut: float = 25.0, rou
     X = np.column_stack([infl, mean * infl - shot]).astype(np.float64)
     keep = raw < 20 * np.median(raw) + 1e-12
     y = np.asarray(raw, np.float64)
-    for it in range(rounds + 1):
-        if keep.sum() < 100:
-            return 0.0
-        Xk, yk = X[keep], y[keep]
-        d = np.sqrt(np.maximum((Xk * Xk).sum(axis=0), 1e-300))  # equilibrated columns
-        coef, *_ = np.linalg.lstsq(Xk / d, yk, rcond=None)
-        coef = coef / d
-        if it < rounds:
-            keep = y < cut * np.maximum(X @ coef, 0.0) + 1e-12
+    if rounds > 0:  # the rounds on the normal equations (2 x 2: the products summed over the kept pixels)
+        x1, x2 = X[:, 0].copy(), X[:, 1].copy()
+        prods = np.stack([x1 * x1, x1 * x2, x2 * x2, x1 * y, x2 * y, y * y])
+        for it in range(rounds + 1):
+            w = keep.astype(np.float64)
+            nk = float(w.sum())
+            if nk < 100:
+                return 0.0
+            s11, s12, s22, s1y, s2y, syy = prods @ w
+            g = np.array([[s11, s12], [s12, s22]])
+            coef = np.linalg.solve(g, np.array([s1y, s2y]))
+            if it < rounds:
+                keep = y < cut * np.maximum(coef[0] * x1 + coef[1] * x2, 0.0) + 1e-12
+        rss = max(syy - coef @ np.array([s1y, s2y]), 0.0)
+        cov = np.linalg.pinv(g) * rss / max(nk - 2, 1)
+        b_s = float(coef[1])
+        return b_s if b_s > 0 and b_s / np.sqrt(max(cov[1, 1], 1e-300)) > min_t else 0.0
+    if keep.sum() < 100:
+        return 0.0
+    Xk, yk = X[keep], y[keep]
+    d = np.sqrt(np.maximum((Xk * Xk).sum(axis=0), 1e-300))  # equilibrated columns
+    coef, *_ = np.linalg.lstsq(Xk / d, yk, rcond=None)
+    coef = coef / d
     res = yk - Xk @ coef
     cov = np.linalg.pinv(Xk.T @ Xk) * float(res @ res) / max(yk.size - 2, 1)
     b_s = float(coef[1])

@@ -9,6 +9,7 @@ and ``calib.json`` atomically.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -429,7 +430,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         cand = tex_good & ~fitted & ~sat & (un.order_residual <= max_order_residual) & np.isfinite(un.coordinate_px)
         # the camera noise at each pixel from the N-step residuals of its gamma-table phase (a shot
         # noise varies with the brightness: one number under-stated it on bright pixels)
-        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, None if est is None else est[2],
+        npx = _phase_sigma(stacks[finest], ph_fine, mod, tex_good & ~fitted, _legacy_noise(est),
                            return_noise=True, legacy=True)[2]
         res = _fit_saturated(stacks, cand, ph_fine, mod, sat, tex_good, est, gamma=gamma,
                              saturation_level=saturation_level, coordinate_range_px=coordinate_range_px,
@@ -559,7 +560,7 @@ def _fit_saturated(stacks, candidates, phase, mod, sat, clean_good, est, *, gamm
     pix = np.flatnonzero(candidates)
     if not pix.size or not clean_good.any():
         return None
-    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, None if est is None else est[2], step=8,
+    sig_clean, noise = _phase_sigma(stacks[finest], phase, mod, clean_good, _legacy_noise(est), step=8,
                                     legacy=True)
     if kappa is None:
         kappa = _attenuation(stacks, mod, clean_good & ~candidates & ~sat, pix, min_modulation, window_px)
@@ -770,7 +771,8 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple:
     """Projector gamma from the 2nd harmonic of the coarsest period with N >= 4 (the least blurred by
     the camera PSF or projector defocus); None (linear) within 0.02 of 1 or when no period has
     N >= 4. Also returns that period's camera-noise map (or None), on the phase of the last round, and
-    the same with ``legacy`` noise model (:func:`fringe_harmonics`: for the pixel fits)."""
+    a function that returns the same with the ``legacy`` noise model (:func:`fringe_harmonics`: for
+    the pixel fits; computed when first asked for); see :func:`_legacy_noise`."""
     usable = [p for p, st in stacks.items() if st.shape[0] >= 4]
     if not usable:
         return None, None, None
@@ -780,8 +782,17 @@ def _estimate_gamma(stacks: dict, *, saturation_level, min_modulation) -> tuple:
     kw = dict(step=2, window_px=5, harmonic_window_px=HARMONIC_WINDOW_PX)
     g, _, phase, why, gain = _harmonic_gamma_rounds(stacks[p], w, m, stop_linear=True, with_gain=True, **kw)
     noise = fringe_harmonics(stacks[p], phase, w.modulation, m, gain=gain, **kw).noise_gl
-    legacy = fringe_harmonics(stacks[p], phase, w.modulation, m, legacy=True, **kw).noise_gl
+
+    @functools.cache
+    def legacy():  # only where pixels are fitted (its cost: a 2nd noise map)
+        return fringe_harmonics(stacks[p], phase, w.modulation, m, legacy=True, **kw).noise_gl
+
     return (None if why is not None else round(g, 3)), noise, legacy
+
+
+def _legacy_noise(est):
+    """The ``legacy`` camera-noise map of :func:`_estimate_gamma`'s result ``est`` (or None)."""
+    return None if est is None or est[2] is None else est[2]()
 
 
 GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
