@@ -796,6 +796,12 @@ def _legacy_noise(est):
 
 
 GAMMA_TOLERANCE_FLOOR = 0.03  # GammaCheck.tolerance: 3 standard errors + this
+
+
+def _gamma_tolerance(std: float) -> float:
+    """GammaCheck.tolerance of an estimate of standard error ``std``: 3 of them + the floor (inf
+    when the error is not finite)."""
+    return 3.0 * std + GAMMA_TOLERANCE_FLOOR if np.isfinite(std) else float("inf")
 CHECK_SAMPLE = 2000  # check_gamma's quick joint fit (3-step captures): its pixels (the estimate's: 4000)
 
 
@@ -879,9 +885,9 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
         # given gamma within half its tolerance that decides it (the full fit moved the estimate by
         # <= 0.005 on 6 captures, the tolerance is >= 0.03), else the full one decides
         q = _estimate_gamma_joint(stacks, n_sample=CHECK_SAMPLE, rounds=2, **jkw)
-        if q.reason is None and q.std <= max_std and abs(q.value - given) <= 0.5 * (3.0 * q.std + GAMMA_TOLERANCE_FLOOR):
-            return GammaCheck(given=given, estimate=float(q.value), std=float(q.std),
-                              tolerance=3.0 * float(q.std) + GAMMA_TOLERANCE_FLOOR,
+        q_tol = _gamma_tolerance(float(q.std))
+        if q.reason is None and q.std <= max_std and abs(q.value - given) <= 0.5 * q_tol:
+            return GammaCheck(given=given, estimate=float(q.value), std=float(q.std), tolerance=q_tol,
                               source=f"joint fit of the 3-step periods' frames (quick: {CHECK_SAMPLE} px, 2 rounds)",
                               used="given", gamma=given)
         fit = _estimate_gamma_joint(stacks, **jkw)
@@ -889,7 +895,7 @@ def check_gamma(stacks: dict, given: float, *, saturation_level, min_modulation,
         source = "joint fit of the 3-step periods' frames"
     if reason is None and not std <= max_std:
         reason = f"standard error {std:.3f} above {max_std:g}"
-    tol = 3.0 * std + GAMMA_TOLERANCE_FLOOR if np.isfinite(std) else float("inf")
+    tol = _gamma_tolerance(std)
     keep = GammaCheck(given=given, estimate=est, std=std, tolerance=tol, source=source, used="given",
                       gamma=given, reason=reason)
     if reason is not None or est is None or abs(est - given) <= tol:
