@@ -10,7 +10,7 @@ import pytest
 
 from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
 from fusedge.reconstruct.fringe.phase import fringe_harmonics, gamma_from_harmonic_ratio, wrapped_phase
-from fusedge.reconstruct.fringe.pipeline import check_gamma, reconstruct_fringe, reconstruct_fringe_relative
+from fusedge.reconstruct.fringe.pipeline import check_gamma, decode_fringes, reconstruct_fringe, reconstruct_fringe_relative
 from fusedge.reconstruct.fringe.triangulation import triangulate_fast
 from fusedge.sim.fringe import simulate_fringe
 from fusedge.sim.plate import TOP
@@ -455,3 +455,43 @@ def test_stated_noise_against_the_limit_is_reported_and_warned_above_1_3(seed, e
     warned = any("phase-noise limit" in w for w in rec.stats.get("warnings", []))
     assert warned == (got > 1.3)
     assert warned == (seed == 2)
+
+
+def _column_error_frames(error_px: float, seed: int = 3, noise_gl: float = 1.0):
+    """4-step frames of periods 16, 128 and 1200 px (linear projector, A = 100, B = 80 GL) of a
+    coordinate ``u = 100 + 2.5 x + 0.3 y``, plus ``e(x)``: one projector-coordinate error per
+    camera column (normal, rms ``error_px``), the same in every frame and period -- an error the
+    frames share, constant along y (a projector-column error, an albedo stripe): no residual shows
+    it and the decoded coordinate carries it. Returns the stacks and the true coordinate."""
+    rng = np.random.default_rng(seed)
+    h, w = 200, 320
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    u = 100 + 2.5 * x + 0.3 * y
+    shown = u + rng.normal(0, error_px, w)[None, :] if error_px else u
+    stacks = {p: np.stack([np.clip(np.round(100 + 80 * np.cos(2 * np.pi * shown / p - 2 * np.pi * k / 4)
+                                            + rng.normal(0, noise_gl, (h, w))), 0, 255)
+                           for k in range(4)]).astype(np.float32) for p in (16, 128, 1200)}
+    return stacks, u
+
+
+@pytest.mark.parametrize("error_rel, most", [(0.0, 1.03), (0.6, 1.12)])
+def test_stated_noise_covers_an_error_constant_along_one_image_axis(error_rel, most):
+    """Immerkaer's kernel (the product of the second differences along x and y) annihilates every
+    f(x) + g(y): the scatter factor was blind to an error constant along one image axis (before:
+    stated 0.876 x the measured rms at e = 0.6 sigma_u). The 1-D second differences see it: the
+    stated coordinate noise covers the measured rms (at least 0.97 x; measured 1.08-1.10 x: the
+    windows' mean of z^2 over a stated noise that is itself estimated, and the largest of six
+    kernels' factors, read a few % high), and without such an error it stays within 3 % of it
+    (measured 1.023-1.025 x, 1.003-1.010 before)."""
+    sigma_u = np.sqrt(2 / 4) * np.hypot(1.0, 1 / np.sqrt(12)) / 80 * 16 / (2 * np.pi)  # 0.0234 projector px
+    stacks, u = _column_error_frames(error_rel * sigma_u)
+    dec = decode_fringes(stacks, coordinate_range_px=1024, gamma=1.0, saturation_level=255.0)
+    m = dec.mask.copy()
+    m[:, :8] = m[:, -8:] = False
+    err = (dec.coordinate_px - u)[m]
+    measured = float(np.sqrt(np.mean(err ** 2)))
+    stated = float(np.sqrt(np.mean(dec.phase_sigma[m] ** 2))) * 16 / (2 * np.pi)
+    # the measured rms: sqrt(1 + 0.36) = 1.166 x the noise with the column error
+    assert measured == pytest.approx(sigma_u * np.sqrt(1 + error_rel ** 2), rel=0.05)
+    assert stated / measured >= 0.97
+    assert stated / measured <= most

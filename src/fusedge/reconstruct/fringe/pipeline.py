@@ -638,30 +638,56 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     ``window_px`` boxes of valid neighbourhoods (at least ``min_px / 4`` of them, else the
     image's mean), gives the factor ``sqrt(mean z^2 / E[min(z^2, 16)])`` that the stated noise is
     multiplied by where the mean exceeds 1 by 3 of its standard errors (1 elsewhere; the
-    standard error counts the correlation of neighbouring outputs)."""
+    standard error counts the correlation of neighbouring outputs).
+
+    ``K`` also annihilates every ``f(x) + g(y)``: an error constant along one image axis -- albedo
+    stripes, anything indexed by the projector's column (constant along the fringe) -- leaves it no
+    output at all (the independent renderer's window scene: its noise-free frames' depth error,
+    4.3 um rms, correlates 0.76 with its neighbour along y, -0.06 along x; K reads 1.4 um of it).
+    The second differences along x alone and along y alone (``[1, -2, 1]``, variance ``sum k^2
+    sigma_u^2`` likewise; they annihilate the surface's linear trend along their axis, and a plate
+    top's curvature is far below the noise per pixel) see it; they are taken the same way, at the
+    two spacings, and the largest factor of the six kernels is kept. A window's gate of 3 standard
+    errors leaves an excess of up to ~10 % in sigma unstated in every window (``n`` ~ 440 outputs);
+    over the whole mask (the ratio of the sums ``sum min(num, 16 den) / sum den``, ``n`` the
+    effective count ``(sum den)^2 / sum den^2``) the same gate is ~1 %: where a kernel's image-wide
+    ratio passes it, the factor is at least its square root everywhere."""
     h, w = valid.shape
     u = np.where(valid, coord, np.float32(0)).astype(np.float32)
     var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32)
     var *= var
     v8 = valid.astype(np.uint8)
     out = None
+    floor = 1.0
     e16 = np.float32(0.99988)  # E[min(z^2, 16)] for a standard normal z
     win = max(window_px // 2, 3) | 1
+    one = np.ones(1, np.float32)
+    sub = (slice(None, None, 2), slice(None, None, 2))
     # c: how many z^2 one independent sample is worth on the sampled grid (neighbouring kernel
     # outputs share pixels: correlation rho of the outputs, rho^2 of their squares, summed; [1, -2,
     # 1] correlates -2/3 at one tap, 1/6 at two): (1 + 2/36)^2 for K on every second pixel, (1 +
-    # 2 (4/9) + 2/36)^2 for K on every second pixel sampled so
-    for d, taps, taps2, c in ((3, [1, -2, 1], [1, 4, 1], 1.114), (5, [1, 0, -2, 0, 1], [1, 0, 4, 0, 1], 3.78)):
-        k = np.asarray(taps, np.float32)
-        k2 = np.asarray(taps2, np.float32)
-        ok = (cv2.erode(v8, np.ones((d, d), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[::2, ::2]
+    # 2 (4/9) + 2/36)^2 for K on every second pixel sampled so; the 1-D kernels the first power
+    # (rows two apart share no pixel)
+    c1, c2 = 1 + 2 / 36, 1 + 2 * 4 / 9 + 2 / 36
+    for ax, d, c in (("xy", 3, c1 * c1), ("xy", 5, c2 * c2), ("x", 3, c1), ("y", 3, c1), ("x", 5, c2), ("y", 5, c2)):
+        k = np.asarray([1, -2, 1], np.float32)
+        k2 = np.asarray([1, 4, 1], np.float32)
+        kx, ky = (k if ax in ("xy", "x") else one), (k if ax in ("xy", "y") else one)
+        kx2, ky2 = (k2 if ax in ("xy", "x") else one), (k2 if ax in ("xy", "y") else one)
+        ek = np.ones((d if ax != "x" else 1, d if ax != "y" else 1), np.uint8)
+        ok = (cv2.erode(v8, ek, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[sub]
         if d == 5:  # taps at even offsets only: the filter of every second pixel of every second row
             # (the same numbers where ``ok``: the rows and columns it differs on are within 2 px of the border)
-            num = cv2.sepFilter2D(u[::2, ::2], -1, k[::2], k[::2], borderType=cv2.BORDER_REPLICATE)
-            den = cv2.sepFilter2D(var[::2, ::2], -1, k2[::2], k2[::2], borderType=cv2.BORDER_REPLICATE)
-        else:
-            num = cv2.sepFilter2D(u, -1, k, k, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
-            den = cv2.sepFilter2D(var, -1, k2, k2, borderType=cv2.BORDER_REPLICATE)[::2, ::2]
+            num = cv2.sepFilter2D(u[sub], -1, kx, ky, borderType=cv2.BORDER_REPLICATE)
+            den = cv2.sepFilter2D(var[sub], -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)
+        elif ax == "xy":
+            num = cv2.sepFilter2D(u, -1, kx, ky, borderType=cv2.BORDER_REPLICATE)[sub]
+            den = cv2.sepFilter2D(var, -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[sub]
+        else:  # along one axis: on the sampled rows (x) or columns (y) only
+            s1 = (slice(None, None, 2), slice(None)) if ax == "x" else (slice(None), slice(None, None, 2))
+            s2 = (slice(None), slice(None, None, 2)) if ax == "x" else (slice(None, None, 2), slice(None))
+            num = cv2.sepFilter2D(u[s1], -1, kx, ky, borderType=cv2.BORDER_REPLICATE)[s2]
+            den = cv2.sepFilter2D(var[s1], -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[s2]
         ok &= den > 0
         num *= num
         z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
@@ -679,6 +705,14 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
                        np.float32(np.sqrt(2.0 * c / max(nt, 1))))
         f = np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
         out = f if out is None else np.maximum(out, f)
+        if nt >= small:  # the image-wide ratio (weighted by the stated variance), its gate
+            dv = den[ok].astype(np.float64)
+            ratio = float(np.sum(np.minimum(num[ok], np.float32(16) * den[ok]), dtype=np.float64) / np.sum(dv)) / e16
+            n_eff = float(np.sum(dv) ** 2 / np.sum(dv * dv))
+            if ratio > 1 + 3 * np.sqrt(2 * c / n_eff):
+                floor = max(floor, float(np.sqrt(ratio)))
+    if floor > 1:
+        np.maximum(out, np.float32(floor), out=out)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
