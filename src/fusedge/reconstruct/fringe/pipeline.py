@@ -669,13 +669,19 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     # 2 (4/9) + 2/36)^2 for K on every second pixel sampled so; the 1-D kernels the first power
     # (rows two apart share no pixel)
     c1, c2 = 1 + 2 / 36, 1 + 2 * 4 / 9 + 2 / 36
-    for ax, d, c in (("xy", 3, c1 * c1), ("xy", 5, c2 * c2), ("x", 3, c1), ("y", 3, c1), ("x", 5, c2), ("y", 5, c2)):
+
+    def kernel(ax, d, c):
+        """The squared factor map of one kernel (or None) and its image-wide ratio where it passes its gate (else 1)."""
         k = np.asarray([1, -2, 1], np.float32)
         k2 = np.asarray([1, 4, 1], np.float32)
         kx, ky = (k if ax in ("xy", "x") else one), (k if ax in ("xy", "y") else one)
         kx2, ky2 = (k2 if ax in ("xy", "x") else one), (k2 if ax in ("xy", "y") else one)
         ek = np.ones((d if ax != "x" else 1, d if ax != "y" else 1), np.uint8)
-        ok = (cv2.erode(v8, ek, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[sub]
+        # (along one axis: eroded on the sampled rows or columns only, the same outputs)
+        pre = {"x": (slice(None, None, 2), slice(None)), "y": (slice(None), slice(None, None, 2))}.get(ax)
+        post = sub if pre is None else ((slice(None), slice(None, None, 2)) if ax == "x"
+                                        else (slice(None, None, 2), slice(None)))
+        ok = (cv2.erode(v8 if pre is None else v8[pre], ek, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0)[post]
         if d == 5:  # taps at even offsets only: the filter of every second pixel of every second row
             # (the same numbers where ``ok``: the rows and columns it differs on are within 2 px of the border)
             num = cv2.sepFilter2D(u[sub], -1, kx, ky, borderType=cv2.BORDER_REPLICATE)
@@ -684,35 +690,57 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
             num = cv2.sepFilter2D(u, -1, kx, ky, borderType=cv2.BORDER_REPLICATE)[sub]
             den = cv2.sepFilter2D(var, -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[sub]
         else:  # along one axis: on the sampled rows (x) or columns (y) only
-            s1 = (slice(None, None, 2), slice(None)) if ax == "x" else (slice(None), slice(None, None, 2))
-            s2 = (slice(None), slice(None, None, 2)) if ax == "x" else (slice(None, None, 2), slice(None))
-            num = cv2.sepFilter2D(u[s1], -1, kx, ky, borderType=cv2.BORDER_REPLICATE)[s2]
-            den = cv2.sepFilter2D(var[s1], -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[s2]
+            num = cv2.sepFilter2D(u[pre], -1, kx, ky, borderType=cv2.BORDER_REPLICATE)[post]
+            den = cv2.sepFilter2D(var[pre], -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[post]
         ok &= den > 0
         num *= num
         z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
         np.minimum(z2, np.float32(16), out=z2)
         okf = ok.astype(np.float32)
         n = cv2.boxFilter(okf, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        sz = cv2.boxFilter(z2, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        nt = int(ok.sum())
+        mean = cv2.boxFilter(z2, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        nt = int(np.count_nonzero(ok))
         small = max(min_px // 4, 1)
-        glob = float(z2[ok].mean()) / e16 if nt >= small else 1.0
-        enough = n >= small
-        mean = np.where(enough, sz / np.maximum(n, 1) / e16, np.float32(glob))
-        # kept where significant: above 1 by 3 of its standard errors (sqrt(2 / n) for a mean of n z^2)
-        sig = np.where(enough, np.sqrt(np.float32(2 * c) / np.maximum(n, 1)),
-                       np.float32(np.sqrt(2.0 * c / max(nt, 1))))
-        f = np.where(mean > 1 + 3 * sig, np.sqrt(mean), np.float32(1)).astype(np.float32)
-        out = f if out is None else np.maximum(out, f)
-        if nt >= small:  # the image-wide ratio (weighted by the stated variance), its gate
-            dv = den[ok].astype(np.float64)
-            ratio = float(np.sum(np.minimum(num[ok], np.float32(16) * den[ok]), dtype=np.float64) / np.sum(dv)) / e16
-            n_eff = float(np.sum(dv) ** 2 / np.sum(dv * dv))
-            if ratio > 1 + 3 * np.sqrt(2 * c / n_eff):
-                floor = max(floor, float(np.sqrt(ratio)))
+        if nt < small:
+            return None, 1.0  # (factor 1 from this kernel)
+        glob = float(z2[ok].mean()) / e16
+        # kept where significant: above 1 by 3 of its standard errors (sqrt(2 c / n) for a mean of
+        # n z^2); a window with fewer than ``small`` outputs takes the image's mean and its gate
+        np.maximum(n, np.float32(1), out=n)
+        few = n < small
+        mean /= n
+        mean /= e16
+        gate = np.float32(2 * c) / n
+        np.sqrt(gate, out=gate)
+        gate *= np.float32(3)
+        gate += np.float32(1)
+        if few.any():
+            np.putmask(mean, few, np.float32(glob))
+            np.putmask(gate, few, np.float32(1) + np.float32(3) * np.float32(np.sqrt(2.0 * c / nt)))
+        np.putmask(mean, mean <= gate, np.float32(1))
+        # the image-wide ratio (weighted by the stated variance), its gate
+        np.minimum(num, np.float32(16) * den, out=num)
+        num *= okf
+        den *= okf
+        sd = float(np.sum(den, dtype=np.float64))
+        ratio = float(np.sum(num, dtype=np.float64)) / sd / e16
+        n_eff = sd * sd / float(np.sum(np.square(den, dtype=np.float64)))
+        return mean, (ratio if ratio > 1 + 3 * np.sqrt(2 * c / n_eff) else 1.0)
+
+    # the product kernels and the 1-D ones on two threads (OpenCV and NumPy release the GIL); the
+    # largest squared factor kept (the same in any order)
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        res = list(ex.map(lambda a: kernel(*a), (("xy", 3, c1 * c1), ("x", 3, c1), ("xy", 5, c2 * c2), ("y", 3, c1),
+                                                  ("x", 5, c2), ("y", 5, c2))))
+    for f2, r in res:
+        if f2 is not None:
+            out = f2 if out is None else np.maximum(out, f2, out=out)
+        floor = max(floor, r)
+    if out is None:
+        return np.ones((h, w), np.float32)
+    np.sqrt(out, out=out)
     if floor > 1:
-        np.maximum(out, np.float32(floor), out=out)
+        np.maximum(out, np.float32(np.sqrt(floor)), out=out)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
