@@ -436,6 +436,17 @@ def _three_step_gamma_rows(rows) -> list[str]:
             + ", ".join(f"{qq:.2f}" for qq in q) + f" | {'yes' if all(qq <= 1.3 for qq in q) else 'no'} |"]
 
 
+def _understated_row(rows, name) -> str:
+    """The target row 'own estimate >= the rms' (a user reads the stated sigma as how far off a
+    pixel may be): how many runs state less, the smallest ratio, and which (``name(row)``)."""
+    q = [(r["est_um"] / r["rms_um"], r) for r in rows if np.isfinite(r.get("est_um", np.nan))]
+    low = sorted((x for x in q if x[0] < 1.0), key=lambda x: x[0])
+    which = ", ".join(f"{name(r)} {v:.3f}" for v, r in low)
+    return (f"| own noise estimate >= the rms (stated / measured >= 1.0) | 1.00 | below on {len(low)} of {len(q)}"
+            f"{' (' + which + ')' if which else ''}; min {min(v for v, _ in q):.3f}, median "
+            f"{float(np.median([v for v, _ in q])):.3f} | {'yes' if not low else 'no'} |")
+
+
 def report(rows, sp) -> str:
     L = [f"# fusedge reconstruct fringe benchmark -- {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
          "", f"machine: {machine_line()}", ""]
@@ -475,6 +486,7 @@ def report(rows, sp) -> str:
               f"| own noise estimate within 0.8 - 1.25 x the rms | 0.80 - 1.25 | "
               f"{min(r['est_um'] / r['rms_um'] for r in rows):.2f} - {max(r['est_um'] / r['rms_um'] for r in rows):.2f} | "
               f"{'yes' if all(0.8 <= r['est_um'] / r['rms_um'] <= 1.25 for r in rows) else 'no'} |",
+              _understated_row(rows, lambda r: f"seed {r['seed']}"),
               f"| rms on the simulator's defaults | 7 um | {max(r['rms_um'] for r in d):.2f} um | "
               f"{'yes' if max(r['rms_um'] for r in d) <= 7 else 'no'} |",
               f"| lit plate top covered | 97 % | worst {100 * min(r['coverage'] for r in rows):.1f} % | "

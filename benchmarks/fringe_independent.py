@@ -955,6 +955,9 @@ def report(rows, scenes, machine) -> str:
               f"{'yes' if min(r['coverage_good_edge'] for r in o) >= 0.97 else 'no'} |",
               f"| {opt}: unwrapping errors | 0 | {sum(r['unwrap_errors'] for r in o)} | "
               f"{'yes' if sum(r['unwrap_errors'] for r in o) == 0 else 'no'} |"]
+    from fringe import _understated_row
+
+    L += [_understated_row([r for r in rows if r["exit"] == 0], lambda r: f"{r['seed']} {r['option']}")]
     n_sw = sum(r.get("sw", 0) for r in rows)
     n_st = sum(r.get("sw_strict", 0) for r in rows)
     ref = sum(r["exit"] != 0 for r in rows)
