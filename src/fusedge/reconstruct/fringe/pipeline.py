@@ -653,8 +653,8 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     effective count ``(sum den)^2 / sum den^2``) the same gate is ~1 %: where a kernel's image-wide
     ratio passes it, the factor is at least its square root everywhere."""
     h, w = valid.shape
-    u = np.where(valid, coord, np.float32(0)).astype(np.float32)
-    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32)
+    u = np.where(valid, coord, np.float32(0)).astype(np.float32, copy=False)
+    var = np.where(valid, sigma_u, np.float32(0)).astype(np.float32, copy=False)
     var *= var
     v8 = valid.astype(np.uint8)
     out = None
@@ -694,9 +694,11 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
             den = cv2.sepFilter2D(var[pre], -1, kx2, ky2, borderType=cv2.BORDER_REPLICATE)[post]
         ok &= den > 0
         num *= num
-        z2 = np.divide(num, den, out=np.zeros_like(num), where=ok)
-        np.minimum(z2, np.float32(16), out=z2)
         okf = ok.astype(np.float32)
+        off = ~ok
+        z2 = cv2.divide(num, den)  # (IEEE division: the same numbers as NumPy's; 0 off ``ok``)
+        np.minimum(z2, np.float32(16), out=z2)
+        np.copyto(z2, np.float32(0), where=off)
         n = cv2.boxFilter(okf, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
         mean = cv2.boxFilter(z2, -1, (win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
         nt = int(np.count_nonzero(ok))
@@ -720,11 +722,11 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
         np.putmask(mean, mean <= gate, np.float32(1))
         # the image-wide ratio (weighted by the stated variance), its gate
         np.minimum(num, np.float32(16) * den, out=num)
-        num *= okf
-        den *= okf
+        np.copyto(num, np.float32(0), where=off)
+        np.copyto(den, np.float32(0), where=off)
         sd = float(np.sum(den, dtype=np.float64))
         ratio = float(np.sum(num, dtype=np.float64)) / sd / e16
-        n_eff = sd * sd / float(np.sum(np.square(den, dtype=np.float64)))
+        n_eff = sd * sd / cv2.norm(den, cv2.NORM_L2SQR)
         return mean, (ratio if ratio > 1 + 3 * np.sqrt(2 * c / n_eff) else 1.0)
 
     # the product kernels and the 1-D ones on two threads (OpenCV and NumPy release the GIL); the
