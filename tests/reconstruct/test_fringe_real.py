@@ -1,5 +1,6 @@
 """Real 4-step fringe images (../shared/data/fpp_lens_4step: a lens in front of a flat board, 8-bit JPEG,
-no calibration, one fringe frequency). Residuals stated are the ones measured on these files."""
+no calibration, one fringe frequency). Residuals stated are the ones measured on these files. The
+``shared_data`` fixture is tests/conftest.py's (``$FUSEDGE_SHARED_DIR/data`` for a worktree elsewhere)."""
 
 import cv2
 import numpy as np
@@ -7,18 +8,6 @@ import pytest
 from skimage.restoration import unwrap_phase
 
 from fusedge.reconstruct.fringe.phase import wrap, wrapped_phase
-
-
-@pytest.fixture
-def shared_data():
-    """../shared/data beside the repository, or $FUSEDGE_SHARED_DATA (for a worktree elsewhere)."""
-    import os
-    from pathlib import Path
-
-    for d in (os.environ.get("FUSEDGE_SHARED_DATA"), Path(__file__).resolve().parents[2] / ".." / "shared" / "data"):
-        if d and Path(d).is_dir():
-            return Path(d).resolve()
-    pytest.skip("../shared/data is not present")
 
 
 def _load(shared_data, kind):
