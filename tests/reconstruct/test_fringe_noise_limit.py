@@ -495,3 +495,39 @@ def test_stated_noise_covers_an_error_constant_along_one_image_axis(error_rel, m
     assert measured == pytest.approx(sigma_u * np.sqrt(1 + error_rel ** 2), rel=0.05)
     assert stated / measured >= 0.97
     assert stated / measured <= most
+
+
+def test_noise_free_uniform_frames_state_their_rounding_and_raise_nothing():
+    """audit15's capture: four noise-free 8-bit frames of one period (uniform albedo, 120 +- 80 GL)
+    over a dome. Before: numpy.linalg.LinAlgError (the shot-noise fit's two regressors are
+    collinear where every pixel has one brightness), and past that the stated noise was 0 (the
+    N = 4 residual, I0 - I1 + I2 - I3, cancels a noise-free fringe's rounding exactly). Now b_s is
+    0 (not identifiable) and integer frames state at least their rounding, 1/sqrt(6) GL with an
+    even N (frames k and k + N/2 rounded by opposite amounts): measured 0.00365 rad rms, stated
+    0.00361."""
+    yy, xx = np.mgrid[0:120, 0:160]
+    phi = 2 * np.pi * xx / 16 + 6.0 * np.exp(-((xx - 80) ** 2 + (yy - 60) ** 2) / (2 * 30.0 ** 2))
+    frames = np.stack([np.round(120 + 80 * np.cos(phi + 2 * np.pi * k / 4)) for k in range(4)]).astype(np.float32)
+    for gamma in (None, 1.0):
+        rel = reconstruct_fringe_relative(frames, gamma=gamma, saturation_level=255.0)
+        m = rel.mask
+        assert m.mean() > 0.95
+        err = (rel.unwrapped + phi)[m]  # (the frames shift by +2 pi k / 4: the decoded phase is -phi)
+        measured = float(np.sqrt(np.mean((err - np.median(err)) ** 2)))
+        stated = float(np.median(rel.phase_sigma[m]))
+        assert stated == pytest.approx(np.sqrt(2 / 4) / np.sqrt(6) / 80, rel=0.02)
+        assert 0.9 <= stated / measured <= 1.1
+
+
+def test_shot_gain_is_zero_where_its_regressors_are_collinear():
+    from fusedge.reconstruct.fringe.phase import _shot_gain
+
+    rng = np.random.default_rng(0)
+    n = 5000
+    raw = rng.chisquare(1, n) * 0.5
+    # one brightness everywhere: the shot term's column is a multiple of the constant one
+    assert _shot_gain(raw, np.ones(n), np.full(n, 120.0), np.full(n, 3.0)) == 0.0
+    # a varying brightness with a real shot noise is still fitted (b_s 0.03: within 20 %)
+    mean = rng.uniform(40, 220, n)
+    raw = rng.chisquare(1, n) * (1.0 + 0.03 * mean)
+    assert _shot_gain(raw, np.ones(n), mean, np.zeros(n)) == pytest.approx(0.03, rel=0.2)

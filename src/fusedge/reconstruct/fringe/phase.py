@@ -729,7 +729,8 @@ def _local_coefficients(x, x2, r, m, coef, window_px: int):
 
 def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0, cut: float = 25.0, rounds: int = 2) -> float:
     """Shot-noise gain ``b_s`` of ``E[raw] = (a + b_s mean) infl - b_s shot`` (least squares over
-    the given pixels); 0 unless positive and significant (t > ``min_t``).
+    the given pixels); 0 unless positive and significant (t > ``min_t``; 0 too where the two
+    regressors are collinear, e.g. one brightness everywhere: ``b_s`` is not identifiable there).
 
     ``raw`` is chi-square with one degree of freedom around its expectation ``mu``, whose scale grows
     with the brightness: a cut at one multiple of the image's median truncates the bright pixels'
@@ -750,6 +751,12 @@ def _shot_gain(raw, infl, mean, shot, min_t: float = 3.0, cut: float = 25.0, rou
             if nk < 100:
                 return 0.0
             s11, s12, s22, s1y, s2y, syy = prods @ w
+            if not (s11 > 0 and s22 > 0 and s11 * s22 - s12 * s12 > 1e-12 * s11 * s22):
+                # the two regressors (numerically) collinear: one brightness over the kept pixels (a
+                # uniform albedo and modulation, e.g. noise-free synthetic frames) does not tell a
+                # shot noise from a constant one; b_s's variance is unbounded, so it is not
+                # significant: 0, as below (the noise then is the constant the residuals give)
+                return 0.0
             g = np.array([[s11, s12], [s12, s22]])
             coef = np.linalg.solve(g, np.array([s1y, s2y]))
             if it < rounds:

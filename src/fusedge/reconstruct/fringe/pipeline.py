@@ -999,6 +999,12 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         resp = cv2.filter2D(f, -1, k)[1:-1, 1:-1]
         noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
             else np.float32(np.nan)
+    # integer frames carry at least their rounding: a noise-free fringe's N = 4 residual (the
+    # Nyquist bin, I0 - I1 + I2 - I3) cancels it exactly (round(A + x) + round(A - x) = 2 A) and
+    # would state a noise of 0, while the phase sees the opposite frames' opposite roundings twice
+    q = _rounding_noise(stack)
+    if q:
+        noise = np.maximum(noise, np.float32(q))
     med = float(np.median(noise[mask][::7])) if np.ndim(noise) and mask.any() else float(noise)
     if saturation_level is None:
         k = np.float32(n)
@@ -1013,6 +1019,19 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
     if return_noise:
         return np.where(keep, sigma, np.float32(np.nan)), med, noise
     return np.where(keep, sigma, np.float32(np.nan)), med
+
+
+def _rounding_noise(stack) -> float:
+    """The least camera noise (grey levels) that frames of whole grey levels carry (on a sample of
+    every 8th pixel of the first frame; else 0): their rounding, ``1 / sqrt(12)``, and with an even
+    N ``1 / sqrt(6)``: of a noise-free fringe, frames ``k`` and ``k + N / 2`` are rounded by exactly
+    opposite amounts, whose difference (what the phase reads) has twice the variance of independent
+    roundings. Above ~0.5 GL of noise the roundings are dithered (independent, in the residual) and
+    this floor does not bind."""
+    s = np.asarray(stack[0][::8, ::8], np.float32)
+    if not s.size or not np.array_equal(s, np.round(s)):
+        return 0.0
+    return float(1.0 / np.sqrt(6.0 if np.asarray(stack).shape[0] % 2 == 0 else 12.0))
 
 
 def _read_frame(path: Path) -> np.ndarray:
