@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fusedge.geometry.stats import (count_rows, median, median_and_quantile, median_in_place, median_rows,
-                                   nanmedian_columns, quantile)
+                                   nanmedian_columns, quantile, robust_scale)
 
 
 def _samples(n, dtype):
@@ -80,3 +80,23 @@ def test_count_rows_same_as_count_nonzero(shape):
         flags = rng.random(shape) < p
         assert count_rows(flags).tolist() == np.count_nonzero(flags, axis=1).tolist()
         assert count_rows(flags[:, ::2]).tolist() == np.count_nonzero(flags[:, ::2], axis=1).tolist()  # a view
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("shape", [(1,), (2,), (7,), (1000,), (20001,), (31, 8), (8, 31)])
+def test_robust_scale_same_as_the_written_out_mad(dtype, shape):
+    n = int(np.prod(shape))
+    for v in _samples(n, dtype):
+        v = v.reshape(shape)
+        r = v - np.median(v)
+        want = 1.4826 * float(np.median(np.abs(r)))
+        got = robust_scale(r)
+        assert got == want and type(got) is float, (want, got)
+        if dtype is np.float64:  # (the other order the code wrote: the same double product)
+            assert got == float(1.4826 * np.median(np.abs(r)))
+        assert np.array_equal(r, v - np.median(v))  # the input unchanged
+
+
+def test_robust_scale_of_a_normal_sample_is_its_sigma():
+    x = np.random.default_rng(0).normal(0.0, 0.3, 200001)
+    assert robust_scale(x) == pytest.approx(0.3, rel=0.01)  # (sd of the MAD estimate ~0.16 %)

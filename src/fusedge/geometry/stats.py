@@ -115,3 +115,17 @@ def count_rows(flags: np.ndarray) -> np.ndarray:
     sum of the flags' bytes, which costs about half of count_nonzero's cast-and-sum along an axis."""
     flags = np.ascontiguousarray(flags, dtype=bool)
     return np.add.reduce(flags.view(np.uint8), axis=1, dtype=np.int32)
+
+
+#: A normal distribution's standard deviation over its median absolute deviation (1 / Phi^-1(3/4),
+#: to the four places the code has always used).
+MAD_TO_SIGMA = 1.4826
+
+
+def robust_scale(deviations: np.ndarray) -> float:
+    """``1.4826 x median(|deviations|)`` as a Python float: a normal sample's standard deviation from
+    its median absolute deviation about a centre the caller has subtracted (its median, a fitted
+    level or line). Any shape, non-empty, without NaN; the same value as ``1.4826 *
+    float(np.median(np.abs(deviations)))`` (and ``float(1.4826 * np.median(...))`` of float64 data),
+    by one partition of the absolute values' own copy."""
+    return MAD_TO_SIGMA * float(median_in_place(np.abs(deviations).ravel()))

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fusedge.geometry.stats import robust_scale
 from fusedge.reconstruct.laser.outline import stripe_runs
 
 
@@ -313,7 +314,7 @@ def rim_features(top_mm: np.ndarray, frame_ids: np.ndarray, direction_xy, *, pit
             _, _, vt = np.linalg.svd(Qb - c)
             dirn = vt[0] if vt[0] @ dirn >= 0 else -vt[0]
             e0, e1 = c + ((e0 - c) @ dirn) * dirn, c + ((e1 - c) @ dirn) * dirn
-            scatter = float(1.4826 * np.median(np.abs((Qb - c) @ np.array([-dirn[1], dirn[0]])))) / TRUNC_MAD
+            scatter = robust_scale((Qb - c) @ np.array([-dirn[1], dirn[0]])) / TRUNC_MAD
         nrm = np.array([-dirn[1], dirn[0]])
         res = (Qb - c) @ nrm
         outn = float(np.mean(Qbo @ nrm))
@@ -356,7 +357,7 @@ def _plane(Q: np.ndarray):
             return None
         coef, *_ = np.linalg.lstsq(X[m], Q[m, 2], rcond=None)
         r = Q[:, 2] - X @ coef
-        sig = float(1.4826 * np.median(np.abs(r[m])))
+        sig = robust_scale(r[m])
         new = np.abs(r) <= max(3.0 * sig, 1e-3)
         if np.array_equal(new, m):
             break
@@ -462,7 +463,7 @@ def _refit_line(E: np.ndarray, c: np.ndarray, d: np.ndarray, t0: float, t1: floa
         d2 = vt[0] if vt[0] @ d >= 0 else -vt[0]
         t0, t1 = t0 + (c - c2) @ d, t1 + (c - c2) @ d
         c, d = c2, d2
-        sig = float(1.4826 * np.median(np.abs((Q - c) @ np.array([-d[1], d[0]])))) / TRUNC_MAD
+        sig = robust_scale((Q - c) @ np.array([-d[1], d[0]])) / TRUNC_MAD
     return m
 
 
@@ -485,7 +486,7 @@ def _line_scatter(ends: np.ndarray, c: np.ndarray, dirn: np.ndarray, t0: float, 
     t = q @ dirn
     r = q @ np.array([-dirn[1], dirn[0]])
     m = (t >= t0) & (t <= t1) & (np.abs(r) <= band * tol_mm)
-    return float(1.4826 * np.median(np.abs(r[m]))) if m.any() else 0.0
+    return robust_scale(r[m]) if m.any() else 0.0
 
 
 def _moved(F: RimFeatures, T: np.ndarray) -> RimFeatures:
@@ -801,7 +802,7 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
         for k in range(2):
             mk = new & (cls == k) & (cnt[grp] >= 2)
             if mk.sum() >= 5:
-                f = float(1.4826 * np.median(zd[mk])) ** 2
+                f = robust_scale(zd[mk]) ** 2  # (zd >= 0: |zd| is zd)
                 if f > 1.05:
                     scale[k] *= f
                     changed = True

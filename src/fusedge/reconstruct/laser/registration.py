@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from fusedge.errors import EstimationError, ShapeError
 from fusedge.geometry.icp import ICP_METHODS_3D as ICP_METHODS, ICPResult, REFINE_METHODS_LASER
+from fusedge.geometry.stats import robust_scale
 from fusedge.geometry.transforms import apply_transform, horn_quaternion
 from fusedge.reconstruct.laser.outline import spread_over_scan_step, stripe_runs, top_face_samples
 
@@ -496,7 +497,7 @@ def top_face(points_mm, *, cell_mm: float = 1.0, bin_mm: float = 0.25, plane_tol
         level = float(np.median(zc[near]))
         near = free & (np.abs(zc - level) <= plane_tol_mm)
         free &= ~near
-        if 1.4826 * float(np.median(np.abs(zc[near] - level))) > PLANE_MAX_SPREAD_MM:
+        if robust_scale(zc[near] - level) > PLANE_MAX_SPREAD_MM:
             continue  # a slope's heights (spread over the whole window), not a plane's
         planes.append((level, float(near.sum()) * cell_mm ** 2))
     if not planes:
@@ -521,7 +522,7 @@ def top_face(points_mm, *, cell_mm: float = 1.0, bin_mm: float = 0.25, plane_tol
     verified = min(share, plane_share) >= TOP_MIN_FOOTPRINT_SHARE
     planes.sort(key=lambda p: -p[1])
     r = P[np.abs(P[:, 2] - level) <= plane_tol_mm, 2] - level
-    noise = float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else 0.0
+    noise = robust_scale(r - np.median(r)) if r.size else 0.0
     band = float(np.clip(TOP_BAND_SIGMAS * noise, *TOP_BAND_MM))
     return TopFace(level, area, noise, band, share, plane_share, planes, verified)
 

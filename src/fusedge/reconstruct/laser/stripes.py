@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from fusedge.errors import InputError
+from fusedge.geometry.stats import robust_scale
 from fusedge.reconstruct.laser.stripe_ends import end_samples, fit_ends, nanmedian
 
 METHODS = ("gaussian", "centroid", "skeleton")
@@ -235,7 +236,7 @@ def _extract_stripe(image, *, method="gaussian", min_peak=None, half_window_px=4
     r0 = (np.argmax(gt == gt.max(axis=1)[:, None], axis=1) if integer
           else np.argmax(gt - bg[:, None], axis=1))
     peak = (gt[cols, r0].astype(np.float32) - bg).astype(np.float64)
-    noise = 1.4826 * _median_of(np.abs(sub[::8].astype(np.float32) - bg[::8, None])) + 1e-9
+    noise = robust_scale(sub[::8].astype(np.float32) - bg[::8, None]) + 1e-9
     if min_peak is None:
         min_peak = max(8.0 * noise, 0.1 * float(peak.max(initial=0.0)), 1e-6)
     has = peak >= min_peak
@@ -499,7 +500,7 @@ def reflection_offset(pairs: np.ndarray, height_a_mm: np.ndarray, height_b_mm: n
     if len(d) < min_columns:
         return None
     med = float(np.median(d))
-    if 1.4826 * float(np.median(np.abs(d - med))) > max_spread_px:
+    if robust_scale(d - med) > max_spread_px:
         return None
     return med
 
@@ -574,16 +575,6 @@ def _trim_segment_ends(keep: np.ndarray, centre: np.ndarray, peak: np.ndarray, r
         out.append((last + out_dir * frac, ce[last] + slope * frac))
     ends = np.asarray(out, dtype=np.float64).reshape(-1, 2)
     return keep, ends
-
-
-def _median_of(a: np.ndarray) -> float:
-    """``float(np.median(a))`` of a finite array, by ``np.partition`` (without np.median's overhead)."""
-    v = np.ravel(a)
-    k = v.size // 2
-    if v.size % 2:
-        return float(np.partition(v, k)[k])
-    part = np.partition(v, [k - 1, k])
-    return float(np.mean(part[k - 1:k + 1]))
 
 
 def _continuing(uv: np.ndarray, cols: np.ndarray, rows: np.ndarray, *, max_gap_px: int = 8,
