@@ -43,10 +43,12 @@ def test_nothing_to_reject_and_off_and_no_quality():
     assert keep is None and block == {"property": "sigma_mm", "applied": False}
 
 
-def _inject(seed, tmp_path, image_size=(800, 600)):
+def _inject(seed, tmp_path, image_size=(800, 600), prop="sigma_mm"):
     """A simulated plate whose cloud has a ``sigma_mm`` per point, and a band of the part (30 % of its
     extent along x) whose depth is off by 0.3 +- 0.1 mm with a sigma 20 x the others': a region whose
-    decoded depth is biased (low modulation), as a fringe cloud has them."""
+    decoded depth is biased (low modulation), as a fringe cloud has them. ``prop="residual_mm"``: a
+    laser cloud's quality instead, the points' height minus the height map's (the stripe noise on the
+    part, ~N(0, depth noise); the band's points 0.25 - 0.45 mm above the map: a stray reflection's)."""
     from fusedge.io import read_cloud, write_cloud_ply
     from fusedge.sim.plate import simulate_plate, write_plate_scene
 
@@ -60,7 +62,12 @@ def _inject(seed, tmp_path, image_size=(800, 600)):
     bad = u > np.quantile(u, 0.7)
     P[bad, 2] += 0.3 + rng.normal(0, 0.1, bad.sum())
     sig[bad] *= 20
-    write_cloud_ply(d / "cloud_q.ply", P, scalars={"sigma_mm": sig})
+    if prop == "residual_mm":
+        noise = s.truth["params"]["cloud"]["depth_noise_mm"]
+        q = np.where(bad, rng.uniform(0.25, 0.45, len(P)), rng.normal(0.0, noise, len(P)))
+    else:
+        q = sig
+    write_cloud_ply(d / "cloud_q.ply", P, scalars={prop: q})
     return s, d, int(bad.sum())
 
 
@@ -96,6 +103,27 @@ def test_bad_points_with_a_large_sigma_are_rejected_and_the_dimensions_are_right
     dd0, dcd0 = _errors_um(r0, s.truth)
     assert max(dcd0) > 5.0 and max(dd0) > 1.0
     assert all(c["verdict"] == "ok" for c in r0["critical_dimensions"])
+
+
+def test_a_laser_cloud_s_residual_rejects_the_stray_band_end_to_end(tmp_path, cli):
+    # the same biased band, as `reconstruct laser` writes a cloud (PLY `float x y z residual_mm`):
+    # the robust 4-sigma rule on the residual rejects the band (and at most 0.1 % of the noise's tails)
+    s, d, n_bad = _inject(1, tmp_path, prop="residual_mm")
+    files = ["--image", d / "image.png", "--cloud", d / "cloud_q.ply", "--calib", d / "calib.json"]
+    code, out, err = cli("measure", *files, "--out", tmp_path / "with", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    pq = r["cloud"]["point_quality"]
+    assert pq["property"] == "residual_mm" and pq["applied"] and pq["rule"].startswith("|residual_mm")
+    # the bound is the cloud's own: with 30 % of the points in the band their deviations widen the
+    # MAD, 0.194 mm measured (7 x the noise's sigma); the band lies 0.25 - 0.45 mm above the map
+    assert 0.1 < pq["bound_mm"] < 0.25
+    assert n_bad <= pq["n_rejected"] <= n_bad + 1e-3 * pq["n_points"] and pq["n_unknown"] == 0
+    dd, dcd = _errors_um(r, s.truth)
+    assert len(r["holes"]) == 2 and max(dd) < 0.5 and max(dcd) < 0.5  # as with the sigma rule
+    code, out, err = cli("measure", *files, "--out", tmp_path / "without", "--json", "--point-quality", "off")
+    assert code == 0, err
+    assert json.loads(out)["cloud"]["point_quality"] == {"property": "residual_mm", "applied": False}
 
 
 def test_a_cloud_without_quality_has_no_block_and_a_bad_option_is_one_line(tmp_path, cli):
