@@ -160,6 +160,47 @@ def test_pose_graph_undoes_known_errors_of_four_views():
     assert pose_graph(feats[:3] + [rim_features(P[keep], f[keep], (0.0, 1.0))], reg, centre_xy=centre) is None
 
 
+def test_pose_graph_sigma_counts_the_errors_its_pairs_share():
+    # each pair's correction is a linear function of the rim fit's error sources (every end along its
+    # stripe and across, every rim's offset and slope, the circles', the ends' common bias): with the
+    # model's variances their responses' sum of squares is the fit's covariance before its chi-square
+    # and jackknife scaling (to rounding). A view's ends and rims enter every pair it is in, so the
+    # graph's standard deviation with those shared sources is at least the independent pairs' one
+    from fusedge.reconstruct.laser.features import _moved, pose_check, pose_graph
+
+    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
+    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    feats = [rim_features(*_scan(T, seed=10 + k, end_sigma_mm=0.05), (0.0, 1.0)) for k, T in enumerate(Ts)]
+    reg = [_as4(Ts[0] @ np.linalg.inv(T)) for T in Ts]
+    centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
+    for i, j in ((0, 1), (0, 2), (1, 3)):
+        c = pose_check(_moved(feats[i], reg[i]), feats[j], reg[j], centre_xy=centre, labels=(i, j))
+        R = np.array([np.asarray(r)[:3] for r in c["sources"].values()])
+        Cm = c["model_covariance"]
+        s = np.sqrt(np.diag(Cm))
+        np.testing.assert_allclose((R.T @ R) / np.outer(s, s), Cm / np.outer(s, s), atol=1e-6)
+        assert any(k[0] == "end" and k[1] == i for k in c["sources"]) and any(k[0] == "line" and k[1] == j
+                                                                              for k in c["sources"])
+    g = pose_graph(feats, reg, centre_xy=centre)
+    for k in range(1, 4):
+        assert g["rotation_sigma_deg"][k] >= g["rotation_sigma_independent_deg"][k]
+        assert g["translation_sigma_mm"][k] >= g["translation_sigma_independent_mm"][k]
+
+
+def test_pairs_joint_covariance_keeps_each_pairs_own_and_correlates_through_shared_sources():
+    from fusedge.reconstruct.laser.features import _pairs_covariance
+
+    rng = np.random.default_rng(0)
+    r = {k: rng.normal(size=4) for k in "abcdef"}
+    C1, C3 = np.diag([4.0, 1.0, 2.0]), np.array([[2.0, 0.5, 0.0], [0.5, 1.0, 0.2], [0.0, 0.2, 3.0]])
+    same = {k: r[k] for k in "abc"}
+    S = _pairs_covariance([(same, C1), (dict(same), C1), ({k: r[k] for k in "def"}, C3)])
+    np.testing.assert_allclose(S[:3, :3], C1, atol=1e-12)
+    np.testing.assert_allclose(S[6:, 6:], C3, atol=1e-12)
+    np.testing.assert_allclose(S[:3, 3:6], C1, atol=1e-12)  # the same sources: fully correlated
+    np.testing.assert_allclose(S[:6, 6:], 0.0, atol=1e-12)  # none shared: independent
+
+
 @pytest.mark.parametrize("graph", [True, False])
 def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(graph, monkeypatch):
     # four synthetic views, view 3 registered 0.25 mm off (its height-image pose, say): its rims

@@ -547,7 +547,8 @@ def _J(v: np.ndarray) -> np.ndarray:
 
 def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(0.0, 0.0),
                gate_mm: float = 0.4, floor_mm: float = 0.015, min_line_mm: float = 20.0,
-               max_centre_mm: float = 1.5, min_groups: int = 3, report_centre_mm: float = 3.0) -> dict:
+               max_centre_mm: float = 1.5, min_groups: int = 3, report_centre_mm: float = 3.0,
+               labels: tuple | None = None) -> dict:
     """The planar correction (rotation about ``centre_xy``, translation) that brings view k's rim
     features, registered by ``T_k``, onto view 0's, with its uncertainty -- from every feature both
     views share.
@@ -583,13 +584,16 @@ def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(
         ``T_k`` (None without a circle), also when the rest cannot fix the pose -- matched within
         ``report_centre_mm`` (a pocket's rim 1.5-3 mm off is still that pocket's: its offset is
         reported), while the pose solve takes only circles within ``max_centre_mm``.
+        With ``labels`` (the two views' names, for :func:`pose_graph`): ``sources``, the
+        correction's linear response to each error source of the fit's model (:func:`_pose_step`).
     """
     c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
     circle = _matched_circles(F0, _moved(Fk, T_k), report_centre_mm)
     Tc = np.eye(4)
     for _ in range(4):  # gather, solve, move view k by the correction, gather again (the gate)
         out = _pose_step(F0, _moved(Fk, Tc @ np.asarray(T_k)), c0, gate_mm=gate_mm, floor_mm=floor_mm,
-                         min_line_mm=min_line_mm, max_centre_mm=max_centre_mm, min_groups=min_groups)
+                         min_line_mm=min_line_mm, max_centre_mm=max_centre_mm, min_groups=min_groups,
+                         labels=labels)
         if out["bound_deg"] is None:
             break
         Tc = out["T_correction"] @ Tc
@@ -671,19 +675,23 @@ def _group_info(w: np.ndarray, A: np.ndarray, y: np.ndarray, U: np.ndarray, grp:
 
 
 def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: float, floor_mm: float,
-               min_line_mm: float, max_centre_mm: float, min_groups: int) -> dict:
+               min_line_mm: float, max_centre_mm: float, min_groups: int, labels: tuple | None = None) -> dict:
     """One linearised solve of :func:`pose_check` (view k's features ``G`` already registered).
 
     Unknowns: the rotation (rad, about ``c0``), the translation (mm) and the ends' common outward
-    bias (mm); the error model above."""
+    bias (mm); the error model above. With ``labels`` (view 0's and view k's names), also
+    ``sources`` (:func:`_error_sources`)."""
     A, y, var, grp, U, cls, P0, rim_of = [], [], [], [], [], [], [], []
+    # per observation block: what its errors are made of (the ends', the rims' places), by name
+    src: list = []
     for Fa, Fb, sgn in ((F0, G, -1.0), (G, F0, 1.0)):  # view k's ends on view 0's rims; view 0's on view k's
         if Fb.ends_xy_mm is None or len(Fb.ends_xy_mm) == 0:
             continue
         q, s, qo = Fb.ends_xy_mm, Fb.stripe_dir_xy, Fb.ends_out_xy
         se, se_a = _end_sigma(Fb), _end_sigma(Fa)
         own = _own_rims(Fb)
-        for ln in Fa.lines:
+        la, lb = (None, None) if labels is None else ((labels[0], labels[1]) if sgn < 0 else (labels[1], labels[0]))
+        for li, ln in enumerate(Fa.lines):
             if ln["length_mm"] < min_line_mm:
                 continue
             if USE_CREASES and _same_rim(ln, Fb.creases):
@@ -727,6 +735,8 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
             cls.append(np.full(m, 0 if ns >= GRAZE_NS else 1))
             grp.append(np.full(m, len(P0) - 1))
             rim_of.append(_physical_rim(ln, F0.lines if sgn > 0 else [], rim_of))
+            src.append(("rim", la, li, lb, np.flatnonzero(sel), sgn * se * float(n @ s), sgn * floor_mm * n, -sgn,
+                        0 if ns >= GRAZE_NS else 1))
     for a, b in _matched_creases(F0, G) if USE_CREASES else ():
         # a crease of both views: view k's across view 0's at its point, and the angle between them
         d, pb = a["direction_xy"], b["point_xy_mm"]
@@ -743,6 +753,8 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
         cls.append(np.array([2, 3]))
         grp.append(np.full(2, len(P0) - 1))
         rim_of.append(("crease", id(a)))
+        src.append(("crease", labels, _index_of(a, F0.creases), _index_of(b, G.creases), ta,
+                    a["offset_var_mm2"], a["angle_var_rad2"], b["offset_var_mm2"], b["angle_var_rad2"]))
     best = _matched_circles(F0, G, max_centre_mm)
     if best is not None:
         a, c, sc2 = best
@@ -755,6 +767,8 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
         cls.append(np.full(2, 2))
         grp.append(np.full(2, len(P0) - 1))
         rim_of.append(("circle",))
+        src.append(("circle", labels, _index_of(a, F0.circles), _index_of(c, G.circles),
+                    a["rms_mm"] ** 2 / (a["n"] / 2), c["rms_mm"] ** 2 / (c["n"] / 2)))
     out = {"rotation_deg": None, "rotation_sigma_deg": None, "translation_mm": None, "translation_sigma_mm": None,
            "bound_deg": None, "bound_mm": None, "n_points": 0, "n_features": 0, "chi2": None,
            "T_correction": np.eye(4)}
@@ -822,6 +836,7 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
     out.update(n_points=int(use.sum()), n_features=int(len(groups)))
     if x is None or len(groups) < min_groups:
         return out
+    C_model = C[:3, :3].copy()  # (before the chi-square's and the jackknife's scaling)
     # reduced chi-square with the shared errors (r^T C_g^-1 r per group)
     _, _, q = _group_info(np.where(use, 1.0 / (var * scale[cls]), 0.0), A, y - A @ x, U, grp, shared())
     chi2 = float(q.sum() / max(1, int(use.sum()) - 4))
@@ -854,6 +869,87 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
                bound_deg=float(np.degrees(abs(th) + 2 * sig_th)), bound_mm=float(np.linalg.norm(tr) + 2 * sig_t),
                T_correction=Tc, covariance=C, end_bias_mm=float(x[3]), class_scale=scale.copy(),
                rim_tau_mm=float(np.sqrt(tau2)))
+    if labels is not None:
+        w = np.where(use, 1.0 / (var * scale[cls]), 0.0)
+        out["sources"] = _error_sources(w, A, U, grp, shared(), prior, src, scale, np.sqrt(tau2), labels)
+        out["model_covariance"] = C_model
+    return out
+
+
+def _index_of(item: dict, items: list) -> int:
+    """The place of ``item`` (that very object) in ``items``."""
+    return next(i for i, it in enumerate(items) if it is item)
+
+
+def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray, P: np.ndarray, prior: np.ndarray,
+                   src: list, scale: np.ndarray, tau: float, labels: tuple) -> dict:
+    """The pair's correction (rotation rad, translation mm, end bias mm) as a linear function of
+    unit error sources of :func:`_pose_step`'s model, by name: {name: (4,) response}. The
+    estimate is ``x = F^-1 sum_g A_g^T Wt_g y_g`` (``Wt_g`` the inverse of the group's
+    covariance ``diag(1 / w) + U_g P_g U_g^T``), so one source's response is ``F^-1 A_g^T Wt_g``
+    times the observations' coefficients on it, summed over the groups it enters. The sources:
+
+    * an end of one view (``("end", view, index, "s" | "x" | "y")``: along its stripe, sigma
+      ``sigma_end``, and the floor across the plane), shared by every pair where that end lies
+      on a rim of the other view;
+    * a rim of one view (``("line", view, index, "o" | "s")``: its offset, with the feature's
+      systematic ``tau`` of this pair, and its slope), shared by every pair that uses that rim;
+    * a circle's or a crease's place (``("circle" | "crease", view, index, ...)``), likewise; the
+      centres' and creases' ``tau`` is the pair's own (``("tau", labels, ...)``);
+    * the ends' common outward bias (``("bias",)``, prior ``END_BIAS_PRIOR_MM``): the rig's, one
+      for every pair.
+
+    With the sources' variances those of the model, ``sum r r^T`` is the fit's covariance before its
+    chi-square and jackknife scaling (tested); :func:`pose_graph` takes the sources two pairs
+    share as their errors' covariance."""
+    n_g = len(P)
+    Fg, _, _ = _group_info(w, A, np.zeros(len(w)), U, grp, P)
+    Fi = np.linalg.inv(prior + Fg.sum(0))
+    out: dict = {}
+
+    def add(key, r):
+        out[key] = out.get(key, 0.0) + r
+
+    order = np.argsort(grp, kind="stable")
+    starts = np.searchsorted(grp[order], np.arange(n_g + 1))
+    for g, info in enumerate(src):
+        o = order[starts[g]:starts[g + 1]]
+        Wd = w[o]
+        Ag, Ug = A[o], U[o]
+        K = Ag.T * Wd  # A^T D^-1 (4, m)
+        if np.all(P[g] > 0):
+            M = (Ug.T * Wd) @ Ug + np.diag(1.0 / P[g])
+            K = K - (K @ Ug) @ np.linalg.solve(M, Ug.T * Wd)
+        K = Fi @ K  # (4, m): the correction's response to each observation
+        kind = info[0]
+        if kind == "rim":
+            _, la, li, lb, idx, c_s, c_xy, c_line, k_cls = info
+            sc = float(np.sqrt(scale[k_cls]))
+            Rs, Rx, Ry = K * (c_s * sc), K * (c_xy[0] * sc), K * (c_xy[1] * sc)
+            for j, e in enumerate(idx.tolist()):
+                add(("end", lb, e, "s"), Rs[:, j])
+                add(("end", lb, e, "x"), Rx[:, j])
+                add(("end", lb, e, "y"), Ry[:, j])
+            add(("line", la, li, "o"), K @ (Ug[:, 0] * (c_line * np.sqrt(P[g, 0]))))
+            add(("line", la, li, "s"), K @ (Ug[:, 1] * (c_line * np.sqrt(P[g, 1]))))
+        elif kind == "circle":
+            _, lab, ia, ic, va, vc = info
+            s2 = np.sqrt(scale[2])
+            for ax in range(2):
+                add(("circle", lab[0], ia, ax), K[:, ax] * (s2 * np.sqrt(va)))
+                add(("circle", lab[1], ic, ax), K[:, ax] * (-s2 * np.sqrt(vc)))
+                add(("tau", lab, g, ax), K[:, ax] * tau)
+        else:  # a crease pair: rows offset, angle
+            _, lab, ia, ib, ta, a_off, a_ang, b_off, b_ang = info
+            s2, s3 = np.sqrt(scale[2]), np.sqrt(scale[3])
+            add(("crease", lab[0], ia, "o"), K[:, 0] * (s2 * np.sqrt(a_off)))
+            add(("crease", lab[0], ia, "f"), K[:, 0] * (s2 * CREASE_FLOOR_MM))
+            add(("crease", lab[0], ia, "a"), K[:, 0] * (s2 * ta * np.sqrt(a_ang)) + K[:, 1] * (s3 * np.sqrt(a_ang)))
+            add(("crease", lab[1], ib, "o"), K[:, 0] * (-s2 * np.sqrt(b_off)))
+            add(("crease", lab[1], ib, "f"), K[:, 0] * (s2 * CREASE_FLOOR_MM))
+            add(("crease", lab[1], ib, "a"), K[:, 1] * (-s3 * np.sqrt(b_ang)))
+            add(("tau", lab, g), K[:, 0] * tau)
+    add(("bias",), -Fi[:, 3] * np.sqrt(prior[3, 3]))
     return out
 
 
@@ -935,14 +1031,14 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
     c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
     if n < 2 or any(F is None for F in feats):
         return None
-    A, b, Wb = [], [], []
+    A, b, Wb, src = [], [], [], []
     seen = np.zeros(n, dtype=bool)
     seen[0] = True
     n_pairs = 0
     for i in range(n):
         Fi = _moved(feats[i], T[i])
         for j in range(i + 1, n):
-            c = pose_check(Fi, feats[j], T[j], centre_xy=c0, **check_kw)
+            c = pose_check(Fi, feats[j], T[j], centre_xy=c0, labels=(i, j), **check_kw)
             if c["bound_deg"] is None:
                 continue
             n_pairs += 1
@@ -955,6 +1051,7 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
             A.append(r)
             b.append(np.r_[np.radians(c["rotation_deg"]), np.asarray(c["translation_mm"], dtype=np.float64)])
             Wb.append(np.linalg.inv(c["covariance"]))  # the pair's (rotation rad, translation) weight
+            src.append((c["sources"], c["covariance"]))
     if not seen.all():
         return None
     H = sum(r.T @ Wk @ r for r, Wk in zip(A, Wb))
@@ -964,8 +1061,13 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
     S = np.linalg.inv(H)
     chi2 = float(sum((x - r @ d) @ Wk @ (x - r @ d) for r, Wk, x in zip(A, Wb, b)) / max(1, 3 * len(A) - len(d)))
     S = S * max(1.0, chi2)
+    # the pairs' errors are not independent: each view's ends and rims enter every pair it is in
+    Hi = np.linalg.inv(H)
+    B = np.hstack([r.T @ Wk for r, Wk in zip(A, Wb)])
+    Sc = Hi @ B @ _pairs_covariance(src) @ B.T @ Hi * max(1.0, chi2)
     out = {"T_correction": [np.eye(4)], "rotation_deg": [0.0], "translation_mm": [np.zeros(2)],
-           "rotation_sigma_deg": [0.0], "translation_sigma_mm": [0.0], "chi2": chi2, "n_pairs": n_pairs}
+           "rotation_sigma_deg": [0.0], "translation_sigma_mm": [0.0], "rotation_sigma_independent_deg": [0.0],
+           "translation_sigma_independent_mm": [0.0], "chi2": chi2, "n_pairs": n_pairs}
     for k in range(1, n):
         q = slice(3 * (k - 1), 3 * k)
         th, tr = float(d[q][0]), d[q][1:]
@@ -973,6 +1075,35 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
         out["T_correction"].append(_small_motion(th, tr, c0))
         out["rotation_deg"].append(float(np.degrees(th)))
         out["translation_mm"].append(tr)
-        out["rotation_sigma_deg"].append(float(np.degrees(np.sqrt(Sk[0, 0]))))
-        out["translation_sigma_mm"].append(float(np.sqrt(np.max(np.linalg.eigvalsh(Sk[1:, 1:])))))
+        out["rotation_sigma_deg"].append(float(np.degrees(np.sqrt(Sc[q, q][0, 0]))))
+        out["translation_sigma_mm"].append(float(np.sqrt(np.max(np.linalg.eigvalsh(Sc[q, q][1:, 1:])))))
+        out["rotation_sigma_independent_deg"].append(float(np.degrees(np.sqrt(Sk[0, 0]))))
+        out["translation_sigma_independent_mm"].append(float(np.sqrt(np.max(np.linalg.eigvalsh(Sk[1:, 1:])))))
     return out
+
+
+def _sqrtm(C: np.ndarray) -> np.ndarray:
+    """The symmetric square root of a symmetric positive definite matrix."""
+    lam, V = np.linalg.eigh(C)
+    return (V * np.sqrt(np.maximum(lam, 0.0))) @ V.T
+
+
+def _pairs_covariance(pairs: list) -> np.ndarray:
+    """(3P, 3P) the joint covariance of P pairs' corrections (rotation rad, translation mm), each
+    pair ``(sources, covariance)`` from :func:`pose_check` with ``labels``: the pairs' responses to
+    the error sources they share (:func:`_error_sources`), each pair's rescaled so that its own
+    block is its stated covariance (``C^1/2 Cs^-1/2`` on the responses, ``Cs`` their own sum: the
+    chi-square and jackknife scaling that the stated one has, with the sources' correlations)."""
+    names: dict = {}
+    for srcs, _ in pairs:
+        for key in srcs:
+            names.setdefault(key, len(names))
+    rows = []
+    for srcs, C in pairs:
+        L = np.zeros((3, len(names)))
+        for key, r in srcs.items():
+            L[:, names[key]] = np.asarray(r)[:3]
+        Cs = L @ L.T
+        rows.append(_sqrtm(C) @ np.linalg.inv(_sqrtm(Cs)) @ L)
+    L = np.vstack(rows)
+    return L @ L.T

@@ -621,6 +621,28 @@ GRAPH_MAX_CHI2 = 1.5
 #: show it off (the graph uses every pair's rims, view 0's among them); off: the graph only where
 #: view 0's rims do not fix the view, or confirming them against a refusal.
 GRAPH_FIRST = True
+#: Which pose-graph standard deviation decides whether the graph fixes a view (the pose it takes,
+#: not its verdict): "independent" (the pairs taken as independent, ``pose_graph``'s
+#: ``rotation_sigma_independent_deg``: what ``RIM_REFINE_DEG`` was chosen with) or "shared" (with
+#: the pairs' shared error sources, ``rotation_sigma_deg``, 1.07-1.34 x larger). With "shared", two
+#: views of the 93 (laser15: independent scan 1 view 1, control 102 view 1) keep their height-image
+#: pose, 0.055 deg / 0.111 mm and 0.127 mm off, where the graph's is within 0.023 deg / 0.014 mm.
+GRAPH_PICK_SIGMA = "independent"
+#: A view at its pose graph's pose whose graph is consistent (chi-square within ``GRAPH_MAX_CHI2``)
+#: is verified in rotation / translation also where the graph's own bound is within the tolerance
+#: (an alternative to view 0's rims' bound there; the height images must still agree): this many
+#: of the graph's standard deviations with the pairs' shared error sources (``pose_graph``: at the
+#: true poses, the 72 graph poses of the 93 benchmark views, the graph's rotation errors over them
+#: have median 0.65, rms 1.00, 90th percentile 1.65 -- a normal sample's -- where the independent
+#: pairs' gave 0.80 / 1.23 / 2.04, worst 3.4), the translation's with the shared end offset in
+#: quadrature. Three, not the rims' two: with an honest standard deviation the chance that a view
+#: is off by more than its bound is the normal tail, 4.6 % beyond 2 sigma (an expected 3 of the
+#: benchmark's 64 consistent graph poses; one is: independent control 104 view 1, 0.054 deg off at
+#: 2.5 sigma, which two sigma would make ``ok``), 0.27 % beyond 3 (0.2 expected): the bound that
+#: keeps the expected count of wrong ``ok`` views of a benchmark of about 100 below one in five.
+#: (laser15, the 93 views: 2 more ``ok``, both right -- simulator seeds 4 view 2 and 11 view 3.)
+GRAPH_VERIFIES = True
+GRAPH_BOUND_SIGMAS = 3.0
 #: A stripe-end offset every view shares in its own platform frame (fixed to the rig: the sheet's
 #: side, the scan direction, the camera's view) moves every rim feature by the same b, so the
 #: registration places view k off by (I - R_k) b while every pair of views' rims agree: no check
@@ -750,9 +772,15 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
         sr, st = c["rotation_sigma_deg"], c["translation_sigma_mm"]
         shown_off = c["bound_deg"] is not None and (abs(c["rotation_deg"]) > RIM_REFINE_DEG + 2 * sr
                                                    or float(np.linalg.norm(c["translation_mm"])) > RIM_REFINE_MM + 2 * st)
+        # (the graph's correction, and the standard deviations that decide whether it fixes the view)
+        sfx = ("_independent_deg", "_independent_mm") if GRAPH_PICK_SIGMA == "independent" else ("_deg", "_mm")
         g = None if graph is None else (graph["T_correction"][k], graph["rotation_deg"][k],
                                         float(np.linalg.norm(graph["translation_mm"][k])),
-                                        graph["rotation_sigma_deg"][k], graph["translation_sigma_mm"][k])
+                                        graph["rotation_sigma" + sfx[0]][k], graph["translation_sigma" + sfx[1]][k])
+        g_sd = None if graph is None else {
+            "rotation_sigma_deg": graph["rotation_sigma_deg"][k], "translation_sigma_mm": graph["translation_sigma_mm"][k],
+            "rotation_sigma_independent_deg": graph["rotation_sigma_independent_deg"][k],
+            "translation_sigma_independent_mm": graph["translation_sigma_independent_mm"][k]}
         firm = c["bound_deg"] is not None and 2 * sr <= RIM_REFINE_DEG and 2 * st <= RIM_REFINE_MM
         g_firm = g is not None and 2 * g[3] <= RIM_REFINE_DEG and 2 * g[4] <= RIM_REFINE_MM
         pick = None
@@ -780,7 +808,8 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
             moved = {"refined": True, "refined_from": pick[0], "refined_by_deg": pick[2], "refined_by_mm": pick[3],
                      "T_view0_from_view": Tk}
             if pick[0] != "rims":
-                moved.update(graph_rotation_sigma_deg=g[3], graph_translation_sigma_mm=g[4],
+                moved.update(graph_rotation_sigma_deg=g_sd["rotation_sigma_deg"],
+                             graph_translation_sigma_mm=g_sd["translation_sigma_mm"],
                              graph_chi2=graph["chi2"], graph_pairs=graph["n_pairs"])
             c = pose_check(feats[0], feats[k], Tk, centre_xy=centre)
         off = None if c["translation_mm"] is None else float(np.linalg.norm(c["translation_mm"]))
@@ -819,11 +848,20 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                 why.append(f"its rims are {off:.3f} mm (+-{c['translation_sigma_mm']:.3f}) off view 0's"
                            + ("" if firm_t else UNCERTAIN_NOTE))
                 refuse |= max_translation_error_mm > 0 and firm_t
+            # at its consistent graph's pose, the graph's own bounds (the pairs' shared errors in
+            # its standard deviations; at that pose its correction is 0) verify as view 0's rims do
+            g_bd = g_bm = None
+            if (GRAPH_VERIFIES and moved.get("refined_from") == "pose graph" and graph["chi2"] <= GRAPH_MAX_CHI2):
+                g_bd = GRAPH_BOUND_SIGMAS * graph["rotation_sigma_deg"][k]
+                g_bm = GRAPH_BOUND_SIGMAS * float(np.hypot(graph["translation_sigma_mm"][k], shared))
+                info.update(graph_bound_deg=g_bd, graph_bound_mm=g_bm)
             if not why:
-                if c["bound_deg"] > max_rotation_error_deg:
-                    why.append(f"rotation verified to {c['bound_deg']:.3f} deg only")
-                if bound_mm > max_translation_error_mm:
-                    why.append(f"translation verified to {bound_mm:.3f} mm only")
+                if c["bound_deg"] > max_rotation_error_deg and not (g_bd is not None and g_bd <= max_rotation_error_deg):
+                    why.append(f"rotation verified to {c['bound_deg']:.3f} deg only"
+                               + ("" if g_bd is None else f" (by the pose graph to {g_bd:.3f})"))
+                if bound_mm > max_translation_error_mm and not (g_bm is not None and g_bm <= max_translation_error_mm):
+                    why.append(f"translation verified to {bound_mm:.3f} mm only"
+                               + ("" if g_bm is None else f" (by the pose graph to {g_bm:.3f})"))
             # the rims' pose is confirmed by the height images' only where the two agree within the
             # tolerance (two independent estimates; a bias all of one view's ends share is not in
             # the rims' standard deviation)
@@ -834,8 +872,8 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                     why.append(f"its rims and its height images disagree by {moved['refined_by_mm']:.3f} mm")
         ok = not why
         if g is not None:  # the graph's correction at the registration's pose (evidence; it verifies nothing)
-            info["pose_graph"] = {"rotation_deg": g[1], "translation_mm": g[2], "rotation_sigma_deg": g[3],
-                                  "translation_sigma_mm": g[4], "chi2": graph["chi2"], "n_pairs": graph["n_pairs"]}
+            info["pose_graph"] = {"rotation_deg": g[1], "translation_mm": g[2], **g_sd, "chi2": graph["chi2"],
+                                  "n_pairs": graph["n_pairs"]}
         out.append({**info, **moved, "verdict": "ok" if ok else "doubtful",
                     "reason": "verified within the tolerance" if ok else "; ".join(why), "refuse": refuse})
     return out
