@@ -860,8 +860,14 @@ def check_registration(obj: list, frames: list, steps: list, T: list, *, max_rot
                     why.append(f"rotation verified to {c['bound_deg']:.3f} deg only"
                                + ("" if g_bd is None else f" (by the pose graph to {g_bd:.3f})"))
                 if bound_mm > max_translation_error_mm and not (g_bm is not None and g_bm <= max_translation_error_mm):
-                    why.append(f"translation verified to {bound_mm:.3f} mm only"
-                               + ("" if g_bm is None else f" (by the pose graph to {g_bm:.3f})"))
+                    if c["translation_sigma_mm"] >= CUE_DEGENERATE_FACTOR * max(max_translation_error_mm, 1e-9):
+                        # parallel features only (creases along the stripes, parallel rims): the
+                        # rotation and the translation across them are fixed, not the one along them
+                        why.append(f"translation not verified: the features shared with view 0 leave it free along "
+                                   f"one direction (+-{c['translation_sigma_mm']:.0f} mm; parallel rims or creases only)")
+                    else:
+                        why.append(f"translation verified to {bound_mm:.3f} mm only"
+                                   + ("" if g_bm is None else f" (by the pose graph to {g_bm:.3f})"))
             # the rims' pose is confirmed by the height images' only where the two agree within the
             # tolerance (two independent estimates; a bias all of one view's ends share is not in
             # the rims' standard deviation)
