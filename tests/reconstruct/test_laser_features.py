@@ -235,6 +235,42 @@ def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(grap
     assert pipeline.check_registration([P for P, _ in scans], [f for _, f in scans], steps, reg)[3]["refuse"]
 
 
+@pytest.mark.parametrize("verifies", [True, False])
+def test_a_view_at_its_pose_graph_pose_carries_the_graphs_three_sigma_bound(verifies, monkeypatch):
+    # four synthetic views with small known errors: each view takes its consistent graph's pose and
+    # carries the graph's own bound, GRAPH_BOUND_SIGMAS x the graph's shared-source sigma (the
+    # translation's with the shared end offset); with a tolerance tighter than both bounds the
+    # reason names both (the graph's in brackets); with GRAPH_VERIFIES off there is no graph bound
+    from fusedge.reconstruct.laser import pipeline
+    from fusedge.reconstruct.laser.features import pose_graph
+
+    monkeypatch.setattr(pipeline, "GRAPH_VERIFIES", verifies)
+    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
+    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    scans = [_scan(T, seed=20 + k, end_sigma_mm=0.05, along_mm=0.05) for k, T in enumerate(Ts)]
+    errs = [_planar(0.0, (0.0, 0.0)), _planar(0.02, (0.03, 0.0)), _planar(-0.01, (0.0, 0.02)),
+            _planar(0.0, (0.02, -0.01))]
+    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
+    steps = [((0.0, 1.0, 0.0), 0.8)] * 4
+    obj, fr = [P for P, _ in scans], [f for _, f in scans]
+    checks = pipeline.check_registration(obj, fr, steps, reg)
+    feats, centre = pipeline.view_rim_features(obj, fr, steps)
+    g = pose_graph(feats, reg, centre_xy=centre)
+    for k in range(1, 4):
+        c = checks[k]
+        assert c["refined_from"] == "pose graph" and c["verdict"] == "ok", c["reason"]
+        if not verifies:
+            assert "graph_bound_deg" not in c
+            continue
+        assert c["graph_bound_deg"] == pytest.approx(3.0 * g["rotation_sigma_deg"][k], rel=1e-9)
+        assert c["graph_bound_mm"] == pytest.approx(3.0 * np.hypot(g["translation_sigma_mm"][k],
+                                                                   c["shared_offset_sigma_mm"]), rel=1e-9)
+    tight = pipeline.check_registration(obj, fr, steps, reg, max_rotation_error_deg=0.015)
+    for k in range(1, 4):
+        assert tight[k]["verdict"] == "doubtful"
+        assert ("(by the pose graph to" in tight[k]["reason"]) == verifies, tight[k]["reason"]
+
+
 def test_ransac_pairs_are_distinct_and_uniform():
     # the two-point hypotheses: two distinct indices each, every ordered pair of n equally likely
     # (chi-square over the n (n - 1) pairs), the same pairs from the same seed
