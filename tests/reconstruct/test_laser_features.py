@@ -53,6 +53,20 @@ def _as4(T3):
     return T
 
 
+#: four views turned 0 / 90 / 180 / 270 deg (+ a few degrees), placed apart
+TURNS, OFFS = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
+
+
+def _four_scans(errs, seed=20):
+    """The four views' scans (ends scattered by 0.05 mm, sampled every 0.05 mm) registered with
+    the known errors ``errs`` (3x3 planar, one per view): (true poses, points, frame ids,
+    registrations, scan steps)."""
+    Ts = [_planar(a, t) for a, t in zip(TURNS, OFFS)]
+    scans = [_scan(T, seed=seed + k, end_sigma_mm=0.05, along_mm=0.05) for k, T in enumerate(Ts)]
+    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
+    return Ts, [P for P, _ in scans], [f for _, f in scans], reg, [((0.0, 1.0, 0.0), 0.8)] * 4
+
+
 def test_stripe_ends_are_the_segments_outermost_points():
     # two frames: one segment [0, 10] mm, one split by a 3 mm gap into [0, 4] and [7, 10]
     x1 = np.arange(0.0, 10.01, 0.5)
@@ -137,8 +151,7 @@ def test_pose_graph_undoes_known_errors_of_four_views():
     # more firmly than by its direct pair alone (measured 0.007 vs 0.013 deg)
     from fusedge.reconstruct.laser.features import pose_check, pose_graph
 
-    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
-    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    Ts = [_planar(a, t) for a, t in zip(TURNS, OFFS)]
     feats = [rim_features(*_scan(T, seed=10 + k, end_sigma_mm=0.05, along_mm=0.05), (0.0, 1.0))
              for k, T in enumerate(Ts)]
     errs = [_planar(0.0, (0.0, 0.0)), _planar(0.06, (0.08, -0.05)), _planar(-0.04, (-0.1, 0.12)),
@@ -168,8 +181,7 @@ def test_pose_graph_sigma_counts_the_errors_its_pairs_share():
     # graph's standard deviation with those shared sources is at least the independent pairs' one
     from fusedge.reconstruct.laser.features import _moved, pose_check, pose_graph
 
-    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
-    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
+    Ts = [_planar(a, t) for a, t in zip(TURNS, OFFS)]
     feats = [rim_features(*_scan(T, seed=10 + k, end_sigma_mm=0.05), (0.0, 1.0)) for k, T in enumerate(Ts)]
     reg = [_as4(Ts[0] @ np.linalg.inv(T)) for T in Ts]
     centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
@@ -212,13 +224,8 @@ def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(grap
     from fusedge.reconstruct.laser import pipeline
 
     monkeypatch.setattr(pipeline, "RIM_POSE_GRAPH", graph)
-    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
-    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
-    scans = [_scan(T, seed=20 + k, end_sigma_mm=0.05, along_mm=0.05) for k, T in enumerate(Ts)]
-    errs = [_planar(0.0, (0.0, 0.0))] * 3 + [_planar(0.0, (0.2, -0.15))]
-    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
-    steps = [((0.0, 1.0, 0.0), 0.8)] * 4
-    checks = pipeline.check_registration([P for P, _ in scans], [f for _, f in scans], steps, reg)
+    Ts, obj, fr, reg, steps = _four_scans([_planar(0.0, (0.0, 0.0))] * 3 + [_planar(0.0, (0.2, -0.15))])
+    checks = pipeline.check_registration(obj, fr, steps, reg)
     c = checks[3]
     if not graph:
         assert c["refuse"] and "mm (+-" in c["reason"], c
@@ -232,7 +239,7 @@ def test_a_view_shown_off_is_moved_where_the_pose_graph_agrees_else_refused(grap
     assert abs(np.degrees(np.arctan2(D[1, 0], D[0, 0]))) < 0.025
     assert np.linalg.norm(D[:2, :2] @ centre + D[:2, 3] - centre) < 0.05
     monkeypatch.setattr(pipeline, "GRAPH_MAX_CHI2", 0.0)
-    assert pipeline.check_registration([P for P, _ in scans], [f for _, f in scans], steps, reg)[3]["refuse"]
+    assert pipeline.check_registration(obj, fr, steps, reg)[3]["refuse"]
 
 
 @pytest.mark.parametrize("verifies", [True, False])
@@ -245,14 +252,8 @@ def test_a_view_at_its_pose_graph_pose_carries_the_graphs_three_sigma_bound(veri
     from fusedge.reconstruct.laser.features import pose_graph
 
     monkeypatch.setattr(pipeline, "GRAPH_VERIFIES", verifies)
-    turns, offs = (6.0, 92.0, 183.0, 269.0), ((-25.0, -20.0), (30.0, -35.0), (40.0, 30.0), (-30.0, 35.0))
-    Ts = [_planar(a, t) for a, t in zip(turns, offs)]
-    scans = [_scan(T, seed=20 + k, end_sigma_mm=0.05, along_mm=0.05) for k, T in enumerate(Ts)]
-    errs = [_planar(0.0, (0.0, 0.0)), _planar(0.02, (0.03, 0.0)), _planar(-0.01, (0.0, 0.02)),
-            _planar(0.0, (0.02, -0.01))]
-    reg = [_as4(E @ Ts[0] @ np.linalg.inv(T)) for E, T in zip(errs, Ts)]
-    steps = [((0.0, 1.0, 0.0), 0.8)] * 4
-    obj, fr = [P for P, _ in scans], [f for _, f in scans]
+    _, obj, fr, reg, steps = _four_scans([_planar(0.0, (0.0, 0.0)), _planar(0.02, (0.03, 0.0)),
+                                          _planar(-0.01, (0.0, 0.02)), _planar(0.0, (0.02, -0.01))])
     checks = pipeline.check_registration(obj, fr, steps, reg)
     feats, centre = pipeline.view_rim_features(obj, fr, steps)
     g = pose_graph(feats, reg, centre_xy=centre)
