@@ -9,6 +9,7 @@ The public API (see :mod:`fusedge.api`), loaded lazily so that ``import fusedge`
     fusedge.fuse(range_mm, intensity, ...) -> FusionResult
     fusedge.reconstruct_laser(frames, calib, ...) -> LaserReconstruction
     fusedge.reconstruct_fringe(stacks, calib, ...) -> FringeReconstruction
+    fusedge.reconstruct_fringe_relative(frames, ...) -> RelativeFringe (one period, no calibration)
     fusedge.read_capture(folder) -> Capture
     fusedge.sim.plate(seed, ...) -> PlateScene
     fusedge.write_report(out_dir) -> Path of out_dir/report.html
@@ -33,6 +34,7 @@ _LAZY = {
     "measure_files": "fusedge.api:measure_files",
     "reconstruct_laser": "fusedge.api:reconstruct_laser",
     "reconstruct_fringe": "fusedge.api:reconstruct_fringe",
+    "reconstruct_fringe_relative": "fusedge.api:reconstruct_fringe_relative",
     "read_capture": "fusedge.api:read_capture",
     "write_report": "fusedge.api:write_report",
     "MeasureConfig": "fusedge.measure.config:MeasureConfig",

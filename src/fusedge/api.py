@@ -2,18 +2,20 @@
 
 ``import fusedge`` loads none of this (nor numpy): each name is imported when first used.
 
-=============================  ====================================================================
-``fusedge.measure``            image + cloud + camera -> :class:`~fusedge.measure.pipeline.Measurement`
-``fusedge.measure_files``      the measure job on files (what ``fusedge measure`` runs) -> result dict
-``fusedge.fuse``               range image (or cloud + camera) + intensity image -> ``FusionResult``
-``fusedge.reconstruct_laser``  laser-stripe frames + LASER.json -> ``LaserReconstruction``
-``fusedge.reconstruct_fringe`` fringe frame stacks + FRINGE.json -> ``FringeReconstruction``
-``fusedge.read_capture``       a capture folder (or its three files) -> :class:`~fusedge.io.capture.Capture`
-``fusedge.sim.plate``          a simulated drilled plate with its exact truth -> ``PlateScene``
-``fusedge.write_report``       a result folder -> its self-contained ``report.html`` (the path)
-=============================  ====================================================================
+=======================================  =============================================================================
+``fusedge.measure``                      image + cloud + camera -> :class:`~fusedge.measure.pipeline.Measurement`
+``fusedge.measure_files``                the measure job on files (what ``fusedge measure`` runs) -> result dict
+``fusedge.fuse``                         range image (or cloud + camera) + intensity image -> ``FusionResult``
+``fusedge.reconstruct_laser``            laser-stripe frames + LASER.json -> ``LaserReconstruction``
+``fusedge.reconstruct_fringe``           fringe frame stacks + FRINGE.json -> ``FringeReconstruction``
+``fusedge.reconstruct_fringe_relative``  one uncalibrated period -> phase, relative height (``RelativeFringe``)
+``fusedge.read_capture``                 a capture folder (or its three files) -> :class:`~fusedge.io.capture.Capture`
+``fusedge.sim.plate``                    a simulated drilled plate with its exact truth -> ``PlateScene``
+``fusedge.write_report``                 a result folder -> its self-contained ``report.html`` (the path)
+=======================================  =============================================================================
 
-Every result object has ``.to_dict()`` (the result dict; the jobs add the inputs and files).
+Every result object has ``.to_dict()`` (the result dict; the jobs add the inputs and files), but
+``RelativeFringe``: its arrays and ``stats``.
 Errors: :class:`~fusedge.errors.InputError` (bad input, the message names the argument or the
 file) and :class:`~fusedge.errors.NothingFoundError` (valid input, nothing measurable, with why).
 
@@ -37,8 +39,8 @@ import numpy as np
 
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 
-__all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "read_capture",
-           "write_report"]
+__all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "reconstruct_fringe_relative",
+           "read_capture", "write_report"]
 
 
 def _camera(camera, name: str = "camera"):
@@ -300,6 +302,69 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
         reference_stacks, _ = load_stacks(cal.reference.base_dir, cal.reference.frames,
                                           image_size=cal.camera.image_size)
     return stage(stacks, cal, reference_stacks=reference_stacks, **options)
+
+
+def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, **options):
+    """One uncalibrated fringe period -> wrapped and spatially unwrapped phase and a relative height map.
+
+    What ``fusedge reconstruct fringe FOLDER --frames PATTERN`` computes: without a calibration and
+    with one period there is no metric depth (a metric cloud needs FRINGE.json and absolute phase:
+    a period at least the projector's range, or two or more periods; :func:`reconstruct_fringe`).
+    The phase is unwrapped quality-guided, region by region (docs/reconstruct.md, "One period, no
+    calibration").
+
+    Parameters
+    ----------
+    frames : ndarray (N, H, W), or None
+        The N >= 3 frames of the period in shift order: frame k is ``a + b cos(phi - 2 pi k / N)``.
+        None: read the files of ``frames_dir`` matching ``pattern``, sorted by name (as the command).
+    frames_dir, pattern : path-like, str
+        With ``frames`` None: the folder and the glob pattern of its frames (e.g. ``"lens_crop_*.jpg"``).
+    **options
+        ``gamma`` (None: estimated from the frames with N >= 4; with N = 3 a linear projector is
+        assumed and ``stats["warnings"]`` says so), ``saturation_level`` (grey level; from the files'
+        bit depth when read), ``min_modulation`` (grey levels; read from 16-bit files it is taken on
+        the 8-bit scale and multiplied by 257, as the command does), ``max_curvature_rad``,
+        ``edge_px``, ``min_region_px`` (see
+        :func:`fusedge.reconstruct.fringe.pipeline.reconstruct_fringe_relative`).
+
+    Returns
+    -------
+    RelativeFringe
+        (H, W) float32 arrays in radians: ``wrapped``, ``unwrapped`` (NaN outside ``mask``; each
+        region its own multiple of 2 pi), ``relative`` (the unwrapped phase minus its least-squares
+        plane: proportional to height for small heights, scale and sign unknown without a
+        calibration), ``phase_sigma``; ``modulation`` and ``texture`` (grey levels), ``mask``,
+        ``labels`` (region per pixel, 1 the largest) and ``stats``.
+
+    Examples
+    --------
+    >>> import numpy as np, fusedge
+    >>> yy, xx = np.mgrid[0:120, 0:160]
+    >>> phi = 2 * np.pi * xx / 16 + 6.0 * np.exp(-((xx - 80.0) ** 2 + (yy - 60.0) ** 2) / 1800.0)  # rad: a dome
+    >>> rng = np.random.default_rng(0)
+    >>> frames = np.stack([120 + 80 * np.cos(phi - 2 * np.pi * k / 4) + rng.normal(0, 1, phi.shape)
+    ...                    for k in range(4)]).round().clip(0, 255).astype(np.uint8)
+    >>> rel = fusedge.reconstruct_fringe_relative(frames, saturation_level=255)
+    >>> float(rel.mask.mean()) > 0.99, rel.stats["n_regions"]
+    (True, 1)
+    >>> A = np.column_stack([np.ones(phi.size), xx.ravel(), yy.ravel()])
+    >>> truth = phi.ravel() - A @ np.linalg.lstsq(A, phi.ravel(), rcond=None)[0]  # the phase minus its plane
+    >>> err = rel.relative.ravel() - truth
+    >>> float(np.sqrt(np.nanmean((err - np.nanmean(err)) ** 2))) < 0.02           # rad; the noise: 0.009
+    True
+    """
+    from fusedge.reconstruct.fringe.pipeline import load_relative_frames
+    from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative as stage
+
+    if frames is None:
+        if frames_dir is None or pattern is None:
+            raise InputError("give `frames`, or `frames_dir` and `pattern`")
+        frames, sat, _ = load_relative_frames(frames_dir, pattern)
+        options.setdefault("saturation_level", sat)
+        if frames.dtype.itemsize == 2:
+            options["min_modulation"] = 257.0 * options.get("min_modulation", 6.0)
+    return stage(frames, **options)
 
 
 def read_capture(folder=None, **kw):

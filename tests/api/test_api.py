@@ -113,3 +113,50 @@ def test_api_fuse_cloud_and_camera(block_cloud):
     e = np.linalg.norm(p[:, :2] - s.corners_intensity_px, axis=1)
     assert np.median(e) <= 0.5 and e.max() <= 1.5
     assert res.to_dict()["schema_version"] == 1
+
+
+def _one_period(tmp_path, shape=(120, 160), period_px=16.0, n=4):
+    """N frames of one fringe period over a dome (8-bit, 1 GL noise) written as f_K.png; the true phase."""
+    import cv2
+
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    phi = 2 * np.pi * xx / period_px + 6.0 * np.exp(-((xx - shape[1] / 2) ** 2 + (yy - shape[0] / 2) ** 2) / 1800.0)
+    rng = np.random.default_rng(1)
+    frames = np.stack([120 + 80 * np.cos(phi - 2 * np.pi * k / n) + rng.normal(0, 1, shape)
+                       for k in range(n)]).round().clip(0, 255).astype(np.uint8)
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"f_{k}.png"), f)
+    return frames, phi
+
+
+def test_api_relative_fringe_equals_the_command(tmp_path, cli):
+    """fusedge.reconstruct_fringe_relative (arrays, or the files by pattern) gives what
+    `fusedge reconstruct fringe DIR --frames PATTERN` writes, bit for bit."""
+    import tifffile
+
+    frames, phi = _one_period(tmp_path)
+    code, out, err = cli("reconstruct", "fringe", tmp_path, "--frames", "f_*.png", "--out", tmp_path / "o", "--json")
+    assert code == 0, err
+    by_files = fusedge.reconstruct_fringe_relative(frames_dir=tmp_path, pattern="f_*.png")
+    by_arrays = fusedge.reconstruct_fringe_relative(frames, saturation_level=255)
+    for name, attr in (("phase_wrapped", "wrapped"), ("phase_unwrapped", "unwrapped"),
+                       ("relative_height", "relative"), ("phase_sigma", "phase_sigma")):
+        written = tifffile.imread(tmp_path / "o" / f"{name}.tiff")
+        assert np.array_equal(getattr(by_files, attr), written, equal_nan=True), name
+        assert np.array_equal(getattr(by_arrays, attr), written, equal_nan=True), name
+    assert by_files.stats["n_pixels"] == json.loads(out)["stats"]["n_pixels"]
+    # the phase itself: one region, the true phase minus a constant (one multiple of 2 pi)
+    assert by_files.stats["n_regions"] == 1 and by_files.mask.mean() > 0.99
+    d = (by_files.unwrapped - phi)[by_files.mask]
+    assert np.abs(d - np.median(d)).max() < 0.1  # rad; the noise 0.009 rms
+    with pytest.raises(InputError, match="frames_dir"):
+        fusedge.reconstruct_fringe_relative()
+
+
+def test_api_relative_fringe_on_the_real_lens_captures(shared_data):
+    """The real 4-step JPEG captures of a lens (../shared/data/fpp_lens_4step): the dome the command
+    gives (docs/reconstruct.md: relative height -29.53 .. 18.50 rad over one region, 92.3 % of the crop)."""
+    rel = fusedge.reconstruct_fringe_relative(frames_dir=shared_data / "fpp_lens_4step", pattern="lens_crop_*.jpg")
+    assert rel.stats["n_regions"] == 1 and 0.90 < rel.stats["valid_fraction"] < 0.95  # measured 0.923
+    lo, hi = float(np.nanmin(rel.relative)), float(np.nanmax(rel.relative))
+    assert abs(lo + 29.53) < 0.1 and abs(hi - 18.50) < 0.1, (lo, hi)
