@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 
-from fusedge.errors import InputError
+from fusedge.errors import InputError, NothingFoundError
 
 __all__ = ["reconstruct_fringe_files", "relative_fringe_files", "UNWRAP_METHODS"]
 
 UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
+
+
+@contextmanager
+def _names(frames_dir):
+    """A capture with nothing to decode is refused with its folder's name (``fusedge: nothing
+    measurable: FOLDER: reason``), as the laser job names its scan."""
+    try:
+        yield
+    except NothingFoundError as e:
+        raise NothingFoundError(f"{frames_dir}: {e}") from None
 
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
@@ -83,14 +94,15 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
 
         fine = min(stacks)
-        with timer.stage("unwrap"):
+        with timer.stage("unwrap"), _names(frames_dir):
             rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
                                               min_modulation=min_modulation * scale, edge_px=edge_px)
         return _relative_outputs(rel, [f.file for f in cal.periods()[fine]], out_dir, dtype, timer)
     try:
-        rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
-                                 min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
-                                 method=unwrap, edge_px=edge_px, joint_fit=joint_fit)
+        with _names(frames_dir):
+            rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
+                                     min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
+                                     method=unwrap, edge_px=edge_px, joint_fit=joint_fit)
     except InputError as e:
         raise InputError(str(e), calib) from None
     timer.add_ms({"decode": 1e3 * rec.stats["decode_s"], "geometry": 1e3 * rec.stats["geometry_s"]})
@@ -141,7 +153,7 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
                      frames_dir)
     scale = 257.0 if st.dtype.itemsize == 2 else 1.0
-    with timer.stage("unwrap"):
+    with timer.stage("unwrap"), _names(frames_dir):
         rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
                                           min_modulation=min_modulation * scale, edge_px=edge_px)
     return _relative_outputs(rel, names, out_dir, st.dtype, timer)
