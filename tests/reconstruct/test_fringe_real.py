@@ -11,11 +11,14 @@ from fusedge.reconstruct.fringe.phase import wrap, wrapped_phase
 
 @pytest.fixture
 def shared_data():
-    """../shared/data beside the repository, or $FUSEDGE_SHARED_DATA (for a worktree elsewhere)."""
+    """../shared/data beside the repository, or $FUSEDGE_SHARED_DIR/data (for a worktree elsewhere, as
+    tests/conftest.py reads it), or $FUSEDGE_SHARED_DATA."""
     import os
     from pathlib import Path
 
-    for d in (os.environ.get("FUSEDGE_SHARED_DATA"), Path(__file__).resolve().parents[2] / ".." / "shared" / "data"):
+    shared_dir = os.environ.get("FUSEDGE_SHARED_DIR")
+    for d in (shared_dir and Path(shared_dir) / "data", os.environ.get("FUSEDGE_SHARED_DATA"),
+              Path(__file__).resolve().parents[2] / ".." / "shared" / "data"):
         if d and Path(d).is_dir():
             return Path(d).resolve()
     pytest.skip("../shared/data is not present")
