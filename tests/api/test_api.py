@@ -153,6 +153,27 @@ def test_api_relative_fringe_equals_the_command(tmp_path, cli):
         fusedge.reconstruct_fringe_relative()
 
 
+def test_api_relative_fringe_16_bit_files_as_the_command(tmp_path, cli):
+    """16-bit frames: the API reads them as the command does (saturation 65535, --min-modulation on the
+    8-bit scale x 257), so both give the same phase, and the same as the 8-bit frames' (x 257 scales
+    the sums alike)."""
+    import cv2
+    import tifffile
+
+    frames, _ = _one_period(tmp_path)
+    d16 = tmp_path / "d16"
+    d16.mkdir()
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(d16 / f"f_{k}.png"), f.astype(np.uint16) * 257)
+    code, out, err = cli("reconstruct", "fringe", d16, "--frames", "f_*.png", "--out", tmp_path / "o16")
+    assert code == 0, err
+    rel16 = fusedge.reconstruct_fringe_relative(frames_dir=d16, pattern="f_*.png")
+    assert np.array_equal(rel16.unwrapped, tifffile.imread(tmp_path / "o16" / "phase_unwrapped.tiff"), equal_nan=True)
+    rel8 = fusedge.reconstruct_fringe_relative(frames, saturation_level=255)
+    assert np.array_equal(rel16.mask, rel8.mask)
+    np.testing.assert_allclose(rel16.unwrapped[rel16.mask], rel8.unwrapped[rel8.mask], atol=1e-4)
+
+
 def test_api_relative_fringe_on_the_real_lens_captures(shared_data):
     """The real 4-step JPEG captures of a lens (../shared/data/fpp_lens_4step): the dome the command
     gives (docs/reconstruct.md: relative height -29.53 .. 18.50 rad over one region, 92.3 % of the crop)."""
