@@ -187,12 +187,13 @@ def test_pose_graph_sigma_counts_the_errors_its_pairs_share():
     centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
     for i, j in ((0, 1), (0, 2), (1, 3)):
         c = pose_check(_moved(feats[i], reg[i]), feats[j], reg[j], centre_xy=centre, labels=(i, j))
-        R = np.array([np.asarray(r)[:3] for r in c["sources"].values()])
+        names, R = c["sources"]
+        R = R[:, :3]
         Cm = c["model_covariance"]
         s = np.sqrt(np.diag(Cm))
         np.testing.assert_allclose((R.T @ R) / np.outer(s, s), Cm / np.outer(s, s), atol=1e-6)
-        assert any(k[0] == "end" and k[1] == i for k in c["sources"]) and any(k[0] == "line" and k[1] == j
-                                                                              for k in c["sources"])
+        assert len(set(names)) == len(names)
+        assert any(k[0] == "end" and k[1] == i for k in names) and any(k[0] == "line" and k[1] == j for k in names)
     g = pose_graph(feats, reg, centre_xy=centre)
     for k in range(1, 4):
         assert g["rotation_sigma_deg"][k] >= g["rotation_sigma_independent_deg"][k]
@@ -203,10 +204,10 @@ def test_pairs_joint_covariance_keeps_each_pairs_own_and_correlates_through_shar
     from fusedge.reconstruct.laser.features import _pairs_covariance
 
     rng = np.random.default_rng(0)
-    r = {k: rng.normal(size=4) for k in "abcdef"}
+    R = rng.normal(size=(3, 4))
     C1, C3 = np.diag([4.0, 1.0, 2.0]), np.array([[2.0, 0.5, 0.0], [0.5, 1.0, 0.2], [0.0, 0.2, 3.0]])
-    same = {k: r[k] for k in "abc"}
-    S = _pairs_covariance([(same, C1), (dict(same), C1), ({k: r[k] for k in "def"}, C3)])
+    S = _pairs_covariance([((list("abc"), R), C1), ((list("cab"), R[[2, 0, 1]]), C1),
+                           ((list("def"), rng.normal(size=(3, 4))), C3)])
     np.testing.assert_allclose(S[:3, :3], C1, atol=1e-12)
     np.testing.assert_allclose(S[6:, 6:], C3, atol=1e-12)
     np.testing.assert_allclose(S[:3, 3:6], C1, atol=1e-12)  # the same sources: fully correlated

@@ -585,7 +585,8 @@ def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(
         ``report_centre_mm`` (a pocket's rim 1.5-3 mm off is still that pocket's: its offset is
         reported), while the pose solve takes only circles within ``max_centre_mm``.
         With ``labels`` (the two views' names, for :func:`pose_graph`): ``sources``, the
-        correction's linear response to each error source of the fit's model (:func:`_pose_step`).
+        correction's linear response to each error source of the fit's model (names, (S, 4)
+        responses: :func:`_error_sources`) and ``model_covariance``, the fit's before its scaling.
     """
     c0 = np.asarray(centre_xy, dtype=np.float64)[:2]
     circle = _matched_circles(F0, _moved(Fk, T_k), report_centre_mm)
@@ -601,6 +602,8 @@ def pose_check(F0: RimFeatures, Fk: RimFeatures, T_k: np.ndarray, *, centre_xy=(
             break
     out["circle_offset_mm"], out["circle_sigma_mm"] = (None, None) if circle is None else (
         float(np.linalg.norm(circle[0]["centre_xy_mm"] - circle[1]["centre_xy_mm"])), float(np.sqrt(circle[2])))
+    if "source_inputs" in out:
+        out["sources"] = _error_sources(*out.pop("source_inputs"))
     if out["bound_deg"] is None:
         return out
     # the total correction, with the last step's uncertainty
@@ -680,7 +683,7 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
 
     Unknowns: the rotation (rad, about ``c0``), the translation (mm) and the ends' common outward
     bias (mm); the error model above. With ``labels`` (view 0's and view k's names), also
-    ``sources`` (:func:`_error_sources`)."""
+    ``source_inputs`` (:func:`_error_sources`' arguments) and ``model_covariance``."""
     A, y, var, grp, U, cls, P0, rim_of = [], [], [], [], [], [], [], []
     # per observation block: what its errors are made of (the ends', the rims' places), by name
     src: list = []
@@ -871,7 +874,8 @@ def _pose_step(F0: RimFeatures, G: RimFeatures, c0: np.ndarray, *, gate_mm: floa
                rim_tau_mm=float(np.sqrt(tau2)))
     if labels is not None:
         w = np.where(use, 1.0 / (var * scale[cls]), 0.0)
-        out["sources"] = _error_sources(w, A, U, grp, shared(), prior, src, scale, np.sqrt(tau2), labels)
+        # (what _error_sources needs: pose_check computes them for its last step only)
+        out["source_inputs"] = (w, A, U, grp, shared(), prior, src, scale, np.sqrt(tau2), labels)
         out["model_covariance"] = C_model
     return out
 
@@ -882,9 +886,9 @@ def _index_of(item: dict, items: list) -> int:
 
 
 def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray, P: np.ndarray, prior: np.ndarray,
-                   src: list, scale: np.ndarray, tau: float, labels: tuple) -> dict:
+                   src: list, scale: np.ndarray, tau: float, labels: tuple) -> tuple[list, np.ndarray]:
     """The pair's correction (rotation rad, translation mm, end bias mm) as a linear function of
-    unit error sources of :func:`_pose_step`'s model, by name: {name: (4,) response}. The
+    unit error sources of :func:`_pose_step`'s model: (their names, (S, 4) responses). The
     estimate is ``x = F^-1 sum_g A_g^T Wt_g y_g`` (``Wt_g`` the inverse of the group's
     covariance ``diag(1 / w) + U_g P_g U_g^T``), so one source's response is ``F^-1 A_g^T Wt_g``
     times the observations' coefficients on it, summed over the groups it enters. The sources:
@@ -905,10 +909,12 @@ def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray,
     n_g = len(P)
     Fg, _, _ = _group_info(w, A, np.zeros(len(w)), U, grp, P)
     Fi = np.linalg.inv(prior + Fg.sum(0))
-    out: dict = {}
+    keys: list = []
+    rows: list = []
 
     def add(key, r):
-        out[key] = out.get(key, 0.0) + r
+        keys.append(key)
+        rows.append(np.atleast_2d(r))
 
     order = np.argsort(grp, kind="stable")
     starts = np.searchsorted(grp[order], np.arange(n_g + 1))
@@ -925,11 +931,9 @@ def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray,
         if kind == "rim":
             _, la, li, lb, idx, c_s, c_xy, c_line, k_cls = info
             sc = float(np.sqrt(scale[k_cls]))
-            Rs, Rx, Ry = K * (c_s * sc), K * (c_xy[0] * sc), K * (c_xy[1] * sc)
-            for j, e in enumerate(idx.tolist()):
-                add(("end", lb, e, "s"), Rs[:, j])
-                add(("end", lb, e, "x"), Rx[:, j])
-                add(("end", lb, e, "y"), Ry[:, j])
+            for ax, cf in (("s", c_s), ("x", c_xy[0]), ("y", c_xy[1])):
+                keys.extend(("end", lb, e, ax) for e in idx.tolist())
+                rows.append((K * (cf * sc)).T)
             add(("line", la, li, "o"), K @ (Ug[:, 0] * (c_line * np.sqrt(P[g, 0]))))
             add(("line", la, li, "s"), K @ (Ug[:, 1] * (c_line * np.sqrt(P[g, 1]))))
         elif kind == "circle":
@@ -950,7 +954,12 @@ def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray,
             add(("crease", lab[1], ib, "a"), K[:, 1] * (-s3 * np.sqrt(b_ang)))
             add(("tau", lab, g), K[:, 0] * tau)
     add(("bias",), -Fi[:, 3] * np.sqrt(prior[3, 3]))
-    return out
+    # one response per source (an end on two rims of the other view enters two groups: summed)
+    names: dict = {}
+    ix = np.fromiter((names.setdefault(k, len(names)) for k in keys), dtype=np.intp, count=len(keys))
+    R = np.zeros((len(names), 4))
+    np.add.at(R, ix, np.vstack(rows))
+    return list(names), R
 
 
 #: The chamfers' and ramps' creases (:func:`crease_line`) as features of the rim check: a crease
@@ -1090,20 +1099,18 @@ def _sqrtm(C: np.ndarray) -> np.ndarray:
 
 def _pairs_covariance(pairs: list) -> np.ndarray:
     """(3P, 3P) the joint covariance of P pairs' corrections (rotation rad, translation mm), each
-    pair ``(sources, covariance)`` from :func:`pose_check` with ``labels``: the pairs' responses to
+    pair ``((names, responses), covariance)`` from :func:`pose_check` with ``labels``: the pairs' responses to
     the error sources they share (:func:`_error_sources`), each pair's rescaled so that its own
     block is its stated covariance (``C^1/2 Cs^-1/2`` on the responses, ``Cs`` their own sum: the
     chi-square and jackknife scaling that the stated one has, with the sources' correlations)."""
     names: dict = {}
-    for srcs, _ in pairs:
-        for key in srcs:
-            names.setdefault(key, len(names))
-    rows = []
-    for srcs, C in pairs:
-        L = np.zeros((3, len(names)))
-        for key, r in srcs.items():
-            L[:, names[key]] = np.asarray(r)[:3]
-        Cs = L @ L.T
-        rows.append(_sqrtm(C) @ np.linalg.inv(_sqrtm(Cs)) @ L)
-    L = np.vstack(rows)
-    return L @ L.T
+    idx = [np.fromiter((names.setdefault(k, len(names)) for k in keys), dtype=np.intp, count=len(keys))
+           for (keys, _), _ in pairs]
+    # (einsum, not BLAS: a multi-threaded product of these thin matrices costs 0.1-0.2 s of thread
+    # start-up and spinning on a loaded machine, against about 1 ms)
+    L = np.zeros((3 * len(pairs), len(names)))
+    for p, (((_, R), C), ix) in enumerate(zip(pairs, idx)):
+        Rp = R[:, :3]
+        G = _sqrtm(C) @ np.linalg.inv(_sqrtm(np.einsum("si,sj->ij", Rp, Rp)))
+        L[3 * p:3 * p + 3, ix] = np.einsum("ij,sj->is", G, Rp)
+    return np.einsum("ik,jk->ij", L, L)
