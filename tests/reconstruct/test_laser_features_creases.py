@@ -5,6 +5,7 @@ alone; a stripe end that runs on down a slope (a cut) is matched to no rim. Synt
 known chamfered block (no pockets, no walls on the top face: only creases)."""
 
 import numpy as np
+import pytest
 
 from fusedge.reconstruct.laser.features import crease_line, pose_check, rim_features
 
@@ -13,15 +14,12 @@ RAMP_X0, RAMP_DEG = 60.0, 18.0
 BAND_MM = 0.15
 
 
-def _height(xy):
-    x, y = xy[:, 0], xy[:, 1]
-    e = np.minimum(np.minimum(x, L_MM - x), np.minimum(y, W_MM - y))
-    h = H_MM - np.clip(CH_MM - e, 0.0, None)
-    h = np.minimum(h, H_MM - np.clip(x - RAMP_X0, 0.0, None) * np.tan(np.radians(RAMP_DEG)))
-    return np.where(e >= 0, h, -1.0)
+@pytest.fixture
+def height(chamfered_block):
+    return chamfered_block(L_MM, W_MM, H_MM, CH_MM, RAMP_X0, RAMP_DEG, outside_mm=-1.0)
 
 
-def _scan(rng, angle_deg=30.0, step_mm=0.5, along_mm=0.3, noise_mm=0.02, T=None):
+def _scan(rng, height, angle_deg=30.0, step_mm=0.5, along_mm=0.3, noise_mm=0.02, T=None):
     """Stripes across the scan direction (``angle_deg`` from x) every ``step_mm``, a point every
     ``along_mm``; each point in the view's own frame (``T``: part -> view, 3x3 planar)."""
     a = np.radians(angle_deg)
@@ -32,7 +30,7 @@ def _scan(rng, angle_deg=30.0, step_mm=0.5, along_mm=0.3, noise_mm=0.02, T=None)
     s = np.arange(-70.0, 70.0, along_mm)
     for k, t in enumerate(np.arange(-60.0, 60.0, step_mm)):
         q = c + t * v + s[:, None] * u
-        z = _height(q)
+        z = height(q)
         keep = z > 0.5
         p = np.column_stack([q[keep], z[keep] + rng.normal(0, noise_mm, keep.sum())])
         pts.append(p)
@@ -50,8 +48,8 @@ def _planar(deg, tx, ty):
     return np.array([[c, -s, tx], [s, c, ty], [0.0, 0.0, 1.0]])
 
 
-def test_crease_line_places_the_chamfer_and_the_ramp_crease_from_the_faces(rng):
-    F, P, f, top = _scan(rng)
+def test_crease_line_places_the_chamfer_and_the_ramp_crease_from_the_faces(rng, height):
+    F, P, f, top = _scan(rng, height)
     assert F.n_slope_cuts > 50 and not F.lines  # every edge of the top face is a chamfer's or the ramp's
     # the four creases the stripes cross (x = 4 chamfer, x = 60 ramp, y = 4 and y = 56 chamfers)
     want = {("x", CH_MM): 45.0, ("x", RAMP_X0): RAMP_DEG, ("y", CH_MM): 45.0, ("y", W_MM - CH_MM): 45.0}
@@ -81,10 +79,10 @@ def test_crease_line_refuses_a_wall_and_a_flat_beyond():
     assert crease_line(top, flat, edge) is None
 
 
-def test_pose_check_recovers_a_registration_error_from_creases(rng):
-    F0, *_ = _scan(rng)
+def test_pose_check_recovers_a_registration_error_from_creases(rng, height):
+    F0, *_ = _scan(rng, height)
     M = _planar(90.0, 100.0, -20.0)  # view k: the part turned 90 deg and moved on the platform
-    Fk, *_ = _scan(rng, angle_deg=30.0, T=M)
+    Fk, *_ = _scan(rng, height, angle_deg=30.0, T=M)
     assert len(F0.creases) >= 3 and len(Fk.creases) >= 3
     Minv = np.linalg.inv(M)
     E = _planar(0.04, 0.03, -0.05)  # the registration's error (view k -> view 0 frame)
@@ -101,10 +99,10 @@ def test_pose_check_recovers_a_registration_error_from_creases(rng):
     assert c["rotation_sigma_deg"] < 0.02 and c["translation_sigma_mm"] < 0.03
 
 
-def test_a_cut_end_is_matched_to_no_rim(rng):
+def test_a_cut_end_is_matched_to_no_rim(rng, height):
     """View 0's ends on a chamfer's edge are cuts; a line of view k at the same edge (as where its
     stripes leave toward a face its camera does not see) gets none of them."""
-    F0, *_ = _scan(rng)
+    F0, *_ = _scan(rng, height)
     cut = F0.ends_cut
     assert cut is not None and cut.mean() > 0.3
     e = F0.ends_xy_mm[cut & (np.abs(F0.ends_xy_mm[:, 0] - CH_MM) < 1.0)]

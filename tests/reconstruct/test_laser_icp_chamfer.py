@@ -4,6 +4,7 @@ near the chamfers' edges are off the faces the same way in every view (a thick s
 wrapping round the edge), against the exact pose."""
 
 import numpy as np
+import pytest
 
 from fusedge.geometry.transforms import apply_transform
 from fusedge.reconstruct.laser.registration import icp, inner_surface, voxel_downsample
@@ -13,12 +14,9 @@ RAMP_X0, RAMP_DEG = 48.0, 18.0
 STEP_MM = 1.0
 
 
-def _height(xy):
-    x, y = xy[:, 0], xy[:, 1]
-    e = np.minimum(np.minimum(x, L_MM - x), np.minimum(y, W_MM - y))
-    h = H_MM - np.clip(CH_MM - e, 0.0, None)
-    h = np.minimum(h, H_MM - np.clip(x - RAMP_X0, 0.0, None) * np.tan(np.radians(RAMP_DEG)))
-    return np.where(e >= 0, h, 0.0)
+@pytest.fixture
+def height(chamfered_block):
+    return chamfered_block(L_MM, W_MM, H_MM, CH_MM, RAMP_X0, RAMP_DEG, outside_mm=0.0)
 
 
 def _edge_distance(xy):
@@ -28,7 +26,7 @@ def _edge_distance(xy):
     return np.minimum(np.minimum(np.abs(e), np.abs(e - CH_MM)), np.abs(x - RAMP_X0))
 
 
-def _view(T_view_from_part, rng, crease_bias_mm=0.0):
+def _view(T_view_from_part, rng, height, crease_bias_mm=0.0):
     """The view's object points in its own frame: stripes along x every STEP_MM along y; within
     0.8 mm of an edge the points moved by ``crease_bias_mm`` along the view's -y (the same on the
     rig whatever the part's placement)."""
@@ -38,7 +36,7 @@ def _view(T_view_from_part, rng, crease_bias_mm=0.0):
         x = np.arange(-60.0, 60.0, 0.2) + rng.uniform(0, 0.2)
         v = np.column_stack([x, np.full_like(x, y), np.zeros_like(x)])
         q = apply_transform(Tinv, v)
-        z = _height(q[:, :2])
+        z = height(q[:, :2])
         keep = z > 1.0
         p = np.column_stack([v[keep, :2], z[keep] + rng.normal(0, 0.01, keep.sum())])
         near = _edge_distance(q[keep, :2]) < 0.8
@@ -55,9 +53,9 @@ def _placed(deg, t):
     return T
 
 
-def test_inner_surface_leaves_out_creases_and_the_border(rng):
+def test_inner_surface_leaves_out_creases_and_the_border(rng, height):
     T = _placed(0.0, [-35.0, -28.0])
-    P = voxel_downsample(_view(T, rng), 0.5)
+    P = voxel_downsample(_view(T, rng, height), 0.5)
     inner = inner_surface(P)
     q = apply_transform(np.linalg.inv(T), P)[:, :2]
     d = _edge_distance(q)
@@ -68,12 +66,12 @@ def test_inner_surface_leaves_out_creases_and_the_border(rng):
     assert inner[d < 0.3].mean() < 1 / 3
 
 
-def test_point_to_plane_icp_on_chamfers_with_a_crease_bias(rng):
+def test_point_to_plane_icp_on_chamfers_with_a_crease_bias(rng, height):
     """View 1 turned 180 deg: a shift along -y shared by every view's crease points turns into
     twice that between the views if ICP pairs the creases."""
     T0, T1 = _placed(0.0, [-35.0, -28.0]), _placed(180.0, [33.0, 30.0])
-    V0 = voxel_downsample(_view(T0, rng, crease_bias_mm=0.15), 0.5)
-    V1 = voxel_downsample(_view(T1, rng, crease_bias_mm=0.15), 0.5)
+    V0 = voxel_downsample(_view(T0, rng, height, crease_bias_mm=0.15), 0.5)
+    V1 = voxel_downsample(_view(T1, rng, height, crease_bias_mm=0.15), 0.5)
     T_true = T0 @ np.linalg.inv(T1)  # view 1 -> view 0
     init = _placed(0.05, [0.12, -0.1]) @ T_true
     centre = apply_transform(T0, np.array([[L_MM / 2, W_MM / 2, H_MM / 2]]))[0]
