@@ -200,6 +200,24 @@ def test_pose_graph_sigma_counts_the_errors_its_pairs_share():
         assert g["translation_sigma_mm"][k] >= g["translation_sigma_independent_mm"][k]
 
 
+def test_pose_graph_without_a_joint_covariance_takes_the_bound_for_any_correlation(monkeypatch):
+    # where the pairs' joint covariance is not finite, each standard deviation is the sum of the
+    # pairs' contributions (Cauchy-Schwarz: fully correlated pairs), at least the independent one
+    from fusedge.reconstruct.laser import features
+
+    Ts = [_planar(a, t) for a, t in zip(TURNS, OFFS)]
+    feats = [rim_features(*_scan(T, seed=10 + k, end_sigma_mm=0.05), (0.0, 1.0)) for k, T in enumerate(Ts)]
+    reg = [_as4(Ts[0] @ np.linalg.inv(T)) for T in Ts]
+    centre = Ts[0][:2, :2] @ np.array([L_MM / 2, W_MM / 2]) + Ts[0][:2, 2]
+    g = features.pose_graph(feats, reg, centre_xy=centre)
+    monkeypatch.setattr(features, "_pairs_covariance", lambda pairs: np.full((3 * len(pairs),) * 2, np.nan))
+    b = features.pose_graph(feats, reg, centre_xy=centre)
+    for k in range(1, 4):
+        assert np.isfinite(b["rotation_sigma_deg"][k]) and np.isfinite(b["translation_sigma_mm"][k])
+        assert b["rotation_sigma_deg"][k] >= g["rotation_sigma_deg"][k]
+        assert b["translation_sigma_mm"][k] >= g["translation_sigma_mm"][k]
+
+
 def test_pairs_joint_covariance_keeps_each_pairs_own_and_correlates_through_shared_sources():
     from fusedge.reconstruct.laser.features import _pairs_covariance
 

@@ -1074,6 +1074,15 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
     Hi = np.linalg.inv(H)
     B = np.hstack([r.T @ Wk for r, Wk in zip(A, Wb)])
     Sc = Hi @ B @ _pairs_covariance(src) @ B.T @ Hi * max(1.0, chi2)
+    if not np.all(np.isfinite(Sc)):
+        # (never on the benchmark scans) the bound that holds whatever the pairs' correlations: each
+        # standard deviation at most the sum of the pairs' contributions (Cauchy-Schwarz); a view's
+        # two translation variances each raised to their sum (the largest axis at most that)
+        var = sum(np.sqrt(np.einsum("ij,jk,ik->i", Hi @ r.T @ Wk, np.linalg.inv(Wk), Hi @ r.T @ Wk))
+                  for r, Wk in zip(A, Wb)) ** 2 * max(1.0, chi2)
+        for q in range(0, len(var), 3):
+            var[q + 1:q + 3] = var[q + 1] + var[q + 2]
+        Sc = np.diag(var)
     out = {"T_correction": [np.eye(4)], "rotation_deg": [0.0], "translation_mm": [np.zeros(2)],
            "rotation_sigma_deg": [0.0], "translation_sigma_mm": [0.0], "rotation_sigma_independent_deg": [0.0],
            "translation_sigma_independent_mm": [0.0], "chi2": chi2, "n_pairs": n_pairs}
@@ -1091,10 +1100,13 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
     return out
 
 
-def _sqrtm(C: np.ndarray) -> np.ndarray:
-    """The symmetric square root of a symmetric positive definite matrix."""
+def _sqrtm(C: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """The symmetric square root of a symmetric positive (semi-)definite matrix, or with ``inverse``
+    that of its inverse (eigenvalues floored at 1e-12 of the largest: a degenerate direction gets
+    a large finite weight, not a failure)."""
     lam, V = np.linalg.eigh(C)
-    return (V * np.sqrt(np.maximum(lam, 0.0))) @ V.T
+    lam = np.maximum(lam, 1e-12 * max(float(lam.max()), 1e-300)) if inverse else np.maximum(lam, 0.0)
+    return (V * (1.0 / np.sqrt(lam) if inverse else np.sqrt(lam))) @ V.T
 
 
 def _pairs_covariance(pairs: list) -> np.ndarray:
@@ -1111,6 +1123,6 @@ def _pairs_covariance(pairs: list) -> np.ndarray:
     L = np.zeros((3 * len(pairs), len(names)))
     for p, (((_, R), C), ix) in enumerate(zip(pairs, idx)):
         Rp = R[:, :3]
-        G = _sqrtm(C) @ np.linalg.inv(_sqrtm(np.einsum("si,sj->ij", Rp, Rp)))
+        G = _sqrtm(C) @ _sqrtm(np.einsum("si,sj->ij", Rp, Rp), inverse=True)
         L[3 * p:3 * p + 3, ix] = np.einsum("ij,sj->is", G, Rp)
     return np.einsum("ik,jk->ij", L, L)
