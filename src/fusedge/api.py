@@ -337,6 +337,13 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
         calibration), ``phase_sigma``; ``modulation`` and ``texture`` (grey levels), ``mask``,
         ``labels`` (region per pixel, 1 the largest) and ``stats``.
 
+    Raises
+    ------
+    InputError
+        ``frames`` not an (N >= 3, H, W) array of finite real numbers (ShapeError), or unreadable files.
+    NothingFoundError
+        No region of the image has usable fringes.
+
     Examples
     --------
     >>> import numpy as np, fusedge
@@ -364,7 +371,27 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
         options.setdefault("saturation_level", sat)
         if frames.dtype.itemsize == 2:
             options["min_modulation"] = 257.0 * options.get("min_modulation", 6.0)
-    return stage(frames, **options)
+        return stage(_fringe_frames(frames, frames_dir), **options)
+    return stage(_fringe_frames(frames), **options)
+
+
+def _fringe_frames(frames, name="frames") -> np.ndarray:
+    """``frames`` as an (N >= 3, H, W) array of finite real grey levels, else ShapeError naming the
+    argument or the frames' folder (a ragged list, complex, boolean or text values, an empty image;
+    NaN or inf: the stage would state a phase noise of 0 there, its rounding floor unseen)."""
+    from fusedge.errors import ShapeError
+
+    try:
+        st = np.asarray(frames)
+    except ValueError:  # (a ragged nesting of lists)
+        raise ShapeError("must be an (N, H, W) array of frames, got a ragged nesting of sequences", name) from None
+    if st.dtype.kind not in "iuf":
+        raise ShapeError(f"must be real grey levels, got dtype {st.dtype}", name)
+    if st.ndim != 3 or st.shape[0] < 3 or min(st.shape[1:]) < 1:
+        raise ShapeError(f"must be an (N, H, W) stack of N >= 3 frames of one period, got shape {st.shape}", name)
+    if st.dtype.kind == "f" and not np.isfinite(st).all():
+        raise ShapeError(f"{int((~np.isfinite(st)).sum())} grey levels are not finite", name)
+    return st
 
 
 def read_capture(folder=None, **kw):

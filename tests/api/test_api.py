@@ -3,6 +3,7 @@
 import doctest
 import importlib
 import json
+import re
 import subprocess
 import sys
 
@@ -181,3 +182,22 @@ def test_api_relative_fringe_on_the_real_lens_captures(shared_data):
     assert rel.stats["n_regions"] == 1 and 0.90 < rel.stats["valid_fraction"] < 0.95  # measured 0.923
     lo, hi = float(np.nanmin(rel.relative)), float(np.nanmax(rel.relative))
     assert abs(lo + 29.53) < 0.1 and abs(hi - 18.50) < 0.1, (lo, hi)
+
+
+@pytest.mark.parametrize("bad, why", [
+    (lambda f: f[0], "got shape (120, 160)"),                       # one frame, no stack
+    (lambda f: f[:2], "N >= 3"),                                    # two frames
+    (lambda f: f[:, :0], "got shape (4, 0, 160)"),                  # an empty image
+    (lambda f: [[1, 2], [3]], "ragged"),
+    (lambda f: f.astype(complex), "real grey levels"),
+    (lambda f: f > 100, "real grey levels"),                        # boolean
+    (lambda f: np.where(np.arange(160) % 7 == 0, np.nan, f.astype(np.float32)), "not finite"),
+])
+def test_api_relative_fringe_refuses_bad_frames_naming_them(tmp_path, bad, why):
+    """Bad `frames` are an InputError naming the argument (no traceback from deep inside, no result):
+    frames with NaN among them would state a phase noise of 0 (the rounding floor unseen) where
+    their error is the rounding's 0.003 rad."""
+    frames, _ = _one_period(tmp_path)
+    with pytest.raises(InputError, match=re.escape(why)) as e:
+        fusedge.reconstruct_fringe_relative(bad(frames), saturation_level=255)
+    assert str(e.value).startswith("frames: ")
