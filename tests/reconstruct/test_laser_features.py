@@ -291,6 +291,32 @@ def test_a_view_at_its_pose_graph_pose_carries_the_graphs_three_sigma_bound(veri
         assert ("(by the pose graph to" in tight[k]["reason"]) == verifies, tight[k]["reason"]
 
 
+@pytest.mark.parametrize("verifies", [True, False])
+def test_the_graphs_bound_alone_verifies_a_view_only_where_its_height_images_agree(verifies, monkeypatch):
+    # the decisive case of the graph's bound: within the tolerance where view 0's rims' bound is not.
+    # The four views above, the graph's bound made tighter than the rims' (0.3 sigma: 0.003 deg
+    # against 0.020 - 0.031) and a rotation tolerance of 0.015 deg between them: views 1 and 2 are
+    # ok by the graph's bound alone (doubtful without it); view 3's graph pose is 0.021 deg from its
+    # height images' (its known error 0.02 deg), beyond the tolerance: doubtful with the graph too
+    from fusedge.reconstruct.laser import pipeline
+
+    monkeypatch.setattr(pipeline, "GRAPH_VERIFIES", verifies)
+    monkeypatch.setattr(pipeline, "GRAPH_BOUND_SIGMAS", 0.3)
+    _, obj, fr, reg, steps = _four_scans([_planar(0.0, (0.0, 0.0)), _planar(0.02, (0.03, 0.0)),
+                                          _planar(-0.01, (0.0, 0.02)), _planar(0.0, (0.02, -0.01))])
+    checks = pipeline.check_registration(obj, fr, steps, reg, max_rotation_error_deg=0.015)
+    for k in range(1, 4):
+        c = checks[k]
+        assert c["refined_from"] == "pose graph" and c["bound_deg"] > 0.015, c
+        if verifies:
+            assert c["graph_bound_deg"] < 0.015
+    assert [c["verdict"] for c in checks[1:]] == (["ok", "ok", "doubtful"] if verifies else ["doubtful"] * 3)
+    if verifies:
+        assert abs(checks[3]["refined_by_deg"]) > 0.015 and "height images disagree" in checks[3]["reason"]
+    else:
+        assert all("rotation verified to" in c["reason"] for c in checks[1:])
+
+
 def test_ransac_pairs_are_distinct_and_uniform():
     # the two-point hypotheses: two distinct indices each, every ordered pair of n equally likely
     # (chi-square over the n (n - 1) pairs), the same pairs from the same seed
