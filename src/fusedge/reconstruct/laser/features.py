@@ -904,8 +904,9 @@ def _error_sources(w: np.ndarray, A: np.ndarray, U: np.ndarray, grp: np.ndarray,
       for every pair.
 
     With the sources' variances those of the model, ``sum r r^T`` is the fit's covariance before its
-    chi-square and jackknife scaling (tested); :func:`pose_graph` takes the sources two pairs
-    share as their errors' covariance."""
+    chi-square and jackknife scaling (tested, rims and circles; with creases within ~1e-3 of it: a
+    crease's angle error moves its offset row too, a correlation the fit's diagonal weights leave
+    out); :func:`pose_graph` takes the sources two pairs share as their errors' covariance."""
     n_g = len(P)
     Fg, _, _ = _group_info(w, A, np.zeros(len(w)), U, grp, P)
     Fi = np.linalg.inv(prior + Fg.sum(0))
