@@ -260,8 +260,10 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
     reference_stacks : dict, optional
         The reference plane's frames (``reference_plane`` calibrations; read when None).
     **options
-        ``min_modulation``, ``max_order_residual``, ``method``, ``edge_px``, ``saturation_level``
-        (see :func:`fusedge.reconstruct.fringe.pipeline.reconstruct_fringe`).
+        ``min_modulation``, ``max_order_residual``, ``method``, ``edge_px``, ``saturation_level``,
+        ``texture_correction``, ``joint_fit`` (see
+        :func:`fusedge.reconstruct.fringe.pipeline.reconstruct_fringe`); an unknown one, or a number
+        out of the range the command allows its flag, is an InputError naming it.
 
     Returns
     -------
@@ -298,10 +300,40 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
             raise InputError("give `stacks` or `frames_dir`")
         stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
         options.setdefault("saturation_level", sat)
+    _fringe_options(options, ("saturation_level", "min_modulation", "max_order_residual", "method", "edge_px",
+                              "texture_correction", "joint_fit"))
     if cal.kind == "reference_plane" and reference_stacks is None:
         reference_stacks, _ = load_stacks(cal.reference.base_dir, cal.reference.frames,
                                           image_size=cal.camera.image_size)
     return stage(stacks, cal, reference_stacks=reference_stacks, **options)
+
+
+#: The fringe stages' numeric options as the command checks them (``fusedge.validate.number``'s
+#: bounds; ``min_modulation`` on the frames' own scale here, so without the command's 8-bit bound).
+_FRINGE_NUMBERS = {
+    "gamma": dict(gt=0, le=10, optional=True),
+    "saturation_level": dict(gt=0, optional=True, unit="grey levels"),
+    "min_modulation": dict(ge=0, unit="grey levels"),
+    "max_order_residual": dict(gt=0, le=0.5, unit="fringe orders"),
+    "max_curvature_rad": dict(gt=0, unit="rad"),
+    "edge_px": dict(integer=True, ge=0, le=100, unit="px"),
+    "min_region_px": dict(integer=True, ge=1, unit="px"),
+}
+
+
+def _fringe_options(options: dict, allowed: tuple) -> None:
+    """The fringe API's ``**options`` checked as the command checks its flags: a name the stage does
+    not take, a number out of its range (NaN included) or a flag that is not a bool is an InputError
+    naming the option."""
+    from fusedge.validate import number
+
+    for name, value in options.items():
+        if name not in allowed:
+            raise InputError(f"unknown option `{name}`; the options are {', '.join(allowed)}")
+        if name in _FRINGE_NUMBERS:
+            number(value, name, **_FRINGE_NUMBERS[name])
+        elif name in ("texture_correction", "joint_fit") and not isinstance(value, (bool, np.bool_)):
+            raise InputError(f"`{name}` must be True or False, got {value!r}")
 
 
 def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, **options):
@@ -340,7 +372,8 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
     Raises
     ------
     InputError
-        ``frames`` not an (N >= 3, H, W) array of finite real numbers (ShapeError), or unreadable files.
+        ``frames`` not an (N >= 3, H, W) array of finite real numbers (ShapeError), an option unknown
+        or out of its range (as the command's flags), or unreadable files.
     NothingFoundError
         No region of the image has usable fringes.
 
@@ -364,6 +397,8 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
     from fusedge.reconstruct.fringe.pipeline import load_relative_frames
     from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative as stage
 
+    _fringe_options(options, ("gamma", "saturation_level", "min_modulation", "max_curvature_rad", "edge_px",
+                              "min_region_px"))
     if frames is None:
         if frames_dir is None or pattern is None:
             raise InputError("give `frames`, or `frames_dir` and `pattern`")

@@ -201,3 +201,38 @@ def test_api_relative_fringe_refuses_bad_frames_naming_them(tmp_path, bad, why):
     with pytest.raises(InputError, match=re.escape(why)) as e:
         fusedge.reconstruct_fringe_relative(bad(frames), saturation_level=255)
     assert str(e.value).startswith("frames: ")
+
+
+@pytest.mark.parametrize("option, value, why", [
+    ("edge_px", 1.5, "`edge_px` must be an integer >= 0 and <= 100 px"),     # was a TypeError from np.ones
+    ("edge_px", -1, "`edge_px` must be an integer"),                          # was taken as 0
+    ("min_modulation", float("nan"), "`min_modulation` must be a number >= 0"),  # was 'below nan GL', exit 3
+    ("gamma", 0.0, "`gamma` must be a number > 0 and <= 10"),
+    ("saturation_level", -5, "`saturation_level` must be a number > 0"),
+    ("max_curvature_rad", 0, "`max_curvature_rad` must be a number > 0"),
+    ("min_region_px", 0, "`min_region_px` must be an integer >= 1"),
+    ("min_modulaton", 6.0, "unknown option `min_modulaton`"),                # was Python's TypeError
+])
+def test_api_relative_fringe_checks_its_options_as_the_command(tmp_path, option, value, why):
+    """The API's options are checked as the command's flags are (fusedge.validate.number's bounds):
+    an InputError naming the option, not a traceback or a result read from a bad setting."""
+    frames, _ = _one_period(tmp_path)
+    with pytest.raises(InputError, match=re.escape(why)):
+        fusedge.reconstruct_fringe_relative(frames, **{option: value})
+
+
+@pytest.mark.parametrize("option, value, why", [
+    ("max_order_residual", 0.6, "`max_order_residual` must be a number > 0 and <= 0.5 fringe orders"),
+    ("edge_px", "1", "`edge_px` must be an integer"),
+    ("joint_fit", "yes", "`joint_fit` must be True or False"),
+    ("gamma", 2.2, "unknown option `gamma`"),                                 # (FRINGE.json gives the gamma)
+])
+def test_api_fringe_checks_its_options_as_the_command(option, value, why):
+    from fusedge.sim.fringe import simulate_fringe
+
+    sim = simulate_fringe(2, image_size=(160, 120), mm_per_px=0.2)
+    stacks = {}
+    for f in sim.calibration["frames"]:
+        stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
+    with pytest.raises(InputError, match=re.escape(why)):
+        fusedge.reconstruct_fringe({p: np.stack(v) for p, v in stacks.items()}, sim.calibration, **{option: value})
