@@ -37,7 +37,7 @@ import os
 
 import numpy as np
 
-from fusedge.errors import EstimationError, InputError, NothingFoundError
+from fusedge.errors import EstimationError, InputError, NothingFoundError, ShapeError
 
 __all__ = ["measure", "measure_files", "fuse", "reconstruct_laser", "reconstruct_fringe", "reconstruct_fringe_relative",
            "read_capture", "write_report"]
@@ -302,6 +302,19 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
         options.setdefault("saturation_level", sat)
     _fringe_options(options, ("saturation_level", "min_modulation", "max_order_residual", "method", "edge_px",
                               "texture_correction", "joint_fit"))
+    for name, st in (("stacks", stacks), ("reference_stacks", reference_stacks)):
+        if st is None:
+            continue
+        if not isinstance(st, dict):
+            raise ShapeError(f"must be a dict {{period_px: (N, H, W) frames}}, got {type(st).__name__}", name)
+        for period, frames in st.items():
+            try:
+                a = np.asarray(frames)
+            except ValueError:  # (a ragged nesting of lists)
+                raise ShapeError("must be an (N, H, W) array of frames, got a ragged nesting of sequences",
+                                 f"{name}[{period!r}]") from None
+            if a.dtype.kind not in "iuf":
+                raise ShapeError(f"must be real grey levels, got dtype {a.dtype}", f"{name}[{period!r}]")
     if cal.kind == "reference_plane" and reference_stacks is None:
         reference_stacks, _ = load_stacks(cal.reference.base_dir, cal.reference.frames,
                                           image_size=cal.camera.image_size)
@@ -414,8 +427,6 @@ def _fringe_frames(frames, name="frames") -> np.ndarray:
     """``frames`` as an (N >= 3, H, W) array of finite real grey levels, else ShapeError naming the
     argument or the frames' folder (a ragged list, complex, boolean or text values, an empty image;
     NaN or inf: the stage would state a phase noise of 0 there, its rounding floor unseen)."""
-    from fusedge.errors import ShapeError
-
     try:
         st = np.asarray(frames)
     except ValueError:  # (a ragged nesting of lists)

@@ -236,3 +236,18 @@ def test_api_fringe_checks_its_options_as_the_command(option, value, why):
         stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
     with pytest.raises(InputError, match=re.escape(why)):
         fusedge.reconstruct_fringe({p: np.stack(v) for p, v in stacks.items()}, sim.calibration, **{option: value})
+
+
+def test_api_fringe_refuses_stacks_that_are_no_dict_of_frames():
+    # (were tracebacks: ValueError 'truth value of an array ... ambiguous', and numpy's inhomogeneous shape)
+    from fusedge.sim.fringe import simulate_fringe
+
+    sim = simulate_fringe(2, image_size=(160, 120), mm_per_px=0.2)
+    stacks = {}
+    for f in sim.calibration["frames"]:
+        stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
+    with pytest.raises(InputError, match=re.escape("stacks: must be a dict {period_px: (N, H, W) frames}, got list")):
+        fusedge.reconstruct_fringe([np.stack(v) for v in stacks.values()], sim.calibration)
+    p = sorted(stacks)[0]
+    with pytest.raises(InputError, match=re.escape(f"stacks[{p!r}]: must be an (N, H, W) array of frames")):
+        fusedge.reconstruct_fringe({**stacks, p: [[1, 2], [3]]}, sim.calibration)
