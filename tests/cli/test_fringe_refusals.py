@@ -39,3 +39,22 @@ def test_frames_without_fringes_name_the_folder(cli, tmp_path):
     code, out, err = cli("reconstruct", "fringe", dark, "--frames", "p0016_*.png", "--out", tmp_path / "r")
     assert code == 3 and not (tmp_path / "r").exists()
     _one_line(err, dark, "no region of the image has usable fringes")
+
+
+def test_float_frames_with_nan_are_bad_input_naming_the_folder(cli, tmp_path):
+    # float32 TIFF frames of one period with NaN in every 7th column: before, exit 0 with a stated
+    # phase noise of 0.0000 rad (the rounding floor's whole-grey-level test fails on NaN; the error
+    # there is the rounding's, 0.0028 rad measured); now exit 2 as bad input, one line, no output
+    import tifffile
+
+    yy, xx = np.mgrid[0:60, 0:80]
+    d = tmp_path / "nan"
+    d.mkdir()
+    for k in range(4):
+        f = np.round(120 + 80 * np.cos(2 * np.pi * xx / 16 - 2 * np.pi * k / 4)).astype(np.float32)
+        f[:, ::7] = np.nan
+        tifffile.imwrite(d / f"f{k}.tif", f)
+    code, out, err = cli("reconstruct", "fringe", d, "--frames", "f*.tif", "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"fusedge: error: {d}: 2880 grey levels of the --frames 'f*.tif' are not finite"), err
+    assert not (tmp_path / "o").exists()
