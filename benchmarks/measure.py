@@ -234,21 +234,24 @@ def repeat_section(runs, size, lines):
                  f"(paper: std 18 um on D, 137 um on CD)")
 
 
-def fringe_section(lines, seeds=(1, 2)):
-    """`sim fringe` -> `reconstruct fringe` -> `measure`, dark table (masked by the decoder) and bright."""
+def fringe_section(lines, seeds=(1, 2), size=(1280, 960), mm_per_px=0.025):
+    """`sim fringe` -> `reconstruct fringe` -> `measure`, dark table (masked by the decoder) and bright, at
+    ``size`` px of ``mm_per_px`` (the same 32 x 24 mm field at 0.025, 0.05 and 0.1 mm/px)."""
     from fusedge.cli.app import run
     import json
 
-    lines += ["", "## Fringe chain: sim fringe -> reconstruct fringe -> measure (1280 x 960 px, 0.025 mm/px)", "",
+    lines += ["", f"## Fringe chain: sim fringe -> reconstruct fringe -> measure ({size[0]} x {size[1]} px, "
+              f"{mm_per_px:g} mm/px)", "",
               "| seed | table | cloud points | holes found | dD um (u um) | dCD um (u um) | verdicts | exit |",
               "|---|---|---|---|---|---|---|---|"]
     feats = []  # (error um, u um, verdict) of every found diameter and CD
+    holes = []  # (dD um, U um, dominant budget term, verdict) of every found hole
     for seed in seeds:
         for name, alb in (("dark (0.03)", 0.03), ("bright (0.4)", 0.4)):
             with tempfile.TemporaryDirectory() as tmp:
                 t = Path(tmp)
                 run(["sim", "fringe", "--seed", str(seed), "--out", str(t / "s"), "--table-albedo", str(alb),
-                     "--image-size", "1280", "960", "--mm-per-px", "0.025"])
+                     "--image-size", str(size[0]), str(size[1]), "--mm-per-px", str(mm_per_px)])
                 run(["reconstruct", "fringe", str(t / "s"), "--calib", str(t / "s" / "FRINGE.json"), "--out", str(t / "r")])
                 code = run(["measure", "--image", str(t / "r" / "texture.png"), "--cloud", str(t / "r" / "cloud.ply"),
                             "--calib", str(t / "r" / "calib.json"), "--out", str(t / "m")])
@@ -265,6 +268,8 @@ def fringe_section(lines, seeds=(1, 2)):
                     dD.append((1e3 * (hk["diameter_mm"] - h["diameter_mm"]), 1e3 * (hk.get("u_diameter_mm") or np.nan)))
                     verd.append(hk["verdict"])
                     feats.append((*dD[-1], hk["verdict"]))
+                    ud = hk["uncertainty"]["diameter"]
+                    holes.append((dD[-1][0], 1e3 * ud["U_mm"], ud["dominant"], hk["verdict"]))
                     cd = [x for x in res["critical_dimensions"] if x["hole"] == k]
                     if cd:
                         dCD.append((1e3 * (cd[0]["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]),
@@ -280,6 +285,37 @@ def fringe_section(lines, seeds=(1, 2)):
               f"beyond 5 um: {sum(abs(e) > 5 for e, u in ok)}; silently wrong (ok, > 10 um): "
               f"{sum(abs(e) > 10 for e, u in ok)}. Doubtful features beyond 5 um: "
               f"{sum(abs(e) > 5 for e, u, v in feats if v != 'ok')}."]
+    # verdict rules counted on the ok holes' diameters (no rule applied: what each would turn doubtful)
+    okh = [h for h in holes if h[3] == "ok"]
+    for name, hit in (("U > 10 um (expanded_u_rule \"all\")", lambda h: h[1] > 10),
+                      ("U > 10 um where the wall's pull is the dominant term", lambda h: h[1] > 10 and h[2] == "wall")):
+        turned = [h for h in okh if hit(h)]
+        lines.append(f"Rule {name} on the {len(okh)} ok holes: {len(turned)} turned doubtful, "
+                     f"{sum(abs(h[0]) <= 10 for h in turned)} of them right (within 10 um) and "
+                     f"{sum(abs(h[0]) > 10 for h in turned)} wrong; left ok beyond 10 um: "
+                     f"{sum(abs(h[0]) > 10 for h in okh if not hit(h))}.")
+
+
+def fringe_sections(lines, a):
+    fringe_section(lines, a.fringe_seeds)
+    for size, mm_per_px in (((640, 480), 0.05), ((320, 240), 0.1)):
+        fringe_section(lines, a.fringe_coarse_seeds, size=size, mm_per_px=mm_per_px)
+
+
+def fringe_only(a) -> int:
+    """The fringe chain tables alone, put in place of the ``## Fringe chain`` sections of ``--out``."""
+    lines = []
+    fringe_sections(lines, a)
+    new = "\n".join(lines).strip("\n").split("\n") + [f"(fringe chain tables rerun alone with --fringe-only: "
+                                                      f"{machine_line()})"]
+    print("\n".join(new))
+    out = Path(a.out)
+    old = out.read_text().split("\n")
+    heads = [i for i, ln in enumerate(old) if ln.startswith("## ")]
+    first = next(i for i in heads if old[i].startswith("## Fringe chain"))
+    end = next((i for i in heads if i > first and not old[i].startswith("## Fringe chain")), len(old))
+    out.write_text("\n".join(old[:first] + new + [""] + old[end:]))
+    return 0
 
 
 def main(argv=None) -> int:
@@ -292,10 +328,16 @@ def main(argv=None) -> int:
                     "then share the machine; the fused / 2d ratio is taken in one process either way)")
     ap.add_argument("--fringe-seeds", type=int, nargs="+", default=(1, 2, 3, 4),
                     help="plates of the fringe chain (each with a dark and a bright table)")
+    ap.add_argument("--fringe-coarse-seeds", type=int, nargs="+", default=(2, 3, 4, 5, 6, 7),
+                    help="plates of the fringe chain at 0.05 and 0.1 mm/px (the same field, 640 x 480 and 320 x 240)")
+    ap.add_argument("--fringe-only", action="store_true",
+                    help="run the fringe chain tables only and put them in place of the ones in --out")
     ap.add_argument("--dump", help="also write every feature's error, verdict and quality block to this JSON file")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "measure.md"))
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
+    if a.fringe_only:
+        return fringe_only(a)
     lines = ["# fusedge measure benchmark", "", f"machine: {machine_line()}", "",
              f"{3 * a.per_group} plate scenes, {a.size[0]} x {a.size[1]} px, truth from `fusedge sim plate`.", ""]
     _, rows = run_groups(a.per_group, a.size, lines, a.jobs)
@@ -308,7 +350,7 @@ def main(argv=None) -> int:
     if a.repeat_runs >= 2:
         repeat_section(a.repeat_runs, a.size, lines)
     if not a.no_fringe:
-        fringe_section(lines, a.fringe_seeds)
+        fringe_sections(lines, a)
     speed_table(rows, lines)
     lines += ["", f"benchmark wall time {time.perf_counter() - t0:.0f} s"]
     text = "\n".join(lines) + "\n"
