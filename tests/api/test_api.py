@@ -3,6 +3,7 @@
 import doctest
 import importlib
 import json
+import re
 import subprocess
 import sys
 
@@ -181,3 +182,72 @@ def test_api_relative_fringe_on_the_real_lens_captures(shared_data):
     assert rel.stats["n_regions"] == 1 and 0.90 < rel.stats["valid_fraction"] < 0.95  # measured 0.923
     lo, hi = float(np.nanmin(rel.relative)), float(np.nanmax(rel.relative))
     assert abs(lo + 29.53) < 0.1 and abs(hi - 18.50) < 0.1, (lo, hi)
+
+
+@pytest.mark.parametrize("bad, why", [
+    (lambda f: f[0], "got shape (120, 160)"),                       # one frame, no stack
+    (lambda f: f[:2], "N >= 3"),                                    # two frames
+    (lambda f: f[:, :0], "got shape (4, 0, 160)"),                  # an empty image
+    (lambda f: [[1, 2], [3]], "ragged"),
+    (lambda f: f.astype(complex), "real grey levels"),
+    (lambda f: f > 100, "real grey levels"),                        # boolean
+    (lambda f: np.where(np.arange(160) % 7 == 0, np.nan, f.astype(np.float32)), "not finite"),
+])
+def test_api_relative_fringe_refuses_bad_frames_naming_them(tmp_path, bad, why):
+    """Bad `frames` are an InputError naming the argument (no traceback from deep inside, no result):
+    frames with NaN among them would state a phase noise of 0 (the rounding floor unseen) where
+    their error is the rounding's 0.003 rad."""
+    frames, _ = _one_period(tmp_path)
+    with pytest.raises(InputError, match=re.escape(why)) as e:
+        fusedge.reconstruct_fringe_relative(bad(frames), saturation_level=255)
+    assert str(e.value).startswith("frames: ")
+
+
+@pytest.mark.parametrize("option, value, why", [
+    ("edge_px", 1.5, "`edge_px` must be an integer >= 0 and <= 100 px"),     # was a TypeError from np.ones
+    ("edge_px", -1, "`edge_px` must be an integer"),                          # was taken as 0
+    ("min_modulation", float("nan"), "`min_modulation` must be a number >= 0"),  # was 'below nan GL', exit 3
+    ("gamma", 0.0, "`gamma` must be a number > 0 and <= 10"),
+    ("saturation_level", -5, "`saturation_level` must be a number > 0"),
+    ("max_curvature_rad", 0, "`max_curvature_rad` must be a number > 0"),
+    ("min_region_px", 0, "`min_region_px` must be an integer >= 1"),
+    ("min_modulaton", 6.0, "unknown option `min_modulaton`"),                # was Python's TypeError
+])
+def test_api_relative_fringe_checks_its_options_as_the_command(tmp_path, option, value, why):
+    """The API's options are checked as the command's flags are (fusedge.validate.number's bounds):
+    an InputError naming the option, not a traceback or a result read from a bad setting."""
+    frames, _ = _one_period(tmp_path)
+    with pytest.raises(InputError, match=re.escape(why)):
+        fusedge.reconstruct_fringe_relative(frames, **{option: value})
+
+
+@pytest.mark.parametrize("option, value, why", [
+    ("max_order_residual", 0.6, "`max_order_residual` must be a number > 0 and <= 0.5 fringe orders"),
+    ("edge_px", "1", "`edge_px` must be an integer"),
+    ("joint_fit", "yes", "`joint_fit` must be True or False"),
+    ("gamma", 2.2, "unknown option `gamma`"),                                 # (FRINGE.json gives the gamma)
+])
+def test_api_fringe_checks_its_options_as_the_command(option, value, why):
+    from fusedge.sim.fringe import simulate_fringe
+
+    sim = simulate_fringe(2, image_size=(160, 120), mm_per_px=0.2)
+    stacks = {}
+    for f in sim.calibration["frames"]:
+        stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
+    with pytest.raises(InputError, match=re.escape(why)):
+        fusedge.reconstruct_fringe({p: np.stack(v) for p, v in stacks.items()}, sim.calibration, **{option: value})
+
+
+def test_api_fringe_refuses_stacks_that_are_no_dict_of_frames():
+    # (were tracebacks: ValueError 'truth value of an array ... ambiguous', and numpy's inhomogeneous shape)
+    from fusedge.sim.fringe import simulate_fringe
+
+    sim = simulate_fringe(2, image_size=(160, 120), mm_per_px=0.2)
+    stacks = {}
+    for f in sim.calibration["frames"]:
+        stacks.setdefault(f["period_px"], []).append(sim.frames[f["file"]])
+    with pytest.raises(InputError, match=re.escape("stacks: must be a dict {period_px: (N, H, W) frames}, got list")):
+        fusedge.reconstruct_fringe([np.stack(v) for v in stacks.values()], sim.calibration)
+    p = sorted(stacks)[0]
+    with pytest.raises(InputError, match=re.escape(f"stacks[{p!r}]: must be an (N, H, W) array of frames")):
+        fusedge.reconstruct_fringe({**stacks, p: [[1, 2], [3]]}, sim.calibration)
