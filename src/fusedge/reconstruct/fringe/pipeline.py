@@ -459,13 +459,18 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                         coordinate_range_px=coordinate_range_px)
     prof["unwrap_systematic"] = time.perf_counter() - tic
     tic = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
+    with ThreadPoolExecutor(max_workers=2) as ex:  # the noise maps beside the jump test (independent)
         noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
                               None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
                               gain=gain_fine, return_noise=True)
+        # (with a given gamma: the coarsest period's noise map, that the finest one's is compared with below)
+        coarse_job = None if est is not None else ex.submit(_coarse_noise_map, stacks, gamma=gamma,
+                                                            saturation_level=saturation_level,
+                                                            min_modulation=min_modulation)
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise, noise_map = noise_job.result()
+        coarse = None if coarse_job is None else coarse_job.result()
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
     # table's gain taken out): what the stated noise is compared with below
     sine = sigma if gain_fine is None else sigma / gain_fine
@@ -506,8 +511,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # the finest period's residual lowered where albedo texture under the PSF left more in it
         # than in a coarse period's (no camera noise; an estimated gamma already pools the
         # coarsest period's map, est[1])
-        tf = _texture_noise_factor(stacks, noise_map, mask & ~sat & ~recov, gamma=gamma,
-                                   saturation_level=saturation_level, min_modulation=min_modulation)
+        tf = _texture_noise_factor(noise_map, coarse, mask & ~sat & ~recov)
         if tf is not None:
             # (what the frames share that a lowered noise no longer covers, the scatter factor
             # below states: it sees the lowered noise)
@@ -759,12 +763,28 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
-def _texture_noise_factor(stacks, noise_fine, mask, *, gamma, saturation_level, min_modulation,
-                          box_px: int = 121, margin: float = 0.1) -> np.ndarray | None:
+def _coarse_noise_map(stacks, *, gamma, saturation_level, min_modulation) -> tuple | None:
+    """The coarsest period other than the finest with an N-step residual (N = 4 or N >= 6): its
+    good pixels and camera-noise map (grey levels), on every 2nd pixel of every 2nd row; None
+    where no such period has a residual (for :func:`_texture_noise_factor`)."""
+    finest = min(stacks)
+    usable = [p for p, st in stacks.items() if p != finest and (st.shape[0] == 4 or st.shape[0] >= 6)]
+    if not usable:
+        return None
+    sl = (slice(None), slice(None, None, 2), slice(None, None, 2))
+    st = np.ascontiguousarray(np.asarray(stacks[max(usable)])[sl])
+    w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=True)
+    good = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
+    nc = fringe_harmonics(st, w.phase, w.modulation, good, window_px=5,
+                          harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
+    return None if nc is None else (good, nc)
+
+
+def _texture_noise_factor(noise_fine, coarse, mask, box_px: int = 121, margin: float = 0.1) -> np.ndarray | None:
     """Per pixel, a factor (<= 1) on the finest period's camera noise ``noise_fine`` (its N-step
     residual's (H, W) map, grey levels) where that residual reads more noise than the coarsest
-    other period's (N = 4 or N >= 6) over the ``mask`` pixels of a ``box_px`` box; None where no
-    other period has a residual.
+    other period's (``coarse``: :func:`_coarse_noise_map`) over the ``mask`` pixels of a
+    ``box_px`` box; None where no other period has a residual.
 
     Albedo texture finer than the camera PSF mixes the fringe's phases under each pixel's own
     albedo weights: the 2nd harmonic's phase moves by another amount than the fundamental's, and
@@ -778,18 +798,10 @@ def _texture_noise_factor(stacks, noise_fine, mask, *, gamma, saturation_level, 
     too where the whole image's fine variance (summed over those pixels) is within the margin of
     the coarse one's: the noise maps are local means, so boxes of a plain albedo pass the margin
     by chance (benchmarks/fringe.py: 0 of 28 runs move but seed 3's fibres, 1.052 -> 1.041 x)."""
-    finest = min(stacks)
-    usable = [p for p, st in stacks.items() if p != finest and (st.shape[0] == 4 or st.shape[0] >= 6)]
-    if not usable or np.ndim(noise_fine) != 2:
+    if coarse is None or np.ndim(noise_fine) != 2:
         return None
+    good, nc = coarse
     sl = (slice(None, None, 2), slice(None, None, 2))
-    st = np.ascontiguousarray(np.asarray(stacks[max(usable)])[(slice(None),) + sl])
-    w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=True)
-    good = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
-    nc = fringe_harmonics(st, w.phase, w.modulation, good, window_px=5,
-                          harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
-    if nc is None:
-        return None
     nf = np.asarray(noise_fine, np.float32)[sl]
     ok = np.asarray(mask)[sl] & good & np.isfinite(nf) & np.isfinite(nc)
     # only where the whole image's fine residual reads more than the margin beyond the coarse one's
