@@ -571,3 +571,23 @@ def test_a_fine_residual_that_reads_texture_is_pooled_with_the_coarse_one(textur
     assert measured == pytest.approx(sigma_u, rel=0.05)
     assert stated / measured >= 0.97
     assert stated / measured <= most
+
+
+def test_float_frames_holding_nan_are_refused_naming_the_file(cli, tmp_path):
+    """review15 N1: float32 TIFF frames with a NaN were decoded with exit 0 and a stated phase
+    noise of 0 (the rounding floor's integer test is False on NaN). A non-finite frame value has
+    no phase: exit 2, one line naming the file, no output."""
+    import tifffile
+
+    yy, xx = np.mgrid[0:120, 0:160]
+    phi = 2 * np.pi * xx / 16 + 0.002 * (xx - 80) ** 2 / 16
+    d = tmp_path / "frames"
+    d.mkdir()
+    for k in range(4):
+        f = (120 + 80 * np.cos(phi + 2 * np.pi * k / 4)).astype(np.float32)
+        if k == 2:
+            f[60, 70] = np.nan
+        tifffile.imwrite(d / f"f{k}.tif", f)
+    code, out, err = cli("reconstruct", "fringe", d, "--frames", "f*.tif", "--out", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and "f2.tif" in err and "non-finite" in err
+    assert not (tmp_path / "o").exists()

@@ -1118,6 +1118,9 @@ def _read_frame(path: Path) -> np.ndarray:
     img = read_image(path)
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         raise InputError(f"unsupported pixel type {img.dtype}", path)
+    # a NaN or inf frame value has no phase, and the noise estimates' tests read it as no noise
+    if img.dtype == np.float32 and not np.isfinite(img).all():
+        raise InputError("frame holds non-finite values (NaN or inf)", path)
     return img
 
 
