@@ -591,3 +591,23 @@ def test_float_frames_holding_nan_are_refused_naming_the_file(cli, tmp_path):
     code, out, err = cli("reconstruct", "fringe", d, "--frames", "f*.tif", "--out", tmp_path / "o")
     assert code == 2 and err.count("\n") == 1 and "f2.tif" in err and "non-finite" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("levels, scale", [(80, 257), (1280, 16)])
+def test_noise_free_frames_in_a_wider_container_state_their_own_quantisation(levels, scale):
+    """review15 N3: the rounding floor assumed a grey-level step of 1, so noise-free 8-bit data in
+    a uint16 container (x 257) stated 1.4e-5 rad against 0.00365 measured, 12-bit data shifted left
+    by 4 1.4e-5 against 0.00023. The step is the frames' own (the greatest common divisor of their
+    grey-level differences): stated ``sqrt(2/4) q / sqrt(6) / B`` with ``q / B = 1 / levels``."""
+    yy, xx = np.mgrid[0:120, 0:160]
+    phi = 2 * np.pi * xx / 16 + 6.0 * np.exp(-((xx - 80) ** 2 + (yy - 60) ** 2) / (2 * 30.0 ** 2))
+    frames = np.stack([np.round(1.5 * levels + levels * np.cos(phi + 2 * np.pi * k / 4)) * scale
+                       for k in range(4)]).astype(np.uint16)
+    rel = reconstruct_fringe_relative(frames, gamma=1.0, saturation_level=65535.0)
+    m = rel.mask
+    assert m.mean() > 0.95
+    err = (rel.unwrapped + phi)[m]
+    measured = float(np.sqrt(np.mean((err - np.median(err)) ** 2)))
+    stated = float(np.median(rel.phase_sigma[m]))
+    assert stated == pytest.approx(np.sqrt(2 / 4) / np.sqrt(6) / levels, rel=0.02)
+    assert 0.9 <= stated / measured <= 1.1

@@ -1075,9 +1075,10 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         resp = cv2.filter2D(f, -1, k)[1:-1, 1:-1]
         noise = np.float32(np.sqrt(np.pi / 2) * np.mean(np.abs(resp[mask[1:-1, 1:-1]])) / 6.0) if mask.any() \
             else np.float32(np.nan)
-    # integer frames carry at least their rounding: a noise-free fringe's N = 4 residual (the
-    # Nyquist bin, I0 - I1 + I2 - I3) cancels it exactly (round(A + x) + round(A - x) = 2 A) and
-    # would state a noise of 0, while the phase sees the opposite frames' opposite roundings twice
+    # quantised frames carry at least their rounding: a noise-free fringe's N = 4 residual (the
+    # Nyquist bin, I0 - I1 + I2 - I3) can cancel it (exactly at a whole or half-step offset A:
+    # round(A + x) + round(A - x) = 2 A) and state a noise of 0, while the phase sees the opposite
+    # frames' roundings (twice, in that worst case)
     q = _rounding_noise(stack)
     if q:
         noise = np.maximum(noise, np.float32(q))
@@ -1098,16 +1099,25 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
 
 
 def _rounding_noise(stack) -> float:
-    """The least camera noise (grey levels) that frames of whole grey levels carry (on a sample of
-    every 8th pixel of the first frame; else 0): their rounding, ``1 / sqrt(12)``, and with an even
-    N ``1 / sqrt(6)``: of a noise-free fringe, frames ``k`` and ``k + N / 2`` are rounded by exactly
-    opposite amounts, whose difference (what the phase reads) has twice the variance of independent
-    roundings. Above ~0.5 GL of noise the roundings are dithered (independent, in the residual) and
-    this floor does not bind."""
+    """The least camera noise (grey levels) that quantised frames carry (on a sample of every 8th
+    pixel of the first frame; else 0): their rounding to the quantisation step ``q`` (the greatest
+    common divisor of the sample's differences, where it holds at least 16 distinct values, else
+    1: 1 for 8-bit data, 257 for 8-bit data scaled to a 16-bit container, 16 for 12-bit data
+    shifted left by 4), ``q / sqrt(12)``, and with an even N
+    ``q / sqrt(6)``: the worst case, where frames ``k`` and ``k + N / 2`` of a noise-free fringe are
+    rounded by exactly opposite amounts (a whole or half-integer offset), whose difference (what
+    the phase reads) has twice the variance of independent roundings; at other offsets the phase
+    reads down to half that (an even N's floor is then conservative by up to 2 x in sigma). Above
+    ~0.5 q of noise the roundings are dithered (independent, in the residual) and this floor does
+    not bind."""
     s = np.asarray(stack[0][::8, ::8], np.float32)
+    s = s[np.isfinite(s)]
     if not s.size or not np.array_equal(s, np.round(s)):
         return 0.0
-    return float(1.0 / np.sqrt(6.0 if np.asarray(stack).shape[0] % 2 == 0 else 12.0))
+    # (with fewer than 16 distinct values a common divisor may be chance: the grey level then)
+    v = np.unique(s)
+    q = float(np.gcd.reduce(np.diff(v).astype(np.int64))) if v.size >= 16 else 1.0
+    return q / float(np.sqrt(6.0 if np.asarray(stack).shape[0] % 2 == 0 else 12.0))
 
 
 def _read_frame(path: Path) -> np.ndarray:
