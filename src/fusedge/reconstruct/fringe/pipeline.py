@@ -463,14 +463,14 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
                               None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
                               gain=gain_fine, return_noise=True)
-        # (with a given gamma: the coarsest period's noise map on every 4th pixel, the cheap first test
-        # of whether the finest one's reads texture below)
-        coarse_kw = dict(gamma=gamma, saturation_level=saturation_level, min_modulation=min_modulation)
-        coarse_job = None if est is not None else ex.submit(_coarse_noise_map, stacks, step=4, **coarse_kw)
+        # (with a given gamma: the coarsest period's noise map, that the finest one's is compared with below)
+        coarse_job = None if est is not None else ex.submit(_coarse_noise_map, stacks, gamma=gamma,
+                                                            saturation_level=saturation_level,
+                                                            min_modulation=min_modulation)
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise, noise_map = noise_job.result()
-        coarse4 = None if coarse_job is None else coarse_job.result()
+        coarse = None if coarse_job is None else coarse_job.result()
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
     # table's gain taken out): what the stated noise is compared with below
     sine = sigma if gain_fine is None else sigma / gain_fine
@@ -511,14 +511,7 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         # the finest period's residual lowered where albedo texture under the PSF left more in it
         # than in a coarse period's (no camera noise; an estimated gamma already pools the
         # coarsest period's map, est[1])
-        # the full map (every 2nd pixel) only where every 4th pixel's image-wide ratio reads 1.05 or more
-        # (benchmarks/fringe*.py's 35 gamma-given runs with a fine residual: every run whose full ratio
-        # passes the 1.1 margin reads 1.128 - 2.05 on every 4th pixel, the plain albedos 0.99 - 1.04;
-        # a tilted print 1.08 and the lit window 1.14 pay the full map and fail its gate), so a plain
-        # albedo pays the cheap test only
-        tf = None
-        if _texture_ratio(noise_map, coarse4, mask & ~sat & ~recov, step=4) >= 1.05:
-            tf = _texture_noise_factor(noise_map, _coarse_noise_map(stacks, **coarse_kw), mask & ~sat & ~recov)
+        tf = _texture_noise_factor(noise_map, coarse, mask & ~sat & ~recov)
         if tf is not None:
             # (what the frames share that a lowered noise no longer covers, the scatter factor
             # below states: it sees the lowered noise)
@@ -770,34 +763,21 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
 
 
-def _coarse_noise_map(stacks, *, gamma, saturation_level, min_modulation, step: int = 2) -> tuple | None:
+def _coarse_noise_map(stacks, *, gamma, saturation_level, min_modulation) -> tuple | None:
     """The coarsest period other than the finest with an N-step residual (N = 4 or N >= 6): its
-    good pixels and camera-noise map (grey levels), on every ``step``-th pixel of every
-    ``step``-th row; None where no such period has a residual (for :func:`_texture_noise_factor`)."""
+    good pixels and camera-noise map (grey levels), on every 2nd pixel of every 2nd row; None
+    where no such period has a residual (for :func:`_texture_noise_factor`)."""
     finest = min(stacks)
     usable = [p for p, st in stacks.items() if p != finest and (st.shape[0] == 4 or st.shape[0] >= 6)]
     if not usable:
         return None
-    sl = (slice(None), slice(None, None, step), slice(None, None, step))
+    sl = (slice(None), slice(None, None, 2), slice(None, None, 2))
     st = np.ascontiguousarray(np.asarray(stacks[max(usable)])[sl])
     w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=True)
     good = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
     nc = fringe_harmonics(st, w.phase, w.modulation, good, window_px=5,
                           harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
     return None if nc is None else (good, nc)
-
-
-def _texture_ratio(noise_fine, coarse, mask, step: int) -> float:
-    """The finest period's camera-noise variance over the coarse one's (``coarse``:
-    :func:`_coarse_noise_map` on every ``step``-th pixel), summed over the ``mask`` pixels good in
-    both (0 where either is missing)."""
-    if coarse is None or np.ndim(noise_fine) != 2:
-        return 0.0
-    good, nc = coarse
-    nf = np.asarray(noise_fine, np.float32)[::step, ::step]
-    ok = np.asarray(mask)[::step, ::step] & good & np.isfinite(nf) & np.isfinite(nc)
-    den = float(np.sum(nc[ok] ** 2, dtype=np.float64))
-    return float(np.sum(nf[ok] ** 2, dtype=np.float64)) / den if den > 0 else 0.0
 
 
 def _texture_noise_factor(noise_fine, coarse, mask, box_px: int = 121, margin: float = 0.1) -> np.ndarray | None:
