@@ -41,7 +41,7 @@ def test_frames_without_fringes_name_the_folder(cli, tmp_path):
     _one_line(err, dark, "no region of the image has usable fringes")
 
 
-def test_float_frames_with_nan_are_bad_input_naming_the_folder(cli, tmp_path):
+def test_float_frames_with_nan_are_bad_input_naming_the_file(cli, tmp_path):
     # float32 TIFF frames of one period with NaN in every 7th column: before, exit 0 with a stated
     # phase noise of 0.0000 rad (the rounding floor's whole-grey-level test fails on NaN; the error
     # there is the rounding's, 0.0028 rad measured); now exit 2 as bad input, one line, no output
@@ -56,5 +56,5 @@ def test_float_frames_with_nan_are_bad_input_naming_the_folder(cli, tmp_path):
         tifffile.imwrite(d / f"f{k}.tif", f)
     code, out, err = cli("reconstruct", "fringe", d, "--frames", "f*.tif", "--out", tmp_path / "o")
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
-    assert err.startswith(f"fusedge: error: {d}: 2880 grey levels of the --frames 'f*.tif' are not finite"), err
+    assert err.startswith(f"fusedge: error: {d / 'f0.tif'}: frame holds non-finite values (NaN or inf)"), err
     assert not (tmp_path / "o").exists()

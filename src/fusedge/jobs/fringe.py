@@ -136,8 +136,6 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         is assumed and the result warns).
     min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
     """
-    import numpy as np
-
     from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
     from fusedge.report.schema import Timer
 
@@ -154,11 +152,6 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         st, sat, names = load_relative_frames(frames_dir, pattern)
         check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
                      frames_dir)
-        if st.dtype.kind == "f" and not np.isfinite(st).all():
-            # (float TIFFs: NaN or inf would hide the frames' rounding from the stated phase noise, 0
-            # stated; refused as fusedge.reconstruct_fringe_relative refuses them)
-            raise InputError(f"{int((~np.isfinite(st)).sum())} grey levels of the --frames {pattern!r} are not "
-                             f"finite (NaN or inf)", frames_dir)
     scale = 257.0 if st.dtype.itemsize == 2 else 1.0
     with timer.stage("unwrap"), _names(frames_dir):
         rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
