@@ -533,46 +533,6 @@ def test_shot_gain_is_zero_where_its_regressors_are_collinear():
     assert _shot_gain(raw, np.ones(n), mean, np.zeros(n)) == pytest.approx(0.03, rel=0.2)
 
 
-def _subpsf_texture_frames(texture_gl, noise_gl=1.0, h=240, w=320, seed=0):
-    """Four 4-step periods (16, 128, 1200 px) of a tilted fringe on a linear projector; on the
-    finest, albedo texture finer than the PSF: a 2nd harmonic of each pixel's own amplitude
-    (``texture_gl`` rms), which at N = 4 aliases onto the N-step residual only (no phase error)."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    u = 3.2 * xx + 0.2 * yy
-    a2 = rng.normal(0, texture_gl, (h, w))
-    stacks = {}
-    for p in (16, 128, 1200):
-        ph = 2 * np.pi * u / p
-        stacks[p] = np.stack([np.clip(np.round(100 + 80 * np.cos(ph - 2 * np.pi * k / 4)
-                                               + (a2 * np.cos(2 * (ph - 2 * np.pi * k / 4)) if p == 16 else 0)
-                                               + rng.normal(0, noise_gl, (h, w))), 0, 255)
-                              for k in range(4)]).astype(np.float32)
-    return stacks, u
-
-
-@pytest.mark.parametrize("texture_gl, most", [(0.0, 1.08), (1.0, 1.45)])
-def test_a_fine_residual_that_reads_texture_is_pooled_with_the_coarse_one(texture_gl, most):
-    """Sub-PSF albedo texture leaves a deterministic part in the finest period's N-step residual
-    (its 2nd harmonic) that no coarse period's residual has and that is no phase error: taken for
-    camera noise it over-stated the depth noise (main: 1.67 x the measured rms at 1 GL of
-    texture). Where the fine residual reads more than the coarsest period's, half the excess
-    beyond a 10 % margin is taken out (the two estimates pooled): 1.39 x; without texture the two
-    agree and nothing moves (1.056 x, the scatter factor's few %)."""
-    stacks, u = _subpsf_texture_frames(texture_gl)
-    dec = decode_fringes(stacks, coordinate_range_px=1024, gamma=1.0, saturation_level=255.0)
-    m = dec.mask.copy()
-    m[:, :8] = m[:, -8:] = False
-    err = (dec.coordinate_px - u)[m]
-    measured = float(np.sqrt(np.mean((err - err.mean()) ** 2)))
-    stated = float(np.sqrt(np.mean(dec.phase_sigma[m] ** 2))) * 16 / (2 * np.pi)
-    # the texture moves no phase: the measured rms is the camera noise's
-    sigma_u = np.sqrt(2 / 4) * np.hypot(1.0, 1 / np.sqrt(12)) / 80 * 16 / (2 * np.pi)
-    assert measured == pytest.approx(sigma_u, rel=0.05)
-    assert stated / measured >= 0.97
-    assert stated / measured <= most
-
-
 def test_float_frames_holding_nan_are_refused_naming_the_file(cli, tmp_path):
     """review15 N1: float32 TIFF frames with a NaN were decoded with exit 0 and a stated phase
     noise of 0 (the rounding floor's integer test is False on NaN). A non-finite frame value has

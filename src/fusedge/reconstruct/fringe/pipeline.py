@@ -459,18 +459,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
                         coordinate_range_px=coordinate_range_px)
     prof["unwrap_systematic"] = time.perf_counter() - tic
     tic = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=2) as ex:  # the noise maps beside the jump test (independent)
+    with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
         noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
                               None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
-                              gain=gain_fine, return_noise=True)
-        # (with a given gamma: the coarsest period's noise map, that the finest one's is compared with below)
-        coarse_job = None if est is not None else ex.submit(_coarse_noise_map, stacks, gamma=gamma,
-                                                            saturation_level=saturation_level,
-                                                            min_modulation=min_modulation)
+                              gain=gain_fine)
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
-        sigma, noise, noise_map = noise_job.result()
-        coarse = None if coarse_job is None else coarse_job.result()
+        sigma, noise = noise_job.result()
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
     # table's gain taken out): what the stated noise is compared with below
     sine = sigma if gain_fine is None else sigma / gain_fine
@@ -506,18 +501,6 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             unknown |= lost
             near_sat = (cv2.dilate(unknown.astype(np.uint8), k3) > 0) & mask
         mask &= ~near_sat
-    if est is None:
-        # the stated noise of the table-decoded pixels (the tests above keep the residual's noise):
-        # the finest period's residual lowered where albedo texture under the PSF left more in it
-        # than in a coarse period's (no camera noise; an estimated gamma already pools the
-        # coarsest period's map, est[1])
-        tf = _texture_noise_factor(noise_map, coarse, mask & ~sat & ~recov)
-        if tf is not None:
-            # (what the frames share that a lowered noise no longer covers, the scatter factor
-            # below states: it sees the lowered noise)
-            sel = mask & ~fitted & ~joint
-            sigma = np.where(sel, sigma * tf, sigma)
-            sine = np.where(sel, sine * tf, sine)
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
     # a profile error the correction left): measured, not assumed
@@ -761,65 +744,6 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     if floor > 1:
         np.maximum(out, np.float32(np.sqrt(floor)), out=out)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
-
-
-def _coarse_noise_map(stacks, *, gamma, saturation_level, min_modulation) -> tuple | None:
-    """The coarsest period other than the finest with an N-step residual (N = 4 or N >= 6): its
-    good pixels and camera-noise map (grey levels), on every 2nd pixel of every 2nd row; None
-    where no such period has a residual (for :func:`_texture_noise_factor`)."""
-    finest = min(stacks)
-    usable = [p for p, st in stacks.items() if p != finest and (st.shape[0] == 4 or st.shape[0] >= 6)]
-    if not usable:
-        return None
-    sl = (slice(None), slice(None, None, 2), slice(None, None, 2))
-    st = np.ascontiguousarray(np.asarray(stacks[max(usable)])[sl])
-    w = wrapped_phase(st, saturation_level=saturation_level, gamma=gamma, modulation=True)
-    good = (w.modulation >= min_modulation) & ~w.saturated & ~w.recovered
-    nc = fringe_harmonics(st, w.phase, w.modulation, good, window_px=5,
-                          harmonic_window_px=HARMONIC_WINDOW_PX).noise_gl
-    return None if nc is None else (good, nc)
-
-
-def _texture_noise_factor(noise_fine, coarse, mask, box_px: int = 121, margin: float = 0.1) -> np.ndarray | None:
-    """Per pixel, a factor (<= 1) on the finest period's camera noise ``noise_fine`` (its N-step
-    residual's (H, W) map, grey levels) where that residual reads more noise than the coarsest
-    other period's (``coarse``: :func:`_coarse_noise_map`) over the ``mask`` pixels of a
-    ``box_px`` box; None where no other period has a residual.
-
-    Albedo texture finer than the camera PSF mixes the fringe's phases under each pixel's own
-    albedo weights: the 2nd harmonic's phase moves by another amount than the fundamental's, and
-    that leaves a deterministic part in the N-step residual that is no camera noise (at N = 4 the
-    2nd harmonic aliases onto the residual only). It grows with the fringe's phase gradient: a
-    coarse period's residual holds almost none of it. Where the box's variance ratio ``q`` (fine
-    over coarse) exceeds ``1 + margin`` (about 3 standard errors of ``q`` over a 121 px box on the
-    every-2nd-pixel grid) the fine variance is lowered by half its excess beyond that: ``f^2 = 1 -
-    (1 - (1 + margin) / q) / 2`` (the two estimates pooled, as the estimated-gamma path pools
-    them, the margin kept); elsewhere (and in boxes less than half full of such pixels) 1. None
-    too where the whole image's fine variance (summed over those pixels) is within the margin of
-    the coarse one's: the noise maps are local means, so boxes of a plain albedo pass the margin
-    by chance (benchmarks/fringe.py: 0 of 28 runs move but seed 3's fibres, 1.052 -> 1.041 x)."""
-    if coarse is None or np.ndim(noise_fine) != 2:
-        return None
-    good, nc = coarse
-    sl = (slice(None, None, 2), slice(None, None, 2))
-    nf = np.asarray(noise_fine, np.float32)[sl]
-    ok = np.asarray(mask)[sl] & good & np.isfinite(nf) & np.isfinite(nc)
-    # only where the whole image's fine residual reads more than the margin beyond the coarse one's
-    if not ok.any() or float(np.sum(nf[ok] ** 2, dtype=np.float64)) <= (1.0 + margin) * float(
-            np.sum(nc[ok] ** 2, dtype=np.float64)):
-        return None
-    k = ((box_px // 2) | 1,) * 2
-    vf = cv2.boxFilter(np.where(ok, nf * nf, 0).astype(np.float32), -1, k, normalize=False)
-    vc = cv2.boxFilter(np.where(ok, nc * nc, 0).astype(np.float32), -1, k, normalize=False)
-    n = cv2.boxFilter(ok.astype(np.float32), -1, k, normalize=False)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = vf / vc
-        f2 = 1.0 - 0.5 * np.maximum(1.0 - (1.0 + margin) / q, 0.0)
-    # boxes at least half full (the margin's standard errors hold for those)
-    full = np.isfinite(q) & (vc > 0) & (n >= 0.5 * k[0] * k[1])
-    f = np.where(full, np.sqrt(f2), 1.0).astype(np.float32)
-    h, w_ = np.asarray(mask).shape
-    return cv2.resize(f, (w_, h), interpolation=cv2.INTER_NEAREST)
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
