@@ -308,13 +308,7 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
         if not isinstance(st, dict):
             raise ShapeError(f"must be a dict {{period_px: (N, H, W) frames}}, got {type(st).__name__}", name)
         for period, frames in st.items():
-            try:
-                a = np.asarray(frames)
-            except ValueError:  # (a ragged nesting of lists)
-                raise ShapeError("must be an (N, H, W) array of frames, got a ragged nesting of sequences",
-                                 f"{name}[{period!r}]") from None
-            if a.dtype.kind not in "iuf":
-                raise ShapeError(f"must be real grey levels, got dtype {a.dtype}", f"{name}[{period!r}]")
+            _real_frames(frames, f"{name}[{period!r}]")
     if cal.kind == "reference_plane" and reference_stacks is None:
         reference_stacks, _ = load_stacks(cal.reference.base_dir, cal.reference.frames,
                                           image_size=cal.camera.image_size)
@@ -423,16 +417,23 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
     return stage(_fringe_frames(frames), **options)
 
 
-def _fringe_frames(frames, name="frames") -> np.ndarray:
-    """``frames`` as an (N >= 3, H, W) array of finite real grey levels, else ShapeError naming the
-    argument or the frames' folder (a ragged list, complex, boolean or text values, an empty image;
-    NaN or inf: the stage would state a phase noise of 0 there, its rounding floor unseen)."""
+def _real_frames(frames, name: str) -> np.ndarray:
+    """``frames`` as an array of real grey levels, else ShapeError naming ``name`` (a ragged nesting
+    of lists; complex, boolean or text values)."""
     try:
         st = np.asarray(frames)
     except ValueError:  # (a ragged nesting of lists)
         raise ShapeError("must be an (N, H, W) array of frames, got a ragged nesting of sequences", name) from None
     if st.dtype.kind not in "iuf":
         raise ShapeError(f"must be real grey levels, got dtype {st.dtype}", name)
+    return st
+
+
+def _fringe_frames(frames, name="frames") -> np.ndarray:
+    """``frames`` as an (N >= 3, H, W) array of finite real grey levels, else ShapeError naming the
+    argument or the frames' folder (a ragged list, complex, boolean or text values, an empty image;
+    NaN or inf: the stage would state a phase noise of 0 there, its rounding floor unseen)."""
+    st = _real_frames(frames, name)
     if st.ndim != 3 or st.shape[0] < 3 or min(st.shape[1:]) < 1:
         raise ShapeError(f"must be an (N, H, W) stack of N >= 3 frames of one period, got shape {st.shape}", name)
     if st.dtype.kind == "f" and not np.isfinite(st).all():

@@ -1041,7 +1041,7 @@ def _rounding_noise(stack) -> float:
     # (with fewer than 16 distinct values a common divisor may be chance: the grey level then)
     v = np.unique(s)
     q = float(np.gcd.reduce(np.diff(v).astype(np.int64))) if v.size >= 16 else 1.0
-    return q / float(np.sqrt(6.0 if np.asarray(stack).shape[0] % 2 == 0 else 12.0))
+    return q / float(np.sqrt(6.0 if len(stack) % 2 == 0 else 12.0))
 
 
 def _read_frame(path: Path) -> np.ndarray:

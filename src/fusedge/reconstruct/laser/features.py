@@ -1068,11 +1068,10 @@ def pose_graph(feats: list, T: list, *, centre_xy=(0.0, 0.0), **check_kw) -> dic
     if np.linalg.cond(H) > 1e12:
         return None
     d = np.linalg.solve(H, sum(r.T @ Wk @ x for r, Wk, x in zip(A, Wb, b)))
-    S = np.linalg.inv(H)
-    chi2 = float(sum((x - r @ d) @ Wk @ (x - r @ d) for r, Wk, x in zip(A, Wb, b)) / max(1, 3 * len(A) - len(d)))
-    S = S * max(1.0, chi2)
-    # the pairs' errors are not independent: each view's ends and rims enter every pair it is in
     Hi = np.linalg.inv(H)
+    chi2 = float(sum((x - r @ d) @ Wk @ (x - r @ d) for r, Wk, x in zip(A, Wb, b)) / max(1, 3 * len(A) - len(d)))
+    S = Hi * max(1.0, chi2)
+    # the pairs' errors are not independent: each view's ends and rims enter every pair it is in
     B = np.hstack([r.T @ Wk for r, Wk in zip(A, Wb)])
     Sc = Hi @ B @ _pairs_covariance(src) @ B.T @ Hi * max(1.0, chi2)
     if not np.all(np.isfinite(Sc)):
