@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import write_json_atomic
@@ -229,6 +230,13 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
     return jump & use
 
 
+# One BLAS thread while decoding (as in the laser reconstruction): the N-step sums (tensordot) and
+# the small least-squares fits gain nothing from more, and OpenBLAS's spinning threads contend with
+# the decoder's own two threads (the periods, the noise map, the kernels): 1.3 MP speed run in
+# alternating child processes, OPENBLAS_NUM_THREADS=1 against the default 2, on the loaded 2-core
+# machine: 0.87 x the CPU seconds, 0.81 x the wall; the outputs bit-identical (the sums' threads
+# split the pixels, not a sum)
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
@@ -443,29 +451,46 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
             un = dataclasses.replace(un, coordinate_px=c)
             fit_sigma = js if fit_sigma is None else np.where(joint, js, fit_sigma)
         prof["joint_fit"] = time.perf_counter() - t_joint  # (a part of unwrap_systematic)
-    if texture_correction:
-        # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
-        good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
-        err, info = systematic_coordinate_error(ph_fine, tex_sys, un.coordinate_px, good, period_px=finest,
-                                                steps=stacks[finest].shape[0],
-                                                no_profile=fitted if fitted.any() else None)
-        psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
-        if err is not None:
-            un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
     # saturation is checked after the step/edge test: a saturated pixel (a specular spot, a bright
     # fibre) is not a depth step, so its neighbours are kept
-    mask = quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
-                        max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
-                        coordinate_range_px=coordinate_range_px)
-    prof["unwrap_systematic"] = time.perf_counter() - tic
-    tic = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=1) as ex:  # the noise map beside the jump test (independent)
-        noise_job = ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, mask & ~sat & ~recov,
-                              None if est is None else est[1], saturation_level=saturation_level, keep=mask & ~sat,
-                              gain=gain_fine)
+    def valid_now():
+        return quality_mask(mod, order_residual=un.order_residual, saturated=None, min_modulation=min_modulation,
+                            max_order_residual=max_order_residual, coordinate_px=un.coordinate_px,
+                            coordinate_range_px=coordinate_range_px)
+
+    def noise_map(m):
+        return ex.submit(_phase_sigma, stacks[finest], ph_fine, mod, m & ~sat & ~recov, None if est is None else est[1],
+                         saturation_level=saturation_level, keep=m & ~sat, gain=gain_fine)
+
+    # the noise map (the finest period's frames, phase and modulation: none of which the texture
+    # correction changes) on a thread beside the correction and then the jump test; the mask it
+    # takes is the one before the correction, which moves a coordinate by a fraction of a pixel:
+    # only where that moves a pixel across the projector's range (the mask's one use of the
+    # coordinate) is the map made again with the final mask, so it is always the final mask's map
+    ex = ThreadPoolExecutor(max_workers=1)
+    try:
+        mask = valid_now()
+        noise_job = noise_map(mask)
+        if texture_correction:
+            # after unwrapping (the correction is a fraction of a pixel; the orders are already fixed)
+            good = (tex_good | fitted) & (un.order_residual <= max_order_residual)
+            err, info = systematic_coordinate_error(ph_fine, tex_sys, un.coordinate_px, good, period_px=finest,
+                                                    steps=stacks[finest].shape[0],
+                                                    no_profile=fitted if fitted.any() else None)
+            psf_s2, profile_px = info["psf_variance_px2"], info["profile_error_px"]
+            if err is not None:
+                un = dataclasses.replace(un, coordinate_px=un.coordinate_px - err)
+                final = valid_now()
+                if not np.array_equal(final, mask):
+                    noise_job.cancel()
+                    mask, noise_job = final, noise_map(final)
+        prof["unwrap_systematic"] = time.perf_counter() - tic
+        tic = time.perf_counter()
         if edge_px > 0:
             disc = _discontinuities(un.coordinate_px, mask, jump_factor=jump_factor, edge_px=edge_px, ignore=sat)
         sigma, noise = noise_job.result()
+    finally:
+        ex.shutdown(wait=True)
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
     # table's gain taken out): what the stated noise is compared with below
     sine = sigma if gain_fine is None else sigma / gain_fine
@@ -1107,6 +1132,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
     return np.stack(imgs), sat, [p.name for p in files]
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
                        max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
@@ -1290,6 +1316,7 @@ class RelativeFringe:
     stats: dict = field(default_factory=dict)
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturation_level: float | None = None,
                                 min_modulation: float = 6.0, max_curvature_rad: float = 1.0, edge_px: int = 1,
                                 min_region_px: int = 64) -> RelativeFringe:
