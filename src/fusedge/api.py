@@ -401,7 +401,7 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
     >>> float(np.sqrt(np.nanmean((err - np.nanmean(err)) ** 2))) < 0.02           # rad; the noise: 0.009
     True
     """
-    from fusedge.reconstruct.fringe.pipeline import load_relative_frames
+    from fusedge.reconstruct.fringe.pipeline import file_levels, load_relative_frames
     from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative as stage
 
     _fringe_options(options, ("gamma", "saturation_level", "min_modulation", "max_curvature_rad", "edge_px",
@@ -411,8 +411,9 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
             raise InputError("give `frames`, or `frames_dir` and `pattern`")
         frames, sat, _ = load_relative_frames(frames_dir, pattern)
         options.setdefault("saturation_level", sat)
-        if frames.dtype.itemsize == 2:
-            options["min_modulation"] = 257.0 * options.get("min_modulation", 6.0)
+        scale = file_levels(frames.dtype)[1]  # (min_modulation on the 8-bit scale, as the command's)
+        if scale != 1.0:
+            options["min_modulation"] = scale * options.get("min_modulation", 6.0)
         return stage(_fringe_frames(frames, frames_dir), **options)
     return stage(_fringe_frames(frames), **options)
 

@@ -58,7 +58,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
     """
     from fusedge.io.calibration import read_json_file
     from fusedge.reconstruct.fringe.calib import fringe_calibration_from_dict
-    from fusedge.reconstruct.fringe.pipeline import load_stacks, reconstruct_fringe, write_fringe_outputs
+    from fusedge.reconstruct.fringe.pipeline import file_levels, load_stacks, reconstruct_fringe, write_fringe_outputs
     from fusedge.report.fringe import fringe_result
     from fusedge.report.schema import Timer
 
@@ -89,7 +89,7 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         if cal.kind == "reference_plane":
             ref, _ = load_stacks(cal.reference.base_dir, cal.reference.frames, image_size=cal.camera.image_size)
     dtype = next(iter(stacks.values())).dtype
-    scale = 257.0 if dtype.itemsize == 2 else 1.0
+    scale = file_levels(dtype)[1]  # (--min-modulation is on the 8-bit scale)
     if unwrap == "spatial":
         from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
 
@@ -136,7 +136,7 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         is assumed and the result warns).
     min_modulation, edge_px : as for :func:`reconstruct_fringe_files`.
     """
-    from fusedge.reconstruct.fringe.pipeline import load_relative_frames, reconstruct_fringe_relative
+    from fusedge.reconstruct.fringe.pipeline import file_levels, load_relative_frames, reconstruct_fringe_relative
     from fusedge.report.schema import Timer
 
     from fusedge.validate import check_memory, in_folder, number, out_folder
@@ -152,7 +152,7 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         st, sat, names = load_relative_frames(frames_dir, pattern)
         check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
                      frames_dir)
-    scale = 257.0 if st.dtype.itemsize == 2 else 1.0
+    scale = file_levels(st.dtype)[1]
     with timer.stage("unwrap"), _names(frames_dir):
         rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
                                           min_modulation=min_modulation * scale, edge_px=edge_px)

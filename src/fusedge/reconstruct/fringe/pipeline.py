@@ -1083,6 +1083,15 @@ def _read_frame(path: Path) -> np.ndarray:
     return img
 
 
+def file_levels(dtype) -> tuple[float | None, float]:
+    """Of frames read from files of ``dtype``: (their saturation level, the factor that takes a grey
+    level of the 8-bit scale -- the command's ``--min-modulation``, the API's ``min_modulation`` for
+    frames it reads -- to theirs): uint8 (255, 1), uint16 (65535, 257), float32 (None, 1). The one
+    rule of :func:`load_stacks`, :func:`load_relative_frames`, the jobs and the API."""
+    dt = np.dtype(dtype)
+    return {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(dt), (257.0 if dt.itemsize == 2 else 1.0)
+
+
 def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -> tuple[dict, float | None]:
     """Read the frames of a calibration into ``{period: (N, H, W)}``; returns (stacks, saturation level)."""
     d = Path(frames_dir)
@@ -1109,8 +1118,7 @@ def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -
             dtype = img.dtype
             imgs.append(img)
         stacks[p] = np.stack(imgs)
-    sat = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(np.dtype(dtype))
-    return stacks, sat
+    return stacks, file_levels(dtype)[0]
 
 
 def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | None, list[str]]:
@@ -1128,8 +1136,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
         if img.shape != imgs[0].shape or img.dtype != imgs[0].dtype:
             raise InputError(f"frame is {img.shape[1]} x {img.shape[0]} {img.dtype}, {files[0].name} is "
                              f"{imgs[0].shape[1]} x {imgs[0].shape[0]} {imgs[0].dtype}", p)
-    sat = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(imgs[0].dtype)
-    return np.stack(imgs), sat, [p.name for p in files]
+    return np.stack(imgs), file_levels(imgs[0].dtype)[0], [p.name for p in files]
 
 
 @threadpool_limits.wrap(limits=1, user_api="blas")
