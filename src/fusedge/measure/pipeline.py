@@ -186,6 +186,31 @@ def _u_doubts(budget: dict, what: str, cfg: MeasureConfig, st: dict | None = Non
             f"{1e3 * cfg.max_ok_expanded_u_mm:.1f} um (largest term: {budget.get('dominant')})"]
 
 
+#: An uncorrected wall-pull term (the budget's ``wall``, where the rim's profiles gave no correction) may
+#: take at most this share of ``max_ok_expanded_u_mm``: the pull it bounds has a sign the image does not
+#: give (the wall's grey level against the hole's), and has reached 1.1 x the term (benchmarks/measure.py's
+#: fringe chain at 0.1 mm/px, bright table: +23.5 um against a 21.2 um term), so a term of 8 um moves a
+#: diameter by up to ~9 um, inside the 10 um.
+UNCORRECTED_WALL_SHARE = 0.8
+
+
+def _wall_doubts(ub: dict, cfg: MeasureConfig) -> list:
+    """A hole whose wall strip blurs into its rim, the pull not corrected from the rim's profiles (a strip
+    too narrow to resolve, under ~1.2 px: coarse pixels), and whose wall term exceeds
+    ``UNCORRECTED_WALL_SHARE`` x ``cfg.max_ok_expanded_u_mm``: the term bounds a pull whose sign depends on
+    the wall's grey level against the hole's (a wall between the top's and the hole's pulls the rim in, one
+    darker than what the hole shows pushes it out), so the diameter may be off by about the term either
+    way. The reason names the term and the bound."""
+    t = ub.get("_wall_uncorrected_mm", 0.0)
+    bound = UNCORRECTED_WALL_SHARE * cfg.max_ok_expanded_u_mm
+    if not (np.isfinite(t) and t > bound):
+        return []
+    part = " over the sectors the profiles left uncorrected" if (ub.get("wall") or {}).get("profile_correction") else ""
+    return [f"the hole's wall blurs into its rim (a strip too narrow for the rim's profiles to correct): its pull, "
+            f"not corrected{part}, may move the diameter by about {1e3 * t:.1f} um either way (the wall term), "
+            f"beyond {1e3 * bound:.1f} um"]
+
+
 def _blur_doubts(budget: dict, rms_px: float, cfg: MeasureConfig) -> list:
     """A hole rim blurred over ``cfg.blur_doubt_px`` or more (the budget's blur, read from the edge profile)
     whose fit scatters more than ``cfg.max_blurred_rms_px``: on a wide step the gradient's peak is flat, the
@@ -223,7 +248,7 @@ def _hole_from_fit(ref, cam, frame, source, cfg: MeasureConfig, image=None, plan
     if image is not None:
         ub = unc.refined_budget(unc.hole_budget, image, cam, frame, ref, cfg.smoothing_sigma_px, plane, thickness_mm)
         why += unc.doubt_from_budget(ub["diameter"], "diameter") + _u_doubts(ub["diameter"], "diameter", cfg, st)
-        why += _blur_doubts(ub, st["fit_rms_px"], cfg)
+        why += _wall_doubts(ub, cfg) + _blur_doubts(ub, st["fit_rms_px"], cfg)
         q["calibration"] = ub["calibration"]
     q["doubtful_because"] = why
     return Hole(u_diameter_mm=None if ub is None else ub["diameter"]["u_mm"],

@@ -1512,6 +1512,11 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
     res_px = (_norm2(rel[:, 0], rel[:, 1]) - R) / scale
     sec = np.floor((ang + np.pi) / (2 * np.pi) * K).astype(int) % K
     pts_k = np.bincount(sec, minlength=K)
+    # A sector with fewer than the check's 3 edge points (a rim of few px: a 2 mm hole at 0.05 mm/px has
+    # ~2.6 a sector) is checked on its own points and its two neighbours' (the profile's top edge plus the
+    # pull varies little over 22.5 deg); a sector with 3 or more, on its own, as before.
+    thin = pts_k < 3
+    pts_k = np.where(thin, pts_k + np.roll(pts_k, 1) + np.roll(pts_k, -1), pts_k)
 
     def too_few(ks, resolved):
         """Whether fewer of the sectors ``ks`` than the resolved ones need (at least 3, and
@@ -1637,7 +1642,7 @@ def _rim_wall_profile(image, cam: Camera, frame: PlaneFrame, fit, ab_edges, scal
                                    [fits[k][1] for k in gk], sigma_px)
     for k in gk:
         x = fits[k][0]
-        r_k = res_px[sec == k]
+        r_k = res_px[(sec - k + 1) % K < 3] if thin[k] else res_px[sec == k]
         if len(r_k) >= 3:
             miss.append(abs(x + shift[k] - float(median(r_k))))
             if miss[-1] <= WALL_CHECK_PX:

@@ -305,7 +305,7 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     blur_basis = "capture" if src == "edge profile" else "assumed"
     tex = _texture_px(fit.rms / mm_per_px, expected_noise_px) * mm_per_px
     known = calibration_px is not None or calibration_rel is not None
-    w_d = w_c = 0.0
+    w_d = w_c = w_left = 0.0  # w_left: the model's diameter pull over the wall's sectors not corrected
     wall_basis, wall_info = blur_basis, None
     prof = (wall or {}).get("profile")
     if prof is not None and camera_height_mm and wall is not None:
@@ -316,7 +316,8 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
         m_d, m_c = (v * mm_per_px for v in wall_pull_px(fit.center, fit.radius, mm_per_px, S, wall["foot_ab"],
                                                          camera_height_mm, prof["thickness_mm"]))
         left = prof["sectors_uncorrected"] / max(prof["sectors_wall"], 1)
-        w_d = float(np.hypot(WALL_PROFILE_REL * prof["correction_diameter_mm"], left * m_d))
+        w_left = left * m_d
+        w_d = float(np.hypot(WALL_PROFILE_REL * prof["correction_diameter_mm"], w_left))
         w_c = float(np.hypot(WALL_PROFILE_REL * prof["correction_center_mm"], left * m_c))
     elif wall is not None and camera_height_mm:
         T = wall.get("thickness_mm")
@@ -331,6 +332,7 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
                 wall_info["thickness_source"] = "unknown: the largest pull over 0.3 - 10 mm"
         w_d, w_c = (v * mm_per_px for v in wall_pull_px(fit.center, fit.radius, mm_per_px, S, wall["foot_ab"],
                                                          camera_height_mm, T))
+        w_left = w_d
     basis = {"statistical": "fit", "texture": "fit", "edge_location": "model", "curvature": blur_basis,
              "competing_edge": blur_basis, "wall": wall_basis, "plane": "fit",
              "calibration": "capture" if known else "model"}
@@ -340,7 +342,7 @@ def hole_budget(image, fit, edges, mm_per_px: float, competing: list, *, smoothi
     c_terms = {"statistical": s_c, "competing_edge": comp, "wall": w_c, "calibration": cal}
     return {"diameter": _combine(d_terms, basis), "center": _combine(c_terms, basis), "blur_px": S,
             "blur_source": src, "mm_per_px": float(mm_per_px), "calibration_rel": calibration_rel or 0.0, "wall": wall_info,
-            "curvature_correction_mm": float(corr_d),
+            "curvature_correction_mm": float(corr_d), "_wall_uncorrected_mm": float(w_left),
             "calibration": _calibration_status(calibration_px, calibration_rel)}
 
 
