@@ -245,7 +245,8 @@ def fringe_section(lines, seeds=(1, 2), size=(1280, 960), mm_per_px=0.025):
               "| seed | table | cloud points | holes found | dD um (u um) | dCD um (u um) | verdicts | exit |",
               "|---|---|---|---|---|---|---|---|"]
     feats = []  # (error um, u um, verdict) of every found diameter and CD
-    holes = []  # (dD um, U um, dominant budget term, verdict) of every found hole
+    holes = []  # (dD um, U um, dominant budget term, verdict, doubtful for the uncorrected wall) of every found hole
+    n_corr = 0  # holes whose rim the wall profiles corrected
     for seed in seeds:
         for name, alb in (("dark (0.03)", 0.03), ("bright (0.4)", 0.4)):
             with tempfile.TemporaryDirectory() as tmp:
@@ -269,7 +270,9 @@ def fringe_section(lines, seeds=(1, 2), size=(1280, 960), mm_per_px=0.025):
                     verd.append(hk["verdict"])
                     feats.append((*dD[-1], hk["verdict"]))
                     ud = hk["uncertainty"]["diameter"]
-                    holes.append((dD[-1][0], 1e3 * ud["U_mm"], ud["dominant"], hk["verdict"]))
+                    n_corr += hk["quality"].get("wall_profile") is not None
+                    holes.append((dD[-1][0], 1e3 * ud["U_mm"], ud["dominant"], hk["verdict"],
+                                  any("wall blurs into its rim" in w for w in hk["quality"]["doubtful_because"])))
                     cd = [x for x in res["critical_dimensions"] if x["hole"] == k]
                     if cd:
                         dCD.append((1e3 * (cd[0]["distance_mm"] - truth["critical_dimensions"][i]["distance_mm"]),
@@ -285,6 +288,10 @@ def fringe_section(lines, seeds=(1, 2), size=(1280, 960), mm_per_px=0.025):
               f"beyond 5 um: {sum(abs(e) > 5 for e, u in ok)}; silently wrong (ok, > 10 um): "
               f"{sum(abs(e) > 10 for e, u in ok)}. Doubtful features beyond 5 um: "
               f"{sum(abs(e) > 5 for e, u, v in feats if v != 'ok')}."]
+    wall = [h for h in holes if h[4]]
+    lines.append(f"Doubtful for the wall's pull not corrected (an uncorrected wall term above 8 um): {len(wall)} of "
+                 f"{len(holes)} holes, {sum(abs(h[0]) > 10 for h in wall)} of them beyond 10 um; holes whose "
+                 f"profiles corrected the pull: {n_corr}.")
     # verdict rules counted on the ok holes' diameters (no rule applied: what each would turn doubtful)
     okh = [h for h in holes if h[3] == "ok"]
     for name, hit in (("U > 10 um (expanded_u_rule \"all\")", lambda h: h[1] > 10),

@@ -45,8 +45,9 @@ def test_a_coarse_fringe_chain_hole_is_corrected_for_its_wall_and_ok(tmp_path, c
     """`sim fringe` at 0.05 mm/px (the simulator's default pixel), bright table, seed 2: the rims have ~2.6
     edge points a profile sector, the walls' strips 1.3 - 1.9 px. With thin sectors checked on their
     neighbours' points too, the rim's profiles correct the wall's pull: hole 0 was +13.05 um off with
-    verdict ok (the pull not corrected), now within 1 um (measured +0.35 um; the profiles read the wall at -0.45 of the step, darker than the
-    table seen through the hole, and correct the diameter by -12.8 um), ok."""
+    verdict ok (the pull not corrected), now within 1 um (measured +0.35 um; the profiles read the wall
+    at -0.45 of the step, darker than the table seen through the hole, and correct the diameter by
+    -12.8 um), ok."""
     s, r, m = tmp_path / "s", tmp_path / "r", tmp_path / "m"
     code, _, err = cli("sim", "fringe", "--seed", "2", "--table-albedo", "0.4", "--image-size", "640", "480",
                        "--mm-per-px", "0.05", "--out", s)
@@ -72,10 +73,10 @@ def test_an_uncorrected_wall_term_beyond_the_bound_is_doubtful_a_small_one_is_no
     cfg = MeasureConfig()  # max_ok_expanded_u_mm 10 um: an uncorrected wall term may take 8 um of it
     ub = {"wall": {"thickness_mm": 2.1}, "_wall_uncorrected_mm": 0.0267, "diameter": {}}
     (why,) = _wall_doubts(ub, cfg)
-    assert "26.7 um" in why and "8.0 um" in why and "not corrected," in why
+    assert "26.7 um" in why and "8.0 um" in why and "gave no correction" in why
     assert _wall_doubts({**ub, "_wall_uncorrected_mm": 0.0079}, cfg) == []
     # corrected from the profiles, a remainder left over the sectors they did not correct
     part = {"wall": {"profile_correction": True}, "_wall_uncorrected_mm": 0.0117}
     (why,) = _wall_doubts(part, cfg)
-    assert "over the sectors the profiles left uncorrected" in why
+    assert "corrected part of the turn only" in why
     assert _wall_doubts({"wall": None, "_wall_uncorrected_mm": 0.0}, cfg) == []

@@ -205,10 +205,10 @@ def _wall_doubts(ub: dict, cfg: MeasureConfig) -> list:
     bound = UNCORRECTED_WALL_SHARE * cfg.max_ok_expanded_u_mm
     if not (np.isfinite(t) and t > bound):
         return []
-    part = " over the sectors the profiles left uncorrected" if (ub.get("wall") or {}).get("profile_correction") else ""
-    return [f"the hole's wall blurs into its rim (a strip too narrow for the rim's profiles to correct): its pull, "
-            f"not corrected{part}, may move the diameter by about {1e3 * t:.1f} um either way (the wall term), "
-            f"beyond {1e3 * bound:.1f} um"]
+    how = ("its profiles corrected part of the turn only" if (ub.get("wall") or {}).get("profile_correction") else
+           "its profiles gave no correction (a strip under ~1.2 px, or profiles that do not fit)")
+    return [f"the hole's wall blurs into its rim and {how}: the pull left, of either sign (the wall's level against "
+            f"the hole's), may move the diameter by about {1e3 * t:.1f} um (the wall term), beyond {1e3 * bound:.1f} um"]
 
 
 def _blur_doubts(budget: dict, rms_px: float, cfg: MeasureConfig) -> list:
