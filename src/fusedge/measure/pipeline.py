@@ -196,7 +196,8 @@ UNCORRECTED_WALL_SHARE = 0.8
 
 def _wall_doubts(ub: dict, cfg: MeasureConfig) -> list:
     """A hole whose wall strip blurs into its rim, the pull not corrected from the rim's profiles (a strip
-    too narrow to resolve, under ~1.2 px: coarse pixels), and whose wall term exceeds
+    too narrow to resolve, under ~1.2 px: coarse pixels; profiles that do not fit; or the sectors a partial
+    correction left: the budget's ``_wall_uncorrected_mm``), that model pull above
     ``UNCORRECTED_WALL_SHARE`` x ``cfg.max_ok_expanded_u_mm``: the term bounds a pull whose sign depends on
     the wall's grey level against the hole's (a wall between the top's and the hole's pulls the rim in, one
     darker than what the hole shows pushes it out), so the diameter may be off by about the term either
