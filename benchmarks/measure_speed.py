@@ -8,9 +8,12 @@ the radius range of the measure config's hole diameters, as the 2d mode's whole-
 Reported: median wall time and its ratio to the baseline, the per-stage and per-step profile (so a
 regression names its stage), the overlay (drawing and PNG writing, separately), the silently-wrong count
 against the truth, and the scaling of the time with the cloud size (0.1, 0.5, 1, 2 M points) and the
-image size (1, 2, 5 MP, same field of view) as a table and a plot.
+image size (1, 2, 5 MP, same field of view) as a table and a plot; the 3-D floor (the least the 3-D
+stages must do on the cloud, what they do, against the baseline on the same image). With ``--workers N``
+every scene is also timed with N worker processes taking a share of its holes
+(``fusedge.measure.workers``), the runs alternating with those without them.
 
-    .venv/bin/python benchmarks/measure_speed.py [--scenes 6] [--repeats 5] [--no-scaling]
+    .venv/bin/python benchmarks/measure_speed.py [--scenes 6] [--repeats 5] [--no-scaling] [--workers 1]
     .venv/bin/python benchmarks/measure_speed.py --smoke     # CI: one small scene, prints the profile
 
 Writes benchmarks/results/measure_speed.md and measure_speed.png (not with --smoke, which writes
@@ -30,6 +33,7 @@ import cv2
 import numpy as np
 
 from fusedge.io.calibration import camera_from_dict
+from fusedge.measure import workers
 from fusedge.measure.config import MeasureConfig
 from fusedge.measure.pipeline import measure_part
 from fusedge.sim.plate import simulate_plate
@@ -88,7 +92,8 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
     if baseline:
         hough_baseline(image, s.truth["mm_per_px"], cfg)
     out = {"wall": [], "cpu": [], "hough": [], "profile": [], "features": [], "stages": [], "draw": [], "png": [],
-           "base_wall": [], "base_cpu": [], "base_stages": [], "base_profile": [], "base_features": []}
+           "base_wall": [], "base_cpu": [], "base_stages": [], "base_profile": [], "base_features": [],
+           "w_wall": [], "w_cpu": [], "w_stages": [], "w_features": []}
     if code_baseline is not None:
         base_measure, base_cam = code_baseline[0], code_baseline[1](s.calib)
         base_measure(image, s.cloud_mm, base_cam)
@@ -100,13 +105,19 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
             t0 = time.perf_counter()
             hough_baseline(image, s.truth["mm_per_px"], cfg)
             out["hough"].append(1e3 * (time.perf_counter() - t0))
+        shared = workers.running() > 0  # (with --workers: runs with them too, alternating with those without)
+        if shared and i % 2 == 1:
+            out = _time_shared(out, image, s.cloud_mm, cam)
         t0, c0 = time.perf_counter(), time.process_time()
-        m = measure_part(image, s.cloud_mm, cam)
+        with workers.suspended():
+            m = measure_part(image, s.cloud_mm, cam)
         out["wall"].append(1e3 * (time.perf_counter() - t0))
         out["cpu"].append(1e3 * (time.process_time() - c0))
         out["profile"].append(m.profile_ms)
         out["features"].append(m.feature_ms)
         out["stages"].append({k: m.timing_ms.get(k, 0.0) for k in STAGES})
+        if shared and i % 2 == 0:
+            out = _time_shared(out, image, s.cloud_mm, cam)
         if code_baseline is not None and i % 2 == 1:
             out = _time_base(out, base_measure, image, s.cloud_mm, base_cam)
     if overlay:
@@ -169,6 +180,72 @@ def _time_base(out: dict, base_measure, image, cloud, cam) -> dict:
     out["base_stages"].append({k: mb.timing_ms.get(k, 0.0) for k in STAGES})
     out["base_profile"].append(getattr(mb, "profile_ms", {}))
     out["base_features"].append(getattr(mb, "feature_ms", {}))
+    return out
+
+
+def _time_shared(out: dict, image, cloud, cam) -> dict:
+    """One run of this code with the worker processes (``--workers``) taking a share of the holes."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    m = measure_part(image, cloud, cam)
+    out["w_wall"].append(1e3 * (time.perf_counter() - t0))
+    out["w_cpu"].append(1e3 * (time.process_time() - c0))
+    out["w_stages"].append({k: m.timing_ms.get(k, 0.0) for k in STAGES})
+    out["w_features"].append(m.feature_ms)
+    return out
+
+
+def workers_lines(runs: list, n: int) -> list:
+    """Each scene alone and with ``n`` worker processes taking a share of its holes (medians, ms)."""
+    out = [f"| scene | features | measure ms alone | with {n} worker(s) | ratio | edges2d_fit ms alone | with "
+           f"{n} worker(s) | ratio | CPU ms of this process alone / with |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        nh, nl = r["n_features"]
+        a, w = med(r["wall"]), med(r["w_wall"])
+        e_a, e_w = med([st["edges2d_fit"] for st in r["stages"]]), med([st["edges2d_fit"] for st in r["w_stages"]])
+        out.append(f"| {r['seed']} | {nh} holes, {nl} boundaries | {a:.0f} | {w:.0f} | {w / a:.2f} | {e_a:.1f} | "
+                   f"{e_w:.1f} | {e_w / e_a:.2f} | {med(r['cpu']):.0f} / {med(r['w_cpu']):.0f} |")
+    return out
+
+
+def floor_lines(s, repeats: int) -> list:
+    """What the 3-D stages cost at the least on this cloud, against the baseline on its image (best of
+    ``repeats``, ms, in this process): one read of the cloud, the cell of every point by whole-array
+    NumPy, the grid as built, the profile's 3-D steps; ``HoughCircles`` and its own Gaussian blur."""
+    from fusedge.edges3d.preprocess import build_ortho_grid
+
+    P = np.asarray(s.cloud_mm, float)
+    image, cfg = s.image, MeasureConfig()
+
+    def bare_cells():  # the cell of every point and one point per cell (last wins), whole columns
+        lo = P[:, :2].min(axis=0)
+        ij = np.rint((P[:, :2] - lo) / 0.1).astype(np.intp)
+        w = int(ij[:, 0].max()) + 1
+        pick = np.full(w * (int(ij[:, 1].max()) + 1), -1, np.intp)
+        pick[ij[:, 1] * w + ij[:, 0]] = np.arange(len(P))
+        return pick
+
+    steps = [("one read of the cloud (the sum of its values, one contiguous pass)", lambda: P.reshape(-1).sum()),
+             ("the cell of every point, one point per cell (whole-array NumPy)", bare_cells),
+             ("the grid as built (`preprocess.grid`: both passes, the cloud's pitch, the pick)",
+              lambda: build_ortho_grid(P, max_cells=cfg.max_grid_cells, reduce="pick")),
+             ("HoughCircles ALT (its blur included)", lambda: hough_baseline(image, s.truth["mm_per_px"], cfg)),
+             ("its Gaussian blur alone (sigma 1.5 px)", lambda: cv2.GaussianBlur(image, (0, 0), 1.5))]
+    out = ["| step | best ms |", "|---|---:|"]
+    for name, fn in steps:
+        fn()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(1e3 * (time.perf_counter() - t0))
+        out.append(f"| {name} | {min(ts):.1f} |")
+    m = [measure_part(image, P, camera_from_dict(s.calib)) for _ in range(repeats)]
+    for k in ("preprocess.grid", "preprocess.outliers", "preprocess.segment", "preprocess.frame", "edges3d.detect",
+              "edges3d.group", "edges3d.project"):
+        out.append(f"| `{k}` (the call's own step) | {min(x.profile_ms.get(k, 0.0) for x in m):.1f} |")
+    out.append(f"| the 3-D stages (`preprocess` + `edges3d`) | "
+               f"{min(x.timing_ms['preprocess'] + x.timing_ms['edges3d'] for x in m):.1f} |")
+    out.append(f"| the 2-D stage (`edges2d_fit`) | {min(x.timing_ms['edges2d_fit'] for x in m):.1f} |")
     return out
 
 
@@ -280,10 +357,15 @@ def main(argv=None) -> int:
     ap.add_argument("--no-scaling", action="store_true")
     ap.add_argument("--smoke", action="store_true", help="one 800 x 600 scene, one run: print the profile, write nothing")
     ap.add_argument("--out", type=Path, default=RESULTS / "measure_speed.md")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="also time every scene with this many worker processes taking a share of its holes "
+                         "(fusedge.measure.workers), alternating with the runs without them")
     ap.add_argument("--baseline-src", type=Path, default=None,
                     help="another fusedge source tree (e.g. ../main/src) timed against this one in the same process")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
+    if a.workers:
+        workers.start(a.workers)
     if a.smoke:
         seed, kw = scene_setup("table", 1)
         r = time_scene(sim_scene(seed, kw, size=(800, 600), n_points=0.15e6), 1)
@@ -409,8 +491,26 @@ def main(argv=None) -> int:
             b_ = med([largest_feature_ms(r, pre, "base_features") for r in runs])
             if np.isfinite(b_):
                 lines.append(f"| {name} (wall) | {n_:.1f} | {b_:.1f} | {n_ / b_:.2f} |")
+    plain = next((r for r in runs if r["kw"]["texture"] == "plain"), runs[0])
+    with workers.suspended():
+        fl = floor_lines(sim_scene(plain["seed"], plain["kw"]), max(3, a.repeats))
+    lines += ["", f"## The 3-D floor against HoughCircles (scene {plain['seed']}, {plain['kw']['texture']}; best of "
+              f"{max(3, a.repeats)} runs each, this process)", "",
+              "What the 3-D stages must do at the least on the 0.6 M-point cloud (read it, give every point its "
+              "cell), what they do, and the baseline on the same image:", ""] + fl
+    if a.workers:
+        e_max = max(med([st[k] for st in r["w_stages"]]) for r in runs for k in STAGES)
+        lines += ["", f"## With {a.workers} worker process(es) beside the call", "",
+                  f"`fusedge.measure.workers.start({a.workers})` (once, at a line's set-up): the calls of this "
+                  "process share their holes with the workers (each side takes the next hole nobody has; the "
+                  "same answers bit for bit, `tests/measure/test_workers.py`). Runs alternate with the runs "
+                  "above (without the workers) in this process; the CPU time is this process's only. Largest "
+                  f"stage median with the workers {e_max:.1f} ms "
+                  f"({'within' if e_max <= STAGE_MS else 'over'} {STAGE_MS:.0f} ms).", ""]
+        lines += workers_lines(runs, a.workers)
     if not a.no_scaling:
-        scaling(lines, max(2, a.repeats - 2), a.out.with_suffix(".png"))
+        with workers.suspended():
+            scaling(lines, max(2, a.repeats - 2), a.out.with_suffix(".png"))
     lines += ["", f"benchmark wall time {time.perf_counter() - t_start:.0f} s"]
     text = "\n".join(lines) + "\n"
     print(text)

@@ -27,6 +27,7 @@ from fusedge.measure.config import MeasureConfig
 from fusedge.measure.refine import refine_hole, refine_line
 from fusedge.measure.rim_parallax import dark_wall_doubts, parallax_doubts
 from fusedge.measure import uncertainty as unc
+from fusedge.measure import workers
 from fusedge.types import SCHEMA_VERSION
 
 #: A boundary's top edge lies at most this many of the raw cloud's pitches inside its 3-D seed (the
@@ -397,6 +398,26 @@ def _turned_back(m: "Measurement", F: np.ndarray) -> "Measurement":
     return replace(m, holes=holes, lines=lines, plane=plane)
 
 
+def _hole_task(i: int, image, camera, frame, seeds_h, cfg: MeasureConfig, inner, outer, plane_q, thickness):
+    """Hole seed ``i`` of ``seeds_h`` refined in the image, its size checked and its budget made:
+    ``("hole", centre_ab, radius, Hole)``, ``("note", why)`` (not confirmed in 2-D) or ``("skip",)`` (a size
+    outside the configured range). (Run by :func:`_measure_part`, or beside it by a worker process:
+    :mod:`fusedge.measure.workers`.)"""
+    c_ab, r, empty = seeds_h[i]
+    try:
+        # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
+        # nearly closed rim in the image, dark or bright: a specular gap shows none.
+        ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
+                          sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg,
+                          min_coverage=0.7 if empty else 0.4, thickness_mm=thickness)
+    except EstimationError as err:
+        return ("note", f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
+    if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
+        return ("skip",)
+    new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q, thickness_mm=thickness)
+    return ("hole", ref.fit.center, ref.fit.radius, new)
+
+
 def measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                  config: MeasureConfig | None = None, timing_ms: dict | None = None) -> Measurement:
     """Measure holes, straight boundaries and hole-to-boundary critical dimensions.
@@ -513,34 +534,61 @@ def _measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
             inner = outer = 0.25
             laps.lap("seeds2d.hough")
             T["seeds2d"] = laps.stage("seeds2d")  # whole-image Canny + Hough
-        for c_ab, r, empty in seeds_h:
-            t_seed = time.perf_counter()
-            try:
-                # A 3-D candidate with no point inside (no floor seen, or a sensor gap) must show a
-                # nearly closed rim in the image, dark or bright: a specular gap shows none.
-                ref = refine_hole(image, camera, frame, c_ab, r, inner_mm=inner, outer_mm=outer,
-                                  sigma_px=cfg.smoothing_sigma_px, max_angle_deg=cfg.max_normal_angle_deg,
-                                  min_coverage=0.7 if empty else 0.4, thickness_mm=thickness)
-            except EstimationError as err:
-                notes.append(f"hole seed at {np.round(c_ab, 3).tolist()} mm (plane) not confirmed in 2-D: {err}")
-                charge("unconfirmed", t_seed)
+        line_notes = []
+
+        def measure_lines(thickness, thickness_u):
+            for p_ab, d_ab, side in seeds_l:
+                t_seed = time.perf_counter()
+                try:
+                    ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
+                                      outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
+                                      max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
+                                      max_inward_mm=MAX_INWARD_PITCHES * cloud_pitch if cfg.mode == "fused" else None,
+                                      cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=cloud_pitch,
+                                      thickness_u=thickness_u)
+                except EstimationError as err:
+                    line_notes.append(f"boundary seed not confirmed in 2-D: {err}")
+                    charge("unconfirmed", t_seed)
+                    continue
+                new = _line_from_fit(ref, frame, cfg.mode, cfg, image=image, cam=camera, plane=plane_q)
+                dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
+                if dup:
+                    if lines[dup[0]].n_edge_points < new.n_edge_points:
+                        lines[dup[0]] = new
+                    charge(f"L{dup[0]}", t_seed)
+                    continue
+                lines.append(new)
+                charge(f"L{len(lines) - 1}", t_seed)
+            laps.lap("edges2d_fit.lines")
+
+        thickness_u = (0.01, "fit")  # the table plane's
+        task = (camera, frame, seeds_h, cfg, inner, outer, plane_q, thickness)
+        # Each seed's refinement, checks and budget, merged in the seeds' order: here, or shared with the
+        # worker processes beside this one where workers.start ran (the same values). With the plate
+        # thickness known (the table plane) the boundaries do not wait for the holes: with workers they
+        # are measured here while the workers take the first holes.
+        early = (lambda: measure_lines(thickness, thickness_u)) if thickness is not None and seeds_l else None
+        shared, lines_done = workers.share_holes(len(seeds_h), image, task, lambda i: _hole_task(i, image, *task),
+                                                 first=early)
+        for (kind, *res), ms in shared:
+            if kind != "hole":
+                if kind == "note":
+                    notes.append(res[0])
+                feat_ms["unconfirmed"] = feat_ms.get("unconfirmed", 0.0) + ms
                 continue
-            if not (cfg.min_hole_diameter_mm <= 2 * ref.fit.radius <= cfg.max_hole_diameter_mm):
-                charge("unconfirmed", t_seed)
-                continue
-            new = _hole_from_fit(ref, camera, frame, cfg.mode, cfg, image=image, plane=plane_q, thickness_mm=thickness)
-            dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - ref.fit.center) < 0.5 * ref.fit.radius]
+            center, radius, new = res
+            dup = [k for k, h in enumerate(holes) if np.linalg.norm(h.center_ab_mm - center) < 0.5 * radius]
             if dup:
                 # Two seeds led to one hole (a 3-D candidate beside a real hole, or repeated Hough
                 # circles): keep the better fit.
                 if new.fit_rms_mm < holes[dup[0]].fit_rms_mm:
                     holes[dup[0]] = new
-                charge(f"H{dup[0]}", t_seed)
-                continue
-            holes.append(new)
-            charge(f"H{len(holes) - 1}", t_seed)
+                label = f"H{dup[0]}"
+            else:
+                holes.append(new)
+                label = f"H{len(holes) - 1}"
+            feat_ms[label] = feat_ms.get(label, 0.0) + ms
         laps.lap("edges2d_fit.holes")
-        thickness_u = (0.01, "fit")  # the table plane's
         if thickness is None:
             # Nothing behind the part in the cloud: the plate thickness from the far rims of the
             # holes' visible walls in the image, when they show. Two or more holes that agree within
@@ -553,29 +601,9 @@ def _measure_part(image: np.ndarray, points_mm: np.ndarray, camera: Camera, *,
                 dev = max(abs(w / thickness - 1) for w in walls)
                 thickness_u = ((max(dev, 0.01), "fit") if len(walls) >= 2 and dev <= WALL_AGREE_REL
                                else (0.1, "assumed"))
-        for p_ab, d_ab, side in seeds_l:
-            t_seed = time.perf_counter()
-            try:
-                ref = refine_line(image, camera, frame, p_ab, d_ab, object_side=side, inner_mm=inner,
-                                  outer_mm=outer, sigma_px=cfg.smoothing_sigma_px,
-                                  max_angle_deg=cfg.max_normal_angle_deg, thickness_mm=thickness,
-                                  max_inward_mm=MAX_INWARD_PITCHES * cloud_pitch if cfg.mode == "fused" else None,
-                                  cloud_mm=P if cfg.mode == "fused" else None, cloud_pitch_mm=cloud_pitch,
-                                  thickness_u=thickness_u)
-            except EstimationError as err:
-                notes.append(f"boundary seed not confirmed in 2-D: {err}")
-                charge("unconfirmed", t_seed)
-                continue
-            new = _line_from_fit(ref, frame, cfg.mode, cfg, image=image, cam=camera, plane=plane_q)
-            dup = [k for k, ln in enumerate(lines) if _same_line(ln, new)]
-            if dup:
-                if lines[dup[0]].n_edge_points < new.n_edge_points:
-                    lines[dup[0]] = new
-                charge(f"L{dup[0]}", t_seed)
-                continue
-            lines.append(new)
-            charge(f"L{len(lines) - 1}", t_seed)
-        laps.lap("edges2d_fit.lines")
+        if not lines_done:
+            measure_lines(thickness, thickness_u)
+        notes += line_notes
     T["edges2d_fit"] = laps.stage("edges2d_fit")
     if feat_ms:
         feat_ms = dict(sorted(feat_ms.items(), key=lambda kv: (kv[0][0] != "H", len(kv[0]), kv[0])))
