@@ -134,6 +134,7 @@ def time_scene(s, repeats: int, *, baseline: bool = True, overlay: bool = True, 
     out["score"] = score(s, m)
     out["n_points"] = len(s.cloud_mm)
     out["n_features"] = (len(m.holes), len(m.lines))
+    out["thickness_known"] = m.cloud.get("plate_thickness_source") == "table plane in the cloud"
     return out
 
 
@@ -194,16 +195,41 @@ def _time_shared(out: dict, image, cloud, cam) -> dict:
     return out
 
 
+def shared_model_ms(feat: dict, lines_first: bool, n: int = 1, start_ms: float = 0.5) -> float:
+    """The 2-D stage with ``n`` workers on free cores, modelled from a run without them (``feat``: its
+    ``feature_ms`` medians): each side takes the next hole nobody has when it is free (the caller from the
+    first, the workers from the last, ``start_ms`` after the call), the caller measures the boundaries
+    first where the plate thickness is known (``lines_first``), else after the holes; plus "other"."""
+    holes = [v for k, v in feat.items() if k[:1] == "H" and k[1:].isdigit()]
+    L = sum(v for k, v in feat.items() if k[:1] == "L" and k[1:].isdigit())
+    rest = feat.get("other", 0.0) + feat.get("unconfirmed", 0.0)
+    if not holes or (len(holes) < 2 and not lines_first) or n < 1:
+        return sum(holes) + L + rest
+    free = [L if lines_first else 0.0] + [start_ms] * n  # the caller, then the workers
+    lo, hi = 0, len(holes) - 1
+    while lo <= hi:
+        k = min(range(len(free)), key=lambda j: (free[j], j))
+        if k == 0:
+            free[0] += holes[lo]
+            lo += 1
+        else:
+            free[k] += holes[hi]
+            hi -= 1
+    return max(free) + (0.0 if lines_first else L) + rest
+
+
 def workers_lines(runs: list, n: int) -> list:
     """Each scene alone and with ``n`` worker processes taking a share of its holes (medians, ms)."""
     out = [f"| scene | features | measure ms alone | with {n} worker(s) | ratio | edges2d_fit ms alone | with "
-           f"{n} worker(s) | ratio | CPU ms of this process alone / with |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+           f"{n} worker(s) | ratio | modelled on free cores | CPU ms of this process alone / with |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in runs:
         nh, nl = r["n_features"]
         a, w = med(r["wall"]), med(r["w_wall"])
         e_a, e_w = med([st["edges2d_fit"] for st in r["stages"]]), med([st["edges2d_fit"] for st in r["w_stages"]])
+        model = shared_model_ms(feature_medians(r), r["thickness_known"], n)
         out.append(f"| {r['seed']} | {nh} holes, {nl} boundaries | {a:.0f} | {w:.0f} | {w / a:.2f} | {e_a:.1f} | "
-                   f"{e_w:.1f} | {e_w / e_a:.2f} | {med(r['cpu']):.0f} / {med(r['w_cpu']):.0f} |")
+                   f"{e_w:.1f} | {e_w / e_a:.2f} | {model:.1f} | {med(r['cpu']):.0f} / {med(r['w_cpu']):.0f} |")
     return out
 
 
@@ -500,13 +526,19 @@ def main(argv=None) -> int:
               "cell), what they do, and the baseline on the same image:", ""] + fl
     if a.workers:
         e_max = max(med([st[k] for st in r["w_stages"]]) for r in runs for k in STAGES)
+        m_max = max(shared_model_ms(feature_medians(r), r["thickness_known"], a.workers) for r in runs)
         lines += ["", f"## With {a.workers} worker process(es) beside the call", "",
                   f"`fusedge.measure.workers.start({a.workers})` (once, at a line's set-up): the calls of this "
                   "process share their holes with the workers (each side takes the next hole nobody has; the "
                   "same answers bit for bit, `tests/measure/test_workers.py`). Runs alternate with the runs "
                   "above (without the workers) in this process; the CPU time is this process's only. Largest "
                   f"stage median with the workers {e_max:.1f} ms "
-                  f"({'within' if e_max <= STAGE_MS else 'over'} {STAGE_MS:.0f} ms).", ""]
+                  f"({'within' if e_max <= STAGE_MS else 'over'} {STAGE_MS:.0f} ms). The gain needs a free core "
+                  "(on a loaded machine the worker waits for one): \"modelled on free cores\" is the 2-D stage "
+                  "the run without workers gives when each side takes the next free hole as soon as it is free "
+                  "(the worker 0.5 ms after the call; the boundaries first where the plate thickness is known, "
+                  "else after the holes), from its own per-feature times (`shared_model_ms`); largest "
+                  f"{m_max:.1f} ms.", ""]
         lines += workers_lines(runs, a.workers)
     if not a.no_scaling:
         with workers.suspended():

@@ -70,10 +70,25 @@ class _Pool:
 def _init(lock):
     global _claim_lock
     _claim_lock = lock
+    # A worker ends with the calling process, however it ends (killed too: no atexit then, and the pool's
+    # queues would keep an idle worker waiting for ever).
+    import multiprocessing as mp
+
+    parent = mp.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
     import cv2
 
     cv2.setNumThreads(1)  # (the calling process runs beside it: one core each)
     import fusedge.measure.pipeline  # noqa: F401  (the measuring path, imported once)
+
+
+def _exit_with(sentinel) -> None:
+    import os
+    from multiprocessing.connection import wait
+
+    wait([sentinel])
+    os._exit(0)
 
 
 def _warm() -> bool:
