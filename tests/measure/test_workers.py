@@ -1,6 +1,10 @@
 """The holes measured by worker processes beside the calling one (fusedge.measure.workers) give the
 answers of the calling process alone, bit for bit, and the same split of the 2-D stage by feature."""
 
+import threading
+import time
+import warnings
+
 import numpy as np
 import pytest
 
@@ -59,3 +63,54 @@ def test_without_start_nothing_runs():
     assert workers.running() == 0
     res, first_done = workers.share_holes(2, np.zeros((4, 4), np.uint8), (), lambda i: ("skip",), first=lambda: 1 / 0)
     assert res[1][0] == ("skip",) and not first_done
+
+
+def _plate_300():
+    s = simulate_plate(300, image_size=(800, 600), background="void", texture="plain")
+    cam = camera_from_dict(s.calib)
+    with workers.suspended():
+        alone = measure_part(s.image, s.cloud_mm, cam)
+    return s, cam, alone
+
+
+def _same_answers(a, b):
+    for k in ("holes", "lines", "critical_dimensions", "notes", "plane", "cloud"):
+        _same(getattr(a, k), getattr(b, k), k)
+
+
+def test_after_a_worker_ended_every_call_answers_alone(one_worker):
+    """A worker that ended (killed, out of memory) breaks the pool: the next call and every later one measure
+    in the calling process (the same answers; one warning; ``running()`` 0), not BrokenProcessPool."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    s, cam, alone = _plate_300()
+    with pytest.raises(BrokenProcessPool):
+        workers._pool.ex.submit(exec, "import os; os._exit(1)").result(timeout=120)
+    with pytest.warns(RuntimeWarning, match="a worker process ended"):
+        after = measure_part(s.image, s.cloud_mm, cam)
+    assert workers.running() == 0
+    _same_answers(alone, after)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _same_answers(alone, measure_part(s.image, s.cloud_mm, cam))
+
+
+def test_a_worker_that_ended_holding_the_claims_lock_does_not_hang_the_call(one_worker):
+    """The worker takes the claims' lock and ends 3 s later without freeing it: the calling process stops
+    waiting for the lock after ``_LOCK_TIMEOUT_S`` and measures the holes itself once the worker is gone."""
+    s, cam, alone = _plate_300()
+    workers._pool.ex.submit(exec, "import os, time\nfrom fusedge.measure import workers\n"
+                                  "workers._claim_lock.acquire()\ntime.sleep(3)\nos._exit(1)")
+    lock, deadline = workers._pool.lock, time.monotonic() + 120
+    while time.monotonic() < deadline and lock.acquire(timeout=0.01):  # (until the worker holds it)
+        lock.release()
+        time.sleep(0.01)
+    got = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = threading.Thread(target=lambda: got.append(measure_part(s.image, s.cloud_mm, cam)), daemon=True)
+        t.start()
+        t.join(120)
+    assert not t.is_alive() and len(got) == 1  # (without the lock's timeout: waits for ever)
+    assert workers.running() == 0
+    _same_answers(alone, got[0])

@@ -10,7 +10,9 @@ the others up. Each hole is refined, checked and given its budget by the same co
 (copied once per call into shared memory) as in the calling process: the answers are the same bit for
 bit; the calling process merges them in the seeds' order as it does its own. Boundaries stay in the
 calling process (they read the whole cloud). Without :func:`start` nothing is started (the CLI's one
-measurement, the tests). A worker that fails leaves its holes to the calling process.
+measurement, the tests). A worker that fails leaves its holes to the calling process; one that ends (killed,
+out of memory) leaves the pool broken: that call and every later one measure alone (:func:`running` 0, one
+warning), until :func:`start` starts new workers.
 
 The calling script needs the usual ``if __name__ == "__main__":`` guard of multiprocessing (the workers
 are forked from a fresh server process that imports the main script's module).
@@ -22,6 +24,7 @@ import atexit
 import contextlib
 import threading
 import time
+import warnings
 
 import numpy as np
 
@@ -32,6 +35,10 @@ _pool = None    # the running _Pool, or None
 _guard = threading.Lock()  # one call at a time shares the pool (another measures alone meanwhile)
 _claim_lock = None  # in a worker: the lock the claims are taken under
 _suspended = 0  # > 0: calls measure alone (suspended(): a benchmark's runs without the workers)
+#: The calling process waits at most this long for the claims' lock (a worker that ended holding it would
+#: keep it for ever); past it, it takes no more holes and leaves the rest to the workers, or to itself
+#: once they are done or gone.
+_LOCK_TIMEOUT_S = 2.0
 
 
 class _Pool:
@@ -45,6 +52,7 @@ class _Pool:
         self.n = n
         self.ex = ProcessPoolExecutor(n, mp_context=ctx, initializer=_init, initargs=(self.lock,))
         self.shm = None
+        self.broken = False  # a worker ended: the pool is not used again (every call measures alone)
         self.ready = [self.ex.submit(_warm) for _ in range(n)]
 
     def buffer(self, nbytes: int):
@@ -136,7 +144,7 @@ def suspended():
 def running() -> int:
     """How many workers are started and ready (0: the holes are measured in the calling process)."""
     p = _pool
-    return p.n if p is not None and not _suspended and all(f.done() and not f.exception() for f in p.ready) else 0
+    return p.n if p is not None and not _suspended and not p.broken and all(f.done() and not f.exception() for f in p.ready) else 0
 
 
 def share_holes(n_holes: int, image: np.ndarray, task_args: tuple, local, first=None):
@@ -152,24 +160,38 @@ def share_holes(n_holes: int, image: np.ndarray, task_args: tuple, local, first=
     if (n_holes < (1 if first is not None else 2) or n_holes > _CLAIMS or not running()
             or not _guard.acquire(blocking=False)):
         return [_timed(local, i) for i in range(n_holes)], False
+    from concurrent.futures.process import BrokenProcessPool
+
     try:
+        if _pool is not p:  # (stopped, or started again, since the check)
+            return [_timed(local, i) for i in range(n_holes)], False
         shm = p.buffer(image.nbytes)
         claims = np.ndarray((_CLAIMS,), np.uint8, buffer=shm.buf)
         claims[:n_holes] = 0
         img = np.ndarray(image.shape, image.dtype, buffer=shm.buf, offset=_CLAIMS)
         img[...] = image
         del img
-        futs = [p.ex.submit(_worker_holes, shm.name, n_holes, image.shape, image.dtype.str, task_args)
-                for _ in range(p.n)]
+        try:
+            futs = [p.ex.submit(_worker_holes, shm.name, n_holes, image.shape, image.dtype.str, task_args)
+                    for _ in range(p.n)]
+        except BrokenProcessPool:  # (a worker ended since the last call)
+            _broken(p)
+            return [_timed(local, i) for i in range(n_holes)], False
         out = [None] * n_holes
         try:
             if first is not None:
                 first()
             for i in range(n_holes):
-                with p.lock:
-                    if claims[i]:
-                        break
-                    claims[i] = 1
+                if not p.lock.acquire(timeout=_LOCK_TIMEOUT_S):
+                    break
+                try:
+                    taken = claims[i]
+                    if not taken:
+                        claims[i] = 1
+                finally:
+                    p.lock.release()
+                if taken:
+                    break
                 out[i] = _timed(local, i)
         finally:
             # (every worker done with this call's block before it is used again, also after an error here)
@@ -177,6 +199,8 @@ def share_holes(n_holes: int, image: np.ndarray, task_args: tuple, local, first=
                 try:
                     for i, res in f.result():
                         out[i] = res
+                except BrokenProcessPool:  # (a worker ended: its holes are measured here below)
+                    _broken(p)
                 except Exception:  # noqa: BLE001  (a worker that failed: its holes are measured here below)
                     pass
         claims = None  # (no view of the block outlives the call: it may be replaced by a larger one)
@@ -184,6 +208,13 @@ def share_holes(n_holes: int, image: np.ndarray, task_args: tuple, local, first=
     finally:
         claims = None
         _guard.release()
+
+
+def _broken(p: _Pool) -> None:
+    if not p.broken:
+        p.broken = True
+        warnings.warn("fusedge.measure.workers: a worker process ended (killed?): the holes are measured in the "
+                      "calling process from now on (workers.start() starts new workers)", RuntimeWarning, stacklevel=3)
 
 
 def _timed(fn, i):
