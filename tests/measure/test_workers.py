@@ -58,6 +58,31 @@ def test_workers_give_the_same_answers(one_worker, seed, kw):
     assert set(alone.feature_ms) == set(shared.feature_ms)
 
 
+def test_the_worker_itself_gives_the_same_holes(one_worker, monkeypatch):
+    """Every hole measured by the worker (the calling process waits, before it claims one, until the worker
+    has claimed them all): the same answers bit for bit. (Without the wait the calling process may take
+    every hole itself, and the test above would pass with a worker that always fails.)"""
+    s, cam, alone = _plate_300()
+    share = workers.share_holes
+
+    def all_to_the_worker(n, image, task, local, first=None):
+        def wait():
+            if first is not None:
+                first()
+            claims, deadline = np.ndarray((n,), np.uint8, buffer=workers._pool.shm.buf), time.monotonic() + 120
+            while not claims.all() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            del claims
+
+        res, done = share(n, image, task, local, first=wait)
+        taken = np.ndarray((n,), np.uint8, buffer=workers._pool.shm.buf).tolist()
+        assert taken == [2] * n, taken  # (2: the worker's claim)
+        return res, done and first is not None
+
+    monkeypatch.setattr(workers, "share_holes", all_to_the_worker)
+    _same_answers(alone, measure_part(s.image, s.cloud_mm, cam))
+
+
 def test_without_start_nothing_runs():
     workers.stop()
     assert workers.running() == 0
