@@ -245,3 +245,53 @@ def test_three_step_gamma_check_quick_fit_and_its_fallback():
     assert near.used == "given" and "quick" not in near.source and near.estimate == full.value
     wrong = check_gamma(st, 2.3, **kw)
     assert wrong.used == "captures" and wrong.gamma == round(full.value, 4) and wrong.fit == full
+
+
+
+def test_noise_map_is_made_again_where_the_correction_moves_the_mask(monkeypatch):
+    """The noise map starts beside the texture correction with the mask before it; where the
+    corrected coordinate leaves the projector's range on some pixels (here a correction of the
+    whole range on a 20 x 20 block), it is made again with the final mask, and only that one is
+    used (a first map poisoned x 2 changes nothing)."""
+    import fusedge.reconstruct.fringe.pipeline as P
+
+    sim = simulate_fringe(0, **SCENE)
+    cal = fringe_calibration_from_dict(sim.calibration)
+    st = {p: np.stack([sim.frames[f.file] for f in fs]) for p, fs in cal.periods().items()}
+    orig_sigma, orig_quality = P._phase_sigma, P.quality_mask
+    block = (slice(100, 120), slice(150, 170))
+
+    def correction(phase, mean, coordinate_px, mask, **k):
+        err = np.zeros(phase.shape, np.float32)
+        err[block] = -np.float32(cal.coordinate_range_px)  # beyond the range once subtracted
+        return err, {"psf_variance_px2": 0.0, "profile_error_px": 0.0}
+
+    def decode(poison):
+        masks, quality = [], []
+
+        def spy_sigma(stack, phase, modulation, mask, *a, **k):
+            masks.append(mask.copy())
+            sigma, *rest = orig_sigma(stack, phase, modulation, mask, *a, **k)
+            return (sigma * np.float32(2.0) if poison and len(masks) == 1 else sigma, *rest)
+
+        def spy_quality(*a, **k):
+            out = orig_quality(*a, **k)
+            quality.append(out.copy())  # (the decoder narrows its mask in place later)
+            return out
+
+        monkeypatch.setattr(P, "_phase_sigma", spy_sigma)
+        monkeypatch.setattr(P, "quality_mask", spy_quality)
+        dec = P.decode_fringes(st, coordinate_range_px=cal.coordinate_range_px, gamma=cal.gamma,
+                               saturation_level=255)
+        return dec, masks, quality
+
+    monkeypatch.setattr(P, "systematic_coordinate_error", correction)
+    dec, masks, quality = decode(False)
+    assert len(masks) == 2 and len(quality) == 2
+    moved = quality[0] & ~quality[1]
+    assert moved[block].all() and int(moved.sum()) == 400  # (the block is lit and valid before)
+    assert np.array_equal(masks[1], masks[0] & quality[1])  # the final mask's map
+    assert not dec.mask[block].any()
+    poisoned = decode(True)[0]
+    assert np.array_equal(poisoned.phase_sigma, dec.phase_sigma, equal_nan=True)
+    assert poisoned.noise_gl == dec.noise_gl

@@ -492,19 +492,19 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     finally:
         ex.shutdown(wait=True)
     # the sinusoid's phase-noise limit sqrt(2/N) sigma_I / B of the same noise estimate (the gamma
-    # table's gain taken out): what the stated noise is compared with below
-    sine = sigma if gain_fine is None else sigma / gain_fine
+    # table's gain taken out): what the stated noise is compared with below (on its sample only)
+    sine = sigma
     # with the joint fit the frames' own noise is the fit's residual (M - 3 degrees of freedom per
     # pixel: 6 for three 3-step periods), not the spatial estimate that N = 3 falls back to (which
     # takes the albedo texture for noise: 1.27 x on a speckled plate)
     sine_scale = float(np.sqrt(joint_info["chi2_ratio"])) if joint_info.get("chi2_ratio") else 1.0
     if fit_sigma is not None:
         sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
+    sigma_u = sigma * np.float32(finest / (2 * np.pi))  # (projector px; for the two tests below)
     mixed = np.zeros_like(mask)
     if edge_px > 0:
         if max_curvature_sigma > 0:
-            mixed = _mixed(un.coordinate_px, mask & ~sat, sigma * np.float32(finest / (2 * np.pi)),
-                           max_curvature_sigma, edge_px) & ~disc
+            mixed = _mixed(un.coordinate_px, mask & ~sat, sigma_u, max_curvature_sigma, edge_px) & ~disc
             disc |= mixed
         mask &= ~disc
     else:
@@ -529,14 +529,15 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     coord = np.where(mask, un.coordinate_px, np.float32(np.nan))
     # the stated noise widened where the coordinate scatters more than it says (sub-pixel texture,
     # a profile error the correction left): measured, not assumed
-    excess = _spatial_noise_factor(coord, mask, sigma * np.float32(finest / (2 * np.pi)))
+    excess = _spatial_noise_factor(coord, mask, sigma_u)
     sigma = np.where(mask, sigma * excess, np.float32(np.nan))
     sub = np.flatnonzero(mask)[::7]  # every 7th valid pixel: the medians and means below to < 1 %
     noise_excess = float(np.median(excess.reshape(-1)[sub])) if sub.size else 1.0
     # the stated phase noise against the sinusoid's limit of the same frames (rms over the mask,
     # as a plate-top rms is taken): above 1.3 the result says so (benchmarks/fringe_independent.py:
     # 3-step captures of a speckled plate under an sRGB curve, 1.33 x the limit, stated 1.41 x)
-    st_s, sn_s = sigma.reshape(-1)[sub].astype(np.float64), sine.reshape(-1)[sub].astype(np.float64)
+    sn_s = sine.reshape(-1)[sub] if gain_fine is None else sine.reshape(-1)[sub] / gain_fine.reshape(-1)[sub]
+    st_s, sn_s = sigma.reshape(-1)[sub].astype(np.float64), sn_s.astype(np.float64)
     ok_q = np.isfinite(st_s) & np.isfinite(sn_s)
     noise_vs_limit = float(np.sqrt(np.sum(st_s[ok_q] ** 2) / np.sum(sn_s[ok_q] ** 2))) / sine_scale if ok_q.any() \
         else 1.0
@@ -1039,7 +1040,7 @@ def _phase_sigma(stack, phase, modulation, mask, other_noise=None, *, saturation
         hit = np.flatnonzero(np.max(stack, axis=0) >= saturation_level)
         k.reshape(-1)[hit] = np.maximum((stack.reshape(n, -1)[:, hit] < saturation_level).sum(axis=0), 3)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32)
+        sigma = (np.sqrt(np.float32(2.0) / k) * noise / modulation).astype(np.float32, copy=False)
     if gain is not None:
         sigma *= gain
     if return_noise:
@@ -1231,8 +1232,9 @@ def _depth_sigma(depth, dec: DecodedFringes, period_px: float, depth_at, step: i
     dzdu = np.where(ok, dzdu, np.float32(np.median(dzdu[ok])))
     h, w = depth.shape
     dzdu = cv2.resize(dzdu, (w, h), interpolation=cv2.INTER_LINEAR) if dzdu.shape != (h, w) else dzdu
-    sig = dec.phase_sigma * np.float32(period_px / (2 * np.pi)) * dzdu
-    return np.where(np.isfinite(depth), sig, np.float32(np.nan)).astype(np.float32)
+    sig = dec.phase_sigma * np.float32(period_px / (2 * np.pi))
+    sig *= dzdu
+    return np.where(np.isfinite(depth), sig, np.float32(np.nan)).astype(np.float32, copy=False)
 
 
 def recovered_codes(dec: DecodedFringes) -> np.ndarray:
@@ -1249,7 +1251,10 @@ def recovered_codes(dec: DecodedFringes) -> np.ndarray:
 
 def _to_image(a: np.ndarray, dtype) -> np.ndarray:
     top = 65535 if dtype == np.uint16 else 255
-    return np.clip(np.rint(np.nan_to_num(a)), 0, top).astype(np.uint16 if top == 65535 else np.uint8)
+    t = np.nan_to_num(a)  # (a copy: rounded and clipped in place)
+    np.rint(t, out=t)
+    np.clip(t, 0, top, out=t)
+    return t.astype(np.uint16 if top == 65535 else np.uint8)
 
 
 def write_fringe_outputs(rec: FringeReconstruction, calib: FringeCalibration, out_dir, *, dtype=np.uint8) -> dict:
