@@ -548,6 +548,13 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
         warnings.append(f"the stated depth noise is {noise_vs_limit:.2f} x the phase-noise limit sqrt(2/N) sigma_I / B "
                         f"of these frames ({', '.join(why)}): depth_sigma states it; more steps or a finer period get "
                         "nearer the limit")
+    # the first ring of valid pixels beside a masked one: the PSF's centroid error there (the texture
+    # correction's term, which it does not take from the edge), stated where significant (after the
+    # statistics above, which describe the frames' noise and the pixel-to-pixel scatter)
+    to_u = np.float32(finest / (2 * np.pi))
+    ring, ring_u = _edge_ring_sigma(coord, mask, sigma * to_u, tex)
+    if ring_u is not None:
+        sigma = np.where(ring, ring_u / to_u, sigma).astype(np.float32, copy=False)
     prof["noise_mask"] = time.perf_counter() - tic
     return DecodedFringes(coordinate_px=coord, modulation=mod, texture=tex, mask=mask,
                           order_residual=un.order_residual, saturated=sat, discontinuity=disc, method=un.method,
@@ -770,6 +777,82 @@ def _spatial_noise_factor(coord, valid, sigma_u, window_px: int = 41, min_px: in
     if floor > 1:
         np.maximum(out, np.float32(np.sqrt(floor)), out=out)
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_NEAREST) if out.shape != (h, w) else out
+
+
+def _edge_ring_sigma(coord, valid, sigma_u, mean, min_n: int = 100, min_t: float = 3.0):
+    """The first ring of ``valid`` pixels (a masked 8-neighbour) and their stated noise (projector px)
+    widened by the PSF's centroid error there; (ring, None) where that error is not significant.
+
+    The PSF integrates a pixel's neighbours: with a fringe gradient ``grad u`` and a mean image ``A``
+    the pixel reads its coordinate moved by ``s2 grad u . grad A / A`` (``s2`` the PSF's variance,
+    px^2; :func:`~fusedge.reconstruct.fringe.phase.systematic_coordinate_error`'s texture term).
+    Beside a masked pixel -- a shadow, a hole, the plate's edge, a lit window's edge -- ``grad A / A``
+    is large, but the texture correction takes neither its fit nor its map from there (its
+    derivatives need the 5 x 5 and 3 x 3 neighbourhoods), and on a plain albedo the term is not
+    significant anywhere else (the independent renderer's noise-free frames: the first ring's error
+    5.7-34.8 um rms against 0.8-3.1 um inside, correlated +0.63..+0.91 with that regressor). Each
+    ring pixel's coordinate is compared with the straight line through the next four pixels inward
+    along x or y (off the ring), ``r = u0 - (u1 + u2 / 2 - u4 / 2)`` (variance ``var = s0^2 + s1^2 +
+    (s2^2 + s4^2) / 4`` for independent errors of the stated ``s``), and ``r`` regressed on ``R =
+    grad u . grad A / A`` at the ring pixel (weights ``1 / var``; ``grad u`` from the valid
+    neighbours, one-sided beside the masked one; lines beyond 6 sqrt(var) left out): where the
+    slope ``beta`` is significant (``t > min_t``, ``min_n`` lines at least) the ring's stated noise
+    becomes ``sqrt(s^2 + (beta R)^2)`` (stated, not corrected: depth and masks stay)."""
+    inner = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                      borderValue=0) > 0
+    ring = valid & ~inner
+    idx = np.flatnonzero(ring)
+    if idx.size < min_n:
+        return ring, None
+    h, w = valid.shape
+    r, c = np.divmod(idx, w)
+    u = coord.reshape(-1)
+    s = sigma_u.reshape(-1)
+    a = np.asarray(mean, np.float32).reshape(-1)
+    v = valid.reshape(-1)
+    inn = inner.reshape(-1)
+    # R at the ring pixels: grad u from the valid neighbours (central, else one-sided), grad A central
+    grads = []
+    for st, lo_ok, hi_ok in ((1, c > 0, c < w - 1), (w, r > 0, r < h - 1)):
+        lo = np.where(lo_ok, idx - st, idx)
+        hi = np.where(hi_ok, idx + st, idx)
+        vl, vh = v[lo] & lo_ok, v[hi] & hi_ok
+        u0 = u[idx].astype(np.float64)
+        du = np.where(vl & vh, 0.5 * (u[hi] - u[lo]), np.where(vh, u[hi] - u0, np.where(vl, u0 - u[lo], 0.0)))
+        da = np.where(lo_ok & hi_ok, 0.5 * (a[hi].astype(np.float64) - a[lo]), 0.0)
+        grads.append(du * da)
+    big_r = (grads[0] + grads[1]) / np.maximum(a[idx].astype(np.float64), 1.0)
+    xs, ys, ws = [], [], []
+    for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        r4, c4 = r + 4 * dr, c + 4 * dc
+        inb = np.flatnonzero((r4 >= 0) & (r4 < h) & (c4 >= 0) & (c4 < w))
+        i0 = idx[inb]
+        st = dr * w + dc
+        ok = inn[i0 + st] & inn[i0 + 2 * st] & inn[i0 + 3 * st] & inn[i0 + 4 * st]
+        inb, i0 = inb[ok], i0[ok]
+        res = u[i0].astype(np.float64) - (u[i0 + st] + 0.5 * u[i0 + 2 * st].astype(np.float64) - 0.5 * u[i0 + 4 * st])
+        var = (s[i0].astype(np.float64) ** 2 + s[i0 + st].astype(np.float64) ** 2
+               + 0.25 * (s[i0 + 2 * st].astype(np.float64) ** 2 + s[i0 + 4 * st].astype(np.float64) ** 2))
+        xs.append(big_r[inb])
+        ys.append(res)
+        ws.append(var)
+    x, y, var = np.concatenate(xs), np.concatenate(ys), np.concatenate(ws)
+    keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(var) & (var > 0)
+    keep[keep] = y[keep] ** 2 < 36.0 * var[keep]
+    if int(keep.sum()) < min_n:
+        return ring, None
+    x, y, iv = x[keep], y[keep], 1.0 / var[keep]
+    sxx = float(np.sum(x * x * iv))
+    if not sxx > 0:
+        return ring, None
+    beta = float(np.sum(x * y * iv)) / sxx
+    # (the slope's standard error from the residuals' own scatter, not the stated noise alone)
+    chi2 = float(np.sum((y - beta * x) ** 2 * iv)) / max(x.size - 1, 1)
+    if abs(beta) * np.sqrt(sxx / max(chi2, 1.0)) <= min_t:
+        return ring, None
+    out = sigma_u.copy()
+    out.reshape(-1)[idx] = np.sqrt(s[idx].astype(np.float64) ** 2 + (beta * big_r) ** 2).astype(np.float32)
+    return ring, out
 
 
 def _mixed(coord, valid, sigma_u, factor: float, edge_px: int) -> np.ndarray:
