@@ -571,3 +571,46 @@ def test_noise_free_frames_in_a_wider_container_state_their_own_quantisation(lev
     stated = float(np.median(rel.phase_sigma[m]))
     assert stated == pytest.approx(np.sqrt(2 / 4) / np.sqrt(6) / levels, rel=0.02)
     assert 0.9 <= stated / measured <= 1.1
+
+
+def test_edge_ring_sigma_states_a_psf_centroid_error_on_the_first_ring():
+    """A lit square on a dark table (mean image blurred by a 1 px PSF), a linear projector coordinate
+    with 0.01 px of noise, and on the first ring of valid pixels the PSF's centroid error
+    ``s2 grad u . grad A / A`` (s2 = 0.8 px^2, the model): the ring's stated noise comes out as
+    ``sqrt(0.01^2 + (s2 R)^2)`` (rms within 10 %), every other pixel keeps its own; without the
+    error (noise alone) nothing is stated."""
+    import cv2
+
+    from fusedge.reconstruct.fringe import pipeline as P
+
+    rng = np.random.default_rng(3)
+    h = w = 240
+    valid = np.zeros((h, w), bool)
+    valid[30:210, 30:210] = True
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    lit = np.where(valid, np.float32(120), np.float32(8))
+    mean = cv2.GaussianBlur(lit, (0, 0), 1.0)
+    u = np.float32(0.4) * xx + np.float32(0.15) * yy  # projector px: grad u = (0.4, 0.15)
+    sig = np.full((h, w), 0.01, np.float32)
+    inner = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                      borderValue=0) > 0
+    ring = valid & ~inner
+    gx = np.zeros_like(mean)
+    gy = np.zeros_like(mean)
+    gx[:, 1:-1] = 0.5 * (mean[:, 2:] - mean[:, :-2])
+    gy[1:-1] = 0.5 * (mean[2:] - mean[:-2])
+    big_r = (0.4 * gx + 0.15 * gy) / np.maximum(mean, 1.0)
+    bias = np.where(ring, np.float32(0.8) * big_r, 0).astype(np.float32)
+    noise = rng.normal(0, 0.01, (h, w)).astype(np.float32)
+    for with_bias in (True, False):
+        coord = np.where(valid, u + noise + (bias if with_bias else 0), np.float32(np.nan)).astype(np.float32)
+        got_ring, out = P._edge_ring_sigma(coord, valid, sig, mean)
+        assert np.array_equal(got_ring, ring)
+        if not with_bias:
+            assert out is None
+            continue
+        expect = np.sqrt(0.01 ** 2 + bias[ring].astype(np.float64) ** 2)
+        rms = lambda a: float(np.sqrt(np.mean(np.asarray(a, np.float64) ** 2)))  # noqa: E731
+        assert rms(out[ring]) == pytest.approx(rms(expect), rel=0.10)
+        assert rms(bias[ring]) > 5 * 0.01  # (the error is well above the noise here)
+        assert np.array_equal(out[~ring], sig[~ring])

@@ -795,7 +795,7 @@ def _edge_ring_sigma(coord, valid, sigma_u, mean, min_n: int = 100, min_t: float
     along x or y (off the ring), ``r = u0 - (u1 + u2 / 2 - u4 / 2)`` (variance ``var = s0^2 + s1^2 +
     (s2^2 + s4^2) / 4`` for independent errors of the stated ``s``), and ``r`` regressed on ``R =
     grad u . grad A / A`` at the ring pixel (weights ``1 / var``; ``grad u`` from the valid
-    neighbours, one-sided beside the masked one; lines beyond 6 sqrt(var) left out): where the
+    neighbours, beside the masked one from the next two inward; lines beyond 6 sqrt(var) left out): where the
     slope ``beta`` is significant (``t > min_t``, ``min_n`` lines at least) the ring's stated noise
     becomes ``sqrt(s^2 + (beta R)^2)`` (stated, not corrected: depth and masks stay)."""
     inner = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
@@ -811,14 +811,20 @@ def _edge_ring_sigma(coord, valid, sigma_u, mean, min_n: int = 100, min_t: float
     a = np.asarray(mean, np.float32).reshape(-1)
     v = valid.reshape(-1)
     inn = inner.reshape(-1)
-    # R at the ring pixels: grad u from the valid neighbours (central, else one-sided), grad A central
+    # R at the ring pixels: grad u from the valid neighbours (central; else the next two inward,
+    # not the ring pixel's own coordinate, which carries the error), grad A central
     grads = []
-    for st, lo_ok, hi_ok in ((1, c > 0, c < w - 1), (w, r > 0, r < h - 1)):
+    for st, pos, n in ((1, c, w), (w, r, h)):
+        lo_ok, hi_ok = pos > 0, pos < n - 1
         lo = np.where(lo_ok, idx - st, idx)
         hi = np.where(hi_ok, idx + st, idx)
+        lo2 = np.where(pos > 1, idx - 2 * st, idx)
+        hi2 = np.where(pos < n - 2, idx + 2 * st, idx)
         vl, vh = v[lo] & lo_ok, v[hi] & hi_ok
-        u0 = u[idx].astype(np.float64)
-        du = np.where(vl & vh, 0.5 * (u[hi] - u[lo]), np.where(vh, u[hi] - u0, np.where(vl, u0 - u[lo], 0.0)))
+        vl2, vh2 = vl & v[lo2] & (pos > 1), vh & v[hi2] & (pos < n - 2)
+        du = np.where(vl & vh, 0.5 * (u[hi].astype(np.float64) - u[lo]),
+                      np.where(vh2, u[hi2].astype(np.float64) - u[hi],
+                               np.where(vl2, u[lo].astype(np.float64) - u[lo2], 0.0)))
         da = np.where(lo_ok & hi_ok, 0.5 * (a[hi].astype(np.float64) - a[lo]), 0.0)
         grads.append(du * da)
     big_r = (grads[0] + grads[1]) / np.maximum(a[idx].astype(np.float64), 1.0)
