@@ -260,8 +260,10 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
     reference_stacks : dict, optional
         The reference plane's frames (``reference_plane`` calibrations; read when None).
     **options
-        ``min_modulation``, ``max_order_residual``, ``method``, ``edge_px``, ``saturation_level``,
-        ``texture_correction``, ``joint_fit`` (see
+        ``min_modulation`` (grey levels; with the frames read from ``frames_dir``, of the 8-bit scale:
+        x 257 for 16-bit files, as the command does), ``max_order_residual``, ``method``, ``edge_px``,
+        ``saturation_level`` (read from the files' bit depth when they are read), ``texture_correction``,
+        ``joint_fit`` (see
         :func:`fusedge.reconstruct.fringe.pipeline.reconstruct_fringe`); an unknown one, or a number
         out of the range the command allows its flag, is an InputError naming it.
 
@@ -286,7 +288,7 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
     True
     """
     from fusedge.reconstruct.fringe.calib import FringeCalibration, fringe_calibration_from_dict, read_fringe_calibration
-    from fusedge.reconstruct.fringe.pipeline import load_stacks
+    from fusedge.reconstruct.fringe.pipeline import file_levels, load_stacks
     from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe as stage
 
     if isinstance(calib, FringeCalibration):
@@ -300,8 +302,14 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
             raise InputError("give `stacks` or `frames_dir`")
         stacks, sat = load_stacks(frames_dir, cal.frames, image_size=cal.camera.image_size)
         options.setdefault("saturation_level", sat)
+        read_from = next(iter(stacks.values())).dtype
+    else:
+        read_from = None
     _fringe_options(options, ("saturation_level", "min_modulation", "max_order_residual", "method", "edge_px",
                               "texture_correction", "joint_fit"))
+    scale = 1.0 if read_from is None else file_levels(read_from)[1]  # (min_modulation on the 8-bit scale of the command)
+    if scale != 1.0:
+        options["min_modulation"] = scale * options.get("min_modulation", 6.0)
     for name, st in (("stacks", stacks), ("reference_stacks", reference_stacks)):
         if st is None:
             continue

@@ -202,6 +202,25 @@ def test_cli_16_bit_frames_give_the_same_depth(cli, scene_dir, tmp_path):
     assert cv2.imread(str(tmp_path / "o" / "texture.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
 
 
+
+def test_api_on_a_16_bit_folder_equals_the_command(cli, scene_dir, tmp_path):
+    """fusedge.reconstruct_fringe(frames_dir=...) reads min_modulation on the 8-bit scale, as the
+    command does (x 257 for 16-bit files): the same folder gives the command's mask and depth bit for
+    bit (before, the API kept 6 grey levels of 65535 and took in shadowed pixels the command masks)."""
+    import fusedge
+
+    d, sim = scene_dir
+    for f in sim.calibration["frames"]:
+        cv2.imwrite(str(tmp_path / f["file"]), sim.frames[f["file"]].astype(np.uint16) * 257)
+    code, out, err = cli("reconstruct", "fringe", tmp_path, "--calib", d / "sim" / "FRINGE.json", "--out", tmp_path / "o")
+    assert code == 0, err
+    z_cli = tifffile.imread(tmp_path / "o" / "depth.tiff")
+    rec = fusedge.reconstruct_fringe(None, d / "sim" / "FRINGE.json", frames_dir=tmp_path)
+    assert np.array_equal(rec.mask, np.isfinite(z_cli))
+    assert np.array_equal(rec.depth_mm, z_cli, equal_nan=True)
+    low = rec.decoded.modulation < 257.0 * 6.0  # the pixels a 6 of 65535 would have kept in
+    assert (low & (rec.decoded.modulation >= 6.0)).any() and not (rec.mask & low).any()
+
 def test_reference_plane_takes_the_objects_linear_gamma():
     """A linear projector, 3 steps, no gamma in the calibration: the object's frames give it linear
     (DecodedFringes.gamma None), and the reference plane is decoded with that, not with a gamma of its
