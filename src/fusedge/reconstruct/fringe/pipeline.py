@@ -17,8 +17,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from threadpoolctl import threadpool_limits
 
+from fusedge._blas import one_blas_thread
 from fusedge.errors import InputError, NothingFoundError
 from fusedge.io._atomic import write_json_atomic
 from fusedge.reconstruct.fringe.calib import FrameSpec, FringeCalibration
@@ -236,7 +236,7 @@ def _discontinuities(coord: np.ndarray, valid: np.ndarray, *, jump_factor: float
 # alternating child processes, OPENBLAS_NUM_THREADS=1 against the default 2, on the loaded 2-core
 # machine: 0.87 x the CPU seconds, 0.81 x the wall; the outputs bit-identical (the sums' threads
 # split the pixels, not a sum)
-@threadpool_limits.wrap(limits=1, user_api="blas")
+@one_blas_thread
 def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | None = None,
                    saturation_level: float | None = None, min_modulation: float = 6.0,
                    max_order_residual: float = 0.25, method: str = "auto", jump_factor: float = 4.0,
@@ -1229,7 +1229,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
     return np.stack(imgs), file_levels(imgs[0].dtype)[0], [p.name for p in files]
 
 
-@threadpool_limits.wrap(limits=1, user_api="blas")
+@one_blas_thread
 def reconstruct_fringe(stacks: dict, calib: FringeCalibration, *, reference_stacks: dict | None = None,
                        saturation_level: float | None = None, min_modulation: float = 6.0,
                        max_order_residual: float = 0.25, method: str = "auto", edge_px: int = 1,
@@ -1417,7 +1417,7 @@ class RelativeFringe:
     stats: dict = field(default_factory=dict)
 
 
-@threadpool_limits.wrap(limits=1, user_api="blas")
+@one_blas_thread
 def reconstruct_fringe_relative(frames, *, gamma: float | None = None, saturation_level: float | None = None,
                                 min_modulation: float = 6.0, max_curvature_rad: float = 1.0, edge_px: int = 1,
                                 min_region_px: int = 64) -> RelativeFringe:

@@ -14,8 +14,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
+from fusedge._blas import one_blas_thread
 from fusedge.errors import EstimationError, InputError, NothingFoundError
 from fusedge.geometry.transforms import apply_transform
 from fusedge.io.frames import read_ahead
@@ -325,7 +325,7 @@ def scan_step(calib: LaserCalibration, view_index: int):
 # barycentric transforms in the height map's interpolation, small solves) gain nothing from more,
 # and OpenBLAS's spinning threads contend with the frame workers (measured on the loaded 2-core
 # benchmark machine: the height map of a 4 x 250-frame scan 43 s with 2 BLAS threads, 6.5 s with 1).
-@threadpool_limits.wrap(limits=1, user_api="blas")
+@one_blas_thread
 def reconstruct_laser(frames, calib: LaserCalibration, *, stripe_method: str = "gaussian",
                       icp_method: str = "auto", pitch_mm: float = 0.5,
                       platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
@@ -442,7 +442,7 @@ def register_points(raw: list, raw_frames: list, calib: LaserCalibration, *, icp
     return above, obj, obj_frames, n_stray, steps, regs
 
 
-@threadpool_limits.wrap(limits=1, user_api="blas")
+@one_blas_thread
 def reconstruct_from_points(raw: list, raw_frames: list, calib: LaserCalibration, *, n_centres=None,
                             stripe_method: str = "gaussian", icp_method: str = "auto", pitch_mm: float = 0.5,
                             platform_threshold_mm: float = 1.0, merge_radius_mm: float = 0.25,
