@@ -6,6 +6,8 @@ import os
 import time
 from contextlib import contextmanager
 
+import numpy as np
+
 from fusedge.errors import InputError, NothingFoundError
 
 __all__ = ["reconstruct_fringe_files", "relative_fringe_files", "UNWRAP_METHODS"]
@@ -14,13 +16,21 @@ UNWRAP_METHODS = ("auto", "hierarchical", "heterodyne", "spatial")
 
 
 @contextmanager
-def _names(frames_dir):
+def _names(frames_dir, frames=(), min_modulation: float = 6.0):
     """A capture with nothing to decode is refused with its folder's name (``fusedge: nothing
-    measurable: FOLDER: reason``), as the laser job names its scan."""
+    measurable: FOLDER: reason``), as the laser job names its scan; where its ``frames`` are 16-bit
+    files whose values all stay under 4096 (a camera's 12- or 10-bit data, not shifted up), the reason
+    says so: ``--min-modulation`` is on the 8-bit scale and was taken x 257 for them."""
     try:
         yield
     except NothingFoundError as e:
-        raise NothingFoundError(f"{frames_dir}: {e}") from None
+        hint = ""
+        if frames and all(f.dtype == np.uint16 for f in frames) and max(int(f.max()) for f in frames) < 4096:
+            hint = (f"; the frames are 16-bit files whose values stay under 4096 (12-bit data?), and "
+                    f"--min-modulation {min_modulation:g} (on the 8-bit scale) was taken as "
+                    f"{257 * min_modulation:g} grey levels for them: for 12-bit data give --min-modulation "
+                    f"{min_modulation * 4095 / 65535:.2g}")
+        raise NothingFoundError(f"{frames_dir}: {e}{hint}") from None
 
 
 def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | None = None, *,
@@ -94,12 +104,12 @@ def reconstruct_fringe_files(frames_dir, calib, out_dir: str | os.PathLike | Non
         from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative
 
         fine = min(stacks)
-        with timer.stage("unwrap"), _names(frames_dir):
+        with timer.stage("unwrap"), _names(frames_dir, [stacks[fine]], min_modulation):
             rel = reconstruct_fringe_relative(stacks[fine], gamma=cal.gamma, saturation_level=sat,
                                               min_modulation=min_modulation * scale, edge_px=edge_px)
         return _relative_outputs(rel, [f.file for f in cal.periods()[fine]], out_dir, dtype, timer)
     try:
-        with _names(frames_dir):
+        with _names(frames_dir, list(stacks.values()), min_modulation):
             rec = reconstruct_fringe(stacks, cal, reference_stacks=ref, saturation_level=sat,
                                      min_modulation=min_modulation * scale, max_order_residual=max_order_residual,
                                      method=unwrap, edge_px=edge_px, joint_fit=joint_fit)
@@ -153,7 +163,7 @@ def relative_fringe_files(frames_dir, pattern: str, out_dir: str | os.PathLike |
         check_memory(8.0 * st.size * 4, f"unwrapping {len(names)} frames of {st.shape[-1]} x {st.shape[-2]} px",
                      frames_dir)
     scale = file_levels(st.dtype)[1]
-    with timer.stage("unwrap"), _names(frames_dir):
+    with timer.stage("unwrap"), _names(frames_dir, [st], min_modulation):
         rel = reconstruct_fringe_relative(st, gamma=gamma, saturation_level=sat,
                                           min_modulation=min_modulation * scale, edge_px=edge_px)
     return _relative_outputs(rel, names, out_dir, st.dtype, timer)

@@ -1149,14 +1149,20 @@ def _rounding_noise(stack) -> float:
     reads down to half that (an even N's floor is then conservative by up to 2 x in sigma). Above
     ~0.5 q of noise the roundings are dithered (independent, in the residual) and this floor does
     not bind."""
-    s = np.asarray(stack[0][::8, ::8], np.float32)
+    q = _quantisation_step(stack[0])
+    return q / float(np.sqrt(6.0 if len(stack) % 2 == 0 else 12.0)) if q else 0.0
+
+
+def _quantisation_step(frame) -> float:
+    """The step ``q`` a frame's grey levels are quantised to, read on every 8th pixel: the greatest
+    common divisor of the sample's sorted distinct values' differences where it holds at least 16 of
+    them (else 1: with fewer a common divisor may be chance); 0 for non-integer (float) data."""
+    s = np.asarray(frame[::8, ::8], np.float32)
     s = s[np.isfinite(s)]
     if not s.size or not np.array_equal(s, np.round(s)):
         return 0.0
-    # (with fewer than 16 distinct values a common divisor may be chance: the grey level then)
     v = np.unique(s)
-    q = float(np.gcd.reduce(np.diff(v).astype(np.int64))) if v.size >= 16 else 1.0
-    return q / float(np.sqrt(6.0 if len(stack) % 2 == 0 else 12.0))
+    return float(np.gcd.reduce(np.diff(v).astype(np.int64))) if v.size >= 16 else 1.0
 
 
 def _read_frame(path: Path) -> np.ndarray:
@@ -1173,13 +1179,21 @@ def _read_frame(path: Path) -> np.ndarray:
     return img
 
 
-def file_levels(dtype) -> tuple[float | None, float]:
+def file_levels(dtype, frame=None) -> tuple[float | None, float]:
     """Of frames read from files of ``dtype``: (their saturation level, the factor that takes a grey
     level of the 8-bit scale -- the command's ``--min-modulation``, the API's ``min_modulation`` for
     frames it reads -- to theirs): uint8 (255, 1), uint16 (65535, 257), float32 (None, 1). The one
-    rule of :func:`load_stacks`, :func:`load_relative_frames`, the jobs and the API."""
+    rule of :func:`load_stacks`, :func:`load_relative_frames`, the jobs and the API. With ``frame`` (one
+    of the frames), a 16-bit file's level is the largest multiple of its quantisation step
+    (:func:`_quantisation_step`) on the grid of the frame's values: 65520 for 12-bit data shifted left
+    by 4 (a camera's Mono12 in a 16-bit file), whose saturated pixels never reach 65535; 65535 for
+    16-bit data and for 8-bit data scaled by 257."""
     dt = np.dtype(dtype)
-    return {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(dt), (257.0 if dt.itemsize == 2 else 1.0)
+    level = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(dt)
+    if frame is not None and dt == np.uint16:
+        q = int(_quantisation_step(frame)) or 1
+        level = float(65535 - (65535 - int(frame.min())) % q)  # (the grid of q-steps the values sit on)
+    return level, (257.0 if dt.itemsize == 2 else 1.0)
 
 
 def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -> tuple[dict, float | None]:
@@ -1208,7 +1222,7 @@ def load_stacks(frames_dir, frames: tuple[FrameSpec, ...], *, image_size=None) -
             dtype = img.dtype
             imgs.append(img)
         stacks[p] = np.stack(imgs)
-    return stacks, file_levels(dtype)[0]
+    return stacks, file_levels(dtype, next(iter(stacks.values()))[0])[0]
 
 
 def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | None, list[str]]:
@@ -1226,7 +1240,7 @@ def load_relative_frames(frames_dir, pattern: str) -> tuple[np.ndarray, float | 
         if img.shape != imgs[0].shape or img.dtype != imgs[0].dtype:
             raise InputError(f"frame is {img.shape[1]} x {img.shape[0]} {img.dtype}, {files[0].name} is "
                              f"{imgs[0].shape[1]} x {imgs[0].shape[0]} {imgs[0].dtype}", p)
-    return np.stack(imgs), file_levels(imgs[0].dtype)[0], [p.name for p in files]
+    return np.stack(imgs), file_levels(imgs[0].dtype, imgs[0])[0], [p.name for p in files]
 
 
 @one_blas_thread
