@@ -139,3 +139,26 @@ def test_a_worker_that_ended_holding_the_claims_lock_does_not_hang_the_call(one_
     assert not t.is_alive() and len(got) == 1  # (without the lock's timeout: waits for ever)
     assert workers.running() == 0
     _same_answers(alone, got[0])
+
+
+def _start_in_a_daemon(q):
+    try:
+        workers.start(1)
+        q.put("started")
+    except RuntimeError as e:
+        q.put(str(e))
+
+
+def test_start_in_a_daemon_process_is_a_one_line_error():
+    """A daemon process (a Dask worker's, a multiprocessing pool's) may not start processes: start()
+    says so in one line instead of multiprocessing's bare AssertionError from deep inside."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_start_in_a_daemon, args=(q,), daemon=True)
+    p.start()
+    msg = q.get(timeout=60)
+    p.join(10)
+    assert "is a daemon" in msg and "\n" not in msg, msg
+    assert workers.running() == 0

@@ -111,6 +111,11 @@ def start(n: int = 1, *, wait: bool = True, timeout_s: float = 30.0) -> None:
     stop()
     if n <= 0:
         return
+    import multiprocessing as mp
+
+    if mp.current_process().daemon:  # (a Dask worker's, a multiprocessing pool's process)
+        raise RuntimeError(f"fusedge.measure.workers.start({n}): this process is a daemon ({mp.current_process().name}), "
+                           "which may not start processes; measure alone here (do not call start)")
     _pool = _Pool(int(n))
     if wait:
         for f in _pool.ready:
