@@ -220,16 +220,18 @@ def shared_model_ms(feat: dict, lines_first: bool, n: int = 1, start_ms: float =
 
 def workers_lines(runs: list, n: int) -> list:
     """Each scene alone and with ``n`` worker processes taking a share of its holes (medians, ms)."""
-    out = [f"| scene | features | measure ms alone | with {n} worker(s) | ratio | edges2d_fit ms alone | with "
-           f"{n} worker(s) | ratio | modelled on free cores | CPU ms of this process alone / with |",
-           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out = [f"| scene | features | measure ms alone | with {n} worker(s) | ratio | with workers / HoughCircles | with "
+           f"workers / baseline code | edges2d_fit ms alone | with {n} worker(s) | ratio | modelled on free cores | "
+           "CPU ms of this process alone / with |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in runs:
         nh, nl = r["n_features"]
         a, w = med(r["wall"]), med(r["w_wall"])
         e_a, e_w = med([st["edges2d_fit"] for st in r["stages"]]), med([st["edges2d_fit"] for st in r["w_stages"]])
         model = shared_model_ms(feature_medians(r), r["thickness_known"], n)
-        out.append(f"| {r['seed']} | {nh} holes, {nl} boundaries | {a:.0f} | {w:.0f} | {w / a:.2f} | {e_a:.1f} | "
-                   f"{e_w:.1f} | {e_w / e_a:.2f} | {model:.1f} | {med(r['cpu']):.0f} / {med(r['w_cpu']):.0f} |")
+        vs_base = f"{w / med(r['base_wall']):.2f}" if r["base_wall"] else "-"
+        out.append(f"| {r['seed']} | {nh} holes, {nl} boundaries | {a:.0f} | {w:.0f} | {w / a:.2f} | "
+                   f"{w / med(r['hough']):.2f} | {vs_base} | {e_a:.1f} | {e_w:.1f} | {e_w / e_a:.2f} | {model:.1f} | "
+                   f"{med(r['cpu']):.0f} / {med(r['w_cpu']):.0f} |")
     return out
 
 
@@ -451,8 +453,20 @@ def main(argv=None) -> int:
               f"+ PNG {med([med(r['png']) for r in runs]):.0f}, {med([r['png_bytes'] for r in runs]) / 1e6:.2f} MB) | "
               f"{'yes' if med(ov) <= OVERLAY_MS else 'no'} |",
               f"| silently wrong (verdict ok, error > {1e3 * WRONG_MM:.0f} um) = 0 | {wrong} | "
-              f"{'yes' if wrong == 0 else 'no'} |",
-              ""]
+              f"{'yes' if wrong == 0 else 'no'} |"]
+    if a.workers:  # the same targets with the workers started (the rows above: the default call, alone)
+        w_walls = [med(r["w_wall"]) for r in runs]
+        w_ratios = [med(r["w_wall"]) / med(r["hough"]) for r in runs]
+        w_stage = max(med([st[k] for st in r["w_stages"]]) for r in runs for k in STAGES)
+        lines += [f"| with {a.workers} worker(s) (`fusedge.measure.workers.start`): median <= {TARGET_MS:.0f} ms | "
+                  f"{med(w_walls):.0f} ms (scenes {min(w_walls):.0f} - {max(w_walls):.0f}) | "
+                  f"{'yes' if med(w_walls) <= TARGET_MS else 'no'} |",
+                  f"| with {a.workers} worker(s): <= {TARGET_RATIO:.1f} x HoughCircles ALT | {med(w_ratios):.2f} x (scenes "
+                  f"{min(w_ratios):.2f} - {max(w_ratios):.2f}) | {'yes' if med(w_ratios) <= TARGET_RATIO else 'no'} |",
+                  f"| with {a.workers} worker(s): no stage > {STAGE_MS:.0f} ms | largest stage median {w_stage:.1f} ms | "
+                  f"{'yes' if w_stage <= STAGE_MS else 'no'} |"]
+    lines += ["", "The rows without a worker are the default call (the CLI's, a plain API user's); the rows \"with "
+              "workers\" need `fusedge.measure.workers.start` at a line's set-up and a free core.", ""] if a.workers else [""]
     # HoughCircles' own time depends on the texture (clutter votes): the ratio per texture.
     lines += ["By texture (medians over its scenes; the baseline's time grows with the clutter it votes for, "
               "the measurement's much less):", "",

@@ -59,3 +59,19 @@ def test_without_start_nothing_runs():
     assert workers.running() == 0
     res, first_done = workers.share_holes(2, np.zeros((4, 4), np.uint8), (), lambda i: ("skip",), first=lambda: 1 / 0)
     assert res[1][0] == ("skip",) and not first_done
+
+
+def test_a_dead_worker_leaves_its_holes_to_the_call():
+    s = simulate_plate(300, image_size=(800, 600), background="void", texture="plain")
+    cam = camera_from_dict(s.calib)
+    alone = measure_part(s.image, s.cloud_mm, cam)
+    workers.start(1)
+    procs = list(workers._pool.procs)
+    procs[0].kill()
+    procs[0].join(5)
+    shared = measure_part(s.image, s.cloud_mm, cam)  # answers (the worker's share measured here), no hang
+    for k in ("holes", "lines", "critical_dimensions", "notes"):
+        _same(getattr(alone, k), getattr(shared, k), k)
+    assert workers.running() == 0  # (the pool stopped: later calls measure alone)
+    workers.stop()
+    assert not any(p.is_alive() for p in procs)
