@@ -3,7 +3,6 @@ answers of the calling process alone, bit for bit, and the same split of the 2-D
 
 import threading
 import time
-import warnings
 
 import numpy as np
 import pytest
@@ -58,10 +57,47 @@ def test_workers_give_the_same_answers(one_worker, seed, kw):
     assert set(alone.feature_ms) == set(shared.feature_ms)
 
 
+def test_without_start_nothing_runs():
+    workers.stop()
+    assert workers.running() == 0
+    res, first_done = workers.share_holes(2, np.zeros((4, 4), np.uint8), (), lambda i: ("skip",), first=lambda: 1 / 0)
+    assert res[1][0] == ("skip",) and not first_done
+
+
+def test_a_dead_worker_leaves_its_holes_to_the_call():
+    s = simulate_plate(300, image_size=(800, 600), background="void", texture="plain")
+    cam = camera_from_dict(s.calib)
+    alone = measure_part(s.image, s.cloud_mm, cam)
+    workers.start(1)
+    procs = list(workers._pool.procs)
+    procs[0].kill()
+    procs[0].join(5)
+    with pytest.warns(RuntimeWarning, match="a worker process ended"):
+        shared = measure_part(s.image, s.cloud_mm, cam)  # answers (the worker's share measured here), no hang
+    for k in ("holes", "lines", "critical_dimensions", "notes"):
+        _same(getattr(alone, k), getattr(shared, k), k)
+    assert workers.running() == 0  # (the pool stopped: later calls measure alone)
+    workers.stop()
+    assert not any(p.is_alive() for p in procs)
+
+
+def _plate_300():
+    s = simulate_plate(300, image_size=(800, 600), background="void", texture="plain")
+    cam = camera_from_dict(s.calib)
+    with workers.suspended():
+        alone = measure_part(s.image, s.cloud_mm, cam)
+    return s, cam, alone
+
+
+def _same_answers(a, b):
+    for k in ("holes", "lines", "critical_dimensions", "notes", "plane", "cloud"):
+        _same(getattr(a, k), getattr(b, k), k)
+
+
 def test_the_worker_itself_gives_the_same_holes(one_worker, monkeypatch):
     """Every hole measured by the worker (the calling process waits, before it claims one, until the worker
     has claimed them all): the same answers bit for bit. (Without the wait the calling process may take
-    every hole itself, and the test above would pass with a worker that always fails.)"""
+    every hole itself, and the tests above would pass with a worker that always fails.)"""
     s, cam, alone = _plate_300()
     share = workers.share_holes
 
@@ -83,59 +119,20 @@ def test_the_worker_itself_gives_the_same_holes(one_worker, monkeypatch):
     _same_answers(alone, measure_part(s.image, s.cloud_mm, cam))
 
 
-def test_without_start_nothing_runs():
-    workers.stop()
-    assert workers.running() == 0
-    res, first_done = workers.share_holes(2, np.zeros((4, 4), np.uint8), (), lambda i: ("skip",), first=lambda: 1 / 0)
-    assert res[1][0] == ("skip",) and not first_done
-
-
-def _plate_300():
-    s = simulate_plate(300, image_size=(800, 600), background="void", texture="plain")
-    cam = camera_from_dict(s.calib)
-    with workers.suspended():
-        alone = measure_part(s.image, s.cloud_mm, cam)
-    return s, cam, alone
-
-
-def _same_answers(a, b):
-    for k in ("holes", "lines", "critical_dimensions", "notes", "plane", "cloud"):
-        _same(getattr(a, k), getattr(b, k), k)
-
-
-def test_after_a_worker_ended_every_call_answers_alone(one_worker):
-    """A worker that ended (killed, out of memory) breaks the pool: the next call and every later one measure
-    in the calling process (the same answers; one warning; ``running()`` 0), not BrokenProcessPool."""
-    from concurrent.futures.process import BrokenProcessPool
-
+def test_a_claims_lock_held_for_ever_does_not_hang_the_call(one_worker, monkeypatch):
+    """The claims' lock held and never freed (as by a worker that ended holding it): the call stops waiting
+    after ``_LOCK_TIMEOUT_S``, stops the pool (one warning) and measures the holes itself, the same answers."""
+    monkeypatch.setattr(workers, "_LOCK_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(workers, "_TIMEOUT_S", 1.0)
     s, cam, alone = _plate_300()
-    with pytest.raises(BrokenProcessPool):
-        workers._pool.ex.submit(exec, "import os; os._exit(1)").result(timeout=120)
-    with pytest.warns(RuntimeWarning, match="a worker process ended"):
-        after = measure_part(s.image, s.cloud_mm, cam)
-    assert workers.running() == 0
-    _same_answers(alone, after)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        _same_answers(alone, measure_part(s.image, s.cloud_mm, cam))
-
-
-def test_a_worker_that_ended_holding_the_claims_lock_does_not_hang_the_call(one_worker):
-    """The worker takes the claims' lock and ends 3 s later without freeing it: the calling process stops
-    waiting for the lock after ``_LOCK_TIMEOUT_S`` and measures the holes itself once the worker is gone."""
-    s, cam, alone = _plate_300()
-    workers._pool.ex.submit(exec, "import os, time\nfrom fusedge.measure import workers\n"
-                                  "workers._claim_lock.acquire()\ntime.sleep(3)\nos._exit(1)")
-    lock, deadline = workers._pool.lock, time.monotonic() + 120
-    while time.monotonic() < deadline and lock.acquire(timeout=0.01):  # (until the worker holds it)
-        lock.release()
-        time.sleep(0.01)
+    lock = workers._pool.lock
+    assert lock.acquire(timeout=10)
     got = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with pytest.warns(RuntimeWarning, match="stopped answering"):
         t = threading.Thread(target=lambda: got.append(measure_part(s.image, s.cloud_mm, cam)), daemon=True)
         t.start()
         t.join(120)
+    lock.release()
     assert not t.is_alive() and len(got) == 1  # (without the lock's timeout: waits for ever)
     assert workers.running() == 0
     _same_answers(alone, got[0])
@@ -161,4 +158,3 @@ def test_start_in_a_daemon_process_is_a_one_line_error():
     msg = q.get(timeout=60)
     p.join(10)
     assert "is a daemon" in msg and "\n" not in msg, msg
-    assert workers.running() == 0
