@@ -80,3 +80,11 @@ def test_an_uncorrected_wall_term_beyond_the_bound_is_doubtful_a_small_one_is_no
     (why,) = _wall_doubts(part, cfg)
     assert "corrected part of the turn only" in why
     assert _wall_doubts({"wall": None, "_wall_uncorrected_mm": 0.0}, cfg) == []
+    # right or refuse: a wall term that could not be computed is no bound (review16)
+    (why,) = _wall_doubts({"wall": None, "_wall_uncorrected_mm": float("nan")}, cfg)
+    assert "not finite" in why
+    from fusedge.measure.pipeline import _u_doubts
+
+    weak = {"expected_edge_noise_px": 0.5, "contrast_gl": 5.0, "noise_gl": 2.0}
+    (why,) = _u_doubts({"U_mm": float("nan"), "dominant": "statistical"}, "diameter", cfg, weak)
+    assert "not finite" in why

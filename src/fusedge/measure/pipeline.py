@@ -180,9 +180,13 @@ def _u_doubts(budget: dict, what: str, cfg: MeasureConfig, st: dict | None = Non
     U = budget["U_mm"]
     exp_px = (st or {}).get("expected_edge_noise_px")
     weak = exp_px is not None and np.isfinite(exp_px) and exp_px > cfg.max_expected_edge_noise_px
-    if not (weak or cfg.expanded_u_rule == "all") or not (np.isfinite(U) and U > cfg.max_ok_expanded_u_mm):
+    if not (weak or cfg.expanded_u_rule == "all"):
         return []
     head = f"weak edge: {_weak_edge(st)}; the" if weak else "the"
+    if not np.isfinite(U):  # (right or refuse: an uncertainty that could not be computed bounds nothing)
+        return [f"{head} {what}'s expanded uncertainty is not finite"]
+    if not U > cfg.max_ok_expanded_u_mm:
+        return []
     return [f"{head} {what}'s expanded uncertainty U = {1e3 * U:.1f} um (k = 2) exceeds "
             f"{1e3 * cfg.max_ok_expanded_u_mm:.1f} um (largest term: {budget.get('dominant')})"]
 
@@ -205,7 +209,9 @@ def _wall_doubts(ub: dict, cfg: MeasureConfig) -> list:
     way. The reason names the term and the bound."""
     t = ub.get("_wall_uncorrected_mm", 0.0)
     bound = UNCORRECTED_WALL_SHARE * cfg.max_ok_expanded_u_mm
-    if not (np.isfinite(t) and t > bound):
+    if not np.isfinite(t):  # (right or refuse: a wall term that could not be computed bounds nothing)
+        return ["the hole's wall-pull term is not finite: the wall's pull on the rim is unbounded"]
+    if not t > bound:
         return []
     how = ("its profiles corrected part of the turn only" if (ub.get("wall") or {}).get("profile_correction") else
            "its profiles gave no correction (a strip under ~1.2 px, or profiles that do not fit)")
