@@ -288,7 +288,7 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
     True
     """
     from fusedge.reconstruct.fringe.calib import FringeCalibration, fringe_calibration_from_dict, read_fringe_calibration
-    from fusedge.reconstruct.fringe.pipeline import file_levels, load_stacks
+    from fusedge.reconstruct.fringe.pipeline import load_stacks
     from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe as stage
 
     if isinstance(calib, FringeCalibration):
@@ -307,9 +307,8 @@ def reconstruct_fringe(stacks, calib, *, frames_dir=None, reference_stacks=None,
         read_from = None
     _fringe_options(options, ("saturation_level", "min_modulation", "max_order_residual", "method", "edge_px",
                               "texture_correction", "joint_fit"))
-    scale = 1.0 if read_from is None else file_levels(read_from)[1]  # (min_modulation on the 8-bit scale of the command)
-    if scale != 1.0:
-        options["min_modulation"] = scale * options.get("min_modulation", 6.0)
+    if read_from is not None:
+        _on_files_scale(options, read_from)
     for name, st in (("stacks", stacks), ("reference_stacks", reference_stacks)):
         if st is None:
             continue
@@ -334,6 +333,16 @@ _FRINGE_NUMBERS = {
     "edge_px": dict(integer=True, ge=0, le=100, unit="px"),
     "min_region_px": dict(integer=True, ge=1, unit="px"),
 }
+
+
+def _on_files_scale(options: dict, dtype) -> None:
+    """``options["min_modulation"]`` (default 6) taken from the 8-bit scale to that of frames read from
+    files of ``dtype`` (x 257 for 16-bit files), as the command takes its flag."""
+    from fusedge.reconstruct.fringe.pipeline import file_levels
+
+    scale = file_levels(dtype)[1]
+    if scale != 1.0:
+        options["min_modulation"] = scale * options.get("min_modulation", 6.0)
 
 
 def _fringe_options(options: dict, allowed: tuple) -> None:
@@ -409,7 +418,7 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
     >>> float(np.sqrt(np.nanmean((err - np.nanmean(err)) ** 2))) < 0.02           # rad; the noise: 0.009
     True
     """
-    from fusedge.reconstruct.fringe.pipeline import file_levels, load_relative_frames
+    from fusedge.reconstruct.fringe.pipeline import load_relative_frames
     from fusedge.reconstruct.fringe.pipeline import reconstruct_fringe_relative as stage
 
     _fringe_options(options, ("gamma", "saturation_level", "min_modulation", "max_curvature_rad", "edge_px",
@@ -419,9 +428,7 @@ def reconstruct_fringe_relative(frames=None, *, frames_dir=None, pattern=None, *
             raise InputError("give `frames`, or `frames_dir` and `pattern`")
         frames, sat, _ = load_relative_frames(frames_dir, pattern)
         options.setdefault("saturation_level", sat)
-        scale = file_levels(frames.dtype)[1]  # (min_modulation on the 8-bit scale, as the command's)
-        if scale != 1.0:
-            options["min_modulation"] = scale * options.get("min_modulation", 6.0)
+        _on_files_scale(options, frames.dtype)
         return stage(_fringe_frames(frames, frames_dir), **options)
     return stage(_fringe_frames(frames), **options)
 

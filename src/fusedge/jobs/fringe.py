@@ -24,12 +24,15 @@ def _names(frames_dir, frames=(), min_modulation: float = 6.0):
     try:
         yield
     except NothingFoundError as e:
+        from fusedge.reconstruct.fringe.pipeline import file_levels
+
         hint = ""
         if frames and all(f.dtype == np.uint16 for f in frames) and max(int(f.max()) for f in frames) < 4096:
+            top, scale = file_levels(np.uint16)
             hint = (f"; the frames are 16-bit files whose values stay under 4096 (12-bit data?), and "
                     f"--min-modulation {min_modulation:g} (on the 8-bit scale) was taken as "
-                    f"{257 * min_modulation:g} grey levels for them: for 12-bit data give --min-modulation "
-                    f"{min_modulation * 4095 / 65535:.2g}")
+                    f"{scale * min_modulation:g} grey levels for them: for 12-bit data give --min-modulation "
+                    f"{min_modulation * 4095 / top:.2g}")
         raise NothingFoundError(f"{frames_dir}: {e}{hint}") from None
 
 

@@ -500,7 +500,8 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     sine_scale = float(np.sqrt(joint_info["chi2_ratio"])) if joint_info.get("chi2_ratio") else 1.0
     if fit_sigma is not None:
         sigma = np.where(mask & np.isfinite(fit_sigma), fit_sigma, sigma)
-    sigma_u = sigma * np.float32(finest / (2 * np.pi))  # (projector px; for the two tests below)
+    to_u = np.float32(finest / (2 * np.pi))  # rad -> projector px
+    sigma_u = sigma * to_u  # (for the two tests below)
     mixed = np.zeros_like(mask)
     if edge_px > 0:
         if max_curvature_sigma > 0:
@@ -551,7 +552,6 @@ def decode_fringes(stacks: dict, *, coordinate_range_px: float, gamma: float | N
     # the first ring of valid pixels beside a masked one: the PSF's centroid error there (the texture
     # correction's term, which it does not take from the edge), stated where significant (after the
     # statistics above, which describe the frames' noise and the pixel-to-pixel scatter)
-    to_u = np.float32(finest / (2 * np.pi))
     ring, ring_u = _edge_ring_sigma(coord, mask, sigma * to_u, tex)
     if ring_u is not None:
         sigma = np.where(ring, ring_u / to_u, sigma).astype(np.float32, copy=False)
